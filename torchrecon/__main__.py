@@ -1,0 +1,5 @@
+import sys
+
+from torchrecon.cli import main
+
+sys.exit(main())

@@ -1,0 +1,264 @@
+"""Batched pinhole cameras in the OpenCV convention.
+
+Convention (docs/conventions.md): camera x right, y down, z forward; the pixel ``(u, v)`` has its
+centre at integer coordinates (pixel ``(0, 0)`` covers ``[-0.5, 0.5]^2``); ``K`` is 3x3; the pose
+is ``T_world_cam`` (4x4, camera to world). Depth means the camera-frame z coordinate, not the
+ray length. Units are metres.
+
+A :class:`PinholeCamera` holds a batch of ``B`` cameras that share one image size, in the style of
+PyTorch3D's camera classes: every method broadcasts over that batch.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from torchrecon.errors import ShapeError
+from torchrecon.geometry.transforms import (
+    look_at,
+    se3_inverse,
+    transform_directions,
+    transform_points,
+)
+from torchrecon.shape_check import check_shape
+
+# OpenCV (x right, y down, z forward) <-> OpenGL/Blender (x right, y up, z backward).
+_CV_FROM_GL = torch.diag(torch.tensor([1.0, -1.0, -1.0, 1.0]))
+
+
+@dataclass
+class PinholeCamera:
+    """A batch of pinhole cameras.
+
+    Attributes:
+        K: intrinsics ``(B, 3, 3)``.
+        T_world_cam: poses ``(B, 4, 4)``, camera-to-world.
+        width: image width in pixels (shared by the batch).
+        height: image height in pixels.
+    """
+
+    K: torch.Tensor
+    T_world_cam: torch.Tensor
+    width: int
+    height: int
+
+    def __post_init__(self) -> None:
+        if self.K.dim() == 2:
+            self.K = self.K.unsqueeze(0)
+        if self.T_world_cam.dim() == 2:
+            self.T_world_cam = self.T_world_cam.unsqueeze(0)
+        dims = check_shape(self.K, "B 3 3", "PinholeCamera.K")
+        check_shape(self.T_world_cam, "B 4 4", "PinholeCamera.T_world_cam", dims=dict(dims))
+        if self.K.dtype != self.T_world_cam.dtype or self.K.device != self.T_world_cam.device:
+            raise ShapeError(
+                f"PinholeCamera: expected K and T_world_cam with one dtype/device, found "
+                f"{self.K.dtype}/{self.K.device} and {self.T_world_cam.dtype}/{self.T_world_cam.device}"
+            )
+        if int(self.width) <= 0 or int(self.height) <= 0:
+            raise ShapeError(
+                f"PinholeCamera: expected a positive image size, found {self.width}x{self.height}"
+            )
+        self.width = int(self.width)
+        self.height = int(self.height)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_fov(
+        cls,
+        width: int,
+        height: int,
+        fov_x: float,
+        T_world_cam: torch.Tensor,
+    ) -> PinholeCamera:
+        """Square-pixel cameras with horizontal field of view ``fov_x`` (radians), principal
+        point at the image centre ``((W - 1) / 2, (H - 1) / 2)``."""
+        T = T_world_cam if T_world_cam.dim() == 3 else T_world_cam.unsqueeze(0)
+        f = 0.5 * width / math.tan(0.5 * fov_x)
+        K = torch.tensor(
+            [[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]],
+            dtype=T.dtype,
+            device=T.device,
+        ).expand(T.shape[0], 3, 3)
+        return cls(K.clone(), T, width, height)
+
+    @classmethod
+    def looking_at(
+        cls,
+        eye: torch.Tensor,
+        target: torch.Tensor,
+        width: int,
+        height: int,
+        fov_x: float,
+        up: torch.Tensor | None = None,
+    ) -> PinholeCamera:
+        """Cameras at ``eye (B, 3)`` looking at ``target (B, 3)`` (see :func:`look_at`)."""
+        return cls.from_fov(width, height, fov_x, look_at(eye, target, up))
+
+    @classmethod
+    def from_opengl(
+        cls, K: torch.Tensor, T_world_cam_gl: torch.Tensor, width: int, height: int
+    ) -> PinholeCamera:
+        """Cameras from an OpenGL/Blender pose (x right, y up, looking down -z).
+
+        ``K`` must already be in OpenCV pixel convention (the principal point measured from the
+        top-left pixel centre).
+        """
+        flip = _CV_FROM_GL.to(T_world_cam_gl)
+        return cls(K, T_world_cam_gl @ flip, width, height)
+
+    def to_opengl_pose(self) -> torch.Tensor:
+        """Poses ``(B, 4, 4)`` in the OpenGL convention (inverse of :meth:`from_opengl`)."""
+        return self.T_world_cam @ _CV_FROM_GL.to(self.T_world_cam)
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def batch_size(self) -> int:
+        return int(self.K.shape[0])
+
+    @property
+    def device(self) -> torch.device:
+        return self.K.device
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.K.dtype
+
+    @property
+    def T_cam_world(self) -> torch.Tensor:
+        """World-to-camera transforms ``(B, 4, 4)``."""
+        return se3_inverse(self.T_world_cam)
+
+    @property
+    def centers(self) -> torch.Tensor:
+        """Camera centres in world coordinates ``(B, 3)``."""
+        return self.T_world_cam[:, :3, 3]
+
+    def projection_matrices(self) -> torch.Tensor:
+        """``P = K [R | t]`` mapping homogeneous world points to pixels, ``(B, 3, 4)``."""
+        return self.K @ self.T_cam_world[:, :3, :]
+
+    def to(self, device=None, dtype=None) -> PinholeCamera:
+        return PinholeCamera(
+            self.K.to(device=device, dtype=dtype),
+            self.T_world_cam.to(device=device, dtype=dtype),
+            self.width,
+            self.height,
+        )
+
+    def __getitem__(self, idx) -> PinholeCamera:
+        if isinstance(idx, int):
+            idx = slice(idx, idx + 1 if idx != -1 else None)
+        return PinholeCamera(self.K[idx], self.T_world_cam[idx], self.width, self.height)
+
+    def __len__(self) -> int:
+        return self.batch_size
+
+    # ------------------------------------------------------------------ geometry
+    def _check_batch(self, x: torch.Tensor, spec: str, name: str) -> torch.Tensor:
+        check_shape(x, spec, name)
+        if x.shape[0] not in (1, self.batch_size):
+            raise ShapeError(
+                f"{name}: expected batch size 1 or {self.batch_size} (the cameras), found {x.shape[0]}"
+            )
+        return x
+
+    def world_to_camera(self, p_world: torch.Tensor) -> torch.Tensor:
+        """Camera-frame points ``(B, N, 3)`` from world points ``(B, N, 3)``."""
+        self._check_batch(p_world, "B N 3", "p_world")
+        return transform_points(self.T_cam_world, p_world)
+
+    def project(
+        self, p_world: torch.Tensor, eps: float = 1e-12
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Project world points ``(B, N, 3)``.
+
+        Returns:
+            ``uv (B, N, 2)`` pixel coordinates and ``depth (B, N)`` (camera z; points with
+            ``depth <= 0`` are behind the camera and their ``uv`` is meaningless).
+        """
+        p_cam = self.world_to_camera(p_world)
+        z = p_cam[..., 2]
+        z_safe = torch.where(z.abs() < eps, torch.full_like(z, eps), z)
+        xy = p_cam[..., :2] / z_safe.unsqueeze(-1)
+        fx, fy = self.K[:, 0, 0, None], self.K[:, 1, 1, None]
+        cx, cy, s = self.K[:, 0, 2, None], self.K[:, 1, 2, None], self.K[:, 0, 1, None]
+        u = fx * xy[..., 0] + s * xy[..., 1] + cx
+        v = fy * xy[..., 1] + cy
+        return torch.stack([u, v], dim=-1), z
+
+    def pixels_to_camera_directions(self, uv: torch.Tensor) -> torch.Tensor:
+        """Camera-frame directions with z = 1 through pixels ``uv (B, N, 2)``, ``(B, N, 3)``."""
+        self._check_batch(uv, "B N 2", "uv")
+        fx, fy = self.K[:, 0, 0, None], self.K[:, 1, 1, None]
+        cx, cy, s = self.K[:, 0, 2, None], self.K[:, 1, 2, None], self.K[:, 0, 1, None]
+        y = (uv[..., 1] - cy) / fy
+        x = (uv[..., 0] - cx - s * y) / fx
+        return torch.stack([x, y, torch.ones_like(x)], dim=-1)
+
+    def unproject(self, uv: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+        """World points ``(B, N, 3)`` at camera depth ``depth (B, N)`` behind pixels ``uv (B, N, 2)``."""
+        check_shape(depth, "B N", "depth")
+        p_cam = self.pixels_to_camera_directions(uv) * depth.unsqueeze(-1)
+        return transform_points(self.T_world_cam, p_cam)
+
+    def rays(self, uv: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """World rays through pixels ``uv (B, N, 2)``.
+
+        Returns:
+            ``origins (B, N, 3)`` (the camera centres) and unit ``directions (B, N, 3)`` pointing
+            away from the camera, into the scene.
+        """
+        d_cam = self.pixels_to_camera_directions(uv)
+        d_world = torch.nn.functional.normalize(
+            transform_directions(self.T_world_cam, d_cam), dim=-1
+        )
+        origins = self.centers.unsqueeze(1).expand_as(d_world)
+        return origins, d_world
+
+    def pixel_grid(self) -> torch.Tensor:
+        """Integer pixel centres ``(H, W, 2)`` as ``(u, v)`` in the cameras' dtype/device."""
+        v, u = torch.meshgrid(
+            torch.arange(self.height, dtype=self.dtype, device=self.device),
+            torch.arange(self.width, dtype=self.dtype, device=self.device),
+            indexing="ij",
+        )
+        return torch.stack([u, v], dim=-1)
+
+    def pixel_rays(self, offsets: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Rays through every pixel, optionally at sub-pixel offsets (supersampling).
+
+        Args:
+            offsets: ``(S, 2)`` offsets in pixels added to each pixel centre (e.g. a stratified
+                pattern in ``[-0.5, 0.5)^2``); ``None`` means the centres only (``S = 1``).
+
+        Returns:
+            ``origins`` and unit ``directions`` of shape ``(B, H, W, S, 3)``.
+        """
+        if offsets is None:
+            offsets = torch.zeros(1, 2, dtype=self.dtype, device=self.device)
+        check_shape(offsets, "S 2", "offsets")
+        S = offsets.shape[0]
+        uv = self.pixel_grid()[:, :, None, :] + offsets.to(self.pixel_grid().dtype)[None, None]
+        uv = uv.reshape(1, -1, 2).expand(self.batch_size, -1, -1)
+        o, d = self.rays(uv)
+        shape = (self.batch_size, self.height, self.width, S, 3)
+        return o.reshape(shape), d.reshape(shape)
+
+
+def stratified_offsets(n_per_side: int, dtype=torch.float32, device=None) -> torch.Tensor:
+    """A regular ``n x n`` grid of sub-pixel offsets in ``(-0.5, 0.5)^2``, ``(n*n, 2)``.
+
+    ``n = 1`` gives the pixel centre; the mean of the offsets is always zero, so supersampled
+    quantities stay centred on the pixel.
+    """
+    if n_per_side < 1:
+        raise ShapeError(f"stratified_offsets: expected n_per_side >= 1, found {n_per_side}")
+    t = (torch.arange(n_per_side, dtype=dtype, device=device) + 0.5) / n_per_side - 0.5
+    gy, gx = torch.meshgrid(t, t, indexing="ij")
+    return torch.stack([gx.reshape(-1), gy.reshape(-1)], dim=-1)
+
+
+__all__ = ["PinholeCamera", "stratified_offsets"]
