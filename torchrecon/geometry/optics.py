@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import torch
 
+from torchrecon.errors import ShapeError
 from torchrecon.shape_check import check_shape
 
 
@@ -25,9 +26,25 @@ def _dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return (a * b).sum(dim=-1, keepdim=True)
 
 
-def _as_tensor(eta, like: torch.Tensor) -> torch.Tensor:
+def _as_tensor(eta, like: torch.Tensor, name: str = "eta") -> torch.Tensor:
+    if isinstance(eta, (int, float)) and not eta > 0:
+        raise ShapeError(f"{name}: expected a positive ratio of refractive indices, found {eta}")
     eta = torch.as_tensor(eta, dtype=like.dtype, device=like.device)
     return eta.unsqueeze(-1) if eta.dim() > 0 else eta
+
+
+def _safe_sqrt(x: torch.Tensor) -> torch.Tensor:
+    """``sqrt(max(x, 0))`` whose gradient stays finite at and below 0.
+
+    At the critical angle ``cos_t = sqrt(1 - sin2_t)`` has an infinite derivative; a plain
+    ``sqrt(clamp(x, 0))`` then gives ``0 * inf = NaN`` gradients. Here the gradient is 0 for
+    ``x <= tiny`` and at most ``1 / (2 sqrt(tiny))`` above.
+    """
+    tiny = torch.finfo(x.dtype).eps
+    pos = x > tiny
+    return torch.where(
+        pos, torch.sqrt(torch.where(pos, x, torch.ones_like(x))), torch.zeros_like(x)
+    )
 
 
 def face_against(n: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
@@ -61,7 +78,7 @@ def refract(d: torch.Tensor, n: torch.Tensor, eta) -> tuple[torch.Tensor, torch.
     cos_i = -_dot(d, n)
     sin2_t = eta_t**2 * (1.0 - cos_i**2)
     tir = sin2_t > 1.0
-    cos_t = torch.sqrt(torch.clamp(1.0 - sin2_t, min=0.0))
+    cos_t = _safe_sqrt(1.0 - sin2_t)
     t = eta_t * d + (eta_t * cos_i - cos_t) * n
     t = torch.where(tir, d + 2.0 * cos_i * n, t)
     return t, tir.squeeze(-1)
@@ -77,11 +94,14 @@ def fresnel_transmittance(cos_i: torch.Tensor, eta) -> torch.Tensor:
     Returns:
         ``(*)`` transmittance in ``[0, 1]``; exactly 0 under total internal reflection.
     """
+    check_shape(cos_i, "*", "cos_i")
+    if isinstance(eta, (int, float)) and not eta > 0:
+        raise ShapeError(f"eta: expected a positive ratio of refractive indices, found {eta}")
     eta_t = torch.as_tensor(eta, dtype=cos_i.dtype, device=cos_i.device)
     cos_i = cos_i.clamp(0.0, 1.0)
     sin2_t = eta_t**2 * (1.0 - cos_i**2)
     tir = sin2_t >= 1.0
-    cos_t = torch.sqrt(torch.clamp(1.0 - sin2_t, min=0.0))
+    cos_t = _safe_sqrt(1.0 - sin2_t)
     # n1 = eta * n2; use n2 = 1 (only ratios matter).
     n1, n2 = eta_t, torch.ones_like(eta_t)
     rs = ((n1 * cos_i - n2 * cos_t) / (n1 * cos_i + n2 * cos_t).clamp_min(1e-12)) ** 2
