@@ -1,0 +1,344 @@
+"""Simulated captures: render a virtual-lab scene under a list of monitor images into a capture
+folder, exactly as a real rig would record it, plus its ground truth.
+
+The monitor images come from named test images (``black``, ``checker:32``, ...), image files,
+or a capture plan folder written by ``torchrecon patterns`` (its ``capture.json`` says, frame by
+frame, which monitor image to show and which file the photograph must get). The simulated
+camera noise of each frame is drawn from a generator seeded by ``(seed, frame index)``, so the
+same frame always gets the same noise however the frames are batched or resumed.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import shutil
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from tqdm.auto import tqdm
+
+from torchrecon.capture.format import (
+    MANIFEST_NAME,
+    CameraCalib,
+    CaptureManifest,
+    FrameRecord,
+    MonitorCalib,
+    frame_suffix,
+    write_frame,
+)
+from torchrecon.capture.ground_truth import GT_DIRNAME, GroundTruthView, save_ground_truth
+from torchrecon.capture.monitor_images import is_named, named_monitor_image
+from torchrecon.errors import FormatError, TorchreconError
+from torchrecon.fileio import read_image, write_image
+
+
+@dataclass
+class MonitorFrame:
+    """One monitor image to show: where it comes from and where its photograph goes."""
+
+    name: str
+    file: str  # the photograph's path relative to the capture folder
+    pattern: dict[str, Any]
+    image_path: Path | None = None  # a file to read the image from
+    spec: str | None = None  # or a named image
+    monitor_image: str | None = None  # path (relative to the capture) where the shown image is kept
+    camera: int | None = None  # a plan may fix the view; None = every selected view
+    monitor_position: int | None = None
+    turntable_angle: float | None = None
+
+    def load(self, n_rows: int, n_cols: int, gamma: float) -> torch.Tensor:
+        if self.spec is not None:
+            return named_monitor_image(self.spec, n_rows, n_cols, gamma)
+        img = read_image(self.image_path, channels=3)
+        if tuple(img.shape[:2]) != (n_rows, n_cols):
+            raise FormatError(
+                f"monitor image {self.image_path}: expected the monitor's {n_cols}x{n_rows} pixels, "
+                f"found {img.shape[1]}x{img.shape[0]}"
+            )
+        return img
+
+
+def _safe_name(spec: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in spec)
+
+
+def monitor_frames_from_specs(specs: Sequence[str], encoding: str) -> list[MonitorFrame]:
+    """Turn ``--patterns`` arguments into monitor frames.
+
+    Each spec is a named image, an image file, or a plan folder / ``capture.json`` written by
+    ``torchrecon patterns`` (which must then be the only spec).
+    """
+    if not specs:
+        raise FormatError(
+            "patterns: expected at least one monitor image (e.g. black white checker:32)"
+        )
+    suffix = frame_suffix(encoding)
+    frames: list[MonitorFrame] = []
+    for spec in specs:
+        path = Path(spec)
+        if path.is_dir() or path.name == MANIFEST_NAME:
+            if len(specs) != 1:
+                raise FormatError(
+                    f"patterns: a plan folder ({spec}) must be the only --patterns argument"
+                )
+            return monitor_frames_from_plan(path)
+        if is_named(spec):
+            name = _safe_name(spec)
+            frames.append(
+                MonitorFrame(
+                    name=name,
+                    file=f"frames/{len(frames):04d}_{name}{suffix}",
+                    pattern={"kind": "named", "spec": spec},
+                    spec=spec,
+                    monitor_image=f"monitor/{len(frames):04d}_{name}.png",
+                )
+            )
+        elif path.suffix.lower() in (".png", ".npy", ".exr", ".jpg", ".jpeg", ".tif", ".tiff"):
+            if not path.is_file():
+                raise FormatError(f"patterns: expected an image file at {path}, found none")
+            name = _safe_name(path.stem)
+            frames.append(
+                MonitorFrame(
+                    name=name,
+                    file=f"frames/{len(frames):04d}_{name}{suffix}",
+                    pattern={"kind": "image", "source": path.name},
+                    image_path=path,
+                    monitor_image=f"monitor/{len(frames):04d}_{name}{path.suffix.lower()}",
+                )
+            )
+        else:
+            named_monitor_image(spec, 1, 1)  # raises the one-line error listing what is allowed
+    return frames
+
+
+def monitor_frames_from_plan(path: Path) -> list[MonitorFrame]:
+    """Monitor frames of a capture plan folder (``torchrecon patterns --out PLAN``)."""
+    root = path if path.is_dir() else path.parent
+    plan = CaptureManifest.load(root)
+    out = []
+    for f in plan.frames:
+        if f.monitor_image is None:
+            raise FormatError(
+                f"{root / MANIFEST_NAME}: frame {f.index} has no monitor_image to show"
+            )
+        src = root / f.monitor_image
+        if not src.is_file():
+            raise FormatError(
+                f"{root / MANIFEST_NAME}: frame {f.index}: monitor image {src} is missing"
+            )
+        out.append(
+            MonitorFrame(
+                name=Path(f.file).stem,
+                file=f.file,
+                pattern=f.pattern,
+                image_path=src,
+                monitor_image=f.monitor_image,
+                camera=f.camera,
+                monitor_position=f.monitor_position,
+                turntable_angle=f.turntable_angle,
+            )
+        )
+    return out
+
+
+def _plan_patterns(specs: Sequence[str]) -> dict | None:
+    if len(specs) == 1:
+        p = Path(specs[0])
+        if p.is_dir() or p.name == MANIFEST_NAME:
+            return CaptureManifest.load(p if p.is_dir() else p.parent).patterns
+    return None
+
+
+def _render(trace, images: torch.Tensor) -> torch.Tensor:
+    """Noise-free render of ``(T, n_rows, n_cols, 3)`` monitor images, using the line fast path
+    when every image is constant along one monitor axis."""
+    if bool((images == images[:, :, :1, :]).all()):  # each row constant: a row pattern
+        return trace.render_lines(images[:, :, 0, :], axis="row")
+    if bool((images == images[:, :1, :, :]).all()):  # each column constant
+        return trace.render_lines(images[:, 0, :, :], axis="col")
+    return trace.render(images)
+
+
+def frame_generator(seed: int, index: int) -> torch.Generator:
+    """The generator of a frame's camera noise, a function of ``(seed, index)`` only."""
+    return torch.Generator().manual_seed((int(seed) * 1_000_003 + int(index)) % (2**63 - 1))
+
+
+def prepare_output(out: Path, overwrite: bool) -> None:
+    """Refuse to write into an existing capture unless ``overwrite``; then clear it."""
+    if out.exists() and not out.is_dir():
+        raise TorchreconError(f"output {out}: expected a folder, found a file")
+    if out.is_dir() and any(out.iterdir()):
+        if not overwrite:
+            raise TorchreconError(f"output {out} is not empty; pass --overwrite to replace it")
+        for sub in ("frames", "monitor", GT_DIRNAME):
+            shutil.rmtree(out / sub, ignore_errors=True)
+        (out / MANIFEST_NAME).unlink(missing_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
+
+
+def _select(values: Sequence[int] | None, n: int, what: str) -> list[int]:
+    if values is None:
+        return list(range(n))
+    for v in values:
+        if not 0 <= v < n:
+            raise TorchreconError(f"{what}: expected indices in 0..{n - 1}, found {v}")
+    return list(values)
+
+
+def simulate_capture(
+    scene,
+    out: str | os.PathLike,
+    patterns: Sequence[str],
+    cameras: Sequence[int] | None = None,
+    monitor_positions: Sequence[int] | None = None,
+    angles: Sequence[int] | None = None,
+    encoding: str = "png16",
+    seed: int = 0,
+    noise_sigma: float | None = None,
+    ground_truth: bool = True,
+    overwrite: bool = False,
+    batch: int = 8,
+    progress: bool = True,
+) -> CaptureManifest:
+    """Render ``scene`` under ``patterns`` into the capture folder ``out``.
+
+    Args:
+        scene: a virtual-lab ``Scene`` (``torchrecon.sim.load_scene``).
+        out: the capture folder to write.
+        patterns: ``--patterns`` specs (see :func:`monitor_frames_from_specs`).
+        cameras, monitor_positions, angles: indices of the views to render (default: all the
+            scene's cameras, monitor positions and turntable angles).
+        encoding: frame encoding (``png16``, ``png8``, ``npy``).
+        seed: camera-noise seed (per frame: :func:`frame_generator`).
+        noise_sigma: camera noise (fraction of white); default the scene's.
+        ground_truth: also write ``out/ground_truth/``.
+        overwrite: replace an existing capture in ``out``.
+        batch: frames rendered at once (memory vs speed).
+
+    Returns:
+        The manifest written to ``out/capture.json`` (written last: a crash leaves no manifest,
+        so a half-written capture never loads).
+    """
+    out = Path(out)
+    rig = scene.rig
+    monitor = rig.monitor
+    mframes = monitor_frames_from_specs(patterns, encoding)
+    plan_patterns = _plan_patterns(patterns)
+    sigma = float(scene.noise_sigma if noise_sigma is None else noise_sigma)
+    angle_values = list(rig.turntable.angles) if rig.turntable is not None else [0.0]
+    cam_idx = _select(cameras, rig.cameras.batch_size, "cameras")
+    pos_idx = _select(monitor_positions, len(rig.monitor_positions), "monitor positions")
+    ang_idx = _select(angles, len(angle_values), "turntable angles")
+    views = list(itertools.product(cam_idx, pos_idx, ang_idx))
+    fixed_view = any(m.camera is not None for m in mframes)
+    prepare_output(out, overwrite)
+
+    # Which frames each view gets, and their final file names.
+    jobs: list[tuple[tuple[int, int, int], list[tuple[FrameRecord, MonitorFrame]]]] = []
+    records: list[FrameRecord] = []
+    for v, (c, p, a) in enumerate(views):
+        todo = []
+        for m in mframes:
+            if fixed_view and (m.camera, m.monitor_position) != (c, p):
+                continue
+            file = (
+                m.file
+                if len(views) == 1 or fixed_view
+                else f"{Path(m.file).parent}/v{v:02d}/{Path(m.file).name}"
+            )
+            rec = FrameRecord(
+                index=len(records),
+                file=file,
+                camera=c,
+                monitor_position=p,
+                turntable_angle=float(angle_values[a]),
+                pattern=m.pattern,
+                monitor_image=m.monitor_image,
+            )
+            records.append(rec)
+            todo.append((rec, m))
+        if todo:
+            jobs.append(((c, p, a), todo))
+    if not records:
+        raise TorchreconError("simulate: the selected views and the plan have no frame in common")
+
+    # Keep the shown monitor images with the capture (once each).
+    for m in mframes:
+        if m.monitor_image is not None and not (out / m.monitor_image).exists():
+            if m.image_path is not None:
+                (out / m.monitor_image).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(m.image_path, out / m.monitor_image)
+            else:
+                write_image(
+                    out / m.monitor_image,
+                    m.load(monitor.n_rows, monitor.n_cols, monitor.gamma),
+                    "png16",
+                )
+
+    gt_views: list[GroundTruthView] = []
+    bar = tqdm(total=len(records), desc="simulate", unit="frame", disable=not progress)
+    for (c, p, a), todo in jobs:
+        trace = scene.trace(camera=c, monitor_position=p, turntable_angle=float(angle_values[a]))
+        if ground_truth:
+            gt_views.append(GroundTruthView(c, p, float(angle_values[a]), trace.as_dict(), {}))
+        for start in range(0, len(todo), batch):
+            chunk = todo[start : start + batch]
+            images = torch.stack(
+                [m.load(monitor.n_rows, monitor.n_cols, monitor.gamma) for _, m in chunk]
+            )
+            clean = _render(trace, images.to(trace.weight.dtype))
+            for (rec, _), img in zip(chunk, clean):
+                if sigma > 0:
+                    noise = torch.randn(
+                        img.shape, generator=frame_generator(seed, rec.index), dtype=img.dtype
+                    )
+                    img = img + sigma * noise
+                write_frame(out, rec, img.clamp(0.0, 1.0), encoding)
+                bar.update(1)
+    bar.close()
+
+    if ground_truth:
+        save_ground_truth(out, scene.name, gt_views)
+    manifest = CaptureManifest(
+        cameras=[
+            CameraCalib.from_camera(rig.cameras, i, f"cam{i}")
+            for i in range(rig.cameras.batch_size)
+        ],
+        frames=records,
+        monitor=MonitorCalib(
+            n_rows=monitor.n_rows,
+            n_cols=monitor.n_cols,
+            width_m=float(monitor.width_m),
+            height_m=float(monitor.height_m),
+            positions=[T.detach().to("cpu", torch.float64) for T in rig.monitor_positions],
+            gamma=float(monitor.gamma),
+            brightness=float(monitor.brightness),
+        ),
+        turntable=None
+        if rig.turntable is None
+        else {
+            "axis_point": [float(x) for x in rig.turntable.axis_point],
+            "axis_dir": [float(x) for x in rig.turntable.axis_dir],
+        },
+        patterns=plan_patterns,
+        encoding=encoding,
+        source="simulate",
+        extra={"scene": scene.name, "seed": int(seed), "noise_sigma": sigma},
+    )
+    manifest.save(out)
+    return manifest
+
+
+__all__ = [
+    "MonitorFrame",
+    "monitor_frames_from_specs",
+    "monitor_frames_from_plan",
+    "simulate_capture",
+    "frame_generator",
+    "prepare_output",
+]

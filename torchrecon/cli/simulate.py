@@ -1,0 +1,93 @@
+"""``torchrecon simulate``: render a virtual-lab scene into a capture folder (+ ground truth)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+
+def _indices(text: str | None) -> list[int] | None:
+    if text is None or text == "all":
+        return None
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected 'all' or comma-separated indices, found {text!r}"
+        ) from None
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "simulate",
+        help="render a virtual-lab scene under monitor images into a capture folder",
+        description=(
+            "Render SCENE (a YAML file, see docs/virtual_lab.md) under the given monitor images and "
+            "write a capture folder (capture.json + frames, docs/formats.md) with the scene's "
+            "ground truth in OUT/ground_truth/."
+        ),
+    )
+    p.add_argument("scene", type=Path, help="scene YAML, e.g. configs/scenes/sphere.yaml")
+    p.add_argument(
+        "--patterns",
+        nargs="+",
+        required=True,
+        metavar="SPEC",
+        help="monitor images: black, white, gray:V, checker[:N], coords, image files, "
+        "or one plan folder written by 'torchrecon patterns'",
+    )
+    p.add_argument("--out", type=Path, required=True, help="capture folder to write")
+    p.add_argument("--cameras", type=_indices, default=None, help="camera indices (default all)")
+    p.add_argument(
+        "--monitor-positions",
+        type=_indices,
+        default=None,
+        help="monitor position indices (default all)",
+    )
+    p.add_argument(
+        "--angles", type=_indices, default=None, help="turntable angle indices (default all)"
+    )
+    p.add_argument(
+        "--encoding", choices=["png16", "png8", "npy"], default="png16", help="frame encoding"
+    )
+    p.add_argument(
+        "--noise",
+        type=float,
+        default=None,
+        help="camera noise sigma (fraction of white); default the scene's",
+    )
+    p.add_argument("--seed", type=int, default=0, help="camera noise seed")
+    p.add_argument("--no-ground-truth", action="store_true", help="do not write OUT/ground_truth/")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing capture in OUT")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from torchrecon.capture.simulate import simulate_capture
+    from torchrecon.sim.scenes import load_scene
+
+    t0 = time.perf_counter()
+    scene = load_scene(args.scene)
+    manifest = simulate_capture(
+        scene,
+        args.out,
+        args.patterns,
+        cameras=args.cameras,
+        monitor_positions=args.monitor_positions,
+        angles=args.angles,
+        encoding=args.encoding,
+        seed=args.seed,
+        noise_sigma=args.noise,
+        ground_truth=not args.no_ground_truth,
+        overwrite=args.overwrite,
+        progress=not args.quiet,
+    )
+    cam = manifest.cameras[0]
+    views = {(f.camera, f.monitor_position, f.turntable_angle) for f in manifest.frames}
+    print(
+        f"simulate: scene '{scene.name}': {len(manifest.frames)} frames of {cam.width}x{cam.height} "
+        f"over {len(views)} view(s) -> {args.out} ({time.perf_counter() - t0:.1f} s)"
+    )
+    return 0
