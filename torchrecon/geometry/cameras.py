@@ -75,7 +75,10 @@ class PinholeCamera:
     ) -> PinholeCamera:
         """Square-pixel cameras with horizontal field of view ``fov_x`` (radians), principal
         point at the image centre ``((W - 1) / 2, (H - 1) / 2)``."""
+        if not 0.0 < float(fov_x) < math.pi:
+            raise ShapeError(f"fov_x: expected a field of view in (0, pi) radians, found {fov_x}")
         T = T_world_cam if T_world_cam.dim() == 3 else T_world_cam.unsqueeze(0)
+        check_shape(T, "B 4 4", "T_world_cam")
         f = 0.5 * width / math.tan(0.5 * fov_x)
         K = torch.tensor(
             [[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]],
@@ -112,6 +115,71 @@ class PinholeCamera:
     def to_opengl_pose(self) -> torch.Tensor:
         """Poses ``(B, 4, 4)`` in the OpenGL convention (inverse of :meth:`from_opengl`)."""
         return self.T_world_cam @ _CV_FROM_GL.to(self.T_world_cam)
+
+    @classmethod
+    def from_params(
+        cls,
+        fx,
+        fy,
+        cx,
+        cy,
+        T_world_cam: torch.Tensor,
+        width: int,
+        height: int,
+        skew=0.0,
+        pixel_corner: bool = False,
+    ) -> PinholeCamera:
+        """Cameras from OpenCV-style intrinsics ``(fx, fy, cx, cy)`` (floats or ``(B,)`` tensors).
+
+        With ``pixel_corner=True`` the principal point is given in the pixel-corner convention
+        (pixel ``(0, 0)`` covers ``[0, 1]^2``, as in OpenGL/Blender/COLMAP-style image
+        coordinates) and is shifted by ``-0.5`` into the OpenCV centre convention.
+        """
+        T = T_world_cam if T_world_cam.dim() == 3 else T_world_cam.unsqueeze(0)
+        check_shape(T, "B 4 4", "T_world_cam")
+        K = intrinsics_matrix(fx, fy, cx, cy, skew, dtype=T.dtype, device=T.device)
+        if pixel_corner:
+            K = intrinsics_from_pixel_corner(K)
+        if K.dim() == 2:
+            K = K.unsqueeze(0)
+        K = K.expand(T.shape[0], 3, 3) if K.shape[0] == 1 else K
+        return cls(K.clone(), T, width, height)
+
+    def intrinsics_params(self) -> torch.Tensor:
+        """``(B, 4)`` OpenCV-style ``(fx, fy, cx, cy)`` (see :func:`intrinsics_params`)."""
+        return intrinsics_params(self.K)
+
+    def to_kornia(self):
+        """The same cameras as a ``kornia.geometry.camera.PinholeCamera``.
+
+        kornia uses the same pixel convention (``K`` applied to camera-frame points) and stores
+        the world-to-camera extrinsics, so ``K`` is padded to 4x4 and the pose is inverted;
+        ``project`` and ``unproject`` then agree with ours.
+        """
+        from kornia.geometry.camera import PinholeCamera as KorniaPinhole
+
+        B = self.batch_size
+        K4 = torch.eye(4, dtype=self.dtype, device=self.device).repeat(B, 1, 1)
+        K4[:, :3, :3] = self.K
+        h = torch.full((B,), float(self.height), dtype=self.dtype, device=self.device)
+        w = torch.full((B,), float(self.width), dtype=self.dtype, device=self.device)
+        return KorniaPinhole(K4, self.T_cam_world, h, w)
+
+    @classmethod
+    def from_kornia(cls, camera) -> PinholeCamera:
+        """Cameras from a ``kornia.geometry.camera.PinholeCamera`` (inverse of :meth:`to_kornia`).
+
+        kornia allows a height/width per camera; here they must be equal across the batch.
+        """
+        K = camera.intrinsics[:, :3, :3]
+        T_world_cam = se3_inverse(camera.extrinsics)
+        hs, ws = camera.height.reshape(-1), camera.width.reshape(-1)
+        if bool((hs != hs[0]).any()) or bool((ws != ws[0]).any()):
+            raise ShapeError(
+                "from_kornia: expected one image size for the whole batch, found heights "
+                f"{hs.tolist()} and widths {ws.tolist()}"
+            )
+        return cls(K.clone(), T_world_cam, int(ws[0].item()), int(hs[0].item()))
 
     # ------------------------------------------------------------------ properties
     @property
@@ -200,7 +268,8 @@ class PinholeCamera:
 
     def unproject(self, uv: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
         """World points ``(B, N, 3)`` at camera depth ``depth (B, N)`` behind pixels ``uv (B, N, 2)``."""
-        check_shape(depth, "B N", "depth")
+        dims = check_shape(depth, "B N", "depth")
+        check_shape(uv, "B N 2", "uv", dims=dims)
         p_cam = self.pixels_to_camera_directions(uv) * depth.unsqueeze(-1)
         return transform_points(self.T_world_cam, p_cam)
 
@@ -241,11 +310,67 @@ class PinholeCamera:
             offsets = torch.zeros(1, 2, dtype=self.dtype, device=self.device)
         check_shape(offsets, "S 2", "offsets")
         S = offsets.shape[0]
-        uv = self.pixel_grid()[:, :, None, :] + offsets.to(self.pixel_grid().dtype)[None, None]
+        grid = self.pixel_grid()
+        uv = grid[:, :, None, :] + offsets.to(grid)[None, None]
         uv = uv.reshape(1, -1, 2).expand(self.batch_size, -1, -1)
         o, d = self.rays(uv)
         shape = (self.batch_size, self.height, self.width, S, 3)
         return o.reshape(shape), d.reshape(shape)
+
+
+def intrinsics_matrix(
+    fx, fy, cx, cy, skew=0.0, dtype: torch.dtype | None = None, device=None
+) -> torch.Tensor:
+    """``K`` from OpenCV-style parameters: ``(3, 3)`` for floats, ``(*, 3, 3)`` for ``(*)`` tensors.
+
+    ``K = [[fx, skew, cx], [0, fy, cy], [0, 0, 1]]``, principal point in the pixel-centre
+    convention (pixel ``(0, 0)`` has its centre at ``(0, 0)``).
+    """
+    ref = next((x for x in (fx, fy, cx, cy, skew) if isinstance(x, torch.Tensor)), None)
+    if dtype is None:
+        dtype = ref.dtype if ref is not None else torch.get_default_dtype()
+    if device is None and ref is not None:
+        device = ref.device
+    vals = [torch.as_tensor(x, dtype=dtype, device=device) for x in (fx, fy, cx, cy, skew)]
+    try:
+        fx_, fy_, cx_, cy_, s_ = torch.broadcast_tensors(*vals)
+    except RuntimeError as e:
+        raise ShapeError(
+            f"intrinsics_matrix: expected broadcastable fx, fy, cx, cy, skew, found shapes "
+            f"{[tuple(v.shape) for v in vals]}"
+        ) from e
+    z, o = torch.zeros_like(fx_), torch.ones_like(fx_)
+    rows = [
+        torch.stack([fx_, s_, cx_], -1),
+        torch.stack([z, fy_, cy_], -1),
+        torch.stack([z, z, o], -1),
+    ]
+    return torch.stack(rows, -2)
+
+
+def intrinsics_params(K: torch.Tensor) -> torch.Tensor:
+    """``(*, 4)`` OpenCV-style ``(fx, fy, cx, cy)`` from ``K (*, 3, 3)`` (skew is ``K[..., 0, 1]``)."""
+    check_shape(K, "* 3 3", "K")
+    return torch.stack([K[..., 0, 0], K[..., 1, 1], K[..., 0, 2], K[..., 1, 2]], dim=-1)
+
+
+def intrinsics_from_pixel_corner(K_corner: torch.Tensor) -> torch.Tensor:
+    """OpenCV (pixel-centre) ``K (*, 3, 3)`` from one whose principal point is measured in the
+    pixel-corner convention (pixel ``(0, 0)`` covers ``[0, 1]^2``): ``c = c_corner - 0.5``."""
+    check_shape(K_corner, "* 3 3", "K_corner")
+    K = K_corner.clone()
+    K[..., 0, 2] = K_corner[..., 0, 2] - 0.5
+    K[..., 1, 2] = K_corner[..., 1, 2] - 0.5
+    return K
+
+
+def intrinsics_to_pixel_corner(K: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`intrinsics_from_pixel_corner`: ``c_corner = c + 0.5``."""
+    check_shape(K, "* 3 3", "K")
+    K_corner = K.clone()
+    K_corner[..., 0, 2] = K[..., 0, 2] + 0.5
+    K_corner[..., 1, 2] = K[..., 1, 2] + 0.5
+    return K_corner
 
 
 def stratified_offsets(n_per_side: int, dtype=torch.float32, device=None) -> torch.Tensor:
@@ -261,4 +386,11 @@ def stratified_offsets(n_per_side: int, dtype=torch.float32, device=None) -> tor
     return torch.stack([gx.reshape(-1), gy.reshape(-1)], dim=-1)
 
 
-__all__ = ["PinholeCamera", "stratified_offsets"]
+__all__ = [
+    "PinholeCamera",
+    "stratified_offsets",
+    "intrinsics_matrix",
+    "intrinsics_params",
+    "intrinsics_from_pixel_corner",
+    "intrinsics_to_pixel_corner",
+]
