@@ -1,0 +1,633 @@
+"""Shapes of the virtual lab with batched closest-hit ray intersection.
+
+Every shape has ``intersect(origins (N, 3), dirs (N, 3)) -> (t (N,), normal (N, 3), hit (N,))``:
+the distance along the ray (``dirs`` are unit vectors, so ``t`` is in metres) to the closest
+surface point with ``t > eps``, the unit **outward** normal there (outward of the solid: a ray
+with ``dot(dir, normal) < 0`` is entering the solid), and whether anything was hit. Where
+``hit`` is False, ``t`` is ``inf`` and the normal is zero. Shapes store their parameters in
+float64 and compute in the dtype/device of the rays.
+
+Shapes:
+
+- :class:`Sphere`, :class:`Ellipsoid` (centre, radii, rotation) -- analytic;
+- :class:`Glass` -- a drinking glass: a hollow cylinder with a bottom, analytic;
+- :class:`Plane` (infinite) and :class:`Box` -- meant for opaque things (a table, a block);
+- :class:`TriangleMesh` -- any watertight triangle mesh (trimesh), from a file or generated
+  procedurally (:func:`bumpy_blob`, :func:`torus_knot`). Intersection uses Embree (package
+  ``embreex``) when it is installed and a chunked pure-torch Moller-Trumbore otherwise; the hit
+  distance and barycentrics are always recomputed in torch in the rays' dtype.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from torchrecon.errors import ShapeError
+from torchrecon.shape_check import check_shape
+
+try:  # optional accelerator
+    from embreex import rtcore_scene as _rtcs
+    from embreex.mesh_construction import TriangleMesh as _EmbreeMesh
+
+    HAS_EMBREE = True
+except ImportError:  # pragma: no cover - depends on the environment
+    HAS_EMBREE = False
+
+DEFAULT_EPS = 1e-6
+
+
+def _vec(x, n: int = 3, name: str = "vector") -> torch.Tensor:
+    t = torch.as_tensor(x, dtype=torch.float64).reshape(-1)
+    if t.numel() != n:
+        raise ShapeError(f"{name}: expected {n} numbers, found {t.numel()}")
+    return t.clone()
+
+
+def _dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return (a * b).sum(-1)
+
+
+def _check_rays(origins: torch.Tensor, dirs: torch.Tensor) -> None:
+    dims = check_shape(origins, "N 3", "origins")
+    check_shape(dirs, "N 3", "dirs", dims=dims)
+
+
+def _closest(
+    ts: list[torch.Tensor], normals: list[torch.Tensor]
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Closest of several candidate hits: ``ts`` (N,) each (inf = none), normals (N, 3) each."""
+    T = torch.stack(ts, dim=-1)
+    Nm = torch.stack(normals, dim=-2)
+    t, k = T.min(dim=-1)
+    n = torch.gather(Nm, -2, k[:, None, None].expand(-1, 1, 3)).squeeze(-2)
+    hit = torch.isfinite(t)
+    n = torch.where(hit[:, None], n, torch.zeros_like(n))
+    return t, n, hit
+
+
+class Shape:
+    """Base class: subclasses implement :meth:`intersect`."""
+
+    eps: float = DEFAULT_EPS
+
+    def intersect(
+        self, origins: torch.Tensor, dirs: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Closest hit with ``t > eps`` of rays ``origins (N, 3)``, unit ``dirs (N, 3)``.
+
+        Returns:
+            ``t (N,)`` (inf where no hit), outward unit ``normal (N, 3)`` (0 where no hit) and
+            ``hit (N,)`` bool.
+        """
+        raise NotImplementedError
+
+    def _p(self, x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+        return x.to(dtype=like.dtype, device=like.device)
+
+
+def _quadratic_roots(
+    a: torch.Tensor, b: torch.Tensor, c: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Roots of ``a t^2 + 2 b t + c = 0`` (a > 0), stable form; returns (t0 <= t1, real)."""
+    disc = b * b - a * c
+    real = disc >= 0
+    s = torch.sqrt(disc.clamp_min(0))
+    q = -(b + torch.where(b >= 0, s, -s))  # -(b + sign(b) s), never cancels
+    q_safe = torch.where(
+        q == 0, torch.full_like(q, 1e-300 if q.dtype == torch.float64 else 1e-30), q
+    )
+    r0 = q / a
+    r1 = c / q_safe
+    t0 = torch.minimum(r0, r1)
+    t1 = torch.maximum(r0, r1)
+    return t0, t1, real
+
+
+@dataclass
+class Sphere(Shape):
+    """A sphere of ``radius`` (m) around ``center`` (3,)."""
+
+    center: torch.Tensor
+    radius: float
+    eps: float = DEFAULT_EPS
+
+    def __post_init__(self) -> None:
+        self.center = _vec(self.center, name="Sphere.center")
+        self.radius = float(self.radius)
+        if not self.radius > 0:
+            raise ShapeError(f"Sphere.radius: expected > 0, found {self.radius}")
+
+    def intersect(self, origins, dirs):
+        _check_rays(origins, dirs)
+        c = self._p(self.center, origins)
+        oc = origins - c
+        b = _dot(oc, dirs)
+        # distance of the chord's midpoint from the centre, computed directly (more accurate
+        # than |oc|^2 - b^2 in float32)
+        q = oc - b[:, None] * dirs
+        disc = self.radius**2 - _dot(q, q)
+        real = disc >= 0
+        s = torch.sqrt(disc.clamp_min(0))
+        t0, t1 = -b - s, -b + s
+        inf = torch.full_like(t0, math.inf)
+        t = torch.where(t0 > self.eps, t0, torch.where(t1 > self.eps, t1, inf))
+        t = torch.where(real, t, inf)
+        hit = torch.isfinite(t)
+        p = origins + torch.where(hit, t, torch.zeros_like(t))[:, None] * dirs
+        n = (p - c) / self.radius
+        n = torch.nn.functional.normalize(n, dim=-1)
+        n = torch.where(hit[:, None], n, torch.zeros_like(n))
+        return t, n, hit
+
+
+@dataclass
+class Ellipsoid(Shape):
+    """An ellipsoid ``|diag(1/radii) R^T (p - center)| = 1``.
+
+    Attributes:
+        center: (3,) metres.
+        radii: (3,) semi-axes along the local x, y, z (metres).
+        rotation: (3, 3) local-to-world rotation (columns are the local axes); identity default.
+    """
+
+    center: torch.Tensor
+    radii: torch.Tensor
+    rotation: torch.Tensor | None = None
+    eps: float = DEFAULT_EPS
+
+    def __post_init__(self) -> None:
+        self.center = _vec(self.center, name="Ellipsoid.center")
+        self.radii = _vec(self.radii, name="Ellipsoid.radii")
+        if not bool((self.radii > 0).all()):
+            raise ShapeError(f"Ellipsoid.radii: expected > 0, found {self.radii.tolist()}")
+        R = torch.eye(3, dtype=torch.float64) if self.rotation is None else self.rotation
+        self.rotation = torch.as_tensor(R, dtype=torch.float64).reshape(3, 3).clone()
+
+    def intersect(self, origins, dirs):
+        _check_rays(origins, dirs)
+        c, r, R = (self._p(x, origins) for x in (self.center, self.radii, self.rotation))
+        ol = ((origins - c) @ R) / r
+        dl = (dirs @ R) / r
+        a = _dot(dl, dl)
+        b = _dot(ol, dl)
+        cc = _dot(ol, ol) - 1.0
+        t0, t1, real = _quadratic_roots(a, b, cc)
+        inf = torch.full_like(t0, math.inf)
+        t = torch.where(t0 > self.eps, t0, torch.where(t1 > self.eps, t1, inf))
+        t = torch.where(real, t, inf)
+        hit = torch.isfinite(t)
+        pl = ol + torch.where(hit, t, torch.zeros_like(t))[:, None] * dl
+        n = torch.nn.functional.normalize((pl / r) @ R.T, dim=-1)
+        n = torch.where(hit[:, None], n, torch.zeros_like(n))
+        return t, n, hit
+
+
+@dataclass
+class Plane(Shape):
+    """An infinite plane through ``point`` with unit ``normal`` (the 'outward' side)."""
+
+    point: torch.Tensor
+    normal: torch.Tensor
+    eps: float = DEFAULT_EPS
+
+    def __post_init__(self) -> None:
+        self.point = _vec(self.point, name="Plane.point")
+        n = _vec(self.normal, name="Plane.normal")
+        if float(n.norm()) < 1e-12:
+            raise ShapeError("Plane.normal: expected a non-zero vector, found 0")
+        self.normal = n / n.norm()
+
+    def intersect(self, origins, dirs):
+        _check_rays(origins, dirs)
+        p0, n = self._p(self.point, origins), self._p(self.normal, origins)
+        den = dirs @ n
+        num = (p0 - origins) @ n
+        ok = den.abs() > 1e-12
+        t = num / torch.where(ok, den, torch.ones_like(den))
+        hit = ok & (t > self.eps)
+        t = torch.where(hit, t, torch.full_like(t, math.inf))
+        nn = torch.where(hit[:, None], n.expand_as(origins), torch.zeros_like(origins))
+        return t, nn, hit
+
+
+@dataclass
+class Box(Shape):
+    """An oriented box: ``center`` (3,), ``half_size`` (3,), ``rotation`` (3, 3) local-to-world."""
+
+    center: torch.Tensor
+    half_size: torch.Tensor
+    rotation: torch.Tensor | None = None
+    eps: float = DEFAULT_EPS
+
+    def __post_init__(self) -> None:
+        self.center = _vec(self.center, name="Box.center")
+        self.half_size = _vec(self.half_size, name="Box.half_size")
+        if not bool((self.half_size > 0).all()):
+            raise ShapeError(f"Box.half_size: expected > 0, found {self.half_size.tolist()}")
+        R = torch.eye(3, dtype=torch.float64) if self.rotation is None else self.rotation
+        self.rotation = torch.as_tensor(R, dtype=torch.float64).reshape(3, 3).clone()
+
+    def intersect(self, origins, dirs):
+        _check_rays(origins, dirs)
+        c, h, R = (self._p(x, origins) for x in (self.center, self.half_size, self.rotation))
+        ol = (origins - c) @ R
+        dl = dirs @ R
+        tiny = 1e-30 if dl.dtype != torch.float64 else 1e-300
+        dl_safe = torch.where(dl.abs() < tiny, torch.full_like(dl, tiny), dl)
+        ta = (-h - ol) / dl_safe
+        tb = (h - ol) / dl_safe
+        tmin = torch.minimum(ta, tb)
+        tmax = torch.maximum(ta, tb)
+        t_near, ax_near = tmin.max(dim=-1)
+        t_far, ax_far = tmax.min(dim=-1)
+        real = t_near <= t_far
+        use_near = t_near > self.eps
+        t = torch.where(use_near, t_near, t_far)
+        ax = torch.where(use_near, ax_near, ax_far)
+        hit = real & (t > self.eps)
+        t = torch.where(hit, t, torch.full_like(t, math.inf))
+        pl = ol + torch.where(hit, t, torch.zeros_like(t))[:, None] * dl
+        sign = torch.sign(torch.gather(pl, 1, ax[:, None])).squeeze(1)
+        nl = torch.nn.functional.one_hot(ax, 3).to(ol.dtype) * sign[:, None]
+        n = nl @ R.T
+        n = torch.where(hit[:, None], n, torch.zeros_like(n))
+        return t, n, hit
+
+
+def _frame_from_axis(axis: torch.Tensor) -> torch.Tensor:
+    """A rotation (3, 3) whose third column is the unit ``axis``."""
+    z = axis / axis.norm()
+    helper = torch.tensor([1.0, 0.0, 0.0], dtype=z.dtype)
+    if abs(float(z @ helper)) > 0.9:
+        helper = torch.tensor([0.0, 1.0, 0.0], dtype=z.dtype)
+    x = torch.linalg.cross(helper, z)
+    x = x / x.norm()
+    y = torch.linalg.cross(z, x)
+    return torch.stack([x, y, z], dim=-1)
+
+
+@dataclass
+class Glass(Shape):
+    """A drinking glass: a hollow cylinder with a bottom, as one closed solid.
+
+    The solid is ``{Ri <= r <= R, 0 <= z <= height} U {r <= R, 0 <= z <= bottom}`` in the local
+    frame (z along ``axis``, origin at ``base``, the centre of the outer bottom). Its surfaces:
+    outer wall, inner wall, rim (annulus at the top), inner bottom, outer bottom. A ray looking
+    through the glass crosses up to four interfaces (two walls on each side).
+
+    Attributes:
+        base: (3,) centre of the outer bottom face (m).
+        axis: (3,) direction of the glass's axis (bottom to rim).
+        radius: outer radius R (m). inner_radius: Ri < R. height: total height (m).
+        bottom: thickness of the bottom (m), < height.
+    """
+
+    base: torch.Tensor
+    axis: torch.Tensor
+    radius: float
+    inner_radius: float
+    height: float
+    bottom: float
+    eps: float = DEFAULT_EPS
+
+    def __post_init__(self) -> None:
+        self.base = _vec(self.base, name="Glass.base")
+        self.axis = _vec(self.axis, name="Glass.axis")
+        if float(self.axis.norm()) < 1e-12:
+            raise ShapeError("Glass.axis: expected a non-zero vector, found 0")
+        self.rotation = _frame_from_axis(self.axis)
+        if not (0 < self.inner_radius < self.radius):
+            raise ShapeError(
+                f"Glass: expected 0 < inner_radius < radius, found {self.inner_radius} and {self.radius}"
+            )
+        if not (0 < self.bottom < self.height):
+            raise ShapeError(
+                f"Glass: expected 0 < bottom < height, found {self.bottom} and {self.height}"
+            )
+
+    def _cyl(self, o, d, radius, z0, z1, outward_sign):
+        a = d[:, 0] ** 2 + d[:, 1] ** 2
+        b = o[:, 0] * d[:, 0] + o[:, 1] * d[:, 1]
+        c = o[:, 0] ** 2 + o[:, 1] ** 2 - radius**2
+        a_safe = torch.where(a < 1e-24, torch.ones_like(a), a)
+        t0, t1, real = _quadratic_roots(a_safe, b, c)
+        real = real & (a >= 1e-24)
+        inf = torch.full_like(a, math.inf)
+        out_t, out_n = [], []
+        for t in (t0, t1):
+            z = o[:, 2] + t * d[:, 2]
+            ok = real & (t > self.eps) & (z >= z0) & (z <= z1)
+            tt = torch.where(ok, t, inf)
+            p = o + torch.where(ok, t, torch.zeros_like(t))[:, None] * d
+            n = torch.stack([p[:, 0], p[:, 1], torch.zeros_like(t)], -1) / radius * outward_sign
+            out_t.append(tt)
+            out_n.append(n)
+        return out_t, out_n
+
+    def _disk(self, o, d, z, r0, r1, nz):
+        dz = d[:, 2]
+        ok = dz.abs() > 1e-12
+        t = (z - o[:, 2]) / torch.where(ok, dz, torch.ones_like(dz))
+        p = o + t[:, None] * d
+        r2 = p[:, 0] ** 2 + p[:, 1] ** 2
+        ok = ok & (t > self.eps) & (r2 >= r0**2) & (r2 <= r1**2)
+        tt = torch.where(ok, t, torch.full_like(t, math.inf))
+        n = torch.zeros_like(o)
+        n[:, 2] = nz
+        return tt, n
+
+    def intersect(self, origins, dirs):
+        _check_rays(origins, dirs)
+        c, R = self._p(self.base, origins), self._p(self.rotation, origins)
+        o = (origins - c) @ R
+        d = dirs @ R
+        ts, ns = [], []
+        t, n = self._cyl(o, d, self.radius, 0.0, self.height, 1.0)
+        ts += t
+        ns += n
+        t, n = self._cyl(o, d, self.inner_radius, self.bottom, self.height, -1.0)
+        ts += t
+        ns += n
+        for z, r0, r1, nz in (
+            (self.height, self.inner_radius, self.radius, 1.0),
+            (self.bottom, 0.0, self.inner_radius, 1.0),
+            (0.0, 0.0, self.radius, -1.0),
+        ):
+            t, n = self._disk(o, d, z, r0, r1, nz)
+            ts.append(t)
+            ns.append(n)
+        t, n, hit = _closest(ts, ns)
+        return t, n @ R.T, hit
+
+
+@dataclass
+class TriangleMesh(Shape):
+    """A closed triangle mesh with outward winding.
+
+    Attributes:
+        vertices: (V, 3) metres.
+        faces: (F, 3) vertex indices, counter-clockwise seen from outside.
+        smooth: return interpolated vertex normals (Phong normals) instead of face normals;
+            where the two disagree on which side the ray comes from, the face normal is used.
+        backend: ``"auto"`` (Embree if installed, else torch), ``"embree"`` or ``"torch"``.
+    """
+
+    vertices: torch.Tensor
+    faces: torch.Tensor
+    smooth: bool = True
+    backend: str = "auto"
+    eps: float = DEFAULT_EPS
+    _embree: object = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.vertices = torch.as_tensor(self.vertices, dtype=torch.float64)
+        self.faces = torch.as_tensor(self.faces, dtype=torch.long)
+        check_shape(self.vertices, "V 3", "TriangleMesh.vertices")
+        check_shape(self.faces, "F 3", "TriangleMesh.faces")
+        if self.faces.numel() and (
+            int(self.faces.min()) < 0 or int(self.faces.max()) >= self.vertices.shape[0]
+        ):
+            raise ShapeError(
+                f"TriangleMesh.faces: expected indices in [0, {self.vertices.shape[0]}), "
+                f"found [{int(self.faces.min())}, {int(self.faces.max())}]"
+            )
+        if self.backend not in ("auto", "embree", "torch"):
+            raise ShapeError(
+                f"TriangleMesh.backend: expected auto, embree or torch, found {self.backend!r}"
+            )
+        if self.backend == "embree" and not HAS_EMBREE:
+            raise ShapeError(
+                "TriangleMesh.backend: 'embree' requested but embreex is not installed"
+            )
+        import trimesh
+
+        tm = trimesh.Trimesh(self.vertices.numpy(), self.faces.numpy(), process=False)
+        self.vertex_normals = torch.as_tensor(np.array(tm.vertex_normals), dtype=torch.float64)
+        v = self.vertices
+        self.tri = v[self.faces]  # (F, 3, 3)
+        self.lo = v.min(0).values
+        self.hi = v.max(0).values
+
+    @classmethod
+    def from_trimesh(cls, mesh, **kwargs) -> TriangleMesh:
+        """From a ``trimesh.Trimesh`` (its winding is made consistent and outward)."""
+        import trimesh
+
+        mesh = mesh.copy()
+        trimesh.repair.fix_normals(mesh)
+        return cls(np.asarray(mesh.vertices), np.asarray(mesh.faces), **kwargs)
+
+    @classmethod
+    def from_file(
+        cls, path, scale: float = 1.0, translate=(0.0, 0.0, 0.0), **kwargs
+    ) -> TriangleMesh:
+        """Load any mesh trimesh reads (OBJ, PLY, STL, ...), scaled then translated (m)."""
+        import trimesh
+
+        from torchrecon.errors import FormatError
+
+        try:
+            mesh = trimesh.load(str(path), force="mesh")
+        except Exception as exc:  # trimesh raises many kinds
+            raise FormatError(f"{path}: could not load a triangle mesh ({exc})") from exc
+        mesh.apply_scale(scale)
+        mesh.apply_translation(np.asarray(translate, dtype=float))
+        return cls.from_trimesh(mesh, **kwargs)
+
+    @property
+    def n_faces(self) -> int:
+        return int(self.faces.shape[0])
+
+    def to_trimesh(self):
+        import trimesh
+
+        return trimesh.Trimesh(self.vertices.numpy(), self.faces.numpy(), process=False)
+
+    # ---------------------------------------------------------------- candidate search
+    def _embree_faces(self, origins: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
+        if self._embree is None:
+            scene = _rtcs.EmbreeScene()
+            _EmbreeMesh(scene, self.tri.numpy().astype(np.float32))
+            self._embree = scene
+        # start a little ahead so the surface just left is not found again
+        o = (origins + self.eps * dirs).detach().cpu().numpy().astype(np.float32)
+        d = dirs.detach().cpu().numpy().astype(np.float32)
+        prim = self._embree.run(o, d)
+        return torch.as_tensor(np.asarray(prim, dtype=np.int64), device=origins.device)
+
+    def _torch_faces(self, origins: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
+        """Brute-force chunked Moller-Trumbore over all faces (correct, O(N F))."""
+        N = origins.shape[0]
+        tri = self._p(self.tri, origins)
+        best_t = torch.full((N,), math.inf, dtype=origins.dtype, device=origins.device)
+        best_f = torch.full((N,), -1, dtype=torch.long, device=origins.device)
+        # only rays that meet the bounding box can hit
+        lo, hi = self._p(self.lo, origins), self._p(self.hi, origins)
+        box = Box((lo + hi) / 2, (hi - lo) / 2 + 1e-9, eps=-math.inf)
+        _, _, inbox = box.intersect(origins, dirs)
+        idx = torch.nonzero(inbox).squeeze(1)
+        F = tri.shape[0]
+        fchunk = max(1, min(F, 2_000_000 // max(1, idx.numel())))
+        rchunk = max(1, 2_000_000 // max(1, fchunk))
+        for r0 in range(0, idx.numel(), rchunk):
+            ri = idx[r0 : r0 + rchunk]
+            o, d = origins[ri], dirs[ri]
+            bt = best_t[ri]
+            bf = best_f[ri]
+            for f0 in range(0, F, fchunk):
+                tr = tri[f0 : f0 + fchunk]
+                t, _, _, ok = _moller_trumbore(o[:, None], d[:, None], tr[None], self.eps)
+                t = torch.where(ok, t, torch.full_like(t, math.inf))
+                tm, fm = t.min(dim=1)
+                better = tm < bt
+                bt = torch.where(better, tm, bt)
+                bf = torch.where(better, fm + f0, bf)
+            best_t[ri] = bt
+            best_f[ri] = bf
+        return best_f
+
+    def intersect(self, origins, dirs):
+        _check_rays(origins, dirs)
+        N = origins.shape[0]
+        use_embree = self.backend == "embree" or (self.backend == "auto" and HAS_EMBREE)
+        if N == 0:
+            f = torch.zeros(0, dtype=torch.long, device=origins.device)
+        elif use_embree:
+            f = self._embree_faces(origins, dirs)
+        else:
+            f = self._torch_faces(origins, dirs)
+        hit = f >= 0
+        fi = f.clamp_min(0)
+        tri = self._p(self.tri, origins)[fi]
+        t, u, v, ok = _moller_trumbore(origins, dirs, tri, self.eps, bary_tol=1e-4)
+        hit = hit & ok
+        t = torch.where(hit, t, torch.full_like(t, math.inf))
+        e1 = tri[:, 1] - tri[:, 0]
+        e2 = tri[:, 2] - tri[:, 0]
+        ng = torch.nn.functional.normalize(torch.linalg.cross(e1, e2), dim=-1)
+        n = ng
+        if self.smooth:
+            vn = self._p(self.vertex_normals, origins)[self.faces.to(origins.device)[fi]]
+            w0 = (1 - u - v)[:, None]
+            ns = torch.nn.functional.normalize(
+                w0 * vn[:, 0] + u[:, None] * vn[:, 1] + v[:, None] * vn[:, 2], dim=-1
+            )
+            same_side = torch.sign(_dot(ns, dirs)) == torch.sign(_dot(ng, dirs))
+            n = torch.where(same_side[:, None], ns, ng)
+        n = torch.where(hit[:, None], n, torch.zeros_like(n))
+        return t, n, hit
+
+
+def _moller_trumbore(o, d, tri, eps, bary_tol: float = 0.0):
+    """Ray-triangle distances; broadcasts ``o, d (..., 3)`` with ``tri (..., 3, 3)``."""
+    v0, v1, v2 = tri[..., 0, :], tri[..., 1, :], tri[..., 2, :]
+    e1, e2 = v1 - v0, v2 - v0
+    p = torch.linalg.cross(d.expand_as(e2), e2, dim=-1)
+    det = (e1 * p).sum(-1)
+    ok = det.abs() > 1e-20
+    inv = 1.0 / torch.where(ok, det, torch.ones_like(det))
+    s = o - v0
+    u = (s * p).sum(-1) * inv
+    q = torch.linalg.cross(s, e1.expand_as(s), dim=-1)
+    v = (d * q).sum(-1) * inv
+    t = (e2 * q).sum(-1) * inv
+    ok = ok & (u >= -bary_tol) & (v >= -bary_tol) & (u + v <= 1 + bary_tol) & (t > eps)
+    return t, u, v, ok
+
+
+# ---------------------------------------------------------------------- procedural meshes
+def bumpy_blob(
+    radius: float = 0.05,
+    amplitude: float = 0.2,
+    frequency: int = 3,
+    subdivisions: int = 4,
+    seed: int = 0,
+    center=(0.0, 0.0, 0.0),
+    n_waves: int = 6,
+) -> TriangleMesh:
+    """A non-convex blob: an icosphere whose radius is modulated by random smooth waves.
+
+    ``r(u) = radius * (1 + amplitude * mean_k sin(frequency * <a_k, u> + phi_k))`` for unit
+    directions ``u``, with ``a_k`` and ``phi_k`` drawn from ``seed`` (deterministic). With
+    ``subdivisions = 4`` it has 5120 faces, with 5, 20480.
+    """
+    import trimesh
+
+    mesh = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
+    u = np.asarray(mesh.vertices)
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(n_waves, 3))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    phi = rng.uniform(0, 2 * np.pi, size=n_waves)
+    mod = np.sin(frequency * u @ a.T + phi).mean(axis=1)
+    r = radius * (1.0 + amplitude * mod)
+    verts = u * r[:, None] + np.asarray(center, dtype=float)
+    return TriangleMesh.from_trimesh(trimesh.Trimesh(verts, mesh.faces, process=False))
+
+
+def torus_knot(
+    p: int = 2,
+    q: int = 3,
+    radius: float = 0.04,
+    tube: float = 0.012,
+    n_u: int = 256,
+    n_v: int = 20,
+    center=(0.0, 0.0, 0.0),
+) -> TriangleMesh:
+    """A (p, q) torus knot tube, ``2 n_u n_v`` faces (256 x 20 gives 10240).
+
+    The centre curve is ``((2 + cos(q s)) cos(p s), (2 + cos(q s)) sin(p s), -sin(q s)) *
+    radius / 3``; the tube has radius ``tube``, built with a parallel-transport-free frame
+    (tangent, principal normal from finite differences), which is smooth for these knots.
+    """
+    import trimesh
+
+    s = np.linspace(0, 2 * np.pi, n_u, endpoint=False)
+
+    def curve(s):
+        rr = 2 + np.cos(q * s)
+        return np.stack([rr * np.cos(p * s), rr * np.sin(p * s), -np.sin(q * s)], -1) * radius / 3
+
+    c = curve(s)
+    h = 1e-4
+    tan = curve(s + h) - curve(s - h)
+    tan /= np.linalg.norm(tan, axis=1, keepdims=True)
+    acc = curve(s + h) - 2 * c + curve(s - h)
+    nrm = acc - (acc * tan).sum(1, keepdims=True) * tan
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    bin_ = np.cross(tan, nrm)
+    v = np.linspace(0, 2 * np.pi, n_v, endpoint=False)
+    verts = (
+        c[:, None]
+        + tube
+        * (np.cos(v)[None, :, None] * nrm[:, None] + np.sin(v)[None, :, None] * bin_[:, None])
+    ).reshape(-1, 3)
+    i = np.arange(n_u)[:, None]
+    j = np.arange(n_v)[None, :]
+    a = i * n_v + j
+    b = ((i + 1) % n_u) * n_v + j
+    cc = ((i + 1) % n_u) * n_v + (j + 1) % n_v
+    d = i * n_v + (j + 1) % n_v
+    faces = np.concatenate(
+        [np.stack([a, b, cc], -1).reshape(-1, 3), np.stack([a, cc, d], -1).reshape(-1, 3)]
+    )
+    verts = verts + np.asarray(center, dtype=float)
+    return TriangleMesh.from_trimesh(trimesh.Trimesh(verts, faces, process=False))
+
+
+__all__ = [
+    "HAS_EMBREE",
+    "Shape",
+    "Sphere",
+    "Ellipsoid",
+    "Plane",
+    "Box",
+    "Glass",
+    "TriangleMesh",
+    "bumpy_blob",
+    "torus_knot",
+]

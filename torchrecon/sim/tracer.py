@@ -1,0 +1,561 @@
+"""Batched refractive ray tracing with ground truth: the core of the virtual lab.
+
+Camera rays are traced *backwards* (from the camera into the scene); by reversibility they
+follow the light's path in reverse. At each interface of a transparent object the ray is
+refracted (Snell, per-channel IOR), weighted by the unpolarised Fresnel transmittance, and
+inside the object it is attenuated by Beer-Lambert absorption ``exp(-alpha_c L)``. The
+reflected part at an interface is dropped (this is a transmission-only tracer), except under
+total internal reflection with ``tir="follow"``, where the ray is mirrored (100 % reflected)
+and traced on; with ``tir="drop"`` a totally internally reflected ray ends and contributes
+nothing. A ray ends on the monitor's active area (the light it records is the monitor's
+emission there), on an opaque object (its constant linear colour), on the back of the monitor
+(black) or nowhere (the environment colour, black by default).
+
+Inside/outside is decided by the orientation of the outward normal at each hit
+(``dot(dir, n) < 0``: entering). Objects must not overlap: leaving an object returns the ray
+to air (IOR 1). Hollow and non-convex objects are fine (the ray may enter and leave many
+times, up to ``max_bounces`` interfaces).
+
+The result of a trace, :class:`TraceResult`, renders the camera image for any monitor image:
+``C = F + background + sum_s weight_s * emitted(B[landing pixel of s])`` (the matting paper's
+``C = F + rho * sum W B`` with ``rho * W`` folded into the per-sample weights).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from torchrecon.errors import ShapeError
+from torchrecon.geometry.cameras import PinholeCamera
+from torchrecon.geometry.optics import fresnel_transmittance, refract
+from torchrecon.shape_check import check_shape
+
+ENDED_NONE, ENDED_MONITOR, ENDED_OPAQUE, ENDED_LOST = 0, 1, 2, 3
+
+
+def _rotation_about_axis(axis_point, axis_dir, angle: float, like: torch.Tensor) -> torch.Tensor:
+    """(4, 4) world transform rotating by ``angle`` (rad, right-handed) about a line."""
+    k = torch.as_tensor(axis_dir, dtype=like.dtype, device=like.device)
+    k = k / k.norm()
+    p = torch.as_tensor(axis_point, dtype=like.dtype, device=like.device)
+    Kx = torch.zeros(3, 3, dtype=like.dtype, device=like.device)
+    Kx[0, 1], Kx[0, 2], Kx[1, 2] = -k[2], k[1], -k[0]
+    Kx = Kx - Kx.T
+    eye = torch.eye(3, dtype=like.dtype, device=like.device)
+    R = eye + math.sin(angle) * Kx + (1 - math.cos(angle)) * (Kx @ Kx)
+    T = torch.eye(4, dtype=like.dtype, device=like.device)
+    T[:3, :3] = R
+    T[:3, 3] = p - R @ p
+    return T
+
+
+@dataclass
+class RayBatchResult:
+    """Per-ray outcome of :func:`trace_rays` (N rays, C channels sharing one IOR set)."""
+
+    monitor_rc: torch.Tensor  # (N, 2)
+    on_monitor: torch.Tensor  # (N,)
+    weight: torch.Tensor  # (N, C) transport weight (not divided by S)
+    background: torch.Tensor  # (N, C) radiance of rays that end elsewhere (times transport)
+    first_hit_object: torch.Tensor  # (N,) bool: the first thing hit is a transparent object
+    first_t: torch.Tensor  # (N,) distance to the first transparent hit (0 where none)
+    front_point: torch.Tensor  # (N, 3)
+    front_normal: torch.Tensor  # (N, 3)
+    back_point: torch.Tensor  # (N, 3)
+    back_normal: torch.Tensor  # (N, 3)
+    final_dir: torch.Tensor  # (N, 3)
+    n_interfaces: torch.Tensor  # (N,) long
+    tir: torch.Tensor  # (N,) bool
+
+
+def trace_rays(
+    origins: torch.Tensor,
+    dirs: torch.Tensor,
+    objects: list,
+    opaque: list,
+    monitor,
+    ior: torch.Tensor,
+    absorption: torch.Tensor,
+    environment: torch.Tensor,
+    tir: str = "drop",
+    max_bounces: int = 8,
+    T_turntable: torch.Tensor | None = None,
+) -> RayBatchResult:
+    """Trace ``N`` rays through the scene for one set of IORs.
+
+    Args:
+        origins: (N, 3) world ray origins; dirs: (N, 3) unit directions.
+        objects: transparent objects (``.shape`` with ``intersect``), K of them.
+        opaque: opaque objects (``.shape``, ``.color (3,)``, ``.on_turntable``).
+        monitor: the :class:`~torchrecon.sim.scenes.Monitor` (its pose is the one used).
+        ior: (K,) refractive index of each object for this channel group.
+        absorption: (K, C) Beer-Lambert coefficient (1/m) of each object per channel.
+        environment: (C,) radiance of rays that escape.
+        tir: ``"drop"`` or ``"follow"``.
+        max_bounces: the most interfaces (refractions + TIR reflections) a ray may meet.
+        T_turntable: (4, 4) world transform applied to the transparent objects (and opaque
+            objects marked ``on_turntable``), or None.
+    """
+    dims = check_shape(origins, "N 3", "origins")
+    check_shape(dirs, "N 3", "dirs", dims=dims)
+    if tir not in ("drop", "follow"):
+        raise ShapeError(f"tir: expected 'drop' or 'follow', found {tir!r}")
+    N = origins.shape[0]
+    dev, dt = origins.device, origins.dtype
+    C = absorption.shape[1]
+    ior = ior.to(dt).to(dev)
+    absorption = absorption.to(dt).to(dev)
+    environment = environment.to(dt).to(dev)
+    z = torch.zeros(N, dtype=dt, device=dev)
+    z3 = torch.zeros(N, 3, dtype=dt, device=dev)
+
+    # monitor frame
+    Tm = monitor.T_world_monitor.to(dt).to(dev)
+    m_origin, m_z = Tm[:3, 3], Tm[:3, 2]
+
+    if T_turntable is not None:
+        Tt = T_turntable.to(dt).to(dev)
+        Rt, tt = Tt[:3, :3], Tt[:3, 3]
+    else:
+        Rt = tt = None
+
+    def to_obj(o, d):
+        if Rt is None:
+            return o, d
+        return (o - tt) @ Rt, d @ Rt  # R^T (o - t), R^T d
+
+    def from_obj_n(n):
+        return n if Rt is None else n @ Rt.T
+
+    o = origins.clone()
+    d = dirs.clone()
+    alive = torch.ones(N, dtype=torch.bool, device=dev)
+    w = torch.ones(N, C, dtype=dt, device=dev)
+    medium = torch.full((N,), -1, dtype=torch.long, device=dev)
+    out_rc = torch.zeros(N, 2, dtype=dt, device=dev)
+    on_mon = torch.zeros(N, dtype=torch.bool, device=dev)
+    bg = torch.zeros(N, C, dtype=dt, device=dev)
+    first_obj = torch.zeros(N, dtype=torch.bool, device=dev)
+    first_t = z.clone()
+    fp, fn, bp, bn = z3.clone(), z3.clone(), z3.clone(), z3.clone()
+    n_int = torch.zeros(N, dtype=torch.long, device=dev)
+    tir_any = torch.zeros(N, dtype=torch.bool, device=dev)
+    n_events = torch.zeros(N, dtype=torch.long, device=dev)
+    first_step = True
+
+    for _ in range(max_bounces + 1):
+        idx = torch.nonzero(alive).squeeze(1)
+        if idx.numel() == 0:
+            break
+        oo, dd = o[idx], d[idx]
+        M = idx.numel()
+        inf = torch.full((M,), math.inf, dtype=dt, device=dev)
+        best_t, best_n = inf.clone(), torch.zeros(M, 3, dtype=dt, device=dev)
+        best_kind = torch.zeros(M, dtype=torch.long, device=dev)  # 0 none 1 obj 2 opaque 3 mon
+        best_id = torch.zeros(M, dtype=torch.long, device=dev)
+        best_col = torch.zeros(M, C, dtype=dt, device=dev)
+        oo_t, dd_t = to_obj(oo, dd)
+        for k, obj in enumerate(objects):
+            t, n, h = obj.shape.intersect(oo_t, dd_t)
+            better = h & (t < best_t)
+            best_t = torch.where(better, t, best_t)
+            best_n = torch.where(better[:, None], from_obj_n(n), best_n)
+            best_kind = torch.where(better, torch.ones_like(best_kind), best_kind)
+            best_id = torch.where(better, torch.full_like(best_id, k), best_id)
+        for op in opaque:
+            if op.on_turntable:
+                t, n, h = op.shape.intersect(oo_t, dd_t)
+            else:
+                t, n, h = op.shape.intersect(oo, dd)
+            better = h & (t < best_t)
+            best_t = torch.where(better, t, best_t)
+            best_kind = torch.where(better, torch.full_like(best_kind, 2), best_kind)
+            col = op.color.to(dt).to(dev)[:C].expand(M, C)
+            best_col = torch.where(better[:, None], col, best_col)
+        # the monitor plane
+        den = dd @ m_z
+        ok = den.abs() > 1e-12
+        tm = ((m_origin - oo) @ m_z) / torch.where(ok, den, torch.ones_like(den))
+        ok = ok & (tm > 1e-9)
+        pm = oo + torch.where(ok, tm, torch.zeros_like(tm))[:, None] * dd
+        rc = monitor.world_to_pixel(pm)
+        in_area = ok & monitor.in_active_area(rc)
+        better = in_area & (tm < best_t)
+        best_t = torch.where(better, tm, best_t)
+        front = den > 0  # travelling away from the viewer side: sees the emitting face
+        best_kind = torch.where(better & front, torch.full_like(best_kind, 3), best_kind)
+        best_kind = torch.where(better & ~front, torch.full_like(best_kind, 2), best_kind)
+        best_col = torch.where((better & ~front)[:, None], torch.zeros_like(best_col), best_col)
+
+        hit_any = best_kind > 0
+        seg = torch.where(hit_any, best_t, torch.zeros_like(best_t))
+        # Beer-Lambert along the segment for rays inside an object
+        med = medium[idx]
+        inside = med >= 0
+        alpha = absorption[med.clamp_min(0)] * inside[:, None].to(dt)
+        ww = w[idx] * torch.exp(-alpha * seg[:, None])
+        if first_step:
+            first_obj[idx] = best_kind == 1
+            first_t[idx] = torch.where(best_kind == 1, best_t, torch.zeros_like(best_t))
+            first_step = False
+
+        # --- rays that end now
+        end_none = ~hit_any
+        end_mon = best_kind == 3
+        end_opq = best_kind == 2
+        leak = end_none & inside  # numerically escaped an object: lose it
+        ended = end_none | end_mon | end_opq
+        out_rc[idx] = torch.where((ended & ok)[:, None], rc, out_rc[idx])
+        on_mon[idx] = end_mon
+        bg_new = torch.where(
+            end_opq[:, None],
+            ww * best_col,
+            torch.where((end_none & ~leak)[:, None], ww * environment, torch.zeros_like(ww)),
+        )
+        bg[idx] = torch.where(ended[:, None], bg_new, bg[idx])
+        w_end = torch.where(end_mon[:, None], ww, torch.zeros_like(ww))
+
+        # --- rays that meet a transparent interface
+        at_obj = best_kind == 1
+        p = oo + torch.where(at_obj, best_t, torch.zeros_like(best_t))[:, None] * dd
+        nrm = best_n
+        cosd = (dd * nrm).sum(-1)
+        entering = cosd < 0
+        k = best_id
+        n_obj = ior[k]
+        n_cur = torch.where(inside, ior[med.clamp_min(0)], torch.ones_like(n_obj))
+        n1 = torch.where(entering, n_cur, n_obj)
+        n2 = torch.where(entering, n_obj, torch.ones_like(n_obj))
+        eta = n1 / n2
+        d_new, is_tir = refract(dd, nrm, eta)
+        Tf = fresnel_transmittance(cosd.abs(), eta)
+        is_tir = is_tir & at_obj
+        cross = at_obj & ~is_tir
+        w_next = torch.where(cross[:, None], ww * Tf[:, None], ww)
+        # a TIR event
+        follow = is_tir & (tir == "follow")
+        dropped = is_tir & (tir == "drop")
+        new_med = torch.where(cross & entering, k, torch.where(cross & ~entering, -1, med))
+        tir_any[idx] = tir_any[idx] | is_tir
+        n_int[idx] = n_int[idx] + cross.long()
+        n_events[idx] = n_events[idx] + at_obj.long()
+        # front: the first transparent hit; back: the last exit crossing
+        first_cross = cross & (n_int[idx] == 1)
+        fp[idx] = torch.where(first_cross[:, None], p, fp[idx])
+        fn[idx] = torch.where(first_cross[:, None], nrm, fn[idx])
+        exit_cross = cross & ~entering
+        bp[idx] = torch.where(exit_cross[:, None], p, bp[idx])
+        bn[idx] = torch.where(exit_cross[:, None], nrm, bn[idx])
+        # too many interfaces: lost
+        over = at_obj & (n_events[idx] > max_bounces)
+        still = (cross | follow) & ~over
+        o[idx] = torch.where(still[:, None], p, oo)
+        d[idx] = torch.where(still[:, None], d_new, dd)
+        medium[idx] = new_med
+        w[idx] = torch.where(still[:, None], w_next, w_end)
+        alive[idx] = still
+        _ = dropped  # a dropped TIR ray ends with weight 0 and no radiance
+
+    # anything still alive after the loop is lost
+    lost = alive
+    w = torch.where(lost[:, None], torch.zeros_like(w), w)
+    w = torch.where(on_mon[:, None], w, torch.zeros_like(w))
+    return RayBatchResult(
+        monitor_rc=out_rc,
+        on_monitor=on_mon,
+        weight=w,
+        background=bg,
+        first_hit_object=first_obj,
+        first_t=first_t,
+        front_point=fp,
+        front_normal=fn,
+        back_point=bp,
+        back_normal=bn,
+        final_dir=d,
+        n_interfaces=n_int,
+        tir=tir_any,
+    )
+
+
+_TENSOR_FIELDS = (
+    "monitor_rc",
+    "on_monitor",
+    "weight",
+    "background",
+    "object_mask",
+    "hit",
+    "depth",
+    "front_point",
+    "front_normal",
+    "back_point",
+    "back_normal",
+    "monitor_dir",
+    "n_interfaces",
+    "tir",
+    "ambient",
+)
+
+
+@dataclass
+class TraceResult:
+    """Everything the virtual lab knows about one camera view (H x W pixels, C = 3 channels,
+    S samples per pixel).
+
+    Attributes:
+        monitor_rc: (H, W, C, S, 2) continuous monitor (row, col) where each sample's final ray
+            meets the monitor plane (0 where it never does).
+        on_monitor: (H, W, C, S) bool, the sample ends on the monitor's active area.
+        weight: (H, W, C, S) transport weight = Fresnel transmittance x Beer-Lambert / S, 0
+            where not ``on_monitor`` (a pixel that sees the monitor directly has 1/S).
+        background: (H, W, C) linear radiance of samples that end elsewhere (opaque things,
+            the environment), already divided by S.
+        object_mask: (H, W) fraction of samples whose first hit is a transparent object.
+        hit: (H, W) bool, the pixel-centre ray (channel 0) hits a transparent object first.
+        depth: (H, W) camera z of that first hit, 0 where not hit.
+        front_point, front_normal: (H, W, 3) world, first surface the centre ray crosses
+            (where the light exits toward the camera) and its outward unit normal (0 if none).
+        back_point, back_normal: (H, W, 3) world, the last surface the centre ray crosses
+            leaving the object toward the monitor (where the light enters), outward normal.
+        monitor_dir: (H, W, 3) unit direction of the centre ray's final segment (the light
+            travels along ``-monitor_dir``).
+        n_interfaces: (H, W) long, interfaces the centre ray crosses (TIR bounces excluded).
+        tir: (H, W) bool, the centre ray met total internal reflection.
+        ambient: (C,) the ambient term F added to every pixel.
+        monitor: the Monitor (with the pose traced). camera: the PinholeCamera traced (batch 1).
+    """
+
+    monitor_rc: torch.Tensor
+    on_monitor: torch.Tensor
+    weight: torch.Tensor
+    background: torch.Tensor
+    object_mask: torch.Tensor
+    hit: torch.Tensor
+    depth: torch.Tensor
+    front_point: torch.Tensor
+    front_normal: torch.Tensor
+    back_point: torch.Tensor
+    back_normal: torch.Tensor
+    monitor_dir: torch.Tensor
+    n_interfaces: torch.Tensor
+    tir: torch.Tensor
+    ambient: torch.Tensor
+    monitor: object
+    camera: PinholeCamera
+
+    # ----------------------------------------------------------------- sizes
+    @property
+    def height(self) -> int:
+        return int(self.weight.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.weight.shape[1])
+
+    @property
+    def channels(self) -> int:
+        return int(self.weight.shape[2])
+
+    @property
+    def samples(self) -> int:
+        return int(self.weight.shape[3])
+
+    # ----------------------------------------------------------------- ground truth
+    def rho(self) -> torch.Tensor:
+        """(H, W, C) total transport weight of the monitor in each pixel (1 for a direct view)."""
+        return self.weight.sum(-1)
+
+    def screen_points(self) -> torch.Tensor:
+        """(H, W, C, 2) weight-averaged continuous monitor (row, col); 0 where ``rho() == 0``."""
+        r = self.rho()
+        num = (self.weight[..., None] * self.monitor_rc).sum(-2)
+        return torch.where(
+            (r > 0)[..., None], num / r.clamp_min(1e-30)[..., None], torch.zeros_like(num)
+        )
+
+    def landing_pixels(self) -> torch.Tensor:
+        """(H, W, C, S, 2) long: the monitor pixel (row, col) each sample lands in (nearest,
+        clamped to the screen; meaningful where ``on_monitor``)."""
+        rc = torch.round(self.monitor_rc).long()
+        r = rc[..., 0].clamp(0, self.monitor.n_rows - 1)
+        c = rc[..., 1].clamp(0, self.monitor.n_cols - 1)
+        return torch.stack([r, c], -1)
+
+    def line_transport(self, axis: str) -> tuple[torch.Tensor, torch.Tensor]:
+        """Ground-truth separable transport for one monitor axis.
+
+        Args:
+            axis: ``"row"`` (index = row of the landing pixel) or ``"col"``.
+
+        Returns:
+            ``index (H, W, C, S)`` long and ``weight (H, W, C, S)``; index 0 where the weight is 0.
+        """
+        a = _axis_index(axis)
+        idx = self.landing_pixels()[..., a]
+        idx = torch.where(self.on_monitor, idx, torch.zeros_like(idx))
+        return idx, self.weight
+
+    # ----------------------------------------------------------------- rendering
+    def _emitted(self, values: torch.Tensor) -> torch.Tensor:
+        v = values.clamp(0.0, 1.0)
+        return self.monitor.brightness * v**self.monitor.gamma
+
+    def _gather_render(
+        self,
+        emitted: torch.Tensor,
+        index: torch.Tensor,
+        noise_sigma: float,
+        generator: torch.Generator | None,
+        budget: int = 1 << 23,
+    ) -> torch.Tensor:
+        """emitted (T, M, C), index (H, W, C, S) into M -> (T, H, W, C)."""
+        T, M, C = emitted.shape
+        H, W, Cw, S = self.weight.shape
+        if C != Cw:
+            raise ShapeError(f"monitor image: expected {Cw} channels, found {C}")
+        dt = emitted.dtype
+        P = H * W
+        wt = self.weight.reshape(P, C, S).to(dt)
+        ix = index.reshape(P, C, S).to(emitted.device)
+        out = torch.empty(T, P, C, dtype=dt, device=emitted.device)
+        chunk = max(1, budget // max(1, T * S))
+        for c in range(C):
+            em = emitted[:, :, c]  # (T, M)
+            for p0 in range(0, P, chunk):
+                ii = ix[p0 : p0 + chunk, c]  # (p, S)
+                g = em[:, ii.reshape(-1)].reshape(T, -1, S)
+                out[:, p0 : p0 + chunk, c] = (g * wt[p0 : p0 + chunk, c].to(g.device)).sum(-1)
+        out = out.reshape(T, H, W, C)
+        out = out + (self.ambient.to(dt).to(out.device) + self.background.to(dt).to(out.device))
+        if noise_sigma > 0:
+            noise = torch.randn(out.shape, generator=generator, dtype=dt, device=out.device)
+            out = out + noise_sigma * noise
+        return out.clamp(0.0, 1.0)
+
+    def render(
+        self,
+        monitor_images: torch.Tensor,
+        noise_sigma: float = 0.0,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """Linear camera images for monitor images.
+
+        Args:
+            monitor_images: ``(T, n_rows, n_cols, C)`` or ``(n_rows, n_cols, C)`` display values
+                in [0, 1] (the monitor emits ``brightness * value ** gamma``).
+            noise_sigma: std of additive Gaussian camera noise (fraction of white).
+            generator: random generator of the noise.
+
+        Returns:
+            ``(T, H, W, C)`` (or ``(H, W, C)``) linear images clipped to [0, 1]; dtype of the
+            monitor images (float32 for integer input), on their device.
+        """
+        single = monitor_images.dim() == 3
+        imgs = monitor_images[None] if single else monitor_images
+        check_shape(
+            imgs,
+            f"T {self.monitor.n_rows} {self.monitor.n_cols} {self.channels}",
+            "monitor_images",
+        )
+        if not imgs.is_floating_point():
+            imgs = imgs.float()
+        T = imgs.shape[0]
+        em = self._emitted(imgs).reshape(T, -1, self.channels)
+        lp = self.landing_pixels()
+        index = lp[..., 0] * self.monitor.n_cols + lp[..., 1]
+        out = self._gather_render(em, index, noise_sigma, generator)
+        return out[0] if single else out
+
+    def render_lines(
+        self,
+        values: torch.Tensor,
+        axis: str,
+        noise_sigma: float = 0.0,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """Fast render of patterns constant along one monitor axis.
+
+        Args:
+            values: ``(T, L, C)`` display values; ``axis="row"``: L = n_rows and monitor pixel
+                (r, c) shows ``values[:, r]``; ``axis="col"``: L = n_cols, pixel (r, c) shows
+                ``values[:, c]``. ``(L, C)`` is accepted for a single pattern.
+            axis: ``"row"`` or ``"col"``.
+
+        Returns:
+            ``(T, H, W, C)`` (or ``(H, W, C)``), the same as :meth:`render` of the full images.
+        """
+        a = _axis_index(axis)
+        L = self.monitor.n_rows if a == 0 else self.monitor.n_cols
+        single = values.dim() == 2
+        vals = values[None] if single else values
+        check_shape(vals, f"T {L} {self.channels}", f"values (axis={axis})")
+        if not vals.is_floating_point():
+            vals = vals.float()
+        em = self._emitted(vals)
+        index = self.landing_pixels()[..., a]
+        out = self._gather_render(em, index, noise_sigma, generator)
+        return out[0] if single else out
+
+    # ----------------------------------------------------------------- io
+    def as_dict(self) -> dict:
+        """Tensors and scalars for saving (e.g. ``numpy.savez``): every tensor field plus the
+        monitor and camera parameters (``monitor_*``, ``camera_*``)."""
+        d: dict = {name: getattr(self, name) for name in _TENSOR_FIELDS}
+        m = self.monitor
+        d.update(
+            monitor_n_rows=m.n_rows,
+            monitor_n_cols=m.n_cols,
+            monitor_width_m=m.width_m,
+            monitor_height_m=m.height_m,
+            monitor_T_world_monitor=m.T_world_monitor,
+            monitor_gamma=m.gamma,
+            monitor_brightness=m.brightness,
+            camera_K=self.camera.K[0],
+            camera_T_world_cam=self.camera.T_world_cam[0],
+            camera_width=self.camera.width,
+            camera_height=self.camera.height,
+        )
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict, monitor=None, camera: PinholeCamera | None = None) -> TraceResult:
+        """Inverse of :meth:`as_dict` (arrays may be numpy). ``monitor``/``camera`` default to the
+        ones stored in ``d``."""
+        from torchrecon.errors import FormatError
+        from torchrecon.sim.scenes import Monitor
+
+        missing = [k for k in _TENSOR_FIELDS if k not in d]
+        if missing:
+            raise FormatError(f"trace result: missing field(s) {', '.join(missing)}")
+        t = {k: torch.as_tensor(d[k]) for k in _TENSOR_FIELDS}
+        if monitor is None:
+            monitor = Monitor(
+                n_rows=int(d["monitor_n_rows"]),
+                n_cols=int(d["monitor_n_cols"]),
+                width_m=float(d["monitor_width_m"]),
+                height_m=float(d["monitor_height_m"]),
+                T_world_monitor=torch.as_tensor(d["monitor_T_world_monitor"]),
+                gamma=float(d["monitor_gamma"]),
+                brightness=float(d["monitor_brightness"]),
+            )
+        if camera is None:
+            camera = PinholeCamera(
+                torch.as_tensor(d["camera_K"]),
+                torch.as_tensor(d["camera_T_world_cam"]),
+                int(d["camera_width"]),
+                int(d["camera_height"]),
+            )
+        return cls(**t, monitor=monitor, camera=camera)
+
+
+def _axis_index(axis: str) -> int:
+    if axis == "row":
+        return 0
+    if axis == "col":
+        return 1
+    raise ShapeError(f"axis: expected 'row' or 'col', found {axis!r}")
+
+
+__all__ = ["TraceResult", "RayBatchResult", "trace_rays"]
