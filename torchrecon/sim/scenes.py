@@ -747,9 +747,12 @@ def _parse_shape(r: _Reader, d: dict, where: str, base_dir: Path) -> S.Shape:
                 seed=r.get(d, "seed", where, "int", 0),
                 center=r.get(d, "center", where, "vec3").tolist(),
                 n_waves=r.get(d, "n_waves", where, "int", 6),
+                rotation=r.get(d, "rotation", where, "vec3", vec0).tolist(),
             )
         if kind == "torus_knot":
-            r.check_keys(d, {"type", "center", "p", "q", "radius", "tube", "n_u", "n_v"}, where)
+            r.check_keys(
+                d, {"type", "center", "p", "q", "radius", "tube", "n_u", "n_v", "rotation"}, where
+            )
             return S.torus_knot(
                 p=r.get(d, "p", where, "int", 2),
                 q=r.get(d, "q", where, "int", 3),
@@ -758,6 +761,7 @@ def _parse_shape(r: _Reader, d: dict, where: str, base_dir: Path) -> S.Shape:
                 n_u=r.get(d, "n_u", where, "int", 256),
                 n_v=r.get(d, "n_v", where, "int", 20),
                 center=r.get(d, "center", where, "vec3").tolist(),
+                rotation=r.get(d, "rotation", where, "vec3", vec0).tolist(),
             )
     except ShapeError as exc:
         raise r.fail(where, str(exc)) from exc

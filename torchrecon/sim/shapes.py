@@ -540,6 +540,14 @@ def _moller_trumbore(o, d, tri, eps, bary_tol: float = 0.0):
 
 
 # ---------------------------------------------------------------------- procedural meshes
+def _place(verts: np.ndarray, center, rotation) -> np.ndarray:
+    """Rotate local vertices by the axis-angle ``rotation`` (rad), then move them to ``center``."""
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_rotvec(np.asarray(rotation, dtype=float)).as_matrix()
+    return verts @ R.T + np.asarray(center, dtype=float)
+
+
 def bumpy_blob(
     radius: float = 0.05,
     amplitude: float = 0.2,
@@ -548,12 +556,14 @@ def bumpy_blob(
     seed: int = 0,
     center=(0.0, 0.0, 0.0),
     n_waves: int = 6,
+    rotation=(0.0, 0.0, 0.0),
 ) -> TriangleMesh:
     """A non-convex blob: an icosphere whose radius is modulated by random smooth waves.
 
     ``r(u) = radius * (1 + amplitude * mean_k sin(frequency * <a_k, u> + phi_k))`` for unit
     directions ``u``, with ``a_k`` and ``phi_k`` drawn from ``seed`` (deterministic). With
-    ``subdivisions = 4`` it has 5120 faces, with 5, 20480.
+    ``subdivisions = 4`` it has 5120 faces, with 5, 20480. ``rotation`` (axis-angle, rad) and
+    ``center`` place it.
     """
     import trimesh
 
@@ -565,7 +575,7 @@ def bumpy_blob(
     phi = rng.uniform(0, 2 * np.pi, size=n_waves)
     mod = np.sin(frequency * u @ a.T + phi).mean(axis=1)
     r = radius * (1.0 + amplitude * mod)
-    verts = u * r[:, None] + np.asarray(center, dtype=float)
+    verts = _place(u * r[:, None], center, rotation)
     return TriangleMesh.from_trimesh(trimesh.Trimesh(verts, mesh.faces, process=False))
 
 
@@ -577,12 +587,15 @@ def torus_knot(
     n_u: int = 256,
     n_v: int = 20,
     center=(0.0, 0.0, 0.0),
+    rotation=(0.0, 0.0, 0.0),
 ) -> TriangleMesh:
     """A (p, q) torus knot tube, ``2 n_u n_v`` faces (256 x 20 gives 10240).
 
     The centre curve is ``((2 + cos(q s)) cos(p s), (2 + cos(q s)) sin(p s), -sin(q s)) *
     radius / 3``; the tube has radius ``tube``, built with a parallel-transport-free frame
     (tangent, principal normal from finite differences), which is smooth for these knots.
+    The knot is built around the origin, rotated by ``rotation`` (axis-angle, rad), then moved
+    to ``center``.
     """
     import trimesh
 
@@ -615,7 +628,7 @@ def torus_knot(
     faces = np.concatenate(
         [np.stack([a, b, cc], -1).reshape(-1, 3), np.stack([a, cc, d], -1).reshape(-1, 3)]
     )
-    verts = verts + np.asarray(center, dtype=float)
+    verts = _place(verts, center, rotation)
     return TriangleMesh.from_trimesh(trimesh.Trimesh(verts, faces, process=False))
 
 

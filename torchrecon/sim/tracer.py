@@ -83,6 +83,7 @@ def trace_rays(
     tir: str = "drop",
     max_bounces: int = 8,
     T_turntable: torch.Tensor | None = None,
+    step: float | None = None,
 ) -> RayBatchResult:
     """Trace ``N`` rays through the scene for one set of IORs.
 
@@ -98,6 +99,10 @@ def trace_rays(
         max_bounces: the most interfaces (refractions + TIR reflections) a ray may meet.
         T_turntable: (4, 4) world transform applied to the transparent objects (and opaque
             objects marked ``on_turntable``), or None.
+        step: after each interface the ray restarts this far (m) along its new direction, so
+            that rounding cannot make it hit the surface it just crossed again (the path stays on
+            the same line and its length is accounted for). Default 1e-5 in float32, 1e-9 in
+            float64.
     """
     dims = check_shape(origins, "N 3", "origins")
     check_shape(dirs, "N 3", "dirs", dims=dims)
@@ -145,6 +150,9 @@ def trace_rays(
     tir_any = torch.zeros(N, dtype=torch.bool, device=dev)
     n_events = torch.zeros(N, dtype=torch.long, device=dev)
     first_step = True
+    if step is None:
+        step = 1e-9 if dt == torch.float64 else 1e-5
+    carry = torch.zeros(N, dtype=dt, device=dev)  # path length skipped by the restart step
 
     for _ in range(max_bounces + 1):
         idx = torch.nonzero(alive).squeeze(1)
@@ -196,7 +204,7 @@ def trace_rays(
         med = medium[idx]
         inside = med >= 0
         alpha = absorption[med.clamp_min(0)] * inside[:, None].to(dt)
-        ww = w[idx] * torch.exp(-alpha * seg[:, None])
+        ww = w[idx] * torch.exp(-alpha * (seg + carry[idx])[:, None])
         if first_step:
             first_obj[idx] = best_kind == 1
             first_t[idx] = torch.where(best_kind == 1, best_t, torch.zeros_like(best_t))
@@ -252,8 +260,9 @@ def trace_rays(
         # too many interfaces: lost
         over = at_obj & (n_events[idx] > max_bounces)
         still = (cross | follow) & ~over
-        o[idx] = torch.where(still[:, None], p, oo)
+        o[idx] = torch.where(still[:, None], p + step * d_new, oo)
         d[idx] = torch.where(still[:, None], d_new, dd)
+        carry[idx] = torch.where(still, torch.full_like(seg, step), torch.zeros_like(seg))
         medium[idx] = new_med
         w[idx] = torch.where(still[:, None], w_next, w_end)
         alive[idx] = still
