@@ -6,7 +6,8 @@ is ``T_world_cam`` (4x4, camera to world). Depth means the camera-frame z coordi
 ray length. Units are metres.
 
 A :class:`PinholeCamera` holds a batch of ``B`` cameras that share one image size, in the style of
-PyTorch3D's camera classes: every method broadcasts over that batch.
+PyTorch3D's camera classes: every method broadcasts over that batch. Per-camera inputs have a
+leading batch dim of ``B`` or 1; a single camera (``B = 1``) also accepts any batch of inputs.
 """
 
 from __future__ import annotations
@@ -227,7 +228,7 @@ class PinholeCamera:
     # ------------------------------------------------------------------ geometry
     def _check_batch(self, x: torch.Tensor, spec: str, name: str) -> torch.Tensor:
         check_shape(x, spec, name)
-        if x.shape[0] not in (1, self.batch_size):
+        if x.shape[0] not in (1, self.batch_size) and self.batch_size != 1:
             raise ShapeError(
                 f"{name}: expected batch size 1 or {self.batch_size} (the cameras), found {x.shape[0]}"
             )
