@@ -1,0 +1,353 @@
+"""Candidate regions: dark areas of the amplitude image (section III of the ICRA 2011 paper).
+
+Steps, each a whole-image operation (OpenCV / scikit-image underneath):
+
+1. **Contrast enhancement.** The amplitude of a ToF image falls with the square of the distance,
+   so a global threshold cannot separate a glass "shadow" from the far end of the table. The
+   image is flat-fielded by its local background, ``enhanced = amplitude / closing(amplitude)``
+   (a grey-level closing with a disc wider than any object removes every dark feature narrower
+   than the disc and keeps the table). On this image a glass shows its two-pass transmittance
+   (about 0.3-0.7), the table 1.
+2. **Optimised threshold on two pyramid levels.** Otsu's threshold of the enhanced image,
+   capped at ``ratio_max`` (bright table) or ``ratio_max_dark`` (dark table), extracts the dark
+   pixels; the same is done on the half-resolution level (``cv2.pyrDown``) and a level-0 region
+   is kept only where the coarse level also found dark pixels (thin structures vanish).
+3. **Morphological clean-up**: opening, closing, hole filling.
+4. **Dark-background adaptation.** If the mean amplitude of the valid pixels is below
+   ``dark_mean`` the table is taken as dark: the dark threshold and a larger closing (to bridge
+   the specular highlights that outshine a dark table) are used.
+5. **Splitting and merging.** A region is first cut along depth jumps larger than
+   ``depth_edge`` (an opaque object standing in front of a glass shadow; the 3D cue the paper
+   mentions), then the row and column histograms of each region are smoothed; a
+   region is cut at a valley deeper than ``split_valley`` times the lower neighbouring peak.
+   Touching pieces whose union is convex (solidity >= ``merge_solidity``) are merged again.
+6. **Omission** by convexity (solidity < ``min_solidity``), size, fraction of valid 3D points and
+   3D point density (points per cubic metre of the ``2 sigma`` box of the region's points).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from scipy import ndimage
+from skimage.measure import label, regionprops
+
+from torchrecon.errors import FormatError
+from torchrecon.tof.frame import ToFFrame
+
+
+@dataclass
+class SegmentParams:
+    """Segmentation settings (``configs/tof/thresholds.yaml`` section ``segment``)."""
+
+    background_size: int = 41  # closing disc diameter (px), wider than any object
+    ratio_max: float = 0.82  # upper cap on the enhanced-image threshold, bright table
+    ratio_max_dark: float = 0.85  # ... dark table
+    dark_mean: float = 0.12  # mean amplitude below which the table counts as dark
+    pyramid_overlap: float = 0.3  # fraction of a level-0 region the coarse level must confirm
+    open_size: int = 3
+    close_size: int = 3
+    close_size_dark: int = 5
+    split_sigma: float = 1.5
+    split_valley: float = 0.45
+    merge_solidity: float = 0.88
+    depth_edge: float = 0.04  # m: depth jump that splits a region
+    min_area: int = 40
+    max_area_fraction: float = 0.25
+    min_solidity: float = 0.6
+    min_valid_fraction: float = 0.5
+    min_density: float = 2.0e4  # points per m^3
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None, where: str = "segment") -> SegmentParams:
+        d = dict(d or {})
+        names = {f.name for f in fields(cls)}
+        bad = sorted(set(d) - names)
+        if bad:
+            raise FormatError(
+                f"{where}: unknown setting(s) {bad}; expected some of {sorted(names)}"
+            )
+        return cls(**d)
+
+
+@dataclass
+class Candidate:
+    """One candidate region of a view.
+
+    Attributes:
+        mask: ``(H, W)`` bool tensor on the frame's device.
+        centroid: ``(u, v)`` pixel centroid.
+        bbox: ``(u0, v0, u1, v1)`` inclusive-exclusive pixel box.
+        area: pixel count.
+        solidity: area / convex-hull area.
+        density: valid 3D points per m^3 (see module docstring).
+        valid_fraction: fraction of its pixels with a valid 3D point.
+        mean_ratio: mean enhanced amplitude inside (about the two-pass transmittance for glass).
+    """
+
+    mask: torch.Tensor
+    centroid: tuple[float, float]
+    bbox: tuple[int, int, int, int]
+    area: int
+    solidity: float
+    density: float
+    valid_fraction: float
+    mean_ratio: float
+    omitted: str | None = None  # reason, when dropped by the omission step
+
+
+@dataclass
+class Segmentation:
+    """Result of :func:`segment` on one frame.
+
+    Attributes:
+        candidates: the kept candidates.
+        omitted: candidates dropped by the omission step (``omitted`` says why).
+        enhanced: ``(H, W)`` float tensor, the flat-fielded amplitude.
+        dark_background: whether the dark-table adaptation was used.
+        threshold: the threshold used on ``enhanced``.
+    """
+
+    candidates: list[Candidate]
+    omitted: list[Candidate]
+    enhanced: torch.Tensor
+    dark_background: bool
+    threshold: float
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def label_image(self) -> torch.Tensor:
+        """``(H, W)`` int64: 0 background, ``i + 1`` for candidate ``i``."""
+        out = torch.zeros(self.enhanced.shape, dtype=torch.long, device=self.enhanced.device)
+        for i, c in enumerate(self.candidates):
+            out[c.mask] = i + 1
+        return out
+
+
+def _disc(size: int) -> np.ndarray:
+    size = max(int(size), 1)
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+
+
+def enhance(amplitude: np.ndarray, valid: np.ndarray, background_size: int) -> np.ndarray:
+    """Flat-fielded amplitude ``amplitude / closing(amplitude)``, ``(H, W)`` float32; 1 where invalid."""
+    a = np.where(valid, amplitude, 0.0).astype(np.float32)
+    # invalid pixels get the median of the valid ones so they neither darken nor brighten
+    fill = float(np.median(a[valid])) if valid.any() else 1.0
+    a_f = np.where(valid, a, fill).astype(np.float32)
+    # a light denoising first: the closing is a local maximum and would follow the noise up
+    a_f = cv2.GaussianBlur(a_f, (0, 0), 1.0)
+    # odd reflection at the border continues the amplitude ramp linearly, so the closing does
+    # not lift the background of the image's darker edge (a plain reflection would)
+    r = background_size // 2 + 1
+    padded = np.pad(a_f, r, mode="reflect", reflect_type="odd").clip(min=0.0)
+    bg = cv2.morphologyEx(
+        padded, cv2.MORPH_CLOSE, _disc(background_size), borderType=cv2.BORDER_REPLICATE
+    )
+    bg = bg[r:-r, r:-r]
+    bg = cv2.GaussianBlur(bg, (0, 0), 2.0)
+    ratio = a_f / np.maximum(bg, 1e-6)
+    return np.where(valid, ratio, 1.0).astype(np.float32)
+
+
+def _otsu(x: np.ndarray) -> float:
+    v = np.clip(x, 0.0, 1.5)
+    u8 = np.round(v / 1.5 * 255).astype(np.uint8)
+    t, _ = cv2.threshold(u8.reshape(-1, 1), 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    return float(t) / 255 * 1.5
+
+
+def _split_1d(hist: np.ndarray, sigma: float, valley: float) -> list[int]:
+    """Cut positions at deep valleys of a smoothed histogram."""
+    h = (
+        ndimage.gaussian_filter1d(hist.astype(np.float64), sigma)
+        if sigma > 0
+        else hist.astype(float)
+    )
+    dh = np.diff(h)
+    peaks = [i for i in range(1, len(h) - 1) if dh[i - 1] > 0 and dh[i] <= 0]
+    cuts = []
+    for a, b in zip(peaks[:-1], peaks[1:]):
+        k = a + int(np.argmin(h[a : b + 1]))
+        if h[k] < valley * min(h[a], h[b]):
+            cuts.append(k)
+    return cuts
+
+
+def _split_region(mask: np.ndarray, p: SegmentParams) -> list[np.ndarray]:
+    """Split a region along columns, then rows, at histogram valleys."""
+    pieces = [mask]
+    for axis in (0, 1):  # axis 0: column histogram (sum over rows) -> vertical cuts
+        out = []
+        for m in pieces:
+            hist = m.sum(axis=axis)
+            cuts = _split_1d(hist, p.split_sigma, p.split_valley)
+            if not cuts:
+                out.append(m)
+                continue
+            edges = [0, *[c + 1 for c in cuts], m.shape[1 - axis]]
+            for e0, e1 in zip(edges[:-1], edges[1:]):
+                piece = np.zeros_like(m)
+                if axis == 0:
+                    piece[:, e0:e1] = m[:, e0:e1]
+                else:
+                    piece[e0:e1, :] = m[e0:e1, :]
+                if piece.any():
+                    # a cut may leave several components in a piece
+                    lab = label(piece, connectivity=1)
+                    out.extend(lab == k for k in range(1, int(lab.max()) + 1))
+        pieces = out
+    return pieces
+
+
+def _split_depth(mask: np.ndarray, depth: np.ndarray, p: SegmentParams) -> list[np.ndarray]:
+    """Cut a region along depth discontinuities larger than ``depth_edge`` (an opaque object in
+    front of a glass shadow has a different depth); pieces smaller than ``min_area`` go back to
+    their largest neighbour, edge pixels to the nearest piece."""
+    d = np.where(np.isfinite(depth), depth, np.nan).astype(np.float32)
+    big = np.nan_to_num(d, nan=-1e3)
+    small = np.nan_to_num(d, nan=1e3)
+    k = np.ones((3, 3), np.uint8)
+    rng = cv2.dilate(big, k) - cv2.erode(small, k)
+    edge = (rng > p.depth_edge) & np.isfinite(d) & (np.abs(rng) < 100)
+    core = mask & ~edge
+    lab = label(core, connectivity=1)
+    n = int(lab.max())
+    if n <= 1:
+        return [mask]
+    sizes = np.bincount(lab.ravel(), minlength=n + 1)
+    keep = [i for i in range(1, n + 1) if sizes[i] >= p.min_area]
+    if len(keep) <= 1:
+        return [mask]
+    seeds = np.isin(lab, keep)
+    _, (iy, ix) = ndimage.distance_transform_edt(~seeds, return_indices=True)
+    full = np.where(mask, lab[iy, ix], 0)
+    return [full == i for i in keep]
+
+
+def _solidity(mask: np.ndarray) -> float:
+    props = regionprops(mask.astype(np.uint8))
+    return float(props[0].solidity) if props else 0.0
+
+
+def _merge(pieces: list[np.ndarray], p: SegmentParams) -> list[np.ndarray]:
+    """Merge touching pieces whose union stays convex (against over-segmentation)."""
+    pieces = list(pieces)
+    kernel = np.ones((3, 3), np.uint8)
+    changed = True
+    while changed and len(pieces) > 1:
+        changed = False
+        dil = [cv2.dilate(m.astype(np.uint8), kernel).astype(bool) for m in pieces]
+        for i in range(len(pieces)):
+            for j in range(i + 1, len(pieces)):
+                if (dil[i] & pieces[j]).any():
+                    union = pieces[i] | pieces[j]
+                    if _solidity(union) >= p.merge_solidity:
+                        pieces[i] = union
+                        pieces.pop(j)
+                        changed = True
+                        break
+            if changed:
+                break
+    return pieces
+
+
+def segment(frame: ToFFrame, params: SegmentParams | None = None) -> Segmentation:
+    """Find the candidate regions of one frame (see the module docstring).
+
+    Args:
+        frame: the ToF frame; pixels with NaN depth are masked (they never seed a candidate).
+        params: settings; defaults from :class:`SegmentParams`.
+
+    Returns:
+        A :class:`Segmentation`; an image without dark regions gives an empty candidate list.
+    """
+    p = params or SegmentParams()
+    amp = frame.amplitude.detach().cpu().numpy().astype(np.float32)
+    valid_t = frame.valid
+    valid = valid_t.cpu().numpy() & (amp > 0)
+    H, W = amp.shape
+    dark = bool(amp[valid].mean() < p.dark_mean) if valid.any() else False
+    cap = p.ratio_max_dark if dark else p.ratio_max
+    ratio = enhance(amp, valid, p.background_size)
+    t0 = min(_otsu(ratio[valid]) if valid.any() else cap, cap)
+    dark0 = (ratio < t0) & valid
+    # coarse pyramid level
+    amp1 = cv2.pyrDown(np.where(valid, amp, 0).astype(np.float32))
+    valid1 = (
+        cv2.resize(
+            valid.astype(np.uint8), (amp1.shape[1], amp1.shape[0]), interpolation=cv2.INTER_NEAREST
+        )
+        > 0
+    )
+    valid1 &= amp1 > 0
+    ratio1 = enhance(amp1, valid1, max(p.background_size // 2, 3))
+    dark1 = (ratio1 < t0) & valid1
+    dark1_up = cv2.resize(dark1.astype(np.uint8), (W, H), interpolation=cv2.INTER_NEAREST) > 0
+    # clean-up
+    m = cv2.morphologyEx(dark0.astype(np.uint8), cv2.MORPH_OPEN, _disc(p.open_size))
+    m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disc(p.close_size_dark if dark else p.close_size))
+    m = ndimage.binary_fill_holes(m > 0)
+    lab = label(m, connectivity=1)
+    regions = []
+    for k in range(1, int(lab.max()) + 1):
+        r = lab == k
+        if (r & dark1_up).sum() >= p.pyramid_overlap * r.sum():
+            regions.append(r)
+    n_initial = len(regions)
+    depth = frame.depth.detach().cpu().numpy()
+    pieces = []
+    for r in regions:
+        for rd in _split_depth(r, depth, p):
+            pieces.extend(_merge(_split_region(rd, p), p))
+    pts = frame.points.detach().cpu().numpy()
+    kept, omitted = [], []
+    dev = frame.amplitude.device
+    for r in pieces:
+        area = int(r.sum())
+        ys, xs = np.nonzero(r)
+        sol = _solidity(r)
+        vmask = r & valid
+        vf = float(vmask.sum()) / max(area, 1)
+        q = pts[vmask]
+        if q.shape[0] >= 4:
+            sd = q.std(axis=0)
+            vol = float(np.prod(np.maximum(2 * sd, 1e-3)))
+            density = q.shape[0] / vol
+        else:
+            density = 0.0
+        cand = Candidate(
+            mask=torch.from_numpy(r).to(dev),
+            centroid=(float(xs.mean()), float(ys.mean())),
+            bbox=(int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1),
+            area=area,
+            solidity=sol,
+            density=density,
+            valid_fraction=vf,
+            mean_ratio=float(ratio[r].mean()),
+        )
+        if area < p.min_area:
+            cand.omitted = "small"
+        elif area > p.max_area_fraction * H * W:
+            cand.omitted = "large"
+        elif sol < p.min_solidity:
+            cand.omitted = "convexity"
+        elif vf < p.min_valid_fraction:
+            cand.omitted = "invalid_points"
+        elif density < p.min_density:
+            cand.omitted = "density"
+        (omitted if cand.omitted else kept).append(cand)
+    return Segmentation(
+        candidates=kept,
+        omitted=omitted,
+        enhanced=torch.from_numpy(ratio).to(device=dev, dtype=frame.amplitude.dtype),
+        dark_background=dark,
+        threshold=t0,
+        info={"initial_regions": n_initial, "pieces": len(pieces)},
+    )
+
+
+__all__ = ["SegmentParams", "Candidate", "Segmentation", "segment", "enhance"]
