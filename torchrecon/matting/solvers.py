@@ -1,0 +1,430 @@
+"""Per-pixel sparse recovery of the line transport from frequency-coded frames.
+
+Every solver here works on the *normalised* signal of one monitor axis. For a pixel (and one
+colour channel) with black-frame value ``F`` and white-frame value ``F + rho``, a coded frame
+``t`` gives ``C(t) = F + rho * sum_l w_l B(l, t)`` with ``B = xi (cos(2 pi f_l t / N + phi_l) + 1)``
+and ``sum_l w_l = 1``, so
+
+    ``z(t) = ((C(t) - F) / rho - xi) / xi = sum_l w_l cos(2 pi f_l t / N + phi_l) = (A w)(t)``
+
+with the zero-mean dictionary ``A`` (:meth:`LineCode.atoms`): one atom per monitor line, so the
+unknown ``w >= 0`` lives directly in line space and adjacency of lines is adjacency of atoms.
+Only the frames ``t`` in Omega were captured (compressive sensing): ``A`` is a partial DFT.
+
+Solvers (all batched over ``P`` pixel-channels, chunked to bounded memory):
+
+- :func:`solve_greedy` -- a greedy group-sparse solver in the spirit of dynamic group sparsity:
+  contributions come from a few *adjacent* lines, so it picks the window of ``width`` adjacent
+  lines with the largest positive correlation ``A^T r``, fits non-negative weights on all picked
+  windows jointly (projected accelerated gradient on the small Gram system), and repeats for up
+  to ``groups`` windows, accepting a new window only when it lowers the residual energy by more
+  than ``accept`` noise variances.
+- :func:`solve_fista` -- the convex route: ``min 1/2 ||A w - z||^2 + lam ||w||_1, w >= 0`` by
+  FISTA with the partial-DFT operator applied by FFT (:class:`PartialDFT`), then the same windowed
+  non-negative refit on the largest recovered coefficients (debiasing).
+
+Sub-pixel location: the weights of a window interpolate between lines, so the weight centroid
+``sum_l w_l l`` is the sub-pixel contributing location (a monitor pixel is a uniform emitter,
+so nothing finer than the footprint's coverage of lines is observable).
+
+The result (:class:`LineSolution`) holds the top-``K`` lines and weights (normalised to sum 1,
+the model's ``||W||_1 = 1``), the sub-pixel location and the RMS residual in ``z`` units.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+
+from torchrecon.errors import ShapeError
+from torchrecon.matting.patterns import LineCode
+from torchrecon.shape_check import check_shape
+
+
+@dataclass
+class LineSolution:
+    """Sparse line transport of ``P`` pixel-channels along one monitor axis.
+
+    Attributes:
+        index: ``(P, K)`` long, line indices (sorted by decreasing weight; unused slots 0).
+        weight: ``(P, K)`` non-negative weights, summing to 1 where the pixel has any (else 0).
+        location: ``(P,)`` weight centroid in line units (sub-pixel contributing location).
+        residual: ``(P,)`` RMS of ``z - A w`` over the frames (``z`` units: fraction of ``xi rho``).
+    """
+
+    index: torch.Tensor
+    weight: torch.Tensor
+    location: torch.Tensor
+    residual: torch.Tensor
+
+    @staticmethod
+    def cat(parts: list[LineSolution]) -> LineSolution:
+        return LineSolution(
+            torch.cat([p.index for p in parts]),
+            torch.cat([p.weight for p in parts]),
+            torch.cat([p.location for p in parts]),
+            torch.cat([p.residual for p in parts]),
+        )
+
+
+# ---------------------------------------------------------------------------- helpers
+def _check_z(z: torch.Tensor, omega: torch.Tensor, code: LineCode) -> None:
+    check_shape(omega, "M", "omega")
+    check_shape(z, "P M", "z", dims={"M": int(omega.numel())})
+    if not z.is_floating_point():
+        raise ShapeError(f"z: expected a floating tensor, found {z.dtype}")
+    if omega.numel() and (int(omega.min()) < 0 or int(omega.max()) >= int(code.period)):
+        raise ShapeError(
+            f"omega: expected frame ids in [0, {code.period}), found {int(omega.min())}..{int(omega.max())}"
+        )
+
+
+def _window_starts(score: torch.Tensor, width: int) -> torch.Tensor:
+    """Start of the ``width``-line window with the largest summed ``score``: ``(P, n) -> (P,)``."""
+    n = score.shape[-1]
+    cs = torch.nn.functional.pad(score.cumsum(-1), (1, 0))
+    sums = cs[:, width:] - cs[:, : n - width + 1]
+    return sums.argmax(-1)
+
+
+def nnls_small(
+    gram: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None, passes: int = 3
+) -> torch.Tensor:
+    """Batched non-negative least squares on small systems: ``min 1/2 w'Gw - b'w, w >= 0``.
+
+    An active-set scheme: solve the unconstrained system on the free atoms by Cholesky, drop the
+    atoms that came out negative, repeat ``passes`` times, clamp. Exact whenever the support of
+    the NNLS solution is found within the passes (the usual case for the well-conditioned Gram
+    matrices of random partial-DFT atoms); otherwise a close feasible approximation.
+
+    Args:
+        gram: ``(P, s, s)`` symmetric positive semi-definite.
+        b: ``(P, s)``.
+        mask: ``(P, s)`` bool, atoms allowed to be non-zero (default all).
+        passes: active-set passes.
+
+    Returns:
+        ``(P, s)`` non-negative weights (0 where masked out).
+    """
+    check_shape(gram, "P S S", "gram")
+    check_shape(b, "P S", "b", dims={"P": gram.shape[0], "S": gram.shape[1]})
+    free = torch.ones_like(b, dtype=torch.bool) if mask is None else mask.clone()
+    eye = torch.eye(gram.shape[-1], dtype=gram.dtype, device=gram.device)
+    ridge = 1e-7 * gram.diagonal(dim1=-2, dim2=-1).mean(-1).clamp_min(1e-30)[:, None, None]
+    w = torch.zeros_like(b)
+    for _ in range(max(1, int(passes))):
+        f = free.to(gram.dtype)
+        gm = gram * f[:, :, None] * f[:, None, :] + eye * (1.0 - f)[:, None, :] + ridge * eye
+        chol, _info = torch.linalg.cholesky_ex(gm)
+        w = torch.cholesky_solve((b * f)[..., None], chol)[..., 0]
+        w = torch.nan_to_num(w, nan=0.0, posinf=0.0, neginf=0.0)
+        neg = (w < 0) & free
+        if not bool(neg.any()):
+            break
+        free = free & ~neg
+    return (w * free.to(w.dtype)).clamp_min(0)
+
+
+def _finish(
+    support: torch.Tensor,
+    w: torch.Tensor,
+    energy: torch.Tensor,
+    n_frames: int,
+    top_k: int,
+) -> LineSolution:
+    """Normalise, sort by weight, keep ``top_k``; ``support``/``w`` ``(P, s)``, ``energy`` (P,)."""
+    total = w.sum(-1, keepdim=True)
+    w = torch.where(total > 1e-8, w / total.clamp_min(1e-8), torch.zeros_like(w))
+    k = min(int(top_k), w.shape[-1])
+    wk, order = w.topk(k, dim=-1)
+    ik = support.gather(-1, order)
+    ik = torch.where(wk > 0, ik, torch.zeros_like(ik))
+    s = wk.sum(-1)
+    loc = torch.where(
+        s > 0, (wk * ik.to(wk.dtype)).sum(-1) / s.clamp_min(1e-12), torch.zeros_like(s)
+    )
+    res = (energy.clamp_min(0) / max(int(n_frames), 1)).sqrt()
+    return LineSolution(ik, wk, loc, res)
+
+
+def _refit_windows(
+    z: torch.Tensor,
+    corr: torch.Tensor,
+    atoms_t: torch.Tensor,
+    gram_full: torch.Tensor,
+    width: int,
+    groups: int,
+    accept: float,
+    freq: torch.Tensor,
+    seed_score: torch.Tensor | None = None,
+    noise_floor: float = 1e-3,
+    min_mass: float = 0.05,
+    retry_ratio: float = 1.5,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Greedy window selection + joint non-negative refit for one chunk.
+
+    Args:
+        z: ``(P, M)`` normalised signals.
+        corr: ``(P, n)`` ``A^T z``.
+        atoms_t: ``(n, M)`` the dictionary transposed.
+        gram_full: ``(n, n)`` ``A^T A``.
+        width, groups, accept: see :func:`solve_greedy`.
+        freq: ``(n,)`` long, the frequency of every line.
+        seed_score: optional ``(P, n)`` score for picking the FIRST window (default ``corr``).
+        noise_floor: lower bound of the per-pixel noise std (``z`` units) in the acceptance test.
+        min_mass: a further window must carry at least this fraction of the pixel's weight.
+        retry_ratio: a further window is only tried where the residual RMS exceeds this multiple
+            of the chunk's median residual RMS (the others are explained by noise already).
+
+    Returns:
+        support ``(P, s)`` long, weights ``(P, s)``, residual energy ``(P,)``.
+    """
+    p, m = z.shape
+    n = corr.shape[-1]
+    width = min(int(width), n)
+    offs = torch.arange(width, device=z.device)
+    zz = (z * z).sum(-1)
+
+    def fit(support, allowed, rows):
+        gram = gram_full[support[:, :, None], support[:, None, :]]
+        b = corr[rows].gather(1, support)
+        w = nnls_small(gram, b, allowed)
+        e = zz[rows] - 2 * (w * b).sum(-1) + torch.einsum("ps,pst,pt->p", w, gram, w)
+        return w, e
+
+    score = corr if seed_score is None else seed_score
+    start = _window_starts(score.clamp_min(0), width)
+    support = start[:, None] + offs[None, :]
+    allowed = torch.ones_like(support, dtype=torch.bool)
+    rows_all = torch.arange(p, device=z.device)
+    w, energy = fit(support, allowed, rows_all)
+    for _g in range(1, int(groups)):
+        s0 = support.shape[1]
+        support = torch.cat([support, support[:, :width]], 1)  # placeholders, masked out
+        allowed = torch.cat([allowed, torch.zeros_like(allowed[:, :width])], 1)
+        w = torch.cat([w, torch.zeros_like(w[:, :width])], 1)
+        rms = (energy.clamp_min(0) / m).sqrt()
+        rows = torch.nonzero(rms > retry_ratio * rms.median()).flatten()
+        if rows.numel() == 0:
+            continue
+        sup_r, w_r = support[rows, :s0], w[rows, :s0]
+        resid = z[rows] - torch.einsum("ps,psm->pm", w_r, atoms_t[sup_r])
+        sc = resid @ atoms_t.T
+        sc.scatter_(1, sup_r, 0.0)
+        new = _window_starts(sc.clamp_min(0), width)[:, None] + offs[None, :]
+        # a line sharing the frequency of a support line (same line, or another phase region:
+        # at most two such atoms are independent, opposite phases cancel) is kept out of the fit
+        clash = (freq[new][:, :, None] == freq[sup_r][:, None, :]).any(-1)
+        cand = torch.cat([sup_r, new], 1)
+        cand_ok = torch.cat([allowed[rows, :s0], ~clash], 1)
+        w_new, e_new = fit(cand, cand_ok, rows)
+        dof = max(m - cand.shape[1], 1)
+        sigma2 = (e_new.clamp_min(0) / dof).clamp_min(noise_floor**2)
+        mass_new = w_new[:, s0:].sum(-1)
+        mass_all = w_new.sum(-1).clamp_min(1e-12)
+        take = ((energy[rows] - e_new) > accept * sigma2) & (mass_new >= min_mass * mass_all)
+        rows = rows[take]
+        support[rows] = cand[take]
+        allowed[rows] = cand_ok[take]
+        w[rows] = w_new[take]
+        energy[rows] = e_new[take]
+    return support, w, energy
+
+
+class _Dictionary:
+    """Cached dense atoms and Gram matrix of one (code, omega, dtype, device)."""
+
+    def __init__(self, code: LineCode, omega: torch.Tensor, dtype: torch.dtype):
+        a = code.atoms(omega, torch.float64)
+        self.atoms_t = a.T.contiguous().to(dtype)  # (n, M)
+        self.gram = (a.T @ a).to(dtype)  # (n, n)
+        self.freq = code.frequency(omega.device)  # (n,)
+
+
+def _chunks(p: int, chunk: int | None):
+    step = p if not chunk else max(1, int(chunk))
+    for a in range(0, p, step):
+        yield a, min(p, a + step)
+
+
+def solve_greedy(
+    z: torch.Tensor,
+    code: LineCode,
+    omega: torch.Tensor,
+    *,
+    width: int = 5,
+    groups: int = 2,
+    top_k: int | None = None,
+    accept: float = 50.0,
+    min_mass: float = 0.05,
+    chunk: int | None = 16384,
+    progress: Callable[[int], None] | None = None,
+) -> LineSolution:
+    """Greedy group-sparse recovery (DGS-like) of the line transport.
+
+    Args:
+        z: ``(P, M)`` normalised signals (module doc), one row per pixel-channel, columns in the
+            order of ``omega``.
+        code: the :class:`LineCode` of this axis.
+        omega: ``(M,)`` long frame ids that were captured.
+        width: lines per group window (adjacent contributing lines).
+        groups: maximum number of windows per pixel (2 allows two separate contributing regions).
+        top_k: lines kept per pixel (default ``width * groups``).
+        accept: a further window is kept only if it lowers the residual energy by more than this
+            many noise variances (estimated per pixel from the residual) ...
+        min_mass: ... and carries at least this fraction of the pixel's total weight.
+        chunk: pixel-channels per chunk (bounded memory); None = all at once.
+        progress: called with the number of pixel-channels finished after each chunk.
+
+    Returns:
+        :class:`LineSolution` with ``K = top_k``.
+    """
+    _check_z(z, omega, code)
+    omega = omega.to(z.device)
+    dic = _Dictionary(code, omega, z.dtype)
+    top_k = int(top_k or width * groups)
+    parts = []
+    for a, b in _chunks(z.shape[0], chunk):
+        zc = z[a:b].contiguous()
+        corr = zc @ dic.atoms_t.T
+        sup, w, e = _refit_windows(
+            zc,
+            corr,
+            dic.atoms_t,
+            dic.gram,
+            width,
+            groups,
+            accept,
+            dic.freq,
+            min_mass=min_mass,
+        )
+        parts.append(_finish(sup, w, e, zc.shape[1], top_k))
+        if progress is not None:
+            progress(b - a)
+    return LineSolution.cat(parts)
+
+
+class PartialDFT:
+    """The partial-DFT dictionary ``A`` of one axis applied by FFT (never formed).
+
+    ``forward(w) = A w`` maps line weights ``(P, n)`` to the captured frames ``(P, M)``;
+    ``adjoint(r) = A^T r`` maps frame residuals ``(P, M)`` to line correlations ``(P, n)``.
+    Both cost one real FFT of length ``N`` per row.
+    """
+
+    def __init__(self, code: LineCode, omega: torch.Tensor, dtype=torch.float32, device=None):
+        check_shape(omega, "M", "omega")
+        self.code = code
+        self.n_period = int(code.period)
+        self.omega = omega.to(device=device, dtype=torch.long)
+        self.freq = code.frequency(device)
+        ph = code.phase(torch.float64, device)
+        cdtype = torch.complex128 if dtype == torch.float64 else torch.complex64
+        self.rot = torch.polar(torch.ones_like(ph), ph).to(cdtype)  # e^{i phi_l}, (n,)
+        self.dtype = dtype
+        self.n_bins = self.n_period // 2 + 1
+
+    def forward(self, w: torch.Tensor) -> torch.Tensor:
+        """``(P, n) -> (P, M)``: ``z(t) = sum_l w_l cos(2 pi f_l t / N + phi_l)`` at ``t`` in Omega."""
+        spec = torch.zeros(w.shape[0], self.n_bins, dtype=self.rot.dtype, device=w.device)
+        spec.index_add_(1, self.freq, w.to(self.rot.dtype) * self.rot)
+        # irfft(X) = (1/N) (X_0 + 2 Re sum_{f>0} X_f e^{2 pi i f t / N}), no Nyquist bin used
+        full = torch.fft.irfft(spec, n=self.n_period, dim=-1) * (self.n_period / 2.0)
+        return full[:, self.omega].to(w.dtype)
+
+    def adjoint(self, r: torch.Tensor) -> torch.Tensor:
+        """``(P, M) -> (P, n)``: ``c_l = Re(Z[f_l] e^{-i phi_l})``, ``Z = FFT`` of zero-filled ``r``."""
+        full = torch.zeros(r.shape[0], self.n_period, dtype=r.dtype, device=r.device)
+        full[:, self.omega] = r
+        spec = torch.fft.rfft(full, dim=-1)
+        return (spec[:, self.freq] * self.rot.conj()).real.to(r.dtype)
+
+    def lipschitz(self, iters: int = 30, seed: int = 0) -> float:
+        """Largest eigenvalue of ``A^T A`` by power iteration (seeded)."""
+        g = torch.Generator(device="cpu").manual_seed(seed)
+        v = torch.randn(1, self.code.n, generator=g, dtype=torch.float64).to(
+            self.rot.device, self.dtype
+        )
+        lam = 1.0
+        for _ in range(iters):
+            u = self.adjoint(self.forward(v))
+            lam = float(u.norm())
+            v = u / max(lam, 1e-30)
+        return lam * 1.05
+
+
+def solve_fista(
+    z: torch.Tensor,
+    code: LineCode,
+    omega: torch.Tensor,
+    *,
+    lam: float = 0.05,
+    iters: int = 150,
+    width: int = 5,
+    groups: int = 2,
+    top_k: int | None = None,
+    accept: float = 50.0,
+    min_mass: float = 0.05,
+    chunk: int | None = 8192,
+    progress: Callable[[int], None] | None = None,
+) -> LineSolution:
+    """L1 recovery by FISTA with the FFT partial-DFT operator, then a windowed debiasing refit.
+
+    Solves ``min_w 1/2 ||A w - z||^2 + lam_p ||w||_1`` s.t. ``w >= 0`` per pixel-channel, with
+    ``lam_p = lam * max_l (A^T z)_l`` (scale-free), by FISTA; the L1 solution's mass picks the
+    group windows (as in :func:`solve_greedy`) and a non-negative least-squares refit on them
+    removes the L1 shrinkage bias.
+
+    Args:
+        z: ``(P, M)`` normalised signals.
+        code, omega: the axis code and ``(M,)`` captured frame ids.
+        lam: relative L1 weight.
+        iters: FISTA iterations.
+        width, groups, top_k, accept, min_mass: as in :func:`solve_greedy`.
+        chunk: pixel-channels per chunk; progress: called with the count finished per chunk.
+
+    Returns:
+        :class:`LineSolution`.
+    """
+    _check_z(z, omega, code)
+    omega = omega.to(z.device)
+    op = PartialDFT(code, omega, z.dtype, z.device)
+    step = 1.0 / op.lipschitz()
+    dic = _Dictionary(code, omega, z.dtype)
+    top_k = int(top_k or width * groups)
+    parts = []
+    for a, b in _chunks(z.shape[0], chunk):
+        zc = z[a:b].contiguous()
+        corr = op.adjoint(zc)
+        thr = (lam * corr.amax(-1, keepdim=True).clamp_min(0)) * step
+        x = torch.zeros_like(corr)
+        y, t = x, 1.0
+        for _ in range(int(iters)):
+            grad = op.adjoint(op.forward(y)) - corr
+            x_new = (y - step * grad - thr).clamp_min(0)
+            t_new = 0.5 * (1.0 + (1.0 + 4.0 * t * t) ** 0.5)
+            y = x_new + ((t - 1.0) / t_new) * (x_new - x)
+            x, t = x_new, t_new
+        sup, w, e = _refit_windows(
+            zc,
+            corr,
+            dic.atoms_t,
+            dic.gram,
+            width,
+            groups,
+            accept,
+            dic.freq,
+            seed_score=x,
+            min_mass=min_mass,
+        )
+        parts.append(_finish(sup, w, e, zc.shape[1], top_k))
+        if progress is not None:
+            progress(b - a)
+    return LineSolution.cat(parts)
+
+
+SOLVERS = {"cs": solve_greedy, "greedy": solve_greedy, "dgs": solve_greedy, "fista": solve_fista}
+
+__all__ = ["LineSolution", "nnls_small", "solve_greedy", "solve_fista", "PartialDFT", "SOLVERS"]
