@@ -114,6 +114,9 @@ def trace_rays(
     ior = ior.to(dt).to(dev)
     absorption = absorption.to(dt).to(dev)
     environment = environment.to(dt).to(dev)
+    if ior.numel() == 0:  # no transparent object: a dummy row keeps the indexing simple
+        ior = torch.ones(1, dtype=dt, device=dev)
+        absorption = torch.zeros(1, C, dtype=dt, device=dev)
     z = torch.zeros(N, dtype=dt, device=dev)
     z3 = torch.zeros(N, 3, dtype=dt, device=dev)
 
