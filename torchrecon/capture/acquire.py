@@ -1,0 +1,515 @@
+"""Run a capture plan on devices, resumably: ``torchrecon acquire``.
+
+For each frame of the plan (a plan folder written by ``torchrecon patterns``, or monitor image
+specs such as ``black white checker:32``): show its monitor image, wait the settle time, capture
+(optionally the mean of a burst), write the frame atomically and update ``capture.json``
+atomically, so the folder is a valid (partial) capture after every frame. The frames, their
+file names and their indices are exactly those ``torchrecon simulate`` gives the same plan, so
+an acquisition on the simulated devices reproduces a simulated capture frame for frame.
+
+Next to ``capture.json`` the file ``acquire.json`` keeps the acquisition's own state (format
+``torchrecon.acquire`` version 1): the planned frame records, the devices, settle time and burst,
+whether it completed, and the warnings (saturated or dark frames) it printed. ``--resume``
+checks that the plan is the same and takes only the frames whose files are not there yet
+(frame files are written atomically, so a file that exists is complete).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from tqdm.auto import tqdm
+
+from torchrecon.capture.format import (
+    MANIFEST_NAME,
+    CameraCalib,
+    CaptureManifest,
+    FrameRecord,
+    MonitorCalib,
+    write_frame,
+)
+from torchrecon.capture.simulate import (
+    MonitorFrame,
+    _plan_patterns,
+    monitor_frames_from_specs,
+    prepare_output,
+)
+from torchrecon.errors import DeviceError, FormatError, TorchreconError
+from torchrecon.fileio import atomic_write_json, image_size, read_image, read_json, write_image
+
+STATE_NAME = "acquire.json"
+STATE_FORMAT = "torchrecon.acquire"
+STATE_VERSION = 1
+SATURATED_FRACTION = 0.01  # warn when more than this fraction of pixels is at 1
+DARK_MAXIMUM = 1.0 / 255.0  # warn when the whole frame stays below this (monitor not black)
+ANGLE_TOLERANCE = 0.5 * 3.141592653589793 / 180.0  # a turntable must reach 0.5 degree
+
+
+@dataclass
+class RigCalib:
+    """Calibration known before the capture (a rig file, see :mod:`torchrecon.geometry.calib`).
+
+    Any field left None is asked from the devices (``Camera.calibration()``,
+    ``Display.monitor_calib()``, ``Turntable.axis()``).
+    """
+
+    cameras: list[CameraCalib] | None = None
+    monitor: MonitorCalib | None = None
+    turntable: dict | None = None
+
+
+@dataclass
+class AcquireReport:
+    """What an acquisition did: frames taken now, frames found from before, warnings."""
+
+    planned: int
+    taken: int
+    skipped: int
+    warnings: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def plan_records(
+    mframes: Sequence[MonitorFrame],
+    n_cameras: int,
+    positions: Sequence[int],
+    angles: Sequence[float],
+) -> list[tuple[FrameRecord, MonitorFrame]]:
+    """The frame records of a plan over views ``cameras x positions x angles``, numbered and
+    named exactly as :func:`torchrecon.capture.simulate.simulate_capture` numbers them."""
+    views = [(c, p, a) for c in range(n_cameras) for p in positions for a in angles]
+    fixed_view = any(m.camera is not None for m in mframes)
+    out: list[tuple[FrameRecord, MonitorFrame]] = []
+    for v, (c, p, a) in enumerate(views):
+        for m in mframes:
+            if fixed_view and (m.camera, m.monitor_position) != (c, p):
+                continue
+            file = (
+                m.file
+                if len(views) == 1 or fixed_view
+                else f"{Path(m.file).parent}/v{v:02d}/{Path(m.file).name}"
+            )
+            out.append(
+                (
+                    FrameRecord(
+                        index=len(out),
+                        file=file,
+                        camera=c,
+                        monitor_position=p,
+                        turntable_angle=float(a),
+                        pattern=m.pattern,
+                        monitor_image=m.monitor_image,
+                    ),
+                    m,
+                )
+            )
+    if not out:
+        raise TorchreconError("acquire: the selected views and the plan have no frame in common")
+    return out
+
+
+def _placeholder_camera(index: int, height: int, width: int) -> CameraCalib:
+    f = float(max(width, height))
+    K = torch.tensor(
+        [[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]],
+        dtype=torch.float64,
+    )
+    return CameraCalib(f"cam{index}", K, torch.eye(4, dtype=torch.float64), width, height)
+
+
+def _load_monitor_image(
+    m: MonitorFrame, shape: tuple[int, int] | None, gamma: float
+) -> torch.Tensor:
+    if m.spec is not None:
+        if shape is None:
+            raise DeviceError(
+                f"acquire: the named monitor image {m.spec!r} needs the monitor size; "
+                "give a display that knows it (tk:, sim:) or a --rig file with the monitor"
+            )
+        return m.load(shape[0], shape[1], gamma)
+    if shape is None:
+        return read_image(m.image_path, channels=3)
+    return m.load(shape[0], shape[1], gamma)
+
+
+def _state_doc(planned, devices, settle_s, burst, encoding, complete, warnings) -> dict:
+    return {
+        "format": STATE_FORMAT,
+        "version": STATE_VERSION,
+        "complete": bool(complete),
+        "encoding": encoding,
+        "settle_s": float(settle_s),
+        "burst": int(burst),
+        "devices": devices,
+        "planned": [r.to_json() for r in planned],
+        "warnings": list(warnings),
+    }
+
+
+def read_state(out: str | os.PathLike) -> dict | None:
+    """The ``acquire.json`` of a capture folder, or None where there is none."""
+    path = Path(out) / STATE_NAME
+    if not path.is_file():
+        return None
+    doc = read_json(path, "acquisition state")
+    if not isinstance(doc, dict) or doc.get("format") != STATE_FORMAT:
+        raise FormatError(f"{path}: expected format '{STATE_FORMAT}', found {doc.get('format')!r}")
+    if doc.get("version") != STATE_VERSION:
+        raise FormatError(f"{path}: expected version {STATE_VERSION}, found {doc.get('version')!r}")
+    return doc
+
+
+def _frame_ok(path: Path, cam: CameraCalib | None) -> bool:
+    if not path.is_file():
+        return False
+    if cam is None:
+        return True
+    try:
+        h, w, _ = image_size(path)
+    except (FormatError, ValueError, OSError):
+        return False
+    return (h, w) == (cam.height, cam.width)
+
+
+def frame_warnings(record: FrameRecord, image: torch.Tensor, shown_max: float) -> list[str]:
+    """Saturated and dark-frame warnings for one captured ``(H, W, 3)`` image."""
+    out = []
+    sat = float((image >= 1.0).float().mean())
+    if sat > SATURATED_FRACTION:
+        out.append(
+            f"frame {record.index} ({record.file}): {100 * sat:.1f}% of pixels saturated; "
+            "shorten the exposure or lower the gain"
+        )
+    if float(image.max()) < DARK_MAXIMUM and shown_max > 0:
+        out.append(
+            f"frame {record.index} ({record.file}): all dark (maximum below 1/255) under a lit "
+            "monitor; is the lens covered, the monitor off, or the exposure far too short?"
+        )
+    return out
+
+
+def acquire_capture(
+    plan: Sequence[str],
+    out: str | os.PathLike,
+    cameras: Sequence[Any],
+    display: Any,
+    turntable: Any | None = None,
+    *,
+    rig: RigCalib | None = None,
+    monitor_positions: Sequence[int] | None = None,
+    angles: Sequence[float] | None = None,
+    encoding: str = "png16",
+    settle_s: float = 0.0,
+    burst: int = 1,
+    timeout_s: float = 10.0,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+    device_names: dict | None = None,
+    ask: Callable[[str, float | None], str] | None = None,
+    human_timeout_s: float | None = 600.0,
+    report: Callable[[str], None] | None = None,
+    sleep: Callable[[float], None] = time.sleep,
+) -> tuple[CaptureManifest, AcquireReport]:
+    """Take the frames of ``plan`` with the given devices into the capture folder ``out``.
+
+    Args:
+        plan: monitor image specs or one plan folder (as ``torchrecon simulate --patterns``).
+        out: the capture folder.
+        cameras: :class:`~torchrecon.devices.base.Camera` objects; a frame's ``camera`` field is
+            its position in this list.
+        display: the :class:`~torchrecon.devices.base.Display` that shows the monitor images.
+        turntable: a :class:`~torchrecon.devices.base.Turntable` or None (object fixed).
+        rig: calibration to write into the manifest (else what the devices report).
+        monitor_positions: monitor position indices (default all calibrated positions, or 0).
+        angles: turntable angles in radians (default the turntable's ``default_angles()``, or 0).
+        encoding: ``png16``, ``png8`` or ``npy``.
+        settle_s: seconds to wait after a monitor image is shown before capturing.
+        burst: images averaged per frame (noise falls as ``1/sqrt(burst)``).
+        timeout_s: the limit of every device wait.
+        resume: continue an interrupted acquisition in ``out`` (same plan), taking only
+            the frames not yet written.
+        overwrite: replace whatever capture ``out`` holds.
+        device_names: URIs of the devices, kept in ``acquire.json``.
+        ask: ``ask(message, timeout)`` for what a person must do (move the monitor); default
+            a terminal prompt.
+        report: where warnings go as they happen (default ``tqdm.write``).
+
+    Returns:
+        ``(manifest, report)``: the final ``capture.json`` (``source`` = ``"acquire"``) and what
+        was done.
+
+    Raises:
+        DeviceError: a device failed or timed out (what was taken stays; rerun with ``resume``).
+    """
+    t0 = time.perf_counter()
+    out = Path(out)
+    cameras = list(cameras)
+    if not cameras:
+        raise DeviceError("acquire: expected at least one camera, found none")
+    if burst < 1:
+        raise TorchreconError(f"acquire: expected --burst >= 1, found {burst}")
+    if settle_s < 0 or timeout_s <= 0:
+        raise TorchreconError(
+            f"acquire: expected settle >= 0 and timeout > 0, found {settle_s} and {timeout_s}"
+        )
+    say = report or tqdm.write
+    rig = rig or RigCalib()
+    if ask is None:
+        from torchrecon.devices.turntable_manual import ask_terminal
+
+        ask = ask_terminal
+
+    # ---- calibration known now (devices first, then the rig file overrides)
+    monitor = rig.monitor if rig.monitor is not None else display.monitor_calib()
+    cam_calibs: list[CameraCalib | None] = []
+    for i, cam in enumerate(cameras):
+        c = rig.cameras[i] if rig.cameras is not None and i < len(rig.cameras) else None
+        cam_calibs.append(c if c is not None else cam.calibration())
+    tt_axis = rig.turntable
+    if tt_axis is None and turntable is not None:
+        tt_axis = turntable.axis()
+
+    # ---- the plan
+    mframes = monitor_frames_from_specs(list(plan), encoding)
+    plan_patterns = _plan_patterns(list(plan))
+    if monitor_positions is None:
+        monitor_positions = list(range(len(monitor.positions))) if monitor is not None else [0]
+    n_pos = len(monitor.positions) if monitor is not None else 1
+    for p in monitor_positions:
+        if not 0 <= p < n_pos:
+            raise TorchreconError(
+                f"monitor positions: expected indices in 0..{n_pos - 1}, found {p}"
+            )
+    if angles is None:
+        angles = (turntable.default_angles() if turntable is not None else None) or [0.0]
+    angles = [float(a) for a in angles]
+    if turntable is None and any(abs(a - angles[0]) > 0 for a in angles):
+        raise TorchreconError(
+            "acquire: several turntable angles need a --turntable (manual: to turn it by hand)"
+        )
+    planned_pairs = plan_records(mframes, len(cameras), list(monitor_positions), angles)
+    planned = [r for r, _ in planned_pairs]
+    devices = device_names or {
+        "cameras": [getattr(c, "name", "?") for c in cameras],
+        "display": getattr(display, "name", "?"),
+        "turntable": None if turntable is None else getattr(turntable, "name", "?"),
+    }
+
+    # ---- the output folder
+    state = read_state(out) if out.is_dir() else None
+    warnings: list[str] = []
+    old_manifest: CaptureManifest | None = None
+    if resume and state is not None:
+        if state["planned"] != [r.to_json() for r in planned]:
+            old = state["planned"]
+            new = [r.to_json() for r in planned]
+            where = next(
+                (i for i, (a, b) in enumerate(zip(old, new)) if a != b), min(len(old), len(new))
+            )
+            raise TorchreconError(
+                f"acquire --resume: {out} was started with another plan or other views "
+                f"({len(old)} planned frames there, {len(new)} now; first difference at frame "
+                f"{where}); use the same plan and options, or --overwrite to start over"
+            )
+        if state.get("encoding", encoding) != encoding:
+            raise TorchreconError(
+                f"acquire --resume: {out} uses encoding {state.get('encoding')}, not {encoding}"
+            )
+        warnings = list(state.get("warnings", []))
+        if (out / MANIFEST_NAME).is_file():
+            old_manifest = CaptureManifest.load(out)
+    elif resume and out.is_dir() and any(out.iterdir()):
+        raise TorchreconError(
+            f"acquire --resume: {out} holds no interrupted acquisition ({STATE_NAME} missing); "
+            "pass --overwrite to replace what is there"
+        )
+    else:
+        if state is not None and not overwrite:
+            n_done = sum((out / r["file"]).is_file() for r in state["planned"])
+            raise TorchreconError(
+                f"output {out} holds an acquisition ({n_done} of {len(state['planned'])} frames); "
+                "pass --resume to continue it or --overwrite to start over"
+            )
+        prepare_output(out, overwrite)
+        (out / STATE_NAME).unlink(missing_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
+    if old_manifest is not None:  # keep what the first run learned (placeholder sizes)
+        for i, c in enumerate(cam_calibs):
+            seen = any(f.camera == i for f in old_manifest.frames)
+            if c is None and seen and i < len(old_manifest.cameras):
+                cam_calibs[i] = old_manifest.cameras[i]
+        monitor = monitor if monitor is not None else old_manifest.monitor
+        tt_axis = tt_axis if tt_axis is not None else old_manifest.turntable
+
+    gamma = monitor.gamma if monitor is not None else 2.2
+    shape = (monitor.n_rows, monitor.n_cols) if monitor is not None else display.shape
+
+    done = {r.index for r in planned if resume and _frame_ok(out / r.file, cam_calibs[r.camera])}
+    skipped = len(done)
+
+    # Keep the shown monitor images with the capture (once each), as simulate does.
+    for m in mframes:
+        if m.monitor_image is not None and not (out / m.monitor_image).exists():
+            if m.image_path is not None:
+                (out / m.monitor_image).parent.mkdir(parents=True, exist_ok=True)
+                tmp = out / m.monitor_image
+                shutil.copyfile(m.image_path, tmp.with_name(f".{tmp.name}.tmp"))
+                os.replace(tmp.with_name(f".{tmp.name}.tmp"), tmp)
+            else:
+                write_image(out / m.monitor_image, _load_monitor_image(m, shape, gamma), "png16")
+
+    extra: dict = {}
+    for dev in [*cameras, display, turntable]:
+        if dev is not None and hasattr(dev, "manifest_extra"):
+            for k, v in dev.manifest_extra().items():
+                extra.setdefault(k, v)
+
+    def manifest_now() -> CaptureManifest:
+        cams = [
+            c if c is not None else _placeholder_camera(i, 1, 1) for i, c in enumerate(cam_calibs)
+        ]
+        return CaptureManifest(
+            cameras=cams,
+            frames=[r for r in planned if r.index in done],
+            monitor=monitor,
+            turntable=tt_axis,
+            patterns=plan_patterns,
+            encoding=encoding,
+            source="acquire",
+            extra=extra,
+        )
+
+    def save_state(complete: bool) -> None:
+        atomic_write_json(
+            out / STATE_NAME,
+            _state_doc(planned, devices, settle_s, burst, encoding, complete, warnings),
+        )
+
+    save_state(False)
+    if all(c is not None for c in cam_calibs):
+        manifest_now().save(out)
+
+    # ---- execution order: group by (monitor position, angle), show each image once
+    groups: dict[tuple[int, float], list[tuple[FrameRecord, MonitorFrame]]] = {}
+    for rec, m in planned_pairs:
+        if rec.index not in done:
+            groups.setdefault((rec.monitor_position, rec.turntable_angle), []).append((rec, m))
+
+    bar = tqdm(
+        total=len(planned), initial=skipped, desc="acquire", unit="frame", disable=not progress
+    )
+    taken = 0
+    cur_pos: int | None = None
+    cur_angle: float | None = None
+    try:
+        for (p, a), items in groups.items():
+            if p != cur_pos and (len(monitor_positions) > 1 or p != 0):
+                if not display.move_to_position(p, timeout_s):
+                    ask(
+                        f"move the monitor to calibrated position {p}, then press Enter",
+                        human_timeout_s,
+                    )
+            cur_pos = p
+            if turntable is not None and a != cur_angle:
+                reached = float(turntable.rotate_to(a, timeout_s))
+                if abs(reached - a) > ANGLE_TOLERANCE:
+                    raise DeviceError(
+                        f"turntable {turntable.name}: asked for {a:.4f} rad, it reports {reached:.4f} rad"
+                    )
+                cur_angle = a
+            by_image: dict[int, tuple[MonitorFrame, list[FrameRecord]]] = {}
+            for rec, m in items:
+                by_image.setdefault(id(m), (m, []))[1].append(rec)
+            for m, recs in by_image.values():
+                image = _load_monitor_image(m, shape, gamma)
+                display.show(image, timeout_s)
+                if settle_s > 0:
+                    sleep(settle_s)
+                shown_max = float(image.max())
+                for rec in recs:
+                    cam = cameras[rec.camera]
+                    if burst > 1:
+                        stack = cam.capture_burst(burst, rec, timeout_s)
+                        img = stack.to(torch.float32).mean(0)
+                    else:
+                        img = cam.capture(rec, timeout_s)
+                    if img.dim() != 3 or img.shape[-1] != 3:
+                        raise DeviceError(
+                            f"camera {cam.name}: expected an (H, W, 3) image, found {tuple(img.shape)}"
+                        )
+                    if not bool(torch.isfinite(img).all()):
+                        raise DeviceError(
+                            f"camera {cam.name}: frame {rec.index} has NaN/Inf pixels"
+                        )
+                    h, w = int(img.shape[0]), int(img.shape[1])
+                    calib = cam_calibs[rec.camera]
+                    if calib is None:
+                        calib = cam_calibs[rec.camera] = _placeholder_camera(rec.camera, h, w)
+                        say(
+                            f"acquire: camera {rec.camera} ({cam.name}) is uncalibrated; capture.json "
+                            "gets a placeholder K until 'torchrecon calibrate camera' is run"
+                        )
+                    elif (h, w) != (calib.height, calib.width):
+                        raise DeviceError(
+                            f"camera {cam.name}: frame {rec.index} is {w}x{h}, the calibration "
+                            f"says {calib.width}x{calib.height}"
+                        )
+                    write_frame(out, rec, img.clamp(0.0, 1.0), encoding)
+                    done.add(rec.index)
+                    taken += 1
+                    manifest_now().save(out)
+                    for line in frame_warnings(rec, img, shown_max):
+                        warnings.append(line)
+                        say(line)
+                    bar.update(1)
+    except DeviceError as exc:
+        save_state(False)
+        raise DeviceError(
+            f"{exc}; {len(done)} of {len(planned)} frames are saved in {out}: fix the device "
+            "and rerun with --resume"
+        ) from None
+    except BaseException:
+        save_state(False)
+        raise
+    finally:
+        bar.close()
+
+    manifest = manifest_now()
+    manifest.save(out)
+    save_state(True)
+    return manifest, AcquireReport(len(planned), taken, skipped, warnings, time.perf_counter() - t0)
+
+
+def load_rig_calib(path: str | os.PathLike | None) -> RigCalib:
+    """A :class:`RigCalib` from a rig file (``torchrecon.rig`` JSON, see docs/rig.md) or a
+    capture folder / ``capture.json`` whose calibration is reused."""
+    if path is None:
+        return RigCalib()
+    p = Path(path)
+    if p.is_dir() or p.name == MANIFEST_NAME:
+        m = CaptureManifest.load(p)
+        return RigCalib(m.cameras, m.monitor, m.turntable)
+    from torchrecon.geometry.calib import RigFile
+
+    rf = RigFile.load(p)
+    return RigCalib(rf.cameras or None, rf.monitor, rf.turntable)
+
+
+__all__ = [
+    "STATE_NAME",
+    "RigCalib",
+    "AcquireReport",
+    "plan_records",
+    "frame_warnings",
+    "read_state",
+    "acquire_capture",
+    "load_rig_calib",
+]

@@ -1,0 +1,248 @@
+"""The virtual lab as devices: ``sim:SCENE.yaml`` cameras, display and turntable.
+
+All ``sim:`` devices opened with the same scene file in one :class:`DeviceContext` share one
+:class:`SimLab`: the display sets the monitor image and position, the turntable sets the angle,
+and a camera renders the scene's view as it stands, exactly as ``torchrecon simulate`` does
+(the same noise-free render, then Gaussian noise drawn from
+:func:`torchrecon.capture.simulate.frame_generator` ``(seed, frame index)``, then clipped to
+[0, 1]). So ``torchrecon acquire`` on sim devices writes the same frames as ``simulate``.
+
+URI options:
+
+- camera: ``sim:SCENE.yaml?camera=0&seed=0&noise=0.005`` (camera index in the scene, noise
+  seed, noise sigma as a fraction of white; default the scene's);
+- display: ``sim:SCENE.yaml`` (its monitor; positions are moved by the lab itself);
+- turntable: ``sim:SCENE.yaml`` (the scene's turntable angles are the default angles).
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from torchrecon.capture.format import CameraCalib, FrameRecord, MonitorCalib
+from torchrecon.devices.base import (
+    CameraBase,
+    DeviceContext,
+    DeviceURI,
+    DisplayBase,
+    TurntableBase,
+)
+from torchrecon.errors import DeviceError
+from torchrecon.shape_check import check_shape
+
+
+class SimLab:
+    """One virtual-lab scene and its current state (monitor image/position, turntable angle).
+
+    Traces are cached per ``(camera, monitor_position, angle)`` (the last ``cache`` of them).
+    """
+
+    def __init__(self, scene: Any, cache: int = 4):
+        self.scene = scene
+        self.image: torch.Tensor | None = None  # (n_rows, n_cols, 3) display values
+        self.monitor_position = 0
+        self.angle = 0.0
+        self._traces: OrderedDict[tuple[int, int, float], Any] = OrderedDict()
+        self._cache = max(1, int(cache))
+
+    @classmethod
+    def from_path(cls, path: str | Path) -> SimLab:
+        from torchrecon.sim.scenes import load_scene
+
+        p = Path(path)
+        if not p.is_file():
+            raise DeviceError(
+                f"sim:{path}: expected a scene YAML file, found none (e.g. sim:configs/scenes/sphere.yaml)"
+            )
+        return cls(load_scene(p))
+
+    def trace(self, camera: int) -> Any:
+        key = (int(camera), int(self.monitor_position), float(self.angle))
+        if key not in self._traces:
+            self._traces[key] = self.scene.trace(
+                camera=key[0], monitor_position=key[1], turntable_angle=key[2]
+            )
+            while len(self._traces) > self._cache:
+                self._traces.popitem(last=False)
+        self._traces.move_to_end(key)
+        return self._traces[key]
+
+
+def _lab(uri: DeviceURI, context: DeviceContext) -> SimLab:
+    if not uri.target:
+        raise DeviceError(
+            f"{uri.text!r}: expected sim:SCENE.yaml (e.g. sim:configs/scenes/sphere.yaml)"
+        )
+    key = f"sim:{Path(uri.target).resolve()}"
+    return context.get_or_create(key, lambda: SimLab.from_path(uri.target))
+
+
+def _burst_generator(seed: int, index: int, k: int) -> torch.Generator:
+    from torchrecon.capture.simulate import frame_generator
+
+    if k == 0:
+        return frame_generator(seed, index)
+    return torch.Generator().manual_seed(
+        (int(seed) * 1_000_003 + int(index) + 7_919 * int(k) * 2**32) % (2**63 - 1)
+    )
+
+
+class SimCamera(CameraBase):
+    """Camera ``camera`` of a :class:`SimLab`; ``capture`` renders ``(H, W, 3)`` in [0, 1]."""
+
+    def __init__(
+        self, lab: SimLab, camera: int = 0, seed: int = 0, noise_sigma: float | None = None
+    ):
+        n = lab.scene.rig.cameras.batch_size
+        if not 0 <= camera < n:
+            raise DeviceError(f"sim camera: expected a camera index in 0..{n - 1}, found {camera}")
+        self.lab = lab
+        self.camera = int(camera)
+        self.seed = int(seed)
+        self.noise_sigma = float(lab.scene.noise_sigma if noise_sigma is None else noise_sigma)
+        self.name = f"sim:{lab.scene.name}#cam{camera}"
+        self._count = 0
+
+    def _one(self, index: int, k: int) -> torch.Tensor:
+        from torchrecon.capture.simulate import _render
+
+        if self.lab.image is None:
+            raise DeviceError(f"camera {self.name}: nothing is shown on the simulated monitor yet")
+        trace = self.lab.trace(self.camera)
+        img = _render(trace, self.lab.image[None].to(trace.weight.dtype))[0]
+        if self.noise_sigma > 0:
+            noise = torch.randn(
+                img.shape, generator=_burst_generator(self.seed, index, k), dtype=img.dtype
+            )
+            img = img + self.noise_sigma * noise
+        return img.clamp(0.0, 1.0).to(torch.float32)
+
+    def _index(self, frame: FrameRecord | None) -> int:
+        if frame is not None:
+            return int(frame.index)
+        self._count += 1
+        return self._count - 1
+
+    def capture(
+        self, frame: FrameRecord | None = None, timeout_s: float | None = None
+    ) -> torch.Tensor:
+        """``(H, W, 3)``: the frame ``frame.index`` gets the noise ``simulate`` gives it."""
+        return self._one(self._index(frame), 0)
+
+    def capture_burst(
+        self, n: int, frame: FrameRecord | None = None, timeout_s: float | None = None
+    ) -> torch.Tensor:
+        """``(n, H, W, 3)``; image 0 is :meth:`capture`'s, the others have fresh noise."""
+        if n < 1:
+            raise DeviceError(f"camera {self.name}: expected a burst of at least 1, found {n}")
+        idx = self._index(frame)
+        return torch.stack([self._one(idx, k) for k in range(n)])
+
+    def calibration(self) -> CameraCalib:
+        return CameraCalib.from_camera(self.lab.scene.rig.cameras, self.camera, f"cam{self.camera}")
+
+    def manifest_extra(self) -> dict:
+        return {"scene": self.lab.scene.name, "seed": self.seed, "noise_sigma": self.noise_sigma}
+
+
+class SimDisplay(DisplayBase):
+    """The scene's monitor; ``show`` takes ``(n_rows, n_cols, 3)`` display values."""
+
+    def __init__(self, lab: SimLab):
+        self.lab = lab
+        self.name = f"sim:{lab.scene.name}#monitor"
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        m = self.lab.scene.rig.monitor
+        return int(m.n_rows), int(m.n_cols)
+
+    def show(self, image: torch.Tensor, timeout_s: float | None = None) -> None:
+        n_rows, n_cols = self.shape
+        check_shape(image, f"{n_rows} {n_cols} 3", "monitor image")
+        self.lab.image = image.detach().to("cpu", torch.float32).clamp(0.0, 1.0)
+
+    def move_to_position(self, position: int, timeout_s: float | None = None) -> bool:
+        n = len(self.lab.scene.rig.monitor_positions)
+        if not 0 <= position < n:
+            raise DeviceError(
+                f"display {self.name}: expected a position in 0..{n - 1}, found {position}"
+            )
+        self.lab.monitor_position = int(position)
+        return True
+
+    def monitor_calib(self) -> MonitorCalib:
+        rig = self.lab.scene.rig
+        m = rig.monitor
+        return MonitorCalib(
+            n_rows=m.n_rows,
+            n_cols=m.n_cols,
+            width_m=float(m.width_m),
+            height_m=float(m.height_m),
+            positions=[T.detach().to("cpu", torch.float64) for T in rig.monitor_positions],
+            gamma=float(m.gamma),
+            brightness=float(m.brightness),
+        )
+
+
+class SimTurntable(TurntableBase):
+    """The scene's turntable (or a virtual one at angle 0 when the scene has none)."""
+
+    def __init__(self, lab: SimLab):
+        self.lab = lab
+        self.name = f"sim:{lab.scene.name}#turntable"
+
+    def rotate_to(self, angle: float, timeout_s: float | None = None) -> float:
+        self.lab.angle = float(angle)
+        return self.lab.angle
+
+    def angle(self) -> float:
+        return self.lab.angle
+
+    def default_angles(self) -> list[float] | None:
+        tt = self.lab.scene.rig.turntable
+        return None if tt is None else [float(a) for a in tt.angles]
+
+    def axis(self) -> dict | None:
+        tt = self.lab.scene.rig.turntable
+        if tt is None:
+            return None
+        return {
+            "axis_point": [float(x) for x in tt.axis_point],
+            "axis_dir": [float(x) for x in tt.axis_dir],
+        }
+
+
+def open_camera(uri: DeviceURI, context: DeviceContext) -> SimCamera:
+    uri.check_options(("camera", "seed", "noise"))
+    return SimCamera(
+        _lab(uri, context),
+        camera=uri.get("camera", 0, int),
+        seed=uri.get("seed", 0, int),
+        noise_sigma=uri.get("noise", None, float),
+    )
+
+
+def open_display(uri: DeviceURI, context: DeviceContext) -> SimDisplay:
+    uri.check_options(())
+    return SimDisplay(_lab(uri, context))
+
+
+def open_turntable(uri: DeviceURI, context: DeviceContext) -> SimTurntable:
+    uri.check_options(())
+    return SimTurntable(_lab(uri, context))
+
+
+__all__ = [
+    "SimLab",
+    "SimCamera",
+    "SimDisplay",
+    "SimTurntable",
+    "open_camera",
+    "open_display",
+    "open_turntable",
+]

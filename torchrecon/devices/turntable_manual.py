@@ -1,0 +1,93 @@
+"""A turntable turned by hand: ``manual:`` (``manual:?step=30`` suggests 30-degree steps).
+
+``rotate_to`` prints "turn the table to X degrees and press Enter" and waits for Enter, at most
+``timeout`` seconds (``manual:?timeout=600``, default 600): a person may be slow, but no wait is
+endless. :func:`ask_terminal` is the prompt, also used by ``acquire`` when the monitor must be
+moved by hand.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import sys
+from collections.abc import Callable
+
+from torchrecon.devices.base import DeviceContext, DeviceURI, TurntableBase
+from torchrecon.errors import DeviceError
+
+
+def ask_terminal(message: str, timeout_s: float | None = 600.0) -> str:
+    """Print ``message`` and wait for a line on stdin, at most ``timeout_s`` seconds.
+
+    Raises:
+        DeviceError: nobody answered in time, or stdin is closed (not interactive).
+    """
+    print(f"{message} ", end="", file=sys.stderr, flush=True)
+    stream = sys.stdin
+    if stream is None or stream.closed:
+        raise DeviceError(f"manual step: '{message}' needs a person at the terminal (stdin closed)")
+    try:
+        fileno = stream.fileno()
+    except (OSError, ValueError, AttributeError):
+        fileno = None
+    if fileno is not None and timeout_s is not None:
+        ready, _, _ = select.select([stream], [], [], float(timeout_s))
+        if not ready:
+            raise DeviceError(
+                f"manual step: nobody pressed Enter within {timeout_s:g} s ({message})"
+            )
+    line = stream.readline()
+    if line == "":
+        raise DeviceError(f"manual step: '{message}' got end of input (run it from a terminal)")
+    return line.strip()
+
+
+class ManualTurntable(TurntableBase):
+    """Asks a person to turn the table; the angle reached is the one asked for."""
+
+    def __init__(
+        self,
+        ask: Callable[[str, float | None], str] | None = None,
+        timeout_s: float = 600.0,
+        default_step_deg: float | None = None,
+    ):
+        self.ask = ask or ask_terminal
+        self.timeout_s = float(timeout_s)
+        self.step = default_step_deg
+        self.name = "manual:"
+        self._angle = 0.0
+
+    def rotate_to(self, angle: float, timeout_s: float | None = None) -> float:
+        deg = math.degrees(angle)
+        answer = self.ask(
+            f"turn the turntable to {deg:.1f} degrees, then press Enter (or type the angle reached)",
+            self.timeout_s,
+        )
+        if answer:
+            try:
+                angle = math.radians(float(answer))
+            except ValueError:
+                raise DeviceError(
+                    f"turntable manual: expected Enter or an angle in degrees, found {answer!r}"
+                ) from None
+        self._angle = float(angle)
+        return self._angle
+
+    def default_angles(self) -> list[float] | None:
+        if not self.step:
+            return None
+        n = max(1, int(round(360.0 / self.step)))
+        return [2 * math.pi * i / n for i in range(n)]
+
+
+def open_turntable(uri: DeviceURI, context: DeviceContext) -> ManualTurntable:
+    uri.check_options(("timeout", "step"))
+    return ManualTurntable(
+        ask=context.ask,
+        timeout_s=uri.get("timeout", 600.0, float),
+        default_step_deg=uri.get("step", None, float),
+    )
+
+
+__all__ = ["ask_terminal", "ManualTurntable", "open_turntable"]
