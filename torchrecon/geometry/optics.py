@@ -130,7 +130,8 @@ def snell_normal(d_in: torch.Tensor, d_out: torch.Tensor, eta, eps: float = 1e-1
     check_shape(d_out, "* 3", "d_out")
     eta_t = _as_tensor(eta, d_in)
     m = eta_t * d_in - d_out
-    m = m / torch.sqrt((m * m).sum(-1, keepdim=True) + eps)
+    # |m| is regularised by eps (a length): exact to ~(eps/|m|)^2, finite gradient at m = 0
+    m = m / torch.sqrt((m * m).sum(-1, keepdim=True) + eps * eps)
     return face_against(m, d_in)
 
 
