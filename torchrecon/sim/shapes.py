@@ -526,13 +526,14 @@ def _moller_trumbore(o, d, tri, eps, bary_tol: float = 0.0):
     """Ray-triangle distances; broadcasts ``o, d (..., 3)`` with ``tri (..., 3, 3)``."""
     v0, v1, v2 = tri[..., 0, :], tri[..., 1, :], tri[..., 2, :]
     e1, e2 = v1 - v0, v2 - v0
-    p = torch.linalg.cross(d.expand_as(e2), e2, dim=-1)
+    s = o - v0
+    d, e1, e2, s = torch.broadcast_tensors(d, e1, e2, s)
+    p = torch.linalg.cross(d, e2, dim=-1)
     det = (e1 * p).sum(-1)
     ok = det.abs() > 1e-20
     inv = 1.0 / torch.where(ok, det, torch.ones_like(det))
-    s = o - v0
     u = (s * p).sum(-1) * inv
-    q = torch.linalg.cross(s, e1.expand_as(s), dim=-1)
+    q = torch.linalg.cross(s, e1, dim=-1)
     v = (d * q).sum(-1) * inv
     t = (e2 * q).sum(-1) * inv
     ok = ok & (u >= -bary_tol) & (v >= -bary_tol) & (u + v <= 1 + bary_tol) & (t > eps)
