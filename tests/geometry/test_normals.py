@@ -168,6 +168,16 @@ class TestPcaNormalsGrid:
             torch.testing.assert_close(n[b : b + 1], nb)
             assert torch.equal(ok[b : b + 1], okb)
 
+    def test_chunk_rows_invariance(self):
+        p, hit, _, _ = _sphere_view(20, 20)
+        n, ok = pca_normals_grid(p, hit)
+        for rows in (1, 3, 7):
+            n_c, ok_c = pca_normals_grid(p, hit, window=3, chunk_rows=rows)
+            torch.testing.assert_close(n_c, n, atol=0, rtol=0)
+            assert torch.equal(ok_c, ok)
+        n5, _ = pca_normals_grid(p, hit, window=5)
+        torch.testing.assert_close(pca_normals_grid(p, hit, window=5, chunk_rows=4)[0], n5)
+
     def test_gradcheck_curved(self):
         v, u = torch.meshgrid(torch.arange(5.0), torch.arange(5.0), indexing="ij")
         x, y = 0.1 * u.double(), 0.1 * v.double()

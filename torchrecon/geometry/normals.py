@@ -103,6 +103,38 @@ def _cov_normal(
 # organised grids
 
 
+def _grid_block(
+    p_pad: torch.Tensor,
+    w_pad: torch.Tensor,
+    valid: torch.Tensor,
+    window: int,
+    min_valid: int,
+    degenerate_ratio: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Normals of a block of rows: ``p_pad (B, h + 2r, W + 2r, 3)``, ``w_pad`` its weights."""
+    B, h, W = valid.shape
+    offsets = [(dy, dx) for dy in range(window) for dx in range(window)]
+
+    def sl(x: torch.Tensor, dy: int, dx: int) -> torch.Tensor:
+        return x[:, dy : dy + h, dx : dx + W]
+
+    count = torch.zeros(B, h, W, dtype=p_pad.dtype, device=p_pad.device)
+    s1 = torch.zeros(B, h, W, 3, dtype=p_pad.dtype, device=p_pad.device)
+    for dy, dx in offsets:  # loop over the window offsets, each a whole-block tensor op
+        wi = sl(w_pad, dy, dx)
+        count = count + wi
+        s1 = s1 + sl(p_pad, dy, dx) * wi.unsqueeze(-1)
+    mean = s1 / count.clamp_min(1.0).unsqueeze(-1)
+    cov = torch.zeros(B, h, W, 3, 3, dtype=p_pad.dtype, device=p_pad.device)
+    for dy, dx in offsets:
+        wi = sl(w_pad, dy, dx)
+        q = (sl(p_pad, dy, dx) - mean) * wi.unsqueeze(-1)
+        cov = cov + q.unsqueeze(-1) * q.unsqueeze(-2)
+    cov = cov / count.clamp_min(1.0)[..., None, None]
+    ok = valid & (count >= min_valid)
+    return _cov_normal(cov, ok, degenerate_ratio)
+
+
 def pca_normals_grid(
     points: torch.Tensor,
     valid: torch.Tensor | None = None,
@@ -110,14 +142,16 @@ def pca_normals_grid(
     viewpoint: torch.Tensor | None = None,
     min_valid: int = 3,
     degenerate_ratio: float = 1e-6,
+    chunk_rows: int | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """PCA normals of an organised point grid (a depth map turned into points).
 
     For every pixel, the covariance of the valid points in the ``window x window`` neighbourhood
     (the pixel itself included) is formed in two passes (mean, then centred second moments, so
     float32 stays accurate far from the origin); its smallest eigenvector is the normal. The
-    window is visited by ``window**2`` shifted slices of the whole batch (no loop over pixels);
-    memory is a few times that of ``points``.
+    window is visited by ``window**2`` shifted slices (no loop over pixels), on blocks of
+    ``chunk_rows`` rows at a time, so the working memory is bounded (about 2**20 pixels per block
+    by default) whatever the image size.
 
     Args:
         points: ``(B, H, W, 3)`` points (any frame; invalid entries may hold NaN/Inf).
@@ -128,6 +162,8 @@ def pca_normals_grid(
         min_valid: fewest valid points in the window (centre included) for a normal (>= 3).
         degenerate_ratio: a window whose middle covariance eigenvalue is below this fraction
             of the trace (collinear points) is flagged invalid.
+        chunk_rows: rows per block (default: about ``2**20 / (B W)``); the result does not
+            depend on it.
 
     Returns:
         ``normals (B, H, W, 3)`` unit normals (exactly 0 where invalid, never NaN) and
@@ -146,6 +182,21 @@ def pca_normals_grid(
         raise ShapeError(f"window: expected an odd size >= 3, found {window}")
     if min_valid < 3:
         raise ShapeError(f"min_valid: expected >= 3 (a plane needs 3 points), found {min_valid}")
+    if viewpoint is not None:
+        check_shape(viewpoint, "* 3", "viewpoint")
+        vp = (
+            viewpoint.reshape(-1, 1, 1, 3)
+            if viewpoint.dim() == 2
+            else viewpoint.reshape(1, 1, 1, 3)
+        )
+        if viewpoint.dim() > 2 or vp.shape[0] not in (1, B):
+            raise ShapeError(
+                f"viewpoint: expected shape (B, 3) or (3,) with B={B}, found {tuple(viewpoint.shape)}"
+            )
+    if chunk_rows is None:
+        chunk_rows = max(1, (1 << 20) // max(1, B * W))
+    if chunk_rows < 1:
+        raise ShapeError(f"chunk_rows: expected a positive number of rows, found {chunk_rows}")
     r = window // 2
     finite = torch.isfinite(points).all(-1)
     valid = valid & finite
@@ -154,41 +205,26 @@ def pca_normals_grid(
     # pad H and W by r (zeros -> weight 0)
     p_pad = F.pad(p, (0, 0, r, r, r, r))
     w_pad = F.pad(w, (r, r, r, r))
-    offsets = [(dy, dx) for dy in range(window) for dx in range(window)]
-
-    def sl(x: torch.Tensor, dy: int, dx: int) -> torch.Tensor:
-        return x[:, dy : dy + H, dx : dx + W]
-
-    count = torch.zeros(B, H, W, dtype=points.dtype, device=points.device)
-    s1 = torch.zeros_like(p)
-    for dy, dx in offsets:
-        wi = sl(w_pad, dy, dx)
-        count = count + wi
-        s1 = s1 + sl(p_pad, dy, dx) * wi.unsqueeze(-1)
-    mean = s1 / count.clamp_min(1.0).unsqueeze(-1)
-    cov = torch.zeros(B, H, W, 3, 3, dtype=points.dtype, device=points.device)
-    for dy, dx in offsets:
-        wi = sl(w_pad, dy, dx)
-        q = (sl(p_pad, dy, dx) - mean) * wi.unsqueeze(-1)
-        cov = cov + q.unsqueeze(-1) * q.unsqueeze(-2)
-    cov = cov / count.clamp_min(1.0)[..., None, None]
-    ok = valid & (count >= min_valid)
-    n, ok = _cov_normal(cov, ok, degenerate_ratio)
+    ns, oks = [], []
+    for s0 in range(0, H, chunk_rows):  # blocks of rows (plus a halo of r) bound the memory
+        h = min(chunk_rows, H - s0)
+        n_b, ok_b = _grid_block(
+            p_pad[:, s0 : s0 + h + 2 * r],
+            w_pad[:, s0 : s0 + h + 2 * r],
+            valid[:, s0 : s0 + h],
+            window,
+            min_valid,
+            degenerate_ratio,
+        )
+        ns.append(n_b)
+        oks.append(ok_b)
+    n = torch.cat(ns, dim=1)
+    ok = torch.cat(oks, dim=1)
     if viewpoint is None:
         towards = torch.zeros_like(n)
         towards[..., 2] = -1.0
     else:
-        check_shape(viewpoint, "* 3", "viewpoint")
-        vp = (
-            viewpoint.reshape(-1, 1, 1, 3)
-            if viewpoint.dim() == 2
-            else viewpoint.reshape(1, 1, 1, 3)
-        )
-        if vp.shape[0] not in (1, B):
-            raise ShapeError(
-                f"viewpoint: expected shape (B, 3) or (3,) with B={B}, found {tuple(viewpoint.shape)}"
-            )
-        towards = vp - p
+        towards = vp.to(p) - p
     n = _orient(n, towards)
     n = torch.where(ok.unsqueeze(-1), n, torch.zeros_like(n))
     return n, ok
