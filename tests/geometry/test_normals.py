@@ -275,6 +275,36 @@ class TestPcaNormalsPoints:
         )
         torch.testing.assert_close(n_chunk, n, atol=1e-10, rtol=0)
 
+    def _torus(self, n=3000, seed=0):
+        g = torch.Generator().manual_seed(seed)
+        u = torch.rand(n, generator=g, dtype=torch.float64) * 2 * math.pi
+        v = torch.rand(n, generator=g, dtype=torch.float64) * 2 * math.pi
+        ring = 1.0 + 0.3 * torch.cos(v)
+        p = torch.stack([ring * torch.cos(u), ring * torch.sin(u), 0.3 * torch.sin(v)], -1)
+        n_true = torch.stack(
+            [torch.cos(v) * torch.cos(u), torch.cos(v) * torch.sin(u), torch.sin(v)], -1
+        )
+        return p[None], n_true[None]
+
+    def test_propagation_fixes_non_convex_orientation(self):
+        p, n_true = self._torus()
+        n_rule = pca_normals_points(p, k=12)
+        n_prop = pca_normals_points(p, k=12, propagate=True)
+        outward_rule = float(((n_rule * n_true).sum(-1) > 0).double().mean())
+        assert outward_rule < 0.7  # the inner half of the ring faces the centroid
+        assert bool(((n_prop * n_true).sum(-1) > 0).all())
+        # same lines, only the signs change
+        torch.testing.assert_close(n_prop.abs(), n_rule.abs())
+
+    def test_propagation_per_connected_part(self):
+        s = self._sphere_points(1500, 4)
+        off = torch.tensor([3.0, 0.0, 0.0], dtype=torch.float64)
+        pts = torch.cat([0.5 * s + off, 0.5 * s - off], dim=1)
+        n_true = torch.cat([s, s], dim=1)
+        for vp in (None, torch.zeros(3, dtype=torch.float64)):
+            n = pca_normals_points(pts, k=10, viewpoint=vp, propagate=True)
+            assert bool(((n * n_true).sum(-1) > 0).all())
+
     def test_degenerate_line(self):
         p = torch.linspace(0, 1, 20, dtype=torch.float64)[None, :, None] * torch.ones(3).double()
         n, ok = pca_normals_points(p, k=5, return_valid=True)

@@ -293,8 +293,16 @@ def pca_normals_points(
     degenerate_ratio: float = 1e-6,
     return_valid: bool = False,
     method: str = "auto",
+    propagate: bool = False,
 ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
     """PCA normals of point sets from their ``k`` nearest neighbours (the point itself included).
+
+    Orientation: each normal faces ``viewpoint`` (or points away from the centroid). That rule is
+    wrong on non-convex shapes (the inside of a torus ring faces the centroid); with
+    ``propagate=True`` the orientation is instead made consistent along the minimum spanning tree
+    of the kNN graph weighted by ``1 - |n_i . n_j|`` (Hoppe et al. 1992), seeded in each connected
+    part at the point where the rule is right on any surface (farthest from the centroid, or
+    nearest to the viewpoint).
 
     Args:
         points: ``(B, N, 3)`` finite points.
@@ -307,6 +315,7 @@ def pca_normals_points(
             of the trace (collinear) get a zero normal.
         return_valid: also return the ``(B, N)`` bool validity mask.
         method: neighbour search, see :func:`knn_indices`.
+        propagate: make the orientation consistent over the surface (see above; CPU graph step).
 
     Returns:
         ``normals (B, N, 3)`` (0 where degenerate, never NaN), and ``valid (B, N)`` if asked.
@@ -336,9 +345,86 @@ def pca_normals_points(
                 f"viewpoint: expected shape (B, 3) or (3,) with B={B}, found {tuple(viewpoint.shape)}"
             )
         towards = vp - points
-    n = _orient(n, towards)
+    if propagate:
+        # seeds: the point farthest from the centroid, or nearest to the viewpoint, whose normal
+        # the rule orients correctly on any surface
+        dist = towards.detach().norm(dim=-1)
+        score = dist if viewpoint is None else -dist
+        flip = _propagated_flips(n.detach(), towards.detach(), score, idx, ok)
+        n = torch.where(flip.unsqueeze(-1), -n, n)
+    else:
+        n = _orient(n, towards)
     n = torch.where(ok.unsqueeze(-1), n, torch.zeros_like(n))
     return (n, ok) if return_valid else n
+
+
+def _propagated_flips(
+    n: torch.Tensor, towards: torch.Tensor, score: torch.Tensor, idx: torch.Tensor, ok: torch.Tensor
+) -> torch.Tensor:
+    """Which normals ``(B, N)`` to flip for an orientation consistent along the kNN MST.
+
+    The tree (scipy) is rooted at a virtual node linked to one seed per connected part; each
+    node's flip is the parity of the sign changes on its path to the root, computed for all nodes
+    at once by pointer jumping (``log2 N`` vectorised steps, no loop over points).
+    """
+    import numpy as np
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import (
+        breadth_first_order,
+        connected_components,
+        minimum_spanning_tree,
+    )
+
+    B, N, k = idx.shape
+    out = []
+    for b in range(B):  # loop over clouds
+        nb = n[b].to("cpu", torch.float64)
+        ii = torch.arange(N).repeat_interleave(k)
+        jj = idx[b].reshape(-1).cpu()
+        keep = ii != jj
+        ii, jj = ii[keep], jj[keep]
+        align = (nb[ii] * nb[jj]).sum(-1).abs()
+        wgt = (1.0 - align).clamp_min(0.0) + 1e-9
+        g = coo_matrix((wgt.numpy(), (ii.numpy(), jj.numpy())), shape=(N, N)).tocsr()
+        g = g.maximum(g.T)
+        mst = minimum_spanning_tree(g)
+        mst = mst.maximum(mst.T).tocoo()
+        n_comp, labels = connected_components(mst, directed=False)
+        tw = towards[b].to("cpu", torch.float64)
+        conf = (nb * tw).sum(-1)
+        sc = score[b].to("cpu", torch.float64)
+        sc = torch.where(ok[b].cpu(), sc, torch.full_like(sc, -float("inf")))
+        lab = torch.as_tensor(labels, dtype=torch.long)
+        best = torch.full((n_comp,), -float("inf"), dtype=torch.float64).scatter_reduce(
+            0, lab, sc, reduce="amax"
+        )
+        is_best = sc == best[lab]
+        # one seed per part: the first best-scored node
+        seed_of = torch.full((n_comp,), N, dtype=torch.long).scatter_reduce(
+            0, lab[is_best], torch.arange(N)[is_best], reduce="amin"
+        )
+        root = N  # virtual node
+        rows = np.concatenate([mst.row, np.full(n_comp, root), seed_of.numpy()])
+        cols = np.concatenate([mst.col, seed_of.numpy(), np.full(n_comp, root)])
+        vals = np.concatenate([mst.data, np.ones(2 * n_comp)])
+        tree = coo_matrix((vals, (rows, cols)), shape=(N + 1, N + 1)).tocsr()
+        _, pred = breadth_first_order(tree, root, directed=False, return_predecessors=True)
+        pred = torch.as_tensor(pred, dtype=torch.long)
+        pred[root] = root
+        pred = torch.where(pred < 0, torch.full_like(pred, root), pred)  # unreachable: none
+        n_ext = torch.cat([nb, torch.zeros(1, 3, dtype=nb.dtype)])
+        parity = (n_ext * n_ext[pred]).sum(-1) < 0
+        is_seed = pred == root
+        is_seed[root] = False
+        conf_ext = torch.cat([conf, torch.zeros(1, dtype=conf.dtype)])
+        parity = torch.where(is_seed, conf_ext < 0, parity)
+        parity[root] = False
+        anc = pred.clone()
+        for _ in range(int(np.ceil(np.log2(N + 2))) + 1):  # pointer jumping
+            parity = parity ^ parity[anc]
+            anc = anc[anc]
+        out.append(parity[:N])
+    return torch.stack(out).to(n.device)
 
 
 # ---------------------------------------------------------------------------------------------

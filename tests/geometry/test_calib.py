@@ -1,0 +1,349 @@
+"""Calibration on synthetic photos rendered with a known camera (OpenCV projection + warping)."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from torchrecon.errors import CalibrationError, FormatError
+from torchrecon.geometry.calib import (
+    Board,
+    RigFile,
+    apply_to_capture,
+    calibrate_camera,
+    detect_board,
+    fit_gamma,
+    judge_rms,
+    monitor_checker_corners,
+    monitor_pose,
+    monitor_rc_to_metric,
+    rigid_from_points,
+    turntable_axis,
+)
+from torchrecon.geometry.transforms import axis_angle_to_matrix
+
+W, H = 640, 480
+K_TRUE = np.array([[600.0, 0.0, 322.5], [0.0, 605.0, 238.0], [0.0, 0.0, 1.0]])
+DIST_TRUE = np.array([-0.12, 0.05, 0.001, -0.0015, 0.0])
+BOARD = Board(cols=9, rows=6, square_m=0.025)
+
+
+def _pose(rvec, tvec) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(np.asarray(rvec, float))[0]
+    T[:3, 3] = tvec
+    return T
+
+
+def render_plane(texture, tex_from_plane, T_cam_plane, K, dist, w=W, h=H, ss=2):
+    """Photo of a textured plane: for every (supersampled) pixel undistort, intersect the plane
+    z = 0 of T_cam_plane, look the texture up (tex_from_plane: plane (x, y) -> texture (u, v))."""
+    Ks = K.copy()
+    Ks[:2] *= ss
+    Ks[0, 2] += 0.5 * (ss - 1)
+    Ks[1, 2] += 0.5 * (ss - 1)
+    vv, uu = np.mgrid[0 : h * ss, 0 : w * ss].astype(np.float64)
+    pts = np.stack([uu.ravel(), vv.ravel()], -1).reshape(-1, 1, 2)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-9)
+    xn = cv2.undistortPoints(pts, Ks, dist, None, None, None, crit).reshape(-1, 2)
+    M = T_cam_plane[:3][:, [0, 1, 3]]
+    b = np.linalg.solve(M, np.stack([xn[:, 0], xn[:, 1], np.ones(len(xn))], 0))
+    bx, by = b[0] / b[2], b[1] / b[2]
+    tu, tv = tex_from_plane(bx, by)
+    img = cv2.remap(
+        texture.astype(np.float32),
+        tu.reshape(h * ss, w * ss).astype(np.float32),
+        tv.reshape(h * ss, w * ss).astype(np.float32),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=128.0,
+    )
+    img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+    return img / 255.0
+
+
+def board_photo(T_cam_board, K=K_TRUE, dist=DIST_TRUE, px=40, margin=40):
+    tex = BOARD.render(px, margin)
+    off = margin + px - 0.5
+
+    def tex_from_plane(x, y):
+        return off + x / BOARD.square_m * px, off + y / BOARD.square_m * px
+
+    return render_plane(tex, tex_from_plane, T_cam_board, K, dist)
+
+
+def board_views(n=8, seed=0):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        rvec = rng.normal(0, 0.35, 3)
+        rvec[2] = rng.normal(0, 0.2)
+        T = _pose(rvec, [0, 0, 0])
+        centre = T[:3, :3] @ np.array([4 * 0.025, 2.5 * 0.025, 0])
+        T[:3, 3] = (
+            np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.04, 0.04), rng.uniform(0.35, 0.5)])
+            - centre
+        )
+        out.append(T)
+    return out
+
+
+@pytest.fixture(scope="module")
+def calib_photos():
+    poses = board_views(8)
+    return poses, [board_photo(T) for T in poses]
+
+
+class TestDetectBoard:
+    def test_corners_match_projection(self, calib_photos):
+        poses, photos = calib_photos
+        det = detect_board(photos[0], BOARD)
+        assert det is not None
+        uv, ids = det
+        obj = BOARD.object_points().numpy()
+        rvec = cv2.Rodrigues(poses[0][:3, :3])[0]
+        proj, _ = cv2.projectPoints(obj, rvec, poses[0][:3, 3], K_TRUE, DIST_TRUE)
+        err = np.linalg.norm(proj.reshape(-1, 2)[ids.numpy()] - uv.numpy(), axis=-1)
+        assert err.max() < 0.25
+
+    def test_not_found(self):
+        assert detect_board(np.full((120, 160), 0.5), BOARD) is None
+
+
+class TestCalibrateCamera:
+    def test_recovers_known_camera(self, calib_photos):
+        _, photos = calib_photos
+        res = calibrate_camera([torch.from_numpy(p).float() for p in photos], BOARD)
+        assert res.width == W and res.height == H and len(res.used) == 8
+        assert res.rms < 0.2 and res.verdict == "good"
+        K = res.K.numpy()
+        assert abs(K[0, 0] - 600) < 1.5 and abs(K[1, 1] - 605) < 1.5
+        assert abs(K[0, 2] - 322.5) < 1.5 and abs(K[1, 2] - 238) < 1.5
+        d = res.distortion.numpy()
+        assert abs(d[0] - DIST_TRUE[0]) < 0.02 and abs(d[1] - DIST_TRUE[1]) < 0.05
+        # the distortion field it found agrees with the true one over the image
+        grid = np.stack(
+            np.meshgrid(np.linspace(0, W - 1, 9), np.linspace(0, H - 1, 7)), -1
+        ).reshape(-1, 1, 2)
+        und_true = cv2.undistortPoints(grid, K_TRUE, DIST_TRUE, P=K_TRUE)
+        und_est = cv2.undistortPoints(grid, K, d, P=K_TRUE)
+        assert np.abs(und_true - und_est).max() < 1.0
+        calib = res.to_calib("cam0")
+        assert calib.distortion == pytest.approx(list(d))
+        assert "good" in res.summary()
+
+    def test_too_few_views(self, calib_photos):
+        _, photos = calib_photos
+        blank = np.full((H, W), 0.5)
+        with pytest.raises(CalibrationError, match="found in 1 of 3 photos"):
+            calibrate_camera([photos[0], blank, blank], BOARD)
+
+    def test_rms_judged(self, calib_photos):
+        _, photos = calib_photos
+        with pytest.raises(CalibrationError, match="exceeds 0.001 px; worst: photo"):
+            calibrate_camera(photos[:4], BOARD, max_rms=0.001)
+
+    def test_mixed_sizes(self, calib_photos):
+        _, photos = calib_photos
+        with pytest.raises(CalibrationError, match="one image size"):
+            calibrate_camera([photos[0], photos[1][:200]], BOARD)
+
+    def test_judge(self):
+        assert [judge_rms(x) for x in (0.2, 0.7, 3.0)] == ["good", "acceptable", "poor"]
+
+    def test_bad_board(self):
+        with pytest.raises(CalibrationError, match="kind"):
+            Board(9, 6, 0.02, kind="dots")
+
+
+@pytest.mark.skipif(not hasattr(cv2, "aruco"), reason="cv2.aruco is not in this OpenCV build")
+class TestCharuco:
+    def test_detects_charuco(self):
+        board = Board(cols=7, rows=5, square_m=0.03, kind="charuco", marker_m=0.022)
+        tex = board.render(60, 30)
+        T = _pose([0.2, -0.15, 0.05], [-0.1, -0.07, 0.45])
+
+        def tex_from_plane(x, y):
+            return 30 + x / 0.03 * 60 - 0.5, 30 + y / 0.03 * 60 - 0.5
+
+        photo = render_plane(tex, tex_from_plane, T, K_TRUE, np.zeros(5))
+        det = detect_board(photo, board)
+        assert det is not None
+        uv, ids = det
+        obj = board.object_points().numpy()[ids.numpy()]
+        proj, _ = cv2.projectPoints(obj, cv2.Rodrigues(T[:3, :3])[0], T[:3, 3], K_TRUE, np.zeros(5))
+        assert np.linalg.norm(proj.reshape(-1, 2) - uv.numpy(), axis=-1).max() < 0.5
+
+
+class TestMonitorPose:
+    def test_recovers_pose(self):
+        n_rows, n_cols, wm, hm, sq = 600, 800, 0.40, 0.30, 50
+        from torchrecon.capture.monitor_images import checkerboard
+
+        tex = checkerboard(n_rows, n_cols, sq).numpy()[..., 0] * 255.0
+        T_true = _pose([0.15, -0.25, 0.03], [0.02, -0.01, 0.7])
+
+        def tex_from_plane(x, y):  # monitor metric -> (col, row)
+            return x / (wm / n_cols) + (n_cols - 1) / 2, y / (hm / n_rows) + (n_rows - 1) / 2
+
+        photo = render_plane(tex, tex_from_plane, T_true, K_TRUE, DIST_TRUE)
+        est = monitor_pose(photo, torch.from_numpy(K_TRUE), DIST_TRUE, n_rows, n_cols, wm, hm, sq)
+        dt = np.linalg.norm(est.T[:3, 3].numpy() - T_true[:3, 3])
+        dR = cv2.Rodrigues(est.T[:3, :3].numpy() @ T_true[:3, :3].T)[0]
+        assert dt < 1e-3 and np.degrees(np.linalg.norm(dR)) < 0.1
+        assert est.rms < 0.3 and est.n_points == 11 * 15
+
+    def test_corner_layout(self):
+        rc = monitor_checker_corners(64, 96, 16)
+        assert rc.shape == (3, 5, 2)
+        assert rc[0, 0].tolist() == [15.5, 15.5] and rc[-1, -1].tolist() == [47.5, 79.5]
+        p = monitor_rc_to_metric(
+            torch.tensor([[31.5, 47.5]], dtype=torch.float64), 64, 96, 0.3, 0.2
+        )
+        assert torch.allclose(p, torch.zeros(1, 3, dtype=torch.float64), atol=1e-12)
+
+    def test_not_found(self):
+        with pytest.raises(CalibrationError, match="not found"):
+            monitor_pose(np.zeros((100, 100)), torch.eye(3), [0] * 5, 64, 64, 0.2, 0.2, 16)
+
+
+class TestFitGamma:
+    def test_known_answer(self):
+        v = torch.linspace(0, 1, 11)
+        m = 0.02 + 0.8 * v.double() ** 2.4
+        fit = fit_gamma(v, m)
+        assert fit.gamma == pytest.approx(2.4, abs=1e-4)
+        assert fit.brightness == pytest.approx(0.8, abs=1e-4)
+        assert fit.black == pytest.approx(0.02, abs=1e-4) and fit.rms < 1e-6
+
+    def test_images_and_noise(self):
+        g = torch.Generator().manual_seed(0)
+        v = torch.linspace(0, 1, 9)
+        imgs = (0.7 * v.double() ** 2.2)[:, None, None, None] + 0.002 * torch.randn(
+            9, 8, 8, 3, generator=g, dtype=torch.float64
+        )
+        fit = fit_gamma(v, imgs)
+        assert abs(fit.gamma - 2.2) < 0.03
+
+    def test_saturated(self):
+        v = torch.linspace(0, 1, 6)
+        with pytest.raises(CalibrationError, match="saturated"):
+            fit_gamma(v, v.double().clamp(max=0.3) * 4)
+
+
+class TestTurntableAxis:
+    def test_recovers_axis(self):
+        axis = torch.tensor([0.1, -0.95, 0.2], dtype=torch.float64)
+        axis = axis / axis.norm()
+        point = torch.tensor([0.02, 0.05, 0.6], dtype=torch.float64)
+        T0 = torch.from_numpy(_pose([0.3, 0.1, -0.2], [-0.05, 0.0, 0.55]))
+        angles = torch.tensor([0.0, 0.3, 0.7, 1.1, 1.6], dtype=torch.float64)
+        Ts = []
+        for a in angles:
+            R = axis_angle_to_matrix(axis * a)
+            Tr = torch.eye(4, dtype=torch.float64)
+            Tr[:3, :3] = R
+            Tr[:3, 3] = point - R @ point
+            Ts.append(Tr @ T0)
+        fit = turntable_axis(torch.stack(Ts), BOARD.object_points())
+        assert torch.allclose(fit.axis_dir, axis, atol=1e-9)
+        off = fit.axis_point - point
+        assert float((off - (off @ axis) * axis).norm()) < 1e-9
+        assert torch.allclose(fit.angles, angles, atol=1e-9) and fit.rms_m < 1e-9
+        w = fit.to_world(torch.eye(4, dtype=torch.float64))
+        assert w["axis_dir"] == pytest.approx(axis.tolist())
+
+    def test_not_a_rotation(self):
+        T = torch.eye(4, dtype=torch.float64).repeat(4, 1, 1)
+        T[:, :3, 3] = torch.randn(
+            4, 3, generator=torch.Generator().manual_seed(1), dtype=torch.float64
+        )
+        with pytest.raises(CalibrationError):
+            turntable_axis(T, BOARD.object_points())
+
+    def test_too_few(self):
+        with pytest.raises(CalibrationError, match=">= 3"):
+            turntable_axis(torch.eye(4).repeat(2, 1, 1), BOARD.object_points())
+
+
+class TestRigidFromPoints:
+    def test_known_pose(self):
+        g = torch.Generator().manual_seed(3)
+        p2 = torch.randn(30, 3, generator=g, dtype=torch.float64)
+        R = axis_angle_to_matrix(torch.tensor([0.2, -0.4, 0.9], dtype=torch.float64))
+        t = torch.tensor([0.3, -0.1, 0.05], dtype=torch.float64)
+        p1 = p2 @ R.T + t
+        p1[0] = float("nan")
+        T, rms = rigid_from_points(p1, p2)
+        assert torch.allclose(T[:3, :3], R, atol=1e-10) and torch.allclose(T[:3, 3], t, atol=1e-10)
+        assert rms < 1e-10
+
+    def test_collinear(self):
+        p = torch.stack([torch.arange(5.0), torch.zeros(5), torch.zeros(5)], -1).double()
+        with pytest.raises(CalibrationError, match="collinear"):
+            rigid_from_points(p, p)
+
+
+class TestRigFile:
+    def test_round_trip_and_apply(self, tmp_path):
+        from torchrecon.capture.format import CameraCalib, CaptureManifest, FrameRecord
+
+        cam = CameraCalib(
+            "cam0",
+            torch.eye(3, dtype=torch.float64),
+            torch.eye(4, dtype=torch.float64),
+            8,
+            6,
+            [0.1, 0, 0, 0, 0],
+        )
+        rig = RigFile(
+            cameras=[cam],
+            turntable={"axis_point": [0, 0, 0.1], "axis_dir": [0, 0, 1]},
+            reports={"camera": {"rms": 0.2}},
+        )
+        rig.save(tmp_path / "rig.json")
+        back = RigFile.load(tmp_path / "rig.json")
+        assert back.cameras[0].distortion == [0.1, 0, 0, 0, 0] and back.turntable["axis_dir"] == [
+            0,
+            0,
+            1,
+        ]
+        old = CameraCalib(
+            "cam0", 2 * torch.eye(3, dtype=torch.float64), torch.eye(4, dtype=torch.float64), 8, 6
+        )
+        CaptureManifest(cameras=[old], frames=[FrameRecord(0, "frames/a.png")]).save(
+            tmp_path / "cap"
+        )
+        apply_to_capture(tmp_path / "cap", back)
+        m = CaptureManifest.load(tmp_path / "cap")
+        assert float(m.cameras[0].K[0, 0]) == 1.0 and m.turntable["axis_point"] == [0, 0, 0.1]
+
+    def test_bad_file(self, tmp_path):
+        (tmp_path / "r.json").write_text(
+            '{"format": "torchrecon.rig", "version": 1, "turntable": {"axis_point": [0, 0], "axis_dir": [0, 0, 1]}}'
+        )
+        with pytest.raises(FormatError, match=r"turntable.axis_point: expected 3 numbers"):
+            RigFile.load(tmp_path / "r.json")
+        (tmp_path / "s.json").write_text('{"format": "other"}')
+        with pytest.raises(FormatError, match="expected format 'torchrecon.rig'"):
+            RigFile.load(tmp_path / "s.json")
+
+    def test_size_mismatch(self, tmp_path):
+        from torchrecon.capture.format import CameraCalib, CaptureManifest, FrameRecord
+
+        a = CameraCalib(
+            "cam0", torch.eye(3, dtype=torch.float64), torch.eye(4, dtype=torch.float64), 8, 6
+        )
+        b = CameraCalib(
+            "cam0", torch.eye(3, dtype=torch.float64), torch.eye(4, dtype=torch.float64), 16, 12
+        )
+        CaptureManifest(cameras=[a], frames=[FrameRecord(0, "f.png")]).save(tmp_path)
+        with pytest.raises(CalibrationError, match="8x6, the calibration is for 16x12"):
+            apply_to_capture(tmp_path, RigFile(cameras=[b]))
+
+
+_ = math
