@@ -136,13 +136,12 @@ class TestTriangulateDlt:
         cams = _rig(3)
         X = _points(3)
         uv, _ = cams.project(X[None].expand(3, -1, -1))
-        uv = (
-            uv
-            + 0.2
-            * torch.randn(uv.shape, dtype=uv.dtype, generator=torch.Generator().manual_seed(4))
-        )[None]
+        g = torch.Generator().manual_seed(4)
+        uv = (uv + 0.5 * torch.randn(uv.shape, dtype=uv.dtype, generator=g))[None]
         P = cams.projection_matrices()[None]
-        assert torch.autograd.gradcheck(lambda u: triangulate_dlt(P, u), (uv.requires_grad_(),))
+        w = torch.rand(1, 3, 3, dtype=torch.float64, generator=g) + 0.5
+        inputs = (P.clone().requires_grad_(), uv.requires_grad_(), w.requires_grad_())
+        assert torch.autograd.gradcheck(triangulate_dlt, inputs)
 
     def test_bad_input(self):
         with pytest.raises(ShapeError, match="P"):

@@ -27,7 +27,7 @@ def _view_normaliser(uv: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     T[..., 1, 1] = s[..., 0]
     T[..., :2, 2] = -s * mean
     T[..., 2, 2] = 1.0
-    return T.detach()
+    return T
 
 
 def triangulate_dlt(
