@@ -1,0 +1,316 @@
+"""Planar matching of a candidate region into the second view (section IV of the paper).
+
+For a candidate of view 1 the region's measured 3D points give a plane, and the robot motion
+``T_view1_view2`` gives the homography that plane induces, ``H_plane = K2 (R + t n^T / d) K1^-1``
+(view-1 pixels to view-2 pixels). That predicts where the region should appear. The view-2
+candidates whose centroid lies within ``search_radius`` pixels of the prediction are tried: the
+prediction is shifted onto each one and refined by a direct perspective alignment of the
+candidate's intensity template (OpenCV's ECC, ``MOTION_HOMOGRAPHY``, on the flat-fielded
+amplitude images, with the dilated candidate mask as template mask). The alignment with the best
+correlation whose warped region overlaps its view-2 candidate wins, giving the homography ``H``.
+
+The pixel correspondences ``C`` (Eq. 1) pair every view-1 region pixel ``p_j`` with valid 3D with
+the view-2 region pixel nearest to ``H p_j`` (within ``max_corr_dist`` pixels).
+
+A candidate whose predicted or matched region falls outside view 2 gets the explicit status
+``"left_view"``; one without an acceptable alignment ``"no_match"``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+
+from torchrecon.errors import FormatError
+from torchrecon.geometry.transforms import se3_inverse
+from torchrecon.shape_check import check_shape
+from torchrecon.tof.frame import ToFFrame
+from torchrecon.tof.segment import Candidate, Segmentation
+
+
+@dataclass
+class MatchParams:
+    """Matching settings (``configs/tof/thresholds.yaml`` section ``match``)."""
+
+    search_radius: float = 45.0  # px around the predicted centroid
+    template_margin: int = 3  # px dilation of the candidate mask for the template
+    ecc_iterations: int = 60
+    ecc_epsilon: float = 1e-5
+    ecc_blur: int = 3
+    min_ecc: float = 0.5
+    min_overlap: float = 0.5  # fraction of the warped region inside the view-2 candidate
+    min_inside: float = 0.6  # fraction of the predicted/warped region inside the image
+    max_corr_dist: float = 2.0  # px, Eq. 1 nearest-pixel distance
+    min_correspondences: int = 20
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None, where: str = "match") -> MatchParams:
+        d = dict(d or {})
+        names = {f.name for f in fields(cls)}
+        bad = sorted(set(d) - names)
+        if bad:
+            raise FormatError(
+                f"{where}: unknown setting(s) {bad}; expected some of {sorted(names)}"
+            )
+        return cls(**d)
+
+
+@dataclass
+class Match:
+    """The match of one view-1 candidate.
+
+    Attributes:
+        status: ``"matched"``, ``"no_match"`` or ``"left_view"``.
+        target: index of the matched view-2 candidate (None unless matched).
+        H: ``(3, 3)`` float64 homography view-1 pixels -> view-2 pixels (the prediction when not
+            matched).
+        ecc: correlation coefficient of the alignment (NaN when not run).
+        uv1: ``(M, 2)`` view-1 pixels of the correspondences ``C``.
+        uv2: ``(M, 2)`` the matched view-2 pixels.
+        idx1: ``(M,)`` flat indices ``v * W + u`` of ``uv1``; ``idx2`` likewise for view 2.
+    """
+
+    status: str
+    target: int | None
+    H: torch.Tensor
+    ecc: float
+    uv1: torch.Tensor
+    uv2: torch.Tensor
+    idx1: torch.Tensor
+    idx2: torch.Tensor
+    reason: str = ""
+
+
+def fit_plane(points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Least-squares plane of points ``(N, 3)``: unit normal ``(3,)`` and centroid ``(3,)``.
+
+    The normal is the right singular vector of the centred points with the smallest singular
+    value (Eqs. 8-9 of the paper), oriented toward the origin (the camera): ``n . c < 0``.
+    """
+    check_shape(points, "N 3", "points")
+    c = points.mean(0)
+    _, _, Vh = torch.linalg.svd(points - c, full_matrices=False)
+    n = Vh[-1]
+    n = torch.where((n * c).sum() > 0, -n, n)
+    return n, c
+
+
+def plane_homography(
+    K1: torch.Tensor,
+    K2: torch.Tensor,
+    T_view1_view2: torch.Tensor,
+    n1: torch.Tensor,
+    c1: torch.Tensor,
+) -> torch.Tensor:
+    """Homography ``(3, 3)`` from view-1 to view-2 pixels induced by the plane through ``c1 (3,)``
+    with normal ``n1 (3,)`` (view-1 camera frame)."""
+    check_shape(T_view1_view2, "4 4", "T_view1_view2")
+    T21 = se3_inverse(T_view1_view2.to(torch.float64))
+    R, t = T21[:3, :3], T21[:3, 3]
+    n = n1.to(torch.float64)
+    d = -(n * c1.to(torch.float64)).sum()  # plane n.X + d = 0 -> n.X = -d
+    # X on the plane: n.X / (-d) = 1, so X2 = R X + t (n.X)/(-d)
+    Hm = R + torch.outer(t, n) / (-d)
+    H = K2.to(torch.float64) @ Hm @ torch.linalg.inv(K1.to(torch.float64))
+    return H / H[2, 2]
+
+
+def apply_homography(H: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """Map pixels ``uv (N, 2)`` by ``H (3, 3)``; returns ``(N, 2)`` in ``uv``'s dtype."""
+    check_shape(uv, "N 2", "uv")
+    Hd = H.to(device=uv.device, dtype=torch.float64)
+    x = (
+        torch.cat([uv.to(torch.float64), torch.ones_like(uv[:, :1], dtype=torch.float64)], -1)
+        @ Hd.T
+    )
+    return (x[:, :2] / x[:, 2:].clamp_min(1e-12)).to(uv.dtype)
+
+
+def _to_u8_mask(mask: torch.Tensor, margin: int) -> np.ndarray:
+    m = mask.detach().cpu().numpy().astype(np.uint8)
+    if margin > 0:
+        m = cv2.dilate(
+            m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin + 1, 2 * margin + 1))
+        )
+    return m
+
+
+def _warp_mask(mask: np.ndarray, H: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    return cv2.warpPerspective(mask, H, (shape[1], shape[0]), flags=cv2.INTER_NEAREST) > 0
+
+
+def _inside_fraction(mask1: np.ndarray, H: np.ndarray, shape2: tuple[int, int]) -> float:
+    ys, xs = np.nonzero(mask1)
+    pts = np.stack([xs, ys, np.ones_like(xs)], 0).astype(np.float64)
+    w = H @ pts
+    z = w[2]
+    ok = z > 1e-9
+    u, v = w[0] / np.where(ok, z, 1), w[1] / np.where(ok, z, 1)
+    inside = ok & (u >= -0.5) & (u <= shape2[1] - 0.5) & (v >= -0.5) & (v <= shape2[0] - 0.5)
+    return float(inside.mean()) if inside.size else 0.0
+
+
+def correspondences(
+    H: torch.Tensor,
+    mask1: torch.Tensor,
+    mask2: torch.Tensor,
+    valid1: torch.Tensor,
+    valid2: torch.Tensor,
+    max_dist: float = 2.0,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Eq. 1: pair each valid view-1 region pixel with the nearest valid view-2 region pixel to its
+    homography image.
+
+    Args:
+        H: ``(3, 3)`` view-1 -> view-2 homography.
+        mask1, valid1: ``(H1, W1)`` bool region and valid-3D masks of view 1.
+        mask2, valid2: ``(H2, W2)`` bool of view 2.
+        max_dist: pairs farther than this (pixels) are dropped.
+
+    Returns:
+        ``uv1 (M, 2)``, ``uv2 (M, 2)`` float pixel coordinates and ``idx1 (M,)``, ``idx2 (M,)``
+        flat indices.
+    """
+    check_shape(mask1, "H W", "mask1")
+    check_shape(mask2, "H W", "mask2")
+    dev = mask1.device
+    W1, W2 = mask1.shape[1], mask2.shape[1]
+    idx1 = torch.nonzero((mask1 & valid1).reshape(-1)).squeeze(-1)
+    idx2 = torch.nonzero((mask2 & valid2).reshape(-1)).squeeze(-1)
+    empty = torch.zeros(0, 2, device=dev)
+    if idx1.numel() == 0 or idx2.numel() == 0:
+        e = torch.zeros(0, dtype=torch.long, device=dev)
+        return empty, empty, e, e
+    uv1 = torch.stack([idx1 % W1, idx1 // W1], -1).to(torch.float32)
+    uv2_all = torch.stack([idx2 % W2, idx2 // W2], -1).to(torch.float32)
+    pred = apply_homography(H, uv1)
+    dist = torch.cdist(pred, uv2_all)
+    dmin, arg = dist.min(-1)
+    keep = dmin <= max_dist
+    return uv1[keep], uv2_all[arg[keep]], idx1[keep], idx2[arg[keep]]
+
+
+def match_candidate(
+    frame1: ToFFrame,
+    frame2: ToFFrame,
+    cand: Candidate,
+    seg2: Segmentation,
+    T_view1_view2: torch.Tensor,
+    enhanced1: torch.Tensor,
+    params: MatchParams | None = None,
+) -> Match:
+    """Match one view-1 candidate into view 2 (see the module docstring).
+
+    Args:
+        frame1, frame2: the two frames.
+        cand: a candidate of view 1.
+        seg2: the segmentation of view 2.
+        T_view1_view2: ``(4, 4)`` relative pose, ``p_view1 = T @ p_view2``.
+        enhanced1: ``(H, W)`` flat-fielded amplitude of view 1 (``Segmentation.enhanced``).
+        params: settings.
+    """
+    p = params or MatchParams()
+    dev = frame1.amplitude.device
+    shape2 = (frame2.height, frame2.width)
+    valid1 = frame1.valid
+    q = frame1.points[cand.mask & valid1]
+    none = torch.zeros(0, 2, device=dev)
+    enone = torch.zeros(0, dtype=torch.long, device=dev)
+    if q.shape[0] < 3:
+        H_plane = torch.eye(3, dtype=torch.float64)
+        return Match(
+            "no_match", None, H_plane, float("nan"), none, none, enone, enone, "no 3D points"
+        )
+    n1, c1 = fit_plane(q.to(torch.float64))
+    H_plane = plane_homography(frame1.K, frame2.K, T_view1_view2, n1, c1).cpu()
+    Hn = H_plane.numpy()
+    m1 = cand.mask.detach().cpu().numpy().astype(np.uint8)
+    if _inside_fraction(m1, Hn, shape2) < p.min_inside:
+        return Match(
+            "left_view",
+            None,
+            H_plane,
+            float("nan"),
+            none,
+            none,
+            enone,
+            enone,
+            "predicted region outside view 2",
+        )
+    c_pred = apply_homography(H_plane, torch.tensor([cand.centroid], dtype=torch.float64))[
+        0
+    ].numpy()
+    tmpl = enhanced1.detach().cpu().numpy().astype(np.float32)
+    inp = seg2.enhanced.detach().cpu().numpy().astype(np.float32)
+    tmask = _to_u8_mask(cand.mask, p.template_margin)
+    imask = (frame2.valid.cpu().numpy()).astype(np.uint8)
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, p.ecc_iterations, p.ecc_epsilon)
+    best = None
+    for k, c2 in enumerate(seg2.candidates):
+        shift = np.array(c2.centroid) - c_pred
+        if np.hypot(*shift) > p.search_radius:
+            continue
+        H0 = np.array([[1, 0, shift[0]], [0, 1, shift[1]], [0, 0, 1.0]]) @ Hn
+        H0 = (H0 / H0[2, 2]).astype(np.float32)
+        try:
+            ecc, Hw = cv2.findTransformECCWithMask(
+                tmpl, inp, tmask, imask, H0, cv2.MOTION_HOMOGRAPHY, crit, p.ecc_blur
+            )
+        except cv2.error:
+            continue
+        Hw = Hw.astype(np.float64)
+        if not np.isfinite(Hw).all() or abs(Hw[2, 2]) < 1e-12:
+            continue
+        Hw = Hw / Hw[2, 2]
+        if _inside_fraction(m1, Hw, shape2) < p.min_inside:
+            if best is None:
+                best = ("left_view", k, Hw, float(ecc))
+            continue
+        warped = _warp_mask(m1, Hw, shape2)
+        m2 = c2.mask.detach().cpu().numpy()
+        overlap = float((warped & m2).sum()) / max(int(warped.sum()), 1)
+        if overlap < p.min_overlap or ecc < p.min_ecc:
+            continue
+        if best is None or best[0] != "matched" or ecc > best[3]:
+            best = ("matched", k, Hw, float(ecc))
+    if best is None:
+        return Match(
+            "no_match",
+            None,
+            H_plane,
+            float("nan"),
+            none,
+            none,
+            enone,
+            enone,
+            "no view-2 candidate aligned",
+        )
+    status, k, Hw, ecc = best
+    Ht = torch.from_numpy(Hw)
+    if status != "matched":
+        return Match(
+            status, None, Ht, ecc, none, none, enone, enone, "matched region outside view 2"
+        )
+    uv1, uv2, i1, i2 = correspondences(
+        Ht, cand.mask, seg2.candidates[k].mask, valid1, frame2.valid, p.max_corr_dist
+    )
+    if uv1.shape[0] < p.min_correspondences:
+        return Match(
+            "no_match", k, Ht, ecc, uv1, uv2, i1, i2, f"only {uv1.shape[0]} correspondences"
+        )
+    return Match("matched", k, Ht, ecc, uv1, uv2, i1, i2)
+
+
+__all__ = [
+    "MatchParams",
+    "Match",
+    "fit_plane",
+    "plane_homography",
+    "apply_homography",
+    "correspondences",
+    "match_candidate",
+]

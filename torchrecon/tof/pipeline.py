@@ -1,0 +1,340 @@
+"""The ToF detection pipeline: segment -> match -> six checks -> reconstruct (ICRA 2011 paper).
+
+``detect(frame1, frame2, T_view1_view2)`` returns a :class:`DetectionResult` with one
+:class:`Detection` per view-1 candidate: its region, a verdict, the per-check scores, and points
+(the reconstructed blob for a transparent object, the measured points otherwise), plus an
+upright-cylinder grasp primitive for transparent objects.
+
+Verdicts: ``"transparent"`` (passed all six checks), ``"opaque"`` (failed a check; ``stage``
+says which), ``"no_match"`` (no alignment into view 2), ``"left_view"`` (the candidate is not
+inside view 2).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+import yaml
+
+from torchrecon.errors import CalibrationError, FormatError, ShapeError
+from torchrecon.geometry.transforms import is_rigid
+from torchrecon.shape_check import check_shape
+from torchrecon.tof.checks import CHECK_NAMES, CheckResult, CheckThresholds, run_checks
+from torchrecon.tof.frame import ToFFrame
+from torchrecon.tof.match import Match, MatchParams, match_candidate
+from torchrecon.tof.reconstruct import (
+    Cylinder,
+    ReconstructParams,
+    blob_triangulation,
+    fit_upright_cylinder,
+    table_plane,
+)
+from torchrecon.tof.segment import Segmentation, SegmentParams, segment
+
+STAGES = ("segmented", "matched", *CHECK_NAMES)
+
+
+@dataclass
+class ToFConfig:
+    """All settings of the pipeline (one YAML file, ``configs/tof/thresholds.yaml``)."""
+
+    segment: SegmentParams = field(default_factory=SegmentParams)
+    match: MatchParams = field(default_factory=MatchParams)
+    checks: CheckThresholds = field(default_factory=CheckThresholds)
+    reconstruct: ReconstructParams = field(default_factory=ReconstructParams)
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None, where: str = "ToF config") -> ToFConfig:
+        d = dict(d or {})
+        known = {"segment", "match", "checks", "reconstruct", "info", "format", "version"}
+        bad = sorted(set(d) - known)
+        if bad:
+            raise FormatError(
+                f"{where}: unknown section(s) {bad}; expected some of {sorted(known)}"
+            )
+        return cls(
+            segment=SegmentParams.from_dict(d.get("segment"), f"{where}: segment"),
+            match=MatchParams.from_dict(d.get("match"), f"{where}: match"),
+            checks=CheckThresholds.from_dict(d.get("checks"), f"{where}: checks"),
+            reconstruct=ReconstructParams.from_dict(d.get("reconstruct"), f"{where}: reconstruct"),
+            info=dict(d.get("info") or {}),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        from dataclasses import asdict
+
+        out = {
+            "format": "torchrecon.tof_config",
+            "version": 1,
+            "segment": asdict(self.segment),
+            "match": asdict(self.match),
+            "checks": asdict(self.checks),
+            "reconstruct": asdict(self.reconstruct),
+            "info": self.info,
+        }
+        out["reconstruct"]["radius_range"] = list(self.reconstruct.radius_range)
+        out["reconstruct"]["height_range"] = list(self.reconstruct.height_range)
+        return out
+
+
+def load_config(path: str | os.PathLike | None = None) -> ToFConfig:
+    """Read a ToF config YAML; ``None`` gives the packaged defaults of the dataclasses."""
+    if path is None:
+        return ToFConfig()
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"ToF config {path}: no such file")
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise FormatError(
+            f"ToF config {path}: not valid YAML ({str(exc).splitlines()[0]})"
+        ) from exc
+    return ToFConfig.from_dict(doc, where=f"ToF config {path}")
+
+
+def default_config_path() -> Path | None:
+    """``configs/tof/thresholds.yaml`` of a source checkout, if present."""
+    p = Path(__file__).resolve().parents[2] / "configs" / "tof" / "thresholds.yaml"
+    return p if p.is_file() else None
+
+
+@dataclass
+class Detection:
+    """One view-1 candidate and what the pipeline concluded.
+
+    Attributes:
+        region: ``(H, W)`` bool mask in view 1.
+        verdict: ``"transparent"``, ``"opaque"``, ``"no_match"`` or ``"left_view"``.
+        scores_per_check: ``{name: CheckResult}`` of the checks that ran (all six once matched).
+        points: ``(N, 3)`` view-1 camera frame: the blob (transparent) or the measured points.
+        stage: the last stage the candidate survived (one of :data:`STAGES`).
+        cylinder: the grasp primitive (transparent only).
+        match: the :class:`Match` into view 2.
+    """
+
+    region: torch.Tensor
+    verdict: str
+    scores_per_check: dict[str, CheckResult]
+    points: torch.Tensor
+    stage: str
+    cylinder: Cylinder | None = None
+    match: Match | None = None
+    centroid_uv: tuple[float, float] = (math.nan, math.nan)
+
+    def to_dict(self) -> dict[str, Any]:
+        ys, xs = torch.nonzero(self.region, as_tuple=True)
+        return {
+            "verdict": self.verdict,
+            "stage": self.stage,
+            "centroid_uv": list(self.centroid_uv),
+            "area_px": int(self.region.sum()),
+            "bbox_uv": [int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1]
+            if xs.numel()
+            else None,
+            "scores": {k: v.as_dict() for k, v in self.scores_per_check.items()},
+            "n_points": int(self.points.shape[0]),
+            "points_centroid": [float(x) for x in self.points.mean(0)]
+            if self.points.shape[0]
+            else None,
+            "cylinder": self.cylinder.as_dict() if self.cylinder is not None else None,
+            "match": None
+            if self.match is None
+            else {
+                "status": self.match.status,
+                "target": self.match.target,
+                "ecc": self.match.ecc if math.isfinite(self.match.ecc) else None,
+                "homography": self.match.H.tolist(),
+                "n_correspondences": int(self.match.uv1.shape[0]),
+                "reason": self.match.reason,
+            },
+        }
+
+
+@dataclass
+class DetectionResult:
+    """Everything :func:`detect` found for one view pair."""
+
+    detections: list[Detection]
+    segmentation1: Segmentation
+    segmentation2: Segmentation
+
+    @property
+    def transparent(self) -> list[Detection]:
+        return [d for d in self.detections if d.verdict == "transparent"]
+
+    def stage_counts(self) -> dict[str, int]:
+        """How many candidates survived each stage (the paper's Fig. 12)."""
+        order = {s: i for i, s in enumerate(STAGES)}
+        return {s: sum(order[d.stage] >= i for d in self.detections) for i, s in enumerate(STAGES)}
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "format": "torchrecon.tof_detections",
+            "version": 1,
+            "dark_background": [
+                self.segmentation1.dark_background,
+                self.segmentation2.dark_background,
+            ],
+            "n_candidates": [
+                len(self.segmentation1.candidates),
+                len(self.segmentation2.candidates),
+            ],
+            "stage_counts": self.stage_counts(),
+            "detections": [d.to_dict() for d in self.detections],
+        }
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=1)
+
+
+def validate_inputs(frame1: ToFFrame, frame2: ToFFrame, T_view1_view2: torch.Tensor) -> None:
+    """Raise one clear error for frames of different sizes or a pose that is not rigid."""
+    if (frame1.height, frame1.width) != (frame2.height, frame2.width):
+        raise ShapeError(
+            f"ToF frames: expected view 2 of the size of view 1 ({frame1.width}x{frame1.height}), "
+            f"found {frame2.width}x{frame2.height}"
+        )
+    check_shape(T_view1_view2, "4 4", "T_view1_view2")
+    T = T_view1_view2.to(torch.float64)
+    if not bool(torch.isfinite(T).all()):
+        raise CalibrationError("pose T_view1_view2: expected finite values, found NaN/Inf")
+    if not bool(is_rigid(T, atol=1e-3)):
+        R = T[:3, :3]
+        err = float((R @ R.T - torch.eye(3, dtype=T.dtype)).abs().max())
+        det = float(torch.linalg.det(R))
+        raise CalibrationError(
+            "pose T_view1_view2: expected a rigid transform (orthonormal rotation, det +1, last row "
+            f"0 0 0 1), found |R R^T - I| = {err:.3g}, det R = {det:.4g}, last row {T[3].tolist()}"
+        )
+
+
+def _reconstruct(
+    frame1: ToFFrame,
+    frame2: ToFFrame,
+    det_mask: torch.Tensor,
+    mask2: torch.Tensor,
+    match: Match,
+    seg1: Segmentation,
+    T: torch.Tensor,
+    cfg: ReconstructParams,
+) -> tuple[torch.Tensor, Cylinder | None]:
+    q1 = frame1.points.reshape(-1, 3)[match.idx1]
+    blob = blob_triangulation(q1, match.uv2, mask2, frame2.points, frame2.valid, T, cfg.max_gap)
+    others = torch.zeros_like(det_mask)
+    for c in seg1.candidates:
+        if not torch.equal(c.mask, det_mask):
+            others |= c.mask
+    n, c = table_plane(frame1.points, frame1.valid, det_mask, others, cfg.ring)
+    init = (
+        blob.to(torch.float64).median(0).values
+        if blob.shape[0] >= 3
+        else q1.to(torch.float64).mean(0)
+    )
+    import cv2
+    import numpy as np
+
+    rays, labels = [], []
+    Td = T.to(torch.float64)
+    for frame, mask, origin, R in (
+        (frame1, det_mask, torch.zeros(3, dtype=torch.float64), torch.eye(3, dtype=torch.float64)),
+        (frame2, mask2, Td[:3, 3], Td[:3, :3]),
+    ):
+        m = mask.detach().cpu().numpy().astype(np.uint8)
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * cfg.ring + 1, 2 * cfg.ring + 1))
+        zone = torch.from_numpy(cv2.dilate(m, k) > 0).to(mask.device)
+        vs, us = torch.nonzero(zone, as_tuple=True)
+        sel = (
+            ((vs + us) % cfg.pixel_stride) == 0
+            if cfg.pixel_stride > 1
+            else torch.ones_like(vs, dtype=torch.bool)
+        )
+        vs, us = vs[sel], us[sel]
+        Kinv = torch.linalg.inv(frame.K.to(torch.float64))
+        pix = torch.stack([us, vs, torch.ones_like(us)], -1).to(torch.float64)
+        d = (pix @ Kinv.T) @ R.T
+        rays.append((origin.to(n.device), d.to(n.device)))
+        labels.append(mask[vs, us])
+    cyl = fit_upright_cylinder(rays, labels, n, c, init, cfg)
+    return blob, cyl
+
+
+def detect(
+    frame1: ToFFrame,
+    frame2: ToFFrame,
+    T_view1_view2: torch.Tensor,
+    config: ToFConfig | None = None,
+) -> DetectionResult:
+    """Detect and reconstruct transparent objects from two ToF views.
+
+    Args:
+        frame1, frame2: the two frames (same size; NaN depths are masked).
+        T_view1_view2: ``(4, 4)`` rigid motion of the camera, ``p_view1 = T @ p_view2``.
+        config: thresholds and settings (:func:`load_config`); defaults if None.
+
+    Returns:
+        A :class:`DetectionResult`; a scene without dark regions gives no detections.
+
+    Raises:
+        ShapeError: frames of different sizes. CalibrationError: a pose that is not rigid.
+    """
+    cfg = config or ToFConfig()
+    validate_inputs(frame1, frame2, T_view1_view2)
+    T = T_view1_view2.to(device=frame1.amplitude.device, dtype=torch.float64)
+    seg1 = segment(frame1, cfg.segment)
+    seg2 = segment(frame2, cfg.segment)
+    dets = []
+    for cand in seg1.candidates:
+        m = match_candidate(frame1, frame2, cand, seg2, T, seg1.enhanced, cfg.match)
+        pts1 = frame1.points[cand.mask & frame1.valid]
+        if m.status != "matched":
+            dets.append(
+                Detection(cand.mask, m.status, {}, pts1, "segmented", None, m, cand.centroid)
+            )
+            continue
+        q1 = frame1.points.reshape(-1, 3)[m.idx1]
+        q2 = frame2.points.reshape(-1, 3)[m.idx2]
+        checks = run_checks(q1, q2, m.uv2, T, frame2.K, cfg.checks)
+        stage = "matched"
+        for name in CHECK_NAMES:
+            if not checks[name].passed:
+                break
+            stage = name
+        if stage != CHECK_NAMES[-1]:
+            dets.append(Detection(cand.mask, "opaque", checks, pts1, stage, None, m, cand.centroid))
+            continue
+        blob, cyl = _reconstruct(
+            frame1, frame2, cand.mask, seg2.candidates[m.target].mask, m, seg1, T, cfg.reconstruct
+        )
+        dets.append(
+            Detection(
+                cand.mask,
+                "transparent",
+                checks,
+                blob.to(frame1.points.dtype),
+                stage,
+                cyl,
+                m,
+                cand.centroid,
+            )
+        )
+    return DetectionResult(dets, seg1, seg2)
+
+
+__all__ = [
+    "STAGES",
+    "ToFConfig",
+    "load_config",
+    "default_config_path",
+    "Detection",
+    "DetectionResult",
+    "validate_inputs",
+    "detect",
+]

@@ -1,0 +1,306 @@
+"""Reconstruction of a transparent candidate (section VI of the paper) and its grasp primitive.
+
+1. **Blob triangulation** (Eqs. 11-12). The planar matching pairs each view-1 pixel of the region
+   with one view-2 pixel; triangulating only those pairs gives a plane (the mean of the two
+   shadows, the paper's Fig. 9). To fill the object's volume, each view-1 pixel's ray is also
+   triangulated with the rays of the view-2 region pixels in the same image row as its match, up
+   to half the row's width away (Eq. 12), and a pair is kept when the two rays pass within
+   ``max_gap`` of each other and the point is closer to the second camera than the planar
+   reconstruction (the paper's green dots). All pairs are formed at once (no loop over pixels).
+
+2. **Grasp primitive: an upright cylinder** (centre, radius, height) standing on the table.
+   The table plane comes from the measured points around the candidate (they are correct: only
+   the glass is wrong). The glass's shadow in each view is, by construction of a ToF camera with
+   the emitter at the lens, exactly the set of table points whose line of sight crosses the
+   object. For an upright cylinder ``(c, R, h)`` that set has a closed form: the table point
+   ``X`` is in the shadow of camera ``C`` when the part of the segment ``C -> X`` lower than ``h``
+   passes within ``R`` of the axis. The cylinder is fitted to *both* shadows (the view-1 region
+   and its match in view 2) by a coarse-to-fine grid search minimising the number of
+   disagreeing pixels, started at the blob's centre. This replaces the paper's hand-tuned blob
+   extents (the blob is kept as the point set) and is stated in docs/tof.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+
+from torchrecon.errors import FormatError
+from torchrecon.shape_check import check_shape
+from torchrecon.tof.checks import triangulate_scales
+from torchrecon.tof.match import fit_plane
+
+
+@dataclass
+class ReconstructParams:
+    """Reconstruction settings (``configs/tof/thresholds.yaml`` section ``reconstruct``)."""
+
+    max_gap: float = 0.015  # m, ray-ray distance for a blob pair
+    ring: int = 8  # px around the region used for the table plane
+    search_xy: float = 0.05  # m, half-width of the centre search
+    radius_range: tuple[float, float] = (0.015, 0.07)
+    height_range: tuple[float, float] = (0.03, 0.3)
+    grid_xy: int = 9  # coarse grid of the cylinder search (per axis)
+    grid_r: int = 6
+    grid_h: int = 8
+    pixel_stride: int = 2  # every n-th pixel of the shadow zone is used in the fit
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None, where: str = "reconstruct") -> ReconstructParams:
+        d = dict(d or {})
+        names = {f.name for f in fields(cls)}
+        bad = sorted(set(d) - names)
+        if bad:
+            raise FormatError(
+                f"{where}: unknown setting(s) {bad}; expected some of {sorted(names)}"
+            )
+        for k in ("radius_range", "height_range"):
+            if k in d:
+                d[k] = tuple(float(x) for x in d[k])
+        return cls(**d)
+
+
+@dataclass
+class Cylinder:
+    """An upright cylinder standing on the table, in the view-1 camera frame.
+
+    Attributes:
+        center: ``(3,)`` centre of the cylinder (half-way up its axis).
+        base: ``(3,)`` the axis' foot on the table.
+        axis: ``(3,)`` unit up direction (the table normal).
+        radius: metres. height: metres.
+        fit_error: fraction of disagreeing shadow pixels at the optimum.
+    """
+
+    center: torch.Tensor
+    base: torch.Tensor
+    axis: torch.Tensor
+    radius: float
+    height: float
+    fit_error: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "center": [float(x) for x in self.center],
+            "base": [float(x) for x in self.base],
+            "axis": [float(x) for x in self.axis],
+            "radius": self.radius,
+            "height": self.height,
+            "fit_error": self.fit_error,
+        }
+
+
+def blob_triangulation(
+    q1: torch.Tensor,
+    uv2: torch.Tensor,
+    mask2: torch.Tensor,
+    points2: torch.Tensor,
+    valid2: torch.Tensor,
+    T_view1_view2: torch.Tensor,
+    max_gap: float = 0.015,
+) -> torch.Tensor:
+    """Eqs. 11-12: the 3D blob of a candidate, view-1 camera frame, ``(N, 3)``.
+
+    Args:
+        q1: ``(M, 3)`` measured view-1 points of the correspondences (their rays are used).
+        uv2: ``(M, 2)`` matched view-2 pixels.
+        mask2: ``(H, W)`` bool matched view-2 region. points2: ``(H, W, 3)`` view-2 points.
+        valid2: ``(H, W)`` bool valid view-2 points.
+        T_view1_view2: ``(4, 4)``.
+        max_gap: maximum distance between the two rays of a kept pair (m).
+    """
+    dims = check_shape(q1, "M 3", "q1")
+    check_shape(uv2, "M 2", "uv2", dims=dims)
+    hw = check_shape(mask2, "H W", "mask2")
+    check_shape(points2, "H W 3", "points2", dims=hw)
+    H, W = mask2.shape
+    m = mask2 & valid2
+    u2 = uv2[:, 0].round().long()
+    v2 = uv2[:, 1].round().long().clamp(0, H - 1)
+    row_w = mask2.sum(1)  # (H,) width of each region row
+    half = int((0.5 * row_w.max()).ceil().item()) if row_w.numel() else 0
+    deltas = torch.arange(-half, half + 1, device=q1.device)
+    cols = u2[:, None] + deltas[None]  # (M, D)
+    limit = (0.5 * row_w[v2]).unsqueeze(-1)
+    inb = (cols >= 0) & (cols < W) & (deltas[None].abs() <= limit)
+    cols_c = cols.clamp(0, W - 1)
+    rows = v2[:, None].expand_as(cols_c)
+    ok = inb & m[rows, cols_c]
+    qa = q1[:, None, :].expand(-1, deltas.numel(), -1)[ok]
+    qb = points2[rows[ok], cols_c[ok]].to(q1)
+    if qa.shape[0] < 3:
+        return q1.new_zeros(0, 3)
+    m1, m2, pts = triangulate_scales(qa, qb, T_view1_view2.to(q1))
+    T = T_view1_view2.to(q1)
+    a_pts = m1.unsqueeze(-1) * qa
+    b_pts = T[:3, 3] + m2.unsqueeze(-1) * (qb @ T[:3, :3].T)
+    gap = (a_pts - b_pts).norm(dim=-1)
+    # the planar point of each correspondence (delta = 0) and the camera-2 distance
+    _, _, planar = triangulate_scales(q1, points2[v2, u2.clamp(0, W - 1)].to(q1), T)
+    pl = planar[:, None, :].expand(-1, deltas.numel(), -1)[ok]
+    c2 = T[:3, 3]
+    closer = (pts - c2).norm(dim=-1) <= (pl - c2).norm(dim=-1) + 1e-9
+    keep = (gap <= max_gap) & closer & (m1 > 0) & (m2 > 0)
+    return pts[keep]
+
+
+def table_plane(
+    points1: torch.Tensor,
+    valid1: torch.Tensor,
+    region: torch.Tensor,
+    exclude: torch.Tensor,
+    ring: int = 8,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The table plane around a region, view-1 frame: unit normal (pointing to the camera) and a point.
+
+    Fitted to the valid measured points of a ``ring``-pixel band around ``region`` that are not in
+    ``exclude`` (other candidates), with one round of outlier rejection (2 cm). Falls back to
+    the region's own points when the band has fewer than 10 points.
+    """
+    check_shape(points1, "H W 3", "points1")
+    r = region.detach().cpu().numpy().astype(np.uint8)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring + 1, 2 * ring + 1))
+    band = (cv2.dilate(r, k) > 0) & ~(r > 0)
+    band_t = torch.from_numpy(band).to(region.device) & valid1 & ~exclude
+    pts = points1[band_t].to(torch.float64)
+    if pts.shape[0] < 10:
+        pts = points1[region & valid1].to(torch.float64)
+    n, c = fit_plane(pts)
+    dist = ((pts - c) @ n).abs()
+    inl = dist < 0.02
+    if int(inl.sum()) >= 3:
+        n, c = fit_plane(pts[inl])
+    return n, c
+
+
+def _shadow_masks(
+    X: torch.Tensor, C: torch.Tensor, centers: torch.Tensor, R: torch.Tensor, h: torch.Tensor
+) -> torch.Tensor:
+    """Whether table points ``X (P, 2)`` (table frame, z = 0) are shadowed from camera
+    ``C (3,)`` by upright cylinders ``centers (Q, 2)``, ``R (Q,)``, ``h (Q,)``: ``(Q, P)`` bool.
+
+    The part of the segment ``C -> X`` below height ``h`` runs, in the table plane, from
+    ``C + s0 D`` to ``X`` with ``D = X - C`` and ``s0 = 1 - h / C_z``; with ``E = centre - C`` the
+    closest point of it to the axis is ``C + lam D``, ``lam = s0 + t h / C_z``, ``t`` clamped to
+    [0, 1], so the squared distance is ``|E|^2 - 2 lam E.D + lam^2 |D|^2`` (one matmul for E.D).
+    """
+    Hc = C[2]
+    D = X - C[:2]  # (P, 2)
+    E = centers - C[:2]  # (Q, 2)
+    dd = (D * D).sum(-1).clamp_min(1e-12)  # (P,)
+    ed = E @ D.T  # (Q, P)
+    f = (h / Hc).clamp(0.0, 1.0)[:, None]  # (Q, 1)
+    s0 = 1 - f
+    t = ((ed - s0 * dd) / (f * dd).clamp_min(1e-12)).clamp(0.0, 1.0)
+    lam = s0 + t * f
+    d2 = (E * E).sum(-1, keepdim=True) - 2 * lam * ed + lam * lam * dd
+    return d2 <= (R * R)[:, None]
+
+
+def fit_upright_cylinder(
+    rays: list[tuple[torch.Tensor, torch.Tensor]],
+    labels: list[torch.Tensor],
+    plane_n: torch.Tensor,
+    plane_c: torch.Tensor,
+    init_xy: torch.Tensor,
+    params: ReconstructParams | None = None,
+) -> Cylinder:
+    """Fit an upright cylinder on the table to the shadows seen by several cameras.
+
+    Args:
+        rays: per view, ``(origin (3,), directions (P, 3))`` of the pixels considered, in the
+            view-1 frame.
+        labels: per view, ``(P,)`` bool: the pixel is in the shadow (candidate region).
+        plane_n, plane_c: the table plane (view-1 frame), normal pointing up (to the camera).
+        init_xy: ``(3,)`` a point near the object (e.g. the blob centroid), view-1 frame.
+        params: search ranges.
+
+    Returns:
+        The :class:`Cylinder` with the fewest disagreeing pixels (coarse-to-fine grid search).
+    """
+    p = params or ReconstructParams()
+    dt = torch.float64
+    n = plane_n.to(dt)
+    c0 = plane_c.to(dt)
+    # table frame: z along n, x/y any orthonormal pair
+    e1 = torch.linalg.cross(n, torch.tensor([1.0, 0.0, 0.0], dtype=dt, device=n.device))
+    if float(e1.norm()) < 1e-6:
+        e1 = torch.linalg.cross(n, torch.tensor([0.0, 1.0, 0.0], dtype=dt, device=n.device))
+    e1 = e1 / e1.norm()
+    e2 = torch.linalg.cross(n, e1)
+    Rt = torch.stack([e1, e2, n])  # rows: table axes in view-1 coordinates
+
+    def to_table(x):
+        return (x.to(dt) - c0) @ Rt.T
+
+    views = []
+    for (o, d), lab in zip(rays, labels):
+        o_t = to_table(o[None])[0]
+        d_t = d.to(dt) @ Rt.T
+        t = -o_t[2] / d_t[:, 2].clamp(max=-1e-9)
+        X = o_t[None, :2] + t[:, None] * d_t[:, :2]
+        ok = (d_t[:, 2] < 0) & (t > 0)
+        views.append((o_t, X[ok], lab[ok]))
+    g = to_table(init_xy[None])[0][:2]
+    lo_r, hi_r = p.radius_range
+    lo_h, hi_h = p.height_range
+    f32 = torch.float32
+    views32 = [(o.to(f32), X.to(f32), lab) for o, X, lab in views]
+    total = sum(int(lab.sum()) for _, _, lab in views)
+    dev = g.device
+
+    def evaluate(centers, rr, hh):
+        err = torch.zeros(rr.shape[0], dtype=f32, device=dev)
+        for o_t, X, lab in views32:
+            for ch in torch.split(torch.arange(rr.shape[0], device=dev), 2048):
+                sh = _shadow_masks(X, o_t, centers[ch], rr[ch], hh[ch])
+                err[ch] += (sh != lab[None]).sum(-1).to(f32)
+        return err
+
+    # coarse grid, then three refinements around the best hypothesis
+    span, n_xy, n_r, n_h = p.search_xy, p.grid_xy, p.grid_r, p.grid_h
+    cr = torch.linspace(lo_r, hi_r, n_r, dtype=f32, device=dev)
+    ch_ = torch.linspace(lo_h, hi_h, n_h, dtype=f32, device=dev)
+    step_r, step_h = float(cr[1] - cr[0]), float(ch_[1] - ch_[0])
+    best_c, err_best = g.to(f32), float("inf")
+    best_r, best_h = float(cr[n_r // 2]), float(ch_[n_h // 2])
+    for level in range(4):
+        gx = torch.linspace(-span, span, n_xy, dtype=f32, device=dev)
+        if level > 0:
+            cr = (best_r + torch.tensor([-1.0, 0.0, 1.0], device=dev) * step_r).clamp(lo_r, hi_r)
+            ch_ = (best_h + torch.tensor([-1.0, 0.0, 1.0], device=dev) * step_h).clamp(lo_h, hi_h)
+        cx, cy, rr, hh = torch.meshgrid(best_c[0] + gx, best_c[1] + gx, cr, ch_, indexing="ij")
+        centers = torch.stack([cx.reshape(-1), cy.reshape(-1)], -1)
+        rr, hh = rr.reshape(-1), hh.reshape(-1)
+        err = evaluate(centers, rr, hh)
+        k = int(err.argmin())
+        if float(err[k]) <= err_best:
+            err_best = float(err[k])
+            best_c, best_r, best_h = centers[k], float(rr[k]), float(hh[k])
+        span = span / (n_xy - 1) * 2 if level == 0 else span / 2
+        n_xy = 5
+        step_r, step_h = step_r / 2, step_h / 2
+    best_c = best_c.to(dt)
+    base = c0 + best_c[0] * e1 + best_c[1] * e2
+    center = base + 0.5 * best_h * n
+    return Cylinder(
+        center=center,
+        base=base,
+        axis=n,
+        radius=best_r,
+        height=best_h,
+        fit_error=err_best / max(total, 1),
+    )
+
+
+__all__ = [
+    "ReconstructParams",
+    "Cylinder",
+    "blob_triangulation",
+    "table_plane",
+    "fit_upright_cylinder",
+]
