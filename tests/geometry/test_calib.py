@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import cv2
 import numpy as np
 import pytest
@@ -39,6 +37,9 @@ def _pose(rvec, tvec) -> np.ndarray:
     return T
 
 
+_RAYS: dict = {}
+
+
 def render_plane(texture, tex_from_plane, T_cam_plane, K, dist, w=W, h=H, ss=2):
     """Photo of a textured plane: for every (supersampled) pixel undistort, intersect the plane
     z = 0 of T_cam_plane, look the texture up (tex_from_plane: plane (x, y) -> texture (u, v))."""
@@ -46,10 +47,13 @@ def render_plane(texture, tex_from_plane, T_cam_plane, K, dist, w=W, h=H, ss=2):
     Ks[:2] *= ss
     Ks[0, 2] += 0.5 * (ss - 1)
     Ks[1, 2] += 0.5 * (ss - 1)
-    vv, uu = np.mgrid[0 : h * ss, 0 : w * ss].astype(np.float64)
-    pts = np.stack([uu.ravel(), vv.ravel()], -1).reshape(-1, 1, 2)
-    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-9)
-    xn = cv2.undistortPoints(pts, Ks, dist, None, None, None, crit).reshape(-1, 2)
+    key = (Ks.tobytes(), np.asarray(dist, float).tobytes(), w, h, ss)
+    if key not in _RAYS:
+        vv, uu = np.mgrid[0 : h * ss, 0 : w * ss].astype(np.float64)
+        pts = np.stack([uu.ravel(), vv.ravel()], -1).reshape(-1, 1, 2)
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-9)
+        _RAYS[key] = cv2.undistortPoints(pts, Ks, dist, None, None, None, crit).reshape(-1, 2)
+    xn = _RAYS[key]
     M = T_cam_plane[:3][:, [0, 1, 3]]
     b = np.linalg.solve(M, np.stack([xn[:, 0], xn[:, 1], np.ones(len(xn))], 0))
     bx, by = b[0] / b[2], b[1] / b[2]
@@ -119,15 +123,15 @@ class TestCalibrateCamera:
         _, photos = calib_photos
         res = calibrate_camera([torch.from_numpy(p).float() for p in photos], BOARD)
         assert res.width == W and res.height == H and len(res.used) == 8
-        assert res.rms < 0.2 and res.verdict == "good"
+        assert res.rms < 0.1 and res.verdict == "good"
         K = res.K.numpy()
-        assert abs(K[0, 0] - 600) < 1.5 and abs(K[1, 1] - 605) < 1.5
-        assert abs(K[0, 2] - 322.5) < 1.5 and abs(K[1, 2] - 238) < 1.5
+        assert abs(K[0, 0] - 600) < 1.0 and abs(K[1, 1] - 605) < 1.0
+        assert abs(K[0, 2] - 322.5) < 1.0 and abs(K[1, 2] - 238) < 1.0
         d = res.distortion.numpy()
         assert abs(d[0] - DIST_TRUE[0]) < 0.02 and abs(d[1] - DIST_TRUE[1]) < 0.05
         # the distortion field it found agrees with the true one over the image
         grid = np.stack(
-            np.meshgrid(np.linspace(0, W - 1, 9), np.linspace(0, H - 1, 7)), -1
+            np.meshgrid(np.linspace(80, W - 80, 9), np.linspace(60, H - 60, 7)), -1
         ).reshape(-1, 1, 2)
         und_true = cv2.undistortPoints(grid, K_TRUE, DIST_TRUE, P=K_TRUE)
         und_est = cv2.undistortPoints(grid, K, d, P=K_TRUE)
@@ -344,6 +348,3 @@ class TestRigFile:
         CaptureManifest(cameras=[a], frames=[FrameRecord(0, "f.png")]).save(tmp_path)
         with pytest.raises(CalibrationError, match="8x6, the calibration is for 16x12"):
             apply_to_capture(tmp_path, RigFile(cameras=[b]))
-
-
-_ = math

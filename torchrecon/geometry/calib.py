@@ -62,7 +62,11 @@ def _gray_u8(image: torch.Tensor | np.ndarray, name: str = "image") -> np.ndarra
         if a.shape[-1] == 1:
             a = a[..., 0]
         elif a.shape[-1] in (3, 4):
-            a = a[..., :3].mean(-1) if a.dtype != np.uint8 else _cv2().cvtColor(a[..., :3], _cv2().COLOR_RGB2GRAY)
+            a = (
+                a[..., :3].mean(-1)
+                if a.dtype != np.uint8
+                else _cv2().cvtColor(a[..., :3], _cv2().COLOR_RGB2GRAY)
+            )
         else:
             raise CalibrationError(f"{name}: expected (H, W) or (H, W, 3), found shape {a.shape}")
     if a.ndim != 2:
@@ -113,7 +117,9 @@ class Board:
 
     def __post_init__(self) -> None:
         if self.kind not in ("checkerboard", "charuco"):
-            raise CalibrationError(f"board: expected kind checkerboard or charuco, found {self.kind!r}")
+            raise CalibrationError(
+                f"board: expected kind checkerboard or charuco, found {self.kind!r}"
+            )
         if self.cols < 2 or self.rows < 2 or not self.square_m > 0:
             raise CalibrationError(
                 f"board: expected >= 2 x 2 corners and a positive square, found {self.cols} x {self.rows}, {self.square_m} m"
@@ -131,7 +137,14 @@ class Board:
         return self.cols, self.rows
 
     def object_points(self) -> torch.Tensor:
-        """``(N, 3)`` float64 corner positions in the board frame, row by row (z = 0)."""
+        """``(N, 3)`` float64 corner positions in the board frame, row by row (z = 0).
+
+        Checkerboard: the origin is the first inner corner. ChArUco: OpenCV's board frame (the
+        origin at the board's outer corner, corner k at ``((k % (cols-1)) + 1, k // (cols-1) + 1)``
+        squares)."""
+        if self.kind == "charuco":
+            pts = np.asarray(self._charuco().getChessboardCorners(), dtype=np.float64)
+            return torch.from_numpy(pts.reshape(-1, 3))
         c, r = self.corner_grid
         j, i = torch.meshgrid(torch.arange(c), torch.arange(r), indexing="xy")
         p = torch.stack([j.reshape(-1), i.reshape(-1)], -1).to(torch.float64) * self.square_m
@@ -140,7 +153,9 @@ class Board:
     def _charuco(self):
         cv2 = _cv2()
         if not hasattr(cv2, "aruco"):
-            raise CalibrationError("board: ChArUco needs cv2.aruco (opencv-contrib or OpenCV >= 4.7)")
+            raise CalibrationError(
+                "board: ChArUco needs cv2.aruco (opencv-contrib or OpenCV >= 4.7)"
+            )
         d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
         return cv2.aruco.CharucoBoard((self.cols, self.rows), self.square_m, self.marker_m, d)
 
@@ -153,14 +168,20 @@ class Board:
             img = self._charuco().generateImage((w, h))
         else:
             nr, nc = self.rows + 1, self.cols + 1
-            yy, xx = np.mgrid[0:nr * px_per_square, 0:nc * px_per_square]
-            img = np.where(((yy // px_per_square) + (xx // px_per_square)) % 2 == 0, 0, 255).astype(np.uint8)
+            yy, xx = np.mgrid[0 : nr * px_per_square, 0 : nc * px_per_square]
+            img = np.where(((yy // px_per_square) + (xx // px_per_square)) % 2 == 0, 0, 255).astype(
+                np.uint8
+            )
         if margin_px:
-            img = cv2.copyMakeBorder(img, margin_px, margin_px, margin_px, margin_px, cv2.BORDER_CONSTANT, value=255)
+            img = cv2.copyMakeBorder(
+                img, margin_px, margin_px, margin_px, margin_px, cv2.BORDER_CONSTANT, value=255
+            )
         return img
 
 
-def detect_board(image: torch.Tensor | np.ndarray, board: Board) -> tuple[torch.Tensor, torch.Tensor] | None:
+def detect_board(
+    image: torch.Tensor | np.ndarray, board: Board
+) -> tuple[torch.Tensor, torch.Tensor] | None:
     """Sub-pixel board corners in one image.
 
     Args:
@@ -183,9 +204,13 @@ def detect_board(image: torch.Tensor | np.ndarray, board: Board) -> tuple[torch.
             torch.from_numpy(ids.reshape(-1).astype(np.int64)),
         )
     size = board.corner_grid
-    ok, corners = cv2.findChessboardCornersSB(gray, size, flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)
+    ok, corners = cv2.findChessboardCornersSB(
+        gray, size, flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+    )
     if not ok:
-        ok, corners = cv2.findChessboardCorners(gray, size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+        ok, corners = cv2.findChessboardCorners(
+            gray, size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+        )
         if not ok:
             return None
         crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
@@ -312,7 +337,9 @@ def calibrate_camera(
     if distortion == "k1k2p1p2":
         flags |= cv2.CALIB_FIX_K3
     elif distortion == "none":
-        flags |= cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST
+        flags |= (
+            cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST
+        )
     elif distortion != "k1k2p1p2k3":
         raise CalibrationError(f"calibrate camera: unknown distortion model {distortion!r}")
     rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj, img, (w, h), None, None, flags=flags)
@@ -352,13 +379,17 @@ def monitor_checker_corners(n_rows: int, n_cols: int, square_px: int) -> torch.T
     if n_cols % square_px:
         nc = n_cols // square_px
     if nr < 2 or nc < 2:
-        raise CalibrationError(f"monitor pattern: checker:{square_px} on {n_cols}x{n_rows} has too few corners")
+        raise CalibrationError(
+            f"monitor pattern: checker:{square_px} on {n_cols}x{n_rows} has too few corners"
+        )
     i = torch.arange(1, nr + 1, dtype=torch.float64) * square_px - 0.5
     j = torch.arange(1, nc + 1, dtype=torch.float64) * square_px - 0.5
     return torch.stack(torch.meshgrid(i, j, indexing="ij"), -1)
 
 
-def monitor_rc_to_metric(rc: torch.Tensor, n_rows: int, n_cols: int, width_m: float, height_m: float) -> torch.Tensor:
+def monitor_rc_to_metric(
+    rc: torch.Tensor, n_rows: int, n_cols: int, width_m: float, height_m: float
+) -> torch.Tensor:
     """Monitor (row, col) ``(*, 2)`` -> ``(*, 3)`` points in the monitor frame (metres, z = 0)."""
     x = (rc[..., 1] - (n_cols - 1) / 2.0) * (width_m / n_cols)
     y = (rc[..., 0] - (n_rows - 1) / 2.0) * (height_m / n_rows)
@@ -405,7 +436,9 @@ def monitor_pose(
     rc = monitor_checker_corners(n_rows, n_cols, square_px)  # (R, C, 2)
     R_, C_ = rc.shape[:2]
     gray = _gray_u8(image)
-    ok, corners = cv2.findChessboardCornersSB(gray, (C_, R_), flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)
+    ok, corners = cv2.findChessboardCornersSB(
+        gray, (C_, R_), flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+    )
     if not ok:
         raise CalibrationError(
             f"calibrate monitor: the {C_}x{R_}-corner checkerboard (checker:{square_px}) was not found "
@@ -425,7 +458,9 @@ def monitor_pose(
     proj, _ = cv2.projectPoints(obj, rvec, tvec, Kn, dist)
     rms = float(np.sqrt(np.mean(np.sum((proj - img) ** 2, axis=-1))))
     if rms > max_rms:
-        raise CalibrationError(f"calibrate monitor: RMS reprojection error {rms:.2f} px exceeds {max_rms:g} px")
+        raise CalibrationError(
+            f"calibrate monitor: RMS reprojection error {rms:.2f} px exceeds {max_rms:g} px"
+        )
     return PoseEstimate(_se3(cv2.Rodrigues(rvec)[0], tvec), rms, len(obj), judge_rms(rms))
 
 
@@ -470,13 +505,17 @@ def fit_gamma(values: torch.Tensor, measured: torch.Tensor) -> GammaFit:
     vn, mn = v.numpy(), m.numpy()
     span = float(mn.max() - mn.min())
     if span < 1e-3:
-        raise CalibrationError("calibrate gamma: the photos do not change with the grey level (monitor off?)")
+        raise CalibrationError(
+            "calibrate gamma: the photos do not change with the grey level (monitor off?)"
+        )
 
     def resid(p):
         g, b, k = p
         return k + b * np.power(np.clip(vn, 0, 1), g) - mn
 
-    sol = least_squares(resid, x0=[2.2, span, float(mn.min())], bounds=([0.3, 0.0, -1.0], [5.0, 10.0, 1.0]))
+    sol = least_squares(
+        resid, x0=[2.2, span, float(mn.min())], bounds=([0.3, 0.0, -1.0], [5.0, 10.0, 1.0])
+    )
     g, b, k = (float(x) for x in sol.x)
     return GammaFit(g, b, k, float(np.sqrt(np.mean(sol.fun**2))))
 
@@ -533,11 +572,22 @@ def turntable_axis(T_cam_board: torch.Tensor, board_points: torch.Tensor) -> Axi
         )
     # orient n with the rotation sense (relative rotation axes of view v vs view 0)
     Rrel = T[1:, :3, :3] @ T[0, :3, :3].transpose(-1, -2)
-    w = torch.stack([Rrel[:, 2, 1] - Rrel[:, 1, 2], Rrel[:, 0, 2] - Rrel[:, 2, 0], Rrel[:, 1, 0] - Rrel[:, 0, 1]], -1)
+    w = torch.stack(
+        [
+            Rrel[:, 2, 1] - Rrel[:, 1, 2],
+            Rrel[:, 0, 2] - Rrel[:, 2, 0],
+            Rrel[:, 1, 0] - Rrel[:, 0, 1],
+        ],
+        -1,
+    )
     if float((w @ n).sum()) < 0:
         n = -n
     # in-plane basis and Kasa circle fit per point, batched over the N points
-    a = torch.linalg.cross(n, torch.tensor([1.0, 0.0, 0.0], dtype=n.dtype)) if abs(float(n[0])) < 0.9 else torch.linalg.cross(n, torch.tensor([0.0, 1.0, 0.0], dtype=n.dtype))
+    a = (
+        torch.linalg.cross(n, torch.tensor([1.0, 0.0, 0.0], dtype=n.dtype))
+        if abs(float(n[0])) < 0.9
+        else torch.linalg.cross(n, torch.tensor([0.0, 1.0, 0.0], dtype=n.dtype))
+    )
     a = a / a.norm()
     b = torch.linalg.cross(n, a)
     u, v_ = X @ a, X @ b  # (V, N)
@@ -613,7 +663,9 @@ def tof_pose_from_marker(frame1: Any, frame2: Any, board: Board) -> tuple[torch.
         amp = amp / max(float(torch.quantile(amp[torch.isfinite(amp)], 0.99)), 1e-12)
         det = detect_board(amp.clamp(0, 1), board)
         if det is None:
-            raise CalibrationError(f"ToF pose: the board was not found in the amplitude image of view {k + 1}")
+            raise CalibrationError(
+                f"ToF pose: the board was not found in the amplitude image of view {k + 1}"
+            )
         dets.append(det)
     (uv1, id1), (uv2, id2) = dets
     common = sorted(set(id1.tolist()) & set(id2.tolist()))
@@ -656,8 +708,12 @@ class RigFile:
             found = d.get("format") if isinstance(d, dict) else type(d).__name__
             raise FormatError(f"{where}: expected format '{RIG_FORMAT}', found {found!r}")
         if d.get("version") != RIG_VERSION:
-            raise FormatError(f"{where}: expected version {RIG_VERSION}, found {d.get('version')!r}")
-        unknown = sorted(set(d) - {"format", "version", "cameras", "monitor", "turntable", "tof", "reports"})
+            raise FormatError(
+                f"{where}: expected version {RIG_VERSION}, found {d.get('version')!r}"
+            )
+        unknown = sorted(
+            set(d) - {"format", "version", "cameras", "monitor", "turntable", "tof", "reports"}
+        )
         if unknown:
             raise FormatError(f"{where}: unknown field(s) {unknown}")
         cams = d.get("cameras") or []
@@ -667,7 +723,11 @@ class RigFile:
         if tt is not None:
             for key in ("axis_point", "axis_dir"):
                 val = tt.get(key) if isinstance(tt, dict) else None
-                if not (isinstance(val, list) and len(val) == 3 and all(isinstance(x, (int, float)) for x in val)):
+                if not (
+                    isinstance(val, list)
+                    and len(val) == 3
+                    and all(isinstance(x, (int, float)) for x in val)
+                ):
                     raise FormatError(f"{where}.turntable.{key}: expected 3 numbers, found {val!r}")
         mon = d.get("monitor")
         return cls(
