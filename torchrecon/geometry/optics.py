@@ -38,9 +38,10 @@ def _safe_sqrt(x: torch.Tensor) -> torch.Tensor:
 
     At the critical angle ``cos_t = sqrt(1 - sin2_t)`` has an infinite derivative; a plain
     ``sqrt(clamp(x, 0))`` then gives ``0 * inf = NaN`` gradients. Here the gradient is 0 for
-    ``x <= tiny`` and at most ``1 / (2 sqrt(tiny))`` above.
+    ``x <= tiny`` and at most ``1 / (2 sqrt(tiny))`` above; ``tiny = eps**2`` of the dtype, so
+    the value differs from ``sqrt(x)`` by at most ``eps`` (1.2e-7 in float32).
     """
-    tiny = torch.finfo(x.dtype).eps
+    tiny = torch.finfo(x.dtype).eps ** 2
     pos = x > tiny
     return torch.where(
         pos, torch.sqrt(torch.where(pos, x, torch.ones_like(x))), torch.zeros_like(x)
