@@ -163,6 +163,8 @@ class TestLookAt:
     def test_parallel_up_raises(self):
         with pytest.raises(ShapeError, match="up"):
             look_at(torch.zeros(3), torch.tensor([0.0, 0.0, 2.0]))
+        with pytest.raises(ShapeError, match="target different from eye"):
+            look_at(torch.ones(2, 3), torch.ones(2, 3))
 
 
 class TestIsRigid:

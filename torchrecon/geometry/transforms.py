@@ -86,7 +86,10 @@ def look_at(
     check_shape(target, "* 3", "target")
     if up is None:
         up = torch.tensor([0.0, 0.0, 1.0], dtype=eye.dtype, device=eye.device)
-    z = torch.nn.functional.normalize(target - eye, dim=-1)
+    view = target - eye
+    if bool((view.norm(dim=-1) < 1e-12).any()):
+        raise ShapeError("look_at: expected target different from eye, found them equal")
+    z = torch.nn.functional.normalize(view, dim=-1)
     x = torch.linalg.cross(z, up.expand_as(z))
     if bool((x.norm(dim=-1) < 1e-9).any()):
         raise ShapeError("look_at: expected an up vector not parallel to the viewing direction")
