@@ -60,8 +60,41 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="camera noise seed")
     p.add_argument("--no-ground-truth", action="store_true", help="do not write OUT/ground_truth/")
     p.add_argument("--overwrite", action="store_true", help="replace an existing capture in OUT")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scene field, e.g. --set rig.camera.width=64 (VALUE is YAML); repeatable",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
+
+
+def parse_overrides(items: list[str]) -> dict:
+    """``["rig.camera.width=64", "supersample=1"]`` -> a nested dict for ``load_scene``."""
+    import yaml
+
+    from torchrecon.errors import FormatError
+
+    out: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise FormatError(f"--set: expected KEY=VALUE, found {item!r}")
+        try:
+            parsed = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise FormatError(f"--set {key}: VALUE is not valid YAML: {value!r}") from None
+        node = out
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise FormatError(f"--set: {key!r} conflicts with an earlier --set")
+        node[parts[-1]] = parsed
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -69,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
     from torchrecon.sim.scenes import load_scene
 
     t0 = time.perf_counter()
-    scene = load_scene(args.scene)
+    scene = load_scene(args.scene, parse_overrides(args.overrides) or None)
     manifest = simulate_capture(
         scene,
         args.out,
