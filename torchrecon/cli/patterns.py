@@ -1,0 +1,171 @@
+"""``torchrecon patterns``: write the monitor images and capture.json of a matting capture plan."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "patterns",
+        help="write the monitor images + capture.json of an environment-matting capture plan",
+        description=(
+            "Make a seeded frequency(+phase) capture plan for the rig's monitor and write every "
+            "monitor image (PNG at the monitor's resolution, gamma pre-compensated) and a "
+            "capture.json that lists, frame by frame, the pattern shown and the file its "
+            "photograph must get (docs/formats-matting.md). Fill those files in with any camera "
+            "or renderer (e.g. 'torchrecon simulate SCENE --patterns DIR') and solve the capture "
+            "with 'torchrecon matte'."
+        ),
+    )
+    p.add_argument("--rig", type=Path, required=True, help="rig or scene YAML (cameras + monitor)")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--images", type=int, help="total photographs M (black/white/grey included)")
+    g.add_argument("--full", action="store_true", help="every frame of both periods (DFT baseline)")
+    p.add_argument("--out", type=Path, required=True, help="plan folder to write")
+    p.add_argument(
+        "--regions", type=int, default=4, help="phase regions per axis (1 = no phase; default 4)"
+    )
+    p.add_argument("--xi", type=float, default=0.5, help="pattern amplitude (default 0.5)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the frame subsets Omega")
+    p.add_argument("--gray", type=int, default=0, help="grey-ramp frames for a gamma check")
+    p.add_argument(
+        "--bits",
+        type=int,
+        choices=[8, 16],
+        default=8,
+        help="monitor image bit depth (default 8: what a normal monitor displays)",
+    )
+    p.add_argument(
+        "--encoding",
+        choices=["png16", "png8", "npy"],
+        default="png16",
+        help="encoding the photographs are to be stored in (default png16)",
+    )
+    p.add_argument("--overwrite", action="store_true", help="replace an existing plan in OUT")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def write_plan_folder(
+    rig,
+    plan,
+    out: Path,
+    *,
+    bits: int = 8,
+    encoding: str = "png16",
+    overwrite: bool = False,
+    progress: bool = True,
+):
+    """Write ``plan`` for ``rig`` into ``out`` (monitor PNGs + capture.json); returns the manifest.
+
+    Each monitor image is written atomically; capture.json last, so an interrupted run leaves
+    no manifest.
+    """
+    import torch
+    from tqdm.auto import tqdm
+
+    from torchrecon.capture.format import (
+        MANIFEST_NAME,
+        CameraCalib,
+        CaptureManifest,
+        FrameRecord,
+        MonitorCalib,
+        frame_suffix,
+    )
+    from torchrecon.errors import TorchreconError
+    from torchrecon.fileio import write_image
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise TorchreconError(f"output {out}: expected a folder, found a file")
+    if (out / MANIFEST_NAME).exists() and not overwrite:
+        raise TorchreconError(f"output {out} already holds a capture.json; pass --overwrite")
+    out.mkdir(parents=True, exist_ok=True)
+    mon = rig.monitor
+    suffix = frame_suffix(encoding)
+    records = []
+    enc = "png8" if bits == 8 else "png16"
+    bar = tqdm(total=len(plan.frames), desc="patterns", unit="image", disable=not progress)
+    for i, pat in enumerate(plan.frames):
+        kind = pat["kind"]
+        tag = f"{kind}{pat['t']:04d}" if kind in ("row", "col") else kind
+        if kind == "gray":
+            tag = f"gray{int(round(1000 * pat['level'])):03d}"
+        img = plan.display_image(pat, mon.gamma, bits)
+        mon_file = f"monitor/{i:04d}_{tag}.png"
+        write_image(out / mon_file, img, enc)
+        records.append(
+            FrameRecord(
+                index=i,
+                file=f"frames/{i:04d}_{tag}{suffix}",
+                pattern=dict(pat),
+                monitor_image=mon_file,
+            )
+        )
+        bar.update(1)
+    bar.close()
+    patterns = plan.to_json()
+    patterns["display"] = {"bits": int(bits), "gamma": float(mon.gamma), "precompensated": True}
+    names = list(getattr(rig, "camera_names", []) or [])
+    manifest = CaptureManifest(
+        cameras=[
+            CameraCalib.from_camera(rig.cameras, i, names[i] if i < len(names) else f"cam{i}")
+            for i in range(rig.cameras.batch_size)
+        ],
+        frames=records,
+        monitor=MonitorCalib(
+            n_rows=mon.n_rows,
+            n_cols=mon.n_cols,
+            width_m=float(mon.width_m),
+            height_m=float(mon.height_m),
+            positions=[T.detach().to("cpu", torch.float64) for T in rig.monitor_positions],
+            gamma=float(mon.gamma),
+            brightness=float(mon.brightness),
+        ),
+        turntable=None,
+        patterns=patterns,
+        encoding=encoding,
+        source="patterns",
+        extra={"note": "photograph frame i into frames[i].file while monitor_image is shown"},
+    )
+    manifest.save(out)
+    return manifest
+
+
+def run(args: argparse.Namespace) -> int:
+    from torchrecon.matting.plan import make_plan
+    from torchrecon.sim.scenes import load_rig
+
+    t0 = time.perf_counter()
+    rig = load_rig(args.rig)
+    mon = rig.monitor
+    plan = make_plan(
+        mon.n_rows,
+        mon.n_cols,
+        args.images,
+        regions=args.regions,
+        xi=args.xi,
+        seed=args.seed,
+        full=args.full,
+        n_gray=args.gray,
+    )
+    write_plan_folder(
+        rig,
+        plan,
+        args.out,
+        bits=args.bits,
+        encoding=args.encoding,
+        overwrite=args.overwrite,
+        progress=not args.quiet,
+    )
+    print(
+        f"patterns: {plan.n_images} monitor images ({plan.omega_row.numel()} row, "
+        f"{plan.omega_col.numel()} column of periods {plan.row.period}/{plan.col.period}, "
+        f"{plan.row.regions} phase regions, seed {plan.seed}) for a {mon.n_cols}x{mon.n_rows} "
+        f"monitor, measurement cost {plan.measurement_cost:.3f}, written to {args.out} "
+        f"in {time.perf_counter() - t0:.1f} s"
+    )
+    return 0

@@ -1,0 +1,583 @@
+"""The environment matte: extraction from a capture, compositing, screen points, save/load.
+
+Per camera pixel and colour channel (channels are solved separately so dispersion survives):
+
+    ``C = F + rho * sum_{r, c} W_row(r) W_col(c) B(r, c)``
+
+``F`` is the black-frame image, ``rho`` the white-minus-black image (attenuation times the
+monitor's brightness), ``W_row``/``W_col`` the separable light transport, stored sparsely as the
+top-``K`` lines and weights (each summing to 1) per pixel-channel. ``B`` is the *linear* light of
+the monitor image in units of its white (``display ** gamma``).
+
+File format (docs/formats-matting.md): one ``.npz`` with the arrays and a JSON ``header``
+(format ``torchrecon.matte``, version 1), written atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from torchrecon.errors import FormatError, ShapeError
+from torchrecon.matting.dft import solve_dft
+from torchrecon.matting.plan import CapturePlan
+from torchrecon.matting.solvers import LineSolution, solve_fista, solve_greedy
+from torchrecon.shape_check import check_finite, check_shape
+
+MATTE_FORMAT = "torchrecon.matte"
+MATTE_VERSION = 1
+
+FLAG_DARK = 1  # white - black below the dark threshold: the pixel sees (almost) no monitor light
+FLAG_SATURATED = 2  # some frame reached the saturation level: the signal is clipped
+FLAG_RESIDUAL = 4  # the sparse model does not explain the frames (residual above the limit)
+FLAG_EMPTY = 8  # the solver found no positive weight
+
+SOLVER_NAMES = ("cs", "greedy", "fista", "dft")
+
+
+@dataclass
+class Matte:
+    """An environment matte of one view.
+
+    Attributes:
+        F: ``(H, W, C)`` ambient term (black frame), linear.
+        rho: ``(H, W, C)`` white minus black, linear.
+        row_idx, col_idx: ``(H, W, C, K)`` long, monitor row / column indices.
+        row_w, col_w: ``(H, W, C, K)`` weights (sum 1 per pixel-channel where solved, else 0).
+        valid: ``(H, W, C)`` bool, no flag raised.
+        flags: ``(H, W, C)`` uint8 bit mask of ``FLAG_*``.
+        residual: ``(H, W, C)`` RMS residual of the coded frames (linear camera units).
+        n_rows, n_cols: monitor resolution; gamma: monitor gamma (display -> linear).
+        meta: free-form information (solver, images, timings, plan seed ...).
+    """
+
+    F: torch.Tensor
+    rho: torch.Tensor
+    row_idx: torch.Tensor
+    row_w: torch.Tensor
+    col_idx: torch.Tensor
+    col_w: torch.Tensor
+    valid: torch.Tensor
+    flags: torch.Tensor
+    residual: torch.Tensor
+    n_rows: int
+    n_cols: int
+    gamma: float = 2.2
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        dims = check_shape(self.F, "H W C", "Matte.F")
+        check_shape(self.rho, "H W C", "Matte.rho", dims)
+        for name in ("row_idx", "row_w", "col_idx", "col_w"):
+            check_shape(getattr(self, name), "H W C K", f"Matte.{name}", dims)
+        for name in ("valid", "flags", "residual"):
+            check_shape(getattr(self, name), "H W C", f"Matte.{name}", dims)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(self.F.shape)  # type: ignore[return-value]
+
+    # ------------------------------------------------------------------ use
+    def composite_linear(self, light: torch.Tensor, chunk: int = 1 << 16) -> torch.Tensor:
+        """The photograph for a monitor showing the linear ``light``.
+
+        Args:
+            light: ``(n_rows, n_cols, C)`` linear light in units of the monitor's white.
+            chunk: pixel-channels per gather (bounded memory: ``chunk * K * K`` elements).
+
+        Returns:
+            ``(H, W, C)`` linear image ``F + rho * sum W_row W_col light`` (not clipped).
+        """
+        h, w, c = self.shape
+        check_shape(light, f"{self.n_rows} {self.n_cols} {c}", "background")
+        light = light.to(self.F.device, self.F.dtype)
+        flat = light.permute(2, 0, 1).reshape(-1)  # channel-major
+        k = self.row_idx.shape[-1]
+        ri = self.row_idx.reshape(-1, k)
+        ci = self.col_idx.reshape(-1, k)
+        rw = self.row_w.reshape(-1, k).to(light.dtype)
+        cw = self.col_w.reshape(-1, k).to(light.dtype)
+        chan = torch.arange(c, device=light.device).repeat(h * w) * (self.n_rows * self.n_cols)
+        out = torch.empty(h * w * c, dtype=light.dtype, device=light.device)
+        step = max(1, int(chunk))
+        for a in range(0, ri.shape[0], step):
+            b = min(a + step, ri.shape[0])
+            idx = chan[a:b, None, None] + ri[a:b, :, None] * self.n_cols + ci[a:b, None, :]
+            vals = flat[idx]  # (p, K, K)
+            out[a:b] = torch.einsum("pk,pkl,pl->p", rw[a:b], vals, cw[a:b])
+        return self.F + self.rho * out.reshape(h, w, c)
+
+    def composite(self, background: torch.Tensor, chunk: int = 1 << 16) -> torch.Tensor:
+        """The photograph the camera would take with ``background`` on the monitor.
+
+        Args:
+            background: ``(n_rows, n_cols, C)`` DISPLAY values in [0, 1] (what the monitor is
+                sent; it emits ``value ** gamma``).
+
+        Returns:
+            ``(H, W, C)`` linear image clipped to [0, 1].
+        """
+        check_shape(background, f"{self.n_rows} {self.n_cols} {self.shape[2]}", "background")
+        light = background.clamp(0, 1) ** float(self.gamma)
+        return self.composite_linear(light, chunk).clamp(0.0, 1.0)
+
+    def screen_points(self) -> torch.Tensor:
+        """Expected monitor coordinate per pixel-channel: ``(H, W, C, 2)`` (row, col).
+
+        Pixel centres are at integer coordinates; 0 where the pixel-channel has no weight (use
+        ``valid``)."""
+        r = (self.row_w * self.row_idx.to(self.row_w.dtype)).sum(-1)
+        c = (self.col_w * self.col_idx.to(self.col_w.dtype)).sum(-1)
+        return torch.stack([r, c], -1)
+
+    def summary(self) -> dict:
+        """Counts of solved/invalid pixels (a pixel is invalid if any channel is) and residuals."""
+        inv = ~self.valid.all(-1)
+        fl = self.flags
+        solved = ~((fl & FLAG_DARK) > 0).all(-1)
+        res = self.residual[self.valid]
+        return {
+            "pixels": int(inv.numel()),
+            "solved": int(solved.sum()),
+            "invalid": int(inv.sum()),
+            "dark": int(((fl & FLAG_DARK) > 0).any(-1).sum()),
+            "saturated": int(((fl & FLAG_SATURATED) > 0).any(-1).sum()),
+            "residual_flagged": int(((fl & FLAG_RESIDUAL) > 0).any(-1).sum()),
+            "empty": int(((fl & FLAG_EMPTY) > 0).any(-1).sum()),
+            "mean_residual": float(res.mean()) if res.numel() else float("nan"),
+        }
+
+    # ------------------------------------------------------------------ disk
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the matte atomically as ``.npz`` (suffix added if missing); returns the path."""
+        from torchrecon.fileio import atomic_save_npz
+
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_name(path.name + ".npz")
+        big = max(self.n_rows, self.n_cols) > 32767
+        it = np.int32 if big else np.int16
+        header = {
+            "format": MATTE_FORMAT,
+            "version": MATTE_VERSION,
+            "shape": list(self.shape),
+            "k": int(self.row_idx.shape[-1]),
+            "n_rows": int(self.n_rows),
+            "n_cols": int(self.n_cols),
+            "gamma": float(self.gamma),
+            "meta": self.meta,
+        }
+
+        def f32(t):
+            return t.detach().to("cpu", torch.float32).numpy()
+
+        atomic_save_npz(
+            path,
+            header=np.frombuffer(json.dumps(header).encode("utf-8"), dtype=np.uint8),
+            F=f32(self.F),
+            rho=f32(self.rho),
+            row_idx=self.row_idx.cpu().numpy().astype(it),
+            row_w=f32(self.row_w),
+            col_idx=self.col_idx.cpu().numpy().astype(it),
+            col_w=f32(self.col_w),
+            flags=self.flags.cpu().numpy().astype(np.uint8),
+            residual=f32(self.residual),
+        )
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> Matte:
+        """Read a matte written by :meth:`save`; :class:`FormatError` on a bad file."""
+        path = Path(path)
+        if not path.is_file() and path.with_name(path.name + ".npz").is_file():
+            path = path.with_name(path.name + ".npz")
+        if not path.is_file():
+            raise FormatError(f"matte: expected a file at {path}, found none")
+        try:
+            data = np.load(path, allow_pickle=False)
+            header = json.loads(bytes(data["header"]).decode("utf-8"))
+        except (KeyError, ValueError, OSError) as exc:
+            raise FormatError(f"{path}: not a torchrecon matte ({exc})") from None
+        if header.get("format") != MATTE_FORMAT:
+            raise FormatError(
+                f"{path}: expected format {MATTE_FORMAT!r}, found {header.get('format')!r}"
+            )
+        if header.get("version") != MATTE_VERSION:
+            raise FormatError(
+                f"{path}: expected matte version {MATTE_VERSION}, found {header.get('version')!r}"
+            )
+        need = ("F", "rho", "row_idx", "row_w", "col_idx", "col_w", "flags", "residual")
+        missing = [k for k in need if k not in data.files]
+        if missing:
+            raise FormatError(f"{path}: missing arrays {missing}")
+        flags = torch.from_numpy(data["flags"].astype(np.uint8))
+        try:
+            m = cls(
+                F=torch.from_numpy(data["F"]),
+                rho=torch.from_numpy(data["rho"]),
+                row_idx=torch.from_numpy(data["row_idx"].astype(np.int64)),
+                row_w=torch.from_numpy(data["row_w"]),
+                col_idx=torch.from_numpy(data["col_idx"].astype(np.int64)),
+                col_w=torch.from_numpy(data["col_w"]),
+                valid=flags == 0,
+                flags=flags,
+                residual=torch.from_numpy(data["residual"]),
+                n_rows=int(header["n_rows"]),
+                n_cols=int(header["n_cols"]),
+                gamma=float(header.get("gamma", 2.2)),
+                meta=dict(header.get("meta", {})),
+            )
+        except ShapeError as exc:
+            raise FormatError(f"{path}: inconsistent arrays ({exc})") from None
+        for name, idx, n in (("row_idx", m.row_idx, m.n_rows), ("col_idx", m.col_idx, m.n_cols)):
+            if idx.numel() and (int(idx.min()) < 0 or int(idx.max()) >= n):
+                raise FormatError(f"{path}: {name} outside the monitor (0..{n - 1})")
+        return m
+
+
+# ---------------------------------------------------------------------------- extraction
+def _normalised(frames: torch.Tensor, black, rho_safe, ok, xi: float) -> torch.Tensor:
+    """``(M, p)`` raw frames of a chunk -> ``(p, M)`` normalised ``z`` (0 where not ok)."""
+    z = ((frames - black[None]) / rho_safe[None] - xi) / xi
+    return torch.where(ok[None], z, torch.zeros_like(z)).T.contiguous()
+
+
+def extract_matte_from_frames(
+    black: torch.Tensor,
+    white: torch.Tensor,
+    row_frames: torch.Tensor,
+    col_frames: torch.Tensor,
+    plan: CapturePlan,
+    solver: str = "cs",
+    *,
+    gamma: float = 2.2,
+    width: int = 5,
+    groups: int = 2,
+    top_k: int | None = None,
+    dark_threshold: float = 0.03,
+    saturation: float = 0.998,
+    residual_factor: float = 6.0,
+    residual_floor: float = 0.01,
+    chunk: int = 16384,
+    progress=None,
+    **solver_kwargs,
+) -> Matte:
+    """Solve a matte from frames already sorted by kind.
+
+    Args:
+        black, white: ``(H, W, C)`` linear frames under the all-black / all-white monitor.
+        row_frames: ``(M_row, H, W, C)`` frames of ``plan.omega_row`` in that order.
+        col_frames: ``(M_col, H, W, C)`` frames of ``plan.omega_col`` in that order.
+        plan: the :class:`CapturePlan`.
+        solver: ``"cs"``/``"greedy"`` (greedy group-sparse), ``"fista"`` (L1) or ``"dft"`` (needs
+            full periods).
+        gamma: the monitor gamma stored in the matte (for :meth:`Matte.composite`).
+        width, groups, top_k: group windows (see :func:`solve_greedy`).
+        dark_threshold: pixels with ``white - black`` below this are flagged dark (weights 0).
+        saturation: a pixel-channel reaching this level in any frame is flagged saturated.
+        residual_factor, residual_floor: a pixel-channel whose residual exceeds
+            ``max(residual_floor, residual_factor * median residual)`` is flagged.
+        chunk: pixel-channels per solver chunk (bounded memory).
+        progress: a tqdm-like object with ``update(n)`` (counts pixel-channels of both axes).
+        solver_kwargs: passed to the solver.
+
+    Returns:
+        :class:`Matte` (never NaN: dark and failed pixels get zero weights and a flag).
+    """
+    if solver not in SOLVER_NAMES:
+        raise FormatError(f"solver: expected one of {SOLVER_NAMES}, found {solver!r}")
+    dims = check_shape(black, "H W C", "black")
+    check_shape(white, "H W C", "white", dims)
+    check_shape(row_frames, "M H W C", "row_frames", dict(dims))
+    check_shape(col_frames, "M H W C", "col_frames", dict(dims))
+    for name, t in (("black", black), ("white", white)):
+        check_finite(t, name)
+    for name, frames, om in (
+        ("row_frames", row_frames, plan.omega_row),
+        ("col_frames", col_frames, plan.omega_col),
+    ):
+        if frames.shape[0] != om.numel():
+            raise ShapeError(
+                f"{name}: expected {om.numel()} frames (the plan's Omega), found {frames.shape[0]}"
+            )
+    h, w, c = black.shape
+    p = h * w * c
+    t0 = time.perf_counter()
+    rho = white - black
+    dark = rho < dark_threshold
+    rho_safe = torch.where(dark, torch.ones_like(rho), rho)
+    sat = white >= saturation
+    xi = float(plan.xi)
+    results: dict[str, LineSolution] = {}
+    for axis, frames in (("row", row_frames), ("col", col_frames)):
+        code, om = plan.code(axis), plan.omega(axis).to(black.device)
+        flat = frames.reshape(frames.shape[0], p)
+        sat = sat | (flat.amax(0).reshape(h, w, c) >= saturation)
+        if solver == "dft":
+            if om.numel() != code.period or not bool(
+                (om.sort().values == torch.arange(code.period, device=om.device)).all()
+            ):
+                raise FormatError(
+                    f"solver dft: expected every frame of the {axis} period (N={code.period}), "
+                    f"found {om.numel()}; use --solver cs for a compressive capture"
+                )
+            order = torch.argsort(om)
+            flat = flat[order]
+        parts = []
+        bl, rs, ok = black.reshape(-1), rho_safe.reshape(-1), (~dark).reshape(-1)
+        for a in range(0, p, chunk):
+            b = min(p, a + chunk)
+            z = _normalised(flat[:, a:b], bl[a:b], rs[a:b], ok[a:b], xi)
+            kw = dict(width=width, groups=groups, top_k=top_k, chunk=None, **solver_kwargs)
+            if solver in ("cs", "greedy"):
+                sol = solve_greedy(z, code, om, **kw)
+            elif solver == "fista":
+                sol = solve_fista(z, code, om, **kw)
+            else:
+                sol = solve_dft(z, code, **kw)
+            parts.append(sol)
+            if progress is not None:
+                progress.update(b - a)
+        results[axis] = LineSolution.cat(parts)
+    k = results["row"].index.shape[1]
+    r_row, r_col = results["row"], results["col"]
+    # residual in camera units: z is in units of xi * rho
+    res_z = ((r_row.residual**2 + r_col.residual**2) / 2).sqrt().reshape(h, w, c)
+    residual = torch.where(dark, torch.zeros_like(res_z), res_z * xi * rho_safe)
+    empty = ((r_row.weight.sum(-1) <= 0) | (r_col.weight.sum(-1) <= 0)).reshape(h, w, c) & ~dark
+    good = ~dark & ~sat & ~empty
+    med = float(residual[good].median()) if bool(good.any()) else 0.0
+    limit = max(float(residual_floor), float(residual_factor) * med)
+    flags = (
+        dark.to(torch.uint8) * FLAG_DARK
+        + sat.to(torch.uint8) * FLAG_SATURATED
+        + ((residual > limit) & ~dark).to(torch.uint8) * FLAG_RESIDUAL
+        + empty.to(torch.uint8) * FLAG_EMPTY
+    )
+    elapsed = time.perf_counter() - t0
+    meta = {
+        "solver": solver,
+        "n_images": int(
+            2 + len(plan.gray_levels) + plan.omega_row.numel() + plan.omega_col.numel()
+        ),
+        "seed": plan.seed,
+        "width": int(width),
+        "groups": int(groups),
+        "residual_limit": limit,
+        "solve_seconds": elapsed,
+    }
+    return Matte(
+        F=black,
+        rho=torch.where(dark, rho.clamp_min(0), rho),
+        row_idx=r_row.index.reshape(h, w, c, k),
+        row_w=r_row.weight.reshape(h, w, c, k),
+        col_idx=r_col.index.reshape(h, w, c, k),
+        col_w=r_col.weight.reshape(h, w, c, k),
+        valid=flags == 0,
+        flags=flags,
+        residual=residual,
+        n_rows=plan.n_rows,
+        n_cols=plan.n_cols,
+        gamma=float(gamma),
+        meta=meta,
+    )
+
+
+def estimate_gamma(
+    black: torch.Tensor, white: torch.Tensor, grays: torch.Tensor, levels: list[float]
+) -> float:
+    """Monitor gamma from grey-ramp frames: median over bright pixels of
+    ``log((C_g - F) / (C_w - F)) / log(level)``.
+
+    Args:
+        black, white: ``(H, W, C)``; grays: ``(G, H, W, C)``; levels: the G display values.
+    """
+    dims = check_shape(black, "H W C", "black")
+    check_shape(grays, "G H W C", "grays", dict(dims))
+    rho = white - black
+    ok = rho > 0.2
+    ests = []
+    for g, lvl in zip(grays, levels):
+        if not 0.0 < lvl < 1.0:
+            continue
+        ratio = ((g - black) / rho.clamp_min(1e-6))[ok]
+        ratio = ratio[ratio > 0.01]
+        if ratio.numel():
+            ests.append(torch.log(ratio).median() / math.log(lvl))
+    if not ests:
+        raise FormatError("estimate_gamma: no usable grey frames (levels in (0, 1) and lit pixels)")
+    return float(torch.stack(ests).median())
+
+
+# ---------------------------------------------------------------------------- from a capture
+def _frame_label(pattern: dict) -> str:
+    kind = pattern.get("kind")
+    if kind in ("row", "col"):
+        return f"{kind} t={pattern.get('t')}"
+    if kind == "gray":
+        return f"gray level={pattern.get('level')}"
+    return str(kind)
+
+
+def sort_capture_frames(manifest, plan: CapturePlan, view: dict | None = None) -> dict:
+    """Map the plan's frames onto a manifest's frame records.
+
+    Args:
+        manifest: a ``CaptureManifest``.
+        plan: the plan parsed from ``manifest.patterns``.
+        view: ``{"camera", "monitor_position", "turntable_angle"}`` to select (default: the view
+            of the first frame).
+
+    Returns:
+        ``{"black": pos, "white": pos, "gray": [pos...], "row": [pos...] (omega_row order),
+        "col": [pos...]}`` positions into ``manifest.frames``.
+
+    Raises:
+        FormatError: naming missing frames (expected by the plan) and extra frames (not in it).
+    """
+    frames = manifest.frames
+    if not frames:
+        raise FormatError("capture.json: expected frames, found none")
+    if view is None:
+        f0 = frames[0]
+        view = {
+            "camera": f0.camera,
+            "monitor_position": f0.monitor_position,
+            "turntable_angle": f0.turntable_angle,
+        }
+    sel = [
+        i
+        for i, f in enumerate(frames)
+        if f.camera == view["camera"]
+        and f.monitor_position == view["monitor_position"]
+        and abs(f.turntable_angle - view["turntable_angle"]) < 1e-9
+    ]
+    found: dict[tuple, int] = {}
+    extra: list[str] = []
+    for i in sel:
+        f = frames[i]
+        pat = f.pattern or {}
+        kind = pat.get("kind")
+        if kind in ("row", "col"):
+            key = (kind, int(pat.get("t", -1)))
+        elif kind == "gray":
+            key = ("gray", float(pat.get("level", -1)))
+        elif kind in ("black", "white"):
+            key = (kind, 0)
+        else:
+            raise FormatError(
+                f"capture.json: frame {f.index} ({f.file}): unknown pattern kind {kind!r} "
+                "(expected black, white, gray, row or col)"
+            )
+        if key in found:
+            extra.append(
+                f"frame {f.index} ({_frame_label(pat)}, repeats frame {frames[found[key]].index})"
+            )
+            continue
+        found[key] = i
+    want = [("black", 0), ("white", 0)]
+    want += [("gray", float(v)) for v in plan.gray_levels]
+    want += [("row", int(t)) for t in plan.omega_row.tolist()]
+    want += [("col", int(t)) for t in plan.omega_col.tolist()]
+    wanted = set(want)
+    for key, i in found.items():
+        if key not in wanted:
+            f = frames[i]
+            extra.append(f"frame {f.index} ({_frame_label(f.pattern)}, not in the plan)")
+    missing = [k for k in want if k not in found]
+    if missing:
+        names = ", ".join(
+            f"{k[0]}"
+            if k[0] in ("black", "white")
+            else f"{k[0]} {'t' if k[0] != 'gray' else 'level'}={k[1]}"
+            for k in missing[:6]
+        )
+        more = f" and {len(missing) - 6} more" if len(missing) > 6 else ""
+        raise FormatError(
+            f"capture.json: {len(missing)} frames of the plan are missing: {names}{more}"
+        )
+    if extra:
+        more = f" and {len(extra) - 4} more" if len(extra) > 4 else ""
+        raise FormatError(f"capture.json: {len(extra)} extra frames: {'; '.join(extra[:4])}{more}")
+    return {
+        "black": found[("black", 0)],
+        "white": found[("white", 0)],
+        "gray": [found[("gray", float(v))] for v in plan.gray_levels],
+        "row": [found[("row", int(t))] for t in plan.omega_row.tolist()],
+        "col": [found[("col", int(t))] for t in plan.omega_col.tolist()],
+    }
+
+
+def extract_matte(
+    capture,
+    solver: str = "cs",
+    *,
+    view: dict | None = None,
+    progress=None,
+    **kwargs,
+) -> Matte:
+    """Solve the matte of a capture folder (or an open ``Capture``).
+
+    Reads the plan from ``capture.json`` (``patterns``), checks the frames against it (missing and
+    extra frames are named), loads the frames and calls :func:`extract_matte_from_frames`.
+
+    Args:
+        capture: a path or a ``torchrecon.capture.format.Capture``.
+        solver: see :func:`extract_matte_from_frames`.
+        view: which camera / monitor position / turntable angle (default: the first frame's).
+        progress: a tqdm-like object (``update(n)``, ``total`` settable) or None.
+        kwargs: passed to :func:`extract_matte_from_frames`.
+
+    Returns:
+        :class:`Matte` (``meta`` gains ``load_seconds`` and the estimated gamma if grey frames exist).
+    """
+    from torchrecon.capture.format import Capture
+
+    cap = capture if isinstance(capture, Capture) else Capture.open(capture)
+    man = cap.manifest
+    if man.patterns is None:
+        raise FormatError(
+            f"{cap.root}/capture.json: expected a 'patterns' field (the capture plan), found none"
+        )
+    plan = CapturePlan.from_json(man.patterns, where=f"{cap.root}/capture.json: patterns")
+    pos = sort_capture_frames(man, plan, view)
+    t0 = time.perf_counter()
+    black, white = cap.frame(pos["black"]), cap.frame(pos["white"])
+    row = cap.frames(pos["row"])
+    col = cap.frames(pos["col"])
+    load_s = time.perf_counter() - t0
+    gamma = man.monitor.gamma if man.monitor is not None else 2.2
+    meta_extra = {"load_seconds": load_s, "capture": str(cap.root)}
+    if pos["gray"]:
+        grays = cap.frames(pos["gray"])
+        meta_extra["gamma_estimated"] = estimate_gamma(black, white, grays, plan.gray_levels)
+    if progress is not None:
+        progress.total = 2 * black.numel()
+    m = extract_matte_from_frames(
+        black, white, row, col, plan, solver, gamma=gamma, progress=progress, **kwargs
+    )
+    m.meta.update(meta_extra)
+    return m
+
+
+__all__ = [
+    "Matte",
+    "MATTE_FORMAT",
+    "MATTE_VERSION",
+    "FLAG_DARK",
+    "FLAG_SATURATED",
+    "FLAG_RESIDUAL",
+    "FLAG_EMPTY",
+    "SOLVER_NAMES",
+    "extract_matte",
+    "extract_matte_from_frames",
+    "estimate_gamma",
+    "sort_capture_frames",
+]
