@@ -194,6 +194,35 @@ def correspondences(
     return uv1[keep], uv2_all[arg[keep]], idx1[keep], idx2[arg[keep]]
 
 
+def _align(tmpl, inp, tmask, imask, shift, crit, blur):
+    """ECC in three steps (translation, affine, homography) from a translation ``shift``; returns
+    the last step that converged to a sane warp ``(3, 3)`` and its correlation, or (None, nan)."""
+    W = np.array([[1, 0, shift[0]], [0, 1, shift[1]]], dtype=np.float32)
+    result, score = None, float("nan")
+    for motion in (cv2.MOTION_TRANSLATION, cv2.MOTION_AFFINE, cv2.MOTION_HOMOGRAPHY):
+        init = (
+            W if motion != cv2.MOTION_HOMOGRAPHY else np.vstack([W, [0, 0, 1]]).astype(np.float32)
+        )
+        try:
+            ecc, Wn = cv2.findTransformECCWithMask(
+                tmpl, inp, tmask, imask, init.copy(), motion, crit, blur
+            )
+        except cv2.error:
+            break
+        Wn = Wn.astype(np.float64)
+        H = Wn if Wn.shape == (3, 3) else np.vstack([Wn, [0, 0, 1.0]])
+        if not np.isfinite(H).all() or abs(H[2, 2]) < 1e-9:
+            break
+        H = H / H[2, 2]
+        sv = np.linalg.svd(H[:2, :2], compute_uv=False)
+        if sv.min() < 0.5 or sv.max() > 2.0 or np.abs(H[2, :2]).max() > 0.01:
+            break  # degenerate or wildly perspective: keep the previous step
+        result, score = H, float(ecc)
+        if motion != cv2.MOTION_HOMOGRAPHY:
+            W = H[:2].astype(np.float32)
+    return result, score
+
+
 def match_candidate(
     frame1: ToFFrame,
     frame2: ToFFrame,
@@ -246,37 +275,40 @@ def match_candidate(
     ].numpy()
     tmpl = enhanced1.detach().cpu().numpy().astype(np.float32)
     inp = seg2.enhanced.detach().cpu().numpy().astype(np.float32)
-    tmask = _to_u8_mask(cand.mask, p.template_margin)
-    imask = (frame2.valid.cpu().numpy()).astype(np.uint8)
+    # the template is pre-warped into view 2 by the plane homography, so the residual warp that
+    # ECC estimates is close to a translation (well conditioned even for small regions)
+    W2, H2 = shape2[1], shape2[0]
+    tmpl_w = cv2.warpPerspective(tmpl, Hn, (W2, H2), flags=cv2.INTER_LINEAR, borderValue=1.0)
+    tmask_w = cv2.warpPerspective(
+        _to_u8_mask(cand.mask, p.template_margin), Hn, (W2, H2), flags=cv2.INTER_NEAREST
+    )
+    imask = frame2.valid.cpu().numpy().astype(np.uint8)
     crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, p.ecc_iterations, p.ecc_epsilon)
+    area1 = float(m1.sum())
     best = None
     for k, c2 in enumerate(seg2.candidates):
         shift = np.array(c2.centroid) - c_pred
         if np.hypot(*shift) > p.search_radius:
             continue
-        H0 = np.array([[1, 0, shift[0]], [0, 1, shift[1]], [0, 0, 1.0]]) @ Hn
-        H0 = (H0 / H0[2, 2]).astype(np.float32)
-        try:
-            ecc, Hw = cv2.findTransformECCWithMask(
-                tmpl, inp, tmask, imask, H0, cv2.MOTION_HOMOGRAPHY, crit, p.ecc_blur
-            )
-        except cv2.error:
+        Hw, ecc = _align(tmpl_w, inp, tmask_w, imask, shift, crit, p.ecc_blur)
+        if Hw is None:
             continue
-        Hw = Hw.astype(np.float64)
-        if not np.isfinite(Hw).all() or abs(Hw[2, 2]) < 1e-12:
-            continue
-        Hw = Hw / Hw[2, 2]
-        if _inside_fraction(m1, Hw, shape2) < p.min_inside:
+        Hfull = Hw @ Hn
+        Hfull = Hfull / Hfull[2, 2]
+        if _inside_fraction(m1, Hfull, shape2) < p.min_inside:
             if best is None:
-                best = ("left_view", k, Hw, float(ecc))
+                best = ("left_view", k, Hfull, ecc)
             continue
-        warped = _warp_mask(m1, Hw, shape2)
+        warped = _warp_mask(m1, Hfull, shape2)
+        ratio = float(warped.sum()) / max(area1, 1.0)
+        if not (0.33 < ratio < 3.0):
+            continue
         m2 = c2.mask.detach().cpu().numpy()
         overlap = float((warped & m2).sum()) / max(int(warped.sum()), 1)
         if overlap < p.min_overlap or ecc < p.min_ecc:
             continue
         if best is None or best[0] != "matched" or ecc > best[3]:
-            best = ("matched", k, Hw, float(ecc))
+            best = ("matched", k, Hfull, ecc)
     if best is None:
         return Match(
             "no_match",

@@ -1,0 +1,361 @@
+"""Benchmark of the ToF stage on simulated scenes: the paper's Table I and Fig. 12.
+
+    python tools/bench_tof.py --fit            # pick thresholds on the training scenes, write
+                                              # configs/tof/thresholds.yaml, then run the test
+    python tools/bench_tof.py                  # test scenes with the thresholds file
+    python tools/bench_tof.py --quick          # a few scenes (smoke)
+
+Prints a table (figure, value, target) and writes JSON (``--out``).
+
+Threshold procedure (``--fit``, documented in docs/tof.md): the pipeline runs on the training
+scenes with every check disabled (threshold -inf) and records the six scores of every matched
+candidate. Positives are, per transparent instance, its largest candidate; negatives are every
+candidate of an opaque instance and every background candidate. For each check independently,
+with ``o = max(negative scores)`` and ``p = 10th percentile of positive scores``: if ``p > o`` the
+threshold is ``o + 0.25 (p - o)`` (above every negative, with a margin toward the positives);
+otherwise the check cannot separate the classes alone and its threshold is the value minimising
+``missed positives + 10 x accepted negatives``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from torchrecon.eval.detection import instance_records, rates  # noqa: E402
+from torchrecon.geometry.transforms import se3_inverse, transform_points  # noqa: E402
+from torchrecon.sim.tof import random_scene, robot_views  # noqa: E402
+from torchrecon.tof.checks import CHECK_NAMES, CheckThresholds  # noqa: E402
+from torchrecon.tof.pipeline import STAGES, ToFConfig, detect, load_config  # noqa: E402
+
+
+def scene_list(path: Path) -> list[tuple[int, str, float, int]]:
+    doc = yaml.safe_load(path.read_text())
+    tables = doc.get("tables", ["bright", "dark"])
+    out = []
+    for i in range(int(doc["count"])):
+        seed = int(doc["seed_start"]) + i
+        out.append(
+            (
+                seed,
+                tables[i % len(tables)],
+                float(doc.get("transparent_fraction", 0.6)),
+                seed + int(doc.get("noise_seed_offset", 0)),
+            )
+        )
+    return out
+
+
+def run_scenes(scenes, cfg: ToFConfig, log: bool = True):
+    """Run the pipeline on scenes; returns per-scene records."""
+    out = []
+    for k, (seed, table, tf, noise_seed) in enumerate(scenes):
+        scene, views = random_scene(seed, table=table, transparent_fraction=tf)
+        T1, T2 = robot_views(**views)
+        f1, f2, P, g1, _ = scene.render_pair(T1, T2, seed=noise_seed)
+        t0 = time.perf_counter()
+        res = detect(f1, f2, P, cfg)
+        dt = time.perf_counter() - t0
+        dets = res.detections
+        recs, background = instance_records(
+            [d.region for d in dets],
+            [d.verdict for d in dets],
+            [d.stage for d in dets],
+            STAGES,
+            g1.object_id,
+            scene.objects,
+        )
+        T_cam_world = se3_inverse(T1)
+        errors = []
+        for r in recs:
+            if not (r.transparent and r.classified_transparent):
+                continue
+            obj = scene.objects[r.object_index]
+            gt = transform_points(T_cam_world, torch.tensor([obj.centroid], dtype=T1.dtype))[
+                0
+            ].double()
+            cands = [dets[j] for j in r.candidates if dets[j].verdict == "transparent"]
+            best = max(cands, key=lambda d: int(d.region.sum()))
+            cyl = best.cylinder
+            blob_c = (
+                best.points.double().mean(0) if best.points.shape[0] else torch.full((3,), math.nan)
+            )
+            errors.append(
+                {
+                    "kind": r.kind,
+                    "centroid_error": float((cyl.center.cpu() - gt).norm()),
+                    "height_error": abs(cyl.height - obj.height),
+                    "radius_error": abs(cyl.radius - obj.radius),
+                    "blob_centroid_error": float((blob_c.cpu() - gt).norm()),
+                }
+            )
+        cand_scores = []
+        owner = {j: r for r in recs for j in r.candidates}
+        for j, d in enumerate(dets):
+            if not d.scores_per_check:
+                continue
+            r = owner.get(j)
+            cand_scores.append(
+                {
+                    "label": "background"
+                    if r is None
+                    else ("transparent" if r.transparent else "opaque"),
+                    "primary": r is not None and r.best_candidate == j,
+                    "kind": None if r is None else r.kind,
+                    "scores": {n: d.scores_per_check[n].score for n in CHECK_NAMES},
+                }
+            )
+        out.append(
+            {
+                "seed": seed,
+                "table": table,
+                "time_s": dt,
+                "records": recs,
+                "background": [dets[j].verdict for j in background],
+                "errors": errors,
+                "cand_scores": cand_scores,
+            }
+        )
+        if log:
+            tr = sum(r.transparent for r in recs)
+            det = sum(r.transparent and r.classified_transparent for r in recs)
+            fp = sum((not r.transparent) and r.classified_transparent for r in recs)
+            print(
+                f"  scene {k + 1}/{len(scenes)} seed {seed} {table}: {tr} transparent, {det} detected, {fp} opaque as transparent, {dt:.2f}s",
+                flush=True,
+            )
+    return out
+
+
+def fit_thresholds(results) -> tuple[CheckThresholds, dict]:
+    pos = {n: [] for n in CHECK_NAMES}
+    neg = {n: [] for n in CHECK_NAMES}
+    for sc in results:
+        for c in sc["cand_scores"]:
+            if c["label"] == "transparent" and c["primary"]:
+                for n in CHECK_NAMES:
+                    pos[n].append(c["scores"][n])
+            elif c["label"] in ("opaque", "background"):
+                for n in CHECK_NAMES:
+                    neg[n].append(c["scores"][n])
+    th = {}
+    report = {}
+    for n in CHECK_NAMES:
+        p_s = np.array([x for x in pos[n] if math.isfinite(x)])
+        n_s = np.array([x for x in neg[n] if math.isfinite(x)])
+        if p_s.size == 0:
+            raise SystemExit(f"no positive training candidates for check {n}")
+        o = float(n_s.max()) if n_s.size else float(p_s.min()) - 1.0
+        p10 = float(np.percentile(p_s, 10))
+        if p10 > o:
+            t = o + 0.25 * (p10 - o)
+            how = "separable"
+        else:
+            cand = np.unique(np.concatenate([p_s, n_s]))
+            costs = [(p_s <= c).sum() + 10 * (n_s > c).sum() for c in cand]
+            t = float(cand[int(np.argmin(costs))])
+            how = "weighted"
+        th[n] = float(t)
+        report[n] = {
+            "threshold": float(t),
+            "rule": how,
+            "max_negative": o,
+            "p10_positive": p10,
+            "n_positive": int(p_s.size),
+            "n_negative": int(n_s.size),
+            "positives_above": float((p_s > t).mean()),
+            "negatives_above": float((n_s > t).mean()) if n_s.size else 0.0,
+        }
+    return CheckThresholds(**th, between_margin=CheckThresholds().between_margin), report
+
+
+def summarise(results) -> dict:
+    recs = [r for sc in results for r in sc["records"]]
+    rt = rates(recs, STAGES)
+    errs = [e for sc in results for e in sc["errors"]]
+    times = [sc["time_s"] for sc in results]
+    bg = [v for sc in results for v in sc["background"]]
+
+    def med(key, kinds=None):
+        v = [e[key] for e in errs if kinds is None or e["kind"] in kinds]
+        return statistics.median(v) if v else float("nan")
+
+    return {
+        "scenes": len(results),
+        "tables": {t: sum(sc["table"] == t for sc in results) for t in ("bright", "dark")},
+        "objects_per_scene": [
+            min(len(sc["records"]) for sc in results),
+            max(len(sc["records"]) for sc in results),
+        ],
+        "table_I": rt,
+        "per_kind": {
+            k: {
+                "count": sum(r.kind == k for r in recs),
+                "classified_transparent": sum(
+                    r.kind == k and r.classified_transparent for r in recs
+                ),
+            }
+            for k in sorted({r.kind for r in recs})
+        },
+        "background_candidates": len(bg),
+        "background_as_transparent": sum(v == "transparent" for v in bg),
+        "median_centroid_error_m": med("centroid_error"),
+        "median_height_error_m": med("height_error"),
+        "median_centroid_error_glasses_m": med("centroid_error", {"glass", "plastic_mug"}),
+        "median_height_error_glasses_m": med("height_error", {"glass", "plastic_mug"}),
+        "median_blob_centroid_error_m": med("blob_centroid_error"),
+        "n_reconstructed": len(errs),
+        "time_per_pair_s": {
+            "median": statistics.median(times),
+            "mean": statistics.mean(times),
+            "max": max(times),
+        },
+        "torch_threads": torch.get_num_threads(),
+    }
+
+
+def print_table(s: dict) -> None:
+    t, o = s["table_I"]["transparent"], s["table_I"]["opaque"]
+    rows = [
+        (
+            "scenes (bright/dark)",
+            f"{s['scenes']} ({s['tables']['bright']}/{s['tables']['dark']})",
+            ">= 20",
+        ),
+        ("transparent instances", t["count"], ">= 100"),
+        ("opaque instances", o["count"], ">= 40"),
+        ("transparent detected", f"{100 * t['rate_transparent']:.1f}%", ">= 80% (paper 55.2%)"),
+        ("opaque classified transparent", f"{100 * o['rate_transparent']:.1f}%", "0% (paper 0%)"),
+        (
+            "background candidates as transparent",
+            f"{s['background_as_transparent']}/{s['background_candidates']}",
+            "0",
+        ),
+        (
+            "median centroid error, all detected",
+            f"{100 * s['median_centroid_error_m']:.2f} cm",
+            "<= 1.5 cm",
+        ),
+        (
+            "median height error, all detected",
+            f"{100 * s['median_height_error_m']:.2f} cm",
+            "<= 2 cm",
+        ),
+        (
+            "median centroid error, glasses+mugs",
+            f"{100 * s['median_centroid_error_glasses_m']:.2f} cm",
+            "<= 1.5 cm",
+        ),
+        (
+            "median height error, glasses+mugs",
+            f"{100 * s['median_height_error_glasses_m']:.2f} cm",
+            "<= 2 cm",
+        ),
+        (
+            "median blob-centroid error (paper's blob)",
+            f"{100 * s['median_blob_centroid_error_m']:.2f} cm",
+            "-",
+        ),
+        (
+            "time per view pair (median)",
+            f"{s['time_per_pair_s']['median']:.3f} s",
+            f"<= 0.5 s ({s['torch_threads']} threads)",
+        ),
+    ]
+    w = max(len(r[0]) for r in rows)
+    print(f"{'figure':<{w}}  {'value':>16}  target")
+    for name, val, tgt in rows:
+        print(f"{name:<{w}}  {str(val):>16}  {tgt}")
+    print("\nFig. 12: candidates surviving each stage (instances)")
+    print(f"{'stage':<12} {'transparent':>12} {'opaque':>8}")
+    for st in STAGES:
+        print(f"{st:<12} {t['survivors'][st]:>12} {o['survivors'][st]:>8}")
+    print(
+        "\nper kind: "
+        + ", ".join(
+            f"{k} {v['classified_transparent']}/{v['count']}" for k, v in s["per_kind"].items()
+        )
+    )
+
+
+def write_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--train", default=str(ROOT / "configs/tof/train_scenes.yaml"))
+    ap.add_argument("--test", default=str(ROOT / "configs/tof/test_scenes.yaml"))
+    ap.add_argument("--thresholds", default=str(ROOT / "configs/tof/thresholds.yaml"))
+    ap.add_argument(
+        "--fit", action="store_true", help="pick thresholds on the training scenes first"
+    )
+    ap.add_argument("--quick", action="store_true", help="only 6 test scenes")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--out", default="bench_tof.json")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    th_path = Path(args.thresholds)
+    if args.fit:
+        print("fitting thresholds on the training scenes ...")
+        base = load_config(th_path) if th_path.is_file() else ToFConfig()
+        open_cfg = replace(base, checks=CheckThresholds(**{n: -math.inf for n in CHECK_NAMES}))
+        train = run_scenes(scene_list(Path(args.train)), open_cfg)
+        th, report = fit_thresholds(train)
+        cfg = replace(base, checks=th)
+        cfg.info = {
+            "procedure": "tools/bench_tof.py --fit: per check, threshold = max(negatives) + 0.25 (p10(positives) - max(negatives)) when separable, else argmin(missed + 10 x accepted)",
+            "training_scenes": Path(args.train).name,
+            "fit": report,
+        }
+        doc = cfg.to_dict()
+        write_atomic(
+            th_path,
+            "# Written by tools/bench_tof.py --fit (see docs/tof.md).\n"
+            + yaml.safe_dump(doc, sort_keys=False),
+        )
+        print(f"wrote {th_path}")
+        for n, r in report.items():
+            print(
+                f"  {n:<12} threshold {r['threshold']:.4g} ({r['rule']}; max negative {r['max_negative']:.4g}, p10 positive {r['p10_positive']:.4g}, {r['n_positive']} pos / {r['n_negative']} neg)"
+            )
+    cfg = load_config(th_path) if th_path.is_file() else ToFConfig()
+    scenes = scene_list(Path(args.test))
+    if args.quick:
+        scenes = scenes[:6]
+    print("test scenes ...")
+    test = run_scenes(scenes, cfg)
+    s = summarise(test)
+    print()
+    print_table(s)
+    doc = {
+        "summary": s,
+        "thresholds": cfg.to_dict()["checks"],
+        "note": "timings measured on a shared machine",
+    }
+    write_atomic(Path(args.out), json.dumps(doc, indent=1, default=float))
+    print(f"\nwrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
