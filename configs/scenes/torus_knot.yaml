@@ -9,7 +9,7 @@ rig:
     n_cols: 512
     width_m: 0.4
     height_m: 0.4
-    center: [0.0, 0.2, 0.1]
+    center: [0.0, 0.15, 0.1]
     normal: [0.0, 1.0, 0.0]
     up: [0.0, 0.0, 1.0]
     gamma: 2.2

@@ -14,7 +14,8 @@ Shapes:
 - :class:`Plane` (infinite) and :class:`Box` -- meant for opaque things (a table, a block);
 - :class:`TriangleMesh` -- any watertight triangle mesh (trimesh), from a file or generated
   procedurally (:func:`bumpy_blob`, :func:`torus_knot`). Intersection uses Embree (package
-  ``embreex``) when it is installed and a chunked pure-torch Moller-Trumbore otherwise; the hit
+  ``embreex``) when it is installed and otherwise a bounding-volume hierarchy traversed in
+  torch (batched over all (ray, node) pairs of a tree level, Moller-Trumbore at the leaves); the hit
   distance and barycentrics are always recomputed in torch in the rays' dtype.
 """
 
@@ -382,6 +383,7 @@ class TriangleMesh(Shape):
     backend: str = "auto"
     eps: float = DEFAULT_EPS
     _embree: object = field(default=None, init=False, repr=False)
+    _bvh: object = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.vertices = torch.as_tensor(self.vertices, dtype=torch.float64)
@@ -460,35 +462,16 @@ class TriangleMesh(Shape):
         return torch.as_tensor(np.asarray(prim, dtype=np.int64), device=origins.device)
 
     def _torch_faces(self, origins: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
-        """Brute-force chunked Moller-Trumbore over all faces (correct, O(N F))."""
-        N = origins.shape[0]
+        """Closest face per ray through a bounding-volume hierarchy traversed in torch."""
+        if self._bvh is None:
+            self._bvh = _BVH(self.tri.numpy())
         tri = self._p(self.tri, origins)
-        best_t = torch.full((N,), math.inf, dtype=origins.dtype, device=origins.device)
-        best_f = torch.full((N,), -1, dtype=torch.long, device=origins.device)
-        # only rays that meet the bounding box can hit
-        lo, hi = self._p(self.lo, origins), self._p(self.hi, origins)
-        box = Box((lo + hi) / 2, (hi - lo) / 2 + 1e-9, eps=-math.inf)
-        _, _, inbox = box.intersect(origins, dirs)
-        idx = torch.nonzero(inbox).squeeze(1)
-        F = tri.shape[0]
-        fchunk = max(1, min(F, 2_000_000 // max(1, idx.numel())))
-        rchunk = max(1, 2_000_000 // max(1, fchunk))
-        for r0 in range(0, idx.numel(), rchunk):
-            ri = idx[r0 : r0 + rchunk]
-            o, d = origins[ri], dirs[ri]
-            bt = best_t[ri]
-            bf = best_f[ri]
-            for f0 in range(0, F, fchunk):
-                tr = tri[f0 : f0 + fchunk]
-                t, _, _, ok = _moller_trumbore(o[:, None], d[:, None], tr[None], self.eps)
-                t = torch.where(ok, t, torch.full_like(t, math.inf))
-                tm, fm = t.min(dim=1)
-                better = tm < bt
-                bt = torch.where(better, tm, bt)
-                bf = torch.where(better, fm + f0, bf)
-            best_t[ri] = bt
-            best_f[ri] = bf
-        return best_f
+        out = torch.full((origins.shape[0],), -1, dtype=torch.long, device=origins.device)
+        chunk = 16384
+        for r0 in range(0, origins.shape[0], chunk):
+            sl = slice(r0, r0 + chunk)
+            out[sl] = self._bvh.closest(origins[sl], dirs[sl], tri, self.eps)
+        return out
 
     def intersect(self, origins, dirs):
         _check_rays(origins, dirs)
@@ -520,6 +503,91 @@ class TriangleMesh(Shape):
             n = torch.where(same_side[:, None], ns, ng)
         n = torch.where(hit[:, None], n, torch.zeros_like(n))
         return t, n, hit
+
+
+class _BVH:
+    """A bounding-volume hierarchy over triangles (median splits, built once with numpy) with
+    a batched wavefront traversal in torch: every (ray, node) pair of one tree level is tested
+    at once, leaves hold at most ``leaf_size`` triangles."""
+
+    def __init__(self, tri: np.ndarray, leaf_size: int = 8) -> None:
+        cen = tri.mean(axis=1)
+        lo_t, hi_t = tri.min(axis=1), tri.max(axis=1)
+        order = np.arange(tri.shape[0])
+        lo, hi, left, right, leaves = [], [], [], [], []
+        stack = [(0, tri.shape[0], -1, 0)]  # (start, end, parent, is_right)
+        while stack:
+            a, b, parent, is_right = stack.pop()
+            idx = order[a:b]
+            node = len(lo)
+            lo.append(lo_t[idx].min(axis=0))
+            hi.append(hi_t[idx].max(axis=0))
+            left.append(-1)
+            right.append(-1)
+            leaves.append(None)
+            if parent >= 0:
+                (right if is_right else left)[parent] = node
+            if b - a <= leaf_size:
+                leaves[node] = idx.copy()
+                continue
+            c = cen[idx]
+            axis = int(np.argmax(c.max(axis=0) - c.min(axis=0)))
+            srt = idx[np.argsort(c[:, axis], kind="stable")]
+            order[a:b] = srt
+            m = (a + b) // 2
+            stack.append((m, b, node, 1))
+            stack.append((a, m, node, 0))
+        self.lo = torch.as_tensor(np.array(lo))
+        self.hi = torch.as_tensor(np.array(hi))
+        self.left = torch.as_tensor(np.array(left), dtype=torch.long)
+        self.right = torch.as_tensor(np.array(right), dtype=torch.long)
+        lf = np.full((len(lo), leaf_size), -1, dtype=np.int64)
+        for i, f in enumerate(leaves):
+            if f is not None:
+                lf[i, : len(f)] = f
+        self.leaf_faces = torch.as_tensor(lf)
+        self.is_leaf = self.left < 0
+
+    def closest(
+        self, o: torch.Tensor, d: torch.Tensor, tri: torch.Tensor, eps: float
+    ) -> torch.Tensor:
+        dev, dt = o.device, o.dtype
+        lo, hi = self.lo.to(device=dev, dtype=dt), self.hi.to(device=dev, dtype=dt)
+        left, right = self.left.to(dev), self.right.to(dev)
+        is_leaf, leaf_faces = self.is_leaf.to(dev), self.leaf_faces.to(dev)
+        N = o.shape[0]
+        tiny = 1e-30 if dt != torch.float64 else 1e-300
+        inv = 1.0 / torch.where(d.abs() < tiny, torch.full_like(d, tiny), d)
+        best_t = torch.full((N,), math.inf, dtype=dt, device=dev)
+        best_f = torch.full((N,), -1, dtype=torch.long, device=dev)
+        ray = torch.arange(N, device=dev)
+        node = torch.zeros(N, dtype=torch.long, device=dev)
+        pad = 1e-9 if dt == torch.float64 else 1e-6
+        while ray.numel():
+            oo, ii = o[ray], inv[ray]
+            ta = (lo[node] - pad - oo) * ii
+            tb = (hi[node] + pad - oo) * ii
+            tnear = torch.minimum(ta, tb).amax(-1)
+            tfar = torch.maximum(ta, tb).amin(-1)
+            keep = (tnear <= tfar) & (tfar > eps) & (tnear < best_t[ray])
+            ray, node = ray[keep], node[keep]
+            leaf = is_leaf[node]
+            lr, ln = ray[leaf], node[leaf]
+            if lr.numel():
+                faces = leaf_faces[ln]  # (P, L)
+                t, _, _, ok = _moller_trumbore(
+                    o[lr][:, None], d[lr][:, None], tri[faces.clamp_min(0)], eps
+                )
+                t = torch.where(ok & (faces >= 0), t, torch.full_like(t, math.inf))
+                tm, k = t.min(dim=1)
+                fm = torch.gather(faces, 1, k[:, None]).squeeze(1)
+                best_t = best_t.scatter_reduce(0, lr, tm, reduce="amin")
+                win = torch.isfinite(tm) & (tm == best_t[lr])
+                best_f[lr[win]] = fm[win]
+            ir, inn = ray[~leaf], node[~leaf]
+            ray = torch.cat([ir, ir])
+            node = torch.cat([left[inn], right[inn]])
+        return best_f
 
 
 def _moller_trumbore(o, d, tri, eps, bary_tol: float = 0.0):
