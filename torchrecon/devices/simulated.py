@@ -86,9 +86,8 @@ def _burst_generator(seed: int, index: int, k: int) -> torch.Generator:
 
     if k == 0:
         return frame_generator(seed, index)
-    return torch.Generator().manual_seed(
-        (int(seed) * 1_000_003 + int(index) + 7_919 * int(k) * 2**32) % (2**63 - 1)
-    )
+    # CPU generators keep 32 bits of the seed; a tuple of ints hashes the same in every run
+    return torch.Generator().manual_seed(hash((int(seed), int(index), int(k))) & 0xFFFFFFFF)
 
 
 class SimCamera(CameraBase):

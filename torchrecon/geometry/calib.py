@@ -464,6 +464,48 @@ def monitor_pose(
     return PoseEstimate(_se3(cv2.Rodrigues(rvec)[0], tvec), rms, len(obj), judge_rms(rms))
 
 
+def board_pose(
+    image: torch.Tensor | np.ndarray,
+    board: Board,
+    K: torch.Tensor,
+    distortion: Sequence[float] | torch.Tensor,
+) -> PoseEstimate | None:
+    """``T_cam_board`` from one photo of ``board`` with a calibrated camera (``cv2.solvePnP``);
+    None when the board is not found. ``image`` ``(H, W[, 3])``, ``K`` ``(3, 3)``."""
+    cv2 = _cv2()
+    check_shape(K, "3 3", "K")
+    det = detect_board(image, board)
+    if det is None:
+        return None
+    uv, ids = det
+    obj = board.object_points()[ids].numpy()
+    img = np.ascontiguousarray(uv.numpy().reshape(-1, 1, 2))
+    Kn = K.detach().cpu().double().numpy()
+    dist = np.asarray(torch.as_tensor(distortion, dtype=torch.float64).cpu().numpy()).reshape(-1)
+    ok, rvec, tvec = cv2.solvePnP(obj, img, Kn, dist, flags=cv2.SOLVEPNP_IPPE)
+    if not ok:
+        return None
+    rvec, tvec = cv2.solvePnPRefineLM(obj, img, Kn, dist, rvec, tvec)
+    proj, _ = cv2.projectPoints(obj, rvec, tvec, Kn, dist)
+    rms = float(np.sqrt(np.mean(np.sum((proj - img) ** 2, axis=-1))))
+    return PoseEstimate(_se3(cv2.Rodrigues(rvec)[0], tvec), rms, len(obj), judge_rms(rms))
+
+
+def screen_mask(photos: torch.Tensor, fraction: float = 0.5) -> torch.Tensor:
+    """``(H, W)`` bool: pixels of ``photos (N, H, W[, C])`` that change by more than ``fraction``
+    of the largest change between the darkest and brightest photo (where the screen is seen)."""
+    p = photos.double()
+    if p.dim() == 4:
+        p = p.mean(-1)
+    check_shape(p, "N H W", "photos")
+    mean = p.reshape(p.shape[0], -1).mean(-1)
+    diff = p[int(torch.argmax(mean))] - p[int(torch.argmin(mean))]
+    top = float(diff.max())
+    if top <= 0:
+        raise CalibrationError("calibrate gamma: the photos do not change with the grey level (monitor off?)")
+    return diff > fraction * top
+
+
 # --------------------------------------------------------------------------- gamma
 @dataclass
 class GammaFit:
@@ -801,6 +843,8 @@ __all__ = [
     "monitor_rc_to_metric",
     "PoseEstimate",
     "monitor_pose",
+    "board_pose",
+    "screen_mask",
     "GammaFit",
     "fit_gamma",
     "AxisFit",

@@ -1,0 +1,196 @@
+"""``torchrecon acquire``: run a capture plan on real (or simulated) devices, resumably."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+
+def _indices(text: str | None) -> list[int] | None:
+    if text is None or text == "all":
+        return None
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected 'all' or comma-separated indices, found {text!r}"
+        ) from None
+
+
+def parse_angles_deg(text: str) -> list[float]:
+    """``"0,30,60"`` or ``"0:360:30"`` (start:stop:step, stop excluded) degrees -> radians."""
+    try:
+        if ":" in text:
+            parts = [float(x) for x in text.split(":")]
+            if len(parts) != 3 or parts[2] <= 0:
+                raise ValueError
+            start, stop, step = parts
+            n = int(math.floor((stop - start) / step - 1e-9)) + 1
+            return [math.radians(start + k * step) for k in range(max(n, 0))]
+        return [math.radians(float(x)) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected degrees as 'A,B,C' or 'START:STOP:STEP', found {text!r}"
+        ) from None
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "acquire",
+        help="run a capture plan on cameras, a display and a turntable (resumable)",
+        description=(
+            "For each frame of PLAN show its monitor image on --display, wait --settle seconds, "
+            "capture with --camera (the mean of --burst images), write the frame and update "
+            "OUT/capture.json atomically. An interrupted run continues with --resume and takes "
+            "only the missing frames. Devices are URIs: sim:SCENE.yaml, replay:DIR, opencv:0, "
+            "oak:, tk:1, files:DIR, serial:/dev/ttyUSB0, manual: (docs/rig.md)."
+        ),
+    )
+    p.add_argument(
+        "plan",
+        nargs="+",
+        metavar="PLAN",
+        help="a plan folder written by 'torchrecon patterns', or monitor images "
+        "(black, white, gray:V, checker[:N], coords, image files)",
+    )
+    p.add_argument(
+        "--camera",
+        action="append",
+        required=True,
+        metavar="URI",
+        help="camera URI; repeat for several cameras (frame 'camera' = position in this list)",
+    )
+    p.add_argument(
+        "--display", required=True, metavar="URI", help="display URI (tk:1, files:DIR, sim:...)"
+    )
+    p.add_argument(
+        "--turntable",
+        default=None,
+        metavar="URI",
+        help="turntable URI (serial:..., manual:, sim:...)",
+    )
+    p.add_argument("--out", type=Path, required=True, help="capture folder to write")
+    p.add_argument(
+        "--rig",
+        type=Path,
+        default=None,
+        help="rig file (calibrate writes it) or a calibrated capture to copy calibration from",
+    )
+    p.add_argument(
+        "--monitor-positions",
+        type=_indices,
+        default=None,
+        help="monitor position indices (default all calibrated)",
+    )
+    p.add_argument(
+        "--angles",
+        type=parse_angles_deg,
+        default=None,
+        metavar="DEG",
+        help="turntable angles in degrees: 'A,B,C' or 'START:STOP:STEP' (default the turntable's)",
+    )
+    p.add_argument(
+        "--encoding", choices=["png16", "png8", "npy"], default="png16", help="frame encoding"
+    )
+    p.add_argument(
+        "--settle",
+        type=float,
+        default=0.2,
+        metavar="S",
+        help="seconds between showing an image and capturing (default 0.2)",
+    )
+    p.add_argument("--burst", type=int, default=1, metavar="N", help="images averaged per frame")
+    p.add_argument(
+        "--exposure",
+        type=float,
+        default=None,
+        metavar="S",
+        help="set every camera's exposure (seconds)",
+    )
+    p.add_argument("--gain", type=float, default=None, help="set every camera's gain")
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="limit of every device wait (default 10 s)",
+    )
+    p.add_argument(
+        "--resume", action="store_true", help="continue an interrupted acquisition in OUT"
+    )
+    p.add_argument("--overwrite", action="store_true", help="replace an existing capture in OUT")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from torchrecon.capture.acquire import acquire_capture, load_rig_calib
+    from torchrecon.devices.base import DeviceContext, open_camera, open_display, open_turntable
+
+    t0 = time.perf_counter()
+    settle = 0.0 if all(u.startswith(("sim:", "replay:")) for u in args.camera) else args.settle
+    context = DeviceContext(timeout_s=args.timeout)
+    rig = load_rig_calib(args.rig)
+    opened = []
+    try:
+        cameras = []
+        for uri in args.camera:
+            cam = open_camera(uri, context)
+            opened.append(cam)
+            cameras.append(cam)
+            if args.exposure is not None:
+                cam.set_exposure(args.exposure)
+            if args.gain is not None:
+                cam.set_gain(args.gain)
+        display = open_display(args.display, context)
+        opened.append(display)
+        turntable = None
+        if args.turntable:
+            turntable = open_turntable(args.turntable, context)
+            opened.append(turntable)
+        try:
+            manifest, report = acquire_capture(
+                args.plan,
+                args.out,
+                cameras,
+                display,
+                turntable,
+                rig=rig,
+                monitor_positions=args.monitor_positions,
+                angles=args.angles,
+                encoding=args.encoding,
+                settle_s=settle,
+                burst=args.burst,
+                timeout_s=args.timeout,
+                resume=args.resume,
+                overwrite=args.overwrite,
+                progress=not args.quiet,
+                device_names={
+                    "cameras": list(args.camera),
+                    "display": args.display,
+                    "turntable": args.turntable,
+                },
+            )
+        except KeyboardInterrupt:
+            print(
+                f"torchrecon acquire: interrupted; the frames taken are saved in {args.out}, "
+                "continue with the same command and --resume",
+                file=sys.stderr,
+            )
+            return 130
+    finally:
+        for dev in reversed(opened):
+            try:
+                dev.close()
+            except Exception:  # closing must not hide the real error
+                pass
+    cam = manifest.cameras[0]
+    print(
+        f"acquire: {len(manifest.frames)} frames of {cam.width}x{cam.height} -> {args.out} "
+        f"({report.taken} taken, {report.skipped} already there, {len(report.warnings)} warnings, "
+        f"{time.perf_counter() - t0:.1f} s)"
+    )
+    return 0
