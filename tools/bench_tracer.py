@@ -117,6 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=out.name + ".", suffix=".tmp")
     with os.fdopen(fd, "w") as fh:
         json.dump(results, fh, indent=2)
+    os.chmod(tmp, 0o644)
     os.replace(tmp, out)
     print(f"wrote {out}")
     return 0

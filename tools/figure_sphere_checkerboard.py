@@ -50,6 +50,7 @@ def _write_png(path: Path, bgr: np.ndarray) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
     with os.fdopen(fd, "wb") as fh:
         fh.write(buf.tobytes())
+    os.chmod(tmp, 0o644)
     os.replace(tmp, path)
 
 

@@ -159,6 +159,7 @@ def write_pov(
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
     with os.fdopen(fd, "w", encoding="utf-8") as fh:
         fh.write("".join(parts))
+    os.chmod(tmp, 0o644)
     os.replace(tmp, path)
 
 

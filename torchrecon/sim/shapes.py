@@ -22,6 +22,7 @@ Shapes:
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,7 +31,9 @@ import torch
 from torchrecon.errors import ShapeError
 from torchrecon.shape_check import check_shape
 
-try:  # optional accelerator
+try:  # optional accelerator; TORCHRECON_NO_EMBREE=1 forces the torch path
+    if os.environ.get("TORCHRECON_NO_EMBREE"):
+        raise ImportError("disabled by TORCHRECON_NO_EMBREE")
     from embreex import rtcore_scene as _rtcs
     from embreex.mesh_construction import TriangleMesh as _EmbreeMesh
 
