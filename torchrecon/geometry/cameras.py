@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 
@@ -25,6 +26,9 @@ from torchrecon.geometry.transforms import (
     transform_points,
 )
 from torchrecon.shape_check import check_shape
+
+if TYPE_CHECKING:
+    import kornia
 
 # OpenCV (x right, y down, z forward) <-> OpenGL/Blender (x right, y up, z backward).
 _CV_FROM_GL = torch.diag(torch.tensor([1.0, -1.0, -1.0, 1.0]))
@@ -150,7 +154,7 @@ class PinholeCamera:
         """``(B, 4)`` OpenCV-style ``(fx, fy, cx, cy)`` (see :func:`intrinsics_params`)."""
         return intrinsics_params(self.K)
 
-    def to_kornia(self):
+    def to_kornia(self) -> kornia.geometry.camera.PinholeCamera:
         """The same cameras as a ``kornia.geometry.camera.PinholeCamera``.
 
         kornia uses the same pixel convention (``K`` applied to camera-frame points) and stores
@@ -167,7 +171,7 @@ class PinholeCamera:
         return KorniaPinhole(K4, self.T_cam_world, h, w)
 
     @classmethod
-    def from_kornia(cls, camera) -> PinholeCamera:
+    def from_kornia(cls, camera: kornia.geometry.camera.PinholeCamera) -> PinholeCamera:
         """Cameras from a ``kornia.geometry.camera.PinholeCamera`` (inverse of :meth:`to_kornia`).
 
         kornia allows a height/width per camera; here they must be equal across the batch.
@@ -209,7 +213,9 @@ class PinholeCamera:
         """``P = K [R | t]`` mapping homogeneous world points to pixels, ``(B, 3, 4)``."""
         return self.K @ self.T_cam_world[:, :3, :]
 
-    def to(self, device=None, dtype=None) -> PinholeCamera:
+    def to(
+        self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
+    ) -> PinholeCamera:
         return PinholeCamera(
             self.K.to(device=device, dtype=dtype),
             self.T_world_cam.to(device=device, dtype=dtype),

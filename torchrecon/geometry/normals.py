@@ -18,11 +18,16 @@ Orientation (docs/conventions.md):
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 import torch.nn.functional as F
 
 from torchrecon.errors import ShapeError
 from torchrecon.shape_check import check_shape
+
+if TYPE_CHECKING:
+    from torchrecon.geometry.cameras import PinholeCamera
 
 # ---------------------------------------------------------------------------------------------
 # smallest eigenvector with a gradient that survives repeated larger eigenvalues
@@ -431,7 +436,9 @@ def _propagated_flips(
 # depth maps
 
 
-def depth_to_points(depth: torch.Tensor, camera, frame: str = "world") -> torch.Tensor:
+def depth_to_points(
+    depth: torch.Tensor, camera: PinholeCamera, frame: str = "world"
+) -> torch.Tensor:
     """Points ``(B, H, W, 3)`` from depth maps ``(B, H, W)`` (camera z, metres) at pixel centres.
 
     Args:
