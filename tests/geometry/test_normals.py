@@ -6,6 +6,8 @@ import math
 
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from torchrecon.errors import ShapeError
 from torchrecon.geometry.cameras import PinholeCamera
@@ -16,7 +18,18 @@ from torchrecon.geometry.normals import (
     pca_normals_points,
     smallest_eigenvector,
 )
-from torchrecon.geometry.transforms import axis_angle_to_matrix, se3_from_rt
+from torchrecon.geometry.transforms import (
+    axis_angle_to_matrix,
+    se3_from_rt,
+    transform_directions,
+    transform_points,
+)
+
+SETTINGS = settings(max_examples=25, deadline=None)
+rigid = st.tuples(
+    st.tuples(*[st.floats(-2.0, 2.0) for _ in range(3)]),
+    st.tuples(*[st.floats(-3.0, 3.0) for _ in range(3)]),
+)
 
 
 def _angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -178,6 +191,24 @@ class TestPcaNormalsGrid:
         n5, _ = pca_normals_grid(p, hit, window=5)
         torch.testing.assert_close(pca_normals_grid(p, hit, window=5, chunk_rows=4)[0], n5)
 
+    @SETTINGS
+    @given(pose=rigid)
+    def test_rigid_equivariance(self, pose):
+        """Moving the points and the viewpoint rigidly moves the normals the same way."""
+        T = se3_from_rt(
+            axis_angle_to_matrix(torch.tensor(pose[0]).double()), torch.tensor(pose[1]).double()
+        )
+        p, hit, _, _ = _sphere_view(12, 12)
+        vp = torch.zeros(1, 3, dtype=torch.float64)
+        n, ok = pca_normals_grid(p, hit, viewpoint=vp)
+        p_moved = torch.where(
+            hit[..., None], transform_points(T, p.reshape(1, -1, 3)).reshape(p.shape), p
+        )
+        n2, ok2 = pca_normals_grid(p_moved, hit, viewpoint=transform_points(T, vp))
+        assert torch.equal(ok, ok2)
+        expected = transform_directions(T, n[ok])
+        torch.testing.assert_close(n2[ok2], expected, atol=1e-9, rtol=0)
+
     def test_gradcheck_curved(self):
         v, u = torch.meshgrid(torch.arange(5.0), torch.arange(5.0), indexing="ij")
         x, y = 0.1 * u.double(), 0.1 * v.double()
@@ -304,6 +335,17 @@ class TestPcaNormalsPoints:
         for vp in (None, torch.zeros(3, dtype=torch.float64)):
             n = pca_normals_points(pts, k=10, viewpoint=vp, propagate=True)
             assert bool(((n * n_true).sum(-1) > 0).all())
+
+    @SETTINGS
+    @given(pose=rigid)
+    def test_rigid_equivariance(self, pose):
+        T = se3_from_rt(
+            axis_angle_to_matrix(torch.tensor(pose[0]).double()), torch.tensor(pose[1]).double()
+        )
+        p = self._sphere_points(300, 5) * torch.tensor([1.0, 0.7, 0.4], dtype=torch.float64)
+        n = pca_normals_points(p, k=10)
+        n2 = pca_normals_points(transform_points(T, p), k=10)
+        torch.testing.assert_close(n2, transform_directions(T, n), atol=1e-9, rtol=0)
 
     def test_degenerate_line(self):
         p = torch.linspace(0, 1, 20, dtype=torch.float64)[None, :, None] * torch.ones(3).double()
