@@ -335,9 +335,15 @@ def pca_normals_points(
     centroid = points.mean(dim=1, keepdim=True)
     centred = points - centroid
     idx = knn_indices(centred.detach(), centred.detach(), k, chunk, method)  # (B, N, k)
-    nb = torch.gather(centred, 1, idx.reshape(B, N * k, 1).expand(-1, -1, 3)).reshape(B, N, k, 3)
-    q = nb - nb.mean(dim=2, keepdim=True)
-    cov = q.transpose(-1, -2) @ q / k
+    covs = []
+    step = max(1, (1 << 22) // max(1, B * k))  # neighbourhoods per block: bounded memory
+    for s0 in range(0, N, step):
+        ib = idx[:, s0 : s0 + step]
+        m = ib.shape[1]
+        nb = torch.gather(centred, 1, ib.reshape(B, m * k, 1).expand(-1, -1, 3)).reshape(B, m, k, 3)
+        q = nb - nb.mean(dim=2, keepdim=True)
+        covs.append(q.transpose(-1, -2) @ q / k)
+    cov = torch.cat(covs, dim=1)
     ok = torch.ones(B, N, dtype=torch.bool, device=points.device)
     n, ok = _cov_normal(cov, ok, degenerate_ratio)
     if viewpoint is None:
