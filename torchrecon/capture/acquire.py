@@ -308,6 +308,10 @@ def acquire_capture(
     warnings: list[str] = []
     old_manifest: CaptureManifest | None = None
     if resume and state is not None:
+        if state.get("encoding", encoding) != encoding:
+            raise TorchreconError(
+                f"acquire --resume: {out} uses encoding {state.get('encoding')}, not {encoding}"
+            )
         if state["planned"] != [r.to_json() for r in planned]:
             old = state["planned"]
             new = [r.to_json() for r in planned]
@@ -318,10 +322,6 @@ def acquire_capture(
                 f"acquire --resume: {out} was started with another plan or other views "
                 f"({len(old)} planned frames there, {len(new)} now; first difference at frame "
                 f"{where}); use the same plan and options, or --overwrite to start over"
-            )
-        if state.get("encoding", encoding) != encoding:
-            raise TorchreconError(
-                f"acquire --resume: {out} uses encoding {state.get('encoding')}, not {encoding}"
             )
         warnings = list(state.get("warnings", []))
         if (out / MANIFEST_NAME).is_file():

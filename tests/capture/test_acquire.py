@@ -1,0 +1,432 @@
+"""``acquire`` on the simulated devices reproduces ``simulate``; interrupted, it resumes to the
+same capture; device failures and odd frames are reported clearly."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+from tests.devices.conftest import write_scene
+from torchrecon.capture.acquire import STATE_NAME, RigCalib, acquire_capture, read_state
+from torchrecon.capture.format import Capture, CaptureManifest
+from torchrecon.capture.simulate import simulate_capture
+from torchrecon.cli import main
+from torchrecon.devices import base as devbase
+from torchrecon.devices.base import (
+    CameraBase,
+    DeviceContext,
+    DisplayBase,
+    TurntableBase,
+    open_camera,
+    open_display,
+    open_turntable,
+    register_backend,
+)
+from torchrecon.errors import DeviceError, TorchreconError
+from torchrecon.fileio import read_image
+from torchrecon.sim.scenes import load_scene
+
+SPECS = ["black", "white", "checker:4", "coords", "gray:0.4"]
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    root = tmp_path_factory.mktemp("acq_scenes")
+    return {
+        "views": write_scene(root / "views.yaml"),  # 2 monitor positions x 2 angles
+        "one": write_scene(
+            root / "one.yaml", **{"rig.turntable": None, "rig.monitor_positions": [0.0]}
+        ),
+    }
+
+
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory, scenes):
+    out = tmp_path_factory.mktemp("sim") / "cap"
+    simulate_capture(load_scene(scenes["views"]), out, SPECS, seed=11, progress=False)
+    return out
+
+
+def sim_devices(scene: str, seed: int = 11):
+    ctx = DeviceContext()
+    return (
+        open_camera(f"sim:{scene}?seed={seed}", ctx),
+        open_display(f"sim:{scene}", ctx),
+        open_turntable(f"sim:{scene}", ctx),
+    )
+
+
+def assert_same_capture(a: Path, b: Path) -> None:
+    ma, mb = CaptureManifest.load(a).to_json(), CaptureManifest.load(b).to_json()
+    assert mb["source"] == "acquire"
+    ma.pop("source"), mb.pop("source")
+    assert ma == mb
+    for f in CaptureManifest.load(a).frames:
+        assert (a / f.file).read_bytes() == (b / f.file).read_bytes(), f.file
+        if f.monitor_image:
+            assert (a / f.monitor_image).read_bytes() == (b / f.monitor_image).read_bytes()
+
+
+class Flaky(CameraBase):
+    """Wraps a camera; raises ``error`` on capture number ``after`` (counting from 0)."""
+
+    def __init__(self, inner, after: int, error: BaseException):
+        self.inner, self.after, self.error = inner, after, error
+        self.name = "flaky"
+        self.count = 0
+
+    def capture(self, frame=None, timeout_s=None):
+        if self.count == self.after:
+            raise self.error
+        self.count += 1
+        return self.inner.capture(frame, timeout_s)
+
+    def calibration(self):
+        return self.inner.calibration()
+
+    def manifest_extra(self):
+        return self.inner.manifest_extra()
+
+
+class TestIdenticalToSimulate:
+    def test_four_views(self, tmp_path, scenes, simulated):
+        cam, disp, tt = sim_devices(scenes["views"])
+        manifest, report = acquire_capture(
+            SPECS, tmp_path / "acq", [cam], disp, tt, progress=False, report=lambda s: None
+        )
+        assert len(manifest.frames) == 20 and report.taken == 20 and report.skipped == 0
+        assert {(f.monitor_position, f.turntable_angle) for f in manifest.frames} == {
+            (p, a) for p in (0, 1) for a in (0.0, math.pi)
+        }
+        assert_same_capture(simulated, tmp_path / "acq")
+        state = read_state(tmp_path / "acq")
+        assert state["complete"] and len(state["planned"]) == 20
+        # the white frames saturate (monitor at full brightness): reported as they happen
+        assert any("white" in w and "saturated" in w for w in report.warnings)
+
+    def test_cli_with_patterns_plan(self, tmp_path, scenes, capsys):
+        scene = scenes["one"]
+        assert (
+            main(
+                [
+                    "patterns",
+                    "--rig",
+                    scene,
+                    "--images",
+                    "10",
+                    "--out",
+                    str(tmp_path / "plan"),
+                    "--quiet",
+                ]
+            )
+            == 0
+        )
+        assert (
+            main(
+                [
+                    "simulate",
+                    scene,
+                    "--patterns",
+                    str(tmp_path / "plan"),
+                    "--out",
+                    str(tmp_path / "sim"),
+                    "--seed",
+                    "4",
+                    "--quiet",
+                ]
+            )
+            == 0
+        )
+        args = [
+            "acquire",
+            str(tmp_path / "plan"),
+            "--camera",
+            f"sim:{scene}?seed=4",
+            "--display",
+            f"sim:{scene}",
+            "--out",
+            str(tmp_path / "acq"),
+            "--quiet",
+        ]
+        assert main(args) == 0
+        assert "acquire: 10 frames of 40x30" in capsys.readouterr().out
+        assert_same_capture(tmp_path / "sim", tmp_path / "acq")
+        assert (
+            CaptureManifest.load(tmp_path / "acq").patterns
+            == CaptureManifest.load(tmp_path / "plan").patterns
+        )
+
+
+class TestResume:
+    @pytest.mark.parametrize("error", [DeviceError("camera flaky: unplugged"), KeyboardInterrupt()])
+    def test_interrupted_then_resumed_is_identical(self, tmp_path, scenes, simulated, error):
+        out = tmp_path / "acq"
+        cam, disp, tt = sim_devices(scenes["views"])
+        flaky = Flaky(cam, after=7, error=error)
+        with pytest.raises(type(error)) as info:
+            acquire_capture(SPECS, out, [flaky], disp, tt, progress=False, report=lambda s: None)
+        if isinstance(error, DeviceError):
+            assert "7 of 20 frames are saved" in str(info.value) and "--resume" in str(info.value)
+        partial = Capture.open(out)  # a valid capture of the frames taken so far
+        assert len(partial) == 7 and not read_state(out)["complete"]
+        with pytest.raises(
+            TorchreconError, match=r"holds an acquisition \(7 of 20 frames\); pass --resume"
+        ):
+            acquire_capture(SPECS, out, [cam], disp, tt, progress=False)
+        counter = Flaky(sim_devices(scenes["views"])[0], after=-1, error=error)
+        cam2, disp2, tt2 = sim_devices(scenes["views"])
+        counter.inner = cam2
+        _, report = acquire_capture(
+            SPECS, out, [counter], disp2, tt2, resume=True, progress=False, report=lambda s: None
+        )
+        assert (report.skipped, report.taken, counter.count) == (7, 13, 13)
+        assert_same_capture(simulated, out)
+        # resuming a complete capture takes nothing
+        _, again = acquire_capture(
+            SPECS, out, [counter], disp2, tt2, resume=True, progress=False, report=lambda s: None
+        )
+        assert (again.skipped, again.taken, counter.count) == (20, 0, 13)
+
+    def test_cli_device_failure_then_resume(self, tmp_path, scenes, simulated, monkeypatch, capsys):
+        monkeypatch.setattr(devbase, "_USER", {k: {} for k in devbase.KINDS})
+
+        def flaky_factory(uri, ctx):
+            inner = open_camera(f"sim:{uri.target}?seed=11", ctx)
+            return Flaky(inner, uri.get("after", 0, int), DeviceError("camera flaky: vanished"))
+
+        register_backend("camera", "flaky", flaky_factory)
+        scene = scenes["views"]
+        base = [
+            *SPECS,
+            "--display",
+            f"sim:{scene}",
+            "--turntable",
+            f"sim:{scene}",
+            "--out",
+            str(tmp_path / "acq"),
+            "--quiet",
+        ]
+        assert main(["acquire", "--camera", f"flaky:{scene}?after=12", *base]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "camera flaky: vanished; 12 of 20 frames are saved" in err
+        assert main(["acquire", "--camera", f"sim:{scene}?seed=11", "--resume", *base]) == 0
+        assert "(8 taken, 12 already there" in capsys.readouterr().out
+        assert_same_capture(simulated, tmp_path / "acq")
+
+    def test_resume_refuses_other_plan(self, tmp_path, scenes):
+        cam, disp, tt = sim_devices(scenes["views"])
+        out = tmp_path / "acq"
+        with pytest.raises(KeyboardInterrupt):
+            acquire_capture(
+                SPECS, out, [Flaky(cam, 2, KeyboardInterrupt())], disp, tt, progress=False
+            )
+        with pytest.raises(TorchreconError, match="started with another plan or other views"):
+            acquire_capture(["black", "white"], out, [cam], disp, tt, resume=True, progress=False)
+        with pytest.raises(TorchreconError, match="uses encoding png16, not npy"):
+            acquire_capture(
+                SPECS, out, [cam], disp, tt, resume=True, encoding="npy", progress=False
+            )
+
+    def test_resume_refuses_foreign_folder(self, tmp_path, scenes, simulated):
+        cam, disp, tt = sim_devices(scenes["views"])
+        with pytest.raises(
+            TorchreconError, match=f"holds no interrupted acquisition \\({STATE_NAME} missing\\)"
+        ):
+            acquire_capture(SPECS, simulated, [cam], disp, tt, resume=True, progress=False)
+        with pytest.raises(TorchreconError, match="not empty; pass --overwrite"):
+            acquire_capture(SPECS, simulated, [cam], disp, tt, progress=False)
+
+
+# ---------------------------------------------------------------- fake real-rig devices
+class ConstCamera(CameraBase):
+    """An uncalibrated camera returning ``values[k]`` for its k-th image ``(H, W, 3)``."""
+
+    def __init__(self, values, shape=(6, 8)):
+        self.values, self.shape, self.k, self.name = list(values), shape, 0, "const"
+
+    def capture(self, frame=None, timeout_s=None):
+        v = self.values[self.k % len(self.values)]
+        self.k += 1
+        return torch.full((*self.shape, 3), float(v))
+
+
+class ListDisplay(DisplayBase):
+    def __init__(self, shape=(4, 4)):
+        self._shape, self.shown, self.name = shape, [], "list"
+
+    @property
+    def shape(self):
+        return self._shape
+
+    def show(self, image, timeout_s=None):
+        self.shown.append(image.clone())
+
+
+class StuckTurntable(TurntableBase):
+    name = "stuck"
+
+    def rotate_to(self, angle, timeout_s=None):
+        return 0.0
+
+
+def _monitor(n_pos=1):
+    from torchrecon.capture.format import MonitorCalib
+
+    return MonitorCalib(4, 4, 0.1, 0.1, [torch.eye(4, dtype=torch.float64)] * n_pos)
+
+
+class TestRealRigBehaviour:
+    def test_burst_mean_and_placeholder_calibration(self, tmp_path):
+        cam, disp, said = ConstCamera([0.2, 0.4, 0.9]), ListDisplay(), []
+        manifest, _ = acquire_capture(
+            ["white", "black"],
+            tmp_path / "c",
+            [cam],
+            disp,
+            burst=3,
+            encoding="npy",
+            progress=False,
+            report=said.append,
+        )
+        img = read_image(tmp_path / "c" / manifest.frames[0].file)
+        assert torch.allclose(img, torch.full_like(img, 0.5)) and cam.k == 6
+        c = manifest.cameras[0]
+        assert (c.width, c.height) == (8, 6) and float(c.K[0, 2]) == 3.5
+        assert any("uncalibrated" in s for s in said)
+        assert [float(s.mean()) for s in disp.shown] == [1.0, 0.0]
+
+    def test_dark_and_saturated_reported(self, tmp_path):
+        said = []
+        acquire_capture(
+            ["white", "black", "white"],
+            tmp_path / "c",
+            [ConstCamera([0.0, 0.0, 1.0])],
+            ListDisplay(),
+            progress=False,
+            report=said.append,
+        )
+        assert len(said) == 3  # placeholder note, dark under white, saturated
+        assert "frame 0" in said[1] and "all dark" in said[1]
+        assert "frame 2" in said[2] and "100.0% of pixels saturated" in said[2]
+
+    def test_black_frame_under_black_monitor_is_not_a_warning(self, tmp_path):
+        _, rep = acquire_capture(
+            ["black"],
+            tmp_path / "c",
+            [ConstCamera([0.0])],
+            ListDisplay(),
+            progress=False,
+            report=lambda s: None,
+        )
+        assert rep.warnings == []
+
+    def test_person_moves_the_monitor(self, tmp_path):
+        asked = []
+        rig = RigCalib(monitor=_monitor(2))
+        m, _ = acquire_capture(
+            ["white"],
+            tmp_path / "c",
+            [ConstCamera([0.5])],
+            ListDisplay(),
+            rig=rig,
+            ask=lambda msg, t: asked.append(msg) or "",
+            progress=False,
+            report=lambda s: None,
+        )
+        assert [f.monitor_position for f in m.frames] == [0, 1]
+        assert asked == [
+            "move the monitor to calibrated position 0, then press Enter",
+            "move the monitor to calibrated position 1, then press Enter",
+        ]
+
+    def test_turntable_that_does_not_turn(self, tmp_path):
+        with pytest.raises(
+            DeviceError,
+            match=r"turntable stuck: asked for 1.5708 rad, it reports 0.0000 rad; 1 of 2 frames",
+        ):
+            acquire_capture(
+                ["white"],
+                tmp_path / "c",
+                [ConstCamera([0.5])],
+                ListDisplay(),
+                StuckTurntable(),
+                angles=[0.0, math.pi / 2],
+                progress=False,
+                report=lambda s: None,
+            )
+
+    def test_angles_need_a_turntable(self, tmp_path):
+        with pytest.raises(TorchreconError, match="several turntable angles need a --turntable"):
+            acquire_capture(
+                ["white"],
+                tmp_path / "c",
+                [ConstCamera([0.5])],
+                ListDisplay(),
+                angles=[0.0, 1.0],
+                progress=False,
+            )
+
+    def test_named_image_needs_monitor_size(self, tmp_path):
+        from torchrecon.devices.display_files import NullDisplay
+
+        with pytest.raises(DeviceError, match="needs the monitor size"):
+            acquire_capture(
+                ["checker:2"], tmp_path / "c", [ConstCamera([0.5])], NullDisplay(), progress=False
+            )
+
+    def test_files_display_timeout_is_one_clear_line(self, tmp_path):
+        from torchrecon.devices.display_files import FilesDisplay
+
+        disp = FilesDisplay(tmp_path / "player", shape=(4, 4), timeout_s=0.05)
+        with pytest.raises(DeviceError) as info:
+            acquire_capture(["white"], tmp_path / "c", [ConstCamera([0.5])], disp, progress=False)
+        msg = str(info.value)
+        assert (
+            "\n" not in msg
+            and "no player confirmed image 1" in msg
+            and "0 of 1 frames are saved" in msg
+        )
+
+    def test_wrong_size_after_calibration(self, tmp_path, scenes):
+        calib = open_camera(f"sim:{scenes['one']}").calibration()
+        with pytest.raises(DeviceError, match="frame 0 is 8x6, the calibration says 40x30"):
+            acquire_capture(
+                ["white"],
+                tmp_path / "c",
+                [ConstCamera([0.5])],
+                ListDisplay(),
+                rig=RigCalib(cameras=[calib]),
+                progress=False,
+            )
+
+    def test_rig_file_calibration_goes_into_manifest(self, tmp_path):
+        from torchrecon.capture.acquire import load_rig_calib
+        from torchrecon.capture.format import CameraCalib
+        from torchrecon.geometry.calib import RigFile
+
+        K = torch.tensor([[9.0, 0, 3.5], [0, 9.0, 2.5], [0, 0, 1]], dtype=torch.float64)
+        cam = CameraCalib("left", K, torch.eye(4, dtype=torch.float64), 8, 6, [0.01, 0, 0, 0, 0])
+        RigFile(
+            cameras=[cam],
+            monitor=_monitor(),
+            turntable={"axis_point": [0, 0, 0], "axis_dir": [0, 0, 1]},
+        ).save(tmp_path / "rig.json")
+        rig = load_rig_calib(tmp_path / "rig.json")
+        m, _ = acquire_capture(
+            ["white"],
+            tmp_path / "c",
+            [ConstCamera([0.5])],
+            ListDisplay(),
+            rig=rig,
+            progress=False,
+            report=lambda s: None,
+        )
+        saved = json.loads((tmp_path / "c" / "capture.json").read_text())
+        assert (
+            saved["cameras"][0]["name"] == "left" and saved["cameras"][0]["distortion"][0] == 0.01
+        )
+        assert saved["turntable"]["axis_dir"] == [0, 0, 1] and m.monitor.n_rows == 4
