@@ -67,7 +67,7 @@ class TestPovray:
             },
         )
         err, mask, _, _ = _compare(sc, turntable_angle=0.6)
-        assert mask.sum() > 1500
+        assert mask.sum() > 1500  # 2334 here
         assert np.mean(err < 0.05) >= 0.99
         assert np.percentile(err, 99) < 0.01
 
