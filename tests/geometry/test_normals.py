@@ -245,6 +245,8 @@ class TestPcaNormalsGrid:
             pca_normals_grid(pts, valid, window=4)
         with pytest.raises(ShapeError, match="viewpoint"):
             pca_normals_grid(pts, valid, viewpoint=torch.zeros(3, 3).double())
+        with pytest.raises(ShapeError, match="viewpoint"):
+            pca_normals_grid(pts, valid, viewpoint=torch.zeros(1, 1, 3).double())
 
 
 class TestKnnIndices:
@@ -370,6 +372,8 @@ class TestPcaNormalsPoints:
             pca_normals_points(torch.zeros(1, 10, 3), k=11)
         with pytest.raises(ShapeError, match="points"):
             pca_normals_points(torch.zeros(10, 3))
+        with pytest.raises(ShapeError, match="viewpoint"):
+            pca_normals_points(torch.rand(1, 10, 3), k=4, viewpoint=torch.zeros(2, 3))
 
 
 class TestDepthToPoints:

@@ -189,15 +189,11 @@ def pca_normals_grid(
         raise ShapeError(f"min_valid: expected >= 3 (a plane needs 3 points), found {min_valid}")
     if viewpoint is not None:
         check_shape(viewpoint, "* 3", "viewpoint")
-        vp = (
-            viewpoint.reshape(-1, 1, 1, 3)
-            if viewpoint.dim() == 2
-            else viewpoint.reshape(1, 1, 1, 3)
-        )
-        if viewpoint.dim() > 2 or vp.shape[0] not in (1, B):
+        if viewpoint.dim() > 2 or (viewpoint.dim() == 2 and viewpoint.shape[0] not in (1, B)):
             raise ShapeError(
                 f"viewpoint: expected shape (B, 3) or (3,) with B={B}, found {tuple(viewpoint.shape)}"
             )
+        vp = viewpoint.reshape(-1, 1, 1, 3)
     if chunk_rows is None:
         chunk_rows = max(1, (1 << 20) // max(1, B * W))
     if chunk_rows < 1:
@@ -350,12 +346,12 @@ def pca_normals_points(
         towards = centred
     else:
         check_shape(viewpoint, "* 3", "viewpoint")
-        vp = viewpoint.reshape(-1, 1, 3) if viewpoint.dim() == 2 else viewpoint.reshape(1, 1, 3)
-        if vp.shape[0] not in (1, B):
+        if viewpoint.dim() > 2 or (viewpoint.dim() == 2 and viewpoint.shape[0] not in (1, B)):
             raise ShapeError(
                 f"viewpoint: expected shape (B, 3) or (3,) with B={B}, found {tuple(viewpoint.shape)}"
             )
-        towards = vp - points
+        vp = viewpoint.reshape(-1, 1, 3)
+        towards = vp.to(points) - points
     if propagate:
         # seeds: the point farthest from the centroid, or nearest to the viewpoint, whose normal
         # the rule orients correctly on any surface
