@@ -1,0 +1,511 @@
+"""Ray-ray correspondences: for every camera pixel, the exit ray and the incident ray.
+
+The light that reaches camera pixel ``i`` leaves the monitor along the *incident ray*
+``(in_point, in_dir)``, refracts at the object's back surface, crosses it, refracts again at the
+front surface and travels along the *exit ray* to the camera centre. The camera gives the exit
+ray (``exit_origin`` = the camera centre, ``exit_dir`` = the pixel ray, pointing into the
+scene); the two screen points of the pixel, measured with the monitor at two known positions,
+give the incident ray.
+
+All quantities are in the **object frame**: the world frame with the turntable at angle 0. A
+view taken with the object turned by ``a`` is expressed there by moving the camera and the
+monitor by the inverse turn (``T_obj_world``), so the front and the back views share one frame.
+
+On disk (``save``/``load``): one ``.npz`` file, format ``torchrecon.RayCorrespondences``
+version 1, documented field by field in docs/surface.md.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from torchrecon.errors import CalibrationError, FormatError, ShapeError
+from torchrecon.fileio import atomic_save_npz
+from torchrecon.geometry.cameras import PinholeCamera
+from torchrecon.shape_check import check_shape
+
+FORMAT_NAME = "torchrecon.RayCorrespondences"
+FORMAT_VERSION = 1
+
+
+def _fill_holes(mask: torch.Tensor, max_area: int) -> torch.Tensor:
+    """Fill holes (background components not touching the border) of area <= ``max_area``."""
+    from skimage.morphology import remove_small_holes
+
+    m = mask.detach().cpu().numpy().astype(bool)
+    if not m.any():
+        return mask
+    filled = remove_small_holes(m, max_size=max_area)
+    return torch.as_tensor(filled, device=mask.device)
+
+
+@dataclass
+class RayCorrespondences:
+    """Per-pixel ray-ray correspondences of one view (one camera, one turntable angle).
+
+    Attributes:
+        camera: the view's :class:`PinholeCamera` (batch 1) in the object frame; image ``H x W``.
+        in_point: ``(H, W, 3)`` a point of the incident ray (the screen point at the monitor
+            position nearer to the object), object frame, metres.
+        in_dir: ``(H, W, 3)`` unit direction in which the light travels along the incident ray
+            (from the monitor toward the object).
+        valid: ``(H, W)`` bool: the pixel has a usable correspondence.
+        object_mask: ``(H, W)`` bool: the pixel sees the object (silhouette); ``valid`` is a
+            subset. Used for the initialisation.
+        turntable_angle: the turn of the object in this view (radians), for the record.
+        axis_point, axis_dir: ``(3,)`` the turntable axis in the object frame, or ``None``.
+        counts: how many pixels were masked and why (``{"nan": 3, "short_baseline": 0, ...}``).
+    """
+
+    camera: PinholeCamera
+    in_point: torch.Tensor
+    in_dir: torch.Tensor
+    valid: torch.Tensor
+    object_mask: torch.Tensor
+    turntable_angle: float = 0.0
+    axis_point: torch.Tensor | None = None
+    axis_dir: torch.Tensor | None = None
+    counts: dict[str, int] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.camera, PinholeCamera) or self.camera.batch_size != 1:
+            raise ShapeError("camera: expected a PinholeCamera with batch size 1")
+        H, W = self.camera.height, self.camera.width
+        dims = {"H": H, "W": W}
+        check_shape(self.in_point, "H W 3", "RayCorrespondences.in_point", dims=dims)
+        check_shape(self.in_dir, "H W 3", "RayCorrespondences.in_dir", dims=dims)
+        check_shape(self.valid, "H W", "RayCorrespondences.valid", dims=dims)
+        check_shape(self.object_mask, "H W", "RayCorrespondences.object_mask", dims=dims)
+        if self.valid.dtype != torch.bool or self.object_mask.dtype != torch.bool:
+            raise ShapeError("RayCorrespondences: expected bool valid and object_mask")
+        finite = torch.isfinite(self.in_point).all(-1) & torch.isfinite(self.in_dir).all(-1)
+        n_bad = int((self.valid & ~finite).sum())
+        if n_bad:
+            self.counts["nan"] = self.counts.get("nan", 0) + n_bad
+        self.valid = self.valid & finite
+        zero = torch.zeros_like(self.in_point)
+        self.in_point = torch.where(self.valid[..., None], self.in_point, zero)
+        self.in_dir = torch.where(self.valid[..., None], self.in_dir, zero)
+        self.object_mask = self.object_mask | self.valid
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.camera.height, self.camera.width
+
+    @property
+    def exit_origin(self) -> torch.Tensor:
+        """``(H, W, 3)`` the camera centre (where the exit rays end), object frame."""
+        H, W = self.shape
+        return self.camera.centers[0].expand(H, W, 3)
+
+    @property
+    def exit_dir(self) -> torch.Tensor:
+        """``(H, W, 3)`` unit pixel-ray directions from the camera into the scene (the light
+        travels along ``-exit_dir``)."""
+        _, d = self.camera.pixel_rays()
+        return d[0, :, :, 0]
+
+    @property
+    def n_valid(self) -> int:
+        return int(self.valid.sum())
+
+    def to(self, device=None, dtype=None) -> RayCorrespondences:
+        def cv(x):
+            return None if x is None else x.to(device=device, dtype=dtype)
+
+        return RayCorrespondences(
+            self.camera.to(device=device, dtype=dtype),
+            cv(self.in_point),
+            cv(self.in_dir),
+            self.valid.to(device=device),
+            self.object_mask.to(device=device),
+            self.turntable_angle,
+            cv(self.axis_point),
+            cv(self.axis_dir),
+            dict(self.counts),
+        )
+
+    def subsample(self, stride: int) -> RayCorrespondences:
+        """Every ``stride``-th pixel in both directions (exact, no averaging): pixel ``(u, v)``
+        of the result is pixel ``(stride u, stride v)`` here; ``K`` is scaled to match."""
+        if stride == 1:
+            return self
+        K = self.camera.K.clone()
+        K[:, :2, :] = K[:, :2, :] / stride
+        H, W = self.shape
+        h, w = (H + stride - 1) // stride, (W + stride - 1) // stride
+        cam = PinholeCamera(K, self.camera.T_world_cam, w, h)
+        s = slice(None, None, stride)
+        return RayCorrespondences(
+            cam,
+            self.in_point[s, s],
+            self.in_dir[s, s],
+            self.valid[s, s],
+            self.object_mask[s, s],
+            self.turntable_angle,
+            self.axis_point,
+            self.axis_dir,
+            {},
+        )
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def from_screen_points(
+        cls,
+        screen_points_near: torch.Tensor,
+        screen_points_far: torch.Tensor,
+        camera: PinholeCamera,
+        monitor: Any,
+        T_world_monitor_near: torch.Tensor,
+        T_world_monitor_far: torch.Tensor,
+        valid: torch.Tensor | None = None,
+        object_mask: torch.Tensor | None = None,
+        T_obj_world: torch.Tensor | None = None,
+        turntable_angle: float = 0.0,
+        axis_point: torch.Tensor | None = None,
+        axis_dir: torch.Tensor | None = None,
+        min_baseline: float = 1e-3,
+        direct_tol: float | None = None,
+        max_gap: float | None = None,
+    ) -> RayCorrespondences:
+        """Incident rays from the screen points of one view at two monitor positions.
+
+        Args:
+            screen_points_near, screen_points_far: ``(H, W, 2)`` monitor (row, col) seen by each
+                pixel at the two monitor positions (pixel centres at integers; NaN = none).
+            camera: the camera (batch 1) in the WORLD frame of the rig.
+            monitor: anything with ``n_rows, n_cols, width_m, height_m`` (the virtual lab's
+                ``Monitor``, the capture's ``MonitorCalib``). Monitor frame: origin at the screen
+                centre, +x along columns, +y along rows, +z away from the viewer.
+            T_world_monitor_near, T_world_monitor_far: ``(4, 4)`` monitor poses of the two
+                positions.
+            valid: ``(H, W)`` or ``(2, H, W)`` bool (e.g. from the mattes); ``None``: all finite.
+            object_mask: ``(H, W)`` bool silhouette; ``None``: pixels whose incident ray misses
+                the camera centre by more than ``direct_tol`` (the object bent it), holes filled.
+            T_obj_world: ``(4, 4)`` world-to-object transform (the inverse of the turntable's
+                object transform at this view's angle); ``None``: identity.
+            min_baseline: shortest distance (metres) between a pixel's two screen points that
+                still fixes a direction; shorter ones are masked (``short_baseline``), and if
+                the two monitor poses are closer than this a :class:`CalibrationError` is raised.
+            direct_tol: distance (metres) from the camera centre under which an incident ray
+                counts as a direct view of the monitor; default 3 monitor pixels scaled by the
+                extrapolation from the monitor to the camera.
+            max_gap: largest distance (metres) between the incident and exit lines; pixels with
+                a larger gap are masked (``ray_gap``: their rays never meet, e.g. a wrong
+                calibration). Default: a quarter of the camera-to-monitor distance.
+
+        Returns:
+            the view's :class:`RayCorrespondences` in the object frame.
+        """
+        H, W = camera.height, camera.width
+        dims = {"H": H, "W": W}
+        check_shape(screen_points_near, "H W 2", "screen_points_near", dims=dims)
+        check_shape(screen_points_far, "H W 2", "screen_points_far", dims=dims)
+        for name in ("n_rows", "n_cols", "width_m", "height_m"):
+            if not hasattr(monitor, name):
+                raise ShapeError(f"monitor: expected an object with {name}, found {monitor!r}")
+        ref = screen_points_near
+        if not ref.is_floating_point():
+            raise ShapeError(f"screen_points_near: expected a float tensor, found {ref.dtype}")
+        dt, dev = ref.dtype, ref.device
+        T0 = torch.as_tensor(T_world_monitor_near).to(dtype=dt, device=dev)
+        T1 = torch.as_tensor(T_world_monitor_far).to(dtype=dt, device=dev)
+        check_shape(T0, "4 4", "T_world_monitor_near")
+        check_shape(T1, "4 4", "T_world_monitor_far")
+        shift = float((T1[:3, 3] - T0[:3, 3]).norm())
+        rot = float((T1[:3, :3] - T0[:3, :3]).abs().max())
+        if shift < min_baseline and rot < 1e-3:
+            raise CalibrationError(
+                f"monitor positions: expected two poses at least {min_baseline} m apart to "
+                f"triangulate the incident rays, found {shift:.3g} m"
+            )
+        counts: dict[str, int] = {"pixels": H * W}
+        if valid is None:
+            v = torch.ones(H, W, dtype=torch.bool, device=dev)
+        else:
+            if valid.dim() == 3:
+                check_shape(valid, "2 H W", "valid", dims=dims)
+                v = valid[0] & valid[1]
+            else:
+                check_shape(valid, "H W", "valid", dims=dims)
+                v = valid
+            v = v.to(device=dev, dtype=torch.bool)
+        counts["no_screen_point"] = int((~v).sum())
+        finite = torch.isfinite(screen_points_near).all(-1) & torch.isfinite(screen_points_far).all(
+            -1
+        )
+        counts["nan"] = int((v & ~finite).sum())
+        v = v & finite
+        sp0 = torch.where(v[..., None], screen_points_near, torch.zeros_like(screen_points_near))
+        sp1 = torch.where(v[..., None], screen_points_far, torch.zeros_like(screen_points_far))
+        q0 = _pixel_to_world(monitor, sp0, T0)
+        q1 = _pixel_to_world(monitor, sp1, T1)
+        cam = camera.to(dtype=dt, device=dev)
+        if T_obj_world is not None:
+            To = torch.as_tensor(T_obj_world).to(dtype=dt, device=dev)
+            check_shape(To, "4 4", "T_obj_world")
+            q0 = q0 @ To[:3, :3].T + To[:3, 3]
+            q1 = q1 @ To[:3, :3].T + To[:3, 3]
+            cam = PinholeCamera(cam.K, To @ cam.T_world_cam, cam.width, cam.height)
+        c = cam.centers[0]
+        # the light travels from the far screen point to the near one, then on to the object
+        far_is_1 = (q1 - c).norm(dim=-1) >= (q0 - c).norm(dim=-1)
+        near = torch.where(far_is_1[..., None], q0, q1)
+        far = torch.where(far_is_1[..., None], q1, q0)
+        diff = near - far
+        base = diff.norm(dim=-1)
+        short = v & (base < min_baseline)
+        counts["short_baseline"] = int(short.sum())
+        v = v & ~short
+        d_in = diff / base.clamp_min(torch.finfo(dt).tiny).unsqueeze(-1)
+        # distance of the camera centre from the incident line
+        rel = c - near
+        perp_c = rel - (rel * d_in).sum(-1, keepdim=True) * d_in
+        dist_c = perp_c.norm(dim=-1)
+        L = float((T0[:3, 3] - camera.centers[0].to(T0)).norm())
+        pitch = max(monitor.width_m / monitor.n_cols, monitor.height_m / monitor.n_rows)
+        if direct_tol is None:
+            direct_tol = 3.0 * pitch * max(1.0, L / max(shift, min_baseline))
+        if object_mask is None:
+            obj = v & (dist_c > direct_tol)
+            obj = _fill_holes(obj, max(1, (H * W) // 50))
+        else:
+            check_shape(object_mask, "H W", "object_mask", dims=dims)
+            obj = object_mask.to(device=dev, dtype=torch.bool)
+        # the gap between the incident line and the exit line (the pixel ray)
+        _, d_exit = cam.pixel_rays()
+        d_exit = d_exit[0, :, :, 0]
+        nrm = torch.linalg.cross(d_in, d_exit)
+        nn = nrm.norm(dim=-1)
+        gap_par = dist_c  # parallel lines: the distance of the camera centre from the line
+        gap = torch.where(nn > 1e-9, (rel * nrm).sum(-1).abs() / nn.clamp_min(1e-12), gap_par)
+        if max_gap is None:
+            max_gap = 0.25 * L
+        far_gap = v & obj & (gap > max_gap)
+        counts["ray_gap"] = int(far_gap.sum())
+        v = v & ~far_gap
+        direct = v & ~obj
+        counts["direct"] = int(direct.sum())
+        v = v & obj
+        counts["valid"] = int(v.sum())
+        counts["object"] = int(obj.sum())
+        axp = None if axis_point is None else torch.as_tensor(axis_point).to(dtype=dt, device=dev)
+        axd = None if axis_dir is None else torch.as_tensor(axis_dir).to(dtype=dt, device=dev)
+        return cls(cam, near, d_in, v, obj, float(turntable_angle), axp, axd, counts)
+
+    @classmethod
+    def from_mattes(
+        cls,
+        matte_near: Any,
+        matte_far: Any,
+        camera: PinholeCamera,
+        monitor: Any,
+        T_world_monitor_near: torch.Tensor,
+        T_world_monitor_far: torch.Tensor,
+        channel: int | None = None,
+        **kwargs: Any,
+    ) -> RayCorrespondences:
+        """Correspondences from two mattes (one per monitor position) of one view.
+
+        Each matte needs ``screen_points() -> (H, W, C, 2)`` and a ``valid`` mask ``(H, W)`` or
+        ``(H, W, C)``; the screen points are averaged over the channels (or one ``channel``
+        is taken). Other arguments as :meth:`from_screen_points`.
+        """
+        sps, vals = [], []
+        for m in (matte_near, matte_far):
+            sp = m.screen_points()
+            check_shape(sp, "H W C 2", "matte.screen_points()")
+            sp = sp.mean(dim=2) if channel is None else sp[:, :, channel]
+            val = getattr(m, "valid", None)
+            if val is None:
+                val = torch.isfinite(sp).all(-1)
+            elif val.dim() == 3:
+                val = val.all(-1) if channel is None else val[..., channel]
+            sps.append(sp)
+            vals.append(val.to(torch.bool))
+        return cls.from_screen_points(
+            sps[0],
+            sps[1],
+            camera,
+            monitor,
+            T_world_monitor_near,
+            T_world_monitor_far,
+            valid=torch.stack(vals),
+            **kwargs,
+        )
+
+    @classmethod
+    def from_traces(
+        cls,
+        trace_near: Any,
+        trace_far: Any,
+        T_obj_world: torch.Tensor | None = None,
+        exact: bool = False,
+        turntable_angle: float = 0.0,
+        axis_point: torch.Tensor | None = None,
+        axis_dir: torch.Tensor | None = None,
+        **kwargs: Any,
+    ) -> RayCorrespondences:
+        """Correspondences from the virtual lab (two ``TraceResult`` of one camera and angle).
+
+        ``exact=False``: through the traces' ``screen_points()`` (weight-averaged over the
+        pixel footprint, as a matte would measure them), exactly like real data.
+        ``exact=True``: from the centre ray's ground truth (``back_point`` and ``-monitor_dir``
+        give the incident ray exactly), valid where the centre ray crossed two interfaces
+        without total internal reflection.
+        """
+        cam = trace_near.camera
+        if exact:
+            ok = trace_near.hit & (trace_near.n_interfaces == 2) & ~trace_near.tir
+            p = trace_near.back_point
+            d = -trace_near.monitor_dir
+            dt = p.dtype
+            cam = cam.to(dtype=dt, device=p.device)
+            if T_obj_world is not None:
+                To = torch.as_tensor(T_obj_world).to(p)
+                p = p @ To[:3, :3].T + To[:3, 3]
+                d = d @ To[:3, :3].T
+                cam = PinholeCamera(cam.K, To @ cam.T_world_cam, cam.width, cam.height)
+            counts = {
+                "pixels": ok.numel(),
+                "valid": int(ok.sum()),
+                "object": int(trace_near.hit.sum()),
+            }
+            return cls(
+                cam, p, d, ok.clone(), trace_near.hit.clone(), float(turntable_angle),
+                axis_point, axis_dir, counts,
+            )  # fmt: skip
+        sp0 = trace_near.screen_points().mean(dim=2)
+        sp1 = trace_far.screen_points().mean(dim=2)
+        v0 = (trace_near.rho() > 0).all(-1) & trace_near.on_monitor.all(-1).all(-1)
+        v1 = (trace_far.rho() > 0).all(-1) & trace_far.on_monitor.all(-1).all(-1)
+        mon0, mon1 = trace_near.monitor, trace_far.monitor
+        return cls.from_screen_points(
+            sp0,
+            sp1,
+            cam.to(dtype=sp0.dtype, device=sp0.device),
+            mon0,
+            mon0.T_world_monitor,
+            mon1.T_world_monitor,
+            valid=torch.stack([v0, v1]),
+            object_mask=trace_near.object_mask >= 1.0,
+            T_obj_world=T_obj_world,
+            turntable_angle=turntable_angle,
+            axis_point=axis_point,
+            axis_dir=axis_dir,
+            **kwargs,
+        )
+
+    # ------------------------------------------------------------------ files
+    def save(self, path: str | os.PathLike) -> None:
+        """Write one ``.npz`` (format version 1, see docs/surface.md), atomically."""
+
+        def a(x: torch.Tensor) -> np.ndarray:
+            return x.detach().cpu().numpy()
+
+        nan3 = np.full(3, np.nan)
+        atomic_save_npz(
+            path,
+            format=np.array(FORMAT_NAME),
+            version=np.array(FORMAT_VERSION),
+            K=a(self.camera.K[0]).astype(np.float64),
+            T_world_cam=a(self.camera.T_world_cam[0]).astype(np.float64),
+            image_size=np.array([self.camera.height, self.camera.width], dtype=np.int64),
+            exit_origin=a(self.exit_origin).astype(np.float64),
+            exit_dir=a(self.exit_dir).astype(np.float64),
+            in_point=a(self.in_point).astype(np.float64),
+            in_dir=a(self.in_dir).astype(np.float64),
+            valid=a(self.valid).astype(np.uint8),
+            object_mask=a(self.object_mask).astype(np.uint8),
+            turntable_angle=np.array(self.turntable_angle, dtype=np.float64),
+            axis_point=nan3 if self.axis_point is None else a(self.axis_point).astype(np.float64),
+            axis_dir=nan3 if self.axis_dir is None else a(self.axis_dir).astype(np.float64),
+            counts=np.array(json.dumps(self.counts)),
+        )
+
+    @classmethod
+    def load(
+        cls, path: str | os.PathLike, dtype: torch.dtype = torch.float64, device=None
+    ) -> RayCorrespondences:
+        """Read a file written by :meth:`save` (or by another tool following docs/surface.md)."""
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such correspondence file")
+        try:
+            z = np.load(path, allow_pickle=False)
+        except Exception as e:  # noqa: BLE001 - any unreadable file is a format error
+            raise FormatError(f"{path}: expected an .npz correspondence file, found {e}") from e
+        need = (
+            "format",
+            "version",
+            "K",
+            "T_world_cam",
+            "image_size",
+            "in_point",
+            "in_dir",
+            "valid",
+        )
+        for k in need:
+            if k not in z.files:
+                raise FormatError(f"{path}: missing field {k!r} (format {FORMAT_NAME})")
+        if str(z["format"]) != FORMAT_NAME:
+            raise FormatError(
+                f"{path}: field 'format': expected {FORMAT_NAME!r}, found {str(z['format'])!r}"
+            )
+        ver = int(z["version"])
+        if ver != FORMAT_VERSION:
+            raise FormatError(f"{path}: field 'version': expected {FORMAT_VERSION}, found {ver}")
+        H, W = (int(x) for x in z["image_size"])
+
+        def t(k: str) -> torch.Tensor:
+            return torch.as_tensor(z[k]).to(dtype=dtype, device=device)
+
+        for k, shp in (("in_point", (H, W, 3)), ("in_dir", (H, W, 3)), ("valid", (H, W)), ("K", (3, 3)), ("T_world_cam", (4, 4))):  # fmt: skip
+            if tuple(z[k].shape) != shp:
+                raise FormatError(
+                    f"{path}: field {k!r}: expected shape {shp}, found {tuple(z[k].shape)}"
+                )
+        cam = PinholeCamera(t("K"), t("T_world_cam"), W, H)
+        valid = torch.as_tensor(z["valid"] != 0, device=device)
+        obj = (
+            torch.as_tensor(z["object_mask"] != 0, device=device)
+            if "object_mask" in z.files
+            else valid.clone()
+        )
+        axp = t("axis_point") if "axis_point" in z.files else None
+        axd = t("axis_dir") if "axis_dir" in z.files else None
+        if axp is not None and not bool(torch.isfinite(axp).all()):
+            axp = None
+        if axd is not None and not bool(torch.isfinite(axd).all()):
+            axd = None
+        d = t("in_dir")
+        n = d.norm(dim=-1)
+        bad = valid & ((n - 1).abs() > 1e-3)
+        if bool(bad.any()):
+            raise FormatError(
+                f"{path}: field 'in_dir': expected unit vectors where valid, found {int(bad.sum())} others"
+            )
+        counts = json.loads(str(z["counts"])) if "counts" in z.files else {}
+        angle = float(z["turntable_angle"]) if "turntable_angle" in z.files else 0.0
+        return cls(cam, t("in_point"), d, valid, obj, angle, axp, axd, counts)
+
+
+def _pixel_to_world(monitor: Any, rc: torch.Tensor, T_world_monitor: torch.Tensor) -> torch.Tensor:
+    """World points ``(*, 3)`` of monitor coordinates ``rc (*, 2)`` (row, col) at a pose."""
+    pr, pc = monitor.height_m / monitor.n_rows, monitor.width_m / monitor.n_cols
+    x = (rc[..., 1] - (monitor.n_cols - 1) / 2.0) * pc
+    y = (rc[..., 0] - (monitor.n_rows - 1) / 2.0) * pr
+    p = torch.stack([x, y, torch.zeros_like(x)], -1)
+    T = T_world_monitor.to(rc)
+    return p @ T[:3, :3].T + T[:3, 3]
+
+
+__all__ = ["RayCorrespondences", "FORMAT_NAME", "FORMAT_VERSION"]

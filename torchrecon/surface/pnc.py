@@ -1,0 +1,724 @@
+"""Position-normal consistency (PNC): both surfaces of a refractive object from two views.
+
+Method (3D reconstruction of transparent objects with position-normal consistency, CVPR 2016).
+The light that reaches pixel ``i`` of a view enters the object at a back point ``B`` on the
+pixel's incident ray, crosses it, and leaves at a front point ``F`` on the pixel's camera ray.
+Each surface point has two normals that must agree: the PCA normal ``P`` of its neighbouring
+surface points and the Snell normal ``S`` that bends the observed rays given the inner segment
+``F - B`` and the refractive index ``n``. The energy is
+
+    E = sum_i [ (1 - |P_F(i) . S_F(i)|) + (1 - |P_B(i) . S_B(i)|) ] / N
+        + lambda * (E_so(D_0) + E_so(D_1))
+
+**Coupling of the two views.** One view alone does not determine a two-refraction path (see
+:func:`single_view_energy` and the tests): it reaches near-zero energy far from the truth. Here
+the unknowns are two depth maps, ``D_0`` (the object's side facing camera 0, "front") and
+``D_1`` (the side facing camera 1, the back view: the object turned by pi). They describe ONE
+geometry: in view 0 the front point is ``F = c_0 + D_0(i) r_0(i)`` and the back point is where
+the pixel's incident ray meets the surface ``D_1`` (a ray cast into camera 1's depth map,
+Newton on ``z_1(x(t)) - D_1(uv_1(x(t)))``, differentiable through the implicit function
+theorem); symmetrically in view 1. The back surface seen from camera 0 *is* the front surface
+seen from camera 1, so both views' PNC terms constrain both maps, and the normal at a point is
+the same from both sides (``P_B`` is the PCA normal of ``D_1`` sampled where the ray hits it).
+
+Conventions: depth = camera z (metres); directions follow the light; at ``F`` the light goes
+from glass to air (``eta = n``), at ``B`` from air to glass (``eta = 1 / n``); the smoothness
+``E_so(D) = mean over 4-neighbour pairs of ((D(s) - D(t)) / footprint)^2`` with the pixel
+footprint ``z / f`` (each unordered pair once; the paper's sum of squared differences up to a
+constant factor that lambda absorbs), ``order=2`` uses second differences instead (no bias
+toward fronto-parallel planes).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from torchrecon.errors import CalibrationError, ShapeError
+from torchrecon.geometry.cameras import PinholeCamera
+from torchrecon.geometry.normals import pca_normals_grid
+from torchrecon.geometry.optics import snell_normal
+from torchrecon.shape_check import check_shape
+from torchrecon.surface.correspondences import RayCorrespondences
+
+
+# ============================================================================ small helpers
+def _normalize(x: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
+    return x / torch.sqrt((x * x).sum(-1, keepdim=True) + eps)
+
+
+def sample_grid(grid: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """Bilinear samples of ``grid (H, W, C)`` at pixel coordinates ``uv (N, 2)`` -> ``(N, C)``.
+
+    Pixel centres are at integers (OpenCV); outside the image the border value is used.
+    Differentiable in ``grid`` and ``uv``.
+    """
+    check_shape(grid, "H W C", "grid")
+    check_shape(uv, "N 2", "uv")
+    H, W, C = grid.shape
+    x = 2.0 * uv[:, 0] / max(W - 1, 1) - 1.0
+    y = 2.0 * uv[:, 1] / max(H - 1, 1) - 1.0
+    g = torch.stack([x, y], -1).reshape(1, -1, 1, 2).to(grid.dtype)
+    out = F.grid_sample(
+        grid.permute(2, 0, 1)[None], g, mode="bilinear", padding_mode="border", align_corners=True
+    )
+    return out[0, :, :, 0].T
+
+
+def _project(camera: PinholeCamera, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pixel coordinates ``(N, 2)`` and depth ``(N,)`` of world points ``x (N, 3)``."""
+    T = camera.T_cam_world[0]
+    K = camera.K[0]
+    xc = x @ T[:3, :3].T + T[:3, 3]
+    z = xc[:, 2]
+    zs = torch.where(z.abs() > 1e-12, z, torch.full_like(z, 1e-12))
+    u = K[0, 0] * xc[:, 0] / zs + K[0, 1] * xc[:, 1] / zs + K[0, 2]
+    v = K[1, 1] * xc[:, 1] / zs + K[1, 2]
+    return torch.stack([u, v], -1), z
+
+
+def intersect_depth_map(
+    origins: torch.Tensor,
+    dirs: torch.Tensor,
+    depth: torch.Tensor,
+    camera: PinholeCamera,
+    t_init: torch.Tensor,
+    iters: int = 10,
+    tol: float = 1e-7,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Where rays ``origins + t dirs`` (``(N, 3)`` each) meet the surface of a depth map.
+
+    Solves ``g(t) = z(x(t)) - D(uv(x(t))) = 0`` by Newton's method (finite-difference slope,
+    no gradient), then takes one differentiable Newton step with the slope held fixed, which
+    gives the exact implicit-function gradient of ``t`` with respect to ``depth`` at the root.
+
+    Args:
+        origins, dirs: ``(N, 3)`` rays in the camera's world frame (``dirs`` unit).
+        depth: ``(H, W)`` camera-z depth map of ``camera`` (batch 1).
+        t_init: ``(N,)`` starting ray parameters (a previous solution or a plane hit).
+        iters: Newton iterations.
+        tol: convergence tolerance on ``|g|`` (metres).
+
+    Returns:
+        ``t (N,)`` (differentiable in ``depth``), ``uv (N, 2)`` where the ray meets the map,
+        and ``ok (N,)`` bool: converged, not grazing, inside the image.
+    """
+    check_shape(origins, "N 3", "origins")
+    check_shape(dirs, "N 3", "dirs", dims={"N": origins.shape[0]})
+    check_shape(depth, "H W", "depth")
+    Dg = depth.detach()[..., None]
+    h = 1e-5
+
+    def g(t: torch.Tensor, grid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x = origins + t[:, None] * dirs
+        uv, z = _project(camera, x)
+        return z - sample_grid(grid, uv)[:, 0], uv
+
+    with torch.no_grad():
+        t = t_init.detach().clone()
+        for _ in range(iters):
+            g0, _ = g(t, Dg)
+            g1, _ = g(t + h, Dg)
+            slope = (g1 - g0) / h
+            slope = torch.where(
+                slope.abs() > 1e-3, slope, torch.sign(slope) * 1e-3 + (slope == 0) * 1e-3
+            )
+            step = (g0 / slope).clamp(-0.05, 0.05)
+            t = (t - step).clamp_min(0.0)
+        g0, uv = g(t, Dg)
+        g1, _ = g(t + h, Dg)
+        slope = (g1 - g0) / h
+    H, W = depth.shape
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
+    ok = (g0.abs() < tol) & (slope > 0.05) & inside & torch.isfinite(g0)
+    slope_safe = torch.where(ok, slope, torch.ones_like(slope))
+    gd, uv = g(t, depth[..., None])
+    t_out = t - torch.where(ok, gd - gd.detach(), torch.zeros_like(gd)) / slope_safe
+    return t_out, uv, ok
+
+
+def pnc_term(P: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
+    """``1 - |P . S|`` for unit normals ``P, S (*, 3)`` -> ``(*)`` in ``[0, 1]``."""
+    check_shape(P, "* 3", "P")
+    check_shape(S, "* 3", "S")
+    return 1.0 - (P * S).sum(-1).abs()
+
+
+def snell_normals_path(
+    front: torch.Tensor,
+    back: torch.Tensor,
+    camera_center: torch.Tensor,
+    in_dir: torch.Tensor,
+    ior: torch.Tensor | float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Snell normals at both refraction points of the path monitor -> ``back`` -> ``front`` ->
+    camera.
+
+    Args:
+        front: ``(N, 3)`` exit points (on the camera rays).
+        back: ``(N, 3)`` entry points (on the incident rays).
+        camera_center: ``(3,)`` or ``(N, 3)``.
+        in_dir: ``(N, 3)`` unit direction of the incident light (toward the object).
+        ior: refractive index of the object (scalar tensor or float), air = 1.
+
+    Returns:
+        ``S_front (N, 3)``, ``S_back (N, 3)`` unit normals (each facing its incident light) and
+        ``seg_len (N,)`` the inner segment length. Differentiable in everything.
+    """
+    check_shape(front, "N 3", "front")
+    check_shape(back, "N 3", "back", dims={"N": front.shape[0]})
+    check_shape(in_dir, "N 3", "in_dir", dims={"N": front.shape[0]})
+    seg = front - back
+    seg_len = torch.sqrt((seg * seg).sum(-1) + 1e-30)
+    inner = seg / seg_len[:, None]
+    out = _normalize(camera_center - front)
+    S_f = snell_normal(inner, out, ior)
+    S_b = snell_normal(in_dir, inner, 1.0 / ior)
+    return S_f, S_b, seg_len
+
+
+def smoothness(depth: torch.Tensor, footprint: torch.Tensor, order: int = 1) -> torch.Tensor:
+    """``E_so`` of depth maps ``(B, H, W)``: mean over 4-neighbour pairs (order 1) or over
+    3-pixel lines (order 2) of squared (first / second) differences in units of the pixel
+    footprint ``footprint (B,)`` (metres per pixel at the object). Returns ``(B,)``."""
+    check_shape(depth, "B H W", "depth")
+    f = footprint.reshape(-1, 1, 1)
+    if order == 1:
+        dx = (depth[:, :, 1:] - depth[:, :, :-1]) / f
+        dy = (depth[:, 1:, :] - depth[:, :-1, :]) / f
+    elif order == 2:
+        dx = (depth[:, :, 2:] - 2 * depth[:, :, 1:-1] + depth[:, :, :-2]) / f
+        dy = (depth[:, 2:, :] - 2 * depth[:, 1:-1, :] + depth[:, :-2, :]) / f
+    else:
+        raise ShapeError(f"smooth_order: expected 1 or 2, found {order}")
+    return 0.5 * ((dx * dx).flatten(1).mean(1) + (dy * dy).flatten(1).mean(1))
+
+
+# ============================================================================ the problem
+@dataclass
+class PNCConfig:
+    """Settings of :func:`reconstruct`.
+
+    ``strides``/``iters``: the coarse-to-fine schedule (stride 4 then 2 then 1 means 1/16, 1/4
+    and all of the pixels; each level runs that many iterations). ``lr``: Adam step in units of
+    the object radius estimate. ``ior_init``: starting index (estimated when ``estimate_ior``).
+    ``init``: ``"inflate"`` (silhouette inflated to a round cross-section about the turntable
+    axis) or ``"slab"`` (two planes one silhouette radius in front of and behind the axis).
+    """
+
+    strides: tuple[int, ...] = (4, 2, 1)
+    iters: tuple[int, ...] = (300, 150, 100)
+    lr: float = 0.02
+    lr_ior: float = 0.01
+    pyramid: bool = True
+    pyramid_min: int = 4
+    lr_decay: float = 0.1
+    smooth_weight: float = 1e-3
+    smooth_order: int = 2
+    ior_init: float = 1.4
+    estimate_ior: bool = True
+    init: str = "inflate"
+    window: int = 3
+    newton_iters: int = 10
+    lbfgs_iters: tuple[int, ...] = ()
+    lbfgs_history: int = 20
+    min_valid: int = 30
+    history_every: int = 10
+
+
+@dataclass
+class _Level:
+    corr: list[RayCorrespondences]
+    rays: torch.Tensor  # (2, H, W, 3) world directions with camera-z = 1
+    centers: torch.Tensor  # (2, 3)
+    footprint: torch.Tensor  # (2,)
+    t_cache: list[torch.Tensor | None] = field(default_factory=lambda: [None, None])
+    # masks frozen for a level (front, back) x view, and their term count: keeps the energy
+    # continuous while the optimiser runs (a term leaves only if its path can't be formed)
+    fixed: tuple[list[torch.Tensor], list[torch.Tensor]] | None = None
+    n_fixed: int = 0
+
+
+def _level(corr: list[RayCorrespondences], z_ref: torch.Tensor) -> _Level:
+    rays, centers, fp = [], [], []
+    for c in corr:
+        cam = c.camera
+        uv = cam.pixel_grid().reshape(1, -1, 2)
+        d_cam = cam.pixels_to_camera_directions(uv)
+        d_w = d_cam @ cam.T_world_cam[0, :3, :3].T
+        rays.append(d_w.reshape(cam.height, cam.width, 3))
+        centers.append(cam.centers[0])
+        fp.append(1.0 / cam.K[0, 0, 0])
+    fp = torch.stack(fp) * z_ref
+    return _Level(corr, torch.stack(rays), torch.stack(centers), fp)
+
+
+def _check_views(views: list[RayCorrespondences], min_valid: int) -> None:
+    if len(views) != 2:
+        raise ShapeError(f"views: expected 2 views (front and back), found {len(views)}")
+    s0, s1 = views[0].shape, views[1].shape
+    if s0 != s1:
+        raise ShapeError(f"views: expected one image size for both views, found {s0} and {s1}")
+    for k, v in enumerate(views):
+        if v.n_valid < min_valid:
+            raise ShapeError(
+                f"view {k}: expected at least {min_valid} valid correspondences, found {v.n_valid}"
+            )
+
+
+def coupled_terms(
+    depths: torch.Tensor,
+    ior: torch.Tensor,
+    level: _Level,
+    window: int = 3,
+    newton_iters: int = 10,
+    update_cache: bool = True,
+) -> dict[str, torch.Tensor]:
+    """Per-pixel PNC terms of both views for depth maps ``depths (2, H, W)``.
+
+    Returns a dict with, per view ``v`` (lists of 2): ``e_front``/``e_back`` ``(N_v,)``
+    per-pixel terms, ``ok_front``/``ok_back`` ``(N_v,)`` masks, ``pix`` (flat indices),
+    ``front``/``back`` points ``(N_v, 3)``, ``S_front``/``S_back``/``P_front``/``P_back``
+    ``(N_v, 3)``, plus ``P (2, H, W, 3)`` and ``P_valid (2, H, W)``.
+    """
+    check_shape(depths, "2 H W", "depths")
+    _, H, W = depths.shape
+    pts = level.centers[:, None, None, :] + depths[..., None] * level.rays  # (2, H, W, 3)
+    sup = torch.stack([c.valid for c in level.corr])
+    P, P_ok = pca_normals_grid(pts, sup, window=window, viewpoint=level.centers)
+    out: dict[str, list] = {
+        k: []
+        for k in (
+            "e_front", "e_back", "ok_front", "ok_back", "pix", "front", "back",
+            "S_front", "S_back", "P_front", "P_back",
+        )
+    }  # fmt: skip
+    for v in (0, 1):
+        w = 1 - v
+        c = level.corr[v]
+        pix = torch.nonzero(c.valid.reshape(-1)).squeeze(1)
+        o = c.in_point.reshape(-1, 3)[pix]
+        d = c.in_dir.reshape(-1, 3)[pix]
+        t0 = level.t_cache[v]
+        if t0 is None or t0.shape[0] != pix.shape[0]:
+            # start on the plane z_w = median(D_w) of the other camera
+            cam_w = level.corr[w].camera
+            zw = depths[w].detach()[level.corr[w].valid].median()
+            Tcw = cam_w.T_cam_world[0]
+            oz = o @ Tcw[2, :3] + Tcw[2, 3]
+            dz = d @ Tcw[2, :3]
+            t0 = ((zw - oz) / torch.where(dz.abs() > 1e-6, dz, torch.ones_like(dz))).clamp_min(0)
+        t, uvw, ok = intersect_depth_map(
+            o, d, depths[w], level.corr[w].camera, t0, iters=newton_iters
+        )
+        if update_cache:
+            level.t_cache[v] = t.detach()
+        B = o + t[:, None] * d
+        Fp = pts[v].reshape(-1, 3)[pix]
+        S_f, S_b, seg = snell_normals_path(Fp, B, level.centers[v], d, ior)
+        ok = ok & (seg > 1e-6)
+        P_f = P[v].reshape(-1, 3)[pix]
+        ok_f = P_ok[v].reshape(-1)[pix] & ok
+        samp = sample_grid(
+            torch.cat([P[w], P_ok[w, ..., None].to(P.dtype), sup[w, ..., None].to(P.dtype)], -1),
+            uvw,
+        )
+        P_b = _normalize(samp[:, :3])
+        ok_b = ok & (samp[:, 3] > 0.999) & (samp[:, 4] > 0.999)
+        if level.fixed is not None:
+            ok_f = ok_f & level.fixed[0][v]
+            ok_b = ok_b & level.fixed[1][v]
+        out["e_front"].append(torch.where(ok_f, pnc_term(P_f, S_f), torch.zeros_like(seg)))
+        out["e_back"].append(torch.where(ok_b, pnc_term(P_b, S_b), torch.zeros_like(seg)))
+        out["ok_front"].append(ok_f)
+        out["ok_back"].append(ok_b)
+        out["pix"].append(pix)
+        out["front"].append(Fp)
+        out["back"].append(B)
+        out["S_front"].append(S_f)
+        out["S_back"].append(S_b)
+        out["P_front"].append(P_f)
+        out["P_back"].append(P_b)
+    res: dict = dict(out)
+    res["P"] = P
+    res["P_valid"] = P_ok
+    res["points"] = pts
+    return res
+
+
+def coupled_energy(
+    depths: torch.Tensor,
+    ior: torch.Tensor,
+    level: _Level,
+    smooth_weight: float = 1e-3,
+    smooth_order: int = 2,
+    window: int = 3,
+    newton_iters: int = 10,
+) -> tuple[torch.Tensor, dict]:
+    """The two-view PNC energy (scalar, differentiable in ``depths (2, H, W)`` and ``ior``) and
+    the per-pixel terms of :func:`coupled_terms`."""
+    terms = coupled_terms(depths, ior, level, window, newton_iters)
+    e_sum = sum(e.sum() for e in terms["e_front"]) + sum(e.sum() for e in terms["e_back"])
+    n = sum(int(m.sum()) for m in terms["ok_front"]) + sum(int(m.sum()) for m in terms["ok_back"])
+    e_pnc = e_sum / max(level.n_fixed if level.fixed is not None else n, 1)
+    e_so = smoothness(depths, level.footprint, smooth_order).sum()
+    terms["E_pnc"] = e_pnc.detach()
+    terms["E_so"] = e_so.detach()
+    terms["n_terms"] = n
+    return e_pnc + smooth_weight * e_so, terms
+
+
+def single_view_energy(
+    depth_front: torch.Tensor,
+    t_back: torch.Tensor,
+    ior: torch.Tensor | float,
+    corr: RayCorrespondences,
+    smooth_weight: float = 0.0,
+    smooth_order: int = 2,
+    window: int = 3,
+) -> tuple[torch.Tensor, dict]:
+    """PNC of ONE view with its own unknowns: the front depth map ``depth_front (H, W)`` and the
+    back points' distances ``t_back (H, W)`` along the incident rays (``B = in_point + t
+    in_dir``). PCA normals of both point grids, Snell normals of the path. This is the
+    under-determined problem (kept to demonstrate the ambiguity; :func:`reconstruct` couples
+    two views instead). Returns the scalar energy and a dict with ``E_pnc``."""
+    H, W = corr.shape
+    check_shape(depth_front, "H W", "depth_front", dims={"H": H, "W": W})
+    check_shape(t_back, "H W", "t_back", dims={"H": H, "W": W})
+    cam = corr.camera
+    lv = _level([corr, corr], torch.ones((), dtype=depth_front.dtype))
+    Fg = lv.centers[0] + depth_front[..., None] * lv.rays[0]
+    Bg = corr.in_point + t_back[..., None] * corr.in_dir
+    grid = torch.stack([Fg, Bg])
+    sup = corr.valid[None].expand(2, H, W)
+    vp = torch.stack([cam.centers[0], cam.centers[0]])
+    P, P_ok = pca_normals_grid(grid, sup, window=window, viewpoint=vp)
+    m = corr.valid.reshape(-1)
+    S_f, S_b, seg = snell_normals_path(
+        Fg.reshape(-1, 3)[m],
+        Bg.reshape(-1, 3)[m],
+        cam.centers[0],
+        corr.in_dir.reshape(-1, 3)[m],
+        ior,
+    )
+    ok_f = P_ok[0].reshape(-1)[m] & (seg > 1e-6)
+    ok_b = P_ok[1].reshape(-1)[m] & (seg > 1e-6)
+    e_f = torch.where(ok_f, pnc_term(P[0].reshape(-1, 3)[m], S_f), torch.zeros_like(seg))
+    e_b = torch.where(ok_b, pnc_term(P[1].reshape(-1, 3)[m], S_b), torch.zeros_like(seg))
+    n = int(ok_f.sum() + ok_b.sum())
+    e = (e_f.sum() + e_b.sum()) / max(n, 1)
+    fp = lv.footprint[:1] * depth_front.detach()[corr.valid].median()
+    e_so = smoothness(depth_front[None], fp, smooth_order).sum()
+    return e + smooth_weight * e_so, {"E_pnc": e.detach(), "n_terms": n}
+
+
+# ============================================================================ initialisation
+def _pivot_depths(views: list[RayCorrespondences]) -> torch.Tensor:
+    """Depth ``(2,)`` of the object centre in each camera: the turntable axis point nearest to
+    the ray through the silhouette centroid, or the midpoint of the two camera centres."""
+    out = []
+    c0, c1 = views[0].camera.centers[0], views[1].camera.centers[0]
+    for v in views:
+        cam = v.camera
+        ys, xs = torch.nonzero(v.object_mask, as_tuple=True)
+        uv = torch.stack([xs.to(cam.dtype).mean(), ys.to(cam.dtype).mean()])[None, None]
+        o, d = cam.rays(uv)
+        o, d = o[0, 0], d[0, 0]
+        if v.axis_point is not None and v.axis_dir is not None:
+            a, u = v.axis_point.to(o), _normalize(v.axis_dir.to(o))
+            # closest point on the camera ray to the axis line
+            w0 = o - a
+            b = (d * u).sum()
+            den = 1 - b * b
+            s = (b * (w0 * u).sum() - (w0 * d).sum()) / den.clamp_min(1e-9)
+            p = o + s * d
+        else:
+            p = 0.5 * (c0 + c1)
+        Tcw = cam.T_cam_world[0]
+        out.append((Tcw[:3, :3] @ p + Tcw[:3, 3])[2])
+    return torch.stack(out)
+
+
+def initial_depths(
+    views: list[RayCorrespondences], method: str = "inflate"
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Answer-free starting depth maps ``(2, H, W)`` and the object radius estimate (metres).
+
+    ``"inflate"``: inside each silhouette, ``D = z_c - h`` with ``h = sqrt(2 R dt - dt^2)``
+    (``dt`` the distance to the silhouette edge, ``R`` its maximum: a disc inflates to a
+    sphere), ``z_c`` the depth of the turntable axis; ``"slab"``: ``D = z_c - R`` everywhere.
+    Outside the silhouette ``D = z_c``.
+    """
+    import cv2
+
+    if method not in ("inflate", "slab"):
+        raise ShapeError(f"init: expected 'inflate' or 'slab', found {method!r}")
+    zc = _pivot_depths(views)
+    out, radii = [], []
+    for k, v in enumerate(views):
+        m = v.object_mask.detach().cpu().numpy().astype(np.uint8)
+        m = np.pad(m, 1)
+        dt = cv2.distanceTransform(m, cv2.DIST_L2, 5)[1:-1, 1:-1].astype(np.float64)
+        dtt = torch.as_tensor(dt, dtype=v.camera.dtype, device=v.camera.device)
+        R = dtt.max().clamp_min(1.0)
+        fpx = zc[k] / v.camera.K[0, 0, 0]
+        if method == "inflate":
+            h = torch.sqrt((2 * R * dtt - dtt * dtt).clamp_min(0)) * fpx
+        else:
+            h = torch.where(dtt > 0, R * fpx, torch.zeros_like(dtt))
+        out.append(zc[k] - h)
+        radii.append(R * fpx)
+    return torch.stack(out), torch.stack(radii).mean()
+
+
+def _resample_depth(depth: torch.Tensor, src: PinholeCamera, dst: PinholeCamera) -> torch.Tensor:
+    """Depth maps ``(H, W)`` of ``src`` resampled onto the pixel grid of ``dst`` (same pose,
+    scaled intrinsics): bilinear in the pixel coordinates."""
+    uv = dst.pixel_grid().reshape(-1, 2)
+    d = dst.pixels_to_camera_directions(uv[None])[0]
+    Ks = src.K[0]
+    u = Ks[0, 0] * d[:, 0] + Ks[0, 1] * d[:, 1] + Ks[0, 2]
+    v = Ks[1, 1] * d[:, 1] + Ks[1, 2]
+    return sample_grid(depth[..., None], torch.stack([u, v], -1))[:, 0].reshape(
+        dst.height, dst.width
+    )
+
+
+# ============================================================================ optimiser
+class _LevelProblem:
+    """The energy of one resolution level as a function of a pyramid of depth updates."""
+
+    def __init__(self, D0, radius, lv, cfg, ior_raw):
+        self.D0, self.radius, self.lv, self.cfg = D0, radius, lv, cfg
+        H, W = D0.shape[-2:]
+        self.size = (H, W)
+        # Multi-resolution (pyramid) parametrisation of the depth update: the low frequencies
+        # (thicker/thinner, tilted) are only weakly tied to the energy compared with the
+        # normals and would take thousands of per-pixel steps; a coarse grid per octave gives
+        # each frequency band its own step (a simple preconditioner).
+        self.xs: list[torch.Tensor] = []
+        s = 1
+        while True:
+            h, w = max(2, -(-(H - 1) // s) + 1), max(2, -(-(W - 1) // s) + 1)
+            self.xs.append(torch.zeros(2, h, w, dtype=D0.dtype, device=D0.device))
+            self.xs[-1].requires_grad_(True)
+            if h <= cfg.pyramid_min or w <= cfg.pyramid_min or not cfg.pyramid:
+                break
+            s *= 2
+        self.ior_raw = ior_raw.detach().clone().requires_grad_(cfg.estimate_ior)
+        self.last: dict = {}
+
+    def params(self) -> list[torch.Tensor]:
+        return self.xs + ([self.ior_raw] if self.cfg.estimate_ior else [])
+
+    def depths(self) -> torch.Tensor:
+        tot = self.xs[0]
+        for xl in self.xs[1:]:
+            tot = (
+                tot
+                + F.interpolate(xl[None], size=self.size, mode="bilinear", align_corners=True)[0]
+            )
+        return self.D0 + self.radius * tot
+
+    def ior(self) -> torch.Tensor:
+        return 1.0 + torch.exp(self.ior_raw)
+
+    def energy(self) -> tuple[torch.Tensor, dict]:
+        c = self.cfg
+        return coupled_energy(
+            self.depths(), self.ior(), self.lv, c.smooth_weight, c.smooth_order, c.window,
+            c.newton_iters,
+        )  # fmt: skip
+
+    def closure(self) -> torch.Tensor:
+        for p in self.params():
+            p.grad = None
+        E, terms = self.energy()
+        if not torch.isfinite(E):
+            self.last = {}
+            return torch.full_like(E.detach(), 1e3)
+        E.backward()
+        with torch.no_grad():
+            for p in self.params():
+                if p.grad is not None:
+                    p.grad.nan_to_num_(0.0, 0.0, 0.0)
+        self.last = {"E": E.detach(), "terms": terms, "ior": self.ior().detach()}
+        return E
+
+    def freeze_masks(self) -> None:
+        self.lv.fixed = None
+        with torch.no_grad():
+            _, terms = self.energy()
+        self.lv.fixed = (
+            [m.clone() for m in terms["ok_front"]],
+            [m.clone() for m in terms["ok_back"]],
+        )
+        self.lv.n_fixed = sum(int(m.sum()) for m in self.lv.fixed[0] + self.lv.fixed[1])
+
+
+def _run_level(
+    prob: _LevelProblem, li: int, stride: int, n_adam: int, n_lbfgs: int, history, progress
+):
+    cfg = prob.cfg
+    groups = [{"params": prob.xs, "lr": cfg.lr}]
+    if cfg.estimate_ior:
+        groups.append({"params": [prob.ior_raw], "lr": cfg.lr_ior})
+    phases = []
+    if n_adam > 0:
+        adam = torch.optim.Adam(groups)
+        sched = torch.optim.lr_scheduler.ExponentialLR(adam, cfg.lr_decay ** (1.0 / n_adam))
+        phases.append(("adam", adam, sched, n_adam))
+    if n_lbfgs > 0:
+        lb = torch.optim.LBFGS(
+            prob.params(), lr=1.0, max_iter=1, history_size=cfg.lbfgs_history,
+            line_search_fn="strong_wolfe",
+        )  # fmt: skip
+        phases.append(("lbfgs", lb, None, n_lbfgs))
+    it_total = 0
+    for name, opt, sched, n in phases:
+        prob.freeze_masks()
+        for _ in range(n):
+            opt.step(prob.closure)
+            if sched is not None:
+                sched.step()
+            if not prob.last:
+                break
+            t = prob.last["terms"]
+            rec = {
+                "level": li,
+                "stride": stride,
+                "optimizer": name,
+                "iter": it_total,
+                "energy": float(prob.last["E"]),
+                "E_pnc": float(t["E_pnc"]),
+                "E_so": float(t["E_so"]),
+                "ior": float(prob.last["ior"]),
+                "n_terms": int(t["n_terms"]),
+            }
+            if it_total % cfg.history_every == 0 or it_total == n_adam + n_lbfgs - 1:
+                history.append(rec)
+            if progress is not None:
+                progress(rec)
+            it_total += 1
+    prob.lv.fixed = None
+
+
+def reconstruct(
+    views: list[RayCorrespondences],
+    config: PNCConfig | None = None,
+    progress: Callable[[dict], None] | None = None,
+    init_depths: torch.Tensor | None = None,
+):
+    """Reconstruct both surfaces and the refractive index from a front and a back view.
+
+    Args:
+        views: ``[front, back]`` :class:`RayCorrespondences` in one object frame, same image
+            size ``H x W``.
+        config: :class:`PNCConfig` (schedule, weights, initialisation).
+        progress: called after every iteration with ``{"level", "iter", "energy", "ior", ...}``
+            (e.g. to drive a progress bar).
+        init_depths: optional ``(2, H, W)`` starting depths instead of ``config.init``.
+
+    Returns:
+        a :class:`~torchrecon.surface.result.SurfaceResult` (depth maps ``(2, H, W)``, PCA and
+        Snell normal maps, back points, IOR, energy history, pixel counts). Never NaN: pixels
+        whose path cannot be formed are masked and counted.
+
+    Raises:
+        ShapeError: not two views, different image sizes, too few valid pixels.
+        CalibrationError: the incident rays of most pixels never meet the other view's surface
+            (the correspondences and the cameras disagree: a wrong calibration).
+    """
+    from torchrecon.surface.result import SurfaceResult
+
+    cfg = config or PNCConfig()
+    if len(cfg.strides) != len(cfg.iters):
+        raise ShapeError(
+            f"config: expected one iteration count per stride, found {len(cfg.strides)} strides "
+            f"and {len(cfg.iters)} iteration counts"
+        )
+    lb_iters = tuple(cfg.lbfgs_iters) if cfg.lbfgs_iters else (0,) * len(cfg.strides)
+    if len(lb_iters) != len(cfg.strides):
+        raise ShapeError(
+            f"config: expected one L-BFGS iteration count per stride, found {len(lb_iters)}"
+        )
+    if not cfg.ior_init > 1.0:
+        raise ShapeError(f"ior_init: expected a refractive index > 1, found {cfg.ior_init}")
+    _check_views(views, cfg.min_valid)
+    dtype, device = views[0].in_point.dtype, views[0].in_point.device
+    views = [v.to(device=device, dtype=dtype) for v in views]
+    t_start = time.perf_counter()
+    if init_depths is None:
+        D_full, radius = initial_depths(views, cfg.init)
+    else:
+        dims = {"H": views[0].shape[0], "W": views[0].shape[1]}
+        check_shape(init_depths, "2 H W", "init_depths", dims=dims)
+        D_full = init_depths.to(device=device, dtype=dtype).clone()
+        radius = (D_full.max() - D_full.min()).clamp_min(1e-3) * 0.5
+    radius = float(radius)
+    z_ref = D_full.detach().median()
+    ior_raw = torch.tensor(math.log(cfg.ior_init - 1.0), dtype=dtype, device=device)
+    history: list[dict] = []
+    D_prev, cam_prev = D_full, [v.camera for v in views]
+    for li, stride in enumerate(cfg.strides):
+        corr = [v.subsample(stride) for v in views]
+        for k, c in enumerate(corr):
+            if c.n_valid < 3:
+                raise ShapeError(
+                    f"view {k}: expected valid correspondences at stride {stride}, found {c.n_valid}"
+                )
+        lv = _level(corr, z_ref)
+        cams = [c.camera for c in corr]
+        D0 = torch.stack([_resample_depth(D_prev[k], cam_prev[k], cams[k]) for k in (0, 1)])
+        if li == 0:
+            with torch.no_grad():
+                _, terms0 = coupled_energy(D0, 1.0 + torch.exp(ior_raw), lv, 0.0)
+            n_ok = sum(int(m.sum()) for m in terms0["ok_back"])
+            n_all = sum(int(m.numel()) for m in terms0["ok_back"])
+            if n_all and n_ok < 0.1 * n_all:
+                raise CalibrationError(
+                    f"correspondences: expected the incident rays to meet the object, found "
+                    f"{n_all - n_ok} of {n_all} that never meet the other view's surface "
+                    f"(wrong calibration, or views not of one object?)"
+                )
+        prob = _LevelProblem(D0, radius, lv, cfg, ior_raw)
+        _run_level(prob, li, stride, cfg.iters[li], lb_iters[li], history, progress)
+        with torch.no_grad():
+            D_new = prob.depths().detach()
+            D_prev = torch.where(torch.isfinite(D_new), D_new, D0)
+            ior_raw = prob.ior_raw.detach()
+            if not torch.isfinite(ior_raw):
+                ior_raw = torch.tensor(math.log(cfg.ior_init - 1.0), dtype=dtype, device=device)
+        cam_prev = cams
+    # final evaluation at full resolution
+    lv = _level(views, z_ref)
+    D_fin = torch.stack([_resample_depth(D_prev[k], cam_prev[k], views[k].camera) for k in (0, 1)])
+    with torch.no_grad():
+        ior = 1.0 + torch.exp(ior_raw)
+        E, terms = coupled_energy(
+            D_fin, ior, lv, cfg.smooth_weight, cfg.smooth_order, cfg.window, cfg.newton_iters
+        )
+    elapsed = time.perf_counter() - t_start
+    return SurfaceResult.from_terms(views, D_fin, ior, terms, history, cfg, elapsed, float(E))
+
+
+__all__ = [
+    "PNCConfig",
+    "reconstruct",
+    "coupled_energy",
+    "coupled_terms",
+    "single_view_energy",
+    "snell_normals_path",
+    "pnc_term",
+    "smoothness",
+    "intersect_depth_map",
+    "sample_grid",
+    "initial_depths",
+]
+_ = asdict  # dataclass helpers used by result.py
