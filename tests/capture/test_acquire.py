@@ -430,3 +430,68 @@ class TestRealRigBehaviour:
             saved["cameras"][0]["name"] == "left" and saved["cameras"][0]["distortion"][0] == 0.01
         )
         assert saved["turntable"]["axis_dir"] == [0, 0, 1] and m.monitor.n_rows == 4
+
+
+class TestConfig:
+    @pytest.mark.parametrize("path", sorted(Path("configs/rigs").glob("real_*.yaml")))
+    def test_example_rigs_are_valid(self, path):
+        import argparse
+
+        from torchrecon.cli.acquire import apply_config
+        from torchrecon.devices.base import backends, parse_uri
+
+        args = argparse.Namespace(
+            config=path,
+            **{
+                k: None
+                for k in (
+                    "camera",
+                    "display",
+                    "turntable",
+                    "rig",
+                    "settle",
+                    "burst",
+                    "exposure",
+                    "gain",
+                    "timeout",
+                    "encoding",
+                    "angles",
+                    "monitor_positions",
+                )
+            },
+        )
+        apply_config(args)
+        assert parse_uri(args.camera[0]).scheme in backends("camera")
+        assert parse_uri(args.display).scheme in backends("display")
+        if args.turntable:
+            assert parse_uri(args.turntable).scheme in backends("turntable")
+        assert args.settle >= 0 and args.burst >= 1 and args.timeout > 0
+
+    def test_config_drives_acquire_and_flags_override(self, tmp_path, scenes, capsys):
+        scene = scenes["one"]
+        cfg = tmp_path / "rig.yaml"
+        cfg.write_text(
+            f"camera: 'sim:{scene}?seed=2'\ndisplay: 'sim:{scene}'\nburst: 1\nencoding: png8\n"
+        )
+        assert (
+            main(
+                [
+                    "acquire",
+                    "black",
+                    "white",
+                    "--config",
+                    str(cfg),
+                    "--out",
+                    str(tmp_path / "a"),
+                    "--encoding",
+                    "npy",
+                    "--quiet",
+                ]
+            )
+            == 0
+        )
+        m = CaptureManifest.load(tmp_path / "a")
+        assert m.encoding == "npy" and m.extra["seed"] == 2
+        cfg.write_text("camera: 'sim:x.yaml'\nlens: 50mm\n")
+        assert main(["acquire", "black", "--config", str(cfg), "--out", str(tmp_path / "b")]) == 2
+        assert "unknown key(s) ['lens']" in capsys.readouterr().err

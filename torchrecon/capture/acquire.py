@@ -208,7 +208,7 @@ def acquire_capture(
     encoding: str = "png16",
     settle_s: float = 0.0,
     burst: int = 1,
-    timeout_s: float = 10.0,
+    timeout_s: float | None = None,
     resume: bool = False,
     overwrite: bool = False,
     progress: bool = True,
@@ -233,7 +233,8 @@ def acquire_capture(
         encoding: ``png16``, ``png8`` or ``npy``.
         settle_s: seconds to wait after a monitor image is shown before capturing.
         burst: images averaged per frame (noise falls as ``1/sqrt(burst)``).
-        timeout_s: the limit of every device wait.
+        timeout_s: the limit of every device wait; None: each device's own (set when it was
+            opened: the URI's ``timeout`` option or the session's ``DeviceContext.timeout_s``).
         resume: continue an interrupted acquisition in ``out`` (same plan), taking only
             the frames not yet written.
         overwrite: replace whatever capture ``out`` holds.
@@ -256,7 +257,7 @@ def acquire_capture(
         raise DeviceError("acquire: expected at least one camera, found none")
     if burst < 1:
         raise TorchreconError(f"acquire: expected --burst >= 1, found {burst}")
-    if settle_s < 0 or timeout_s <= 0:
+    if settle_s < 0 or (timeout_s is not None and timeout_s <= 0):
         raise TorchreconError(
             f"acquire: expected settle >= 0 and timeout > 0, found {settle_s} and {timeout_s}"
         )

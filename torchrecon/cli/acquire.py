@@ -59,12 +59,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--camera",
         action="append",
-        required=True,
+        default=None,
         metavar="URI",
         help="camera URI; repeat for several cameras (frame 'camera' = position in this list)",
     )
     p.add_argument(
-        "--display", required=True, metavar="URI", help="display URI (tk:1, files:DIR, sim:...)"
+        "--display", default=None, metavar="URI", help="display URI (tk:1, files:DIR, sim:...)"
     )
     p.add_argument(
         "--turntable",
@@ -73,6 +73,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="turntable URI (serial:..., manual:, sim:...)",
     )
     p.add_argument("--out", type=Path, required=True, help="capture folder to write")
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="rig config YAML (configs/rigs/real_*.yaml): camera, display, turntable, rig, "
+        "settle, burst, exposure, gain, timeout, encoding, angles_deg, monitor_positions; "
+        "command-line flags override it",
+    )
     p.add_argument(
         "--rig",
         type=Path,
@@ -93,16 +101,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="turntable angles in degrees: 'A,B,C' or 'START:STOP:STEP' (default the turntable's)",
     )
     p.add_argument(
-        "--encoding", choices=["png16", "png8", "npy"], default="png16", help="frame encoding"
+        "--encoding", choices=["png16", "png8", "npy"], default=None, help="frame encoding (png16)"
     )
     p.add_argument(
         "--settle",
         type=float,
-        default=0.2,
+        default=None,
         metavar="S",
         help="seconds between showing an image and capturing (default 0.2)",
     )
-    p.add_argument("--burst", type=int, default=1, metavar="N", help="images averaged per frame")
+    p.add_argument("--burst", type=int, default=None, metavar="N", help="images averaged per frame")
     p.add_argument(
         "--exposure",
         type=float,
@@ -114,7 +122,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--timeout",
         type=float,
-        default=10.0,
+        default=None,
         metavar="S",
         help="limit of every device wait (default 10 s)",
     )
@@ -126,10 +134,70 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+CONFIG_KEYS = {
+    "camera": "camera",
+    "display": "display",
+    "turntable": "turntable",
+    "rig": "rig",
+    "settle": "settle",
+    "burst": "burst",
+    "exposure": "exposure",
+    "gain": "gain",
+    "timeout": "timeout",
+    "encoding": "encoding",
+    "angles_deg": "angles",
+    "monitor_positions": "monitor_positions",
+}
+DEFAULTS = {"settle": 0.2, "burst": 1, "timeout": 10.0, "encoding": "png16"}
+
+
+def apply_config(args: argparse.Namespace) -> None:
+    """Fill the options not given on the command line from ``--config``, then the defaults."""
+    from torchrecon.errors import FormatError
+
+    cfg: dict = {}
+    if args.config is not None:
+        import yaml
+
+        if not args.config.is_file():
+            raise FormatError(
+                f"acquire --config: expected a YAML file at {args.config}, found none"
+            )
+        cfg = yaml.safe_load(args.config.read_text()) or {}
+        if not isinstance(cfg, dict):
+            raise FormatError(
+                f"{args.config}: expected a mapping of options, found {type(cfg).__name__}"
+            )
+        unknown = sorted(set(cfg) - set(CONFIG_KEYS))
+        if unknown:
+            raise FormatError(
+                f"{args.config}: unknown key(s) {unknown}; allowed: {sorted(CONFIG_KEYS)}"
+            )
+    for key, attr in CONFIG_KEYS.items():
+        if getattr(args, attr) is not None or key not in cfg or cfg[key] is None:
+            continue
+        value = cfg[key]
+        if key == "camera" and isinstance(value, str):
+            value = [value]
+        elif key == "angles_deg":
+            value = [math.radians(float(a)) for a in value]
+        elif key == "rig":
+            value = Path(value)
+        setattr(args, attr, value)
+    for attr, value in DEFAULTS.items():
+        if getattr(args, attr) is None:
+            setattr(args, attr, value)
+    if not args.camera or not args.display:
+        raise FormatError(
+            "acquire: expected --camera and --display (or a --config that names them)"
+        )
+
+
 def run(args: argparse.Namespace) -> int:
     from torchrecon.capture.acquire import acquire_capture, load_rig_calib
     from torchrecon.devices.base import DeviceContext, open_camera, open_display, open_turntable
 
+    apply_config(args)
     t0 = time.perf_counter()
     settle = 0.0 if all(u.startswith(("sim:", "replay:")) for u in args.camera) else args.settle
     context = DeviceContext(timeout_s=args.timeout)
@@ -164,7 +232,6 @@ def run(args: argparse.Namespace) -> int:
                 encoding=args.encoding,
                 settle_s=settle,
                 burst=args.burst,
-                timeout_s=args.timeout,
                 resume=args.resume,
                 overwrite=args.overwrite,
                 progress=not args.quiet,
