@@ -339,6 +339,7 @@ class Scene:
                     ior=ior[:, g[0]],
                     absorption=absorb[:, gi],
                     environment=env[gi],
+                    record=False,
                     **kw,
                 )
                 rc_all[sl, g] = r.monitor_rc[:, None, :].expand(-1, len(g), 2)

@@ -84,6 +84,7 @@ def trace_rays(
     max_bounces: int = 8,
     T_turntable: torch.Tensor | None = None,
     step: float | None = None,
+    record: bool = True,
 ) -> RayBatchResult:
     """Trace ``N`` rays through the scene for one set of IORs.
 
@@ -103,6 +104,10 @@ def trace_rays(
             that rounding cannot make it hit the surface it just crossed again (the path stays on
             the same line and its length is accounted for). Default 1e-5 in float32, 1e-9 in
             float64.
+        record: also return the front/back points and normals (else they are zeros).
+
+    Returns:
+        A :class:`RayBatchResult` of per-ray tensors.
     """
     dims = check_shape(origins, "N 3", "origins")
     check_shape(dirs, "N 3", "dirs", dims=dims)
@@ -111,21 +116,20 @@ def trace_rays(
     N = origins.shape[0]
     dev, dt = origins.device, origins.dtype
     C = absorption.shape[1]
-    ior = ior.to(dt).to(dev)
-    absorption = absorption.to(dt).to(dev)
-    environment = environment.to(dt).to(dev)
+    ior = ior.to(dtype=dt, device=dev)
+    absorption = absorption.to(dtype=dt, device=dev)
+    environment = environment.to(dtype=dt, device=dev)
     if ior.numel() == 0:  # no transparent object: a dummy row keeps the indexing simple
         ior = torch.ones(1, dtype=dt, device=dev)
         absorption = torch.zeros(1, C, dtype=dt, device=dev)
-    z = torch.zeros(N, dtype=dt, device=dev)
-    z3 = torch.zeros(N, 3, dtype=dt, device=dev)
+    if step is None:
+        step = 1e-9 if dt == torch.float64 else 1e-5
+    colors = [op.color.to(dtype=dt, device=dev)[:C] for op in opaque]
 
-    # monitor frame
-    Tm = monitor.T_world_monitor.to(dt).to(dev)
+    Tm = monitor.T_world_monitor.to(dtype=dt, device=dev)
     m_origin, m_z = Tm[:3, 3], Tm[:3, 2]
-
     if T_turntable is not None:
-        Tt = T_turntable.to(dt).to(dev)
+        Tt = T_turntable.to(dtype=dt, device=dev)
         Rt, tt = Tt[:3, :3], Tt[:3, 3]
     else:
         Rt = tt = None
@@ -138,157 +142,154 @@ def trace_rays(
     def from_obj_n(n):
         return n if Rt is None else n @ Rt.T
 
-    o = origins.clone()
-    d = dirs.clone()
-    alive = torch.ones(N, dtype=torch.bool, device=dev)
-    w = torch.ones(N, C, dtype=dt, device=dev)
-    medium = torch.full((N,), -1, dtype=torch.long, device=dev)
+    # outputs (full size), written once per ray when it leaves the active set
     out_rc = torch.zeros(N, 2, dtype=dt, device=dev)
     on_mon = torch.zeros(N, dtype=torch.bool, device=dev)
+    out_w = torch.zeros(N, C, dtype=dt, device=dev)
     bg = torch.zeros(N, C, dtype=dt, device=dev)
     first_obj = torch.zeros(N, dtype=torch.bool, device=dev)
-    first_t = z.clone()
-    fp, fn, bp, bn = z3.clone(), z3.clone(), z3.clone(), z3.clone()
-    n_int = torch.zeros(N, dtype=torch.long, device=dev)
-    tir_any = torch.zeros(N, dtype=torch.bool, device=dev)
-    n_events = torch.zeros(N, dtype=torch.long, device=dev)
-    first_step = True
-    if step is None:
-        step = 1e-9 if dt == torch.float64 else 1e-5
-    carry = torch.zeros(N, dtype=dt, device=dev)  # path length skipped by the restart step
+    first_t = torch.zeros(N, dtype=dt, device=dev)
+    out_dir = dirs.clone()
+    out_nint = torch.zeros(N, dtype=torch.long, device=dev)
+    out_tir = torch.zeros(N, dtype=torch.bool, device=dev)
+    z3 = torch.zeros(N, 3, dtype=dt, device=dev)
+    out_fp, out_fn, out_bp, out_bn = z3, z3.clone(), z3.clone(), z3.clone()
 
-    for _ in range(max_bounces + 1):
-        idx = torch.nonzero(alive).squeeze(1)
-        if idx.numel() == 0:
+    # the active set (compacted every iteration)
+    ids = torch.arange(N, device=dev)
+    o, d = origins, dirs
+    w = torch.ones(N, C, dtype=dt, device=dev)
+    medium = torch.full((N,), -1, dtype=torch.long, device=dev)
+    carry = torch.zeros(N, dtype=dt, device=dev)
+    n_int = torch.zeros(N, dtype=torch.long, device=dev)
+    n_ev = torch.zeros(N, dtype=torch.long, device=dev)
+    tir_any = torch.zeros(N, dtype=torch.bool, device=dev)
+    if record:
+        fp, fn, bp, bn = z3.clone(), z3.clone(), z3.clone(), z3.clone()
+
+    for it in range(max_bounces + 1):
+        M = ids.numel()
+        if M == 0:
             break
-        oo, dd = o[idx], d[idx]
-        M = idx.numel()
-        inf = torch.full((M,), math.inf, dtype=dt, device=dev)
-        best_t, best_n = inf.clone(), torch.zeros(M, 3, dtype=dt, device=dev)
+        best_t = torch.full((M,), math.inf, dtype=dt, device=dev)
+        best_n = torch.zeros(M, 3, dtype=dt, device=dev)
         best_kind = torch.zeros(M, dtype=torch.long, device=dev)  # 0 none 1 obj 2 opaque 3 mon
         best_id = torch.zeros(M, dtype=torch.long, device=dev)
         best_col = torch.zeros(M, C, dtype=dt, device=dev)
-        oo_t, dd_t = to_obj(oo, dd)
+        o_t, d_t = to_obj(o, d)
         for k, obj in enumerate(objects):
-            t, n, h = obj.shape.intersect(oo_t, dd_t)
+            t, n, h = obj.shape.intersect(o_t, d_t)
             better = h & (t < best_t)
             best_t = torch.where(better, t, best_t)
             best_n = torch.where(better[:, None], from_obj_n(n), best_n)
-            best_kind = torch.where(better, torch.ones_like(best_kind), best_kind)
-            best_id = torch.where(better, torch.full_like(best_id, k), best_id)
-        for op in opaque:
-            if op.on_turntable:
-                t, n, h = op.shape.intersect(oo_t, dd_t)
-            else:
-                t, n, h = op.shape.intersect(oo, dd)
+            best_kind = best_kind.masked_fill(better, 1)
+            best_id = best_id.masked_fill(better, k)
+        for op, col in zip(opaque, colors):
+            t, _, h = op.shape.intersect(o_t, d_t) if op.on_turntable else op.shape.intersect(o, d)
             better = h & (t < best_t)
             best_t = torch.where(better, t, best_t)
-            best_kind = torch.where(better, torch.full_like(best_kind, 2), best_kind)
-            col = op.color.to(dt).to(dev)[:C].expand(M, C)
+            best_kind = best_kind.masked_fill(better, 2)
             best_col = torch.where(better[:, None], col, best_col)
         # the monitor plane
-        den = dd @ m_z
+        den = d @ m_z
         ok = den.abs() > 1e-12
-        tm = ((m_origin - oo) @ m_z) / torch.where(ok, den, torch.ones_like(den))
+        tm = ((m_origin - o) @ m_z) / torch.where(ok, den, torch.ones_like(den))
         ok = ok & (tm > 1e-9)
-        pm = oo + torch.where(ok, tm, torch.zeros_like(tm))[:, None] * dd
+        pm = o + torch.where(ok, tm, torch.zeros_like(tm))[:, None] * d
         rc = monitor.world_to_pixel(pm)
-        in_area = ok & monitor.in_active_area(rc)
-        better = in_area & (tm < best_t)
+        better = ok & monitor.in_active_area(rc) & (tm < best_t)
         best_t = torch.where(better, tm, best_t)
-        front = den > 0  # travelling away from the viewer side: sees the emitting face
-        best_kind = torch.where(better & front, torch.full_like(best_kind, 3), best_kind)
-        best_kind = torch.where(better & ~front, torch.full_like(best_kind, 2), best_kind)
-        best_col = torch.where((better & ~front)[:, None], torch.zeros_like(best_col), best_col)
+        front = den > 0  # travelling away from the viewer: sees the emitting face
+        best_kind = best_kind.masked_fill(better & front, 3).masked_fill(better & ~front, 2)
+        best_col = best_col.masked_fill((better & ~front)[:, None], 0.0)
 
-        hit_any = best_kind > 0
-        seg = torch.where(hit_any, best_t, torch.zeros_like(best_t))
-        # Beer-Lambert along the segment for rays inside an object
-        med = medium[idx]
-        inside = med >= 0
-        alpha = absorption[med.clamp_min(0)] * inside[:, None].to(dt)
-        ww = w[idx] * torch.exp(-alpha * (seg + carry[idx])[:, None])
-        if first_step:
-            first_obj[idx] = best_kind == 1
-            first_t[idx] = torch.where(best_kind == 1, best_t, torch.zeros_like(best_t))
-            first_step = False
-
-        # --- rays that end now
-        end_none = ~hit_any
-        end_mon = best_kind == 3
-        end_opq = best_kind == 2
-        leak = end_none & inside  # numerically escaped an object: lose it
-        ended = end_none | end_mon | end_opq
-        out_rc[idx] = torch.where((ended & ok)[:, None], rc, out_rc[idx])
-        on_mon[idx] = end_mon
-        bg_new = torch.where(
-            end_opq[:, None],
-            ww * best_col,
-            torch.where((end_none & ~leak)[:, None], ww * environment, torch.zeros_like(ww)),
-        )
-        bg[idx] = torch.where(ended[:, None], bg_new, bg[idx])
-        w_end = torch.where(end_mon[:, None], ww, torch.zeros_like(ww))
-
-        # --- rays that meet a transparent interface
         at_obj = best_kind == 1
-        p = oo + torch.where(at_obj, best_t, torch.zeros_like(best_t))[:, None] * dd
-        nrm = best_n
-        cosd = (dd * nrm).sum(-1)
+        if it == 0:
+            first_obj[ids] = at_obj
+            first_t[ids] = torch.where(at_obj, best_t, torch.zeros_like(best_t))
+        hit_any = best_kind > 0
+        seg = torch.where(hit_any, best_t, torch.zeros_like(best_t)) + carry
+        inside = medium >= 0
+        # Beer-Lambert along the segment for rays inside an object
+        alpha = absorption[medium.clamp_min(0)] * inside[:, None].to(dt)
+        ww = w * torch.exp(-alpha * seg[:, None])
+
+        # interfaces
+        p = o + torch.where(at_obj, best_t, torch.zeros_like(best_t))[:, None] * d
+        cosd = (d * best_n).sum(-1)
         entering = cosd < 0
-        k = best_id
-        n_obj = ior[k]
-        n_cur = torch.where(inside, ior[med.clamp_min(0)], torch.ones_like(n_obj))
-        n1 = torch.where(entering, n_cur, n_obj)
-        n2 = torch.where(entering, n_obj, torch.ones_like(n_obj))
-        eta = n1 / n2
-        d_new, is_tir = refract(dd, nrm, eta)
+        n_obj = ior[best_id]
+        n_cur = torch.where(inside, ior[medium.clamp_min(0)], torch.ones_like(n_obj))
+        one = torch.ones_like(n_obj)
+        eta = torch.where(entering, n_cur, n_obj) / torch.where(entering, n_obj, one)
+        d_new, is_tir = refract(d, best_n, eta)
         Tf = fresnel_transmittance(cosd.abs(), eta)
         is_tir = is_tir & at_obj
         cross = at_obj & ~is_tir
-        w_next = torch.where(cross[:, None], ww * Tf[:, None], ww)
-        # a TIR event
         follow = is_tir & (tir == "follow")
-        dropped = is_tir & (tir == "drop")
-        new_med = torch.where(cross & entering, k, torch.where(cross & ~entering, -1, med))
-        tir_any[idx] = tir_any[idx] | is_tir
-        n_int[idx] = n_int[idx] + cross.long()
-        n_events[idx] = n_events[idx] + at_obj.long()
-        # front: the first transparent hit; back: the last exit crossing
-        first_cross = cross & (n_int[idx] == 1)
-        fp[idx] = torch.where(first_cross[:, None], p, fp[idx])
-        fn[idx] = torch.where(first_cross[:, None], nrm, fn[idx])
-        exit_cross = cross & ~entering
-        bp[idx] = torch.where(exit_cross[:, None], p, bp[idx])
-        bn[idx] = torch.where(exit_cross[:, None], nrm, bn[idx])
-        # too many interfaces: lost
-        over = at_obj & (n_events[idx] > max_bounces)
-        still = (cross | follow) & ~over
-        o[idx] = torch.where(still[:, None], p + step * d_new, oo)
-        d[idx] = torch.where(still[:, None], d_new, dd)
-        carry[idx] = torch.where(still, torch.full_like(seg, step), torch.zeros_like(seg))
-        medium[idx] = new_med
-        w[idx] = torch.where(still[:, None], w_next, w_end)
-        alive[idx] = still
-        _ = dropped  # a dropped TIR ray ends with weight 0 and no radiance
+        tir_any = tir_any | is_tir
+        n_int = n_int + cross.long()
+        n_ev = n_ev + at_obj.long()
+        if record:
+            first_cross = (cross & (n_int == 1))[:, None]
+            fp = torch.where(first_cross, p, fp)
+            fn = torch.where(first_cross, best_n, fn)
+            exit_cross = (cross & ~entering)[:, None]
+            bp = torch.where(exit_cross, p, bp)
+            bn = torch.where(exit_cross, best_n, bn)
+        still = (cross | follow) & (n_ev <= max_bounces)
+        if it == max_bounces:
+            still = torch.zeros_like(still)  # out of bounces: lost
 
-    # anything still alive after the loop is lost
-    lost = alive
-    w = torch.where(lost[:, None], torch.zeros_like(w), w)
-    w = torch.where(on_mon[:, None], w, torch.zeros_like(w))
+        # rays that leave the active set now
+        leave = ~still
+        li = ids[leave]
+        end_mon = (best_kind == 3)[leave]
+        end_opq = (best_kind == 2)[leave]
+        escaped = (~hit_any & ~inside)[leave]  # inside & no hit: numerically leaked, lost
+        out_rc[li] = torch.where((ok & ~at_obj)[leave][:, None], rc[leave], out_rc[li])
+        on_mon[li] = end_mon
+        wl = ww[leave]
+        out_w[li] = wl * end_mon[:, None].to(dt)
+        bg[li] = wl * (
+            best_col[leave] * end_opq[:, None].to(dt) + environment * escaped[:, None].to(dt)
+        )
+        out_dir[li] = d[leave]
+        out_nint[li] = n_int[leave]
+        out_tir[li] = tir_any[leave]
+        if record:
+            out_fp[li], out_fn[li], out_bp[li], out_bn[li] = (
+                fp[leave],
+                fn[leave],
+                bp[leave],
+                bn[leave],
+            )
+
+        # compact the active set
+        ids = ids[still]
+        o = (p + step * d_new)[still]
+        d = d_new[still]
+        w = torch.where(cross[:, None], ww * Tf[:, None], ww)[still]
+        medium = torch.where(cross & entering, best_id, torch.where(cross, -1, medium))[still]
+        carry = torch.full((ids.numel(),), step, dtype=dt, device=dev)
+        n_int, n_ev, tir_any = n_int[still], n_ev[still], tir_any[still]
+        if record:
+            fp, fn, bp, bn = fp[still], fn[still], bp[still], bn[still]
+
     return RayBatchResult(
         monitor_rc=out_rc,
         on_monitor=on_mon,
-        weight=w,
+        weight=out_w,
         background=bg,
         first_hit_object=first_obj,
         first_t=first_t,
-        front_point=fp,
-        front_normal=fn,
-        back_point=bp,
-        back_normal=bn,
-        final_dir=d,
-        n_interfaces=n_int,
-        tir=tir_any,
+        front_point=out_fp,
+        front_normal=out_fn,
+        back_point=out_bp,
+        back_normal=out_bn,
+        final_dir=out_dir,
+        n_interfaces=out_nint,
+        tir=out_tir,
     )
 
 
