@@ -10,11 +10,12 @@ Prints a table (figure, value, target) and writes JSON (``--out``).
 Threshold procedure (``--fit``, documented in docs/tof.md): the pipeline runs on the training
 scenes with every check disabled (threshold -inf) and records the six scores of every matched
 candidate. Positives are, per transparent instance, its largest candidate; negatives are every
-candidate of an opaque instance and every background candidate. For each check independently,
-with ``o = max(negative scores)`` and ``p = 10th percentile of positive scores``: if ``p > o`` the
-threshold is ``o + 0.25 (p - o)`` (above every negative, with a margin toward the positives);
-otherwise the check cannot separate the classes alone and its threshold is the value minimising
-``missed positives + 10 x accepted negatives``.
+candidate of an opaque instance and every background candidate. A candidate is accepted when
+all six scores exceed their thresholds, so the thresholds are fitted jointly: starting from the
+most permissive values (every positive accepted), coordinate descent (3 passes over the six
+checks) sets each threshold to the value minimising ``missed positives + 10 x accepted
+negatives`` of the whole cascade, choosing among equally good values the one in the widest gap
+between neighbouring training scores (the largest margin).
 """
 
 from __future__ import annotations
@@ -142,46 +143,59 @@ def run_scenes(scenes, cfg: ToFConfig, log: bool = True):
     return out
 
 
-def fit_thresholds(results) -> tuple[CheckThresholds, dict]:
-    pos = {n: [] for n in CHECK_NAMES}
-    neg = {n: [] for n in CHECK_NAMES}
+def _cascade_cost(P, N, th, w_fp):
+    """Missed positives + w_fp x accepted negatives of the AND of all checks."""
+    acc_p = (P > th[None]).all(1)
+    acc_n = (N > th[None]).all(1) if N.size else np.zeros(0, bool)
+    return float((~acc_p).sum() + w_fp * acc_n.sum())
+
+
+def fit_thresholds(results, w_fp: float = 10.0, passes: int = 3) -> tuple[CheckThresholds, dict]:
+    """Coordinate descent on the six thresholds of the cascade (see the module docstring)."""
+    P, N = [], []
     for sc in results:
         for c in sc["cand_scores"]:
+            row = [c["scores"][n] if math.isfinite(c["scores"][n]) else -1e9 for n in CHECK_NAMES]
             if c["label"] == "transparent" and c["primary"]:
-                for n in CHECK_NAMES:
-                    pos[n].append(c["scores"][n])
+                P.append(row)
             elif c["label"] in ("opaque", "background"):
-                for n in CHECK_NAMES:
-                    neg[n].append(c["scores"][n])
-    th = {}
-    report = {}
-    for n in CHECK_NAMES:
-        p_s = np.array([x for x in pos[n] if math.isfinite(x)])
-        n_s = np.array([x for x in neg[n] if math.isfinite(x)])
-        if p_s.size == 0:
-            raise SystemExit(f"no positive training candidates for check {n}")
-        o = float(n_s.max()) if n_s.size else float(p_s.min()) - 1.0
-        p10 = float(np.percentile(p_s, 10))
-        if p10 > o:
-            t = o + 0.25 * (p10 - o)
-            how = "separable"
-        else:
-            cand = np.unique(np.concatenate([p_s, n_s]))
-            costs = [(p_s <= c).sum() + 10 * (n_s > c).sum() for c in cand]
-            t = float(cand[int(np.argmin(costs))])
-            how = "weighted"
-        th[n] = float(t)
-        report[n] = {
-            "threshold": float(t),
-            "rule": how,
-            "max_negative": o,
-            "p10_positive": p10,
-            "n_positive": int(p_s.size),
-            "n_negative": int(n_s.size),
-            "positives_above": float((p_s > t).mean()),
-            "negatives_above": float((n_s > t).mean()) if n_s.size else 0.0,
-        }
-    return CheckThresholds(**th, between_margin=CheckThresholds().between_margin), report
+                N.append(row)
+    P, N = np.array(P, float), np.array(N, float).reshape(-1, len(CHECK_NAMES))
+    if P.size == 0:
+        raise SystemExit("no positive training candidates")
+    th = P.min(0) - 1e-6  # start permissive: every positive accepted
+    for _ in range(passes):
+        for k in range(len(CHECK_NAMES)):
+            vals = np.unique(np.concatenate([P[:, k], N[:, k]]))
+            cands = np.concatenate([[vals[0] - 1e-6], 0.5 * (vals[1:] + vals[:-1])])
+            gaps = np.concatenate([[0.0], vals[1:] - vals[:-1]])
+            costs = []
+            for c in cands:
+                t = th.copy()
+                t[k] = c
+                costs.append(_cascade_cost(P, N, t, w_fp))
+            costs = np.array(costs)
+            best = np.flatnonzero(costs == costs.min())
+            j = best[np.argmax(gaps[best])]  # widest margin among the optimal thresholds
+            th[k] = cands[j]
+    report = {
+        "weight_false_positive": w_fp,
+        "n_positive": int(P.shape[0]),
+        "n_negative": int(N.shape[0]),
+        "missed_positives": int((~(P > th[None]).all(1)).sum()),
+        "accepted_negatives": int((N > th[None]).all(1).sum()) if N.size else 0,
+        "per_check": {
+            n: {
+                "threshold": float(th[k]),
+                "positives_above": float((P[:, k] > th[k]).mean()),
+                "negatives_above": float((N[:, k] > th[k]).mean()) if N.size else 0.0,
+                "max_negative": float(N[:, k].max()) if N.size else None,
+                "min_positive": float(P[:, k].min()),
+            }
+            for k, n in enumerate(CHECK_NAMES)
+        },
+    }
+    return CheckThresholds(**{n: float(th[k]) for k, n in enumerate(CHECK_NAMES)}), report
 
 
 def summarise(results) -> dict:
@@ -309,6 +323,7 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--fit", action="store_true", help="pick thresholds on the training scenes first"
     )
+    ap.add_argument("--fit-only", action="store_true", help="stop after writing the thresholds")
     ap.add_argument("--quick", action="store_true", help="only 6 test scenes")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", default="bench_tof.json")
@@ -323,7 +338,7 @@ def main(argv=None) -> int:
         th, report = fit_thresholds(train)
         cfg = replace(base, checks=th)
         cfg.info = {
-            "procedure": "tools/bench_tof.py --fit: per check, threshold = max(negatives) + 0.25 (p10(positives) - max(negatives)) when separable, else argmin(missed + 10 x accepted)",
+            "procedure": "tools/bench_tof.py --fit: coordinate descent over the six thresholds minimising missed positives + 10 x accepted negatives of the whole cascade on the training scenes; ties broken by the widest margin",
             "training_scenes": Path(args.train).name,
             "fit": report,
         }
@@ -334,10 +349,17 @@ def main(argv=None) -> int:
             + yaml.safe_dump(doc, sort_keys=False),
         )
         print(f"wrote {th_path}")
-        for n, r in report.items():
+        print(
+            f"  training: {report['n_positive']} positives, {report['n_negative']} negatives; "
+            f"missed {report['missed_positives']}, accepted negatives {report['accepted_negatives']}"
+        )
+        for n, r in report["per_check"].items():
             print(
-                f"  {n:<12} threshold {r['threshold']:.4g} ({r['rule']}; max negative {r['max_negative']:.4g}, p10 positive {r['p10_positive']:.4g}, {r['n_positive']} pos / {r['n_negative']} neg)"
+                f"  {n:<12} threshold {r['threshold']:.4g} (positives above {100 * r['positives_above']:.0f}%, "
+                f"negatives above {100 * r['negatives_above']:.0f}%)"
             )
+        if args.fit_only:
+            return 0
     cfg = load_config(th_path) if th_path.is_file() else ToFConfig()
     scenes = scene_list(Path(args.test))
     if args.quick:

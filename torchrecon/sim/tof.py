@@ -479,6 +479,7 @@ class ToFScene:
         amp = zeros.clone()
         rng = torch.full_like(zeros, float("nan"))
         crossed = torch.zeros(N, dtype=torch.bool, device=device)
+        adv = torch.zeros_like(zeros)  # origin advance after an interface (counted in the path)
         alive = torch.arange(N, device=device)
         for step in range(max_steps):
             if alive.numel() == 0:
@@ -489,6 +490,7 @@ class ToFScene:
             miss = ~torch.isfinite(t)
             tt = torch.where(miss, torch.zeros_like(t), t)
             p = oa + tt.unsqueeze(-1) * da
+            tt = torch.where(miss, tt, tt + adv[alive])
             # path bookkeeping for the segment just travelled
             ins = inside[alive]
             s_geo[alive] += tt
@@ -536,6 +538,7 @@ class ToFScene:
                 ior_cur[idx_g] = torch.where(now_inside, ior, torch.ones_like(ior))
                 alpha_cur[idx_g] = torch.where(now_inside, attrs[g, 2], torch.zeros_like(ior))
                 o[idx_g] = p[g] + 1e-5 * d_new
+                adv[idx_g] = 1e-5
                 d[idx_g] = d_new
             alive = idx_g
         # one-pass transmittance of the rays that reached an opaque surface
