@@ -373,3 +373,84 @@ class TestDispersion:
         assert float(d01.max()) > 0.5  # channels land at different monitor points
         r_same = scene([glass_ball()], cam=camera(width=24, height=20)).trace(dtype=F64)
         torch.testing.assert_close(r_same.screen_points()[..., 1, :], sp[..., 1, :])
+
+
+def _monitor_ahead(direction, distance=5.0, size=40.0):
+    """A big monitor ``distance`` ahead along ``direction``, facing rays that travel along it."""
+    from torchrecon.sim import Monitor
+
+    z = torch.nn.functional.normalize(torch.tensor(direction, dtype=F64), dim=0)
+    helper = torch.tensor([0.0, 1.0, 0.0], dtype=F64)
+    if abs(float(z @ helper)) > 0.9:
+        helper = torch.tensor([1.0, 0.0, 0.0], dtype=F64)
+    x = torch.nn.functional.normalize(torch.linalg.cross(helper, z), dim=0)
+    y = torch.linalg.cross(z, x)
+    T = torch.eye(4, dtype=F64)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, distance * z
+    return Monitor(100, 100, size, size, T)
+
+
+class TestSeveralCrossings:
+    def test_two_spheres_in_line(self):
+        """Through the centres of two spheres: four normal-incidence interfaces, T0^4."""
+        a = TransparentObject(Sphere(torch.tensor([0.0, 0.0, 0.0]), 0.02), 1.5, 0.0)
+        b = TransparentObject(Sphere(torch.tensor([0.0, 0.0, 0.1]), 0.03), 1.5, 0.0)
+        o = torch.tensor([[0.0, 0.0, -1.0]], dtype=F64)
+        d = torch.tensor([[0.0, 0.0, 1.0]], dtype=F64)
+        r = _trace([a, b], o, d, monitor=_monitor_ahead([0.0, 0.0, 1.0]))
+        assert int(r.n_interfaces[0]) == 4
+        assert float(r.weight[0, 0]) == pytest.approx(0.96**4, rel=1e-12)
+        torch.testing.assert_close(
+            r.front_point[0], torch.tensor([0.0, 0.0, -0.02], dtype=F64), atol=1e-12, rtol=0
+        )
+        torch.testing.assert_close(
+            r.back_point[0], torch.tensor([0.0, 0.0, 0.13], dtype=F64), atol=1e-8, rtol=0
+        )
+
+    def test_torus_mesh(self):
+        """A non-convex mesh: a ray in the plane of a torus through its hole crosses the tube
+        twice (four interfaces), at near-normal incidence."""
+        import trimesh
+
+        mesh = trimesh.creation.torus(
+            major_radius=0.05, minor_radius=0.015, major_sections=96, minor_sections=48
+        )
+        obj = TransparentObject(TriangleMesh.from_trimesh(mesh), 1.5, 0.0)
+        o = torch.tensor([[-1.0, 0.0, 0.0]], dtype=F64)
+        d = torch.tensor([[1.0, 0.0, 0.0]], dtype=F64)
+        r = _trace([obj], o, d, monitor=_monitor_ahead([1.0, 0.0, 0.0]))
+        assert int(r.n_interfaces[0]) == 4
+        assert float(r.weight[0, 0]) == pytest.approx(0.96**4, rel=1e-3)
+        torch.testing.assert_close(r.final_dir[0], d[0], atol=1e-3, rtol=0)
+        assert float(r.front_point[0, 0]) == pytest.approx(-0.065, abs=2e-4)
+        assert float(r.back_point[0, 0]) == pytest.approx(0.065, abs=2e-4)
+
+
+class TestOpaque:
+    def test_table_and_environment(self):
+        """Pixels that see the table record its colour; rays that escape record the
+        environment; both go to ``background``, never to the monitor weights."""
+        from torchrecon.sim import OpaqueObject, Plane
+
+        table = OpaqueObject(Plane(torch.zeros(3), torch.tensor([0.0, 0.0, 1.0])), [0.3, 0.2, 0.1])
+        mon = fronto_monitor(width_m=0.1, height_m=0.1, z=0.15)
+        cam = camera(width=30, height=30, fov_x=0.6, eye=(0.0, -0.6, 0.1), target=(0.0, 0.0, 0.05))
+        sc = scene([], cam=cam, monitor=mon, environment=[0.0, 0.0, 0.5])
+        sc.opaque = [table]
+        r = sc.trace(dtype=F64)
+        on = r.on_monitor[..., 0, 0]
+        _, dd = cam.pixel_rays(None)
+        down = dd[0, :, :, 0, 2] < 0
+        sees_table = down & ~on  # the monitor hides the table only where it is seen
+        assert bool(sees_table.any()) and bool(on.any()) and bool((~sees_table & ~on).any())
+        torch.testing.assert_close(
+            r.background[sees_table],
+            torch.tensor([0.3, 0.2, 0.1], dtype=F64).expand(int(sees_table.sum()), 3),
+        )
+        assert not bool((on & sees_table).any())
+        rest = ~sees_table & ~on
+        assert (
+            float((r.background[rest] - torch.tensor([0.0, 0.0, 0.5], dtype=F64)).abs().max())
+            == 0.0
+        )
+        torch.testing.assert_close(r.rho()[~on], torch.zeros_like(r.rho()[~on]))
