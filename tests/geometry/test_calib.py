@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 import pytest
@@ -348,3 +350,215 @@ class TestRigFile:
         CaptureManifest(cameras=[a], frames=[FrameRecord(0, "f.png")]).save(tmp_path)
         with pytest.raises(CalibrationError, match="8x6, the calibration is for 16x12"):
             apply_to_capture(tmp_path, RigFile(cameras=[b]))
+
+
+# ------------------------------------------------------------------ the calibrate CLI end to end
+EMPTY_SCENE = {
+    "name": "bare",
+    "rig": {
+        "camera": {"width": 160, "height": 120, "fov_x": 0.8},
+        "cameras": [
+            {
+                "name": "cam0",
+                "eye": [0.02, -0.6, 0.11],
+                "target": [0.0, 0.2, 0.1],
+                "up": [0.0, 0.0, 1.0],
+            }
+        ],
+        "monitor": {
+            "n_rows": 240,
+            "n_cols": 320,
+            "width_m": 0.4,
+            "height_m": 0.3,
+            "center": [0.0, 0.2, 0.1],
+            "normal": [0.0, 1.0, 0.0],
+            "up": [0.0, 0.0, 1.0],
+            "gamma": 2.4,
+            "brightness": 0.8,
+        },
+        "monitor_positions": [0.0],
+    },
+    "objects": [],
+    "ambient": [0.01, 0.01, 0.01],
+    "noise_sigma": 0.0,
+    "supersample": 2,
+}
+
+
+@pytest.fixture(scope="module")
+def bare_lab(tmp_path_factory):
+    """The virtual lab with no object: the camera sees the monitor directly."""
+    import yaml
+
+    from torchrecon.devices import open_camera
+
+    root = tmp_path_factory.mktemp("bare")
+    scene = root / "bare.yaml"
+    scene.write_text(yaml.safe_dump(EMPTY_SCENE))
+    rig = RigFile(cameras=[open_camera(f"sim:{scene}").calibration()])
+    rig.save(root / "rig.json")
+    return scene, root / "rig.json"
+
+
+class TestCalibrateCLI:
+    def test_monitor_pose_from_the_virtual_lab(self, bare_lab, tmp_path, capsys):
+        from torchrecon.cli import main
+        from torchrecon.devices import open_display
+
+        scene, rig = bare_lab
+        sim = ["--camera", f"sim:{scene}", "--display", f"sim:{scene}", "--quiet"]
+        assert main(["acquire", "checker:40", *sim, "--out", str(tmp_path / "c")]) == 0
+        photo = tmp_path / "c" / "frames" / "0000_checker_40.png"
+        assert (
+            main(
+                [
+                    "calibrate",
+                    "monitor",
+                    str(photo),
+                    "--square-px",
+                    "40",
+                    "--rig",
+                    str(rig),
+                    "--monitor-rows",
+                    "240",
+                    "--monitor-cols",
+                    "320",
+                    "--width-m",
+                    "0.4",
+                    "--height-m",
+                    "0.3",
+                ]
+            )
+            == 0
+        )
+        assert "RMS reprojection error" in capsys.readouterr().out
+        got = RigFile.load(rig).monitor.positions[0]
+        true = open_display(f"sim:{scene}").monitor_calib().positions[0]
+        # reached: 0.13 mm and 0.70 degrees at 160x120 (0.25 degrees at 320x240)
+        assert float((got[:3, 3] - true[:3, 3]).norm()) < 1e-3  # metres, at 0.8 m
+        dR = got[:3, :3] @ true[:3, :3].T
+        assert math.degrees(math.acos(min(1.0, (float(torch.diagonal(dR).sum()) - 1) / 2))) < 1.0
+
+    def test_gamma_from_the_virtual_lab(self, bare_lab, tmp_path, capsys):
+        from torchrecon.cli import main
+
+        scene, rig = bare_lab
+        ramp = tmp_path / "ramp"
+        assert (
+            main(
+                [
+                    "calibrate",
+                    "gamma-ramp",
+                    "--out",
+                    str(ramp),
+                    "--monitor-rows",
+                    "240",
+                    "--monitor-cols",
+                    "320",
+                    "--levels",
+                    "7",
+                ]
+            )
+            == 0
+        )
+        photos = sorted(str(p) for p in ramp.glob("*.png"))
+        sim = ["--camera", f"sim:{scene}", "--display", f"sim:{scene}", "--quiet"]
+        assert main(["acquire", *photos, *sim, "--out", str(tmp_path / "g")]) == 0
+        capsys.readouterr()
+        assert main(["calibrate", "gamma", str(tmp_path / "g"), "--rig", str(rig)]) == 0
+        assert "calibrate gamma: gamma 2.4" in capsys.readouterr().out
+        mon = RigFile.load(rig).monitor
+        rep = RigFile.load(rig).reports["gamma"]
+        assert abs(mon.gamma - 2.4) < 0.01 and abs(rep["black"] - 0.01) < 0.005
+
+    def test_camera_and_turntable_from_photos(self, tmp_path, capsys):
+        from torchrecon.cli import main
+        from torchrecon.fileio import write_image
+
+        for k, T in enumerate(board_views(5, seed=2)):
+            write_image(
+                tmp_path / "cam" / f"b{k}.png",
+                torch.from_numpy(board_photo(T)).float()[..., None].expand(H, W, 3),
+                "png16",
+            )
+        rig = tmp_path / "rig.json"
+        board = ["--cols", "9", "--rows", "6", "--square", "0.025"]
+        assert main(["calibrate", "camera", str(tmp_path / "cam"), *board, "--rig", str(rig)]) == 0
+        assert "(good) over 5 views" in capsys.readouterr().out
+        # a board lying on a turntable, seen from 50 degrees above; the axis is the camera's
+        # -y axis through (0, 0.02, 0.47)
+        axis = np.array([0.0, -1.0, 0.0])
+        centre = np.array([0.0, 0.02, 0.47])
+        R0 = cv2.Rodrigues(np.array([0.9, 0.0, 0.0]))[0]
+        T0 = np.eye(4)
+        T0[:3, :3], T0[:3, 3] = R0, np.array([0.0, 0.02, 0.45]) - R0 @ np.array([0.1, 0.0625, 0.0])
+        for k, a in enumerate([0.0, 0.25, 0.5, 0.75]):
+            R = cv2.Rodrigues(axis * a)[0]
+            Tr = np.eye(4)
+            Tr[:3, :3], Tr[:3, 3] = R, centre - R @ centre
+            write_image(
+                tmp_path / "tt" / f"a{k}.png",
+                torch.from_numpy(board_photo(Tr @ T0)).float()[..., None].expand(H, W, 3),
+                "png16",
+            )
+        assert (
+            main(["calibrate", "turntable", str(tmp_path / "tt"), *board, "--rig", str(rig)]) == 0
+        )
+        out = capsys.readouterr().out
+        assert "circle-fit RMS" in out and "(good)" in out
+        reached = RigFile.load(rig).reports["turntable"]["angles_deg"]
+        assert reached == pytest.approx([math.degrees(a) for a in (0.0, 0.25, 0.5, 0.75)], abs=0.1)
+        tt = RigFile.load(rig).turntable
+        d = np.array(tt["axis_dir"])
+        assert np.degrees(np.arccos(min(1.0, abs(d @ axis)))) < 1.0 and d @ axis > 0
+        off = np.array(tt["axis_point"]) - centre
+        assert np.linalg.norm(off - (off @ axis) * axis) < 3e-3
+
+    def test_tof_pose_given_and_errors(self, tmp_path, capsys):
+        from torchrecon.cli import main
+        from torchrecon.tof.frame import ToFFrame, load_pose, save_pose
+
+        f = ToFFrame(torch.ones(4, 5), torch.ones(4, 5), torch.zeros(4, 5, 3), torch.eye(3))
+        f.save(tmp_path / "v1.npz")
+        f.save(tmp_path / "v2.npz")
+        T = torch.eye(4, dtype=torch.float64)
+        T[0, 3] = 0.3
+        save_pose(tmp_path / "robot.json", T)
+        args = [
+            "calibrate",
+            "tof-pose",
+            str(tmp_path / "v1.npz"),
+            str(tmp_path / "v2.npz"),
+            "--out",
+            str(tmp_path / "pose.json"),
+            "--rig",
+            str(tmp_path / "rig.json"),
+        ]
+        assert main([*args, "--given", str(tmp_path / "robot.json")]) == 0
+        assert "views 0.300 m apart (given)" in capsys.readouterr().out
+        assert torch.equal(load_pose(tmp_path / "pose.json"), T)
+        assert RigFile.load(tmp_path / "rig.json").tof["T_view1_view2"][0][3] == 0.3
+        assert main(args) == 2
+        assert "give --given POSE or the board" in capsys.readouterr().err
+
+    def test_monitor_needs_a_camera(self, tmp_path, capsys):
+        from torchrecon.cli import main
+
+        assert (
+            main(
+                [
+                    "calibrate",
+                    "monitor",
+                    str(tmp_path / "x.png"),
+                    "--square-px",
+                    "8",
+                    "--rig",
+                    str(tmp_path / "r.json"),
+                ]
+            )
+            == 2
+        )
+        assert (
+            "no calibrated camera 0; run 'torchrecon calibrate camera' first"
+            in capsys.readouterr().err
+        )
