@@ -430,16 +430,24 @@ class TraceResult:
             raise ShapeError(f"monitor image: expected {Cw} channels, found {C}")
         dt = emitted.dtype
         P = H * W
-        wt = self.weight.reshape(P, C, S).to(dt)
+        wt = self.weight.reshape(P, C, S).to(dtype=dt, device=emitted.device)
         ix = index.reshape(P, C, S).to(emitted.device)
         out = torch.empty(T, P, C, dtype=dt, device=emitted.device)
-        chunk = max(1, budget // max(1, T * S))
+        # per channel: out[t, p] = sum_s w[p, s] * emitted[t, index[p, s]], as an embedding-bag
+        # sum over a table (M, T) of monitor pixels (or lines); chunked over T and pixels
+        tchunk = max(1, min(T, (1 << 24) // max(1, M)))
+        pchunk = max(1, budget // max(1, tchunk * S))
         for c in range(C):
-            em = emitted[:, :, c]  # (T, M)
-            for p0 in range(0, P, chunk):
-                ii = ix[p0 : p0 + chunk, c]  # (p, S)
-                g = em[:, ii.reshape(-1)].reshape(T, -1, S)
-                out[:, p0 : p0 + chunk, c] = (g * wt[p0 : p0 + chunk, c].to(g.device)).sum(-1)
+            for t0 in range(0, T, tchunk):
+                table = emitted[t0 : t0 + tchunk, :, c].T.contiguous()  # (M, t)
+                for p0 in range(0, P, pchunk):
+                    o = torch.nn.functional.embedding_bag(
+                        ix[p0 : p0 + pchunk, c],
+                        table,
+                        per_sample_weights=wt[p0 : p0 + pchunk, c],
+                        mode="sum",
+                    )  # (p, t)
+                    out[t0 : t0 + tchunk, p0 : p0 + pchunk, c] = o.T
         out = out.reshape(T, H, W, C)
         out = out + (self.ambient.to(dt).to(out.device) + self.background.to(dt).to(out.device))
         if noise_sigma > 0:
