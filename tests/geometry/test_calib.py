@@ -471,14 +471,14 @@ class TestCalibrateCLI:
         rep = RigFile.load(rig).reports["gamma"]
         assert abs(mon.gamma - 2.4) < 0.01 and abs(rep["black"] - 0.01) < 0.005
 
-    def test_camera_and_turntable_from_photos(self, tmp_path, capsys):
+    def test_camera_and_turntable_from_photos(self, tmp_path, capsys, calib_photos):
         from torchrecon.cli import main
         from torchrecon.fileio import write_image
 
-        for k, T in enumerate(board_views(5, seed=2)):
+        for k, photo in enumerate(calib_photos[1][:5]):
             write_image(
                 tmp_path / "cam" / f"b{k}.png",
-                torch.from_numpy(board_photo(T)).float()[..., None].expand(H, W, 3),
+                torch.from_numpy(photo).float()[..., None].expand(H, W, 3),
                 "png16",
             )
         rig = tmp_path / "rig.json"
