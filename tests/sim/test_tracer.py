@@ -7,11 +7,21 @@ import math
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tests.sim.helpers import camera, fronto_monitor, glass_ball, scene
 from torchrecon.errors import ShapeError
 from torchrecon.geometry.optics import fresnel_transmittance
-from torchrecon.sim import Glass, Sphere, TraceResult, TransparentObject, TriangleMesh, trace_rays
+from torchrecon.sim import (
+    Ellipsoid,
+    Glass,
+    Sphere,
+    TraceResult,
+    TransparentObject,
+    TriangleMesh,
+    trace_rays,
+)
 
 F64 = torch.float64
 
@@ -454,3 +464,34 @@ class TestOpaque:
             == 0.0
         )
         torch.testing.assert_close(r.rho()[~on], torch.zeros_like(r.rho()[~on]))
+
+
+class TestSnellProperty:
+    @settings(max_examples=25, deadline=None)
+    @given(
+        seed=st.integers(0, 10_000),
+        radii=st.tuples(st.floats(0.02, 0.08), st.floats(0.02, 0.08), st.floats(0.02, 0.08)),
+        n=st.floats(1.1, 2.0),
+    )
+    def test_snell_at_both_surfaces(self, seed, radii, n):
+        """Through a convex ellipsoid (two crossings) the inside segment runs from the front to
+        the back point, and refracting the camera ray at the front normal, then that segment at
+        the back normal, reproduces it and the final direction (Snell's law, both interfaces)."""
+        from torchrecon.geometry.optics import refract
+        from torchrecon.geometry.transforms import axis_angle_to_matrix
+
+        g = torch.Generator().manual_seed(seed)
+        R = axis_angle_to_matrix(torch.randn(3, generator=g, dtype=F64))
+        obj = TransparentObject(Ellipsoid(torch.zeros(3), torch.tensor(radii), R), n, 0.0)
+        o = torch.tensor([[0.0, 0.0, -1.0]], dtype=F64).expand(64, 3)
+        aim = (torch.rand(64, 3, generator=g, dtype=F64) - 0.5) * 0.1
+        d = torch.nn.functional.normalize(aim - o, dim=-1)
+        r = _trace([obj], o, d, monitor=_monitor_ahead([0.0, 0.0, 1.0], size=1000.0))
+        ok = (r.n_interfaces == 2) & ~r.tir
+        if not bool(ok.any()):
+            return
+        inner = torch.nn.functional.normalize(r.back_point - r.front_point, dim=-1)[ok]
+        t1, _ = refract(d[ok], r.front_normal[ok], 1.0 / n)
+        torch.testing.assert_close(t1, inner, atol=1e-7, rtol=0)
+        t2, _ = refract(inner, r.back_normal[ok], n)
+        torch.testing.assert_close(t2, r.final_dir[ok], atol=1e-7, rtol=0)
