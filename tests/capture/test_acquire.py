@@ -495,3 +495,27 @@ class TestConfig:
         cfg.write_text("camera: 'sim:x.yaml'\nlens: 50mm\n")
         assert main(["acquire", "black", "--config", str(cfg), "--out", str(tmp_path / "b")]) == 2
         assert "unknown key(s) ['lens']" in capsys.readouterr().err
+
+
+class TestAcquireToF:
+    def test_average_over_valid_frames(self, tmp_path, capsys):
+        from torchrecon.tof.frame import ToFFrame
+
+        nan = float("nan")
+        for k, d in enumerate(([1.0, nan], [3.0, nan], [2.0, 5.0])):
+            depth = torch.tensor([d])
+            pts = torch.stack([torch.zeros(1, 2), torch.zeros(1, 2), depth], -1)
+            ToFFrame(torch.full((1, 2), float(k)), depth, pts, torch.eye(3)).save(
+                tmp_path / "rec" / f"f{k}.npz"
+            )
+        out = tmp_path / "view1.npz"
+        assert (
+            main(["acquire-tof", f"replay:{tmp_path / 'rec'}", "--frames", "3", "--out", str(out)])
+            == 0
+        )
+        assert "2 valid pixels, 3 frame(s) averaged" in capsys.readouterr().out
+        f = ToFFrame.load(out)
+        assert f.depth.tolist() == [[2.0, 5.0]] and float(f.points[0, 1, 2]) == 5.0
+        assert f.amplitude.tolist() == [[1.0, 1.0]] and f.meta["frames_averaged"] == 3
+        assert main(["acquire-tof", f"replay:{tmp_path / 'rec'}", "--out", str(out)]) == 2
+        assert "exists; pass --overwrite" in capsys.readouterr().err

@@ -489,6 +489,41 @@ def acquire_capture(
     return manifest, AcquireReport(len(planned), taken, skipped, warnings, time.perf_counter() - t0)
 
 
+def acquire_tof(
+    sensor: Any, out: str | os.PathLike, frames: int = 1, timeout_s: float | None = None
+):
+    """Take ``frames`` ToF frames from ``sensor`` and save their average as one ToFFrame ``.npz``.
+
+    Depth, points and amplitude are averaged per pixel over the frames where the pixel is
+    valid (NaN where it never is). Returns the saved :class:`~torchrecon.tof.frame.ToFFrame`
+    (amplitude ``(H, W)``, depth ``(H, W)``, points ``(H, W, 3)``, K ``(3, 3)``).
+    """
+    from torchrecon.tof.frame import ToFFrame
+
+    if frames < 1:
+        raise TorchreconError(f"acquire-tof: expected --frames >= 1, found {frames}")
+    shots = [sensor.capture(timeout_s) for _ in range(frames)]
+    if len({(f.height, f.width) for f in shots}) != 1:
+        raise DeviceError(
+            f"tof {getattr(sensor, 'name', '?')}: the frames changed size during the burst"
+        )
+    valid = torch.stack([f.valid for f in shots]).to(torch.float32)  # (N, H, W)
+    n = valid.sum(0)
+    depth = torch.stack([torch.nan_to_num(f.depth.float(), nan=0.0) for f in shots])
+    points = torch.stack([torch.nan_to_num(f.points.float(), nan=0.0) for f in shots])
+    nan = torch.tensor(float("nan"))
+    mean_depth = torch.where(n > 0, (depth * valid).sum(0) / n.clamp_min(1), nan)
+    mean_points = torch.where(
+        (n > 0)[..., None], (points * valid[..., None]).sum(0) / n.clamp_min(1)[..., None], nan
+    )
+    amplitude = torch.stack([f.amplitude.float() for f in shots]).mean(0)
+    meta = dict(shots[0].meta)
+    meta.update({"frames_averaged": frames, "sensor": getattr(sensor, "name", "?")})
+    frame = ToFFrame(amplitude, mean_depth, mean_points, shots[0].K, meta)
+    frame.save(out)
+    return frame
+
+
 def load_rig_calib(path: str | os.PathLike | None) -> RigCalib:
     """A :class:`RigCalib` from a rig file (``torchrecon.rig`` JSON, see docs/rig.md) or a
     capture folder / ``capture.json`` whose calibration is reused."""
@@ -512,5 +547,6 @@ __all__ = [
     "frame_warnings",
     "read_state",
     "acquire_capture",
+    "acquire_tof",
     "load_rig_calib",
 ]

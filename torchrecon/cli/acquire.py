@@ -133,6 +133,38 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
+    t = sub.add_parser(
+        "acquire-tof",
+        help="take one (averaged) frame from a ToF sensor",
+        description="Take --frames frames from SENSOR (oak-tof:, replay:DIR) and save their "
+        "per-pixel average as a ToF frame (.npz, docs/tof.md) for 'torchrecon tof'.",
+    )
+    t.add_argument("sensor", metavar="URI", help="ToF sensor URI, e.g. oak-tof:")
+    t.add_argument("--out", type=Path, required=True, help="ToF frame file to write (.npz)")
+    t.add_argument("--frames", type=int, default=1, help="frames averaged (default 1)")
+    t.add_argument("--timeout", type=float, default=10.0, metavar="S", help="limit of each wait")
+    t.add_argument("--overwrite", action="store_true", help="replace an existing file")
+    t.set_defaults(func=run_tof)
+
+
+def run_tof(args: argparse.Namespace) -> int:
+    from torchrecon.capture.acquire import acquire_tof
+    from torchrecon.devices.base import DeviceContext, open_tof
+    from torchrecon.errors import TorchreconError
+
+    if args.out.exists() and not args.overwrite:
+        raise TorchreconError(f"output {args.out} exists; pass --overwrite to replace it")
+    sensor = open_tof(args.sensor, DeviceContext(timeout_s=args.timeout))
+    try:
+        frame = acquire_tof(sensor, args.out, args.frames)
+    finally:
+        sensor.close()
+    print(
+        f"acquire-tof: {frame.width}x{frame.height}, {int(frame.valid.sum())} valid pixels, "
+        f"{args.frames} frame(s) averaged -> {args.out}"
+    )
+    return 0
+
 
 CONFIG_KEYS = {
     "camera": "camera",
