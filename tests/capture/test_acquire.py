@@ -371,12 +371,28 @@ class TestRealRigBehaviour:
             )
 
     def test_named_image_needs_monitor_size(self, tmp_path):
-        from torchrecon.devices.display_files import NullDisplay
+        from torchrecon.devices.display_files import FilesDisplay, NullDisplay
 
         with pytest.raises(DeviceError, match="needs the monitor size"):
             acquire_capture(
-                ["checker:2"], tmp_path / "c", [ConstCamera([0.5])], NullDisplay(), progress=False
+                ["checker:2"],
+                tmp_path / "c",
+                [ConstCamera([0.5])],
+                FilesDisplay(tmp_path / "p"),
+                progress=False,
             )
+        # the 'none:' display shows nothing: named images are drawn tiny, photos are taken
+        m, _ = acquire_capture(
+            ["white"],
+            tmp_path / "d",
+            [ConstCamera([0.5])],
+            NullDisplay(),
+            progress=False,
+            report=lambda s: None,
+        )
+        assert len(m.frames) == 1 and read_image(
+            tmp_path / "d" / m.frames[0].monitor_image
+        ).shape == (8, 8, 3)
 
     def test_files_display_timeout_is_one_clear_line(self, tmp_path):
         from torchrecon.devices.display_files import FilesDisplay

@@ -125,9 +125,10 @@ def _placeholder_camera(index: int, height: int, width: int) -> CameraCalib:
 
 
 def _load_monitor_image(
-    m: MonitorFrame, shape: tuple[int, int] | None, gamma: float
+    m: MonitorFrame, shape: tuple[int, int] | None, gamma: float, fallback=None
 ) -> torch.Tensor:
     if m.spec is not None:
+        shape = shape or fallback
         if shape is None:
             raise DeviceError(
                 f"acquire: the named monitor image {m.spec!r} needs the monitor size; "
@@ -351,6 +352,7 @@ def acquire_capture(
         tt_axis = tt_axis if tt_axis is not None else old_manifest.turntable
 
     gamma = monitor.gamma if monitor is not None else 2.2
+    fallback = getattr(display, "fallback_shape", None)
     shape = (monitor.n_rows, monitor.n_cols) if monitor is not None else display.shape
 
     done = {r.index for r in planned if resume and _frame_ok(out / r.file, cam_calibs[r.camera])}
@@ -365,7 +367,9 @@ def acquire_capture(
                 shutil.copyfile(m.image_path, tmp.with_name(f".{tmp.name}.tmp"))
                 os.replace(tmp.with_name(f".{tmp.name}.tmp"), tmp)
             else:
-                write_image(out / m.monitor_image, _load_monitor_image(m, shape, gamma), "png16")
+                write_image(
+                    out / m.monitor_image, _load_monitor_image(m, shape, gamma, fallback), "png16"
+                )
 
     extra: dict = {}
     for dev in [*cameras, display, turntable]:
@@ -430,7 +434,7 @@ def acquire_capture(
             for rec, m in items:
                 by_image.setdefault(id(m), (m, []))[1].append(rec)
             for m, recs in by_image.values():
-                image = _load_monitor_image(m, shape, gamma)
+                image = _load_monitor_image(m, shape, gamma, fallback)
                 display.show(image, timeout_s)
                 if settle_s > 0:
                     sleep(settle_s)

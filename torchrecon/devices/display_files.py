@@ -109,6 +109,7 @@ class NullDisplay(DisplayBase):
     """Shows nothing (for photos where the monitor does not matter)."""
 
     name = "none:"
+    fallback_shape = (8, 8)  # named images (black, white...) are drawn this small: nothing is shown
 
     def show(self, image: torch.Tensor, timeout_s: float | None = None) -> None:
         check_shape(image, "H W 3", "monitor image")
