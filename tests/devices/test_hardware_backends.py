@@ -176,8 +176,18 @@ class TestTk:
                 "tk:0?frames=0" + ("" if env_display else "&display=:97&x=0&y=0&width=64&height=48")
             )
             rows, cols = d.shape
-            d.show(torch.rand(rows, cols, 3, generator=torch.Generator().manual_seed(0)))
-            assert d.root.winfo_ismapped()
+            img = torch.rand(rows, cols, 3, generator=torch.Generator().manual_seed(0))
+            d.show(img)
+            assert d.root.winfo_ismapped() and (d.root.winfo_width(), d.root.winfo_height()) == (
+                cols,
+                rows,
+            )
+            # the window shows this image, pixel for pixel (8-bit)
+            photo = d._photo
+            assert (photo.width(), photo.height()) == (cols, rows)
+            for r, c in [(0, 0), (rows - 1, cols - 1), (rows // 2, cols // 3)]:
+                want = tuple(int(round(float(v) * 255)) for v in img[r, c])
+                assert tuple(photo.get(c, r)) == want
             d.close()
         finally:
             if proc is not None:

@@ -134,3 +134,50 @@ class TestManualTurntable:
                 assert ask_terminal("again", 1.0) == "12"
         finally:
             os.close(w)
+
+
+def _has_pyserial() -> bool:
+    try:
+        import serial  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+@pytest.mark.skipif(not _has_pyserial(), reason="pyserial is not installed")
+class TestSerialOverPty:
+    def test_real_port_path(self):
+        """pyserial on a pseudo-terminal, a fake controller thread on the other end."""
+        import os
+        import threading
+        import tty
+
+        master, slave = os.openpty()
+        tty.setraw(slave)  # no echo, no line editing: a plain byte pipe like a USB serial port
+        stop = threading.Event()
+
+        def controller():
+            fake = FakePort()
+            buf = b""
+            while not stop.is_set():
+                try:
+                    chunk = os.read(master, 64)
+                except OSError:
+                    return
+                buf += chunk
+                while b"\n" in buf:
+                    line, buf = buf.split(b"\n", 1)
+                    fake.write(line + b"\n")
+                    os.write(master, b"".join(fake.out))
+                    fake.out.clear()
+
+        t = threading.Thread(target=controller, daemon=True)
+        t.start()
+        try:
+            tt = open_turntable(f"serial:{os.ttyname(slave)}?timeout=2")
+            assert tt.rotate_to(math.radians(60)) == pytest.approx(math.radians(60))
+            tt.close()
+        finally:
+            stop.set()
+            os.close(slave)
+            os.close(master)
