@@ -260,3 +260,20 @@ class TestGroundTruth:
         torch.testing.assert_close(back.render(img), r.render(img))
         with pytest.raises(FormatError, match="weight"):
             TraceResult.from_dict({k: v for k, v in r.as_dict().items() if k != "weight"})
+
+    def test_centre_ray_truth_independent_of_supersampling(self):
+        """The centre-ray fields are the same whether the samples include the centre (S = 1,
+        reused) or not (S = 4, traced separately)."""
+        a = scene([glass_ball(absorption=1.0)], cam=camera(width=20, height=16), supersample=1)
+        b = scene([glass_ball(absorption=1.0)], cam=camera(width=20, height=16), supersample=2)
+        ra, rb = a.trace(dtype=F64), b.trace(dtype=F64)
+        for k in (
+            "hit",
+            "depth",
+            "front_point",
+            "back_normal",
+            "monitor_dir",
+            "n_interfaces",
+            "tir",
+        ):
+            assert torch.equal(getattr(ra, k), getattr(rb, k)), k

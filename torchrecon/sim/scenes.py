@@ -329,8 +329,12 @@ class Scene:
             max_bounces=self.max_bounces,
             T_turntable=T_tt,
         )
+        # with one sample per pixel the samples are the centre rays: record them directly
+        reuse = Sn == 1
+        parts = []
         for g in groups:
             gi = torch.tensor(g, device=dev)
+            record = reuse and 0 in g
             for s0 in range(0, N, chunk):
                 sl = slice(s0, min(N, s0 + chunk))
                 r = trace_rays(
@@ -339,7 +343,7 @@ class Scene:
                     ior=ior[:, g[0]],
                     absorption=absorb[:, gi],
                     environment=env[gi],
-                    record=False,
+                    record=record,
                     **kw,
                 )
                 rc_all[sl, g] = r.monitor_rc[:, None, :].expand(-1, len(g), 2)
@@ -348,23 +352,25 @@ class Scene:
                 bg_all[sl, g] = r.background
                 if 0 in g:
                     first_obj[sl] = r.first_hit_object
+                if record:
+                    parts.append(r)
 
-        # centre rays (channel 0) for the geometric ground truth
-        oc, dc = cam.pixel_rays(None)
-        oc, dc = oc.reshape(-1, 3), dc.reshape(-1, 3)
-        parts = []
-        for s0 in range(0, H * W, chunk):
-            sl = slice(s0, min(H * W, s0 + chunk))
-            parts.append(
-                trace_rays(
-                    oc[sl],
-                    dc[sl],
-                    ior=ior[:, 0],
-                    absorption=absorb[:, :1],
-                    environment=env[:1],
-                    **kw,
+        if not reuse:
+            # centre rays (channel 0) for the geometric ground truth
+            oc, dc = cam.pixel_rays(None)
+            oc, dc = oc.reshape(-1, 3), dc.reshape(-1, 3)
+            for s0 in range(0, H * W, chunk):
+                sl = slice(s0, min(H * W, s0 + chunk))
+                parts.append(
+                    trace_rays(
+                        oc[sl],
+                        dc[sl],
+                        ior=ior[:, 0],
+                        absorption=absorb[:, :1],
+                        environment=env[:1],
+                        **kw,
+                    )
                 )
-            )
 
         def cat(name):
             return torch.cat([getattr(p, name) for p in parts], 0)
