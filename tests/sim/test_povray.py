@@ -24,10 +24,10 @@ needs_povray = pytest.mark.skipif(
 )
 
 
-def _compare(scene, turntable_angle=0.0, object_only=True):
-    rc, valid = render_povray(scene, turntable_angle=turntable_angle)
-    r = scene.trace(dtype=torch.float64, turntable_angle=turntable_angle)
-    ours = r.monitor_rc[:, :, 0, 0]
+def _compare(scene, turntable_angle=0.0, object_only=True, dtype=torch.float64, pov=None):
+    rc, valid = pov if pov is not None else render_povray(scene, turntable_angle=turntable_angle)
+    r = scene.trace(dtype=dtype, turntable_angle=turntable_angle)
+    ours = r.monitor_rc[:, :, 0, 0].double()
     on = r.on_monitor[:, :, 0, 0]
     mask = on & valid
     if object_only:
@@ -50,10 +50,12 @@ class TestPovray:
 
     def test_sphere(self):
         sc = load_scene(ROOT / "configs/scenes/sphere.yaml", overrides=SMALL)
-        err, mask, _, _ = _compare(sc)
-        assert mask.sum() > 2000
-        assert np.mean(err < 0.05) >= 0.99  # the criterion
-        assert np.percentile(err, 99) < 0.01  # what it reaches (~0.005, the quantisation)
+        pov = render_povray(sc)
+        for dtype in (torch.float64, torch.float32):
+            err, mask, _, _ = _compare(sc, dtype=dtype, pov=pov)
+            assert mask.sum() > 3000  # 3212 here
+            assert np.mean(err < 0.05) >= 0.99  # the criterion
+            assert np.percentile(err, 99) < 0.01  # what it reaches (~0.005, the quantisation)
 
     def test_ellipsoid_on_turntable(self):
         sc = load_scene(
