@@ -30,7 +30,9 @@ def run(args: argparse.Namespace) -> int:
     else:
         scene, views = random_scene(int(args.random), table=args.table)
     T1, T2 = robot_views(**views)
-    f1, f2, P, _, _ = scene.render_pair(T1, T2, seed=int(args.seed), noise=not args.no_noise)
+    f1, f2, P, _, _ = scene.render_pair(
+        T1, T2, seed=int(args.seed), noise=not args.no_noise, supersample=int(args.supersample)
+    )
     out.mkdir(parents=True, exist_ok=True)
     f1.save(out / "view1.npz")
     f2.save(out / "view2.npz")
@@ -76,6 +78,7 @@ def register(subparsers) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="noise seed")
     p.add_argument("--no-noise", action="store_true", help="noise-free frames")
+    p.add_argument("--supersample", type=int, default=2, help="sub-rays per pixel side")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=run)

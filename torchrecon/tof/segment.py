@@ -9,8 +9,9 @@ Steps, each a whole-image operation (OpenCV / scikit-image underneath):
    than the disc and keeps the table). On this image a glass shows its two-pass transmittance
    (about 0.3-0.7), the table 1.
 2. **Optimised threshold on two pyramid levels.** Otsu's threshold of the enhanced image,
-   capped at ``ratio_max`` (bright table) or ``ratio_max_dark`` (dark table), extracts the dark
-   pixels; the same is done on the half-resolution level (``cv2.pyrDown``) and a level-0 region
+   capped at ``ratio_max`` (bright table) or ``ratio_max_dark`` (dark table), seeds the dark
+   pixels, which grow (hysteresis) through connected pixels below ``ratio_grow`` (the part of a
+   glass seen through its opening crosses one wall only and is less dark); the same is done on the half-resolution level (``cv2.pyrDown``) and a level-0 region
    is kept only where the coarse level also found dark pixels (thin structures vanish).
 3. **Morphological clean-up**: opening, closing, hole filling.
 4. **Dark-background adaptation.** If the mean amplitude of the valid pixels is below
@@ -34,6 +35,7 @@ import cv2
 import numpy as np
 import torch
 from scipy import ndimage
+from skimage.filters import apply_hysteresis_threshold
 from skimage.measure import label, regionprops
 
 from torchrecon.errors import FormatError
@@ -47,6 +49,10 @@ class SegmentParams:
     background_size: int = 41  # closing disc diameter (px), wider than any object
     ratio_max: float = 0.82  # upper cap on the enhanced-image threshold, bright table
     ratio_max_dark: float = 0.85  # ... dark table
+    ratio_grow: float = (
+        0.85  # hysteresis: pixels below this join a region seeded below the threshold
+    )
+    ratio_grow_dark: float = 0.85
     dark_mean: float = 0.12  # mean amplitude below which the table counts as dark
     pyramid_overlap: float = 0.3  # fraction of a level-0 region the coarse level must confirm
     open_size: int = 3
@@ -138,7 +144,9 @@ def enhance(amplitude: np.ndarray, valid: np.ndarray, background_size: int) -> n
     # invalid pixels get the median of the valid ones so they neither darken nor brighten
     fill = float(np.median(a[valid])) if valid.any() else 1.0
     a_f = np.where(valid, a, fill).astype(np.float32)
-    # a light denoising first: the closing is a local maximum and would follow the noise up
+    # a light denoising first: the closing is a local maximum and would follow the noise up; the
+    # numerator gets an edge-preserving 3x3 median so region borders stay where they are
+    num = cv2.medianBlur(a_f, 3)
     a_f = cv2.GaussianBlur(a_f, (0, 0), 1.0)
     # odd reflection at the border continues the amplitude ramp linearly, so the closing does
     # not lift the background of the image's darker edge (a plain reflection would)
@@ -149,7 +157,7 @@ def enhance(amplitude: np.ndarray, valid: np.ndarray, background_size: int) -> n
     )
     bg = bg[r:-r, r:-r]
     bg = cv2.GaussianBlur(bg, (0, 0), 2.0)
-    ratio = a_f / np.maximum(bg, 1e-6)
+    ratio = num / np.maximum(bg, 1e-6)
     return np.where(valid, ratio, 1.0).astype(np.float32)
 
 
@@ -157,7 +165,7 @@ def _otsu(x: np.ndarray) -> float:
     v = np.clip(x, 0.0, 1.5)
     u8 = np.round(v / 1.5 * 255).astype(np.uint8)
     t, _ = cv2.threshold(u8.reshape(-1, 1), 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    return float(t) / 255 * 1.5
+    return (float(t) + 0.5) / 255 * 1.5  # the boundary above the last dark bin
 
 
 def _split_1d(hist: np.ndarray, sigma: float, valley: float) -> list[int]:
@@ -268,18 +276,27 @@ def segment(frame: ToFFrame, params: SegmentParams | None = None) -> Segmentatio
     p = params or SegmentParams()
     amp = frame.amplitude.detach().cpu().numpy().astype(np.float32)
     valid_t = frame.valid
-    valid = valid_t.cpu().numpy() & (amp > 0)
+    valid = valid_t.cpu().numpy()
+    # pixels with an amplitude take part in the intensity segmentation even where the sensor
+    # gave no depth (glass rims seen at grazing angles are too dark for a range but are part of
+    # the shadow); the 3D tests below use ``valid``
+    seen = np.isfinite(amp) & (amp > 0)
     H, W = amp.shape
-    dark = bool(amp[valid].mean() < p.dark_mean) if valid.any() else False
+    dark = bool(amp[valid & seen].mean() < p.dark_mean) if (valid & seen).any() else False
     cap = p.ratio_max_dark if dark else p.ratio_max
-    ratio = enhance(amp, valid, p.background_size)
-    t0 = min(_otsu(ratio[valid]) if valid.any() else cap, cap)
-    dark0 = (ratio < t0) & valid
+    ratio = enhance(amp, seen, p.background_size)
+    t0 = min(_otsu(ratio[seen]) if seen.any() else cap, cap)
+    # hysteresis: seeds below t0, grown through connected pixels below the high threshold (the
+    # part of a glass seen through its opening crosses one wall only and is less dark)
+    t_hi = max(p.ratio_grow_dark if dark else p.ratio_grow, t0)
+    dark0 = (
+        apply_hysteresis_threshold(np.where(seen, 1.0 - ratio, 0.0), 1.0 - t_hi, 1.0 - t0) & seen
+    )
     # coarse pyramid level
-    amp1 = cv2.pyrDown(np.where(valid, amp, 0).astype(np.float32))
+    amp1 = cv2.pyrDown(np.where(seen, amp, 0).astype(np.float32))
     valid1 = (
         cv2.resize(
-            valid.astype(np.uint8), (amp1.shape[1], amp1.shape[0]), interpolation=cv2.INTER_NEAREST
+            seen.astype(np.uint8), (amp1.shape[1], amp1.shape[0]), interpolation=cv2.INTER_NEAREST
         )
         > 0
     )

@@ -1,0 +1,101 @@
+"""The CLI end to end on a simulated pair."""
+
+from __future__ import annotations
+
+import json
+
+import trimesh
+
+from torchrecon.cli import main
+
+
+def test_simulate_then_detect(tmp_path, capsys):
+    sim = tmp_path / "pair"
+    assert (
+        main(
+            [
+                "simulate-tof",
+                "--scene",
+                "configs/tof/example_scene.yaml",
+                "--out",
+                str(sim),
+                "--supersample",
+                "1",
+            ]
+        )
+        == 0
+    )
+    out = tmp_path / "out"
+    argv = [
+        "tof",
+        str(sim / "view1.npz"),
+        str(sim / "view2.npz"),
+        "--pose",
+        str(sim / "pose.json"),
+        "--out",
+        str(out),
+        "--threads",
+        "1",
+    ]
+    assert main(argv) == 0
+    doc = json.loads((out / "detections.json").read_text())
+    assert doc["format"] == "torchrecon.tof_detections" and doc["version"] == 1
+    transparent = [d for d in doc["detections"] if d["verdict"] == "transparent"]
+    assert len(transparent) >= 1
+    assert all(
+        set(d["scores"]) == {"offset", "rotation", "scale", "between", "plane_angle", "twist"}
+        for d in transparent
+    )
+    cloud = trimesh.load(out / "detections.ply")
+    assert len(cloud.vertices) == sum(d["n_points"] for d in transparent)
+    assert (out / "overlay.png").stat().st_size > 1000
+    assert (out / "cylinders.ply").is_file() and (out / "config.yaml").is_file()
+    # the ground truth written by simulate-tof: the glass is found within 2 cm
+    gt = json.loads((sim / "ground_truth.json").read_text())
+    glass = [o for o in gt["objects"] if o["kind"] == "glass"][0]
+    best = min(
+        sum((a - b) ** 2 for a, b in zip(d["cylinder"]["center"], glass["centroid_view1"])) ** 0.5
+        for d in transparent
+    )
+    assert best < 0.02
+    capsys.readouterr()
+    # no silent overwrite
+    assert main(argv) == 2
+    assert "exists (pass --overwrite" in capsys.readouterr().err
+    assert main(argv + ["--overwrite"]) == 0
+
+
+def test_bad_pose_file_is_one_line(tmp_path, capsys):
+    sim = tmp_path / "pair"
+    assert main(["simulate-tof", "--random", "3", "--out", str(sim), "--supersample", "1"]) == 0
+    bad = tmp_path / "pose.json"
+    bad.write_text(json.dumps({"T_view1_view2": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}))
+    capsys.readouterr()
+    rc = main(
+        [
+            "tof",
+            str(sim / "view1.npz"),
+            str(sim / "view2.npz"),
+            "--pose",
+            str(bad),
+            "--out",
+            str(tmp_path / "o"),
+        ]
+    )
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "expected a 4x4 matrix" in err
+
+
+def test_missing_frame(tmp_path, capsys):
+    rc = main(
+        [
+            "tof",
+            str(tmp_path / "a.npz"),
+            str(tmp_path / "b.npz"),
+            "--pose",
+            "x.json",
+            "--out",
+            str(tmp_path / "o"),
+        ]
+    )
+    assert rc == 2 and "no such file" in capsys.readouterr().err

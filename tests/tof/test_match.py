@@ -1,0 +1,74 @@
+"""Matching: the planar homography of a dark patch, Eq. 1 correspondences, left-the-view."""
+
+from __future__ import annotations
+
+import torch
+
+from torchrecon.geometry.transforms import se3_from_rt, se3_inverse
+from torchrecon.sim.tof import Table, ToFScene, dark_patch, robot_views
+from torchrecon.tof.match import (
+    apply_homography,
+    correspondences,
+    match_candidate,
+    plane_homography,
+)
+from torchrecon.tof.segment import segment
+
+
+def _patch_pair(lateral=0.2):
+    scene = ToFScene(
+        table=Table(albedo=0.7), objects=[dark_patch((0.75, 0.02), (0.09, 0.06), 0.4, 0.12)]
+    )
+    T1, T2 = robot_views(lateral=lateral, dtype=torch.float64)
+    f1, f2, P, g1, _ = scene.render_pair(T1, T2, seed=2, supersample=1)
+    return f1.to(dtype=torch.float32), f2.to(dtype=torch.float32), P, T1
+
+
+class TestMatchCandidate:
+    def test_recovers_the_table_homography_of_a_patch(self):
+        f1, f2, P, T1 = _patch_pair()
+        s1, s2 = segment(f1), segment(f2)
+        assert len(s1.candidates) == 1 and len(s2.candidates) == 1
+        m = match_candidate(f1, f2, s1.candidates[0], s2, P, s1.enhanced)
+        assert m.status == "matched" and m.ecc > 0.9
+        # ground truth: the homography of the table plane z = 0
+        T_c1_w = se3_inverse(T1)
+        n1 = T_c1_w[:3, :3] @ torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+        c1 = T_c1_w[:3, 3]
+        H_true = plane_homography(f1.K, f2.K, P, n1, c1)
+        vs, us = torch.nonzero(s1.candidates[0].mask, as_tuple=True)
+        uv = torch.stack([us, vs], -1).to(torch.float64)
+        err = (apply_homography(m.H, uv) - apply_homography(H_true, uv)).norm(dim=-1)
+        assert float(err.mean()) < 0.5  # pixels
+        assert m.uv1.shape[0] > 0.8 * int(s1.candidates[0].area)
+
+    def test_left_the_view(self):
+        f1, f2, P, _ = _patch_pair()
+        s1, s2 = segment(f1), segment(f2)
+        # pretend the robot turned 60 degrees: the patch is predicted outside view 2
+        R = torch.tensor(
+            [[0.5, 0.0, 0.866], [0.0, 1.0, 0.0], [-0.866, 0.0, 0.5]], dtype=torch.float64
+        )
+        P_far = P @ se3_from_rt(R, torch.zeros(3, dtype=torch.float64))
+        m = match_candidate(f1, f2, s1.candidates[0], s2, P_far, s1.enhanced)
+        assert m.status == "left_view"
+        assert m.uv1.shape[0] == 0
+
+
+class TestCorrespondences:
+    def test_known_translation(self):
+        m1 = torch.zeros(20, 30, dtype=torch.bool)
+        m1[5:10, 5:12] = True
+        m2 = torch.zeros(20, 30, dtype=torch.bool)
+        m2[7:12, 9:16] = True
+        H = torch.tensor([[1.0, 0, 4], [0, 1, 2], [0, 0, 1]], dtype=torch.float64)
+        ones = torch.ones(20, 30, dtype=torch.bool)
+        uv1, uv2, i1, i2 = correspondences(H, m1, m2, ones, ones)
+        assert uv1.shape[0] == 35
+        assert torch.equal(uv2 - uv1, torch.tensor([4.0, 2.0]).expand(35, 2))
+        assert torch.equal(i2, (uv2[:, 1] * 30 + uv2[:, 0]).long())
+
+    def test_empty(self):
+        m = torch.zeros(5, 5, dtype=torch.bool)
+        uv1, uv2, i1, i2 = correspondences(torch.eye(3, dtype=torch.float64), m, m, m, m)
+        assert uv1.shape == (0, 2) and i1.numel() == 0

@@ -1,0 +1,80 @@
+"""Pipeline: bad inputs give one clear line or an explicit verdict, never a crash."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from torchrecon.errors import CalibrationError, FormatError, ShapeError
+from torchrecon.geometry.transforms import se3_from_rt
+from torchrecon.tof.frame import ToFFrame
+from torchrecon.tof.pipeline import STAGES, ToFConfig, detect, load_config
+
+
+class TestBadInput:
+    def test_frames_of_different_sizes(self, empty_pair):
+        f1, f2, P = empty_pair
+        small = ToFFrame(f2.amplitude[:100], f2.depth[:100], f2.points[:100], f2.K)
+        with pytest.raises(
+            ShapeError, match=r"expected view 2 of the size of view 1 \(176x144\), found 176x100"
+        ):
+            detect(f1, small, P)
+
+    def test_pose_not_rigid(self, empty_pair):
+        f1, f2, P = empty_pair
+        bad = P.clone()
+        bad[:3, :3] *= 1.1
+        with pytest.raises(CalibrationError, match="expected a rigid transform"):
+            detect(f1, f2, bad)
+
+    def test_pose_with_nan(self, empty_pair):
+        f1, f2, P = empty_pair
+        bad = P.clone()
+        bad[0, 3] = float("nan")
+        with pytest.raises(CalibrationError, match="finite"):
+            detect(f1, f2, bad)
+
+    def test_no_candidates_is_an_empty_valid_result(self, empty_pair):
+        f1, f2, P = empty_pair
+        res = detect(f1, f2, P)
+        assert res.detections == []
+        doc = json.loads(res.to_json())
+        assert doc["detections"] == [] and doc["stage_counts"] == {s: 0 for s in STAGES}
+
+    def test_nan_depths_are_masked(self, glass_pair):
+        f1 = glass_pair["f1"]
+        depth, pts = f1.depth.clone(), f1.points.clone()
+        g = torch.Generator().manual_seed(0)
+        holes = torch.rand(depth.shape, generator=g) < 0.1
+        depth[holes] = float("nan")
+        pts[holes] = float("nan")
+        holey = ToFFrame(f1.amplitude, depth, pts, f1.K)
+        res = detect(holey, glass_pair["f2"], glass_pair["P"])
+        assert len(res.detections) >= 1
+        for d in res.detections:
+            assert bool(torch.isfinite(d.points).all())
+
+    def test_candidate_left_the_view(self, glass_pair):
+        # a pose that turns the camera 70 degrees: every candidate is predicted outside view 2
+        c, s = 0.342, 0.940
+        R = torch.tensor([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]], dtype=torch.float64)
+        P = glass_pair["P"].to(torch.float64) @ se3_from_rt(R, torch.zeros(3, dtype=torch.float64))
+        res = detect(glass_pair["f1"], glass_pair["f2"], P)
+        assert res.detections and all(d.verdict == "left_view" for d in res.detections)
+        assert all(d.to_dict()["match"]["status"] == "left_view" for d in res.detections)
+
+    def test_bad_config(self, tmp_path):
+        p = tmp_path / "c.yaml"
+        p.write_text("checks: {offset: 3.0, twirl: 2.0}\n")
+        with pytest.raises(FormatError, match="unknown threshold"):
+            load_config(p)
+
+    def test_config_round_trip(self, tmp_path):
+        import yaml
+
+        cfg = ToFConfig()
+        p = tmp_path / "c.yaml"
+        p.write_text(yaml.safe_dump(cfg.to_dict()))
+        assert load_config(p).checks == cfg.checks

@@ -1,0 +1,90 @@
+"""Segmentation: dark regions of known extent, dark tables, empty images, NaN depths."""
+
+from __future__ import annotations
+
+import torch
+
+from torchrecon.tof.frame import ToFFrame
+from torchrecon.tof.segment import SegmentParams, segment
+
+K = torch.tensor([[250.0, 0, 87.5], [0, 250.0, 71.5], [0, 0, 1]])
+
+
+def _plane_frame(amplitude: torch.Tensor, depth: float = 0.9) -> ToFFrame:
+    H, W = amplitude.shape
+    v, u = torch.meshgrid(
+        torch.arange(H, dtype=torch.float32), torch.arange(W, dtype=torch.float32), indexing="ij"
+    )
+    pts = torch.stack(
+        [(u - 87.5) / 250 * depth, (v - 71.5) / 250 * depth, torch.full_like(u, depth)], -1
+    )
+    return ToFFrame(amplitude, pts[..., 2].clone(), pts, K)
+
+
+def _with_dark_box(level: float, dark: float, box=(60, 40, 84, 70)):
+    g = torch.Generator().manual_seed(0)
+    a = torch.full((144, 176), level) * (1 + 0.01 * torch.randn(144, 176, generator=g))
+    u0, v0, u1, v1 = box
+    a[v0:v1, u0:u1] = dark
+    truth = torch.zeros(144, 176, dtype=torch.bool)
+    truth[v0:v1, u0:u1] = True
+    return a, truth
+
+
+def _iou(a, b):
+    return float((a & b).sum()) / float((a | b).sum())
+
+
+class TestSegment:
+    def test_finds_a_dark_region_of_known_extent(self):
+        a, truth = _with_dark_box(0.5, 0.2)
+        seg = segment(_plane_frame(a))
+        assert not seg.dark_background
+        assert len(seg.candidates) == 1
+        c = seg.candidates[0]
+        assert _iou(c.mask, truth) > 0.9
+        assert abs(c.centroid[0] - 71.5) < 1.0 and abs(c.centroid[1] - 54.5) < 1.0
+        assert abs(c.mean_ratio - 0.4) < 0.05  # dark / background
+
+    def test_dark_table_adaptation(self):
+        a, truth = _with_dark_box(0.06, 0.03)
+        seg = segment(_plane_frame(a))
+        assert seg.dark_background
+        assert len(seg.candidates) == 1 and _iou(seg.candidates[0].mask, truth) > 0.9
+
+    def test_uniform_image_has_no_candidates(self):
+        a, _ = _with_dark_box(0.5, 0.5)
+        seg = segment(_plane_frame(a))
+        assert seg.candidates == []
+        assert int(seg.label_image().max()) == 0
+
+    def test_nan_depths_are_masked(self):
+        a, truth = _with_dark_box(0.5, 0.2)
+        f = _plane_frame(a)
+        f.depth[:, :30] = float("nan")
+        f.points[:, :30] = float("nan")
+        seg = segment(f)
+        assert len(seg.candidates) == 1 and _iou(seg.candidates[0].mask, truth) > 0.9
+        assert not bool(seg.candidates[0].mask[:, :30].any())
+
+    def test_non_convex_region_is_omitted(self):
+        a = torch.full((144, 176), 0.5)
+        a[40:48, 40:100] = 0.2  # an L of two bars
+        a[40:100, 40:48] = 0.2
+        seg = segment(_plane_frame(a), SegmentParams(open_size=1))
+        assert seg.candidates == []
+        assert any(c.omitted == "convexity" for c in seg.omitted)
+
+    def test_two_blobs_joined_by_a_bridge_are_split(self):
+        a = torch.full((144, 176), 0.5)
+        a[50:80, 40:64] = 0.2
+        a[50:80, 90:114] = 0.2
+        a[62:66, 64:90] = 0.2  # a thin bridge
+        seg = segment(_plane_frame(a), SegmentParams(open_size=1))
+        assert len(seg.candidates) == 2
+
+    def test_glass_in_simulation(self, glass_pair):
+        seg = segment(glass_pair["f1"])
+        truth = glass_pair["g1"].object_id == 0
+        best = max(_iou(c.mask, truth) for c in seg.candidates)
+        assert best > 0.7
