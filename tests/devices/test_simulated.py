@@ -76,3 +76,34 @@ class TestSimCamera:
             open_camera(f"sim:{tiny_scene}?camera=3")
         with pytest.raises(DeviceError, match="expected a scene YAML file"):
             open_camera("sim:no/such.yaml")
+
+
+class TestSimToF:
+    @pytest.mark.slow
+    def test_frame_is_the_simulators_and_poses_are_the_robots(self):
+        from torchrecon.devices import open_tof
+        from torchrecon.sim.tof import load_tof_scene, robot_views
+
+        path = "configs/tof/example_scene.yaml"
+        tof = open_tof(f"sim:{path}?view=1&seed=3&supersample=1")
+        frame = tof.capture()
+        scene, views = load_tof_scene(path)
+        T1, T2 = robot_views(**views, dtype=torch.float64)
+        ref, _ = scene.render(
+            T1.float(), generator=torch.Generator().manual_seed(3000), supersample=1
+        )
+        assert torch.equal(frame.amplitude, ref.amplitude)
+        assert torch.equal(
+            torch.nan_to_num(frame.depth, nan=-1.0), torch.nan_to_num(ref.depth, nan=-1.0)
+        )
+        assert frame.meta["view"] == 1 and torch.allclose(tof.intrinsics().float(), ref.K)
+        tof2 = open_tof(f"sim:{path}?view=2")
+        assert torch.allclose(tof2.pose(), T2) and torch.allclose(tof.pose(), T1)
+
+    def test_bad_view(self):
+        from torchrecon.devices import open_tof
+
+        with pytest.raises(DeviceError, match="view=1 or view=2"):
+            open_tof("sim:configs/tof/example_scene.yaml?view=3")
+        with pytest.raises(DeviceError, match="expected a ToF scene YAML file"):
+            open_tof("sim:nope.yaml")

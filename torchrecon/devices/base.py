@@ -353,6 +353,7 @@ _BUILTIN: dict[str, dict[str, str]] = {
     },
     "tof": {
         "oak-tof": "torchrecon.devices.depthai:open_tof",
+        "sim": "torchrecon.devices.simulated:open_tof",
         "replay": "torchrecon.devices.replay:open_tof",
     },
 }

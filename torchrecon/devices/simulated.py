@@ -26,6 +26,7 @@ import torch
 from torchrecon.capture.format import CameraCalib, FrameRecord, MonitorCalib
 from torchrecon.devices.base import (
     CameraBase,
+    DeviceBase,
     DeviceContext,
     DeviceURI,
     DisplayBase,
@@ -216,6 +217,63 @@ class SimTurntable(TurntableBase):
         }
 
 
+class SimToF(DeviceBase):
+    """The ToF virtual lab (:mod:`torchrecon.sim.tof`): ``sim:TOF_SCENE.yaml?view=1``.
+
+    ``view`` 1 or 2 is the robot's first or second pose of the scene's ``views`` section
+    (:func:`torchrecon.sim.tof.robot_views`); frame ``k`` of a session gets the noise of
+    ``Generator(seed * 1000 + k)``.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        view: int = 1,
+        seed: int = 0,
+        supersample: int = 2,
+        noise: bool = True,
+    ):
+        from torchrecon.sim.tof import load_tof_scene, robot_views
+
+        p = Path(path)
+        if not p.is_file():
+            raise DeviceError(
+                f"tof sim:{path}: expected a ToF scene YAML file, found none (e.g. configs/tof/example_scene.yaml)"
+            )
+        if view not in (1, 2):
+            raise DeviceError(f"tof sim:{path}: expected view=1 or view=2, found {view}")
+        self.scene, views = load_tof_scene(p)
+        self.T_world_cam = robot_views(**views, dtype=torch.float64)[view - 1]
+        self.view, self.seed, self.supersample, self.noise = (
+            view,
+            int(seed),
+            int(supersample),
+            bool(noise),
+        )
+        self.name = f"sim:{self.scene.name}#tof{view}"
+        self._count = 0
+
+    def capture(self, timeout_s: float | None = None):
+        """One ToFFrame (amplitude ``(H, W)``, depth ``(H, W)``, points ``(H, W, 3)``, K)."""
+        g = torch.Generator().manual_seed(self.seed * 1000 + self._count)
+        self._count += 1
+        frame, _ = self.scene.render(
+            self.T_world_cam.to(torch.float32),
+            generator=g,
+            noise=self.noise,
+            supersample=self.supersample,
+        )
+        frame.meta.update({"sensor": self.name, "view": self.view})
+        return frame
+
+    def intrinsics(self) -> torch.Tensor:
+        return self.scene.sensor.K(torch.float64)
+
+    def pose(self) -> torch.Tensor:
+        """``T_world_cam (4, 4)`` of this view (what a robot's odometry would report)."""
+        return self.T_world_cam.clone()
+
+
 def open_camera(uri: DeviceURI, context: DeviceContext) -> SimCamera:
     uri.check_options(("camera", "seed", "noise"))
     return SimCamera(
@@ -236,11 +294,24 @@ def open_turntable(uri: DeviceURI, context: DeviceContext) -> SimTurntable:
     return SimTurntable(_lab(uri, context))
 
 
+def open_tof(uri: DeviceURI, context: DeviceContext) -> SimToF:
+    uri.check_options(("view", "seed", "supersample", "noise"))
+    return SimToF(
+        uri.target,
+        view=uri.get("view", 1, int),
+        seed=uri.get("seed", 0, int),
+        supersample=uri.get("supersample", 2, int),
+        noise=uri.get("noise", True, bool),
+    )
+
+
 __all__ = [
     "SimLab",
     "SimCamera",
     "SimDisplay",
     "SimTurntable",
+    "SimToF",
+    "open_tof",
     "open_camera",
     "open_display",
     "open_turntable",
