@@ -348,6 +348,14 @@ class TestRender:
         with pytest.raises(ShapeError, match="values"):
             result.render_lines(torch.zeros(result.monitor.n_rows + 1, 3), "row")
 
+    def test_integer_images(self, result):
+        img = torch.randint(
+            0, 256, (result.monitor.n_rows, result.monitor.n_cols, 3), dtype=torch.uint8
+        )
+        torch.testing.assert_close(result.render(img), result.render(img.float() / 255))
+        with pytest.raises(ShapeError, match="int32"):
+            result.render(img.to(torch.int32))
+
     def test_batched_shapes(self, result):
         imgs = torch.rand(4, result.monitor.n_rows, result.monitor.n_cols, 3)
         out = result.render(imgs)

@@ -33,8 +33,6 @@ from torchrecon.geometry.cameras import PinholeCamera
 from torchrecon.geometry.optics import fresnel_transmittance, refract
 from torchrecon.shape_check import check_shape
 
-ENDED_NONE, ENDED_MONITOR, ENDED_OPAQUE, ENDED_LOST = 0, 1, 2, 3
-
 
 def _rotation_about_axis(axis_point, axis_dir, angle: float, like: torch.Tensor) -> torch.Tensor:
     """(4, 4) world transform rotating by ``angle`` (rad, right-handed) about a line."""
@@ -465,7 +463,8 @@ class TraceResult:
 
         Args:
             monitor_images: ``(T, n_rows, n_cols, C)`` or ``(n_rows, n_cols, C)`` display values
-                in [0, 1] (the monitor emits ``brightness * value ** gamma``).
+                in [0, 1] (the monitor emits ``brightness * value ** gamma``); uint8 and uint16
+                images are scaled by 1/255 and 1/65535.
             noise_sigma: std of additive Gaussian camera noise (fraction of white).
             generator: random generator of the noise.
 
@@ -480,8 +479,7 @@ class TraceResult:
             f"T {self.monitor.n_rows} {self.monitor.n_cols} {self.channels}",
             "monitor_images",
         )
-        if not imgs.is_floating_point():
-            imgs = imgs.float()
+        imgs = _as_display_values(imgs)
         T = imgs.shape[0]
         em = self._emitted(imgs).reshape(T, -1, self.channels)
         lp = self.landing_pixels()
@@ -512,8 +510,7 @@ class TraceResult:
         single = values.dim() == 2
         vals = values[None] if single else values
         check_shape(vals, f"T {L} {self.channels}", f"values (axis={axis})")
-        if not vals.is_floating_point():
-            vals = vals.float()
+        vals = _as_display_values(vals)
         em = self._emitted(vals)
         index = self.landing_pixels()[..., a]
         out = self._gather_render(em, index, noise_sigma, generator)
@@ -569,6 +566,17 @@ class TraceResult:
                 int(d["camera_height"]),
             )
         return cls(**t, monitor=monitor, camera=camera)
+
+
+def _as_display_values(x: torch.Tensor) -> torch.Tensor:
+    """Float display values in [0, 1]: uint8 / 255, uint16 / 65535, floats unchanged."""
+    if x.is_floating_point():
+        return x
+    if x.dtype == torch.uint8:
+        return x.float() / 255.0
+    if x.dtype == torch.uint16:
+        return x.float() / 65535.0
+    raise ShapeError(f"monitor values: expected float, uint8 or uint16, found {x.dtype}")
 
 
 def _axis_index(axis: str) -> int:
