@@ -136,11 +136,13 @@ def intersect_depth_map(
         slope = (g1 - g0) / h
     H, W = depth.shape
     inside = (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
-    ok = (g0.abs() < tol) & (slope > 0.05) & inside & torch.isfinite(g0)
+    ok = (g0.abs() < tol) & (slope.abs() > 0.05) & inside & torch.isfinite(g0)
     slope_safe = torch.where(ok, slope, torch.ones_like(slope))
     gd, uv = g(t, depth[..., None])
     t_out = t - torch.where(ok, gd - gd.detach(), torch.zeros_like(gd)) / slope_safe
-    return t_out, uv, ok
+    # the hit's pixel, differentiable through t (where the other map's normals are sampled)
+    uv_out, _ = _project(camera, origins + t_out[:, None] * dirs)
+    return t_out, uv_out, ok
 
 
 def pnc_term(P: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
@@ -215,7 +217,11 @@ class PNCConfig:
     strides: tuple[int, ...] = (4, 2, 1)
     iters: tuple[int, ...] = (300, 150, 100)
     lr: float = 0.02
-    lr_ior: float = 0.01
+    lr_ior: float = 0.0
+    search_rounds: int = 3
+    search_inner: int = 25
+    search_offset: float = 0.04
+    search_ior: float = 0.06
     pyramid: bool = True
     pyramid_min: int = 4
     lr_decay: float = 0.1
@@ -485,9 +491,13 @@ def _resample_depth(depth: torch.Tensor, src: PinholeCamera, dst: PinholeCamera)
     Ks = src.K[0]
     u = Ks[0, 0] * d[:, 0] + Ks[0, 1] * d[:, 1] + Ks[0, 2]
     v = Ks[1, 1] * d[:, 1] + Ks[1, 2]
-    return sample_grid(depth[..., None], torch.stack([u, v], -1))[:, 0].reshape(
-        dst.height, dst.width
-    )
+    H, W = depth.shape
+    g = torch.stack([2.0 * u / max(W - 1, 1) - 1.0, 2.0 * v / max(H - 1, 1) - 1.0], -1)
+    out = F.grid_sample(
+        depth[None, None], g.reshape(1, -1, 1, 2).to(depth.dtype), mode="bicubic",
+        padding_mode="border", align_corners=True,
+    )  # fmt: skip
+    return out.reshape(dst.height, dst.width)
 
 
 # ============================================================================ optimiser
@@ -511,11 +521,12 @@ class _LevelProblem:
             if h <= cfg.pyramid_min or w <= cfg.pyramid_min or not cfg.pyramid:
                 break
             s *= 2
-        self.ior_raw = ior_raw.detach().clone().requires_grad_(cfg.estimate_ior)
+        self.fit_ior = bool(cfg.estimate_ior and cfg.lr_ior > 0)
+        self.ior_raw = ior_raw.detach().clone().requires_grad_(self.fit_ior)
         self.last: dict = {}
 
     def params(self) -> list[torch.Tensor]:
-        return self.xs + ([self.ior_raw] if self.cfg.estimate_ior else [])
+        return self.xs + ([self.ior_raw] if self.fit_ior else [])
 
     def depths(self) -> torch.Tensor:
         tot = self.xs[0]
@@ -566,8 +577,8 @@ def _run_level(
     prob: _LevelProblem, li: int, stride: int, n_adam: int, n_lbfgs: int, history, progress
 ):
     cfg = prob.cfg
-    groups = [{"params": prob.xs, "lr": cfg.lr}]
-    if cfg.estimate_ior:
+    groups = [{"params": prob.xs, "lr": cfg.lr / math.sqrt(len(prob.xs))}]
+    if prob.fit_ior:
         groups.append({"params": [prob.ior_raw], "lr": cfg.lr_ior})
     phases = []
     if n_adam > 0:
@@ -607,6 +618,84 @@ def _run_level(
                 progress(rec)
             it_total += 1
     prob.lv.fixed = None
+
+
+def _inner_solve(D: torch.Tensor, ior: float, radius: float, lv: _Level, cfg, n: int):
+    """Fit the fast (per-pixel) modes at a fixed IOR: ``(energy, depths)``."""
+    c = PNCConfig(**{**asdict(cfg), "estimate_ior": False})
+    prob = _LevelProblem(D, radius, lv, c, torch.tensor(math.log(ior - 1.0), dtype=D.dtype))
+    lv.t_cache = [None, None]
+    _run_level(prob, 0, 0, n, 0, [], None)
+    with torch.no_grad():
+        E, _ = prob.energy()
+    return float(E), prob.depths().detach()
+
+
+def _parabola_min(xs: list[float], es: list[float], lo: float, hi: float) -> float:
+    """Vertex of the parabola through three points, clipped to ``[lo, hi]``."""
+    (x0, x1, x2), (e0, e1, e2) = xs, es
+    den = (x0 - x1) * (x0 - x2) * (x1 - x2)
+    a = (x2 * (e1 - e0) + x1 * (e0 - e2) + x0 * (e2 - e1)) / den
+    b = (x2 * x2 * (e0 - e1) + x1 * x1 * (e2 - e0) + x0 * x0 * (e1 - e2)) / den
+    if a <= 0:
+        return xs[int(np.argmin(es))]
+    return float(min(max(-b / (2 * a), lo), hi))
+
+
+def global_search(
+    D: torch.Tensor, ior: float, radius: float, lv: _Level, cfg, history: list | None = None
+) -> tuple[torch.Tensor, float]:
+    """Coordinate search over the two weakly determined global modes, the common depth offset
+    (the object thicker or thinner) and the refractive index, each by a parabola through three
+    profile energies (every profile point re-fits the per-pixel modes with a short Adam run,
+    warm-started). Gradient descent alone crawls along this valley; the profile steps across.
+    Returns the best depths ``(2, H, W)`` and IOR."""
+    step_d, step_n = cfg.search_offset * radius, cfg.search_ior
+    E_best, D_best = _inner_solve(D, ior, radius, lv, cfg, cfg.search_inner)
+    for r in range(cfg.search_rounds):
+        # offset
+        cand = [-step_d, 0.0, step_d]
+        res = [
+            _inner_solve(D_best + d, ior, radius, lv, cfg, cfg.search_inner)
+            for d in (cand[0], cand[2])
+        ]
+        es = [res[0][0], E_best, res[1][0]]
+        d_star = _parabola_min(cand, es, -2 * step_d, 2 * step_d)
+        E_new, D_new = _inner_solve(D_best + d_star, ior, radius, lv, cfg, cfg.search_inner)
+        pool = [(E_new, D_new), (E_best, D_best), *res]
+        E_best, D_best = min(pool, key=lambda t: t[0])
+        if not cfg.estimate_ior or cfg.search_ior <= 0:
+            step_d *= 0.5
+            continue
+        # refractive index
+        cn = [max(1.05, ior - step_n), ior, ior + step_n]
+        res = [_inner_solve(D_best, n_, radius, lv, cfg, cfg.search_inner) for n_ in (cn[0], cn[2])]
+        es = [res[0][0], E_best, res[1][0]]
+        n_star = _parabola_min(cn, es, max(1.05, ior - 2 * step_n), ior + 2 * step_n)
+        E_new, D_new = _inner_solve(D_best, n_star, radius, lv, cfg, cfg.search_inner)
+        pool = [
+            (E_new, D_new, n_star),
+            (E_best, D_best, ior),
+            (res[0][0], res[0][1], cn[0]),
+            (res[1][0], res[1][1], cn[2]),
+        ]
+        E_best, D_best, ior = min(pool, key=lambda t: t[0])
+        if history is not None:
+            history.append(
+                {
+                    "level": -1,
+                    "stride": 0,
+                    "optimizer": "search",
+                    "iter": r,
+                    "energy": E_best,
+                    "E_pnc": E_best,
+                    "E_so": 0.0,
+                    "ior": ior,
+                    "n_terms": 0,
+                }
+            )
+        step_d, step_n = 0.5 * step_d, 0.5 * step_n
+    return D_best, float(ior)
 
 
 def reconstruct(
@@ -687,6 +776,9 @@ def reconstruct(
                     f"{n_all - n_ok} of {n_all} that never meet the other view's surface "
                     f"(wrong calibration, or views not of one object?)"
                 )
+        if li == 0 and cfg.search_rounds > 0:
+            D0, ior0 = global_search(D0, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history)
+            ior_raw = torch.tensor(math.log(ior0 - 1.0), dtype=dtype, device=device)
         prob = _LevelProblem(D0, radius, lv, cfg, ior_raw)
         _run_level(prob, li, stride, cfg.iters[li], lb_iters[li], history, progress)
         with torch.no_grad():

@@ -1,0 +1,219 @@
+"""The PNC building blocks: Snell normals of a path, ray casting into a depth map, energies."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from torchrecon.errors import ShapeError
+from torchrecon.geometry.cameras import PinholeCamera
+from torchrecon.geometry.optics import refract
+from torchrecon.geometry.transforms import look_at
+from torchrecon.surface import pnc
+from torchrecon.surface.pnc import (
+    coupled_energy,
+    intersect_depth_map,
+    pnc_term,
+    sample_grid,
+    smoothness,
+    snell_normals_path,
+)
+
+from .conftest import truth_depths
+
+
+def _cam(size=16, dtype=torch.float64):
+    T = look_at(
+        torch.tensor([[0.0, -0.6, 0.0]], dtype=dtype),
+        torch.zeros(1, 3, dtype=dtype),
+        torch.tensor([[0.0, 0.0, 1.0]], dtype=dtype),
+    )
+    return PinholeCamera.from_fov(size, size, 0.3, T)
+
+
+class TestSnellNormalsPath:
+    def test_sphere_path_recovers_true_normals(self, sphere32):
+        _, _, gts, _ = sphere32
+        g = gts[0]
+        m = g.valid
+        c = g.camera.centers[0]
+        S_f, S_b, seg = snell_normals_path(
+            g.front_point[m],
+            g.back_point[m],
+            c,
+            g.in_dir[m],
+            torch.tensor(1.5, dtype=torch.float64),
+        )
+        cf = (S_f * g.front_normal[m]).sum(-1).abs()
+        cb = (S_b * g.back_normal[m]).sum(-1).abs()
+        assert float(cf.min()) > 1 - 1e-10 and float(cb.min()) > 1 - 1e-10
+        assert float(seg.min()) > 0
+
+    @settings(max_examples=40, deadline=None)
+    @given(
+        st.floats(-0.6, 0.6), st.floats(-0.6, 0.6), st.floats(-0.6, 0.6), st.floats(-0.6, 0.6),
+        st.floats(1.2, 2.0),
+    )  # fmt: skip
+    def test_refracted_two_interface_path(self, a, b, c, d, n):
+        # build a path through two tilted interfaces with refract() and recover both normals
+        dt = torch.float64
+        d_in = torch.nn.functional.normalize(
+            torch.tensor([[0.1 * a, 1.0, 0.1 * b]], dtype=dt), dim=-1
+        )
+        nb = torch.nn.functional.normalize(torch.tensor([[a, 1.0, b]], dtype=dt), dim=-1)
+        nf = torch.nn.functional.normalize(torch.tensor([[c, -1.0, d]], dtype=dt), dim=-1)
+        inner, tir1 = refract(d_in, nb, 1.0 / n)
+        out, tir2 = refract(inner, nf, n)
+        if bool(tir1.any() or tir2.any()):
+            return
+        B = torch.zeros(1, 3, dtype=dt)
+        Fp = B + 0.05 * inner
+        cam = Fp + 0.6 * out
+        S_f, S_b, _ = snell_normals_path(Fp, B, cam[0], d_in, torch.tensor(n, dtype=dt))
+        assert float((S_f * nf).sum().abs()) == pytest.approx(1.0, abs=1e-9)
+        assert float((S_b * nb).sum().abs()) == pytest.approx(1.0, abs=1e-9)
+
+    def test_gradcheck(self):
+        g = torch.Generator().manual_seed(0)
+        dt = torch.float64
+        Fp = (torch.randn(5, 3, generator=g, dtype=dt) * 0.01).requires_grad_(True)
+        B = (
+            torch.randn(5, 3, generator=g, dtype=dt) * 0.01 + torch.tensor([0, 0.08, 0], dtype=dt)
+        ).requires_grad_(True)
+        c = torch.tensor([0.0, -0.6, 0.0], dtype=dt)
+        d = torch.nn.functional.normalize(
+            torch.randn(5, 3, generator=g, dtype=dt) * 0.1 + torch.tensor([0, -1.0, 0], dtype=dt),
+            dim=-1,
+        )
+        n = torch.tensor(1.5, dtype=dt, requires_grad=True)
+
+        def f(Fp, B, n):
+            S_f, S_b, seg = snell_normals_path(Fp, B, c, d, n)
+            return S_f, S_b, seg
+
+        assert torch.autograd.gradcheck(f, (Fp, B, n))
+
+    def test_bad_shapes(self):
+        with pytest.raises(ShapeError, match="back"):
+            snell_normals_path(
+                torch.zeros(4, 3), torch.zeros(3, 3), torch.zeros(3), torch.zeros(4, 3), 1.5
+            )
+
+
+class TestPncTerm:
+    def test_values(self):
+        P = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+        S = torch.tensor([[0.0, 0.0, -1.0], [0.0, math.sin(0.1), math.cos(0.1)], [0.0, 1.0, 0.0]])
+        e = pnc_term(P, S)
+        assert torch.allclose(e, torch.tensor([0.0, 1 - math.cos(0.1), 1.0]), atol=1e-7)
+
+
+class TestSmoothness:
+    def test_known_values(self):
+        D = torch.arange(12.0, dtype=torch.float64).reshape(1, 3, 4)  # x step 1, y step 4
+        fp = torch.tensor([1.0], dtype=torch.float64)
+        assert float(smoothness(D, fp, 1)) == pytest.approx(0.5 * (1 + 16))
+        assert float(smoothness(D, fp, 2)) == pytest.approx(0.0)  # a plane has no 2nd differences
+        assert float(smoothness(D, 2 * fp, 1)) == pytest.approx(0.5 * (1 + 16) / 4)
+
+    def test_gradcheck(self):
+        D = torch.randn(2, 5, 6, dtype=torch.float64, requires_grad=True)
+        fp = torch.tensor([0.5, 0.7], dtype=torch.float64)
+        for order in (1, 2):
+            assert torch.autograd.gradcheck(lambda x: smoothness(x, fp, order), (D,))
+        with pytest.raises(ShapeError, match="smooth_order"):
+            smoothness(D, fp, 3)
+
+
+class TestSampleGrid:
+    def test_bilinear_at_centres_and_between(self):
+        g = torch.arange(12.0, dtype=torch.float64).reshape(3, 4, 1)
+        uv = torch.tensor([[0.0, 0.0], [3.0, 2.0], [1.5, 0.5]], dtype=torch.float64)
+        out = sample_grid(g, uv)[:, 0]
+        # the grid is the linear function 4 v + u, which bilinear interpolation reproduces
+        assert torch.allclose(out, 4 * uv[:, 1] + uv[:, 0])
+
+
+class TestIntersectDepthMap:
+    def test_plane_known_answer(self):
+        cam = _cam()
+        D = torch.full((16, 16), 0.62, dtype=torch.float64)  # the plane y = 0.02 in world
+        o = torch.tensor([[0.01, 0.3, 0.0], [-0.02, 0.3, 0.01]], dtype=torch.float64)
+        d = torch.nn.functional.normalize(
+            torch.tensor([[0.0, -1.0, 0.05], [0.1, -1.0, 0.0]], dtype=torch.float64), dim=-1
+        )
+        t, uv, ok = intersect_depth_map(o, d, D, cam, torch.zeros(2, dtype=torch.float64))
+        assert bool(ok.all())
+        x = o + t[:, None] * d
+        assert torch.allclose(x[:, 1], torch.full((2,), 0.02, dtype=torch.float64), atol=1e-10)
+
+    def test_gradcheck_implicit(self):
+        cam = _cam(6)
+        yy, xx = torch.meshgrid(torch.arange(6.0), torch.arange(6.0), indexing="ij")
+        D = (0.6 + 0.002 * torch.sin(0.7 * xx) + 0.001 * yy).to(torch.float64).requires_grad_(True)
+        o = torch.tensor([[0.002, 0.3, 0.001], [-0.004, 0.3, 0.003]], dtype=torch.float64)
+        d = torch.nn.functional.normalize(
+            torch.tensor([[0.0, -1.0, 0.01], [0.02, -1.0, 0.0]], dtype=torch.float64), dim=-1
+        )
+
+        def f(D):
+            return intersect_depth_map(
+                o, d, D, cam, torch.full((2,), 0.3, dtype=torch.float64), iters=15, tol=1e-9
+            )[0]
+
+        assert bool(
+            intersect_depth_map(o, d, D, cam, torch.full((2,), 0.3, dtype=torch.float64))[2].all()
+        )
+        assert torch.autograd.gradcheck(f, (D,), atol=1e-6)
+
+    def test_miss_is_flagged(self):
+        cam = _cam()
+        D = torch.full((16, 16), 0.62, dtype=torch.float64)
+        o = torch.tensor([[0.01, 0.3, 0.0]], dtype=torch.float64)
+        d = torch.tensor([[1.0, 0.0, 0.0]], dtype=torch.float64)  # parallel to the plane
+        _, _, ok = intersect_depth_map(o, d, D, cam, torch.zeros(1, dtype=torch.float64))
+        assert not bool(ok.any())
+
+
+class TestCoupledEnergy:
+    def test_truth_is_a_minimum_of_the_offset_and_ior(self, sphere32):
+        _, _, gts, views = sphere32
+        Dt = truth_depths(gts, views)
+        lv = pnc._level(views, Dt[0][views[0].valid].median())
+        n = torch.tensor(1.5, dtype=torch.float64)
+
+        def E(D, n=n):
+            lv.t_cache = [None, None]
+            return float(coupled_energy(D, n, lv, 0.0)[1]["E_pnc"])
+
+        e0 = E(Dt)
+        assert e0 < 3e-4  # PCA discretisation on a 32 x 32 grid
+        for dd in (-0.003, 0.003):  # both surfaces 3 mm farther / nearer
+            assert E(Dt + dd) > 1.5 * e0
+        for nn in (1.4, 1.6):
+            assert E(Dt, torch.tensor(nn, dtype=torch.float64)) > 2 * e0
+
+    def test_gradcheck_small(self, sphere32):
+        _, _, gts, views = sphere32
+        vs = [v.subsample(4) for v in views]
+        Dt = truth_depths(gts, views)[:, ::4, ::4].clone()
+        lv = pnc._level(vs, Dt[0].median())
+        with torch.no_grad():
+            _, terms = coupled_energy(Dt, torch.tensor(1.5, dtype=torch.float64), lv, 0.0)
+        lv.fixed = ([m.clone() for m in terms["ok_front"]], [m.clone() for m in terms["ok_back"]])
+        lv.n_fixed = 1
+        x = (
+            Dt
+            + 1e-4
+            * torch.randn(Dt.shape, generator=torch.Generator().manual_seed(1), dtype=Dt.dtype)
+        ).requires_grad_(True)
+        n = torch.tensor(1.5, dtype=torch.float64, requires_grad=True)
+
+        def f(D, n):
+            return coupled_energy(D, n, lv, 1e-3, 2, newton_iters=30)[0]
+
+        assert torch.autograd.gradcheck(f, (x, n), eps=1e-7, atol=1e-5, rtol=1e-3, fast_mode=True)

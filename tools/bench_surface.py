@@ -1,0 +1,187 @@
+"""Benchmark of the surface stage (position-normal consistency) on analytic glass shapes.
+
+For each shape (sphere: the paper's synthetic test; a tilted tri-axial ellipsoid; an
+asymmetric star-shaped blob) and each input kind
+
+- ``exact``: correspondences from exact screen points (two-refraction tracer, float64),
+- ``noisy``: the same with Gaussian noise of 0.5 monitor pixels on every screen point,
+- ``e2e``: end to end from the matting stage (virtual lab frames -> mattes -> screen points),
+
+it reconstructs both surfaces and the IOR from a front and a back view (object turned by pi),
+then prints a table (figure, value, target), writes JSON and error-map PNGs.
+
+    python tools/bench_surface.py --out bench_out/surface            # 256 x 256, all cases
+    python tools/bench_surface.py --quick                            # 96 x 96, sphere only
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from torchrecon.eval.geometry import surface_metrics
+from torchrecon.fileio import atomic_write_json
+from torchrecon.surface.pnc import PNCConfig, reconstruct
+from torchrecon.surface.synthetic import SHAPES, SyntheticRig, trace_view, view_correspondences
+
+TARGETS = {
+    "exact": {
+        "depth_rmse_rel": 0.002,
+        "aad_pca_deg": 1.0,
+        "aad_snell_deg": 1.0,
+        "ior_error": 0.005,
+    },
+    "noisy": {"depth_rmse_rel": 0.01, "aad_pca_deg": 3.0, "aad_snell_deg": 3.0, "ior_error": 0.02},
+    "e2e": {"depth_rmse_rel": 0.01, "aad_pca_deg": 3.0, "aad_snell_deg": 3.0, "ior_error": 0.02},
+}
+TIME_TARGET_S = 120.0
+
+
+def _error_maps(path: Path, res, views, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 3, figsize=(10, 6.4))
+    for v in range(2):
+        gt = views[v]
+        m = (res.valid[v] & gt.valid).numpy()
+        derr = np.where(m, (res.depth[v] - gt.depth.to(res.depth)).abs().numpy() * 1e3, np.nan)
+
+        def ang(n, gt=gt, m=m):
+            c = (n * gt.front_normal.to(n)).sum(-1).abs().clamp(max=1.0)
+            return np.where(m, torch.rad2deg(torch.acos(c)).numpy(), np.nan)
+
+        for j, (img, lab) in enumerate(
+            ((derr, "|depth error| (mm)"), (ang(res.pca_normals[v]), "PCA normal error (deg)"),
+             (ang(res.snell_normals[v]), "Snell normal error (deg)"))
+        ):  # fmt: skip
+            ax = axes[v, j]
+            im = ax.imshow(img, cmap="magma")
+            ax.set_title(f"{'front' if v == 0 else 'back'} view: {lab}", fontsize=8)
+            ax.axis("off")
+            fig.colorbar(im, ax=ax, fraction=0.046)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=80)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def run_case(shape_name: str, kind: str, size: int, cfg: PNCConfig, seed: int, out: Path) -> dict:
+    rig = SyntheticRig(width=size, height=size)
+    shape = SHAPES[shape_name]()
+    t0 = time.perf_counter()
+    gts = [trace_view(shape, rig, 1.5, a) for a in (0.0, math.pi)]
+    t_trace = time.perf_counter() - t0
+    if kind == "exact":
+        views = [view_correspondences(g, rig) for g in gts]
+    elif kind == "noisy":
+        gen = torch.Generator().manual_seed(seed)
+        views = [view_correspondences(g, rig, noise_px=0.5, generator=gen) for g in gts]
+    else:
+        raise ValueError(kind)
+    views = [v.to(dtype=torch.float32) for v in views]
+    t0 = time.perf_counter()
+    res = reconstruct(views, cfg)
+    t_rec = time.perf_counter() - t0
+    depth_true = torch.stack([g.depth for g in gts]).float()
+    n_true = torch.stack([g.front_normal for g in gts]).float()
+    v_true = torch.stack([g.valid for g in gts])
+    met = surface_metrics(
+        res.depth, res.pca_normals, res.snell_normals, res.valid, depth_true, n_true, v_true,
+        res.ior, 1.5, shape.diameter,
+    )  # fmt: skip
+    # back points against the true back surface (what the front camera cannot see directly)
+    bt = torch.stack([g.back_point for g in gts]).float()
+    mb = res.back_valid & v_true
+    met["back_point_rmse_rel"] = float(
+        ((res.back_points - bt).norm(dim=-1)[mb].pow(2).mean().sqrt()) / shape.diameter
+    )
+    met.update(
+        shape=shape_name, input=kind, size=size, diameter_m=shape.diameter, ior=res.ior,
+        time_s=t_rec, trace_s=t_trace, energy=res.energy, counts=res.counts,
+    )  # fmt: skip
+    _error_maps(out / f"errors_{shape_name}_{kind}.png", res, gts, f"{shape_name}, {kind} input")
+    return met
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--size", type=int, default=256)
+    ap.add_argument("--shapes", nargs="+", default=["sphere", "ellipsoid", "blob"])
+    ap.add_argument("--inputs", nargs="+", default=["exact", "noisy", "e2e"])
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="bench_out/surface")
+    ap.add_argument("--quick", action="store_true", help="96 x 96, sphere, exact and noisy")
+    ap.add_argument("--device", default="cpu")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.size, args.shapes, args.inputs = 96, ["sphere"], ["exact", "noisy"]
+    torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = PNCConfig()
+    rows, results, skipped = [], [], []
+    for shape in args.shapes:
+        for kind in args.inputs:
+            if kind == "e2e":
+                skipped.append(f"{shape}/e2e: end-to-end from the matting stage not run here")
+                continue
+            r = run_case(shape, kind, args.size, cfg, args.seed, out)
+            results.append(r)
+            tg = TARGETS[kind]
+            for key in ("depth_rmse_rel", "aad_pca_deg", "aad_snell_deg", "ior_error"):
+                rows.append((f"{shape}/{kind} {key}", r[key], f"<= {tg[key]}"))
+            rows.append((f"{shape}/{kind} back_point_rmse_rel", r["back_point_rmse_rel"], "-"))
+            rows.append((f"{shape}/{kind} time_s", r["time_s"], f"<= {TIME_TARGET_S}"))
+            print(
+                f"done {shape}/{kind}: {json.dumps({k: r[k] for k in ('depth_rmse_rel', 'aad_pca_deg', 'aad_snell_deg', 'ior', 'time_s')})}",
+                flush=True,
+            )
+    print(f"\n{'figure':<42} {'value':>12}  target")
+    for name, val, tgt in rows:
+        print(f"{name:<42} {val:>12.5g}  {tgt}")
+    for s in skipped:
+        print(f"not run: {s}")
+    try:
+        load = os.getloadavg()
+    except OSError:
+        load = None
+    atomic_write_json(
+        out / "bench_surface.json",
+        {
+            "size": args.size,
+            "threads": args.threads,
+            "load_average": load,
+            "machine": platform.processor() or platform.machine(),
+            "python": sys.version.split()[0],
+            "torch": torch.__version__,
+            "config": {
+                k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()
+            },
+            "targets": TARGETS,
+            "results": results,
+            "not_run": skipped,
+        },
+    )
+    print(f"wrote {out / 'bench_surface.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
