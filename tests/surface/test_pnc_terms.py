@@ -124,7 +124,7 @@ class TestSmoothness:
         D = torch.randn(2, 5, 6, dtype=torch.float64, requires_grad=True)
         fp = torch.tensor([0.5, 0.7], dtype=torch.float64)
         for order in (1, 2):
-            assert torch.autograd.gradcheck(lambda x: smoothness(x, fp, order), (D,))
+            assert torch.autograd.gradcheck(lambda x, o=order: smoothness(x, fp, o), (D,))
         with pytest.raises(ShapeError, match="smooth_order"):
             smoothness(D, fp, 3)
 
