@@ -160,6 +160,41 @@ class TestIdenticalToSimulate:
             == CaptureManifest.load(tmp_path / "plan").patterns
         )
 
+    def test_two_cameras(self, tmp_path):
+        cams = [
+            {
+                "name": "cam0",
+                "eye": [0.0, -0.6, 0.1],
+                "target": [0.0, 0.0, 0.1],
+                "up": [0.0, 0.0, 1.0],
+            },
+            {
+                "name": "cam1",
+                "eye": [0.1, -0.6, 0.12],
+                "target": [0.0, 0.0, 0.1],
+                "up": [0.0, 0.0, 1.0],
+            },
+        ]
+        scene = write_scene(
+            tmp_path / "two.yaml",
+            **{"rig.turntable": None, "rig.monitor_positions": [0.0], "rig.cameras": cams},
+        )
+        simulate_capture(
+            load_scene(scene), tmp_path / "sim", ["white", "checker:8"], seed=2, progress=False
+        )
+        ctx = DeviceContext()
+        cameras = [open_camera(f"sim:{scene}?camera={i}&seed=2", ctx) for i in (0, 1)]
+        m, _ = acquire_capture(
+            ["white", "checker:8"],
+            tmp_path / "acq",
+            cameras,
+            open_display(f"sim:{scene}", ctx),
+            progress=False,
+            report=lambda s: None,
+        )
+        assert [f.camera for f in m.frames] == [0, 0, 1, 1]
+        assert_same_capture(tmp_path / "sim", tmp_path / "acq")
+
 
 class TestResume:
     @pytest.mark.parametrize("error", [DeviceError("camera flaky: unplugged"), KeyboardInterrupt()])

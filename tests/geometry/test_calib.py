@@ -184,6 +184,30 @@ class TestCharuco:
         proj, _ = cv2.projectPoints(obj, cv2.Rodrigues(T[:3, :3])[0], T[:3, 3], K_TRUE, np.zeros(5))
         assert np.linalg.norm(proj.reshape(-1, 2) - uv.numpy(), axis=-1).max() < 0.5
 
+    def test_calibrates_from_charuco(self):
+        board = Board(cols=7, rows=5, square_m=0.03, kind="charuco", marker_m=0.022)
+        tex = board.render(60, 30)
+
+        def tex_from_plane(x, y):
+            return 30 + x / 0.03 * 60 - 0.5, 30 + y / 0.03 * 60 - 0.5
+
+        rng = np.random.default_rng(5)
+        photos = []
+        for _ in range(8):
+            rvec = rng.normal(0, 0.45, 3)
+            R = cv2.Rodrigues(rvec)[0]
+            t = np.array(
+                [rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), rng.uniform(0.45, 0.55)]
+            )
+            T = _pose(rvec, t - R @ np.array([0.105, 0.075, 0.0]))
+            photos.append(render_plane(tex, tex_from_plane, T, K_TRUE, DIST_TRUE))
+        res = calibrate_camera(photos, board)
+        K = res.K.numpy()
+        assert len(res.used) == 8 and res.rms < 0.15  # reached 0.062 px
+        # reached: fx 598.9, fy 603.7, cx 321.5, cy 239.4
+        assert abs(K[0, 0] - 600) < 2.5 and abs(K[1, 1] - 605) < 2.5
+        assert abs(K[0, 2] - 322.5) < 2.5 and abs(K[1, 2] - 238) < 2.5
+
 
 class TestMonitorPose:
     def test_recovers_pose(self):

@@ -197,7 +197,7 @@ def detect_board(
     if board.kind == "charuco":
         detector = cv2.aruco.CharucoDetector(board._charuco())
         corners, ids, _, _ = detector.detectBoard(gray)
-        if ids is None or len(ids) < 4:
+        if ids is None or len(ids) < 6:  # fewer corners do not constrain a view's pose well
             return None
         return (
             torch.from_numpy(corners.reshape(-1, 2).astype(np.float64)),
@@ -502,7 +502,9 @@ def screen_mask(photos: torch.Tensor, fraction: float = 0.5) -> torch.Tensor:
     diff = p[int(torch.argmax(mean))] - p[int(torch.argmin(mean))]
     top = float(diff.max())
     if top <= 0:
-        raise CalibrationError("calibrate gamma: the photos do not change with the grey level (monitor off?)")
+        raise CalibrationError(
+            "calibrate gamma: the photos do not change with the grey level (monitor off?)"
+        )
     return diff > fraction * top
 
 
