@@ -570,3 +570,43 @@ class TestAcquireToF:
         assert f.amplitude.tolist() == [[1.0, 1.0]] and f.meta["frames_averaged"] == 3
         assert main(["acquire-tof", f"replay:{tmp_path / 'rec'}", "--out", str(out)]) == 2
         assert "exists; pass --overwrite" in capsys.readouterr().err
+
+
+class TestMissingDevices:
+    @pytest.mark.parametrize(
+        "camera, display, expected",
+        [
+            (
+                "opencv:/nonexistent/video7?open_timeout=5",
+                "none:",
+                "camera opencv:/nonexistent/video7: could not open it; check the cable",
+            ),
+            ("SIM", "tk:1", "display tk: no X display (DISPLAY is not set)"),
+            ("oak:", "none:", "oak: the Luxonis OAK backend needs depthai v3"),
+            ("cam0:", "none:", "camera 'cam0:': unknown backend 'cam0'; known:"),
+        ],
+    )
+    def test_one_clear_line(self, tmp_path, capsys, monkeypatch, scenes, camera, display, expected):
+        if camera == "oak:":
+            try:
+                import depthai  # noqa: F401
+
+                pytest.skip("depthai is installed: the missing-extra message cannot be shown")
+            except ImportError:
+                pass
+        monkeypatch.delenv("DISPLAY", raising=False)
+        camera = f"sim:{scenes['one']}" if camera == "SIM" else camera
+        args = [
+            "acquire",
+            "white",
+            "--camera",
+            camera,
+            "--display",
+            display,
+            "--out",
+            str(tmp_path / "o"),
+            "--quiet",
+        ]
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and expected in err
