@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from tests.devices.conftest import write_scene
+from tests.devices.scenes import write_scene
 from torchrecon.capture.acquire import STATE_NAME, RigCalib, acquire_capture, read_state
 from torchrecon.capture.format import Capture, CaptureManifest
 from torchrecon.capture.simulate import simulate_capture
