@@ -82,49 +82,79 @@ def _check_z(z: torch.Tensor, omega: torch.Tensor, code: LineCode) -> None:
 
 
 def _window_starts(score: torch.Tensor, width: int) -> torch.Tensor:
-    """Start of the ``width``-line window with the largest summed ``score``: ``(P, n) -> (P,)``."""
+    """Start of the ``width``-line window centred on the peak of ``score``: ``(P, n) -> (P,)``.
+
+    (Centring on the single peak instead of maximising the window sum costs one pass over the
+    correlations instead of several, and finds the same window whenever the contributing lines
+    fit in it; wider footprints are picked up by the next group.)"""
     n = score.shape[-1]
-    cs = torch.nn.functional.pad(score.cumsum(-1), (1, 0))
-    sums = cs[:, width:] - cs[:, : n - width + 1]
-    return sums.argmax(-1)
+    return (score.argmax(-1) - width // 2).clamp(0, max(n - width, 0))
 
 
 def nnls_small(
-    gram: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None, passes: int = 3
+    gram: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None, passes: int = 4
 ) -> torch.Tensor:
     """Batched non-negative least squares on small systems: ``min 1/2 w'Gw - b'w, w >= 0``.
 
-    An active-set scheme: solve the unconstrained system on the free atoms by Cholesky, drop the
-    atoms that came out negative, repeat ``passes`` times, clamp. Exact whenever the support of
-    the NNLS solution is found within the passes (the usual case for the well-conditioned Gram
-    matrices of random partial-DFT atoms); otherwise a close feasible approximation.
+    A batched Lawson-Hanson-style active-set scheme started from all allowed atoms: each pass
+    solves the unconstrained system on the free atoms (Cholesky), steps from the current feasible
+    point towards that solution as far as feasibility allows (the blocking atoms leave the free
+    set), and where the step was complete re-admits atoms whose gradient says they should be
+    positive (KKT). It is exact once a pass ends with a full step and no KKT violation (the usual
+    case after two passes for the well-conditioned Gram matrices of random partial-DFT atoms);
+    otherwise the result is feasible and close.
 
     Args:
         gram: ``(P, s, s)`` symmetric positive semi-definite.
         b: ``(P, s)``.
         mask: ``(P, s)`` bool, atoms allowed to be non-zero (default all).
-        passes: active-set passes.
+        passes: active-set passes (one batched Cholesky solve each).
 
     Returns:
         ``(P, s)`` non-negative weights (0 where masked out).
     """
     check_shape(gram, "P S S", "gram")
     check_shape(b, "P S", "b", dims={"P": gram.shape[0], "S": gram.shape[1]})
-    free = torch.ones_like(b, dtype=torch.bool) if mask is None else mask.clone()
+    allowed_all = torch.ones_like(b, dtype=torch.bool) if mask is None else mask.to(torch.bool)
     eye = torch.eye(gram.shape[-1], dtype=gram.dtype, device=gram.device)
-    ridge = 1e-7 * gram.diagonal(dim1=-2, dim2=-1).mean(-1).clamp_min(1e-30)[:, None, None]
-    w = torch.zeros_like(b)
+    tiny = torch.finfo(b.dtype).tiny
+    x_all = torch.zeros_like(b)
+    free_all = allowed_all.clone()
+    rows = None  # the systems still being solved (None = all)
     for _ in range(max(1, int(passes))):
-        f = free.to(gram.dtype)
-        gm = gram * f[:, :, None] * f[:, None, :] + eye * (1.0 - f)[:, None, :] + ridge * eye
+        if rows is None:
+            g, bb, allowed, free, x = gram, b, allowed_all, free_all, x_all
+        else:
+            g, bb, allowed = gram[rows], b[rows], allowed_all[rows]
+            free, x = free_all[rows], x_all[rows]
+        diag = g.diagonal(dim1=-2, dim2=-1)
+        f = free.to(g.dtype)
+        ridge = 1e-10 * diag.mean(-1).clamp_min(1e-30)[:, None, None]
+        gm = g * f[:, :, None] * f[:, None, :] + eye * (1.0 - f)[:, None, :] + ridge * eye
         chol, _info = torch.linalg.cholesky_ex(gm)
-        w = torch.cholesky_solve((b * f)[..., None], chol)[..., 0]
-        w = torch.nan_to_num(w, nan=0.0, posinf=0.0, neginf=0.0)
-        neg = (w < 0) & free
-        if not bool(neg.any()):
+        sol = torch.cholesky_solve((bb * f)[..., None], chol)[..., 0] * f
+        sol = torch.nan_to_num(sol, nan=0.0, posinf=0.0, neginf=0.0)
+        neg = free & (sol < 0)
+        ratio = torch.where(neg, x / (x - sol).clamp_min(tiny), torch.full_like(x, float("inf")))
+        alpha = ratio.amin(-1, keepdim=True).clamp(max=1.0)
+        blocking = neg & (ratio <= alpha * (1 + 1e-6) + tiny)
+        free = free & ~blocking
+        x = (x + alpha * (sol - x)).clamp_min(0) * free.to(x.dtype)
+        full = alpha >= 1.0
+        grad = bb - torch.einsum("pst,pt->ps", g, x)
+        tol = 1e-9 * diag.amax(-1, keepdim=True).clamp_min(1e-30)
+        readmit = allowed & ~free & (grad > tol) & full
+        free = free | readmit
+        done = full[:, 0] & ~readmit.any(-1)
+        if rows is None:
+            x_all, free_all = x, free
+            rows = torch.nonzero(~done).flatten()
+        else:
+            x_all[rows], free_all[rows] = x, free
+            rows = rows[~done]
+        if rows.numel() == 0:
             break
-        free = free & ~neg
-    return (w * free.to(w.dtype)).clamp_min(0)
+    return x_all.clamp_min(0)
 
 
 def _finish(
@@ -195,7 +225,7 @@ def _refit_windows(
         return w, e
 
     score = corr if seed_score is None else seed_score
-    start = _window_starts(score.clamp_min(0), width)
+    start = _window_starts(score, width)
     support = start[:, None] + offs[None, :]
     allowed = torch.ones_like(support, dtype=torch.bool)
     rows_all = torch.arange(p, device=z.device)
@@ -213,7 +243,7 @@ def _refit_windows(
         resid = z[rows] - torch.einsum("ps,psm->pm", w_r, atoms_t[sup_r])
         sc = resid @ atoms_t.T
         sc.scatter_(1, sup_r, 0.0)
-        new = _window_starts(sc.clamp_min(0), width)[:, None] + offs[None, :]
+        new = _window_starts(sc, width)[:, None] + offs[None, :]
         # a line sharing the frequency of a support line (same line, or another phase region:
         # at most two such atoms are independent, opposite phases cancel) is kept out of the fit
         clash = (freq[new][:, :, None] == freq[sup_r][:, None, :]).any(-1)

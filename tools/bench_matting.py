@@ -1,0 +1,404 @@
+"""Environment-matting benchmark on the virtual lab: accuracy and extraction time vs images.
+
+For each scene (the glass sphere and the non-convex bumpy blob) at camera 640x480, monitor
+1024x1024, camera noise sigma 0.005 (of white), 8-bit gamma-pre-compensated monitor images:
+
+- compressive captures with phase (k = 4 regions) at 100, 160, 200, 320, 400, 800 images,
+  one without phase (k = 1) at 320 images, and the full-sampling DFT baseline (every frame
+  of both periods);
+- each solved with the greedy group-sparse solver (``cs``; the DFT baseline with ``dft``);
+- composited over a procedural natural-looking background the solver never saw, compared with
+  the virtual lab's own noiseless render of that background (PSNR inside the object and over
+  the whole image), screen-point error against the ground-truth transport, W support recovery.
+
+Frames are rendered and solved in bands of camera rows so memory stays bounded; the timed
+figure (extraction of the 320-image capture) is also measured as one full-image in-memory solve
+and, unless ``--no-cli``, end to end through ``torchrecon matte`` on a capture written to disk
+(wall time and peak memory of that process). Prints a table (figure, value, target), writes
+JSON and two PNG plots (accuracy vs images, time vs images) to ``--out``.
+
+    python tools/bench_matting.py            # full run (about 15 min on 2 free cores)
+    python tools/bench_matting.py --quick    # a small run (320x240 camera, fewer points)
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from torchrecon.eval.image import natural_background
+from torchrecon.eval.matting import composite_psnr, screen_point_error, support_recovery
+from torchrecon.fileio import atomic_write_json
+from torchrecon.matting.matte import Matte, extract_matte_from_frames
+from torchrecon.matting.plan import make_plan
+from torchrecon.sim import load_scene
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = {"sphere": "configs/scenes/sphere_640.yaml", "blob": "configs/scenes/blob.yaml"}
+NOISE = 0.005
+BRIGHTNESS = 0.9  # exposure: the monitor's white reads 0.9, leaving headroom for noise
+
+
+def scene_at(name: str, width: int, height: int, n_mon: int):
+    over = {
+        "rig": {
+            "camera": {"width": width, "height": height},
+            "monitor": {"n_rows": n_mon, "n_cols": n_mon, "brightness": BRIGHTNESS},
+            "monitor_positions": [0.0],
+            "turntable": None,
+        }
+    }
+    return load_scene(ROOT / SCENES[name], over)
+
+
+def band(trace, a: int, b: int):
+    """The TraceResult of camera rows a..b (every per-pixel field sliced)."""
+    h = trace.weight.shape[0]
+    kw = {}
+    for f in dataclasses.fields(trace):
+        v = getattr(trace, f.name)
+        if isinstance(v, torch.Tensor) and v.dim() >= 2 and v.shape[0] == h:
+            kw[f.name] = v[a:b]
+    return dataclasses.replace(trace, **kw)
+
+
+def cat_mattes(parts: list[Matte]) -> Matte:
+    f = {}
+    for name in ("F", "rho", "row_idx", "row_w", "col_idx", "col_w", "valid", "flags", "residual"):
+        f[name] = torch.cat([getattr(p, name) for p in parts])
+    p0 = parts[0]
+    return Matte(**f, n_rows=p0.n_rows, n_cols=p0.n_cols, gamma=p0.gamma, meta=dict(p0.meta))
+
+
+def render_frames(tr, plan, gen):
+    mon = tr.monitor
+    blank = torch.zeros(1, mon.n_rows, 3)
+    black = tr.render_lines(blank, "row", NOISE, gen)[0]
+    white = tr.render_lines(blank + 1.0, "row", NOISE, gen)[0]
+    rows = tr.render_lines(plan.line_values("row", mon.gamma, 8), "row", NOISE, gen)
+    cols = tr.render_lines(plan.line_values("col", mon.gamma, 8), "col", NOISE, gen)
+    return black, white, rows, cols
+
+
+def solve_config(tr, plan, solver: str, seed: int, budget_bytes: float, **kw):
+    """Render + solve in bands; returns the matte and the summed solve time."""
+    h, w, c = tr.weight.shape[:3]
+    per_row = plan.n_images * w * c * 4
+    rows_per_band = max(8, min(h, int(budget_bytes // per_row)))
+    parts, t_solve = [], 0.0
+    for bi, a in enumerate(range(0, h, rows_per_band)):
+        b = min(h, a + rows_per_band)
+        gen = torch.Generator().manual_seed(seed * 1000 + bi)
+        black, white, rows, cols = render_frames(band(tr, a, b), plan, gen)
+        t0 = time.perf_counter()
+        parts.append(
+            extract_matte_from_frames(
+                black, white, rows, cols, plan, solver, gamma=tr.monitor.gamma, **kw
+            )
+        )
+        t_solve += time.perf_counter() - t0
+        del black, white, rows, cols
+    return cat_mattes(parts), t_solve
+
+
+def evaluate(m: Matte, tr, bg, ref, gt_idx: dict) -> dict:
+    comp = m.composite(bg)
+    obj = tr.object_mask > 0
+    ps = composite_psnr(comp, ref, obj)
+    sp_gt = tr.screen_points()
+    lit = (tr.rho() > 0.05) & m.valid
+    obj3 = obj[..., None].expand_as(lit) & lit
+    e_obj = screen_point_error(m.screen_points(), sp_gt, obj3)
+    e_all = screen_point_error(m.screen_points(), sp_gt, lit)
+    idx, wt = gt_idx["row"]
+    sup = support_recovery(m.row_idx, m.row_w, idx, wt, m.n_rows, mask=obj3)
+    s = m.summary()
+    return {
+        "psnr_object": ps["object"],
+        "psnr_all": ps["all"],
+        "screen_err_median_object": e_obj["median"],
+        "screen_err_p90_object": e_obj["p90"],
+        "screen_err_median_all": e_all["median"],
+        "support_precision_object": sup["precision"],
+        "support_recall_object": sup["recall"],
+        "w_l1_object": sup["l1"],
+        "invalid_pixels": s["invalid"],
+        "dark_pixels": s["dark"],
+        "mean_residual": s["mean_residual"],
+    }
+
+
+def cli_run(tr, plan, seed: int, threads: int) -> dict:
+    """Write the capture to disk (same layout as 'torchrecon patterns' + a renderer) and time
+    'torchrecon matte' in a fresh process: wall time and its peak RSS."""
+    from torchrecon.capture.format import CameraCalib, CaptureManifest, FrameRecord, MonitorCalib
+    from torchrecon.fileio import write_image
+
+    gen = torch.Generator().manual_seed(seed)
+    black, white, rows, cols = render_frames(tr, plan, gen)
+    imgs = [black, white] + list(rows) + list(cols)
+    with tempfile.TemporaryDirectory(dir=ROOT / "bench_out") as d:
+        d = Path(d)
+        recs = []
+        for i, (pat, img) in enumerate(zip(plan.frames, imgs)):
+            rec = FrameRecord(index=i, file=f"frames/{i:04d}.png", pattern=pat)
+            write_image(d / rec.file, img, "png16")
+            recs.append(rec)
+        del imgs, rows, cols
+        mon = tr.monitor
+        CaptureManifest(
+            cameras=[CameraCalib.from_camera(tr.camera, 0, "cam0")],
+            frames=recs,
+            monitor=MonitorCalib(
+                mon.n_rows,
+                mon.n_cols,
+                float(mon.width_m),
+                float(mon.height_m),
+                [mon.T_world_monitor.double()],
+                float(mon.gamma),
+                float(mon.brightness),
+            ),  # fmt: skip
+            patterns=plan.to_json(),
+            source="bench",
+        ).save(d)
+        env = dict(os.environ, OMP_NUM_THREADS=str(threads))
+        cmd = [sys.executable, "-m", "torchrecon", "matte", str(d), "--out", str(d / "m.npz")]
+        cmd += ["--threads", str(threads), "--quiet"]
+        before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+        t0 = time.perf_counter()
+        res = subprocess.run(cmd, capture_output=True, text=True, env=env)
+        wall = time.perf_counter() - t0
+        peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+        if res.returncode != 0:
+            raise RuntimeError(f"torchrecon matte failed: {res.stderr.strip()}")
+        return {
+            "wall_s": wall,
+            "peak_rss_gb": max(peak_kb, before) / 1024**2,
+            "summary": res.stdout.strip(),
+        }
+
+
+def plot(results: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    fig2, ax2 = plt.subplots(figsize=(5.5, 4))
+    for si, (scene, rows) in enumerate(results["scenes"].items()):
+        mk = "os"[si % 2]
+        cs = sorted(
+            (r for r in rows if r["solver"] == "cs" and r["regions"] > 1), key=lambda r: r["images"]
+        )
+        x = [r["images"] for r in cs]
+        axes[0].plot(x, [r["psnr_object"] for r in cs], f"-{mk}", label=f"{scene}: CS, phase k=4")
+        axes[1].plot(
+            x, [r["screen_err_median_object"] for r in cs], f"-{mk}", label=f"{scene}: CS, phase"
+        )
+        ax2.plot(x, [r["solve_s"] for r in cs], f"-{mk}", label=f"{scene}: CS (greedy)")
+        for r in rows:
+            if r["solver"] == "cs" and r["regions"] == 1:
+                axes[0].plot(
+                    r["images"], r["psnr_object"], "x", ms=9, label=f"{scene}: CS, no phase"
+                )
+                axes[1].plot(
+                    r["images"],
+                    r["screen_err_median_object"],
+                    "x",
+                    ms=9,
+                    label=f"{scene}: no phase",
+                )
+                ax2.plot(r["images"], r["solve_s"], "x", ms=9, label=f"{scene}: CS, no phase")
+            if r["solver"] == "dft":
+                axes[0].plot(r["images"], r["psnr_object"], "^", ms=8, label=f"{scene}: DFT (full)")
+                axes[1].plot(
+                    r["images"], r["screen_err_median_object"], "^", ms=8, label=f"{scene}: DFT"
+                )
+                ax2.plot(r["images"], r["solve_s"], "^", ms=8, label=f"{scene}: DFT (full)")
+    axes[0].axhline(36, ls=":", c="k", lw=1)
+    axes[0].axhline(33, ls=":", c="grey", lw=1)
+    axes[0].set(
+        xlabel="images captured", ylabel="composite PSNR in object (dB)", title="accuracy vs images"
+    )
+    axes[1].axhline(0.5, ls=":", c="k", lw=1)
+    axes[1].set(
+        xlabel="images captured", ylabel="median screen-point error (monitor px)", yscale="log"
+    )
+    for a in axes:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7)
+    ax2.set(
+        xlabel="images captured",
+        ylabel="extraction time (s, 2 threads)",
+        title="matte extraction time vs images",
+    )
+    ax2.grid(alpha=0.3)
+    ax2.legend(fontsize=7)
+    fig.tight_layout()
+    fig2.tight_layout()
+    for f, name in ((fig, "matting_accuracy.png"), (fig2, "matting_time.png")):
+        tmp = out / f".{name}.tmp.png"
+        f.savefig(tmp, dpi=110)
+        os.replace(tmp, out / name)
+    plt.close("all")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--quick", action="store_true", help="small run: 320x240 camera, fewer points")
+    ap.add_argument("--out", type=Path, default=ROOT / "bench_out" / "matting")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
+    ap.add_argument("--no-cli", action="store_true", help="skip the end-to-end CLI timing")
+    ap.add_argument("--budget-gb", type=float, default=1.0, help="frame memory per band")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (ROOT / "bench_out").mkdir(exist_ok=True)
+    width, height = (320, 240) if args.quick else (640, 480)
+    n_mon = 1024
+    configs = (
+        [(160, 4, "cs"), (320, 4, "cs"), (320, 1, "cs"), (None, 4, "dft")]
+        if args.quick
+        else [(100, 4, "cs"), (160, 4, "cs"), (200, 4, "cs"), (320, 4, "cs"), (400, 4, "cs"),
+              (800, 4, "cs"), (320, 1, "cs"), (None, 4, "dft")]
+    )  # fmt: skip
+    bg = natural_background(n_mon, n_mon, seed=2015)
+    results: dict = {
+        "settings": {
+            "camera": [width, height], "monitor": [n_mon, n_mon], "noise_sigma": NOISE,
+            "brightness": BRIGHTNESS, "monitor_bits": 8, "threads": args.threads,
+            "quick": bool(args.quick), "host_load_1min": os.getloadavg()[0],
+        },
+        "scenes": {},
+    }  # fmt: skip
+    t_all = time.perf_counter()
+    for scene_name in args.scenes:
+        sc = scene_at(scene_name, width, height, n_mon)
+        tr = sc.trace()
+        ref = tr.render(bg)
+        gt_idx = {"row": tr.line_transport("row")}
+        rows = []
+        for ci, (m_img, k, solver) in enumerate(configs):
+            plan = make_plan(n_mon, n_mon, m_img, regions=k, seed=7, full=(solver == "dft"))
+            m, t_solve = solve_config(tr, plan, solver, 100 + ci, args.budget_gb * 1e9)
+            r = {"images": plan.n_images, "regions": k, "solver": solver, "solve_s": t_solve,
+                 "measurement_cost": plan.measurement_cost}  # fmt: skip
+            r.update(evaluate(m, tr, bg, ref, gt_idx))
+            rows.append(r)
+            print(
+                f"[{scene_name}] {solver:4s} k={k} images={plan.n_images:5d}: "
+                f"PSNR obj {r['psnr_object']:.2f} dB, all {r['psnr_all']:.2f} dB, "
+                f"screen err median {r['screen_err_median_object']:.3f} px, "
+                f"support P/R {r['support_precision_object']:.3f}/{r['support_recall_object']:.3f}, "
+                f"solve {t_solve:.1f} s",
+                flush=True,
+            )
+        if scene_name == args.scenes[0]:
+            # the timed figure: one full-image in-memory solve of the 320-image capture
+            plan = make_plan(n_mon, n_mon, 320, regions=4, seed=7)
+            gen = torch.Generator().manual_seed(1)
+            black, white, rf, cf = render_frames(tr, plan, gen)
+            t0 = time.perf_counter()
+            extract_matte_from_frames(black, white, rf, cf, plan, "cs", gamma=tr.monitor.gamma)
+            results["timed_320_in_memory_s"] = time.perf_counter() - t0
+            del black, white, rf, cf
+            print(
+                f"[{scene_name}] 320 images, full image in memory: {results['timed_320_in_memory_s']:.1f} s",
+                flush=True,
+            )
+            if not args.no_cli:
+                results["timed_320_cli"] = cli_run(tr, plan, 3, args.threads)
+                print(
+                    f"[{scene_name}] torchrecon matte (disk, fresh process): {results['timed_320_cli']}",
+                    flush=True,
+                )
+        results["scenes"][scene_name] = rows
+    results["total_s"] = time.perf_counter() - t_all
+    results["settings"]["host_load_1min_end"] = os.getloadavg()[0]
+    atomic_write_json(args.out / "bench_matting.json", results)
+    plot(results, args.out)
+
+    def get(scene, images, k=4, solver="cs"):
+        for r in results["scenes"].get(scene, []):
+            if (
+                r["regions"] == k
+                and r["solver"] == solver
+                and (images is None or r["images"] == images)
+            ):
+                return r
+        return None
+
+    table = []
+    for scene in args.scenes:
+        r320, r160 = get(scene, 320), get(scene, 160)
+        r320n, rdft = get(scene, 320, 1), get(scene, None, 4, "dft")
+        if r320:
+            table.append(
+                (f"{scene}: PSNR object, 320 images (dB)", f"{r320['psnr_object']:.2f}", ">= 36")
+            )
+            table.append(
+                (
+                    f"{scene}: median screen-point error, 320 (px)",
+                    f"{r320['screen_err_median_object']:.3f}",
+                    "<= 0.5",
+                )
+            )
+        if r160:
+            table.append(
+                (f"{scene}: PSNR object, 160 images (dB)", f"{r160['psnr_object']:.2f}", ">= 33")
+            )
+        if r320 and rdft:
+            table.append(
+                (
+                    f"{scene}: DFT ({rdft['images']} images) - CS 320 (dB)",
+                    f"{rdft['psnr_object'] - r320['psnr_object']:.2f}",
+                    "<= 1",
+                )
+            )
+        if r320 and r320n:
+            table.append(
+                (
+                    f"{scene}: phase - no phase at 320 (dB)",
+                    f"{r320['psnr_object'] - r320n['psnr_object']:.2f}",
+                    "> 0",
+                )
+            )
+    if "timed_320_in_memory_s" in results:
+        table.append(
+            (
+                "extraction 320 images, in memory (s)",
+                f"{results['timed_320_in_memory_s']:.1f}",
+                "<= 60",
+            )
+        )
+    if "timed_320_cli" in results:
+        c = results["timed_320_cli"]
+        table.append(
+            ("extraction 320 images, torchrecon matte wall (s)", f"{c['wall_s']:.1f}", "<= 60")
+        )
+        table.append(("extraction 320 images, peak memory (GB)", f"{c['peak_rss_gb']:.2f}", "<= 4"))
+    w0 = max(len(t[0]) for t in table) if table else 10
+    print(f"\n{'figure':{w0}s}  {'value':>8s}  target")
+    for f, v, tg in table:
+        print(f"{f:{w0}s}  {v:>8s}  {tg}")
+    print(f"\nhost load average {results['settings']['host_load_1min']:.1f} -> "
+          f"{results['settings']['host_load_1min_end']:.1f} (2 cores shared: timings are pessimistic); "
+          f"total {results['total_s']:.0f} s; JSON and plots in {args.out}")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
