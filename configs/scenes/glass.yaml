@@ -1,5 +1,6 @@
 # A drinking glass (hollow cylinder with a bottom, IOR 1.5, slightly green) standing on a grey
-# table; the monitor stands behind it. Rays through the glass cross up to four walls.
+# table (0.2 mm above it, so the table is seen through the bottom); the monitor stands behind
+# it. Rays through the glass cross up to four walls.
 name: glass
 rig:
   camera: {width: 320, height: 240, fov_x: 0.45}
@@ -22,7 +23,7 @@ rig:
     n_angles: 8
 objects:
   - name: glass
-    shape: {type: glass, base: [0.0, 0.0, 0.0], axis: [0.0, 0.0, 1.0], radius: 0.035, inner_radius: 0.032, height: 0.11, bottom: 0.008}
+    shape: {type: glass, base: [0.0, 0.0, 0.0002], axis: [0.0, 0.0, 1.0], radius: 0.035, inner_radius: 0.032, height: 0.11, bottom: 0.008}
     ior: 1.5
     absorption: [2.0, 0.5, 2.0]
 opaque:
