@@ -77,6 +77,20 @@ class TestRegistry:
         d = open_device("display", "nul:")
         d.show(torch.zeros(4, 4, 3))
 
+    def test_entry_point_backend(self, monkeypatch):
+        from importlib import metadata
+
+        class EP:
+            name, value = "display.wall", "torchrecon.devices.display_files:open_null_display"
+
+        monkeypatch.setattr(base, "_USER", {k: {} for k in base.KINDS})
+        monkeypatch.setattr(base, "_ENTRY_POINTS_LOADED", False)
+        monkeypatch.setattr(
+            metadata, "entry_points", lambda group: [EP()] if group == "torchrecon.devices" else []
+        )
+        assert "wall" in backends("display")
+        open_device("display", "wall:").show(torch.zeros(2, 2, 3))
+
     def test_unknown_backend(self):
         with pytest.raises(DeviceError, match=r"unknown backend 'nope'; known: .*opencv"):
             open_camera("nope:0")

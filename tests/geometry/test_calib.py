@@ -8,6 +8,8 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from torchrecon.errors import CalibrationError, FormatError
 from torchrecon.geometry.calib import (
@@ -298,6 +300,45 @@ class TestTurntableAxis:
     def test_too_few(self):
         with pytest.raises(CalibrationError, match=">= 3"):
             turntable_axis(torch.eye(4).repeat(2, 1, 1), BOARD.object_points())
+
+
+class TestProperties:
+    @settings(max_examples=25, deadline=None)
+    @given(
+        axis=st.tuples(*[st.floats(-1, 1)] * 3).filter(lambda v: sum(x * x for x in v) > 0.05),
+        step=st.floats(0.15, 0.6),
+        seed=st.integers(0, 2**16),
+    )
+    def test_turntable_axis_any_axis(self, axis, step, seed):
+        g = torch.Generator().manual_seed(seed)
+        n = torch.tensor(axis, dtype=torch.float64)
+        n = n / n.norm()
+        point = torch.randn(3, generator=g, dtype=torch.float64) * 0.1
+        T0 = torch.eye(4, dtype=torch.float64)
+        T0[:3, :3] = axis_angle_to_matrix(torch.randn(3, generator=g, dtype=torch.float64))
+        T0[:3, 3] = torch.randn(3, generator=g, dtype=torch.float64) * 0.1
+        Ts = []
+        for k in range(4):
+            R = axis_angle_to_matrix(n * step * k)
+            Tr = torch.eye(4, dtype=torch.float64)
+            Tr[:3, :3], Tr[:3, 3] = R, point - R @ point
+            Ts.append(Tr @ T0)
+        fit = turntable_axis(torch.stack(Ts), BOARD.object_points())
+        assert torch.allclose(fit.axis_dir, n, atol=1e-7)
+        off = fit.axis_point - point
+        assert float((off - (off @ n) * n).norm()) < 1e-7
+        assert torch.allclose(fit.angles, step * torch.arange(4, dtype=torch.float64), atol=1e-7)
+
+    @settings(max_examples=25, deadline=None)
+    @given(rot=st.tuples(*[st.floats(-3, 3)] * 3), seed=st.integers(0, 2**16))
+    def test_rigid_round_trip(self, rot, seed):
+        g = torch.Generator().manual_seed(seed)
+        p2 = torch.randn(12, 3, generator=g, dtype=torch.float64)
+        R = axis_angle_to_matrix(torch.tensor(rot, dtype=torch.float64))
+        t = torch.randn(3, generator=g, dtype=torch.float64)
+        T, rms = rigid_from_points(p2 @ R.T + t, p2)
+        assert torch.allclose(T[:3, :3], R, atol=1e-9) and torch.allclose(T[:3, 3], t, atol=1e-9)
+        assert rms < 1e-9
 
 
 class TestRigidFromPoints:

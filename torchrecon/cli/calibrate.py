@@ -198,7 +198,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--marker", type=float, default=None)
     f.add_argument("--dictionary", default="DICT_4X4_50")
     f.add_argument("--out", type=Path, required=True, help="pose JSON to write (T_view1_view2)")
-    _out_args(f, rig_required=False)
+    f.add_argument("--rig", type=Path, default=None, help="also record the pose in this rig file")
     f.set_defaults(func=run_tof_pose)
 
 
