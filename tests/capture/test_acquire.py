@@ -378,6 +378,19 @@ class TestRealRigBehaviour:
             "move the monitor to calibrated position 1, then press Enter",
         ]
 
+    def test_display_size_must_match_calibration(self, tmp_path):
+        with pytest.raises(
+            DeviceError, match="display list: it has 6x5 pixels, the monitor calibration says 4x4"
+        ):
+            acquire_capture(
+                ["white"],
+                tmp_path / "c",
+                [ConstCamera([0.5])],
+                ListDisplay((5, 6)),
+                rig=RigCalib(monitor=_monitor()),
+                progress=False,
+            )
+
     def test_turntable_that_does_not_turn(self, tmp_path):
         with pytest.raises(
             DeviceError,

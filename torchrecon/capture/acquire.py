@@ -351,6 +351,13 @@ def acquire_capture(
         monitor = monitor if monitor is not None else old_manifest.monitor
         tt_axis = tt_axis if tt_axis is not None else old_manifest.turntable
 
+    if monitor is not None and display.shape is not None:
+        if tuple(display.shape) != (monitor.n_rows, monitor.n_cols):
+            raise DeviceError(
+                f"display {getattr(display, 'name', '?')}: it has {display.shape[1]}x{display.shape[0]} "
+                f"pixels, the monitor calibration says {monitor.n_cols}x{monitor.n_rows}; "
+                "show on the calibrated screen or recalibrate"
+            )
     gamma = monitor.gamma if monitor is not None else 2.2
     fallback = getattr(display, "fallback_shape", None)
     shape = (monitor.n_rows, monitor.n_cols) if monitor is not None else display.shape
