@@ -353,6 +353,21 @@ class TestRigidFromPoints:
         assert torch.allclose(T[:3, :3], R, atol=1e-10) and torch.allclose(T[:3, 3], t, atol=1e-10)
         assert rms < 1e-10
 
+    def test_device_and_dtype_follow_inputs(self, device, dtype):
+        g = torch.Generator().manual_seed(4)
+        p2 = torch.randn(10, 3, generator=g, dtype=dtype).to(device)
+        T, _ = rigid_from_points(p2 + 1.0, p2)
+        assert T.device.type == device.type
+        assert torch.allclose(T[:3, 3].cpu(), torch.ones(3, dtype=T.dtype), atol=1e-4)
+        Ts = torch.eye(4, dtype=dtype).repeat(3, 1, 1)
+        for k in range(3):
+            Ts[k, :3, :3] = axis_angle_to_matrix(torch.tensor([0.0, 0.0, 0.3 * k], dtype=dtype))
+        fit = turntable_axis(Ts.to(device), BOARD.object_points().to(device))
+        assert fit.axis_dir.device.type == device.type
+        assert torch.allclose(
+            fit.axis_dir.cpu(), torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64), atol=1e-4
+        )
+
     def test_collinear(self):
         p = torch.stack([torch.arange(5.0), torch.zeros(5), torch.zeros(5)], -1).double()
         with pytest.raises(CalibrationError, match="collinear"):

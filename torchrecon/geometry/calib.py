@@ -628,9 +628,9 @@ def turntable_axis(T_cam_board: torch.Tensor, board_points: torch.Tensor) -> Axi
         n = -n
     # in-plane basis and Kasa circle fit per point, batched over the N points
     a = (
-        torch.linalg.cross(n, torch.tensor([1.0, 0.0, 0.0], dtype=n.dtype))
+        torch.linalg.cross(n, torch.tensor([1.0, 0.0, 0.0], dtype=n.dtype, device=n.device))
         if abs(float(n[0])) < 0.9
-        else torch.linalg.cross(n, torch.tensor([0.0, 1.0, 0.0], dtype=n.dtype))
+        else torch.linalg.cross(n, torch.tensor([0.0, 1.0, 0.0], dtype=n.dtype, device=n.device))
     )
     a = a / a.norm()
     b = torch.linalg.cross(n, a)
@@ -648,7 +648,7 @@ def turntable_axis(T_cam_board: torch.Tensor, board_points: torch.Tensor) -> Axi
     axis_point = c0 + ((xm - c0) @ n) * n
     # angles of view v relative to view 0: signed rotation about n
     ang = torch.atan2((w @ n), Rrel.diagonal(dim1=-2, dim2=-1).sum(-1) - 1)
-    angles = torch.cat([torch.zeros(1, dtype=ang.dtype), ang])
+    angles = torch.cat([torch.zeros(1, dtype=ang.dtype, device=ang.device), ang])
     return AxisFit(axis_point, n, angles, float(resid.pow(2).mean().sqrt()))
 
 
@@ -668,10 +668,10 @@ def rigid_from_points(p_view1: torch.Tensor, p_view2: torch.Tensor) -> tuple[tor
     if float(S[1]) < 1e-12 * max(float(S[0]), 1e-30):
         raise CalibrationError("ToF pose: the points are collinear; the pose is not determined")
     d = torch.sign(torch.linalg.det(Vt.T @ U.T))
-    D = torch.diag(torch.tensor([1.0, 1.0, float(d)], dtype=A.dtype))
+    D = torch.diag(torch.tensor([1.0, 1.0, float(d)], dtype=A.dtype, device=A.device))
     R = Vt.T @ D @ U.T
     t = ca - R @ cb
-    T = torch.eye(4, dtype=A.dtype)
+    T = torch.eye(4, dtype=A.dtype, device=A.device)
     T[:3, :3], T[:3, 3] = R, t
     rms = float(((B @ R.T + t - A) ** 2).sum(-1).mean().sqrt())
     return T, rms
