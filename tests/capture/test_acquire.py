@@ -160,6 +160,20 @@ class TestIdenticalToSimulate:
             == CaptureManifest.load(tmp_path / "plan").patterns
         )
 
+    def test_replay_of_a_capture_reproduces_it(self, tmp_path, simulated):
+        ctx = DeviceContext()
+        uri = f"replay:{simulated}"
+        acquire_capture(
+            SPECS,
+            tmp_path / "again",
+            [open_camera(uri, ctx)],
+            open_display(f"{uri}?check=1", ctx),
+            open_turntable(uri, ctx),
+            progress=False,
+            report=lambda s: None,
+        )
+        assert_same_capture(simulated, tmp_path / "again")
+
     def test_two_cameras(self, tmp_path):
         cams = [
             {

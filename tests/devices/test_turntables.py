@@ -99,13 +99,21 @@ class TestSerialTurntable:
 class TestManualTurntable:
     def test_asks_and_accepts_answer(self):
         asked = []
-        answers = iter(["", "31.5"])
+        answers = iter(["", "30.3", "35", "30"])
         tt = ManualTurntable(
             ask=lambda msg, t: asked.append((msg, t)) or next(answers), timeout_s=7
         )
         assert tt.rotate_to(math.radians(30)) == pytest.approx(math.radians(30))
         assert "turn the turntable to 30.0 degrees" in asked[0][0] and asked[0][1] == 7
-        assert tt.rotate_to(math.radians(30)) == pytest.approx(math.radians(31.5))
+        assert tt.rotate_to(math.radians(30)) == pytest.approx(math.radians(30.3))
+        # too far off: asked again
+        assert tt.rotate_to(math.radians(30)) == pytest.approx(math.radians(30))
+        assert asked[-1][0].startswith("that is 5.0 degrees off")
+
+    def test_gives_up(self):
+        tt = ManualTurntable(ask=lambda m, t: "90")
+        with pytest.raises(DeviceError, match="0.0 degrees not reached after 3 tries"):
+            tt.rotate_to(0.0)
 
     def test_bad_answer(self):
         tt = ManualTurntable(ask=lambda m, t: "forty")

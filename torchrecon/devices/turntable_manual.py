@@ -51,28 +51,38 @@ class ManualTurntable(TurntableBase):
         ask: Callable[[str, float | None], str] | None = None,
         timeout_s: float = 600.0,
         default_step_deg: float | None = None,
+        tolerance_deg: float = 0.5,
     ):
         self.ask = ask or ask_terminal
         self.timeout_s = float(timeout_s)
         self.step = default_step_deg
+        self.tolerance_deg = float(tolerance_deg)
         self.name = "manual:"
         self._angle = 0.0
 
     def rotate_to(self, angle: float, timeout_s: float | None = None) -> float:
+        """Ask for ``angle``; the person presses Enter, or types the angle reached (degrees).
+        An angle more than ``tolerance_deg`` off is asked for again (at most 3 times)."""
         deg = math.degrees(angle)
-        answer = self.ask(
-            f"turn the turntable to {deg:.1f} degrees, then press Enter (or type the angle reached)",
-            self.timeout_s,
+        message = (
+            f"turn the turntable to {deg:.1f} degrees, then press Enter (or type the angle reached)"
         )
-        if answer:
-            try:
-                angle = math.radians(float(answer))
-            except ValueError:
-                raise DeviceError(
-                    f"turntable manual: expected Enter or an angle in degrees, found {answer!r}"
-                ) from None
-        self._angle = float(angle)
-        return self._angle
+        for _ in range(3):
+            answer = self.ask(message, self.timeout_s)
+            reached = float(angle)
+            if answer:
+                try:
+                    reached = math.radians(float(answer))
+                except ValueError:
+                    raise DeviceError(
+                        f"turntable manual: expected Enter or an angle in degrees, found {answer!r}"
+                    ) from None
+            off = math.degrees(abs(math.remainder(reached - angle, 2 * math.pi)))
+            if off <= self.tolerance_deg:
+                self._angle = float(angle) + math.remainder(reached - angle, 2 * math.pi)
+                return self._angle
+            message = f"that is {off:.1f} degrees off; turn the turntable to {deg:.1f} degrees, then press Enter"
+        raise DeviceError(f"turntable manual: {deg:.1f} degrees not reached after 3 tries")
 
     def default_angles(self) -> list[float] | None:
         if not self.step:
