@@ -637,3 +637,63 @@ class TestMissingDevices:
         assert main(args) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and expected in err
+
+
+class TestFilesDisplayEndToEnd:
+    def test_each_frame_photographs_the_image_shown(self, tmp_path):
+        """A player thread shows each requested image; the camera 'photographs' what the player
+        shows now, so a frame taken before its image was confirmed would differ."""
+        import threading
+        import time
+
+        from torchrecon.devices.display_files import FilesDisplay
+        from torchrecon.fileio import read_json
+
+        root = tmp_path / "player"
+        screen: dict = {"image": None}
+        stop = threading.Event()
+
+        def player():
+            last = 0
+            while not stop.is_set():
+                try:
+                    req = read_json(root / "request.json")
+                except Exception:
+                    time.sleep(0.002)
+                    continue
+                if req["seq"] != last:
+                    time.sleep(0.01)  # the player is slow
+                    screen["image"] = read_image(root / req["image"])
+                    (root / "shown.tmp").write_text(str(req["seq"]))
+                    (root / "shown.tmp").replace(root / "shown")
+                    last = req["seq"]
+                time.sleep(0.002)
+
+        class ScreenCamera(CameraBase):
+            name = "screen"
+
+            def capture(self, frame=None, timeout_s=None):
+                return screen["image"].clone()
+
+        root.mkdir()
+        t = threading.Thread(target=player, daemon=True)
+        t.start()
+        try:
+            disp = FilesDisplay(root, shape=(4, 4), timeout_s=5, poll_s=0.002)
+            specs = ["black", "white", "gray:0.5", "checker:2"]
+            m, _ = acquire_capture(
+                specs,
+                tmp_path / "c",
+                [ScreenCamera()],
+                disp,
+                encoding="png8",
+                progress=False,
+                report=lambda s: None,
+            )
+        finally:
+            stop.set()
+            t.join(2)
+        for f in m.frames:
+            assert torch.equal(
+                read_image(tmp_path / "c" / f.file), read_image(tmp_path / "c" / f.monitor_image)
+            )

@@ -83,6 +83,25 @@ class TestOpenCVCamera:
         with pytest.raises(DeviceError, match="no frame delivered"):
             cam.capture()
 
+    def test_real_videocapture_on_a_video_file(self, tmp_path):
+        import cv2
+
+        path = tmp_path / "clip.avi"
+        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (32, 24))
+        if not writer.isOpened():
+            pytest.skip("this OpenCV build cannot write MJPG .avi files")
+        for k in range(3):
+            frame = np.zeros((24, 32, 3), np.uint8)
+            frame[..., 2] = 60 * (k + 1)  # red rises frame by frame (BGR order on disk)
+            writer.write(frame)
+        writer.release()
+        cam = open_camera(f"opencv:{path}?flush=0&response=linear")
+        reds = [float(cam.capture()[..., 0].mean()) for _ in range(3)]
+        assert reds == pytest.approx([60 / 255, 120 / 255, 180 / 255], abs=3 / 255)
+        with pytest.raises(DeviceError, match="no frame delivered"):  # the end of the clip
+            cam.capture()
+        cam.close()
+
     def test_absent_real_device(self):
         # a device path that cannot exist: OpenCV fails fast, the error is one clear line
         with pytest.raises(
