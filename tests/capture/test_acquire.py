@@ -694,6 +694,5 @@ class TestFilesDisplayEndToEnd:
             stop.set()
             t.join(2)
         for f in m.frames:
-            assert torch.equal(
-                read_image(tmp_path / "c" / f.file), read_image(tmp_path / "c" / f.monitor_image)
-            )
+            shown = read_image(tmp_path / "c" / f.monitor_image)  # kept at 16 bits, shown at 8
+            assert torch.allclose(read_image(tmp_path / "c" / f.file), shown, atol=0.5 / 255)
