@@ -74,14 +74,14 @@ def render_plane(texture, tex_from_plane, T_cam_plane, K, dist, w=W, h=H, ss=2):
     return img / 255.0
 
 
-def board_photo(T_cam_board, K=K_TRUE, dist=DIST_TRUE, px=40, margin=40):
+def board_photo(T_cam_board, K=K_TRUE, dist=DIST_TRUE, px=40, margin=40, w=W, h=H):
     tex = BOARD.render(px, margin)
     off = margin + px - 0.5
 
     def tex_from_plane(x, y):
         return off + x / BOARD.square_m * px, off + y / BOARD.square_m * px
 
-    return render_plane(tex, tex_from_plane, T_cam_board, K, dist)
+    return render_plane(tex, tex_from_plane, T_cam_board, K, dist, w, h)
 
 
 def board_views(n=8, seed=0):
@@ -372,6 +372,40 @@ class TestRigidFromPoints:
         p = torch.stack([torch.arange(5.0), torch.zeros(5), torch.zeros(5)], -1).double()
         with pytest.raises(CalibrationError, match="collinear"):
             rigid_from_points(p, p)
+
+
+class TestToFPoseFromMarker:
+    def test_recovers_relative_pose(self):
+        from torchrecon.geometry.calib import tof_pose_from_marker
+        from torchrecon.tof.frame import ToFFrame
+
+        w, h = 320, 240
+        K = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
+        T_world_board = np.eye(4)
+        T_world_cam1 = _pose([0.05, -0.05, 0.0], [0.1, 0.06, -0.5])
+        T_world_cam2 = _pose([0.0, -0.15, 0.05], [0.17, 0.05, -0.48])
+
+        def view(T_world_cam):
+            T_cam_board = np.linalg.inv(T_world_cam) @ T_world_board
+            amp = board_photo(T_cam_board, K=K, dist=np.zeros(5), w=w, h=h)
+            v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+            rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+            n, t = T_cam_board[:3, 2], T_cam_board[:3, 3]
+            depth = (n @ t) / (rays @ n)
+            pts = rays * depth[..., None]
+            return ToFFrame(
+                torch.from_numpy(amp).float(),
+                torch.from_numpy(pts[..., 2]).float(),
+                torch.from_numpy(pts).float(),
+                torch.from_numpy(K).float(),
+            )
+
+        T, rms = tof_pose_from_marker(view(T_world_cam1), view(T_world_cam2), BOARD)
+        T_true = np.linalg.inv(T_world_cam1) @ T_world_cam2
+        # reached: 0.012 mm, residual RMS 0.08 mm, rotation < 0.01 degree (exact point maps)
+        assert np.abs(T.numpy()[:3, 3] - T_true[:3, 3]).max() < 1e-4 and rms < 5e-4
+        dR = cv2.Rodrigues(T.numpy()[:3, :3] @ T_true[:3, :3].T)[0]
+        assert np.degrees(np.linalg.norm(dR)) < 0.05
 
 
 class TestRigFile:
