@@ -108,7 +108,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=float,
         default=None,
         metavar="S",
-        help="seconds between showing an image and capturing (default 0.2)",
+        help="seconds between showing an image and capturing (default 0.2; 0 when every camera is sim: or replay:)",
     )
     p.add_argument("--burst", type=int, default=None, metavar="N", help="images averaged per frame")
     p.add_argument(
@@ -180,7 +180,7 @@ CONFIG_KEYS = {
     "angles_deg": "angles",
     "monitor_positions": "monitor_positions",
 }
-DEFAULTS = {"settle": 0.2, "burst": 1, "timeout": 10.0, "encoding": "png16"}
+DEFAULTS = {"burst": 1, "timeout": 10.0, "encoding": "png16"}  # settle: see run()
 
 
 def apply_config(args: argparse.Namespace) -> None:
@@ -231,7 +231,9 @@ def run(args: argparse.Namespace) -> int:
 
     apply_config(args)
     t0 = time.perf_counter()
-    settle = 0.0 if all(u.startswith(("sim:", "replay:")) for u in args.camera) else args.settle
+    settle = args.settle
+    if settle is None:  # nothing to wait for on simulated or replayed cameras
+        settle = 0.0 if all(u.startswith(("sim:", "replay:")) for u in args.camera) else 0.2
     context = DeviceContext(timeout_s=args.timeout)
     rig = load_rig_calib(args.rig)
     opened = []
