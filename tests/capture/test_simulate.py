@@ -90,15 +90,15 @@ class TestSimulateCapture:
         )
 
     def test_row_fast_path_matches_general_render(self, trace):
-        from torchrecon.capture.simulate import _render
+        from torchrecon.capture.simulate import render_monitor_images
 
         rows = torch.rand(2, 64, 1, 3, generator=torch.Generator().manual_seed(0)).expand(
             2, 64, 64, 3
         )
         general = trace.render(rows.contiguous())
-        assert torch.allclose(_render(trace, rows.contiguous()), general, atol=1e-5)
+        assert torch.allclose(render_monitor_images(trace, rows.contiguous()), general, atol=1e-5)
         cols = rows.transpose(1, 2).contiguous()
-        assert torch.allclose(_render(trace, cols), trace.render(cols), atol=1e-5)
+        assert torch.allclose(render_monitor_images(trace, cols), trace.render(cols), atol=1e-5)
 
     def test_ground_truth_round_trip(self, tmp_path, scene, trace):
         simulate_capture(scene, tmp_path, ["black"], progress=False)

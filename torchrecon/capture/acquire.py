@@ -37,8 +37,8 @@ from torchrecon.capture.format import (
 )
 from torchrecon.capture.simulate import (
     MonitorFrame,
-    _plan_patterns,
     monitor_frames_from_specs,
+    plan_patterns_of,
     prepare_output,
 )
 from torchrecon.errors import DeviceError, FormatError, TorchreconError
@@ -281,7 +281,7 @@ def acquire_capture(
 
     # ---- the plan
     mframes = monitor_frames_from_specs(list(plan), encoding)
-    plan_patterns = _plan_patterns(list(plan))
+    plan_patterns = plan_patterns_of(list(plan))
     if monitor_positions is None:
         monitor_positions = list(range(len(monitor.positions))) if monitor is not None else [0]
     n_pos = len(monitor.positions) if monitor is not None else 1

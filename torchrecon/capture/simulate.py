@@ -145,7 +145,8 @@ def monitor_frames_from_plan(path: Path) -> list[MonitorFrame]:
     return out
 
 
-def _plan_patterns(specs: Sequence[str]) -> dict | None:
+def plan_patterns_of(specs: Sequence[str]) -> dict | None:
+    """The ``patterns`` section of the plan named by ``--patterns`` (None for named images)."""
     if len(specs) == 1:
         p = Path(specs[0])
         if p.is_dir() or p.name == MANIFEST_NAME:
@@ -153,7 +154,7 @@ def _plan_patterns(specs: Sequence[str]) -> dict | None:
     return None
 
 
-def _render(trace, images: torch.Tensor) -> torch.Tensor:
+def render_monitor_images(trace, images: torch.Tensor) -> torch.Tensor:
     """Noise-free render of ``(T, n_rows, n_cols, 3)`` monitor images, using the line fast path
     when every image is constant along one monitor axis."""
     if bool((images == images[:, :, :1, :]).all()):  # each row constant: a row pattern
@@ -164,8 +165,17 @@ def _render(trace, images: torch.Tensor) -> torch.Tensor:
 
 
 def frame_generator(seed: int, index: int) -> torch.Generator:
-    """The generator of a frame's camera noise, a function of ``(seed, index)`` only."""
-    return torch.Generator().manual_seed((int(seed) * 1_000_003 + int(index)) % (2**63 - 1))
+    """The generator of a frame's camera noise, a function of ``(seed, index)`` only.
+
+    ``(seed, index)`` is mixed by numpy's ``SeedSequence`` into a 32-bit state word (torch's CPU
+    generator keeps 32 bits of a seed, so a plain arithmetic combination would collide).
+    """
+    import numpy as np
+
+    state = np.random.SeedSequence(
+        [int(seed) & 0xFFFFFFFF, int(index) & 0xFFFFFFFF]
+    ).generate_state(1)
+    return torch.Generator().manual_seed(int(state[0]))
 
 
 def prepare_output(out: Path, overwrite: bool) -> None:
@@ -228,7 +238,7 @@ def simulate_capture(
     rig = scene.rig
     monitor = rig.monitor
     mframes = monitor_frames_from_specs(patterns, encoding)
-    plan_patterns = _plan_patterns(patterns)
+    plan_patterns = plan_patterns_of(patterns)
     sigma = float(scene.noise_sigma if noise_sigma is None else noise_sigma)
     angle_values = list(rig.turntable.angles) if rig.turntable is not None else [0.0]
     cam_idx = _select(cameras, rig.cameras.batch_size, "cameras")
@@ -291,7 +301,7 @@ def simulate_capture(
             images = torch.stack(
                 [m.load(monitor.n_rows, monitor.n_cols, monitor.gamma) for _, m in chunk]
             )
-            clean = _render(trace, images.to(trace.weight.dtype))
+            clean = render_monitor_images(trace, images.to(trace.weight.dtype))
             for (rec, _), img in zip(chunk, clean):
                 if sigma > 0:
                     noise = torch.randn(
@@ -340,5 +350,7 @@ __all__ = [
     "monitor_frames_from_plan",
     "simulate_capture",
     "frame_generator",
+    "render_monitor_images",
+    "plan_patterns_of",
     "prepare_output",
 ]

@@ -108,12 +108,12 @@ class SimCamera(CameraBase):
         self._count = 0
 
     def _one(self, index: int, k: int) -> torch.Tensor:
-        from torchrecon.capture.simulate import _render
+        from torchrecon.capture.simulate import render_monitor_images
 
         if self.lab.image is None:
             raise DeviceError(f"camera {self.name}: nothing is shown on the simulated monitor yet")
         trace = self.lab.trace(self.camera)
-        img = _render(trace, self.lab.image[None].to(trace.weight.dtype))[0]
+        img = render_monitor_images(trace, self.lab.image[None].to(trace.weight.dtype))[0]
         if self.noise_sigma > 0:
             noise = torch.randn(
                 img.shape, generator=_burst_generator(self.seed, index, k), dtype=img.dtype
