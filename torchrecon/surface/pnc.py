@@ -216,21 +216,22 @@ class PNCConfig:
 
     strides: tuple[int, ...] = (4, 2, 1)
     iters: tuple[int, ...] = (300, 150, 100)
-    lr: float = 0.02
+    lr: float = 0.002
     lr_ior: float = 0.0
     search_rounds: int = 3
-    search_inner: int = 25
+    search_inner: int = 40
     search_offset: float = 0.04
     search_ior: float = 0.06
     pyramid: bool = True
     pyramid_min: int = 4
     lr_decay: float = 0.1
-    smooth_weight: float = 1e-3
+    smooth_weight: float = 1e-5
     smooth_order: int = 2
     ior_init: float = 1.4
     estimate_ior: bool = True
     init: str = "inflate"
     window: int = 3
+    pca_min_valid: int = 9
     newton_iters: int = 10
     lbfgs_iters: tuple[int, ...] = ()
     lbfgs_history: int = 20
@@ -249,9 +250,10 @@ class _Level:
     # continuous while the optimiser runs (a term leaves only if its path can't be formed)
     fixed: tuple[list[torch.Tensor], list[torch.Tensor]] | None = None
     n_fixed: int = 0
+    pca_min_valid: int = 9
 
 
-def _level(corr: list[RayCorrespondences], z_ref: torch.Tensor) -> _Level:
+def _level(corr: list[RayCorrespondences], z_ref: torch.Tensor, pca_min_valid: int = 9) -> _Level:
     rays, centers, fp = [], [], []
     for c in corr:
         cam = c.camera
@@ -262,7 +264,7 @@ def _level(corr: list[RayCorrespondences], z_ref: torch.Tensor) -> _Level:
         centers.append(cam.centers[0])
         fp.append(1.0 / cam.K[0, 0, 0])
     fp = torch.stack(fp) * z_ref
-    return _Level(corr, torch.stack(rays), torch.stack(centers), fp)
+    return _Level(corr, torch.stack(rays), torch.stack(centers), fp, pca_min_valid=pca_min_valid)
 
 
 def _check_views(views: list[RayCorrespondences], min_valid: int) -> None:
@@ -297,7 +299,9 @@ def coupled_terms(
     _, H, W = depths.shape
     pts = level.centers[:, None, None, :] + depths[..., None] * level.rays  # (2, H, W, 3)
     sup = torch.stack([c.valid for c in level.corr])
-    P, P_ok = pca_normals_grid(pts, sup, window=window, viewpoint=level.centers)
+    P, P_ok = pca_normals_grid(
+        pts, sup, window=window, viewpoint=level.centers, min_valid=level.pca_min_valid
+    )
     out: dict[str, list] = {
         k: []
         for k in (
@@ -762,7 +766,7 @@ def reconstruct(
                 raise ShapeError(
                     f"view {k}: expected valid correspondences at stride {stride}, found {c.n_valid}"
                 )
-        lv = _level(corr, z_ref)
+        lv = _level(corr, z_ref, cfg.pca_min_valid)
         cams = [c.camera for c in corr]
         D0 = torch.stack([_resample_depth(D_prev[k], cam_prev[k], cams[k]) for k in (0, 1)])
         if li == 0:
@@ -789,7 +793,7 @@ def reconstruct(
                 ior_raw = torch.tensor(math.log(cfg.ior_init - 1.0), dtype=dtype, device=device)
         cam_prev = cams
     # final evaluation at full resolution
-    lv = _level(views, z_ref)
+    lv = _level(views, z_ref, cfg.pca_min_valid)
     D_fin = torch.stack([_resample_depth(D_prev[k], cam_prev[k], views[k].camera) for k in (0, 1)])
     with torch.no_grad():
         ior = 1.0 + torch.exp(ior_raw)

@@ -1,0 +1,196 @@
+"""reconstruct(): convergence on a small sphere, the one-view ambiguity on the virtual lab, and
+bad input (too few pixels, wrong calibration, NaN)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from torchrecon.errors import CalibrationError, ShapeError
+from torchrecon.eval.geometry import surface_metrics
+from torchrecon.surface import pnc
+from torchrecon.surface.correspondences import RayCorrespondences
+from torchrecon.surface.pnc import (
+    PNCConfig,
+    coupled_energy,
+    initial_depths,
+    reconstruct,
+    single_view_energy,
+)
+
+SMALL = PNCConfig(strides=(2, 1), iters=(20, 20), search_rounds=1, search_inner=12, ior_init=1.45)
+
+
+def _metrics(res, gts, sh):
+    return surface_metrics(
+        res.depth, res.pca_normals, res.snell_normals, res.valid,
+        torch.stack([g.depth for g in gts]).to(res.depth),
+        torch.stack([g.front_normal for g in gts]).to(res.depth),
+        torch.stack([g.valid for g in gts]), res.ior, 1.5, sh.diameter,
+    )  # fmt: skip
+
+
+class TestReconstruct:
+    def test_small_sphere_converges(self, sphere32):
+        _, sh, gts, views = sphere32
+        D0, _ = initial_depths(views)
+        res = reconstruct(views, SMALL)
+        m = _metrics(res, gts, sh)
+        assert bool(torch.isfinite(res.depth).all()) and bool(torch.isfinite(res.points).all())
+        assert m["n_pixels"] > 0.6 * views[0].n_valid * 2  # full 3x3 PCA windows only
+        lv = pnc._level(views, D0.median())
+        e0 = coupled_energy(
+            D0, torch.tensor(SMALL.ior_init, dtype=D0.dtype), lv, SMALL.smooth_weight
+        )
+        assert res.energy < 0.2 * float(e0[0])
+        # 32 x 32 pixels (the ball is ~20 px wide): what this coarse grid reaches
+        # reached here: rmse 0.45 % of the diameter, AAD 1.3 / 1.0 deg, IOR error 0.028
+        assert m["depth_rmse_rel"] < 0.01
+        assert m["aad_pca_deg"] < 2.0 and m["aad_snell_deg"] < 2.0
+        assert m["ior_error"] < 0.05
+        s = res.summary()
+        assert s["solved_pixels"][0] == int(res.valid[0].sum())
+
+    def test_float32_and_progress(self, sphere32):
+        _, _, _, views = sphere32
+        seen = []
+        cfg = PNCConfig(strides=(1,), iters=(3,), search_rounds=0)
+        res = reconstruct([v.to(dtype=torch.float32) for v in views], cfg, progress=seen.append)
+        assert res.depth.dtype == torch.float32
+        assert len(seen) == 3 and {"energy", "ior", "level"} <= set(seen[0])
+
+
+@pytest.mark.slow
+class TestOneViewAmbiguity:
+    """The issue's claim, on the virtual lab: one view's PNC reaches the truth's energy far from
+    the truth with the IOR drifting, while two coupled views are determined."""
+
+    def test_single_view_ambiguous_coupled_determined(self):
+        sim = pytest.importorskip("torchrecon.sim")
+        scene = sim.load_scene(
+            "configs/scenes/sphere_2pos.yaml",
+            {
+                "rig": {
+                    "camera": {"width": 32, "height": 32, "fov_x": 0.25},
+                    "turntable": {"axis_point": [0, 0, 0.1], "axis_dir": [0, 0, 1], "angles": [0.0, math.pi]},
+                },
+                "supersample": 1,
+            },
+        )  # fmt: skip
+        f64 = torch.float64
+        axp, axd = (
+            torch.tensor([0.0, 0.0, 0.1], dtype=f64),
+            torch.tensor([0.0, 0.0, 1.0], dtype=f64),
+        )
+        views, gts = [], []
+        for a in (0.0, math.pi):
+            tr = [scene.trace(0, k, a, dtype=f64) for k in (0, 1)]
+            T_obj_world = torch.linalg.inv(scene.rig.turntable.transform(a, tr[0].back_point))
+            views.append(
+                RayCorrespondences.from_traces(
+                    *tr, T_obj_world=T_obj_world, exact=True, axis_point=axp, axis_dir=axd
+                )
+            )
+            gts.append(tr[0])
+        c, g = views[0], gts[0]
+        m = c.valid
+        D0, _ = initial_depths(views)
+        Df = torch.where(g.hit, g.depth, D0[0])
+        tb = ((g.back_point - c.in_point) * c.in_dir).sum(-1)
+        tb = torch.where(m, tb, tb[m].median().expand_as(tb))
+        e_truth = float(single_view_energy(Df, tb, 1.5, c)[1]["E_pnc"])
+        off = 0.015  # start 15 mm off: the front farther, the back nearer (a thinner object)
+        x = (Df + off).requires_grad_(True)
+        y = (tb - off).requires_grad_(True)
+        r = torch.tensor(math.log(0.5), dtype=f64, requires_grad=True)
+        opt = torch.optim.Adam([{"params": [x, y], "lr": 3e-4}, {"params": [r], "lr": 0.02}])
+        for _ in range(200):
+            opt.zero_grad()
+            E, info = single_view_energy(x, y, 1 + torch.exp(r), c)
+            E.backward()
+            opt.step()
+        e_single = float(info["E_pnc"])
+        err_single = float((x.detach() - g.depth)[m].abs().mean())
+        ior_single = float(1 + torch.exp(r.detach()))
+        # one view: the truth's energy level, centimetres away, the IOR far from 1.5
+        assert e_single < 1.2 * e_truth
+        assert err_single > 0.01
+        assert abs(ior_single - 1.5) > 0.3
+        # two views: the same displacement costs a lot, and the optimiser comes back
+        Dt = torch.stack([torch.where(gg.hit, gg.depth, D0[k]) for k, gg in enumerate(gts)])
+        lv = pnc._level(views, Dt[0].median())
+        n = torch.tensor(1.5, dtype=f64)
+        e_c_truth = float(coupled_energy(Dt, n, lv, 0.0)[1]["E_pnc"])
+        lv.t_cache = [None, None]
+        e_c_off = float(coupled_energy(Dt + off, n, lv, 0.0)[1]["E_pnc"])
+        assert e_c_off > 3 * e_c_truth
+        cfg = PNCConfig(strides=(1,), iters=(80,), search_rounds=2, search_inner=15, ior_init=1.5)
+        res = reconstruct(views, cfg, init_depths=Dt + off)
+        mm = res.valid[0] & m
+        err_coupled = float((res.depth[0] - g.depth)[mm].abs().mean())
+        # reached (32 x 32, shared cores): single 17 mm off at IOR 2.29 with an energy below the
+        # truth's; coupled 9.4 mm at IOR 1.41 after 80 iterations (a 32 px grid is coarse)
+        assert err_coupled < 0.6 * err_single
+        assert abs(res.ior - 1.5) < 0.5 * abs(ior_single - 1.5)
+        # and the drifted IOR is rejected by the coupled energy at the true geometry
+        lv.t_cache = [None, None]
+        e_c_ior = float(
+            coupled_energy(Dt, torch.tensor(ior_single, dtype=f64), lv, 0.0)[1]["E_pnc"]
+        )
+        assert e_c_ior > 3 * e_c_truth
+
+
+class TestBadInput:
+    def test_one_view(self, sphere32):
+        with pytest.raises(ShapeError, match="expected 2 views"):
+            reconstruct(sphere32[3][:1])
+
+    def test_too_few_valid_pixels(self, sphere32):
+        _, _, _, views = sphere32
+        v = views[1]
+        keep = torch.zeros_like(v.valid)
+        keep[16, 16] = True
+        few = RayCorrespondences(v.camera, v.in_point, v.in_dir, v.valid & keep, v.object_mask)
+        with pytest.raises(ShapeError, match="view 1: expected at least 30 valid"):
+            reconstruct([views[0], few])
+
+    def test_views_of_different_objects(self, sphere32, ellipsoid32):
+        # the back view's rays come from another rig pose: they never meet the front surface
+        _, _, _, views = sphere32
+        other = ellipsoid32[3][0]
+        T = torch.eye(4, dtype=torch.float64)
+        T[0, 3] = 0.25
+        cam = type(other.camera)(other.camera.K, T @ other.camera.T_world_cam, 32, 32)
+        moved = RayCorrespondences(
+            cam, other.in_point + T[:3, 3], other.in_dir, other.valid, other.object_mask,
+            axis_point=views[0].axis_point, axis_dir=views[0].axis_dir,
+        )  # fmt: skip
+        with pytest.raises(CalibrationError, match="never meet"):
+            reconstruct([views[0], moved], PNCConfig(iters=(1, 1, 1), search_rounds=0))
+
+    def test_nan_inputs_are_masked_never_nan_out(self, sphere32):
+        _, _, _, views = sphere32
+        v = views[0]
+        p = v.in_dir.clone()
+        ys, xs = torch.nonzero(v.valid, as_tuple=True)
+        p[ys[::7], xs[::7]] = float("nan")
+        bad = RayCorrespondences(
+            v.camera, v.in_point, p, v.valid.clone(), v.object_mask, axis_point=v.axis_point,
+            axis_dir=v.axis_dir,
+        )  # fmt: skip
+        assert bad.counts["nan"] == len(ys[::7])
+        res = reconstruct([bad, views[1]], PNCConfig(strides=(1,), iters=(5,), search_rounds=0))
+        assert bool(torch.isfinite(res.depth).all())
+        assert bool(torch.isfinite(res.snell_normals).all())
+        assert not bool(res.valid[0][ys[::7], xs[::7]].any())
+        assert res.counts[0]["nan"] == len(ys[::7])
+
+    def test_bad_config(self, sphere32):
+        with pytest.raises(ShapeError, match="one iteration count per stride"):
+            reconstruct(sphere32[3], PNCConfig(strides=(2, 1), iters=(3,)))
+        with pytest.raises(ShapeError, match="ior_init"):
+            reconstruct(sphere32[3], PNCConfig(ior_init=0.9))
+        with pytest.raises(ShapeError, match="init"):
+            reconstruct(sphere32[3], PNCConfig(init="cube"))
