@@ -1,0 +1,166 @@
+"""SurfaceResult files, the geometry metrics, and the ``torchrecon surface`` command."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from torchrecon.cli import main
+from torchrecon.errors import FormatError, ShapeError
+from torchrecon.eval.geometry import (
+    angular_error,
+    chamfer_distance,
+    depth_rmse,
+    hausdorff_distance,
+    ior_error,
+    mean_angular_difference,
+    surface_metrics,
+)
+from torchrecon.surface.pnc import PNCConfig, reconstruct
+from torchrecon.surface.result import SurfaceResult
+
+TINY = PNCConfig(strides=(1,), iters=(4,), search_rounds=0)
+
+
+@pytest.fixture(scope="module")
+def tiny_result(sphere32):
+    return reconstruct(sphere32[3], TINY)
+
+
+class TestSurfaceResult:
+    def test_save_load_round_trip(self, tiny_result, tmp_path):
+        r = tiny_result
+        r.save(tmp_path)
+        for f in ("surface.npz", "summary.json", "front.ply", "back.ply", "points.ply"):
+            assert (tmp_path / f).is_file()
+        s = SurfaceResult.load(tmp_path)
+        assert torch.allclose(s.depth, r.depth) and torch.equal(s.valid, r.valid)
+        assert torch.allclose(s.snell_normals_back, r.snell_normals_back)
+        assert s.ior == pytest.approx(r.ior) and s.history == r.history
+        assert torch.allclose(s.depth_back, r.depth[1])
+        cloud = trimesh.load(tmp_path / "front.ply")
+        assert len(cloud.vertices) == int(r.valid[0].sum())
+        assert np.allclose(np.asarray(cloud.vertices), r.points[0][r.valid[0]].numpy())
+        summ = json.loads((tmp_path / "summary.json").read_text())
+        assert summ["solved_pixels"] == [int(r.valid[0].sum()), int(r.valid[1].sum())]
+
+    def test_points_are_on_the_camera_rays(self, tiny_result):
+        r = tiny_result
+        for v in (0, 1):
+            cam = r.camera(v)
+            uv, z = cam.project(r.points[v][r.valid[v]][None])
+            assert torch.allclose(z[0], r.depth[v][r.valid[v]], atol=1e-9)
+
+    def test_bad_file(self, tmp_path):
+        with pytest.raises(FileNotFoundError):
+            SurfaceResult.load(tmp_path)
+        np.savez(tmp_path / "surface.npz", format=np.array("other"))
+        with pytest.raises(FormatError, match="format"):
+            SurfaceResult.load(tmp_path)
+
+
+class TestMetrics:
+    def test_depth_rmse(self):
+        a = torch.zeros(2, 3, 4, dtype=torch.float64)
+        b = a.clone()
+        b[0, 0, 0] = 3.0
+        b[1, 2, 3] = 4.0
+        assert float(depth_rmse(b, a)) == pytest.approx(math.sqrt(25 / 24))
+        m = torch.zeros(2, 3, 4, dtype=torch.bool)
+        m[0, 0, 0] = m[1, 2, 3] = True
+        assert float(depth_rmse(b, a, m)) == pytest.approx(math.sqrt(12.5))
+        assert math.isnan(float(depth_rmse(b, a, torch.zeros_like(m))))
+        with pytest.raises(ShapeError, match="depth_true"):
+            depth_rmse(a, a[0])
+
+    def test_angles(self):
+        n = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]], dtype=torch.float64)
+        t = torch.tensor(
+            [[0.0, math.sin(0.2), math.cos(0.2)], [0.0, 0.0, -2.0], [0.0, 1.0, 0.0]],
+            dtype=torch.float64,
+        )
+        a = angular_error(n, t)
+        assert torch.allclose(a, torch.tensor([0.2, 0.0, math.pi / 2], dtype=torch.float64))
+        assert float(angular_error(n, t, unsigned=False)[1]) == pytest.approx(math.pi)
+        aad = mean_angular_difference(n, t, torch.tensor([True, True, False]))
+        assert float(aad) == pytest.approx(math.degrees(0.1))
+        assert ior_error(1.497, 1.5) == pytest.approx(0.003)
+
+    def test_chamfer_hausdorff(self):
+        g = torch.Generator().manual_seed(0)
+        a = torch.randn(50, 3, generator=g, dtype=torch.float64)
+        b = a + torch.tensor([0.0, 0.0, 1e-3], dtype=torch.float64)
+        ch, hd = chamfer_distance(a, b, chunk=7)
+        assert float(ch) == pytest.approx(1e-3, rel=1e-6) and float(hd) == pytest.approx(
+            1e-3, rel=1e-6
+        )
+        c = torch.cat([a, torch.tensor([[10.0, 0.0, 0.0]], dtype=torch.float64)])
+        assert float(hausdorff_distance(a, c)) > 5
+        with pytest.raises(ShapeError):
+            chamfer_distance(a, a[:0])
+
+    def test_surface_metrics_on_truth(self, sphere32):
+        _, sh, gts, _ = sphere32
+        d = torch.stack([g.depth for g in gts])
+        n = torch.stack([g.front_normal for g in gts])
+        v = torch.stack([g.valid for g in gts])
+        m = surface_metrics(d, n, n, v, d, n, v, 1.5, 1.5, sh.diameter)
+        assert m["depth_rmse_m"] == 0 and m["aad_pca_deg"] < 1e-6 and m["ior_error"] == 0
+        assert m["n_pixels"] == int(v.sum())
+
+
+class TestCli:
+    def test_end_to_end(self, sphere32, tmp_path, capsys):
+        views = sphere32[3]
+        views[0].save(tmp_path / "front.npz")
+        views[1].save(tmp_path / "back.npz")
+        cfg = tmp_path / "cfg.yaml"
+        cfg.write_text("strides: [1]\niters: [3]\nsearch_rounds: 0\n")
+        out = tmp_path / "out"
+        rc = main(["surface", str(tmp_path), "--out", str(out), "--config", str(cfg), "--quiet"])
+        assert rc == 0
+        line = capsys.readouterr().out.strip().splitlines()[-1]
+        assert line.startswith("surface: ior") and "valid px" in line
+        r = SurfaceResult.load(out)
+        assert r.depth.shape == (2, 32, 32)
+        assert json.loads((out / "config.json").read_text())["config"]["iters"] == [3]
+        # an existing result is not overwritten without --overwrite
+        rc = main(
+            [
+                "surface",
+                str(tmp_path / "front.npz"),
+                str(tmp_path / "back.npz"),
+                "--out",
+                str(out),
+                "--quiet",
+            ]
+        )
+        assert rc == 2
+        assert "exists" in capsys.readouterr().err
+
+    def test_errors_are_one_line(self, tmp_path, capsys):
+        rc = main(
+            [
+                "surface",
+                str(tmp_path / "nope.npz"),
+                str(tmp_path / "nope2.npz"),
+                "--out",
+                str(tmp_path / "o"),
+            ]
+        )
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and len(err.splitlines()) == 1 and "nope.npz" in err
+        rc = main(["surface", "a", "b", "c", "--out", str(tmp_path / "o")])
+        assert rc == 2 and "found 3 inputs" in capsys.readouterr().err
+        bad = tmp_path / "bad.yaml"
+        bad.write_text("nonsense_field: 1\n")
+        (tmp_path / "d").mkdir()
+        rc = main(
+            ["surface", str(tmp_path / "d"), "--out", str(tmp_path / "o"), "--config", str(bad)]
+        )
+        assert rc == 2 and "nonsense_field" in capsys.readouterr().err
