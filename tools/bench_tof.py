@@ -13,9 +13,10 @@ candidate. Positives are, per transparent instance, its largest candidate; negat
 candidate of an opaque instance and every background candidate. A candidate is accepted when
 all six scores exceed their thresholds, so the thresholds are fitted jointly: starting from the
 most permissive values (every positive accepted), coordinate descent (3 passes over the six
-checks) sets each threshold to the value minimising ``missed positives + 10 x accepted
-negatives`` of the whole cascade, choosing among equally good values the one in the widest gap
-between neighbouring training scores (the largest margin).
+checks, in 24 check orders, keeping the best) sets each threshold to the value minimising
+``missed positives + 10 x accepted negatives`` of the whole cascade, choosing among equally good
+values the one in the widest gap between neighbouring training scores (the largest margin). The
+twist's upper bound (60 degrees, a mismatch) is fixed, not fitted.
 """
 
 from __future__ import annotations
@@ -150,7 +151,9 @@ def _cascade_cost(P, N, th, w_fp):
     return float((~acc_p).sum() + w_fp * acc_n.sum())
 
 
-def fit_thresholds(results, w_fp: float = 10.0, passes: int = 3) -> tuple[CheckThresholds, dict]:
+def fit_thresholds(
+    results, w_fp: float = 10.0, passes: int = 3, orders_n: int = 24, twist_max: float = 60.0
+) -> tuple[CheckThresholds, dict]:
     """Coordinate descent on the six thresholds of the cascade (see the module docstring)."""
     P, N = [], []
     for sc in results:
@@ -163,21 +166,36 @@ def fit_thresholds(results, w_fp: float = 10.0, passes: int = 3) -> tuple[CheckT
     P, N = np.array(P, float), np.array(N, float).reshape(-1, len(CHECK_NAMES))
     if P.size == 0:
         raise SystemExit("no positive training candidates")
-    th = P.min(0) - 1e-6  # start permissive: every positive accepted
-    for _ in range(passes):
-        for k in range(len(CHECK_NAMES)):
-            vals = np.unique(np.concatenate([P[:, k], N[:, k]]))
-            cands = np.concatenate([[vals[0] - 1e-6], 0.5 * (vals[1:] + vals[:-1])])
-            gaps = np.concatenate([[0.0], vals[1:] - vals[:-1]])
-            costs = []
-            for c in cands:
-                t = th.copy()
-                t[k] = c
-                costs.append(_cascade_cost(P, N, t, w_fp))
-            costs = np.array(costs)
-            best = np.flatnonzero(costs == costs.min())
-            j = best[np.argmax(gaps[best])]  # widest margin among the optimal thresholds
-            th[k] = cands[j]
+    hi = np.full(len(CHECK_NAMES), np.inf)
+    hi[CHECK_NAMES.index("twist")] = twist_max
+    Pa = np.where(P < hi[None], P, -1e9)  # a score above its upper bound fails the check
+    Na = np.where(N < hi[None], N, -1e9)
+    rng = np.random.default_rng(0)
+    best_th, best_cost = None, np.inf
+    orders = [list(range(len(CHECK_NAMES)))] + [
+        list(rng.permutation(len(CHECK_NAMES))) for _ in range(orders_n - 1)
+    ]
+    for order in orders:
+        th = P.min(0) - 1e-6  # start permissive: every positive accepted
+        for _ in range(passes):
+            for k in order:
+                vals = np.unique(np.concatenate([P[:, k], N[:, k]]))
+                cands = np.concatenate([[vals[0] - 1e-6], 0.5 * (vals[1:] + vals[:-1])])
+                gaps = np.concatenate([[0.0], vals[1:] - vals[:-1]])
+                costs = []
+                for c in cands:
+                    t = th.copy()
+                    t[k] = c
+                    costs.append(_cascade_cost(Pa, Na, t, w_fp))
+                costs = np.array(costs)
+                best = np.flatnonzero(costs == costs.min())
+                j = best[np.argmax(gaps[best])]  # widest margin among the optimal thresholds
+                th[k] = cands[j]
+        cost = _cascade_cost(Pa, Na, th, w_fp)
+        if cost < best_cost:
+            best_th, best_cost = th.copy(), cost
+    th = best_th
+    P, N = Pa, Na
     report = {
         "weight_false_positive": w_fp,
         "n_positive": int(P.shape[0]),
@@ -195,7 +213,9 @@ def fit_thresholds(results, w_fp: float = 10.0, passes: int = 3) -> tuple[CheckT
             for k, n in enumerate(CHECK_NAMES)
         },
     }
-    return CheckThresholds(**{n: float(th[k]) for k, n in enumerate(CHECK_NAMES)}), report
+    return CheckThresholds(
+        **{n: float(th[k]) for k, n in enumerate(CHECK_NAMES)}, twist_max=twist_max
+    ), report
 
 
 def summarise(results) -> dict:
@@ -206,7 +226,9 @@ def summarise(results) -> dict:
     bg = [v for sc in results for v in sc["background"]]
 
     def med(key, kinds=None):
-        v = [e[key] for e in errs if kinds is None or e["kind"] in kinds]
+        v = [
+            e[key] for e in errs if (kinds is None or e["kind"] in kinds) and math.isfinite(e[key])
+        ]
         return statistics.median(v) if v else float("nan")
 
     return {

@@ -5,6 +5,8 @@ segment:
   background_size: 41
   ratio_max: 0.82
   ratio_max_dark: 0.85
+  ratio_grow: 0.85
+  ratio_grow_dark: 0.85
   dark_mean: 0.12
   pyramid_overlap: 0.3
   open_size: 3
@@ -31,13 +33,14 @@ match:
   max_corr_dist: 2.0
   min_correspondences: 20
 checks:
-  offset: 6.250493260011812
-  rotation: 9.072329632923807
-  scale: 0.03442707594110461
+  offset: 1.8450946994583597
+  rotation: 8.66498990276437
+  scale: 0.01789341520465637
   between: -1.0e-06
-  plane_angle: 10.857514585596281
-  twist: 7.7406934222733925
+  plane_angle: 21.160885540590165
+  twist: 9.19365172471693
   between_margin: 0.01
+  twist_max: 60.0
 reconstruct:
   max_gap: 0.015
   ring: 8
@@ -59,29 +62,29 @@ info:
   training_scenes: train_scenes.yaml
   fit:
     weight_false_positive: 10.0
-    n_positive: 47
-    n_negative: 17
-    missed_positives: 6
+    n_positive: 66
+    n_negative: 29
+    missed_positives: 3
     accepted_negatives: 0
     per_check:
       offset:
-        threshold: 6.250493260011812
-        positives_above: 0.8723404255319149
-        negatives_above: 0.17647058823529413
-        max_negative: 27.953016623753598
-        min_positive: 4.055360759606526
+        threshold: 1.8450946994583597
+        positives_above: 1.0
+        negatives_above: 0.27586206896551724
+        max_negative: 40.470914299598405
+        min_positive: 2.1299073332216594
       rotation:
-        threshold: 9.072329632923807
-        positives_above: 1.0
-        negatives_above: 0.11764705882352941
-        max_negative: 16.415750589394666
-        min_positive: 11.802080260863688
+        threshold: 8.66498990276437
+        positives_above: 0.9696969696969697
+        negatives_above: 0.10344827586206896
+        max_negative: 23.774496525133532
+        min_positive: 1.2920921407578512
       scale:
-        threshold: 0.03442707594110461
+        threshold: 0.01789341520465637
         positives_above: 1.0
-        negatives_above: 0.4117647058823529
-        max_negative: 0.36705468335824787
-        min_positive: 0.04942082613848808
+        negatives_above: 0.3793103448275862
+        max_negative: 1.0389495373167827
+        min_positive: 0.025033599147659236
       between:
         threshold: -1.0e-06
         positives_above: 1.0
@@ -89,14 +92,14 @@ info:
         max_negative: 1.0
         min_positive: 0.0
       plane_angle:
-        threshold: 10.857514585596281
-        positives_above: 1.0
-        negatives_above: 0.17647058823529413
-        max_negative: 87.1532429868064
-        min_positive: 13.906627192584049
+        threshold: 21.160885540590165
+        positives_above: 0.9848484848484849
+        negatives_above: 0.06896551724137931
+        max_negative: 48.952850214809516
+        min_positive: 8.616128189830844
       twist:
-        threshold: 7.7406934222733925
-        positives_above: 1.0
-        negatives_above: 0.35294117647058826
-        max_negative: 164.92702318990885
-        min_positive: 10.164787872863092
+        threshold: 9.19365172471693
+        positives_above: 0.9545454545454546
+        negatives_above: 0.10344827586206896
+        max_negative: 28.951036162915535
+        min_positive: -1000000000.0

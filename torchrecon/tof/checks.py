@@ -24,7 +24,10 @@ passes all six, in this order (the paper's Fig. 12 stages):
 5. ``plane_angle`` (Eqs. 7-9): the angle (degrees, in [0, 90]) between the least-squares planes of
    the measured points ``q1`` and of the triangulated points.
 6. ``twist`` (Eq. 10): the rotation angle (degrees) of one ICP step -- the least-squares rigid
-   transform (Kabsch) between ``q1`` and ``P q2`` over the correspondences.
+   transform (Kabsch) between ``q1`` and ``P q2`` over the correspondences. A shadow turns about
+   the object's foot by about the change of viewing direction, a few tens of degrees for a robot
+   step; a twist above ``twist_max`` (60 degrees) cannot come from a shadow and marks a mismatch,
+   so that check also requires ``score < twist_max`` (our addition to the paper).
 
 Every score is a closed-form, differentiable torch expression (device/dtype from the inputs).
 """
@@ -55,6 +58,7 @@ class CheckThresholds:
     plane_angle: float = 20.0  # degrees
     twist: float = 3.0  # degrees
     between_margin: float = 0.01  # m
+    twist_max: float = 60.0  # degrees: a larger twist than a robot step can cause means a mismatch
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None, where: str = "checks") -> CheckThresholds:
@@ -251,7 +255,10 @@ def run_checks(
     for name in CHECK_NAMES:
         s = float(scores[name])
         t = float(getattr(th, name))
-        out[name] = CheckResult(name, s, t, bool(math.isfinite(s) and s > t))
+        ok = math.isfinite(s) and s > t
+        if name == "twist":
+            ok = ok and s < th.twist_max
+        out[name] = CheckResult(name, s, t, bool(ok))
     return out
 
 
