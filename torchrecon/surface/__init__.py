@@ -1,1 +1,36 @@
-"""torchrecon.surface"""
+"""torchrecon.surface: both surfaces of a refractive object and its IOR from ray-ray
+correspondences of a front and a back view (position-normal consistency, CVPR 2016)."""
+
+from torchrecon.surface.correspondences import RayCorrespondences
+from torchrecon.surface.pnc import (
+    PNCConfig,
+    coupled_energy,
+    coupled_terms,
+    global_search,
+    initial_depths,
+    intersect_depth_map,
+    pnc_term,
+    reconstruct,
+    sample_grid,
+    single_view_energy,
+    smoothness,
+    snell_normals_path,
+)
+from torchrecon.surface.result import SurfaceResult
+
+__all__ = [
+    "RayCorrespondences",
+    "SurfaceResult",
+    "PNCConfig",
+    "reconstruct",
+    "coupled_energy",
+    "coupled_terms",
+    "single_view_energy",
+    "global_search",
+    "initial_depths",
+    "intersect_depth_map",
+    "pnc_term",
+    "sample_grid",
+    "smoothness",
+    "snell_normals_path",
+]

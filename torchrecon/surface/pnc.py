@@ -215,7 +215,7 @@ class PNCConfig:
     """
 
     strides: tuple[int, ...] = (4, 2, 1)
-    iters: tuple[int, ...] = (300, 150, 100)
+    iters: tuple[int, ...] = (100, 60, 30)
     lr: float = 0.002
     lr_ior: float = 0.0
     search_rounds: int = 3
@@ -816,5 +816,5 @@ __all__ = [
     "intersect_depth_map",
     "sample_grid",
     "initial_depths",
+    "global_search",
 ]
-_ = asdict  # dataclass helpers used by result.py
