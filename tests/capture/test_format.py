@@ -167,6 +167,59 @@ class TestCaptureManifest:
         msg = self._bad(tmp_path, lambda d: d["frames"][0].update(file="../x.png"))
         assert "inside the capture folder" in msg
 
+    @pytest.mark.parametrize(
+        ("path", "value", "field"),
+        [
+            (("monitor", "gamma"), "abc", "monitor.gamma"),
+            (("monitor", "brightness"), [1], "monitor.brightness"),
+            (("frames", 0, "camera"), "x", "frames[0].camera"),
+            (("frames", 0, "camera"), 0.7, "frames[0].camera"),
+            (("frames", 1, "monitor_position"), "1", "frames[1].monitor_position"),
+            (("frames", 0, "camera"), True, "frames[0].camera"),
+        ],
+    )
+    def test_wrongly_typed_values(self, tmp_path, path, value, field):
+        def mutate(d):
+            node = d
+            for key in path[:-1]:
+                node = node[key]
+            node[path[-1]] = value
+
+        assert field in self._bad(tmp_path, mutate)
+
+    def test_monitor_image_path_escape(self, tmp_path):
+        msg = self._bad(tmp_path, lambda d: d["frames"][0].update(monitor_image="../../etc/passwd"))
+        assert "frames[0].monitor_image" in msg and "inside the capture folder" in msg
+
+    def test_turntable_fields(self, tmp_path):
+        assert "unknown field" in self._bad(tmp_path, lambda d: d.update(turntable={"foo": 1}))
+        msg = self._bad(tmp_path, lambda d: d.update(turntable={"axis_point": [0, 0, 0]}))
+        assert "turntable" in msg and "axis_dir" in msg
+        msg = self._bad(
+            tmp_path, lambda d: d.update(turntable={"axis_point": [0, 0], "axis_dir": [0, 0, 1]})
+        )
+        assert "turntable.axis_point" in msg and "3 finite numbers" in msg
+
+    def test_turntable_round_trip(self, tmp_path):
+        m = _manifest()
+        m.turntable = {"axis_point": [0.0, 0.1, 0.0], "axis_dir": [0.0, 0.0, 1.0]}
+        m.save(tmp_path)
+        assert CaptureManifest.load(tmp_path).turntable == m.turntable
+
+    def test_non_rigid_pose(self, tmp_path):
+        def scale(d):
+            T = d["cameras"][0]["T_world_cam"]
+            for i in range(3):
+                T[i][i] = 2.0 * T[i][i]
+
+        assert "rigid" in self._bad(tmp_path, scale)
+
+    def test_degenerate_K(self, tmp_path):
+        msg = self._bad(
+            tmp_path, lambda d: d["cameras"][0].update(K=[[0, 0, 1], [0, 1, 1], [0, 0, 1]])
+        )
+        assert "cameras[0].K" in msg and "fx, fy > 0" in msg
+
     def test_invalid_json(self, tmp_path):
         (tmp_path / "capture.json").write_text("{ not json")
         with pytest.raises(FormatError, match="invalid JSON at line 1"):

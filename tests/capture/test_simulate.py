@@ -154,6 +154,40 @@ class TestSimulateCapture:
         expected = trace.render(shown)
         assert float((Capture.open(out).frames() - expected).abs().max()) <= PNG16
 
+    def test_saturates_once_after_noise(self, tmp_path):
+        # the true radiance is 1.5 everywhere: a sensor with noise saturates every pixel
+        bright = load_scene(SCENES / "sphere.yaml", {**SMALL, "ambient": [0.5, 0.5, 0.5]})
+        simulate_capture(
+            bright, tmp_path, ["white"], noise_sigma=0.05, encoding="npy", progress=False
+        )
+        img = Capture.open(tmp_path).frame(0)
+        outside = bright.trace().object_mask == 0
+        assert float((img[outside] == 1.0).float().mean()) == 1.0
+
+    def test_plan_on_a_turntable_scene(self, tmp_path):
+        scene = load_scene(
+            SCENES / "glass.yaml", {**SMALL, "rig": {**SMALL["rig"], "monitor_positions": [0.0]}}
+        )
+        plan = tmp_path / "plan"
+        frames = []
+        for i in range(2):
+            write_image(plan / f"monitor/m{i}.png", torch.full((64, 64, 3), 0.3 * (i + 1)), "png8")
+            frames.append(
+                FrameRecord(index=i, file=f"photos/p{i}.png", monitor_image=f"monitor/m{i}.png")
+            )
+        CaptureManifest(cameras=[CameraCalib.from_camera(scene.rig.cameras)], frames=frames).save(
+            plan
+        )
+        m = simulate_capture(
+            scene, tmp_path / "cap", [str(plan)], angles=[0, 1, 2], noise_sigma=0.0, progress=False
+        )
+        angles = list(scene.rig.turntable.angles)[:3]
+        assert len(m.frames) == 6 and len({f.file for f in m.frames}) == 6
+        assert [f.turntable_angle for f in m.frames] == [a for a in angles for _ in range(2)]
+        assert m.frames[2].file == "photos/v01/p0.png"
+        _, gt = load_ground_truth(tmp_path / "cap")
+        assert [v.turntable_angle for v in gt] == angles
+
     def test_refuses_to_overwrite(self, tmp_path, scene):
         simulate_capture(scene, tmp_path, ["black"], progress=False)
         with pytest.raises(TorchreconError, match="--overwrite"):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -67,3 +68,28 @@ class TestUserErrors:
         assert len(lines) == 1, proc.stderr
         assert lines[0].startswith("torchrecon simulate: error:") and "none.yaml" in lines[0]
         assert "Traceback" not in proc.stderr
+
+    def test_os_error_is_one_line(self, tmp_path):
+        scenes = Path(__file__).resolve().parents[2] / "configs" / "scenes"
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "torchrecon",
+                "simulate",
+                str(scenes / "sphere.yaml"),
+                "--patterns",
+                "black",
+                "--out",
+                "/dev/null/x",
+                "--set",
+                "rig.camera.width=8",
+                "--set",
+                "rig.camera.height=6",
+                "--quiet",
+            ],
+            capture_output=True,
+            text=True,
+        )
+        assert proc.returncode == 2, proc.stderr
+        assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1

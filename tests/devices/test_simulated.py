@@ -34,7 +34,7 @@ class TestSimCamera:
         trace = scene.trace(
             camera=0, monitor_position=1, turntable_angle=scene.rig.turntable.angles[1]
         )
-        clean = trace.render(img[None])[0]
+        clean = trace.render(img[None], clip=False)[0]  # noise first, saturation once
         noise = torch.randn(clean.shape, generator=frame_generator(5, 7), dtype=clean.dtype)
         assert torch.equal(got, (clean + scene.noise_sigma * noise).clamp(0, 1))
 

@@ -37,6 +37,7 @@ from torchrecon.capture.format import (
 )
 from torchrecon.capture.simulate import (
     MonitorFrame,
+    assign_frames,
     monitor_frames_from_specs,
     plan_patterns_of,
     prepare_output,
@@ -84,35 +85,8 @@ def plan_records(
 ) -> list[tuple[FrameRecord, MonitorFrame]]:
     """The frame records of a plan over views ``cameras x positions x angles``, numbered and
     named exactly as :func:`torchrecon.capture.simulate.simulate_capture` numbers them."""
-    views = [(c, p, a) for c in range(n_cameras) for p in positions for a in angles]
-    fixed_view = any(m.camera is not None for m in mframes)
-    out: list[tuple[FrameRecord, MonitorFrame]] = []
-    for v, (c, p, a) in enumerate(views):
-        for m in mframes:
-            if fixed_view and (m.camera, m.monitor_position) != (c, p):
-                continue
-            file = (
-                m.file
-                if len(views) == 1 or fixed_view
-                else f"{Path(m.file).parent}/v{v:02d}/{Path(m.file).name}"
-            )
-            out.append(
-                (
-                    FrameRecord(
-                        index=len(out),
-                        file=file,
-                        camera=c,
-                        monitor_position=p,
-                        turntable_angle=float(a),
-                        pattern=m.pattern,
-                        monitor_image=m.monitor_image,
-                    ),
-                    m,
-                )
-            )
-    if not out:
-        raise TorchreconError("acquire: the selected views and the plan have no frame in common")
-    return out
+    views = [(c, p, float(a)) for c in range(n_cameras) for p in positions for a in angles]
+    return assign_frames(mframes, views)
 
 
 def _placeholder_camera(index: int, height: int, width: int) -> CameraCalib:

@@ -28,6 +28,7 @@ import torch
 from torchrecon.errors import FormatError
 from torchrecon.fileio import atomic_write_json, image_size, read_image, read_json, write_image
 from torchrecon.geometry.cameras import PinholeCamera
+from torchrecon.geometry.transforms import is_rigid
 
 FORMAT_NAME = "torchrecon.capture"
 FORMAT_VERSION = 1
@@ -47,6 +48,48 @@ def _matrix(value: Any, rows: int, cols: int, where: str) -> torch.Tensor:
     if not bool(torch.isfinite(t).all()):
         raise FormatError(f"{where}: expected finite numbers, found NaN/Inf")
     return t
+
+
+def _check_rigid(T: torch.Tensor, where: str) -> None:
+    if not bool(is_rigid(T, atol=1e-6)):
+        raise FormatError(
+            f"{where}: expected a rigid transform (orthonormal rotation, det +1, last row 0 0 0 1)"
+        )
+
+
+def _rigid_matrix(value: Any, where: str) -> torch.Tensor:
+    T = _matrix(value, 4, 4, where)
+    _check_rigid(T, where)
+    return T
+
+
+def _vec3(value: Any, where: str) -> list[float]:
+    if (
+        not isinstance(value, list)
+        or len(value) != 3
+        or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)
+        or not all(math.isfinite(x) for x in value)
+    ):
+        raise FormatError(f"{where}: expected 3 finite numbers, found {value!r}")
+    return [float(x) for x in value]
+
+
+def _check_turntable(d: Any, where: str) -> dict | None:
+    if d is None:
+        return None
+    if not isinstance(d, dict):
+        raise FormatError(f"{where}: expected an object or null, found {type(d).__name__}")
+    _no_unknown(d, ("axis_point", "axis_dir"), where)
+    for key in ("axis_point", "axis_dir"):
+        if key not in d:
+            raise FormatError(f"{where}: missing required field '{key}'")
+    point, axis = (
+        _vec3(d["axis_point"], f"{where}.axis_point"),
+        _vec3(d["axis_dir"], f"{where}.axis_dir"),
+    )
+    if math.hypot(*axis) < 1e-9:
+        raise FormatError(f"{where}.axis_dir: expected a non-zero direction, found {axis}")
+    return {"axis_point": point, "axis_dir": axis}
 
 
 def _require(d: dict, key: str, kind: type | tuple[type, ...], where: str) -> Any:
@@ -126,11 +169,17 @@ class CameraCalib:
         dist = d.get("distortion", [])
         if not isinstance(dist, list) or not all(isinstance(x, (int, float)) for x in dist):
             raise FormatError(f"{where}.distortion: expected a list of numbers, found {dist!r}")
+        K = _matrix(_require(d, "K", list, where), 3, 3, f"{where}.K")
+        if not (K[0, 0] > 0 and K[1, 1] > 0 and torch.equal(K[2], K.new_tensor([0.0, 0.0, 1.0]))):
+            raise FormatError(
+                f"{where}.K: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, "
+                f"found {K.tolist()}"
+            )
         return cls(
             name=_require(d, "name", str, where),
-            K=_matrix(_require(d, "K", list, where), 3, 3, f"{where}.K"),
-            T_world_cam=_matrix(
-                _require(d, "T_world_cam", list, where), 4, 4, f"{where}.T_world_cam"
+            K=K,
+            T_world_cam=_rigid_matrix(
+                _require(d, "T_world_cam", list, where), f"{where}.T_world_cam"
             ),
             width=_positive_int(d, "width", where),
             height=_positive_int(d, "height", where),
@@ -184,8 +233,10 @@ class MonitorCalib:
             positions=[
                 _matrix(p, 4, 4, f"{where}.positions[{i}]") for i, p in enumerate(positions)
             ],
-            gamma=float(d.get("gamma", 2.2)),
-            brightness=float(d.get("brightness", 1.0)),
+            gamma=float(_require(d, "gamma", (int, float), where)) if "gamma" in d else 2.2,
+            brightness=float(_require(d, "brightness", (int, float), where))
+            if "brightness" in d
+            else 1.0,
         )
         for key in ("width_m", "height_m", "gamma", "brightness"):
             v = getattr(out, key)
@@ -245,8 +296,12 @@ class FrameRecord:
         if not isinstance(pattern, dict):
             raise FormatError(f"{where}.pattern: expected an object, found {pattern!r}")
         mi = d.get("monitor_image")
-        if mi is not None and not isinstance(mi, str):
-            raise FormatError(f"{where}.monitor_image: expected a relative path, found {mi!r}")
+        if mi is not None and (
+            not isinstance(mi, str) or os.path.isabs(mi) or ".." in Path(mi).parts
+        ):
+            raise FormatError(
+                f"{where}.monitor_image: expected a path inside the capture folder, found {mi!r}"
+            )
         angle = d.get("turntable_angle", 0.0)
         if (
             isinstance(angle, bool)
@@ -259,8 +314,10 @@ class FrameRecord:
         return cls(
             index=_require(d, "index", int, where),
             file=file,
-            camera=int(d.get("camera", 0)),
-            monitor_position=int(d.get("monitor_position", 0)),
+            camera=_require(d, "camera", int, where) if "camera" in d else 0,
+            monitor_position=_require(d, "monitor_position", int, where)
+            if "monitor_position" in d
+            else 0,
             turntable_angle=float(angle),
             pattern=pattern,
             monitor_image=mi,
@@ -336,7 +393,8 @@ class CaptureManifest:
         encoding = d.get("encoding", "png16")
         if encoding not in ENCODINGS:
             raise FormatError(f"{where}.encoding: expected one of {ENCODINGS}, found {encoding!r}")
-        for key in ("turntable", "patterns", "extra"):
+        turntable = _check_turntable(d.get("turntable"), f"{where}.turntable")
+        for key in ("patterns", "extra"):
             v = d.get(key)
             if v is not None and not isinstance(v, dict):
                 raise FormatError(
@@ -346,7 +404,7 @@ class CaptureManifest:
             cameras=cameras,
             frames=frames,
             monitor=monitor,
-            turntable=d.get("turntable"),
+            turntable=turntable,
             patterns=d.get("patterns"),
             encoding=encoding,
             source=str(d.get("source", "unknown")),
@@ -396,12 +454,6 @@ class CaptureManifest:
         root = Path(root)
         path = root if root.suffix == ".json" else root / MANIFEST_NAME
         return cls.from_json(read_json(path, "capture manifest"), str(path))
-
-    def frame_by_index(self, index: int) -> FrameRecord:
-        for f in self.frames:
-            if f.index == index:
-                return f
-        raise FormatError(f"{MANIFEST_NAME}: no frame with index {index}")
 
 
 @dataclass

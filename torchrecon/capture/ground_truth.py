@@ -82,26 +82,32 @@ def load_ground_truth(capture_root: str | os.PathLike) -> tuple[str, list[Ground
         root = root / GT_DIRNAME
     meta = read_json(root / GT_MANIFEST, "ground truth manifest")
     where = str(root / GT_MANIFEST)
+    if not isinstance(meta, dict):
+        raise FormatError(f"{where}: expected a JSON object, found {type(meta).__name__}")
     if meta.get("format") != GT_FORMAT:
         raise FormatError(f"{where}: expected format '{GT_FORMAT}', found {meta.get('format')!r}")
     if meta.get("version") != GT_VERSION:
         raise FormatError(f"{where}: expected version {GT_VERSION}, found {meta.get('version')!r}")
     views = []
-    for i, e in enumerate(meta.get("views", [])):
+    entries = meta.get("views", [])
+    if not isinstance(entries, list):
+        raise FormatError(f"{where}: expected 'views' to be a list, found {type(entries).__name__}")
+    for i, e in enumerate(entries):
         try:
             with np.load(root / e["file"], allow_pickle=False) as z:
                 arrays = {k: torch.from_numpy(z[k]) for k in z.files}
-        except (KeyError, OSError, ValueError) as exc:
-            raise FormatError(f"{where}: views[{i}] could not be read ({exc})") from None
-        views.append(
-            GroundTruthView(
+            view = GroundTruthView(
                 camera=int(e["camera"]),
                 monitor_position=int(e["monitor_position"]),
                 turntable_angle=float(e["turntable_angle"]),
                 arrays=arrays,
                 scalars=dict(e.get("scalars", {})),
             )
-        )
+        except (KeyError, TypeError, OSError, ValueError) as exc:
+            raise FormatError(
+                f"{where}: views[{i}] could not be read ({type(exc).__name__}: {exc})"
+            ) from None
+        views.append(view)
     return str(meta.get("scene", "")), views
 
 

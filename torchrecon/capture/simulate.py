@@ -33,7 +33,7 @@ from torchrecon.capture.format import (
 from torchrecon.capture.ground_truth import GT_DIRNAME, GroundTruthView, save_ground_truth
 from torchrecon.capture.monitor_images import is_named, named_monitor_image
 from torchrecon.errors import FormatError, TorchreconError
-from torchrecon.fileio import read_image, write_image
+from torchrecon.fileio import atomic_write_bytes, read_image, write_image
 
 
 @dataclass
@@ -154,14 +154,15 @@ def plan_patterns_of(specs: Sequence[str]) -> dict | None:
     return None
 
 
-def render_monitor_images(trace, images: torch.Tensor) -> torch.Tensor:
+def render_monitor_images(trace, images: torch.Tensor, clip: bool = True) -> torch.Tensor:
     """Noise-free render of ``(T, n_rows, n_cols, 3)`` monitor images, using the line fast path
-    when every image is constant along one monitor axis."""
+    when every image is constant along one monitor axis. ``clip=False`` leaves saturation to the
+    caller (add noise first, then clip once, as a sensor does)."""
     if bool((images == images[:, :, :1, :]).all()):  # each row constant: a row pattern
-        return trace.render_lines(images[:, :, 0, :], axis="row")
+        return trace.render_lines(images[:, :, 0, :], axis="row", clip=clip)
     if bool((images == images[:, :1, :, :]).all()):  # each column constant
-        return trace.render_lines(images[:, 0, :, :], axis="col")
-    return trace.render(images)
+        return trace.render_lines(images[:, 0, :, :], axis="col", clip=clip)
+    return trace.render(images, clip=clip)
 
 
 def frame_generator(seed: int, index: int) -> torch.Generator:
@@ -189,6 +190,52 @@ def prepare_output(out: Path, overwrite: bool) -> None:
             shutil.rmtree(out / sub, ignore_errors=True)
         (out / MANIFEST_NAME).unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
+
+
+def assign_frames(
+    mframes: Sequence[MonitorFrame], views: Sequence[tuple[int, int, float]]
+) -> list[tuple[FrameRecord, MonitorFrame]]:
+    """Number and name the frames of a capture: which monitor frame is taken in which view.
+
+    ``views`` are ``(camera, monitor_position, turntable_angle)``. A list of monitor frames that
+    names at most one view (named images, or a plan from ``torchrecon patterns``) is taken in
+    every view; with several views each view's photographs go to a ``vNN/`` folder beside the
+    planned file name. A plan whose frames name several views is taken literally: each frame
+    only in its own view, under its own file name. Used by ``simulate`` and ``acquire`` alike,
+    so both number and name frames identically.
+    """
+    planned = {
+        (m.camera, m.monitor_position, m.turntable_angle) for m in mframes if m.camera is not None
+    }
+    literal = len(planned) > 1
+    out: list[tuple[FrameRecord, MonitorFrame]] = []
+    for v, (c, p, a) in enumerate(views):
+        for m in mframes:
+            if literal and (
+                (m.camera, m.monitor_position) != (c, p)
+                or abs(float(m.turntable_angle or 0.0) - a) > 1e-9
+            ):
+                continue
+            file = (
+                m.file
+                if len(views) == 1 or literal
+                else f"{Path(m.file).parent}/v{v:02d}/{Path(m.file).name}"
+            )
+            rec = FrameRecord(
+                index=len(out),
+                file=file,
+                camera=c,
+                monitor_position=p,
+                turntable_angle=float(a),
+                pattern=m.pattern,
+                monitor_image=m.monitor_image,
+            )
+            out.append((rec, m))
+    if not out:
+        raise TorchreconError(
+            f"the plan's views {sorted(planned)} and the selected views {list(views)} have no frame in common"
+        )
+    return out
 
 
 def _select(values: Sequence[int] | None, n: int, what: str) -> list[int]:
@@ -244,45 +291,23 @@ def simulate_capture(
     cam_idx = _select(cameras, rig.cameras.batch_size, "cameras")
     pos_idx = _select(monitor_positions, len(rig.monitor_positions), "monitor positions")
     ang_idx = _select(angles, len(angle_values), "turntable angles")
-    views = list(itertools.product(cam_idx, pos_idx, ang_idx))
-    fixed_view = any(m.camera is not None for m in mframes)
+    views = [
+        (c, p, float(angle_values[a])) for c, p, a in itertools.product(cam_idx, pos_idx, ang_idx)
+    ]
+    pairs = assign_frames(mframes, views)
+    records = [rec for rec, _ in pairs]
     prepare_output(out, overwrite)
-
-    # Which frames each view gets, and their final file names.
-    jobs: list[tuple[tuple[int, int, int], list[tuple[FrameRecord, MonitorFrame]]]] = []
-    records: list[FrameRecord] = []
-    for v, (c, p, a) in enumerate(views):
-        todo = []
-        for m in mframes:
-            if fixed_view and (m.camera, m.monitor_position) != (c, p):
-                continue
-            file = (
-                m.file
-                if len(views) == 1 or fixed_view
-                else f"{Path(m.file).parent}/v{v:02d}/{Path(m.file).name}"
-            )
-            rec = FrameRecord(
-                index=len(records),
-                file=file,
-                camera=c,
-                monitor_position=p,
-                turntable_angle=float(angle_values[a]),
-                pattern=m.pattern,
-                monitor_image=m.monitor_image,
-            )
-            records.append(rec)
-            todo.append((rec, m))
-        if todo:
-            jobs.append(((c, p, a), todo))
-    if not records:
-        raise TorchreconError("simulate: the selected views and the plan have no frame in common")
+    jobs: dict[tuple[int, int, float], list[tuple[FrameRecord, MonitorFrame]]] = {}
+    for rec, m in pairs:
+        jobs.setdefault((rec.camera, rec.monitor_position, rec.turntable_angle), []).append(
+            (rec, m)
+        )
 
     # Keep the shown monitor images with the capture (once each).
     for m in mframes:
         if m.monitor_image is not None and not (out / m.monitor_image).exists():
             if m.image_path is not None:
-                (out / m.monitor_image).parent.mkdir(parents=True, exist_ok=True)
-                shutil.copyfile(m.image_path, out / m.monitor_image)
+                atomic_write_bytes(out / m.monitor_image, m.image_path.read_bytes())
             else:
                 write_image(
                     out / m.monitor_image,
@@ -292,16 +317,16 @@ def simulate_capture(
 
     gt_views: list[GroundTruthView] = []
     bar = tqdm(total=len(records), desc="simulate", unit="frame", disable=not progress)
-    for (c, p, a), todo in jobs:
-        trace = scene.trace(camera=c, monitor_position=p, turntable_angle=float(angle_values[a]))
+    for (c, p, angle), todo in jobs.items():
+        trace = scene.trace(camera=c, monitor_position=p, turntable_angle=angle)
         if ground_truth:
-            gt_views.append(GroundTruthView(c, p, float(angle_values[a]), trace.as_dict(), {}))
+            gt_views.append(GroundTruthView(c, p, angle, trace.as_dict(), {}))
         for start in range(0, len(todo), batch):
             chunk = todo[start : start + batch]
             images = torch.stack(
                 [m.load(monitor.n_rows, monitor.n_cols, monitor.gamma) for _, m in chunk]
             )
-            clean = render_monitor_images(trace, images.to(trace.weight.dtype))
+            clean = render_monitor_images(trace, images.to(trace.weight.dtype), clip=False)
             for (rec, _), img in zip(chunk, clean):
                 if sigma > 0:
                     noise = torch.randn(
@@ -353,4 +378,5 @@ __all__ = [
     "render_monitor_images",
     "plan_patterns_of",
     "prepare_output",
+    "assign_frames",
 ]

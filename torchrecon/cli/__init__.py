@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         return int(args.func(args) or 0)
-    except (TorchreconError, FileNotFoundError, FileExistsError, IsADirectoryError) as exc:
+    except (TorchreconError, OSError) as exc:
         if args.debug:
             raise
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__

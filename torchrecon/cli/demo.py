@@ -61,8 +61,8 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"  capture.json: {len(cap)} frames of {cap.manifest.cameras[0].width}x{cap.manifest.cameras[0].height}"
     )
-    for f in cap.manifest.frames:
-        img = cap.frame(f.index)
+    for i, f in enumerate(cap.manifest.frames):
+        img = cap.frame(i)
         print(f"  frame {f.index} {f.file:32s} mean {float(img.mean()):.3f}  pattern {f.pattern}")
     print(
         f"  ground truth: object covers {int(inside.sum())} pixels; mean attenuation rho inside "

@@ -113,7 +113,9 @@ class SimCamera(CameraBase):
         if self.lab.image is None:
             raise DeviceError(f"camera {self.name}: nothing is shown on the simulated monitor yet")
         trace = self.lab.trace(self.camera)
-        img = render_monitor_images(trace, self.lab.image[None].to(trace.weight.dtype))[0]
+        img = render_monitor_images(trace, self.lab.image[None].to(trace.weight.dtype), clip=False)[
+            0
+        ]
         if self.noise_sigma > 0:
             noise = torch.randn(
                 img.shape, generator=_burst_generator(self.seed, index, k), dtype=img.dtype

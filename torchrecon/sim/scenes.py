@@ -743,6 +743,7 @@ def _parse_shape(r: _Reader, d: dict, where: str, base_dir: Path) -> S.Shape:
                     "subdivisions",
                     "seed",
                     "n_waves",
+                    "rotation",
                 },
                 where,
             )

@@ -419,6 +419,7 @@ class TraceResult:
         index: torch.Tensor,
         noise_sigma: float,
         generator: torch.Generator | None,
+        clip: bool = True,
         budget: int = 1 << 23,
     ) -> torch.Tensor:
         """emitted (T, M, C), index (H, W, C, S) into M -> (T, H, W, C)."""
@@ -449,15 +450,19 @@ class TraceResult:
         out = out.reshape(T, H, W, C)
         out = out + (self.ambient.to(dt).to(out.device) + self.background.to(dt).to(out.device))
         if noise_sigma > 0:
-            noise = torch.randn(out.shape, generator=generator, dtype=dt, device=out.device)
-            out = out + noise_sigma * noise
-        return out.clamp(0.0, 1.0)
+            # drawn where the generator lives (a CPU generator may serve CUDA outputs)
+            gen_device = generator.device if generator is not None else out.device
+            noise = torch.randn(out.shape, generator=generator, dtype=dt, device=gen_device)
+            out = out + noise_sigma * noise.to(out.device)
+        # the sensor adds noise first and saturates once
+        return out.clamp(0.0, 1.0) if clip else out
 
     def render(
         self,
         monitor_images: torch.Tensor,
         noise_sigma: float = 0.0,
         generator: torch.Generator | None = None,
+        clip: bool = True,
     ) -> torch.Tensor:
         """Linear camera images for monitor images.
 
@@ -467,6 +472,8 @@ class TraceResult:
                 images are scaled by 1/255 and 1/65535.
             noise_sigma: std of additive Gaussian camera noise (fraction of white).
             generator: random generator of the noise.
+            clip: saturate to [0, 1] (after the noise, as a sensor does); ``False`` returns the
+                unclipped radiance, e.g. to add noise drawn elsewhere before saturating once.
 
         Returns:
             ``(T, H, W, C)`` (or ``(H, W, C)``) linear images clipped to [0, 1]; dtype of the
@@ -484,7 +491,7 @@ class TraceResult:
         em = self._emitted(imgs).reshape(T, -1, self.channels)
         lp = self.landing_pixels()
         index = lp[..., 0] * self.monitor.n_cols + lp[..., 1]
-        out = self._gather_render(em, index, noise_sigma, generator)
+        out = self._gather_render(em, index, noise_sigma, generator, clip)
         return out[0] if single else out
 
     def render_lines(
@@ -493,6 +500,7 @@ class TraceResult:
         axis: str,
         noise_sigma: float = 0.0,
         generator: torch.Generator | None = None,
+        clip: bool = True,
     ) -> torch.Tensor:
         """Fast render of patterns constant along one monitor axis.
 
@@ -513,7 +521,7 @@ class TraceResult:
         vals = _as_display_values(vals)
         em = self._emitted(vals)
         index = self.landing_pixels()[..., a]
-        out = self._gather_render(em, index, noise_sigma, generator)
+        out = self._gather_render(em, index, noise_sigma, generator, clip)
         return out[0] if single else out
 
     # ----------------------------------------------------------------- io
