@@ -293,10 +293,17 @@ class Scene:
         C = 3
         offsets = stratified_offsets(self.supersample, dtype=dtype, device=dev)
         Sn = offsets.shape[0]
-        o, d = cam.pixel_rays(offsets)
-        o = o.reshape(-1, 3)
-        d = d.reshape(-1, 3)
-        N = o.shape[0]
+        N = H * W * Sn
+
+        def rays(sl: slice, offs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            # rays n of (H, W, S) order generated per chunk, so memory stays bounded by `chunk`
+            n = torch.arange(sl.start, sl.stop, device=dev)
+            s_per = offs.shape[0]
+            pix, sample = n // s_per, n % s_per
+            uv = torch.stack([(pix % W).to(dtype), (pix // W).to(dtype)], -1) + offs[sample]
+            o_, d_ = cam.rays(uv[None])
+            return o_[0], d_[0]
+
         K = len(self.objects)
         if K:
             ior = torch.stack([ob.ior for ob in self.objects]).to(dtype).to(dev)  # (K, 3)
@@ -337,9 +344,10 @@ class Scene:
             record = reuse and 0 in g
             for s0 in range(0, N, chunk):
                 sl = slice(s0, min(N, s0 + chunk))
+                o_sl, d_sl = rays(sl, offsets)
                 r = trace_rays(
-                    o[sl],
-                    d[sl],
+                    o_sl,
+                    d_sl,
                     ior=ior[:, g[0]],
                     absorption=absorb[:, gi],
                     environment=env[gi],
@@ -357,14 +365,14 @@ class Scene:
 
         if not reuse:
             # centre rays (channel 0) for the geometric ground truth
-            oc, dc = cam.pixel_rays(None)
-            oc, dc = oc.reshape(-1, 3), dc.reshape(-1, 3)
+            centre = torch.zeros(1, 2, dtype=dtype, device=dev)
             for s0 in range(0, H * W, chunk):
                 sl = slice(s0, min(H * W, s0 + chunk))
+                oc, dc = rays(sl, centre)
                 parts.append(
                     trace_rays(
-                        oc[sl],
-                        dc[sl],
+                        oc,
+                        dc,
                         ior=ior[:, 0],
                         absorption=absorb[:, :1],
                         environment=env[:1],
