@@ -60,14 +60,14 @@ def scene_at(name: str, width: int, height: int, n_mon: int):
     return load_scene(ROOT / SCENES[name], over)
 
 
-def band(trace, a: int, b: int):
-    """The TraceResult of camera rows a..b (every per-pixel field sliced)."""
+def band(trace, a: int, b: int, step: int = 1):
+    """The TraceResult of camera rows a..b (every ``step``-th; every per-pixel field sliced)."""
     h = trace.weight.shape[0]
     kw = {}
     for f in dataclasses.fields(trace):
         v = getattr(trace, f.name)
         if isinstance(v, torch.Tensor) and v.dim() >= 2 and v.shape[0] == h:
-            kw[f.name] = v[a:b]
+            kw[f.name] = v[a:b:step]
     return dataclasses.replace(trace, **kw)
 
 
@@ -263,11 +263,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
     ap.add_argument("--no-cli", action="store_true", help="skip the end-to-end CLI timing")
     ap.add_argument("--budget-gb", type=float, default=1.0, help="frame memory per band")
+    ap.add_argument(
+        "--row-step",
+        type=int,
+        default=None,
+        help="evaluate the accuracy sweep on every n-th camera row (default 2 full, 1 quick); "
+        "the timed 320-image extraction always uses the whole image",
+    )
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
     (ROOT / "bench_out").mkdir(exist_ok=True)
     width, height = (320, 240) if args.quick else (640, 480)
+    row_step = args.row_step or (1 if args.quick else 2)
     n_mon = 1024
     configs = (
         [(160, 4, "cs"), (320, 4, "cs"), (320, 1, "cs"), (None, 4, "dft")]
@@ -281,17 +289,24 @@ def main(argv: list[str] | None = None) -> int:
             "camera": [width, height], "monitor": [n_mon, n_mon], "noise_sigma": NOISE,
             "brightness": BRIGHTNESS, "monitor_bits": 8, "threads": args.threads,
             "quick": bool(args.quick), "host_load_1min": os.getloadavg()[0],
+            "sweep_row_step": row_step,
         },
         "scenes": {},
     }  # fmt: skip
     t_all = time.perf_counter()
     for scene_name in args.scenes:
         sc = scene_at(scene_name, width, height, n_mon)
-        tr = sc.trace()
+        tr_full = sc.trace()
+        tr = band(tr_full, 0, height, row_step)
         ref = tr.render(bg)
         gt_idx = {"row": tr.line_transport("row")}
         rows = []
-        for ci, (m_img, k, solver) in enumerate(configs):
+        scene_configs = (
+            configs
+            if scene_name == args.scenes[0] or args.quick
+            else [c for c in configs if c[0] in (160, 320, None)]
+        )
+        for ci, (m_img, k, solver) in enumerate(scene_configs):
             plan = make_plan(n_mon, n_mon, m_img, regions=k, seed=7, full=(solver == "dft"))
             m, t_solve = solve_config(tr, plan, solver, 100 + ci, args.budget_gb * 1e9)
             r = {"images": plan.n_images, "regions": k, "solver": solver, "solve_s": t_solve,
@@ -310,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
             # the timed figure: one full-image in-memory solve of the 320-image capture
             plan = make_plan(n_mon, n_mon, 320, regions=4, seed=7)
             gen = torch.Generator().manual_seed(1)
-            black, white, rf, cf = render_frames(tr, plan, gen)
+            black, white, rf, cf = render_frames(tr_full, plan, gen)
             t0 = time.perf_counter()
             extract_matte_from_frames(black, white, rf, cf, plan, "cs", gamma=tr.monitor.gamma)
             results["timed_320_in_memory_s"] = time.perf_counter() - t0
@@ -320,7 +335,7 @@ def main(argv: list[str] | None = None) -> int:
                 flush=True,
             )
             if not args.no_cli:
-                results["timed_320_cli"] = cli_run(tr, plan, 3, args.threads)
+                results["timed_320_cli"] = cli_run(tr_full, plan, 3, args.threads)
                 print(
                     f"[{scene_name}] torchrecon matte (disk, fresh process): {results['timed_320_cli']}",
                     flush=True,

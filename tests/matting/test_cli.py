@@ -1,0 +1,190 @@
+"""End to end on a tiny rig: patterns -> simulate -> matte -> composite, and bad input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from torchrecon.cli import main
+from torchrecon.eval.image import natural_background, psnr
+from torchrecon.fileio import read_image, write_image
+from torchrecon.matting.matte import Matte
+
+
+@pytest.fixture(scope="module")
+def captured(tiny_scene_path, tmp_path_factory):
+    root = tmp_path_factory.mktemp("e2e")
+    plan, cap = root / "plan", root / "cap"
+    assert (
+        main(
+            [
+                "patterns",
+                "--rig",
+                str(tiny_scene_path),
+                "--images",
+                "40",
+                "--out",
+                str(plan),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    assert (
+        main(
+            [
+                "simulate",
+                str(tiny_scene_path),
+                "--patterns",
+                str(plan),
+                "--out",
+                str(cap),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    return root, plan, cap
+
+
+class TestPatternsCommand:
+    def test_writes_monitor_images_and_plan(self, captured):
+        _, plan, _ = captured
+        man = json.loads((plan / "capture.json").read_text())
+        assert man["source"] == "patterns" and len(man["frames"]) == 40
+        pat = man["patterns"]
+        assert pat["scheme"] == "frequency-phase" and pat["display"]["bits"] == 8
+        assert len(pat["omega_row"]) == 19 and len(pat["omega_col"]) == 19
+        f = man["frames"][5]
+        assert f["pattern"]["kind"] == "row" and f["pattern"]["t"] == pat["omega_row"][3]
+        img = read_image(plan / f["monitor_image"])
+        assert img.shape == (64, 64, 3)
+        # 8-bit, gamma pre-compensated: the emitted light is the cosine pattern to 8-bit precision
+        t = torch.tensor([f["pattern"]["t"]])
+        from torchrecon.matting.plan import CapturePlan
+
+        lin = CapturePlan.from_json(pat).row.values(t)[0]
+        assert float((img[:, 0, 0] ** 2.2 - lin).abs().max()) <= 2.2 * 0.5 / 255 + 1e-6
+        assert torch.allclose(img * 255, torch.round(img * 255), atol=1e-4)
+
+    def test_refuses_to_overwrite(self, captured, tiny_scene_path, capsys):
+        _, plan, _ = captured
+        rc = main(
+            [
+                "patterns",
+                "--rig",
+                str(tiny_scene_path),
+                "--images",
+                "40",
+                "--out",
+                str(plan),
+                "--quiet",
+            ]
+        )
+        assert rc == 2 and "--overwrite" in capsys.readouterr().err
+
+
+class TestMatteAndComposite:
+    def test_end_to_end(self, captured, tiny_trace, capsys):
+        root, _, cap = captured
+        out = root / "m.npz"
+        assert main(["matte", str(cap), "--out", str(out), "--quiet"]) == 0
+        line = capsys.readouterr().out.strip().splitlines()[-1]
+        assert line.startswith("matte: solved") and "invalid" in line and "mean residual" in line
+        bg = natural_background(64, 64, seed=11)
+        write_image(root / "bg.png", bg, "png16")
+        comp_path = root / "comp.png"
+        assert (
+            main(["composite", str(out), str(root / "bg.png"), "--out", str(comp_path), "--quiet"])
+            == 0
+        )
+        comp = read_image(comp_path)
+        ref = tiny_trace.render(read_image(root / "bg.png"))
+        # reached: ~39 dB in the object through PNG round trips (in memory: 39.4)
+        assert psnr(comp, ref, tiny_trace.object_mask > 0) > 37.0
+        m = Matte.load(out)
+        assert m.meta["solver"] == "cs" and m.meta["n_images"] == 40
+
+    def test_missing_frame_named(self, captured, capsys, tmp_path):
+        _, _, cap = captured
+        bad = tmp_path / "cap"
+        import shutil
+
+        shutil.copytree(cap, bad)
+        man = json.loads((bad / "capture.json").read_text())
+        gone = man["frames"].pop(7)
+        (bad / "capture.json").write_text(json.dumps(man))
+        rc = main(["matte", str(bad), "--out", str(tmp_path / "m.npz"), "--quiet"])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and len(err.splitlines()) == 1
+        assert f"missing: row t={gone['pattern']['t']}" in err
+
+    def test_extra_frame_named(self, captured, capsys, tmp_path):
+        _, _, cap = captured
+        bad = tmp_path / "cap"
+        import shutil
+
+        shutil.copytree(cap, bad)
+        man = json.loads((bad / "capture.json").read_text())
+        extra = dict(
+            man["frames"][-1], index=400, file=man["frames"][0]["file"].replace("0000", "x")
+        )
+        extra["pattern"] = {"kind": "col", "t": 31}
+        if 31 in man["patterns"]["omega_col"]:
+            extra["pattern"]["t"] = next(
+                t for t in range(33) if t not in man["patterns"]["omega_col"]
+            )
+        shutil.copy(bad / man["frames"][0]["file"], bad / extra["file"])
+        man["frames"].append(extra)
+        (bad / "capture.json").write_text(json.dumps(man))
+        rc = main(["matte", str(bad), "--out", str(tmp_path / "m.npz"), "--quiet"])
+        err = capsys.readouterr().err.strip()
+        assert (
+            rc == 2
+            and f"extra frames: frame 400 (col t={extra['pattern']['t']}, not in the plan)" in err
+        )
+
+    def test_wrong_frame_size(self, captured, capsys, tmp_path):
+        _, _, cap = captured
+        bad = tmp_path / "cap"
+        import shutil
+
+        shutil.copytree(cap, bad)
+        man = json.loads((bad / "capture.json").read_text())
+        write_image(bad / man["frames"][3]["file"], np.zeros((10, 12, 3), np.float32), "png16")
+        rc = main(["matte", str(bad), "--out", str(tmp_path / "m.npz"), "--quiet"])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and "is 12x10, expected 48x36" in err
+
+    def test_unknown_scheme_and_version(self, captured, capsys, tmp_path):
+        _, _, cap = captured
+        import shutil
+
+        for field, value, msg in (
+            ("scheme", "gray-code", "scheme: expected 'frequency-phase', found 'gray-code'"),
+            ("version", 3, "version: expected 1, found 3"),
+        ):
+            bad = tmp_path / f"cap_{field}"
+            shutil.copytree(cap, bad)
+            man = json.loads((bad / "capture.json").read_text())
+            man["patterns"][field] = value
+            (bad / "capture.json").write_text(json.dumps(man))
+            rc = main(["matte", str(bad), "--out", str(tmp_path / "m.npz"), "--quiet"])
+            assert rc == 2 and msg in capsys.readouterr().err
+
+    def test_composite_bad_matte(self, tmp_path, capsys):
+        (tmp_path / "junk.npz").write_bytes(b"not a zip")
+        write_image(tmp_path / "bg.png", np.zeros((4, 4, 3), np.float32), "png8")
+        rc = main(
+            [
+                "composite",
+                str(tmp_path / "junk.npz"),
+                str(tmp_path / "bg.png"),
+                "--out",
+                str(tmp_path / "o.png"),
+            ]
+        )
+        assert rc == 2 and "not a torchrecon matte" in capsys.readouterr().err

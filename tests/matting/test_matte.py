@@ -1,0 +1,240 @@
+"""Matte: composite / screen points known answers, save/load, extraction on the virtual lab,
+bad input (dark and saturated pixels flagged, never NaN; missing/extra frames named)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from torchrecon.errors import FormatError, ShapeError
+from torchrecon.eval.image import natural_background, psnr
+from torchrecon.matting.matte import (
+    FLAG_DARK,
+    FLAG_SATURATED,
+    Matte,
+    extract_matte_from_frames,
+    sort_capture_frames,
+)
+from torchrecon.matting.plan import make_plan
+
+
+def random_matte(h=3, w=4, c=3, k=4, n_rows=16, n_cols=12, seed=0, dtype=torch.float32):
+    g = torch.Generator().manual_seed(seed)
+    ri = torch.randint(0, n_rows, (h, w, c, k), generator=g)
+    ci = torch.randint(0, n_cols, (h, w, c, k), generator=g)
+    rw = torch.rand(h, w, c, k, generator=g, dtype=dtype)
+    cw = torch.rand(h, w, c, k, generator=g, dtype=dtype)
+    rw, cw = rw / rw.sum(-1, keepdim=True), cw / cw.sum(-1, keepdim=True)
+    flags = torch.zeros(h, w, c, dtype=torch.uint8)
+    return Matte(
+        F=0.1 * torch.rand(h, w, c, generator=g, dtype=dtype),
+        rho=0.5 + 0.4 * torch.rand(h, w, c, generator=g, dtype=dtype),
+        row_idx=ri,
+        row_w=rw,
+        col_idx=ci,
+        col_w=cw,
+        valid=flags == 0,
+        flags=flags,
+        residual=torch.zeros(h, w, c, dtype=dtype),
+        n_rows=n_rows,
+        n_cols=n_cols,
+        gamma=2.2,
+        meta={"solver": "test"},
+    )
+
+
+def render(tr, plan, sigma, seed):
+    g = torch.Generator().manual_seed(seed)
+    mon = tr.monitor
+    blank = torch.zeros(1, mon.n_rows, 3)
+    black = tr.render_lines(blank, "row", sigma, g)[0]
+    white = tr.render_lines(blank + 1, "row", sigma, g)[0]
+    rows = tr.render_lines(plan.line_values("row", mon.gamma, 8), "row", sigma, g)
+    cols = tr.render_lines(plan.line_values("col", mon.gamma, 8), "col", sigma, g)
+    return black, white, rows, cols
+
+
+class TestComposite:
+    def test_equals_dense_separable_transport(self, dtype):
+        m = random_matte(dtype=dtype)
+        light = torch.rand(16, 12, 3, dtype=dtype, generator=torch.Generator().manual_seed(1))
+        got = m.composite_linear(light, chunk=5)
+        h, w, c, k = m.row_idx.shape
+        ref = torch.empty(h, w, c, dtype=dtype)
+        for y in range(h):
+            for x in range(w):
+                for ch in range(c):
+                    wr = torch.zeros(16, dtype=dtype).index_add_(
+                        0, m.row_idx[y, x, ch], m.row_w[y, x, ch]
+                    )
+                    wc = torch.zeros(12, dtype=dtype).index_add_(
+                        0, m.col_idx[y, x, ch], m.col_w[y, x, ch]
+                    )
+                    val = wr @ light[:, :, ch] @ wc
+                    ref[y, x, ch] = m.F[y, x, ch] + m.rho[y, x, ch] * val
+        tol = 1e-6 if dtype == torch.float32 else 1e-12
+        assert torch.allclose(got, ref, atol=tol)
+
+    def test_display_values_are_linearised(self):
+        m = random_matte()
+        bg = torch.full((16, 12, 3), 0.5)
+        out = m.composite(bg)
+        assert torch.allclose(out, (m.F + m.rho * 0.5**2.2).clamp(0, 1), atol=1e-6)
+
+    def test_wrong_background_size(self):
+        m = random_matte()
+        with pytest.raises(ShapeError, match="background"):
+            m.composite(torch.zeros(12, 16, 3))
+
+
+class TestScreenPoints:
+    def test_weighted_centroid(self):
+        m = random_matte()
+        sp = m.screen_points()
+        assert sp.shape == (3, 4, 3, 2)
+        exp_r = (m.row_w * m.row_idx.float()).sum(-1)
+        assert torch.allclose(sp[..., 0], exp_r)
+        one = random_matte(k=1)
+        assert torch.allclose(one.screen_points()[..., 1], one.col_idx[..., 0].float())
+
+
+class TestSaveLoad:
+    def test_round_trip(self, tmp_path):
+        m = random_matte()
+        path = m.save(tmp_path / "m")
+        assert path.suffix == ".npz"
+        back = Matte.load(path)
+        for name in ("F", "rho", "row_idx", "row_w", "col_idx", "col_w", "flags", "residual"):
+            assert torch.equal(getattr(back, name), getattr(m, name)), name
+        assert back.meta == m.meta and back.n_rows == 16 and back.gamma == 2.2
+
+    def test_bad_files(self, tmp_path):
+        with pytest.raises(FormatError, match="expected a file"):
+            Matte.load(tmp_path / "none.npz")
+        m = random_matte()
+        path = m.save(tmp_path / "m.npz")
+        data = dict(np.load(path))
+        import json
+
+        header = json.loads(bytes(data["header"]).decode())
+        header["version"] = 99
+        data["header"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+        np.savez(tmp_path / "v99.npz", **data)
+        with pytest.raises(FormatError, match="expected matte version 1, found 99"):
+            Matte.load(tmp_path / "v99.npz")
+        data.pop("row_w")
+        np.savez(tmp_path / "short.npz", **data)
+        with pytest.raises(FormatError, match="version|missing arrays"):
+            Matte.load(tmp_path / "short.npz")
+
+
+class TestExtract:
+    def test_composite_matches_the_virtual_lab(self, tiny_trace):
+        tr = tiny_trace
+        plan = make_plan(64, 64, 40, regions=4, seed=0)
+        m = extract_matte_from_frames(*render(tr, plan, 0.005, 0), plan, "cs", gamma=2.2)
+        bg = natural_background(64, 64, seed=3)
+        comp = m.composite(bg)
+        ref = tr.render(bg)
+        obj = tr.object_mask > 0
+        # reached: 39.4 dB in the object, 43.5 dB overall (noise 0.005, 8-bit monitor images)
+        assert psnr(comp, ref, obj) > 37.0
+        assert psnr(comp, ref) > 41.0
+        ok = (tr.rho() > 0.05) & m.valid
+        err = (m.screen_points() - tr.screen_points()).norm(dim=-1)[ok]
+        # the nearest-pixel discretisation alone gives ~0.19 px median
+        assert float(err.median()) < 0.3
+        assert bool(torch.isfinite(m.row_w).all() and torch.isfinite(m.residual).all())
+
+    def test_dft_baseline_on_full_capture(self, tiny_trace):
+        tr = tiny_trace
+        plan = make_plan(64, 64, full=True, regions=4)
+        m = extract_matte_from_frames(*render(tr, plan, 0.005, 1), plan, "dft", gamma=2.2)
+        bg = natural_background(64, 64, seed=4)
+        # reached: 41.4 dB in the object
+        assert psnr(m.composite(bg), tr.render(bg), tr.object_mask > 0) > 39.0
+
+    def test_dft_needs_a_full_plan(self, tiny_trace):
+        plan = make_plan(64, 64, 40)
+        with pytest.raises(FormatError, match="every frame of the row period"):
+            extract_matte_from_frames(*render(tiny_trace, plan, 0.0, 0), plan, "dft")
+
+    def test_dark_and_saturated_pixels_are_flagged_never_nan(self):
+        plan = make_plan(32, 32, 24, regions=2, seed=1)
+        h, w, c = 4, 5, 3
+        g = torch.Generator().manual_seed(0)
+        line = torch.randint(0, 32, (h, w, c), generator=g)
+        vals = plan.row.values(plan.omega_row)  # (M, 32)
+        rows = 0.8 * vals[:, line]
+        cols = 0.8 * plan.col.values(plan.omega_col)[:, line]
+        black = torch.zeros(h, w, c)
+        white = torch.full((h, w, c), 0.8)
+        white[0, 0] = black[0, 0] = 0.0  # sees no monitor: dark
+        rows[:, 0, 0] = 0.0
+        cols[:, 0, 0] = 0.0
+        white[1, 1] = 1.0  # clipped
+        rows[:, 1, 1] = (rows[:, 1, 1] * 1.5).clamp(max=1.0)
+        m = extract_matte_from_frames(black, white, rows, cols, plan, "cs")
+        assert bool((m.flags[0, 0] & FLAG_DARK).all()) and not bool(m.valid[0, 0].any())
+        assert bool((m.flags[1, 1] & FLAG_SATURATED).all())
+        s = m.summary()
+        assert s["dark"] == 1 and s["saturated"] == 1 and s["invalid"] == 2
+        for t in (m.row_w, m.col_w, m.residual, m.F, m.rho):
+            assert bool(torch.isfinite(t).all())
+        assert float(m.row_w[0, 0].abs().sum()) == 0.0
+        # the clean pixels are exact
+        ok = m.valid.all(-1)
+        assert torch.equal(m.row_idx[..., 0][ok], line[ok])
+
+    def test_wrong_frame_counts_and_sizes(self):
+        plan = make_plan(32, 32, 24)
+        f = torch.zeros(4, 5, 3)
+        rows = torch.zeros(plan.omega_row.numel(), 4, 5, 3)
+        cols = torch.zeros(plan.omega_col.numel(), 4, 5, 3)
+        with pytest.raises(ShapeError, match="expected 11 frames"):
+            extract_matte_from_frames(f, f, rows[:-1], cols, plan)
+        with pytest.raises(ShapeError, match="row_frames"):
+            extract_matte_from_frames(f, f, rows[:, :3], cols, plan)
+        with pytest.raises(FormatError, match="solver: expected one of"):
+            extract_matte_from_frames(f, f, rows, cols, plan, "omp")
+
+
+class _Rec:
+    def __init__(self, index, pattern, camera=0):
+        self.index, self.pattern, self.file = index, pattern, f"frames/{index:04d}.png"
+        self.camera, self.monitor_position, self.turntable_angle = camera, 0, 0.0
+
+
+class _Man:
+    def __init__(self, frames):
+        self.frames = frames
+
+
+class TestSortFrames:
+    def test_maps_every_plan_frame(self):
+        plan = make_plan(32, 32, 12, n_gray=2)
+        recs = [_Rec(i, p) for i, p in enumerate(reversed(plan.frames))]
+        pos = sort_capture_frames(_Man(recs), plan)
+        n = len(recs)
+        assert pos["black"] == n - 1 and pos["white"] == n - 2
+        assert [recs[i].pattern["t"] for i in pos["row"]] == plan.omega_row.tolist()
+
+    def test_missing_and_extra_frames_are_named(self):
+        plan = make_plan(32, 32, 12)
+        recs = [_Rec(i, p) for i, p in enumerate(plan.frames)]
+        t_missing = plan.omega_row[2].item()
+        with pytest.raises(
+            FormatError, match=f"1 frames of the plan are missing: row t={t_missing}"
+        ):
+            sort_capture_frames(_Man(recs[:4] + recs[5:]), plan)
+        extra = [_Rec(99, {"kind": "col", "t": 1000})]
+        with pytest.raises(
+            FormatError, match="1 extra frames: frame 99 \\(col t=1000, not in the plan\\)"
+        ):
+            sort_capture_frames(_Man(recs + extra), plan)
+        dup = [_Rec(98, dict(plan.frames[0]))]
+        with pytest.raises(FormatError, match="frame 98 \\(black, repeats frame 0\\)"):
+            sort_capture_frames(_Man(recs + dup), plan)
+        with pytest.raises(FormatError, match="unknown pattern kind 'gray-code'"):
+            sort_capture_frames(_Man(recs + [_Rec(97, {"kind": "gray-code"})]), plan)
