@@ -111,6 +111,18 @@ class TestGlassShadow:
         assert torch.allclose(m1, X1.norm(dim=-1) / q1.norm(dim=-1), atol=1e-9)
         assert bool((m1 < 1).all() and (m2 < 1).all())
 
+    def test_midpoint_agrees_with_the_shared_least_squares_ray_point(self):
+        from torchrecon.geometry.triangulate import closest_point_between_rays
+
+        q1, q2, _, P, _ = glass_shadow()
+        g = torch.Generator().manual_seed(5)
+        q2 = q2 + 0.01 * torch.randn(q2.shape, generator=g, dtype=D)  # skew rays
+        _, _, q_tri = triangulate_scales(q1, q2, P)
+        origins = torch.stack([torch.zeros_like(q1), P[:3, 3].expand_as(q1)], 1)
+        dirs = torch.stack([q1, q2 @ P[:3, :3].T], 1)
+        ref, _ = closest_point_between_rays(origins, dirs)
+        assert torch.allclose(q_tri, ref, atol=1e-7)
+
     def test_every_check_says_transparent(self):
         q1, q2, uv2, P, X1 = glass_shadow()
         res = run_checks(q1, q2, uv2, P, K)
