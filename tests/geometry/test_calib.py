@@ -433,7 +433,11 @@ class TestRigFile:
             1,
         ]
         old = CameraCalib(
-            "cam0", 2 * torch.eye(3, dtype=torch.float64), torch.eye(4, dtype=torch.float64), 8, 6
+            "cam0",
+            torch.diag(torch.tensor([2.0, 2.0, 1.0], dtype=torch.float64)),
+            torch.eye(4, dtype=torch.float64),
+            8,
+            6,
         )
         CaptureManifest(cameras=[old], frames=[FrameRecord(0, "frames/a.png")]).save(
             tmp_path / "cap"

@@ -442,10 +442,14 @@ class CaptureManifest:
 
     # ------------------------------------------------------------------ disk
     def save(self, root: str | os.PathLike) -> Path:
-        """Write ``root/capture.json`` atomically; returns its path."""
-        self.check_consistency()
+        """Validate and write ``root/capture.json`` atomically; returns its path.
+
+        The manifest is validated exactly as :meth:`load` would read it, so nothing invalid is
+        ever written."""
         path = Path(root) / MANIFEST_NAME
-        atomic_write_json(path, self.to_json())
+        data = self.to_json()
+        CaptureManifest.from_json(data, f"{path} (being written)")
+        atomic_write_json(path, data)
         return path
 
     @classmethod

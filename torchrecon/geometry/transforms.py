@@ -68,6 +68,18 @@ def matrix_to_axis_angle(R: torch.Tensor) -> torch.Tensor:
     return rotation_matrix_to_axis_angle(flat).reshape(*R.shape[:-2], 3)
 
 
+def rotation_about_axis(
+    axis_point: torch.Tensor, axis_dir: torch.Tensor, angle: float | torch.Tensor
+) -> torch.Tensor:
+    """The rigid transform ``(4, 4)`` rotating by ``angle`` (radians, right-handed about
+    ``axis_dir``) about the line through ``axis_point (3,)`` with direction ``axis_dir (3,)``."""
+    check_shape(axis_point, "3", "axis_point")
+    check_shape(axis_dir, "3", "axis_dir")
+    k = axis_dir / axis_dir.norm()
+    R = axis_angle_to_matrix(k * torch.as_tensor(angle, dtype=k.dtype, device=k.device))
+    return se3_from_rt(R, axis_point - R @ axis_point)
+
+
 def look_at(
     eye: torch.Tensor, target: torch.Tensor, up: torch.Tensor | None = None
 ) -> torch.Tensor:
@@ -120,5 +132,6 @@ __all__ = [
     "axis_angle_to_matrix",
     "matrix_to_axis_angle",
     "look_at",
+    "rotation_about_axis",
     "is_rigid",
 ]

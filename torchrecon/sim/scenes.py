@@ -22,10 +22,10 @@ import yaml
 
 from torchrecon.errors import FormatError, ShapeError
 from torchrecon.geometry.cameras import PinholeCamera, stratified_offsets
-from torchrecon.geometry.transforms import look_at, transform_points
+from torchrecon.geometry.transforms import look_at, rotation_about_axis, transform_points
 from torchrecon.shape_check import check_shape
 from torchrecon.sim import shapes as S
-from torchrecon.sim.tracer import TraceResult, _rotation_about_axis, trace_rays
+from torchrecon.sim.tracer import TraceResult, trace_rays
 
 
 # ============================================================================ rig parts
@@ -146,7 +146,8 @@ class Turntable:
     def transform(self, angle: float, like: torch.Tensor | None = None) -> torch.Tensor:
         """(4, 4) world transform of the object at ``angle`` (dtype/device of ``like``)."""
         like = self.axis_point if like is None else like
-        return _rotation_about_axis(self.axis_point, self.axis_dir, float(angle), like)
+        point = self.axis_point.to(dtype=like.dtype, device=like.device)
+        return rotation_about_axis(point, self.axis_dir.to(point), float(angle))
 
 
 @dataclass

@@ -34,22 +34,6 @@ from torchrecon.geometry.optics import fresnel_transmittance, refract
 from torchrecon.shape_check import check_shape
 
 
-def _rotation_about_axis(axis_point, axis_dir, angle: float, like: torch.Tensor) -> torch.Tensor:
-    """(4, 4) world transform rotating by ``angle`` (rad, right-handed) about a line."""
-    k = torch.as_tensor(axis_dir, dtype=like.dtype, device=like.device)
-    k = k / k.norm()
-    p = torch.as_tensor(axis_point, dtype=like.dtype, device=like.device)
-    Kx = torch.zeros(3, 3, dtype=like.dtype, device=like.device)
-    Kx[0, 1], Kx[0, 2], Kx[1, 2] = -k[2], k[1], -k[0]
-    Kx = Kx - Kx.T
-    eye = torch.eye(3, dtype=like.dtype, device=like.device)
-    R = eye + math.sin(angle) * Kx + (1 - math.cos(angle)) * (Kx @ Kx)
-    T = torch.eye(4, dtype=like.dtype, device=like.device)
-    T[:3, :3] = R
-    T[:3, 3] = p - R @ p
-    return T
-
-
 @dataclass
 class RayBatchResult:
     """Per-ray outcome of :func:`trace_rays` (N rays, C channels sharing one IOR set)."""
