@@ -571,11 +571,7 @@ def _parse_camera(r: _Reader, d: dict, where: str) -> tuple[torch.Tensor, torch.
         fov = r.get(d, "fov_x", where, "float")
         if not 0 < fov < math.pi:
             raise r.fail(f"{where}.fov_x", f"expected radians in (0, pi), found {fov}")
-        f = 0.5 * width / math.tan(0.5 * fov)
-        K = torch.tensor(
-            [[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]],
-            dtype=torch.float64,
-        )
+        K = PinholeCamera.from_fov(width, height, fov, T).K[0]
     return K, T, width, height
 
 

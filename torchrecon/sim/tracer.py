@@ -393,10 +393,6 @@ class TraceResult:
         return idx, self.weight
 
     # ----------------------------------------------------------------- rendering
-    def _emitted(self, values: torch.Tensor) -> torch.Tensor:
-        v = values.clamp(0.0, 1.0)
-        return self.monitor.brightness * v**self.monitor.gamma
-
     def _gather_render(
         self,
         emitted: torch.Tensor,
@@ -472,7 +468,7 @@ class TraceResult:
         )
         imgs = _as_display_values(imgs)
         T = imgs.shape[0]
-        em = self._emitted(imgs).reshape(T, -1, self.channels)
+        em = self.monitor.emitted(imgs).reshape(T, -1, self.channels)
         lp = self.landing_pixels()
         index = lp[..., 0] * self.monitor.n_cols + lp[..., 1]
         out = self._gather_render(em, index, noise_sigma, generator, clip)
@@ -503,7 +499,7 @@ class TraceResult:
         vals = values[None] if single else values
         check_shape(vals, f"T {L} {self.channels}", f"values (axis={axis})")
         vals = _as_display_values(vals)
-        em = self._emitted(vals)
+        em = self.monitor.emitted(vals)
         index = self.landing_pixels()[..., a]
         out = self._gather_render(em, index, noise_sigma, generator, clip)
         return out[0] if single else out
