@@ -117,6 +117,85 @@ def run_case(shape_name: str, kind: str, size: int, cfg: PNCConfig, seed: int, o
     return met
 
 
+def run_e2e(size: int, cfg: PNCConfig, seed: int, out: Path, n_images: int = 320) -> dict:
+    """Virtual lab -> rendered frames (320 images per capture, camera noise 0.005) -> mattes
+    (compressive-sensing solver of the matting stage) -> screen points -> correspondences."""
+    from torchrecon.matting.matte import extract_matte_from_frames
+    from torchrecon.matting.plan import make_plan
+    from torchrecon.sim import load_scene
+    from torchrecon.surface.correspondences import RayCorrespondences
+
+    root = Path(__file__).resolve().parents[1]
+    scene = load_scene(
+        root / "configs/scenes/sphere_2pos.yaml",
+        {
+            "rig": {
+                "camera": {"width": size, "height": size, "fov_x": 0.25},
+                "turntable": {"axis_point": [0, 0, 0.1], "axis_dir": [0, 0, 1], "angles": [0.0, math.pi]},
+            }
+        },
+    )  # fmt: skip
+    axp = torch.tensor([0.0, 0.0, 0.1], dtype=torch.float64)
+    axd = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    mon = scene.rig.monitor
+    plan = make_plan(mon.n_rows, mon.n_cols, n_images, regions=4, seed=7)
+    views, gts = [], []
+    t0 = time.perf_counter()
+    t_matte = 0.0
+    for vi, a in enumerate((0.0, math.pi)):
+        T_obj_world = torch.linalg.inv(scene.rig.turntable.transform(a, axp))
+        mattes, trs = [], []
+        for k in (0, 1):
+            tr = scene.trace(0, k, a)
+            gen = torch.Generator().manual_seed(seed * 100 + vi * 10 + k)
+            blank = torch.zeros(1, tr.monitor.n_rows, 3)
+            noise = scene.noise_sigma
+            black = tr.render_lines(blank, "row", noise, gen)[0]
+            white = tr.render_lines(blank + 1.0, "row", noise, gen)[0]
+            rows = tr.render_lines(plan.line_values("row", tr.monitor.gamma, 8), "row", noise, gen)
+            cols = tr.render_lines(plan.line_values("col", tr.monitor.gamma, 8), "col", noise, gen)
+            t1 = time.perf_counter()
+            mattes.append(
+                extract_matte_from_frames(
+                    black, white, rows, cols, plan, "cs", gamma=tr.monitor.gamma
+                )
+            )
+            t_matte += time.perf_counter() - t1
+            del black, white, rows, cols
+            trs.append(tr)
+        cam = trs[0].camera.to(dtype=torch.float64)
+        v = RayCorrespondences.from_mattes(
+            mattes[0], mattes[1], cam, trs[0].monitor, trs[0].monitor.T_world_monitor,
+            trs[1].monitor.T_world_monitor, T_obj_world=T_obj_world, turntable_angle=a,
+            axis_point=axp, axis_dir=axd, object_mask=trs[0].object_mask >= 1.0,
+        )  # fmt: skip
+        views.append(v.to(dtype=torch.float32))
+        g = trs[0]
+        R = T_obj_world[:3, :3].to(torch.float32)
+        gts.append(
+            {
+                "depth": g.depth.float(),
+                "normal": g.front_normal.float() @ R.T,
+                "valid": g.hit & (g.n_interfaces == 2) & ~g.tir,
+            }
+        )
+    t_prep = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = reconstruct(views, cfg)
+    t_rec = time.perf_counter() - t0
+    met = surface_metrics(
+        res.depth, res.pca_normals, res.snell_normals, res.valid,
+        torch.stack([g["depth"] for g in gts]), torch.stack([g["normal"] for g in gts]),
+        torch.stack([g["valid"] for g in gts]), res.ior, 1.5, 0.1,
+    )  # fmt: skip
+    met.update(
+        shape="sphere(virtual lab)", input="e2e", size=size, diameter_m=0.1, ior=res.ior,
+        time_s=t_rec, prep_s=t_prep, matte_s=t_matte, n_images=n_images, energy=res.energy,
+        counts=res.counts, back_point_rmse_rel=math.nan,
+    )  # fmt: skip
+    return met
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -128,7 +207,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="bench_out/surface")
     ap.add_argument("--quick", action="store_true", help="96 x 96, sphere, exact and noisy")
-    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--e2e-images", type=int, default=320, help="images per matte capture")
     args = ap.parse_args(argv)
     if args.quick:
         args.size, args.shapes, args.inputs = 96, ["sphere"], ["exact", "noisy"]
@@ -140,9 +219,14 @@ def main(argv=None) -> int:
     for shape in args.shapes:
         for kind in args.inputs:
             if kind == "e2e":
-                skipped.append(f"{shape}/e2e: end-to-end from the matting stage not run here")
-                continue
-            r = run_case(shape, kind, args.size, cfg, args.seed, out)
+                if shape != "sphere":
+                    skipped.append(
+                        f"{shape}/e2e: the virtual lab scene with two monitor positions is the sphere"
+                    )
+                    continue
+                r = run_e2e(args.size, cfg, args.seed, out, args.e2e_images)
+            else:
+                r = run_case(shape, kind, args.size, cfg, args.seed, out)
             results.append(r)
             tg = TARGETS[kind]
             for key in ("depth_rmse_rel", "aad_pca_deg", "aad_snell_deg", "ior_error"):

@@ -73,14 +73,11 @@ def sample_grid(grid: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
 
 def _project(camera: PinholeCamera, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Pixel coordinates ``(N, 2)`` and depth ``(N,)`` of world points ``x (N, 3)``."""
-    T = camera.T_cam_world[0]
-    K = camera.K[0]
-    xc = x @ T[:3, :3].T + T[:3, 3]
-    z = xc[:, 2]
+    P = camera.projection_matrices()[0].to(x)  # (3, 4) = K [R | t]; its last row gives z
+    xh = x @ P[:, :3].T + P[:, 3]
+    z = xh[:, 2]
     zs = torch.where(z.abs() > 1e-12, z, torch.full_like(z, 1e-12))
-    u = K[0, 0] * xc[:, 0] / zs + K[0, 1] * xc[:, 1] / zs + K[0, 2]
-    v = K[1, 1] * xc[:, 1] / zs + K[1, 2]
-    return torch.stack([u, v], -1), z
+    return xh[:, :2] / zs[:, None], z
 
 
 def intersect_depth_map(
@@ -116,24 +113,26 @@ def intersect_depth_map(
     h = 1e-5
 
     def g(t: torch.Tensor, grid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        x = origins + t[:, None] * dirs
+        rep = t.shape[0] // origins.shape[0]
+        o_, d_ = (origins, dirs) if rep == 1 else (origins.repeat(rep, 1), dirs.repeat(rep, 1))
+        x = o_ + t[:, None] * d_
         uv, z = _project(camera, x)
         return z - sample_grid(grid, uv)[:, 0], uv
 
     with torch.no_grad():
         t = t_init.detach().clone()
-        for _ in range(iters):
-            g0, _ = g(t, Dg)
-            g1, _ = g(t + h, Dg)
+        hs = torch.tensor([0.0, h], dtype=t.dtype, device=t.device)
+        for k in range(iters + 1):
+            tt = (t[None] + hs[:, None]).reshape(-1)
+            gg, uv2 = g(tt, Dg)  # one batched evaluation at t and t + h
+            g0, g1 = gg.reshape(2, -1)
             slope = (g1 - g0) / h
-            slope = torch.where(
-                slope.abs() > 1e-3, slope, torch.sign(slope) * 1e-3 + (slope == 0) * 1e-3
-            )
-            step = (g0 / slope).clamp(-0.05, 0.05)
+            if k == iters:
+                uv = uv2.reshape(2, -1, 2)[0]
+                break
+            safe = torch.where(slope.abs() > 1e-3, slope, torch.where(slope < 0, -1e-3, 1e-3))
+            step = (g0 / safe).clamp(-0.05, 0.05)
             t = (t - step).clamp_min(0.0)
-        g0, uv = g(t, Dg)
-        g1, _ = g(t + h, Dg)
-        slope = (g1 - g0) / h
     H, W = depth.shape
     inside = (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
     ok = (g0.abs() < tol) & (slope.abs() > 0.05) & inside & torch.isfinite(g0)
@@ -324,8 +323,14 @@ def coupled_terms(
             oz = o @ Tcw[2, :3] + Tcw[2, 3]
             dz = d @ Tcw[2, :3]
             t0 = ((zw - oz) / torch.where(dz.abs() > 1e-6, dz, torch.ones_like(dz))).clamp_min(0)
+        warm = level.t_cache[v] is not None and level.t_cache[v].shape[0] == pix.shape[0]
         t, uvw, ok = intersect_depth_map(
-            o, d, depths[w], level.corr[w].camera, t0, iters=newton_iters
+            o,
+            d,
+            depths[w],
+            level.corr[w].camera,
+            t0,
+            iters=min(newton_iters, 4) if warm else newton_iters,
         )
         if update_cache:
             level.t_cache[v] = t.detach()
