@@ -34,11 +34,11 @@ match:
   min_correspondences: 20
 checks:
   offset: 1.8450946994583597
-  rotation: 8.66498990276437
+  rotation: 9.171066830164412
   scale: 0.01789341520465637
   between: -1.0e-06
-  plane_angle: 21.160885540590165
-  twist: 9.19365172471693
+  plane_angle: 15.246570064125828
+  twist: 5.041903990911145
   between_margin: 0.01
   twist_max: 60.0
 reconstruct:
@@ -62,27 +62,27 @@ info:
   training_scenes: train_scenes.yaml
   fit:
     weight_false_positive: 10.0
-    n_positive: 66
-    n_negative: 29
+    n_positive: 71
+    n_negative: 30
     missed_positives: 3
     accepted_negatives: 0
     per_check:
       offset:
         threshold: 1.8450946994583597
         positives_above: 1.0
-        negatives_above: 0.27586206896551724
+        negatives_above: 0.3
         max_negative: 40.470914299598405
         min_positive: 2.1299073332216594
       rotation:
-        threshold: 8.66498990276437
-        positives_above: 0.9696969696969697
-        negatives_above: 0.10344827586206896
+        threshold: 9.171066830164412
+        positives_above: 0.971830985915493
+        negatives_above: 0.13333333333333333
         max_negative: 23.774496525133532
         min_positive: 1.2920921407578512
       scale:
         threshold: 0.01789341520465637
         positives_above: 1.0
-        negatives_above: 0.3793103448275862
+        negatives_above: 0.4
         max_negative: 1.0389495373167827
         min_positive: 0.025033599147659236
       between:
@@ -92,14 +92,14 @@ info:
         max_negative: 1.0
         min_positive: 0.0
       plane_angle:
-        threshold: 21.160885540590165
-        positives_above: 0.9848484848484849
-        negatives_above: 0.06896551724137931
-        max_negative: 48.952850214809516
+        threshold: 15.246570064125828
+        positives_above: 0.9859154929577465
+        negatives_above: 0.13333333333333333
+        max_negative: 74.04948706706638
         min_positive: 8.616128189830844
       twist:
-        threshold: 9.19365172471693
-        positives_above: 0.9545454545454546
-        negatives_above: 0.10344827586206896
-        max_negative: 28.951036162915535
+        threshold: 5.041903990911145
+        positives_above: 0.971830985915493
+        negatives_above: 0.23333333333333334
+        max_negative: 32.34408531658906
         min_positive: -1000000000.0

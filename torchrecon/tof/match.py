@@ -4,8 +4,9 @@ For a candidate of view 1 the region's measured 3D points give a plane, and the 
 ``T_view1_view2`` gives the homography that plane induces, ``H_plane = K2 (R + t n^T / d) K1^-1``
 (view-1 pixels to view-2 pixels). That predicts where the region should appear. The view-2
 candidates whose centroid lies within ``search_radius`` pixels of the prediction are tried: the
-prediction is shifted onto each one and refined by a direct perspective alignment of the
-candidate's intensity template (OpenCV's ECC, ``MOTION_HOMOGRAPHY``, on the flat-fielded
+prediction is shifted onto each one (and, as a second start, mapped onto it by the regions'
+first and second moments, an affine that absorbs the shadow's change of shape) and refined by a
+direct perspective alignment of the candidate's intensity template (OpenCV's ECC, ``MOTION_HOMOGRAPHY``, on the flat-fielded
 amplitude images, with the dilated candidate mask as template mask). The alignment with the best
 correlation whose warped region overlaps its view-2 candidate wins, giving the homography ``H``.
 
@@ -194,33 +195,64 @@ def correspondences(
     return uv1[keep], uv2_all[arg[keep]], idx1[keep], idx2[arg[keep]]
 
 
-def _align(tmpl, inp, tmask, imask, shift, crit, blur):
-    """ECC in three steps (translation, affine, homography) from a translation ``shift``; returns
-    the last step that converged to a sane warp ``(3, 3)`` and its correlation, or (None, nan)."""
-    W = np.array([[1, 0, shift[0]], [0, 1, shift[1]]], dtype=np.float32)
-    result, score = None, float("nan")
-    for motion in (cv2.MOTION_TRANSLATION, cv2.MOTION_AFFINE, cv2.MOTION_HOMOGRAPHY):
-        init = (
-            W if motion != cv2.MOTION_HOMOGRAPHY else np.vstack([W, [0, 0, 1]]).astype(np.float32)
+def _moments(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    ys, xs = np.nonzero(mask)
+    p = np.stack([xs, ys], 1).astype(np.float64)
+    c = p.mean(0)
+    cov = np.cov((p - c).T) + 0.25 * np.eye(2)  # + pixel footprint
+    return c, cov
+
+
+def moment_affine(mask_a: np.ndarray, mask_b: np.ndarray) -> np.ndarray:
+    """Affine ``(2, 3)`` taking region ``a`` onto region ``b`` by their first and second moments
+    (centroids matched, covariances mapped through their Cholesky factors)."""
+    ca, Ca = _moments(mask_a)
+    cb, Cb = _moments(mask_b)
+    A = np.linalg.cholesky(Cb) @ np.linalg.inv(np.linalg.cholesky(Ca))
+    return np.hstack([A, (cb - A @ ca)[:, None]])
+
+
+def _ecc(tmpl, inp, tmask, imask, W, motion, crit, blur):
+    init = W if motion != cv2.MOTION_HOMOGRAPHY else np.vstack([W[:2], [0, 0, 1]])
+    try:
+        ecc, Wn = cv2.findTransformECCWithMask(
+            tmpl, inp, tmask, imask, init.astype(np.float32).copy(), motion, crit, blur
         )
-        try:
-            ecc, Wn = cv2.findTransformECCWithMask(
-                tmpl, inp, tmask, imask, init.copy(), motion, crit, blur
-            )
-        except cv2.error:
-            break
-        Wn = Wn.astype(np.float64)
-        H = Wn if Wn.shape == (3, 3) else np.vstack([Wn, [0, 0, 1.0]])
-        if not np.isfinite(H).all() or abs(H[2, 2]) < 1e-9:
-            break
-        H = H / H[2, 2]
-        sv = np.linalg.svd(H[:2, :2], compute_uv=False)
-        if sv.min() < 0.5 or sv.max() > 2.0 or np.abs(H[2, :2]).max() > 0.01:
-            break  # degenerate or wildly perspective: keep the previous step
-        result, score = H, float(ecc)
-        if motion != cv2.MOTION_HOMOGRAPHY:
-            W = H[:2].astype(np.float32)
-    return result, score
+    except cv2.error:
+        return None, float("nan")
+    Wn = Wn.astype(np.float64)
+    H = Wn if Wn.shape == (3, 3) else np.vstack([Wn, [0, 0, 1.0]])
+    if not np.isfinite(H).all() or abs(H[2, 2]) < 1e-9:
+        return None, float("nan")
+    H = H / H[2, 2]
+    sv = np.linalg.svd(H[:2, :2], compute_uv=False)
+    if sv.min() < 0.5 or sv.max() > 2.0 or np.abs(H[2, :2]).max() > 0.01:
+        return None, float("nan")  # degenerate or wildly perspective
+    return H, float(ecc)
+
+
+def _align(tmpl, inp, tmask, imask, shift, crit, blur, W_moments=None):
+    """ECC from two starts -- a translation by ``shift`` and, if given, the moment affine --
+    each refined translation -> affine -> homography (a step that fails keeps the previous one).
+    Returns the warp ``(3, 3)`` with the best correlation and that correlation, or (None, nan)."""
+    best, best_ecc = None, -np.inf
+    starts = [
+        (np.array([[1, 0, shift[0]], [0, 1, shift[1]]], dtype=np.float64), cv2.MOTION_TRANSLATION)
+    ]
+    if W_moments is not None:
+        starts.append((W_moments, cv2.MOTION_AFFINE))
+    for W0, first in starts:
+        W, result, score = W0, None, float("nan")
+        for motion in (cv2.MOTION_TRANSLATION, cv2.MOTION_AFFINE, cv2.MOTION_HOMOGRAPHY):
+            if motion < first:
+                continue
+            H, ecc = _ecc(tmpl, inp, tmask, imask, W, motion, crit, blur)
+            if H is None:
+                break
+            result, score, W = H, ecc, H[:2]
+        if result is not None and score > best_ecc:
+            best, best_ecc = result, score
+    return (best, best_ecc) if best is not None else (None, float("nan"))
 
 
 def match_candidate(
@@ -290,7 +322,10 @@ def match_candidate(
         shift = np.array(c2.centroid) - c_pred
         if np.hypot(*shift) > p.search_radius:
             continue
-        Hw, ecc = _align(tmpl_w, inp, tmask_w, imask, shift, crit, p.ecc_blur)
+        m1w = cv2.warpPerspective(m1, Hn, (W2, H2), flags=cv2.INTER_NEAREST) > 0
+        m2k = c2.mask.detach().cpu().numpy()
+        W_mom = moment_affine(m1w, m2k) if m1w.sum() >= 3 and m2k.sum() >= 3 else None
+        Hw, ecc = _align(tmpl_w, inp, tmask_w, imask, shift, crit, p.ecc_blur, W_mom)
         if Hw is None:
             continue
         Hfull = Hw @ Hn
