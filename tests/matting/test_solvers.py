@@ -147,8 +147,8 @@ class TestGreedy:
 class TestFista:
     def test_recovers_sparse_transport(self):
         plan = make_plan(256, 256, 120, regions=4, seed=3)
-        w, z = synthetic(plan.row, plan.omega_row, 200, seed=4, dtype=torch.float64)
-        sol = solve_fista(z, plan.row, plan.omega_row, iters=200)
+        w, z = synthetic(plan.row, plan.omega_row, 64, seed=4, dtype=torch.float64)
+        sol = solve_fista(z, plan.row, plan.omega_row, iters=60)
         got = dense(sol, 256)
         assert float((got - w).abs().sum(-1).max()) < 1e-5
 

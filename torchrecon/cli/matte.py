@@ -28,7 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, help="matte file to write (.npz)")
     p.add_argument("--width", type=int, default=5, help="adjacent lines per group window")
     p.add_argument("--groups", type=int, default=2, help="windows per pixel")
-    p.add_argument("--chunk", type=int, default=16384, help="pixel-channels per chunk")
+    p.add_argument("--chunk", type=int, default=49152, help="pixel-channels per chunk")
     p.add_argument("--camera", type=int, default=None, help="view: camera index")
     p.add_argument("--monitor-position", type=int, default=None, help="view: monitor position")
     p.add_argument("--angle", type=float, default=None, help="view: turntable angle (rad)")
