@@ -265,7 +265,7 @@ def extract_matte_from_frames(
     saturation: float = 0.998,
     residual_factor: float = 6.0,
     residual_floor: float = 0.01,
-    chunk: int = 16384,
+    chunk: int = 49152,
     progress=None,
     **solver_kwargs,
 ) -> Matte:
