@@ -238,3 +238,17 @@ class TestSortFrames:
             sort_capture_frames(_Man(recs + dup), plan)
         with pytest.raises(FormatError, match="unknown pattern kind 'gray-code'"):
             sort_capture_frames(_Man(recs + [_Rec(97, {"kind": "gray-code"})]), plan)
+
+
+class TestEstimateGamma:
+    def test_recovers_the_monitor_gamma(self):
+        from torchrecon.matting.matte import estimate_gamma
+
+        g = torch.Generator().manual_seed(0)
+        black = 0.02 * torch.rand(6, 7, 3, generator=g)
+        rho = 0.5 + 0.4 * torch.rand(6, 7, 3, generator=g)
+        levels = [0.25, 0.5, 0.75]
+        grays = torch.stack([black + rho * lv**2.4 for lv in levels])
+        assert estimate_gamma(black, black + rho, grays, levels) == pytest.approx(2.4, abs=1e-4)
+        with pytest.raises(FormatError, match="no usable grey frames"):
+            estimate_gamma(black, black + rho, grays, [1.0, 1.0, 1.0])
