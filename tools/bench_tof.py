@@ -9,13 +9,15 @@ Prints a table (figure, value, target) and writes JSON (``--out``).
 
 Threshold procedure (``--fit``, documented in docs/tof.md): the pipeline runs on the training
 scenes with every check disabled (threshold -inf) and records the six scores of every matched
-candidate. Positives are, per transparent instance, its largest candidate; negatives are every
-candidate of an opaque instance and every background candidate. A candidate is accepted when
+candidate. Positives are, per transparent instance, its largest candidate when its match in view
+2 lies on the same object (a mismatched glass is right for the wrong reason and is left out);
+negatives are every candidate of an opaque instance and every background candidate. A candidate is accepted when
 all six scores exceed their thresholds, so the thresholds are fitted jointly: starting from the
 most permissive values (every positive accepted), coordinate descent (3 passes over the six
 checks, in 24 check orders, keeping the best) sets each threshold to the value minimising
 ``missed positives + 10 x accepted negatives`` of the whole cascade, choosing among equally good
-values the one in the widest gap between neighbouring training scores (the largest margin). The
+values the highest (half-way below the lowest positive that must be kept: the target is no opaque
+object classified transparent, so unseen negatives get as little room as possible). The
 twist's upper bound (60 degrees, a mismatch) is fixed, not fitted.
 """
 
@@ -69,7 +71,7 @@ def run_scenes(scenes, cfg: ToFConfig, log: bool = True):
     for k, (seed, table, tf, noise_seed) in enumerate(scenes):
         scene, views = random_scene(seed, table=table, transparent_fraction=tf)
         T1, T2 = robot_views(**views)
-        f1, f2, P, g1, _ = scene.render_pair(T1, T2, seed=noise_seed)
+        f1, f2, P, g1, g2 = scene.render_pair(T1, T2, seed=noise_seed)
         t0 = time.perf_counter()
         res = detect(f1, f2, P, cfg)
         dt = time.perf_counter() - t0
@@ -112,8 +114,15 @@ def run_scenes(scenes, cfg: ToFConfig, log: bool = True):
             if not d.scores_per_check:
                 continue
             r = owner.get(j)
+            # a match is correct when the view-2 region lies on the same object in view 2
+            correct = False
+            if r is not None and d.match is not None and d.match.target is not None:
+                m2 = res.segmentation2.candidates[d.match.target].mask
+                on_obj = int((m2 & (g2.object_id == r.object_index)).sum())
+                correct = on_obj >= 0.3 * int(m2.sum())
             cand_scores.append(
                 {
+                    "correct_match": correct,
                     "label": "background"
                     if r is None
                     else ("transparent" if r.transparent else "opaque"),
@@ -159,7 +168,7 @@ def fit_thresholds(
     for sc in results:
         for c in sc["cand_scores"]:
             row = [c["scores"][n] if math.isfinite(c["scores"][n]) else -1e9 for n in CHECK_NAMES]
-            if c["label"] == "transparent" and c["primary"]:
+            if c["label"] == "transparent" and c["primary"] and c.get("correct_match", True):
                 P.append(row)
             elif c["label"] in ("opaque", "background"):
                 N.append(row)
@@ -181,7 +190,6 @@ def fit_thresholds(
             for k in order:
                 vals = np.unique(np.concatenate([P[:, k], N[:, k]]))
                 cands = np.concatenate([[vals[0] - 1e-6], 0.5 * (vals[1:] + vals[:-1])])
-                gaps = np.concatenate([[0.0], vals[1:] - vals[:-1]])
                 costs = []
                 for c in cands:
                     t = th.copy()
@@ -189,7 +197,10 @@ def fit_thresholds(
                     costs.append(_cascade_cost(Pa, Na, t, w_fp))
                 costs = np.array(costs)
                 best = np.flatnonzero(costs == costs.min())
-                j = best[np.argmax(gaps[best])]  # widest margin among the optimal thresholds
+                # among equally good thresholds the highest: every training positive kept is
+                # kept, and as much room as possible is left to reject unseen negatives (the
+                # target is no opaque object classified transparent)
+                j = best.max()
                 th[k] = cands[j]
         cost = _cascade_cost(Pa, Na, th, w_fp)
         if cost < best_cost:
@@ -360,7 +371,7 @@ def main(argv=None) -> int:
         th, report = fit_thresholds(train)
         cfg = replace(base, checks=th)
         cfg.info = {
-            "procedure": "tools/bench_tof.py --fit: coordinate descent over the six thresholds minimising missed positives + 10 x accepted negatives of the whole cascade on the training scenes; ties broken by the widest margin",
+            "procedure": "tools/bench_tof.py --fit: coordinate descent over the six thresholds minimising missed positives + 10 x accepted negatives of the whole cascade on the training scenes (24 check orders); ties broken toward the highest threshold; positives are correctly matched transparent candidates; twist < 60 deg fixed",
             "training_scenes": Path(args.train).name,
             "fit": report,
         }

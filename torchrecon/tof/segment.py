@@ -156,7 +156,7 @@ def enhance(amplitude: np.ndarray, valid: np.ndarray, background_size: int) -> n
         padded, cv2.MORPH_CLOSE, _disc(background_size), borderType=cv2.BORDER_REPLICATE
     )
     bg = bg[r:-r, r:-r]
-    bg = cv2.GaussianBlur(bg, (0, 0), 2.0)
+    bg = cv2.GaussianBlur(bg, (0, 0), 0.7)
     ratio = num / np.maximum(bg, 1e-6)
     return np.where(valid, ratio, 1.0).astype(np.float32)
 
