@@ -515,6 +515,29 @@ def sort_capture_frames(manifest, plan: CapturePlan, view: dict | None = None) -
     }
 
 
+def _load_stack(cap, positions: list[int], like: torch.Tensor) -> torch.Tensor:
+    """Frames at ``positions`` read straight into one preallocated ``(T, H, W, C)`` tensor (no
+    list-then-stack copy: peak memory is the stack itself), decoded by a small thread pool (the
+    image decoder releases the GIL)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    out = torch.empty((len(positions), *like.shape), dtype=like.dtype)
+
+    def one(j: int) -> None:
+        img = cap.frame(positions[j])
+        if img.shape != like.shape:
+            raise FormatError(
+                f"capture {cap.root}: frame {cap.manifest.frames[positions[j]].index} has shape "
+                f"{tuple(img.shape)}, expected {tuple(like.shape)} like the black frame"
+            )
+        out[j] = img
+
+    workers = max(1, min(4, torch.get_num_threads()))
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        list(pool.map(one, range(len(positions))))
+    return out
+
+
 def extract_matte(
     capture,
     solver: str = "cs",
@@ -550,8 +573,8 @@ def extract_matte(
     pos = sort_capture_frames(man, plan, view)
     t0 = time.perf_counter()
     black, white = cap.frame(pos["black"]), cap.frame(pos["white"])
-    row = cap.frames(pos["row"])
-    col = cap.frames(pos["col"])
+    row = _load_stack(cap, pos["row"], black)
+    col = _load_stack(cap, pos["col"], black)
     load_s = time.perf_counter() - t0
     gamma = man.monitor.gamma if man.monitor is not None else 2.2
     meta_extra = {"load_seconds": load_s, "capture": str(cap.root)}
