@@ -33,12 +33,12 @@ match:
   max_corr_dist: 2.0
   min_correspondences: 20
 checks:
-  offset: 1.8450946994583597
-  rotation: 9.171066830164412
-  scale: 0.01789341520465637
-  between: -1.0e-06
-  plane_angle: 15.246570064125828
-  twist: 5.041903990911145
+  offset: 3.8721219022855577
+  rotation: 1.2251688093526374
+  scale: 0.0407911454568054
+  between: 0.6051048848467068
+  plane_angle: 8.053341113492593
+  twist: 5.8227674840034265
   between_margin: 0.01
   twist_max: 60.0
 reconstruct:
@@ -58,48 +58,49 @@ reconstruct:
 info:
   procedure: 'tools/bench_tof.py --fit: coordinate descent over the six thresholds
     minimising missed positives + 10 x accepted negatives of the whole cascade on
-    the training scenes; ties broken by the widest margin'
+    the training scenes (24 check orders); ties broken toward the highest threshold;
+    positives are correctly matched transparent candidates; twist < 60 deg fixed'
   training_scenes: train_scenes.yaml
   fit:
     weight_false_positive: 10.0
     n_positive: 71
-    n_negative: 30
-    missed_positives: 3
+    n_negative: 32
+    missed_positives: 2
     accepted_negatives: 0
     per_check:
       offset:
-        threshold: 1.8450946994583597
-        positives_above: 1.0
-        negatives_above: 0.3
-        max_negative: 40.470914299598405
-        min_positive: 2.1299073332216594
-      rotation:
-        threshold: 9.171066830164412
-        positives_above: 0.971830985915493
-        negatives_above: 0.13333333333333333
-        max_negative: 23.774496525133532
-        min_positive: 1.2920921407578512
-      scale:
-        threshold: 0.01789341520465637
-        positives_above: 1.0
-        negatives_above: 0.4
-        max_negative: 1.0389495373167827
-        min_positive: 0.025033599147659236
-      between:
-        threshold: -1.0e-06
-        positives_above: 1.0
-        negatives_above: 1.0
-        max_negative: 1.0
-        min_positive: 0.0
-      plane_angle:
-        threshold: 15.246570064125828
+        threshold: 3.8721219022855577
         positives_above: 0.9859154929577465
-        negatives_above: 0.13333333333333333
-        max_negative: 74.04948706706638
-        min_positive: 8.616128189830844
+        negatives_above: 0.28125
+        max_negative: 39.70556063380836
+        min_positive: 2.118534783689746
+      rotation:
+        threshold: 1.2251688093526374
+        positives_above: 0.9859154929577465
+        negatives_above: 0.34375
+        max_negative: 27.613407075743957
+        min_positive: 0.061271843825659394
+      scale:
+        threshold: 0.0407911454568054
+        positives_above: 0.9859154929577465
+        negatives_above: 0.3125
+        max_negative: 0.890426292417049
+        min_positive: 0.02496642465483556
+      between:
+        threshold: 0.6051048848467068
+        positives_above: 0.9859154929577465
+        negatives_above: 0.09375
+        max_negative: 1.0
+        min_positive: 0.4666666666666667
+      plane_angle:
+        threshold: 8.053341113492593
+        positives_above: 0.9859154929577465
+        negatives_above: 0.375
+        max_negative: 88.32452033749883
+        min_positive: 2.6018527950058465
       twist:
-        threshold: 5.041903990911145
-        positives_above: 0.971830985915493
-        negatives_above: 0.23333333333333334
-        max_negative: 32.34408531658906
-        min_positive: -1000000000.0
+        threshold: 5.8227674840034265
+        positives_above: 0.9859154929577465
+        negatives_above: 0.21875
+        max_negative: 30.412771485621693
+        min_positive: 1.0242496689803677
