@@ -208,7 +208,7 @@ def validate_inputs(frame1: ToFFrame, frame2: ToFFrame, T_view1_view2: torch.Ten
         raise CalibrationError("pose T_view1_view2: expected finite values, found NaN/Inf")
     if not bool(is_rigid(T, atol=1e-3)):
         R = T[:3, :3]
-        err = float((R @ R.T - torch.eye(3, dtype=T.dtype)).abs().max())
+        err = float((R @ R.T - torch.eye(3, dtype=T.dtype, device=T.device)).abs().max())
         det = float(torch.linalg.det(R))
         raise CalibrationError(
             "pose T_view1_view2: expected a rigid transform (orthonormal rotation, det +1, last row "
@@ -244,7 +244,12 @@ def _reconstruct(
     rays, labels = [], []
     Td = T.to(torch.float64)
     for frame, mask, origin, R in (
-        (frame1, det_mask, torch.zeros(3, dtype=torch.float64), torch.eye(3, dtype=torch.float64)),
+        (
+            frame1,
+            det_mask,
+            torch.zeros_like(Td[:3, 3]),
+            torch.eye(3, dtype=Td.dtype, device=Td.device),
+        ),
         (frame2, mask2, Td[:3, 3], Td[:3, :3]),
     ):
         m = mask.detach().cpu().numpy().astype(np.uint8)
