@@ -5,6 +5,11 @@
     python tools/bench_tof.py                  # test scenes with the thresholds file
     python tools/bench_tof.py --quick          # a few scenes (smoke)
 
+Test sets: ``configs/tof/test_scenes.yaml`` (seeds 3000-3089, the default, held out: never looked
+at while the method and its thresholds were developed) and, as a secondary row (``--also``),
+``configs/tof/test_scenes_2000.yaml`` (seeds 2000-2089, the former test set; its failures were
+inspected during development, so it is no longer unseen and its numbers are optimistic).
+
 Prints a table (figure, value, target) and writes JSON (``--out``).
 
 Threshold procedure (``--fit``, documented in docs/tof.md): the pipeline runs on the training
@@ -352,6 +357,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--train", default=str(ROOT / "configs/tof/train_scenes.yaml"))
     ap.add_argument("--test", default=str(ROOT / "configs/tof/test_scenes.yaml"))
+    ap.add_argument(
+        "--also",
+        default=str(ROOT / "configs/tof/test_scenes_2000.yaml"),
+        help="secondary test set, reported separately ('' to skip; skipped with --quick)",
+    )
     ap.add_argument("--thresholds", default=str(ROOT / "configs/tof/thresholds.yaml"))
     ap.add_argument(
         "--fit", action="store_true", help="pick thresholds on the training scenes first"
@@ -397,13 +407,24 @@ def main(argv=None) -> int:
     scenes = scene_list(Path(args.test))
     if args.quick:
         scenes = scenes[:6]
-    print("test scenes ...")
+    print(f"test scenes ({Path(args.test).name}) ...")
     test = run_scenes(scenes, cfg)
     s = summarise(test)
     print()
     print_table(s)
+    s_also = None
+    if args.also and not args.quick:
+        print(f"\nsecondary test scenes ({Path(args.also).name}, NO LONGER UNSEEN) ...")
+        also = run_scenes(scene_list(Path(args.also)), cfg)
+        s_also = summarise(also)
+        print()
+        print(f"secondary row: {Path(args.also).name} (no longer unseen, optimistic)")
+        print_table(s_also)
     doc = {
+        "test_set": Path(args.test).name,
         "summary": s,
+        "secondary_set": Path(args.also).name if s_also is not None else None,
+        "secondary_summary_no_longer_unseen": s_also,
         "thresholds": cfg.to_dict()["checks"],
         "note": "timings measured on a shared machine",
     }

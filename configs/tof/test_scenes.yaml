@@ -1,8 +1,9 @@
-# Test scenes for the benchmark (tools/bench_tof.py): the paper's Table I and Fig. 12.
-# 1-3 objects per scene, bright and dark tables, seeds disjoint from train_scenes.yaml.
-name: test
-seed_start: 2000
+# Held-out test scenes for the benchmark (tools/bench_tof.py default): the paper's Table I and
+# Fig. 12. Same generator as train_scenes.yaml, seeds disjoint from it and from
+# test_scenes_2000.yaml; not looked at while the method or the thresholds were developed.
+name: test_fresh
+seed_start: 3000
 count: 90
 tables: [bright, dark]
 transparent_fraction: 0.65
-noise_seed_offset: 70000
+noise_seed_offset: 90000
