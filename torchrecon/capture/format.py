@@ -460,6 +460,44 @@ class CaptureManifest:
         return cls.from_json(read_json(path, "capture manifest"), str(path))
 
 
+def rig_calibration(rig: Any) -> tuple[list[CameraCalib], MonitorCalib, dict | None]:
+    """The calibration fields of a capture from a rig (a virtual-lab ``Rig`` or anything with
+    ``cameras`` (PinholeCamera), ``monitor`` (n_rows, n_cols, width_m, height_m, gamma,
+    brightness), ``monitor_positions`` and ``turntable`` (axis_point, axis_dir) or None).
+
+    Returns:
+        ``(cameras, monitor, turntable)`` for :class:`CaptureManifest`.
+    """
+    names = list(getattr(rig, "camera_names", None) or [])
+    cams = rig.cameras
+    cameras = [
+        CameraCalib.from_camera(cams, i, names[i] if i < len(names) else f"cam{i}")
+        for i in range(cams.batch_size)
+    ]
+    m = rig.monitor
+    monitor = MonitorCalib(
+        n_rows=int(m.n_rows),
+        n_cols=int(m.n_cols),
+        width_m=float(m.width_m),
+        height_m=float(m.height_m),
+        positions=[
+            torch.as_tensor(T).detach().to("cpu", torch.float64) for T in rig.monitor_positions
+        ],
+        gamma=float(m.gamma),
+        brightness=float(m.brightness),
+    )
+    tt = getattr(rig, "turntable", None)
+    turntable = (
+        None
+        if tt is None
+        else {
+            "axis_point": [float(x) for x in tt.axis_point],
+            "axis_dir": [float(x) for x in tt.axis_dir],
+        }
+    )
+    return cameras, monitor, turntable
+
+
 @dataclass
 class ValidationReport:
     """What :meth:`Capture.validate` found that is worth telling but not fatal."""
@@ -600,6 +638,7 @@ __all__ = [
     "ValidationReport",
     "write_frame",
     "frame_suffix",
+    "rig_calibration",
     "read_image",
     "write_image",
 ]

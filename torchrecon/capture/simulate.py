@@ -23,11 +23,10 @@ from tqdm.auto import tqdm
 
 from torchrecon.capture.format import (
     MANIFEST_NAME,
-    CameraCalib,
     CaptureManifest,
     FrameRecord,
-    MonitorCalib,
     frame_suffix,
+    rig_calibration,
     write_frame,
 )
 from torchrecon.capture.ground_truth import GT_DIRNAME, GroundTruthView, save_ground_truth
@@ -339,27 +338,12 @@ def simulate_capture(
 
     if ground_truth:
         save_ground_truth(out, scene.name, gt_views)
+    cameras_calib, monitor_calib, turntable_calib = rig_calibration(rig)
     manifest = CaptureManifest(
-        cameras=[
-            CameraCalib.from_camera(rig.cameras, i, f"cam{i}")
-            for i in range(rig.cameras.batch_size)
-        ],
+        cameras=cameras_calib,
         frames=records,
-        monitor=MonitorCalib(
-            n_rows=monitor.n_rows,
-            n_cols=monitor.n_cols,
-            width_m=float(monitor.width_m),
-            height_m=float(monitor.height_m),
-            positions=[T.detach().to("cpu", torch.float64) for T in rig.monitor_positions],
-            gamma=float(monitor.gamma),
-            brightness=float(monitor.brightness),
-        ),
-        turntable=None
-        if rig.turntable is None
-        else {
-            "axis_point": [float(x) for x in rig.turntable.axis_point],
-            "axis_dir": [float(x) for x in rig.turntable.axis_dir],
-        },
+        monitor=monitor_calib,
+        turntable=turntable_calib,
         patterns=plan_patterns,
         encoding=encoding,
         source="simulate",

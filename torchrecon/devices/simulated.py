@@ -23,7 +23,7 @@ from typing import Any
 
 import torch
 
-from torchrecon.capture.format import CameraCalib, FrameRecord, MonitorCalib
+from torchrecon.capture.format import CameraCalib, FrameRecord, MonitorCalib, rig_calibration
 from torchrecon.devices.base import (
     CameraBase,
     DeviceBase,
@@ -178,17 +178,7 @@ class SimDisplay(DisplayBase):
         return True
 
     def monitor_calib(self) -> MonitorCalib:
-        rig = self.lab.scene.rig
-        m = rig.monitor
-        return MonitorCalib(
-            n_rows=m.n_rows,
-            n_cols=m.n_cols,
-            width_m=float(m.width_m),
-            height_m=float(m.height_m),
-            positions=[T.detach().to("cpu", torch.float64) for T in rig.monitor_positions],
-            gamma=float(m.gamma),
-            brightness=float(m.brightness),
-        )
+        return rig_calibration(self.lab.scene.rig)[1]
 
 
 class SimTurntable(TurntableBase):
