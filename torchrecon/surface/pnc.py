@@ -206,11 +206,24 @@ def smoothness(depth: torch.Tensor, footprint: torch.Tensor, order: int = 1) -> 
 class PNCConfig:
     """Settings of :func:`reconstruct`.
 
-    ``strides``/``iters``: the coarse-to-fine schedule (stride 4 then 2 then 1 means 1/16, 1/4
-    and all of the pixels; each level runs that many iterations). ``lr``: Adam step in units of
-    the object radius estimate. ``ior_init``: starting index (estimated when ``estimate_ior``).
-    ``init``: ``"inflate"`` (silhouette inflated to a round cross-section about the turntable
-    axis) or ``"slab"`` (two planes one silhouette radius in front of and behind the axis).
+    - ``strides``/``iters``: the coarse-to-fine schedule (stride 4, 2, 1: every 4th, 2nd, every
+      pixel), Adam iterations per level; ``lbfgs_iters``: optional L-BFGS iterations per level
+      after Adam (``lbfgs_history`` pairs).
+    - ``lr``: Adam step in units of the object radius estimate (split over the pyramid levels),
+      decayed by ``lr_decay`` over a level; ``pyramid``/``pyramid_min``: the multi-resolution
+      parametrisation of the depth update down to grids of ``pyramid_min`` pixels.
+    - ``estimate_ior``: estimate the index (else it stays ``ior_init``); ``lr_ior > 0`` also
+      refines it by gradient during the levels (off by default, see docs/surface.md).
+    - ``search_rounds``/``search_inner``/``search_offset``/``search_ior``: the profile search of
+      :func:`global_search` at the first level (rounds, Adam iterations per profile point,
+      first steps as a fraction of the radius and in index units).
+    - ``smooth_weight``/``smooth_order``: lambda and the order of ``E_so``.
+    - ``init``: ``"inflate"`` (silhouette inflated to a round cross-section about the turntable
+      axis) or ``"slab"`` (two planes one silhouette radius in front of and behind the axis).
+    - ``window``/``pca_min_valid``: PCA window and the fewest valid points in it (9: full 3 x 3
+      windows only, which avoids the bias of truncated windows at the rim).
+    - ``newton_iters``: ray-cast iterations (4 when warm-started); ``min_valid``: fewest valid
+      correspondences per view; ``history_every``: keep every n-th iteration record.
     """
 
     strides: tuple[int, ...] = (4, 2, 1)
