@@ -219,7 +219,7 @@ def _refit_windows(
 
     def fit(support, allowed, rows):
         gram = gram_full[support[:, :, None], support[:, None, :]]
-        b = corr[rows].gather(1, support)
+        b = corr[rows[:, None], support]  # (P, s), without copying corr rows
         w = nnls_small(gram, b, allowed)
         e = zz[rows] - 2 * (w * b).sum(-1) + torch.einsum("ps,pst,pt->p", w, gram, w)
         return w, e
