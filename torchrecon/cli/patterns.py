@@ -64,16 +64,14 @@ def write_plan_folder(
     Each monitor image is written atomically; capture.json last, so an interrupted run leaves
     no manifest.
     """
-    import torch
     from tqdm.auto import tqdm
 
     from torchrecon.capture.format import (
         MANIFEST_NAME,
-        CameraCalib,
         CaptureManifest,
         FrameRecord,
-        MonitorCalib,
         frame_suffix,
+        rig_calibration,
     )
     from torchrecon.errors import TorchreconError
     from torchrecon.fileio import write_image
@@ -109,23 +107,12 @@ def write_plan_folder(
     bar.close()
     patterns = plan.to_json()
     patterns["display"] = {"bits": int(bits), "gamma": float(mon.gamma), "precompensated": True}
-    names = list(getattr(rig, "camera_names", []) or [])
+    cameras, monitor_calib, turntable = rig_calibration(rig)
     manifest = CaptureManifest(
-        cameras=[
-            CameraCalib.from_camera(rig.cameras, i, names[i] if i < len(names) else f"cam{i}")
-            for i in range(rig.cameras.batch_size)
-        ],
+        cameras=cameras,
         frames=records,
-        monitor=MonitorCalib(
-            n_rows=mon.n_rows,
-            n_cols=mon.n_cols,
-            width_m=float(mon.width_m),
-            height_m=float(mon.height_m),
-            positions=[T.detach().to("cpu", torch.float64) for T in rig.monitor_positions],
-            gamma=float(mon.gamma),
-            brightness=float(mon.brightness),
-        ),
-        turntable=None,
+        monitor=monitor_calib,
+        turntable=turntable,
         patterns=patterns,
         encoding=encoding,
         source="patterns",
