@@ -166,7 +166,11 @@ def _cascade_cost(P, N, th, w_fp):
 
 
 def fit_thresholds(
-    results, w_fp: float = 10.0, passes: int = 3, orders_n: int = 24, twist_max: float = 60.0
+    results,
+    w_fp: float = 10.0,
+    passes: int = 3,
+    orders_n: int = 24,
+    twist_max: float = 60.0,
 ) -> tuple[CheckThresholds, dict]:
     """Coordinate descent on the six thresholds of the cascade (see the module docstring)."""
     P, N = [], []

@@ -15,6 +15,9 @@ segment:
   split_sigma: 1.5
   split_valley: 0.45
   merge_solidity: 0.88
+  defect_depth: 3.0
+  defect_gain: 0.04
+  defect_min_fraction: 0.15
   depth_edge: 0.04
   min_area: 40
   max_area_fraction: 0.25
@@ -34,11 +37,11 @@ match:
   min_correspondences: 20
 checks:
   offset: 3.8721219022855577
-  rotation: 1.2251688093526374
+  rotation: 0.6634218206681226
   scale: 0.0407911454568054
   between: 0.6051048848467068
-  plane_angle: 8.053341113492593
-  twist: 5.8227674840034265
+  plane_angle: 19.021676244744512
+  twist: 1.6784759615910103
   between_margin: 0.01
   twist_max: 60.0
 reconstruct:
@@ -63,44 +66,44 @@ info:
   training_scenes: train_scenes.yaml
   fit:
     weight_false_positive: 10.0
-    n_positive: 71
-    n_negative: 32
-    missed_positives: 2
+    n_positive: 79
+    n_negative: 34
+    missed_positives: 1
     accepted_negatives: 0
     per_check:
       offset:
         threshold: 3.8721219022855577
-        positives_above: 0.9859154929577465
-        negatives_above: 0.28125
+        positives_above: 1.0
+        negatives_above: 0.29411764705882354
         max_negative: 39.70556063380836
-        min_positive: 2.118534783689746
+        min_positive: 4.132571199494811
       rotation:
-        threshold: 1.2251688093526374
-        positives_above: 0.9859154929577465
-        negatives_above: 0.34375
+        threshold: 0.6634218206681226
+        positives_above: 0.9873417721518988
+        negatives_above: 0.5294117647058824
         max_negative: 27.613407075743957
-        min_positive: 0.061271843825659394
+        min_positive: 0.2785421468663134
       scale:
         threshold: 0.0407911454568054
-        positives_above: 0.9859154929577465
-        negatives_above: 0.3125
-        max_negative: 0.890426292417049
-        min_positive: 0.02496642465483556
+        positives_above: 1.0
+        negatives_above: 0.3235294117647059
+        max_negative: 1.224565912122567
+        min_positive: 0.05370234155368425
       between:
         threshold: 0.6051048848467068
-        positives_above: 0.9859154929577465
-        negatives_above: 0.09375
+        positives_above: 1.0
+        negatives_above: 0.08823529411764706
         max_negative: 1.0
-        min_positive: 0.4666666666666667
+        min_positive: 0.6807980049875312
       plane_angle:
-        threshold: 8.053341113492593
-        positives_above: 0.9859154929577465
-        negatives_above: 0.375
+        threshold: 19.021676244744512
+        positives_above: 0.9873417721518988
+        negatives_above: 0.11764705882352941
         max_negative: 88.32452033749883
-        min_positive: 2.6018527950058465
+        min_positive: 4.367327779340961
       twist:
-        threshold: 5.8227674840034265
-        positives_above: 0.9859154929577465
-        negatives_above: 0.21875
+        threshold: 1.6784759615910103
+        positives_above: 1.0
+        negatives_above: 0.5588235294117647
         max_negative: 30.412771485621693
-        min_positive: 1.0242496689803677
+        min_positive: 1.7254653331450136

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from torchrecon.tof.frame import ToFFrame
-from torchrecon.tof.segment import SegmentParams, segment
+from torchrecon.tof.segment import SegmentParams, _split_defects, _split_region, segment
 
 K = torch.tensor([[250.0, 0, 87.5], [0, 250.0, 71.5], [0, 0, 1]])
 
@@ -88,3 +89,33 @@ class TestSegment:
         truth = glass_pair["g1"].object_id == 0
         best = max(_iou(c.mask, truth) for c in seg.candidates)
         assert best > 0.7
+
+    def test_two_overlapping_objects_are_cut_between_their_concavities(self):
+        # two upright "glasses" side by side, one standing further back (staggered in v): the
+        # union has no valley in its row/column histograms, only two concavities where the
+        # outlines meet
+        left = np.zeros((144, 176), bool)
+        left[40:90, 44:66] = True
+        right = np.zeros((144, 176), bool)
+        right[55:100, 66:88] = True
+        union = left | right
+        p = SegmentParams()
+        assert len(_split_region(union, p)) == 1  # no histogram valley
+        pieces = _split_defects(union, p)
+        assert len(pieces) == 2
+        ious = sorted(
+            max(_iou(torch.from_numpy(q), torch.from_numpy(t)) for q in pieces)
+            for t in (left, right)
+        )
+        assert ious[0] > 0.9
+        assert sum(int(q.sum()) for q in pieces) == int(union.sum())
+        assert len(_split_defects(union, SegmentParams(defect_depth=0.0))) == 1
+
+    def test_convex_or_stubbed_region_is_not_cut(self):
+        v, u = np.mgrid[0:144, 0:176]
+        ellipse = ((u - 88) / 14.0) ** 2 + ((v - 70) / 30.0) ** 2 <= 1
+        assert len(_split_defects(ellipse, SegmentParams())) == 1
+        stub = np.zeros((144, 176), bool)
+        stub[50:80, 40:64] = True
+        stub[62:66, 64:78] = True  # a short stub: trimming it is not a split
+        assert len(_split_defects(stub, SegmentParams())) == 1

@@ -22,6 +22,9 @@ Steps, each a whole-image operation (OpenCV / scikit-image underneath):
    mentions), then the row and column histograms of each region are smoothed; a
    region is cut at a valley deeper than ``split_valley`` times the lower neighbouring peak.
    Touching pieces whose union is convex (solidity >= ``merge_solidity``) are merged again.
+   Last, a region is cut between two of its convexity defects when that raises the pieces'
+   mean solidity by ``defect_gain`` (two objects overlapping in the image: no histogram
+   valley, two concavities where their outlines meet); see :func:`_split_defects`.
 6. **Omission** by convexity (solidity < ``min_solidity``), size, fraction of valid 3D points and
    3D point density (points per cubic metre of the ``2 sigma`` box of the region's points).
 """
@@ -61,6 +64,9 @@ class SegmentParams:
     split_sigma: float = 1.5
     split_valley: float = 0.45
     merge_solidity: float = 0.88
+    defect_depth: float = 3.0  # px: concavity depth of a convexity-defect cut (0: no such cut)
+    defect_gain: float = 0.04  # the cut pieces' mean solidity must exceed the region's by this
+    defect_min_fraction: float = 0.15  # each piece of such a cut keeps this fraction of the region
     depth_edge: float = 0.04  # m: depth jump that splits a region
     min_area: int = 40
     max_area_fraction: float = 0.25
@@ -263,6 +269,71 @@ def _merge(pieces: list[np.ndarray], p: SegmentParams) -> list[np.ndarray]:
     return pieces
 
 
+def _split_defects(mask: np.ndarray, p: SegmentParams, depth: int = 2) -> list[np.ndarray]:
+    """Cut a region between two of its convexity defects when that makes it clearly more convex:
+    two objects that overlap in the image form one region with two concavities where their
+    outlines meet (and their row/column histograms need not have a valley there).
+
+    A cut is a straight segment between two defect points (pairs among the four deepest that are
+    at least ``defect_depth`` px deep); it is valid when both sides keep ``min_area`` pixels and
+    ``defect_min_fraction`` of the region (a cut must not just trim a stub), and
+    the valid cut raising the pieces' mean solidity most above the region's is taken when that
+    gain is at least ``defect_gain``; the pieces are cut again (``depth`` levels). Pixels on the
+    cut go to the nearest piece.
+    """
+    if p.defect_depth <= 0 or depth <= 0 or mask.sum() < 2 * p.min_area:
+        return [mask]
+    u8 = mask.astype(np.uint8)
+    cs, _ = cv2.findContours(u8, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not cs:
+        return [mask]
+    c = max(cs, key=cv2.contourArea)
+    if len(c) < 8:
+        return [mask]
+    hull = cv2.convexHull(c, returnPoints=False)
+    try:
+        defects = cv2.convexityDefects(c, hull)
+    except cv2.error:  # self-intersecting contour
+        return [mask]
+    if defects is None or len(defects) < 2:
+        return [mask]
+    defects = defects.reshape(-1, 4).astype(np.int64)
+    deep = defects[defects[:, 3] / 256.0 >= p.defect_depth]
+    deep = deep[np.argsort(-deep[:, 3])][:4]
+    if len(deep) < 2:
+        return [mask]
+    base = _solidity(mask)
+    best, best_gain = None, p.defect_gain
+    for i in range(len(deep)):
+        for j in range(i + 1, len(deep)):
+            a = tuple(int(v) for v in c[deep[i, 2], 0])
+            b = tuple(int(v) for v in c[deep[j, 2], 0])
+            cut = np.zeros_like(u8)
+            cv2.line(cut, a, b, 1, 1)
+            lab = label(mask & (cut == 0), connectivity=1)
+            n = int(lab.max())
+            if n < 2:
+                continue
+            sizes = np.bincount(lab.ravel(), minlength=n + 1)
+            keep = [k for k in range(1, n + 1) if sizes[k] >= p.min_area]
+            if len(keep) < 2 or min(sizes[keep]) < p.defect_min_fraction * int(mask.sum()):
+                continue
+            seeds = np.isin(lab, keep)
+            _, (iy, ix) = ndimage.distance_transform_edt(~seeds, return_indices=True)
+            full = np.where(mask, lab[iy, ix], 0)
+            pieces = [full == k for k in keep]
+            gain = float(np.mean([_solidity(q) for q in pieces])) - base
+            if gain >= best_gain:
+                best, best_gain = pieces, gain
+    if best is None:
+        return [mask]
+    pieces = best
+    out = []
+    for q in pieces:
+        out.extend(_split_defects(q, p, depth - 1))
+    return out
+
+
 def segment(frame: ToFFrame, params: SegmentParams | None = None) -> Segmentation:
     """Find the candidate regions of one frame (see the module docstring).
 
@@ -319,7 +390,8 @@ def segment(frame: ToFFrame, params: SegmentParams | None = None) -> Segmentatio
     pieces = []
     for r in regions:
         for rd in _split_depth(r, depth, p):
-            pieces.extend(_merge(_split_region(rd, p), p))
+            for q in _merge(_split_region(rd, p), p):
+                pieces.extend(_split_defects(q, p))
     pts = frame.points.detach().cpu().numpy()
     kept, omitted = [], []
     dev = frame.amplitude.device
