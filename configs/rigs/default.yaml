@@ -20,6 +20,6 @@ monitor:
   normal: [0.0, 1.0, 0.0]   # +z of the monitor frame, pointing away from the camera
   up: [0.0, 0.0, 1.0]       # world direction of the top edge of the screen
   gamma: 2.2
-  brightness: 1.0
+  brightness: 0.9   # exposure: the monitor white reads 0.9, headroom for noise (no clipping)
 monitor_positions: [0.0]    # offsets (m) along the monitor normal; position 0 first
 turntable: null

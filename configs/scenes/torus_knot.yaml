@@ -13,7 +13,7 @@ rig:
     normal: [0.0, 1.0, 0.0]
     up: [0.0, 0.0, 1.0]
     gamma: 2.2
-    brightness: 1.0
+    brightness: 0.9   # exposure: the monitor white reads 0.9, headroom for noise (no clipping)
   monitor_positions: [0.0]
   turntable:
     axis_point: [0.0, 0.0, 0.1]
