@@ -1,4 +1,5 @@
-# Written by tools/bench_tof.py --fit (see docs/tof.md).
+# Written by tools/bench_tof.py --fit (see docs/tof.md); info.benchmark added after the
+# final run of tools/bench_tof.py --threads 1.
 format: torchrecon.tof_config
 version: 1
 segment:
@@ -107,3 +108,23 @@ info:
         negatives_above: 0.5588235294117647
         max_negative: 30.412771485621693
         min_positive: 1.7254653331450136
+  benchmark:
+    command: python tools/bench_tof.py --threads 1
+    held_out_test:
+      scenes: test_scenes.yaml (seeds 3000-3089, 90 scenes, 45 bright / 45 dark)
+      transparent_detected: 99/121 = 81.8% (target >= 80%)
+      opaque_classified_transparent: 0/63 = 0.0% (target 0%)
+      background_candidates_as_transparent: 0/13 (target 0)
+      median_centroid_error_cm: 0.29 (target <= 1.5)
+      median_height_error_cm: 0.21 (target <= 2)
+      time_per_pair_median_s: 0.56 (target <= 0.5; 1 thread, shared machine, load
+        average 4.6-5.5)
+    former_test_no_longer_unseen:
+      scenes: test_scenes_2000.yaml (seeds 2000-2089; inspected during development,
+        optimistic)
+      transparent_detected: 90/106 = 84.9%
+      opaque_classified_transparent: 0/72 = 0.0%
+      background_candidates_as_transparent: 1/17
+      median_centroid_error_cm: '0.37'
+      median_height_error_cm: '0.24'
+      time_per_pair_median_s: '0.61'

@@ -283,6 +283,17 @@ def _split_defects(mask: np.ndarray, p: SegmentParams, depth: int = 2) -> list[n
     """
     if p.defect_depth <= 0 or depth <= 0 or mask.sum() < 2 * p.min_area:
         return [mask]
+    # work on the region's bounding box (1 px margin), paste the pieces back
+    ys, xs = np.nonzero(mask)
+    y0, y1 = max(int(ys.min()) - 1, 0), min(int(ys.max()) + 2, mask.shape[0])
+    x0, x1 = max(int(xs.min()) - 1, 0), min(int(xs.max()) + 2, mask.shape[1])
+    if (y0, x0, y1, x1) != (0, 0, *mask.shape):
+        out = []
+        for q in _split_defects(mask[y0:y1, x0:x1], p, depth):
+            full = np.zeros_like(mask)
+            full[y0:y1, x0:x1] = q
+            out.append(full)
+        return out
     u8 = mask.astype(np.uint8)
     cs, _ = cv2.findContours(u8, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not cs:
