@@ -35,12 +35,13 @@ Every score is a closed-form, differentiable torch expression (device/dtype from
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 
-from torchrecon.errors import FormatError, ShapeError
+from torchrecon.config_fields import checked_settings
+from torchrecon.errors import ShapeError
 from torchrecon.geometry.transforms import se3_inverse, transform_points
 from torchrecon.shape_check import check_shape
 
@@ -62,13 +63,7 @@ class CheckThresholds:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None, where: str = "checks") -> CheckThresholds:
-        d = dict(d or {})
-        names = {f.name for f in fields(cls)}
-        bad = sorted(set(d) - names)
-        if bad:
-            raise FormatError(
-                f"{where}: unknown threshold(s) {bad}; expected some of {sorted(names)}"
-            )
+        d = checked_settings(cls, d, where, "threshold")
         return cls(**{k: float(v) for k, v in d.items()})
 
 

@@ -19,14 +19,14 @@ A candidate whose predicted or matched region falls outside view 2 gets the expl
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import cv2
 import numpy as np
 import torch
 
-from torchrecon.errors import FormatError
+from torchrecon.config_fields import checked_settings
 from torchrecon.geometry.transforms import se3_inverse
 from torchrecon.shape_check import check_shape
 from torchrecon.tof.frame import ToFFrame
@@ -50,13 +50,7 @@ class MatchParams:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None, where: str = "match") -> MatchParams:
-        d = dict(d or {})
-        names = {f.name for f in fields(cls)}
-        bad = sorted(set(d) - names)
-        if bad:
-            raise FormatError(
-                f"{where}: unknown setting(s) {bad}; expected some of {sorted(names)}"
-            )
+        d = checked_settings(cls, d, where, "setting")
         return cls(**d)
 
 

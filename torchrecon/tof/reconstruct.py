@@ -22,14 +22,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import cv2
 import numpy as np
 import torch
 
-from torchrecon.errors import FormatError
+from torchrecon.config_fields import checked_settings
 from torchrecon.shape_check import check_shape
 from torchrecon.tof.checks import triangulate_scales
 from torchrecon.tof.match import fit_plane
@@ -51,13 +51,7 @@ class ReconstructParams:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None, where: str = "reconstruct") -> ReconstructParams:
-        d = dict(d or {})
-        names = {f.name for f in fields(cls)}
-        bad = sorted(set(d) - names)
-        if bad:
-            raise FormatError(
-                f"{where}: unknown setting(s) {bad}; expected some of {sorted(names)}"
-            )
+        d = checked_settings(cls, d, where, "setting")
         for k in ("radius_range", "height_range"):
             if k in d:
                 d[k] = tuple(float(x) for x in d[k])

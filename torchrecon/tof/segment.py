@@ -31,7 +31,7 @@ Steps, each a whole-image operation (OpenCV / scikit-image underneath):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any
 
 import cv2
@@ -41,7 +41,7 @@ from scipy import ndimage
 from skimage.filters import apply_hysteresis_threshold
 from skimage.measure import label, regionprops
 
-from torchrecon.errors import FormatError
+from torchrecon.config_fields import checked_settings
 from torchrecon.tof.frame import ToFFrame
 
 
@@ -76,13 +76,7 @@ class SegmentParams:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None, where: str = "segment") -> SegmentParams:
-        d = dict(d or {})
-        names = {f.name for f in fields(cls)}
-        bad = sorted(set(d) - names)
-        if bad:
-            raise FormatError(
-                f"{where}: unknown setting(s) {bad}; expected some of {sorted(names)}"
-            )
+        d = checked_settings(cls, d, where, "setting")
         return cls(**d)
 
 
