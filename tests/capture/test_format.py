@@ -106,6 +106,16 @@ class TestImageIO:
             write_image(tmp_path / "n.png", img)
         assert not (tmp_path / "n.png").exists()
 
+    def test_atomic_write_mode_follows_umask(self, tmp_path):
+        import os
+
+        old = os.umask(0o022)
+        try:
+            write_image(tmp_path / "m.png", torch.zeros(2, 2, 3))
+        finally:
+            os.umask(old)
+        assert (tmp_path / "m.png").stat().st_mode & 0o777 == 0o644
+
     def test_missing_file(self, tmp_path):
         with pytest.raises(FormatError, match="expected a file"):
             read_image(tmp_path / "none.png")

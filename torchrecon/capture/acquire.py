@@ -17,7 +17,6 @@ checks that the plan is the same and takes only the frames whose files are not t
 from __future__ import annotations
 
 import os
-import shutil
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -43,7 +42,14 @@ from torchrecon.capture.simulate import (
     prepare_output,
 )
 from torchrecon.errors import DeviceError, FormatError, TorchreconError
-from torchrecon.fileio import atomic_write_json, image_size, read_image, read_json, write_image
+from torchrecon.fileio import (
+    atomic_write_bytes,
+    atomic_write_json,
+    image_size,
+    read_image,
+    read_json,
+    write_image,
+)
 
 STATE_NAME = "acquire.json"
 STATE_FORMAT = "torchrecon.acquire"
@@ -343,10 +349,7 @@ def acquire_capture(
     for m in mframes:
         if m.monitor_image is not None and not (out / m.monitor_image).exists():
             if m.image_path is not None:
-                (out / m.monitor_image).parent.mkdir(parents=True, exist_ok=True)
-                tmp = out / m.monitor_image
-                shutil.copyfile(m.image_path, tmp.with_name(f".{tmp.name}.tmp"))
-                os.replace(tmp.with_name(f".{tmp.name}.tmp"), tmp)
+                atomic_write_bytes(out / m.monitor_image, m.image_path.read_bytes())
             else:
                 write_image(
                     out / m.monitor_image, _load_monitor_image(m, shape, gamma, fallback), "png16"

@@ -8,16 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-
-def _indices(text: str | None) -> list[int] | None:
-    if text is None or text == "all":
-        return None
-    try:
-        return [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected 'all' or comma-separated indices, found {text!r}"
-        ) from None
+from torchrecon.cli._args import parse_indices
 
 
 def parse_angles_deg(text: str) -> list[float]:
@@ -89,7 +80,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--monitor-positions",
-        type=_indices,
+        type=parse_indices,
         default=None,
         help="monitor position indices (default all calibrated)",
     )

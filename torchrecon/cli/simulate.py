@@ -6,16 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
-
-def _indices(text: str | None) -> list[int] | None:
-    if text is None or text == "all":
-        return None
-    try:
-        return [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected 'all' or comma-separated indices, found {text!r}"
-        ) from None
+from torchrecon.cli._args import parse_indices
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -38,15 +29,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         "or one plan folder written by 'torchrecon patterns'",
     )
     p.add_argument("--out", type=Path, required=True, help="capture folder to write")
-    p.add_argument("--cameras", type=_indices, default=None, help="camera indices (default all)")
+    p.add_argument(
+        "--cameras", type=parse_indices, default=None, help="camera indices (default all)"
+    )
     p.add_argument(
         "--monitor-positions",
-        type=_indices,
+        type=parse_indices,
         default=None,
         help="monitor position indices (default all)",
     )
     p.add_argument(
-        "--angles", type=_indices, default=None, help="turntable angle indices (default all)"
+        "--angles", type=parse_indices, default=None, help="turntable angle indices (default all)"
     )
     p.add_argument(
         "--encoding", choices=["png16", "png8", "npy"], default="png16", help="frame encoding"

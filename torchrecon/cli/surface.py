@@ -23,6 +23,7 @@ import torch
 
 from torchrecon.errors import FormatError, ShapeError
 from torchrecon.fileio import atomic_write_json
+from torchrecon.geometry.transforms import rotation_about_axis
 
 
 def register(subparsers) -> None:
@@ -134,7 +135,7 @@ def _views_from_mattes(ins, capture_dir, args, dtype):
     views = []
     for k, angle in enumerate(args.angles):
         m_near, m_far = Matte.load(ins[2 * k]), Matte.load(ins[2 * k + 1])
-        T_obj_world = _rotation(axp, axd, -angle)
+        T_obj_world = rotation_about_axis(axp, axd, -angle)
         views.append(
             RayCorrespondences.from_mattes(
                 m_near,
@@ -150,17 +151,6 @@ def _views_from_mattes(ins, capture_dir, args, dtype):
             )  # fmt: skip
         )
     return views
-
-
-def _rotation(p: torch.Tensor, a: torch.Tensor, angle: float) -> torch.Tensor:
-    """(4, 4) rotation by ``angle`` about the line through ``p`` along unit ``a``."""
-    K = torch.zeros(3, 3, dtype=p.dtype)
-    K[0, 1], K[0, 2], K[1, 0], K[1, 2], K[2, 0], K[2, 1] = -a[2], a[1], a[2], -a[0], -a[1], a[0]
-    R = torch.eye(3, dtype=p.dtype) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
-    T = torch.eye(4, dtype=p.dtype)
-    T[:3, :3] = R
-    T[:3, 3] = p - R @ p
-    return T
 
 
 def run(args) -> int:

@@ -16,14 +16,13 @@ Nothing is overwritten unless ``--overwrite``.
 from __future__ import annotations
 
 import argparse
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 import yaml
 
+from torchrecon.fileio import atomic_write_bytes
 from torchrecon.tof.frame import ToFFrame, load_pose
 from torchrecon.tof.pipeline import DetectionResult, default_config_path, detect, load_config
 
@@ -34,18 +33,6 @@ _COLORS = {
     "no_match": (160, 160, 160),
     "left_view": (200, 160, 60),
 }
-
-
-def _atomic_bytes(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _empty_ply() -> bytes:
@@ -152,11 +139,11 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(cfg_path)
     res = detect(f1, f2, T, cfg)
     out.mkdir(parents=True, exist_ok=True)
-    _atomic_bytes(out / "detections.json", res.to_json().encode())
-    _atomic_bytes(out / "detections.ply", points_ply(res))
-    _atomic_bytes(out / "cylinders.ply", cylinders_ply(res))
-    _atomic_bytes(out / "overlay.png", overlay_png(f1, res))
-    _atomic_bytes(out / "config.yaml", yaml.safe_dump(cfg.to_dict(), sort_keys=False).encode())
+    atomic_write_bytes(out / "detections.json", res.to_json().encode())
+    atomic_write_bytes(out / "detections.ply", points_ply(res))
+    atomic_write_bytes(out / "cylinders.ply", cylinders_ply(res))
+    atomic_write_bytes(out / "overlay.png", overlay_png(f1, res))
+    atomic_write_bytes(out / "config.yaml", yaml.safe_dump(cfg.to_dict(), sort_keys=False).encode())
     counts = res.stage_counts()
     print(
         f"{len(res.detections)} candidates, {len(res.transparent)} transparent "

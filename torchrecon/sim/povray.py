@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from torchrecon.errors import DeviceError, FormatError, ShapeError
+from torchrecon.fileio import atomic_write_text
 from torchrecon.sim.scenes import Scene
 from torchrecon.sim.shapes import Ellipsoid, Sphere
 
@@ -155,12 +156,7 @@ def write_pov(
         _monitor_object(monitor),
     ]
     parts += [_object(ob, T_tt) for ob in scene.objects]
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    with os.fdopen(fd, "w", encoding="utf-8") as fh:
-        fh.write("".join(parts))
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
+    atomic_write_text(Path(path), "".join(parts))
 
 
 def decode_monitor_image(

@@ -32,7 +32,7 @@ import torch
 from torchrecon.errors import ShapeError
 from torchrecon.geometry.cameras import PinholeCamera
 from torchrecon.geometry.optics import refract
-from torchrecon.geometry.transforms import look_at
+from torchrecon.geometry.transforms import look_at, rotation_about_axis
 
 
 # ----------------------------------------------------------------------------- shapes
@@ -149,15 +149,11 @@ class SyntheticRig:
 
     def rotation(self, angle: float) -> torch.Tensor:
         """(4, 4) transform that turns the OBJECT by ``angle`` about the axis (world frame)."""
-        a = torch.as_tensor(self.axis, dtype=self.dtype)
-        a = a / a.norm()
-        K = torch.tensor([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]], dtype=self.dtype)
-        R = torch.eye(3, dtype=self.dtype) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
-        p = torch.as_tensor(self.pivot, dtype=self.dtype)
-        T = torch.eye(4, dtype=self.dtype)
-        T[:3, :3] = R
-        T[:3, 3] = p - R @ p
-        return T
+        return rotation_about_axis(
+            torch.as_tensor(self.pivot, dtype=self.dtype),
+            torch.as_tensor(self.axis, dtype=self.dtype),
+            angle,
+        )
 
     def camera_world(self) -> PinholeCamera:
         p = torch.as_tensor(self.pivot, dtype=self.dtype)

@@ -20,9 +20,9 @@ frames is a JSON file ``{"format": "torchrecon.tof_pose", "version": 1, "T_view1
 
 from __future__ import annotations
 
+import io
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from torchrecon.errors import FormatError, ShapeError
+from torchrecon.fileio import atomic_write_bytes
 from torchrecon.shape_check import check_shape
 
 FRAME_FORMAT = "torchrecon.tof_frame"
@@ -40,17 +41,10 @@ POSE_VERSION = 1
 
 
 def _atomic_write(path: Path, write) -> None:
-    """Write through ``write(fileobj)`` to a temp file in ``path``'s folder, then rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Write through ``write(fileobj)`` into memory, then atomically to ``path``."""
+    buf = io.BytesIO()
+    write(buf)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 @dataclass
