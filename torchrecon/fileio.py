@@ -32,6 +32,15 @@ import cv2  # noqa: E402  (the environment variable must be set before the impor
 IMAGE_SUFFIXES = (".png", ".npy", ".exr")
 
 
+def to_unit_float(arr: np.ndarray) -> np.ndarray:
+    """An image array as float32 in [0, 1]: uint8 / 255, uint16 / 65535, floats as they are."""
+    if arr.dtype == np.uint8:
+        return arr.astype(np.float32) / 255.0
+    if arr.dtype == np.uint16:
+        return arr.astype(np.float32) / 65535.0
+    return arr.astype(np.float32)
+
+
 def _file_mode() -> int:
     """``0o666`` less the process umask: the mode ``open()`` would give a new file."""
     mask = os.umask(0)
@@ -173,12 +182,7 @@ def read_image(path: str | os.PathLike, channels: int | None = None) -> torch.Te
             raise FormatError(
                 f"{path}: OpenCV could not read this image (for .exr it needs OpenEXR support)"
             )
-        if raw.dtype == np.uint8:
-            arr = raw.astype(np.float32) / 255.0
-        elif raw.dtype == np.uint16:
-            arr = raw.astype(np.float32) / 65535.0
-        else:
-            arr = raw.astype(np.float32)
+        arr = to_unit_float(raw)
         if arr.ndim == 2:
             arr = arr[..., None]
         elif arr.shape[-1] == 3:
@@ -187,7 +191,7 @@ def read_image(path: str | os.PathLike, channels: int | None = None) -> torch.Te
             arr = arr[..., [2, 1, 0, 3]]
     else:
         raise FormatError(
-            f"{path}: expected an image with suffix .png, .npy or .exr, found {suffix!r}"
+            f"{path}: expected an image with suffix .png, .npy, .exr, .tif or .jpg, found {suffix!r}"
         )
     if arr.ndim != 3:
         raise FormatError(f"{path}: expected an (H, W, C) image, found shape {arr.shape}")
@@ -225,4 +229,5 @@ __all__ = [
     "write_image",
     "read_image",
     "image_size",
+    "to_unit_float",
 ]

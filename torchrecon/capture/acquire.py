@@ -40,15 +40,14 @@ from torchrecon.capture.simulate import (
     monitor_frames_from_specs,
     plan_patterns_of,
     prepare_output,
+    store_monitor_images,
 )
 from torchrecon.errors import DeviceError, FormatError, TorchreconError
 from torchrecon.fileio import (
-    atomic_write_bytes,
     atomic_write_json,
     image_size,
     read_image,
     read_json,
-    write_image,
 )
 
 STATE_NAME = "acquire.json"
@@ -346,14 +345,7 @@ def acquire_capture(
     skipped = len(done)
 
     # Keep the shown monitor images with the capture (once each), as simulate does.
-    for m in mframes:
-        if m.monitor_image is not None and not (out / m.monitor_image).exists():
-            if m.image_path is not None:
-                atomic_write_bytes(out / m.monitor_image, m.image_path.read_bytes())
-            else:
-                write_image(
-                    out / m.monitor_image, _load_monitor_image(m, shape, gamma, fallback), "png16"
-                )
+    store_monitor_images(out, mframes, lambda m: _load_monitor_image(m, shape, gamma, fallback))
 
     extra: dict = {}
     for dev in [*cameras, display, turntable]:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import itertools
 import os
 import shutil
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -178,6 +178,20 @@ def frame_generator(seed: int, index: int) -> torch.Generator:
     return torch.Generator().manual_seed(int(state[0]))
 
 
+def store_monitor_images(
+    out: Path, mframes: Sequence[MonitorFrame], load: Callable[[MonitorFrame], torch.Tensor]
+) -> None:
+    """Keep each shown monitor image with the capture at ``m.monitor_image`` (once each): image
+    files are copied byte for byte, named images are rendered by ``load(m)`` to 16-bit PNG."""
+    for m in mframes:
+        if m.monitor_image is None or (out / m.monitor_image).exists():
+            continue
+        if m.image_path is not None:
+            atomic_write_bytes(out / m.monitor_image, m.image_path.read_bytes())
+        else:
+            write_image(out / m.monitor_image, load(m), "png16")
+
+
 def prepare_output(out: Path, overwrite: bool) -> None:
     """Refuse to write into an existing capture unless ``overwrite``; then clear it."""
     if out.exists() and not out.is_dir():
@@ -302,17 +316,9 @@ def simulate_capture(
             (rec, m)
         )
 
-    # Keep the shown monitor images with the capture (once each).
-    for m in mframes:
-        if m.monitor_image is not None and not (out / m.monitor_image).exists():
-            if m.image_path is not None:
-                atomic_write_bytes(out / m.monitor_image, m.image_path.read_bytes())
-            else:
-                write_image(
-                    out / m.monitor_image,
-                    m.load(monitor.n_rows, monitor.n_cols, monitor.gamma),
-                    "png16",
-                )
+    store_monitor_images(
+        out, mframes, lambda m: m.load(monitor.n_rows, monitor.n_cols, monitor.gamma)
+    )
 
     gt_views: list[GroundTruthView] = []
     bar = tqdm(total=len(records), desc="simulate", unit="frame", disable=not progress)
@@ -362,5 +368,6 @@ __all__ = [
     "render_monitor_images",
     "plan_patterns_of",
     "prepare_output",
+    "store_monitor_images",
     "assign_frames",
 ]

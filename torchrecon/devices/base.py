@@ -312,13 +312,10 @@ def as_float_image(arr, name: str) -> torch.Tensor:
     """A numpy/torch image (H, W[, C]) uint8/uint16/float -> float32 ``(H, W, 3)`` in [0, 1]."""
     import numpy as np
 
+    from torchrecon.fileio import to_unit_float
+
     a = arr.numpy() if isinstance(arr, torch.Tensor) else np.asarray(arr)
-    if a.dtype == np.uint8:
-        f = a.astype(np.float32) / 255.0
-    elif a.dtype == np.uint16:
-        f = a.astype(np.float32) / 65535.0
-    else:
-        f = a.astype(np.float32)
+    f = to_unit_float(a)
     if f.ndim == 2:
         f = f[..., None]
     if f.ndim != 3 or f.shape[-1] not in (1, 3, 4):
