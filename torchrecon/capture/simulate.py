@@ -164,17 +164,17 @@ def render_monitor_images(trace, images: torch.Tensor, clip: bool = True) -> tor
     return trace.render(images, clip=clip)
 
 
-def frame_generator(seed: int, index: int) -> torch.Generator:
-    """The generator of a frame's camera noise, a function of ``(seed, index)`` only.
+def frame_generator(seed: int, index: int, burst: int = 0) -> torch.Generator:
+    """The generator of a frame's camera noise, a function of ``(seed, index, burst)`` only.
 
-    ``(seed, index)`` is mixed by numpy's ``SeedSequence`` into a 32-bit state word (torch's CPU
-    generator keeps 32 bits of a seed, so a plain arithmetic combination would collide).
+    ``burst`` numbers the extra exposures of an averaged burst (0 is the frame itself). The
+    numbers are mixed by numpy's ``SeedSequence`` into a 32-bit state word (torch's CPU generator
+    keeps 32 bits of a seed, so a plain arithmetic combination would collide).
     """
     import numpy as np
 
-    state = np.random.SeedSequence(
-        [int(seed) & 0xFFFFFFFF, int(index) & 0xFFFFFFFF]
-    ).generate_state(1)
+    words = [int(seed) & 0xFFFFFFFF, int(index) & 0xFFFFFFFF] + ([int(burst)] if burst else [])
+    state = np.random.SeedSequence(words).generate_state(1)
     return torch.Generator().manual_seed(int(state[0]))
 
 

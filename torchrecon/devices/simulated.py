@@ -4,7 +4,7 @@ All ``sim:`` devices opened with the same scene file in one :class:`DeviceContex
 :class:`SimLab`: the display sets the monitor image and position, the turntable sets the angle,
 and a camera renders the scene's view as it stands, exactly as ``torchrecon simulate`` does
 (the same noise-free render, then Gaussian noise drawn from
-:func:`torchrecon.capture.simulate.frame_generator` ``(seed, frame index)``, then clipped to
+:func:`torchrecon.capture.simulate.frame_generator` ``(seed, frame index, burst exposure)``, then clipped to
 [0, 1]). So ``torchrecon acquire`` on sim devices writes the same frames as ``simulate``.
 
 URI options:
@@ -24,6 +24,7 @@ from typing import Any
 import torch
 
 from torchrecon.capture.format import CameraCalib, FrameRecord, MonitorCalib, rig_calibration
+from torchrecon.capture.simulate import frame_generator
 from torchrecon.devices.base import (
     CameraBase,
     DeviceBase,
@@ -82,15 +83,6 @@ def _lab(uri: DeviceURI, context: DeviceContext) -> SimLab:
     return context.get_or_create(key, lambda: SimLab.from_path(uri.target))
 
 
-def _burst_generator(seed: int, index: int, k: int) -> torch.Generator:
-    from torchrecon.capture.simulate import frame_generator
-
-    if k == 0:
-        return frame_generator(seed, index)
-    # CPU generators keep 32 bits of the seed; a tuple of ints hashes the same in every run
-    return torch.Generator().manual_seed(hash((int(seed), int(index), int(k))) & 0xFFFFFFFF)
-
-
 class SimCamera(CameraBase):
     """Camera ``camera`` of a :class:`SimLab`; ``capture`` renders ``(H, W, 3)`` in [0, 1]."""
 
@@ -118,7 +110,7 @@ class SimCamera(CameraBase):
         ]
         if self.noise_sigma > 0:
             noise = torch.randn(
-                img.shape, generator=_burst_generator(self.seed, index, k), dtype=img.dtype
+                img.shape, generator=frame_generator(self.seed, index, k), dtype=img.dtype
             )
             img = img + self.noise_sigma * noise
         return img.clamp(0.0, 1.0).to(torch.float32)
