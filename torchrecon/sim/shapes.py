@@ -387,6 +387,8 @@ class TriangleMesh(Shape):
     eps: float = DEFAULT_EPS
     _embree: object = field(default=None, init=False, repr=False)
     _bvh: object = field(default=None, init=False, repr=False)
+    # mesh arrays cast to the rays' (dtype, device), made once instead of on every intersect
+    _cast: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         self.vertices = torch.as_tensor(self.vertices, dtype=torch.float64)
@@ -464,11 +466,19 @@ class TriangleMesh(Shape):
         prim = self._embree.run(o, d)
         return torch.as_tensor(np.asarray(prim, dtype=np.int64), device=origins.device)
 
+    def _as(self, name: str, like: torch.Tensor) -> torch.Tensor:
+        """``self.<name>`` in the dtype (floats only) and on the device of ``like``, cached."""
+        key = (name, like.dtype, like.device)
+        if key not in self._cast:
+            x = getattr(self, name)
+            self._cast[key] = self._p(x, like) if x.is_floating_point() else x.to(like.device)
+        return self._cast[key]
+
     def _torch_faces(self, origins: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
         """Closest face per ray through a bounding-volume hierarchy traversed in torch."""
         if self._bvh is None:
             self._bvh = _BVH(self.tri.numpy())
-        tri = self._p(self.tri, origins)
+        tri = self._as("tri", origins)
         out = torch.full((origins.shape[0],), -1, dtype=torch.long, device=origins.device)
         chunk = 16384
         for r0 in range(0, origins.shape[0], chunk):
@@ -488,7 +498,7 @@ class TriangleMesh(Shape):
             f = self._torch_faces(origins, dirs)
         hit = f >= 0
         fi = f.clamp_min(0)
-        tri = self._p(self.tri, origins)[fi]
+        tri = self._as("tri", origins)[fi]
         t, u, v, ok = _moller_trumbore(origins, dirs, tri, self.eps, bary_tol=1e-4)
         hit = hit & ok
         t = torch.where(hit, t, torch.full_like(t, math.inf))
@@ -497,7 +507,7 @@ class TriangleMesh(Shape):
         ng = torch.nn.functional.normalize(torch.linalg.cross(e1, e2), dim=-1)
         n = ng
         if self.smooth:
-            vn = self._p(self.vertex_normals, origins)[self.faces.to(origins.device)[fi]]
+            vn = self._as("vertex_normals", origins)[self._as("faces", origins)[fi]]
             w0 = (1 - u - v)[:, None]
             ns = torch.nn.functional.normalize(
                 w0 * vn[:, 0] + u[:, None] * vn[:, 1] + v[:, None] * vn[:, 2], dim=-1
@@ -550,14 +560,23 @@ class _BVH:
                 lf[i, : len(f)] = f
         self.leaf_faces = torch.as_tensor(lf)
         self.is_leaf = self.left < 0
+        self._on: dict = {}  # (device, dtype) -> the arrays above there, made on first use
 
     def closest(
         self, o: torch.Tensor, d: torch.Tensor, tri: torch.Tensor, eps: float
     ) -> torch.Tensor:
         dev, dt = o.device, o.dtype
-        lo, hi = self.lo.to(device=dev, dtype=dt), self.hi.to(device=dev, dtype=dt)
-        left, right = self.left.to(dev), self.right.to(dev)
-        is_leaf, leaf_faces = self.is_leaf.to(dev), self.leaf_faces.to(dev)
+        key = (dev, dt)
+        if key not in self._on:
+            self._on[key] = (
+                self.lo.to(device=dev, dtype=dt),
+                self.hi.to(device=dev, dtype=dt),
+                self.left.to(dev),
+                self.right.to(dev),
+                self.is_leaf.to(dev),
+                self.leaf_faces.to(dev),
+            )
+        lo, hi, left, right, is_leaf, leaf_faces = self._on[key]
         N = o.shape[0]
         tiny = 1e-30 if dt != torch.float64 else 1e-300
         inv = 1.0 / torch.where(d.abs() < tiny, torch.full_like(d, tiny), d)
