@@ -87,7 +87,7 @@ def check_same_device_dtype(*tensors: torch.Tensor, names: tuple[str, ...] | Non
     for t, n in zip(tensors[1:], names[1:]):
         if t.device != ref.device or t.dtype != ref.dtype:
             raise ShapeError(
-                f"{n}: expected {ref.dtype} on {ref.device} like {names[0]}, found {t.dtype} on {t.device}"
+                f"{n}: expected dtype {ref.dtype} on device {ref.device} like {names[0]}, found dtype {t.dtype} on device {t.device}"
             )
 
 

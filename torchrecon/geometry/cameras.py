@@ -25,7 +25,7 @@ from torchrecon.geometry.transforms import (
     transform_directions,
     transform_points,
 )
-from torchrecon.shape_check import check_shape
+from torchrecon.shape_check import check_same_device_dtype, check_shape
 
 if TYPE_CHECKING:
     import kornia
@@ -57,11 +57,9 @@ class PinholeCamera:
             self.T_world_cam = self.T_world_cam.unsqueeze(0)
         dims = check_shape(self.K, "B 3 3", "PinholeCamera.K")
         check_shape(self.T_world_cam, "B 4 4", "PinholeCamera.T_world_cam", dims=dict(dims))
-        if self.K.dtype != self.T_world_cam.dtype or self.K.device != self.T_world_cam.device:
-            raise ShapeError(
-                f"PinholeCamera: expected K and T_world_cam with one dtype/device, found "
-                f"{self.K.dtype}/{self.K.device} and {self.T_world_cam.dtype}/{self.T_world_cam.device}"
-            )
+        check_same_device_dtype(
+            self.K, self.T_world_cam, names=("PinholeCamera.K", "PinholeCamera.T_world_cam")
+        )
         if int(self.width) <= 0 or int(self.height) <= 0:
             raise ShapeError(
                 f"PinholeCamera: expected a positive image size, found {self.width}x{self.height}"
