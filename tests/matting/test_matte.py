@@ -14,9 +14,11 @@ from torchrecon.matting.matte import (
     FLAG_SATURATED,
     Matte,
     extract_matte_from_frames,
+    refit_reference,
     sort_capture_frames,
 )
 from torchrecon.matting.plan import make_plan
+from torchrecon.matting.solvers import LineSolution
 
 
 def random_matte(h=3, w=4, c=3, k=4, n_rows=16, n_cols=12, seed=0, dtype=torch.float32):
@@ -198,6 +200,84 @@ class TestExtract:
             extract_matte_from_frames(f, f, rows[:, :3], cols, plan)
         with pytest.raises(FormatError, match="solver: expected one of"):
             extract_matte_from_frames(f, f, rows, cols, plan, "omp")
+
+
+class TestRefitReference:
+    @staticmethod
+    def model_frames(plan, F, rho, line_r, line_c, sigma, seed):
+        """Photographs of pixels that each see one monitor row and one column exactly."""
+        g = torch.Generator().manual_seed(seed)
+        vr = plan.row.values(plan.omega_row, torch.float64)[:, line_r]  # (M_r, P)
+        vc = plan.col.values(plan.omega_col, torch.float64)[:, line_c]
+        P = F.numel()
+
+        def noisy(x):
+            return x + sigma * torch.randn(x.shape, generator=g, dtype=torch.float64)
+
+        black = noisy(F.expand(1, P))[0]
+        white = noisy((F + rho).expand(1, P))[0]
+        rows, cols = noisy(F + rho * vr), noisy(F + rho * vc)
+        sh = (P, 1, 1)
+        return (black.reshape(sh), white.reshape(sh), rows.reshape(-1, *sh), cols.reshape(-1, *sh))
+
+    def test_fit_beats_the_single_reference_frames(self):
+        # known transport, noise 0.01: the fit over 2 + 150 frames is about 5x less noisy
+        plan = make_plan(256, 256, 152, regions=2, seed=1)
+        P = 4000
+        g = torch.Generator().manual_seed(0)
+        F = 0.05 * torch.rand(P, generator=g, dtype=torch.float64)
+        rho = 0.4 + 0.5 * torch.rand(P, generator=g, dtype=torch.float64)
+        lr = torch.randint(0, 256, (P,), generator=g)
+        lc = torch.randint(0, 256, (P,), generator=g)
+        black, white, rows, cols = self.model_frames(plan, F, rho, lr, lc, 0.01, 2)
+        one = torch.ones(P, 1, dtype=torch.float64)
+        zero = torch.zeros(P, dtype=torch.float64)
+        sol_r = LineSolution(lr[:, None], one, lr.double(), zero)
+        sol_c = LineSolution(lc[:, None], one, lc.double(), zero)
+        use = torch.ones(P, 1, 1, dtype=torch.bool)
+        F_fit, rho_fit = refit_reference(black, white, rows, cols, plan, sol_r, sol_c, use)
+        e_f0 = float((black.flatten() - F).pow(2).mean().sqrt())
+        e_r0 = float((white.flatten() - black.flatten() - rho).pow(2).mean().sqrt())
+        e_f = float((F_fit.flatten() - F).pow(2).mean().sqrt())
+        e_r = float((rho_fit.flatten() - rho).pow(2).mean().sqrt())
+        assert e_f0 == pytest.approx(0.01, rel=0.1) and e_r0 == pytest.approx(0.0141, rel=0.1)
+        # reached: F 0.0016, rho 0.0028 (about sqrt(4 / 152) of the reference frames' noise)
+        assert e_f < 0.25 * e_f0 and e_r < 0.25 * e_r0
+        # pixel-channels left out keep the reference frames
+        use[:10] = False
+        F2, r2 = refit_reference(black, white, rows, cols, plan, sol_r, sol_c, use)
+        assert torch.equal(F2.flatten()[:10], black.flatten()[:10])
+        assert torch.equal(r2.flatten()[:10], (white - black).flatten()[:10])
+
+    def test_noiseless_model_is_recovered_exactly(self):
+        plan = make_plan(32, 32, 40, regions=2, seed=3)
+        F = torch.tensor([0.0, 0.02, 0.1], dtype=torch.float64)
+        rho = torch.tensor([0.9, 0.5, 0.3], dtype=torch.float64)
+        lr, lc = torch.tensor([0, 17, 31]), torch.tensor([5, 6, 30])
+        fr = self.model_frames(plan, F, rho, lr, lc, 0.0, 0)
+        one, zero = torch.ones(3, 1, dtype=torch.float64), torch.zeros(3, dtype=torch.float64)
+        sol = [LineSolution(x[:, None], one, x.double(), zero) for x in (lr, lc)]
+        F_fit, r_fit = refit_reference(*fr, plan, *sol, torch.ones(3, 1, 1, dtype=torch.bool))
+        torch.testing.assert_close(F_fit.flatten(), F, atol=1e-12, rtol=0)
+        torch.testing.assert_close(r_fit.flatten(), rho, atol=1e-12, rtol=0)
+
+    def test_extraction_refit_improves_the_composite(self, tiny_trace):
+        tr = tiny_trace
+        plan = make_plan(64, 64, 60, regions=2, seed=0)
+        frames = render(tr, plan, 0.005, 5)
+        bg = natural_background(64, 64, seed=3)
+        ref = tr.render(bg)
+        m0 = extract_matte_from_frames(*frames, plan, "cs", gamma=2.2, refit=False)
+        m1 = extract_matte_from_frames(*frames, plan, "cs", gamma=2.2)
+        assert m1.meta["reference_refit"] > 0 and m0.meta["reference_refit"] == 0
+        p0, p1 = psnr(m0.composite(bg), ref), psnr(m1.composite(bg), ref)
+        obj = tr.object_mask > 0
+        q0, q1 = psnr(m0.composite(bg), ref, obj), psnr(m1.composite(bg), ref, obj)
+        # reached: 43.25 -> 43.60 dB whole image, 39.15 -> 39.27 dB in the object (this tiny
+        # scene's wide footprints, not F and rho, set its object floor)
+        assert p1 > p0 + 0.2
+        assert q1 > q0
+        assert bool(torch.isfinite(m1.F).all() and torch.isfinite(m1.rho).all())
 
 
 class _Rec:

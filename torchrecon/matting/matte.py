@@ -4,8 +4,9 @@ Per camera pixel and colour channel (channels are solved separately so dispersio
 
     ``C = F + rho * sum_{r, c} W_row(r) W_col(c) B(r, c)``
 
-``F`` is the black-frame image, ``rho`` the white-minus-black image (attenuation times the
-monitor's brightness), ``W_row``/``W_col`` the separable light transport, stored sparsely as the
+``F`` is the ambient term and ``rho`` the attenuation times the monitor's brightness: the
+black-frame image and the white-minus-black image, re-estimated from every frame where the solved
+transport explains the frames (:func:`refit_reference`), ``W_row``/``W_col`` the separable light transport, stored sparsely as the
 top-``K`` lines and weights (each summing to 1) per pixel-channel. ``B`` is the *linear* light of
 the monitor image in units of its white (``display ** gamma``).
 
@@ -47,8 +48,8 @@ class Matte:
     """An environment matte of one view.
 
     Attributes:
-        F: ``(H, W, C)`` ambient term (black frame), linear.
-        rho: ``(H, W, C)`` white minus black, linear.
+        F: ``(H, W, C)`` ambient term (black frame, or its fit over all frames), linear.
+        rho: ``(H, W, C)`` white minus black (or its fit over all frames), linear.
         row_idx, col_idx: ``(H, W, C, K)`` long, monitor row / column indices.
         row_w, col_w: ``(H, W, C, K)`` weights (sum 1 per pixel-channel where solved, else 0).
         valid: ``(H, W, C)`` bool, no flag raised.
@@ -249,6 +250,77 @@ def _normalised(frames: torch.Tensor, black, rho_safe, ok, xi: float) -> torch.T
     return torch.where(ok[None], z, torch.zeros_like(z)).T.contiguous()
 
 
+def _predicted_light(sol: LineSolution, rows: torch.Tensor, atoms_t: torch.Tensor, xi: float):
+    """``xi (1 + (A w)(t))`` at the captured frames for the pixel-channels ``rows``: ``(n, M)``."""
+    idx, w = sol.index[rows], sol.weight[rows]
+    acc = torch.zeros(rows.numel(), atoms_t.shape[1], dtype=atoms_t.dtype, device=atoms_t.device)
+    for k in range(idx.shape[1]):
+        acc += w[:, k : k + 1].to(acc.dtype) * atoms_t[idx[:, k]]
+    return xi * (1.0 + acc)
+
+
+def refit_reference(
+    black: torch.Tensor,
+    white: torch.Tensor,
+    row_frames: torch.Tensor,
+    col_frames: torch.Tensor,
+    plan: CapturePlan,
+    row: LineSolution,
+    col: LineSolution,
+    use: torch.Tensor,
+    chunk: int = 65536,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Re-estimate ``F`` and ``rho`` from every frame, given the solved transport.
+
+    With the transport known, every photograph is linear in the two unknowns:
+    ``C(t) = F + rho g(t)``, ``g = 0`` (black), ``1`` (white), ``xi (1 + (A w)(t))`` (coded
+    frames). Their least-squares fit over all ``M`` frames has about ``1 / sqrt(M / 4)`` of the
+    noise of the single black and white frames, which otherwise set the floor of the composite's
+    accuracy. Only pixel-channels ``use`` are refitted (those whose sparse model explains the
+    frames: elsewhere a wrong ``g`` would bias the fit); the others keep black / white - black.
+
+    Args:
+        black, white: ``(H, W, C)``; row_frames, col_frames: ``(M_axis, H, W, C)`` in Omega order.
+        plan: the capture plan; row, col: the solutions of both axes over the ``H W C``
+            pixel-channels; use: ``(H, W, C)`` bool.
+        chunk: pixel-channels per step (bounded memory).
+
+    Returns:
+        ``F``, ``rho`` ``(H, W, C)``.
+    """
+    h, w, c = black.shape
+    p = h * w * c
+    F = black.reshape(p).clone()
+    rho = (white - black).reshape(p).clone()
+    sel = torch.nonzero(use.reshape(p)).flatten()
+    if sel.numel() == 0:
+        return F.reshape(h, w, c), rho.reshape(h, w, c)
+    xi, dt = float(plan.xi), black.dtype
+    at_r = plan.row.atoms(plan.omega_row.to(black.device), dt).T.contiguous()
+    at_c = plan.col.atoms(plan.omega_col.to(black.device), dt).T.contiguous()
+    fr = row_frames.reshape(row_frames.shape[0], p)
+    fc = col_frames.reshape(col_frames.shape[0], p)
+    bl, wh = black.reshape(p), white.reshape(p)
+    n = 2.0 + fr.shape[0] + fc.shape[0]
+    for a in range(0, sel.numel(), chunk):
+        rows = sel[a : a + chunk]
+        gr = _predicted_light(row, rows, at_r, xi)
+        gc = _predicted_light(col, rows, at_c, xi)
+        cr, cc = fr[:, rows].T, fc[:, rows].T
+        sg = 1.0 + gr.sum(1) + gc.sum(1)
+        sgg = 1.0 + (gr * gr).sum(1) + (gc * gc).sum(1)
+        sc = bl[rows] + wh[rows] + cr.sum(1) + cc.sum(1)
+        sgc = wh[rows] + (gr * cr).sum(1) + (gc * cc).sum(1)
+        det = n * sgg - sg * sg
+        ok = det > 1e-9 * n * sgg
+        r_new = (n * sgc - sg * sc) / torch.where(ok, det, torch.ones_like(det))
+        f_new = (sc - r_new * sg) / n
+        ok = ok & torch.isfinite(r_new) & torch.isfinite(f_new) & (r_new > 0)
+        F[rows] = torch.where(ok, f_new, F[rows])
+        rho[rows] = torch.where(ok, r_new, rho[rows])
+    return F.reshape(h, w, c), rho.reshape(h, w, c)
+
+
 def extract_matte_from_frames(
     black: torch.Tensor,
     white: torch.Tensor,
@@ -265,6 +337,8 @@ def extract_matte_from_frames(
     saturation: float = 0.998,
     residual_factor: float = 6.0,
     residual_floor: float = 0.01,
+    refit: bool = True,
+    refit_gate: float = 1.3,
     chunk: int = 49152,
     progress=None,
     **solver_kwargs,
@@ -284,6 +358,10 @@ def extract_matte_from_frames(
         saturation: a pixel-channel reaching this level in any frame is flagged saturated.
         residual_factor, residual_floor: a pixel-channel whose residual exceeds
             ``max(residual_floor, residual_factor * median residual)`` is flagged.
+        refit: re-estimate ``F`` and ``rho`` from all frames (:func:`refit_reference`) where
+            the pixel-channel is valid and its residual is at most ``refit_gate`` times the
+            median (the sparse model explains its frames); elsewhere they are the black frame
+            and white minus black.
         chunk: pixel-channels per solver chunk (bounded memory).
         progress: a tqdm-like object with ``update(n)`` (counts pixel-channels of both axes).
         solver_kwargs: passed to the solver.
@@ -361,6 +439,14 @@ def extract_matte_from_frames(
         + ((residual > limit) & ~dark).to(torch.uint8) * FLAG_RESIDUAL
         + empty.to(torch.uint8) * FLAG_EMPTY
     )
+    F_out, rho_out = black, rho
+    n_refit = 0
+    if refit:
+        use = (flags == 0) & (residual <= float(refit_gate) * med)
+        n_refit = int(use.sum())
+        F_out, rho_out = refit_reference(
+            black, white, row_frames, col_frames, plan, r_row, r_col, use
+        )
     elapsed = time.perf_counter() - t0
     meta = {
         "solver": solver,
@@ -371,11 +457,12 @@ def extract_matte_from_frames(
         "width": int(width),
         "groups": int(groups),
         "residual_limit": limit,
+        "reference_refit": int(n_refit),
         "solve_seconds": elapsed,
     }
     return Matte(
-        F=black,
-        rho=torch.where(dark, rho.clamp_min(0), rho),
+        F=F_out,
+        rho=torch.where(dark, rho.clamp_min(0), rho_out),
         row_idx=r_row.index.reshape(h, w, c, k),
         row_w=r_row.weight.reshape(h, w, c, k),
         col_idx=r_col.index.reshape(h, w, c, k),
@@ -601,6 +688,7 @@ __all__ = [
     "SOLVER_NAMES",
     "extract_matte",
     "extract_matte_from_frames",
+    "refit_reference",
     "estimate_gamma",
     "sort_capture_frames",
 ]
