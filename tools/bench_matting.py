@@ -4,8 +4,8 @@ For each scene (the glass sphere and the non-convex bumpy blob) at camera 640x48
 1024x1024, camera noise sigma 0.005 (of white), 8-bit gamma-pre-compensated monitor images:
 
 - compressive captures with phase (k = 4 regions) at 100, 160, 200, 320, 400, 800 images,
-  one without phase (k = 1) at 320 images, and the full-sampling DFT baseline (every frame
-  of both periods);
+  without phase (k = 1) at 100, 160 and 320 images (the second scene: 160 and 320), and the
+  full-sampling DFT baseline (every frame of both periods);
 - each solved with the greedy group-sparse solver (``cs``; the DFT baseline with ``dft``);
 - composited over a procedural natural-looking background the solver never saw, compared with
   the virtual lab's own noiseless render of that background (PSNR inside the object and over
@@ -206,19 +206,22 @@ def plot(results: dict, out: Path) -> None:
             x, [r["screen_err_median_object"] for r in cs], f"-{mk}", label=f"{scene}: CS, phase"
         )
         ax2.plot(x, [r["solve_s"] for r in cs], f"-{mk}", label=f"{scene}: CS (greedy)")
+        nop = sorted(
+            (r for r in rows if r["solver"] == "cs" and r["regions"] == 1),
+            key=lambda r: r["images"],
+        )
+        if nop:
+            xn = [r["images"] for r in nop]
+            axes[0].plot(
+                xn, [r["psnr_object"] for r in nop], "--x", ms=8,
+                label=f"{scene}: CS, no phase k=1",
+            )  # fmt: skip
+            axes[1].plot(
+                xn, [r["screen_err_median_object"] for r in nop], "--x", ms=8,
+                label=f"{scene}: no phase",
+            )  # fmt: skip
+            ax2.plot(xn, [r["solve_s"] for r in nop], "--x", ms=8, label=f"{scene}: CS, no phase")
         for r in rows:
-            if r["solver"] == "cs" and r["regions"] == 1:
-                axes[0].plot(
-                    r["images"], r["psnr_object"], "x", ms=9, label=f"{scene}: CS, no phase"
-                )
-                axes[1].plot(
-                    r["images"],
-                    r["screen_err_median_object"],
-                    "x",
-                    ms=9,
-                    label=f"{scene}: no phase",
-                )
-                ax2.plot(r["images"], r["solve_s"], "x", ms=9, label=f"{scene}: CS, no phase")
             if r["solver"] == "dft":
                 axes[0].plot(r["images"], r["psnr_object"], "^", ms=8, label=f"{scene}: DFT (full)")
                 axes[1].plot(
@@ -281,7 +284,7 @@ def main(argv: list[str] | None = None) -> int:
         [(160, 4, "cs"), (320, 4, "cs"), (320, 1, "cs"), (None, 4, "dft")]
         if args.quick
         else [(100, 4, "cs"), (160, 4, "cs"), (200, 4, "cs"), (320, 4, "cs"), (400, 4, "cs"),
-              (800, 4, "cs"), (320, 1, "cs"), (None, 4, "dft")]
+              (800, 4, "cs"), (100, 1, "cs"), (160, 1, "cs"), (320, 1, "cs"), (None, 4, "dft")]
     )  # fmt: skip
     bg = natural_background(n_mon, n_mon, seed=2015)
     results: dict = {
@@ -359,7 +362,7 @@ def main(argv: list[str] | None = None) -> int:
     table = []
     for scene in args.scenes:
         r320, r160 = get(scene, 320), get(scene, 160)
-        r320n, rdft = get(scene, 320, 1), get(scene, None, 4, "dft")
+        rdft = get(scene, None, 4, "dft")
         if r320:
             table.append(
                 (f"{scene}: PSNR object, 320 images (dB)", f"{r320['psnr_object']:.2f}", ">= 36")
@@ -383,14 +386,16 @@ def main(argv: list[str] | None = None) -> int:
                     "<= 1",
                 )
             )
-        if r320 and r320n:
-            table.append(
-                (
-                    f"{scene}: phase - no phase at 320 (dB)",
-                    f"{r320['psnr_object'] - r320n['psnr_object']:.2f}",
-                    "> 0",
+        for n_img in (100, 160, 320):
+            rp, rn = get(scene, n_img), get(scene, n_img, 1)
+            if rp and rn:
+                table.append(
+                    (
+                        f"{scene}: phase - no phase at {n_img} (dB)",
+                        f"{rp['psnr_object'] - rn['psnr_object']:.2f}",
+                        "> 0",
+                    )
                 )
-            )
     if "timed_320_in_memory_s" in results:
         table.append(
             (
