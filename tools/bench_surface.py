@@ -3,8 +3,10 @@
 For each shape (sphere: the paper's synthetic test; a tilted tri-axial ellipsoid; an
 asymmetric star-shaped blob) and each input kind
 
-- ``exact``: correspondences from exact screen points (two-refraction tracer, float64),
-- ``noisy``: the same with Gaussian noise of 0.5 monitor pixels on every screen point,
+- ``exact``: correspondences from exact screen points (two-refraction tracer, float64), not
+  denoised (``denoise_window=0``),
+- ``noisy``: the same with Gaussian noise of 0.5 monitor pixels on every screen point, denoised
+  by the default 7 x 7 local quadratic fit,
 - ``e2e``: end to end from the matting stage (virtual lab frames -> mattes -> screen points),
 
 it reconstructs both surfaces and the IOR from a front and a back view (object turned by pi),
@@ -17,6 +19,7 @@ then prints a table (figure, value, target), writes JSON and error-map PNGs.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -93,6 +96,10 @@ def run_case(shape_name: str, kind: str, size: int, cfg: PNCConfig, seed: int, o
     else:
         raise ValueError(kind)
     views = [v.to(dtype=torch.float32) for v in views]
+    if kind == "exact":
+        # nothing to denoise in exact correspondences (the fit's truncation error would be the
+        # only change, docs/surface.md); measured and noisy input keep the default
+        cfg = dataclasses.replace(cfg, denoise_window=0)
     t0 = time.perf_counter()
     res = reconstruct(views, cfg)
     t_rec = time.perf_counter() - t0

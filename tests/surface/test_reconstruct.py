@@ -20,7 +20,9 @@ from torchrecon.surface.pnc import (
     single_view_energy,
 )
 
-SMALL = PNCConfig(strides=(2, 1), iters=(20, 20), search_rounds=1, search_inner=12, ior_init=1.45)
+SMALL = PNCConfig(
+    strides=(2, 1), iters=(20, 20), search_rounds=1, search_inner=12, ior_init=1.45, denoise_window=0
+)
 
 
 def _metrics(res, gts, sh):
@@ -192,3 +194,5 @@ class TestBadInput:
             reconstruct(sphere32[3], PNCConfig(ior_init=0.9))
         with pytest.raises(ShapeError, match="init"):
             reconstruct(sphere32[3], PNCConfig(init="cube"))
+        with pytest.raises(ShapeError, match="denoise_window"):
+            reconstruct(sphere32[3], PNCConfig(denoise_window=4))

@@ -49,6 +49,11 @@ def register(subparsers) -> None:
     p.add_argument("--fixed-ior", action="store_true", help="keep the IOR at --ior-init")
     p.add_argument("--init", choices=("inflate", "slab"), help="initial surfaces")
     p.add_argument("--smooth", type=float, help="smoothness weight lambda")
+    p.add_argument(
+        "--denoise",
+        type=int,
+        help="window of the incident-ray denoising fit (default 7; 0 = off, for exact data)",
+    )
     p.add_argument("--scale", type=float, default=1.0, help="scale every iteration count")
     p.add_argument("--dtype", choices=("float32", "float64"), default="float32")
     p.add_argument("--threads", type=int, help="torch CPU threads")
@@ -86,6 +91,8 @@ def _load_config(args):
         cfg.init = args.init
     if args.smooth is not None:
         cfg.smooth_weight = args.smooth
+    if args.denoise is not None:
+        cfg.denoise_window = args.denoise
     if args.scale != 1.0:
         cfg.iters = tuple(max(1, round(i * args.scale)) for i in cfg.iters)
         cfg.lbfgs_iters = tuple(round(i * args.scale) for i in cfg.lbfgs_iters)

@@ -156,6 +156,31 @@ class RayCorrespondences:
             {},
         )
 
+    def smoothed(self, window: int = 5, degree: int = 2) -> RayCorrespondences:
+        """The incident rays denoised by masked local polynomial regression
+        (:func:`~torchrecon.surface.denoise.local_polynomial_fit` of ``in_point`` and ``in_dir``
+        over the valid pixels of each ``window x window`` neighbourhood; directions renormalised).
+        Masks, camera and counts are unchanged; ``window <= 1`` returns ``self``."""
+        if window <= 1:
+            return self
+        from torchrecon.surface.denoise import local_polynomial_fit
+
+        v = self.valid
+        p = local_polynomial_fit(self.in_point, v, window, degree)
+        d = local_polynomial_fit(self.in_dir, v, window, degree)
+        d = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        return RayCorrespondences(
+            self.camera,
+            p,
+            d,
+            self.valid,
+            self.object_mask,
+            self.turntable_angle,
+            self.axis_point,
+            self.axis_dir,
+            dict(self.counts),
+        )
+
     # ------------------------------------------------------------------ constructors
     @classmethod
     def from_screen_points(

@@ -224,6 +224,10 @@ class PNCConfig:
       windows only, which avoids the bias of truncated windows at the rim).
     - ``newton_iters``: ray-cast iterations (4 when warm-started); ``min_valid``: fewest valid
       correspondences per view; ``history_every``: keep every n-th iteration record.
+    - ``denoise_window``/``denoise_degree``: the incident rays are first denoised by a masked
+      local polynomial fit over this window (:meth:`RayCorrespondences.smoothed`; 0 or 1: off).
+      Measured correspondences are noisy, and ray noise biases the PNC optimum toward a thicker
+      object (docs/surface.md); exact synthetic correspondences are better left as they are.
     """
 
     strides: tuple[int, ...] = (4, 2, 1)
@@ -249,6 +253,8 @@ class PNCConfig:
     lbfgs_history: int = 20
     min_valid: int = 30
     history_every: int = 10
+    denoise_window: int = 7
+    denoise_degree: int = 2
 
 
 @dataclass
@@ -759,12 +765,17 @@ def reconstruct(
         raise ShapeError(
             f"config: expected one L-BFGS iteration count per stride, found {len(lb_iters)}"
         )
+    dw = int(cfg.denoise_window)
+    if dw < 0 or (dw > 1 and dw % 2 == 0):
+        raise ShapeError(f"denoise_window: expected 0 (off) or an odd window >= 3, found {dw}")
     if not cfg.ior_init > 1.0:
         raise ShapeError(f"ior_init: expected a refractive index > 1, found {cfg.ior_init}")
     _check_views(views, cfg.min_valid)
     dtype, device = views[0].in_point.dtype, views[0].in_point.device
     views = [v.to(device=device, dtype=dtype) for v in views]
     t_start = time.perf_counter()
+    if cfg.denoise_window > 1:
+        views = [v.smoothed(cfg.denoise_window, cfg.denoise_degree) for v in views]
     if init_depths is None:
         D_full, radius = initial_depths(views, cfg.init)
     else:
