@@ -21,7 +21,12 @@ from torchrecon.surface.pnc import (
 )
 
 SMALL = PNCConfig(
-    strides=(2, 1), iters=(20, 20), search_rounds=1, search_inner=12, ior_init=1.45, denoise_window=0
+    strides=(2, 1),
+    iters=(20, 20),
+    search_rounds=1,
+    search_inner=12,
+    ior_init=1.45,
+    denoise_window=0,
 )
 
 
