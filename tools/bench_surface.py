@@ -172,10 +172,17 @@ def run_e2e(size: int, cfg: PNCConfig, seed: int, out: Path, n_images: int = 320
             trs.append(tr)
         cam = trs[0].camera.to(dtype=torch.float64)
         v = RayCorrespondences.from_mattes(
-            mattes[0], mattes[1], cam, trs[0].monitor, trs[0].monitor.T_world_monitor,
-            trs[1].monitor.T_world_monitor, T_obj_world=T_obj_world, turntable_angle=a,
-            axis_point=axp, axis_dir=axd, object_mask=trs[0].object_mask >= 1.0,
-        )  # fmt: skip
+            mattes[0],
+            mattes[1],
+            cam,
+            trs[0].monitor,
+            trs[0].monitor.T_world_monitor,
+            trs[1].monitor.T_world_monitor,
+            T_obj_world=T_obj_world,
+            turntable_angle=a,
+            axis_point=axp,
+            axis_dir=axd,
+        )  # fmt: skip  (the silhouette comes from the mattes, as it would in a lab)
         views.append(v.to(dtype=torch.float32))
         g = trs[0]
         R = T_obj_world[:3, :3].to(torch.float32)

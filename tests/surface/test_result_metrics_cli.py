@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -164,3 +165,55 @@ class TestCli:
             ["surface", str(tmp_path / "d"), "--out", str(tmp_path / "o"), "--config", str(bad)]
         )
         assert rc == 2 and "nonsense_field" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+class TestCliFromMattes:
+    """The whole chain through the command line: patterns -> a simulated capture with two
+    monitor positions and the object turned 0 and pi -> four mattes -> surface from the four
+    mattes and the capture's calibration."""
+
+    def test_four_mattes_and_a_capture(self, tmp_path, capsys):
+        import yaml
+
+        root = Path(__file__).resolve().parents[2]
+        scene = yaml.safe_load((root / "configs/scenes/sphere_2pos.yaml").read_text())
+        scene["rig"]["camera"] = {"width": 96, "height": 72, "fov_x": 0.30}
+        scene["rig"]["turntable"] = {
+            "axis_point": [0.0, 0.0, 0.1],
+            "axis_dir": [0.0, 0.0, 1.0],
+            "angles": [0.0, math.pi],
+        }
+        sp = tmp_path / "scene.yaml"
+        sp.write_text(yaml.safe_dump(scene))
+        plan, cap = tmp_path / "plan", tmp_path / "cap"
+        q = ["--quiet"]
+        assert main(["patterns", "--rig", str(sp), "--images", "120", "--out", str(plan), *q]) == 0
+        assert main(["simulate", str(sp), "--patterns", str(plan), "--out", str(cap), *q]) == 0
+        mattes = []
+        for angle in (0.0, math.pi):
+            for pos in (0, 1):
+                m = tmp_path / f"m_{angle:.2f}_{pos}.npz"
+                args = ["matte", str(cap), "--out", str(m), "--monitor-position", str(pos)]
+                assert main([*args, "--angle", repr(angle), *q]) == 0
+                mattes.append(str(m))
+        cfg = tmp_path / "cfg.yaml"
+        cfg.write_text("strides: [2, 1]\niters: [60, 30]\n")
+        out = tmp_path / "surf"
+        rc = main(
+            ["surface", *mattes, "--capture", str(cap), "--out", str(out), "--config", str(cfg), *q]
+        )
+        assert rc == 0
+        line = capsys.readouterr().out.strip().splitlines()[-1]
+        assert line.startswith("surface: ior")
+        r = SurfaceResult.load(out)
+        # every solved point should lie on the ball (radius 50 mm about (0, 0, 0.1)), whichever
+        # view it came from: the ball is symmetric about the turntable axis
+        c = torch.tensor([0.0, 0.0, 0.1], dtype=r.points.dtype)
+        dist = ((r.points - c).norm(dim=-1) - 0.05)[r.valid].abs()
+        assert int(r.valid.sum()) > 1000
+        # reached: median 0.37 mm, 90th percentile 0.57 mm, IOR 1.484 (96 x 72 pixels, 120
+        # images per matte; before the silhouette included the dark rim: 3.3 mm and 1.385)
+        assert float(dist.median()) < 1e-3
+        assert float(dist.quantile(0.9)) < 1.5e-3
+        assert abs(r.ior - 1.5) < 0.03

@@ -18,6 +18,7 @@ version 1, documented field by field in docs/surface.md.
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,6 +45,29 @@ def _fill_holes(mask: torch.Tensor, max_area: int) -> torch.Tensor:
         return mask
     filled = remove_small_holes(m, max_size=max_area)
     return torch.as_tensor(filled, device=mask.device)
+
+
+def _grow_rim(obj: torch.Tensor, direct: torch.Tensor) -> torch.Tensor:
+    """Add the object's rim to a silhouette found from bent rays: pixels next to the object whose
+    light never reached the monitor (no screen point, total internal reflection) are object too.
+    The silhouette grows into every pixel that is not a direct view of the monitor, by at most a
+    quarter of the object's equivalent radius (a dark rim is never thicker; growth also stops at
+    direct-view pixels, the background)."""
+    import torch.nn.functional as F
+
+    area = int(obj.sum())
+    if area == 0:
+        return obj
+    steps = max(1, int(math.ceil(0.25 * math.sqrt(area / math.pi))))
+    free = ~direct
+    cur = obj
+    for _ in range(steps):
+        grown = F.max_pool2d(cur[None, None].float(), 3, stride=1, padding=1)[0, 0] > 0.5
+        nxt = cur | (grown & free)
+        if bool((nxt == cur).all()):
+            break
+        cur = nxt
+    return cur
 
 
 @dataclass
@@ -214,7 +238,8 @@ class RayCorrespondences:
                 positions.
             valid: ``(H, W)`` or ``(2, H, W)`` bool (e.g. from the mattes); ``None``: all finite.
             object_mask: ``(H, W)`` bool silhouette; ``None``: pixels whose incident ray misses
-                the camera centre by more than ``direct_tol`` (the object bent it), holes filled.
+                the camera centre by more than ``direct_tol`` (the object bent it), holes filled,
+                grown by the adjoining pixels without a screen point (the dark rim).
             T_obj_world: ``(4, 4)`` world-to-object transform (the inverse of the turntable's
                 object transform at this view's angle); ``None``: identity.
             min_baseline: shortest distance (metres) between a pixel's two screen points that
@@ -302,6 +327,7 @@ class RayCorrespondences:
         if object_mask is None:
             obj = v & (dist_c > direct_tol)
             obj = _fill_holes(obj, max(1, (H * W) // 50))
+            obj = _grow_rim(obj, v & ~obj)
         else:
             check_shape(object_mask, "H W", "object_mask", dims=dims)
             obj = object_mask.to(device=dev, dtype=torch.bool)
