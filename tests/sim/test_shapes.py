@@ -154,7 +154,8 @@ class TestGlass:
 
 class TestTriangleMesh:
     @pytest.fixture(scope="class")
-    def blob(self):
+    @classmethod
+    def blob(cls):
         return S.bumpy_blob(radius=0.05, amplitude=0.3, subdivisions=3, seed=1)
 
     def test_blob_is_deterministic_and_watertight(self, blob):

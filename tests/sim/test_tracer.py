@@ -289,7 +289,8 @@ class TestMonitorOnly:
 
 class TestRender:
     @pytest.fixture(scope="class")
-    def result(self) -> TraceResult:
+    @classmethod
+    def result(cls) -> TraceResult:
         return scene(
             [glass_ball(absorption=2.0)], supersample=2, ambient=[0.01, 0.02, 0.03]
         ).trace()
