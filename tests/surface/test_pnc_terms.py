@@ -217,3 +217,23 @@ class TestCoupledEnergy:
             return coupled_energy(D, n, lv, 1e-3, 2, newton_iters=30)[0]
 
         assert torch.autograd.gradcheck(f, (x, n), eps=1e-7, atol=1e-5, rtol=1e-3, fast_mode=True)
+
+
+class TestRefineIor:
+    def test_moves_a_wrong_index_back_toward_the_truth(self, sphere32):
+        """From the true depths with the index 0.02 off, the fine-level profile search walks the
+        index back and lowers the energy (the depths re-fitted gently at every profile point)."""
+        _, sh, gts, views = sphere32
+        Dt = truth_depths(gts, views)
+        lv = pnc._level(views, Dt[0][views[0].valid].median())
+        cfg = pnc.PNCConfig(refine_rounds=2, refine_inner=10, refine_ior=0.01)
+        hist: list = []
+        lv.t_cache = [None, None]
+        e_start = float(coupled_energy(Dt, torch.tensor(1.48, dtype=Dt.dtype), lv, 0.0)[0])
+        D, n = pnc.refine_ior(Dt, 1.48, sh.diameter / 2, lv, cfg, hist)
+        assert D.shape == Dt.shape and bool(torch.isfinite(D).all())
+        # reached: 1.495 from 1.48; energy 3.8e-5 -> 9.7e-7
+        assert abs(n - 1.5) < 0.5 * 0.02
+        assert len(hist) == 2 and hist[-1]["ior"] == pytest.approx(n)
+        lv.t_cache = [None, None]
+        assert float(coupled_energy(D, torch.tensor(n, dtype=D.dtype), lv, 0.0)[0]) < e_start

@@ -212,8 +212,9 @@ class TestCliFromMattes:
         c = torch.tensor([0.0, 0.0, 0.1], dtype=r.points.dtype)
         dist = ((r.points - c).norm(dim=-1) - 0.05)[r.valid].abs()
         assert int(r.valid.sum()) > 1000
-        # reached: median 0.37 mm, 90th percentile 0.57 mm, IOR 1.484 (96 x 72 pixels, 120
-        # images per matte; before the silhouette included the dark rim: 3.3 mm and 1.385)
+        # reached: median 0.65 mm, 90th percentile 0.83 mm, IOR 1.494 (96 x 72 pixels, 120
+        # images per matte; 0.37 mm and 1.484 without the fine-grid IOR refinement; before the
+        # silhouette included the dark rim: 3.3 mm and 1.385)
         assert float(dist.median()) < 1e-3
         assert float(dist.quantile(0.9)) < 1.5e-3
         assert abs(r.ior - 1.5) < 0.03

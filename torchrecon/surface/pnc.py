@@ -34,7 +34,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 import torch
@@ -224,6 +224,11 @@ class PNCConfig:
       windows only, which avoids the bias of truncated windows at the rim).
     - ``newton_iters``: ray-cast iterations (4 when warm-started); ``min_valid``: fewest valid
       correspondences per view; ``history_every``: keep every n-th iteration record.
+    - ``refine_levels``/``refine_rounds``/``refine_inner``/``refine_ior``/``refine_lr_scale``:
+      after the levels listed (negative: from the finest), a profile search of the IOR on that
+      level's grid (:func:`refine_ior`): ``refine_rounds`` parabola steps starting ``refine_ior``
+      wide, every profile point re-fitted for ``refine_inner`` gentle Adam iterations
+      (``refine_lr_scale`` times ``lr``) from the converged depths. ``()``: off.
     - ``denoise_window``/``denoise_degree``: the incident rays are first denoised by a masked
       local polynomial fit over this window (:meth:`RayCorrespondences.smoothed`; 0 or 1: off).
       Measured correspondences are noisy, and ray noise biases the PNC optimum toward a thicker
@@ -254,6 +259,11 @@ class PNCConfig:
     min_valid: int = 30
     history_every: int = 10
     denoise_window: int = 7
+    refine_levels: tuple[int, ...] = (-1,)
+    refine_rounds: int = 1
+    refine_inner: int = 60
+    refine_ior: float = 0.01
+    refine_lr_scale: float = 0.2
     denoise_degree: int = 2
 
 
@@ -726,6 +736,49 @@ def global_search(
     return D_best, float(ior)
 
 
+def refine_ior(
+    D: torch.Tensor, ior: float, radius: float, lv: _Level, cfg, history: list | None = None
+) -> tuple[torch.Tensor, float]:
+    """Profile search of the IOR on a fine level, from converged depths ``D (2, H, W)``.
+
+    The coarse level's search (:func:`global_search`) fixes where the result sits along the
+    shallow offset/IOR valley, and its 3 x 3 PCA windows on a coarse grid bias that place; the
+    finer levels' gradient steps barely move along the valley. On the fine grid the energy does
+    tell the IOR apart (on the 256 px sphere: 3.0e-7 at the true index against 5.7e-7 at the
+    coarse level's, with the depths re-fitted), provided each profile point is re-fitted
+    *gently* from the converged state: a fresh Adam at the levels' step would first knock the
+    converged depths about by more than the differences being measured. So every profile point
+    runs ``cfg.refine_inner`` Adam iterations at ``cfg.refine_lr_scale`` times the step, the
+    centre included, and ``cfg.refine_rounds`` parabola steps (``cfg.refine_ior`` wide, halving)
+    pick the index. Returns the best depths and IOR."""
+    c = replace(cfg, lr=cfg.lr * cfg.refine_lr_scale)
+    E_best, D_best = _inner_solve(D, ior, radius, lv, c, cfg.refine_inner)
+    h = float(cfg.refine_ior)
+    for r in range(int(cfg.refine_rounds)):
+        cn = [max(1.05, ior - h), ior, ior + h]
+        res = [_inner_solve(D_best, n_, radius, lv, c, cfg.refine_inner) for n_ in (cn[0], cn[2])]
+        n_star = _parabola_min(
+            cn, [res[0][0], E_best, res[1][0]], max(1.05, ior - 2 * h), ior + 2 * h
+        )
+        E_new, D_new = _inner_solve(D_best, n_star, radius, lv, c, cfg.refine_inner)
+        pool = [
+            (E_new, D_new, n_star),
+            (E_best, D_best, ior),
+            (res[0][0], res[0][1], cn[0]),
+            (res[1][0], res[1][1], cn[2]),
+        ]
+        E_best, D_best, ior = min(pool, key=lambda t: t[0])
+        if history is not None:
+            history.append(
+                {
+                    "level": -2, "stride": 0, "optimizer": "refine_ior", "iter": r,
+                    "energy": E_best, "E_pnc": E_best, "E_so": 0.0, "ior": ior, "n_terms": 0,
+                }
+            )  # fmt: skip
+        h *= 0.5
+    return D_best, float(ior)
+
+
 def reconstruct(
     views: list[RayCorrespondences],
     config: PNCConfig | None = None,
@@ -816,8 +869,20 @@ def reconstruct(
         _run_level(prob, li, stride, cfg.iters[li], lb_iters[li], history, progress)
         with torch.no_grad():
             D_new = prob.depths().detach()
-            D_prev = torch.where(torch.isfinite(D_new), D_new, D0)
             ior_raw = prob.ior_raw.detach()
+        n_lv = len(cfg.strides)
+        if (
+            cfg.estimate_ior
+            and cfg.refine_rounds > 0
+            and li in {k % n_lv for k in cfg.refine_levels}
+            and bool(torch.isfinite(D_new).all())
+        ):
+            D_new, ior_ref = refine_ior(
+                D_new, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history
+            )
+            ior_raw = torch.tensor(math.log(ior_ref - 1.0), dtype=dtype, device=device)
+        with torch.no_grad():
+            D_prev = torch.where(torch.isfinite(D_new), D_new, D0)
             if not torch.isfinite(ior_raw):
                 ior_raw = torch.tensor(math.log(cfg.ior_init - 1.0), dtype=dtype, device=device)
         cam_prev = cams
@@ -846,4 +911,5 @@ __all__ = [
     "sample_grid",
     "initial_depths",
     "global_search",
+    "refine_ior",
 ]
