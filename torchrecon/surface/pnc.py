@@ -680,6 +680,23 @@ def _parabola_min(xs: list[float], es: list[float], lo: float, hi: float) -> flo
     return float(min(max(-b / (2 * a), lo), hi))
 
 
+def _ior_step(E_best, D_best, ior: float, h: float, radius: float, lv: _Level, cfg, inner: int):
+    """One parabola step of the IOR profile: the energies at ``ior - h`` and ``ior + h`` (depths
+    re-fitted for ``inner`` iterations from ``D_best``) with ``E_best`` at ``ior``, the vertex
+    re-fitted too; returns the lowest ``(energy, depths, ior)`` of the four."""
+    cn = [max(1.05, ior - h), ior, ior + h]
+    res = [_inner_solve(D_best, n_, radius, lv, cfg, inner) for n_ in (cn[0], cn[2])]
+    n_star = _parabola_min(cn, [res[0][0], E_best, res[1][0]], max(1.05, ior - 2 * h), ior + 2 * h)
+    E_new, D_new = _inner_solve(D_best, n_star, radius, lv, cfg, inner)
+    pool = [
+        (E_new, D_new, n_star),
+        (E_best, D_best, ior),
+        (res[0][0], res[0][1], cn[0]),
+        (res[1][0], res[1][1], cn[2]),
+    ]
+    return min(pool, key=lambda t: t[0])
+
+
 def global_search(
     D: torch.Tensor, ior: float, radius: float, lv: _Level, cfg, history: list | None = None
 ) -> tuple[torch.Tensor, float]:
@@ -706,18 +723,9 @@ def global_search(
             step_d *= 0.5
             continue
         # refractive index
-        cn = [max(1.05, ior - step_n), ior, ior + step_n]
-        res = [_inner_solve(D_best, n_, radius, lv, cfg, cfg.search_inner) for n_ in (cn[0], cn[2])]
-        es = [res[0][0], E_best, res[1][0]]
-        n_star = _parabola_min(cn, es, max(1.05, ior - 2 * step_n), ior + 2 * step_n)
-        E_new, D_new = _inner_solve(D_best, n_star, radius, lv, cfg, cfg.search_inner)
-        pool = [
-            (E_new, D_new, n_star),
-            (E_best, D_best, ior),
-            (res[0][0], res[0][1], cn[0]),
-            (res[1][0], res[1][1], cn[2]),
-        ]
-        E_best, D_best, ior = min(pool, key=lambda t: t[0])
+        E_best, D_best, ior = _ior_step(
+            E_best, D_best, ior, step_n, radius, lv, cfg, cfg.search_inner
+        )
         if history is not None:
             history.append(
                 {
@@ -755,19 +763,7 @@ def refine_ior(
     E_best, D_best = _inner_solve(D, ior, radius, lv, c, cfg.refine_inner)
     h = float(cfg.refine_ior)
     for r in range(int(cfg.refine_rounds)):
-        cn = [max(1.05, ior - h), ior, ior + h]
-        res = [_inner_solve(D_best, n_, radius, lv, c, cfg.refine_inner) for n_ in (cn[0], cn[2])]
-        n_star = _parabola_min(
-            cn, [res[0][0], E_best, res[1][0]], max(1.05, ior - 2 * h), ior + 2 * h
-        )
-        E_new, D_new = _inner_solve(D_best, n_star, radius, lv, c, cfg.refine_inner)
-        pool = [
-            (E_new, D_new, n_star),
-            (E_best, D_best, ior),
-            (res[0][0], res[0][1], cn[0]),
-            (res[1][0], res[1][1], cn[2]),
-        ]
-        E_best, D_best, ior = min(pool, key=lambda t: t[0])
+        E_best, D_best, ior = _ior_step(E_best, D_best, ior, h, radius, lv, c, cfg.refine_inner)
         if history is not None:
             history.append(
                 {
