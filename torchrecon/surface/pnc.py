@@ -259,12 +259,12 @@ class PNCConfig:
     min_valid: int = 30
     history_every: int = 10
     denoise_window: int = 7
+    denoise_degree: int = 2
     refine_levels: tuple[int, ...] = (-1,)
     refine_rounds: int = 1
     refine_inner: int = 60
     refine_ior: float = 0.01
     refine_lr_scale: float = 0.2
-    denoise_degree: int = 2
 
 
 @dataclass
