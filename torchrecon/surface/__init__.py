@@ -2,6 +2,7 @@
 correspondences of a front and a back view (position-normal consistency, CVPR 2016)."""
 
 from torchrecon.surface.correspondences import RayCorrespondences
+from torchrecon.surface.denoise import local_polynomial_fit
 from torchrecon.surface.pnc import (
     PNCConfig,
     coupled_energy,
@@ -11,6 +12,7 @@ from torchrecon.surface.pnc import (
     intersect_depth_map,
     pnc_term,
     reconstruct,
+    refine_ior,
     sample_grid,
     single_view_energy,
     smoothness,
@@ -27,6 +29,8 @@ __all__ = [
     "coupled_terms",
     "single_view_energy",
     "global_search",
+    "refine_ior",
+    "local_polynomial_fit",
     "initial_depths",
     "intersect_depth_map",
     "pnc_term",
