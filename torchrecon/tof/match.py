@@ -79,6 +79,15 @@ class Match:
     idx2: torch.Tensor
     reason: str = ""
 
+    @classmethod
+    def unmatched(
+        cls, status: str, H: torch.Tensor, reason: str, ecc: float = float("nan"), device=None
+    ) -> Match:
+        """A match without correspondences (``status`` ``"no_match"`` or ``"left_view"``)."""
+        uv = torch.zeros(0, 2, device=device)
+        idx = torch.zeros(0, dtype=torch.long, device=device)
+        return cls(status, None, H, ecc, uv, uv.clone(), idx, idx.clone(), reason)
+
 
 def fit_plane(points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Least-squares plane of points ``(N, 3)``: unit normal ``(3,)`` and centroid ``(3,)``.
@@ -273,29 +282,16 @@ def match_candidate(
     shape2 = (frame2.height, frame2.width)
     valid1 = frame1.valid
     q = frame1.points[cand.mask & valid1]
-    none = torch.zeros(0, 2, device=dev)
-    enone = torch.zeros(0, dtype=torch.long, device=dev)
     if q.shape[0] < 3:
-        H_plane = torch.eye(3, dtype=torch.float64)
-        return Match(
-            "no_match", None, H_plane, float("nan"), none, none, enone, enone, "no 3D points"
+        return Match.unmatched(
+            "no_match", torch.eye(3, dtype=torch.float64), "no 3D points", device=dev
         )
     n1, c1 = fit_plane(q.to(torch.float64))
     H_plane = plane_homography(frame1.K, frame2.K, T_view1_view2, n1, c1).cpu()
     Hn = H_plane.numpy()
     m1 = cand.mask.detach().cpu().numpy().astype(np.uint8)
     if _inside_fraction(m1, Hn, shape2) < p.min_inside:
-        return Match(
-            "left_view",
-            None,
-            H_plane,
-            float("nan"),
-            none,
-            none,
-            enone,
-            enone,
-            "predicted region outside view 2",
-        )
+        return Match.unmatched("left_view", H_plane, "predicted region outside view 2", device=dev)
     c_pred = apply_homography(H_plane, torch.tensor([cand.centroid], dtype=torch.float64))[
         0
     ].numpy()
@@ -339,23 +335,11 @@ def match_candidate(
         if best is None or best[0] != "matched" or ecc > best[3]:
             best = ("matched", k, Hfull, ecc)
     if best is None:
-        return Match(
-            "no_match",
-            None,
-            H_plane,
-            float("nan"),
-            none,
-            none,
-            enone,
-            enone,
-            "no view-2 candidate aligned",
-        )
+        return Match.unmatched("no_match", H_plane, "no view-2 candidate aligned", device=dev)
     status, k, Hw, ecc = best
     Ht = torch.from_numpy(Hw)
     if status != "matched":
-        return Match(
-            status, None, Ht, ecc, none, none, enone, enone, "matched region outside view 2"
-        )
+        return Match.unmatched(status, Ht, "matched region outside view 2", ecc, device=dev)
     uv1, uv2, i1, i2 = correspondences(
         Ht, cand.mask, seg2.candidates[k].mask, valid1, frame2.valid, p.max_corr_dist
     )
