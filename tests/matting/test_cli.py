@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -48,6 +50,21 @@ def captured(tiny_scene_path, tmp_path_factory):
         == 0
     )
     return root, plan, cap
+
+
+def _edited_copy(cap: Path, dst: Path, edit) -> Path:
+    """A copy of the capture ``cap`` at ``dst`` whose capture.json went through ``edit(man, dst)``."""
+    shutil.copytree(cap, dst)
+    man = json.loads((dst / "capture.json").read_text())
+    edit(man, dst)
+    (dst / "capture.json").write_text(json.dumps(man))
+    return dst
+
+
+def _matte_error(capture: Path, tmp_path: Path, capsys) -> tuple[int, str]:
+    """Exit code and stderr of ``torchrecon matte`` on a capture."""
+    rc = main(["matte", str(capture), "--out", str(tmp_path / "m.npz"), "--quiet"])
+    return rc, capsys.readouterr().err.strip()
 
 
 class TestPatternsCommand:
@@ -109,71 +126,54 @@ class TestMatteAndComposite:
         assert m.meta["solver"] == "cs" and m.meta["n_images"] == 40
 
     def test_missing_frame_named(self, captured, capsys, tmp_path):
-        _, _, cap = captured
-        bad = tmp_path / "cap"
-        import shutil
+        gone = {}
 
-        shutil.copytree(cap, bad)
-        man = json.loads((bad / "capture.json").read_text())
-        gone = man["frames"].pop(7)
-        (bad / "capture.json").write_text(json.dumps(man))
-        rc = main(["matte", str(bad), "--out", str(tmp_path / "m.npz"), "--quiet"])
-        err = capsys.readouterr().err.strip()
+        def drop(man, _):
+            gone.update(man["frames"].pop(7))
+
+        bad = _edited_copy(captured[2], tmp_path / "cap", drop)
+        rc, err = _matte_error(bad, tmp_path, capsys)
         assert rc == 2 and len(err.splitlines()) == 1
         assert f"missing: row t={gone['pattern']['t']}" in err
 
     def test_extra_frame_named(self, captured, capsys, tmp_path):
-        _, _, cap = captured
-        bad = tmp_path / "cap"
-        import shutil
+        extra = {}
 
-        shutil.copytree(cap, bad)
-        man = json.loads((bad / "capture.json").read_text())
-        extra = dict(
-            man["frames"][-1], index=400, file=man["frames"][0]["file"].replace("0000", "x")
-        )
-        extra["pattern"] = {"kind": "col", "t": 31}
-        if 31 in man["patterns"]["omega_col"]:
-            extra["pattern"]["t"] = next(
-                t for t in range(33) if t not in man["patterns"]["omega_col"]
-            )
-        shutil.copy(bad / man["frames"][0]["file"], bad / extra["file"])
-        man["frames"].append(extra)
-        (bad / "capture.json").write_text(json.dumps(man))
-        rc = main(["matte", str(bad), "--out", str(tmp_path / "m.npz"), "--quiet"])
-        err = capsys.readouterr().err.strip()
+        def add(man, root):
+            extra.update(man["frames"][-1], index=400)
+            extra["file"] = man["frames"][0]["file"].replace("0000", "x")
+            free = [t for t in range(33) if t not in man["patterns"]["omega_col"]]
+            extra["pattern"] = {"kind": "col", "t": 31 if 31 in free else free[0]}
+            shutil.copy(root / man["frames"][0]["file"], root / extra["file"])
+            man["frames"].append(extra)
+
+        bad = _edited_copy(captured[2], tmp_path / "cap", add)
+        rc, err = _matte_error(bad, tmp_path, capsys)
         assert (
             rc == 2
             and f"extra frames: frame 400 (col t={extra['pattern']['t']}, not in the plan)" in err
         )
 
     def test_wrong_frame_size(self, captured, capsys, tmp_path):
-        _, _, cap = captured
-        bad = tmp_path / "cap"
-        import shutil
+        def shrink(man, root):
+            write_image(root / man["frames"][3]["file"], np.zeros((10, 12, 3), np.float32), "png16")
 
-        shutil.copytree(cap, bad)
-        man = json.loads((bad / "capture.json").read_text())
-        write_image(bad / man["frames"][3]["file"], np.zeros((10, 12, 3), np.float32), "png16")
-        rc = main(["matte", str(bad), "--out", str(tmp_path / "m.npz"), "--quiet"])
-        err = capsys.readouterr().err.strip()
+        bad = _edited_copy(captured[2], tmp_path / "cap", shrink)
+        rc, err = _matte_error(bad, tmp_path, capsys)
         assert rc == 2 and "is 12x10, expected 48x36" in err
 
     def test_unknown_scheme_and_version(self, captured, capsys, tmp_path):
-        _, _, cap = captured
-        import shutil
-
         for field, value, msg in (
             ("scheme", "gray-code", "scheme: expected 'frequency-phase', found 'gray-code'"),
             ("version", 3, "version: expected 1, found 3"),
         ):
-            bad = tmp_path / f"cap_{field}"
-            shutil.copytree(cap, bad)
-            man = json.loads((bad / "capture.json").read_text())
-            man["patterns"][field] = value
-            (bad / "capture.json").write_text(json.dumps(man))
-            rc = main(["matte", str(bad), "--out", str(tmp_path / "m.npz"), "--quiet"])
-            assert rc == 2 and msg in capsys.readouterr().err
+
+            def set_field(man, _, field=field, value=value):
+                man["patterns"][field] = value
+
+            bad = _edited_copy(captured[2], tmp_path / f"cap_{field}", set_field)
+            rc, err = _matte_error(bad, tmp_path, capsys)
+            assert rc == 2 and msg in err
 
     def test_composite_bad_matte(self, tmp_path, capsys):
         (tmp_path / "junk.npz").write_bytes(b"not a zip")
