@@ -95,9 +95,7 @@ class Flaky(CameraBase):
 class TestIdenticalToSimulate:
     def test_four_views(self, tmp_path, scenes, simulated):
         cam, disp, tt = sim_devices(scenes["views"])
-        manifest, report = acquire_capture(
-            SPECS, tmp_path / "acq", [cam], disp, tt, progress=False, report=lambda s: None
-        )
+        manifest, report = _acquire(SPECS, tmp_path / "acq", [cam], disp, tt)
         assert len(manifest.frames) == 20 and report.taken == 20 and report.skipped == 0
         assert {(f.monitor_position, f.turntable_angle) for f in manifest.frames} == {
             (p, a) for p in (0, 1) for a in (0.0, math.pi)
@@ -163,14 +161,12 @@ class TestIdenticalToSimulate:
     def test_replay_of_a_capture_reproduces_it(self, tmp_path, simulated):
         ctx = DeviceContext()
         uri = f"replay:{simulated}"
-        acquire_capture(
+        _acquire(
             SPECS,
             tmp_path / "again",
             [open_camera(uri, ctx)],
             open_display(f"{uri}?check=1", ctx),
             open_turntable(uri, ctx),
-            progress=False,
-            report=lambda s: None,
         )
         assert_same_capture(simulated, tmp_path / "again")
 
@@ -198,13 +194,11 @@ class TestIdenticalToSimulate:
         )
         ctx = DeviceContext()
         cameras = [open_camera(f"sim:{scene}?camera={i}&seed=2", ctx) for i in (0, 1)]
-        m, _ = acquire_capture(
+        m, _ = _acquire(
             ["white", "checker:8"],
             tmp_path / "acq",
             cameras,
             open_display(f"sim:{scene}", ctx),
-            progress=False,
-            report=lambda s: None,
         )
         assert [f.camera for f in m.frames] == [0, 0, 1, 1]
         assert_same_capture(tmp_path / "sim", tmp_path / "acq")
@@ -217,7 +211,7 @@ class TestResume:
         cam, disp, tt = sim_devices(scenes["views"])
         flaky = Flaky(cam, after=7, error=error)
         with pytest.raises(type(error)) as info:
-            acquire_capture(SPECS, out, [flaky], disp, tt, progress=False, report=lambda s: None)
+            _acquire(SPECS, out, [flaky], disp, tt)
         if isinstance(error, DeviceError):
             assert "7 of 20 frames are saved" in str(info.value) and "--resume" in str(info.value)
         partial = Capture.open(out)  # a valid capture of the frames taken so far
@@ -225,19 +219,15 @@ class TestResume:
         with pytest.raises(
             TorchreconError, match=r"holds an acquisition \(7 of 20 frames\); pass --resume"
         ):
-            acquire_capture(SPECS, out, [cam], disp, tt, progress=False)
+            _acquire(SPECS, out, [cam], disp, tt)
         counter = Flaky(sim_devices(scenes["views"])[0], after=-1, error=error)
         cam2, disp2, tt2 = sim_devices(scenes["views"])
         counter.inner = cam2
-        _, report = acquire_capture(
-            SPECS, out, [counter], disp2, tt2, resume=True, progress=False, report=lambda s: None
-        )
+        _, report = _acquire(SPECS, out, [counter], disp2, tt2, resume=True)
         assert (report.skipped, report.taken, counter.count) == (7, 13, 13)
         assert_same_capture(simulated, out)
         # resuming a complete capture takes nothing
-        _, again = acquire_capture(
-            SPECS, out, [counter], disp2, tt2, resume=True, progress=False, report=lambda s: None
-        )
+        _, again = _acquire(SPECS, out, [counter], disp2, tt2, resume=True)
         assert (again.skipped, again.taken, counter.count) == (20, 0, 13)
 
     def test_cli_device_failure_then_resume(self, tmp_path, scenes, simulated, monkeypatch, capsys):
@@ -270,24 +260,20 @@ class TestResume:
         cam, disp, tt = sim_devices(scenes["views"])
         out = tmp_path / "acq"
         with pytest.raises(KeyboardInterrupt):
-            acquire_capture(
-                SPECS, out, [Flaky(cam, 2, KeyboardInterrupt())], disp, tt, progress=False
-            )
+            _acquire(SPECS, out, [Flaky(cam, 2, KeyboardInterrupt())], disp, tt)
         with pytest.raises(TorchreconError, match="started with another plan or other views"):
-            acquire_capture(["black", "white"], out, [cam], disp, tt, resume=True, progress=False)
+            _acquire(["black", "white"], out, [cam], disp, tt, resume=True)
         with pytest.raises(TorchreconError, match="uses encoding png16, not npy"):
-            acquire_capture(
-                SPECS, out, [cam], disp, tt, resume=True, encoding="npy", progress=False
-            )
+            _acquire(SPECS, out, [cam], disp, tt, resume=True, encoding="npy")
 
     def test_resume_refuses_foreign_folder(self, tmp_path, scenes, simulated):
         cam, disp, tt = sim_devices(scenes["views"])
         with pytest.raises(
             TorchreconError, match=f"holds no interrupted acquisition \\({STATE_NAME} missing\\)"
         ):
-            acquire_capture(SPECS, simulated, [cam], disp, tt, resume=True, progress=False)
+            _acquire(SPECS, simulated, [cam], disp, tt, resume=True)
         with pytest.raises(TorchreconError, match="not empty; pass --overwrite"):
-            acquire_capture(SPECS, simulated, [cam], disp, tt, progress=False)
+            _acquire(SPECS, simulated, [cam], disp, tt)
 
 
 # ---------------------------------------------------------------- fake real-rig devices
@@ -322,6 +308,13 @@ class StuckTurntable(TurntableBase):
         return 0.0
 
 
+def _acquire(*args, **kwargs):
+    """``acquire_capture`` without a progress bar and, unless given, without reports."""
+    kwargs.setdefault("progress", False)
+    kwargs.setdefault("report", lambda s: None)
+    return acquire_capture(*args, **kwargs)
+
+
 def _monitor(n_pos=1):
     from torchrecon.capture.format import MonitorCalib
 
@@ -331,14 +324,13 @@ def _monitor(n_pos=1):
 class TestRealRigBehaviour:
     def test_burst_mean_and_placeholder_calibration(self, tmp_path):
         cam, disp, said = ConstCamera([0.2, 0.4, 0.9]), ListDisplay(), []
-        manifest, _ = acquire_capture(
+        manifest, _ = _acquire(
             ["white", "black"],
             tmp_path / "c",
             [cam],
             disp,
             burst=3,
             encoding="npy",
-            progress=False,
             report=said.append,
         )
         img = read_image(tmp_path / "c" / manifest.frames[0].file)
@@ -350,12 +342,11 @@ class TestRealRigBehaviour:
 
     def test_dark_and_saturated_reported(self, tmp_path):
         said = []
-        acquire_capture(
+        _acquire(
             ["white", "black", "white"],
             tmp_path / "c",
             [ConstCamera([0.0, 0.0, 1.0])],
             ListDisplay(),
-            progress=False,
             report=said.append,
         )
         assert len(said) == 3  # placeholder note, dark under white, saturated
@@ -363,28 +354,24 @@ class TestRealRigBehaviour:
         assert "frame 2" in said[2] and "100.0% of pixels saturated" in said[2]
 
     def test_black_frame_under_black_monitor_is_not_a_warning(self, tmp_path):
-        _, rep = acquire_capture(
+        _, rep = _acquire(
             ["black"],
             tmp_path / "c",
             [ConstCamera([0.0])],
             ListDisplay(),
-            progress=False,
-            report=lambda s: None,
         )
         assert rep.warnings == []
 
     def test_person_moves_the_monitor(self, tmp_path):
         asked = []
         rig = RigCalib(monitor=_monitor(2))
-        m, _ = acquire_capture(
+        m, _ = _acquire(
             ["white"],
             tmp_path / "c",
             [ConstCamera([0.5])],
             ListDisplay(),
             rig=rig,
             ask=lambda msg, t: asked.append(msg) or "",
-            progress=False,
-            report=lambda s: None,
         )
         assert [f.monitor_position for f in m.frames] == [0, 1]
         assert asked == [
@@ -396,13 +383,12 @@ class TestRealRigBehaviour:
         with pytest.raises(
             DeviceError, match="display list: it has 6x5 pixels, the monitor calibration says 4x4"
         ):
-            acquire_capture(
+            _acquire(
                 ["white"],
                 tmp_path / "c",
                 [ConstCamera([0.5])],
                 ListDisplay((5, 6)),
                 rig=RigCalib(monitor=_monitor()),
-                progress=False,
             )
 
     def test_turntable_that_does_not_turn(self, tmp_path):
@@ -410,47 +396,41 @@ class TestRealRigBehaviour:
             DeviceError,
             match=r"turntable stuck: asked for 1.5708 rad, it reports 0.0000 rad; 1 of 2 frames",
         ):
-            acquire_capture(
+            _acquire(
                 ["white"],
                 tmp_path / "c",
                 [ConstCamera([0.5])],
                 ListDisplay(),
                 StuckTurntable(),
                 angles=[0.0, math.pi / 2],
-                progress=False,
-                report=lambda s: None,
             )
 
     def test_angles_need_a_turntable(self, tmp_path):
         with pytest.raises(TorchreconError, match="several turntable angles need a --turntable"):
-            acquire_capture(
+            _acquire(
                 ["white"],
                 tmp_path / "c",
                 [ConstCamera([0.5])],
                 ListDisplay(),
                 angles=[0.0, 1.0],
-                progress=False,
             )
 
     def test_named_image_needs_monitor_size(self, tmp_path):
         from torchrecon.devices.display_files import FilesDisplay, NullDisplay
 
         with pytest.raises(DeviceError, match="needs the monitor size"):
-            acquire_capture(
+            _acquire(
                 ["checker:2"],
                 tmp_path / "c",
                 [ConstCamera([0.5])],
                 FilesDisplay(tmp_path / "p"),
-                progress=False,
             )
         # the 'none:' display shows nothing: named images are drawn tiny, photos are taken
-        m, _ = acquire_capture(
+        m, _ = _acquire(
             ["white"],
             tmp_path / "d",
             [ConstCamera([0.5])],
             NullDisplay(),
-            progress=False,
-            report=lambda s: None,
         )
         assert len(m.frames) == 1 and read_image(
             tmp_path / "d" / m.frames[0].monitor_image
@@ -461,7 +441,7 @@ class TestRealRigBehaviour:
 
         disp = FilesDisplay(tmp_path / "player", shape=(4, 4), timeout_s=0.05)
         with pytest.raises(DeviceError) as info:
-            acquire_capture(["white"], tmp_path / "c", [ConstCamera([0.5])], disp, progress=False)
+            _acquire(["white"], tmp_path / "c", [ConstCamera([0.5])], disp)
         msg = str(info.value)
         assert (
             "\n" not in msg
@@ -472,13 +452,12 @@ class TestRealRigBehaviour:
     def test_wrong_size_after_calibration(self, tmp_path, scenes):
         calib = open_camera(f"sim:{scenes['one']}").calibration()
         with pytest.raises(DeviceError, match="frame 0 is 8x6, the calibration says 40x30"):
-            acquire_capture(
+            _acquire(
                 ["white"],
                 tmp_path / "c",
                 [ConstCamera([0.5])],
                 ListDisplay(),
                 rig=RigCalib(cameras=[calib]),
-                progress=False,
             )
 
     def test_rig_file_calibration_goes_into_manifest(self, tmp_path):
@@ -494,14 +473,12 @@ class TestRealRigBehaviour:
             turntable={"axis_point": [0, 0, 0], "axis_dir": [0, 0, 1]},
         ).save(tmp_path / "rig.json")
         rig = load_rig_calib(tmp_path / "rig.json")
-        m, _ = acquire_capture(
+        m, _ = _acquire(
             ["white"],
             tmp_path / "c",
             [ConstCamera([0.5])],
             ListDisplay(),
             rig=rig,
-            progress=False,
-            report=lambda s: None,
         )
         saved = json.loads((tmp_path / "c" / "capture.json").read_text())
         assert (
@@ -681,14 +658,12 @@ class TestFilesDisplayEndToEnd:
         try:
             disp = FilesDisplay(root, shape=(4, 4), timeout_s=5, poll_s=0.002)
             specs = ["black", "white", "gray:0.5", "checker:2"]
-            m, _ = acquire_capture(
+            m, _ = _acquire(
                 specs,
                 tmp_path / "c",
                 [ScreenCamera()],
                 disp,
                 encoding="png8",
-                progress=False,
-                report=lambda s: None,
             )
         finally:
             stop.set()
