@@ -20,21 +20,7 @@ from torchrecon.matting.matte import Matte
 def captured(tiny_scene_path, tmp_path_factory):
     root = tmp_path_factory.mktemp("e2e")
     plan, cap = root / "plan", root / "cap"
-    assert (
-        main(
-            [
-                "patterns",
-                "--rig",
-                str(tiny_scene_path),
-                "--images",
-                "40",
-                "--out",
-                str(plan),
-                "--quiet",
-            ]
-        )
-        == 0
-    )
+    assert main(_patterns_args(tiny_scene_path, plan)) == 0
     assert (
         main(
             [
@@ -50,6 +36,11 @@ def captured(tiny_scene_path, tmp_path_factory):
         == 0
     )
     return root, plan, cap
+
+
+def _patterns_args(scene, plan) -> list[str]:
+    """``torchrecon patterns`` for the tiny scene's 40-image plan."""
+    return ["patterns", "--rig", str(scene), "--images", "40", "--out", str(plan), "--quiet"]
 
 
 def _edited_copy(cap: Path, dst: Path, edit) -> Path:
@@ -89,18 +80,7 @@ class TestPatternsCommand:
 
     def test_refuses_to_overwrite(self, captured, tiny_scene_path, capsys):
         _, plan, _ = captured
-        rc = main(
-            [
-                "patterns",
-                "--rig",
-                str(tiny_scene_path),
-                "--images",
-                "40",
-                "--out",
-                str(plan),
-                "--quiet",
-            ]
-        )
+        rc = main(_patterns_args(tiny_scene_path, plan))
         assert rc == 2 and "--overwrite" in capsys.readouterr().err
 
 
