@@ -221,7 +221,7 @@ class TestRefitReference:
         return (black.reshape(sh), white.reshape(sh), rows.reshape(-1, *sh), cols.reshape(-1, *sh))
 
     def test_fit_beats_the_single_reference_frames(self):
-        # known transport, noise 0.01: the fit over 2 + 150 frames is about 5x less noisy
+        # known transport, noise 0.01: the fit over 2 + 150 frames is about 7x less noisy
         plan = make_plan(256, 256, 152, regions=2, seed=1)
         P = 4000
         g = torch.Generator().manual_seed(0)
@@ -241,8 +241,8 @@ class TestRefitReference:
         e_f = float((F_fit.flatten() - F).pow(2).mean().sqrt())
         e_r = float((rho_fit.flatten() - rho).pow(2).mean().sqrt())
         assert e_f0 == pytest.approx(0.01, rel=0.1) and e_r0 == pytest.approx(0.0141, rel=0.1)
-        # reached: F 0.0016, rho 0.0028 (about sqrt(4 / 152) of the reference frames' noise)
-        assert e_f < 0.25 * e_f0 and e_r < 0.25 * e_r0
+        # reached: F 0.0014 (0.14x), rho 0.0022 (0.16x the white-minus-black noise)
+        assert e_f < 0.2 * e_f0 and e_r < 0.2 * e_r0
         # pixel-channels left out keep the reference frames
         use[:10] = False
         F2, r2 = refit_reference(black, white, rows, cols, plan, sol_r, sol_c, use)

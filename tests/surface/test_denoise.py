@@ -55,8 +55,9 @@ class TestLocalPolynomialFit:
         A = _basis(7, 2, torch.float64, "cpu")
         centre = A[24]
         var = float(centre @ torch.linalg.solve(A.T @ A, centre))  # variance factor of the fit
-        assert rms == pytest.approx(0.1 * math.sqrt(var), rel=0.1)
-        assert rms < 0.45 * 0.1
+        # reached: 0.0279 against the predicted 0.0274
+        assert rms == pytest.approx(0.1 * math.sqrt(var), rel=0.05)
+        assert rms < 0.3 * 0.1
 
     def test_gate_keeps_raw_values_where_the_field_kinks(self):
         y, x = _grid(32, 32)
@@ -70,7 +71,7 @@ class TestLocalPolynomialFit:
         far = (x - 16).abs() >= 4
         torch.testing.assert_close(out[kink], f[kink], atol=0, rtol=0)
         assert float((out - f)[far].abs().max()) > 0  # smooth parts are fitted
-        assert float((out - f)[far].abs().max()) < 5e-3
+        assert float((out - f)[far].abs().max()) < 4e-3  # reached 2.9e-3 (noise 1e-3)
 
     def test_gradcheck(self):
         f = torch.rand(6, 7, 2, dtype=torch.float64, requires_grad=True)
@@ -118,5 +119,5 @@ class TestSmoothedCorrespondences:
             res = reconstruct(views, PNCConfig(**base, denoise_window=w))
             m = res.valid[0] & gts[0].valid
             offsets[w] = float((res.depth[0] - gts[0].depth.to(res.depth))[m].mean())
-        # reached: -1.85 mm without, +0.70 mm with (the sphere is 100 mm across)
-        assert abs(offsets[7]) < 0.5 * abs(offsets[0])
+        # reached: -2.18 mm without, +0.52 mm with (the sphere is 100 mm across)
+        assert abs(offsets[7]) < 0.35 * abs(offsets[0])

@@ -20,12 +20,13 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from torchrecon.errors import CalibrationError, FormatError, ShapeError
 from torchrecon.fileio import atomic_save_npz
@@ -53,8 +54,6 @@ def _grow_rim(obj: torch.Tensor, direct: torch.Tensor) -> torch.Tensor:
     The silhouette grows into every pixel that is not a direct view of the monitor, by at most a
     quarter of the object's equivalent radius (a dark rim is never thicker; growth also stops at
     direct-view pixels, the background)."""
-    import torch.nn.functional as F
-
     area = int(obj.sum())
     if area == 0:
         return obj
@@ -193,17 +192,7 @@ class RayCorrespondences:
         p = local_polynomial_fit(self.in_point, v, window, degree)
         d = local_polynomial_fit(self.in_dir, v, window, degree)
         d = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-        return RayCorrespondences(
-            self.camera,
-            p,
-            d,
-            self.valid,
-            self.object_mask,
-            self.turntable_angle,
-            self.axis_point,
-            self.axis_dir,
-            dict(self.counts),
-        )
+        return replace(self, in_point=p, in_dir=d, counts=dict(self.counts))
 
     # ------------------------------------------------------------------ constructors
     @classmethod
