@@ -463,7 +463,7 @@ class TestRealRigBehaviour:
     def test_rig_file_calibration_goes_into_manifest(self, tmp_path):
         from torchrecon.capture.acquire import load_rig_calib
         from torchrecon.capture.format import CameraCalib
-        from torchrecon.geometry.calib import RigFile
+        from torchrecon.capture.rig import RigFile
 
         K = torch.tensor([[9.0, 0, 3.5], [0, 9.0, 2.5], [0, 0, 1]], dtype=torch.float64)
         cam = CameraCalib("left", K, torch.eye(4, dtype=torch.float64), 8, 6, [0.01, 0, 0, 0, 0])

@@ -60,7 +60,7 @@ ANGLE_TOLERANCE = 0.5 * 3.141592653589793 / 180.0  # a turntable must reach 0.5 
 
 @dataclass
 class RigCalib:
-    """Calibration known before the capture (a rig file, see :mod:`torchrecon.geometry.calib`).
+    """Calibration known before the capture (a rig file, see :mod:`torchrecon.capture.rig`).
 
     Any field left None is asked from the devices (``Camera.calibration()``,
     ``Display.monitor_calib()``, ``Turntable.axis()``).
@@ -513,7 +513,7 @@ def load_rig_calib(path: str | os.PathLike | None) -> RigCalib:
     if p.is_dir() or p.name == MANIFEST_NAME:
         m = CaptureManifest.load(p)
         return RigCalib(m.cameras, m.monitor, m.turntable)
-    from torchrecon.geometry.calib import RigFile
+    from torchrecon.capture.rig import RigFile
 
     rf = RigFile.load(p)
     return RigCalib(rf.cameras or None, rf.monitor, rf.turntable)

@@ -43,7 +43,7 @@ def _read(path: Path):
 
 
 def _board(args):
-    from torchrecon.geometry.calib import Board
+    from torchrecon.calib import Board
 
     return Board(
         args.cols,
@@ -99,7 +99,7 @@ def _camera(rig, index: int):
 
 
 def _finish(args, rig) -> None:
-    from torchrecon.geometry.calib import apply_to_capture
+    from torchrecon.capture.rig import apply_to_capture
 
     if args.rig is not None:
         rig.save(args.rig)
@@ -203,7 +203,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_camera(args) -> int:
-    from torchrecon.geometry.calib import RigFile, calibrate_camera
+    from torchrecon.calib import calibrate_camera
+    from torchrecon.capture.rig import RigFile
 
     photos = _photos(args.photos)
     res = calibrate_camera(
@@ -243,9 +244,10 @@ def run_camera(args) -> int:
 def run_monitor(args) -> int:
     import torch
 
+    from torchrecon.calib import monitor_pose
     from torchrecon.capture.format import MonitorCalib
+    from torchrecon.capture.rig import RigFile
     from torchrecon.errors import CalibrationError
-    from torchrecon.geometry.calib import RigFile, monitor_pose
 
     rig = RigFile.load_or_new(args.rig)
     cam = _camera(rig, args.camera_index)
@@ -298,10 +300,11 @@ def run_monitor(args) -> int:
 def run_gamma(args) -> int:
     import torch
 
+    from torchrecon.calib import fit_gamma, screen_mask
     from torchrecon.capture.format import Capture, MonitorCalib
+    from torchrecon.capture.rig import RigFile
     from torchrecon.errors import CalibrationError
     from torchrecon.fileio import read_image
-    from torchrecon.geometry.calib import RigFile, fit_gamma, screen_mask
 
     cap = Capture.open(args.capture_dir)
     pos = [i for i, f in enumerate(cap.manifest.frames) if f.monitor_image is not None]
@@ -374,8 +377,9 @@ def run_gamma_ramp(args) -> int:
 def run_turntable(args) -> int:
     import torch
 
+    from torchrecon.calib import board_pose, turntable_axis
+    from torchrecon.capture.rig import RigFile
     from torchrecon.errors import CalibrationError
-    from torchrecon.geometry.calib import RigFile, board_pose, turntable_axis
 
     rig = RigFile.load_or_new(args.rig)
     cam = _camera(rig, args.camera_index)
@@ -412,8 +416,9 @@ def run_turntable(args) -> int:
 
 
 def run_tof_pose(args) -> int:
+    from torchrecon.calib import tof_pose_from_marker
+    from torchrecon.capture.rig import RigFile
     from torchrecon.errors import CalibrationError
-    from torchrecon.geometry.calib import RigFile, tof_pose_from_marker
     from torchrecon.tof.frame import ToFFrame, load_pose, save_pose
 
     if args.given is not None:

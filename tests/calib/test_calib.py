@@ -11,11 +11,8 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from torchrecon.errors import CalibrationError, FormatError
-from torchrecon.geometry.calib import (
+from torchrecon.calib import (
     Board,
-    RigFile,
-    apply_to_capture,
     calibrate_camera,
     detect_board,
     fit_gamma,
@@ -26,6 +23,8 @@ from torchrecon.geometry.calib import (
     rigid_from_points,
     turntable_axis,
 )
+from torchrecon.capture.rig import RigFile, apply_to_capture
+from torchrecon.errors import CalibrationError, FormatError
 from torchrecon.geometry.transforms import axis_angle_to_matrix
 
 W, H = 640, 480
@@ -376,7 +375,7 @@ class TestRigidFromPoints:
 
 class TestToFPoseFromMarker:
     def test_recovers_relative_pose(self):
-        from torchrecon.geometry.calib import tof_pose_from_marker
+        from torchrecon.calib import tof_pose_from_marker
         from torchrecon.tof.frame import ToFFrame
 
         w, h = 320, 240

@@ -1,0 +1,124 @@
+"""The rig file: what calibration measured, in one JSON file every command with ``--rig`` reads.
+
+Format ``torchrecon.rig`` version 1, JSON, written atomically. It holds the calibrated
+``cameras`` (the :class:`~torchrecon.capture.format.CameraCalib` JSON of capture.json),
+``monitor`` (:class:`~torchrecon.capture.format.MonitorCalib` JSON), ``turntable``
+(``axis_point``, ``axis_dir`` world metres) and ``tof`` (``T_view1_view2``), plus ``reports``
+(what each calibration measured). ``torchrecon acquire --rig RIG.json`` copies it into the
+capture's ``capture.json``; :func:`apply_to_capture` writes it into an existing capture. The
+calibration algorithms that fill it live in :mod:`torchrecon.calib`; the file is a capture-layer
+format so that acquisition can read it without importing the calibration stage.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from torchrecon.capture.format import CameraCalib, CaptureManifest, MonitorCalib
+from torchrecon.errors import CalibrationError, FormatError
+from torchrecon.fileio import atomic_write_json, read_json
+
+RIG_FORMAT = "torchrecon.rig"
+RIG_VERSION = 1
+
+
+@dataclass
+class RigFile:
+    """The calibrated rig on disk (see the module doc). Every field is optional."""
+
+    cameras: list[CameraCalib] = field(default_factory=list)
+    monitor: MonitorCalib | None = None
+    turntable: dict | None = None
+    tof: dict | None = None  # {"T_view1_view2": 4x4}
+    reports: dict = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        return {
+            "format": RIG_FORMAT,
+            "version": RIG_VERSION,
+            "cameras": [c.to_json() for c in self.cameras],
+            "monitor": None if self.monitor is None else self.monitor.to_json(),
+            "turntable": self.turntable,
+            "tof": self.tof,
+            "reports": self.reports,
+        }
+
+    @classmethod
+    def from_json(cls, d: Any, where: str) -> RigFile:
+        if not isinstance(d, dict) or d.get("format") != RIG_FORMAT:
+            found = d.get("format") if isinstance(d, dict) else type(d).__name__
+            raise FormatError(f"{where}: expected format '{RIG_FORMAT}', found {found!r}")
+        if d.get("version") != RIG_VERSION:
+            raise FormatError(
+                f"{where}: expected version {RIG_VERSION}, found {d.get('version')!r}"
+            )
+        unknown = sorted(
+            set(d) - {"format", "version", "cameras", "monitor", "turntable", "tof", "reports"}
+        )
+        if unknown:
+            raise FormatError(f"{where}: unknown field(s) {unknown}")
+        cams = d.get("cameras") or []
+        if not isinstance(cams, list):
+            raise FormatError(f"{where}.cameras: expected a list, found {type(cams).__name__}")
+        tt = d.get("turntable")
+        if tt is not None:
+            for key in ("axis_point", "axis_dir"):
+                val = tt.get(key) if isinstance(tt, dict) else None
+                if not (
+                    isinstance(val, list)
+                    and len(val) == 3
+                    and all(isinstance(x, (int, float)) for x in val)
+                ):
+                    raise FormatError(f"{where}.turntable.{key}: expected 3 numbers, found {val!r}")
+        mon = d.get("monitor")
+        return cls(
+            cameras=[CameraCalib.from_json(c, f"{where}.cameras[{i}]") for i, c in enumerate(cams)],
+            monitor=None if mon is None else MonitorCalib.from_json(mon, f"{where}.monitor"),
+            turntable=tt,
+            tof=d.get("tof"),
+            reports=d.get("reports") or {},
+        )
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> RigFile:
+        return cls.from_json(read_json(path, "rig file"), str(path))
+
+    @classmethod
+    def load_or_new(cls, path: str | os.PathLike) -> RigFile:
+        return cls.load(path) if Path(path).is_file() else cls()
+
+    def save(self, path: str | os.PathLike) -> Path:
+        atomic_write_json(path, self.to_json())
+        return Path(path)
+
+
+def apply_to_capture(capture_dir: str | os.PathLike, rig: RigFile) -> Path:
+    """Write the rig's cameras/monitor/turntable into an existing ``capture.json`` (atomically).
+
+    Camera image sizes must agree with the capture's; the monitor must keep as many positions
+    as the frames use.
+    """
+    m = CaptureManifest.load(capture_dir)
+    if rig.cameras:
+        if len(rig.cameras) != len(m.cameras):
+            raise CalibrationError(
+                f"{capture_dir}: the capture has {len(m.cameras)} camera(s), the rig {len(rig.cameras)}"
+            )
+        for old, new in zip(m.cameras, rig.cameras):
+            if (old.width, old.height) != (new.width, new.height):
+                raise CalibrationError(
+                    f"{capture_dir}: camera {old.name} is {old.width}x{old.height}, "
+                    f"the calibration is for {new.width}x{new.height}"
+                )
+        m.cameras = list(rig.cameras)
+    if rig.monitor is not None:
+        m.monitor = rig.monitor
+    if rig.turntable is not None:
+        m.turntable = dict(rig.turntable)
+    return m.save(capture_dir)
+
+
+__all__ = ["RIG_FORMAT", "RIG_VERSION", "RigFile", "apply_to_capture"]
