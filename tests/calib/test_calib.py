@@ -376,7 +376,7 @@ class TestRigidFromPoints:
 class TestToFPoseFromMarker:
     def test_recovers_relative_pose(self):
         from torchrecon.calib import tof_pose_from_marker
-        from torchrecon.tof.frame import ToFFrame
+        from torchrecon.tof_frame import ToFFrame
 
         w, h = 320, 240
         K = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])
@@ -633,7 +633,7 @@ class TestCalibrateCLI:
 
     def test_tof_pose_given_and_errors(self, tmp_path, capsys):
         from torchrecon.cli import main
-        from torchrecon.tof.frame import ToFFrame, load_pose, save_pose
+        from torchrecon.tof_frame import ToFFrame, load_pose, save_pose
 
         f = ToFFrame(torch.ones(4, 5), torch.ones(4, 5), torch.zeros(4, 5, 3), torch.eye(3))
         f.save(tmp_path / "v1.npz")

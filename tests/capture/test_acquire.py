@@ -554,7 +554,7 @@ class TestConfig:
 
 class TestAcquireToF:
     def test_average_over_valid_frames(self, tmp_path, capsys):
-        from torchrecon.tof.frame import ToFFrame
+        from torchrecon.tof_frame import ToFFrame
 
         nan = float("nan")
         for k, d in enumerate(([1.0, nan], [3.0, nan], [2.0, 5.0])):

@@ -64,7 +64,7 @@ class TestReplay:
 
 class TestReplayToF:
     def test_plays_frames_in_order(self, tmp_path):
-        from torchrecon.tof.frame import ToFFrame
+        from torchrecon.tof_frame import ToFFrame
 
         for k in range(2):
             d = torch.full((4, 5), 1.0 + k)

@@ -9,8 +9,8 @@ import torch
 
 from torchrecon.errors import CalibrationError, FormatError, ShapeError
 from torchrecon.geometry.transforms import se3_from_rt
-from torchrecon.tof.frame import ToFFrame
 from torchrecon.tof.pipeline import STAGES, ToFConfig, detect, load_config
+from torchrecon.tof_frame import ToFFrame
 
 
 class TestBadInput:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from torchrecon.tof.frame import ToFFrame
 from torchrecon.tof.segment import SegmentParams, _split_defects, _split_region, segment
+from torchrecon.tof_frame import ToFFrame
 
 K = torch.tensor([[250.0, 0, 87.5], [0, 250.0, 71.5], [0, 0, 1]])
 

@@ -56,7 +56,7 @@ def tof_pose_from_marker(frame1: Any, frame2: Any, board: Board) -> tuple[torch.
     corners in both, read their 3D points from each frame's point map, Kabsch.
 
     Args:
-        frame1, frame2: :class:`~torchrecon.tof.frame.ToFFrame` (amplitude ``(H, W)``, points
+        frame1, frame2: :class:`~torchrecon.tof_frame.ToFFrame` (amplitude ``(H, W)``, points
             ``(H, W, 3)``).
         board: the target (seen whole in both views).
     """

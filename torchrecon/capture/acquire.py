@@ -475,10 +475,10 @@ def acquire_tof(
     """Take ``frames`` ToF frames from ``sensor`` and save their average as one ToFFrame ``.npz``.
 
     Depth, points and amplitude are averaged per pixel over the frames where the pixel is
-    valid (NaN where it never is). Returns the saved :class:`~torchrecon.tof.frame.ToFFrame`
+    valid (NaN where it never is). Returns the saved :class:`~torchrecon.tof_frame.ToFFrame`
     (amplitude ``(H, W)``, depth ``(H, W)``, points ``(H, W, 3)``, K ``(3, 3)``).
     """
-    from torchrecon.tof.frame import ToFFrame
+    from torchrecon.tof_frame import ToFFrame
 
     if frames < 1:
         raise TorchreconError(f"acquire-tof: expected --frames >= 1, found {frames}")

@@ -419,7 +419,7 @@ def run_tof_pose(args) -> int:
     from torchrecon.calib import tof_pose_from_marker
     from torchrecon.capture.rig import RigFile
     from torchrecon.errors import CalibrationError
-    from torchrecon.tof.frame import ToFFrame, load_pose, save_pose
+    from torchrecon.tof_frame import ToFFrame, load_pose, save_pose
 
     if args.given is not None:
         T = load_pose(args.given)

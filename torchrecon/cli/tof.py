@@ -23,8 +23,8 @@ import torch
 import yaml
 
 from torchrecon.fileio import atomic_write_bytes
-from torchrecon.tof.frame import ToFFrame, load_pose
 from torchrecon.tof.pipeline import DetectionResult, default_config_path, detect, load_config
+from torchrecon.tof_frame import ToFFrame, load_pose
 
 OUTPUTS = ("detections.json", "detections.ply", "cylinders.ply", "overlay.png", "config.yaml")
 _COLORS = {

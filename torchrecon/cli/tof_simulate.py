@@ -15,7 +15,7 @@ import torch
 
 from torchrecon.geometry.transforms import se3_inverse, transform_points
 from torchrecon.sim.tof import load_tof_scene, random_scene, robot_views
-from torchrecon.tof.frame import _atomic_write, save_pose
+from torchrecon.tof_frame import _atomic_write, save_pose
 
 OUTPUTS = ("view1.npz", "view2.npz", "pose.json", "ground_truth.json")
 

@@ -206,7 +206,7 @@ class Turntable(Protocol):
 
 @runtime_checkable
 class ToFSensor(Protocol):
-    """A time-of-flight camera returning :class:`~torchrecon.tof.frame.ToFFrame` objects."""
+    """A time-of-flight camera returning :class:`~torchrecon.tof_frame.ToFFrame` objects."""
 
     name: str
 

@@ -9,7 +9,7 @@ imported only when an ``oak`` URI is opened. On Linux the device needs the Movid
   come from the device's factory calibration (``readCalibration().getCameraIntrinsics``);
   exposure (seconds) and ISO are set through the camera's initial control.
 - ``oak-tof:[DEVICE_ID]?socket=AUTO&fps=30``: a ``ToF`` node; its depth (millimetres) and
-  amplitude outputs become a :class:`~torchrecon.tof.frame.ToFFrame` (metres, points from the
+  amplitude outputs become a :class:`~torchrecon.tof_frame.ToFFrame` (metres, points from the
   intrinsics, NaN where the depth is 0).
 
 Every queue read polls ``tryGet`` against a timeout; a device that is not there raises a one-line
@@ -215,7 +215,7 @@ def tof_frame_from_depth(
     depth_m: torch.Tensor, amplitude: torch.Tensor, K: torch.Tensor, meta: dict
 ):
     """A ToFFrame from a depth map ``(H, W)`` metres (0 = invalid), amplitude ``(H, W)``, K ``(3, 3)``."""
-    from torchrecon.tof.frame import ToFFrame
+    from torchrecon.tof_frame import ToFFrame
 
     H, W = depth_m.shape
     K = K.to(torch.float32)

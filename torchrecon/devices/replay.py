@@ -166,7 +166,7 @@ class ReplayTurntable(TurntableBase):
 
 
 class ReplayToF(DeviceBase):
-    """Plays the ToF frames (``*.npz``, :class:`~torchrecon.tof.frame.ToFFrame`) of a folder."""
+    """Plays the ToF frames (``*.npz``, :class:`~torchrecon.tof_frame.ToFFrame`) of a folder."""
 
     def __init__(self, root: Path, loop: bool = False):
         self.root = Path(root)
@@ -181,7 +181,7 @@ class ReplayToF(DeviceBase):
         self._K = None
 
     def capture(self, timeout_s: float | None = None):
-        from torchrecon.tof.frame import ToFFrame
+        from torchrecon.tof_frame import ToFFrame
 
         if self._next >= len(self.files):
             if not self.loop:
@@ -196,7 +196,7 @@ class ReplayToF(DeviceBase):
 
     def intrinsics(self) -> torch.Tensor | None:
         if self._K is None:
-            from torchrecon.tof.frame import ToFFrame
+            from torchrecon.tof_frame import ToFFrame
 
             self._K = ToFFrame.load(self.files[0]).K
         return self._K

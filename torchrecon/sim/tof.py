@@ -53,7 +53,7 @@ from torchrecon.geometry.cameras import PinholeCamera, stratified_offsets
 from torchrecon.geometry.optics import fresnel_transmittance, refract
 from torchrecon.geometry.transforms import look_at, se3_inverse, transform_points
 from torchrecon.shape_check import check_shape
-from torchrecon.tof.frame import ToFFrame
+from torchrecon.tof_frame import ToFFrame
 
 TABLE_ID = -2
 FLOOR_ID = -3

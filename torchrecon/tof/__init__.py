@@ -6,7 +6,6 @@ cylinder, ``pipeline.detect`` runs them all. ``frame.ToFFrame`` is the on-disk f
 """
 
 from torchrecon.tof.checks import CHECK_NAMES, CheckResult, CheckThresholds, run_checks
-from torchrecon.tof.frame import ToFFrame, load_pose, save_pose
 from torchrecon.tof.match import Match, MatchParams, match_candidate
 from torchrecon.tof.pipeline import (
     STAGES,
@@ -24,6 +23,7 @@ from torchrecon.tof.reconstruct import (
     fit_upright_cylinder,
 )
 from torchrecon.tof.segment import Candidate, Segmentation, SegmentParams, segment
+from torchrecon.tof_frame import ToFFrame, load_pose, save_pose
 
 __all__ = [
     "CHECK_NAMES",

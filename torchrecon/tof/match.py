@@ -29,8 +29,8 @@ import torch
 from torchrecon.config_fields import checked_settings
 from torchrecon.geometry.transforms import se3_inverse
 from torchrecon.shape_check import check_shape
-from torchrecon.tof.frame import ToFFrame
 from torchrecon.tof.segment import Candidate, Segmentation
+from torchrecon.tof_frame import ToFFrame
 
 
 @dataclass

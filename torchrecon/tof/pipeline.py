@@ -26,7 +26,6 @@ from torchrecon.errors import CalibrationError, FormatError, ShapeError
 from torchrecon.geometry.transforms import is_rigid
 from torchrecon.shape_check import check_shape
 from torchrecon.tof.checks import CHECK_NAMES, CheckResult, CheckThresholds, run_checks
-from torchrecon.tof.frame import ToFFrame
 from torchrecon.tof.match import Match, MatchParams, match_candidate
 from torchrecon.tof.reconstruct import (
     Cylinder,
@@ -36,6 +35,7 @@ from torchrecon.tof.reconstruct import (
     table_plane,
 )
 from torchrecon.tof.segment import Segmentation, SegmentParams, segment
+from torchrecon.tof_frame import ToFFrame
 
 STAGES = ("segmented", "matched", *CHECK_NAMES)
 

@@ -42,7 +42,7 @@ from skimage.filters import apply_hysteresis_threshold
 from skimage.measure import label, regionprops
 
 from torchrecon.config_fields import checked_settings
-from torchrecon.tof.frame import ToFFrame
+from torchrecon.tof_frame import ToFFrame
 
 
 @dataclass

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from torchrecon.errors import FormatError, ShapeError
-from torchrecon.tof.frame import ToFFrame, load_pose, save_pose
+from torchrecon.tof_frame import ToFFrame, load_pose, save_pose
 
 
 def _frame(h=6, w=8):

@@ -1,5 +1,9 @@
 """``ToFFrame``: one time-of-flight frame (amplitude, depth, points, intrinsics) and its file format.
 
+On the ground floor of the package (it imports no stage), because both the virtual lab
+(:mod:`torchrecon.sim.tof` makes frames) and the ToF stage (:mod:`torchrecon.tof` reads them)
+and the device layer need it.
+
 A frame holds what an SR4000-like sensor delivers, in the camera frame (OpenCV convention: x
 right, y down, z forward, metres):
 
