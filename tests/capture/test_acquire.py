@@ -11,8 +11,9 @@ import pytest
 import torch
 
 from tests.devices.scenes import write_scene
-from torchrecon.capture.acquire import STATE_NAME, RigCalib, acquire_capture, read_state
+from torchrecon.capture.acquire import STATE_NAME, acquire_capture, read_state
 from torchrecon.capture.format import Capture, CaptureManifest
+from torchrecon.capture.rig import RigCalib
 from torchrecon.capture.simulate import simulate_capture
 from torchrecon.cli import main
 from torchrecon.devices import base as devbase
@@ -461,9 +462,8 @@ class TestRealRigBehaviour:
             )
 
     def test_rig_file_calibration_goes_into_manifest(self, tmp_path):
-        from torchrecon.capture.acquire import load_rig_calib
         from torchrecon.capture.format import CameraCalib
-        from torchrecon.capture.rig import RigFile
+        from torchrecon.capture.rig import RigFile, load_rig_calib
 
         K = torch.tensor([[9.0, 0, 3.5], [0, 9.0, 2.5], [0, 0, 1]], dtype=torch.float64)
         cam = CameraCalib("left", K, torch.eye(4, dtype=torch.float64), 8, 6, [0.01, 0, 0, 0, 0])

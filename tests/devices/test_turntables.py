@@ -7,7 +7,8 @@ import math
 import pytest
 
 from torchrecon.devices import DeviceContext, open_turntable
-from torchrecon.devices.turntable_manual import ManualTurntable, ask_terminal
+from torchrecon.devices.prompt import ask_terminal
+from torchrecon.devices.turntable_manual import ManualTurntable
 from torchrecon.devices.turntable_serial import SerialTurntable
 from torchrecon.errors import DeviceError
 

@@ -34,6 +34,7 @@ from torchrecon.capture.format import (
     MonitorCalib,
     write_frame,
 )
+from torchrecon.capture.rig import RigCalib
 from torchrecon.capture.simulate import (
     MonitorFrame,
     assign_frames,
@@ -42,6 +43,8 @@ from torchrecon.capture.simulate import (
     prepare_output,
     store_monitor_images,
 )
+from torchrecon.devices.prompt import ask_terminal
+from torchrecon.devices.protocols import Camera, Display, ToFSensor, Turntable
 from torchrecon.errors import DeviceError, FormatError, TorchreconError
 from torchrecon.fileio import (
     atomic_write_json,
@@ -56,19 +59,6 @@ STATE_VERSION = 1
 SATURATED_FRACTION = 0.01  # warn when more than this fraction of pixels is at 1
 DARK_MAXIMUM = 1.0 / 255.0  # warn when the whole frame stays below this (monitor not black)
 ANGLE_TOLERANCE = 0.5 * 3.141592653589793 / 180.0  # a turntable must reach 0.5 degree
-
-
-@dataclass
-class RigCalib:
-    """Calibration known before the capture (a rig file, see :mod:`torchrecon.capture.rig`).
-
-    Any field left None is asked from the devices (``Camera.calibration()``,
-    ``Display.monitor_calib()``, ``Turntable.axis()``).
-    """
-
-    cameras: list[CameraCalib] | None = None
-    monitor: MonitorCalib | None = None
-    turntable: dict | None = None
 
 
 @dataclass
@@ -175,64 +165,69 @@ def frame_warnings(record: FrameRecord, image: torch.Tensor, shown_max: float) -
     return out
 
 
-def acquire_capture(
-    plan: Sequence[str],
-    out: str | os.PathLike,
-    cameras: Sequence[Any],
-    display: Any,
-    turntable: Any | None = None,
-    *,
-    rig: RigCalib | None = None,
-    monitor_positions: Sequence[int] | None = None,
-    angles: Sequence[float] | None = None,
-    encoding: str = "png16",
-    settle_s: float = 0.0,
-    burst: int = 1,
-    timeout_s: float | None = None,
-    resume: bool = False,
-    overwrite: bool = False,
-    progress: bool = True,
-    device_names: dict | None = None,
-    ask: Callable[[str, float | None], str] | None = None,
-    human_timeout_s: float | None = 600.0,
-    report: Callable[[str], None] | None = None,
-    sleep: Callable[[float], None] = time.sleep,
-) -> tuple[CaptureManifest, AcquireReport]:
-    """Take the frames of ``plan`` with the given devices into the capture folder ``out``.
+@dataclass
+class _Session:
+    """The state of one acquisition: the devices, the calibration found so far, the frames done.
 
-    Args:
-        plan: monitor image specs or one plan folder (as ``torchrecon simulate --patterns``).
-        out: the capture folder.
-        cameras: :class:`~torchrecon.devices.base.Camera` objects; a frame's ``camera`` field is
-            its position in this list.
-        display: the :class:`~torchrecon.devices.base.Display` that shows the monitor images.
-        turntable: a :class:`~torchrecon.devices.base.Turntable` or None (object fixed).
-        rig: calibration to write into the manifest (else what the devices report).
-        monitor_positions: monitor position indices (default all calibrated positions, or 0).
-        angles: turntable angles in radians (default the turntable's ``default_angles()``, or 0).
-        encoding: ``png16``, ``png8`` or ``npy``.
-        settle_s: seconds to wait after a monitor image is shown before capturing.
-        burst: images averaged per frame (noise falls as ``1/sqrt(burst)``).
-        timeout_s: the limit of every device wait; None: each device's own (set when it was
-            opened: the URI's ``timeout`` option or the session's ``DeviceContext.timeout_s``).
-        resume: continue an interrupted acquisition in ``out`` (same plan), taking only
-            the frames not yet written.
-        overwrite: replace whatever capture ``out`` holds.
-        device_names: URIs of the devices, kept in ``acquire.json``.
-        ask: ``ask(message, timeout)`` for what a person must do (move the monitor); default
-            a terminal prompt.
-        report: where warnings go as they happen (default ``tqdm.write``).
-
-    Returns:
-        ``(manifest, report)``: the final ``capture.json`` (``source`` = ``"acquire"``) and what
-        was done.
-
-    Raises:
-        DeviceError: a device failed or timed out (what was taken stays; rerun with ``resume``).
+    ``acquire_capture`` builds it in steps (calibration, plan, output folder) and then runs
+    it; each step is a function of its own below.
     """
-    t0 = time.perf_counter()
-    out = Path(out)
-    cameras = list(cameras)
+
+    out: Path
+    cameras: list[Camera]
+    display: Display
+    turntable: Turntable | None
+    cam_calibs: list[CameraCalib | None]
+    monitor: MonitorCalib | None
+    tt_axis: dict | None
+    planned_pairs: list[tuple[FrameRecord, MonitorFrame]]
+    plan_patterns: dict | None
+    monitor_positions: list[int]
+    devices: dict
+    encoding: str
+    settle_s: float
+    burst: int
+    timeout_s: float | None
+    warnings: list[str] = field(default_factory=list)
+    done: set[int] = field(default_factory=set)
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def planned(self) -> list[FrameRecord]:
+        return [r for r, _ in self.planned_pairs]
+
+    def manifest_now(self) -> CaptureManifest:
+        cams = [
+            c if c is not None else _placeholder_camera(i, 1, 1)
+            for i, c in enumerate(self.cam_calibs)
+        ]
+        return CaptureManifest(
+            cameras=cams,
+            frames=[r for r in self.planned if r.index in self.done],
+            monitor=self.monitor,
+            turntable=self.tt_axis,
+            patterns=self.plan_patterns,
+            encoding=self.encoding,
+            source="acquire",
+            extra=self.extra,
+        )
+
+    def save_state(self, complete: bool) -> None:
+        atomic_write_json(
+            self.out / STATE_NAME,
+            _state_doc(
+                self.planned,
+                self.devices,
+                self.settle_s,
+                self.burst,
+                self.encoding,
+                complete,
+                self.warnings,
+            ),
+        )
+
+
+def _check_options(cameras: list, burst: int, settle_s: float, timeout_s: float | None) -> None:
     if not cameras:
         raise DeviceError("acquire: expected at least one camera, found none")
     if burst < 1:
@@ -241,14 +236,13 @@ def acquire_capture(
         raise TorchreconError(
             f"acquire: expected settle >= 0 and timeout > 0, found {settle_s} and {timeout_s}"
         )
-    say = report or tqdm.write
-    rig = rig or RigCalib()
-    if ask is None:
-        from torchrecon.devices.turntable_manual import ask_terminal
 
-        ask = ask_terminal
 
-    # ---- calibration known now (devices first, then the rig file overrides)
+def _known_calibration(
+    rig: RigCalib, cameras: list[Camera], display: Display, turntable: Turntable | None
+) -> tuple[list[CameraCalib | None], MonitorCalib | None, dict | None]:
+    """What is known before the first frame: the devices' own calibration, overridden by the
+    rig file's."""
     monitor = rig.monitor if rig.monitor is not None else display.monitor_calib()
     cam_calibs: list[CameraCalib | None] = []
     for i, cam in enumerate(cameras):
@@ -257,8 +251,20 @@ def acquire_capture(
     tt_axis = rig.turntable
     if tt_axis is None and turntable is not None:
         tt_axis = turntable.axis()
+    return cam_calibs, monitor, tt_axis
 
-    # ---- the plan
+
+def _planned_views(
+    plan: Sequence[str],
+    encoding: str,
+    n_cameras: int,
+    monitor: MonitorCalib | None,
+    monitor_positions: Sequence[int] | None,
+    angles: Sequence[float] | None,
+    turntable: Turntable | None,
+) -> tuple[list[MonitorFrame], list[tuple[FrameRecord, MonitorFrame]], dict | None, list[int]]:
+    """The monitor frames of the plan and its frame records over every camera, monitor
+    position and angle."""
     mframes = monitor_frames_from_specs(list(plan), encoding)
     plan_patterns = plan_patterns_of(list(plan))
     if monitor_positions is None:
@@ -276,15 +282,15 @@ def acquire_capture(
         raise TorchreconError(
             "acquire: several turntable angles need a --turntable (manual: to turn it by hand)"
         )
-    planned_pairs = plan_records(mframes, len(cameras), list(monitor_positions), angles)
-    planned = [r for r, _ in planned_pairs]
-    devices = device_names or {
-        "cameras": [getattr(c, "name", "?") for c in cameras],
-        "display": getattr(display, "name", "?"),
-        "turntable": None if turntable is None else getattr(turntable, "name", "?"),
-    }
+    pairs = plan_records(mframes, n_cameras, list(monitor_positions), angles)
+    return mframes, pairs, plan_patterns, list(monitor_positions)
 
-    # ---- the output folder
+
+def _prepare_folder(
+    out: Path, planned: list[FrameRecord], encoding: str, resume: bool, overwrite: bool
+) -> tuple[list[str], CaptureManifest | None]:
+    """Check (``resume``) or clear (``overwrite``) the output folder; returns the warnings and
+    the manifest an interrupted run left there."""
     state = read_state(out) if out.is_dir() else None
     warnings: list[str] = []
     old_manifest: CaptureManifest | None = None
@@ -322,14 +328,23 @@ def acquire_capture(
         prepare_output(out, overwrite)
         (out / STATE_NAME).unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
-    if old_manifest is not None:  # keep what the first run learned (placeholder sizes)
-        for i, c in enumerate(cam_calibs):
-            seen = any(f.camera == i for f in old_manifest.frames)
-            if c is None and seen and i < len(old_manifest.cameras):
-                cam_calibs[i] = old_manifest.cameras[i]
-        monitor = monitor if monitor is not None else old_manifest.monitor
-        tt_axis = tt_axis if tt_axis is not None else old_manifest.turntable
+    return warnings, old_manifest
 
+
+def _adopt_old_manifest(s: _Session, old: CaptureManifest) -> None:
+    """Keep what an interrupted run learned (placeholder camera sizes, calibration)."""
+    for i, c in enumerate(s.cam_calibs):
+        seen = any(f.camera == i for f in old.frames)
+        if c is None and seen and i < len(old.cameras):
+            s.cam_calibs[i] = old.cameras[i]
+    s.monitor = s.monitor if s.monitor is not None else old.monitor
+    s.tt_axis = s.tt_axis if s.tt_axis is not None else old.turntable
+
+
+def _monitor_shape(s: _Session) -> tuple[tuple[int, int] | None, float, Any]:
+    """``(shape, gamma, fallback shape)`` of the images to show; the display must match the
+    calibrated monitor."""
+    display, monitor = s.display, s.monitor
     if monitor is not None and display.shape is not None:
         if tuple(display.shape) != (monitor.n_rows, monitor.n_cols):
             raise DeviceError(
@@ -340,137 +355,224 @@ def acquire_capture(
     gamma = monitor.gamma if monitor is not None else 2.2
     fallback = getattr(display, "fallback_shape", None)
     shape = (monitor.n_rows, monitor.n_cols) if monitor is not None else display.shape
+    return shape, gamma, fallback
 
-    done = {r.index for r in planned if resume and _frame_ok(out / r.file, cam_calibs[r.camera])}
-    skipped = len(done)
 
-    # Keep the shown monitor images with the capture (once each), as simulate does.
-    store_monitor_images(out, mframes, lambda m: _load_monitor_image(m, shape, gamma, fallback))
-
-    extra: dict = {}
-    for dev in [*cameras, display, turntable]:
-        if dev is not None and hasattr(dev, "manifest_extra"):
-            for k, v in dev.manifest_extra().items():
-                extra.setdefault(k, v)
-
-    def manifest_now() -> CaptureManifest:
-        cams = [
-            c if c is not None else _placeholder_camera(i, 1, 1) for i, c in enumerate(cam_calibs)
-        ]
-        return CaptureManifest(
-            cameras=cams,
-            frames=[r for r in planned if r.index in done],
-            monitor=monitor,
-            turntable=tt_axis,
-            patterns=plan_patterns,
-            encoding=encoding,
-            source="acquire",
-            extra=extra,
+def _take_frame(s: _Session, rec: FrameRecord, say: Callable[[str], None]) -> torch.Tensor:
+    """Capture one frame (or the mean of a burst) and check it against the calibration."""
+    cam = s.cameras[rec.camera]
+    if s.burst > 1:
+        img = cam.capture_burst(s.burst, rec, s.timeout_s).to(torch.float32).mean(0)
+    else:
+        img = cam.capture(rec, s.timeout_s)
+    if img.dim() != 3 or img.shape[-1] != 3:
+        raise DeviceError(
+            f"camera {cam.name}: expected an (H, W, 3) image, found {tuple(img.shape)}"
         )
-
-    def save_state(complete: bool) -> None:
-        atomic_write_json(
-            out / STATE_NAME,
-            _state_doc(planned, devices, settle_s, burst, encoding, complete, warnings),
+    if not bool(torch.isfinite(img).all()):
+        raise DeviceError(f"camera {cam.name}: frame {rec.index} has NaN/Inf pixels")
+    h, w = int(img.shape[0]), int(img.shape[1])
+    calib = s.cam_calibs[rec.camera]
+    if calib is None:
+        s.cam_calibs[rec.camera] = _placeholder_camera(rec.camera, h, w)
+        say(
+            f"acquire: camera {rec.camera} ({cam.name}) is uncalibrated; capture.json "
+            "gets a placeholder K until 'torchrecon calibrate camera' is run"
         )
+    elif (h, w) != (calib.height, calib.width):
+        raise DeviceError(
+            f"camera {cam.name}: frame {rec.index} is {w}x{h}, the calibration "
+            f"says {calib.width}x{calib.height}"
+        )
+    return img
 
-    save_state(False)
-    if all(c is not None for c in cam_calibs):
-        manifest_now().save(out)
 
-    # ---- execution order: group by (monitor position, angle), show each image once
+def _run_frames(
+    s: _Session,
+    ask: Callable[[str, float | None], str],
+    human_timeout_s: float | None,
+    say: Callable[[str], None],
+    sleep: Callable[[float], None],
+    bar,
+) -> int:
+    """Take every frame not done yet, grouped by (monitor position, angle), each monitor image
+    shown once; returns the number taken."""
     groups: dict[tuple[int, float], list[tuple[FrameRecord, MonitorFrame]]] = {}
-    for rec, m in planned_pairs:
-        if rec.index not in done:
+    for rec, m in s.planned_pairs:
+        if rec.index not in s.done:
             groups.setdefault((rec.monitor_position, rec.turntable_angle), []).append((rec, m))
-
-    bar = tqdm(
-        total=len(planned), initial=skipped, desc="acquire", unit="frame", disable=not progress
-    )
+    shape, gamma, fallback = _monitor_shape(s)
     taken = 0
     cur_pos: int | None = None
     cur_angle: float | None = None
+    for (p, a), items in groups.items():
+        if p != cur_pos and (len(s.monitor_positions) > 1 or p != 0):
+            if not s.display.move_to_position(p, s.timeout_s):
+                ask(
+                    f"move the monitor to calibrated position {p}, then press Enter",
+                    human_timeout_s,
+                )
+        cur_pos = p
+        if s.turntable is not None and a != cur_angle:
+            reached = float(s.turntable.rotate_to(a, s.timeout_s))
+            if abs(reached - a) > ANGLE_TOLERANCE:
+                raise DeviceError(
+                    f"turntable {s.turntable.name}: asked for {a:.4f} rad, it reports {reached:.4f} rad"
+                )
+            cur_angle = a
+        by_image: dict[int, tuple[MonitorFrame, list[FrameRecord]]] = {}
+        for rec, m in items:
+            by_image.setdefault(id(m), (m, []))[1].append(rec)
+        for m, recs in by_image.values():
+            image = _load_monitor_image(m, shape, gamma, fallback)
+            s.display.show(image, s.timeout_s)
+            if s.settle_s > 0:
+                sleep(s.settle_s)
+            shown_max = float(image.max())
+            for rec in recs:
+                img = _take_frame(s, rec, say)
+                write_frame(s.out, rec, img.clamp(0.0, 1.0), s.encoding)
+                s.done.add(rec.index)
+                taken += 1
+                s.manifest_now().save(s.out)
+                for line in frame_warnings(rec, img, shown_max):
+                    s.warnings.append(line)
+                    say(line)
+                bar.update(1)
+    return taken
+
+
+def acquire_capture(
+    plan: Sequence[str],
+    out: str | os.PathLike,
+    cameras: Sequence[Camera],
+    display: Display,
+    turntable: Turntable | None = None,
+    *,
+    rig: RigCalib | None = None,
+    monitor_positions: Sequence[int] | None = None,
+    angles: Sequence[float] | None = None,
+    encoding: str = "png16",
+    settle_s: float = 0.0,
+    burst: int = 1,
+    timeout_s: float | None = None,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+    device_names: dict | None = None,
+    ask: Callable[[str, float | None], str] | None = None,
+    human_timeout_s: float | None = 600.0,
+    report: Callable[[str], None] | None = None,
+    sleep: Callable[[float], None] = time.sleep,
+) -> tuple[CaptureManifest, AcquireReport]:
+    """Take the frames of ``plan`` with the given devices into the capture folder ``out``.
+
+    Args:
+        plan: monitor image specs or one plan folder (as ``torchrecon simulate --patterns``).
+        out: the capture folder.
+        cameras: :class:`~torchrecon.devices.protocols.Camera` objects; a frame's ``camera``
+            field is its position in this list.
+        display: the :class:`~torchrecon.devices.protocols.Display` that shows the monitor images.
+        turntable: a :class:`~torchrecon.devices.protocols.Turntable` or None (object fixed).
+        rig: calibration to write into the manifest (else what the devices report).
+        monitor_positions: monitor position indices (default all calibrated positions, or 0).
+        angles: turntable angles in radians (default the turntable's ``default_angles()``, or 0).
+        encoding: ``png16``, ``png8`` or ``npy``.
+        settle_s: seconds to wait after a monitor image is shown before capturing.
+        burst: images averaged per frame (noise falls as ``1/sqrt(burst)``).
+        timeout_s: the limit of every device wait; None: each device's own (set when it was
+            opened: the URI's ``timeout`` option or the session's ``DeviceContext.timeout_s``).
+        resume: continue an interrupted acquisition in ``out`` (same plan), taking only
+            the frames not yet written.
+        overwrite: replace whatever capture ``out`` holds.
+        device_names: URIs of the devices, kept in ``acquire.json``.
+        ask: ``ask(message, timeout)`` for what a person must do (move the monitor); default
+            a terminal prompt.
+        report: where warnings go as they happen (default ``tqdm.write``).
+
+    Returns:
+        ``(manifest, report)``: the final ``capture.json`` (``source`` = ``"acquire"``) and what
+        was done.
+
+    Raises:
+        DeviceError: a device failed or timed out (what was taken stays; rerun with ``resume``).
+    """
+    t0 = time.perf_counter()
+    out = Path(out)
+    cameras = list(cameras)
+    _check_options(cameras, burst, settle_s, timeout_s)
+    say = report or tqdm.write
+    cam_calibs, monitor, tt_axis = _known_calibration(
+        rig or RigCalib(), cameras, display, turntable
+    )
+    mframes, pairs, plan_patterns, positions = _planned_views(
+        plan, encoding, len(cameras), monitor, monitor_positions, angles, turntable
+    )
+    s = _Session(
+        out=out,
+        cameras=cameras,
+        display=display,
+        turntable=turntable,
+        cam_calibs=cam_calibs,
+        monitor=monitor,
+        tt_axis=tt_axis,
+        planned_pairs=pairs,
+        plan_patterns=plan_patterns,
+        monitor_positions=positions,
+        devices=device_names
+        or {
+            "cameras": [getattr(c, "name", "?") for c in cameras],
+            "display": getattr(display, "name", "?"),
+            "turntable": None if turntable is None else getattr(turntable, "name", "?"),
+        },
+        encoding=encoding,
+        settle_s=settle_s,
+        burst=burst,
+        timeout_s=timeout_s,
+    )
+    s.warnings, old_manifest = _prepare_folder(out, s.planned, encoding, resume, overwrite)
+    if old_manifest is not None:
+        _adopt_old_manifest(s, old_manifest)
+    shape, gamma, fallback = _monitor_shape(s)
+    s.done = {
+        r.index for r in s.planned if resume and _frame_ok(out / r.file, cam_calibs[r.camera])
+    }
+    skipped = len(s.done)
+    # Keep the shown monitor images with the capture (once each), as simulate does.
+    store_monitor_images(out, mframes, lambda m: _load_monitor_image(m, shape, gamma, fallback))
+    for dev in [*cameras, display, turntable]:
+        if dev is not None and hasattr(dev, "manifest_extra"):
+            for k, v in dev.manifest_extra().items():
+                s.extra.setdefault(k, v)
+    s.save_state(False)
+    if all(c is not None for c in s.cam_calibs):
+        s.manifest_now().save(out)
+
+    bar = tqdm(
+        total=len(pairs), initial=skipped, desc="acquire", unit="frame", disable=not progress
+    )
     try:
-        for (p, a), items in groups.items():
-            if p != cur_pos and (len(monitor_positions) > 1 or p != 0):
-                if not display.move_to_position(p, timeout_s):
-                    ask(
-                        f"move the monitor to calibrated position {p}, then press Enter",
-                        human_timeout_s,
-                    )
-            cur_pos = p
-            if turntable is not None and a != cur_angle:
-                reached = float(turntable.rotate_to(a, timeout_s))
-                if abs(reached - a) > ANGLE_TOLERANCE:
-                    raise DeviceError(
-                        f"turntable {turntable.name}: asked for {a:.4f} rad, it reports {reached:.4f} rad"
-                    )
-                cur_angle = a
-            by_image: dict[int, tuple[MonitorFrame, list[FrameRecord]]] = {}
-            for rec, m in items:
-                by_image.setdefault(id(m), (m, []))[1].append(rec)
-            for m, recs in by_image.values():
-                image = _load_monitor_image(m, shape, gamma, fallback)
-                display.show(image, timeout_s)
-                if settle_s > 0:
-                    sleep(settle_s)
-                shown_max = float(image.max())
-                for rec in recs:
-                    cam = cameras[rec.camera]
-                    if burst > 1:
-                        stack = cam.capture_burst(burst, rec, timeout_s)
-                        img = stack.to(torch.float32).mean(0)
-                    else:
-                        img = cam.capture(rec, timeout_s)
-                    if img.dim() != 3 or img.shape[-1] != 3:
-                        raise DeviceError(
-                            f"camera {cam.name}: expected an (H, W, 3) image, found {tuple(img.shape)}"
-                        )
-                    if not bool(torch.isfinite(img).all()):
-                        raise DeviceError(
-                            f"camera {cam.name}: frame {rec.index} has NaN/Inf pixels"
-                        )
-                    h, w = int(img.shape[0]), int(img.shape[1])
-                    calib = cam_calibs[rec.camera]
-                    if calib is None:
-                        calib = cam_calibs[rec.camera] = _placeholder_camera(rec.camera, h, w)
-                        say(
-                            f"acquire: camera {rec.camera} ({cam.name}) is uncalibrated; capture.json "
-                            "gets a placeholder K until 'torchrecon calibrate camera' is run"
-                        )
-                    elif (h, w) != (calib.height, calib.width):
-                        raise DeviceError(
-                            f"camera {cam.name}: frame {rec.index} is {w}x{h}, the calibration "
-                            f"says {calib.width}x{calib.height}"
-                        )
-                    write_frame(out, rec, img.clamp(0.0, 1.0), encoding)
-                    done.add(rec.index)
-                    taken += 1
-                    manifest_now().save(out)
-                    for line in frame_warnings(rec, img, shown_max):
-                        warnings.append(line)
-                        say(line)
-                    bar.update(1)
+        taken = _run_frames(s, ask or ask_terminal, human_timeout_s, say, sleep, bar)
     except DeviceError as exc:
-        save_state(False)
+        s.save_state(False)
         raise DeviceError(
-            f"{exc}; {len(done)} of {len(planned)} frames are saved in {out}: fix the device "
+            f"{exc}; {len(s.done)} of {len(pairs)} frames are saved in {out}: fix the device "
             "and rerun with --resume"
         ) from None
     except BaseException:
-        save_state(False)
+        s.save_state(False)
         raise
     finally:
         bar.close()
 
-    manifest = manifest_now()
+    manifest = s.manifest_now()
     manifest.save(out)
-    save_state(True)
-    return manifest, AcquireReport(len(planned), taken, skipped, warnings, time.perf_counter() - t0)
+    s.save_state(True)
+    return manifest, AcquireReport(len(pairs), taken, skipped, s.warnings, time.perf_counter() - t0)
 
 
 def acquire_tof(
-    sensor: Any, out: str | os.PathLike, frames: int = 1, timeout_s: float | None = None
+    sensor: ToFSensor, out: str | os.PathLike, frames: int = 1, timeout_s: float | None = None
 ):
     """Take ``frames`` ToF frames from ``sensor`` and save their average as one ToFFrame ``.npz``.
 
@@ -504,29 +606,12 @@ def acquire_tof(
     return frame
 
 
-def load_rig_calib(path: str | os.PathLike | None) -> RigCalib:
-    """A :class:`RigCalib` from a rig file (``torchrecon.rig`` JSON, see docs/rig.md) or a
-    capture folder / ``capture.json`` whose calibration is reused."""
-    if path is None:
-        return RigCalib()
-    p = Path(path)
-    if p.is_dir() or p.name == MANIFEST_NAME:
-        m = CaptureManifest.load(p)
-        return RigCalib(m.cameras, m.monitor, m.turntable)
-    from torchrecon.capture.rig import RigFile
-
-    rf = RigFile.load(p)
-    return RigCalib(rf.cameras or None, rf.monitor, rf.turntable)
-
-
 __all__ = [
     "STATE_NAME",
-    "RigCalib",
     "AcquireReport",
     "plan_records",
     "frame_warnings",
     "read_state",
     "acquire_capture",
     "acquire_tof",
-    "load_rig_calib",
 ]

@@ -17,9 +17,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from torchrecon.capture.format import CameraCalib, CaptureManifest, MonitorCalib
+from torchrecon.capture.format import (
+    MANIFEST_NAME,
+    CameraCalib,
+    CaptureManifest,
+    MonitorCalib,
+    rig_calibration,
+)
 from torchrecon.errors import CalibrationError, FormatError
 from torchrecon.fileio import atomic_write_json, read_json
+from torchrecon.sim.scenes import load_rig
 
 RIG_FORMAT = "torchrecon.rig"
 RIG_VERSION = 1
@@ -121,4 +128,50 @@ def apply_to_capture(capture_dir: str | os.PathLike, rig: RigFile) -> Path:
     return m.save(capture_dir)
 
 
-__all__ = ["RIG_FORMAT", "RIG_VERSION", "RigFile", "apply_to_capture"]
+@dataclass
+class RigCalib:
+    """The calibration a command takes from ``--rig`` (cameras, monitor, turntable axis).
+
+    Any field left None is asked from the devices (``Camera.calibration()``,
+    ``Display.monitor_calib()``, ``Turntable.axis()``).
+    """
+
+    cameras: list[CameraCalib] | None = None
+    monitor: MonitorCalib | None = None
+    turntable: dict | None = None
+
+    @classmethod
+    def from_virtual_rig(cls, rig: Any) -> RigCalib:
+        """From a virtual-lab :class:`~torchrecon.sim.scenes.Rig` (exact calibration)."""
+        cameras, monitor, turntable = rig_calibration(rig)
+        return cls(cameras, monitor, turntable)
+
+
+def load_rig_calib(path: str | os.PathLike | None) -> RigCalib:
+    """The one reader behind every ``--rig``: the calibration in ``path``.
+
+    ``path`` is a rig file (``torchrecon.rig`` JSON, as ``torchrecon calibrate`` writes it),
+    a capture folder or ``capture.json`` whose calibration is reused, or a virtual-lab rig or
+    scene YAML (its exact calibration). None gives an empty :class:`RigCalib`.
+
+    Raises:
+        FormatError: the file is none of these, or is malformed (naming the file and field).
+    """
+    if path is None:
+        return RigCalib()
+    p = Path(path)
+    if p.is_dir() or p.name == MANIFEST_NAME:
+        m = CaptureManifest.load(p)
+        return RigCalib(m.cameras, m.monitor, m.turntable)
+    if p.suffix.lower() in (".yaml", ".yml"):
+        return RigCalib.from_virtual_rig(load_rig(p))
+    if p.suffix.lower() != ".json":
+        raise FormatError(
+            f"--rig {p}: expected a rig file (.json), a capture folder or a rig/scene YAML, "
+            f"found suffix {p.suffix or '(none)'!r}"
+        )
+    rf = RigFile.load(p)
+    return RigCalib(rf.cameras or None, rf.monitor, rf.turntable)
+
+
+__all__ = ["RIG_FORMAT", "RIG_VERSION", "RigFile", "RigCalib", "apply_to_capture", "load_rig_calib"]

@@ -217,7 +217,8 @@ def apply_config(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from torchrecon.capture.acquire import acquire_capture, load_rig_calib
+    from torchrecon.capture.acquire import acquire_capture
+    from torchrecon.capture.rig import load_rig_calib
     from torchrecon.devices.base import DeviceContext, open_camera, open_display, open_turntable
 
     apply_config(args)

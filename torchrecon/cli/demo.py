@@ -45,6 +45,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from torchrecon.capture import Capture
+    from torchrecon.capture.rig import RigCalib
     from torchrecon.capture.simulate import prepare_output, simulate_capture
     from torchrecon.cli.patterns import write_plan_folder
     from torchrecon.errors import TorchreconError
@@ -84,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
 
     # 2. environment matting from a compressive plan
     plan = make_plan(mon.n_rows, mon.n_cols, args.images, regions=4, seed=0)
-    write_plan_folder(scene.rig, plan, out / "plan", progress=False)
+    write_plan_folder(RigCalib.from_virtual_rig(scene.rig), plan, out / "plan", progress=False)
     simulate_capture(scene, out / "matting_capture", [str(out / "plan")], cameras=[0],
                      monitor_positions=[0], angles=[0], progress=False)  # fmt: skip
     t1 = time.perf_counter()

@@ -5,6 +5,10 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from torchrecon.capture.rig import RigCalib
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -20,7 +24,12 @@ def register(sub: argparse._SubParsersAction) -> None:
             "with 'torchrecon matte'."
         ),
     )
-    p.add_argument("--rig", type=Path, required=True, help="rig or scene YAML (cameras + monitor)")
+    p.add_argument(
+        "--rig",
+        type=Path,
+        required=True,
+        help="rig file (calibrate writes it), a calibrated capture, or a rig/scene YAML (cameras + monitor)",
+    )
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--images", type=int, help="total photographs M (black/white/grey included)")
     g.add_argument("--full", action="store_true", help="every frame of both periods (DFT baseline)")
@@ -50,7 +59,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def write_plan_folder(
-    rig,
+    rig: RigCalib,
     plan,
     out: Path,
     *,
@@ -60,6 +69,9 @@ def write_plan_folder(
     progress: bool = True,
 ):
     """Write ``plan`` for ``rig`` into ``out`` (monitor PNGs + capture.json); returns the manifest.
+
+    ``rig`` is the calibration (:func:`torchrecon.capture.rig.load_rig_calib` reads it from a
+    rig file, a capture or a virtual-lab YAML); it must hold the monitor and the cameras.
 
     Each monitor image is written atomically; capture.json last, so an interrupted run leaves
     no manifest.
@@ -71,7 +83,6 @@ def write_plan_folder(
         CaptureManifest,
         FrameRecord,
         frame_suffix,
-        rig_calibration,
     )
     from torchrecon.errors import TorchreconError
     from torchrecon.fileio import write_image
@@ -83,6 +94,11 @@ def write_plan_folder(
         raise TorchreconError(f"output {out} already holds a capture.json; pass --overwrite")
     out.mkdir(parents=True, exist_ok=True)
     mon = rig.monitor
+    if mon is None or not rig.cameras:
+        raise TorchreconError(
+            "patterns --rig: expected a rig with the monitor and the cameras calibrated, found "
+            f"{'no monitor' if mon is None else 'no cameras'} (run 'torchrecon calibrate' first)"
+        )
     suffix = frame_suffix(encoding)
     records = []
     enc = "png8" if bits == 8 else "png16"
@@ -107,12 +123,11 @@ def write_plan_folder(
     bar.close()
     patterns = plan.to_json()
     patterns["display"] = {"bits": int(bits), "gamma": float(mon.gamma), "precompensated": True}
-    cameras, monitor_calib, turntable = rig_calibration(rig)
     manifest = CaptureManifest(
-        cameras=cameras,
+        cameras=list(rig.cameras),
         frames=records,
-        monitor=monitor_calib,
-        turntable=turntable,
+        monitor=mon,
+        turntable=rig.turntable,
         patterns=patterns,
         encoding=encoding,
         source="patterns",
@@ -123,12 +138,18 @@ def write_plan_folder(
 
 
 def run(args: argparse.Namespace) -> int:
+    from torchrecon.capture.rig import load_rig_calib
+    from torchrecon.errors import TorchreconError
     from torchrecon.matting.plan import make_plan
-    from torchrecon.sim.scenes import load_rig
 
     t0 = time.perf_counter()
-    rig = load_rig(args.rig)
+    rig = load_rig_calib(args.rig)
     mon = rig.monitor
+    if mon is None:
+        raise TorchreconError(
+            f"patterns --rig {args.rig}: expected a rig with a calibrated monitor, found none "
+            "(run 'torchrecon calibrate monitor' first)"
+        )
     plan = make_plan(
         mon.n_rows,
         mon.n_cols,

@@ -2,45 +2,18 @@
 
 ``rotate_to`` prints "turn the table to X degrees and press Enter" and waits for Enter, at most
 ``timeout`` seconds (``manual:?timeout=600``, default 600): a person may be slow, but no wait is
-endless. :func:`ask_terminal` is the prompt, also used by ``acquire`` when the monitor must be
+endless. :func:`~torchrecon.devices.prompt.ask_terminal` is the prompt, also used by ``acquire`` when the monitor must be
 moved by hand.
 """
 
 from __future__ import annotations
 
 import math
-import select
-import sys
 from collections.abc import Callable
 
 from torchrecon.devices.base import DeviceContext, DeviceURI, TurntableBase
+from torchrecon.devices.prompt import ask_terminal
 from torchrecon.errors import DeviceError
-
-
-def ask_terminal(message: str, timeout_s: float | None = 600.0) -> str:
-    """Print ``message`` and wait for a line on stdin, at most ``timeout_s`` seconds.
-
-    Raises:
-        DeviceError: nobody answered in time, or stdin is closed (not interactive).
-    """
-    print(f"{message} ", end="", file=sys.stderr, flush=True)
-    stream = sys.stdin
-    if stream is None or stream.closed:
-        raise DeviceError(f"manual step: '{message}' needs a person at the terminal (stdin closed)")
-    try:
-        fileno = stream.fileno()
-    except (OSError, ValueError, AttributeError):
-        fileno = None
-    if fileno is not None and timeout_s is not None:
-        ready, _, _ = select.select([stream], [], [], float(timeout_s))
-        if not ready:
-            raise DeviceError(
-                f"manual step: nobody pressed Enter within {timeout_s:g} s ({message})"
-            )
-    line = stream.readline()
-    if line == "":
-        raise DeviceError(f"manual step: '{message}' got end of input (run it from a terminal)")
-    return line.strip()
 
 
 class ManualTurntable(TurntableBase):
