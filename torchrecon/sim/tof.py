@@ -433,6 +433,146 @@ class _Geometry:
         return tbest, normal, attrs
 
 
+@dataclass
+class _SubRays:
+    """Per-sub-ray state of :meth:`ToFScene.trace`'s march, ``(N,)`` tensors (``(N, 3)`` for
+    points and directions): where each ray is, what it has travelled through, and what it has
+    collected (the opaque return ``amp``/``rng`` and the first glass surface's specular return
+    ``spec``/``spec_range``)."""
+
+    o: torch.Tensor
+    d: torch.Tensor
+    s_geo: torch.Tensor  # geometric path length so far
+    s_opt: torch.Tensor  # optical path length so far
+    absorb: torch.Tensor  # integrated absorption coefficient x length
+    glass_len: torch.Tensor
+    trans: torch.Tensor  # Fresnel transmittance product
+    inside: torch.Tensor  # bool: inside glass
+    ior_cur: torch.Tensor
+    alpha_cur: torch.Tensor
+    first_id: torch.Tensor
+    first_pt: torch.Tensor
+    spec: torch.Tensor
+    spec_range: torch.Tensor
+    amp: torch.Tensor
+    rng: torch.Tensor
+    crossed: torch.Tensor  # bool: has met a glass surface
+    adv: torch.Tensor  # origin advance after an interface (counted in the path)
+
+    @property
+    def n(self) -> int:
+        return self.o.shape[0]
+
+    @classmethod
+    def start(cls, o: torch.Tensor, d: torch.Tensor) -> _SubRays:
+        N, dtype, device = o.shape[0], o.dtype, o.device
+        zeros = torch.zeros(N, dtype=dtype, device=device)
+        return cls(
+            o=o,
+            d=d,
+            s_geo=zeros.clone(),
+            s_opt=zeros.clone(),
+            absorb=zeros.clone(),
+            glass_len=zeros.clone(),
+            trans=torch.ones_like(zeros),
+            inside=torch.zeros(N, dtype=torch.bool, device=device),
+            ior_cur=torch.ones_like(zeros),
+            alpha_cur=zeros.clone(),
+            first_id=torch.full((N,), NONE_ID, dtype=torch.long, device=device),
+            first_pt=torch.full((N, 3), float("nan"), dtype=dtype, device=device),
+            spec=zeros.clone(),
+            spec_range=zeros.clone(),
+            amp=zeros.clone(),
+            rng=torch.full_like(zeros, float("nan")),
+            crossed=torch.zeros(N, dtype=torch.bool, device=device),
+            adv=torch.zeros_like(zeros),
+        )
+
+    def travel(self, alive, oa, da, t, miss, attrs, first: bool) -> torch.Tensor:
+        """Book the segment just travelled by the ``alive`` rays; returns the hit points."""
+        tt = torch.where(miss, torch.zeros_like(t), t)
+        p = oa + tt.unsqueeze(-1) * da
+        tt = torch.where(miss, tt, tt + self.adv[alive])
+        ins = self.inside[alive]
+        self.s_geo[alive] += tt
+        self.s_opt[alive] += tt * torch.where(ins, self.ior_cur[alive], torch.ones_like(tt))
+        self.absorb[alive] += tt * torch.where(ins, self.alpha_cur[alive], torch.zeros_like(tt))
+        self.glass_len[alive] += torch.where(ins, tt, torch.zeros_like(tt))
+        if first:
+            self.first_id[alive] = torch.where(
+                miss, self.first_id[alive], attrs[:, 4].round().long()
+            )
+            self.first_pt[alive] = torch.where(miss.unsqueeze(-1), self.first_pt[alive], p)
+        return p
+
+    def end_on_opaque(self, alive, end, cos, attrs, sen) -> None:
+        """Opaque hits end the sub-ray: its diffuse return, attenuated both ways."""
+        idx = alive[end]
+        if idx.numel():
+            tr = self.trans[idx] * torch.exp(-self.absorb[idx])
+            dist = self.s_geo[idx].clamp_min(1e-3)
+            self.amp[idx] = sen.amplitude_scale * attrs[end, 3] * cos[end] / dist**2 * tr**2
+            self.rng[idx] = self.s_opt[idx]
+
+    def cross_glass(self, idx_g, da, n, p, cos, attrs, sen) -> torch.Tensor:
+        """Glass hits: Fresnel, the specular return (first glass surface only), refraction.
+        Returns the rays still alive."""
+        if not idx_g.numel():
+            return idx_g
+        ins_g = self.inside[idx_g]
+        ior = attrs[:, 1]
+        eta = torch.where(ins_g, ior, 1.0 / ior)
+        Ft = fresnel_transmittance(cos, eta)
+        new = ~self.crossed[idx_g]
+        if bool(new.any()):
+            ng = idx_g[new]
+            dist = self.s_geo[ng].clamp_min(1e-3)
+            c1 = cos[new]
+            self.spec[ng] = (
+                sen.amplitude_scale
+                * sen.specular_ks
+                * (1 - Ft[new])
+                * c1**sen.specular_shininess
+                / dist**2
+            )
+            self.spec_range[ng] = self.s_opt[ng]
+            self.crossed[ng] = True
+        d_new, tir = refract(da, n, eta)
+        self.trans[idx_g] *= torch.where(tir, torch.ones_like(Ft), Ft)
+        now_inside = ins_g ^ ~tir
+        self.inside[idx_g] = now_inside
+        self.ior_cur[idx_g] = torch.where(now_inside, ior, torch.ones_like(ior))
+        self.alpha_cur[idx_g] = torch.where(now_inside, attrs[:, 2], torch.zeros_like(ior))
+        self.o[idx_g] = p + 1e-5 * d_new
+        self.adv[idx_g] = 1e-5
+        self.d[idx_g] = d_new
+        return idx_g
+
+    def result(self, T_world_cam: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The per-sub-ray outputs of :meth:`ToFScene.trace`, flat ``(N, ...)``."""
+        # one-pass transmittance of the rays that reached an opaque surface
+        trans, crossed = self.trans, self.crossed
+        tr1 = torch.where(
+            torch.isfinite(self.rng), trans * torch.exp(-self.absorb), torch.zeros_like(trans)
+        )
+        total = self.amp + self.spec
+        rng_mix = torch.where(
+            total > 0,
+            (self.amp * torch.nan_to_num(self.rng) + self.spec * self.spec_range)
+            / total.clamp_min(1e-30),
+            torch.full_like(total, float("nan")),
+        )
+        return {
+            "amplitude": total,
+            "range": rng_mix,
+            "object_id": self.first_id,
+            "crossed_glass": crossed,
+            "transmittance": torch.where(crossed, tr1, torch.ones_like(tr1)),
+            "glass_length": self.glass_len,
+            "first_point": transform_points(se3_inverse(T_world_cam), self.first_pt),
+        }
+
+
 # ---------------------------------------------------------------------------------- the scene
 @dataclass
 class ToFScene:
@@ -458,108 +598,26 @@ class ToFScene:
         ``glass_length``, ``first_point`` (world, ``(H, W, S, 3)``).
         """
         cam = self.camera(T_world_cam)
-        dtype, device = cam.dtype, cam.device
-        sen = self.sensor
-        offsets = stratified_offsets(supersample, dtype=dtype, device=device)
+        offsets = stratified_offsets(supersample, dtype=cam.dtype, device=cam.device)
         o, d = cam.pixel_rays(offsets)
         H, W, S = cam.height, cam.width, offsets.shape[0]
-        o, d = o.reshape(-1, 3).clone(), d.reshape(-1, 3).clone()
-        N = o.shape[0]
-        geo = _Geometry(self, dtype, device)
-
-        zeros = torch.zeros(N, dtype=dtype, device=device)
-        s_geo, s_opt, absorb, glass_len = zeros.clone(), zeros.clone(), zeros.clone(), zeros.clone()
-        trans = torch.ones_like(zeros)
-        inside = torch.zeros(N, dtype=torch.bool, device=device)
-        ior_cur, alpha_cur = torch.ones_like(zeros), zeros.clone()
-        first_id = torch.full((N,), NONE_ID, dtype=torch.long, device=device)
-        first_pt = torch.full((N, 3), float("nan"), dtype=dtype, device=device)
-        spec = zeros.clone()
-        spec_range = zeros.clone()
-        amp = zeros.clone()
-        rng = torch.full_like(zeros, float("nan"))
-        crossed = torch.zeros(N, dtype=torch.bool, device=device)
-        adv = torch.zeros_like(zeros)  # origin advance after an interface (counted in the path)
-        alive = torch.arange(N, device=device)
+        rays = _SubRays.start(o.reshape(-1, 3).clone(), d.reshape(-1, 3).clone())
+        geo = _Geometry(self, cam.dtype, cam.device)
+        alive = torch.arange(rays.n, device=cam.device)
         for step in range(max_steps):
             if alive.numel() == 0:
                 break
-            oa, da = o[alive], d[alive]
+            oa, da = rays.o[alive], rays.d[alive]
             t, n, attrs = geo.nearest(oa, da)
-            is_glass = attrs[:, 0] > 0.5
             miss = ~torch.isfinite(t)
-            tt = torch.where(miss, torch.zeros_like(t), t)
-            p = oa + tt.unsqueeze(-1) * da
-            tt = torch.where(miss, tt, tt + adv[alive])
-            # path bookkeeping for the segment just travelled
-            ins = inside[alive]
-            s_geo[alive] += tt
-            s_opt[alive] += tt * torch.where(ins, ior_cur[alive], torch.ones_like(tt))
-            absorb[alive] += tt * torch.where(ins, alpha_cur[alive], torch.zeros_like(tt))
-            glass_len[alive] += torch.where(ins, tt, torch.zeros_like(tt))
-            if step == 0:
-                first_id[alive] = torch.where(miss, first_id[alive], attrs[:, 4].round().long())
-                first_pt[alive] = torch.where(miss.unsqueeze(-1), first_pt[alive], p)
+            p = rays.travel(alive, oa, da, t, miss, attrs, first=step == 0)
             cos = (-(da * n).sum(-1)).abs().clamp(0.0, 1.0)
-            # opaque hits end the sub-ray
-            end = ~miss & ~is_glass
-            idx_end = alive[end]
-            if idx_end.numel():
-                tr = trans[idx_end] * torch.exp(-absorb[idx_end])
-                dist = s_geo[idx_end].clamp_min(1e-3)
-                amp[idx_end] = sen.amplitude_scale * attrs[end, 3] * cos[end] / dist**2 * tr**2
-                rng[idx_end] = s_opt[idx_end]
-            # glass hits: Fresnel, specular (first glass surface only), refraction
+            is_glass = attrs[:, 0] > 0.5
+            rays.end_on_opaque(alive, ~miss & ~is_glass, cos, attrs, self.sensor)
             g = ~miss & is_glass
-            idx_g = alive[g]
-            if idx_g.numel():
-                ins_g = inside[idx_g]
-                ior = attrs[g, 1]
-                eta = torch.where(ins_g, ior, 1.0 / ior)
-                Ft = fresnel_transmittance(cos[g], eta)
-                new = ~crossed[idx_g]
-                if bool(new.any()):
-                    ng = idx_g[new]
-                    dist = s_geo[ng].clamp_min(1e-3)
-                    c1 = cos[g][new]
-                    spec[ng] = (
-                        sen.amplitude_scale
-                        * sen.specular_ks
-                        * (1 - Ft[new])
-                        * c1**sen.specular_shininess
-                        / dist**2
-                    )
-                    spec_range[ng] = s_opt[ng]
-                    crossed[ng] = True
-                d_new, tir = refract(da[g], n[g], eta)
-                trans[idx_g] *= torch.where(tir, torch.ones_like(Ft), Ft)
-                now_inside = ins_g ^ ~tir
-                inside[idx_g] = now_inside
-                ior_cur[idx_g] = torch.where(now_inside, ior, torch.ones_like(ior))
-                alpha_cur[idx_g] = torch.where(now_inside, attrs[g, 2], torch.zeros_like(ior))
-                o[idx_g] = p[g] + 1e-5 * d_new
-                adv[idx_g] = 1e-5
-                d[idx_g] = d_new
-            alive = idx_g
-        # one-pass transmittance of the rays that reached an opaque surface
-        tr1 = torch.where(torch.isfinite(rng), trans * torch.exp(-absorb), torch.zeros_like(trans))
-        total = amp + spec
-        rng_mix = torch.where(
-            total > 0,
-            (amp * torch.nan_to_num(rng) + spec * spec_range) / total.clamp_min(1e-30),
-            torch.full_like(total, float("nan")),
-        )
-        first_pt_cam = transform_points(se3_inverse(T_world_cam), first_pt)
-        shape = (H, W, S)
-        return {
-            "amplitude": total.reshape(shape),
-            "range": rng_mix.reshape(shape),
-            "object_id": first_id.reshape(shape),
-            "crossed_glass": crossed.reshape(shape),
-            "transmittance": torch.where(crossed, tr1, torch.ones_like(tr1)).reshape(shape),
-            "glass_length": glass_len.reshape(shape),
-            "first_point": first_pt_cam.reshape(H, W, S, 3),
-        }
+            alive = rays.cross_glass(alive[g], da[g], n[g], p[g], cos[g], attrs[g], self.sensor)
+        out = rays.result(T_world_cam)
+        return {k: v.reshape(H, W, S, *v.shape[1:]) for k, v in out.items()}
 
     def render(
         self,

@@ -339,26 +339,12 @@ def _split_defects(mask: np.ndarray, p: SegmentParams, depth: int = 2) -> list[n
     return out
 
 
-def segment(frame: ToFFrame, params: SegmentParams | None = None) -> Segmentation:
-    """Find the candidate regions of one frame (see the module docstring).
-
-    Args:
-        frame: the ToF frame; pixels with NaN depth are masked (they never seed a candidate).
-        params: settings; defaults from :class:`SegmentParams`.
-
-    Returns:
-        A :class:`Segmentation`; an image without dark regions gives an empty candidate list.
-    """
-    p = params or SegmentParams()
-    amp = frame.amplitude.detach().cpu().numpy().astype(np.float32)
-    valid_t = frame.valid
-    valid = valid_t.cpu().numpy()
-    # pixels with an amplitude take part in the intensity segmentation even where the sensor
-    # gave no depth (glass rims seen at grazing angles are too dark for a range but are part of
-    # the shadow); the 3D tests below use ``valid``
-    seen = np.isfinite(amp) & (amp > 0)
+def _dark_regions(
+    amp: np.ndarray, seen: np.ndarray, dark: bool, p: SegmentParams
+) -> tuple[list[np.ndarray], np.ndarray, float]:
+    """The regions darker than their surroundings at both pyramid levels: ``(regions (H, W)
+    bool each, the enhanced ratio image (H, W), the seed threshold)``."""
     H, W = amp.shape
-    dark = bool(amp[valid & seen].mean() < p.dark_mean) if (valid & seen).any() else False
     cap = p.ratio_max_dark if dark else p.ratio_max
     ratio = enhance(amp, seen, p.background_size)
     t0 = min(_otsu(ratio[seen]) if seen.any() else cap, cap)
@@ -390,7 +376,74 @@ def segment(frame: ToFFrame, params: SegmentParams | None = None) -> Segmentatio
         r = lab == k
         if (r & dark1_up).sum() >= p.pyramid_overlap * r.sum():
             regions.append(r)
-    n_initial = len(regions)
+    return regions, ratio, t0
+
+
+def _candidate(
+    r: np.ndarray,
+    valid: np.ndarray,
+    pts: np.ndarray,
+    ratio: np.ndarray,
+    p: SegmentParams,
+    device: torch.device,
+) -> Candidate:
+    """The :class:`Candidate` of one region ``r (H, W)``, with ``omitted`` set by the first
+    shape test it fails."""
+    H, W = r.shape
+    area = int(r.sum())
+    ys, xs = np.nonzero(r)
+    sol = _solidity(r)
+    vmask = r & valid
+    vf = float(vmask.sum()) / max(area, 1)
+    q = pts[vmask]
+    if q.shape[0] >= 4:
+        sd = q.std(axis=0)
+        vol = float(np.prod(np.maximum(2 * sd, 1e-3)))
+        density = q.shape[0] / vol
+    else:
+        density = 0.0
+    cand = Candidate(
+        mask=torch.from_numpy(r).to(device),
+        centroid=(float(xs.mean()), float(ys.mean())),
+        bbox=(int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1),
+        area=area,
+        solidity=sol,
+        density=density,
+        valid_fraction=vf,
+        mean_ratio=float(ratio[r].mean()),
+    )
+    if area < p.min_area:
+        cand.omitted = "small"
+    elif area > p.max_area_fraction * H * W:
+        cand.omitted = "large"
+    elif sol < p.min_solidity:
+        cand.omitted = "convexity"
+    elif vf < p.min_valid_fraction:
+        cand.omitted = "invalid_points"
+    elif density < p.min_density:
+        cand.omitted = "density"
+    return cand
+
+
+def segment(frame: ToFFrame, params: SegmentParams | None = None) -> Segmentation:
+    """Find the candidate regions of one frame (see the module docstring).
+
+    Args:
+        frame: the ToF frame; pixels with NaN depth are masked (they never seed a candidate).
+        params: settings; defaults from :class:`SegmentParams`.
+
+    Returns:
+        A :class:`Segmentation`; an image without dark regions gives an empty candidate list.
+    """
+    p = params or SegmentParams()
+    amp = frame.amplitude.detach().cpu().numpy().astype(np.float32)
+    valid = frame.valid.cpu().numpy()
+    # pixels with an amplitude take part in the intensity segmentation even where the sensor
+    # gave no depth (glass rims seen at grazing angles are too dark for a range but are part of
+    # the shadow); the 3D tests below use ``valid``
+    seen = np.isfinite(amp) & (amp > 0)
+    dark = bool(amp[valid & seen].mean() < p.dark_mean) if (valid & seen).any() else False
+    regions, ratio, t0 = _dark_regions(amp, seen, dark, p)
     depth = frame.depth.detach().cpu().numpy()
     pieces = []
     for r in regions:
@@ -398,49 +451,15 @@ def segment(frame: ToFFrame, params: SegmentParams | None = None) -> Segmentatio
             for q in _merge(_split_region(rd, p), p):
                 pieces.extend(_split_defects(q, p))
     pts = frame.points.detach().cpu().numpy()
-    kept, omitted = [], []
     dev = frame.amplitude.device
-    for r in pieces:
-        area = int(r.sum())
-        ys, xs = np.nonzero(r)
-        sol = _solidity(r)
-        vmask = r & valid
-        vf = float(vmask.sum()) / max(area, 1)
-        q = pts[vmask]
-        if q.shape[0] >= 4:
-            sd = q.std(axis=0)
-            vol = float(np.prod(np.maximum(2 * sd, 1e-3)))
-            density = q.shape[0] / vol
-        else:
-            density = 0.0
-        cand = Candidate(
-            mask=torch.from_numpy(r).to(dev),
-            centroid=(float(xs.mean()), float(ys.mean())),
-            bbox=(int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1),
-            area=area,
-            solidity=sol,
-            density=density,
-            valid_fraction=vf,
-            mean_ratio=float(ratio[r].mean()),
-        )
-        if area < p.min_area:
-            cand.omitted = "small"
-        elif area > p.max_area_fraction * H * W:
-            cand.omitted = "large"
-        elif sol < p.min_solidity:
-            cand.omitted = "convexity"
-        elif vf < p.min_valid_fraction:
-            cand.omitted = "invalid_points"
-        elif density < p.min_density:
-            cand.omitted = "density"
-        (omitted if cand.omitted else kept).append(cand)
+    cands = [_candidate(r, valid, pts, ratio, p, dev) for r in pieces]
     return Segmentation(
-        candidates=kept,
-        omitted=omitted,
+        candidates=[c for c in cands if not c.omitted],
+        omitted=[c for c in cands if c.omitted],
         enhanced=torch.from_numpy(ratio).to(device=dev, dtype=frame.amplitude.dtype),
         dark_background=dark,
         threshold=t0,
-        info={"initial_regions": n_initial, "pieces": len(pieces)},
+        info={"initial_regions": len(regions), "pieces": len(pieces)},
     )
 
 
