@@ -113,6 +113,13 @@ def _take(obj: Any, index: int, dim: int) -> Any:
         return type(obj)(_take(v, index, dim) for v in obj)
     if isinstance(obj, dict):
         return {k: _take(v, index, dim) for k, v in obj.items()}
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return dataclasses.replace(
+            obj,
+            **{f.name: _take(getattr(obj, f.name), index, dim) for f in dataclasses.fields(obj)},
+        )
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
     raise TypeError(f"cannot index a {type(obj).__name__} along a batch dimension")
 
 
@@ -203,6 +210,11 @@ class OpTester:
         """Shapes of the output tensors (in :func:`tensors_of` order) for a batch, or None."""
         return None
 
+    def canonical(self, out: Any) -> Any:
+        """The form of an output that ``test_batch`` compares (default: the output itself);
+        e.g. dense weights for a sparse top-K answer whose near-zero slots are arbitrary."""
+        return out
+
     def select(self, out: Any, index: int) -> Any:
         """The ``index``-th item of a batched output, in the form a single call returns."""
         return _take(out, index, self.out_dim)
@@ -230,7 +242,7 @@ class OpTester:
         if self.batch_dims is None:
             pytest.skip(f"{type(self).__name__} takes no batch")
         assert_batch_invariant(
-            self.op,
+            lambda *a: self.canonical(self.op(*a)),
             self.inputs(self.batch_size, torch.device("cpu"), dtype),
             self.batch_dims,
             select=self.select,
