@@ -168,7 +168,7 @@ def gradcheck(
     """``torch.autograd.gradcheck`` of ``op`` on float64 copies of ``inputs`` (floating ones
     require grad); non-floating outputs of ``op`` are dropped before the check."""
     args = [
-        x.detach().to(torch.float64).requires_grad_(True) if x.is_floating_point() else x
+        x.detach().to(torch.float64).clone().requires_grad_(True) if x.is_floating_point() else x
         for x in inputs
     ]
 
