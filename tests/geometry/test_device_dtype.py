@@ -105,6 +105,9 @@ class TestSnellNormal(OpTester):
         t, _ = refract(d, n, 1 / 1.5)
         return d.to(device, dtype), t.to(device, dtype)
 
+    def expected_shapes(self, batch):
+        return [(batch, 3)]
+
     def test_recovers_the_normal(self, device, dtype):
         d, n = incident_pairs(5, seed=3)
         t, _ = refract(d, n, 1 / 1.5)
@@ -127,6 +130,9 @@ class TestFresnelAndFacing(OpTester):
         c = torch.linspace(0.3, 0.95, batch, dtype=F64)
         n, d = unit(randn(batch, 3, seed=4)), unit(randn(batch, 3, seed=5))
         return c.to(device, dtype), n.to(device, dtype), d.to(device, dtype)
+
+    def expected_shapes(self, batch):
+        return [(batch,), (batch, 3)]
 
     def test_normal_incidence_and_orientation(self, device, dtype):
         T = fresnel_transmittance(torch.ones(1, dtype=dtype, device=device), 1 / 1.5)
@@ -177,6 +183,9 @@ class TestRigidTransforms(OpTester):
         aa, t, p = randn(batch, 3, seed=7), randn(batch, 3, seed=8), randn(batch, 5, 3, seed=9)
         return aa.to(device, dtype), t.to(device, dtype), p.to(device, dtype)
 
+    def expected_shapes(self, batch):
+        return [(batch, 4, 4), (batch, 4, 4), (batch, 5, 3), (batch, 5, 3)]
+
     def test_inverse_undoes_the_transform(self, device, dtype):
         aa, t, p = self.inputs(3, device, dtype)
         T, Ti, q, _ = self.op(aa, t, p)
@@ -198,6 +207,9 @@ class TestLookAt(OpTester):
         target = 0.1 * randn(batch, 3, seed=11)
         up = torch.tensor([0.0, 0.0, 1.0], dtype=F64).expand(batch, 3)
         return eye.to(device, dtype), target.to(device, dtype), up.to(device, dtype)
+
+    def expected_shapes(self, batch):
+        return [(batch, 4, 4)]
 
     def test_camera_z_points_at_the_target(self, device, dtype):
         eye, target, up = self.inputs(3, device, dtype)

@@ -8,6 +8,7 @@ import torch
 from tests.op_testing import OpTester, assert_close, assert_follows
 from torchrecon.matting import (
     LineSolution,
+    Matte,
     PartialDFT,
     emitted,
     make_plan,
@@ -274,6 +275,9 @@ class TestEmitted(OpTester):
         x = torch.rand(batch, 4, generator=self.generator(), dtype=torch.float64) * 0.8 + 0.1
         return (x.to(device, dtype),)
 
+    def expected_shapes(self, batch):
+        return [(batch, 4)]
+
     def test_known_values(self, device, dtype):
         v = torch.tensor([0.0, 0.5, 1.0, 2.0], dtype=dtype, device=device)
         want = torch.tensor([0.0, 0.5**2.2, 1.0, 1.0], dtype=dtype, device=device)
@@ -326,3 +330,73 @@ def test_gray_display_image_follows_device_and_dtype(device, dtype):
     img = PLAN.display_image({"kind": "gray", "level": 0.25}, 2.2, dtype=dtype, device=device)
     assert_follows(img, device, dtype)
     assert bool((img == 0.25).all())
+
+
+# ---------------------------------------------------------------------------- the matte
+N_ROWS, N_COLS, K = 10, 8, 3
+
+
+class TestMatteComposite(OpTester):
+    """``Matte.composite_linear`` and ``screen_points``: per pixel, so image rows batch; linear
+    (differentiable) in the light, the ambient, rho and the weights."""
+
+    batch_dims = (0, 0, 0, 0, 0, 0, None)
+    batch_size = 3
+    differentiable = True
+    grad_inputs = (0, 1, 3, 5, 6)
+
+    def op(self, F, rho, row_idx, row_w, col_idx, col_w, light):
+        flags = torch.zeros(F.shape, dtype=torch.uint8, device=F.device)
+        m = Matte(F, rho, row_idx, row_w, col_idx, col_w, flags == 0, flags,
+                  torch.zeros_like(F), N_ROWS, N_COLS)  # fmt: skip
+        return m.composite_linear(light, chunk=7), m.screen_points()
+
+    def inputs(self, batch, device, dtype):
+        g = self.generator(9)
+        h, w, c = batch, 4, 3
+        ri = torch.randint(0, N_ROWS, (h, w, c, K), generator=g)
+        ci = torch.randint(0, N_COLS, (h, w, c, K), generator=g)
+        rw = torch.rand(h, w, c, K, generator=g, dtype=torch.float64)
+        cw = torch.rand(h, w, c, K, generator=g, dtype=torch.float64)
+        rw, cw = rw / rw.sum(-1, keepdim=True), cw / cw.sum(-1, keepdim=True)
+        F = 0.1 * torch.rand(h, w, c, generator=g, dtype=torch.float64)
+        rho = 0.5 + 0.4 * torch.rand(h, w, c, generator=g, dtype=torch.float64)
+        light = torch.rand(N_ROWS, N_COLS, c, generator=g, dtype=torch.float64)
+        f = [x.to(device, dtype) for x in (F, rho, rw, cw, light)]
+        return f[0], f[1], ri.to(device), f[2], ci.to(device), f[3], f[4]
+
+    def expected_shapes(self, batch):
+        return [(batch, 4, 3), (batch, 4, 3, 2)]
+
+    def test_single_line_pixels_see_their_monitor_pixel(self, device, dtype):
+        F, rho, ri, rw, ci, cw, light = self.inputs(2, device, dtype)
+        one = torch.zeros_like(rw)
+        one[..., 0] = 1.0  # all the weight on the first line of each axis
+        out, sp = self.op(F, rho, ri, one, ci, one, light)
+        r, c = ri[..., 0], ci[..., 0]
+        chan = torch.arange(3, device=device).expand_as(r)
+        assert_close(out, F + rho * light[r, c, chan])
+        assert_close(sp, torch.stack([r, c], -1).to(dtype))
+
+    def test_composite_clips_and_applies_the_gamma(self, device, dtype):
+        F, rho, ri, rw, ci, cw, _ = self.inputs(2, device, dtype)
+        flags = torch.zeros(F.shape, dtype=torch.uint8, device=device)
+        m = Matte(
+            F,
+            rho,
+            ri,
+            rw,
+            ci,
+            cw,
+            flags == 0,
+            flags,
+            torch.zeros_like(F),
+            N_ROWS,
+            N_COLS,
+            gamma=2.2,
+        )
+        bg = torch.full((N_ROWS, N_COLS, 3), 0.5, dtype=dtype, device=device)
+        out = m.composite(bg)
+        assert_follows(out, device, dtype)
+        # the weights sum to 1 per axis: a uniform background gives F + rho * 0.5 ** 2.2
+        assert_close(out, (F + rho * 0.5**2.2).clamp(0, 1), rtol=0.0, atol=1e-6)

@@ -147,6 +147,12 @@ class TestTraceRays(OpTester):
         d = torch.nn.functional.normalize(aim - o, dim=-1)
         return o.to(device, dtype), d.to(device, dtype)
 
+    def expected_shapes(self, batch):
+        # monitor_rc, on_monitor, weight, background, first_hit_object, first_t, front_point,
+        # front_normal, back_point, back_normal, final_dir, n_interfaces, tir
+        return [(batch, 2), (batch,), (batch, 1), (batch, 1), (batch,), (batch,), (batch, 3),
+                (batch, 3), (batch, 3), (batch, 3), (batch, 3), (batch,), (batch,)]  # fmt: skip
+
     def test_every_field_follows_the_rays(self, device, dtype):
         r = self.op(*self.inputs(4, device, dtype))
         assert_follows(r, device, dtype)

@@ -23,6 +23,7 @@ from torchrecon.tof.checks import (
     twist_score,
 )
 from torchrecon.tof.match import apply_homography, correspondences, fit_plane, plane_homography
+from torchrecon.tof.reconstruct import table_plane
 
 F64 = torch.float64
 K = torch.tensor([[120.0, 0.0, 40.0], [0.0, 120.0, 30.0], [0.0, 0.0, 1.0]], dtype=F64)
@@ -129,6 +130,9 @@ class TestScores(OpTester):
         q2 = q2 + 0.003 * torch.randn(q2.shape, generator=g, dtype=F64)
         uv2 = uv2 + 0.5 * torch.randn(uv2.shape, generator=g, dtype=F64)
         return tuple(x.to(device, dtype) for x in (q1, q2, uv2, T12, K))
+
+    def expected_shapes(self, batch):
+        return [(), (), (), (), (3,), (), (), (), (2, 2), (2,), (3, 3), (3,)]
 
     def test_opaque_patch_scores_vanish(self, device, dtype):
         q1, q2, uv2 = opaque_patch(12, seed=2)
@@ -243,3 +247,24 @@ def test_blob_triangulation_follows_the_points(device, dtype):
     # the blob lies between camera 2 and the surface it measured (z = 0.8 in view 2)
     z2 = transform_points(torch.linalg.inv(T12), ref)[:, 2]
     assert float(z2.max()) <= 0.8 + 1e-9 and float(z2.min()) > 0.5
+
+
+def test_table_plane_follows_the_device(device, dtype):
+    """A tilted table seen from the origin: the plane's normal points to the camera. The fit is
+    done and returned in float64 whatever the points' dtype (a 3-vector, kept exact)."""
+    H, W = 30, 40
+    v, u = torch.meshgrid(torch.arange(H, dtype=F64), torch.arange(W, dtype=F64), indexing="ij")
+    rays = torch.stack([(u - 20) / 120, (v - 15) / 120, torch.ones_like(u)], -1)
+    n_true = torch.nn.functional.normalize(torch.tensor([0.0, -0.3, -1.0], dtype=F64), dim=0)
+    depth = -0.8 / (rays @ n_true)  # the plane n . x = -0.8, n toward the camera
+    pts = rays * depth[..., None]
+    region = torch.zeros(H, W, dtype=torch.bool)
+    region[12:18, 15:25] = True
+    valid = torch.ones(H, W, dtype=torch.bool)
+    n, c = table_plane(
+        pts.to(device, dtype), valid.to(device), region.to(device), ~valid.to(device)
+    )
+    assert n.device.type == c.device.type == torch.device(device).type
+    assert n.dtype == c.dtype == F64
+    assert_close(n.cpu(), n_true, rtol=0.0, atol=1e-5 if dtype == torch.float32 else 1e-10)
+    assert float(c.cpu() @ n_true) == pytest.approx(-0.8, abs=1e-5)
