@@ -199,6 +199,17 @@ class OpTester:
     batch_atol: float | None = None
     gradcheck_kwargs: dict[str, Any] = {}
 
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        """Generate only the generic tests that apply to this op: a test that would only ever
+        skip is not a test (an op without a batch gets no ``test_batch``, and so on)."""
+        super().__init_subclass__(**kwargs)
+        if cls.expected_shapes is OpTester.expected_shapes:
+            cls.test_cardinality = None  # type: ignore[assignment]
+        if cls.batch_dims is None:
+            cls.test_batch = None  # type: ignore[assignment]
+        if not cls.differentiable:
+            cls.test_gradcheck = None  # type: ignore[assignment]
+
     def op(self, *inputs: Any) -> Any:
         raise NotImplementedError
 
@@ -232,15 +243,12 @@ class OpTester:
 
     def test_cardinality(self) -> None:
         want = self.expected_shapes(self.batch_size)
-        if want is None:
-            pytest.skip(f"{type(self).__name__} states no output shapes")
+        assert want is not None, f"{type(self).__name__}.expected_shapes returned None"
         out = self.op(*self.inputs(self.batch_size, torch.device("cpu"), torch.float32))
         got = [tuple(t.shape) for _, t in tensors_of(out)]
         assert got == [tuple(s) for s in want]
 
     def test_batch(self, dtype: torch.dtype) -> None:
-        if self.batch_dims is None:
-            pytest.skip(f"{type(self).__name__} takes no batch")
         assert_batch_invariant(
             lambda *a: self.canonical(self.op(*a)),
             self.inputs(self.batch_size, torch.device("cpu"), dtype),
@@ -251,8 +259,6 @@ class OpTester:
         )
 
     def test_gradcheck(self, device: torch.device) -> None:
-        if not self.differentiable:
-            pytest.skip(f"{type(self).__name__} is not differentiable")
         args = list(self.inputs(2, device, torch.float64))
         which = (
             set(self.grad_inputs)
