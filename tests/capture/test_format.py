@@ -211,10 +211,19 @@ class TestCaptureManifest:
         assert "turntable.axis_point" in msg and "3 finite numbers" in msg
 
     def test_turntable_round_trip(self, tmp_path):
+        from torchrecon.geometry.turntable import TurntableAxis
+
         m = _manifest()
-        m.turntable = {"axis_point": [0.0, 0.1, 0.0], "axis_dir": [0.0, 0.0, 1.0]}
+        doc = {"axis_point": [0.0, 0.1, 0.0], "axis_dir": [0.0, 0.0, 1.0]}
+        m.turntable = doc  # a mapping assigned later is parsed when written
         m.save(tmp_path)
-        assert CaptureManifest.load(tmp_path).turntable == m.turntable
+        back = CaptureManifest.load(tmp_path).turntable
+        assert isinstance(back, TurntableAxis) and back == TurntableAxis.from_json(doc)
+        assert back.to_json() == doc
+        assert CaptureManifest(m.cameras, m.frames, turntable=doc).turntable == back
+        m.turntable = {"axis_point": [0.0, 0.1, 0.0], "axis_dir": [0.0, 0.0, 0.0]}
+        with pytest.raises(FormatError, match="turntable.axis_dir: expected a non-zero"):
+            m.save(tmp_path)
 
     def test_non_rigid_pose(self, tmp_path):
         def scale(d):

@@ -444,7 +444,11 @@ class TestRigFile:
         )
         apply_to_capture(tmp_path / "cap", back)
         m = CaptureManifest.load(tmp_path / "cap")
-        assert float(m.cameras[0].K[0, 0]) == 1.0 and m.turntable["axis_point"] == [0, 0, 0.1]
+        assert float(m.cameras[0].K[0, 0]) == 1.0 and m.turntable.to_json()["axis_point"] == [
+            0,
+            0,
+            0.1,
+        ]
 
     def test_bad_file(self, tmp_path):
         (tmp_path / "r.json").write_text(

@@ -29,6 +29,7 @@ from torchrecon.errors import FormatError
 from torchrecon.fileio import atomic_write_json, image_size, read_image, read_json, write_image
 from torchrecon.geometry.cameras import PinholeCamera
 from torchrecon.geometry.transforms import is_rigid
+from torchrecon.geometry.turntable import TurntableAxis
 
 FORMAT_NAME = "torchrecon.capture"
 FORMAT_VERSION = 1
@@ -72,24 +73,6 @@ def _vec3(value: Any, where: str) -> list[float]:
     ):
         raise FormatError(f"{where}: expected 3 finite numbers, found {value!r}")
     return [float(x) for x in value]
-
-
-def _check_turntable(d: Any, where: str) -> dict | None:
-    if d is None:
-        return None
-    if not isinstance(d, dict):
-        raise FormatError(f"{where}: expected an object or null, found {type(d).__name__}")
-    _no_unknown(d, ("axis_point", "axis_dir"), where)
-    for key in ("axis_point", "axis_dir"):
-        if key not in d:
-            raise FormatError(f"{where}: missing required field '{key}'")
-    point, axis = (
-        _vec3(d["axis_point"], f"{where}.axis_point"),
-        _vec3(d["axis_dir"], f"{where}.axis_dir"),
-    )
-    if math.hypot(*axis) < 1e-9:
-        raise FormatError(f"{where}.axis_dir: expected a non-zero direction, found {axis}")
-    return {"axis_point": point, "axis_dir": axis}
 
 
 def _require(d: dict, key: str, kind: type | tuple[type, ...], where: str) -> Any:
@@ -331,7 +314,7 @@ class CaptureManifest:
     cameras: list[CameraCalib]
     frames: list[FrameRecord]
     monitor: MonitorCalib | None = None
-    turntable: dict | None = None  # {"axis_point": [3], "axis_dir": [3]} in world metres
+    turntable: TurntableAxis | None = None  # world metres (a JSON-style mapping is parsed)
     patterns: dict | None = None  # the pattern scheme and capture plan (docs/formats-matting.md)
     encoding: str = "png16"  # how frames are (to be) stored: png8 | png16 | npy | exr
     source: str = "unknown"  # simulate | acquire | patterns | import | ...
@@ -351,6 +334,9 @@ class CaptureManifest:
         "extra",
     )
 
+    def __post_init__(self) -> None:
+        self.turntable = TurntableAxis.coerce(self.turntable, "capture manifest: turntable")
+
     # ------------------------------------------------------------------ json
     def to_json(self) -> dict:
         return {
@@ -360,7 +346,7 @@ class CaptureManifest:
             "encoding": self.encoding,
             "cameras": [c.to_json() for c in self.cameras],
             "monitor": None if self.monitor is None else self.monitor.to_json(),
-            "turntable": self.turntable,
+            "turntable": _turntable_json(self.turntable),
             "patterns": self.patterns,
             "frames": [f.to_json() for f in self.frames],
             "extra": self.extra,
@@ -393,7 +379,7 @@ class CaptureManifest:
         encoding = d.get("encoding", "png16")
         if encoding not in ENCODINGS:
             raise FormatError(f"{where}.encoding: expected one of {ENCODINGS}, found {encoding!r}")
-        turntable = _check_turntable(d.get("turntable"), f"{where}.turntable")
+        turntable = TurntableAxis.coerce(d.get("turntable"), f"{where}.turntable")
         for key in ("patterns", "extra"):
             v = d.get(key)
             if v is not None and not isinstance(v, dict):
@@ -460,10 +446,19 @@ class CaptureManifest:
         return cls.from_json(read_json(path, "capture manifest"), str(path))
 
 
-def rig_calibration(rig: Any) -> tuple[list[CameraCalib], MonitorCalib, dict | None]:
+def _turntable_json(value: TurntableAxis | dict | None) -> dict | None:
+    """The ``turntable`` field of capture.json (a mapping assigned after construction is
+    checked too)."""
+    axis = TurntableAxis.coerce(value, "capture manifest: turntable")
+    return None if axis is None else axis.to_json()
+
+
+def rig_calibration(rig: Any) -> tuple[list[CameraCalib], MonitorCalib, TurntableAxis | None]:
     """The calibration fields of a capture from a rig (a virtual-lab ``Rig`` or anything with
     ``cameras`` (PinholeCamera), ``monitor`` (n_rows, n_cols, width_m, height_m, gamma,
-    brightness), ``monitor_positions`` and ``turntable`` (axis_point, axis_dir) or None).
+    brightness), ``monitor_positions`` and ``turntable`` (a
+    :class:`~torchrecon.geometry.turntable.TurntableAxis`, anything with ``axis_point`` and
+    ``axis_dir``, or None).
 
     Returns:
         ``(cameras, monitor, turntable)`` for :class:`CaptureManifest`.
@@ -487,14 +482,9 @@ def rig_calibration(rig: Any) -> tuple[list[CameraCalib], MonitorCalib, dict | N
         brightness=float(m.brightness),
     )
     tt = getattr(rig, "turntable", None)
-    turntable = (
-        None
-        if tt is None
-        else {
-            "axis_point": [float(x) for x in tt.axis_point],
-            "axis_dir": [float(x) for x in tt.axis_dir],
-        }
-    )
+    if tt is not None and not isinstance(tt, TurntableAxis):
+        tt = getattr(tt, "axis", None) or TurntableAxis(tt.axis_point, tt.axis_dir)
+    turntable = None if tt is None else tt.to("cpu", torch.float64)
     return cameras, monitor, turntable
 
 

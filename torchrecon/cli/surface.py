@@ -23,7 +23,7 @@ import torch
 
 from torchrecon.errors import FormatError, ShapeError
 from torchrecon.fileio import atomic_write_json
-from torchrecon.geometry.transforms import rotation_about_axis
+from torchrecon.geometry.turntable import TurntableAxis
 
 
 def register(subparsers) -> None:
@@ -135,14 +135,13 @@ def _views_from_mattes(ins, capture_dir, args, dtype):
         torch.as_tensor(cc.K, dtype=dtype), torch.as_tensor(cc.T_world_cam, dtype=dtype),
         cc.width, cc.height,
     )  # fmt: skip
-    tt = man.turntable or {}
-    axp = torch.as_tensor(tt.get("axis_point", [0.0, 0.0, 0.0]), dtype=dtype)
-    axd = torch.as_tensor(tt.get("axis_dir", [0.0, 0.0, 1.0]), dtype=dtype)
-    axd = axd / axd.norm()
+    axis = man.turntable or TurntableAxis([0.0, 0.0, 0.0], [0.0, 0.0, 1.0])
+    axis = axis.to(dtype=dtype)
+    axp, axd = axis.point, axis.dir
     views = []
     for k, angle in enumerate(args.angles):
         m_near, m_far = Matte.load(ins[2 * k]), Matte.load(ins[2 * k + 1])
-        T_obj_world = rotation_about_axis(axp, axd, -angle)
+        T_obj_world = axis.T_obj_world(angle)
         views.append(
             RayCorrespondences.from_mattes(
                 m_near,

@@ -37,9 +37,11 @@ from torchrecon.geometry.triangulate import (
     ray_plane_intersection,
     triangulate_dlt,
 )
+from torchrecon.geometry.turntable import TurntableAxis
 
 __all__ = [
     "PinholeCamera",
+    "TurntableAxis",
     "stratified_offsets",
     "intrinsics_matrix",
     "intrinsics_params",

@@ -22,7 +22,8 @@ import yaml
 
 from torchrecon.errors import FormatError, ShapeError
 from torchrecon.geometry.cameras import PinholeCamera, stratified_offsets
-from torchrecon.geometry.transforms import look_at, rotation_about_axis, transform_points
+from torchrecon.geometry.transforms import look_at, transform_points
+from torchrecon.geometry.turntable import TurntableAxis
 from torchrecon.shape_check import check_shape
 from torchrecon.sim import shapes as S
 from torchrecon.sim.tracer import TraceResult, trace_rays
@@ -129,25 +130,32 @@ class Monitor:
 @dataclass
 class Turntable:
     """The object rotates about the line through ``axis_point`` (3,) along ``axis_dir`` (3,)
-    by each of ``angles`` (radians, right-handed about ``axis_dir``)."""
+    by each of ``angles`` (radians). The model and its sign are those of
+    :class:`~torchrecon.geometry.turntable.TurntableAxis` (:attr:`axis`): right-handed about
+    ``axis_dir``, a positive angle turns the object counter-clockwise seen from the tip of
+    ``axis_dir``."""
 
     axis_point: torch.Tensor
     axis_dir: torch.Tensor
     angles: list[float]
 
     def __post_init__(self) -> None:
-        self.axis_point = torch.as_tensor(self.axis_point, dtype=torch.float64).reshape(3)
         a = torch.as_tensor(self.axis_dir, dtype=torch.float64).reshape(3)
         if float(a.norm()) < 1e-12:
             raise ShapeError("Turntable.axis_dir: expected a non-zero vector, found 0")
-        self.axis_dir = a / a.norm()
+        axis = TurntableAxis(torch.as_tensor(self.axis_point, dtype=torch.float64).reshape(3), a)
+        self.axis_point, self.axis_dir = axis.point, axis.dir
         self.angles = [float(x) for x in self.angles]
 
+    @property
+    def axis(self) -> TurntableAxis:
+        """The rotation axis (float64, world metres)."""
+        return TurntableAxis._from_unit(self.axis_point, self.axis_dir)
+
     def transform(self, angle: float, like: torch.Tensor | None = None) -> torch.Tensor:
-        """(4, 4) world transform of the object at ``angle`` (dtype/device of ``like``)."""
+        """``T_world_obj`` (4, 4) of the object at ``angle`` (dtype/device of ``like``)."""
         like = self.axis_point if like is None else like
-        point = self.axis_point.to(dtype=like.dtype, device=like.device)
-        return rotation_about_axis(point, self.axis_dir.to(point), float(angle))
+        return self.axis.to(dtype=like.dtype, device=like.device).T_world_obj(float(angle))
 
 
 @dataclass

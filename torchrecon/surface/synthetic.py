@@ -32,7 +32,8 @@ import torch
 from torchrecon.errors import ShapeError
 from torchrecon.geometry.cameras import PinholeCamera
 from torchrecon.geometry.optics import refract
-from torchrecon.geometry.transforms import look_at, rotation_about_axis
+from torchrecon.geometry.transforms import look_at
+from torchrecon.geometry.turntable import TurntableAxis
 
 
 # ----------------------------------------------------------------------------- shapes
@@ -147,13 +148,18 @@ class SyntheticRig:
     dtype: torch.dtype = torch.float64
     extra: dict = field(default_factory=dict)
 
-    def rotation(self, angle: float) -> torch.Tensor:
-        """(4, 4) transform that turns the OBJECT by ``angle`` about the axis (world frame)."""
-        return rotation_about_axis(
+    @property
+    def turntable(self) -> TurntableAxis:
+        """The turntable axis through ``pivot`` along ``axis`` (dtype of the rig)."""
+        return TurntableAxis(
             torch.as_tensor(self.pivot, dtype=self.dtype),
             torch.as_tensor(self.axis, dtype=self.dtype),
-            angle,
         )
+
+    def rotation(self, angle: float) -> torch.Tensor:
+        """(4, 4) ``T_world_obj``: turns the OBJECT by ``angle`` about the axis (world frame;
+        the sign of :class:`~torchrecon.geometry.turntable.TurntableAxis`)."""
+        return self.turntable.T_world_obj(angle)
 
     def camera_world(self) -> PinholeCamera:
         p = torch.as_tensor(self.pivot, dtype=self.dtype)
@@ -179,7 +185,7 @@ class SyntheticRig:
     def in_object_frame(self, angle: float) -> tuple[PinholeCamera, list[torch.Tensor]]:
         """Camera and monitor poses expressed in the object frame when the object is turned by
         ``angle``: ``T_obj_world = rotation(angle)^-1``."""
-        T_obj_world = torch.linalg.inv(self.rotation(angle))
+        T_obj_world = self.turntable.T_obj_world(angle)
         cam = self.camera_world()
         cam_o = PinholeCamera(cam.K, T_obj_world @ cam.T_world_cam, cam.width, cam.height)
         mons = [T_obj_world @ T for T in self.monitor_poses_world()]
@@ -382,7 +388,7 @@ def view_correspondences(
             n = torch.randn(sp.shape, generator=generator, dtype=sp.dtype).to(sp.device)
             sp = sp + noise_px * n
         sps.append(sp)
-    a = torch.as_tensor(rig.axis, dtype=view.front_point.dtype)
+    axis = rig.turntable.to(dtype=view.front_point.dtype)
     return RayCorrespondences.from_screen_points(
         sps[0],
         sps[1],
@@ -393,7 +399,7 @@ def view_correspondences(
         valid=view.valid,
         object_mask=view.object_mask,
         turntable_angle=view.angle,
-        axis_point=torch.as_tensor(rig.pivot, dtype=a.dtype),
-        axis_dir=a,
+        axis_point=axis.point,
+        axis_dir=axis.dir,
         **kwargs,
     )
