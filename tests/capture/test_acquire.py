@@ -510,7 +510,7 @@ class TestConfig:
                     "gain",
                     "timeout",
                     "encoding",
-                    "angles",
+                    "views",
                     "monitor_positions",
                 )
             },

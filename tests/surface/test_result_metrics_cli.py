@@ -22,6 +22,7 @@ from torchrecon.eval.geometry import (
     mean_angular_difference,
     surface_metrics,
 )
+from torchrecon.matting.matte import Matte
 from torchrecon.surface.pnc import PNCConfig, reconstruct
 from torchrecon.surface.result import SurfaceResult
 
@@ -190,13 +191,13 @@ class TestCliFromMattes:
         q = ["--quiet"]
         assert main(["patterns", "--rig", str(sp), "--images", "120", "--out", str(plan), *q]) == 0
         assert main(["simulate", str(sp), "--patterns", str(plan), "--out", str(cap), *q]) == 0
-        mattes = []
-        for angle in (0.0, math.pi):
-            for pos in (0, 1):
-                m = tmp_path / f"m_{angle:.2f}_{pos}.npz"
-                args = ["matte", str(cap), "--out", str(m), "--monitor-position", str(pos)]
-                assert main([*args, "--angle", repr(angle), *q]) == 0
-                mattes.append(str(m))
+        # one command solves the four views (2 turntable angles x 2 monitor positions), one
+        # matte each, named by view index and monitor position, each recording its view
+        assert main(["matte", str(cap), "--out", str(tmp_path / "m.npz"), *q]) == 0
+        mattes = [str(tmp_path / f"m.view{v}.pos{p}.npz") for v in (0, 1) for p in (0, 1)]
+        back_far = Matte.load(mattes[3]).meta["view"]
+        assert back_far["index"] == 1 and back_far["monitor_position"] == 1
+        assert back_far["turntable_angle"] == math.pi and back_far["turntable_angle_deg"] == 180.0
         cfg = tmp_path / "cfg.yaml"
         cfg.write_text("strides: [2, 1]\niters: [60, 30]\n")
         out = tmp_path / "surf"

@@ -446,6 +446,17 @@ class CaptureManifest:
         return cls.from_json(read_json(path, "capture manifest"), str(path))
 
 
+def view_angles(frames: Sequence[Any]) -> list[float]:
+    """The turntable angles (radians) of a capture's views: view ``i`` is the ``i``-th distinct
+    ``turntable_angle`` in the order the frame records (``frames``) first show it."""
+    out: list[float] = []
+    for f in frames:
+        a = float(f.turntable_angle)
+        if not any(abs(a - b) < 1e-9 for b in out):
+            out.append(a)
+    return out
+
+
 def _turntable_json(value: TurntableAxis | dict | None) -> dict | None:
     """The ``turntable`` field of capture.json (a mapping assigned after construction is
     checked too)."""
@@ -629,6 +640,7 @@ __all__ = [
     "write_frame",
     "frame_suffix",
     "rig_calibration",
+    "view_angles",
     "read_image",
     "write_image",
 ]

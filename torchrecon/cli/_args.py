@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 
 def parse_indices(text: str | None) -> list[int] | None:
@@ -15,3 +18,133 @@ def parse_indices(text: str | None) -> list[int] | None:
         raise argparse.ArgumentTypeError(
             f"expected 'all' or comma-separated indices, found {text!r}"
         ) from None
+
+
+# ---------------------------------------------------------------------------- naming views
+VIEW_TOLERANCE_DEG = 0.1  # how near a named angle must be to a view's angle
+VIEWS_HELP = (
+    "turntable views: 'all', view indices '0,2', or angles in degrees '180deg', "
+    "'0deg,180deg', '0:360:45deg' (start:stop:step, stop excluded), matched to within "
+    f"{VIEW_TOLERANCE_DEG} degree"
+)
+
+
+@dataclass(frozen=True)
+class ViewSelection:
+    """The turntable views named on a command line (``--views``).
+
+    A view is one turntable angle of a scene or capture; view ``i`` is the ``i``-th angle (in the
+    order the scene lists them, or the order they first appear in ``capture.json``). Each item is a
+    view index (an int) or an angle in degrees (a float); ``items`` None means every view.
+    """
+
+    items: tuple[int | float, ...] | None = None
+    text: str = "all"
+
+    @property
+    def is_all(self) -> bool:
+        return self.items is None
+
+    def resolve(
+        self, angles: Sequence[float], where: str, tolerance_deg: float = VIEW_TOLERANCE_DEG
+    ) -> list[int]:
+        """Indices into ``angles`` (the views' angles, radians) of the views named.
+
+        Raises:
+            TorchreconError: for an index out of range, or an angle no view is within
+                ``tolerance_deg`` of (naming the nearest views), in one line naming ``where``.
+        """
+        from torchrecon.errors import TorchreconError
+
+        n = len(angles)
+        if self.items is None:
+            return list(range(n))
+        deg = [math.degrees(float(a)) for a in angles]
+        out: list[int] = []
+        for item in self.items:
+            if isinstance(item, int):
+                if not 0 <= item < n:
+                    raise TorchreconError(
+                        f"--views {self.text}: {where} has {n} view(s) (indices 0..{n - 1}), "
+                        f"found index {item}"
+                    )
+                out.append(item)
+                continue
+            dist = [abs(_wrap_deg(d - item)) for d in deg]
+            best = min(range(n), key=dist.__getitem__) if n else None
+            if best is None or dist[best] > tolerance_deg:
+                near = sorted(range(n), key=dist.__getitem__)[:2]
+                names = ", ".join(f"view {i} at {deg[i]:.4g}deg" for i in near) or "no views"
+                raise TorchreconError(
+                    f"--views {self.text}: {where} has no view at {item:g}deg (within "
+                    f"{tolerance_deg:g} degree); nearest: {names}"
+                )
+            out.append(best)
+        return out
+
+    def angles_rad(self) -> list[float] | None:
+        """The named angles in radians where every item is an angle (None for ``all``).
+
+        Raises:
+            TorchreconError: if an item is a view index (there are no views to index yet).
+        """
+        from torchrecon.errors import TorchreconError
+
+        if self.items is None:
+            return None
+        if any(isinstance(i, int) for i in self.items):
+            raise TorchreconError(
+                f"--views {self.text}: view indices need known turntable angles; name the "
+                "angles in degrees instead, e.g. '0deg,90deg' or '0:360:30deg'"
+            )
+        return [math.radians(float(i)) for i in self.items]
+
+
+def _wrap_deg(d: float) -> float:
+    """``d`` degrees wrapped to (-180, 180]."""
+    w = math.fmod(d, 360.0)
+    if w > 180.0:
+        w -= 360.0
+    elif w <= -180.0:
+        w += 360.0
+    return w
+
+
+def _degree_items(body: str) -> list[float]:
+    if ":" in body:
+        parts = [float(x) for x in body.split(":")]
+        if len(parts) != 3 or not parts[2] > 0 or not all(map(math.isfinite, parts)):
+            raise ValueError
+        start, stop, step = parts
+        n = int(math.floor((stop - start) / step - 1e-9)) + 1
+        return [start + k * step for k in range(max(n, 0))]
+    v = float(body)
+    if not math.isfinite(v):
+        raise ValueError
+    return [v]
+
+
+def parse_views(text: str | None) -> ViewSelection:
+    """``--views`` text -> :class:`ViewSelection`: ``"all"`` (or None), view indices ``"0,2"``,
+    angles in degrees ``"180deg"``, ``"0deg,180deg"``, ``"0:360:45deg"``; items may be mixed.
+    Anything else is an argparse error naming the item."""
+    if text is None or text.strip() == "all":
+        return ViewSelection()
+    items: list[int | float] = []
+    for raw in text.split(","):
+        item = raw.strip()
+        if not item:
+            continue
+        try:
+            if item.endswith("deg"):
+                items += _degree_items(item[: -len("deg")])
+            else:
+                items.append(int(item))
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected 'all', view indices (0,2) or angles in degrees (180deg, "
+                f"0:360:45deg), found {item!r} in {text!r}"
+            ) from None
+    if not items:
+        raise argparse.ArgumentTypeError(f"expected at least one view, found {text!r}")
+    return ViewSelection(tuple(items), text)

@@ -8,24 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from torchrecon.cli._args import parse_indices
-
-
-def parse_angles_deg(text: str) -> list[float]:
-    """``"0,30,60"`` or ``"0:360:30"`` (start:stop:step, stop excluded) degrees -> radians."""
-    try:
-        if ":" in text:
-            parts = [float(x) for x in text.split(":")]
-            if len(parts) != 3 or parts[2] <= 0:
-                raise ValueError
-            start, stop, step = parts
-            n = int(math.floor((stop - start) / step - 1e-9)) + 1
-            return [math.radians(start + k * step) for k in range(max(n, 0))]
-        return [math.radians(float(x)) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected degrees as 'A,B,C' or 'START:STOP:STEP', found {text!r}"
-        ) from None
+from torchrecon.cli._args import VIEWS_HELP, ViewSelection, parse_indices, parse_views
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -69,7 +52,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=Path,
         default=None,
         help="rig config YAML (configs/rigs/real_*.yaml): camera, display, turntable, rig, "
-        "settle, burst, exposure, gain, timeout, encoding, angles_deg, monitor_positions; "
+        "settle, burst, exposure, gain, timeout, encoding, views (or angles_deg), "
+        "monitor_positions; "
         "command-line flags override it",
     )
     p.add_argument(
@@ -85,11 +69,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="monitor position indices (default all calibrated)",
     )
     p.add_argument(
-        "--angles",
-        type=parse_angles_deg,
+        "--views",
+        type=parse_views,
         default=None,
-        metavar="DEG",
-        help="turntable angles in degrees: 'A,B,C' or 'START:STOP:STEP' (default the turntable's)",
+        metavar="VIEWS",
+        help=f"{VIEWS_HELP}; indices count the turntable's own angles, angles in degrees are "
+        "visited as given (default the turntable's angles)",
     )
     p.add_argument(
         "--encoding", choices=["png16", "png8", "npy"], default=None, help="frame encoding (png16)"
@@ -168,7 +153,8 @@ CONFIG_KEYS = {
     "gain": "gain",
     "timeout": "timeout",
     "encoding": "encoding",
-    "angles_deg": "angles",
+    "views": "views",
+    "angles_deg": "views",
     "monitor_positions": "monitor_positions",
 }
 DEFAULTS = {"burst": 1, "timeout": 10.0, "encoding": "png16"}  # settle: see run()
@@ -203,7 +189,9 @@ def apply_config(args: argparse.Namespace) -> None:
         if key == "camera" and isinstance(value, str):
             value = [value]
         elif key == "angles_deg":
-            value = [math.radians(float(a)) for a in value]
+            value = ViewSelection(tuple(float(a) for a in value), f"{value} (angles_deg)")
+        elif key == "views":
+            value = parse_views(str(value))
         elif key == "rig":
             value = Path(value)
         setattr(args, attr, value)
@@ -214,6 +202,23 @@ def apply_config(args: argparse.Namespace) -> None:
         raise FormatError(
             "acquire: expected --camera and --display (or a --config that names them)"
         )
+
+
+def _view_angles(views: ViewSelection | None, turntable, uri: str | None) -> list[float] | None:
+    """The turntable angles (radians) ``--views`` names; None: the turntable's own."""
+    if views is None or views.is_all:
+        return None
+    known = (turntable.default_angles() if turntable is not None else None) or []
+    if not known:
+        return views.angles_rad()  # indices are refused: there are no angles to count
+    out = []
+    for item in views.items:
+        if isinstance(item, int):
+            one = ViewSelection((item,), views.text).resolve(known, f"turntable {uri}")[0]
+            out.append(float(known[one]))
+        else:
+            out.append(math.radians(item))
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -244,6 +249,7 @@ def run(args: argparse.Namespace) -> int:
         if args.turntable:
             turntable = open_turntable(args.turntable, context)
             opened.append(turntable)
+        angles = _view_angles(args.views, turntable, args.turntable)
         try:
             manifest, report = acquire_capture(
                 args.plan,
@@ -253,7 +259,7 @@ def run(args: argparse.Namespace) -> int:
                 turntable,
                 rig=rig,
                 monitor_positions=args.monitor_positions,
-                angles=args.angles,
+                angles=angles,
                 encoding=args.encoding,
                 settle_s=settle,
                 burst=args.burst,

@@ -1,10 +1,13 @@
-"""``torchrecon matte``: solve the environment matte of a capture folder."""
+"""``torchrecon matte``: solve the environment matte of a capture folder, one matte per view."""
 
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from pathlib import Path
+
+from torchrecon.cli._args import VIEWS_HELP, parse_views
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -14,7 +17,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=(
             "Read CAPTURE (capture.json + frames, with the plan written by 'torchrecon patterns'), "
             "check its frames against the plan, solve every pixel and colour channel and write "
-            "the matte (docs/formats-matting.md)."
+            "the matte (docs/formats-matting.md). A capture with several views (turntable "
+            "angles, monitor positions, cameras) gives one matte per view, OUT.viewV.posP.npz "
+            "(.camC too when it has several cameras), unless --views, --monitor-position and "
+            "--camera narrow it to one; each matte records its view in its metadata."
         ),
     )
     p.add_argument("capture", type=Path, help="capture folder")
@@ -29,58 +35,132 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--width", type=int, default=5, help="adjacent lines per group window")
     p.add_argument("--groups", type=int, default=2, help="windows per pixel")
     p.add_argument("--chunk", type=int, default=49152, help="pixel-channels per chunk")
-    p.add_argument("--camera", type=int, default=None, help="view: camera index")
-    p.add_argument("--monitor-position", type=int, default=None, help="view: monitor position")
-    p.add_argument("--angle", type=float, default=None, help="view: turntable angle (rad)")
+    p.add_argument(
+        "--views",
+        type=parse_views,
+        default=parse_views("all"),
+        metavar="VIEWS",
+        help=f"{VIEWS_HELP}; default every view of the capture",
+    )
+    p.add_argument("--camera", type=int, default=None, help="camera index (default every camera)")
+    p.add_argument(
+        "--monitor-position",
+        type=int,
+        default=None,
+        help="monitor position (default every position)",
+    )
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing matte")
+    p.add_argument("--overwrite", action="store_true", help="replace existing mattes")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
+
+
+def selected_views(manifest, args: argparse.Namespace, where: str) -> list[dict]:
+    """The views of ``manifest`` that ``--views``/``--camera``/``--monitor-position`` select, in
+    capture order: ``{"index", "camera", "monitor_position", "turntable_angle"}`` each."""
+    from torchrecon.capture.format import view_angles
+    from torchrecon.errors import TorchreconError
+
+    angles = view_angles(manifest.frames)
+    wanted = set(args.views.resolve(angles, where))
+    out: list[dict] = []
+    seen: set[tuple[int, int, int]] = set()
+    for f in manifest.frames:
+        v = next(i for i, a in enumerate(angles) if abs(a - f.turntable_angle) < 1e-9)
+        key = (f.camera, f.monitor_position, v)
+        if key in seen or v not in wanted:
+            continue
+        if args.camera is not None and f.camera != args.camera:
+            continue
+        if args.monitor_position is not None and f.monitor_position != args.monitor_position:
+            continue
+        seen.add(key)
+        out.append(
+            {
+                "index": v,
+                "camera": f.camera,
+                "monitor_position": f.monitor_position,
+                "turntable_angle": angles[v],
+            }
+        )
+    if not out:
+        cams = sorted({f.camera for f in manifest.frames})
+        pos = sorted({f.monitor_position for f in manifest.frames})
+        raise TorchreconError(
+            f"{where}: no frames for --camera {args.camera} --monitor-position "
+            f"{args.monitor_position} in the views named; it has cameras {cams}, monitor "
+            f"positions {pos}"
+        )
+    return sorted(out, key=lambda w: (w["index"], w["monitor_position"], w["camera"]))
+
+
+def matte_paths(out: Path, views: list[dict], n_cameras: int) -> list[Path]:
+    """``out`` for one view; ``out.viewV.posP[.camC].npz`` for several."""
+    if len(views) == 1:
+        return [out]
+    stem = out.name[: -len(".npz")]
+    names = []
+    for w in views:
+        cam = f".cam{w['camera']}" if n_cameras > 1 else ""
+        names.append(out.with_name(f"{stem}.view{w['index']}.pos{w['monitor_position']}{cam}.npz"))
+    return names
 
 
 def run(args: argparse.Namespace) -> int:
     import torch
     from tqdm.auto import tqdm
 
+    from torchrecon.capture.format import Capture
     from torchrecon.errors import TorchreconError
     from torchrecon.matting.matte import extract_matte
 
     out = args.out if args.out.suffix == ".npz" else args.out.with_name(args.out.name + ".npz")
-    if out.exists() and not args.overwrite:
-        raise TorchreconError(f"output {out} exists; pass --overwrite to replace it")
+    cap = Capture.open(args.capture)
+    views = selected_views(cap.manifest, args, f"capture {args.capture}")
+    paths = matte_paths(out, views, len(cap.manifest.cameras))
+    existing = [str(p) for p in paths if p.exists()]
+    if existing and not args.overwrite:
+        more = f" (and {len(existing) - 1} more)" if len(existing) > 1 else ""
+        raise TorchreconError(f"output {existing[0]}{more} exists; pass --overwrite to replace it")
     if args.threads:
         torch.set_num_threads(args.threads)
-    view = None
-    if args.camera is not None or args.monitor_position is not None or args.angle is not None:
-        view = {
-            "camera": args.camera or 0,
-            "monitor_position": args.monitor_position or 0,
-            "turntable_angle": args.angle or 0.0,
-        }
-    t0 = time.perf_counter()
-    bar = tqdm(desc="matte", unit="px", unit_scale=True, disable=args.quiet)
-    try:
-        m = extract_matte(
-            args.capture,
-            args.solver,
-            view=view,
-            progress=bar,
-            width=args.width,
-            groups=args.groups,
-            chunk=args.chunk,
-        )
-    finally:
-        bar.close()
-    path = m.save(out)
+    for view, path in zip(views, paths):
+        t0 = time.perf_counter()
+        label = f"matte view {view['index']} pos {view['monitor_position']}"
+        bar = tqdm(desc=label if len(views) > 1 else "matte", unit="px", unit_scale=True,
+                   disable=args.quiet)  # fmt: skip
+        try:
+            m = extract_matte(
+                cap,
+                args.solver,
+                view={k: view[k] for k in ("camera", "monitor_position", "turntable_angle")},
+                progress=bar,
+                width=args.width,
+                groups=args.groups,
+                chunk=args.chunk,
+            )
+        finally:
+            bar.close()
+        m.meta["view"] = dict(view, turntable_angle_deg=math.degrees(view["turntable_angle"]))
+        saved = m.save(path)
+        _report(m, args.solver, view, time.perf_counter() - t0, saved, len(views) > 1)
+    return 0
+
+
+def _report(m, solver: str, view: dict, seconds: float, path: Path, several: bool) -> None:
     s = m.summary()
-    el = time.perf_counter() - t0
     gamma = m.meta.get("gamma_estimated")
     gtxt = f", gamma estimated {gamma:.3f} (calibrated {m.gamma:.3f})" if gamma else ""
+    deg = math.degrees(view["turntable_angle"])
+    vtxt = (
+        f"view {view['index']} ({deg:.4g}deg) pos {view['monitor_position']} cam {view['camera']}: "
+        if several
+        else ""
+    )
     print(
-        f"matte: solved {s['solved']} of {s['pixels']} pixels x {m.shape[2]} channels "
-        f"({args.solver}, {m.meta['n_images']} images); invalid {s['invalid']} "
+        f"matte: {vtxt}solved {s['solved']} of {s['pixels']} pixels x {m.shape[2]} channels "
+        f"({solver}, {m.meta['n_images']} images); invalid {s['invalid']} "
         f"(dark {s['dark']}, saturated {s['saturated']}, residual {s['residual_flagged']}); "
-        f"mean residual {s['mean_residual']:.4f}; {el:.1f} s (solve {m.meta['solve_seconds']:.1f} s)"
+        f"mean residual {s['mean_residual']:.4f}; {seconds:.1f} s (solve {m.meta['solve_seconds']:.1f} s)"
         f"{gtxt} -> {path}"
     )
-    return 0

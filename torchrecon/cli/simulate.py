@@ -6,7 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
-from torchrecon.cli._args import parse_indices
+from torchrecon.cli._args import VIEWS_HELP, parse_indices, parse_views
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -39,7 +39,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="monitor position indices (default all)",
     )
     p.add_argument(
-        "--angles", type=parse_indices, default=None, help="turntable angle indices (default all)"
+        "--views",
+        type=parse_views,
+        default=parse_views("all"),
+        metavar="VIEWS",
+        help=f"{VIEWS_HELP}; default all the scene's",
     )
     p.add_argument(
         "--encoding", choices=["png16", "png8", "npy"], default="png16", help="frame encoding"
@@ -96,13 +100,17 @@ def run(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     scene = load_scene(args.scene, parse_overrides(args.overrides) or None)
+    tt = scene.rig.turntable
+    angles = args.views.resolve(
+        list(tt.angles) if tt is not None else [0.0], f"scene {scene.name!r}"
+    )
     manifest = simulate_capture(
         scene,
         args.out,
         args.patterns,
         cameras=args.cameras,
         monitor_positions=args.monitor_positions,
-        angles=args.angles,
+        angles=None if args.views.is_all else angles,
         encoding=args.encoding,
         seed=args.seed,
         noise_sigma=args.noise,

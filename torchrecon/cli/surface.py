@@ -5,7 +5,8 @@ Inputs, either
 - two correspondence files (``front.npz back.npz``, format ``torchrecon.RayCorrespondences``),
   or one folder holding ``front.npz`` and ``back.npz``; or
 - four matte files ``FRONT_NEAR FRONT_FAR BACK_NEAR BACK_FAR`` with ``--capture DIR``, whose
-  ``capture.json`` gives the camera, the two monitor positions and the turntable.
+  ``capture.json`` gives the camera, the two monitor positions and the turntable;
+  ``--views`` names the front and back views (default: the views the mattes record).
 
 Writes ``surface.npz``, ``summary.json``, ``front.ply``, ``back.ply``, ``points.ply`` and
 ``config.json`` (the resolved settings) into ``--out``.
@@ -21,9 +22,11 @@ from pathlib import Path
 
 import torch
 
+from torchrecon.cli._args import VIEWS_HELP, ViewSelection, parse_views
 from torchrecon.errors import FormatError, ShapeError
 from torchrecon.fileio import atomic_write_json
-from torchrecon.geometry.turntable import TurntableAxis
+
+DEFAULT_VIEWS = "0deg,180deg"
 
 
 def register(subparsers) -> None:
@@ -37,11 +40,12 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--capture", help="capture folder (calibration) when the inputs are mattes")
     p.add_argument(
-        "--angles",
-        type=float,
-        nargs=2,
-        default=(0.0, math.pi),
-        help="turntable angles of the front and back mattes (radians; default 0 and pi)",
+        "--views",
+        type=parse_views,
+        default=None,
+        metavar="VIEWS",
+        help=f"the front and back views of the four mattes, two of: {VIEWS_HELP}; default the "
+        f"views the mattes record, else {DEFAULT_VIEWS}",
     )
     p.add_argument("--camera", type=int, default=0, help="camera index in the capture (mattes)")
     p.add_argument("--config", help="YAML/JSON file of PNCConfig fields")
@@ -120,43 +124,28 @@ def _views_from_inputs(args, dtype):
 
 
 def _views_from_mattes(ins, capture_dir, args, dtype):
-    from torchrecon.capture.format import CaptureManifest
-    from torchrecon.geometry.cameras import PinholeCamera
+    from torchrecon.capture.format import CaptureManifest, view_angles
     from torchrecon.matting.matte import Matte
-    from torchrecon.surface.correspondences import RayCorrespondences
+    from torchrecon.surface.from_capture import correspondences_from_capture
 
     man = CaptureManifest.load(capture_dir)
-    if man.monitor is None or len(man.monitor.positions) < 2:
-        raise FormatError(f"{capture_dir}: expected a monitor with two positions in capture.json")
-    if not 0 <= args.camera < len(man.cameras):
-        raise FormatError(f"--camera: expected 0..{len(man.cameras) - 1}, found {args.camera}")
-    cc = man.cameras[args.camera]
-    cam = PinholeCamera(
-        torch.as_tensor(cc.K, dtype=dtype), torch.as_tensor(cc.T_world_cam, dtype=dtype),
-        cc.width, cc.height,
-    )  # fmt: skip
-    axis = man.turntable or TurntableAxis([0.0, 0.0, 0.0], [0.0, 0.0, 1.0])
-    axis = axis.to(dtype=dtype)
-    axp, axd = axis.point, axis.dir
-    views = []
-    for k, angle in enumerate(args.angles):
-        m_near, m_far = Matte.load(ins[2 * k]), Matte.load(ins[2 * k + 1])
-        T_obj_world = axis.T_obj_world(angle)
-        views.append(
-            RayCorrespondences.from_mattes(
-                m_near,
-                m_far,
-                cam,
-                man.monitor,
-                man.monitor.positions[0],
-                man.monitor.positions[1],
-                T_obj_world=T_obj_world,
-                turntable_angle=angle,
-                axis_point=axp,
-                axis_dir=axd,
-            )  # fmt: skip
+    mattes = [Matte.load(p) for p in ins]
+    angles = view_angles(man.frames)
+    views = args.views
+    if views is None:  # the views the mattes were solved for, else the front and the back
+        rec = [(m.meta.get("view") or {}).get("turntable_angle") for m in mattes]
+        if rec[0] is not None and rec[2] is not None:
+            views = ViewSelection((math.degrees(rec[0]), math.degrees(rec[2])), "(from the mattes)")
+        else:
+            views = parse_views(DEFAULT_VIEWS)
+    idx = views.resolve(angles, f"capture {capture_dir}")
+    if len(idx) != 2 or idx[0] == idx[1]:
+        raise FormatError(
+            f"surface --views {views.text}: expected two different views (front, back) for the "
+            f"four mattes, found {len(idx)} ({idx})"
         )
-    return views
+    by_view = {(v, p): mattes[2 * k + j] for k, v in enumerate(idx) for j, p in enumerate((0, 1))}
+    return correspondences_from_capture(man, by_view, idx, camera=args.camera, dtype=dtype)
 
 
 def run(args) -> int:

@@ -3,6 +3,7 @@ correspondences of a front and a back view (position-normal consistency, CVPR 20
 
 from torchrecon.surface.correspondences import RayCorrespondences
 from torchrecon.surface.denoise import local_polynomial_fit
+from torchrecon.surface.from_capture import correspondences_from_capture
 from torchrecon.surface.pnc import (
     PNCConfig,
     coupled_energy,
@@ -23,6 +24,7 @@ from torchrecon.surface.result import SurfaceResult
 __all__ = [
     "RayCorrespondences",
     "SurfaceResult",
+    "correspondences_from_capture",
     "PNCConfig",
     "reconstruct",
     "coupled_energy",
