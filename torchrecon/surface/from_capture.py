@@ -53,6 +53,29 @@ def _check_recorded_view(matte: Any, angle: float, position: int, where: str) ->
         )
 
 
+def _check_request(
+    man: CaptureManifest, where: str, views: list[int], camera: int, positions: tuple[int, int]
+) -> list[float]:
+    """The capture's view angles, after checking that it has the monitor positions, the camera
+    and the views asked for."""
+    if man.monitor is None or len(man.monitor.positions) <= max(positions):
+        n = 0 if man.monitor is None else len(man.monitor.positions)
+        raise FormatError(
+            f"{where}: expected a monitor with positions {list(positions)} in capture.json, "
+            f"found {n} position(s)"
+        )
+    if not 0 <= camera < len(man.cameras):
+        raise FormatError(f"{where}: camera: expected 0..{len(man.cameras) - 1}, found {camera}")
+    angles = view_angles(man.frames) or [0.0]
+    for v in views:
+        if not 0 <= v < len(angles):
+            raise FormatError(
+                f"{where}: view {v}: expected 0..{len(angles) - 1} (its views are at "
+                f"{', '.join(f'{math.degrees(a):.4g}deg' for a in angles)})"
+            )
+    return angles
+
+
 def correspondences_from_capture(
     capture: Capture | CaptureManifest | str | os.PathLike,
     mattes: Mapping[tuple[int, int], Any],
@@ -95,22 +118,8 @@ def correspondences_from_capture(
         if isinstance(capture, CaptureManifest)
         else f"capture {getattr(capture, 'root', capture)}"
     )
-    if man.monitor is None or len(man.monitor.positions) <= max(positions):
-        n = 0 if man.monitor is None else len(man.monitor.positions)
-        raise FormatError(
-            f"{where}: expected a monitor with positions {list(positions)} in capture.json, "
-            f"found {n} position(s)"
-        )
-    if not 0 <= camera < len(man.cameras):
-        raise FormatError(f"{where}: camera: expected 0..{len(man.cameras) - 1}, found {camera}")
-    angles = view_angles(man.frames) or [0.0]
     views = sorted({v for v, _ in mattes}) if views is None else list(views)
-    for v in views:
-        if not 0 <= v < len(angles):
-            raise FormatError(
-                f"{where}: view {v}: expected 0..{len(angles) - 1} (its views are at "
-                f"{', '.join(f'{math.degrees(a):.4g}deg' for a in angles)})"
-            )
+    angles = _check_request(man, where, views, camera, positions)
     cc = man.cameras[camera]
     cam = PinholeCamera(
         torch.as_tensor(cc.K, dtype=dtype, device=device),
