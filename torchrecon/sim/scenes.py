@@ -289,54 +289,9 @@ class Scene:
             raise ShapeError(f"camera: expected 0..{len(cams) - 1}, found {camera}")
         cam = cams[camera].to(device=dev, dtype=dtype)
         monitor = self.rig.monitor_at(monitor_position)
-        like = torch.zeros((), dtype=dtype, device=dev)
-        T_tt = None
-        if turntable_angle != 0.0:
-            if self.rig.turntable is None:
-                raise ShapeError(
-                    f"turntable_angle: the scene {self.name!r} has no turntable, found angle "
-                    f"{turntable_angle}"
-                )
-            T_tt = self.rig.turntable.transform(turntable_angle, like)
-        H, W = cam.height, cam.width
-        C = 3
-        offsets = stratified_offsets(self.supersample, dtype=dtype, device=dev)
-        Sn = offsets.shape[0]
-        N = H * W * Sn
-
-        def rays(sl: slice, offs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-            # rays n of (H, W, S) order generated per chunk, so memory stays bounded by `chunk`
-            n = torch.arange(sl.start, sl.stop, device=dev)
-            s_per = offs.shape[0]
-            pix, sample = n // s_per, n % s_per
-            uv = torch.stack([(pix % W).to(dtype), (pix // W).to(dtype)], -1) + offs[sample]
-            o_, d_ = cam.rays(uv[None])
-            return o_[0], d_[0]
-
-        K = len(self.objects)
-        if K:
-            ior = torch.stack([ob.ior for ob in self.objects]).to(dtype).to(dev)  # (K, 3)
-            absorb = torch.stack([ob.absorption for ob in self.objects]).to(dtype).to(dev)
-        else:
-            ior = torch.ones(0, 3, dtype=dtype, device=dev)
-            absorb = torch.zeros(0, 3, dtype=dtype, device=dev)
-        env = self.environment.to(dtype).to(dev)
-
-        # channels that share all IORs are traced together
-        groups: list[list[int]] = []
-        for c in range(C):
-            for g in groups:
-                if K == 0 or bool(torch.equal(ior[:, g[0]], ior[:, c])):
-                    g.append(c)
-                    break
-            else:
-                groups.append([c])
-
-        rc_all = torch.zeros(N, C, 2, dtype=dtype, device=dev)
-        on_all = torch.zeros(N, C, dtype=torch.bool, device=dev)
-        w_all = torch.zeros(N, C, dtype=dtype, device=dev)
-        bg_all = torch.zeros(N, C, dtype=dtype, device=dev)
-        first_obj = torch.zeros(N, dtype=torch.bool, device=dev)
+        T_tt = self._turntable_transform(turntable_angle, torch.zeros((), dtype=dtype, device=dev))
+        rays = _CameraRays(cam, self.supersample, dtype, dev)
+        media = self._media(dtype, dev)
         kw = dict(
             objects=self.objects,
             opaque=self.opaque,
@@ -345,64 +300,51 @@ class Scene:
             max_bounces=self.max_bounces,
             T_turntable=T_tt,
         )
-        # with one sample per pixel the samples are the centre rays: record them directly
-        reuse = Sn == 1
-        parts = []
-        for g in groups:
-            gi = torch.tensor(g, device=dev)
-            record = reuse and 0 in g
-            for s0 in range(0, N, chunk):
-                sl = slice(s0, min(N, s0 + chunk))
-                o_sl, d_sl = rays(sl, offsets)
-                r = trace_rays(
-                    o_sl,
-                    d_sl,
-                    ior=ior[:, g[0]],
-                    absorption=absorb[:, gi],
-                    environment=env[gi],
-                    record=record,
-                    **kw,
-                )
-                rc_all[sl, g] = r.monitor_rc[:, None, :].expand(-1, len(g), 2)
-                on_all[sl, g] = r.on_monitor[:, None].expand(-1, len(g))
-                w_all[sl, g] = r.weight
-                bg_all[sl, g] = r.background
-                if 0 in g:
-                    first_obj[sl] = r.first_hit_object
-                if record:
-                    parts.append(r)
+        samples = _trace_samples(rays, media, chunk, kw)
+        if rays.S > 1:  # centre rays (channel 0) for the geometric ground truth
+            samples.parts += _trace_centres(rays, media, chunk, kw)
+        return self._result(samples, rays, monitor)
 
-        if not reuse:
-            # centre rays (channel 0) for the geometric ground truth
-            centre = torch.zeros(1, 2, dtype=dtype, device=dev)
-            for s0 in range(0, H * W, chunk):
-                sl = slice(s0, min(H * W, s0 + chunk))
-                oc, dc = rays(sl, centre)
-                parts.append(
-                    trace_rays(
-                        oc,
-                        dc,
-                        ior=ior[:, 0],
-                        absorption=absorb[:, :1],
-                        environment=env[:1],
-                        **kw,
-                    )
-                )
+    def _turntable_transform(self, angle: float, like: torch.Tensor) -> torch.Tensor | None:
+        """``T_world_obj`` (4, 4) of the objects at ``angle``, None at 0."""
+        if angle == 0.0:
+            return None
+        if self.rig.turntable is None:
+            raise ShapeError(
+                f"turntable_angle: the scene {self.name!r} has no turntable, found angle {angle}"
+            )
+        return self.rig.turntable.transform(angle, like)
+
+    def _media(self, dtype: torch.dtype, dev: torch.device) -> _Media:
+        K = len(self.objects)
+        if K:
+            ior = torch.stack([ob.ior for ob in self.objects]).to(dtype).to(dev)  # (K, 3)
+            absorb = torch.stack([ob.absorption for ob in self.objects]).to(dtype).to(dev)
+        else:
+            ior = torch.ones(0, 3, dtype=dtype, device=dev)
+            absorb = torch.zeros(0, 3, dtype=dtype, device=dev)
+        env = self.environment.to(dtype).to(dev)
+        return _Media(ior, absorb, env, _channel_groups(ior, K, 3))
+
+    def _result(self, r: _Samples, rays: _CameraRays, monitor: Monitor) -> TraceResult:
+        """Reshape the per-ray records of :func:`_trace_samples` into a :class:`TraceResult`."""
+        H, W, Sn, C, cam = rays.H, rays.W, rays.S, 3, rays.cam
+        dtype, dev = rays.dtype, rays.device
 
         def cat(name):
-            return torch.cat([getattr(p, name) for p in parts], 0)
+            return torch.cat([getattr(p, name) for p in r.parts], 0)
 
         hit = cat("first_hit_object")
         fp = cat("front_point")
         z_cam = transform_points(cam.T_cam_world[0], fp)[:, 2]
         depth = torch.where(hit, z_cam, torch.zeros_like(z_cam))
-        on_all = on_all.reshape(H, W, Sn, C).permute(0, 1, 3, 2)
+        on_all = r.on.reshape(H, W, Sn, C).permute(0, 1, 3, 2)
         return TraceResult(
-            monitor_rc=rc_all.reshape(H, W, Sn, C, 2).permute(0, 1, 3, 2, 4).contiguous(),
+            monitor_rc=r.rc.reshape(H, W, Sn, C, 2).permute(0, 1, 3, 2, 4).contiguous(),
             on_monitor=on_all.contiguous(),
-            weight=(w_all.reshape(H, W, Sn, C).permute(0, 1, 3, 2) / Sn).contiguous(),
-            background=bg_all.reshape(H, W, Sn, C).mean(2),
-            object_mask=first_obj.reshape(H, W, Sn).to(dtype).mean(-1),
+            weight=(r.w.reshape(H, W, Sn, C).permute(0, 1, 3, 2) / Sn).contiguous(),
+            background=r.bg.reshape(H, W, Sn, C).mean(2),
+            object_mask=r.first_obj.reshape(H, W, Sn).to(dtype).mean(-1),
             hit=hit.reshape(H, W),
             depth=depth.reshape(H, W),
             front_point=fp.reshape(H, W, 3),
@@ -416,6 +358,126 @@ class Scene:
             monitor=monitor,
             camera=cam,
         )
+
+
+class _CameraRays:
+    """The camera's sample rays in (H, W, S) order, generated per chunk so that memory stays
+    bounded by the chunk size."""
+
+    def __init__(
+        self, cam: PinholeCamera, supersample: int, dtype: torch.dtype, device: torch.device
+    ) -> None:
+        self.cam = cam
+        self.dtype, self.device = dtype, device
+        self.H, self.W = cam.height, cam.width
+        self.offsets = stratified_offsets(supersample, dtype=self.dtype, device=self.device)
+        self.S = self.offsets.shape[0]
+        self.N = self.H * self.W * self.S
+
+    def __call__(self, sl: slice, offs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Origins and directions ``(n, 3)`` of rays ``sl`` with per-pixel offsets ``offs``."""
+        n = torch.arange(sl.start, sl.stop, device=self.device)
+        s_per = offs.shape[0]
+        pix, sample = n // s_per, n % s_per
+        W, dtype = self.W, self.dtype
+        uv = torch.stack([(pix % W).to(dtype), (pix // W).to(dtype)], -1) + offs[sample]
+        o_, d_ = self.cam.rays(uv[None])
+        return o_[0], d_[0]
+
+
+@dataclass
+class _Media:
+    """Per-object optics of a trace and the channel groups that share every IOR."""
+
+    ior: torch.Tensor  # (K, 3)
+    absorb: torch.Tensor  # (K, 3)
+    env: torch.Tensor  # (3,)
+    groups: list[list[int]]
+
+
+@dataclass
+class _Samples:
+    """Per-sample records of every ray (N = H W S, channels C) and the per-ray results kept
+    for the geometric ground truth."""
+
+    rc: torch.Tensor  # (N, C, 2)
+    on: torch.Tensor  # (N, C)
+    w: torch.Tensor  # (N, C)
+    bg: torch.Tensor  # (N, C)
+    first_obj: torch.Tensor  # (N,)
+    parts: list
+
+
+def _channel_groups(ior: torch.Tensor, K: int, C: int) -> list[list[int]]:
+    """Channels that share all IORs are traced together."""
+    groups: list[list[int]] = []
+    for c in range(C):
+        for g in groups:
+            if K == 0 or bool(torch.equal(ior[:, g[0]], ior[:, c])):
+                g.append(c)
+                break
+        else:
+            groups.append([c])
+    return groups
+
+
+def _trace_samples(rays: _CameraRays, media: _Media, chunk: int, kw: dict) -> _Samples:
+    """Trace every sample ray once per channel group, in chunks."""
+    N, C, dtype, dev = rays.N, 3, rays.dtype, rays.device
+    out = _Samples(
+        rc=torch.zeros(N, C, 2, dtype=dtype, device=dev),
+        on=torch.zeros(N, C, dtype=torch.bool, device=dev),
+        w=torch.zeros(N, C, dtype=dtype, device=dev),
+        bg=torch.zeros(N, C, dtype=dtype, device=dev),
+        first_obj=torch.zeros(N, dtype=torch.bool, device=dev),
+        parts=[],
+    )
+    # with one sample per pixel the samples are the centre rays: record them directly
+    reuse = rays.S == 1
+    for g in media.groups:
+        gi = torch.tensor(g, device=dev)
+        record = reuse and 0 in g
+        for s0 in range(0, N, chunk):
+            sl = slice(s0, min(N, s0 + chunk))
+            o_sl, d_sl = rays(sl, rays.offsets)
+            r = trace_rays(
+                o_sl,
+                d_sl,
+                ior=media.ior[:, g[0]],
+                absorption=media.absorb[:, gi],
+                environment=media.env[gi],
+                record=record,
+                **kw,
+            )
+            out.rc[sl, g] = r.monitor_rc[:, None, :].expand(-1, len(g), 2)
+            out.on[sl, g] = r.on_monitor[:, None].expand(-1, len(g))
+            out.w[sl, g] = r.weight
+            out.bg[sl, g] = r.background
+            if 0 in g:
+                out.first_obj[sl] = r.first_hit_object
+            if record:
+                out.parts.append(r)
+    return out
+
+
+def _trace_centres(rays: _CameraRays, media: _Media, chunk: int, kw: dict) -> list:
+    """The pixel-centre rays of channel 0, traced with their surfaces recorded."""
+    centre = torch.zeros(1, 2, dtype=rays.dtype, device=rays.device)
+    parts = []
+    for s0 in range(0, rays.H * rays.W, chunk):
+        sl = slice(s0, min(rays.H * rays.W, s0 + chunk))
+        oc, dc = rays(sl, centre)
+        parts.append(
+            trace_rays(
+                oc,
+                dc,
+                ior=media.ior[:, 0],
+                absorption=media.absorb[:, :1],
+                environment=media.env[:1],
+                **kw,
+            )
+        )
+    return parts
 
 
 # ============================================================================ YAML

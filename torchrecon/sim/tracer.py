@@ -53,6 +53,251 @@ class RayBatchResult:
     tir: torch.Tensor  # (N,) bool
 
 
+@dataclass
+class _TurntableFrame:
+    """The transparent objects' frame: world turned by ``T_turntable`` (identity when None)."""
+
+    R: torch.Tensor | None  # (3, 3)
+    t: torch.Tensor | None  # (3,)
+
+    @classmethod
+    def of(cls, T_turntable: torch.Tensor | None, dt: torch.dtype, dev) -> _TurntableFrame:
+        if T_turntable is None:
+            return cls(None, None)
+        Tt = T_turntable.to(dtype=dt, device=dev)
+        return cls(Tt[:3, :3], Tt[:3, 3])
+
+    def to_obj(self, o: torch.Tensor, d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.R is None:
+            return o, d
+        return (o - self.t) @ self.R, d @ self.R  # R^T (o - t), R^T d
+
+    def normal_from_obj(self, n: torch.Tensor) -> torch.Tensor:
+        return n if self.R is None else n @ self.R.T
+
+
+@dataclass
+class _Hits:
+    """The nearest thing each of the M active rays meets."""
+
+    t: torch.Tensor  # (M,) distance (inf: nothing)
+    n: torch.Tensor  # (M, 3) outward normal of a transparent object hit
+    kind: torch.Tensor  # (M,) long: 0 none, 1 object, 2 opaque (or the monitor's back), 3 monitor
+    obj: torch.Tensor  # (M,) long: index of the object hit
+    color: torch.Tensor  # (M, C) colour of an opaque hit
+    plane: torch.Tensor  # (M,) bool: the ray meets the monitor plane ahead
+    rc: torch.Tensor  # (M, 2) monitor (row, col) where it does
+
+
+@dataclass
+class _Active:
+    """The rays still being traced (compacted every iteration); ``ids`` index the outputs."""
+
+    ids: torch.Tensor  # (M,)
+    o: torch.Tensor  # (M, 3)
+    d: torch.Tensor  # (M, 3)
+    w: torch.Tensor  # (M, C) transport so far
+    medium: torch.Tensor  # (M,) object the ray is inside, -1 in air
+    carry: torch.Tensor  # (M,) path already travelled on the current segment (the restart step)
+    n_int: torch.Tensor  # (M,) interfaces crossed
+    n_ev: torch.Tensor  # (M,) interface events (crossings + TIR bounces)
+    tir_any: torch.Tensor  # (M,) bool
+    geo: list[torch.Tensor] | None  # front point, front normal, back point, back normal (M, 3)
+
+
+@dataclass
+class _Interface:
+    """What the nearest hit does to each active ray."""
+
+    ww: torch.Tensor  # (M, C) transport after absorption along the segment
+    p: torch.Tensor  # (M, 3) the hit point (the origin where no object is hit)
+    d_new: torch.Tensor  # (M, 3) direction after refraction (or reflection)
+    Tf: torch.Tensor  # (M,) Fresnel transmittance
+    cross: torch.Tensor  # (M,) bool: the ray crosses an interface
+    entering: torch.Tensor  # (M,) bool
+    still: torch.Tensor  # (M,) bool: the ray goes on
+
+
+def _nearest_hits(
+    a: _Active, objects: list, opaque: list, colors: list, monitor, frame: _TurntableFrame,
+    m_origin: torch.Tensor, m_z: torch.Tensor, C: int,
+) -> _Hits:  # fmt: skip
+    o, d = a.o, a.d
+    M = a.ids.numel()
+    dt, dev = o.dtype, o.device
+    best_t = torch.full((M,), math.inf, dtype=dt, device=dev)
+    best_n = torch.zeros(M, 3, dtype=dt, device=dev)
+    best_kind = torch.zeros(M, dtype=torch.long, device=dev)  # 0 none 1 obj 2 opaque 3 mon
+    best_id = torch.zeros(M, dtype=torch.long, device=dev)
+    best_col = torch.zeros(M, C, dtype=dt, device=dev)
+    o_t, d_t = frame.to_obj(o, d)
+    for k, obj in enumerate(objects):
+        t, n, h = obj.shape.intersect(o_t, d_t)
+        better = h & (t < best_t)
+        best_t = torch.where(better, t, best_t)
+        best_n = torch.where(better[:, None], frame.normal_from_obj(n), best_n)
+        best_kind = best_kind.masked_fill(better, 1)
+        best_id = best_id.masked_fill(better, k)
+    for op, col in zip(opaque, colors):
+        t, _, h = op.shape.intersect(o_t, d_t) if op.on_turntable else op.shape.intersect(o, d)
+        better = h & (t < best_t)
+        best_t = torch.where(better, t, best_t)
+        best_kind = best_kind.masked_fill(better, 2)
+        best_col = torch.where(better[:, None], col, best_col)
+    # the monitor plane
+    den = d @ m_z
+    ok = den.abs() > 1e-12
+    tm = ((m_origin - o) @ m_z) / torch.where(ok, den, torch.ones_like(den))
+    ok = ok & (tm > 1e-9)
+    pm = o + torch.where(ok, tm, torch.zeros_like(tm))[:, None] * d
+    rc = monitor.world_to_pixel(pm)
+    better = ok & monitor.in_active_area(rc) & (tm < best_t)
+    best_t = torch.where(better, tm, best_t)
+    front = den > 0  # travelling away from the viewer: sees the emitting face
+    best_kind = best_kind.masked_fill(better & front, 3).masked_fill(better & ~front, 2)
+    best_col = best_col.masked_fill((better & ~front)[:, None], 0.0)
+    return _Hits(best_t, best_n, best_kind, best_id, best_col, ok, rc)
+
+
+def _interface(
+    a: _Active, h: _Hits, ior: torch.Tensor, absorption: torch.Tensor, tir: str,
+    max_bounces: int, last: bool,
+) -> _Interface:  # fmt: skip
+    """Absorption along the segment, then refraction / Fresnel / TIR at the hit; updates the
+    counters and the recorded surfaces of ``a`` in place."""
+    d, dt = a.d, a.d.dtype
+    at_obj = h.kind == 1
+    hit_any = h.kind > 0
+    seg = torch.where(hit_any, h.t, torch.zeros_like(h.t)) + a.carry
+    inside = a.medium >= 0
+    # Beer-Lambert along the segment for rays inside an object
+    alpha = absorption[a.medium.clamp_min(0)] * inside[:, None].to(dt)
+    ww = a.w * torch.exp(-alpha * seg[:, None])
+
+    # interfaces
+    p = a.o + torch.where(at_obj, h.t, torch.zeros_like(h.t))[:, None] * d
+    cosd = (d * h.n).sum(-1)
+    entering = cosd < 0
+    n_obj = ior[h.obj]
+    n_cur = torch.where(inside, ior[a.medium.clamp_min(0)], torch.ones_like(n_obj))
+    one = torch.ones_like(n_obj)
+    eta = torch.where(entering, n_cur, n_obj) / torch.where(entering, n_obj, one)
+    d_new, is_tir = refract(d, h.n, eta)
+    Tf = fresnel_transmittance(cosd.abs(), eta)
+    is_tir = is_tir & at_obj
+    cross = at_obj & ~is_tir
+    follow = is_tir & (tir == "follow")
+    a.tir_any = a.tir_any | is_tir
+    a.n_int = a.n_int + cross.long()
+    a.n_ev = a.n_ev + at_obj.long()
+    if a.geo is not None:
+        fp, fn, bp, bn = a.geo
+        first_cross = (cross & (a.n_int == 1))[:, None]
+        fp = torch.where(first_cross, p, fp)
+        fn = torch.where(first_cross, h.n, fn)
+        exit_cross = (cross & ~entering)[:, None]
+        bp = torch.where(exit_cross, p, bp)
+        bn = torch.where(exit_cross, h.n, bn)
+        a.geo = [fp, fn, bp, bn]
+    still = (cross | follow) & (a.n_ev <= max_bounces)
+    if last:
+        still = torch.zeros_like(still)  # out of bounces: lost
+    return _Interface(ww, p, d_new, Tf, cross, entering, still)
+
+
+@dataclass
+class _Outputs:
+    """The per-ray results (full size N), written once per ray when it leaves the active set."""
+
+    rc: torch.Tensor
+    on_mon: torch.Tensor
+    w: torch.Tensor
+    bg: torch.Tensor
+    first_obj: torch.Tensor
+    first_t: torch.Tensor
+    dir: torch.Tensor
+    nint: torch.Tensor
+    tir: torch.Tensor
+    geo: list[torch.Tensor]  # front point, front normal, back point, back normal
+
+    @classmethod
+    def empty(cls, dirs: torch.Tensor, C: int) -> _Outputs:
+        N, dt, dev = dirs.shape[0], dirs.dtype, dirs.device
+        z3 = torch.zeros(N, 3, dtype=dt, device=dev)
+        return cls(
+            rc=torch.zeros(N, 2, dtype=dt, device=dev),
+            on_mon=torch.zeros(N, dtype=torch.bool, device=dev),
+            w=torch.zeros(N, C, dtype=dt, device=dev),
+            bg=torch.zeros(N, C, dtype=dt, device=dev),
+            first_obj=torch.zeros(N, dtype=torch.bool, device=dev),
+            first_t=torch.zeros(N, dtype=dt, device=dev),
+            dir=dirs.clone(),
+            nint=torch.zeros(N, dtype=torch.long, device=dev),
+            tir=torch.zeros(N, dtype=torch.bool, device=dev),
+            geo=[z3, z3.clone(), z3.clone(), z3.clone()],
+        )
+
+    def retire(self, a: _Active, h: _Hits, s: _Interface, environment: torch.Tensor) -> None:
+        """Write the rays of ``a`` that stop now (``~s.still``)."""
+        dt = a.d.dtype
+        leave = ~s.still
+        li = a.ids[leave]
+        at_obj = h.kind == 1
+        end_mon = (h.kind == 3)[leave]
+        end_opq = (h.kind == 2)[leave]
+        inside = a.medium >= 0
+        escaped = (~(h.kind > 0) & ~inside)[leave]  # inside & no hit: numerically leaked, lost
+        self.rc[li] = torch.where((h.plane & ~at_obj)[leave][:, None], h.rc[leave], self.rc[li])
+        self.on_mon[li] = end_mon
+        wl = s.ww[leave]
+        self.w[li] = wl * end_mon[:, None].to(dt)
+        self.bg[li] = wl * (
+            h.color[leave] * end_opq[:, None].to(dt) + environment * escaped[:, None].to(dt)
+        )
+        self.dir[li] = a.d[leave]
+        self.nint[li] = a.n_int[leave]
+        self.tir[li] = a.tir_any[leave]
+        if a.geo is not None:
+            for out, g in zip(self.geo, a.geo):
+                out[li] = g[leave]
+
+    def result(self) -> RayBatchResult:
+        fp, fn, bp, bn = self.geo
+        return RayBatchResult(
+            monitor_rc=self.rc,
+            on_monitor=self.on_mon,
+            weight=self.w,
+            background=self.bg,
+            first_hit_object=self.first_obj,
+            first_t=self.first_t,
+            front_point=fp,
+            front_normal=fn,
+            back_point=bp,
+            back_normal=bn,
+            final_dir=self.dir,
+            n_interfaces=self.nint,
+            tir=self.tir,
+        )
+
+
+def _compact(a: _Active, h: _Hits, s: _Interface, step: float) -> _Active:
+    """The rays that go on, restarted ``step`` past the interface along their new direction."""
+    still = s.still
+    ids = a.ids[still]
+    return _Active(
+        ids=ids,
+        o=(s.p + step * s.d_new)[still],
+        d=s.d_new[still],
+        w=torch.where(s.cross[:, None], s.ww * s.Tf[:, None], s.ww)[still],
+        medium=torch.where(s.cross & s.entering, h.obj, torch.where(s.cross, -1, a.medium))[still],
+        carry=torch.full((ids.numel(),), step, dtype=a.o.dtype, device=a.o.device),
+        n_int=a.n_int[still],
+        n_ev=a.n_ev[still],
+        tir_any=a.tir_any[still],
+        geo=None if a.geo is None else [g[still] for g in a.geo],
+    )
+
+
 def trace_rays(
     origins: torch.Tensor,
     dirs: torch.Tensor,
@@ -107,172 +352,36 @@ def trace_rays(
     if step is None:
         step = 1e-9 if dt == torch.float64 else 1e-5
     colors = [op.color.to(dtype=dt, device=dev)[:C] for op in opaque]
-
     Tm = monitor.T_world_monitor.to(dtype=dt, device=dev)
     m_origin, m_z = Tm[:3, 3], Tm[:3, 2]
-    if T_turntable is not None:
-        Tt = T_turntable.to(dtype=dt, device=dev)
-        Rt, tt = Tt[:3, :3], Tt[:3, 3]
-    else:
-        Rt = tt = None
+    frame = _TurntableFrame.of(T_turntable, dt, dev)
 
-    def to_obj(o, d):
-        if Rt is None:
-            return o, d
-        return (o - tt) @ Rt, d @ Rt  # R^T (o - t), R^T d
-
-    def from_obj_n(n):
-        return n if Rt is None else n @ Rt.T
-
-    # outputs (full size), written once per ray when it leaves the active set
-    out_rc = torch.zeros(N, 2, dtype=dt, device=dev)
-    on_mon = torch.zeros(N, dtype=torch.bool, device=dev)
-    out_w = torch.zeros(N, C, dtype=dt, device=dev)
-    bg = torch.zeros(N, C, dtype=dt, device=dev)
-    first_obj = torch.zeros(N, dtype=torch.bool, device=dev)
-    first_t = torch.zeros(N, dtype=dt, device=dev)
-    out_dir = dirs.clone()
-    out_nint = torch.zeros(N, dtype=torch.long, device=dev)
-    out_tir = torch.zeros(N, dtype=torch.bool, device=dev)
+    out = _Outputs.empty(dirs, C)
     z3 = torch.zeros(N, 3, dtype=dt, device=dev)
-    out_fp, out_fn, out_bp, out_bn = z3, z3.clone(), z3.clone(), z3.clone()
-
-    # the active set (compacted every iteration)
-    ids = torch.arange(N, device=dev)
-    o, d = origins, dirs
-    w = torch.ones(N, C, dtype=dt, device=dev)
-    medium = torch.full((N,), -1, dtype=torch.long, device=dev)
-    carry = torch.zeros(N, dtype=dt, device=dev)
-    n_int = torch.zeros(N, dtype=torch.long, device=dev)
-    n_ev = torch.zeros(N, dtype=torch.long, device=dev)
-    tir_any = torch.zeros(N, dtype=torch.bool, device=dev)
-    if record:
-        fp, fn, bp, bn = z3.clone(), z3.clone(), z3.clone(), z3.clone()
-
-    for it in range(max_bounces + 1):
-        M = ids.numel()
-        if M == 0:
-            break
-        best_t = torch.full((M,), math.inf, dtype=dt, device=dev)
-        best_n = torch.zeros(M, 3, dtype=dt, device=dev)
-        best_kind = torch.zeros(M, dtype=torch.long, device=dev)  # 0 none 1 obj 2 opaque 3 mon
-        best_id = torch.zeros(M, dtype=torch.long, device=dev)
-        best_col = torch.zeros(M, C, dtype=dt, device=dev)
-        o_t, d_t = to_obj(o, d)
-        for k, obj in enumerate(objects):
-            t, n, h = obj.shape.intersect(o_t, d_t)
-            better = h & (t < best_t)
-            best_t = torch.where(better, t, best_t)
-            best_n = torch.where(better[:, None], from_obj_n(n), best_n)
-            best_kind = best_kind.masked_fill(better, 1)
-            best_id = best_id.masked_fill(better, k)
-        for op, col in zip(opaque, colors):
-            t, _, h = op.shape.intersect(o_t, d_t) if op.on_turntable else op.shape.intersect(o, d)
-            better = h & (t < best_t)
-            best_t = torch.where(better, t, best_t)
-            best_kind = best_kind.masked_fill(better, 2)
-            best_col = torch.where(better[:, None], col, best_col)
-        # the monitor plane
-        den = d @ m_z
-        ok = den.abs() > 1e-12
-        tm = ((m_origin - o) @ m_z) / torch.where(ok, den, torch.ones_like(den))
-        ok = ok & (tm > 1e-9)
-        pm = o + torch.where(ok, tm, torch.zeros_like(tm))[:, None] * d
-        rc = monitor.world_to_pixel(pm)
-        better = ok & monitor.in_active_area(rc) & (tm < best_t)
-        best_t = torch.where(better, tm, best_t)
-        front = den > 0  # travelling away from the viewer: sees the emitting face
-        best_kind = best_kind.masked_fill(better & front, 3).masked_fill(better & ~front, 2)
-        best_col = best_col.masked_fill((better & ~front)[:, None], 0.0)
-
-        at_obj = best_kind == 1
-        if it == 0:
-            first_obj[ids] = at_obj
-            first_t[ids] = torch.where(at_obj, best_t, torch.zeros_like(best_t))
-        hit_any = best_kind > 0
-        seg = torch.where(hit_any, best_t, torch.zeros_like(best_t)) + carry
-        inside = medium >= 0
-        # Beer-Lambert along the segment for rays inside an object
-        alpha = absorption[medium.clamp_min(0)] * inside[:, None].to(dt)
-        ww = w * torch.exp(-alpha * seg[:, None])
-
-        # interfaces
-        p = o + torch.where(at_obj, best_t, torch.zeros_like(best_t))[:, None] * d
-        cosd = (d * best_n).sum(-1)
-        entering = cosd < 0
-        n_obj = ior[best_id]
-        n_cur = torch.where(inside, ior[medium.clamp_min(0)], torch.ones_like(n_obj))
-        one = torch.ones_like(n_obj)
-        eta = torch.where(entering, n_cur, n_obj) / torch.where(entering, n_obj, one)
-        d_new, is_tir = refract(d, best_n, eta)
-        Tf = fresnel_transmittance(cosd.abs(), eta)
-        is_tir = is_tir & at_obj
-        cross = at_obj & ~is_tir
-        follow = is_tir & (tir == "follow")
-        tir_any = tir_any | is_tir
-        n_int = n_int + cross.long()
-        n_ev = n_ev + at_obj.long()
-        if record:
-            first_cross = (cross & (n_int == 1))[:, None]
-            fp = torch.where(first_cross, p, fp)
-            fn = torch.where(first_cross, best_n, fn)
-            exit_cross = (cross & ~entering)[:, None]
-            bp = torch.where(exit_cross, p, bp)
-            bn = torch.where(exit_cross, best_n, bn)
-        still = (cross | follow) & (n_ev <= max_bounces)
-        if it == max_bounces:
-            still = torch.zeros_like(still)  # out of bounces: lost
-
-        # rays that leave the active set now
-        leave = ~still
-        li = ids[leave]
-        end_mon = (best_kind == 3)[leave]
-        end_opq = (best_kind == 2)[leave]
-        escaped = (~hit_any & ~inside)[leave]  # inside & no hit: numerically leaked, lost
-        out_rc[li] = torch.where((ok & ~at_obj)[leave][:, None], rc[leave], out_rc[li])
-        on_mon[li] = end_mon
-        wl = ww[leave]
-        out_w[li] = wl * end_mon[:, None].to(dt)
-        bg[li] = wl * (
-            best_col[leave] * end_opq[:, None].to(dt) + environment * escaped[:, None].to(dt)
-        )
-        out_dir[li] = d[leave]
-        out_nint[li] = n_int[leave]
-        out_tir[li] = tir_any[leave]
-        if record:
-            out_fp[li], out_fn[li], out_bp[li], out_bn[li] = (
-                fp[leave],
-                fn[leave],
-                bp[leave],
-                bn[leave],
-            )
-
-        # compact the active set
-        ids = ids[still]
-        o = (p + step * d_new)[still]
-        d = d_new[still]
-        w = torch.where(cross[:, None], ww * Tf[:, None], ww)[still]
-        medium = torch.where(cross & entering, best_id, torch.where(cross, -1, medium))[still]
-        carry = torch.full((ids.numel(),), step, dtype=dt, device=dev)
-        n_int, n_ev, tir_any = n_int[still], n_ev[still], tir_any[still]
-        if record:
-            fp, fn, bp, bn = fp[still], fn[still], bp[still], bn[still]
-
-    return RayBatchResult(
-        monitor_rc=out_rc,
-        on_monitor=on_mon,
-        weight=out_w,
-        background=bg,
-        first_hit_object=first_obj,
-        first_t=first_t,
-        front_point=out_fp,
-        front_normal=out_fn,
-        back_point=out_bp,
-        back_normal=out_bn,
-        final_dir=out_dir,
-        n_interfaces=out_nint,
-        tir=out_tir,
+    a = _Active(
+        ids=torch.arange(N, device=dev),
+        o=origins,
+        d=dirs,
+        w=torch.ones(N, C, dtype=dt, device=dev),
+        medium=torch.full((N,), -1, dtype=torch.long, device=dev),
+        carry=torch.zeros(N, dtype=dt, device=dev),
+        n_int=torch.zeros(N, dtype=torch.long, device=dev),
+        n_ev=torch.zeros(N, dtype=torch.long, device=dev),
+        tir_any=torch.zeros(N, dtype=torch.bool, device=dev),
+        geo=[z3.clone(), z3.clone(), z3.clone(), z3.clone()] if record else None,
     )
+    for it in range(max_bounces + 1):
+        if a.ids.numel() == 0:
+            break
+        h = _nearest_hits(a, objects, opaque, colors, monitor, frame, m_origin, m_z, C)
+        if it == 0:
+            at_obj = h.kind == 1
+            out.first_obj[a.ids] = at_obj
+            out.first_t[a.ids] = torch.where(at_obj, h.t, torch.zeros_like(h.t))
+        s = _interface(a, h, ior, absorption, tir, max_bounces, last=it == max_bounces)
+        out.retire(a, h, s, environment)
+        a = _compact(a, h, s, step)
+    return out.result()
 
 
 _TENSOR_FIELDS = (
