@@ -95,6 +95,20 @@ class TestAcquireViews:
         with pytest.raises(TorchreconError, match="in degrees"):
             _view_angles(parse_views("1"), None, None)
 
+    def test_cli_takes_the_views_named(self, tmp_path, capsys):
+        scene = write_scene(tmp_path / "scene.yaml")
+        base = ["acquire", "black", "white", "--camera", f"sim:{scene}", "--display",
+                f"sim:{scene}", "--turntable", f"sim:{scene}", *Q]  # fmt: skip
+        assert main([*base, "--out", str(tmp_path / "a"), "--views", "1"]) == 0
+        man = CaptureManifest.load(tmp_path / "a")
+        assert [f.turntable_angle for f in man.frames] == [math.pi] * 4  # 2 positions x 2 images
+        assert main([*base, "--out", str(tmp_path / "b"), "--views", "90deg"]) == 0
+        assert {f.turntable_angle for f in CaptureManifest.load(tmp_path / "b").frames} == {
+            math.pi / 2
+        }
+        assert main([*base, "--out", str(tmp_path / "c"), "--views", "4"]) == 2
+        assert "found index 4" in capsys.readouterr().err
+
     def test_config_angles_deg_and_views(self, tmp_path):
         from torchrecon.cli.acquire import apply_config
 
@@ -283,5 +297,7 @@ class TestSurfaceViewsFromCapture:
         assert "expected two different views" in capsys.readouterr().err
         assert main([*base, "--views", "0deg,90deg"]) == 2
         assert "no view at 90deg" in capsys.readouterr().err
+        two = ["surface", "f.npz", "b.npz", "--views", "0,1", "--out", str(tmp_path / "t"), *Q]
+        assert main(two) == 2 and "correspondence files already hold" in capsys.readouterr().err
         assert main([*base, "--views", "1,0"]) == 2  # the mattes were solved for views 0 then 1
         assert "solved for the view at 0deg, expected the view at 180deg" in capsys.readouterr().err

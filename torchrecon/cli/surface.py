@@ -110,6 +110,11 @@ def _views_from_inputs(args, dtype):
     if len(ins) == 1 and ins[0].is_dir():
         ins = [ins[0] / "front.npz", ins[0] / "back.npz"]
     if len(ins) == 2:
+        if args.views is not None:
+            raise FormatError(
+                "surface --views: names the views of four matte inputs; correspondence files "
+                "already hold their view"
+            )
         return [RayCorrespondences.load(p, dtype=dtype) for p in ins]
     if len(ins) == 4:
         if not args.capture:
