@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import torch
@@ -37,6 +38,7 @@ def _json_vec3(value: Any, where: str) -> list[float]:
     return [float(x) for x in value]
 
 
+@dataclass(eq=False)
 class TurntableAxis:
     """A turntable's rotation axis: the line through ``point`` along the unit vector ``dir``.
 
@@ -49,11 +51,13 @@ class TurntableAxis:
     shaped vector raises :class:`~torchrecon.errors.ShapeError`.
     """
 
-    __slots__ = ("point", "dir")
+    point: torch.Tensor
+    dir: torch.Tensor
 
-    def __init__(self, point: torch.Tensor | Any, dir: torch.Tensor | Any) -> None:  # noqa: A002
-        p = point if isinstance(point, torch.Tensor) else torch.tensor(point, dtype=torch.float64)
-        d = dir if isinstance(dir, torch.Tensor) else torch.tensor(dir, dtype=torch.float64)
+    def __post_init__(self) -> None:
+        p, d = self.point, self.dir
+        p = p if isinstance(p, torch.Tensor) else torch.tensor(p, dtype=torch.float64)
+        d = d if isinstance(d, torch.Tensor) else torch.tensor(d, dtype=torch.float64)
         if not p.is_floating_point():
             p = p.to(torch.float64)
         d = d.to(dtype=p.dtype, device=p.device)
@@ -100,7 +104,7 @@ class TurntableAxis:
             self.dir.cpu(), other.dir.cpu().to(self.dtype)
         )
 
-    __hash__ = None  # mutable tensors: not hashable
+    __hash__ = None  # type: ignore[assignment]  # mutable tensors: not hashable
 
     def __repr__(self) -> str:
         return f"TurntableAxis(point={self.point.tolist()}, dir={self.dir.tolist()})"
