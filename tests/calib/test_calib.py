@@ -286,7 +286,8 @@ class TestTurntableAxis:
         assert float((off - (off @ axis) * axis).norm()) < 1e-9
         assert torch.allclose(fit.angles, angles, atol=1e-9) and fit.rms_m < 1e-9
         w = fit.to_world(torch.eye(4, dtype=torch.float64))
-        assert w["axis_dir"] == pytest.approx(axis.tolist())
+        assert w.dir.tolist() == pytest.approx(axis.tolist())
+        assert float((w.point - fit.axis_point).norm()) < 1e-12
 
     def test_not_a_rotation(self):
         T = torch.eye(4, dtype=torch.float64).repeat(4, 1, 1)
@@ -426,11 +427,8 @@ class TestRigFile:
         )
         rig.save(tmp_path / "rig.json")
         back = RigFile.load(tmp_path / "rig.json")
-        assert back.cameras[0].distortion == [0.1, 0, 0, 0, 0] and back.turntable["axis_dir"] == [
-            0,
-            0,
-            1,
-        ]
+        assert back.cameras[0].distortion == [0.1, 0, 0, 0, 0]
+        assert back.turntable.dir.tolist() == [0, 0, 1]
         old = CameraCalib(
             "cam0",
             torch.diag(torch.tensor([2.0, 2.0, 1.0], dtype=torch.float64)),
@@ -453,7 +451,7 @@ class TestRigFile:
         (tmp_path / "r.json").write_text(
             '{"format": "torchrecon.rig", "version": 1, "turntable": {"axis_point": [0, 0], "axis_dir": [0, 0, 1]}}'
         )
-        with pytest.raises(FormatError, match=r"turntable.axis_point: expected 3 numbers"):
+        with pytest.raises(FormatError, match=r"turntable.axis_point: expected 3 finite numbers, found \[0, 0\]"):
             RigFile.load(tmp_path / "r.json")
         (tmp_path / "s.json").write_text('{"format": "other"}')
         with pytest.raises(FormatError, match="expected format 'torchrecon.rig'"):
@@ -630,9 +628,9 @@ class TestCalibrateCLI:
         reached = RigFile.load(rig).reports["turntable"]["angles_deg"]
         assert reached == pytest.approx([math.degrees(a) for a in (0.0, 0.25, 0.5, 0.75)], abs=0.1)
         tt = RigFile.load(rig).turntable
-        d = np.array(tt["axis_dir"])
+        d = tt.dir.numpy()
         assert np.degrees(np.arccos(min(1.0, abs(d @ axis)))) < 1.0 and d @ axis > 0
-        off = np.array(tt["axis_point"]) - centre
+        off = tt.point.numpy() - centre
         assert np.linalg.norm(off - (off @ axis) * axis) < 3e-3
 
     def test_tof_pose_given_and_errors(self, tmp_path, capsys):

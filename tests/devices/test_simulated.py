@@ -64,7 +64,7 @@ class TestSimCamera:
         }
         assert len(disp.monitor_calib().positions) == 2
         assert tt.default_angles() == pytest.approx(scene.rig.turntable.angles)
-        assert tt.axis()["axis_dir"] == [0.0, 0.0, 1.0]
+        assert tt.axis().dir.tolist() == [0.0, 0.0, 1.0]
 
     def test_bad_inputs(self, tiny_scene, devices):
         _, disp, _, _ = devices

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import torch
 
 from torchrecon.errors import CalibrationError
+from torchrecon.geometry.turntable import TurntableAxis
 from torchrecon.shape_check import check_shape
 
 
@@ -24,12 +25,10 @@ class AxisFit:
     angles: torch.Tensor
     rms_m: float
 
-    def to_world(self, T_world_cam: torch.Tensor) -> dict:
+    def to_world(self, T_world_cam: torch.Tensor) -> TurntableAxis:
+        """The axis in the world, given the camera pose ``T_world_cam (4, 4)`` (float64)."""
         R, t = T_world_cam[:3, :3].double(), T_world_cam[:3, 3].double()
-        return {
-            "axis_point": (R @ self.axis_point + t).tolist(),
-            "axis_dir": (R @ self.axis_dir).tolist(),
-        }
+        return TurntableAxis(R @ self.axis_point.double() + t, R @ self.axis_dir.double())
 
 
 def turntable_axis(T_cam_board: torch.Tensor, board_points: torch.Tensor) -> AxisFit:

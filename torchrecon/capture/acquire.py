@@ -52,6 +52,7 @@ from torchrecon.fileio import (
     read_image,
     read_json,
 )
+from torchrecon.geometry.turntable import TurntableAxis
 
 STATE_NAME = "acquire.json"
 STATE_FORMAT = "torchrecon.acquire"
@@ -179,7 +180,7 @@ class _Session:
     turntable: Turntable | None
     cam_calibs: list[CameraCalib | None]
     monitor: MonitorCalib | None
-    tt_axis: dict | None
+    tt_axis: TurntableAxis | None
     planned_pairs: list[tuple[FrameRecord, MonitorFrame]]
     plan_patterns: dict | None
     monitor_positions: list[int]
@@ -240,7 +241,7 @@ def _check_options(cameras: list, burst: int, settle_s: float, timeout_s: float 
 
 def _known_calibration(
     rig: RigCalib, cameras: list[Camera], display: Display, turntable: Turntable | None
-) -> tuple[list[CameraCalib | None], MonitorCalib | None, dict | None]:
+) -> tuple[list[CameraCalib | None], MonitorCalib | None, TurntableAxis | None]:
     """What is known before the first frame: the devices' own calibration, overridden by the
     rig file's."""
     monitor = rig.monitor if rig.monitor is not None else display.monitor_calib()

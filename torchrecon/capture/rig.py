@@ -26,6 +26,7 @@ from torchrecon.capture.format import (
 )
 from torchrecon.errors import CalibrationError, FormatError
 from torchrecon.fileio import atomic_write_json, read_json
+from torchrecon.geometry.turntable import TurntableAxis
 from torchrecon.sim.scenes import load_rig
 
 RIG_FORMAT = "torchrecon.rig"
@@ -38,9 +39,12 @@ class RigFile:
 
     cameras: list[CameraCalib] = field(default_factory=list)
     monitor: MonitorCalib | None = None
-    turntable: dict | None = None
+    turntable: TurntableAxis | None = None
     tof: dict | None = None  # {"T_view1_view2": 4x4}
     reports: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.turntable = TurntableAxis.coerce(self.turntable, "rig file turntable")
 
     def to_json(self) -> dict:
         return {
@@ -48,7 +52,7 @@ class RigFile:
             "version": RIG_VERSION,
             "cameras": [c.to_json() for c in self.cameras],
             "monitor": None if self.monitor is None else self.monitor.to_json(),
-            "turntable": self.turntable,
+            "turntable": None if self.turntable is None else self.turntable.to_json(),
             "tof": self.tof,
             "reports": self.reports,
         }
@@ -70,16 +74,7 @@ class RigFile:
         cams = d.get("cameras") or []
         if not isinstance(cams, list):
             raise FormatError(f"{where}.cameras: expected a list, found {type(cams).__name__}")
-        tt = d.get("turntable")
-        if tt is not None:
-            for key in ("axis_point", "axis_dir"):
-                val = tt.get(key) if isinstance(tt, dict) else None
-                if not (
-                    isinstance(val, list)
-                    and len(val) == 3
-                    and all(isinstance(x, (int, float)) for x in val)
-                ):
-                    raise FormatError(f"{where}.turntable.{key}: expected 3 numbers, found {val!r}")
+        tt = TurntableAxis.coerce(d.get("turntable"), f"{where}.turntable")
         mon = d.get("monitor")
         return cls(
             cameras=[CameraCalib.from_json(c, f"{where}.cameras[{i}]") for i, c in enumerate(cams)],
@@ -124,7 +119,7 @@ def apply_to_capture(capture_dir: str | os.PathLike, rig: RigFile) -> Path:
     if rig.monitor is not None:
         m.monitor = rig.monitor
     if rig.turntable is not None:
-        m.turntable = dict(rig.turntable)
+        m.turntable = rig.turntable
     return m.save(capture_dir)
 
 
@@ -138,7 +133,10 @@ class RigCalib:
 
     cameras: list[CameraCalib] | None = None
     monitor: MonitorCalib | None = None
-    turntable: dict | None = None
+    turntable: TurntableAxis | None = None
+
+    def __post_init__(self) -> None:
+        self.turntable = TurntableAxis.coerce(self.turntable, "rig turntable")
 
     @classmethod
     def from_virtual_rig(cls, rig: Any) -> RigCalib:

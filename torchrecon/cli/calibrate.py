@@ -407,8 +407,8 @@ def run_turntable(args) -> int:
     angles = ", ".join(f"{math.degrees(a):.1f}" for a in fit.angles.tolist())
     verdict = "good" if fit.rms_m < 1e-3 else "poor (board moved on the table?)"
     print(
-        f"calibrate turntable: axis through {[round(x, 4) for x in rig.turntable['axis_point']]} "
-        f"along {[round(x, 4) for x in rig.turntable['axis_dir']]}; circle-fit RMS {1000 * fit.rms_m:.2f} mm "
+        f"calibrate turntable: axis through {[round(x, 4) for x in rig.turntable.point.tolist()]} "
+        f"along {[round(x, 4) for x in rig.turntable.dir.tolist()]} (world); circle-fit RMS {1000 * fit.rms_m:.2f} mm "
         f"({verdict}); angles {angles} degrees"
     )
     _finish(args, rig)

@@ -45,6 +45,7 @@ import torch
 
 from torchrecon.devices.protocols import Camera, Display, ToFSensor, Turntable
 from torchrecon.errors import DeviceError
+from torchrecon.geometry.turntable import TurntableAxis
 
 KINDS = ("camera", "display", "turntable", "tof")
 DEFAULT_TIMEOUT_S = 10.0
@@ -190,7 +191,7 @@ class TurntableBase(DeviceBase):
     def default_angles(self) -> list[float] | None:
         return None
 
-    def axis(self) -> dict | None:
+    def axis(self) -> TurntableAxis | None:
         return None
 
 

@@ -90,8 +90,8 @@ class Turntable(Protocol):
         """The angles a capture visits by default (the simulated scene's), or None."""
         ...
 
-    def axis(self) -> dict | None:
-        """``{"axis_point": [3], "axis_dir": [3]}`` world metres if known."""
+    def axis(self) -> Any | None:
+        """The :class:`~torchrecon.geometry.turntable.TurntableAxis` (world metres) if known."""
         ...
 
     def close(self) -> None: ...

@@ -27,6 +27,7 @@ from torchrecon.devices.base import (
     TurntableBase,
 )
 from torchrecon.errors import DeviceError, FormatError
+from torchrecon.geometry.turntable import TurntableAxis
 from torchrecon.shape_check import check_shape
 
 
@@ -161,7 +162,7 @@ class ReplayTurntable(TurntableBase):
                 seen.append(f.turntable_angle)
         return seen
 
-    def axis(self) -> dict | None:
+    def axis(self) -> TurntableAxis | None:
         return self.cap.manifest.turntable
 
 

@@ -34,6 +34,7 @@ from torchrecon.devices.base import (
     TurntableBase,
 )
 from torchrecon.errors import DeviceError
+from torchrecon.geometry.turntable import TurntableAxis
 from torchrecon.shape_check import check_shape
 
 
@@ -191,14 +192,9 @@ class SimTurntable(TurntableBase):
         tt = self.lab.scene.rig.turntable
         return None if tt is None else [float(a) for a in tt.angles]
 
-    def axis(self) -> dict | None:
+    def axis(self) -> TurntableAxis | None:
         tt = self.lab.scene.rig.turntable
-        if tt is None:
-            return None
-        return {
-            "axis_point": [float(x) for x in tt.axis_point],
-            "axis_dir": [float(x) for x in tt.axis_dir],
-        }
+        return None if tt is None else tt.axis
 
 
 class SimToF(DeviceBase):

@@ -73,4 +73,4 @@ def open_turntable(uri: DeviceURI, context: DeviceContext) -> ManualTurntable:
     )
 
 
-__all__ = ["ask_terminal", "ManualTurntable", "open_turntable"]
+__all__ = ["ManualTurntable", "open_turntable"]
