@@ -36,11 +36,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 
-from torchrecon.config_fields import checked_settings
+from torchrecon.config import Settings, setting
 from torchrecon.errors import ShapeError
 from torchrecon.geometry.transforms import se3_inverse, transform_points
 from torchrecon.shape_check import check_shape
@@ -49,22 +49,21 @@ CHECK_NAMES = ("offset", "rotation", "scale", "between", "plane_angle", "twist")
 
 
 @dataclass
-class CheckThresholds:
+class CheckThresholds(Settings):
     """Thresholds of the six checks (``configs/tof/thresholds.yaml`` section ``checks``)."""
 
-    offset: float = 3.0  # px
-    rotation: float = 3.0  # degrees
-    scale: float = 0.05
-    between: float = 0.5  # fraction
-    plane_angle: float = 20.0  # degrees
-    twist: float = 3.0  # degrees
-    between_margin: float = 0.01  # m
-    twist_max: float = 60.0  # degrees: a larger twist than a robot step can cause means a mismatch
+    field_word: ClassVar[str] = "threshold"
 
-    @classmethod
-    def from_dict(cls, d: dict[str, Any] | None, where: str = "checks") -> CheckThresholds:
-        d = checked_settings(cls, d, where, "threshold")
-        return cls(**{k: float(v) for k, v in d.items()})
+    offset: float = setting(3.0, "check 1: mean reprojection offset (px)", min=0)
+    rotation: float = setting(3.0, "check 2: in-plane rotation (degrees)", min=0)
+    scale: float = setting(0.05, "check 3: relative scale change", min=0)
+    between: float = setting(0.5, "check 4: fraction of points between the views", min=0)
+    plane_angle: float = setting(20.0, "check 5: angle between the region planes (degrees)", min=0)
+    twist: float = setting(3.0, "check 6: twist (degrees)", min=0)
+    between_margin: float = setting(0.01, "check 4: margin (m)", min=0)
+    twist_max: float = setting(
+        60.0, "degrees: a larger twist than a robot step can cause means a mismatch", min=0
+    )
 
 
 @dataclass

@@ -20,13 +20,12 @@ A candidate whose predicted or matched region falls outside view 2 gets the expl
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import cv2
 import numpy as np
 import torch
 
-from torchrecon.config_fields import checked_settings
+from torchrecon.config import Settings, setting
 from torchrecon.geometry.transforms import se3_inverse
 from torchrecon.shape_check import check_shape
 from torchrecon.tof.frame import ToFFrame
@@ -34,24 +33,23 @@ from torchrecon.tof.segment import Candidate, Segmentation
 
 
 @dataclass
-class MatchParams:
+class MatchParams(Settings):
     """Matching settings (``configs/tof/thresholds.yaml`` section ``match``)."""
 
-    search_radius: float = 45.0  # px around the predicted centroid
-    template_margin: int = 3  # px dilation of the candidate mask for the template
-    ecc_iterations: int = 60
-    ecc_epsilon: float = 1e-5
-    ecc_blur: int = 3
-    min_ecc: float = 0.5
-    min_overlap: float = 0.5  # fraction of the warped region inside the view-2 candidate
-    min_inside: float = 0.6  # fraction of the predicted/warped region inside the image
-    max_corr_dist: float = 2.0  # px, Eq. 1 nearest-pixel distance
-    min_correspondences: int = 20
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any] | None, where: str = "match") -> MatchParams:
-        d = checked_settings(cls, d, where, "setting")
-        return cls(**d)
+    search_radius: float = setting(45.0, "px around the predicted centroid", min=0)
+    template_margin: int = setting(3, "px dilation of the candidate mask for the template", min=0)
+    ecc_iterations: int = setting(60, "iterations of the ECC alignment", min=1)
+    ecc_epsilon: float = setting(1e-5, "ECC convergence threshold", gt=0)
+    ecc_blur: int = setting(3, "Gaussian blur (px) of the ECC images", min=0)
+    min_ecc: float = setting(0.5, "lowest accepted ECC correlation", min=-1, max=1)
+    min_overlap: float = setting(
+        0.5, "fraction of the warped region inside the view-2 candidate", min=0, max=1
+    )
+    min_inside: float = setting(
+        0.6, "fraction of the predicted/warped region inside the image", min=0, max=1
+    )
+    max_corr_dist: float = setting(2.0, "px, Eq. 1 nearest-pixel distance", min=0)
+    min_correspondences: int = setting(20, "fewest correspondences of a match", min=0)
 
 
 @dataclass

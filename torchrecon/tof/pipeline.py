@@ -15,14 +15,14 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
-import yaml
 
-from torchrecon.errors import CalibrationError, FormatError, ShapeError
+from torchrecon.config import Settings, setting
+from torchrecon.errors import CalibrationError, ShapeError
 from torchrecon.geometry.transforms import is_rigid
 from torchrecon.shape_check import check_shape
 from torchrecon.tof.checks import CHECK_NAMES, CheckResult, CheckThresholds, run_checks
@@ -41,63 +41,31 @@ STAGES = ("segmented", "matched", *CHECK_NAMES)
 
 
 @dataclass
-class ToFConfig:
+class ToFConfig(Settings):
     """All settings of the pipeline (one YAML file, ``configs/tof/thresholds.yaml``)."""
 
-    segment: SegmentParams = field(default_factory=SegmentParams)
-    match: MatchParams = field(default_factory=MatchParams)
-    checks: CheckThresholds = field(default_factory=CheckThresholds)
-    reconstruct: ReconstructParams = field(default_factory=ReconstructParams)
-    info: dict[str, Any] = field(default_factory=dict)
+    settings_format: ClassVar[str | None] = "torchrecon.tof_config"
+    settings_version: ClassVar[int] = 1
 
-    @classmethod
-    def from_dict(cls, d: dict[str, Any] | None, where: str = "ToF config") -> ToFConfig:
-        d = dict(d or {})
-        known = {"segment", "match", "checks", "reconstruct", "info", "format", "version"}
-        bad = sorted(set(d) - known)
-        if bad:
-            raise FormatError(
-                f"{where}: unknown section(s) {bad}; expected some of {sorted(known)}"
-            )
-        return cls(
-            segment=SegmentParams.from_dict(d.get("segment"), f"{where}: segment"),
-            match=MatchParams.from_dict(d.get("match"), f"{where}: match"),
-            checks=CheckThresholds.from_dict(d.get("checks"), f"{where}: checks"),
-            reconstruct=ReconstructParams.from_dict(d.get("reconstruct"), f"{where}: reconstruct"),
-            info=dict(d.get("info") or {}),
-        )
-
-    def to_dict(self) -> dict[str, Any]:
-        from dataclasses import asdict
-
-        out = {
-            "format": "torchrecon.tof_config",
-            "version": 1,
-            "segment": asdict(self.segment),
-            "match": asdict(self.match),
-            "checks": asdict(self.checks),
-            "reconstruct": asdict(self.reconstruct),
-            "info": self.info,
-        }
-        out["reconstruct"]["radius_range"] = list(self.reconstruct.radius_range)
-        out["reconstruct"]["height_range"] = list(self.reconstruct.height_range)
-        return out
+    segment: SegmentParams = setting(doc="candidate segmentation", default_factory=SegmentParams)
+    match: MatchParams = setting(doc="matching into view 2", default_factory=MatchParams)
+    checks: CheckThresholds = setting(doc="the six checks", default_factory=CheckThresholds)
+    reconstruct: ReconstructParams = setting(
+        doc="blob and cylinder reconstruction", default_factory=ReconstructParams
+    )
+    info: dict[str, Any] = setting(doc="free-form notes (kept verbatim)", default_factory=dict)
 
 
-def load_config(path: str | os.PathLike | None = None) -> ToFConfig:
-    """Read a ToF config YAML; ``None`` gives the packaged defaults of the dataclasses."""
-    if path is None:
-        return ToFConfig()
-    path = Path(path)
-    if not path.is_file():
+def load_config(
+    path: str | os.PathLike | None = None, overrides: dict[str, Any] | None = None
+) -> ToFConfig:
+    """Read a ToF config YAML; ``None`` gives the packaged defaults of the dataclasses.
+
+    ``overrides`` (a nested mapping, see :func:`torchrecon.config.parse_overrides`) go on top.
+    """
+    if path is not None and not Path(path).is_file():
         raise FileNotFoundError(f"ToF config {path}: no such file")
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise FormatError(
-            f"ToF config {path}: not valid YAML ({str(exc).splitlines()[0]})"
-        ) from exc
-    return ToFConfig.from_dict(doc, where=f"ToF config {path}")
+    return ToFConfig.from_yaml(path, overrides)
 
 
 def default_config_path() -> Path | None:

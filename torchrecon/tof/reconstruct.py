@@ -29,33 +29,25 @@ import cv2
 import numpy as np
 import torch
 
-from torchrecon.config_fields import checked_settings
+from torchrecon.config import Settings, setting
 from torchrecon.shape_check import check_shape
 from torchrecon.tof.checks import triangulate_scales
 from torchrecon.tof.match import fit_plane
 
 
 @dataclass
-class ReconstructParams:
+class ReconstructParams(Settings):
     """Reconstruction settings (``configs/tof/thresholds.yaml`` section ``reconstruct``)."""
 
-    max_gap: float = 0.015  # m, ray-ray distance for a blob pair
-    ring: int = 8  # px around the region used for the table plane
-    search_xy: float = 0.05  # m, half-width of the centre search
-    radius_range: tuple[float, float] = (0.015, 0.07)
-    height_range: tuple[float, float] = (0.03, 0.3)
-    grid_xy: int = 9  # coarse grid of the cylinder search (per axis)
-    grid_r: int = 6
-    grid_h: int = 8
-    pixel_stride: int = 2  # every n-th pixel of the shadow zone is used in the fit
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any] | None, where: str = "reconstruct") -> ReconstructParams:
-        d = checked_settings(cls, d, where, "setting")
-        for k in ("radius_range", "height_range"):
-            if k in d:
-                d[k] = tuple(float(x) for x in d[k])
-        return cls(**d)
+    max_gap: float = setting(0.015, "m, ray-ray distance for a blob pair", min=0)
+    ring: int = setting(8, "px around the region used for the table plane", min=1)
+    search_xy: float = setting(0.05, "m, half-width of the centre search", min=0)
+    radius_range: tuple[float, float] = setting((0.015, 0.07), "m, cylinder radii searched", gt=0)
+    height_range: tuple[float, float] = setting((0.03, 0.3), "m, cylinder heights searched", gt=0)
+    grid_xy: int = setting(9, "coarse grid of the cylinder search (per axis)", min=1)
+    grid_r: int = setting(6, "coarse grid of the radius search", min=1)
+    grid_h: int = setting(8, "coarse grid of the height search", min=1)
+    pixel_stride: int = setting(2, "every n-th pixel of the shadow zone is used in the fit", min=1)
 
 
 @dataclass

@@ -41,43 +41,48 @@ from scipy import ndimage
 from skimage.filters import apply_hysteresis_threshold
 from skimage.measure import label, regionprops
 
-from torchrecon.config_fields import checked_settings
+from torchrecon.config import Settings, setting
 from torchrecon.tof.frame import ToFFrame
 
 
 @dataclass
-class SegmentParams:
+class SegmentParams(Settings):
     """Segmentation settings (``configs/tof/thresholds.yaml`` section ``segment``)."""
 
-    background_size: int = 41  # closing disc diameter (px), wider than any object
-    ratio_max: float = 0.82  # upper cap on the enhanced-image threshold, bright table
-    ratio_max_dark: float = 0.85  # ... dark table
-    ratio_grow: float = (
-        0.85  # hysteresis: pixels below this join a region seeded below the threshold
+    background_size: int = setting(41, "closing disc diameter (px), wider than any object", min=1)
+    ratio_max: float = setting(0.82, "upper cap on the enhanced-image threshold, bright table")
+    ratio_max_dark: float = setting(0.85, "upper cap on the enhanced-image threshold, dark table")
+    ratio_grow: float = setting(
+        0.85, "hysteresis: pixels below this join a region seeded below the threshold"
     )
-    ratio_grow_dark: float = 0.85
-    dark_mean: float = 0.12  # mean amplitude below which the table counts as dark
-    pyramid_overlap: float = 0.3  # fraction of a level-0 region the coarse level must confirm
-    open_size: int = 3
-    close_size: int = 3
-    close_size_dark: int = 5
-    split_sigma: float = 1.5
-    split_valley: float = 0.45
-    merge_solidity: float = 0.88
-    defect_depth: float = 3.0  # px: concavity depth of a convexity-defect cut (0: no such cut)
-    defect_gain: float = 0.04  # the cut pieces' mean solidity must exceed the region's by this
-    defect_min_fraction: float = 0.15  # each piece of such a cut keeps this fraction of the region
-    depth_edge: float = 0.04  # m: depth jump that splits a region
-    min_area: int = 40
-    max_area_fraction: float = 0.25
-    min_solidity: float = 0.6
-    min_valid_fraction: float = 0.5
-    min_density: float = 2.0e4  # points per m^3
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any] | None, where: str = "segment") -> SegmentParams:
-        d = checked_settings(cls, d, where, "setting")
-        return cls(**d)
+    ratio_grow_dark: float = setting(0.85, "hysteresis level on a dark table")
+    dark_mean: float = setting(0.12, "mean amplitude below which the table counts as dark")
+    pyramid_overlap: float = setting(
+        0.3, "fraction of a level-0 region the coarse level must confirm", min=0, max=1
+    )
+    open_size: int = setting(3, "px, morphological opening", min=0)
+    close_size: int = setting(3, "px, morphological closing, bright table", min=0)
+    close_size_dark: int = setting(5, "px, morphological closing, dark table", min=0)
+    split_sigma: float = setting(1.5, "px, smoothing of the split distance map", min=0)
+    split_valley: float = setting(0.45, "relative valley depth that splits a region", min=0)
+    merge_solidity: float = setting(0.88, "solidity above which split pieces merge back")
+    defect_depth: float = setting(
+        3.0, "px: concavity depth of a convexity-defect cut (0: no such cut)", min=0
+    )
+    defect_gain: float = setting(
+        0.04, "the cut pieces' mean solidity must exceed the region's by this"
+    )
+    defect_min_fraction: float = setting(
+        0.15, "each piece of such a cut keeps this fraction of the region", min=0, max=1
+    )
+    depth_edge: float = setting(0.04, "m: depth jump that splits a region", min=0)
+    min_area: int = setting(40, "px, smallest candidate", min=0)
+    max_area_fraction: float = setting(0.25, "largest candidate, fraction of the image", min=0)
+    min_solidity: float = setting(0.6, "lowest candidate solidity", min=0)
+    min_valid_fraction: float = setting(
+        0.5, "fraction of a candidate's pixels with a valid 3D point", min=0, max=1
+    )
+    min_density: float = setting(2.0e4, "points per m^3", min=0)
 
 
 @dataclass
