@@ -50,19 +50,22 @@ CHECK_NAMES = ("offset", "rotation", "scale", "between", "plane_angle", "twist")
 
 @dataclass
 class CheckThresholds(Settings):
-    """Thresholds of the six checks (``configs/tof/thresholds.yaml`` section ``checks``)."""
+    """Thresholds of the six checks (``configs/tof/thresholds.yaml`` section ``checks``).
+
+    The six thresholds are not bounded: the threshold fit (tools/bench_tof.py) also sets infinite ones.
+    """
 
     field_word: ClassVar[str] = "threshold"
 
-    offset: float = setting(3.0, "check 1: mean reprojection offset (px)", min=0)
-    rotation: float = setting(3.0, "check 2: in-plane rotation (degrees)", min=0)
-    scale: float = setting(0.05, "check 3: relative scale change", min=0)
-    between: float = setting(0.5, "check 4: fraction of points between the views", min=0)
-    plane_angle: float = setting(20.0, "check 5: angle between the region planes (degrees)", min=0)
-    twist: float = setting(3.0, "check 6: twist (degrees)", min=0)
+    offset: float = setting(3.0, "check 1: mean reprojection offset (px)")
+    rotation: float = setting(3.0, "check 2: in-plane rotation (degrees)")
+    scale: float = setting(0.05, "check 3: relative scale change")
+    between: float = setting(0.5, "check 4: fraction of points between the views")
+    plane_angle: float = setting(20.0, "check 5: angle between the region planes (degrees)")
+    twist: float = setting(3.0, "check 6: twist (degrees)")
     between_margin: float = setting(0.01, "check 4: margin (m)", min=0)
     twist_max: float = setting(
-        60.0, "degrees: a larger twist than a robot step can cause means a mismatch", min=0
+        60.0, "degrees: a larger twist than a robot step can cause means a mismatch"
     )
 
 
