@@ -12,6 +12,7 @@ import pytest
 from torchrecon.config import (
     Settings,
     check_header,
+    checked_call,
     deep_merge,
     dump_yaml,
     load_yaml,
@@ -308,3 +309,29 @@ class TestResolvedSettings:
         p.write_text('{"format": "x", "version": 1}')
         with pytest.raises(FormatError, match="expected format 'torchrecon.settings'"):
             read_resolved_settings(p)
+
+
+class TestCheckedCall:
+    @staticmethod
+    def make(center: tuple[float, float], radius: float = 1.0, name: str = "x") -> tuple:
+        return center, radius, name
+
+    def test_ok(self):
+        assert checked_call(self.make, {"center": [1, 2], "radius": 3}, "w") == (
+            (1.0, 2.0),
+            3.0,
+            "x",
+        )
+
+    def test_errors(self):
+        with pytest.raises(
+            FormatError,
+            match=r"^w: unknown field 'radus' \(expected one of: center, radius, name\)",
+        ):
+            checked_call(self.make, {"center": [1, 2], "radus": 3}, "w")
+        with pytest.raises(FormatError, match="^w: field 'center': missing"):
+            checked_call(self.make, {}, "w")
+        with pytest.raises(FormatError, match="^w: field 'radius': expected a number, found True"):
+            checked_call(self.make, {"center": [1, 2], "radius": True}, "w")
+        with pytest.raises(FormatError, match="^w: expected a mapping, found list"):
+            checked_call(self.make, [], "w")  # type: ignore[arg-type]

@@ -34,11 +34,12 @@ from __future__ import annotations
 import contextvars
 import copy
 import dataclasses
+import inspect
 import os
 import re
 import types
 import typing
-from collections.abc import Collection, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from pathlib import Path
 from typing import Any, ClassVar, Literal, TypeVar, Union
 
@@ -48,6 +49,7 @@ from torchrecon.errors import FormatError
 from torchrecon.fileio import atomic_write_json
 
 S = TypeVar("S", bound="Settings")
+R = TypeVar("R")
 
 SETTINGS_FORMAT = "torchrecon.settings"
 SETTINGS_VERSION = 1
@@ -534,6 +536,45 @@ class Settings:
         return cls.from_dict(d, where)
 
 
+# ------------------------------------------------------------------ function arguments
+def checked_call(
+    fn: Callable[..., R], kwargs: Mapping[str, Any], where: str, what: str = "field"
+) -> R:
+    """``fn(**kwargs)`` with ``kwargs`` (read from a file) checked against ``fn``'s signature:
+    unknown names, missing required arguments and values that do not fit the annotations are
+    refused in one line naming ``where`` and the argument, as :meth:`Settings.from_dict` does.
+
+    For factories whose keyword arguments are the settings of a file entry (a scene object).
+    """
+    if not isinstance(kwargs, Mapping):
+        raise FormatError(f"{where}: expected a mapping, found {type(kwargs).__name__}")
+    sig = inspect.signature(fn)
+    hints = typing.get_type_hints(fn)
+    params = {
+        n: p
+        for n, p in sig.parameters.items()
+        if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+    }
+    bad = [k for k in kwargs if k not in params]
+    if bad:
+        raise FormatError(
+            f"{where}: unknown {what} '{bad[0]}' (expected one of: {', '.join(params)})"
+        )
+    missing = [n for n, p in params.items() if p.default is p.empty and n not in kwargs]
+    if missing:
+        raise FormatError(f"{where}: {what} '{missing[0]}': missing (required)")
+    out = {}
+    for k, v in kwargs.items():
+        tp = hints.get(k, Any)
+        try:
+            out[k] = _convert(v, tp, where, k)
+        except _Mismatch:
+            raise FormatError(
+                f"{where}: {what} '{k}': expected {_describe(tp)}, found {v!r}"
+            ) from None
+    return fn(**out)
+
+
 # ---------------------------------------------------------------------------- overrides
 def deep_merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
     """A deep copy of ``base`` with ``over`` merged into it (mappings merge, the rest replaces)."""
@@ -632,6 +673,7 @@ __all__ = [
     "Settings",
     "setting",
     "check_header",
+    "checked_call",
     "load_yaml",
     "load_yaml_mapping",
     "parse_yaml",

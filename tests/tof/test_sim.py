@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from tests.tof.conftest import down_camera
@@ -129,3 +130,43 @@ class TestNoise:
         # range noise sigma = range_noise * sqrt(a_ref / a); measured within 30 %
         sigma = sc.sensor.range_noise * torch.sqrt(sc.sensor.a_ref / clean.amplitude[clean.valid])
         assert 0.7 < float(dz.std() / sigma.mean()) < 1.3
+
+
+class TestSceneFile:
+    """ToF scene YAML: every field is checked by the settings layer, errors name the field."""
+
+    def test_example_scene_loads(self):
+        from torchrecon.sim.tof import load_tof_scene
+
+        scene, views = load_tof_scene("configs/tof/example_scene.yaml")
+        assert scene.name == "example" and len(scene.objects) == 4
+        assert scene.table.texture == 0.03 and views["distance"] == 0.62
+        assert set(views) == {"target", "distance", "height", "lateral"}
+
+    @pytest.mark.parametrize(
+        ("doc", "msg"),
+        [
+            ({"objets": []}, r"S: unknown field 'objets'"),
+            ({"table": {"albdo": 0.5}}, r"S: unknown field 'table\.albdo'"),
+            ({"table": {"albedo": "dark"}}, r"S: field 'table\.albedo': expected a number"),
+            ({"table": {"albedo": -1}}, r"S: field 'table\.albedo': expected >= 0, found -1"),
+            ({"objects": [{"kind": "vase", "center": [0, 0]}]}, r"objects\[0\]\.kind: expected"),
+            ({"objects": [{"kind": "cup"}]}, r"objects\[0\] \(cup\): field 'center': missing"),
+            (
+                {"objects": [{"kind": "cup", "center": [0, 0], "radus": 1}]},
+                r"objects\[0\] \(cup\): unknown field 'radus'",
+            ),
+            (
+                {"objects": [{"kind": "cup", "center": [0, 0], "radius": "big"}]},
+                r"objects\[0\] \(cup\): field 'radius': expected a number, found 'big'",
+            ),
+            ({"views": {"distnce": 1.0}}, r"S: views: unknown field 'distnce'"),
+            ({"views": {"distance": -1.0}}, r"S: views: field 'distance': expected > 0"),
+        ],
+    )
+    def test_bad_fields(self, doc, msg):
+        from torchrecon.errors import FormatError
+        from torchrecon.sim.tof import scene_from_dict
+
+        with pytest.raises(FormatError, match=msg):
+            scene_from_dict(doc, "S")

@@ -46,8 +46,8 @@ from typing import Any
 
 import numpy as np
 import torch
-import yaml
 
+from torchrecon.config import Settings, checked_call, load_yaml, setting
 from torchrecon.errors import FormatError
 from torchrecon.geometry.cameras import PinholeCamera, stratified_offsets
 from torchrecon.geometry.optics import fresnel_transmittance, refract
@@ -92,15 +92,17 @@ class ToFSensorModel:
 
 
 @dataclass
-class Table:
+class Table(Settings):
     """The table top ``z = 0`` over ``x_range x y_range`` and a floor ``z = floor_z`` below it."""
 
-    albedo: float = 0.7
-    x_range: tuple[float, float] = (0.2, 2.2)
-    y_range: tuple[float, float] = (-1.0, 1.0)
-    floor_z: float = -0.75
-    floor_albedo: float = 0.3
-    texture: float = 0.0  # relative amplitude of a wood-like albedo modulation (0 = uniform)
+    albedo: float = setting(0.7, "albedo of the table top", min=0)
+    x_range: tuple[float, float] = setting((0.2, 2.2), "m, extent of the top along x")
+    y_range: tuple[float, float] = setting((-1.0, 1.0), "m, extent of the top along y")
+    floor_z: float = setting(-0.75, "m, height of the floor")
+    floor_albedo: float = setting(0.3, "albedo of the floor", min=0)
+    texture: float = setting(
+        0.0, "relative amplitude of a wood-like albedo modulation (0 = uniform)", min=0
+    )
 
 
 @dataclass
@@ -180,7 +182,13 @@ class FlatPatch:
 
 
 def drinking_glass(
-    center, radius=0.035, height=0.12, wall=0.002, bottom=0.006, ior=1.5, absorption=40.0
+    center: tuple[float, float],
+    radius: float = 0.035,
+    height: float = 0.12,
+    wall: float = 0.002,
+    bottom: float = 0.006,
+    ior: float = 1.5,
+    absorption: float = 40.0,
 ) -> TransparentObject:
     """A tumbler: hollow cylinder with a solid base."""
     return TransparentObject(
@@ -193,7 +201,13 @@ def drinking_glass(
 
 
 def plastic_mug(
-    center, radius=0.045, height=0.10, wall=0.003, bottom=0.004, ior=1.49, absorption=30.0
+    center: tuple[float, float],
+    radius: float = 0.045,
+    height: float = 0.10,
+    wall: float = 0.003,
+    bottom: float = 0.004,
+    ior: float = 1.49,
+    absorption: float = 30.0,
 ) -> TransparentObject:
     """A clear plastic mug (thicker walls, lower index); the handle is left out."""
     o = drinking_glass(center, radius, height, wall, bottom, ior, absorption)
@@ -202,7 +216,13 @@ def plastic_mug(
 
 
 def wine_glass(
-    center, bowl_radius=0.038, height=0.17, bowl_height=0.08, wall=0.0015, ior=1.5, absorption=45.0
+    center: tuple[float, float],
+    bowl_radius: float = 0.038,
+    height: float = 0.17,
+    bowl_height: float = 0.08,
+    wall: float = 0.0015,
+    ior: float = 1.5,
+    absorption: float = 45.0,
 ) -> TransparentObject:
     """A wine glass: a foot disc, a thin solid stem and a hollow bowl (0.5 mm air gaps between
     the parts keep every interface glass-air)."""
@@ -213,20 +233,34 @@ def wine_glass(
     return TransparentObject("wine_glass", tuple(center), [foot, stem, bowl], ior, absorption)
 
 
-def cup(center, radius=0.04, height=0.095, albedo=0.8) -> OpaqueCylinder:
+def cup(
+    center: tuple[float, float], radius: float = 0.04, height: float = 0.095, albedo: float = 0.8
+) -> OpaqueCylinder:
     return OpaqueCylinder("cup", tuple(center), radius, height, albedo)
 
 
-def thermos(center, radius=0.05, height=0.28, albedo=0.06) -> OpaqueCylinder:
+def thermos(
+    center: tuple[float, float], radius: float = 0.05, height: float = 0.28, albedo: float = 0.06
+) -> OpaqueCylinder:
     """A black thermos jug: dark in the amplitude image, but with a correct depth."""
     return OpaqueCylinder("thermos", tuple(center), radius, height, albedo)
 
 
-def tea_box(center, size=(0.12, 0.07, 0.09), yaw=0.3, albedo=0.5) -> OpaqueBox:
+def tea_box(
+    center: tuple[float, float],
+    size: tuple[float, float, float] = (0.12, 0.07, 0.09),
+    yaw: float = 0.3,
+    albedo: float = 0.5,
+) -> OpaqueBox:
     return OpaqueBox("box", tuple(center), tuple(size), yaw, albedo)
 
 
-def dark_patch(center, size=(0.08, 0.06), yaw=0.0, albedo=0.12) -> FlatPatch:
+def dark_patch(
+    center: tuple[float, float],
+    size: tuple[float, float] = (0.08, 0.06),
+    yaw: float = 0.0,
+    albedo: float = 0.12,
+) -> FlatPatch:
     return FlatPatch("patch", tuple(center), tuple(size), yaw, albedo)
 
 
@@ -762,46 +796,69 @@ def random_scene(
 
 
 # ---------------------------------------------------------------------------------- YAML scenes
+_FACTORIES = {
+    "glass": drinking_glass,
+    "wine_glass": wine_glass,
+    "plastic_mug": plastic_mug,
+    "cup": cup,
+    "thermos": thermos,
+    "box": tea_box,
+    "patch": dark_patch,
+}
+
+
+@dataclass
+class ToFViewSettings(Settings):
+    """The robot's two views of a ToF scene file (the arguments of :func:`robot_views`)."""
+
+    target: tuple[float, float, float] = setting((0.75, 0.0, 0.0), "world point both views see")
+    distance: float = setting(0.65, "m, horizontal distance of view 1 from the target", gt=0)
+    height: float = setting(0.5, "m, camera height above the table")
+    lateral: float = setting(0.25, "m, sideways move from view 1 to view 2")
+    azimuth: float = setting(0.0, "rad, direction of view 1 about the vertical")
+
+
+@dataclass
+class ToFSceneFile(Settings):
+    """The layout of a ToF scene YAML (``configs/tof/example_scene.yaml``)."""
+
+    name: str = setting("tof_scene", "scene name")
+    table: Table = setting(doc="the table", default_factory=Table)
+    objects: list[dict[str, Any]] = setting(
+        doc=f"objects: ``{{kind, center: [x, y], ...kind args}}``, kind one of {sorted(_FACTORIES)}",
+        default_factory=list,
+    )
+    views: dict[str, Any] = setting(
+        doc="the robot views (fields of :class:`ToFViewSettings`)", default_factory=dict
+    )
+
+
 def scene_from_dict(doc: dict[str, Any], where: str = "scene") -> tuple[ToFScene, dict[str, Any]]:
     """Build a scene from a dict (the YAML layout of ``configs/tof/example_scene.yaml``).
 
-    Layout: ``table: {albedo, texture}``, ``objects: [{kind, center: [x, y], ...kind args}]``,
-    ``views: {target, distance, height, lateral}``.
+    Layout (:class:`ToFSceneFile`): ``name``, ``table: {albedo, texture, ...}``,
+    ``objects: [{kind, center: [x, y], ...kind args}]``,
+    ``views: {target, distance, height, lateral, azimuth}``. Returns the scene and the views
+    given in the file (keyword arguments of :func:`robot_views`).
+
+    Raises:
+        FormatError: naming ``where`` and the field, for an unknown or ill-typed field.
     """
     if not isinstance(doc, dict):
         raise FormatError(f"{where}: expected a mapping, found {type(doc).__name__}")
-    try:
-        tab = Table(**(doc.get("table") or {}))
-    except TypeError as exc:
-        raise FormatError(f"{where}: field 'table': {exc}") from exc
-    factories = {
-        "glass": drinking_glass,
-        "wine_glass": wine_glass,
-        "plastic_mug": plastic_mug,
-        "cup": cup,
-        "thermos": thermos,
-        "box": tea_box,
-        "patch": dark_patch,
-    }
+    f = ToFSceneFile.from_dict(doc, where)
     objs: list[SceneObject] = []
-    for i, od in enumerate(doc.get("objects") or []):
+    for i, od in enumerate(f.objects):
         od = dict(od)
         kind = od.pop("kind", None)
-        if kind not in factories:
+        if kind not in _FACTORIES:
             raise FormatError(
-                f"{where}: objects[{i}].kind: expected one of {sorted(factories)}, found {kind!r}"
+                f"{where}: objects[{i}].kind: expected one of {sorted(_FACTORIES)}, found {kind!r}"
             )
-        if "center" not in od:
-            raise FormatError(f"{where}: objects[{i}]: expected field 'center', found none")
-        try:
-            objs.append(factories[kind](**od))
-        except TypeError as exc:
-            raise FormatError(f"{where}: objects[{i}] ({kind}): {exc}") from exc
-    views = dict(doc.get("views") or {})
-    allowed = {"target", "distance", "height", "lateral", "azimuth"}
-    if set(views) - allowed:
-        raise FormatError(f"{where}: views: expected keys {sorted(allowed)}, found {sorted(views)}")
-    return ToFScene(table=tab, objects=objs, name=str(doc.get("name", "tof_scene"))), views
+        objs.append(checked_call(_FACTORIES[kind], od, f"{where}: objects[{i}] ({kind})"))
+    given = ToFViewSettings.from_dict(f.views, f"{where}: views")
+    views = {k: getattr(given, k) for k in f.views}
+    return ToFScene(table=f.table, objects=objs, name=f.name), views
 
 
 def load_tof_scene(path: str | os.PathLike) -> tuple[ToFScene, dict[str, Any]]:
@@ -809,11 +866,7 @@ def load_tof_scene(path: str | os.PathLike) -> tuple[ToFScene, dict[str, Any]]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"ToF scene {path}: no such file")
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise FormatError(f"ToF scene {path}: not valid YAML ({str(exc).splitlines()[0]})") from exc
-    return scene_from_dict(doc, where=f"ToF scene {path}")
+    return scene_from_dict(load_yaml(path, "ToF scene"), where=f"ToF scene {path}")
 
 
 __all__ = [
@@ -837,6 +890,8 @@ __all__ = [
     "random_scene",
     "scene_from_dict",
     "load_tof_scene",
+    "ToFSceneFile",
+    "ToFViewSettings",
     "TABLE_ID",
     "FLOOR_ID",
     "NONE_ID",
