@@ -254,6 +254,11 @@ def _describe(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
+def describe_type(tp: Any) -> str:
+    """A type annotation in the words the settings errors use (``"a list of 2 numbers"``)."""
+    return _describe(tp)
+
+
 def _plural(tp: Any) -> str:
     return {bool: "booleans", int: "integers", float: "numbers", str: "strings"}.get(
         tp, f"values ({_describe(tp)})"
@@ -536,6 +541,21 @@ class Settings:
         return cls.from_dict(d, where)
 
 
+def convert(value: Any, tp: Any, where: str, key: str, what: str = "field") -> Any:
+    """One value read from a file, converted to the annotation ``tp`` as :meth:`Settings.from_dict`
+    converts a field (ints accepted for floats, bools never for numbers, lists for tuples).
+
+    Raises:
+        FormatError: ``"{where}: {what} '{key}': expected {type in words}, found {value!r}"``.
+    """
+    try:
+        return _convert(value, tp, where, key)
+    except _Mismatch:
+        raise FormatError(
+            f"{where}: {what} '{key}': expected {_describe(tp)}, found {value!r}"
+        ) from None
+
+
 # ------------------------------------------------------------------ function arguments
 def checked_call(
     fn: Callable[..., R], kwargs: Mapping[str, Any], where: str, what: str = "field"
@@ -563,15 +583,7 @@ def checked_call(
     missing = [n for n, p in params.items() if p.default is p.empty and n not in kwargs]
     if missing:
         raise FormatError(f"{where}: {what} '{missing[0]}': missing (required)")
-    out = {}
-    for k, v in kwargs.items():
-        tp = hints.get(k, Any)
-        try:
-            out[k] = _convert(v, tp, where, k)
-        except _Mismatch:
-            raise FormatError(
-                f"{where}: {what} '{k}': expected {_describe(tp)}, found {v!r}"
-            ) from None
+    out = {k: convert(v, hints.get(k, Any), where, k, what) for k, v in kwargs.items()}
     return fn(**out)
 
 
@@ -674,6 +686,8 @@ __all__ = [
     "setting",
     "check_header",
     "checked_call",
+    "convert",
+    "describe_type",
     "load_yaml",
     "load_yaml_mapping",
     "parse_yaml",

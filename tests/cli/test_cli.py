@@ -93,3 +93,20 @@ class TestUserErrors:
         )
         assert proc.returncode == 2, proc.stderr
         assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+class TestSettingsErrors:
+    """Settings a command line gets wrong are refused in one line naming what is wrong."""
+
+    def _err(self, capsys, argv):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1, err
+        return err[0]
+
+    def test_typo_in_set_names_the_override(self, tmp_path, capsys):
+        scene = Path(__file__).resolve().parents[2] / "configs" / "scenes" / "sphere.yaml"
+        argv = ["simulate", str(scene), "--patterns", "black", "--out", str(tmp_path / "o")]
+        msg = self._err(capsys, [*argv, "--set", "rig.camera.widht=8", "--quiet"])
+        assert msg.startswith("torchrecon simulate: error: --set rig.camera.widht: unknown field")
+        assert not (tmp_path / "o").exists()

@@ -178,6 +178,22 @@ class TestBadYaml:
         with pytest.raises(FormatError, match="no.yaml"):
             load_scene(tmp_path / "no.yaml")
 
+    def test_override_errors_name_the_override(self, tmp_path):
+        p = _write(tmp_path, _base_scene())
+        with pytest.raises(FormatError) as info:
+            load_scene(p, {"rig": {"camera": {"widht": 64}}})
+        msg = str(info.value)
+        assert msg.startswith("--set rig.camera.widht: unknown field"), msg
+        assert str(p) not in msg
+        with pytest.raises(FormatError, match=r"^--set supersample: expected an integer"):
+            load_scene(p, {"supersample": "x"})
+        with pytest.raises(FormatError, match=r"^--set noise_sigma: expected >= 0, found -1"):
+            load_scene(p, {"noise_sigma": -1})
+        # a typo in the file itself still names the file
+        d = _base_scene()
+        d["supersampel"] = 2
+        self._expect(tmp_path, d, "supersampel", "unknown field")
+
     def test_mesh_from_file(self, tmp_path):
         import trimesh
 

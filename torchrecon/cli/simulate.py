@@ -65,33 +65,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def parse_overrides(items: list[str]) -> dict:
-    """``["rig.camera.width=64", "supersample=1"]`` -> a nested dict for ``load_scene``."""
-    import yaml
-
-    from torchrecon.errors import FormatError
-
-    out: dict = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise FormatError(f"--set: expected KEY=VALUE, found {item!r}")
-        try:
-            parsed = yaml.safe_load(value)
-        except yaml.YAMLError:
-            raise FormatError(f"--set {key}: VALUE is not valid YAML: {value!r}") from None
-        node = out
-        parts = key.split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                raise FormatError(f"--set: {key!r} conflicts with an earlier --set")
-        node[parts[-1]] = parsed
-    return out
-
-
 def run(args: argparse.Namespace) -> int:
     from torchrecon.capture.simulate import simulate_capture
+    from torchrecon.config import parse_overrides
     from torchrecon.sim.scenes import load_scene
 
     t0 = time.perf_counter()

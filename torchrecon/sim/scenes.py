@@ -11,15 +11,20 @@ Units are metres and radians everywhere.
 
 from __future__ import annotations
 
-import copy
 import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
-import yaml
 
+from torchrecon.config import (
+    convert,
+    deep_merge,
+    describe_type,
+    load_yaml_mapping,
+    override_paths,
+)
 from torchrecon.errors import FormatError, ShapeError
 from torchrecon.geometry.cameras import PinholeCamera, stratified_offsets
 from torchrecon.geometry.transforms import look_at, rotation_about_axis, transform_points
@@ -412,12 +417,25 @@ class Scene:
 
 # ============================================================================ YAML
 class _Reader:
-    """Reads typed fields from a YAML mapping and names the file and field on errors."""
+    """Reads typed fields from a YAML mapping and names the file and field on errors.
 
-    def __init__(self, path: str) -> None:
+    Scalars are converted by the settings layer (:func:`torchrecon.config.convert`); a field
+    that came from a command-line override (``overrides``: dotted paths) is blamed on the
+    override, not on the file.
+    """
+
+    _TYPES = {"float": float, "int": int, "str": str, "bool": bool, "list": list, "map": dict}
+
+    def __init__(self, path: str, overrides: tuple[str, ...] | list[str] = ()) -> None:
         self.path = path
+        self.overrides = tuple(overrides)
+
+    def _overridden(self, where: str) -> bool:
+        return any(where == p or where.startswith((p + ".", p + "[")) for p in self.overrides)
 
     def fail(self, where: str, msg: str) -> FormatError:
+        if self._overridden(where):
+            return FormatError(f"--set {where}: {msg}")
         return FormatError(f"{self.path}: field '{where}': {msg}")
 
     def mapping(self, d, where: str) -> dict:
@@ -432,23 +450,13 @@ class _Reader:
                 raise self.fail(full, "missing (required)")
             return default
         v = d[key]
+        if kind in self._TYPES:
+            tp = self._TYPES[kind]
+            try:
+                return convert(v, tp, self.path, full)
+            except FormatError:
+                raise self.fail(full, f"expected {describe_type(tp)}, found {v!r}") from None
         try:
-            if kind == "float":
-                if isinstance(v, bool):
-                    raise TypeError
-                return float(v)
-            if kind == "int":
-                if isinstance(v, bool) or float(v) != int(v):
-                    raise TypeError
-                return int(v)
-            if kind == "str":
-                if not isinstance(v, str):
-                    raise TypeError
-                return v
-            if kind == "bool":
-                if not isinstance(v, bool):
-                    raise TypeError
-                return v
             if kind.startswith("vec"):
                 n = int(kind[3:])
                 if isinstance(v, (int, float)) and not isinstance(v, bool):
@@ -457,37 +465,19 @@ class _Reader:
                 if t.shape != (n,) or not bool(torch.isfinite(t).all()):
                     raise TypeError
                 return t
-            if kind == "mat4":
+            if kind in ("mat4", "mat3"):
+                n = int(kind[3:])
                 t = torch.tensor(v, dtype=torch.float64)
-                if t.shape != (4, 4):
+                if t.shape != (n, n):
                     raise TypeError
                 return t
-            if kind == "mat3":
-                t = torch.tensor(v, dtype=torch.float64)
-                if t.shape != (3, 3):
-                    raise TypeError
-                return t
-            if kind == "list":
-                if not isinstance(v, list):
-                    raise TypeError
-                return v
-            if kind == "map":
-                if not isinstance(v, dict):
-                    raise TypeError
-                return v
         except (TypeError, ValueError):
             pass
         else:
             raise AssertionError(kind)
         expected = {
-            "float": "a number",
-            "int": "an integer",
-            "str": "a string",
-            "bool": "true or false",
             "mat4": "a 4x4 matrix (list of 4 rows)",
             "mat3": "a 3x3 matrix (list of 3 rows)",
-            "list": "a list",
-            "map": "a mapping",
         }.get(kind, f"a list of {kind[3:]} numbers")
         raise self.fail(full, f"expected {expected}, found {v!r}")
 
@@ -498,33 +488,6 @@ class _Reader:
                 f"{where}.{extra[0]}" if where else extra[0],
                 f"unknown field (expected one of: {', '.join(sorted(allowed))})",
             )
-
-
-def _deep_merge(base: dict, over: dict) -> dict:
-    out = copy.deepcopy(base)
-    for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _deep_merge(out[k], v)
-        else:
-            out[k] = copy.deepcopy(v)
-    return out
-
-
-def _read_yaml(path: Path) -> dict:
-    if not path.is_file():
-        raise FormatError(f"{path}: expected a YAML file, found none")
-    try:
-        with open(path, encoding="utf-8") as fh:
-            data = yaml.safe_load(fh)
-    except yaml.YAMLError as exc:
-        line = getattr(getattr(exc, "problem_mark", None), "line", None)
-        at = f" (line {line + 1})" if line is not None else ""
-        raise FormatError(f"{path}: not valid YAML{at}: {str(exc).splitlines()[0]}") from exc
-    if not isinstance(data, dict):
-        raise FormatError(
-            f"{path}: expected a YAML mapping at the top level, found {type(data).__name__}"
-        )
-    return data
 
 
 def _pose_from(r: _Reader, d: dict, where: str, center_key: str = "center") -> torch.Tensor | None:
@@ -579,6 +542,7 @@ def _parse_rig(r: _Reader, d: dict, where: str) -> Rig:
     r.mapping(d, where or "rig")
     r.check_keys(d, {"camera", "cameras", "monitor", "monitor_positions", "turntable"}, where)
     defaults = r.get(d, "camera", where, "map", {})
+    r.check_keys(defaults, _CAM_KEYS, f"{where}.camera" if where else "camera")
     cams = r.get(d, "cameras", where, "list", None)
     if cams is None:
         cams = [{}]
@@ -588,7 +552,7 @@ def _parse_rig(r: _Reader, d: dict, where: str) -> Rig:
     for i, c in enumerate(cams):
         cw = f"{where}.cameras[{i}]" if where else f"cameras[{i}]"
         r.mapping(c, cw)
-        merged = _deep_merge(defaults, c)
+        merged = deep_merge(defaults, c)
         K, T, w, h = _parse_camera(r, merged, cw)
         if size is not None and size != (w, h):
             raise r.fail(
@@ -792,16 +756,24 @@ def _resolve_rig(r: _Reader, data: dict, base_dir: Path) -> Rig:
         rp = Path(rd)
         if not rp.is_absolute():
             rp = base_dir / rp
-        rig_data = _read_yaml(rp)
+        rig_data = load_yaml_mapping(rp, "rig file")
         over = data.get("rig_overrides") or {}
-        rig_data = _deep_merge(rig_data.get("rig", rig_data), r.mapping(over, "rig_overrides"))
-        return _parse_rig(_Reader(str(rp)), rig_data, "")
+        rig_data = deep_merge(rig_data.get("rig", rig_data), r.mapping(over, "rig_overrides"))
+        pre = "rig_overrides."
+        rig_over = [p[len(pre) :] for p in r.overrides if p.startswith(pre)]
+        return _parse_rig(_Reader(str(rp), rig_over), rig_data, "")
     return _parse_rig(r, r.mapping(rd, "rig"), "rig")
 
 
-def scene_from_dict(data: dict, source: str = "<dict>", base_dir: str | os.PathLike = ".") -> Scene:
-    """Build a :class:`Scene` from an already-parsed YAML mapping (``source`` names it in errors)."""
-    r = _Reader(source)
+def scene_from_dict(
+    data: dict,
+    source: str = "<dict>",
+    base_dir: str | os.PathLike = ".",
+    overrides: tuple[str, ...] | list[str] = (),
+) -> Scene:
+    """Build a :class:`Scene` from an already-parsed YAML mapping (``source`` names it in errors;
+    fields at the dotted paths ``overrides`` came from ``--set`` and errors there name it)."""
+    r = _Reader(source, overrides)
     base = Path(base_dir)
     r.check_keys(
         data,
@@ -890,21 +862,25 @@ def load_scene(path: str | os.PathLike, overrides: dict | None = None) -> Scene:
         FormatError: naming the file and the field, on any bad input.
     """
     p = Path(path)
-    data = _read_yaml(p)
+    data = load_yaml_mapping(p, "scene file")
+    paths: list[str] = []
     if overrides:
-        data = _deep_merge(data, overrides)
-    return scene_from_dict(data, str(p), p.parent)
+        data = deep_merge(data, overrides)
+        paths = override_paths(overrides)
+    return scene_from_dict(data, str(p), p.parent, paths)
 
 
 def load_rig(path: str | os.PathLike, overrides: dict | None = None) -> Rig:
     """Load a rig-only YAML (``camera``/``cameras``, ``monitor``, ``monitor_positions``,
     ``turntable``; optionally nested under a top-level ``rig`` key)."""
     p = Path(path)
-    data = _read_yaml(p)
+    data = load_yaml_mapping(p, "rig file")
     data = data.get("rig", data) if isinstance(data.get("rig"), dict) else data
+    paths: list[str] = []
     if overrides:
-        data = _deep_merge(data, overrides)
-    return _parse_rig(_Reader(str(p)), data, "")
+        data = deep_merge(data, overrides)
+        paths = override_paths(overrides)
+    return _parse_rig(_Reader(str(p), paths), data, "")
 
 
 __all__ = [
