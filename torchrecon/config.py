@@ -429,11 +429,8 @@ class Settings:
             d.pop("version", None)
         names = cls.field_names()
         bad = [k for k in d if k not in names]
-        if bad:
-            raise FormatError(
-                f"{where}: unknown {cls.field_word} '{prefix}{bad[0]}' "
-                f"(expected one of: {', '.join(names)})"
-            )
+        if bad:  # named with its path, e.g. 'inner.widht'
+            check_keys({prefix + bad[0]: None}, names, where, cls.field_word)
         hints = cls._hints()
         out: dict[str, Any] = {}
         for k, v in d.items():
@@ -556,6 +553,18 @@ def convert(value: Any, tp: Any, where: str, key: str, what: str = "field") -> A
         ) from None
 
 
+def check_keys(
+    d: Mapping[str, Any], allowed: Collection[str], where: str, what: str = "field"
+) -> None:
+    """Refuse a key of ``d`` that is not in ``allowed``, in the words of :meth:`Settings.from_dict`:
+    ``"{where}: unknown field 'x' (expected one of: a, b)"``."""
+    bad = [k for k in d if k not in allowed]
+    if bad:
+        raise FormatError(
+            f"{where}: unknown {what} '{bad[0]}' (expected one of: {', '.join(map(str, allowed))})"
+        )
+
+
 # ------------------------------------------------------------------ function arguments
 def checked_call(
     fn: Callable[..., R], kwargs: Mapping[str, Any], where: str, what: str = "field"
@@ -575,11 +584,7 @@ def checked_call(
         for n, p in sig.parameters.items()
         if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
     }
-    bad = [k for k in kwargs if k not in params]
-    if bad:
-        raise FormatError(
-            f"{where}: unknown {what} '{bad[0]}' (expected one of: {', '.join(params)})"
-        )
+    check_keys(kwargs, list(params), where, what)
     missing = [n for n, p in params.items() if p.default is p.empty and n not in kwargs]
     if missing:
         raise FormatError(f"{where}: {what} '{missing[0]}': missing (required)")
@@ -686,6 +691,7 @@ __all__ = [
     "setting",
     "check_header",
     "checked_call",
+    "check_keys",
     "convert",
     "describe_type",
     "load_yaml",

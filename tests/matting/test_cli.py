@@ -144,8 +144,8 @@ class TestMatteAndComposite:
 
     def test_unknown_scheme_and_version(self, captured, capsys, tmp_path):
         for field, value, msg in (
-            ("scheme", "gray-code", "scheme: expected 'frequency-phase', found 'gray-code'"),
-            ("version", 3, "version: expected 1, found 3"),
+            ("scheme", "gray-code", "expected scheme 'frequency-phase', found 'gray-code'"),
+            ("version", 3, "expected plan version 1, found 3"),
         ):
 
             def set_field(man, _, field=field, value=value):

@@ -131,10 +131,10 @@ class TestPlan:
     def test_unknown_scheme_and_version(self):
         d = make_plan(16, 16, 10).to_json()
         with pytest.raises(
-            FormatError, match="scheme: expected 'frequency-phase', found 'gray-code'"
+            FormatError, match="patterns: expected scheme 'frequency-phase', found 'gray-code'"
         ):
             CapturePlan.from_json({**d, "scheme": "gray-code"})
-        with pytest.raises(FormatError, match="version: expected 1, found 7"):
+        with pytest.raises(FormatError, match="patterns: expected plan version 1, found 7"):
             CapturePlan.from_json({**d, "version": 7})
         with pytest.raises(FormatError, match="omega_row"):
             CapturePlan.from_json({**d, "omega_row": [0, 0]})

@@ -42,6 +42,7 @@ from torchrecon.capture.simulate import (
     prepare_output,
     store_monitor_images,
 )
+from torchrecon.config import check_header
 from torchrecon.errors import DeviceError, FormatError, TorchreconError
 from torchrecon.fileio import (
     atomic_write_json,
@@ -139,10 +140,7 @@ def read_state(out: str | os.PathLike) -> dict | None:
     if not path.is_file():
         return None
     doc = read_json(path, "acquisition state")
-    if not isinstance(doc, dict) or doc.get("format") != STATE_FORMAT:
-        raise FormatError(f"{path}: expected format '{STATE_FORMAT}', found {doc.get('format')!r}")
-    if doc.get("version") != STATE_VERSION:
-        raise FormatError(f"{path}: expected version {STATE_VERSION}, found {doc.get('version')!r}")
+    check_header(doc, STATE_FORMAT, STATE_VERSION, str(path), "acquisition state")
     return doc
 
 

@@ -25,6 +25,7 @@ from typing import Any
 
 import torch
 
+from torchrecon.config import check_header, check_keys, convert, describe_type
 from torchrecon.errors import FormatError
 from torchrecon.fileio import atomic_write_json, image_size, read_image, read_json, write_image
 from torchrecon.geometry.cameras import PinholeCamera
@@ -93,21 +94,20 @@ def _check_turntable(d: Any, where: str) -> dict | None:
 
 
 def _require(d: dict, key: str, kind: type | tuple[type, ...], where: str) -> Any:
+    """``d[key]`` checked (and converted) by the settings layer; ``(int, float)`` means a number."""
     if key not in d:
         raise FormatError(f"{where}: missing required field '{key}'")
-    value = d[key]
-    if isinstance(value, bool) and kind in (int, float, (int, float)):
-        raise FormatError(f"{where}.{key}: expected a number, found {value!r}")
-    if not isinstance(value, kind):
-        name = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
-        raise FormatError(f"{where}.{key}: expected {name}, found {type(value).__name__} {value!r}")
-    return value
+    tp = float if kind == (int, float) else kind
+    try:
+        return convert(d[key], tp, where, key)
+    except FormatError:  # the manifest names a field by its dotted path
+        raise FormatError(
+            f"{where}.{key}: expected {describe_type(tp)}, found {d[key]!r}"
+        ) from None
 
 
 def _no_unknown(d: dict, allowed: Sequence[str], where: str) -> None:
-    unknown = sorted(set(d) - set(allowed))
-    if unknown:
-        raise FormatError(f"{where}: unknown field(s) {unknown}; allowed: {sorted(allowed)}")
+    check_keys(d, allowed, where)
 
 
 def _positive_int(d: dict, key: str, where: str) -> int:
@@ -370,15 +370,7 @@ class CaptureManifest:
     def from_json(cls, d: Any, where: str = MANIFEST_NAME) -> CaptureManifest:
         if not isinstance(d, dict):
             raise FormatError(f"{where}: expected a JSON object, found {type(d).__name__}")
-        fmt = d.get("format")
-        if fmt != FORMAT_NAME:
-            raise FormatError(f"{where}: expected format '{FORMAT_NAME}', found {fmt!r}")
-        version = d.get("version")
-        if version != FORMAT_VERSION:
-            raise FormatError(
-                f"{where}: expected format version {FORMAT_VERSION}, found {version!r} "
-                "(written by another torchrecon version?)"
-            )
+        version = check_header(d, FORMAT_NAME, FORMAT_VERSION, where, "capture.json")
         _no_unknown(d, cls._FIELDS, where)
         cams = _require(d, "cameras", list, where)
         if not cams:

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from torchrecon.config import check_header
 from torchrecon.errors import FormatError
 from torchrecon.fileio import atomic_save_npz, atomic_write_json, read_json
 
@@ -84,10 +85,7 @@ def load_ground_truth(capture_root: str | os.PathLike) -> tuple[str, list[Ground
     where = str(root / GT_MANIFEST)
     if not isinstance(meta, dict):
         raise FormatError(f"{where}: expected a JSON object, found {type(meta).__name__}")
-    if meta.get("format") != GT_FORMAT:
-        raise FormatError(f"{where}: expected format '{GT_FORMAT}', found {meta.get('format')!r}")
-    if meta.get("version") != GT_VERSION:
-        raise FormatError(f"{where}: expected version {GT_VERSION}, found {meta.get('version')!r}")
+    check_header(meta, GT_FORMAT, GT_VERSION, where, "ground truth")
     views = []
     entries = meta.get("views", [])
     if not isinstance(entries, list):

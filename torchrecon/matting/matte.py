@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from torchrecon.config import check_header
 from torchrecon.errors import FormatError, ShapeError
 from torchrecon.matting.dft import solve_dft
 from torchrecon.matting.plan import CapturePlan
@@ -206,14 +207,7 @@ class Matte:
             header = json.loads(bytes(data["header"]).decode("utf-8"))
         except (KeyError, ValueError, OSError) as exc:
             raise FormatError(f"{path}: not a torchrecon matte ({exc})") from None
-        if header.get("format") != MATTE_FORMAT:
-            raise FormatError(
-                f"{path}: expected format {MATTE_FORMAT!r}, found {header.get('format')!r}"
-            )
-        if header.get("version") != MATTE_VERSION:
-            raise FormatError(
-                f"{path}: expected matte version {MATTE_VERSION}, found {header.get('version')!r}"
-            )
+        check_header(header, MATTE_FORMAT, MATTE_VERSION, str(path), "matte")
         need = ("F", "rho", "row_idx", "row_w", "col_idx", "col_w", "flags", "residual")
         missing = [k for k in need if k not in data.files]
         if missing:

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from torchrecon.config import check_header
 from torchrecon.errors import FormatError
 from torchrecon.matting.patterns import AXES, LineCode, to_display
 
@@ -141,13 +142,7 @@ class CapturePlan:
         canonical order. Raises :class:`FormatError` on an unknown scheme or version."""
         if not isinstance(d, dict):
             raise FormatError(f"{where}: expected the pattern plan object, found {d!r}")
-        scheme = d.get("scheme")
-        if scheme != SCHEME:
-            raise FormatError(f"{where}.scheme: expected {SCHEME!r}, found {scheme!r}")
-        if d.get("version") != PLAN_VERSION:
-            raise FormatError(
-                f"{where}.version: expected {PLAN_VERSION}, found {d.get('version')!r}"
-            )
+        check_header(d, SCHEME, PLAN_VERSION, where, "plan", format_key="scheme")
         try:
             n_rows, n_cols, xi = int(d["n_rows"]), int(d["n_cols"]), float(d["xi"])
             row = LineCode(n_rows, int(d["row"]["regions"]), int(d["row"]["period"]), xi)

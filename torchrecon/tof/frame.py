@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from torchrecon.config import check_header
 from torchrecon.errors import FormatError, ShapeError
 from torchrecon.fileio import atomic_write_bytes
 from torchrecon.shape_check import check_shape
@@ -143,14 +144,7 @@ class ToFFrame:
                 header = json.loads(str(data["header"]))
             except json.JSONDecodeError as exc:
                 raise FormatError(f"ToF frame {path}: header is not JSON ({exc})") from exc
-            if header.get("format") != FRAME_FORMAT:
-                raise FormatError(
-                    f"ToF frame {path}: expected format '{FRAME_FORMAT}', found {header.get('format')!r}"
-                )
-            if header.get("version") != FRAME_VERSION:
-                raise FormatError(
-                    f"ToF frame {path}: expected version {FRAME_VERSION}, found {header.get('version')!r}"
-                )
+            check_header(header, FRAME_FORMAT, FRAME_VERSION, f"ToF frame {path}", "ToF frame")
             arrs = {
                 k: torch.from_numpy(np.asarray(data[k]))
                 for k in ("amplitude", "depth", "points", "K")
@@ -197,10 +191,8 @@ def load_pose(path: str | os.PathLike, dtype: torch.dtype = torch.float64) -> to
         if path.suffix == ".json":
             doc = json.loads(path.read_text())
             if isinstance(doc, dict):
-                if doc.get("format") not in (None, POSE_FORMAT):
-                    raise FormatError(
-                        f"pose {path}: expected format '{POSE_FORMAT}', found {doc.get('format')!r}"
-                    )
+                if "format" in doc:  # a bare {"T_view1_view2": ...} is read too
+                    check_header(doc, POSE_FORMAT, POSE_VERSION, f"pose {path}", "pose")
                 mat = doc.get("T_view1_view2")
                 if mat is None:
                     raise FormatError(f"pose {path}: expected field 'T_view1_view2', found none")
