@@ -129,7 +129,7 @@ class TestCli:
         assert line.startswith("surface: ior") and "valid px" in line
         r = SurfaceResult.load(out)
         assert r.depth.shape == (2, 32, 32)
-        assert json.loads((out / "config.json").read_text())["config"]["iters"] == [3]
+        assert json.loads((out / "settings.json").read_text())["settings"]["config"]["iters"] == [3]
         # an existing result is not overwritten without --overwrite
         rc = main(
             [

@@ -8,7 +8,7 @@ Inputs, either
   ``capture.json`` gives the camera, the two monitor positions and the turntable.
 
 Writes ``surface.npz``, ``summary.json``, ``front.ply``, ``back.ply``, ``points.ply`` and
-``config.json`` (the resolved settings) into ``--out``.
+``settings.json`` (the resolved settings) into ``--out``.
 """
 
 from __future__ import annotations
@@ -16,13 +16,19 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from dataclasses import asdict, fields
+from dataclasses import replace
 from pathlib import Path
 
 import torch
 
+from torchrecon.cli._args import positive_float, positive_int
+from torchrecon.config import (
+    deep_merge,
+    load_yaml_mapping,
+    parse_overrides,
+    write_resolved_settings,
+)
 from torchrecon.errors import FormatError, ShapeError
-from torchrecon.fileio import atomic_write_json
 from torchrecon.geometry.transforms import rotation_about_axis
 
 
@@ -45,6 +51,14 @@ def register(subparsers) -> None:
     )
     p.add_argument("--camera", type=int, default=0, help="camera index in the capture (mattes)")
     p.add_argument("--config", help="YAML/JSON file of PNCConfig fields")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a PNCConfig field, e.g. --set smooth_weight=1e-4 (VALUE is YAML); repeatable",
+    )
     p.add_argument("--ior-init", type=float, help="starting refractive index")
     p.add_argument("--fixed-ior", action="store_true", help="keep the IOR at --ior-init")
     p.add_argument("--init", choices=("inflate", "slab"), help="initial surfaces")
@@ -54,48 +68,43 @@ def register(subparsers) -> None:
         type=int,
         help="window of the incident-ray denoising fit (default 7; 0 = off, for exact data)",
     )
-    p.add_argument("--scale", type=float, default=1.0, help="scale every iteration count")
+    p.add_argument("--scale", type=positive_float, default=1.0, help="scale every iteration count")
     p.add_argument("--dtype", choices=("float32", "float64"), default="float32")
-    p.add_argument("--threads", type=int, help="torch CPU threads")
+    p.add_argument("--threads", type=positive_int, help="torch CPU threads")
     p.add_argument("--overwrite", action="store_true", help="replace an existing result")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
 def _load_config(args):
+    """The PNC settings: the ``--config`` file (or the defaults), ``--set`` overrides, then the
+    dedicated flags; all checked by :meth:`PNCConfig.from_dict`."""
     from torchrecon.surface.pnc import PNCConfig
 
-    cfg = PNCConfig()
-    if args.config:
-        import yaml
-
-        path = Path(args.config)
-        if not path.is_file():
-            raise FileNotFoundError(f"{path}: no such config file")
-        d = yaml.safe_load(path.read_text()) or {}
-        if not isinstance(d, dict):
-            raise FormatError(f"{path}: expected a mapping of PNCConfig fields")
-        names = {f.name for f in fields(PNCConfig)}
-        for k, v in d.items():
-            if k not in names:
-                raise FormatError(f"{path}: field {k!r}: expected one of {sorted(names)}")
-            if isinstance(getattr(cfg, k), tuple):
-                v = tuple(v)
-            setattr(cfg, k, v)
-    if args.ior_init is not None:
-        cfg.ior_init = args.ior_init
+    overrides = parse_overrides(args.overrides)
+    if args.config and not Path(args.config).is_file():
+        raise FileNotFoundError(f"{args.config}: no such config file")
+    where = str(args.config) if args.config else "surface settings"
+    d = load_yaml_mapping(args.config, "PNC config") if args.config else {}
+    if overrides:
+        PNCConfig.check_overrides(overrides)
+        d = deep_merge(d, overrides)
+    flags = {
+        "ior_init": args.ior_init,
+        "init": args.init,
+        "smooth_weight": args.smooth,
+        "denoise_window": args.denoise,
+    }
+    d.update({k: v for k, v in flags.items() if v is not None})
     if args.fixed_ior:
-        cfg.estimate_ior = False
-        cfg.search_ior = 0.0
-    if args.init:
-        cfg.init = args.init
-    if args.smooth is not None:
-        cfg.smooth_weight = args.smooth
-    if args.denoise is not None:
-        cfg.denoise_window = args.denoise
+        d.update(estimate_ior=False, search_ior=0.0)
+    cfg = PNCConfig.from_dict(d, where)
     if args.scale != 1.0:
-        cfg.iters = tuple(max(1, round(i * args.scale)) for i in cfg.iters)
-        cfg.lbfgs_iters = tuple(round(i * args.scale) for i in cfg.lbfgs_iters)
+        cfg = replace(
+            cfg,
+            iters=tuple(max(1, round(i * args.scale)) for i in cfg.iters),
+            lbfgs_iters=tuple(round(i * args.scale) for i in cfg.lbfgs_iters),
+        )
     return cfg
 
 
@@ -188,7 +197,12 @@ def run(args) -> int:
     finally:
         bar.close()
     res.save(out)
-    atomic_write_json(out / "config.json", {"inputs": args.inputs, "config": asdict(cfg)})
+    write_resolved_settings(
+        out,
+        "surface",
+        {"inputs": args.inputs, "capture": args.capture, "angles": args.angles,
+         "camera": args.camera, "dtype": args.dtype, "config": cfg},
+    )  # fmt: skip
     s = res.summary()
     solved = "+".join(str(n) for n in s["solved_pixels"])
     valid_in = "+".join(str(c.get("valid_in", 0)) for c in s["counts"])

@@ -40,6 +40,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from torchrecon.config import Settings
 from torchrecon.errors import CalibrationError, ShapeError
 from torchrecon.geometry.cameras import PinholeCamera
 from torchrecon.geometry.normals import pca_normals_grid
@@ -203,7 +204,7 @@ def smoothness(depth: torch.Tensor, footprint: torch.Tensor, order: int = 1) -> 
 
 # ============================================================================ the problem
 @dataclass
-class PNCConfig:
+class PNCConfig(Settings):
     """Settings of :func:`reconstruct`.
 
     - ``strides``/``iters``: the coarse-to-fine schedule (stride 4, 2, 1: every 4th, 2nd, every
