@@ -549,7 +549,7 @@ class TestConfig:
         assert m.encoding == "npy" and m.extra["seed"] == 2
         cfg.write_text("camera: 'sim:x.yaml'\nlens: 50mm\n")
         assert main(["acquire", "black", "--config", str(cfg), "--out", str(tmp_path / "b")]) == 2
-        assert "unknown key(s) ['lens']" in capsys.readouterr().err
+        assert "unknown key 'lens'" in capsys.readouterr().err
 
 
 class TestAcquireToF:

@@ -6,9 +6,17 @@ import argparse
 import math
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar, Literal
 
-from torchrecon.cli._args import parse_indices
+from torchrecon.cli._args import (
+    nonnegative_float,
+    parse_indices,
+    positive_float,
+    positive_int,
+)
+from torchrecon.config import Settings, setting
 
 
 def parse_angles_deg(text: str) -> list[float]:
@@ -96,15 +104,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--settle",
-        type=float,
+        type=nonnegative_float,
         default=None,
         metavar="S",
         help="seconds between showing an image and capturing (default 0.2; 0 when every camera is sim: or replay:)",
     )
-    p.add_argument("--burst", type=int, default=None, metavar="N", help="images averaged per frame")
+    p.add_argument(
+        "--burst", type=positive_int, default=None, metavar="N", help="images averaged per frame"
+    )
     p.add_argument(
         "--exposure",
-        type=float,
+        type=positive_float,
         default=None,
         metavar="S",
         help="set every camera's exposure (seconds)",
@@ -112,7 +122,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gain", type=float, default=None, help="set every camera's gain")
     p.add_argument(
         "--timeout",
-        type=float,
+        type=positive_float,
         default=None,
         metavar="S",
         help="limit of every device wait (default 10 s)",
@@ -132,8 +142,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     t.add_argument("sensor", metavar="URI", help="ToF sensor URI, e.g. oak-tof:")
     t.add_argument("--out", type=Path, required=True, help="ToF frame file to write (.npz)")
-    t.add_argument("--frames", type=int, default=1, help="frames averaged (default 1)")
-    t.add_argument("--timeout", type=float, default=10.0, metavar="S", help="limit of each wait")
+    t.add_argument("--frames", type=positive_int, default=1, help="frames averaged (default 1)")
+    t.add_argument(
+        "--timeout", type=positive_float, default=10.0, metavar="S", help="limit of each wait"
+    )
     t.add_argument("--overwrite", action="store_true", help="replace an existing file")
     t.set_defaults(func=run_tof)
 
@@ -157,6 +169,27 @@ def run_tof(args: argparse.Namespace) -> int:
     return 0
 
 
+@dataclass
+class AcquireSettings(Settings):
+    """A rig config file of ``acquire --config`` (``configs/rigs/real_*.yaml``); every field is
+    optional, and a command-line flag overrides it."""
+
+    field_word: ClassVar[str] = "key"
+
+    camera: str | list[str] | None = setting(None, "camera URI, or a list of them")
+    display: str | None = setting(None, "display URI")
+    turntable: str | None = setting(None, "turntable URI")
+    rig: str | None = setting(None, "rig file or calibrated capture (relative to the working dir)")
+    settle: float | None = setting(None, "seconds between showing an image and capturing", min=0)
+    burst: int | None = setting(None, "images averaged per frame", min=1)
+    exposure: float | None = setting(None, "every camera's exposure (seconds)", gt=0)
+    gain: float | None = setting(None, "every camera's gain", min=0)
+    timeout: float | None = setting(None, "seconds, limit of every device wait", gt=0)
+    encoding: Literal["png16", "png8", "npy"] | None = setting(None, "frame encoding")
+    angles_deg: list[float] | None = setting(None, "turntable angles (degrees)")
+    monitor_positions: list[int] | None = setting(None, "monitor position indices", min=0)
+
+
 CONFIG_KEYS = {
     "camera": "camera",
     "display": "display",
@@ -178,32 +211,21 @@ def apply_config(args: argparse.Namespace) -> None:
     """Fill the options not given on the command line from ``--config``, then the defaults."""
     from torchrecon.errors import FormatError
 
-    cfg: dict = {}
+    cfg = AcquireSettings()
     if args.config is not None:
-        import yaml
-
         if not args.config.is_file():
             raise FormatError(
                 f"acquire --config: expected a YAML file at {args.config}, found none"
             )
-        cfg = yaml.safe_load(args.config.read_text()) or {}
-        if not isinstance(cfg, dict):
-            raise FormatError(
-                f"{args.config}: expected a mapping of options, found {type(cfg).__name__}"
-            )
-        unknown = sorted(set(cfg) - set(CONFIG_KEYS))
-        if unknown:
-            raise FormatError(
-                f"{args.config}: unknown key(s) {unknown}; allowed: {sorted(CONFIG_KEYS)}"
-            )
+        cfg = AcquireSettings.from_yaml(args.config)
     for key, attr in CONFIG_KEYS.items():
-        if getattr(args, attr) is not None or key not in cfg or cfg[key] is None:
+        value = getattr(cfg, key)
+        if getattr(args, attr) is not None or value is None:
             continue
-        value = cfg[key]
         if key == "camera" and isinstance(value, str):
             value = [value]
         elif key == "angles_deg":
-            value = [math.radians(float(a)) for a in value]
+            value = [math.radians(a) for a in value]
         elif key == "rig":
             value = Path(value)
         setattr(args, attr, value)
