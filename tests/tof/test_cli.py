@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 
+import pytest
 import trimesh
 
 from torchrecon.cli import main
+from torchrecon.tof.pipeline import ToFConfig, default_config_path, load_config
 
 
 def test_simulate_then_detect(tmp_path, capsys):
@@ -50,6 +52,10 @@ def test_simulate_then_detect(tmp_path, capsys):
     assert len(cloud.vertices) == sum(d["n_points"] for d in transparent)
     assert (out / "overlay.png").stat().st_size > 1000
     assert (out / "cylinders.ply").is_file() and (out / "config.yaml").is_file()
+    settings = json.loads((out / "settings.json").read_text())
+    assert settings["format"] == "torchrecon.settings" and settings["command"] == "tof"
+    assert settings["settings"]["threads"] == 1
+    assert ToFConfig.from_dict(settings["settings"]["config"]) == load_config(default_config_path())
     # the ground truth written by simulate-tof: the glass is found within 2 cm
     gt = json.loads((sim / "ground_truth.json").read_text())
     glass = [o for o in gt["objects"] if o["kind"] == "glass"][0]
@@ -99,3 +105,29 @@ def test_missing_frame(tmp_path, capsys):
         ]
     )
     assert rc == 2 and "no such file" in capsys.readouterr().err
+
+
+def _tof_argv(tmp_path, *extra):
+    d = str(tmp_path)
+    return ["tof", f"{d}/a.npz", f"{d}/b.npz", "--pose", "x.json", "--out", f"{d}/o", *extra]
+
+
+@pytest.mark.parametrize("threads", ["-1", "0", "two"])
+def test_bad_thread_count_is_refused(tmp_path, capsys, threads):
+    with pytest.raises(SystemExit) as info:
+        main(_tof_argv(tmp_path, "--threads", threads))
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and "Traceback" not in err
+    assert "argument --threads: expected a positive integer, found" in err and threads in err
+
+
+def test_typo_in_set_names_the_override(tmp_path, capsys):
+    rc = main(_tof_argv(tmp_path, "--set", "checks.ofset=2"))
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1
+    assert "--set: unknown threshold 'checks.ofset'" in err
+    rc = main(_tof_argv(tmp_path, "--set", "match.ecc_iterations=-3"))
+    assert (
+        rc == 2
+        and "field 'match.ecc_iterations': expected >= 1, found -3" in capsys.readouterr().err
+    )

@@ -8,7 +8,8 @@ Writes into DIR:
   frame), coloured per detection, and ``cylinders.ply``: the grasp cylinders as meshes;
 - ``overlay.png``: the view-1 amplitude with the candidates (green transparent, red opaque,
   grey unmatched/left the view) and the cylinders' outlines;
-- ``config.yaml``: the resolved settings used.
+- ``config.yaml``: the resolved thresholds (a ToF config, readable by ``--config``);
+- ``settings.json``: the resolved settings of the run (inputs, threads, thresholds).
 
 Nothing is overwritten unless ``--overwrite``.
 """
@@ -20,13 +21,21 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
 
+from torchrecon.cli._args import positive_int
+from torchrecon.config import dump_yaml, parse_overrides, write_resolved_settings
 from torchrecon.fileio import atomic_write_bytes
 from torchrecon.tof.frame import ToFFrame, load_pose
 from torchrecon.tof.pipeline import DetectionResult, default_config_path, detect, load_config
 
-OUTPUTS = ("detections.json", "detections.ply", "cylinders.ply", "overlay.png", "config.yaml")
+OUTPUTS = (
+    "detections.json",
+    "detections.ply",
+    "cylinders.ply",
+    "overlay.png",
+    "config.yaml",
+    "settings.json",
+)
 _COLORS = {
     "transparent": (60, 220, 60),
     "opaque": (60, 60, 230),
@@ -125,25 +134,31 @@ def overlay_png(frame: ToFFrame, result: DetectionResult) -> bytes:
 
 
 def run(args: argparse.Namespace) -> int:
-    torch.set_num_threads(max(1, int(args.threads)))
+    torch.set_num_threads(args.threads)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"--out {out}: exists and is not a folder")
     existing = [n for n in OUTPUTS if (out / n).exists()]
     if existing and not args.overwrite:
         raise FileExistsError(f"--out {out}: {existing[0]} exists (pass --overwrite to replace it)")
+    cfg_path = args.config if args.config else default_config_path()
+    cfg = load_config(cfg_path, parse_overrides(args.overrides))  # settings before data
     f1 = ToFFrame.load(args.view1)
     f2 = ToFFrame.load(args.view2)
     T = load_pose(args.pose)
-    cfg_path = args.config if args.config else default_config_path()
-    cfg = load_config(cfg_path)
     res = detect(f1, f2, T, cfg)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / "detections.json", res.to_json().encode())
     atomic_write_bytes(out / "detections.ply", points_ply(res))
     atomic_write_bytes(out / "cylinders.ply", cylinders_ply(res))
     atomic_write_bytes(out / "overlay.png", overlay_png(f1, res))
-    atomic_write_bytes(out / "config.yaml", yaml.safe_dump(cfg.to_dict(), sort_keys=False).encode())
+    atomic_write_bytes(out / "config.yaml", dump_yaml(cfg).encode())
+    write_resolved_settings(
+        out,
+        "tof",
+        {"view1": args.view1, "view2": args.view2, "pose": args.pose, "config_file": cfg_path,
+         "threads": args.threads, "config": cfg},
+    )  # fmt: skip
     counts = res.stage_counts()
     print(
         f"{len(res.detections)} candidates, {len(res.transparent)} transparent "
@@ -174,6 +189,14 @@ def register(subparsers) -> None:
     p.add_argument(
         "--config", default=None, help="thresholds YAML (default configs/tof/thresholds.yaml)"
     )
-    p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a setting, e.g. --set checks.offset=2.5 (VALUE is YAML); repeatable",
+    )
+    p.add_argument("--threads", type=positive_int, default=2, help="torch CPU threads")
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     p.set_defaults(func=run)
