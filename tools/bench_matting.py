@@ -38,6 +38,7 @@ import torch
 from torchrecon.eval.image import natural_background
 from torchrecon.eval.matting import composite_psnr, screen_point_error, support_recovery
 from torchrecon.fileio import atomic_write_json
+from torchrecon.matting.config import MattingConfig  # noqa: E402
 from torchrecon.matting.matte import Matte, extract_matte_from_frames
 from torchrecon.matting.plan import make_plan
 from torchrecon.sim import load_scene
@@ -102,8 +103,14 @@ def solve_config(tr, plan, solver: str, seed: int, budget_bytes: float, **kw):
         t0 = time.perf_counter()
         parts.append(
             extract_matte_from_frames(
-                black, white, rows, cols, plan, solver, gamma=tr.monitor.gamma, **kw
-            )
+                black,
+                white,
+                rows,
+                cols,
+                plan,
+                MattingConfig(solver=solver, **kw),
+                gamma=tr.monitor.gamma,
+            )  # fmt: skip
         )
         t_solve += time.perf_counter() - t0
         del black, white, rows, cols
@@ -330,7 +337,7 @@ def main(argv: list[str] | None = None) -> int:
             gen = torch.Generator().manual_seed(1)
             black, white, rf, cf = render_frames(tr_full, plan, gen)
             t0 = time.perf_counter()
-            extract_matte_from_frames(black, white, rf, cf, plan, "cs", gamma=tr.monitor.gamma)
+            extract_matte_from_frames(black, white, rf, cf, plan, gamma=tr.monitor.gamma)
             results["timed_320_in_memory_s"] = time.perf_counter() - t0
             del black, white, rf, cf
             print(

@@ -163,9 +163,7 @@ def run_e2e(size: int, cfg: PNCConfig, seed: int, out: Path, n_images: int = 320
             cols = tr.render_lines(plan.line_values("col", tr.monitor.gamma, 8), "col", noise, gen)
             t1 = time.perf_counter()
             mattes.append(
-                extract_matte_from_frames(
-                    black, white, rows, cols, plan, "cs", gamma=tr.monitor.gamma
-                )
+                extract_matte_from_frames(black, white, rows, cols, plan, gamma=tr.monitor.gamma)
             )
             t_matte += time.perf_counter() - t1
             del black, white, rows, cols

@@ -13,6 +13,7 @@ import torch
 from torchrecon.cli import main
 from torchrecon.eval.image import natural_background, psnr
 from torchrecon.fileio import read_image, write_image
+from torchrecon.matting.config import MattingConfig
 from torchrecon.matting.matte import Matte
 
 
@@ -104,6 +105,9 @@ class TestMatteAndComposite:
         assert psnr(comp, ref, tiny_trace.object_mask > 0) > 37.0
         m = Matte.load(out)
         assert m.meta["solver"] == "cs" and m.meta["n_images"] == 40
+        settings = json.loads((root / "m.settings.json").read_text())
+        assert settings["format"] == "torchrecon.settings" and settings["command"] == "matte"
+        assert MattingConfig.from_dict(settings["settings"]["config"]) == MattingConfig()
 
     def test_missing_frame_named(self, captured, capsys, tmp_path):
         gone = {}
@@ -168,3 +172,61 @@ class TestMatteAndComposite:
             ]
         )
         assert rc == 2 and "not a torchrecon matte" in capsys.readouterr().err
+
+
+class TestMatteSettings:
+    """``matte --config/--set`` and the flags resolve to one MattingConfig, written with the
+    matte; wrong settings are refused in one line naming the field and where it came from."""
+
+    def test_config_file_set_and_flags(self, captured, tmp_path, capsys):
+        _, _, cap = captured
+        cfg = tmp_path / "matting.yaml"
+        cfg.write_text("width: 4\nresidual_factor: 7\nrefit: false\n")
+        out = tmp_path / "m.npz"
+        argv = ["matte", str(cap), "--out", str(out), "--config", str(cfg), "--quiet"]
+        assert main([*argv, "--set", "residual_floor=0.02", "--groups", "1"]) == 0
+        resolved = json.loads((tmp_path / "m.settings.json").read_text())["settings"]["config"]
+        want = MattingConfig(width=4, groups=1, residual_factor=7.0, residual_floor=0.02)
+        assert MattingConfig.from_dict(resolved) == want.replace(refit=False)
+        m = Matte.load(out)
+        assert m.meta["width"] == 4 and m.meta["groups"] == 1 and m.meta["reference_refit"] == 0
+
+    def test_typos_name_the_field_and_the_source(self, captured, tmp_path, capsys):
+        _, _, cap = captured
+        cfg = tmp_path / "matting.yaml"
+        cfg.write_text("widht: 4\n")
+        base = ["matte", str(cap), "--out", str(tmp_path / "m.npz"), "--quiet"]
+        assert main([*base, "--config", str(cfg)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and f"{cfg}: unknown field 'widht'" in err
+        assert main([*base, "--set", "residual_factr=3"]) == 2
+        assert "--set: unknown field 'residual_factr'" in capsys.readouterr().err
+        assert main([*base, "--set", "dark_threshold=-1"]) == 2
+        assert "field 'dark_threshold': expected >= 0, found -1" in capsys.readouterr().err
+        assert not (tmp_path / "m.npz").exists()
+
+    @pytest.mark.parametrize("flag", ["--threads", "--width", "--chunk"])
+    def test_non_positive_counts_are_refused(self, captured, tmp_path, capsys, flag):
+        _, _, cap = captured
+        with pytest.raises(SystemExit) as info:
+            main(["matte", str(cap), "--out", str(tmp_path / "m.npz"), flag, "-2"])
+        err = capsys.readouterr().err
+        assert info.value.code == 2 and "Traceback" not in err
+        assert f"argument {flag}: expected a positive integer, found -2" in err
+
+    def test_typo_in_the_plan_is_refused(self, captured, capsys, tmp_path):
+        def typo(man, _):
+            man["patterns"]["seeed"] = man["patterns"].pop("seed")
+
+        rc, err = _matte_error(_edited_copy(captured[2], tmp_path / "cap", typo), tmp_path, capsys)
+        assert rc == 2 and len(err.splitlines()) == 1
+        assert "capture.json: patterns: unknown field 'seeed'" in err
+
+    def test_typo_in_a_pattern_field_is_named(self, captured, capsys, tmp_path):
+        def typo(man, _):
+            man["frames"][5]["pattern"]["tt"] = man["frames"][5]["pattern"].pop("t")
+
+        rc, err = _matte_error(_edited_copy(captured[2], tmp_path / "cap", typo), tmp_path, capsys)
+        assert rc == 2 and len(err.splitlines()) == 1
+        assert "pattern: unknown field 'tt' (expected one of: kind, t)" in err
+        assert "missing" not in err

@@ -9,6 +9,7 @@ import torch
 
 from torchrecon.errors import FormatError, ShapeError
 from torchrecon.eval.image import natural_background, psnr
+from torchrecon.matting.config import MattingConfig
 from torchrecon.matting.matte import (
     FLAG_DARK,
     FLAG_SATURATED,
@@ -135,7 +136,7 @@ class TestExtract:
     def test_composite_matches_the_virtual_lab(self, tiny_trace):
         tr = tiny_trace
         plan = make_plan(64, 64, 40, regions=4, seed=0)
-        m = extract_matte_from_frames(*render(tr, plan, 0.005, 0), plan, "cs", gamma=2.2)
+        m = extract_matte_from_frames(*render(tr, plan, 0.005, 0), plan, gamma=2.2)
         bg = natural_background(64, 64, seed=3)
         comp = m.composite(bg)
         ref = tr.render(bg)
@@ -152,7 +153,9 @@ class TestExtract:
     def test_dft_baseline_on_full_capture(self, tiny_trace):
         tr = tiny_trace
         plan = make_plan(64, 64, full=True, regions=4)
-        m = extract_matte_from_frames(*render(tr, plan, 0.005, 1), plan, "dft", gamma=2.2)
+        m = extract_matte_from_frames(
+            *render(tr, plan, 0.005, 1), plan, MattingConfig(solver="dft"), gamma=2.2
+        )
         bg = natural_background(64, 64, seed=4)
         # reached: 41.4 dB in the object
         assert psnr(m.composite(bg), tr.render(bg), tr.object_mask > 0) > 39.0
@@ -160,7 +163,9 @@ class TestExtract:
     def test_dft_needs_a_full_plan(self, tiny_trace):
         plan = make_plan(64, 64, 40)
         with pytest.raises(FormatError, match="every frame of the row period"):
-            extract_matte_from_frames(*render(tiny_trace, plan, 0.0, 0), plan, "dft")
+            extract_matte_from_frames(
+                *render(tiny_trace, plan, 0.0, 0), plan, MattingConfig(solver="dft")
+            )
 
     def test_dark_and_saturated_pixels_are_flagged_never_nan(self):
         plan = make_plan(32, 32, 24, regions=2, seed=1)
@@ -177,7 +182,7 @@ class TestExtract:
         cols[:, 0, 0] = 0.0
         white[1, 1] = 1.0  # clipped
         rows[:, 1, 1] = (rows[:, 1, 1] * 1.5).clamp(max=1.0)
-        m = extract_matte_from_frames(black, white, rows, cols, plan, "cs")
+        m = extract_matte_from_frames(black, white, rows, cols, plan)
         assert bool((m.flags[0, 0] & FLAG_DARK).all()) and not bool(m.valid[0, 0].any())
         assert bool((m.flags[1, 1] & FLAG_SATURATED).all())
         s = m.summary()
@@ -198,8 +203,8 @@ class TestExtract:
             extract_matte_from_frames(f, f, rows[:-1], cols, plan)
         with pytest.raises(ShapeError, match="row_frames"):
             extract_matte_from_frames(f, f, rows[:, :3], cols, plan)
-        with pytest.raises(FormatError, match="solver: expected one of"):
-            extract_matte_from_frames(f, f, rows, cols, plan, "omp")
+        with pytest.raises(FormatError, match="field 'solver': expected one of"):
+            extract_matte_from_frames(f, f, rows, cols, plan, MattingConfig(solver="omp"))
 
 
 class TestRefitReference:
@@ -267,8 +272,8 @@ class TestRefitReference:
         frames = render(tr, plan, 0.005, 5)
         bg = natural_background(64, 64, seed=3)
         ref = tr.render(bg)
-        m0 = extract_matte_from_frames(*frames, plan, "cs", gamma=2.2, refit=False)
-        m1 = extract_matte_from_frames(*frames, plan, "cs", gamma=2.2)
+        m0 = extract_matte_from_frames(*frames, plan, MattingConfig(refit=False), gamma=2.2)
+        m1 = extract_matte_from_frames(*frames, plan, gamma=2.2)
         assert m1.meta["reference_refit"] > 0 and m0.meta["reference_refit"] == 0
         p0, p1 = psnr(m0.composite(bg), ref), psnr(m1.composite(bg), ref)
         obj = tr.object_mask > 0
@@ -332,3 +337,37 @@ class TestEstimateGamma:
         assert estimate_gamma(black, black + rho, grays, levels) == pytest.approx(2.4, abs=1e-4)
         with pytest.raises(FormatError, match="no usable grey frames"):
             estimate_gamma(black, black + rho, grays, [1.0, 1.0, 1.0])
+
+
+class TestMattingConfig:
+    def test_one_place_for_defaults(self):
+        import inspect
+
+        from torchrecon.matting.solvers import solve_fista, solve_greedy
+
+        cfg = MattingConfig()
+        for fn in (solve_greedy, solve_fista):
+            sig = inspect.signature(fn).parameters
+            for name in ("width", "groups", "top_k", "accept", "min_mass"):
+                assert sig[name].default == getattr(cfg, name), (fn.__name__, name)
+        sig = inspect.signature(solve_fista).parameters
+        assert (sig["lam"].default, sig["iters"].default) == (cfg.lam, cfg.iters)
+        assert all(MattingConfig.field_docs().values())
+
+    def test_round_trip_and_errors(self):
+        cfg = MattingConfig(solver="fista", top_k=6, refit=False)
+        assert MattingConfig.from_dict(cfg.to_dict()) == cfg
+        with pytest.raises(FormatError, match="m.yaml: field 'solver': expected one of"):
+            MattingConfig.from_dict({"solver": "omp"}, "m.yaml")
+        with pytest.raises(FormatError, match="m.yaml: field 'width': expected >= 1, found 0"):
+            MattingConfig.from_dict({"width": 0}, "m.yaml")
+        with pytest.raises(FormatError, match="m.yaml: field 'refit': expected true or false"):
+            MattingConfig.from_dict({"refit": "yes please"}, "m.yaml")
+
+    def test_extract_takes_only_a_config(self):
+        plan = make_plan(32, 32, 24)
+        f = torch.zeros(4, 5, 3)
+        rows = torch.zeros(plan.omega_row.numel(), 4, 5, 3)
+        cols = torch.zeros(plan.omega_col.numel(), 4, 5, 3)
+        with pytest.raises(TypeError, match="expected a MattingConfig, found str"):
+            extract_matte_from_frames(f, f, rows, cols, plan, "cs")

@@ -5,6 +5,7 @@ and FISTA solvers (:mod:`.solvers`), the full-sampling DFT baseline (:mod:`.dft`
 :class:`Matte` with extraction, compositing and screen points (:mod:`.matte`).
 """
 
+from torchrecon.matting.config import MattingConfig
 from torchrecon.matting.dft import dft_line_weights, solve_dft
 from torchrecon.matting.matte import Matte, estimate_gamma, extract_matte, extract_matte_from_frames
 from torchrecon.matting.patterns import LineCode, emitted, to_display
@@ -31,6 +32,7 @@ __all__ = [
     "solve_dft",
     "dft_line_weights",
     "Matte",
+    "MattingConfig",
     "extract_matte",
     "extract_matte_from_frames",
     "estimate_gamma",

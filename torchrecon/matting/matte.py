@@ -26,8 +26,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from torchrecon.config import check_header
+from torchrecon.config import check_header, check_keys, convert
 from torchrecon.errors import FormatError, ShapeError
+from torchrecon.matting.config import SOLVER_NAMES, MattingConfig
 from torchrecon.matting.dft import solve_dft
 from torchrecon.matting.plan import CapturePlan
 from torchrecon.matting.solvers import LineSolution, solve_fista, solve_greedy
@@ -40,8 +41,6 @@ FLAG_DARK = 1  # white - black below the dark threshold: the pixel sees (almost)
 FLAG_SATURATED = 2  # some frame reached the saturation level: the signal is clipped
 FLAG_RESIDUAL = 4  # the sparse model does not explain the frames (residual above the limit)
 FLAG_EMPTY = 8  # the solver found no positive weight
-
-SOLVER_NAMES = ("cs", "greedy", "fista", "dft")
 
 
 @dataclass
@@ -315,56 +314,14 @@ def refit_reference(
     return F.reshape(h, w, c), rho.reshape(h, w, c)
 
 
-def extract_matte_from_frames(
+def _check_frames(
     black: torch.Tensor,
     white: torch.Tensor,
     row_frames: torch.Tensor,
     col_frames: torch.Tensor,
     plan: CapturePlan,
-    solver: str = "cs",
-    *,
-    gamma: float = 2.2,
-    width: int = 5,
-    groups: int = 2,
-    top_k: int | None = None,
-    dark_threshold: float = 0.03,
-    saturation: float = 0.998,
-    residual_factor: float = 6.0,
-    residual_floor: float = 0.01,
-    refit: bool = True,
-    refit_gate: float = 1.3,
-    chunk: int = 49152,
-    progress=None,
-    **solver_kwargs,
-) -> Matte:
-    """Solve a matte from frames already sorted by kind.
-
-    Args:
-        black, white: ``(H, W, C)`` linear frames under the all-black / all-white monitor.
-        row_frames: ``(M_row, H, W, C)`` frames of ``plan.omega_row`` in that order.
-        col_frames: ``(M_col, H, W, C)`` frames of ``plan.omega_col`` in that order.
-        plan: the :class:`CapturePlan`.
-        solver: ``"cs"``/``"greedy"`` (greedy group-sparse), ``"fista"`` (L1) or ``"dft"`` (needs
-            full periods).
-        gamma: the monitor gamma stored in the matte (for :meth:`Matte.composite`).
-        width, groups, top_k: group windows (see :func:`solve_greedy`).
-        dark_threshold: pixels with ``white - black`` below this are flagged dark (weights 0).
-        saturation: a pixel-channel reaching this level in any frame is flagged saturated.
-        residual_factor, residual_floor: a pixel-channel whose residual exceeds
-            ``max(residual_floor, residual_factor * median residual)`` is flagged.
-        refit: re-estimate ``F`` and ``rho`` from all frames (:func:`refit_reference`) where
-            the pixel-channel is valid and its residual is at most ``refit_gate`` times the
-            median (the sparse model explains its frames); elsewhere they are the black frame
-            and white minus black.
-        chunk: pixel-channels per solver chunk (bounded memory).
-        progress: a tqdm-like object with ``update(n)`` (counts pixel-channels of both axes).
-        solver_kwargs: passed to the solver.
-
-    Returns:
-        :class:`Matte` (never NaN: dark and failed pixels get zero weights and a flag).
-    """
-    if solver not in SOLVER_NAMES:
-        raise FormatError(f"solver: expected one of {SOLVER_NAMES}, found {solver!r}")
+) -> None:
+    """Shapes, finiteness and frame counts of :func:`extract_matte_from_frames`' inputs."""
     dims = check_shape(black, "H W C", "black")
     check_shape(white, "H W C", "white", dims)
     check_shape(row_frames, "M H W C", "row_frames", dict(dims))
@@ -379,81 +336,162 @@ def extract_matte_from_frames(
             raise ShapeError(
                 f"{name}: expected {om.numel()} frames (the plan's Omega), found {frames.shape[0]}"
             )
-    h, w, c = black.shape
-    p = h * w * c
-    t0 = time.perf_counter()
-    rho = white - black
-    dark = rho < dark_threshold
-    rho_safe = torch.where(dark, torch.ones_like(rho), rho)
-    sat = white >= saturation
+
+
+def _solver_kwargs(cfg: MattingConfig) -> dict:
+    """The keyword arguments of ``cfg.solver`` taken from the settings."""
+    kw = dict(width=cfg.width, groups=cfg.groups, top_k=cfg.top_k, min_mass=cfg.min_mass)
+    if cfg.solver != "dft":
+        kw["accept"] = cfg.accept
+    if cfg.solver == "fista":
+        kw.update(lam=cfg.lam, iters=cfg.iters)
+    return kw
+
+
+def _solve_axis(
+    axis: str,
+    frames: torch.Tensor,
+    plan: CapturePlan,
+    cfg: MattingConfig,
+    black: torch.Tensor,
+    rho_safe: torch.Tensor,
+    dark: torch.Tensor,
+    progress=None,
+) -> LineSolution:
+    """The line transport of one axis for every pixel-channel, chunk by chunk.
+
+    Args:
+        axis: ``"row"`` or ``"col"``; frames: ``(M, H, W, C)`` in the plan's Omega order.
+        black, rho_safe: ``(H, W, C)``; dark: ``(H, W, C)`` bool (normalised to 0).
+
+    Returns:
+        :class:`LineSolution` over the ``H W C`` pixel-channels.
+    """
+    p = black.numel()
+    code, om = plan.code(axis), plan.omega(axis).to(black.device)
+    flat = frames.reshape(frames.shape[0], p)
+    if cfg.solver == "dft":
+        if om.numel() != code.period or not bool(
+            (om.sort().values == torch.arange(code.period, device=om.device)).all()
+        ):
+            raise FormatError(
+                f"solver dft: expected every frame of the {axis} period (N={code.period}), "
+                f"found {om.numel()}; use --solver cs for a compressive capture"
+            )
+        flat = flat[torch.argsort(om)]
+    kw = dict(_solver_kwargs(cfg), chunk=None)
     xi = float(plan.xi)
-    results: dict[str, LineSolution] = {}
-    for axis, frames in (("row", row_frames), ("col", col_frames)):
-        code, om = plan.code(axis), plan.omega(axis).to(black.device)
-        flat = frames.reshape(frames.shape[0], p)
-        sat = sat | (flat.amax(0).reshape(h, w, c) >= saturation)
-        if solver == "dft":
-            if om.numel() != code.period or not bool(
-                (om.sort().values == torch.arange(code.period, device=om.device)).all()
-            ):
-                raise FormatError(
-                    f"solver dft: expected every frame of the {axis} period (N={code.period}), "
-                    f"found {om.numel()}; use --solver cs for a compressive capture"
-                )
-            order = torch.argsort(om)
-            flat = flat[order]
-        parts = []
-        bl, rs, ok = black.reshape(-1), rho_safe.reshape(-1), (~dark).reshape(-1)
-        for a in range(0, p, chunk):
-            b = min(p, a + chunk)
-            z = _normalised(flat[:, a:b], bl[a:b], rs[a:b], ok[a:b], xi)
-            kw = dict(width=width, groups=groups, top_k=top_k, chunk=None, **solver_kwargs)
-            if solver in ("cs", "greedy"):
-                sol = solve_greedy(z, code, om, **kw)
-            elif solver == "fista":
-                sol = solve_fista(z, code, om, **kw)
-            else:
-                sol = solve_dft(z, code, **kw)
-            parts.append(sol)
-            if progress is not None:
-                progress.update(b - a)
-        results[axis] = LineSolution.cat(parts)
-    k = results["row"].index.shape[1]
-    r_row, r_col = results["row"], results["col"]
+    bl, rs, ok = black.reshape(-1), rho_safe.reshape(-1), (~dark).reshape(-1)
+    parts = []
+    for a in range(0, p, cfg.chunk):
+        b = min(p, a + cfg.chunk)
+        z = _normalised(flat[:, a:b], bl[a:b], rs[a:b], ok[a:b], xi)
+        if cfg.solver in ("cs", "greedy"):
+            sol = solve_greedy(z, code, om, **kw)
+        elif cfg.solver == "fista":
+            sol = solve_fista(z, code, om, **kw)
+        else:
+            sol = solve_dft(z, code, **kw)
+        parts.append(sol)
+        if progress is not None:
+            progress.update(b - a)
+    return LineSolution.cat(parts)
+
+
+def _flag_pixels(
+    r_row: LineSolution,
+    r_col: LineSolution,
+    dark: torch.Tensor,
+    sat: torch.Tensor,
+    rho_safe: torch.Tensor,
+    xi: float,
+    cfg: MattingConfig,
+) -> tuple[torch.Tensor, torch.Tensor, float, float]:
+    """Residual ``(H, W, C)`` in camera units, the ``FLAG_*`` mask ``(H, W, C)`` uint8, the
+    median residual of the good pixel-channels and the residual limit."""
+    h, w, c = dark.shape
     # residual in camera units: z is in units of xi * rho
     res_z = ((r_row.residual**2 + r_col.residual**2) / 2).sqrt().reshape(h, w, c)
     residual = torch.where(dark, torch.zeros_like(res_z), res_z * xi * rho_safe)
     empty = ((r_row.weight.sum(-1) <= 0) | (r_col.weight.sum(-1) <= 0)).reshape(h, w, c) & ~dark
     good = ~dark & ~sat & ~empty
     med = float(residual[good].median()) if bool(good.any()) else 0.0
-    limit = max(float(residual_floor), float(residual_factor) * med)
+    limit = max(float(cfg.residual_floor), float(cfg.residual_factor) * med)
     flags = (
         dark.to(torch.uint8) * FLAG_DARK
         + sat.to(torch.uint8) * FLAG_SATURATED
         + ((residual > limit) & ~dark).to(torch.uint8) * FLAG_RESIDUAL
         + empty.to(torch.uint8) * FLAG_EMPTY
     )
+    return residual, flags, med, limit
+
+
+def extract_matte_from_frames(
+    black: torch.Tensor,
+    white: torch.Tensor,
+    row_frames: torch.Tensor,
+    col_frames: torch.Tensor,
+    plan: CapturePlan,
+    config: MattingConfig | None = None,
+    *,
+    gamma: float = 2.2,
+    progress=None,
+) -> Matte:
+    """Solve a matte from frames already sorted by kind.
+
+    Args:
+        black, white: ``(H, W, C)`` linear frames under the all-black / all-white monitor.
+        row_frames: ``(M_row, H, W, C)`` frames of ``plan.omega_row`` in that order.
+        col_frames: ``(M_col, H, W, C)`` frames of ``plan.omega_col`` in that order.
+        plan: the :class:`CapturePlan`.
+        config: the solver, its group windows, the dark / saturation / residual flags, the
+            reference refit and the chunk size (:class:`MattingConfig`; default its defaults).
+            With ``refit`` F and rho are re-estimated from all frames (:func:`refit_reference`)
+            where the pixel-channel is valid and its residual is at most ``refit_gate`` times
+            the median; elsewhere they are the black frame and white minus black.
+        gamma: the monitor gamma stored in the matte (for :meth:`Matte.composite`).
+        progress: a tqdm-like object with ``update(n)`` (counts pixel-channels of both axes).
+
+    Returns:
+        :class:`Matte` (never NaN: dark and failed pixels get zero weights and a flag).
+    """
+    cfg = MattingConfig() if config is None else config
+    if not isinstance(cfg, MattingConfig):
+        raise TypeError(f"config: expected a MattingConfig, found {type(cfg).__name__}")
+    _check_frames(black, white, row_frames, col_frames, plan)
+    h, w, c = black.shape
+    t0 = time.perf_counter()
+    rho = white - black
+    dark = rho < cfg.dark_threshold
+    rho_safe = torch.where(dark, torch.ones_like(rho), rho)
+    sat = white >= cfg.saturation
+    for frames in (row_frames, col_frames):
+        sat = sat | (frames.reshape(frames.shape[0], -1).amax(0).reshape(h, w, c) >= cfg.saturation)
+    xi = float(plan.xi)
+    r_row = _solve_axis("row", row_frames, plan, cfg, black, rho_safe, dark, progress)
+    r_col = _solve_axis("col", col_frames, plan, cfg, black, rho_safe, dark, progress)
+    residual, flags, med, limit = _flag_pixels(r_row, r_col, dark, sat, rho_safe, xi, cfg)
     F_out, rho_out = black, rho
     n_refit = 0
-    if refit:
-        use = (flags == 0) & (residual <= float(refit_gate) * med)
+    if cfg.refit:
+        use = (flags == 0) & (residual <= float(cfg.refit_gate) * med)
         n_refit = int(use.sum())
         F_out, rho_out = refit_reference(
             black, white, row_frames, col_frames, plan, r_row, r_col, use
         )
-    elapsed = time.perf_counter() - t0
     meta = {
-        "solver": solver,
+        "solver": cfg.solver,
         "n_images": int(
             2 + len(plan.gray_levels) + plan.omega_row.numel() + plan.omega_col.numel()
         ),
         "seed": plan.seed,
-        "width": int(width),
-        "groups": int(groups),
+        "width": int(cfg.width),
+        "groups": int(cfg.groups),
         "residual_limit": limit,
         "reference_refit": int(n_refit),
-        "solve_seconds": elapsed,
+        "solve_seconds": time.perf_counter() - t0,
     }
+    k = r_row.index.shape[1]
     return Matte(
         F=F_out,
         rho=torch.where(dark, rho.clamp_min(0), rho_out),
@@ -507,6 +545,34 @@ def _frame_label(pattern: dict) -> str:
     return str(kind)
 
 
+_PATTERN_FIELDS = {  # kind -> (field, type) of a plan frame's pattern
+    "black": None,
+    "white": None,
+    "gray": ("level", float),
+    "row": ("t", int),
+    "col": ("t", int),
+}
+
+
+def _pattern_key(pat: dict, where: str) -> tuple:
+    """``(kind, t | level | 0)`` of a frame's pattern, its fields checked by the settings layer
+    (a typo'd field is named here, not reported later as a missing frame)."""
+    kind = pat.get("kind")
+    if kind not in _PATTERN_FIELDS:
+        raise FormatError(
+            f"{where}: unknown pattern kind {kind!r} (expected black, white, gray, row or col)"
+        )
+    where = f"{where}: pattern"
+    spec = _PATTERN_FIELDS[kind]
+    check_keys(pat, ("kind",) if spec is None else ("kind", spec[0]), where)
+    if spec is None:
+        return (kind, 0)
+    name, tp = spec
+    if name not in pat:
+        raise FormatError(f"{where}: field '{name}': missing (required for kind {kind!r})")
+    return (kind, convert(pat[name], tp, where, name))
+
+
 def sort_capture_frames(manifest, plan: CapturePlan, view: dict | None = None) -> dict:
     """Map the plan's frames onto a manifest's frame records.
 
@@ -545,18 +611,7 @@ def sort_capture_frames(manifest, plan: CapturePlan, view: dict | None = None) -
     for i in sel:
         f = frames[i]
         pat = f.pattern or {}
-        kind = pat.get("kind")
-        if kind in ("row", "col"):
-            key = (kind, int(pat.get("t", -1)))
-        elif kind == "gray":
-            key = ("gray", float(pat.get("level", -1)))
-        elif kind in ("black", "white"):
-            key = (kind, 0)
-        else:
-            raise FormatError(
-                f"capture.json: frame {f.index} ({f.file}): unknown pattern kind {kind!r} "
-                "(expected black, white, gray, row or col)"
-            )
+        key = _pattern_key(pat, f"capture.json: frame {f.index} ({f.file})")
         if key in found:
             extra.append(
                 f"frame {f.index} ({_frame_label(pat)}, repeats frame {frames[found[key]].index})"
@@ -621,11 +676,10 @@ def _load_stack(cap, positions: list[int], like: torch.Tensor) -> torch.Tensor:
 
 def extract_matte(
     capture,
-    solver: str = "cs",
+    config: MattingConfig | None = None,
     *,
     view: dict | None = None,
     progress=None,
-    **kwargs,
 ) -> Matte:
     """Solve the matte of a capture folder (or an open ``Capture``).
 
@@ -634,10 +688,9 @@ def extract_matte(
 
     Args:
         capture: a path or a ``torchrecon.capture.format.Capture``.
-        solver: see :func:`extract_matte_from_frames`.
+        config: the :class:`MattingConfig` (default its defaults).
         view: which camera / monitor position / turntable angle (default: the first frame's).
         progress: a tqdm-like object (``update(n)``, ``total`` settable) or None.
-        kwargs: passed to :func:`extract_matte_from_frames`.
 
     Returns:
         :class:`Matte` (``meta`` gains ``load_seconds`` and the estimated gamma if grey frames exist).
@@ -665,7 +718,7 @@ def extract_matte(
     if progress is not None:
         progress.total = 2 * black.numel()
     m = extract_matte_from_frames(
-        black, white, row, col, plan, solver, gamma=gamma, progress=progress, **kwargs
+        black, white, row, col, plan, config, gamma=gamma, progress=progress
     )
     m.meta.update(meta_extra)
     return m
@@ -680,6 +733,7 @@ __all__ = [
     "FLAG_RESIDUAL",
     "FLAG_EMPTY",
     "SOLVER_NAMES",
+    "MattingConfig",
     "extract_matte",
     "extract_matte_from_frames",
     "refit_reference",

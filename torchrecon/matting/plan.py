@@ -17,15 +17,45 @@ capture can be solved without outside knowledge. Field by field: docs/formats-ma
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 
-from torchrecon.config import check_header
+from torchrecon.config import Settings, check_header, setting
 from torchrecon.errors import FormatError
 from torchrecon.matting.patterns import AXES, LineCode, to_display
 
 SCHEME = "frequency-phase"
 PLAN_VERSION = 1
+
+
+@dataclass
+class LineCodeFile(Settings):
+    """One axis of the ``patterns`` field of capture.json (see :class:`LineCode`)."""
+
+    regions: int = setting(doc="phase regions k of the axis", min=1)
+    period: int = setting(doc="frames N of a full period", min=1)
+    n: int | None = setting(None, "monitor lines of the axis (informative)", min=1)
+
+
+@dataclass
+class PlanFile(Settings):
+    """The fields of the ``patterns`` field of capture.json besides ``scheme`` and ``version``
+    (docs/formats-matting.md); unknown fields (a typo'd ``seeed``) are refused."""
+
+    n_rows: int = setting(doc="monitor rows", min=1)
+    n_cols: int = setting(doc="monitor columns", min=1)
+    xi: float = setting(doc="pattern amplitude", gt=0)
+    row: LineCodeFile = setting(doc="the row code")
+    col: LineCodeFile = setting(doc="the column code")
+    omega_row: list[int] = setting(doc="captured row frame ids (Omega), in capture order")
+    omega_col: list[int] = setting(doc="captured column frame ids")
+    seed: int | None = setting(None, "seed of the random frame subsets (None: full plan)")
+    gray_levels: list[float] = setting(doc="grey-ramp display values", default_factory=list)
+    n_images: int | None = setting(None, "photographs of the plan (informative)", min=1)
+    display: dict[str, Any] | None = setting(
+        None, "how the monitor images were written: bits, gamma, precompensated"
+    )
 
 
 @dataclass
@@ -143,16 +173,15 @@ class CapturePlan:
         if not isinstance(d, dict):
             raise FormatError(f"{where}: expected the pattern plan object, found {d!r}")
         check_header(d, SCHEME, PLAN_VERSION, where, "plan", format_key="scheme")
-        try:
-            n_rows, n_cols, xi = int(d["n_rows"]), int(d["n_cols"]), float(d["xi"])
-            row = LineCode(n_rows, int(d["row"]["regions"]), int(d["row"]["period"]), xi)
-            col = LineCode(n_cols, int(d["col"]["regions"]), int(d["col"]["period"]), xi)
-            om_r = torch.tensor([int(x) for x in d["omega_row"]], dtype=torch.long)
-            om_c = torch.tensor([int(x) for x in d["omega_col"]], dtype=torch.long)
-            gray = [float(x) for x in d.get("gray_levels", [])]
-            seed = d.get("seed")
-        except (KeyError, TypeError, ValueError) as exc:
-            raise FormatError(f"{where}: missing or malformed field {exc}") from None
+        f = PlanFile.from_dict(
+            {k: v for k, v in d.items() if k not in ("scheme", "version")}, where
+        )
+        n_rows, n_cols, xi = f.n_rows, f.n_cols, f.xi
+        row = LineCode(n_rows, f.row.regions, f.row.period, xi)
+        col = LineCode(n_cols, f.col.regions, f.col.period, xi)
+        om_r = torch.tensor(f.omega_row, dtype=torch.long)
+        om_c = torch.tensor(f.omega_col, dtype=torch.long)
+        gray, seed = list(f.gray_levels), f.seed
         for name, om, code in (("omega_row", om_r, row), ("omega_col", om_c, col)):
             if om.numel() and (int(om.min()) < 0 or int(om.max()) >= code.period):
                 raise FormatError(
@@ -234,4 +263,4 @@ def make_plan(
     return plan
 
 
-__all__ = ["SCHEME", "PLAN_VERSION", "CapturePlan", "make_plan"]
+__all__ = ["SCHEME", "PLAN_VERSION", "CapturePlan", "PlanFile", "LineCodeFile", "make_plan"]

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import torch
 
 from torchrecon.errors import ShapeError
+from torchrecon.matting.config import DEFAULTS
 from torchrecon.matting.patterns import LineCode
 from torchrecon.shape_check import check_shape
 
@@ -284,11 +285,11 @@ def solve_greedy(
     code: LineCode,
     omega: torch.Tensor,
     *,
-    width: int = 5,
-    groups: int = 2,
-    top_k: int | None = None,
-    accept: float = 50.0,
-    min_mass: float = 0.05,
+    width: int = DEFAULTS.width,
+    groups: int = DEFAULTS.groups,
+    top_k: int | None = DEFAULTS.top_k,
+    accept: float = DEFAULTS.accept,
+    min_mass: float = DEFAULTS.min_mass,
     chunk: int | None = 16384,
     progress: Callable[[int], None] | None = None,
 ) -> LineSolution:
@@ -390,13 +391,13 @@ def solve_fista(
     code: LineCode,
     omega: torch.Tensor,
     *,
-    lam: float = 0.05,
-    iters: int = 150,
-    width: int = 5,
-    groups: int = 2,
-    top_k: int | None = None,
-    accept: float = 50.0,
-    min_mass: float = 0.05,
+    lam: float = DEFAULTS.lam,
+    iters: int = DEFAULTS.iters,
+    width: int = DEFAULTS.width,
+    groups: int = DEFAULTS.groups,
+    top_k: int | None = DEFAULTS.top_k,
+    accept: float = DEFAULTS.accept,
+    min_mass: float = DEFAULTS.min_mass,
     chunk: int | None = 8192,
     progress: Callable[[int], None] | None = None,
 ) -> LineSolution:
