@@ -110,3 +110,39 @@ class TestSettingsErrors:
         msg = self._err(capsys, [*argv, "--set", "rig.camera.widht=8", "--quiet"])
         assert msg.startswith("torchrecon simulate: error: --set rig.camera.widht: unknown field")
         assert not (tmp_path / "o").exists()
+
+    def test_negative_noise_is_refused(self, tmp_path, capsys):
+        scene = Path(__file__).resolve().parents[2] / "configs" / "scenes" / "sphere.yaml"
+        argv = ["simulate", str(scene), "--patterns", "black", "--out", str(tmp_path / "o")]
+        with pytest.raises(SystemExit) as info:
+            main([*argv, "--noise", "-1"])
+        err = capsys.readouterr().err
+        assert info.value.code == 2 and "Traceback" not in err
+        assert "argument --noise: expected a number >= 0, found -1" in err
+
+
+class TestResolvedSettings:
+    """Every command writes the settings it ran with next to its outputs."""
+
+    def test_simulate_and_patterns(self, tmp_path, capsys):
+        import json
+
+        scene = Path(__file__).resolve().parents[2] / "configs" / "scenes" / "sphere.yaml"
+        small = ["--set", "rig.camera.width=8", "--set", "rig.camera.height=6"]
+        plan = tmp_path / "plan"
+        assert main(["patterns", "--rig", str(scene), "--images", "12", "--out", str(plan),
+                     "--seed", "3", "--quiet"]) == 0  # fmt: skip
+        doc = json.loads((plan / "settings.json").read_text())
+        assert doc["format"] == "torchrecon.settings" and doc["command"] == "patterns"
+        assert doc["settings"]["images"] == 12 and doc["settings"]["seed"] == 3
+        assert doc["settings"]["rig"] == str(scene)
+        cap = tmp_path / "cap"
+        argv = ["simulate", str(scene), "--patterns", "black", "white", "--out", str(cap)]
+        assert main([*argv, *small, "--noise", "0.01", "--cameras", "0", "--quiet"]) == 0
+        s = json.loads((cap / "settings.json").read_text())["settings"]
+        assert s["overrides"] == {"rig": {"camera": {"width": 8, "height": 6}}}
+        assert s["noise"] == 0.01 and s["cameras"] == [0] and s["patterns"] == ["black", "white"]
+        # the capture itself still reads as before
+        from torchrecon.capture.format import Capture
+
+        assert len(Capture.open(cap).manifest.frames) >= 2

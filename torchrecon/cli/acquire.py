@@ -240,6 +240,7 @@ def apply_config(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from torchrecon.capture.acquire import acquire_capture, load_rig_calib
+    from torchrecon.config import write_resolved_settings
     from torchrecon.devices.base import DeviceContext, open_camera, open_display, open_turntable
 
     apply_config(args)
@@ -301,6 +302,14 @@ def run(args: argparse.Namespace) -> int:
                 dev.close()
             except Exception:  # closing must not hide the real error
                 pass
+    write_resolved_settings(
+        args.out,
+        "acquire",
+        {k: getattr(args, k) for k in ("plan", "camera", "display", "turntable", "config", "rig",
+                                       "monitor_positions", "angles", "encoding", "settle",
+                                       "burst", "exposure", "gain", "timeout", "resume")}
+        | {"settle_used": settle},
+    )  # fmt: skip
     cam = manifest.cameras[0]
     print(
         f"acquire: {len(manifest.frames)} frames of {cam.width}x{cam.height} -> {args.out} "

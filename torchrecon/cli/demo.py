@@ -16,6 +16,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from torchrecon.cli._args import positive_int
+
 DEFAULT_SCENE = Path(__file__).resolve().parents[2] / "configs" / "scenes" / "sphere.yaml"
 # small enough to run in well under a minute on 2 CPU cores
 DEMO_SIZE = {
@@ -35,7 +37,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--out", type=Path, default=None, help="output folder (default: a temporary folder)"
     )
     p.add_argument(
-        "--images", type=int, default=120, help="photographs of the matting plan (default 120)"
+        "--images",
+        type=positive_int,
+        default=120,
+        help="photographs of the matting plan (default 120)",
     )
     p.add_argument("--overwrite", action="store_true", help="replace an existing output")
     p.set_defaults(func=run)

@@ -6,6 +6,8 @@ import argparse
 import time
 from pathlib import Path
 
+from torchrecon.cli._args import nonnegative_int, positive_float, positive_int
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -22,15 +24,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--rig", type=Path, required=True, help="rig or scene YAML (cameras + monitor)")
     g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--images", type=int, help="total photographs M (black/white/grey included)")
+    g.add_argument(
+        "--images", type=positive_int, help="total photographs M (black/white/grey included)"
+    )
     g.add_argument("--full", action="store_true", help="every frame of both periods (DFT baseline)")
     p.add_argument("--out", type=Path, required=True, help="plan folder to write")
     p.add_argument(
-        "--regions", type=int, default=4, help="phase regions per axis (1 = no phase; default 4)"
+        "--regions",
+        type=positive_int,
+        default=4,
+        help="phase regions per axis (1 = no phase; default 4)",
     )
-    p.add_argument("--xi", type=float, default=0.5, help="pattern amplitude (default 0.5)")
+    p.add_argument("--xi", type=positive_float, default=0.5, help="pattern amplitude (default 0.5)")
     p.add_argument("--seed", type=int, default=0, help="seed of the frame subsets Omega")
-    p.add_argument("--gray", type=int, default=0, help="grey-ramp frames for a gamma check")
+    p.add_argument(
+        "--gray", type=nonnegative_int, default=0, help="grey-ramp frames for a gamma check"
+    )
     p.add_argument(
         "--bits",
         type=int,
@@ -123,6 +132,7 @@ def write_plan_folder(
 
 
 def run(args: argparse.Namespace) -> int:
+    from torchrecon.config import write_resolved_settings
     from torchrecon.matting.plan import make_plan
     from torchrecon.sim.scenes import load_rig
 
@@ -148,6 +158,13 @@ def run(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         progress=not args.quiet,
     )
+    write_resolved_settings(
+        args.out,
+        "patterns",
+        {"rig": args.rig, "images": args.images, "full": args.full, "regions": args.regions,
+         "xi": args.xi, "seed": args.seed, "gray": args.gray, "bits": args.bits,
+         "encoding": args.encoding},
+    )  # fmt: skip
     print(
         f"patterns: {plan.n_images} monitor images ({plan.omega_row.numel()} row, "
         f"{plan.omega_col.numel()} column of periods {plan.row.period}/{plan.col.period}, "

@@ -6,7 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
-from torchrecon.cli._args import parse_indices
+from torchrecon.cli._args import nonnegative_float, parse_indices
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -46,7 +46,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--noise",
-        type=float,
+        type=nonnegative_float,
         default=None,
         help="camera noise sigma (fraction of white); default the scene's",
     )
@@ -67,11 +67,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from torchrecon.capture.simulate import simulate_capture
-    from torchrecon.config import parse_overrides
+    from torchrecon.config import parse_overrides, write_resolved_settings
     from torchrecon.sim.scenes import load_scene
 
     t0 = time.perf_counter()
-    scene = load_scene(args.scene, parse_overrides(args.overrides) or None)
+    overrides = parse_overrides(args.overrides)
+    scene = load_scene(args.scene, overrides or None)
     manifest = simulate_capture(
         scene,
         args.out,
@@ -86,6 +87,14 @@ def run(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         progress=not args.quiet,
     )
+    write_resolved_settings(
+        args.out,
+        "simulate",
+        {"scene": args.scene, "overrides": overrides, "patterns": args.patterns,
+         "cameras": args.cameras, "monitor_positions": args.monitor_positions,
+         "angles": args.angles, "encoding": args.encoding, "noise": args.noise,
+         "seed": args.seed, "ground_truth": not args.no_ground_truth},
+    )  # fmt: skip
     cam = manifest.cameras[0]
     views = {(f.camera, f.monitor_position, f.turntable_angle) for f in manifest.frames}
     print(

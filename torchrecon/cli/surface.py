@@ -21,7 +21,7 @@ from pathlib import Path
 
 import torch
 
-from torchrecon.cli._args import positive_float, positive_int
+from torchrecon.cli._args import nonnegative_float, nonnegative_int, positive_float, positive_int
 from torchrecon.config import (
     deep_merge,
     load_yaml_mapping,
@@ -62,10 +62,10 @@ def register(subparsers) -> None:
     p.add_argument("--ior-init", type=float, help="starting refractive index")
     p.add_argument("--fixed-ior", action="store_true", help="keep the IOR at --ior-init")
     p.add_argument("--init", choices=("inflate", "slab"), help="initial surfaces")
-    p.add_argument("--smooth", type=float, help="smoothness weight lambda")
+    p.add_argument("--smooth", type=nonnegative_float, help="smoothness weight lambda")
     p.add_argument(
         "--denoise",
-        type=int,
+        type=nonnegative_int,
         help="window of the incident-ray denoising fit (default 7; 0 = off, for exact data)",
     )
     p.add_argument("--scale", type=positive_float, default=1.0, help="scale every iteration count")

@@ -13,11 +13,13 @@ from pathlib import Path
 
 import torch
 
+from torchrecon.cli._args import positive_int
+from torchrecon.config import write_resolved_settings
 from torchrecon.geometry.transforms import se3_inverse, transform_points
 from torchrecon.sim.tof import load_tof_scene, random_scene, robot_views
 from torchrecon.tof.frame import _atomic_write, save_pose
 
-OUTPUTS = ("view1.npz", "view2.npz", "pose.json", "ground_truth.json")
+OUTPUTS = ("view1.npz", "view2.npz", "pose.json", "ground_truth.json", "settings.json")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -60,6 +62,12 @@ def run(args: argparse.Namespace) -> int:
         objs.append(entry)
     doc = {"scene": scene.name, "T_world_view1": T1.tolist(), "objects": objs}
     _atomic_write(out / "ground_truth.json", lambda f: f.write(json.dumps(doc, indent=1).encode()))
+    write_resolved_settings(
+        out,
+        "simulate-tof",
+        {"scene": args.scene, "random": args.random, "table": args.table, "views": views,
+         "seed": args.seed, "noise": not args.no_noise, "supersample": args.supersample},
+    )  # fmt: skip
     print(f"wrote {', '.join(OUTPUTS)} to {out} ({len(scene.objects)} objects)")
     return 0
 
@@ -78,7 +86,7 @@ def register(subparsers) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="noise seed")
     p.add_argument("--no-noise", action="store_true", help="noise-free frames")
-    p.add_argument("--supersample", type=int, default=2, help="sub-rays per pixel side")
+    p.add_argument("--supersample", type=positive_int, default=2, help="sub-rays per pixel side")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=run)
