@@ -550,6 +550,14 @@ class TestConfig:
         cfg.write_text("camera: 'sim:x.yaml'\nlens: 50mm\n")
         assert main(["acquire", "black", "--config", str(cfg), "--out", str(tmp_path / "b")]) == 2
         assert "unknown key 'lens'" in capsys.readouterr().err
+        cfg.write_text("camera: 'sim:x.yaml'\nburst: two\n")
+        assert main(["acquire", "black", "--config", str(cfg), "--out", str(tmp_path / "b")]) == 2
+        assert f"{cfg}: key 'burst': expected an integer or null, found 'two'" in (
+            capsys.readouterr().err
+        )
+        cfg.write_text("camera: 'sim:x.yaml'\nsettle: -0.5\n")
+        assert main(["acquire", "black", "--config", str(cfg), "--out", str(tmp_path / "b")]) == 2
+        assert "key 'settle': expected >= 0, found -0.5" in capsys.readouterr().err
 
 
 class TestAcquireToF:

@@ -189,6 +189,16 @@ class TestBadYaml:
             load_scene(p, {"supersample": "x"})
         with pytest.raises(FormatError, match=r"^--set noise_sigma: expected >= 0, found -1"):
             load_scene(p, {"noise_sigma": -1})
+        # a scene whose rig is a file: overrides of it go under rig_overrides
+        d = _base_scene()
+        (tmp_path / "rig.yaml").write_text(yaml.safe_dump({"rig": d["rig"]}))
+        d["rig"] = "rig.yaml"
+        p2 = _write(tmp_path, d, "with_rig_file.yaml")
+        with pytest.raises(
+            FormatError, match=r"^--set rig_overrides\.camera\.heigth: unknown field"
+        ):
+            load_scene(p2, {"rig_overrides": {"camera": {"heigth": 8}}})
+        assert load_scene(p2, {"rig_overrides": {"camera": {"height": 8}}}).rig.cameras.height == 8
         # a typo in the file itself still names the file
         d = _base_scene()
         d["supersampel"] = 2

@@ -166,6 +166,25 @@ class TestCli:
         )
         assert rc == 2 and "nonsense_field" in capsys.readouterr().err
 
+    def test_settings_are_checked(self, tmp_path, capsys):
+        """--config, --set and the flags all go through PNCConfig.from_dict."""
+        (tmp_path / "d").mkdir()
+        base = ["surface", str(tmp_path / "d"), "--out", str(tmp_path / "o")]
+        assert main([*base, "--set", "smoth_weight=1e-4"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "--set: unknown field 'smoth_weight'" in err
+        bad = tmp_path / "bad.yaml"
+        bad.write_text("iters: 3\n")
+        assert main([*base, "--config", str(bad)]) == 2
+        assert f"{bad}: field 'iters': expected a list of integers, found 3" in (
+            capsys.readouterr().err
+        )
+        for flag, value in (("--threads", "-2"), ("--scale", "0"), ("--smooth", "-1")):
+            with pytest.raises(SystemExit) as info:
+                main([*base, flag, value])
+            err = capsys.readouterr().err
+            assert info.value.code == 2 and f"argument {flag}: expected" in err
+
 
 @pytest.mark.slow
 class TestCliFromMattes:

@@ -52,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
     from torchrecon.capture import Capture
     from torchrecon.capture.simulate import prepare_output, simulate_capture
     from torchrecon.cli.patterns import write_plan_folder
+    from torchrecon.config import write_resolved_settings
     from torchrecon.errors import TorchreconError
     from torchrecon.eval.image import natural_background
     from torchrecon.eval.matting import composite_psnr, screen_point_error
@@ -67,6 +68,9 @@ def run(args: argparse.Namespace) -> int:
         )
     out = args.out or Path(tempfile.mkdtemp(prefix="torchrecon-demo-"))
     prepare_output(out, args.overwrite)
+    write_resolved_settings(
+        out, "demo", {"scene": scene_path, "images": args.images, "overrides": DEMO_SIZE}
+    )
     t0 = time.perf_counter()
     scene = load_scene(scene_path, DEMO_SIZE)
     mon = scene.rig.monitor

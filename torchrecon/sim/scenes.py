@@ -426,16 +426,19 @@ class _Reader:
 
     _TYPES = {"float": float, "int": int, "str": str, "bool": bool, "list": list, "map": dict}
 
-    def __init__(self, path: str, overrides: tuple[str, ...] | list[str] = ()) -> None:
+    def __init__(
+        self, path: str, overrides: tuple[str, ...] | list[str] = (), override_prefix: str = ""
+    ) -> None:
         self.path = path
         self.overrides = tuple(overrides)
+        self.override_prefix = override_prefix  # how the user spelled the overrides' root
 
     def _overridden(self, where: str) -> bool:
         return any(where == p or where.startswith((p + ".", p + "[")) for p in self.overrides)
 
     def fail(self, where: str, msg: str) -> FormatError:
         if self._overridden(where):
-            return FormatError(f"--set {where}: {msg}")
+            return FormatError(f"--set {self.override_prefix}{where}: {msg}")
         return FormatError(f"{self.path}: field '{where}': {msg}")
 
     def mapping(self, d, where: str) -> dict:
@@ -761,7 +764,7 @@ def _resolve_rig(r: _Reader, data: dict, base_dir: Path) -> Rig:
         rig_data = deep_merge(rig_data.get("rig", rig_data), r.mapping(over, "rig_overrides"))
         pre = "rig_overrides."
         rig_over = [p[len(pre) :] for p in r.overrides if p.startswith(pre)]
-        return _parse_rig(_Reader(str(rp), rig_over), rig_data, "")
+        return _parse_rig(_Reader(str(rp), rig_over, pre), rig_data, "")
     return _parse_rig(r, r.mapping(rd, "rig"), "rig")
 
 
