@@ -38,7 +38,7 @@ import torch
 from torchrecon.eval.image import natural_background
 from torchrecon.eval.matting import composite_psnr, screen_point_error, support_recovery
 from torchrecon.fileio import atomic_write_json
-from torchrecon.matting.config import MattingConfig  # noqa: E402
+from torchrecon.matting.config import MattingConfig
 from torchrecon.matting.matte import Matte, extract_matte_from_frames
 from torchrecon.matting.plan import make_plan
 from torchrecon.sim import load_scene
