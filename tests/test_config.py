@@ -227,6 +227,10 @@ class TestYaml:
             Outer.from_yaml(p, parse_overrides(["inner.width=abc"]))
         with pytest.raises(FormatError, match="^--set: field 'inner': expected a mapping"):
             Outer.from_yaml(p, parse_overrides(["inner=3"]))
+        with pytest.raises(
+            FormatError, match=r"^--set: field 'inner\.width': expected >= 1, found 0"
+        ):
+            Outer.from_yaml(p, parse_overrides(["inner.width=0"]))
 
     def test_typo_in_file_names_the_file(self, tmp_path):
         p = tmp_path / "s.yaml"

@@ -450,7 +450,15 @@ class Settings:
                     f"{where}: {cls.field_word} '{prefix}{k}': expected {_describe(tp)}, "
                     f"found {v!r}"
                 ) from None
+            if partial:  # an override is bounds-checked on its own, so the error names it
+                msg = _bounds_error(cls._field(k), out[k])
+                if msg is not None:
+                    raise FormatError(f"{where}: {cls.field_word} '{prefix}{k}': {msg}")
         return out
+
+    @classmethod
+    def _field(cls, name: str) -> dataclasses.Field:
+        return next(f for f in dataclasses.fields(cls) if f.name == name)  # type: ignore[arg-type]
 
     @classmethod
     def _from_mapping(cls: type[S], d: Mapping[str, Any], where: str, prefix: str) -> S:
