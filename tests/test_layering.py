@@ -29,7 +29,6 @@ LAYERS: list[tuple[int, str, tuple[str, ...]]] = [
             "shape_check",
             "fileio",
             "config",
-            "config_fields",
             "optim",
             "tensor_dataclass",
             "tof_frame",

@@ -451,7 +451,9 @@ class TestRigFile:
         (tmp_path / "r.json").write_text(
             '{"format": "torchrecon.rig", "version": 1, "turntable": {"axis_point": [0, 0], "axis_dir": [0, 0, 1]}}'
         )
-        with pytest.raises(FormatError, match=r"turntable.axis_point: expected 3 finite numbers, found \[0, 0\]"):
+        with pytest.raises(
+            FormatError, match=r"turntable.axis_point: expected 3 finite numbers, found \[0, 0\]"
+        ):
             RigFile.load(tmp_path / "r.json")
         (tmp_path / "s.json").write_text('{"format": "other"}')
         with pytest.raises(FormatError, match="expected format 'torchrecon.rig'"):

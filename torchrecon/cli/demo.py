@@ -16,6 +16,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from torchrecon.cli._args import positive_int
+
 DEFAULT_SCENE = Path(__file__).resolve().parents[2] / "configs" / "scenes" / "sphere.yaml"
 # small enough to run in well under a minute on 2 CPU cores
 DEMO_SIZE = {
@@ -35,7 +37,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--out", type=Path, default=None, help="output folder (default: a temporary folder)"
     )
     p.add_argument(
-        "--images", type=int, default=120, help="photographs of the matting plan (default 120)"
+        "--images",
+        type=positive_int,
+        default=120,
+        help="photographs of the matting plan (default 120)",
     )
     p.add_argument("--overwrite", action="store_true", help="replace an existing output")
     p.set_defaults(func=run)
@@ -48,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
     from torchrecon.capture.rig import RigCalib
     from torchrecon.capture.simulate import prepare_output, simulate_capture
     from torchrecon.cli.patterns import write_plan_folder
+    from torchrecon.config import write_resolved_settings
     from torchrecon.errors import TorchreconError
     from torchrecon.eval.image import natural_background
     from torchrecon.eval.matting import composite_psnr, screen_point_error
@@ -63,6 +69,9 @@ def run(args: argparse.Namespace) -> int:
         )
     out = args.out or Path(tempfile.mkdtemp(prefix="torchrecon-demo-"))
     prepare_output(out, args.overwrite)
+    write_resolved_settings(
+        out, "demo", {"scene": scene_path, "images": args.images, "overrides": DEMO_SIZE}
+    )
     t0 = time.perf_counter()
     scene = load_scene(scene_path, DEMO_SIZE)
     mon = scene.rig.monitor

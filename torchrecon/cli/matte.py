@@ -7,7 +7,7 @@ import math
 import time
 from pathlib import Path
 
-from torchrecon.cli._args import VIEWS_HELP, parse_views
+from torchrecon.cli._args import VIEWS_HELP, parse_views, positive_int
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -27,14 +27,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--solver",
         choices=["cs", "greedy", "fista", "dft"],
-        default="cs",
+        default=None,
         help="cs/greedy: greedy group-sparse (default); fista: L1 by FISTA (slow); "
         "dft: full-sampling baseline (needs a --full plan)",
     )
     p.add_argument("--out", type=Path, required=True, help="matte file to write (.npz)")
-    p.add_argument("--width", type=int, default=5, help="adjacent lines per group window")
-    p.add_argument("--groups", type=int, default=2, help="windows per pixel")
-    p.add_argument("--chunk", type=int, default=49152, help="pixel-channels per chunk")
     p.add_argument(
         "--views",
         type=parse_views,
@@ -49,7 +46,25 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="monitor position (default every position)",
     )
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument(
+        "--width", type=positive_int, default=None, help="adjacent lines per group window (5)"
+    )
+    p.add_argument("--groups", type=positive_int, default=None, help="windows per pixel (2)")
+    p.add_argument(
+        "--chunk", type=positive_int, default=None, help="pixel-channels per chunk (49152)"
+    )
+    p.add_argument(
+        "--config", type=Path, default=None, help="YAML file of MattingConfig fields (docs)"
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a MattingConfig field, e.g. --set residual_factor=8 (VALUE is YAML)",
+    )
+    p.add_argument("--threads", type=positive_int, default=None, help="torch CPU threads")
     p.add_argument("--overwrite", action="store_true", help="replace existing mattes")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -106,11 +121,29 @@ def matte_paths(out: Path, views: list[dict], n_cameras: int) -> list[Path]:
     return names
 
 
+def settings_name(matte_path: Path) -> str:
+    """The resolved-settings file written next to a matte: ``NAME.settings.json``."""
+    return f"{matte_path.stem}.settings.json"
+
+
+def matting_config(args: argparse.Namespace):
+    """The :class:`MattingConfig` of a run: ``--config`` (or the defaults), then ``--set``,
+    then the flags given; all checked by the settings layer."""
+    from torchrecon.config import parse_overrides
+    from torchrecon.matting.config import MattingConfig
+
+    cfg = MattingConfig.from_yaml(args.config, parse_overrides(args.overrides))
+    flags = {"solver": args.solver, "width": args.width, "groups": args.groups, "chunk": args.chunk}
+    given = {k: v for k, v in flags.items() if v is not None}
+    return cfg.replace(**given) if given else cfg
+
+
 def run(args: argparse.Namespace) -> int:
     import torch
     from tqdm.auto import tqdm
 
     from torchrecon.capture.format import Capture
+    from torchrecon.config import write_resolved_settings
     from torchrecon.errors import TorchreconError
     from torchrecon.matting.matte import extract_matte
 
@@ -122,6 +155,7 @@ def run(args: argparse.Namespace) -> int:
     if existing and not args.overwrite:
         more = f" (and {len(existing) - 1} more)" if len(existing) > 1 else ""
         raise TorchreconError(f"output {existing[0]}{more} exists; pass --overwrite to replace it")
+    cfg = matting_config(args)
     if args.threads:
         torch.set_num_threads(args.threads)
     for view, path in zip(views, paths):
@@ -132,18 +166,22 @@ def run(args: argparse.Namespace) -> int:
         try:
             m = extract_matte(
                 cap,
-                args.solver,
+                cfg,
                 view={k: view[k] for k in ("camera", "monitor_position", "turntable_angle")},
                 progress=bar,
-                width=args.width,
-                groups=args.groups,
-                chunk=args.chunk,
             )
         finally:
             bar.close()
         m.meta["view"] = dict(view, turntable_angle_deg=math.degrees(view["turntable_angle"]))
         saved = m.save(path)
-        _report(m, args.solver, view, time.perf_counter() - t0, saved, len(views) > 1)
+        write_resolved_settings(
+            path.parent,
+            "matte",
+            {"capture": args.capture, "out": saved, "view": m.meta["view"],
+             "threads": args.threads, "config": cfg},
+            name=settings_name(saved),
+        )  # fmt: skip
+        _report(m, cfg.solver, view, time.perf_counter() - t0, saved, len(views) > 1)
     return 0
 
 

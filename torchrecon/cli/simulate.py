@@ -6,7 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
-from torchrecon.cli._args import VIEWS_HELP, parse_indices, parse_views
+from torchrecon.cli._args import VIEWS_HELP, nonnegative_float, parse_indices, parse_views
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -50,7 +50,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--noise",
-        type=float,
+        type=nonnegative_float,
         default=None,
         help="camera noise sigma (fraction of white); default the scene's",
     )
@@ -69,37 +69,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def parse_overrides(items: list[str]) -> dict:
-    """``["rig.camera.width=64", "supersample=1"]`` -> a nested dict for ``load_scene``."""
-    import yaml
-
-    from torchrecon.errors import FormatError
-
-    out: dict = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise FormatError(f"--set: expected KEY=VALUE, found {item!r}")
-        try:
-            parsed = yaml.safe_load(value)
-        except yaml.YAMLError:
-            raise FormatError(f"--set {key}: VALUE is not valid YAML: {value!r}") from None
-        node = out
-        parts = key.split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                raise FormatError(f"--set: {key!r} conflicts with an earlier --set")
-        node[parts[-1]] = parsed
-    return out
-
-
 def run(args: argparse.Namespace) -> int:
     from torchrecon.capture.simulate import simulate_capture
+    from torchrecon.config import parse_overrides, write_resolved_settings
     from torchrecon.sim.scenes import load_scene
 
     t0 = time.perf_counter()
-    scene = load_scene(args.scene, parse_overrides(args.overrides) or None)
+    overrides = parse_overrides(args.overrides)
+    scene = load_scene(args.scene, overrides or None)
     tt = scene.rig.turntable
     angles = args.views.resolve(
         list(tt.angles) if tt is not None else [0.0], f"scene {scene.name!r}"
@@ -118,6 +95,14 @@ def run(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         progress=not args.quiet,
     )
+    write_resolved_settings(
+        args.out,
+        "simulate",
+        {"scene": args.scene, "overrides": overrides, "patterns": args.patterns,
+         "cameras": args.cameras, "monitor_positions": args.monitor_positions,
+         "views": args.views.text, "encoding": args.encoding, "noise": args.noise,
+         "seed": args.seed, "ground_truth": not args.no_ground_truth},
+    )  # fmt: skip
     cam = manifest.cameras[0]
     views = {(f.camera, f.monitor_position, f.turntable_angle) for f in manifest.frames}
     print(
