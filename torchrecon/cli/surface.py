@@ -200,7 +200,8 @@ def run(args) -> int:
     write_resolved_settings(
         out,
         "surface",
-        {"inputs": args.inputs, "capture": args.capture, "angles": args.angles,
+        {"inputs": args.inputs, "capture": args.capture,
+         "views": None if args.views is None else args.views.text,
          "camera": args.camera, "dtype": args.dtype, "config": cfg},
     )  # fmt: skip
     s = res.summary()
