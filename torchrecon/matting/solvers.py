@@ -41,10 +41,11 @@ import torch
 from torchrecon.errors import ShapeError
 from torchrecon.matting.patterns import LineCode
 from torchrecon.shape_check import check_shape
+from torchrecon.tensor_dataclass import TensorDataclass
 
 
 @dataclass
-class LineSolution:
+class LineSolution(TensorDataclass):
     """Sparse line transport of ``P`` pixel-channels along one monitor axis.
 
     Attributes:
@@ -52,6 +53,9 @@ class LineSolution:
         weight: ``(P, K)`` non-negative weights, summing to 1 where the pixel has any (else 0).
         location: ``(P,)`` weight centroid in line units (sub-pixel contributing location).
         residual: ``(P,)`` RMS of ``z - A w`` over the frames (``z`` units: fraction of ``xi rho``).
+
+    A :class:`~torchrecon.tensor_dataclass.TensorDataclass` with batch shape ``(P,)``:
+    ``.to``, indexing, ``LineSolution.cat(parts)`` come from the fields.
     """
 
     index: torch.Tensor
@@ -59,14 +63,7 @@ class LineSolution:
     location: torch.Tensor
     residual: torch.Tensor
 
-    @staticmethod
-    def cat(parts: list[LineSolution]) -> LineSolution:
-        return LineSolution(
-            torch.cat([p.index for p in parts]),
-            torch.cat([p.weight for p in parts]),
-            torch.cat([p.location for p in parts]),
-            torch.cat([p.residual for p in parts]),
-        )
+    _event_dims = {"index": 1, "weight": 1}
 
 
 # ---------------------------------------------------------------------------- helpers

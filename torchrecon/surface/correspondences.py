@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +32,7 @@ from torchrecon.errors import CalibrationError, FormatError, ShapeError
 from torchrecon.fileio import atomic_save_npz
 from torchrecon.geometry.cameras import PinholeCamera
 from torchrecon.shape_check import check_shape
+from torchrecon.tensor_dataclass import TensorDataclass
 
 FORMAT_NAME = "torchrecon.RayCorrespondences"
 FORMAT_VERSION = 1
@@ -70,8 +71,13 @@ def _grow_rim(obj: torch.Tensor, direct: torch.Tensor) -> torch.Tensor:
 
 
 @dataclass
-class RayCorrespondences:
+class RayCorrespondences(TensorDataclass):
     """Per-pixel ray-ray correspondences of one view (one camera, one turntable angle).
+
+    A :class:`~torchrecon.tensor_dataclass.TensorDataclass` with batch shape ``(H, W)``:
+    ``.to``, ``.detach`` and ``.replace`` come from the fields (the camera and the axis are
+    moved, not indexed). Pixel subsets are taken with :meth:`subsample`, which keeps the camera
+    consistent with the grid.
 
     Attributes:
         camera: the view's :class:`PinholeCamera` (batch 1) in the object frame; image ``H x W``.
@@ -97,6 +103,9 @@ class RayCorrespondences:
     axis_dir: torch.Tensor | None = None
     counts: dict[str, int] = field(default_factory=dict)
 
+    _event_dims = {"in_point": 1, "in_dir": 1}
+    _unbatched = ("camera", "axis_point", "axis_dir")
+
     def __post_init__(self) -> None:
         if not isinstance(self.camera, PinholeCamera) or self.camera.batch_size != 1:
             raise ShapeError("camera: expected a PinholeCamera with batch size 1")
@@ -117,10 +126,12 @@ class RayCorrespondences:
         self.in_point = torch.where(self.valid[..., None], self.in_point, zero)
         self.in_dir = torch.where(self.valid[..., None], self.in_dir, zero)
         self.object_mask = self.object_mask | self.valid
+        super().__post_init__()
 
     # ------------------------------------------------------------------ derived
     @property
     def shape(self) -> tuple[int, int]:
+        """``(H, W)`` the image size (the batch shape of the per-pixel fields)."""
         return self.camera.height, self.camera.width
 
     @property
@@ -139,22 +150,6 @@ class RayCorrespondences:
     @property
     def n_valid(self) -> int:
         return int(self.valid.sum())
-
-    def to(self, device=None, dtype=None) -> RayCorrespondences:
-        def cv(x):
-            return None if x is None else x.to(device=device, dtype=dtype)
-
-        return RayCorrespondences(
-            self.camera.to(device=device, dtype=dtype),
-            cv(self.in_point),
-            cv(self.in_dir),
-            self.valid.to(device=device),
-            self.object_mask.to(device=device),
-            self.turntable_angle,
-            cv(self.axis_point),
-            cv(self.axis_dir),
-            dict(self.counts),
-        )
 
     def subsample(self, stride: int) -> RayCorrespondences:
         """Every ``stride``-th pixel in both directions (exact, no averaging): pixel ``(u, v)``
@@ -192,7 +187,7 @@ class RayCorrespondences:
         p = local_polynomial_fit(self.in_point, v, window, degree)
         d = local_polynomial_fit(self.in_dir, v, window, degree)
         d = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-        return replace(self, in_point=p, in_dir=d, counts=dict(self.counts))
+        return self.replace(in_point=p, in_dir=d, counts=dict(self.counts))
 
     # ------------------------------------------------------------------ constructors
     @classmethod
