@@ -183,12 +183,12 @@ class TestCoupledEnergy:
     def test_truth_is_a_minimum_of_the_offset_and_ior(self, sphere32):
         _, _, gts, views = sphere32
         Dt = truth_depths(gts, views)
-        lv = pnc._level(views, Dt[0][views[0].valid].median())
+        lv = pnc.PNCLevel.build(views, Dt[0][views[0].valid].median())
         n = torch.tensor(1.5, dtype=torch.float64)
 
         def E(D, n=n):
-            lv.t_cache = [None, None]
-            return float(coupled_energy(D, n, lv, 0.0)[1]["E_pnc"])
+            lv.reset_cache()
+            return float(coupled_energy(D, n, lv, 0.0)[1].E_pnc)
 
         e0 = E(Dt)
         assert e0 < 3e-4  # PCA discretisation on a 32 x 32 grid
@@ -201,10 +201,10 @@ class TestCoupledEnergy:
         _, _, gts, views = sphere32
         vs = [v.subsample(4) for v in views]
         Dt = truth_depths(gts, views)[:, ::4, ::4].clone()
-        lv = pnc._level(vs, Dt[0].median())
+        lv = pnc.PNCLevel.build(vs, Dt[0].median())
         with torch.no_grad():
             _, terms = coupled_energy(Dt, torch.tensor(1.5, dtype=torch.float64), lv, 0.0)
-        lv.fixed = ([m.clone() for m in terms["ok_front"]], [m.clone() for m in terms["ok_back"]])
+        lv.freeze(terms)
         lv.n_fixed = 1
         x = (
             Dt
@@ -225,15 +225,15 @@ class TestRefineIor:
         index back and lowers the energy (the depths re-fitted gently at every profile point)."""
         _, sh, gts, views = sphere32
         Dt = truth_depths(gts, views)
-        lv = pnc._level(views, Dt[0][views[0].valid].median())
+        lv = pnc.PNCLevel.build(views, Dt[0][views[0].valid].median())
         cfg = pnc.PNCConfig(refine_rounds=2, refine_inner=10, refine_ior=0.01)
         hist: list = []
-        lv.t_cache = [None, None]
+        lv.reset_cache()
         e_start = float(coupled_energy(Dt, torch.tensor(1.48, dtype=Dt.dtype), lv, 0.0)[0])
         D, n = pnc.refine_ior(Dt, 1.48, sh.diameter / 2, lv, cfg, hist)
         assert D.shape == Dt.shape and bool(torch.isfinite(D).all())
         # reached: 1.495 from 1.48; energy 3.8e-5 -> 9.7e-7
         assert abs(n - 1.5) < 0.5 * 0.02
         assert len(hist) == 2 and hist[-1]["ior"] == pytest.approx(n)
-        lv.t_cache = [None, None]
+        lv.reset_cache()
         assert float(coupled_energy(D, torch.tensor(n, dtype=D.dtype), lv, 0.0)[0]) < e_start

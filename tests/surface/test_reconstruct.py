@@ -47,7 +47,7 @@ class TestReconstruct:
         m = _metrics(res, gts, sh)
         assert bool(torch.isfinite(res.depth).all()) and bool(torch.isfinite(res.points).all())
         assert m["n_pixels"] > 0.6 * views[0].n_valid * 2  # full 3x3 PCA windows only
-        lv = pnc._level(views, D0.median())
+        lv = pnc.PNCLevel.build(views, D0.median())
         e0 = coupled_energy(
             D0, torch.tensor(SMALL.ior_init, dtype=D0.dtype), lv, SMALL.smooth_weight
         )
@@ -127,23 +127,21 @@ class TestOneViewAmbiguity:
         assert abs(ior_single - 1.5) > 0.3
         # two views: the same displacement costs a lot
         Dt = torch.stack([torch.where(gg.hit, gg.depth, D0[k]) for k, gg in enumerate(gts)])
-        lv = pnc._level(views, Dt[0].median())
+        lv = pnc.PNCLevel.build(views, Dt[0].median())
         n = torch.tensor(1.5, dtype=f64)
-        e_c_truth = float(coupled_energy(Dt, n, lv, 0.0)[1]["E_pnc"])
-        lv.t_cache = [None, None]
-        e_c_off = float(coupled_energy(Dt + off, n, lv, 0.0)[1]["E_pnc"])
+        e_c_truth = float(coupled_energy(Dt, n, lv, 0.0)[1].E_pnc)
+        lv.reset_cache()
+        e_c_off = float(coupled_energy(Dt + off, n, lv, 0.0)[1].E_pnc)
         assert e_c_off > 3 * e_c_truth
         # and the coupled energy rises all the way along the displacement
         prof = []
         for frac in (0.25, 0.5, 0.75):
-            lv.t_cache = [None, None]
-            prof.append(float(coupled_energy(Dt + frac * off, n, lv, 0.0)[1]["E_pnc"]))
+            lv.reset_cache()
+            prof.append(float(coupled_energy(Dt + frac * off, n, lv, 0.0)[1].E_pnc))
         assert e_c_truth < prof[0] < prof[1] < prof[2] < e_c_off
         # and the drifted IOR is rejected by the coupled energy at the true geometry
-        lv.t_cache = [None, None]
-        e_c_ior = float(
-            coupled_energy(Dt, torch.tensor(ior_single, dtype=f64), lv, 0.0)[1]["E_pnc"]
-        )
+        lv.reset_cache()
+        e_c_ior = float(coupled_energy(Dt, torch.tensor(ior_single, dtype=f64), lv, 0.0)[1].E_pnc)
         assert e_c_ior > 3 * e_c_truth
 
 

@@ -4,7 +4,9 @@ correspondences of a front and a back view (position-normal consistency, CVPR 20
 from torchrecon.surface.correspondences import RayCorrespondences
 from torchrecon.surface.denoise import local_polynomial_fit
 from torchrecon.surface.pnc import (
+    CoupledTerms,
     PNCConfig,
+    PNCLevel,
     coupled_energy,
     coupled_terms,
     global_search,
@@ -24,6 +26,8 @@ __all__ = [
     "RayCorrespondences",
     "SurfaceResult",
     "PNCConfig",
+    "PNCLevel",
+    "CoupledTerms",
     "reconstruct",
     "coupled_energy",
     "coupled_terms",

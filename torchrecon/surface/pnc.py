@@ -34,7 +34,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -46,6 +46,7 @@ from torchrecon.geometry.normals import pca_normals_grid
 from torchrecon.geometry.optics import snell_normal
 from torchrecon.shape_check import check_shape
 from torchrecon.surface.correspondences import RayCorrespondences
+from torchrecon.tensor_dataclass import TensorDataclass
 
 
 # ============================================================================ small helpers
@@ -268,31 +269,127 @@ class PNCConfig:
 
 
 @dataclass
-class _Level:
+class PNCLevel(TensorDataclass):
+    """One resolution level of the coupled problem: the views' correspondences on this level's
+    pixel grid and what the energy needs of their cameras.
+
+    A :class:`~torchrecon.tensor_dataclass.TensorDataclass` with batch shape ``(V,)`` (``V = 2``
+    views: front, back). Build it with :meth:`build`.
+
+    Attributes:
+        corr: the ``V`` views' :class:`RayCorrespondences` at this level.
+        rays: ``(V, H, W, 3)`` world directions of the pixel rays with camera-z = 1.
+        centers: ``(V, 3)`` camera centres.
+        footprint: ``(V,)`` metres per pixel at the object (for the smoothness term).
+        t_cache: per view, the last ray parameters of the incident rays (warm start) or None.
+        fixed: the term masks frozen for a stage (:meth:`freeze`), which keeps the energy
+            continuous while an optimiser runs (a term leaves only if its path can't be
+            formed); None: not frozen. ``n_fixed``: their term count (the energy's normaliser).
+        pca_min_valid: fewest valid points in a PCA window.
+    """
+
     corr: list[RayCorrespondences]
-    rays: torch.Tensor  # (2, H, W, 3) world directions with camera-z = 1
-    centers: torch.Tensor  # (2, 3)
-    footprint: torch.Tensor  # (2,)
+    rays: torch.Tensor
+    centers: torch.Tensor
+    footprint: torch.Tensor
     t_cache: list[torch.Tensor | None] = field(default_factory=lambda: [None, None])
-    # masks frozen for a level (front, back) x view, and their term count: keeps the energy
-    # continuous while the optimiser runs (a term leaves only if its path can't be formed)
-    fixed: tuple[list[torch.Tensor], list[torch.Tensor]] | None = None
+    fixed: FrozenMasks | None = None
     n_fixed: int = 0
     pca_min_valid: int = 9
 
+    _event_dims = {"rays": 3, "centers": 1}
+    _unbatched = ("fixed",)
 
-def _level(corr: list[RayCorrespondences], z_ref: torch.Tensor, pca_min_valid: int = 9) -> _Level:
-    rays, centers, fp = [], [], []
-    for c in corr:
-        cam = c.camera
-        uv = cam.pixel_grid().reshape(1, -1, 2)
-        d_cam = cam.pixels_to_camera_directions(uv)
-        d_w = d_cam @ cam.T_world_cam[0, :3, :3].T
-        rays.append(d_w.reshape(cam.height, cam.width, 3))
-        centers.append(cam.centers[0])
-        fp.append(1.0 / cam.K[0, 0, 0])
-    fp = torch.stack(fp) * z_ref
-    return _Level(corr, torch.stack(rays), torch.stack(centers), fp, pca_min_valid=pca_min_valid)
+    @classmethod
+    def build(
+        cls, corr: list[RayCorrespondences], z_ref: torch.Tensor | float, pca_min_valid: int = 9
+    ) -> PNCLevel:
+        """The level of views ``corr`` (one image size); ``z_ref`` the object's depth (metres)."""
+        rays, centers, fp = [], [], []
+        for c in corr:
+            cam = c.camera
+            uv = cam.pixel_grid().reshape(1, -1, 2)
+            d_cam = cam.pixels_to_camera_directions(uv)
+            d_w = d_cam @ cam.T_world_cam[0, :3, :3].T
+            rays.append(d_w.reshape(cam.height, cam.width, 3))
+            centers.append(cam.centers[0])
+            fp.append(1.0 / cam.K[0, 0, 0])
+        fpt = torch.stack(fp) * z_ref
+        return cls(
+            list(corr), torch.stack(rays), torch.stack(centers), fpt,
+            t_cache=[None] * len(corr), pca_min_valid=pca_min_valid,
+        )  # fmt: skip
+
+    def reset_cache(self) -> None:
+        """Forget the warm starts of the ray casts."""
+        self.t_cache = [None] * len(self.corr)
+
+    def freeze(self, terms: CoupledTerms) -> None:
+        """Freeze the term masks of ``terms`` (evaluated with nothing frozen) for a stage."""
+        self.fixed = FrozenMasks(terms.ok_front.clone(), terms.ok_back.clone())
+        self.n_fixed = int(self.fixed.front.sum()) + int(self.fixed.back.sum())
+
+    def unfreeze(self) -> None:
+        self.fixed = None
+
+
+@dataclass
+class FrozenMasks(TensorDataclass):
+    """Term masks frozen for a stage, packed over the views like :class:`CoupledTerms`.
+
+    Attributes:
+        front, back: ``(N,)`` bool, the front and back terms that may take part.
+    """
+
+    front: torch.Tensor
+    back: torch.Tensor
+
+
+@dataclass
+class CoupledTerms(TensorDataclass):
+    """The per-pixel PNC terms of all views, packed: the ``N = sum(lengths)`` valid pixels of
+    view 0, then of view 1, ... (batch shape ``(N,)``, as PyTorch3D packs point clouds).
+
+    Attributes:
+        e_front, e_back: ``(N,)`` the terms ``1 - |P . S|`` at the front and back points (0 where
+            masked).
+        ok_front, ok_back: ``(N,)`` bool, the term was formed.
+        view: ``(N,)`` long, the view of each entry; pix: ``(N,)`` long, its flat pixel index.
+        front, back: ``(N, 3)`` the front and back points.
+        S_front, S_back, P_front, P_back: ``(N, 3)`` Snell and PCA normals at both points.
+        lengths: ``(V,)`` long, entries per view (not batched).
+        P: ``(V, H, W, 3)`` PCA normals of every view's front-point grid, P_valid ``(V, H, W)``,
+            points ``(V, H, W, 3)`` the front-point grids (not batched).
+        E_pnc, E_so: the energy's two parts (detached scalars; set by :func:`coupled_energy`),
+            n_terms: the number of formed terms.
+    """
+
+    e_front: torch.Tensor
+    e_back: torch.Tensor
+    ok_front: torch.Tensor
+    ok_back: torch.Tensor
+    view: torch.Tensor
+    pix: torch.Tensor
+    front: torch.Tensor
+    back: torch.Tensor
+    S_front: torch.Tensor
+    S_back: torch.Tensor
+    P_front: torch.Tensor
+    P_back: torch.Tensor
+    lengths: torch.Tensor
+    P: torch.Tensor
+    P_valid: torch.Tensor
+    points: torch.Tensor
+    E_pnc: torch.Tensor | None = None
+    E_so: torch.Tensor | None = None
+    n_terms: int = 0
+
+    _event_dims = {"front": 1, "back": 1, "S_front": 1, "S_back": 1, "P_front": 1, "P_back": 1}
+    _unbatched = ("lengths", "P", "P_valid", "points", "E_pnc", "E_so")
+
+    def per_view(self, name: str) -> list[torch.Tensor]:
+        """Field ``name`` split into the views' parts (``V`` tensors of ``(N_v, ...)``)."""
+        return list(torch.split(getattr(self, name), self.lengths.tolist()))
 
 
 def _check_views(views: list[RayCorrespondences], min_valid: int) -> None:
@@ -308,113 +405,116 @@ def _check_views(views: list[RayCorrespondences], min_valid: int) -> None:
             )
 
 
+def _cast_back(
+    level: PNCLevel, depths: torch.Tensor, v: int, newton_iters: int, update_cache: bool
+) -> tuple[torch.Tensor, ...]:
+    """View ``v``'s incident rays cast into the other view's depth map: ``pix (N_v,)``, the
+    rays' ``o, d (N_v, 3)``, the back points ``B (N_v, 3)``, the hits' pixels ``uv (N_v, 2)`` in
+    the other view, and ``ok (N_v,)``."""
+    w = 1 - v
+    c = level.corr[v]
+    pix = torch.nonzero(c.valid.reshape(-1)).squeeze(1)
+    o = c.in_point.reshape(-1, 3)[pix]
+    d = c.in_dir.reshape(-1, 3)[pix]
+    t0 = level.t_cache[v]
+    warm = t0 is not None and t0.shape[0] == pix.shape[0]
+    if not warm:
+        # start on the plane z_w = median(D_w) of the other camera
+        cam_w = level.corr[w].camera
+        zw = depths[w].detach()[level.corr[w].valid].median()
+        Tcw = cam_w.T_cam_world[0]
+        oz = o @ Tcw[2, :3] + Tcw[2, 3]
+        dz = d @ Tcw[2, :3]
+        t0 = ((zw - oz) / torch.where(dz.abs() > 1e-6, dz, torch.ones_like(dz))).clamp_min(0)
+    t, uvw, ok = intersect_depth_map(
+        o, d, depths[w], level.corr[w].camera, t0,
+        iters=min(newton_iters, 4) if warm else newton_iters,
+    )  # fmt: skip
+    if update_cache:
+        level.t_cache[v] = t.detach()
+    return pix, o, d, o + t[:, None] * d, uvw, ok
+
+
 def coupled_terms(
     depths: torch.Tensor,
     ior: torch.Tensor,
-    level: _Level,
+    level: PNCLevel,
     window: int = 3,
     newton_iters: int = 10,
     update_cache: bool = True,
-) -> dict[str, torch.Tensor]:
-    """Per-pixel PNC terms of both views for depth maps ``depths (2, H, W)``.
-
-    Returns a dict with, per view ``v`` (lists of 2): ``e_front``/``e_back`` ``(N_v,)``
-    per-pixel terms, ``ok_front``/``ok_back`` ``(N_v,)`` masks, ``pix`` (flat indices),
-    ``front``/``back`` points ``(N_v, 3)``, ``S_front``/``S_back``/``P_front``/``P_back``
-    ``(N_v, 3)``, plus ``P (2, H, W, 3)`` and ``P_valid (2, H, W)``.
-    """
+) -> CoupledTerms:
+    """Per-pixel PNC terms of both views for depth maps ``depths (2, H, W)``, packed over the
+    views (:class:`CoupledTerms`); the frozen masks of ``level`` (if any) apply."""
     check_shape(depths, "2 H W", "depths")
-    _, H, W = depths.shape
     pts = level.centers[:, None, None, :] + depths[..., None] * level.rays  # (2, H, W, 3)
     sup = torch.stack([c.valid for c in level.corr])
     P, P_ok = pca_normals_grid(
         pts, sup, window=window, viewpoint=level.centers, min_valid=level.pca_min_valid
     )
-    out: dict[str, list] = {
-        k: []
-        for k in (
-            "e_front", "e_back", "ok_front", "ok_back", "pix", "front", "back",
-            "S_front", "S_back", "P_front", "P_back",
-        )
-    }  # fmt: skip
+    names = ("pix", "front", "back", "S_front", "S_back", "P_front", "P_back", "ok_f", "ok_b")
+    parts: dict[str, list[torch.Tensor]] = {k: [] for k in names}
     for v in (0, 1):
         w = 1 - v
-        c = level.corr[v]
-        pix = torch.nonzero(c.valid.reshape(-1)).squeeze(1)
-        o = c.in_point.reshape(-1, 3)[pix]
-        d = c.in_dir.reshape(-1, 3)[pix]
-        t0 = level.t_cache[v]
-        if t0 is None or t0.shape[0] != pix.shape[0]:
-            # start on the plane z_w = median(D_w) of the other camera
-            cam_w = level.corr[w].camera
-            zw = depths[w].detach()[level.corr[w].valid].median()
-            Tcw = cam_w.T_cam_world[0]
-            oz = o @ Tcw[2, :3] + Tcw[2, 3]
-            dz = d @ Tcw[2, :3]
-            t0 = ((zw - oz) / torch.where(dz.abs() > 1e-6, dz, torch.ones_like(dz))).clamp_min(0)
-        warm = level.t_cache[v] is not None and level.t_cache[v].shape[0] == pix.shape[0]
-        t, uvw, ok = intersect_depth_map(
-            o,
-            d,
-            depths[w],
-            level.corr[w].camera,
-            t0,
-            iters=min(newton_iters, 4) if warm else newton_iters,
-        )
-        if update_cache:
-            level.t_cache[v] = t.detach()
-        B = o + t[:, None] * d
+        pix, _, d, B, uvw, ok = _cast_back(level, depths, v, newton_iters, update_cache)
         Fp = pts[v].reshape(-1, 3)[pix]
         S_f, S_b, seg = snell_normals_path(Fp, B, level.centers[v], d, ior)
         ok = ok & (seg > 1e-6)
-        P_f = P[v].reshape(-1, 3)[pix]
-        ok_f = P_ok[v].reshape(-1)[pix] & ok
         samp = sample_grid(
             torch.cat([P[w], P_ok[w, ..., None].to(P.dtype), sup[w, ..., None].to(P.dtype)], -1),
             uvw,
         )
-        P_b = _normalize(samp[:, :3])
-        ok_b = ok & (samp[:, 3] > 0.999) & (samp[:, 4] > 0.999)
-        if level.fixed is not None:
-            ok_f = ok_f & level.fixed[0][v]
-            ok_b = ok_b & level.fixed[1][v]
-        out["e_front"].append(torch.where(ok_f, pnc_term(P_f, S_f), torch.zeros_like(seg)))
-        out["e_back"].append(torch.where(ok_b, pnc_term(P_b, S_b), torch.zeros_like(seg)))
-        out["ok_front"].append(ok_f)
-        out["ok_back"].append(ok_b)
-        out["pix"].append(pix)
-        out["front"].append(Fp)
-        out["back"].append(B)
-        out["S_front"].append(S_f)
-        out["S_back"].append(S_b)
-        out["P_front"].append(P_f)
-        out["P_back"].append(P_b)
-    res: dict = dict(out)
-    res["P"] = P
-    res["P_valid"] = P_ok
-    res["points"] = pts
-    return res
+        row = {
+            "pix": pix, "front": Fp, "back": B, "S_front": S_f, "S_back": S_b,
+            "P_front": P[v].reshape(-1, 3)[pix], "P_back": _normalize(samp[:, :3]),
+            "ok_f": P_ok[v].reshape(-1)[pix] & ok,
+            "ok_b": ok & (samp[:, 3] > 0.999) & (samp[:, 4] > 0.999),
+        }  # fmt: skip
+        for k in names:
+            parts[k].append(row[k])
+    cat = {k: torch.cat(parts[k]) for k in names}
+    ok_f, ok_b = cat["ok_f"], cat["ok_b"]
+    if level.fixed is not None:
+        ok_f = ok_f & level.fixed.front
+        ok_b = ok_b & level.fixed.back
+    zero = torch.zeros_like(ok_f, dtype=depths.dtype)
+    lengths = torch.tensor([p.shape[0] for p in parts["pix"]], device=depths.device)
+    return CoupledTerms(
+        e_front=torch.where(ok_f, pnc_term(cat["P_front"], cat["S_front"]), zero),
+        e_back=torch.where(ok_b, pnc_term(cat["P_back"], cat["S_back"]), zero),
+        ok_front=ok_f, ok_back=ok_b,
+        view=torch.repeat_interleave(torch.arange(len(lengths), device=depths.device), lengths),
+        pix=cat["pix"], front=cat["front"], back=cat["back"],
+        S_front=cat["S_front"], S_back=cat["S_back"],
+        P_front=cat["P_front"], P_back=cat["P_back"],
+        lengths=lengths, P=P, P_valid=P_ok, points=pts,
+    )  # fmt: skip
+
+
+def _view_sum(x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+    """``sum over views of x_v.sum()``, in the views' order (the float sum of per-view parts)."""
+    return sum(p.sum() for p in torch.split(x, lengths.tolist()))
 
 
 def coupled_energy(
     depths: torch.Tensor,
     ior: torch.Tensor,
-    level: _Level,
+    level: PNCLevel,
     smooth_weight: float = 1e-3,
     smooth_order: int = 2,
     window: int = 3,
     newton_iters: int = 10,
-) -> tuple[torch.Tensor, dict]:
+) -> tuple[torch.Tensor, CoupledTerms]:
     """The two-view PNC energy (scalar, differentiable in ``depths (2, H, W)`` and ``ior``) and
-    the per-pixel terms of :func:`coupled_terms`."""
+    the per-pixel terms of :func:`coupled_terms` (with ``E_pnc``, ``E_so``, ``n_terms`` set)."""
     terms = coupled_terms(depths, ior, level, window, newton_iters)
-    e_sum = sum(e.sum() for e in terms["e_front"]) + sum(e.sum() for e in terms["e_back"])
-    n = sum(int(m.sum()) for m in terms["ok_front"]) + sum(int(m.sum()) for m in terms["ok_back"])
+    L = terms.lengths
+    e_sum = _view_sum(terms.e_front, L) + _view_sum(terms.e_back, L)
+    n = int(terms.ok_front.sum()) + int(terms.ok_back.sum())
     e_pnc = e_sum / max(level.n_fixed if level.fixed is not None else n, 1)
     e_so = smoothness(depths, level.footprint, smooth_order).sum()
-    terms["E_pnc"] = e_pnc.detach()
-    terms["E_so"] = e_so.detach()
-    terms["n_terms"] = n
+    terms.E_pnc = e_pnc.detach()
+    terms.E_so = e_so.detach()
+    terms.n_terms = n
     return e_pnc + smooth_weight * e_so, terms
 
 
@@ -436,7 +536,7 @@ def single_view_energy(
     check_shape(depth_front, "H W", "depth_front", dims={"H": H, "W": W})
     check_shape(t_back, "H W", "t_back", dims={"H": H, "W": W})
     cam = corr.camera
-    lv = _level([corr, corr], torch.ones((), dtype=depth_front.dtype))
+    lv = PNCLevel.build([corr, corr], torch.ones((), dtype=depth_front.dtype))
     Fg = lv.centers[0] + depth_front[..., None] * lv.rays[0]
     Bg = corr.in_point + t_back[..., None] * corr.in_dir
     grid = torch.stack([Fg, Bg])
@@ -601,14 +701,10 @@ class _LevelProblem:
         return E
 
     def freeze_masks(self) -> None:
-        self.lv.fixed = None
+        self.lv.unfreeze()
         with torch.no_grad():
             _, terms = self.energy()
-        self.lv.fixed = (
-            [m.clone() for m in terms["ok_front"]],
-            [m.clone() for m in terms["ok_back"]],
-        )
-        self.lv.n_fixed = sum(int(m.sum()) for m in self.lv.fixed[0] + self.lv.fixed[1])
+        self.lv.freeze(terms)
 
 
 def _run_level(
@@ -645,24 +741,26 @@ def _run_level(
                 "optimizer": name,
                 "iter": it_total,
                 "energy": float(prob.last["E"]),
-                "E_pnc": float(t["E_pnc"]),
-                "E_so": float(t["E_so"]),
+                "E_pnc": float(t.E_pnc),
+                "E_so": float(t.E_so),
                 "ior": float(prob.last["ior"]),
-                "n_terms": int(t["n_terms"]),
+                "n_terms": int(t.n_terms),
             }
             if it_total % cfg.history_every == 0 or it_total == n_adam + n_lbfgs - 1:
                 history.append(rec)
             if progress is not None:
                 progress(rec)
             it_total += 1
-    prob.lv.fixed = None
+    prob.lv.unfreeze()
 
 
-def _inner_solve(D: torch.Tensor, ior: float, radius: float, lv: _Level, cfg, n: int):
+def _inner_solve(
+    D: torch.Tensor, ior: float, radius: float, lv: PNCLevel, cfg: PNCConfig, n: int
+) -> tuple[float, torch.Tensor]:
     """Fit the fast (per-pixel) modes at a fixed IOR: ``(energy, depths)``."""
-    c = PNCConfig(**{**asdict(cfg), "estimate_ior": False})
+    c = replace(cfg, estimate_ior=False)
     prob = _LevelProblem(D, radius, lv, c, torch.tensor(math.log(ior - 1.0), dtype=D.dtype))
-    lv.t_cache = [None, None]
+    lv.reset_cache()
     _run_level(prob, 0, 0, n, 0, [], None)
     with torch.no_grad():
         E, _ = prob.energy()
@@ -680,7 +778,16 @@ def _parabola_min(xs: list[float], es: list[float], lo: float, hi: float) -> flo
     return float(min(max(-b / (2 * a), lo), hi))
 
 
-def _ior_step(E_best, D_best, ior: float, h: float, radius: float, lv: _Level, cfg, inner: int):
+def _ior_step(
+    E_best: float,
+    D_best: torch.Tensor,
+    ior: float,
+    h: float,
+    radius: float,
+    lv: PNCLevel,
+    cfg: PNCConfig,
+    inner: int,
+) -> tuple[float, torch.Tensor, float]:
     """One parabola step of the IOR profile: the energies at ``ior - h`` and ``ior + h`` (depths
     re-fitted for ``inner`` iterations from ``D_best``) with ``E_best`` at ``ior``, the vertex
     re-fitted too; returns the lowest ``(energy, depths, ior)`` of the four."""
@@ -698,7 +805,12 @@ def _ior_step(E_best, D_best, ior: float, h: float, radius: float, lv: _Level, c
 
 
 def global_search(
-    D: torch.Tensor, ior: float, radius: float, lv: _Level, cfg, history: list | None = None
+    D: torch.Tensor,
+    ior: float,
+    radius: float,
+    lv: PNCLevel,
+    cfg: PNCConfig,
+    history: list[dict] | None = None,
 ) -> tuple[torch.Tensor, float]:
     """Coordinate search over the two weakly determined global modes, the common depth offset
     (the object thicker or thinner) and the refractive index, each by a parabola through three
@@ -745,7 +857,12 @@ def global_search(
 
 
 def refine_ior(
-    D: torch.Tensor, ior: float, radius: float, lv: _Level, cfg, history: list | None = None
+    D: torch.Tensor,
+    ior: float,
+    radius: float,
+    lv: PNCLevel,
+    cfg: PNCConfig,
+    history: list[dict] | None = None,
 ) -> tuple[torch.Tensor, float]:
     """Profile search of the IOR on a fine level, from converged depths ``D (2, H, W)``.
 
@@ -844,14 +961,14 @@ def reconstruct(
                 raise ShapeError(
                     f"view {k}: expected valid correspondences at stride {stride}, found {c.n_valid}"
                 )
-        lv = _level(corr, z_ref, cfg.pca_min_valid)
+        lv = PNCLevel.build(corr, z_ref, cfg.pca_min_valid)
         cams = [c.camera for c in corr]
         D0 = torch.stack([_resample_depth(D_prev[k], cam_prev[k], cams[k]) for k in (0, 1)])
         if li == 0:
             with torch.no_grad():
                 _, terms0 = coupled_energy(D0, 1.0 + torch.exp(ior_raw), lv, 0.0)
-            n_ok = sum(int(m.sum()) for m in terms0["ok_back"])
-            n_all = sum(int(m.numel()) for m in terms0["ok_back"])
+            n_ok = int(terms0.ok_back.sum())
+            n_all = int(terms0.ok_back.numel())
             if n_all and n_ok < 0.1 * n_all:
                 raise CalibrationError(
                     f"correspondences: expected the incident rays to meet the object, found "
@@ -883,7 +1000,7 @@ def reconstruct(
                 ior_raw = torch.tensor(math.log(cfg.ior_init - 1.0), dtype=dtype, device=device)
         cam_prev = cams
     # final evaluation at full resolution
-    lv = _level(views, z_ref, cfg.pca_min_valid)
+    lv = PNCLevel.build(views, z_ref, cfg.pca_min_valid)
     D_fin = torch.stack([_resample_depth(D_prev[k], cam_prev[k], views[k].camera) for k in (0, 1)])
     with torch.no_grad():
         ior = 1.0 + torch.exp(ior_raw)
@@ -896,6 +1013,9 @@ def reconstruct(
 
 __all__ = [
     "PNCConfig",
+    "PNCLevel",
+    "CoupledTerms",
+    "FrozenMasks",
     "reconstruct",
     "coupled_energy",
     "coupled_terms",

@@ -17,7 +17,7 @@ import json
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -25,6 +25,10 @@ import torch
 from torchrecon.errors import FormatError
 from torchrecon.fileio import atomic_save_npz, atomic_write_bytes, atomic_write_json
 from torchrecon.geometry.cameras import PinholeCamera
+
+if TYPE_CHECKING:
+    from torchrecon.surface.correspondences import RayCorrespondences
+    from torchrecon.surface.pnc import CoupledTerms, PNCConfig
 
 FORMAT_NAME = "torchrecon.SurfaceResult"
 FORMAT_VERSION = 1
@@ -114,45 +118,53 @@ class SurfaceResult:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_terms(cls, views, depths, ior, terms, history, cfg, elapsed, energy) -> SurfaceResult:
+    def from_terms(
+        cls,
+        views: list[RayCorrespondences],
+        depths: torch.Tensor,
+        ior: torch.Tensor | float,
+        terms: CoupledTerms,
+        history: list[dict],
+        cfg: PNCConfig | None,
+        elapsed: float,
+        energy: float,
+    ) -> SurfaceResult:
+        """The result of depth maps ``depths (V, H, W)`` and their final packed ``terms``."""
         V, H, W = depths.shape
-        z3 = torch.zeros(V, H * W, 3, dtype=depths.dtype, device=depths.device)
-        zb = torch.zeros(V, H * W, dtype=torch.bool, device=depths.device)
-        S_f, S_b, P_b, Bp = z3.clone(), z3.clone(), z3.clone(), z3.clone()
-        ok_f, ok_b = zb.clone(), zb.clone()
+        flat = terms.view * (H * W) + terms.pix  # (N,) index into the (V * H * W) pixels
+
+        def scatter(x: torch.Tensor) -> torch.Tensor:
+            out = torch.zeros(V * H * W, *x.shape[1:], dtype=x.dtype, device=depths.device)
+            out[flat] = x
+            return out.reshape(V, H, W, *x.shape[1:])
+
+        ok_f, ok_b = scatter(terms.ok_front), scatter(terms.ok_back)
+        n_f = torch.bincount(terms.view[terms.ok_front], minlength=V)
+        n_b = torch.bincount(terms.view[terms.ok_back], minlength=V)
         counts = []
         for v in range(V):
-            pix = terms["pix"][v]
-            S_f[v, pix] = terms["S_front"][v]
-            S_b[v, pix] = terms["S_back"][v]
-            P_b[v, pix] = terms["P_back"][v]
-            Bp[v, pix] = terms["back"][v]
-            ok_f[v, pix] = terms["ok_front"][v]
-            ok_b[v, pix] = terms["ok_back"][v]
             c = dict(views[v].counts)
             c["valid_in"] = int(views[v].n_valid)
-            c["masked_front"] = int((~terms["ok_front"][v]).sum())
-            c["masked_back"] = int((~terms["ok_back"][v]).sum())
-            c["solved"] = int(terms["ok_front"][v].sum())
+            c["masked_front"] = int(terms.lengths[v] - n_f[v])
+            c["masked_back"] = int(terms.lengths[v] - n_b[v])
+            c["solved"] = int(n_f[v])
             counts.append(c)
 
         def g3(x: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
-            return torch.where(ok[..., None], x, torch.zeros_like(x)).reshape(V, H, W, 3)
+            return torch.where(ok[..., None], scatter(x), torch.zeros((), dtype=x.dtype))
 
-        valid = ok_f.reshape(V, H, W)
-        pts = terms["points"].detach()
-        P = terms["P"].detach()
+        pts = terms.points.detach()
         zero3 = torch.zeros_like(pts)
         return cls(
-            depth=torch.where(valid, depths.detach(), torch.zeros_like(depths)),
-            valid=valid,
-            points=torch.where(valid[..., None], pts, zero3),
-            pca_normals=torch.where(valid[..., None], P, zero3),
-            snell_normals=g3(S_f, ok_f),
-            back_points=g3(Bp, ok_b),
-            back_valid=ok_b.reshape(V, H, W),
-            pca_normals_back=g3(P_b, ok_b),
-            snell_normals_back=g3(S_b, ok_b),
+            depth=torch.where(ok_f, depths.detach(), torch.zeros_like(depths)),
+            valid=ok_f,
+            points=torch.where(ok_f[..., None], pts, zero3),
+            pca_normals=torch.where(ok_f[..., None], terms.P.detach(), zero3),
+            snell_normals=g3(terms.S_front, ok_f),
+            back_points=g3(terms.back, ok_b),
+            back_valid=ok_b,
+            pca_normals_back=g3(terms.P_back, ok_b),
+            snell_normals_back=g3(terms.S_back, ok_b),
             K=torch.stack([v.camera.K[0] for v in views]),
             T_world_cam=torch.stack([v.camera.T_world_cam[0] for v in views]),
             ior=float(ior),
