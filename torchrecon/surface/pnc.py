@@ -44,6 +44,7 @@ from torchrecon.errors import CalibrationError, ShapeError
 from torchrecon.geometry.cameras import PinholeCamera
 from torchrecon.geometry.normals import pca_normals_grid
 from torchrecon.geometry.optics import snell_normal
+from torchrecon.optim import Stage, StepRecord, minimize
 from torchrecon.shape_check import check_shape
 from torchrecon.surface.correspondences import RayCorrespondences
 from torchrecon.tensor_dataclass import TensorDataclass
@@ -661,10 +662,6 @@ class _LevelProblem:
             s *= 2
         self.fit_ior = bool(cfg.estimate_ior and cfg.lr_ior > 0)
         self.ior_raw = ior_raw.detach().clone().requires_grad_(self.fit_ior)
-        self.last: dict = {}
-
-    def params(self) -> list[torch.Tensor]:
-        return self.xs + ([self.ior_raw] if self.fit_ior else [])
 
     def depths(self) -> torch.Tensor:
         tot = self.xs[0]
@@ -678,79 +675,82 @@ class _LevelProblem:
     def ior(self) -> torch.Tensor:
         return 1.0 + torch.exp(self.ior_raw)
 
-    def energy(self) -> tuple[torch.Tensor, dict]:
+    def energy(self) -> tuple[torch.Tensor, CoupledTerms]:
         c = self.cfg
         return coupled_energy(
             self.depths(), self.ior(), self.lv, c.smooth_weight, c.smooth_order, c.window,
             c.newton_iters,
         )  # fmt: skip
 
-    def closure(self) -> torch.Tensor:
-        for p in self.params():
-            p.grad = None
-        E, terms = self.energy()
-        if not torch.isfinite(E):
-            self.last = {}
-            return torch.full_like(E.detach(), 1e3)
-        E.backward()
-        with torch.no_grad():
-            for p in self.params():
-                if p.grad is not None:
-                    p.grad.nan_to_num_(0.0, 0.0, 0.0)
-        self.last = {"E": E.detach(), "terms": terms, "ior": self.ior().detach()}
-        return E
+    def logged_energy(self) -> tuple[torch.Tensor, dict[str, torch.Tensor | float]]:
+        """The energy and the parts each iteration records (for :func:`torchrecon.optim.minimize`)."""
+        E, t = self.energy()
+        return E, {
+            "E_pnc": t.E_pnc,
+            "E_so": t.E_so,
+            "ior": self.ior().detach(),
+            "n_terms": t.n_terms,
+        }
 
-    def freeze_masks(self) -> None:
+    def freeze_masks(self, *_: object) -> None:
+        """Freeze which terms take part (at the start of every optimiser stage)."""
         self.lv.unfreeze()
         with torch.no_grad():
             _, terms = self.energy()
         self.lv.freeze(terms)
 
 
+def _history_entry(
+    level: int, stride: int, optimizer: str, it: int, energy: float, E_pnc: float,
+    E_so: float, ior: float, n_terms: int,
+) -> dict:  # fmt: skip
+    """One entry of the surface stage's history (the on-disk format, docs/surface.md)."""
+    return {
+        "level": level, "stride": stride, "optimizer": optimizer, "iter": it,
+        "energy": energy, "E_pnc": E_pnc, "E_so": E_so, "ior": ior, "n_terms": n_terms,
+    }  # fmt: skip
+
+
+def _pnc_record(level: int, stride: int, r: StepRecord) -> dict:
+    """The history entry of an optimiser step."""
+    t = r.terms
+    return _history_entry(
+        level, stride, r.stage, r.iteration, r.energy, t["E_pnc"], t["E_so"], t["ior"],
+        int(t["n_terms"]),
+    )  # fmt: skip
+
+
 def _run_level(
-    prob: _LevelProblem, li: int, stride: int, n_adam: int, n_lbfgs: int, history, progress
-):
+    prob: _LevelProblem,
+    li: int,
+    stride: int,
+    n_adam: int,
+    n_lbfgs: int,
+    history: list[dict],
+    progress: Callable[[dict], None] | None,
+) -> None:
+    """Adam then L-BFGS on one level (the term masks frozen per stage), by the optimiser
+    driver; every ``history_every``-th record goes to ``history``, each one to ``progress``."""
     cfg = prob.cfg
     groups = [{"params": prob.xs, "lr": cfg.lr / math.sqrt(len(prob.xs))}]
     if prob.fit_ior:
         groups.append({"params": [prob.ior_raw], "lr": cfg.lr_ior})
-    phases = []
-    if n_adam > 0:
-        adam = torch.optim.Adam(groups)
-        sched = torch.optim.lr_scheduler.ExponentialLR(adam, cfg.lr_decay ** (1.0 / n_adam))
-        phases.append(("adam", adam, sched, n_adam))
-    if n_lbfgs > 0:
-        lb = torch.optim.LBFGS(
-            prob.params(), lr=1.0, max_iter=1, history_size=cfg.lbfgs_history,
-            line_search_fn="strong_wolfe",
-        )  # fmt: skip
-        phases.append(("lbfgs", lb, None, n_lbfgs))
-    it_total = 0
-    for name, opt, sched, n in phases:
-        prob.freeze_masks()
-        for _ in range(n):
-            opt.step(prob.closure)
-            if sched is not None:
-                sched.step()
-            if not prob.last:
-                break
-            t = prob.last["terms"]
-            rec = {
-                "level": li,
-                "stride": stride,
-                "optimizer": name,
-                "iter": it_total,
-                "energy": float(prob.last["E"]),
-                "E_pnc": float(t.E_pnc),
-                "E_so": float(t.E_so),
-                "ior": float(prob.last["ior"]),
-                "n_terms": int(t.n_terms),
-            }
-            if it_total % cfg.history_every == 0 or it_total == n_adam + n_lbfgs - 1:
-                history.append(rec)
-            if progress is not None:
-                progress(rec)
-            it_total += 1
+    stages = [
+        Stage("adam", n_adam, lr_decay=cfg.lr_decay),
+        # one evaluation per step, as the L-BFGS polish has always run (torch's default for
+        # max_iter=1); docs/surface.md reports what it reaches
+        Stage("lbfgs", n_lbfgs, lr=1.0, history_size=cfg.lbfgs_history, max_eval=1),
+    ]
+
+    def on_step(r: StepRecord) -> None:
+        if progress is not None:
+            progress(_pnc_record(li, stride, r))
+
+    res = minimize(
+        prob.logged_energy, groups, stages, on_stage_start=prob.freeze_masks,
+        callback=on_step, record_every=cfg.history_every,
+    )  # fmt: skip
+    history.extend(_pnc_record(li, stride, r) for r in res.history)
     prob.lv.unfreeze()
 
 
@@ -839,19 +839,7 @@ def global_search(
             E_best, D_best, ior, step_n, radius, lv, cfg, cfg.search_inner
         )
         if history is not None:
-            history.append(
-                {
-                    "level": -1,
-                    "stride": 0,
-                    "optimizer": "search",
-                    "iter": r,
-                    "energy": E_best,
-                    "E_pnc": E_best,
-                    "E_so": 0.0,
-                    "ior": ior,
-                    "n_terms": 0,
-                }
-            )
+            history.append(_history_entry(-1, 0, "search", r, E_best, E_best, 0.0, ior, 0))
         step_d, step_n = 0.5 * step_d, 0.5 * step_n
     return D_best, float(ior)
 
@@ -882,12 +870,7 @@ def refine_ior(
     for r in range(int(cfg.refine_rounds)):
         E_best, D_best, ior = _ior_step(E_best, D_best, ior, h, radius, lv, c, cfg.refine_inner)
         if history is not None:
-            history.append(
-                {
-                    "level": -2, "stride": 0, "optimizer": "refine_ior", "iter": r,
-                    "energy": E_best, "E_pnc": E_best, "E_so": 0.0, "ior": ior, "n_terms": 0,
-                }
-            )  # fmt: skip
+            history.append(_history_entry(-2, 0, "refine_ior", r, E_best, E_best, 0.0, ior, 0))
         h *= 0.5
     return D_best, float(ior)
 
