@@ -17,6 +17,7 @@ from torchrecon.surface.pnc import (
     coupled_energy,
     initial_depths,
     reconstruct,
+    reconstruct_pairs,
     single_view_energy,
 )
 
@@ -67,6 +68,35 @@ class TestReconstruct:
         res = reconstruct([v.to(dtype=torch.float32) for v in views], cfg, progress=seen.append)
         assert res.depth.dtype == torch.float32
         assert len(seen) == 3 and {"energy", "ior", "level"} <= set(seen[0])
+
+
+class TestPairs:
+    """Any number of view pairs in one call, each with its own image size: the same answers as
+    separate calls (the single pair is the one-pair case)."""
+
+    CFG = PNCConfig(strides=(1,), iters=(4,), search_rounds=1, search_inner=3, refine_inner=3)
+
+    def test_two_pairs_in_one_call_match_two_calls(self, sphere32, ellipsoid32):
+        sph = sphere32[3]
+        ell = [v.subsample(2) for v in ellipsoid32[3]]  # 16 x 16: pairs of unequal size
+        seen: list[dict] = []
+        both = reconstruct_pairs([sph, ell], self.CFG, progress=seen.append)
+        alone = [reconstruct(sph, self.CFG), reconstruct(ell, self.CFG)]
+        assert [r.depth.shape for r in both] == [(2, 32, 32), (2, 16, 16)]
+        for b, a in zip(both, alone, strict=True):
+            assert torch.allclose(b.depth, a.depth, atol=1e-12)
+            assert torch.allclose(b.snell_normals, a.snell_normals, atol=1e-12)
+            assert b.ior == pytest.approx(a.ior, abs=1e-12) and b.counts == a.counts
+            assert [h["energy"] for h in b.history] == pytest.approx(
+                [h["energy"] for h in a.history], rel=1e-12
+            )
+        assert {r["pair"] for r in seen} == {0, 1} and seen[0]["pair"] == 0
+
+    def test_errors_name_the_pair(self, sphere32):
+        with pytest.raises(ShapeError, match="pair 1: views: expected 2 views"):
+            reconstruct_pairs([sphere32[3], sphere32[3][:1]], self.CFG)
+        with pytest.raises(ShapeError, match="init_depths: expected one entry per pair"):
+            reconstruct_pairs([sphere32[3]], self.CFG, init_depths=[None, None])
 
 
 @pytest.mark.slow
@@ -199,3 +229,18 @@ class TestBadInput:
             reconstruct(sphere32[3], PNCConfig(init="cube"))
         with pytest.raises(ShapeError, match="denoise_window"):
             reconstruct(sphere32[3], PNCConfig(denoise_window=4))
+
+    def test_config_checks_itself(self):
+        # on construction, and again in reconstruct() for fields set afterwards
+        for kw, msg in (
+            ({"lbfgs_iters": (1,)}, "one L-BFGS iteration count per stride"),
+            ({"strides": (0,), "iters": (3,)}, "strides: expected strides >= 1"),
+            ({"smooth_order": 3}, "smooth_order: expected 1 or 2"),
+            ({"history_every": 0}, "history_every: expected a count >= 1"),
+        ):
+            with pytest.raises(ShapeError, match=msg):
+                PNCConfig(**kw)
+        cfg = PNCConfig()
+        cfg.ior_init = 1.0
+        with pytest.raises(ShapeError, match="ior_init"):
+            reconstruct([], cfg)

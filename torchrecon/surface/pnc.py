@@ -33,14 +33,15 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from torchrecon.errors import CalibrationError, ShapeError
+from torchrecon.errors import CalibrationError, ShapeError, TorchreconError
 from torchrecon.geometry.cameras import PinholeCamera
 from torchrecon.geometry.normals import pca_normals_grid
 from torchrecon.geometry.optics import snell_normal
@@ -48,6 +49,9 @@ from torchrecon.optim import Stage, StepRecord, minimize
 from torchrecon.shape_check import check_shape
 from torchrecon.surface.correspondences import RayCorrespondences
 from torchrecon.tensor_dataclass import TensorDataclass
+
+if TYPE_CHECKING:
+    from torchrecon.surface.result import SurfaceResult
 
 
 # ============================================================================ small helpers
@@ -267,6 +271,42 @@ class PNCConfig:
     refine_inner: int = 60
     refine_ior: float = 0.01
     refine_lr_scale: float = 0.2
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Refuse inconsistent settings in one line (:class:`ShapeError` naming the field).
+        Runs on construction and again in :func:`reconstruct` (fields may be set later)."""
+        n = len(self.strides)
+        if len(self.iters) != n:
+            raise ShapeError(
+                f"config: expected one iteration count per stride, found {n} strides "
+                f"and {len(self.iters)} iteration counts"
+            )
+        if self.lbfgs_iters and len(self.lbfgs_iters) != n:
+            raise ShapeError(
+                f"config: expected one L-BFGS iteration count per stride, found "
+                f"{len(self.lbfgs_iters)}"
+            )
+        if any(int(s) < 1 for s in self.strides):
+            raise ShapeError(f"strides: expected strides >= 1, found {tuple(self.strides)}")
+        dw = int(self.denoise_window)
+        if dw < 0 or (dw > 1 and dw % 2 == 0):
+            raise ShapeError(f"denoise_window: expected 0 (off) or an odd window >= 3, found {dw}")
+        if not self.ior_init > 1.0:
+            raise ShapeError(f"ior_init: expected a refractive index > 1, found {self.ior_init}")
+        if self.init not in ("inflate", "slab"):
+            raise ShapeError(f"init: expected 'inflate' or 'slab', found {self.init!r}")
+        if self.smooth_order not in (1, 2):
+            raise ShapeError(f"smooth_order: expected 1 or 2, found {self.smooth_order}")
+        if int(self.history_every) < 1:
+            raise ShapeError(f"history_every: expected a count >= 1, found {self.history_every}")
+
+    @property
+    def lbfgs_schedule(self) -> tuple[int, ...]:
+        """L-BFGS iterations per level (0 where none)."""
+        return tuple(self.lbfgs_iters) if self.lbfgs_iters else (0,) * len(self.strides)
 
 
 @dataclass
@@ -875,12 +915,106 @@ def refine_ior(
     return D_best, float(ior)
 
 
+def _prepare_views(views: list[RayCorrespondences], cfg: PNCConfig) -> list[RayCorrespondences]:
+    """The pair checked, on the first view's device and dtype, incident rays denoised."""
+    _check_views(views, cfg.min_valid)
+    dtype, device = views[0].in_point.dtype, views[0].in_point.device
+    views = [v.to(device=device, dtype=dtype) for v in views]
+    if cfg.denoise_window > 1:
+        views = [v.smoothed(cfg.denoise_window, cfg.denoise_degree) for v in views]
+    return views
+
+
+def _start_depths(
+    views: list[RayCorrespondences], cfg: PNCConfig, init_depths: torch.Tensor | None
+) -> tuple[torch.Tensor, float]:
+    """Starting depth maps ``(2, H, W)`` and the object radius estimate (metres)."""
+    if init_depths is None:
+        D_full, radius = initial_depths(views, cfg.init)
+    else:
+        dims = {"H": views[0].shape[0], "W": views[0].shape[1]}
+        check_shape(init_depths, "2 H W", "init_depths", dims=dims)
+        v0 = views[0].in_point
+        D_full = init_depths.to(device=v0.device, dtype=v0.dtype).clone()
+        radius = (D_full.max() - D_full.min()).clamp_min(1e-3) * 0.5
+    return D_full, float(radius)
+
+
+def _level_views(views: list[RayCorrespondences], stride: int) -> list[RayCorrespondences]:
+    corr = [v.subsample(stride) for v in views]
+    for k, c in enumerate(corr):
+        if c.n_valid < 3:
+            raise ShapeError(
+                f"view {k}: expected valid correspondences at stride {stride}, found {c.n_valid}"
+            )
+    return corr
+
+
+def _check_calibration(D0: torch.Tensor, ior: torch.Tensor, lv: PNCLevel) -> None:
+    """Refuse a pair whose incident rays mostly never meet the other view's surface."""
+    with torch.no_grad():
+        _, terms0 = coupled_energy(D0, ior, lv, 0.0)
+    n_ok = int(terms0.ok_back.sum())
+    n_all = int(terms0.ok_back.numel())
+    if n_all and n_ok < 0.1 * n_all:
+        raise CalibrationError(
+            f"correspondences: expected the incident rays to meet the object, found "
+            f"{n_all - n_ok} of {n_all} that never meet the other view's surface "
+            f"(wrong calibration, or views not of one object?)"
+        )
+
+
+def _raw(ior: float, like: torch.Tensor) -> torch.Tensor:
+    """The optimiser's IOR parameter ``log(n - 1)`` of an index ``n``."""
+    return torch.tensor(math.log(ior - 1.0), dtype=like.dtype, device=like.device)
+
+
+def _solve_level(
+    li: int,
+    D0: torch.Tensor,
+    ior_raw: torch.Tensor,
+    radius: float,
+    lv: PNCLevel,
+    cfg: PNCConfig,
+    history: list[dict],
+    progress: Callable[[dict], None] | None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One level of the schedule from depths ``D0 (2, h, w)``: the profile search (first level),
+    Adam/L-BFGS, the IOR refinement (the levels ``refine_levels`` names). Returns the finite
+    depths and the IOR parameter."""
+    stride = cfg.strides[li]
+    if li == 0 and cfg.search_rounds > 0:
+        D0, ior0 = global_search(D0, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history)
+        ior_raw = _raw(ior0, D0)
+    prob = _LevelProblem(D0, radius, lv, cfg, ior_raw)
+    _run_level(prob, li, stride, cfg.iters[li], cfg.lbfgs_schedule[li], history, progress)
+    with torch.no_grad():
+        D_new = prob.depths().detach()
+        ior_raw = prob.ior_raw.detach()
+    n_lv = len(cfg.strides)
+    if (
+        cfg.estimate_ior
+        and cfg.refine_rounds > 0
+        and li in {k % n_lv for k in cfg.refine_levels}
+        and bool(torch.isfinite(D_new).all())
+    ):
+        D_new, ior_ref = refine_ior(
+            D_new, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history
+        )
+        ior_raw = _raw(ior_ref, D_new)
+    with torch.no_grad():
+        D_out = torch.where(torch.isfinite(D_new), D_new, D0)
+        if not torch.isfinite(ior_raw):
+            ior_raw = _raw(cfg.ior_init, D0)
+    return D_out, ior_raw
+
+
 def reconstruct(
     views: list[RayCorrespondences],
     config: PNCConfig | None = None,
     progress: Callable[[dict], None] | None = None,
     init_depths: torch.Tensor | None = None,
-):
+) -> SurfaceResult:
     """Reconstruct both surfaces and the refractive index from a front and a back view.
 
     Args:
@@ -897,90 +1031,30 @@ def reconstruct(
         whose path cannot be formed are masked and counted.
 
     Raises:
-        ShapeError: not two views, different image sizes, too few valid pixels.
+        ShapeError: not two views, different image sizes, too few valid pixels, inconsistent
+            settings (:meth:`PNCConfig.validate`).
         CalibrationError: the incident rays of most pixels never meet the other view's surface
             (the correspondences and the cameras disagree: a wrong calibration).
     """
     from torchrecon.surface.result import SurfaceResult
 
     cfg = config or PNCConfig()
-    if len(cfg.strides) != len(cfg.iters):
-        raise ShapeError(
-            f"config: expected one iteration count per stride, found {len(cfg.strides)} strides "
-            f"and {len(cfg.iters)} iteration counts"
-        )
-    lb_iters = tuple(cfg.lbfgs_iters) if cfg.lbfgs_iters else (0,) * len(cfg.strides)
-    if len(lb_iters) != len(cfg.strides):
-        raise ShapeError(
-            f"config: expected one L-BFGS iteration count per stride, found {len(lb_iters)}"
-        )
-    dw = int(cfg.denoise_window)
-    if dw < 0 or (dw > 1 and dw % 2 == 0):
-        raise ShapeError(f"denoise_window: expected 0 (off) or an odd window >= 3, found {dw}")
-    if not cfg.ior_init > 1.0:
-        raise ShapeError(f"ior_init: expected a refractive index > 1, found {cfg.ior_init}")
-    _check_views(views, cfg.min_valid)
-    dtype, device = views[0].in_point.dtype, views[0].in_point.device
-    views = [v.to(device=device, dtype=dtype) for v in views]
+    cfg.validate()
     t_start = time.perf_counter()
-    if cfg.denoise_window > 1:
-        views = [v.smoothed(cfg.denoise_window, cfg.denoise_degree) for v in views]
-    if init_depths is None:
-        D_full, radius = initial_depths(views, cfg.init)
-    else:
-        dims = {"H": views[0].shape[0], "W": views[0].shape[1]}
-        check_shape(init_depths, "2 H W", "init_depths", dims=dims)
-        D_full = init_depths.to(device=device, dtype=dtype).clone()
-        radius = (D_full.max() - D_full.min()).clamp_min(1e-3) * 0.5
-    radius = float(radius)
-    z_ref = D_full.detach().median()
-    ior_raw = torch.tensor(math.log(cfg.ior_init - 1.0), dtype=dtype, device=device)
+    views = _prepare_views(views, cfg)
+    D_prev, radius = _start_depths(views, cfg, init_depths)
+    z_ref = D_prev.detach().median()
+    ior_raw = _raw(cfg.ior_init, D_prev)
     history: list[dict] = []
-    D_prev, cam_prev = D_full, [v.camera for v in views]
+    cam_prev = [v.camera for v in views]
     for li, stride in enumerate(cfg.strides):
-        corr = [v.subsample(stride) for v in views]
-        for k, c in enumerate(corr):
-            if c.n_valid < 3:
-                raise ShapeError(
-                    f"view {k}: expected valid correspondences at stride {stride}, found {c.n_valid}"
-                )
+        corr = _level_views(views, stride)
         lv = PNCLevel.build(corr, z_ref, cfg.pca_min_valid)
         cams = [c.camera for c in corr]
         D0 = torch.stack([_resample_depth(D_prev[k], cam_prev[k], cams[k]) for k in (0, 1)])
         if li == 0:
-            with torch.no_grad():
-                _, terms0 = coupled_energy(D0, 1.0 + torch.exp(ior_raw), lv, 0.0)
-            n_ok = int(terms0.ok_back.sum())
-            n_all = int(terms0.ok_back.numel())
-            if n_all and n_ok < 0.1 * n_all:
-                raise CalibrationError(
-                    f"correspondences: expected the incident rays to meet the object, found "
-                    f"{n_all - n_ok} of {n_all} that never meet the other view's surface "
-                    f"(wrong calibration, or views not of one object?)"
-                )
-        if li == 0 and cfg.search_rounds > 0:
-            D0, ior0 = global_search(D0, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history)
-            ior_raw = torch.tensor(math.log(ior0 - 1.0), dtype=dtype, device=device)
-        prob = _LevelProblem(D0, radius, lv, cfg, ior_raw)
-        _run_level(prob, li, stride, cfg.iters[li], lb_iters[li], history, progress)
-        with torch.no_grad():
-            D_new = prob.depths().detach()
-            ior_raw = prob.ior_raw.detach()
-        n_lv = len(cfg.strides)
-        if (
-            cfg.estimate_ior
-            and cfg.refine_rounds > 0
-            and li in {k % n_lv for k in cfg.refine_levels}
-            and bool(torch.isfinite(D_new).all())
-        ):
-            D_new, ior_ref = refine_ior(
-                D_new, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history
-            )
-            ior_raw = torch.tensor(math.log(ior_ref - 1.0), dtype=dtype, device=device)
-        with torch.no_grad():
-            D_prev = torch.where(torch.isfinite(D_new), D_new, D0)
-            if not torch.isfinite(ior_raw):
-                ior_raw = torch.tensor(math.log(cfg.ior_init - 1.0), dtype=dtype, device=device)
+            _check_calibration(D0, 1.0 + torch.exp(ior_raw), lv)
+        D_prev, ior_raw = _solve_level(li, D0, ior_raw, radius, lv, cfg, history, progress)
         cam_prev = cams
     # final evaluation at full resolution
     lv = PNCLevel.build(views, z_ref, cfg.pca_min_valid)
@@ -994,12 +1068,55 @@ def reconstruct(
     return SurfaceResult.from_terms(views, D_fin, ior, terms, history, cfg, elapsed, float(E))
 
 
+def reconstruct_pairs(
+    pairs: Sequence[Sequence[RayCorrespondences]],
+    config: PNCConfig | None = None,
+    progress: Callable[[dict], None] | None = None,
+    init_depths: Sequence[torch.Tensor | None] | None = None,
+) -> list[SurfaceResult]:
+    """Reconstruct any number of front/back view pairs (of one object or of several, each pair
+    with its own image size) with one set of settings: the batch form of :func:`reconstruct`,
+    which is its one-pair case.
+
+    Every pair is its own problem (its own depth maps, IOR, profile searches and L-BFGS line
+    searches), so each result is the one :func:`reconstruct` gives for that pair alone; the
+    pairs are solved one after the other.
+
+    Args:
+        pairs: ``P`` pairs ``[front, back]`` (:class:`RayCorrespondences`, the two views of a
+            pair of one image size ``H_p x W_p``).
+        config: :class:`PNCConfig` for all pairs.
+        progress: called after every iteration with the record of :func:`reconstruct` plus
+            ``"pair"`` (the pair's index).
+        init_depths: optional per pair ``(2, H_p, W_p)`` starting depths (or None).
+
+    Returns:
+        ``P`` :class:`~torchrecon.surface.result.SurfaceResult` s, in the order of ``pairs``.
+    """
+    cfg = config or PNCConfig()
+    cfg.validate()
+    if init_depths is not None and len(init_depths) != len(pairs):
+        raise ShapeError(
+            f"init_depths: expected one entry per pair ({len(pairs)}), found {len(init_depths)}"
+        )
+    out = []
+    for p, views in enumerate(pairs):
+        cb = None if progress is None else (lambda r, p=p: progress({**r, "pair": p}))
+        init = None if init_depths is None else init_depths[p]
+        try:
+            out.append(reconstruct(list(views), cfg, cb, init))
+        except TorchreconError as e:
+            raise type(e)(f"pair {p}: {e}") from e
+    return out
+
+
 __all__ = [
     "PNCConfig",
     "PNCLevel",
     "CoupledTerms",
     "FrozenMasks",
     "reconstruct",
+    "reconstruct_pairs",
     "coupled_energy",
     "coupled_terms",
     "single_view_energy",
