@@ -241,94 +241,42 @@ class RayCorrespondences(TensorDataclass):
         """
         H, W = camera.height, camera.width
         dims = {"H": H, "W": W}
-        check_shape(screen_points_near, "H W 2", "screen_points_near", dims=dims)
-        check_shape(screen_points_far, "H W 2", "screen_points_far", dims=dims)
-        for name in ("n_rows", "n_cols", "width_m", "height_m"):
-            if not hasattr(monitor, name):
-                raise ShapeError(f"monitor: expected an object with {name}, found {monitor!r}")
-        ref = screen_points_near
-        if not ref.is_floating_point():
-            raise ShapeError(f"screen_points_near: expected a float tensor, found {ref.dtype}")
-        dt, dev = ref.dtype, ref.device
-        T0 = torch.as_tensor(T_world_monitor_near).to(dtype=dt, device=dev)
-        T1 = torch.as_tensor(T_world_monitor_far).to(dtype=dt, device=dev)
-        check_shape(T0, "4 4", "T_world_monitor_near")
-        check_shape(T1, "4 4", "T_world_monitor_far")
-        shift = float((T1[:3, 3] - T0[:3, 3]).norm())
-        rot = float((T1[:3, :3] - T0[:3, :3]).abs().max())
-        if shift < min_baseline and rot < 1e-3:
-            raise CalibrationError(
-                f"monitor positions: expected two poses at least {min_baseline} m apart to "
-                f"triangulate the incident rays, found {shift:.3g} m"
-            )
+        T0, T1, shift = _check_screen_inputs(
+            screen_points_near, screen_points_far, dims, monitor,
+            T_world_monitor_near, T_world_monitor_far, min_baseline,
+        )  # fmt: skip
+        dt, dev = screen_points_near.dtype, screen_points_near.device
         counts: dict[str, int] = {"pixels": H * W}
-        if valid is None:
-            v = torch.ones(H, W, dtype=torch.bool, device=dev)
-        else:
-            if valid.dim() == 3:
-                check_shape(valid, "2 H W", "valid", dims=dims)
-                v = valid[0] & valid[1]
-            else:
-                check_shape(valid, "H W", "valid", dims=dims)
-                v = valid
-            v = v.to(device=dev, dtype=torch.bool)
-        counts["no_screen_point"] = int((~v).sum())
-        finite = torch.isfinite(screen_points_near).all(-1) & torch.isfinite(screen_points_far).all(
-            -1
-        )
-        counts["nan"] = int((v & ~finite).sum())
-        v = v & finite
+        v = _input_mask(valid, screen_points_near, screen_points_far, dims, counts)
         sp0 = torch.where(v[..., None], screen_points_near, torch.zeros_like(screen_points_near))
         sp1 = torch.where(v[..., None], screen_points_far, torch.zeros_like(screen_points_far))
-        q0 = _pixel_to_world(monitor, sp0, T0)
-        q1 = _pixel_to_world(monitor, sp1, T1)
-        cam = camera.to(dtype=dt, device=dev)
-        if T_obj_world is not None:
-            To = torch.as_tensor(T_obj_world).to(dtype=dt, device=dev)
-            check_shape(To, "4 4", "T_obj_world")
-            q0 = q0 @ To[:3, :3].T + To[:3, 3]
-            q1 = q1 @ To[:3, :3].T + To[:3, 3]
-            cam = PinholeCamera(cam.K, To @ cam.T_world_cam, cam.width, cam.height)
-        c = cam.centers[0]
-        # the light travels from the far screen point to the near one, then on to the object
-        far_is_1 = (q1 - c).norm(dim=-1) >= (q0 - c).norm(dim=-1)
-        near = torch.where(far_is_1[..., None], q0, q1)
-        far = torch.where(far_is_1[..., None], q1, q0)
-        diff = near - far
-        base = diff.norm(dim=-1)
+        cam, q0, q1 = _to_object_frame(
+            camera.to(dtype=dt, device=dev),
+            _pixel_to_world(monitor, sp0, T0),
+            _pixel_to_world(monitor, sp1, T1),
+            T_obj_world,
+        )
+        near, d_in, base = _incident_lines(q0, q1, cam.centers[0])
         short = v & (base < min_baseline)
         counts["short_baseline"] = int(short.sum())
         v = v & ~short
-        d_in = diff / base.clamp_min(torch.finfo(dt).tiny).unsqueeze(-1)
         # distance of the camera centre from the incident line
-        rel = c - near
-        perp_c = rel - (rel * d_in).sum(-1, keepdim=True) * d_in
-        dist_c = perp_c.norm(dim=-1)
+        rel = cam.centers[0] - near
+        dist_c = (rel - (rel * d_in).sum(-1, keepdim=True) * d_in).norm(dim=-1)
         L = float((T0[:3, 3] - camera.centers[0].to(T0)).norm())
-        pitch = max(monitor.width_m / monitor.n_cols, monitor.height_m / monitor.n_rows)
         if direct_tol is None:
+            pitch = max(monitor.width_m / monitor.n_cols, monitor.height_m / monitor.n_rows)
             direct_tol = 3.0 * pitch * max(1.0, L / max(shift, min_baseline))
         if object_mask is None:
-            obj = v & (dist_c > direct_tol)
-            obj = _fill_holes(obj, max(1, (H * W) // 50))
-            obj = _grow_rim(obj, v & ~obj)
+            obj = _silhouette(v & (dist_c > direct_tol), v, H * W)
         else:
             check_shape(object_mask, "H W", "object_mask", dims=dims)
             obj = object_mask.to(device=dev, dtype=torch.bool)
-        # the gap between the incident line and the exit line (the pixel ray)
-        _, d_exit = cam.pixel_rays()
-        d_exit = d_exit[0, :, :, 0]
-        nrm = torch.linalg.cross(d_in, d_exit)
-        nn = nrm.norm(dim=-1)
-        gap_par = dist_c  # parallel lines: the distance of the camera centre from the line
-        gap = torch.where(nn > 1e-9, (rel * nrm).sum(-1).abs() / nn.clamp_min(1e-12), gap_par)
-        if max_gap is None:
-            max_gap = 0.25 * L
-        far_gap = v & obj & (gap > max_gap)
+        gap = _line_gap(rel, d_in, cam, dist_c)
+        far_gap = v & obj & (gap > (0.25 * L if max_gap is None else max_gap))
         counts["ray_gap"] = int(far_gap.sum())
         v = v & ~far_gap
-        direct = v & ~obj
-        counts["direct"] = int(direct.sum())
+        counts["direct"] = int((v & ~obj).sum())
         v = v & obj
         counts["valid"] = int(v.sum())
         counts["object"] = int(obj.sum())
@@ -531,6 +479,114 @@ class RayCorrespondences(TensorDataclass):
         counts = json.loads(str(z["counts"])) if "counts" in z.files else {}
         angle = float(z["turntable_angle"]) if "turntable_angle" in z.files else 0.0
         return cls(cam, t("in_point"), d, valid, obj, angle, axp, axd, counts)
+
+
+# ---------------------------------------------------------------------------- from_screen_points
+def _check_screen_inputs(
+    sp_near: torch.Tensor,
+    sp_far: torch.Tensor,
+    dims: dict[str, int],
+    monitor: Any,
+    T_world_monitor_near: torch.Tensor,
+    T_world_monitor_far: torch.Tensor,
+    min_baseline: float,
+) -> tuple[torch.Tensor, torch.Tensor, float]:
+    """The screen points' shapes, the monitor's attributes and the two monitor poses checked;
+    returns the poses ``(4, 4)`` in the screen points' dtype and the shift between them."""
+    check_shape(sp_near, "H W 2", "screen_points_near", dims=dims)
+    check_shape(sp_far, "H W 2", "screen_points_far", dims=dims)
+    for name in ("n_rows", "n_cols", "width_m", "height_m"):
+        if not hasattr(monitor, name):
+            raise ShapeError(f"monitor: expected an object with {name}, found {monitor!r}")
+    if not sp_near.is_floating_point():
+        raise ShapeError(f"screen_points_near: expected a float tensor, found {sp_near.dtype}")
+    dt, dev = sp_near.dtype, sp_near.device
+    T0 = torch.as_tensor(T_world_monitor_near).to(dtype=dt, device=dev)
+    T1 = torch.as_tensor(T_world_monitor_far).to(dtype=dt, device=dev)
+    check_shape(T0, "4 4", "T_world_monitor_near")
+    check_shape(T1, "4 4", "T_world_monitor_far")
+    shift = float((T1[:3, 3] - T0[:3, 3]).norm())
+    rot = float((T1[:3, :3] - T0[:3, :3]).abs().max())
+    if shift < min_baseline and rot < 1e-3:
+        raise CalibrationError(
+            f"monitor positions: expected two poses at least {min_baseline} m apart to "
+            f"triangulate the incident rays, found {shift:.3g} m"
+        )
+    return T0, T1, shift
+
+
+def _input_mask(
+    valid: torch.Tensor | None,
+    sp_near: torch.Tensor,
+    sp_far: torch.Tensor,
+    dims: dict[str, int],
+    counts: dict[str, int],
+) -> torch.Tensor:
+    """``(H, W)`` the pixels with a screen point at both positions (``valid`` ``(H, W)`` or
+    ``(2, H, W)``, and finite); counts ``no_screen_point`` and ``nan``."""
+    dev = sp_near.device
+    if valid is None:
+        v = torch.ones(dims["H"], dims["W"], dtype=torch.bool, device=dev)
+    else:
+        if valid.dim() == 3:
+            check_shape(valid, "2 H W", "valid", dims=dims)
+            v = valid[0] & valid[1]
+        else:
+            check_shape(valid, "H W", "valid", dims=dims)
+            v = valid
+        v = v.to(device=dev, dtype=torch.bool)
+    counts["no_screen_point"] = int((~v).sum())
+    finite = torch.isfinite(sp_near).all(-1) & torch.isfinite(sp_far).all(-1)
+    counts["nan"] = int((v & ~finite).sum())
+    return v & finite
+
+
+def _to_object_frame(
+    cam: PinholeCamera, q0: torch.Tensor, q1: torch.Tensor, T_obj_world: torch.Tensor | None
+) -> tuple[PinholeCamera, torch.Tensor, torch.Tensor]:
+    """The camera and the screen points ``(H, W, 3)`` moved by ``T_obj_world`` (None: as is)."""
+    if T_obj_world is None:
+        return cam, q0, q1
+    To = torch.as_tensor(T_obj_world).to(dtype=q0.dtype, device=q0.device)
+    check_shape(To, "4 4", "T_obj_world")
+    q0 = q0 @ To[:3, :3].T + To[:3, 3]
+    q1 = q1 @ To[:3, :3].T + To[:3, 3]
+    return PinholeCamera(cam.K, To @ cam.T_world_cam, cam.width, cam.height), q0, q1
+
+
+def _incident_lines(
+    q0: torch.Tensor, q1: torch.Tensor, c: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The incident rays through the two screen points ``(H, W, 3)``: the light travels from the
+    far point (from the camera centre ``c``) to the near one, then on to the object. Returns the
+    near points, the unit directions and the baselines ``(H, W)``."""
+    far_is_1 = (q1 - c).norm(dim=-1) >= (q0 - c).norm(dim=-1)
+    near = torch.where(far_is_1[..., None], q0, q1)
+    far = torch.where(far_is_1[..., None], q1, q0)
+    diff = near - far
+    base = diff.norm(dim=-1)
+    d_in = diff / base.clamp_min(torch.finfo(diff.dtype).tiny).unsqueeze(-1)
+    return near, d_in, base
+
+
+def _silhouette(bent: torch.Tensor, v: torch.Tensor, n_pixels: int) -> torch.Tensor:
+    """The object mask from the pixels whose rays the object bent: holes filled, the dark rim
+    grown in (see :func:`_grow_rim`)."""
+    obj = _fill_holes(bent, max(1, n_pixels // 50))
+    return _grow_rim(obj, v & ~obj)
+
+
+def _line_gap(
+    rel: torch.Tensor, d_in: torch.Tensor, cam: PinholeCamera, dist_c: torch.Tensor
+) -> torch.Tensor:
+    """``(H, W)`` distance between each incident line and the pixel's exit line (its ray);
+    ``rel`` is the camera centre minus the near points, ``dist_c`` the centre's distance from
+    the incident line (the gap of parallel lines)."""
+    _, d_exit = cam.pixel_rays()
+    d_exit = d_exit[0, :, :, 0]
+    nrm = torch.linalg.cross(d_in, d_exit)
+    nn = nrm.norm(dim=-1)
+    return torch.where(nn > 1e-9, (rel * nrm).sum(-1).abs() / nn.clamp_min(1e-12), dist_c)
 
 
 def _pixel_to_world(monitor: Any, rc: torch.Tensor, T_world_monitor: torch.Tensor) -> torch.Tensor:
