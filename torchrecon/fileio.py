@@ -3,6 +3,9 @@
 Nothing on disk is ever left half-written: every writer writes a temporary file in the target's
 folder and renames it into place (``os.replace`` is atomic on POSIX and Windows).
 
+Point clouds are written as binary PLY by :func:`write_ply` (positions, optional normals and
+colours).
+
 Images are float32 ``(H, W, C)`` tensors in ``[0, 1]``, linear, channels RGB. On disk:
 
 - ``.png``: 8- or 16-bit (``encoding="png8" | "png16"``), read with OpenCV's ``IMREAD_UNCHANGED``
@@ -23,7 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from torchrecon.errors import FormatError
+from torchrecon.errors import FormatError, ShapeError
 from torchrecon.shape_check import check_shape
 
 os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")
@@ -93,6 +96,65 @@ def atomic_save_npz(path: str | os.PathLike, **arrays: np.ndarray) -> None:
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     atomic_write_bytes(path, buf.getvalue())
+
+
+def encode_ply(
+    points: torch.Tensor | np.ndarray,
+    normals: torch.Tensor | np.ndarray | None = None,
+    colors: torch.Tensor | np.ndarray | None = None,
+) -> bytes:
+    """A point cloud as binary little-endian PLY bytes (the one PLY writer of the project).
+
+    Args:
+        points: ``(N, 3)`` positions (metres), written as float32 ``x y z``.
+        normals: optional ``(N, 3)`` normals, written as float32 ``nx ny nz``.
+        colors: optional ``(N, 3)`` or ``(N, 4)`` uint8 colours (RGB or RGBA), written as
+            ``red green blue [alpha]``.
+    """
+
+    def arr(x: torch.Tensor | np.ndarray) -> np.ndarray:
+        return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+
+    p = arr(points)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ShapeError(f"points: expected shape (N, 3), found {tuple(p.shape)}")
+    n = p.shape[0]
+    fields: list[tuple[str, str, np.ndarray]] = [
+        (k, "<f4", p[:, i]) for i, k in enumerate(("x", "y", "z"))
+    ]
+    if normals is not None:
+        nm = arr(normals)
+        if nm.shape != (n, 3):
+            raise ShapeError(f"normals: expected shape ({n}, 3), found {tuple(nm.shape)}")
+        fields += [(k, "<f4", nm[:, i]) for i, k in enumerate(("nx", "ny", "nz"))]
+    if colors is not None:
+        c = arr(colors)
+        if c.ndim != 2 or c.shape[0] != n or c.shape[1] not in (3, 4) or c.dtype != np.uint8:
+            raise ShapeError(
+                f"colors: expected uint8 of shape ({n}, 3) or ({n}, 4), found {c.dtype} "
+                f"{tuple(c.shape)}"
+            )
+        names = ("red", "green", "blue", "alpha")[: c.shape[1]]
+        fields += [(k, "u1", c[:, i]) for i, k in enumerate(names)]
+    rec = np.empty(n, dtype=[(k, t) for k, t, _ in fields])
+    for k, _, v in fields:
+        rec[k] = v
+    kinds = {"<f4": "float", "u1": "uchar"}
+    header = ["ply", "format binary_little_endian 1.0", f"element vertex {n}"]
+    header += [f"property {kinds[t]} {k}" for k, t, _ in fields]
+    header.append("end_header")
+    return ("\n".join(header) + "\n").encode("ascii") + rec.tobytes()
+
+
+def write_ply(
+    path: str | os.PathLike,
+    points: torch.Tensor | np.ndarray,
+    normals: torch.Tensor | np.ndarray | None = None,
+    colors: torch.Tensor | np.ndarray | None = None,
+) -> None:
+    """Write a point cloud ``(N, 3)`` (optional normals, colours; see :func:`encode_ply`) as a
+    binary PLY file, atomically."""
+    atomic_write_bytes(path, encode_ply(points, normals, colors))
 
 
 def _to_numpy_image(image: torch.Tensor | np.ndarray) -> np.ndarray:
@@ -224,6 +286,8 @@ __all__ = [
     "atomic_write_text",
     "atomic_write_json",
     "atomic_save_npz",
+    "encode_ply",
+    "write_ply",
     "read_json",
     "encode_image",
     "write_image",

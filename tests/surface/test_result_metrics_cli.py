@@ -50,6 +50,33 @@ class TestSurfaceResult:
         summ = json.loads((tmp_path / "summary.json").read_text())
         assert summ["solved_pixels"] == [int(r.valid[0].sum()), int(r.valid[1].sum())]
 
+    def test_ply_carries_the_pca_normals(self, tiny_result, tmp_path):
+        r = tiny_result
+        r.save(tmp_path)
+        head, body = (tmp_path / "back.ply").read_bytes().split(b"end_header\n")
+        assert b"format binary_little_endian 1.0" in head
+        assert head.count(b"property float") == 6 and b"property float nz" in head
+        data = np.frombuffer(body, dtype="<f4").reshape(-1, 6)
+        m = r.valid[1]
+        assert np.allclose(data[:, :3], r.points[1][m].numpy(), atol=1e-6)
+        assert np.allclose(data[:, 3:], r.pca_normals[1][m].numpy(), atol=1e-6)
+
+    def test_ply_writer_checks_and_colours(self, tmp_path):
+        from torchrecon.fileio import encode_ply, write_ply
+
+        p = torch.rand(4, 3)
+        c = np.full((4, 3), 7, dtype=np.uint8)
+        write_ply(tmp_path / "c.ply", p, colors=c)
+        cloud = trimesh.load(tmp_path / "c.ply")
+        assert np.allclose(cloud.vertices, p.numpy(), atol=1e-6)
+        assert (np.asarray(cloud.colors)[:, :3] == 7).all()
+        with pytest.raises(ShapeError, match=r"points: expected shape \(N, 3\)"):
+            encode_ply(torch.zeros(4, 2))
+        with pytest.raises(ShapeError, match="normals"):
+            encode_ply(p, normals=torch.zeros(3, 3))
+        with pytest.raises(ShapeError, match="colors: expected uint8"):
+            encode_ply(p, colors=np.zeros((4, 3)))
+
     def test_points_are_on_the_camera_rays(self, tiny_result):
         r = tiny_result
         for v in (0, 1):

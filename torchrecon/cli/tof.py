@@ -22,7 +22,7 @@ import numpy as np
 import torch
 import yaml
 
-from torchrecon.fileio import atomic_write_bytes
+from torchrecon.fileio import atomic_write_bytes, encode_ply
 from torchrecon.tof.frame import ToFFrame, load_pose
 from torchrecon.tof.pipeline import DetectionResult, default_config_path, detect, load_config
 
@@ -40,9 +40,7 @@ def _empty_ply() -> bytes:
 
 
 def points_ply(result: DetectionResult) -> bytes:
-    """PLY bytes of the transparent detections' points, one colour per detection (trimesh)."""
-    import trimesh
-
+    """PLY bytes of the transparent detections' points, one colour per detection."""
     pts, cols = [], []
     rng = np.random.default_rng(0)
     for d in result.transparent:
@@ -53,9 +51,8 @@ def points_ply(result: DetectionResult) -> bytes:
         pts.append(p)
         cols.append(np.repeat(c[None], p.shape[0], 0))
     if not pts:
-        return _empty_ply()
-    cloud = trimesh.PointCloud(np.concatenate(pts), colors=np.concatenate(cols))
-    return cloud.export(file_type="ply")
+        return encode_ply(np.zeros((0, 3)), colors=np.zeros((0, 4), dtype=np.uint8))
+    return encode_ply(np.concatenate(pts), colors=np.concatenate(cols))
 
 
 def cylinders_ply(result: DetectionResult) -> bytes:

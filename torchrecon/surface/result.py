@@ -12,7 +12,6 @@ docs/surface.md), ``summary.json`` (IOR, energies, counts, timings, config, hist
 
 from __future__ import annotations
 
-import io
 import json
 import os
 from dataclasses import asdict, dataclass, field
@@ -23,7 +22,7 @@ import numpy as np
 import torch
 
 from torchrecon.errors import FormatError
-from torchrecon.fileio import atomic_save_npz, atomic_write_bytes, atomic_write_json
+from torchrecon.fileio import atomic_save_npz, atomic_write_json, write_ply
 from torchrecon.geometry.cameras import PinholeCamera
 
 if TYPE_CHECKING:
@@ -189,8 +188,6 @@ class SurfaceResult:
     # ------------------------------------------------------------------ files
     def save(self, out_dir: str | os.PathLike, ply: bool = True) -> Path:
         """Write ``surface.npz``, ``summary.json`` and (``ply``) the point clouds into ``out_dir``."""
-        import trimesh
-
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         arrays = {k: getattr(self, k).detach().cpu().numpy() for k in _ARRAYS}
@@ -217,12 +214,7 @@ class SurfaceResult:
         if ply:
             for name, view in (("front", 0), ("back", 1), ("points", None)):
                 p, n = self.point_cloud(view)
-                cloud = trimesh.PointCloud(p)
-                buf = io.BytesIO()
-                data = trimesh.exchange.ply.export_ply(cloud, encoding="binary")
-                buf.write(data)
-                atomic_write_bytes(out / f"{name}.ply", buf.getvalue())
-                _ = n
+                write_ply(out / f"{name}.ply", p, normals=n)
         return out
 
     @classmethod
