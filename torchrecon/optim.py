@@ -245,10 +245,8 @@ def minimize(
     mask_list = _check_masks(masks, flat)
     closure = _Closure(energy, flat, mask_list, bad_value)
     total = sum(int(s.iters) for s in stages)
-    history: list[StepRecord] = []
+    run = _Run(closure, mask_list, callback, record_every, total, tol, patience)
     stopped: list[str] = []
-    it_total = 0
-    last_energy = math.nan
     for si, stage in enumerate(stages):
         if stage.iters <= 0:
             stopped.append("done")
@@ -256,38 +254,51 @@ def minimize(
         opt, sched = _make_optimizer(stage, groups, flat)
         if on_stage_start is not None:
             on_stage_start(si, stage)
-        keep = [(p, m, p.detach().clone()) for p, m in mask_list]
-        best, since, why = math.inf, 0, "done"
+        stopped.append(run.stage(si, stage, opt, sched))
+    return OptimResult(run.history, run.it_total, run.last_energy, stopped)
+
+
+class _Run:
+    """The state of one :func:`minimize` call across its stages."""
+
+    def __init__(self, closure, masks, callback, record_every, total, tol, patience):
+        self.closure, self.masks, self.callback = closure, masks, callback
+        self.record_every, self.total, self.tol, self.patience = record_every, total, tol, patience
+        self.history: list[StepRecord] = []
+        self.it_total = 0
+        self.last_energy = math.nan
+
+    def stage(self, si: int, stage: Stage, opt: torch.optim.Optimizer, sched) -> str:
+        """Run one stage; returns why it ended."""
+        keep = [(p, m, p.detach().clone()) for p, m in self.masks]
+        best, since = math.inf, 0
         for k in range(int(stage.iters)):
             lr = float(opt.param_groups[0]["lr"])
-            opt.step(closure)
+            opt.step(self.closure)
             if keep:
                 with torch.no_grad():
                     for p, m, p0 in keep:
                         p.copy_(torch.where(m, p, p0))
             if sched is not None:
                 sched.step()
-            if closure.last is None:
-                why = "non_finite"
-                break
-            e, terms = closure.last
-            last_energy = e
-            rec = StepRecord(stage.label, si, it_total, k, e, terms, lr)
-            if it_total % record_every == 0 or it_total == total - 1:
-                history.append(rec)
-            if callback is not None:
-                callback(rec)
-            it_total += 1
-            if tol is not None:
-                if e < (1.0 - tol) * best:  # best starts at inf: the first step counts
+            if self.closure.last is None:
+                return "non_finite"
+            e, terms = self.closure.last
+            self.last_energy = e
+            rec = StepRecord(stage.label, si, self.it_total, k, e, terms, lr)
+            if self.it_total % self.record_every == 0 or self.it_total == self.total - 1:
+                self.history.append(rec)
+            if self.callback is not None:
+                self.callback(rec)
+            self.it_total += 1
+            if self.tol is not None:
+                if e < (1.0 - self.tol) * best:  # best starts at inf: the first step counts
                     best, since = e, 0
                 else:
                     since += 1
-                    if since >= patience:
-                        why = "converged"
-                        break
-        stopped.append(why)
-    return OptimResult(history, it_total, last_energy, stopped)
+                    if since >= self.patience:
+                        return "converged"
+        return "done"
 
 
 __all__ = ["Stage", "StepRecord", "OptimResult", "minimize"]
