@@ -683,7 +683,15 @@ def _resample_depth(depth: torch.Tensor, src: PinholeCamera, dst: PinholeCamera)
 class _LevelProblem:
     """The energy of one resolution level as a function of a pyramid of depth updates."""
 
-    def __init__(self, D0, radius, lv, cfg, ior_raw):
+    def __init__(
+        self,
+        D0: torch.Tensor,
+        radius: float,
+        lv: PNCLevel,
+        cfg: PNCConfig,
+        ior_raw: torch.Tensor,
+    ) -> None:
+        """``D0 (2, H, W)`` the starting depths, ``ior_raw`` the IOR parameter ``log(n - 1)``."""
         self.D0, self.radius, self.lv, self.cfg = D0, radius, lv, cfg
         H, W = D0.shape[-2:]
         self.size = (H, W)
@@ -704,6 +712,7 @@ class _LevelProblem:
         self.ior_raw = ior_raw.detach().clone().requires_grad_(self.fit_ior)
 
     def depths(self) -> torch.Tensor:
+        """``(2, H, W)`` the start plus the summed pyramid of updates (times the radius)."""
         tot = self.xs[0]
         for xl in self.xs[1:]:
             tot = (
