@@ -5,7 +5,9 @@ from torchrecon.surface.correspondences import RayCorrespondences
 from torchrecon.surface.denoise import local_polynomial_fit
 from torchrecon.surface.from_capture import correspondences_from_capture
 from torchrecon.surface.pnc import (
+    CoupledTerms,
     PNCConfig,
+    PNCLevel,
     coupled_energy,
     coupled_terms,
     global_search,
@@ -13,6 +15,7 @@ from torchrecon.surface.pnc import (
     intersect_depth_map,
     pnc_term,
     reconstruct,
+    reconstruct_pairs,
     refine_ior,
     sample_grid,
     single_view_energy,
@@ -26,7 +29,10 @@ __all__ = [
     "SurfaceResult",
     "correspondences_from_capture",
     "PNCConfig",
+    "PNCLevel",
+    "CoupledTerms",
     "reconstruct",
+    "reconstruct_pairs",
     "coupled_energy",
     "coupled_terms",
     "single_view_energy",

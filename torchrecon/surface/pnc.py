@@ -33,20 +33,26 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
 from torchrecon.config import Settings
-from torchrecon.errors import CalibrationError, ShapeError
+from torchrecon.errors import CalibrationError, ShapeError, TorchreconError
 from torchrecon.geometry.cameras import PinholeCamera
 from torchrecon.geometry.normals import pca_normals_grid
 from torchrecon.geometry.optics import snell_normal
+from torchrecon.optim import Stage, StepRecord, minimize
 from torchrecon.shape_check import check_shape
 from torchrecon.surface.correspondences import RayCorrespondences
+from torchrecon.tensor_dataclass import TensorDataclass
+
+if TYPE_CHECKING:
+    from torchrecon.surface.result import SurfaceResult
 
 
 # ============================================================================ small helpers
@@ -267,33 +273,163 @@ class PNCConfig(Settings):
     refine_ior: float = 0.01
     refine_lr_scale: float = 0.2
 
+    def validate(self) -> None:
+        """Refuse inconsistent settings in one line (:class:`ShapeError` naming the field).
+        Runs on construction (the settings base's ``__post_init__``) and again in
+        :func:`reconstruct` (fields may be set later)."""
+        n = len(self.strides)
+        if len(self.iters) != n:
+            raise ShapeError(
+                f"config: expected one iteration count per stride, found {n} strides "
+                f"and {len(self.iters)} iteration counts"
+            )
+        if self.lbfgs_iters and len(self.lbfgs_iters) != n:
+            raise ShapeError(
+                f"config: expected one L-BFGS iteration count per stride, found "
+                f"{len(self.lbfgs_iters)}"
+            )
+        if any(int(s) < 1 for s in self.strides):
+            raise ShapeError(f"strides: expected strides >= 1, found {tuple(self.strides)}")
+        dw = int(self.denoise_window)
+        if dw < 0 or (dw > 1 and dw % 2 == 0):
+            raise ShapeError(f"denoise_window: expected 0 (off) or an odd window >= 3, found {dw}")
+        if not self.ior_init > 1.0:
+            raise ShapeError(f"ior_init: expected a refractive index > 1, found {self.ior_init}")
+        if self.init not in ("inflate", "slab"):
+            raise ShapeError(f"init: expected 'inflate' or 'slab', found {self.init!r}")
+        if self.smooth_order not in (1, 2):
+            raise ShapeError(f"smooth_order: expected 1 or 2, found {self.smooth_order}")
+        if int(self.history_every) < 1:
+            raise ShapeError(f"history_every: expected a count >= 1, found {self.history_every}")
+
+    @property
+    def lbfgs_schedule(self) -> tuple[int, ...]:
+        """L-BFGS iterations per level (0 where none)."""
+        return tuple(self.lbfgs_iters) if self.lbfgs_iters else (0,) * len(self.strides)
+
 
 @dataclass
-class _Level:
+class PNCLevel(TensorDataclass):
+    """One resolution level of the coupled problem: the views' correspondences on this level's
+    pixel grid and what the energy needs of their cameras.
+
+    A :class:`~torchrecon.tensor_dataclass.TensorDataclass` with batch shape ``(V,)`` (``V = 2``
+    views: front, back). Build it with :meth:`build`.
+
+    Attributes:
+        corr: the ``V`` views' :class:`RayCorrespondences` at this level.
+        rays: ``(V, H, W, 3)`` world directions of the pixel rays with camera-z = 1.
+        centers: ``(V, 3)`` camera centres.
+        footprint: ``(V,)`` metres per pixel at the object (for the smoothness term).
+        t_cache: per view, the last ray parameters of the incident rays (warm start) or None.
+        fixed: the term masks frozen for a stage (:meth:`freeze`), which keeps the energy
+            continuous while an optimiser runs (a term leaves only if its path can't be
+            formed); None: not frozen. ``n_fixed``: their term count (the energy's normaliser).
+        pca_min_valid: fewest valid points in a PCA window.
+    """
+
     corr: list[RayCorrespondences]
-    rays: torch.Tensor  # (2, H, W, 3) world directions with camera-z = 1
-    centers: torch.Tensor  # (2, 3)
-    footprint: torch.Tensor  # (2,)
+    rays: torch.Tensor
+    centers: torch.Tensor
+    footprint: torch.Tensor
     t_cache: list[torch.Tensor | None] = field(default_factory=lambda: [None, None])
-    # masks frozen for a level (front, back) x view, and their term count: keeps the energy
-    # continuous while the optimiser runs (a term leaves only if its path can't be formed)
-    fixed: tuple[list[torch.Tensor], list[torch.Tensor]] | None = None
+    fixed: FrozenMasks | None = None
     n_fixed: int = 0
     pca_min_valid: int = 9
 
+    _event_dims = {"rays": 3, "centers": 1}
+    _unbatched = ("fixed",)
 
-def _level(corr: list[RayCorrespondences], z_ref: torch.Tensor, pca_min_valid: int = 9) -> _Level:
-    rays, centers, fp = [], [], []
-    for c in corr:
-        cam = c.camera
-        uv = cam.pixel_grid().reshape(1, -1, 2)
-        d_cam = cam.pixels_to_camera_directions(uv)
-        d_w = d_cam @ cam.T_world_cam[0, :3, :3].T
-        rays.append(d_w.reshape(cam.height, cam.width, 3))
-        centers.append(cam.centers[0])
-        fp.append(1.0 / cam.K[0, 0, 0])
-    fp = torch.stack(fp) * z_ref
-    return _Level(corr, torch.stack(rays), torch.stack(centers), fp, pca_min_valid=pca_min_valid)
+    @classmethod
+    def build(
+        cls, corr: list[RayCorrespondences], z_ref: torch.Tensor | float, pca_min_valid: int = 9
+    ) -> PNCLevel:
+        """The level of views ``corr`` (one image size); ``z_ref`` the object's depth (metres)."""
+        rays, centers, fp = [], [], []
+        for c in corr:
+            cam = c.camera
+            uv = cam.pixel_grid().reshape(1, -1, 2)
+            d_cam = cam.pixels_to_camera_directions(uv)
+            d_w = d_cam @ cam.T_world_cam[0, :3, :3].T
+            rays.append(d_w.reshape(cam.height, cam.width, 3))
+            centers.append(cam.centers[0])
+            fp.append(1.0 / cam.K[0, 0, 0])
+        fpt = torch.stack(fp) * z_ref
+        return cls(
+            list(corr), torch.stack(rays), torch.stack(centers), fpt,
+            t_cache=[None] * len(corr), pca_min_valid=pca_min_valid,
+        )  # fmt: skip
+
+    def reset_cache(self) -> None:
+        """Forget the warm starts of the ray casts."""
+        self.t_cache = [None] * len(self.corr)
+
+    def freeze(self, terms: CoupledTerms) -> None:
+        """Freeze the term masks of ``terms`` (evaluated with nothing frozen) for a stage."""
+        self.fixed = FrozenMasks(terms.ok_front.clone(), terms.ok_back.clone())
+        self.n_fixed = int(self.fixed.front.sum()) + int(self.fixed.back.sum())
+
+    def unfreeze(self) -> None:
+        self.fixed = None
+
+
+@dataclass
+class FrozenMasks(TensorDataclass):
+    """Term masks frozen for a stage, packed over the views like :class:`CoupledTerms`.
+
+    Attributes:
+        front, back: ``(N,)`` bool, the front and back terms that may take part.
+    """
+
+    front: torch.Tensor
+    back: torch.Tensor
+
+
+@dataclass
+class CoupledTerms(TensorDataclass):
+    """The per-pixel PNC terms of all views, packed: the ``N = sum(lengths)`` valid pixels of
+    view 0, then of view 1, ... (batch shape ``(N,)``, as PyTorch3D packs point clouds).
+
+    Attributes:
+        e_front, e_back: ``(N,)`` the terms ``1 - |P . S|`` at the front and back points (0 where
+            masked).
+        ok_front, ok_back: ``(N,)`` bool, the term was formed.
+        view: ``(N,)`` long, the view of each entry; pix: ``(N,)`` long, its flat pixel index.
+        front, back: ``(N, 3)`` the front and back points.
+        S_front, S_back, P_front, P_back: ``(N, 3)`` Snell and PCA normals at both points.
+        lengths: ``(V,)`` long, entries per view (not batched).
+        P: ``(V, H, W, 3)`` PCA normals of every view's front-point grid, P_valid ``(V, H, W)``,
+            points ``(V, H, W, 3)`` the front-point grids (not batched).
+        E_pnc, E_so: the energy's two parts (detached scalars; set by :func:`coupled_energy`),
+            n_terms: the number of formed terms.
+    """
+
+    e_front: torch.Tensor
+    e_back: torch.Tensor
+    ok_front: torch.Tensor
+    ok_back: torch.Tensor
+    view: torch.Tensor
+    pix: torch.Tensor
+    front: torch.Tensor
+    back: torch.Tensor
+    S_front: torch.Tensor
+    S_back: torch.Tensor
+    P_front: torch.Tensor
+    P_back: torch.Tensor
+    lengths: torch.Tensor
+    P: torch.Tensor
+    P_valid: torch.Tensor
+    points: torch.Tensor
+    E_pnc: torch.Tensor | None = None
+    E_so: torch.Tensor | None = None
+    n_terms: int = 0
+
+    _event_dims = {"front": 1, "back": 1, "S_front": 1, "S_back": 1, "P_front": 1, "P_back": 1}
+    _unbatched = ("lengths", "P", "P_valid", "points", "E_pnc", "E_so")
+
+    def per_view(self, name: str) -> list[torch.Tensor]:
+        """Field ``name`` split into the views' parts (``V`` tensors of ``(N_v, ...)``)."""
+        return list(torch.split(getattr(self, name), self.lengths.tolist()))
 
 
 def _check_views(views: list[RayCorrespondences], min_valid: int) -> None:
@@ -309,113 +445,116 @@ def _check_views(views: list[RayCorrespondences], min_valid: int) -> None:
             )
 
 
+def _cast_back(
+    level: PNCLevel, depths: torch.Tensor, v: int, newton_iters: int, update_cache: bool
+) -> tuple[torch.Tensor, ...]:
+    """View ``v``'s incident rays cast into the other view's depth map: ``pix (N_v,)``, the
+    rays' ``o, d (N_v, 3)``, the back points ``B (N_v, 3)``, the hits' pixels ``uv (N_v, 2)`` in
+    the other view, and ``ok (N_v,)``."""
+    w = 1 - v
+    c = level.corr[v]
+    pix = torch.nonzero(c.valid.reshape(-1)).squeeze(1)
+    o = c.in_point.reshape(-1, 3)[pix]
+    d = c.in_dir.reshape(-1, 3)[pix]
+    t0 = level.t_cache[v]
+    warm = t0 is not None and t0.shape[0] == pix.shape[0]
+    if not warm:
+        # start on the plane z_w = median(D_w) of the other camera
+        cam_w = level.corr[w].camera
+        zw = depths[w].detach()[level.corr[w].valid].median()
+        Tcw = cam_w.T_cam_world[0]
+        oz = o @ Tcw[2, :3] + Tcw[2, 3]
+        dz = d @ Tcw[2, :3]
+        t0 = ((zw - oz) / torch.where(dz.abs() > 1e-6, dz, torch.ones_like(dz))).clamp_min(0)
+    t, uvw, ok = intersect_depth_map(
+        o, d, depths[w], level.corr[w].camera, t0,
+        iters=min(newton_iters, 4) if warm else newton_iters,
+    )  # fmt: skip
+    if update_cache:
+        level.t_cache[v] = t.detach()
+    return pix, o, d, o + t[:, None] * d, uvw, ok
+
+
 def coupled_terms(
     depths: torch.Tensor,
     ior: torch.Tensor,
-    level: _Level,
+    level: PNCLevel,
     window: int = 3,
     newton_iters: int = 10,
     update_cache: bool = True,
-) -> dict[str, torch.Tensor]:
-    """Per-pixel PNC terms of both views for depth maps ``depths (2, H, W)``.
-
-    Returns a dict with, per view ``v`` (lists of 2): ``e_front``/``e_back`` ``(N_v,)``
-    per-pixel terms, ``ok_front``/``ok_back`` ``(N_v,)`` masks, ``pix`` (flat indices),
-    ``front``/``back`` points ``(N_v, 3)``, ``S_front``/``S_back``/``P_front``/``P_back``
-    ``(N_v, 3)``, plus ``P (2, H, W, 3)`` and ``P_valid (2, H, W)``.
-    """
+) -> CoupledTerms:
+    """Per-pixel PNC terms of both views for depth maps ``depths (2, H, W)``, packed over the
+    views (:class:`CoupledTerms`); the frozen masks of ``level`` (if any) apply."""
     check_shape(depths, "2 H W", "depths")
-    _, H, W = depths.shape
     pts = level.centers[:, None, None, :] + depths[..., None] * level.rays  # (2, H, W, 3)
     sup = torch.stack([c.valid for c in level.corr])
     P, P_ok = pca_normals_grid(
         pts, sup, window=window, viewpoint=level.centers, min_valid=level.pca_min_valid
     )
-    out: dict[str, list] = {
-        k: []
-        for k in (
-            "e_front", "e_back", "ok_front", "ok_back", "pix", "front", "back",
-            "S_front", "S_back", "P_front", "P_back",
-        )
-    }  # fmt: skip
+    names = ("pix", "front", "back", "S_front", "S_back", "P_front", "P_back", "ok_f", "ok_b")
+    parts: dict[str, list[torch.Tensor]] = {k: [] for k in names}
     for v in (0, 1):
         w = 1 - v
-        c = level.corr[v]
-        pix = torch.nonzero(c.valid.reshape(-1)).squeeze(1)
-        o = c.in_point.reshape(-1, 3)[pix]
-        d = c.in_dir.reshape(-1, 3)[pix]
-        t0 = level.t_cache[v]
-        if t0 is None or t0.shape[0] != pix.shape[0]:
-            # start on the plane z_w = median(D_w) of the other camera
-            cam_w = level.corr[w].camera
-            zw = depths[w].detach()[level.corr[w].valid].median()
-            Tcw = cam_w.T_cam_world[0]
-            oz = o @ Tcw[2, :3] + Tcw[2, 3]
-            dz = d @ Tcw[2, :3]
-            t0 = ((zw - oz) / torch.where(dz.abs() > 1e-6, dz, torch.ones_like(dz))).clamp_min(0)
-        warm = level.t_cache[v] is not None and level.t_cache[v].shape[0] == pix.shape[0]
-        t, uvw, ok = intersect_depth_map(
-            o,
-            d,
-            depths[w],
-            level.corr[w].camera,
-            t0,
-            iters=min(newton_iters, 4) if warm else newton_iters,
-        )
-        if update_cache:
-            level.t_cache[v] = t.detach()
-        B = o + t[:, None] * d
+        pix, _, d, B, uvw, ok = _cast_back(level, depths, v, newton_iters, update_cache)
         Fp = pts[v].reshape(-1, 3)[pix]
         S_f, S_b, seg = snell_normals_path(Fp, B, level.centers[v], d, ior)
         ok = ok & (seg > 1e-6)
-        P_f = P[v].reshape(-1, 3)[pix]
-        ok_f = P_ok[v].reshape(-1)[pix] & ok
         samp = sample_grid(
             torch.cat([P[w], P_ok[w, ..., None].to(P.dtype), sup[w, ..., None].to(P.dtype)], -1),
             uvw,
         )
-        P_b = _normalize(samp[:, :3])
-        ok_b = ok & (samp[:, 3] > 0.999) & (samp[:, 4] > 0.999)
-        if level.fixed is not None:
-            ok_f = ok_f & level.fixed[0][v]
-            ok_b = ok_b & level.fixed[1][v]
-        out["e_front"].append(torch.where(ok_f, pnc_term(P_f, S_f), torch.zeros_like(seg)))
-        out["e_back"].append(torch.where(ok_b, pnc_term(P_b, S_b), torch.zeros_like(seg)))
-        out["ok_front"].append(ok_f)
-        out["ok_back"].append(ok_b)
-        out["pix"].append(pix)
-        out["front"].append(Fp)
-        out["back"].append(B)
-        out["S_front"].append(S_f)
-        out["S_back"].append(S_b)
-        out["P_front"].append(P_f)
-        out["P_back"].append(P_b)
-    res: dict = dict(out)
-    res["P"] = P
-    res["P_valid"] = P_ok
-    res["points"] = pts
-    return res
+        row = {
+            "pix": pix, "front": Fp, "back": B, "S_front": S_f, "S_back": S_b,
+            "P_front": P[v].reshape(-1, 3)[pix], "P_back": _normalize(samp[:, :3]),
+            "ok_f": P_ok[v].reshape(-1)[pix] & ok,
+            "ok_b": ok & (samp[:, 3] > 0.999) & (samp[:, 4] > 0.999),
+        }  # fmt: skip
+        for k in names:
+            parts[k].append(row[k])
+    cat = {k: torch.cat(parts[k]) for k in names}
+    ok_f, ok_b = cat["ok_f"], cat["ok_b"]
+    if level.fixed is not None:
+        ok_f = ok_f & level.fixed.front
+        ok_b = ok_b & level.fixed.back
+    zero = torch.zeros_like(ok_f, dtype=depths.dtype)
+    lengths = torch.tensor([p.shape[0] for p in parts["pix"]], device=depths.device)
+    return CoupledTerms(
+        e_front=torch.where(ok_f, pnc_term(cat["P_front"], cat["S_front"]), zero),
+        e_back=torch.where(ok_b, pnc_term(cat["P_back"], cat["S_back"]), zero),
+        ok_front=ok_f, ok_back=ok_b,
+        view=torch.repeat_interleave(torch.arange(len(lengths), device=depths.device), lengths),
+        pix=cat["pix"], front=cat["front"], back=cat["back"],
+        S_front=cat["S_front"], S_back=cat["S_back"],
+        P_front=cat["P_front"], P_back=cat["P_back"],
+        lengths=lengths, P=P, P_valid=P_ok, points=pts,
+    )  # fmt: skip
+
+
+def _view_sum(x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+    """``sum over views of x_v.sum()``, in the views' order (the float sum of per-view parts)."""
+    return sum(p.sum() for p in torch.split(x, lengths.tolist()))
 
 
 def coupled_energy(
     depths: torch.Tensor,
     ior: torch.Tensor,
-    level: _Level,
+    level: PNCLevel,
     smooth_weight: float = 1e-3,
     smooth_order: int = 2,
     window: int = 3,
     newton_iters: int = 10,
-) -> tuple[torch.Tensor, dict]:
+) -> tuple[torch.Tensor, CoupledTerms]:
     """The two-view PNC energy (scalar, differentiable in ``depths (2, H, W)`` and ``ior``) and
-    the per-pixel terms of :func:`coupled_terms`."""
+    the per-pixel terms of :func:`coupled_terms` (with ``E_pnc``, ``E_so``, ``n_terms`` set)."""
     terms = coupled_terms(depths, ior, level, window, newton_iters)
-    e_sum = sum(e.sum() for e in terms["e_front"]) + sum(e.sum() for e in terms["e_back"])
-    n = sum(int(m.sum()) for m in terms["ok_front"]) + sum(int(m.sum()) for m in terms["ok_back"])
+    L = terms.lengths
+    e_sum = _view_sum(terms.e_front, L) + _view_sum(terms.e_back, L)
+    n = int(terms.ok_front.sum()) + int(terms.ok_back.sum())
     e_pnc = e_sum / max(level.n_fixed if level.fixed is not None else n, 1)
     e_so = smoothness(depths, level.footprint, smooth_order).sum()
-    terms["E_pnc"] = e_pnc.detach()
-    terms["E_so"] = e_so.detach()
-    terms["n_terms"] = n
+    terms.E_pnc = e_pnc.detach()
+    terms.E_so = e_so.detach()
+    terms.n_terms = n
     return e_pnc + smooth_weight * e_so, terms
 
 
@@ -437,7 +576,7 @@ def single_view_energy(
     check_shape(depth_front, "H W", "depth_front", dims={"H": H, "W": W})
     check_shape(t_back, "H W", "t_back", dims={"H": H, "W": W})
     cam = corr.camera
-    lv = _level([corr, corr], torch.ones((), dtype=depth_front.dtype))
+    lv = PNCLevel.build([corr, corr], torch.ones((), dtype=depth_front.dtype))
     Fg = lv.centers[0] + depth_front[..., None] * lv.rays[0]
     Bg = corr.in_point + t_back[..., None] * corr.in_dir
     grid = torch.stack([Fg, Bg])
@@ -543,7 +682,15 @@ def _resample_depth(depth: torch.Tensor, src: PinholeCamera, dst: PinholeCamera)
 class _LevelProblem:
     """The energy of one resolution level as a function of a pyramid of depth updates."""
 
-    def __init__(self, D0, radius, lv, cfg, ior_raw):
+    def __init__(
+        self,
+        D0: torch.Tensor,
+        radius: float,
+        lv: PNCLevel,
+        cfg: PNCConfig,
+        ior_raw: torch.Tensor,
+    ) -> None:
+        """``D0 (2, H, W)`` the starting depths, ``ior_raw`` the IOR parameter ``log(n - 1)``."""
         self.D0, self.radius, self.lv, self.cfg = D0, radius, lv, cfg
         H, W = D0.shape[-2:]
         self.size = (H, W)
@@ -562,12 +709,9 @@ class _LevelProblem:
             s *= 2
         self.fit_ior = bool(cfg.estimate_ior and cfg.lr_ior > 0)
         self.ior_raw = ior_raw.detach().clone().requires_grad_(self.fit_ior)
-        self.last: dict = {}
-
-    def params(self) -> list[torch.Tensor]:
-        return self.xs + ([self.ior_raw] if self.fit_ior else [])
 
     def depths(self) -> torch.Tensor:
+        """``(2, H, W)`` the start plus the summed pyramid of updates (times the radius)."""
         tot = self.xs[0]
         for xl in self.xs[1:]:
             tot = (
@@ -579,91 +723,92 @@ class _LevelProblem:
     def ior(self) -> torch.Tensor:
         return 1.0 + torch.exp(self.ior_raw)
 
-    def energy(self) -> tuple[torch.Tensor, dict]:
+    def energy(self) -> tuple[torch.Tensor, CoupledTerms]:
         c = self.cfg
         return coupled_energy(
             self.depths(), self.ior(), self.lv, c.smooth_weight, c.smooth_order, c.window,
             c.newton_iters,
         )  # fmt: skip
 
-    def closure(self) -> torch.Tensor:
-        for p in self.params():
-            p.grad = None
-        E, terms = self.energy()
-        if not torch.isfinite(E):
-            self.last = {}
-            return torch.full_like(E.detach(), 1e3)
-        E.backward()
-        with torch.no_grad():
-            for p in self.params():
-                if p.grad is not None:
-                    p.grad.nan_to_num_(0.0, 0.0, 0.0)
-        self.last = {"E": E.detach(), "terms": terms, "ior": self.ior().detach()}
-        return E
+    def logged_energy(self) -> tuple[torch.Tensor, dict[str, torch.Tensor | float]]:
+        """The energy and the parts each iteration records (for :func:`torchrecon.optim.minimize`)."""
+        E, t = self.energy()
+        return E, {
+            "E_pnc": t.E_pnc,
+            "E_so": t.E_so,
+            "ior": self.ior().detach(),
+            "n_terms": t.n_terms,
+        }
 
-    def freeze_masks(self) -> None:
-        self.lv.fixed = None
+    def freeze_masks(self, *_: object) -> None:
+        """Freeze which terms take part (at the start of every optimiser stage)."""
+        self.lv.unfreeze()
         with torch.no_grad():
             _, terms = self.energy()
-        self.lv.fixed = (
-            [m.clone() for m in terms["ok_front"]],
-            [m.clone() for m in terms["ok_back"]],
-        )
-        self.lv.n_fixed = sum(int(m.sum()) for m in self.lv.fixed[0] + self.lv.fixed[1])
+        self.lv.freeze(terms)
+
+
+def _history_entry(
+    level: int, stride: int, optimizer: str, it: int, energy: float, E_pnc: float,
+    E_so: float, ior: float, n_terms: int,
+) -> dict:  # fmt: skip
+    """One entry of the surface stage's history (the on-disk format, docs/surface.md)."""
+    return {
+        "level": level, "stride": stride, "optimizer": optimizer, "iter": it,
+        "energy": energy, "E_pnc": E_pnc, "E_so": E_so, "ior": ior, "n_terms": n_terms,
+    }  # fmt: skip
+
+
+def _pnc_record(level: int, stride: int, r: StepRecord) -> dict:
+    """The history entry of an optimiser step."""
+    t = r.terms
+    return _history_entry(
+        level, stride, r.stage, r.iteration, r.energy, t["E_pnc"], t["E_so"], t["ior"],
+        int(t["n_terms"]),
+    )  # fmt: skip
 
 
 def _run_level(
-    prob: _LevelProblem, li: int, stride: int, n_adam: int, n_lbfgs: int, history, progress
-):
+    prob: _LevelProblem,
+    li: int,
+    stride: int,
+    n_adam: int,
+    n_lbfgs: int,
+    history: list[dict],
+    progress: Callable[[dict], None] | None,
+) -> None:
+    """Adam then L-BFGS on one level (the term masks frozen per stage), by the optimiser
+    driver; every ``history_every``-th record goes to ``history``, each one to ``progress``."""
     cfg = prob.cfg
     groups = [{"params": prob.xs, "lr": cfg.lr / math.sqrt(len(prob.xs))}]
     if prob.fit_ior:
         groups.append({"params": [prob.ior_raw], "lr": cfg.lr_ior})
-    phases = []
-    if n_adam > 0:
-        adam = torch.optim.Adam(groups)
-        sched = torch.optim.lr_scheduler.ExponentialLR(adam, cfg.lr_decay ** (1.0 / n_adam))
-        phases.append(("adam", adam, sched, n_adam))
-    if n_lbfgs > 0:
-        lb = torch.optim.LBFGS(
-            prob.params(), lr=1.0, max_iter=1, history_size=cfg.lbfgs_history,
-            line_search_fn="strong_wolfe",
-        )  # fmt: skip
-        phases.append(("lbfgs", lb, None, n_lbfgs))
-    it_total = 0
-    for name, opt, sched, n in phases:
-        prob.freeze_masks()
-        for _ in range(n):
-            opt.step(prob.closure)
-            if sched is not None:
-                sched.step()
-            if not prob.last:
-                break
-            t = prob.last["terms"]
-            rec = {
-                "level": li,
-                "stride": stride,
-                "optimizer": name,
-                "iter": it_total,
-                "energy": float(prob.last["E"]),
-                "E_pnc": float(t["E_pnc"]),
-                "E_so": float(t["E_so"]),
-                "ior": float(prob.last["ior"]),
-                "n_terms": int(t["n_terms"]),
-            }
-            if it_total % cfg.history_every == 0 or it_total == n_adam + n_lbfgs - 1:
-                history.append(rec)
-            if progress is not None:
-                progress(rec)
-            it_total += 1
-    prob.lv.fixed = None
+    stages = [
+        Stage("adam", n_adam, lr_decay=cfg.lr_decay),
+        # one evaluation per step, as the L-BFGS polish has always run (torch's default for
+        # max_iter=1); docs/surface.md reports what it reaches
+        Stage("lbfgs", n_lbfgs, lr=1.0, history_size=cfg.lbfgs_history, max_eval=1),
+    ]
+
+    def on_step(r: StepRecord) -> None:
+        if progress is not None:
+            progress(_pnc_record(li, stride, r))
+
+    res = minimize(
+        prob.logged_energy, groups, stages, on_stage_start=prob.freeze_masks,
+        callback=on_step, record_every=cfg.history_every,
+    )  # fmt: skip
+    history.extend(_pnc_record(li, stride, r) for r in res.history)
+    prob.lv.unfreeze()
 
 
-def _inner_solve(D: torch.Tensor, ior: float, radius: float, lv: _Level, cfg, n: int):
+def _inner_solve(
+    D: torch.Tensor, ior: float, radius: float, lv: PNCLevel, cfg: PNCConfig, n: int
+) -> tuple[float, torch.Tensor]:
     """Fit the fast (per-pixel) modes at a fixed IOR: ``(energy, depths)``."""
-    c = PNCConfig(**{**asdict(cfg), "estimate_ior": False})
+    c = replace(cfg, estimate_ior=False)
     prob = _LevelProblem(D, radius, lv, c, torch.tensor(math.log(ior - 1.0), dtype=D.dtype))
-    lv.t_cache = [None, None]
+    lv.reset_cache()
     _run_level(prob, 0, 0, n, 0, [], None)
     with torch.no_grad():
         E, _ = prob.energy()
@@ -681,7 +826,16 @@ def _parabola_min(xs: list[float], es: list[float], lo: float, hi: float) -> flo
     return float(min(max(-b / (2 * a), lo), hi))
 
 
-def _ior_step(E_best, D_best, ior: float, h: float, radius: float, lv: _Level, cfg, inner: int):
+def _ior_step(
+    E_best: float,
+    D_best: torch.Tensor,
+    ior: float,
+    h: float,
+    radius: float,
+    lv: PNCLevel,
+    cfg: PNCConfig,
+    inner: int,
+) -> tuple[float, torch.Tensor, float]:
     """One parabola step of the IOR profile: the energies at ``ior - h`` and ``ior + h`` (depths
     re-fitted for ``inner`` iterations from ``D_best``) with ``E_best`` at ``ior``, the vertex
     re-fitted too; returns the lowest ``(energy, depths, ior)`` of the four."""
@@ -699,7 +853,12 @@ def _ior_step(E_best, D_best, ior: float, h: float, radius: float, lv: _Level, c
 
 
 def global_search(
-    D: torch.Tensor, ior: float, radius: float, lv: _Level, cfg, history: list | None = None
+    D: torch.Tensor,
+    ior: float,
+    radius: float,
+    lv: PNCLevel,
+    cfg: PNCConfig,
+    history: list[dict] | None = None,
 ) -> tuple[torch.Tensor, float]:
     """Coordinate search over the two weakly determined global modes, the common depth offset
     (the object thicker or thinner) and the refractive index, each by a parabola through three
@@ -728,25 +887,18 @@ def global_search(
             E_best, D_best, ior, step_n, radius, lv, cfg, cfg.search_inner
         )
         if history is not None:
-            history.append(
-                {
-                    "level": -1,
-                    "stride": 0,
-                    "optimizer": "search",
-                    "iter": r,
-                    "energy": E_best,
-                    "E_pnc": E_best,
-                    "E_so": 0.0,
-                    "ior": ior,
-                    "n_terms": 0,
-                }
-            )
+            history.append(_history_entry(-1, 0, "search", r, E_best, E_best, 0.0, ior, 0))
         step_d, step_n = 0.5 * step_d, 0.5 * step_n
     return D_best, float(ior)
 
 
 def refine_ior(
-    D: torch.Tensor, ior: float, radius: float, lv: _Level, cfg, history: list | None = None
+    D: torch.Tensor,
+    ior: float,
+    radius: float,
+    lv: PNCLevel,
+    cfg: PNCConfig,
+    history: list[dict] | None = None,
 ) -> tuple[torch.Tensor, float]:
     """Profile search of the IOR on a fine level, from converged depths ``D (2, H, W)``.
 
@@ -766,14 +918,103 @@ def refine_ior(
     for r in range(int(cfg.refine_rounds)):
         E_best, D_best, ior = _ior_step(E_best, D_best, ior, h, radius, lv, c, cfg.refine_inner)
         if history is not None:
-            history.append(
-                {
-                    "level": -2, "stride": 0, "optimizer": "refine_ior", "iter": r,
-                    "energy": E_best, "E_pnc": E_best, "E_so": 0.0, "ior": ior, "n_terms": 0,
-                }
-            )  # fmt: skip
+            history.append(_history_entry(-2, 0, "refine_ior", r, E_best, E_best, 0.0, ior, 0))
         h *= 0.5
     return D_best, float(ior)
+
+
+def _prepare_views(views: list[RayCorrespondences], cfg: PNCConfig) -> list[RayCorrespondences]:
+    """The pair checked, on the first view's device and dtype, incident rays denoised."""
+    _check_views(views, cfg.min_valid)
+    dtype, device = views[0].in_point.dtype, views[0].in_point.device
+    views = [v.to(device=device, dtype=dtype) for v in views]
+    if cfg.denoise_window > 1:
+        views = [v.smoothed(cfg.denoise_window, cfg.denoise_degree) for v in views]
+    return views
+
+
+def _start_depths(
+    views: list[RayCorrespondences], cfg: PNCConfig, init_depths: torch.Tensor | None
+) -> tuple[torch.Tensor, float]:
+    """Starting depth maps ``(2, H, W)`` and the object radius estimate (metres)."""
+    if init_depths is None:
+        D_full, radius = initial_depths(views, cfg.init)
+    else:
+        dims = {"H": views[0].shape[0], "W": views[0].shape[1]}
+        check_shape(init_depths, "2 H W", "init_depths", dims=dims)
+        v0 = views[0].in_point
+        D_full = init_depths.to(device=v0.device, dtype=v0.dtype).clone()
+        radius = (D_full.max() - D_full.min()).clamp_min(1e-3) * 0.5
+    return D_full, float(radius)
+
+
+def _level_views(views: list[RayCorrespondences], stride: int) -> list[RayCorrespondences]:
+    corr = [v.subsample(stride) for v in views]
+    for k, c in enumerate(corr):
+        if c.n_valid < 3:
+            raise ShapeError(
+                f"view {k}: expected valid correspondences at stride {stride}, found {c.n_valid}"
+            )
+    return corr
+
+
+def _check_calibration(D0: torch.Tensor, ior: torch.Tensor, lv: PNCLevel) -> None:
+    """Refuse a pair whose incident rays mostly never meet the other view's surface."""
+    with torch.no_grad():
+        _, terms0 = coupled_energy(D0, ior, lv, 0.0)
+    n_ok = int(terms0.ok_back.sum())
+    n_all = int(terms0.ok_back.numel())
+    if n_all and n_ok < 0.1 * n_all:
+        raise CalibrationError(
+            f"correspondences: expected the incident rays to meet the object, found "
+            f"{n_all - n_ok} of {n_all} that never meet the other view's surface "
+            f"(wrong calibration, or views not of one object?)"
+        )
+
+
+def _raw(ior: float, like: torch.Tensor) -> torch.Tensor:
+    """The optimiser's IOR parameter ``log(n - 1)`` of an index ``n``."""
+    return torch.tensor(math.log(ior - 1.0), dtype=like.dtype, device=like.device)
+
+
+def _solve_level(
+    li: int,
+    D0: torch.Tensor,
+    ior_raw: torch.Tensor,
+    radius: float,
+    lv: PNCLevel,
+    cfg: PNCConfig,
+    history: list[dict],
+    progress: Callable[[dict], None] | None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One level of the schedule from depths ``D0 (2, h, w)``: the profile search (first level),
+    Adam/L-BFGS, the IOR refinement (the levels ``refine_levels`` names). Returns the finite
+    depths and the IOR parameter."""
+    stride = cfg.strides[li]
+    if li == 0 and cfg.search_rounds > 0:
+        D0, ior0 = global_search(D0, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history)
+        ior_raw = _raw(ior0, D0)
+    prob = _LevelProblem(D0, radius, lv, cfg, ior_raw)
+    _run_level(prob, li, stride, cfg.iters[li], cfg.lbfgs_schedule[li], history, progress)
+    with torch.no_grad():
+        D_new = prob.depths().detach()
+        ior_raw = prob.ior_raw.detach()
+    n_lv = len(cfg.strides)
+    if (
+        cfg.estimate_ior
+        and cfg.refine_rounds > 0
+        and li in {k % n_lv for k in cfg.refine_levels}
+        and bool(torch.isfinite(D_new).all())
+    ):
+        D_new, ior_ref = refine_ior(
+            D_new, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history
+        )
+        ior_raw = _raw(ior_ref, D_new)
+    with torch.no_grad():
+        D_out = torch.where(torch.isfinite(D_new), D_new, D0)
+        if not torch.isfinite(ior_raw):
+            ior_raw = _raw(cfg.ior_init, D0)
+    return D_out, ior_raw
 
 
 def reconstruct(
@@ -781,7 +1022,7 @@ def reconstruct(
     config: PNCConfig | None = None,
     progress: Callable[[dict], None] | None = None,
     init_depths: torch.Tensor | None = None,
-):
+) -> SurfaceResult:
     """Reconstruct both surfaces and the refractive index from a front and a back view.
 
     Args:
@@ -798,93 +1039,33 @@ def reconstruct(
         whose path cannot be formed are masked and counted.
 
     Raises:
-        ShapeError: not two views, different image sizes, too few valid pixels.
+        ShapeError: not two views, different image sizes, too few valid pixels, inconsistent
+            settings (:meth:`PNCConfig.validate`).
         CalibrationError: the incident rays of most pixels never meet the other view's surface
             (the correspondences and the cameras disagree: a wrong calibration).
     """
     from torchrecon.surface.result import SurfaceResult
 
     cfg = config or PNCConfig()
-    if len(cfg.strides) != len(cfg.iters):
-        raise ShapeError(
-            f"config: expected one iteration count per stride, found {len(cfg.strides)} strides "
-            f"and {len(cfg.iters)} iteration counts"
-        )
-    lb_iters = tuple(cfg.lbfgs_iters) if cfg.lbfgs_iters else (0,) * len(cfg.strides)
-    if len(lb_iters) != len(cfg.strides):
-        raise ShapeError(
-            f"config: expected one L-BFGS iteration count per stride, found {len(lb_iters)}"
-        )
-    dw = int(cfg.denoise_window)
-    if dw < 0 or (dw > 1 and dw % 2 == 0):
-        raise ShapeError(f"denoise_window: expected 0 (off) or an odd window >= 3, found {dw}")
-    if not cfg.ior_init > 1.0:
-        raise ShapeError(f"ior_init: expected a refractive index > 1, found {cfg.ior_init}")
-    _check_views(views, cfg.min_valid)
-    dtype, device = views[0].in_point.dtype, views[0].in_point.device
-    views = [v.to(device=device, dtype=dtype) for v in views]
+    cfg.validate()
     t_start = time.perf_counter()
-    if cfg.denoise_window > 1:
-        views = [v.smoothed(cfg.denoise_window, cfg.denoise_degree) for v in views]
-    if init_depths is None:
-        D_full, radius = initial_depths(views, cfg.init)
-    else:
-        dims = {"H": views[0].shape[0], "W": views[0].shape[1]}
-        check_shape(init_depths, "2 H W", "init_depths", dims=dims)
-        D_full = init_depths.to(device=device, dtype=dtype).clone()
-        radius = (D_full.max() - D_full.min()).clamp_min(1e-3) * 0.5
-    radius = float(radius)
-    z_ref = D_full.detach().median()
-    ior_raw = torch.tensor(math.log(cfg.ior_init - 1.0), dtype=dtype, device=device)
+    views = _prepare_views(views, cfg)
+    D_prev, radius = _start_depths(views, cfg, init_depths)
+    z_ref = D_prev.detach().median()
+    ior_raw = _raw(cfg.ior_init, D_prev)
     history: list[dict] = []
-    D_prev, cam_prev = D_full, [v.camera for v in views]
+    cam_prev = [v.camera for v in views]
     for li, stride in enumerate(cfg.strides):
-        corr = [v.subsample(stride) for v in views]
-        for k, c in enumerate(corr):
-            if c.n_valid < 3:
-                raise ShapeError(
-                    f"view {k}: expected valid correspondences at stride {stride}, found {c.n_valid}"
-                )
-        lv = _level(corr, z_ref, cfg.pca_min_valid)
+        corr = _level_views(views, stride)
+        lv = PNCLevel.build(corr, z_ref, cfg.pca_min_valid)
         cams = [c.camera for c in corr]
         D0 = torch.stack([_resample_depth(D_prev[k], cam_prev[k], cams[k]) for k in (0, 1)])
         if li == 0:
-            with torch.no_grad():
-                _, terms0 = coupled_energy(D0, 1.0 + torch.exp(ior_raw), lv, 0.0)
-            n_ok = sum(int(m.sum()) for m in terms0["ok_back"])
-            n_all = sum(int(m.numel()) for m in terms0["ok_back"])
-            if n_all and n_ok < 0.1 * n_all:
-                raise CalibrationError(
-                    f"correspondences: expected the incident rays to meet the object, found "
-                    f"{n_all - n_ok} of {n_all} that never meet the other view's surface "
-                    f"(wrong calibration, or views not of one object?)"
-                )
-        if li == 0 and cfg.search_rounds > 0:
-            D0, ior0 = global_search(D0, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history)
-            ior_raw = torch.tensor(math.log(ior0 - 1.0), dtype=dtype, device=device)
-        prob = _LevelProblem(D0, radius, lv, cfg, ior_raw)
-        _run_level(prob, li, stride, cfg.iters[li], lb_iters[li], history, progress)
-        with torch.no_grad():
-            D_new = prob.depths().detach()
-            ior_raw = prob.ior_raw.detach()
-        n_lv = len(cfg.strides)
-        if (
-            cfg.estimate_ior
-            and cfg.refine_rounds > 0
-            and li in {k % n_lv for k in cfg.refine_levels}
-            and bool(torch.isfinite(D_new).all())
-        ):
-            D_new, ior_ref = refine_ior(
-                D_new, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history
-            )
-            ior_raw = torch.tensor(math.log(ior_ref - 1.0), dtype=dtype, device=device)
-        with torch.no_grad():
-            D_prev = torch.where(torch.isfinite(D_new), D_new, D0)
-            if not torch.isfinite(ior_raw):
-                ior_raw = torch.tensor(math.log(cfg.ior_init - 1.0), dtype=dtype, device=device)
+            _check_calibration(D0, 1.0 + torch.exp(ior_raw), lv)
+        D_prev, ior_raw = _solve_level(li, D0, ior_raw, radius, lv, cfg, history, progress)
         cam_prev = cams
     # final evaluation at full resolution
-    lv = _level(views, z_ref, cfg.pca_min_valid)
+    lv = PNCLevel.build(views, z_ref, cfg.pca_min_valid)
     D_fin = torch.stack([_resample_depth(D_prev[k], cam_prev[k], views[k].camera) for k in (0, 1)])
     with torch.no_grad():
         ior = 1.0 + torch.exp(ior_raw)
@@ -895,9 +1076,55 @@ def reconstruct(
     return SurfaceResult.from_terms(views, D_fin, ior, terms, history, cfg, elapsed, float(E))
 
 
+def reconstruct_pairs(
+    pairs: Sequence[Sequence[RayCorrespondences]],
+    config: PNCConfig | None = None,
+    progress: Callable[[dict], None] | None = None,
+    init_depths: Sequence[torch.Tensor | None] | None = None,
+) -> list[SurfaceResult]:
+    """Reconstruct any number of front/back view pairs (of one object or of several, each pair
+    with its own image size) with one set of settings: the batch form of :func:`reconstruct`,
+    which is its one-pair case.
+
+    Every pair is its own problem (its own depth maps, IOR, profile searches and L-BFGS line
+    searches), so each result is the one :func:`reconstruct` gives for that pair alone; the
+    pairs are solved one after the other.
+
+    Args:
+        pairs: ``P`` pairs ``[front, back]`` (:class:`RayCorrespondences`, the two views of a
+            pair of one image size ``H_p x W_p``).
+        config: :class:`PNCConfig` for all pairs.
+        progress: called after every iteration with the record of :func:`reconstruct` plus
+            ``"pair"`` (the pair's index).
+        init_depths: optional per pair ``(2, H_p, W_p)`` starting depths (or None).
+
+    Returns:
+        ``P`` :class:`~torchrecon.surface.result.SurfaceResult` s, in the order of ``pairs``.
+    """
+    cfg = config or PNCConfig()
+    cfg.validate()
+    if init_depths is not None and len(init_depths) != len(pairs):
+        raise ShapeError(
+            f"init_depths: expected one entry per pair ({len(pairs)}), found {len(init_depths)}"
+        )
+    out = []
+    for p, views in enumerate(pairs):
+        cb = None if progress is None else (lambda r, p=p: progress({**r, "pair": p}))
+        init = None if init_depths is None else init_depths[p]
+        try:
+            out.append(reconstruct(list(views), cfg, cb, init))
+        except TorchreconError as e:
+            raise type(e)(f"pair {p}: {e}") from e
+    return out
+
+
 __all__ = [
     "PNCConfig",
+    "PNCLevel",
+    "CoupledTerms",
+    "FrozenMasks",
     "reconstruct",
+    "reconstruct_pairs",
     "coupled_energy",
     "coupled_terms",
     "single_view_energy",
