@@ -504,3 +504,26 @@ class TestSnellProperty:
         torch.testing.assert_close(t1, inner, atol=1e-7, rtol=0)
         t2, _ = refract(inner, r.back_normal[ok], n)
         torch.testing.assert_close(t2, r.final_dir[ok], atol=1e-7, rtol=0)
+
+
+class TestTraceResultIsATensorDataclass:
+    """``TraceResult`` crops, moves and concatenates through the fields, as every typed result."""
+
+    def test_crop_to_and_cat(self):
+        r = scene([glass_ball()]).trace(dtype=torch.float32)
+        H, W = r.height, r.width
+        assert r.shape == (H, W)
+        top, bottom = r[: H // 2], r[H // 2 :]
+        assert top.weight.shape == (H // 2, W, r.channels, r.samples)
+        assert torch.equal(top.ambient, r.ambient) and top.camera is r.camera
+        back = type(r).cat([top, bottom], 0)
+        for name in ("monitor_rc", "weight", "hit", "front_point", "n_interfaces"):
+            assert torch.equal(getattr(back, name), getattr(r, name)), name
+        r64 = r.to(dtype=torch.float64)
+        assert r64.weight.dtype == torch.float64 and r64.hit.dtype == torch.bool
+        assert r64.n_interfaces.dtype == r.n_interfaces.dtype
+        torch.testing.assert_close(r64.screen_points().float(), r.screen_points())
+        crop = r[H // 2 - 2 : H // 2 + 2, W // 2 - 2 : W // 2 + 2]
+        torch.testing.assert_close(
+            crop.rho(), r.rho()[H // 2 - 2 : H // 2 + 2, W // 2 - 2 : W // 2 + 2]
+        )

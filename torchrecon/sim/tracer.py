@@ -23,8 +23,10 @@ The result of a trace, :class:`TraceResult`, renders the camera image for any mo
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 
@@ -32,6 +34,7 @@ from torchrecon.errors import ShapeError
 from torchrecon.geometry.cameras import PinholeCamera
 from torchrecon.geometry.optics import fresnel_transmittance, refract
 from torchrecon.shape_check import check_shape
+from torchrecon.tensor_dataclass import TensorDataclass
 
 
 @dataclass
@@ -384,27 +387,8 @@ def trace_rays(
     return out.result()
 
 
-_TENSOR_FIELDS = (
-    "monitor_rc",
-    "on_monitor",
-    "weight",
-    "background",
-    "object_mask",
-    "hit",
-    "depth",
-    "front_point",
-    "front_normal",
-    "back_point",
-    "back_normal",
-    "monitor_dir",
-    "n_interfaces",
-    "tir",
-    "ambient",
-)
-
-
 @dataclass
-class TraceResult:
+class TraceResult(TensorDataclass):
     """Everything the virtual lab knows about one camera view (H x W pixels, C = 3 channels,
     S samples per pixel).
 
@@ -429,7 +413,24 @@ class TraceResult:
         tir: (H, W) bool, the centre ray met total internal reflection.
         ambient: (C,) the ambient term F added to every pixel.
         monitor: the Monitor (with the pose traced). camera: the PinholeCamera traced (batch 1).
+
+    A :class:`~torchrecon.tensor_dataclass.TensorDataclass` with batch shape ``(H, W)``:
+    ``.to(device, dtype)``, ``result[rows, cols]`` crops and ``TraceResult.cat`` are generated
+    from the fields (``ambient`` and ``camera`` are not indexed).
     """
+
+    _event_dims: ClassVar[dict[str, int]] = {
+        "monitor_rc": 3,
+        "on_monitor": 2,
+        "weight": 2,
+        "background": 1,
+        "front_point": 1,
+        "front_normal": 1,
+        "back_point": 1,
+        "back_normal": 1,
+        "monitor_dir": 1,
+    }
+    _unbatched: ClassVar[tuple[str, ...]] = ("ambient", "camera")
 
     monitor_rc: torch.Tensor
     on_monitor: torch.Tensor
@@ -663,6 +664,12 @@ class TraceResult:
                 int(d["camera_height"]),
             )
         return cls(**t, monitor=monitor, camera=camera)
+
+
+#: the tensor fields of :class:`TraceResult` (what :meth:`TraceResult.as_dict` saves)
+_TENSOR_FIELDS = tuple(
+    f.name for f in dataclasses.fields(TraceResult) if f.name not in ("monitor", "camera")
+)
 
 
 def _as_display_values(x: torch.Tensor) -> torch.Tensor:
