@@ -24,6 +24,7 @@ from torchrecon.capture.format import (
     MonitorCalib,
     rig_calibration,
 )
+from torchrecon.config import check_header, check_keys
 from torchrecon.errors import CalibrationError, FormatError
 from torchrecon.fileio import atomic_write_json, read_json
 from torchrecon.geometry.turntable import TurntableAxis
@@ -59,18 +60,10 @@ class RigFile:
 
     @classmethod
     def from_json(cls, d: Any, where: str) -> RigFile:
-        if not isinstance(d, dict) or d.get("format") != RIG_FORMAT:
-            found = d.get("format") if isinstance(d, dict) else type(d).__name__
-            raise FormatError(f"{where}: expected format '{RIG_FORMAT}', found {found!r}")
-        if d.get("version") != RIG_VERSION:
-            raise FormatError(
-                f"{where}: expected version {RIG_VERSION}, found {d.get('version')!r}"
-            )
-        unknown = sorted(
-            set(d) - {"format", "version", "cameras", "monitor", "turntable", "tof", "reports"}
+        check_header(d, RIG_FORMAT, RIG_VERSION, where, "rig file")
+        check_keys(
+            d, ("format", "version", "cameras", "monitor", "turntable", "tof", "reports"), where
         )
-        if unknown:
-            raise FormatError(f"{where}: unknown field(s) {unknown}")
         cams = d.get("cameras") or []
         if not isinstance(cams, list):
             raise FormatError(f"{where}.cameras: expected a list, found {type(cams).__name__}")

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from torchrecon.config import check_header
 from torchrecon.errors import CalibrationError, FormatError, ShapeError
 from torchrecon.fileio import atomic_save_npz
 from torchrecon.geometry.cameras import PinholeCamera
@@ -439,13 +440,8 @@ class RayCorrespondences(TensorDataclass):
         for k in need:
             if k not in z.files:
                 raise FormatError(f"{path}: missing field {k!r} (format {FORMAT_NAME})")
-        if str(z["format"]) != FORMAT_NAME:
-            raise FormatError(
-                f"{path}: field 'format': expected {FORMAT_NAME!r}, found {str(z['format'])!r}"
-            )
-        ver = int(z["version"])
-        if ver != FORMAT_VERSION:
-            raise FormatError(f"{path}: field 'version': expected {FORMAT_VERSION}, found {ver}")
+        header = {"format": str(z["format"]), "version": int(z["version"])}
+        check_header(header, FORMAT_NAME, FORMAT_VERSION, str(path), "correspondence file")
         H, W = (int(x) for x in z["image_size"])
 
         def t(k: str) -> torch.Tensor:

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from torchrecon.config import check_header
 from torchrecon.errors import FormatError
 from torchrecon.fileio import atomic_save_npz, atomic_write_json, write_ply
 from torchrecon.geometry.cameras import PinholeCamera
@@ -226,12 +227,11 @@ class SurfaceResult:
         if not p.is_file():
             raise FileNotFoundError(f"{p}: no such surface result")
         z = np.load(p, allow_pickle=False)
-        if "format" not in z.files or str(z["format"]) != FORMAT_NAME:
-            raise FormatError(f"{p}: field 'format': expected {FORMAT_NAME!r}")
-        if int(z["version"]) != FORMAT_VERSION:
-            raise FormatError(
-                f"{p}: field 'version': expected {FORMAT_VERSION}, found {int(z['version'])}"
-            )
+        header = {
+            "format": str(z["format"]) if "format" in z.files else None,
+            "version": int(z["version"]) if "version" in z.files else None,
+        }
+        check_header(header, FORMAT_NAME, FORMAT_VERSION, str(p), "surface result")
         for k in _ARRAYS:
             if k not in z.files:
                 raise FormatError(f"{p}: missing field {k!r}")
