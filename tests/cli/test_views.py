@@ -167,6 +167,24 @@ class TestMatteViews:
                 }
         assert not (root / "m.npz").exists()
 
+    def test_library_records_the_view(self, four_views):
+        """``extract_matte`` (no CLI) records the view it solved, the first frame's by default."""
+        from torchrecon.matting import MattingConfig
+        from torchrecon.matting.matte import extract_matte
+
+        _, _, _, cap = four_views
+        cfg = MattingConfig(chunk=4096)
+        m = extract_matte(cap, cfg)
+        assert m.meta["view"] == {
+            "camera": 0,
+            "monitor_position": 0,
+            "turntable_angle": 0.0,
+            "turntable_angle_deg": 0.0,
+        }
+        view = {"camera": 0, "monitor_position": 1, "turntable_angle": math.pi}
+        m = extract_matte(cap, cfg, view=view)
+        assert m.meta["view"] == dict(view, turntable_angle_deg=180.0)
+
     def test_one_view_asked_for(self, four_views, tmp_path, capsys):
         _, _, _, cap = four_views
         out = tmp_path / "one.npz"

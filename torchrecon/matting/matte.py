@@ -689,7 +689,8 @@ def extract_matte(
     Args:
         capture: a path or a ``torchrecon.capture.format.Capture``.
         config: the :class:`MattingConfig` (default its defaults).
-        view: which camera / monitor position / turntable angle (default: the first frame's).
+        view: which camera / monitor position / turntable angle (default: the first frame's);
+            recorded in ``meta["view"]`` (with the angle in degrees too).
         progress: a tqdm-like object (``update(n)``, ``total`` settable) or None.
 
     Returns:
@@ -704,6 +705,13 @@ def extract_matte(
             f"{cap.root}/capture.json: expected a 'patterns' field (the capture plan), found none"
         )
     plan = CapturePlan.from_json(man.patterns, where=f"{cap.root}/capture.json: patterns")
+    if view is None and man.frames:  # the first frame's view, recorded in the matte
+        f0 = man.frames[0]
+        view = {
+            "camera": f0.camera,
+            "monitor_position": f0.monitor_position,
+            "turntable_angle": f0.turntable_angle,
+        }
     pos = sort_capture_frames(man, plan, view)
     t0 = time.perf_counter()
     black, white = cap.frame(pos["black"]), cap.frame(pos["white"])
@@ -711,7 +719,11 @@ def extract_matte(
     col = _load_stack(cap, pos["col"], black)
     load_s = time.perf_counter() - t0
     gamma = man.monitor.gamma if man.monitor is not None else 2.2
-    meta_extra = {"load_seconds": load_s, "capture": str(cap.root)}
+    meta_extra = {
+        "load_seconds": load_s,
+        "capture": str(cap.root),
+        "view": dict(view, turntable_angle_deg=math.degrees(view["turntable_angle"])),
+    }
     if pos["gray"]:
         grays = cap.frames(pos["gray"])
         meta_extra["gamma_estimated"] = estimate_gamma(black, white, grays, plan.gray_levels)
