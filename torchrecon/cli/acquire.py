@@ -41,22 +41,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="a plan folder written by 'torchrecon patterns', or monitor images "
         "(black, white, gray:V, checker[:N], coords, image files)",
     )
-    p.add_argument(
-        "--camera",
-        action="append",
-        default=None,
-        metavar="URI",
-        help="camera URI; repeat for several cameras (frame 'camera' = position in this list)",
-    )
-    p.add_argument(
-        "--display", default=None, metavar="URI", help="display URI (tk:1, files:DIR, sim:...)"
-    )
-    p.add_argument(
-        "--turntable",
-        default=None,
-        metavar="URI",
-        help="turntable URI (serial:..., manual:, sim:...)",
-    )
+    _add_device_options(p)
     p.add_argument("--out", type=Path, required=True, help="capture folder to write")
     p.add_argument(
         "--config",
@@ -73,6 +58,39 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="rig file (calibrate writes it) or a calibrated capture to copy calibration from",
     )
+    _add_capture_options(p)
+    p.add_argument(
+        "--resume", action="store_true", help="continue an interrupted acquisition in OUT"
+    )
+    p.add_argument("--overwrite", action="store_true", help="replace an existing capture in OUT")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+    _register_acquire_tof(sub)
+
+
+def _add_device_options(p: argparse.ArgumentParser) -> None:
+    """--camera, --display, --turntable: the devices, as URIs."""
+    p.add_argument(
+        "--camera",
+        action="append",
+        default=None,
+        metavar="URI",
+        help="camera URI; repeat for several cameras (frame 'camera' = position in this list)",
+    )
+    p.add_argument(
+        "--display", default=None, metavar="URI", help="display URI (tk:1, files:DIR, sim:...)"
+    )
+    p.add_argument(
+        "--turntable",
+        default=None,
+        metavar="URI",
+        help="turntable URI (serial:..., manual:, sim:...)",
+    )
+
+
+def _add_capture_options(p: argparse.ArgumentParser) -> None:
+    """Which views to take and how: positions, views, encoding, settle, burst, exposure,
+    gain, timeout."""
     p.add_argument(
         "--monitor-positions",
         type=parse_indices,
@@ -115,13 +133,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="S",
         help="limit of every device wait (default 10 s)",
     )
-    p.add_argument(
-        "--resume", action="store_true", help="continue an interrupted acquisition in OUT"
-    )
-    p.add_argument("--overwrite", action="store_true", help="replace an existing capture in OUT")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=run)
 
+
+def _register_acquire_tof(sub: argparse._SubParsersAction) -> None:
     t = sub.add_parser(
         "acquire-tof",
         help="take one (averaged) frame from a ToF sensor",

@@ -115,7 +115,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Calibrate the rig step by step (docs/rig.md); each step updates --rig.",
     )
     steps = p.add_subparsers(dest="step", metavar="STEP", required=True)
+    _register_camera(steps)
+    _register_monitor(steps)
+    _register_gamma(steps)
+    _register_gamma_ramp(steps)
+    _register_turntable(steps)
+    _register_tof_pose(steps)
 
+
+def _register_camera(steps: argparse._SubParsersAction) -> None:
     c = steps.add_parser("camera", help="intrinsics + distortion from board photos")
     c.add_argument("photos", nargs="+", type=Path, help="photos (files, folders or a capture)")
     _board_args(c)
@@ -131,6 +139,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     _out_args(c)
     c.set_defaults(func=run_camera)
 
+
+def _register_monitor(steps: argparse._SubParsersAction) -> None:
     m = steps.add_parser("monitor", help="monitor pose from a photo of checker:N shown on it")
     m.add_argument("photo", type=Path, help="photo of the monitor showing the checker:N image")
     m.add_argument("--square-px", type=int, required=True, help="N of the checker:N image shown")
@@ -150,6 +160,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     _out_args(m)
     m.set_defaults(func=run_monitor)
 
+
+def _register_gamma(steps: argparse._SubParsersAction) -> None:
     g = steps.add_parser(
         "gamma", help="monitor gamma from photos of a grey ramp (a capture of gamma-ramp images)"
     )
@@ -161,6 +173,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     _out_args(g)
     g.set_defaults(func=run_gamma)
 
+
+def _register_gamma_ramp(steps: argparse._SubParsersAction) -> None:
     r = steps.add_parser(
         "gamma-ramp", help="write the grey ramp images to show for 'calibrate gamma'"
     )
@@ -170,6 +184,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--levels", type=int, default=9, help="grey levels (default 9)")
     r.set_defaults(func=run_gamma_ramp)
 
+
+def _register_turntable(steps: argparse._SubParsersAction) -> None:
     t = steps.add_parser("turntable", help="turntable axis from board photos at several angles")
     t.add_argument(
         "photos",
@@ -182,6 +198,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     _out_args(t)
     t.set_defaults(func=run_turntable)
 
+
+def _register_tof_pose(steps: argparse._SubParsersAction) -> None:
     f = steps.add_parser("tof-pose", help="relative pose of two ToF views from a board, or given")
     f.add_argument("view1", type=Path, help="ToF frame of view 1 (.npz)")
     f.add_argument("view2", type=Path, help="ToF frame of view 2 (.npz)")
