@@ -683,3 +683,43 @@ class TestCalibrateCLI:
             "no calibrated camera 0; run 'torchrecon calibrate camera' first"
             in capsys.readouterr().err
         )
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (
+            ["camera", "p.png", "--cols", "0", "--rows", "6", "--square", "0.025"],
+            "positive integer",
+        ),
+        (["camera", "p.png", "--cols", "9", "--rows", "6", "--square", "-1"], "a number > 0"),
+        (
+            [
+                "camera",
+                "p.png",
+                "--cols",
+                "9",
+                "--rows",
+                "6",
+                "--square",
+                "0.02",
+                "--camera-index",
+                "-1",
+            ],
+            "integer >= 0",
+        ),
+        (
+            ["gamma-ramp", "--out", "r", "--monitor-rows", "0", "--monitor-cols", "4"],
+            "positive integer",
+        ),
+    ],
+)
+def test_calibrate_refuses_out_of_range_numbers(args, expected, capsys):
+    """Numbers a calibration step cannot use are refused by the parser, in one line."""
+    from torchrecon.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["calibrate", *args])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert expected in err

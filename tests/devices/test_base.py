@@ -45,11 +45,17 @@ class TestParseUri:
             parse_uri(text)
 
     def test_bad_option_value(self):
-        with pytest.raises(DeviceError, match="option seed='x' is not a valid int"):
+        with pytest.raises(
+            DeviceError,
+            match=r"device 'sim:a.yaml\?seed=x': option 'seed': expected an integer, found 'x'",
+        ):
             parse_uri("sim:a.yaml?seed=x").get("seed", 0, int)
+        with pytest.raises(DeviceError, match="option 'timeout'"):
+            parse_uri("tk:1?timeout=soon").get("timeout", 1.0, float)
+        assert parse_uri("tk:1?timeout=2").get("timeout", 1.0, float) == 2.0
 
     def test_unknown_option(self):
-        with pytest.raises(DeviceError, match=r"unknown option\(s\) \['bogus'\]"):
+        with pytest.raises(DeviceError, match=r"unknown option 'bogus' \(expected one of: seed\)"):
             parse_uri("sim:a.yaml?bogus=1").check_options(("seed",))
 
 

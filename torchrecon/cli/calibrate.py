@@ -11,6 +11,8 @@ import argparse
 import math
 from pathlib import Path
 
+from torchrecon.cli._args import nonnegative_int, positive_float, positive_int
+
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".npy", ".exr")
 
 
@@ -58,20 +60,26 @@ def _board(args):
 def _board_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--cols",
-        type=int,
+        type=positive_int,
         required=True,
         help="inner corners along the board's width (ChArUco: squares)",
     )
     p.add_argument(
         "--rows",
-        type=int,
+        type=positive_int,
         required=True,
         help="inner corners along the board's height (ChArUco: squares)",
     )
-    p.add_argument("--square", type=float, required=True, metavar="M", help="square side in metres")
+    p.add_argument(
+        "--square", type=positive_float, required=True, metavar="M", help="square side in metres"
+    )
     p.add_argument("--charuco", action="store_true", help="a ChArUco board (needs cv2.aruco)")
     p.add_argument(
-        "--marker", type=float, default=None, metavar="M", help="ChArUco marker side in metres"
+        "--marker",
+        type=positive_float,
+        default=None,
+        metavar="M",
+        help="ChArUco marker side in metres",
     )
     p.add_argument("--dictionary", default="DICT_4X4_50", help="ChArUco dictionary")
 
@@ -127,10 +135,12 @@ def _register_camera(steps: argparse._SubParsersAction) -> None:
     c = steps.add_parser("camera", help="intrinsics + distortion from board photos")
     c.add_argument("photos", nargs="+", type=Path, help="photos (files, folders or a capture)")
     _board_args(c)
-    c.add_argument("--camera-index", type=int, default=0, help="which rig camera (default 0)")
+    c.add_argument(
+        "--camera-index", type=nonnegative_int, default=0, help="which rig camera (default 0)"
+    )
     c.add_argument(
         "--max-rms",
-        type=float,
+        type=positive_float,
         default=1.0,
         metavar="PX",
         help="refuse above this RMS error (default 1 px)",
@@ -143,20 +153,29 @@ def _register_camera(steps: argparse._SubParsersAction) -> None:
 def _register_monitor(steps: argparse._SubParsersAction) -> None:
     m = steps.add_parser("monitor", help="monitor pose from a photo of checker:N shown on it")
     m.add_argument("photo", type=Path, help="photo of the monitor showing the checker:N image")
-    m.add_argument("--square-px", type=int, required=True, help="N of the checker:N image shown")
     m.add_argument(
-        "--position", type=int, default=0, help="monitor position index to set (default 0)"
+        "--square-px", type=positive_int, required=True, help="N of the checker:N image shown"
     )
-    m.add_argument("--camera-index", type=int, default=0)
+    m.add_argument(
+        "--position",
+        type=nonnegative_int,
+        default=0,
+        help="monitor position index to set (default 0)",
+    )
+    m.add_argument("--camera-index", type=nonnegative_int, default=0)
     m.add_argument(
         "--monitor-rows",
-        type=int,
+        type=positive_int,
         default=None,
         help="monitor pixels (if the rig has no monitor yet)",
     )
-    m.add_argument("--monitor-cols", type=int, default=None)
-    m.add_argument("--width-m", type=float, default=None, help="active area width in metres")
-    m.add_argument("--height-m", type=float, default=None, help="active area height in metres")
+    m.add_argument("--monitor-cols", type=positive_int, default=None)
+    m.add_argument(
+        "--width-m", type=positive_float, default=None, help="active area width in metres"
+    )
+    m.add_argument(
+        "--height-m", type=positive_float, default=None, help="active area height in metres"
+    )
     _out_args(m)
     m.set_defaults(func=run_monitor)
 
@@ -179,9 +198,9 @@ def _register_gamma_ramp(steps: argparse._SubParsersAction) -> None:
         "gamma-ramp", help="write the grey ramp images to show for 'calibrate gamma'"
     )
     r.add_argument("--out", type=Path, required=True, help="folder for ramp_KK.png")
-    r.add_argument("--monitor-rows", type=int, required=True)
-    r.add_argument("--monitor-cols", type=int, required=True)
-    r.add_argument("--levels", type=int, default=9, help="grey levels (default 9)")
+    r.add_argument("--monitor-rows", type=positive_int, required=True)
+    r.add_argument("--monitor-cols", type=positive_int, required=True)
+    r.add_argument("--levels", type=positive_int, default=9, help="grey levels (default 9)")
     r.set_defaults(func=run_gamma_ramp)
 
 
@@ -194,7 +213,7 @@ def _register_turntable(steps: argparse._SubParsersAction) -> None:
         help="one photo per angle (>= 3, >= 30 degrees apart in total)",
     )
     _board_args(t)
-    t.add_argument("--camera-index", type=int, default=0)
+    t.add_argument("--camera-index", type=nonnegative_int, default=0)
     _out_args(t)
     t.set_defaults(func=run_turntable)
 
@@ -209,11 +228,11 @@ def _register_tof_pose(steps: argparse._SubParsersAction) -> None:
         default=None,
         help="pose file from the robot instead of a board (.json/.npy/.txt, 4x4)",
     )
-    f.add_argument("--cols", type=int, default=None)
-    f.add_argument("--rows", type=int, default=None)
-    f.add_argument("--square", type=float, default=None)
+    f.add_argument("--cols", type=positive_int, default=None)
+    f.add_argument("--rows", type=positive_int, default=None)
+    f.add_argument("--square", type=positive_float, default=None)
     f.add_argument("--charuco", action="store_true")
-    f.add_argument("--marker", type=float, default=None)
+    f.add_argument("--marker", type=positive_float, default=None)
     f.add_argument("--dictionary", default="DICT_4X4_50")
     f.add_argument("--out", type=Path, required=True, help="pose JSON to write (T_view1_view2)")
     f.add_argument("--rig", type=Path, default=None, help="also record the pose in this rig file")

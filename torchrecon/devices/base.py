@@ -43,8 +43,9 @@ from urllib.parse import parse_qsl
 
 import torch
 
+from torchrecon.config import check_keys, convert, parse_yaml
 from torchrecon.devices.protocols import Camera, Display, ToFSensor, Turntable
-from torchrecon.errors import DeviceError
+from torchrecon.errors import DeviceError, FormatError
 from torchrecon.geometry.turntable import TurntableAxis
 
 KINDS = ("camera", "display", "turntable", "tof")
@@ -62,30 +63,32 @@ class DeviceURI:
     text: str = ""
 
     def get(self, key: str, default: Any = None, kind: type = str) -> Any:
-        """Option ``key`` converted with ``kind`` (``bool`` accepts 1/0/true/false/yes/no)."""
+        """Option ``key`` converted to ``kind`` by the settings layer (as a settings file's field
+        is: YAML scalars, ints accepted for floats; ``bool`` also accepts 1/0/on/off).
+
+        Raises:
+            DeviceError: one line naming the device, the option and what was expected.
+        """
         if key not in self.options:
             return default
         raw = self.options[key]
+        if kind is str:
+            return raw
+        where = f"device {self.text!r}"
         try:
-            if kind is bool:
-                low = raw.lower()
-                if low in ("1", "true", "yes", "on"):
-                    return True
-                if low in ("0", "false", "no", "off"):
-                    return False
-                raise ValueError(raw)
-            return kind(raw)
-        except ValueError:
-            raise DeviceError(
-                f"device {self.text!r}: option {key}={raw!r} is not a valid {kind.__name__}"
-            ) from None
+            value = parse_yaml(raw, where) if raw.strip() else raw
+            if kind is bool and value in (0, 1):
+                value = bool(value)
+            return convert(value, kind, where, key, what="option")
+        except FormatError as exc:
+            raise DeviceError(str(exc)) from None
 
     def check_options(self, allowed: tuple[str, ...]) -> None:
-        unknown = sorted(set(self.options) - set(allowed))
-        if unknown:
-            raise DeviceError(
-                f"device {self.text!r}: unknown option(s) {unknown}; allowed: {sorted(allowed)}"
-            )
+        """Refuse options the backend does not know (one line naming them and the allowed)."""
+        try:
+            check_keys(self.options, allowed, f"device {self.text!r}", what="option")
+        except FormatError as exc:
+            raise DeviceError(str(exc)) from None
 
 
 def parse_uri(text: str) -> DeviceURI:
