@@ -1,0 +1,655 @@
+"""The visual hull: batched space carving on a voxel grid, and its mesh.
+
+The silhouettes of ``V`` calibrated views carve a volume: a voxel survives when its centre
+projects inside the silhouette of every view. The result is complete (it contains the object)
+but misses every concavity that no silhouette can see; the later steps of the full-model stage
+start from it.
+
+Conventions (docs/conventions.md): OpenCV pinhole cameras (x right, y down, z forward), pixel
+centres at integer coordinates, poses ``T_world_cam`` (camera to world), metres.
+
+Choices made here (docs/fullmodel.md gives the reasons):
+
+- **Outside an image is outside the silhouette.** A view carves every voxel that projects
+  outside its image or lies behind its camera. The method needs the whole object in every view;
+  a voxel that a view cannot see is therefore not object, and the hull stays bounded.
+- **Sampling at the voxel centre**, nearest pixel (``sampling="nearest"``: occupancy 0 or 1) or
+  bilinear (``sampling="bilinear"``: the silhouette as a 0/1 image interpolated at the projected
+  centre, a voxel survives while every view gives more than 0.5). The bilinear values make a
+  soft occupancy whose 0.5 level set lies between voxel centres, so marching cubes gives a
+  smoother mesh than the stair-steps of a 0/1 volume.
+- **Tolerance**: ``tolerance_px`` dilates every silhouette by that many pixels (a square
+  structuring element) before carving, for calibration error.
+- **Chunks and early exit**: the voxels are processed in chunks of ``chunk_voxels``; within a
+  chunk the views are applied one after the other to the voxels still alive, so the work shrinks
+  to about the hull's volume after the first few views. Memory is bounded by the chunk, not the
+  grid (the grid itself costs one value per voxel).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from torchrecon.errors import ShapeError, TorchreconError
+from torchrecon.geometry.cameras import PinholeCamera
+from torchrecon.shape_check import check_same_device_dtype, check_shape
+
+_FACES = ("x-min", "x-max", "y-min", "y-max", "z-min", "z-max")
+
+
+@dataclass(frozen=True)
+class VoxelGrid:
+    """An axis-aligned box of cubic voxels in world coordinates.
+
+    The voxel ``[i, j, k]`` (``i`` along world x, ``j`` along y, ``k`` along z) is the cube
+    ``origin + ([i, j, k] + [0, 0, 0]..[1, 1, 1]) * voxel_size``; its centre is
+    ``origin + ([i, j, k] + 0.5) * voxel_size``. Volumes on the grid have shape
+    ``(Nx, Ny, Nz) = shape``.
+
+    Attributes:
+        origin: the box's minimum corner ``(x, y, z)`` in metres.
+        voxel_size: the edge of one voxel in metres.
+        shape: the number of voxels ``(Nx, Ny, Nz)`` along world x, y, z.
+    """
+
+    origin: tuple[float, float, float]
+    voxel_size: float
+    shape: tuple[int, int, int]
+
+    def __post_init__(self) -> None:
+        origin = tuple(float(o) for o in self.origin)
+        shape = tuple(int(n) for n in self.shape)
+        if len(origin) != 3 or not all(math.isfinite(o) for o in origin):
+            raise ShapeError(
+                f"VoxelGrid.origin: expected 3 finite coordinates, found {self.origin}"
+            )
+        if len(shape) != 3 or min(shape) < 1:
+            raise ShapeError(
+                f"VoxelGrid.shape: expected 3 positive voxel counts, found {self.shape}"
+            )
+        size = float(self.voxel_size)
+        if not (math.isfinite(size) and size > 0.0):
+            raise TorchreconError(
+                f"VoxelGrid.voxel_size: expected a positive size in metres, found {self.voxel_size}"
+            )
+        object.__setattr__(self, "origin", origin)
+        object.__setattr__(self, "shape", shape)
+        object.__setattr__(self, "voxel_size", size)
+
+    @classmethod
+    def from_bounds(
+        cls,
+        lo: tuple[float, float, float] | torch.Tensor,
+        hi: tuple[float, float, float] | torch.Tensor,
+        resolution: int,
+    ) -> VoxelGrid:
+        """The grid of cubic voxels covering the box ``[lo, hi]`` (metres) with ``resolution``
+        voxels along its longest side (the other sides get as many as cover them)."""
+        lo_t = [float(v) for v in lo]
+        hi_t = [float(v) for v in hi]
+        if len(lo_t) != 3 or len(hi_t) != 3:
+            raise ShapeError(f"VoxelGrid.from_bounds: expected 3D corners, found {lo} and {hi}")
+        ext = [h - low for low, h in zip(lo_t, hi_t)]
+        if min(ext) <= 0.0:
+            raise TorchreconError(
+                f"VoxelGrid.from_bounds: expected hi > lo on every axis, found lo={lo_t}, hi={hi_t}"
+            )
+        if int(resolution) < 1:
+            raise TorchreconError(
+                f"VoxelGrid.from_bounds: expected a positive resolution, found {resolution}"
+            )
+        size = max(ext) / int(resolution)
+        shape = tuple(max(1, math.ceil(e / size - 1e-9)) for e in ext)
+        return cls(tuple(lo_t), size, shape)
+
+    @property
+    def n_voxels(self) -> int:
+        return self.shape[0] * self.shape[1] * self.shape[2]
+
+    @property
+    def bounds(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """The box's minimum and maximum corners in metres."""
+        hi = tuple(o + n * self.voxel_size for o, n in zip(self.origin, self.shape))
+        return self.origin, hi
+
+    def centers(
+        self,
+        index: torch.Tensor,
+        dtype: torch.dtype = torch.float32,
+        device: torch.device | str | None = None,
+    ) -> torch.Tensor:
+        """World centres ``(N, 3)`` of the voxels with flat (C-order) indices ``index (N,)``."""
+        check_shape(index, "N", "index")
+        ny, nz = self.shape[1], self.shape[2]
+        index = index.to(device=device, dtype=torch.int64)
+        ijk = torch.stack([index // (ny * nz), (index // nz) % ny, index % nz], dim=-1)
+        origin = torch.tensor(self.origin, dtype=dtype, device=index.device)
+        return origin + (ijk.to(dtype) + 0.5) * self.voxel_size
+
+    def index_to_world(self, ijk: torch.Tensor) -> torch.Tensor:
+        """World points ``(*, 3)`` of fractional voxel indices ``ijk (*, 3)`` (the centre of
+        voxel ``[i, j, k]`` is at integer ``ijk``)."""
+        check_shape(ijk, "* 3", "ijk")
+        origin = torch.tensor(self.origin, dtype=ijk.dtype, device=ijk.device)
+        return origin + (ijk + 0.5) * self.voxel_size
+
+
+@dataclass
+class VisualHull:
+    """The carved volume of :func:`visual_hull`.
+
+    Attributes:
+        occupancy: ``(Nx, Ny, Nz)`` soft occupancy in ``[0, 1]`` (the inputs' float dtype and
+            device); a voxel belongs to the hull where it is ``> 0.5``.
+        grid: the voxel grid.
+        iou: ``(V,)`` intersection over union of each view's silhouette with the hull's
+            projection into that view (1 for perfectly consistent views).
+    """
+
+    occupancy: torch.Tensor
+    grid: VoxelGrid
+    iou: torch.Tensor
+
+    @property
+    def mask(self) -> torch.Tensor:
+        """``(Nx, Ny, Nz)`` bool: the voxels of the hull."""
+        return self.occupancy > 0.5
+
+    @property
+    def volume(self) -> float:
+        """The hull's volume in cubic metres (voxel count times voxel volume)."""
+        return float(self.mask.sum()) * self.grid.voxel_size**3
+
+    def mesh(self):
+        """The hull's surface as a watertight ``trimesh.Trimesh`` (see :func:`hull_mesh`)."""
+        return hull_mesh(self.occupancy, self.grid)
+
+
+# ---------------------------------------------------------------------------------- inputs
+def _cameras(
+    silhouettes: torch.Tensor, K: torch.Tensor, T_world_cam: torch.Tensor
+) -> tuple[torch.Tensor, PinholeCamera]:
+    """Checked boolean silhouettes ``(V, H, W)`` and the ``V`` cameras."""
+    dims = check_shape(silhouettes, "V H W", "silhouettes")
+    check_shape(T_world_cam, "V 4 4", "T_world_cam", dims=dims)
+    if K.dim() == 2:
+        check_shape(K, "3 3", "K")
+        K = K.unsqueeze(0).expand(dims["V"], 3, 3)
+    check_shape(K, "V 3 3", "K", dims=dims)
+    if not K.is_floating_point():
+        raise ShapeError(f"K: expected a floating-point tensor, found dtype {K.dtype}")
+    check_same_device_dtype(K, T_world_cam, names=("K", "T_world_cam"))
+    if silhouettes.device != K.device:
+        raise ShapeError(
+            f"silhouettes: expected device {K.device} like K, found {silhouettes.device}"
+        )
+    if not (bool(torch.isfinite(K).all()) and bool(torch.isfinite(T_world_cam).all())):
+        raise ShapeError("K, T_world_cam: expected finite camera parameters, found NaN/Inf")
+    sil = silhouettes if silhouettes.dtype == torch.bool else silhouettes > 0.5
+    cams = PinholeCamera(K.contiguous(), T_world_cam, dims["W"], dims["H"])
+    return sil, cams
+
+
+def _check_views(sil: torch.Tensor, min_views: int) -> None:
+    V = sil.shape[0]
+    if V < min_views:
+        raise TorchreconError(
+            f"silhouettes: expected at least {min_views} views to carve a hull, found {V}"
+        )
+    empty = torch.nonzero(~sil.flatten(1).any(dim=1)).flatten().tolist()
+    if empty:
+        raise TorchreconError(
+            f"silhouettes: expected the object in every view, found empty silhouettes in views {empty}"
+        )
+
+
+def _dilate(sil: torch.Tensor, radius: int) -> torch.Tensor:
+    """``(V, H, W)`` bool silhouettes dilated by a ``(2 radius + 1)^2`` square."""
+    if radius <= 0:
+        return sil
+    x = sil.to(torch.float32).unsqueeze(1)
+    return F.max_pool2d(x, 2 * radius + 1, stride=1, padding=radius).squeeze(1) > 0.5
+
+
+# ---------------------------------------------------------------------------------- carving
+def _view_values(
+    p_world: torch.Tensor,
+    P: torch.Tensor,
+    sil_v: torch.Tensor,
+    sil_flat: torch.Tensor,
+    width: int,
+    height: int,
+    sampling: str,
+) -> torch.Tensor:
+    """Silhouette values ``(N,)`` in ``[0, 1]`` of one view at world points ``(N, 3)``.
+
+    ``P (3, 4)`` is the view's projection matrix ``K [R | t]``; ``sil_v (H, W)`` its silhouette
+    as floats (bilinear) and ``sil_flat (H * W,)`` as bools (nearest). Points behind the camera
+    or outside the image get 0.
+    """
+    uvw = p_world @ P[:, :3].T + P[:, 3]
+    z = uvw[:, 2]
+    in_front = z > 0
+    z_safe = torch.where(in_front, z, torch.ones_like(z))
+    u = uvw[:, 0] / z_safe
+    v = uvw[:, 1] / z_safe
+    if sampling == "nearest":
+        ui = torch.floor(u + 0.5)
+        vi = torch.floor(v + 0.5)
+        inside = in_front & (ui >= 0) & (ui <= width - 1) & (vi >= 0) & (vi <= height - 1)
+        flat = vi.clamp(0, height - 1).to(torch.int64) * width + ui.clamp(0, width - 1).to(
+            torch.int64
+        )
+        return (sil_flat[flat] & inside).to(p_world.dtype)
+    # bilinear, zero outside the image (align_corners=True: -1 and 1 are the corner pixel centres)
+    gx = 2.0 * u / max(width - 1, 1) - 1.0
+    gy = 2.0 * v / max(height - 1, 1) - 1.0
+    grid = torch.stack([gx, gy], dim=-1).view(1, 1, -1, 2)
+    val = F.grid_sample(
+        sil_v[None, None], grid, mode="bilinear", padding_mode="zeros", align_corners=True
+    ).view(-1)
+    return torch.where(in_front, val, torch.zeros_like(val))
+
+
+def _distance_maps(sil: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Chessboard distances ``(V, H, W)`` (int64, on the silhouettes' device): from each pixel to
+    the nearest silhouette pixel (0 on the silhouette), and to the nearest pixel that is not
+    silhouette, counting the ring just outside the image as not silhouette.
+
+    Computed with scipy's exact chamfer transform on the CPU (a few milliseconds per view) and
+    moved to the silhouettes' device.
+    """
+    import numpy as np
+    from scipy.ndimage import distance_transform_cdt
+
+    s = sil.detach().cpu().numpy()
+    V, H, W = s.shape
+    big = H + W + 2
+    d_out = np.full((V, H, W), big, dtype=np.int64)
+    d_in = np.zeros((V, H, W), dtype=np.int64)
+    for v in range(V):  # one transform per view
+        if s[v].any():
+            d_out[v] = distance_transform_cdt(~s[v], metric="chessboard")
+        padded = np.pad(s[v], 1, mode="constant", constant_values=False)
+        d_in[v] = distance_transform_cdt(padded, metric="chessboard")[1:-1, 1:-1]
+    return torch.from_numpy(d_out).to(sil.device), torch.from_numpy(d_in).to(sil.device)
+
+
+def _classify_cells(
+    centres: torch.Tensor,
+    rho: float,
+    cams: PinholeCamera,
+    d_out: torch.Tensor,
+    d_in: torch.Tensor,
+    margin: int,
+    known: torch.Tensor,
+) -> torch.Tensor:
+    """Which cells are carved by some view, and in which views the others lie wholly inside
+    the silhouette.
+
+    A cell is a cube of fine voxels whose centres lie within ``rho`` (metres) of ``centres
+    (N, 3)``. In each view their projections lie within ``r`` pixels of the centre's projection,
+    ``r = f rho (1 + |x / z|) / (z - rho)`` per image axis (the derivative of the perspective
+    division, bounded over the cell), so their nearest pixels lie within the chessboard distance
+    ``k = floor(r) + 1`` of the centre's nearest pixel (``+ margin`` for the four pixels that a
+    bilinear lookup reads). No silhouette pixel within ``k``: every voxel of the cell is carved;
+    only silhouette pixels within ``k``: none is carved by that view.
+
+    Args:
+        known: ``(N, V)`` bool, updated in place: the views already known to see the whole
+            cell inside their silhouette (inherited from the parent cell; not tested again).
+
+    Returns:
+        ``outside (N,)`` bool. A cell neither outside nor inside in every view (``known`` all
+        True) must be split.
+    """
+    n = centres.shape[0]
+    V, H, W = d_out.shape
+    T_cw = cams.T_cam_world
+    K = cams.K
+    outside = torch.zeros(n, dtype=torch.bool, device=centres.device)
+    alive = torch.arange(n, device=centres.device)
+    for v in range(V):
+        if alive.numel() == 0:
+            break
+        sel = alive[~known[alive, v]]
+        p = centres[sel] @ T_cw[v, :3, :3].T + T_cw[v, :3, 3]
+        z = p[:, 2]
+        ok = z > rho * 1.000001 + 1e-12
+        zs = torch.where(ok, z, torch.ones_like(z))
+        a, b = p[:, 0] / zs, p[:, 1] / zs
+        fx, fy, s = K[v, 0, 0].abs(), K[v, 1, 1].abs(), K[v, 0, 1]
+        u = K[v, 0, 0] * a + s * b + K[v, 0, 2]
+        w = K[v, 1, 1] * b + K[v, 1, 2]
+        lever = rho / (zs - rho).clamp(min=1e-12)
+        r = torch.maximum(
+            (fx * (1 + a.abs()) + s.abs() * (1 + b.abs())) * lever, fy * (1 + b.abs()) * lever
+        )
+        k = torch.floor(r).clamp(max=H + W).to(torch.int64) + 1 + margin
+        qi = torch.floor(u + 0.5).clamp(-(H + W), 2 * (H + W)).to(torch.int64)
+        qj = torch.floor(w + 0.5).clamp(-(H + W), 2 * (H + W)).to(torch.int64)
+        in_img = (qi >= 0) & (qi <= W - 1) & (qj >= 0) & (qj <= H - 1)
+        zero = torch.zeros_like(qi)
+        to_rect = torch.maximum(
+            torch.maximum(-qi, qi - (W - 1)).clamp(min=0),
+            torch.maximum(-qj, qj - (H - 1)).clamp(min=0),
+        )
+        flat = qj.clamp(0, H - 1) * W + qi.clamp(0, W - 1)
+        dout = torch.where(in_img, d_out[v].flatten()[flat], to_rect)
+        din = torch.where(in_img, d_in[v].flatten()[flat], zero)
+        out_v = (ok & (dout > k)) | (z + rho <= 0)
+        in_v = ok & (din > k)
+        known[sel[in_v], v] = True
+        outside[sel[out_v]] = True
+        alive = alive[~outside[alive]]
+    return outside
+
+
+def _cell_centres(cells: torch.Tensor, level: int, grid: VoxelGrid, dtype) -> torch.Tensor:
+    """World centres ``(N, 3)`` of the fine voxel centres' bounding box of level-``level`` cells
+    ``cells (N, 3)`` (voxel index ranges ``[c 2^L, (c + 1) 2^L)``)."""
+    side = 1 << level
+    idx = cells.to(dtype) * side + (side - 1) / 2.0
+    return grid.index_to_world(idx)
+
+
+def carve(
+    silhouettes: torch.Tensor,
+    K: torch.Tensor,
+    T_world_cam: torch.Tensor,
+    grid: VoxelGrid,
+    *,
+    sampling: str = "bilinear",
+    tolerance_px: int = 0,
+    chunk_voxels: int = 1 << 18,
+) -> torch.Tensor:
+    """Carve the grid with the silhouettes of ``V`` views (no consistency checks: see
+    :func:`visual_hull`).
+
+    Coarse to fine: cubes of ``2^L`` voxels a side that some view sees wholly outside its
+    silhouette are carved at once, cubes wholly inside every silhouette are kept at once, and only
+    the others are split, down to single voxels, which are sampled at their centres in every view.
+    The bounds that decide a cube are conservative (see ``_classify_cells``), so the result is
+    exactly that of sampling every voxel centre in every view.
+
+    Args:
+        silhouettes: ``(V, H, W)`` bool (or numbers, ``> 0.5`` is object).
+        K: intrinsics ``(V, 3, 3)`` or one ``(3, 3)`` for all views.
+        T_world_cam: camera poses ``(V, 4, 4)`` (camera to world, OpenCV axes).
+        grid: the voxel grid.
+        sampling: ``"nearest"`` (0/1 occupancy) or ``"bilinear"`` (soft occupancy).
+        tolerance_px: dilate the silhouettes by this many pixels first (``>= 0``).
+        chunk_voxels: cells or voxels processed at once (bounds the memory).
+
+    Returns:
+        ``(Nx, Ny, Nz)`` occupancy in the dtype of ``K`` on the device of the inputs: the
+        smallest silhouette value of each voxel centre over all views (``> 0.5``: in the hull).
+    """
+    sil, cams = _cameras(silhouettes, K, T_world_cam)
+    if sampling not in ("nearest", "bilinear"):
+        raise TorchreconError(f"sampling: expected 'nearest' or 'bilinear', found {sampling!r}")
+    if int(tolerance_px) < 0:
+        raise TorchreconError(f"tolerance_px: expected >= 0 pixels, found {tolerance_px}")
+    chunk = int(chunk_voxels)
+    if chunk < 1:
+        raise TorchreconError(f"chunk_voxels: expected >= 1, found {chunk_voxels}")
+    sil = _dilate(sil, int(tolerance_px))
+    dtype, device = cams.dtype, cams.device
+    d_out, d_in = _distance_maps(sil)
+    margin = 1 if sampling == "bilinear" else 0
+    shape = torch.tensor(grid.shape, device=device)
+    top = max(0, math.ceil(math.log2(max(grid.shape) / 16.0)))
+    n_top = [-(-n // (1 << top)) for n in grid.shape]
+    cells = torch.stack(
+        torch.meshgrid(*[torch.arange(n, device=device) for n in n_top], indexing="ij"), dim=-1
+    ).reshape(-1, 3)
+    inside = torch.zeros(grid.shape, dtype=torch.bool, device=device)
+    known = torch.zeros(cells.shape[0], sil.shape[0], dtype=torch.bool, device=device)
+    children = torch.stack(
+        torch.meshgrid(*[torch.arange(2, device=device)] * 3, indexing="ij"), dim=-1
+    ).reshape(8, 3)
+    for level in range(top, 0, -1):
+        side = 1 << level
+        rho = math.sqrt(3.0) * (side - 1) / 2.0 * grid.voxel_size
+        split, split_known = [], []
+        for start in range(0, cells.shape[0], chunk):
+            part, part_known = cells[start : start + chunk], known[start : start + chunk]
+            out_c = _classify_cells(
+                _cell_centres(part, level, grid, dtype), rho, cams, d_out, d_in, margin, part_known
+            )
+            in_c = part_known.all(dim=1) & ~out_c
+            keep = ~out_c & ~in_c
+            split.append(part[keep])
+            split_known.append(part_known[keep])
+            _fill(inside, part[in_c], side)
+        cells = (torch.cat(split)[:, None, :] * 2 + children[None]).reshape(-1, 3)
+        known = torch.cat(split_known).repeat_interleave(8, dim=0)
+        in_grid = (cells < shape).all(dim=-1)
+        cells, known = cells[in_grid], known[in_grid]
+    occ = inside.to(dtype).flatten()
+    P = cams.projection_matrices()
+    sil_f = sil.to(dtype)
+    sil_flat = sil.flatten(1)
+    ny, nz = grid.shape[1], grid.shape[2]
+    for start in range(0, cells.shape[0], chunk):
+        part, part_known = cells[start : start + chunk], known[start : start + chunk]
+        flat = (part[:, 0] * ny + part[:, 1]) * nz + part[:, 2]
+        centres = grid.centers(flat, dtype=dtype, device=device)
+        value = torch.ones(flat.shape[0], dtype=dtype, device=device)
+        for v in range(sil.shape[0]):
+            # views that see the voxel inside (value 1) and voxels already at 0 need no lookup
+            sel = torch.nonzero(~part_known[:, v] & (value > 0)).flatten()
+            val = _view_values(
+                centres[sel], P[v], sil_f[v], sil_flat[v], cams.width, cams.height, sampling
+            )
+            value[sel] = torch.minimum(value[sel], val)
+        occ[flat] = value
+    return occ.view(grid.shape)
+
+
+def _fill(volume: torch.Tensor, cells: torch.Tensor, side: int) -> None:
+    """Set the voxels of the cubes ``cells (N, 3)`` of ``side`` voxels in ``volume (Nx, Ny, Nz)``."""
+    if cells.shape[0] == 0:
+        return
+    coarse = torch.zeros(
+        [-(-n // side) for n in volume.shape], dtype=torch.bool, device=volume.device
+    )
+    coarse[cells[:, 0], cells[:, 1], cells[:, 2]] = True
+    fine = coarse.repeat_interleave(side, 0).repeat_interleave(side, 1).repeat_interleave(side, 2)
+    volume |= fine[: volume.shape[0], : volume.shape[1], : volume.shape[2]]
+
+
+# ---------------------------------------------------------------------------------- checks
+def _boundary_faces(mask: torch.Tensor) -> list[str]:
+    """Names of the grid faces that the occupied voxels of ``mask (Nx, Ny, Nz)`` touch."""
+    sides = [
+        mask[0], mask[-1], mask[:, 0], mask[:, -1], mask[:, :, 0], mask[:, :, -1]
+    ]  # fmt: skip
+    return [name for name, side in zip(_FACES, sides) if bool(side.any())]
+
+
+def _shell(mask: torch.Tensor) -> torch.Tensor:
+    """``(Nx, Ny, Nz)`` bool: occupied voxels with at least one empty 6-neighbour (or on the
+    grid's boundary)."""
+    m = F.pad(mask.to(torch.uint8), (1, 1, 1, 1, 1, 1)).to(torch.bool)
+    c = m[1:-1, 1:-1, 1:-1]
+    full = (
+        m[:-2, 1:-1, 1:-1] & m[2:, 1:-1, 1:-1] & m[1:-1, :-2, 1:-1] & m[1:-1, 2:, 1:-1]
+        & m[1:-1, 1:-1, :-2] & m[1:-1, 1:-1, 2:]
+    )  # fmt: skip
+    return c & ~full
+
+
+def reprojection_iou(
+    mask: torch.Tensor,
+    grid: VoxelGrid,
+    silhouettes: torch.Tensor,
+    K: torch.Tensor,
+    T_world_cam: torch.Tensor,
+) -> torch.Tensor:
+    """How well each view agrees with a carved volume: the IoU of its silhouette with the
+    volume's projection.
+
+    The projection is rendered by splatting the centres of the volume's surface voxels (one
+    pixel each) and closing the gaps between neighbours with a morphological closing as wide as
+    a voxel's footprint in that view.
+
+    Args:
+        mask: ``(Nx, Ny, Nz)`` bool occupied voxels on ``grid``.
+        grid: the voxel grid.
+        silhouettes, K, T_world_cam: the views, as for :func:`carve`.
+
+    Returns:
+        ``(V,)`` IoU per view in the dtype of ``K`` (0 where the volume is empty).
+    """
+    sil, cams = _cameras(silhouettes, K, T_world_cam)
+    check_shape(mask, "X Y Z", "mask")
+    if tuple(mask.shape) != grid.shape:
+        raise ShapeError(f"mask: expected the grid's shape {grid.shape}, found {tuple(mask.shape)}")
+    V, H, W = sil.shape
+    idx = torch.nonzero(_shell(mask.to(torch.bool)).flatten()).flatten()
+    iou = torch.zeros(V, dtype=cams.dtype, device=cams.device)
+    if idx.numel() == 0:
+        return iou
+    centres = grid.centers(idx, dtype=cams.dtype, device=cams.device)
+    f_max = cams.K[:, :2, :2].abs().amax(dim=(-1, -2))
+    for v in range(V):
+        uv, z = cams[v].project(centres[None])
+        uv, z = uv[0], z[0]
+        ui = torch.floor(uv[:, 0] + 0.5)
+        vi = torch.floor(uv[:, 1] + 0.5)
+        ok = (z > 0) & (ui >= 0) & (ui <= W - 1) & (vi >= 0) & (vi <= H - 1)
+        img = torch.zeros(H * W, dtype=torch.float32, device=cams.device)
+        img[vi[ok].to(torch.int64) * W + ui[ok].to(torch.int64)] = 1.0
+        img = img.view(1, 1, H, W)
+        z_min = float(z[z > 0].min()) if bool((z > 0).any()) else 1.0
+        r = math.ceil(0.5 * math.sqrt(3.0) * float(f_max[v]) * grid.voxel_size / z_min)
+        if r > 0:
+            img = F.max_pool2d(img, 2 * r + 1, stride=1, padding=r)
+            img = -F.max_pool2d(-img, 2 * r + 1, stride=1, padding=r)
+        proj = img[0, 0] > 0.5
+        inter = (proj & sil[v]).sum()
+        union = (proj | sil[v]).sum()
+        iou[v] = inter.to(cams.dtype) / union.clamp(min=1).to(cams.dtype)
+    return iou
+
+
+def visual_hull(
+    silhouettes: torch.Tensor,
+    K: torch.Tensor,
+    T_world_cam: torch.Tensor,
+    grid: VoxelGrid,
+    *,
+    sampling: str = "bilinear",
+    tolerance_px: int = 0,
+    min_views: int = 3,
+    min_iou: float = 0.8,
+    chunk_voxels: int = 1 << 20,
+) -> VisualHull:
+    """The visual hull of ``V`` views, checked.
+
+    Carves the grid (:func:`carve`), then refuses, each with a one-line
+    :class:`~torchrecon.errors.TorchreconError` that names the views or faces:
+
+    - fewer than ``min_views`` views, or views with an empty silhouette;
+    - a carve that leaves no voxel (poses that do not look at the object, or no common volume);
+    - a hull that touches the grid's boundary (the grid does not contain the object: the faces
+      are named);
+    - views whose silhouette disagrees with the hull: the IoU of the silhouette with the hull's
+      projection (:func:`reprojection_iou`) below ``min_iou``. An object that moved between
+      views, or a wrong turntable axis, carves away what the other views saw. The named views are
+      those that disagree; with a turntable the view opposite a moved one sees the same cut and
+      is named too.
+
+    Args:
+        silhouettes: ``(V, H, W)`` bool (or numbers, ``> 0.5`` is object).
+        K: intrinsics ``(V, 3, 3)`` or ``(3, 3)``.
+        T_world_cam: camera poses ``(V, 4, 4)``.
+        grid: the voxel grid, which must contain the object with a margin.
+        sampling, tolerance_px, chunk_voxels: see :func:`carve`.
+        min_views: the fewest views accepted.
+        min_iou: the lowest silhouette/hull IoU accepted per view (0 turns the check off).
+
+    Returns:
+        The :class:`VisualHull` (occupancy, grid, per-view IoU).
+    """
+    sil, _ = _cameras(silhouettes, K, T_world_cam)
+    _check_views(sil, int(min_views))
+    occ = carve(
+        silhouettes,
+        K,
+        T_world_cam,
+        grid,
+        sampling=sampling,
+        tolerance_px=tolerance_px,
+        chunk_voxels=chunk_voxels,
+    )
+    mask = occ > 0.5
+    if not bool(mask.any()):
+        raise TorchreconError(
+            f"visual hull: expected a non-empty carve, found no voxel inside all {sil.shape[0]} "
+            f"silhouettes on the grid {grid.bounds} (do the poses look at the object?)"
+        )
+    faces = _boundary_faces(mask)
+    if faces:
+        raise TorchreconError(
+            f"visual hull: expected a grid that contains the object, found the hull touching the "
+            f"grid's {', '.join(faces)} face(s) of the box {grid.bounds}: enlarge the grid there"
+        )
+    iou = reprojection_iou(mask, grid, silhouettes, K, T_world_cam)
+    bad = torch.nonzero(iou < float(min_iou)).flatten().tolist()
+    if bad:
+        detail = ", ".join(f"{v} ({float(iou[v]):.2f})" for v in bad)
+        raise TorchreconError(
+            f"visual hull: expected every silhouette to agree with the hull (IoU >= {min_iou}), "
+            f"found views {bad} disagreeing (view (IoU): {detail}): did the object move, or is "
+            f"the turntable axis or a pose wrong?"
+        )
+    return VisualHull(occ, grid, iou)
+
+
+# ---------------------------------------------------------------------------------- mesh
+def hull_mesh(occupancy: torch.Tensor, grid: VoxelGrid, level: float = 0.5):
+    """The surface of an occupancy volume as a watertight ``trimesh.Trimesh``.
+
+    Marching cubes (scikit-image, Lewiner) at ``level`` on the volume padded by one empty voxel
+    on every side, so the surface is closed even where the volume reaches the grid's boundary.
+    The vertices are in world coordinates (metres) and the faces are oriented outward (positive
+    volume).
+
+    Args:
+        occupancy: ``(Nx, Ny, Nz)`` occupancy (bool or float; inside is above ``level``).
+        grid: the voxel grid the volume lives on.
+        level: the iso-level (0.5 for :func:`carve`'s occupancy).
+
+    Returns:
+        ``trimesh.Trimesh`` in metres.
+    """
+    import numpy as np
+    import trimesh
+    from skimage.measure import marching_cubes
+
+    check_shape(occupancy, "X Y Z", "occupancy")
+    if tuple(occupancy.shape) != grid.shape:
+        raise ShapeError(
+            f"occupancy: expected the grid's shape {grid.shape}, found {tuple(occupancy.shape)}"
+        )
+    vol = occupancy.detach().to("cpu", torch.float32).numpy()
+    if not float(vol.max()) > level:
+        raise TorchreconError(
+            f"hull_mesh: expected some occupancy above the level {level}, found an empty volume"
+        )
+    vol = np.pad(vol, 1, mode="constant", constant_values=min(0.0, float(vol.min())))
+    verts, faces, _, _ = marching_cubes(vol, level=level, method="lewiner")
+    verts = np.asarray(grid.origin) + (verts - 1.0 + 0.5) * grid.voxel_size
+    mesh = trimesh.Trimesh(vertices=verts, faces=faces, process=True)
+    if mesh.volume < 0:
+        mesh.invert()
+    return mesh
+
+
+__all__ = ["VoxelGrid", "VisualHull", "carve", "visual_hull", "reprojection_iou", "hull_mesh"]
