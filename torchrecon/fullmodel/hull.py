@@ -426,9 +426,11 @@ def carve(
             split.append(part[keep])
             split_known.append(part_known[keep])
             _fill(inside, part[in_c], side)
+        if not split:  # nothing left to split
+            break
         cells = (torch.cat(split)[:, None, :] * 2 + children[None]).reshape(-1, 3)
         known = torch.cat(split_known).repeat_interleave(8, dim=0)
-        in_grid = (cells < shape).all(dim=-1)
+        in_grid = (cells * (side // 2) < shape).all(dim=-1)  # the child starts in the grid
         cells, known = cells[in_grid], known[in_grid]
     occ = inside.to(dtype).flatten()
     P = cams.projection_matrices()
@@ -491,12 +493,16 @@ def reprojection_iou(
     K: torch.Tensor,
     T_world_cam: torch.Tensor,
 ) -> torch.Tensor:
-    """How well each view agrees with a carved volume: the IoU of its silhouette with the
-    volume's projection.
+    """How well each view agrees with a carved volume: the share of its silhouette that the
+    volume's projection explains.
 
     The projection is rendered by splatting the centres of the volume's surface voxels (one
-    pixel each) and closing the gaps between neighbours with a morphological closing as wide as
-    a voxel's footprint in that view.
+    pixel each), closing the gaps between neighbours with a morphological closing as wide as a
+    voxel's footprint in that view, and dilating by half a footprint (whole pixels only: a carve
+    by voxel centres lies up to about half a voxel inside the silhouettes). A carve never
+    projects outside a silhouette it was carved with, so this share is the intersection over
+    union of the silhouette and the projection; it is near 1 for consistent views, whatever the
+    voxel size.
 
     Args:
         mask: ``(Nx, Ny, Nz)`` bool occupied voxels on ``grid``.
@@ -504,7 +510,8 @@ def reprojection_iou(
         silhouettes, K, T_world_cam: the views, as for :func:`carve`.
 
     Returns:
-        ``(V,)`` IoU per view in the dtype of ``K`` (0 where the volume is empty).
+        ``(V,)`` the explained share (IoU) per view in the dtype of ``K`` (0 where the volume is
+        empty).
     """
     sil, cams = _cameras(silhouettes, K, T_world_cam)
     check_shape(mask, "X Y Z", "mask")
@@ -526,15 +533,18 @@ def reprojection_iou(
         img = torch.zeros(H * W, dtype=torch.float32, device=cams.device)
         img[vi[ok].to(torch.int64) * W + ui[ok].to(torch.int64)] = 1.0
         img = img.view(1, 1, H, W)
-        z_min = float(z[z > 0].min()) if bool((z > 0).any()) else 1.0
-        r = math.ceil(0.5 * math.sqrt(3.0) * float(f_max[v]) * grid.voxel_size / z_min)
-        if r > 0:
+        z_front = z[z > 0] if bool((z > 0).any()) else torch.ones(1, dtype=z.dtype)
+        footprint = float(f_max[v]) * grid.voxel_size  # pixels times depth
+        r = math.ceil(0.5 * math.sqrt(3.0) * footprint / float(z_front.min()))
+        if r > 0:  # closing: fills the gaps between the splats
             img = F.max_pool2d(img, 2 * r + 1, stride=1, padding=r)
             img = -F.max_pool2d(-img, 2 * r + 1, stride=1, padding=r)
+        r_half = math.floor(0.5 * footprint / float(z_front.median()))
+        if r_half > 0:  # half a voxel: the carve's own inward error
+            img = F.max_pool2d(img, 2 * r_half + 1, stride=1, padding=r_half)
         proj = img[0, 0] > 0.5
         inter = (proj & sil[v]).sum()
-        union = (proj | sil[v]).sum()
-        iou[v] = inter.to(cams.dtype) / union.clamp(min=1).to(cams.dtype)
+        iou[v] = inter.to(cams.dtype) / sil[v].sum().clamp(min=1).to(cams.dtype)
     return iou
 
 
@@ -547,8 +557,9 @@ def visual_hull(
     sampling: str = "bilinear",
     tolerance_px: int = 0,
     min_views: int = 3,
-    min_iou: float = 0.8,
-    chunk_voxels: int = 1 << 20,
+    min_iou: float = 0.85,
+    max_drop: float = 0.05,
+    chunk_voxels: int = 1 << 18,
 ) -> VisualHull:
     """The visual hull of ``V`` views, checked.
 
@@ -560,10 +571,12 @@ def visual_hull(
     - a hull that touches the grid's boundary (the grid does not contain the object: the faces
       are named);
     - views whose silhouette disagrees with the hull: the IoU of the silhouette with the hull's
-      projection (:func:`reprojection_iou`) below ``min_iou``. An object that moved between
-      views, or a wrong turntable axis, carves away what the other views saw. The named views are
-      those that disagree; with a turntable the view opposite a moved one sees the same cut and
-      is named too.
+      projection (:func:`reprojection_iou`) below ``min_iou``, or more than ``max_drop`` below
+      the median view's IoU. For consistent views the hull explains every silhouette (IoU near
+      1, less only by the voxels' and pixels' quantisation, which all views share); an object
+      that moved between views, or a wrong turntable axis, carves away what the other views saw,
+      most of all in the views that are wrong. The named views are those that disagree most; a
+      view next to (or, seen from a turntable, opposite) a wrong one may be named with it.
 
     Args:
         silhouettes: ``(V, H, W)`` bool (or numbers, ``> 0.5`` is object).
@@ -572,7 +585,9 @@ def visual_hull(
         grid: the voxel grid, which must contain the object with a margin.
         sampling, tolerance_px, chunk_voxels: see :func:`carve`.
         min_views: the fewest views accepted.
-        min_iou: the lowest silhouette/hull IoU accepted per view (0 turns the check off).
+        min_iou: the lowest silhouette/hull IoU accepted per view.
+        max_drop: how far below the median IoU a view may fall (1 and ``min_iou=0`` turn the
+            check off).
 
     Returns:
         The :class:`VisualHull` (occupancy, grid, per-view IoU).
@@ -601,13 +616,16 @@ def visual_hull(
             f"grid's {', '.join(faces)} face(s) of the box {grid.bounds}: enlarge the grid there"
         )
     iou = reprojection_iou(mask, grid, silhouettes, K, T_world_cam)
-    bad = torch.nonzero(iou < float(min_iou)).flatten().tolist()
+    median = float(iou.median())
+    floor = max(float(min_iou), median - float(max_drop))
+    bad = torch.nonzero(iou < floor).flatten().tolist()
     if bad:
         detail = ", ".join(f"{v} ({float(iou[v]):.2f})" for v in bad)
         raise TorchreconError(
-            f"visual hull: expected every silhouette to agree with the hull (IoU >= {min_iou}), "
-            f"found views {bad} disagreeing (view (IoU): {detail}): did the object move, or is "
-            f"the turntable axis or a pose wrong?"
+            f"visual hull: expected every silhouette to agree with the hull (IoU >= {floor:.2f}: "
+            f">= {min_iou} and within {max_drop} of the median {median:.2f}), found views {bad} "
+            f"disagreeing (view (IoU): {detail}): did the object move, or is the turntable axis "
+            f"or a pose wrong?"
         )
     return VisualHull(occ, grid, iou)
 
