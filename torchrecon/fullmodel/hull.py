@@ -20,10 +20,12 @@ Choices made here (docs/fullmodel.md gives the reasons):
   smoother mesh than the stair-steps of a 0/1 volume.
 - **Tolerance**: ``tolerance_px`` dilates every silhouette by that many pixels (a square
   structuring element) before carving, for calibration error.
-- **Chunks and early exit**: the voxels are processed in chunks of ``chunk_voxels``; within a
-  chunk the views are applied one after the other to the voxels still alive, so the work shrinks
-  to about the hull's volume after the first few views. Memory is bounded by the chunk, not the
-  grid (the grid itself costs one value per voxel).
+- **Coarse to fine, exact**: cubes of ``2^L`` voxels that a view sees wholly outside its
+  silhouette are carved at once and cubes wholly inside are kept for that view, judged with
+  chessboard distance maps of the silhouettes and a conservative bound on the cube's projected
+  size; only the cubes near a silhouette's rim are split, down to single voxels. The result is
+  exactly that of looking up every voxel centre in every view (tested), at a cost that grows with
+  the hull's surface, not its volume. Chunks of ``chunk_voxels`` cells bound the memory.
 """
 
 from __future__ import annotations
@@ -46,8 +48,8 @@ class VoxelGrid:
     """An axis-aligned box of cubic voxels in world coordinates.
 
     The voxel ``[i, j, k]`` (``i`` along world x, ``j`` along y, ``k`` along z) is the cube
-    ``origin + ([i, j, k] + [0, 0, 0]..[1, 1, 1]) * voxel_size``; its centre is
-    ``origin + ([i, j, k] + 0.5) * voxel_size``. Volumes on the grid have shape
+    from ``origin + [i, j, k] * voxel_size`` to ``origin + [i + 1, j + 1, k + 1] * voxel_size``;
+    its centre is ``origin + ([i, j, k] + 0.5) * voxel_size``. Volumes on the grid have shape
     ``(Nx, Ny, Nz) = shape``.
 
     Attributes:
@@ -146,8 +148,9 @@ class VisualHull:
         occupancy: ``(Nx, Ny, Nz)`` soft occupancy in ``[0, 1]`` (the inputs' float dtype and
             device); a voxel belongs to the hull where it is ``> 0.5``.
         grid: the voxel grid.
-        iou: ``(V,)`` intersection over union of each view's silhouette with the hull's
-            projection into that view (1 for perfectly consistent views).
+        iou: ``(V,)`` the share of each view's silhouette that the hull's projection explains,
+            its IoU with that projection (see :func:`reprojection_iou`; near 1 for consistent
+            views).
     """
 
     occupancy: torch.Tensor
