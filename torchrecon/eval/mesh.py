@@ -5,14 +5,14 @@ Both meshes are sampled uniformly by area (trimesh, seeded: the same seed gives 
 figures), and each sample's distance to the *other mesh's surface* is measured exactly: the
 nearest sample of the other mesh (scipy's ``cKDTree``) bounds it, the triangles whose centroids
 lie within that bound plus the largest triangle radius (a second k-d tree) are the only ones
-that can be nearer, and trimesh's vectorised ``closest_point`` measures those. Why not the
-plain sample-to-sample distance: with ``n`` samples on an area ``A`` the nearest *sample* is
-about ``0.5 sqrt(A / n)`` away even on a perfect reconstruction (0.3 mm for a 10 cm sphere and
-10^5 samples), a bias as large as the 0.5 mm tolerance being measured; the surface distance
-has no such floor (a mesh is 0 from itself, two concentric spheres are exactly their radius
-difference apart). Why k-d trees and not chunked ``torch.cdist``: ``O(n log n)`` instead of
-``O(n^2)`` work, and the meshes live on the CPU anyway (trimesh). The normal of a sample is the
-normal of its triangle; the normal it is compared with is that of the nearest triangle found.
+that can be nearer, and trimesh's vectorised ``closest_point`` measures those, in chunks. Why
+not the plain sample-to-sample distance: with ``n`` samples on an area ``A`` the nearest
+*sample* is about ``0.5 sqrt(A / n)`` away even on a perfect reconstruction (0.3 mm for a 10 cm
+sphere and 10^5 samples), a bias as large as the 0.5 mm tolerance being measured; the surface
+distance has no such floor (a mesh is 0 from itself, two concentric spheres are exactly their
+radius difference apart). Why k-d trees and not chunked ``torch.cdist``: ``O(n log n)`` instead
+of ``O(n^2)`` work, and the meshes live on the CPU anyway (trimesh). The normal of a sample is
+the normal of its triangle; the normal it is compared with is that of the nearest triangle.
 
 Everything is in the meshes' unit, assumed metres (docs/conventions.md); the figures are reported
 in millimetres and relative to the ground truth's bounding-box diagonal.
@@ -124,29 +124,47 @@ def surface_distance(
     return _distance_via_samples(pts, mesh, np.asarray(samples))
 
 
-def _distance_via_samples(pts, mesh, samples) -> tuple[np.ndarray, np.ndarray]:
+def _distance_via_samples(
+    pts: np.ndarray, mesh, samples: np.ndarray, budget: int = 1 << 21
+) -> tuple[np.ndarray, np.ndarray]:
     """Exact distance ``(N,)`` from ``pts (N, 3)`` to ``mesh`` and the nearest triangle's normal
-    ``(N, 3)``; ``samples (M, 3)`` are points on the mesh that bound the search."""
+    ``(N, 3)``; ``samples (M, 3)`` are points on the mesh that bound the search.
+
+    The nearest sample bounds each point's distance; every triangle that can be nearer has its
+    centroid within that bound plus the largest centroid-to-vertex radius, so the ``c`` nearest
+    centroids (``c`` the count within that reach) hold the nearest triangle. The points are
+    processed in chunks of about ``budget`` point-triangle pairs, in order of ``c``.
+    """
     import trimesh
     from scipy.spatial import cKDTree
 
-    # the nearest sample bounds the distance; every triangle that can be nearer has its centroid
-    # within that bound plus the largest centroid-to-vertex radius
     bound, _ = cKDTree(samples).query(pts, k=1)
     tri = mesh.triangles
     centroid = tri.mean(axis=1)
     radius = float(np.linalg.norm(tri - centroid[:, None], axis=2).max())
-    lists = cKDTree(centroid).query_ball_point(pts, r=bound + radius * (1 + 1e-9) + 1e-12)
-    counts = np.fromiter((len(c) for c in lists), dtype=np.int64, count=len(pts))
-    cand = np.fromiter(
-        (i for c in lists for i in c), dtype=np.int64, count=int(counts.sum())
-    )  # fmt: skip
-    rows = np.repeat(np.arange(len(pts)), counts)
-    closest = trimesh.triangles.closest_point(tri[cand], pts[rows])
-    d = np.linalg.norm(closest - pts[rows], axis=1)
-    order = np.lexsort((d, rows))
-    first = order[np.searchsorted(rows[order], np.arange(len(pts)))]
-    return d[first], np.asarray(mesh.face_normals[cand[first]])
+    tree = cKDTree(centroid)
+    reach = bound + radius * (1 + 1e-9) + 1e-12
+    counts = np.maximum(tree.query_ball_point(pts, r=reach, return_length=True), 1)
+    order = np.argsort(counts, kind="stable")
+    dist = np.empty(len(pts))
+    face = np.empty(len(pts), dtype=np.int64)
+    start = 0
+    while start < len(pts):  # chunks of points, not single points
+        end = min(len(pts), start + max(1, budget // int(counts[order[start]])))
+        end = min(end, start + max(1, budget // int(counts[order[end - 1]])))
+        idx = order[start:end]
+        k = int(counts[idx[-1]])
+        _, cand = tree.query(pts[idx], k=k)
+        cand = np.asarray(cand).reshape(len(idx), k)
+        q = np.repeat(pts[idx], k, axis=0)
+        closest = trimesh.triangles.closest_point(tri[cand.reshape(-1)], q)
+        d = np.linalg.norm(closest - q, axis=1).reshape(len(idx), k)
+        best = d.argmin(axis=1)
+        rows = np.arange(len(idx))
+        dist[idx] = d[rows, best]
+        face[idx] = cand[rows, best]
+        start = end
+    return dist, np.asarray(mesh.face_normals[face])
 
 
 def mesh_errors(
