@@ -148,6 +148,29 @@ def test_coarse_to_fine_equals_dense(sampling, tolerance_px):
     assert bool((occ > 0.5).any())
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_coarse_to_fine_equals_dense_random_views(seed):
+    """Random cameras around the object (any direction, 0.12-0.3 m away, some looking past it)
+    and a union of two spheres: still exactly the dense carve."""
+    g = torch.Generator().manual_seed(seed)
+    V = 7
+    direction = torch.nn.functional.normalize(
+        torch.randn(V, 3, generator=g, dtype=torch.float64), dim=-1
+    )
+    eye = direction * (0.12 + 0.18 * torch.rand(V, 1, generator=g, dtype=torch.float64))
+    target = 0.02 * torch.randn(V, 3, generator=g, dtype=torch.float64)
+    up = torch.tensor([0.3, -0.2, 1.0], dtype=torch.float64)
+    cams = PinholeCamera.looking_at(eye, target, 36, 30, FOV, up=up)
+    sil = sphere_silhouettes(cams, 0.03, (0.01, 0.0, 0.0)) | sphere_silhouettes(
+        cams, 0.02, (-0.02, 0.02, 0.01)
+    )
+    grid = VoxelGrid((-0.06, -0.055, -0.05), 0.0029, (41, 37, 35))
+    for sampling in ("nearest", "bilinear"):
+        occ = carve(sil, cams.K, cams.T_world_cam, grid, sampling=sampling, chunk_voxels=5000)
+        torch.testing.assert_close(occ, dense_carve(sil, cams, grid, sampling), atol=1e-12, rtol=0)
+        assert int((occ > 0.5).sum()) > 1000
+
+
 def test_chunk_size_does_not_change_the_result(sphere36):
     cams, sil, grid = sphere36
     a = carve(sil, cams.K, cams.T_world_cam, grid, sampling="nearest")

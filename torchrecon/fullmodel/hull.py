@@ -332,7 +332,8 @@ def _classify_cells(
         r = torch.maximum(
             (fx * (1 + a.abs()) + s.abs() * (1 + b.abs())) * lever, fy * (1 + b.abs()) * lever
         )
-        k = torch.floor(r).clamp(max=H + W).to(torch.int64) + 1 + margin
+        # a little slack (1e-3 px) so that rounding in float arithmetic never breaks the bound
+        k = torch.floor(r * (1 + 1e-4) + 1e-3).clamp(max=H + W).to(torch.int64) + 1 + margin
         qi = torch.floor(u + 0.5).clamp(-(H + W), 2 * (H + W)).to(torch.int64)
         qj = torch.floor(w + 0.5).clamp(-(H + W), 2 * (H + W)).to(torch.int64)
         in_img = (qi >= 0) & (qi <= W - 1) & (qj >= 0) & (qj <= H - 1)
