@@ -1,10 +1,18 @@
 """torchrecon.fullmodel: the full 3D model of a transparent object from a turntable capture.
 
-Built so far: the visual hull (:mod:`torchrecon.fullmodel.hull`). Point consolidation,
-silhouette and refraction consistency and the final mesh are still to come
-(docs/fullmodel.md).
+Built so far: the inputs (:mod:`torchrecon.fullmodel.inputs`: views in memory, a views folder,
+the DRT/NeTO HDF5 importer), the visual hull (:mod:`torchrecon.fullmodel.hull`) and point
+consolidation (:mod:`torchrecon.fullmodel.consolidate`). Silhouette and refraction consistency
+and the final mesh are still to come (docs/fullmodel.md).
 """
 
+from torchrecon.fullmodel.consolidate import (
+    ConsolidateSettings,
+    ConsolidationResult,
+    consolidate,
+    consolidation_energy,
+    knn_graph,
+)
 from torchrecon.fullmodel.hull import (
     VisualHull,
     VoxelGrid,
@@ -13,5 +21,27 @@ from torchrecon.fullmodel.hull import (
     reprojection_iou,
     visual_hull,
 )
+from torchrecon.fullmodel.inputs import (
+    TurntableViews,
+    read_drt_h5,
+    read_views_folder,
+    write_views_folder,
+)
 
-__all__ = ["VoxelGrid", "VisualHull", "carve", "visual_hull", "reprojection_iou", "hull_mesh"]
+__all__ = [
+    "VoxelGrid",
+    "VisualHull",
+    "carve",
+    "visual_hull",
+    "reprojection_iou",
+    "hull_mesh",
+    "TurntableViews",
+    "write_views_folder",
+    "read_views_folder",
+    "read_drt_h5",
+    "ConsolidateSettings",
+    "ConsolidationResult",
+    "consolidate",
+    "consolidation_energy",
+    "knn_graph",
+]
