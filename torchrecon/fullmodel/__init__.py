@@ -27,6 +27,12 @@ from torchrecon.fullmodel.inputs import (
     read_views_folder,
     write_views_folder,
 )
+from torchrecon.fullmodel.silhouette import (
+    SilhouetteResult,
+    SilhouetteSettings,
+    boundary_distance_maps,
+    silhouette_consistency,
+)
 
 __all__ = [
     "VoxelGrid",
@@ -44,4 +50,8 @@ __all__ = [
     "consolidate",
     "consolidation_energy",
     "knn_graph",
+    "SilhouetteSettings",
+    "SilhouetteResult",
+    "boundary_distance_maps",
+    "silhouette_consistency",
 ]
