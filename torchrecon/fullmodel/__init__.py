@@ -1,8 +1,9 @@
 """torchrecon.fullmodel: the full 3D model of a transparent object from a turntable capture.
 
 Built so far: the inputs (:mod:`torchrecon.fullmodel.inputs`: views in memory, a views folder,
-the DRT/NeTO HDF5 importer), the visual hull (:mod:`torchrecon.fullmodel.hull`) and point
-consolidation (:mod:`torchrecon.fullmodel.consolidate`). Silhouette and refraction consistency
+the DRT/NeTO HDF5 importer), the visual hull (:mod:`torchrecon.fullmodel.hull`), point
+consolidation (:mod:`torchrecon.fullmodel.consolidate`) and silhouette consistency
+(:mod:`torchrecon.fullmodel.silhouette`). Refraction consistency, the outer loop over the three
 and the final mesh are still to come (docs/fullmodel.md).
 """
 
