@@ -88,6 +88,115 @@ class TestSmallestEigenvector:
             smallest_eigenvector(torch.eye(4))
 
 
+def _random_sym(n: int, spectrum=None, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """``n`` symmetric matrices ``Q diag(l) Q^T`` (float64) and their spectra ``(n, 3)``."""
+    g = torch.Generator().manual_seed(seed)
+    Q, _ = torch.linalg.qr(torch.randn(n, 3, 3, dtype=torch.float64, generator=g))
+    if spectrum is None:
+        lam = torch.rand(n, 3, dtype=torch.float64, generator=g)
+    else:
+        lam = torch.tensor(spectrum, dtype=torch.float64).expand(n, 3)
+    return Q @ torch.diag_embed(lam) @ Q.transpose(-1, -2), lam
+
+
+def _misalign(v: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+    """``1 - |cos|`` between unit vectors (sign-free), in float64."""
+    return 1.0 - (v.double() * ref.double()).sum(-1).abs()
+
+
+class TestSmallestEigenvectorClosedForm:
+    """The closed form against ``torch.linalg.eigh`` (float64 reference), near-degenerate cases
+    included; gradients by gradcheck and against eigh's own backward."""
+
+    # (spectrum, float32 bound on 1 - |cos| relative to eigh's own float32 error)
+    CASES = [
+        None,  # random spectra, gaps down to ~1e-4
+        (1e-6, 0.5, 0.5),  # a plane seen head-on: larger pair repeated
+        (0.0, 0.5, 0.5),  # exactly planar
+        (1e-7, 0.4, 0.6),
+        (0.3, 0.3 + 1e-3, 0.4),  # smallest pair 1e-3 apart (the PCA's validity limit)
+    ]
+
+    @pytest.mark.parametrize("spectrum", CASES)
+    def test_against_eigh_float64(self, spectrum):
+        C, _ = _random_sym(4000, spectrum)
+        e, V = torch.linalg.eigh(C)
+        v, lam = smallest_eigenvector(C)
+        gap = (e[:, 1] - e[:, 0]) / e[:, 2]
+        keep = gap > 1e-6  # where the smallest eigenvector is defined to float64 precision
+        assert float(_misalign(v, V[..., 0])[keep].max()) < 1e-11
+        torch.testing.assert_close(lam[:, 0], e[:, 0], atol=1e-12, rtol=0)
+        torch.testing.assert_close(lam, e, atol=2e-7, rtol=0)  # l_mid, l_max: ~sqrt(eps)
+        assert torch.isfinite(v).all() and torch.allclose(v.norm(dim=-1), torch.ones(4000).double())
+
+    @pytest.mark.parametrize("spectrum", CASES)
+    def test_float32_as_accurate_as_eigh(self, spectrum):
+        C, _ = _random_sym(4000, spectrum, seed=1)
+        e, V = torch.linalg.eigh(C)
+        C32 = C.float()
+        v, lam = smallest_eigenvector(C32)
+        _, V32 = torch.linalg.eigh(C32)
+        gap = (e[:, 1] - e[:, 0]) / e[:, 2]
+        keep = gap > 1e-3  # the PCA normals' own validity limit (_cov_normal)
+        ours = _misalign(v, V[..., 0])[keep].max()
+        theirs = _misalign(V32[..., 0], V[..., 0])[keep].max()
+        assert v.dtype == torch.float32
+        assert float(ours) <= max(2.0 * float(theirs), 1e-6)
+        assert float((lam[:, 0].double() - e[:, 0])[keep].abs().max()) < 2e-6
+
+    def test_rank_deficient_never_nan(self):
+        a = torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64)
+        C = torch.stack(
+            [
+                torch.zeros(3, 3, dtype=torch.float64),  # all eigenvalues 0
+                torch.eye(3, dtype=torch.float64),  # all repeated
+                torch.outer(a, a),  # rank 1: l0 = l1 = 0
+            ]
+        )
+        v, lam = smallest_eigenvector(C)
+        assert torch.isfinite(v).all() and torch.isfinite(lam).all()
+        torch.testing.assert_close(v.norm(dim=-1), torch.ones(3, dtype=torch.float64))
+        # still an eigenvector of the smallest eigenvalue where it is not unique
+        torch.testing.assert_close((C @ v[..., None])[..., 0], lam[:, :1] * v, atol=1e-12, rtol=0)
+
+    def test_backward_matches_eigh(self):
+        C, _ = _random_sym(64, (0.1, 0.7, 1.3), seed=2)
+        g = torch.randn(64, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+        Ca = C.clone().requires_grad_()
+        v, _ = smallest_eigenvector(Ca)
+        sign = torch.sign((v.detach() * torch.linalg.eigh(C)[1][..., 0]).sum(-1, keepdim=True))
+        ((v * sign) * g).sum().backward()
+        Cb = C.clone().requires_grad_()
+        _, V = torch.linalg.eigh(0.5 * (Cb + Cb.transpose(-1, -2)))
+        (V[..., 0] * g).sum().backward()
+        torch.testing.assert_close(Ca.grad, Cb.grad, atol=1e-10, rtol=1e-8)
+
+    @pytest.mark.parametrize(
+        "spectrum", [(0.1, 1.0, 2.0), (0.1, 1.0, 1.0), (1e-4, 0.5, 0.5 + 1e-9), (0.2, 0.21, 0.9)]
+    )
+    def test_gradcheck_vector_and_eigenvalues(self, spectrum):
+        C, _ = _random_sym(3, spectrum, seed=4)
+        C = C.requires_grad_()
+
+        def f(C):
+            v, lam = smallest_eigenvector(0.5 * (C + C.transpose(-1, -2)))
+            return v.unsqueeze(-1) * v.unsqueeze(-2), lam
+
+        # all three eigenvalues are differentiated only where the larger two are separated
+        if spectrum[2] - spectrum[1] > 1e-6:
+            assert torch.autograd.gradcheck(f, (C,))
+        else:
+            assert torch.autograd.gradcheck(lambda C: (f(C)[0], f(C)[1][..., 0]), (C,))
+            # the repeated pair's sum is still differentiable
+            assert torch.autograd.gradcheck(lambda C: f(C)[1][..., 1:].sum(-1), (C,))
+
+    def test_device_dtype_follow_input(self, device, dtype):
+        C, _ = _random_sym(5, (0.1, 0.5, 1.0))
+        C = C.to(device=device, dtype=dtype)
+        v, lam = smallest_eigenvector(C)
+        assert v.dtype == dtype and lam.dtype == dtype and v.device == C.device
+
+
 class TestPcaNormalsGrid:
     def test_shapes_dtype_device(self, device, dtype):
         pts = _plane_grid(6, 7, dtype=dtype, device=device).expand(2, -1, -1, -1)

@@ -1,11 +1,17 @@
 """PCA normals on organised point grids and on unorganised point sets, batched and differentiable.
 
 The normal of a neighbourhood is the eigenvector of the smallest eigenvalue of the covariance of
-its points. ``torch.linalg.eigh`` gives it, but its backward pass divides by the differences of
-*all* eigenvalue pairs, so the gradient is NaN whenever the two larger eigenvalues coincide --
-which is exactly what a regular grid on a plane seen head-on produces. :func:`smallest_eigenvector`
-therefore uses its own backward, which needs only the gap between the smallest eigenvalue and the
-other two: it is finite wherever the normal itself is well defined.
+its points. :func:`smallest_eigenvector` computes it in closed form (trigonometric eigenvalues,
+the eigenvector as a cross product of two rows of ``C - l_min I``, two Rayleigh-quotient
+refinements): a few dozen element-wise tensor ops, no LAPACK call, on any device, as accurate as
+``torch.linalg.eigh`` in float32 wherever the normal is defined to better than 1e-3 of the
+spectrum (tested). ``eigh``'s backward divides by the differences of *all* eigenvalue pairs, so
+its gradient is NaN whenever the two larger eigenvalues coincide -- which is exactly what a
+regular grid on a plane seen head-on produces; the backward here needs only the gap between the
+smallest eigenvalue and the other two (the pseudo-inverse of ``C - l_min I`` by
+Cayley-Hamilton): it is finite wherever the normal itself is well defined. The grid covariances
+are gathered by ``F.unfold`` (one autograd node and one ``fold`` backward for all window
+offsets).
 
 Orientation (docs/conventions.md):
 
@@ -18,6 +24,7 @@ Orientation (docs/conventions.md):
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import torch
@@ -30,44 +37,226 @@ if TYPE_CHECKING:
     from torchrecon.geometry.cameras import PinholeCamera
 
 # ---------------------------------------------------------------------------------------------
-# smallest eigenvector with a gradient that survives repeated larger eigenvalues
+# smallest eigenvector of 3 x 3 symmetric matrices: closed form, with a gradient that survives
+# repeated larger eigenvalues
 
 
-class _SmallestEigenvector(torch.autograd.Function):
+_I6 = (0, 1, 2, 0, 0, 1)
+_J6 = (0, 1, 2, 1, 2, 2)
+
+
+def _full_sym(c6: torch.Tensor) -> torch.Tensor:
+    """``(*, 3, 3)`` symmetric matrices from their entries ``(*, 6)`` in the order of ``_I6, _J6``."""
+    a00, a11, a22, a01, a02, a12 = c6.unbind(-1)
+    return torch.stack(
+        [torch.stack([a00, a01, a02], -1), torch.stack([a01, a11, a12], -1),
+         torch.stack([a02, a12, a22], -1)], -2,
+    )  # fmt: skip
+
+
+_REFINE_STEPS = 2
+
+
+def _matvec(A: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """``A (*, 3, 3) @ x (*, 3)`` element-wise (batched 3 x 3 ``matmul`` is slow on CPU)."""
+    return (A * x.unsqueeze(-2)).sum(-1)
+
+
+def _matmul(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
+    """``A @ B`` for ``(*, 3, 3)`` stacks, element-wise."""
+    return (A.unsqueeze(-1) * B.unsqueeze(-3)).sum(-2)
+
+
+def _sym_eigvals(c: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Eigenvalues ``l_min <= l_mid <= l_max`` (each ``(*)``) of the symmetric matrices given by
+    their six entries ``c = (a00, a11, a22, a01, a02, a12)``, closed form (Smith 1961).
+
+    ``q = tr/3``, ``p^2 = |C - qI|_F^2 / 6``, ``r = det((C - qI)/p)/2 = cos(3 phi)``; the
+    eigenvalues are ``q + 2p cos(phi + 2 pi k / 3)``. ``l_min`` is insensitive to the rounding
+    of ``r`` where the two larger ones coincide (a plane seen head-on), but only accurate to
+    about ``sqrt(eps)`` where it nearly coincides with ``l_mid`` (``r -> 1``).
+    """
+    a00, a11, a22, a01, a02, a12 = c
+    q = (a00 + a11 + a22) / 3.0
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    off = a01 * a01 + a02 * a02 + a12 * a12
+    p = torch.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * off) / 6.0)
+    p_safe = torch.where(p > torch.finfo(p.dtype).tiny, p, torch.ones_like(p))
+    det = (
+        b00 * (b11 * b22 - a12 * a12)
+        - a01 * (a01 * b22 - a12 * a02)
+        + a02 * (a01 * a12 - b11 * a02)
+    )
+    r = (0.5 * det / (p_safe * p_safe * p_safe)).clamp(-1.0, 1.0)
+    phi = torch.acos(r) / 3.0
+    l_max = q + 2.0 * p * torch.cos(phi)
+    l_min = q + 2.0 * p * torch.cos(phi + 2.0 * math.pi / 3.0)
+    return l_min, 3.0 * q - l_max - l_min, l_max
+
+
+def _pick(best: torch.Tensor, cands: list[tuple[torch.Tensor, ...]]) -> tuple[torch.Tensor, ...]:
+    """Component-wise ``cands[best]`` (``best (*)`` long), by ``torch.where``."""
+    out = cands[0]
+    for k in range(1, len(cands)):
+        sel = best == k
+        out = tuple(torch.where(sel, x, y) for x, y in zip(cands[k], out, strict=True))
+    return out
+
+
+def _null_vector(
+    c: tuple[torch.Tensor, ...], lam: torch.Tensor, fallback: bool = True
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Unit vector (three ``(*)`` components) spanning the null space of ``C - lam I`` (rank 2):
+    the largest cross product of two of its rows (an adjugate column). Where the rank is below 2
+    (the vector is not unique) a unit vector orthogonal to the largest row, or ``e_z`` where
+    ``C - lam I = 0``; never NaN."""
+    a00, a11, a22, a01, a02, a12 = c
+    b00, b11, b22 = a00 - lam, a11 - lam, a22 - lam
+    x01 = (a01 * a12 - a02 * b11, a02 * a01 - b00 * a12, b00 * b11 - a01 * a01)
+    x02 = (a01 * b22 - a02 * a12, a02 * a02 - b00 * b22, b00 * a12 - a01 * a02)
+    x12 = (b11 * b22 - a12 * a12, a12 * a02 - a01 * b22, a01 * a12 - b11 * a02)
+    n2 = torch.stack([sum(x * x for x in v) for v in (x01, x02, x12)], -1)
+    nv, best = n2.max(-1)
+    v = _pick(best, [x01, x02, x12])
+    if not fallback:  # (a refinement step: the final step handles rank < 2)
+        n = torch.sqrt(nv)
+        n = torch.where(n > 0, n, torch.ones_like(n))
+        return v[0] / n, v[1] / n, v[2] / n
+    # rank < 2: the largest row crossed with the coordinate axis it is least aligned with
+    rows = [(b00, a01, a02), (a01, b11, a12), (a02, a12, b22)]
+    rn = torch.stack([sum(x * x for x in r) for r in rows], -1)
+    big_n, big = rn.max(-1)
+    r0, r1, r2 = _pick(big, rows)
+    ax = torch.stack([r0.abs(), r1.abs(), r2.abs()], -1).argmin(-1)
+    z = torch.zeros_like(r0)
+    alt = _pick(ax, [(z, r2, -r1), (-r2, z, r0), (r1, -r0, z)])
+    eps = torch.finfo(lam.dtype).eps
+    use_v = nv > (eps * big_n) ** 2
+    use_alt = big_n > torch.finfo(lam.dtype).tiny
+    ez = (z, z, torch.ones_like(z))
+    out = tuple(
+        torch.where(use_v, x, torch.where(use_alt, y, e))
+        for x, y, e in zip(v, alt, ez, strict=True)
+    )
+    n = torch.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
+    n = torch.where(n > 0, n, torch.ones_like(n))
+    return out[0] / n, out[1] / n, out[2] / n
+
+
+def _quad(c: tuple[torch.Tensor, ...], v: tuple[torch.Tensor, ...]) -> torch.Tensor:
+    """``v^T C v`` from the six entries of ``C`` and the three components of ``v``."""
+    a00, a11, a22, a01, a02, a12 = c
+    x, y, z = v
+    return a00 * x * x + a11 * y * y + a22 * z * z + 2.0 * (a01 * x * y + a02 * x * z + a12 * y * z)
+
+
+class _SmallestEigenvector6(torch.autograd.Function):
+    """The smallest eigenpair of symmetric 3 x 3 matrices given by their six entries
+    ``c6 (*, 6)`` (``a00, a11, a22, a01, a02, a12``)."""
+
     @staticmethod
-    def forward(ctx, C: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        evals, evecs = torch.linalg.eigh(C)
-        ctx.save_for_backward(evals, evecs)
-        return evecs[..., :, 0].contiguous(), evals
+    def forward(ctx, c6: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        c = tuple(x.contiguous() for x in c6.unbind(-1))
+        lam, l_mid, l_max = _sym_eigvals(c)
+        # the trigonometric l_min is accurate to ~sqrt(eps) where it nearly coincides with l_mid;
+        # Rayleigh-quotient steps (v from C - l I, l from v) restore the accuracy
+        for k in range(_REFINE_STEPS + 1):
+            vc = _null_vector(c, lam, fallback=k == _REFINE_STEPS)
+            lam = _quad(c, vc)
+        v = torch.stack(vc, -1)
+        evals = torch.stack([torch.minimum(lam, l_mid), l_mid, l_max], -1)
+        ctx.save_for_backward(c6, evals, v)
+        ctx.set_materialize_grads(False)
+        return v, evals
 
     @staticmethod
-    def backward(ctx, g_v: torch.Tensor, g_l: torch.Tensor) -> torch.Tensor:
-        evals, evecs = ctx.saved_tensors
-        v0 = evecs[..., :, 0]
-        # d v0 = sum_{i>0} v_i v_i^T dC v0 / (l0 - l_i);  d l_i = v_i^T dC v_i
-        diff = evals[..., :1] - evals[..., 1:]  # (*, 2), <= 0
-        scale = torch.finfo(evals.dtype).eps * evals.abs().amax(-1, keepdim=True).clamp_min(
-            torch.finfo(evals.dtype).tiny
-        )
-        inv = torch.where(diff.abs() > scale, 1.0 / torch.where(diff == 0, -1.0, diff), 0.0)
-        vi = evecs[..., :, 1:]  # (*, 3, 2)
-        coef = (vi * g_v.unsqueeze(-1)).sum(-2) * inv  # (*, 2)
-        w = (vi * coef.unsqueeze(-2)).sum(-1)  # (*, 3) = M g
-        grad = w.unsqueeze(-1) * v0.unsqueeze(-2)
-        grad = grad + (evecs * g_l.unsqueeze(-2)) @ evecs.transpose(-1, -2)
-        return 0.5 * (grad + grad.transpose(-1, -2))
+    def backward(ctx, g_v: torch.Tensor | None, g_l: torch.Tensor | None) -> torch.Tensor:
+        c6, evals, v0 = ctx.saved_tensors
+        l0, l1, l2 = evals[..., 0], evals[..., 1], evals[..., 2]
+        tiny = torch.finfo(c6.dtype).tiny
+        scale = torch.finfo(c6.dtype).eps * evals.abs().amax(-1).clamp_min(tiny)
+        g6 = torch.zeros_like(c6)
+        if g_v is not None:
+            # d v0 = -A0^+ dC v0 with A0 = C - l0 I and, on the plane orthogonal to v0,
+            # A0^+ = (s I - A0) / d (Cayley-Hamilton: s = l1 + l2 - 2 l0, d = (l1 - l0)(l2 - l0)):
+            # only the eigenvalues and v0 are needed; 0 where l0 is repeated (v0 undefined)
+            s = l1 + l2 - 2.0 * l0
+            d = (l1 - l0) * (l2 - l0)
+            ok = (l1 - l0) > scale
+            inv_d = torch.where(
+                ok, 1.0 / torch.where(ok, d, torch.ones_like(d)), torch.zeros_like(d)
+            )
+            g = g_v - (g_v * v0).sum(-1, keepdim=True) * v0
+            A0g = _matvec(_full_sym(c6) - l0[..., None, None] * _eye_like(c6), g)
+            w = (A0g - s.unsqueeze(-1) * g) * inv_d.unsqueeze(-1)  # -A0^+ g
+            g6 = g6 + _sym_outer6(w, v0)
+        if g_l is not None:
+            # d l_i = v_i^T dC v_i: projectors by Sylvester's formula, the larger pair's summed
+            # where it is repeated (then only their sum is defined)
+            C = _full_sym(c6)
+            eye = _eye_like(c6)
+            A0 = C - l0[..., None, None] * eye
+            gap = l2 - l1
+            sep = gap > scale * 1e3
+            den1 = torch.where(sep, (l1 - l0) * (l1 - l2), -torch.ones_like(gap))
+            den2 = torch.where(sep, (l2 - l0) * gap, torch.ones_like(gap))
+            P1 = _matmul(A0, C - l2[..., None, None] * eye) / den1[..., None, None]
+            P2 = _matmul(A0, C - l1[..., None, None] * eye) / den2[..., None, None]
+            P0 = v0.unsqueeze(-1) * v0.unsqueeze(-2)
+            g1, g2 = g_l[..., 1, None, None], g_l[..., 2, None, None]
+            pair = torch.where(
+                sep[..., None, None], g1 * P1 + g2 * P2, 0.5 * (g1 + g2) * (eye - P0)
+            )
+            G = g_l[..., 0, None, None] * P0 + pair
+            G = G + G.transpose(-1, -2)
+            g6 = g6 + torch.stack(
+                [0.5 * G[..., 0, 0], 0.5 * G[..., 1, 1], 0.5 * G[..., 2, 2], G[..., 0, 1],
+                 G[..., 0, 2], G[..., 1, 2]], -1,
+            )  # fmt: skip
+        return g6
+
+
+def _eye_like(x: torch.Tensor) -> torch.Tensor:
+    return torch.eye(3, dtype=x.dtype, device=x.device)
+
+
+def _sym_outer6(w: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """The gradient ``(*, 6)`` with respect to the six entries of a symmetric matrix of
+    ``L = w^T C v`` (``w, v (*, 3)``): ``w_i v_i`` on the diagonal, ``w_i v_j + w_j v_i`` off it."""
+    I6 = torch.tensor(_I6, device=w.device)
+    J6 = torch.tensor(_J6, device=w.device)
+    wi, wj, vi, vj = (x.index_select(-1, k) for x, k in ((w, I6), (w, J6), (v, I6), (v, J6)))
+    off = torch.tensor([0.0, 0.0, 0.0, 1.0, 1.0, 1.0], dtype=w.dtype, device=w.device)
+    return wi * vj + off * wj * vi
+
+
+def _smallest_eigenvector6(c6: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`smallest_eigenvector` of symmetric matrices given by their six entries
+    ``c6 (*, 6)`` (``a00, a11, a22, a01, a02, a12``)."""
+    return _SmallestEigenvector6.apply(c6)
 
 
 def smallest_eigenvector(C: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Unit eigenvector of the smallest eigenvalue of symmetric matrices ``C (*, 3, 3)``.
 
+    Closed form (no LAPACK call, a few dozen element-wise tensor ops on any device): the
+    eigenvalues by the trigonometric formula (Smith 1961), the eigenvector as the largest
+    cross product of two rows of ``C - l_min I``, ``l_min`` refined by its Rayleigh quotient.
+    Its backward needs only the eigenvalues and this vector (the pseudo-inverse of
+    ``C - l_min I`` on the plane orthogonal to it, by Cayley-Hamilton), not the other two
+    eigenvectors.
+
     Returns:
         ``v (*, 3)`` (sign arbitrary) and all eigenvalues ``(*, 3)`` in ascending order.
         Differentiable; the gradient of ``v`` is finite as long as the smallest eigenvalue is
-        separated from the others (it is set to 0 where they coincide, where ``v`` is undefined).
+        separated from the others (it is set to 0 where they coincide, where ``v`` is undefined),
+        in particular where the two larger ones coincide (where ``torch.linalg.eigh``'s own
+        backward is NaN).
     """
     check_shape(C, "* 3 3", "C")
-    return _SmallestEigenvector.apply(C)
+    S = 0.5 * (C + C.transpose(-1, -2))
+    c6 = torch.stack([S[..., i, j] for i, j in zip(_I6, _J6, strict=True)], -1)
+    return _SmallestEigenvector6.apply(c6)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -80,22 +269,23 @@ def _orient(n: torch.Tensor, towards: torch.Tensor) -> torch.Tensor:
 
 
 def _cov_normal(
-    cov: torch.Tensor, ok: torch.Tensor, degenerate_ratio: float
+    c6: torch.Tensor, ok: torch.Tensor, degenerate_ratio: float
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Normals ``(*, 3)`` from covariances ``(*, 3, 3)``; ``ok (*)`` marks usable ones.
+    """Normals ``(*, 3)`` from covariances given by their six entries ``(*, 6)``; ``ok (*)``
+    marks usable ones.
 
     The covariances are scaled by their trace first (same eigenvectors, better conditioned in
     float32). Neighbourhoods whose middle eigenvalue is below ``degenerate_ratio`` of the trace
     (collinear points) or whose smallest and middle eigenvalues coincide are flagged invalid.
     """
-    tr = cov.diagonal(dim1=-2, dim2=-1).sum(-1)
+    tr = c6[..., 0] + c6[..., 1] + c6[..., 2]
     ok = ok & (tr > 0)
     tr_safe = torch.where(ok, tr, torch.ones_like(tr))
-    cov_n = cov / tr_safe[..., None, None]
-    # Invalid entries get a harmless well-separated matrix so that eigh never sees garbage.
-    fallback = torch.diag(torch.tensor([0.0, 1.0, 2.0], dtype=cov.dtype, device=cov.device))
-    cov_n = torch.where(ok[..., None, None], cov_n, fallback)
-    v, evals = smallest_eigenvector(cov_n)
+    cov_n = c6 / tr_safe[..., None]
+    # Invalid entries get a harmless well-separated matrix so that the solver never sees garbage.
+    fallback = torch.tensor([0.0, 1.0, 2.0, 0.0, 0.0, 0.0], dtype=c6.dtype, device=c6.device)
+    cov_n = torch.where(ok[..., None], cov_n, fallback)
+    v, evals = _smallest_eigenvector6(cov_n)
     ok = (
         ok
         & (evals[..., 1] > degenerate_ratio)
@@ -108,6 +298,16 @@ def _cov_normal(
 # organised grids
 
 
+def _seq_sum(x: torch.Tensor, dim: int) -> torch.Tensor:
+    """Sum over the (small) window dimension by sequential element-wise adds: the same bits
+    whatever the block size (a reduction kernel's order may depend on it)."""
+    parts = x.unbind(dim)
+    out = parts[0]
+    for t in parts[1:]:
+        out = out + t
+    return out
+
+
 def _grid_block(
     p_pad: torch.Tensor,
     w_pad: torch.Tensor,
@@ -116,28 +316,26 @@ def _grid_block(
     min_valid: int,
     degenerate_ratio: float,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Normals of a block of rows: ``p_pad (B, h + 2r, W + 2r, 3)``, ``w_pad`` its weights."""
+    """Normals of a block of rows: ``p_pad (B, h + 2r, W + 2r, 3)``, ``w_pad`` its 0/1 weights.
+
+    The windows are gathered by one ``F.unfold`` (its backward one ``fold``), so autograd sees a
+    handful of nodes, not ``window**2`` shifted slices; the covariances are centred on their
+    window's mean (two passes: accurate in float32 far from the origin)."""
     B, h, W = valid.shape
-    offsets = [(dy, dx) for dy in range(window) for dx in range(window)]
-
-    def sl(x: torch.Tensor, dy: int, dx: int) -> torch.Tensor:
-        return x[:, dy : dy + h, dx : dx + W]
-
-    count = torch.zeros(B, h, W, dtype=p_pad.dtype, device=p_pad.device)
-    s1 = torch.zeros(B, h, W, 3, dtype=p_pad.dtype, device=p_pad.device)
-    for dy, dx in offsets:  # loop over the window offsets, each a whole-block tensor op
-        wi = sl(w_pad, dy, dx)
-        count = count + wi
-        s1 = s1 + sl(p_pad, dy, dx) * wi.unsqueeze(-1)
-    mean = s1 / count.clamp_min(1.0).unsqueeze(-1)
-    cov = torch.zeros(B, h, W, 3, 3, dtype=p_pad.dtype, device=p_pad.device)
-    for dy, dx in offsets:
-        wi = sl(w_pad, dy, dx)
-        q = (sl(p_pad, dy, dx) - mean) * wi.unsqueeze(-1)
-        cov = cov + q.unsqueeze(-1) * q.unsqueeze(-2)
-    cov = cov / count.clamp_min(1.0)[..., None, None]
-    ok = valid & (count >= min_valid)
-    return _cov_normal(cov, ok, degenerate_ratio)
+    k2 = window * window
+    U = F.unfold(p_pad.permute(0, 3, 1, 2), window).reshape(B, 3, k2, h * W)
+    Wt = F.unfold(w_pad.unsqueeze(1), window)  # (B, k2, h W)
+    count = _seq_sum(Wt, 1)
+    n = count.clamp_min(1.0)
+    Wb = Wt.unsqueeze(1)
+    mean = _seq_sum(U * Wb, 2).unsqueeze(2) / n[:, None, None]
+    q = (U - mean) * Wb  # (B, 3, k2, h W)
+    I6 = torch.tensor(_I6, device=q.device)
+    J6 = torch.tensor(_J6, device=q.device)
+    c6 = _seq_sum(q.index_select(1, I6) * q.index_select(1, J6), 2) / n[:, None]  # (B, 6, h W)
+    c6 = c6.permute(0, 2, 1).reshape(B, h, W, 6)
+    ok = valid & (count.reshape(B, h, W) >= min_valid)
+    return _cov_normal(c6, ok, degenerate_ratio)
 
 
 def pca_normals_grid(
@@ -338,7 +536,9 @@ def pca_normals_points(
         m = ib.shape[1]
         nb = torch.gather(centred, 1, ib.reshape(B, m * k, 1).expand(-1, -1, 3)).reshape(B, m, k, 3)
         q = nb - nb.mean(dim=2, keepdim=True)
-        covs.append(q.transpose(-1, -2) @ q / k)
+        qi = q.index_select(-1, torch.tensor(_I6, device=q.device))
+        qj = q.index_select(-1, torch.tensor(_J6, device=q.device))
+        covs.append((qi * qj).sum(2) / k)  # (B, m, 6)
     cov = torch.cat(covs, dim=1)
     ok = torch.ones(B, N, dtype=torch.bool, device=points.device)
     n, ok = _cov_normal(cov, ok, degenerate_ratio)
