@@ -69,6 +69,21 @@ class TestReconstruct:
         assert res.depth.dtype == torch.float32
         assert len(seen) == 3 and {"energy", "ior", "level"} <= set(seen[0])
 
+    def test_stop_when_the_energy_stops_falling(self, sphere32):
+        """With ``stop_tol`` a level ends once its energy has stalled for ``stop_patience``
+        iterations: a tolerance no step can meet stops after exactly the patience."""
+        _, _, _, views = sphere32
+        seen = []
+        cfg = PNCConfig(
+            strides=(1,), iters=(12,), search_rounds=0, refine_levels=(), stop_tol=0.99,
+            stop_patience=3,
+        )  # fmt: skip
+        reconstruct(views, cfg, progress=seen.append)
+        assert len(seen) == 4  # the first step sets the best, then 3 without a 99 % fall
+        seen.clear()
+        reconstruct(views, cfg.replace(stop_tol=0.0), progress=seen.append)
+        assert len(seen) == 12
+
 
 class TestPairs:
     """Any number of view pairs in one call, each with its own image size: the same answers as
@@ -237,6 +252,8 @@ class TestBadInput:
             ({"strides": (0,), "iters": (3,)}, "strides: expected strides >= 1"),
             ({"smooth_order": 3}, "smooth_order: expected 1 or 2"),
             ({"history_every": 0}, "history_every: expected a count >= 1"),
+            ({"stop_tol": 1.0}, "stop_tol, stop_patience"),
+            ({"stop_patience": 0}, "stop_tol, stop_patience"),
         ):
             with pytest.raises(ShapeError, match=msg):
                 PNCConfig(**kw)

@@ -78,9 +78,14 @@ def sample_grid(grid: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
     return out[0, :, :, 0].T
 
 
-def _project(camera: PinholeCamera, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Pixel coordinates ``(N, 2)`` and depth ``(N,)`` of world points ``x (N, 3)``."""
-    P = camera.projection_matrices()[0].to(x)  # (3, 4) = K [R | t]; its last row gives z
+def _project(
+    camera: PinholeCamera, x: torch.Tensor, P: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pixel coordinates ``(N, 2)`` and depth ``(N,)`` of world points ``x (N, 3)``; ``P`` the
+    camera's ``(3, 4)`` projection matrix if already at hand (it is the same for every call of a
+    ray cast)."""
+    if P is None:
+        P = camera.projection_matrices()[0].to(x)  # (3, 4) = K [R | t]; its last row gives z
     xh = x @ P[:, :3].T + P[:, 3]
     z = xh[:, 2]
     zs = torch.where(z.abs() > 1e-12, z, torch.full_like(z, 1e-12))
@@ -118,12 +123,13 @@ def intersect_depth_map(
     check_shape(depth, "H W", "depth")
     Dg = depth.detach()[..., None]
     h = 1e-5
+    Pm = camera.projection_matrices()[0].to(origins)
 
     def g(t: torch.Tensor, grid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         rep = t.shape[0] // origins.shape[0]
         o_, d_ = (origins, dirs) if rep == 1 else (origins.repeat(rep, 1), dirs.repeat(rep, 1))
         x = o_ + t[:, None] * d_
-        uv, z = _project(camera, x)
+        uv, z = _project(camera, x, Pm)
         return z - sample_grid(grid, uv)[:, 0], uv
 
     with torch.no_grad():
@@ -147,7 +153,7 @@ def intersect_depth_map(
     gd, uv = g(t, depth[..., None])
     t_out = t - torch.where(ok, gd - gd.detach(), torch.zeros_like(gd)) / slope_safe
     # the hit's pixel, differentiable through t (where the other map's normals are sampled)
-    uv_out, _ = _project(camera, origins + t_out[:, None] * dirs)
+    uv_out, _ = _project(camera, origins + t_out[:, None] * dirs, Pm)
     return t_out, uv_out, ok
 
 
@@ -236,6 +242,10 @@ class PNCConfig(Settings):
       level's grid (:func:`refine_ior`): ``refine_rounds`` parabola steps starting ``refine_ior``
       wide, every profile point re-fitted for ``refine_inner`` gentle Adam iterations
       (``refine_lr_scale`` times ``lr``) from the converged depths. ``()``: off.
+    - ``stop_tol``/``stop_patience``: with ``stop_tol > 0`` every optimiser stage of a level
+      (and of every profile re-fit) stops once its energy has not fallen below ``(1 - stop_tol)``
+      times its best for ``stop_patience`` iterations (:func:`torchrecon.optim.minimize`); 0: the
+      fixed iteration counts.
     - ``denoise_window``/``denoise_degree``: the incident rays are first denoised by a masked
       local polynomial fit over this window (:meth:`RayCorrespondences.smoothed`; 0 or 1: off).
       Measured correspondences are noisy, and ray noise biases the PNC optimum toward a thicker
@@ -272,6 +282,8 @@ class PNCConfig(Settings):
     refine_inner: int = 60
     refine_ior: float = 0.01
     refine_lr_scale: float = 0.2
+    stop_tol: float = 0.0
+    stop_patience: int = 10
 
     def validate(self) -> None:
         """Refuse inconsistent settings in one line (:class:`ShapeError` naming the field).
@@ -301,6 +313,11 @@ class PNCConfig(Settings):
             raise ShapeError(f"smooth_order: expected 1 or 2, found {self.smooth_order}")
         if int(self.history_every) < 1:
             raise ShapeError(f"history_every: expected a count >= 1, found {self.history_every}")
+        if not 0.0 <= float(self.stop_tol) < 1.0 or int(self.stop_patience) < 1:
+            raise ShapeError(
+                f"stop_tol, stop_patience: expected 0 <= stop_tol < 1 and a patience >= 1, found "
+                f"{self.stop_tol} and {self.stop_patience}"
+            )
 
     @property
     def lbfgs_schedule(self) -> tuple[int, ...]:
@@ -401,7 +418,7 @@ class CoupledTerms(TensorDataclass):
         P: ``(V, H, W, 3)`` PCA normals of every view's front-point grid, P_valid ``(V, H, W)``,
             points ``(V, H, W, 3)`` the front-point grids (not batched).
         E_pnc, E_so: the energy's two parts (detached scalars; set by :func:`coupled_energy`),
-            n_terms: the number of formed terms.
+            n_terms: the number of formed terms (a scalar long tensor once the energy is set).
     """
 
     e_front: torch.Tensor
@@ -422,7 +439,7 @@ class CoupledTerms(TensorDataclass):
     points: torch.Tensor
     E_pnc: torch.Tensor | None = None
     E_so: torch.Tensor | None = None
-    n_terms: int = 0
+    n_terms: torch.Tensor | int = 0
 
     _event_dims = {"front": 1, "back": 1, "S_front": 1, "S_back": 1, "P_front": 1, "P_back": 1}
     _unbatched = ("lengths", "P", "P_valid", "points", "E_pnc", "E_so")
@@ -549,8 +566,9 @@ def coupled_energy(
     terms = coupled_terms(depths, ior, level, window, newton_iters)
     L = terms.lengths
     e_sum = _view_sum(terms.e_front, L) + _view_sum(terms.e_back, L)
-    n = int(terms.ok_front.sum()) + int(terms.ok_back.sum())
-    e_pnc = e_sum / max(level.n_fixed if level.fixed is not None else n, 1)
+    # the term count stays a tensor (no host synchronisation inside the energy)
+    n = terms.ok_front.sum() + terms.ok_back.sum()
+    e_pnc = e_sum / (max(level.n_fixed, 1) if level.fixed is not None else n.clamp_min(1))
     e_so = smoothness(depths, level.footprint, smooth_order).sum()
     terms.E_pnc = e_pnc.detach()
     terms.E_so = e_so.detach()
@@ -797,6 +815,7 @@ def _run_level(
     res = minimize(
         prob.logged_energy, groups, stages, on_stage_start=prob.freeze_masks,
         callback=on_step, record_every=cfg.history_every,
+        tol=cfg.stop_tol if cfg.stop_tol > 0 else None, patience=cfg.stop_patience,
     )  # fmt: skip
     history.extend(_pnc_record(li, stride, r) for r in res.history)
     prob.lv.unfreeze()
