@@ -14,6 +14,10 @@ then prints a table (figure, value, target), writes JSON and error-map PNGs.
 
     python tools/bench_surface.py --out bench_out/surface            # 256 x 256, all cases
     python tools/bench_surface.py --quick                            # 96 x 96, sphere only
+    python tools/bench_surface.py --shapes sphere --inputs exact --batch 8   # + time per pair
+
+``--batch N`` adds a row with the wall time per pair of ``reconstruct_pairs`` on ``N`` pairs
+(the first shape turned over a half turn, exact input) and the process's peak memory.
 """
 
 from __future__ import annotations
@@ -124,6 +128,31 @@ def run_case(shape_name: str, kind: str, size: int, cfg: PNCConfig, seed: int, o
     return met
 
 
+def run_batch(shape_name: str, size: int, cfg: PNCConfig, n_pairs: int) -> dict:
+    """Wall time per pair of :func:`reconstruct_pairs` on ``n_pairs`` front/back pairs (the
+    shape turned by ``2 pi k / n_pairs`` between pairs; exact input)."""
+    import resource
+
+    from torchrecon.surface.pnc import reconstruct_pairs
+
+    rig = SyntheticRig(width=size, height=size)
+    shape = SHAPES[shape_name]()
+    pairs = []
+    for k in range(n_pairs):
+        a = 2 * math.pi * k / max(n_pairs, 1) / 2  # front angles over a half turn
+        gts = [trace_view(shape, rig, 1.5, a0) for a0 in (a, a + math.pi)]
+        pairs.append([view_correspondences(g, rig).to(dtype=torch.float32) for g in gts])
+    c = dataclasses.replace(cfg, denoise_window=0)
+    t0 = time.perf_counter()
+    res = reconstruct_pairs(pairs, c)
+    t = time.perf_counter() - t0
+    return {
+        "shape": shape_name, "size": size, "pairs": n_pairs, "time_s": t,
+        "time_per_pair_s": t / n_pairs, "iors": [r.ior for r in res],
+        "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+    }  # fmt: skip
+
+
 def run_e2e(size: int, cfg: PNCConfig, seed: int, out: Path, n_images: int = 320) -> dict:
     """Virtual lab -> rendered frames (320 images per capture, camera noise 0.005) -> mattes
     (compressive-sensing solver of the matting stage) -> screen points -> correspondences."""
@@ -220,6 +249,12 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="bench_out/surface")
     ap.add_argument("--quick", action="store_true", help="96 x 96, sphere, exact and noisy")
     ap.add_argument("--e2e-images", type=int, default=320, help="images per matte capture")
+    ap.add_argument(
+        "--batch",
+        type=int,
+        default=0,
+        help="also time reconstruct_pairs on this many pairs (the first shape, exact input)",
+    )
     args = ap.parse_args(argv)
     if args.quick:
         args.size, args.shapes, args.inputs = 96, ["sphere"], ["exact", "noisy"]
@@ -249,6 +284,11 @@ def main(argv=None) -> int:
                 f"done {shape}/{kind}: {json.dumps({k: r[k] for k in ('depth_rmse_rel', 'aad_pca_deg', 'aad_snell_deg', 'ior', 'time_s')})}",
                 flush=True,
             )
+    batch = None
+    if args.batch > 0:
+        batch = run_batch(args.shapes[0], args.size, cfg, args.batch)
+        rows.append((f"batch of {args.batch} time_per_pair_s", batch["time_per_pair_s"], "-"))
+        rows.append((f"batch of {args.batch} peak_rss_gb", batch["peak_rss_gb"], "-"))
     print(f"\n{'figure':<42} {'value':>12}  target")
     for name, val, tgt in rows:
         print(f"{name:<42} {val:>12.5g}  {tgt}")
@@ -272,6 +312,7 @@ def main(argv=None) -> int:
             },
             "targets": TARGETS,
             "results": results,
+            "batch": batch,
             "not_run": skipped,
         },
     )
