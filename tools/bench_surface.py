@@ -249,6 +249,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="bench_out/surface")
     ap.add_argument("--quick", action="store_true", help="96 x 96, sphere, exact and noisy")
     ap.add_argument("--e2e-images", type=int, default=320, help="images per matte capture")
+    ap.add_argument("--stop-tol", type=float, default=0.0, help="PNCConfig.stop_tol (0: off)")
+    ap.add_argument("--stop-patience", type=int, default=10, help="PNCConfig.stop_patience")
     ap.add_argument(
         "--batch",
         type=int,
@@ -261,7 +263,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    cfg = PNCConfig()
+    cfg = PNCConfig(stop_tol=args.stop_tol, stop_patience=args.stop_patience)
     rows, results, skipped = [], [], []
     for shape in args.shapes:
         for kind in args.inputs:
