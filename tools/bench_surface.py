@@ -123,6 +123,7 @@ def run_case(shape_name: str, kind: str, size: int, cfg: PNCConfig, seed: int, o
     met.update(
         shape=shape_name, input=kind, size=size, diameter_m=shape.diameter, ior=res.ior,
         time_s=t_rec, trace_s=t_trace, energy=res.energy, counts=res.counts,
+        coverage=min(c for c in res.coverage() if c is not None),
     )  # fmt: skip
     _error_maps(out / f"errors_{shape_name}_{kind}.png", res, gts, f"{shape_name}, {kind} input")
     return met
@@ -233,6 +234,7 @@ def run_e2e(size: int, cfg: PNCConfig, seed: int, out: Path, n_images: int = 320
         shape="sphere(virtual lab)", input="e2e", size=size, diameter_m=0.1, ior=res.ior,
         time_s=t_rec, prep_s=t_prep, matte_s=t_matte, n_images=n_images, energy=res.energy,
         counts=res.counts, back_point_rmse_rel=math.nan,
+        coverage=min(c for c in res.coverage() if c is not None),
     )  # fmt: skip
     return met
 
@@ -281,6 +283,7 @@ def main(argv=None) -> int:
             for key in ("depth_rmse_rel", "aad_pca_deg", "aad_snell_deg", "ior_error"):
                 rows.append((f"{shape}/{kind} {key}", r[key], f"<= {tg[key]}"))
             rows.append((f"{shape}/{kind} back_point_rmse_rel", r["back_point_rmse_rel"], "-"))
+            rows.append((f"{shape}/{kind} coverage (worse view)", r["coverage"], "-"))
             rows.append((f"{shape}/{kind} time_s", r["time_s"], f"<= {TIME_TARGET_S}"))
             print(
                 f"done {shape}/{kind}: {json.dumps({k: r[k] for k in ('depth_rmse_rel', 'aad_pca_deg', 'aad_snell_deg', 'ior', 'time_s')})}",

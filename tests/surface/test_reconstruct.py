@@ -60,6 +60,10 @@ class TestReconstruct:
         assert m["ior_error"] < 0.05
         s = res.summary()
         assert s["solved_pixels"][0] == int(res.valid[0].sum())
+        for v in (0, 1):  # the share of the silhouette solved, from the counts
+            obj = int(views[v].object_mask.sum())
+            assert s["coverage"][v] == pytest.approx(int(res.valid[v].sum()) / obj)
+            assert 0.3 < s["coverage"][v] <= 1.0
 
     def test_float32_and_progress(self, sphere32):
         _, _, _, views = sphere32

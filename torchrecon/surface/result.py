@@ -183,8 +183,18 @@ class SurfaceResult:
             "iterations": (self.history[-1]["iter"] + 1) if self.history else 0,
             "elapsed_s": self.elapsed_s,
             "solved_pixels": [int(self.valid[v].sum()) for v in range(self.valid.shape[0])],
+            "coverage": self.coverage(),
             "counts": self.counts,
         }
+
+    def coverage(self) -> list[float | None]:
+        """Per view, the fraction of the silhouette (``counts["object"]``, the pixels that see the
+        object) whose front point was solved; None where the silhouette is not counted."""
+        out: list[float | None] = []
+        for c in self.counts:
+            obj = c.get("object")
+            out.append(float(c["solved"]) / obj if obj and "solved" in c else None)
+        return out
 
     # ------------------------------------------------------------------ files
     def save(self, out_dir: str | os.PathLike, ply: bool = True) -> Path:
