@@ -123,7 +123,7 @@ def run_case(shape_name: str, kind: str, size: int, cfg: PNCConfig, seed: int, o
     met.update(
         shape=shape_name, input=kind, size=size, diameter_m=shape.diameter, ior=res.ior,
         time_s=t_rec, trace_s=t_trace, energy=res.energy, counts=res.counts,
-        coverage=min(c for c in res.coverage() if c is not None),
+        coverage=min((c for c in res.coverage() if c is not None), default=math.nan),
     )  # fmt: skip
     _error_maps(out / f"errors_{shape_name}_{kind}.png", res, gts, f"{shape_name}, {kind} input")
     return met
@@ -234,7 +234,7 @@ def run_e2e(size: int, cfg: PNCConfig, seed: int, out: Path, n_images: int = 320
         shape="sphere(virtual lab)", input="e2e", size=size, diameter_m=0.1, ior=res.ior,
         time_s=t_rec, prep_s=t_prep, matte_s=t_matte, n_images=n_images, energy=res.energy,
         counts=res.counts, back_point_rmse_rel=math.nan,
-        coverage=min(c for c in res.coverage() if c is not None),
+        coverage=min((c for c in res.coverage() if c is not None), default=math.nan),
     )  # fmt: skip
     return met
 
