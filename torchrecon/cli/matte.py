@@ -67,6 +67,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=positive_int, default=None, help="torch CPU threads")
     p.add_argument("--overwrite", action="store_true", help="replace existing mattes")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--report",
+        action="store_true",
+        help="write report.html (and report_assets/) next to the mattes",
+    )
     p.set_defaults(func=run)
 
 
@@ -158,6 +163,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = matting_config(args)
     if args.threads:
         torch.set_num_threads(args.threads)
+    made = []
     for view, path in zip(views, paths):
         t0 = time.perf_counter()
         label = f"matte view {view['index']} pos {view['monitor_position']}"
@@ -182,6 +188,13 @@ def run(args: argparse.Namespace) -> int:
             name=settings_name(saved),
         )  # fmt: skip
         _report(m, cfg.solver, view, time.perf_counter() - t0, saved, len(views) > 1)
+        if args.report:
+            made.append((saved.name, m))
+    if args.report:
+        from torchrecon.report.commands import write_matte_report
+
+        rep = write_matte_report(out.parent, made, cap, {"capture": args.capture, "config": cfg})
+        print(f"matte: report -> {rep}")
     return 0
 
 

@@ -84,6 +84,7 @@ def register(subparsers) -> None:
     p.add_argument("--threads", type=positive_int, help="torch CPU threads")
     p.add_argument("--overwrite", action="store_true", help="replace an existing result")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--report", action="store_true", help="write report.html into --out")
     p.set_defaults(func=run)
 
 
@@ -215,4 +216,8 @@ def run(args) -> int:
         f"surface: ior {s['ior']:.4f}, energy {s['energy']:.3g}, solved {solved} of {valid_in} "
         f"valid px, masked {json.dumps(masked)}, {s['elapsed_s']:.1f} s -> {out}"
     )
+    if args.report:
+        from torchrecon.report.commands import write_surface_report
+
+        print(f"surface: report -> {write_surface_report(out, res, out / 'settings.json')}")
     return 0

@@ -148,9 +148,10 @@ def run(args: argparse.Namespace) -> int:
     atomic_write_bytes(out / "detections.json", res.to_json().encode())
     atomic_write_bytes(out / "detections.ply", points_ply(res))
     atomic_write_bytes(out / "cylinders.ply", cylinders_ply(res))
-    atomic_write_bytes(out / "overlay.png", overlay_png(f1, res))
+    overlay = overlay_png(f1, res)
+    atomic_write_bytes(out / "overlay.png", overlay)
     atomic_write_bytes(out / "config.yaml", dump_yaml(cfg).encode())
-    write_resolved_settings(
+    settings_path = write_resolved_settings(
         out,
         "tof",
         {"view1": args.view1, "view2": args.view2, "pose": args.pose, "config_file": cfg_path,
@@ -168,6 +169,10 @@ def run(args: argparse.Namespace) -> int:
             print(
                 f"  transparent at ({x:.3f}, {y:.3f}, {z:.3f}) m, radius {c.radius:.3f} m, height {c.height:.3f} m"
             )
+    if args.report:
+        from torchrecon.report.commands import write_tof_report
+
+        print(f"report -> {write_tof_report(out, f1, res, overlay, settings_path)}")
     return 0
 
 
@@ -196,4 +201,7 @@ def register(subparsers) -> None:
     )
     p.add_argument("--threads", type=positive_int, default=2, help="torch CPU threads")
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    p.add_argument(
+        "--report", action="store_true", help="write report.html (and report_assets/) into --out"
+    )
     p.set_defaults(func=run)
