@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import re
 
-from torchrecon.cli import main
 from tests.surface.conftest import make_scene
+from torchrecon.cli import main
 from torchrecon.surface.synthetic import view_correspondences
 
 
