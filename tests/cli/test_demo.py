@@ -6,13 +6,14 @@ import re
 
 import pytest
 
+import torchrecon.cli.demo as demo
 from torchrecon.cli import main
 from torchrecon.matting.matte import Matte
 
 
 @pytest.mark.slow
-def test_demo_end_to_end(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path), "--images", "100"]) == 0
+def test_demo_matting_end_to_end(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path), "--images", "100", "--stages", "matting"]) == 0
     text = capsys.readouterr().out
     psnr = float(re.search(r"PSNR ([\d.]+) dB inside the object", text).group(1))
     err = float(re.search(r"median screen-point error ([\d.]+) monitor px", text).group(1))
@@ -27,6 +28,41 @@ def test_demo_end_to_end(tmp_path, capsys):
         "composite.png",
     ):
         assert (tmp_path / name).is_file(), name
+    # the summary table names every figure of the stage
+    assert re.search(r"matting\s+composite PSNR inside the object \(dB\)\s+[\d.]+", text)
+
+
+@pytest.mark.slow
+def test_demo_tof_with_report(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path), "--stages", "tof", "--report", "--quiet"]) == 0
+    text = capsys.readouterr().out
+    # the example scene has two glasses; the detector finds both
+    assert re.search(r"tof\s+glasses detected\s+2 of 2", text), text
+    cm = float(re.search(r"median cylinder-centre error \(cm\)\s+([\d.]+)", text).group(1))
+    assert cm < 1.0
+    size = float(re.search(r"report: .*report.html \(([\d.]+) MB", text).group(1))
+    assert 0 < size < 20
+    html = (tmp_path / "report.html").read_text()
+    assert "ToF glass detection" in html and "Figures of merit" in html
+    for name in ("detections.json", "overlay.png", "view1.npz"):
+        assert (tmp_path / "tof" / name).is_file(), name
+
+
+def test_demo_interrupted_says_what_it_kept(tmp_path, capsys, monkeypatch):
+    def interrupted(args, out, rep, rows, kept):
+        kept.append(str(out / "tof"))
+        raise KeyboardInterrupt
+
+    monkeypatch.setitem(demo.STAGES_RUN, "tof", interrupted)
+    assert main(["demo", "--out", str(tmp_path), "--stages", "tof", "--quiet"]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted; kept:" in err and str(tmp_path / "tof") in err
+    assert "--overwrite" in err and "Traceback" not in err
+
+
+def test_demo_refuses_unknown_stages(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path), "--stages", "matting,fly"]) == 2
+    assert "expected a comma-separated list" in capsys.readouterr().err
 
 
 def test_demo_refuses_a_used_folder(tmp_path, capsys):
