@@ -68,8 +68,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="a smaller surface stage (64 x 64 px, 160 photographs per matte, half the "
-        "iterations; the full demo: 96 x 96, 320, all)",
+        help="a smaller surface stage (64 x 64 px, 160 photographs per matte, half "
+        "the optimiser iterations; the full demo: 96 x 96, 320, all)",
     )
     p.add_argument(
         "--stages",
@@ -250,13 +250,12 @@ def stage_surface(args, out: Path, rep, rows: list[dict], kept: list[str]) -> No
 
     p = SURFACE_QUICK if args.quick else SURFACE_FULL
     cfg = PNCConfig()
-    k = p["scale"]  # every iteration count: the levels, the IOR search and its refinement
+    # the levels' iterations scale; the IOR search and refinement keep theirs (halving them
+    # too left the IOR 3x further off, 0.021 against 0.007)
     cfg = dataclasses.replace(
         cfg,
-        iters=tuple(max(1, round(i * k)) for i in cfg.iters),
-        lbfgs_iters=tuple(round(i * k) for i in cfg.lbfgs_iters),
-        search_inner=max(1, round(cfg.search_inner * k)),
-        refine_inner=max(1, round(cfg.refine_inner * k)),
+        iters=tuple(max(1, round(i * p["scale"])) for i in cfg.iters),
+        lbfgs_iters=tuple(round(i * p["scale"]) for i in cfg.lbfgs_iters),
     )
     bar = _bar("mattes", 4, args.quiet, "matte")
     views, gts, n_images = _surface_inputs(p["size"], p["images"], 0, bar)

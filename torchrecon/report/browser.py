@@ -41,6 +41,7 @@ class PageCheck:
     error_text: str
     drawn: list[float] = field(default_factory=list)
     console: list[str] = field(default_factory=list)
+    attempts: int = 1
 
 
 def _flags(width: int, height: int, budget_ms: int) -> list[str]:
@@ -57,6 +58,9 @@ def _flags(width: int, height: int, budget_ms: int) -> list[str]:
     ]
 
 
+NO_WEBGL = "WebGL context could not be created"
+
+
 def check_report(
     html_path: str | os.PathLike,
     screenshot: str | os.PathLike | None = None,
@@ -64,12 +68,26 @@ def check_report(
     height: int = 1600,
     budget_ms: int = 8000,
     timeout_s: float = 120.0,
+    tries: int = 3,
 ) -> PageCheck:
     """Load ``html_path`` in headless Chromium and return :class:`PageCheck`.
+
+    Chromium's software GPU process sometimes fails to start on a heavily loaded machine (the
+    page then logs "WebGL context could not be created"): such a load is tried again, up to
+    ``tries`` times in all (:attr:`PageCheck.attempts` says how many it took).
 
     Raises:
         TorchreconError: no Chromium on ``PATH``, or it did not produce a page.
     """
+    for k in range(1, tries + 1):
+        page = _check_once(html_path, screenshot, width, height, budget_ms, timeout_s)
+        page.attempts = k
+        if NO_WEBGL not in page.error_text:
+            break
+    return page
+
+
+def _check_once(html_path, screenshot, width, height, budget_ms, timeout_s) -> PageCheck:
     exe = find_chromium()
     if exe is None:
         raise TorchreconError(
