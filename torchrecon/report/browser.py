@@ -87,6 +87,12 @@ def check_report(
     return page
 
 
+def _browser_env() -> dict[str, str]:
+    """The environment for Chromium: without ``LD_LIBRARY_PATH``, which importing OpenCV's
+    wheel points at its bundled libraries (Chromium's GPU process then cannot start)."""
+    return {k: v for k, v in os.environ.items() if k != "LD_LIBRARY_PATH"}
+
+
 def _check_once(html_path, screenshot, width, height, budget_ms, timeout_s) -> PageCheck:
     exe = find_chromium()
     if exe is None:
@@ -100,6 +106,7 @@ def _check_once(html_path, screenshot, width, height, budget_ms, timeout_s) -> P
         capture_output=True,
         text=True,
         timeout=timeout_s,
+        env=_browser_env(),
     )
     dom = run.stdout
     m = re.search(r"<body([^>]*)>", dom)
@@ -118,6 +125,7 @@ def _check_once(html_path, screenshot, width, height, budget_ms, timeout_s) -> P
             capture_output=True,
             timeout=timeout_s,
             check=False,
+            env=_browser_env(),
         )
     return PageCheck(
         images_loaded=int(ok),
