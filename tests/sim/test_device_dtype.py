@@ -108,8 +108,8 @@ class TestIntersectSphereGradients(_IntersectTester):
         assert_close(n, torch.tensor([[0.0, -1.0, 0.0]], dtype=dtype, device=device))
         assert bool(hit.all())
 
-    def test_hits_agree_across_dtypes(self, device):
-        pytest.skip("covered by TestIntersectSphere")
+    # the dtype agreement of sphere hits is the sphere tester's (same op, other inputs)
+    test_hits_agree_across_dtypes = None
 
 
 # ---------------------------------------------------------------------------- trace_rays
