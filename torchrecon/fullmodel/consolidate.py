@@ -73,6 +73,22 @@ class ConsolidateSettings(Settings):
     eps: float | None = setting(None, "smoothing of the norm at 0 (m); default 1e-3 h_max", gt=0)
 
 
+def displacement_field(
+    x0: torch.Tensor, normals: torch.Tensor | None = None
+) -> tuple[torch.Tensor, Callable[[], torch.Tensor]]:
+    """The optimised displacement of samples ``x0 (J, 3)``: one length per sample along its
+    unit normal (``normals (J, 3)``, normalised here), or a free 3D vector where ``normals`` is
+    None. Returns ``(variable, displacement)``: the leaf tensor to optimise (zeros, ``(J,)`` or
+    ``(J, 3)``) and a function giving the ``(J, 3)`` displacement from it."""
+    if normals is None:
+        var = torch.zeros_like(x0, requires_grad=True)
+        return var, lambda: var
+    n = normals.detach().to(x0)
+    n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    var = torch.zeros(x0.shape[0], dtype=x0.dtype, device=x0.device, requires_grad=True)
+    return var, lambda: var[:, None] * n
+
+
 def knn_graph(points: torch.Tensor, k: int) -> torch.Tensor:
     """The ``k`` nearest other points of every point, ``(N, 3) -> (N, k)`` int64 indices (on the
     points' device), by scipy's ``cKDTree`` on the CPU."""
@@ -208,18 +224,7 @@ def consolidate(
     neighbours = knn_graph(x0, s.n_neighbours)
     if normals is not None:
         check_shape(normals, "J 3", "normals", dims={"J": x0.shape[0]})
-        n_unit = normals.detach().to(x0) / normals.detach().to(x0).norm(
-            dim=-1, keepdim=True
-        ).clamp_min(1e-12)
-        var = torch.zeros(x0.shape[0], dtype=x0.dtype, device=x0.device, requires_grad=True)
-
-        def displacement() -> torch.Tensor:
-            return var[:, None] * n_unit
-    else:
-        var = torch.zeros_like(x0, requires_grad=True)
-
-        def displacement() -> torch.Tensor:
-            return var
+    var, displacement = displacement_field(x0, normals)
 
     history: list[dict[str, Any]] = []
     converged = False
@@ -266,5 +271,6 @@ __all__ = [
     "consolidate",
     "consolidation_energy",
     "data_weights",
+    "displacement_field",
     "knn_graph",
 ]

@@ -41,7 +41,7 @@ import torch.nn.functional as F
 
 from torchrecon.config import Settings, setting
 from torchrecon.errors import ShapeError, TorchreconError
-from torchrecon.fullmodel.consolidate import knn_graph
+from torchrecon.fullmodel.consolidate import displacement_field, knn_graph
 from torchrecon.geometry.cameras import PinholeCamera
 from torchrecon.optim import Stage, minimize
 from torchrecon.shape_check import check_shape
@@ -208,16 +208,7 @@ def silhouette_consistency(
     with torch.no_grad():
         _, z0 = _project(cams, x0)
         ell = float(z0.clamp_min(0).mean() / fmean)  # the mean footprint (m per pixel)
-    if along_normals:
-        var = torch.zeros(x0.shape[0], dtype=x0.dtype, device=x0.device, requires_grad=True)
-
-        def displacement() -> torch.Tensor:
-            return var[:, None] * n
-    else:
-        var = torch.zeros_like(x0, requires_grad=True)
-
-        def displacement() -> torch.Tensor:
-            return var
+    var, displacement = displacement_field(x0, n if along_normals else None)
 
     history: list[dict[str, Any]] = []
     converged = False
