@@ -39,6 +39,15 @@ def captured(tiny_scene_path, tmp_path_factory):
     return root, plan, cap
 
 
+@pytest.fixture(scope="module")
+def matte_path(captured):
+    """A matte of the tiny capture (default settings)."""
+    root, _, cap = captured
+    out = root / "m_named.npz"
+    assert main(["matte", str(cap), "--out", str(out), "--quiet"]) == 0
+    return out
+
+
 def _patterns_args(scene, plan) -> list[str]:
     """``torchrecon patterns`` for the tiny scene's 40-image plan."""
     return ["patterns", "--rig", str(scene), "--images", "40", "--out", str(plan), "--quiet"]
@@ -158,6 +167,41 @@ class TestMatteAndComposite:
             bad = _edited_copy(captured[2], tmp_path / f"cap_{field}", set_field)
             rc, err = _matte_error(bad, tmp_path, capsys)
             assert rc == 2 and msg in err
+
+    def test_composite_named_background_and_fit(self, captured, matte_path, capsys):
+        """A named background needs no file and equals the file of the same image; an image of
+        another aspect ratio is centre-cropped by default (not stretched), and the line says so."""
+        root, out = captured[0], matte_path
+        m = Matte.load(out)
+        comp = root / "named.npy"
+        argv = ["composite", str(out), "natural:11", "--out", str(comp), "--quiet"]
+        assert main(argv) == 0
+        assert "named background 'natural:11'" in capsys.readouterr().out
+        expected = m.composite(natural_background(64, 64, seed=11))
+        torch.testing.assert_close(torch.from_numpy(np.load(comp)), expected)
+        assert main(["composite", str(out), "checker:8", "--out", str(root / "c.npy")]) == 0
+        # a 64x128 (rows x cols) image: the default crop keeps its centre 64x64 unscaled
+        wide = natural_background(64, 128, seed=3)
+        write_image(root / "wide.png", wide, "png16")
+        capsys.readouterr()
+        argv = ["composite", str(out), str(root / "wide.png"), "--out", str(root / "w.npy")]
+        assert main([*argv, "--quiet"]) == 0
+        assert "centre-cropped from 128x64 to 64x64" in capsys.readouterr().out
+        centre = read_image(root / "wide.png")[:, 32:96]
+        torch.testing.assert_close(
+            torch.from_numpy(np.load(root / "w.npy")), m.composite(centre), atol=1e-6, rtol=0
+        )
+        assert main([*argv, "--quiet", "--overwrite", "--fit", "pad"]) == 0
+        assert "padded with black to 64x64" in capsys.readouterr().out
+        assert main([*argv, "--quiet", "--overwrite", "--fit", "stretch"]) == 0
+        assert "stretched from 128x64 to 64x64" in capsys.readouterr().out
+
+    def test_composite_unknown_background(self, matte_path, tmp_path, capsys):
+        argv = ["composite", str(matte_path), "BACKGROUND.png", "--out", str(tmp_path / "o.png")]
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert "expected an image file or a name (natural[:SEED]" in err and "\n" not in err
+        assert not (tmp_path / "o.png").exists()
 
     def test_composite_bad_matte(self, tmp_path, capsys):
         (tmp_path / "junk.npz").write_bytes(b"not a zip")
