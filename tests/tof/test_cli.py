@@ -11,7 +11,7 @@ from torchrecon.cli import main
 from torchrecon.tof.pipeline import ToFConfig, default_config_path, load_config
 
 
-def test_simulate_then_detect(tmp_path, capsys):
+def test_simulate_then_detect(tmp_path, capsys, monkeypatch):
     sim = tmp_path / "pair"
     assert (
         main(
@@ -39,7 +39,9 @@ def test_simulate_then_detect(tmp_path, capsys):
         "--threads",
         "1",
     ]
+    capsys.readouterr()
     assert main(argv) == 0
+    printed = capsys.readouterr().out.splitlines()
     doc = json.loads((out / "detections.json").read_text())
     assert doc["format"] == "torchrecon.tof_detections" and doc["version"] == 1
     transparent = [d for d in doc["detections"] if d["verdict"] == "transparent"]
@@ -64,11 +66,25 @@ def test_simulate_then_detect(tmp_path, capsys):
         for d in transparent
     )
     assert best < 0.02
+    # every printed coordinate names its frame and units
+    centres = [line for line in printed if "centre (x, y, z)" in line]
+    assert len(centres) == sum(d["cylinder"] is not None for d in transparent) >= 1
+    assert all("m (view-1 camera frame)" in line for line in centres)
+    assert any("view-1 camera frame (OpenCV: x right, y down, z forward" in ln for ln in printed)
     capsys.readouterr()
     # no silent overwrite
     assert main(argv) == 2
     assert "exists (pass --overwrite" in capsys.readouterr().err
+    # the overlay's labels are the whole verdicts, not cut
+    import cv2
+
+    labels, put = [], cv2.putText
+    monkeypatch.setattr(
+        cv2, "putText", lambda img, text, *a: labels.append(text) or put(img, text, *a)
+    )
     assert main(argv + ["--overwrite"]) == 0
+    verdicts = sorted(d["verdict"].replace("_", " ") for d in doc["detections"])
+    assert sorted(labels) == verdicts and "transparent" in labels
 
 
 def test_bad_pose_file_is_one_line(tmp_path, capsys):

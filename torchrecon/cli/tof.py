@@ -6,7 +6,7 @@ Writes into DIR:
   thresholds, the grasp cylinder, the match), the per-stage counts, format version;
 - ``detections.ply``: the reconstructed points of the transparent detections (view-1 camera
   frame), coloured per detection, and ``cylinders.ply``: the grasp cylinders as meshes;
-- ``overlay.png``: the view-1 amplitude with the candidates (green transparent, red opaque,
+- ``overlay.png``: the view-1 amplitude with the candidates labelled (green transparent, red opaque,
   grey unmatched/left the view) and the cylinders' outlines;
 - ``config.yaml``: the resolved thresholds (a ToF config, readable by ``--config``);
 - ``settings.json``: the resolved settings of the run (inputs, threads, thresholds).
@@ -36,6 +36,7 @@ OUTPUTS = (
     "config.yaml",
     "settings.json",
 )
+FRAME = "the view-1 camera frame (OpenCV: x right, y down, z forward, origin at the camera centre), metres"
 _COLORS = {
     "transparent": (60, 220, 60),
     "opaque": (60, 60, 230),
@@ -98,17 +99,14 @@ def overlay_png(frame: ToFFrame, result: DetectionResult) -> bytes:
     s = 3
     img = cv2.resize(img, None, fx=s, fy=s, interpolation=cv2.INTER_NEAREST)
     K = frame.K.detach().cpu().double().numpy()
+    font, size = cv2.FONT_HERSHEY_SIMPLEX, 0.4
     for d in result.detections:
         u, v = d.centroid_uv
-        cv2.putText(
-            img,
-            d.verdict[:5],
-            (int(u * s) - 14, int(v * s)),
-            cv2.FONT_HERSHEY_SIMPLEX,
-            0.4,
-            (255, 255, 255),
-            1,
-        )
+        label = d.verdict.replace("_", " ")  # the whole verdict, centred, kept inside the image
+        (tw, th), _ = cv2.getTextSize(label, font, size, 1)
+        x = int(np.clip(u * s - tw / 2, 0, max(img.shape[1] - tw, 0)))
+        y = int(np.clip(v * s + th / 2, th, img.shape[0] - 1))
+        cv2.putText(img, label, (x, y), font, size, (255, 255, 255), 1)
         c = d.cylinder
         if c is None:
             continue
@@ -162,13 +160,15 @@ def run(args: argparse.Namespace) -> int:
         f"{len(res.detections)} candidates, {len(res.transparent)} transparent "
         f"(stages: {', '.join(f'{k} {v}' for k, v in counts.items())}) -> {out}"
     )
-    for d in res.transparent:
-        c = d.cylinder
-        if c is not None:
-            x, y, z = (float(v) for v in c.center)
-            print(
-                f"  transparent at ({x:.3f}, {y:.3f}, {z:.3f}) m, radius {c.radius:.3f} m, height {c.height:.3f} m"
-            )
+    cyls = [d.cylinder for d in res.transparent if d.cylinder is not None]
+    if cyls:
+        print(f"  grasp cylinders, centres in {FRAME}:")
+    for c in cyls:
+        x, y, z = (float(v) for v in c.center)
+        print(
+            f"  transparent: centre (x, y, z) = ({x:.3f}, {y:.3f}, {z:.3f}) m (view-1 camera "
+            f"frame), radius {c.radius:.3f} m, height {c.height:.3f} m"
+        )
     if args.report:
         from torchrecon.report.commands import write_tof_report
 
