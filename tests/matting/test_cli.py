@@ -168,6 +168,21 @@ class TestMatteAndComposite:
             rc, err = _matte_error(bad, tmp_path, capsys)
             assert rc == 2 and msg in err
 
+    def test_summary_names_pixels_and_pixel_channels(self, captured, tmp_path, capsys):
+        """The summary counts pixels where it says pixels and pixel-channels where it says so."""
+        _, _, cap = captured
+        out = tmp_path / "m.npz"
+        assert main(["matte", str(cap), "--out", str(out), "--quiet"]) == 0
+        line = capsys.readouterr().out.strip().splitlines()[-1]
+        m = Matte.load(out)
+        s = m.summary()
+        assert s["pixels"] == m.shape[0] * m.shape[1]
+        valid = int(m.valid.sum())
+        assert f"solved {s['solved']} of {m.valid[..., 0].numel()} pixels (" in line
+        assert f"; {valid} of {m.valid.numel()} pixel-channels (3 per pixel) valid;" in line
+        assert f"invalid {int((~m.valid.all(-1)).sum())} pixels (" in line
+        assert "x 3 channels" not in line and 0 < valid < m.valid.numel()
+
     def test_composite_named_background_and_fit(self, captured, matte_path, capsys):
         """A named background needs no file and equals the file of the same image; an image of
         another aspect ratio is centre-cropped by default (not stretched), and the line says so."""
@@ -274,3 +289,25 @@ class TestMatteSettings:
         assert rc == 2 and len(err.splitlines()) == 1
         assert "pattern: unknown field 'tt' (expected one of: kind, t)" in err
         assert "missing" not in err
+
+
+def test_solve_progress_starts_after_loading():
+    """The bar's clock restarts when the solve's total is set: loading does not enter its ETA."""
+    import io
+    import time
+
+    from tqdm.auto import tqdm
+
+    from torchrecon.cli.matte import SolveProgress
+
+    bar = tqdm(desc="matte: loading frames", file=io.StringIO(), mininterval=0)
+    time.sleep(0.5)  # the loading
+    progress = SolveProgress(bar, "matte: solving")
+    progress.total = 1000
+    progress.update(100)
+    state = bar.format_dict
+    assert state["total"] == 1000 and state["n"] == 100 and bar.desc == "matte: solving"
+    assert state["elapsed"] < 0.4
+    progress.update(900)
+    assert bar.desc == "matte: solving done; flags and refit of F, rho"
+    bar.close()

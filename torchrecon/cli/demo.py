@@ -152,8 +152,8 @@ def stage_matting(args, out: Path, rep, rows: list[dict], kept: list[str]) -> No
         f"demo: scene '{scene.name}', camera {cam.width}x{cam.height}, monitor {mon.n_cols}x{mon.n_rows}"
     )
     print(f"  1. matting: {plan.n_images} photographs (measurement cost {plan.measurement_cost:.3f}), "
-          f"solved in {t_matte:.1f} s; {s['solved']} of {s['pixels']} pixel-channels solved, "
-          f"{s['invalid']} flagged invalid (dark {s['dark']}, saturated {s['saturated']}, "
+          f"solved in {t_matte:.1f} s; {s['solved']} of {s['pixels']} pixels solved, "
+          f"{s['invalid']} pixels flagged invalid (dark {s['dark']}, saturated {s['saturated']}, "
           f"residual {s['residual_flagged']})")  # fmt: skip
     print(
         f"     composite onto an unseen background: PSNR {scores['object']:.1f} dB inside the object, "

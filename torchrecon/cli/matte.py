@@ -143,6 +143,29 @@ def matting_config(args: argparse.Namespace):
     return cfg.replace(**given) if given else cfg
 
 
+class SolveProgress:
+    """A tqdm bar that (re)starts when the solve's total is known: the frames' loading is not
+    counted in its rate, so the first ETA is that of the solve (counts pixel-channels of both
+    axes, ``px-ch``); at 100 % it says that the flags and the refit of F and rho follow."""
+
+    def __init__(self, bar, desc: str) -> None:
+        self.bar, self.desc = bar, desc
+
+    @property
+    def total(self):
+        return self.bar.total
+
+    @total.setter
+    def total(self, value: int) -> None:
+        self.bar.set_description_str(self.desc, refresh=False)
+        self.bar.reset(total=value)
+
+    def update(self, n: int) -> None:
+        self.bar.update(n)
+        if self.bar.total is not None and self.bar.n >= self.bar.total:  # what runs after it
+            self.bar.set_description_str(f"{self.desc} done; flags and refit of F, rho")
+
+
 def run(args: argparse.Namespace) -> int:
     import torch
     from tqdm.auto import tqdm
@@ -167,14 +190,15 @@ def run(args: argparse.Namespace) -> int:
     for view, path in zip(views, paths):
         t0 = time.perf_counter()
         label = f"matte view {view['index']} pos {view['monitor_position']}"
-        bar = tqdm(desc=label if len(views) > 1 else "matte", unit="px", unit_scale=True,
+        desc = label if len(views) > 1 else "matte"
+        bar = tqdm(desc=f"{desc}: loading frames", unit="px-ch", unit_scale=True,
                    disable=args.quiet)  # fmt: skip
         try:
             m = extract_matte(
                 cap,
                 cfg,
                 view={k: view[k] for k in ("camera", "monitor_position", "turntable_angle")},
-                progress=bar,
+                progress=SolveProgress(bar, f"{desc}: solving"),
             )
         finally:
             bar.close()
@@ -208,10 +232,13 @@ def _report(m, solver: str, view: dict, seconds: float, path: Path, several: boo
         if several
         else ""
     )
+    channels = int(m.shape[2])
+    valid_pc, all_pc = int(m.valid.sum()), int(m.valid.numel())
     print(
-        f"matte: {vtxt}solved {s['solved']} of {s['pixels']} pixels x {m.shape[2]} channels "
-        f"({solver}, {m.meta['n_images']} images); invalid {s['invalid']} "
-        f"(dark {s['dark']}, saturated {s['saturated']}, residual {s['residual_flagged']}); "
-        f"mean residual {s['mean_residual']:.4f}; {seconds:.1f} s (solve {m.meta['solve_seconds']:.1f} s)"
-        f"{gtxt} -> {path}"
+        f"matte: {vtxt}solved {s['solved']} of {s['pixels']} pixels ({solver}, "
+        f"{m.meta['n_images']} images); {valid_pc} of {all_pc} pixel-channels "
+        f"({channels} per pixel) valid; invalid {s['invalid']} pixels (some channel dark "
+        f"{s['dark']}, saturated {s['saturated']}, residual {s['residual_flagged']}); "
+        f"mean residual {s['mean_residual']:.4f} over the valid pixel-channels; "
+        f"{seconds:.1f} s (solve {m.meta['solve_seconds']:.1f} s){gtxt} -> {path}"
     )

@@ -139,7 +139,12 @@ class Matte:
         return torch.stack([r, c], -1)
 
     def summary(self) -> dict:
-        """Counts of solved/invalid pixels (a pixel is invalid if any channel is) and residuals."""
+        """Counts of PIXELS (not pixel-channels) and the mean residual of the valid pixel-channels.
+
+        ``solved``: pixels with at least one channel that sees the monitor (not dark);
+        ``invalid``: pixels with at least one invalid channel; ``dark``, ``saturated``,
+        ``residual_flagged``, ``empty``: pixels with at least one channel so flagged.
+        """
         inv = ~self.valid.all(-1)
         fl = self.flags
         solved = ~((fl & FLAG_DARK) > 0).all(-1)
