@@ -319,3 +319,61 @@ class TestSurfaceViewsFromCapture:
         assert main(two) == 2 and "correspondence files already hold" in capsys.readouterr().err
         assert main([*base, "--views", "1,0"]) == 2  # the mattes were solved for views 0 then 1
         assert "solved for the view at 0deg, expected the view at 180deg" in capsys.readouterr().err
+
+
+class TestMatteInterrupted:
+    """Ctrl-C in ``matte``: what was kept and how to go on, status 130, no traceback; ``--resume``
+    solves only the views not finished with the same settings."""
+
+    def _count_solves(self, monkeypatch, interrupt_at: int | None = None) -> list:
+        import torchrecon.cli.matte as matte_cli
+
+        calls, solve = [], matte_cli._solve_view
+
+        def counted(*a, **k):
+            calls.append(a[4])
+            if interrupt_at is not None and len(calls) == interrupt_at:
+                raise KeyboardInterrupt
+            return solve(*a, **k)
+
+        monkeypatch.setattr(matte_cli, "_solve_view", counted)
+        return calls
+
+    def test_keeps_finished_views_and_resumes(self, four_views, tmp_path, capsys, monkeypatch):
+        root, _, _, cap = four_views
+        out = tmp_path / "m.npz"
+        base = ["matte", str(cap), "--out", str(out), *Q]
+        self._count_solves(monkeypatch, interrupt_at=3)
+        assert main(base) == 130
+        err = capsys.readouterr().err.strip()
+        kept = [tmp_path / "m.view0.pos0.npz", tmp_path / "m.view0.pos1.npz"]
+        assert f"interrupted; kept the 2 finished of 4 mattes ({kept[0]}, {kept[1]})" in err
+        assert "the same command with --resume" in err and "Traceback" not in err
+        assert len(err.splitlines()) == 1
+        assert all(p.is_file() for p in kept) and not list(tmp_path.glob("m.view1.*"))
+        assert main(base) == 2 and "--resume" in capsys.readouterr().err
+        calls = self._count_solves(monkeypatch)
+        assert main([*base, "--resume"]) == 0
+        assert calls == [tmp_path / "m.view1.pos0.npz", tmp_path / "m.view1.pos1.npz"]
+        assert f"matte: kept {kept[0]} (finished before with the same settings)" in (
+            capsys.readouterr().out
+        )
+        for v in (0, 1):  # the same mattes as one uninterrupted run
+            for p in (0, 1):
+                name = f"m.view{v}.pos{p}.npz"
+                a, b = Matte.load(tmp_path / name), Matte.load(root / name)
+                assert torch.equal(a.F, b.F) and torch.equal(a.row_w, b.row_w)
+        # other settings: nothing is kept
+        calls = self._count_solves(monkeypatch)
+        assert main([*base, "--resume", "--groups", "1"]) == 0
+        assert len(calls) == 4
+        assert "again (unfinished, or made with other settings)" in capsys.readouterr().out
+
+    def test_interrupted_before_any_matte(self, four_views, tmp_path, capsys, monkeypatch):
+        _, _, _, cap = four_views
+        self._count_solves(monkeypatch, interrupt_at=1)
+        argv = ["matte", str(cap), "--out", str(tmp_path / "m.npz"), "--views", "0"]
+        assert main([*argv, "--monitor-position", "0", *Q]) == 130
+        err = capsys.readouterr().err
+        assert "interrupted; kept nothing" in err and "Traceback" not in err
+        assert not list(tmp_path.iterdir())

@@ -66,6 +66,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--threads", type=positive_int, default=None, help="torch CPU threads")
     p.add_argument("--overwrite", action="store_true", help="replace existing mattes")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the mattes an interrupted run finished with the same settings and solve "
+        "only the others",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument(
         "--report",
@@ -168,58 +174,118 @@ class SolveProgress:
 
 def run(args: argparse.Namespace) -> int:
     import torch
-    from tqdm.auto import tqdm
 
     from torchrecon.capture.format import Capture
-    from torchrecon.config import write_resolved_settings
     from torchrecon.errors import TorchreconError
-    from torchrecon.matting.matte import extract_matte
+    from torchrecon.matting.matte import Matte
 
     out = args.out if args.out.suffix == ".npz" else args.out.with_name(args.out.name + ".npz")
     cap = Capture.open(args.capture)
     views = selected_views(cap.manifest, args, f"capture {args.capture}")
     paths = matte_paths(out, views, len(cap.manifest.cameras))
-    existing = [str(p) for p in paths if p.exists()]
-    if existing and not args.overwrite:
-        more = f" (and {len(existing) - 1} more)" if len(existing) > 1 else ""
-        raise TorchreconError(f"output {existing[0]}{more} exists; pass --overwrite to replace it")
     cfg = matting_config(args)
+    done = finished_mattes(paths, cfg) if args.resume and not args.overwrite else set()
+    existing = [str(p) for p in paths if p.exists() and p not in done]
+    if existing and not args.overwrite and not args.resume:
+        more = f" (and {len(existing) - 1} more)" if len(existing) > 1 else ""
+        raise TorchreconError(
+            f"output {existing[0]}{more} exists; pass --overwrite to replace it "
+            "(or --resume to keep the mattes finished with the same settings)"
+        )
     if args.threads:
         torch.set_num_threads(args.threads)
     made = []
-    for view, path in zip(views, paths):
-        t0 = time.perf_counter()
-        label = f"matte view {view['index']} pos {view['monitor_position']}"
-        desc = label if len(views) > 1 else "matte"
-        bar = tqdm(desc=f"{desc}: loading frames", unit="px-ch", unit_scale=True,
-                   disable=args.quiet)  # fmt: skip
-        try:
-            m = extract_matte(
-                cap,
-                cfg,
-                view={k: view[k] for k in ("camera", "monitor_position", "turntable_angle")},
-                progress=SolveProgress(bar, f"{desc}: solving"),
-            )
-        finally:
-            bar.close()
-        m.meta["view"] = dict(view, turntable_angle_deg=math.degrees(view["turntable_angle"]))
-        saved = m.save(path)
-        write_resolved_settings(
-            path.parent,
-            "matte",
-            {"capture": args.capture, "out": saved, "view": m.meta["view"],
-             "threads": args.threads, "config": cfg},
-            name=settings_name(saved),
-        )  # fmt: skip
-        _report(m, cfg.solver, view, time.perf_counter() - t0, saved, len(views) > 1)
-        if args.report:
-            made.append((saved.name, m))
+    kept: list[Path] = []
+    try:
+        for view, path in zip(views, paths):
+            if path in done:
+                print(f"matte: kept {path} (finished before with the same settings)")
+                kept.append(path)
+                if args.report:
+                    made.append((path.name, Matte.load(path)))
+                continue
+            if args.resume and path.exists():
+                print(f"matte: solving {path} again (unfinished, or made with other settings)")
+            m = _solve_view(args, cap, cfg, view, path, len(views))
+            kept.append(path)
+            if args.report:
+                made.append((path.name, m))
+    except KeyboardInterrupt:
+        import sys
+
+        what = (
+            f"the {len(kept)} finished of {len(paths)} mattes ({', '.join(map(str, kept))})"
+            if kept
+            else "nothing (a matte is written whole, once its view is solved)"
+        )
+        print(
+            f"\ntorchrecon matte: interrupted; kept {what}; run the same command with --resume "
+            "to solve only the others",
+            file=sys.stderr,
+        )
+        return 130
     if args.report:
         from torchrecon.report.commands import write_matte_report
 
         rep = write_matte_report(out.parent, made, cap, {"capture": args.capture, "config": cfg})
         print(f"matte: report -> {rep}")
     return 0
+
+
+def finished_mattes(paths: list[Path], cfg) -> set[Path]:
+    """The mattes of ``paths`` that a run with the settings ``cfg`` finished: the matte and its
+    settings file exist and the settings record the same :class:`MattingConfig`."""
+    from torchrecon.config import read_resolved_settings
+    from torchrecon.errors import TorchreconError
+    from torchrecon.matting.config import MattingConfig
+
+    done = set()
+    for path in paths:
+        spath = path.with_name(settings_name(path))
+        if not (path.is_file() and spath.is_file()):
+            continue
+        try:
+            doc = read_resolved_settings(spath)
+            same = MattingConfig.from_dict(doc["settings"]["config"]) == cfg
+        except (TorchreconError, KeyError, TypeError):
+            same = False
+        if same:
+            done.add(path)
+    return done
+
+
+def _solve_view(args, cap, cfg, view: dict, path: Path, n_views: int):
+    """Solve, save and summarise the matte of one view; returns it."""
+    from tqdm.auto import tqdm
+
+    from torchrecon.config import write_resolved_settings
+    from torchrecon.matting.matte import extract_matte
+
+    t0 = time.perf_counter()
+    label = f"matte view {view['index']} pos {view['monitor_position']}"
+    desc = label if n_views > 1 else "matte"
+    bar = tqdm(desc=f"{desc}: loading frames", unit="px-ch", unit_scale=True,
+               disable=args.quiet)  # fmt: skip
+    try:
+        m = extract_matte(
+            cap,
+            cfg,
+            view={k: view[k] for k in ("camera", "monitor_position", "turntable_angle")},
+            progress=SolveProgress(bar, f"{desc}: solving"),
+        )
+    finally:
+        bar.close()
+    m.meta["view"] = dict(view, turntable_angle_deg=math.degrees(view["turntable_angle"]))
+    saved = m.save(path)
+    write_resolved_settings(
+        path.parent,
+        "matte",
+        {"capture": args.capture, "out": saved, "view": m.meta["view"],
+         "threads": args.threads, "config": cfg},
+        name=settings_name(saved),
+    )  # fmt: skip
+    _report(m, cfg.solver, view, time.perf_counter() - t0, saved, n_views > 1)
+    return m
 
 
 def _report(m, solver: str, view: dict, seconds: float, path: Path, several: bool) -> None:
