@@ -39,6 +39,15 @@ def captured(tiny_scene_path, tmp_path_factory):
     return root, plan, cap
 
 
+@pytest.fixture(scope="module")
+def matte_path(captured):
+    """A matte of the tiny capture (default settings)."""
+    root, _, cap = captured
+    out = root / "m_named.npz"
+    assert main(["matte", str(cap), "--out", str(out), "--quiet"]) == 0
+    return out
+
+
 def _patterns_args(scene, plan) -> list[str]:
     """``torchrecon patterns`` for the tiny scene's 40-image plan."""
     return ["patterns", "--rig", str(scene), "--images", "40", "--out", str(plan), "--quiet"]
@@ -159,6 +168,56 @@ class TestMatteAndComposite:
             rc, err = _matte_error(bad, tmp_path, capsys)
             assert rc == 2 and msg in err
 
+    def test_summary_names_pixels_and_pixel_channels(self, captured, tmp_path, capsys):
+        """The summary counts pixels where it says pixels and pixel-channels where it says so."""
+        _, _, cap = captured
+        out = tmp_path / "m.npz"
+        assert main(["matte", str(cap), "--out", str(out), "--quiet"]) == 0
+        line = capsys.readouterr().out.strip().splitlines()[-1]
+        m = Matte.load(out)
+        s = m.summary()
+        assert s["pixels"] == m.shape[0] * m.shape[1]
+        valid = int(m.valid.sum())
+        assert f"solved {s['solved']} of {m.valid[..., 0].numel()} pixels (" in line
+        assert f"; {valid} of {m.valid.numel()} pixel-channels (3 per pixel) valid;" in line
+        assert f"invalid {int((~m.valid.all(-1)).sum())} pixels (" in line
+        assert "x 3 channels" not in line and 0 < valid < m.valid.numel()
+
+    def test_composite_named_background_and_fit(self, captured, matte_path, capsys):
+        """A named background needs no file and equals the file of the same image; an image of
+        another aspect ratio is centre-cropped by default (not stretched), and the line says so."""
+        root, out = captured[0], matte_path
+        m = Matte.load(out)
+        comp = root / "named.npy"
+        argv = ["composite", str(out), "natural:11", "--out", str(comp), "--quiet"]
+        assert main(argv) == 0
+        assert "named background 'natural:11'" in capsys.readouterr().out
+        expected = m.composite(natural_background(64, 64, seed=11))
+        torch.testing.assert_close(torch.from_numpy(np.load(comp)), expected)
+        assert main(["composite", str(out), "checker:8", "--out", str(root / "c.npy")]) == 0
+        # a 64x128 (rows x cols) image: the default crop keeps its centre 64x64 unscaled
+        wide = natural_background(64, 128, seed=3)
+        write_image(root / "wide.png", wide, "png16")
+        capsys.readouterr()
+        argv = ["composite", str(out), str(root / "wide.png"), "--out", str(root / "w.npy")]
+        assert main([*argv, "--quiet"]) == 0
+        assert "centre-cropped from 128x64 to 64x64" in capsys.readouterr().out
+        centre = read_image(root / "wide.png")[:, 32:96]
+        torch.testing.assert_close(
+            torch.from_numpy(np.load(root / "w.npy")), m.composite(centre), atol=1e-6, rtol=0
+        )
+        assert main([*argv, "--quiet", "--overwrite", "--fit", "pad"]) == 0
+        assert "padded with black to 64x64" in capsys.readouterr().out
+        assert main([*argv, "--quiet", "--overwrite", "--fit", "stretch"]) == 0
+        assert "stretched from 128x64 to 64x64" in capsys.readouterr().out
+
+    def test_composite_unknown_background(self, matte_path, tmp_path, capsys):
+        argv = ["composite", str(matte_path), "BACKGROUND.png", "--out", str(tmp_path / "o.png")]
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert "expected an image file or a name (natural[:SEED]" in err and "\n" not in err
+        assert not (tmp_path / "o.png").exists()
+
     def test_composite_bad_matte(self, tmp_path, capsys):
         (tmp_path / "junk.npz").write_bytes(b"not a zip")
         write_image(tmp_path / "bg.png", np.zeros((4, 4, 3), np.float32), "png8")
@@ -230,3 +289,25 @@ class TestMatteSettings:
         assert rc == 2 and len(err.splitlines()) == 1
         assert "pattern: unknown field 'tt' (expected one of: kind, t)" in err
         assert "missing" not in err
+
+
+def test_solve_progress_starts_after_loading():
+    """The bar's clock restarts when the solve's total is set: loading does not enter its ETA."""
+    import io
+    import time
+
+    from tqdm.auto import tqdm
+
+    from torchrecon.cli.matte import SolveProgress
+
+    bar = tqdm(desc="matte: loading frames", file=io.StringIO(), mininterval=0)
+    time.sleep(0.5)  # the loading
+    progress = SolveProgress(bar, "matte: solving")
+    progress.total = 1000
+    progress.update(100)
+    state = bar.format_dict
+    assert state["total"] == 1000 and state["n"] == 100 and bar.desc == "matte: solving"
+    assert state["elapsed"] < 0.4
+    progress.update(900)
+    assert bar.desc == "matte: solving done; flags and refit of F, rho"
+    bar.close()
