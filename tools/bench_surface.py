@@ -157,10 +157,9 @@ def run_batch(shape_name: str, size: int, cfg: PNCConfig, n_pairs: int) -> dict:
 def run_e2e(size: int, cfg: PNCConfig, seed: int, out: Path, n_images: int = 320) -> dict:
     """Virtual lab -> rendered frames (320 images per capture, camera noise 0.005) -> mattes
     (compressive-sensing solver of the matting stage) -> screen points -> correspondences."""
-    from torchrecon.matting.matte import extract_matte_from_frames
     from torchrecon.matting.plan import make_plan
     from torchrecon.sim import load_scene
-    from torchrecon.surface.correspondences import RayCorrespondences
+    from torchrecon.surface.matted_views import matted_views
 
     root = Path(__file__).resolve().parents[1]
     scene = load_scene(
@@ -172,55 +171,11 @@ def run_e2e(size: int, cfg: PNCConfig, seed: int, out: Path, n_images: int = 320
             }
         },
     )  # fmt: skip
-    axp = torch.tensor([0.0, 0.0, 0.1], dtype=torch.float64)
-    axd = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
     mon = scene.rig.monitor
     plan = make_plan(mon.n_rows, mon.n_cols, n_images, regions=4, seed=7)
-    views, gts = [], []
     t0 = time.perf_counter()
-    t_matte = 0.0
-    for vi, a in enumerate((0.0, math.pi)):
-        T_obj_world = torch.linalg.inv(scene.rig.turntable.transform(a, axp))
-        mattes, trs = [], []
-        for k in (0, 1):
-            tr = scene.trace(0, k, a)
-            gen = torch.Generator().manual_seed(seed * 100 + vi * 10 + k)
-            blank = torch.zeros(1, tr.monitor.n_rows, 3)
-            noise = scene.noise_sigma
-            black = tr.render_lines(blank, "row", noise, gen)[0]
-            white = tr.render_lines(blank + 1.0, "row", noise, gen)[0]
-            rows = tr.render_lines(plan.line_values("row", tr.monitor.gamma, 8), "row", noise, gen)
-            cols = tr.render_lines(plan.line_values("col", tr.monitor.gamma, 8), "col", noise, gen)
-            t1 = time.perf_counter()
-            mattes.append(
-                extract_matte_from_frames(black, white, rows, cols, plan, gamma=tr.monitor.gamma)
-            )
-            t_matte += time.perf_counter() - t1
-            del black, white, rows, cols
-            trs.append(tr)
-        cam = trs[0].camera.to(dtype=torch.float64)
-        v = RayCorrespondences.from_mattes(
-            mattes[0],
-            mattes[1],
-            cam,
-            trs[0].monitor,
-            trs[0].monitor.T_world_monitor,
-            trs[1].monitor.T_world_monitor,
-            T_obj_world=T_obj_world,
-            turntable_angle=a,
-            axis_point=axp,
-            axis_dir=axd,
-        )  # fmt: skip  (the silhouette comes from the mattes, as it would in a lab)
-        views.append(v.to(dtype=torch.float32))
-        g = trs[0]
-        R = T_obj_world[:3, :3].to(torch.float32)
-        gts.append(
-            {
-                "depth": g.depth.float(),
-                "normal": g.front_normal.float() @ R.T,
-                "valid": g.hit & (g.n_interfaces == 2) & ~g.tir,
-            }
-        )
+    mv = matted_views(scene, plan, seed)
+    views, gts, t_matte = mv.views, mv.ground_truth, mv.matte_seconds
     t_prep = time.perf_counter() - t0
     t0 = time.perf_counter()
     res = reconstruct(views, cfg)

@@ -186,12 +186,10 @@ def stage_matting(args, out: Path, rep, rows: list[dict], kept: list[str]) -> No
 def _surface_inputs(size: int, n_images: int, seed: int, bar):
     """Four mattes of the virtual lab's sphere (front and back view, monitor near and far),
     their ray correspondences and the true surfaces."""
-    import torch
 
-    from torchrecon.matting.matte import extract_matte_from_frames
     from torchrecon.matting.plan import make_plan
     from torchrecon.sim import load_scene
-    from torchrecon.surface import RayCorrespondences
+    from torchrecon.surface.matted_views import matted_views
 
     scene = load_scene(
         SURFACE_SCENE,
@@ -199,44 +197,10 @@ def _surface_inputs(size: int, n_images: int, seed: int, bar):
                  "turntable": {"axis_point": [0, 0, 0.1], "axis_dir": [0, 0, 1],
                                "angles": [0.0, math.pi]}}},
     )  # fmt: skip
-    axp = torch.tensor([0.0, 0.0, 0.1], dtype=torch.float64)
-    axd = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
     mon = scene.rig.monitor
     plan = make_plan(mon.n_rows, mon.n_cols, n_images, regions=4, seed=7)
-    views, gts = [], []
-    for vi, a in enumerate((0.0, math.pi)):
-        T_obj_world = torch.linalg.inv(scene.rig.turntable.transform(a, axp))
-        mattes, trs = [], []
-        for k in (0, 1):
-            tr = scene.trace(0, k, a)
-            gen = torch.Generator().manual_seed(seed * 100 + vi * 10 + k)
-            blank = torch.zeros(1, tr.monitor.n_rows, 3)
-            noise = scene.noise_sigma
-            black = tr.render_lines(blank, "row", noise, gen)[0]
-            white = tr.render_lines(blank + 1.0, "row", noise, gen)[0]
-            rows = tr.render_lines(plan.line_values("row", tr.monitor.gamma, 8), "row", noise, gen)
-            cols = tr.render_lines(plan.line_values("col", tr.monitor.gamma, 8), "col", noise, gen)
-            mattes.append(
-                extract_matte_from_frames(black, white, rows, cols, plan, gamma=tr.monitor.gamma)
-            )
-            trs.append(tr)
-            bar.update(1)
-        cam = trs[0].camera.to(dtype=torch.float64)
-        v = RayCorrespondences.from_mattes(
-            mattes[0], mattes[1], cam, trs[0].monitor, trs[0].monitor.T_world_monitor,
-            trs[1].monitor.T_world_monitor, T_obj_world=T_obj_world, turntable_angle=a,
-            axis_point=axp, axis_dir=axd,
-        )  # fmt: skip
-        views.append(v.to(dtype=torch.float32))
-        g = trs[0]
-        R = T_obj_world[:3, :3].to(torch.float32)
-        gts.append(
-            {
-                "depth": g.depth.float(),
-                "normal": g.front_normal.float() @ R.T,
-                "valid": g.hit & (g.n_interfaces == 2) & ~g.tir,
-            }
-        )
+    mv = matted_views(scene, plan, seed, progress=bar.update)
+    views, gts = mv.views, mv.ground_truth
     return views, gts, plan.n_images
 
 
