@@ -181,3 +181,18 @@ def positive_float(text: str) -> float:
 def nonnegative_float(text: str) -> float:
     """An argparse type: a finite number >= 0 (noise levels)."""
     return _number(text, float, "a number >= 0", lambda v: 0 <= v < float("inf"))
+
+
+# ----------------------------------------------------------------------- settings overrides
+def add_overrides_option(p: argparse.ArgumentParser, what: str, example: str) -> None:
+    """``--set KEY=VALUE`` (repeatable, into ``args.overrides``): override a field of ``what``
+    (e.g. ``"PNCConfig"``); the settings layer (:func:`torchrecon.config.parse_overrides`) reads
+    VALUE as YAML and names a wrong key as an override, not as the file's."""
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help=f"override a {what} field, e.g. --set {example} (VALUE is YAML); repeatable",
+    )

@@ -7,7 +7,7 @@ import math
 import time
 from pathlib import Path
 
-from torchrecon.cli._args import VIEWS_HELP, parse_views, positive_int
+from torchrecon.cli._args import VIEWS_HELP, add_overrides_option, parse_views, positive_int
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -56,14 +56,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--config", type=Path, default=None, help="YAML file of MattingConfig fields (docs)"
     )
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a MattingConfig field, e.g. --set residual_factor=8 (VALUE is YAML)",
-    )
+    add_overrides_option(p, "MattingConfig", "residual_factor=8")
     p.add_argument("--threads", type=positive_int, default=None, help="torch CPU threads")
     p.add_argument("--overwrite", action="store_true", help="replace existing mattes")
     p.add_argument(
@@ -275,7 +268,7 @@ def _solve_view(args, cap, cfg, view: dict, path: Path, n_views: int):
         )
     finally:
         bar.close()
-    m.meta["view"] = dict(view, turntable_angle_deg=math.degrees(view["turntable_angle"]))
+    m.meta["view"]["index"] = view["index"]  # extract_matte records the rest
     saved = m.save(path)
     write_resolved_settings(
         path.parent,

@@ -6,7 +6,13 @@ import argparse
 import time
 from pathlib import Path
 
-from torchrecon.cli._args import VIEWS_HELP, nonnegative_float, parse_indices, parse_views
+from torchrecon.cli._args import (
+    VIEWS_HELP,
+    add_overrides_option,
+    nonnegative_float,
+    parse_indices,
+    parse_views,
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -57,14 +63,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="camera noise seed")
     p.add_argument("--no-ground-truth", action="store_true", help="do not write OUT/ground_truth/")
     p.add_argument("--overwrite", action="store_true", help="replace an existing capture in OUT")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a scene field, e.g. --set rig.camera.width=64 (VALUE is YAML); repeatable",
-    )
+    add_overrides_option(p, "scene", "rig.camera.width=64")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 

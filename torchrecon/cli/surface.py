@@ -25,6 +25,7 @@ import torch
 from torchrecon.cli._args import (
     VIEWS_HELP,
     ViewSelection,
+    add_overrides_option,
     nonnegative_float,
     nonnegative_int,
     parse_views,
@@ -62,14 +63,7 @@ def register(subparsers) -> None:
     )
     p.add_argument("--camera", type=int, default=0, help="camera index in the capture (mattes)")
     p.add_argument("--config", help="YAML/JSON file of PNCConfig fields")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a PNCConfig field, e.g. --set smooth_weight=1e-4 (VALUE is YAML); repeatable",
-    )
+    add_overrides_option(p, "PNCConfig", "smooth_weight=1e-4")
     p.add_argument("--ior-init", type=float, help="starting refractive index")
     p.add_argument("--fixed-ior", action="store_true", help="keep the IOR at --ior-init")
     p.add_argument("--init", choices=("inflate", "slab"), help="initial surfaces")

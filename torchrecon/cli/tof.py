@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from torchrecon.cli._args import positive_int
+from torchrecon.cli._args import add_overrides_option, positive_int
 from torchrecon.config import dump_yaml, parse_overrides, write_resolved_settings
 from torchrecon.fileio import atomic_write_bytes, encode_ply
 from torchrecon.tof.pipeline import DetectionResult, default_config_path, detect, load_config
@@ -191,14 +191,7 @@ def register(subparsers) -> None:
     p.add_argument(
         "--config", default=None, help="thresholds YAML (default configs/tof/thresholds.yaml)"
     )
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a setting, e.g. --set checks.offset=2.5 (VALUE is YAML); repeatable",
-    )
+    add_overrides_option(p, "ToF settings", "checks.offset=2.5")
     p.add_argument("--threads", type=positive_int, default=2, help="torch CPU threads")
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     p.add_argument(

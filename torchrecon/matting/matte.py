@@ -578,6 +578,23 @@ def _pattern_key(pat: dict, where: str) -> tuple:
     return (kind, convert(pat[name], tp, where, name))
 
 
+def first_view(manifest) -> dict:
+    """The view of a capture's first frame: ``{"camera", "monitor_position",
+    "turntable_angle"}`` (what :func:`extract_matte` solves when no view is named).
+
+    Raises:
+        FormatError: the capture has no frames.
+    """
+    if not manifest.frames:
+        raise FormatError("capture.json: expected frames, found none")
+    f0 = manifest.frames[0]
+    return {
+        "camera": f0.camera,
+        "monitor_position": f0.monitor_position,
+        "turntable_angle": f0.turntable_angle,
+    }
+
+
 def sort_capture_frames(manifest, plan: CapturePlan, view: dict | None = None) -> dict:
     """Map the plan's frames onto a manifest's frame records.
 
@@ -598,12 +615,7 @@ def sort_capture_frames(manifest, plan: CapturePlan, view: dict | None = None) -
     if not frames:
         raise FormatError("capture.json: expected frames, found none")
     if view is None:
-        f0 = frames[0]
-        view = {
-            "camera": f0.camera,
-            "monitor_position": f0.monitor_position,
-            "turntable_angle": f0.turntable_angle,
-        }
+        view = first_view(manifest)
     sel = [
         i
         for i, f in enumerate(frames)
@@ -710,13 +722,7 @@ def extract_matte(
             f"{cap.root}/capture.json: expected a 'patterns' field (the capture plan), found none"
         )
     plan = CapturePlan.from_json(man.patterns, where=f"{cap.root}/capture.json: patterns")
-    if view is None and man.frames:  # the first frame's view, recorded in the matte
-        f0 = man.frames[0]
-        view = {
-            "camera": f0.camera,
-            "monitor_position": f0.monitor_position,
-            "turntable_angle": f0.turntable_angle,
-        }
+    view = view if view is not None else first_view(man)  # recorded in the matte
     pos = sort_capture_frames(man, plan, view)
     t0 = time.perf_counter()
     black, white = cap.frame(pos["black"]), cap.frame(pos["white"])
