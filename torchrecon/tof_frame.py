@@ -36,7 +36,7 @@ import torch
 
 from torchrecon.config import check_header
 from torchrecon.errors import FormatError, ShapeError
-from torchrecon.fileio import atomic_write_bytes
+from torchrecon.fileio import atomic_write_bytes, atomic_write_json
 from torchrecon.shape_check import check_shape
 
 FRAME_FORMAT = "torchrecon.tof_frame"
@@ -179,7 +179,7 @@ def save_pose(path: str | os.PathLike, T_view1_view2: torch.Tensor) -> Path:
         "version": POSE_VERSION,
         "T_view1_view2": T_view1_view2.detach().cpu().double().tolist(),
     }
-    _atomic_write(path, lambda f: f.write(json.dumps(doc, indent=1).encode()))
+    atomic_write_json(path, doc)
     return path
 
 

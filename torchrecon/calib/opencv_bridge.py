@@ -41,13 +41,8 @@ def gray_u8(image: torch.Tensor | np.ndarray, name: str = "image") -> np.ndarray
 
 
 def se3_from_opencv(R: np.ndarray, t: np.ndarray) -> torch.Tensor:
+    """``(4, 4)`` float64 pose from an OpenCV rotation ``(3, 3)`` and translation ``(3,)``."""
     T = torch.eye(4, dtype=torch.float64)
     T[:3, :3] = torch.from_numpy(np.asarray(R, dtype=np.float64))
     T[:3, 3] = torch.from_numpy(np.asarray(t, dtype=np.float64).reshape(3))
     return T
-
-
-def rvec_tvec_from_se3(T: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
-    Tn = T.detach().cpu().double().numpy()
-    rvec, _ = opencv().Rodrigues(Tn[:3, :3])
-    return rvec, Tn[:3, 3].reshape(3, 1)

@@ -65,17 +65,6 @@ def _rigid_matrix(value: Any, where: str) -> torch.Tensor:
     return T
 
 
-def _vec3(value: Any, where: str) -> list[float]:
-    if (
-        not isinstance(value, list)
-        or len(value) != 3
-        or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)
-        or not all(math.isfinite(x) for x in value)
-    ):
-        raise FormatError(f"{where}: expected 3 finite numbers, found {value!r}")
-    return [float(x) for x in value]
-
-
 def _require(d: dict, key: str, kind: type | tuple[type, ...], where: str) -> Any:
     """``d[key]`` checked (and converted) by the settings layer; ``(int, float)`` means a number."""
     if key not in d:

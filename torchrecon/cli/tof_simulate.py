@@ -8,16 +8,16 @@ frame, height and radius), ready for ``torchrecon tof``.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import torch
 
 from torchrecon.cli._args import positive_int
 from torchrecon.config import write_resolved_settings
+from torchrecon.fileio import atomic_write_json
 from torchrecon.geometry.transforms import se3_inverse, transform_points
 from torchrecon.sim.tof import load_tof_scene, random_scene, robot_views
-from torchrecon.tof_frame import _atomic_write, save_pose
+from torchrecon.tof_frame import save_pose
 
 OUTPUTS = ("view1.npz", "view2.npz", "pose.json", "ground_truth.json", "settings.json")
 
@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
             )
         objs.append(entry)
     doc = {"scene": scene.name, "T_world_view1": T1.tolist(), "objects": objs}
-    _atomic_write(out / "ground_truth.json", lambda f: f.write(json.dumps(doc, indent=1).encode()))
+    atomic_write_json(out / "ground_truth.json", doc)
     write_resolved_settings(
         out,
         "simulate-tof",

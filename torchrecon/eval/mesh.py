@@ -89,14 +89,6 @@ def _check_mesh(mesh, name: str) -> None:
         raise ShapeError(f"{name}: expected finite vertex coordinates, found NaN/Inf")
 
 
-def _sample(mesh, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """``n`` area-uniform samples ``(n, 3)`` of ``mesh`` and their face normals ``(n, 3)``."""
-    import trimesh
-
-    points, face = trimesh.sample.sample_surface(mesh, n, seed=seed)
-    return np.asarray(points, dtype=np.float64), np.asarray(mesh.face_normals[face])
-
-
 def surface_distance(
     points: np.ndarray, mesh, n_samples: int | None = None, seed: int = 0
 ) -> tuple[np.ndarray, np.ndarray]:
