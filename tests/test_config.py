@@ -339,3 +339,13 @@ class TestCheckedCall:
             checked_call(self.make, {"center": [1, 2], "radius": True}, "w")
         with pytest.raises(FormatError, match="^w: expected a mapping, found list"):
             checked_call(self.make, [], "w")  # type: ignore[arg-type]
+
+
+def test_check_catches_a_field_changed_after_construction():
+    """``check()`` re-runs the bounds and ``validate()`` that construction ran, so a stage can
+    refuse settings a caller set by hand afterwards."""
+    s = Inner()
+    s.check()
+    s.width = 0
+    with pytest.raises(FormatError, match="'width': expected >= 1, found 0"):
+        s.check()

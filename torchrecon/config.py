@@ -379,6 +379,11 @@ class Settings:
 
     # ------------------------------------------------------------------ validation
     def __post_init__(self) -> None:
+        self.check()
+
+    def check(self) -> None:
+        """The bounds of every field and :meth:`validate`: run on construction, and by a stage
+        again before it uses settings a caller may have changed since (``cfg.x = ...``)."""
         where = _WHERE.get() or type(self).__name__
         for f in dataclasses.fields(self):  # type: ignore[arg-type]
             msg = _bounds_error(f, getattr(self, f.name))

@@ -1066,7 +1066,7 @@ def reconstruct(
     from torchrecon.surface.result import SurfaceResult
 
     cfg = config or PNCConfig()
-    cfg.validate()
+    cfg.check()
     t_start = time.perf_counter()
     views = _prepare_views(views, cfg)
     D_prev, radius = _start_depths(views, cfg, init_depths)
@@ -1121,7 +1121,7 @@ def reconstruct_pairs(
         ``P`` :class:`~torchrecon.surface.result.SurfaceResult` s, in the order of ``pairs``.
     """
     cfg = config or PNCConfig()
-    cfg.validate()
+    cfg.check()
     if init_depths is not None and len(init_depths) != len(pairs):
         raise ShapeError(
             f"init_depths: expected one entry per pair ({len(pairs)}), found {len(init_depths)}"
