@@ -21,6 +21,7 @@ from torchrecon.calib import (
     monitor_pose,
     monitor_rc_to_metric,
     rigid_from_points,
+    samples,
     turntable_axis,
 )
 from torchrecon.capture.rig import RigFile, apply_to_capture
@@ -40,37 +41,9 @@ def _pose(rvec, tvec) -> np.ndarray:
     return T
 
 
-_RAYS: dict = {}
-
-
 def render_plane(texture, tex_from_plane, T_cam_plane, K, dist, w=W, h=H, ss=2):
-    """Photo of a textured plane: for every (supersampled) pixel undistort, intersect the plane
-    z = 0 of T_cam_plane, look the texture up (tex_from_plane: plane (x, y) -> texture (u, v))."""
-    Ks = K.copy()
-    Ks[:2] *= ss
-    Ks[0, 2] += 0.5 * (ss - 1)
-    Ks[1, 2] += 0.5 * (ss - 1)
-    key = (Ks.tobytes(), np.asarray(dist, float).tobytes(), w, h, ss)
-    if key not in _RAYS:
-        vv, uu = np.mgrid[0 : h * ss, 0 : w * ss].astype(np.float64)
-        pts = np.stack([uu.ravel(), vv.ravel()], -1).reshape(-1, 1, 2)
-        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-9)
-        _RAYS[key] = cv2.undistortPoints(pts, Ks, dist, None, None, None, crit).reshape(-1, 2)
-    xn = _RAYS[key]
-    M = T_cam_plane[:3][:, [0, 1, 3]]
-    b = np.linalg.solve(M, np.stack([xn[:, 0], xn[:, 1], np.ones(len(xn))], 0))
-    bx, by = b[0] / b[2], b[1] / b[2]
-    tu, tv = tex_from_plane(bx, by)
-    img = cv2.remap(
-        texture.astype(np.float32),
-        tu.reshape(h * ss, w * ss).astype(np.float32),
-        tv.reshape(h * ss, w * ss).astype(np.float32),
-        cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_CONSTANT,
-        borderValue=128.0,
-    )
-    img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
-    return img / 255.0
+    """Photo of a textured plane (the library's renderer with this file's default size)."""
+    return samples.render_plane(texture, tex_from_plane, T_cam_plane, K, dist, w, h, ss)
 
 
 def board_photo(T_cam_board, K=K_TRUE, dist=DIST_TRUE, px=40, margin=40, w=W, h=H):
@@ -723,3 +696,56 @@ def test_calibrate_refuses_out_of_range_numbers(args, expected, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert expected in err
+
+
+class TestCalibrationSamples:
+    """``calibrate sample`` writes photos whose calibration gives back the recorded truth."""
+
+    def test_every_step_recovers_the_truth(self, tmp_path, capsys):
+        import json
+        import shlex
+
+        from torchrecon.cli import main
+
+        out = tmp_path / "samples"
+        assert main(["calibrate", "sample", "--out", str(out)]) == 0
+        printed = capsys.readouterr().out
+        commands = (out / "commands.txt").read_text().splitlines()
+        assert len(commands) == 3 and all(c in printed for c in commands)
+        for c in commands:
+            argv = shlex.split(c)
+            assert argv[0] == "torchrecon"
+            assert main(argv[1:]) == 0, c
+        truth = json.loads((out / "truth.json").read_text())
+        rig = RigFile.load(out / "rig.json")
+        cam = rig.cameras[0]
+        K = cam.K.numpy()
+        # reached: every entry of K within 0.41 px (8 photos, seed 0)
+        assert np.abs(K - np.array(truth["K"])).max() < 1.0
+        T_true = np.array(truth["monitor"]["T_cam_monitor"])
+        T_got = rig.monitor.positions[0].numpy()
+        # reached: 0.56 mm at 0.75 m
+        assert np.linalg.norm(T_got[:3, 3] - T_true[:3, 3]) < 2e-3
+        d = rig.turntable.dir.numpy()
+        axis = np.array(truth["turntable"]["axis_dir_cam"])
+        assert np.degrees(np.arccos(min(1.0, d @ axis))) < 0.5
+        off = rig.turntable.point.numpy() - np.array(truth["turntable"]["axis_point_cam"])
+        assert np.linalg.norm(off - (off @ axis) * axis) < 2e-3
+        reached = rig.reports["turntable"]["angles_deg"]
+        assert reached == pytest.approx(truth["turntable"]["angles_deg"], abs=0.2)
+
+    def test_refuses_a_folder_with_files(self, tmp_path, capsys):
+        from torchrecon.cli import main
+
+        (tmp_path / "x.txt").write_text("x")
+        assert main(["calibrate", "sample", "--out", str(tmp_path)]) == 2
+        assert "expected a new or empty folder" in capsys.readouterr().err
+
+    def test_deterministic(self, tmp_path):
+        a = samples.write_calibration_samples(tmp_path / "a", seed=3, n_camera=2)
+        b = samples.write_calibration_samples(tmp_path / "b", seed=3, n_camera=2)
+        assert a == b
+        for name in ("board_00.png", "board_01.png"):
+            assert (tmp_path / "a" / "camera" / name).read_bytes() == (
+                tmp_path / "b" / "camera" / name
+            ).read_bytes()

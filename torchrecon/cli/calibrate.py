@@ -129,6 +129,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     _register_gamma_ramp(steps)
     _register_turntable(steps)
     _register_tof_pose(steps)
+    _register_sample(steps)
+
+
+def _register_sample(steps: argparse._SubParsersAction) -> None:
+    s = steps.add_parser(
+        "sample",
+        help="write sample photos (board, monitor, turntable) with their true answers, to try "
+        "the other steps without a rig",
+    )
+    s.add_argument("--out", type=Path, required=True, help="folder to write (must not exist)")
+    s.add_argument("--seed", type=nonnegative_int, default=0, help="board poses' seed (default 0)")
+    s.set_defaults(func=run_sample)
 
 
 def _register_camera(steps: argparse._SubParsersAction) -> None:
@@ -237,6 +249,22 @@ def _register_tof_pose(steps: argparse._SubParsersAction) -> None:
     f.add_argument("--out", type=Path, required=True, help="pose JSON to write (T_view1_view2)")
     f.add_argument("--rig", type=Path, default=None, help="also record the pose in this rig file")
     f.set_defaults(func=run_tof_pose)
+
+
+def run_sample(args) -> int:
+    from torchrecon.calib.samples import write_calibration_samples
+    from torchrecon.errors import TorchreconError
+
+    if args.out.exists() and any(args.out.iterdir()):
+        raise TorchreconError(f"calibrate sample: expected a new or empty folder, found {args.out}")
+    truth = write_calibration_samples(args.out, seed=args.seed)
+    n = len(list((args.out / "camera").glob("*.png")))
+    print(
+        f"calibrate sample: {n} board photos, 1 monitor photo, {len(truth['turntable']['angles_deg'])} "
+        f"turntable photos and truth.json -> {args.out}; try:"
+    )
+    print((args.out / "commands.txt").read_text().rstrip())
+    return 0
 
 
 def run_camera(args) -> int:
