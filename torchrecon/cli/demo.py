@@ -39,6 +39,8 @@ DEMO_SIZE = {
     }
 }
 # surface stage: camera pixels per side, photographs per matte, iteration scale
+# photographs of the extra plans of the report's accuracy-against-images plot (with --report)
+ACCURACY_COUNTS = (40, 80)
 SURFACE_QUICK = {"size": 64, "images": 160, "scale": 0.5}
 SURFACE_FULL = {"size": 96, "images": 320, "scale": 1.0}
 
@@ -175,12 +177,45 @@ def stage_matting(args, out: Path, rep, rows: list[dict], kept: list[str]) -> No
     if rep is not None:
         from torchrecon.report import matting_section
 
+        counts = [n for n in ACCURACY_COUNTS if n < plan.n_images]
+        curve = {"inside the object": ([], []), "whole image": ([], [])}
+        bar = _bar("accuracy", len(counts), args.quiet, "plan")
+        for n in counts:
+            sc = _plan_scores(scene, out / f"accuracy_{n}", n, background, reference, inside)
+            for key, label in (("object", "inside the object"), ("all", "whole image")):
+                curve[label][0].append(n)
+                curve[label][1].append(sc[key])
+            bar.update(1)
+        bar.close()
+        for key, label in (("object", "inside the object"), ("all", "whole image")):
+            curve[label][0].append(plan.n_images)
+            curve[label][1].append(scores[key])
         mcap = Capture.open(out / "matting_capture")
         picks = [mcap.frame(i) for i in range(0, len(mcap), max(1, len(mcap) // 4))][:4]
         direct = (trace.object_mask < 0.5) & (trace.rho().amax(-1) > 0)
         matting_section(
-            rep, matte, frames + picks, composite, reference, direct=direct, metrics=here
-        )
+            rep, matte, frames + picks, composite, reference, direct=direct, metrics=here,
+            accuracy=curve,
+        )  # fmt: skip
+
+
+def _plan_scores(scene, folder: Path, n_images: int, background, reference, inside) -> dict:
+    """Composite PSNR of a matte from a plan of ``n_images`` photographs of ``scene`` (the
+    accuracy-against-images plot of the report)."""
+    from torchrecon.capture.rig import RigCalib
+    from torchrecon.capture.simulate import simulate_capture
+    from torchrecon.cli.patterns import write_plan_folder
+    from torchrecon.eval.matting import composite_psnr
+    from torchrecon.matting.matte import extract_matte
+    from torchrecon.matting.plan import make_plan
+
+    mon = scene.rig.monitor
+    plan = make_plan(mon.n_rows, mon.n_cols, n_images, regions=4, seed=0)
+    write_plan_folder(RigCalib.from_virtual_rig(scene.rig), plan, folder / "plan", progress=False)
+    simulate_capture(scene, folder / "capture", [str(folder / "plan")], cameras=[0],
+                     monitor_positions=[0], angles=[0], progress=False)  # fmt: skip
+    composite = extract_matte(folder / "capture").composite(background)
+    return composite_psnr(composite, reference, inside)
 
 
 def _surface_inputs(size: int, n_images: int, seed: int, bar):

@@ -34,6 +34,7 @@ def matting_section(
     direct: torch.Tensor | None = None,
     metrics: list[dict[str, Any]] | None = None,
     title: str = "Environment matting",
+    accuracy: dict[str, tuple[list[float], list[float]]] | None = None,
 ) -> Section:
     """Add the matting section.
 
@@ -44,6 +45,7 @@ def matting_section(
             virtual lab's render of that background (the error image is their difference).
         direct: ``(H, W)`` bool pixels that see the monitor directly (flow reference).
         metrics: rows of the metrics table.
+        accuracy: ``{label: (numbers of photographs, PSNR dB)}`` for the accuracy plot.
     """
     sec = report.section(
         title,
@@ -69,6 +71,14 @@ def matting_section(
         err = (composite.float() - reference.float()).abs().mean(-1)
         im, _, hi = colormap(err, vmin=0.0, cmap="inferno")
         sec.image("composite_error", upscale(im), f"|composite - truth|, 0 to {hi:.3f}")
+    if accuracy:
+        sec.plot(
+            "accuracy_vs_images",
+            accuracy,
+            "photographs in the plan",
+            "composite PSNR (dB)",
+            "composite PSNR against the number of photographs (one plan per count, same scene)",
+        )
     if metrics:
         sec.table("matting_metrics", metrics, "matting: figures of merit")
     return sec
