@@ -813,12 +813,37 @@ def _parse_shape(r: _Reader, d: dict, where: str, base_dir: Path) -> S.Shape:
                 center=r.get(d, "center", where, "vec3").tolist(),
                 rotation=r.get(d, "rotation", where, "vec3", vec0).tolist(),
             )
+        if kind in _SOLIDS:
+            fn, params = _SOLIDS[kind]
+            r.check_keys(d, {"type", "center", "rotation", *params}, where)
+            kw = {k: r.get(d, k, where, t) for k, t in params.items() if k in d}
+            for k in ("center", "rotation"):
+                if k in d:
+                    kw[k] = r.get(d, k, where, "vec3").tolist()
+            if "radii" in kw:
+                kw["radii"] = kw["radii"].tolist()
+            return fn(**kw)
     except ShapeError as exc:
         raise r.fail(where, str(exc)) from exc
     raise r.fail(
         f"{where}.type",
-        f"expected one of sphere, ellipsoid, plane, box, glass, mesh, blob, torus_knot; found {kind!r}",
+        "expected one of sphere, ellipsoid, plane, box, glass, mesh, blob, torus_knot, "
+        f"{', '.join(_SOLIDS)}; found {kind!r}",
     )
+
+
+# the procedural solids with concavities (sim/shapes.py): type -> (maker, its fields' kinds)
+_SOLIDS = {
+    "bowl": (S.bowl, {"radius": "float", "wall": "float", "depth": "float", "pitch": "float",
+                      "seed": "int", "wobble": "float"}),
+    "saddle": (S.saddle, {"radius": "float", "thickness": "float", "curvature": "float",
+                          "pitch": "float", "seed": "int", "wobble": "float"}),
+    "ring": (S.ring, {"radius": "float", "tube": "float", "pitch": "float", "seed": "int",
+                      "wobble": "float"}),
+    "figurine": (S.figurine, {"height": "float", "pitch": "float", "seed": "int",
+                              "wobble": "float"}),
+    "superquadric": (S.superquadric, {"radii": "vec3", "exponent": "float", "pitch": "float"}),
+}  # fmt: skip
 
 
 def _resolve_rig(r: _Reader, data: dict, base_dir: Path) -> Rig:

@@ -723,6 +723,316 @@ def torus_knot(
     return TriangleMesh.from_trimesh(trimesh.Trimesh(verts, faces, process=False))
 
 
+# ------------------------------------------------- procedural solids with real concavities
+# Each is the zero level set of a signed distance-like function (negative inside, metres),
+# meshed by marching cubes (scikit-image, Lewiner) on a grid of ``pitch`` (m) padded so that the
+# surface is closed, then Taubin-smoothed (trimesh; it keeps the volume, and the mesh stays
+# watertight since smoothing moves vertices only). The functions only need the right zero level
+# set and a gradient of about unit length near it; they are not exact distances everywhere.
+# ``seed`` draws a low-frequency wobble of ``wobble`` x the shape's size (and, for the figurine,
+# the limbs' poses), so the solids have no exact symmetry that a reconstruction could exploit.
+
+
+#: the largest marching-cubes grid of a procedural solid (float32: 256 MB)
+MAX_SDF_VOXELS = 64_000_000
+
+
+def _smax(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
+    """Smooth maximum (a rounded intersection of two solids), blending over ``k`` metres."""
+    h = np.clip(0.5 - 0.5 * (b - a) / k, 0.0, 1.0)
+    return b + (a - b) * h + k * h * (1.0 - h)
+
+
+def _smin(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
+    """Smooth minimum (a rounded union), blending over ``k`` metres."""
+    return -_smax(-a, -b, k)
+
+
+def _wobble(p: np.ndarray, size: float, amplitude: float, seed: int, n_waves: int = 6):
+    """A smooth random field (metres) of ``amplitude * size``: ``mean_k sin(2 <a_k, p> / size +
+    phi_k)`` with ``a_k`` unit vectors and phases drawn from ``seed``."""
+    if amplitude == 0.0:
+        return 0.0
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(n_waves, 3))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    phi = rng.uniform(0, 2 * np.pi, size=n_waves)
+    return amplitude * size * np.sin(2.0 * (p @ a.T) / size + phi).mean(axis=-1)
+
+
+def _capsule(p: np.ndarray, a, b, r: float) -> np.ndarray:
+    """Distance to the segment ``a``-``b`` minus ``r``: a capsule."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    ab = b - a
+    t = np.clip(((p - a) @ ab) / (ab @ ab), 0.0, 1.0)
+    return np.linalg.norm(p - (a + t[..., None] * ab), axis=-1) - r
+
+
+def _ellipsoid_sdf(p: np.ndarray, c, radii) -> np.ndarray:
+    """A first-order distance to an axis-aligned ellipsoid (exact on the surface's level set)."""
+    q = (p - np.asarray(c, dtype=float)) / np.asarray(radii, dtype=float)
+    k0 = np.linalg.norm(q, axis=-1)
+    k1 = np.linalg.norm(q / np.asarray(radii, dtype=float), axis=-1)
+    return k0 * (k0 - 1.0) / np.maximum(k1, 1e-12)
+
+
+def mesh_from_sdf(
+    sdf,
+    lo,
+    hi,
+    pitch: float = 1e-3,
+    smooth_iterations: int = 10,
+    center=(0.0, 0.0, 0.0),
+    rotation=(0.0, 0.0, 0.0),
+) -> TriangleMesh:
+    """A watertight, outward-oriented mesh of the solid ``sdf(p (..., 3)) < 0`` (metres).
+
+    Args:
+        sdf: numpy function of points ``(..., 3)`` returning ``(...)``, negative inside.
+        lo, hi: (3,) a box containing the solid (m); it is padded by two voxels.
+        pitch: voxel size of the marching-cubes grid (m).
+        smooth_iterations: Taubin smoothing passes (0: none).
+        center, rotation: the solid is built about the origin, rotated by ``rotation``
+            (axis-angle, rad), then moved to ``center``.
+
+    Raises:
+        ShapeError: if the solid reaches the box (it would not be closed) or is empty.
+    """
+    import trimesh
+    from skimage.measure import marching_cubes
+
+    if not (math.isfinite(pitch) and pitch > 0):
+        raise ShapeError(f"procedural solid: pitch: expected > 0 m, found {pitch}")
+    lo = np.asarray(lo, dtype=float) - 2 * pitch
+    hi = np.asarray(hi, dtype=float) + 2 * pitch
+    n = np.ceil((hi - lo) / pitch).astype(int) + 1
+    if int(np.prod(n)) > MAX_SDF_VOXELS:
+        raise ShapeError(
+            f"procedural solid: pitch: expected at most {MAX_SDF_VOXELS} grid voxels, found "
+            f"{int(np.prod(n))} at pitch {pitch} m (a coarser pitch)"
+        )
+    axes = [lo[i] + pitch * np.arange(n[i]) for i in range(3)]
+    vol = np.empty(tuple(int(k) for k in n), dtype=np.float32)
+    for i0 in range(0, n[0], 16):  # slabs of 16 planes: bounded memory
+        sl = np.stack(np.meshgrid(axes[0][i0 : i0 + 16], axes[1], axes[2], indexing="ij"), -1)
+        vol[i0 : i0 + 16] = sdf(sl)
+    border = np.concatenate(
+        [vol[[0, -1]].ravel(), vol[:, [0, -1]].ravel(), vol[:, :, [0, -1]].ravel()]
+    )
+    if not (vol < 0).any():
+        raise ShapeError("procedural solid: expected a non-empty solid, found none in its box")
+    if (border <= 0).any():
+        raise ShapeError(
+            "procedural solid: expected the solid inside its box, found it reaching the box"
+        )
+    verts, faces, _, _ = marching_cubes(vol, level=0.0, spacing=(pitch,) * 3, method="lewiner")
+    mesh = trimesh.Trimesh(verts + lo, faces, process=True)
+    # keep the largest connected piece: a thin feature may leave a speck behind
+    parts = mesh.split(only_watertight=False)
+    if len(parts) > 1:
+        mesh = max(parts, key=lambda m: len(m.faces))
+    if smooth_iterations:
+        trimesh.smoothing.filter_taubin(mesh, iterations=smooth_iterations)
+    if mesh.volume < 0:
+        mesh.invert()
+    verts = _place(np.asarray(mesh.vertices), center, rotation)
+    return TriangleMesh(verts, np.asarray(mesh.faces))
+
+
+def bowl(
+    radius: float = 0.048,
+    wall: float = 0.008,
+    depth: float = 0.7,
+    pitch: float = 1.5e-3,
+    seed: int = 0,
+    wobble: float = 0.02,
+    center=(0.0, 0.0, 0.0),
+    rotation=(0.0, 0.0, 0.0),
+) -> TriangleMesh:
+    """A thick-walled bowl open toward +z: a spherical shell of outer ``radius`` and ``wall``
+    thickness cut by a plane, with a rounded rim.
+
+    ``depth`` (0..1) is the share of the sphere's diameter below the cut: the cut is at
+    ``z = (2 depth - 1) R`` about the sphere's centre (0.5: a hemisphere; 0.7: deeper). The solid
+    is centred vertically on the origin (its height is ``2 depth R``) before ``rotation`` and
+    ``center`` place it.
+    """
+    if not (0 < wall < radius and 0.2 <= depth <= 0.95):
+        raise ShapeError(
+            f"bowl: expected 0 < wall < radius and depth in [0.2, 0.95], found wall {wall}, "
+            f"radius {radius}, depth {depth}"
+        )
+    r_mid = radius - wall / 2  # the shell's middle sphere
+    h = (2 * depth - 1) * r_mid  # height of the cut above the sphere's centre
+    w = math.sqrt(max(r_mid**2 - h**2, 0.0))
+    z0 = (h - (-radius)) / 2 + (-radius)  # the solid's vertical middle
+
+    def sdf(p):
+        q = p + np.array([0.0, 0.0, z0])
+        qx = np.linalg.norm(q[..., :2], axis=-1)
+        qz = q[..., 2]
+        # Quilez's cut hollow sphere: the shell below the cut, the rim rounded
+        rim = np.hypot(qx - w, qz - h)
+        shell = np.abs(np.linalg.norm(q, axis=-1) - r_mid)
+        d = np.where(h * qx < w * qz, rim, shell) - wall / 2
+        return d + _wobble(p, radius, wobble, seed)
+
+    b = radius * (1 + 2 * wobble) + wall
+    return mesh_from_sdf(sdf, (-b, -b, -b), (b, b, b), pitch, 10, center, rotation)
+
+
+def saddle(
+    radius: float = 0.048,
+    thickness: float = 0.02,
+    curvature: float = 9.0,
+    pitch: float = 1.5e-3,
+    seed: int = 0,
+    wobble: float = 0.02,
+    center=(0.0, 0.0, 0.0),
+    rotation=(0.0, 0.0, 0.0),
+) -> TriangleMesh:
+    """A saddle-like solid: a slab of ``thickness`` between two hyperbolic paraboloids
+    ``z = curvature (x^2 - y^2) +- thickness / 2`` (m, ``curvature`` in 1/m), cut by a vertical
+    cylinder of ``radius`` with rounded edges. Its top is concave along y, its bottom along x."""
+    if not (thickness > 0 and radius > 0 and curvature >= 0):
+        raise ShapeError(
+            f"saddle: expected thickness, radius > 0 and curvature >= 0, found {thickness}, "
+            f"{radius}, {curvature}"
+        )
+
+    def sdf(p):
+        x, y, z = p[..., 0], p[..., 1], p[..., 2]
+        f = z - curvature * (x * x - y * y)
+        g = np.sqrt(1 + 4 * curvature**2 * (x * x + y * y))  # |grad f|
+        slab = np.abs(f) / g - thickness / 2
+        cyl = np.hypot(x, y) - radius
+        return _smax(slab, cyl, 0.004) + _wobble(p, radius, wobble, seed)
+
+    zmax = curvature * radius**2 + thickness / 2 + 2 * wobble * radius
+    b = radius * (1 + 2 * wobble)
+    return mesh_from_sdf(sdf, (-b, -b, -zmax), (b, b, zmax), pitch, 10, center, rotation)
+
+
+def ring(
+    radius: float = 0.034,
+    tube: float = 0.014,
+    pitch: float = 1.5e-3,
+    seed: int = 0,
+    wobble: float = 0.02,
+    center=(0.0, 0.0, 0.0),
+    rotation=(1.5707963267948966, 0.0, 0.0),
+) -> TriangleMesh:
+    """A torus-like ring (genus 1): the tube of radius ``tube`` around a circle of ``radius``
+    (m). Built about the z axis; the default ``rotation`` (90 degrees about x) stands it up, its
+    axis along y (horizontal), so that its hole is seen from the side views of a vertical
+    turntable."""
+    if not 0 < tube < radius:
+        raise ShapeError(f"ring: expected 0 < tube < radius, found tube {tube}, radius {radius}")
+
+    def sdf(p):
+        q = np.hypot(p[..., 0], p[..., 1]) - radius
+        return np.hypot(q, p[..., 2]) - tube + _wobble(p, radius, wobble, seed)
+
+    b = (radius + tube) * (1 + 2 * wobble) + 1e-3
+    bz = tube * (1 + 2 * wobble) + 2 * wobble * radius + 1e-3
+    return mesh_from_sdf(sdf, (-b, -b, -bz), (b, b, bz), pitch, 10, center, rotation)
+
+
+def figurine(
+    height: float = 0.1,
+    pitch: float = 1.5e-3,
+    seed: int = 0,
+    wobble: float = 0.01,
+    center=(0.0, 0.0, 0.0),
+    rotation=(0.0, 0.0, 0.0),
+) -> TriangleMesh:
+    """A figurine-like solid of about ``height`` (m) along z: an ellipsoidal body, a head, two
+    arms and two legs (capsules) blended by a smooth union, and a dent pressed into the belly
+    (a smooth subtraction of a sphere). ``seed`` jitters the limbs' directions (up to about 10
+    degrees) and draws the wobble. Concavities: the dent, the armpits, the crotch and the neck.
+    """
+    if not height > 0:
+        raise ShapeError(f"figurine: expected height > 0, found {height}")
+    s = height / 0.1  # designed at 10 cm
+    rng = np.random.default_rng(seed)
+    jit = rng.uniform(-0.18, 0.18, size=(4, 2))  # rad: (limb, [elevation, azimuth])
+
+    def limb(start, elev, azim, length):
+        d = np.array(
+            [math.cos(elev) * math.cos(azim), math.cos(elev) * math.sin(azim), math.sin(elev)]
+        )
+        a = np.asarray(start, dtype=float)
+        return a, a + length * d
+
+    body_c, body_r = (0.0, 0.0, 0.0), (0.020, 0.016, 0.026)
+    arms = [
+        limb((0.017, 0.0, 0.014), -0.7 + jit[0, 0], 0.0 + jit[0, 1], 0.026),
+        limb((-0.017, 0.0, 0.014), -0.7 + jit[1, 0], math.pi + jit[1, 1], 0.026),
+    ]
+    legs = [
+        limb((0.010, 0.0, -0.020), -1.35 + jit[2, 0], 0.0 + jit[2, 1], 0.024),
+        limb((-0.010, 0.0, -0.020), -1.35 + jit[3, 0], math.pi + jit[3, 1], 0.024),
+    ]
+
+    def sdf(p):
+        q = p / s
+        d = _ellipsoid_sdf(q, body_c, body_r)
+        d = _smin(d, np.linalg.norm(q - np.array([0.0, 0.0, 0.040]), axis=-1) - 0.013, 0.004)
+        for a, b in arms:
+            d = _smin(d, _capsule(q, a, b, 0.0055), 0.004)
+        for a, b in legs:
+            d = _smin(d, _capsule(q, a, b, 0.0075), 0.004)
+        dent = np.linalg.norm(q - np.array([0.0, -0.027, 0.002]), axis=-1) - 0.014
+        d = _smax(d, -dent, 0.003)  # the dent: the body minus a sphere, rounded
+        return d * s + _wobble(p, height / 2, wobble, seed)
+
+    b = 0.06 * s
+    return mesh_from_sdf(sdf, (-b, -b, -b), (b, b, b), pitch, 10, center, rotation)
+
+
+def superquadric(
+    radii=(0.048, 0.04, 0.036),
+    exponent: float = 3.0,
+    pitch: float = 1.5e-3,
+    center=(0.0, 0.0, 0.0),
+    rotation=(0.0, 0.0, 0.0),
+) -> TriangleMesh:
+    """A convex superquadric ``|x/a|^e + |y/b|^e + |z/c|^e <= 1`` (``exponent`` >= 1: convex;
+    2 is an ellipsoid, larger is boxier), radii ``(a, b, c)`` in metres."""
+    r = np.asarray(radii, dtype=float).reshape(-1)
+    if r.shape != (3,) or not (r > 0).all() or not exponent >= 1.0:
+        raise ShapeError(
+            f"superquadric: expected 3 positive radii and exponent >= 1, found {r.tolist()}, {exponent}"
+        )
+    e = float(exponent)
+
+    def sdf(p):
+        q = np.abs(p) / r
+        return ((q**e).sum(-1) ** (1.0 / e) - 1.0) * r.min()
+
+    b = float(r.max())
+    return mesh_from_sdf(sdf, (-b, -b, -b), (b, b, b), pitch, 0, center, rotation)
+
+
+def shape_mesh(shape: Shape, subdivisions: int = 5):
+    """The surface of ``shape`` as a ``trimesh.Trimesh`` in its own frame (metres, outward), or
+    ``None`` where no mesh is made (planes, boxes and the glass). Spheres and ellipsoids become
+    icospheres of ``subdivisions`` (5: 20480 faces, within 1e-4 of the radius)."""
+    import trimesh
+
+    if isinstance(shape, TriangleMesh):
+        return shape.to_trimesh()
+    if isinstance(shape, (Sphere, Ellipsoid)):
+        m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
+        v = np.asarray(m.vertices)
+        if isinstance(shape, Sphere):
+            v = v * shape.radius + shape.center.numpy()
+        else:
+            v = (v * shape.radii.numpy()) @ shape.rotation.numpy().T + shape.center.numpy()
+        return trimesh.Trimesh(v, m.faces, process=False)
+    return None
+
+
 __all__ = [
     "HAS_EMBREE",
     "Shape",
@@ -734,4 +1044,11 @@ __all__ = [
     "TriangleMesh",
     "bumpy_blob",
     "torus_knot",
+    "mesh_from_sdf",
+    "bowl",
+    "saddle",
+    "ring",
+    "figurine",
+    "superquadric",
+    "shape_mesh",
 ]
