@@ -34,6 +34,12 @@ from torchrecon.fullmodel.silhouette import (
     boundary_distance_maps,
     silhouette_consistency,
 )
+from torchrecon.fullmodel.simulated import (
+    TURNTABLE_SHAPES,
+    SimulatedTurntable,
+    simulate_turntable,
+    turntable_scene_path,
+)
 
 __all__ = [
     "VoxelGrid",
@@ -55,4 +61,8 @@ __all__ = [
     "SilhouetteResult",
     "boundary_distance_maps",
     "silhouette_consistency",
+    "SimulatedTurntable",
+    "simulate_turntable",
+    "TURNTABLE_SHAPES",
+    "turntable_scene_path",
 ]

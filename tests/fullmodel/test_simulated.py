@@ -1,0 +1,149 @@
+"""simulate_turntable: the virtual lab's turntable scenes as the full model's inputs."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from torchrecon.errors import TorchreconError
+from torchrecon.fullmodel import (
+    TURNTABLE_SHAPES,
+    SimulatedTurntable,
+    simulate_turntable,
+    turntable_scene_path,
+)
+from torchrecon.sim.scenes import load_scene
+
+ROOT = Path(__file__).resolve().parents[2]
+SIZE = 40
+N_VIEWS = 6
+F64 = torch.float64
+
+
+def _small_scene(name: str):
+    return load_scene(
+        turntable_scene_path(name), {"rig": {"camera": {"width": SIZE, "height": SIZE}}}
+    )
+
+
+@pytest.fixture(scope="module")
+def ring():
+    scene = _small_scene("ring")
+    return scene, simulate_turntable(scene, n_views=N_VIEWS)
+
+
+def _line_distance(p, a, d):
+    r = p - a
+    return (r - (r * d).sum(-1, keepdim=True) * d).norm(dim=-1)
+
+
+def test_api_and_fields(ring):
+    _, st = ring
+    assert TURNTABLE_SHAPES == ("bowl", "saddle", "ring", "figurine", "convex")
+    for name in TURNTABLE_SHAPES:
+        assert turntable_scene_path(name) == ROOT / "configs" / "scenes" / f"turntable_{name}.yaml"
+    assert isinstance(st, SimulatedTurntable)
+    v = st.views
+    assert v.n_views == N_VIEWS and v.image_size == (SIZE, SIZE)
+    assert v.silhouettes.dtype == torch.bool and v.K.dtype == F64
+    assert len(v.correspondences) == N_VIEWS
+    assert st.ior == 1.5 and st.name == "turntable_ring"
+    assert st.angles == pytest.approx([2 * math.pi * k / N_VIEWS for k in range(N_VIEWS)])
+    assert st.n_interfaces.shape == (N_VIEWS, SIZE, SIZE)
+    m = trimesh.Trimesh(st.mesh.vertices, st.mesh.faces, process=True)
+    assert m.is_watertight and m.volume > 0 and m.euler_number == 0
+
+
+def test_exact_correspondences_meet_the_traced_exit_points(ring):
+    """Every valid pixel's incident ray passes the back-surface exit point that the scene's own
+    per-view trace finds, and its exit ray passes the front point (1e-6 m)."""
+    scene, st = ring
+    axis = scene.rig.turntable.axis
+    n_multi = 0
+    for v, a in enumerate(st.angles):
+        tr = scene.trace(turntable_angle=a, dtype=F64)
+        c = st.views.correspondences[v]
+        assert torch.equal(st.views.silhouettes[v], tr.hit)
+        To = axis.T_obj_world(a)
+        back = tr.back_point @ To[:3, :3].T + To[:3, 3]
+        front = tr.front_point @ To[:3, :3].T + To[:3, 3]
+        ok = c.valid
+        assert bool((ok <= tr.hit).all())
+        assert int(ok.sum()) > 0.5 * int(tr.hit.sum())
+        assert float(_line_distance(back, c.in_point, c.in_dir)[ok].max()) < 1e-6
+        assert float(_line_distance(front, c.exit_origin, c.exit_dir)[tr.hit].max()) < 1e-6
+        # the light travels from the monitor toward the object
+        to_back = back - c.in_point
+        assert bool(((to_back * c.in_dir).sum(-1)[ok] > 0).all())
+        n_multi += int((ok & (st.n_interfaces[v] == 4)).sum())
+    assert n_multi > 0  # the ring: rays that cross it twice (four interfaces) are kept
+
+
+def test_ground_truth_lies_inside_the_visual_hull(ring):
+    _, st = ring
+    v = st.views
+    pts = torch.as_tensor(np.asarray(st.mesh.vertices), dtype=F64)
+
+    def inside_all(p):
+        uv, z = v.cameras.project(p[None].expand(v.n_views, -1, -1))
+        px = torch.round(uv).long()
+        H, W = v.image_size
+        inb = (px[..., 0] >= 0) & (px[..., 0] < W) & (px[..., 1] >= 0) & (px[..., 1] < H) & (z > 0)
+        # pixel centres: a point on the rim may project just outside a pixel whose centre
+        # ray hits, so the silhouettes are grown by one pixel
+        sil = torch.nn.functional.max_pool2d(v.silhouettes[:, None].float(), 3, 1, 1)[:, 0] > 0
+        idx = px[..., 1].clamp(0, H - 1) * W + px[..., 0].clamp(0, W - 1)
+        look = torch.gather(sil.reshape(v.n_views, -1), 1, idx)
+        return (look & inb).all(0)
+
+    assert bool(inside_all(pts).all())
+    # the check can fail: the object moved by 1 cm is not inside every view's silhouette
+    assert not bool(inside_all(pts + torch.tensor([0.01, 0.0, 0.0], dtype=F64)).all())
+
+
+def test_noise_is_seeded_and_of_the_stated_size(ring):
+    scene, exact = ring
+    a = simulate_turntable(scene, n_views=2, noise_px=0.5, seed=1)
+    b = simulate_turntable(scene, n_views=2, noise_px=0.5, seed=1)
+    c = simulate_turntable(scene, n_views=2, noise_px=0.5, seed=2)
+    e = simulate_turntable(scene, n_views=2)
+    ca, cb, cc, ce = (s.views.correspondences[1] for s in (a, b, c, e))
+    assert torch.equal(ca.in_point, cb.in_point) and torch.equal(ca.in_dir, cb.in_dir)
+    assert not torch.equal(ca.in_point, cc.in_point)
+    # the incident ray's point is the near screen point: its error is the noise itself, a 2D
+    # Gaussian of 0.5 monitor pixels per coordinate (Rayleigh median 1.1774 sigma)
+    both = ca.valid & ce.valid
+    err = (ca.in_point - ce.in_point).norm(dim=-1)[both]
+    pitch = scene.rig.monitor.width_m / scene.rig.monitor.n_cols
+    expected = 1.1774 * 0.5 * pitch
+    assert int(both.sum()) > 200
+    assert abs(float(err.median()) / expected - 1) < 0.15
+    # views at the same angle (0 and pi) do not depend on how many views are taken
+    assert torch.equal(exact.views.silhouettes[[0, 3]], e.views.silhouettes)
+    assert torch.equal(exact.views.correspondences[3].in_dir, ce.in_dir)
+
+
+def test_size_keeps_the_field_of_view():
+    st = simulate_turntable(turntable_scene_path("convex"), n_views=2, size=24)
+    full = load_scene(turntable_scene_path("convex")).rig.cameras.K[0]
+    K = st.views.K[0]
+    assert st.views.image_size == (24, 24)
+    assert float(K[0, 0]) == pytest.approx(float(full[0, 0]) * 24 / 256, rel=1e-12)
+    assert float(K[0, 2]) == pytest.approx(11.5, abs=1e-9)
+    assert float(st.views.silhouettes.float().mean()) > 0.1
+
+
+def test_bad_input():
+    with pytest.raises(TorchreconError, match="expected one of bowl, saddle"):
+        turntable_scene_path("teapot")
+    with pytest.raises(TorchreconError, match="expected a scene with a turntable"):
+        simulate_turntable(ROOT / "configs" / "scenes" / "sphere_2pos.yaml")
+    with pytest.raises(TorchreconError, match="two monitor positions"):
+        simulate_turntable(ROOT / "configs" / "scenes" / "torus_knot.yaml")
+    with pytest.raises(TorchreconError, match="noise_px: expected >= 0, found -1"):
+        simulate_turntable(turntable_scene_path("ring"), noise_px=-1.0)
