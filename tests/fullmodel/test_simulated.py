@@ -147,3 +147,62 @@ def test_bad_input():
         simulate_turntable(ROOT / "configs" / "scenes" / "torus_knot.yaml")
     with pytest.raises(TorchreconError, match="noise_px: expected >= 0, found -1"):
         simulate_turntable(turntable_scene_path("ring"), noise_px=-1.0)
+
+
+def test_simulate_cli_writes_a_turntable_capture_with_its_mesh(tmp_path):
+    from torchrecon.capture.format import CaptureManifest
+    from torchrecon.capture.ground_truth import load_ground_truth, load_ground_truth_mesh
+    from torchrecon.cli import main
+
+    out = tmp_path / "cap"
+    sets = ["rig.camera.width=12", "rig.camera.height=12", "rig.monitor.n_rows=24",
+            "rig.monitor.n_cols=24"]  # fmt: skip
+    argv = ["simulate", str(turntable_scene_path("convex")), "--patterns", "white",
+            "--out", str(out), "--views", "0:360:45deg", "--quiet"]  # fmt: skip
+    for s in sets:
+        argv += ["--set", s]
+    assert main(argv) == 0
+    man = CaptureManifest.load(out)
+    angles = sorted({round(math.degrees(f.turntable_angle), 6) for f in man.frames})
+    assert angles == [45.0 * k for k in range(8)]
+    assert len(man.frames) == 8 * 2  # 8 views x 2 monitor positions x 1 pattern
+    mesh = load_ground_truth_mesh(out)
+    truth = simulate_turntable(turntable_scene_path("convex"), n_views=1, size=4).mesh
+    assert mesh.is_watertight and mesh.volume > 0
+    assert np.allclose(np.asarray(mesh.vertices), np.asarray(truth.vertices), atol=1e-6)
+    assert len(mesh.faces) == len(truth.faces)
+    # the mesh is in the object frame: at each view, the camera moved into the object frame
+    # and traced against the saved mesh finds the surface points the capture's trace found
+    from torchrecon.geometry.cameras import PinholeCamera
+    from torchrecon.sim.shapes import TriangleMesh
+
+    tm = TriangleMesh(np.asarray(mesh.vertices), np.asarray(mesh.faces))
+    _, views = load_ground_truth(out)
+    axis = load_scene(turntable_scene_path("convex")).rig.turntable.axis
+    for gv in views[::5]:
+        a = gv.arrays
+        To = axis.T_obj_world(gv.turntable_angle)
+        cam = PinholeCamera(a["camera_K"].to(F64), To @ a["camera_T_world_cam"].to(F64), 12, 12)
+        o, d = cam.pixel_rays()
+        t, _, hit = tm.intersect(o.reshape(-1, 3), d.reshape(-1, 3))
+        assert torch.equal(hit.reshape(12, 12), a["hit"].bool())
+        p = (o.reshape(-1, 3) + t[:, None] * d.reshape(-1, 3))[hit]
+        fp = a["front_point"].to(F64).reshape(-1, 3)[hit]
+        fp = fp @ To[:3, :3].T + To[:3, 3]
+        assert float((p - fp).norm(dim=-1).max()) < 1e-5  # the capture is traced in float32
+
+
+def test_ground_truth_mesh_only_for_turntable_scenes(tmp_path):
+    from torchrecon.capture.ground_truth import load_ground_truth_mesh
+    from torchrecon.capture.simulate import turntable_mesh
+
+    assert turntable_mesh(load_scene(ROOT / "configs" / "scenes" / "sphere_2pos.yaml")) is None
+    glass = load_scene(ROOT / "configs" / "scenes" / "glass.yaml")
+    assert glass.rig.turntable is not None and turntable_mesh(glass) is None  # no mesh of it
+    blob = turntable_mesh(load_scene(ROOT / "configs" / "scenes" / "blob.yaml"))
+    assert blob is not None and blob.volume > 0
+    (tmp_path / "ground_truth").mkdir()
+    (tmp_path / "ground_truth" / "ground_truth.json").write_text(
+        '{"format": "torchrecon.ground_truth", "version": 1, "scene": "s", "views": []}'
+    )
+    assert load_ground_truth_mesh(tmp_path) is None

@@ -5,6 +5,9 @@ No pipeline stage reads this folder; tests, metrics and benchmarks do. Layout::
     DIR/ground_truth/
       ground_truth.json     {"format": "torchrecon.ground_truth", "version": 1, "scene": ..., "views": [...]}
       view_000.npz          the virtual lab's TraceResult fields for one (camera, monitor position, angle)
+      mesh.ply              scenes with a turntable: the transparent objects' surface (binary PLY
+                            triangle mesh, object frame = world at turntable angle 0, metres,
+                            outward faces); the manifest names it under "mesh"
 
 Each view entry: ``camera``, ``monitor_position``, ``turntable_angle`` (radians), ``file``.
 """
@@ -20,12 +23,13 @@ import torch
 
 from torchrecon.config import check_header
 from torchrecon.errors import FormatError
-from torchrecon.fileio import atomic_save_npz, atomic_write_json, read_json
+from torchrecon.fileio import atomic_save_npz, atomic_write_bytes, atomic_write_json, read_json
 
 GT_FORMAT = "torchrecon.ground_truth"
 GT_VERSION = 1
 GT_DIRNAME = "ground_truth"
 GT_MANIFEST = "ground_truth.json"
+GT_MESH = "mesh.ply"
 
 
 @dataclass
@@ -51,10 +55,18 @@ def _split(d: dict) -> tuple[dict[str, np.ndarray], dict]:
 
 
 def save_ground_truth(
-    capture_root: str | os.PathLike, scene_name: str, views: list[GroundTruthView]
+    capture_root: str | os.PathLike,
+    scene_name: str,
+    views: list[GroundTruthView],
+    mesh=None,
 ) -> Path:
-    """Write ``capture_root/ground_truth/`` (npz per view, then the manifest, all atomic)."""
+    """Write ``capture_root/ground_truth/`` (npz per view, the ``mesh`` (a ``trimesh.Trimesh``
+    in the object frame, metres) as ``mesh.ply`` when given, then the manifest; all atomic)."""
     root = Path(capture_root) / GT_DIRNAME
+    extra = {}
+    if mesh is not None:
+        atomic_write_bytes(root / GT_MESH, mesh.export(file_type="ply"))
+        extra = {"mesh": GT_MESH, "mesh_frame": "object", "units": "m"}
     entries = []
     for i, view in enumerate(views):
         name = f"view_{i:03d}.npz"
@@ -71,9 +83,36 @@ def save_ground_truth(
         )
     path = root / GT_MANIFEST
     atomic_write_json(
-        path, {"format": GT_FORMAT, "version": GT_VERSION, "scene": scene_name, "views": entries}
+        path,
+        {
+            "format": GT_FORMAT,
+            "version": GT_VERSION,
+            "scene": scene_name,
+            "views": entries,
+            **extra,
+        },
     )
     return path
+
+
+def load_ground_truth_mesh(capture_root: str | os.PathLike):
+    """The ground-truth mesh of a simulated capture (``trimesh.Trimesh``, object frame,
+    metres), or ``None`` when its manifest names none."""
+    import trimesh
+
+    root = Path(capture_root)
+    if root.name != GT_DIRNAME:
+        root = root / GT_DIRNAME
+    meta = read_json(root / GT_MANIFEST, "ground truth manifest")
+    name = meta.get("mesh") if isinstance(meta, dict) else None
+    if name is None:
+        return None
+    try:
+        return trimesh.load(str(root / str(name)), file_type="ply", force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many kinds
+        raise FormatError(
+            f"{root / str(name)}: could not read the ground-truth mesh ({exc})"
+        ) from None
 
 
 def load_ground_truth(capture_root: str | os.PathLike) -> tuple[str, list[GroundTruthView]]:
@@ -109,4 +148,11 @@ def load_ground_truth(capture_root: str | os.PathLike) -> tuple[str, list[Ground
     return str(meta.get("scene", "")), views
 
 
-__all__ = ["GroundTruthView", "save_ground_truth", "load_ground_truth", "GT_DIRNAME"]
+__all__ = [
+    "GroundTruthView",
+    "save_ground_truth",
+    "load_ground_truth",
+    "load_ground_truth_mesh",
+    "GT_DIRNAME",
+    "GT_MESH",
+]

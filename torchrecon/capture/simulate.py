@@ -260,6 +260,23 @@ def _select(values: Sequence[int] | None, n: int, what: str) -> list[int]:
     return list(values)
 
 
+def turntable_mesh(scene):
+    """The ground-truth surface of a scene with a turntable: its transparent objects' meshes
+    (``torchrecon.sim.shapes.shape_mesh``) as one ``trimesh.Trimesh`` in the object frame
+    (world at turntable angle 0, metres); ``None`` without a turntable, without objects, or when
+    an object's shape has no mesh (a glass, a box)."""
+    if scene.rig.turntable is None or not scene.objects:
+        return None
+    import trimesh
+
+    from torchrecon.sim.shapes import shape_mesh
+
+    meshes = [shape_mesh(ob.shape) for ob in scene.objects]
+    if any(m is None for m in meshes):
+        return None
+    return meshes[0] if len(meshes) == 1 else trimesh.util.concatenate(meshes)
+
+
 def simulate_capture(
     scene,
     out: str | os.PathLike,
@@ -286,7 +303,8 @@ def simulate_capture(
         encoding: frame encoding (``png16``, ``png8``, ``npy``).
         seed: camera-noise seed (per frame: :func:`frame_generator`).
         noise_sigma: camera noise (fraction of white); default the scene's.
-        ground_truth: also write ``out/ground_truth/``.
+        ground_truth: also write ``out/ground_truth/`` (with ``mesh.ply``, the objects' surface
+            in the object frame, for a scene with a turntable: :func:`turntable_mesh`).
         overwrite: replace an existing capture in ``out``.
         batch: frames rendered at once (memory vs speed).
 
@@ -343,7 +361,7 @@ def simulate_capture(
     bar.close()
 
     if ground_truth:
-        save_ground_truth(out, scene.name, gt_views)
+        save_ground_truth(out, scene.name, gt_views, turntable_mesh(scene))
     cameras_calib, monitor_calib, turntable_calib = rig_calibration(rig)
     manifest = CaptureManifest(
         cameras=cameras_calib,
@@ -370,4 +388,5 @@ __all__ = [
     "prepare_output",
     "store_monitor_images",
     "assign_frames",
+    "turntable_mesh",
 ]
