@@ -142,6 +142,14 @@ def _plane_hits(
     return rc, ok & monitor.in_active_area(rc)
 
 
+def _near_sphere(o: torch.Tensor, d: torch.Tensor, c: torch.Tensor, r: float) -> torch.Tensor:
+    """``(N,)`` bool: the rays ``o + t d`` (``t > 0``, unit ``d``) meet the sphere ``(c, r)``."""
+    oc = o - c
+    b = (oc * d).sum(-1)
+    disc = b * b - ((oc * oc).sum(-1) - r * r)
+    return (disc >= 0) & (-b + disc.clamp_min(0).sqrt() > 0)
+
+
 def simulate_turntable(
     scene: str | os.PathLike | Scene,
     *,
@@ -212,32 +220,41 @@ def simulate_turntable(
     o_cam, d_cam = o_cam.reshape(-1, 3), d_cam.reshape(-1, 3)
     axis = tt.axis.to(dtype=dtype)
 
+    # rays that miss the object's bounding sphere see the monitor directly: only the others
+    # are traced (with opaque things in the scene, every ray is)
+    verts = torch.as_tensor(np.asarray(mesh.vertices), dtype=dtype)
+    c_obj = 0.5 * (verts.min(0).values + verts.max(0).values)
+    r_obj = float((verts - c_obj).norm(dim=-1).max()) * 1.001 + 1e-4
+    N = H * W
     sil, Ks, Ts, corr, n_int = [], [], [], [], []
     for v, a in enumerate(angles):
-        T_tt = axis.T_world_obj(float(a)) if a != 0.0 else None
-        parts = []
-        for s0 in range(0, H * W, chunk):
-            parts.append(
-                trace_rays(
-                    o_cam[s0 : s0 + chunk],
-                    d_cam[s0 : s0 + chunk],
-                    objects=scene.objects,
-                    opaque=scene.opaque,
-                    monitor=rig.monitor_at(0),
-                    ior=media.ior[:, 0],
-                    absorption=media.absorb[:, :1],
-                    environment=media.env[:1],
-                    tir=scene.tir,
-                    max_bounces=scene.max_bounces,
-                    T_turntable=T_tt,
-                )
+        T_tt = axis.T_world_obj(float(a))
+        c_world = T_tt[:3, :3] @ c_obj + T_tt[:3, 3]
+        sel = _near_sphere(o_cam, d_cam, c_world, r_obj) if not scene.opaque else None
+        idx = torch.arange(N) if sel is None else sel.nonzero()[:, 0]
+        hit = torch.zeros(N, dtype=torch.bool)
+        nint = torch.zeros(N, dtype=torch.long)
+        tir = torch.zeros(N, dtype=torch.bool)
+        back = torch.zeros(N, 3, dtype=dtype)
+        fdir = d_cam.clone()
+        on0 = _plane_hits(o_cam, d_cam, T_mon[0], mon)[1]
+        for s0 in range(0, idx.numel(), chunk):
+            ii = idx[s0 : s0 + chunk]
+            r = trace_rays(
+                o_cam[ii],
+                d_cam[ii],
+                objects=scene.objects,
+                opaque=scene.opaque,
+                monitor=rig.monitor_at(0),
+                ior=media.ior[:, 0],
+                absorption=media.absorb[:, :1],
+                environment=media.env[:1],
+                tir=scene.tir,
+                max_bounces=scene.max_bounces,
+                T_turntable=T_tt if a != 0.0 else None,
             )
-        hit = torch.cat([p.first_hit_object for p in parts])
-        nint = torch.cat([p.n_interfaces for p in parts])
-        tir = torch.cat([p.tir for p in parts])
-        back = torch.cat([p.back_point for p in parts])
-        fdir = torch.cat([p.final_dir for p in parts])
-        on0 = torch.cat([p.on_monitor for p in parts])
+            hit[ii], nint[ii], tir[ii] = r.first_hit_object, r.n_interfaces, r.tir
+            back[ii], fdir[ii], on0[ii] = r.back_point, r.final_dir, r.on_monitor
         # the line the light arrives on: from the last exit point (the camera for direct views)
         crossed = nint > 0
         origin = torch.where(crossed[:, None], back, o_cam)
