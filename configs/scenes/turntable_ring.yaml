@@ -1,5 +1,5 @@
-# A glass torus-like ring (genus 1) standing up, its axis horizontal, so that side views see
-# through its hole.
+# A glass torus-like ring (genus 1) with a 4 mm channel around its outer equator, standing up,
+# its axis horizontal, so that side views see through its hole.
 # Turntable scene of the full-model stage (docs/virtual_lab.md, "Turntable scenes"): 72 views
 # about a vertical axis through the object, a 256 x 256 camera 0.6 m away looking down by 15
 # degrees, a 0.7 m monitor (896 px) facing it 0.15 m behind the object, at two positions
@@ -26,7 +26,7 @@ rig:
     n_angles: 72
 objects:
   - name: ring
-    shape: {type: ring, radius: 0.034, tube: 0.014, rotation: [1.5707963267948966, 0.0, 0.0], seed: 0, wobble: 0.02}
+    shape: {type: ring, radius: 0.034, tube: 0.014, groove: 0.004, rotation: [1.5707963267948966, 0.0, 0.0], seed: 0, wobble: 0.02}
     ior: 1.5
     absorption: 0.0
 ambient: [0.0, 0.0, 0.0]

@@ -149,7 +149,7 @@ def test_bad_input():
         simulate_turntable(turntable_scene_path("ring"), noise_px=-1.0)
 
 
-def test_simulate_cli_writes_a_turntable_capture_with_its_mesh(tmp_path):
+def test_simulate_cli_writes_a_turntable_capture_with_its_mesh(tmp_path, capsys):
     from torchrecon.capture.format import CaptureManifest
     from torchrecon.capture.ground_truth import load_ground_truth, load_ground_truth_mesh
     from torchrecon.cli import main
@@ -162,6 +162,7 @@ def test_simulate_cli_writes_a_turntable_capture_with_its_mesh(tmp_path):
     for s in sets:
         argv += ["--set", s]
     assert main(argv) == 0
+    assert "ground-truth mesh (object frame, metres)" in capsys.readouterr().out
     man = CaptureManifest.load(out)
     angles = sorted({round(math.degrees(f.turntable_angle), 6) for f in man.frames})
     assert angles == [45.0 * k for k in range(8)]

@@ -55,7 +55,7 @@ def test_concavity_against_convex_hull(meshes, name):
     m = meshes[name]
     ratio = m.volume / m.convex_hull.volume
     if name in CONCAVE:
-        assert ratio < 0.8, ratio  # measured 0.37 (bowl) to 0.73 (ring)
+        assert ratio < 0.8, ratio  # measured 0.37 (bowl) to 0.70 (ring)
     else:
         assert ratio > 0.999, ratio
 
@@ -80,7 +80,7 @@ def test_seed_and_wobble():
     assert c.vertices.shape != a.vertices.shape or not torch.equal(a.vertices, c.vertices)
     r0, r1 = S.ring(seed=0, pitch=3e-3).to_trimesh(), S.ring(seed=5, pitch=3e-3).to_trimesh()
     assert abs(r0.volume - r1.volume) > 1e-9
-    flat = S.ring(wobble=0.0).to_trimesh()  # an exact torus: volume 2 pi^2 R r^2
+    flat = S.ring(wobble=0.0, groove=0.0).to_trimesh()  # a torus: volume 2 pi^2 R r^2
     exact = 2 * math.pi**2 * 0.034 * 0.014**2
     assert abs(flat.volume - exact) / exact < 0.01
 
@@ -90,6 +90,8 @@ def test_bad_parameters():
         S.bowl(radius=0.04, wall=0.05)
     with pytest.raises(ShapeError, match="tube"):
         S.ring(radius=0.01, tube=0.02)
+    with pytest.raises(ShapeError, match="groove"):
+        S.ring(groove=0.01)
     with pytest.raises(ShapeError, match="reaching the box"):
         S.mesh_from_sdf(lambda p: np.linalg.norm(p, axis=-1) - 0.05, (-0.02,) * 3, (0.02,) * 3)
     with pytest.raises(ShapeError, match="grid voxels"):

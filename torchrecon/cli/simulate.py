@@ -108,4 +108,7 @@ def run(args: argparse.Namespace) -> int:
         f"simulate: scene '{scene.name}': {len(manifest.frames)} frames of {cam.width}x{cam.height} "
         f"over {len(views)} view(s) -> {args.out} ({time.perf_counter() - t0:.1f} s)"
     )
+    mesh = Path(args.out) / "ground_truth" / "mesh.ply"
+    if not args.no_ground_truth and mesh.is_file():
+        print(f"simulate: ground-truth mesh (object frame, metres) -> {mesh}")
     return 0

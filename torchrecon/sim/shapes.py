@@ -916,6 +916,7 @@ def saddle(
 def ring(
     radius: float = 0.034,
     tube: float = 0.014,
+    groove: float = 0.004,
     pitch: float = 1.5e-3,
     seed: int = 0,
     wobble: float = 0.02,
@@ -923,15 +924,25 @@ def ring(
     rotation=(1.5707963267948966, 0.0, 0.0),
 ) -> TriangleMesh:
     """A torus-like ring (genus 1): the tube of radius ``tube`` around a circle of ``radius``
-    (m). Built about the z axis; the default ``rotation`` (90 degrees about x) stands it up, its
+    (m), with a rounded channel of depth ``groove`` (m, 0: none) running around its outer
+    equator (a tyre's tread: a concavity that silhouettes see only where they cut it across).
+    Built about the z axis; the default ``rotation`` (90 degrees about x) stands it up, its
     axis along y (horizontal), so that its hole is seen from the side views of a vertical
     turntable."""
-    if not 0 < tube < radius:
-        raise ShapeError(f"ring: expected 0 < tube < radius, found tube {tube}, radius {radius}")
+    if not 0 < tube < radius or not 0 <= groove < tube / 2:
+        raise ShapeError(
+            f"ring: expected 0 < tube < radius and 0 <= groove < tube / 2, found tube {tube}, "
+            f"radius {radius}, groove {groove}"
+        )
+    g_r = 0.5 * tube  # the channel's radius: a tube swept around the outer equator
 
     def sdf(p):
-        q = np.hypot(p[..., 0], p[..., 1]) - radius
-        return np.hypot(q, p[..., 2]) - tube + _wobble(p, radius, wobble, seed)
+        rho = np.hypot(p[..., 0], p[..., 1])
+        d = np.hypot(rho - radius, p[..., 2]) - tube
+        if groove > 0:
+            channel = np.hypot(rho - (radius + tube + g_r - groove), p[..., 2]) - g_r
+            d = _smax(d, -channel, 0.0015)
+        return d + _wobble(p, radius, wobble, seed)
 
     b = (radius + tube) * (1 + 2 * wobble) + 1e-3
     bz = tube * (1 + 2 * wobble) + 2 * wobble * radius + 1e-3
@@ -947,9 +958,9 @@ def figurine(
     rotation=(0.0, 0.0, 0.0),
 ) -> TriangleMesh:
     """A figurine-like solid of about ``height`` (m) along z: an ellipsoidal body, a head, two
-    arms and two legs (capsules) blended by a smooth union, and a dent pressed into the belly
-    (a smooth subtraction of a sphere). ``seed`` jitters the limbs' directions (up to about 10
-    degrees) and draws the wobble. Concavities: the dent, the armpits, the crotch and the neck.
+    arms and two legs (capsules) blended by a smooth union, and dents pressed into the belly and
+    the back (smooth subtractions of spheres). ``seed`` jitters the limbs' directions (up to about 10
+    degrees) and draws the wobble. Concavities: the dents, the armpits, the crotch and the neck.
     """
     if not height > 0:
         raise ShapeError(f"figurine: expected height > 0, found {height}")
@@ -964,7 +975,7 @@ def figurine(
         a = np.asarray(start, dtype=float)
         return a, a + length * d
 
-    body_c, body_r = (0.0, 0.0, 0.0), (0.020, 0.016, 0.026)
+    body_c, body_r = (0.0, 0.0, 0.0), (0.020, 0.018, 0.026)
     arms = [
         limb((0.017, 0.0, 0.014), -0.7 + jit[0, 0], 0.0 + jit[0, 1], 0.026),
         limb((-0.017, 0.0, 0.014), -0.7 + jit[1, 0], math.pi + jit[1, 1], 0.026),
@@ -982,8 +993,12 @@ def figurine(
             d = _smin(d, _capsule(q, a, b, 0.0055), 0.004)
         for a, b in legs:
             d = _smin(d, _capsule(q, a, b, 0.0075), 0.004)
-        dent = np.linalg.norm(q - np.array([0.0, -0.027, 0.002]), axis=-1) - 0.014
-        d = _smax(d, -dent, 0.003)  # the dent: the body minus a sphere, rounded
+        # the dents: the body minus two spheres, rounded: a pit 6 mm deep and about 18 mm
+        # wide in the belly, 5 mm deep and 14 mm wide in the back; narrower than the body, so
+        # no silhouette sees into them
+        for c, r in (((0.0, -0.022, 0.002), 0.010), ((0.0, 0.021, 0.008), 0.008)):
+            dent = np.linalg.norm(q - np.array(c), axis=-1) - r
+            d = _smax(d, -dent, 0.003)
         return d * s + _wobble(p, height / 2, wobble, seed)
 
     b = 0.06 * s
