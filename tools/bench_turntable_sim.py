@@ -10,6 +10,12 @@ the object).
     python tools/bench_turntable_sim.py                         # all shapes, 72 views, 256 x 256
     python tools/bench_turntable_sim.py --shapes ring --views 8 --size 64 --noise 0.5
     python tools/bench_turntable_sim.py --json out.json
+    python tools/bench_turntable_sim.py --hull 256               # + what the visual hull misses
+
+``--hull RES`` also carves the visual hull of the same silhouettes on a ``RES^3`` grid over
+the cube of side 0.13 m about the axis (``fullmodel.visual_hull``, marching cubes) and measures
+it against the ground-truth mesh (``eval.mesh_errors``, 100000 samples per mesh): the error the
+full model has to beat on each shape.
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--noise", type=float, default=0.0, help="screen-point noise, monitor px")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--json", default=None, help="write the rows here")
+    p.add_argument("--hull", type=int, default=0, metavar="RES", help="visual hull grid (0: none)")
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
@@ -71,11 +78,34 @@ def main(argv: list[str] | None = None) -> int:
             "four_plus_share": int((valid & (nint >= 4)).sum()) / max(1, int(valid.sum())),
             "load_average": load,
         }
+        if a.hull:
+            from torchrecon.eval import mesh_errors
+            from torchrecon.fullmodel import VoxelGrid, visual_hull
+
+            t1 = time.perf_counter()
+            grid = VoxelGrid.from_bounds((-0.065,) * 3, (0.065,) * 3, resolution=a.hull)
+            hull = visual_hull(v.silhouettes, v.K, v.T_world_cam, grid)
+            e = mesh_errors(hull.mesh(), st.mesh, n_samples=100_000)
+            row.update(
+                hull_resolution=a.hull,
+                hull_seconds=time.perf_counter() - t1,
+                hull_volume_ratio=hull.volume / st.mesh.volume,
+                hull_chamfer_mm=e.chamfer_mm,
+                hull_hausdorff_mm=e.hausdorff_mm,
+                hull_within_0_5mm=e.within_tol,
+            )
         rows.append(row)
         print(
             f"{name:9} {row['faces']:6d} {dt:7.1f} {row['silhouette_px_per_view']:11.0f} "
             f"{row['valid_share']:6.3f} {row['tir_share']:6.3f} {row['missed_share']:6.3f} "
             f"{row['two_interfaces_share']:6.3f} {row['four_plus_share']:7.3f}"
+            + (
+                f"   hull {a.hull}^3: volume x{row['hull_volume_ratio']:.3f}, Chamfer "
+                f"{row['hull_chamfer_mm']:.3f} mm, Hausdorff {row['hull_hausdorff_mm']:.2f} mm, "
+                f"{100 * row['hull_within_0_5mm']:.1f} % within 0.5 mm ({row['hull_seconds']:.0f} s)"
+                if a.hull
+                else ""
+            )
         )
     if a.json:
         atomic_write_json(

@@ -9,8 +9,10 @@ and tests; a real capture goes through ``simulate`` / ``matte`` / ``surface`` in
 
 How each piece is made (docs/virtual_lab.md, "Turntable scenes"):
 
-- the pixel-centre ray of every pixel of every view is traced through the turned object with the
-  monitor at position 0 (:func:`torchrecon.sim.tracer.trace_rays`, in float64 by default);
+- the pixel-centre ray of every pixel of every view that meets the object's bounding sphere is
+  traced through the turned object with the monitor at position 0
+  (:func:`torchrecon.sim.tracer.trace_rays`, in float64 by default); the others see the
+  monitor directly (with opaque things in the scene every ray is traced);
 - the ray that finally leaves the object (through the last exit point, along the final
   direction; the camera ray itself for pixels that miss the object) is met with the monitor's
   plane at each position: the two screen points ``(row, col)``. A pixel has them where the ray

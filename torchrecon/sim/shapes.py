@@ -959,7 +959,7 @@ def figurine(
 ) -> TriangleMesh:
     """A figurine-like solid of about ``height`` (m) along z: an ellipsoidal body, a head, two
     arms and two legs (capsules) blended by a smooth union, and dents pressed into the belly and
-    the back (smooth subtractions of spheres). ``seed`` jitters the limbs' directions (up to about 10
+    the back (smooth subtractions of ellipsoids). ``seed`` jitters the limbs' directions (up to about 10
     degrees) and draws the wobble. Concavities: the dents, the armpits, the crotch and the neck.
     """
     if not height > 0:
@@ -993,12 +993,14 @@ def figurine(
             d = _smin(d, _capsule(q, a, b, 0.0055), 0.004)
         for a, b in legs:
             d = _smin(d, _capsule(q, a, b, 0.0075), 0.004)
-        # the dents: the body minus two spheres, rounded: a pit 6 mm deep and about 18 mm
-        # wide in the belly, 5 mm deep and 14 mm wide in the back; narrower than the body, so
-        # no silhouette sees into them
-        for c, r in (((0.0, -0.022, 0.002), 0.010), ((0.0, 0.021, 0.008), 0.008)):
-            dent = np.linalg.norm(q - np.array(c), axis=-1) - r
-            d = _smax(d, -dent, 0.003)
+        # the dents: the body minus two ellipsoids, rounded: a pit 8 mm deep, 26 mm wide and
+        # 34 mm tall in the belly, 7 mm deep, 24 x 30 mm in the back; narrower than the body,
+        # so no silhouette sees into them
+        for c, r in (
+            ((0.0, -0.0195, 0.0), (0.013, 0.0095, 0.017)),
+            ((0.0, 0.0195, 0.004), (0.012, 0.0085, 0.015)),
+        ):
+            d = _smax(d, -_ellipsoid_sdf(q, c, r), 0.003)
         return d * s + _wobble(p, height / 2, wobble, seed)
 
     b = 0.06 * s
