@@ -84,6 +84,20 @@ def test_exact_correspondences_meet_the_traced_exit_points(ring):
     assert n_multi > 0  # the ring: rays that cross it twice (four interfaces) are kept
 
 
+@pytest.mark.parametrize("name", ["bowl", "saddle", "figurine", "convex"])
+def test_exact_correspondences_of_the_other_shapes(name):
+    scene = load_scene(turntable_scene_path(name), {"rig": {"camera": {"width": 28, "height": 28}}})
+    st = simulate_turntable(scene, n_views=2)
+    for v, a in enumerate(st.angles):
+        tr = scene.trace(turntable_angle=a, dtype=F64)
+        c = st.views.correspondences[v]
+        assert torch.equal(st.views.silhouettes[v], tr.hit)
+        To = scene.rig.turntable.axis.T_obj_world(a)
+        back = tr.back_point @ To[:3, :3].T + To[:3, 3]
+        assert int(c.valid.sum()) > 0.4 * int(tr.hit.sum())
+        assert float(_line_distance(back, c.in_point, c.in_dir)[c.valid].max()) < 1e-6
+
+
 def test_ground_truth_lies_inside_the_visual_hull(ring):
     _, st = ring
     v = st.views
