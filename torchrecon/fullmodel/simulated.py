@@ -50,7 +50,8 @@ _SCENES_DIR = Path(__file__).resolve().parents[2] / "configs" / "scenes"
 
 def turntable_scene_path(name: str) -> Path:
     """The scene file ``configs/scenes/turntable_<name>.yaml`` of one of
-    :data:`TURNTABLE_SHAPES`; an unknown name raises :class:`TorchreconError` listing them."""
+    :data:`TURNTABLE_SHAPES` (in the source tree: a checkout or an editable install); an unknown
+    name raises :class:`TorchreconError` listing them."""
     if name not in TURNTABLE_SHAPES:
         raise TorchreconError(
             f"turntable shape: expected one of {', '.join(TURNTABLE_SHAPES)}, found {name!r}"
