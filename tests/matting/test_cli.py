@@ -49,8 +49,9 @@ def matte_path(captured):
 
 
 def _patterns_args(scene, plan) -> list[str]:
-    """``torchrecon patterns`` for the tiny scene's 40-image plan."""
-    return ["patterns", "--rig", str(scene), "--images", "40", "--out", str(plan), "--quiet"]
+    """``torchrecon patterns`` for the tiny scene's 40-image plan (with its monitor PNGs)."""
+    return ["patterns", "--rig", str(scene), "--images", "40", "--out", str(plan), "--quiet",
+            "--write-images"]  # fmt: skip
 
 
 def _edited_copy(cap: Path, dst: Path, edit) -> Path:

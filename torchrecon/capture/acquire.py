@@ -107,7 +107,10 @@ def _load_monitor_image(
             )
         return m.load(shape[0], shape[1], gamma)
     if shape is None:
-        return read_image(m.image_path, channels=3)
+        if m.plan is not None:
+            shape = m.plan.shape  # a plan's frame, at the plan's size
+        else:
+            return read_image(m.image_path, channels=3)
     return m.load(shape[0], shape[1], gamma)
 
 

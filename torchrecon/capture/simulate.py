@@ -30,7 +30,12 @@ from torchrecon.capture.format import (
     write_frame,
 )
 from torchrecon.capture.ground_truth import GT_DIRNAME, GroundTruthView, save_ground_truth
-from torchrecon.capture.monitor_images import is_named, named_monitor_image
+from torchrecon.capture.monitor_images import (
+    PLAN_SCHEME,
+    PlanImages,
+    is_named,
+    named_monitor_image,
+)
 from torchrecon.errors import FormatError, TorchreconError
 from torchrecon.fileio import atomic_write_bytes, read_image, write_image
 
@@ -48,16 +53,41 @@ class MonitorFrame:
     camera: int | None = None  # a plan may fix the view; None = every selected view
     monitor_position: int | None = None
     turntable_angle: float | None = None
+    plan: PlanImages | None = None  # or frame ``plan_index`` of a plan that defines the image
+    plan_index: int | None = None
 
     def load(self, n_rows: int, n_cols: int, gamma: float) -> torch.Tensor:
+        """The display values ``(n_rows, n_cols, 3)`` to show. A plan's frame is rendered from
+        the plan (its recorded gamma and bits: the image it always showed); where the plan
+        folder also holds the image file, the file must be that image."""
         if self.spec is not None:
             return named_monitor_image(self.spec, n_rows, n_cols, gamma)
+        planned = None
+        if self.plan is not None:
+            if self.plan.shape != (n_rows, n_cols):
+                raise FormatError(
+                    f"capture plan: its monitor images are {self.plan.n_cols}x{self.plan.n_rows}, "
+                    f"the monitor has {n_cols}x{n_rows} pixels; make the plan for this monitor"
+                )
+            planned = self.plan.images(int(self.plan_index))
+            if self.image_path is None:
+                return planned
         img = read_image(self.image_path, channels=3)
         if tuple(img.shape[:2]) != (n_rows, n_cols):
             raise FormatError(
                 f"monitor image {self.image_path}: expected the monitor's {n_cols}x{n_rows} pixels, "
                 f"found {img.shape[1]}x{img.shape[0]}"
             )
+        if planned is not None:
+            bits = self.plan.bits or 16
+            diff = float((img - planned).abs().max())
+            if diff > 0.5 / (2**bits - 1):
+                raise FormatError(
+                    f"monitor image {self.image_path}: it is not the image of its frame's pattern "
+                    f"{self.pattern} (differs by up to {diff:.3f}); the plan folder's monitor "
+                    "images do not match its capture.json (rewrite the plan with "
+                    "'torchrecon patterns')"
+                )
         return img
 
 
@@ -115,19 +145,36 @@ def monitor_frames_from_specs(specs: Sequence[str], encoding: str) -> list[Monit
 
 
 def monitor_frames_from_plan(path: Path) -> list[MonitorFrame]:
-    """Monitor frames of a capture plan folder (``torchrecon patterns --out PLAN``)."""
+    """Monitor frames of a capture plan folder (``torchrecon patterns --out PLAN``).
+
+    A frame of the plan's own patterns (black, white, grey, row, column) is rendered from the
+    plan when it has no ``monitor_image``, and checked against it when it has one; a frame of
+    another kind needs its ``monitor_image`` file."""
     root = path if path.is_dir() else path.parent
+    where = str(root / MANIFEST_NAME)
     plan = CaptureManifest.load(root)
+    images = None
+    if plan.patterns is not None and plan.patterns.get("scheme") == PLAN_SCHEME:
+        images = PlanImages.from_manifest(plan, where)
     out = []
-    for f in plan.frames:
-        if f.monitor_image is None:
+    for i, f in enumerate(plan.frames):
+        renders = images is not None and images.renders(i)
+        src = None
+        if f.monitor_image is not None:
+            src = root / f.monitor_image
+            if not src.is_file():
+                raise FormatError(
+                    f"{where}: frame {f.index}: monitor image {src} is missing"
+                    + (
+                        " (the plan defines it: drop the frame's monitor_image entry)"
+                        if renders
+                        else ""
+                    )
+                )
+        elif not renders:
             raise FormatError(
-                f"{root / MANIFEST_NAME}: frame {f.index} has no monitor_image to show"
-            )
-        src = root / f.monitor_image
-        if not src.is_file():
-            raise FormatError(
-                f"{root / MANIFEST_NAME}: frame {f.index}: monitor image {src} is missing"
+                f"{where}: frame {f.index} has no monitor_image to show, and its pattern "
+                f"{f.pattern} is none the plan can make"
             )
         out.append(
             MonitorFrame(
@@ -139,6 +186,8 @@ def monitor_frames_from_plan(path: Path) -> list[MonitorFrame]:
                 camera=f.camera,
                 monitor_position=f.monitor_position,
                 turntable_angle=f.turntable_angle,
+                plan=images if renders else None,
+                plan_index=i if renders else None,
             )
         )
     return out

@@ -4,8 +4,9 @@ For tests and for re-solving: acquiring a plan with ``--camera replay:DIR --disp
 returns, for each frame of the plan, the recorded photograph with the same file name (or, when
 the plan names files differently, the same frame index). The display accepts any image of the
 recorded monitor's size; with ``replay:DIR?check=1`` it also insists that the shown image is the
-recorded ``monitor_image`` of the frame that is taken next (catches a plan that does not match
-the recording). ToF sensors: ``replay:DIR`` plays the ``*.npz`` ToF frames of a folder in name
+recorded ``monitor_image`` of a frame (for a capture of a plan without monitor image files: the
+image the plan defines for one of its frames), which catches a plan that does not match the
+recording. ToF sensors: ``replay:DIR`` plays the ``*.npz`` ToF frames of a folder in name
 order (``?loop=1`` to start over at the end).
 
 Camera options: ``camera=K`` (which recorded camera's calibration to report, default 0).
@@ -106,6 +107,8 @@ class ReplayDisplay(DisplayBase):
         self.name = f"replay:{capture.root}#monitor"
         self.last: torch.Tensor | None = None
         self.shown: list[torch.Tensor] = []
+        self._plan = None  # the capture's PlanImages, made on the first check that needs it
+        self._plan_next = 0
 
     @property
     def shape(self) -> tuple[int, int] | None:
@@ -117,25 +120,41 @@ class ReplayDisplay(DisplayBase):
         spec = "H W 3" if shape is None else f"{shape[0]} {shape[1]} 3"
         check_shape(image, spec, "monitor image")
         self.last = image.detach().to("cpu", torch.float32)
-        if self.check:
-            recorded = {
-                f.monitor_image for f in self.cap.manifest.frames if f.monitor_image is not None
-            }
-            from torchrecon.fileio import read_image
+        if self.check and not self._is_recorded(self.last):
+            raise DeviceError(
+                f"display {self.name}: the shown image is none of the recorded monitor images"
+            )
 
-            ok = False
-            for rel in sorted(recorded):
-                ref = read_image(self.cap.root / rel, channels=3)
-                if (
-                    ref.shape == self.last.shape
-                    and float((ref - self.last).abs().max()) <= 1.0 / 255
-                ):
-                    ok = True
-                    break
-            if not ok:
-                raise DeviceError(
-                    f"display {self.name}: the shown image is none of the recorded monitor images"
-                )
+    def _is_recorded(self, image: torch.Tensor) -> bool:
+        """Whether ``image`` is a recorded ``monitor_image`` file or, for a capture of a plan
+        without them, the image the plan defines for one of its frames (the frame after the
+        last match is tried first, so a capture in order costs one image per show)."""
+        from torchrecon.fileio import read_image
+
+        man = self.cap.manifest
+        for rel in sorted({f.monitor_image for f in man.frames if f.monitor_image is not None}):
+            ref = read_image(self.cap.root / rel, channels=3)
+            if ref.shape == image.shape and float((ref - image).abs().max()) <= 1.0 / 255:
+                return True
+        if self._plan is None and man.patterns is not None:
+            from torchrecon.capture.monitor_images import PLAN_SCHEME, PlanImages
+
+            if man.patterns.get("scheme") == PLAN_SCHEME:
+                self._plan = PlanImages.from_manifest(man, f"{self.cap.root}/capture.json")
+        plan = self._plan
+        if plan is None or plan.shape != tuple(image.shape[:2]):
+            return False
+        n = len(plan)
+        order = [(self._plan_next + k) % n for k in range(n)]
+        order = [i for i in order if plan.renders(i) and man.frames[i].monitor_image is None]
+        for start in range(0, len(order), 8):
+            chunk = order[start : start + 8]
+            refs = plan.images(chunk)
+            hit = ((refs - image).abs().flatten(1).amax(1) <= 1.0 / 255).nonzero()
+            if hit.numel():
+                self._plan_next = chunk[int(hit[0, 0])] + 1
+                return True
+        return False
 
     def move_to_position(self, position: int, timeout_s: float | None = None) -> bool:
         return True
