@@ -204,3 +204,61 @@ def test_write_plan_folder_default_writes_no_images(tmp_path, scene):
     man = write_plan_folder(rig, make_plan(32, 32, 10), tmp_path / "p", progress=False)
     assert all(f.monitor_image is None for f in man.frames)
     assert sorted(p.name for p in (tmp_path / "p").iterdir()) == ["capture.json"]
+
+
+class TestGammaFromAPlanCapture:
+    """``calibrate gamma`` reads the shown images through ``shown_image``: a plan's grey frames
+    need no monitor image files, and a wrong or missing file is one line naming the frame."""
+
+    @pytest.fixture(scope="class")
+    @classmethod
+    def gray_capture(cls, tmp_path_factory):
+        import yaml
+
+        from tests.calib.test_calib import EMPTY_SCENE
+
+        root = tmp_path_factory.mktemp("gamma")
+        scene = root / "bare.yaml"
+        scene.write_text(
+            yaml.safe_dump(
+                {
+                    **EMPTY_SCENE,
+                    "rig": {
+                        **EMPTY_SCENE["rig"],
+                        "camera": {"width": 40, "height": 30, "fov_x": 0.8},
+                    },
+                }
+            )
+        )
+        args = ["patterns", "--rig", str(scene), "--images", "12", "--gray", "6", "--quiet"]
+        assert main([*args, "--out", str(root / "plan")]) == 0
+        sim = ["simulate", str(scene), "--patterns", str(root / "plan"), "--quiet"]
+        assert main([*sim, "--out", str(root / "cap")]) == 0
+        return root
+
+    def test_gamma_of_the_scene_from_plan_grey_frames(self, gray_capture, capsys):
+        rig = gray_capture / "rig.json"
+        assert main(["calibrate", "gamma", str(gray_capture / "cap"), "--rig", str(rig)]) == 0
+        from torchrecon.capture.rig import RigFile
+
+        assert abs(RigFile.load(rig).monitor.gamma - 2.4) < 0.01
+
+    def test_wrong_or_missing_monitor_image_entry(self, gray_capture, tmp_path, capsys):
+        from torchrecon.fileio import write_image
+
+        cap = tmp_path / "cap"
+        shutil.copytree(gray_capture / "cap", cap)
+        doc = json.loads((cap / "capture.json").read_text())
+        doc["frames"][3]["monitor_image"] = "monitor/m3.png"
+        (cap / "capture.json").write_text(json.dumps(doc))
+        rig = ["--rig", str(tmp_path / "rig.json")]
+        assert main(["calibrate", "gamma", str(cap), *rig]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.endswith("frame 3: its monitor image monitor/m3.png is missing"), err
+        write_image(cap / "monitor/m3.png", torch.full((240, 320, 3), 0.9), "png8")
+        assert main(["calibrate", "gamma", str(cap), *rig]) == 2
+        err = capsys.readouterr().err.strip()
+        assert (
+            "frame 3: its monitor image monitor/m3.png is not the image of its pattern {'kind': 'gray'"
+            in err
+        )

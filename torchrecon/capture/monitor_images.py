@@ -351,6 +351,47 @@ def monitor_image(
     return plan.images(index, dtype, device)
 
 
+def shown_image(root: Any, manifest: Any, position: int, plan: PlanImages | None = None):
+    """The monitor image frame ``manifest.frames[position]`` of the capture in folder ``root``
+    showed, ``(n_rows, n_cols, 3)`` display values, or None when the capture does not say.
+
+    Its ``monitor_image`` file where it has one (checked against the plan where the plan defines
+    the frame: a file that is another frame's image is refused), else the plan's own image of
+    the frame. ``plan``: the capture's :class:`PlanImages` when already made.
+
+    Raises:
+        FormatError: one line naming the frame: the file is missing or unreadable, or it is not
+            the image of the frame's pattern.
+    """
+    from pathlib import Path
+
+    from torchrecon.fileio import read_image
+
+    rec = manifest.frames[position]
+    if plan is None and manifest.patterns is not None:
+        if manifest.patterns.get("scheme") == PLAN_SCHEME:
+            plan = PlanImages.from_manifest(manifest, f"{root}/capture.json")
+    planned = plan.images(position) if plan is not None and plan.renders(position) else None
+    if rec.monitor_image is None:
+        return planned
+    path = Path(root) / rec.monitor_image
+    where = f"capture {root}: frame {rec.index}"
+    if not path.is_file():
+        raise FormatError(f"{where}: its monitor image {rec.monitor_image} is missing")
+    try:
+        img = read_image(path, channels=3)
+    except FormatError as exc:
+        raise FormatError(f"{where}: monitor image {rec.monitor_image}: {exc}") from None
+    if planned is not None:
+        bits = plan.bits or 16
+        if img.shape != planned.shape or float((img - planned).abs().max()) > 0.5 / (2**bits - 1):
+            raise FormatError(
+                f"{where}: its monitor image {rec.monitor_image} is not the image of its pattern "
+                f"{rec.pattern}"
+            )
+    return img
+
+
 __all__ = [
     "checkerboard",
     "coordinate_image",
@@ -359,4 +400,5 @@ __all__ = [
     "NAMED",
     "PlanImages",
     "monitor_image",
+    "shown_image",
 ]

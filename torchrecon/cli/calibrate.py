@@ -339,20 +339,27 @@ def run_gamma(args) -> int:
 
     from torchrecon.calib import fit_gamma, screen_mask
     from torchrecon.capture.format import Capture, MonitorCalib
+    from torchrecon.capture.monitor_images import shown_image
     from torchrecon.capture.rig import RigFile
     from torchrecon.errors import CalibrationError
-    from torchrecon.fileio import read_image
 
     cap = Capture.open(args.capture_dir)
-    pos = [i for i, f in enumerate(cap.manifest.frames) if f.monitor_image is not None]
-    recs = [cap.manifest.frames[i] for i in pos]
-    if len(recs) < 4:
+    # the shown images: monitor_image files (checked against the plan where it defines them),
+    # or a plan's own uniform frames (black, white, grey) where no file was written
+    uniform = ("black", "white", "gray")
+    pos = [
+        i
+        for i, f in enumerate(cap.manifest.frames)
+        if f.monitor_image is not None or (f.pattern or {}).get("kind") in uniform
+    ]
+    shown = [shown_image(cap.root, cap.manifest, i) for i in pos]
+    pos = [i for i, img in zip(pos, shown) if img is not None]
+    shown = [img for img in shown if img is not None]
+    if len(pos) < 4:
         raise CalibrationError(
-            f"calibrate gamma: {args.capture_dir} has {len(recs)} frames with a monitor image, expected >= 4 grey levels"
+            f"calibrate gamma: {args.capture_dir} has {len(pos)} frames with a monitor image, expected >= 4 grey levels"
         )
-    values = torch.tensor(
-        [float(read_image(cap.root / f.monitor_image).mean()) for f in recs], dtype=torch.float64
-    )
+    values = torch.tensor([float(img.mean()) for img in shown], dtype=torch.float64)
     photos = cap.frames(pos)
     mask = screen_mask(photos)
     measured = photos.double().mean(-1)[:, mask].mean(-1)
@@ -380,12 +387,12 @@ def run_gamma(args) -> int:
         "brightness": fit.brightness,
         "black": fit.black,
         "rms": fit.rms,
-        "levels": len(recs),
+        "levels": len(pos),
     }
     verdict = "good" if fit.rms < 0.01 else "noisy"
     print(
         f"calibrate gamma: gamma {fit.gamma:.3f}, brightness {fit.brightness:.4f}, black level {fit.black:.4f} "
-        f"(fit RMS {fit.rms:.4f}, {verdict}) from {len(recs)} grey levels over {int(mask.sum())} screen pixels"
+        f"(fit RMS {fit.rms:.4f}, {verdict}) from {len(pos)} grey levels over {int(mask.sum())} screen pixels"
     )
     _finish(args, rig)
     return 0
