@@ -205,6 +205,23 @@ class _Reader:
             return float(self.cfg.white_level)
         return {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}.get(arr.dtype, 1.0)
 
+    def saturated(self, arr: np.ndarray) -> float:
+        """Share of pixels with a channel at full scale."""
+        code = self.full_scale(arr)
+        if arr.dtype.kind == "u" and code > np.iinfo(arr.dtype).max:
+            return 0.0
+        return float(np.count_nonzero((arr >= code).any(-1))) / float(arr.shape[0] * arr.shape[1])
+
+    def grey(self, arr: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+        """Linear light averaged over the channels at flat pixel indices ``pixels``: ``(P,)``."""
+        x = arr.reshape(-1, arr.shape[-1])[pixels].astype(np.float32) / self.full_scale(arr)
+        x = np.clip(x, 0.0, 1.0)
+        if self.cfg.response == "srgb":
+            x = np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
+        if x.shape[-1] == 1:
+            return x[:, 0]
+        return (x[:, 0] + x[:, 1] + x[:, 2]) / np.float32(3.0)  # fast, unlike mean(-1)
+
     def linear(self, arr: np.ndarray) -> tuple[torch.Tensor, float]:
         """``(image (H, W, 3) float32 linear in [0, 1], share of pixels saturated)``."""
         scale = self.full_scale(arr)
@@ -355,21 +372,24 @@ def import_photos(
         )
     recs = pman.frames
     b_pos, w_pos = _reference_positions(recs)
-    black = white = lit = None
+    lit_idx = b_lit = w_lit = tol = None
     if b_pos is not None and w_pos is not None:
-        black, _ = reader.linear(_read_raw(files[b_pos]))
-        white, _ = reader.linear(_read_raw(files[w_pos]))
-        b, w = black.mean(-1), white.mean(-1)
-        lit = (w - b) > LIT_CONTRAST
-        reversed_ = (b - w) > LIT_CONTRAST
-        if int(lit.sum()) < max(1, int(reversed_.sum())) or int(lit.sum()) < 0.002 * lit.numel():
+        every = np.arange(int(shape0[0]) * int(shape0[1]))
+        b = reader.grey(_read_raw(files[b_pos]), every)
+        w = reader.grey(_read_raw(files[w_pos]), every)
+        lit, reversed_ = (w - b) > LIT_CONTRAST, (b - w) > LIT_CONTRAST
+        n_lit, n_rev = int(lit.sum()), int(reversed_.sum())
+        if n_lit < max(1, n_rev) or n_lit < 0.002 * lit.size:
             raise FormatError(
                 f"{where}: {files[w_pos].name} ({_frame_name(recs[w_pos])}) should be the "
                 f"brightest photograph and {files[b_pos].name} ({_frame_name(recs[b_pos])}) the "
-                f"darkest, but the white one is brighter at {100 * float(lit.float().mean()):.1f}% "
-                f"of the pixels and darker at {100 * float(reversed_.float().mean()):.1f}%: the "
+                f"darkest, but the white one is brighter at {100 * n_lit / lit.size:.1f}% "
+                f"of the pixels and darker at {100 * n_rev / lit.size:.1f}%: the "
                 "photographs are not in the plan's order (or the monitor was off)"
             )
+        lit_idx = np.flatnonzero(lit)
+        b_lit, w_lit = b[lit_idx], w[lit_idx]
+        tol = cfg.tolerance + 0.05 * (w_lit - b_lit)
     rep = ImportReport(len(recs), matched_by, depth0)
     peak = 0.0
     bar = tqdm(total=2 * len(recs), desc="import: checking", unit="photo", disable=not progress)
@@ -388,7 +408,7 @@ def import_photos(
             )
         if depth0 != "float":
             peak = max(peak, float(raw.max()))
-        img, sat = reader.linear(raw)
+        sat = reader.saturated(raw)
         if sat > cfg.max_clipped:
             raise FormatError(
                 f"{where}: {path.name} ({_frame_name(rec)}) is {100 * sat:.0f}% clipped (pixels at "
@@ -402,11 +422,9 @@ def import_photos(
             )
             rep.warnings.append(line)
             say(line)
-        if lit is not None and i not in (b_pos, w_pos):
-            v = img.mean(-1)
-            tol = cfg.tolerance + 0.05 * (white.mean(-1) - black.mean(-1))
-            out_of_range = (v < black.mean(-1) - tol) | (v > white.mean(-1) + tol)
-            share = float(out_of_range[lit].float().mean())
+        if lit_idx is not None and i not in (b_pos, w_pos):
+            v = reader.grey(raw, lit_idx)
+            share = float(np.count_nonzero((v < b_lit - tol) | (v > w_lit + tol))) / lit_idx.size
             if share > cfg.max_out_of_range:
                 raise FormatError(
                     f"{where}: {path.name} ({_frame_name(rec)}) is darker than the black or "
@@ -415,8 +433,8 @@ def import_photos(
                     "exposure changed during the capture (switch auto exposure off)"
                 )
             if (rec.pattern or {}).get("kind") == "gray":
-                rel = ((v - black.mean(-1)) / (white.mean(-1) - black.mean(-1)))[lit]
-                gray_means.append((float((rec.pattern or {})["level"]), float(rel.mean()), i))
+                rel = float(((v - b_lit) / (w_lit - b_lit)).mean())
+                gray_means.append((float((rec.pattern or {})["level"]), rel, i))
         bar.update(1)
     gray_means.sort()
     for (l0, m0, i0), (l1, m1, i1) in zip(gray_means, gray_means[1:]):
