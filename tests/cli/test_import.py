@@ -267,3 +267,32 @@ class TestBadFolders:
         assert main([*args, *Q]) == 0
         a, b = Capture.open(out2).frame(1), Capture.open(lab["cap"]).frame(1)
         assert float((a - b).abs().max()) < 16 / 65535 + 1e-6  # 12 bits kept of 16
+
+
+def test_reversed_folder(lab, tmp_path, capsys):
+    def reverse(d: Path) -> None:
+        for k in range(1, 41):
+            (d / f"IMG_{k}.png").rename(d / f"tmp_{41 - k}.png")
+        for k in range(1, 41):
+            (d / f"tmp_{k}.png").rename(d / f"IMG_{k}.png")
+
+    err = _import_error(lab, _photo_copy(lab, tmp_path / "p", reverse), tmp_path, capsys)
+    assert "not in the plan's order" in err
+
+
+def test_grey_ramp_out_of_order(lab, tmp_path, capsys):
+    plan, cap, photos = tmp_path / "plan", tmp_path / "cap", tmp_path / "photos"
+    args = ["patterns", "--rig", str(lab["scene"]), "--images", "24", "--gray", "3"]
+    assert main([*args, "--out", str(plan), *Q]) == 0
+    assert (
+        main(["simulate", str(lab["scene"]), "--patterns", str(plan), "--out", str(cap), *Q]) == 0
+    )
+    photos.mkdir()
+    files = [f.file for f in CaptureManifest.load(cap).frames]
+    order = list(range(len(files)))
+    order[2], order[4] = 4, 2  # grey 0.25 and grey 0.75 swapped
+    for k, j in enumerate(order):
+        shutil.copyfile(cap / files[j], photos / f"p{k:03d}.png")
+    rc = main(["import", str(photos), "--plan", str(plan), "--out", str(tmp_path / "o"), *Q])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "p003.png (grey 0.5) is no brighter than p002.png (grey 0.25)" in err, err
