@@ -73,3 +73,73 @@ class TestFilesDisplay:
         d = open_display("none:")
         d.show(torch.zeros(3, 3, 3))
         assert d.shape is None and d.move_to_position(1) is False
+
+
+class TestPlanFrames:
+    """A display takes the plan: ``show_frame`` makes the frame's image from the plan; the
+    ``files`` display also tells the player the pattern and code, and with ``images=0`` writes no
+    PNG (the player draws the frame from them)."""
+
+    @pytest.fixture()
+    def plan(self):
+        from torchrecon.capture.monitor_images import PlanImages
+        from torchrecon.matting.plan import make_plan
+
+        return PlanImages.from_plan(make_plan(6, 8, 10).to_json(), gamma=2.2)
+
+    def _drawing_player(self, root, stop, drawn):
+        """A player that draws each frame from the request's pattern and code."""
+        from torchrecon.capture.monitor_images import PlanImages
+
+        last = 0
+        while not stop.is_set():
+            try:
+                req = read_json(root / "request.json")
+            except Exception:
+                time.sleep(0.005)
+                continue
+            if req["seq"] != last:
+                code = req["code"]
+                own = PlanImages(code["n_rows"], code["n_cols"], code["xi"],
+                                 (code["row"]["regions"], code["row"]["period"]),
+                                 (code["col"]["regions"], code["col"]["period"]),
+                                 (req["pattern"],), code["gamma"], code["bits"])  # fmt: skip
+                drawn.append((req["image"], own.images(0)))
+                tmp = root / "shown.tmp"
+                tmp.write_text(str(req["seq"]))
+                tmp.replace(root / "shown")
+                last = req["seq"]
+            time.sleep(0.005)
+
+    @pytest.mark.parametrize("images", [1, 0])
+    def test_files_display_hands_the_plan_on(self, tmp_path, plan, images):
+        disp = open_display(f"files:{tmp_path}?timeout=5&poll=0.005&images={images}")
+        stop, drawn = threading.Event(), []
+        t = threading.Thread(target=self._drawing_player, args=(tmp_path, stop, drawn), daemon=True)
+        t.start()
+        try:
+            shown = [disp.show_frame(plan, i) for i in (0, 1, 5, 9)]
+        finally:
+            stop.set()
+            t.join(2)
+        for (name, own), img, i in zip(drawn, shown, (0, 1, 5, 9)):
+            assert torch.equal(own, img) and torch.equal(img, plan.images(i))
+            if images:
+                assert torch.equal(read_image(tmp_path / name), img)  # 8-bit: exact
+            else:
+                assert name is None
+        assert bool(list(tmp_path.glob("show_*.png"))) == bool(images)
+
+    def test_default_show_frame_and_size_check(self, tmp_path, plan):
+        from torchrecon.devices import DisplayBase
+
+        shown = []
+
+        class Recorder(DisplayBase):
+            def show(self, image, timeout_s=None):
+                shown.append(image)
+
+        img = Recorder().show_frame(plan, 3)
+        assert torch.equal(img, plan.images(3)) and torch.equal(shown[0], img)
+        with pytest.raises(DeviceError, match="it has 4x4 pixels, the plan's images 8x6"):
+            FilesDisplay(tmp_path, shape=(4, 4)).show_frame(plan, 0)

@@ -214,6 +214,21 @@ class _Session:
             extra=self.extra,
         )
 
+    def display_frame(self, m: MonitorFrame, shape: tuple[int, int] | None) -> torch.Tensor:
+        """Show plan frame ``m`` through the display's ``show_frame`` (where it has one) and
+        return the image shown."""
+        if shape is not None and tuple(shape) != m.plan.shape:
+            raise FormatError(
+                f"capture plan: its monitor images are {m.plan.n_cols}x{m.plan.n_rows}, the "
+                f"monitor has {shape[1]}x{shape[0]} pixels; make the plan for this monitor"
+            )
+        show_frame = getattr(self.display, "show_frame", None)
+        if show_frame is None:  # a user's display with show() only
+            image = m.plan.images(int(m.plan_index))
+            self.display.show(image, self.timeout_s)
+            return image
+        return show_frame(m.plan, int(m.plan_index), self.timeout_s)
+
     def save_state(self, complete: bool) -> None:
         atomic_write_json(
             self.out / STATE_NAME,
@@ -426,8 +441,11 @@ def _run_frames(
         for rec, m in items:
             by_image.setdefault(id(m), (m, []))[1].append(rec)
         for m, recs in by_image.values():
-            image = _load_monitor_image(m, shape, gamma, fallback)
-            s.display.show(image, s.timeout_s)
+            if m.plan is not None and m.image_path is None:  # a plan's frame: the display takes
+                image = s.display_frame(m, shape)  # the plan (no image file is read)
+            else:
+                image = _load_monitor_image(m, shape, gamma, fallback)
+                s.display.show(image, s.timeout_s)
             if s.settle_s > 0:
                 sleep(s.settle_s)
             shown_max = float(image.max())

@@ -263,6 +263,25 @@ class PlanImages:
         elif kind == "named" and not isinstance(pat.get("spec"), str):
             raise FormatError(f"{where}: named pattern: expected a 'spec' string")
 
+    def describe(self, index: int) -> dict:
+        """What defines frame ``index``'s image, JSON-ready: ``{"frame", "pattern", "code"}``
+        with ``code`` = ``n_rows``, ``n_cols``, ``xi``, ``row``/``col`` (``regions``,
+        ``period``), ``gamma``, ``bits`` (docs/formats-matting.md gives the formula)."""
+        return {
+            "frame": int(index),
+            "pattern": dict(self.frames[index] or {}),
+            "code": {
+                "scheme": PLAN_SCHEME,
+                "n_rows": self.n_rows,
+                "n_cols": self.n_cols,
+                "xi": self.xi,
+                "row": {"regions": self.row[0], "period": self.row[1]},
+                "col": {"regions": self.col[0], "period": self.col[1]},
+                "gamma": self.gamma,
+                "bits": self.bits,
+            },
+        }
+
     def images(
         self, indices: int | Sequence[int] | torch.Tensor, dtype=torch.float32, device=None
     ) -> torch.Tensor:

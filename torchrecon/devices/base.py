@@ -178,6 +178,17 @@ class DisplayBase(DeviceBase):
     def shape(self) -> tuple[int, int] | None:
         return None
 
+    def show_frame(self, plan: Any, index: int, timeout_s: float | None = None) -> torch.Tensor:
+        """Show frame ``index`` of a capture plan (a
+        :class:`~torchrecon.capture.monitor_images.PlanImages`) and return the image shown,
+        ``(n_rows, n_cols, 3)`` display values. ``acquire`` calls it for a plan's frames (no
+        image file is read); by default the image is made from the plan and handed to
+        ``show``. A backend may instead hand the plan on (the ``files:`` display tells the
+        player the pattern)."""
+        image = plan.images(int(index))
+        self.show(image, timeout_s)
+        return image
+
     def move_to_position(self, position: int, timeout_s: float | None = None) -> bool:
         return False
 

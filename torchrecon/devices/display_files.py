@@ -10,9 +10,14 @@ handshake, all files inside ``DIR`` and all written atomically:
 3. torchrecon sees ``shown`` contain ``N`` and goes on; after ``timeout`` seconds (``?timeout=60``,
    default the session timeout) without it, :class:`~torchrecon.errors.DeviceError`.
 
+For a frame of a capture plan the request also carries ``frame``, ``pattern`` and ``code`` (the
+plan's ``n_rows``, ``n_cols``, ``xi``, ``row``/``col`` ``regions`` and ``period``, ``gamma``,
+``bits``: with the formula of docs/formats-matting.md a player can draw the frame itself).
+
 Options: ``rows``/``cols`` (the monitor's pixels, so named patterns can be drawn; otherwise a
 plan's own image size is used), ``keep=0`` (delete each image once it was shown), ``poll``
-(seconds between checks). ``none:`` is a display that shows nothing (calibration photos).
+(seconds between checks), ``images=0`` (write no PNG for a plan's frames: ``"image": null``,
+the player draws it from ``pattern`` and ``code``). ``none:`` is a display that shows nothing (calibration photos).
 """
 
 from __future__ import annotations
@@ -40,6 +45,7 @@ class FilesDisplay(DisplayBase):
         keep: bool = True,
         poll_s: float = 0.02,
         sleep=time.sleep,
+        images: bool = True,
     ):
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
@@ -50,6 +56,7 @@ class FilesDisplay(DisplayBase):
         self.timeout_s = float(timeout_s)
         self.encoding = f"png{bits}"
         self.keep = keep
+        self.images = bool(images)
         self.poll_s = float(poll_s)
         self._sleep = sleep
         self.seq = self._last_seq()
@@ -79,30 +86,50 @@ class FilesDisplay(DisplayBase):
     def show(self, image: torch.Tensor, timeout_s: float | None = None) -> None:
         spec = "H W 3" if self._shape is None else f"{self._shape[0]} {self._shape[1]} 3"
         check_shape(image, spec, f"monitor image for {self.name}")
+        self._request(image, (int(image.shape[0]), int(image.shape[1])), {}, timeout_s)
+
+    def show_frame(self, plan, index: int, timeout_s: float | None = None) -> torch.Tensor:
+        """Frame ``index`` of a capture plan: the request also says the frame, its pattern and
+        the plan's code (``frame``, ``pattern``, ``code``), so a player may draw it itself;
+        with ``images=0`` no PNG is written (``"image": null``) and it must."""
+        if self._shape is not None and tuple(self._shape) != plan.shape:
+            raise DeviceError(
+                f"display {self.name}: it has {self._shape[1]}x{self._shape[0]} pixels, the "
+                f"plan's images {plan.n_cols}x{plan.n_rows}"
+            )
+        image = plan.images(int(index))
+        self._request(image if self.images else None, plan.shape, plan.describe(index), timeout_s)
+        return image
+
+    def _request(
+        self, image: torch.Tensor | None, shape: tuple[int, int], extra: dict, timeout_s
+    ) -> None:
         self.seq += 1
         name = f"show_{self.seq:05d}.png"
-        write_image(self.root / name, image, self.encoding)
+        if image is not None:
+            write_image(self.root / name, image, self.encoding)
         atomic_write_json(
             self.root / "request.json",
             {
                 "seq": self.seq,
-                "image": name,
-                "n_rows": int(image.shape[0]),
-                "n_cols": int(image.shape[1]),
+                "image": name if image is not None else None,
+                "n_rows": int(shape[0]),
+                "n_cols": int(shape[1]),
+                **extra,
             },
         )
         t = self.timeout_s if timeout_s is None else float(timeout_s)
         wait_until(
             lambda: self._shown() == self.seq,
             t,
-            f"display {self.name}: no player confirmed image {self.seq} ({name})",
+            f"display {self.name}: no player confirmed image {self.seq} ({name if image is not None else extra.get('pattern')})",
             f"the player must write {self.seq} into {self.root / 'shown'} once the image is on screen",
             poll_s=self.poll_s,
             sleep=self._sleep,
         )
         if not self.keep and self._prev is not None:
             self._prev.unlink(missing_ok=True)
-        self._prev = self.root / name
+        self._prev = self.root / name if image is not None else None
 
 
 class NullDisplay(DisplayBase):
@@ -116,7 +143,7 @@ class NullDisplay(DisplayBase):
 
 
 def open_display(uri: DeviceURI, context: DeviceContext) -> FilesDisplay:
-    uri.check_options(("rows", "cols", "timeout", "bits", "keep", "poll"))
+    uri.check_options(("rows", "cols", "timeout", "bits", "keep", "poll", "images"))
     if not uri.target:
         raise DeviceError(f"display {uri.text!r}: expected files:DIR (a folder the player watches)")
     rows, cols = uri.get("rows", None, int), uri.get("cols", None, int)
@@ -129,6 +156,7 @@ def open_display(uri: DeviceURI, context: DeviceContext) -> FilesDisplay:
         bits=uri.get("bits", 8, int),
         keep=uri.get("keep", True, bool),
         poll_s=uri.get("poll", 0.02, float),
+        images=uri.get("images", True, bool),
     )
 
 

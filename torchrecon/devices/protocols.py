@@ -50,7 +50,11 @@ class Camera(Protocol):
 
 @runtime_checkable
 class Display(Protocol):
-    """A monitor showing images full-screen."""
+    """A monitor showing images full-screen.
+
+    Optional (not part of the protocol, so a display with ``show`` only still passes):
+    ``show_frame(plan, index, timeout_s) -> image``, frame ``index`` of a capture plan made from
+    the plan (``DisplayBase`` has it; ``acquire`` uses it where present)."""
 
     name: str
 
