@@ -127,3 +127,20 @@ class TestFrameNoise:
         assert_close(a - clean, 0.02 * want.to(device), rtol=0.0, atol=1e-6)
         clipped = trace.render(imgs, noise_sigma=0.02, generator=frame_generator(0, 1))
         assert float(clipped.min()) >= 0.0 and float(clipped.max()) <= 1.0
+
+
+class TestPlanImages:
+    """Monitor images made from a plan follow the device and dtype asked for."""
+
+    def test_device_dtype_and_values(self, device, dtype):
+        from torchrecon.capture.monitor_images import PlanImages
+        from torchrecon.matting.plan import make_plan
+
+        plan = PlanImages.from_plan(make_plan(N_ROWS, N_COLS, 12, n_gray=1).to_json(), gamma=2.2)
+        idx = list(range(len(plan)))
+        out = plan.images(idx, dtype=dtype, device=device)
+        assert_follows(out, device, dtype)
+        ref = plan.images(idx)  # float32 on the CPU
+        # the same quantised values; another device's pow may round a tie to the next 8-bit step
+        atol = 0.0 if str(device) == "cpu" else 1.0 / 255 + 1e-7
+        assert_close(out.cpu().float(), ref, rtol=0.0, atol=atol)
