@@ -262,3 +262,36 @@ class TestGammaFromAPlanCapture:
             "frame 3: its monitor image monitor/m3.png is not the image of its pattern {'kind': 'gray'"
             in err
         )
+
+
+def test_acquire_of_a_bare_plan_on_a_display_with_show_only(tmp_path, scene, plans):
+    """A user's display without ``show_frame`` is handed the plan's images through ``show``."""
+    from torchrecon.capture.acquire import acquire_capture
+    from torchrecon.devices import DeviceContext, open_camera, open_display
+
+    bare, _ = plans
+    ctx = DeviceContext()
+    sim = open_display(f"sim:{scene}", ctx)
+
+    class ShowOnly:  # the Display protocol and nothing more
+        name = "show-only"
+        shape = sim.shape
+
+        def show(self, image, timeout_s=None):
+            sim.show(image, timeout_s)
+
+        def move_to_position(self, position, timeout_s=None):
+            return True
+
+        def monitor_calib(self):
+            return sim.monitor_calib()
+
+        def close(self):
+            pass
+
+    cam = open_camera(f"sim:{scene}?seed=2", ctx)
+    acquire_capture([str(bare)], tmp_path / "acq", [cam], ShowOnly(), progress=False)
+    simulate_capture(load_scene(scene), tmp_path / "sim", [str(bare)], seed=2, progress=False)
+    assert torch.equal(
+        Capture.open(tmp_path / "acq").frames(), Capture.open(tmp_path / "sim").frames()
+    )
