@@ -44,7 +44,16 @@ from torchrecon.matting.plan import make_plan
 from torchrecon.sim import load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
-SCENES = {"sphere": "configs/scenes/sphere_640.yaml", "blob": "configs/scenes/blob.yaml"}
+SCENES = {
+    "sphere_rim": "configs/scenes/sphere_rim.yaml",
+    "blob_rim": "configs/scenes/blob_rim.yaml",
+    "sphere": "configs/scenes/sphere_640.yaml",
+    "blob": "configs/scenes/blob.yaml",
+}
+# the rim-filling scenes are traced densely (adaptive supersampling: Scene.trace_footprints);
+# today's scenes keep their fixed 4 samples per pixel (extra rows, comparable with earlier runs)
+DENSE = ("sphere_rim", "blob_rim")
+RING = 0.8  # the outer ring: object pixels beyond this fraction of the object's radius
 NOISE = 0.005
 BRIGHTNESS = 0.9  # exposure: the monitor's white reads 0.9, leaving headroom for noise
 
@@ -61,8 +70,100 @@ def scene_at(name: str, width: int, height: int, n_mon: int):
     return load_scene(ROOT / SCENES[name], over)
 
 
+def trace_scene(sc, name: str, max_ss: int, gap: float):
+    """Dense footprints for the rim-filling scenes, the fixed-sample trace for the others."""
+    if name in DENSE:
+        return sc.trace_footprints(max_supersample=max_ss, gap=gap)
+    return sc.trace()
+
+
+def radial(object_mask: torch.Tensor) -> torch.Tensor:
+    """``(H, W)`` distance of each pixel from the silhouette's centroid in units of the
+    silhouette's equivalent radius ``sqrt(area / pi)`` (1 at the rim of a round object)."""
+    obj = object_mask > 0
+    h, w = obj.shape
+    yy, xx = torch.meshgrid(
+        torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij"
+    )
+    n = obj.sum().clamp_min(1)
+    cy, cx = yy[obj].sum() / n, xx[obj].sum() / n
+    r_eq = (n / torch.pi).sqrt()
+    return (((yy - cy) ** 2 + (xx - cx) ** 2).sqrt() / r_eq).float()
+
+
+def footprint_stats(tr) -> dict:
+    """Monitor lines per pixel-channel per axis in the object (lit pixel-channels): median,
+    90th percentile, max; for a fixed-sample trace, the distinct lines among its samples."""
+    obj = (tr.object_mask > 0)[..., None].expand(*tr.object_mask.shape, 3) & (tr.rho() > 0.03)
+    out = {}
+    for axis in ("row", "col"):
+        if hasattr(tr, "footprint_lines"):
+            n = tr.footprint_lines(axis)
+        else:
+            idx, wt = tr.line_transport(axis)
+            idx = torch.where(wt > 0, idx, torch.full_like(idx, -1)).sort(-1).values
+            n = ((idx[..., 1:] != idx[..., :-1]) & (idx[..., 1:] >= 0)).sum(-1) + (
+                idx[..., :1] >= 0
+            ).sum(-1)
+        v = n[obj].double()
+        out[axis] = {
+            "median": float(v.median()) if v.numel() else 0.0,
+            "p90": float(v.quantile(0.9)) if v.numel() else 0.0,
+            "max": float(v.max()) if v.numel() else 0.0,
+        }
+    return out
+
+
+MATTING: dict = {}  # MattingConfig settings of every solve (--matting)
+
+
+def _typed(kw: dict) -> dict:
+    """``--matting`` strings converted to the types of the MattingConfig defaults."""
+    base = MattingConfig()
+    out = {}
+    for k, v in kw.items():
+        if not hasattr(base, k):
+            raise SystemExit(f"--matting: unknown MattingConfig setting {k!r}")
+        d = getattr(base, k)
+        if isinstance(d, bool):
+            out[k] = str(v).lower() in ("1", "true", "yes")
+        elif isinstance(d, (int, float)):
+            out[k] = type(d)(v)
+        else:
+            out[k] = v
+    return out
+
+
+def band_radial(rad: torch.Tensor, step: int) -> torch.Tensor:
+    return rad[::step]
+
+
+def convergence(sc, name, sides, gap, bg, row_step, height, n_mon, args) -> list:
+    """Composite PSNR (320 images, phase) for each max supersample side: the matte error should
+    stop changing once the footprints are integrated densely enough."""
+    out = []
+    plan = make_plan(n_mon, n_mon, 320, regions=4, seed=7)
+    for side in sides:
+        t0 = time.perf_counter()
+        trf = trace_scene(sc, name, side, gap) if name in DENSE else sc.trace()
+        t_tr = time.perf_counter() - t0
+        tr = band(trf, 0, height, row_step)
+        rad = band_radial(radial(trf.object_mask), row_step)
+        ref = tr.render(bg)
+        m, _ = solve_config(tr, plan, "cs", 50, args.budget_gb * 1e9)
+        r = evaluate(m, tr, bg, ref, None, rad)
+        row = {"max_supersample": side, "trace_s": t_tr, "psnr_object": r["psnr_object"],
+               "psnr_inner": r["psnr_inner"], "psnr_outer_ring": r["psnr_outer_ring"],
+               "lines_row_p90": footprint_stats(trf)["row"]["p90"]}  # fmt: skip
+        out.append(row)
+        print(f"[{name}] convergence: {row}", flush=True)
+    return out
+
+
 def band(trace, a: int, b: int, step: int = 1):
-    """The TraceResult of camera rows a..b (every ``step``-th; every per-pixel field sliced)."""
+    """The trace of camera rows a..b (every ``step``-th; every per-pixel field sliced)."""
+    if hasattr(trace, "crop_rows"):
+        return trace.crop_rows(a, b, step)
     h = trace.weight.shape[0]
     kw = {}
     for f in dataclasses.fields(trace):
@@ -92,7 +193,7 @@ def render_frames(tr, plan, gen):
 
 def solve_config(tr, plan, solver: str, seed: int, budget_bytes: float, **kw):
     """Render + solve in bands; returns the matte and the summed solve time."""
-    h, w, c = tr.weight.shape[:3]
+    h, w, c = tr.height, tr.width, tr.channels
     per_row = plan.n_images * w * c * 4
     rows_per_band = max(8, min(h, int(budget_bytes // per_row)))
     parts, t_solve = [], 0.0
@@ -108,7 +209,7 @@ def solve_config(tr, plan, solver: str, seed: int, budget_bytes: float, **kw):
                 rows,
                 cols,
                 plan,
-                MattingConfig(solver=solver, **kw),
+                MattingConfig(**dict(MATTING, solver=solver, **kw)),
                 gamma=tr.monitor.gamma,
             )  # fmt: skip
         )
@@ -117,20 +218,28 @@ def solve_config(tr, plan, solver: str, seed: int, budget_bytes: float, **kw):
     return cat_mattes(parts), t_solve
 
 
-def evaluate(m: Matte, tr, bg, ref, gt_idx: dict) -> dict:
+def evaluate(m: Matte, tr, bg, ref, gt_idx: dict | None, rad: torch.Tensor) -> dict:
     comp = m.composite(bg)
     obj = tr.object_mask > 0
     ps = composite_psnr(comp, ref, obj)
+    inner = composite_psnr(comp, ref, obj & (rad <= RING))["object"]
+    ring = obj & (rad > RING)
+    outer = composite_psnr(comp, ref, ring)["object"] if bool(ring.any()) else float("nan")
     sp_gt = tr.screen_points()
     lit = (tr.rho() > 0.05) & m.valid
     obj3 = obj[..., None].expand_as(lit) & lit
     e_obj = screen_point_error(m.screen_points(), sp_gt, obj3)
     e_all = screen_point_error(m.screen_points(), sp_gt, lit)
-    idx, wt = gt_idx["row"]
-    sup = support_recovery(m.row_idx, m.row_w, idx, wt, m.n_rows, mask=obj3)
+    if gt_idx is not None:
+        idx, wt = gt_idx["row"]
+        sup = support_recovery(m.row_idx, m.row_w, idx, wt, m.n_rows, mask=obj3)
+    else:  # dense footprints: no fixed-sample support list (see footprint_stats)
+        sup = {"precision": float("nan"), "recall": float("nan"), "l1": float("nan")}
     s = m.summary()
     return {
         "psnr_object": ps["object"],
+        "psnr_inner": inner,
+        "psnr_outer_ring": outer,
         "psnr_all": ps["all"],
         "screen_err_median_object": e_obj["median"],
         "screen_err_p90_object": e_obj["p90"],
@@ -280,8 +389,31 @@ def main(argv: list[str] | None = None) -> int:
         help="evaluate the accuracy sweep on every n-th camera row (default 2 full, 1 quick); "
         "the timed 320-image extraction always uses the whole image",
     )
+    ap.add_argument(
+        "--max-supersample", type=int, default=16,
+        help="dense scenes: the most samples per pixel side of the adaptive trace",
+    )  # fmt: skip
+    ap.add_argument(
+        "--gap", type=float, default=1.0,
+        help="dense scenes: refine a pixel while neighbouring samples land more than this many "
+        "monitor pixels apart",
+    )  # fmt: skip
+    ap.add_argument(
+        "--images", type=int, nargs="+", default=None,
+        help="only these image counts (phase k = 4, cs), instead of the sweep",
+    )  # fmt: skip
+    ap.add_argument(
+        "--matting", nargs="*", default=[], metavar="KEY=VALUE",
+        help="MattingConfig settings for every solve (e.g. max_width=1)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--convergence", type=int, nargs="*", default=None, metavar="SIDE",
+        help="first scene only: composite PSNR at 320 images for each of these max supersample "
+        "sides (is the matte error converged in the samples?)",
+    )  # fmt: skip
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
+    MATTING.update(_typed(dict(kv.partition("=")[::2] for kv in args.matting)))
     args.out.mkdir(parents=True, exist_ok=True)
     (ROOT / "bench_out").mkdir(exist_ok=True)
     width, height = (320, 240) if args.quick else (640, 480)
@@ -293,23 +425,46 @@ def main(argv: list[str] | None = None) -> int:
         else [(100, 4, "cs"), (160, 4, "cs"), (200, 4, "cs"), (320, 4, "cs"), (400, 4, "cs"),
               (800, 4, "cs"), (100, 1, "cs"), (160, 1, "cs"), (320, 1, "cs"), (None, 4, "dft")]
     )  # fmt: skip
+    if args.images:
+        configs = [(n, 4, "cs") for n in args.images]
     bg = natural_background(n_mon, n_mon, seed=2015)
     results: dict = {
         "settings": {
             "camera": [width, height], "monitor": [n_mon, n_mon], "noise_sigma": NOISE,
             "brightness": BRIGHTNESS, "monitor_bits": 8, "threads": args.threads,
             "quick": bool(args.quick), "host_load_1min": os.getloadavg()[0],
-            "sweep_row_step": row_step,
+            "sweep_row_step": row_step, "max_supersample": args.max_supersample,
+            "gap": args.gap, "matting": dict(MATTING),
         },
         "scenes": {},
     }  # fmt: skip
     t_all = time.perf_counter()
     for scene_name in args.scenes:
         sc = scene_at(scene_name, width, height, n_mon)
-        tr_full = sc.trace()
+        t_tr = time.perf_counter()
+        tr_full = trace_scene(sc, scene_name, args.max_supersample, args.gap)
+        t_tr = time.perf_counter() - t_tr
         tr = band(tr_full, 0, height, row_step)
+        rad = band_radial(radial(tr_full.object_mask), row_step)
         ref = tr.render(bg)
-        gt_idx = {"row": tr.line_transport("row")}
+        gt_idx = None if scene_name in DENSE else {"row": tr.line_transport("row")}
+        stats = footprint_stats(tr_full)
+        results.setdefault("footprints", {})[scene_name] = {
+            "lines_per_pixel": stats,
+            "trace_s": t_tr,
+            "samples_mean": float(tr_full.samples.double().mean()) if scene_name in DENSE else 4.0,
+        }
+        print(
+            f"[{scene_name}] traced in {t_tr:.1f} s; monitor lines per pixel in the object, "
+            f"row axis median/p90/max {stats['row']['median']:.0f}/{stats['row']['p90']:.0f}/"
+            f"{stats['row']['max']:.0f}, col axis {stats['col']['median']:.0f}/"
+            f"{stats['col']['p90']:.0f}/{stats['col']['max']:.0f}",
+            flush=True,
+        )
+        if args.convergence and scene_name == args.scenes[0]:
+            results["convergence"] = convergence(
+                sc, scene_name, args.convergence, args.gap, bg, row_step, height, n_mon, args
+            )
         rows = []
         scene_configs = (
             configs
@@ -321,11 +476,12 @@ def main(argv: list[str] | None = None) -> int:
             m, t_solve = solve_config(tr, plan, solver, 100 + ci, args.budget_gb * 1e9)
             r = {"images": plan.n_images, "regions": k, "solver": solver, "solve_s": t_solve,
                  "measurement_cost": plan.measurement_cost}  # fmt: skip
-            r.update(evaluate(m, tr, bg, ref, gt_idx))
+            r.update(evaluate(m, tr, bg, ref, gt_idx, rad))
             rows.append(r)
             print(
                 f"[{scene_name}] {solver:4s} k={k} images={plan.n_images:5d}: "
-                f"PSNR obj {r['psnr_object']:.2f} dB, all {r['psnr_all']:.2f} dB, "
+                f"PSNR obj {r['psnr_object']:.2f} dB (inside {RING} {r['psnr_inner']:.2f}, "
+                f"outer ring {r['psnr_outer_ring']:.2f}), all {r['psnr_all']:.2f} dB, "
                 f"screen err median {r['screen_err_median_object']:.3f} px, "
                 f"support P/R {r['support_precision_object']:.3f}/{r['support_recall_object']:.3f}, "
                 f"solve {t_solve:.1f} s",
@@ -337,7 +493,9 @@ def main(argv: list[str] | None = None) -> int:
             gen = torch.Generator().manual_seed(1)
             black, white, rf, cf = render_frames(tr_full, plan, gen)
             t0 = time.perf_counter()
-            extract_matte_from_frames(black, white, rf, cf, plan, gamma=tr.monitor.gamma)
+            extract_matte_from_frames(
+                black, white, rf, cf, plan, MattingConfig(**MATTING), gamma=tr.monitor.gamma
+            )
             results["timed_320_in_memory_s"] = time.perf_counter() - t0
             del black, white, rf, cf
             print(

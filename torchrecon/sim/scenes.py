@@ -31,7 +31,7 @@ from torchrecon.geometry.transforms import look_at, transform_points
 from torchrecon.geometry.turntable import TurntableAxis
 from torchrecon.shape_check import check_shape
 from torchrecon.sim import shapes as S
-from torchrecon.sim.tracer import TraceResult, trace_rays
+from torchrecon.sim.tracer import FootprintTrace, TraceResult, trace_rays
 
 
 # ============================================================================ rig parts
@@ -310,6 +310,74 @@ class Scene:
             samples.parts += _trace_centres(rays, media, chunk, kw)
         return self._result(samples, rays, monitor)
 
+    def trace_footprints(
+        self,
+        camera: int = 0,
+        monitor_position: int = 0,
+        turntable_angle: float = 0.0,
+        *,
+        supersample: int | None = None,
+        max_supersample: int = 16,
+        gap: float = 1.0,
+        refine: int = 2,
+        chunk: int = 65536,
+        dtype: torch.dtype = torch.float32,
+        device: torch.device | str | None = None,
+    ) -> FootprintTrace:
+        """Trace one view with adaptive supersampling into dense pixel footprints.
+
+        Every pixel is first traced with ``supersample ** 2`` stratified rays (default the
+        scene's ``supersample``, at least 2). A pixel is refined -- traced again with
+        ``refine`` times as many rays per side -- while two of its neighbouring samples (next to
+        each other in the stratified grid, in either direction) land more than ``gap`` monitor
+        pixels apart (max norm), or one of them lands on the monitor and the other does not, and
+        its side is below ``max_supersample``. With ``gap = 1`` a refined pixel's samples then hit
+        every monitor line its footprint crosses, so the light of a pixel that sees tens of lines
+        is integrated over all of them instead of a few scattered ones.
+
+        Args:
+            camera, monitor_position, turntable_angle: the view (as :meth:`trace`).
+            supersample: samples per pixel side of the first pass (>= 2; default the scene's).
+            max_supersample: the most samples per pixel side (a pixel still above ``gap`` there
+                keeps that level).
+            gap: the refinement criterion (monitor pixels between neighbouring samples).
+            refine: factor per refinement step on the samples per side (>= 2).
+            chunk: rays traced at once (bounded memory); dtype, device: of the computation.
+
+        Returns:
+            A :class:`~torchrecon.sim.tracer.FootprintTrace` (``samples`` records each pixel's
+            final level).
+        """
+        base = max(2, int(supersample if supersample is not None else self.supersample))
+        if int(max_supersample) < base:
+            raise ShapeError(
+                f"max_supersample: expected >= the first pass's {base}, found {max_supersample}"
+            )
+        if int(refine) < 2:
+            raise ShapeError(f"refine: expected >= 2, found {refine}")
+        if not gap > 0:
+            raise ShapeError(f"gap: expected > 0 monitor pixels, found {gap}")
+        dev = torch.device(device) if device is not None else torch.device("cpu")
+        cams = self.rig.cameras
+        if not 0 <= camera < len(cams):
+            raise ShapeError(f"camera: expected 0..{len(cams) - 1}, found {camera}")
+        cam = cams[camera].to(device=dev, dtype=dtype)
+        monitor = self.rig.monitor_at(monitor_position)
+        T_tt = self._turntable_transform(turntable_angle, torch.zeros((), dtype=dtype, device=dev))
+        media = self._media(dtype, dev)
+        kw = dict(
+            objects=self.objects,
+            opaque=self.opaque,
+            monitor=monitor,
+            tir=self.tir,
+            max_bounces=self.max_bounces,
+            T_turntable=T_tt,
+        )
+        return _trace_footprints(
+            cam, monitor, media, kw, self.ambient.to(dtype).to(dev), base,
+            int(max_supersample), float(gap), int(refine), int(chunk),
+        )  # fmt: skip
+
     def _turntable_transform(self, angle: float, like: torch.Tensor) -> torch.Tensor | None:
         """``T_world_obj`` (4, 4) of the objects at ``angle``, None at 0."""
         if angle == 0.0:
@@ -483,6 +551,152 @@ def _trace_centres(rays: _CameraRays, media: _Media, chunk: int, kw: dict) -> li
             )
         )
     return parts
+
+
+def _sample_level(
+    cam: PinholeCamera, pix: torch.Tensor, n: int, media: _Media, kw: dict, chunk: int
+) -> dict:
+    """Trace pixels ``pix`` with ``n x n`` stratified rays, every channel group.
+
+    Returns per-sample tensors of the ``p = len(pix)`` pixels, ``S = n * n``: a dict with
+    ``rc (p, S, C, 2)``, ``on (p, S, C)``, ``w (p, S, C)``, ``bg (p, S, C)``, ``first (p, S)``."""
+    dtype, dev = cam.K.dtype, pix.device
+    offs = stratified_offsets(n, dtype=dtype, device=dev)
+    S, C, P = offs.shape[0], 3, pix.numel()
+    W = cam.width
+    rc = torch.zeros(P * S, C, 2, dtype=dtype, device=dev)
+    on = torch.zeros(P * S, C, dtype=torch.bool, device=dev)
+    w = torch.zeros(P * S, C, dtype=dtype, device=dev)
+    bg = torch.zeros(P * S, C, dtype=dtype, device=dev)
+    first = torch.zeros(P * S, dtype=torch.bool, device=dev)
+    for g in media.groups:
+        gi = torch.tensor(g, device=dev)
+        for s0 in range(0, P * S, chunk):
+            s1 = min(P * S, s0 + chunk)
+            k = torch.arange(s0, s1, device=dev)
+            p = pix[k // S]
+            uv = torch.stack([(p % W).to(dtype), (p // W).to(dtype)], -1) + offs[k % S]
+            o_, d_ = cam.rays(uv[None])
+            r = trace_rays(
+                o_[0],
+                d_[0],
+                ior=media.ior[:, g[0]],
+                absorption=media.absorb[:, gi],
+                environment=media.env[gi],
+                record=False,
+                **kw,
+            )
+            rc[s0:s1, g] = r.monitor_rc[:, None, :].expand(-1, len(g), 2)
+            on[s0:s1, g] = r.on_monitor[:, None].expand(-1, len(g))
+            w[s0:s1, g] = r.weight
+            bg[s0:s1, g] = r.background
+            if 0 in g:
+                first[s0:s1] = r.first_hit_object
+    return {
+        "rc": rc.reshape(P, S, C, 2),
+        "on": on.reshape(P, S, C),
+        "w": w.reshape(P, S, C),
+        "bg": bg.reshape(P, S, C),
+        "first": first.reshape(P, S),
+    }
+
+
+def _needs_refinement(rc: torch.Tensor, on: torch.Tensor, n: int, gap: float) -> torch.Tensor:
+    """``(p,)`` bool: neighbouring samples of the ``n x n`` grid land more than ``gap`` monitor
+    pixels apart (both on the monitor), or one lands on it and the other does not.
+
+    ``rc (p, S, C, 2)``, ``on (p, S, C)`` with ``S = n * n`` in row-major (y, x) order."""
+    p, S, C = on.shape
+    g = rc.reshape(p, n, n, C, 2)
+    o = on.reshape(p, n, n, C)
+    out = torch.zeros(p, dtype=torch.bool, device=rc.device)
+    for dim in (1, 2):
+        a = g.narrow(dim, 0, n - 1)
+        b = g.narrow(dim, 1, n - 1)
+        oa, ob = o.narrow(dim, 0, n - 1), o.narrow(dim, 1, n - 1)
+        far = ((a - b).abs().amax(-1) > gap) & oa & ob
+        out |= (far | (oa != ob)).flatten(1).any(-1)
+    return out
+
+
+def _merge_entries(pix: torch.Tensor, lv: dict, C: int, monitor: Monitor) -> tuple:
+    """Per pixel-channel sums over landing monitor pixels of the samples of ``pix``:
+    ``key (n,)`` (pixel-channel * M + monitor pixel, sorted), ``weight (n,)``, ``rc (n, 2)``."""
+    P, S = lv["first"].shape
+    M = monitor.n_rows * monitor.n_cols
+    rc = lv["rc"]
+    lp = torch.round(rc).long()
+    lr = lp[..., 0].clamp(0, monitor.n_rows - 1)
+    lc = lp[..., 1].clamp(0, monitor.n_cols - 1)
+    pc = pix[:, None, None] * C + torch.arange(C, device=pix.device)[None, None, :]
+    key = (pc * M + lr * monitor.n_cols + lc).expand(P, S, C)
+    on = lv["on"] & (lv["w"] > 0)
+    k = key[on]
+    w = lv["w"][on] / S
+    uk, inv = torch.unique(k, return_inverse=True)
+    ws = torch.zeros(uk.numel(), dtype=w.dtype, device=w.device).index_add_(0, inv, w)
+    rs = torch.zeros(uk.numel(), 2, dtype=w.dtype, device=w.device)
+    rs.index_add_(0, inv, w[:, None] * rc[on])
+    rs = rs / ws.clamp_min(1e-30)[:, None]
+    return uk, ws, rs
+
+
+def _trace_footprints(
+    cam: PinholeCamera, monitor: Monitor, media: _Media, kw: dict, ambient: torch.Tensor,
+    base: int, max_ss: int, gap: float, refine: int, chunk: int,
+) -> FootprintTrace:  # fmt: skip
+    """The adaptive sampler of :meth:`Scene.trace_footprints`."""
+    dev, dtype = ambient.device, ambient.dtype
+    H, W, C = cam.height, cam.width, 3
+    P = H * W
+    M = monitor.n_rows * monitor.n_cols
+    bg = torch.zeros(P, C, dtype=dtype, device=dev)
+    obj = torch.zeros(P, dtype=dtype, device=dev)
+    samples = torch.zeros(P, dtype=torch.long, device=dev)
+    keys, weights, rcs = [], [], []
+    pix = torch.arange(P, device=dev)
+    n = base
+    while pix.numel():
+        lv = _sample_level(cam, pix, n, media, kw, max(1, chunk))
+        more = (
+            _needs_refinement(lv["rc"], lv["on"], n, gap)
+            if n * refine <= max_ss
+            else torch.zeros(pix.numel(), dtype=torch.bool, device=dev)
+        )
+        done = ~more
+        if bool(done.any()):
+            lvd = {k: v[done] for k, v in lv.items()}
+            pd = pix[done]
+            S = n * n
+            bg[pd] = lvd["bg"].sum(1) / S
+            obj[pd] = lvd["first"].to(dtype).mean(1)
+            samples[pd] = S
+            k, w_, r_ = _merge_entries(pd, lvd, C, monitor)
+            keys.append(k)
+            weights.append(w_)
+            rcs.append(r_)
+        pix = pix[more]
+        n *= refine
+        del lv
+    key = torch.cat(keys) if keys else torch.zeros(0, dtype=torch.long, device=dev)
+    weight = torch.cat(weights) if weights else torch.zeros(0, dtype=dtype, device=dev)
+    rc = torch.cat(rcs) if rcs else torch.zeros(0, 2, dtype=dtype, device=dev)
+    order = torch.argsort(key)
+    key, weight, rc = key[order], weight[order], rc[order]
+    pc = key // M
+    offsets = torch.searchsorted(pc, torch.arange(P * C, device=dev))
+    return FootprintTrace(
+        offsets=offsets,
+        pixel=key % M,
+        weight=weight,
+        rc=rc,
+        background=bg.reshape(H, W, C),
+        object_mask=obj.reshape(H, W),
+        samples=samples.reshape(H, W),
+        ambient=ambient,
+        monitor=monitor,
+        camera=cam,
+    )
 
 
 # ============================================================================ YAML

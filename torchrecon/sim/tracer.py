@@ -691,4 +691,211 @@ def _axis_index(axis: str) -> int:
     raise ShapeError(f"axis: expected 'row' or 'col', found {axis!r}")
 
 
-__all__ = ["TraceResult", "RayBatchResult", "trace_rays"]
+# ============================================================================ dense footprints
+@dataclass
+class FootprintTrace:
+    """One camera view integrated densely: every pixel-channel's light as a list of monitor
+    pixels and weights (compressed sparse rows), from an adaptively supersampled trace
+    (:meth:`torchrecon.sim.scenes.Scene.trace_footprints`).
+
+    Where :class:`TraceResult` keeps ``S`` samples for every pixel, this keeps, for each of the
+    ``H W C`` pixel-channels, the distinct monitor pixels its samples landed in, each with the
+    summed weight of those samples (already divided by the pixel's own sample count) and their
+    weight-averaged continuous landing point. A monitor pixel is a uniform emitter, so merging
+    the samples of one monitor pixel changes no rendered value; pixels whose samples spread
+    widely over the monitor were traced with many more samples than the others.
+
+    Attributes:
+        offsets: ``(H W C,)`` long, first entry of each pixel-channel (pixel-channel ``p C + c``
+            of pixel ``p = y W + x``); its entries run to the next offset (or ``N``).
+        pixel: ``(N,)`` long, landing monitor pixel ``row * n_cols + col`` of each entry.
+        weight: ``(N,)`` transport weight of the entry (``rho`` of the pixel-channel is their sum).
+        rc: ``(N, 2)`` weight-averaged continuous landing (row, col) of the entry's samples.
+        background: ``(H, W, C)`` radiance of the samples that end elsewhere (divided by S).
+        object_mask: ``(H, W)`` fraction of the pixel's samples whose first hit is an object.
+        samples: ``(H, W)`` long, samples traced for the pixel (its final supersampling level).
+        ambient: ``(C,)``; monitor: the Monitor (pose traced); camera: the PinholeCamera.
+    """
+
+    offsets: torch.Tensor
+    pixel: torch.Tensor
+    weight: torch.Tensor
+    rc: torch.Tensor
+    background: torch.Tensor
+    object_mask: torch.Tensor
+    samples: torch.Tensor
+    ambient: torch.Tensor
+    monitor: object
+    camera: PinholeCamera
+
+    def __post_init__(self) -> None:
+        dims = check_shape(self.background, "H W C", "FootprintTrace.background")
+        check_shape(self.object_mask, "H W", "FootprintTrace.object_mask", dict(dims))
+        check_shape(self.samples, "H W", "FootprintTrace.samples", dict(dims))
+        check_shape(self.offsets, "P", "FootprintTrace.offsets", {"P": self.background.numel()})
+        n = check_shape(self.pixel, "N", "FootprintTrace.pixel")
+        check_shape(self.weight, "N", "FootprintTrace.weight", n)
+        check_shape(self.rc, "N 2", "FootprintTrace.rc", n)
+
+    # ----------------------------------------------------------------- sizes
+    @property
+    def height(self) -> int:
+        return int(self.background.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.background.shape[1])
+
+    @property
+    def channels(self) -> int:
+        return int(self.background.shape[2])
+
+    def counts(self) -> torch.Tensor:
+        """``(H W C,)`` long, entries per pixel-channel."""
+        ends = torch.cat([self.offsets[1:], self.offsets.new_tensor([self.pixel.numel()])])
+        return ends - self.offsets
+
+    def _entry_pc(self) -> torch.Tensor:
+        """``(N,)`` long, the pixel-channel of every entry."""
+        pc = torch.arange(self.offsets.numel(), device=self.offsets.device)
+        return torch.repeat_interleave(pc, self.counts())
+
+    # ----------------------------------------------------------------- ground truth
+    def rho(self) -> torch.Tensor:
+        """``(H, W, C)`` total transport weight of the monitor in each pixel-channel."""
+        out = torch.zeros(self.offsets.numel(), dtype=self.weight.dtype, device=self.weight.device)
+        out.index_add_(0, self._entry_pc(), self.weight)
+        return out.reshape(self.background.shape)
+
+    def screen_points(self) -> torch.Tensor:
+        """``(H, W, C, 2)`` weight-averaged continuous monitor (row, col); 0 where ``rho == 0``."""
+        pc = self._entry_pc()
+        num = torch.zeros(self.offsets.numel(), 2, dtype=self.rc.dtype, device=self.rc.device)
+        num.index_add_(0, pc, self.weight[:, None] * self.rc)
+        r = self.rho().reshape(-1)
+        out = torch.where(
+            (r > 0)[:, None], num / r.clamp_min(1e-30)[:, None], torch.zeros_like(num)
+        )
+        return out.reshape(*self.background.shape, 2)
+
+    def footprint_lines(self, axis: str) -> torch.Tensor:
+        """``(H, W, C)`` long: distinct monitor lines (rows for ``"row"``, columns for ``"col"``)
+        that the pixel-channel's light comes from (its footprint's extent in lines per axis)."""
+        a = _axis_index(axis)
+        nc = self.monitor.n_cols
+        line = self.pixel // nc if a == 0 else self.pixel % nc
+        n_lines = self.monitor.n_rows if a == 0 else nc
+        key = torch.unique(self._entry_pc() * n_lines + line)
+        out = torch.bincount(key // n_lines, minlength=self.offsets.numel())
+        return out.reshape(self.background.shape)
+
+    def crop_rows(self, a: int, b: int, step: int = 1) -> FootprintTrace:
+        """The camera rows ``a:b:step`` (every per-pixel field and their entries)."""
+        H, W, C = self.background.shape
+        rows = torch.arange(H, device=self.offsets.device)[a:b:step]
+        pcs = (rows[:, None] * (W * C) + torch.arange(W * C, device=rows.device)[None]).reshape(-1)
+        cnt = self.counts()[pcs]
+        starts = self.offsets[pcs]
+        new_off = torch.cumsum(cnt, 0) - cnt
+        total = int(cnt.sum())
+        pos = torch.arange(total, device=rows.device)
+        take = torch.repeat_interleave(starts - new_off, cnt) + pos
+        return FootprintTrace(
+            offsets=new_off,
+            pixel=self.pixel[take],
+            weight=self.weight[take],
+            rc=self.rc[take],
+            background=self.background[a:b:step],
+            object_mask=self.object_mask[a:b:step],
+            samples=self.samples[a:b:step],
+            ambient=self.ambient,
+            monitor=self.monitor,
+            camera=self.camera,
+        )
+
+    # ----------------------------------------------------------------- rendering
+    def _gather_render(
+        self,
+        emitted: torch.Tensor,
+        entry_index: torch.Tensor,
+        noise_sigma: float,
+        generator: torch.Generator | None,
+        clip: bool,
+    ) -> torch.Tensor:
+        """emitted ``(T, M, C)``, entry_index ``(N,)`` into M -> ``(T, H, W, C)``."""
+        T, M, C = emitted.shape
+        H, W, Cw = self.background.shape
+        if C != Cw:
+            raise ShapeError(f"monitor image: expected {Cw} channels, found {C}")
+        dt, dev = emitted.dtype, emitted.device
+        chan = (self._entry_pc() % C).to(dev)
+        idx = chan * M + entry_index.to(dev)
+        wt = self.weight.to(dtype=dt, device=dev)
+        off = self.offsets.to(dev)
+        out = torch.empty(T, H * W * C, dtype=dt, device=dev)
+        tchunk = max(1, min(T, (1 << 24) // max(1, M * C)))
+        for t0 in range(0, T, tchunk):
+            t1 = min(T, t0 + tchunk)
+            table = emitted[t0:t1].permute(2, 1, 0).reshape(C * M, t1 - t0).contiguous()
+            o = torch.nn.functional.embedding_bag(
+                idx, table, off, mode="sum", per_sample_weights=wt
+            )  # (H W C, t)
+            out[t0:t1] = o.T
+        out = out.reshape(T, H, W, C)
+        out = out + (self.ambient.to(dt).to(dev) + self.background.to(dt).to(dev))
+        if noise_sigma > 0:
+            gen_device = generator.device if generator is not None else dev
+            noise = torch.randn(out.shape, generator=generator, dtype=dt, device=gen_device)
+            out = out + noise_sigma * noise.to(dev)
+        return out.clamp(0.0, 1.0) if clip else out
+
+    def render(
+        self,
+        monitor_images: torch.Tensor,
+        noise_sigma: float = 0.0,
+        generator: torch.Generator | None = None,
+        clip: bool = True,
+    ) -> torch.Tensor:
+        """Linear camera images for monitor images, as :meth:`TraceResult.render`.
+
+        Args:
+            monitor_images: ``(T, n_rows, n_cols, C)`` or ``(n_rows, n_cols, C)`` display values.
+            noise_sigma, generator, clip: as :meth:`TraceResult.render`.
+
+        Returns:
+            ``(T, H, W, C)`` (or ``(H, W, C)``) linear images.
+        """
+        single = monitor_images.dim() == 3
+        imgs = monitor_images[None] if single else monitor_images
+        check_shape(
+            imgs, f"T {self.monitor.n_rows} {self.monitor.n_cols} {self.channels}", "monitor_images"
+        )
+        imgs = _as_display_values(imgs)
+        em = self.monitor.emitted(imgs).reshape(imgs.shape[0], -1, self.channels)
+        out = self._gather_render(em, self.pixel, noise_sigma, generator, clip)
+        return out[0] if single else out
+
+    def render_lines(
+        self,
+        values: torch.Tensor,
+        axis: str,
+        noise_sigma: float = 0.0,
+        generator: torch.Generator | None = None,
+        clip: bool = True,
+    ) -> torch.Tensor:
+        """Fast render of patterns constant along one monitor axis, as
+        :meth:`TraceResult.render_lines`: ``values (T, L, C)`` -> ``(T, H, W, C)``."""
+        a = _axis_index(axis)
+        L = self.monitor.n_rows if a == 0 else self.monitor.n_cols
+        single = values.dim() == 2
+        vals = values[None] if single else values
+        check_shape(vals, f"T {L} {self.channels}", f"values (axis={axis})")
+        vals = _as_display_values(vals)
+        em = self.monitor.emitted(vals)
+        nc = self.monitor.n_cols
+        line = self.pixel // nc if a == 0 else self.pixel % nc
+        out = self._gather_render(em, line, noise_sigma, generator, clip)
+        return out[0] if single else out
+
+
+__all__ = ["TraceResult", "RayBatchResult", "FootprintTrace", "trace_rays"]
