@@ -145,7 +145,7 @@ class _SolverTester(OpTester):
         return dense.scatter_add_(1, sol.index, sol.weight), sol.location, sol.residual**2
 
     def expected_shapes(self, batch):
-        return [(batch, 5), (batch, 5), (batch,), (batch,)]
+        return [(batch, 5), (batch, 5), (batch,), (batch,), (batch, 5)]
 
     def test_single_lines_are_recovered_exactly(self, device, dtype):
         lines = self.lines
@@ -200,7 +200,7 @@ class TestSolveDFT(_SolverTester):
         return (two_line_signals(FULL, T_FULL, batch, dtype, device)[0],)
 
     def expected_shapes(self, batch):
-        return [(batch, 10), (batch, 10), (batch,), (batch,)]
+        return [(batch, 10), (batch, 10), (batch,), (batch,), (batch, 10)]
 
     def signals(self, lines, dtype, device):
         return one_line_signals(FULL, T_FULL, lines, dtype, device)

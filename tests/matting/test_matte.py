@@ -124,7 +124,7 @@ class TestSaveLoad:
         header["version"] = 99
         data["header"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
         np.savez(tmp_path / "v99.npz", **data)
-        with pytest.raises(FormatError, match="expected matte version 1, found 99"):
+        with pytest.raises(FormatError, match="expected matte version 1 or 2, found 99"):
             Matte.load(tmp_path / "v99.npz")
         data.pop("row_w")
         np.savez(tmp_path / "short.npz", **data)

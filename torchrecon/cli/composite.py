@@ -142,12 +142,7 @@ def run(args: argparse.Namespace) -> int:
     parts = []
     light = bg.clamp(0, 1) ** float(m.gamma)
     for a in range(0, h, rows):
-        sub = Matte(
-            m.F[a : a + rows], m.rho[a : a + rows], m.row_idx[a : a + rows],
-            m.row_w[a : a + rows], m.col_idx[a : a + rows], m.col_w[a : a + rows],
-            m.valid[a : a + rows], m.flags[a : a + rows], m.residual[a : a + rows],
-            m.n_rows, m.n_cols, m.gamma,
-        )  # fmt: skip
+        sub = m.rows(a, a + rows)
         parts.append(sub.composite_linear(light).clamp(0, 1))
         bar.update(parts[-1].shape[0])
     bar.close()

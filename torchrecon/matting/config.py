@@ -29,6 +29,16 @@ class MattingConfig(Settings):
     )
     width: int = setting(5, "adjacent lines per group window", min=1)
     groups: int = setting(2, "windows per pixel-channel", min=1)
+    max_width: int = setting(
+        1,
+        "a window whose pixel's residual stays high grows (while it lowers the residual) up to "
+        "this many lines, as `width` boxes of adjacent lines; <= width: no growth",
+        min=1,
+        max=4096,
+    )
+    slots: int = setting(
+        1, "boxes of adjacent lines per window once it has grown (at least width)", min=1, max=64
+    )
     top_k: int | None = setting(None, "lines kept per pixel-channel (None: width * groups)", min=1)
     accept: float = setting(
         50.0,

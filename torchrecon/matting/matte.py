@@ -35,7 +35,8 @@ from torchrecon.matting.solvers import LineSolution, solve_fista, solve_greedy
 from torchrecon.shape_check import check_finite, check_shape
 
 MATTE_FORMAT = "torchrecon.matte"
-MATTE_VERSION = 1
+MATTE_VERSION = 2  # 2 adds row_len / col_len (box slots); written only where a slot spans lines
+MATTE_VERSIONS = (1, 2)  # read
 
 FLAG_DARK = 1  # white - black below the dark threshold: the pixel sees (almost) no monitor light
 FLAG_SATURATED = 2  # some frame reached the saturation level: the signal is clipped
@@ -50,13 +51,17 @@ class Matte:
     Attributes:
         F: ``(H, W, C)`` ambient term (black frame, or its fit over all frames), linear.
         rho: ``(H, W, C)`` white minus black (or its fit over all frames), linear.
-        row_idx, col_idx: ``(H, W, C, K)`` long, monitor row / column indices.
+        row_idx, col_idx: ``(H, W, C, K)`` long, monitor row / column of each slot (its first
+            line).
         row_w, col_w: ``(H, W, C, K)`` weights (sum 1 per pixel-channel where solved, else 0).
         valid: ``(H, W, C)`` bool, no flag raised.
         flags: ``(H, W, C)`` uint8 bit mask of ``FLAG_*``.
         residual: ``(H, W, C)`` RMS residual of the coded frames (linear camera units).
         n_rows, n_cols: monitor resolution; gamma: monitor gamma (display -> linear).
         meta: free-form information (solver, images, timings, plan seed ...).
+        row_len, col_len: ``(H, W, C, K)`` long or None: lines of each slot (a slot of ``L``
+            lines spreads its weight evenly over ``idx .. idx + L - 1``: a wide footprint as a
+            few boxes); None: one line each.
     """
 
     F: torch.Tensor
@@ -72,18 +77,58 @@ class Matte:
     n_cols: int
     gamma: float = 2.2
     meta: dict = field(default_factory=dict)
+    row_len: torch.Tensor | None = None
+    col_len: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         dims = check_shape(self.F, "H W C", "Matte.F")
         check_shape(self.rho, "H W C", "Matte.rho", dims)
         for name in ("row_idx", "row_w", "col_idx", "col_w"):
             check_shape(getattr(self, name), "H W C K", f"Matte.{name}", dims)
+        for name in ("row_len", "col_len"):
+            if getattr(self, name) is not None:
+                check_shape(getattr(self, name), "H W C K", f"Matte.{name}", dims)
         for name in ("valid", "flags", "residual"):
             check_shape(getattr(self, name), "H W C", f"Matte.{name}", dims)
 
     @property
     def shape(self) -> tuple[int, int, int]:
         return tuple(self.F.shape)  # type: ignore[return-value]
+
+    @property
+    def wide(self) -> bool:
+        """Some slot spans more than one line (the matte needs format version 2)."""
+        return any(t is not None and bool((t > 1).any()) for t in (self.row_len, self.col_len))
+
+    def lengths(self, axis: str) -> torch.Tensor:
+        """``(H, W, C, K)`` long, lines per slot of ``axis`` (``"row"`` or ``"col"``; 1 for a
+        matte without box slots)."""
+        t = self.row_len if axis == "row" else self.col_len
+        idx = self.row_idx if axis == "row" else self.col_idx
+        return torch.ones_like(idx) if t is None else t
+
+    def rows(self, a: int, b: int) -> Matte:
+        """The camera rows ``a:b`` of the matte (every per-pixel array sliced)."""
+        cut = {
+            n: getattr(self, n)[a:b]
+            for n in (
+                "F",
+                "rho",
+                "row_idx",
+                "row_w",
+                "col_idx",
+                "col_w",
+                "valid",
+                "flags",
+                "residual",
+            )
+        }
+        for n in ("row_len", "col_len"):
+            t = getattr(self, n)
+            cut[n] = None if t is None else t[a:b]
+        return Matte(
+            **cut, n_rows=self.n_rows, n_cols=self.n_cols, gamma=self.gamma, meta=self.meta
+        )
 
     # ------------------------------------------------------------------ use
     def composite_linear(self, light: torch.Tensor, chunk: int = 1 << 16) -> torch.Tensor:
@@ -113,7 +158,37 @@ class Matte:
             idx = chan[a:b, None, None] + ri[a:b, :, None] * self.n_cols + ci[a:b, None, :]
             vals = flat[idx]  # (p, K, K)
             out[a:b] = torch.einsum("pk,pkl,pl->p", rw[a:b], vals, cw[a:b])
+        if self.wide:
+            rl = self.lengths("row").reshape(-1, k)
+            cl = self.lengths("col").reshape(-1, k)
+            sel = torch.nonzero(((rl > 1) | (cl > 1)).any(-1)).flatten()
+            out[sel] = self._box_composite(light, sel, ri, rl, rw, ci, cl, cw, chunk)
         return self.F + self.rho * out.reshape(h, w, c)
+
+    def _box_composite(self, light, sel, ri, rl, rw, ci, cl, cw, chunk: int) -> torch.Tensor:
+        """``sum_ab row_w[a] col_w[b] mean(light over the box a x b)`` for the pixel-channels
+        ``sel`` by a summed-area table of ``light`` (float64): ``(len(sel),)``."""
+        nr, nc, c = light.shape
+        sat = torch.zeros(c, nr + 1, nc + 1, dtype=torch.float64, device=light.device)
+        sat[:, 1:, 1:] = light.permute(2, 0, 1).double().cumsum(1).cumsum(2)
+        flat = sat.reshape(-1)
+        chan = (sel % c) * ((nr + 1) * (nc + 1))
+        out = torch.empty(sel.numel(), dtype=light.dtype, device=light.device)
+        step = max(1, int(chunk) // 4)
+        for a in range(0, sel.numel(), step):
+            s = sel[a : a + step]
+            r0, r1 = ri[s][:, :, None], (ri[s] + rl[s])[:, :, None]
+            c0, c1 = ci[s][:, None, :], (ci[s] + cl[s])[:, None, :]
+            ch = chan[a : a + step, None, None]
+
+            def at(r, q, ch=ch):
+                return flat[ch + r * (nc + 1) + q]
+
+            box = at(r1, c1) - at(r0, c1) - at(r1, c0) + at(r0, c0)
+            area = (rl[s][:, :, None] * cl[s][:, None, :]).clamp_min(1).double()
+            vals = (box / area).to(light.dtype)
+            out[a : a + step] = torch.einsum("pk,pkl,pl->p", rw[s], vals, cw[s])
+        return out
 
     def composite(self, background: torch.Tensor, chunk: int = 1 << 16) -> torch.Tensor:
         """The photograph the camera would take with ``background`` on the monitor.
@@ -134,8 +209,11 @@ class Matte:
 
         Pixel centres are at integer coordinates; 0 where the pixel-channel has no weight (use
         ``valid``)."""
-        r = (self.row_w * self.row_idx.to(self.row_w.dtype)).sum(-1)
-        c = (self.col_w * self.col_idx.to(self.col_w.dtype)).sum(-1)
+        dt = self.row_w.dtype
+        rc = self.row_idx.to(dt) + (self.lengths("row") - 1).to(dt) / 2  # slot centres
+        cc = self.col_idx.to(dt) + (self.lengths("col") - 1).to(dt) / 2
+        r = (self.row_w * rc).sum(-1)
+        c = (self.col_w * cc).sum(-1)
         return torch.stack([r, c], -1)
 
     def summary(self) -> dict:
@@ -170,9 +248,10 @@ class Matte:
             path = path.with_name(path.name + ".npz")
         big = max(self.n_rows, self.n_cols) > 32767
         it = np.int32 if big else np.int16
+        wide = self.wide
         header = {
             "format": MATTE_FORMAT,
-            "version": MATTE_VERSION,
+            "version": MATTE_VERSION if wide else 1,
             "shape": list(self.shape),
             "k": int(self.row_idx.shape[-1]),
             "n_rows": int(self.n_rows),
@@ -184,8 +263,16 @@ class Matte:
         def f32(t):
             return t.detach().to("cpu", torch.float32).numpy()
 
+        extra = {}
+        if wide:  # version 2: the slot lengths (a version-1 matte has one line per slot)
+            lt = np.int32 if max(self.n_rows, self.n_cols) > 65535 else np.uint16
+            extra = {
+                "row_len": self.lengths("row").cpu().numpy().astype(lt),
+                "col_len": self.lengths("col").cpu().numpy().astype(lt),
+            }
         atomic_save_npz(
             path,
+            **extra,
             header=np.frombuffer(json.dumps(header).encode("utf-8"), dtype=np.uint8),
             F=f32(self.F),
             rho=f32(self.rho),
@@ -211,8 +298,10 @@ class Matte:
             header = json.loads(bytes(data["header"]).decode("utf-8"))
         except (KeyError, ValueError, OSError) as exc:
             raise FormatError(f"{path}: not a torchrecon matte ({exc})") from None
-        check_header(header, MATTE_FORMAT, MATTE_VERSION, str(path), "matte")
+        version = check_header(header, MATTE_FORMAT, MATTE_VERSIONS, str(path), "matte")
         need = ("F", "rho", "row_idx", "row_w", "col_idx", "col_w", "flags", "residual")
+        if version == 2:
+            need += ("row_len", "col_len")
         missing = [k for k in need if k not in data.files]
         if missing:
             raise FormatError(f"{path}: missing arrays {missing}")
@@ -232,12 +321,27 @@ class Matte:
                 n_cols=int(header["n_cols"]),
                 gamma=float(header.get("gamma", 2.2)),
                 meta=dict(header.get("meta", {})),
+                row_len=torch.from_numpy(data["row_len"].astype(np.int64))
+                if version == 2
+                else None,
+                col_len=torch.from_numpy(data["col_len"].astype(np.int64))
+                if version == 2
+                else None,
             )
         except ShapeError as exc:
             raise FormatError(f"{path}: inconsistent arrays ({exc})") from None
         for name, idx, n in (("row_idx", m.row_idx, m.n_rows), ("col_idx", m.col_idx, m.n_cols)):
             if idx.numel() and (int(idx.min()) < 0 or int(idx.max()) >= n):
                 raise FormatError(f"{path}: {name} outside the monitor (0..{n - 1})")
+        for name, idx, ln, n in (
+            ("row_len", m.row_idx, m.row_len, m.n_rows),
+            ("col_len", m.col_idx, m.col_len, m.n_cols),
+        ):
+            if ln is not None and ln.numel() and (int(ln.min()) < 1 or int((idx + ln).max()) > n):
+                raise FormatError(
+                    f"{path}: {name}: expected slots of >= 1 line inside the monitor "
+                    f"(0..{n - 1}), found lengths {int(ln.min())}..{int(ln.max())}"
+                )
         return m
 
 
@@ -249,9 +353,17 @@ def _normalised(frames: torch.Tensor, black, rho_safe, ok, xi: float) -> torch.T
 
 
 def _predicted_light(sol: LineSolution, rows: torch.Tensor, atoms_t: torch.Tensor, xi: float):
-    """``xi (1 + (A w)(t))`` at the captured frames for the pixel-channels ``rows``: ``(n, M)``."""
+    """``xi (1 + (A w)(t))`` at the captured frames for the pixel-channels ``rows``: ``(n, M)``
+    (a slot of several lines contributes the mean of its lines' atoms)."""
     idx, w = sol.index[rows], sol.weight[rows]
     acc = torch.zeros(rows.numel(), atoms_t.shape[1], dtype=atoms_t.dtype, device=atoms_t.device)
+    if sol.length is not None and bool((sol.length > 1).any()):
+        prefix = torch.cat([atoms_t.new_zeros(1, atoms_t.shape[1]), atoms_t.double().cumsum(0)])
+        ln = sol.length[rows]
+        for k in range(idx.shape[1]):
+            box = (prefix[idx[:, k] + ln[:, k]] - prefix[idx[:, k]]) / ln[:, k, None].double()
+            acc += w[:, k : k + 1].to(acc.dtype) * box.to(acc.dtype)
+        return xi * (1.0 + acc)
     for k in range(idx.shape[1]):
         acc += w[:, k : k + 1].to(acc.dtype) * atoms_t[idx[:, k]]
     return xi * (1.0 + acc)
@@ -348,6 +460,8 @@ def _solver_kwargs(cfg: MattingConfig) -> dict:
     kw = dict(width=cfg.width, groups=cfg.groups, top_k=cfg.top_k, min_mass=cfg.min_mass)
     if cfg.solver != "dft":
         kw["accept"] = cfg.accept
+        kw["max_width"] = cfg.max_width
+        kw["slots"] = cfg.slots
     if cfg.solver == "fista":
         kw.update(lam=cfg.lam, iters=cfg.iters)
     return kw
@@ -492,11 +606,27 @@ def extract_matte_from_frames(
         "seed": plan.seed,
         "width": int(cfg.width),
         "groups": int(cfg.groups),
+        "max_width": int(cfg.max_width),
+        "slots": int(cfg.slots),
         "residual_limit": limit,
         "reference_refit": int(n_refit),
         "solve_seconds": time.perf_counter() - t0,
     }
     k = r_row.index.shape[1]
+
+    def lens(sol):
+        if sol.length is None or not bool((sol.length > 1).any()):
+            return None
+        return sol.length.reshape(h, w, c, k)
+
+    row_len, col_len = lens(r_row), lens(r_col)
+    if (row_len is None) != (col_len is None):  # both or neither (one wide axis is enough)
+        row_len = (
+            row_len if row_len is not None else torch.ones_like(r_row.index).reshape(h, w, c, k)
+        )
+        col_len = (
+            col_len if col_len is not None else torch.ones_like(r_col.index).reshape(h, w, c, k)
+        )
     return Matte(
         F=F_out,
         rho=torch.where(dark, rho.clamp_min(0), rho_out),
@@ -511,6 +641,8 @@ def extract_matte_from_frames(
         n_cols=plan.n_cols,
         gamma=float(gamma),
         meta=meta,
+        row_len=row_len,
+        col_len=col_len,
     )
 
 

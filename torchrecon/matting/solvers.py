@@ -50,10 +50,14 @@ class LineSolution(TensorDataclass):
     """Sparse line transport of ``P`` pixel-channels along one monitor axis.
 
     Attributes:
-        index: ``(P, K)`` long, line indices (sorted by decreasing weight; unused slots 0).
+        index: ``(P, K)`` long, first line of each kept slot (sorted by decreasing weight;
+            unused slots 0).
         weight: ``(P, K)`` non-negative weights, summing to 1 where the pixel has any (else 0).
         location: ``(P,)`` weight centroid in line units (sub-pixel contributing location).
         residual: ``(P,)`` RMS of ``z - A w`` over the frames (``z`` units: fraction of ``xi rho``).
+        length: ``(P, K)`` long or None: lines of each slot; a slot of ``L`` lines spreads its
+            weight evenly over lines ``index .. index + L - 1`` (a box footprint). None: every
+            slot is one line.
 
     A :class:`~torchrecon.tensor_dataclass.TensorDataclass` with batch shape ``(P,)``:
     ``.to``, indexing, ``LineSolution.cat(parts)`` come from the fields.
@@ -63,8 +67,9 @@ class LineSolution(TensorDataclass):
     weight: torch.Tensor
     location: torch.Tensor
     residual: torch.Tensor
+    length: torch.Tensor | None = None
 
-    _event_dims = {"index": 1, "weight": 1}
+    _event_dims = {"index": 1, "weight": 1, "length": 1}
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -161,114 +166,272 @@ def _finish(
     energy: torch.Tensor,
     n_frames: int,
     top_k: int,
+    length: torch.Tensor | None = None,
 ) -> LineSolution:
-    """Normalise, sort by weight, keep ``top_k``; ``support``/``w`` ``(P, s)``, ``energy`` (P,)."""
+    """Normalise, sort by weight, keep ``top_k``; ``support``/``w``/``length`` ``(P, s)``
+    (slot first line, weight, lines; default one line each), ``energy`` (P,)."""
     total = w.sum(-1, keepdim=True)
     w = torch.where(total > 1e-8, w / total.clamp_min(1e-8), torch.zeros_like(w))
     k = min(int(top_k), w.shape[-1])
     wk, order = w.topk(k, dim=-1)
     ik = support.gather(-1, order)
     ik = torch.where(wk > 0, ik, torch.zeros_like(ik))
+    lk = torch.ones_like(ik) if length is None else length.gather(-1, order).clamp_min(1)
+    lk = torch.where(wk > 0, lk, torch.ones_like(lk))
     s = wk.sum(-1)
-    loc = torch.where(
-        s > 0, (wk * ik.to(wk.dtype)).sum(-1) / s.clamp_min(1e-12), torch.zeros_like(s)
-    )
+    centre = ik.to(wk.dtype) + (lk - 1).to(wk.dtype) / 2
+    loc = torch.where(s > 0, (wk * centre).sum(-1) / s.clamp_min(1e-12), torch.zeros_like(s))
     res = (energy.clamp_min(0) / max(int(n_frames), 1)).sqrt()
-    return LineSolution(ik, wk, loc, res)
+    return LineSolution(ik, wk, loc, res, lk)
+
+
+def _slots(start: torch.Tensor, length: torch.Tensor, j: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Split windows ``[start, start + length)`` ``(P,)`` into ``j`` adjacent boxes of (nearly)
+    equal length: first lines and lengths ``(P, j)`` (length 0 where the window is shorter)."""
+    f = torch.arange(j + 1, device=start.device)
+    edges = start[:, None] + (f[None, :] * length[:, None]) // j
+    return edges[:, :-1], edges[:, 1:] - edges[:, :-1]
 
 
 def _refit_windows(
     z: torch.Tensor,
     corr: torch.Tensor,
-    atoms_t: torch.Tensor,
-    gram_full: torch.Tensor,
+    dic: _Dictionary,
     width: int,
     groups: int,
     accept: float,
-    freq: torch.Tensor,
     seed_score: torch.Tensor | None = None,
     noise_floor: float = 1e-3,
     min_mass: float = 0.05,
     retry_ratio: float = 1.5,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Greedy window selection + joint non-negative refit for one chunk.
+    max_width: int = 1,
+    slots: int = 1,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Greedy window selection, window growth and joint non-negative refit for one chunk.
+
+    A group is a window of adjacent lines split into ``width`` boxes (slots) of equal length,
+    each box one dictionary atom (the mean of its lines' atoms: its weight spreads evenly over
+    its lines). A window starts as ``width`` single lines around the correlation peak (the
+    classic windowed fit). Where the residual stays above ``retry_ratio`` times the chunk's
+    median, the window grows (dynamic group sparsity: the group grows while it lowers the
+    residual): it is doubled to the left, to the right or on both sides, the best of the three
+    refitted, and kept if it lowers the residual energy by more than ``accept`` noise
+    variances; up to ``max_width`` lines. Further groups are searched on the residual
+    correlation as before.
 
     Args:
         z: ``(P, M)`` normalised signals.
         corr: ``(P, n)`` ``A^T z``.
-        atoms_t: ``(n, M)`` the dictionary transposed.
-        gram_full: ``(n, n)`` ``A^T A``.
+        dic: the cached dictionary (atoms, Gram matrix and their prefix sums).
         width, groups, accept: see :func:`solve_greedy`.
-        freq: ``(n,)`` long, the frequency of every line.
         seed_score: optional ``(P, n)`` score for picking the FIRST window (default ``corr``).
         noise_floor: lower bound of the per-pixel noise std (``z`` units) in the acceptance test.
         min_mass: a further window must carry at least this fraction of the pixel's weight.
-        retry_ratio: a further window is only tried where the residual RMS exceeds this multiple
-            of the chunk's median residual RMS (the others are explained by noise already).
+        retry_ratio: growth and further windows are only tried where the residual RMS exceeds
+            this multiple of the chunk's median residual RMS (the others are explained by noise
+            already).
+        max_width: the longest window in lines (<= ``width``: no growth).
+        slots: boxes per window once it is wider than ``width`` lines (a window of ``width``
+            lines is always ``width`` single lines; the unused slots are masked out).
 
     Returns:
-        support ``(P, s)`` long, weights ``(P, s)``, residual energy ``(P,)``.
+        slot first lines ``(P, s)`` long, weights ``(P, s)``, residual energy ``(P,)``, slot
+        lengths ``(P, s)`` long.
     """
     p, m = z.shape
     n = corr.shape[-1]
     width = min(int(width), n)
-    offs = torch.arange(width, device=z.device)
+    max_width = min(max(int(max_width), width), n)
+    nj = max(width, int(slots)) if max_width > width else width  # slots per group
     zz = (z * z).sum(-1)
+    gp, ap = dic.gram_prefix, dic.atoms_prefix
 
-    def fit(support, allowed, rows):
-        gram = gram_full[support[:, :, None], support[:, None, :]]
-        b = corr[rows[:, None], support]  # (P, s), without copying corr rows
-        w = nnls_small(gram, b, allowed)
+    def atoms_of(st, ln):  # (R, s, M) mean atoms of the boxes
+        a = (ap[st + ln] - ap[st]) / ln.clamp_min(1)[..., None].to(ap.dtype)
+        return a.to(z.dtype)
+
+    def fit(st, ln, allowed, rows):
+        if bool((ln <= 1).all()):
+            gram = dic.gram[st[:, :, None], st[:, None, :]]
+            b = corr[rows[:, None], st]  # (P, s), without copying corr rows
+        else:
+            a1, a0 = st + ln, st
+            gram = (
+                gp[a1[:, :, None], a1[:, None, :]]
+                - gp[a0[:, :, None], a1[:, None, :]]
+                - gp[a1[:, :, None], a0[:, None, :]]
+                + gp[a0[:, :, None], a0[:, None, :]]
+            )
+            lf = ln.clamp_min(1).to(gram.dtype)
+            gram = (gram / (lf[:, :, None] * lf[:, None, :])).to(z.dtype)
+            b = torch.einsum("psm,pm->ps", atoms_of(st, ln), z[rows])
+        ok = allowed & (ln > 0)
+        w = nnls_small(gram, b, ok)
         e = zz[rows] - 2 * (w * b).sum(-1) + torch.einsum("ps,pst,pt->p", w, gram, w)
         return w, e
 
+    def sigma2_of(e, s_count):
+        dof = max(m - s_count, 1)
+        return (e.clamp_min(0) / dof).clamp_min(noise_floor**2)
+
+    def candidates(energy, wl, g):
+        rms = (energy.clamp_min(0) / m).sqrt()
+        need = rms > retry_ratio * rms.median()
+        if wl is not None:
+            need = need & (wl[:, g] < max_width)
+        return torch.nonzero(need).flatten()
+
     score = corr if seed_score is None else seed_score
     start = _window_starts(score, width)
-    support = start[:, None] + offs[None, :]
-    allowed = torch.ones_like(support, dtype=torch.bool)
+    ws = start[:, None].clone()  # (P, G) window starts
+    wl = torch.full_like(ws, width)  # (P, G) window lengths
+    st, ln = _slots(start, wl[:, 0], nj)  # width single lines (+ masked empty slots)
+    allowed = ln > 0
     rows_all = torch.arange(p, device=z.device)
-    w, energy = fit(support, allowed, rows_all)
-    for _g in range(1, int(groups)):
-        s0 = support.shape[1]
-        support = torch.cat([support, support[:, :width]], 1)  # placeholders, masked out
-        allowed = torch.cat([allowed, torch.zeros_like(allowed[:, :width])], 1)
-        w = torch.cat([w, torch.zeros_like(w[:, :width])], 1)
-        rms = (energy.clamp_min(0) / m).sqrt()
-        rows = torch.nonzero(rms > retry_ratio * rms.median()).flatten()
+    w, energy = fit(st, ln, allowed, rows_all)
+
+    def grow(g):
+        """Grow window ``g`` of the pixels whose residual is high, while it pays."""
+        nonlocal st, ln, w, energy
+        sl = slice(g * nj, (g + 1) * nj)
+        while True:
+            rows = candidates(energy, wl, g)
+            if rows.numel() == 0:
+                return
+            s0, l0 = ws[rows, g], wl[rows, g]
+            l1 = torch.minimum(2 * l0, torch.full_like(l0, max_width))
+            ext = l1 - l0
+            best_e = best_w = best_st = best_ln = best_s = None
+            for shift in (ext, torch.zeros_like(ext), ext // 2):  # left, right, both sides
+                s1 = (s0 - shift).clamp(0, n - 1)
+                s1 = torch.minimum(s1, n - l1)
+                cs, cl = _slots(s1, l1, nj)
+                st_r, ln_r = st[rows].clone(), ln[rows].clone()
+                st_r[:, sl], ln_r[:, sl] = cs, cl
+                w_r, e_r = fit(st_r, ln_r, allowed[rows], rows)
+                if best_e is None:
+                    best_e, best_w, best_st, best_ln, best_s = e_r, w_r, st_r, ln_r, s1
+                else:
+                    b = e_r < best_e
+                    best_e = torch.where(b, e_r, best_e)
+                    best_w = torch.where(b[:, None], w_r, best_w)
+                    best_st = torch.where(b[:, None], st_r, best_st)
+                    best_ln = torch.where(b[:, None], ln_r, best_ln)
+                    best_s = torch.where(b, s1, best_s)
+            # the grown window has the same number of boxes (no new degree of freedom): kept
+            # when it lowers the residual energy by more than GROW_ACCEPT of it
+            take = best_e < (1.0 - GROW_ACCEPT) * energy[rows]
+            if not bool(take.any()):
+                return
+            r = rows[take]
+            st[r], ln[r], w[r], energy[r] = best_st[take], best_ln[take], best_w[take], best_e[take]
+            ws[r, g], wl[r, g] = best_s[take], l1[take]
+
+    def box_seed(g):
+        """Re-seed window ``g`` of the high-residual pixels from the best box of any scale.
+
+        A wide, spread footprint has no strong single-line correlation peak (its weight is
+        spread over tens of lines), so its first window may sit on a cross-talk peak; the
+        normalised correlation with box atoms of ``width * 2^j`` lines (matching pursuit over
+        boxes, O(1) per box by prefix sums) finds where it is. Kept where the refit lowers the
+        residual energy."""
+        nonlocal st, ln, w, energy
+        rows = candidates(energy, None, g)
+        if rows.numel() == 0:
+            return
+        sl = slice(g * nj, (g + 1) * nj)
+        cp = torch.cat([corr.new_zeros(rows.numel(), 1), corr[rows].double().cumsum(-1)], 1)
+        best = torch.full((rows.numel(),), -float("inf"), dtype=torch.float64, device=z.device)
+        bs = torch.zeros(rows.numel(), dtype=torch.long, device=z.device)
+        bl = torch.full_like(bs, width)
+        L = width
+        while L <= max_width:
+            s0 = torch.arange(n - L + 1, device=z.device)
+            norm2 = gp[s0 + L, s0 + L] - 2 * gp[s0, s0 + L] + gp[s0, s0]
+            score = (cp[:, s0 + L] - cp[:, s0]) / norm2.clamp_min(1e-12).sqrt()[None]
+            v, i = score.max(-1)
+            better = v > best
+            best = torch.where(better, v, best)
+            bs = torch.where(better, s0[i], bs)
+            bl = torch.where(better, torch.full_like(bl, L), bl)
+            L *= 2
+        cs, cl = _slots(bs, bl, nj)
+        st_r, ln_r = st[rows].clone(), ln[rows].clone()
+        st_r[:, sl], ln_r[:, sl] = cs, cl
+        w_r, e_r = fit(st_r, ln_r, allowed[rows], rows)
+        take = e_r < energy[rows]
+        r = rows[take]
+        st[r], ln[r], w[r], energy[r] = st_r[take], ln_r[take], w_r[take], e_r[take]
+        ws[r, g], wl[r, g] = bs[take], bl[take]
+
+    if max_width > width:
+        box_seed(0)
+        grow(0)
+    for g in range(1, int(groups)):
+        s0 = st.shape[1]
+        st = torch.cat([st, st[:, :nj]], 1)  # placeholders, masked out
+        ln = torch.cat([ln, torch.ones_like(ln[:, :nj])], 1)
+        allowed = torch.cat([allowed, torch.zeros_like(allowed[:, :nj])], 1)
+        w = torch.cat([w, torch.zeros_like(w[:, :nj])], 1)
+        ws = torch.cat([ws, ws[:, :1]], 1)
+        wl = torch.cat([wl, torch.zeros_like(wl[:, :1])], 1)
+        rows = candidates(energy, None, g)
         if rows.numel() == 0:
             continue
-        sup_r, w_r = support[rows, :s0], w[rows, :s0]
-        resid = z[rows] - torch.einsum("ps,psm->pm", w_r, atoms_t[sup_r])
-        sc = resid @ atoms_t.T
-        sc.scatter_(1, sup_r, 0.0)
-        new = _window_starts(sc, width)[:, None] + offs[None, :]
+        st_r, ln_r, w_r = st[rows, :s0], ln[rows, :s0], w[rows, :s0]
+        resid = z[rows] - torch.einsum("ps,psm->pm", w_r, atoms_of(st_r, ln_r))
+        sc = resid @ dic.atoms_t.T
+        # lines already covered by a slot are not searched again
+        covered = torch.zeros_like(sc, dtype=torch.bool)
+        line = torch.arange(n, device=z.device)
+        for k in range(s0):
+            a0, a1 = st_r[:, k : k + 1], (st_r[:, k] + ln_r[:, k] * allowed[rows, k])[:, None]
+            covered |= (line[None] >= a0) & (line[None] < a1)
+        sc = sc.masked_fill(covered, 0.0)
+        new_start = _window_starts(sc, width)
+        new, new_ln = _slots(new_start, torch.full_like(new_start, width), nj)
         # a line sharing the frequency of a support line (same line, or another phase region:
         # at most two such atoms are independent, opposite phases cancel) is kept out of the fit
-        clash = (freq[new][:, :, None] == freq[sup_r][:, None, :]).any(-1)
-        cand = torch.cat([sup_r, new], 1)
-        cand_ok = torch.cat([allowed[rows, :s0], ~clash], 1)
-        w_new, e_new = fit(cand, cand_ok, rows)
-        dof = max(m - cand.shape[1], 1)
-        sigma2 = (e_new.clamp_min(0) / dof).clamp_min(noise_floor**2)
+        freq = dic.freq
+        clash = (freq[new][:, :, None] == freq[st_r][:, None, :]).any(-1)
+        cand = torch.cat([st_r, new], 1)
+        cand_ln = torch.cat([ln_r, new_ln], 1)
+        cand_ok = torch.cat([allowed[rows, :s0], ~clash & (new_ln > 0)], 1)
+        w_new, e_new = fit(cand, cand_ln, cand_ok, rows)
+        sigma2 = sigma2_of(e_new, cand.shape[1])
         mass_new = w_new[:, s0:].sum(-1)
         mass_all = w_new.sum(-1).clamp_min(1e-12)
         take = ((energy[rows] - e_new) > accept * sigma2) & (mass_new >= min_mass * mass_all)
         rows = rows[take]
-        support[rows] = cand[take]
+        st[rows] = cand[take]
+        ln[rows] = cand_ln[take]
         allowed[rows] = cand_ok[take]
         w[rows] = w_new[take]
         energy[rows] = e_new[take]
-    return support, w, energy
+        ws[rows, g], wl[rows, g] = new_start[take], width
+        if max_width > width:
+            grow(g)
+    return st, w, energy, ln
+
+
+GROW_ACCEPT = 0.01
 
 
 class _Dictionary:
-    """Cached dense atoms and Gram matrix of one (code, omega, dtype, device)."""
+    """Cached dense atoms and Gram matrix of one (code, omega, dtype, device), and their prefix
+    sums over lines (the atoms and Gram entries of boxes of adjacent lines in O(1))."""
 
     def __init__(self, code: LineCode, omega: torch.Tensor, dtype: torch.dtype):
         a = code.atoms(omega, torch.float64)
+        n = a.shape[1]
         self.atoms_t = a.T.contiguous().to(dtype)  # (n, M)
-        self.gram = (a.T @ a).to(dtype)  # (n, n)
+        g64 = a.T @ a
+        self.gram = g64.to(dtype)  # (n, n)
         self.freq = code.frequency(omega.device)  # (n,)
+        self.atoms_prefix = torch.cat([a.new_zeros(1, a.shape[0]), a.T.cumsum(0)])  # (n+1, M)
+        gp = a.new_zeros(n + 1, n + 1)
+        gp[1:, 1:] = g64.cumsum(0).cumsum(1)
+        self.gram_prefix = gp  # (n+1, n+1) float64
 
 
 def _chunks(p: int, chunk: int | None):
@@ -287,6 +450,8 @@ def solve_greedy(
     top_k: int | None = DEFAULTS.top_k,
     accept: float = DEFAULTS.accept,
     min_mass: float = DEFAULTS.min_mass,
+    max_width: int = DEFAULTS.max_width,
+    slots: int = DEFAULTS.slots,
     chunk: int | None = 16384,
     progress: Callable[[int], None] | None = None,
 ) -> LineSolution:
@@ -303,6 +468,11 @@ def solve_greedy(
         accept: a further window is kept only if it lowers the residual energy by more than this
             many noise variances (estimated per pixel from the residual) ...
         min_mass: ... and carries at least this fraction of the pixel's total weight.
+        max_width: a window whose pixel's residual stays high grows (doubling, while it lowers
+            the residual energy by more than ``accept`` noise variances) up to this many lines,
+            still as ``width`` boxes of adjacent lines (``LineSolution.length``); <= ``width``:
+            no growth, every slot one line.
+        slots: boxes per window once it has grown past ``width`` lines.
         chunk: pixel-channels per chunk (bounded memory); None = all at once.
         progress: called with the number of pixel-channels finished after each chunk.
 
@@ -317,18 +487,11 @@ def solve_greedy(
     for a, b in _chunks(z.shape[0], chunk):
         zc = z[a:b].contiguous()
         corr = zc @ dic.atoms_t.T
-        sup, w, e = _refit_windows(
-            zc,
-            corr,
-            dic.atoms_t,
-            dic.gram,
-            width,
-            groups,
-            accept,
-            dic.freq,
-            min_mass=min_mass,
-        )
-        parts.append(_finish(sup, w, e, zc.shape[1], top_k))
+        sup, w, e, ln = _refit_windows(
+            zc, corr, dic, width, groups, accept, min_mass=min_mass, max_width=max_width,
+            slots=slots,
+        )  # fmt: skip
+        parts.append(_finish(sup, w, e, zc.shape[1], top_k, ln))
         if progress is not None:
             progress(b - a)
     return LineSolution.cat(parts)
@@ -395,6 +558,8 @@ def solve_fista(
     top_k: int | None = DEFAULTS.top_k,
     accept: float = DEFAULTS.accept,
     min_mass: float = DEFAULTS.min_mass,
+    max_width: int = DEFAULTS.max_width,
+    slots: int = DEFAULTS.slots,
     chunk: int | None = 8192,
     progress: Callable[[int], None] | None = None,
 ) -> LineSolution:
@@ -410,7 +575,7 @@ def solve_fista(
         code, omega: the axis code and ``(M,)`` captured frame ids.
         lam: relative L1 weight.
         iters: FISTA iterations.
-        width, groups, top_k, accept, min_mass: as in :func:`solve_greedy`.
+        width, groups, top_k, accept, min_mass, max_width, slots: as in :func:`solve_greedy`.
         chunk: pixel-channels per chunk; progress: called with the count finished per chunk.
 
     Returns:
@@ -435,19 +600,11 @@ def solve_fista(
             t_new = 0.5 * (1.0 + (1.0 + 4.0 * t * t) ** 0.5)
             y = x_new + ((t - 1.0) / t_new) * (x_new - x)
             x, t = x_new, t_new
-        sup, w, e = _refit_windows(
-            zc,
-            corr,
-            dic.atoms_t,
-            dic.gram,
-            width,
-            groups,
-            accept,
-            dic.freq,
-            seed_score=x,
-            min_mass=min_mass,
-        )
-        parts.append(_finish(sup, w, e, zc.shape[1], top_k))
+        sup, w, e, ln = _refit_windows(
+            zc, corr, dic, width, groups, accept, seed_score=x, min_mass=min_mass,
+            max_width=max_width, slots=slots,
+        )  # fmt: skip
+        parts.append(_finish(sup, w, e, zc.shape[1], top_k, ln))
         if progress is not None:
             progress(b - a)
     return LineSolution.cat(parts)
