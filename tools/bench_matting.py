@@ -1,7 +1,12 @@
 """Environment-matting benchmark on the virtual lab: accuracy and extraction time vs images.
 
-For each scene (the glass sphere and the non-convex bumpy blob) at camera 640x480, monitor
-1024x1024, camera noise sigma 0.005 (of white), 8-bit gamma-pre-compensated monitor images:
+Scenes: the rim-filling glass sphere and bumpy blob (``sphere_rim``, ``blob_rim``: the
+monitor fills the camera's whole view behind the object, rim included), traced with dense,
+adaptively supersampled pixel footprints (``Scene.trace_footprints``: refined while
+neighbouring samples land more than ``--gap`` monitor pixels apart, up to
+``--max-supersample`` per side), and, as extra rows, today's sphere and blob with their fixed
+4 samples per pixel. For each at camera 640x480, monitor 1024x1024, camera noise sigma 0.005
+(of white), 8-bit gamma-pre-compensated monitor images:
 
 - compressive captures with phase (k = 4 regions) at 100, 160, 200, 320, 400, 800 images,
   without phase (k = 1) at 100, 160 and 320 images (the second scene: 160 and 320), and the
@@ -9,7 +14,15 @@ For each scene (the glass sphere and the non-convex bumpy blob) at camera 640x48
 - each solved with the greedy group-sparse solver (``cs``; the DFT baseline with ``dft``);
 - composited over a procedural natural-looking background the solver never saw, compared with
   the virtual lab's own noiseless render of that background (PSNR inside the object and over
-  the whole image), screen-point error against the ground-truth transport, W support recovery.
+  the whole image; for every scene also inside 0.8 of the object's radius and the outer ring
+  beyond it, the radius being that of the silhouette's equivalent disc about its centroid),
+  screen-point error against the ground-truth transport, W support recovery (fixed-sample
+  scenes), and the footprint statistics: monitor lines per pixel-channel per axis in the
+  object (median, 90th percentile, max).
+
+``--convergence 2 4 8 16`` adds, for the first scene, the 320-image composite PSNR for each
+max supersample side (does the matte error stop changing with more samples?); ``--matting
+KEY=VALUE`` passes MattingConfig settings to every solve (e.g. ``max_width=64 slots=8``).
 
 Frames are rendered and solved in bands of camera rows so memory stays bounded; the timed
 figure (extraction of the 320-image capture) is also measured as one full-image in-memory solve
@@ -381,6 +394,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
     ap.add_argument("--no-cli", action="store_true", help="skip the end-to-end CLI timing")
+    ap.add_argument(
+        "--no-timed", action="store_true", help="skip the timed full-image 320-image extraction"
+    )
     ap.add_argument("--budget-gb", type=float, default=1.0, help="frame memory per band")
     ap.add_argument(
         "--row-step",
@@ -411,14 +427,21 @@ def main(argv: list[str] | None = None) -> int:
         help="first scene only: composite PSNR at 320 images for each of these max supersample "
         "sides (is the matte error converged in the samples?)",
     )  # fmt: skip
+    ap.add_argument(
+        "--camera", type=int, nargs=2, default=None, metavar=("W", "H"),
+        help="camera size (default 640 480, --quick 320 240)",
+    )  # fmt: skip
+    ap.add_argument("--monitor", type=int, default=1024, help="monitor lines per axis")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     MATTING.update(_typed(dict(kv.partition("=")[::2] for kv in args.matting)))
     args.out.mkdir(parents=True, exist_ok=True)
     (ROOT / "bench_out").mkdir(exist_ok=True)
     width, height = (320, 240) if args.quick else (640, 480)
+    if args.camera:
+        width, height = args.camera
     row_step = args.row_step or (1 if args.quick else 2)
-    n_mon = 1024
+    n_mon = int(args.monitor)
     configs = (
         [(160, 4, "cs"), (320, 4, "cs"), (320, 1, "cs"), (None, 4, "dft")]
         if args.quick
@@ -487,7 +510,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"solve {t_solve:.1f} s",
                 flush=True,
             )
-        if scene_name == args.scenes[0]:
+        if scene_name == args.scenes[0] and not args.no_timed:
             # the timed figure: one full-image in-memory solve of the 320-image capture
             plan = make_plan(n_mon, n_mon, 320, regions=4, seed=7)
             gen = torch.Generator().manual_seed(1)
@@ -528,6 +551,46 @@ def main(argv: list[str] | None = None) -> int:
     for scene in args.scenes:
         r320, r160 = get(scene, 320), get(scene, 160)
         rdft = get(scene, None, 4, "dft")
+        fps = results.get("footprints", {}).get(scene)
+        if fps:
+            lp = fps["lines_per_pixel"]
+            table.append(
+                (
+                    f"{scene}: monitor lines per pixel in the object, row / col (median, p90, max)",
+                    f"{lp['row']['median']:.0f},{lp['row']['p90']:.0f},{lp['row']['max']:.0f} / "
+                    f"{lp['col']['median']:.0f},{lp['col']['p90']:.0f},{lp['col']['max']:.0f}",
+                    "-",
+                )
+            )
+        dense = scene in DENSE
+        for rr, n_img, tg_obj, tg_ring in (
+            (r320, 320, ">= 42", ">= 38"),
+            (r160, 160, ">= 39", "-"),
+        ):
+            if rr and dense:
+                table.append(
+                    (
+                        f"{scene}: PSNR object, {n_img} images (dB)",
+                        f"{rr['psnr_object']:.2f}",
+                        tg_obj,
+                    )
+                )
+                table.append(
+                    (
+                        f"{scene}: PSNR inside {RING} of the radius, {n_img} (dB)",
+                        f"{rr['psnr_inner']:.2f}",
+                        "-",
+                    )
+                )
+                table.append(
+                    (
+                        f"{scene}: PSNR outer ring, {n_img} (dB)",
+                        f"{rr['psnr_outer_ring']:.2f}",
+                        tg_ring,
+                    )
+                )
+        if dense:
+            continue
         if r320:
             table.append(
                 (f"{scene}: PSNR object, 320 images (dB)", f"{r320['psnr_object']:.2f}", ">= 36")
