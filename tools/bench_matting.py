@@ -173,6 +173,41 @@ def convergence(sc, name, sides, gap, bg, row_step, height, n_mon, args) -> list
     return out
 
 
+def separable_render(fp, bg: torch.Tensor, chunk: int = 2048) -> torch.Tensor:
+    """The photograph of ``bg`` (display values) through the EXACT row and column marginals of
+    every pixel-channel of a dense trace, ``F + rho sum_rc W_row(r) W_col(c) B(r, c)``, with no
+    noise and no solver: the ceiling of any separable matte of that view. ``(H, W, C)``."""
+    mon = fp.monitor
+    nr, nc = mon.n_rows, mon.n_cols
+    light = mon.emitted(bg).double()  # (nr, nc, C), brightness included like the weights
+    h, w, c = fp.background.shape
+    cnt = fp.counts()
+    out = torch.zeros(h * w * c, dtype=torch.float64)
+    for a in range(0, h * w * c, chunk):
+        pcs = torch.arange(a, min(a + chunk, h * w * c))
+        k = cnt[pcs]
+        if int(k.sum()) == 0:
+            continue
+        local = torch.repeat_interleave(torch.arange(pcs.numel()), k)
+        starts = fp.offsets[pcs]
+        first = torch.cumsum(k, 0) - k
+        take = torch.repeat_interleave(starts - first, k) + torch.arange(int(k.sum()))
+        px, wt = fp.pixel[take], fp.weight[take].double()
+        wr = torch.zeros(pcs.numel(), nr, dtype=torch.float64)
+        wc = torch.zeros(pcs.numel(), nc, dtype=torch.float64)
+        wr.index_put_((local, px // nc), wt, accumulate=True)
+        wc.index_put_((local, px % nc), wt, accumulate=True)
+        rho = wr.sum(-1).clamp_min(1e-30)
+        ch = pcs % c
+        for cc in range(c):
+            sel = ch == cc
+            if bool(sel.any()):
+                v = ((wr[sel] @ light[..., cc]) * wc[sel]).sum(-1) / rho[sel]
+                out[pcs[sel]] = v
+    img = out.reshape(h, w, c).float() + fp.background + fp.ambient
+    return img.clamp(0, 1)
+
+
 def band(trace, a: int, b: int, step: int = 1):
     """The trace of camera rows a..b (every ``step``-th; every per-pixel field sliced)."""
     if hasattr(trace, "crop_rows"):
@@ -472,6 +507,19 @@ def main(argv: list[str] | None = None) -> int:
         ref = tr.render(bg)
         gt_idx = None if scene_name in DENSE else {"row": tr.line_transport("row")}
         stats = footprint_stats(tr_full)
+        if scene_name in DENSE:
+            sep = separable_render(tr, bg)
+            obj_b = tr.object_mask > 0
+            ceiling = {
+                "object": composite_psnr(sep, ref, obj_b)["object"],
+                "inner": composite_psnr(sep, ref, obj_b & (rad <= RING))["object"],
+                "outer_ring": composite_psnr(sep, ref, obj_b & (rad > RING))["object"],
+            }
+            results.setdefault("separable_ceiling", {})[scene_name] = ceiling
+            print(
+                f"[{scene_name}] separable ceiling (exact marginals, no noise): {ceiling}",
+                flush=True,
+            )
         results.setdefault("footprints", {})[scene_name] = {
             "lines_per_pixel": stats,
             "trace_s": t_tr,

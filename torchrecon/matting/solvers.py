@@ -209,15 +209,17 @@ def _refit_windows(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Greedy window selection, window growth and joint non-negative refit for one chunk.
 
-    A group is a window of adjacent lines split into ``width`` boxes (slots) of equal length,
-    each box one dictionary atom (the mean of its lines' atoms: its weight spreads evenly over
-    its lines). A window starts as ``width`` single lines around the correlation peak (the
-    classic windowed fit). Where the residual stays above ``retry_ratio`` times the chunk's
-    median, the window grows (dynamic group sparsity: the group grows while it lowers the
-    residual): it is doubled to the left, to the right or on both sides, the best of the three
-    refitted, and kept if it lowers the residual energy by more than ``accept`` noise
-    variances; up to ``max_width`` lines. Further groups are searched on the residual
-    correlation as before.
+    A group is a window of adjacent lines split into boxes (slots) of equal length, each box
+    one dictionary atom (the mean of its lines' atoms: its weight spreads evenly over its
+    lines). A window starts as ``width`` single lines around the correlation peak (the classic
+    windowed fit; with ``max_width <= width`` that is all, as before). Otherwise, where the
+    residual stays above ``retry_ratio`` times the chunk's median, the window is re-seeded at the
+    box of highest normalised correlation over the scales ``width * 2^j`` (kept if the refit
+    lowers the residual) and then grows (dynamic group sparsity: the group grows while it lowers
+    the residual): doubled to the left, to the right or on both sides as ``slots`` boxes, the
+    best of the three kept if it lowers the residual energy by more than ``GROW_ACCEPT`` (1 %)
+    of it; up to ``max_width`` lines. Further groups are searched on the residual correlation
+    (lines already covered are skipped), accepted by ``accept`` noise variances as before.
 
     Args:
         z: ``(P, M)`` normalised signals.
