@@ -57,6 +57,7 @@ from torchrecon.tof_frame import ToFFrame
 
 TABLE_ID = -2
 FLOOR_ID = -3
+WALL_ID = -4
 NONE_ID = -1
 _INF = float("inf")
 _LIFT = 3e-4
@@ -81,6 +82,12 @@ class ToFSensorModel:
     max_range: float = 5.0
     specular_ks: float = 6.0
     specular_shininess: float = 300.0
+    # artefacts of a real sensor (0 = off, the default keeps the ideal model above)
+    multipath: float = 0.0  # fraction of the neighbourhood's return that arrives indirectly
+    multipath_sigma: float = 12.0  # px, reach of the indirect light in the image
+    multipath_delay: float = 0.08  # m, extra optical path of the indirect light
+    flying_pixels: float = 0.0  # probability that a depth-edge pixel reports a mixed range
+    flying_edge: float = 0.05  # m, range spread in a 3x3 window that makes a depth edge
 
     def K(self, dtype=torch.float32, device=None) -> torch.Tensor:
         """Intrinsics ``(3, 3)``."""
@@ -103,6 +110,11 @@ class Table(Settings):
     texture: float = setting(
         0.0, "relative amplitude of a wood-like albedo modulation (0 = uniform)", min=0
     )
+    texture_kind: str = setting(
+        "wood", "pattern of the albedo modulation", choices=("wood", "checker", "speckle")
+    )
+    wall_x: float | None = setting(None, "m, a wall x = wall_x behind the table (None: none)")
+    wall_albedo: float = setting(0.5, "albedo of the wall", min=0)
 
 
 @dataclass
@@ -212,6 +224,21 @@ def plastic_mug(
     """A clear plastic mug (thicker walls, lower index); the handle is left out."""
     o = drinking_glass(center, radius, height, wall, bottom, ior, absorption)
     o.name = "plastic_mug"
+    return o
+
+
+def plastic_cup(
+    center: tuple[float, float],
+    radius: float = 0.04,
+    height: float = 0.11,
+    wall: float = 0.0008,
+    bottom: float = 0.002,
+    ior: float = 1.57,
+    absorption: float = 12.0,
+) -> TransparentObject:
+    """A thin clear PET cup: thin walls, higher index, little absorption (a faint shadow)."""
+    o = drinking_glass(center, radius, height, wall, bottom, ior, absorption)
+    o.name = "plastic_cup"
     return o
 
 
@@ -443,10 +470,7 @@ class _Geometry:
             zeros = torch.zeros_like(t)
             alb = zeros + albedo
             if bounded and tab.texture > 0:
-                alb = alb * (
-                    1
-                    + tab.texture * torch.sin(2 * math.pi * (px * 7.0 + 0.3 * torch.sin(py * 11.0)))
-                )
+                alb = alb * (1 + tab.texture * _texture(tab.texture_kind, px, py))
             attrs = torch.stack([zeros, zeros + 1, zeros, alb, zeros + oid], -1)
             if bounded and self.patches.shape[0]:
                 pt = self.patches
@@ -459,12 +483,37 @@ class _Geometry:
                 attrs[:, 3] = torch.where(any_in, pt[first, 5], attrs[:, 3])
                 attrs[:, 4] = torch.where(any_in, pt[first, 6], attrs[:, 4])
             cands.append((tb, n, attrs))
+        if tab.wall_x is not None:  # a wall x = wall_x facing the camera, floor to 3 m up
+            dx = d[:, 0]
+            dx_safe = torch.where(dx.abs() < 1e-12, torch.full_like(dx, 1e-12), dx)
+            t = (tab.wall_x - o[:, 0]) / dx_safe
+            pz = o[:, 2] + t * d[:, 2]
+            ok = (t > eps) & (dx > 0) & (pz >= tab.floor_z) & (pz <= tab.floor_z + 3.0)
+            tb = torch.where(ok, t, torch.full_like(t, _INF))
+            n = torch.zeros_like(o)
+            n[:, 0] = -1.0
+            zeros = torch.zeros_like(t)
+            attrs = torch.stack(
+                [zeros, zeros + 1, zeros, zeros + tab.wall_albedo, zeros + WALL_ID], -1
+            )
+            cands.append((tb, n, attrs))
         ts = torch.stack([c[0] for c in cands], -1)
         tbest, which = ts.min(-1)
         ar = torch.arange(N, device=o.device)
         normal = torch.stack([c[1] for c in cands], 1)[ar, which]
         attrs = torch.stack([c[2] for c in cands], 1)[ar, which]
         return tbest, normal, attrs
+
+
+def _texture(kind: str, px: torch.Tensor, py: torch.Tensor) -> torch.Tensor:
+    """Albedo modulation in [-1, 1] of the table at world points ``(px, py)`` (any shape)."""
+    if kind == "checker":  # 6 cm squares
+        return torch.sign(torch.sin(math.pi * px / 0.06) * torch.sin(math.pi * py / 0.06))
+    if kind == "speckle":  # a smooth pseudo-random pattern, about 1-2 cm blobs
+        a = torch.sin(px * 311.0 + 2.0 * torch.sin(py * 173.0))
+        b = torch.sin(py * 257.0 + 2.0 * torch.sin(px * 199.0))
+        return a * b
+    return torch.sin(2 * math.pi * (px * 7.0 + 0.3 * torch.sin(py * 11.0)))  # wood
 
 
 @dataclass
@@ -607,6 +656,61 @@ class _SubRays:
         }
 
 
+# ---------------------------------------------------------------------------------- artefacts
+def _gauss_blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Separable Gaussian blur of ``(H, W)`` with replicated borders (dtype/device of ``x``)."""
+    r = max(int(math.ceil(3 * sigma)), 1)
+    k = torch.arange(-r, r + 1, dtype=x.dtype, device=x.device)
+    k = torch.exp(-0.5 * (k / sigma) ** 2)
+    k = k / k.sum()
+    y = x[None, None]
+    y = torch.nn.functional.pad(y, (r, r, 0, 0), mode="replicate")
+    y = torch.nn.functional.conv2d(y, k.view(1, 1, 1, -1))
+    y = torch.nn.functional.pad(y, (0, 0, r, r), mode="replicate")
+    y = torch.nn.functional.conv2d(y, k.view(1, 1, -1, 1))
+    return y[0, 0]
+
+
+def _multipath(
+    amp: torch.Tensor, rng: torch.Tensor, sen: ToFSensorModel
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Indirect light from nearby surfaces, ``(H, W)`` amplitude and range in, the same out.
+
+    Every pixel also receives ``multipath`` times the light returned by its image neighbourhood
+    (a Gaussian of ``multipath_sigma`` px: the surfaces near the point it sees), arriving over a
+    longer path (the neighbourhood's mean range plus ``multipath_delay``); the sensor mixes the
+    two returns by amplitude (phase mixing, linearised). Glass shadows get lighter and their
+    range is pulled longer; the floor next to a bright table edge gets the table's light."""
+    ok = torch.isfinite(rng) & (amp > 0)
+    a = torch.where(ok, amp, torch.zeros_like(amp))
+    ar = torch.where(ok, amp * rng, torch.zeros_like(amp))
+    a_n = _gauss_blur(a, sen.multipath_sigma)
+    r_n = _gauss_blur(ar, sen.multipath_sigma) / a_n.clamp_min(1e-12) + sen.multipath_delay
+    a_ind = sen.multipath * a_n
+    tot = a + a_ind
+    r_mix = (a * torch.nan_to_num(rng) + a_ind * r_n) / tot.clamp_min(1e-30)
+    return torch.where(ok, tot, amp), torch.where(ok, r_mix, rng)
+
+
+def _flying_pixels(
+    rng: torch.Tensor, sen: ToFSensorModel, generator: torch.Generator
+) -> torch.Tensor:
+    """Pixels at depth edges (3x3 range spread above ``flying_edge``) report, with probability
+    ``flying_pixels``, a range drawn uniformly between their neighbourhood's extremes (a pixel
+    that straddles the edge mixes the two surfaces)."""
+    x = rng[None, None]
+    big = torch.nan_to_num(x, nan=-1e3)
+    small = torch.nan_to_num(x, nan=1e3)
+    hi = torch.nn.functional.max_pool2d(big, 3, 1, 1)[0, 0]
+    lo = -torch.nn.functional.max_pool2d(-small, 3, 1, 1)[0, 0]
+    spread = hi - lo
+    edge = torch.isfinite(rng) & (spread > sen.flying_edge) & (spread < 100)
+    u = torch.rand(rng.shape, generator=generator, dtype=torch.float64).to(rng)
+    f = torch.rand(rng.shape, generator=generator, dtype=torch.float64).to(rng)
+    fly = edge & (u < sen.flying_pixels)
+    return torch.where(fly, lo + f * spread, rng)
+
+
 # ---------------------------------------------------------------------------------- the scene
 @dataclass
 class ToFScene:
@@ -680,6 +784,8 @@ class ToFScene:
         wsum = (a_s * has).sum(-1)
         rng = (a_s * torch.nan_to_num(r_s)).sum(-1) / wsum.clamp_min(1e-30)
         rng = torch.where(wsum > 0, rng, torch.full_like(rng, float("nan")))
+        if sen.multipath > 0:
+            amp, rng = _multipath(amp, rng, sen)
         d_cam = cam.pixels_to_camera_directions(cam.pixel_grid().reshape(1, -1, 2))[0]
         d_unit = torch.nn.functional.normalize(d_cam, dim=-1).reshape(cam.height, cam.width, 3)
         clean_points = rng.unsqueeze(-1) * d_unit
@@ -695,6 +801,8 @@ class ToFScene:
             amp_n = (amp + sen.amp_noise * sen.amplitude_scale * na).clamp_min(0.0)
             sigma_r = sen.range_noise * torch.sqrt(sen.a_ref / amp.clamp_min(sen.a_min))
             rng_n = rng + sigma_r * nr
+            if sen.flying_pixels > 0:
+                rng_n = _flying_pixels(rng_n, sen, generator)
         else:
             amp_n, rng_n = amp, rng
         valid = torch.isfinite(rng_n) & (amp >= sen.a_min) & (rng_n > 0) & (rng_n < sen.max_range)
@@ -782,6 +890,14 @@ def _make(kind: str, center, rng: np.random.Generator) -> SceneObject:
         return plastic_mug(
             center, radius=u(0.038, 0.048), height=u(0.08, 0.11), absorption=u(25, 45)
         )
+    if kind == "plastic_cup":
+        return plastic_cup(
+            center,
+            radius=u(0.035, 0.045),
+            height=u(0.09, 0.13),
+            wall=u(0.0006, 0.0012),
+            absorption=u(5, 20),
+        )
     if kind == "cup":
         return cup(center, radius=u(0.035, 0.045), height=u(0.08, 0.11), albedo=u(0.4, 0.9))
     if kind == "thermos":
@@ -853,9 +969,177 @@ def random_scene(
     return ToFScene(table=tab, objects=objs, name=f"random_{table}_{seed}"), views
 
 
+# ---------------------------------------------------------------------------------- scene families
+_ALBEDO_LEVELS = {"bright": (0.55, 0.85), "mid": (0.3, 0.5), "dark": (0.08, 0.2)}
+
+
+@dataclass(frozen=True)
+class SceneFamily:
+    """A parameterised family of table scenes as a robot meets them (see :func:`family_scene`).
+
+    Ranges are ``(low, high)`` of uniform draws; probabilities are per scene (``clutter``: per
+    opaque object). Albedo levels: bright 0.55-0.85, mid 0.3-0.5, dark 0.08-0.2.
+    """
+
+    name: str
+    albedos: tuple[str, ...] = ("bright", "mid", "dark")
+    textures: tuple[str, ...] = ("none", "wood", "checker", "speckle")
+    texture: tuple[float, float] = (0.05, 0.2)
+    table_edge: float = 0.5  # the table's far edge lies inside the view
+    wall: float = 0.3  # a wall behind the table (and the floor between)
+    wall_gap: tuple[float, float] = (0.15, 0.6)  # m from the table edge to the wall
+    n_objects: tuple[int, int] = (1, 3)
+    transparent_kinds: tuple[str, ...] = ("glass", "wine_glass", "plastic_mug", "plastic_cup")
+    opaque_kinds: tuple[str, ...] = ("cup", "thermos", "box", "patch")
+    transparent_fraction: float = 0.55
+    clutter: float = 0.3  # an opaque object touches a glass or stands right behind it
+    mixed: bool = False  # at least one transparent and one opaque object
+    multipath: tuple[float, float] = (0.02, 0.06)
+    flying_pixels: tuple[float, float] = (0.3, 0.7)
+    range_noise: tuple[float, float] = (0.004, 0.007)
+    azimuth: float = 0.3  # rad, |robot heading| drawn up to this
+
+
+FAMILIES: dict[str, SceneFamily] = {
+    f.name: f
+    for f in (
+        SceneFamily("edge", table_edge=1.0, wall=0.5),
+        SceneFamily("dark", albedos=("dark",), textures=("none", "speckle"), table_edge=0.5),
+        SceneFamily(
+            "textured",
+            albedos=("bright", "mid"),
+            textures=("wood", "checker", "speckle"),
+            texture=(0.1, 0.3),
+            table_edge=0.3,
+        ),
+        SceneFamily(
+            "clutter",
+            n_objects=(2, 4),
+            opaque_kinds=("cup", "thermos", "box"),
+            clutter=0.9,
+            transparent_fraction=0.5,
+            mixed=True,
+        ),
+        SceneFamily(
+            "plastic",
+            transparent_kinds=("plastic_mug", "plastic_cup"),
+            transparent_fraction=0.7,
+        ),
+        SceneFamily(
+            "multipath",
+            wall=1.0,
+            table_edge=1.0,
+            wall_gap=(0.03, 0.2),
+            multipath=(0.08, 0.15),
+            flying_pixels=(0.7, 1.0),
+            range_noise=(0.006, 0.01),
+        ),
+    )
+}
+
+
+def _radius_of(o: SceneObject) -> float:
+    return getattr(o, "radius", None) or 0.5 * math.hypot(*o.size[:2])
+
+
+def family_scene(family: str | SceneFamily, seed: int) -> tuple[ToFScene, dict[str, Any]]:
+    """A random scene of a family (:data:`FAMILIES`: ``edge``, ``dark``, ``textured``,
+    ``clutter``, ``plastic``, ``multipath``) and its robot views.
+
+    Unlike :func:`random_scene` (a table that fills the view, objects 4 cm apart, an ideal
+    sensor) the table may end inside the view (floor and a wall behind it visible), has one of
+    three albedo levels and a texture, opaque objects may touch a glass or stand right behind it
+    along the first camera's line of sight (they overlap in the image), and the sensor has
+    multipath, flying pixels at depth edges and more range noise. Everything is drawn from
+    ``seed``. Returns the scene and the keyword arguments of :func:`robot_views`.
+    """
+    if isinstance(family, str) and family not in FAMILIES:
+        raise FormatError(f"ToF family: expected one of {sorted(FAMILIES)}, found {family!r}")
+    fam = FAMILIES[family] if isinstance(family, str) else family
+    rng = np.random.default_rng([seed, sum(map(ord, fam.name))])
+    u = rng.uniform
+    level = str(rng.choice(fam.albedos))
+    tex_kind = str(rng.choice(fam.textures))
+    target_x, target_y = 0.75, float(u(-0.03, 0.03))
+    x_max = 2.2
+    if u() < fam.table_edge:
+        x_max = target_x + float(u(0.2, 0.42))
+    wall_x = None
+    if x_max < 2.0 and u() < fam.wall:
+        wall_x = x_max + float(u(*fam.wall_gap))
+    table = Table(
+        albedo=float(u(*_ALBEDO_LEVELS[level])),
+        x_range=(0.2, x_max),
+        floor_albedo=float(u(0.1, 0.5)),
+        texture=0.0 if tex_kind == "none" else float(u(*fam.texture)),
+        texture_kind="wood" if tex_kind == "none" else tex_kind,
+        wall_x=wall_x,
+        wall_albedo=float(u(0.2, 0.8)),
+    )
+    azimuth = float(u(-fam.azimuth, fam.azimuth))
+    distance = float(u(0.55, 0.7))
+    eye = (target_x - distance * math.cos(azimuth), target_y - distance * math.sin(azimuth))
+    n = int(rng.integers(fam.n_objects[0], fam.n_objects[1] + 1))
+    kinds = [
+        ("t", str(rng.choice(fam.transparent_kinds)))
+        if u() < fam.transparent_fraction
+        else ("o", str(rng.choice(fam.opaque_kinds)))
+        for _ in range(n)
+    ]
+    if fam.mixed:
+        kinds[0] = ("t", str(rng.choice(fam.transparent_kinds)))
+        kinds[1] = ("o", str(rng.choice(fam.opaque_kinds)))
+    kinds.sort(key=lambda k: k[0] != "t")  # glasses first, so clutter can lean on them
+    objs: list[SceneObject] = []
+    placed: list[tuple[float, float, float, bool]] = []
+    x_hi = min(target_x + 0.12, x_max - 0.06)
+    for tag, kind in kinds:
+        glasses = [p for p in placed if p[3]]
+        for attempt in range(200):
+            if tag == "o" and kind != "patch" and glasses and u() < fam.clutter and attempt < 50:
+                gx, gy, gr, _ = glasses[int(rng.integers(len(glasses)))]
+                o = _make(kind, (0.0, 0.0), rng)
+                r = _radius_of(o)
+                if u() < 0.5:  # behind the glass along the line of sight: overlap in the image
+                    ang = math.atan2(gy - eye[1], gx - eye[0]) + float(u(-0.4, 0.4))
+                else:  # beside it, touching
+                    ang = float(u(-math.pi, math.pi))
+                dist = gr + r + float(u(0.0, 0.012))
+                c = (gx + dist * math.cos(ang), gy + dist * math.sin(ang))
+                o.center = c
+                gap = 0.0
+            else:
+                c = (float(u(target_x - 0.1, x_hi)), float(u(-0.17, 0.17)))
+                o = _make(kind, c, rng)
+                r = _radius_of(o)
+                gap = 0.03
+            if c[0] + r > x_max - 0.005:
+                continue
+            if all(math.hypot(c[0] - x, c[1] - y) >= r + rr + gap for x, y, rr, _ in placed):
+                placed.append((c[0], c[1], r, tag == "t"))
+                objs.append(o)
+                break
+    sensor = ToFSensorModel(
+        multipath=float(u(*fam.multipath)),
+        flying_pixels=float(u(*fam.flying_pixels)),
+        range_noise=float(u(*fam.range_noise)),
+    )
+    lateral = float(u(0.18, 0.3)) * (1 if u() < 0.5 else -1)
+    views = {
+        "target": (target_x, target_y, 0.0),
+        "distance": distance,
+        "height": float(u(0.42, 0.58)),
+        "lateral": lateral,
+        "azimuth": azimuth,
+    }
+    scene = ToFScene(table=table, objects=objs, sensor=sensor, name=f"{fam.name}_{level}_{seed}")
+    return scene, views
+
+
 # ---------------------------------------------------------------------------------- YAML scenes
 _FACTORIES = {
     "glass": drinking_glass,
+    "plastic_cup": plastic_cup,
     "wine_glass": wine_glass,
     "plastic_mug": plastic_mug,
     "cup": cup,
@@ -940,17 +1224,22 @@ __all__ = [
     "drinking_glass",
     "wine_glass",
     "plastic_mug",
+    "plastic_cup",
     "cup",
     "thermos",
     "tea_box",
     "dark_patch",
     "robot_views",
     "random_scene",
+    "SceneFamily",
+    "FAMILIES",
+    "family_scene",
     "scene_from_dict",
     "load_tof_scene",
     "ToFSceneFile",
     "ToFViewSettings",
     "TABLE_ID",
     "FLOOR_ID",
+    "WALL_ID",
     "NONE_ID",
 ]
