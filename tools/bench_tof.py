@@ -1,29 +1,39 @@
-"""Benchmark of the ToF stage on simulated scenes: the paper's Table I and Fig. 12.
+"""Benchmark of the ToF stage on simulated scene families: recall, false positives, errors, time.
 
-    python tools/bench_tof.py --fit            # pick thresholds on the training scenes, write
-                                              # configs/tof/thresholds.yaml, then run the test
-    python tools/bench_tof.py                  # test scenes with the thresholds file
-    python tools/bench_tof.py --quick          # a few scenes (smoke)
+    python tools/bench_tof.py --fit          # thresholds on the fit seeds of every family, then
+                                             # the test seeds and the leave-one-family-out rows
+    python tools/bench_tof.py                # test seeds with configs/tof/thresholds.yaml
+    python tools/bench_tof.py --quick        # 4 fit + 4 test seeds per family
 
-Test sets: ``configs/tof/test_scenes.yaml`` (seeds 3000-3089, the default, held out: never looked
-at while the method and its thresholds were developed) and, as a secondary row (``--also``),
-``configs/tof/test_scenes_2000.yaml`` (seeds 2000-2089, the former test set; its failures were
-inspected during development, so it is no longer unseen and its numbers are optimistic).
+Scene families (``configs/tof/families.yaml``, :data:`torchrecon.sim.tof.FAMILIES`): ``edge``,
+``dark``, ``textured``, ``clutter``, ``plastic``, ``multipath``, and ``classic`` (the former
+generator, :func:`~torchrecon.sim.tof.random_scene`, whose held-out seeds 3000+ are the "current
+scenes"). Each family has fit seeds and test seeds. Rendered pairs are cached (``--cache``).
 
-Prints a table (figure, value, target) and writes JSON (``--out``).
+Every pair runs once through the pipeline with the checks open (every threshold -inf): the six
+scores, the match and the grasp cylinder of every candidate are recorded, so any thresholds are
+applied afterwards exactly as the pipeline applies them (a candidate is transparent when it is
+matched and passes all six checks). Rows:
 
-Threshold procedure (``--fit``, documented in docs/tof.md): the pipeline runs on the training
-scenes with every check disabled (threshold -inf) and records the six scores of every matched
-candidate. Positives are, per transparent instance, its largest candidate when its match in view
-2 lies on the same object (a mismatched glass is right for the wrong reason and is left out);
-negatives are every candidate of an opaque instance and every background candidate. A candidate is accepted when
-all six scores exceed their thresholds, so the thresholds are fitted jointly: starting from the
-most permissive values (every positive accepted), coordinate descent (3 passes over the six
-checks, in 24 check orders, keeping the best) sets each threshold to the value minimising
-``missed positives + 10 x accepted negatives`` of the whole cascade, choosing among equally good
-values the highest (half-way below the lowest positive that must be kept: the target is no opaque
-object classified transparent, so unseen negatives get as little room as possible). The
-twist's upper bound (60 degrees, a mismatch) is fixed, not fitted.
+- ``seen families``: thresholds fitted on the fit seeds of all families, applied to their test
+  seeds (other scenes of families the fit saw);
+- ``leave-one-family-out``: for each family, thresholds fitted on the fit seeds of the *other*
+  families only, applied to the left-out family's test seeds (a family the fit never saw).
+
+Per row: recall of transparent instances (found = one of its candidates classified
+transparent), false positives (opaque objects, dark patches, background candidates classified
+transparent, and their share of the candidates), median centroid and height errors of the grasp
+cylinder, and time per pair (a separate run of the pipeline with the thresholds file, so that only
+accepted candidates are reconstructed).
+
+Threshold procedure (``fit_thresholds``, documented in docs/tof.md): positives are, per
+transparent instance, its largest candidate when its match in view 2 lies on the same object;
+negatives are every candidate of an opaque instance and every background candidate. A candidate
+is accepted when all six scores exceed their thresholds, so the thresholds are fitted jointly:
+starting from the most permissive values, coordinate descent (3 passes over the six checks, in
+24 check orders, keeping the best) sets each threshold to the value minimising ``missed
+positives + 10 x accepted negatives`` of the whole cascade, among equally good values the
+highest. The twist's upper bound (60 degrees, a mismatch) is fixed, not fitted.
 """
 
 from __future__ import annotations
@@ -46,116 +56,187 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from torchrecon.eval.detection import instance_records, rates  # noqa: E402
+from torchrecon.eval.detection import instance_records  # noqa: E402
 from torchrecon.geometry.transforms import se3_inverse, transform_points  # noqa: E402
-from torchrecon.sim.tof import random_scene, robot_views  # noqa: E402
+from torchrecon.sim.tof import family_scene, random_scene, robot_views  # noqa: E402
 from torchrecon.tof.checks import CHECK_NAMES, CheckThresholds  # noqa: E402
 from torchrecon.tof.pipeline import STAGES, ToFConfig, detect, load_config  # noqa: E402
 
+OPAQUE_KINDS = ("cup", "thermos", "box")
 
-def scene_list(path: Path) -> list[tuple[int, str, float, int]]:
-    doc = yaml.safe_load(path.read_text())
-    tables = doc.get("tables", ["bright", "dark"])
+
+# ---------------------------------------------------------------------------------- scenes
+def scene_specs(doc: dict, split: str, quick: bool) -> list[dict]:
+    """``[{family, seed, table, tf, noise_seed}]`` of one split (``fit`` or ``test``)."""
+    key = f"quick_{split}_seeds" if quick else f"{split}_seeds"
     out = []
-    for i in range(int(doc["count"])):
-        seed = int(doc["seed_start"]) + i
-        out.append(
-            (
-                seed,
-                tables[i % len(tables)],
-                float(doc.get("transparent_fraction", 0.6)),
-                seed + int(doc.get("noise_seed_offset", 0)),
+    for fam in doc["families"]:
+        for seed in range(*doc[key]):
+            out.append({"family": fam, "seed": seed, "noise_seed": seed + doc["noise_seed_offset"]})
+    c = doc.get("classic")
+    if c:
+        for i, seed in enumerate(range(*c[key])):
+            out.append(
+                {
+                    "family": "classic",
+                    "seed": seed,
+                    "table": ("bright", "dark")[i % 2],
+                    "tf": c[f"transparent_fraction_{split}"],
+                    "noise_seed": seed + c[f"noise_seed_offset_{split}"],
+                }
             )
-        )
     return out
 
 
-def run_scenes(scenes, cfg: ToFConfig, log: bool = True):
-    """Run the pipeline on scenes; returns per-scene records."""
-    out = []
-    for k, (seed, table, tf, noise_seed) in enumerate(scenes):
-        scene, views = random_scene(seed, table=table, transparent_fraction=tf)
-        T1, T2 = robot_views(**views)
-        f1, f2, P, g1, g2 = scene.render_pair(T1, T2, seed=noise_seed)
-        t0 = time.perf_counter()
-        res = detect(f1, f2, P, cfg)
-        dt = time.perf_counter() - t0
-        dets = res.detections
-        recs, background = instance_records(
-            [d.region for d in dets],
-            [d.verdict for d in dets],
-            [d.stage for d in dets],
-            STAGES,
-            g1.object_id,
-            scene.objects,
-        )
-        T_cam_world = se3_inverse(T1)
-        errors = []
-        for r in recs:
-            if not (r.transparent and r.classified_transparent):
-                continue
+def make_scene(spec: dict):
+    if spec["family"] == "classic":
+        return random_scene(spec["seed"], table=spec["table"], transparent_fraction=spec["tf"])
+    return family_scene(spec["family"], spec["seed"])
+
+
+def render(spec: dict, cache: Path | None):
+    """The scene, its two frames, the pose and the view-1/2 object-id maps (cached)."""
+    scene, views = make_scene(spec)
+    path = None
+    if cache is not None:
+        path = cache / f"{spec['family']}_{spec['seed']}_{spec['noise_seed']}.pt"
+        if path.is_file():
+            return (scene, *torch.load(path, weights_only=False))
+    T1, T2 = robot_views(**views)
+    f1, f2, P, g1, g2 = scene.render_pair(T1, T2, seed=spec["noise_seed"])
+    item = (f1, f2, P, T1, g1.object_id, g2.object_id)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        os.close(fd)
+        torch.save(item, tmp)
+        os.replace(tmp, path)
+    return (scene, *item)
+
+
+# ---------------------------------------------------------------------------------- recording
+def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
+    """Run the pipeline with the checks open and record every candidate."""
+    scene, f1, f2, P, T1, id1, id2 = render(spec, cache)
+    res = detect(f1, f2, P, cfg_open)
+    dets = res.detections
+    recs, background = instance_records(
+        [d.region for d in dets],
+        [d.verdict for d in dets],
+        [d.stage for d in dets],
+        STAGES,
+        id1,
+        scene.objects,
+    )
+    owner = {j: r for r in recs for j in r.candidates}
+    T_cam_world = se3_inverse(T1)
+    cands = []
+    for j, d in enumerate(dets):
+        r = owner.get(j)
+        correct = False
+        if r is not None and d.match is not None and d.match.target is not None:
+            m2 = res.segmentation2.candidates[d.match.target].mask
+            correct = int((m2 & (id2 == r.object_index)).sum()) >= 0.3 * int(m2.sum())
+        c = {
+            "instance": None if r is None else recs.index(r),
+            "label": "background" if r is None else ("transparent" if r.transparent else "opaque"),
+            "primary": r is not None and r.best_candidate == j,
+            "correct_match": correct,
+            "verdict": d.verdict,
+            "scores": {n: d.scores_per_check[n].score for n in CHECK_NAMES}
+            if d.scores_per_check
+            else None,
+            "centroid_error": None,
+            "height_error": None,
+        }
+        if r is not None and r.transparent and d.cylinder is not None:
             obj = scene.objects[r.object_index]
-            gt = transform_points(T_cam_world, torch.tensor([obj.centroid], dtype=T1.dtype))[
-                0
-            ].double()
-            cands = [dets[j] for j in r.candidates if dets[j].verdict == "transparent"]
-            best = max(cands, key=lambda d: int(d.region.sum()))
-            cyl = best.cylinder
-            blob_c = (
-                best.points.double().mean(0) if best.points.shape[0] else torch.full((3,), math.nan)
-            )
-            errors.append(
-                {
-                    "kind": r.kind,
-                    "centroid_error": float((cyl.center.cpu() - gt).norm()),
-                    "height_error": abs(cyl.height - obj.height),
-                    "radius_error": abs(cyl.radius - obj.radius),
-                    "blob_centroid_error": float((blob_c.cpu() - gt).norm()),
-                }
-            )
-        cand_scores = []
-        owner = {j: r for r in recs for j in r.candidates}
-        for j, d in enumerate(dets):
-            if not d.scores_per_check:
-                continue
-            r = owner.get(j)
-            # a match is correct when the view-2 region lies on the same object in view 2
-            correct = False
-            if r is not None and d.match is not None and d.match.target is not None:
-                m2 = res.segmentation2.candidates[d.match.target].mask
-                on_obj = int((m2 & (g2.object_id == r.object_index)).sum())
-                correct = on_obj >= 0.3 * int(m2.sum())
-            cand_scores.append(
-                {
-                    "correct_match": correct,
-                    "label": "background"
-                    if r is None
-                    else ("transparent" if r.transparent else "opaque"),
-                    "primary": r is not None and r.best_candidate == j,
-                    "kind": None if r is None else r.kind,
-                    "scores": {n: d.scores_per_check[n].score for n in CHECK_NAMES},
-                }
-            )
-        out.append(
-            {
-                "seed": seed,
-                "table": table,
-                "time_s": dt,
-                "records": recs,
-                "background": [dets[j].verdict for j in background],
-                "errors": errors,
-                "cand_scores": cand_scores,
-            }
+            gt = transform_points(T_cam_world, torch.tensor([obj.centroid], dtype=T1.dtype))[0]
+            c["centroid_error"] = float((d.cylinder.center.cpu().double() - gt.double()).norm())
+            c["height_error"] = abs(d.cylinder.height - obj.height)
+        cands.append(c)
+    return {
+        **spec,
+        "instances": [
+            {"kind": r.kind, "transparent": r.transparent, "stage": r.stage} for r in recs
+        ],
+        "candidates": cands,
+        "n_candidates": len(dets),
+        "background": len(background),
+    }
+
+
+def accepted(c: dict, th: CheckThresholds) -> bool:
+    """What the pipeline with thresholds ``th`` concludes for a recorded candidate."""
+    if c["scores"] is None:
+        return False
+    for n in CHECK_NAMES:
+        s = c["scores"][n]
+        if not (s > getattr(th, n)):
+            return False
+    return c["scores"]["twist"] < th.twist_max
+
+
+def evaluate(scenes: list[dict], th: CheckThresholds) -> dict:
+    """Recall, false positives and errors of recorded scenes under thresholds ``th``."""
+    n_t = found = 0
+    fp = {"opaque": 0, "patch": 0, "background": 0}
+    n_o = {"opaque": 0, "patch": 0}
+    cent, hgt = [], []
+    per_kind: dict[str, list[int]] = {}
+    n_cand = 0
+    for sc in scenes:
+        n_cand += sc["n_candidates"]
+        acc = [accepted(c, th) for c in sc["candidates"]]
+        for i, inst in enumerate(sc["instances"]):
+            mine = [(c, a) for c, a in zip(sc["candidates"], acc) if c["instance"] == i]
+            hit = any(a for _, a in mine)
+            pk = per_kind.setdefault(inst["kind"], [0, 0])
+            pk[0] += hit
+            pk[1] += 1
+            if inst["transparent"]:
+                n_t += 1
+                found += hit
+                if hit:
+                    errs = [c for c, a in mine if a and c["centroid_error"] is not None]
+                    if errs:
+                        # the candidate the pipeline reports for the object: its largest accepted
+                        best = next((c for c in errs if c["primary"]), errs[0])
+                        cent.append(best["centroid_error"])
+                        hgt.append(best["height_error"])
+            else:
+                k = "patch" if inst["kind"] == "patch" else "opaque"
+                n_o[k] += 1
+                fp[k] += hit
+        fp["background"] += sum(
+            a for c, a in zip(sc["candidates"], acc) if c["label"] == "background"
         )
-        if log:
-            tr = sum(r.transparent for r in recs)
-            det = sum(r.transparent and r.classified_transparent for r in recs)
-            fp = sum((not r.transparent) and r.classified_transparent for r in recs)
-            print(
-                f"  scene {k + 1}/{len(scenes)} seed {seed} {table}: {tr} transparent, {det} detected, {fp} opaque as transparent, {dt:.2f}s",
-                flush=True,
-            )
-    return out
+
+    def med(v):
+        return statistics.median(v) if v else math.nan
+
+    return {
+        "scenes": len(scenes),
+        "transparent": n_t,
+        "found": found,
+        "recall": found / n_t if n_t else math.nan,
+        "opaque": n_o["opaque"],
+        "patches": n_o["patch"],
+        "fp": fp,
+        "candidates": n_cand,
+        "fp_share": (fp["opaque"] + fp["background"]) / n_cand if n_cand else 0.0,
+        "centroid_median_m": med(cent),
+        "centroid_p90_m": float(np.quantile(cent, 0.9)) if cent else math.nan,
+        "height_median_m": med(hgt),
+        "per_kind": per_kind,
+    }
+
+
+def fit_from_records(scenes: list[dict], **kw) -> tuple[CheckThresholds, dict]:
+    """:func:`fit_thresholds` on recorded scenes."""
+    return fit_thresholds(
+        [{"cand_scores": [c for c in sc["candidates"] if c["scores"]]} for sc in scenes], **kw
+    )
 
 
 def _cascade_cost(P, N, th, w_fp):
@@ -238,115 +319,42 @@ def fit_thresholds(
     ), report
 
 
-def summarise(results) -> dict:
-    recs = [r for sc in results for r in sc["records"]]
-    rt = rates(recs, STAGES)
-    errs = [e for sc in results for e in sc["errors"]]
-    times = [sc["time_s"] for sc in results]
-    bg = [v for sc in results for v in sc["background"]]
-
-    def med(key, kinds=None):
-        v = [
-            e[key] for e in errs if (kinds is None or e["kind"] in kinds) and math.isfinite(e[key])
-        ]
-        return statistics.median(v) if v else float("nan")
-
-    return {
-        "scenes": len(results),
-        "tables": {t: sum(sc["table"] == t for sc in results) for t in ("bright", "dark")},
-        "objects_per_scene": [
-            min(len(sc["records"]) for sc in results),
-            max(len(sc["records"]) for sc in results),
-        ],
-        "table_I": rt,
-        "per_kind": {
-            k: {
-                "count": sum(r.kind == k for r in recs),
-                "classified_transparent": sum(
-                    r.kind == k and r.classified_transparent for r in recs
-                ),
-            }
-            for k in sorted({r.kind for r in recs})
-        },
-        "background_candidates": len(bg),
-        "background_as_transparent": sum(v == "transparent" for v in bg),
-        "median_centroid_error_m": med("centroid_error"),
-        "median_height_error_m": med("height_error"),
-        "median_centroid_error_glasses_m": med("centroid_error", {"glass", "plastic_mug"}),
-        "median_height_error_glasses_m": med("height_error", {"glass", "plastic_mug"}),
-        "median_blob_centroid_error_m": med("blob_centroid_error"),
-        "n_reconstructed": len(errs),
-        "time_per_pair_s": {
-            "median": statistics.median(times),
-            "mean": statistics.mean(times),
-            "max": max(times),
-        },
-        "torch_threads": torch.get_num_threads(),
-    }
+# ---------------------------------------------------------------------------------- timing
+def time_scenes(specs: list[dict], cfg: ToFConfig, cache: Path | None) -> dict[str, list[float]]:
+    """Seconds per pair of :func:`detect` with ``cfg``, per family."""
+    out: dict[str, list[float]] = {}
+    for spec in specs:
+        _, f1, f2, P, _, _, _ = render(spec, cache)
+        t0 = time.perf_counter()
+        detect(f1, f2, P, cfg)
+        out.setdefault(spec["family"], []).append(time.perf_counter() - t0)
+    return out
 
 
-def print_table(s: dict) -> None:
-    t, o = s["table_I"]["transparent"], s["table_I"]["opaque"]
-    rows = [
-        (
-            "scenes (bright/dark)",
-            f"{s['scenes']} ({s['tables']['bright']}/{s['tables']['dark']})",
-            ">= 20",
-        ),
-        ("transparent instances", t["count"], ">= 100"),
-        ("opaque instances", o["count"], ">= 40"),
-        ("transparent detected", f"{100 * t['rate_transparent']:.1f}%", ">= 80% (paper 55.2%)"),
-        ("opaque classified transparent", f"{100 * o['rate_transparent']:.1f}%", "0% (paper 0%)"),
-        (
-            "background candidates as transparent",
-            f"{s['background_as_transparent']}/{s['background_candidates']}",
-            "0",
-        ),
-        (
-            "median centroid error, all detected",
-            f"{100 * s['median_centroid_error_m']:.2f} cm",
-            "<= 1.5 cm",
-        ),
-        (
-            "median height error, all detected",
-            f"{100 * s['median_height_error_m']:.2f} cm",
-            "<= 2 cm",
-        ),
-        (
-            "median centroid error, glasses+mugs",
-            f"{100 * s['median_centroid_error_glasses_m']:.2f} cm",
-            "<= 1.5 cm",
-        ),
-        (
-            "median height error, glasses+mugs",
-            f"{100 * s['median_height_error_glasses_m']:.2f} cm",
-            "<= 2 cm",
-        ),
-        (
-            "median blob-centroid error (paper's blob)",
-            f"{100 * s['median_blob_centroid_error_m']:.2f} cm",
-            "-",
-        ),
-        (
-            "time per view pair (median)",
-            f"{s['time_per_pair_s']['median']:.3f} s",
-            f"<= 0.5 s ({s['torch_threads']} threads)",
-        ),
-    ]
-    w = max(len(r[0]) for r in rows)
-    print(f"{'figure':<{w}}  {'value':>16}  target")
-    for name, val, tgt in rows:
-        print(f"{name:<{w}}  {str(val):>16}  {tgt}")
-    print("\nFig. 12: candidates surviving each stage (instances)")
-    print(f"{'stage':<12} {'transparent':>12} {'opaque':>8}")
-    for st in STAGES:
-        print(f"{st:<12} {t['survivors'][st]:>12} {o['survivors'][st]:>8}")
-    print(
-        "\nper kind: "
-        + ", ".join(
-            f"{k} {v['classified_transparent']}/{v['count']}" for k, v in s["per_kind"].items()
-        )
+# ---------------------------------------------------------------------------------- printing
+def _cm(x: float) -> str:
+    return "-" if not math.isfinite(x) else f"{100 * x:.2f}"
+
+
+def row(name: str, e: dict, times: list[float] | None = None) -> str:
+    t = (
+        f"{statistics.median(times):5.2f} {float(np.quantile(times, 0.9)):5.2f}"
+        if times
+        else "    -     -"
     )
+    return (
+        f"{name:<22} {e['scenes']:>4} {e['found']:>4}/{e['transparent']:<4} "
+        f"{100 * e['recall']:6.1f}% {e['fp']['opaque']:>3}/{e['opaque']:<3} "
+        f"{e['fp']['patch']:>3}/{e['patches']:<3} {e['fp']['background']:>4} "
+        f"{e['candidates']:>5} {100 * e['fp_share']:5.1f}% {_cm(e['centroid_median_m']):>6} "
+        f"{_cm(e['height_median_m']):>6}  {t}"
+    )
+
+
+HEADER = (
+    f"{'row':<22} {'scn':>4} {'found/transp':>9}  {'recall':>6} {'opq FP':>7} {'patch FP':>7} "
+    f"{'bgFP':>4} {'cands':>5} {'FP%':>6} {'cent':>6} {'hgt':>6}  {'t_med':>5} {'t_p90':>5}"
+)
 
 
 def write_atomic(path: Path, text: str) -> None:
@@ -359,80 +367,132 @@ def write_atomic(path: Path, text: str) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--train", default=str(ROOT / "configs/tof/train_scenes.yaml"))
-    ap.add_argument("--test", default=str(ROOT / "configs/tof/test_scenes.yaml"))
-    ap.add_argument(
-        "--also",
-        default=str(ROOT / "configs/tof/test_scenes_2000.yaml"),
-        help="secondary test set, reported separately ('' to skip; skipped with --quick)",
-    )
+    ap.add_argument("--families", default=str(ROOT / "configs/tof/families.yaml"))
     ap.add_argument("--thresholds", default=str(ROOT / "configs/tof/thresholds.yaml"))
-    ap.add_argument(
-        "--fit", action="store_true", help="pick thresholds on the training scenes first"
-    )
-    ap.add_argument("--fit-only", action="store_true", help="stop after writing the thresholds")
-    ap.add_argument("--quick", action="store_true", help="only 6 test scenes")
+    ap.add_argument("--fit", action="store_true", help="write thresholds fitted on all fit seeds")
+    ap.add_argument("--quick", action="store_true", help="4 fit + 4 test seeds per family")
+    ap.add_argument("--only", default="", help="comma-separated families (default: all)")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--no-timing", action="store_true", help="skip the timed run")
+    ap.add_argument("--cache", default=str(ROOT / "bench_out/tof_cache"), help="'' for none")
     ap.add_argument("--out", default="bench_tof.json")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
+    doc = yaml.safe_load(Path(args.families).read_text())
+    if args.only:
+        keep = args.only.split(",")
+        doc["families"] = [f for f in doc["families"] if f in keep]
+        if "classic" not in keep:
+            doc.pop("classic", None)
+    cache = Path(args.cache) if args.cache else None
     th_path = Path(args.thresholds)
+    base = load_config(th_path) if th_path.is_file() else ToFConfig()
+    cfg_open = replace(base, checks=CheckThresholds(**{n: -math.inf for n in CHECK_NAMES}))
+    fit_specs = scene_specs(doc, "fit", args.quick)
+    test_specs = scene_specs(doc, "test", args.quick)
+    recorded = {}
+    for split, specs in (("fit", fit_specs), ("test", test_specs)):
+        print(f"recording {len(specs)} {split} pairs (checks open) ...", flush=True)
+        recorded[split] = []
+        for k, spec in enumerate(specs):
+            recorded[split].append(record_scene(spec, cfg_open, cache))
+            if (k + 1) % 12 == 0:
+                print(f"  {k + 1}/{len(specs)}", flush=True)
+    fams = sorted({s["family"] for s in test_specs}, key=lambda f: (f == "classic", f))
+    th_all, fit_report = fit_from_records(recorded["fit"])
     if args.fit:
-        print("fitting thresholds on the training scenes ...")
-        base = load_config(th_path) if th_path.is_file() else ToFConfig()
-        open_cfg = replace(base, checks=CheckThresholds(**{n: -math.inf for n in CHECK_NAMES}))
-        train = run_scenes(scene_list(Path(args.train)), open_cfg)
-        th, report = fit_thresholds(train)
-        cfg = replace(base, checks=th)
+        cfg = replace(base, checks=th_all)
         cfg.info = {
-            "procedure": "tools/bench_tof.py --fit: coordinate descent over the six thresholds minimising missed positives + 10 x accepted negatives of the whole cascade on the training scenes (24 check orders); ties broken toward the highest threshold; positives are correctly matched transparent candidates; twist < 60 deg fixed",
-            "training_scenes": Path(args.train).name,
-            "fit": report,
+            "procedure": "tools/bench_tof.py --fit: coordinate descent over the six thresholds "
+            "minimising missed positives + 10 x accepted negatives of the whole cascade on the "
+            "fit seeds of every family of configs/tof/families.yaml (24 check orders); ties "
+            "broken toward the highest threshold; positives are correctly matched transparent "
+            "candidates; twist < 60 deg fixed",
+            "fit_scenes": f"{Path(args.families).name}, fit seeds"
+            + (" (quick)" if args.quick else ""),
+            "fit": fit_report,
         }
-        doc = cfg.to_dict()
         write_atomic(
             th_path,
             "# Written by tools/bench_tof.py --fit (see docs/tof.md).\n"
-            + yaml.safe_dump(doc, sort_keys=False),
+            + yaml.safe_dump(cfg.to_dict(), sort_keys=False),
         )
         print(f"wrote {th_path}")
+        th_use = th_all
+    else:
+        th_use = base.checks
+    cfg_use = replace(base, checks=th_use)
+    times = {} if args.no_timing else time_scenes(test_specs, cfg_use, cache)
+    by_fam = {f: [s for s in recorded["test"] if s["family"] == f] for f in fams}
+    result: dict = {"thresholds": cfg_use.to_dict()["checks"], "rows": {}}
+    print(f"\nthresholds: {th_path.name if not args.fit else 'fitted on all fit seeds'}")
+    print(HEADER)
+    for f in fams:
+        e = evaluate(by_fam[f], th_use)
+        result["rows"][f"seen:{f}"] = {**e, "times": times.get(f)}
+        print(row(f"seen {f}", e, times.get(f)))
+    new = [s for s in recorded["test"] if s["family"] != "classic"]
+    all_t = [t for f, v in times.items() if f != "classic" for t in v]
+    e = evaluate(new, th_use)
+    result["rows"]["seen:all_new"] = {**e, "times": all_t}
+    print(row("seen, all new families", e, all_t))
+    print("\nleave-one-family-out (thresholds fitted on the other families' fit seeds):")
+    print(HEADER)
+    lofo_all = []
+    for f in fams:
+        if f == "classic":
+            continue
+        th_f, _ = fit_from_records([s for s in recorded["fit"] if s["family"] != f])
+        e = evaluate(by_fam[f], th_f)
+        lofo_all.append((by_fam[f], th_f))
+        result["rows"][f"lofo:{f}"] = {**e, "thresholds": th_f.to_dict()}
+        print(row(f"unseen {f}", e, times.get(f)))
+    if lofo_all:
+        tot = {"found": 0, "transparent": 0, "fp_o": 0, "fp_b": 0, "cands": 0}
+        for scs, th_f in lofo_all:
+            e = evaluate(scs, th_f)
+            tot["found"] += e["found"]
+            tot["transparent"] += e["transparent"]
+            tot["fp_o"] += e["fp"]["opaque"]
+            tot["fp_b"] += e["fp"]["background"]
+            tot["cands"] += e["candidates"]
+        result["rows"]["lofo:total"] = tot
         print(
-            f"  training: {report['n_positive']} positives, {report['n_negative']} negatives; "
-            f"missed {report['missed_positives']}, accepted negatives {report['accepted_negatives']}"
+            f"unseen families, total: {tot['found']}/{tot['transparent']} = "
+            f"{100 * tot['found'] / max(tot['transparent'], 1):.1f}% recall, opaque FP {tot['fp_o']}, "
+            f"background FP {tot['fp_b']} of {tot['cands']} candidates"
         )
-        for n, r in report["per_check"].items():
-            print(
-                f"  {n:<12} threshold {r['threshold']:.4g} (positives above {100 * r['positives_above']:.0f}%, "
-                f"negatives above {100 * r['negatives_above']:.0f}%)"
-            )
-        if args.fit_only:
-            return 0
-    cfg = load_config(th_path) if th_path.is_file() else ToFConfig()
-    scenes = scene_list(Path(args.test))
-    if args.quick:
-        scenes = scenes[:6]
-    print(f"test scenes ({Path(args.test).name}) ...")
-    test = run_scenes(scenes, cfg)
-    s = summarise(test)
-    print()
-    print_table(s)
-    s_also = None
-    if args.also and not args.quick:
-        print(f"\nsecondary test scenes ({Path(args.also).name}, NO LONGER UNSEEN) ...")
-        also = run_scenes(scene_list(Path(args.also)), cfg)
-        s_also = summarise(also)
-        print()
-        print(f"secondary row: {Path(args.also).name} (no longer unseen, optimistic)")
-        print_table(s_also)
-    doc = {
-        "test_set": Path(args.test).name,
-        "summary": s,
-        "secondary_set": Path(args.also).name if s_also is not None else None,
-        "secondary_summary_no_longer_unseen": s_also,
-        "thresholds": cfg.to_dict()["checks"],
-        "note": "timings measured on a shared machine",
-    }
-    write_atomic(Path(args.out), json.dumps(doc, indent=1, default=float))
+    kinds: dict[str, list[int]] = {}
+    for f in fams:
+        for k, (hit, n) in result["rows"][f"seen:{f}"]["per_kind"].items():
+            kk = kinds.setdefault(k, [0, 0])
+            kk[0] += hit
+            kk[1] += n
+    print("\nper kind, test seeds (classified transparent / instances): " + ", ".join(
+        f"{k} {v[0]}/{v[1]}" for k, v in sorted(kinds.items())))  # fmt: skip
+    stages: dict[str, list[int]] = {}
+    for s in recorded["test"]:
+        for inst in s["instances"]:
+            if inst["transparent"]:
+                st = stages.setdefault(s["family"], [0] * len(STAGES))
+                if inst["stage"] is not None:
+                    for i in range(STAGES.index(inst["stage"]) + 1):
+                        st[i] += 1
+    print(
+        "transparent instances surviving each stage (checks open: " + ", ".join(STAGES[:2]) + "):"
+    )
+    for f, st in stages.items():
+        print(f"  {f:<10} segmented {st[0]}, matched {st[1]}")
+    if times:
+        allt = [t for v in times.values() for t in v]
+        print(
+            f"\ntime per pair, all test pairs: median {statistics.median(allt):.3f} s, "
+            f"90th pct {float(np.quantile(allt, 0.9)):.3f} s, max {max(allt):.3f} s "
+            f"({torch.get_num_threads()} threads; load average {os.getloadavg()[0]:.1f})"
+        )
+    result["per_kind"] = kinds
+    result["load_average"] = os.getloadavg()
+    write_atomic(Path(args.out), json.dumps(result, indent=1, default=float))
     print(f"\nwrote {args.out}")
     return 0
 

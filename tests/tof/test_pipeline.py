@@ -61,7 +61,14 @@ class TestBadInput:
         c, s = 0.342, 0.940
         R = torch.tensor([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]], dtype=torch.float64)
         P = glass_pair["P"].to(torch.float64) @ se3_from_rt(R, torch.zeros(3, dtype=torch.float64))
-        res = detect(glass_pair["f1"], glass_pair["f2"], P)
+        # such a pose does not carry view 2's table onto view 1's: refused by default, in one
+        # line saying by how much ...
+        with pytest.raises(CalibrationError, match=r"table plane.*deg and .* cm apart"):
+            detect(glass_pair["f1"], glass_pair["f2"], P)
+        # ... and, with that test switched off, every candidate is predicted outside view 2
+        cfg = ToFConfig()
+        cfg.table.pose_angle, cfg.table.pose_distance = 180.0, 100.0
+        res = detect(glass_pair["f1"], glass_pair["f2"], P, cfg)
         assert res.detections and all(d.verdict == "left_view" for d in res.detections)
         assert all(d.to_dict()["match"]["status"] == "left_view" for d in res.detections)
 

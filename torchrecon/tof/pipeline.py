@@ -35,6 +35,13 @@ from torchrecon.tof.reconstruct import (
     table_plane,
 )
 from torchrecon.tof.segment import Segmentation, SegmentParams, segment
+from torchrecon.tof.table import (
+    TableParams,
+    check_frame,
+    check_pose_against_tables,
+    fit_table,
+    refine_segmentation,
+)
 from torchrecon.tof_frame import ToFFrame
 
 STAGES = ("segmented", "matched", *CHECK_NAMES)
@@ -48,6 +55,7 @@ class ToFConfig(Settings):
     settings_version: ClassVar[int] = 1
 
     segment: SegmentParams = setting(doc="candidate segmentation", default_factory=SegmentParams)
+    table: TableParams = setting(doc="the table plane and its tests", default_factory=TableParams)
     match: MatchParams = setting(doc="matching into view 2", default_factory=MatchParams)
     checks: CheckThresholds = setting(doc="the six checks", default_factory=CheckThresholds)
     reconstruct: ReconstructParams = setting(
@@ -164,11 +172,26 @@ class DetectionResult:
 
 
 def validate_inputs(frame1: ToFFrame, frame2: ToFFrame, T_view1_view2: torch.Tensor) -> None:
-    """Raise one clear error for frames of different sizes or a pose that is not rigid."""
+    """Raise one clear error for frames of different sizes or sensors, or a pose that is not
+    rigid."""
     if (frame1.height, frame1.width) != (frame2.height, frame2.width):
         raise ShapeError(
             f"ToF frames: expected view 2 of the size of view 1 ({frame1.width}x{frame1.height}), "
             f"found {frame2.width}x{frame2.height}"
+        )
+    s1, s2 = (f.meta.get("sensor") if isinstance(f.meta, dict) else None for f in (frame1, frame2))
+    if s1 is not None and s2 is not None and s1 != s2:
+        raise ShapeError(
+            f"ToF frames: expected both views from one sensor (the robot's camera), found "
+            f"view 1 from {s1!r} and view 2 from {s2!r}"
+        )
+    K1, K2 = frame1.K.to(torch.float64).cpu(), frame2.K.to(torch.float64).cpu()
+    rel = float((K1 - K2).abs().max() / K1.abs().max().clamp_min(1e-12))
+    if rel > 1e-3:
+        raise ShapeError(
+            "ToF frames: expected both views from one sensor (the same intrinsics K), found "
+            f"fx, fy, cx, cy = {[round(float(K1[i, j]), 3) for i, j in ((0, 0), (1, 1), (0, 2), (1, 2))]} "
+            f"in view 1 and {[round(float(K2[i, j]), 3) for i, j in ((0, 0), (1, 1), (0, 2), (1, 2))]} in view 2"
         )
     check_shape(T_view1_view2, "4 4", "T_view1_view2")
     T = T_view1_view2.to(torch.float64)
@@ -256,13 +279,25 @@ def detect(
         A :class:`DetectionResult`; a scene without dark regions gives no detections.
 
     Raises:
-        ShapeError: frames of different sizes. CalibrationError: a pose that is not rigid.
+        ShapeError: frames of different sizes or sensors. CalibrationError: a pose that is
+        not rigid, or that does not carry view 2's table plane onto view 1's (says by how
+        much). NoTableError: a frame without usable measurements (all invalid or saturated)
+        or without a table plane.
     """
     cfg = config or ToFConfig()
     validate_inputs(frame1, frame2, T_view1_view2)
     T = T_view1_view2.to(device=frame1.amplitude.device, dtype=torch.float64)
-    seg1 = segment(frame1, cfg.segment)
-    seg2 = segment(frame2, cfg.segment)
+    check_frame(frame1, "view 1", cfg.table)
+    check_frame(frame2, "view 2", cfg.table)
+    table1 = fit_table(frame1, cfg.table, "view 1")
+    table2 = fit_table(frame2, cfg.table, "view 2")
+    check_pose_against_tables(table1, table2, T, cfg.table)
+    segs = []
+    for frame, table in ((frame1, table1), (frame2, table2)):
+        support = ~table.beyond & ~(table.height > cfg.table.object_height)
+        seg = segment(frame, cfg.segment, support=support, exclude=table.beyond)
+        segs.append(refine_segmentation(seg, frame, table, cfg.segment, cfg.table))
+    seg1, seg2 = segs
     dets = []
     for cand in seg1.candidates:
         m = match_candidate(frame1, frame2, cand, seg2, T, seg1.enhanced, cfg.match)

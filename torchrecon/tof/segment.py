@@ -143,9 +143,26 @@ def _disc(size: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
 
 
-def enhance(amplitude: np.ndarray, valid: np.ndarray, background_size: int) -> np.ndarray:
-    """Flat-fielded amplitude ``amplitude / closing(amplitude)``, ``(H, W)`` float32; 1 where invalid."""
+def enhance(
+    amplitude: np.ndarray,
+    valid: np.ndarray,
+    background_size: int,
+    support: np.ndarray | None = None,
+) -> np.ndarray:
+    """Flat-fielded amplitude ``amplitude / closing(amplitude)``, ``(H, W)`` float32; 1 where invalid.
+
+    ``support`` (``(H, W)`` bool, optional): the pixels the background is estimated from (the
+    table: not beyond it, not raised above it); every other pixel takes the amplitude of its
+    nearest support pixel in the background, so a bright box or wall does not lift the background
+    of the table next to it (which would make that table look dark)."""
     a = np.where(valid, amplitude, 0.0).astype(np.float32)
+    if support is not None and (support & valid).sum() >= 16:
+        sup = support & valid
+        _, (iy, ix) = ndimage.distance_transform_edt(~sup, return_indices=True)
+        a_f = a[iy, ix].astype(np.float32)
+        num = cv2.medianBlur(np.where(valid, a, a_f).astype(np.float32), 3)
+        a_f = cv2.GaussianBlur(a_f, (0, 0), 1.0)
+        return _flat_field(num, a_f, valid, background_size)
     # invalid pixels get the median of the valid ones so they neither darken nor brighten
     fill = float(np.median(a[valid])) if valid.any() else 1.0
     a_f = np.where(valid, a, fill).astype(np.float32)
@@ -153,6 +170,13 @@ def enhance(amplitude: np.ndarray, valid: np.ndarray, background_size: int) -> n
     # numerator gets an edge-preserving 3x3 median so region borders stay where they are
     num = cv2.medianBlur(a_f, 3)
     a_f = cv2.GaussianBlur(a_f, (0, 0), 1.0)
+    return _flat_field(num, a_f, valid, background_size)
+
+
+def _flat_field(
+    num: np.ndarray, a_f: np.ndarray, valid: np.ndarray, background_size: int
+) -> np.ndarray:
+    """``num / closing(a_f)`` (both ``(H, W)`` float32), 1 where not ``valid``."""
     # odd reflection at the border continues the amplitude ramp linearly, so the closing does
     # not lift the background of the image's darker edge (a plain reflection would)
     r = background_size // 2 + 1
@@ -345,13 +369,18 @@ def _split_defects(mask: np.ndarray, p: SegmentParams, depth: int = 2) -> list[n
 
 
 def _dark_regions(
-    amp: np.ndarray, seen: np.ndarray, dark: bool, p: SegmentParams
+    amp: np.ndarray,
+    seen: np.ndarray,
+    dark: bool,
+    p: SegmentParams,
+    support: np.ndarray | None = None,
 ) -> tuple[list[np.ndarray], np.ndarray, float]:
     """The regions darker than their surroundings at both pyramid levels: ``(regions (H, W)
-    bool each, the enhanced ratio image (H, W), the seed threshold)``."""
+    bool each, the enhanced ratio image (H, W), the seed threshold)``; ``support`` as in
+    :func:`enhance` (``seen`` then excludes what should never be a candidate)."""
     H, W = amp.shape
     cap = p.ratio_max_dark if dark else p.ratio_max
-    ratio = enhance(amp, seen, p.background_size)
+    ratio = enhance(amp, seen, p.background_size, support)
     t0 = min(_otsu(ratio[seen]) if seen.any() else cap, cap)
     # hysteresis: seeds below t0, grown through connected pixels below the high threshold (the
     # part of a glass seen through its opening crosses one wall only and is less dark)
@@ -368,7 +397,17 @@ def _dark_regions(
         > 0
     )
     valid1 &= amp1 > 0
-    ratio1 = enhance(amp1, valid1, max(p.background_size // 2, 3))
+    sup1 = None
+    if support is not None:
+        sup1 = (
+            cv2.resize(
+                support.astype(np.uint8),
+                (amp1.shape[1], amp1.shape[0]),
+                interpolation=cv2.INTER_NEAREST,
+            )
+            > 0
+        )
+    ratio1 = enhance(amp1, valid1, max(p.background_size // 2, 3), sup1)
     dark1 = (ratio1 < t0) & valid1
     dark1_up = cv2.resize(dark1.astype(np.uint8), (W, H), interpolation=cv2.INTER_NEAREST) > 0
     # clean-up
@@ -430,12 +469,21 @@ def _candidate(
     return cand
 
 
-def segment(frame: ToFFrame, params: SegmentParams | None = None) -> Segmentation:
+def segment(
+    frame: ToFFrame,
+    params: SegmentParams | None = None,
+    support: torch.Tensor | None = None,
+    exclude: torch.Tensor | None = None,
+) -> Segmentation:
     """Find the candidate regions of one frame (see the module docstring).
 
     Args:
         frame: the ToF frame; pixels with NaN depth are masked (they never seed a candidate).
         params: settings; defaults from :class:`SegmentParams`.
+        support: ``(H, W)`` bool, optional: the pixels the local background is estimated from
+            (the table, :mod:`torchrecon.tof.table`); default: every pixel.
+        exclude: ``(H, W)`` bool, optional: pixels that never belong to a candidate (beyond
+            the table).
 
     Returns:
         A :class:`Segmentation`; an image without dark regions gives an empty candidate list.
@@ -447,8 +495,16 @@ def segment(frame: ToFFrame, params: SegmentParams | None = None) -> Segmentatio
     # gave no depth (glass rims seen at grazing angles are too dark for a range but are part of
     # the shadow); the 3D tests below use ``valid``
     seen = np.isfinite(amp) & (amp > 0)
-    dark = bool(amp[valid & seen].mean() < p.dark_mean) if (valid & seen).any() else False
-    regions, ratio, t0 = _dark_regions(amp, seen, dark, p)
+    sup = support.cpu().numpy() if support is not None else None
+    if exclude is not None:
+        seen = seen & ~exclude.cpu().numpy()
+    # the table's brightness decides the dark-table adaptation (a bright wall or a dark floor
+    # beyond the table does not)
+    ref = valid & seen & (sup if sup is not None else True)
+    if not ref.any():
+        ref = valid & seen
+    dark = bool(amp[ref].mean() < p.dark_mean) if ref.any() else False
+    regions, ratio, t0 = _dark_regions(amp, seen, dark, p, sup)
     depth = frame.depth.detach().cpu().numpy()
     pieces = []
     for r in regions:
