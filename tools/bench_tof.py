@@ -59,7 +59,7 @@ sys.path.insert(0, str(ROOT))
 from torchrecon.eval.detection import instance_records  # noqa: E402
 from torchrecon.geometry.transforms import se3_inverse, transform_points  # noqa: E402
 from torchrecon.sim.tof import family_scene, random_scene, robot_views  # noqa: E402
-from torchrecon.tof.checks import CHECK_NAMES, CheckThresholds  # noqa: E402
+from torchrecon.tof.checks import CHECK_NAMES, CheckThresholds, physical_thresholds  # noqa: E402
 from torchrecon.tof.pipeline import STAGES, ToFConfig, detect, load_config  # noqa: E402
 
 OPAQUE_KINDS = ("cup", "thermos", "box")
@@ -370,6 +370,12 @@ def main(argv=None) -> int:
     ap.add_argument("--families", default=str(ROOT / "configs/tof/families.yaml"))
     ap.add_argument("--thresholds", default=str(ROOT / "configs/tof/thresholds.yaml"))
     ap.add_argument("--fit", action="store_true", help="write thresholds fitted on all fit seeds")
+    ap.add_argument(
+        "--fit-mode",
+        choices=("fit", "physics", "max"),
+        default="fit",
+        help="what --fit writes: the fitted thresholds, the physical ones, or the larger of both",
+    )
     ap.add_argument("--quick", action="store_true", help="4 fit + 4 test seeds per family")
     ap.add_argument("--only", default="", help="comma-separated families (default: all)")
     ap.add_argument("--threads", type=int, default=2)
@@ -401,8 +407,17 @@ def main(argv=None) -> int:
     fams = sorted({s["family"] for s in test_specs}, key=lambda f: (f == "classic", f))
     th_all, fit_report = fit_from_records(recorded["fit"])
     if args.fit:
-        cfg = replace(base, checks=th_all)
+        th_write = th_all
+        if args.fit_mode == "physics":
+            th_write = physical_thresholds()
+        elif args.fit_mode == "max":
+            ph = physical_thresholds()
+            th_write = replace(
+                th_all, **{n: max(getattr(th_all, n), getattr(ph, n)) for n in CHECK_NAMES}
+            )
+        cfg = replace(base, checks=th_write)
         cfg.info = {
+            "mode": args.fit_mode,
             "procedure": "tools/bench_tof.py --fit: coordinate descent over the six thresholds "
             "minimising missed positives + 10 x accepted negatives of the whole cascade on the "
             "fit seeds of every family of configs/tof/families.yaml (24 check orders); ties "
@@ -418,24 +433,33 @@ def main(argv=None) -> int:
             + yaml.safe_dump(cfg.to_dict(), sort_keys=False),
         )
         print(f"wrote {th_path}")
-        th_use = th_all
+        th_use = th_write
     else:
         th_use = base.checks
     cfg_use = replace(base, checks=th_use)
     times = {} if args.no_timing else time_scenes(test_specs, cfg_use, cache)
     by_fam = {f: [s for s in recorded["test"] if s["family"] == f] for f in fams}
     result: dict = {"thresholds": cfg_use.to_dict()["checks"], "rows": {}}
-    print(f"\nthresholds: {th_path.name if not args.fit else 'fitted on all fit seeds'}")
+    new = [s for s in recorded["test"] if s["family"] != "classic"]
+    all_t = [t for f, v in times.items() if f != "classic" for t in v]
+    print(f"\nthresholds of {th_path.name} (the pipeline's; timed), test seeds:")
     print(HEADER)
     for f in fams:
         e = evaluate(by_fam[f], th_use)
-        result["rows"][f"seen:{f}"] = {**e, "times": times.get(f)}
-        print(row(f"seen {f}", e, times.get(f)))
-    new = [s for s in recorded["test"] if s["family"] != "classic"]
-    all_t = [t for f, v in times.items() if f != "classic" for t in v]
+        result["rows"][f"file:{f}"] = {**e, "times": times.get(f)}
+        print(row(f"file {f}", e, times.get(f)))
     e = evaluate(new, th_use)
-    result["rows"]["seen:all_new"] = {**e, "times": all_t}
-    print(row("seen, all new families", e, all_t))
+    result["rows"]["file:all_new"] = {**e, "times": all_t}
+    print(row("file, all new families", e, all_t))
+    print("\nthresholds fitted on every family's fit seeds (seen families, unseen seeds):")
+    print(HEADER)
+    for f in fams:
+        e = evaluate(by_fam[f], th_all)
+        result["rows"][f"seen:{f}"] = e
+        print(row(f"seen {f}", e))
+    e = evaluate(new, th_all)
+    result["rows"]["seen:all_new"] = e
+    print(row("seen, all new families", e))
     print("\nleave-one-family-out (thresholds fitted on the other families' fit seeds):")
     print(HEADER)
     lofo_all = []
@@ -462,9 +486,19 @@ def main(argv=None) -> int:
             f"{100 * tot['found'] / max(tot['transparent'], 1):.1f}% recall, opaque FP {tot['fp_o']}, "
             f"background FP {tot['fp_b']} of {tot['cands']} candidates"
         )
+    print("\nthresholds from the physics (no fit at all: every family is unseen):")
+    print(HEADER)
+    th_phys = physical_thresholds()
+    for f in fams:
+        e = evaluate(by_fam[f], th_phys)
+        result["rows"][f"physics:{f}"] = e
+        print(row(f"physics {f}", e, times.get(f)))
+    e = evaluate(new, th_phys)
+    result["rows"]["physics:all_new"] = e
+    print(row("physics, all new", e, all_t))
     kinds: dict[str, list[int]] = {}
     for f in fams:
-        for k, (hit, n) in result["rows"][f"seen:{f}"]["per_kind"].items():
+        for k, (hit, n) in result["rows"][f"file:{f}"]["per_kind"].items():
             kk = kinds.setdefault(k, [0, 0])
             kk[0] += hit
             kk[1] += n

@@ -72,3 +72,31 @@ class TestCorrespondences:
         m = torch.zeros(5, 5, dtype=torch.bool)
         uv1, uv2, i1, i2 = correspondences(torch.eye(3, dtype=torch.float64), m, m, m, m)
         assert uv1.shape == (0, 2) and i1.numel() == 0
+
+
+def test_a_region_split_in_view_2_is_matched_as_a_whole():
+    """View 2 segmented the patch in two pieces (as a glass often is): the match takes both
+    pieces, and the correspondences cover the whole region, not half of it."""
+    import dataclasses
+
+    f1, f2, P, _ = _patch_pair()
+    s1, s2 = segment(f1), segment(f2)
+    whole = s2.candidates[0]
+    vs, us = torch.nonzero(whole.mask, as_tuple=True)
+    cut = float(us.double().median())
+    cols = torch.arange(whole.mask.shape[1])[None, :]
+    left = whole.mask & (cols <= cut)
+    right = whole.mask & (cols > cut)
+    pieces = [
+        dataclasses.replace(
+            whole, mask=m, centroid=(float(u.double().mean()), float(v.double().mean()))
+        )
+        for m in (left, right)
+        for v, u in [torch.nonzero(m, as_tuple=True)]
+    ]
+    split = dataclasses.replace(s2, candidates=pieces)
+    m_whole = match_candidate(f1, f2, s1.candidates[0], s2, P, s1.enhanced)
+    m_split = match_candidate(f1, f2, s1.candidates[0], split, P, s1.enhanced)
+    assert m_split.status == "matched"
+    assert torch.equal(m_split.mask2, whole.mask)
+    assert m_split.uv1.shape[0] >= 0.95 * m_whole.uv1.shape[0]

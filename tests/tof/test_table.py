@@ -16,6 +16,7 @@ from torchrecon.sim.tof import (
     Table,
     ToFScene,
     robot_views,
+    thermos,
 )
 from torchrecon.tof.pipeline import detect
 from torchrecon.tof.table import NoTableError, TableParams, check_frame, fit_table
@@ -117,3 +118,23 @@ def test_frames_from_different_sensors(edge_pair):
     with pytest.raises(ShapeError, match="one sensor"):
         detect(f1, _frame_like(f2, meta={"sensor": "other-cam"}), edge_pair["P"])
     check_frame(f1, "view 1")  # the good frame passes
+
+
+def test_a_dark_object_standing_on_the_table_is_not_a_shadow():
+    """A black thermos is dark like a glass shadow, but its points stand above the table: it is
+    called opaque before matching, and says why."""
+    scene = ToFScene(table=Table(albedo=0.6), objects=[thermos((0.75, 0.0))])
+    T1, T2 = robot_views(target=(0.75, 0.0, 0.0), distance=0.62, height=0.5, lateral=0.22)
+    f1, f2, P, g1, _ = scene.render_pair(T1, T2, seed=2, supersample=1)
+    res = detect(f1, f2, P)
+    on_jug = [
+        d
+        for d in res.detections
+        if int((d.region & (g1.object_id == 0)).sum()) > max(50, 0.8 * int(d.region.sum()))
+    ]
+    assert on_jug and all(d.verdict == "opaque" for d in on_jug)
+    # most of it is stopped before matching (the thermos's foot, near the table, is left to
+    # the checks)
+    early = [d for d in on_jug if d.stage == "segmented" and "above the table" in d.match.reason]
+    area = sum(int(d.region.sum()) for d in on_jug)
+    assert sum(int(d.region.sum()) for d in early) >= 0.8 * area

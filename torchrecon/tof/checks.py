@@ -69,6 +69,28 @@ class CheckThresholds(Settings):
     )
 
 
+def physical_thresholds() -> CheckThresholds:
+    """Thresholds set from the measurement noise of an opaque surface, not fitted to scenes.
+
+    An opaque surface is measured where it is, so in both views it gives scores at the noise
+    level of what each score rests on; a threshold a few times that level rejects opaque surfaces
+    whatever the scene (docs/tof.md, "Thresholds from the physics"):
+
+    - ``offset`` 2 px: the correspondences pair pixels within ``max_corr_dist`` = 2 px;
+    - ``rotation`` 1 deg and ``twist`` 2 deg: the rotation of a rigid surface's correspondences
+      is 0 up to the pixel and range noise over a region 20-40 px (3-6 cm) across;
+    - ``scale`` 0.03: the two-ray depth factors ``m`` are 1 up to the relative range noise
+      (4-10 mm at 0.7-1.2 m: about 1 %), three times that;
+    - ``between`` 0.5: a majority of the correspondences must triangulate 1 cm in front of
+      their measurement (range noise puts about 16 % there for an opaque surface at 1 cm sigma);
+    - ``plane_angle`` 10 deg: the planes fitted to a rigid surface's measured and triangulated
+      points agree up to a few degrees of noise.
+    """
+    return CheckThresholds(
+        offset=2.0, rotation=1.0, scale=0.03, between=0.5, plane_angle=10.0, twist=2.0
+    )
+
+
 @dataclass
 class CheckResult:
     """One check: its score, the threshold and whether the score says transparent."""
@@ -261,6 +283,7 @@ def run_checks(
 
 __all__ = [
     "CHECK_NAMES",
+    "physical_thresholds",
     "CheckThresholds",
     "CheckResult",
     "reproject",

@@ -65,6 +65,9 @@ class Match:
         uv1: ``(M, 2)`` view-1 pixels of the correspondences ``C``.
         uv2: ``(M, 2)`` the matched view-2 pixels.
         idx1: ``(M,)`` flat indices ``v * W + u`` of ``uv1``; ``idx2`` likewise for view 2.
+        mask2: ``(H, W)`` bool, the view-2 region matched: the target candidate together with
+            the other view-2 candidates the aligned region covers (a glass segmented in
+            several pieces in view 2); None unless matched.
     """
 
     status: str
@@ -76,6 +79,7 @@ class Match:
     idx1: torch.Tensor
     idx2: torch.Tensor
     reason: str = ""
+    mask2: torch.Tensor | None = None
 
     @classmethod
     def unmatched(
@@ -305,6 +309,7 @@ def match_candidate(
     imask = frame2.valid.cpu().numpy().astype(np.uint8)
     crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, p.ecc_iterations, p.ecc_epsilon)
     area1 = float(m1.sum())
+    masks2 = [c.mask.detach().cpu().numpy() for c in seg2.candidates]
     best = None
     for k, c2 in enumerate(seg2.candidates):
         shift = np.array(c2.centroid) - c_pred
@@ -326,26 +331,30 @@ def match_candidate(
         ratio = float(warped.sum()) / max(area1, 1.0)
         if not (0.33 < ratio < 3.0):
             continue
-        m2 = c2.mask.detach().cpu().numpy()
+        # the target and every other view-2 piece mostly inside the aligned region: a glass
+        # that view 2 segmented in several pieces (or joined to a piece of its background)
+        m2 = masks2[k].copy()
+        for j, mj in enumerate(masks2):
+            if j != k and (warped & mj).sum() >= 0.5 * mj.sum():
+                m2 |= mj
         overlap = float((warped & m2).sum()) / max(int(warped.sum()), 1)
         if overlap < p.min_overlap or ecc < p.min_ecc:
             continue
         if best is None or best[0] != "matched" or ecc > best[3]:
-            best = ("matched", k, Hfull, ecc)
+            best = ("matched", k, Hfull, ecc, m2)
     if best is None:
         return Match.unmatched("no_match", H_plane, "no view-2 candidate aligned", device=dev)
-    status, k, Hw, ecc = best
+    status, k, Hw, ecc = best[:4]
     Ht = torch.from_numpy(Hw)
     if status != "matched":
         return Match.unmatched(status, Ht, "matched region outside view 2", ecc, device=dev)
-    uv1, uv2, i1, i2 = correspondences(
-        Ht, cand.mask, seg2.candidates[k].mask, valid1, frame2.valid, p.max_corr_dist
-    )
+    mask2 = torch.from_numpy(best[4]).to(seg2.candidates[k].mask.device)
+    uv1, uv2, i1, i2 = correspondences(Ht, cand.mask, mask2, valid1, frame2.valid, p.max_corr_dist)
     if uv1.shape[0] < p.min_correspondences:
         return Match(
             "no_match", k, Ht, ecc, uv1, uv2, i1, i2, f"only {uv1.shape[0]} correspondences"
         )
-    return Match("matched", k, Ht, ecc, uv1, uv2, i1, i2)
+    return Match("matched", k, Ht, ecc, uv1, uv2, i1, i2, mask2=mask2)
 
 
 __all__ = [

@@ -216,10 +216,14 @@ def _reconstruct(
     seg1: Segmentation,
     T: torch.Tensor,
     cfg: ReconstructParams,
+    unknown: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, Cylinder | None]:
+    """The blob and the grasp cylinder of one transparent candidate. ``unknown``: per view,
+    ``(H, W)`` bool pixels whose shadow state cannot be seen (an object surface above the
+    table, other candidates, beyond the table); they take no part in the cylinder fit."""
     q1 = frame1.points.reshape(-1, 3)[match.idx1]
     blob = blob_triangulation(q1, match.uv2, mask2, frame2.points, frame2.valid, T, cfg.max_gap)
-    others = torch.zeros_like(det_mask)
+    others = torch.zeros_like(det_mask) if unknown is None else unknown[0].clone()
     for c in seg1.candidates:
         if not torch.equal(c.mask, det_mask):
             others |= c.mask
@@ -234,18 +238,20 @@ def _reconstruct(
 
     rays, labels = [], []
     Td = T.to(torch.float64)
-    for frame, mask, origin, R in (
+    unknown = unknown or (torch.zeros_like(det_mask), torch.zeros_like(mask2))
+    for frame, mask, origin, R, unk in (
         (
             frame1,
             det_mask,
             torch.zeros_like(Td[:3, 3]),
             torch.eye(3, dtype=Td.dtype, device=Td.device),
+            unknown[0],
         ),
-        (frame2, mask2, Td[:3, 3], Td[:3, :3]),
+        (frame2, mask2, Td[:3, 3], Td[:3, :3], unknown[1]),
     ):
         m = mask.detach().cpu().numpy().astype(np.uint8)
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * cfg.ring + 1, 2 * cfg.ring + 1))
-        zone = torch.from_numpy(cv2.dilate(m, k) > 0).to(mask.device)
+        zone = torch.from_numpy(cv2.dilate(m, k) > 0).to(mask.device) & (mask | ~unk)
         vs, us = torch.nonzero(zone, as_tuple=True)
         sel = (
             ((vs + us) % cfg.pixel_stride) == 0
@@ -300,6 +306,23 @@ def detect(
     seg1, seg2 = segs
     dets = []
     for cand in seg1.candidates:
+        h = table1.height[cand.mask & frame1.valid]
+        h = h[torch.isfinite(h)]
+        if h.numel() and float(h.median()) > cfg.table.max_shadow_height:
+            # the shadow of a glass reports the table behind it: points standing above the
+            # table are an object's own surface (or a shadow on one, which the upright-cylinder
+            # model cannot reconstruct)
+            m = Match.unmatched(
+                "no_match",
+                torch.eye(3, dtype=torch.float64),
+                f"points {100 * float(h.median()):.1f} cm above the table: not a shadow",
+                device=frame1.amplitude.device,
+            )
+            pts1 = frame1.points[cand.mask & frame1.valid]
+            dets.append(
+                Detection(cand.mask, "opaque", {}, pts1, "segmented", None, m, cand.centroid)
+            )
+            continue
         m = match_candidate(frame1, frame2, cand, seg2, T, seg1.enhanced, cfg.match)
         pts1 = frame1.points[cand.mask & frame1.valid]
         if m.status != "matched":
@@ -318,8 +341,15 @@ def detect(
         if stage != CHECK_NAMES[-1]:
             dets.append(Detection(cand.mask, "opaque", checks, pts1, stage, None, m, cand.centroid))
             continue
+        mask2 = m.mask2 if m.mask2 is not None else seg2.candidates[m.target].mask
+        unknown = []
+        for table, seg, own in ((table1, seg1, cand.mask), (table2, seg2, mask2)):
+            unk = table.beyond | (table.height > cfg.table.object_height)
+            for c in seg.candidates:
+                unk = unk | c.mask
+            unknown.append(unk & ~own)
         blob, cyl = _reconstruct(
-            frame1, frame2, cand.mask, seg2.candidates[m.target].mask, m, seg1, T, cfg.reconstruct
+            frame1, frame2, cand.mask, mask2, m, seg1, T, cfg.reconstruct, tuple(unknown)
         )
         dets.append(
             Detection(

@@ -62,6 +62,12 @@ class TableParams(Settings):
     object_height: float = setting(
         0.025, "m: pixels higher above the plane see an object, not a shadow", gt=0
     )
+    max_shadow_height: float = setting(
+        0.025,
+        "m: a candidate whose median point stands higher above the table is an object's own "
+        "surface, not a shadow on the table (opaque, not matched)",
+        gt=0,
+    )
     pose_angle: float = setting(
         4.0, "deg: largest angle between the two views' table planes under the pose", gt=0
     )
