@@ -147,3 +147,79 @@ def test_typo_in_set_names_the_override(tmp_path, capsys):
         rc == 2
         and "field 'match.ecc_iterations': expected >= 1, found -3" in capsys.readouterr().err
     )
+
+
+def test_simulate_a_family_scene_then_detect(tmp_path, capsys):
+    sim = tmp_path / "pair"
+    argv = ["simulate-tof", "--random", "3", "--family", "edge", "--out", str(sim)]
+    assert main([*argv, "--supersample", "1"]) == 0
+    gt = json.loads((sim / "ground_truth.json").read_text())
+    assert gt["scene"].startswith("edge_") and gt["objects"]
+    settings = json.loads((sim / "settings.json").read_text())
+    assert "edge" in json.dumps(settings)
+    out = tmp_path / "out"
+    rc = main(
+        [
+            "tof",
+            str(sim / "view1.npz"),
+            str(sim / "view2.npz"),
+            "--pose",
+            str(sim / "pose.json"),
+            "--out",
+            str(out),
+            "--threads",
+            "1",
+        ]
+    )
+    assert rc == 0
+    doc = json.loads((out / "detections.json").read_text())
+    assert doc["format"] == "torchrecon.tof_detections"
+
+
+def test_family_with_a_scene_file_is_one_line(tmp_path, capsys):
+    rc = main(
+        [
+            "simulate-tof",
+            "--scene",
+            "configs/tof/example_scene.yaml",
+            "--family",
+            "edge",
+            "--out",
+            str(tmp_path / "x"),
+        ]
+    )
+    assert rc != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--family" in err[0]
+
+
+def test_saturated_view_is_one_line_and_writes_nothing(tmp_path, capsys):
+    import torch
+
+    from torchrecon.tof_frame import ToFFrame
+
+    sim = tmp_path / "pair"
+    argv = ["simulate-tof", "--scene", "configs/tof/example_scene.yaml", "--out", str(sim)]
+    assert main([*argv, "--supersample", "1"]) == 0
+    f2 = ToFFrame.load(sim / "view2.npz")
+    f2.amplitude = torch.ones_like(f2.amplitude)
+    f2.save(sim / "view2.npz")
+    capsys.readouterr()
+    out = tmp_path / "out"
+    rc = main(
+        [
+            "tof",
+            str(sim / "view1.npz"),
+            str(sim / "view2.npz"),
+            "--pose",
+            str(sim / "pose.json"),
+            "--out",
+            str(out),
+            "--threads",
+            "1",
+        ]
+    )
+    assert rc != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "view 2" in err[0] and "saturated" in err[0]
+    assert not out.exists()

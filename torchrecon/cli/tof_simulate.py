@@ -1,4 +1,4 @@
-"""``torchrecon simulate-tof --out DIR [--scene YAML | --random SEED]``: a simulated ToF view pair.
+"""``torchrecon simulate-tof --out DIR [--scene YAML | --random SEED [--family NAME]]``: a simulated ToF view pair.
 
 Writes ``view1.npz``, ``view2.npz`` (ToF frames, docs/tof.md), ``pose.json`` (``T_view1_view2``)
 and ``ground_truth.json`` (the objects, their kind, transparency, centroid in the view-1 camera
@@ -14,9 +14,10 @@ import torch
 
 from torchrecon.cli._args import positive_int
 from torchrecon.config import write_resolved_settings
+from torchrecon.errors import FormatError
 from torchrecon.fileio import atomic_write_json
 from torchrecon.geometry.transforms import se3_inverse, transform_points
-from torchrecon.sim.tof import load_tof_scene, random_scene, robot_views
+from torchrecon.sim.tof import FAMILIES, family_scene, load_tof_scene, random_scene, robot_views
 from torchrecon.tof_frame import save_pose
 
 OUTPUTS = ("view1.npz", "view2.npz", "pose.json", "ground_truth.json", "settings.json")
@@ -27,8 +28,12 @@ def run(args: argparse.Namespace) -> int:
     existing = [n for n in OUTPUTS if (out / n).exists()]
     if existing and not args.overwrite:
         raise FileExistsError(f"--out {out}: {existing[0]} exists (pass --overwrite to replace it)")
+    if args.scene and args.family:
+        raise FormatError("--family: expected it with --random, found it with --scene")
     if args.scene:
         scene, views = load_tof_scene(args.scene)
+    elif args.family:
+        scene, views = family_scene(args.family, int(args.random))
     else:
         scene, views = random_scene(int(args.random), table=args.table)
     T1, T2 = robot_views(**views)
@@ -65,7 +70,8 @@ def run(args: argparse.Namespace) -> int:
     write_resolved_settings(
         out,
         "simulate-tof",
-        {"scene": args.scene, "random": args.random, "table": args.table, "views": views,
+        {"scene": args.scene, "random": args.random, "table": args.table,
+         "family": args.family, "views": views,
          "seed": args.seed, "noise": not args.no_noise, "supersample": args.supersample},
     )  # fmt: skip
     print(f"wrote {', '.join(OUTPUTS)} to {out} ({len(scene.objects)} objects)")
@@ -83,6 +89,13 @@ def register(subparsers) -> None:
     src.add_argument("--random", type=int, metavar="SEED", help="a random scene from this seed")
     p.add_argument(
         "--table", choices=("bright", "dark"), default="bright", help="table for --random"
+    )
+    p.add_argument(
+        "--family",
+        choices=sorted(FAMILIES),
+        default=None,
+        help="with --random: a scene of this family (table edge, dark, textured, clutter, "
+        "plastic, multipath; docs/tof.md) instead of the plain generator",
     )
     p.add_argument("--seed", type=int, default=0, help="noise seed")
     p.add_argument("--no-noise", action="store_true", help="noise-free frames")
