@@ -218,15 +218,35 @@ def moment_affine(mask_a: np.ndarray, mask_b: np.ndarray) -> np.ndarray:
 
 
 def _ecc(tmpl, inp, tmask, imask, W, motion, crit, blur):
-    init = W if motion != cv2.MOTION_HOMOGRAPHY else np.vstack([W[:2], [0, 0, 1]])
+    # ECC works on the template's grid: it is cropped to the template mask's box (plus a margin
+    # for the blur), the warp being composed with the crop's offset, so the cost follows the
+    # candidate's size rather than the image's (the masked objective is the same)
+    ys, xs = np.nonzero(tmask)
+    if xs.size == 0:
+        return None, float("nan")
+    m = 2 * int(blur) + 3
+    x0, y0 = max(int(xs.min()) - m, 0), max(int(ys.min()) - m, 0)
+    x1, y1 = min(int(xs.max()) + m + 1, tmask.shape[1]), min(int(ys.max()) + m + 1, tmask.shape[0])
+    T_o = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
+    W3 = np.vstack([W[:2], [0, 0, 1.0]]) if W.shape[0] == 2 else W
+    Wc = W3 @ T_o
+    init = Wc[:2] if motion != cv2.MOTION_HOMOGRAPHY else Wc / Wc[2, 2]
     try:
         ecc, Wn = cv2.findTransformECCWithMask(
-            tmpl, inp, tmask, imask, init.astype(np.float32).copy(), motion, crit, blur
+            np.ascontiguousarray(tmpl[y0:y1, x0:x1]),
+            inp,
+            np.ascontiguousarray(tmask[y0:y1, x0:x1]),
+            imask,
+            init.astype(np.float32).copy(),
+            motion,
+            crit,
+            blur,
         )
     except cv2.error:
         return None, float("nan")
     Wn = Wn.astype(np.float64)
     H = Wn if Wn.shape == (3, 3) else np.vstack([Wn, [0, 0, 1.0]])
+    H = H @ np.linalg.inv(T_o)
     if not np.isfinite(H).all() or abs(H[2, 2]) < 1e-9:
         return None, float("nan")
     H = H / H[2, 2]
