@@ -230,3 +230,29 @@ class TestBadInput:
     def test_between_margin(self):
         q1, q2, _, P, _ = glass_shadow()
         assert float(between_score(q1, q2, P, margin=10.0)) == 0.0
+
+
+def test_physical_thresholds_sit_between_an_opaque_patch_and_a_glass(glass_pair):
+    """The physical thresholds rest on the noise of an opaque surface: a dark patch on the
+    table scores below every one of them (each check says opaque), the glass above every one."""
+    import math
+
+    from torchrecon.tof.checks import CHECK_NAMES, CheckThresholds, physical_thresholds
+    from torchrecon.tof.pipeline import ToFConfig, detect
+
+    g1 = glass_pair["g1"]
+    open_cfg = ToFConfig(checks=CheckThresholds(**{n: -math.inf for n in CHECK_NAMES}))
+    res = detect(glass_pair["f1"], glass_pair["f2"], glass_pair["P"], open_cfg)
+    th = physical_thresholds()
+    seen = set()
+    for d in res.detections:
+        if not d.scores_per_check:
+            continue
+        obj = int(torch.mode(g1.object_id[d.region]).values)
+        seen.add(obj)
+        scores = {n: d.scores_per_check[n].score for n in CHECK_NAMES}
+        if obj == 0:  # the glass
+            assert all(scores[n] > getattr(th, n) for n in CHECK_NAMES), scores
+        elif obj == 1:  # the patch
+            assert all(scores[n] < getattr(th, n) for n in CHECK_NAMES), scores
+    assert seen >= {0, 1}
