@@ -2,6 +2,7 @@
 
     python tools/bench_tof.py --fit          # thresholds on the fit seeds of every family, then
                                              # the test seeds and the leave-one-family-out rows
+    python tools/bench_tof.py --quick --fit --fit-mode physics   # what thresholds.yaml holds
     python tools/bench_tof.py                # test seeds with configs/tof/thresholds.yaml
     python tools/bench_tof.py --quick        # 4 fit + 4 test seeds per family
 
@@ -15,7 +16,9 @@ scores, the match and the grasp cylinder of every candidate are recorded, so any
 applied afterwards exactly as the pipeline applies them (a candidate is transparent when it is
 matched and passes all six checks). Rows:
 
-- ``seen families``: thresholds fitted on the fit seeds of all families, applied to their test
+- ``file``: the thresholds of ``--thresholds`` (the pipeline's), with the times of a separate run;
+- ``physics``: :func:`~torchrecon.tof.checks.physical_thresholds` (no fit: every family unseen);
+- ``seen``: thresholds fitted on the fit seeds of all families, applied to their test
   seeds (other scenes of families the fit saw);
 - ``leave-one-family-out``: for each family, thresholds fitted on the fit seeds of the *other*
   families only, applied to the left-out family's test seeds (a family the fit never saw).
@@ -418,6 +421,13 @@ def main(argv=None) -> int:
         cfg = replace(base, checks=th_write)
         cfg.info = {
             "mode": args.fit_mode,
+            "checks": {
+                "physics": "torchrecon.tof.checks.physical_thresholds(): from the noise of an "
+                "opaque surface, not fitted (docs/tof.md, Thresholds); the fit below is reported "
+                "for comparison only",
+                "fit": "the fitted thresholds below",
+                "max": "per check the larger of the fitted and the physical threshold",
+            }[args.fit_mode],
             "procedure": "tools/bench_tof.py --fit: coordinate descent over the six thresholds "
             "minimising missed positives + 10 x accepted negatives of the whole cascade on the "
             "fit seeds of every family of configs/tof/families.yaml (24 check orders); ties "

@@ -1,5 +1,4 @@
-# Written by tools/bench_tof.py --fit (see docs/tof.md); info.benchmark added after the
-# final run of tools/bench_tof.py --threads 1.
+# Written by tools/bench_tof.py --fit (see docs/tof.md).
 format: torchrecon.tof_config
 version: 1
 segment:
@@ -25,6 +24,18 @@ segment:
   min_solidity: 0.6
   min_valid_fraction: 0.5
   min_density: 20000.0
+table:
+  inlier_distance: 0.015
+  min_inlier_fraction: 0.2
+  iterations: 96
+  seed: 0
+  beyond_depth: 0.05
+  beyond_fraction: 0.5
+  object_height: 0.025
+  max_shadow_height: 0.025
+  pose_angle: 4.0
+  pose_distance: 0.03
+  min_valid_fraction: 0.2
 match:
   search_radius: 45.0
   template_margin: 3
@@ -37,12 +48,12 @@ match:
   max_corr_dist: 2.0
   min_correspondences: 20
 checks:
-  offset: 3.8721219022855577
-  rotation: 0.6634218206681226
-  scale: 0.0407911454568054
-  between: 0.6051048848467068
-  plane_angle: 19.021676244744512
-  twist: 1.6784759615910103
+  offset: 2.0
+  rotation: 1.0
+  scale: 0.03
+  between: 0.5
+  plane_angle: 10.0
+  twist: 2.0
   between_margin: 0.01
   twist_max: 60.0
 reconstruct:
@@ -60,71 +71,55 @@ reconstruct:
   grid_h: 8
   pixel_stride: 2
 info:
+  mode: physics
+  checks: 'torchrecon.tof.checks.physical_thresholds(): from the noise of an opaque surface,
+    not fitted (docs/tof.md, Thresholds); the fit below is reported for comparison only'
   procedure: 'tools/bench_tof.py --fit: coordinate descent over the six thresholds
     minimising missed positives + 10 x accepted negatives of the whole cascade on
-    the training scenes (24 check orders); ties broken toward the highest threshold;
-    positives are correctly matched transparent candidates; twist < 60 deg fixed'
-  training_scenes: train_scenes.yaml
+    the fit seeds of every family of configs/tof/families.yaml (24 check orders);
+    ties broken toward the highest threshold; positives are correctly matched transparent
+    candidates; twist < 60 deg fixed'
+  fit_scenes: families.yaml, fit seeds (quick)
   fit:
     weight_false_positive: 10.0
-    n_positive: 79
-    n_negative: 34
-    missed_positives: 1
+    n_positive: 20
+    n_negative: 14
+    missed_positives: 2
     accepted_negatives: 0
     per_check:
       offset:
-        threshold: 3.8721219022855577
+        threshold: 1.7101680259774885
         positives_above: 1.0
-        negatives_above: 0.29411764705882354
-        max_negative: 39.70556063380836
-        min_positive: 4.132571199494811
+        negatives_above: 0.7857142857142857
+        max_negative: 41.875085334427816
+        min_positive: 2.089157910881671
       rotation:
-        threshold: 0.6634218206681226
-        positives_above: 0.9873417721518988
-        negatives_above: 0.5294117647058824
-        max_negative: 27.613407075743957
-        min_positive: 0.2785421468663134
+        threshold: 11.389637800490487
+        positives_above: 0.95
+        negatives_above: 0.5
+        max_negative: 41.640404734333494
+        min_positive: 1.4051964713611722
       scale:
-        threshold: 0.0407911454568054
+        threshold: 0.02668698012068149
         positives_above: 1.0
-        negatives_above: 0.3235294117647059
-        max_negative: 1.224565912122567
-        min_positive: 0.05370234155368425
+        negatives_above: 0.7857142857142857
+        max_negative: 0.5563584641755999
+        min_positive: 0.02958482146063135
       between:
-        threshold: 0.6051048848467068
-        positives_above: 1.0
-        negatives_above: 0.08823529411764706
+        threshold: 0.5541699709225483
+        positives_above: 0.95
+        negatives_above: 0.35714285714285715
         max_negative: 1.0
-        min_positive: 0.6807980049875312
+        min_positive: 0.2331511839708561
       plane_angle:
-        threshold: 19.021676244744512
-        positives_above: 0.9873417721518988
-        negatives_above: 0.11764705882352941
-        max_negative: 88.32452033749883
-        min_positive: 4.367327779340961
+        threshold: 64.5098821068255
+        positives_above: 0.9
+        negatives_above: 0.2857142857142857
+        max_negative: 89.01900627264962
+        min_positive: 19.36841379693598
       twist:
-        threshold: 1.6784759615910103
-        positives_above: 1.0
-        negatives_above: 0.5588235294117647
-        max_negative: 30.412771485621693
-        min_positive: 1.7254653331450136
-  benchmark:
-    command: python tools/bench_tof.py --threads 1
-    held_out_test:
-      scenes: test_scenes.yaml (seeds 3000-3089, 90 scenes, 45 bright / 45 dark)
-      transparent_detected: 99/121 = 81.8% (target >= 80%)
-      opaque_classified_transparent: 0/63 = 0.0% (target 0%)
-      background_candidates_as_transparent: 0/13 (target 0)
-      median_centroid_error_cm: 0.29 (target <= 1.5)
-      median_height_error_cm: 0.21 (target <= 2)
-      time_per_pair_median_s: 0.56 (target <= 0.5; 1 thread, shared machine, load
-        average 4.6-5.5)
-    former_test_no_longer_unseen:
-      scenes: test_scenes_2000.yaml (seeds 2000-2089; inspected during development,
-        optimistic)
-      transparent_detected: 90/106 = 84.9%
-      opaque_classified_transparent: 0/72 = 0.0%
-      background_candidates_as_transparent: 1/17
-      median_centroid_error_cm: '0.37'
-      median_height_error_cm: '0.24'
-      time_per_pair_median_s: '0.61'
+        threshold: 9.008903193865443
+        positives_above: 0.95
+        negatives_above: 0.6428571428571429
+        max_negative: 55.203245807918606
+        min_positive: 7.550499306091027
