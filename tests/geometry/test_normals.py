@@ -526,3 +526,50 @@ class TestDepthToPoints:
             depth_to_points(torch.ones(1, 5, 8, dtype=torch.float64), cam)
         with pytest.raises(ShapeError, match="frame"):
             depth_to_points(torch.ones(1, 6, 8, dtype=torch.float64), cam, frame="gl")
+
+
+def test_grid_normals_on_a_sparse_mask_match_a_dense_reference():
+    """Only the windows that can give a normal are solved (on a sparse mask most are not): the
+    normals equal an explicit per-window covariance + ``eigh`` reference, the mask is the valid
+    centres with full windows, and the gradient passes gradcheck."""
+    from torchrecon.geometry.normals import pca_normals_grid
+
+    g = torch.Generator().manual_seed(3)
+    H, W = 14, 12
+    yy, xx = torch.meshgrid(
+        torch.linspace(-1, 1, H, dtype=torch.float64),
+        torch.linspace(-1, 1, W, dtype=torch.float64),
+        indexing="ij",
+    )
+    z = 2.0 + 0.3 * xx * xx - 0.2 * yy + 0.02 * torch.rand(H, W, generator=g, dtype=torch.float64)
+    pts = torch.stack([xx, yy, z], -1)[None].repeat(2, 1, 1, 1)
+    pts[1, ..., 2] += 0.1 * xx
+    valid = (xx * xx + yy * yy < 0.45)[None].repeat(2, 1, 1)
+    valid[1, 3, 4] = False
+    assert float(valid.double().mean()) < 0.5
+    n, ok = pca_normals_grid(pts, valid, min_valid=9)
+    # reference: the 3 x 3 windows by shifted slices, eigh per window
+    vp = torch.nn.functional.pad(valid.double(), (1, 1, 1, 1))
+    full = sum(
+        vp[:, 1 + dy : 1 + dy + H, 1 + dx : 1 + dx + W] for dy in (-1, 0, 1) for dx in (-1, 0, 1)
+    )
+    want_ok = valid & (full == 9)
+    assert int(want_ok.sum()) > 20 and torch.equal(ok, want_ok)
+    pp = torch.nn.functional.pad(pts, (0, 0, 1, 1, 1, 1))
+    win = torch.stack(
+        [pp[:, 1 + dy : 1 + dy + H, 1 + dx : 1 + dx + W] for dy in (-1, 0, 1) for dx in (-1, 0, 1)],
+        -2,
+    )  # (2, H, W, 9, 3)
+    q = win - win.mean(-2, keepdim=True)
+    C = q.transpose(-1, -2) @ q / 9
+    ref = torch.linalg.eigh(C[want_ok])[1][..., 0]
+    dot = (n[want_ok] * ref).sum(-1).abs()
+    assert torch.allclose(dot, torch.ones_like(dot), atol=1e-12)
+    assert bool((n[~want_ok] == 0).all())
+    small = pts[:, 3:10, 2:9].clone().requires_grad_(True)
+    vs = valid[:, 3:10, 2:9]
+
+    def f(x):
+        return pca_normals_grid(x, vs, min_valid=9)[0]
+
+    assert torch.autograd.gradcheck(f, (small,), eps=1e-6, atol=1e-6)

@@ -314,28 +314,31 @@ def _grid_block(
     valid: torch.Tensor,
     window: int,
     min_valid: int,
-    degenerate_ratio: float,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Normals of a block of rows: ``p_pad (B, h + 2r, W + 2r, 3)``, ``w_pad`` its 0/1 weights.
+    """Window covariances of a block of rows where a normal may be formed (the centre valid,
+    ``min_valid`` valid points in the window): ``c6 (M, 6)`` and their flat indices ``(M,)``
+    into the block's ``(B, h, W)`` pixels; ``p_pad (B, h + 2r, W + 2r, 3)``, ``w_pad`` its 0/1
+    weights.
 
     The windows are gathered by one ``F.unfold`` (its backward one ``fold``), so autograd sees a
-    handful of nodes, not ``window**2`` shifted slices; the covariances are centred on their
-    window's mean (two passes: accurate in float32 far from the origin)."""
+    handful of nodes, not ``window**2`` shifted slices; only the ``M`` windows that can give a
+    normal are kept (on an object's silhouette in an image most pixels cannot); the covariances
+    are centred on their window's mean (two passes: accurate in float32 far from the origin)."""
     B, h, W = valid.shape
     k2 = window * window
     U = F.unfold(p_pad.permute(0, 3, 1, 2), window).reshape(B, 3, k2, h * W)
     Wt = F.unfold(w_pad.unsqueeze(1), window)  # (B, k2, h W)
-    count = _seq_sum(Wt, 1)
-    n = count.clamp_min(1.0)
-    Wb = Wt.unsqueeze(1)
-    mean = _seq_sum(U * Wb, 2).unsqueeze(2) / n[:, None, None]
-    q = (U - mean) * Wb  # (B, 3, k2, h W)
+    count = _seq_sum(Wt, 1)  # (B, h W)
+    sel = torch.nonzero((valid.reshape(B, -1) & (count >= min_valid)).reshape(-1)).squeeze(1)
+    U = U.permute(1, 2, 0, 3).reshape(3, k2, B * h * W).index_select(2, sel)  # (3, k2, M)
+    Wt = Wt.permute(1, 0, 2).reshape(k2, B * h * W).index_select(1, sel)  # (k2, M)
+    n = count.reshape(-1).index_select(0, sel).clamp_min(1.0)
+    mean = _seq_sum(U * Wt, 1).unsqueeze(1) / n
+    q = (U - mean) * Wt  # (3, k2, M)
     I6 = torch.tensor(_I6, device=q.device)
     J6 = torch.tensor(_J6, device=q.device)
-    c6 = _seq_sum(q.index_select(1, I6) * q.index_select(1, J6), 2) / n[:, None]  # (B, 6, h W)
-    c6 = c6.permute(0, 2, 1).reshape(B, h, W, 6)
-    ok = valid & (count.reshape(B, h, W) >= min_valid)
-    return _cov_normal(c6, ok, degenerate_ratio)
+    c6 = _seq_sum(q.index_select(0, I6) * q.index_select(0, J6), 1) / n  # (6, M)
+    return c6.T, sel
 
 
 def pca_normals_grid(
@@ -404,21 +407,27 @@ def pca_normals_grid(
     # pad H and W by r (zeros -> weight 0)
     p_pad = F.pad(p, (0, 0, r, r, r, r))
     w_pad = F.pad(w, (r, r, r, r))
-    ns, oks = [], []
+    cs, idx = [], []
     for s0 in range(0, H, chunk_rows):  # blocks of rows (plus a halo of r) bound the memory
         h = min(chunk_rows, H - s0)
-        n_b, ok_b = _grid_block(
+        c_b, i_b = _grid_block(
             p_pad[:, s0 : s0 + h + 2 * r],
             w_pad[:, s0 : s0 + h + 2 * r],
             valid[:, s0 : s0 + h],
             window,
             min_valid,
-            degenerate_ratio,
         )
-        ns.append(n_b)
-        oks.append(ok_b)
-    n = torch.cat(ns, dim=1)
-    ok = torch.cat(oks, dim=1)
+        b_, rem = i_b // (h * W), i_b % (h * W)
+        cs.append(c_b)
+        idx.append(b_ * (H * W) + s0 * W + rem)  # flat index into (B, H, W)
+    # the eigen-solves in the grid's order (the same inputs whatever the blocks)
+    gidx, order = torch.sort(torch.cat(idx))
+    c6 = torch.cat(cs).index_select(0, order)
+    v, ok_s = _cov_normal(c6, torch.ones_like(gidx, dtype=torch.bool), degenerate_ratio)
+    N = B * H * W
+    n = torch.zeros(N, 3, dtype=v.dtype, device=v.device).index_copy(0, gidx, v).reshape(B, H, W, 3)
+    ok = torch.zeros(N, dtype=torch.bool, device=v.device).index_copy(0, gidx, ok_s)
+    ok = ok.reshape(B, H, W)
     if viewpoint is None:
         towards = torch.zeros_like(n)
         towards[..., 2] = -1.0
