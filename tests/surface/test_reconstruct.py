@@ -88,6 +88,60 @@ class TestReconstruct:
         reconstruct(views, cfg.replace(stop_tol=0.0), progress=seen.append)
         assert len(seen) == 12
 
+    def test_lbfgs_polish_moves_the_depths(self, sphere32):
+        """The L-BFGS polish gets a line-search budget: its steps change the depths and lower
+        the energy (with one evaluation per step it never left the start)."""
+        _, _, _, views = sphere32
+        D0, radius = initial_depths(views)
+        lv = pnc.PNCLevel.build(views, D0.median())
+        cfg = PNCConfig(strides=(1,), iters=(0,), lbfgs_iters=(4,), search_rounds=0)
+        prob = pnc._LevelProblem(D0, float(radius), lv, cfg, pnc._raw(1.45, D0))
+        with torch.no_grad():
+            e0 = float(prob.energy()[0])
+        pnc._run_level(prob, 0, 1, 0, 4, [], None)
+        with torch.no_grad():
+            e1 = float(prob.energy()[0])
+            moved = float((prob.depths() - D0).abs().max())
+        assert e1 < 0.9 * e0
+        assert moved > 1e-5  # metres
+
+
+class TestCrop:
+    def test_crop_keeps_the_rays_of_every_pixel(self, sphere32):
+        """A crop is a window of the image: the same pixel rays (principal point shifted), the
+        same correspondences, and its subsampled grid is a window of the image's."""
+        v = sphere32[3][0]
+        c = v.crop(4, 30, 8, 28)
+        assert c.shape == (26, 20)
+        _, d = v.camera.rays(v.camera.pixel_grid().reshape(1, -1, 2))
+        _, dc = c.camera.rays(c.camera.pixel_grid().reshape(1, -1, 2))
+        assert torch.allclose(dc.reshape(26, 20, 3), d.reshape(32, 32, 3)[4:30, 8:28], atol=1e-12)
+        assert torch.equal(c.in_point, v.in_point[4:30, 8:28])
+        assert torch.equal(c.valid, v.valid[4:30, 8:28])
+        s = c.subsample(2)
+        assert torch.equal(s.valid, v.subsample(2).valid[2:15, 4:14])
+        with pytest.raises(ShapeError, match="crop: expected"):
+            v.crop(0, 40, 0, 10)
+
+    def test_crop_boxes_cover_the_silhouette(self, sphere32):
+        views = sphere32[3]
+        for v, (y0, y1, x0, x1) in zip(views, pnc.crop_boxes(views, (4, 2, 1)), strict=True):
+            assert y0 % 4 == 0 and x0 % 4 == 0
+            ys, xs = torch.nonzero(v.object_mask, as_tuple=True)
+            assert y0 <= int(ys.min()) and int(ys.max()) < y1
+            assert x0 <= int(xs.min()) and int(xs.max()) < x1
+
+    def test_cropped_smoothness_is_the_whole_grids(self):
+        """On maps flat outside a crop, the cropped smoothness equals the whole grids'."""
+        g = torch.Generator().manual_seed(0)
+        D = torch.ones(2, 20, 24, dtype=torch.float64)
+        D[:, 5:15, 6:18] += 0.01 * torch.rand(2, 10, 12, generator=g, dtype=torch.float64)
+        fp = torch.tensor([1e-3, 2e-3], dtype=torch.float64)
+        for order in (1, 2):
+            whole = pnc.smoothness(D, fp, order)
+            crop = pnc.smoothness(D[:, 3:17, 4:20], fp, order, full_shape=(20, 24))
+            assert torch.allclose(crop, whole, rtol=1e-12)
+
 
 class TestPairs:
     """Any number of view pairs in one call, each with its own image size: the same answers as
@@ -238,6 +292,14 @@ class TestBadInput:
         assert bool(torch.isfinite(res.snell_normals).all())
         assert not bool(res.valid[0][ys[::7], xs[::7]].any())
         assert res.counts[0]["nan"] == len(ys[::7])
+
+    def test_ior_range_that_excludes_the_solution(self, sphere32):
+        """The true index is 1.5: a search confined below it ends on the bound, and says so."""
+        cfg = SMALL.replace(ior_init=1.3, ior_range=(1.2, 1.35), search_ior=0.06)
+        with pytest.raises(CalibrationError, match=r"optimum sits on the bound 1.35 of ior_range"):
+            reconstruct(sphere32[3], cfg)
+        with pytest.raises(ShapeError, match="ior_range: expected 1 < low < high"):
+            PNCConfig(ior_range=(1.5, 1.6))
 
     def test_bad_config(self, sphere32):
         with pytest.raises(ShapeError, match="one iteration count per stride"):

@@ -175,6 +175,35 @@ class RayCorrespondences(TensorDataclass):
             {},
         )
 
+    def crop(self, y0: int, y1: int, x0: int, x1: int) -> RayCorrespondences:
+        """Rows ``y0:y1`` and columns ``x0:x1`` (exact): pixel ``(u, v)`` of the result is pixel
+        ``(x0 + u, y0 + v)`` here; the principal point is shifted to match. Counts are dropped
+        (they describe the whole image)."""
+        H, W = self.shape
+        if not (0 <= y0 < y1 <= H and 0 <= x0 < x1 <= W):
+            raise ShapeError(
+                f"crop: expected 0 <= y0 < y1 <= {H} and 0 <= x0 < x1 <= {W}, found "
+                f"rows {y0}:{y1}, columns {x0}:{x1}"
+            )
+        if (y0, y1, x0, x1) == (0, H, 0, W):
+            return self
+        K = self.camera.K.clone()
+        K[:, 0, 2] = K[:, 0, 2] - x0
+        K[:, 1, 2] = K[:, 1, 2] - y0
+        cam = PinholeCamera(K, self.camera.T_world_cam, x1 - x0, y1 - y0)
+        r, c = slice(y0, y1), slice(x0, x1)
+        return RayCorrespondences(
+            cam,
+            self.in_point[r, c],
+            self.in_dir[r, c],
+            self.valid[r, c],
+            self.object_mask[r, c],
+            self.turntable_angle,
+            self.axis_point,
+            self.axis_dir,
+            {},
+        )
+
     def smoothed(self, window: int = 5, degree: int = 2) -> RayCorrespondences:
         """The incident rays denoised by masked local polynomial regression
         (:func:`~torchrecon.surface.denoise.local_polynomial_fit` of ``in_point`` and ``in_dir``

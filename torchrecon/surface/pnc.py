@@ -197,10 +197,18 @@ def snell_normals_path(
     return S_f, S_b, seg_len
 
 
-def smoothness(depth: torch.Tensor, footprint: torch.Tensor, order: int = 1) -> torch.Tensor:
+def smoothness(
+    depth: torch.Tensor,
+    footprint: torch.Tensor,
+    order: int = 1,
+    full_shape: tuple[int, int] | None = None,
+) -> torch.Tensor:
     """``E_so`` of depth maps ``(B, H, W)``: mean over 4-neighbour pairs (order 1) or over
     3-pixel lines (order 2) of squared (first / second) differences in units of the pixel
-    footprint ``footprint (B,)`` (metres per pixel at the object). Returns ``(B,)``."""
+    footprint ``footprint (B,)`` (metres per pixel at the object). Returns ``(B,)``.
+
+    ``full_shape``: the maps are a crop of ``(H_f, W_f)`` grids that are flat outside it; the
+    sums are then divided by the full grids' counts (the mean over the full grids)."""
     check_shape(depth, "B H W", "depth")
     f = footprint.reshape(-1, 1, 1)
     if order == 1:
@@ -211,7 +219,11 @@ def smoothness(depth: torch.Tensor, footprint: torch.Tensor, order: int = 1) -> 
         dy = (depth[:, 2:, :] - 2 * depth[:, 1:-1, :] + depth[:, :-2, :]) / f
     else:
         raise ShapeError(f"smooth_order: expected 1 or 2, found {order}")
-    return 0.5 * ((dx * dx).flatten(1).mean(1) + (dy * dy).flatten(1).mean(1))
+    if full_shape is None:
+        return 0.5 * ((dx * dx).flatten(1).mean(1) + (dy * dy).flatten(1).mean(1))
+    Hf, Wf = full_shape
+    nx, ny = max(Hf * (Wf - order), 1), max((Hf - order) * Wf, 1)
+    return 0.5 * ((dx * dx).flatten(1).sum(1) / nx + (dy * dy).flatten(1).sum(1) / ny)
 
 
 # ============================================================================ the problem
@@ -250,6 +262,11 @@ class PNCConfig(Settings):
       local polynomial fit over this window (:meth:`RayCorrespondences.smoothed`; 0 or 1: off).
       Measured correspondences are noisy, and ray noise biases the PNC optimum toward a thicker
       object (docs/surface.md); exact synthetic correspondences are better left as they are.
+    - ``ior_range``: the indices the search may visit; an estimate that ends on a bound is
+      refused (:class:`CalibrationError`: the range excludes the solution).
+    - ``crop``: solve on each view's bounding box of the silhouette (plus a margin, aligned to
+      the strides) instead of the whole image: the same problem (the smoothness is normalised
+      by the whole grid, outside the silhouette nothing is measured) on fewer pixels.
     """
 
     strides: tuple[int, ...] = (4, 2, 1)
@@ -284,6 +301,8 @@ class PNCConfig(Settings):
     refine_lr_scale: float = 0.2
     stop_tol: float = 0.0
     stop_patience: int = 10
+    crop: bool = False
+    ior_range: tuple[float, float] = (1.05, 3.0)
 
     def validate(self) -> None:
         """Refuse inconsistent settings in one line (:class:`ShapeError` naming the field).
@@ -307,6 +326,12 @@ class PNCConfig(Settings):
             raise ShapeError(f"denoise_window: expected 0 (off) or an odd window >= 3, found {dw}")
         if not self.ior_init > 1.0:
             raise ShapeError(f"ior_init: expected a refractive index > 1, found {self.ior_init}")
+        lo, hi = (float(x) for x in self.ior_range)
+        if not (1.0 < lo < hi and lo <= self.ior_init <= hi):
+            raise ShapeError(
+                f"ior_range: expected 1 < low < high around ior_init {self.ior_init}, found "
+                f"{tuple(self.ior_range)}"
+            )
         if self.init not in ("inflate", "slab"):
             raise ShapeError(f"init: expected 'inflate' or 'slab', found {self.init!r}")
         if self.smooth_order not in (1, 2):
@@ -343,6 +368,8 @@ class PNCLevel(TensorDataclass):
             continuous while an optimiser runs (a term leaves only if its path can't be
             formed); None: not frozen. ``n_fixed``: their term count (the energy's normaliser).
         pca_min_valid: fewest valid points in a PCA window.
+        full_shape: ``(H_f, W_f)`` when the views are crops of larger grids (the smoothness is
+            then normalised by the full grids, :func:`smoothness`); None: not cropped.
     """
 
     corr: list[RayCorrespondences]
@@ -353,15 +380,21 @@ class PNCLevel(TensorDataclass):
     fixed: FrozenMasks | None = None
     n_fixed: int = 0
     pca_min_valid: int = 9
+    full_shape: tuple[int, int] | None = None
 
     _event_dims = {"rays": 3, "centers": 1}
     _unbatched = ("fixed",)
 
     @classmethod
     def build(
-        cls, corr: list[RayCorrespondences], z_ref: torch.Tensor | float, pca_min_valid: int = 9
+        cls,
+        corr: list[RayCorrespondences],
+        z_ref: torch.Tensor | float,
+        pca_min_valid: int = 9,
+        full_shape: tuple[int, int] | None = None,
     ) -> PNCLevel:
-        """The level of views ``corr`` (one image size); ``z_ref`` the object's depth (metres)."""
+        """The level of views ``corr`` (one image size); ``z_ref`` the object's depth (metres);
+        ``full_shape`` the uncropped grid size of this level (see the attribute)."""
         rays, centers, fp = [], [], []
         for c in corr:
             cam = c.camera
@@ -374,7 +407,7 @@ class PNCLevel(TensorDataclass):
         fpt = torch.stack(fp) * z_ref
         return cls(
             list(corr), torch.stack(rays), torch.stack(centers), fpt,
-            t_cache=[None] * len(corr), pca_min_valid=pca_min_valid,
+            t_cache=[None] * len(corr), pca_min_valid=pca_min_valid, full_shape=full_shape,
         )  # fmt: skip
 
     def reset_cache(self) -> None:
@@ -569,7 +602,7 @@ def coupled_energy(
     # the term count stays a tensor (no host synchronisation inside the energy)
     n = terms.ok_front.sum() + terms.ok_back.sum()
     e_pnc = e_sum / (max(level.n_fixed, 1) if level.fixed is not None else n.clamp_min(1))
-    e_so = smoothness(depths, level.footprint, smooth_order).sum()
+    e_so = smoothness(depths, level.footprint, smooth_order, level.full_shape).sum()
     terms.E_pnc = e_pnc.detach()
     terms.E_so = e_so.detach()
     terms.n_terms = n
@@ -803,9 +836,9 @@ def _run_level(
         groups.append({"params": [prob.ior_raw], "lr": cfg.lr_ior})
     stages = [
         Stage("adam", n_adam, lr_decay=cfg.lr_decay),
-        # one evaluation per step, as the L-BFGS polish has always run (torch's default for
-        # max_iter=1); docs/surface.md reports what it reaches
-        Stage("lbfgs", n_lbfgs, lr=1.0, history_size=cfg.lbfgs_history, max_eval=1),
+        # the driver's line-search budget (Stage.max_eval): with torch's default for one
+        # iteration per step (one evaluation) the strong Wolfe search never left the start
+        Stage("lbfgs", n_lbfgs, lr=1.0, history_size=cfg.lbfgs_history),
     ]
 
     def on_step(r: StepRecord) -> None:
@@ -858,9 +891,21 @@ def _ior_step(
     """One parabola step of the IOR profile: the energies at ``ior - h`` and ``ior + h`` (depths
     re-fitted for ``inner`` iterations from ``D_best``) with ``E_best`` at ``ior``, the vertex
     re-fitted too; returns the lowest ``(energy, depths, ior)`` of the four."""
-    cn = [max(1.05, ior - h), ior, ior + h]
+    lo, hi = (float(x) for x in cfg.ior_range)
+    cn = [max(lo, ior - h), ior, min(hi, ior + h)]
+    if cn[0] == ior or cn[2] == ior:  # at a bound: the step goes the other way
+        cn = [ior - h, ior, ior] if cn[2] == ior else [ior, ior, ior + h]
+        cn = [min(max(c, lo), hi) for c in cn]
+        cn = sorted({*cn})
+        while len(cn) < 3:
+            cn.append(cn[-1])
     res = [_inner_solve(D_best, n_, radius, lv, cfg, inner) for n_ in (cn[0], cn[2])]
-    n_star = _parabola_min(cn, [res[0][0], E_best, res[1][0]], max(1.05, ior - 2 * h), ior + 2 * h)
+    if len({*cn}) < 3:  # two distinct points only: keep the lower
+        pool = [(E_best, D_best, ior), (res[0][0], res[0][1], cn[0]), (res[1][0], res[1][1], cn[2])]
+        return min(pool, key=lambda t: t[0])
+    n_star = _parabola_min(
+        cn, [res[0][0], E_best, res[1][0]], max(lo, ior - 2 * h), min(hi, ior + 2 * h)
+    )
     E_new, D_new = _inner_solve(D_best, n_star, radius, lv, cfg, inner)
     pool = [
         (E_new, D_new, n_star),
@@ -967,6 +1012,42 @@ def _start_depths(
     return D_full, float(radius)
 
 
+def crop_boxes(
+    views: list[RayCorrespondences], strides: Sequence[int], window: int = 3
+) -> list[tuple[int, int, int, int]]:
+    """Per view ``(y0, y1, x0, x1)``: the bounding box of the silhouette (``object_mask``)
+    grown by a margin of ``(window // 2 + 2)`` coarsest pixels, its start aligned to every
+    stride (so that a crop's subsampled grid is a window of the whole image's)."""
+    a = 1
+    for st in strides:
+        a = math.lcm(a, int(st))
+    m = (window // 2 + 2) * max(int(st) for st in strides)
+    out = []
+    for v in views:
+        H, W = v.shape
+        ys, xs = torch.nonzero(v.object_mask, as_tuple=True)
+        if ys.numel() == 0:
+            out.append((0, H, 0, W))
+            continue
+        y0, y1 = max(int(ys.min()) - m, 0), min(int(ys.max()) + 1 + m, H)
+        x0, x1 = max(int(xs.min()) - m, 0), min(int(xs.max()) + 1 + m, W)
+        out.append(((y0 // a) * a, y1, (x0 // a) * a, x1))
+    return out
+
+
+def _fit_box(
+    b: tuple[int, int, int, int], hh: int, ww: int, H: int, W: int, a: int
+) -> tuple[int, int, int, int]:
+    """Box ``b`` grown to ``hh x ww`` (at its end, or at its start where the image ends; the
+    start stays a multiple of ``a``)."""
+    y0, _, x0, _ = b
+    if y0 + hh > H:
+        y0 = max(((H - hh) // a) * a, 0)
+    if x0 + ww > W:
+        x0 = max(((W - ww) // a) * a, 0)
+    return (y0, min(y0 + hh, H), x0, min(x0 + ww, W))
+
+
 def _level_views(views: list[RayCorrespondences], stride: int) -> list[RayCorrespondences]:
     corr = [v.subsample(stride) for v in views]
     for k, c in enumerate(corr):
@@ -1069,30 +1150,60 @@ def reconstruct(
     cfg.check()
     t_start = time.perf_counter()
     views = _prepare_views(views, cfg)
-    D_prev, radius = _start_depths(views, cfg, init_depths)
-    z_ref = D_prev.detach().median()
-    ior_raw = _raw(cfg.ior_init, D_prev)
+    D_start, radius = _start_depths(views, cfg, init_depths)
+    z_ref = D_start.detach().median()
+    ior_raw = _raw(cfg.ior_init, D_start)
     history: list[dict] = []
-    cam_prev = [v.camera for v in views]
+    H, W = views[0].shape
+    boxes = crop_boxes(views, cfg.strides, cfg.window) if cfg.crop else [(0, H, 0, W)] * 2
+    if boxes[0][1] - boxes[0][0] != boxes[1][1] - boxes[1][0] or (
+        boxes[0][3] - boxes[0][2] != boxes[1][3] - boxes[1][2]
+    ):
+        # the two maps are stacked: one crop size for both (the larger box, kept in the image)
+        hh = max(b[1] - b[0] for b in boxes)
+        ww = max(b[3] - b[2] for b in boxes)
+        a = math.lcm(*(int(st) for st in cfg.strides))
+        hh, ww = min(-(-hh // a) * a, H), min(-(-ww // a) * a, W)
+        boxes = [_fit_box(b, hh, ww, H, W, a) for b in boxes]
+    work = [v.crop(*b) for v, b in zip(views, boxes, strict=True)]
+    D_prev = torch.stack([D_start[k, b[0] : b[1], b[2] : b[3]] for k, b in enumerate(boxes)])
+    cam_prev = [v.camera for v in work]
     for li, stride in enumerate(cfg.strides):
-        corr = _level_views(views, stride)
-        lv = PNCLevel.build(corr, z_ref, cfg.pca_min_valid)
+        corr = _level_views(work, stride)
+        full = None if not cfg.crop else (-(-H // stride), -(-W // stride))
+        lv = PNCLevel.build(corr, z_ref, cfg.pca_min_valid, full)
         cams = [c.camera for c in corr]
         D0 = torch.stack([_resample_depth(D_prev[k], cam_prev[k], cams[k]) for k in (0, 1)])
         if li == 0:
             _check_calibration(D0, 1.0 + torch.exp(ior_raw), lv)
         D_prev, ior_raw = _solve_level(li, D0, ior_raw, radius, lv, cfg, history, progress)
         cam_prev = cams
-    # final evaluation at full resolution
+    # final evaluation at full resolution, on the whole image
     lv = PNCLevel.build(views, z_ref, cfg.pca_min_valid)
-    D_fin = torch.stack([_resample_depth(D_prev[k], cam_prev[k], views[k].camera) for k in (0, 1)])
+    D_fin = D_start.detach().clone()
+    for k, b in enumerate(boxes):
+        D_fin[k, b[0] : b[1], b[2] : b[3]] = _resample_depth(D_prev[k], cam_prev[k], work[k].camera)
     with torch.no_grad():
         ior = 1.0 + torch.exp(ior_raw)
         E, terms = coupled_energy(
             D_fin, ior, lv, cfg.smooth_weight, cfg.smooth_order, cfg.window, cfg.newton_iters
         )
+    _check_ior_bounds(float(ior), cfg)
     elapsed = time.perf_counter() - t_start
     return SurfaceResult.from_terms(views, D_fin, ior, terms, history, cfg, elapsed, float(E))
+
+
+def _check_ior_bounds(ior: float, cfg: PNCConfig) -> None:
+    """Refuse an estimated index that ended on a bound of ``cfg.ior_range``."""
+    if not cfg.estimate_ior:
+        return
+    lo, hi = (float(x) for x in cfg.ior_range)
+    for b in (lo, hi):
+        if abs(ior - b) <= 1e-6 * b:
+            raise CalibrationError(
+                f"ior: the optimum sits on the bound {b:g} of ior_range ({lo:g}, {hi:g}): the "
+                f"range excludes the solution (widen ior_range, or check the calibration)"
+            )
 
 
 def reconstruct_pairs(
