@@ -265,3 +265,17 @@ class TestCliFromMattes:
         assert float(dist.median()) < 1e-3
         assert float(dist.quantile(0.9)) < 1.5e-3
         assert abs(r.ior - 1.5) < 0.03
+        # the same mattes as a list of pairs (the only pair of this capture): the same result
+        out2 = tmp_path / "pairs"
+        rc = main(
+            ["surface", *mattes, "--capture", str(cap), "--out", str(out2), "--config", str(cfg),
+             "--pairs", "all", *q]
+        )  # fmt: skip
+        assert rc == 0
+        lines = capsys.readouterr().out.strip().splitlines()
+        assert lines[-1].startswith("surface: 1 pair(s)")
+        listing = json.loads((out2 / "pairs.json").read_text())["pairs"]
+        assert [(p["front"], p["back"]) for p in listing] == [(0, 1)]
+        r2 = SurfaceResult.load(out2 / listing[0]["folder"])
+        assert torch.allclose(r2.depth, r.depth, atol=1e-9) and r2.ior == pytest.approx(r.ior)
+        assert json.loads((out2 / "settings.json").read_text())["settings"]["pairs"] == "all"

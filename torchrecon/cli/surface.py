@@ -8,8 +8,17 @@ Inputs, either
   ``capture.json`` gives the camera, the two monitor positions and the turntable;
   ``--views`` names the front and back views (default: the views the mattes record).
 
+- with ``--screen-points``: two screen-point files (``front.npz back.npz``, format
+  ``torchrecon.ScreenPoints``: per view the monitor pixel each camera pixel sees at both monitor
+  positions, the monitor poses and the camera), checked for the usual convention slips on the
+  pixels that see the monitor directly (``--no-convention-check`` to skip); or
+- with ``--pairs``: the mattes of any number of turntable views (two per view, one per
+  monitor position, each recording its view as ``torchrecon matte`` writes it) and
+  ``--capture``; every front/back pair named is solved in one call of ``reconstruct_pairs``.
+
 Writes ``surface.npz``, ``summary.json``, ``front.ply``, ``back.ply``, ``points.ply`` and
-``settings.json`` (the resolved settings) into ``--out``.
+``settings.json`` (the resolved settings) into ``--out``; with ``--pairs`` one such folder per
+pair (``pair_FRONT_BACK``, view indices) and ``pairs.json`` listing them.
 """
 
 from __future__ import annotations
@@ -17,12 +26,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import torch
 
 from torchrecon.cli._args import (
+    VIEW_TOLERANCE_DEG,
     VIEWS_HELP,
     ViewSelection,
     add_overrides_option,
@@ -41,6 +51,101 @@ from torchrecon.config import (
 from torchrecon.errors import FormatError, ShapeError
 
 DEFAULT_VIEWS = "0deg,180deg"
+PAIRS_HELP = (
+    "front/back view pairs 'FRONT:BACK[,FRONT:BACK...]', each side a view index or an angle "
+    "in degrees (e.g. '0:180deg,90deg:270deg' or '0:2'; a bare front before a back in degrees "
+    "is in degrees too), or 'all' (every view with mattes whose "
+    "view turned by 180 degrees has mattes too, fronts below 180 degrees)"
+)
+
+
+@dataclass(frozen=True)
+class PairSelection:
+    """The ``--pairs`` text: ``pairs`` of two :class:`ViewSelection` items each, or all."""
+
+    pairs: tuple[tuple[ViewSelection, ViewSelection], ...] | None
+    text: str
+
+    def resolve(
+        self, angles: list[float], with_mattes: set[int], where: str
+    ) -> list[tuple[int, int]]:
+        """View index pairs into ``angles`` (radians); every back is checked to be its front
+        turned by pi (within the views' tolerance) and both to have mattes."""
+        if self.pairs is None:
+            out = []
+            for f in sorted(with_mattes):
+                if not 0 <= _wrap(math.degrees(angles[f])) < 180.0 - VIEW_TOLERANCE_DEG:
+                    continue
+                for b in sorted(with_mattes):
+                    if (
+                        abs(_wrap(math.degrees(angles[b] - angles[f]) - 180.0))
+                        <= VIEW_TOLERANCE_DEG
+                    ):
+                        out.append((f, b))
+                        break
+            if not out:
+                raise FormatError(
+                    f"surface --pairs all: {where} has no two views with mattes turned by 180 "
+                    f"degrees (views with mattes: {sorted(with_mattes)})"
+                )
+            return out
+        out = []
+        for fs, bs in self.pairs:
+            (f,) = fs.resolve(angles, where)
+            (b,) = bs.resolve(angles, where)
+            turn = _wrap(math.degrees(angles[b] - angles[f]))
+            if abs(_wrap(turn - 180.0)) > VIEW_TOLERANCE_DEG:
+                raise FormatError(
+                    f"surface --pairs {fs.text}:{bs.text}: expected the back view turned by 180 "
+                    f"degrees from the front, found {turn:.4g} degrees (views {f} and {b})"
+                )
+            for v in (f, b):
+                if v not in with_mattes:
+                    raise FormatError(
+                        f"surface --pairs {fs.text}:{bs.text}: no mattes of view {v} among the "
+                        f"inputs (views with mattes: {sorted(with_mattes)})"
+                    )
+            out.append((f, b))
+        return out
+
+
+def _wrap(d: float) -> float:
+    """Degrees wrapped to (-180, 180]."""
+    w = math.fmod(d, 360.0)
+    if w > 180.0:
+        w -= 360.0
+    elif w <= -180.0:
+        w += 360.0
+    return w
+
+
+def parse_pairs(text: str) -> PairSelection:
+    """``--pairs`` text -> :class:`PairSelection` (an argparse error naming the item)."""
+    if text.strip() == "all":
+        return PairSelection(None, "all")
+    pairs = []
+    for raw in text.split(","):
+        item = raw.strip()
+        if not item:
+            continue
+        sides = item.split(":")
+        if len(sides) == 2 and sides[1].endswith("deg") and not sides[0].endswith("deg"):
+            try:  # '0:180deg': a degree suffix on the back names both sides in degrees
+                float(sides[0])
+                sides[0] = sides[0] + "deg"
+            except ValueError:
+                pass
+        if len(sides) != 2 or not all(sides):
+            raise argparse.ArgumentTypeError(
+                f"expected FRONT:BACK pairs or 'all', found {item!r} in {text!r}"
+            )
+        fs, bs = parse_views(sides[0]), parse_views(sides[1])
+        if fs.is_all or bs.is_all or len(fs.items) != 1 or len(bs.items) != 1:
+            raise argparse.ArgumentTypeError(f"expected one view on each side, found {item!r}")
+        pairs.append((fs, bs))
+    if not pairs:
+        raise argparse.ArgumentTypeError(f"expected at least one pair, found {text!r}")
+    return PairSelection(tuple(pairs), text)
 
 
 def register(subparsers) -> None:
@@ -60,6 +165,20 @@ def register(subparsers) -> None:
         metavar="VIEWS",
         help=f"the front and back views of the four mattes, two of: {VIEWS_HELP}; default the "
         f"views the mattes record, else {DEFAULT_VIEWS}",
+    )
+    p.add_argument(
+        "--pairs", type=parse_pairs, default=None, metavar="PAIRS", help=PAIRS_HELP + " (mattes)"
+    )
+    p.add_argument(
+        "--screen-points",
+        action="store_true",
+        help="the two inputs are screen-point files (front, back), format torchrecon.ScreenPoints",
+    )
+    p.add_argument(
+        "--no-convention-check",
+        action="store_true",
+        help="with --screen-points: do not refuse screen points whose direct views fit a "
+        "half-pixel shift or a row/column swap better",
     )
     p.add_argument("--camera", type=int, default=0, help="camera index in the capture (mattes)")
     p.add_argument("--config", help="YAML/JSON file of PNCConfig fields")
@@ -118,6 +237,23 @@ def _views_from_inputs(args, dtype):
     from torchrecon.surface.correspondences import RayCorrespondences
 
     ins = [Path(x) for x in args.inputs]
+    if args.screen_points:
+        from torchrecon.surface.screen_points import load_screen_points
+
+        if len(ins) != 2:
+            raise FormatError(
+                f"surface --screen-points: expected two screen-point files (front, back), found "
+                f"{len(ins)} inputs"
+            )
+        out = []
+        for p in ins:
+            corr, chk = load_screen_points(p, dtype=dtype, check=not args.no_convention_check)
+            print(
+                f"surface: {p.name}: screen-point convention {chk.slip!r} (direct views "
+                f"{1e3 * chk.distance_given_m:.3g} mm from their rays as given, {chk.n_direct} px)"
+            )
+            out.append(corr)
+        return out
     if len(ins) == 1 and ins[0].is_dir():
         ins = [ins[0] / "front.npz", ins[0] / "back.npz"]
     if len(ins) == 2:
@@ -164,18 +300,111 @@ def _views_from_mattes(ins, capture_dir, args, dtype):
     return correspondences_from_capture(man, by_view, idx, camera=args.camera, dtype=dtype)
 
 
+def _pairs_from_mattes(args, dtype):
+    """``(pairs, views)``: the view index pairs ``--pairs`` names and, per pair, its
+    ``[front, back]`` correspondences, from mattes that record their view."""
+    from torchrecon.capture.format import CaptureManifest, view_angles
+    from torchrecon.matting.matte import Matte
+    from torchrecon.surface.from_capture import correspondences_from_capture
+
+    if not args.capture:
+        raise FormatError("surface --pairs: expected --capture CAPTURE (the calibration)")
+    if args.views is not None:
+        raise FormatError("surface: --views names the two views of four mattes; use --pairs only")
+    capture_dir = Path(args.capture)
+    man = CaptureManifest.load(capture_dir)
+    angles = view_angles(man.frames) or [0.0]
+    deg = [math.degrees(a) for a in angles]
+    by_view = {}
+    for path in args.inputs:
+        m = Matte.load(path)
+        rec = m.meta.get("view") or {}
+        a, pos = rec.get("turntable_angle"), rec.get("monitor_position")
+        if a is None or pos is None:
+            raise FormatError(
+                f"{path}: expected a matte that records its view (turntable_angle, "
+                f"monitor_position, as torchrecon matte writes them) for --pairs, found none"
+            )
+        dist = [abs(_wrap(d - math.degrees(float(a)))) for d in deg]
+        v = min(range(len(deg)), key=dist.__getitem__)
+        if dist[v] > VIEW_TOLERANCE_DEG:
+            raise FormatError(
+                f"{path}: the matte's view at {math.degrees(float(a)):.4g}deg is not a view of "
+                f"capture {capture_dir}"
+            )
+        if (v, int(pos)) in by_view:
+            raise FormatError(f"{path}: a second matte of view {v} at monitor position {pos}")
+        by_view[(v, int(pos))] = m
+    complete = {v for v, p in by_view if p == 0 and (v, 1) in by_view}
+    pairs = args.pairs.resolve(angles, complete, f"capture {capture_dir}")
+    need = sorted({v for pr in pairs for v in pr})
+    corr = correspondences_from_capture(
+        man, {k: by_view[k] for k in by_view if k[0] in need and k[1] in (0, 1)}, need,
+        camera=args.camera, dtype=dtype,
+    )  # fmt: skip
+    at = dict(zip(need, corr, strict=True))
+    return pairs, [[at[f], at[b]] for f, b in pairs]
+
+
+def _run_pairs(args, cfg, dtype) -> int:
+    """``--pairs``: every pair in one :func:`reconstruct_pairs` call, one folder each."""
+    from tqdm import tqdm
+
+    from torchrecon.fileio import atomic_write_json
+    from torchrecon.surface.pnc import reconstruct_pairs
+
+    out = Path(args.out)
+    if (out / "pairs.json").exists() and not args.overwrite:
+        raise FileExistsError(f"{out / 'pairs.json'} exists (use --overwrite to replace it)")
+    pairs, views = _pairs_from_mattes(args, dtype)
+    total = len(pairs) * (sum(cfg.iters) + sum(cfg.lbfgs_iters or ()))
+    bar = tqdm(total=total, desc="surface", unit="it", disable=args.quiet, leave=False)
+
+    def progress(rec: dict) -> None:
+        bar.update(1)
+        bar.set_postfix(pair=rec["pair"], E=f"{rec['energy']:.3g}", ior=f"{rec['ior']:.4f}")
+
+    try:
+        results = reconstruct_pairs(views, cfg, progress=progress)
+    finally:
+        bar.close()
+    listing = []
+    for (f, b), res in zip(pairs, results, strict=True):
+        name = f"pair_{f}_{b}"
+        res.save(out / name)
+        s = res.summary()
+        listing.append(
+            {"front": f, "back": b, "folder": name, "ior": s["ior"], "energy": s["energy"],
+             "coverage": s["coverage"], "elapsed_s": s["elapsed_s"]}
+        )  # fmt: skip
+        cov = "/".join("-" if c is None else f"{100 * c:.0f}%" for c in s["coverage"])
+        print(f"surface: pair {f}:{b}: ior {s['ior']:.4f}, coverage {cov} -> {out / name}")
+    write_resolved_settings(
+        out,
+        "surface",
+        {"inputs": args.inputs, "capture": args.capture, "pairs": args.pairs.text,
+         "camera": args.camera, "dtype": args.dtype, "config": cfg},
+    )  # fmt: skip
+    atomic_write_json(out / "pairs.json", {"format": "torchrecon.surface_pairs", "pairs": listing})
+    t = sum(r.elapsed_s for r in results)
+    print(f"surface: {len(pairs)} pair(s), {t:.1f} s ({t / len(pairs):.1f} s per pair) -> {out}")
+    return 0
+
+
 def run(args) -> int:
     from tqdm import tqdm
 
     from torchrecon.surface.pnc import reconstruct
 
     out = Path(args.out)
-    if (out / "surface.npz").exists() and not args.overwrite:
-        raise FileExistsError(f"{out / 'surface.npz'} exists (use --overwrite to replace it)")
     if args.threads:
         torch.set_num_threads(args.threads)
     dtype = getattr(torch, args.dtype)
     cfg = _load_config(args)
+    if args.pairs is not None:
+        return _run_pairs(args, cfg, dtype)
+    if (out / "surface.npz").exists() and not args.overwrite:
+        raise FileExistsError(f"{out / 'surface.npz'} exists (use --overwrite to replace it)")
     views = _views_from_inputs(args, dtype)
     for k, v in enumerate(views):
         if v.n_valid == 0:
@@ -195,7 +424,7 @@ def run(args) -> int:
     write_resolved_settings(
         out,
         "surface",
-        {"inputs": args.inputs, "capture": args.capture,
+        {"inputs": args.inputs, "capture": args.capture, "screen_points": args.screen_points,
          "views": None if args.views is None else args.views.text,
          "camera": args.camera, "dtype": args.dtype, "config": cfg},
     )  # fmt: skip
@@ -208,7 +437,8 @@ def run(args) -> int:
             masked[k] = masked.get(k, 0) + int(c.get(k, 0))
     print(
         f"surface: ior {s['ior']:.4f}, energy {s['energy']:.3g}, solved {solved} of {valid_in} "
-        f"valid px, masked {json.dumps(masked)}, {s['elapsed_s']:.1f} s -> {out}"
+        f"valid px, masked {json.dumps(masked)}, denoise window {cfg.denoise_window or 'off'}, "
+        f"{s['elapsed_s']:.1f} s -> {out}"
     )
     if args.report:
         from torchrecon.report.commands import write_surface_report

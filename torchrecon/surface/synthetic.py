@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import torch
 
@@ -356,7 +356,32 @@ def trace_view(
     )
 
 
+def with_direct_views(view: SyntheticView, rig: SyntheticRig) -> SyntheticView:
+    """The view with screen points also where the camera sees the monitor directly (pixel rays
+    that miss the object, continued straight to each monitor position), as a real capture's
+    mattes have them: ``valid`` then covers those pixels too (``object_mask`` is unchanged)."""
+    o, d = view.camera.pixel_rays()
+    o, d = o.reshape(-1, 3), d.reshape(-1, 3)
+    H, W = view.camera.height, view.camera.width
+    bg = ~view.object_mask.reshape(-1)
+    sps, on = [], bg.clone()
+    for T, sp in zip(view.monitor_poses, view.screen_points, strict=True):
+        n = T[:3, 2].to(o)
+        den = (d * n).sum(-1)
+        t = ((T[:3, 3].to(o) - o) * n).sum(-1) / torch.where(
+            den.abs() > 1e-12, den, torch.ones_like(den)
+        )
+        rc = rig.monitor_to_pixel(o + t[:, None] * d, T)
+        on = on & (den > 1e-12) & (rc[:, 0] >= -0.5) & (rc[:, 0] <= rig.n_rows - 0.5)
+        on = on & (rc[:, 1] >= -0.5) & (rc[:, 1] <= rig.n_cols - 0.5)
+        sps.append((rc, sp.reshape(-1, 2)))
+    out = [torch.where(on[:, None], rc, sp).reshape(H, W, 2) for rc, sp in sps]
+    valid = view.valid | on.reshape(H, W)
+    return replace(view, screen_points=out, valid=valid)
+
+
 __all__ = [
+    "with_direct_views",
     "ImplicitShape",
     "sphere",
     "ellipsoid",
