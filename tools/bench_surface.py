@@ -104,9 +104,9 @@ def run_case(shape_name: str, kind: str, size: int, cfg: PNCConfig, seed: int, o
         # nothing to denoise in exact correspondences (the fit's truncation error would be the
         # only change, docs/surface.md); measured and noisy input keep the default
         cfg = dataclasses.replace(cfg, denoise_window=0)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = reconstruct(views, cfg)
-    t_rec = time.perf_counter() - t0
+    t_rec, c_rec = time.perf_counter() - t0, time.process_time() - c0
     depth_true = torch.stack([g.depth for g in gts]).float()
     n_true = torch.stack([g.front_normal for g in gts]).float()
     v_true = torch.stack([g.valid for g in gts])
@@ -122,7 +122,7 @@ def run_case(shape_name: str, kind: str, size: int, cfg: PNCConfig, seed: int, o
     )
     met.update(
         shape=shape_name, input=kind, size=size, diameter_m=shape.diameter, ior=res.ior,
-        time_s=t_rec, trace_s=t_trace, energy=res.energy, counts=res.counts,
+        time_s=t_rec, cpu_s=c_rec, trace_s=t_trace, energy=res.energy, counts=res.counts,
         coverage=min((c for c in res.coverage() if c is not None), default=math.nan),
     )  # fmt: skip
     _error_maps(out / f"errors_{shape_name}_{kind}.png", res, gts, f"{shape_name}, {kind} input")
@@ -240,6 +240,8 @@ def main(argv=None) -> int:
             rows.append((f"{shape}/{kind} back_point_rmse_rel", r["back_point_rmse_rel"], "-"))
             rows.append((f"{shape}/{kind} coverage (worse view)", r["coverage"], "-"))
             rows.append((f"{shape}/{kind} time_s", r["time_s"], f"<= {TIME_TARGET_S}"))
+            if "cpu_s" in r:
+                rows.append((f"{shape}/{kind} cpu_s (all threads)", r["cpu_s"], "-"))
             print(
                 f"done {shape}/{kind}: {json.dumps({k: r[k] for k in ('depth_rmse_rel', 'aad_pca_deg', 'aad_snell_deg', 'ior', 'time_s')})}",
                 flush=True,

@@ -118,7 +118,47 @@ def blob(center=(0.0, 0.0, 0.0), radius: float = 0.045) -> ImplicitShape:
     return ImplicitShape("blob", f, c, rmax, diam)
 
 
-SHAPES = {"sphere": sphere, "ellipsoid": ellipsoid, "blob": blob}
+def dented(
+    center=(0.0, 0.0, 0.0),
+    radius: float = 0.05,
+    dent_radius: float = 0.04,
+    dent_depth: float = 0.015,
+) -> ImplicitShape:
+    """A ball with a spherical dent on its far side at turntable angle 0 (``+y``, away from the
+    camera): the surface the back view sees first is concave. The dent is the ball minus a
+    sphere of ``dent_radius`` whose surface reaches ``dent_depth`` into the ball on its axis (a
+    sharp crease where the two meet)."""
+    c = torch.as_tensor(center, dtype=torch.float64)
+    cd = c + torch.tensor([0.0, radius - dent_depth + dent_radius, 0.0], dtype=torch.float64)
+
+    def f(x: torch.Tensor) -> torch.Tensor:
+        return torch.maximum(
+            (x - c.to(x)).norm(dim=-1) - radius, dent_radius - (x - cd.to(x)).norm(dim=-1)
+        )
+
+    return ImplicitShape("dented", f, c, radius * 1.001, 2.0 * radius)
+
+
+def lens(
+    center=(0.0, 0.0, 0.0), aperture: float = 0.045, half_thickness: float = 0.008
+) -> ImplicitShape:
+    """A thin biconvex lens (the intersection of two equal spheres), its axis along ``y`` (the
+    camera's view axis at turntable angle 0): ``aperture`` the rim radius, ``half_thickness``
+    half of the centre thickness. Two refractions at their most fragile: short inner segments,
+    a sharp rim."""
+    c = torch.as_tensor(center, dtype=torch.float64)
+    a, h = aperture, half_thickness
+    R = (a * a + h * h) / (2.0 * h)
+    off = torch.tensor([0.0, R - h, 0.0], dtype=torch.float64)
+    c1, c2 = c + off, c - off
+
+    def f(x: torch.Tensor) -> torch.Tensor:
+        return torch.maximum((x - c1.to(x)).norm(dim=-1) - R, (x - c2.to(x)).norm(dim=-1) - R)
+
+    return ImplicitShape("lens", f, c, a * 1.001, 2.0 * a)
+
+
+SHAPES = {"sphere": sphere, "ellipsoid": ellipsoid, "blob": blob, "dented": dented, "lens": lens}
 
 
 # ----------------------------------------------------------------------------- rig
@@ -386,6 +426,8 @@ __all__ = [
     "sphere",
     "ellipsoid",
     "blob",
+    "dented",
+    "lens",
     "SHAPES",
     "SyntheticRig",
     "SyntheticView",
