@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import torch
 
@@ -118,7 +118,47 @@ def blob(center=(0.0, 0.0, 0.0), radius: float = 0.045) -> ImplicitShape:
     return ImplicitShape("blob", f, c, rmax, diam)
 
 
-SHAPES = {"sphere": sphere, "ellipsoid": ellipsoid, "blob": blob}
+def dented(
+    center=(0.0, 0.0, 0.0),
+    radius: float = 0.05,
+    dent_radius: float = 0.04,
+    dent_depth: float = 0.015,
+) -> ImplicitShape:
+    """A ball with a spherical dent on its far side at turntable angle 0 (``+y``, away from the
+    camera): the surface the back view sees first is concave. The dent is the ball minus a
+    sphere of ``dent_radius`` whose surface reaches ``dent_depth`` into the ball on its axis (a
+    sharp crease where the two meet)."""
+    c = torch.as_tensor(center, dtype=torch.float64)
+    cd = c + torch.tensor([0.0, radius - dent_depth + dent_radius, 0.0], dtype=torch.float64)
+
+    def f(x: torch.Tensor) -> torch.Tensor:
+        return torch.maximum(
+            (x - c.to(x)).norm(dim=-1) - radius, dent_radius - (x - cd.to(x)).norm(dim=-1)
+        )
+
+    return ImplicitShape("dented", f, c, radius * 1.001, 2.0 * radius)
+
+
+def lens(
+    center=(0.0, 0.0, 0.0), aperture: float = 0.045, half_thickness: float = 0.008
+) -> ImplicitShape:
+    """A thin biconvex lens (the intersection of two equal spheres), its axis along ``y`` (the
+    camera's view axis at turntable angle 0): ``aperture`` the rim radius, ``half_thickness``
+    half of the centre thickness. Two refractions at their most fragile: short inner segments,
+    a sharp rim."""
+    c = torch.as_tensor(center, dtype=torch.float64)
+    a, h = aperture, half_thickness
+    R = (a * a + h * h) / (2.0 * h)
+    off = torch.tensor([0.0, R - h, 0.0], dtype=torch.float64)
+    c1, c2 = c + off, c - off
+
+    def f(x: torch.Tensor) -> torch.Tensor:
+        return torch.maximum((x - c1.to(x)).norm(dim=-1) - R, (x - c2.to(x)).norm(dim=-1) - R)
+
+    return ImplicitShape("lens", f, c, a * 1.001, 2.0 * a)
+
+
+SHAPES = {"sphere": sphere, "ellipsoid": ellipsoid, "blob": blob, "dented": dented, "lens": lens}
 
 
 # ----------------------------------------------------------------------------- rig
@@ -356,11 +396,38 @@ def trace_view(
     )
 
 
+def with_direct_views(view: SyntheticView, rig: SyntheticRig) -> SyntheticView:
+    """The view with screen points also where the camera sees the monitor directly (pixel rays
+    that miss the object, continued straight to each monitor position), as a real capture's
+    mattes have them: ``valid`` then covers those pixels too (``object_mask`` is unchanged)."""
+    o, d = view.camera.pixel_rays()
+    o, d = o.reshape(-1, 3), d.reshape(-1, 3)
+    H, W = view.camera.height, view.camera.width
+    bg = ~view.object_mask.reshape(-1)
+    sps, on = [], bg.clone()
+    for T, sp in zip(view.monitor_poses, view.screen_points, strict=True):
+        n = T[:3, 2].to(o)
+        den = (d * n).sum(-1)
+        t = ((T[:3, 3].to(o) - o) * n).sum(-1) / torch.where(
+            den.abs() > 1e-12, den, torch.ones_like(den)
+        )
+        rc = rig.monitor_to_pixel(o + t[:, None] * d, T)
+        on = on & (den > 1e-12) & (rc[:, 0] >= -0.5) & (rc[:, 0] <= rig.n_rows - 0.5)
+        on = on & (rc[:, 1] >= -0.5) & (rc[:, 1] <= rig.n_cols - 0.5)
+        sps.append((rc, sp.reshape(-1, 2)))
+    out = [torch.where(on[:, None], rc, sp).reshape(H, W, 2) for rc, sp in sps]
+    valid = view.valid | on.reshape(H, W)
+    return replace(view, screen_points=out, valid=valid)
+
+
 __all__ = [
+    "with_direct_views",
     "ImplicitShape",
     "sphere",
     "ellipsoid",
     "blob",
+    "dented",
+    "lens",
     "SHAPES",
     "SyntheticRig",
     "SyntheticView",
