@@ -16,6 +16,7 @@ from torchrecon.surface.pnc import (
     PNCConfig,
     coupled_energy,
     initial_depths,
+    progress_steps,
     reconstruct,
     reconstruct_pairs,
     single_view_energy,
@@ -71,7 +72,25 @@ class TestReconstruct:
         cfg = PNCConfig(strides=(1,), iters=(3,), search_rounds=0)
         res = reconstruct([v.to(dtype=torch.float32) for v in views], cfg, progress=seen.append)
         assert res.depth.dtype == torch.float32
-        assert len(seen) == 3 and {"energy", "ior", "level"} <= set(seen[0])
+        assert {"energy", "ior", "level"} <= set(seen[0])
+        assert len(seen) == progress_steps(cfg)
+        assert sum("phase" not in r for r in seen) == 3  # the level's iterations
+
+    def test_progress_reports_every_phase(self, sphere32):
+        """Every round of the coarse search and of the IOR refinement reports, not only the
+        levels' iterations: a bar driven by ``progress`` never sits still through a phase."""
+        _, _, _, views = sphere32
+        seen = []
+        cfg = PNCConfig(
+            strides=(2, 1), iters=(2, 2), search_rounds=2, search_inner=2, refine_rounds=2,
+            refine_inner=2,
+        )  # fmt: skip
+        reconstruct(views, cfg, progress=seen.append)
+        assert len(seen) == progress_steps(cfg)
+        phases = [r.get("phase", "descent") for r in seen]
+        assert phases[:2] == ["IOR search", "IOR search"]
+        assert phases.count("IOR refinement") == 2 * len(set(k % 2 for k in cfg.refine_levels))
+        assert [r["round"] for r in seen if r.get("phase") == "IOR search"] == [1, 2]
 
     def test_stop_when_the_energy_stops_falling(self, sphere32):
         """With ``stop_tol`` a level ends once its energy has stalled for ``stop_patience``

@@ -259,20 +259,9 @@ def stage_surface(args, out: Path, rep, rows: list[dict], kept: list[str]) -> No
     bar = _bar("mattes", 4, args.quiet, "matte")
     views, gts, n_images = _surface_inputs(p["size"], p["images"], 0, bar)
     bar.close()
-    total = sum(cfg.iters) + sum(cfg.lbfgs_iters or ())
-    bar = _bar("surface", total, args.quiet, "it")
+    from torchrecon.cli.surface import surface_progress
 
-    # the IOR search before the first iteration and the IOR refinement after the last report
-    # no iterations: the bar says which phase runs
-    bar.set_postfix_str("phase: IOR search at the coarsest level", refresh=True)
-
-    def progress(rec: dict) -> None:
-        bar.update(1)
-        if bar.n >= bar.total:
-            bar.set_postfix_str("phase: IOR refinement on the finest level", refresh=True)
-        else:
-            bar.set_postfix(E=f"{rec['energy']:.3g}", ior=f"{rec['ior']:.4f}", lvl=rec["level"])
-
+    bar, progress = surface_progress(cfg, 1, args.quiet)
     t0 = time.perf_counter()
     try:
         res = reconstruct(views, cfg, progress=progress)

@@ -346,9 +346,34 @@ def _pairs_from_mattes(args, dtype):
     return pairs, [[at[f], at[b]] for f, b in pairs]
 
 
+def surface_progress(cfg, n_pairs: int, quiet: bool):
+    """A progress bar over every phase of :func:`~torchrecon.surface.reconstruct` (the coarse
+    IOR search, the levels' iterations, the IOR refinements: each counts, and the bar says which
+    runs) for ``n_pairs`` pairs, and the callback that drives it."""
+    from tqdm import tqdm
+
+    from torchrecon.surface.pnc import progress_steps
+
+    total = n_pairs * progress_steps(cfg)
+    bar = tqdm(total=total, desc="surface", unit="step", disable=quiet, leave=False)
+    first = "IOR search at the coarsest level" if cfg.search_rounds > 0 else "level 0"
+    bar.set_postfix_str(first, refresh=True)
+
+    def progress(rec: dict) -> None:
+        bar.update(1)
+        phase = rec.get("phase")
+        where = f"pair {rec['pair']}, " if "pair" in rec else ""
+        if phase is None:
+            what = f"level {rec['level']} iteration"
+        else:
+            what = f"{phase} round {rec['round']}/{rec['rounds']}"
+        bar.set_postfix_str(f"{where}{what}, E {rec['energy']:.3g}, ior {rec['ior']:.4f}")
+
+    return bar, progress
+
+
 def _run_pairs(args, cfg, dtype) -> int:
     """``--pairs``: every pair in one :func:`reconstruct_pairs` call, one folder each."""
-    from tqdm import tqdm
 
     from torchrecon.fileio import atomic_write_json
     from torchrecon.surface.pnc import reconstruct_pairs
@@ -357,13 +382,7 @@ def _run_pairs(args, cfg, dtype) -> int:
     if (out / "pairs.json").exists() and not args.overwrite:
         raise FileExistsError(f"{out / 'pairs.json'} exists (use --overwrite to replace it)")
     pairs, views = _pairs_from_mattes(args, dtype)
-    total = len(pairs) * (sum(cfg.iters) + sum(cfg.lbfgs_iters or ()))
-    bar = tqdm(total=total, desc="surface", unit="it", disable=args.quiet, leave=False)
-
-    def progress(rec: dict) -> None:
-        bar.update(1)
-        bar.set_postfix(pair=rec["pair"], E=f"{rec['energy']:.3g}", ior=f"{rec['ior']:.4f}")
-
+    bar, progress = surface_progress(cfg, len(pairs), args.quiet)
     try:
         results = reconstruct_pairs(views, cfg, progress=progress)
     finally:
@@ -392,7 +411,6 @@ def _run_pairs(args, cfg, dtype) -> int:
 
 
 def run(args) -> int:
-    from tqdm import tqdm
 
     from torchrecon.surface.pnc import reconstruct
 
@@ -409,13 +427,7 @@ def run(args) -> int:
     for k, v in enumerate(views):
         if v.n_valid == 0:
             raise ShapeError(f"{args.inputs[min(k, len(args.inputs) - 1)]}: no valid pixels")
-    total = sum(cfg.iters) + sum(cfg.lbfgs_iters or ())
-    bar = tqdm(total=total, desc="surface", unit="it", disable=args.quiet, leave=False)
-
-    def progress(rec: dict) -> None:
-        bar.update(1)
-        bar.set_postfix(E=f"{rec['energy']:.3g}", ior=f"{rec['ior']:.4f}", lvl=rec["level"])
-
+    bar, progress = surface_progress(cfg, 1, args.quiet)
     try:
         res = reconstruct(views, cfg, progress=progress)
     finally:

@@ -916,6 +916,26 @@ def _ior_step(
     return min(pool, key=lambda t: t[0])
 
 
+def _phase_record(
+    phase: str, level: int, r: int, rounds: int, energy: torch.Tensor | float, ior: float
+) -> dict:
+    """The progress record of one round of a profile search (one host read per round)."""
+    return {"phase": phase, "level": level, "round": r + 1, "rounds": rounds,
+            "energy": float(energy), "ior": float(ior)}  # fmt: skip
+
+
+def progress_steps(cfg: PNCConfig) -> int:
+    """How many times :func:`reconstruct` calls ``progress`` for one pair with ``cfg``: every
+    iteration of every level, every round of the coarse search and of each IOR refinement."""
+    n_lv = len(cfg.strides)
+    steps = sum(cfg.iters) + sum(cfg.lbfgs_iters or ())
+    if cfg.search_rounds > 0:
+        steps += cfg.search_rounds
+    if cfg.estimate_ior and cfg.refine_rounds > 0:
+        steps += int(cfg.refine_rounds) * len({k % n_lv for k in cfg.refine_levels})
+    return steps
+
+
 def global_search(
     D: torch.Tensor,
     ior: float,
@@ -923,6 +943,7 @@ def global_search(
     lv: PNCLevel,
     cfg: PNCConfig,
     history: list[dict] | None = None,
+    progress: Callable[[dict], None] | None = None,
 ) -> tuple[torch.Tensor, float]:
     """Coordinate search over the two weakly determined global modes, the common depth offset
     (the object thicker or thinner) and the refractive index, each by a parabola through three
@@ -945,6 +966,8 @@ def global_search(
         E_best, D_best = min(pool, key=lambda t: t[0])
         if not cfg.estimate_ior or cfg.search_ior <= 0:
             step_d *= 0.5
+            if progress is not None:
+                progress(_phase_record("depth search", 0, r, cfg.search_rounds, E_best, ior))
             continue
         # refractive index
         E_best, D_best, ior = _ior_step(
@@ -952,6 +975,8 @@ def global_search(
         )
         if history is not None:
             history.append(_history_entry(-1, 0, "search", r, E_best, E_best, 0.0, ior, 0))
+        if progress is not None:
+            progress(_phase_record("IOR search", 0, r, cfg.search_rounds, E_best, ior))
         step_d, step_n = 0.5 * step_d, 0.5 * step_n
     return D_best, float(ior)
 
@@ -963,6 +988,8 @@ def refine_ior(
     lv: PNCLevel,
     cfg: PNCConfig,
     history: list[dict] | None = None,
+    progress: Callable[[dict], None] | None = None,
+    level: int = -1,
 ) -> tuple[torch.Tensor, float]:
     """Profile search of the IOR on a fine level, from converged depths ``D (2, H, W)``.
 
@@ -983,6 +1010,8 @@ def refine_ior(
         E_best, D_best, ior = _ior_step(E_best, D_best, ior, h, radius, lv, c, cfg.refine_inner)
         if history is not None:
             history.append(_history_entry(-2, 0, "refine_ior", r, E_best, E_best, 0.0, ior, 0))
+        if progress is not None:
+            progress(_phase_record("IOR refinement", level, r, int(cfg.refine_rounds), E_best, ior))
         h *= 0.5
     return D_best, float(ior)
 
@@ -1092,7 +1121,9 @@ def _solve_level(
     depths and the IOR parameter."""
     stride = cfg.strides[li]
     if li == 0 and cfg.search_rounds > 0:
-        D0, ior0 = global_search(D0, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history)
+        D0, ior0 = global_search(
+            D0, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history, progress
+        )
         ior_raw = _raw(ior0, D0)
     prob = _LevelProblem(D0, radius, lv, cfg, ior_raw)
     _run_level(prob, li, stride, cfg.iters[li], cfg.lbfgs_schedule[li], history, progress)
@@ -1107,7 +1138,7 @@ def _solve_level(
         and bool(torch.isfinite(D_new).all())
     ):
         D_new, ior_ref = refine_ior(
-            D_new, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history
+            D_new, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history, progress, li
         )
         ior_raw = _raw(ior_ref, D_new)
     with torch.no_grad():
