@@ -41,7 +41,7 @@ LAYERS: list[tuple[int, str, tuple[str, ...]]] = [
     (3, "capture", ("capture",)),
     (4, "rig", ("calib", "devices")),
     (5, "stages", ("matting", "surface", "fullmodel", "tof")),
-    (6, "learning and reports", ("data", "report")),
+    (6, "learning and reports", ("data", "prior", "report")),
     (7, "command line", ("cli", "__main__")),
 ]
 STAGE_LAYER = 5

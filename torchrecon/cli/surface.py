@@ -66,7 +66,12 @@ def register(subparsers) -> None:
     add_overrides_option(p, "PNCConfig", "smooth_weight=1e-4")
     p.add_argument("--ior-init", type=float, help="starting refractive index")
     p.add_argument("--fixed-ior", action="store_true", help="keep the IOR at --ior-init")
-    p.add_argument("--init", choices=("inflate", "slab"), help="initial surfaces")
+    p.add_argument(
+        "--init",
+        type=_init_choice,
+        metavar="{inflate,slab,prior:CHECKPOINT}",
+        help="initial surfaces: inflate, slab, or prior:CHECKPOINT (a train-prior checkpoint)",
+    )
     p.add_argument("--smooth", type=nonnegative_float, help="smoothness weight lambda")
     p.add_argument(
         "--denoise",
@@ -80,6 +85,13 @@ def register(subparsers) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--report", action="store_true", help="write report.html into --out")
     p.set_defaults(func=run)
+
+
+def _init_choice(text: str) -> str:
+    """An argparse type: ``inflate``, ``slab`` or ``prior:CHECKPOINT``."""
+    if text in ("inflate", "slab") or (text.startswith("prior:") and len(text) > 6):
+        return text
+    raise argparse.ArgumentTypeError(f"expected inflate, slab or prior:CHECKPOINT, found {text!r}")
 
 
 def _load_config(args):
@@ -97,7 +109,7 @@ def _load_config(args):
         d = deep_merge(d, overrides)
     flags = {
         "ior_init": args.ior_init,
-        "init": args.init,
+        "init": None if (args.init or "").startswith("prior:") else args.init,
         "smooth_weight": args.smooth,
         "denoise_window": args.denoise,
     }
@@ -187,8 +199,13 @@ def run(args) -> int:
         bar.update(1)
         bar.set_postfix(E=f"{rec['energy']:.3g}", ior=f"{rec['ior']:.4f}", lvl=rec["level"])
 
+    init_depths = None
+    if (args.init or "").startswith("prior:"):  # the prior only changes where PNC starts
+        from torchrecon.prior import prior_depths
+
+        init_depths = prior_depths(args.init[len("prior:") :], views)
     try:
-        res = reconstruct(views, cfg, progress=progress)
+        res = reconstruct(views, cfg, progress=progress, init_depths=init_depths)
     finally:
         bar.close()
     res.save(out)
@@ -197,7 +214,7 @@ def run(args) -> int:
         "surface",
         {"inputs": args.inputs, "capture": args.capture,
          "views": None if args.views is None else args.views.text,
-         "camera": args.camera, "dtype": args.dtype, "config": cfg},
+         "camera": args.camera, "dtype": args.dtype, "init": args.init, "config": cfg},
     )  # fmt: skip
     s = res.summary()
     solved = "+".join(str(n) for n in s["solved_pixels"])

@@ -1,0 +1,77 @@
+"""The prior's network: a small U-Net in plain torch (no downloaded weights)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from torchrecon.errors import ShapeError
+
+
+def _block(cin: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, 3, padding=1),
+        nn.GroupNorm(min(8, cout), cout),
+        nn.SiLU(),
+        nn.Conv2d(cout, cout, 3, padding=1),
+        nn.GroupNorm(min(8, cout), cout),
+        nn.SiLU(),
+    )
+
+
+class PriorUNet(nn.Module):
+    """``(B, in_channels, S, S)`` -> ``(B, 2, S, S)`` residual heights over the inflated
+    silhouettes (channel ``inflate_channels``), for both views.
+
+    ``channels``: the widths of the levels (e.g. ``(16, 32, 64)``: ``S`` must be divisible by
+    ``2^(len - 1)``). The output layer starts at zero, so an untrained prior is the inflate
+    start.
+    """
+
+    def __init__(
+        self,
+        in_channels: int = 14,
+        channels: tuple[int, ...] = (16, 32, 64),
+        inflate_channels: tuple[int, int] = (2, 9),
+    ) -> None:
+        super().__init__()
+        self.in_channels = in_channels
+        self.channels = tuple(channels)
+        self.inflate_channels = tuple(inflate_channels)
+        self.down = nn.ModuleList()
+        c = in_channels
+        for w in self.channels:
+            self.down.append(_block(c, w))
+            c = w
+        self.up = nn.ModuleList()
+        self.upconv = nn.ModuleList()
+        for w in reversed(self.channels[:-1]):
+            self.upconv.append(nn.ConvTranspose2d(c, w, 2, stride=2))
+            self.up.append(_block(2 * w, w))
+            c = w
+        self.head = nn.Conv2d(c, 2, 1)
+        nn.init.zeros_(self.head.weight)
+        nn.init.zeros_(self.head.bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        n = 2 ** (len(self.channels) - 1)
+        if x.ndim != 4 or x.shape[1] != self.in_channels or x.shape[-1] % n or x.shape[-2] % n:
+            raise ShapeError(
+                f"prior input: expected (B, {self.in_channels}, S, S) with S divisible by {n}, "
+                f"found {tuple(x.shape)}"
+            )
+        skips = []
+        h = x
+        for i, blk in enumerate(self.down):
+            h = blk(h)
+            if i < len(self.down) - 1:
+                skips.append(h)
+                h = nn.functional.max_pool2d(h, 2)
+        for upc, blk in zip(self.upconv, self.up, strict=True):
+            h = upc(h)
+            h = blk(torch.cat([h, skips.pop()], 1))
+        base = x[:, list(self.inflate_channels)]
+        return base + self.head(h)
+
+
+__all__ = ["PriorUNet"]
