@@ -132,9 +132,9 @@ def test_training_learns_on_its_samples(tiny_dataset, tmp_path):
 def test_cli_train_and_surface_init(tiny_dataset, tmp_path, capsys):
     ckpt = tmp_path / "p.ckpt"
     assert main(["train-prior", str(tiny_dataset), "--out", str(ckpt), "--epochs", "2",
-                 "--set", "channels=[8, 16]", "--set", "input_size=16", "--quiet",
-                 "--threads", "1"]) == 0  # fmt: skip
-    assert "train-prior: 8 train + 0 val samples, 2 epochs" in capsys.readouterr().out
+                 "--set", "channels=[8, 16]", "--set", "input_size=16", "--set", "max_samples=5",
+                 "--quiet", "--threads", "1"]) == 0  # fmt: skip
+    assert "train-prior: 5 train + 0 val samples, 2 epochs" in capsys.readouterr().out
     assert json.loads((tmp_path / "settings.json").read_text())["command"] == "train-prior"
     assert main(["train-prior", str(tiny_dataset), "--out", str(ckpt), "--quiet"]) == 2
     assert "exists" in capsys.readouterr().err

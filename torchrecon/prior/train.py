@@ -35,6 +35,7 @@ class PriorTrainConfig(Settings):
     channels: tuple[int, ...] = setting((16, 32, 64), "U-Net level widths", min=1, max=512)
     input_size: int = setting(32, "network input size (pixels)", min=8, max=512)
     seed: int = setting(0, "initial weights and shuffling", min=0)
+    max_samples: int = setting(0, "use the first this many samples of the dataset (0: all)", min=0)
 
     def validate(self) -> None:
         n = 2 ** (len(self.channels) - 1)
@@ -112,12 +113,13 @@ def train_prior(
     cfg = cfg or PriorTrainConfig()
     cfg.check()
     ds = VirtualLabDataset(dataset)
-    n_val = int(math.floor(len(ds) * cfg.val_fraction))
-    n_train = len(ds) - n_val
+    n_all = min(len(ds), cfg.max_samples) if cfg.max_samples else len(ds)
+    n_val = int(math.floor(n_all * cfg.val_fraction))
+    n_train = n_all - n_val
     if n_train < 1:
-        raise FormatError(f"{dataset}: expected training samples, found {len(ds)} in all")
+        raise FormatError(f"{dataset}: expected training samples, found {n_all} in all")
     t0 = time.perf_counter()
-    X, Hh, Wt, R = _targets(ds, list(range(len(ds))), cfg.input_size)
+    X, Hh, Wt, R = _targets(ds, list(range(n_all)), cfg.input_size)
     t_feat = time.perf_counter() - t0
     torch.manual_seed(cfg.seed)
     prior = DepthPrior.new(tuple(cfg.channels), cfg.input_size)
@@ -128,7 +130,7 @@ def train_prior(
         opt, max_lr=cfg.lr, total_steps=cfg.epochs * steps_per_epoch, pct_start=0.1
     )
     gen = torch.Generator().manual_seed(cfg.seed)
-    tr, va = slice(0, n_train), slice(n_train, len(ds))
+    tr, va = slice(0, n_train), slice(n_train, n_all)
     best = (math.inf, None)
     loss_epoch = math.nan
     for epoch in range(cfg.epochs):
@@ -175,7 +177,7 @@ def train_prior(
     prior.save(
         Path(out),
         settings=cfg.to_dict(),
-        dataset={"path": str(dataset), "n": len(ds), "fingerprint": ds.config.fingerprint(),
+        dataset={"path": str(dataset), "n": len(ds), "used": n_all, "fingerprint": ds.config.fingerprint(),
                  "config": ds.config.to_dict()},
         metrics={**metrics, "seconds": seconds, "threads": torch.get_num_threads()},
     )  # fmt: skip
