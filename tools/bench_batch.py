@@ -71,7 +71,7 @@ def main(argv=None) -> int:
                      "load": os.getloadavg()}  # fmt: skip
         print(f"{name}: {args.jobs / t:.3g} jobs/s ({t:.1f} s), identical to local-1: {same}, "
               f"load {os.getloadavg()}", flush=True)  # fmt: skip
-    for name in res:
+    for name in list(res):
         if name.endswith("-2"):
             res[f"speedup_{name}"] = res[name]["jobs_per_s"] / res["local-1"]["jobs_per_s"]
             print(f"speed-up {name} / local-1: {res[f'speedup_{name}']:.2f} (target >= 1.7)")
