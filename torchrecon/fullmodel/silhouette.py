@@ -21,6 +21,10 @@ What is taken from the seed and what is derived here (its text names the terms o
 - ``delta_j^v`` ("rim point of view v", not defined on the slide) is 1 where the sample's normal
   is nearly perpendicular to the view's ray, ``|n_j . r_j^v| < rim_cos``, and 0 elsewhere; it is
   recomputed from the current normals' estimate (the start's normals) in each outer iteration.
+  With ``rim_max_px`` a rim point must also project within that many pixels of the boundary: a
+  flat face seen edge-on (the top of a hull seen from a ring of level cameras) has normals
+  perpendicular to the rays, but only its farthest edge lies on the silhouette's boundary, and
+  pulling the rest onto it would fold the face.
 - The smoothness term is the consolidation's, divided by the mean footprint ``l`` so that
   ``beta`` is dimensionless.
 
@@ -60,6 +64,12 @@ class SilhouetteSettings(Settings):
     inner_iters: int = setting(20, "L-BFGS iterations per outer iteration", min=1)
     eps_px: float = setting(0.05, "smoothing of the distance at 0 (pixels)", gt=0)
     tol_px: float = setting(0.01, "stop when no sample moved by more than this (pixels)", gt=0)
+    rim_max_px: float | None = setting(
+        None,
+        "a rim point must also project within this many pixels of the view's silhouette boundary "
+        "(None: no such condition)",
+        gt=0,
+    )
 
 
 def boundary_distance_maps(silhouettes: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
@@ -216,7 +226,10 @@ def silhouette_consistency(
         with torch.no_grad():
             xk = x0 + displacement()
             rim = rim_weights(cams, xk, n, s.rim_cos)
-            _, z = _project(cams, xk)
+            uv_k, z = _project(cams, xk)
+            if s.rim_max_px is not None:
+                near = sample_maps(maps, uv_k).abs() <= s.rim_max_px
+                rim = rim * near.to(rim)
             foot = z.clamp_min(0) / cams.K[:, None, 0, 0].abs()
 
         def energy(rim=rim, foot=foot):

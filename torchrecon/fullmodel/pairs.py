@@ -1,0 +1,215 @@
+"""Point clouds per view pair: the surface stage on front/back pairs of a turntable capture.
+
+A pair is two views whose turntable angles differ by ``pi`` (to within ``tol_deg``): the
+surface stage (:func:`torchrecon.surface.reconstruct_pairs`, position-normal consistency)
+gives both surfaces of the object from them. The front points of both views of each pair, with
+their PCA normals (which face the camera, i.e. point out of the object), are merged across
+the pairs into one oriented point cloud in the object frame: the data ``p_i`` of point
+consolidation. The surface stage costs about 90 s per pair at 256 x 256, so the pairs used
+(``n_pairs``, spread evenly over the available ones) and the resolution (``stride``: every
+``stride``-th pixel of the correspondences) are settings; docs/fullmodel.md measures what each
+costs in accuracy.
+
+Points outside the visual hull by more than ``hull_margin`` voxels cannot be the object (the
+hull contains it) and are dropped; their count is recorded.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+
+from torchrecon.config import Settings, setting
+from torchrecon.errors import TorchreconError
+from torchrecon.surface import PNCConfig, RayCorrespondences, SurfaceResult, reconstruct_pairs
+
+
+def _fast_pnc() -> PNCConfig:
+    return PNCConfig(strides=(2, 1), iters=(40, 30), search_rounds=1, search_inner=12)
+
+
+@dataclass
+class PairSettings(Settings):
+    """Settings of :func:`pair_point_clouds`."""
+
+    n_pairs: int = setting(4, "front/back pairs given to the surface stage (0: all)", min=0)
+    stride: int = setting(
+        1, "every stride-th pixel of the correspondences goes to the surface stage", min=1, max=16
+    )
+    tol_deg: float = setting(1.0, "how near to 180 degrees apart a pair's angles must be", gt=0)
+    hull_margin: float = setting(
+        2.0, "points farther outside the hull than this many voxels are dropped", min=0
+    )
+    pnc: PNCConfig = field(default_factory=_fast_pnc)
+
+
+def select_pairs(
+    angles: Sequence[float | None], n_pairs: int = 0, tol_deg: float = 1.0
+) -> list[tuple[int, int]]:
+    """Front/back pairs ``(a, b)`` of views whose angles (radians, ``None`` for a view without
+    correspondences) differ by ``pi`` to within ``tol_deg``; each view in one pair at most, the
+    front the one with the smaller angle modulo ``2 pi``. ``n_pairs > 0`` keeps that many,
+    spread evenly over the pairs found (sorted by the front's angle)."""
+    tol = math.radians(tol_deg)
+    items = [(i, a % (2 * math.pi)) for i, a in enumerate(angles) if a is not None]
+    used: set[int] = set()
+    pairs = []
+    for i, a in sorted(items, key=lambda t: t[1]):
+        if i in used:
+            continue
+        best, best_err = None, tol
+        for j, b in items:
+            if j == i or j in used:
+                continue
+            err = abs((b - a - math.pi + math.pi) % (2 * math.pi) - math.pi)
+            if err <= best_err:
+                best, best_err = j, err
+        if best is not None:
+            pairs.append((i, best))
+            used.update((i, best))
+    if n_pairs and len(pairs) > n_pairs:
+        pick = sorted({int(round(k * len(pairs) / n_pairs)) for k in range(n_pairs)})
+        pairs = [pairs[k] for k in pick]
+    return pairs
+
+
+@dataclass
+class PairPoints:
+    """The merged point cloud of the surface stage's pairs (object frame, metres).
+
+    Attributes:
+        points: ``(N, 3)`` front points of both views of every pair.
+        normals: ``(N, 3)`` their unit PCA normals, facing the camera that saw them (outward).
+        pair: ``(N,)`` int64, the index of the pair each point came from.
+        pairs: the pairs ``(front view, back view)`` solved.
+        ior: the refractive index estimated by each pair.
+        results: the surface stage's results, one per pair.
+        stats: per pair tried ``{"views", "points", "dropped_outside_hull", "ior", "seconds"}``,
+            or ``{"views", "skipped"}`` (the reason) for a pair with too few valid
+            correspondences or that the surface stage refused.
+    """
+
+    points: torch.Tensor
+    normals: torch.Tensor
+    pair: torch.Tensor
+    pairs: list[tuple[int, int]]
+    ior: list[float]
+    results: list[SurfaceResult] = field(default_factory=list)
+    stats: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def median_ior(self) -> float:
+        return float(torch.tensor(self.ior).median()) if self.ior else float("nan")
+
+
+def points_from_results(
+    results: Sequence[SurfaceResult],
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``points (N, 3)``, ``normals (N, 3)`` and ``pair (N,)`` of the valid front points of both
+    views of every result (the PCA normals, which face each view's camera)."""
+    P, N, K = [], [], []
+    for k, r in enumerate(results):
+        m = r.valid
+        p = r.points[m]
+        n = r.pca_normals[m]
+        P.append(p)
+        N.append(n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12))
+        K.append(torch.full((p.shape[0],), k, dtype=torch.int64, device=p.device))
+    if not P:
+        raise TorchreconError("pairs: expected at least one surface result, found none")
+    return torch.cat(P), torch.cat(N), torch.cat(K)
+
+
+def pair_point_clouds(
+    correspondences: Sequence[RayCorrespondences | None],
+    settings: PairSettings | None = None,
+    *,
+    inside: Callable[[torch.Tensor], torch.Tensor] | None = None,
+    progress: Callable[[dict], None] | None = None,
+) -> PairPoints:
+    """The surface stage on the front/back pairs of ``correspondences`` (one entry per view,
+    ``None`` where a view has none), merged into one oriented point cloud.
+
+    Args:
+        correspondences: per view :class:`RayCorrespondences` (object frame, their
+            ``turntable_angle`` set) or ``None``.
+        settings: :class:`PairSettings`.
+        inside: optional ``points (N, 3) -> (N,)`` bool, False for points that cannot be the
+            object (e.g. outside the visual hull by more than a margin); they are dropped.
+        progress: called after each pair with ``{"pair", "of", "views", "points", "seconds"}``.
+
+    Returns:
+        :class:`PairPoints`.
+
+    Raises:
+        TorchreconError: no pair of views 180 degrees apart among the views with
+            correspondences, or no point left.
+    """
+    s = settings or PairSettings()
+    angles = [None if c is None else float(c.turntable_angle) for c in correspondences]
+    n_with = sum(a is not None for a in angles)
+    pairs = select_pairs(angles, s.n_pairs, s.tol_deg)
+    if not pairs:
+        raise TorchreconError(
+            f"pairs: expected views 180 degrees apart (to within {s.tol_deg} degrees) among the "
+            f"{n_with} views with correspondences, found none"
+        )
+    results, stats, ior = [], [], []
+    P, N, K = [], [], []
+    for k, (a, b) in enumerate(pairs):
+        t0 = time.perf_counter()
+        views = [correspondences[a].subsample(s.stride), correspondences[b].subsample(s.stride)]
+        n_valid = min(v.n_valid for v in views)
+        if n_valid < s.pnc.min_valid:
+            stats.append({"views": [a, b], "skipped": f"{n_valid} valid correspondences"})
+            if progress is not None:
+                progress({"pair": k, "of": len(pairs), **stats[-1]})
+            continue
+        try:
+            (res,) = reconstruct_pairs([views], s.pnc)
+        except TorchreconError as e:  # e.g. too few incident rays meet the other view's surface
+            stats.append({"views": [a, b], "skipped": str(e).splitlines()[0]})
+            if progress is not None:
+                progress({"pair": k, "of": len(pairs), **stats[-1]})
+            continue
+        p, n, _ = points_from_results([res])
+        n_all = p.shape[0]
+        if inside is not None and n_all:
+            keep = inside(p)
+            p, n = p[keep], n[keep]
+        dt = time.perf_counter() - t0
+        results.append(res)
+        ior.append(res.ior)
+        P.append(p)
+        N.append(n)
+        K.append(torch.full((p.shape[0],), k, dtype=torch.int64, device=p.device))
+        st = {
+            "views": [a, b],
+            "points": int(p.shape[0]),
+            "dropped_outside_hull": int(n_all - p.shape[0]),
+            "ior": float(res.ior),
+            "seconds": dt,
+        }
+        stats.append(st)
+        if progress is not None:
+            progress({"pair": k, "of": len(pairs), **st})
+    if not P:
+        raise TorchreconError(
+            f"pairs: expected a pair the surface stage can solve, found none of {len(pairs)} "
+            f"({stats[0]['skipped'] if stats else ''})"
+        )
+    points = torch.cat(P)
+    if points.shape[0] == 0:
+        raise TorchreconError(
+            f"pairs: expected surface points from {len(pairs)} pairs, found none inside the hull"
+        )
+    used = [tuple(st["views"]) for st in stats if "skipped" not in st]
+    return PairPoints(points, torch.cat(N), torch.cat(K), used, ior, results, stats)
+
+
+__all__ = ["PairSettings", "PairPoints", "select_pairs", "points_from_results", "pair_point_clouds"]

@@ -1,0 +1,368 @@
+"""The full-model pipeline: visual hull, point clouds per view pair, the outer loop of
+consolidation, silhouette consistency and refraction consistency, and the final mesh.
+
+:func:`reconstruct_full` runs, on a :class:`~torchrecon.fullmodel.TurntableViews`:
+
+1. **hull**: the checked visual hull (:func:`~torchrecon.fullmodel.visual_hull`) on a grid of
+   ``resolution`` voxels along its longest side, over ``bounds`` or a box found from the views
+   (a coarse carve in the box every camera sees); its marching-cubes mesh is the start model,
+   whose vertices are the samples ``x_j`` and whose faces are kept through the loop;
+2. **pairs**: the surface stage on front/back view pairs (:func:`pair_point_clouds`), points
+   outside the hull dropped;
+3. **the outer loop**, up to ``outer_iters`` rounds of consolidation (toward the pairs' points),
+   silhouette consistency and refraction consistency (each moving the vertices along the current
+   model's normals), stopping when no vertex moved by more than ``tol`` times the hull's
+   bounding-box diagonal in a round; one record per round (the steps' energy terms, the largest
+   move, and the error to the ground truth when an ``error_fn`` is given);
+4. **mesh**: a watertight mesh from the final vertices and their normals
+   (:func:`~torchrecon.fullmodel.mesh.final_mesh`), inside the hull.
+
+``progress(stage, info)`` is called at the start (``info["state"] == "start"``) and end
+(``"done"``) of every stage and after each pair and round, for a command line's progress lines.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+
+from torchrecon.config import Settings, setting
+from torchrecon.errors import TorchreconError
+from torchrecon.fullmodel.consolidate import ConsolidateSettings, consolidate
+from torchrecon.fullmodel.hull import VisualHull, VoxelGrid, carve, visual_hull
+from torchrecon.fullmodel.inputs import TurntableViews
+from torchrecon.fullmodel.mesh import (
+    MeshSettings,
+    final_mesh,
+    hull_signed_distance,
+    sample_volume,
+)
+from torchrecon.fullmodel.pairs import PairPoints, PairSettings, pair_point_clouds
+from torchrecon.fullmodel.refraction import (
+    RefractionSettings,
+    refraction_consistency,
+    vertex_normals,
+)
+from torchrecon.fullmodel.silhouette import SilhouetteSettings, silhouette_consistency
+
+SETTINGS_FORMAT = "torchrecon.fullmodel_settings"
+
+
+def _cons() -> ConsolidateSettings:
+    return ConsolidateSettings(outer_iters=4)
+
+
+def _sil() -> SilhouetteSettings:
+    return SilhouetteSettings(outer_iters=2, rim_max_px=1.5)
+
+
+@dataclass
+class FullModelSettings(Settings):
+    """Settings of :func:`reconstruct_full` (``torchrecon fullmodel --set``)."""
+
+    settings_format = SETTINGS_FORMAT
+    settings_version = 1
+
+    resolution: int = setting(96, "voxels along the grid's longest side", min=16, max=512)
+    bounds: list[float] | None = setting(
+        None, "the grid's box [xmin, ymin, zmin, xmax, ymax, zmax] (m); default: from the views"
+    )
+    min_views: int = setting(8, "fewest views accepted", min=3)
+    min_iou: float = setting(0.85, "lowest silhouette/hull IoU accepted per view", min=0, max=1)
+    max_drop: float = setting(0.05, "how far below the median IoU a view may fall", min=0, max=1)
+    h_rel: float = setting(
+        0.3,
+        "consolidation's support radius h_max as a share of the hull's bounding-box diagonal "
+        "(where consolidate.h_max is not set): it must reach across the concavities",
+        gt=0,
+        max=1,
+    )
+    outer_iters: int = setting(3, "rounds of consolidation, silhouette, refraction", min=0)
+    tol: float = setting(
+        1e-3, "stop when no vertex moved more than tol x the hull's diagonal in a round", gt=0
+    )
+    silhouette_step: bool = setting(True, "run silhouette consistency in each round")
+    refraction_step: bool = setting(True, "run refraction consistency in each round")
+    ior: float | None = setting(None, "refractive index; default: the pairs' median estimate", gt=1)
+    pairs: PairSettings = field(default_factory=PairSettings)
+    consolidate: ConsolidateSettings = field(default_factory=_cons)
+    silhouette: SilhouetteSettings = field(default_factory=_sil)
+    refraction: RefractionSettings = field(default_factory=RefractionSettings)
+    mesh: MeshSettings = field(default_factory=MeshSettings)
+
+    def validate(self) -> None:
+        if self.bounds is not None:
+            b = list(self.bounds)
+            if len(b) != 6 or any(b[k + 3] <= b[k] for k in range(3)):
+                raise TorchreconError(
+                    f"bounds: expected [xmin, ymin, zmin, xmax, ymax, zmax] with max > min, "
+                    f"found {b}"
+                )
+
+
+@dataclass
+class FullModelResult:
+    """What :func:`reconstruct_full` produced.
+
+    Attributes:
+        hull: the :class:`VisualHull`; hull_mesh: its mesh (the start model).
+        model: the start model with the loop's vertices (same faces, ``trimesh.Trimesh``).
+        mesh: the final watertight mesh; mesh_record: how it was made.
+        pairs: the pairs' :class:`PairPoints` (None without correspondences).
+        history: one record per round of the outer loop.
+        stages: per stage ``{"stage", "seconds", ...}`` (and ``"errors"`` with ``error_fn``).
+        ior: the refractive index used; converged: whether the loop met ``tol``.
+    """
+
+    hull: VisualHull
+    hull_mesh: object
+    model: object
+    mesh: object
+    mesh_record: dict
+    pairs: PairPoints | None
+    history: list[dict[str, Any]] = field(default_factory=list)
+    stages: list[dict[str, Any]] = field(default_factory=list)
+    ior: float | None = None
+    converged: bool = False
+
+
+def auto_grid(views: TurntableViews, resolution: int, coarse: int = 48) -> VoxelGrid:
+    """A grid around the object: a coarse carve in the box every camera sees (about the point
+    nearest to all optical axes), then the carve's box with a margin of 10 % and two coarse
+    voxels, at ``resolution`` voxels along its longest side."""
+    cams = views.cameras
+    T = views.T_world_cam.to(torch.float64)
+    K = views.K.to(torch.float64)
+    c = T[:, :3, 3]
+    d = T[:, :3, 2]
+    d = d / d.norm(dim=-1, keepdim=True)
+    A = torch.eye(3, dtype=torch.float64) - d[:, :, None] * d[:, None, :]  # (V, 3, 3)
+    centre = torch.linalg.solve(A.sum(0), (A @ c[:, :, None]).sum(0))[:, 0]
+    depth = ((centre[None] - c) * d).sum(-1)
+    H, W = views.image_size
+    half = float((depth * torch.minimum(W / 2 / K[:, 0, 0], H / 2 / K[:, 1, 1])).min())
+    if not math.isfinite(half) or half <= 0:
+        raise TorchreconError(
+            "grid: expected cameras that look at a common point, found none (give bounds)"
+        )
+    lo = (centre - half).tolist()
+    hi = (centre + half).tolist()
+    g0 = VoxelGrid.from_bounds(lo, hi, coarse)
+    occ = carve(views.silhouettes, K.to(views.K), views.T_world_cam, g0) > 0.5
+    if not bool(occ.any()):
+        raise TorchreconError(
+            f"grid: expected a non-empty carve in the box the {views.n_views} cameras see, found "
+            f"none (do the poses look at the object?)"
+        )
+    idx = torch.nonzero(occ)
+    o = torch.tensor(g0.origin, dtype=torch.float64)
+    lo_v = o + idx.min(0).values.to(torch.float64) * g0.voxel_size
+    hi_v = o + (idx.max(0).values + 1).to(torch.float64) * g0.voxel_size
+    m = 0.1 * (hi_v - lo_v).max() + 2 * g0.voxel_size
+    _ = cams
+    return VoxelGrid.from_bounds((lo_v - m).tolist(), (hi_v + m).tolist(), resolution)
+
+
+def _trimesh(v: torch.Tensor, faces):
+    import trimesh
+
+    return trimesh.Trimesh(v.detach().cpu().numpy(), faces, process=False)
+
+
+def reconstruct_full(
+    views: TurntableViews,
+    settings: FullModelSettings | None = None,
+    *,
+    error_fn: Callable[[object], dict] | None = None,
+    progress: Callable[[str, dict], None] | None = None,
+) -> FullModelResult:
+    """The full model of the object seen by ``views`` (module doc).
+
+    Args:
+        views: the turntable views (object frame); correspondences where there are some.
+        settings: :class:`FullModelSettings`.
+        error_fn: ``mesh -> dict`` of errors to a known ground truth (e.g.
+            ``lambda m: mesh_errors(m, truth).as_dict()``), evaluated after every stage and round.
+        progress: ``progress(stage, info)``, see the module doc.
+
+    Returns:
+        :class:`FullModelResult`.
+
+    Raises:
+        TorchreconError: the hull's checks (too few views, empty silhouettes, a grid that does
+            not contain the object, views that disagree), no pairs, a mesh that is not
+            watertight; in one line each.
+    """
+    s = settings or FullModelSettings()
+    s.check()
+    say = progress or (lambda stage, info: None)
+    stages: list[dict[str, Any]] = []
+    V = views.n_views
+    if V < s.min_views:
+        raise TorchreconError(
+            f"views: expected at least {s.min_views} views around the object, found {V}"
+        )
+    dtype = torch.float64
+    sil = views.silhouettes
+    K, T = views.K.to(dtype), views.T_world_cam.to(dtype)
+
+    # ---------------------------------------------------------------- hull
+    t0 = time.perf_counter()
+    say("hull", {"state": "start"})
+    empty = [v for v in range(V) if not bool(sil[v].any())]
+    if empty:
+        names = ", ".join(views.names[v] for v in empty)
+        raise TorchreconError(
+            f"silhouettes: expected the object in every view, found empty: {names}"
+        )
+    if s.bounds is not None:
+        b = [float(x) for x in s.bounds]
+        grid = VoxelGrid.from_bounds(b[:3], b[3:], s.resolution)
+    else:
+        grid = auto_grid(views, s.resolution)
+    try:
+        hull = visual_hull(sil, K, T, grid, min_views=3, min_iou=s.min_iou, max_drop=s.max_drop)
+    except TorchreconError as e:
+        msg = str(e)
+        if "found views" in msg and "disagreeing" in msg:
+            bad = msg.split("found views ")[1].split("]")[0].strip("[")
+            named = ", ".join(views.names[int(i)] for i in bad.split(",") if i.strip())
+            raise TorchreconError(f"{msg.rstrip('?')}? (views named: {named})") from None
+        raise
+    hmesh = hull.mesh()
+    faces = torch.as_tensor(hmesh.faces, dtype=torch.int64)
+    x = torch.as_tensor(hmesh.vertices, dtype=dtype)
+    diag = float(torch.linalg.norm(torch.as_tensor(hmesh.bounds[1] - hmesh.bounds[0])))
+    rec = {"stage": "hull", "seconds": time.perf_counter() - t0, "vertices": int(x.shape[0])}
+    if error_fn is not None:
+        rec["errors"] = error_fn(hmesh)
+    stages.append(rec)
+    say("hull", {"state": "done", **rec})
+
+    # ---------------------------------------------------------------- pairs
+    corr = views.correspondences
+    pairs = None
+    ior = s.ior
+    if corr is not None and any(c is not None for c in corr):
+        t0 = time.perf_counter()
+        say("pairs", {"state": "start"})
+        sd = hull_signed_distance(hull)
+        margin = s.pairs.hull_margin * grid.voxel_size
+
+        def inside(p: torch.Tensor) -> torch.Tensor:
+            return sample_volume(sd, grid, p.to(sd)) <= margin
+
+        pairs = pair_point_clouds(
+            corr, s.pairs, inside=inside, progress=lambda info: say("pairs", info)
+        )
+        if ior is None:
+            ior = pairs.median_ior
+        rec = {
+            "stage": "pairs",
+            "seconds": time.perf_counter() - t0,
+            "pairs": [list(p) for p in pairs.pairs],
+            "points": int(pairs.points.shape[0]),
+            "ior": pairs.ior,
+        }
+        stages.append(rec)
+        say("pairs", {"state": "done", **rec})
+
+    # ---------------------------------------------------------------- the outer loop
+    history: list[dict[str, Any]] = []
+    converged = False
+    cams = views.cameras.to(dtype=dtype)
+    cs = s.consolidate
+    if cs.h_max is None:
+        cs = cs.replace(h_max=s.h_rel * diag)
+    timings = {"consolidation": 0.0, "silhouette": 0.0, "refraction": 0.0}
+    last_err: dict[str, Any] = {}
+    for k in range(int(s.outer_iters)):
+        x_round = x.clone()
+        rec: dict[str, Any] = {"round": k}
+        if pairs is not None:
+            t0 = time.perf_counter()
+            say("consolidation", {"state": "start", "round": k})
+            n = vertex_normals(x, faces)
+            r = consolidate(x, pairs.points.to(x), cs, normals=n)
+            x = r.points
+            timings["consolidation"] += time.perf_counter() - t0
+            h = r.history[-1]
+            rec.update({"E_data": h["E_data"], "E_smooth_consolidation": h["E_smooth"]})
+            if error_fn is not None:
+                last_err["consolidation"] = error_fn(_trimesh(x, hmesh.faces))
+                rec["errors_consolidation"] = last_err["consolidation"]
+            say(
+                "consolidation",
+                {"state": "done", "round": k, **h, "errors": last_err.get("consolidation")},
+            )
+        if s.silhouette_step:
+            t0 = time.perf_counter()
+            say("silhouette", {"state": "start", "round": k})
+            n = vertex_normals(x, faces)
+            r = silhouette_consistency(x, n, sil, cams, s.silhouette)
+            x = r.points
+            timings["silhouette"] += time.perf_counter() - t0
+            h = r.history[-1]
+            rec.update({"E_sil": h["E_sil"], "rim_px": h["rim_px"]})
+            if error_fn is not None:
+                last_err["silhouette"] = error_fn(_trimesh(x, hmesh.faces))
+                rec["errors_silhouette"] = last_err["silhouette"]
+            say(
+                "silhouette",
+                {"state": "done", "round": k, **h, "errors": last_err.get("silhouette")},
+            )
+        if s.refraction_step and pairs is not None and ior is not None:
+            t0 = time.perf_counter()
+            say("refraction", {"state": "start", "round": k})
+            r = refraction_consistency(x, faces, corr, float(ior), s.refraction)
+            x = r.points
+            timings["refraction"] += time.perf_counter() - t0
+            h = r.history[-1]
+            rec.update({"E_pnc": h["E_pnc"], "pixels": h["pixels"]})
+            if error_fn is not None:
+                last_err["refraction"] = error_fn(_trimesh(x, hmesh.faces))
+                rec["errors_refraction"] = last_err["refraction"]
+            say(
+                "refraction",
+                {"state": "done", "round": k, **h, "errors": last_err.get("refraction")},
+            )
+        move = float((x - x_round).norm(dim=-1).max())
+        rec["max_move"] = move
+        if error_fn is not None:
+            rec["errors"] = error_fn(_trimesh(x, hmesh.faces))
+        history.append(rec)
+        say("round", {"state": "done", **rec})
+        if move <= s.tol * diag:
+            converged = True
+            break
+    for name, sec in timings.items():
+        if history and (name != "consolidation" or pairs is not None):
+            if name == "silhouette" and not s.silhouette_step:
+                continue
+            if name == "refraction" and not (s.refraction_step and pairs is not None):
+                continue
+            rec = {"stage": name, "seconds": sec, "rounds": len(history)}
+            if name in last_err:
+                rec["errors"] = last_err[name]
+            stages.append(rec)
+
+    # ---------------------------------------------------------------- mesh
+    t0 = time.perf_counter()
+    say("mesh", {"state": "start"})
+    model = _trimesh(x, hmesh.faces)
+    n = vertex_normals(x, faces)
+    mesh, mrec = final_mesh(x, n, hull, s.mesh)
+    rec = {"stage": "mesh", "seconds": time.perf_counter() - t0, **mrec}
+    if error_fn is not None:
+        rec["errors"] = error_fn(mesh)
+    stages.append(rec)
+    say("mesh", {"state": "done", **rec})
+    return FullModelResult(hull, hmesh, model, mesh, mrec, pairs, history, stages, ior, converged)
+
+
+__all__ = ["FullModelSettings", "FullModelResult", "auto_grid", "reconstruct_full"]
