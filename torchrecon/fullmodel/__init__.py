@@ -1,10 +1,13 @@
 """torchrecon.fullmodel: the full 3D model of a transparent object from a turntable capture.
 
-Built so far: the inputs (:mod:`torchrecon.fullmodel.inputs`: views in memory, a views folder,
-the DRT/NeTO HDF5 importer), the visual hull (:mod:`torchrecon.fullmodel.hull`), point
-consolidation (:mod:`torchrecon.fullmodel.consolidate`) and silhouette consistency
-(:mod:`torchrecon.fullmodel.silhouette`). Refraction consistency, the outer loop over the three
-and the final mesh are still to come (docs/fullmodel.md).
+The inputs (:mod:`torchrecon.fullmodel.inputs`: views in memory, a views folder, the DRT/NeTO
+HDF5 importer), the visual hull (:mod:`torchrecon.fullmodel.hull`), point clouds per view pair
+(:mod:`torchrecon.fullmodel.pairs`), point consolidation
+(:mod:`torchrecon.fullmodel.consolidate`), silhouette consistency
+(:mod:`torchrecon.fullmodel.silhouette`), refraction consistency
+(:mod:`torchrecon.fullmodel.refraction`), the outer loop over the three
+(:mod:`torchrecon.fullmodel.pipeline`) and the final mesh (:mod:`torchrecon.fullmodel.mesh`);
+docs/fullmodel.md says what each reaches.
 """
 
 from torchrecon.fullmodel.consolidate import (
@@ -28,6 +31,14 @@ from torchrecon.fullmodel.inputs import (
     read_views_folder,
     write_views_folder,
 )
+from torchrecon.fullmodel.mesh import MeshSettings, export_mesh, final_mesh, write_previews
+from torchrecon.fullmodel.pairs import PairPoints, PairSettings, pair_point_clouds, select_pairs
+from torchrecon.fullmodel.pipeline import FullModelResult, FullModelSettings, reconstruct_full
+from torchrecon.fullmodel.refraction import (
+    RefractionSettings,
+    refraction_consistency,
+    refraction_energy,
+)
 from torchrecon.fullmodel.silhouette import (
     SilhouetteResult,
     SilhouetteSettings,
@@ -42,6 +53,20 @@ from torchrecon.fullmodel.simulated import (
 )
 
 __all__ = [
+    "FullModelSettings",
+    "FullModelResult",
+    "reconstruct_full",
+    "PairSettings",
+    "PairPoints",
+    "pair_point_clouds",
+    "select_pairs",
+    "RefractionSettings",
+    "refraction_consistency",
+    "refraction_energy",
+    "MeshSettings",
+    "final_mesh",
+    "export_mesh",
+    "write_previews",
     "VoxelGrid",
     "VisualHull",
     "carve",

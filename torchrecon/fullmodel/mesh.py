@@ -1,6 +1,7 @@
 """The final mesh: watertight and oriented, from the final oriented points, trimmed to the hull.
 
-Two ways, chosen by :class:`MeshSettings` ``method``:
+Two ways, chosen by :class:`MeshSettings` ``method`` (default ``"implicit"``: measured more
+accurate and far faster on the test bowl, docs/fullmodel.md):
 
 - ``"poisson"``: screened Poisson reconstruction (Kazhdan and Hoppe 2013) of the oriented points
   through pymeshlab (``pip install torchrecon[mesh]``), a maintained binding of MeshLab's own

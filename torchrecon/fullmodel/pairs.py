@@ -10,8 +10,11 @@ consolidation. The surface stage costs about 90 s per pair at 256 x 256, so the 
 ``stride``-th pixel of the correspondences) are settings; docs/fullmodel.md measures what each
 costs in accuracy.
 
-Points outside the visual hull by more than ``hull_margin`` voxels cannot be the object (the
-hull contains it) and are dropped; their count is recorded.
+Two filters, each counted per pair: a front point whose PNC residual ``1 - |P . S|`` (its PCA
+normal against its Snell normal) is above ``max_residual`` is dropped (on the concave test
+shapes most of the surface stage's points are far off, and the residual is what tells them
+apart: docs/fullmodel.md), and so is a point outside the visual hull by more than
+``hull_margin`` voxels (the hull contains the object).
 """
 
 from __future__ import annotations
@@ -44,6 +47,12 @@ class PairSettings(Settings):
     tol_deg: float = setting(1.0, "how near to 180 degrees apart a pair's angles must be", gt=0)
     hull_margin: float = setting(
         2.0, "points farther outside the hull than this many voxels are dropped", min=0
+    )
+    max_residual: float | None = setting(
+        1e-3,
+        "keep a front point only where its PNC residual 1 - |P . S| (PCA vs Snell normal) is "
+        "below this (None: keep all)",
+        gt=0,
     )
     pnc: PNCConfig = field(default_factory=_fast_pnc)
 
@@ -89,7 +98,8 @@ class PairPoints:
         pairs: the pairs ``(front view, back view)`` solved.
         ior: the refractive index estimated by each pair.
         results: the surface stage's results, one per pair.
-        stats: per pair tried ``{"views", "points", "dropped_outside_hull", "ior", "seconds"}``,
+        stats: per pair tried ``{"views", "points", "dropped_residual", "dropped_outside_hull",
+            "ior", "seconds"}``,
             or ``{"views", "skipped"}`` (the reason) for a pair with too few valid
             correspondences or that the surface stage refused.
     """
@@ -108,13 +118,17 @@ class PairPoints:
 
 
 def points_from_results(
-    results: Sequence[SurfaceResult],
+    results: Sequence[SurfaceResult], max_residual: float | None = None
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``points (N, 3)``, ``normals (N, 3)`` and ``pair (N,)`` of the valid front points of both
-    views of every result (the PCA normals, which face each view's camera)."""
+    views of every result (the PCA normals, which face each view's camera); with
+    ``max_residual`` only those whose PNC residual ``1 - |P . S|`` is below it."""
     P, N, K = [], [], []
     for k, r in enumerate(results):
         m = r.valid
+        if max_residual is not None:
+            res = 1.0 - (r.pca_normals * r.snell_normals).sum(-1).abs()
+            m = m & (res < max_residual)
         p = r.points[m]
         n = r.pca_normals[m]
         P.append(p)
@@ -177,7 +191,8 @@ def pair_point_clouds(
             if progress is not None:
                 progress({"pair": k, "of": len(pairs), **stats[-1]})
             continue
-        p, n, _ = points_from_results([res])
+        n_solved = int(res.valid.sum())
+        p, n, _ = points_from_results([res], s.max_residual)
         n_all = p.shape[0]
         if inside is not None and n_all:
             keep = inside(p)
@@ -191,6 +206,7 @@ def pair_point_clouds(
         st = {
             "views": [a, b],
             "points": int(p.shape[0]),
+            "dropped_residual": n_solved - n_all,
             "dropped_outside_hull": int(n_all - p.shape[0]),
             "ior": float(res.ior),
             "seconds": dt,

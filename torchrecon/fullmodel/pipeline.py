@@ -82,7 +82,7 @@ class FullModelSettings(Settings):
         gt=0,
         max=1,
     )
-    outer_iters: int = setting(3, "rounds of consolidation, silhouette, refraction", min=0)
+    outer_iters: int = setting(2, "rounds of consolidation, silhouette, refraction", min=0)
     tol: float = setting(
         1e-3, "stop when no vertex moved more than tol x the hull's diagonal in a round", gt=0
     )
@@ -180,6 +180,7 @@ def reconstruct_full(
     *,
     error_fn: Callable[[object], dict] | None = None,
     progress: Callable[[str, dict], None] | None = None,
+    points: PairPoints | None = None,
 ) -> FullModelResult:
     """The full model of the object seen by ``views`` (module doc).
 
@@ -189,6 +190,9 @@ def reconstruct_full(
         error_fn: ``mesh -> dict`` of errors to a known ground truth (e.g.
             ``lambda m: mesh_errors(m, truth).as_dict()``), evaluated after every stage and round.
         progress: ``progress(stage, info)``, see the module doc.
+        points: the pairs' oriented points when already at hand (e.g. the surface stage's
+            results of an earlier run, :func:`~torchrecon.fullmodel.pairs.points_from_results`):
+            the pairs stage is then skipped.
 
     Returns:
         :class:`FullModelResult`.
@@ -246,9 +250,9 @@ def reconstruct_full(
 
     # ---------------------------------------------------------------- pairs
     corr = views.correspondences
-    pairs = None
-    ior = s.ior
-    if corr is not None and any(c is not None for c in corr):
+    pairs = points
+    ior = s.ior if s.ior is not None or points is None else points.median_ior
+    if pairs is None and corr is not None and any(c is not None for c in corr):
         t0 = time.perf_counter()
         say("pairs", {"state": "start"})
         sd = hull_signed_distance(hull)

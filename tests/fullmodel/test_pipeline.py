@@ -1,0 +1,73 @@
+"""The pipeline: the surface stage's pairs as oriented points, and the whole loop on a concave
+shape (the final mesh watertight and nearer the truth than the hull)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from tests.fullmodel.synthetic import SHAPES, synthetic_turntable
+from torchrecon.errors import TorchreconError
+from torchrecon.eval import mesh_errors
+from torchrecon.fullmodel.pairs import PairPoints, PairSettings, pair_point_clouds
+from torchrecon.fullmodel.pipeline import FullModelSettings, reconstruct_full
+from torchrecon.surface.synthetic import SyntheticRig, trace_view, view_correspondences
+
+
+@pytest.mark.slow
+def test_pair_points_of_a_sphere():
+    R = 0.05
+    rig = SyntheticRig(width=24, height=24)
+    sh = SHAPES["sphere"](R)
+    corr = [view_correspondences(trace_view(sh, rig, 1.5, a), rig) for a in (0.0, math.pi)]
+    pts = pair_point_clouds(corr + [None], PairSettings(max_residual=None))
+    assert pts.pairs == [(0, 1)]
+    r = pts.points.norm(dim=-1)
+    # the surface stage's accuracy at 24 x 24 (about 2 mm at 48 x 48, docs/fullmodel.md)
+    assert float((r - R).abs().median()) < 4e-3
+    radial = (pts.normals * pts.points / r[:, None]).sum(-1)
+    assert float(radial.median()) > 0.95  # outward, facing the cameras
+    assert pts.stats[0]["points"] == pts.points.shape[0]
+
+
+def test_pairs_need_opposite_views():
+    rig = SyntheticRig(width=8, height=8)
+    g = trace_view(SHAPES["sphere"](), rig, 1.5, 0.0)
+    with pytest.raises(TorchreconError, match="180 degrees apart"):
+        pair_point_clouds([view_correspondences(g, rig), None])
+
+
+@pytest.fixture(scope="module")
+def bowl():
+    return synthetic_turntable("bowl", n_views=16, size=32)
+
+
+def _ideal_points(st, size):
+    rig = SyntheticRig(width=size, height=size)
+    P, N = [], []
+    for a in (0.0, math.pi):
+        g = trace_view(st.shape, rig, 1.5, a)
+        P.append(g.front_point[g.valid])
+        N.append(g.front_normal[g.valid])
+    P, N = torch.cat(P), torch.cat(N)
+    P = P + 3e-4 * torch.randn(P.shape, generator=torch.Generator().manual_seed(0), dtype=P.dtype)
+    return PairPoints(P, N, torch.zeros(len(P), dtype=torch.int64), [(0, 8)], [1.5])
+
+
+@pytest.mark.slow
+def test_the_loop_beats_the_hull_on_a_bowl(bowl):
+    s = FullModelSettings(resolution=40, outer_iters=1, refraction_step=False)
+
+    def err(m):
+        return mesh_errors(m, bowl.mesh, n_samples=10000).as_dict()
+
+    res = reconstruct_full(bowl.views, s, error_fn=err, points=_ideal_points(bowl, 32))
+    by = {r["stage"]: r for r in res.stages}
+    assert [r["stage"] for r in res.stages] == ["hull", "consolidation", "silhouette", "mesh"]
+    assert res.mesh.is_watertight and res.mesh.volume > 0
+    hull, final = by["hull"]["errors"]["chamfer_mm"], by["mesh"]["errors"]["chamfer_mm"]
+    # the bowl's hollow, filled by the hull, is pulled in toward the inner surface
+    assert final < 0.9 * hull, (hull, final)
+    assert len(res.history) == 1 and "errors" in res.history[0]

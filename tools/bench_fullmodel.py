@@ -1,0 +1,246 @@
+"""The full-model benchmark: visual hull vs final model per shape, stage, time and memory.
+
+    python tools/bench_fullmodel.py --quick            # 24 views of 48 x 48, 48^3 grid, 1 pair
+    python tools/bench_fullmodel.py                    # 72 views of 256 x 256, 128^3, 4 pairs
+    python tools/bench_fullmodel.py --quick --points ideal pnc --out bench.json --plot bench.png
+
+Shapes: the virtual lab's turntable scenes (``simulate_turntable``: bowl, saddle, ring, figurine
+concave, convex; ``--source lab``, the default where ``torchrecon.fullmodel.simulated`` exists)
+or the implicit shapes of ``tests/fullmodel/synthetic.py`` (``--source implicit``: ``bowl`` and
+``dent`` concave, ``sphere`` convex), each with exact and 0.5 monitor-pixel noisy
+correspondences. ``--points pnc`` runs the whole pipeline (the surface stage on the pairs);
+``--points ideal`` gives the loop the exact front points of the same pairs' valid pixels instead
+(what a perfect surface stage would give), which separates the surface stage's error from the
+rest. Prints one table (figure, value, target) and writes JSON with ``--out``; ``--plot``
+draws hull vs final Chamfer per shape (matplotlib, skipped when it is not installed).
+
+Targets (issue 11): final Chamfer <= 50 % of the hull's on every concave shape with exact
+correspondences, <= 70 % with noisy ones, never worse than the hull on the convex one; <= 10
+minutes and <= 8 GB per object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import resource
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+
+def peak_gb() -> float:
+    """Peak resident memory of this process so far (GB; Linux reports kB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+
+
+IMPLICIT = "implicit (tests/fullmodel/synthetic.py)"
+
+
+def lab_available() -> bool:
+    try:
+        import torchrecon.fullmodel.simulated  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def load_shape(name: str, n_views: int, size: int, noise_px: float, source: str):
+    """``(views, truth mesh, concave, source)``."""
+    if source == "lab":
+        from torchrecon.fullmodel.simulated import simulate_turntable, turntable_scene_path
+
+        sim = simulate_turntable(
+            str(turntable_scene_path(name)), n_views=n_views, size=size, noise_px=noise_px, seed=0
+        )
+        return sim.views, sim.mesh, name != "convex", "virtual lab"
+    from tests.fullmodel.synthetic import CONCAVE, synthetic_turntable
+
+    st = synthetic_turntable(name, n_views=n_views, size=size, noise_px=noise_px)
+    return st.views, st.mesh, name in CONCAVE, IMPLICIT
+
+
+def ideal_points(name: str, views, n_pairs: int, size: int):
+    """The exact front points and normals of the pairs' valid pixels (a perfect surface stage)."""
+    from tests.fullmodel.synthetic import SHAPES
+    from torchrecon.fullmodel.pairs import PairPoints, select_pairs
+    from torchrecon.surface.synthetic import SyntheticRig, trace_view
+
+    angles = [float(c.turntable_angle) for c in views.correspondences]
+    pairs = select_pairs(angles, n_pairs)
+    rig = SyntheticRig(width=size, height=size)
+    shape = SHAPES[name]()
+    P, N, K = [], [], []
+    for k, (a, b) in enumerate(pairs):
+        for v in (a, b):
+            g = trace_view(shape, rig, 1.5, angles[v])
+            P.append(g.front_point[g.valid])
+            N.append(g.front_normal[g.valid])
+            K.append(torch.full((int(g.valid.sum()),), k, dtype=torch.int64))
+    return PairPoints(torch.cat(P), torch.cat(N), torch.cat(K), pairs, [1.5] * len(pairs))
+
+
+def run_one(name, noise, points_mode, args):
+    from torchrecon.eval import mesh_errors
+    from torchrecon.fullmodel.pipeline import FullModelSettings, reconstruct_full
+
+    t0 = time.perf_counter()
+    views, truth, concave, source = load_shape(name, args.views, args.size, noise, args.source)
+    t_sim = time.perf_counter() - t0
+    d = FullModelSettings(resolution=args.resolution).to_dict()
+    d["pairs"].update(n_pairs=args.pairs, stride=args.stride)
+    d["outer_iters"] = args.rounds
+    d["mesh"]["method"] = args.mesh
+    settings = FullModelSettings.from_dict(d, "bench")
+
+    def err(mesh):
+        return mesh_errors(mesh, truth, n_samples=args.samples).as_dict()
+
+    pts = None
+    if points_mode == "ideal":
+        if source != IMPLICIT:
+            return None
+        pts = ideal_points(name, views, args.pairs, args.size)
+    t1 = time.perf_counter()
+    res = reconstruct_full(views, settings, error_fn=err, points=pts)
+    wall = time.perf_counter() - t1
+    stages = {s["stage"]: s for s in res.stages}
+    hull = stages["hull"]["errors"]
+    final = stages["mesh"]["errors"]
+    ratio = final["chamfer_mm"] / hull["chamfer_mm"]
+    if concave:
+        target = 0.5 if noise == 0 else 0.7
+    else:
+        target = 1.0
+    return {
+        "shape": name,
+        "source": source,
+        "concave": concave,
+        "noise_px": noise,
+        "points": points_mode,
+        "hull_chamfer_mm": hull["chamfer_mm"],
+        "final_chamfer_mm": final["chamfer_mm"],
+        "ratio": ratio,
+        "target_ratio": target,
+        "met": ratio <= target,
+        "hull_hausdorff_mm": hull["hausdorff_mm"],
+        "final_hausdorff_mm": final["hausdorff_mm"],
+        "final_normal_consistency": final["normal_consistency"],
+        "final_within_0.5mm": final["within_tol"],
+        "stages": [
+            {k: v for k, v in s.items() if k in ("stage", "seconds")}
+            | {"chamfer_mm": (s.get("errors") or {}).get("chamfer_mm")}
+            for s in res.stages
+        ],
+        "history": res.history,
+        "pairs": None if res.pairs is None else res.pairs.stats,
+        "simulate_s": t_sim,
+        "pipeline_s": wall,
+        "peak_gb": peak_gb(),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="small and fast")
+    ap.add_argument("--shapes", nargs="+", default=None)
+    ap.add_argument(
+        "--source",
+        choices=("lab", "implicit"),
+        default=None,
+        help="the virtual lab's turntable scenes (default when installed) or the implicit shapes",
+    )
+    ap.add_argument("--noise", type=float, nargs="+", default=[0.0, 0.5])
+    ap.add_argument("--points", nargs="+", default=["pnc"], choices=("pnc", "ideal"))
+    ap.add_argument("--views", type=int, default=None)
+    ap.add_argument("--size", type=int, default=None)
+    ap.add_argument("--resolution", type=int, default=None)
+    ap.add_argument("--pairs", type=int, default=None)
+    ap.add_argument("--stride", type=int, default=1)
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--mesh", default="implicit", choices=("poisson", "implicit"))
+    ap.add_argument("--samples", type=int, default=20000)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--plot", default=None)
+    args = ap.parse_args()
+    q = args.quick
+    args.views = args.views or (24 if q else 72)
+    args.size = args.size or (48 if q else 256)
+    args.resolution = args.resolution or (48 if q else 128)
+    args.pairs = args.pairs if args.pairs is not None else (1 if q else 4)
+    args.source = args.source or ("lab" if lab_available() else "implicit")
+    if args.source == "lab":
+        default = ["bowl", "convex"] if q else ["bowl", "saddle", "ring", "figurine", "convex"]
+    else:
+        default = ["bowl", "sphere"] if q else ["bowl", "dent", "sphere"]
+    shapes = args.shapes or default
+    torch.set_num_threads(args.threads)
+
+    rows = []
+    for name in shapes:
+        for noise in args.noise:
+            for pm in args.points:
+                r = run_one(name, noise, pm, args)
+                if r is None:
+                    continue
+                rows.append(r)
+                print(
+                    f"{name:<7} noise {noise:.1f} px, {pm:<5}: hull {r['hull_chamfer_mm']:.2f} mm -> "
+                    f"final {r['final_chamfer_mm']:.2f} mm ({100 * r['ratio']:.0f} %, target "
+                    f"<= {100 * r['target_ratio']:.0f} %: {'met' if r['met'] else 'MISSED'}), "
+                    f"{r['pipeline_s']:.0f} s, peak {r['peak_gb']:.2f} GB",
+                    flush=True,
+                )
+    print()
+    print(f"{'figure':<52} {'value':>10} {'target':>10}")
+    for r in rows:
+        tag = f"{r['shape']} {r['noise_px']:.1f}px {r['points']}"
+        print(
+            f"{'final / hull Chamfer, ' + tag:<52} {100 * r['ratio']:>9.0f}% {'<= ' + str(int(100 * r['target_ratio'])) + '%':>10}"
+        )
+        print(
+            f"{'end-to-end time (s), ' + tag:<52} {r['simulate_s'] + r['pipeline_s']:>10.0f} {'<= 600':>10}"
+        )
+    if rows:
+        print(f"{'peak memory (GB)':<52} {max(r['peak_gb'] for r in rows):>10.2f} {'<= 8':>10}")
+    doc = {
+        "settings": {k: v for k, v in vars(args).items()},
+        "threads": torch.get_num_threads(),
+        "rows": rows,
+    }
+    if args.out:
+        Path(args.out).write_text(json.dumps(doc, indent=1, default=str))
+    if args.plot and rows:
+        try:
+            import matplotlib
+
+            matplotlib.use("Agg")
+            import matplotlib.pyplot as plt
+        except ImportError:
+            print("(matplotlib not installed: no plot)")
+            return
+        fig, ax = plt.subplots(figsize=(1.6 * len(rows) + 2, 3.2))
+        xs = range(len(rows))
+        ax.bar([x - 0.2 for x in xs], [r["hull_chamfer_mm"] for r in rows], 0.4, label="hull")
+        ax.bar([x + 0.2 for x in xs], [r["final_chamfer_mm"] for r in rows], 0.4, label="final")
+        ax.set_xticks(list(xs))
+        ax.set_xticklabels(
+            [f"{r['shape']}\n{r['noise_px']:.1f}px {r['points']}" for r in rows], fontsize=8
+        )
+        ax.set_ylabel("Chamfer (mm)")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(args.plot, dpi=120)
+    _ = math
+
+
+if __name__ == "__main__":
+    main()
