@@ -63,6 +63,7 @@ def register(subparsers) -> None:
     p.add_argument("--rounds", type=_bounded(0, 50), help="rounds of the outer loop")
     p.add_argument("--truth", help="ground-truth mesh (PLY/OBJ, metres, object frame)")
     p.add_argument("--n-views", type=_bounded(3, 720), default=72, help="views of a scene")
+    p.add_argument("--size", type=_bounded(16, 2048), help="image size of a scene (its own)")
     p.add_argument(
         "--noise-px", type=nonnegative_float, default=0.0, help="noise of a scene (monitor px)"
     )
@@ -115,7 +116,9 @@ def load_input(args):
                 f"{src}: turntable scenes need the virtual lab's turntable simulation "
                 f"(torchrecon.fullmodel.simulated), which this installation does not have"
             ) from None
-        sim = simulate_turntable(str(src), n_views=args.n_views, noise_px=args.noise_px, seed=0)
+        sim = simulate_turntable(
+            str(src), n_views=args.n_views, size=args.size, noise_px=args.noise_px, seed=0
+        )
         views, truth = sim.views, sim.mesh
     else:
         raise FormatError(
@@ -244,6 +247,7 @@ def run(args) -> int:
                     "input": args.input,
                     "truth": args.truth,
                     "n_views": args.n_views,
+                    "size": args.size,
                     "noise_px": args.noise_px,
                     "settings": settings,
                 },
