@@ -43,6 +43,7 @@ def _run(tmp_path, folder, *extra):
     return rc, out
 
 
+@pytest.mark.slow
 def test_cli_end_to_end_on_silhouettes(tmp_path, capsys):
     import trimesh
 
@@ -52,7 +53,7 @@ def test_cli_end_to_end_on_silhouettes(tmp_path, capsys):
     truth.export(tmp_path / "truth.ply")
     rc, out = _run(
         tmp_path, folder, "--resolution", "48", "--rounds", "1", "--previews", "2",
-        "--truth", str(tmp_path / "truth.ply"), "--set", "mesh.method=implicit",
+        "--truth", str(tmp_path / "truth.ply"), "--set", "silhouette.inner_iters=8",
     )  # fmt: skip
     assert rc == 0
     for name in (

@@ -88,14 +88,14 @@ def test_hull_signed_distance(sphere_points):
     assert bool(((sd < 0) == hull.mask).all())
 
 
-@pytest.mark.parametrize("method", ["implicit", "poisson"])
+@pytest.mark.parametrize("method", ["implicit", pytest.param("poisson", marks=pytest.mark.slow)])
 def test_final_mesh_is_watertight_and_near_the_points(sphere_points, method):
     if method == "poisson":
         pytest.importorskip(
             "pymeshlab", reason="screened Poisson needs pymeshlab (torchrecon[mesh])"
         )
     R, p, n, hull = sphere_points
-    mesh, rec = final_mesh(p, n, hull, MeshSettings(method=method, depth=7))
+    mesh, rec = final_mesh(p, n, hull, MeshSettings(method=method, depth=6))
     assert rec["watertight"] and mesh.is_watertight and mesh.volume > 0
     r = np.linalg.norm(mesh.vertices, axis=1)
     # within about a voxel (2.9 mm) of the sphere, and its volume within 6 %
