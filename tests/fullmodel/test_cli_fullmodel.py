@@ -53,7 +53,7 @@ def test_cli_end_to_end_on_silhouettes(tmp_path, capsys):
     truth.export(tmp_path / "truth.ply")
     rc, out = _run(
         tmp_path, folder, "--resolution", "48", "--rounds", "1", "--previews", "2",
-        "--truth", str(tmp_path / "truth.ply"), "--set", "silhouette.inner_iters=8",
+        "--truth", str(tmp_path / "truth.ply"), "--set", "silhouette.inner_iters=8", "--report",
     )  # fmt: skip
     assert rc == 0
     for name in (
@@ -80,6 +80,10 @@ def test_cli_end_to_end_on_silhouettes(tmp_path, capsys):
     )
     printed = capsys.readouterr().out
     assert "Chamfer mm" in printed and "mesh" in printed
+    html = (out / "report.html").read_text()
+    assert "Full model from a turntable capture" in html
+    assets = {p.name for p in (out / "report_assets").iterdir()}
+    assert {"fullmodel_previews.png", "fullmodel_stages.json"} <= assets, assets
 
 
 def _refused(tmp_path, capsys, views_or_folder, *extra, match):

@@ -5,7 +5,9 @@
    capture never showed, against the virtual lab's own render of it;
 2. surface: the two-surface reconstruction (PNC) of the sphere from a front and a back view,
    each with the monitor at two positions (four mattes), against the true surfaces and IOR;
-3. full model: not built yet (its place is kept in the table and the report);
+3. full model: a glass bowl (a concavity no silhouette sees) on a turntable: the visual hull,
+   the surface stage on front/back view pairs, the outer loop and a watertight mesh, against
+   the true mesh;
 4. ToF: a two-view time-of-flight scene of glasses, a cup and a dark patch, with detections
    against the simulator's ground truth.
 
@@ -41,6 +43,10 @@ DEMO_SIZE = {
 # surface stage: camera pixels per side, photographs per matte, iteration scale
 # photographs of the extra plans of the report's accuracy-against-images plot (with --report)
 ACCURACY_COUNTS = (40, 80)
+# full model: the bowl's turntable views, image size, grid, view pairs, pair stride, rounds
+FULLMODEL_SCENE = ROOT / "configs" / "scenes" / "turntable_bowl.yaml"
+FULLMODEL_QUICK = {"views": 24, "size": 64, "resolution": 48, "pairs": 1, "stride": 1, "rounds": 1}
+FULLMODEL_FULL = {"views": 36, "size": 96, "resolution": 80, "pairs": 2, "stride": 1, "rounds": 2}
 SURFACE_QUICK = {"size": 64, "images": 160, "scale": 0.5}
 SURFACE_FULL = {"size": 96, "images": 320, "scale": 1.0}
 
@@ -75,8 +81,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--stages",
-        default="matting,surface,tof",
-        help="comma-separated stages to run, of matting, surface, tof (default all)",
+        default="matting,surface,fullmodel,tof",
+        help="comma-separated stages to run, of matting, surface, fullmodel, tof (default all)",
     )
     p.add_argument("--report", action="store_true", help="write report.html into --out")
     p.add_argument("--threads", type=positive_int, default=None, help="torch CPU threads")
@@ -298,6 +304,76 @@ def stage_surface(args, out: Path, rep, rows: list[dict], kept: list[str]) -> No
         surface_section(rep, res, gts, here)
 
 
+def stage_fullmodel(args, out: Path, rep, rows: list[dict], kept: list[str]) -> None:
+    """The bowl (a concavity no silhouette sees) from a turntable: hull, pairs, loop, mesh."""
+    import dataclasses
+
+    from torchrecon.cli.fullmodel import summary_table
+    from torchrecon.eval import mesh_errors
+    from torchrecon.fullmodel.mesh import export_mesh, preview_images
+    from torchrecon.fullmodel.pipeline import FullModelSettings, reconstruct_full
+    from torchrecon.fullmodel.simulated import simulate_turntable
+
+    p = FULLMODEL_QUICK if args.quick else FULLMODEL_FULL
+    s = FullModelSettings(resolution=p["resolution"], outer_iters=p["rounds"])
+    s = dataclasses.replace(
+        s, pairs=dataclasses.replace(s.pairs, n_pairs=p["pairs"], stride=p["stride"])
+    )
+    n_steps = 4 + p["pairs"] + p["rounds"]
+    bar = _bar("fullmodel", n_steps, args.quiet)
+    bar.set_postfix_str("tracing the turntable views", refresh=True)
+    t0 = time.perf_counter()
+    sim = simulate_turntable(FULLMODEL_SCENE, n_views=p["views"], size=p["size"], seed=0)
+    bar.update(1)
+
+    def say(stage: str, info: dict) -> None:
+        if info.get("state") == "start":
+            bar.set_postfix_str(stage, refresh=True)
+        elif info.get("state") == "done" and stage in ("hull", "mesh"):
+            bar.update(1)
+        elif "pair" in info or stage == "round":
+            bar.update(1)
+
+    def errors(mesh) -> dict:
+        return mesh_errors(mesh, sim.mesh, n_samples=10000).as_dict()
+
+    try:
+        res = reconstruct_full(sim.views, s, error_fn=errors, progress=say)
+        previews = preview_images(res.mesh, n=8, size=160)
+    finally:
+        bar.close()
+    t_full = time.perf_counter() - t0
+    folder = out / "fullmodel"
+    export_mesh(res.hull_mesh, folder, "hull", ("ply",))
+    export_mesh(res.mesh, folder, "model")
+    kept.append(f"{folder} (hull.ply, model.ply/.obj/.glb)")
+    hull_e = next(st["errors"] for st in res.stages if st["stage"] == "hull")
+    final_e = res.stages[-1]["errors"]
+    print(
+        f"  3. full model: '{sim.name}', {p['views']} views of {p['size']}x{p['size']}, "
+        f"{p['resolution']}^3 grid, {p['pairs']} pair(s), {p['rounds']} round(s); Chamfer "
+        f"{final_e['chamfer_mm']:.2f} mm (visual hull {hull_e['chamfer_mm']:.2f} mm), "
+        f"watertight {res.mesh.is_watertight}, {t_full:.1f} s -> {folder}"
+    )
+    if not args.quiet:
+        print("     " + summary_table(res.stages).replace("\n", "\n     "))
+    here = [
+        {"stage": "full model", "figure": "Chamfer, final mesh (mm)",
+         "value": final_e["chamfer_mm"], "against": "true mesh"},
+        {"stage": "full model", "figure": "Chamfer, visual hull (mm)",
+         "value": hull_e["chamfer_mm"], "against": "true mesh"},
+        {"stage": "full model", "figure": "final / hull Chamfer",
+         "value": final_e["chamfer_mm"] / hull_e["chamfer_mm"], "against": "target <= 0.5"},
+        {"stage": "full model", "figure": "share within 0.5 mm (%)",
+         "value": 100 * final_e["within_tol"], "against": "true mesh"},
+    ]  # fmt: skip
+    rows += here
+    if rep is not None:
+        from torchrecon.report import fullmodel_section
+
+        fullmodel_section(rep, res, previews, sim.mesh, here)
+
+
 def stage_tof(args, out: Path, rep, rows: list[dict], kept: list[str]) -> None:
     import torch
 
@@ -376,7 +452,12 @@ def stage_tof(args, out: Path, rep, rows: list[dict], kept: list[str]) -> None:
         tof_section(rep, f1, res, overlay, here)
 
 
-STAGES_RUN = {"matting": stage_matting, "surface": stage_surface, "tof": stage_tof}
+STAGES_RUN = {
+    "matting": stage_matting,
+    "surface": stage_surface,
+    "fullmodel": stage_fullmodel,
+    "tof": stage_tof,
+}
 
 
 def _table(rows: list[dict[str, Any]]) -> str:
@@ -436,16 +517,6 @@ def run(args: argparse.Namespace) -> int:
     kept: list[str] = [str(out / "settings.json")]
     try:
         for name in ("matting", "surface", "fullmodel", "tof"):
-            if name == "fullmodel":
-                if "surface" in stages:
-                    print("  3. full model: not built yet (the full-model stage does not exist)")
-                    rows.append({"stage": "full model", "figure": "not built yet",
-                                 "value": "", "against": ""})  # fmt: skip
-                    if rep is not None:
-                        from torchrecon.report import fullmodel_section
-
-                        fullmodel_section(rep)
-                continue
             if name in stages:
                 STAGES_RUN[name](args, out, rep, rows, kept)
     except KeyboardInterrupt:

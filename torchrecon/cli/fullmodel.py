@@ -71,6 +71,7 @@ def register(subparsers) -> None:
     p.add_argument("--threads", type=positive_int, help="torch CPU threads")
     p.add_argument("--overwrite", action="store_true", help="replace an existing result")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--report", action="store_true", help="write report.html into --out")
     p.set_defaults(func=run)
 
 
@@ -137,7 +138,9 @@ def load_input(args):
 
 
 def _fmt(x, spec: str) -> str:
-    return "-" if x is None else format(x, spec)
+    if x is None:  # a dash in the column's width
+        return "-".rjust(int(spec.split(".")[0] or 0))
+    return format(x, spec)
 
 
 def summary_table(stages: list[dict]) -> str:
@@ -257,6 +260,11 @@ def run(args) -> int:
         for p in written:
             p.unlink(missing_ok=True)
         raise
+    if args.report:
+        from torchrecon.report.commands import write_fullmodel_report
+
+        path = write_fullmodel_report(out, res, previews, truth, out / "settings.json")
+        print(f"fullmodel: report -> {path}")
     print(summary_table(res.stages))
     print(
         f"fullmodel: {len(res.mesh.faces)} faces, watertight {res.mesh.is_watertight}, "

@@ -11,7 +11,12 @@ from pathlib import Path
 from typing import Any
 
 from torchrecon.report.html import Report
-from torchrecon.report.stages import matting_section, surface_section, tof_section
+from torchrecon.report.stages import (
+    fullmodel_section,
+    matting_section,
+    surface_section,
+    tof_section,
+)
 
 
 def write_matte_report(
@@ -48,4 +53,19 @@ def write_tof_report(
     """``torchrecon tof --report``: the detections over the amplitude, the six checks, points."""
     rep = Report("torchrecon tof", f"{len(result.transparent)} transparent detections")
     tof_section(rep, frame, result, overlay_png)
+    return rep.write(Path(out_dir) / "report.html", settings)
+
+
+def write_fullmodel_report(
+    out_dir: str | os.PathLike,
+    result: Any,
+    previews: list[Any],
+    truth: Any,
+    settings: dict[str, Any],
+) -> Path:
+    """``torchrecon fullmodel --report``: previews, the meshes in the 3D viewer (with the true
+    mesh when there is one), per-stage errors and the error per round."""
+    faces = len(result.mesh.faces)
+    rep = Report("torchrecon fullmodel", f"{faces} faces, watertight {result.mesh.is_watertight}")
+    fullmodel_section(rep, result, previews, truth)
     return rep.write(Path(out_dir) / "report.html", settings)

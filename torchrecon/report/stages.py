@@ -6,7 +6,7 @@
   search curve, energy against iteration, the surfaces in the 3D viewer.
 - :func:`tof_section`: the amplitude with the candidates, each candidate's six checks, the
   detected points in the 3D viewer.
-- :func:`fullmodel_section`: the marked place of the full-model stage (not built yet).
+- :func:`fullmodel_section`: the full model's meshes (hull, result, truth), previews, per-stage errors.
 """
 
 from __future__ import annotations
@@ -229,13 +229,63 @@ def _palette(n: int) -> list[tuple[float, float, float]]:
     return [base[i % len(base)] for i in range(n)]
 
 
-def fullmodel_section(report: Report) -> Section:
-    """The full-model stage's place: not built yet (its issue is open)."""
-    sec = report.section("Full model from a turntable capture")
-    sec.pending(
-        "the full-model stage (whole object from a turntable capture) does not exist yet; "
-        "when torchrecon.fullmodel lands, its mesh and errors appear here"
+def fullmodel_section(
+    report: Report,
+    result: Any = None,
+    previews: list[np.ndarray] | None = None,
+    truth: Any = None,
+    metrics: list[dict[str, Any]] | None = None,
+) -> Section:
+    """Add the full-model section.
+
+    Args:
+        result: a :class:`torchrecon.fullmodel.FullModelResult` (its hull mesh, final mesh,
+            per-stage records and per-round history); None leaves a marked place.
+        previews: turntable preview images ``(H, W, 3)`` of the final mesh.
+        truth: the ground-truth ``trimesh.Trimesh`` (object frame), shown beside the result.
+        metrics: rows of the metrics table.
+    """
+    sec = report.section(
+        "Full model from a turntable capture",
+        "The visual hull of every view's silhouette, then the surface stage's points of the "
+        "front/back pairs, consolidation, silhouette and refraction consistency, and a "
+        "watertight mesh. Errors are to the virtual lab's true mesh.",
     )
+    if result is None:
+        sec.pending("the full-model stage was not run (demo --stages ... without fullmodel)")
+        return sec
+    if previews:
+        sec.image("fullmodel_previews", strip(list(previews), height=160), "the final mesh, turned")
+    sec.mesh("fullmodel_mesh", result.mesh.vertices, result.mesh.faces, "the final mesh")
+    sec.mesh("fullmodel_hull", result.hull_mesh.vertices, result.hull_mesh.faces, "the visual hull")
+    if truth is not None:
+        sec.mesh("fullmodel_truth", truth.vertices, truth.faces, "ground truth")
+    rows = []
+    for st in result.stages:
+        e = st.get("errors") or {}
+        rows.append(
+            {"stage": st["stage"], "seconds": st["seconds"], "Chamfer (mm)": e.get("chamfer_mm"),
+             "Hausdorff (mm)": e.get("hausdorff_mm"),
+             "normal consistency": e.get("normal_consistency"),
+             "within 0.5 mm": e.get("within_tol")}
+        )  # fmt: skip
+        rows[-1] = {k: ("-" if v is None else v) for k, v in rows[-1].items()}
+    sec.table("fullmodel_stages", rows, "per stage: time and the error to the true mesh")
+    rounds = [
+        (k + 1, h["errors"]["chamfer_mm"])
+        for k, h in enumerate(result.history)
+        if isinstance(h.get("errors"), dict) and "chamfer_mm" in h["errors"]
+    ]
+    if len(rounds) > 1:
+        sec.plot(
+            "fullmodel_rounds",
+            {"Chamfer to the true mesh": ([r for r, _ in rounds], [c for _, c in rounds])},
+            "round of the outer loop",
+            "Chamfer (mm)",
+            "the error after each round of consolidation, silhouette and refraction",
+        )
+    if metrics:
+        sec.table("fullmodel_metrics", metrics, "full model: figures of merit")
     return sec
 
 
