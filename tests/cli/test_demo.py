@@ -76,12 +76,12 @@ def test_demo_fullmodel_with_report(tmp_path, capsys, monkeypatch):
     """The full-model stage of the demo (made smaller): its line, its rows, its report section."""
     from torchrecon.cli import demo
 
-    small = {"views": 12, "size": 40, "resolution": 32, "pairs": 1, "stride": 1, "rounds": 1}
+    small = {"views": 16, "size": 64, "resolution": 32, "pairs": 1, "stride": 1, "rounds": 1}
     monkeypatch.setattr(demo, "FULLMODEL_QUICK", small)
     args = ["demo", "--out", str(tmp_path), "--stages", "fullmodel", "--quick", "--report"]
     assert main([*args, "--quiet"]) == 0
     out = capsys.readouterr().out
-    assert "3. full model: 'turntable_bowl', 12 views of 40x40" in out
+    assert "3. full model: 'turntable_bowl', 16 views of 64x64" in out
     assert "Chamfer, final mesh (mm)" in out and "final / hull Chamfer" in out
     assert (tmp_path / "fullmodel" / "model.glb").is_file()
     html = (tmp_path / "report.html").read_text()

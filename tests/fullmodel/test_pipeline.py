@@ -68,6 +68,6 @@ def test_the_loop_beats_the_hull_on_a_bowl(bowl):
     assert res.mesh.is_watertight and res.mesh.volume > 0
     hull, final = by["hull"]["errors"]["chamfer_mm"], by["mesh"]["errors"]["chamfer_mm"]
     # the bowl's hollow, filled by the hull, is pulled in toward the inner surface (measured
-    # here 3.07 mm against the hull's 3.61 mm, 85 %; docs/fullmodel.md)
-    assert final < 0.95 * hull, (hull, final)
+    # here 2.37 mm against the hull's 3.61 mm, 66 %, with the implicit mesh; docs/fullmodel.md)
+    assert final < 0.75 * hull, (hull, final)
     assert len(res.history) == 1 and "errors" in res.history[0]

@@ -41,7 +41,7 @@ class MeshSettings(Settings):
     """Settings of :func:`final_mesh`."""
 
     method: str = setting(
-        "poisson",
+        "implicit",
         "poisson (pymeshlab) or implicit (marching cubes)",
         choices=("poisson", "implicit"),
     )

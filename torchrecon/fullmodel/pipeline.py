@@ -285,56 +285,44 @@ def reconstruct_full(
         cs = cs.replace(h_max=s.h_rel * diag)
     timings = {"consolidation": 0.0, "silhouette": 0.0, "refraction": 0.0}
     last_err: dict[str, Any] = {}
+
+    def step(name: str, k: int, rec: dict, run: Callable, keys: dict[str, str]) -> None:
+        """One step of a round: ``run(x)`` moves the vertices; its last history record gives
+        ``rec`` the entries ``keys`` names (record key -> history key)."""
+        nonlocal x
+        t0 = time.perf_counter()
+        say(name, {"state": "start", "round": k})
+        r = run(x)
+        x = r.points
+        timings[name] += time.perf_counter() - t0
+        h = r.history[-1]
+        rec.update({out: h[key] for out, key in keys.items()})
+        if error_fn is not None:
+            last_err[name] = error_fn(_trimesh(x, hmesh.faces))
+            rec[f"errors_{name}"] = last_err[name]
+        say(name, {"state": "done", "round": k, **h, "errors": last_err.get(name)})
+
     for k in range(int(s.outer_iters)):
         x_round = x.clone()
         rec: dict[str, Any] = {"round": k}
         if pairs is not None:
-            t0 = time.perf_counter()
-            say("consolidation", {"state": "start", "round": k})
-            n = vertex_normals(x, faces)
-            r = consolidate(x, pairs.points.to(x), cs, normals=n)
-            x = r.points
-            timings["consolidation"] += time.perf_counter() - t0
-            h = r.history[-1]
-            rec.update({"E_data": h["E_data"], "E_smooth_consolidation": h["E_smooth"]})
-            if error_fn is not None:
-                last_err["consolidation"] = error_fn(_trimesh(x, hmesh.faces))
-                rec["errors_consolidation"] = last_err["consolidation"]
-            say(
-                "consolidation",
-                {"state": "done", "round": k, **h, "errors": last_err.get("consolidation")},
-            )
+            step(
+                "consolidation", k, rec,
+                lambda x: consolidate(x, pairs.points.to(x), cs, normals=vertex_normals(x, faces)),
+                {"E_data": "E_data", "E_smooth_consolidation": "E_smooth"},
+            )  # fmt: skip
         if s.silhouette_step:
-            t0 = time.perf_counter()
-            say("silhouette", {"state": "start", "round": k})
-            n = vertex_normals(x, faces)
-            r = silhouette_consistency(x, n, sil, cams, s.silhouette)
-            x = r.points
-            timings["silhouette"] += time.perf_counter() - t0
-            h = r.history[-1]
-            rec.update({"E_sil": h["E_sil"], "rim_px": h["rim_px"]})
-            if error_fn is not None:
-                last_err["silhouette"] = error_fn(_trimesh(x, hmesh.faces))
-                rec["errors_silhouette"] = last_err["silhouette"]
-            say(
-                "silhouette",
-                {"state": "done", "round": k, **h, "errors": last_err.get("silhouette")},
-            )
+            step(
+                "silhouette", k, rec,
+                lambda x: silhouette_consistency(x, vertex_normals(x, faces), sil, cams, s.silhouette),
+                {"E_sil": "E_sil", "rim_px": "rim_px"},
+            )  # fmt: skip
         if s.refraction_step and pairs is not None and ior is not None:
-            t0 = time.perf_counter()
-            say("refraction", {"state": "start", "round": k})
-            r = refraction_consistency(x, faces, corr, float(ior), s.refraction)
-            x = r.points
-            timings["refraction"] += time.perf_counter() - t0
-            h = r.history[-1]
-            rec.update({"E_pnc": h["E_pnc"], "pixels": h["pixels"]})
-            if error_fn is not None:
-                last_err["refraction"] = error_fn(_trimesh(x, hmesh.faces))
-                rec["errors_refraction"] = last_err["refraction"]
-            say(
-                "refraction",
-                {"state": "done", "round": k, **h, "errors": last_err.get("refraction")},
-            )
+            step(
+                "refraction", k, rec,
+                lambda x: refraction_consistency(x, faces, corr, float(ior), s.refraction),
+                {"E_pnc": "E_pnc", "pixels": "pixels"},
+            )  # fmt: skip
         move = float((x - x_round).norm(dim=-1).max())
         rec["max_move"] = move
         if error_fn is not None:
