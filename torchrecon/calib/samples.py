@@ -187,8 +187,6 @@ def write_calibration_samples(
 
     Deterministic per ``seed``. Returns the ``truth.json`` content.
     """
-    import json
-
     from torchrecon.fileio import atomic_write_json, atomic_write_text, write_image
 
     cv2 = opencv()
@@ -265,5 +263,4 @@ def write_calibration_samples(
         ]
     )
     atomic_write_text(root / "commands.txt", commands + "\n")
-    json.dumps(truth)  # fail here, not later, on anything that is not JSON
     return truth

@@ -266,6 +266,32 @@ class Scene:
             raise ShapeError(f"Scene.supersample: expected >= 1, found {self.supersample}")
         self.supersample = int(self.supersample)
 
+    def _view(
+        self,
+        camera: int,
+        monitor_position: int,
+        turntable_angle: float,
+        dtype: torch.dtype,
+        device: torch.device | str | None,
+    ) -> tuple[torch.device, PinholeCamera, _Media, dict]:
+        """What tracing one view needs: the device, the camera (checked index), the media and
+        the tracer's keyword arguments (objects, monitor position, turntable pose)."""
+        dev = torch.device(device) if device is not None else torch.device("cpu")
+        cams = self.rig.cameras
+        if not 0 <= camera < len(cams):
+            raise ShapeError(f"camera: expected 0..{len(cams) - 1}, found {camera}")
+        cam = cams[camera].to(device=dev, dtype=dtype)
+        T_tt = self._turntable_transform(turntable_angle, torch.zeros((), dtype=dtype, device=dev))
+        kw = dict(
+            objects=self.objects,
+            opaque=self.opaque,
+            monitor=self.rig.monitor_at(monitor_position),
+            tir=self.tir,
+            max_bounces=self.max_bounces,
+            T_turntable=T_tt,
+        )
+        return dev, cam, self._media(dtype, dev), kw
+
     def trace(
         self,
         camera: int = 0,
@@ -288,27 +314,12 @@ class Scene:
         Returns:
             A :class:`TraceResult` (H x W pixels of the camera, C = 3, S = supersample ** 2).
         """
-        dev = torch.device(device) if device is not None else torch.device("cpu")
-        cams = self.rig.cameras
-        if not 0 <= camera < len(cams):
-            raise ShapeError(f"camera: expected 0..{len(cams) - 1}, found {camera}")
-        cam = cams[camera].to(device=dev, dtype=dtype)
-        monitor = self.rig.monitor_at(monitor_position)
-        T_tt = self._turntable_transform(turntable_angle, torch.zeros((), dtype=dtype, device=dev))
+        dev, cam, media, kw = self._view(camera, monitor_position, turntable_angle, dtype, device)
         rays = _CameraRays(cam, self.supersample, dtype, dev)
-        media = self._media(dtype, dev)
-        kw = dict(
-            objects=self.objects,
-            opaque=self.opaque,
-            monitor=monitor,
-            tir=self.tir,
-            max_bounces=self.max_bounces,
-            T_turntable=T_tt,
-        )
         samples = _trace_samples(rays, media, chunk, kw)
         if rays.S > 1:  # centre rays (channel 0) for the geometric ground truth
             samples.parts += _trace_centres(rays, media, chunk, kw)
-        return self._result(samples, rays, monitor)
+        return self._result(samples, rays, kw["monitor"])
 
     def trace_footprints(
         self,
@@ -357,24 +368,9 @@ class Scene:
             raise ShapeError(f"refine: expected >= 2, found {refine}")
         if not gap > 0:
             raise ShapeError(f"gap: expected > 0 monitor pixels, found {gap}")
-        dev = torch.device(device) if device is not None else torch.device("cpu")
-        cams = self.rig.cameras
-        if not 0 <= camera < len(cams):
-            raise ShapeError(f"camera: expected 0..{len(cams) - 1}, found {camera}")
-        cam = cams[camera].to(device=dev, dtype=dtype)
-        monitor = self.rig.monitor_at(monitor_position)
-        T_tt = self._turntable_transform(turntable_angle, torch.zeros((), dtype=dtype, device=dev))
-        media = self._media(dtype, dev)
-        kw = dict(
-            objects=self.objects,
-            opaque=self.opaque,
-            monitor=monitor,
-            tir=self.tir,
-            max_bounces=self.max_bounces,
-            T_turntable=T_tt,
-        )
+        dev, cam, media, kw = self._view(camera, monitor_position, turntable_angle, dtype, device)
         return _trace_footprints(
-            cam, monitor, media, kw, self.ambient.to(dtype).to(dev), base,
+            cam, kw["monitor"], media, kw, self.ambient.to(dtype).to(dev), base,
             int(max_supersample), float(gap), int(refine), int(chunk),
         )  # fmt: skip
 
