@@ -48,6 +48,8 @@ def test_capture_to_surfaces(tmp_path, capsys):
             argv += ["--scale", "0.3"]
         assert main(argv) == 0, c
     summary = json.loads((runs / "surf" / "summary.json").read_text())
+    # reached: 1.4557 (64 x 64, 120 photographs, a third of the iterations): the recipe's chain
+    # works end to end; the stage's accuracy is the surface benchmark's to judge
     assert abs(summary["ior"] - 1.5) < 0.05
     assert (runs / "surf" / "report.html").is_file()
     assert sorted(p.name for p in runs.glob("m.view*.npz")) == [
