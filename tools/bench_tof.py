@@ -141,6 +141,12 @@ def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
             m2 = res.segmentation2.candidates[d.match.target].mask
             correct = int((m2 & (id2 == r.object_index)).sum()) >= 0.3 * int(m2.sum())
         c = {
+            "stage": d.stage,
+            "status": None if d.match is None else d.match.status,
+            "reason": None if d.match is None else d.match.reason,
+            "centroid_uv": [float(x) for x in d.centroid_uv],
+            "area": int(d.region.sum()),
+            "in_place": None if d.match is None else list(d.match.in_place),
             "instance": None if r is None else recs.index(r),
             "label": "background" if r is None else ("transparent" if r.transparent else "opaque"),
             "primary": r is not None and r.best_candidate == j,
@@ -158,11 +164,24 @@ def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
             c["centroid_error"] = float((d.cylinder.center.cpu().double() - gt.double()).norm())
             c["height_error"] = abs(d.cylinder.height - obj.height)
         cands.append(c)
+    omitted = res.segmentation1.omitted
+    inst = []
+    for r in recs:
+        # the omission reasons of view-1 regions on the instance (why it has no candidate)
+        own = id1 == r.object_index
+        why = sorted(
+            {
+                c.omitted
+                for c in omitted
+                if int((c.mask & own).sum()) >= 0.3 * min(int(c.mask.sum()), int(own.sum()))
+            }
+        )
+        inst.append(
+            {"kind": r.kind, "transparent": r.transparent, "stage": r.stage, "omitted": why}
+        )
     return {
         **spec,
-        "instances": [
-            {"kind": r.kind, "transparent": r.transparent, "stage": r.stage} for r in recs
-        ],
+        "instances": inst,
         "candidates": cands,
         "n_candidates": len(dets),
         "background": len(background),
@@ -233,6 +252,49 @@ def evaluate(scenes: list[dict], th: CheckThresholds) -> dict:
         "height_median_m": med(hgt),
         "per_kind": per_kind,
     }
+
+
+def _loss(c: dict, th: CheckThresholds) -> tuple[int, str]:
+    """How far a recorded candidate got under ``th``: ``(rank, where it was lost)``."""
+    if c["scores"] is None:
+        if c["status"] == "left_view":
+            return 1, "left view 2"
+        if c["status"] == "in_place":
+            return 1, "seen in place in view 2"
+        if c["status"] == "no_match" and "above the table" in (c["reason"] or ""):
+            return 0, "raised above the table"
+        return 1, "no match in view 2"
+    rank = 2 + bool(c["correct_match"])
+    for k, n in enumerate(CHECK_NAMES):
+        if not (c["scores"][n] > getattr(th, n)):
+            return rank + k, n if c["correct_match"] else f"{n} (wrong match)"
+    if not c["scores"]["twist"] < th.twist_max:
+        return rank + len(CHECK_NAMES), "twist > max"
+    return 99, "found"
+
+
+def miss_reasons(scenes: list[dict], th: CheckThresholds) -> dict[str, int]:
+    """Where each transparent instance not found under ``th`` was lost (its furthest candidate):
+    never segmented (or omitted, with the reason), raised above the table, no match in view 2,
+    left view 2, or the first check it failed (``(wrong match)``: matched to another region)."""
+    out: dict[str, int] = {}
+    for sc in scenes:
+        for i, inst in enumerate(sc["instances"]):
+            if not inst["transparent"]:
+                continue
+            mine = [c for c in sc["candidates"] if c["instance"] == i]
+            if not mine:
+                why = (
+                    "omitted: " + "/".join(inst["omitted"])
+                    if inst.get("omitted")
+                    else "never segmented"
+                )
+            else:
+                rank, why = max((_loss(c, th) for c in mine), key=lambda x: x[0])
+                if rank == 99:
+                    continue
+            out[why] = out.get(why, 0) + 1
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
 
 
 def fit_from_records(scenes: list[dict], **kw) -> tuple[CheckThresholds, dict]:
@@ -328,9 +390,10 @@ def time_scenes(specs: list[dict], cfg: ToFConfig, cache: Path | None) -> dict[s
     out: dict[str, list[float]] = {}
     for spec in specs:
         _, f1, f2, P, _, _, _ = render(spec, cache)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         detect(f1, f2, P, cfg)
         out.setdefault(spec["family"], []).append(time.perf_counter() - t0)
+        out.setdefault(f"cpu:{spec['family']}", []).append(time.process_time() - c0)
     return out
 
 
@@ -451,12 +514,17 @@ def main(argv=None) -> int:
     by_fam = {f: [s for s in recorded["test"] if s["family"] == f] for f in fams}
     result: dict = {"thresholds": cfg_use.to_dict()["checks"], "rows": {}}
     new = [s for s in recorded["test"] if s["family"] != "classic"]
-    all_t = [t for f, v in times.items() if f != "classic" for t in v]
+    all_t = [
+        t
+        for f, v in times.items()
+        if f not in ("classic", "cpu:classic") and not f.startswith("cpu:")
+        for t in v
+    ]
     print(f"\nthresholds of {th_path.name} (the pipeline's; timed), test seeds:")
     print(HEADER)
     for f in fams:
         e = evaluate(by_fam[f], th_use)
-        result["rows"][f"file:{f}"] = {**e, "times": times.get(f)}
+        result["rows"][f"file:{f}"] = {**e, "times": times.get(f), "cpu": times.get(f"cpu:{f}")}
         print(row(f"file {f}", e, times.get(f)))
     e = evaluate(new, th_use)
     result["rows"]["file:all_new"] = {**e, "times": all_t}
@@ -528,14 +596,53 @@ def main(argv=None) -> int:
     for f, st in stages.items():
         print(f"  {f:<10} segmented {st[0]}, matched {st[1]}")
     if times:
-        allt = [t for v in times.values() for t in v]
         print(
-            f"\ntime per pair, all test pairs: median {statistics.median(allt):.3f} s, "
-            f"90th pct {float(np.quantile(allt, 0.9)):.3f} s, max {max(allt):.3f} s "
-            f"({torch.get_num_threads()} threads; load average {os.getloadavg()[0]:.1f})"
+            f"\ntime per pair (s; wall, and CPU time of this process; {torch.get_num_threads()} "
+            f"threads; load average {os.getloadavg()[0]:.1f}):"
         )
+        print(f"  {'family':<10} {'wall med':>8} {'wall p90':>8} {'cpu med':>8} {'cpu p90':>8}")
+        for f in [*fams, "all"]:
+            w = [t for k, v in times.items() if not k.startswith("cpu:") for t in v]
+            c = [t for k, v in times.items() if k.startswith("cpu:") for t in v]
+            if f != "all":
+                w, c = times.get(f, []), times.get(f"cpu:{f}", [])
+            if w:
+                print(
+                    f"  {f:<10} {statistics.median(w):8.3f} {float(np.quantile(w, 0.9)):8.3f} "
+                    f"{statistics.median(c):8.3f} {float(np.quantile(c, 0.9)):8.3f}"
+                )
+        allt = [t for k, v in times.items() if not k.startswith("cpu:") for t in v]
+        print(
+            f"all test pairs: median {statistics.median(allt):.3f} s, "
+            f"90th pct {float(np.quantile(allt, 0.9)):.3f} s, max {max(allt):.3f} s (wall)"
+        )
+    print("\nwhere the transparent instances not found were lost (thresholds of the file):")
+    misses_all: dict[str, int] = {}
+    for f in fams:
+        mr = miss_reasons(by_fam[f], th_use)
+        result["rows"][f"file:{f}"]["misses"] = mr
+        for k, v in mr.items():
+            misses_all[k] = misses_all.get(k, 0) + v
+        print(f"  {f:<10} " + (", ".join(f"{k} {v}" for k, v in mr.items()) or "none"))
+    print(f"  {'all':<10} " + ", ".join(f"{k} {v}" for k, v in misses_all.items()))
+    fps = [
+        (s["family"], s["seed"], c)
+        for s in recorded["test"]
+        for c in s["candidates"]
+        if c["label"] != "transparent" and accepted(c, th_use)
+    ]
+    if fps:
+        print("false positives (thresholds of the file):")
+        for fam, seed, c in fps:
+            kind = c["label"]
+            if c["instance"] is not None:
+                sc = next(x for x in recorded["test"] if x["family"] == fam and x["seed"] == seed)
+                kind = sc["instances"][c["instance"]]["kind"]
+            u, v = c["centroid_uv"]
+            print(f"  {fam} seed {seed}: {kind} at (u, v) = ({u:.0f}, {v:.0f}), {c['area']} px")
     result["per_kind"] = kinds
     result["load_average"] = os.getloadavg()
+    result["records"] = recorded  # every candidate of every pair (scores, match, errors)
     write_atomic(Path(args.out), json.dumps(result, indent=1, default=float))
     print(f"\nwrote {args.out}")
     return 0
