@@ -9,6 +9,8 @@ segment:
   ratio_grow_dark: 0.85
   dark_mean: 0.12
   pyramid_overlap: 0.3
+  pyramid_trim: true
+  pyramid_keep: 0.9
   open_size: 3
   close_size: 3
   close_size_dark: 5
@@ -36,6 +38,8 @@ table:
   pose_angle: 4.0
   pose_distance: 0.03
   min_valid_fraction: 0.2
+  edge_spread: 0.04
+  support_margin: 2
 match:
   search_radius: 45.0
   template_margin: 3
@@ -47,6 +51,7 @@ match:
   min_inside: 0.6
   max_corr_dist: 2.0
   min_correspondences: 20
+  in_place_shift: 2.0
 checks:
   offset: 2.0
   rotation: 1.0

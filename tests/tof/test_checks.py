@@ -238,10 +238,15 @@ def test_physical_thresholds_sit_between_an_opaque_patch_and_a_glass(glass_pair)
     import math
 
     from torchrecon.tof.checks import CHECK_NAMES, CheckThresholds, physical_thresholds
+    from torchrecon.tof.match import MatchParams
     from torchrecon.tof.pipeline import ToFConfig, detect
 
     g1 = glass_pair["g1"]
-    open_cfg = ToFConfig(checks=CheckThresholds(**{n: -math.inf for n in CHECK_NAMES}))
+    # the checks themselves: the in-place test, which stops the patch before them, is off
+    open_cfg = ToFConfig(
+        checks=CheckThresholds(**{n: -math.inf for n in CHECK_NAMES}),
+        match=MatchParams(in_place_shift=0.0),
+    )
     res = detect(glass_pair["f1"], glass_pair["f2"], glass_pair["P"], open_cfg)
     th = physical_thresholds()
     seen = set()
@@ -256,3 +261,23 @@ def test_physical_thresholds_sit_between_an_opaque_patch_and_a_glass(glass_pair)
         elif obj == 1:  # the patch
             assert all(scores[n] < getattr(th, n) for n in CHECK_NAMES), scores
     assert seen >= {0, 1}
+
+
+def test_a_patch_on_the_table_is_seen_in_place_and_the_glass_is_not(glass_pair):
+    """The in-place test rests on the offset check's threshold: view 2 shows the dark patch at
+    the place its measured points predict (it correlates there better than its template with
+    itself shifted 2 px), so it is opaque before any alignment; the glass's shadow moved."""
+    from torchrecon.tof.pipeline import detect
+
+    g1 = glass_pair["g1"]
+    res = detect(glass_pair["f1"], glass_pair["f2"], glass_pair["P"])
+    verdicts = {}
+    for d in res.detections:
+        obj = int(torch.mode(g1.object_id[d.region]).values)
+        verdicts.setdefault(obj, []).append((d.verdict, d.match.status if d.match else None))
+    assert ("opaque", "in_place") in verdicts[1], verdicts
+    assert all(st != "in_place" for _, st in verdicts[0]), verdicts
+    assert any(v == "transparent" for v, _ in verdicts[0]), verdicts
+    patch = next(d for d in res.detections if d.match and d.match.status == "in_place")
+    ncc0, ncc_shift = patch.match.in_place
+    assert ncc0 >= ncc_shift and "in place" in patch.match.reason

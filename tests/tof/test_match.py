@@ -7,6 +7,7 @@ import torch
 from torchrecon.geometry.transforms import se3_from_rt, se3_inverse
 from torchrecon.sim.tof import Table, ToFScene, dark_patch, robot_views
 from torchrecon.tof.match import (
+    MatchParams,
     apply_homography,
     correspondences,
     match_candidate,
@@ -24,12 +25,16 @@ def _patch_pair(lateral=0.2):
     return f1.to(dtype=torch.float32), f2.to(dtype=torch.float32), P, T1
 
 
+# the alignment itself: the in-place test (which stops a patch before any alignment) is off
+ALIGN = MatchParams(in_place_shift=0.0)
+
+
 class TestMatchCandidate:
     def test_recovers_the_table_homography_of_a_patch(self):
         f1, f2, P, T1 = _patch_pair()
         s1, s2 = segment(f1), segment(f2)
         assert len(s1.candidates) == 1 and len(s2.candidates) == 1
-        m = match_candidate(f1, f2, s1.candidates[0], s2, P, s1.enhanced)
+        m = match_candidate(f1, f2, s1.candidates[0], s2, P, s1.enhanced, ALIGN)
         assert m.status == "matched" and m.ecc > 0.9
         # ground truth: the homography of the table plane z = 0
         T_c1_w = se3_inverse(T1)
@@ -41,6 +46,23 @@ class TestMatchCandidate:
         err = (apply_homography(m.H, uv) - apply_homography(H_true, uv)).norm(dim=-1)
         assert float(err.mean()) < 0.5  # pixels
         assert m.uv1.shape[0] > 0.8 * int(s1.candidates[0].area)
+
+    def test_a_patch_is_seen_in_place(self):
+        """A patch on the table is where its points say: view 2 at the predicted place
+        correlates with its template better than the template with itself shifted by the
+        offset threshold, so it is stopped before any alignment; a pose that moves the
+        prediction away (a wrong place) does not trigger the test."""
+        f1, f2, P, _ = _patch_pair()
+        s1, s2 = segment(f1), segment(f2)
+        m = match_candidate(f1, f2, s1.candidates[0], s2, P, s1.enhanced)
+        assert m.status == "in_place" and m.uv1.shape[0] == 0
+        ncc0, ncc_shift = m.in_place
+        assert ncc0 > 0.9 and ncc0 >= ncc_shift
+        shifted = P.clone()
+        shifted[0, 3] += 0.03  # 3 cm: about 8 px at 0.9 m
+        m2 = match_candidate(f1, f2, s1.candidates[0], s2, shifted, s1.enhanced)
+        assert m2.status != "in_place"
+        assert m2.in_place[0] < m2.in_place[1]
 
     def test_left_the_view(self):
         f1, f2, P, _ = _patch_pair()
@@ -95,8 +117,8 @@ def test_a_region_split_in_view_2_is_matched_as_a_whole():
         for v, u in [torch.nonzero(m, as_tuple=True)]
     ]
     split = dataclasses.replace(s2, candidates=pieces)
-    m_whole = match_candidate(f1, f2, s1.candidates[0], s2, P, s1.enhanced)
-    m_split = match_candidate(f1, f2, s1.candidates[0], split, P, s1.enhanced)
+    m_whole = match_candidate(f1, f2, s1.candidates[0], s2, P, s1.enhanced, ALIGN)
+    m_split = match_candidate(f1, f2, s1.candidates[0], split, P, s1.enhanced, ALIGN)
     assert m_split.status == "matched"
     assert torch.equal(m_split.mask2, whole.mask)
     assert m_split.uv1.shape[0] >= 0.95 * m_whole.uv1.shape[0]

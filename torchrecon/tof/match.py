@@ -50,6 +50,14 @@ class MatchParams(Settings):
     )
     max_corr_dist: float = setting(2.0, "px, Eq. 1 nearest-pixel distance", min=0)
     min_correspondences: int = setting(20, "fewest correspondences of a match", min=0)
+    in_place_shift: float = setting(
+        2.0,
+        "px (the offset check's threshold): a candidate whose template, pre-warped by its plane's "
+        "homography, correlates with view 2 at the predicted place at least as well as with "
+        "itself shifted by this many px is where its points say (an opaque surface or a mark on "
+        "the table): verdict opaque before any alignment; 0 turns the test off",
+        min=0,
+    )
 
 
 @dataclass
@@ -57,7 +65,8 @@ class Match:
     """The match of one view-1 candidate.
 
     Attributes:
-        status: ``"matched"``, ``"no_match"`` or ``"left_view"``.
+        status: ``"matched"``, ``"no_match"``, ``"left_view"`` or ``"in_place"`` (view 2 shows
+            the candidate where its points say: an opaque surface, see ``in_place_shift``).
         target: index of the matched view-2 candidate (None unless matched).
         H: ``(3, 3)`` float64 homography view-1 pixels -> view-2 pixels (the prediction when not
             matched).
@@ -68,6 +77,8 @@ class Match:
         mask2: ``(H, W)`` bool, the view-2 region matched: the target candidate together with
             the other view-2 candidates the aligned region covers (a glass segmented in
             several pieces in view 2); None unless matched.
+        in_place: ``(ncc at the predicted place, ncc of the template shifted in_place_shift)``
+            (NaN when not measured), see :func:`in_place_correlation`.
     """
 
     status: str
@@ -80,6 +91,7 @@ class Match:
     idx2: torch.Tensor
     reason: str = ""
     mask2: torch.Tensor | None = None
+    in_place: tuple[float, float] = (float("nan"), float("nan"))
 
     @classmethod
     def unmatched(
@@ -217,6 +229,51 @@ def moment_affine(mask_a: np.ndarray, mask_b: np.ndarray) -> np.ndarray:
     return np.hstack([A, (cb - A @ ca)[:, None]])
 
 
+def _masked_ncc(a: np.ndarray, b: np.ndarray, m: np.ndarray) -> float:
+    """Normalised cross-correlation of ``a`` and ``b`` (same shape) over the pixels ``m``."""
+    x, y = a[m].astype(np.float64), b[m].astype(np.float64)
+    if x.size < 3:
+        return float("nan")
+    x, y = x - x.mean(), y - y.mean()
+    den = float(np.sqrt((x * x).sum() * (y * y).sum()))
+    return float((x * y).sum() / den) if den > 0 else float("nan")
+
+
+def in_place_correlation(
+    tmpl_w: np.ndarray,
+    inp: np.ndarray,
+    tmask_w: np.ndarray,
+    imask: np.ndarray,
+    shift: float,
+    blur: int,
+) -> tuple[float, float]:
+    """``(ncc_in_place, ncc_self_shifted)``: the correlation of the template pre-warped by the
+    plane homography with view 2 at its predicted place, and the lowest correlation of the
+    template with itself shifted by ``shift`` px along x or y (both on the template mask's box,
+    blurred as the ECC images)."""
+    ys, xs = np.nonzero(tmask_w)
+    if xs.size < 3:
+        return float("nan"), float("nan")
+    s = int(round(shift))
+    m = 2 * int(blur) + 3 + s
+    H, W = tmask_w.shape
+    y0, y1 = max(int(ys.min()) - m, 0), min(int(ys.max()) + m + 1, H)
+    x0, x1 = max(int(xs.min()) - m, 0), min(int(xs.max()) + m + 1, W)
+    a = tmpl_w[y0:y1, x0:x1]
+    b = inp[y0:y1, x0:x1]
+    if blur > 0:
+        k = 2 * int(blur) + 1
+        a = cv2.GaussianBlur(a, (k, k), 0)
+        b = cv2.GaussianBlur(b, (k, k), 0)
+    tm = tmask_w[y0:y1, x0:x1] > 0
+    ncc0 = _masked_ncc(a, b, tm & (imask[y0:y1, x0:x1] > 0))
+    auto = []
+    for dy, dx in ((0, s), (0, -s), (s, 0), (-s, 0)):
+        sh = np.roll(a, (dy, dx), axis=(0, 1))
+        auto.append(_masked_ncc(a, sh, tm))
+    return ncc0, float(np.nanmin(auto)) if np.isfinite(auto).any() else float("nan")
+
+
 def _ecc(tmpl, inp, tmask, imask, W, motion, crit, blur):
     # ECC works on the template's grid: it is cropped to the template mask's box (plus a margin
     # for the blur), the warp being composed with the crop's offset, so the cost follows the
@@ -288,6 +345,7 @@ def match_candidate(
     T_view1_view2: torch.Tensor,
     enhanced1: torch.Tensor,
     params: MatchParams | None = None,
+    ignore: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> Match:
     """Match one view-1 candidate into view 2 (see the module docstring).
 
@@ -298,6 +356,9 @@ def match_candidate(
         T_view1_view2: ``(4, 4)`` relative pose, ``p_view1 = T @ p_view2``.
         enhanced1: ``(H, W)`` flat-fielded amplitude of view 1 (``Segmentation.enhanced``).
         params: settings.
+        ignore: per view, ``(H, W)`` bool pixels that take no part in the alignment (an
+            object's own surface standing above the table: it moves with the object, not with
+            the shadow, and a bright cup next to a glass would dominate the correlation).
     """
     p = params or MatchParams()
     dev = frame1.amplitude.device
@@ -323,10 +384,26 @@ def match_candidate(
     # ECC estimates is close to a translation (well conditioned even for small regions)
     W2, H2 = shape2[1], shape2[0]
     tmpl_w = cv2.warpPerspective(tmpl, Hn, (W2, H2), flags=cv2.INTER_LINEAR, borderValue=1.0)
-    tmask_w = cv2.warpPerspective(
-        _to_u8_mask(cand.mask, p.template_margin), Hn, (W2, H2), flags=cv2.INTER_NEAREST
-    )
+    tm1 = _to_u8_mask(cand.mask, p.template_margin)
     imask = frame2.valid.cpu().numpy().astype(np.uint8)
+    if ignore is not None:
+        tm1 = tm1 & ~(ignore[0].cpu().numpy() & ~m1.astype(bool))
+        imask = imask & ~ignore[1].cpu().numpy()
+    tmask_w = cv2.warpPerspective(tm1.astype(np.uint8), Hn, (W2, H2), flags=cv2.INTER_NEAREST)
+    in_place = (float("nan"), float("nan"))
+    if p.in_place_shift > 0:
+        in_place = in_place_correlation(tmpl_w, inp, tmask_w, imask, p.in_place_shift, p.ecc_blur)
+        if in_place[0] >= in_place[1]:
+            # the surface is seen where it was measured, within the offset check's threshold
+            m = Match.unmatched(
+                "in_place",
+                H_plane,
+                f"seen in place in view 2 (correlation {in_place[0]:.2f} >= {in_place[1]:.2f} "
+                f"of the template shifted {p.in_place_shift:g} px)",
+                device=dev,
+            )
+            m.in_place = in_place
+            return m
     crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, p.ecc_iterations, p.ecc_epsilon)
     area1 = float(m1.sum())
     masks2 = [c.mask.detach().cpu().numpy() for c in seg2.candidates]
@@ -363,18 +440,31 @@ def match_candidate(
         if best is None or best[0] != "matched" or ecc > best[3]:
             best = ("matched", k, Hfull, ecc, m2)
     if best is None:
-        return Match.unmatched("no_match", H_plane, "no view-2 candidate aligned", device=dev)
+        m = Match.unmatched("no_match", H_plane, "no view-2 candidate aligned", device=dev)
+        m.in_place = in_place
+        return m
     status, k, Hw, ecc = best[:4]
     Ht = torch.from_numpy(Hw)
     if status != "matched":
-        return Match.unmatched(status, Ht, "matched region outside view 2", ecc, device=dev)
+        m = Match.unmatched(status, Ht, "matched region outside view 2", ecc, device=dev)
+        m.in_place = in_place
+        return m
     mask2 = torch.from_numpy(best[4]).to(seg2.candidates[k].mask.device)
     uv1, uv2, i1, i2 = correspondences(Ht, cand.mask, mask2, valid1, frame2.valid, p.max_corr_dist)
     if uv1.shape[0] < p.min_correspondences:
         return Match(
-            "no_match", k, Ht, ecc, uv1, uv2, i1, i2, f"only {uv1.shape[0]} correspondences"
+            "no_match",
+            k,
+            Ht,
+            ecc,
+            uv1,
+            uv2,
+            i1,
+            i2,
+            f"only {uv1.shape[0]} correspondences",
+            in_place=in_place,
         )
-    return Match("matched", k, Ht, ecc, uv1, uv2, i1, i2, mask2=mask2)
+    return Match("matched", k, Ht, ecc, uv1, uv2, i1, i2, mask2=mask2, in_place=in_place)
 
 
 __all__ = [

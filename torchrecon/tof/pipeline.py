@@ -5,8 +5,9 @@
 (the reconstructed blob for a transparent object, the measured points otherwise), plus an
 upright-cylinder grasp primitive for transparent objects.
 
-Verdicts: ``"transparent"`` (passed all six checks), ``"opaque"`` (failed a check; ``stage``
-says which), ``"no_match"`` (no alignment into view 2), ``"left_view"`` (the candidate is not
+Verdicts: ``"transparent"`` (passed all six checks), ``"opaque"`` (failed a check, ``stage``
+says which; or stands above the table, or is seen in place in view 2, ``match.reason`` says
+so), ``"no_match"`` (no alignment into view 2), ``"left_view"`` (the candidate is not
 inside view 2).
 """
 
@@ -37,6 +38,7 @@ from torchrecon.tof.reconstruct import (
 from torchrecon.tof.segment import Segmentation, SegmentParams, segment
 from torchrecon.tof.table import (
     TableParams,
+    background_support,
     check_frame,
     check_pose_against_tables,
     fit_table,
@@ -300,10 +302,12 @@ def detect(
     check_pose_against_tables(table1, table2, T, cfg.table)
     segs = []
     for frame, table in ((frame1, table1), (frame2, table2)):
-        support = ~table.beyond & ~(table.height > cfg.table.object_height)
+        support = background_support(frame, table, cfg.table)
         seg = segment(frame, cfg.segment, support=support, exclude=table.beyond)
         segs.append(refine_segmentation(seg, frame, table, cfg.segment, cfg.table))
     seg1, seg2 = segs
+    # an object's own surface (above the table) takes no part in the alignment of a shadow
+    ignore = tuple(t.beyond | (t.height > cfg.table.object_height) for t in (table1, table2))
     dets = []
     for cand in seg1.candidates:
         h = table1.height[cand.mask & frame1.valid]
@@ -323,11 +327,13 @@ def detect(
                 Detection(cand.mask, "opaque", {}, pts1, "segmented", None, m, cand.centroid)
             )
             continue
-        m = match_candidate(frame1, frame2, cand, seg2, T, seg1.enhanced, cfg.match)
+        m = match_candidate(frame1, frame2, cand, seg2, T, seg1.enhanced, cfg.match, ignore)
         pts1 = frame1.points[cand.mask & frame1.valid]
         if m.status != "matched":
+            # seen in place in view 2: the surface is where it was measured (opaque)
+            verdict = "opaque" if m.status == "in_place" else m.status
             dets.append(
-                Detection(cand.mask, m.status, {}, pts1, "segmented", None, m, cand.centroid)
+                Detection(cand.mask, verdict, {}, pts1, "segmented", None, m, cand.centroid)
             )
             continue
         q1 = frame1.points.reshape(-1, 3)[m.idx1]

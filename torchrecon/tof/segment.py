@@ -11,8 +11,11 @@ Steps, each a whole-image operation (OpenCV / scikit-image underneath):
 2. **Optimised threshold on two pyramid levels.** Otsu's threshold of the enhanced image,
    capped at ``ratio_max`` (bright table) or ``ratio_max_dark`` (dark table), seeds the dark
    pixels, which grow (hysteresis) through connected pixels below ``ratio_grow`` (the part of a
-   glass seen through its opening crosses one wall only and is less dark); the same is done on the half-resolution level (``cv2.pyrDown``) and a level-0 region
-   is kept only where the coarse level also found dark pixels (thin structures vanish).
+   glass seen through its opening crosses one wall only and is less dark); the same is done on
+   the half-resolution level (``cv2.pyrDown``) and a level-0 region is kept only where the
+   coarse level also found dark pixels (thin structures vanish): a region confirmed for less
+   than ``pyramid_keep`` keeps its confirmed parts only (a glass joined to the darker squares
+   of a textured table, which the coarse level does not see, loses them).
 3. **Morphological clean-up**: opening, closing, hole filling.
 4. **Dark-background adaptation.** If the mean amplitude of the valid pixels is below
    ``dark_mean`` the table is taken as dark: the dark threshold and a larger closing (to bridge
@@ -59,6 +62,16 @@ class SegmentParams(Settings):
     dark_mean: float = setting(0.12, "mean amplitude below which the table counts as dark")
     pyramid_overlap: float = setting(
         0.3, "fraction of a level-0 region the coarse level must confirm", min=0, max=1
+    )
+    pyramid_trim: bool = setting(
+        True,
+        "a region the coarse level confirms for less than pyramid_keep keeps only its confirmed "
+        "parts (within 2 px of a coarse dark pixel; each at least min_area px and confirmed for "
+        "pyramid_overlap); False: the former rule (kept whole if confirmed for pyramid_overlap, "
+        "else dropped)",
+    )
+    pyramid_keep: float = setting(
+        0.9, "fraction of a region the coarse level confirms for it to be kept whole", min=0, max=1
     )
     open_size: int = setting(3, "px, morphological opening", min=0)
     close_size: int = setting(3, "px, morphological closing, bright table", min=0)
@@ -416,10 +429,22 @@ def _dark_regions(
     m = ndimage.binary_fill_holes(m > 0)
     lab = label(m, connectivity=1)
     regions = []
+    # the coarse level confirms pixels within one coarse pixel of its dark pixels
+    conf = cv2.dilate(dark1_up.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
     for k in range(1, int(lab.max()) + 1):
         r = lab == k
-        if (r & dark1_up).sum() >= p.pyramid_overlap * r.sum():
+        frac = (r & dark1_up).sum() / max(r.sum(), 1)
+        if frac >= (p.pyramid_keep if p.pyramid_trim else p.pyramid_overlap):
             regions.append(r)
+        elif p.pyramid_trim and (r & dark1_up).sum() >= p.min_area // 4:
+            # a region joined to unconfirmed dark pixels (a glass touching the darker squares
+            # of a textured table): its confirmed parts are kept, each as a region
+            part = cv2.morphologyEx((r & conf).astype(np.uint8), cv2.MORPH_OPEN, _disc(3))
+            sub = label(part > 0, connectivity=1)
+            for j in range(1, int(sub.max()) + 1):
+                q = sub == j
+                if q.sum() >= p.min_area and (q & dark1_up).sum() >= p.pyramid_overlap * q.sum():
+                    regions.append(q)
     return regions, ratio, t0
 
 

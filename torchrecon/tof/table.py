@@ -77,6 +77,18 @@ class TableParams(Settings):
     min_valid_fraction: float = setting(
         0.2, "fraction of valid, unsaturated pixels below which a frame is unusable", min=0, max=1
     )
+    edge_spread: float = setting(
+        0.04,
+        "m: a pixel whose 3x3 neighbourhood spans more height above the table straddles a "
+        "depth edge (a flying "
+        "or mixed pixel: its amplitude mixes an object and the table); 0: no such test",
+        min=0,
+    )
+    support_margin: int = setting(
+        2,
+        "px: the background is estimated away from objects and depth edges by this margin",
+        min=0,
+    )
 
 
 @dataclass
@@ -216,6 +228,29 @@ def fit_table(frame: ToFFrame, params: TableParams | None = None, name: str = "v
     return TablePlane(n, dd, height, inliers, region, beyond, frac)
 
 
+def background_support(frame: ToFFrame, table: TablePlane, p: TableParams | None = None):
+    """``(H, W)`` bool: the pixels the local background of the amplitude is estimated from --
+    the table, not beyond it, not on an object (more than ``object_height`` above the plane),
+    and not on or next to a depth edge (within ``support_margin`` px of a pixel whose 3x3
+    spread of the height above the table exceeds ``edge_spread``: flying and mixed pixels at an object's outline carry
+    the object's brightness on the table's range, and would lift the background around it so
+    that the table next to a bright box looks like a shadow)."""
+    p = p or TableParams()
+    bad = (table.height > p.object_height).cpu().numpy()
+    if p.edge_spread > 0:
+        # the spread of the height above the table, not of the range: the range of a table seen
+        # at a grazing angle grows by centimetres per pixel, its height does not
+        d = table.height.detach().cpu().numpy().astype(np.float32)
+        fin = np.isfinite(d)
+        k = np.ones((3, 3), np.uint8)
+        spread = cv2.dilate(np.where(fin, d, -1e3), k) - cv2.erode(np.where(fin, d, 1e3), k)
+        bad |= fin & (spread > p.edge_spread) & (spread < 100)
+    if p.support_margin > 0 and bad.any():
+        r = 2 * int(p.support_margin) + 1
+        bad = cv2.dilate(bad.astype(np.uint8), np.ones((r, r), np.uint8)) > 0
+    return ~table.beyond & ~torch.from_numpy(bad).to(table.beyond.device)
+
+
 def check_pose_against_tables(
     t1: TablePlane, t2: TablePlane, T_view1_view2: torch.Tensor, p: TableParams | None = None
 ) -> tuple[float, float]:
@@ -285,6 +320,7 @@ def refine_segmentation(
 
 
 __all__ = [
+    "background_support",
     "refine_segmentation",
     "NoTableError",
     "TableParams",
