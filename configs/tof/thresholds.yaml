@@ -10,7 +10,7 @@ segment:
   dark_mean: 0.12
   pyramid_overlap: 0.3
   pyramid_trim: true
-  pyramid_keep: 0.9
+  pyramid_keep: 0.3
   open_size: 3
   close_size: 3
   close_size_dark: 5
@@ -51,6 +51,7 @@ match:
   min_inside: 0.6
   max_corr_dist: 2.0
   min_correspondences: 20
+  template_search: true
   in_place_shift: 2.0
 checks:
   offset: 2.0

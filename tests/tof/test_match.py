@@ -122,3 +122,18 @@ def test_a_region_split_in_view_2_is_matched_as_a_whole():
     assert m_split.status == "matched"
     assert torch.equal(m_split.mask2, whole.mask)
     assert m_split.uv1.shape[0] >= 0.95 * m_whole.uv1.shape[0]
+
+
+def test_template_peak_finds_a_known_translation():
+    """The masked correlation search returns the translation of a blob moved by (7, -4) px."""
+    import numpy as np
+
+    from torchrecon.tof.match import template_peak
+
+    yy, xx = np.mgrid[0:144, 0:176].astype(np.float32)
+    img1 = 1 - 0.6 * np.exp(-((xx - 80) ** 2 / 60 + (yy - 70) ** 2 / 120)).astype(np.float32)
+    img2 = 1 - 0.6 * np.exp(-((xx - 87) ** 2 / 60 + (yy - 66) ** 2 / 120)).astype(np.float32)
+    mask = ((xx - 80) ** 2 / 150 + (yy - 70) ** 2 / 300 < 1).astype(np.uint8)
+    shift, ncc = template_peak(img1, img2, mask, 20.0, 1)
+    assert shift.tolist() == [7.0, -4.0] and ncc > 0.99
+    assert template_peak(img1, img2, np.zeros_like(mask), 20.0, 1) is None

@@ -119,3 +119,26 @@ class TestSegment:
         stub[50:80, 40:64] = True
         stub[62:66, 64:78] = True  # a short stub: trimming it is not a split
         assert len(_split_defects(stub, SegmentParams())) == 1
+
+
+def test_a_region_joined_to_what_the_coarse_level_does_not_see_keeps_its_confirmed_part():
+    """A dark box joined to a fine mesh of faint dark lines (the darker squares or grain of a
+    textured table) forms one level-0 region the coarse level confirms for a third only: the
+    former rule dropped the whole region (the box with it); now the confirmed part is kept."""
+    a = torch.full((144, 176), 0.5)
+    mesh = torch.zeros(144, 176, dtype=torch.bool)
+    for v in range(40, 104, 8):
+        mesh[v : v + 2, 30:150] = True
+    for u in range(30, 150, 8):
+        mesh[40:104, u : u + 2] = True
+    a[mesh] = 0.35
+    box = torch.zeros_like(mesh)
+    box[56:86, 70:94] = True
+    a[box] = 0.2
+    former = segment(_plane_frame(a), SegmentParams(open_size=1, pyramid_trim=False))
+    assert former.candidates == []
+    seg = segment(_plane_frame(a), SegmentParams(open_size=1))
+    assert len(seg.candidates) == 1
+    c = seg.candidates[0].mask
+    assert float((c & box).sum()) / float(box.sum()) > 0.95
+    assert _iou(c, box) > 0.65  # the box and the mesh lines within 2 px of it

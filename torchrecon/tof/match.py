@@ -50,6 +50,11 @@ class MatchParams(Settings):
     )
     max_corr_dist: float = setting(2.0, "px, Eq. 1 nearest-pixel distance", min=0)
     min_correspondences: int = setting(20, "fewest correspondences of a match", min=0)
+    template_search: bool = setting(
+        True,
+        "also start the alignment at the best place of the template within search_radius "
+        "(masked normalised cross-correlation), on the view-2 candidate it lands on",
+    )
     in_place_shift: float = setting(
         2.0,
         "px (the offset check's threshold): a candidate whose template, pre-warped by its plane's "
@@ -313,14 +318,50 @@ def _ecc(tmpl, inp, tmask, imask, W, motion, crit, blur):
     return H, float(ecc)
 
 
-def _align(tmpl, inp, tmask, imask, shift, crit, blur, W_moments=None):
-    """ECC from two starts -- a translation by ``shift`` and, if given, the moment affine --
-    each refined translation -> affine -> homography (a step that fails keeps the previous one).
-    Returns the warp ``(3, 3)`` with the best correlation and that correlation, or (None, nan)."""
+def template_peak(
+    tmpl_w: np.ndarray, inp: np.ndarray, tmask_w: np.ndarray, radius: float, blur: int
+) -> tuple[np.ndarray, float] | None:
+    """The translation ``(dx, dy)`` (px) within ``radius`` of the prediction at which the
+    pre-warped template (``(H, W)``, masked by ``tmask_w``) correlates best with view 2
+    (OpenCV's masked ``TM_CCOEFF_NORMED`` on the blurred images), and that correlation; None
+    when the template is empty."""
+    ys, xs = np.nonzero(tmask_w)
+    if xs.size < 3:
+        return None
+    H, W = inp.shape
+    r = int(np.ceil(radius))
+    y0, y1, x0, x1 = int(ys.min()), int(ys.max()) + 1, int(xs.min()), int(xs.max()) + 1
+    k = 2 * int(blur) + 1 if blur > 0 else 0
+    a = cv2.GaussianBlur(tmpl_w, (k, k), 0) if k else tmpl_w
+    b = cv2.GaussianBlur(inp, (k, k), 0) if k else inp
+    # the search window, padded with the table's level (1) where it leaves the image
+    pad = cv2.copyMakeBorder(b, r, r, r, r, cv2.BORDER_CONSTANT, value=1.0)
+    win = pad[y0 : y1 + 2 * r, x0 : x1 + 2 * r]
+    t = np.ascontiguousarray(a[y0:y1, x0:x1])
+    m = np.ascontiguousarray((tmask_w[y0:y1, x0:x1] > 0).astype(np.float32))
+    if float(t[m > 0].std()) < 1e-6:
+        return None
+    res = cv2.matchTemplate(win, t, cv2.TM_CCOEFF_NORMED, mask=m)
+    res = np.where(np.isfinite(res), res, -1.0)
+    dy, dx = np.mgrid[-r : r + 1, -r : r + 1]
+    res = np.where(dx**2 + dy**2 <= radius**2, res, -1.0)
+    iy, ix = np.unravel_index(int(np.argmax(res)), res.shape)
+    return np.array([ix - r, iy - r], dtype=np.float64), float(res[iy, ix])
+
+
+def _align(tmpl, inp, tmask, imask, shift, crit, blur, W_moments=None, extra=()):
+    """ECC from several starts -- a translation by ``shift``, the moment affine if given, and
+    the translations ``extra`` -- each refined translation -> affine -> homography (a step that
+    fails keeps the previous one). Returns the warp ``(3, 3)`` with the best correlation and
+    that correlation, or (None, nan)."""
     best, best_ecc = None, -np.inf
     starts = [
         (np.array([[1, 0, shift[0]], [0, 1, shift[1]]], dtype=np.float64), cv2.MOTION_TRANSLATION)
     ]
+    for sh in extra:
+        starts.append(
+            (np.array([[1, 0, sh[0]], [0, 1, sh[1]]], dtype=np.float64), cv2.MOTION_TRANSLATION)
+        )
     if W_moments is not None:
         starts.append((W_moments, cv2.MOTION_AFFINE))
     for W0, first in starts:
@@ -408,14 +449,27 @@ def match_candidate(
     area1 = float(m1.sum())
     masks2 = [c.mask.detach().cpu().numpy() for c in seg2.candidates]
     best = None
+    peak = None
+    if p.template_search and seg2.candidates:
+        peak = template_peak(tmpl_w, inp, tmask_w, p.search_radius, p.ecc_blur)
+    m1w = cv2.warpPerspective(m1, Hn, (W2, H2), flags=cv2.INTER_NEAREST) > 0
+    if peak is not None:
+        # where the template's pixels land at the peak
+        ys_, xs_ = np.nonzero(m1w)
+        pu = np.clip(np.round(xs_ + peak[0][0]).astype(int), 0, W2 - 1)
+        pv = np.clip(np.round(ys_ + peak[0][1]).astype(int), 0, H2 - 1)
     for k, c2 in enumerate(seg2.candidates):
         shift = np.array(c2.centroid) - c_pred
         if np.hypot(*shift) > p.search_radius:
             continue
-        m1w = cv2.warpPerspective(m1, Hn, (W2, H2), flags=cv2.INTER_NEAREST) > 0
-        m2k = c2.mask.detach().cpu().numpy()
+        m2k = masks2[k]
         W_mom = moment_affine(m1w, m2k) if m1w.sum() >= 3 and m2k.sum() >= 3 else None
-        Hw, ecc = _align(tmpl_w, inp, tmask_w, imask, shift, crit, p.ecc_blur, W_mom)
+        extra = []
+        if peak is not None and m2k[pv, pu].mean() >= p.min_overlap * 0.5:
+            # the template's best place lies on this candidate (a glass that view 2 sees
+            # joined to another): align from there too
+            extra.append(peak[0])
+        Hw, ecc = _align(tmpl_w, inp, tmask_w, imask, shift, crit, p.ecc_blur, W_mom, extra)
         if Hw is None:
             continue
         Hfull = Hw @ Hn

@@ -71,7 +71,7 @@ class SegmentParams(Settings):
         "else dropped)",
     )
     pyramid_keep: float = setting(
-        0.9, "fraction of a region the coarse level confirms for it to be kept whole", min=0, max=1
+        0.3, "fraction of a region the coarse level confirms for it to be kept whole", min=0, max=1
     )
     open_size: int = setting(3, "px, morphological opening", min=0)
     close_size: int = setting(3, "px, morphological closing, bright table", min=0)
