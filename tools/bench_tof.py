@@ -25,7 +25,8 @@ matched and passes all six checks). Rows:
 
 Per row: recall of transparent instances (found = one of its candidates classified
 transparent), false positives (opaque objects, dark patches, background candidates classified
-transparent, and their share of the candidates), median centroid and height errors of the grasp
+transparent -- ``bgFP`` all of them, ``far`` those with no object within 5 cm in view 1 -- and
+their share of the candidates), median centroid and height errors of the grasp
 cylinder, and time per pair (a separate run of the pipeline with the thresholds file, so that only
 accepted candidates are reconstructed).
 
@@ -132,6 +133,18 @@ def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
         scene.objects,
     )
     owner = {j: r for r in recs for j in r.candidates}
+    # the distance of each candidate to the nearest object in view 1 (m, at the candidate's
+    # median depth): a background candidate with no object within 5 cm is the issue's "detection
+    # with no object within 5 cm"
+    from scipy import ndimage
+
+    objs = (id1 >= 0) & (id1 < len(scene.objects))
+    dist_px = (
+        ndimage.distance_transform_edt(~objs.cpu().numpy())
+        if bool(objs.any())
+        else np.full(tuple(id1.shape), np.inf)
+    )
+    fx = float(f1.K[0, 0])
     T_cam_world = se3_inverse(T1)
     cands = []
     for j, d in enumerate(dets):
@@ -148,6 +161,13 @@ def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
             "area": int(d.region.sum()),
             "in_place": None if d.match is None else list(d.match.in_place),
             "instance": None if r is None else recs.index(r),
+            "object_gap_m": float(
+                dist_px[d.region.cpu().numpy()].min()
+                * float(torch.nan_to_num(f1.depth[d.region], nan=1.0).median())
+                / fx
+            )
+            if bool(d.region.any())
+            else None,
             "label": "background" if r is None else ("transparent" if r.transparent else "opaque"),
             "primary": r is not None and r.best_candidate == j,
             "correct_match": correct,
@@ -202,7 +222,7 @@ def accepted(c: dict, th: CheckThresholds) -> bool:
 def evaluate(scenes: list[dict], th: CheckThresholds) -> dict:
     """Recall, false positives and errors of recorded scenes under thresholds ``th``."""
     n_t = found = 0
-    fp = {"opaque": 0, "patch": 0, "background": 0}
+    fp = {"opaque": 0, "patch": 0, "background": 0, "background_far": 0}
     n_o = {"opaque": 0, "patch": 0}
     cent, hgt = [], []
     per_kind: dict[str, list[int]] = {}
@@ -232,6 +252,12 @@ def evaluate(scenes: list[dict], th: CheckThresholds) -> dict:
                 fp[k] += hit
         fp["background"] += sum(
             a for c, a in zip(sc["candidates"], acc) if c["label"] == "background"
+        )
+        fp["background_far"] += sum(
+            a
+            for c, a in zip(sc["candidates"], acc)
+            if c["label"] == "background"
+            and (c.get("object_gap_m") is None or c["object_gap_m"] >= 0.05)
         )
 
     def med(v):
@@ -412,6 +438,7 @@ def row(name: str, e: dict, times: list[float] | None = None) -> str:
         f"{name:<22} {e['scenes']:>4} {e['found']:>4}/{e['transparent']:<4} "
         f"{100 * e['recall']:6.1f}% {e['fp']['opaque']:>3}/{e['opaque']:<3} "
         f"{e['fp']['patch']:>3}/{e['patches']:<3} {e['fp']['background']:>4} "
+        f"{e['fp']['background_far']:>4} "
         f"{e['candidates']:>5} {100 * e['fp_share']:5.1f}% {_cm(e['centroid_median_m']):>6} "
         f"{_cm(e['height_median_m']):>6}  {t}"
     )
@@ -419,7 +446,7 @@ def row(name: str, e: dict, times: list[float] | None = None) -> str:
 
 HEADER = (
     f"{'row':<22} {'scn':>4} {'found/transp':>9}  {'recall':>6} {'opq FP':>7} {'patch FP':>7} "
-    f"{'bgFP':>4} {'cands':>5} {'FP%':>6} {'cent':>6} {'hgt':>6}  {'t_med':>5} {'t_p90':>5}"
+    f"{'bgFP':>4} {'far':>4} {'cands':>5} {'FP%':>6} {'cent':>6} {'hgt':>6}  {'t_med':>5} {'t_p90':>5}"
 )
 
 
@@ -444,6 +471,20 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--quick", action="store_true", help="4 fit + 4 test seeds per family")
     ap.add_argument("--only", default="", help="comma-separated families (default: all)")
+    ap.add_argument(
+        "--test-seeds",
+        type=int,
+        nargs=2,
+        metavar=("START", "STOP"),
+        help="test seeds range(START, STOP) of every family instead of the file's (fresh seeds)",
+    )
+    ap.add_argument(
+        "--classic-test-seeds",
+        type=int,
+        nargs=2,
+        metavar=("START", "STOP"),
+        help="test seeds of the classic family instead of the file's",
+    )
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--no-timing", action="store_true", help="skip the timed run")
     ap.add_argument("--cache", default=str(ROOT / "bench_out/tof_cache"), help="'' for none")
@@ -451,6 +492,11 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     doc = yaml.safe_load(Path(args.families).read_text())
+    split_key = "quick_test_seeds" if args.quick else "test_seeds"
+    if args.test_seeds:
+        doc[split_key] = list(args.test_seeds)
+    if args.classic_test_seeds and doc.get("classic"):
+        doc["classic"][split_key] = list(args.classic_test_seeds)
     if args.only:
         keep = args.only.split(",")
         doc["families"] = [f for f in doc["families"] if f in keep]
@@ -639,7 +685,11 @@ def main(argv=None) -> int:
                 sc = next(x for x in recorded["test"] if x["family"] == fam and x["seed"] == seed)
                 kind = sc["instances"][c["instance"]]["kind"]
             u, v = c["centroid_uv"]
-            print(f"  {fam} seed {seed}: {kind} at (u, v) = ({u:.0f}, {v:.0f}), {c['area']} px")
+            gap = c.get("object_gap_m")
+            near = "" if gap is None else f", {100 * gap:.1f} cm from the nearest object"
+            print(
+                f"  {fam} seed {seed}: {kind} at (u, v) = ({u:.0f}, {v:.0f}), {c['area']} px{near}"
+            )
     result["per_kind"] = kinds
     result["load_average"] = os.getloadavg()
     result["records"] = recorded  # every candidate of every pair (scores, match, errors)

@@ -465,7 +465,7 @@ def match_candidate(
         m2k = masks2[k]
         W_mom = moment_affine(m1w, m2k) if m1w.sum() >= 3 and m2k.sum() >= 3 else None
         extra = []
-        if peak is not None and m2k[pv, pu].mean() >= p.min_overlap * 0.5:
+        if peak is not None and pv.size and m2k[pv, pu].mean() >= p.min_overlap * 0.5:
             # the template's best place lies on this candidate (a glass that view 2 sees
             # joined to another): align from there too
             extra.append(peak[0])
