@@ -3,23 +3,29 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import pytest
 import torch
 
 from torchrecon.cli import main
-from torchrecon.data import DatasetConfig, OnTheFlyDataset, make_dataset, sample_views
+from torchrecon.data import DatasetConfig, OnTheFlyDataset, make_dataset, make_sample, sample_views
 from torchrecon.errors import FormatError, ShapeError
 from torchrecon.prior import (
     CHANNELS,
     DepthPrior,
+    PriorStart,
     PriorTrainConfig,
     PriorUNet,
     pair_features,
+    prior_config,
+    search_width,
     train_prior,
 )
 from torchrecon.prior.features import depths_to_heights, heights_to_depths
+from torchrecon.prior.schedule import DEFAULT_WIDTH, MIN_WIDTH, WIDTH_PER_ERROR
 from torchrecon.surface import initial_depths
+from torchrecon.surface.pnc import PNCConfig, reconstruct
 
 CFG = DatasetConfig(size=32, shard_size=4, noise_px=(0.0, 0.3))
 
@@ -82,6 +88,20 @@ def test_network_shapes_and_errors():
     assert torch.equal(net(x), x[:, [2, 9]])  # zero head: the inflate channels
     with pytest.raises(ShapeError, match="divisible by 4"):
         net(torch.randn(1, 14, 10, 10))
+    with pytest.raises(ShapeError, match="expected an IOR head, found a depth-only"):
+        net.forward_with_ior(x)
+    # the IOR head: one value in (0, 1) per sample, the middle before training
+    net = PriorUNet(14, (8, 16, 32), ior_head=True)
+    h, t = net.forward_with_ior(x)
+    assert torch.equal(h, x[:, [2, 9]]) and torch.equal(net(x), h)
+    assert t.shape == (3,) and torch.equal(t, torch.full((3,), 0.5))
+    for q in net.parameters():
+        q.data.normal_(0, 0.3)
+    t = net.forward_with_ior(x)[1]
+    assert ((t > 0) & (t < 1)).all() and t.std() > 0  # a function of the input
+    t.sum().backward()
+    assert net.ior_branch[0][0].weight.grad.abs().sum() > 0
+    assert net.down[0][0].weight.grad is None  # its own branch: the depths train alone
 
 
 class TestCheckpoints:
@@ -104,7 +124,7 @@ class TestCheckpoints:
                 DepthPrior.load(tmp_path / "bad.ckpt")
             assert "\n" not in str(exc.value)
 
-        refused({"version": 2}, "expected prior checkpoint version 1, found 2")
+        refused({"version": 3}, "expected prior checkpoint version 1 or 2, found 3")
         refused({"format": "x"}, "expected format 'torchrecon.prior'")
         refused({"architecture": {**doc["architecture"], "name": "resnet"}}, "architecture")
         refused({"architecture": {**doc["architecture"], "feature_version": 0}}, "another")
@@ -115,6 +135,94 @@ class TestCheckpoints:
         with pytest.raises(FormatError, match="found none"):
             DepthPrior.load(tmp_path / "none.ckpt")
 
+    def test_ior_head_round_trip_and_version_1(self, views, tmp_path):
+        p = DepthPrior.new((8, 16), 16, ior_range=(1.4, 1.7))
+        start = p.predict_start(views)
+        assert start.ior == pytest.approx(1.55)  # untrained: the middle of the range
+        torch.manual_seed(1)
+        for q in p.net.parameters():
+            q.data.normal_(0, 0.1)
+        start = p.predict_start(views)
+        assert 1.4 < start.ior < 1.7 and start.ior != pytest.approx(1.55, abs=1e-6)
+        assert start.depths.dtype == views[0].in_point.dtype
+        path = tmp_path / "p.ckpt"
+        p.save(path)
+        q = DepthPrior.load(path)
+        assert q.has_ior and q.ior_range == (1.4, 1.7) and q.meta["version"] == 2
+        again = q.predict_start(views)
+        assert again.ior == start.ior and torch.equal(again.depths, start.depths)
+        doc = torch.load(path, weights_only=True)
+        for bad in ([1.7, 1.4], [1.4], "x", [0.5, 1.2]):
+            torch.save({**doc, "architecture": {**doc["architecture"], "ior_range": bad}},
+                       tmp_path / "bad.ckpt")  # fmt: skip
+            with pytest.raises(FormatError, match="expected an IOR range"):
+                DepthPrior.load(tmp_path / "bad.ckpt")
+        # a version 1 checkpoint (before the IOR head) is read as a depth-only prior
+        d = DepthPrior.new((8, 16), 16)
+        for w in d.net.parameters():
+            w.data.normal_(0, 0.05)
+        d.save(tmp_path / "d.ckpt")
+        v1 = torch.load(tmp_path / "d.ckpt", weights_only=True)
+        arch = {k: v for k, v in v1["architecture"].items() if k not in ("ior_head", "ior_range")}
+        torch.save({**v1, "version": 1, "architecture": arch}, tmp_path / "v1.ckpt")
+        old = DepthPrior.load(tmp_path / "v1.ckpt")
+        assert not old.has_ior and old.meta["version"] == 1
+        s1 = old.predict_start(views)
+        assert s1.ior is None and torch.equal(s1.depths, d.predict(views))
+        # an IOR head's weights in a version 1 checkpoint do not fit a depth-only network
+        torch.save({**doc, "version": 1}, tmp_path / "v1bad.ckpt")
+        with pytest.raises(FormatError, match="weights of"):
+            DepthPrior.load(tmp_path / "v1bad.ckpt")
+
+
+class TestPriorConfig:
+    def test_narrowed_search(self):
+        base = PNCConfig()
+        start = PriorStart(torch.zeros(2, 4, 4), 1.52)
+        cfg, info = prior_config(base, start, 0.02)
+        assert (cfg.ior_init, cfg.search_ior, cfg.search_rounds) == (1.52, 0.02, 2)
+        assert info == {"ior": 1.52, "set": {"ior_init": 1.52, "search_ior": 0.02,
+                                             "search_rounds": 2}}  # fmt: skip
+        assert cfg.refine_ior == base.refine_ior and cfg.iters == base.iters
+        # never wider, nor more rounds, than the settings; fields the user set are kept
+        cfg, _ = prior_config(replace(base, search_rounds=1, search_ior=0.01), start, 0.05)
+        assert (cfg.search_ior, cfg.search_rounds) == (0.01, 1)
+        cfg, info = prior_config(base, start, 0.02, keep={"ior_init", "search_rounds"})
+        assert (cfg.ior_init, cfg.search_rounds, cfg.search_ior) == (1.4, 3, 0.02)
+        # kept inside ior_range; unchanged for a depth-only prior or a fixed IOR
+        cfg, _ = prior_config(replace(base, ior_range=(1.3, 1.5)), start, 0.02)
+        assert 1.49 < cfg.ior_init < 1.5
+        assert prior_config(base, PriorStart(start.depths, None), 0.02)[0] == base
+        fixed = replace(base, estimate_ior=False)
+        assert prior_config(fixed, start, 0.02) == (fixed, {"ior": 1.52, "set": {}})
+
+    def test_search_width_from_the_checkpoint(self):
+        p = DepthPrior.new((8, 16), 16, ior_range=(1.4, 1.7))
+        assert search_width(p) == DEFAULT_WIDTH  # no validation figure
+        p.meta = {"metrics": {"val_ior_mae": 0.012}}
+        assert search_width(p) == pytest.approx(WIDTH_PER_ERROR * 0.012)
+        p.meta = {"metrics": {"val_ior_mae": 0.001}}
+        assert search_width(p) == MIN_WIDTH
+
+
+@pytest.mark.slow
+def test_pnc_recovers_from_a_prior_ior_off_by_005():
+    """PNC stays the judge: from an IOR 0.05 off, the narrowed search (a width of 0.03, the
+    one of a prior with a 0.012 validation error) brings it back near the truth (exact data,
+    48 x 48, a short schedule); without the search it stays where the prior put it."""
+    cfg = DatasetConfig(size=48, noise_px=(0.0, 0.0), ior=(1.5, 1.5),
+                        families=("superquadric", "waves"))  # fmt: skip
+    views = sample_views(make_sample(cfg, 0), cfg, torch.float64)
+    base = PNCConfig(strides=(2, 1), iters=(40, 20), search_inner=20, refine_inner=20,
+                     denoise_window=0)  # fmt: skip
+    D0, _ = initial_depths(views, "inflate")
+    for off in (0.05, -0.05):
+        c, info = prior_config(base, PriorStart(D0, 1.5 + off), 0.03)
+        assert info["set"]["search_rounds"] == 2
+        assert abs(reconstruct(views, c, init_depths=D0).ior - 1.5) < 0.02
+    still = replace(c, search_rounds=0, refine_levels=())
+    assert abs(reconstruct(views, still, init_depths=D0).ior - 1.45) < 1e-6
+
 
 def test_training_learns_on_its_samples(tiny_dataset, tmp_path):
     cfg = PriorTrainConfig(epochs=40, batch_size=4, val_fraction=0.25, channels=(8, 16),
@@ -123,9 +231,16 @@ def test_training_learns_on_its_samples(tiny_dataset, tmp_path):
     assert (rep.n_train, rep.n_val) == (6, 2)
     m = rep.val
     assert m["train_height_mae"] < 0.8 * m["train_inflate_height_mae"]
-    meta = DepthPrior.load(tmp_path / "p.ckpt").meta
+    # the IOR head learns the IORs of its samples (the dataset's range bounds it)
+    assert m["train_ior_mae"] < 0.5 * m["train_mid_ior_mae"]
+    p = DepthPrior.load(tmp_path / "p.ckpt")
+    meta = p.meta
+    assert p.ior_range == CFG.ior and meta["architecture"]["ior_head"] is True
     assert meta["dataset"]["fingerprint"] == CFG.fingerprint()
     assert meta["settings"]["epochs"] == 40 and meta["torchrecon"]
+    # without the IOR loss, or on a dataset of one IOR: a depth-only prior
+    rep = train_prior(tiny_dataset, tmp_path / "d.ckpt", replace(cfg, epochs=1, ior_weight=0.0))
+    assert not DepthPrior.load(tmp_path / "d.ckpt").has_ior and "train_ior_mae" not in rep.val
 
 
 @pytest.mark.slow
@@ -150,6 +265,13 @@ def test_cli_train_and_surface_init(tiny_dataset, tmp_path, capsys):
     doc = json.loads((out / "settings.json").read_text())
     assert doc["settings"]["init"] == f"prior:{ckpt}"
     assert doc["settings"]["config"]["init"] == "inflate"  # the field is not the prior
+    # the prior set the starting IOR and the search's width; the rounds the user set stay
+    prior = doc["settings"]["prior"]
+    assert 1.4 <= prior["ior"] <= 1.7 and prior["version"] == 2
+    assert set(prior["set"]) == {"ior_init", "search_ior"}
+    assert doc["settings"]["config"]["ior_init"] == pytest.approx(prior["ior"], abs=1e-3)
+    assert doc["settings"]["config"]["search_rounds"] == 0
+    assert f"start from the prior {ckpt}: depths, ior" in capsys.readouterr().out
     capsys.readouterr()
     assert main([*argv, "--overwrite", "--init", f"prior:{tmp_path / 'missing.ckpt'}"]) == 2
     err = capsys.readouterr().err.strip()

@@ -422,6 +422,31 @@ def _run_pairs(args, cfg, dtype) -> int:
     return 0
 
 
+def _prior_start(args, cfg, views):
+    """``surface --init prior:CKPT``: PNC starts from the prior's depths and, with an IOR head,
+    its IOR, the IOR search narrowed about it (``prior_config``); a field the user set
+    (``--ior-init``, ``--fixed-ior``, ``--set``, ``--config``) stays as the user set it.
+    Returns the settings, the starting depths and what the prior set (for settings.json)."""
+    from torchrecon.prior import DepthPrior, prior_config, search_width
+
+    path = args.init[len("prior:") :]
+    prior = DepthPrior.load(path)
+    start = prior.predict_start(views)
+    keep = set(parse_overrides(args.overrides))
+    if args.config:
+        keep |= set(load_yaml_mapping(args.config, "PNC config"))
+    if args.ior_init is not None:
+        keep.add("ior_init")
+    width = search_width(prior)
+    cfg, info = prior_config(cfg, start, width, keep=keep)
+    info = {"checkpoint": path, "version": prior.meta.get("version"), "width": width, **info}
+    what = "depths" if start.ior is None else f"depths, ior {start.ior:.4f}"
+    if info["set"]:
+        what += ", " + ", ".join(f"{k} {v:.4g}" for k, v in info["set"].items())
+    print(f"surface: start from the prior {path}: {what}")
+    return cfg, start.depths, info
+
+
 def run(args) -> int:
 
     from torchrecon.surface.pnc import reconstruct
@@ -440,11 +465,9 @@ def run(args) -> int:
         if v.n_valid == 0:
             raise ShapeError(f"{args.inputs[min(k, len(args.inputs) - 1)]}: no valid pixels")
     bar, progress = surface_progress(cfg, 1, args.quiet)
-    init_depths = None
+    init_depths = prior_info = None
     if (args.init or "").startswith("prior:"):  # the prior only changes where PNC starts
-        from torchrecon.prior import prior_depths
-
-        init_depths = prior_depths(args.init[len("prior:") :], views)
+        cfg, init_depths, prior_info = _prior_start(args, cfg, views)
     try:
         res = reconstruct(views, cfg, progress=progress, init_depths=init_depths)
     finally:
@@ -455,7 +478,8 @@ def run(args) -> int:
         "surface",
         {"inputs": args.inputs, "capture": args.capture, "screen_points": args.screen_points,
          "views": None if args.views is None else args.views.text,
-         "camera": args.camera, "dtype": args.dtype, "init": args.init, "config": cfg},
+         "camera": args.camera, "dtype": args.dtype, "init": args.init, "prior": prior_info,
+         "config": cfg},
     )  # fmt: skip
     s = res.summary()
     solved = "+".join(str(n) for n in s["solved_pixels"])

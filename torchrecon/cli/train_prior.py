@@ -54,6 +54,8 @@ def run(args) -> int:
         post = {"loss": f"{rec['loss']:.4f}"}
         if "val_height_mae" in rec:
             post["val"] = f"{rec['val_height_mae']:.4f}"
+        if "val_ior_mae" in rec:
+            post["val_ior"] = f"{rec['val_ior_mae']:.4f}"
         bar.set_postfix(post)
 
     try:
@@ -71,6 +73,13 @@ def run(args) -> int:
         f"train-prior: {rep.n_train} train + {rep.n_val} val samples, {rep.epochs} epochs, "
         f"{rep.seconds:.1f} s on {args.threads} thread(s); {split} depth RMSE "
         f"{m[split + '_depth_rmse_m'] * 1e3:.3f} mm (inflate start "
-        f"{m[split + '_inflate_depth_rmse_m'] * 1e3:.3f} mm) -> {args.out}"
+        f"{m[split + '_inflate_depth_rmse_m'] * 1e3:.3f} mm)"
+        + (
+            f", IOR error {m[split + '_ior_mae']:.4f} (the range's middle "
+            f"{m[split + '_mid_ior_mae']:.4f})"
+            if split + "_ior_mae" in m
+            else ", depth only"
+        )
+        + f" -> {args.out}"
     )
     return 0

@@ -26,6 +26,13 @@ class PriorUNet(nn.Module):
     ``channels``: the widths of the levels (e.g. ``(16, 32, 64)``: ``S`` must be divisible by
     ``2^(len - 1)``). The output layer starts at zero, so an untrained prior is the inflate
     start.
+
+    ``ior_head``: also a scalar per sample (:meth:`forward_with_ior`): a branch of its own (two
+    convolution blocks of the first two widths on the input, their features averaged and
+    max-pooled over the map, a two-layer MLP and a sigmoid): ``t (B,)`` in (0, 1), the IOR's
+    place in the training set's range (its last layer starts at zero: an untrained head says
+    the middle of the range). Its own branch, because an IOR loss through the U-Net's encoder
+    cost the depths a quarter of their accuracy (docs/learning.md).
     """
 
     def __init__(
@@ -33,6 +40,7 @@ class PriorUNet(nn.Module):
         in_channels: int = 14,
         channels: tuple[int, ...] = (16, 32, 64),
         inflate_channels: tuple[int, int] = (2, 9),
+        ior_head: bool = False,
     ) -> None:
         super().__init__()
         self.in_channels = in_channels
@@ -52,8 +60,28 @@ class PriorUNet(nn.Module):
         self.head = nn.Conv2d(c, 2, 1)
         nn.init.zeros_(self.head.weight)
         nn.init.zeros_(self.head.bias)
+        self.ior_head = None
+        if ior_head:
+            w = list(self.channels[:2]) if len(self.channels) > 1 else [self.channels[0]] * 2
+            self.ior_branch = nn.ModuleList([_block(in_channels, w[0]), _block(w[0], w[1])])
+            self.ior_head = nn.Sequential(
+                nn.Linear(2 * sum(w), self.channels[-1]), nn.SiLU(), nn.Linear(self.channels[-1], 1)
+            )
+            nn.init.zeros_(self.ior_head[2].weight)
+            nn.init.zeros_(self.ior_head[2].bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Heights ``(B, 2, S, S)`` of input ``x (B, in_channels, S, S)``."""
+        return self._run(x, False)[0]
+
+    def forward_with_ior(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Heights ``(B, 2, S, S)`` and the IOR's place ``t (B,)`` in (0, 1) (needs ``ior_head``)."""
+        if self.ior_head is None:
+            raise ShapeError("prior network: expected an IOR head, found a depth-only network")
+        h, t = self._run(x, True)
+        return h, t
+
+    def _run(self, x: torch.Tensor, with_ior: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
         n = 2 ** (len(self.channels) - 1)
         if x.ndim != 4 or x.shape[1] != self.in_channels or x.shape[-1] % n or x.shape[-2] % n:
             raise ShapeError(
@@ -70,8 +98,15 @@ class PriorUNet(nn.Module):
         for upc, blk in zip(self.upconv, self.up, strict=True):
             h = upc(h)
             h = blk(torch.cat([h, skips.pop()], 1))
+        t = None
+        if with_ior:
+            g, pooled = x, []
+            for i, blk in enumerate(self.ior_branch):
+                g = blk(g if i == 0 else nn.functional.max_pool2d(g, 2))
+                pooled += [g.mean((-2, -1)), g.amax((-2, -1))]
+            t = torch.sigmoid(self.ior_head(torch.cat(pooled, 1)))[:, 0]
         base = x[:, list(self.inflate_channels)]
-        return base + self.head(h)
+        return base + self.head(h), t
 
 
 __all__ = ["PriorUNet"]

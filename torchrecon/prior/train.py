@@ -22,8 +22,9 @@ from torchrecon.prior.model import DepthPrior
 
 @dataclass
 class PriorTrainConfig(Settings):
-    """Settings of :func:`train_prior`: Adam with a cosine-decayed step, masked L1 loss on the
-    normalised heights, the last ``val_fraction`` of the samples held out."""
+    """Settings of :func:`train_prior`: AdamW with a one-cycle step, masked L1 loss on the
+    normalised heights plus ``ior_weight`` times the L1 error of the IOR head (in units of the
+    dataset's IOR range), the last ``val_fraction`` of the samples held out."""
 
     settings_format: ClassVar[str | None] = "torchrecon.prior_train"
 
@@ -36,6 +37,10 @@ class PriorTrainConfig(Settings):
     input_size: int = setting(32, "network input size (pixels)", min=8, max=512)
     seed: int = setting(0, "initial weights and shuffling", min=0)
     max_samples: int = setting(0, "use the first this many samples of the dataset (0: all)", min=0)
+    ior_weight: float = setting(
+        0.5, "weight of the IOR head's loss (0: a depth-only prior; also when the dataset has "
+        "one IOR)", min=0
+    )  # fmt: skip
 
     def validate(self) -> None:
         n = 2 ** (len(self.channels) - 1)
@@ -50,7 +55,8 @@ class PriorTrainConfig(Settings):
 class TrainReport:
     """Figures of a training run: samples, epochs, seconds, and per split the mean absolute
     height error (in units of the object radius) and the depth RMSE (metres) of the prior and
-    of the inflate start it improves on."""
+    of the inflate start it improves on; with an IOR head, the IOR's mean absolute error of the
+    prior and of the range's middle (``*_ior_mae``, ``*_mid_ior_mae``)."""
 
     n_train: int
     n_val: int
@@ -62,8 +68,9 @@ class TrainReport:
 
 
 def _targets(ds: VirtualLabDataset, idx: list[int], size: int):
-    """Features, heights and weights ``(N, 14, S, S)``, ``(N, 2, S, S)`` x2 and the radii."""
-    xs, hs, ws, Rs = [], [], [], []
+    """Features, heights and weights ``(N, 14, S, S)``, ``(N, 2, S, S)`` x2, the radii
+    ``(N, 2)`` and the IORs ``(N,)``."""
+    xs, hs, ws, Rs, iors = [], [], [], [], []
     for i in idx:
         s = ds[i]
         views = sample_views(s, ds.config, torch.float64)
@@ -84,7 +91,9 @@ def _targets(ds: VirtualLabDataset, idx: list[int], size: int):
         hs.append(torch.stack(hc).float())
         ws.append(torch.stack(wc).float())
         Rs.append(f["R"].float())
-    return torch.stack(xs), torch.stack(hs), torch.stack(ws), torch.stack(Rs)
+        iors.append(float(s["ior"]))
+    X, Hh, Wt, R = torch.stack(xs), torch.stack(hs), torch.stack(ws), torch.stack(Rs)
+    return X, Hh, Wt, R, torch.tensor(iors, dtype=torch.float64)
 
 
 def _errors(pred: torch.Tensor, h: torch.Tensor, w: torch.Tensor, R: torch.Tensor) -> dict:
@@ -119,11 +128,18 @@ def train_prior(
     if n_train < 1:
         raise FormatError(f"{dataset}: expected training samples, found {n_all} in all")
     t0 = time.perf_counter()
-    X, Hh, Wt, R = _targets(ds, list(range(n_all)), cfg.input_size)
+    X, Hh, Wt, R, N = _targets(ds, list(range(n_all)), cfg.input_size)
     t_feat = time.perf_counter() - t0
+    lo, hi = (float(x) for x in ds.config.ior)
+    ior_range = (lo, hi) if cfg.ior_weight > 0 and hi - lo > 1e-6 else None
+    T = ((N - lo) / (hi - lo)).float() if ior_range else None  # the head's targets in [0, 1]
     torch.manual_seed(cfg.seed)
-    prior = DepthPrior.new(tuple(cfg.channels), cfg.input_size)
+    prior = DepthPrior.new(tuple(cfg.channels), cfg.input_size, ior_range)
     net = prior.net
+
+    def run(x):
+        return net.forward_with_ior(x) if ior_range else (net(x), None)
+
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = math.ceil(n_train / cfg.batch_size)
     sched = torch.optim.lr_scheduler.OneCycleLR(
@@ -139,9 +155,11 @@ def train_prior(
         total, count = 0.0, 0.0
         for b in range(steps_per_epoch):
             j = perm[b * cfg.batch_size : (b + 1) * cfg.batch_size]
-            pred = net(X[tr][j])
+            pred, t = run(X[tr][j])
             w = Wt[tr][j]
             loss = ((pred - Hh[tr][j]).abs() * w).sum() / w.sum().clamp_min(1)
+            if t is not None:
+                loss = loss + cfg.ior_weight * (t - T[tr][j]).abs().mean()
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -153,10 +171,15 @@ def train_prior(
         if n_val:
             net.eval()
             with torch.no_grad():
-                val = _errors(net(X[va]), Hh[va], Wt[va], R[va])
+                pred, t = run(X[va])
+                val = _errors(pred, Hh[va], Wt[va], R[va])
+                score = val["height_mae"]
+                if t is not None:
+                    rec["val_ior_mae"] = float(prior.ior_of(t.double()).sub(N[va]).abs().mean())
+                    score = score + cfg.ior_weight * float((t - T[va]).abs().mean())
             rec["val_height_mae"] = val["height_mae"]
-            if val["height_mae"] < best[0]:
-                best = (val["height_mae"], {k: v.clone() for k, v in net.state_dict().items()})
+            if score < best[0]:
+                best = (score, {k: v.clone() for k, v in net.state_dict().items()})
         if progress is not None:
             progress(rec)
     if best[1] is not None:
@@ -167,12 +190,15 @@ def train_prior(
         for name, sl in (("train", tr), ("val", va)):
             if sl.stop - sl.start == 0:
                 continue
-            pred = net(X[sl])
+            pred, t = run(X[sl])
             base = X[sl][:, [2, 9]]
             for k, v in _errors(pred, Hh[sl], Wt[sl], R[sl]).items():
                 metrics[f"{name}_{k}"] = v
             for k, v in _errors(base, Hh[sl], Wt[sl], R[sl]).items():
                 metrics[f"{name}_inflate_{k}"] = v
+            if t is not None:
+                metrics[f"{name}_ior_mae"] = float(prior.ior_of(t.double()).sub(N[sl]).abs().mean())
+                metrics[f"{name}_mid_ior_mae"] = float((N[sl] - 0.5 * (lo + hi)).abs().mean())
     seconds = time.perf_counter() - t0
     prior.save(
         Path(out),
