@@ -2,8 +2,8 @@
 
 Writes ``--jobs`` view pairs of a dataset config (``--size`` px) as correspondence files, runs
 the same job list (a short PNC schedule, one thread per job) on each executor and reports the
-jobs per second, the speed-up of two workers over one (target >= 1.7) and whether the
-results are identical to the one-worker run.
+jobs per second (after the workers started: ``batch.json``'s ``run_s``), the speed-up of two
+workers over one (target >= 1.7) and whether the results are identical to the one-worker run.
 
     python tools/bench_batch.py --jobs 4 --size 48 [--ray]
 """
@@ -60,16 +60,20 @@ def main(argv=None) -> int:
     for name, flags in runs:
         t0 = time.perf_counter()
         rc = cli_main(["batch", str(path), "--out", str(tmp / name), *flags])
-        t = time.perf_counter() - t0
+        t_all = time.perf_counter() - t0
+        summary = json.loads((tmp / name / "batch.json").read_text())
+        t = summary["run_s"]  # the jobs, after the workers started (startup_s)
         same = all(
             all(np.array_equal(a, b) for a, b in zip(_arrays(tmp / "local-1" / j["name"]).values(),
                                                      _arrays(tmp / name / j["name"]).values(),
                                                      strict=True))
             for j in jobs
         )  # fmt: skip
-        res[name] = {"rc": rc, "seconds": t, "jobs_per_s": args.jobs / t, "same_as_local_1": same,
+        res[name] = {"rc": rc, "seconds": t, "startup_s": summary["startup_s"], "total_s": t_all,
+                     "jobs_per_s": args.jobs / t, "same_as_local_1": same,
                      "load": os.getloadavg()}  # fmt: skip
-        print(f"{name}: {args.jobs / t:.3g} jobs/s ({t:.1f} s), identical to local-1: {same}, "
+        print(f"{name}: {args.jobs / t:.3g} jobs/s ({t:.1f} s; workers started in "
+              f"{summary['startup_s']:.1f} s before), identical to local-1: {same}, "
               f"load {os.getloadavg()}", flush=True)  # fmt: skip
     for name in list(res):
         if name.endswith("-2"):

@@ -31,6 +31,29 @@ def test_two_local_workers_give_the_inline_bytes(tmp_path):
     assert _shards(tmp_path / "one", 3) == _shards(tmp_path / "two", 3)
 
 
+@pytest.mark.slow
+def test_local_workers_start_once_and_serve_every_task(tmp_path):
+    """warm_up starts every worker (one process each) and imports the task's modules there;
+    the tasks after it, of any later call, run in those same processes (no start per task)."""
+    import os
+
+    from torchrecon.data.executors import _warm
+
+    ex = LocalExecutor(2)
+    try:
+        ex.warm_up(("torchrecon.data.shards",))
+        pids = {p for _, p in ex.imap_unordered(_warm, [(k, ((), 0.2)) for k in range(4)])}
+        pids |= {p for _, p in ex.imap_unordered(_warm, [(k, ((), 0.2)) for k in range(4)])}
+        assert len(pids) == 2 and os.getpid() not in pids
+        rep = make_dataset(CFG, 2, tmp_path / "d", ex)
+        assert rep.startup_s >= 0 and rep.made == 2
+    finally:
+        ex.close()
+    inline = LocalExecutor(1)
+    inline.warm_up(("torchrecon.data.shards",))  # imports here, starts nothing
+    assert inline._pool is None
+
+
 def _closed_port() -> int:
     s = socket.socket()
     s.bind(("127.0.0.1", 0))

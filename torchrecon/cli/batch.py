@@ -180,14 +180,20 @@ def run(args) -> int:
     for j in jobs:
         if j not in todo:
             results[j["name"]] = {**_done(j), "status": "done (before)"}
+    startup = run_s = 0.0
     if todo:
+        t0 = time.perf_counter()
         ex = executor_from_args(args)
-        try:
+        try:  # every worker started, the stages imported, before the jobs' clock
+            ex.warm_up(("torchrecon.cli", "torchrecon.cli.batch"))
+            t1 = time.perf_counter()
+            startup = t1 - t0
             tasks = ((j["name"], (j["argv"], j["dir"])) for j in todo)
             for name, rec in ex.imap_unordered(run_job, tasks):
                 results[name] = {**rec, "status": "done" if rec["rc"] == 0 else "failed"}
                 print(f"batch: {name}: {results[name]['status']} ({rec['seconds']:.1f} s)",
                       flush=True)  # fmt: skip
+            run_s = time.perf_counter() - t1
         finally:
             ex.close()
     rows = []
@@ -199,7 +205,8 @@ def run(args) -> int:
                      "seconds": r["seconds"], "figures": fig, "dir": j["dir"]})  # fmt: skip
         print(f"{j['name']:<20} {j['command']:<10} {r['status']:<14} {r['seconds']:>9.1f}  {fig}")
     atomic_write_json(root / "batch.json", {"format": FORMAT + "_summary", "version": 1,
-                                            "jobs": rows})  # fmt: skip
+                                            "jobs": rows, "startup_s": startup,
+                                            "run_s": run_s})  # fmt: skip
     n_failed = sum(r["status"] == "failed" for r in rows)
     print(f"batch: {len(rows) - n_failed} of {len(rows)} jobs done -> {root}")
     return 1 if n_failed else 0

@@ -34,6 +34,8 @@ class Executor(Protocol):
         self, fn: Callable[..., Any], tasks: Iterable[tuple[Any, tuple]]
     ) -> Iterator[tuple[Any, Any]]: ...
 
+    def warm_up(self, modules: tuple[str, ...] = ()) -> None: ...
+
     def close(self) -> None: ...
 
 
@@ -50,6 +52,18 @@ def _one_thread(fn: Callable[..., Any], *args: Any) -> Any:
         torch.set_num_threads(n)
 
 
+def _warm(modules: tuple[str, ...], hold_s: float) -> int:
+    """Import ``modules`` (the task's code: torch, the tracer) and hold the worker for
+    ``hold_s`` seconds, so that every worker of a pool gets one of the warm-up tasks."""
+    import importlib
+    import time
+
+    for m in modules:
+        importlib.import_module(m)
+    time.sleep(hold_s)
+    return os.getpid()
+
+
 class LocalExecutor:
     """``workers`` processes of this machine (``spawn``: a clean interpreter each; 1 = inline)."""
 
@@ -61,18 +75,33 @@ class LocalExecutor:
         self.workers = workers
         self._pool: ProcessPoolExecutor | None = None
 
+    def _get_pool(self) -> ProcessPoolExecutor:
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=get_context("spawn"))
+        return self._pool
+
+    def warm_up(self, modules: tuple[str, ...] = ()) -> None:
+        """Start every worker process now and import ``modules`` in each (once per executor:
+        the pool lives until :meth:`close`), so a timed run measures the work, not the
+        interpreters' start. Inline (``workers=1``): imports them here."""
+        if self.workers == 1:
+            _warm(modules, 0.0)
+            return
+        pool = self._get_pool()
+        list(pool.map(_warm, [modules] * self.workers, [0.5] * self.workers))
+
     def imap_unordered(
         self, fn: Callable[..., Any], tasks: Iterable[tuple[Any, tuple]]
     ) -> Iterator[tuple[Any, Any]]:
         """Run ``fn(*args)`` for every ``(key, args)``; yield ``(key, result)`` as they finish
-        (at most ``2 * workers`` tasks in flight, so memory stays bounded)."""
+        (at most ``2 * workers`` tasks in flight, so memory stays bounded). The worker
+        processes start on the first call (or :meth:`warm_up`) and serve every later one."""
         tasks = iter(tasks)
         if self.workers == 1:
             for key, args in tasks:
                 yield key, _one_thread(fn, *args)
             return
-        if self._pool is None:
-            self._pool = ProcessPoolExecutor(self.workers, mp_context=get_context("spawn"))
+        self._get_pool()
         pending: dict[Any, Any] = {}
 
         def submit() -> bool:
@@ -158,6 +187,13 @@ class RayExecutor:
                 ) from None
         self.workers = int(ray.cluster_resources().get("CPU", 1))
         self._remote = ray.remote(num_cpus=1)(_one_thread)
+
+    def warm_up(self, modules: tuple[str, ...] = ()) -> None:
+        """Start a worker per CPU and import ``modules`` in each (Ray keeps its workers for
+        the later tasks), so a timed run measures the work, not the workers' start."""
+        ray = self._ray
+        refs = [self._remote.remote(_warm, modules, 0.5) for _ in range(self.workers)]
+        ray.get(refs)
 
     def imap_unordered(
         self, fn: Callable[..., Any], tasks: Iterable[tuple[Any, tuple]]

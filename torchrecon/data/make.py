@@ -16,7 +16,9 @@ from torchrecon.data.shards import make_shard, prepare_folder, shard_ranges, wri
 @dataclass
 class MakeReport:
     """What a :func:`make_dataset` run did: shards made and skipped (complete already), the
-    samples made, the wall time and the throughput (samples per second, and per worker)."""
+    samples made, the wall time and the throughput (samples per second, and per worker), and
+    the seconds the executor took to start its workers before that (``startup_s``, not in
+    ``seconds``)."""
 
     n: int
     shards: int
@@ -26,6 +28,7 @@ class MakeReport:
     seconds: float
     workers: int
     executor: str
+    startup_s: float = 0.0
 
     @property
     def samples_per_s(self) -> float:
@@ -68,6 +71,9 @@ def make_dataset(
     ranges = shard_ranges(n, cfg.shard_size)
     ex = executor or LocalExecutor(1)
     cfg_dict = cfg.to_dict()
+    t_start = time.perf_counter()
+    if todo:  # every worker started and importing the tracer before the clock
+        ex.warm_up(("torchrecon.data.shards",))
     t0 = time.perf_counter()
     made = 0
     for k, (first, data) in ex.imap_unordered(
@@ -81,7 +87,7 @@ def make_dataset(
     return MakeReport(
         n=n, shards=len(ranges), made=len(todo), skipped=len(ranges) - len(todo),
         samples_made=made, seconds=time.perf_counter() - t0, workers=ex.workers,
-        executor=ex.name,
+        executor=ex.name, startup_s=t0 - t_start,
     )  # fmt: skip
 
 
