@@ -9,13 +9,18 @@
    including the ``harmonic`` family it never saw), ``--size`` px, 0.5 px noise, IOR 1.5:
 
    - ``inflate``: today's PNC (default PNCConfig, inflate start);
-   - ``prior``: PNC started from the prior with the short schedule (``--short-scale`` of the
-     iterations, ``--short-search`` profile-search rounds);
-   - ``inflate-short``: the same short schedule from the inflate start (the control: is it
-     the prior or the shorter schedule?).
+   - ``prior``: PNC started from the prior's depths and IOR with the short schedule
+     (``--short-scale`` of the levels' and of the IOR refinement's iterations,
+     ``--search-scale`` of the profile search's, ``--short-search`` profile-search rounds, the
+     refinement on ``--refine-levels``) and the IOR search narrowed about the prior's IOR as ``surface
+     --init prior:`` does (``prior_config``: at most 2 rounds, the first step from the
+     checkpoint's validation IOR error, or ``--width``);
+   - ``inflate-short``: the prior arm's schedule (its rounds too) from the inflate start and
+     the default IOR start (the control: is it the prior or the shorter schedule?).
 
-   Per object and in the mean: depth RMSE / diameter, IOR error, PNC time; the prior's own
-   depth RMSE before PNC. Targets: the prior's time <= 1/3 of today's at no worse RMSE.
+   Per object and in the mean: depth RMSE / diameter, IOR error, PNC time (CPU seconds of one
+   thread, and wall seconds); the prior's own depth RMSE and IOR error before PNC. Targets:
+   the prior's time <= 1/3 of today's at no worse RMSE.
 
     python tools/bench_prior.py CHECKPOINT --quick                    # 96 px, 4 objects
     python tools/bench_prior.py CHECKPOINT --size 256 --objects 20    # the issue's setting
@@ -47,7 +52,7 @@ from torchrecon.data import (
 )
 from torchrecon.eval.geometry import surface_metrics
 from torchrecon.fileio import atomic_write_json
-from torchrecon.prior import DepthPrior
+from torchrecon.prior import DepthPrior, prior_config, search_width
 from torchrecon.surface.pnc import PNCConfig, reconstruct
 
 
@@ -68,16 +73,15 @@ def bench_generation(size: int, n: int, ray: bool) -> dict:
             runs += [("ray-2", lambda: make_executor("ray", 2, "local"))]
         for name, mk in runs:
             ex = mk()
-            try:
-                if ex.workers > 1:  # start the workers before the clock (imports, not work)
-                    list(ex.imap_unordered(math.sqrt, [(k, (1.0,)) for k in range(ex.workers)]))
+            try:  # make_dataset starts the workers before its clock (imports, not work)
                 rep = make_dataset(cfg, n, tmp / name, ex)
             finally:
                 ex.close()
             out[name] = {"seconds": rep.seconds, "samples_per_s": rep.samples_per_s,
-                         "load": _load()}  # fmt: skip
+                         "startup_s": rep.startup_s, "load": _load()}  # fmt: skip
             print(f"generation {name}: {rep.samples_per_s:.3f} samples/s ({rep.seconds:.1f} s, "
-                  f"load {_load()})", flush=True)  # fmt: skip
+                  f"workers started in {rep.startup_s:.1f} s before, load {_load()})",
+                  flush=True)  # fmt: skip
         one = out["local-1"]["samples_per_s"]
         out["speedup_local_2"] = out["local-2"]["samples_per_s"] / one
         if ray:
@@ -102,8 +106,11 @@ def bench_objects(prior: DepthPrior, args) -> list[dict]:
         base,
         iters=tuple(max(1, round(i * args.short_scale)) for i in base.iters),
         search_rounds=args.short_search,
+        search_inner=max(1, round(base.search_inner * args.search_scale)),
         refine_inner=max(1, round(base.refine_inner * args.short_scale)),
+        refine_levels=tuple(args.refine_levels),
     )
+    width = search_width(prior) if args.width is None else args.width
     rows = []
     for i in range(args.objects):
         s = make_sample(cfg, i)
@@ -114,30 +121,39 @@ def bench_objects(prior: DepthPrior, args) -> list[dict]:
         if min(v.n_valid for v in views) < 200:
             print(f"object {i}: skipped ({[v.n_valid for v in views]} valid px)")
             continue
-        t0 = time.perf_counter()
-        D_prior = prior.predict(views)
-        t_prior = time.perf_counter() - t0
+        t0, c0 = time.perf_counter(), time.process_time()
+        start = prior.predict_start(views)
+        t_prior, c_prior = time.perf_counter() - t0, time.process_time() - c0
+        from_prior, info = prior_config(short, start, width)
         row = {"index": i, "family": int(s["family"]), "diameter_m": diam, "load": _load(),
                "prior_s": t_prior, "valid_px": [v.n_valid for v in views],
-               "prior_rmse_rel": _metrics(D_prior, gt["valid"], gt, diam)}  # fmt: skip
-        for name, c, init in (("inflate", base, None), ("prior", short, D_prior),
-                              ("inflate-short", short, None)):  # fmt: skip
-            t0 = time.perf_counter()
+               "prior_rmse_rel": _metrics(start.depths, gt["valid"], gt, diam),
+               "prior_ior": start.ior,
+               "prior_ior_error": None if start.ior is None else abs(start.ior - 1.5),
+               "prior_set": info["set"]}  # fmt: skip
+        # the control: the prior arm's schedule (rounds included) from the inflate start
+        control = dataclasses.replace(short, search_rounds=from_prior.search_rounds)
+        for name, c, init in (("inflate", base, None), ("prior", from_prior, start.depths),
+                              ("inflate-short", control, None)):  # fmt: skip
+            t0, c0 = time.perf_counter(), time.process_time()
             res = reconstruct(views, c, init_depths=init)
-            t = time.perf_counter() - t0
+            t, cpu = time.perf_counter() - t0, time.process_time() - c0
             met = surface_metrics(
                 res.depth, res.pca_normals, res.snell_normals, res.valid, gt["depth"],
                 gt["normal"], gt["valid"], res.ior, 1.5, diam,
             )  # fmt: skip
-            row[name] = {"time_s": t + (t_prior if name == "prior" else 0.0),
+            extra_t, extra_c = (t_prior, c_prior) if name == "prior" else (0.0, 0.0)
+            row[name] = {"time_s": t + extra_t, "cpu_s": cpu + extra_c,
                          "depth_rmse_rel": met["depth_rmse_rel"], "ior_error": met["ior_error"],
                          "aad_pca_deg": met["aad_pca_deg"]}  # fmt: skip
         rows.append(row)
+        pi = "-" if start.ior is None else f"{start.ior:.4f}"
         print(
-            f"object {i} (family {row['family']}): prior alone {row['prior_rmse_rel']:.4f}; "
+            f"object {i} (family {row['family']}): prior alone {row['prior_rmse_rel']:.4f}, ior "
+            f"{pi}; "
             + "; ".join(
                 f"{n} {row[n]['depth_rmse_rel']:.4f} ior err {row[n]['ior_error']:.4f} "
-                f"{row[n]['time_s']:.1f} s"
+                f"{row[n]['cpu_s']:.1f} cpu s"
                 for n in ("inflate", "prior", "inflate-short")
             )
             + f" (load {_load()})",
@@ -156,7 +172,30 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=1000, help="dataset seed of the held-out objects")
     ap.add_argument("--families", nargs="+", default=["harmonic", "waves", "superquadric"])
     ap.add_argument("--short-scale", type=float, default=1 / 3)
-    ap.add_argument("--short-search", type=int, default=1)
+    ap.add_argument(
+        "--short-search",
+        type=int,
+        default=3,
+        help="profile-search rounds of the short schedule (the prior narrows them to at most 2)",
+    )
+    ap.add_argument(
+        "--width",
+        type=float,
+        help="the narrowed IOR search's first step (default: from the checkpoint)",
+    )
+    ap.add_argument(
+        "--search-scale",
+        type=float,
+        default=1.0,
+        help="scale of the profile search's inner iterations in the short schedule",
+    )
+    ap.add_argument(
+        "--refine-levels",
+        type=int,
+        nargs="*",
+        default=[-1],
+        help="the short schedule's IOR refinement levels (-1: the finest)",
+    )
     ap.add_argument("--gen-size", type=int, default=128)
     ap.add_argument("--gen-n", type=int, default=8)
     ap.add_argument("--no-gen", action="store_true", help="skip the generation figures")
@@ -182,22 +221,29 @@ def main(argv=None) -> int:
         mean = {}
         for name in ("inflate", "prior", "inflate-short"):
             mean[name] = {k: sum(r[name][k] for r in rows) / len(rows)
-                          for k in ("time_s", "depth_rmse_rel", "ior_error")}  # fmt: skip
+                          for k in ("time_s", "cpu_s", "depth_rmse_rel", "ior_error")}  # fmt: skip
         mean["prior_alone_rmse_rel"] = sum(r["prior_rmse_rel"] for r in rows) / len(rows)
+        ior_errs = [r["prior_ior_error"] for r in rows if r["prior_ior_error"] is not None]
+        if ior_errs:
+            mean["prior_alone_ior_error"] = sum(ior_errs) / len(ior_errs)
         result["mean"] = mean
+        result["search_width"] = search_width(prior) if args.width is None else args.width
         print(f"\n{'figure':<44} {'value':>10}  target")
-        t0 = mean["inflate"]["time_s"]
+        t0 = mean["inflate"]["cpu_s"]
         rows_out = [
             ("objects", len(rows), "-"),
             ("today's PNC: depth RMSE / diameter", mean["inflate"]["depth_rmse_rel"], "-"),
-            ("today's PNC: time (s)", t0, "-"),
+            ("today's PNC: IOR error", mean["inflate"]["ior_error"], "-"),
+            ("today's PNC: CPU time (s)", t0, "-"),
             ("prior alone: depth RMSE / diameter", mean["prior_alone_rmse_rel"], "-"),
+            ("prior alone: IOR error", mean.get("prior_alone_ior_error", math.nan), "-"),
             ("PNC from prior: depth RMSE / diameter", mean["prior"]["depth_rmse_rel"],
              f"<= {mean['inflate']['depth_rmse_rel']:.4g}"),
-            ("PNC from prior: time / today's", mean["prior"]["time_s"] / t0, "<= 0.333"),
+            ("PNC from prior: IOR error", mean["prior"]["ior_error"], "-"),
+            ("PNC from prior: CPU time / today's", mean["prior"]["cpu_s"] / t0, "<= 0.333"),
             ("inflate, short schedule: RMSE / diameter", mean["inflate-short"]["depth_rmse_rel"],
              "- (control)"),
-            ("inflate, short schedule: time / today's", mean["inflate-short"]["time_s"] / t0,
+            ("inflate, short schedule: CPU time / today's", mean["inflate-short"]["cpu_s"] / t0,
              "- (control)"),
         ]  # fmt: skip
         if "generation" in result:
