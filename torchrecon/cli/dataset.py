@@ -96,8 +96,8 @@ def run_make(args) -> int:
     )
     print(
         f"dataset: {rep.n} samples in {rep.shards} shards ({rep.made} made, {rep.skipped} "
-        f"complete already), {rep.seconds:.1f} s on {rep.workers} {rep.executor} worker(s), "
-        f"{rate} -> {args.out}"
+        f"complete already), {rep.seconds:.1f} s on {rep.workers} {rep.executor} worker(s) "
+        f"(started in {rep.startup_s:.1f} s before), {rate} -> {args.out}"
     )
     return 0
 
