@@ -23,7 +23,12 @@
    the prior's time <= 1/3 of today's at no worse RMSE.
 
     python tools/bench_prior.py CHECKPOINT --quick                    # 96 px, 4 objects
-    python tools/bench_prior.py CHECKPOINT --size 256 --objects 20    # the issue's setting
+    python tools/bench_prior.py CHECKPOINT --size 96 --objects 6 --no-gen --threads 1 \
+        --search-scale 0.5                                            # docs/learning.md
+    python tools/bench_prior.py CHECKPOINT --size 256 --objects 20 --search-scale 0.5 \
+        --threads 1                                                   # the issue's setting
+    python tools/bench_prior.py CHECKPOINT --objects 0 --gen-size 128 --gen-n 16 --ray \
+        --threads 1                                                   # generation scaling
 """
 
 from __future__ import annotations
