@@ -278,3 +278,11 @@ def test_cli_train_and_surface_init(tiny_dataset, tmp_path, capsys):
     assert "\n" not in err and "missing.ckpt" in err
     with pytest.raises(SystemExit):
         main([*argv, "--init", "prior:"])
+
+
+def test_surface_pairs_refuse_a_prior(tmp_path, capsys):
+    # the prior starts one front/back pair: --pairs with it is refused in one line, not ignored
+    rc = main(["surface", str(tmp_path), "--pairs", "0:1", "--out", str(tmp_path / "o"),
+               "--init", f"prior:{tmp_path / 'p.ckpt'}", "--quiet"])  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "\n" not in err and "expected --init inflate or slab" in err

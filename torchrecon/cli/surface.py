@@ -456,6 +456,11 @@ def run(args) -> int:
         torch.set_num_threads(args.threads)
     dtype = getattr(torch, args.dtype)
     cfg = _load_config(args)
+    if args.pairs is not None and (args.init or "").startswith("prior:"):
+        raise FormatError(
+            "surface --pairs: expected --init inflate or slab, found --init prior: (the prior "
+            "starts one front/back pair: run the pairs one by one)"
+        )
     if args.pairs is not None:
         return _run_pairs(args, cfg, dtype)
     if (out / "surface.npz").exists() and not args.overwrite:
