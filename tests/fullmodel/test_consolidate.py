@@ -16,6 +16,7 @@ from torchrecon.fullmodel.consolidate import (
     consolidation_energy,
     data_weights,
     knn_graph,
+    line_support,
 )
 from torchrecon.fullmodel.hull import VoxelGrid, visual_hull
 
@@ -105,3 +106,56 @@ def test_dtype_device_and_bad_input():
         consolidate(x0, data[:0])
     with pytest.raises(ShapeError, match="normals"):
         consolidate(x0, data, normals=torch.ones(29, 3))
+
+
+def _plane_case():
+    """Samples on the plane z = 0 (normals +z, a 41 x 41 grid of 1 mm spacing) and data on a
+    patch below half of them (z = -8 mm, x < -5 mm), facing +z, plus a back-facing decoy sheet
+    (z = -3 mm, normals -z) under every sample."""
+    ax = torch.linspace(-0.02, 0.02, 41, dtype=torch.float64)
+    gx, gy = torch.meshgrid(ax, ax, indexing="ij")
+    x0 = torch.stack([gx.flatten(), gy.flatten(), torch.zeros(41 * 41, dtype=torch.float64)], -1)
+    n = torch.zeros_like(x0)
+    n[:, 2] = 1
+    patch = x0[x0[:, 0] < -0.005] + torch.tensor([0.0, 0.0, -0.008], dtype=torch.float64)
+    decoy = x0 + torch.tensor([0.0, 0.0, -0.003], dtype=torch.float64)
+    data = torch.cat([patch, decoy])
+    dn = torch.cat([n[: len(patch)], -n])
+    return x0, n, data, dn, len(patch)
+
+
+def test_line_support_finds_the_first_cluster_facing_the_sample():
+    x0, n, data, dn, n_patch = _plane_case()
+    ls = line_support(x0, n, data, 0.002, 0.02, 4, data_normals=dn, cos_min=0.0)
+    over = x0[:, 0] < -0.007  # well inside the patch's shadow
+    beside = x0[:, 0] > -0.003
+    assert bool(ls.has[over].all()) and not bool(ls.has[beside].any())
+    # the cluster found is the patch (8 mm down), not the back-facing decoy (3 mm down)
+    assert float((ls.depth[over] - 0.008).abs().max()) <= 0.002
+    assert bool((ls.idx[ls.mask] < n_patch).all())
+    # without data normals the decoy is the first cluster under every sample
+    ls2 = line_support(x0, n, data, 0.002, 0.02, 4)
+    assert bool(ls2.has.all()) and float((ls2.depth - 0.003).abs().max()) <= 0.002
+    # memory bounded by chunks: the same answer in small chunks
+    ls3 = line_support(x0, n, data, 0.002, 0.02, 4, data_normals=dn, chunk_queries=5000)
+    assert torch.equal(ls3.has, ls.has) and torch.equal(ls3.idx, ls.idx)
+
+
+def test_line_support_moves_only_samples_with_evidence():
+    """The line support pulls the samples over the patch down to it and leaves the others
+    (held by the smoothness) near their place; the slide's ball support pulls those beside the
+    patch too."""
+    x0, n, data, dn, n_patch = _plane_case()
+    data, dn = data[:n_patch], dn[:n_patch]
+    s = ConsolidateSettings(h_max=0.03, line_radius=0.002, outer_iters=6)
+    line = consolidate(x0, data, s, normals=n, data_normals=dn).points
+    ball = consolidate(x0, data, s.replace(support="ball"), normals=n).points
+    over, far, farther = x0[:, 0] < -0.008, x0[:, 0] > 0.004, x0[:, 0] > 0.01
+    assert float((line[over, 2] + 0.008).abs().median()) < 5e-4
+    # 9 mm and more from the patch's edge the smoothness drags a few samples (measured: at most
+    # 0.34 mm, median 1e-10 mm); 15 mm and more, nothing (3e-6 m); the ball support moves
+    # them a median 5.1 mm and 2.1 mm
+    assert float(line[far, 2].abs().max()) < 1e-3 and float(line[far, 2].abs().median()) < 1e-5
+    assert float(line[farther, 2].abs().max()) < 1e-4
+    assert float(ball[far, 2].abs().median()) > 2e-3
+    assert float(ball[farther, 2].abs().median()) > 1e-3

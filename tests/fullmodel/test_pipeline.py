@@ -71,3 +71,22 @@ def test_the_loop_beats_the_hull_on_a_bowl(bowl):
     # here 2.37 mm against the hull's 3.61 mm, 66 %, with the implicit mesh; docs/fullmodel.md)
     assert final < 0.75 * hull, (hull, final)
     assert len(res.history) == 1 and "errors" in res.history[0]
+
+
+def test_the_loop_is_no_worse_than_the_hull_on_a_sphere():
+    """The convex control: where the hull is already right, the loop must not make it worse
+    (the consolidation's earlier ball support took a sphere's 0.40 mm to 2.44 mm)."""
+    st = synthetic_turntable("sphere", n_views=16, size=32)
+    s = FullModelSettings(resolution=32, outer_iters=1, refraction_step=False)
+
+    def err(m):
+        return mesh_errors(m, st.mesh, n_samples=10000).as_dict()
+
+    pts = _ideal_points(st, 32)
+    pts = PairPoints(pts.points, pts.normals, pts.pair, [(0, 8)], [1.5])
+    res = reconstruct_full(st.views, s, error_fn=err, points=pts)
+    by = {r["stage"]: r["errors"]["chamfer_mm"] for r in res.stages if "errors" in r}
+    # measured: hull 0.84 mm, consolidation 0.57, silhouette 0.42, final mesh 0.76
+    assert by["consolidation"] < by["hull"]
+    assert by["mesh"] <= by["hull"], by
+    assert res.mesh.is_watertight

@@ -32,6 +32,16 @@ What is taken from the seed and what is derived here (its formula is garbled in 
   length (the data term) to a squared length, so ``alpha`` would carry a unit and change meaning
   with the object's size; with ``alpha / h_max`` it is dimensionless.
 
+- **Which data** (``support``, added here): with the slide's ball support (``"ball"``) every
+  sample within about ``h_max / 2`` of data is pulled along its normal toward it, including the
+  samples that have no data of their own (the sides and caps a pair does not see): on a convex
+  shape, whose hull is already close, they were pulled inward and the model got worse than its
+  hull. The default ``"line"`` support gives each sample only the first dense cluster of data
+  on its inward normal line (:func:`line_support`), with the slide's weights over that cluster;
+  a sample whose line meets no data has no data term and keeps its place, held by the
+  smoothness. ``h_max`` then only bounds the kernel; ``line_depth`` (default ``h_max``) is how
+  deep a sample looks.
+
 Each outer iteration minimises ``E`` over ``Delta`` with :func:`torchrecon.optim.minimize`
 (L-BFGS by default); the loop stops when no sample moved by more than ``tol`` times ``h_max``.
 """
@@ -71,6 +81,33 @@ class ConsolidateSettings(Settings):
     inner_iters: int = setting(20, "L-BFGS iterations per outer iteration", min=1)
     tol: float = setting(1e-3, "stop when no sample moved by more than tol * h_max", gt=0)
     eps: float | None = setting(None, "smoothing of the norm at 0 (m); default 1e-3 h_max", gt=0)
+    support: str = setting(
+        "line",
+        "which data pulls a sample (along its normal): 'line', the first dense cluster of data "
+        "on its inward normal line (a sample whose line meets none keeps its place, held by the "
+        "smoothness); 'ball', every data point within about h_max / 2 (the slide's form)",
+        choices=("line", "ball"),
+    )
+    line_radius: float | None = setting(
+        None,
+        "radius of the cylinder around each sample's normal line (m); default the larger "
+        "of 2 x the samples' median spacing and 1.5 x the data's median distance to its "
+        "line_min_points-th nearest data point",
+        gt=0,
+    )
+    line_depth: float | None = setting(
+        None, "how far inward along its normal a sample looks for data (m); default h_max", gt=0
+    )
+    line_min_points: int = setting(
+        4, "data points within line_radius of one point of the line that make a cluster", min=1
+    )
+    line_cos: float = setting(
+        0.0,
+        "with data normals: a data point counts only where its normal's cosine with the "
+        "sample's normal is above this (back-facing data does not pull)",
+        min=-1,
+        max=1,
+    )
 
 
 def displacement_field(
@@ -128,6 +165,127 @@ def data_weights(
     h = torch.clamp(4.0 * d[:, -1], max=h_max).clamp_min(1e-12 * h_max)
     w = torch.exp(-((d / (h[:, None] / 4.0)) ** 2))
     return idx, w, h
+
+
+def data_spacing(data: torch.Tensor, m: int) -> float:
+    """The median distance (m) from a data point ``(I, 3)`` to its ``m``-th nearest other data
+    point: a ball this wide around a point of the data's surface holds about ``m`` points."""
+    from scipy.spatial import cKDTree
+
+    p = data.detach().cpu().to(torch.float64).numpy()
+    m = min(int(m), len(p) - 1)
+    if m < 1:
+        return 0.0
+    d, _ = cKDTree(p).query(p, k=m + 1)
+    return float(np.median(np.asarray(d).reshape(len(p), m + 1)[:, m]))
+
+
+@dataclass
+class LineSupport:
+    """Each sample's data, found along its inward normal line (:func:`line_support`).
+
+    Attributes:
+        idx: ``(J, k)`` int64 indices of the data points of each sample's cluster.
+        mask: ``(J, k)`` bool, which of them count (inside the cylinder, facing the sample).
+        has: ``(J,)`` bool, samples whose line meets a cluster (the others get no data term).
+        depth: ``(J,)`` how far inward along the normal the cluster was found (m; NaN where
+            none).
+    """
+
+    idx: torch.Tensor
+    mask: torch.Tensor
+    has: torch.Tensor
+    depth: torch.Tensor
+
+
+def line_support(
+    x0: torch.Tensor,
+    normals: torch.Tensor,
+    data: torch.Tensor,
+    radius: float,
+    depth: float,
+    min_points: int = 4,
+    *,
+    data_normals: torch.Tensor | None = None,
+    cos_min: float = 0.0,
+    k: int = 16,
+    chunk_queries: int = 1 << 21,
+) -> LineSupport:
+    """The first dense cluster of ``data (I, 3)`` along each sample's inward normal line.
+
+    For samples ``x0 (J, 3)`` with outward unit ``normals (J, 3)``, the line ``x0_j - t n_j``
+    is walked from ``t = -radius`` (data just outside the model) to ``t = depth`` in steps of
+    ``radius / 2``; at each step the ``k`` nearest data points within ``radius`` of the line
+    point are looked up (scipy ``cKDTree``, all samples and steps at once), and where
+    ``data_normals (I, 3)`` are given only those whose normal has a cosine above ``cos_min`` with
+    the sample's count. The first step with at least ``min_points`` of them is the sample's
+    cluster: those points are its data. A sample whose line meets no cluster has none: no
+    data pulls it, so where there is no evidence the model keeps its place (the ball support of
+    the slide, by contrast, lets every sample within ``h_max / 2`` of data be pulled along its
+    normal toward data that is beside it, not on its line). Memory is bounded by
+    ``chunk_queries`` (line points x ``k`` looked up at once). Returns a :class:`LineSupport`.
+    """
+    from scipy.spatial import cKDTree
+
+    check_shape(x0, "J 3", "samples")
+    check_shape(normals, "J 3", "normals", dims={"J": x0.shape[0]})
+    check_shape(data, "I 3", "data")
+    J = x0.shape[0]
+    k = min(int(k), data.shape[0])
+    n = normals.detach().to(x0)
+    n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    step = radius / 2
+    ts = torch.arange(-radius, depth + 0.5 * step, step, dtype=x0.dtype, device=x0.device)
+    T = ts.numel()
+    tree = cKDTree(data.detach().cpu().to(torch.float64).numpy())
+    dn = None
+    if data_normals is not None:
+        check_shape(data_normals, "I 3", "data_normals", dims={"I": data.shape[0]})
+        dn = data_normals.detach().to(x0)
+    out_idx = torch.zeros(J, k, dtype=torch.int64, device=x0.device)
+    out_ok = torch.zeros(J, k, dtype=torch.bool, device=x0.device)
+    has = torch.zeros(J, dtype=torch.bool, device=x0.device)
+    first = torch.zeros(J, dtype=torch.int64, device=x0.device)
+    chunk = max(1, chunk_queries // (T * k))
+    for j0 in range(0, J, chunk):  # chunks of samples: bounded memory
+        sl = slice(j0, min(J, j0 + chunk))
+        nj = n[sl]
+        q = x0.detach()[sl, None, :] - ts[None, :, None] * nj[:, None, :]  # (c, T, 3)
+        c = q.shape[0]
+        dist, ii = tree.query(
+            q.reshape(-1, 3).cpu().to(torch.float64).numpy(), k=k, distance_upper_bound=radius
+        )
+        dist = torch.from_numpy(np.asarray(dist).reshape(c, T, k)).to(x0.device)
+        ii = torch.from_numpy(np.asarray(ii, dtype=np.int64).reshape(c, T, k)).to(x0.device)
+        ok = torch.isfinite(dist)
+        ii = torch.where(ok, ii, torch.zeros_like(ii))
+        if dn is not None:
+            ok = ok & ((dn[ii] * nj[:, None, None, :]).sum(-1) > cos_min)
+        dense = ok.sum(-1) >= int(min_points)  # (c, T)
+        f = torch.argmax(dense.to(torch.int8), dim=-1)  # the first dense step
+        r = torch.arange(c, device=x0.device)
+        has[sl] = dense.any(-1)
+        first[sl] = f
+        out_idx[sl] = ii[r, f]
+        out_ok[sl] = ok[r, f] & has[sl, None]
+    depth_j = torch.where(has, ts[first], torch.full_like(ts[first], float("nan")))
+    return LineSupport(out_idx, out_ok, has, depth_j)
+
+
+def line_weights(
+    x: torch.Tensor, data: torch.Tensor, support: LineSupport, h_max: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The frozen data term of one outer iteration at the samples ``x (J, 3)`` for a
+    :class:`LineSupport`: the slide's weights ``exp(-d^2 / (h_j / 4)^2)`` over each sample's
+    cluster only, ``h_j = min(h_max, 4 d_max)`` with ``d_max`` its farthest cluster point;
+    zero for the other points and for samples without a cluster. Returns ``(idx, w, h)`` as
+    :func:`data_weights` does (``(J, k)``, ``(J, k)``, ``(J,)``)."""
+    d = (x[:, None, :] - data[support.idx]).norm(dim=-1)
+    m = support.mask
+    dmax = torch.where(m, d, torch.zeros_like(d)).max(-1).values
+    h = torch.clamp(4.0 * dmax, max=h_max).clamp_min(1e-12 * h_max)
+    w = torch.exp(-((d / (h[:, None] / 4.0)) ** 2)) * m.to(d)
+    return support.idx, w, h
 
 
 def consolidation_energy(
@@ -188,6 +346,7 @@ def consolidate(
     settings: ConsolidateSettings | None = None,
     *,
     normals: torch.Tensor | None = None,
+    data_normals: torch.Tensor | None = None,
     error_fn: Callable[[torch.Tensor], float] | None = None,
 ) -> ConsolidationResult:
     """Move ``samples (J, 3)`` on the complete model toward the point-set surface of
@@ -197,6 +356,13 @@ def consolidate(
     along its normal, ``Delta_j = t_j n_j``: the data then cannot slide samples along the surface
     (the energy above has no term against that; a uniform tangential slide costs nothing), which
     keeps the samples spread where there is no data. Without, ``Delta_j`` is free in 3D.
+
+    Which data pulls a sample is ``settings.support``: ``"line"`` (default, with ``normals``
+    only) the first dense cluster on its inward normal line (:func:`line_support`; with
+    ``data_normals (I, 3)``, outward unit normals of the data, only data facing the sample's
+    way), found once from the start; a sample whose line meets no data gets no data term and is
+    held by the smoothness. ``"ball"`` (and always without ``normals``) the ``n_data`` nearest
+    data points, weighted by the slide's adaptive kernel (:func:`data_weights`).
 
     ``error_fn(points) -> float`` (e.g. the distance to a known ground truth) is called after each
     outer iteration and recorded. Returns a :class:`ConsolidationResult`.
@@ -225,13 +391,29 @@ def consolidate(
     if normals is not None:
         check_shape(normals, "J 3", "normals", dims={"J": x0.shape[0]})
     var, displacement = displacement_field(x0, normals)
+    line = None
+    if s.support == "line" and normals is not None:
+        spacing = float((x0[:, None, :] - x0[neighbours[:, :1]]).norm(dim=-1).median())
+        radius = (
+            float(s.line_radius)
+            if s.line_radius is not None
+            else max(2.0 * spacing, 1.5 * data_spacing(data, s.line_min_points))
+        )
+        depth = float(s.line_depth) if s.line_depth is not None else h_max
+        line = line_support(
+            x0, normals, data, radius, depth, s.line_min_points,
+            data_normals=data_normals, cos_min=s.line_cos, k=max(s.n_data, s.line_min_points),
+        )  # fmt: skip
 
     history: list[dict[str, Any]] = []
     converged = False
     for k in range(int(s.outer_iters)):
         with torch.no_grad():
             xk = x0 + displacement()
-        idx, w, h = data_weights(xk, data, s.n_data, h_max)
+        if line is None:
+            idx, w, h = data_weights(xk, data, s.n_data, h_max)
+        else:
+            idx, w, h = line_weights(xk, data, line, h_max)
 
         def energy(idx=idx, w=w):
             return consolidation_energy(
@@ -251,6 +433,8 @@ def consolidate(
             "mean_h": float(h.mean()),
             "inner_iters": res.iterations,
         }
+        if line is not None:
+            rec["with_data"] = int(line.has.sum())
         if error_fn is not None:
             rec["error"] = float(error_fn((x0 + displacement()).detach()))
         history.append(rec)
@@ -268,9 +452,13 @@ def consolidate(
 __all__ = [
     "ConsolidateSettings",
     "ConsolidationResult",
+    "LineSupport",
     "consolidate",
     "consolidation_energy",
     "data_weights",
     "displacement_field",
     "knn_graph",
+    "data_spacing",
+    "line_support",
+    "line_weights",
 ]

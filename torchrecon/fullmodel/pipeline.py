@@ -308,7 +308,10 @@ def reconstruct_full(
         if pairs is not None:
             step(
                 "consolidation", k, rec,
-                lambda x: consolidate(x, pairs.points.to(x), cs, normals=vertex_normals(x, faces)),
+                lambda x: consolidate(
+                    x, pairs.points.to(x), cs, normals=vertex_normals(x, faces),
+                    data_normals=pairs.normals.to(x),
+                ),
                 {"E_data": "E_data", "E_smooth_consolidation": "E_smooth"},
             )  # fmt: skip
         if s.silhouette_step:

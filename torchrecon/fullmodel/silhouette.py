@@ -18,6 +18,10 @@ What is taken from the seed and what is derived here (its text names the terms o
   in ``x_j``), smoothed at 0 as ``sqrt(d^2 + eps^2)``. It is multiplied by the pixel's footprint
   ``l_j^v = z_j^v / f_v`` at the point's depth (frozen in each outer iteration), so that the term
   is in metres like the consolidation's data term.
+- ``D`` from a binary mask is a staircase up to half a pixel off the object's outline; the
+  maps are blurred by a Gaussian of ``smooth_px`` (1) pixels so that their zero level follows
+  the outline between the steps (added here: on a 5 cm sphere seen at 48 x 48 the step took the
+  hull's 0.40 mm to 0.53 mm with the staircase, to 0.39 mm blurred).
 - ``delta_j^v`` ("rim point of view v", not defined on the slide) is 1 where the sample's normal
   is nearly perpendicular to the view's ray, ``|n_j . r_j^v| < rim_cos``, and 0 elsewhere; it is
   recomputed from the current normals' estimate (the start's normals) in each outer iteration.
@@ -64,6 +68,13 @@ class SilhouetteSettings(Settings):
     inner_iters: int = setting(20, "L-BFGS iterations per outer iteration", min=1)
     eps_px: float = setting(0.05, "smoothing of the distance at 0 (pixels)", gt=0)
     tol_px: float = setting(0.01, "stop when no sample moved by more than this (pixels)", gt=0)
+    smooth_px: float = setting(
+        1.0,
+        "Gaussian blur (pixels) of the boundary distance maps: follows the outline between the "
+        "mask's pixel steps (0: the staircase)",
+        min=0,
+        max=8,
+    )
     rim_max_px: float | None = setting(
         None,
         "a rim point must also project within this many pixels of the view's silhouette boundary "
@@ -72,12 +83,20 @@ class SilhouetteSettings(Settings):
     )
 
 
-def boundary_distance_maps(silhouettes: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+def boundary_distance_maps(
+    silhouettes: torch.Tensor, dtype: torch.dtype, smooth_px: float = 0.0
+) -> torch.Tensor:
     """Signed distances ``(V, H, W)`` in pixels to the silhouettes' boundaries: positive outside,
     negative inside, 0 half-way between an object pixel's centre and its background neighbour's
     (scipy's exact Euclidean transform on the CPU; on the silhouettes' device). Pixels outside the
-    image count as background."""
-    from scipy.ndimage import distance_transform_edt
+    image count as background.
+
+    ``smooth_px > 0`` blurs each map with a Gaussian of that standard deviation (pixels, scipy's
+    ``gaussian_filter``): the mask's boundary is a staircase of pixel edges up to half a pixel
+    off the object's outline, and the blurred distance's zero level follows the outline between
+    the steps (a straight edge is kept exactly; a boundary curving with radius ``rho`` pixels
+    moves by about ``smooth_px^2 / (2 rho)``)."""
+    from scipy.ndimage import distance_transform_edt, gaussian_filter
 
     check_shape(silhouettes, "V H W", "silhouettes")
     s = silhouettes.detach().cpu().numpy().astype(bool)
@@ -91,6 +110,8 @@ def boundary_distance_maps(silhouettes: torch.Tensor, dtype: torch.dtype) -> tor
         d_in = distance_transform_edt(padded)[1:-1, 1:-1]
         d_out = distance_transform_edt(~s[v])
         out[v] = np.where(s[v], -(d_in - 0.5), d_out - 0.5)
+        if smooth_px > 0:
+            out[v] = gaussian_filter(out[v], float(smooth_px), mode="nearest")
     return torch.from_numpy(out).to(device=silhouettes.device, dtype=dtype)
 
 
@@ -212,7 +233,7 @@ def silhouette_consistency(
     cams = cameras.to(device=x0.device, dtype=x0.dtype)
     n = normals.detach().to(x0)
     n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    maps = boundary_distance_maps(silhouettes.to(x0.device), x0.dtype)
+    maps = boundary_distance_maps(silhouettes.to(x0.device), x0.dtype, s.smooth_px)
     neighbours = knn_graph(x0, s.n_neighbours)
     fmean = cams.K[:, 0, 0].abs().mean()
     with torch.no_grad():
