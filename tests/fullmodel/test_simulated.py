@@ -44,7 +44,7 @@ def _line_distance(p, a, d):
 
 def test_api_and_fields(ring):
     _, st = ring
-    assert TURNTABLE_SHAPES == ("bowl", "saddle", "ring", "figurine", "convex")
+    assert TURNTABLE_SHAPES == ("bowl", "saddle", "ring", "figurine", "convex", "dish")
     for name in TURNTABLE_SHAPES:
         assert turntable_scene_path(name) == ROOT / "configs" / "scenes" / f"turntable_{name}.yaml"
     assert isinstance(st, SimulatedTurntable)
@@ -84,7 +84,7 @@ def test_exact_correspondences_meet_the_traced_exit_points(ring):
     assert n_multi > 0  # the ring: rays that cross it twice (four interfaces) are kept
 
 
-@pytest.mark.parametrize("name", ["bowl", "saddle", "figurine", "convex"])
+@pytest.mark.parametrize("name", ["bowl", "saddle", "figurine", "convex", "dish"])
 def test_exact_correspondences_of_the_other_shapes(name):
     scene = load_scene(turntable_scene_path(name), {"rig": {"camera": {"width": 28, "height": 28}}})
     st = simulate_turntable(scene, n_views=2)
@@ -221,3 +221,36 @@ def test_ground_truth_mesh_only_for_turntable_scenes(tmp_path):
         '{"format": "torchrecon.ground_truth", "version": 1, "scene": "s", "views": []}'
     )
     assert load_ground_truth_mesh(tmp_path) is None
+
+
+def test_the_solid_dish_and_its_hollow():
+    """The solid dish (sim.shapes.dish): watertight, genus 0, its volume the cylinder's less the
+    hollow's spherical cap (closed forms, to the rounding and the wobble), the hollow open."""
+    from torchrecon.sim.shapes import dish
+
+    R, H, a, dd = 0.045, 0.04, 0.033, 0.016
+    m = dish(R, H, a, dd, wobble=0.0).to_trimesh()
+    merged = trimesh.Trimesh(m.vertices, m.faces, process=True)
+    assert merged.is_watertight and merged.volume > 0 and merged.euler_number == 2
+    rs = (a * a + dd * dd) / (2 * dd)
+    cap = math.pi * dd * dd * (3 * rs - dd) / 3
+    # the rounded edges (4 mm) take about 2 % off the cylinder
+    assert m.volume == pytest.approx(math.pi * R * R * H - cap, rel=0.04)
+    probe = np.array([[0.0, 0.0, H / 2 - dd + 0.003], [0.0, 0.0, H / 2 - dd - 0.003]])
+    assert merged.contains(probe).tolist() == [False, True]  # in the hollow / in the glass
+
+
+def test_the_dish_refracts_twice_the_thin_bowl_four_times():
+    """The counted interfaces along the rays of the valid correspondences (the tracer's
+    n_interfaces): every ray through the solid dish crosses two (the two-refraction method's
+    assumption); most rays through the thin-walled bowl cross four (outer wall, inner wall,
+    inner wall, outer wall)."""
+    share = {}
+    for name in ("dish", "bowl"):
+        st = simulate_turntable(_small_scene(name), n_views=2)
+        valid = torch.stack([c.valid for c in st.views.correspondences])
+        n = st.n_interfaces[valid]
+        assert int(valid.sum()) > 0
+        share[name] = (float((n == 2).float().mean()), float((n == 4).float().mean()))
+    assert share["dish"][0] == 1.0
+    assert share["bowl"][1] > 0.5, share  # measured 0.82 (8 views of 64 x 64)

@@ -43,7 +43,7 @@ from torchrecon.sim.tracer import trace_rays
 from torchrecon.surface import RayCorrespondences
 
 #: the shapes of the shipped turntable scenes (``configs/scenes/turntable_<name>.yaml``)
-TURNTABLE_SHAPES: tuple[str, ...] = ("bowl", "saddle", "ring", "figurine", "convex")
+TURNTABLE_SHAPES: tuple[str, ...] = ("bowl", "saddle", "ring", "figurine", "convex", "dish")
 
 _SCENES_DIR = Path(__file__).resolve().parents[2] / "configs" / "scenes"
 

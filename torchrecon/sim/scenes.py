@@ -1053,6 +1053,9 @@ _SOLIDS = {
     "figurine": (S.figurine, {"height": "float", "pitch": "float", "seed": "int",
                               "wobble": "float"}),
     "superquadric": (S.superquadric, {"radii": "vec3", "exponent": "float", "pitch": "float"}),
+    "dish": (S.dish, {"radius": "float", "height": "float", "hollow_radius": "float",
+                      "hollow_depth": "float", "rounding": "float", "pitch": "float",
+                      "seed": "int", "wobble": "float"}),
 }  # fmt: skip
 
 

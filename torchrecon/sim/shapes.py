@@ -1031,6 +1031,55 @@ def superquadric(
     return mesh_from_sdf(sdf, (-b, -b, -b), (b, b, b), pitch, 0, center, rotation)
 
 
+def dish(
+    radius: float = 0.045,
+    height: float = 0.04,
+    hollow_radius: float = 0.033,
+    hollow_depth: float = 0.016,
+    rounding: float = 0.004,
+    pitch: float = 1.5e-3,
+    seed: int = 0,
+    wobble: float = 0.01,
+    center=(0.0, 0.0, 0.0),
+    rotation=(0.0, 0.0, 0.0),
+) -> TriangleMesh:
+    """A solid glass dish: a cylinder of ``radius`` and ``height`` (m, axis z, centred on the
+    origin, edges rounded by ``rounding``) with a bowl-shaped hollow pressed into its top: a
+    spherical cap ``hollow_radius`` wide at the top face and ``hollow_depth`` deep, its rim
+    rounded. A concavity no silhouette of a level or slightly raised camera sees; unlike the
+    thin-walled :func:`bowl`, a ray that enters through the hollow's surface leaves through the
+    bottom or the side: two refractions, the assumption of the two-surface method."""
+    if not (
+        0 < hollow_radius < radius - rounding
+        and 0 < hollow_depth < height - 2 * rounding
+        and 0 < rounding < height / 2
+    ):
+        raise ShapeError(
+            f"dish: expected 0 < hollow_radius < radius - rounding, 0 < hollow_depth < height - "
+            f"2 rounding and 0 < rounding < height / 2, found radius {radius}, height {height}, "
+            f"hollow_radius {hollow_radius}, hollow_depth {hollow_depth}, rounding {rounding}"
+        )
+    hz = height / 2
+    rs = (hollow_radius**2 + hollow_depth**2) / (2 * hollow_depth)  # the cap's sphere
+    cs = np.array([0.0, 0.0, hz - hollow_depth + rs])
+
+    def sdf(p):
+        rho = np.hypot(p[..., 0], p[..., 1])
+        qx = rho - (radius - rounding)
+        qz = np.abs(p[..., 2]) - (hz - rounding)
+        cyl = (
+            np.hypot(np.maximum(qx, 0), np.maximum(qz, 0))
+            + np.minimum(np.maximum(qx, qz), 0)
+            - rounding
+        )
+        hollow = np.linalg.norm(p - cs, axis=-1) - rs
+        return _smax(cyl, -hollow, rounding) + _wobble(p, radius, wobble, seed)
+
+    b = radius * (1 + 2 * wobble) + 1e-3
+    bz = hz + 2 * wobble * radius + 1e-3
+    return mesh_from_sdf(sdf, (-b, -b, -bz), (b, b, bz), pitch, 10, center, rotation)
+
+
 def shape_mesh(shape: Shape, subdivisions: int = 5):
     """The surface of ``shape`` as a ``trimesh.Trimesh`` in its own frame (metres, outward), or
     ``None`` where no mesh is made (planes, boxes and the glass). Spheres and ellipsoids become
@@ -1067,5 +1116,6 @@ __all__ = [
     "ring",
     "figurine",
     "superquadric",
+    "dish",
     "shape_mesh",
 ]
