@@ -4,8 +4,9 @@
     python tools/bench_fullmodel.py                    # 72 views of 256 x 256, 128^3, 4 pairs
     python tools/bench_fullmodel.py --quick --points ideal pnc --out bench.json --plot bench.png
 
-Shapes: the virtual lab's turntable scenes (``simulate_turntable``: bowl, saddle, ring, figurine
-concave, convex; ``--source lab``, the default where ``torchrecon.fullmodel.simulated`` exists)
+Shapes: the virtual lab's turntable scenes (``simulate_turntable``: dish, saddle, ring, figurine
+concave, convex, and the thin-walled bowl, whose rays through the hollow cross four interfaces,
+outside the two-refraction method's assumption; ``--source lab``, the default where ``torchrecon.fullmodel.simulated`` exists)
 or the implicit shapes of ``tests/fullmodel/synthetic.py`` (``--source implicit``: ``bowl`` and
 ``dent`` concave, ``sphere`` convex), each with exact and 0.5 monitor-pixel noisy
 correspondences. ``--points pnc`` runs the whole pipeline (the surface stage on the pairs);
@@ -53,18 +54,23 @@ def lab_available() -> bool:
 
 
 def load_shape(name: str, n_views: int, size: int, noise_px: float, source: str):
-    """``(views, truth mesh, concave, source)``."""
+    """``(views, truth mesh, concave, source, two_refraction)``: the last is the share of the
+    valid correspondences whose rays cross exactly two interfaces (virtual lab only, else
+    None)."""
     if source == "lab":
         from torchrecon.fullmodel.simulated import simulate_turntable, turntable_scene_path
 
         sim = simulate_turntable(
             str(turntable_scene_path(name)), n_views=n_views, size=size, noise_px=noise_px, seed=0
         )
-        return sim.views, sim.mesh, name != "convex", "virtual lab"
+        valid = torch.stack([c.valid for c in sim.views.correspondences])
+        n = sim.n_interfaces[valid]
+        two = float((n == 2).float().mean()) if n.numel() else float("nan")
+        return sim.views, sim.mesh, name != "convex", "virtual lab", two
     from tests.fullmodel.synthetic import CONCAVE, synthetic_turntable
 
     st = synthetic_turntable(name, n_views=n_views, size=size, noise_px=noise_px)
-    return st.views, st.mesh, name in CONCAVE, IMPLICIT
+    return st.views, st.mesh, name in CONCAVE, IMPLICIT, None
 
 
 def ideal_points(name: str, views, n_pairs: int, size: int):
@@ -92,7 +98,7 @@ def run_one(name, noise, points_mode, args):
     from torchrecon.fullmodel.pipeline import FullModelSettings, reconstruct_full
 
     t0 = time.perf_counter()
-    views, truth, concave, source = load_shape(name, args.views, args.size, noise, args.source)
+    views, truth, concave, source, two = load_shape(name, args.views, args.size, noise, args.source)
     t_sim = time.perf_counter() - t0
     d = FullModelSettings(resolution=args.resolution).to_dict()
     d["pairs"].update(n_pairs=args.pairs, stride=args.stride)
@@ -125,6 +131,7 @@ def run_one(name, noise, points_mode, args):
         "concave": concave,
         "noise_px": noise,
         "points": points_mode,
+        "two_refraction_share": two,
         "hull_chamfer_mm": hull["chamfer_mm"],
         "final_chamfer_mm": final["chamfer_mm"],
         "ratio": ratio,
@@ -178,7 +185,9 @@ def main() -> None:
     args.pairs = args.pairs if args.pairs is not None else (1 if q else 4)
     args.source = args.source or ("lab" if lab_available() else "implicit")
     if args.source == "lab":
-        default = ["bowl", "convex"] if q else ["bowl", "saddle", "ring", "figurine", "convex"]
+        default = (
+            ["dish", "convex"] if q else ["dish", "saddle", "ring", "figurine", "convex", "bowl"]
+        )
     else:
         default = ["bowl", "sphere"] if q else ["bowl", "dent", "sphere"]
     shapes = args.shapes or default
@@ -199,6 +208,22 @@ def main() -> None:
                     f"{r['pipeline_s']:.0f} s, peak {r['peak_gb']:.2f} GB",
                     flush=True,
                 )
+                per = ", ".join(
+                    f"{st['stage']} {st['chamfer_mm']:.2f}"
+                    for st in r["stages"]
+                    if st["chamfer_mm"] is not None
+                )
+                extra = ""
+                if r["two_refraction_share"] is not None:
+                    extra += f"; rays with two interfaces {100 * r['two_refraction_share']:.0f} %"
+                for ps in r["pairs"] or []:
+                    if "points" in ps:
+                        extra += (
+                            f"; pair {ps['views']}: {ps['points']} points kept, "
+                            f"{ps['dropped_residual']} dropped by the residual, "
+                            f"{ps['dropped_outside_hull']} outside the hull"
+                        )
+                print(f"    Chamfer (mm) after: {per}{extra}", flush=True)
     print()
     print(f"{'figure':<52} {'value':>10} {'target':>10}")
     for r in rows:

@@ -668,7 +668,10 @@ def hull_mesh(occupancy: torch.Tensor, grid: VoxelGrid, level: float = 0.5):
     vol = np.pad(vol, 1, mode="constant", constant_values=min(0.0, float(vol.min())))
     verts, faces, _, _ = marching_cubes(vol, level=level, method="lewiner")
     verts = np.asarray(grid.origin) + (verts - 1.0 + 0.5) * grid.voxel_size
-    mesh = trimesh.Trimesh(vertices=verts, faces=faces, process=True)
+    # marching cubes already shares the vertices of neighbouring cubes; trimesh's processing
+    # would also merge distinct vertices closer than its tolerance (two edge crossings that
+    # land within 1e-8 m of each other), which leaves edges with four faces: not processed
+    mesh = trimesh.Trimesh(vertices=verts, faces=faces, process=False)
     if mesh.volume < 0:
         mesh.invert()
     return mesh
