@@ -1,5 +1,8 @@
-# A solid glass dish (a 9 cm cylinder, 4 cm tall) with a bowl-shaped hollow pressed into its
-# top (6.6 cm wide, 1.6 cm deep): a concavity no silhouette sees, whose rays refract twice.
+# A solid glass dish (a 9 cm cylinder, 4 cm thick) with a bowl-shaped hollow pressed into one
+# face (6.6 cm wide, 1.6 cm deep), stood up (its axis horizontal) with the hollow facing the
+# camera at turntable angle 0: a concavity no silhouette sees, and the rays that see it enter
+# through the hollow and leave through the flat face opposite, which the view 180 degrees
+# away sees: two refractions, as the two-surface method assumes.
 # Turntable scene of the full-model stage (docs/virtual_lab.md, "Turntable scenes"): 72 views
 # about a vertical axis through the object, a 256 x 256 camera 0.6 m away looking down by 15
 # degrees, a 0.7 m monitor (896 px) facing it 0.15 m behind the object, at two positions
@@ -26,7 +29,7 @@ rig:
     n_angles: 72
 objects:
   - name: dish
-    shape: {type: dish, radius: 0.045, height: 0.04, hollow_radius: 0.033, hollow_depth: 0.016, seed: 0, wobble: 0.01}
+    shape: {type: dish, radius: 0.045, height: 0.04, hollow_radius: 0.033, hollow_depth: 0.016, rotation: [1.5707963267948966, 0.0, 0.0], seed: 0, wobble: 0.01}
     ior: 1.5
     absorption: 0.0
 ambient: [0.0, 0.0, 0.0]
