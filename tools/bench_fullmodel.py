@@ -11,8 +11,9 @@ or the implicit shapes of ``tests/fullmodel/synthetic.py`` (``--source implicit`
 ``dent`` concave, ``sphere`` convex), each with exact and 0.5 monitor-pixel noisy
 correspondences. ``--points pnc`` runs the whole pipeline (the surface stage on the pairs);
 ``--points ideal`` gives the loop the exact front points of the same pairs' valid pixels instead
-(what a perfect surface stage would give), which separates the surface stage's error from the
-rest. Prints one table (figure, value, target) and writes JSON with ``--out``; ``--plot``
+(what a perfect surface stage would give; in the virtual lab only the pixels whose rays cross
+exactly two interfaces, what a two-refraction method can see), which separates the surface
+stage's error from the rest. Prints one table (figure, value, target) and writes JSON with ``--out``; ``--plot``
 draws hull vs final Chamfer per shape (matplotlib, skipped when it is not installed).
 
 Targets (issue 11): final Chamfer <= 50 % of the hull's on every concave shape with exact
@@ -66,6 +67,7 @@ def load_shape(name: str, n_views: int, size: int, noise_px: float, source: str)
         valid = torch.stack([c.valid for c in sim.views.correspondences])
         n = sim.n_interfaces[valid]
         two = float((n == 2).float().mean()) if n.numel() else float("nan")
+        _LAB[id(sim.views)] = sim
         return sim.views, sim.mesh, name != "convex", "virtual lab", two
     from tests.fullmodel.synthetic import CONCAVE, synthetic_turntable
 
@@ -73,8 +75,48 @@ def load_shape(name: str, n_views: int, size: int, noise_px: float, source: str)
     return st.views, st.mesh, name in CONCAVE, IMPLICIT, None
 
 
+_LAB: dict[int, object] = {}  # views -> the virtual lab's SimulatedTurntable
+
+
+def lab_ideal_points(sim, n_pairs: int):
+    """A perfect two-refraction surface stage on a virtual-lab capture: for both views of each
+    pair, the first hit on the true mesh of the camera ray of every pixel whose correspondence
+    is valid and whose ray crossed exactly two interfaces (what the method can see), with the
+    true face normal there (trimesh ray casting)."""
+    import numpy as np
+
+    from torchrecon.fullmodel.pairs import PairPoints, select_pairs
+
+    views = sim.views
+    angles = [float(c.turntable_angle) for c in views.correspondences]
+    pairs = select_pairs(angles, n_pairs)
+    mesh = sim.mesh
+    o_all, d_all = views.cameras.pixel_rays()  # (V, H, W, 1, 3), object frame
+    P, N, K = [], [], []
+    for k, (a, b) in enumerate(pairs):
+        for v in (a, b):
+            sel = views.correspondences[v].valid & (sim.n_interfaces[v] == 2)
+            o = o_all[v, :, :, 0][sel].numpy()
+            d = d_all[v, :, :, 0][sel].numpy()
+            loc, ray, tri = mesh.ray.intersects_location(o, d, multiple_hits=False)
+            keep = np.zeros(len(o), dtype=bool)
+            keep[ray] = True
+            pts = np.zeros((len(o), 3))
+            nrm = np.zeros((len(o), 3))
+            pts[ray] = loc
+            nrm[ray] = mesh.face_normals[tri]
+            P.append(torch.from_numpy(pts[keep]))
+            N.append(torch.from_numpy(nrm[keep]))
+            K.append(torch.full((int(keep.sum()),), k, dtype=torch.int64))
+    return PairPoints(
+        torch.cat(P), torch.cat(N), torch.cat(K), pairs, [float(sim.ior)] * len(pairs)
+    )
+
+
 def ideal_points(name: str, views, n_pairs: int, size: int):
     """The exact front points and normals of the pairs' valid pixels (a perfect surface stage)."""
+    if id(views) in _LAB:
+        return lab_ideal_points(_LAB[id(views)], n_pairs)
     from tests.fullmodel.synthetic import SHAPES
     from torchrecon.fullmodel.pairs import PairPoints, select_pairs
     from torchrecon.surface.synthetic import SyntheticRig, trace_view
@@ -111,8 +153,6 @@ def run_one(name, noise, points_mode, args):
 
     pts = None
     if points_mode == "ideal":
-        if source != IMPLICIT:
-            return None
         pts = ideal_points(name, views, args.pairs, args.size)
     t1 = time.perf_counter()
     res = reconstruct_full(views, settings, error_fn=err, points=pts)

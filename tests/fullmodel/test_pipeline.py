@@ -68,8 +68,8 @@ def test_the_loop_beats_the_hull_on_a_bowl(bowl):
     assert res.mesh.is_watertight and res.mesh.volume > 0
     hull, final = by["hull"]["errors"]["chamfer_mm"], by["mesh"]["errors"]["chamfer_mm"]
     # the bowl's hollow, filled by the hull, is pulled in toward the inner surface (measured
-    # here 2.37 mm against the hull's 3.61 mm, 66 %, with the implicit mesh; docs/fullmodel.md)
-    assert final < 0.75 * hull, (hull, final)
+    # here 1.95 mm against the hull's 3.61 mm, 54 %, with the implicit mesh; docs/fullmodel.md)
+    assert final < 0.6 * hull, (hull, final)
     assert len(res.history) == 1 and "errors" in res.history[0]
 
 
@@ -86,7 +86,7 @@ def test_the_loop_is_no_worse_than_the_hull_on_a_sphere():
     pts = PairPoints(pts.points, pts.normals, pts.pair, [(0, 8)], [1.5])
     res = reconstruct_full(st.views, s, error_fn=err, points=pts)
     by = {r["stage"]: r["errors"]["chamfer_mm"] for r in res.stages if "errors" in r}
-    # measured: hull 0.84 mm, consolidation 0.57, silhouette 0.42, final mesh 0.76
+    # measured: hull 0.84 mm, consolidation 0.57, silhouette 0.33, final mesh 0.31 (37 %)
     assert by["consolidation"] < by["hull"]
-    assert by["mesh"] <= by["hull"], by
+    assert by["mesh"] <= 0.6 * by["hull"], by
     assert res.mesh.is_watertight

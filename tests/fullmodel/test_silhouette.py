@@ -93,3 +93,48 @@ def test_inflated_sphere_shrinks_onto_the_silhouettes():
     assert r32.points.dtype == torch.float32
     with pytest.raises(ShapeError, match="expected 12 cameras"):
         silhouette_consistency(x0, n0, sil, cams[:3])
+
+
+def test_rim_candidates_between_two_parts_of_the_object_are_dropped():
+    """unoccluded_rims: a rim point is the first or last point of the model on its line of
+    sight; a point with the object in front of and behind it (inside a concavity) is not."""
+    import trimesh
+
+    from torchrecon.fullmodel.silhouette import unoccluded_rims
+
+    cams = ring(1, 64)
+    m = trimesh.creation.icosphere(4, 0.05)
+    x = torch.as_tensor(np.asarray(m.vertices), dtype=torch.float64)
+    faces = torch.as_tensor(np.asarray(m.faces), dtype=torch.int64)
+    c = cams.centers[0].to(x)
+    d = -c / c.norm()
+    side = torch.linalg.cross(d, torch.tensor([0.0, 0.0, 1.0], dtype=x.dtype))
+    side = side / side.norm()
+    probes = torch.stack(
+        [
+            torch.zeros(3, dtype=x.dtype),  # the centre: sphere in front and behind
+            -0.05 * d,  # the nearest point (the first on its line)
+            0.05 * side,  # on the rim seen from the camera
+        ]
+    )
+    xx = torch.cat([x, probes])
+    rim = torch.zeros(1, len(xx), dtype=x.dtype)
+    rim[0, -3:] = 1
+    out = unoccluded_rims(cams, xx, faces, rim, tol=0.003)
+    assert out[0, -3:].tolist() == [0.0, 1.0, 1.0]
+
+
+def test_fixed_samples_do_not_move():
+    cams = ring(12, 64)
+    sil = sphere_silhouettes(cams)
+    import trimesh
+
+    m = trimesh.creation.icosphere(3, 1.1 * R)
+    x = torch.as_tensor(np.asarray(m.vertices), dtype=torch.float64)
+    n = x / x.norm(dim=-1, keepdim=True)
+    fixed = x[:, 2] > 0
+    s = SilhouetteSettings(outer_iters=2)
+    res = silhouette_consistency(x, n, sil, cams, s, fixed=fixed)
+    move = (res.points - x).norm(dim=-1)
+    assert float(move[fixed].max()) == 0.0
+    assert float(move[~fixed].max()) > 1e-3  # the others shrink toward the silhouettes

@@ -333,11 +333,14 @@ class ConsolidationResult:
             ``E_smooth``, ``max_step`` (m), ``mean_h`` (m), ``inner_iters`` and, with an
             ``error_fn``, ``error`` (its value).
         converged: whether the step fell below ``tol * h_max`` before ``outer_iters``.
+        supported: ``(J,)`` bool, the samples whose normal line met data (line support; None
+            with the ball support).
     """
 
     points: torch.Tensor
     history: list[dict[str, Any]] = field(default_factory=list)
     converged: bool = False
+    supported: torch.Tensor | None = None
 
 
 def consolidate(
@@ -446,7 +449,12 @@ def consolidate(
             converged = True
             break
     with torch.no_grad():
-        return ConsolidationResult((x0 + displacement()).detach(), history, converged)
+        return ConsolidationResult(
+            (x0 + displacement()).detach(),
+            history,
+            converged,
+            None if line is None else line.has,
+        )
 
 
 __all__ = [

@@ -48,6 +48,14 @@ class MeshSettings(Settings):
     depth: int = setting(8, "octree depth of screened Poisson", min=4, max=12)
     k: int = setting(8, "nearest points averaged by the implicit's signed distance", min=1)
     trim: bool = setting(True, "keep the mesh inside the visual hull")
+    trim_margin: float = setting(
+        1.0,
+        "the implicit mesh is cut by the hull grown by this many voxels: the hull's voxel "
+        "distance is a staircase, and cutting on it exactly puts the steps on the surface "
+        "wherever the model lies on the hull (0: the hull itself)",
+        min=0,
+        max=8,
+    )
 
 
 def hull_signed_distance(hull: VisualHull) -> torch.Tensor:
@@ -175,7 +183,7 @@ def final_mesh(
     if mesh is None:
         vol = implicit_volume(points, normals, hull.grid, s.k)
         if s.trim:
-            vol = torch.maximum(vol, sd.to(vol))
+            vol = torch.maximum(vol, sd.to(vol) - s.trim_margin * hull.grid.voxel_size)
         # marching cubes of the inside (negative) as an occupancy-like level set at 0
         mesh = hull_mesh(-vol, hull.grid, level=0.0)
     if mesh.volume < 0:

@@ -88,6 +88,11 @@ class FullModelSettings(Settings):
     )
     silhouette_step: bool = setting(True, "run silhouette consistency in each round")
     refraction_step: bool = setting(True, "run refraction consistency in each round")
+    silhouette_keeps_data: bool = setting(
+        True,
+        "the silhouette step does not move the vertices that the consolidation's data placed "
+        "(those whose normal line met data)",
+    )
     ior: float | None = setting(None, "refractive index; default: the pairs' median estimate", gt=1)
     pairs: PairSettings = field(default_factory=PairSettings)
     consolidate: ConsolidateSettings = field(default_factory=_cons)
@@ -302,22 +307,32 @@ def reconstruct_full(
             rec[f"errors_{name}"] = last_err[name]
         say(name, {"state": "done", "round": k, **h, "errors": last_err.get(name)})
 
+    supported: list[torch.Tensor | None] = [None]
+
+    def _consolidate(x: torch.Tensor):
+        r = consolidate(
+            x, pairs.points.to(x), cs, normals=vertex_normals(x, faces),
+            data_normals=pairs.normals.to(x),
+        )  # fmt: skip
+        supported[0] = r.supported
+        return r
+
     for k in range(int(s.outer_iters)):
         x_round = x.clone()
         rec: dict[str, Any] = {"round": k}
         if pairs is not None:
             step(
                 "consolidation", k, rec,
-                lambda x: consolidate(
-                    x, pairs.points.to(x), cs, normals=vertex_normals(x, faces),
-                    data_normals=pairs.normals.to(x),
-                ),
+                lambda x: _consolidate(x),
                 {"E_data": "E_data", "E_smooth_consolidation": "E_smooth"},
             )  # fmt: skip
         if s.silhouette_step:
             step(
                 "silhouette", k, rec,
-                lambda x: silhouette_consistency(x, vertex_normals(x, faces), sil, cams, s.silhouette),
+                lambda x: silhouette_consistency(
+                    x, vertex_normals(x, faces), sil, cams, s.silhouette, faces=faces,
+                    fixed=supported[0] if s.silhouette_keeps_data else None,
+                ),
                 {"E_sil": "E_sil", "rim_px": "rim_px"},
             )  # fmt: skip
         if s.refraction_step and pairs is not None and ior is not None:

@@ -75,6 +75,12 @@ class SilhouetteSettings(Settings):
         min=0,
         max=8,
     )
+    rim_occlusion: float = setting(
+        3.0,
+        "with the model's faces: a rim candidate whose camera line meets the model both in front "
+        "of it and behind it, farther than this many mean edge lengths, is not a rim point",
+        gt=0,
+    )
     rim_max_px: float | None = setting(
         None,
         "a rim point must also project within this many pixels of the view's silhouette boundary "
@@ -153,6 +159,49 @@ def rim_weights(
     return ((cos.abs() < rim_cos) & (z > 0)).to(x.dtype)
 
 
+def unoccluded_rims(
+    cams: PinholeCamera,
+    x: torch.Tensor,
+    faces: torch.Tensor,
+    rim: torch.Tensor,
+    tol: float,
+) -> torch.Tensor:
+    """``rim (V, J)`` with the candidates dropped whose camera line meets the model ``(x,
+    faces)`` both in front of and behind the sample, farther than ``tol`` (m) from it: a rim
+    point is where the line of sight grazes the object, so it is the first or the last point
+    of the model on its line (near the rim of a convex part the line crosses the object by a
+    short chord that starts or ends at the sample). A point in a concavity can have a normal
+    perpendicular to a view's ray and project near the boundary (the hollow of a dish seen
+    edge-on) and still lie between two parts of the object on its line: it cannot be on the
+    silhouette's boundary. Ray casting with trimesh (embree where installed), the candidates
+    of all views at once."""
+    import trimesh
+
+    vv, jj = torch.nonzero(rim > 0, as_tuple=True)
+    if vv.numel() == 0:
+        return rim
+    mesh = trimesh.Trimesh(x.detach().cpu().numpy(), faces.detach().cpu().numpy(), process=False)
+    c = cams.centers.detach().to(x)[vv]
+    p = x.detach()[jj]
+    d = p - c
+    dist = d.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    d = d / dist
+    o = c.cpu().numpy()
+    loc, ray, _ = mesh.ray.intersects_location(o, d.cpu().numpy(), multiple_hits=True)
+    out = rim.clone()
+    if len(ray):
+        loc_t = torch.as_tensor(loc, dtype=x.dtype, device=x.device)
+        ray_t = torch.as_tensor(ray, dtype=torch.int64, device=x.device)
+        t = ((loc_t - c[ray_t]) * d[ray_t]).sum(-1) - dist[ray_t, 0]  # along the line
+        before = torch.zeros(vv.numel(), dtype=torch.bool, device=x.device)
+        after = torch.zeros_like(before)
+        before[ray_t[t < -tol]] = True
+        after[ray_t[t > tol]] = True
+        bad = before & after
+        out[vv[bad], jj[bad]] = 0
+    return out
+
+
 def silhouette_energy(
     delta: torch.Tensor,
     x0: torch.Tensor,
@@ -211,12 +260,20 @@ def silhouette_consistency(
     settings: SilhouetteSettings | None = None,
     *,
     along_normals: bool = True,
+    faces: torch.Tensor | None = None,
+    fixed: torch.Tensor | None = None,
     error_fn: Callable[[torch.Tensor], float] | None = None,
 ) -> SilhouetteResult:
     """Move ``samples (J, 3)`` (with unit ``normals (J, 3)``) so that the rim points' projections
     lie on the boundaries of ``silhouettes (V, H, W)`` seen by ``cameras`` (``V`` views, the
     silhouettes' size), keeping the displacement field smooth. With ``along_normals`` each
     sample moves along its normal only (as in :func:`~torchrecon.fullmodel.consolidate`).
+    With ``faces (F, 3)`` (the samples as a mesh's vertices) a rim candidate whose camera line
+    passes through the model elsewhere is not a rim point (:func:`unoccluded_rims`; the
+    occlusion tolerance is ``rim_occlusion`` mean edge lengths). Samples where ``fixed (J,)``
+    (bool) is True do not move (e.g. those the consolidation's data placed: at the image
+    sizes measured, a silhouette pins a point to within a tenth of a pixel, 0.3-0.5 mm, which
+    exact surface points beat), and hold their neighbours through the smoothness.
     Device and dtype come from ``samples``."""
     s = settings or SilhouetteSettings()
     check_shape(samples, "J 3", "samples")
@@ -240,6 +297,20 @@ def silhouette_consistency(
         _, z0 = _project(cams, x0)
         ell = float(z0.clamp_min(0).mean() / fmean)  # the mean footprint (m per pixel)
     var, displacement = displacement_field(x0, n if along_normals else None)
+    if fixed is not None:
+        check_shape(fixed, "J", "fixed", dims={"J": x0.shape[0]})
+        free = (~fixed.to(device=x0.device, dtype=torch.bool)).to(x0)
+        free = free[:, None]
+        move = displacement
+
+        def displacement(move=move, free=free):
+            return move() * free
+
+    edge = 0.0
+    if faces is not None:
+        check_shape(faces, "F 3", "faces")
+        f = faces.to(device=x0.device, dtype=torch.int64)
+        edge = float((x0[f[:, 0]] - x0[f[:, 1]]).norm(dim=-1).mean())
 
     history: list[dict[str, Any]] = []
     converged = False
@@ -251,6 +322,8 @@ def silhouette_consistency(
             if s.rim_max_px is not None:
                 near = sample_maps(maps, uv_k).abs() <= s.rim_max_px
                 rim = rim * near.to(rim)
+            if faces is not None:
+                rim = unoccluded_rims(cams, xk, faces, rim, s.rim_occlusion * edge)
             foot = z.clamp_min(0) / cams.K[:, None, 0, 0].abs()
 
         def energy(rim=rim, foot=foot):
@@ -291,6 +364,7 @@ __all__ = [
     "SilhouetteSettings",
     "SilhouetteResult",
     "boundary_distance_maps",
+    "unoccluded_rims",
     "rim_weights",
     "sample_maps",
     "silhouette_energy",
