@@ -3,6 +3,7 @@ points of its true surface (the step alone, with ideal data: not the full-model 
 
     python tools/bench_consolidate.py                 # h_max 0.06 m
     python tools/bench_consolidate.py --h-max 0.02 0.06 0.12
+    python tools/bench_consolidate.py --support ball line   # which data pulls a sample
 
 The bowl (the lower half of a spherical shell of radius 5 cm, wall 6 mm, open at the top) is
 seen by 24 views of 96 x 96 on a horizontal ring; its visual hull on a 64^3 grid fills the
@@ -10,7 +11,8 @@ concavity. The data are 8000 area samples of the true surface minus those with `
 side without data), with 0.3 mm Gaussian noise. The hull mesh's vertices move along their
 normals (:func:`torchrecon.fullmodel.consolidate`), the faces are kept, and the result is
 compared with the true surface by :func:`torchrecon.eval.mesh_errors`. Prints one line per
-``h_max`` and writes JSON with ``--out``.
+support (``--support``: the default line support, or the slide's ball) and ``h_max``, and
+writes JSON with ``--out``.
 """
 
 from __future__ import annotations
@@ -67,6 +69,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--h-max", type=float, nargs="+", default=[0.06])
     ap.add_argument("--outer-iters", type=int, default=15)
+    ap.add_argument("--support", nargs="+", default=["line"], choices=("line", "ball"))
     ap.add_argument("--out", type=str, default=None)
     args = ap.parse_args()
 
@@ -75,10 +78,11 @@ def main() -> None:
     grid = VoxelGrid.from_bounds((-0.07,) * 3, (0.07,) * 3, 64)
     hull = visual_hull(sil, cams.K, cams.T_world_cam, grid).mesh()
     truth = truth_mesh()
-    pts, _ = trimesh.sample.sample_surface(truth, 8000, seed=0)
+    pts, fidx = trimesh.sample.sample_surface(truth, 8000, seed=0)
     keep = pts[:, 0] < 0.03
     rng = np.random.default_rng(0)
     data = torch.tensor(pts[keep] + rng.normal(0.0, 3e-4, size=(int(keep.sum()), 3)))
+    data_normals = torch.tensor(np.asarray(truth.face_normals)[fidx[keep]])
     x0 = torch.tensor(np.asarray(hull.vertices))
     normals = torch.tensor(np.asarray(hull.vertex_normals))
     rows = [{"step": "hull", **mesh_errors(hull, truth, n_samples=30000).as_dict()}]
@@ -86,21 +90,27 @@ def main() -> None:
     print(
         f"hull: Chamfer {rows[0]['chamfer_mm']:.2f} mm, Hausdorff {rows[0]['hausdorff_mm']:.1f} mm"
     )
-    for h in args.h_max:
-        t0 = time.perf_counter()
-        s = ConsolidateSettings(h_max=h, outer_iters=args.outer_iters)
-        res = consolidate(x0, data, s, normals=normals)
-        dt = time.perf_counter() - t0
-        moved = trimesh.Trimesh(res.points.numpy(), hull.faces, process=False)
-        e = mesh_errors(moved, truth, n_samples=30000).as_dict()
-        rows.append(
-            {"step": f"consolidated h_max={h}", "seconds": dt, "outer": len(res.history), **e}
-        )
-        print(
-            f"h_max {h}: Chamfer {e['chamfer_mm']:.2f} mm ({e['chamfer_mm'] / rows[0]['chamfer_mm']:.0%}"
-            f" of the hull's), Hausdorff {e['hausdorff_mm']:.1f} mm, {len(res.history)} outer "
-            f"iterations, {dt:.0f} s"
-        )
+    for sup in args.support:
+        for h in args.h_max:
+            t0 = time.perf_counter()
+            s = ConsolidateSettings(h_max=h, outer_iters=args.outer_iters, support=sup)
+            res = consolidate(x0, data, s, normals=normals, data_normals=data_normals)
+            dt = time.perf_counter() - t0
+            moved = trimesh.Trimesh(res.points.numpy(), hull.faces, process=False)
+            e = mesh_errors(moved, truth, n_samples=30000).as_dict()
+            rows.append(
+                {
+                    "step": f"consolidated support={sup} h_max={h}",
+                    "seconds": dt,
+                    "outer": len(res.history),
+                    **e,
+                }
+            )
+            print(
+                f"{sup} support, h_max {h}: Chamfer {e['chamfer_mm']:.2f} mm "
+                f"({e['chamfer_mm'] / rows[0]['chamfer_mm']:.0%} of the hull's), Hausdorff "
+                f"{e['hausdorff_mm']:.1f} mm, {len(res.history)} outer iterations, {dt:.0f} s"
+            )
     if args.out:
         with open(args.out, "w") as f:
             json.dump(rows, f, indent=1)

@@ -233,11 +233,18 @@ def main() -> None:
     shapes = args.shapes or default
     torch.set_num_threads(args.threads)
 
-    rows = []
+    from torchrecon.errors import TorchreconError
+
+    rows, failed = [], []
     for name in shapes:
         for noise in args.noise:
             for pm in args.points:
-                r = run_one(name, noise, pm, args)
+                try:
+                    r = run_one(name, noise, pm, args)
+                except TorchreconError as e:  # e.g. the surface stage gave no usable point
+                    print(f"{name:<7} noise {noise:.1f} px, {pm:<5}: FAILED: {e}", flush=True)
+                    failed.append({"shape": name, "noise_px": noise, "points": pm, "error": str(e)})
+                    continue
                 if r is None:
                     continue
                 rows.append(r)
@@ -280,6 +287,7 @@ def main() -> None:
         "settings": {k: v for k, v in vars(args).items()},
         "threads": torch.get_num_threads(),
         "rows": rows,
+        "failed": failed,
     }
     if args.out:
         Path(args.out).write_text(json.dumps(doc, indent=1, default=str))
