@@ -4,14 +4,16 @@
     python tools/bench_fullmodel.py                    # 72 views of 256 x 256, 128^3, 4 pairs
     python tools/bench_fullmodel.py --quick --points ideal pnc --out bench.json --plot bench.png
 
-Shapes: the virtual lab's turntable scenes (``simulate_turntable``: bowl, saddle, ring, figurine
-concave, convex; ``--source lab``, the default where ``torchrecon.fullmodel.simulated`` exists)
+Shapes: the virtual lab's turntable scenes (``simulate_turntable``: dish, saddle, ring, figurine
+concave, convex, and the thin-walled bowl, whose rays through the hollow cross four interfaces,
+outside the two-refraction method's assumption; ``--source lab``, the default where ``torchrecon.fullmodel.simulated`` exists)
 or the implicit shapes of ``tests/fullmodel/synthetic.py`` (``--source implicit``: ``bowl`` and
 ``dent`` concave, ``sphere`` convex), each with exact and 0.5 monitor-pixel noisy
 correspondences. ``--points pnc`` runs the whole pipeline (the surface stage on the pairs);
 ``--points ideal`` gives the loop the exact front points of the same pairs' valid pixels instead
-(what a perfect surface stage would give), which separates the surface stage's error from the
-rest. Prints one table (figure, value, target) and writes JSON with ``--out``; ``--plot``
+(what a perfect surface stage would give; in the virtual lab only the pixels whose rays cross
+exactly two interfaces, what a two-refraction method can see), which separates the surface
+stage's error from the rest. Prints one table (figure, value, target) and writes JSON with ``--out``; ``--plot``
 draws hull vs final Chamfer per shape (matplotlib, skipped when it is not installed).
 
 Targets (issue 11): final Chamfer <= 50 % of the hull's on every concave shape with exact
@@ -53,22 +55,68 @@ def lab_available() -> bool:
 
 
 def load_shape(name: str, n_views: int, size: int, noise_px: float, source: str):
-    """``(views, truth mesh, concave, source)``."""
+    """``(views, truth mesh, concave, source, two_refraction)``: the last is the share of the
+    valid correspondences whose rays cross exactly two interfaces (virtual lab only, else
+    None)."""
     if source == "lab":
         from torchrecon.fullmodel.simulated import simulate_turntable, turntable_scene_path
 
         sim = simulate_turntable(
             str(turntable_scene_path(name)), n_views=n_views, size=size, noise_px=noise_px, seed=0
         )
-        return sim.views, sim.mesh, name != "convex", "virtual lab"
+        valid = torch.stack([c.valid for c in sim.views.correspondences])
+        n = sim.n_interfaces[valid]
+        two = float((n == 2).float().mean()) if n.numel() else float("nan")
+        _LAB[id(sim.views)] = sim
+        return sim.views, sim.mesh, name != "convex", "virtual lab", two
     from tests.fullmodel.synthetic import CONCAVE, synthetic_turntable
 
     st = synthetic_turntable(name, n_views=n_views, size=size, noise_px=noise_px)
-    return st.views, st.mesh, name in CONCAVE, IMPLICIT
+    return st.views, st.mesh, name in CONCAVE, IMPLICIT, None
+
+
+_LAB: dict[int, object] = {}  # views -> the virtual lab's SimulatedTurntable
+
+
+def lab_ideal_points(sim, n_pairs: int):
+    """A perfect two-refraction surface stage on a virtual-lab capture: for both views of each
+    pair, the first hit on the true mesh of the camera ray of every pixel whose correspondence
+    is valid and whose ray crossed exactly two interfaces (what the method can see), with the
+    true face normal there (trimesh ray casting)."""
+    import numpy as np
+
+    from torchrecon.fullmodel.pairs import PairPoints, select_pairs
+
+    views = sim.views
+    angles = [float(c.turntable_angle) for c in views.correspondences]
+    pairs = select_pairs(angles, n_pairs)
+    mesh = sim.mesh
+    o_all, d_all = views.cameras.pixel_rays()  # (V, H, W, 1, 3), object frame
+    P, N, K = [], [], []
+    for k, (a, b) in enumerate(pairs):
+        for v in (a, b):
+            sel = views.correspondences[v].valid & (sim.n_interfaces[v] == 2)
+            o = o_all[v, :, :, 0][sel].numpy()
+            d = d_all[v, :, :, 0][sel].numpy()
+            loc, ray, tri = mesh.ray.intersects_location(o, d, multiple_hits=False)
+            keep = np.zeros(len(o), dtype=bool)
+            keep[ray] = True
+            pts = np.zeros((len(o), 3))
+            nrm = np.zeros((len(o), 3))
+            pts[ray] = loc
+            nrm[ray] = mesh.face_normals[tri]
+            P.append(torch.from_numpy(pts[keep]))
+            N.append(torch.from_numpy(nrm[keep]))
+            K.append(torch.full((int(keep.sum()),), k, dtype=torch.int64))
+    return PairPoints(
+        torch.cat(P), torch.cat(N), torch.cat(K), pairs, [float(sim.ior)] * len(pairs)
+    )
 
 
 def ideal_points(name: str, views, n_pairs: int, size: int):
     """The exact front points and normals of the pairs' valid pixels (a perfect surface stage)."""
+    if id(views) in _LAB:
+        return lab_ideal_points(_LAB[id(views)], n_pairs)
     from tests.fullmodel.synthetic import SHAPES
     from torchrecon.fullmodel.pairs import PairPoints, select_pairs
     from torchrecon.surface.synthetic import SyntheticRig, trace_view
@@ -92,7 +140,7 @@ def run_one(name, noise, points_mode, args):
     from torchrecon.fullmodel.pipeline import FullModelSettings, reconstruct_full
 
     t0 = time.perf_counter()
-    views, truth, concave, source = load_shape(name, args.views, args.size, noise, args.source)
+    views, truth, concave, source, two = load_shape(name, args.views, args.size, noise, args.source)
     t_sim = time.perf_counter() - t0
     d = FullModelSettings(resolution=args.resolution).to_dict()
     d["pairs"].update(n_pairs=args.pairs, stride=args.stride)
@@ -105,8 +153,6 @@ def run_one(name, noise, points_mode, args):
 
     pts = None
     if points_mode == "ideal":
-        if source != IMPLICIT:
-            return None
         pts = ideal_points(name, views, args.pairs, args.size)
     t1 = time.perf_counter()
     res = reconstruct_full(views, settings, error_fn=err, points=pts)
@@ -125,6 +171,7 @@ def run_one(name, noise, points_mode, args):
         "concave": concave,
         "noise_px": noise,
         "points": points_mode,
+        "two_refraction_share": two,
         "hull_chamfer_mm": hull["chamfer_mm"],
         "final_chamfer_mm": final["chamfer_mm"],
         "ratio": ratio,
@@ -178,17 +225,26 @@ def main() -> None:
     args.pairs = args.pairs if args.pairs is not None else (1 if q else 4)
     args.source = args.source or ("lab" if lab_available() else "implicit")
     if args.source == "lab":
-        default = ["bowl", "convex"] if q else ["bowl", "saddle", "ring", "figurine", "convex"]
+        default = (
+            ["dish", "convex"] if q else ["dish", "saddle", "ring", "figurine", "convex", "bowl"]
+        )
     else:
         default = ["bowl", "sphere"] if q else ["bowl", "dent", "sphere"]
     shapes = args.shapes or default
     torch.set_num_threads(args.threads)
 
-    rows = []
+    from torchrecon.errors import TorchreconError
+
+    rows, failed = [], []
     for name in shapes:
         for noise in args.noise:
             for pm in args.points:
-                r = run_one(name, noise, pm, args)
+                try:
+                    r = run_one(name, noise, pm, args)
+                except TorchreconError as e:  # e.g. the surface stage gave no usable point
+                    print(f"{name:<7} noise {noise:.1f} px, {pm:<5}: FAILED: {e}", flush=True)
+                    failed.append({"shape": name, "noise_px": noise, "points": pm, "error": str(e)})
+                    continue
                 if r is None:
                     continue
                 rows.append(r)
@@ -199,6 +255,22 @@ def main() -> None:
                     f"{r['pipeline_s']:.0f} s, peak {r['peak_gb']:.2f} GB",
                     flush=True,
                 )
+                per = ", ".join(
+                    f"{st['stage']} {st['chamfer_mm']:.2f}"
+                    for st in r["stages"]
+                    if st["chamfer_mm"] is not None
+                )
+                extra = ""
+                if r["two_refraction_share"] is not None:
+                    extra += f"; rays with two interfaces {100 * r['two_refraction_share']:.0f} %"
+                for ps in r["pairs"] or []:
+                    if "points" in ps:
+                        extra += (
+                            f"; pair {ps['views']}: {ps['points']} points kept, "
+                            f"{ps['dropped_residual']} dropped by the residual, "
+                            f"{ps['dropped_outside_hull']} outside the hull"
+                        )
+                print(f"    Chamfer (mm) after: {per}{extra}", flush=True)
     print()
     print(f"{'figure':<52} {'value':>10} {'target':>10}")
     for r in rows:
@@ -215,6 +287,7 @@ def main() -> None:
         "settings": {k: v for k, v in vars(args).items()},
         "threads": torch.get_num_threads(),
         "rows": rows,
+        "failed": failed,
     }
     if args.out:
         Path(args.out).write_text(json.dumps(doc, indent=1, default=str))

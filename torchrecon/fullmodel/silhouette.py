@@ -18,6 +18,10 @@ What is taken from the seed and what is derived here (its text names the terms o
   in ``x_j``), smoothed at 0 as ``sqrt(d^2 + eps^2)``. It is multiplied by the pixel's footprint
   ``l_j^v = z_j^v / f_v`` at the point's depth (frozen in each outer iteration), so that the term
   is in metres like the consolidation's data term.
+- ``D`` from a binary mask is a staircase up to half a pixel off the object's outline; the
+  maps are blurred by a Gaussian of ``smooth_px`` (1) pixels so that their zero level follows
+  the outline between the steps (added here: on a 5 cm sphere seen at 48 x 48 the step took the
+  hull's 0.40 mm to 0.53 mm with the staircase, to 0.39 mm blurred).
 - ``delta_j^v`` ("rim point of view v", not defined on the slide) is 1 where the sample's normal
   is nearly perpendicular to the view's ray, ``|n_j . r_j^v| < rim_cos``, and 0 elsewhere; it is
   recomputed from the current normals' estimate (the start's normals) in each outer iteration.
@@ -64,6 +68,19 @@ class SilhouetteSettings(Settings):
     inner_iters: int = setting(20, "L-BFGS iterations per outer iteration", min=1)
     eps_px: float = setting(0.05, "smoothing of the distance at 0 (pixels)", gt=0)
     tol_px: float = setting(0.01, "stop when no sample moved by more than this (pixels)", gt=0)
+    smooth_px: float = setting(
+        1.0,
+        "Gaussian blur (pixels) of the boundary distance maps: follows the outline between the "
+        "mask's pixel steps (0: the staircase)",
+        min=0,
+        max=8,
+    )
+    rim_occlusion: float = setting(
+        3.0,
+        "with the model's faces: a rim candidate whose camera line meets the model both in front "
+        "of it and behind it, farther than this many mean edge lengths, is not a rim point",
+        gt=0,
+    )
     rim_max_px: float | None = setting(
         None,
         "a rim point must also project within this many pixels of the view's silhouette boundary "
@@ -72,12 +89,20 @@ class SilhouetteSettings(Settings):
     )
 
 
-def boundary_distance_maps(silhouettes: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+def boundary_distance_maps(
+    silhouettes: torch.Tensor, dtype: torch.dtype, smooth_px: float = 0.0
+) -> torch.Tensor:
     """Signed distances ``(V, H, W)`` in pixels to the silhouettes' boundaries: positive outside,
     negative inside, 0 half-way between an object pixel's centre and its background neighbour's
     (scipy's exact Euclidean transform on the CPU; on the silhouettes' device). Pixels outside the
-    image count as background."""
-    from scipy.ndimage import distance_transform_edt
+    image count as background.
+
+    ``smooth_px > 0`` blurs each map with a Gaussian of that standard deviation (pixels, scipy's
+    ``gaussian_filter``): the mask's boundary is a staircase of pixel edges up to half a pixel
+    off the object's outline, and the blurred distance's zero level follows the outline between
+    the steps (a straight edge is kept exactly; a boundary curving with radius ``rho`` pixels
+    moves by about ``smooth_px^2 / (2 rho)``)."""
+    from scipy.ndimage import distance_transform_edt, gaussian_filter
 
     check_shape(silhouettes, "V H W", "silhouettes")
     s = silhouettes.detach().cpu().numpy().astype(bool)
@@ -91,6 +116,8 @@ def boundary_distance_maps(silhouettes: torch.Tensor, dtype: torch.dtype) -> tor
         d_in = distance_transform_edt(padded)[1:-1, 1:-1]
         d_out = distance_transform_edt(~s[v])
         out[v] = np.where(s[v], -(d_in - 0.5), d_out - 0.5)
+        if smooth_px > 0:
+            out[v] = gaussian_filter(out[v], float(smooth_px), mode="nearest")
     return torch.from_numpy(out).to(device=silhouettes.device, dtype=dtype)
 
 
@@ -130,6 +157,49 @@ def rim_weights(
     cos = (ray * normals[None]).sum(-1) / dist
     _, z = _project(cams, x)
     return ((cos.abs() < rim_cos) & (z > 0)).to(x.dtype)
+
+
+def unoccluded_rims(
+    cams: PinholeCamera,
+    x: torch.Tensor,
+    faces: torch.Tensor,
+    rim: torch.Tensor,
+    tol: float,
+) -> torch.Tensor:
+    """``rim (V, J)`` with the candidates dropped whose camera line meets the model ``(x,
+    faces)`` both in front of and behind the sample, farther than ``tol`` (m) from it: a rim
+    point is where the line of sight grazes the object, so it is the first or the last point
+    of the model on its line (near the rim of a convex part the line crosses the object by a
+    short chord that starts or ends at the sample). A point in a concavity can have a normal
+    perpendicular to a view's ray and project near the boundary (the hollow of a dish seen
+    edge-on) and still lie between two parts of the object on its line: it cannot be on the
+    silhouette's boundary. Ray casting with trimesh (embree where installed), the candidates
+    of all views at once."""
+    import trimesh
+
+    vv, jj = torch.nonzero(rim > 0, as_tuple=True)
+    if vv.numel() == 0:
+        return rim
+    mesh = trimesh.Trimesh(x.detach().cpu().numpy(), faces.detach().cpu().numpy(), process=False)
+    c = cams.centers.detach().to(x)[vv]
+    p = x.detach()[jj]
+    d = p - c
+    dist = d.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    d = d / dist
+    o = c.cpu().numpy()
+    loc, ray, _ = mesh.ray.intersects_location(o, d.cpu().numpy(), multiple_hits=True)
+    out = rim.clone()
+    if len(ray):
+        loc_t = torch.as_tensor(loc, dtype=x.dtype, device=x.device)
+        ray_t = torch.as_tensor(ray, dtype=torch.int64, device=x.device)
+        t = ((loc_t - c[ray_t]) * d[ray_t]).sum(-1) - dist[ray_t, 0]  # along the line
+        before = torch.zeros(vv.numel(), dtype=torch.bool, device=x.device)
+        after = torch.zeros_like(before)
+        before[ray_t[t < -tol]] = True
+        after[ray_t[t > tol]] = True
+        bad = before & after
+        out[vv[bad], jj[bad]] = 0
+    return out
 
 
 def silhouette_energy(
@@ -190,12 +260,20 @@ def silhouette_consistency(
     settings: SilhouetteSettings | None = None,
     *,
     along_normals: bool = True,
+    faces: torch.Tensor | None = None,
+    fixed: torch.Tensor | None = None,
     error_fn: Callable[[torch.Tensor], float] | None = None,
 ) -> SilhouetteResult:
     """Move ``samples (J, 3)`` (with unit ``normals (J, 3)``) so that the rim points' projections
     lie on the boundaries of ``silhouettes (V, H, W)`` seen by ``cameras`` (``V`` views, the
     silhouettes' size), keeping the displacement field smooth. With ``along_normals`` each
     sample moves along its normal only (as in :func:`~torchrecon.fullmodel.consolidate`).
+    With ``faces (F, 3)`` (the samples as a mesh's vertices) a rim candidate whose camera line
+    passes through the model elsewhere is not a rim point (:func:`unoccluded_rims`; the
+    occlusion tolerance is ``rim_occlusion`` mean edge lengths). Samples where ``fixed (J,)``
+    (bool) is True do not move (e.g. those the consolidation's data placed: at the image
+    sizes measured, a silhouette pins a point to within a tenth of a pixel, 0.3-0.5 mm, which
+    exact surface points beat), and hold their neighbours through the smoothness.
     Device and dtype come from ``samples``."""
     s = settings or SilhouetteSettings()
     check_shape(samples, "J 3", "samples")
@@ -212,13 +290,27 @@ def silhouette_consistency(
     cams = cameras.to(device=x0.device, dtype=x0.dtype)
     n = normals.detach().to(x0)
     n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    maps = boundary_distance_maps(silhouettes.to(x0.device), x0.dtype)
+    maps = boundary_distance_maps(silhouettes.to(x0.device), x0.dtype, s.smooth_px)
     neighbours = knn_graph(x0, s.n_neighbours)
     fmean = cams.K[:, 0, 0].abs().mean()
     with torch.no_grad():
         _, z0 = _project(cams, x0)
         ell = float(z0.clamp_min(0).mean() / fmean)  # the mean footprint (m per pixel)
     var, displacement = displacement_field(x0, n if along_normals else None)
+    if fixed is not None:
+        check_shape(fixed, "J", "fixed", dims={"J": x0.shape[0]})
+        free = (~fixed.to(device=x0.device, dtype=torch.bool)).to(x0)
+        free = free[:, None]
+        move = displacement
+
+        def displacement(move=move, free=free):
+            return move() * free
+
+    edge = 0.0
+    if faces is not None:
+        check_shape(faces, "F 3", "faces")
+        f = faces.to(device=x0.device, dtype=torch.int64)
+        edge = float((x0[f[:, 0]] - x0[f[:, 1]]).norm(dim=-1).mean())
 
     history: list[dict[str, Any]] = []
     converged = False
@@ -230,6 +322,8 @@ def silhouette_consistency(
             if s.rim_max_px is not None:
                 near = sample_maps(maps, uv_k).abs() <= s.rim_max_px
                 rim = rim * near.to(rim)
+            if faces is not None:
+                rim = unoccluded_rims(cams, xk, faces, rim, s.rim_occlusion * edge)
             foot = z.clamp_min(0) / cams.K[:, None, 0, 0].abs()
 
         def energy(rim=rim, foot=foot):
@@ -270,6 +364,7 @@ __all__ = [
     "SilhouetteSettings",
     "SilhouetteResult",
     "boundary_distance_maps",
+    "unoccluded_rims",
     "rim_weights",
     "sample_maps",
     "silhouette_energy",
