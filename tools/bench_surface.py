@@ -209,6 +209,15 @@ def main(argv=None) -> int:
     ap.add_argument("--stop-tol", type=float, default=0.0, help="PNCConfig.stop_tol (0: off)")
     ap.add_argument("--stop-patience", type=int, default=10, help="PNCConfig.stop_patience")
     ap.add_argument(
+        "--refine-method", choices=["profile", "secant"], default=None,
+        help="PNCConfig.refine_method (default: the config's)",
+    )  # fmt: skip
+    ap.add_argument("--secant-steps", type=int, default=None, help="PNCConfig.secant_steps")
+    ap.add_argument(
+        "--refine-levels", type=int, nargs="*", default=None,
+        help="PNCConfig.refine_levels (negative: from the finest; none given: off)",
+    )  # fmt: skip
+    ap.add_argument(
         "--batch",
         type=int,
         default=0,
@@ -221,6 +230,12 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = PNCConfig(stop_tol=args.stop_tol, stop_patience=args.stop_patience)
+    extra = {
+        "refine_method": args.refine_method,
+        "secant_steps": args.secant_steps,
+        "refine_levels": None if args.refine_levels is None else tuple(args.refine_levels),
+    }
+    cfg = cfg.replace(**{k: v for k, v in extra.items() if v is not None})
     rows, results, skipped = [], [], []
     for shape in args.shapes:
         for kind in args.inputs:

@@ -220,13 +220,44 @@ class TestCoupledEnergy:
 
 
 class TestRefineIor:
+    def test_secant_moves_a_wrong_index_back_toward_the_truth(self, sphere32):
+        """``refine_method="secant"``: from the true depths with the index 0.02 off, the secant
+        search on the converged profile walks the index back and lowers the energy."""
+        _, sh, gts, views = sphere32
+        Dt = truth_depths(gts, views)
+        lv = pnc.PNCLevel.build(views, Dt[0][views[0].valid].median())
+        cfg = pnc.PNCConfig(secant_steps=40, secant_rounds=3)
+        hist: list = []
+        lv.reset_cache()
+        e_start = float(coupled_energy(Dt, torch.tensor(1.48, dtype=Dt.dtype), lv, 0.0)[0])
+        D, n = pnc.refine_ior_secant(Dt, 1.48, sh.diameter / 2, lv, cfg, hist)
+        assert D.shape == Dt.shape and bool(torch.isfinite(D).all())
+        # reached: 1.5012 from 1.48 (32 px; the profile search of the test below: 1.495)
+        assert abs(n - 1.5) < 0.5 * 0.02
+        assert len(hist) == cfg.secant_rounds and hist[-1]["ior"] == pytest.approx(n)
+        lv.reset_cache()
+        assert float(coupled_energy(D, torch.tensor(n, dtype=D.dtype), lv, 0.0)[0]) < e_start
+
+    def test_next_index_brackets_the_slope_root(self):
+        """The secant step: inside a bracket (slopes of opposite signs) the root of the slope's
+        secant, kept off the ends; without one, downhill of the lowest point."""
+        pts = [(2.0, None, 1.48, -4.0), (1.0, None, 1.50, 1.0)]
+        assert pnc._next_index(pts, 1.05, 3.0) == pytest.approx(1.48 + 0.8 * 0.02)
+        pts = [(2.0, None, 1.48, -4.0), (1.0, None, 1.50, -1.0)]
+        assert pnc._next_index(pts, 1.05, 3.0) == pytest.approx(1.50 + 2 * 0.02)
+        assert pnc._next_index(pts, 1.05, 1.52) == pytest.approx(1.52)
+        pts = [(2.0, None, 1.48, -1e-9), (1.0, None, 1.50, 1.0)]
+        assert pnc._next_index(pts, 1.05, 3.0) == pytest.approx(1.48 + 0.1 * 0.02)
+
     def test_moves_a_wrong_index_back_toward_the_truth(self, sphere32):
         """From the true depths with the index 0.02 off, the fine-level profile search walks the
         index back and lowers the energy (the depths re-fitted gently at every profile point)."""
         _, sh, gts, views = sphere32
         Dt = truth_depths(gts, views)
         lv = pnc.PNCLevel.build(views, Dt[0][views[0].valid].median())
-        cfg = pnc.PNCConfig(refine_rounds=2, refine_inner=10, refine_ior=0.01)
+        cfg = pnc.PNCConfig(
+            refine_method="profile", refine_rounds=2, refine_inner=10, refine_ior=0.01
+        )
         hist: list = []
         lv.reset_cache()
         e_start = float(coupled_energy(Dt, torch.tensor(1.48, dtype=Dt.dtype), lv, 0.0)[0])

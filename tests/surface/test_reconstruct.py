@@ -339,6 +339,8 @@ class TestBadInput:
             ({"history_every": 0}, "history_every: expected a count >= 1"),
             ({"stop_tol": 1.0}, "stop_tol, stop_patience"),
             ({"stop_patience": 0}, "stop_tol, stop_patience"),
+            ({"refine_method": "newton"}, "refine_method: expected 'secant' or 'profile'"),
+            ({"secant_steps": -1}, "secant_rounds, secant_steps"),
         ):
             with pytest.raises(ShapeError, match=msg):
                 PNCConfig(**kw)

@@ -254,6 +254,13 @@ class PNCConfig(Settings):
       level's grid (:func:`refine_ior`): ``refine_rounds`` parabola steps starting ``refine_ior``
       wide, every profile point re-fitted for ``refine_inner`` gentle Adam iterations
       (``refine_lr_scale`` times ``lr``) from the converged depths. ``()``: off.
+    - ``refine_method``: ``"profile"`` (default): the parabola profile search of
+      :func:`refine_ior` (``refine_rounds``, ``refine_inner``, ``refine_ior``,
+      ``refine_lr_scale``); ``"secant"`` (:func:`refine_ior_secant`): a secant search
+      on the profile ``E*(n)`` whose every point is an L-BFGS solve of the depths
+      (``secant_steps`` steps) and whose slope is exact (the envelope theorem): ``secant_rounds``
+      steps, the first ``refine_ior`` downhill, then secant steps (more accurate at 128 px,
+      not at 256 px within its step budget: docs/surface.md).
     - ``stop_tol``/``stop_patience``: with ``stop_tol > 0`` every optimiser stage of a level
       (and of every profile re-fit) stops once its energy has not fallen below ``(1 - stop_tol)``
       times its best for ``stop_patience`` iterations (:func:`torchrecon.optim.minimize`); 0: the
@@ -299,6 +306,9 @@ class PNCConfig(Settings):
     refine_inner: int = 60
     refine_ior: float = 0.01
     refine_lr_scale: float = 0.2
+    refine_method: str = "profile"
+    secant_rounds: int = 3
+    secant_steps: int = 50
     stop_tol: float = 0.0
     stop_patience: int = 10
     crop: bool = False
@@ -331,6 +341,15 @@ class PNCConfig(Settings):
             raise ShapeError(
                 f"ior_range: expected 1 < low < high around ior_init {self.ior_init}, found "
                 f"{tuple(self.ior_range)}"
+            )
+        if self.refine_method not in ("secant", "profile"):
+            raise ShapeError(
+                f"refine_method: expected 'secant' or 'profile', found {self.refine_method!r}"
+            )
+        if min(int(self.secant_rounds), int(self.secant_steps)) < 0:
+            raise ShapeError(
+                f"secant_rounds, secant_steps: expected counts >= 0, found "
+                f"{self.secant_rounds}, {self.secant_steps}"
             )
         if self.init not in ("inflate", "slab"):
             raise ShapeError(f"init: expected 'inflate' or 'slab', found {self.init!r}")
@@ -931,9 +950,15 @@ def progress_steps(cfg: PNCConfig) -> int:
     steps = sum(cfg.iters) + sum(cfg.lbfgs_iters or ())
     if cfg.search_rounds > 0:
         steps += cfg.search_rounds
-    if cfg.estimate_ior and cfg.refine_rounds > 0:
-        steps += int(cfg.refine_rounds) * len({k % n_lv for k in cfg.refine_levels})
+    rounds = _refine_rounds(cfg)
+    if cfg.estimate_ior and rounds > 0:
+        steps += rounds * len({k % n_lv for k in cfg.refine_levels})
     return steps
+
+
+def _refine_rounds(cfg: PNCConfig) -> int:
+    """Rounds of the fine-level IOR refinement of ``cfg`` (each reports once)."""
+    return int(cfg.secant_rounds if cfg.refine_method == "secant" else cfg.refine_rounds)
 
 
 def global_search(
@@ -1014,6 +1039,134 @@ def refine_ior(
             progress(_phase_record("IOR refinement", level, r, int(cfg.refine_rounds), E_best, ior))
         h *= 0.5
     return D_best, float(ior)
+
+
+def _lbfgs_solve(
+    D: torch.Tensor, ior: float, radius: float, lv: PNCLevel, cfg: PNCConfig, steps: int
+) -> tuple[float, torch.Tensor, float]:
+    """The depths converged at a fixed IOR by L-BFGS on the depth pyramid (the term masks
+    frozen, the energy scaled by its start so the line search's tolerances hold at every
+    size): ``(energy, depths (2, H, W), dE/dn)``, the last the derivative of the energy in the
+    index at the converged depths -- by the envelope theorem the slope of the profile
+    ``E*(n) = min_D E(D, n)``."""
+    c = replace(cfg, estimate_ior=False)
+    prob = _LevelProblem(D, radius, lv, c, _raw(ior, D))
+    lv.reset_cache()
+    lv.unfreeze()
+    with torch.no_grad():
+        E0, terms = prob.energy()
+    lv.freeze(terms)
+    scale = 1.0 / max(float(E0), 1e-30)
+
+    def energy() -> tuple[torch.Tensor, dict[str, torch.Tensor | float]]:
+        E, t = prob.energy()
+        return E * scale, {"E_pnc": t.E_pnc, "E_so": t.E_so}
+
+    if steps > 0:
+        stage = Stage("lbfgs", steps, lr=1.0, history_size=cfg.lbfgs_history, max_eval=6)
+        minimize(energy, prob.xs, [stage])
+    lv.unfreeze()
+    lv.reset_cache()
+    Dn = prob.depths().detach()
+    n_t = torch.tensor(ior, dtype=D.dtype, device=D.device, requires_grad=True)
+    E, _ = coupled_energy(
+        Dn, n_t, lv, cfg.smooth_weight, cfg.smooth_order, cfg.window, cfg.newton_iters
+    )
+    (g,) = torch.autograd.grad(E, n_t)
+    return float(E.detach()), Dn, float(g)
+
+
+def secant_profile_search(
+    D: torch.Tensor,
+    ior: float,
+    radius: float,
+    lv: PNCLevel,
+    cfg: PNCConfig,
+    first_step: float,
+    rounds: int,
+    history: list[dict] | None = None,
+    progress: Callable[[dict], None] | None = None,
+    level: int = -1,
+    phase: str = "IOR refinement",
+) -> tuple[torch.Tensor, float]:
+    """A secant (Newton) search for the minimum of the profile ``E*(n) = min_D E(D, n)`` from
+    depths ``D (2, H, W)`` and the index ``ior``, with converged depths and exact slopes.
+
+    Every profile point is an L-BFGS solve of the depth pyramid at a fixed index
+    (``cfg.secant_steps`` steps, warm-started from the previous point, :func:`_lbfgs_solve`);
+    its slope ``dE*/dn`` is, by the envelope theorem, the energy's partial derivative in ``n``
+    at the converged depths (one gradient). The first step goes ``first_step`` downhill; the
+    next ``rounds - 1`` take the secant root of the slope inside the nearest bracket (two
+    points with slopes of opposite signs) or, before there is one, a step downhill twice the
+    points' spread (:func:`_next_index`), inside ``cfg.ior_range``; the lowest point is kept.
+    Each round reports once (``phase``). Returns the depths and the IOR."""
+    lo, hi = (float(x) for x in cfg.ior_range)
+    steps = int(cfg.secant_steps)
+    E, D, g = _lbfgs_solve(D, ior, radius, lv, cfg, steps)
+    pts = [(E, D, ior, g)]
+    n_new = min(max(ior - math.copysign(first_step, g), lo), hi)
+    for r in range(int(rounds)):
+        if all(n_new != p[2] for p in pts):
+            near = min(pts, key=lambda p: abs(p[2] - n_new))
+            E, D, g = _lbfgs_solve(near[1], n_new, radius, lv, cfg, steps)
+            pts.append((E, D, n_new, g))
+        best = min(pts, key=lambda t: t[0])
+        if history is not None:
+            history.append(
+                _history_entry(-2 if level != 0 else -1, 0, phase, r, best[0], best[0], 0.0,
+                               best[2], 0)
+            )  # fmt: skip
+        if progress is not None:
+            progress(_phase_record(phase, level, r, int(rounds), best[0], best[2]))
+        n_new = _next_index(pts, lo, hi)
+    best = min(pts, key=lambda t: t[0])
+    return best[1], float(best[2])
+
+
+def _next_index(pts: list[tuple], lo: float, hi: float) -> float:
+    """The next profile point from ``(E, D, n, dE*/dn)`` points: the secant root of the slope
+    inside the bracket of the nearest pair with slopes of opposite signs (the minimum lies
+    between them), else a step twice the points' spread downhill of the lowest point."""
+    ps = sorted(pts, key=lambda p: p[2])
+    brackets = [(a, b) for a, b in zip(ps, ps[1:], strict=False) if a[3] < 0 < b[3]]
+    if brackets:
+        best = min(pts, key=lambda t: t[0])
+        a, b = min(brackets, key=lambda ab: min(abs(ab[0][2] - best[2]), abs(ab[1][2] - best[2])))
+        t = -a[3] / (b[3] - a[3])
+        return a[2] + min(max(t, 0.1), 0.9) * (b[2] - a[2])
+    best = min(pts, key=lambda t: t[0])
+    spread = max(ps[-1][2] - ps[0][2], 1e-4)
+    return min(max(best[2] - math.copysign(2.0 * spread, best[3]), lo), hi)
+
+
+def refine_ior_secant(
+    D: torch.Tensor,
+    ior: float,
+    radius: float,
+    lv: PNCLevel,
+    cfg: PNCConfig,
+    history: list[dict] | None = None,
+    progress: Callable[[dict], None] | None = None,
+    level: int = -1,
+) -> tuple[torch.Tensor, float]:
+    """The IOR on a fine level from depths ``D (2, H, W)`` (``refine_method="secant"``): the
+    secant search on the profile (:func:`secant_profile_search`), the first step
+    ``cfg.refine_ior``, ``cfg.secant_rounds`` rounds.
+
+    The energy's valley pairs the index with the object's thickness and fine shape. It is so
+    shallow that neither a joint L-BFGS step on (index, common offset) with the shape held (a
+    constant depth offset or a uniform displacement along the normals) nor a joint L-BFGS on
+    (depths, index) moves the index off where the coarse search left it (measured on the
+    128 px sphere: 1.4932 -> 1.4933), and the gentle Adam re-fits of :func:`refine_ior` leave
+    profile points too unconverged to compare to better than a few thousandths. What does
+    tell the index apart is the profile with the depths *converged* at each index (the same
+    sphere: ``E*`` falls monotonically from 1.79e-7 at 1.490 to 6.6e-8 at the true 1.5, the
+    depths there within 0.02 % of the truth), and its slope comes for free. Returns the depths
+    and the IOR."""
+    return secant_profile_search(
+        D, ior, radius, lv, cfg, float(cfg.refine_ior), int(cfg.secant_rounds), history,
+        progress, level,
+    )  # fmt: skip
 
 
 def _prepare_views(views: list[RayCorrespondences], cfg: PNCConfig) -> list[RayCorrespondences]:
@@ -1133,11 +1286,12 @@ def _solve_level(
     n_lv = len(cfg.strides)
     if (
         cfg.estimate_ior
-        and cfg.refine_rounds > 0
+        and _refine_rounds(cfg) > 0
         and li in {k % n_lv for k in cfg.refine_levels}
         and bool(torch.isfinite(D_new).all())
     ):
-        D_new, ior_ref = refine_ior(
+        refine = refine_ior_secant if cfg.refine_method == "secant" else refine_ior
+        D_new, ior_ref = refine(
             D_new, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history, progress, li
         )
         ior_raw = _raw(ior_ref, D_new)
@@ -1297,4 +1451,6 @@ __all__ = [
     "initial_depths",
     "global_search",
     "refine_ior",
+    "refine_ior_secant",
+    "secant_profile_search",
 ]
