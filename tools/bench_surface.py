@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from torchrecon.config import deep_merge, parse_overrides
 from torchrecon.eval.geometry import surface_metrics
 from torchrecon.fileio import atomic_write_json
 from torchrecon.surface.pnc import PNCConfig, reconstruct
@@ -218,6 +219,10 @@ def main(argv=None) -> int:
         help="PNCConfig.refine_levels (negative: from the finest; none given: off)",
     )  # fmt: skip
     ap.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+        help="a PNCConfig field, e.g. --set search_optimizer=lbfgs (repeatable)",
+    )  # fmt: skip
+    ap.add_argument(
         "--batch",
         type=int,
         default=0,
@@ -236,6 +241,10 @@ def main(argv=None) -> int:
         "refine_levels": None if args.refine_levels is None else tuple(args.refine_levels),
     }
     cfg = cfg.replace(**{k: v for k, v in extra.items() if v is not None})
+    if args.overrides:
+        over = parse_overrides(args.overrides)
+        PNCConfig.check_overrides(over)
+        cfg = PNCConfig.from_dict(deep_merge(cfg.to_dict(), over), "bench_surface --set")
     rows, results, skipped = [], [], []
     for shape in args.shapes:
         for kind in args.inputs:

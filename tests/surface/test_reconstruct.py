@@ -124,6 +124,41 @@ class TestReconstruct:
         assert e1 < 0.9 * e0
         assert moved > 1e-5  # metres
 
+    def test_lbfgs_stage_records_the_unscaled_energy(self, sphere32):
+        """The L-BFGS stage minimises the energy scaled by its start (the line search's
+        tolerances are absolute), but the history and the progress records carry the energy
+        itself: the first record equals the energy at the start to float precision."""
+        _, _, _, views = sphere32
+        D0, radius = initial_depths(views)
+        lv = pnc.PNCLevel.build(views, D0.median())
+        cfg = PNCConfig(strides=(1,), iters=(0,), lbfgs_iters=(3,), search_rounds=0)
+        prob = pnc._LevelProblem(D0, float(radius), lv, cfg, pnc._raw(1.45, D0))
+        with torch.no_grad():
+            e0 = float(prob.energy()[0])
+        hist, seen = [], []
+        pnc._run_level(prob, 0, 1, 0, 3, hist, seen.append)
+        assert len(seen) == 3 and hist
+        assert all(r["optimizer"] == "lbfgs" for r in seen)
+        # the records are energies (below the start), not the scaled values (about 1)
+        assert all(0.0 < r["energy"] < 1.01 * e0 for r in seen)
+        assert seen[-1]["energy"] < 0.9 * e0
+        assert prob.scale == pytest.approx(1.0 / e0, rel=1e-4)
+
+    @pytest.mark.parametrize("optimizer", ["adam", "lbfgs"])
+    def test_inner_solve_lowers_the_energy(self, sphere32, optimizer):
+        """A profile point's re-fit (coarse search, IOR refinement) by either optimiser lowers
+        the energy at the index held and returns finite depths."""
+        _, _, _, views = sphere32
+        D0, radius = initial_depths(views)
+        lv = pnc.PNCLevel.build(views, D0.median())
+        cfg = PNCConfig(strides=(1,), iters=(0,), search_rounds=0)
+        with torch.no_grad():
+            n0 = torch.tensor(1.45).to(D0)
+            e0 = float(coupled_energy(D0, n0, lv, cfg.smooth_weight, cfg.smooth_order)[0])
+        E, D = pnc._inner_solve(D0, 1.45, float(radius), lv, cfg, 6, optimizer)
+        assert bool(torch.isfinite(D).all())
+        assert E < 0.9 * e0
+
 
 class TestCrop:
     def test_crop_keeps_the_rays_of_every_pixel(self, sphere32):
@@ -341,6 +376,9 @@ class TestBadInput:
             ({"stop_patience": 0}, "stop_tol, stop_patience"),
             ({"refine_method": "newton"}, "refine_method: expected 'secant' or 'profile'"),
             ({"secant_steps": -1}, "secant_rounds, secant_steps"),
+            ({"search_optimizer": "sgd"}, "search_optimizer: expected 'adam' or 'lbfgs'"),
+            ({"refine_optimizer": "sgd"}, "refine_optimizer: expected 'adam' or 'lbfgs'"),
+            ({"lbfgs_max_eval": 0}, "lbfgs_max_eval: expected a count >= 1"),
         ):
             with pytest.raises(ShapeError, match=msg):
                 PNCConfig(**kw)

@@ -233,7 +233,9 @@ class PNCConfig(Settings):
 
     - ``strides``/``iters``: the coarse-to-fine schedule (stride 4, 2, 1: every 4th, 2nd, every
       pixel), Adam iterations per level; ``lbfgs_iters``: optional L-BFGS iterations per level
-      after Adam (``lbfgs_history`` pairs).
+      after Adam (``lbfgs_history`` pairs, at most ``lbfgs_max_eval`` energy evaluations per
+      step; the energy scaled by its value at the stage's start so the line search's absolute
+      tolerances hold at any size).
     - ``lr``: Adam step in units of the object radius estimate (split over the pyramid levels),
       decayed by ``lr_decay`` over a level; ``pyramid``/``pyramid_min``: the multi-resolution
       parametrisation of the depth update down to grids of ``pyramid_min`` pixels.
@@ -241,7 +243,9 @@ class PNCConfig(Settings):
       refines it by gradient during the levels (off by default, see docs/surface.md).
     - ``search_rounds``/``search_inner``/``search_offset``/``search_ior``: the profile search of
       :func:`global_search` at the first level (rounds, Adam iterations per profile point,
-      first steps as a fraction of the radius and in index units).
+      first steps as a fraction of the radius and in index units); ``search_optimizer``:
+      ``"adam"`` (default) or ``"lbfgs"`` (every profile point re-fitted by ``search_inner``
+      L-BFGS steps instead; see the ``lbfgs`` recipe in docs/surface.md).
     - ``smooth_weight``/``smooth_order``: lambda and the order of ``E_so``.
     - ``init``: ``"inflate"`` (silhouette inflated to a round cross-section about the turntable
       axis) or ``"slab"`` (two planes one silhouette radius in front of and behind the axis).
@@ -254,6 +258,8 @@ class PNCConfig(Settings):
       level's grid (:func:`refine_ior`): ``refine_rounds`` parabola steps starting ``refine_ior``
       wide, every profile point re-fitted for ``refine_inner`` gentle Adam iterations
       (``refine_lr_scale`` times ``lr``) from the converged depths. ``()``: off.
+      ``refine_optimizer``: ``"adam"`` (default) or ``"lbfgs"`` (``refine_inner`` L-BFGS steps
+      per profile point instead).
     - ``refine_method``: ``"profile"`` (default): the parabola profile search of
       :func:`refine_ior` (``refine_rounds``, ``refine_inner``, ``refine_ior``,
       ``refine_lr_scale``); ``"secant"`` (:func:`refine_ior_secant`): a secant search
@@ -297,6 +303,9 @@ class PNCConfig(Settings):
     newton_iters: int = 10
     lbfgs_iters: tuple[int, ...] = ()
     lbfgs_history: int = 20
+    lbfgs_max_eval: int = 25
+    search_optimizer: str = "adam"
+    refine_optimizer: str = "adam"
     min_valid: int = 30
     history_every: int = 10
     denoise_window: int = 7
@@ -351,6 +360,13 @@ class PNCConfig(Settings):
                 f"secant_rounds, secant_steps: expected counts >= 0, found "
                 f"{self.secant_rounds}, {self.secant_steps}"
             )
+        for name in ("search_optimizer", "refine_optimizer"):
+            if getattr(self, name) not in ("adam", "lbfgs"):
+                raise ShapeError(
+                    f"{name}: expected 'adam' or 'lbfgs', found {getattr(self, name)!r}"
+                )
+        if int(self.lbfgs_max_eval) < 1:
+            raise ShapeError(f"lbfgs_max_eval: expected a count >= 1, found {self.lbfgs_max_eval}")
         if self.init not in ("inflate", "slab"):
             raise ShapeError(f"init: expected 'inflate' or 'slab', found {self.init!r}")
         if self.smooth_order not in (1, 2):
@@ -779,6 +795,8 @@ class _LevelProblem:
             s *= 2
         self.fit_ior = bool(cfg.estimate_ior and cfg.lr_ior > 0)
         self.ior_raw = ior_raw.detach().clone().requires_grad_(self.fit_ior)
+        # the optimiser sees ``scale * E`` (set per stage: L-BFGS stages scale by the start)
+        self.scale = 1.0
 
     def depths(self) -> torch.Tensor:
         """``(2, H, W)`` the start plus the summed pyramid of updates (times the radius)."""
@@ -803,19 +821,25 @@ class _LevelProblem:
     def logged_energy(self) -> tuple[torch.Tensor, dict[str, torch.Tensor | float]]:
         """The energy and the parts each iteration records (for :func:`torchrecon.optim.minimize`)."""
         E, t = self.energy()
-        return E, {
+        return E * self.scale, {
+            "energy": E.detach(),
             "E_pnc": t.E_pnc,
             "E_so": t.E_so,
             "ior": self.ior().detach(),
             "n_terms": t.n_terms,
         }
 
-    def freeze_masks(self, *_: object) -> None:
-        """Freeze which terms take part (at the start of every optimiser stage)."""
+    def freeze_masks(self, _k: int = 0, stage: Stage | None = None) -> None:
+        """Freeze which terms take part (at the start of every optimiser stage); an L-BFGS
+        stage also scales the energy by its start (its line search's tolerances are absolute:
+        unscaled, PNC energies of 1e-7 stop it at once)."""
         self.lv.unfreeze()
         with torch.no_grad():
-            _, terms = self.energy()
+            E, terms = self.energy()
         self.lv.freeze(terms)
+        self.scale = 1.0
+        if stage is not None and stage.optimizer == "lbfgs":
+            self.scale = 1.0 / max(float(E), 1e-30)
 
 
 def _history_entry(
@@ -833,7 +857,7 @@ def _pnc_record(level: int, stride: int, r: StepRecord) -> dict:
     """The history entry of an optimiser step."""
     t = r.terms
     return _history_entry(
-        level, stride, r.stage, r.iteration, r.energy, t["E_pnc"], t["E_so"], t["ior"],
+        level, stride, r.stage, r.iteration, t.get("energy", r.energy), t["E_pnc"], t["E_so"], t["ior"],
         int(t["n_terms"]),
     )  # fmt: skip
 
@@ -857,8 +881,11 @@ def _run_level(
         Stage("adam", n_adam, lr_decay=cfg.lr_decay),
         # the driver's line-search budget (Stage.max_eval): with torch's default for one
         # iteration per step (one evaluation) the strong Wolfe search never left the start
-        Stage("lbfgs", n_lbfgs, lr=1.0, history_size=cfg.lbfgs_history),
-    ]
+        Stage(
+            "lbfgs", n_lbfgs, lr=1.0, history_size=cfg.lbfgs_history,
+            max_eval=int(cfg.lbfgs_max_eval),
+        ),
+    ]  # fmt: skip
 
     def on_step(r: StepRecord) -> None:
         if progress is not None:
@@ -874,13 +901,21 @@ def _run_level(
 
 
 def _inner_solve(
-    D: torch.Tensor, ior: float, radius: float, lv: PNCLevel, cfg: PNCConfig, n: int
+    D: torch.Tensor,
+    ior: float,
+    radius: float,
+    lv: PNCLevel,
+    cfg: PNCConfig,
+    n: int,
+    optimizer: str = "adam",
 ) -> tuple[float, torch.Tensor]:
-    """Fit the fast (per-pixel) modes at a fixed IOR: ``(energy, depths)``."""
+    """Fit the fast (per-pixel) modes at a fixed IOR by ``n`` steps of ``optimizer``
+    (``"adam"`` or ``"lbfgs"``): ``(energy, depths)``."""
     c = replace(cfg, estimate_ior=False)
     prob = _LevelProblem(D, radius, lv, c, torch.tensor(math.log(ior - 1.0), dtype=D.dtype))
     lv.reset_cache()
-    _run_level(prob, 0, 0, n, 0, [], None)
+    n_adam, n_lbfgs = (0, n) if optimizer == "lbfgs" else (n, 0)
+    _run_level(prob, 0, 0, n_adam, n_lbfgs, [], None)
     with torch.no_grad():
         E, _ = prob.energy()
     return float(E), prob.depths().detach()
@@ -906,6 +941,7 @@ def _ior_step(
     lv: PNCLevel,
     cfg: PNCConfig,
     inner: int,
+    optimizer: str = "adam",
 ) -> tuple[float, torch.Tensor, float]:
     """One parabola step of the IOR profile: the energies at ``ior - h`` and ``ior + h`` (depths
     re-fitted for ``inner`` iterations from ``D_best``) with ``E_best`` at ``ior``, the vertex
@@ -918,14 +954,14 @@ def _ior_step(
         cn = sorted({*cn})
         while len(cn) < 3:
             cn.append(cn[-1])
-    res = [_inner_solve(D_best, n_, radius, lv, cfg, inner) for n_ in (cn[0], cn[2])]
+    res = [_inner_solve(D_best, n_, radius, lv, cfg, inner, optimizer) for n_ in (cn[0], cn[2])]
     if len({*cn}) < 3:  # two distinct points only: keep the lower
         pool = [(E_best, D_best, ior), (res[0][0], res[0][1], cn[0]), (res[1][0], res[1][1], cn[2])]
         return min(pool, key=lambda t: t[0])
     n_star = _parabola_min(
         cn, [res[0][0], E_best, res[1][0]], max(lo, ior - 2 * h), min(hi, ior + 2 * h)
     )
-    E_new, D_new = _inner_solve(D_best, n_star, radius, lv, cfg, inner)
+    E_new, D_new = _inner_solve(D_best, n_star, radius, lv, cfg, inner, optimizer)
     pool = [
         (E_new, D_new, n_star),
         (E_best, D_best, ior),
@@ -976,17 +1012,17 @@ def global_search(
     warm-started). Gradient descent alone crawls along this valley; the profile steps across.
     Returns the best depths ``(2, H, W)`` and IOR."""
     step_d, step_n = cfg.search_offset * radius, cfg.search_ior
-    E_best, D_best = _inner_solve(D, ior, radius, lv, cfg, cfg.search_inner)
+    opt, n_in = cfg.search_optimizer, cfg.search_inner
+    E_best, D_best = _inner_solve(D, ior, radius, lv, cfg, n_in, opt)
     for r in range(cfg.search_rounds):
         # offset
         cand = [-step_d, 0.0, step_d]
         res = [
-            _inner_solve(D_best + d, ior, radius, lv, cfg, cfg.search_inner)
-            for d in (cand[0], cand[2])
+            _inner_solve(D_best + d, ior, radius, lv, cfg, n_in, opt) for d in (cand[0], cand[2])
         ]
         es = [res[0][0], E_best, res[1][0]]
         d_star = _parabola_min(cand, es, -2 * step_d, 2 * step_d)
-        E_new, D_new = _inner_solve(D_best + d_star, ior, radius, lv, cfg, cfg.search_inner)
+        E_new, D_new = _inner_solve(D_best + d_star, ior, radius, lv, cfg, n_in, opt)
         pool = [(E_new, D_new), (E_best, D_best), *res]
         E_best, D_best = min(pool, key=lambda t: t[0])
         if not cfg.estimate_ior or cfg.search_ior <= 0:
@@ -995,9 +1031,7 @@ def global_search(
                 progress(_phase_record("depth search", 0, r, cfg.search_rounds, E_best, ior))
             continue
         # refractive index
-        E_best, D_best, ior = _ior_step(
-            E_best, D_best, ior, step_n, radius, lv, cfg, cfg.search_inner
-        )
+        E_best, D_best, ior = _ior_step(E_best, D_best, ior, step_n, radius, lv, cfg, n_in, opt)
         if history is not None:
             history.append(_history_entry(-1, 0, "search", r, E_best, E_best, 0.0, ior, 0))
         if progress is not None:
@@ -1029,10 +1063,11 @@ def refine_ior(
     centre included, and ``cfg.refine_rounds`` parabola steps (``cfg.refine_ior`` wide, halving)
     pick the index. Returns the best depths and IOR."""
     c = replace(cfg, lr=cfg.lr * cfg.refine_lr_scale)
-    E_best, D_best = _inner_solve(D, ior, radius, lv, c, cfg.refine_inner)
+    opt, n_in = cfg.refine_optimizer, cfg.refine_inner
+    E_best, D_best = _inner_solve(D, ior, radius, lv, c, n_in, opt)
     h = float(cfg.refine_ior)
     for r in range(int(cfg.refine_rounds)):
-        E_best, D_best, ior = _ior_step(E_best, D_best, ior, h, radius, lv, c, cfg.refine_inner)
+        E_best, D_best, ior = _ior_step(E_best, D_best, ior, h, radius, lv, c, n_in, opt)
         if history is not None:
             history.append(_history_entry(-2, 0, "refine_ior", r, E_best, E_best, 0.0, ior, 0))
         if progress is not None:
