@@ -831,8 +831,8 @@ class _LevelProblem:
 
     def freeze_masks(self, _k: int = 0, stage: Stage | None = None) -> None:
         """Freeze which terms take part (at the start of every optimiser stage); an L-BFGS
-        stage also scales the energy by its start (its line search's tolerances are absolute:
-        unscaled, PNC energies of 1e-7 stop it at once)."""
+        stage also scales the energy by its start (its line search's tolerances are absolute;
+        the secant search's solves scale the same way)."""
         self.lv.unfreeze()
         with torch.no_grad():
             E, terms = self.energy()
