@@ -233,7 +233,9 @@ class PNCConfig(Settings):
 
     - ``strides``/``iters``: the coarse-to-fine schedule (stride 4, 2, 1: every 4th, 2nd, every
       pixel), Adam iterations per level; ``lbfgs_iters``: optional L-BFGS iterations per level
-      after Adam (``lbfgs_history`` pairs).
+      after Adam (``lbfgs_history`` pairs, at most ``lbfgs_max_eval`` energy evaluations per
+      step; the energy scaled by its value at the stage's start so the line search's absolute
+      tolerances hold at any size).
     - ``lr``: Adam step in units of the object radius estimate (split over the pyramid levels),
       decayed by ``lr_decay`` over a level; ``pyramid``/``pyramid_min``: the multi-resolution
       parametrisation of the depth update down to grids of ``pyramid_min`` pixels.
@@ -241,7 +243,9 @@ class PNCConfig(Settings):
       refines it by gradient during the levels (off by default, see docs/surface.md).
     - ``search_rounds``/``search_inner``/``search_offset``/``search_ior``: the profile search of
       :func:`global_search` at the first level (rounds, Adam iterations per profile point,
-      first steps as a fraction of the radius and in index units).
+      first steps as a fraction of the radius and in index units); ``search_optimizer``:
+      ``"adam"`` (default) or ``"lbfgs"`` (every profile point re-fitted by ``search_inner``
+      L-BFGS steps instead; see the ``lbfgs`` recipe in docs/surface.md).
     - ``smooth_weight``/``smooth_order``: lambda and the order of ``E_so``.
     - ``init``: ``"inflate"`` (silhouette inflated to a round cross-section about the turntable
       axis) or ``"slab"`` (two planes one silhouette radius in front of and behind the axis).
@@ -254,6 +258,15 @@ class PNCConfig(Settings):
       level's grid (:func:`refine_ior`): ``refine_rounds`` parabola steps starting ``refine_ior``
       wide, every profile point re-fitted for ``refine_inner`` gentle Adam iterations
       (``refine_lr_scale`` times ``lr``) from the converged depths. ``()``: off.
+      ``refine_optimizer``: ``"adam"`` (default) or ``"lbfgs"`` (``refine_inner`` L-BFGS steps
+      per profile point instead).
+    - ``refine_method``: ``"profile"`` (default): the parabola profile search of
+      :func:`refine_ior` (``refine_rounds``, ``refine_inner``, ``refine_ior``,
+      ``refine_lr_scale``); ``"secant"`` (:func:`refine_ior_secant`): a secant search
+      on the profile ``E*(n)`` whose every point is an L-BFGS solve of the depths
+      (``secant_steps`` steps) and whose slope is exact (the envelope theorem): ``secant_rounds``
+      steps, the first ``refine_ior`` downhill, then secant steps (more accurate at 128 px,
+      not at 256 px within its step budget: docs/surface.md).
     - ``stop_tol``/``stop_patience``: with ``stop_tol > 0`` every optimiser stage of a level
       (and of every profile re-fit) stops once its energy has not fallen below ``(1 - stop_tol)``
       times its best for ``stop_patience`` iterations (:func:`torchrecon.optim.minimize`); 0: the
@@ -290,6 +303,9 @@ class PNCConfig(Settings):
     newton_iters: int = 10
     lbfgs_iters: tuple[int, ...] = ()
     lbfgs_history: int = 20
+    lbfgs_max_eval: int = 25
+    search_optimizer: str = "adam"
+    refine_optimizer: str = "adam"
     min_valid: int = 30
     history_every: int = 10
     denoise_window: int = 7
@@ -299,6 +315,9 @@ class PNCConfig(Settings):
     refine_inner: int = 60
     refine_ior: float = 0.01
     refine_lr_scale: float = 0.2
+    refine_method: str = "profile"
+    secant_rounds: int = 3
+    secant_steps: int = 50
     stop_tol: float = 0.0
     stop_patience: int = 10
     crop: bool = False
@@ -332,6 +351,22 @@ class PNCConfig(Settings):
                 f"ior_range: expected 1 < low < high around ior_init {self.ior_init}, found "
                 f"{tuple(self.ior_range)}"
             )
+        if self.refine_method not in ("secant", "profile"):
+            raise ShapeError(
+                f"refine_method: expected 'secant' or 'profile', found {self.refine_method!r}"
+            )
+        if min(int(self.secant_rounds), int(self.secant_steps)) < 0:
+            raise ShapeError(
+                f"secant_rounds, secant_steps: expected counts >= 0, found "
+                f"{self.secant_rounds}, {self.secant_steps}"
+            )
+        for name in ("search_optimizer", "refine_optimizer"):
+            if getattr(self, name) not in ("adam", "lbfgs"):
+                raise ShapeError(
+                    f"{name}: expected 'adam' or 'lbfgs', found {getattr(self, name)!r}"
+                )
+        if int(self.lbfgs_max_eval) < 1:
+            raise ShapeError(f"lbfgs_max_eval: expected a count >= 1, found {self.lbfgs_max_eval}")
         if self.init not in ("inflate", "slab"):
             raise ShapeError(f"init: expected 'inflate' or 'slab', found {self.init!r}")
         if self.smooth_order not in (1, 2):
@@ -760,6 +795,8 @@ class _LevelProblem:
             s *= 2
         self.fit_ior = bool(cfg.estimate_ior and cfg.lr_ior > 0)
         self.ior_raw = ior_raw.detach().clone().requires_grad_(self.fit_ior)
+        # the optimiser sees ``scale * E`` (set per stage: L-BFGS stages scale by the start)
+        self.scale = 1.0
 
     def depths(self) -> torch.Tensor:
         """``(2, H, W)`` the start plus the summed pyramid of updates (times the radius)."""
@@ -784,19 +821,25 @@ class _LevelProblem:
     def logged_energy(self) -> tuple[torch.Tensor, dict[str, torch.Tensor | float]]:
         """The energy and the parts each iteration records (for :func:`torchrecon.optim.minimize`)."""
         E, t = self.energy()
-        return E, {
+        return E * self.scale, {
+            "energy": E.detach(),
             "E_pnc": t.E_pnc,
             "E_so": t.E_so,
             "ior": self.ior().detach(),
             "n_terms": t.n_terms,
         }
 
-    def freeze_masks(self, *_: object) -> None:
-        """Freeze which terms take part (at the start of every optimiser stage)."""
+    def freeze_masks(self, _k: int = 0, stage: Stage | None = None) -> None:
+        """Freeze which terms take part (at the start of every optimiser stage); an L-BFGS
+        stage also scales the energy by its start (its line search's tolerances are absolute;
+        the secant search's solves scale the same way)."""
         self.lv.unfreeze()
         with torch.no_grad():
-            _, terms = self.energy()
+            E, terms = self.energy()
         self.lv.freeze(terms)
+        self.scale = 1.0
+        if stage is not None and stage.optimizer == "lbfgs":
+            self.scale = 1.0 / max(float(E), 1e-30)
 
 
 def _history_entry(
@@ -814,7 +857,7 @@ def _pnc_record(level: int, stride: int, r: StepRecord) -> dict:
     """The history entry of an optimiser step."""
     t = r.terms
     return _history_entry(
-        level, stride, r.stage, r.iteration, r.energy, t["E_pnc"], t["E_so"], t["ior"],
+        level, stride, r.stage, r.iteration, t.get("energy", r.energy), t["E_pnc"], t["E_so"], t["ior"],
         int(t["n_terms"]),
     )  # fmt: skip
 
@@ -838,8 +881,11 @@ def _run_level(
         Stage("adam", n_adam, lr_decay=cfg.lr_decay),
         # the driver's line-search budget (Stage.max_eval): with torch's default for one
         # iteration per step (one evaluation) the strong Wolfe search never left the start
-        Stage("lbfgs", n_lbfgs, lr=1.0, history_size=cfg.lbfgs_history),
-    ]
+        Stage(
+            "lbfgs", n_lbfgs, lr=1.0, history_size=cfg.lbfgs_history,
+            max_eval=int(cfg.lbfgs_max_eval),
+        ),
+    ]  # fmt: skip
 
     def on_step(r: StepRecord) -> None:
         if progress is not None:
@@ -855,13 +901,21 @@ def _run_level(
 
 
 def _inner_solve(
-    D: torch.Tensor, ior: float, radius: float, lv: PNCLevel, cfg: PNCConfig, n: int
+    D: torch.Tensor,
+    ior: float,
+    radius: float,
+    lv: PNCLevel,
+    cfg: PNCConfig,
+    n: int,
+    optimizer: str = "adam",
 ) -> tuple[float, torch.Tensor]:
-    """Fit the fast (per-pixel) modes at a fixed IOR: ``(energy, depths)``."""
+    """Fit the fast (per-pixel) modes at a fixed IOR by ``n`` steps of ``optimizer``
+    (``"adam"`` or ``"lbfgs"``): ``(energy, depths)``."""
     c = replace(cfg, estimate_ior=False)
     prob = _LevelProblem(D, radius, lv, c, torch.tensor(math.log(ior - 1.0), dtype=D.dtype))
     lv.reset_cache()
-    _run_level(prob, 0, 0, n, 0, [], None)
+    n_adam, n_lbfgs = (0, n) if optimizer == "lbfgs" else (n, 0)
+    _run_level(prob, 0, 0, n_adam, n_lbfgs, [], None)
     with torch.no_grad():
         E, _ = prob.energy()
     return float(E), prob.depths().detach()
@@ -887,6 +941,7 @@ def _ior_step(
     lv: PNCLevel,
     cfg: PNCConfig,
     inner: int,
+    optimizer: str = "adam",
 ) -> tuple[float, torch.Tensor, float]:
     """One parabola step of the IOR profile: the energies at ``ior - h`` and ``ior + h`` (depths
     re-fitted for ``inner`` iterations from ``D_best``) with ``E_best`` at ``ior``, the vertex
@@ -899,14 +954,14 @@ def _ior_step(
         cn = sorted({*cn})
         while len(cn) < 3:
             cn.append(cn[-1])
-    res = [_inner_solve(D_best, n_, radius, lv, cfg, inner) for n_ in (cn[0], cn[2])]
+    res = [_inner_solve(D_best, n_, radius, lv, cfg, inner, optimizer) for n_ in (cn[0], cn[2])]
     if len({*cn}) < 3:  # two distinct points only: keep the lower
         pool = [(E_best, D_best, ior), (res[0][0], res[0][1], cn[0]), (res[1][0], res[1][1], cn[2])]
         return min(pool, key=lambda t: t[0])
     n_star = _parabola_min(
         cn, [res[0][0], E_best, res[1][0]], max(lo, ior - 2 * h), min(hi, ior + 2 * h)
     )
-    E_new, D_new = _inner_solve(D_best, n_star, radius, lv, cfg, inner)
+    E_new, D_new = _inner_solve(D_best, n_star, radius, lv, cfg, inner, optimizer)
     pool = [
         (E_new, D_new, n_star),
         (E_best, D_best, ior),
@@ -931,9 +986,15 @@ def progress_steps(cfg: PNCConfig) -> int:
     steps = sum(cfg.iters) + sum(cfg.lbfgs_iters or ())
     if cfg.search_rounds > 0:
         steps += cfg.search_rounds
-    if cfg.estimate_ior and cfg.refine_rounds > 0:
-        steps += int(cfg.refine_rounds) * len({k % n_lv for k in cfg.refine_levels})
+    rounds = _refine_rounds(cfg)
+    if cfg.estimate_ior and rounds > 0:
+        steps += rounds * len({k % n_lv for k in cfg.refine_levels})
     return steps
+
+
+def _refine_rounds(cfg: PNCConfig) -> int:
+    """Rounds of the fine-level IOR refinement of ``cfg`` (each reports once)."""
+    return int(cfg.secant_rounds if cfg.refine_method == "secant" else cfg.refine_rounds)
 
 
 def global_search(
@@ -951,17 +1012,17 @@ def global_search(
     warm-started). Gradient descent alone crawls along this valley; the profile steps across.
     Returns the best depths ``(2, H, W)`` and IOR."""
     step_d, step_n = cfg.search_offset * radius, cfg.search_ior
-    E_best, D_best = _inner_solve(D, ior, radius, lv, cfg, cfg.search_inner)
+    opt, n_in = cfg.search_optimizer, cfg.search_inner
+    E_best, D_best = _inner_solve(D, ior, radius, lv, cfg, n_in, opt)
     for r in range(cfg.search_rounds):
         # offset
         cand = [-step_d, 0.0, step_d]
         res = [
-            _inner_solve(D_best + d, ior, radius, lv, cfg, cfg.search_inner)
-            for d in (cand[0], cand[2])
+            _inner_solve(D_best + d, ior, radius, lv, cfg, n_in, opt) for d in (cand[0], cand[2])
         ]
         es = [res[0][0], E_best, res[1][0]]
         d_star = _parabola_min(cand, es, -2 * step_d, 2 * step_d)
-        E_new, D_new = _inner_solve(D_best + d_star, ior, radius, lv, cfg, cfg.search_inner)
+        E_new, D_new = _inner_solve(D_best + d_star, ior, radius, lv, cfg, n_in, opt)
         pool = [(E_new, D_new), (E_best, D_best), *res]
         E_best, D_best = min(pool, key=lambda t: t[0])
         if not cfg.estimate_ior or cfg.search_ior <= 0:
@@ -970,9 +1031,7 @@ def global_search(
                 progress(_phase_record("depth search", 0, r, cfg.search_rounds, E_best, ior))
             continue
         # refractive index
-        E_best, D_best, ior = _ior_step(
-            E_best, D_best, ior, step_n, radius, lv, cfg, cfg.search_inner
-        )
+        E_best, D_best, ior = _ior_step(E_best, D_best, ior, step_n, radius, lv, cfg, n_in, opt)
         if history is not None:
             history.append(_history_entry(-1, 0, "search", r, E_best, E_best, 0.0, ior, 0))
         if progress is not None:
@@ -1004,16 +1063,145 @@ def refine_ior(
     centre included, and ``cfg.refine_rounds`` parabola steps (``cfg.refine_ior`` wide, halving)
     pick the index. Returns the best depths and IOR."""
     c = replace(cfg, lr=cfg.lr * cfg.refine_lr_scale)
-    E_best, D_best = _inner_solve(D, ior, radius, lv, c, cfg.refine_inner)
+    opt, n_in = cfg.refine_optimizer, cfg.refine_inner
+    E_best, D_best = _inner_solve(D, ior, radius, lv, c, n_in, opt)
     h = float(cfg.refine_ior)
     for r in range(int(cfg.refine_rounds)):
-        E_best, D_best, ior = _ior_step(E_best, D_best, ior, h, radius, lv, c, cfg.refine_inner)
+        E_best, D_best, ior = _ior_step(E_best, D_best, ior, h, radius, lv, c, n_in, opt)
         if history is not None:
             history.append(_history_entry(-2, 0, "refine_ior", r, E_best, E_best, 0.0, ior, 0))
         if progress is not None:
             progress(_phase_record("IOR refinement", level, r, int(cfg.refine_rounds), E_best, ior))
         h *= 0.5
     return D_best, float(ior)
+
+
+def _lbfgs_solve(
+    D: torch.Tensor, ior: float, radius: float, lv: PNCLevel, cfg: PNCConfig, steps: int
+) -> tuple[float, torch.Tensor, float]:
+    """The depths converged at a fixed IOR by L-BFGS on the depth pyramid (the term masks
+    frozen, the energy scaled by its start so the line search's tolerances hold at every
+    size): ``(energy, depths (2, H, W), dE/dn)``, the last the derivative of the energy in the
+    index at the converged depths -- by the envelope theorem the slope of the profile
+    ``E*(n) = min_D E(D, n)``."""
+    c = replace(cfg, estimate_ior=False)
+    prob = _LevelProblem(D, radius, lv, c, _raw(ior, D))
+    lv.reset_cache()
+    lv.unfreeze()
+    with torch.no_grad():
+        E0, terms = prob.energy()
+    lv.freeze(terms)
+    scale = 1.0 / max(float(E0), 1e-30)
+
+    def energy() -> tuple[torch.Tensor, dict[str, torch.Tensor | float]]:
+        E, t = prob.energy()
+        return E * scale, {"E_pnc": t.E_pnc, "E_so": t.E_so}
+
+    if steps > 0:
+        stage = Stage("lbfgs", steps, lr=1.0, history_size=cfg.lbfgs_history, max_eval=6)
+        minimize(energy, prob.xs, [stage])
+    lv.unfreeze()
+    lv.reset_cache()
+    Dn = prob.depths().detach()
+    n_t = torch.tensor(ior, dtype=D.dtype, device=D.device, requires_grad=True)
+    E, _ = coupled_energy(
+        Dn, n_t, lv, cfg.smooth_weight, cfg.smooth_order, cfg.window, cfg.newton_iters
+    )
+    (g,) = torch.autograd.grad(E, n_t)
+    return float(E.detach()), Dn, float(g)
+
+
+def secant_profile_search(
+    D: torch.Tensor,
+    ior: float,
+    radius: float,
+    lv: PNCLevel,
+    cfg: PNCConfig,
+    first_step: float,
+    rounds: int,
+    history: list[dict] | None = None,
+    progress: Callable[[dict], None] | None = None,
+    level: int = -1,
+    phase: str = "IOR refinement",
+) -> tuple[torch.Tensor, float]:
+    """A secant (Newton) search for the minimum of the profile ``E*(n) = min_D E(D, n)`` from
+    depths ``D (2, H, W)`` and the index ``ior``, with converged depths and exact slopes.
+
+    Every profile point is an L-BFGS solve of the depth pyramid at a fixed index
+    (``cfg.secant_steps`` steps, warm-started from the previous point, :func:`_lbfgs_solve`);
+    its slope ``dE*/dn`` is, by the envelope theorem, the energy's partial derivative in ``n``
+    at the converged depths (one gradient). The first step goes ``first_step`` downhill; the
+    next ``rounds - 1`` take the secant root of the slope inside the nearest bracket (two
+    points with slopes of opposite signs) or, before there is one, a step downhill twice the
+    points' spread (:func:`_next_index`), inside ``cfg.ior_range``; the lowest point is kept.
+    Each round reports once (``phase``). Returns the depths and the IOR."""
+    lo, hi = (float(x) for x in cfg.ior_range)
+    steps = int(cfg.secant_steps)
+    E, D, g = _lbfgs_solve(D, ior, radius, lv, cfg, steps)
+    pts = [(E, D, ior, g)]
+    n_new = min(max(ior - math.copysign(first_step, g), lo), hi)
+    for r in range(int(rounds)):
+        if all(n_new != p[2] for p in pts):
+            near = min(pts, key=lambda p: abs(p[2] - n_new))
+            E, D, g = _lbfgs_solve(near[1], n_new, radius, lv, cfg, steps)
+            pts.append((E, D, n_new, g))
+        best = min(pts, key=lambda t: t[0])
+        if history is not None:
+            history.append(
+                _history_entry(-2 if level != 0 else -1, 0, phase, r, best[0], best[0], 0.0,
+                               best[2], 0)
+            )  # fmt: skip
+        if progress is not None:
+            progress(_phase_record(phase, level, r, int(rounds), best[0], best[2]))
+        n_new = _next_index(pts, lo, hi)
+    best = min(pts, key=lambda t: t[0])
+    return best[1], float(best[2])
+
+
+def _next_index(pts: list[tuple], lo: float, hi: float) -> float:
+    """The next profile point from ``(E, D, n, dE*/dn)`` points: the secant root of the slope
+    inside the bracket of the nearest pair with slopes of opposite signs (the minimum lies
+    between them), else a step twice the points' spread downhill of the lowest point."""
+    ps = sorted(pts, key=lambda p: p[2])
+    brackets = [(a, b) for a, b in zip(ps, ps[1:], strict=False) if a[3] < 0 < b[3]]
+    if brackets:
+        best = min(pts, key=lambda t: t[0])
+        a, b = min(brackets, key=lambda ab: min(abs(ab[0][2] - best[2]), abs(ab[1][2] - best[2])))
+        t = -a[3] / (b[3] - a[3])
+        return a[2] + min(max(t, 0.1), 0.9) * (b[2] - a[2])
+    best = min(pts, key=lambda t: t[0])
+    spread = max(ps[-1][2] - ps[0][2], 1e-4)
+    return min(max(best[2] - math.copysign(2.0 * spread, best[3]), lo), hi)
+
+
+def refine_ior_secant(
+    D: torch.Tensor,
+    ior: float,
+    radius: float,
+    lv: PNCLevel,
+    cfg: PNCConfig,
+    history: list[dict] | None = None,
+    progress: Callable[[dict], None] | None = None,
+    level: int = -1,
+) -> tuple[torch.Tensor, float]:
+    """The IOR on a fine level from depths ``D (2, H, W)`` (``refine_method="secant"``): the
+    secant search on the profile (:func:`secant_profile_search`), the first step
+    ``cfg.refine_ior``, ``cfg.secant_rounds`` rounds.
+
+    The energy's valley pairs the index with the object's thickness and fine shape. It is so
+    shallow that neither a joint L-BFGS step on (index, common offset) with the shape held (a
+    constant depth offset or a uniform displacement along the normals) nor a joint L-BFGS on
+    (depths, index) moves the index off where the coarse search left it (measured on the
+    128 px sphere: 1.4932 -> 1.4933), and the gentle Adam re-fits of :func:`refine_ior` leave
+    profile points too unconverged to compare to better than a few thousandths. What does
+    tell the index apart is the profile with the depths *converged* at each index (the same
+    sphere: ``E*`` falls monotonically from 1.79e-7 at 1.490 to 6.6e-8 at the true 1.5, the
+    depths there within 0.02 % of the truth), and its slope comes for free. Returns the depths
+    and the IOR."""
+    return secant_profile_search(
+        D, ior, radius, lv, cfg, float(cfg.refine_ior), int(cfg.secant_rounds), history,
+        progress, level,
+    )  # fmt: skip
 
 
 def _prepare_views(views: list[RayCorrespondences], cfg: PNCConfig) -> list[RayCorrespondences]:
@@ -1133,11 +1321,12 @@ def _solve_level(
     n_lv = len(cfg.strides)
     if (
         cfg.estimate_ior
-        and cfg.refine_rounds > 0
+        and _refine_rounds(cfg) > 0
         and li in {k % n_lv for k in cfg.refine_levels}
         and bool(torch.isfinite(D_new).all())
     ):
-        D_new, ior_ref = refine_ior(
+        refine = refine_ior_secant if cfg.refine_method == "secant" else refine_ior
+        D_new, ior_ref = refine(
             D_new, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history, progress, li
         )
         ior_raw = _raw(ior_ref, D_new)
@@ -1297,4 +1486,6 @@ __all__ = [
     "initial_depths",
     "global_search",
     "refine_ior",
+    "refine_ior_secant",
+    "secant_profile_search",
 ]
