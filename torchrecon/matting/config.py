@@ -2,7 +2,8 @@
 
 :class:`MattingConfig` is read by :func:`~torchrecon.matting.matte.extract_matte_from_frames`,
 :func:`~torchrecon.matting.matte.extract_matte` and ``torchrecon matte`` (``--config`` YAML,
-``--set key=value`` and its flags); the solvers' keyword defaults are taken from it too.
+``--set key=value`` and its flags); the solvers' keyword defaults are taken from it too
+(except ``spread``, off in the bare :func:`~torchrecon.matting.solvers.solve_greedy`).
 """
 
 from __future__ import annotations
@@ -38,6 +39,22 @@ class MattingConfig(Settings):
     )
     slots: int = setting(
         1, "boxes of adjacent lines per window once it has grown (at least width)", min=1, max=64
+    )
+    spread: float = setting(
+        2.5,
+        "pixels whose residual (camera units) stays above this times the median are refitted "
+        "over all lines (light spread over tens of lines) and stored as boxes; 0: off",
+        min=0,
+    )
+    spread_iters: int = setting(50, "spread: iterations of the all-lines fit", min=1, max=10000)
+    spread_smooth: float = setting(
+        0.0, "spread: second-difference penalty on the per-line weights", min=0
+    )
+    spread_share: Literal["none", "joint", "support"] = setting(
+        "joint",
+        "spread: none fits each colour channel on its own; joint one footprint for the pixel's "
+        "channels; support each channel on the lines of the joint footprint",
+        choices=("none", "joint", "support"),
     )
     top_k: int | None = setting(None, "lines kept per pixel-channel (None: width * groups)", min=1)
     accept: float = setting(

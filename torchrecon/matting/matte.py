@@ -354,18 +354,28 @@ def _normalised(frames: torch.Tensor, black, rho_safe, ok, xi: float) -> torch.T
 
 def _predicted_light(sol: LineSolution, rows: torch.Tensor, atoms_t: torch.Tensor, xi: float):
     """``xi (1 + (A w)(t))`` at the captured frames for the pixel-channels ``rows``: ``(n, M)``
-    (a slot of several lines contributes the mean of its lines' atoms)."""
+    (a slot of several lines contributes the mean of its lines' atoms; only the pixel-channels
+    with such a slot take that path)."""
     idx, w = sol.index[rows], sol.weight[rows]
     acc = torch.zeros(rows.numel(), atoms_t.shape[1], dtype=atoms_t.dtype, device=atoms_t.device)
-    if sol.length is not None and bool((sol.length > 1).any()):
-        prefix = torch.cat([atoms_t.new_zeros(1, atoms_t.shape[1]), atoms_t.double().cumsum(0)])
-        ln = sol.length[rows]
-        for k in range(idx.shape[1]):
-            box = (prefix[idx[:, k] + ln[:, k]] - prefix[idx[:, k]]) / ln[:, k, None].double()
-            acc += w[:, k : k + 1].to(acc.dtype) * box.to(acc.dtype)
-        return xi * (1.0 + acc)
+    wide = None
+    if sol.length is not None:
+        wide = torch.nonzero((sol.length[rows] > 1).any(-1)).flatten()
+    narrow = (
+        torch.arange(rows.numel(), device=rows.device)
+        if wide is None or wide.numel() == 0
+        else torch.nonzero((sol.length[rows] <= 1).all(-1)).flatten()
+    )
     for k in range(idx.shape[1]):
-        acc += w[:, k : k + 1].to(acc.dtype) * atoms_t[idx[:, k]]
+        acc[narrow] += w[narrow, k : k + 1].to(acc.dtype) * atoms_t[idx[narrow, k]]
+    if wide is not None and wide.numel():
+        prefix = torch.cat([atoms_t.new_zeros(1, atoms_t.shape[1]), atoms_t.double().cumsum(0)])
+        iw, ww, ln = idx[wide], w[wide], sol.length[rows][wide]
+        part = torch.zeros(wide.numel(), atoms_t.shape[1], dtype=torch.float64, device=acc.device)
+        for k in range(idx.shape[1]):
+            box = (prefix[iw[:, k] + ln[:, k]] - prefix[iw[:, k]]) / ln[:, k, None].double()
+            part += ww[:, k : k + 1].double() * box
+        acc[wide] = part.to(acc.dtype)
     return xi * (1.0 + acc)
 
 
@@ -462,6 +472,11 @@ def _solver_kwargs(cfg: MattingConfig) -> dict:
         kw["accept"] = cfg.accept
         kw["max_width"] = cfg.max_width
         kw["slots"] = cfg.slots
+    if cfg.solver in ("cs", "greedy"):
+        kw.update(
+            spread=cfg.spread, spread_iters=cfg.spread_iters, spread_smooth=cfg.spread_smooth,
+            spread_share=cfg.spread_share,
+        )  # fmt: skip
     if cfg.solver == "fista":
         kw.update(lam=cfg.lam, iters=cfg.iters)
     return kw
@@ -506,7 +521,8 @@ def _solve_axis(
         b = min(p, a + cfg.chunk)
         z = _normalised(flat[:, a:b], bl[a:b], rs[a:b], ok[a:b], xi)
         if cfg.solver in ("cs", "greedy"):
-            sol = solve_greedy(z, code, om, **kw)
+            scale = torch.where(ok[a:b], rs[a:b], torch.zeros_like(rs[a:b]))
+            sol = solve_greedy(z, code, om, scale=scale, channels=black.shape[-1], **kw)
         elif cfg.solver == "fista":
             sol = solve_fista(z, code, om, **kw)
         else:

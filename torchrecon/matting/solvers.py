@@ -417,6 +417,8 @@ def _refit_windows(
 
 
 GROW_ACCEPT = 0.01
+SPREAD_FLOOR = 1e-3  # lowest spread limit (residual RMS in z times rho): exact fits stay
+_LIPSCHITZ: dict = {}  # largest eigenvalue of A^T A per (code, frames, device)
 
 
 class _Dictionary:
@@ -434,6 +436,249 @@ class _Dictionary:
         gp = a.new_zeros(n + 1, n + 1)
         gp[1:, 1:] = g64.cumsum(0).cumsum(1)
         self.gram_prefix = gp  # (n+1, n+1) float64
+        self._lipschitz: float | None = None
+        self.key = (int(code.n), int(code.regions), int(code.period), tuple(omega.tolist()))
+
+    @property
+    def lipschitz(self) -> float:
+        """Largest eigenvalue of ``A^T A`` (with a 1 % margin), computed on first use and
+        shared by every dictionary of the same code and frames (``A^T A`` has the rank of the
+        ``M x M`` matrix ``A A^T``, whose eigenvalues are the same and cheaper to find)."""
+        if self._lipschitz is None:
+            key = (self.key, str(self.gram.device))
+            if key not in _LIPSCHITZ:
+                a = self.atoms_t.double()
+                small = a.T @ a if a.shape[1] < a.shape[0] else self.gram.double()
+                if len(_LIPSCHITZ) > 16:
+                    _LIPSCHITZ.clear()
+                _LIPSCHITZ[key] = float(torch.linalg.eigvalsh(small)[-1]) * 1.01
+            self._lipschitz = _LIPSCHITZ[key]
+        return self._lipschitz
+
+
+# ---------------------------------------------------------------------------- spread light
+def _box_fit(
+    z: torch.Tensor, st: torch.Tensor, ln: torch.Tensor, ok: torch.Tensor, dic: _Dictionary
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Exact non-negative fit of box atoms (lines ``st .. st + ln - 1``, ``(R, s)``; ``ok`` the
+    slots in use) to ``z`` ``(R, M)``: weights ``(R, s)`` and residual energy ``(R,)``."""
+    gp, ap = dic.gram_prefix, dic.atoms_prefix
+    a1, a0 = st + ln, st
+    gram = (
+        gp[a1[:, :, None], a1[:, None, :]]
+        - gp[a0[:, :, None], a1[:, None, :]]
+        - gp[a1[:, :, None], a0[:, None, :]]
+        + gp[a0[:, :, None], a0[:, None, :]]
+    )
+    lf = ln.clamp_min(1).to(gram.dtype)
+    gram = (gram / (lf[:, :, None] * lf[:, None, :])).to(z.dtype)
+    atoms = ((ap[a1] - ap[a0]) / lf[..., None]).to(z.dtype)  # (R, s, M)
+    b = torch.einsum("psm,pm->ps", atoms, z)
+    w = nnls_small(gram, b, ok & (ln > 0))
+    e = (z * z).sum(-1) - 2 * (w * b).sum(-1) + torch.einsum("ps,pst,pt->p", w, gram, w)
+    return w, e
+
+
+def _dense_from_boxes(st: torch.Tensor, ln: torch.Tensor, w: torch.Tensor, n: int) -> torch.Tensor:
+    """Per-line weights ``(R, n)`` of box slots ``(R, s)`` (each box's weight spread evenly over
+    its lines; boxes of weight 0 add nothing): a difference array summed along the lines."""
+    per = w / ln.clamp_min(1).to(w.dtype)
+    diff = torch.zeros(st.shape[0], n + 1, dtype=w.dtype, device=w.device)
+    diff.scatter_add_(1, st.clamp(0, n), per)
+    diff.scatter_add_(1, (st + ln.clamp_min(1)).clamp(0, n), -per)
+    return diff.cumsum(-1)[:, :n]
+
+
+def _boxes_from_dense(x: torch.Tensor, k: int, floor: float = 0.01) -> tuple[torch.Tensor, ...]:
+    """At most ``k`` boxes of adjacent lines that summarise non-negative line weights ``(R, n)``.
+
+    Lines below ``floor`` of the pixel's largest weight are dropped; the rest is cut into
+    segments at equal-mass quantiles (``k`` bins of the cumulative weight) and at every gap
+    between separate runs of lines, and the ``k`` segments of largest mass are kept.
+    Returns first lines, lengths ``(R, k)`` long and the kept mask ``(R, k)``."""
+    r, n = x.shape
+    dev = x.device
+    keep = x > floor * x.amax(-1, keepdim=True).clamp_min(1e-30)
+    xk = torch.where(keep, x, torch.zeros_like(x))
+    tot = xk.sum(-1, keepdim=True).clamp_min(1e-30)
+    mid = (xk.cumsum(-1) - xk / 2) / tot
+    qbin = (mid * k).floor().clamp(0, k - 1).long()
+    prev_keep = torch.cat([torch.zeros_like(keep[:, :1]), keep[:, :-1]], 1)
+    prev_bin = torch.cat([qbin[:, :1], qbin[:, :-1]], 1)
+    new_seg = keep & (~prev_keep | (qbin != prev_bin))
+    seg = new_seg.long().cumsum(-1) - 1  # segment id of each kept line
+    seg = torch.where(keep, seg, torch.full_like(seg, n))  # the dropped lines go to slot n
+    mass = torch.zeros(r, n + 1, dtype=x.dtype, device=dev).scatter_add_(1, seg, xk)[:, :n]
+    line = torch.arange(n, device=dev).expand(r, n)
+    lo = torch.full((r, n + 1), n, dtype=torch.long, device=dev)
+    lo = lo.scatter_reduce(1, seg, line, "amin")[:, :n]
+    hi = torch.full((r, n + 1), -1, dtype=torch.long, device=dev)
+    hi = hi.scatter_reduce(1, seg, line, "amax")[:, :n]
+    kk = min(k, n)
+    mv, order = mass.topk(kk, dim=-1)
+    st, en = lo.gather(1, order), hi.gather(1, order)
+    ok = (mv > 0) & (en >= st)
+    st = torch.where(ok, st, torch.zeros_like(st))
+    ln = torch.where(ok, en - st + 1, torch.ones_like(st))
+    if kk < k:
+        pad = k - kk
+        st = torch.cat([st, st.new_zeros(r, pad)], 1)
+        ln = torch.cat([ln, ln.new_ones(r, pad)], 1)
+        ok = torch.cat([ok, ok.new_zeros(r, pad)], 1)
+    return st, ln, ok
+
+
+def project_simplex(v: torch.Tensor, mass: float = 1.0, iters: int = 64) -> torch.Tensor:
+    """Euclidean projection of each row of ``v`` ``(R, n)`` onto ``{x >= 0, sum x = mass}``:
+    ``(R, n)``. Michelot's algorithm: the threshold ``tau`` of ``x = max(v - tau, 0)`` is
+    re-estimated from the entries above it until the active set stops changing (it only
+    shrinks, so this ends in at most ``n`` steps; usually a handful), batched over rows."""
+    # a lower bound of the threshold (the largest entry is active, and at most all are), so the
+    # first active set is small for the sparse vectors of the spread fit
+    tau = torch.maximum(
+        v.amax(-1, keepdim=True) - mass, (v.sum(-1, keepdim=True) - mass) / v.shape[-1]
+    )
+    for _ in range(int(iters)):
+        act = v > tau
+        cnt = act.sum(-1, keepdim=True)
+        new = ((v * act).sum(-1, keepdim=True) - mass) / cnt.clamp_min(1)
+        if bool((new <= tau).all()):
+            break
+        tau = torch.maximum(tau, new)
+    return (v - tau).clamp_min(0)
+
+
+def solve_spread(
+    z: torch.Tensor,
+    dic: _Dictionary,
+    x0: torch.Tensor,
+    *,
+    iters: int = 150,
+    smooth: float = 0.0,
+    lam: float = 0.0,
+    simplex: bool = False,
+    mask: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Non-negative fit over ALL lines of an axis: ``min 1/2 ||A x - z||^2 + smooth/2 ||D2 x||^2
+    + lam sum(x), x >= 0`` by FISTA (projected accelerated gradient), warm-started at ``x0``.
+
+    ``D2`` is the second difference along the monitor lines (adjacent lines are adjacent on the
+    monitor, whatever their frequency and phase region), so ``smooth`` favours footprints that
+    vary smoothly over the lines they cover; ``smooth`` and ``lam`` are in units of the mean
+    diagonal of ``A^T A`` (about ``M / 2``). Shapes: ``z`` ``(R, M)``, ``x0`` ``(R, n)`` ->
+    ``(R, n)``."""
+    at = dic.atoms_t  # (n, M)
+    scale = float(dic.gram.diagonal().mean())
+    mu, lam_abs = float(smooth) * scale, float(lam) * scale
+    lip = dic.lipschitz + 16.0 * mu
+    step = 1.0 / lip
+    corr = z @ at.T
+    x = x0.clamp_min(0)
+    y, t = x, 1.0
+
+    def d4(v):  # D2^T D2 v, with the free ends of the line range
+        d2 = v[:, 2:] - 2 * v[:, 1:-1] + v[:, :-2]
+        out = torch.zeros_like(v)
+        out[:, 2:] += d2
+        out[:, 1:-1] -= 2 * d2
+        out[:, :-2] += d2
+        return out
+
+    for _ in range(int(iters)):
+        grad = (y @ at) @ at.T - corr + lam_abs
+        if mu > 0:
+            grad = grad + mu * d4(y)
+        x_new = y - step * grad
+        if mask is not None:
+            x_new = torch.where(mask, x_new, torch.full_like(x_new, -1e30))
+        x_new = project_simplex(x_new) if simplex else x_new.clamp_min(0)
+        t_new = 0.5 * (1.0 + (1.0 + 4.0 * t * t) ** 0.5)
+        y = x_new + ((t - 1.0) / t_new) * (x_new - x)
+        x, t = x_new, t_new
+    return x
+
+
+def _spread_refit(
+    z: torch.Tensor,
+    st: torch.Tensor,
+    w: torch.Tensor,
+    energy: torch.Tensor,
+    ln: torch.Tensor,
+    dic: _Dictionary,
+    *,
+    ratio: float,
+    iters: int,
+    smooth: float,
+    scale: torch.Tensor | None = None,
+    group: int = 1,
+    share: str = "none",
+    chunk: int = 4096,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, int]:
+    """Replace the windowed solution of the high-residual pixels by the boxes that summarise a
+    fit over all lines on the simplex (:func:`solve_spread`; each box carries the weight of its
+    lines, no refit).
+
+    A pixel is sent here when the residual RMS of one of its ``group`` channels (consecutive
+    rows), times ``scale`` (its ``rho``: camera units, so that dim pixels with a noisier ``z``
+    are not sent for their noise alone), exceeds ``ratio`` times the chunk's median. ``share``:
+    ``"none"`` fits each channel on its own; ``"joint"`` fits one footprint to the channels'
+    signals weighted by ``scale ** 2`` (their inverse noise variance) and gives it to every
+    channel; ``"support"`` fits each channel on the lines of that joint footprint only. A
+    pixel-channel keeps its windowed fit where the new one does not lower its residual (a
+    joint footprint that does not fit a channel of a dispersive object, say).
+    Returns the updated slots and the number of pixel-channels replaced."""
+    p, m = z.shape
+    n = dic.atoms_t.shape[0]
+    s = st.shape[1]
+    g = max(1, int(group)) if p % max(1, int(group)) == 0 else 1
+    sc = torch.ones(p, dtype=z.dtype, device=z.device) if scale is None else scale.to(z.dtype)
+    rms = (energy.clamp_min(0) / max(m, 1)).sqrt() * sc
+    lit = sc > 0
+    limit = max(ratio * float(rms[lit].median()), SPREAD_FLOOR) if bool(lit.any()) else 0.0
+    need = lit & (rms > limit)
+    pix = torch.nonzero(need.reshape(-1, g).any(-1)).flatten()
+    st, w, energy, ln = st.clone(), w.clone(), energy.clone(), ln.clone()
+    line = torch.arange(n, device=z.device)
+    replaced = 0
+    for a in range(0, pix.numel(), max(1, chunk // g)):
+        px = pix[a : a + max(1, chunk // g)]
+        rows = (px[:, None] * g + torch.arange(g, device=z.device)[None]).reshape(-1)
+        rows = rows[lit[rows]]
+        if rows.numel() == 0:
+            continue
+        zr = z[rows]
+        x0 = _dense_from_boxes(st[rows], ln[rows], w[rows], n)
+        x0 = x0 / x0.sum(-1, keepdim=True).clamp_min(1e-12)
+        if share in ("joint", "support") and g > 1:
+            pid = torch.unique_consecutive(rows // g, return_inverse=True)[1]
+            wt = sc[rows] ** 2
+            num = torch.zeros(int(pid.max()) + 1, m, dtype=z.dtype, device=z.device)
+            num.index_add_(0, pid, wt[:, None] * zr)
+            den = torch.zeros(num.shape[0], dtype=z.dtype, device=z.device).index_add_(0, pid, wt)
+            zj = num / den.clamp_min(1e-30)[:, None]
+            xj0 = torch.zeros(num.shape[0], n, dtype=z.dtype, device=z.device)
+            xj0.index_add_(0, pid, wt[:, None] * x0)
+            xj0 = xj0 / xj0.sum(-1, keepdim=True).clamp_min(1e-12)
+            xj = solve_spread(zj, dic, xj0, iters=iters, smooth=smooth, simplex=True)
+            if share == "joint":
+                x = xj[pid]
+            else:
+                x = solve_spread(
+                    zr, dic, xj[pid], iters=iters, smooth=smooth, simplex=True, mask=xj[pid] > 0
+                )
+        else:
+            x = solve_spread(zr, dic, x0, iters=iters, smooth=smooth, simplex=True)
+        bs, bl, ok = _boxes_from_dense(x, s, floor=0.0)
+        inside = (line[None, None] >= bs[..., None]) & (line[None, None] < (bs + bl)[..., None])
+        wn = ((inside & ok[..., None]).to(x.dtype) * x[:, None, :]).sum(-1)
+        xb = _dense_from_boxes(bs, bl, wn, n)
+        res = zr - xb @ dic.atoms_t
+        en = (res * res).sum(-1)
+        take = en < energy[rows]  # e.g. a joint footprint that does not fit a dispersed channel
+        r = rows[take]
+        st[r], ln[r], w[r], energy[r] = bs[take], bl[take], wn[take], en[take]
+        replaced += int(take.sum())
+    return st, w, energy, ln, replaced
 
 
 def _chunks(p: int, chunk: int | None):
@@ -454,6 +699,12 @@ def solve_greedy(
     min_mass: float = DEFAULTS.min_mass,
     max_width: int = DEFAULTS.max_width,
     slots: int = DEFAULTS.slots,
+    spread: float = 0.0,
+    spread_iters: int = DEFAULTS.spread_iters,
+    spread_smooth: float = DEFAULTS.spread_smooth,
+    spread_share: str = DEFAULTS.spread_share,
+    scale: torch.Tensor | None = None,
+    channels: int = 1,
     chunk: int | None = 16384,
     progress: Callable[[int], None] | None = None,
 ) -> LineSolution:
@@ -475,6 +726,17 @@ def solve_greedy(
             still as ``width`` boxes of adjacent lines (``LineSolution.length``); <= ``width``:
             no growth, every slot one line.
         slots: boxes per window once it has grown past ``width`` lines.
+        spread: pixel-channels whose residual RMS stays above this multiple of the chunk's
+            median are refitted over ALL lines (:func:`solve_spread`, warm-started from the
+            windowed fit) and their slots replaced by the boxes that summarise it; 0 (the
+            default here; :class:`MattingConfig` turns it on): off. The criterion depends on
+            the chunk's median, so a pixel's answer then depends on the others in its chunk.
+        spread_share: ``"joint"``, ``"support"`` or ``"none"`` (:func:`_spread_refit`).
+        scale: ``(P,)`` the pixel-channels' ``rho`` (criterion in camera units, joint weights
+            ``rho ** 2``; dark ones 0: never refitted); default all 1.
+        channels: consecutive rows that are one pixel's colour channels (for the sharing).
+        spread_iters, spread_smooth: iterations and second-difference weight of
+            that fit (:func:`solve_spread`).
         chunk: pixel-channels per chunk (bounded memory); None = all at once.
         progress: called with the number of pixel-channels finished after each chunk.
 
@@ -493,6 +755,11 @@ def solve_greedy(
             zc, corr, dic, width, groups, accept, min_mass=min_mass, max_width=max_width,
             slots=slots,
         )  # fmt: skip
+        if spread > 0:
+            sup, w, e, ln, _ = _spread_refit(
+                zc, sup, w, e, ln, dic, ratio=spread, iters=spread_iters, smooth=spread_smooth,
+                scale=None if scale is None else scale[a:b], group=channels, share=spread_share,
+            )  # fmt: skip
         parts.append(_finish(sup, w, e, zc.shape[1], top_k, ln))
         if progress is not None:
             progress(b - a)

@@ -1,0 +1,173 @@
+"""Spread light: the all-lines simplex fit of the high-residual pixels (``spread``), its
+simplex projection, the boxes that summarise it in the matte, and the channel sharing."""
+
+from __future__ import annotations
+
+import torch
+
+from tests.matting.test_wide import bump_signals
+from tests.op_testing import OpTester
+from torchrecon.matting.plan import make_plan
+from torchrecon.matting.solvers import (
+    _boxes_from_dense,
+    _dense_from_boxes,
+    _Dictionary,
+    project_simplex,
+    solve_greedy,
+    solve_spread,
+)
+
+
+def sorted_projection(v: torch.Tensor) -> torch.Tensor:
+    """The textbook sort-based projection onto the unit simplex (the reference)."""
+    u = v.sort(-1, descending=True).values
+    css = u.cumsum(-1) - 1
+    k = torch.arange(1, v.shape[-1] + 1, dtype=v.dtype)
+    r = ((u - css / k) > 0).long().cumsum(-1).argmax(-1, keepdim=True)
+    return (v - css.gather(-1, r) / (r + 1).to(v.dtype)).clamp_min(0)
+
+
+def emd(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """Earth mover's distance in lines between two line-weight rows ``(P, n)``."""
+    x = x / x.sum(-1, keepdim=True).clamp_min(1e-30)
+    return (x.cumsum(-1) - w.cumsum(-1)).abs().sum(-1)
+
+
+def dense(sol, n: int) -> torch.Tensor:
+    return _dense_from_boxes(sol.index, sol.length, sol.weight.double(), n)
+
+
+class TestProjectSimplex(OpTester):
+    batch_dims = (0,)
+
+    def op(self, v):
+        return project_simplex(v)
+
+    def inputs(self, batch, device, dtype):
+        return (torch.randn(batch, 40, generator=self.generator(), dtype=dtype).to(device),)
+
+    def test_matches_the_sorted_projection(self):
+        v = 3 * torch.randn(200, 64, generator=self.generator(1), dtype=torch.float64)
+        x = project_simplex(v)
+        torch.testing.assert_close(x, sorted_projection(v), atol=1e-12, rtol=0)
+        assert bool((x >= 0).all())
+        torch.testing.assert_close(x.sum(-1), torch.ones(200, dtype=torch.float64))
+
+    def test_a_point_of_the_simplex_stays(self):
+        x = torch.rand(10, 30, generator=self.generator(2), dtype=torch.float64)
+        x = x / x.sum(-1, keepdim=True)
+        torch.testing.assert_close(project_simplex(x), x, atol=1e-12, rtol=0)
+
+
+class TestSolveSpread(OpTester):
+    batch_dims = (0, 0)
+    batch_atol = 1e-5
+
+    def setup_method(self):
+        plan = make_plan(64, 64, 60, regions=4, seed=3)
+        self.code, self.om = plan.row, plan.omega_row
+
+    def op(self, z, x0):
+        dic = _Dictionary(self.code, self.om.to(z.device), z.dtype)
+        return solve_spread(z, dic, x0, iters=30, simplex=True)
+
+    def inputs(self, batch, device, dtype):
+        z, _ = bump_signals(self.code, self.om, [5, 20, 40][:batch] * 2, [6, 10, 3][:batch] * 2)
+        x0 = torch.full((z.shape[0], self.code.n), 1.0 / self.code.n, dtype=torch.float64)
+        return z[:batch].to(device, dtype), x0[:batch].to(device, dtype)
+
+    def test_noiseless_bump_is_recovered(self):
+        """A 12- and an 8-line bump, 49 frames of a 128-line axis, no noise: the simplex fit over all
+        lines puts the light where it is (reached: EMD 0.06 lines, the 5-line window's 1.4)."""
+        plan = make_plan(128, 128, 100, regions=2, seed=5)
+        code, om = plan.row, plan.omega_row
+        z, w = bump_signals(code, om, [50, 90], [12, 8])
+        dic = _Dictionary(code, om, torch.float64)
+        x0 = torch.full_like(w, 1.0 / code.n)
+        x = solve_spread(z, dic, x0, iters=400, simplex=True)
+        assert float(emd(x, w).max()) < 1e-3
+        torch.testing.assert_close(x.sum(-1), torch.ones(2, dtype=torch.float64))
+
+
+class TestBoxesFromDense:
+    def test_mass_and_layout(self):
+        g = torch.Generator().manual_seed(4)
+        x = torch.rand(50, 90, generator=g, dtype=torch.float64)
+        x = torch.where(torch.rand(50, 90, generator=g) < 0.6, torch.zeros_like(x), x)
+        st, ln, ok = _boxes_from_dense(x, 10)
+        line = torch.arange(90)
+        inside = (line >= st[..., None]) & (line < (st + ln)[..., None]) & ok[..., None]
+        # boxes never overlap, stay on the axis, and each starts and ends on a lit line
+        assert bool((inside.sum(1) <= 1).all())
+        assert bool(((st + ln) <= 90).all())
+        lit = x > 0
+        assert bool(lit.gather(1, st)[ok].all()) and bool(lit.gather(1, st + ln - 1)[ok].all())
+
+    def test_one_run_is_tiled_whole(self):
+        """A single run of lines is cut at equal-mass quantiles only: at most k boxes that tile
+        it exactly, so every line's weight is kept."""
+        g = torch.Generator().manual_seed(5)
+        x = torch.zeros(20, 90, dtype=torch.float64)
+        for i in range(20):
+            a, b = sorted(torch.randint(0, 90, (2,), generator=g).tolist())
+            x[i, a : b + 1] = torch.rand(b + 1 - a, generator=g, dtype=torch.float64) + 0.01
+        st, ln, ok = _boxes_from_dense(x, 10)
+        line = torch.arange(90)
+        inside = (line >= st[..., None]) & (line < (st + ln)[..., None]) & ok[..., None]
+        assert torch.equal(inside.any(1), x > 0)
+        mass = (inside.double() * x[:, None]).sum(-1)
+        torch.testing.assert_close(mass.sum(-1), x.sum(-1))
+
+    def test_a_short_run_is_kept_line_by_line(self):
+        x = torch.zeros(1, 30, dtype=torch.float64)
+        x[0, 7:12] = torch.tensor([0.1, 0.3, 0.2, 0.3, 0.1], dtype=torch.float64)
+        st, ln, ok = _boxes_from_dense(x, 10)
+        assert int(ok.sum()) == 5 and bool((ln[ok] == 1).all())
+        assert sorted(st[ok].tolist()) == [7, 8, 9, 10, 11]
+
+
+class TestSpreadInTheSolver:
+    def setup_method(self):
+        plan = make_plan(256, 256, 160, regions=4, seed=1)
+        self.code, self.om = plan.row, plan.omega_row
+
+    def signals(self, channels: int = 1, seed: int = 0):
+        """40 single-line pixels and 8 pixels lit by 10- to 24-line bumps, ``channels`` copies
+        of each with independent noise (sigma 0.02 in z), channels consecutive."""
+        g = torch.Generator().manual_seed(seed)
+        wide = [(30, 12), (100, 16), (170, 20), (60, 24), (200, 16), (10, 14), (140, 18), (220, 10)]
+        z_w, w_w = bump_signals(self.code, self.om, [s for s, _ in wide], [L for _, L in wide])
+        starts = [int(s) for s in torch.randint(0, 256, (40,), generator=g)]
+        z_n, w_n = bump_signals(self.code, self.om, starts, [1] * 40)
+        z, w = torch.cat([z_n, z_w]), torch.cat([w_n, w_w])
+        z, w = z.repeat_interleave(channels, 0), w.repeat_interleave(channels, 0)
+        z = z + 0.02 * torch.randn(z.shape, generator=g, dtype=z.dtype)
+        return z.float(), w, 40 * channels
+
+    def test_wide_pixels_placed_better_narrow_ones_untouched(self):
+        """The spread fit places the light of the wide pixels where it is, far better than the
+        5-line windows, and leaves the narrow pixels (residual at the noise) alone."""
+        z, w, nn = self.signals()
+        fixed = solve_greedy(z, self.code, self.om)
+        spread = solve_greedy(z, self.code, self.om, spread=2.5)
+        e_fixed, e_spread = emd(dense(fixed, 256), w), emd(dense(spread, 256), w)
+        # reached: mean EMD of the wide pixels 0.66 lines (the windows' 2.2)
+        assert float(e_spread[nn:].mean()) < 0.4 * float(e_fixed[nn:].mean())
+        assert bool((spread.length[nn:] > 1).any())
+        torch.testing.assert_close(spread.weight[:nn], fixed.weight[:nn])
+        assert torch.equal(spread.index[:nn], fixed.index[:nn])
+        torch.testing.assert_close(spread.weight.sum(-1), torch.ones(z.shape[0]))
+
+    def test_joint_channels_share_one_footprint(self):
+        """Three channels of one footprint with independent noise: the joint fit (weighted by
+        rho^2) is closer to the truth than each channel on its own."""
+        z, w, nn = self.signals(channels=3, seed=1)
+        kw = dict(spread=2.5, scale=torch.ones(z.shape[0]), channels=3)
+        own = solve_greedy(z, self.code, self.om, spread_share="none", **kw)
+        joint = solve_greedy(z, self.code, self.om, spread_share="joint", **kw)
+        e_own, e_joint = emd(dense(own, 256), w)[nn:], emd(dense(joint, 256), w)[nn:]
+        # reached: mean EMD 0.42 lines per channel on its own, 0.11 joint
+        assert float(e_joint.mean()) < 0.6 * float(e_own.mean())
+        jw = dense(joint, 256)[nn:].reshape(-1, 3, 256)
+        torch.testing.assert_close(jw[:, 0], jw[:, 1])
+        torch.testing.assert_close(jw[:, 0], jw[:, 2])
