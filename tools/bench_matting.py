@@ -32,6 +32,7 @@ JSON and two PNG plots (accuracy vs images, time vs images) to ``--out``.
 
     python tools/bench_matting.py            # full run (about 15 min on 2 free cores)
     python tools/bench_matting.py --quick    # a small run (320x240 camera, fewer points)
+    python tools/bench_matting.py --timing-only --scenes sphere_rim   # the 640x480 timing alone
 """
 
 from __future__ import annotations
@@ -351,6 +352,48 @@ def cli_run(tr, plan, seed: int, threads: int) -> dict:
         }
 
 
+def timing_only(args, width: int, height: int, n_mon: int, results: dict) -> int:
+    """The timed figure alone: trace the first scene, render its 320-image capture, time one
+    full-image in-memory extraction (wall, CPU, peak resident memory of this process) and,
+    unless ``--no-cli``, ``torchrecon matte`` on it written to disk (a fresh process)."""
+    name = args.scenes[0]
+    sc = scene_at(name, width, height, n_mon)
+    t0 = time.perf_counter()
+    tr = trace_scene(sc, name, args.max_supersample, args.gap)
+    results["trace_s"] = time.perf_counter() - t0
+    plan = make_plan(n_mon, n_mon, 320, regions=4, seed=7)
+    black, white, rf, cf = render_frames(tr, plan, torch.Generator().manual_seed(1))
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
+    t0, c0 = time.perf_counter(), time.process_time()
+    m = extract_matte_from_frames(
+        black, white, rf, cf, plan, MattingConfig(**MATTING), gamma=tr.monitor.gamma
+    )
+    results["timed_320_in_memory_s"] = time.perf_counter() - t0
+    results["timed_320_in_memory_cpu_s"] = time.process_time() - c0
+    results["peak_rss_gb_process"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
+    results["peak_rss_gb_before_solve"] = rss0
+    results["summary"] = m.summary()
+    del black, white, rf, cf, m
+    print(
+        f"[{name}] {width}x{height}, 320 images, in memory: {results['timed_320_in_memory_s']:.1f} s "
+        f"wall, {results['timed_320_in_memory_cpu_s']:.1f} s CPU ({args.threads} threads); peak "
+        f"memory of this process {results['peak_rss_gb_process']:.2f} GB (before the solve "
+        f"{rss0:.2f} GB: the trace and frames)",
+        flush=True,
+    )  # fmt: skip
+    if not args.no_cli:
+        results["timed_320_cli"] = cli_run(tr, plan, 3, args.threads)
+        print(f"[{name}] torchrecon matte (disk, fresh process): {results['timed_320_cli']}")
+    results["total_s"] = time.perf_counter() - t0
+    results["settings"]["host_load_1min_end"] = os.getloadavg()[0]
+    atomic_write_json(args.out / "bench_matting_timing.json", results)
+    print(
+        f"host load average {results['settings']['host_load_1min']:.1f} -> "
+        f"{results['settings']['host_load_1min_end']:.1f}; JSON in {args.out}"
+    )
+    return 0
+
+
 def plot(results: dict, out: Path) -> None:
     import matplotlib
 
@@ -467,6 +510,12 @@ def main(argv: list[str] | None = None) -> int:
         help="camera size (default 640 480, --quick 320 240)",
     )  # fmt: skip
     ap.add_argument("--monitor", type=int, default=1024, help="monitor lines per axis")
+    ap.add_argument(
+        "--timing-only", action="store_true",
+        help="only the timed 320-image extraction of the first scene (dense trace, full image, "
+        "in memory: wall and CPU time, peak memory; and unless --no-cli through torchrecon "
+        "matte); e.g. --timing-only --scenes sphere_rim for the 640x480 target",
+    )  # fmt: skip
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     MATTING.update(_typed(dict(kv.partition("=")[::2] for kv in args.matting)))
@@ -497,6 +546,8 @@ def main(argv: list[str] | None = None) -> int:
         "scenes": {},
     }  # fmt: skip
     t_all = time.perf_counter()
+    if args.timing_only:
+        return timing_only(args, width, height, n_mon, results)
     for scene_name in args.scenes:
         sc = scene_at(scene_name, width, height, n_mon)
         t_tr = time.perf_counter()
