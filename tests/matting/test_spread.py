@@ -171,3 +171,17 @@ class TestSpreadInTheSolver:
         jw = dense(joint, 256)[nn:].reshape(-1, 3, 256)
         torch.testing.assert_close(jw[:, 0], jw[:, 1])
         torch.testing.assert_close(jw[:, 0], jw[:, 2])
+
+    def test_channels_that_see_different_lines_keep_their_windows(self):
+        """A dispersive pixel whose three channels see bumps 70 lines apart: no one footprint
+        fits them, so the pixel keeps its per-channel windowed fit."""
+        z, w = bump_signals(self.code, self.om, [30, 100, 170] * 2, [16, 16, 16, 1, 1, 1])
+        g = torch.Generator().manual_seed(3)
+        z = (z + 0.02 * torch.randn(z.shape, generator=g, dtype=z.dtype)).float()
+        kw = dict(scale=torch.ones(6), channels=3)
+        fixed = solve_greedy(z, self.code, self.om, **kw)
+        joint = solve_greedy(z, self.code, self.om, spread=1.0, spread_share="joint", **kw)
+        own = solve_greedy(z, self.code, self.om, spread=1.0, spread_share="none", **kw)
+        assert bool((own.length[:3] > 1).any())  # the wide channels are sent to the spread fit
+        assert torch.equal(joint.index, fixed.index)
+        torch.testing.assert_close(joint.weight, fixed.weight)

@@ -623,9 +623,10 @@ def _spread_refit(
     are not sent for their noise alone), exceeds ``ratio`` times the chunk's median. ``share``:
     ``"none"`` fits each channel on its own; ``"joint"`` fits one footprint to the channels'
     signals weighted by ``scale ** 2`` (their inverse noise variance) and gives it to every
-    channel; ``"support"`` fits each channel on the lines of that joint footprint only. A
-    pixel-channel keeps its windowed fit where the new one does not lower its residual (a
-    joint footprint that does not fit a channel of a dispersive object, say).
+    channel; ``"support"`` fits each channel on the lines of that joint footprint only. A pixel
+    keeps its windowed fit where the new one does not lower its residual energy (with sharing:
+    the sum over its channels, weighted by ``scale ** 2``; a joint footprint that does not fit
+    the channels of a strongly dispersive object, say).
     Returns the updated slots and the number of pixel-channels replaced."""
     p, m = z.shape
     n = dic.atoms_t.shape[0]
@@ -674,7 +675,17 @@ def _spread_refit(
         xb = _dense_from_boxes(bs, bl, wn, n)
         res = zr - xb @ dic.atoms_t
         en = (res * res).sum(-1)
-        take = en < energy[rows]  # e.g. a joint footprint that does not fit a dispersed channel
+        if share in ("joint", "support") and g > 1:
+            # the pixel's channels together (camera units): the shared model against theirs
+            pid = torch.unique_consecutive(rows // g, return_inverse=True)[1]
+            wt2 = sc[rows] ** 2
+            tot_new = torch.zeros(int(pid.max()) + 1, dtype=en.dtype, device=en.device)
+            tot_old = torch.zeros_like(tot_new)
+            tot_new.index_add_(0, pid, wt2 * en)
+            tot_old.index_add_(0, pid, wt2 * energy[rows])
+            take = (tot_new < tot_old)[pid]
+        else:
+            take = en < energy[rows]
         r = rows[take]
         st[r], ln[r], w[r], energy[r] = bs[take], bl[take], wn[take], en[take]
         replaced += int(take.sum())
