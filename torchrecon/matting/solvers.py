@@ -19,6 +19,9 @@ Solvers (all batched over ``P`` pixel-channels, chunked to bounded memory):
   windows jointly (projected accelerated gradient on the small Gram system), and repeats for up
   to ``groups`` windows, accepting a new window only when it lowers the residual energy by more
   than ``accept`` noise variances.
+- the spread-light pass of :func:`solve_greedy` (``spread > 0``): pixels whose residual stays
+  high are refitted over ALL lines on the simplex (:func:`solve_spread`, projected FISTA with
+  :func:`project_simplex`), jointly for a pixel's colour channels, and stored as boxes.
 - :func:`solve_fista` -- the convex route: ``min 1/2 ||A w - z||^2 + lam ||w||_1, w >= 0`` by
   FISTA with the partial-DFT operator applied by FFT (:class:`PartialDFT`), then the same windowed
   non-negative refit on the largest recovered coefficients (debiasing).
@@ -892,4 +895,13 @@ def solve_fista(
 
 SOLVERS = {"cs": solve_greedy, "greedy": solve_greedy, "dgs": solve_greedy, "fista": solve_fista}
 
-__all__ = ["LineSolution", "nnls_small", "solve_greedy", "solve_fista", "PartialDFT", "SOLVERS"]
+__all__ = [
+    "LineSolution",
+    "nnls_small",
+    "solve_greedy",
+    "solve_fista",
+    "solve_spread",
+    "project_simplex",
+    "PartialDFT",
+    "SOLVERS",
+]
