@@ -2,8 +2,7 @@
 
 :class:`MattingConfig` is read by :func:`~torchrecon.matting.matte.extract_matte_from_frames`,
 :func:`~torchrecon.matting.matte.extract_matte` and ``torchrecon matte`` (``--config`` YAML,
-``--set key=value`` and its flags); the solvers' keyword defaults are taken from it too
-(except ``spread``, off in the bare :func:`~torchrecon.matting.solvers.solve_greedy`).
+``--set key=value`` and its flags); the solvers' keyword defaults are taken from it too.
 """
 
 from __future__ import annotations
@@ -41,9 +40,10 @@ class MattingConfig(Settings):
         1, "boxes of adjacent lines per window once it has grown (at least width)", min=1, max=64
     )
     spread: float = setting(
-        2.5,
+        0.0,
         "pixels whose residual (camera units) stays above this times the median are refitted "
-        "over all lines (light spread over tens of lines) and stored as boxes; 0: off",
+        "over all lines (light spread over tens of lines) and stored as boxes; 0: off "
+        "(2.5 is the measured setting, docs/matting.md)",
         min=0,
     )
     spread_iters: int = setting(50, "spread: iterations of the all-lines fit", min=1, max=10000)

@@ -517,12 +517,14 @@ def _solve_axis(
     xi = float(plan.xi)
     bl, rs, ok = black.reshape(-1), rho_safe.reshape(-1), (~dark).reshape(-1)
     parts = []
-    for a in range(0, p, cfg.chunk):
-        b = min(p, a + cfg.chunk)
+    c = int(black.shape[-1])
+    step = max(c, int(cfg.chunk) // c * c)  # whole pixels per chunk (the channels share a fit)
+    for a in range(0, p, step):
+        b = min(p, a + step)
         z = _normalised(flat[:, a:b], bl[a:b], rs[a:b], ok[a:b], xi)
         if cfg.solver in ("cs", "greedy"):
             scale = torch.where(ok[a:b], rs[a:b], torch.zeros_like(rs[a:b]))
-            sol = solve_greedy(z, code, om, scale=scale, channels=black.shape[-1], **kw)
+            sol = solve_greedy(z, code, om, scale=scale, channels=c, **kw)
         elif cfg.solver == "fista":
             sol = solve_fista(z, code, om, **kw)
         else:

@@ -743,8 +743,8 @@ def solve_greedy(
         spread: pixel-channels whose residual RMS stays above this multiple of the chunk's
             median are refitted over ALL lines (:func:`solve_spread`, warm-started from the
             windowed fit) and their slots replaced by the boxes that summarise it; 0 (the
-            default here; :class:`MattingConfig` turns it on): off. The criterion depends on
-            the chunk's median, so a pixel's answer then depends on the others in its chunk.
+            default): off. The criterion depends on the chunk's median, so a pixel's answer
+            then depends on the others in its chunk.
         spread_share: ``"joint"``, ``"support"`` or ``"none"`` (:func:`_spread_refit`).
         scale: ``(P,)`` the pixel-channels' ``rho`` (criterion in camera units, joint weights
             ``rho ** 2``; dark ones 0: never refitted); default all 1.
