@@ -39,6 +39,23 @@ class MattingConfig(Settings):
     slots: int = setting(
         1, "boxes of adjacent lines per window once it has grown (at least width)", min=1, max=64
     )
+    spread: float = setting(
+        0.0,
+        "pixels whose residual (camera units) stays above this times the median are refitted "
+        "over all lines (light spread over tens of lines) and stored as boxes; 0: off "
+        "(2.5 is the measured setting, docs/matting.md)",
+        min=0,
+    )
+    spread_iters: int = setting(50, "spread: iterations of the all-lines fit", min=1, max=10000)
+    spread_smooth: float = setting(
+        0.0, "spread: second-difference penalty on the per-line weights", min=0
+    )
+    spread_share: Literal["none", "joint", "support"] = setting(
+        "joint",
+        "spread: none fits each colour channel on its own; joint one footprint for the pixel's "
+        "channels; support each channel on the lines of the joint footprint",
+        choices=("none", "joint", "support"),
+    )
     top_k: int | None = setting(None, "lines kept per pixel-channel (None: width * groups)", min=1)
     accept: float = setting(
         50.0,
