@@ -260,15 +260,7 @@ def _refit_windows(
             gram = dic.gram[st[:, :, None], st[:, None, :]]
             b = corr[rows[:, None], st]  # (P, s), without copying corr rows
         else:
-            a1, a0 = st + ln, st
-            gram = (
-                gp[a1[:, :, None], a1[:, None, :]]
-                - gp[a0[:, :, None], a1[:, None, :]]
-                - gp[a1[:, :, None], a0[:, None, :]]
-                + gp[a0[:, :, None], a0[:, None, :]]
-            )
-            lf = ln.clamp_min(1).to(gram.dtype)
-            gram = (gram / (lf[:, :, None] * lf[:, None, :])).to(z.dtype)
+            gram = _box_gram(gp, st, ln).to(z.dtype)
             b = torch.einsum("psm,pm->ps", atoms_of(st, ln), z[rows])
         ok = allowed & (ln > 0)
         w = nnls_small(gram, b, ok)
@@ -460,12 +452,9 @@ class _Dictionary:
 
 
 # ---------------------------------------------------------------------------- spread light
-def _box_fit(
-    z: torch.Tensor, st: torch.Tensor, ln: torch.Tensor, ok: torch.Tensor, dic: _Dictionary
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Exact non-negative fit of box atoms (lines ``st .. st + ln - 1``, ``(R, s)``; ``ok`` the
-    slots in use) to ``z`` ``(R, M)``: weights ``(R, s)`` and residual energy ``(R,)``."""
-    gp, ap = dic.gram_prefix, dic.atoms_prefix
+def _box_gram(gp: torch.Tensor, st: torch.Tensor, ln: torch.Tensor) -> torch.Tensor:
+    """Gram matrices ``(R, s, s)`` of box atoms (the mean of lines ``st .. st + ln - 1``,
+    ``(R, s)``) from the 2-D prefix sums ``gp`` of the line atoms' Gram matrix."""
     a1, a0 = st + ln, st
     gram = (
         gp[a1[:, :, None], a1[:, None, :]]
@@ -474,8 +463,18 @@ def _box_fit(
         + gp[a0[:, :, None], a0[:, None, :]]
     )
     lf = ln.clamp_min(1).to(gram.dtype)
-    gram = (gram / (lf[:, :, None] * lf[:, None, :])).to(z.dtype)
-    atoms = ((ap[a1] - ap[a0]) / lf[..., None]).to(z.dtype)  # (R, s, M)
+    return gram / (lf[:, :, None] * lf[:, None, :])
+
+
+def _box_fit(
+    z: torch.Tensor, st: torch.Tensor, ln: torch.Tensor, ok: torch.Tensor, dic: _Dictionary
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Exact non-negative fit of box atoms (lines ``st .. st + ln - 1``, ``(R, s)``; ``ok`` the
+    slots in use) to ``z`` ``(R, M)``: weights ``(R, s)`` and residual energy ``(R,)``."""
+    ap = dic.atoms_prefix
+    gram = _box_gram(dic.gram_prefix, st, ln).to(z.dtype)
+    lf = ln.clamp_min(1).to(ap.dtype)
+    atoms = ((ap[st + ln] - ap[st]) / lf[..., None]).to(z.dtype)  # (R, s, M)
     b = torch.einsum("psm,pm->ps", atoms, z)
     w = nnls_small(gram, b, ok & (ln > 0))
     e = (z * z).sum(-1) - 2 * (w * b).sum(-1) + torch.einsum("ps,pst,pt->p", w, gram, w)
