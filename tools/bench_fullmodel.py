@@ -144,6 +144,12 @@ def run_one(name, noise, points_mode, args):
     t_sim = time.perf_counter() - t0
     d = FullModelSettings(resolution=args.resolution).to_dict()
     d["pairs"].update(n_pairs=args.pairs, stride=args.stride)
+    if args.pnc == "full":  # the surface stage's own default schedule instead of the short one
+        from torchrecon.surface import PNCConfig
+
+        d["pairs"]["pnc"] = PNCConfig().to_dict()
+    if args.denoise is not None:
+        d["pairs"]["pnc"]["denoise_window"] = args.denoise
     d["outer_iters"] = args.rounds
     d["mesh"]["method"] = args.mesh
     settings = FullModelSettings.from_dict(d, "bench")
@@ -215,6 +221,14 @@ def main() -> None:
     ap.add_argument("--mesh", default="implicit", choices=("poisson", "implicit"))
     ap.add_argument("--samples", type=int, default=20000)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument(
+        "--pnc", default="short", choices=("short", "full"),
+        help="the surface stage's schedule per pair: the pipeline's short default or PNCConfig()",
+    )  # fmt: skip
+    ap.add_argument(
+        "--denoise", type=int, default=None,
+        help="the surface stage's denoise_window (0: off, for exact correspondences)",
+    )  # fmt: skip
     ap.add_argument("--out", default=None)
     ap.add_argument("--plot", default=None)
     args = ap.parse_args()
