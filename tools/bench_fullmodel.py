@@ -144,10 +144,16 @@ def run_one(name, noise, points_mode, args):
     t_sim = time.perf_counter() - t0
     d = FullModelSettings(resolution=args.resolution).to_dict()
     d["pairs"].update(n_pairs=args.pairs, stride=args.stride)
-    if args.pnc == "full":  # the surface stage's own default schedule instead of the short one
+    if args.init is not None:
+        d["pairs"]["init"] = args.init
+    if args.pnc == "full":  # the surface stage's own default schedule (three levels)
         from torchrecon.surface import PNCConfig
 
         d["pairs"]["pnc"] = PNCConfig().to_dict()
+    elif args.pnc == "short":  # the pairs' earlier short schedule
+        from torchrecon.fullmodel.pairs import short_pnc
+
+        d["pairs"]["pnc"] = short_pnc().to_dict()
     if args.denoise is not None:
         d["pairs"]["pnc"]["denoise_window"] = args.denoise
     d["outer_iters"] = args.rounds
@@ -164,6 +170,21 @@ def run_one(name, noise, points_mode, args):
     res = reconstruct_full(views, settings, error_fn=err, points=pts)
     wall = time.perf_counter() - t1
     stages = {s["stage"]: s for s in res.stages}
+    pts_err = None
+    if res.pairs is not None and res.pairs.points.shape[0]:
+        from scipy.spatial import cKDTree
+
+        g = torch.Generator().manual_seed(0)
+        p = res.pairs.points
+        p = p[torch.randperm(p.shape[0], generator=g)[:3000]].detach().cpu().double().numpy()
+        q, fi = truth.sample(200000, return_index=True, seed=0)
+        _, nn = cKDTree(q).query(p)
+        # signed along the truth's normal at the nearest surface sample (mm, + outside)
+        sd = 1e3 * ((p - q[nn]) * truth.face_normals[fi[nn]]).sum(-1)
+        pts_err = {
+            "median_abs_mm": float(torch.tensor(abs(sd)).median()),
+            "median_signed_mm": float(torch.tensor(sd).median()),
+        }
     hull = stages["hull"]["errors"]
     final = stages["mesh"]["errors"]
     ratio = final["chamfer_mm"] / hull["chamfer_mm"]
@@ -194,6 +215,7 @@ def run_one(name, noise, points_mode, args):
         ],
         "history": res.history,
         "pairs": None if res.pairs is None else res.pairs.stats,
+        "pair_points_to_truth": pts_err,
         "simulate_s": t_sim,
         "pipeline_s": wall,
         "peak_gb": peak_gb(),
@@ -222,12 +244,17 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=20000)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument(
-        "--pnc", default="short", choices=("short", "full"),
-        help="the surface stage's schedule per pair: the pipeline's short default or PNCConfig()",
+        "--pnc", default="default", choices=("default", "short", "full"),
+        help="the surface stage's schedule per pair: the pipeline's default (pairs.pair_pnc), "
+        "the earlier short one (pairs.short_pnc) or PNCConfig()",
     )  # fmt: skip
     ap.add_argument(
         "--denoise", type=int, default=None,
         help="the surface stage's denoise_window (0: off, for exact correspondences)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--init", default=None, choices=("hull", "pnc"),
+        help="the pairs' start: the hull's depth maps or the surface stage's own init",
     )  # fmt: skip
     ap.add_argument("--out", default=None)
     ap.add_argument("--plot", default=None)
@@ -284,6 +311,15 @@ def main() -> None:
                             f"{ps['dropped_residual']} dropped by the residual, "
                             f"{ps['dropped_outside_hull']} outside the hull"
                         )
+                pe = r["pair_points_to_truth"]
+                if pe is not None:
+                    extra += (
+                        f"; pair points to the truth: median |d| {pe['median_abs_mm']:.2f} mm, "
+                        f"signed {pe['median_signed_mm']:+.2f} mm (+ outside)"
+                    )
+                for ps in r["pairs"] or []:
+                    if "ior" in ps:
+                        extra += f"; IOR {ps['ior']:.3f} ({ps.get('start', '?')} start)"
                 print(f"    Chamfer (mm) after: {per}{extra}", flush=True)
     print()
     print(f"{'figure':<52} {'value':>10} {'target':>10}")

@@ -678,3 +678,105 @@ def hull_mesh(occupancy: torch.Tensor, grid: VoxelGrid, level: float = 0.5):
 
 
 __all__ = ["VoxelGrid", "VisualHull", "carve", "visual_hull", "reprojection_iou", "hull_mesh"]
+
+
+# ---------------------------------------------------------------------------------- depth
+def _occupancy_at(occupancy: torch.Tensor, grid: VoxelGrid, p: torch.Tensor) -> torch.Tensor:
+    """Trilinear occupancy ``(...)`` at world points ``p (..., 3)`` (voxel centres as samples,
+    0 outside the grid)."""
+    o = torch.as_tensor(grid.origin, dtype=p.dtype, device=p.device)
+    shape = torch.tensor(grid.shape, dtype=p.dtype, device=p.device)
+    g = 2.0 * ((p - o) / grid.voxel_size - 0.5) / (shape - 1).clamp_min(1) - 1.0
+    # grid_sample's (x, y, z) index (W, H, D) of a (D, H, W) volume: axes (i, j, k) -> (k, j, i)
+    out = F.grid_sample(
+        occupancy.to(p)[None, None],
+        g[..., [2, 1, 0]].reshape(1, -1, 1, 1, 3),
+        mode="bilinear",
+        padding_mode="zeros",
+        align_corners=True,
+    )
+    return out.reshape(p.shape[:-1])
+
+
+def hull_depth(
+    hull: VisualHull,
+    camera: PinholeCamera,
+    mask: torch.Tensor | None = None,
+    *,
+    step: float = 0.5,
+    chunk_samples: int = 1 << 22,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The hull's depth map seen by one camera: the camera-z depth of the first crossing of the
+    soft occupancy's 0.5 level (the level the hull's mesh is drawn at) along each pixel's ray.
+
+    Each ray is marched through the box of the hull's voxels in steps of ``step`` voxels,
+    batched over the rays (chunks of ``chunk_samples`` samples bound the memory); the crossing
+    is placed by linear interpolation between the two samples that bracket it.
+
+    Args:
+        hull: the :class:`VisualHull`.
+        camera: a :class:`~torchrecon.geometry.cameras.PinholeCamera` of batch 1, in the hull's
+            frame; image ``H x W``.
+        mask: optional ``(H, W)`` bool, the pixels to render (default: all).
+        step: the marching step in voxels.
+        chunk_samples: the most samples (rays times steps) evaluated at once.
+
+    Returns:
+        ``depth (H, W)`` (the camera's dtype and device; 0 where no hit) and ``hit (H, W)`` bool.
+    """
+    if not isinstance(camera, PinholeCamera) or camera.batch_size != 1:
+        raise ShapeError("hull_depth: expected a PinholeCamera with batch size 1")
+    H, W = camera.height, camera.width
+    dtype, device = camera.dtype, camera.device
+    if mask is None:
+        mask = torch.ones(H, W, dtype=torch.bool, device=device)
+    check_shape(mask, "H W", "mask", dims={"H": H, "W": W})
+    mask = mask.to(device=device, dtype=torch.bool)
+    depth = torch.zeros(H, W, dtype=dtype, device=device)
+    hit = torch.zeros(H, W, dtype=torch.bool, device=device)
+    occ_mask = hull.mask
+    if not bool(occ_mask.any()) or not bool(mask.any()):
+        return depth, hit
+    g = hull.grid
+    idx = torch.nonzero(occ_mask)
+    o = torch.as_tensor(g.origin, dtype=dtype, device=device)
+    lo = o + (idx.min(0).values.to(device=device, dtype=dtype) - 1.0) * g.voxel_size
+    hi = o + (idx.max(0).values.to(device=device, dtype=dtype) + 2.0) * g.voxel_size
+    uv = camera.pixel_grid()[mask]  # (N, 2)
+    d_cam = camera.pixels_to_camera_directions(uv[None])[0]  # (N, 3), z = 1
+    T = camera.T_world_cam[0]
+    d = d_cam @ T[:3, :3].T  # world direction per unit of camera depth
+    c = T[:3, 3]
+    # the slab test against the hull's box: t in [t0, t1] along c + t d
+    inv = 1.0 / torch.where(d.abs() < 1e-12, torch.full_like(d, 1e-12), d)
+    ta, tb = (lo - c) * inv, (hi - c) * inv
+    t0 = torch.minimum(ta, tb).amax(-1).clamp_min(0.0)
+    t1 = torch.maximum(ta, tb).amin(-1)
+    dt = step * g.voxel_size / d.norm(dim=-1)  # per ray, in camera depth units
+    n_steps = ((t1 - t0) / dt).ceil().clamp_min(0)
+    n_max = int(n_steps.max()) + 2 if n_steps.numel() else 2
+    rows = max(1, int(chunk_samples) // n_max)
+    out_d = torch.zeros(uv.shape[0], dtype=dtype, device=device)
+    out_h = torch.zeros(uv.shape[0], dtype=torch.bool, device=device)
+    ks = torch.arange(n_max, dtype=dtype, device=device)
+    for s in range(0, uv.shape[0], rows):
+        sl = slice(s, s + rows)
+        t = t0[sl, None] + ks[None] * dt[sl, None]  # (n, S)
+        inside_box = t <= t1[sl, None] + dt[sl, None]
+        p = c + t[..., None] * d[sl, None, :]
+        val = _occupancy_at(hull.occupancy, g, p)
+        val = torch.where(inside_box, val, torch.zeros_like(val))
+        above = val > 0.5
+        any_hit = above.any(-1)
+        first = above.to(torch.int8).argmax(-1)  # first sample above the level
+        prev = (first - 1).clamp_min(0)
+        v1 = val.gather(1, first[:, None])[:, 0]
+        v0 = val.gather(1, prev[:, None])[:, 0]
+        ta_, tb_ = t.gather(1, prev[:, None])[:, 0], t.gather(1, first[:, None])[:, 0]
+        w = ((0.5 - v0) / (v1 - v0).clamp_min(1e-12)).clamp(0.0, 1.0)
+        tc = torch.where(first > 0, ta_ + w * (tb_ - ta_), tb_)
+        out_d[sl] = torch.where(any_hit, tc, torch.zeros_like(tc))
+        out_h[sl] = any_hit
+    depth[mask] = out_d
+    hit[mask] = out_h
+    return depth, hit

@@ -29,11 +29,23 @@ import torch
 
 from torchrecon.config import Settings, setting
 from torchrecon.errors import TorchreconError
+from torchrecon.fullmodel.hull import VisualHull, hull_depth
 from torchrecon.surface import PNCConfig, RayCorrespondences, SurfaceResult, reconstruct_pairs
 
 
-def _fast_pnc() -> PNCConfig:
+def short_pnc() -> PNCConfig:
+    """The earlier short schedule of the pairs (strides 2, 1; 40 + 30 iterations; one search
+    round of 12): about half the time of :func:`pair_pnc`, biased (docs/fullmodel.md)."""
     return PNCConfig(strides=(2, 1), iters=(40, 30), search_rounds=1, search_inner=12)
+
+
+def pair_pnc() -> PNCConfig:
+    """The pairs' default schedule: the surface stage's own search, refinement and denoising
+    (``PNCConfig()``) on two levels (strides 2, 1; 100 + 60 iterations) instead of three. From
+    the hull's start the coarsest level (stride 4) is not needed, and at small sizes it is what
+    fails (too few pixels for the rays to meet the other view's surface); docs/fullmodel.md
+    measures the choice."""
+    return PNCConfig(strides=(2, 1), iters=(100, 60))
 
 
 @dataclass
@@ -54,7 +66,13 @@ class PairSettings(Settings):
         "below this (None: keep all)",
         gt=0,
     )
-    pnc: PNCConfig = field(default_factory=_fast_pnc)
+    init: str = setting(
+        "hull",
+        "the surface stage's start: 'hull' (the visual hull's depth maps of both views) or "
+        "'pnc' (the surface stage's own init, pnc.init)",
+        choices=("hull", "pnc"),
+    )
+    pnc: PNCConfig = field(default_factory=pair_pnc)
 
 
 def select_pairs(
@@ -139,12 +157,45 @@ def points_from_results(
     return torch.cat(P), torch.cat(N), torch.cat(K)
 
 
+def hull_start_depths(
+    hull: VisualHull, views: Sequence[RayCorrespondences]
+) -> tuple[torch.Tensor | None, float]:
+    """Starting depth maps ``(2, H, W)`` for the surface stage from the visual hull: for each
+    view of a pair, the hull's depth (:func:`~torchrecon.fullmodel.hull.hull_depth`) along the
+    ray of every silhouette pixel; pixels whose ray misses the hull (and those outside the
+    silhouette) take the depth of the nearest pixel that hits it, so the maps are smooth
+    across the rim. The back view's map is the object's back seen from the back camera.
+
+    Returns:
+        ``(depths, hit_share)``: the maps (the views' dtype and device; ``None`` when a view's
+        rays miss the hull entirely) and the share of the silhouette pixels that hit it.
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    out, n_hit, n_all = [], 0, 0
+    for v in views:
+        d, hit = hull_depth(hull, v.camera, v.object_mask)
+        n_hit += int((hit & v.object_mask).sum())
+        n_all += int(v.object_mask.sum())
+        if not bool(hit.any()):
+            return None, 0.0
+        miss = (~hit).cpu().numpy()
+        if miss.any():
+            _, (iy, ix) = distance_transform_edt(miss, return_indices=True)
+            iy = torch.as_tensor(iy, device=d.device)
+            ix = torch.as_tensor(ix, device=d.device)
+            d = d[iy, ix]
+        out.append(d)
+    return torch.stack(out), n_hit / max(n_all, 1)
+
+
 def pair_point_clouds(
     correspondences: Sequence[RayCorrespondences | None],
     settings: PairSettings | None = None,
     *,
     inside: Callable[[torch.Tensor], torch.Tensor] | None = None,
     progress: Callable[[dict], None] | None = None,
+    hull: VisualHull | None = None,
 ) -> PairPoints:
     """The surface stage on the front/back pairs of ``correspondences`` (one entry per view,
     ``None`` where a view has none), merged into one oriented point cloud.
@@ -156,6 +207,8 @@ def pair_point_clouds(
         inside: optional ``points (N, 3) -> (N,)`` bool, False for points that cannot be the
             object (e.g. outside the visual hull by more than a margin); they are dropped.
         progress: called after each pair with ``{"pair", "of", "views", "points", "seconds"}``.
+        hull: the visual hull; with ``settings.init == "hull"`` each pair starts from its depth
+            maps (:func:`hull_start_depths`), else (or without a hull) from ``pnc.init``.
 
     Returns:
         :class:`PairPoints`.
@@ -184,8 +237,11 @@ def pair_point_clouds(
             if progress is not None:
                 progress({"pair": k, "of": len(pairs), **stats[-1]})
             continue
+        init, hit_share = None, None
+        if hull is not None and s.init == "hull":
+            init, hit_share = hull_start_depths(hull, views)
         try:
-            (res,) = reconstruct_pairs([views], s.pnc)
+            (res,) = reconstruct_pairs([views], s.pnc, init_depths=[init])
         except TorchreconError as e:  # e.g. too few incident rays meet the other view's surface
             stats.append({"views": [a, b], "skipped": str(e).splitlines()[0]})
             if progress is not None:
@@ -210,7 +266,10 @@ def pair_point_clouds(
             "dropped_outside_hull": int(n_all - p.shape[0]),
             "ior": float(res.ior),
             "seconds": dt,
+            "start": "pnc" if init is None else "hull",
         }
+        if hit_share is not None:
+            st["hull_hit_share"] = hit_share
         stats.append(st)
         if progress is not None:
             progress({"pair": k, "of": len(pairs), **st})
@@ -228,4 +287,13 @@ def pair_point_clouds(
     return PairPoints(points, torch.cat(N), torch.cat(K), used, ior, results, stats)
 
 
-__all__ = ["PairSettings", "PairPoints", "select_pairs", "points_from_results", "pair_point_clouds"]
+__all__ = [
+    "PairSettings",
+    "PairPoints",
+    "select_pairs",
+    "points_from_results",
+    "hull_start_depths",
+    "pair_pnc",
+    "short_pnc",
+    "pair_point_clouds",
+]

@@ -267,7 +267,7 @@ def reconstruct_full(
             return sample_volume(sd, grid, p.to(sd)) <= margin
 
         pairs = pair_point_clouds(
-            corr, s.pairs, inside=inside, progress=lambda info: say("pairs", info)
+            corr, s.pairs, inside=inside, progress=lambda info: say("pairs", info), hull=hull
         )
         if ior is None:
             ior = pairs.median_ior
