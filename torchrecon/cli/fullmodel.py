@@ -5,6 +5,8 @@ INPUT is one of
 
 - a views folder (``views.json``, format ``torchrecon.turntable_views``: silhouettes, cameras and
   the surface stage's correspondences per view);
+- a turntable capture folder (``capture.json`` and frames) with ``--mattes DIR``, the mattes
+  solved per view and monitor position (``torchrecon matte CAPTURE --out DIR/m.npz``);
 - a DRT/NeTO capture ``.h5`` (needs ``h5py``; silhouettes and cameras only: one monitor
   position, so no surface-stage pairs: the result is the silhouette-consistent hull);
 - a virtual-lab turntable scene ``.yaml`` (simulated here, with its ground truth).
@@ -53,7 +55,14 @@ def register(subparsers) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("input", metavar="INPUT", help="views folder, DRT/NeTO .h5, or scene .yaml")
+    p.add_argument(
+        "input",
+        metavar="INPUT",
+        help="views folder, capture folder (with --mattes), DRT/NeTO .h5, or scene .yaml",
+    )
+    p.add_argument(
+        "--mattes", help="a capture's mattes folder (torchrecon matte, one per view and position)"
+    )
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--config", help="YAML/JSON file of FullModelSettings fields")
     add_overrides_option(p, "FullModelSettings", "pairs.n_pairs=6")
@@ -99,13 +108,25 @@ def load_input(args):
     """``(views, truth_mesh or None, axis)`` from INPUT."""
     import trimesh
 
-    from torchrecon.fullmodel import read_drt_h5, read_views_folder
+    from torchrecon.fullmodel import read_capture_views, read_drt_h5, read_views_folder
 
     src = Path(args.input)
     truth = None
     if not src.exists():
         raise FileNotFoundError(f"{src}: no such views folder, .h5 file or scene")
-    if src.is_dir():
+    mattes = getattr(args, "mattes", None)
+    if src.is_dir() and (src / "capture.json").is_file():
+        if not mattes:
+            raise FormatError(
+                f"{src}: a capture folder needs --mattes DIR (the mattes solved per view and "
+                f"monitor position by torchrecon matte)"
+            )
+        if not Path(mattes).exists():
+            raise FileNotFoundError(f"{mattes}: no such mattes folder")
+        views = read_capture_views(src, mattes)
+    elif mattes:
+        raise FormatError(f"--mattes: expected INPUT to be a capture folder, found {src}")
+    elif src.is_dir():
         views = read_views_folder(src)
     elif src.suffix.lower() in (".h5", ".hdf5"):
         views = read_drt_h5(src)

@@ -27,6 +27,7 @@ from torchrecon.fullmodel.hull import (
 )
 from torchrecon.fullmodel.inputs import (
     TurntableViews,
+    read_capture_views,
     read_drt_h5,
     read_views_folder,
     write_views_folder,
@@ -77,6 +78,7 @@ __all__ = [
     "write_views_folder",
     "read_views_folder",
     "read_drt_h5",
+    "read_capture_views",
     "ConsolidateSettings",
     "ConsolidationResult",
     "consolidate",

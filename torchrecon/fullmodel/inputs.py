@@ -15,7 +15,9 @@ Three ways in (docs/formats.md, "Full-model views"):
   format ``torchrecon.turntable_views`` version 1, a silhouette PNG per view, the surface
   stage's correspondence ``.npz`` per view where there is one);
 - the HDF5 layout that the DRT and NeTO projects publish their captures in:
-  :func:`read_drt_h5` (needs ``h5py``: ``pip install torchrecon[h5]``).
+  :func:`read_drt_h5` (needs ``h5py``: ``pip install torchrecon[h5]``);
+- a turntable capture folder (``capture.json`` and frames) with the mattes solved per view and
+  monitor position (``torchrecon matte``): :func:`read_capture_views`.
 
 Every check names the view it refuses, in one line.
 """
@@ -496,8 +498,88 @@ def read_drt_h5(
     return views.to(device=device, dtype=dtype)
 
 
+def read_capture_views(
+    capture: str | os.PathLike,
+    mattes: str | os.PathLike | Sequence[str | os.PathLike],
+    *,
+    camera: int = 0,
+    positions: tuple[int, int] = (0, 1),
+    dtype: torch.dtype = torch.float64,
+    device: torch.device | str | None = None,
+) -> TurntableViews:
+    """The views of a turntable capture from its mattes: per view the surface stage's
+    correspondences (:func:`torchrecon.surface.correspondences_from_capture`: the capture's
+    camera and monitor, each view brought into the object frame by the turntable axis), the
+    silhouette (the correspondences' ``object_mask``: the pixels whose ray the object deflects)
+    and the camera of the correspondences (object frame).
+
+    Args:
+        capture: the capture folder (``capture.json``).
+        mattes: a folder of matte ``.npz`` files or a list of them, each recording its view
+            (``meta["view"]``: ``turntable_angle``, ``monitor_position``, as ``torchrecon matte``
+            writes them); every view needs one matte at each of ``positions``.
+        camera: the capture's camera that took the mattes.
+        positions: the (near, far) monitor positions.
+        dtype, device: of the views.
+
+    Returns:
+        :class:`TurntableViews` with ``V`` = the views the mattes cover (ascending), named
+        ``view_003_45deg`` (index and angle).
+
+    Raises:
+        FormatError: no matte, a matte that does not record its view or names no view of the
+            capture, a view without both positions (named).
+    """
+    from torchrecon.capture.format import CaptureManifest, view_angles
+    from torchrecon.matting import Matte
+    from torchrecon.surface import correspondences_from_capture
+
+    root = Path(capture)
+    man = CaptureManifest.load(root)
+    angles = view_angles(man.frames) or [0.0]
+    if isinstance(mattes, (str, os.PathLike)):
+        files = sorted(Path(mattes).glob("*.npz"))
+        where = f"mattes {mattes}"
+    else:
+        files = [Path(f) for f in mattes]
+        where = "mattes"
+    if not files:
+        raise FormatError(f"{where}: expected matte .npz files (torchrecon matte), found none")
+    by_view = {}
+    for f in files:
+        m = Matte.load(f)
+        rec = (m.meta or {}).get("view") or {}
+        a, pos = rec.get("turntable_angle"), rec.get("monitor_position")
+        if a is None or pos is None:
+            raise FormatError(
+                f"{f}: expected a matte that records its view (turntable_angle, "
+                f"monitor_position, as torchrecon matte writes them), found none"
+            )
+        err = [abs((float(a) - b + math.pi) % (2 * math.pi) - math.pi) for b in angles]
+        v = min(range(len(angles)), key=err.__getitem__)
+        if err[v] > math.radians(0.1):
+            raise FormatError(
+                f"{f}: the matte's view at {math.degrees(float(a)):.4g}deg is not a view of "
+                f"capture {root}"
+            )
+        by_view[(v, int(pos))] = m
+    views = sorted({v for v, _ in by_view})
+    corr = correspondences_from_capture(
+        man, by_view, views, camera=camera, positions=positions, dtype=dtype, device=device
+    )
+    names = [f"view_{v:03d}_{math.degrees(angles[v]):.4g}deg" for v in views]
+    return TurntableViews.from_views(
+        [c.object_mask for c in corr],
+        torch.stack([c.camera.K[0] for c in corr]),
+        torch.stack([c.camera.T_world_cam[0] for c in corr]),
+        corr,
+        names,
+    )
+
+
 __all__ = [
     "TurntableViews",
+    "read_capture_views",
     "write_views_folder",
     "read_views_folder",
     "read_drt_h5",
