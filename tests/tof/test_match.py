@@ -137,3 +137,37 @@ def test_template_peak_finds_a_known_translation():
     shift, ncc = template_peak(img1, img2, mask, 20.0, 1)
     assert shift.tolist() == [7.0, -4.0] and ncc > 0.99
     assert template_peak(img1, img2, np.zeros_like(mask), 20.0, 1) is None
+
+
+def test_a_shadow_that_ecc_misses_is_aligned_from_its_outline():
+    """A dark-table glass (family ``dark``, seed 103, whose intensity alignment from the
+    translation, moment and template starts diverges): aligning its outline to view 2's regions
+    gives the start from which the intensity alignment reaches the glass's view-2 shadow; with
+    the outline alignment off it has no match."""
+    import dataclasses
+    import math
+
+    from torchrecon.sim.tof import family_scene
+    from torchrecon.tof.checks import CHECK_NAMES, CheckThresholds
+    from torchrecon.tof.pipeline import ToFConfig, detect
+
+    scene, views = family_scene("dark", 103)
+    T1, T2 = robot_views(**views)
+    f1, f2, P, g1, g2 = scene.render_pair(T1, T2, seed=70103)
+    glass = next(i for i, o in enumerate(scene.objects) if o.name == "glass")
+    cfg = ToFConfig(checks=CheckThresholds(**{n: -math.inf for n in CHECK_NAMES}))
+    off = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, min_mask_ecc=1.0))
+
+    def the_glass(res):
+        own = g1.object_id == glass
+        return max(res.detections, key=lambda d: int((d.region & own).sum()))
+
+    d_off = the_glass(detect(f1, f2, P, off))
+    assert d_off.match.status == "no_match"
+    res = detect(f1, f2, P, cfg)
+    d = the_glass(res)
+    assert d.match.status == "matched" and "outline" in d.match.reason
+    assert d.match.ecc >= cfg.match.min_ecc
+    # the matched view-2 region is the glass's own shadow
+    own2 = g2.object_id == glass
+    assert int((d.match.mask2 & own2).sum()) >= 0.8 * int(d.match.mask2.sum())

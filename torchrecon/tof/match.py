@@ -63,6 +63,17 @@ class MatchParams(Settings):
         "the table): verdict opaque before any alignment; 0 turns the test off",
         min=0,
     )
+    min_mask_ecc: float = setting(
+        0.8,
+        "when no intensity alignment is accepted, the candidate's region is aligned to view "
+        "2's candidate regions (ECC on the blurred masks, translation then affine: a shadow's "
+        "outline is the glass's silhouette, which the background behind the glass does not "
+        "change); an outline alignment reaching this correlation is one more start of the "
+        "intensity alignment, accepted by min_ecc and min_overlap as the others; 1 turns this "
+        "off",
+        min=-1,
+        max=1,
+    )
 
 
 @dataclass
@@ -349,16 +360,15 @@ def template_peak(
     return np.array([ix - r, iy - r], dtype=np.float64), float(res[iy, ix])
 
 
-def _align(tmpl, inp, tmask, imask, shift, crit, blur, W_moments=None, extra=()):
+def _align(tmpl, inp, tmask, imask, shift, crit, blur, W_moments=None, extra=(), affine_only=False):
     """ECC from several starts -- a translation by ``shift``, the moment affine if given, and
     the translations ``extra`` -- each refined translation -> affine -> homography (a step that
-    fails keeps the previous one). Returns the warp ``(3, 3)`` with the best correlation and
+    fails keeps the previous one; ``affine_only``: no homography step; ``shift`` None: no
+    translation start). Returns the warp ``(3, 3)`` with the best correlation and
     that correlation, or (None, nan)."""
     best, best_ecc = None, -np.inf
-    starts = [
-        (np.array([[1, 0, shift[0]], [0, 1, shift[1]]], dtype=np.float64), cv2.MOTION_TRANSLATION)
-    ]
-    for sh in extra:
+    starts = []
+    for sh in ([] if shift is None else [shift]) + list(extra):
         starts.append(
             (np.array([[1, 0, sh[0]], [0, 1, sh[1]]], dtype=np.float64), cv2.MOTION_TRANSLATION)
         )
@@ -366,7 +376,8 @@ def _align(tmpl, inp, tmask, imask, shift, crit, blur, W_moments=None, extra=())
         starts.append((W_moments, cv2.MOTION_AFFINE))
     for W0, first in starts:
         W, result, score = W0, None, float("nan")
-        for motion in (cv2.MOTION_TRANSLATION, cv2.MOTION_AFFINE, cv2.MOTION_HOMOGRAPHY):
+        motions = (cv2.MOTION_TRANSLATION, cv2.MOTION_AFFINE, cv2.MOTION_HOMOGRAPHY)
+        for motion in motions[:2] if affine_only else motions:
             if motion < first:
                 continue
             H, ecc = _ecc(tmpl, inp, tmask, imask, W, motion, crit, blur)
@@ -376,6 +387,33 @@ def _align(tmpl, inp, tmask, imask, shift, crit, blur, W_moments=None, extra=())
         if result is not None and score > best_ecc:
             best, best_ecc = result, score
     return (best, best_ecc) if best is not None else (None, float("nan"))
+
+
+def _mask_images(
+    m1w: np.ndarray, masks2: list[np.ndarray], margin: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The images of the mask alignment: the pre-warped view-1 region ``(H, W)`` float32, the
+    union of the view-2 candidates ``(H, W)`` float32 and the template mask (the region dilated
+    by ``margin`` px, so that its outline lies inside)."""
+    a = m1w.astype(np.float32)
+    b = np.zeros_like(a)
+    for mk in masks2:
+        b[mk] = 1.0
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin + 1, 2 * margin + 1))
+    tm = cv2.dilate(m1w.astype(np.uint8), k)
+    return a, b, tm
+
+
+def _grown_target(warped: np.ndarray, masks2: list[np.ndarray], k: int) -> tuple[np.ndarray, float]:
+    """The view-2 region matched by an alignment: candidate ``k`` and every other view-2 piece
+    mostly inside the aligned region ``warped (H, W)`` (a glass that view 2 segmented in
+    several pieces, or joined to a piece of its background), and the fraction of ``warped``
+    inside it."""
+    m2 = masks2[k].copy()
+    for j, mj in enumerate(masks2):
+        if j != k and (warped & mj).sum() >= 0.5 * mj.sum():
+            m2 |= mj
+    return m2, float((warped & m2).sum()) / max(int(warped.sum()), 1)
 
 
 def match_candidate(
@@ -482,17 +520,46 @@ def match_candidate(
         ratio = float(warped.sum()) / max(area1, 1.0)
         if not (0.33 < ratio < 3.0):
             continue
-        # the target and every other view-2 piece mostly inside the aligned region: a glass
-        # that view 2 segmented in several pieces (or joined to a piece of its background)
-        m2 = masks2[k].copy()
-        for j, mj in enumerate(masks2):
-            if j != k and (warped & mj).sum() >= 0.5 * mj.sum():
-                m2 |= mj
-        overlap = float((warped & m2).sum()) / max(int(warped.sum()), 1)
+        m2, overlap = _grown_target(warped, masks2, k)
         if overlap < p.min_overlap or ecc < p.min_ecc:
             continue
         if best is None or best[0] != "matched" or ecc > best[3]:
             best = ("matched", k, Hfull, ecc, m2)
+    if (best is None or best[0] != "matched") and p.min_mask_ecc < 1 and masks2 and m1w.any():
+        # no intensity alignment accepted: align the region's outline to view 2's dark regions
+        # (the inside of a faint shadow changes with what lies behind the glass in each view)
+        ma, mb, mt = _mask_images(m1w, masks2, 2 * p.template_margin)
+        ones = np.ones_like(mt)
+        for k, c2 in enumerate(seg2.candidates):
+            shift = np.array(c2.centroid) - c_pred
+            if np.hypot(*shift) > p.search_radius:
+                continue
+            m2k = masks2[k]
+            W_mom = moment_affine(m1w, m2k) if m1w.sum() >= 3 and m2k.sum() >= 3 else None
+            Hw, ecc = _align(ma, mb, mt, ones, shift, crit, p.ecc_blur, W_mom, (), affine_only=True)
+            if Hw is None or ecc < p.min_mask_ecc:
+                continue
+            # the outline's alignment is a start for the intensity alignment, accepted by the
+            # same criteria as the others (min_ecc, min_overlap)
+            Hi, ecc_i = _align(
+                tmpl_w, inp, tmask_w, imask, None, crit, p.ecc_blur, (Hw / Hw[2, 2])[:2]
+            )
+            if Hi is None or ecc_i < p.min_ecc:
+                continue
+            Hfull = Hi @ Hn
+            Hfull = Hfull / Hfull[2, 2]
+            if _inside_fraction(m1, Hfull, shape2) < p.min_inside:
+                continue
+            warped = _warp_mask(m1, Hfull, shape2)
+            ratio = float(warped.sum()) / max(area1, 1.0)
+            if not (0.33 < ratio < 3.0):
+                continue
+            m2, overlap = _grown_target(warped, masks2, k)
+            if overlap < p.min_overlap:
+                continue
+            if best is None or best[0] != "matched" or ecc_i > best[3]:
+                why = f"aligned from its outline's alignment (mask ECC {ecc:.2f})"
+                best = ("matched", k, Hfull, ecc_i, m2, why)
     if best is None:
         m = Match.unmatched("no_match", H_plane, "no view-2 candidate aligned", device=dev)
         m.in_place = in_place
@@ -518,7 +585,8 @@ def match_candidate(
             f"only {uv1.shape[0]} correspondences",
             in_place=in_place,
         )
-    return Match("matched", k, Ht, ecc, uv1, uv2, i1, i2, mask2=mask2, in_place=in_place)
+    why = best[5] if len(best) > 5 else ""
+    return Match("matched", k, Ht, ecc, uv1, uv2, i1, i2, why, mask2=mask2, in_place=in_place)
 
 
 __all__ = [
