@@ -53,6 +53,7 @@ match:
   min_correspondences: 20
   template_search: true
   in_place_shift: 2.0
+  min_warped_area: 40
   min_mask_ecc: 0.8
 checks:
   offset: 2.0

@@ -171,3 +171,17 @@ def test_a_shadow_that_ecc_misses_is_aligned_from_its_outline():
     # the matched view-2 region is the glass's own shadow
     own2 = g2.object_id == glass
     assert int((d.match.mask2 & own2).sum()) >= 0.8 * int(d.match.mask2.sum())
+
+
+def test_an_alignment_whose_image_is_smaller_than_a_candidate_is_a_mismatch():
+    """The patch's view-2 image (about its view-1 area) is accepted; asking for an image larger
+    than it makes the same alignment a mismatch."""
+    import dataclasses
+
+    f1, f2, P, _ = _patch_pair()
+    s1, s2 = segment(f1), segment(f2)
+    c = s1.candidates[0]
+    assert match_candidate(f1, f2, c, s2, P, s1.enhanced, ALIGN).status == "matched"
+    big = dataclasses.replace(ALIGN, min_warped_area=int(1.6 * c.area), min_mask_ecc=1.0)
+    m = match_candidate(f1, f2, c, s2, P, s1.enhanced, big)
+    assert m.status == "no_match"

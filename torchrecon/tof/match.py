@@ -63,6 +63,12 @@ class MatchParams(Settings):
         "the table): verdict opaque before any alignment; 0 turns the test off",
         min=0,
     )
+    min_warped_area: int = setting(
+        40,
+        "px: an alignment that shrinks the region's view-2 image below this (the "
+        "segmentation's smallest candidate, min_area) is a mismatch",
+        min=0,
+    )
     min_mask_ecc: float = setting(
         0.8,
         "when no intensity alignment is accepted, the candidate's region is aligned to view "
@@ -518,7 +524,7 @@ def match_candidate(
             continue
         warped = _warp_mask(m1, Hfull, shape2)
         ratio = float(warped.sum()) / max(area1, 1.0)
-        if not (0.33 < ratio < 3.0):
+        if not (0.33 < ratio < 3.0) or warped.sum() < p.min_warped_area:
             continue
         m2, overlap = _grown_target(warped, masks2, k)
         if overlap < p.min_overlap or ecc < p.min_ecc:
@@ -552,7 +558,7 @@ def match_candidate(
                 continue
             warped = _warp_mask(m1, Hfull, shape2)
             ratio = float(warped.sum()) / max(area1, 1.0)
-            if not (0.33 < ratio < 3.0):
+            if not (0.33 < ratio < 3.0) or warped.sum() < p.min_warped_area:
                 continue
             m2, overlap = _grown_target(warped, masks2, k)
             if overlap < p.min_overlap:
