@@ -6,7 +6,7 @@ import torch
 
 from torchrecon.geometry.transforms import look_at, se3_inverse, transform_points
 from torchrecon.tof.pipeline import detect
-from torchrecon.tof.reconstruct import _shadow_masks, fit_upright_cylinder
+from torchrecon.tof.reconstruct import _shadow_errors, _shadow_masks, fit_upright_cylinder
 
 D = torch.float64
 
@@ -21,6 +21,25 @@ class TestShadowModel:
         )
         # behind (0.7), beyond the shadow's far end (0.9 > 0.64 * 0.5 / 0.38), beside, in front
         assert sh[0].tolist() == [True, False, False, False]
+
+    def test_grid_errors_equal_the_per_hypothesis_masks(self):
+        """The factored grid evaluation counts the same disagreements as the closed-form
+        masks of every (centre, radius, height) hypothesis, chunked or not."""
+        g = torch.Generator().manual_seed(0)
+        C = torch.tensor([0.02, -0.03, 0.5], dtype=D)
+        X = torch.rand(700, 2, generator=g, dtype=D) * 0.4 + torch.tensor([0.5, -0.2], dtype=D)
+        lab = torch.rand(700, generator=g) < 0.3
+        centers = torch.rand(13, 2, generator=g, dtype=D) * 0.2 + torch.tensor([0.6, -0.1], dtype=D)
+        R = torch.linspace(0.015, 0.07, 4, dtype=D)
+        h = torch.linspace(0.03, 0.3, 5, dtype=D)
+        cc, rr, hh = torch.meshgrid(
+            torch.arange(13), torch.arange(4), torch.arange(5), indexing="ij"
+        )
+        masks = _shadow_masks(X, C, centers[cc.reshape(-1)], R[rr.reshape(-1)], h[hh.reshape(-1)])
+        want = (masks != lab[None]).sum(-1).reshape(13, 4, 5).to(D)
+        assert bool(masks.any()) and not bool(masks.all())
+        assert torch.equal(_shadow_errors(X, lab, C, centers, R, h), want)
+        assert torch.equal(_shadow_errors(X, lab, C, centers, R, h, max_elements=3000), want)
 
 
 class TestFitUprightCylinder:

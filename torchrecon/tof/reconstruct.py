@@ -187,6 +187,43 @@ def _shadow_masks(
     return d2 <= (R * R)[:, None]
 
 
+def _shadow_errors(
+    X: torch.Tensor,
+    lab: torch.Tensor,
+    C: torch.Tensor,
+    centers: torch.Tensor,
+    R: torch.Tensor,
+    h: torch.Tensor,
+    max_elements: int = 1 << 22,
+) -> torch.Tensor:
+    """The number of table points ``X (P, 2)`` whose shadow state from camera ``C (3,)``
+    disagrees with ``lab (P,)`` bool, for every upright cylinder of the grid ``centers (Q, 2)``
+    x ``R (NR,)`` x ``h (NH,)``: ``(Q, NR, NH)`` float32 (the counts of :func:`_shadow_masks`).
+
+    The closest point of the shadowing segment to the axis is ``C + lam D`` with
+    ``lam = clamp(E.D / |D|^2, s0, 1)`` (:func:`_shadow_masks`'s clamped ``t`` written out), so
+    the squared distance is ``|E|^2 + |D|^2 lam (lam - 2 E.D / |D|^2)``: the terms depending on
+    the centre are shared by every radius and height, those depending on the height by every
+    radius, and a radius only moves the threshold ``R^2 - |E|^2``. Chunked over the centres so
+    that no temporary exceeds ``max_elements``."""
+    Hc = C[2]
+    D = X - C[:2]  # (P, 2)
+    dd = (D * D).sum(-1).clamp_min(1e-12)  # (P,)
+    s0 = 1 - (h / Hc).clamp(0.0, 1.0)  # (NH,)
+    out = torch.zeros(centers.shape[0], R.shape[0], h.shape[0], dtype=X.dtype, device=X.device)
+    step = max(1, max_elements // max(R.shape[0] * X.shape[0], 1))
+    for i0 in range(0, centers.shape[0], step):
+        E = centers[i0 : i0 + step] - C[:2]  # (q, 2)
+        a = (E @ D.T) / dd  # (q, P)
+        thr = (R * R)[None, :] - (E * E).sum(-1, keepdim=True)  # (q, NR)
+        for j in range(h.shape[0]):
+            lam = torch.clamp(a, min=float(s0[j]), max=1.0)
+            g = dd * lam * (lam - 2 * a)  # (q, P)
+            sh = g[:, None, :] <= thr[:, :, None]  # (q, NR, P)
+            out[i0 : i0 + step, :, j] = (sh != lab).sum(-1).to(X.dtype)
+    return out
+
+
 def fit_upright_cylinder(
     rays: list[tuple[torch.Tensor, torch.Tensor]],
     labels: list[torch.Tensor],
@@ -239,13 +276,12 @@ def fit_upright_cylinder(
     total = sum(int(lab.sum()) for _, _, lab in views)
     dev = g.device
 
-    def evaluate(centers, rr, hh):
-        err = torch.zeros(rr.shape[0], dtype=f32, device=dev)
+    def evaluate(centers, cr, ch_):
+        # (centres, radii, heights) of the grid, flattened in meshgrid order
+        err = torch.zeros(centers.shape[0], cr.shape[0], ch_.shape[0], dtype=f32, device=dev)
         for o_t, X, lab in views32:
-            for ch in torch.split(torch.arange(rr.shape[0], device=dev), 2048):
-                sh = _shadow_masks(X, o_t, centers[ch], rr[ch], hh[ch])
-                err[ch] += (sh != lab[None]).sum(-1).to(f32)
-        return err
+            err += _shadow_errors(X, lab, o_t, centers, cr, ch_)
+        return err.reshape(-1)
 
     # coarse grid, then three refinements around the best hypothesis
     span, n_xy, n_r, n_h = p.search_xy, p.grid_xy, p.grid_r, p.grid_h
@@ -262,7 +298,8 @@ def fit_upright_cylinder(
         cx, cy, rr, hh = torch.meshgrid(best_c[0] + gx, best_c[1] + gx, cr, ch_, indexing="ij")
         centers = torch.stack([cx.reshape(-1), cy.reshape(-1)], -1)
         rr, hh = rr.reshape(-1), hh.reshape(-1)
-        err = evaluate(centers, rr, hh)
+        gcx, gcy = torch.meshgrid(best_c[0] + gx, best_c[1] + gx, indexing="ij")
+        err = evaluate(torch.stack([gcx.reshape(-1), gcy.reshape(-1)], -1), cr, ch_)
         k = int(err.argmin())
         if float(err[k]) <= err_best:
             err_best = float(err[k])
