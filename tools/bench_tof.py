@@ -150,8 +150,13 @@ def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
     for j, d in enumerate(dets):
         r = owner.get(j)
         correct = False
-        if r is not None and d.match is not None and d.match.target is not None:
-            m2 = res.segmentation2.candidates[d.match.target].mask
+        if r is not None and d.match is not None and d.match.status == "matched":
+            # the target candidate, or the region aligned in view 2's image (no candidate)
+            m2 = (
+                res.segmentation2.candidates[d.match.target].mask
+                if d.match.target is not None
+                else d.match.mask2
+            )
             correct = int((m2 & (id2 == r.object_index)).sum()) >= 0.3 * int(m2.sum())
         c = {
             "stage": d.stage,

@@ -54,6 +54,7 @@ match:
   template_search: true
   in_place_shift: 2.0
   min_warped_area: 40
+  unsegmented_match: true
   min_mask_ecc: 0.8
 checks:
   offset: 2.0

@@ -185,3 +185,34 @@ def test_an_alignment_whose_image_is_smaller_than_a_candidate_is_a_mismatch():
     big = dataclasses.replace(ALIGN, min_warped_area=int(1.6 * c.area), min_mask_ecc=1.0)
     m = match_candidate(f1, f2, c, s2, P, s1.enhanced, big)
     assert m.status == "no_match"
+
+
+def test_a_shadow_view_2_did_not_segment_is_matched_to_its_image():
+    """A plastic mug at a table's edge (family ``edge``, seed 100) has no view-2 candidate:
+    aligned to view 2's image from the template's best place, its view-2 region (the aligned
+    pixels closer to its shadow level than to the table's) is the mug's own shadow; with that
+    alignment off it has no match."""
+    import dataclasses
+    import math
+
+    from torchrecon.sim.tof import family_scene
+    from torchrecon.tof.checks import CHECK_NAMES, CheckThresholds
+    from torchrecon.tof.pipeline import ToFConfig, detect
+
+    scene, views = family_scene("edge", 100)
+    T1, T2 = robot_views(**views)
+    f1, f2, P, g1, g2 = scene.render_pair(T1, T2, seed=70100)
+    mug = next(i for i, o in enumerate(scene.objects) if o.name == "plastic_mug")
+    cfg = ToFConfig(checks=CheckThresholds(**{n: -math.inf for n in CHECK_NAMES}))
+    off = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, unsegmented_match=False))
+
+    def the_mug(res):
+        own = g1.object_id == mug
+        return max(res.detections, key=lambda d: int((d.region & own).sum()))
+
+    assert the_mug(detect(f1, f2, P, off)).match.status == "no_match"
+    d = the_mug(detect(f1, f2, P, cfg))
+    assert d.match.status == "matched" and "view 2's image" in d.match.reason
+    assert d.match.target is None and d.match.ecc >= cfg.match.min_ecc
+    own2 = g2.object_id == mug
+    assert int((d.match.mask2 & own2).sum()) >= 0.8 * int(d.match.mask2.sum())

@@ -10,6 +10,12 @@ direct perspective alignment of the candidate's intensity template (OpenCV's ECC
 amplitude images, with the dilated candidate mask as template mask). The alignment with the best
 correlation whose warped region overlaps its view-2 candidate wins, giving the homography ``H``.
 
+When no intensity alignment is accepted, the region's outline is aligned to view 2's candidate
+regions (ECC on the binary masks: the outline is the glass's silhouette, which the background
+behind the glass does not change), and that alignment is one more start of the intensity
+alignment, accepted by the same criteria (``min_mask_ecc``). An alignment that shrinks the
+region's view-2 image below ``min_warped_area`` pixels is a mismatch.
+
 The pixel correspondences ``C`` (Eq. 1) pair every view-1 region pixel ``p_j`` with valid 3D with
 the view-2 region pixel nearest to ``H p_j`` (within ``max_corr_dist`` pixels).
 
@@ -68,6 +74,13 @@ class MatchParams(Settings):
         "px: an alignment that shrinks the region's view-2 image below this (the "
         "segmentation's smallest candidate, min_area) is a mismatch",
         min=0,
+    )
+    unsegmented_match: bool = setting(
+        True,
+        "when no view-2 candidate aligns, align the template to view 2's image from its best "
+        "place (template_search) and take as the view-2 region the aligned region's pixels "
+        "closer to the candidate's shadow level than to the table's (a shadow view 2 did not "
+        "segment)",
     )
     min_mask_ecc: float = setting(
         0.8,
@@ -494,7 +507,7 @@ def match_candidate(
     masks2 = [c.mask.detach().cpu().numpy() for c in seg2.candidates]
     best = None
     peak = None
-    if p.template_search and seg2.candidates:
+    if p.template_search and (seg2.candidates or p.unsegmented_match):
         peak = template_peak(tmpl_w, inp, tmask_w, p.search_radius, p.ecc_blur)
     m1w = cv2.warpPerspective(m1, Hn, (W2, H2), flags=cv2.INTER_NEAREST) > 0
     if peak is not None:
@@ -566,6 +579,43 @@ def match_candidate(
             if best is None or best[0] != "matched" or ecc_i > best[3]:
                 why = f"aligned from its outline's alignment (mask ECC {ecc:.2f})"
                 best = ("matched", k, Hfull, ecc_i, m2, why)
+    if (best is None or best[0] != "matched") and p.unsegmented_match and peak is not None:
+        # view 2 has no candidate that aligns: align to view 2's image itself from the template's
+        # best place; the view-2 region is then the aligned region's pixels closer to the
+        # shadow's level (the candidate's mean enhanced ratio) than to the table's (1)
+        Hi, ecc_i = _align(tmpl_w, inp, tmask_w, imask, peak[0], crit, p.ecc_blur)
+        if Hi is not None and ecc_i >= p.min_ecc:
+            Hfull = Hi @ Hn
+            Hfull = Hfull / Hfull[2, 2]
+            warped = _warp_mask(m1, Hfull, shape2)
+            ratio = float(warped.sum()) / max(area1, 1.0)
+            level = 0.5 * (1.0 + float(cand.mean_ratio))
+            m2 = warped & (inp < level) & (imask > 0)
+            overlap = float(m2.sum()) / max(int(warped.sum()), 1)
+            mg = max(int(p.template_margin), 1)
+
+            def framed(m: np.ndarray) -> bool:
+                # the region keeps mg px from the image border (a region the frame cuts has the
+                # frame's outline, not the shadow's)
+                ys_, xs_ = np.nonzero(m)
+                return bool(
+                    xs_.size
+                    and xs_.min() >= mg
+                    and ys_.min() >= mg
+                    and xs_.max() < m.shape[1] - mg
+                    and ys_.max() < m.shape[0] - mg
+                )
+
+            if (
+                framed(m1 > 0)
+                and framed(warped)
+                and _inside_fraction(m1, Hfull, shape2) >= p.min_inside
+                and 0.33 < ratio < 3.0
+                and m2.sum() >= p.min_warped_area
+                and overlap >= p.min_overlap
+            ):
+                why = f"aligned to view 2's image, no view-2 candidate (ECC {ecc_i:.2f})"
+                best = ("matched", None, Hfull, ecc_i, m2, why)
     if best is None:
         m = Match.unmatched("no_match", H_plane, "no view-2 candidate aligned", device=dev)
         m.in_place = in_place
@@ -576,7 +626,7 @@ def match_candidate(
         m = Match.unmatched(status, Ht, "matched region outside view 2", ecc, device=dev)
         m.in_place = in_place
         return m
-    mask2 = torch.from_numpy(best[4]).to(seg2.candidates[k].mask.device)
+    mask2 = torch.from_numpy(best[4]).to(dev)
     uv1, uv2, i1, i2 = correspondences(Ht, cand.mask, mask2, valid1, frame2.valid, p.max_corr_dist)
     if uv1.shape[0] < p.min_correspondences:
         return Match(
