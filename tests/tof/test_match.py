@@ -216,3 +216,16 @@ def test_a_shadow_view_2_did_not_segment_is_matched_to_its_image():
     assert d.match.target is None and d.match.ecc >= cfg.match.min_ecc
     own2 = g2.object_id == mug
     assert int((d.match.mask2 & own2).sum()) >= 0.8 * int(d.match.mask2.sum())
+
+
+def test_a_region_the_frame_cuts_is_not_framed():
+    import numpy as np
+
+    from torchrecon.tof.match import _framed
+
+    m = np.zeros((144, 176), bool)
+    m[40:60, 50:80] = True
+    assert _framed(m, 3)
+    m[0:5, 50:60] = True  # reaches the top border
+    assert not _framed(m, 3)
+    assert not _framed(np.zeros((144, 176), bool), 3)

@@ -102,7 +102,8 @@ class Match:
     Attributes:
         status: ``"matched"``, ``"no_match"``, ``"left_view"`` or ``"in_place"`` (view 2 shows
             the candidate where its points say: an opaque surface, see ``in_place_shift``).
-        target: index of the matched view-2 candidate (None unless matched).
+        target: index of the matched view-2 candidate (None unless matched, and when the
+            match was made to view 2's image without a candidate, ``unsegmented_match``).
         H: ``(3, 3)`` float64 homography view-1 pixels -> view-2 pixels (the prediction when not
             matched).
         ecc: correlation coefficient of the alignment (NaN when not run).
@@ -423,6 +424,20 @@ def _mask_images(
     return a, b, tm
 
 
+def _framed(mask: np.ndarray, margin: int) -> bool:
+    """Whether the region ``mask (H, W)`` is non-empty and keeps ``margin`` px from the image
+    border (a region the frame cuts has the frame's outline, not the shadow's)."""
+    ys, xs = np.nonzero(mask)
+    H, W = mask.shape
+    return bool(
+        xs.size
+        and xs.min() >= margin
+        and ys.min() >= margin
+        and xs.max() < W - margin
+        and ys.max() < H - margin
+    )
+
+
 def _grown_target(warped: np.ndarray, masks2: list[np.ndarray], k: int) -> tuple[np.ndarray, float]:
     """The view-2 region matched by an alignment: candidate ``k`` and every other view-2 piece
     mostly inside the aligned region ``warped (H, W)`` (a glass that view 2 segmented in
@@ -593,22 +608,9 @@ def match_candidate(
             m2 = warped & (inp < level) & (imask > 0)
             overlap = float(m2.sum()) / max(int(warped.sum()), 1)
             mg = max(int(p.template_margin), 1)
-
-            def framed(m: np.ndarray) -> bool:
-                # the region keeps mg px from the image border (a region the frame cuts has the
-                # frame's outline, not the shadow's)
-                ys_, xs_ = np.nonzero(m)
-                return bool(
-                    xs_.size
-                    and xs_.min() >= mg
-                    and ys_.min() >= mg
-                    and xs_.max() < m.shape[1] - mg
-                    and ys_.max() < m.shape[0] - mg
-                )
-
             if (
-                framed(m1 > 0)
-                and framed(warped)
+                _framed(m1 > 0, mg)
+                and _framed(warped, mg)
                 and _inside_fraction(m1, Hfull, shape2) >= p.min_inside
                 and 0.33 < ratio < 3.0
                 and m2.sum() >= p.min_warped_area
