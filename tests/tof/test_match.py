@@ -137,3 +137,95 @@ def test_template_peak_finds_a_known_translation():
     shift, ncc = template_peak(img1, img2, mask, 20.0, 1)
     assert shift.tolist() == [7.0, -4.0] and ncc > 0.99
     assert template_peak(img1, img2, np.zeros_like(mask), 20.0, 1) is None
+
+
+def test_a_shadow_that_ecc_misses_is_aligned_from_its_outline():
+    """A dark-table glass (family ``dark``, seed 103, whose intensity alignment from the
+    translation, moment and template starts diverges): aligning its outline to view 2's regions
+    gives the start from which the intensity alignment reaches the glass's view-2 shadow; with
+    the outline alignment off it has no match."""
+    import dataclasses
+    import math
+
+    from torchrecon.sim.tof import family_scene
+    from torchrecon.tof.checks import CHECK_NAMES, CheckThresholds
+    from torchrecon.tof.pipeline import ToFConfig, detect
+
+    scene, views = family_scene("dark", 103)
+    T1, T2 = robot_views(**views)
+    f1, f2, P, g1, g2 = scene.render_pair(T1, T2, seed=70103)
+    glass = next(i for i, o in enumerate(scene.objects) if o.name == "glass")
+    cfg = ToFConfig(checks=CheckThresholds(**{n: -math.inf for n in CHECK_NAMES}))
+    off = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, min_mask_ecc=1.0))
+
+    def the_glass(res):
+        own = g1.object_id == glass
+        return max(res.detections, key=lambda d: int((d.region & own).sum()))
+
+    d_off = the_glass(detect(f1, f2, P, off))
+    assert d_off.match.status == "no_match"
+    res = detect(f1, f2, P, cfg)
+    d = the_glass(res)
+    assert d.match.status == "matched" and "outline" in d.match.reason
+    assert d.match.ecc >= cfg.match.min_ecc
+    # the matched view-2 region is the glass's own shadow
+    own2 = g2.object_id == glass
+    assert int((d.match.mask2 & own2).sum()) >= 0.8 * int(d.match.mask2.sum())
+
+
+def test_an_alignment_whose_image_is_smaller_than_a_candidate_is_a_mismatch():
+    """The patch's view-2 image (about its view-1 area) is accepted; asking for an image larger
+    than it makes the same alignment a mismatch."""
+    import dataclasses
+
+    f1, f2, P, _ = _patch_pair()
+    s1, s2 = segment(f1), segment(f2)
+    c = s1.candidates[0]
+    assert match_candidate(f1, f2, c, s2, P, s1.enhanced, ALIGN).status == "matched"
+    big = dataclasses.replace(ALIGN, min_warped_area=int(1.6 * c.area), min_mask_ecc=1.0)
+    m = match_candidate(f1, f2, c, s2, P, s1.enhanced, big)
+    assert m.status == "no_match"
+
+
+def test_a_shadow_view_2_did_not_segment_is_matched_to_its_image():
+    """A plastic mug at a table's edge (family ``edge``, seed 100) has no view-2 candidate:
+    aligned to view 2's image from the template's best place, its view-2 region (the aligned
+    pixels closer to its shadow level than to the table's) is the mug's own shadow; with that
+    alignment off it has no match."""
+    import dataclasses
+    import math
+
+    from torchrecon.sim.tof import family_scene
+    from torchrecon.tof.checks import CHECK_NAMES, CheckThresholds
+    from torchrecon.tof.pipeline import ToFConfig, detect
+
+    scene, views = family_scene("edge", 100)
+    T1, T2 = robot_views(**views)
+    f1, f2, P, g1, g2 = scene.render_pair(T1, T2, seed=70100)
+    mug = next(i for i, o in enumerate(scene.objects) if o.name == "plastic_mug")
+    cfg = ToFConfig(checks=CheckThresholds(**{n: -math.inf for n in CHECK_NAMES}))
+    off = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, unsegmented_match=False))
+
+    def the_mug(res):
+        own = g1.object_id == mug
+        return max(res.detections, key=lambda d: int((d.region & own).sum()))
+
+    assert the_mug(detect(f1, f2, P, off)).match.status == "no_match"
+    d = the_mug(detect(f1, f2, P, cfg))
+    assert d.match.status == "matched" and "view 2's image" in d.match.reason
+    assert d.match.target is None and d.match.ecc >= cfg.match.min_ecc
+    own2 = g2.object_id == mug
+    assert int((d.match.mask2 & own2).sum()) >= 0.8 * int(d.match.mask2.sum())
+
+
+def test_a_region_the_frame_cuts_is_not_framed():
+    import numpy as np
+
+    from torchrecon.tof.match import _framed
+
+    m = np.zeros((144, 176), bool)
+    m[40:60, 50:80] = True
+    assert _framed(m, 3)
+    m[0:5, 50:60] = True  # reaches the top border
+    assert not _framed(m, 3)
+    assert not _framed(np.zeros((144, 176), bool), 3)

@@ -10,6 +10,12 @@ direct perspective alignment of the candidate's intensity template (OpenCV's ECC
 amplitude images, with the dilated candidate mask as template mask). The alignment with the best
 correlation whose warped region overlaps its view-2 candidate wins, giving the homography ``H``.
 
+When no intensity alignment is accepted, the region's outline is aligned to view 2's candidate
+regions (ECC on the binary masks: the outline is the glass's silhouette, which the background
+behind the glass does not change), and that alignment is one more start of the intensity
+alignment, accepted by the same criteria (``min_mask_ecc``). An alignment that shrinks the
+region's view-2 image below ``min_warped_area`` pixels is a mismatch.
+
 The pixel correspondences ``C`` (Eq. 1) pair every view-1 region pixel ``p_j`` with valid 3D with
 the view-2 region pixel nearest to ``H p_j`` (within ``max_corr_dist`` pixels).
 
@@ -63,6 +69,30 @@ class MatchParams(Settings):
         "the table): verdict opaque before any alignment; 0 turns the test off",
         min=0,
     )
+    min_warped_area: int = setting(
+        40,
+        "px: an alignment that shrinks the region's view-2 image below this (the "
+        "segmentation's smallest candidate, min_area) is a mismatch",
+        min=0,
+    )
+    unsegmented_match: bool = setting(
+        True,
+        "when no view-2 candidate aligns, align the template to view 2's image from its best "
+        "place (template_search) and take as the view-2 region the aligned region's pixels "
+        "closer to the candidate's shadow level than to the table's (a shadow view 2 did not "
+        "segment)",
+    )
+    min_mask_ecc: float = setting(
+        0.8,
+        "when no intensity alignment is accepted, the candidate's region is aligned to view "
+        "2's candidate regions (ECC on the blurred masks, translation then affine: a shadow's "
+        "outline is the glass's silhouette, which the background behind the glass does not "
+        "change); an outline alignment reaching this correlation is one more start of the "
+        "intensity alignment, accepted by min_ecc and min_overlap as the others; 1 turns this "
+        "off",
+        min=-1,
+        max=1,
+    )
 
 
 @dataclass
@@ -72,7 +102,8 @@ class Match:
     Attributes:
         status: ``"matched"``, ``"no_match"``, ``"left_view"`` or ``"in_place"`` (view 2 shows
             the candidate where its points say: an opaque surface, see ``in_place_shift``).
-        target: index of the matched view-2 candidate (None unless matched).
+        target: index of the matched view-2 candidate (None unless matched, and when the
+            match was made to view 2's image without a candidate, ``unsegmented_match``).
         H: ``(3, 3)`` float64 homography view-1 pixels -> view-2 pixels (the prediction when not
             matched).
         ecc: correlation coefficient of the alignment (NaN when not run).
@@ -349,16 +380,15 @@ def template_peak(
     return np.array([ix - r, iy - r], dtype=np.float64), float(res[iy, ix])
 
 
-def _align(tmpl, inp, tmask, imask, shift, crit, blur, W_moments=None, extra=()):
+def _align(tmpl, inp, tmask, imask, shift, crit, blur, W_moments=None, extra=(), affine_only=False):
     """ECC from several starts -- a translation by ``shift``, the moment affine if given, and
     the translations ``extra`` -- each refined translation -> affine -> homography (a step that
-    fails keeps the previous one). Returns the warp ``(3, 3)`` with the best correlation and
+    fails keeps the previous one; ``affine_only``: no homography step; ``shift`` None: no
+    translation start). Returns the warp ``(3, 3)`` with the best correlation and
     that correlation, or (None, nan)."""
     best, best_ecc = None, -np.inf
-    starts = [
-        (np.array([[1, 0, shift[0]], [0, 1, shift[1]]], dtype=np.float64), cv2.MOTION_TRANSLATION)
-    ]
-    for sh in extra:
+    starts = []
+    for sh in ([] if shift is None else [shift]) + list(extra):
         starts.append(
             (np.array([[1, 0, sh[0]], [0, 1, sh[1]]], dtype=np.float64), cv2.MOTION_TRANSLATION)
         )
@@ -366,7 +396,8 @@ def _align(tmpl, inp, tmask, imask, shift, crit, blur, W_moments=None, extra=())
         starts.append((W_moments, cv2.MOTION_AFFINE))
     for W0, first in starts:
         W, result, score = W0, None, float("nan")
-        for motion in (cv2.MOTION_TRANSLATION, cv2.MOTION_AFFINE, cv2.MOTION_HOMOGRAPHY):
+        motions = (cv2.MOTION_TRANSLATION, cv2.MOTION_AFFINE, cv2.MOTION_HOMOGRAPHY)
+        for motion in motions[:2] if affine_only else motions:
             if motion < first:
                 continue
             H, ecc = _ecc(tmpl, inp, tmask, imask, W, motion, crit, blur)
@@ -376,6 +407,47 @@ def _align(tmpl, inp, tmask, imask, shift, crit, blur, W_moments=None, extra=())
         if result is not None and score > best_ecc:
             best, best_ecc = result, score
     return (best, best_ecc) if best is not None else (None, float("nan"))
+
+
+def _mask_images(
+    m1w: np.ndarray, masks2: list[np.ndarray], margin: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The images of the mask alignment: the pre-warped view-1 region ``(H, W)`` float32, the
+    union of the view-2 candidates ``(H, W)`` float32 and the template mask (the region dilated
+    by ``margin`` px, so that its outline lies inside)."""
+    a = m1w.astype(np.float32)
+    b = np.zeros_like(a)
+    for mk in masks2:
+        b[mk] = 1.0
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin + 1, 2 * margin + 1))
+    tm = cv2.dilate(m1w.astype(np.uint8), k)
+    return a, b, tm
+
+
+def _framed(mask: np.ndarray, margin: int) -> bool:
+    """Whether the region ``mask (H, W)`` is non-empty and keeps ``margin`` px from the image
+    border (a region the frame cuts has the frame's outline, not the shadow's)."""
+    ys, xs = np.nonzero(mask)
+    H, W = mask.shape
+    return bool(
+        xs.size
+        and xs.min() >= margin
+        and ys.min() >= margin
+        and xs.max() < W - margin
+        and ys.max() < H - margin
+    )
+
+
+def _grown_target(warped: np.ndarray, masks2: list[np.ndarray], k: int) -> tuple[np.ndarray, float]:
+    """The view-2 region matched by an alignment: candidate ``k`` and every other view-2 piece
+    mostly inside the aligned region ``warped (H, W)`` (a glass that view 2 segmented in
+    several pieces, or joined to a piece of its background), and the fraction of ``warped``
+    inside it."""
+    m2 = masks2[k].copy()
+    for j, mj in enumerate(masks2):
+        if j != k and (warped & mj).sum() >= 0.5 * mj.sum():
+            m2 |= mj
+    return m2, float((warped & m2).sum()) / max(int(warped.sum()), 1)
 
 
 def match_candidate(
@@ -450,7 +522,7 @@ def match_candidate(
     masks2 = [c.mask.detach().cpu().numpy() for c in seg2.candidates]
     best = None
     peak = None
-    if p.template_search and seg2.candidates:
+    if p.template_search and (seg2.candidates or p.unsegmented_match):
         peak = template_peak(tmpl_w, inp, tmask_w, p.search_radius, p.ecc_blur)
     m1w = cv2.warpPerspective(m1, Hn, (W2, H2), flags=cv2.INTER_NEAREST) > 0
     if peak is not None:
@@ -480,19 +552,72 @@ def match_candidate(
             continue
         warped = _warp_mask(m1, Hfull, shape2)
         ratio = float(warped.sum()) / max(area1, 1.0)
-        if not (0.33 < ratio < 3.0):
+        if not (0.33 < ratio < 3.0) or warped.sum() < p.min_warped_area:
             continue
-        # the target and every other view-2 piece mostly inside the aligned region: a glass
-        # that view 2 segmented in several pieces (or joined to a piece of its background)
-        m2 = masks2[k].copy()
-        for j, mj in enumerate(masks2):
-            if j != k and (warped & mj).sum() >= 0.5 * mj.sum():
-                m2 |= mj
-        overlap = float((warped & m2).sum()) / max(int(warped.sum()), 1)
+        m2, overlap = _grown_target(warped, masks2, k)
         if overlap < p.min_overlap or ecc < p.min_ecc:
             continue
         if best is None or best[0] != "matched" or ecc > best[3]:
             best = ("matched", k, Hfull, ecc, m2)
+    if (best is None or best[0] != "matched") and p.min_mask_ecc < 1 and masks2 and m1w.any():
+        # no intensity alignment accepted: align the region's outline to view 2's dark regions
+        # (the inside of a faint shadow changes with what lies behind the glass in each view)
+        ma, mb, mt = _mask_images(m1w, masks2, 2 * p.template_margin)
+        ones = np.ones_like(mt)
+        for k, c2 in enumerate(seg2.candidates):
+            shift = np.array(c2.centroid) - c_pred
+            if np.hypot(*shift) > p.search_radius:
+                continue
+            m2k = masks2[k]
+            W_mom = moment_affine(m1w, m2k) if m1w.sum() >= 3 and m2k.sum() >= 3 else None
+            Hw, ecc = _align(ma, mb, mt, ones, shift, crit, p.ecc_blur, W_mom, (), affine_only=True)
+            if Hw is None or ecc < p.min_mask_ecc:
+                continue
+            # the outline's alignment is a start for the intensity alignment, accepted by the
+            # same criteria as the others (min_ecc, min_overlap)
+            Hi, ecc_i = _align(
+                tmpl_w, inp, tmask_w, imask, None, crit, p.ecc_blur, (Hw / Hw[2, 2])[:2]
+            )
+            if Hi is None or ecc_i < p.min_ecc:
+                continue
+            Hfull = Hi @ Hn
+            Hfull = Hfull / Hfull[2, 2]
+            if _inside_fraction(m1, Hfull, shape2) < p.min_inside:
+                continue
+            warped = _warp_mask(m1, Hfull, shape2)
+            ratio = float(warped.sum()) / max(area1, 1.0)
+            if not (0.33 < ratio < 3.0) or warped.sum() < p.min_warped_area:
+                continue
+            m2, overlap = _grown_target(warped, masks2, k)
+            if overlap < p.min_overlap:
+                continue
+            if best is None or best[0] != "matched" or ecc_i > best[3]:
+                why = f"aligned from its outline's alignment (mask ECC {ecc:.2f})"
+                best = ("matched", k, Hfull, ecc_i, m2, why)
+    if (best is None or best[0] != "matched") and p.unsegmented_match and peak is not None:
+        # view 2 has no candidate that aligns: align to view 2's image itself from the template's
+        # best place; the view-2 region is then the aligned region's pixels closer to the
+        # shadow's level (the candidate's mean enhanced ratio) than to the table's (1)
+        Hi, ecc_i = _align(tmpl_w, inp, tmask_w, imask, peak[0], crit, p.ecc_blur)
+        if Hi is not None and ecc_i >= p.min_ecc:
+            Hfull = Hi @ Hn
+            Hfull = Hfull / Hfull[2, 2]
+            warped = _warp_mask(m1, Hfull, shape2)
+            ratio = float(warped.sum()) / max(area1, 1.0)
+            level = 0.5 * (1.0 + float(cand.mean_ratio))
+            m2 = warped & (inp < level) & (imask > 0)
+            overlap = float(m2.sum()) / max(int(warped.sum()), 1)
+            mg = max(int(p.template_margin), 1)
+            if (
+                _framed(m1 > 0, mg)
+                and _framed(warped, mg)
+                and _inside_fraction(m1, Hfull, shape2) >= p.min_inside
+                and 0.33 < ratio < 3.0
+                and m2.sum() >= p.min_warped_area
+                and overlap >= p.min_overlap
+            ):
+                why = f"aligned to view 2's image, no view-2 candidate (ECC {ecc_i:.2f})"
+                best = ("matched", None, Hfull, ecc_i, m2, why)
     if best is None:
         m = Match.unmatched("no_match", H_plane, "no view-2 candidate aligned", device=dev)
         m.in_place = in_place
@@ -503,7 +628,7 @@ def match_candidate(
         m = Match.unmatched(status, Ht, "matched region outside view 2", ecc, device=dev)
         m.in_place = in_place
         return m
-    mask2 = torch.from_numpy(best[4]).to(seg2.candidates[k].mask.device)
+    mask2 = torch.from_numpy(best[4]).to(dev)
     uv1, uv2, i1, i2 = correspondences(Ht, cand.mask, mask2, valid1, frame2.valid, p.max_corr_dist)
     if uv1.shape[0] < p.min_correspondences:
         return Match(
@@ -518,7 +643,8 @@ def match_candidate(
             f"only {uv1.shape[0]} correspondences",
             in_place=in_place,
         )
-    return Match("matched", k, Ht, ecc, uv1, uv2, i1, i2, mask2=mask2, in_place=in_place)
+    why = best[5] if len(best) > 5 else ""
+    return Match("matched", k, Ht, ecc, uv1, uv2, i1, i2, why, mask2=mask2, in_place=in_place)
 
 
 __all__ = [
