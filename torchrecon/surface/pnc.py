@@ -277,6 +277,10 @@ class PNCConfig(Settings):
       object (docs/surface.md); exact synthetic correspondences are better left as they are.
     - ``ior_range``: the indices the search may visit; an estimate that ends on a bound is
       refused (:class:`CalibrationError`: the range excludes the solution).
+    - ``pack``: solve the independent profile points of a search round (the two offsets, the
+      two indices of :func:`global_search` and :func:`refine_ior`) as one packed problem
+      (:mod:`torchrecon.surface.packed`; the same results to float rounding, less overhead),
+      and let :func:`reconstruct_pairs` pack its pairs; False: one after the other.
     - ``crop``: solve on each view's bounding box of the silhouette (plus a margin, aligned to
       the strides) instead of the whole image: the same problem (the smoothness is normalised
       by the whole grid, outside the silhouette nothing is measured) on fewer pixels.
@@ -322,6 +326,7 @@ class PNCConfig(Settings):
     stop_patience: int = 10
     crop: bool = False
     ior_range: tuple[float, float] = (1.05, 3.0)
+    pack: bool = True
 
     def validate(self) -> None:
         """Refuse inconsistent settings in one line (:class:`ShapeError` naming the field).
@@ -997,6 +1002,13 @@ def _refine_rounds(cfg: PNCConfig) -> int:
     return int(cfg.secant_rounds if cfg.refine_method == "secant" else cfg.refine_rounds)
 
 
+def _drop_pair(progress: Callable[[dict], None] | None) -> Callable[[dict], None] | None:
+    """``progress`` fed the records of a one-pair packed search (without their ``"pair"``)."""
+    if progress is None:
+        return None
+    return lambda r: progress({k: v for k, v in r.items() if k != "pair"})
+
+
 def global_search(
     D: torch.Tensor,
     ior: float,
@@ -1011,6 +1023,14 @@ def global_search(
     profile energies (every profile point re-fits the per-pixel modes with a short Adam run,
     warm-started). Gradient descent alone crawls along this valley; the profile steps across.
     Returns the best depths ``(2, H, W)`` and IOR."""
+    if cfg.pack and cfg.search_optimizer == "adam" and float(cfg.stop_tol) == 0.0:
+        from torchrecon.surface import packed
+
+        Ds, iors = packed.global_search_packed(
+            [D], [ior], packed._Bank([lv], [radius]), cfg, False,
+            None if history is None else [history], _drop_pair(progress),
+        )  # fmt: skip
+        return Ds[0], iors[0]
     step_d, step_n = cfg.search_offset * radius, cfg.search_ior
     opt, n_in = cfg.search_optimizer, cfg.search_inner
     E_best, D_best = _inner_solve(D, ior, radius, lv, cfg, n_in, opt)
@@ -1062,6 +1082,14 @@ def refine_ior(
     runs ``cfg.refine_inner`` Adam iterations at ``cfg.refine_lr_scale`` times the step, the
     centre included, and ``cfg.refine_rounds`` parabola steps (``cfg.refine_ior`` wide, halving)
     pick the index. Returns the best depths and IOR."""
+    if cfg.pack and cfg.refine_optimizer == "adam" and float(cfg.stop_tol) == 0.0:
+        from torchrecon.surface import packed
+
+        Ds, iors = packed.refine_ior_packed(
+            [D], [ior], packed._Bank([lv], [radius]), cfg, False,
+            None if history is None else [history], _drop_pair(progress), level,
+        )  # fmt: skip
+        return Ds[0], iors[0]
     c = replace(cfg, lr=cfg.lr * cfg.refine_lr_scale)
     opt, n_in = cfg.refine_optimizer, cfg.refine_inner
     E_best, D_best = _inner_solve(D, ior, radius, lv, c, n_in, opt)
@@ -1431,14 +1459,20 @@ def reconstruct_pairs(
     config: PNCConfig | None = None,
     progress: Callable[[dict], None] | None = None,
     init_depths: Sequence[torch.Tensor | None] | None = None,
+    shared_ior: bool = False,
+    pack: bool | None = None,
 ) -> list[SurfaceResult]:
     """Reconstruct any number of front/back view pairs (of one object or of several, each pair
     with its own image size) with one set of settings: the batch form of :func:`reconstruct`,
     which is its one-pair case.
 
-    Every pair is its own problem (its own depth maps, IOR, profile searches and L-BFGS line
-    searches), so each result is the one :func:`reconstruct` gives for that pair alone; the
-    pairs are solved one after the other.
+    Every pair is its own problem (its own depth maps, profile searches and, unless
+    ``shared_ior``, its own IOR). With ``pack`` (default: ``config.pack`` where the settings
+    allow it, :func:`torchrecon.surface.packed.can_pack`, and the pairs share one image size)
+    the pairs run the schedule in lock step, every solve of every pair packed into one problem
+    (:func:`torchrecon.surface.packed.reconstruct_packed`): each result is still the one
+    :func:`reconstruct` gives for that pair alone, to float rounding (tested), in less time per
+    pair. Otherwise the pairs are solved one after the other.
 
     Args:
         pairs: ``P`` pairs ``[front, back]`` (:class:`RayCorrespondences`, the two views of a
@@ -1447,16 +1481,34 @@ def reconstruct_pairs(
         progress: called after every iteration with the record of :func:`reconstruct` plus
             ``"pair"`` (the pair's index).
         init_depths: optional per pair ``(2, H_p, W_p)`` starting depths (or None).
+        shared_ior: one refractive index for all pairs (the index steps of the searches
+            minimise the pairs' summed energy; needs the packed schedule), else one per pair.
+        pack: pack the pairs (None: where possible, see above); True where the settings or
+            the sizes do not allow it is refused.
 
     Returns:
         ``P`` :class:`~torchrecon.surface.result.SurfaceResult` s, in the order of ``pairs``.
     """
+    from torchrecon.surface import packed
+
     cfg = config or PNCConfig()
     cfg.check()
     if init_depths is not None and len(init_depths) != len(pairs):
         raise ShapeError(
             f"init_depths: expected one entry per pair ({len(pairs)}), found {len(init_depths)}"
         )
+    sizes = {tuple(v.shape) for views in pairs for v in views}
+    possible = packed.can_pack(cfg) and len(sizes) <= 1
+    if pack is None:
+        pack = bool(cfg.pack) and possible and (len(pairs) > 1 or shared_ior)
+    if (pack or shared_ior) and not possible:
+        why = "one image size" if len(sizes) > 1 else "the packed schedule's settings"
+        raise ShapeError(
+            f"pairs: expected {why} to pack the pairs (shared_ior and pack need it), found "
+            f"{len(sizes)} image sizes and pack-able settings {packed.can_pack(cfg)}"
+        )
+    if pack:
+        return packed.reconstruct_packed(pairs, cfg, progress, init_depths, shared_ior)
     out = []
     for p, views in enumerate(pairs):
         cb = None if progress is None else (lambda r, p=p: progress({**r, "pair": p}))

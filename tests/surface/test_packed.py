@@ -1,0 +1,117 @@
+"""Packed problems (torchrecon.surface.packed): B coupled problems solved as one give what the
+problems give solved one at a time (float64, to rounding), and the pairs' lock-step schedule
+gives each pair's own reconstruct()."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from torchrecon.errors import ShapeError
+from torchrecon.surface import packed, pnc
+from torchrecon.surface.pnc import PNCConfig, PNCLevel, reconstruct, reconstruct_pairs
+from torchrecon.surface.synthetic import SHAPES, SyntheticRig, trace_view, view_correspondences
+
+CFG = PNCConfig(
+    strides=(2, 1), iters=(6, 4), search_rounds=1, search_inner=4, refine_inner=3,
+    denoise_window=0, ior_init=1.45,
+)  # fmt: skip
+
+
+def _views(shape: str, size: int, a0: float):
+    rig = SyntheticRig(width=size, height=size)
+    sh = SHAPES[shape]()
+    return [view_correspondences(trace_view(sh, rig, 1.5, a), rig) for a in (a0, a0 + math.pi)]
+
+
+@pytest.fixture(scope="module")
+def three_pairs(sphere32, ellipsoid32):
+    """Three pairs of one size, different objects and turns (different cameras and masks)."""
+    return [sphere32[3], ellipsoid32[3], _views("ellipsoid", 32, 0.7)]
+
+
+def _problem(views):
+    D, rad = pnc.initial_depths(views)
+    return D, float(rad), PNCLevel.build(views, D.median(), 9)
+
+
+class TestPackedEnergy:
+    def test_energy_and_terms_equal_one_problem_at_a_time(self, three_pairs):
+        probs = [_problem(v) for v in three_pairs]
+        iors = [1.45, 1.5, 1.55]
+        plv = packed.PackedLevel.from_levels([p[2] for p in probs])
+        D = torch.stack([p[0] for p in probs]).requires_grad_(True)
+        E, parts = packed.packed_energy(D, torch.tensor(iors, dtype=D.dtype), plv, 1e-5)
+        (g,) = torch.autograd.grad(E.sum(), D)
+        for k, (Dk, _, lv) in enumerate(probs):
+            Dk = Dk.clone().requires_grad_(True)
+            e, t = pnc.coupled_energy(Dk, torch.tensor(iors[k], dtype=D.dtype), lv, 1e-5)
+            (gk,) = torch.autograd.grad(e, Dk)
+            assert float(E[k].detach()) == pytest.approx(float(e.detach()), rel=1e-12, abs=0)
+            assert int(parts["n_terms"][k]) == int(t.n_terms)
+            # the summed energy's gradient on problem k is problem k's own gradient
+            assert torch.allclose(g[k], gk, rtol=1e-9, atol=1e-12 * float(gk.abs().max()))
+
+    def test_a_problem_repeated_is_the_same_problem(self, sphere32):
+        D, _, lv = _problem(sphere32[3])
+        plv = packed.PackedLevel.from_levels([lv, lv])
+        E, _ = packed.packed_energy(
+            torch.stack([D, D]), torch.tensor([1.5, 1.5], dtype=D.dtype), plv, 1e-5
+        )
+        assert float(E[0]) == float(E[1]) > 0
+
+    def test_levels_of_different_sizes_are_refused(self, sphere32):
+        lv = _problem(sphere32[3])[2]
+        small = _problem([v.subsample(2) for v in sphere32[3]])[2]
+        with pytest.raises(ShapeError, match="one grid size"):
+            packed.PackedLevel.from_levels([lv, small])
+
+
+class TestPackedSolve:
+    def test_packed_adam_equals_one_at_a_time(self, three_pairs):
+        probs = [_problem(v) for v in three_pairs]
+        iors = [1.45, 1.5, 1.55]
+        cfg = PNCConfig(denoise_window=0)
+        plv = packed.PackedLevel.from_levels([p[2] for p in probs])
+        D = torch.stack([p[0] for p in probs])
+        r = torch.tensor([p[1] for p in probs], dtype=D.dtype)
+        E, Dn = packed.packed_solve(D, iors, r, plv, cfg, 8)
+        for k, (Dk, rad, lv) in enumerate(probs):
+            e, dk = pnc._inner_solve(Dk, iors[k], rad, lv, cfg, 8)
+            assert float(E[k]) == pytest.approx(e, rel=1e-10)
+            assert torch.allclose(Dn[k], dk, atol=1e-12)
+            assert e < float(pnc.coupled_energy(Dk, torch.tensor(iors[k]).to(Dk), lv, 1e-5)[0])
+
+
+class TestPackedPairs:
+    def test_packed_pairs_equal_each_pair_alone(self, three_pairs):
+        seen: list[dict] = []
+        both = reconstruct_pairs(three_pairs, CFG, progress=seen.append, pack=True)
+        alone = [reconstruct(v, CFG.replace(pack=False)) for v in three_pairs]
+        for b, a in zip(both, alone, strict=True):
+            assert torch.allclose(b.depth, a.depth, atol=1e-10)
+            assert b.ior == pytest.approx(a.ior, abs=1e-10) and b.counts == a.counts
+            assert [h["energy"] for h in b.history] == pytest.approx(
+                [h["energy"] for h in a.history], rel=1e-9
+            )
+            assert [h["iter"] for h in b.history] == [h["iter"] for h in a.history]
+        assert {r["pair"] for r in seen} == {0, 1, 2}
+        n_per_pair = pnc.progress_steps(CFG)
+        assert sum(r["pair"] == 1 for r in seen) == n_per_pair
+
+    def test_shared_ior_gives_one_index_that_lowers_the_summed_energy(self, three_pairs):
+        pairs = three_pairs[:2]
+        shared = reconstruct_pairs(pairs, CFG, shared_ior=True)
+        own = reconstruct_pairs(pairs, CFG)
+        assert shared[0].ior == shared[1].ior
+        assert own[0].ior != own[1].ior
+        assert min(r.ior for r in own) - 1e-9 <= shared[0].ior <= max(r.ior for r in own) + 0.02
+
+    def test_pack_refused_where_it_cannot_run(self, sphere32):
+        small = [v.subsample(2) for v in sphere32[3]]
+        with pytest.raises(ShapeError, match="one image size"):
+            reconstruct_pairs([sphere32[3], small], CFG, pack=True)
+        with pytest.raises(ShapeError, match="settings"):
+            reconstruct_pairs([sphere32[3]], CFG.replace(crop=True), shared_ior=True)

@@ -1,0 +1,759 @@
+"""Packed PNC problems: ``B`` independent coupled problems on one grid size solved as one.
+
+The coupled energy of :mod:`torchrecon.surface.pnc` is evaluated for ``B`` problems at once
+(:func:`packed_energy`): depths ``(B, 2, H, W)``, one IOR per problem ``(B,)``, per-problem
+cameras, correspondences, masks and frozen term masks, one energy per problem ``(B,)``. There is
+no Python loop over the problems inside the energy: the PCA normals run on ``(2 B, H, W)`` grids,
+the ray casts on ``(B, N)`` rays with per-problem projection matrices, ``grid_sample`` on a batch
+of ``B`` maps. Because the problems do not interact, the gradient of the summed energy with
+respect to one problem's depths is that problem's own gradient, and Adam is element-wise, so one
+optimiser step on the packed parameters is one step of every problem: a packed solve gives what
+the problems give solved one after the other (to float rounding; tested).
+
+Two users: the profile searches (:func:`packed_solve` runs the candidates of a round, e.g. the
+offsets ``+-h`` or the indices ``n +- h``, as one problem) and :func:`reconstruct_packed`, which
+runs the whole schedule of ``P`` view pairs in lock step (every inner solve of every pair's
+search packed together), with one IOR per pair or one shared by all pairs. The coarse levels are
+overhead-bound (per-op cost dominates on small tensors), which is what packing saves.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+
+import torch
+import torch.nn.functional as F
+
+from torchrecon.errors import ShapeError, TorchreconError
+from torchrecon.geometry.normals import pca_normals_grid
+from torchrecon.optim import Stage, StepRecord, minimize
+from torchrecon.shape_check import check_shape
+from torchrecon.surface import pnc
+from torchrecon.surface.pnc import PNCConfig, PNCLevel, pnc_term, smoothness, snell_normals_path
+
+
+# ============================================================================ packed level
+@dataclass
+class PackedLevel:
+    """``B`` problems' :class:`~torchrecon.surface.pnc.PNCLevel` s of one grid size, stacked.
+
+    Attributes:
+        rays: ``(B, 2, H, W, 3)`` pixel rays (camera z = 1); centers ``(B, 2, 3)``;
+            footprint ``(B, 2)``; proj ``(B, 2, 3, 4)`` projection matrices; zrow ``(B, 2, 4)``
+            the camera-z row of each view's world-to-camera transform.
+        sup: ``(B, 2, H, W)`` bool, the valid correspondences.
+        pix: per view ``(N_v,)`` the pixels valid in any problem; m: per view ``(B, N_v)`` valid
+            in the problem; o, d: per view ``(B, N_v, 3)`` incident rays.
+        t_cache: per view ``(B, N_v)`` warm starts of the ray casts or None.
+        fixed: ``(front, back)`` frozen term masks ``(B, N)`` or None; n_fixed ``(B,)``.
+    """
+
+    rays: torch.Tensor
+    centers: torch.Tensor
+    footprint: torch.Tensor
+    proj: torch.Tensor
+    zrow: torch.Tensor
+    sup: torch.Tensor
+    pix: list[torch.Tensor]
+    m: list[torch.Tensor]
+    o: list[torch.Tensor]
+    d: list[torch.Tensor]
+    pca_min_valid: int = 9
+    full_shape: tuple[int, int] | None = None
+    t_cache: list[torch.Tensor | None] | None = None
+    fixed: tuple[torch.Tensor, torch.Tensor] | None = None
+    n_fixed: torch.Tensor | None = None
+
+    @property
+    def batch(self) -> int:
+        return int(self.rays.shape[0])
+
+    @classmethod
+    def from_levels(cls, levels: Sequence[PNCLevel]) -> PackedLevel:
+        """Stack ``B`` levels (one grid size; a level may appear several times)."""
+        if not levels:
+            raise ShapeError("levels: expected at least one level, found none")
+        shapes = {tuple(lv.rays.shape) for lv in levels}
+        if len(shapes) != 1:
+            raise ShapeError(f"levels: expected one grid size to pack, found {sorted(shapes)}")
+        uniq: dict[int, PNCLevel] = {}
+        for lv in levels:
+            uniq.setdefault(id(lv), lv)
+        per = {}
+        for key, lv in uniq.items():
+            cams = [c.camera for c in lv.corr]
+            per[key] = (
+                torch.stack([c.projection_matrices()[0] for c in cams]).to(lv.rays),
+                torch.stack([c.T_cam_world[0, 2] for c in cams]).to(lv.rays),
+                torch.stack([c.valid for c in lv.corr]),
+            )
+        idx = [id(lv) for lv in levels]
+        sup = torch.stack([per[k][2] for k in idx])  # (B, 2, H, W)
+        pix, m, o, d = [], [], [], []
+        for v in (0, 1):
+            any_v = sup[:, v].reshape(len(idx), -1).any(0)
+            pv = torch.nonzero(any_v).squeeze(1)
+            pix.append(pv)
+            m.append(sup[:, v].reshape(len(idx), -1)[:, pv])
+            o.append(torch.stack([lv.corr[v].in_point.reshape(-1, 3)[pv] for lv in levels]))
+            d.append(torch.stack([lv.corr[v].in_dir.reshape(-1, 3)[pv] for lv in levels]))
+            # rays invalid in a problem (valid in another) get a harmless ray
+            d[-1] = torch.where(m[-1][..., None], d[-1], levels[0].rays[v].reshape(-1, 3)[pv])
+        return cls(
+            rays=torch.stack([lv.rays for lv in levels]),
+            centers=torch.stack([lv.centers for lv in levels]),
+            footprint=torch.stack([lv.footprint for lv in levels]),
+            proj=torch.stack([per[k][0] for k in idx]),
+            zrow=torch.stack([per[k][1] for k in idx]),
+            sup=sup, pix=pix, m=m, o=o, d=d,
+            pca_min_valid=levels[0].pca_min_valid, full_shape=levels[0].full_shape,
+        )  # fmt: skip
+
+    def reset_cache(self) -> None:
+        self.t_cache = None
+
+    def unfreeze(self) -> None:
+        self.fixed, self.n_fixed = None, None
+
+
+def _project_b(x: torch.Tensor, P: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pixels ``(B, N, 2)`` and depths ``(B, N)`` of points ``x (B, N, 3)`` by ``P (B, 3, 4)``."""
+    xh = x @ P[:, :, :3].transpose(1, 2) + P[:, None, :, 3]
+    z = xh[..., 2]
+    zs = torch.where(z.abs() > 1e-12, z, torch.full_like(z, 1e-12))
+    return xh[..., :2] / zs[..., None], z
+
+
+def _sample_b(grid: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """Bilinear samples of ``grid (B, H, W, C)`` at ``uv (B, N, 2)`` -> ``(B, N, C)`` (as
+    :func:`~torchrecon.surface.pnc.sample_grid`, per problem)."""
+    B, H, W, C = grid.shape
+    x = 2.0 * uv[..., 0] / max(W - 1, 1) - 1.0
+    y = 2.0 * uv[..., 1] / max(H - 1, 1) - 1.0
+    g = torch.stack([x, y], -1).reshape(B, -1, 1, 2).to(grid.dtype)
+    out = F.grid_sample(
+        grid.permute(0, 3, 1, 2), g, mode="bilinear", padding_mode="border", align_corners=True
+    )
+    return out[..., 0].transpose(1, 2)
+
+
+def intersect_packed(
+    o: torch.Tensor,
+    d: torch.Tensor,
+    depth: torch.Tensor,
+    P: torch.Tensor,
+    t_init: torch.Tensor,
+    iters: int = 10,
+    tol: float = 1e-7,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`~torchrecon.surface.pnc.intersect_depth_map` for ``B`` problems at once: rays
+    ``o, d (B, N, 3)``, depth maps ``(B, H, W)``, projection matrices ``P (B, 3, 4)``, starts
+    ``t_init (B, N)``. Returns ``t (B, N)`` (differentiable in ``depth``), ``uv (B, N, 2)``,
+    ``ok (B, N)``."""
+    check_shape(o, "B N 3", "o")
+    check_shape(depth, "B H W", "depth", dims={"B": o.shape[0]})
+    Dg = depth.detach()[..., None]
+    h = 1e-5
+    N = o.shape[1]
+
+    def g(t: torch.Tensor, grid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        rep = t.shape[1] // N
+        o_, d_ = (o, d) if rep == 1 else (o.repeat(1, rep, 1), d.repeat(1, rep, 1))
+        uv, z = _project_b(o_ + t[..., None] * d_, P)
+        return z - _sample_b(grid, uv)[..., 0], uv
+
+    with torch.no_grad():
+        t = t_init.detach().clone()
+        for k in range(iters + 1):
+            tt = torch.cat([t + 0.0, t + h], 1)
+            gg, uv2 = g(tt, Dg)
+            g0, g1 = gg[:, :N], gg[:, N:]
+            slope = (g1 - g0) / h
+            if k == iters:
+                uv = uv2[:, :N]
+                break
+            safe = torch.where(slope.abs() > 1e-3, slope, torch.where(slope < 0, -1e-3, 1e-3))
+            step = (g0 / safe).clamp(-0.05, 0.05)
+            t = (t - step).clamp_min(0.0)
+    H, W = depth.shape[-2:]
+    inside = (uv[..., 0] >= 0) & (uv[..., 0] <= W - 1) & (uv[..., 1] >= 0) & (uv[..., 1] <= H - 1)
+    ok = (g0.abs() < tol) & (slope.abs() > 0.05) & inside & torch.isfinite(g0)
+    slope_safe = torch.where(ok, slope, torch.ones_like(slope))
+    gd, _ = g(t, depth[..., None])
+    t_out = t - torch.where(ok, gd - gd.detach(), torch.zeros_like(gd)) / slope_safe
+    uv_out, _ = _project_b(o + t_out[..., None] * d, P)
+    return t_out, uv_out, ok
+
+
+def _normalize(x: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
+    return x / torch.sqrt((x * x).sum(-1, keepdim=True) + eps)
+
+
+def packed_terms(
+    depths: torch.Tensor,
+    ior: torch.Tensor,
+    plv: PackedLevel,
+    window: int = 3,
+    newton_iters: int = 10,
+    update_cache: bool = True,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per-pixel terms of ``B`` problems: ``e_front, e_back (B, N)`` (0 where masked) and
+    ``ok_front, ok_back (B, N)`` for depths ``(B, 2, H, W)`` and indices ``ior (B,)``; ``N`` the
+    entries of view 0 then view 1 (:attr:`PackedLevel.pix`)."""
+    B, _, H, W = depths.shape
+    check_shape(depths, "B 2 H W", "depths", dims={"B": plv.batch})
+    pts = plv.centers[:, :, None, None, :] + depths[..., None] * plv.rays  # (B, 2, H, W, 3)
+    P, P_ok = pca_normals_grid(
+        pts.reshape(2 * B, H, W, 3), plv.sup.reshape(2 * B, H, W), window=window,
+        viewpoint=plv.centers.reshape(2 * B, 3), min_valid=plv.pca_min_valid,
+    )  # fmt: skip
+    P, P_ok = P.reshape(B, 2, H, W, 3), P_ok.reshape(B, 2, H, W)
+    eta = ior.reshape(B, 1, 1)
+    if plv.t_cache is None:
+        plv.t_cache = [None, None]
+    ef, eb, okf, okb = [], [], [], []
+    for v in (0, 1):
+        w = 1 - v
+        pix, o, d = plv.pix[v], plv.o[v], plv.d[v]
+        t0 = plv.t_cache[v]
+        warm = t0 is not None
+        if not warm:
+            Dw = depths[:, w].detach().reshape(B, -1)
+            zw = torch.where(plv.sup[:, w].reshape(B, -1), Dw, torch.nan).nanmedian(1).values
+            zr = plv.zrow[:, w]  # (B, 4)
+            oz = (o * zr[:, None, :3]).sum(-1) + zr[:, None, 3]
+            dz = (d * zr[:, None, :3]).sum(-1)
+            t0 = (zw[:, None] - oz) / torch.where(dz.abs() > 1e-6, dz, torch.ones_like(dz))
+            t0 = t0.clamp_min(0)
+        t, uvw, ok = intersect_packed(
+            o, d, depths[:, w], plv.proj[:, w], t0,
+            iters=min(newton_iters, 4) if warm else newton_iters,
+        )  # fmt: skip
+        if update_cache:
+            plv.t_cache[v] = t.detach()
+        Bp = o + t[..., None] * d
+        Fp = pts[:, v].reshape(B, -1, 3)[:, pix]
+        S_f, S_b, seg_len = snell_normals_path(
+            Fp.reshape(-1, 3), Bp.reshape(-1, 3),
+            plv.centers[:, v, None, :].expand(B, pix.shape[0], 3).reshape(-1, 3),
+            d.reshape(-1, 3), eta.expand(B, pix.shape[0], 1).reshape(-1),
+        )  # fmt: skip
+        S_f, S_b, seg_len = S_f.reshape(B, -1, 3), S_b.reshape(B, -1, 3), seg_len.reshape(B, -1)
+        ok = ok & (seg_len > 1e-6) & plv.m[v]
+        grid = torch.cat(
+            [P[:, w], P_ok[:, w, ..., None].to(P.dtype), plv.sup[:, w, ..., None].to(P.dtype)], -1
+        )
+        samp = _sample_b(grid, uvw)
+        Pf = P[:, v].reshape(B, -1, 3)[:, pix]
+        Pb = _normalize(samp[..., :3])
+        ok_f = P_ok[:, v].reshape(B, -1)[:, pix] & ok
+        ok_b = ok & (samp[..., 3] > 0.999) & (samp[..., 4] > 0.999)
+        ef.append(pnc_term(Pf, S_f))
+        eb.append(pnc_term(Pb, S_b))
+        okf.append(ok_f)
+        okb.append(ok_b)
+    ok_f, ok_b = torch.cat(okf, 1), torch.cat(okb, 1)
+    if plv.fixed is not None:
+        ok_f, ok_b = ok_f & plv.fixed[0], ok_b & plv.fixed[1]
+    zero = torch.zeros_like(ok_f, dtype=depths.dtype)
+    e_f = torch.where(ok_f, torch.cat(ef, 1), zero)
+    e_b = torch.where(ok_b, torch.cat(eb, 1), zero)
+    return e_f, e_b, ok_f, ok_b
+
+
+def packed_energy(
+    depths: torch.Tensor,
+    ior: torch.Tensor,
+    plv: PackedLevel,
+    smooth_weight: float = 1e-3,
+    smooth_order: int = 2,
+    window: int = 3,
+    newton_iters: int = 10,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """The coupled energy of ``B`` problems, one per problem: ``E (B,)`` for depths
+    ``(B, 2, H, W)`` and indices ``ior (B,)`` (as :func:`~torchrecon.surface.pnc.coupled_energy`
+    for each problem), and ``{"E_pnc", "E_so", "n_terms", "ok_front", "ok_back"}`` per problem."""
+    e_f, e_b, ok_f, ok_b = packed_terms(depths, ior, plv, window, newton_iters)
+    n0 = plv.pix[0].shape[0]
+    e_sum = (e_f[:, :n0].sum(1) + e_f[:, n0:].sum(1)) + (e_b[:, :n0].sum(1) + e_b[:, n0:].sum(1))
+    n = ok_f.sum(1) + ok_b.sum(1)
+    den = plv.n_fixed.clamp_min(1) if plv.fixed is not None else n.clamp_min(1)
+    e_pnc = e_sum / den
+    B, _, H, W = depths.shape
+    e_so = (
+        smoothness(
+            depths.reshape(2 * B, H, W), plv.footprint.reshape(-1), smooth_order, plv.full_shape
+        )
+        .reshape(B, 2)
+        .sum(1)
+    )
+    E = e_pnc + smooth_weight * e_so
+    return E, {
+        "E_pnc": e_pnc.detach(), "E_so": e_so.detach(), "n_terms": n,
+        "ok_front": ok_f, "ok_back": ok_b,
+    }  # fmt: skip
+
+
+# ============================================================================ packed solves
+class _PackedProblem:
+    """``B`` problems' depth pyramids (as :class:`~torchrecon.surface.pnc._LevelProblem`) at
+    fixed indices."""
+
+    def __init__(
+        self, D0: torch.Tensor, radius: torch.Tensor, plv: PackedLevel, cfg: PNCConfig,
+        ior_raw: torch.Tensor,
+    ) -> None:  # fmt: skip
+        self.D0, self.plv, self.cfg = D0, plv, cfg
+        self.radius = radius.reshape(-1, 1, 1, 1)
+        B, _, H, W = D0.shape
+        self.size = (H, W)
+        self.xs: list[torch.Tensor] = []
+        s = 1
+        while True:
+            h, w = max(2, -(-(H - 1) // s) + 1), max(2, -(-(W - 1) // s) + 1)
+            self.xs.append(torch.zeros(B, 2, h, w, dtype=D0.dtype, device=D0.device))
+            self.xs[-1].requires_grad_(True)
+            if h <= cfg.pyramid_min or w <= cfg.pyramid_min or not cfg.pyramid:
+                break
+            s *= 2
+        self.ior_raw = ior_raw.detach().clone()
+        self.last: dict[str, torch.Tensor] = {}
+
+    def depths(self) -> torch.Tensor:
+        tot = self.xs[0]
+        for xl in self.xs[1:]:
+            tot = tot + F.interpolate(xl, size=self.size, mode="bilinear", align_corners=True)
+        return self.D0 + self.radius * tot
+
+    def ior(self) -> torch.Tensor:
+        return 1.0 + torch.exp(self.ior_raw)
+
+    def energy(self) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        c = self.cfg
+        return packed_energy(
+            self.depths(), self.ior(), self.plv, c.smooth_weight, c.smooth_order, c.window,
+            c.newton_iters,
+        )  # fmt: skip
+
+    def summed(self) -> tuple[torch.Tensor, dict]:
+        E, t = self.energy()
+        self.last = {"energy": E.detach(), **t}
+        return E.sum(), {}
+
+    def freeze_masks(self, _k: int = 0, _stage: Stage | None = None) -> None:
+        self.plv.unfreeze()
+        with torch.no_grad():
+            _, t = self.energy()
+        self.plv.fixed = (t["ok_front"].clone(), t["ok_back"].clone())
+        self.plv.n_fixed = t["ok_front"].sum(1) + t["ok_back"].sum(1)
+
+
+def packed_solve(
+    D: torch.Tensor,
+    iors: Sequence[float] | torch.Tensor,
+    radius: torch.Tensor,
+    plv: PackedLevel,
+    cfg: PNCConfig,
+    n: int,
+    on_step: Callable[[int, dict[str, torch.Tensor]], None] | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``n`` Adam steps (the level's step ``cfg.lr`` split over the pyramid, decayed by
+    ``cfg.lr_decay``, the term masks frozen at the start) of ``B`` problems from depths
+    ``D (B, 2, H, W)`` at fixed indices ``iors`` (``B`` floats, or their raw parameters
+    ``log(n - 1)`` as a ``(B,)`` tensor); ``radius (B,)``. The packed form of
+    :func:`~torchrecon.surface.pnc._inner_solve`. Returns the energies ``(B,)`` (no gradient)
+    and the depths ``(B, 2, H, W)``. ``on_step(k, parts)`` sees every step's per-problem parts
+    (``energy``, ``E_pnc``, ``E_so``, ``n_terms``: ``(B,)``)."""
+    if isinstance(iors, torch.Tensor):
+        raw = iors.to(D)
+    else:
+        raw = torch.stack([pnc._raw(float(x), D) for x in iors])
+    prob = _PackedProblem(D, radius.to(D), plv, cfg, raw)
+    plv.reset_cache()
+    if n > 0:
+        groups = [{"params": prob.xs, "lr": cfg.lr / math.sqrt(len(prob.xs))}]
+        cb = None
+        if on_step is not None:
+
+            def cb(r: StepRecord) -> None:
+                on_step(r.iteration, prob.last)
+
+        minimize(
+            prob.summed, groups, [Stage("adam", n, lr_decay=cfg.lr_decay)],
+            on_stage_start=prob.freeze_masks, callback=cb,
+            tol=cfg.stop_tol if cfg.stop_tol > 0 else None, patience=cfg.stop_patience,
+        )  # fmt: skip
+    plv.unfreeze()
+    with torch.no_grad():
+        E, _ = prob.energy()
+    return E, prob.depths().detach()
+
+
+def can_pack(cfg: PNCConfig) -> bool:
+    """Whether the schedule of ``cfg`` runs packed (Adam profile re-fits and levels, the
+    ``"profile"`` refinement, no gradient on the IOR, no L-BFGS, no crop)."""
+    return (
+        cfg.search_optimizer == "adam"
+        and cfg.refine_optimizer == "adam"
+        and cfg.refine_method == "profile"
+        and not (cfg.estimate_ior and cfg.lr_ior > 0)
+        and not any(int(x) > 0 for x in cfg.lbfgs_schedule)
+        and not cfg.crop
+        and float(cfg.stop_tol) == 0.0
+    )
+
+
+# ============================================================================ packed searches
+class _Bank:
+    """The pairs' levels at one stride and a packed solve of any list of jobs
+    ``(pair, depths (2, H, W), ior)``."""
+
+    def __init__(self, levels: Sequence[PNCLevel], radii: Sequence[float]) -> None:
+        self.levels, self.radii = list(levels), list(radii)
+
+    def solve(
+        self, jobs: Sequence[tuple[int, torch.Tensor, float]], cfg: PNCConfig, n: int
+    ) -> list[tuple[float, torch.Tensor]]:
+        if not jobs:
+            return []
+        plv = PackedLevel.from_levels([self.levels[k] for k, _, _ in jobs])
+        D = torch.stack([Dk for _, Dk, _ in jobs])
+        r = torch.tensor([self.radii[k] for k, _, _ in jobs], dtype=D.dtype, device=D.device)
+        E, Dn = packed_solve(D, [x for _, _, x in jobs], r, plv, cfg, n)
+        return [(float(e), Dn[i]) for i, e in enumerate(E.tolist())]
+
+
+def _ior_candidates(ior: float, h: float, lo: float, hi: float) -> list[float]:
+    """The three profile points of :func:`~torchrecon.surface.pnc._ior_step` (at a bound the
+    step goes the other way)."""
+    cn = [max(lo, ior - h), ior, min(hi, ior + h)]
+    if cn[0] == ior or cn[2] == ior:
+        cn = [ior - h, ior, ior] if cn[2] == ior else [ior, ior, ior + h]
+        cn = [min(max(c, lo), hi) for c in cn]
+        cn = sorted({*cn})
+        while len(cn) < 3:
+            cn.append(cn[-1])
+    return cn
+
+
+def _ior_step_packed(
+    state: list[list], h: float, bank: _Bank, cfg: PNCConfig, inner: int, shared: bool
+) -> None:
+    """One parabola step of every pair's IOR profile, in place on ``state`` (per pair
+    ``[E, D, ior]``); with ``shared`` one index for all pairs (the profile of the summed
+    energy; the pairs' indices are then equal)."""
+    lo, hi = (float(x) for x in cfg.ior_range)
+    P = len(state)
+    if shared:
+        ior = state[0][2]
+        cn = _ior_candidates(ior, h, lo, hi)
+        res = bank.solve(
+            [(k, state[k][1], x) for x in (cn[0], cn[2]) for k in range(P)], cfg, inner
+        )
+        r0, r2 = res[:P], res[P:]
+        E_c = sum(s[0] for s in state)
+        pool = [
+            ([s[0] for s in state], [s[1] for s in state], ior),
+            ([e for e, _ in r0], [d for _, d in r0], cn[0]),
+            ([e for e, _ in r2], [d for _, d in r2], cn[2]),
+        ]
+        if len({*cn}) == 3:
+            n_star = pnc._parabola_min(
+                cn, [sum(e for e, _ in r0), E_c, sum(e for e, _ in r2)],
+                max(lo, ior - 2 * h), min(hi, ior + 2 * h),
+            )  # fmt: skip
+            rv = bank.solve([(k, state[k][1], n_star) for k in range(P)], cfg, inner)
+            pool.insert(0, ([e for e, _ in rv], [d for _, d in rv], n_star))
+        es, ds, x = min(pool, key=lambda t: sum(t[0]))
+        for k in range(P):
+            state[k][:] = [es[k], ds[k], x]
+        return
+    cns = [_ior_candidates(s[2], h, lo, hi) for s in state]
+    res = bank.solve([(k, state[k][1], cns[k][j]) for k in range(P) for j in (0, 2)], cfg, inner)
+    need = [k for k in range(P) if len({*cns[k]}) == 3]
+    stars = {}
+    for k in need:
+        E_b, ior = state[k][0], state[k][2]
+        stars[k] = pnc._parabola_min(
+            cns[k], [res[2 * k][0], E_b, res[2 * k + 1][0]],
+            max(lo, ior - 2 * h), min(hi, ior + 2 * h),
+        )  # fmt: skip
+    rv = bank.solve([(k, state[k][1], stars[k]) for k in need], cfg, inner)
+    rvk = dict(zip(need, rv, strict=True))
+    for k in range(P):
+        E_b, D_b, ior = state[k]
+        cn = cns[k]
+        pool = [(E_b, D_b, ior), (*res[2 * k], cn[0]), (*res[2 * k + 1], cn[2])]
+        if k in rvk:
+            pool.insert(0, (*rvk[k], stars[k]))
+        state[k][:] = list(min(pool, key=lambda t: t[0]))
+
+
+def _report(progress, k: int, rec: dict) -> None:
+    if progress is not None:
+        progress({**rec, "pair": k})
+
+
+def global_search_packed(
+    Ds: Sequence[torch.Tensor],
+    iors: Sequence[float],
+    bank: _Bank,
+    cfg: PNCConfig,
+    shared_ior: bool = False,
+    histories: Sequence[list[dict]] | None = None,
+    progress: Callable[[dict], None] | None = None,
+) -> tuple[list[torch.Tensor], list[float]]:
+    """:func:`~torchrecon.surface.pnc.global_search` for ``P`` pairs at once (depths
+    ``(2, H, W)`` each, on ``bank``'s levels): every round's profile points of all pairs are
+    solved as one packed problem (the two offsets, then their vertices, the two indices, then
+    their vertices). With ``shared_ior`` the index steps use the pairs' summed energy."""
+    P = len(Ds)
+    opt, n_in = cfg.search_optimizer, cfg.search_inner
+    if opt != "adam":
+        raise ShapeError(f"search_optimizer: the packed search runs Adam, found {opt!r}")
+    step_n = cfg.search_ior
+    steps_d = [cfg.search_offset * r for r in bank.radii]
+    first = bank.solve([(k, Ds[k], iors[k]) for k in range(P)], cfg, n_in)
+    state = [[e, d, float(iors[k])] for k, (e, d) in enumerate(first)]
+    for r in range(cfg.search_rounds):
+        res = bank.solve(
+            [(k, state[k][1] + s * steps_d[k], state[k][2]) for k in range(P) for s in (-1, 1)],
+            cfg, n_in,
+        )  # fmt: skip
+        stars = [
+            pnc._parabola_min(
+                [-steps_d[k], 0.0, steps_d[k]], [res[2 * k][0], state[k][0], res[2 * k + 1][0]],
+                -2 * steps_d[k], 2 * steps_d[k],
+            )
+            for k in range(P)
+        ]  # fmt: skip
+        rv = bank.solve([(k, state[k][1] + stars[k], state[k][2]) for k in range(P)], cfg, n_in)
+        for k in range(P):
+            pool = [rv[k], (state[k][0], state[k][1]), res[2 * k], res[2 * k + 1]]
+            E_b, D_b = min(pool, key=lambda t: t[0])
+            state[k][0], state[k][1] = E_b, D_b
+        if not cfg.estimate_ior or cfg.search_ior <= 0:
+            steps_d = [0.5 * s for s in steps_d]
+            for k in range(P):
+                _report(progress, k, pnc._phase_record(
+                    "depth search", 0, r, cfg.search_rounds, state[k][0], state[k][2]))  # fmt: skip
+            continue
+        _ior_step_packed(state, step_n, bank, cfg, n_in, shared_ior)
+        for k in range(P):
+            if histories is not None:
+                histories[k].append(
+                    pnc._history_entry(-1, 0, "search", r, state[k][0], state[k][0], 0.0,
+                                       state[k][2], 0)
+                )  # fmt: skip
+            _report(progress, k, pnc._phase_record(
+                "IOR search", 0, r, cfg.search_rounds, state[k][0], state[k][2]))  # fmt: skip
+        steps_d = [0.5 * s for s in steps_d]
+        step_n = 0.5 * step_n
+    return [s[1] for s in state], [float(s[2]) for s in state]
+
+
+def refine_ior_packed(
+    Ds: Sequence[torch.Tensor],
+    iors: Sequence[float],
+    bank: _Bank,
+    cfg: PNCConfig,
+    shared_ior: bool = False,
+    histories: Sequence[list[dict]] | None = None,
+    progress: Callable[[dict], None] | None = None,
+    level: int = -1,
+) -> tuple[list[torch.Tensor], list[float]]:
+    """:func:`~torchrecon.surface.pnc.refine_ior` for ``P`` pairs at once (each round's
+    profile points of all pairs as one packed problem)."""
+    c = replace(cfg, lr=cfg.lr * cfg.refine_lr_scale)
+    n_in = cfg.refine_inner
+    P = len(Ds)
+    first = bank.solve([(k, Ds[k], iors[k]) for k in range(P)], c, n_in)
+    state = [[e, d, float(iors[k])] for k, (e, d) in enumerate(first)]
+    h = float(cfg.refine_ior)
+    for r in range(int(cfg.refine_rounds)):
+        _ior_step_packed(state, h, bank, c, n_in, shared_ior)
+        for k in range(P):
+            if histories is not None:
+                histories[k].append(
+                    pnc._history_entry(-2, 0, "refine_ior", r, state[k][0], state[k][0], 0.0,
+                                       state[k][2], 0)
+                )  # fmt: skip
+            _report(progress, k, pnc._phase_record(
+                "IOR refinement", level, r, int(cfg.refine_rounds), state[k][0], state[k][2]))  # fmt: skip
+        h *= 0.5
+    return [s[1] for s in state], [float(s[2]) for s in state]
+
+
+def _level_packed(
+    li: int, stride: int, D0: list[torch.Tensor], raws: list[torch.Tensor], bank: _Bank,
+    cfg: PNCConfig, histories: list[list[dict]], progress: Callable[[dict], None] | None,
+) -> list[torch.Tensor]:  # fmt: skip
+    """The level's Adam of all pairs as one packed problem; records per pair as
+    :func:`~torchrecon.surface.pnc._run_level` keeps them."""
+    n = int(cfg.iters[li])
+    P = len(D0)
+    if n <= 0:
+        return list(D0)
+    plv = PackedLevel.from_levels(bank.levels)
+    D = torch.stack(D0)
+    raw = torch.stack(raws)
+    ior = (1.0 + torch.exp(raw)).tolist()
+    r = torch.tensor(bank.radii, dtype=D.dtype, device=D.device)
+    every = int(cfg.history_every)
+
+    def on_step(it: int, parts: dict[str, torch.Tensor]) -> None:
+        keep = it % every == 0 or it == n - 1
+        if not keep and progress is None:
+            return
+        vals = torch.stack([parts["energy"], parts["E_pnc"], parts["E_so"],
+                            parts["n_terms"].to(parts["energy"])], 1).tolist()  # fmt: skip
+        for k in range(P):
+            e, ep, es, nt = vals[k]
+            rec = pnc._history_entry(li, stride, "adam", it, e, ep, es, ior[k], int(nt))
+            if keep:
+                histories[k].append(rec)
+            _report(progress, k, rec)
+
+    _, Dn = packed_solve(D, raw, r, plv, cfg, n, on_step)
+    return list(Dn)
+
+
+def reconstruct_packed(
+    pairs: Sequence[Sequence],
+    config: PNCConfig | None = None,
+    progress: Callable[[dict], None] | None = None,
+    init_depths: Sequence[torch.Tensor | None] | None = None,
+    shared_ior: bool = False,
+) -> list:
+    """The schedule of :func:`~torchrecon.surface.pnc.reconstruct` for ``P`` pairs of one image
+    size in lock step, every solve of every pair packed into one problem (the coarse search's
+    profile points, the levels' Adam, the fine IOR refinement's profile points). With
+    ``shared_ior=False`` every result equals the pair's own :func:`reconstruct` to float
+    rounding; with ``shared_ior=True`` the index steps minimise the pairs' summed energy and all
+    pairs get one index. Needs :func:`can_pack` settings. Returns ``P``
+    :class:`~torchrecon.surface.result.SurfaceResult` s (``elapsed_s``: the call's time per
+    pair)."""
+    from torchrecon.surface.result import SurfaceResult
+
+    cfg = config or PNCConfig()
+    cfg.check()
+    if not can_pack(cfg):
+        raise ShapeError(
+            "config: expected settings the packed schedule runs (Adam re-fits, the 'profile' "
+            "refinement, lr_ior 0, no L-BFGS, no crop, stop_tol 0), found others"
+        )
+    t_start = time.perf_counter()
+    P = len(pairs)
+    views_l, D_start, radii, z_refs = [], [], [], []
+    for p, views in enumerate(pairs):
+        try:
+            vs = pnc._prepare_views(list(views), cfg)
+            init = None if init_depths is None else init_depths[p]
+            Ds, rad = pnc._start_depths(vs, cfg, init)
+        except TorchreconError as e:
+            raise type(e)(f"pair {p}: {e}") from e
+        views_l.append(vs)
+        D_start.append(Ds)
+        radii.append(rad)
+        z_refs.append(Ds.detach().median())
+    sizes = {v[0].shape for v in views_l}
+    if len(sizes) != 1:
+        raise ShapeError(f"pairs: expected one image size to pack, found {sorted(sizes)}")
+    H, W = views_l[0][0].shape
+    raws = [pnc._raw(cfg.ior_init, D) for D in D_start]
+    iors = [float(1.0 + torch.exp(r)) for r in raws]
+    histories: list[list[dict]] = [[] for _ in range(P)]
+    D_prev = list(D_start)
+    cam_prev = [[v.camera for v in vs] for vs in views_l]
+    n_lv = len(cfg.strides)
+    for li, stride in enumerate(cfg.strides):
+        lvs, cams_l, D0s = [], [], []
+        for p in range(P):
+            try:
+                corr = pnc._level_views(views_l[p], stride)
+            except TorchreconError as e:
+                raise type(e)(f"pair {p}: {e}") from e
+            lv = PNCLevel.build(corr, z_refs[p], cfg.pca_min_valid, None)
+            cams = [c.camera for c in corr]
+            D0 = torch.stack(
+                [pnc._resample_depth(D_prev[p][k], cam_prev[p][k], cams[k]) for k in (0, 1)]
+            )
+            if li == 0:
+                try:
+                    pnc._check_calibration(D0, 1.0 + torch.exp(raws[p]), lv)
+                except TorchreconError as e:
+                    raise type(e)(f"pair {p}: {e}") from e
+            lvs.append(lv)
+            cams_l.append(cams)
+            D0s.append(D0)
+        bank = _Bank(lvs, radii)
+        if li == 0 and cfg.search_rounds > 0:
+            D0s, iors = global_search_packed(D0s, iors, bank, cfg, shared_ior, histories, progress)
+            raws = [pnc._raw(x, D0s[0]) for x in iors]
+        D_new = _level_packed(li, stride, D0s, raws, bank, cfg, histories, progress)
+        iors = [float(1.0 + torch.exp(r)) for r in raws]
+        fin = [bool(torch.isfinite(D).all()) for D in D_new]
+        if (
+            cfg.estimate_ior
+            and int(cfg.refine_rounds) > 0
+            and li in {k % n_lv for k in cfg.refine_levels}
+        ):
+            idx = [p for p in range(P) if fin[p]] if not shared_ior else list(range(P))
+            if idx and (not shared_ior or all(fin)):
+                sub = _Bank([lvs[p] for p in idx], [radii[p] for p in idx])
+                hs = [histories[p] for p in idx]
+
+                def prog(rec: dict, idx=idx) -> None:
+                    if progress is not None:
+                        progress({**rec, "pair": idx[rec["pair"]]})
+
+                Dr, ir = refine_ior_packed(
+                    [D_new[p] for p in idx], [iors[p] for p in idx], sub, cfg, shared_ior, hs,
+                    prog if progress is not None else None, li,
+                )  # fmt: skip
+                for j, p in enumerate(idx):
+                    D_new[p], iors[p] = Dr[j], ir[j]
+                    raws[p] = pnc._raw(ir[j], Dr[j])
+        for p in range(P):
+            with torch.no_grad():
+                D_new[p] = torch.where(torch.isfinite(D_new[p]), D_new[p], D0s[p])
+                if not torch.isfinite(raws[p]):
+                    raws[p] = pnc._raw(cfg.ior_init, D0s[p])
+        D_prev, cam_prev = D_new, cams_l
+    elapsed = (time.perf_counter() - t_start) / max(P, 1)
+    out = []
+    for p in range(P):
+        views = views_l[p]
+        lv = PNCLevel.build(views, z_refs[p], cfg.pca_min_valid)
+        D_fin = torch.stack(
+            [pnc._resample_depth(D_prev[p][k], cam_prev[p][k], views[k].camera) for k in (0, 1)]
+        )
+        with torch.no_grad():
+            ior = 1.0 + torch.exp(raws[p])
+            E, terms = pnc.coupled_energy(
+                D_fin, ior, lv, cfg.smooth_weight, cfg.smooth_order, cfg.window, cfg.newton_iters
+            )
+        try:
+            pnc._check_ior_bounds(float(ior), cfg)
+        except TorchreconError as e:
+            raise type(e)(f"pair {p}: {e}") from e
+        out.append(
+            SurfaceResult.from_terms(views, D_fin, ior, terms, histories[p], cfg, elapsed, float(E))
+        )
+    return out
+
+
+__all__ = [
+    "PackedLevel",
+    "packed_terms",
+    "packed_energy",
+    "packed_solve",
+    "intersect_packed",
+    "can_pack",
+    "global_search_packed",
+    "refine_ior_packed",
+    "reconstruct_packed",
+]
