@@ -16,8 +16,10 @@ then prints a table (figure, value, target), writes JSON and error-map PNGs.
     python tools/bench_surface.py --quick                            # 96 x 96, sphere only
     python tools/bench_surface.py --shapes sphere --inputs exact --batch 8   # + time per pair
 
-``--batch N`` adds a row with the wall time per pair of ``reconstruct_pairs`` on ``N`` pairs
-(the first shape turned over a half turn, exact input) and the process's peak memory.
+``--batch N`` adds rows with the CPU and wall time per pair of ``reconstruct_pairs`` on ``N``
+pairs (the first shape turned over a half turn, exact input), solved one after the other and
+packed into one problem in the same run, the worst pair's accuracy, and the process's peak
+memory after each (``--shared-ior``: one index for all pairs, packed only).
 """
 
 from __future__ import annotations
@@ -130,29 +132,54 @@ def run_case(shape_name: str, kind: str, size: int, cfg: PNCConfig, seed: int, o
     return met
 
 
-def run_batch(shape_name: str, size: int, cfg: PNCConfig, n_pairs: int) -> dict:
-    """Wall time per pair of :func:`reconstruct_pairs` on ``n_pairs`` front/back pairs (the
-    shape turned by ``2 pi k / n_pairs`` between pairs; exact input)."""
+def run_batch(
+    shape_name: str, size: int, cfg: PNCConfig, n_pairs: int, shared_ior: bool = False
+) -> dict:
+    """CPU time per pair of :func:`reconstruct_pairs` on ``n_pairs`` front/back pairs (the
+    shape turned by ``pi k / n_pairs`` between pairs; exact input), the pairs solved one after
+    the other (``pack=False``) and packed into one problem (``pack=True``) in the same run, the
+    accuracy of every pair and the process's peak memory after each."""
     import resource
 
     from torchrecon.surface.pnc import reconstruct_pairs
 
     rig = SyntheticRig(width=size, height=size)
     shape = SHAPES[shape_name]()
-    pairs = []
+    pairs, truths = [], []
     for k in range(n_pairs):
         a = 2 * math.pi * k / max(n_pairs, 1) / 2  # front angles over a half turn
         gts = [trace_view(shape, rig, 1.5, a0) for a0 in (a, a + math.pi)]
         pairs.append([view_correspondences(g, rig).to(dtype=torch.float32) for g in gts])
+        truths.append(gts)
     c = dataclasses.replace(cfg, denoise_window=0)
-    t0 = time.perf_counter()
-    res = reconstruct_pairs(pairs, c)
-    t = time.perf_counter() - t0
-    return {
-        "shape": shape_name, "size": size, "pairs": n_pairs, "time_s": t,
-        "time_per_pair_s": t / n_pairs, "iors": [r.ior for r in res],
-        "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
-    }  # fmt: skip
+    out: dict = {"shape": shape_name, "size": size, "pairs": n_pairs, "shared_ior": shared_ior}
+    for mode, pack in (("sequential", False), ("packed", True)):
+        if mode == "sequential" and shared_ior:
+            continue  # one index for all pairs needs the packed schedule
+        t0, c0 = time.perf_counter(), time.process_time()
+        res = reconstruct_pairs(pairs, c, shared_ior=shared_ior, pack=pack)
+        t, cpu = time.perf_counter() - t0, time.process_time() - c0
+        mets = []
+        for r, gts in zip(res, truths, strict=True):
+            m = surface_metrics(
+                r.depth, r.pca_normals, r.snell_normals, r.valid,
+                torch.stack([g.depth for g in gts]).float(),
+                torch.stack([g.front_normal for g in gts]).float(),
+                torch.stack([g.valid for g in gts]), r.ior, 1.5, shape.diameter,
+            )  # fmt: skip
+            mets.append(m)
+        out[mode] = {
+            "time_s": t, "cpu_s": cpu, "time_per_pair_s": t / n_pairs,
+            "cpu_per_pair_s": cpu / n_pairs, "iors": [r.ior for r in res],
+            "depth_rmse_rel_max": max(m["depth_rmse_rel"] for m in mets),
+            "aad_pca_deg_max": max(m["aad_pca_deg"] for m in mets),
+            "ior_error_max": max(m["ior_error"] for m in mets),
+            "peak_rss_gb_after": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+        }  # fmt: skip
+        print(f"batch {mode}: {json.dumps(out[mode])}", flush=True)
+    out["time_per_pair_s"] = out["packed"]["time_per_pair_s"]
+    out["peak_rss_gb"] = out["packed"]["peak_rss_gb_after"]
+    return out
 
 
 def run_e2e(size: int, cfg: PNCConfig, seed: int, out: Path, n_images: int = 320) -> dict:
@@ -201,7 +228,7 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--shapes", nargs="+", default=["sphere", "ellipsoid", "blob"])
-    ap.add_argument("--inputs", nargs="+", default=["exact", "noisy", "e2e"])
+    ap.add_argument("--inputs", nargs="*", default=["exact", "noisy", "e2e"])
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="bench_out/surface")
@@ -226,8 +253,13 @@ def main(argv=None) -> int:
         "--batch",
         type=int,
         default=0,
-        help="also time reconstruct_pairs on this many pairs (the first shape, exact input)",
+        help="also time reconstruct_pairs on this many pairs (the first shape, exact input), "
+        "one after the other and packed",
     )
+    ap.add_argument(
+        "--shared-ior", action="store_true",
+        help="with --batch: one index for all pairs (packed only)",
+    )  # fmt: skip
     args = ap.parse_args(argv)
     if args.quick:
         args.size, args.shapes, args.inputs = 96, ["sphere"], ["exact", "noisy"]
@@ -272,9 +304,17 @@ def main(argv=None) -> int:
             )
     batch = None
     if args.batch > 0:
-        batch = run_batch(args.shapes[0], args.size, cfg, args.batch)
-        rows.append((f"batch of {args.batch} time_per_pair_s", batch["time_per_pair_s"], "-"))
-        rows.append((f"batch of {args.batch} peak_rss_gb", batch["peak_rss_gb"], "-"))
+        batch = run_batch(args.shapes[0], args.size, cfg, args.batch, args.shared_ior)
+        for mode in ("sequential", "packed"):
+            if mode not in batch:
+                continue
+            b = batch[mode]
+            name = f"batch of {args.batch}, {mode}"
+            rows.append((f"{name} cpu_per_pair_s", b["cpu_per_pair_s"], "-"))
+            rows.append((f"{name} time_per_pair_s", b["time_per_pair_s"], "-"))
+            rows.append((f"{name} peak_rss_gb (after)", b["peak_rss_gb_after"], "-"))
+            rows.append((f"{name} worst depth_rmse_rel", b["depth_rmse_rel_max"], "-"))
+            rows.append((f"{name} worst ior_error", b["ior_error_max"], "-"))
     print(f"\n{'figure':<42} {'value':>12}  target")
     for name, val, tgt in rows:
         print(f"{name:<42} {val:>12.5g}  {tgt}")
