@@ -157,7 +157,9 @@ def run_batch(
         if mode == "sequential" and shared_ior:
             continue  # one index for all pairs needs the packed schedule
         t0, c0 = time.perf_counter(), time.process_time()
-        res = reconstruct_pairs(pairs, c, shared_ior=shared_ior, pack=pack)
+        # one after the other: the profile points too (pack=False), as before packing
+        cm = c if pack else dataclasses.replace(c, pack=False)
+        res = reconstruct_pairs(pairs, cm, shared_ior=shared_ior, pack=pack)
         t, cpu = time.perf_counter() - t0, time.process_time() - c0
         mets = []
         for r, gts in zip(res, truths, strict=True):

@@ -115,3 +115,38 @@ class TestPackedPairs:
             reconstruct_pairs([sphere32[3], small], CFG, pack=True)
         with pytest.raises(ShapeError, match="settings"):
             reconstruct_pairs([sphere32[3]], CFG.replace(crop=True), shared_ior=True)
+
+
+class TestChunksAndThickness:
+    def test_chunks_give_the_same_results(self, three_pairs):
+        pairs = three_pairs[:2]
+        one = reconstruct_pairs(pairs, CFG.replace(pack_pixels=1), pack=True)  # 1 per solve
+        assert packed.chunk_size(CFG.replace(pack_pixels=1), (32, 32)) == 1
+        assert packed.chunk_size(CFG, (32, 32)) == (1 << 19) // 2048
+        all_ = reconstruct_pairs(pairs, CFG, pack=True)
+        for a, b in zip(one, all_, strict=True):
+            assert torch.allclose(a.depth, b.depth, atol=1e-10)
+            assert a.ior == pytest.approx(b.ior, abs=1e-10)
+
+    def test_thickness_start_keeps_the_round_start_of_a_sphere(self, sphere32):
+        views = sphere32[3]
+        cfg = CFG.replace(init_scales=(0.4, 1.0, 1.8), search_inner=10)
+        corr = [v.subsample(2) for v in views]
+        D_full, rad = pnc.initial_depths(views)
+        lv = PNCLevel.build(corr, D_full.median(), 9)
+        D0 = torch.stack(
+            [pnc._resample_depth(D_full[k], views[k].camera, corr[k].camera) for k in (0, 1)]
+        )
+        zc = pnc._pivot_depths(views)
+        Ds, s = packed.thickness_start(D0, zc, 1.5, float(rad), lv, cfg)
+        assert s == 1.0 and torch.equal(Ds, zc.reshape(2, 1, 1) + (D0 - zc.reshape(2, 1, 1)))
+        # from a start 2.5 times too flat the thickest scale (nearest the round start) wins
+        flat = zc.reshape(2, 1, 1) + 0.4 * (D0 - zc.reshape(2, 1, 1))
+        _, s2 = packed.thickness_start(flat, zc, 1.5, float(rad), lv, cfg)
+        assert s2 == 1.8
+
+    def test_settings_are_checked(self):
+        with pytest.raises(ShapeError, match="init_scales"):
+            PNCConfig(init_scales=(0.0, 1.0))
+        with pytest.raises(ShapeError, match="pack_pixels"):
+            PNCConfig(pack_pixels=0)

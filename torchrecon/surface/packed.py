@@ -406,6 +406,32 @@ def can_pack(cfg: PNCConfig) -> bool:
     )
 
 
+# ============================================================================ thickness start
+def thickness_start(
+    D0: torch.Tensor,
+    z_axis: torch.Tensor,
+    ior: float,
+    radius: float,
+    lv: PNCLevel,
+    cfg: PNCConfig,
+) -> tuple[torch.Tensor, float]:
+    """The answer-free start with the thickness that fits best: every scale ``s`` of
+    ``cfg.init_scales`` scales the start's height above the axis depth, ``D_s = z_axis +
+    s (D0 - z_axis)`` (``D0 (2, h, w)`` on the coarsest grid, ``z_axis (2,)`` each view's depth
+    of the turntable axis), each is re-fitted for ``cfg.search_inner`` Adam iterations at the
+    index ``ior`` -- all scales as one packed problem -- and the scaled start with the lowest
+    energy is returned with its scale. The inflated start assumes a round cross-section (a
+    lens 16 mm thick and 90 mm wide starts as a 90 mm ball); this lets the data say how thick
+    the object is before the offset/IOR search."""
+    scales = [float(x) for x in cfg.init_scales]
+    zc = z_axis.to(D0).reshape(2, 1, 1)
+    starts = [zc + sc * (D0 - zc) for sc in scales]
+    bank = _Bank([lv], [radius])
+    res = bank.solve([(0, Ds, ior) for Ds in starts], cfg, int(cfg.search_inner))
+    k = min(range(len(scales)), key=lambda j: res[j][0])
+    return starts[k], scales[k]
+
+
 # ============================================================================ packed searches
 class _Bank:
     """The pairs' levels at one stride and a packed solve of any list of jobs
@@ -417,13 +443,26 @@ class _Bank:
     def solve(
         self, jobs: Sequence[tuple[int, torch.Tensor, float]], cfg: PNCConfig, n: int
     ) -> list[tuple[float, torch.Tensor]]:
+        out: list[tuple[float, torch.Tensor]] = []
         if not jobs:
-            return []
-        plv = PackedLevel.from_levels([self.levels[k] for k, _, _ in jobs])
-        D = torch.stack([Dk for _, Dk, _ in jobs])
-        r = torch.tensor([self.radii[k] for k, _, _ in jobs], dtype=D.dtype, device=D.device)
-        E, Dn = packed_solve(D, [x for _, _, x in jobs], r, plv, cfg, n)
-        return [(float(e), Dn[i]) for i, e in enumerate(E.tolist())]
+            return out
+        step = chunk_size(cfg, jobs[0][1].shape[-2:])
+        for j0 in range(0, len(jobs), step):
+            part = jobs[j0 : j0 + step]
+            plv = PackedLevel.from_levels([self.levels[k] for k, _, _ in part])
+            D = torch.stack([Dk for _, Dk, _ in part])
+            r = torch.tensor([self.radii[k] for k, _, _ in part], dtype=D.dtype, device=D.device)
+            E, Dn = packed_solve(D, [x for _, _, x in part], r, plv, cfg, n)
+            out.extend((float(e), Dn[i]) for i, e in enumerate(E.tolist()))
+        return out
+
+
+def chunk_size(cfg: PNCConfig, size: Sequence[int]) -> int:
+    """How many problems of grid ``size = (H, W)`` one packed solve takes: ``cfg.pack_pixels``
+    pixels over both views (at least one problem), which bounds the memory; large grids gain
+    nothing from packing anyway (their cost is proportional to the pixels)."""
+    H, W = (int(x) for x in size)
+    return max(1, int(cfg.pack_pixels) // max(2 * H * W, 1))
 
 
 def _ior_candidates(ior: float, h: float, lo: float, hi: float) -> list[float]:
@@ -597,28 +636,33 @@ def _level_packed(
     P = len(D0)
     if n <= 0:
         return list(D0)
-    plv = PackedLevel.from_levels(bank.levels)
-    D = torch.stack(D0)
-    raw = torch.stack(raws)
-    ior = (1.0 + torch.exp(raw)).tolist()
-    r = torch.tensor(bank.radii, dtype=D.dtype, device=D.device)
     every = int(cfg.history_every)
+    out: list[torch.Tensor] = []
+    step = chunk_size(cfg, D0[0].shape[-2:])
+    for j0 in range(0, P, step):
+        ks = list(range(j0, min(j0 + step, P)))
+        plv = PackedLevel.from_levels([bank.levels[k] for k in ks])
+        D = torch.stack([D0[k] for k in ks])
+        raw = torch.stack([raws[k] for k in ks])
+        ior = (1.0 + torch.exp(raw)).tolist()
+        r = torch.tensor([bank.radii[k] for k in ks], dtype=D.dtype, device=D.device)
 
-    def on_step(it: int, parts: dict[str, torch.Tensor]) -> None:
-        keep = it % every == 0 or it == n - 1
-        if not keep and progress is None:
-            return
-        vals = torch.stack([parts["energy"], parts["E_pnc"], parts["E_so"],
-                            parts["n_terms"].to(parts["energy"])], 1).tolist()  # fmt: skip
-        for k in range(P):
-            e, ep, es, nt = vals[k]
-            rec = pnc._history_entry(li, stride, "adam", it, e, ep, es, ior[k], int(nt))
-            if keep:
-                histories[k].append(rec)
-            _report(progress, k, rec)
+        def on_step(it: int, parts: dict[str, torch.Tensor], ks=ks, ior=ior) -> None:
+            keep = it % every == 0 or it == n - 1
+            if not keep and progress is None:
+                return
+            vals = torch.stack([parts["energy"], parts["E_pnc"], parts["E_so"],
+                                parts["n_terms"].to(parts["energy"])], 1).tolist()  # fmt: skip
+            for j, k in enumerate(ks):
+                e, ep, es, nt = vals[j]
+                rec = pnc._history_entry(li, stride, "adam", it, e, ep, es, ior[j], int(nt))
+                if keep:
+                    histories[k].append(rec)
+                _report(progress, k, rec)
 
-    _, Dn = packed_solve(D, raw, r, plv, cfg, n, on_step)
-    return list(Dn)
+        _, Dn = packed_solve(D, raw, r, plv, cfg, n, on_step)
+        out.extend(Dn)
+    return out
 
 
 def reconstruct_packed(
@@ -686,6 +730,9 @@ def reconstruct_packed(
                     pnc._check_calibration(D0, 1.0 + torch.exp(raws[p]), lv)
                 except TorchreconError as e:
                     raise type(e)(f"pair {p}: {e}") from e
+                if cfg.init_scales and (init_depths is None or init_depths[p] is None):
+                    zc = pnc._pivot_depths(views_l[p])
+                    D0, _ = thickness_start(D0, zc, iors[p], radii[p], lv, cfg)
             lvs.append(lv)
             cams_l.append(cams)
             D0s.append(D0)
@@ -753,6 +800,8 @@ __all__ = [
     "packed_solve",
     "intersect_packed",
     "can_pack",
+    "thickness_start",
+    "chunk_size",
     "global_search_packed",
     "refine_ior_packed",
     "reconstruct_packed",

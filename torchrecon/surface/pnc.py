@@ -281,6 +281,13 @@ class PNCConfig(Settings):
       two indices of :func:`global_search` and :func:`refine_ior`) as one packed problem
       (:mod:`torchrecon.surface.packed`; the same results to float rounding, less overhead),
       and let :func:`reconstruct_pairs` pack its pairs; False: one after the other.
+      ``pack_pixels``: at most this many pixels (both views of every problem) in one packed
+      solve (more problems are solved in chunks): bounds the memory; a large grid gains
+      nothing from packing (its cost is proportional to its pixels).
+    - ``init_scales``: thickness scales of the answer-free start to try before the search (each
+      scales the start's height above the axis depth, all re-fitted ``search_inner`` Adam
+      iterations as one packed problem, the lowest energy kept:
+      :func:`torchrecon.surface.packed.thickness_start`); ``()``: off (the start as it is).
     - ``crop``: solve on each view's bounding box of the silhouette (plus a margin, aligned to
       the strides) instead of the whole image: the same problem (the smoothness is normalised
       by the whole grid, outside the silhouette nothing is measured) on fewer pixels.
@@ -327,6 +334,8 @@ class PNCConfig(Settings):
     crop: bool = False
     ior_range: tuple[float, float] = (1.05, 3.0)
     pack: bool = True
+    pack_pixels: int = 1 << 19
+    init_scales: tuple[float, ...] = ()
 
     def validate(self) -> None:
         """Refuse inconsistent settings in one line (:class:`ShapeError` naming the field).
@@ -372,6 +381,12 @@ class PNCConfig(Settings):
                 )
         if int(self.lbfgs_max_eval) < 1:
             raise ShapeError(f"lbfgs_max_eval: expected a count >= 1, found {self.lbfgs_max_eval}")
+        if any(not 0.0 < float(x) <= 4.0 for x in self.init_scales):
+            raise ShapeError(
+                f"init_scales: expected thickness scales in (0, 4], found {tuple(self.init_scales)}"
+            )
+        if int(self.pack_pixels) < 1:
+            raise ShapeError(f"pack_pixels: expected a count >= 1, found {self.pack_pixels}")
         if self.init not in ("inflate", "slab"):
             raise ShapeError(f"init: expected 'inflate' or 'slab', found {self.init!r}")
         if self.smooth_order not in (1, 2):
@@ -1424,6 +1439,13 @@ def reconstruct(
         D0 = torch.stack([_resample_depth(D_prev[k], cam_prev[k], cams[k]) for k in (0, 1)])
         if li == 0:
             _check_calibration(D0, 1.0 + torch.exp(ior_raw), lv)
+            if cfg.init_scales and init_depths is None and not cfg.crop:
+                from torchrecon.surface.packed import thickness_start
+
+                ior0 = float(1.0 + torch.exp(ior_raw))
+                D0, scale = thickness_start(D0, _pivot_depths(views), ior0, radius, lv, cfg)
+                history.append(_history_entry(-3, stride, "init_scale", 0, 0.0, 0.0, 0.0, ior0, 0))
+                history[-1]["init_scale"] = scale
         D_prev, ior_raw = _solve_level(li, D0, ior_raw, radius, lv, cfg, history, progress)
         cam_prev = cams
     # final evaluation at full resolution, on the whole image
