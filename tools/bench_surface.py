@@ -127,14 +127,16 @@ def run_case(shape_name: str, kind: str, size: int, cfg: PNCConfig, seed: int, o
         shape=shape_name, input=kind, size=size, diameter_m=shape.diameter, ior=res.ior,
         time_s=t_rec, cpu_s=c_rec, trace_s=t_trace, energy=res.energy, counts=res.counts,
         coverage=min((c for c in res.coverage() if c is not None), default=math.nan),
+        init_scale=next((h["init_scale"] for h in res.history if "init_scale" in h), None),
     )  # fmt: skip
     _error_maps(out / f"errors_{shape_name}_{kind}.png", res, gts, f"{shape_name}, {kind} input")
     return met
 
 
 def run_batch(
-    shape_name: str, size: int, cfg: PNCConfig, n_pairs: int, shared_ior: bool = False
-) -> dict:
+    shape_name: str, size: int, cfg: PNCConfig, n_pairs: int, shared_ior: bool = False,
+    modes: tuple[str, ...] = ("sequential", "packed"),
+) -> dict:  # fmt: skip
     """CPU time per pair of :func:`reconstruct_pairs` on ``n_pairs`` front/back pairs (the
     shape turned by ``pi k / n_pairs`` between pairs; exact input), the pairs solved one after
     the other (``pack=False``) and packed into one problem (``pack=True``) in the same run, the
@@ -154,7 +156,7 @@ def run_batch(
     c = dataclasses.replace(cfg, denoise_window=0)
     out: dict = {"shape": shape_name, "size": size, "pairs": n_pairs, "shared_ior": shared_ior}
     for mode, pack in (("sequential", False), ("packed", True)):
-        if mode == "sequential" and shared_ior:
+        if mode not in modes or (mode == "sequential" and shared_ior):
             continue  # one index for all pairs needs the packed schedule
         t0, c0 = time.perf_counter(), time.process_time()
         # one after the other: the profile points too (pack=False), as before packing
@@ -179,8 +181,9 @@ def run_batch(
             "peak_rss_gb_after": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
         }  # fmt: skip
         print(f"batch {mode}: {json.dumps(out[mode])}", flush=True)
-    out["time_per_pair_s"] = out["packed"]["time_per_pair_s"]
-    out["peak_rss_gb"] = out["packed"]["peak_rss_gb_after"]
+    last = out["packed" if "packed" in out else "sequential"]
+    out["time_per_pair_s"] = last["time_per_pair_s"]
+    out["peak_rss_gb"] = last["peak_rss_gb_after"]
     return out
 
 
@@ -220,6 +223,7 @@ def run_e2e(size: int, cfg: PNCConfig, seed: int, out: Path, n_images: int = 320
         time_s=t_rec, prep_s=t_prep, matte_s=t_matte, n_images=n_images, energy=res.energy,
         counts=res.counts, back_point_rmse_rel=math.nan,
         coverage=min((c for c in res.coverage() if c is not None), default=math.nan),
+        init_scale=next((h["init_scale"] for h in res.history if "init_scale" in h), None),
     )  # fmt: skip
     return met
 
@@ -258,6 +262,10 @@ def main(argv=None) -> int:
         help="also time reconstruct_pairs on this many pairs (the first shape, exact input), "
         "one after the other and packed",
     )
+    ap.add_argument(
+        "--batch-modes", nargs="+", choices=["sequential", "packed"],
+        default=["sequential", "packed"], help="with --batch: which modes to run",
+    )  # fmt: skip
     ap.add_argument(
         "--shared-ior", action="store_true",
         help="with --batch: one index for all pairs (packed only)",
@@ -298,6 +306,8 @@ def main(argv=None) -> int:
             rows.append((f"{shape}/{kind} back_point_rmse_rel", r["back_point_rmse_rel"], "-"))
             rows.append((f"{shape}/{kind} coverage (worse view)", r["coverage"], "-"))
             rows.append((f"{shape}/{kind} time_s", r["time_s"], f"<= {TIME_TARGET_S}"))
+            if r.get("init_scale") is not None:
+                rows.append((f"{shape}/{kind} init_scale (thickness start)", r["init_scale"], "-"))
             if "cpu_s" in r:
                 rows.append((f"{shape}/{kind} cpu_s (all threads)", r["cpu_s"], "-"))
             print(
@@ -306,7 +316,9 @@ def main(argv=None) -> int:
             )
     batch = None
     if args.batch > 0:
-        batch = run_batch(args.shapes[0], args.size, cfg, args.batch, args.shared_ior)
+        batch = run_batch(
+            args.shapes[0], args.size, cfg, args.batch, args.shared_ior, tuple(args.batch_modes)
+        )
         for mode in ("sequential", "packed"):
             if mode not in batch:
                 continue

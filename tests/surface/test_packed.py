@@ -138,11 +138,11 @@ class TestChunksAndThickness:
             [pnc._resample_depth(D_full[k], views[k].camera, corr[k].camera) for k in (0, 1)]
         )
         zc = pnc._pivot_depths(views)
-        Ds, s = packed.thickness_start(D0, zc, 1.5, float(rad), lv, cfg)
-        assert s == 1.0 and torch.equal(Ds, zc.reshape(2, 1, 1) + (D0 - zc.reshape(2, 1, 1)))
+        Ds, s, _ = packed.thickness_start(D0, zc, 1.5, float(rad), lv, cfg)
+        assert s == 1.0 and torch.equal(Ds, D0)  # the start itself, not a rounded copy
         # from a start 2.5 times too flat the thickest scale (nearest the round start) wins
         flat = zc.reshape(2, 1, 1) + 0.4 * (D0 - zc.reshape(2, 1, 1))
-        _, s2 = packed.thickness_start(flat, zc, 1.5, float(rad), lv, cfg)
+        _, s2, _ = packed.thickness_start(flat, zc, 1.5, float(rad), lv, cfg)
         assert s2 == 1.8
 
     def test_settings_are_checked(self):

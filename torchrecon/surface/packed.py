@@ -414,22 +414,22 @@ def thickness_start(
     radius: float,
     lv: PNCLevel,
     cfg: PNCConfig,
-) -> tuple[torch.Tensor, float]:
+) -> tuple[torch.Tensor, float, float]:
     """The answer-free start with the thickness that fits best: every scale ``s`` of
     ``cfg.init_scales`` scales the start's height above the axis depth, ``D_s = z_axis +
     s (D0 - z_axis)`` (``D0 (2, h, w)`` on the coarsest grid, ``z_axis (2,)`` each view's depth
     of the turntable axis), each is re-fitted for ``cfg.search_inner`` Adam iterations at the
     index ``ior`` -- all scales as one packed problem -- and the scaled start with the lowest
-    energy is returned with its scale. The inflated start assumes a round cross-section (a
+    energy is returned with its scale and that energy. The inflated start assumes a round cross-section (a
     lens 16 mm thick and 90 mm wide starts as a 90 mm ball); this lets the data say how thick
     the object is before the offset/IOR search."""
     scales = [float(x) for x in cfg.init_scales]
     zc = z_axis.to(D0).reshape(2, 1, 1)
-    starts = [zc + sc * (D0 - zc) for sc in scales]
+    starts = [D0 if sc == 1.0 else zc + sc * (D0 - zc) for sc in scales]
     bank = _Bank([lv], [radius])
     res = bank.solve([(0, Ds, ior) for Ds in starts], cfg, int(cfg.search_inner))
     k = min(range(len(scales)), key=lambda j: res[j][0])
-    return starts[k], scales[k]
+    return starts[k], scales[k], res[k][0]
 
 
 # ============================================================================ packed searches
@@ -732,7 +732,8 @@ def reconstruct_packed(
                     raise type(e)(f"pair {p}: {e}") from e
                 if cfg.init_scales and (init_depths is None or init_depths[p] is None):
                     zc = pnc._pivot_depths(views_l[p])
-                    D0, _ = thickness_start(D0, zc, iors[p], radii[p], lv, cfg)
+                    D0, sc, e0 = thickness_start(D0, zc, iors[p], radii[p], lv, cfg)
+                    histories[p].append(pnc._init_scale_entry(stride, sc, e0, iors[p]))
             lvs.append(lv)
             cams_l.append(cams)
             D0s.append(D0)

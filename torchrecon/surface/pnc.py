@@ -287,7 +287,8 @@ class PNCConfig(Settings):
     - ``init_scales``: thickness scales of the answer-free start to try before the search (each
       scales the start's height above the axis depth, all re-fitted ``search_inner`` Adam
       iterations as one packed problem, the lowest energy kept:
-      :func:`torchrecon.surface.packed.thickness_start`); ``()``: off (the start as it is).
+      :func:`torchrecon.surface.packed.thickness_start`; the history records the scale kept,
+      ``level -3``); ``()``: off (the start as it is). Not with ``crop``.
     - ``crop``: solve on each view's bounding box of the silhouette (plus a margin, aligned to
       the strides) instead of the whole image: the same problem (the smoothness is normalised
       by the whole grid, outside the silhouette nothing is measured) on fewer pixels.
@@ -335,7 +336,7 @@ class PNCConfig(Settings):
     ior_range: tuple[float, float] = (1.05, 3.0)
     pack: bool = True
     pack_pixels: int = 1 << 19
-    init_scales: tuple[float, ...] = ()
+    init_scales: tuple[float, ...] = (0.15, 0.25, 0.4, 0.6, 1.0)
 
     def validate(self) -> None:
         """Refuse inconsistent settings in one line (:class:`ShapeError` naming the field).
@@ -871,6 +872,14 @@ def _history_entry(
         "level": level, "stride": stride, "optimizer": optimizer, "iter": it,
         "energy": energy, "E_pnc": E_pnc, "E_so": E_so, "ior": ior, "n_terms": n_terms,
     }  # fmt: skip
+
+
+def _init_scale_entry(stride: int, scale: float, energy: float, ior: float) -> dict:
+    """The history entry of the thickness start (``level -3``, its re-fitted energy, the
+    scale kept as ``init_scale``)."""
+    rec = _history_entry(-3, stride, "init_scale", 0, energy, energy, 0.0, ior, 0)
+    rec["init_scale"] = scale
+    return rec
 
 
 def _pnc_record(level: int, stride: int, r: StepRecord) -> dict:
@@ -1443,9 +1452,8 @@ def reconstruct(
                 from torchrecon.surface.packed import thickness_start
 
                 ior0 = float(1.0 + torch.exp(ior_raw))
-                D0, scale = thickness_start(D0, _pivot_depths(views), ior0, radius, lv, cfg)
-                history.append(_history_entry(-3, stride, "init_scale", 0, 0.0, 0.0, 0.0, ior0, 0))
-                history[-1]["init_scale"] = scale
+                D0, sc, e0 = thickness_start(D0, _pivot_depths(views), ior0, radius, lv, cfg)
+                history.append(_init_scale_entry(stride, sc, e0, ior0))
         D_prev, ior_raw = _solve_level(li, D0, ior_raw, radius, lv, cfg, history, progress)
         cam_prev = cams
     # final evaluation at full resolution, on the whole image
