@@ -158,6 +158,17 @@ class TestSpreadInTheSolver:
         assert torch.equal(spread.index[:nn], fixed.index[:nn])
         torch.testing.assert_close(spread.weight.sum(-1), torch.ones(z.shape[0]))
 
+    def test_the_windowed_residual_is_kept(self):
+        """With the spread pass the solution keeps the windowed fit's residual (what the flags
+        judge): the residual without the pass, never below the final one; None without it."""
+        z, _, nn = self.signals()
+        fixed = solve_greedy(z, self.code, self.om)
+        spread = solve_greedy(z, self.code, self.om, spread=2.5)
+        assert fixed.window_residual is None
+        torch.testing.assert_close(spread.window_residual, fixed.residual)
+        assert bool((spread.residual <= spread.window_residual).all())
+        assert bool((spread.residual[nn:] < spread.window_residual[nn:]).any())
+
     def test_joint_channels_share_one_footprint(self):
         """Three channels of one footprint with independent noise: the joint fit (weighted by
         rho^2) is closer to the truth than each channel on its own."""
@@ -185,3 +196,51 @@ class TestSpreadInTheSolver:
         assert bool((own.length[:3] > 1).any())  # the wide channels are sent to the spread fit
         assert torch.equal(joint.index, fixed.index)
         torch.testing.assert_close(joint.weight, fixed.weight)
+
+
+class TestSpreadFlags:
+    """The spread-light pass is on by default: it changes what a wide pixel composites from,
+    not which pixels are valid (the screen point of a footprint spread over tens of lines is
+    its centroid, not where one ray meets the monitor, so the surface stage must not take it)."""
+
+    def capture(self, seed: int = 0):
+        """One camera row of 48 pixels, 3 equal channels: the row axis of 8 pixels lit by 10- to
+        24-line bumps, the others and the column axis single lines; frames of the plan with
+        camera noise sigma 0.002."""
+        plan = make_plan(256, 256, 160, regions=4, seed=1)
+        g = torch.Generator().manual_seed(seed)
+        wide = [(30, 12), (100, 16), (170, 20), (60, 24), (200, 16), (10, 14), (140, 18), (220, 10)]
+        starts = [int(s) for s in torch.randint(0, 256, (40,), generator=g)]
+        zr, _ = bump_signals(
+            plan.row, plan.omega_row, starts + [s for s, _ in wide], [1] * 40 + [L for _, L in wide]
+        )
+        cols = [int(s) for s in torch.randint(0, 256, (48,), generator=g)]
+        zc, _ = bump_signals(plan.col, plan.omega_col, cols, [1] * 48)
+        black = torch.full((1, 48, 3), 0.02, dtype=torch.float64)
+        rho = torch.full((1, 48, 3), 0.8, dtype=torch.float64)
+        xi = float(plan.xi)
+
+        def frames(z):  # (P, M) -> (M, 1, 48, 3)
+            f = black[None] + rho[None] * xi * (1 + z.T[:, None, :, None])
+            return (f + 0.002 * torch.randn(f.shape, generator=g, dtype=f.dtype)).float()
+
+        return plan, black.float(), (black + rho).float(), frames(zr), frames(zc)
+
+    def test_wide_pixels_refitted_but_flagged_as_without_it(self):
+        from torchrecon.matting.config import MattingConfig
+        from torchrecon.matting.matte import FLAG_RESIDUAL, extract_matte_from_frames
+
+        plan, black, white, rf, cf = self.capture()
+        on = extract_matte_from_frames(black, white, rf, cf, plan)  # the default: spread on
+        off = extract_matte_from_frames(black, white, rf, cf, plan, MattingConfig(spread=0))
+        assert MattingConfig().spread > 0
+        # the wide pixels got the spread fit (boxes) and a lower residual ...
+        assert on.meta["spread_refit"] > 0 and off.meta["spread_refit"] == 0
+        assert bool((on.lengths("row")[0, 40:] > 1).any())
+        assert float(on.residual[0, 40:].mean()) < 0.7 * float(off.residual[0, 40:].mean())
+        # ... and keep the flags of the windowed fit: residual-flagged, so not valid
+        assert bool(((off.flags[0, 40:] & FLAG_RESIDUAL) > 0).any())
+        assert torch.equal(on.flags, off.flags) and torch.equal(on.valid, off.valid)
+        assert on.meta["residual_limit"] == off.meta["residual_limit"]
+        # the narrow pixels' answer is the same
+        assert torch.equal(on.row_idx[0, :40], off.row_idx[0, :40])

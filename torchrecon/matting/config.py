@@ -40,10 +40,10 @@ class MattingConfig(Settings):
         1, "boxes of adjacent lines per window once it has grown (at least width)", min=1, max=64
     )
     spread: float = setting(
-        0.0,
+        2.5,
         "pixels whose residual (camera units) stays above this times the median are refitted "
         "over all lines (light spread over tens of lines) and stored as boxes; 0: off "
-        "(2.5 is the measured setting, docs/matting.md)",
+        "(docs/matting.md)",
         min=0,
     )
     spread_iters: int = setting(50, "spread: iterations of the all-lines fit", min=1, max=10000)

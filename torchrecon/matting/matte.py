@@ -543,12 +543,20 @@ def _flag_pixels(
     rho_safe: torch.Tensor,
     xi: float,
     cfg: MattingConfig,
+    windowed: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor, float, float]:
     """Residual ``(H, W, C)`` in camera units, the ``FLAG_*`` mask ``(H, W, C)`` uint8, the
-    median residual of the good pixel-channels and the residual limit."""
+    median residual of the good pixel-channels and the residual limit. ``windowed``: of the
+    windowed fit before the spread-light pass (``LineSolution.window_residual``, where set)."""
     h, w, c = dark.shape
+
+    def res_of(sol: LineSolution) -> torch.Tensor:
+        if windowed and sol.window_residual is not None:
+            return sol.window_residual
+        return sol.residual
+
     # residual in camera units: z is in units of xi * rho
-    res_z = ((r_row.residual**2 + r_col.residual**2) / 2).sqrt().reshape(h, w, c)
+    res_z = ((res_of(r_row) ** 2 + res_of(r_col) ** 2) / 2).sqrt().reshape(h, w, c)
     residual = torch.where(dark, torch.zeros_like(res_z), res_z * xi * rho_safe)
     empty = ((r_row.weight.sum(-1) <= 0) | (r_col.weight.sum(-1) <= 0)).reshape(h, w, c) & ~dark
     good = ~dark & ~sat & ~empty
@@ -607,11 +615,25 @@ def extract_matte_from_frames(
     xi = float(plan.xi)
     r_row = _solve_axis("row", row_frames, plan, cfg, black, rho_safe, dark, progress)
     r_col = _solve_axis("col", col_frames, plan, cfg, black, rho_safe, dark, progress)
-    residual, flags, med, limit = _flag_pixels(r_row, r_col, dark, sat, rho_safe, xi, cfg)
+    residual, fit_flags, med, _ = _flag_pixels(r_row, r_col, dark, sat, rho_safe, xi, cfg)
+    # the stored flags judge the windowed fit (a few windows of adjacent lines: one chief ray's
+    # footprint), so a pixel whose light the spread-light pass had to spread over tens of lines
+    # stays flagged residual: it composites from that fit, but its screen point is the centroid
+    # of a wide footprint, not where one ray meets the monitor (docs/matting.md)
+    _, flags, _, limit = _flag_pixels(r_row, r_col, dark, sat, rho_safe, xi, cfg, windowed=True)
+    n_spread = 0
+    if r_row.window_residual is not None and r_col.window_residual is not None:
+        n_spread = int(
+            (
+                (r_row.window_residual != r_row.residual)
+                | (r_col.window_residual != r_col.residual)
+            ).sum()
+        )
     F_out, rho_out = black, rho
     n_refit = 0
     if cfg.refit:
-        use = (flags == 0) & (residual <= float(cfg.refit_gate) * med)
+        # where the final fit (the spread one included) explains the frames
+        use = (fit_flags == 0) & (residual <= float(cfg.refit_gate) * med)
         n_refit = int(use.sum())
         F_out, rho_out = refit_reference(
             black, white, row_frames, col_frames, plan, r_row, r_col, use
@@ -627,6 +649,8 @@ def extract_matte_from_frames(
         "max_width": int(cfg.max_width),
         "slots": int(cfg.slots),
         "residual_limit": limit,
+        "spread": float(cfg.spread),
+        "spread_refit": n_spread,
         "reference_refit": int(n_refit),
         "solve_seconds": time.perf_counter() - t0,
     }

@@ -61,6 +61,10 @@ class LineSolution(TensorDataclass):
         length: ``(P, K)`` long or None: lines of each slot; a slot of ``L`` lines spreads its
             weight evenly over lines ``index .. index + L - 1`` (a box footprint). None: every
             slot is one line.
+        window_residual: ``(P,)`` or None: with the spread-light pass, the residual (``z``
+            units) of the windowed fit before it (equal to ``residual`` where the pixel kept
+            its windows): how well a few windows of adjacent lines, one chief ray's footprint,
+            explain the frames. None: no spread pass (then it is ``residual``).
 
     A :class:`~torchrecon.tensor_dataclass.TensorDataclass` with batch shape ``(P,)``:
     ``.to``, indexing, ``LineSolution.cat(parts)`` come from the fields.
@@ -71,6 +75,7 @@ class LineSolution(TensorDataclass):
     location: torch.Tensor
     residual: torch.Tensor
     length: torch.Tensor | None = None
+    window_residual: torch.Tensor | None = None
 
     _event_dims = {"index": 1, "weight": 1, "length": 1}
 
@@ -170,9 +175,11 @@ def _finish(
     n_frames: int,
     top_k: int,
     length: torch.Tensor | None = None,
+    window_energy: torch.Tensor | None = None,
 ) -> LineSolution:
     """Normalise, sort by weight, keep ``top_k``; ``support``/``w``/``length`` ``(P, s)``
-    (slot first line, weight, lines; default one line each), ``energy`` (P,)."""
+    (slot first line, weight, lines; default one line each), ``energy`` (P,) and optionally the
+    windowed fit's ``window_energy`` (P,)."""
     total = w.sum(-1, keepdim=True)
     w = torch.where(total > 1e-8, w / total.clamp_min(1e-8), torch.zeros_like(w))
     k = min(int(top_k), w.shape[-1])
@@ -185,7 +192,10 @@ def _finish(
     centre = ik.to(wk.dtype) + (lk - 1).to(wk.dtype) / 2
     loc = torch.where(s > 0, (wk * centre).sum(-1) / s.clamp_min(1e-12), torch.zeros_like(s))
     res = (energy.clamp_min(0) / max(int(n_frames), 1)).sqrt()
-    return LineSolution(ik, wk, loc, res, lk)
+    wres = None
+    if window_energy is not None:
+        wres = (window_energy.clamp_min(0) / max(int(n_frames), 1)).sqrt()
+    return LineSolution(ik, wk, loc, res, lk, wres)
 
 
 def _slots(start: torch.Tensor, length: torch.Tensor, j: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -768,12 +778,14 @@ def solve_greedy(
             zc, corr, dic, width, groups, accept, min_mass=min_mass, max_width=max_width,
             slots=slots,
         )  # fmt: skip
+        e_win = None
         if spread > 0:
+            e_win = e
             sup, w, e, ln, _ = _spread_refit(
                 zc, sup, w, e, ln, dic, ratio=spread, iters=spread_iters, smooth=spread_smooth,
                 scale=None if scale is None else scale[a:b], group=channels, share=spread_share,
             )  # fmt: skip
-        parts.append(_finish(sup, w, e, zc.shape[1], top_k, ln))
+        parts.append(_finish(sup, w, e, zc.shape[1], top_k, ln, e_win))
         if progress is not None:
             progress(b - a)
     return LineSolution.cat(parts)
