@@ -268,3 +268,42 @@ class TestSimulateCLI:
             == 2
         )
         assert "KEY=VALUE" in capsys.readouterr().err
+
+
+class TestDenseFootprints:
+    """``footprints="dense"``: the frames of the adaptively supersampled trace (the matting
+    benchmark's unkind lab), the ground truth of the fixed one."""
+
+    SMALL_RIM = {
+        "rig": {"camera": {"width": 40, "height": 30}, "monitor": {"n_rows": 64, "n_cols": 64}}
+    }
+
+    def test_frames_equal_the_dense_render(self, tmp_path):
+        sc = load_scene(SCENES / "sphere_rim.yaml", self.SMALL_RIM)
+        specs = ["black", "white", "checker:4"]
+        m = simulate_capture(
+            sc, tmp_path, specs, noise_sigma=0.0, progress=False, footprints="dense",
+            max_supersample=8,
+        )  # fmt: skip
+        assert m.extra["footprints"] == "dense" and m.extra["max_supersample"] == 8
+        imgs = torch.stack([named_monitor_image(s, 64, 64) for s in specs])
+        dense = sc.trace_footprints(max_supersample=8).render(imgs)
+        frames = Capture.open(tmp_path).frames()
+        assert float((frames - dense).abs().max()) <= PNG16
+        # the dense frames are not the fixed-sample ones: the rim pixels integrate more rays
+        fixed = sc.trace().render(imgs)
+        assert float((frames - fixed).abs().max()) > 0.01
+        # the ground truth is the fixed trace's
+        _, views = load_ground_truth(tmp_path)
+        assert torch.allclose(
+            torch.as_tensor(views[0].arrays["object_mask"]).float(), sc.trace().object_mask.float()
+        )
+
+    def test_cli_bounds(self, tmp_path, capsys):
+        args = ["simulate", str(SCENES / "sphere_rim.yaml"), "--out", str(tmp_path / "o"),
+                "--patterns", "black", "--footprints", "dense"]  # fmt: skip
+        for bad, says in ((["--max-supersample", "1"], "2..64"), (["--gap", "0"], "--gap")):
+            with pytest.raises(SystemExit) as exc:
+                main([*args, *bad])
+            assert exc.value.code == 2 and says in capsys.readouterr().err
+        assert not (tmp_path / "o").exists()

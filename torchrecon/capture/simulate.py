@@ -340,6 +340,9 @@ def simulate_capture(
     overwrite: bool = False,
     batch: int = 8,
     progress: bool = True,
+    footprints: str = "samples",
+    max_supersample: int = 16,
+    gap: float = 1.0,
 ) -> CaptureManifest:
     """Render ``scene`` under ``patterns`` into the capture folder ``out``.
 
@@ -356,12 +359,23 @@ def simulate_capture(
             in the object frame, for a scene with a turntable: :func:`turntable_mesh`).
         overwrite: replace an existing capture in ``out``.
         batch: frames rendered at once (memory vs speed).
+        footprints: ``"samples"`` renders the frames through the scene's fixed
+            ``supersample ** 2`` rays per pixel (:meth:`Scene.trace`); ``"dense"`` through
+            adaptively supersampled footprints (:meth:`Scene.trace_footprints`: a pixel is traced
+            again with more rays while neighbouring samples land more than ``gap`` monitor pixels
+            apart, up to ``max_supersample`` per side), so a pixel whose light spreads over tens
+            of monitor lines is integrated over all of them, as a real lens does (the matting
+            benchmark's captures; slower). The ground truth comes from :meth:`Scene.trace` either
+            way.
+        max_supersample, gap: the dense trace's limits (``footprints="dense"`` only).
 
     Returns:
         The manifest written to ``out/capture.json`` (written last: a crash leaves no manifest,
         so a half-written capture never loads).
     """
     out = Path(out)
+    if footprints not in ("samples", "dense"):
+        raise FormatError(f"footprints: expected 'samples' or 'dense', found {footprints!r}")
     rig = scene.rig
     monitor = rig.monitor
     mframes = monitor_frames_from_specs(patterns, encoding)
@@ -393,6 +407,11 @@ def simulate_capture(
         trace = scene.trace(camera=c, monitor_position=p, turntable_angle=angle)
         if ground_truth:
             gt_views.append(GroundTruthView(c, p, angle, trace.as_dict(), {}))
+        if footprints == "dense":
+            trace = scene.trace_footprints(
+                camera=c, monitor_position=p, turntable_angle=angle,
+                max_supersample=int(max_supersample), gap=float(gap),
+            )  # fmt: skip
         for start in range(0, len(todo), batch):
             chunk = todo[start : start + batch]
             images = torch.stack(
@@ -420,7 +439,16 @@ def simulate_capture(
         patterns=plan_patterns,
         encoding=encoding,
         source="simulate",
-        extra={"scene": scene.name, "seed": int(seed), "noise_sigma": sigma},
+        extra={
+            "scene": scene.name,
+            "seed": int(seed),
+            "noise_sigma": sigma,
+            **(
+                {"footprints": "dense", "max_supersample": int(max_supersample), "gap": float(gap)}
+                if footprints == "dense"
+                else {}
+            ),
+        },  # fmt: skip
     )
     manifest.save(out)
     return manifest

@@ -12,6 +12,8 @@ from torchrecon.cli._args import (
     nonnegative_float,
     parse_indices,
     parse_views,
+    positive_float,
+    positive_int,
 )
 
 
@@ -60,12 +62,42 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="camera noise sigma (fraction of white); default the scene's",
     )
+    p.add_argument(
+        "--footprints",
+        choices=["samples", "dense"],
+        default="samples",
+        help="samples: the scene's fixed supersample**2 rays per pixel; dense: adaptively "
+        "supersampled pixel footprints (a pixel is refined while neighbouring samples land more "
+        "than --gap monitor pixels apart), as unkind as a real lens where the light spreads "
+        "(the matting benchmark's captures; slower)",
+    )
+    p.add_argument(
+        "--max-supersample",
+        type=_side,
+        default=16,
+        metavar="N",
+        help="dense footprints: the most rays per pixel side (2..64; default 16)",
+    )
+    p.add_argument(
+        "--gap",
+        type=positive_float,
+        default=1.0,
+        help="dense footprints: refine while neighbouring samples land more than this many "
+        "monitor pixels apart (default 1)",
+    )
     p.add_argument("--seed", type=int, default=0, help="camera noise seed")
     p.add_argument("--no-ground-truth", action="store_true", help="do not write OUT/ground_truth/")
     p.add_argument("--overwrite", action="store_true", help="replace an existing capture in OUT")
     add_overrides_option(p, "scene", "rig.camera.width=64")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
+
+
+def _side(text: str) -> int:
+    v = positive_int(text)
+    if not 2 <= v <= 64:
+        raise argparse.ArgumentTypeError(f"expected 2..64 rays per pixel side, found {v}")
+    return v
 
 
 def run(args: argparse.Namespace) -> int:
@@ -93,6 +125,9 @@ def run(args: argparse.Namespace) -> int:
         ground_truth=not args.no_ground_truth,
         overwrite=args.overwrite,
         progress=not args.quiet,
+        footprints=args.footprints,
+        max_supersample=args.max_supersample,
+        gap=args.gap,
     )
     write_resolved_settings(
         args.out,
@@ -100,7 +135,9 @@ def run(args: argparse.Namespace) -> int:
         {"scene": args.scene, "overrides": overrides, "patterns": args.patterns,
          "cameras": args.cameras, "monitor_positions": args.monitor_positions,
          "views": args.views.text, "encoding": args.encoding, "noise": args.noise,
-         "seed": args.seed, "ground_truth": not args.no_ground_truth},
+         "seed": args.seed, "ground_truth": not args.no_ground_truth,
+         "footprints": args.footprints, "max_supersample": args.max_supersample,
+         "gap": args.gap},
     )  # fmt: skip
     cam = manifest.cameras[0]
     views = {(f.camera, f.monitor_position, f.turntable_angle) for f in manifest.frames}
