@@ -12,6 +12,7 @@ from torchrecon.matting.solvers import (
     _boxes_from_dense,
     _dense_from_boxes,
     _Dictionary,
+    best_box,
     project_simplex,
     solve_greedy,
     solve_spread,
@@ -87,6 +88,38 @@ class TestSolveSpread(OpTester):
         x = solve_spread(z, dic, x0, iters=400, simplex=True)
         assert float(emd(x, w).max()) < 1e-3
         torch.testing.assert_close(x.sum(-1), torch.ones(2, dtype=torch.float64))
+
+
+class TestBestBox:
+    def test_noiseless_boxes_are_found(self):
+        """z of a uniform box of adjacent lines (lengths of the searched set, anywhere on the
+        256 lines, across phase regions): the search returns that box exactly."""
+        plan = make_plan(256, 256, 120, regions=4, seed=3)
+        dic = _Dictionary(plan.row, plan.omega_row, torch.float64)
+        boxes = [(0, 1), (17, 3), (60, 8), (100, 16), (130, 45), (200, 23), (255, 1), (64, 128)]
+        w = torch.zeros(len(boxes), 256, dtype=torch.float64)
+        for i, (a, n) in enumerate(boxes):
+            w[i, a : a + n] = 1.0 / n
+        x = best_box(w @ dic.atoms_t, dic)
+        torch.testing.assert_close(x, w, atol=1e-12, rtol=0)
+
+    def test_is_the_least_squares_box(self):
+        """On noisy bumps the box returned has the lowest residual of every box of its length
+        and of a few others (brute force), and lies on the simplex."""
+        plan = make_plan(256, 256, 120, regions=4, seed=3)
+        dic = _Dictionary(plan.row, plan.omega_row, torch.float64)
+        z, _ = bump_signals(plan.row, plan.omega_row, [30, 150], [20, 40])
+        g = torch.Generator().manual_seed(0)
+        z = z + 0.05 * torch.randn(z.shape, generator=g, dtype=z.dtype)
+        x = best_box(z, dic)
+        torch.testing.assert_close(x.sum(-1), torch.ones(2, dtype=torch.float64))
+        e_best = ((z - x @ dic.atoms_t) ** 2).sum(-1)
+        for n in (11, 16, 23, 32, 45):
+            for a in range(0, 256 - n + 1):
+                b = torch.zeros(256, dtype=torch.float64)
+                b[a : a + n] = 1.0 / n
+                e = ((z - b @ dic.atoms_t) ** 2).sum(-1)
+                assert bool((e_best <= e + 1e-9).all())
 
 
 class TestBoxesFromDense:

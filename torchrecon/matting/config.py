@@ -50,6 +50,12 @@ class MattingConfig(Settings):
     spread_smooth: float = setting(
         0.0, "spread: second-difference penalty on the per-line weights", min=0
     )
+    spread_init: Literal["box", "windows"] = setting(
+        "box",
+        "spread: the all-lines fit starts from the best single box of adjacent lines (box) or "
+        "from the windowed fit (windows)",
+        choices=("box", "windows"),
+    )
     spread_share: Literal["none", "joint", "support"] = setting(
         "joint",
         "spread: none fits each colour channel on its own; joint one footprint for the pixel's "

@@ -475,7 +475,7 @@ def _solver_kwargs(cfg: MattingConfig) -> dict:
     if cfg.solver in ("cs", "greedy"):
         kw.update(
             spread=cfg.spread, spread_iters=cfg.spread_iters, spread_smooth=cfg.spread_smooth,
-            spread_share=cfg.spread_share,
+            spread_share=cfg.spread_share, spread_init=cfg.spread_init,
         )  # fmt: skip
     if cfg.solver == "fista":
         kw.update(lam=cfg.lam, iters=cfg.iters)

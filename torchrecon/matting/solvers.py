@@ -610,6 +610,49 @@ def solve_spread(
     return x
 
 
+def _box_lengths(n: int) -> list[int]:
+    """Box lengths tried by :func:`best_box`: 1, 2, 3, 4, 6, 8, 12, 16, ... (two per octave) up
+    to ``n`` lines."""
+    out, k = [], 0
+    while True:
+        v = int(round(2 ** (k / 2))) if k > 1 else k + 1
+        if v > n:
+            return sorted(set(out))
+        out.append(v)
+        k += 1
+
+
+def best_box(z: torch.Tensor, dic: _Dictionary) -> torch.Tensor:
+    """The single box of adjacent lines, weight 1 spread evenly over it, that best explains
+    each row of ``z`` ``(R, M)``: ``argmin ||z - a_box||^2`` over every first line and the
+    lengths of :func:`_box_lengths` (two per octave). A box's correlation with ``z`` is a
+    difference of the prefix sums of ``A^T z`` and its squared norm a 2-D difference of the
+    Gram prefix sums (the same for every row), so the search costs one ``(R, n)`` pass per
+    length. Returns its per-line weights ``(R, n)`` (on the simplex)."""
+    n = dic.atoms_t.shape[0]
+    r = z.shape[0]
+    dev = z.device
+    c = z @ dic.atoms_t.T
+    cp = torch.cat([c.new_zeros(r, 1), c.cumsum(-1)], 1)  # (R, n + 1)
+    gp = dic.gram_prefix
+    best_e = torch.full((r,), float("inf"), dtype=z.dtype, device=dev)
+    best_s = torch.zeros(r, dtype=torch.long, device=dev)
+    best_l = torch.ones(r, dtype=torch.long, device=dev)
+    for length in _box_lengths(n):
+        s0 = torch.arange(n - length + 1, device=dev)
+        s1 = s0 + length
+        nrm = ((gp[s1, s1] - gp[s0, s1] - gp[s1, s0] + gp[s0, s0]) / length**2).to(z.dtype)
+        e = nrm[None] - (2.0 / length) * (cp[:, length:] - cp[:, :-length])
+        v, i = e.min(-1)
+        take = v < best_e
+        best_e = torch.where(take, v, best_e)
+        best_s = torch.where(take, i, best_s)
+        best_l = torch.where(take, torch.full_like(best_l, length), best_l)
+    line = torch.arange(n, device=dev)
+    inside = (line[None] >= best_s[:, None]) & (line[None] < (best_s + best_l)[:, None])
+    return inside.to(z.dtype) / best_l[:, None].to(z.dtype)
+
+
 def _spread_refit(
     z: torch.Tensor,
     st: torch.Tensor,
@@ -624,6 +667,7 @@ def _spread_refit(
     scale: torch.Tensor | None = None,
     group: int = 1,
     share: str = "none",
+    init: str = "box",
     chunk: int = 4096,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, int]:
     """Replace the windowed solution of the high-residual pixels by the boxes that summarise a
@@ -638,7 +682,9 @@ def _spread_refit(
     channel; ``"support"`` fits each channel on the lines of that joint footprint only. A pixel
     keeps its windowed fit where the new one does not lower its residual energy (with sharing:
     the sum over its channels, weighted by ``scale ** 2``; a joint footprint that does not fit
-    the channels of a strongly dispersive object, say).
+    the channels of a strongly dispersive object, say). ``init``: the fit starts from
+    :func:`best_box` (``"box"``) or from the windowed solution (``"windows"``); 50 iterations
+    stop early, so the start is part of the prior (measured: docs/matting.md).
     Returns the updated slots and the number of pixel-channels replaced."""
     p, m = z.shape
     n = dic.atoms_t.shape[0]
@@ -672,6 +718,8 @@ def _spread_refit(
             xj0 = torch.zeros(num.shape[0], n, dtype=z.dtype, device=z.device)
             xj0.index_add_(0, pid, wt[:, None] * x0)
             xj0 = xj0 / xj0.sum(-1, keepdim=True).clamp_min(1e-12)
+            if init == "box":
+                xj0 = best_box(zj, dic)
             xj = solve_spread(zj, dic, xj0, iters=iters, smooth=smooth, simplex=True)
             if share == "joint":
                 x = xj[pid]
@@ -680,6 +728,8 @@ def _spread_refit(
                     zr, dic, xj[pid], iters=iters, smooth=smooth, simplex=True, mask=xj[pid] > 0
                 )
         else:
+            if init == "box":
+                x0 = best_box(zr, dic)
             x = solve_spread(zr, dic, x0, iters=iters, smooth=smooth, simplex=True)
         bs, bl, ok = _boxes_from_dense(x, s, floor=0.0)
         inside = (line[None, None] >= bs[..., None]) & (line[None, None] < (bs + bl)[..., None])
@@ -726,6 +776,7 @@ def solve_greedy(
     spread_iters: int = DEFAULTS.spread_iters,
     spread_smooth: float = DEFAULTS.spread_smooth,
     spread_share: str = DEFAULTS.spread_share,
+    spread_init: str = DEFAULTS.spread_init,
     scale: torch.Tensor | None = None,
     channels: int = 1,
     chunk: int | None = 16384,
@@ -755,6 +806,8 @@ def solve_greedy(
             default): off. The criterion depends on the chunk's median, so a pixel's answer
             then depends on the others in its chunk.
         spread_share: ``"joint"``, ``"support"`` or ``"none"`` (:func:`_spread_refit`).
+        spread_init: ``"box"`` (the best single box, :func:`best_box`) or ``"windows"``: where
+            that fit starts (:func:`_spread_refit`).
         scale: ``(P,)`` the pixel-channels' ``rho`` (criterion in camera units, joint weights
             ``rho ** 2``; dark ones 0: never refitted); default all 1.
         channels: consecutive rows that are one pixel's colour channels (for the sharing).
@@ -784,6 +837,7 @@ def solve_greedy(
             sup, w, e, ln, _ = _spread_refit(
                 zc, sup, w, e, ln, dic, ratio=spread, iters=spread_iters, smooth=spread_smooth,
                 scale=None if scale is None else scale[a:b], group=channels, share=spread_share,
+                init=spread_init,
             )  # fmt: skip
         parts.append(_finish(sup, w, e, zc.shape[1], top_k, ln, e_win))
         if progress is not None:
@@ -912,6 +966,7 @@ __all__ = [
     "solve_greedy",
     "solve_fista",
     "solve_spread",
+    "best_box",
     "project_simplex",
     "PartialDFT",
     "SOLVERS",
