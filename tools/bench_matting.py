@@ -285,7 +285,22 @@ def evaluate(m: Matte, tr, bg, ref, gt_idx: dict | None, rad: torch.Tensor) -> d
     else:  # dense footprints: no fixed-sample support list (see footprint_stats)
         sup = {"precision": float("nan"), "recall": float("nan"), "l1": float("nan")}
     s = m.summary()
+    # where the object's squared error is: the outer ring, the flagged (invalid) pixels, and for
+    # a dense trace the pixels whose footprint spans >= 12 lines on some axis
+    err = ((comp - ref) ** 2).sum(-1)
+    tot = float(err[obj].sum()) or 1.0
+    inv = ~m.valid.all(-1)
+    shares = {
+        "err_share_ring": float(err[ring].sum()) / tot,
+        "err_share_flagged": float(err[obj & inv].sum()) / tot,
+    }
+    if hasattr(tr, "footprint_lines"):
+        wide = torch.maximum(tr.footprint_lines("row"), tr.footprint_lines("col")).amax(-1) >= 12
+        shares["err_share_wide12"] = float(err[obj & wide].sum()) / tot
+        shares["wide12_pixels"] = int((obj & wide).sum())
+    shares["spread_refit"] = int(m.meta.get("spread_refit", 0))
     return {
+        **shares,
         "psnr_object": ps["object"],
         "psnr_inner": inner,
         "psnr_outer_ring": outer,
@@ -605,6 +620,10 @@ def main(argv: list[str] | None = None) -> int:
                 f"PSNR obj {r['psnr_object']:.2f} dB (inside {RING} {r['psnr_inner']:.2f}, "
                 f"outer ring {r['psnr_outer_ring']:.2f}), all {r['psnr_all']:.2f} dB, "
                 f"screen err median {r['screen_err_median_object']:.3f} px, "
+                f"object error in ring {r['err_share_ring']:.2f} / flagged "
+                f"{r['err_share_flagged']:.2f}"
+                + (f" / >= 12 lines {r['err_share_wide12']:.2f}" if "err_share_wide12" in r else "")
+                + f", spread-refit pixel-channels {r['spread_refit']}, "
                 f"support P/R {r['support_precision_object']:.3f}/{r['support_recall_object']:.3f}, "
                 f"solve {t_solve:.1f} s",
                 flush=True,
