@@ -40,15 +40,21 @@ class MattingConfig(Settings):
         1, "boxes of adjacent lines per window once it has grown (at least width)", min=1, max=64
     )
     spread: float = setting(
-        0.0,
+        2.5,
         "pixels whose residual (camera units) stays above this times the median are refitted "
         "over all lines (light spread over tens of lines) and stored as boxes; 0: off "
-        "(2.5 is the measured setting, docs/matting.md)",
+        "(docs/matting.md)",
         min=0,
     )
     spread_iters: int = setting(50, "spread: iterations of the all-lines fit", min=1, max=10000)
     spread_smooth: float = setting(
         0.0, "spread: second-difference penalty on the per-line weights", min=0
+    )
+    spread_init: Literal["box", "windows"] = setting(
+        "box",
+        "spread: the all-lines fit starts from the best single box of adjacent lines (box) or "
+        "from the windowed fit (windows)",
+        choices=("box", "windows"),
     )
     spread_share: Literal["none", "joint", "support"] = setting(
         "joint",
