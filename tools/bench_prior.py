@@ -35,6 +35,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
+import json
 import math
 import os
 import platform
@@ -46,7 +48,9 @@ from pathlib import Path
 
 import torch
 
+from torchrecon.config import parse_overrides
 from torchrecon.data import (
+    FAMILIES,
     DatasetConfig,
     LocalExecutor,
     make_dataset,
@@ -57,7 +61,7 @@ from torchrecon.data import (
 )
 from torchrecon.eval.geometry import surface_metrics
 from torchrecon.fileio import atomic_write_json
-from torchrecon.prior import DepthPrior, prior_config, search_width
+from torchrecon.prior import DepthPrior, PriorSchedule, prior_config, search_width
 from torchrecon.surface.pnc import PNCConfig, reconstruct
 
 
@@ -101,23 +105,62 @@ def _metrics(depth, valid, gt, diameter) -> float:
     return float(((depth - gt["depth"])[m]).pow(2).mean().sqrt()) / diameter
 
 
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _arm_configs(prior: DepthPrior, start, schedule: PriorSchedule, width: float) -> dict:
+    """The PNC settings of each arm: ``inflate`` today's default; ``prior`` what ``surface
+    --init prior:`` does (``prior_config`` with ``schedule``); ``inflate-short`` the prior's
+    schedule from the inflate start and the default IOR start and search width (the control:
+    is it the prior or the shorter schedule?)."""
+    base = PNCConfig()
+    from_prior, info = prior_config(base, start, width, schedule=schedule)
+    control = dataclasses.replace(from_prior, ior_init=base.ior_init, search_ior=base.search_ior)
+    return {"inflate": (base, None), "prior": (from_prior, info),
+            "inflate-short": (control, None)}  # fmt: skip
+
+
+class PhaseClock:
+    """CPU seconds per phase of ``reconstruct``, from its progress records: the time since the
+    previous record goes to this record's phase (the coarse search's rounds, each level's
+    iterations, the IOR refinement); what follows the last record is the final evaluation."""
+
+    def __init__(self) -> None:
+        self.last = time.process_time()
+        self.cpu: dict[str, float] = {}
+
+    def __call__(self, rec: dict) -> None:
+        now = time.process_time()
+        phase = rec.get("phase")
+        name = {"IOR search": "search", "depth search": "search"}.get(phase, None)
+        if name is None:
+            name = f"refine (level {rec['level']})" if phase else f"level {rec['level']}"
+        self.cpu[name] = self.cpu.get(name, 0.0) + now - self.last
+        self.last = now
+
+    def finish(self) -> dict[str, float]:
+        self.cpu["final"] = time.process_time() - self.last
+        return {k: round(v, 3) for k, v in self.cpu.items()}
+
+
 def bench_objects(prior: DepthPrior, args) -> list[dict]:
+    """Each object's arms, one JSON per object, arm and inputs under ``args.out/objects``
+    (written atomically as each finishes; named by a hash of the inputs: the object, the
+    dataset settings, the arm's PNC settings and the checkpoint's hash). A result whose inputs
+    match is read back, not run again: a killed run resumes where it was, and another prior
+    schedule re-runs the prior arms only (today's PNC is shared)."""
     cfg = DatasetConfig(
         size=args.size, seed=args.seed, families=tuple(args.families), noise_px=(0.5, 0.5),
         ior=(1.5, 1.5), n_march=96,
     )  # fmt: skip
-    base = PNCConfig()
-    short = dataclasses.replace(
-        base,
-        iters=tuple(max(1, round(i * args.short_scale)) for i in base.iters),
-        search_rounds=args.short_search,
-        search_inner=max(1, round(base.search_inner * args.search_scale)),
-        refine_inner=max(1, round(base.refine_inner * args.short_scale)),
-        refine_levels=tuple(args.refine_levels),
-    )
+    schedule = PriorSchedule.from_dict(parse_overrides(args.schedule), "--schedule")
     width = search_width(prior) if args.width is None else args.width
+    ckpt = _sha256(args.checkpoint)
+    objdir = args.out / "objects"
+    objdir.mkdir(parents=True, exist_ok=True)
     rows = []
-    for i in range(args.objects):
+    for i in range(args.first, args.first + args.objects):
         s = make_sample(cfg, i)
         views = sample_views(s, cfg, torch.float32)
         diam = sample_shape(cfg, i).diameter
@@ -126,45 +169,101 @@ def bench_objects(prior: DepthPrior, args) -> list[dict]:
         if min(v.n_valid for v in views) < 200:
             print(f"object {i}: skipped ({[v.n_valid for v in views]} valid px)")
             continue
-        t0, c0 = time.perf_counter(), time.process_time()
+        c0 = time.process_time()
         start = prior.predict_start(views)
-        t_prior, c_prior = time.perf_counter() - t0, time.process_time() - c0
-        from_prior, info = prior_config(short, start, width)
-        row = {"index": i, "family": int(s["family"]), "diameter_m": diam, "load": _load(),
-               "prior_s": t_prior, "valid_px": [v.n_valid for v in views],
+        c_prior = time.process_time() - c0
+        arms = _arm_configs(prior, start, schedule, width)
+        row = {"index": i, "family": FAMILIES[int(s["family"])], "diameter_m": diam,
+               "valid_px": [v.n_valid for v in views], "prior_cpu_s": c_prior,
                "prior_rmse_rel": _metrics(start.depths, gt["valid"], gt, diam),
                "prior_ior": start.ior,
                "prior_ior_error": None if start.ior is None else abs(start.ior - 1.5),
-               "prior_set": info["set"]}  # fmt: skip
-        # the control: the prior arm's schedule (rounds included) from the inflate start
-        control = dataclasses.replace(short, search_rounds=from_prior.search_rounds)
-        for name, c, init in (("inflate", base, None), ("prior", from_prior, start.depths),
-                              ("inflate-short", control, None)):  # fmt: skip
+               "prior_set": arms["prior"][1]["set"]}  # fmt: skip
+        for name in args.arms:
+            c, _ = arms[name]
+            key = {"object": i, "dataset": cfg.to_dict(), "arm": name,
+                   "pnc": PNCConfig().to_dict() if name == "inflate" else c.to_dict(),
+                   "checkpoint": None if name == "inflate" else ckpt}  # fmt: skip
+            tag = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
+            path = objdir / f"object-{i:03d}-{name}-{tag}.json"  # one file per inputs
+            if path.is_file():
+                done = json.loads(path.read_text())
+                if done.get("key") == key:
+                    row[name] = done["result"]
+                    continue
+            init = start.depths if name == "prior" else None
+            clock = PhaseClock()
             t0, c0 = time.perf_counter(), time.process_time()
-            res = reconstruct(views, c, init_depths=init)
+            res = reconstruct(views, c, progress=clock, init_depths=init)
             t, cpu = time.perf_counter() - t0, time.process_time() - c0
             met = surface_metrics(
                 res.depth, res.pca_normals, res.snell_normals, res.valid, gt["depth"],
                 gt["normal"], gt["valid"], res.ior, 1.5, diam,
             )  # fmt: skip
-            extra_t, extra_c = (t_prior, c_prior) if name == "prior" else (0.0, 0.0)
-            row[name] = {"time_s": t + extra_t, "cpu_s": cpu + extra_c,
+            extra = c_prior if name == "prior" else 0.0  # the prior's own CPU time counts
+            row[name] = {"time_s": t, "cpu_s": cpu + extra, "ior": res.ior,
                          "depth_rmse_rel": met["depth_rmse_rel"], "ior_error": met["ior_error"],
-                         "aad_pca_deg": met["aad_pca_deg"]}  # fmt: skip
+                         "aad_pca_deg": met["aad_pca_deg"], "load": _load(),
+                         "phase_cpu_s": clock.finish()}  # fmt: skip
+            atomic_write_json(path, {"key": key, "result": row[name]})
         rows.append(row)
         pi = "-" if start.ior is None else f"{start.ior:.4f}"
         print(
-            f"object {i} (family {row['family']}): prior alone {row['prior_rmse_rel']:.4f}, ior "
-            f"{pi}; "
+            f"object {i} ({row['family']}): prior alone {row['prior_rmse_rel']:.4f}, ior {pi}; "
             + "; ".join(
                 f"{n} {row[n]['depth_rmse_rel']:.4f} ior err {row[n]['ior_error']:.4f} "
                 f"{row[n]['cpu_s']:.1f} cpu s"
-                for n in ("inflate", "prior", "inflate-short")
+                for n in args.arms
             )
             + f" (load {_load()})",
             flush=True,
         )
     return rows
+
+
+def summary(rows: list[dict], arms: list[str]) -> dict:
+    """Means over the objects, and the table (figure, value, target) as a list of rows."""
+    mean: dict = {}
+    for name in arms:
+        mean[name] = {k: sum(r[name][k] for r in rows) / len(rows)
+                      for k in ("time_s", "cpu_s", "depth_rmse_rel", "ior_error")}  # fmt: skip
+    mean["prior_alone_rmse_rel"] = sum(r["prior_rmse_rel"] for r in rows) / len(rows)
+    ior_errs = [r["prior_ior_error"] for r in rows if r["prior_ior_error"] is not None]
+    if ior_errs:
+        mean["prior_alone_ior_error"] = sum(ior_errs) / len(ior_errs)
+    table = [("objects", len(rows), "-")]
+    if "inflate" in arms:
+        t0 = mean["inflate"]["cpu_s"]
+        table += [
+            ("today's PNC: depth RMSE / diameter", mean["inflate"]["depth_rmse_rel"], "-"),
+            ("today's PNC: IOR error", mean["inflate"]["ior_error"], "-"),
+            ("today's PNC: CPU s per object", t0, "-"),
+        ]
+    table += [
+        ("prior alone: depth RMSE / diameter", mean["prior_alone_rmse_rel"], "-"),
+        ("prior alone: IOR error", mean.get("prior_alone_ior_error", math.nan), "-"),
+    ]
+    for name, what in (("prior", "PNC from prior"), ("inflate-short", "control (inflate)")):
+        if name not in arms:
+            continue
+        rmse_tgt = "-" if name != "prior" or "inflate" not in arms else (
+            f"<= {mean['inflate']['depth_rmse_rel']:.4g}")  # fmt: skip
+        table += [
+            (f"{what}: depth RMSE / diameter", mean[name]["depth_rmse_rel"], rmse_tgt),
+            (f"{what}: IOR error", mean[name]["ior_error"], "-"),
+            (f"{what}: CPU s per object", mean[name]["cpu_s"], "-"),
+        ]
+        if "inflate" in arms:
+            tgt = "<= 0.333" if name == "prior" else "-"
+            table.append((f"{what}: CPU time / today's", mean[name]["cpu_s"] / t0, tgt))
+            if name == "prior":
+                ratios = sorted(r["prior"]["cpu_s"] / r["inflate"]["cpu_s"] for r in rows)
+                table.append((f"{what}: worst object's time / today's", ratios[-1], "-"))
+                better = sum(
+                    r["prior"]["depth_rmse_rel"] <= r["inflate"]["depth_rmse_rel"] for r in rows
+                )
+                table.append((f"{what}: objects no worse than today's", better, "-"))
+    return {"mean": mean, "table": table}
 
 
 def main(argv=None) -> int:
@@ -174,32 +273,27 @@ def main(argv=None) -> int:
     ap.add_argument("checkpoint", type=Path)
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--objects", type=int, default=20)
+    ap.add_argument("--first", type=int, default=0, help="index of the first held-out object")
     ap.add_argument("--seed", type=int, default=1000, help="dataset seed of the held-out objects")
     ap.add_argument("--families", nargs="+", default=["harmonic", "waves", "superquadric"])
-    ap.add_argument("--short-scale", type=float, default=1 / 3)
     ap.add_argument(
-        "--short-search",
-        type=int,
-        default=3,
-        help="profile-search rounds of the short schedule (the prior narrows them to at most 2)",
+        "--arms",
+        nargs="+",
+        default=["inflate", "prior"],
+        choices=["inflate", "prior", "inflate-short"],
+        help="inflate: today's PNC; prior: surface --init prior:; inflate-short: the control",
+    )
+    ap.add_argument(
+        "--schedule",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a PriorSchedule field of the prior arm (default: the one surface --init uses)",
     )
     ap.add_argument(
         "--width",
         type=float,
         help="the narrowed IOR search's first step (default: from the checkpoint)",
-    )
-    ap.add_argument(
-        "--search-scale",
-        type=float,
-        default=1.0,
-        help="scale of the profile search's inner iterations in the short schedule",
-    )
-    ap.add_argument(
-        "--refine-levels",
-        type=int,
-        nargs="*",
-        default=[-1],
-        help="the short schedule's IOR refinement levels (-1: the finest)",
     )
     ap.add_argument("--gen-size", type=int, default=128)
     ap.add_argument("--gen-n", type=int, default=8)
@@ -220,50 +314,28 @@ def main(argv=None) -> int:
     }  # fmt: skip
     if not args.no_gen:
         result["generation"] = bench_generation(args.gen_size, args.gen_n, args.ray)
-    rows = bench_objects(prior, args)
+    rows = bench_objects(prior, args) if args.objects > 0 else []
     result["objects"] = rows
+    table = []
     if rows:
-        mean = {}
-        for name in ("inflate", "prior", "inflate-short"):
-            mean[name] = {k: sum(r[name][k] for r in rows) / len(rows)
-                          for k in ("time_s", "cpu_s", "depth_rmse_rel", "ior_error")}  # fmt: skip
-        mean["prior_alone_rmse_rel"] = sum(r["prior_rmse_rel"] for r in rows) / len(rows)
-        ior_errs = [r["prior_ior_error"] for r in rows if r["prior_ior_error"] is not None]
-        if ior_errs:
-            mean["prior_alone_ior_error"] = sum(ior_errs) / len(ior_errs)
-        result["mean"] = mean
+        sm = summary(rows, args.arms)
+        result["mean"], table = sm["mean"], sm["table"]
         result["search_width"] = search_width(prior) if args.width is None else args.width
-        print(f"\n{'figure':<44} {'value':>10}  target")
-        t0 = mean["inflate"]["cpu_s"]
-        rows_out = [
-            ("objects", len(rows), "-"),
-            ("today's PNC: depth RMSE / diameter", mean["inflate"]["depth_rmse_rel"], "-"),
-            ("today's PNC: IOR error", mean["inflate"]["ior_error"], "-"),
-            ("today's PNC: CPU time (s)", t0, "-"),
-            ("prior alone: depth RMSE / diameter", mean["prior_alone_rmse_rel"], "-"),
-            ("prior alone: IOR error", mean.get("prior_alone_ior_error", math.nan), "-"),
-            ("PNC from prior: depth RMSE / diameter", mean["prior"]["depth_rmse_rel"],
-             f"<= {mean['inflate']['depth_rmse_rel']:.4g}"),
-            ("PNC from prior: IOR error", mean["prior"]["ior_error"], "-"),
-            ("PNC from prior: CPU time / today's", mean["prior"]["cpu_s"] / t0, "<= 0.333"),
-            ("inflate, short schedule: RMSE / diameter", mean["inflate-short"]["depth_rmse_rel"],
-             "- (control)"),
-            ("inflate, short schedule: CPU time / today's", mean["inflate-short"]["cpu_s"] / t0,
-             "- (control)"),
-        ]  # fmt: skip
-        if "generation" in result:
-            g = result["generation"]
-            rows_out += [
-                ("generation: samples/s, 1 worker", g["local-1"]["samples_per_s"], "-"),
-                ("generation: 2 local workers / 1", g["speedup_local_2"], ">= 1.7"),
-            ]
-            if "speedup_ray_2" in g:
-                rows_out.append(("generation: Ray 2 CPUs / 1 local", g["speedup_ray_2"], ">= 1.7"))
-        m = prior.meta.get("metrics", {})
-        if "seconds" in m:
-            rows_out.append(("training time (s)", m["seconds"], "<= 1800"))
-        for name, val, tgt in rows_out:
-            print(f"{name:<44} {val:>10.4g}  {tgt}")
+    if "generation" in result:
+        g = result["generation"]
+        table += [
+            ("generation: samples/s, 1 worker", g["local-1"]["samples_per_s"], "-"),
+            ("generation: 2 local workers / 1", g["speedup_local_2"], ">= 1.7"),
+        ]
+        if "speedup_ray_2" in g:
+            table.append(("generation: Ray 2 CPUs / 1 local", g["speedup_ray_2"], ">= 1.7"))
+    m = prior.meta.get("metrics", {})
+    if "seconds" in m:
+        table.append(("training time (s)", m["seconds"], "<= 1800"))
+    result["table"] = table
+    print(f"\n{'figure':<48} {'value':>10}  target")
+    for name, val, tgt in table:
+        print(f"{name:<48} {val:>10.4g}  {tgt}")
     result["load_end"] = _load()
     args.out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(args.out / "bench_prior.json", result)

@@ -14,6 +14,7 @@ from torchrecon.errors import FormatError, ShapeError
 from torchrecon.prior import (
     CHANNELS,
     DepthPrior,
+    PriorSchedule,
     PriorStart,
     PriorTrainConfig,
     PriorUNet,
@@ -195,6 +196,28 @@ class TestPriorConfig:
         assert prior_config(base, PriorStart(start.depths, None), 0.02)[0] == base
         fixed = replace(base, estimate_ior=False)
         assert prior_config(fixed, start, 0.02) == (fixed, {"ior": 1.52, "set": {}})
+
+    def test_schedule_scales_the_counts(self):
+        base = PNCConfig()
+        start = PriorStart(torch.zeros(2, 4, 4), 1.52)
+        sch = PriorSchedule(search_rounds=1, search_inner_scale=0.5, iters_scale=1 / 3,
+                            refine_inner_scale=0.25, refine_levels=(-2,))  # fmt: skip
+        cfg, info = prior_config(base, start, 0.02, schedule=sch)
+        assert cfg.search_rounds == 1 and cfg.search_inner == round(base.search_inner / 2)
+        assert cfg.iters == tuple(round(i / 3) for i in base.iters)
+        assert cfg.refine_inner == round(base.refine_inner / 4) and cfg.refine_levels == (-2,)
+        assert set(info["set"]) == {"ior_init", "search_ior", "search_rounds", "search_inner",
+                                    "iters", "refine_inner", "refine_levels"}  # fmt: skip
+        # the scales act on the settings' own counts (at least 1 each); kept fields stay
+        mine = replace(base, iters=(2, 3, 1), refine_inner=7)
+        cfg, info = prior_config(mine, start, 0.02, keep={"refine_inner"}, schedule=sch)
+        assert (
+            cfg.iters == (1, 1, 1) and cfg.refine_inner == 7 and "refine_inner" not in info["set"]
+        )
+        # no change at all for a depth-only prior or a fixed IOR, whatever the schedule
+        assert prior_config(base, PriorStart(start.depths, None), 0.02, schedule=sch)[0] == base
+        with pytest.raises(FormatError, match="iters_scale"):
+            PriorSchedule(iters_scale=0.0)
 
     def test_search_width_from_the_checkpoint(self):
         p = DepthPrior.new((8, 16), 16, ior_range=(1.4, 1.7))

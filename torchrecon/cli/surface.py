@@ -437,6 +437,8 @@ def _prior_start(args, cfg, views):
         keep |= set(load_yaml_mapping(args.config, "PNC config"))
     if args.ior_init is not None:
         keep.add("ior_init")
+    if args.scale != 1.0:  # --scale set the iteration counts
+        keep |= {"iters", "lbfgs_iters"}
     width = search_width(prior)
     cfg, info = prior_config(cfg, start, width, keep=keep)
     info = {"checkpoint": path, "version": prior.meta.get("version"), "width": width, **info}

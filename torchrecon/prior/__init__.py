@@ -11,7 +11,7 @@ PNC stays the judge: the prior only changes where the optimisation starts.
 from torchrecon.prior.features import CHANNELS, FEATURE_VERSION, heights_to_depths, pair_features
 from torchrecon.prior.model import DepthPrior, PriorStart, prior_depths
 from torchrecon.prior.net import PriorUNet
-from torchrecon.prior.schedule import prior_config, search_width
+from torchrecon.prior.schedule import PriorSchedule, prior_config, search_width
 from torchrecon.prior.train import PriorTrainConfig, TrainReport, train_prior
 
 __all__ = [
@@ -20,6 +20,7 @@ __all__ = [
     "DepthPrior",
     "PriorStart",
     "PriorUNet",
+    "PriorSchedule",
     "PriorTrainConfig",
     "TrainReport",
     "pair_features",

@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from torchrecon.config import Settings, setting
 from torchrecon.prior.model import DepthPrior, PriorStart
 from torchrecon.surface.pnc import PNCConfig
 
@@ -35,32 +36,71 @@ def search_width(prior: DepthPrior) -> float:
     return max(MIN_WIDTH, WIDTH_PER_ERROR * float(err))
 
 
+@dataclasses.dataclass
+class PriorSchedule(Settings):
+    """How far PNC's schedule is cut when it starts from a prior (:func:`prior_config`): the
+    prior's start is already near, so fewer profile-search rounds, shorter profile re-fits and
+    fewer iterations at the levels do. Each scale multiplies the settings' own count (at least
+    1 each); ``refine_levels`` ``None`` keeps the settings' levels."""
+
+    search_rounds: int = setting(2, "at most this many rounds of the coarse profile search", min=0)
+    search_inner_scale: float = setting(1.0, "scale of search_inner (Adam steps per point)", gt=0)
+    iters_scale: float = setting(1.0, "scale of every level's iteration count (iters)", gt=0)
+    refine_inner_scale: float = setting(1.0, "scale of refine_inner (the IOR refinement)", gt=0)
+    refine_levels: tuple[int, ...] | None = setting(
+        None, "the IOR refinement's levels (negative: from the finest); None: as configured"
+    )
+
+
+def _scaled(n: int, scale: float) -> int:
+    return max(1, round(int(n) * float(scale)))
+
+
 def prior_config(
     cfg: PNCConfig,
     start: PriorStart,
     width: float,
-    rounds: int = 2,
     keep: frozenset[str] | set[str] = frozenset(),
+    schedule: PriorSchedule | None = None,
 ) -> tuple[PNCConfig, dict[str, Any]]:
     """The PNC settings that start from ``start``: ``ior_init`` the prior's IOR (kept inside
-    ``cfg.ior_range``), ``search_ior = min(width, cfg.search_ior)`` and ``search_rounds =
-    min(rounds, cfg.search_rounds)``; unchanged for a depth-only prior, when ``cfg`` keeps the
-    IOR fixed (``estimate_ior`` off), and for every field named in ``keep`` (the ones the user
-    set). Returns the settings and what the prior set (``{"ior": ..., "set": {field: value}}``).
+    ``cfg.ior_range``), ``search_ior = min(width, cfg.search_ior)``, ``search_rounds =
+    min(schedule.search_rounds, cfg.search_rounds)`` and the counts ``schedule`` scales
+    (``search_inner``, ``iters``, ``refine_inner``, ``refine_levels``; the default
+    :class:`PriorSchedule` when ``None``). Unchanged for a depth-only prior (its depths are
+    the only change), when ``cfg`` keeps the IOR fixed (``estimate_ior`` off), and for every
+    field named in ``keep`` (the ones the user set). Returns the settings and what the prior
+    set (``{"ior": ..., "set": {field: value}}``).
     """
+    sch = PriorSchedule() if schedule is None else schedule
     info: dict[str, Any] = {"ior": start.ior, "set": {}}
     if start.ior is None or not cfg.estimate_ior:
         return cfg, info
     lo, hi = (float(x) for x in cfg.ior_range)
     margin = 1e-3 * (hi - lo)
-    change = {
+    change: dict[str, Any] = {
         "ior_init": min(max(float(start.ior), lo + margin), hi - margin),
         "search_ior": min(float(width), float(cfg.search_ior)),
-        "search_rounds": min(int(rounds), int(cfg.search_rounds)),
+        "search_rounds": min(int(sch.search_rounds), int(cfg.search_rounds)),
     }
+    if sch.search_inner_scale != 1.0:
+        change["search_inner"] = _scaled(cfg.search_inner, sch.search_inner_scale)
+    if sch.iters_scale != 1.0:
+        change["iters"] = tuple(_scaled(i, sch.iters_scale) for i in cfg.iters)
+    if sch.refine_inner_scale != 1.0:
+        change["refine_inner"] = _scaled(cfg.refine_inner, sch.refine_inner_scale)
+    if sch.refine_levels is not None:
+        change["refine_levels"] = tuple(int(k) for k in sch.refine_levels)
     change = {k: v for k, v in change.items() if k not in keep}
     info["set"] = change
     return dataclasses.replace(cfg, **change), info
 
 
-__all__ = ["prior_config", "search_width", "MIN_WIDTH", "WIDTH_PER_ERROR", "DEFAULT_WIDTH"]
+__all__ = [
+    "PriorSchedule",
+    "prior_config",
+    "search_width",
+    "MIN_WIDTH",
+    "WIDTH_PER_ERROR",
+    "DEFAULT_WIDTH",
+]
