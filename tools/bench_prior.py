@@ -5,28 +5,34 @@
    speed-up of 2 workers over one (target >= 1.7).
 2. The training run of ``CHECKPOINT`` (from its metadata): seconds, samples, threads, and the
    prior's validation error against the inflate start's.
-3. Held-out objects (``--objects`` of a dataset seed the training never saw, ``--families``
-   including the ``harmonic`` family it never saw), ``--size`` px, 0.5 px noise, IOR 1.5:
+3. Held-out objects (``--objects`` of a dataset seed the training never saw, from ``--first``,
+   ``--families`` including the ``harmonic`` family it never saw), ``--size`` px, 0.5 px noise,
+   IOR 1.5, the arms of ``--arms``:
 
    - ``inflate``: today's PNC (default PNCConfig, inflate start);
-   - ``prior``: PNC started from the prior's depths and IOR with the short schedule
-     (``--short-scale`` of the levels' and of the IOR refinement's iterations,
-     ``--search-scale`` of the profile search's, ``--short-search`` profile-search rounds, the
-     refinement on ``--refine-levels``) and the IOR search narrowed about the prior's IOR as ``surface
-     --init prior:`` does (``prior_config``: at most 2 rounds, the first step from the
-     checkpoint's validation IOR error, or ``--width``);
-   - ``inflate-short``: the prior arm's schedule (its rounds too) from the inflate start and
-     the default IOR start (the control: is it the prior or the shorter schedule?).
+   - ``prior``: what ``surface --init prior:CKPT`` does: PNC from the prior's depths and IOR,
+     the settings from ``prior_config`` (the IOR search narrowed about the prior's IOR, its
+     first step from the checkpoint's validation IOR error or ``--width``, the counts cut by
+     the default ``PriorSchedule``, or by the fields given with ``--schedule KEY=VALUE``);
+   - ``inflate-short``: the prior arm's settings from the inflate start and the default IOR
+     start and search step (the control: is it the prior or the shorter schedule?).
 
-   Per object and in the mean: depth RMSE / diameter, IOR error, PNC time (CPU seconds of one
-   thread, and wall seconds); the prior's own depth RMSE and IOR error before PNC. Targets:
-   the prior's time <= 1/3 of today's at no worse RMSE.
+   Per object and in the mean: depth RMSE / diameter, IOR error, PNC time (CPU seconds of the
+   process, ``time.process_time``: with ``--threads 1`` the ratio of two arms hardly depends on
+   the machine's load; wall seconds too) and the CPU seconds per phase (coarse search, levels,
+   IOR refinement); the prior's own depth RMSE and IOR error before PNC. Targets: the prior's
+   time <= 1/3 of today's at no worse RMSE.
+
+   Every object's arm is written as it finishes to ``OUT/objects/object-III-ARM-HASH.json``
+   (HASH of its inputs: the object, the dataset settings, the arm's PNC settings, the
+   checkpoint), and the table so far to ``OUT/partial.json``: run it in the background, kill
+   it when you like, and run the same command again to go on where it was (what is done is
+   read back, not run again; another ``--schedule`` re-runs only the prior arm).
 
     python tools/bench_prior.py CHECKPOINT --quick                    # 96 px, 4 objects
-    python tools/bench_prior.py CHECKPOINT --size 96 --objects 6 --no-gen --threads 1 \
-        --search-scale 0.5                                            # docs/learning.md
-    python tools/bench_prior.py CHECKPOINT --size 256 --objects 20 --search-scale 0.5 \
-        --threads 1                                                   # the issue's setting
+    nohup python tools/bench_prior.py CHECKPOINT --size 256 --objects 20 --no-gen \
+        --threads 1 --out bench_out/prior256 &                        # the issue's setting
+    python tools/bench_prior.py CHECKPOINT --size 96 --objects 6 --no-gen --threads 1
     python tools/bench_prior.py CHECKPOINT --objects 0 --gen-size 128 --gen-n 16 --ray \
         --threads 1                                                   # generation scaling
 """
@@ -205,8 +211,12 @@ def bench_objects(prior: DepthPrior, args) -> list[dict]:
                          "depth_rmse_rel": met["depth_rmse_rel"], "ior_error": met["ior_error"],
                          "aad_pca_deg": met["aad_pca_deg"], "load": _load(),
                          "phase_cpu_s": clock.finish()}  # fmt: skip
-            atomic_write_json(path, {"key": key, "result": row[name]})
+            alone = {k: row[k] for k in ("prior_rmse_rel", "prior_ior", "prior_ior_error")}
+            atomic_write_json(path, {"key": key, "result": row[name], "prior_alone": alone})
         rows.append(row)
+        # what is done so far, summarised (a killed run keeps its table)
+        atomic_write_json(args.out / "partial.json", {
+            "objects": rows, "load": _load(), **summary(rows, args.arms)})  # fmt: skip
         pi = "-" if start.ior is None else f"{start.ior:.4f}"
         print(
             f"object {i} ({row['family']}): prior alone {row['prior_rmse_rel']:.4f}, ior {pi}; "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import replace
 
@@ -28,6 +29,8 @@ from torchrecon.prior.schedule import DEFAULT_WIDTH, MIN_WIDTH, WIDTH_PER_ERROR
 from torchrecon.surface import initial_depths
 from torchrecon.surface.pnc import PNCConfig, reconstruct
 
+NARROW = PriorSchedule(search_inner_scale=1.0, iters_scale=1.0, refine_inner_scale=1.0,
+                       refine_levels=None)  # fmt: skip  # only the narrowed IOR search
 CFG = DatasetConfig(size=32, shard_size=4, noise_px=(0.0, 0.3))
 
 
@@ -180,13 +183,14 @@ class TestPriorConfig:
     def test_narrowed_search(self):
         base = PNCConfig()
         start = PriorStart(torch.zeros(2, 4, 4), 1.52)
-        cfg, info = prior_config(base, start, 0.02)
+        cfg, info = prior_config(base, start, 0.02, schedule=NARROW)
         assert (cfg.ior_init, cfg.search_ior, cfg.search_rounds) == (1.52, 0.02, 2)
         assert info == {"ior": 1.52, "set": {"ior_init": 1.52, "search_ior": 0.02,
                                              "search_rounds": 2}}  # fmt: skip
         assert cfg.refine_ior == base.refine_ior and cfg.iters == base.iters
         # never wider, nor more rounds, than the settings; fields the user set are kept
-        cfg, _ = prior_config(replace(base, search_rounds=1, search_ior=0.01), start, 0.05)
+        narrow = replace(base, search_rounds=1, search_ior=0.01)
+        cfg, _ = prior_config(narrow, start, 0.05, schedule=NARROW)
         assert (cfg.search_ior, cfg.search_rounds) == (0.01, 1)
         cfg, info = prior_config(base, start, 0.02, keep={"ior_init", "search_rounds"})
         assert (cfg.ior_init, cfg.search_rounds, cfg.search_ior) == (1.4, 3, 0.02)
@@ -196,6 +200,19 @@ class TestPriorConfig:
         assert prior_config(base, PriorStart(start.depths, None), 0.02)[0] == base
         fixed = replace(base, estimate_ior=False)
         assert prior_config(fixed, start, 0.02) == (fixed, {"ior": 1.52, "set": {}})
+
+    def test_default_schedule(self):
+        # surface --init prior: cuts what the prior's start makes unnecessary (docs/learning.md)
+        base = PNCConfig()
+        cfg, info = prior_config(base, PriorStart(torch.zeros(2, 4, 4), 1.52), 0.06)
+        assert cfg.search_rounds == 2 and cfg.search_inner == base.search_inner // 2
+        assert cfg.iters == tuple(round(i / 3) for i in base.iters)
+        assert cfg.refine_inner == base.refine_inner // 3 and cfg.refine_levels == (-2,)
+        # the energy is not touched: only where PNC starts and how long it runs
+        same = ("smooth_weight", "smooth_order", "window", "pca_min_valid", "denoise_window",
+                "denoise_degree", "ior_range", "strides", "estimate_ior")  # fmt: skip
+        assert all(getattr(cfg, k) == getattr(base, k) for k in same)
+        assert set(info["set"]) <= {f.name for f in dataclasses.fields(PNCConfig)}
 
     def test_schedule_scales_the_counts(self):
         base = PNCConfig()
@@ -230,21 +247,23 @@ class TestPriorConfig:
 
 @pytest.mark.slow
 def test_pnc_recovers_from_a_prior_ior_off_by_005():
-    """PNC stays the judge: from an IOR 0.05 off, the narrowed search (a width of 0.03, the
-    one of a prior with a 0.012 validation error) brings it back near the truth (exact data,
-    48 x 48, a short schedule); without the search it stays where the prior put it."""
+    """PNC stays the judge: from an IOR 0.05 off, the default schedule of a prior start (the
+    narrowed search, a width of 0.03 (the one of a prior with a 0.012 validation error) or
+    0.06 (the checkpoint of docs/learning.md), the counts cut) brings it back near the truth
+    (exact data, 48 x 48); without the search it stays where the prior put it."""
     cfg = DatasetConfig(size=48, noise_px=(0.0, 0.0), ior=(1.5, 1.5),
                         families=("superquadric", "waves"))  # fmt: skip
     views = sample_views(make_sample(cfg, 0), cfg, torch.float64)
-    base = PNCConfig(strides=(2, 1), iters=(40, 20), search_inner=20, refine_inner=20,
+    # the schedule cuts these to iters (40, 20), search_inner 20, refine_inner 20 on stride 2
+    base = PNCConfig(strides=(2, 1), iters=(120, 60), search_inner=40, refine_inner=60,
                      denoise_window=0)  # fmt: skip
     D0, _ = initial_depths(views, "inflate")
-    for off in (0.05, -0.05):
-        c, info = prior_config(base, PriorStart(D0, 1.5 + off), 0.03)
-        assert info["set"]["search_rounds"] == 2
+    for off, width in ((0.05, 0.03), (-0.05, 0.03), (0.05, 0.06)):
+        c, info = prior_config(base, PriorStart(D0, 1.5 + off), width)
+        assert info["set"]["search_rounds"] == 2 and c.iters == (40, 20)
         assert abs(reconstruct(views, c, init_depths=D0).ior - 1.5) < 0.02
     still = replace(c, search_rounds=0, refine_levels=())
-    assert abs(reconstruct(views, still, init_depths=D0).ior - 1.45) < 1e-6
+    assert abs(reconstruct(views, still, init_depths=D0).ior - 1.55) < 1e-6
 
 
 def test_training_learns_on_its_samples(tiny_dataset, tmp_path):
@@ -288,10 +307,13 @@ def test_cli_train_and_surface_init(tiny_dataset, tmp_path, capsys):
     doc = json.loads((out / "settings.json").read_text())
     assert doc["settings"]["init"] == f"prior:{ckpt}"
     assert doc["settings"]["config"]["init"] == "inflate"  # the field is not the prior
-    # the prior set the starting IOR and the search's width; the rounds the user set stay
+    # the prior set the starting IOR, the search's width and the counts of its schedule; the
+    # rounds, levels and iterations the user set (--set, --scale) stay
     prior = doc["settings"]["prior"]
     assert 1.4 <= prior["ior"] <= 1.7 and prior["version"] == 2
-    assert set(prior["set"]) == {"ior_init", "search_ior"}
+    assert set(prior["set"]) == {"ior_init", "search_ior", "search_inner", "refine_inner"}
+    assert doc["settings"]["config"]["iters"] == [1, 1]  # --scale 0.05 of --set iters
+    assert doc["settings"]["config"]["refine_levels"] == []
     assert doc["settings"]["config"]["ior_init"] == pytest.approx(prior["ior"], abs=1e-3)
     assert doc["settings"]["config"]["search_rounds"] == 0
     assert f"start from the prior {ckpt}: depths, ior" in capsys.readouterr().out

@@ -39,16 +39,28 @@ def search_width(prior: DepthPrior) -> float:
 @dataclasses.dataclass
 class PriorSchedule(Settings):
     """How far PNC's schedule is cut when it starts from a prior (:func:`prior_config`): the
-    prior's start is already near, so fewer profile-search rounds, shorter profile re-fits and
-    fewer iterations at the levels do. Each scale multiplies the settings' own count (at least
-    1 each); ``refine_levels`` ``None`` keeps the settings' levels."""
+    prior's start is already near, so fewer profile-search rounds, shorter profile re-fits,
+    fewer iterations at the levels and the IOR refinement on the stride-2 grid do. Each scale
+    multiplies the settings' own count (at least 1 each); ``refine_levels`` ``None`` keeps the
+    settings' levels.
+
+    The defaults were chosen on held-out objects at 256 x 256 with 0.5 px noise
+    (docs/learning.md): the coarse search and the fine-grid IOR refinement were 85 % of
+    today's PNC there; with this schedule PNC from the prior takes about 0.28 of its CPU time.
+    ``PriorSchedule(search_inner_scale=1, iters_scale=1, refine_inner_scale=1)`` with
+    ``refine_levels=None`` only narrows the IOR search (the schedule of before).
+    """
 
     search_rounds: int = setting(2, "at most this many rounds of the coarse profile search", min=0)
-    search_inner_scale: float = setting(1.0, "scale of search_inner (Adam steps per point)", gt=0)
-    iters_scale: float = setting(1.0, "scale of every level's iteration count (iters)", gt=0)
-    refine_inner_scale: float = setting(1.0, "scale of refine_inner (the IOR refinement)", gt=0)
+    search_inner_scale: float = setting(0.5, "scale of search_inner (Adam steps per point)", gt=0)
+    iters_scale: float = setting(1 / 3, "scale of every level's iteration count (iters)", gt=0)
+    refine_inner_scale: float = setting(
+        1 / 3, "scale of refine_inner (the IOR refinement's re-fits)", gt=0
+    )
     refine_levels: tuple[int, ...] | None = setting(
-        None, "the IOR refinement's levels (negative: from the finest); None: as configured"
+        (-2,),
+        "the IOR refinement's levels (negative: from the finest; -2 the stride-2 grid of the "
+        "default strides); None: as configured",
     )
 
 
