@@ -317,6 +317,13 @@ def test_cli_train_and_surface_init(tiny_dataset, tmp_path, capsys):
     assert doc["settings"]["config"]["ior_init"] == pytest.approx(prior["ior"], abs=1e-3)
     assert doc["settings"]["config"]["search_rounds"] == 0
     assert f"start from the prior {ckpt}: depths, ior" in capsys.readouterr().out
+    # the schedule's own counts where the user set none (tuples printed as such)
+    rest = argv[: argv.index("--scale")]
+    assert main([*rest, "--overwrite", "--init", f"prior:{ckpt}", "--set", "search_rounds=0",
+                 "--set", "strides=[2, 1]", "--set", "iters=[20, 10]"]) == 0  # fmt: skip
+    assert "search_inner 20, refine_inner 20, refine_levels (-2,)" in capsys.readouterr().out
+    doc = json.loads((out / "settings.json").read_text())["settings"]["config"]
+    assert (doc["iters"], doc["refine_levels"], doc["refine_inner"]) == ([20, 10], [-2], 20)
     capsys.readouterr()
     assert main([*argv, "--overwrite", "--init", f"prior:{tmp_path / 'missing.ckpt'}"]) == 2
     err = capsys.readouterr().err.strip()

@@ -444,7 +444,9 @@ def _prior_start(args, cfg, views):
     info = {"checkpoint": path, "version": prior.meta.get("version"), "width": width, **info}
     what = "depths" if start.ior is None else f"depths, ior {start.ior:.4f}"
     if info["set"]:
-        what += ", " + ", ".join(f"{k} {v:.4g}" for k, v in info["set"].items())
+        what += ", " + ", ".join(
+            f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in info["set"].items()
+        )
     print(f"surface: start from the prior {path}: {what}")
     return cfg, start.depths, info
 
