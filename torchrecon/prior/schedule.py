@@ -1,13 +1,15 @@
 """Where PNC starts from a prior: its depths, and its IOR with the IOR search narrowed about it.
 
-PNC stays the judge: the prior changes the starting depths, the starting IOR and how far the
-profile search of the IOR reaches (:class:`~torchrecon.surface.pnc.PNCConfig` fields only),
-never the energy that is minimised. The narrowed search still moves the IOR: two rounds of the
-coarse profile search (:func:`~torchrecon.surface.pnc.global_search`) step ``width`` and then
+PNC stays the judge: the prior changes the starting depths, the starting IOR, how far the
+profile search of the IOR reaches and how many iterations PNC runs from that start
+(:class:`PriorSchedule`; :class:`~torchrecon.surface.pnc.PNCConfig` fields only), never the
+energy that is minimised. The narrowed search still moves the IOR: two rounds of the coarse
+profile search (:func:`~torchrecon.surface.pnc.global_search`) step ``width`` and then
 ``width / 2`` either side of the current IOR, each parabola may go twice its step away (in all
-``3 * width`` from the prior's IOR); the fine IOR refinement (``refine_*``) then runs as
-configured. One round does not do: from an IOR 0.05 off with a width of 0.03 it ended 0.03 off
-(``tests/prior``), two rounds 0.005 to 0.015.
+``3 * width`` from the prior's IOR); the IOR refinement (``refine_*``, on the stride-2 grid by
+default) then moves it again. One round does not do: from an IOR 0.05 off with a width of
+0.03 it ended 0.03 off (``tests/prior``); at 256 x 256 one round moved a poor prior's IOR the
+wrong way (docs/learning.md).
 """
 
 from __future__ import annotations
