@@ -437,12 +437,16 @@ def _prior_start(args, cfg, views):
         keep |= set(load_yaml_mapping(args.config, "PNC config"))
     if args.ior_init is not None:
         keep.add("ior_init")
+    if args.scale != 1.0:  # --scale set the iteration counts
+        keep |= {"iters", "lbfgs_iters"}
     width = search_width(prior)
     cfg, info = prior_config(cfg, start, width, keep=keep)
     info = {"checkpoint": path, "version": prior.meta.get("version"), "width": width, **info}
     what = "depths" if start.ior is None else f"depths, ior {start.ior:.4f}"
     if info["set"]:
-        what += ", " + ", ".join(f"{k} {v:.4g}" for k, v in info["set"].items())
+        what += ", " + ", ".join(
+            f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in info["set"].items()
+        )
     print(f"surface: start from the prior {path}: {what}")
     return cfg, start.depths, info
 
