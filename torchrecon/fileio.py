@@ -217,11 +217,15 @@ def write_image(
     atomic_write_bytes(path, encode_image(image, path.suffix, encoding))
 
 
-def read_image(path: str | os.PathLike, channels: int | None = None) -> torch.Tensor:
+def read_image(
+    path: str | os.PathLike, channels: int | None = None, *, stored: bool = False
+) -> torch.Tensor:
     """Read an image as float32 ``(H, W, C)`` in ``[0, 1]`` (RGB order).
 
     8-bit PNGs are divided by 255, 16-bit by 65535; ``.npy``/``.exr`` are returned as stored.
     ``channels=3`` expands a grey image to RGB; ``channels=1`` keeps only the first channel.
+    ``stored``: 8- and 16-bit images keep their stored values as uint8 / uint16 (half or a
+    quarter of the float32 memory; :func:`to_unit_float` gives the same float32 values later).
     """
     path = Path(path)
     if not path.is_file():
@@ -244,7 +248,7 @@ def read_image(path: str | os.PathLike, channels: int | None = None) -> torch.Te
             raise FormatError(
                 f"{path}: OpenCV could not read this image (for .exr it needs OpenEXR support)"
             )
-        arr = to_unit_float(raw)
+        arr = raw if stored and raw.dtype in (np.uint8, np.uint16) else to_unit_float(raw)
         if arr.ndim == 2:
             arr = arr[..., None]
         elif arr.shape[-1] == 3:

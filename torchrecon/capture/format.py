@@ -552,24 +552,27 @@ class Capture:
                     f"expected {cam.width}x{cam.height} (camera '{cam.name}')"
                 )
 
-    def _load(self, record: FrameRecord) -> torch.Tensor:
-        img = read_image(self.frame_path(record), channels=3)
+    def _load(self, record: FrameRecord, stored: bool = False) -> torch.Tensor:
+        img = read_image(self.frame_path(record), channels=3, stored=stored)
         cam = self.manifest.cameras[record.camera]
         if tuple(img.shape[:2]) != (cam.height, cam.width):
             raise FormatError(
                 f"capture {self.root}: frame {record.index} ({record.file}) is "
                 f"{img.shape[1]}x{img.shape[0]}, expected {cam.width}x{cam.height}"
             )
-        if not bool(torch.isfinite(img).all()):
+        if img.is_floating_point() and not bool(torch.isfinite(img).all()):
             bad = int((~torch.isfinite(img)).sum())
             raise FormatError(
                 f"capture {self.root}: frame {record.index} ({record.file}) has {bad} NaN/Inf values"
             )
         return img
 
-    def frame(self, i: int) -> torch.Tensor:
-        """The ``i``-th frame of the manifest (position in ``frames``, not its index), ``(H, W, C)``."""
-        return self._load(self.manifest.frames[i])
+    def frame(self, i: int, stored: bool = False) -> torch.Tensor:
+        """The ``i``-th frame of the manifest (position in ``frames``, not its index), ``(H, W, C)``.
+
+        ``stored``: an 8- or 16-bit image keeps its stored uint8 / uint16 values (divide by 255
+        or 65535 for the float32 frame; ``read_image``); other images are float32 as usual."""
+        return self._load(self.manifest.frames[i], stored)
 
     def frames(self, positions: Sequence[int] | None = None) -> torch.Tensor:
         """Frames stacked to ``(T, H, W, C)`` (all of them by default; one camera size required)."""

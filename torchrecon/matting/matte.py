@@ -346,6 +346,28 @@ class Matte:
 
 
 # ---------------------------------------------------------------------------- extraction
+_STORED_MAX = {torch.uint8: 255.0, torch.uint16: 65535.0}  # integer frames: value / max
+
+
+def _unit(frames: torch.Tensor) -> torch.Tensor:
+    """Frames (or a chunk of them) as linear float values: float ones as they are, uint8 /
+    uint16 stored values divided by 255 / 65535 in float32 (the same float32 numbers that
+    ``read_image`` gives; same shape)."""
+    top = _STORED_MAX.get(frames.dtype)
+    return frames if top is None else frames.to(torch.float32) / top
+
+
+def _frames_max(frames: torch.Tensor, chunk: int = 1 << 16) -> torch.Tensor:
+    """``(M, H, W, C)`` -> ``(H, W, C)``: the largest value of each pixel-channel over the frames
+    (float; an integer stack is converted chunk by chunk)."""
+    m = frames.shape[0]
+    flat = frames.reshape(m, -1)
+    if frames.is_floating_point():
+        return flat.amax(0).reshape(frames.shape[1:])
+    out = torch.cat([_unit(flat[:, a : a + chunk]).amax(0) for a in range(0, flat.shape[1], chunk)])
+    return out.reshape(frames.shape[1:])
+
+
 def _normalised(frames: torch.Tensor, black, rho_safe, ok, xi: float) -> torch.Tensor:
     """``(M, p)`` raw frames of a chunk -> ``(p, M)`` normalised ``z`` (0 where not ok)."""
     z = ((frames - black[None]) / rho_safe[None] - xi) / xi
@@ -418,7 +440,7 @@ def refit_reference(
     xi, dt = float(plan.xi), black.dtype
     at_r = plan.row.atoms(plan.omega_row.to(black.device), dt).T.contiguous()
     at_c = plan.col.atoms(plan.omega_col.to(black.device), dt).T.contiguous()
-    fr = row_frames.reshape(row_frames.shape[0], p)
+    fr = row_frames.reshape(row_frames.shape[0], p)  # float, or stored integers (_unit)
     fc = col_frames.reshape(col_frames.shape[0], p)
     bl, wh = black.reshape(p), white.reshape(p)
     n = 2.0 + fr.shape[0] + fc.shape[0]
@@ -426,7 +448,7 @@ def refit_reference(
         rows = sel[a : a + chunk]
         gr = _predicted_light(row, rows, at_r, xi)
         gc = _predicted_light(col, rows, at_c, xi)
-        cr, cc = fr[:, rows].T, fc[:, rows].T
+        cr, cc = _unit(fr[:, rows]).T, _unit(fc[:, rows]).T
         sg = 1.0 + gr.sum(1) + gc.sum(1)
         sgg = 1.0 + (gr * gr).sum(1) + (gc * gc).sum(1)
         sc = bl[rows] + wh[rows] + cr.sum(1) + cc.sum(1)
@@ -455,6 +477,11 @@ def _check_frames(
     check_shape(col_frames, "M H W C", "col_frames", dict(dims))
     for name, t in (("black", black), ("white", white)):
         check_finite(t, name)
+    for name, t in (("row_frames", row_frames), ("col_frames", col_frames)):
+        if not (t.is_floating_point() or t.dtype in _STORED_MAX):
+            raise ShapeError(
+                f"{name}: expected float frames or stored uint8 / uint16 values, found {t.dtype}"
+            )
     for name, frames, om in (
         ("row_frames", row_frames, plan.omega_row),
         ("col_frames", col_frames, plan.omega_col),
@@ -512,7 +539,9 @@ def _solve_axis(
                 f"solver dft: expected every frame of the {axis} period (N={code.period}), "
                 f"found {om.numel()}; use --solver cs for a compressive capture"
             )
-        flat = flat[torch.argsort(om)]
+        order = torch.argsort(om)  # the frames in period order, taken chunk by chunk
+    else:
+        order = None
     kw = dict(_solver_kwargs(cfg), chunk=None)
     xi = float(plan.xi)
     bl, rs, ok = black.reshape(-1), rho_safe.reshape(-1), (~dark).reshape(-1)
@@ -521,7 +550,8 @@ def _solve_axis(
     step = max(c, int(cfg.chunk) // c * c)  # whole pixels per chunk (the channels share a fit)
     for a in range(0, p, step):
         b = min(p, a + step)
-        z = _normalised(flat[:, a:b], bl[a:b], rs[a:b], ok[a:b], xi)
+        part = flat[:, a:b] if order is None else flat[order, a:b]
+        z = _normalised(_unit(part), bl[a:b], rs[a:b], ok[a:b], xi)
         if cfg.solver in ("cs", "greedy"):
             scale = torch.where(ok[a:b], rs[a:b], torch.zeros_like(rs[a:b]))
             sol = solve_greedy(z, code, om, scale=scale, channels=c, **kw)
@@ -587,7 +617,10 @@ def extract_matte_from_frames(
     Args:
         black, white: ``(H, W, C)`` linear frames under the all-black / all-white monitor.
         row_frames: ``(M_row, H, W, C)`` frames of ``plan.omega_row`` in that order.
-        col_frames: ``(M_col, H, W, C)`` frames of ``plan.omega_col`` in that order.
+        col_frames: ``(M_col, H, W, C)`` frames of ``plan.omega_col`` in that order. Float,
+            or the stored values of 8- / 16-bit images as uint8 / uint16 (value / 255 or
+            / 65535; converted chunk by chunk, so the stack takes a quarter or half of the
+            float32 memory; the matte is the same as from the float32 frames).
         plan: the :class:`CapturePlan`.
         config: the solver, its group windows, the dark / saturation / residual flags, the
             reference refit and the chunk size (:class:`MattingConfig`; default its defaults).
@@ -611,7 +644,7 @@ def extract_matte_from_frames(
     rho_safe = torch.where(dark, torch.ones_like(rho), rho)
     sat = white >= cfg.saturation
     for frames in (row_frames, col_frames):
-        sat = sat | (frames.reshape(frames.shape[0], -1).amax(0).reshape(h, w, c) >= cfg.saturation)
+        sat = sat | (_frames_max(frames) >= cfg.saturation)
     xi = float(plan.xi)
     r_row = _solve_axis("row", row_frames, plan, cfg, black, rho_safe, dark, progress)
     r_col = _solve_axis("col", col_frames, plan, cfg, black, rho_safe, dark, progress)
@@ -842,21 +875,42 @@ def sort_capture_frames(manifest, plan: CapturePlan, view: dict | None = None) -
     }
 
 
+class _MixedStorage(Exception):
+    """A frame of the stack is stored in another type than the first one (internal)."""
+
+
 def _load_stack(cap, positions: list[int], like: torch.Tensor) -> torch.Tensor:
     """Frames at ``positions`` read straight into one preallocated ``(T, H, W, C)`` tensor (no
     list-then-stack copy: peak memory is the stack itself), decoded by a small thread pool (the
-    image decoder releases the GIL)."""
+    image decoder releases the GIL). 8- and 16-bit images keep their stored uint8 / uint16
+    values (a quarter or half of the float32 memory; :func:`extract_matte_from_frames` converts
+    them chunk by chunk); a stack whose files are stored in different types is float32."""
+    if not positions:
+        return torch.empty((0, *like.shape), dtype=like.dtype)
+    first = cap.frame(positions[0], stored=True)
+    try:
+        return _fill_stack(cap, positions, like, first, stored=True)
+    except _MixedStorage:
+        return _fill_stack(cap, positions, like, None, stored=False)
+
+
+def _fill_stack(cap, positions, like, first, stored: bool) -> torch.Tensor:
+    """:func:`_load_stack`'s reading, in ``first``'s type (the frame at ``positions[0]``,
+    already read) or, without it, float32."""
     from concurrent.futures import ThreadPoolExecutor
 
-    out = torch.empty((len(positions), *like.shape), dtype=like.dtype)
+    dtype = like.dtype if first is None else first.dtype
+    out = torch.empty((len(positions), *like.shape), dtype=dtype)
 
     def one(j: int) -> None:
-        img = cap.frame(positions[j])
+        img = first if j == 0 and first is not None else cap.frame(positions[j], stored=stored)
         if img.shape != like.shape:
             raise FormatError(
                 f"capture {cap.root}: frame {cap.manifest.frames[positions[j]].index} has shape "
                 f"{tuple(img.shape)}, expected {tuple(like.shape)} like the black frame"
             )
+        if img.dtype != dtype:
+            raise _MixedStorage
         out[j] = img
 
     workers = max(1, min(4, torch.get_num_threads()))

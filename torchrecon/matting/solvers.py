@@ -394,7 +394,8 @@ def _refit_windows(
         for k in range(s0):
             a0, a1 = st_r[:, k : k + 1], (st_r[:, k] + ln_r[:, k] * allowed[rows, k])[:, None]
             covered |= (line[None] >= a0) & (line[None] < a1)
-        sc = sc.masked_fill(covered, 0.0)
+        sc.masked_fill_(covered, 0.0)
+        del covered
         new_start = _window_starts(sc, width)
         new, new_ln = _slots(new_start, torch.full_like(new_start, width), nj)
         # a line sharing the frequency of a support line (same line, or another phase region:
@@ -831,6 +832,7 @@ def solve_greedy(
             zc, corr, dic, width, groups, accept, min_mass=min_mass, max_width=max_width,
             slots=slots,
         )  # fmt: skip
+        del corr  # (chunk, n): not needed by the spread pass
         e_win = None
         if spread > 0:
             e_win = e
