@@ -351,20 +351,38 @@ def cli_run(tr, plan, seed: int, threads: int) -> dict:
             source="bench",
         ).save(d)
         env = dict(os.environ, OMP_NUM_THREADS=str(threads))
-        cmd = [sys.executable, "-m", "torchrecon", "matte", str(d), "--out", str(d / "m.npz")]
+        cmd = [sys.executable, "-c", _PEAK_WRAPPER, "matte", str(d), "--out", str(d / "m.npz")]
         cmd += ["--threads", str(threads), "--quiet"]
-        before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
         t0 = time.perf_counter()
         res = subprocess.run(cmd, capture_output=True, text=True, env=env)
         wall = time.perf_counter() - t0
-        peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
         if res.returncode != 0:
             raise RuntimeError(f"torchrecon matte failed: {res.stderr.strip()}")
+        peak_kb = float(res.stderr.strip().splitlines()[-1].split()[-1])
         return {
             "wall_s": wall,
-            "peak_rss_gb": max(peak_kb, before) / 1024**2,
+            "peak_rss_gb": peak_kb / 1024**2,
             "summary": res.stdout.strip(),
         }
+
+
+# 'torchrecon matte' reporting its own peak resident memory (VmHWM of its address space): the
+# children's ru_maxrss of this process would count this process's own peak too (the kernel
+# carries the parent's high-water mark over the child's exec), i.e. the bench's trace
+_PEAK_WRAPPER = """
+import re, resource, sys
+from torchrecon.cli import main
+try:
+    rc = main(sys.argv[1:])
+finally:
+    try:
+        with open('/proc/self/status') as f:
+            kb = float(re.search(r'VmHWM:\\s+(\\d+)', f.read()).group(1))
+    except (OSError, AttributeError):
+        kb = float(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+    print(f'peak_rss_kb {kb}', file=sys.stderr)
+sys.exit(rc)
+"""
 
 
 def timing_only(args, width: int, height: int, n_mon: int, results: dict) -> int:
