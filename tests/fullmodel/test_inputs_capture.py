@@ -102,14 +102,9 @@ def test_cli_reads_a_capture(matted, tmp_path, capsys):
             "--set", "min_iou=0.5", "--set", "max_drop=0.5", *Q]  # fmt: skip
     code = main(argv)
     err = capsys.readouterr().err.strip()
-    if code == 0:  # a surface stage that solves the pair: a complete result
-        import trimesh
-
-        m = trimesh.load(out / "model.ply", force="mesh")
-        assert m.is_watertight and m.volume > 0
-    else:
-        assert code == 2 and len(err.splitlines()) == 1 and "pairs:" in err, err
-        assert not out.exists()
+    # deterministic (seeded capture): the refusal, in one line, with nothing written
+    assert code == 2 and len(err.splitlines()) == 1 and "pairs:" in err, err
+    assert not out.exists()
     wrong = ["fullmodel", str(tmp_path), "--mattes", str(mattes), "--out", str(out), *Q]
     assert main(wrong) == 2
     assert "expected INPUT to be a capture folder" in capsys.readouterr().err
