@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from tests.matting.test_matte import render  # the frames of a plan on the line tracer
 from torchrecon.capture.format import Capture
 from torchrecon.cli import main
 from torchrecon.errors import ShapeError
@@ -32,17 +33,6 @@ def assert_same_matte(a, b) -> None:
         assert x.dtype == y.dtype and torch.equal(x, y), name
     for key in ("residual_limit", "spread_refit", "reference_refit"):
         assert a.meta[key] == b.meta[key], key
-
-
-def render(tr, plan, sigma, seed):
-    g = torch.Generator().manual_seed(seed)
-    mon = tr.monitor
-    blank = torch.zeros(1, mon.n_rows, 3)
-    black = tr.render_lines(blank, "row", sigma, g)[0]
-    white = tr.render_lines(blank + 1, "row", sigma, g)[0]
-    rows = tr.render_lines(plan.line_values("row", mon.gamma, 8), "row", sigma, g)
-    cols = tr.render_lines(plan.line_values("col", mon.gamma, 8), "col", sigma, g)
-    return black, white, rows, cols
 
 
 def quantised(frames: torch.Tensor, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
