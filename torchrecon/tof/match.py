@@ -438,6 +438,37 @@ def _framed(mask: np.ndarray, margin: int) -> bool:
     )
 
 
+def _reachable(seg2, masks2: list[np.ndarray], m1w: np.ndarray, c_pred: np.ndarray, radius: float):
+    """``(k, shift, mask2_k, moment start)`` of each view-2 candidate whose centroid lies within
+    ``radius`` px of the predicted place ``c_pred`` (the moment start: None for tiny masks)."""
+    for k, c2 in enumerate(seg2.candidates):
+        shift = np.array(c2.centroid) - c_pred
+        if np.hypot(*shift) > radius:
+            continue
+        m2k = masks2[k]
+        W_mom = moment_affine(m1w, m2k) if m1w.sum() >= 3 and m2k.sum() >= 3 else None
+        yield k, shift, m2k, W_mom
+
+
+def _compose(Hw: np.ndarray, Hn: np.ndarray) -> np.ndarray:
+    """The alignment ``Hw`` after the plane homography ``Hn``, normalised (``H[2, 2] = 1``)."""
+    H = Hw @ Hn
+    return H / H[2, 2]
+
+
+def _warped_region(m1: np.ndarray, Hfull: np.ndarray, shape2: tuple[int, int], area1: float, p):
+    """The view-1 region ``m1`` warped into view 2 by ``Hfull``, or why the warp is refused:
+    ``"left_view"`` (less than ``min_inside`` of it lands in view 2) or ``"area"`` (its area
+    changes by more than 3x, or it shrinks below ``min_warped_area`` px)."""
+    if _inside_fraction(m1, Hfull, shape2) < p.min_inside:
+        return "left_view"
+    warped = _warp_mask(m1, Hfull, shape2)
+    ratio = float(warped.sum()) / max(area1, 1.0)
+    if not (0.33 < ratio < 3.0) or warped.sum() < p.min_warped_area:
+        return "area"
+    return warped
+
+
 def _grown_target(warped: np.ndarray, masks2: list[np.ndarray], k: int) -> tuple[np.ndarray, float]:
     """The view-2 region matched by an alignment: candidate ``k`` and every other view-2 piece
     mostly inside the aligned region ``warped (H, W)`` (a glass that view 2 segmented in
@@ -530,12 +561,7 @@ def match_candidate(
         ys_, xs_ = np.nonzero(m1w)
         pu = np.clip(np.round(xs_ + peak[0][0]).astype(int), 0, W2 - 1)
         pv = np.clip(np.round(ys_ + peak[0][1]).astype(int), 0, H2 - 1)
-    for k, c2 in enumerate(seg2.candidates):
-        shift = np.array(c2.centroid) - c_pred
-        if np.hypot(*shift) > p.search_radius:
-            continue
-        m2k = masks2[k]
-        W_mom = moment_affine(m1w, m2k) if m1w.sum() >= 3 and m2k.sum() >= 3 else None
+    for k, shift, m2k, W_mom in _reachable(seg2, masks2, m1w, c_pred, p.search_radius):
         extra = []
         if peak is not None and pv.size and m2k[pv, pu].mean() >= p.min_overlap * 0.5:
             # the template's best place lies on this candidate (a glass that view 2 sees
@@ -544,15 +570,11 @@ def match_candidate(
         Hw, ecc = _align(tmpl_w, inp, tmask_w, imask, shift, crit, p.ecc_blur, W_mom, extra)
         if Hw is None:
             continue
-        Hfull = Hw @ Hn
-        Hfull = Hfull / Hfull[2, 2]
-        if _inside_fraction(m1, Hfull, shape2) < p.min_inside:
-            if best is None:
+        Hfull = _compose(Hw, Hn)
+        warped = _warped_region(m1, Hfull, shape2, area1, p)
+        if isinstance(warped, str):
+            if warped == "left_view" and best is None:
                 best = ("left_view", k, Hfull, ecc)
-            continue
-        warped = _warp_mask(m1, Hfull, shape2)
-        ratio = float(warped.sum()) / max(area1, 1.0)
-        if not (0.33 < ratio < 3.0) or warped.sum() < p.min_warped_area:
             continue
         m2, overlap = _grown_target(warped, masks2, k)
         if overlap < p.min_overlap or ecc < p.min_ecc:
@@ -564,12 +586,7 @@ def match_candidate(
         # (the inside of a faint shadow changes with what lies behind the glass in each view)
         ma, mb, mt = _mask_images(m1w, masks2, 2 * p.template_margin)
         ones = np.ones_like(mt)
-        for k, c2 in enumerate(seg2.candidates):
-            shift = np.array(c2.centroid) - c_pred
-            if np.hypot(*shift) > p.search_radius:
-                continue
-            m2k = masks2[k]
-            W_mom = moment_affine(m1w, m2k) if m1w.sum() >= 3 and m2k.sum() >= 3 else None
+        for k, shift, _, W_mom in _reachable(seg2, masks2, m1w, c_pred, p.search_radius):
             Hw, ecc = _align(ma, mb, mt, ones, shift, crit, p.ecc_blur, W_mom, (), affine_only=True)
             if Hw is None or ecc < p.min_mask_ecc:
                 continue
@@ -580,13 +597,9 @@ def match_candidate(
             )
             if Hi is None or ecc_i < p.min_ecc:
                 continue
-            Hfull = Hi @ Hn
-            Hfull = Hfull / Hfull[2, 2]
-            if _inside_fraction(m1, Hfull, shape2) < p.min_inside:
-                continue
-            warped = _warp_mask(m1, Hfull, shape2)
-            ratio = float(warped.sum()) / max(area1, 1.0)
-            if not (0.33 < ratio < 3.0) or warped.sum() < p.min_warped_area:
+            Hfull = _compose(Hi, Hn)
+            warped = _warped_region(m1, Hfull, shape2, area1, p)
+            if isinstance(warped, str):
                 continue
             m2, overlap = _grown_target(warped, masks2, k)
             if overlap < p.min_overlap:
@@ -600,8 +613,7 @@ def match_candidate(
         # shadow's level (the candidate's mean enhanced ratio) than to the table's (1)
         Hi, ecc_i = _align(tmpl_w, inp, tmask_w, imask, peak[0], crit, p.ecc_blur)
         if Hi is not None and ecc_i >= p.min_ecc:
-            Hfull = Hi @ Hn
-            Hfull = Hfull / Hfull[2, 2]
+            Hfull = _compose(Hi, Hn)
             warped = _warp_mask(m1, Hfull, shape2)
             ratio = float(warped.sum()) / max(area1, 1.0)
             level = 0.5 * (1.0 + float(cand.mean_ratio))
