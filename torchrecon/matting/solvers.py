@@ -477,21 +477,6 @@ def _box_gram(gp: torch.Tensor, st: torch.Tensor, ln: torch.Tensor) -> torch.Ten
     return gram / (lf[:, :, None] * lf[:, None, :])
 
 
-def _box_fit(
-    z: torch.Tensor, st: torch.Tensor, ln: torch.Tensor, ok: torch.Tensor, dic: _Dictionary
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Exact non-negative fit of box atoms (lines ``st .. st + ln - 1``, ``(R, s)``; ``ok`` the
-    slots in use) to ``z`` ``(R, M)``: weights ``(R, s)`` and residual energy ``(R,)``."""
-    ap = dic.atoms_prefix
-    gram = _box_gram(dic.gram_prefix, st, ln).to(z.dtype)
-    lf = ln.clamp_min(1).to(ap.dtype)
-    atoms = ((ap[st + ln] - ap[st]) / lf[..., None]).to(z.dtype)  # (R, s, M)
-    b = torch.einsum("psm,pm->ps", atoms, z)
-    w = nnls_small(gram, b, ok & (ln > 0))
-    e = (z * z).sum(-1) - 2 * (w * b).sum(-1) + torch.einsum("ps,pst,pt->p", w, gram, w)
-    return w, e
-
-
 def _dense_from_boxes(st: torch.Tensor, ln: torch.Tensor, w: torch.Tensor, n: int) -> torch.Tensor:
     """Per-line weights ``(R, n)`` of box slots ``(R, s)`` (each box's weight spread evenly over
     its lines; boxes of weight 0 add nothing): a difference array summed along the lines."""
