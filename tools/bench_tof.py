@@ -64,6 +64,14 @@ from torchrecon.eval.detection import instance_records  # noqa: E402
 from torchrecon.geometry.transforms import se3_inverse, transform_points  # noqa: E402
 from torchrecon.sim.tof import family_scene, random_scene, robot_views  # noqa: E402
 from torchrecon.tof.checks import CHECK_NAMES, CheckThresholds, physical_thresholds  # noqa: E402
+from torchrecon.tof.classify import (  # noqa: E402
+    FEATURE_NAMES,
+    CandidateClassifier,
+    ClassifierParams,
+    candidate_features,
+    gate_accepts,
+    train_classifier,
+)
 from torchrecon.tof.pipeline import STAGES, ToFConfig, detect, load_config  # noqa: E402
 
 OPAQUE_KINDS = ("cup", "thermos", "box")
@@ -182,7 +190,20 @@ def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
             else None,
             "centroid_error": None,
             "height_error": None,
+            "features": None,
         }
+        if d.scores_per_check and d.match is not None:
+            cand = res.segmentation1.candidates[j]
+            c["features"] = candidate_features(
+                c["scores"],
+                d.match.ecc,
+                int(d.match.uv1.shape[0]),
+                cand.area,
+                cand.mean_ratio,
+                cand.solidity,
+                cand.valid_fraction,
+                cfg_open.checks.twist_max,
+            )
         if r is not None and r.transparent and d.cylinder is not None:
             obj = scene.objects[r.object_index]
             gt = transform_points(T_cam_world, torch.tensor([obj.centroid], dtype=T1.dtype))[0]
@@ -213,10 +234,32 @@ def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
     }
 
 
-def accepted(c: dict, th: CheckThresholds) -> bool:
-    """What the pipeline with thresholds ``th`` concludes for a recorded candidate."""
+Gate = tuple[CandidateClassifier, ClassifierParams] | None
+
+
+def probability(c: dict, gate: Gate) -> float:
+    """The gate's probability of a recorded candidate (NaN without features)."""
+    if gate is None or c.get("features") is None:
+        return math.nan
+    x = torch.tensor([c["features"]], dtype=torch.float64)
+    return float(gate[0].probability(x)[0])
+
+
+def accepted(c: dict, th: CheckThresholds, gate: Gate = None) -> bool:
+    """What the pipeline with thresholds ``th`` (and the learned gate ``gate``, when given)
+    concludes for a recorded candidate."""
     if c["scores"] is None:
         return False
+    if gate is not None:
+        s = c["scores"]
+        return c.get("features") is not None and gate_accepts(
+            probability(c, gate),
+            s["offset"] > th.offset,
+            s["between"] > th.between,
+            s["twist"],
+            gate[1],
+            th.twist_max,
+        )
     for n in CHECK_NAMES:
         s = c["scores"][n]
         if not (s > getattr(th, n)):
@@ -224,8 +267,9 @@ def accepted(c: dict, th: CheckThresholds) -> bool:
     return c["scores"]["twist"] < th.twist_max
 
 
-def evaluate(scenes: list[dict], th: CheckThresholds) -> dict:
-    """Recall, false positives and errors of recorded scenes under thresholds ``th``."""
+def evaluate(scenes: list[dict], th: CheckThresholds, gate: Gate = None) -> dict:
+    """Recall, false positives and errors of recorded scenes under thresholds ``th`` (and the
+    learned gate, when given)."""
     n_t = found = 0
     fp = {"opaque": 0, "patch": 0, "background": 0, "background_far": 0}
     n_o = {"opaque": 0, "patch": 0}
@@ -234,7 +278,7 @@ def evaluate(scenes: list[dict], th: CheckThresholds) -> dict:
     n_cand = 0
     for sc in scenes:
         n_cand += sc["n_candidates"]
-        acc = [accepted(c, th) for c in sc["candidates"]]
+        acc = [accepted(c, th, gate) for c in sc["candidates"]]
         for i, inst in enumerate(sc["instances"]):
             mine = [(c, a) for c, a in zip(sc["candidates"], acc) if c["instance"] == i]
             hit = any(a for _, a in mine)
@@ -285,7 +329,7 @@ def evaluate(scenes: list[dict], th: CheckThresholds) -> dict:
     }
 
 
-def _loss(c: dict, th: CheckThresholds) -> tuple[int, str]:
+def _loss(c: dict, th: CheckThresholds, gate: Gate = None) -> tuple[int, str]:
     """How far a recorded candidate got under ``th``: ``(rank, where it was lost)``."""
     if c["scores"] is None:
         if c["status"] == "left_view":
@@ -296,6 +340,17 @@ def _loss(c: dict, th: CheckThresholds) -> tuple[int, str]:
             return 0, "raised above the table"
         return 1, "no match in view 2"
     rank = 2 + bool(c["correct_match"])
+    if gate is not None:
+        if accepted(c, th, gate):
+            return 99, "found"
+        wm = "" if c["correct_match"] else " (wrong match)"
+        s = c["scores"]
+        for k, n in enumerate(("offset", "between")):
+            if not s[n] > getattr(th, n):
+                return rank + k, n + wm
+        if not s["twist"] < th.twist_max:
+            return rank + 2, "twist > max" + wm
+        return rank + 3, f"classifier (p {probability(c, gate):.2f})" + wm
     for k, n in enumerate(CHECK_NAMES):
         if not (c["scores"][n] > getattr(th, n)):
             return rank + k, n if c["correct_match"] else f"{n} (wrong match)"
@@ -304,7 +359,7 @@ def _loss(c: dict, th: CheckThresholds) -> tuple[int, str]:
     return 99, "found"
 
 
-def miss_reasons(scenes: list[dict], th: CheckThresholds) -> dict[str, int]:
+def miss_reasons(scenes: list[dict], th: CheckThresholds, gate: Gate = None) -> dict[str, int]:
     """Where each transparent instance not found under ``th`` was lost (its furthest candidate):
     never segmented (or omitted, with the reason), raised above the table, no match in view 2,
     left view 2, or the first check it failed (``(wrong match)``: matched to another region)."""
@@ -321,11 +376,46 @@ def miss_reasons(scenes: list[dict], th: CheckThresholds) -> dict[str, int]:
                     else "never segmented"
                 )
             else:
-                rank, why = max((_loss(c, th) for c in mine), key=lambda x: x[0])
+                rank, why = max((_loss(c, th, gate) for c in mine), key=lambda x: x[0])
                 if rank == 99:
                     continue
             out[why] = out.get(why, 0) + 1
     return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
+def classifier_data(scenes: list[dict]) -> tuple[torch.Tensor, torch.Tensor]:
+    """``x (N, F)``, ``y (N,)`` of recorded scenes: positives are, per transparent instance, its
+    largest candidate when matched to the same object in view 2; negatives every matched
+    candidate of an opaque instance and every matched background candidate."""
+    x, y = [], []
+    for sc in scenes:
+        for c in sc["candidates"]:
+            if c.get("features") is None:
+                continue
+            if c["label"] == "transparent" and c["primary"] and c["correct_match"]:
+                x.append(c["features"])
+                y.append(1.0)
+            elif c["label"] in ("opaque", "background"):
+                x.append(c["features"])
+                y.append(0.0)
+    return torch.tensor(x, dtype=torch.float64).reshape(-1, len(FEATURE_NAMES)), torch.tensor(
+        y, dtype=torch.float64
+    )
+
+
+CLASSIFIER_FIT = {"weight_negative": 10.0, "l2": 0.01, "seed": 0}
+
+
+def gate_from_records(scenes: list[dict], min_probability: float) -> tuple[Gate, dict]:
+    """The learned gate trained on recorded scenes (:data:`CLASSIFIER_FIT`) and its record."""
+    x, y = classifier_data(scenes)
+    clf = train_classifier(x, y, **CLASSIFIER_FIT)
+    info = {
+        **CLASSIFIER_FIT,
+        "n_positive": int((y > 0.5).sum()),
+        "n_negative": int((y < 0.5).sum()),
+    }
+    return (clf, clf.to_params(min_probability)), info
 
 
 def fit_from_records(scenes: list[dict], **kw) -> tuple[CheckThresholds, dict]:
@@ -474,6 +564,18 @@ def main(argv=None) -> int:
         default="fit",
         help="what --fit writes: the fitted thresholds, the physical ones, or the larger of both",
     )
+    ap.add_argument(
+        "--train-classifier",
+        action="store_true",
+        help="write the learned gate trained on every family's fit seeds into --thresholds",
+    )
+    ap.add_argument(
+        "--min-probability",
+        type=float,
+        default=0.3,
+        help="the learned gate's lowest probability called transparent (--train-classifier and "
+        "the gate rows)",
+    )
     ap.add_argument("--quick", action="store_true", help="4 fit + 4 test seeds per family")
     ap.add_argument("--only", default="", help="comma-separated families (default: all)")
     ap.add_argument(
@@ -510,7 +612,11 @@ def main(argv=None) -> int:
     cache = Path(args.cache) if args.cache else None
     th_path = Path(args.thresholds)
     base = load_config(th_path) if th_path.is_file() else ToFConfig()
-    cfg_open = replace(base, checks=CheckThresholds(**{n: -math.inf for n in CHECK_NAMES}))
+    cfg_open = replace(
+        base,
+        checks=CheckThresholds(**{n: -math.inf for n in CHECK_NAMES}),
+        classify=ClassifierParams(),
+    )
     fit_specs = scene_specs(doc, "fit", args.quick)
     test_specs = scene_specs(doc, "test", args.quick)
     recorded = {}
@@ -532,8 +638,8 @@ def main(argv=None) -> int:
             th_write = replace(
                 th_all, **{n: max(getattr(th_all, n), getattr(ph, n)) for n in CHECK_NAMES}
             )
-        cfg = replace(base, checks=th_write)
-        cfg.info = {
+        base = replace(base, checks=th_write)
+        base.info = {
             "mode": args.fit_mode,
             "checks": {
                 "physics": "torchrecon.tof.checks.physical_thresholds(): from the noise of an "
@@ -551,16 +657,40 @@ def main(argv=None) -> int:
             + (" (quick)" if args.quick else ""),
             "fit": fit_report,
         }
+    th_use = base.checks
+    if args.train_classifier:
+        # the learned gate, trained on the fit seeds of every family (classic included)
+        gate_new, gate_info = gate_from_records(recorded["fit"], args.min_probability)
+        base = replace(
+            base,
+            classify=replace(
+                gate_new[1],
+                info={
+                    "procedure": "tools/bench_tof.py --train-classifier: logistic regression "
+                    "(torchrecon.tof.classify.train_classifier) on the features of the matched "
+                    "candidates of the fit seeds of every family of configs/tof/families.yaml "
+                    "and classic; positives: per transparent instance its largest candidate "
+                    "matched to the same object; negatives: every matched opaque and background "
+                    "candidate",
+                    "fit_scenes": f"{Path(args.families).name}, fit seeds"
+                    + (" (quick)" if args.quick else ""),
+                    **gate_info,
+                },
+            ),
+        )
+    if args.fit or args.train_classifier:
         write_atomic(
             th_path,
-            "# Written by tools/bench_tof.py --fit (see docs/tof.md).\n"
-            + yaml.safe_dump(cfg.to_dict(), sort_keys=False),
+            "# Written by tools/bench_tof.py --fit / --train-classifier (see docs/tof.md).\n"
+            + yaml.safe_dump(base.to_dict(), sort_keys=False),
         )
         print(f"wrote {th_path}")
-        th_use = th_write
-    else:
-        th_use = base.checks
-    cfg_use = replace(base, checks=th_use)
+    gate_file: Gate = (
+        (CandidateClassifier.from_params(base.classify), base.classify)
+        if base.classify.enabled
+        else None
+    )
+    cfg_use = base
     times = {} if args.no_timing else time_scenes(test_specs, cfg_use, cache)
     by_fam = {f: [s for s in recorded["test"] if s["family"] == f] for f in fams}
     result: dict = {"thresholds": cfg_use.to_dict()["checks"], "rows": {}}
@@ -574,10 +704,10 @@ def main(argv=None) -> int:
     print(f"\nthresholds of {th_path.name} (the pipeline's; timed), test seeds:")
     print(HEADER)
     for f in fams:
-        e = evaluate(by_fam[f], th_use)
+        e = evaluate(by_fam[f], th_use, gate_file)
         result["rows"][f"file:{f}"] = {**e, "times": times.get(f), "cpu": times.get(f"cpu:{f}")}
         print(row(f"file {f}", e, times.get(f)))
-    e = evaluate(new, th_use)
+    e = evaluate(new, th_use, gate_file)
     result["rows"]["file:all_new"] = {**e, "times": all_t}
     print(row("file, all new families", e, all_t))
     print("\nthresholds fitted on every family's fit seeds (seen families, unseen seeds):")
@@ -615,9 +745,50 @@ def main(argv=None) -> int:
             f"{100 * tot['found'] / max(tot['transparent'], 1):.1f}% recall, opaque FP {tot['fp_o']}, "
             f"background FP {tot['fp_b']} of {tot['cands']} candidates"
         )
+    print(
+        "\nlearned gate (physical thresholds for offset and between), trained on every "
+        "family's fit seeds (seen families, unseen seeds):"
+    )
+    print(HEADER)
+    gate_seen, _ = gate_from_records(recorded["fit"], args.min_probability)
+    th_phys = physical_thresholds()
+    for f in fams:
+        e = evaluate(by_fam[f], th_phys, gate_seen)
+        result["rows"][f"gate_seen:{f}"] = e
+        print(row(f"gate seen {f}", e))
+    e = evaluate(new, th_phys, gate_seen)
+    result["rows"]["gate_seen:all_new"] = e
+    print(row("gate seen, all new", e))
+    print(
+        "\nlearned gate, leave-one-family-out (trained on the fit seeds of the other families "
+        "and classic):"
+    )
+    print(HEADER)
+    tot = {"found": 0, "transparent": 0, "fp_o": 0, "fp_p": 0, "fp_b": 0, "cands": 0}
+    for f in fams:
+        if f == "classic":
+            continue
+        gate_f, _ = gate_from_records(
+            [s for s in recorded["fit"] if s["family"] != f], args.min_probability
+        )
+        e = evaluate(by_fam[f], th_phys, gate_f)
+        result["rows"][f"gate_lofo:{f}"] = e
+        print(row(f"gate unseen {f}", e))
+        tot["found"] += e["found"]
+        tot["transparent"] += e["transparent"]
+        tot["fp_o"] += e["fp"]["opaque"]
+        tot["fp_p"] += e["fp"]["patch"]
+        tot["fp_b"] += e["fp"]["background"]
+        tot["cands"] += e["candidates"]
+    if tot["transparent"]:
+        result["rows"]["gate_lofo:total"] = tot
+        print(
+            f"gate, unseen families, total: {tot['found']}/{tot['transparent']} = "
+            f"{100 * tot['found'] / tot['transparent']:.1f}% recall, opaque FP {tot['fp_o']}, "
+            f"patch FP {tot['fp_p']}, background FP {tot['fp_b']} of {tot['cands']} candidates"
+        )
     print("\nthresholds from the physics (no fit at all: every family is unseen):")
     print(HEADER)
-    th_phys = physical_thresholds()
     for f in fams:
         e = evaluate(by_fam[f], th_phys)
         result["rows"][f"physics:{f}"] = e
@@ -670,7 +841,7 @@ def main(argv=None) -> int:
     print("\nwhere the transparent instances not found were lost (thresholds of the file):")
     misses_all: dict[str, int] = {}
     for f in fams:
-        mr = miss_reasons(by_fam[f], th_use)
+        mr = miss_reasons(by_fam[f], th_use, gate_file)
         result["rows"][f"file:{f}"]["misses"] = mr
         for k, v in mr.items():
             misses_all[k] = misses_all.get(k, 0) + v
@@ -680,7 +851,7 @@ def main(argv=None) -> int:
         (s["family"], s["seed"], c)
         for s in recorded["test"]
         for c in s["candidates"]
-        if c["label"] != "transparent" and accepted(c, th_use)
+        if c["label"] != "transparent" and accepted(c, th_use, gate_file)
     ]
     if fps:
         print("false positives (thresholds of the file):")

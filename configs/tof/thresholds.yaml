@@ -1,4 +1,4 @@
-# Written by tools/bench_tof.py --fit (see docs/tof.md).
+# Written by tools/bench_tof.py --fit / --train-classifier (see docs/tof.md).
 format: torchrecon.tof_config
 version: 1
 segment:
@@ -79,10 +79,68 @@ reconstruct:
   grid_r: 6
   grid_h: 8
   pixel_stride: 2
+classify:
+  min_probability: 0.3
+  mean:
+  - 2.3505751008481015
+  - 2.427089149380351
+  - -1.9592616446633098
+  - 0.7663291741616041
+  - 3.631208579405955
+  - 2.9235053319903423
+  - 0.9428571428571428
+  - 0.911682245308429
+  - 0.9222893595387978
+  - 0.5709742333207811
+  - 0.8826840382154634
+  - 0.9907142309209822
+  - 6.160375720144791
+  std:
+  - 0.7612969698113745
+  - 1.3741592577886979
+  - 0.7263742239264827
+  - 0.338669768367012
+  - 1.284447267113615
+  - 0.7184343464712947
+  - 0.23322865260427247
+  - 0.10699922187123989
+  - 0.09446959785118114
+  - 0.13250809637703734
+  - 0.0841984934704705
+  - 0.016553183055559185
+  - 0.9637392008952577
+  weight:
+  - -0.37247717455930707
+  - 1.1370299988188586
+  - 0.20967362666933503
+  - 0.9221045821568926
+  - 0.6772520291132643
+  - -0.4477285944880583
+  - 0.6103293942340822
+  - -0.7843824043450975
+  - -0.05172788346859809
+  - -1.5529656697076828
+  - 0.9563583835799692
+  - -0.6196664207094176
+  - 1.5691665524080436
+  bias: 0.4455951088429443
+  info:
+    procedure: 'tools/bench_tof.py --train-classifier: logistic regression (torchrecon.tof.classify.train_classifier)
+      on the features of the matched candidates of the fit seeds of every family of
+      configs/tof/families.yaml and classic; positives: per transparent instance its
+      largest candidate matched to the same object; negatives: every matched opaque
+      and background candidate'
+    fit_scenes: families.yaml, fit seeds
+    weight_negative: 10.0
+    l2: 0.01
+    seed: 0
+    n_positive: 69
+    n_negative: 36
 info:
   mode: physics
-  checks: 'torchrecon.tof.checks.physical_thresholds(): from the noise of an opaque surface,
-    not fitted (docs/tof.md, Thresholds); the fit below is reported for comparison only'
+  checks: 'torchrecon.tof.checks.physical_thresholds(): from the noise of an opaque
+    surface, not fitted (docs/tof.md, Thresholds); the fit below is reported for comparison
+    only'
   procedure: 'tools/bench_tof.py --fit: coordinate descent over the six thresholds
     minimising missed positives + 10 x accepted negatives of the whole cascade on
     the fit seeds of every family of configs/tof/families.yaml (24 check orders);

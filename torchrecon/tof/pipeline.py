@@ -5,10 +5,12 @@
 (the reconstructed blob for a transparent object, the measured points otherwise), plus an
 upright-cylinder grasp primitive for transparent objects.
 
-Verdicts: ``"transparent"`` (passed all six checks), ``"opaque"`` (failed a check, ``stage``
-says which; or stands above the table, or is seen in place in view 2, ``match.reason`` says
-so), ``"no_match"`` (no alignment into view 2), ``"left_view"`` (the candidate is not
-inside view 2).
+Verdicts: ``"transparent"`` (passed all six checks; with the learned gate of
+:mod:`torchrecon.tof.classify` on (section ``classify`` holds weights): its probability, the
+``offset`` and ``between`` checks and the twist bound), ``"opaque"`` (failed a check, ``stage``
+says which, or the gate; or stands above the table, or is seen in place in view 2,
+``match.reason`` says so), ``"no_match"`` (no alignment into view 2), ``"left_view"`` (the
+candidate is not inside view 2).
 """
 
 from __future__ import annotations
@@ -27,6 +29,12 @@ from torchrecon.errors import CalibrationError, ShapeError
 from torchrecon.geometry.transforms import is_rigid
 from torchrecon.shape_check import check_shape
 from torchrecon.tof.checks import CHECK_NAMES, CheckResult, CheckThresholds, run_checks
+from torchrecon.tof.classify import (
+    CandidateClassifier,
+    ClassifierParams,
+    candidate_features,
+    gate_accepts,
+)
 from torchrecon.tof.match import Match, MatchParams, match_candidate
 from torchrecon.tof.reconstruct import (
     Cylinder,
@@ -63,6 +71,10 @@ class ToFConfig(Settings):
     reconstruct: ReconstructParams = setting(
         doc="blob and cylinder reconstruction", default_factory=ReconstructParams
     )
+    classify: ClassifierParams = setting(
+        doc="the learned gate on matched candidates (off without weights)",
+        default_factory=ClassifierParams,
+    )
     info: dict[str, Any] = setting(doc="free-form notes (kept verbatim)", default_factory=dict)
 
 
@@ -96,6 +108,9 @@ class Detection:
         stage: the last stage the candidate survived (one of :data:`STAGES`).
         cylinder: the grasp primitive (transparent only).
         match: the :class:`Match` into view 2.
+        centroid_uv: ``(u, v)`` pixel centroid of the region.
+        probability: the learned gate's probability of "transparent" (NaN when it did not run:
+            no weights, or not matched).
     """
 
     region: torch.Tensor
@@ -106,6 +121,7 @@ class Detection:
     cylinder: Cylinder | None = None
     match: Match | None = None
     centroid_uv: tuple[float, float] = (math.nan, math.nan)
+    probability: float = math.nan
 
     def to_dict(self) -> dict[str, Any]:
         ys, xs = torch.nonzero(self.region, as_tuple=True)
@@ -118,6 +134,7 @@ class Detection:
             if xs.numel()
             else None,
             "scores": {k: v.as_dict() for k, v in self.scores_per_check.items()},
+            "probability": self.probability if math.isfinite(self.probability) else None,
             "n_points": int(self.points.shape[0]),
             "points_centroid": [float(x) for x in self.points.mean(0)]
             if self.points.shape[0]
@@ -308,6 +325,7 @@ def detect(
     seg1, seg2 = segs
     # an object's own surface (above the table) takes no part in the alignment of a shadow
     ignore = tuple(t.beyond | (t.height > cfg.table.object_height) for t in (table1, table2))
+    clf = CandidateClassifier.from_params(cfg.classify) if cfg.classify.enabled else None
     dets = []
     for cand in seg1.candidates:
         h = table1.height[cand.mask & frame1.valid]
@@ -344,8 +362,33 @@ def detect(
             if not checks[name].passed:
                 break
             stage = name
-        if stage != CHECK_NAMES[-1]:
-            dets.append(Detection(cand.mask, "opaque", checks, pts1, stage, None, m, cand.centroid))
+        prob = math.nan
+        if clf is None:
+            transparent = stage == CHECK_NAMES[-1]
+        else:
+            x = candidate_features(
+                {k: v.score for k, v in checks.items()},
+                m.ecc,
+                int(m.uv1.shape[0]),
+                cand.area,
+                cand.mean_ratio,
+                cand.solidity,
+                cand.valid_fraction,
+                cfg.checks.twist_max,
+            )
+            prob = float(clf.probability(torch.tensor([x], dtype=torch.float64))[0])
+            transparent = gate_accepts(
+                prob,
+                checks["offset"].passed,
+                checks["between"].passed,
+                checks["twist"].score,
+                cfg.classify,
+                cfg.checks.twist_max,
+            )
+        if not transparent:
+            dets.append(
+                Detection(cand.mask, "opaque", checks, pts1, stage, None, m, cand.centroid, prob)
+            )
             continue
         mask2 = m.mask2 if m.mask2 is not None else seg2.candidates[m.target].mask
         unknown = []
@@ -367,6 +410,7 @@ def detect(
                 cyl,
                 m,
                 cand.centroid,
+                prob,
             )
         )
     return DetectionResult(dets, seg1, seg2)
