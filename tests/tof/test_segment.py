@@ -142,3 +142,42 @@ def test_a_region_joined_to_what_the_coarse_level_does_not_see_keeps_its_confirm
     c = seg.candidates[0].mask
     assert float((c & box).sum()) / float(box.sum()) > 0.95
     assert _iou(c, box) > 0.65  # the box and the mesh lines within 2 px of it
+
+
+def test_a_large_dark_table_region_is_thresholded_again_and_keeps_its_shadows():
+    """On a dark table (family ``multipath``, seed 303) the table's shading joins the shadows of
+    three plastic mugs into one region above a quarter of the image, omitted as ``large``;
+    thresholded again at its own level, each mug's shadow is a candidate of its own."""
+    import dataclasses
+
+    from torchrecon.sim.tof import family_scene, robot_views
+    from torchrecon.tof.pipeline import ToFConfig
+    from torchrecon.tof.table import background_support, fit_table
+
+    scene, views = family_scene("multipath", 303)
+    T1, _ = robot_views(**views)
+    f1, g1 = scene.render(T1, seed=70303)
+    cfg = ToFConfig()
+    table = fit_table(f1, cfg.table)
+    support = background_support(f1, table, cfg.table)
+    mugs = [g1.object_id == i for i, o in enumerate(scene.objects) if o.transparent]
+    assert len(mugs) == 3
+
+    def covered(seg):
+        return [
+            any(int((c.mask & m).sum()) >= 0.5 * int(c.mask.sum()) for c in seg.candidates)
+            for m in mugs
+            if int(m.sum()) >= cfg.segment.min_area
+        ]
+
+    off = segment(
+        f1,
+        dataclasses.replace(cfg.segment, large_reseed=False),
+        support=support,
+        exclude=table.beyond,
+    )
+    assert any(c.omitted == "large" for c in off.omitted)
+    assert not any(covered(off))
+    on = segment(f1, cfg.segment, support=support, exclude=table.beyond)
+    assert on.dark_background
+    assert covered(on) and all(covered(on))

@@ -96,6 +96,11 @@ class SegmentParams(Settings):
         0.5, "fraction of a candidate's pixels with a valid 3D point", min=0, max=1
     )
     min_density: float = setting(2.0e4, "points per m^3", min=0)
+    large_reseed: bool = setting(
+        True,
+        "on a dark table, a region above max_area_fraction is thresholded again at its own Otsu "
+        "level and its darker parts become candidates (False: it is only omitted)",
+    )
 
 
 @dataclass
@@ -502,6 +507,46 @@ def _candidate(
     return cand
 
 
+def _reseed_large(
+    cands: list[Candidate],
+    ratio: np.ndarray,
+    depth: np.ndarray,
+    valid: np.ndarray,
+    pts: np.ndarray,
+    p: SegmentParams,
+    device: torch.device,
+) -> list[Candidate]:
+    """The candidates inside the regions omitted as ``large`` (used on dark tables): each such
+    region is thresholded again at the Otsu level of its own enhanced ratio, and its darker
+    connected parts go through the same splits as any region. A region above a quarter of the
+    image is not one object's shadow (a glass at 0.7 m covers about 1500 px of 176x144) but, on a
+    dark table, the table's own shading (its amplitude near the noise floor) joined with the
+    shadows on it, which stay darker. On a textured bright table the same test splits the
+    darker half of a checker into tens of candidates and was not kept there (40-60 candidates
+    per view and an opaque false positive on the two such pairs of seeds 300-311)."""
+    out = []
+    for c in cands:
+        if c.omitted != "large":
+            continue
+        r = c.mask.cpu().numpy()
+        t1 = _otsu(ratio[r])
+        sub = (r & (ratio < t1)).astype(np.uint8)
+        sub = cv2.morphologyEx(sub, cv2.MORPH_OPEN, _disc(p.open_size)) > 0
+        lab = label(ndimage.binary_fill_holes(sub) & r, connectivity=1)
+        for k in range(1, int(lab.max()) + 1):
+            q = lab == k
+            if q.sum() < p.min_area:
+                continue
+            for rd in _split_depth(q, depth, p):
+                for m in _merge(_split_region(rd, p), p):
+                    for piece in _split_defects(m, p):
+                        cq = _candidate(piece, valid, pts, ratio, p, device)
+                        if cq.omitted == "large":
+                            continue  # once only
+                        out.append(cq)
+    return out
+
+
 def segment(
     frame: ToFFrame,
     params: SegmentParams | None = None,
@@ -547,6 +592,8 @@ def segment(
     pts = frame.points.detach().cpu().numpy()
     dev = frame.amplitude.device
     cands = [_candidate(r, valid, pts, ratio, p, dev) for r in pieces]
+    if p.large_reseed and dark:
+        cands += _reseed_large(cands, ratio, depth, valid, pts, p, dev)
     return Segmentation(
         candidates=[c for c in cands if not c.omitted],
         omitted=[c for c in cands if c.omitted],
