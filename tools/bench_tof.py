@@ -586,6 +586,14 @@ def main(argv=None) -> int:
         help="test seeds range(START, STOP) of every family instead of the file's (fresh seeds)",
     )
     ap.add_argument(
+        "--fit-seeds",
+        type=int,
+        nargs=2,
+        metavar=("START", "STOP"),
+        help="fit seeds range(START, STOP) of every family instead of the file's (classic: "
+        "1000 + START .. 1000 + STOP)",
+    )
+    ap.add_argument(
         "--classic-test-seeds",
         type=int,
         nargs=2,
@@ -602,6 +610,11 @@ def main(argv=None) -> int:
     split_key = "quick_test_seeds" if args.quick else "test_seeds"
     if args.test_seeds:
         doc[split_key] = list(args.test_seeds)
+    if args.fit_seeds:
+        fit_key = "quick_fit_seeds" if args.quick else "fit_seeds"
+        doc[fit_key] = list(args.fit_seeds)
+        if doc.get("classic"):
+            doc["classic"][fit_key] = [1000 + args.fit_seeds[0], 1000 + args.fit_seeds[1]]
     if args.classic_test_seeds and doc.get("classic"):
         doc["classic"][split_key] = list(args.classic_test_seeds)
     if args.only:
