@@ -5,6 +5,8 @@
     python tools/bench_tof.py --quick --fit --fit-mode physics   # what thresholds.yaml holds
     python tools/bench_tof.py                # test seeds with configs/tof/thresholds.yaml
     python tools/bench_tof.py --quick        # 4 fit + 4 test seeds per family
+    python tools/bench_tof.py --no-timing --train-classifier   # the learned gate of
+                                             # thresholds.yaml (section classify), regenerated
 
 Scene families (``configs/tof/families.yaml``, :data:`torchrecon.sim.tof.FAMILIES`): ``edge``,
 ``dark``, ``textured``, ``clutter``, ``plastic``, ``multipath``, and ``classic`` (the former
@@ -22,6 +24,9 @@ matched and passes all six checks). Rows:
   seeds (other scenes of families the fit saw);
 - ``leave-one-family-out``: for each family, thresholds fitted on the fit seeds of the *other*
   families only, applied to the left-out family's test seeds (a family the fit never saw).
+- ``gate seen`` / ``gate unseen``: the learned gate (:mod:`torchrecon.tof.classify`, with the
+  physical ``offset`` and ``between`` thresholds) trained on every family's fit seeds, or, per
+  family, on the other families' (and classic's) fit seeds only (leave-one-family-out).
 
 Per row: recall of transparent instances (found = one of its candidates classified
 transparent), false positives (opaque objects, dark patches, background candidates classified
@@ -605,6 +610,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default=str(ROOT / "bench_out/tof_cache"), help="'' for none")
     ap.add_argument("--out", default="bench_tof.json")
     args = ap.parse_args(argv)
+    if not 0.0 <= args.min_probability <= 1.0:
+        ap.error(f"--min-probability: expected a number in [0, 1], found {args.min_probability}")
     torch.set_num_threads(args.threads)
     doc = yaml.safe_load(Path(args.families).read_text())
     split_key = "quick_test_seeds" if args.quick else "test_seeds"
