@@ -159,9 +159,10 @@ def intersect_packed(
     h = 1e-5
     N = o.shape[1]
 
+    o2, d2 = o.repeat(1, 2, 1), d.repeat(1, 2, 1)  # the rays at t and t + h, built once
+
     def g(t: torch.Tensor, grid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        rep = t.shape[1] // N
-        o_, d_ = (o, d) if rep == 1 else (o.repeat(1, rep, 1), d.repeat(1, rep, 1))
+        o_, d_ = (o, d) if t.shape[1] == N else (o2, d2)
         uv, z = _project_b(o_ + t[..., None] * d_, P)
         return z - _sample_b(grid, uv)[..., 0], uv
 

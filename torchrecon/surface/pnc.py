@@ -125,9 +125,10 @@ def intersect_depth_map(
     h = 1e-5
     Pm = camera.projection_matrices()[0].to(origins)
 
+    o2, d2 = origins.repeat(2, 1), dirs.repeat(2, 1)  # the rays at t and t + h, built once
+
     def g(t: torch.Tensor, grid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        rep = t.shape[0] // origins.shape[0]
-        o_, d_ = (origins, dirs) if rep == 1 else (origins.repeat(rep, 1), dirs.repeat(rep, 1))
+        o_, d_ = (origins, dirs) if t.shape[0] == origins.shape[0] else (o2, d2)
         x = o_ + t[:, None] * d_
         uv, z = _project(camera, x, Pm)
         return z - sample_grid(grid, uv)[:, 0], uv
