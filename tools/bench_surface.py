@@ -15,6 +15,7 @@ then prints a table (figure, value, target), writes JSON and error-map PNGs.
     python tools/bench_surface.py --out bench_out/surface            # 256 x 256, all cases
     python tools/bench_surface.py --quick                            # 96 x 96, sphere only
     python tools/bench_surface.py --shapes sphere --inputs exact --batch 8   # + time per pair
+    python tools/bench_surface.py --config configs/surface/fast.yaml         # the "fast" preset
 
 ``--batch N`` adds rows with the CPU and wall time per pair of ``reconstruct_pairs`` on ``N``
 pairs (the first shape turned over a half turn, exact input), solved one after the other and
@@ -37,7 +38,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from torchrecon.config import deep_merge, parse_overrides
+from torchrecon.config import deep_merge, load_yaml_mapping, parse_overrides
 from torchrecon.eval.geometry import surface_metrics
 from torchrecon.fileio import atomic_write_json
 from torchrecon.surface.pnc import PNCConfig, reconstruct
@@ -252,6 +253,10 @@ def main(argv=None) -> int:
         help="PNCConfig.refine_levels (negative: from the finest; none given: off)",
     )  # fmt: skip
     ap.add_argument(
+        "--config", default=None,
+        help="a YAML file of PNCConfig fields (e.g. configs/surface/fast.yaml) under --set",
+    )  # fmt: skip
+    ap.add_argument(
         "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
         help="a PNCConfig field, e.g. --set search_optimizer=lbfgs (repeatable)",
     )  # fmt: skip
@@ -277,6 +282,10 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = PNCConfig(stop_tol=args.stop_tol, stop_patience=args.stop_patience)
+    if args.config:
+        cfg = PNCConfig.from_dict(
+            deep_merge(cfg.to_dict(), load_yaml_mapping(args.config, "PNC config")), args.config
+        )
     extra = {
         "refine_method": args.refine_method,
         "secant_steps": args.secant_steps,

@@ -386,3 +386,19 @@ class TestBadInput:
         cfg.ior_init = 1.0
         with pytest.raises(ShapeError, match="ior_init"):
             reconstruct([], cfg)
+
+
+def test_fast_preset_is_the_documented_schedule():
+    """configs/surface/fast.yaml loads as PNCConfig and changes exactly the fields the docs
+    name (the refinement on the stride-2 level, its step, a fourth search round)."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "configs" / "surface" / "fast.yaml"
+    cfg = PNCConfig.from_yaml(path)
+    base = PNCConfig()
+    changed = {k for k, v in cfg.to_dict().items() if base.to_dict()[k] != v}
+    assert changed == {"refine_levels", "refine_lr_scale", "search_rounds"}
+    assert cfg.refine_levels == (-2,) and cfg.search_rounds == base.search_rounds + 1
+    assert cfg.refine_lr_scale > base.refine_lr_scale
+    # the refinement runs on the second-finest level of the default strides
+    assert {k % len(cfg.strides) for k in cfg.refine_levels} == {len(cfg.strides) - 2}
