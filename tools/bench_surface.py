@@ -90,7 +90,44 @@ def _error_maps(path: Path, res, views, title: str) -> None:
     os.replace(tmp, path)
 
 
-def run_case(shape_name: str, kind: str, size: int, cfg: PNCConfig, seed: int, out: Path) -> dict:
+PHASES = {
+    "thickness_start": "thickness start",
+    "global_search_packed": "coarse search (packed)",
+    "global_search": "coarse search",
+    "_run_level": "levels' Adam",
+    "refine_ior_packed": "IOR refinement (packed)",
+    "refine_ior": "IOR refinement",
+    "refine_ior_secant": "IOR refinement (secant)",
+}
+
+
+def _profiled(views, cfg: PNCConfig):
+    """``reconstruct`` under ``cProfile`` with a CPU clock: the result and the CPU seconds of
+    each phase of the schedule (cumulative; the profiler's per-call cost inflates small ops)."""
+    import cProfile
+    import pstats
+
+    pr = cProfile.Profile(time.process_time)
+    pr.enable()
+    try:
+        res = reconstruct(views, cfg)
+    finally:
+        pr.disable()
+    phases: dict[str, float] = {}
+    for (f, _, name), (_, _, _, cum, _) in pstats.Stats(pr).stats.items():  # type: ignore[attr-defined]
+        if name in PHASES and "surface" in f:
+            phases[PHASES[name]] = phases.get(PHASES[name], 0.0) + cum
+    if "coarse search" in phases and "coarse search (packed)" in phases:
+        phases.pop("coarse search")  # the packed search runs inside it
+    if "IOR refinement" in phases and "IOR refinement (packed)" in phases:
+        phases.pop("IOR refinement")
+    return res, phases
+
+
+def run_case(
+    shape_name: str, kind: str, size: int, cfg: PNCConfig, seed: int, out: Path,
+    profile: bool = False,
+) -> dict:  # fmt: skip
     rig = SyntheticRig(width=size, height=size)
     shape = SHAPES[shape_name]()
     t0 = time.perf_counter()
@@ -109,7 +146,10 @@ def run_case(shape_name: str, kind: str, size: int, cfg: PNCConfig, seed: int, o
         # only change, docs/surface.md); measured and noisy input keep the default
         cfg = dataclasses.replace(cfg, denoise_window=0)
     t0, c0 = time.perf_counter(), time.process_time()
-    res = reconstruct(views, cfg)
+    if profile:
+        res, phases = _profiled(views, cfg)
+    else:
+        res, phases = reconstruct(views, cfg), None
     t_rec, c_rec = time.perf_counter() - t0, time.process_time() - c0
     depth_true = torch.stack([g.depth for g in gts]).float()
     n_true = torch.stack([g.front_normal for g in gts]).float()
@@ -129,6 +169,7 @@ def run_case(shape_name: str, kind: str, size: int, cfg: PNCConfig, seed: int, o
         time_s=t_rec, cpu_s=c_rec, trace_s=t_trace, energy=res.energy, counts=res.counts,
         coverage=min((c for c in res.coverage() if c is not None), default=math.nan),
         init_scale=next((h["init_scale"] for h in res.history if "init_scale" in h), None),
+        phases_cpu_s=phases,
     )  # fmt: skip
     _error_maps(out / f"errors_{shape_name}_{kind}.png", res, gts, f"{shape_name}, {kind} input")
     return met
@@ -253,6 +294,10 @@ def main(argv=None) -> int:
         help="PNCConfig.refine_levels (negative: from the finest; none given: off)",
     )  # fmt: skip
     ap.add_argument(
+        "--profile", action="store_true",
+        help="CPU time of each phase of the schedule (cProfile, CPU clock; inflates small ops)",
+    )  # fmt: skip
+    ap.add_argument(
         "--config", default=None,
         help="a YAML file of PNCConfig fields (e.g. configs/surface/fast.yaml) under --set",
     )  # fmt: skip
@@ -307,7 +352,7 @@ def main(argv=None) -> int:
                     continue
                 r = run_e2e(args.size, cfg, args.seed, out, args.e2e_images)
             else:
-                r = run_case(shape, kind, args.size, cfg, args.seed, out)
+                r = run_case(shape, kind, args.size, cfg, args.seed, out, args.profile)
             results.append(r)
             tg = TARGETS[kind]
             for key in ("depth_rmse_rel", "aad_pca_deg", "aad_snell_deg", "ior_error"):
@@ -319,6 +364,8 @@ def main(argv=None) -> int:
                 rows.append((f"{shape}/{kind} init_scale (thickness start)", r["init_scale"], "-"))
             if "cpu_s" in r:
                 rows.append((f"{shape}/{kind} cpu_s (all threads)", r["cpu_s"], "-"))
+            for ph, sec in (r.get("phases_cpu_s") or {}).items():
+                rows.append((f"{shape}/{kind} cpu_s {ph} (profiled)", sec, "-"))
             print(
                 f"done {shape}/{kind}: {json.dumps({k: r[k] for k in ('depth_rmse_rel', 'aad_pca_deg', 'aad_snell_deg', 'ior', 'time_s')})}",
                 flush=True,
