@@ -3,6 +3,7 @@ simplex projection, the boxes that summarise it in the matte, and the channel sh
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from tests.matting.test_wide import bump_signals
@@ -12,10 +13,14 @@ from torchrecon.matting.solvers import (
     _boxes_from_dense,
     _dense_from_boxes,
     _Dictionary,
+    _trapezoid_dense,
+    _trapezoid_shapes,
     best_box,
+    best_trapezoid,
     project_simplex,
     solve_greedy,
     solve_spread,
+    spread_smoothness,
 )
 
 
@@ -277,3 +282,69 @@ class TestSpreadFlags:
         assert on.meta["residual_limit"] == off.meta["residual_limit"]
         # the narrow pixels' answer is the same
         assert torch.equal(on.row_idx[0, :40], off.row_idx[0, :40])
+
+
+class TestBestTrapezoid:
+    def test_noiseless_trapezoids_are_found(self):
+        """z of a trapezoid (two boxes convolved; shapes of the searched set, anywhere on the
+        256 lines, boxes and triangles included): the search returns it exactly."""
+        plan = make_plan(256, 256, 120, regions=4, seed=3)
+        dic = _Dictionary(plan.row, plan.omega_row, torch.float64)
+        shapes = [(0, 1, 1), (17, 3, 1), (60, 8, 4), (100, 16, 12), (130, 45, 22), (200, 23, 23)]
+        s, l1, l2 = (torch.tensor(v) for v in zip(*shapes, strict=True))
+        w = _trapezoid_dense(s, l1, l2, 256, torch.float64)
+        for i, (a, b1, b2) in enumerate(shapes):  # the mean of b2 boxes of b1 lines
+            ref = torch.zeros(256, dtype=torch.float64)
+            for j in range(b2):
+                ref[a + j : a + j + b1] += 1.0 / (b1 * b2)
+            torch.testing.assert_close(w[i], ref, atol=1e-12, rtol=0)
+        x = best_trapezoid(w @ dic.atoms_t, dic)
+        torch.testing.assert_close(x, w, atol=1e-12, rtol=0)
+
+    def test_is_the_least_squares_trapezoid(self):
+        """On noisy bumps the trapezoid returned has the lowest residual of every trapezoid of
+        the searched shapes at every first line (brute force), no more than the best box's, and
+        lies on the simplex."""
+        plan = make_plan(128, 128, 80, regions=4, seed=3)
+        dic = _Dictionary(plan.row, plan.omega_row, torch.float64)
+        z, _ = bump_signals(plan.row, plan.omega_row, [30, 80], [20, 30])
+        g = torch.Generator().manual_seed(0)
+        z = z + 0.05 * torch.randn(z.shape, generator=g, dtype=z.dtype)
+        x = best_trapezoid(z, dic)
+        torch.testing.assert_close(x.sum(-1), torch.ones(2, dtype=torch.float64))
+        e_best = ((z - x @ dic.atoms_t) ** 2).sum(-1)
+        e_box = ((z - best_box(z, dic) @ dic.atoms_t) ** 2).sum(-1)
+        assert bool((e_best <= e_box + 1e-9).all())
+        for l1, l2 in _trapezoid_shapes(128):
+            k = 128 - l1 - l2 + 2
+            s = torch.arange(k)
+            cand = _trapezoid_dense(s, torch.full_like(s, l1), torch.full_like(s, l2), 128, z.dtype)
+            e = ((z[:, None, :] - (cand @ dic.atoms_t)[None]) ** 2).sum(-1)  # (2, k)
+            assert bool((e_best[:, None] <= e + 1e-9).all())
+
+
+class TestSpreadSmoothness:
+    def test_the_weight_follows_the_missing_frames(self):
+        """The prior's weight grows with the frames missing below spread_full_frames and is
+        none from there on (the constant weight added)."""
+        assert spread_smoothness(80, 0.0, 0.1, 160) == pytest.approx(0.1)
+        assert spread_smoothness(40, 0.0, 0.1, 160) == pytest.approx(0.3)
+        assert spread_smoothness(120, 0.01, 0.1, 160) == pytest.approx(0.01 + 0.1 / 3)
+        assert spread_smoothness(160, 0.0, 0.1, 160) == 0.0
+        assert spread_smoothness(400, 0.02, 0.1, 160) == pytest.approx(0.02)
+
+    def test_it_reaches_the_fit(self):
+        """With few frames the scaled prior changes the spread fit (smoother footprints); with
+        the full count it leaves it as without the prior."""
+        plan = make_plan(128, 128, 60, regions=4, seed=3)
+        code, om = plan.row, plan.omega_row
+        z, _ = bump_signals(code, om, [10, 50, 80] * 4, [30, 24, 40] * 4)
+        g = torch.Generator().manual_seed(1)
+        z = z + 0.05 * torch.randn(z.shape, generator=g, dtype=z.dtype)
+        kw = dict(spread=1.0)
+        base = solve_greedy(z, code, om, **kw)
+        few = solve_greedy(z, code, om, spread_smooth_scaled=1.0, spread_full_frames=200, **kw)
+        full = solve_greedy(z, code, om, spread_smooth_scaled=1.0, spread_full_frames=29, **kw)
+        assert om.numel() == 29
+        assert not torch.equal(few.weight, base.weight)
+        torch.testing.assert_close(full.weight, base.weight, atol=0, rtol=0)

@@ -443,7 +443,24 @@ class _Dictionary:
         gp[1:, 1:] = g64.cumsum(0).cumsum(1)
         self.gram_prefix = gp  # (n+1, n+1) float64
         self._lipschitz: float | None = None
+        self._trap_norms: list[torch.Tensor] | None = None
         self.key = (int(code.n), int(code.regions), int(code.period), tuple(omega.tolist()))
+
+    def trapezoid_norms(self) -> list[torch.Tensor]:
+        """Squared norms of the mean atoms of every trapezoid of :func:`_trapezoid_shapes`, one
+        ``(n - L1 - L2 + 2,)`` float64 tensor per shape (by first line), computed on first use
+        from the second running sums of the atoms (``(n, M)`` work per shape)."""
+        if self._trap_norms is None:
+            ap = self.atoms_prefix  # (n + 1, M) float64
+            aap = torch.cat([ap.new_zeros(1, ap.shape[1]), ap.cumsum(0)])  # (n + 2, M)
+            n = ap.shape[0] - 1
+            out = []
+            for l1, l2 in _trapezoid_shapes(n):
+                k = n - l1 - l2 + 2
+                u = aap[l1 + l2 : l1 + l2 + k] - aap[l1 : l1 + k] - aap[l2 : l2 + k] + aap[:k]
+                out.append((u * u).sum(-1) / float(l1 * l2) ** 2)
+            self._trap_norms = out
+        return self._trap_norms
 
     @property
     def lipschitz(self) -> float:
@@ -639,6 +656,73 @@ def best_box(z: torch.Tensor, dic: _Dictionary) -> torch.Tensor:
     return inside.to(z.dtype) / best_l[:, None].to(z.dtype)
 
 
+def _trapezoid_shapes(n: int) -> list[tuple[int, int]]:
+    """The trapezoids tried by :func:`best_trapezoid`: pairs ``(L1, L2)``, ``L1`` of
+    :func:`_box_lengths` and ``L2`` in ``1, L1 / 4, L1 / 2, 3 L1 / 4, L1`` (rounded, distinct)
+    with ``L1 + L2 - 1 <= n`` lines: ``L2 = 1`` is the box of ``L1`` lines, ``L2 = L1`` a
+    triangle."""
+    out = []
+    for l1 in _box_lengths(n):
+        for l2 in sorted(
+            {1, max(1, round(l1 / 4)), max(1, round(l1 / 2)), max(1, round(3 * l1 / 4)), l1}
+        ):
+            if l1 + l2 - 1 <= n:
+                out.append((l1, l2))
+    return out
+
+
+def _trapezoid_dense(
+    s: torch.Tensor, l1: torch.Tensor, l2: torch.Tensor, n: int, dtype: torch.dtype
+) -> torch.Tensor:
+    """Per-line weights ``(R, n)`` of the trapezoids ``(s, L1, L2)`` ``(R,)``: the mean of the
+    ``L2`` boxes of ``L1`` lines starting at ``s .. s + L2 - 1`` (weight 1 in all), by two
+    running sums of a second-difference array."""
+    r = s.shape[0]
+    d = torch.zeros(r, n + 2, dtype=torch.float64, device=s.device)
+    one = torch.ones(r, dtype=torch.float64, device=s.device)
+    d.scatter_add_(1, s[:, None], one[:, None])
+    d.scatter_add_(1, (s + l1)[:, None].clamp_max(n + 1), -one[:, None])
+    d.scatter_add_(1, (s + l2)[:, None].clamp_max(n + 1), -one[:, None])
+    d.scatter_add_(1, (s + l1 + l2)[:, None].clamp_max(n + 1), one[:, None])
+    x = d.cumsum(-1).cumsum(-1)[:, :n]
+    return (x / (l1 * l2).to(torch.float64)[:, None]).to(dtype)
+
+
+def best_trapezoid(z: torch.Tensor, dic: _Dictionary) -> torch.Tensor:
+    """The single trapezoid of adjacent lines, weight 1, that best explains each row of ``z``
+    ``(R, M)``: ``argmin ||z - a_trap||^2`` over every first line and the shapes of
+    :func:`_trapezoid_shapes`. A trapezoid is the mean of ``L2`` boxes of ``L1`` lines at
+    consecutive first lines (the convolution of two boxes): the marginal, on one monitor axis,
+    of a camera pixel's square mapped by a locally affine refraction onto the monitor (a
+    parallelogram), so it holds the slanted rim streaks a single box cuts off. Its correlation
+    with ``z`` is a difference of the second running sums of ``A^T z`` (float64); the squared
+    norms of its atoms do not depend on ``z`` and are computed once per dictionary. Includes
+    every box of :func:`best_box` (``L2 = 1``). Returns per-line weights ``(R, n)`` (on the
+    simplex)."""
+    n = dic.atoms_t.shape[0]
+    r = z.shape[0]
+    dev = z.device
+    c = (z @ dic.atoms_t.T).double()
+    cp = torch.cat([c.new_zeros(r, 1), c.cumsum(-1)], 1)  # (R, n + 1)
+    ccp = torch.cat([c.new_zeros(r, 1), cp.cumsum(-1)], 1)  # (R, n + 2): sum of cp[:i]
+    best_e = torch.full((r,), float("inf"), dtype=torch.float64, device=dev)
+    best_s = torch.zeros(r, dtype=torch.long, device=dev)
+    best_1 = torch.ones(r, dtype=torch.long, device=dev)
+    best_2 = torch.ones(r, dtype=torch.long, device=dev)
+    for (l1, l2), nrm in zip(_trapezoid_shapes(n), dic.trapezoid_norms(), strict=True):
+        k = n - l1 - l2 + 2  # first lines 0 .. k - 1
+        # sum_{j < L2} (cp[s + j + L1] - cp[s + j]) = ccp[s+L1+L2] - ccp[s+L1] - ccp[s+L2] + ccp[s]
+        u = ccp[:, l1 + l2 : l1 + l2 + k] - ccp[:, l1 : l1 + k] - ccp[:, l2 : l2 + k] + ccp[:, :k]
+        e = nrm[None] - (2.0 / (l1 * l2)) * u
+        v, i = e.min(-1)
+        take = v < best_e
+        best_e = torch.where(take, v, best_e)
+        best_s = torch.where(take, i, best_s)
+        best_1 = torch.where(take, torch.full_like(best_1, l1), best_1)
+        best_2 = torch.where(take, torch.full_like(best_2, l2), best_2)
+    return _trapezoid_dense(best_s, best_1, best_2, n, z.dtype)
+
+
 def _spread_refit(
     z: torch.Tensor,
     st: torch.Tensor,
@@ -706,6 +790,8 @@ def _spread_refit(
             xj0 = xj0 / xj0.sum(-1, keepdim=True).clamp_min(1e-12)
             if init == "box":
                 xj0 = best_box(zj, dic)
+            elif init == "trapezoid":
+                xj0 = best_trapezoid(zj, dic)
             xj = solve_spread(zj, dic, xj0, iters=iters, smooth=smooth, simplex=True)
             if share == "joint":
                 x = xj[pid]
@@ -716,6 +802,8 @@ def _spread_refit(
         else:
             if init == "box":
                 x0 = best_box(zr, dic)
+            elif init == "trapezoid":
+                x0 = best_trapezoid(zr, dic)
             x = solve_spread(zr, dic, x0, iters=iters, smooth=smooth, simplex=True)
         bs, bl, ok = _boxes_from_dense(x, s, floor=0.0)
         inside = (line[None, None] >= bs[..., None]) & (line[None, None] < (bs + bl)[..., None])
@@ -738,6 +826,18 @@ def _spread_refit(
         st[r], ln[r], w[r], energy[r] = bs[take], bl[take], wn[take], en[take]
         replaced += int(take.sum())
     return st, w, energy, ln, replaced
+
+
+def spread_smoothness(frames: int, smooth: float, scaled: float, full_frames: int) -> float:
+    """The second-difference weight of the all-lines fit for ``frames`` frames of an axis:
+    ``smooth + scaled * max(0, full_frames / frames - 1)``.
+
+    The all-lines fit of a footprint of tens of lines is short of measurements when an axis has
+    few frames (its error is bias, not noise: docs/matting.md), so the prior's weight grows with
+    the measurements missing relative to ``full_frames``, the count from which the data alone
+    place the light (none from there on)."""
+    deficit = max(0.0, float(full_frames) / max(int(frames), 1) - 1.0)
+    return float(smooth) + float(scaled) * deficit
 
 
 def _chunks(p: int, chunk: int | None):
@@ -763,6 +863,8 @@ def solve_greedy(
     spread_smooth: float = DEFAULTS.spread_smooth,
     spread_share: str = DEFAULTS.spread_share,
     spread_init: str = DEFAULTS.spread_init,
+    spread_smooth_scaled: float = DEFAULTS.spread_smooth_scaled,
+    spread_full_frames: int = DEFAULTS.spread_full_frames,
     scale: torch.Tensor | None = None,
     channels: int = 1,
     chunk: int | None = 16384,
@@ -799,6 +901,10 @@ def solve_greedy(
         channels: consecutive rows that are one pixel's colour channels (for the sharing).
         spread_iters, spread_smooth: iterations and second-difference weight of
             that fit (:func:`solve_spread`).
+        spread_smooth_scaled, spread_full_frames: a second-difference weight that suits the
+            number of measurements, added to ``spread_smooth``: ``spread_smooth_scaled *
+            max(0, spread_full_frames / M - 1)`` for ``M`` frames of this axis (none from
+            ``spread_full_frames`` frames on; :func:`spread_smoothness`).
         chunk: pixel-channels per chunk (bounded memory); None = all at once.
         progress: called with the number of pixel-channels finished after each chunk.
 
@@ -809,6 +915,9 @@ def solve_greedy(
     omega = omega.to(z.device)
     dic = _Dictionary(code, omega, z.dtype)
     top_k = int(top_k or width * groups)
+    smooth = spread_smoothness(
+        int(omega.numel()), spread_smooth, spread_smooth_scaled, spread_full_frames
+    )
     parts = []
     for a, b in _chunks(z.shape[0], chunk):
         zc = z[a:b].contiguous()
@@ -822,7 +931,7 @@ def solve_greedy(
         if spread > 0:
             e_win = e
             sup, w, e, ln, _ = _spread_refit(
-                zc, sup, w, e, ln, dic, ratio=spread, iters=spread_iters, smooth=spread_smooth,
+                zc, sup, w, e, ln, dic, ratio=spread, iters=spread_iters, smooth=smooth,
                 scale=None if scale is None else scale[a:b], group=channels, share=spread_share,
                 init=spread_init,
             )  # fmt: skip
@@ -954,7 +1063,9 @@ __all__ = [
     "solve_fista",
     "solve_spread",
     "best_box",
+    "best_trapezoid",
     "project_simplex",
+    "spread_smoothness",
     "PartialDFT",
     "SOLVERS",
 ]
