@@ -61,12 +61,14 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENES = {
     "sphere_rim": "configs/scenes/sphere_rim.yaml",
     "blob_rim": "configs/scenes/blob_rim.yaml",
+    # held out: a tilted, off-axis fused-silica ellipsoid; no setting was chosen on it
+    "ellipsoid_rim": "configs/scenes/ellipsoid_rim.yaml",
     "sphere": "configs/scenes/sphere_640.yaml",
     "blob": "configs/scenes/blob.yaml",
 }
 # the rim-filling scenes are traced densely (adaptive supersampling: Scene.trace_footprints);
 # today's scenes keep their fixed 4 samples per pixel (extra rows, comparable with earlier runs)
-DENSE = ("sphere_rim", "blob_rim")
+DENSE = ("sphere_rim", "blob_rim", "ellipsoid_rim")
 RING = 0.8  # the outer ring: object pixels beyond this fraction of the object's radius
 NOISE = 0.005
 BRIGHTNESS = 0.9  # exposure: the monitor's white reads 0.9, leaving headroom for noise

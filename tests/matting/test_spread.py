@@ -3,7 +3,6 @@ simplex projection, the boxes that summarise it in the matte, and the channel sh
 
 from __future__ import annotations
 
-import pytest
 import torch
 
 from tests.matting.test_wide import bump_signals
@@ -20,7 +19,6 @@ from torchrecon.matting.solvers import (
     project_simplex,
     solve_greedy,
     solve_spread,
-    spread_smoothness,
 )
 
 
@@ -322,29 +320,52 @@ class TestBestTrapezoid:
             e = ((z[:, None, :] - (cand @ dic.atoms_t)[None]) ** 2).sum(-1)  # (2, k)
             assert bool((e_best[:, None] <= e + 1e-9).all())
 
+    def test_noiseless_sloped_trapezoids_are_found(self):
+        """z of tilted trapezoids ``t_l (1 + beta (l - centre))``: ``slope=True`` returns them
+        exactly; without the tilt the best trapezoid misses them."""
+        plan = make_plan(256, 256, 120, regions=4, seed=3)
+        dic = _Dictionary(plan.row, plan.omega_row, torch.float64)
+        s, l1, l2 = (
+            torch.tensor([60, 100, 130, 5]),
+            torch.tensor([8, 16, 45, 1]),
+            torch.tensor([4, 12, 22, 1]),
+        )
+        t = _trapezoid_dense(s, l1, l2, 256, torch.float64)
+        centre = s.double() + (l1 + l2 - 2).double() / 2
+        beta = torch.tensor([0.1, -0.05, 0.02, 0.0], dtype=torch.float64)
+        w = t * (1 + beta[:, None] * (torch.arange(256.0)[None] - centre[:, None]))
+        torch.testing.assert_close(w.sum(-1), torch.ones(4, dtype=torch.float64))
+        x = best_trapezoid(w @ dic.atoms_t, dic, slope=True)
+        torch.testing.assert_close(x, w, atol=1e-12, rtol=0)
+        x0 = best_trapezoid(w @ dic.atoms_t, dic)
+        assert float((x0 - w).abs().amax(-1)[:3].min()) > 1e-3
 
-class TestSpreadSmoothness:
-    def test_the_weight_follows_the_missing_frames(self):
-        """The prior's weight grows with the frames missing below spread_full_frames and is
-        none from there on (the constant weight added)."""
-        assert spread_smoothness(80, 0.0, 0.1, 160) == pytest.approx(0.1)
-        assert spread_smoothness(40, 0.0, 0.1, 160) == pytest.approx(0.3)
-        assert spread_smoothness(120, 0.01, 0.1, 160) == pytest.approx(0.01 + 0.1 / 3)
-        assert spread_smoothness(160, 0.0, 0.1, 160) == 0.0
-        assert spread_smoothness(400, 0.02, 0.1, 160) == pytest.approx(0.02)
 
-    def test_it_reaches_the_fit(self):
-        """With few frames the scaled prior changes the spread fit (smoother footprints); with
-        the full count it leaves it as without the prior."""
-        plan = make_plan(128, 128, 60, regions=4, seed=3)
+class TestSlopedStart:
+    def test_tilted_streaks_are_placed_better_than_from_a_box(self):
+        """Rim-like footprints (tilted trapezoids of 12-78 lines, light thinning along the
+        streak) among narrow pixels, few frames (49 of a 256-line axis), noise 0.01: the
+        spread fit started from the best tilted trapezoid (the default) places their light
+        better than from the best box (mean earth mover's distance)."""
+        plan = make_plan(256, 256, 100, regions=4, seed=2)
         code, om = plan.row, plan.omega_row
-        z, _ = bump_signals(code, om, [10, 50, 80] * 4, [30, 24, 40] * 4)
-        g = torch.Generator().manual_seed(1)
-        z = z + 0.05 * torch.randn(z.shape, generator=g, dtype=z.dtype)
-        kw = dict(spread=1.0)
-        base = solve_greedy(z, code, om, **kw)
-        few = solve_greedy(z, code, om, spread_smooth_scaled=1.0, spread_full_frames=200, **kw)
-        full = solve_greedy(z, code, om, spread_smooth_scaled=1.0, spread_full_frames=29, **kw)
-        assert om.numel() == 29
-        assert not torch.equal(few.weight, base.weight)
-        torch.testing.assert_close(full.weight, base.weight, atol=0, rtol=0)
+        g = torch.Generator().manual_seed(5)
+        k = 24
+        l1 = torch.randint(12, 40, (k,), generator=g)
+        l2 = (l1.double() * torch.rand(k, generator=g, dtype=torch.float64)).long().clamp_min(1)
+        s = (torch.rand(k, generator=g, dtype=torch.float64) * (256 - l1 - l2).double()).long()
+        half = (l1 + l2 - 2).double() / 2
+        beta = (2 * torch.rand(k, generator=g, dtype=torch.float64) - 1) * 0.8 / half
+        t = _trapezoid_dense(s, l1, l2, 256, torch.float64)
+        line = torch.arange(256, dtype=torch.float64)
+        w_w = t * (1 + beta[:, None] * (line[None] - (s.double() + half)[:, None]))
+        starts = [int(v) for v in torch.randint(0, 256, (40,), generator=g)]
+        z_n, w_n = bump_signals(code, om, starts, [1] * 40)
+        a = code.atoms(om, torch.float64).T
+        z, w = torch.cat([z_n, w_w @ a]), torch.cat([w_n, w_w])
+        z = (z + 0.01 * torch.randn(z.shape, generator=g, dtype=z.dtype)).float()
+        box = solve_greedy(z, code, om, spread=2.5, spread_init="box")
+        sloped = solve_greedy(z, code, om, spread=2.5)
+        e_box, e_sl = emd(dense(box, 256), w)[40:], emd(dense(sloped, 256), w)[40:]
+        # reached: mean EMD of the streaks 1.69 lines from the tilted trapezoid, 4.15 from the box
+        assert float(e_sl.mean()) < 0.6 * float(e_box.mean())

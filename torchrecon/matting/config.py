@@ -50,26 +50,12 @@ class MattingConfig(Settings):
     spread_smooth: float = setting(
         0.0, "spread: second-difference penalty on the per-line weights", min=0
     )
-    spread_smooth_scaled: float = setting(
-        0.0,
-        "spread: a second-difference penalty that grows as the frames per axis fall below "
-        "spread_full_frames: this times max(0, spread_full_frames / frames - 1), added to "
-        "spread_smooth",
-        min=0,
-    )
-    spread_full_frames: int = setting(
-        160,
-        "spread: the frames per axis from which the all-lines fit needs no smoothness prior "
-        "(spread_smooth_scaled)",
-        min=1,
-        max=100000,
-    )
-    spread_init: Literal["box", "trapezoid", "windows"] = setting(
-        "box",
+    spread_init: Literal["box", "trapezoid", "sloped", "windows"] = setting(
+        "sloped",
         "spread: the all-lines fit starts from the best single box of adjacent lines (box), "
-        "the best trapezoid (two boxes convolved: a slanted streak's marginal) or the windowed "
-        "fit (windows)",
-        choices=("box", "trapezoid", "windows"),
+        "the best trapezoid (two boxes convolved: a slanted streak's marginal), the best "
+        "trapezoid with a linear tilt (sloped) or the windowed fit (windows)",
+        choices=("box", "trapezoid", "sloped", "windows"),
     )
     spread_share: Literal["none", "joint", "support"] = setting(
         "joint",

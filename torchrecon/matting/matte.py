@@ -503,8 +503,6 @@ def _solver_kwargs(cfg: MattingConfig) -> dict:
         kw.update(
             spread=cfg.spread, spread_iters=cfg.spread_iters, spread_smooth=cfg.spread_smooth,
             spread_share=cfg.spread_share, spread_init=cfg.spread_init,
-            spread_smooth_scaled=cfg.spread_smooth_scaled,
-            spread_full_frames=cfg.spread_full_frames,
         )  # fmt: skip
     if cfg.solver == "fista":
         kw.update(lam=cfg.lam, iters=cfg.iters)

@@ -446,19 +446,31 @@ class _Dictionary:
         self._trap_norms: list[torch.Tensor] | None = None
         self.key = (int(code.n), int(code.regions), int(code.period), tuple(omega.tolist()))
 
-    def trapezoid_norms(self) -> list[torch.Tensor]:
-        """Squared norms of the mean atoms of every trapezoid of :func:`_trapezoid_shapes`, one
-        ``(n - L1 - L2 + 2,)`` float64 tensor per shape (by first line), computed on first use
-        from the second running sums of the atoms (``(n, M)`` work per shape)."""
+    def trapezoid_norms(self) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+        """For every trapezoid of :func:`_trapezoid_shapes`, by first line (``(n - L1 - L2 +
+        2,)`` float64 each): the squared norm of its mean atom ``t``, and of its slope atom
+        ``r = sum_l x_l (l - centre) a_l`` the squared norm and ``r . t`` (for
+        :func:`best_trapezoid`'s ``slope``). Computed on first use from the second running
+        sums of the atoms and of the line-weighted atoms (``(n, M)`` work per shape)."""
         if self._trap_norms is None:
             ap = self.atoms_prefix  # (n + 1, M) float64
-            aap = torch.cat([ap.new_zeros(1, ap.shape[1]), ap.cumsum(0)])  # (n + 2, M)
             n = ap.shape[0] - 1
+            a = ap[1:] - ap[:-1]  # (n, M) the line atoms, float64
+            la = a * torch.arange(n, dtype=a.dtype, device=a.device)[:, None]
+            z1 = a.new_zeros(1, a.shape[1])
+            aap = torch.cat([z1, z1, a.cumsum(0).cumsum(0)])  # (n + 2, M): sum of ap[:i]
+            lap = torch.cat([z1, z1, la.cumsum(0).cumsum(0)])
             out = []
             for l1, l2 in _trapezoid_shapes(n):
                 k = n - l1 - l2 + 2
-                u = aap[l1 + l2 : l1 + l2 + k] - aap[l1 : l1 + k] - aap[l2 : l2 + k] + aap[:k]
-                out.append((u * u).sum(-1) / float(l1 * l2) ** 2)
+                m = float(l1 * l2)
+                t = (aap[l1 + l2 : l1 + l2 + k] - aap[l1 : l1 + k] - aap[l2 : l2 + k] + aap[:k]) / m
+                u1 = (
+                    lap[l1 + l2 : l1 + l2 + k] - lap[l1 : l1 + k] - lap[l2 : l2 + k] + lap[:k]
+                ) / m
+                centre = torch.arange(k, dtype=a.dtype, device=a.device) + (l1 + l2 - 2) / 2
+                r = u1 - centre[:, None] * t
+                out.append(((t * t).sum(-1), (r * r).sum(-1), (r * t).sum(-1)))
             self._trap_norms = out
         return self._trap_norms
 
@@ -688,7 +700,7 @@ def _trapezoid_dense(
     return (x / (l1 * l2).to(torch.float64)[:, None]).to(dtype)
 
 
-def best_trapezoid(z: torch.Tensor, dic: _Dictionary) -> torch.Tensor:
+def best_trapezoid(z: torch.Tensor, dic: _Dictionary, slope: bool = False) -> torch.Tensor:
     """The single trapezoid of adjacent lines, weight 1, that best explains each row of ``z``
     ``(R, M)``: ``argmin ||z - a_trap||^2`` over every first line and the shapes of
     :func:`_trapezoid_shapes`. A trapezoid is the mean of ``L2`` boxes of ``L1`` lines at
@@ -697,30 +709,64 @@ def best_trapezoid(z: torch.Tensor, dic: _Dictionary) -> torch.Tensor:
     parallelogram), so it holds the slanted rim streaks a single box cuts off. Its correlation
     with ``z`` is a difference of the second running sums of ``A^T z`` (float64); the squared
     norms of its atoms do not depend on ``z`` and are computed once per dictionary. Includes
-    every box of :func:`best_box` (``L2 = 1``). Returns per-line weights ``(R, n)`` (on the
-    simplex)."""
+    every box of :func:`best_box` (``L2 = 1``).
+
+    ``slope``: each trapezoid may also tilt, ``x_l = t_l (1 + beta (l - centre))`` with the
+    least-squares ``beta`` (closed form, clipped so that ``x >= 0``; the sum stays 1), for the
+    light that thins out along a streak (the refraction's stretch grows towards grazing).
+
+    Returns per-line weights ``(R, n)`` (on the simplex)."""
     n = dic.atoms_t.shape[0]
     r = z.shape[0]
     dev = z.device
     c = (z @ dic.atoms_t.T).double()
-    cp = torch.cat([c.new_zeros(r, 1), c.cumsum(-1)], 1)  # (R, n + 1)
-    ccp = torch.cat([c.new_zeros(r, 1), cp.cumsum(-1)], 1)  # (R, n + 2): sum of cp[:i]
+    z1 = c.new_zeros(r, 1)
+    ccp = torch.cat([z1, z1, c.cumsum(-1).cumsum(-1)], 1)  # (R, n + 2): sum of cp[:i]
+    if slope:
+        lc = c * torch.arange(n, dtype=c.dtype, device=dev)[None]
+        lcp = torch.cat([z1, z1, lc.cumsum(-1).cumsum(-1)], 1)
     best_e = torch.full((r,), float("inf"), dtype=torch.float64, device=dev)
     best_s = torch.zeros(r, dtype=torch.long, device=dev)
     best_1 = torch.ones(r, dtype=torch.long, device=dev)
     best_2 = torch.ones(r, dtype=torch.long, device=dev)
-    for (l1, l2), nrm in zip(_trapezoid_shapes(n), dic.trapezoid_norms(), strict=True):
+    best_b = torch.zeros(r, dtype=torch.float64, device=dev)
+    for (l1, l2), (nrm, rr, rt) in zip(_trapezoid_shapes(n), dic.trapezoid_norms(), strict=True):
         k = n - l1 - l2 + 2  # first lines 0 .. k - 1
+        m = float(l1 * l2)
         # sum_{j < L2} (cp[s + j + L1] - cp[s + j]) = ccp[s+L1+L2] - ccp[s+L1] - ccp[s+L2] + ccp[s]
-        u = ccp[:, l1 + l2 : l1 + l2 + k] - ccp[:, l1 : l1 + k] - ccp[:, l2 : l2 + k] + ccp[:, :k]
-        e = nrm[None] - (2.0 / (l1 * l2)) * u
+        u = (
+            ccp[:, l1 + l2 : l1 + l2 + k] - ccp[:, l1 : l1 + k] - ccp[:, l2 : l2 + k] + ccp[:, :k]
+        ) / m
+        e = nrm[None] - 2.0 * u
+        half = (l1 + l2 - 2) / 2
+        if slope and half > 0:
+            u1 = (
+                lcp[:, l1 + l2 : l1 + l2 + k]
+                - lcp[:, l1 : l1 + k]
+                - lcp[:, l2 : l2 + k]
+                + lcp[:, :k]
+            ) / m
+            centre = torch.arange(k, dtype=c.dtype, device=dev) + half
+            g = u1 - centre[None] * u - rt[None]  # r . (z - t)
+            beta = (g / rr.clamp_min(1e-30)[None]).clamp(-1.0 / half, 1.0 / half)
+            e = e - 2.0 * beta * g + beta * beta * rr[None]
         v, i = e.min(-1)
         take = v < best_e
         best_e = torch.where(take, v, best_e)
         best_s = torch.where(take, i, best_s)
         best_1 = torch.where(take, torch.full_like(best_1, l1), best_1)
         best_2 = torch.where(take, torch.full_like(best_2, l2), best_2)
-    return _trapezoid_dense(best_s, best_1, best_2, n, z.dtype)
+        if slope and half > 0:
+            best_b = torch.where(take, beta.gather(1, i[:, None])[:, 0], best_b)
+        elif slope:
+            best_b = torch.where(take, torch.zeros_like(best_b), best_b)
+    x = _trapezoid_dense(best_s, best_1, best_2, n, torch.float64)
+    if slope:
+        centre = best_s.double() + (best_1 + best_2 - 2).double() / 2
+        line = torch.arange(n, dtype=torch.float64, device=dev)
+        x = (x * (1.0 + best_b[:, None] * (line[None] - centre[:, None]))).clamp_min(0)
+        x = x / x.sum(-1, keepdim=True).clamp_min(1e-30)
+    return x.to(z.dtype)
 
 
 def _spread_refit(
@@ -737,7 +783,7 @@ def _spread_refit(
     scale: torch.Tensor | None = None,
     group: int = 1,
     share: str = "none",
-    init: str = "box",
+    init: str = "sloped",
     chunk: int = 4096,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, int]:
     """Replace the windowed solution of the high-residual pixels by the boxes that summarise a
@@ -753,8 +799,9 @@ def _spread_refit(
     keeps its windowed fit where the new one does not lower its residual energy (with sharing:
     the sum over its channels, weighted by ``scale ** 2``; a joint footprint that does not fit
     the channels of a strongly dispersive object, say). ``init``: the fit starts from
-    :func:`best_box` (``"box"``) or from the windowed solution (``"windows"``); 50 iterations
-    stop early, so the start is part of the prior (measured: docs/matting.md).
+    :func:`best_box` (``"box"``), :func:`best_trapezoid` (``"trapezoid"``; ``"sloped"``: with
+    its linear tilt) or the windowed solution (``"windows"``); 50 iterations stop early, so the
+    start is part of the prior (measured: docs/matting.md).
     Returns the updated slots and the number of pixel-channels replaced."""
     p, m = z.shape
     n = dic.atoms_t.shape[0]
@@ -790,8 +837,8 @@ def _spread_refit(
             xj0 = xj0 / xj0.sum(-1, keepdim=True).clamp_min(1e-12)
             if init == "box":
                 xj0 = best_box(zj, dic)
-            elif init == "trapezoid":
-                xj0 = best_trapezoid(zj, dic)
+            elif init in ("trapezoid", "sloped"):
+                xj0 = best_trapezoid(zj, dic, slope=init == "sloped")
             xj = solve_spread(zj, dic, xj0, iters=iters, smooth=smooth, simplex=True)
             if share == "joint":
                 x = xj[pid]
@@ -802,8 +849,8 @@ def _spread_refit(
         else:
             if init == "box":
                 x0 = best_box(zr, dic)
-            elif init == "trapezoid":
-                x0 = best_trapezoid(zr, dic)
+            elif init in ("trapezoid", "sloped"):
+                x0 = best_trapezoid(zr, dic, slope=init == "sloped")
             x = solve_spread(zr, dic, x0, iters=iters, smooth=smooth, simplex=True)
         bs, bl, ok = _boxes_from_dense(x, s, floor=0.0)
         inside = (line[None, None] >= bs[..., None]) & (line[None, None] < (bs + bl)[..., None])
@@ -826,18 +873,6 @@ def _spread_refit(
         st[r], ln[r], w[r], energy[r] = bs[take], bl[take], wn[take], en[take]
         replaced += int(take.sum())
     return st, w, energy, ln, replaced
-
-
-def spread_smoothness(frames: int, smooth: float, scaled: float, full_frames: int) -> float:
-    """The second-difference weight of the all-lines fit for ``frames`` frames of an axis:
-    ``smooth + scaled * max(0, full_frames / frames - 1)``.
-
-    The all-lines fit of a footprint of tens of lines is short of measurements when an axis has
-    few frames (its error is bias, not noise: docs/matting.md), so the prior's weight grows with
-    the measurements missing relative to ``full_frames``, the count from which the data alone
-    place the light (none from there on)."""
-    deficit = max(0.0, float(full_frames) / max(int(frames), 1) - 1.0)
-    return float(smooth) + float(scaled) * deficit
 
 
 def _chunks(p: int, chunk: int | None):
@@ -863,8 +898,6 @@ def solve_greedy(
     spread_smooth: float = DEFAULTS.spread_smooth,
     spread_share: str = DEFAULTS.spread_share,
     spread_init: str = DEFAULTS.spread_init,
-    spread_smooth_scaled: float = DEFAULTS.spread_smooth_scaled,
-    spread_full_frames: int = DEFAULTS.spread_full_frames,
     scale: torch.Tensor | None = None,
     channels: int = 1,
     chunk: int | None = 16384,
@@ -894,17 +927,14 @@ def solve_greedy(
             default): off. The criterion depends on the chunk's median, so a pixel's answer
             then depends on the others in its chunk.
         spread_share: ``"joint"``, ``"support"`` or ``"none"`` (:func:`_spread_refit`).
-        spread_init: ``"box"`` (the best single box, :func:`best_box`) or ``"windows"``: where
-            that fit starts (:func:`_spread_refit`).
+        spread_init: ``"sloped"`` (the best tilted trapezoid, :func:`best_trapezoid`),
+            ``"trapezoid"`` (untilted), ``"box"`` (the best single box, :func:`best_box`) or
+            ``"windows"``: where that fit starts (:func:`_spread_refit`).
         scale: ``(P,)`` the pixel-channels' ``rho`` (criterion in camera units, joint weights
             ``rho ** 2``; dark ones 0: never refitted); default all 1.
         channels: consecutive rows that are one pixel's colour channels (for the sharing).
         spread_iters, spread_smooth: iterations and second-difference weight of
             that fit (:func:`solve_spread`).
-        spread_smooth_scaled, spread_full_frames: a second-difference weight that suits the
-            number of measurements, added to ``spread_smooth``: ``spread_smooth_scaled *
-            max(0, spread_full_frames / M - 1)`` for ``M`` frames of this axis (none from
-            ``spread_full_frames`` frames on; :func:`spread_smoothness`).
         chunk: pixel-channels per chunk (bounded memory); None = all at once.
         progress: called with the number of pixel-channels finished after each chunk.
 
@@ -915,9 +945,6 @@ def solve_greedy(
     omega = omega.to(z.device)
     dic = _Dictionary(code, omega, z.dtype)
     top_k = int(top_k or width * groups)
-    smooth = spread_smoothness(
-        int(omega.numel()), spread_smooth, spread_smooth_scaled, spread_full_frames
-    )
     parts = []
     for a, b in _chunks(z.shape[0], chunk):
         zc = z[a:b].contiguous()
@@ -931,7 +958,7 @@ def solve_greedy(
         if spread > 0:
             e_win = e
             sup, w, e, ln, _ = _spread_refit(
-                zc, sup, w, e, ln, dic, ratio=spread, iters=spread_iters, smooth=smooth,
+                zc, sup, w, e, ln, dic, ratio=spread, iters=spread_iters, smooth=spread_smooth,
                 scale=None if scale is None else scale[a:b], group=channels, share=spread_share,
                 init=spread_init,
             )  # fmt: skip
@@ -1065,7 +1092,6 @@ __all__ = [
     "best_box",
     "best_trapezoid",
     "project_simplex",
-    "spread_smoothness",
     "PartialDFT",
     "SOLVERS",
 ]
