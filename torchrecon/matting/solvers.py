@@ -734,22 +734,19 @@ def best_trapezoid(z: torch.Tensor, dic: _Dictionary, slope: bool = False) -> to
         k = n - l1 - l2 + 2  # first lines 0 .. k - 1
         m = float(l1 * l2)
         # sum_{j < L2} (cp[s + j + L1] - cp[s + j]) = ccp[s+L1+L2] - ccp[s+L1] - ccp[s+L2] + ccp[s]
-        u = (
-            ccp[:, l1 + l2 : l1 + l2 + k] - ccp[:, l1 : l1 + k] - ccp[:, l2 : l2 + k] + ccp[:, :k]
-        ) / m
-        e = nrm[None] - 2.0 * u
+        # (in place: these passes are the search's cost)
+        u = ccp[:, l1 + l2 : l1 + l2 + k] - ccp[:, l1 : l1 + k]
+        u.sub_(ccp[:, l2 : l2 + k]).add_(ccp[:, :k]).div_(m)
+        e = torch.add(nrm[None], u, alpha=-2.0)
         half = (l1 + l2 - 2) / 2
         if slope and half > 0:
-            u1 = (
-                lcp[:, l1 + l2 : l1 + l2 + k]
-                - lcp[:, l1 : l1 + k]
-                - lcp[:, l2 : l2 + k]
-                + lcp[:, :k]
-            ) / m
+            g = lcp[:, l1 + l2 : l1 + l2 + k] - lcp[:, l1 : l1 + k]
+            g.sub_(lcp[:, l2 : l2 + k]).add_(lcp[:, :k]).div_(m)
             centre = torch.arange(k, dtype=c.dtype, device=dev) + half
-            g = u1 - centre[None] * u - rt[None]  # r . (z - t)
-            beta = (g / rr.clamp_min(1e-30)[None]).clamp(-1.0 / half, 1.0 / half)
-            e = e - 2.0 * beta * g + beta * beta * rr[None]
+            g.addcmul_(centre[None], u, value=-1.0).sub_(rt[None])  # r . (z - t)
+            beta = (g / rr.clamp_min(1e-30)[None]).clamp_(-1.0 / half, 1.0 / half)
+            # e - 2 beta g + beta^2 rr = e - beta (2 g - beta rr)
+            e.sub_(beta * g.mul_(2.0).addcmul_(beta, rr[None].expand_as(beta), value=-1.0))
         v, i = e.min(-1)
         take = v < best_e
         best_e = torch.where(take, v, best_e)
