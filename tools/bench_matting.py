@@ -1,7 +1,8 @@
 """Environment-matting benchmark on the virtual lab: accuracy and extraction time vs images.
 
 Scenes: the rim-filling glass sphere and bumpy blob (``sphere_rim``, ``blob_rim``: the
-monitor fills the camera's whole view behind the object, rim included), traced with dense,
+monitor fills the camera's whole view behind the object, rim included) and the held-out
+rim-filling ellipsoid (``ellipsoid_rim``: no setting was chosen on it), traced with dense,
 adaptively supersampled pixel footprints (``Scene.trace_footprints``: refined while
 neighbouring samples land more than ``--gap`` monitor pixels apart, up to
 ``--max-supersample`` per side), and, as extra rows, today's sphere and blob with their fixed
