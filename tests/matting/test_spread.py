@@ -369,3 +369,21 @@ class TestSlopedStart:
         e_box, e_sl = emd(dense(box, 256), w)[40:], emd(dense(sloped, 256), w)[40:]
         # reached: mean EMD of the streaks 1.69 lines from the tilted trapezoid, 4.15 from the box
         assert float(e_sl.mean()) < 0.6 * float(e_box.mean())
+
+
+class TestBestTrapezoidOp(OpTester):
+    """Device, dtype and batch behaviour of the tilted-trapezoid search."""
+
+    batch_dims = (0,)
+
+    def setup_method(self):
+        plan = make_plan(64, 64, 60, regions=4, seed=3)
+        self.code, self.om = plan.row, plan.omega_row
+
+    def op(self, z):
+        dic = _Dictionary(self.code, self.om.to(z.device), z.dtype)
+        return best_trapezoid(z, dic, slope=True)
+
+    def inputs(self, batch, device, dtype):
+        z, _ = bump_signals(self.code, self.om, [5, 20, 40] * 2, [6, 10, 3] * 2)
+        return (z[:batch].to(device, dtype),)
