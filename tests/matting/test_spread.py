@@ -12,7 +12,10 @@ from torchrecon.matting.solvers import (
     _boxes_from_dense,
     _dense_from_boxes,
     _Dictionary,
+    _trapezoid_dense,
+    _trapezoid_shapes,
     best_box,
+    best_trapezoid,
     project_simplex,
     solve_greedy,
     solve_spread,
@@ -277,3 +280,110 @@ class TestSpreadFlags:
         assert on.meta["residual_limit"] == off.meta["residual_limit"]
         # the narrow pixels' answer is the same
         assert torch.equal(on.row_idx[0, :40], off.row_idx[0, :40])
+
+
+class TestBestTrapezoid:
+    def test_noiseless_trapezoids_are_found(self):
+        """z of a trapezoid (two boxes convolved; shapes of the searched set, anywhere on the
+        256 lines, boxes and triangles included): the search returns it exactly."""
+        plan = make_plan(256, 256, 120, regions=4, seed=3)
+        dic = _Dictionary(plan.row, plan.omega_row, torch.float64)
+        shapes = [(0, 1, 1), (17, 3, 1), (60, 8, 4), (100, 16, 12), (130, 45, 22), (200, 23, 23)]
+        s, l1, l2 = (torch.tensor(v) for v in zip(*shapes, strict=True))
+        w = _trapezoid_dense(s, l1, l2, 256, torch.float64)
+        for i, (a, b1, b2) in enumerate(shapes):  # the mean of b2 boxes of b1 lines
+            ref = torch.zeros(256, dtype=torch.float64)
+            for j in range(b2):
+                ref[a + j : a + j + b1] += 1.0 / (b1 * b2)
+            torch.testing.assert_close(w[i], ref, atol=1e-12, rtol=0)
+        x = best_trapezoid(w @ dic.atoms_t, dic)
+        torch.testing.assert_close(x, w, atol=1e-12, rtol=0)
+
+    def test_is_the_least_squares_trapezoid(self):
+        """On noisy bumps the trapezoid returned has the lowest residual of every trapezoid of
+        the searched shapes at every first line (brute force), no more than the best box's, and
+        lies on the simplex."""
+        plan = make_plan(128, 128, 80, regions=4, seed=3)
+        dic = _Dictionary(plan.row, plan.omega_row, torch.float64)
+        z, _ = bump_signals(plan.row, plan.omega_row, [30, 80], [20, 30])
+        g = torch.Generator().manual_seed(0)
+        z = z + 0.05 * torch.randn(z.shape, generator=g, dtype=z.dtype)
+        x = best_trapezoid(z, dic)
+        torch.testing.assert_close(x.sum(-1), torch.ones(2, dtype=torch.float64))
+        e_best = ((z - x @ dic.atoms_t) ** 2).sum(-1)
+        e_box = ((z - best_box(z, dic) @ dic.atoms_t) ** 2).sum(-1)
+        assert bool((e_best <= e_box + 1e-9).all())
+        for l1, l2 in _trapezoid_shapes(128):
+            k = 128 - l1 - l2 + 2
+            s = torch.arange(k)
+            cand = _trapezoid_dense(s, torch.full_like(s, l1), torch.full_like(s, l2), 128, z.dtype)
+            e = ((z[:, None, :] - (cand @ dic.atoms_t)[None]) ** 2).sum(-1)  # (2, k)
+            assert bool((e_best[:, None] <= e + 1e-9).all())
+
+    def test_noiseless_sloped_trapezoids_are_found(self):
+        """z of tilted trapezoids ``t_l (1 + beta (l - centre))``: ``slope=True`` returns them
+        exactly; without the tilt the best trapezoid misses them."""
+        plan = make_plan(256, 256, 120, regions=4, seed=3)
+        dic = _Dictionary(plan.row, plan.omega_row, torch.float64)
+        s, l1, l2 = (
+            torch.tensor([60, 100, 130, 5]),
+            torch.tensor([8, 16, 45, 1]),
+            torch.tensor([4, 12, 22, 1]),
+        )
+        t = _trapezoid_dense(s, l1, l2, 256, torch.float64)
+        centre = s.double() + (l1 + l2 - 2).double() / 2
+        beta = torch.tensor([0.1, -0.05, 0.02, 0.0], dtype=torch.float64)
+        w = t * (1 + beta[:, None] * (torch.arange(256.0)[None] - centre[:, None]))
+        torch.testing.assert_close(w.sum(-1), torch.ones(4, dtype=torch.float64))
+        x = best_trapezoid(w @ dic.atoms_t, dic, slope=True)
+        torch.testing.assert_close(x, w, atol=1e-12, rtol=0)
+        x0 = best_trapezoid(w @ dic.atoms_t, dic)
+        assert float((x0 - w).abs().amax(-1)[:3].min()) > 1e-3
+
+
+class TestSlopedStart:
+    def test_tilted_streaks_are_placed_better_than_from_a_box(self):
+        """Rim-like footprints (tilted trapezoids of 12-78 lines, light thinning along the
+        streak) among narrow pixels, few frames (49 of a 256-line axis), noise 0.01: the
+        spread fit started from the best tilted trapezoid (the default) places their light
+        better than from the best box (mean earth mover's distance)."""
+        plan = make_plan(256, 256, 100, regions=4, seed=2)
+        code, om = plan.row, plan.omega_row
+        g = torch.Generator().manual_seed(5)
+        k = 24
+        l1 = torch.randint(12, 40, (k,), generator=g)
+        l2 = (l1.double() * torch.rand(k, generator=g, dtype=torch.float64)).long().clamp_min(1)
+        s = (torch.rand(k, generator=g, dtype=torch.float64) * (256 - l1 - l2).double()).long()
+        half = (l1 + l2 - 2).double() / 2
+        beta = (2 * torch.rand(k, generator=g, dtype=torch.float64) - 1) * 0.8 / half
+        t = _trapezoid_dense(s, l1, l2, 256, torch.float64)
+        line = torch.arange(256, dtype=torch.float64)
+        w_w = t * (1 + beta[:, None] * (line[None] - (s.double() + half)[:, None]))
+        starts = [int(v) for v in torch.randint(0, 256, (40,), generator=g)]
+        z_n, w_n = bump_signals(code, om, starts, [1] * 40)
+        a = code.atoms(om, torch.float64).T
+        z, w = torch.cat([z_n, w_w @ a]), torch.cat([w_n, w_w])
+        z = (z + 0.01 * torch.randn(z.shape, generator=g, dtype=z.dtype)).float()
+        box = solve_greedy(z, code, om, spread=2.5, spread_init="box")
+        sloped = solve_greedy(z, code, om, spread=2.5)
+        e_box, e_sl = emd(dense(box, 256), w)[40:], emd(dense(sloped, 256), w)[40:]
+        # reached: mean EMD of the streaks 1.69 lines from the tilted trapezoid, 4.15 from the box
+        assert float(e_sl.mean()) < 0.6 * float(e_box.mean())
+
+
+class TestBestTrapezoidOp(OpTester):
+    """Device, dtype and batch behaviour of the tilted-trapezoid search."""
+
+    batch_dims = (0,)
+
+    def setup_method(self):
+        plan = make_plan(64, 64, 60, regions=4, seed=3)
+        self.code, self.om = plan.row, plan.omega_row
+
+    def op(self, z):
+        dic = _Dictionary(self.code, self.om.to(z.device), z.dtype)
+        return best_trapezoid(z, dic, slope=True)
+
+    def inputs(self, batch, device, dtype):
+        z, _ = bump_signals(self.code, self.om, [5, 20, 40] * 2, [6, 10, 3] * 2)
+        return (z[:batch].to(device, dtype),)

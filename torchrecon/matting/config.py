@@ -50,11 +50,12 @@ class MattingConfig(Settings):
     spread_smooth: float = setting(
         0.0, "spread: second-difference penalty on the per-line weights", min=0
     )
-    spread_init: Literal["box", "windows"] = setting(
-        "box",
-        "spread: the all-lines fit starts from the best single box of adjacent lines (box) or "
-        "from the windowed fit (windows)",
-        choices=("box", "windows"),
+    spread_init: Literal["box", "trapezoid", "sloped", "windows"] = setting(
+        "sloped",
+        "spread: the all-lines fit starts from the best single box of adjacent lines (box), "
+        "the best trapezoid (two boxes convolved: a slanted streak's marginal), the best "
+        "trapezoid with a linear tilt (sloped) or the windowed fit (windows)",
+        choices=("box", "trapezoid", "sloped", "windows"),
     )
     spread_share: Literal["none", "joint", "support"] = setting(
         "joint",

@@ -443,7 +443,36 @@ class _Dictionary:
         gp[1:, 1:] = g64.cumsum(0).cumsum(1)
         self.gram_prefix = gp  # (n+1, n+1) float64
         self._lipschitz: float | None = None
+        self._trap_norms: list[torch.Tensor] | None = None
         self.key = (int(code.n), int(code.regions), int(code.period), tuple(omega.tolist()))
+
+    def trapezoid_norms(self) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+        """For every trapezoid of :func:`_trapezoid_shapes`, by first line (``(n - L1 - L2 +
+        2,)`` float64 each): the squared norm of its mean atom ``t``, and of its slope atom
+        ``r = sum_l x_l (l - centre) a_l`` the squared norm and ``r . t`` (for
+        :func:`best_trapezoid`'s ``slope``). Computed on first use from the second running
+        sums of the atoms and of the line-weighted atoms (``(n, M)`` work per shape)."""
+        if self._trap_norms is None:
+            ap = self.atoms_prefix  # (n + 1, M) float64
+            n = ap.shape[0] - 1
+            a = ap[1:] - ap[:-1]  # (n, M) the line atoms, float64
+            la = a * torch.arange(n, dtype=a.dtype, device=a.device)[:, None]
+            z1 = a.new_zeros(1, a.shape[1])
+            aap = torch.cat([z1, z1, a.cumsum(0).cumsum(0)])  # (n + 2, M): sum of ap[:i]
+            lap = torch.cat([z1, z1, la.cumsum(0).cumsum(0)])
+            out = []
+            for l1, l2 in _trapezoid_shapes(n):
+                k = n - l1 - l2 + 2
+                m = float(l1 * l2)
+                t = (aap[l1 + l2 : l1 + l2 + k] - aap[l1 : l1 + k] - aap[l2 : l2 + k] + aap[:k]) / m
+                u1 = (
+                    lap[l1 + l2 : l1 + l2 + k] - lap[l1 : l1 + k] - lap[l2 : l2 + k] + lap[:k]
+                ) / m
+                centre = torch.arange(k, dtype=a.dtype, device=a.device) + (l1 + l2 - 2) / 2
+                r = u1 - centre[:, None] * t
+                out.append(((t * t).sum(-1), (r * r).sum(-1), (r * t).sum(-1)))
+            self._trap_norms = out
+        return self._trap_norms
 
     @property
     def lipschitz(self) -> float:
@@ -639,6 +668,104 @@ def best_box(z: torch.Tensor, dic: _Dictionary) -> torch.Tensor:
     return inside.to(z.dtype) / best_l[:, None].to(z.dtype)
 
 
+def _trapezoid_shapes(n: int) -> list[tuple[int, int]]:
+    """The trapezoids tried by :func:`best_trapezoid`: pairs ``(L1, L2)``, ``L1`` of
+    :func:`_box_lengths` and ``L2`` in ``1, L1 / 4, L1 / 2, 3 L1 / 4, L1`` (rounded, distinct)
+    with ``L1 + L2 - 1 <= n`` lines: ``L2 = 1`` is the box of ``L1`` lines, ``L2 = L1`` a
+    triangle."""
+    out = []
+    for l1 in _box_lengths(n):
+        for l2 in sorted(
+            {1, max(1, round(l1 / 4)), max(1, round(l1 / 2)), max(1, round(3 * l1 / 4)), l1}
+        ):
+            if l1 + l2 - 1 <= n:
+                out.append((l1, l2))
+    return out
+
+
+def _trapezoid_dense(
+    s: torch.Tensor, l1: torch.Tensor, l2: torch.Tensor, n: int, dtype: torch.dtype
+) -> torch.Tensor:
+    """Per-line weights ``(R, n)`` of the trapezoids ``(s, L1, L2)`` ``(R,)``: the mean of the
+    ``L2`` boxes of ``L1`` lines starting at ``s .. s + L2 - 1`` (weight 1 in all), by two
+    running sums of a second-difference array."""
+    r = s.shape[0]
+    d = torch.zeros(r, n + 2, dtype=torch.float64, device=s.device)
+    one = torch.ones(r, dtype=torch.float64, device=s.device)
+    d.scatter_add_(1, s[:, None], one[:, None])
+    d.scatter_add_(1, (s + l1)[:, None].clamp_max(n + 1), -one[:, None])
+    d.scatter_add_(1, (s + l2)[:, None].clamp_max(n + 1), -one[:, None])
+    d.scatter_add_(1, (s + l1 + l2)[:, None].clamp_max(n + 1), one[:, None])
+    x = d.cumsum(-1).cumsum(-1)[:, :n]
+    return (x / (l1 * l2).to(torch.float64)[:, None]).to(dtype)
+
+
+def best_trapezoid(z: torch.Tensor, dic: _Dictionary, slope: bool = False) -> torch.Tensor:
+    """The single trapezoid of adjacent lines, weight 1, that best explains each row of ``z``
+    ``(R, M)``: ``argmin ||z - a_trap||^2`` over every first line and the shapes of
+    :func:`_trapezoid_shapes`. A trapezoid is the mean of ``L2`` boxes of ``L1`` lines at
+    consecutive first lines (the convolution of two boxes): the marginal, on one monitor axis,
+    of a camera pixel's square mapped by a locally affine refraction onto the monitor (a
+    parallelogram), so it holds the slanted rim streaks a single box cuts off. Its correlation
+    with ``z`` is a difference of the second running sums of ``A^T z`` (float64); the squared
+    norms of its atoms do not depend on ``z`` and are computed once per dictionary. Includes
+    every box of :func:`best_box` (``L2 = 1``).
+
+    ``slope``: each trapezoid may also tilt, ``x_l = t_l (1 + beta (l - centre))`` with the
+    least-squares ``beta`` (closed form, clipped so that ``x >= 0``; the sum stays 1), for the
+    light that thins out along a streak (the refraction's stretch grows towards grazing).
+
+    Returns per-line weights ``(R, n)`` (on the simplex)."""
+    n = dic.atoms_t.shape[0]
+    r = z.shape[0]
+    dev = z.device
+    c = (z @ dic.atoms_t.T).double()
+    z1 = c.new_zeros(r, 1)
+    ccp = torch.cat([z1, z1, c.cumsum(-1).cumsum(-1)], 1)  # (R, n + 2): sum of cp[:i]
+    if slope:
+        lc = c * torch.arange(n, dtype=c.dtype, device=dev)[None]
+        lcp = torch.cat([z1, z1, lc.cumsum(-1).cumsum(-1)], 1)
+    best_e = torch.full((r,), float("inf"), dtype=torch.float64, device=dev)
+    best_s = torch.zeros(r, dtype=torch.long, device=dev)
+    best_1 = torch.ones(r, dtype=torch.long, device=dev)
+    best_2 = torch.ones(r, dtype=torch.long, device=dev)
+    best_b = torch.zeros(r, dtype=torch.float64, device=dev)
+    for (l1, l2), (nrm, rr, rt) in zip(_trapezoid_shapes(n), dic.trapezoid_norms(), strict=True):
+        k = n - l1 - l2 + 2  # first lines 0 .. k - 1
+        m = float(l1 * l2)
+        # sum_{j < L2} (cp[s + j + L1] - cp[s + j]) = ccp[s+L1+L2] - ccp[s+L1] - ccp[s+L2] + ccp[s]
+        # (in place: these passes are the search's cost)
+        u = ccp[:, l1 + l2 : l1 + l2 + k] - ccp[:, l1 : l1 + k]
+        u.sub_(ccp[:, l2 : l2 + k]).add_(ccp[:, :k]).div_(m)
+        e = torch.add(nrm[None], u, alpha=-2.0)
+        half = (l1 + l2 - 2) / 2
+        if slope and half > 0:
+            g = lcp[:, l1 + l2 : l1 + l2 + k] - lcp[:, l1 : l1 + k]
+            g.sub_(lcp[:, l2 : l2 + k]).add_(lcp[:, :k]).div_(m)
+            centre = torch.arange(k, dtype=c.dtype, device=dev) + half
+            g.addcmul_(centre[None], u, value=-1.0).sub_(rt[None])  # r . (z - t)
+            beta = (g / rr.clamp_min(1e-30)[None]).clamp_(-1.0 / half, 1.0 / half)
+            # e - 2 beta g + beta^2 rr = e - beta (2 g - beta rr)
+            e.sub_(beta * g.mul_(2.0).addcmul_(beta, rr[None].expand_as(beta), value=-1.0))
+        v, i = e.min(-1)
+        take = v < best_e
+        best_e = torch.where(take, v, best_e)
+        best_s = torch.where(take, i, best_s)
+        best_1 = torch.where(take, torch.full_like(best_1, l1), best_1)
+        best_2 = torch.where(take, torch.full_like(best_2, l2), best_2)
+        if slope and half > 0:
+            best_b = torch.where(take, beta.gather(1, i[:, None])[:, 0], best_b)
+        elif slope:
+            best_b = torch.where(take, torch.zeros_like(best_b), best_b)
+    x = _trapezoid_dense(best_s, best_1, best_2, n, torch.float64)
+    if slope:
+        centre = best_s.double() + (best_1 + best_2 - 2).double() / 2
+        line = torch.arange(n, dtype=torch.float64, device=dev)
+        x = (x * (1.0 + best_b[:, None] * (line[None] - centre[:, None]))).clamp_min(0)
+        x = x / x.sum(-1, keepdim=True).clamp_min(1e-30)
+    return x.to(z.dtype)
+
+
 def _spread_refit(
     z: torch.Tensor,
     st: torch.Tensor,
@@ -653,7 +780,7 @@ def _spread_refit(
     scale: torch.Tensor | None = None,
     group: int = 1,
     share: str = "none",
-    init: str = "box",
+    init: str = "sloped",
     chunk: int = 4096,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, int]:
     """Replace the windowed solution of the high-residual pixels by the boxes that summarise a
@@ -669,8 +796,9 @@ def _spread_refit(
     keeps its windowed fit where the new one does not lower its residual energy (with sharing:
     the sum over its channels, weighted by ``scale ** 2``; a joint footprint that does not fit
     the channels of a strongly dispersive object, say). ``init``: the fit starts from
-    :func:`best_box` (``"box"``) or from the windowed solution (``"windows"``); 50 iterations
-    stop early, so the start is part of the prior (measured: docs/matting.md).
+    :func:`best_box` (``"box"``), :func:`best_trapezoid` (``"trapezoid"``; ``"sloped"``: with
+    its linear tilt) or the windowed solution (``"windows"``); 50 iterations stop early, so the
+    start is part of the prior (measured: docs/matting.md).
     Returns the updated slots and the number of pixel-channels replaced."""
     p, m = z.shape
     n = dic.atoms_t.shape[0]
@@ -706,6 +834,8 @@ def _spread_refit(
             xj0 = xj0 / xj0.sum(-1, keepdim=True).clamp_min(1e-12)
             if init == "box":
                 xj0 = best_box(zj, dic)
+            elif init in ("trapezoid", "sloped"):
+                xj0 = best_trapezoid(zj, dic, slope=init == "sloped")
             xj = solve_spread(zj, dic, xj0, iters=iters, smooth=smooth, simplex=True)
             if share == "joint":
                 x = xj[pid]
@@ -716,6 +846,8 @@ def _spread_refit(
         else:
             if init == "box":
                 x0 = best_box(zr, dic)
+            elif init in ("trapezoid", "sloped"):
+                x0 = best_trapezoid(zr, dic, slope=init == "sloped")
             x = solve_spread(zr, dic, x0, iters=iters, smooth=smooth, simplex=True)
         bs, bl, ok = _boxes_from_dense(x, s, floor=0.0)
         inside = (line[None, None] >= bs[..., None]) & (line[None, None] < (bs + bl)[..., None])
@@ -792,8 +924,9 @@ def solve_greedy(
             default): off. The criterion depends on the chunk's median, so a pixel's answer
             then depends on the others in its chunk.
         spread_share: ``"joint"``, ``"support"`` or ``"none"`` (:func:`_spread_refit`).
-        spread_init: ``"box"`` (the best single box, :func:`best_box`) or ``"windows"``: where
-            that fit starts (:func:`_spread_refit`).
+        spread_init: ``"sloped"`` (the best tilted trapezoid, :func:`best_trapezoid`),
+            ``"trapezoid"`` (untilted), ``"box"`` (the best single box, :func:`best_box`) or
+            ``"windows"``: where that fit starts (:func:`_spread_refit`).
         scale: ``(P,)`` the pixel-channels' ``rho`` (criterion in camera units, joint weights
             ``rho ** 2``; dark ones 0: never refitted); default all 1.
         channels: consecutive rows that are one pixel's colour channels (for the sharing).
@@ -954,6 +1087,7 @@ __all__ = [
     "solve_fista",
     "solve_spread",
     "best_box",
+    "best_trapezoid",
     "project_simplex",
     "PartialDFT",
     "SOLVERS",
