@@ -156,6 +156,10 @@ def run_one(name, noise, points_mode, args):
         d["pairs"]["pnc"] = short_pnc().to_dict()
     if args.denoise is not None:
         d["pairs"]["pnc"]["denoise_window"] = args.denoise
+    if args.ior is not None:  # a known index, kept fixed by the surface stage
+        d["pairs"]["ior"] = args.ior
+    if args.path_check:  # drop the pixels whose rays enter the hull twice
+        d["pairs"]["path_check"] = True
     d["outer_iters"] = args.rounds
     d["mesh"]["method"] = args.mesh
     settings = FullModelSettings.from_dict(d, "bench")
@@ -256,6 +260,14 @@ def main() -> None:
         "--init", default=None, choices=("hull", "pnc"),
         help="the pairs' start: the hull's depth maps or the surface stage's own init",
     )  # fmt: skip
+    ap.add_argument(
+        "--ior", type=float, default=None,
+        help="a known refractive index for the pairs (pairs.ior; default: estimated per pair)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--path-check", action="store_true",
+        help="drop the pixels whose camera or incident ray enters the hull twice (pairs.path_check)",
+    )  # fmt: skip
     ap.add_argument("--out", default=None)
     ap.add_argument("--plot", default=None)
     args = ap.parse_args()
@@ -309,7 +321,9 @@ def main() -> None:
                         extra += (
                             f"; pair {ps['views']}: {ps['points']} points kept, "
                             f"{ps['dropped_residual']} dropped by the residual, "
-                            f"{ps['dropped_outside_hull']} outside the hull"
+                            f"{ps['dropped_outside_hull']} outside the hull, "
+                            f"{ps.get('dropped_path', 0)} by the path check, strides "
+                            f"{ps.get('strides', '?')}"
                         )
                 pe = r["pair_points_to_truth"]
                 if pe is not None:

@@ -698,6 +698,84 @@ def _occupancy_at(occupancy: torch.Tensor, grid: VoxelGrid, p: torch.Tensor) -> 
     return out.reshape(p.shape[:-1])
 
 
+def _march(
+    hull: VisualHull,
+    c: torch.Tensor,
+    d: torch.Tensor,
+    step: float,
+    chunk_samples: int,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Rays ``c + t d`` (``(N, 3)`` each, ``t >= 0``) marched through the box of the hull's
+    voxels in steps of ``step`` voxels: the ``t`` of the first crossing of the soft occupancy's
+    0.5 level (linear between the two samples that bracket it; 0 where none), whether there is
+    one, and the number of entries (rising crossings) along the ray, all ``(N,)``."""
+    dtype, device = d.dtype, d.device
+    g = hull.grid
+    idx = torch.nonzero(hull.mask)
+    o = torch.as_tensor(g.origin, dtype=dtype, device=device)
+    lo = o + (idx.min(0).values.to(device=device, dtype=dtype) - 1.0) * g.voxel_size
+    hi = o + (idx.max(0).values.to(device=device, dtype=dtype) + 2.0) * g.voxel_size
+    # the slab test against the hull's box: t in [t0, t1] along c + t d
+    inv = 1.0 / torch.where(d.abs() < 1e-12, torch.full_like(d, 1e-12), d)
+    ta, tb = (lo - c) * inv, (hi - c) * inv
+    t0 = torch.minimum(ta, tb).amax(-1).clamp_min(0.0)
+    t1 = torch.maximum(ta, tb).amin(-1)
+    dt = step * g.voxel_size / d.norm(dim=-1)  # per ray, in units of t
+    n_steps = ((t1 - t0) / dt).ceil().clamp_min(0)
+    n_max = int(n_steps.max()) + 2 if n_steps.numel() else 2
+    rows = max(1, int(chunk_samples) // n_max)
+    out_t = torch.zeros(c.shape[0], dtype=dtype, device=device)
+    out_h = torch.zeros(c.shape[0], dtype=torch.bool, device=device)
+    out_n = torch.zeros(c.shape[0], dtype=torch.long, device=device)
+    ks = torch.arange(n_max, dtype=dtype, device=device)
+    for s in range(0, c.shape[0], rows):
+        sl = slice(s, s + rows)
+        t = t0[sl, None] + ks[None] * dt[sl, None]  # (n, S)
+        inside_box = t <= t1[sl, None] + dt[sl, None]
+        p = c[sl, None, :] + t[..., None] * d[sl, None, :]
+        val = _occupancy_at(hull.occupancy, g, p)
+        val = torch.where(inside_box, val, torch.zeros_like(val))
+        above = val > 0.5
+        any_hit = above.any(-1)
+        first = above.to(torch.int8).argmax(-1)  # first sample above the level
+        prev = (first - 1).clamp_min(0)
+        v1 = val.gather(1, first[:, None])[:, 0]
+        v0 = val.gather(1, prev[:, None])[:, 0]
+        ta_, tb_ = t.gather(1, prev[:, None])[:, 0], t.gather(1, first[:, None])[:, 0]
+        w = ((0.5 - v0) / (v1 - v0).clamp_min(1e-12)).clamp(0.0, 1.0)
+        tc = torch.where(first > 0, ta_ + w * (tb_ - ta_), tb_)
+        out_t[sl] = torch.where(any_hit, tc, torch.zeros_like(tc))
+        out_h[sl] = any_hit
+        out_n[sl] = above[:, :1].sum(-1) + (above[:, 1:] & ~above[:, :-1]).sum(-1)
+    return out_t, out_h, out_n
+
+
+def hull_ray_entries(
+    hull: VisualHull,
+    origins: torch.Tensor,
+    dirs: torch.Tensor,
+    *,
+    step: float = 0.5,
+    chunk_samples: int = 1 << 22,
+) -> torch.Tensor:
+    """How many times each ray ``origins + t dirs`` (``t >= 0``; ``(N, 3)`` each, world frame)
+    enters the hull: the rising crossings of the soft occupancy's 0.5 level, sampled every
+    ``step`` voxels (chunks of ``chunk_samples`` samples bound the memory). Returns ``(N,)``
+    int64.
+
+    A ray that enters the hull more than once meets the object (which the hull contains) in
+    more than one piece, or not at all in one of them: for a two-refraction path (in through one
+    surface, out through the other) a camera ray and an incident ray each enter once. The hull
+    fills what its silhouettes cannot see, so a count of 1 does not prove a single piece; a
+    count above 1 proves a gap, up to features thinner than ``step`` voxels.
+    """
+    check_shape(origins, "N 3", "origins")
+    check_shape(dirs, "N 3", "dirs", dims={"N": origins.shape[0]})
+    if origins.shape[0] == 0 or not bool(hull.mask.any()):
+        return torch.zeros(origins.shape[0], dtype=torch.long, device=origins.device)
+    return _march(hull, origins, dirs, step, chunk_samples)[2]
+
+
 def hull_depth(
     hull: VisualHull,
     camera: PinholeCamera,
@@ -734,49 +812,14 @@ def hull_depth(
     mask = mask.to(device=device, dtype=torch.bool)
     depth = torch.zeros(H, W, dtype=dtype, device=device)
     hit = torch.zeros(H, W, dtype=torch.bool, device=device)
-    occ_mask = hull.mask
-    if not bool(occ_mask.any()) or not bool(mask.any()):
+    if not bool(hull.mask.any()) or not bool(mask.any()):
         return depth, hit
-    g = hull.grid
-    idx = torch.nonzero(occ_mask)
-    o = torch.as_tensor(g.origin, dtype=dtype, device=device)
-    lo = o + (idx.min(0).values.to(device=device, dtype=dtype) - 1.0) * g.voxel_size
-    hi = o + (idx.max(0).values.to(device=device, dtype=dtype) + 2.0) * g.voxel_size
     uv = camera.pixel_grid()[mask]  # (N, 2)
     d_cam = camera.pixels_to_camera_directions(uv[None])[0]  # (N, 3), z = 1
     T = camera.T_world_cam[0]
     d = d_cam @ T[:3, :3].T  # world direction per unit of camera depth
-    c = T[:3, 3]
-    # the slab test against the hull's box: t in [t0, t1] along c + t d
-    inv = 1.0 / torch.where(d.abs() < 1e-12, torch.full_like(d, 1e-12), d)
-    ta, tb = (lo - c) * inv, (hi - c) * inv
-    t0 = torch.minimum(ta, tb).amax(-1).clamp_min(0.0)
-    t1 = torch.maximum(ta, tb).amin(-1)
-    dt = step * g.voxel_size / d.norm(dim=-1)  # per ray, in camera depth units
-    n_steps = ((t1 - t0) / dt).ceil().clamp_min(0)
-    n_max = int(n_steps.max()) + 2 if n_steps.numel() else 2
-    rows = max(1, int(chunk_samples) // n_max)
-    out_d = torch.zeros(uv.shape[0], dtype=dtype, device=device)
-    out_h = torch.zeros(uv.shape[0], dtype=torch.bool, device=device)
-    ks = torch.arange(n_max, dtype=dtype, device=device)
-    for s in range(0, uv.shape[0], rows):
-        sl = slice(s, s + rows)
-        t = t0[sl, None] + ks[None] * dt[sl, None]  # (n, S)
-        inside_box = t <= t1[sl, None] + dt[sl, None]
-        p = c + t[..., None] * d[sl, None, :]
-        val = _occupancy_at(hull.occupancy, g, p)
-        val = torch.where(inside_box, val, torch.zeros_like(val))
-        above = val > 0.5
-        any_hit = above.any(-1)
-        first = above.to(torch.int8).argmax(-1)  # first sample above the level
-        prev = (first - 1).clamp_min(0)
-        v1 = val.gather(1, first[:, None])[:, 0]
-        v0 = val.gather(1, prev[:, None])[:, 0]
-        ta_, tb_ = t.gather(1, prev[:, None])[:, 0], t.gather(1, first[:, None])[:, 0]
-        w = ((0.5 - v0) / (v1 - v0).clamp_min(1e-12)).clamp(0.0, 1.0)
-        tc = torch.where(first > 0, ta_ + w * (tb_ - ta_), tb_)
-        out_d[sl] = torch.where(any_hit, tc, torch.zeros_like(tc))
-        out_h[sl] = any_hit
+    c = T[:3, 3].expand_as(d)
+    out_d, out_h, _ = _march(hull, c, d, step, chunk_samples)
     depth[mask] = out_d
     hit[mask] = out_h
     return depth, hit

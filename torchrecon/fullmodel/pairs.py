@@ -22,14 +22,14 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import torch
 
 from torchrecon.config import Settings, setting
-from torchrecon.errors import TorchreconError
-from torchrecon.fullmodel.hull import VisualHull, hull_depth
+from torchrecon.errors import CalibrationError, TorchreconError
+from torchrecon.fullmodel.hull import VisualHull, hull_depth, hull_ray_entries
 from torchrecon.surface import PNCConfig, RayCorrespondences, SurfaceResult, reconstruct_pairs
 
 
@@ -72,7 +72,55 @@ class PairSettings(Settings):
         "'pnc' (the surface stage's own init, pnc.init)",
         choices=("hull", "pnc"),
     )
+    ior: float | None = setting(
+        None,
+        "a known refractive index: the surface stage keeps it fixed (None: the stage estimates "
+        "it per pair)",
+        gt=1.0,
+    )
+    path_check: bool = setting(
+        False,
+        "drop the pixels whose camera ray or incident ray enters the visual hull more than "
+        "once (not a two-refraction path) before the surface stage",
+    )
+    coarse_fallback: bool = setting(
+        True,
+        "solve a pair again without its coarsest level when the surface stage refuses it "
+        "because the incident rays do not meet the other view's coarse surface",
+    )
     pnc: PNCConfig = field(default_factory=pair_pnc)
+
+
+def drop_coarsest_level(cfg: PNCConfig) -> PNCConfig | None:
+    """``cfg`` without its first (coarsest) level, or ``None`` with one level left.
+
+    The new first level keeps the first level's iteration count (it runs the profile search);
+    the later levels keep theirs; non-negative ``refine_levels`` shift down by one (negative
+    ones count from the finest and stay)."""
+    if len(cfg.strides) < 2:
+        return None
+    iters = (cfg.iters[0], *cfg.iters[2:])
+    lbfgs = (cfg.lbfgs_iters[0], *cfg.lbfgs_iters[2:]) if cfg.lbfgs_iters else ()
+    refine = tuple(sorted({max(k - 1, 0) if k >= 0 else k for k in cfg.refine_levels}))
+    return replace(
+        cfg, strides=tuple(cfg.strides[1:]), iters=iters, lbfgs_iters=lbfgs,
+        refine_levels=refine,
+    )  # fmt: skip
+
+
+def _rays_miss(e: TorchreconError) -> bool:
+    """The surface stage's refusal of a pair whose incident rays do not meet the other view's
+    surface (at the first level; :func:`torchrecon.surface.reconstruct`)."""
+    return isinstance(e, CalibrationError) and "never meet the other view" in str(e)
+
+
+def pair_config(settings: PairSettings) -> PNCConfig:
+    """The surface stage's settings for the pairs: ``settings.pnc``, with a known index
+    (``settings.ior``) kept fixed."""
+    cfg = settings.pnc
+    if settings.ior is not None:
+        cfg = replace(cfg, estimate_ior=False, ior_init=float(settings.ior))
+    return cfg
 
 
 def select_pairs(
@@ -189,6 +237,27 @@ def hull_start_depths(
     return torch.stack(out), n_hit / max(n_all, 1)
 
 
+def two_interface_mask(hull: VisualHull, corr: RayCorrespondences) -> torch.Tensor:
+    """``(H, W)`` bool: the valid pixels of ``corr`` whose camera ray and incident ray each
+    enter the visual hull at most once (:func:`~torchrecon.fullmodel.hull.hull_ray_entries`).
+
+    The surface stage assumes two refractions: the light enters the object once, through the
+    surface the other view sees, and leaves it once, toward the camera. A ray that enters the
+    hull twice (through the ring's hole seen edge-on, past the figurine's limbs) crosses two
+    separate parts of the object, four interfaces or more, and its pixel is not such a path.
+    The camera ray stands in for the path's inner segment (refraction bends it, not by a
+    part's width at these index values): a test, not a proof."""
+    cam = corr.camera
+    m = corr.valid
+    uv = cam.pixel_grid()[m]
+    o, d = cam.rays(uv[None])
+    n_cam = hull_ray_entries(hull, o[0], d[0])
+    n_in = hull_ray_entries(hull, corr.in_point[m], corr.in_dir[m])
+    out = torch.zeros_like(m)
+    out[m] = (n_cam <= 1) & (n_in <= 1)
+    return out
+
+
 def pair_point_clouds(
     correspondences: Sequence[RayCorrespondences | None],
     settings: PairSettings | None = None,
@@ -237,13 +306,31 @@ def pair_point_clouds(
             if progress is not None:
                 progress({"pair": k, "of": len(pairs), **stats[-1]})
             continue
+        n_path = 0
+        if hull is not None and s.path_check:
+            keep = [two_interface_mask(hull, v) for v in views]
+            n_path = sum(int((v.valid & ~m).sum()) for v, m in zip(views, keep, strict=True))
+            views = [v.replace(valid=m) for v, m in zip(views, keep, strict=True)]
+        n_valid = min(v.n_valid for v in views)
+        if n_valid < s.pnc.min_valid:
+            stats.append({"views": [a, b], "skipped": f"{n_valid} valid two-interface pixels"})
+            if progress is not None:
+                progress({"pair": k, "of": len(pairs), **stats[-1]})
+            continue
         init, hit_share = None, None
         if hull is not None and s.init == "hull":
             init, hit_share = hull_start_depths(hull, views)
-        try:
-            (res,) = reconstruct_pairs([views], s.pnc, init_depths=[init])
-        except TorchreconError as e:  # e.g. too few incident rays meet the other view's surface
-            stats.append({"views": [a, b], "skipped": str(e).splitlines()[0]})
+        cfg: PNCConfig | None = pair_config(s)
+        res, err = None, None
+        while cfg is not None:
+            try:
+                (res,) = reconstruct_pairs([views], cfg, init_depths=[init])
+                break
+            except TorchreconError as e:  # e.g. too few incident rays meet the other surface
+                err = e
+                cfg = drop_coarsest_level(cfg) if s.coarse_fallback and _rays_miss(e) else None
+        if res is None or cfg is None:
+            stats.append({"views": [a, b], "skipped": str(err).splitlines()[0]})
             if progress is not None:
                 progress({"pair": k, "of": len(pairs), **stats[-1]})
             continue
@@ -264,9 +351,12 @@ def pair_point_clouds(
             "points": int(p.shape[0]),
             "dropped_residual": n_solved - n_all,
             "dropped_outside_hull": int(n_all - p.shape[0]),
+            "dropped_path": n_path,
             "ior": float(res.ior),
             "seconds": dt,
             "start": "pnc" if init is None else "hull",
+            "strides": [int(x) for x in cfg.strides],
+            "ior_fixed": s.ior is not None,
         }
         if hit_share is not None:
             st["hull_hit_share"] = hit_share
@@ -293,6 +383,9 @@ __all__ = [
     "select_pairs",
     "points_from_results",
     "hull_start_depths",
+    "drop_coarsest_level",
+    "two_interface_mask",
+    "pair_config",
     "pair_pnc",
     "short_pnc",
     "pair_point_clouds",

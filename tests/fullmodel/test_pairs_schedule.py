@@ -1,0 +1,129 @@
+"""The pairs' adaptations of the surface stage: a known index, the coarse-level fallback (a thin
+shape the stage refuses at its coarse level), and the hull's two-interface path check."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torchrecon.errors import TorchreconError
+from torchrecon.fullmodel import VoxelGrid
+from torchrecon.fullmodel.hull import VisualHull, hull_ray_entries
+from torchrecon.fullmodel.pairs import (
+    PairSettings,
+    drop_coarsest_level,
+    pair_config,
+    pair_point_clouds,
+    two_interface_mask,
+)
+from torchrecon.geometry.cameras import PinholeCamera
+from torchrecon.surface import PNCConfig, RayCorrespondences
+
+R = 0.02
+CENTRES = ((0.0, 0.0, -0.03), (0.0, 0.0, 0.03))  # two balls on the z axis, 2 cm apart
+
+
+def _two_balls(dtype: torch.dtype) -> VisualHull:
+    """Two soft balls whose 0.5 levels are spheres of radius R (linear across a voxel)."""
+    grid = VoxelGrid.from_bounds((-0.03, -0.03, -0.06), (0.03, 0.03, 0.06), 48)
+    n = grid.shape[0] * grid.shape[1] * grid.shape[2]
+    x = grid.centers(torch.arange(n), dtype=dtype).reshape(*grid.shape, 3)
+    occ = torch.zeros(grid.shape, dtype=dtype)
+    for c in CENTRES:
+        d = (x - torch.tensor(c, dtype=dtype)).norm(dim=-1)
+        occ = torch.maximum(occ, (0.5 - (d - R) / grid.voxel_size).clamp(0.0, 1.0))
+    return VisualHull(occ, grid, torch.ones(1, dtype=dtype))
+
+
+def _chords(o: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+    """``(N, 2)`` half chord of each ray ``o + t d`` (``t > 0``, unit ``d``) through each ball
+    (0 where it misses or the ball is behind)."""
+    out = []
+    for c in CENTRES:
+        oc = o - torch.tensor(c, dtype=o.dtype)
+        b = (oc * d).sum(-1)
+        disc = b * b - ((oc * oc).sum(-1) - R * R)
+        ahead = -b + disc.clamp_min(0).sqrt() > 0
+        out.append(torch.where((disc > 0) & ahead, disc.clamp_min(0).sqrt(), torch.zeros_like(b)))
+    return torch.stack(out, -1)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_hull_ray_entries_counts_the_separate_pieces(dtype):
+    hull = _two_balls(dtype)
+    vs = hull.grid.voxel_size
+    g = torch.Generator().manual_seed(0)
+    # rays from below the lower ball, fanned about the z axis: through both, one, or neither
+    o = torch.tensor([[0.0, 0.0, -0.09]], dtype=dtype).expand(400, 3)
+    d = torch.nn.functional.normalize(
+        torch.cat([1.0 * (torch.rand(400, 2, generator=g, dtype=dtype) - 0.5),
+                   torch.ones(400, 1, dtype=dtype)], -1), dim=-1,
+    )  # fmt: skip
+    n = hull_ray_entries(hull, o, d)
+    assert n.dtype == torch.int64 and n.shape == (400,)
+    half = _chords(o, d)
+    clear = ((half > 2 * vs) | (half == 0)).all(-1)  # no ray grazing a ball
+    expect = (half > 0).sum(-1)
+    assert int(clear.sum()) > 100 and {0, 1, 2} <= set(expect[clear].tolist())
+    assert torch.equal(n[clear], expect[clear])
+    # a ray starting inside the upper ball enters once (at its start); nothing: 0
+    inside = hull_ray_entries(hull, torch.tensor([[0.0, 0.0, 0.03]], dtype=dtype),
+                              torch.tensor([[0.0, 0.0, 1.0]], dtype=dtype))  # fmt: skip
+    assert inside.tolist() == [1]
+    assert hull_ray_entries(hull, o[:0], d[:0]).shape == (0,)
+
+
+def test_two_interface_mask_drops_the_rays_through_both_pieces():
+    f64 = torch.float64
+    hull = _two_balls(f64)
+    eye = torch.tensor([[0.004, 0.003, -0.2]], dtype=f64)
+    cam = PinholeCamera.looking_at(eye, torch.zeros(1, 3, dtype=f64), 40, 40, 0.35)
+    o, d = cam.pixel_rays()
+    o, d = o.reshape(40, 40, 3), d.reshape(40, 40, 3)
+    half = _chords(o.reshape(-1, 3), d.reshape(-1, 3)).reshape(40, 40, 2)
+    valid = half[..., 0] > 0
+    # straight-through incident rays (index 1): from behind the far ball toward the camera
+    corr = RayCorrespondences(cam, o + 0.4 * d, -d, valid, valid)
+    keep = two_interface_mask(hull, corr)
+    vs = hull.grid.voxel_size
+    both = (half > 2 * vs).all(-1)
+    oc = o - torch.tensor(CENTRES[1], dtype=f64)
+    miss = torch.linalg.cross(oc, d).norm(dim=-1)  # the rays' distance to the far ball's centre
+    one = (half[..., 0] > 2 * vs) & (miss > R + 2 * vs)
+    assert int(both.sum()) > 20 and int(one.sum()) > 20
+    assert not bool(keep[both].any())
+    assert bool(keep[one].all())
+    assert not bool(keep[~valid].any())
+
+
+def test_drop_coarsest_level_and_a_known_index():
+    cfg = PNCConfig(strides=(4, 2, 1), iters=(100, 60, 30), refine_levels=(1, -1))
+    c2 = drop_coarsest_level(cfg)
+    assert c2.strides == (2, 1) and c2.iters == (100, 30) and c2.refine_levels == (-1, 0)
+    c1 = drop_coarsest_level(c2)
+    assert c1.strides == (1,) and c1.iters == (100,)
+    assert drop_coarsest_level(c1) is None
+    assert pair_config(PairSettings()).estimate_ior
+    fixed = pair_config(PairSettings(ior=1.52))
+    assert not fixed.estimate_ior and fixed.ior_init == 1.52
+
+
+def _tiny_schedule() -> PNCConfig:
+    return PNCConfig(
+        strides=(2, 1), iters=(2, 2), search_rounds=0, refine_levels=(), denoise_window=0,
+        init_scales=(),
+    )  # fmt: skip
+
+
+def test_a_thin_ring_refused_at_the_coarse_level_is_solved_without_it():
+    # the ring's tube is a few pixels wide at 48 x 48: at stride 2 no full PCA window fits, so
+    # no incident ray meets the other view's coarse surface and the surface stage refuses it
+    from torchrecon.fullmodel.simulated import simulate_turntable, turntable_scene_path
+
+    sim = simulate_turntable(str(turntable_scene_path("ring")), n_views=2, size=48)
+    corr = sim.views.correspondences
+    with pytest.raises(TorchreconError, match="never meet the other view"):
+        pair_point_clouds(corr, PairSettings(coarse_fallback=False, pnc=_tiny_schedule()))
+    pts = pair_point_clouds(corr, PairSettings(max_residual=None, pnc=_tiny_schedule()))
+    (st,) = pts.stats
+    assert st["strides"] == [1] and st["points"] > 100 and pts.pairs == [(0, 1)]
