@@ -160,6 +160,8 @@ def run_one(name, noise, points_mode, args):
         d["pairs"]["ior"] = args.ior
     if args.path_check:  # drop the pixels whose rays enter the hull twice
         d["pairs"]["path_check"] = True
+    if args.max_residual is not None:  # the pairs' PNC residual filter (0: off)
+        d["pairs"]["max_residual"] = args.max_residual if args.max_residual > 0 else None
     d["outer_iters"] = args.rounds
     d["mesh"]["method"] = args.mesh
     settings = FullModelSettings.from_dict(d, "bench")
@@ -257,8 +259,9 @@ def main() -> None:
         help="the surface stage's denoise_window (0: off, for exact correspondences)",
     )  # fmt: skip
     ap.add_argument(
-        "--init", default=None, choices=("hull", "pnc"),
-        help="the pairs' start: the hull's depth maps or the surface stage's own init",
+        "--init", default=None, choices=("normals", "hull", "pnc"),
+        help="the pairs' start (pairs.init): the hull's depth maps integrated from the "
+        "refraction normals (the default), the hull's depth maps, or the surface stage's own init",
     )  # fmt: skip
     ap.add_argument(
         "--ior", type=float, default=None,
@@ -267,6 +270,10 @@ def main() -> None:
     ap.add_argument(
         "--path-check", action="store_true",
         help="drop the pixels whose camera or incident ray enters the hull twice (pairs.path_check)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--max-residual", type=float, default=None,
+        help="the pairs' PNC residual filter (pairs.max_residual; 0: keep all)",
     )  # fmt: skip
     ap.add_argument("--out", default=None)
     ap.add_argument("--plot", default=None)

@@ -127,3 +127,71 @@ def test_a_thin_ring_refused_at_the_coarse_level_is_solved_without_it():
     pts = pair_point_clouds(corr, PairSettings(max_residual=None, pnc=_tiny_schedule()))
     (st,) = pts.stats
     assert st["strides"] == [1] and st["points"] > 100 and pts.pairs == [(0, 1)]
+
+
+def _true_depths(mesh, views) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(2, H, W)`` camera-z depths of the first hit on ``mesh`` (trimesh ray casting) and
+    where the pixel's ray hits it."""
+    import numpy as np
+
+    out, hits = [], []
+    for v in views:
+        cam = v.camera
+        o, d = cam.pixel_rays()
+        o, d = o.reshape(-1, 3).numpy(), d.reshape(-1, 3).numpy()
+        loc, ri, _ = mesh.ray.intersects_location(o, d, multiple_hits=False)
+        T = cam.T_cam_world[0].numpy()
+        D, hit = np.zeros(o.shape[0]), np.zeros(o.shape[0], dtype=bool)
+        D[ri], hit[ri] = loc @ T[2, :3] + T[2, 3], True
+        out.append(torch.as_tensor(D.reshape(cam.height, cam.width)))
+        hits.append(torch.as_tensor(hit.reshape(cam.height, cam.width)))
+    return torch.stack(out), torch.stack(hits)
+
+
+def test_refraction_normals_give_the_true_log_depth_gradients():
+    # at the true depths the gradients the normals ask for are the true surface's
+    from scipy.ndimage import binary_erosion
+
+    from torchrecon.fullmodel.pairs import _log_depth_gradients
+    from torchrecon.fullmodel.simulated import simulate_turntable, turntable_scene_path
+
+    sim = simulate_turntable(str(turntable_scene_path("convex")), n_views=2, size=48)
+    views = sim.views.correspondences
+    Dt, hit = _true_depths(sim.mesh, views)
+    G = torch.log(torch.where(hit, Dt, torch.ones_like(Dt)))
+    for v in (0, 1):
+        p, q, g = _log_depth_gradients(Dt, views, v, sim.ior)
+        gu = 0.5 * (G[v][1:-1, 2:] - G[v][1:-1, :-2])  # central differences, interior pixels
+        gv = 0.5 * (G[v][2:, 1:-1] - G[v][:-2, 1:-1])
+        inner = torch.as_tensor(binary_erosion(hit[v].numpy(), iterations=3))[1:-1, 1:-1]
+        m = inner & g[1:-1, 1:-1]
+        assert int(m.sum()) > 200
+        err_u = (p[1:-1, 1:-1] - gu)[m].abs()
+        err_v = (q[1:-1, 1:-1] - gv)[m].abs()
+        scale = torch.cat([gu[m], gv[m]]).abs().median()
+        # the normals agree with the mesh's depth differences to a 2 % of their size (1.6 % measured)
+        assert float(torch.cat([err_u, err_v]).median()) < 0.03 * float(scale)
+
+
+def test_the_normals_start_finds_the_dish_hollow_the_hull_fills():
+    from torchrecon.fullmodel import visual_hull
+    from torchrecon.fullmodel.pairs import hull_start_depths, normals_start_depths
+    from torchrecon.fullmodel.simulated import simulate_turntable, turntable_scene_path
+
+    sim = simulate_turntable(str(turntable_scene_path("dish")), n_views=12, size=40)
+    V = sim.views
+    lo, hi = sim.mesh.bounds[0] - 0.01, sim.mesh.bounds[1] + 0.01
+    grid = VoxelGrid.from_bounds(tuple(lo), tuple(hi), 40)
+    hull = visual_hull(V.silhouettes, V.K, V.T_world_cam, grid)
+    views = [V.correspondences[0], V.correspondences[6]]  # 0 looks into the hollow
+    Dh, _ = hull_start_depths(hull, views)
+    Dn = normals_start_depths(Dh, views, sim.ior)
+    Dt, hit = _true_depths(sim.mesh, views)
+    m = hit[0] & views[0].valid
+    hollow = m & ((Dh[0] - Dt[0]).abs() > grid.voxel_size)  # where the hull is a lid
+    assert int(hollow.sum()) > 50
+    e_hull = float((Dh[0] - Dt[0])[hollow].abs().median())
+    e_norm = float((Dn[0] - Dt[0])[hollow].abs().median())
+    assert e_hull > 0.008  # the lid lies about a centimetre in front of the hollow
+    assert e_norm < 0.15 * e_hull  # 0.8 mm against 11.3 mm measured
+    assert bool((Dn >= Dh).all())  # never in front of the hull

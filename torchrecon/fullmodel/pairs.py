@@ -15,6 +15,11 @@ normal against its Snell normal) is above ``max_residual`` is dropped (on the co
 shapes most of the surface stage's points are far off, and the residual is what tells them
 apart: docs/fullmodel.md), and so is a point outside the visual hull by more than
 ``hull_margin`` voxels (the hull contains the object).
+
+The start of each pair (``init``): by default the visual hull's depth maps of both views
+(:func:`hull_start_depths`), integrated from the refraction normals
+(:func:`normals_start_depths`), which finds the concavities the hull fills (a local method like
+the surface stage does not move a map from the hull's lid down into a hollow).
 """
 
 from __future__ import annotations
@@ -67,10 +72,14 @@ class PairSettings(Settings):
         gt=0,
     )
     init: str = setting(
-        "hull",
-        "the surface stage's start: 'hull' (the visual hull's depth maps of both views) or "
-        "'pnc' (the surface stage's own init, pnc.init)",
-        choices=("hull", "pnc"),
+        "normals",
+        "the surface stage's start: 'normals' (the visual hull's depth maps, then the depths "
+        "integrated from the refraction normals, anchored at the silhouette's rim), 'hull' (the "
+        "hull's depth maps of both views) or 'pnc' (the surface stage's own init, pnc.init)",
+        choices=("normals", "hull", "pnc"),
+    )
+    start_rounds: int = setting(
+        4, "rounds of the 'normals' start (each integrates both views once)", min=1, max=50
     )
     ior: float | None = setting(
         None,
@@ -258,6 +267,143 @@ def two_interface_mask(hull: VisualHull, corr: RayCorrespondences) -> torch.Tens
     return out
 
 
+def _log_depth_gradients(
+    depths: torch.Tensor, views: Sequence[RayCorrespondences], v: int, ior: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The log-depth gradients ``(dG/du, dG/dv)`` (``(H, W)`` each, ``G = log D``) of view
+    ``v``'s depth map that its refraction normals ask for, and where they are defined.
+
+    The path of pixel ``i``: the incident ray meets the other view's map ``depths[1 - v]`` at
+    ``B`` (the surface stage's ray cast, :func:`torchrecon.surface.intersect_depth_map`),
+    crosses the object to ``F = c + D r`` on the camera ray (``r = K^-1 (u, v, 1)``, camera
+    frame) and leaves toward the camera; Snell's law gives the normal ``n`` at ``F`` that bends
+    ``F - B`` into ``c - F`` (index ``ior``). A depth map's surface ``X = D r`` has ``n`` as its
+    normal where ``n . dX/du = 0`` and ``n . dX/dv = 0``, with ``dX/du = D_u r + D r_u``:
+    ``dG/du = -(n . r_u) / (n . r)``, and alike in ``v`` (``r_u, r_v`` the columns of
+    ``K^-1``): linear in ``G``. Pixels whose ray cast fails or whose normal is within about 78
+    degrees of grazing (``|n . r| / |r| < 0.2``) have none."""
+    from torchrecon.geometry.optics import snell_normal
+    from torchrecon.surface import intersect_depth_map
+
+    w = 1 - v
+    cv, cw = views[v], views[w]
+    cam, camw = cv.camera, cw.camera
+    Kinv = torch.linalg.inv(cam.K[0])
+    R, c = cam.T_world_cam[0, :3, :3], cam.T_world_cam[0, :3, 3]
+    m = cv.valid
+    uv = cam.pixel_grid()
+    r = torch.cat([uv, torch.ones_like(uv[..., :1])], -1) @ Kinv.T  # (H, W, 3), z = 1
+    Fm = c + (depths[v][..., None] * r)[m] @ R.T
+    o, d = cv.in_point[m], cv.in_dir[m]
+    Tcw = camw.T_cam_world[0]
+    zw = depths[w][cw.object_mask].median()
+    oz, dz = o @ Tcw[2, :3] + Tcw[2, 3], d @ Tcw[2, :3]
+    t0 = ((zw - oz) / torch.where(dz.abs() > 1e-6, dz, torch.ones_like(dz))).clamp_min(0)
+    with torch.no_grad():
+        t, _, ok = intersect_depth_map(o, d, depths[w], camw, t0)
+    B = o + t[:, None] * d
+    inner = torch.nn.functional.normalize(Fm - B, dim=-1)
+    out = torch.nn.functional.normalize(c - Fm, dim=-1)
+    n = snell_normal(inner, out, ior) @ R  # camera frame
+    rm = r[m]
+    den = (n * rm).sum(-1)
+    good = ok & (den.abs() > 0.2 * rm.norm(dim=-1)) & torch.isfinite(den)
+    den = torch.where(good, den, torch.ones_like(den))
+    p = torch.zeros(m.shape, dtype=depths.dtype, device=depths.device)
+    q, g = torch.zeros_like(p), torch.zeros_like(m)
+    p[m] = torch.where(good, -(n @ Kinv[:, 0]) / den, torch.zeros_like(den))
+    q[m] = torch.where(good, -(n @ Kinv[:, 1]) / den, torch.zeros_like(den))
+    g[m] = good
+    return p, q, g
+
+
+def _integrate_log_depth(
+    p: torch.Tensor, q: torch.Tensor, g: torch.Tensor, G0: torch.Tensor, weight: torch.Tensor
+) -> torch.Tensor:
+    """The least-squares log-depth ``G (H, W)`` on the pixels with ``weight > 0``: forward
+    differences between 4-neighbours that both have gradients (``g``) equal to the mean of
+    their gradients ``p`` (along columns) and ``q`` (along rows), plus ``weight (G - G0)``
+    per pixel (the anchor). Solved on the CPU (scipy's sparse direct solver on the normal
+    equations); the other pixels keep ``G0``."""
+    import numpy as np
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import spsolve
+
+    H, W = p.shape
+    P, Q, Gm = (x.detach().cpu().numpy() for x in (p, q, g))
+    G0n, wn = G0.detach().cpu().numpy(), weight.detach().cpu().numpy()
+    sel = np.nonzero(wn > 0)
+    n = len(sel[0])
+    if n == 0:
+        return G0
+    idx = -np.ones((H, W), dtype=np.int64)
+    idx[sel] = np.arange(n)
+    rows, cols, vals, rhs, k = [], [], [], [], 0
+    for di, dj, D in ((0, 1, P), (1, 0, Q)):
+        a, b = idx[: H - di, : W - dj], idx[di:, dj:]
+        ok = (a >= 0) & (b >= 0) & Gm[: H - di, : W - dj] & Gm[di:, dj:]
+        e = np.arange(int(ok.sum())) + k
+        rows += [e, e]
+        cols += [b[ok], a[ok]]
+        vals += [np.ones(len(e)), -np.ones(len(e))]
+        rhs.append(0.5 * (D[: H - di, : W - dj] + D[di:, dj:])[ok])
+        k += len(e)
+    e = np.arange(n) + k
+    rows.append(e)
+    cols.append(np.arange(n))
+    vals.append(wn[sel])
+    rhs.append(wn[sel] * G0n[sel])
+    A = sp.csr_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(k + n, n)
+    )
+    x = spsolve((A.T @ A).tocsc(), A.T @ np.concatenate(rhs))
+    out = G0n.copy()
+    out[sel] = x
+    return torch.as_tensor(out, dtype=G0.dtype, device=G0.device)
+
+
+def normals_start_depths(
+    hull_depths: torch.Tensor,
+    views: Sequence[RayCorrespondences],
+    ior: float,
+    rounds: int = 4,
+    rim_px: float = 2.0,
+    rim_weight: float = 10.0,
+    inner_weight: float = 0.01,
+) -> torch.Tensor:
+    """Starting depth maps ``(2, H, W)`` integrated from the refraction normals, from the
+    hull's maps ``hull_depths (2, H, W)`` (:func:`hull_start_depths`).
+
+    The hull misses every concavity (over a hollow it is a lid, 13 mm in front of the dish's
+    surface at 48 x 48), and the surface stage, a local method, does not move a map that far
+    (docs/fullmodel.md). But the hull is exact at the silhouette's rim, and each pixel's
+    refraction normal, given the other view's map, fixes the gradient of its log-depth
+    (:func:`_log_depth_gradients`). So each round integrates, for view 0 then view 1, the
+    log-depth from these gradients by least squares, anchored to the hull's depth with weight
+    ``rim_weight`` within ``rim_px`` pixels of the silhouette's edge and ``inner_weight``
+    elsewhere (which keeps parts the gradients do not connect at the hull), and keeps the
+    result behind the hull's surface (``D >= D_hull``: the hull contains the object). ``ior``
+    is the index the normals assume (the pairs pass the known index or ``pnc.ior_init``).
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    D = hull_depths.clone()
+    G0 = torch.log(hull_depths.clamp_min(1e-9))
+    weights = []
+    for v in views:
+        mask = v.object_mask.detach().cpu().numpy()
+        dist = torch.as_tensor(distance_transform_edt(mask), dtype=D.dtype, device=D.device)
+        m = v.object_mask.to(D.device)
+        wgt = torch.where(dist <= rim_px, rim_weight, inner_weight).to(D.dtype)
+        weights.append(torch.where(m, wgt, torch.zeros_like(wgt)))
+    for _ in range(int(rounds)):
+        for v in (0, 1):
+            p, q, g = _log_depth_gradients(D, views, v, ior)
+            G = _integrate_log_depth(p, q, g, G0[v], weights[v])
+            D[v] = torch.maximum(torch.exp(G), hull_depths[v])
+    return D
+
+
 def pair_point_clouds(
     correspondences: Sequence[RayCorrespondences | None],
     settings: PairSettings | None = None,
@@ -277,7 +423,9 @@ def pair_point_clouds(
             object (e.g. outside the visual hull by more than a margin); they are dropped.
         progress: called after each pair with ``{"pair", "of", "views", "points", "seconds"}``.
         hull: the visual hull; with ``settings.init == "hull"`` each pair starts from its depth
-            maps (:func:`hull_start_depths`), else (or without a hull) from ``pnc.init``.
+            maps (:func:`hull_start_depths`), with ``"normals"`` (the default) from those maps
+            integrated from the refraction normals (:func:`normals_start_depths`), else (or
+            without a hull) from ``pnc.init``.
 
     Returns:
         :class:`PairPoints`.
@@ -318,8 +466,11 @@ def pair_point_clouds(
                 progress({"pair": k, "of": len(pairs), **stats[-1]})
             continue
         init, hit_share = None, None
-        if hull is not None and s.init == "hull":
+        if hull is not None and s.init in ("hull", "normals"):
             init, hit_share = hull_start_depths(hull, views)
+            if init is not None and s.init == "normals":
+                ior0 = float(s.ior) if s.ior is not None else float(s.pnc.ior_init)
+                init = normals_start_depths(init, views, ior0, s.start_rounds)
         cfg: PNCConfig | None = pair_config(s)
         res, err = None, None
         while cfg is not None:
@@ -354,7 +505,7 @@ def pair_point_clouds(
             "dropped_path": n_path,
             "ior": float(res.ior),
             "seconds": dt,
-            "start": "pnc" if init is None else "hull",
+            "start": "pnc" if init is None else s.init,
             "strides": [int(x) for x in cfg.strides],
             "ior_fixed": s.ior is not None,
         }
@@ -384,6 +535,7 @@ __all__ = [
     "points_from_results",
     "hull_start_depths",
     "drop_coarsest_level",
+    "normals_start_depths",
     "two_interface_mask",
     "pair_config",
     "pair_pnc",
