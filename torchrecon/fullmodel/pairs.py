@@ -66,7 +66,7 @@ class PairSettings(Settings):
         2.0, "points farther outside the hull than this many voxels are dropped", min=0
     )
     max_residual: float | None = setting(
-        1e-3,
+        1e-2,
         "keep a front point only where its PNC residual 1 - |P . S| (PCA vs Snell normal) is "
         "below this (None: keep all)",
         gt=0,
