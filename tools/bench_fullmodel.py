@@ -156,6 +156,12 @@ def run_one(name, noise, points_mode, args):
         d["pairs"]["pnc"] = short_pnc().to_dict()
     if args.denoise is not None:
         d["pairs"]["pnc"]["denoise_window"] = args.denoise
+    if args.ior is not None:  # a known index, kept fixed by the surface stage
+        d["pairs"]["ior"] = args.ior
+    if args.path_check:  # drop the pixels whose rays enter the hull twice
+        d["pairs"]["path_check"] = True
+    if args.max_residual is not None:  # the pairs' PNC residual filter (0: off)
+        d["pairs"]["max_residual"] = args.max_residual if args.max_residual > 0 else None
     d["outer_iters"] = args.rounds
     d["mesh"]["method"] = args.mesh
     settings = FullModelSettings.from_dict(d, "bench")
@@ -253,8 +259,21 @@ def main() -> None:
         help="the surface stage's denoise_window (0: off, for exact correspondences)",
     )  # fmt: skip
     ap.add_argument(
-        "--init", default=None, choices=("hull", "pnc"),
-        help="the pairs' start: the hull's depth maps or the surface stage's own init",
+        "--init", default=None, choices=("normals", "hull", "pnc"),
+        help="the pairs' start (pairs.init): the hull's depth maps integrated from the "
+        "refraction normals (the default), the hull's depth maps, or the surface stage's own init",
+    )  # fmt: skip
+    ap.add_argument(
+        "--ior", type=float, default=None,
+        help="a known refractive index for the pairs (pairs.ior; default: estimated per pair)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--path-check", action="store_true",
+        help="drop the pixels whose camera or incident ray enters the hull twice (pairs.path_check)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--max-residual", type=float, default=None,
+        help="the pairs' PNC residual filter (pairs.max_residual; 0: keep all)",
     )  # fmt: skip
     ap.add_argument("--out", default=None)
     ap.add_argument("--plot", default=None)
@@ -309,7 +328,9 @@ def main() -> None:
                         extra += (
                             f"; pair {ps['views']}: {ps['points']} points kept, "
                             f"{ps['dropped_residual']} dropped by the residual, "
-                            f"{ps['dropped_outside_hull']} outside the hull"
+                            f"{ps['dropped_outside_hull']} outside the hull, "
+                            f"{ps.get('dropped_path', 0)} by the path check, strides "
+                            f"{ps.get('strides', '?')}"
                         )
                 pe = r["pair_points_to_truth"]
                 if pe is not None:
