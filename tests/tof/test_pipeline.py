@@ -9,7 +9,7 @@ import torch
 
 from torchrecon.errors import CalibrationError, FormatError, ShapeError
 from torchrecon.geometry.transforms import se3_from_rt
-from torchrecon.tof.pipeline import STAGES, ToFConfig, detect, load_config
+from torchrecon.tof.pipeline import STAGES, ToFConfig, default_config_path, detect, load_config
 from torchrecon.tof_frame import ToFFrame
 
 
@@ -85,3 +85,63 @@ class TestBadInput:
         p = tmp_path / "c.yaml"
         p.write_text(yaml.safe_dump(cfg.to_dict()))
         assert load_config(p).checks == cfg.checks
+
+
+class TestViewTwoParts:
+    """A region holding two glasses one behind the other, which view 2 sees apart."""
+
+    def test_cylinders_closer_than_a_radius_are_one_object(self):
+        from torchrecon.tof.pipeline import _groups
+        from torchrecon.tof.reconstruct import Cylinder
+
+        def cyl(x: float, y: float, r: float = 0.04) -> Cylinder:
+            base = torch.tensor([x, y, 0.0], dtype=torch.float64)
+            up = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+            return Cylinder(base + 0.05 * up, base, up, r, 0.1, 0.0)
+
+        # 3 cm apart (less than the 4 cm radius): one object; the third is 9 cm away; a height
+        # difference along the axis does not count
+        c = [cyl(0.0, 0.0), cyl(0.03, 0.0), cyl(0.0, 0.09), None]
+        assert sorted(map(sorted, _groups(c))) == [[0, 1], [2], [3]]
+        lifted = Cylinder(
+            c[0].center + 0.5 * c[0].axis, c[0].base + 0.5 * c[0].axis, c[0].axis, 0.04, 0.1, 0.0
+        )
+        assert sorted(map(sorted, _groups([c[0], lifted]))) == [[0, 1]]
+        assert sorted(map(sorted, _groups([cyl(0.0, 0.0, 0.02), cyl(0.03, 0.0, 0.02)]))) == [
+            [0],
+            [1],
+        ]
+
+    def test_two_wine_glasses_in_one_region_are_found_apart(self):
+        """Family ``dark``, seed 109: two wine glasses one behind the other form one view-1
+        region (no concavity between them), which view 2 segments in two. Split along view
+        2's candidates, each glass has a transparent detection of its own; with the split off,
+        the back glass has none. The detections stay one per view-1 candidate."""
+        import dataclasses
+
+        from torchrecon.sim.tof import family_scene, robot_views
+
+        scene, views = family_scene("dark", 109)
+        T1, T2 = robot_views(**views)
+        f1, f2, P, g1, _ = scene.render_pair(T1, T2, seed=70109)
+        cfg = load_config(default_config_path())
+        off = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, split_by_view2=False))
+        glasses = [i for i, o in enumerate(scene.objects) if o.name == "wine_glass"]
+        assert len(glasses) >= 2
+
+        def found(res, i):
+            own = g1.object_id == i
+            return any(
+                d.verdict == "transparent"
+                and int((d.region & own).sum()) >= 0.6 * int(d.region.sum())
+                for d in res.detections
+            )
+
+        res = detect(f1, f2, P, cfg)
+        assert len(res.detections) == len(res.segmentation1.candidates)
+        for d, c in zip(res.detections, res.segmentation1.candidates):
+            assert torch.equal(d.region, c.mask)
+        n_on = sum(found(res, i) for i in glasses)
+        n_off = sum(found(detect(f1, f2, P, off), i) for i in glasses)
+        assert n_on == n_off + 1 and n_on >= 2
+        assert any("view 2 sees apart" in d.match.reason for d in res.detections if d.match)

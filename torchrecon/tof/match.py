@@ -93,6 +93,14 @@ class MatchParams(Settings):
         min=-1,
         max=1,
     )
+    split_by_view2: bool = setting(
+        True,
+        "a transparent candidate whose matched view-2 region holds several view-2 candidates is "
+        "cut along their images in view 1 (two glasses one behind the other, which view 2 sees "
+        "apart); the parts replace the region when their cylinders stand apart (axes more than "
+        "the larger radius apart; parts closer than that are joined again), each then checked "
+        "on its own",
+    )
 
 
 @dataclass

@@ -11,6 +11,12 @@ Verdicts: ``"transparent"`` (passed all six checks; with the learned gate of
 says which, or the gate; or stands above the table, or is seen in place in view 2,
 ``match.reason`` says so), ``"no_match"`` (no alignment into view 2), ``"left_view"`` (the
 candidate is not inside view 2).
+
+A matched candidate whose view-2 region holds several view-2 candidates is cut along their
+images (:func:`view2_parts`: two glasses one behind the other, one region in view 1 and two in
+view 2); the parts replace it when their cylinders stand apart (section ``match``,
+``split_by_view2``), and ``DetectionResult.segmentation1`` then lists the parts, so the
+detections stay one per view-1 candidate.
 """
 
 from __future__ import annotations
@@ -18,11 +24,14 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, ClassVar
 
+import cv2
+import numpy as np
 import torch
+from scipy import ndimage
 
 from torchrecon.config import Settings, setting
 from torchrecon.errors import CalibrationError, ShapeError
@@ -35,7 +44,7 @@ from torchrecon.tof.classify import (
     candidate_features,
     gate_accepts,
 )
-from torchrecon.tof.match import Match, MatchParams, match_candidate
+from torchrecon.tof.match import Match, MatchParams, correspondences, match_candidate
 from torchrecon.tof.reconstruct import (
     Cylinder,
     ReconstructParams,
@@ -43,7 +52,13 @@ from torchrecon.tof.reconstruct import (
     fit_upright_cylinder,
     table_plane,
 )
-from torchrecon.tof.segment import Segmentation, SegmentParams, segment
+from torchrecon.tof.segment import (
+    Candidate,
+    Segmentation,
+    SegmentParams,
+    _candidate,
+    segment,
+)
 from torchrecon.tof.table import (
     TableParams,
     background_support,
@@ -287,6 +302,163 @@ def _reconstruct(
     return blob, cyl
 
 
+def view2_parts(
+    cand: Candidate,
+    match: Match | None,
+    seg1: Segmentation,
+    seg2: Segmentation,
+    frame1: ToFFrame,
+    frame2: ToFFrame,
+    p: SegmentParams,
+    max_corr_dist: float = 2.0,
+    min_correspondences: int = 20,
+) -> list[tuple[Candidate, Match]]:
+    """The view-1 parts of a candidate whose matched view-2 region holds several view-2
+    candidates, or ``[]``.
+
+    Two glasses one behind the other overlap in view 1 and form one region without a
+    concavity between them; the robot's motion moves their shadows by different amounts, so
+    view 2 often sees them apart. Each view-2 candidate of the matched region is carried back
+    into view 1 by the match's homography; a region pixel takes the candidate whose image
+    covers it (the nearest one where none does). The parts are returned only when there
+    are at least two, each passes the segmentation's shape tests and keeps
+    ``defect_min_fraction`` of the region, and the images cover half of it.
+
+    Args:
+        cand: the view-1 candidate; ``match`` its match (``mask2`` the view-2 region).
+        seg1, seg2: the two views' segmentations. frame1, frame2: the two frames.
+        p: the segmentation settings. max_corr_dist, min_correspondences: as in
+            :class:`MatchParams`.
+
+    Returns:
+        ``(part, match)`` pairs: the part as a :class:`Candidate` (mask ``(H, W)`` bool, on the
+        frame's device) and its :class:`Match`: the region's homography onto the view-2
+        candidates whose images it holds, with its own correspondences.
+    """
+    if match is None or match.mask2 is None or match.status != "matched":
+        return []
+    ins = [k for k, c in enumerate(seg2.candidates) if not bool((c.mask & ~match.mask2).any())]
+    inside = [seg2.candidates[k].mask for k in ins]
+    if len(inside) < 2:
+        return []
+    region = cand.mask.cpu().numpy()
+    H, W = region.shape
+    Hm = match.H.detach().cpu().numpy().astype(np.float64)
+    cover = np.zeros((len(inside), H, W), bool)
+    for k, mk in enumerate(inside):
+        # dst(x) = src(H x): view 2's candidate seen from view 1
+        w = cv2.warpPerspective(
+            mk.cpu().numpy().astype(np.uint8),
+            Hm,
+            (W, H),
+            flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+        )
+        cover[k] = (w > 0) & region
+    hit = cover.any(0)
+    if hit.sum() < 0.5 * region.sum():
+        return []
+    lab = np.where(hit, cover.argmax(0) + 1, 0)
+    # a view-2 piece too small to be a part of its own goes to its neighbours
+    small = np.bincount(lab.ravel(), minlength=len(inside) + 1) < (
+        p.defect_min_fraction * cand.area
+    )
+    small[0] = True
+    lab = np.where(small[lab], 0, lab)
+    if not lab.any():
+        return []
+    _, (iy, ix) = ndimage.distance_transform_edt(lab == 0, return_indices=True)
+    full = np.where(region, lab[iy, ix], 0)
+    labels = [k for k in range(1, len(inside) + 1) if bool((full == k).any())]
+    pieces = [full == k for k in labels]
+    if len(pieces) < 2:
+        return []
+    ratio = seg1.enhanced.detach().cpu().numpy()
+    valid = frame1.valid.cpu().numpy()
+    pts = frame1.points.detach().cpu().numpy()
+    parts = [_candidate(q, valid, pts, ratio, p, cand.mask.device) for q in pieces]
+    if any(c.omitted for c in parts) or min(c.area for c in parts) < (
+        p.defect_min_fraction * cand.area
+    ):
+        return []
+    # each view-2 candidate goes with the part its image covers most; the part's match is the
+    # region's homography onto those candidates (Eq. 1's correspondences drawn again)
+    own = [int(np.argmax([(cover[j] & q).sum() for q in pieces])) for j in range(len(inside))]
+    out = []
+    for i, (part, lab_i) in enumerate(zip(parts, labels)):
+        mask2 = torch.zeros_like(match.mask2)
+        for j in range(len(inside)):
+            if own[j] == i:
+                mask2 |= inside[j]
+        if not bool(mask2.any()):
+            return []
+        uv1, uv2, i1, i2 = correspondences(
+            match.H, part.mask, mask2, frame1.valid, frame2.valid, max_corr_dist
+        )
+        if uv1.shape[0] < min_correspondences:
+            return []
+        why = f"part {i + 1} of {len(parts)} of a region view 2 sees apart"
+        m = Match("matched", ins[lab_i - 1], match.H, match.ecc, uv1, uv2, i1, i2, why, mask2=mask2)
+        m.in_place = match.in_place
+        out.append((part, m))
+    return out
+
+
+def _groups(cylinders: list[Cylinder | None]) -> list[list[int]]:
+    """Indices grouped by object: cylinders whose axes lie within the larger radius of each
+    other (across the table normal) are one object fitted twice (a glass view 2 segmented in
+    pieces); ``None`` (no cylinder could be fitted) stays alone."""
+    n = len(cylinders)
+    root = list(range(n))
+
+    def find(i: int) -> int:
+        while root[i] != i:
+            i = root[i]
+        return i
+
+    for i in range(n):
+        for j in range(i + 1, n):
+            a, b = cylinders[i], cylinders[j]
+            if a is None or b is None:
+                continue
+            d = (a.base - b.base).to(torch.float64)
+            ax = a.axis.to(d)
+            if float((d - (d @ ax) * ax).norm()) <= max(a.radius, b.radius):
+                root[find(j)] = find(i)
+    out: dict[int, list[int]] = {}
+    for i in range(n):
+        out.setdefault(find(i), []).append(i)
+    return list(out.values())
+
+
+def _joined(
+    parts: list[tuple[Candidate, Match]],
+    frame1: ToFFrame,
+    frame2: ToFFrame,
+    enhanced1: torch.Tensor,
+    p: SegmentParams,
+    max_corr_dist: float,
+) -> tuple[Candidate, Match]:
+    """One part made of several (their regions and view-2 regions joined)."""
+    mask = parts[0][0].mask.clone()
+    mask2 = parts[0][1].mask2.clone()
+    for c, m in parts[1:]:
+        mask |= c.mask
+        mask2 |= m.mask2
+    cand = _candidate(
+        mask.cpu().numpy(),
+        frame1.valid.cpu().numpy(),
+        frame1.points.detach().cpu().numpy(),
+        enhanced1.detach().cpu().numpy(),
+        p,
+        mask.device,
+    )
+    m0 = parts[0][1]
+    uv1, uv2, i1, i2 = correspondences(m0.H, mask, mask2, frame1.valid, frame2.valid, max_corr_dist)
+    m = Match("matched", m0.target, m0.H, m0.ecc, uv1, uv2, i1, i2, m0.reason, mask2=mask2)
+    m.in_place = m0.in_place
+    return cand, m
+
+
 def detect(
     frame1: ToFFrame,
     frame2: ToFFrame,
@@ -326,8 +498,24 @@ def detect(
     # an object's own surface (above the table) takes no part in the alignment of a shadow
     ignore = tuple(t.beyond | (t.height > cfg.table.object_height) for t in (table1, table2))
     clf = CandidateClassifier.from_params(cfg.classify) if cfg.classify.enabled else None
-    dets = []
-    for cand in seg1.candidates:
+
+    def reconstruct(
+        cand: Candidate, seg1: Segmentation, m: Match
+    ) -> tuple[torch.Tensor, Cylinder | None]:
+        """The blob and cylinder of a matched view-1 candidate."""
+        mask2 = m.mask2 if m.mask2 is not None else seg2.candidates[m.target].mask
+        unknown = []
+        for table, seg, own in ((table1, seg1, cand.mask), (table2, seg2, mask2)):
+            unk = table.beyond | (table.height > cfg.table.object_height)
+            for c in seg.candidates:
+                unk = unk | c.mask
+            unknown.append(unk & ~own)
+        return _reconstruct(
+            frame1, frame2, cand.mask, mask2, m, seg1, T, cfg.reconstruct, tuple(unknown)
+        )
+
+    def one(cand: Candidate, seg1: Segmentation, m: Match | None = None) -> Detection:
+        """The detection of one view-1 candidate (``seg1``: the candidates it is among)."""
         h = table1.height[cand.mask & frame1.valid]
         h = h[torch.isfinite(h)]
         if h.numel() and float(h.median()) > cfg.table.max_shadow_height:
@@ -341,19 +529,14 @@ def detect(
                 device=frame1.amplitude.device,
             )
             pts1 = frame1.points[cand.mask & frame1.valid]
-            dets.append(
-                Detection(cand.mask, "opaque", {}, pts1, "segmented", None, m, cand.centroid)
-            )
-            continue
-        m = match_candidate(frame1, frame2, cand, seg2, T, seg1.enhanced, cfg.match, ignore)
+            return Detection(cand.mask, "opaque", {}, pts1, "segmented", None, m, cand.centroid)
+        if m is None:
+            m = match_candidate(frame1, frame2, cand, seg2, T, seg1.enhanced, cfg.match, ignore)
         pts1 = frame1.points[cand.mask & frame1.valid]
         if m.status != "matched":
             # seen in place in view 2: the surface is where it was measured (opaque)
             verdict = "opaque" if m.status == "in_place" else m.status
-            dets.append(
-                Detection(cand.mask, verdict, {}, pts1, "segmented", None, m, cand.centroid)
-            )
-            continue
+            return Detection(cand.mask, verdict, {}, pts1, "segmented", None, m, cand.centroid)
         q1 = frame1.points.reshape(-1, 3)[m.idx1]
         q2 = frame2.points.reshape(-1, 3)[m.idx2]
         checks = run_checks(q1, q2, m.uv2, T, frame2.K, cfg.checks)
@@ -386,33 +569,66 @@ def detect(
                 cfg.checks.twist_max,
             )
         if not transparent:
-            dets.append(
-                Detection(cand.mask, "opaque", checks, pts1, stage, None, m, cand.centroid, prob)
-            )
-            continue
-        mask2 = m.mask2 if m.mask2 is not None else seg2.candidates[m.target].mask
-        unknown = []
-        for table, seg, own in ((table1, seg1, cand.mask), (table2, seg2, mask2)):
-            unk = table.beyond | (table.height > cfg.table.object_height)
-            for c in seg.candidates:
-                unk = unk | c.mask
-            unknown.append(unk & ~own)
-        blob, cyl = _reconstruct(
-            frame1, frame2, cand.mask, mask2, m, seg1, T, cfg.reconstruct, tuple(unknown)
+            return Detection(cand.mask, "opaque", checks, pts1, stage, None, m, cand.centroid, prob)
+        blob, cyl = reconstruct(cand, seg1, m)
+        return Detection(
+            cand.mask,
+            "transparent",
+            checks,
+            blob.to(frame1.points.dtype),
+            stage,
+            cyl,
+            m,
+            cand.centroid,
+            prob,
         )
-        dets.append(
-            Detection(
-                cand.mask,
-                "transparent",
-                checks,
-                blob.to(frame1.points.dtype),
-                stage,
-                cyl,
-                m,
-                cand.centroid,
-                prob,
+
+    dets: list[Detection] = []
+    kept: list[Candidate] = []
+    for cand in seg1.candidates:
+        det = one(cand, seg1)
+        parts = (
+            view2_parts(
+                cand,
+                det.match,
+                seg1,
+                seg2,
+                frame1,
+                frame2,
+                cfg.segment,
+                cfg.match.max_corr_dist,
+                cfg.match.min_correspondences,
             )
+            if cfg.match.split_by_view2 and det.match is not None
+            else []
         )
+        if parts:
+            # the decision rests on the parts' cylinders, whatever the checks say
+            others = [c for c in seg1.candidates if c is not cand]
+            seg_p = replace(seg1, candidates=others + [q for q, _ in parts])
+            cyls = [reconstruct(q, seg_p, mq)[1] for q, mq in parts]
+            groups = _groups(cyls)
+            if sum(cyls[g[0]] is not None for g in groups) >= 2:
+                for g in groups:
+                    if len(g) == 1:
+                        q, mq = parts[g[0]]
+                        kept.append(q)
+                        dets.append(one(q, seg_p, mq))
+                        continue
+                    q, mq = _joined(
+                        [parts[i] for i in g],
+                        frame1,
+                        frame2,
+                        seg1.enhanced,
+                        cfg.segment,
+                        cfg.match.max_corr_dist,
+                    )
+                    kept.append(q)
+                    dets.append(one(q, seg_p, mq))
+                continue
+        kept.append(cand)
+        dets.append(det)
+    seg1 = replace(seg1, candidates=kept)
     return DetectionResult(dets, seg1, seg2)
 
 
@@ -425,4 +641,5 @@ __all__ = [
     "DetectionResult",
     "validate_inputs",
     "detect",
+    "view2_parts",
 ]
