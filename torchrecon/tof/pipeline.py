@@ -320,9 +320,11 @@ def view2_parts(
     concavity between them; the robot's motion moves their shadows by different amounts, so
     view 2 often sees them apart. Each view-2 candidate of the matched region is carried back
     into view 1 by the match's homography; a region pixel takes the candidate whose image
-    covers it (the nearest one where none does). The parts are returned only when there
-    are at least two, each passes the segmentation's shape tests and keeps
-    ``defect_min_fraction`` of the region, and the images cover half of it.
+    covers it (the nearest one where none does; a candidate whose image covers less than
+    ``defect_min_fraction`` of the region gives its pixels to its neighbours). The parts are
+    returned only when there are at least two, each passes the segmentation's shape tests,
+    keeps ``defect_min_fraction`` of the region and has ``min_correspondences``, and the
+    images cover half of the region.
 
     Args:
         cand: the view-1 candidate; ``match`` its match (``mask2`` the view-2 region).
