@@ -44,7 +44,13 @@ from torchrecon.tof.classify import (
     candidate_features,
     gate_accepts,
 )
-from torchrecon.tof.match import Match, MatchParams, correspondences, match_candidate
+from torchrecon.tof.match import (
+    Match,
+    MatchParams,
+    _framed,
+    correspondences,
+    match_candidate,
+)
 from torchrecon.tof.reconstruct import (
     Cylinder,
     ReconstructParams,
@@ -312,6 +318,7 @@ def view2_parts(
     p: SegmentParams,
     max_corr_dist: float = 2.0,
     min_correspondences: int = 20,
+    margin: int = 3,
 ) -> list[tuple[Candidate, Match]]:
     """The view-1 parts of a candidate whose matched view-2 region holds several view-2
     candidates, or ``[]``.
@@ -324,13 +331,15 @@ def view2_parts(
     ``defect_min_fraction`` of the region gives its pixels to its neighbours). The parts are
     returned only when there are at least two, each passes the segmentation's shape tests,
     keeps ``defect_min_fraction`` of the region and has ``min_correspondences``, and the
-    images cover half of the region.
+    images cover half of the region. A region within ``margin`` px of the image border is not
+    cut (the frame cuts it: its outline is the frame's; a table part at the top border of
+    classic seed 3311 was a background false positive).
 
     Args:
         cand: the view-1 candidate; ``match`` its match (``mask2`` the view-2 region).
         seg1, seg2: the two views' segmentations. frame1, frame2: the two frames.
-        p: the segmentation settings. max_corr_dist, min_correspondences: as in
-            :class:`MatchParams`.
+        p: the segmentation settings. max_corr_dist, min_correspondences, margin
+            (``template_margin``): as in :class:`MatchParams`.
 
     Returns:
         ``(part, match)`` pairs: the part as a :class:`Candidate` (mask ``(H, W)`` bool, on the
@@ -344,6 +353,8 @@ def view2_parts(
     if len(inside) < 2:
         return []
     region = cand.mask.cpu().numpy()
+    if not _framed(region, margin):
+        return []
     H, W = region.shape
     Hm = match.H.detach().cpu().numpy().astype(np.float64)
     cover = np.zeros((len(inside), H, W), bool)
@@ -600,6 +611,7 @@ def detect(
                 cfg.segment,
                 cfg.match.max_corr_dist,
                 cfg.match.min_correspondences,
+                cfg.match.template_margin,
             )
             if cfg.match.split_by_view2 and det.match is not None
             else []
