@@ -449,19 +449,15 @@ def pair_point_clouds(
         t0 = time.perf_counter()
         views = [correspondences[a].subsample(s.stride), correspondences[b].subsample(s.stride)]
         n_valid = min(v.n_valid for v in views)
-        if n_valid < s.pnc.min_valid:
-            stats.append({"views": [a, b], "skipped": f"{n_valid} valid correspondences"})
-            if progress is not None:
-                progress({"pair": k, "of": len(pairs), **stats[-1]})
-            continue
-        n_path = 0
-        if hull is not None and s.path_check:
+        counted, n_path = "valid correspondences", 0
+        if n_valid >= s.pnc.min_valid and hull is not None and s.path_check:
             keep = [two_interface_mask(hull, v) for v in views]
             n_path = sum(int((v.valid & ~m).sum()) for v, m in zip(views, keep, strict=True))
             views = [v.replace(valid=m) for v, m in zip(views, keep, strict=True)]
-        n_valid = min(v.n_valid for v in views)
+            n_valid = min(v.n_valid for v in views)
+            counted = "valid two-interface pixels"
         if n_valid < s.pnc.min_valid:
-            stats.append({"views": [a, b], "skipped": f"{n_valid} valid two-interface pixels"})
+            stats.append({"views": [a, b], "skipped": f"{n_valid} {counted}"})
             if progress is not None:
                 progress({"pair": k, "of": len(pairs), **stats[-1]})
             continue
