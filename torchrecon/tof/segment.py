@@ -507,6 +507,18 @@ def _candidate(
     return cand
 
 
+def _pieces(region: np.ndarray, depth: np.ndarray, p: SegmentParams) -> list[np.ndarray]:
+    """The candidate masks ``(H, W)`` bool of one region: split at depth jumps
+    (:func:`_split_depth`), then by intensity and merged back (:func:`_split_region`,
+    :func:`_merge`), then at concavities (:func:`_split_defects`)."""
+    return [
+        piece
+        for rd in _split_depth(region, depth, p)
+        for m in _merge(_split_region(rd, p), p)
+        for piece in _split_defects(m, p)
+    ]
+
+
 def _reseed_large(
     cands: list[Candidate],
     ratio: np.ndarray,
@@ -537,13 +549,10 @@ def _reseed_large(
             q = lab == k
             if q.sum() < p.min_area:
                 continue
-            for rd in _split_depth(q, depth, p):
-                for m in _merge(_split_region(rd, p), p):
-                    for piece in _split_defects(m, p):
-                        cq = _candidate(piece, valid, pts, ratio, p, device)
-                        if cq.omitted == "large":
-                            continue  # once only
-                        out.append(cq)
+            for piece in _pieces(q, depth, p):
+                cq = _candidate(piece, valid, pts, ratio, p, device)
+                if cq.omitted != "large":  # once only
+                    out.append(cq)
     return out
 
 
@@ -584,11 +593,7 @@ def segment(
     dark = bool(amp[ref].mean() < p.dark_mean) if ref.any() else False
     regions, ratio, t0 = _dark_regions(amp, seen, dark, p, sup)
     depth = frame.depth.detach().cpu().numpy()
-    pieces = []
-    for r in regions:
-        for rd in _split_depth(r, depth, p):
-            for q in _merge(_split_region(rd, p), p):
-                pieces.extend(_split_defects(q, p))
+    pieces = [q for r in regions for q in _pieces(r, depth, p)]
     pts = frame.points.detach().cpu().numpy()
     dev = frame.amplitude.device
     cands = [_candidate(r, valid, pts, ratio, p, dev) for r in pieces]
