@@ -766,6 +766,21 @@ def best_trapezoid(z: torch.Tensor, dic: _Dictionary, slope: bool = False) -> to
     return x.to(z.dtype)
 
 
+def _spread_start(z: torch.Tensor, dic: _Dictionary, init: str) -> torch.Tensor | None:
+    """Where the spread fit of the rows ``z (R, M)`` starts, per-line weights ``(R, n)`` on
+    the simplex: :func:`best_box` (``init="box"``) or :func:`best_trapezoid` (``"trapezoid"``,
+    ``"sloped"`` with its tilt); ``None`` for ``"windows"`` (the caller's windowed solution,
+    computed only then)."""
+    if init == "box":
+        return best_box(z, dic)
+    if init in ("trapezoid", "sloped"):
+        return best_trapezoid(z, dic, slope=init == "sloped")
+    return None
+
+
+_BOXED_STARTS = ("box", "trapezoid", "sloped")  # the starts of :func:`_spread_start`
+
+
 def _spread_refit(
     z: torch.Tensor,
     st: torch.Tensor,
@@ -820,8 +835,10 @@ def _spread_refit(
         if rows.numel() == 0:
             continue
         zr = z[rows]
-        x0 = _dense_from_boxes(st[rows], ln[rows], w[rows], n)
-        x0 = x0 / x0.sum(-1, keepdim=True).clamp_min(1e-12)
+        x0 = None
+        if init not in _BOXED_STARTS:  # "windows": the windowed solution of these rows
+            x0 = _dense_from_boxes(st[rows], ln[rows], w[rows], n)
+            x0 = x0 / x0.sum(-1, keepdim=True).clamp_min(1e-12)
         if share in ("joint", "support") and g > 1:
             pid = torch.unique_consecutive(rows // g, return_inverse=True)[1]
             wt = sc[rows] ** 2
@@ -829,13 +846,11 @@ def _spread_refit(
             num.index_add_(0, pid, wt[:, None] * zr)
             den = torch.zeros(num.shape[0], dtype=z.dtype, device=z.device).index_add_(0, pid, wt)
             zj = num / den.clamp_min(1e-30)[:, None]
-            xj0 = torch.zeros(num.shape[0], n, dtype=z.dtype, device=z.device)
-            xj0.index_add_(0, pid, wt[:, None] * x0)
-            xj0 = xj0 / xj0.sum(-1, keepdim=True).clamp_min(1e-12)
-            if init == "box":
-                xj0 = best_box(zj, dic)
-            elif init in ("trapezoid", "sloped"):
-                xj0 = best_trapezoid(zj, dic, slope=init == "sloped")
+            xj0 = _spread_start(zj, dic, init)
+            if xj0 is None:  # the pixel's channels' windowed solutions, weighted
+                xj0 = torch.zeros(num.shape[0], n, dtype=z.dtype, device=z.device)
+                xj0.index_add_(0, pid, wt[:, None] * x0)
+                xj0 = xj0 / xj0.sum(-1, keepdim=True).clamp_min(1e-12)
             xj = solve_spread(zj, dic, xj0, iters=iters, smooth=smooth, simplex=True)
             if share == "joint":
                 x = xj[pid]
@@ -844,11 +859,10 @@ def _spread_refit(
                     zr, dic, xj[pid], iters=iters, smooth=smooth, simplex=True, mask=xj[pid] > 0
                 )
         else:
-            if init == "box":
-                x0 = best_box(zr, dic)
-            elif init in ("trapezoid", "sloped"):
-                x0 = best_trapezoid(zr, dic, slope=init == "sloped")
-            x = solve_spread(zr, dic, x0, iters=iters, smooth=smooth, simplex=True)
+            xs = _spread_start(zr, dic, init)
+            x = solve_spread(
+                zr, dic, x0 if xs is None else xs, iters=iters, smooth=smooth, simplex=True
+            )
         bs, bl, ok = _boxes_from_dense(x, s, floor=0.0)
         inside = (line[None, None] >= bs[..., None]) & (line[None, None] < (bs + bl)[..., None])
         wn = ((inside & ok[..., None]).to(x.dtype) * x[:, None, :]).sum(-1)
