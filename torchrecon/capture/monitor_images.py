@@ -28,10 +28,6 @@ from torchrecon.errors import FormatError
 NAMED = ("black", "white", "gray:V", "checker[:N]", "coords")
 
 
-def _compensate(linear: torch.Tensor, gamma: float) -> torch.Tensor:
-    return linear.clamp(0.0, 1.0) ** (1.0 / gamma)
-
-
 def checkerboard(
     n_rows: int, n_cols: int, square: int = 64, dtype=torch.float32, device=None
 ) -> torch.Tensor:
@@ -51,7 +47,7 @@ def coordinate_image(
     img = torch.zeros(n_rows, n_cols, 3, dtype=dtype, device=device)
     img[..., 0] = c[None, :]
     img[..., 1] = r[:, None]
-    return _compensate(img, gamma)
+    return to_display(img, gamma, None)
 
 
 def named_monitor_image(
@@ -72,7 +68,9 @@ def named_monitor_image(
             ) from None
         if not 0.0 <= v <= 1.0:
             raise FormatError(f"pattern {spec!r}: expected 0 <= V <= 1, found {v}")
-        return _compensate(torch.full((n_rows, n_cols, 3), v, dtype=dtype, device=device), gamma)
+        return to_display(
+            torch.full((n_rows, n_cols, 3), v, dtype=dtype, device=device), gamma, None
+        )
     if name == "checker":
         try:
             square = int(arg) if arg else 64
@@ -98,22 +96,50 @@ PLAN_VERSION = 1
 _PLAN_KINDS = ("black", "white", "gray", "row", "col", "named")
 
 
-def _axis_values(n: int, regions: int, period: int, xi: float, t: torch.Tensor) -> torch.Tensor:
-    """Linear light ``(M, n)`` float32 of the ``n`` lines of one axis at frame ids ``t (M,)``.
+def line_cosines(n: int, regions: int, period: int, t: torch.Tensor) -> torch.Tensor:
+    """The zero-mean frequency(+phase) code ``cos(2 pi f_l t / N + phi_l)`` of one monitor axis.
 
-    The frequency(+phase) code of docs/formats-matting.md, computed exactly as the matting
-    stage's ``LineCode.values`` (float64 phases, ``f t`` reduced modulo ``N`` in integers).
+    The code of docs/formats-matting.md (and of the matting stage's ``LineCode``): line ``l`` of
+    ``n`` has frequency ``f_l = l mod m + 1`` and phase ``phi_l = 2 pi (l // m) / k`` with
+    ``m = ceil(n / k)`` (``k = regions``), at frame ``t`` of period ``N``. The phases are float64
+    and ``f t`` is reduced modulo ``N`` in integers first (exact even for large ``t``).
+
+    Args:
+        n, regions, period: the axis's lines ``n``, phase regions ``k`` and period ``N``.
+        t: ``(M,)`` integer frame ids.
+
+    Returns:
+        ``(M, n)`` float64 on ``t``'s device.
     """
     lines = torch.arange(n, device=t.device)
-    m = -(-n // regions)
+    m = -(-int(n) // int(regions))
     freq = lines % m + 1
     phase = (lines // m).to(torch.float64) * (2 * math.pi / regions)
     ft = (t.to(torch.long)[:, None] * freq[None, :]) % int(period)
     arg = ft.to(torch.float64) * (2 * math.pi / int(period)) + phase[None, :]
-    return (float(xi) * (torch.cos(arg) + 1.0)).to(torch.float32)
+    return torch.cos(arg)
 
 
-def _to_display(linear: torch.Tensor, gamma: float, bits: int | None) -> torch.Tensor:
+def line_light(
+    n: int, regions: int, period: int, xi: float, t: torch.Tensor, dtype=torch.float32
+) -> torch.Tensor:
+    """Linear light ``xi (cos(2 pi f_l t / N + phi_l) + 1)`` of the ``n`` lines of one axis at
+    frame ids ``t (M,)``: ``(M, n)`` in ``[0, 2 xi]`` (units of white), computed in float64 and
+    given in ``dtype`` (:func:`line_cosines` gives the code)."""
+    return (float(xi) * (line_cosines(n, regions, period, t) + 1.0)).to(dtype)
+
+
+def to_display(linear: torch.Tensor, gamma: float, bits: int | None = 8) -> torch.Tensor:
+    """Display values whose emitted light is ``linear`` (monitor gamma pre-compensated).
+
+    Args:
+        linear: ``(*)`` wanted light in units of the monitor's white, in ``[0, 1]``.
+        gamma: the monitor's ``emitted = brightness * value ** gamma`` exponent.
+        bits: quantise to this many bits per channel (8 for a normal monitor); None: no rounding.
+
+    Returns:
+        ``(*)`` display values in ``[0, 1]`` (multiples of ``1 / (2**bits - 1)`` when quantised).
+    """
     v = linear.clamp(0.0, 1.0) ** (1.0 / float(gamma))
     if bits is not None:
         q = float(2 ** int(bits) - 1)
@@ -304,7 +330,7 @@ class PlanImages:
             if kind in ("row", "col"):
                 groups.setdefault(kind, []).append((j, int(pat["t"])))
             elif kind in ("black", "white"):
-                out[j] = _to_display(
+                out[j] = to_display(
                     torch.full(shape, float(kind == "white"), dtype=torch.float32), self.gamma,
                     self.bits,
                 ).to(dtype)  # fmt: skip
@@ -320,7 +346,7 @@ class PlanImages:
         for kind, items in groups.items():
             n, (k, period) = (self.n_rows, self.row) if kind == "row" else (self.n_cols, self.col)
             t = torch.tensor([t for _, t in items], device=device)
-            v = _to_display(_axis_values(n, k, period, self.xi, t), self.gamma, self.bits)
+            v = to_display(line_light(n, k, period, self.xi, t), self.gamma, self.bits)
             v = v.to(dtype)
             pos = torch.tensor([j for j, _ in items], device=out.device)
             if kind == "row":
@@ -420,4 +446,7 @@ __all__ = [
     "PlanImages",
     "monitor_image",
     "shown_image",
+    "line_cosines",
+    "line_light",
+    "to_display",
 ]

@@ -19,6 +19,10 @@ made of a few adjacent bins, and the phase of a recovered bin says which region 
 Display values: a monitor emits ``brightness * value ** gamma``; :func:`to_display` inverts the
 gamma (and quantises to the display's bit depth) so the emitted light is the intended linear
 pattern, and :func:`emitted` gives the light a (quantised) display value really emits.
+
+The formula is written once, in the capture layer (``torchrecon.capture.monitor_images``:
+``line_cosines``, ``line_light``, ``to_display``), so that the capture layer renders a plan's
+images without importing this stage; :class:`LineCode` and ``to_display`` here use it.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from dataclasses import dataclass
 
 import torch
 
+from torchrecon.capture.monitor_images import line_cosines, line_light, to_display
 from torchrecon.errors import FormatError
 from torchrecon.shape_check import check_shape
 
@@ -107,36 +112,14 @@ class LineCode:
             ``(M, n)`` in ``dtype`` on ``t``'s device.
         """
         check_shape(t, "M", "t")
-        ph = self.phase(torch.float64, t.device)
-        # reduce f * t modulo N in integers first: exact phases even for large t
-        ft = (t.to(torch.long)[:, None] * self.frequency(t.device)[None, :]) % int(self.period)
-        arg = ft.to(torch.float64) * (2 * math.pi / int(self.period)) + ph[None, :]
-        return torch.cos(arg).to(dtype)
+        return line_cosines(self.n, self.regions, self.period, t).to(dtype)
 
     def values(self, t: torch.Tensor, dtype=torch.float32) -> torch.Tensor:
         """Linear light of every line at frames ``t``: ``(M,) -> (M, n)`` in ``[0, 2 xi]``."""
-        return (float(self.xi) * (self.atoms(t, torch.float64) + 1.0)).to(dtype)
+        return line_light(self.n, self.regions, self.period, self.xi, t, dtype)
 
     def to_json(self) -> dict:
         return {"n": int(self.n), "regions": int(self.regions), "period": int(self.period)}
-
-
-def to_display(linear: torch.Tensor, gamma: float, bits: int | None = 8) -> torch.Tensor:
-    """Display values whose emitted light is ``linear`` (monitor gamma pre-compensated).
-
-    Args:
-        linear: ``(*)`` wanted light in units of the monitor's white, in ``[0, 1]``.
-        gamma: the monitor's ``emitted = brightness * value ** gamma`` exponent.
-        bits: quantise to this many bits per channel (8 for a normal monitor); None: no rounding.
-
-    Returns:
-        ``(*)`` display values in ``[0, 1]`` (multiples of ``1 / (2**bits - 1)`` when quantised).
-    """
-    v = linear.clamp(0.0, 1.0) ** (1.0 / float(gamma))
-    if bits is not None:
-        q = float(2 ** int(bits) - 1)
-        v = torch.round(v * q) / q
-    return v
 
 
 def emitted(display: torch.Tensor, gamma: float) -> torch.Tensor:
