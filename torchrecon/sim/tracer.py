@@ -538,14 +538,7 @@ class TraceResult(TensorDataclass):
                     )  # (p, t)
                     out[t0 : t0 + tchunk, p0 : p0 + pchunk, c] = o.T
         out = out.reshape(T, H, W, C)
-        out = out + (self.ambient.to(dt).to(out.device) + self.background.to(dt).to(out.device))
-        if noise_sigma > 0:
-            # drawn where the generator lives (a CPU generator may serve CUDA outputs)
-            gen_device = generator.device if generator is not None else out.device
-            noise = torch.randn(out.shape, generator=generator, dtype=dt, device=gen_device)
-            out = out + noise_sigma * noise.to(out.device)
-        # the sensor adds noise first and saturates once
-        return out.clamp(0.0, 1.0) if clip else out
+        return _sensor(out, self.ambient, self.background, noise_sigma, generator, clip)
 
     def render(
         self,
@@ -569,16 +562,7 @@ class TraceResult(TensorDataclass):
             ``(T, H, W, C)`` (or ``(H, W, C)``) linear images clipped to [0, 1]; dtype of the
             monitor images (float32 for integer input), on their device.
         """
-        single = monitor_images.dim() == 3
-        imgs = monitor_images[None] if single else monitor_images
-        check_shape(
-            imgs,
-            f"T {self.monitor.n_rows} {self.monitor.n_cols} {self.channels}",
-            "monitor_images",
-        )
-        imgs = _as_display_values(imgs)
-        T = imgs.shape[0]
-        em = self.monitor.emitted(imgs).reshape(T, -1, self.channels)
+        single, em = _emitted_images(self.monitor, self.channels, monitor_images)
         lp = self.landing_pixels()
         index = lp[..., 0] * self.monitor.n_cols + lp[..., 1]
         out = self._gather_render(em, index, noise_sigma, generator, clip)
@@ -603,13 +587,7 @@ class TraceResult(TensorDataclass):
         Returns:
             ``(T, H, W, C)`` (or ``(H, W, C)``), the same as :meth:`render` of the full images.
         """
-        a = _axis_index(axis)
-        L = self.monitor.n_rows if a == 0 else self.monitor.n_cols
-        single = values.dim() == 2
-        vals = values[None] if single else values
-        check_shape(vals, f"T {L} {self.channels}", f"values (axis={axis})")
-        vals = _as_display_values(vals)
-        em = self.monitor.emitted(vals)
+        a, single, em = _emitted_lines(self.monitor, self.channels, values, axis)
         index = self.landing_pixels()[..., a]
         out = self._gather_render(em, index, noise_sigma, generator, clip)
         return out[0] if single else out
@@ -689,6 +667,49 @@ def _axis_index(axis: str) -> int:
     if axis == "col":
         return 1
     raise ShapeError(f"axis: expected 'row' or 'col', found {axis!r}")
+
+
+def _emitted_images(monitor, channels: int, monitor_images: torch.Tensor):
+    """``(single, emitted (T, n_rows n_cols, C))``: the light monitor images ``(T, n_rows,
+    n_cols, C)`` (or one ``(n_rows, n_cols, C)``: ``single``) emit, checked and scaled."""
+    single = monitor_images.dim() == 3
+    imgs = monitor_images[None] if single else monitor_images
+    check_shape(imgs, f"T {monitor.n_rows} {monitor.n_cols} {channels}", "monitor_images")
+    imgs = _as_display_values(imgs)
+    return single, monitor.emitted(imgs).reshape(imgs.shape[0], -1, channels)
+
+
+def _emitted_lines(monitor, channels: int, values: torch.Tensor, axis: str):
+    """``(axis index, single, emitted (T, L, C))``: the light line values ``(T, L, C)`` (or one
+    ``(L, C)``: ``single``) of monitor axis ``axis`` emit, checked and scaled."""
+    a = _axis_index(axis)
+    L = monitor.n_rows if a == 0 else monitor.n_cols
+    single = values.dim() == 2
+    vals = values[None] if single else values
+    check_shape(vals, f"T {L} {channels}", f"values (axis={axis})")
+    return a, single, monitor.emitted(_as_display_values(vals))
+
+
+def _sensor(
+    radiance: torch.Tensor,
+    ambient: torch.Tensor,
+    background: torch.Tensor,
+    noise_sigma: float,
+    generator: torch.Generator | None,
+    clip: bool,
+) -> torch.Tensor:
+    """The sensor's part of a render, ``(T, H, W, C) -> (T, H, W, C)``: the monitor's light
+    ``radiance`` plus the ambient ``(C,)`` and background ``(H, W, C)`` terms, then Gaussian
+    noise of std ``noise_sigma``, then one saturation to [0, 1] (``clip``)."""
+    dt, dev = radiance.dtype, radiance.device
+    out = radiance + (ambient.to(dt).to(dev) + background.to(dt).to(dev))
+    if noise_sigma > 0:
+        # drawn where the generator lives (a CPU generator may serve CUDA outputs)
+        gen_device = generator.device if generator is not None else dev
+        noise = torch.randn(out.shape, generator=generator, dtype=dt, device=gen_device)
+        out = out + noise_sigma * noise.to(dev)
+    # the sensor adds noise first and saturates once
+    return out.clamp(0.0, 1.0) if clip else out
 
 
 # ============================================================================ dense footprints
@@ -842,12 +863,7 @@ class FootprintTrace:
             )  # (H W C, t)
             out[t0:t1] = o.T
         out = out.reshape(T, H, W, C)
-        out = out + (self.ambient.to(dt).to(dev) + self.background.to(dt).to(dev))
-        if noise_sigma > 0:
-            gen_device = generator.device if generator is not None else dev
-            noise = torch.randn(out.shape, generator=generator, dtype=dt, device=gen_device)
-            out = out + noise_sigma * noise.to(dev)
-        return out.clamp(0.0, 1.0) if clip else out
+        return _sensor(out, self.ambient, self.background, noise_sigma, generator, clip)
 
     def render(
         self,
@@ -865,13 +881,7 @@ class FootprintTrace:
         Returns:
             ``(T, H, W, C)`` (or ``(H, W, C)``) linear images.
         """
-        single = monitor_images.dim() == 3
-        imgs = monitor_images[None] if single else monitor_images
-        check_shape(
-            imgs, f"T {self.monitor.n_rows} {self.monitor.n_cols} {self.channels}", "monitor_images"
-        )
-        imgs = _as_display_values(imgs)
-        em = self.monitor.emitted(imgs).reshape(imgs.shape[0], -1, self.channels)
+        single, em = _emitted_images(self.monitor, self.channels, monitor_images)
         out = self._gather_render(em, self.pixel, noise_sigma, generator, clip)
         return out[0] if single else out
 
@@ -885,13 +895,7 @@ class FootprintTrace:
     ) -> torch.Tensor:
         """Fast render of patterns constant along one monitor axis, as
         :meth:`TraceResult.render_lines`: ``values (T, L, C)`` -> ``(T, H, W, C)``."""
-        a = _axis_index(axis)
-        L = self.monitor.n_rows if a == 0 else self.monitor.n_cols
-        single = values.dim() == 2
-        vals = values[None] if single else values
-        check_shape(vals, f"T {L} {self.channels}", f"values (axis={axis})")
-        vals = _as_display_values(vals)
-        em = self.monitor.emitted(vals)
+        a, single, em = _emitted_lines(self.monitor, self.channels, values, axis)
         nc = self.monitor.n_cols
         line = self.pixel // nc if a == 0 else self.pixel % nc
         out = self._gather_render(em, line, noise_sigma, generator, clip)
