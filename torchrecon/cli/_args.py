@@ -150,6 +150,35 @@ def parse_views(text: str | None) -> ViewSelection:
     return ViewSelection(tuple(items), text)
 
 
+def add_views_option(
+    p: argparse.ArgumentParser, default: ViewSelection | None, detail: str
+) -> None:
+    """``--views VIEWS`` (into ``args.views``, a :class:`ViewSelection`, or ``default``); its help
+    is :data:`VIEWS_HELP` then ``detail`` (what the command does with it, its default)."""
+    p.add_argument(
+        "--views",
+        type=parse_views,
+        default=default,
+        metavar="VIEWS",
+        help=f"{VIEWS_HELP}; {detail}",
+    )
+
+
+def add_monitor_positions_option(p: argparse.ArgumentParser, default_help: str) -> None:
+    """``--monitor-positions 0,2`` (into ``args.monitor_positions``: a list of indices, None for
+    all); ``default_help`` says which positions are taken without it."""
+    p.add_argument(
+        "--monitor-positions",
+        type=parse_indices,
+        default=None,
+        help=f"monitor position indices ({default_help})",
+    )
+
+
+#: the frame encodings a command can write (``--encoding``; a capture may also hold exr frames)
+FRAME_ENCODINGS = ("png16", "png8", "npy")
+
+
 # ----------------------------------------------------------------------- bounded numbers
 def _number(text: str, kind: type, what: str, ok) -> int | float:
     try:

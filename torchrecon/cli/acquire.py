@@ -11,10 +11,11 @@ from pathlib import Path
 from typing import ClassVar, Literal
 
 from torchrecon.cli._args import (
-    VIEWS_HELP,
+    FRAME_ENCODINGS,
     ViewSelection,
+    add_monitor_positions_option,
+    add_views_option,
     nonnegative_float,
-    parse_indices,
     parse_views,
     positive_float,
     positive_int,
@@ -91,22 +92,15 @@ def _add_device_options(p: argparse.ArgumentParser) -> None:
 def _add_capture_options(p: argparse.ArgumentParser) -> None:
     """Which views to take and how: positions, views, encoding, settle, burst, exposure,
     gain, timeout."""
-    p.add_argument(
-        "--monitor-positions",
-        type=parse_indices,
-        default=None,
-        help="monitor position indices (default all calibrated)",
+    add_monitor_positions_option(p, "default all calibrated")
+    add_views_option(
+        p,
+        None,
+        "indices count the turntable's own angles, angles in degrees are visited as given "
+        "(default the turntable's angles)",
     )
     p.add_argument(
-        "--views",
-        type=parse_views,
-        default=None,
-        metavar="VIEWS",
-        help=f"{VIEWS_HELP}; indices count the turntable's own angles, angles in degrees are "
-        "visited as given (default the turntable's angles)",
-    )
-    p.add_argument(
-        "--encoding", choices=["png16", "png8", "npy"], default=None, help="frame encoding (png16)"
+        "--encoding", choices=FRAME_ENCODINGS, default=None, help="frame encoding (png16)"
     )
     p.add_argument(
         "--settle",

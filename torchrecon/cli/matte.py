@@ -7,7 +7,7 @@ import math
 import time
 from pathlib import Path
 
-from torchrecon.cli._args import VIEWS_HELP, add_overrides_option, parse_views, positive_int
+from torchrecon.cli._args import add_overrides_option, add_views_option, parse_views, positive_int
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -32,13 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "dft: full-sampling baseline (needs a --full plan)",
     )
     p.add_argument("--out", type=Path, required=True, help="matte file to write (.npz)")
-    p.add_argument(
-        "--views",
-        type=parse_views,
-        default=parse_views("all"),
-        metavar="VIEWS",
-        help=f"{VIEWS_HELP}; default every view of the capture",
-    )
+    add_views_option(p, parse_views("all"), "default every view of the capture")
     p.add_argument("--camera", type=int, default=None, help="camera index (default every camera)")
     p.add_argument(
         "--monitor-position",

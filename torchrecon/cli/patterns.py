@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from torchrecon.capture.rig import RigCalib
 
-from torchrecon.cli._args import nonnegative_int, positive_float, positive_int
+from torchrecon.cli._args import FRAME_ENCODINGS, nonnegative_int, positive_float, positive_int
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -61,7 +61,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--encoding",
-        choices=["png16", "png8", "npy"],
+        choices=FRAME_ENCODINGS,
         default="png16",
         help="encoding the photographs are to be stored in (default png16)",
     )

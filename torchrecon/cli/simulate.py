@@ -7,8 +7,10 @@ import time
 from pathlib import Path
 
 from torchrecon.cli._args import (
-    VIEWS_HELP,
+    FRAME_ENCODINGS,
+    add_monitor_positions_option,
     add_overrides_option,
+    add_views_option,
     nonnegative_float,
     parse_indices,
     parse_views,
@@ -40,22 +42,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--cameras", type=parse_indices, default=None, help="camera indices (default all)"
     )
-    p.add_argument(
-        "--monitor-positions",
-        type=parse_indices,
-        default=None,
-        help="monitor position indices (default all)",
-    )
-    p.add_argument(
-        "--views",
-        type=parse_views,
-        default=parse_views("all"),
-        metavar="VIEWS",
-        help=f"{VIEWS_HELP}; default all the scene's",
-    )
-    p.add_argument(
-        "--encoding", choices=["png16", "png8", "npy"], default="png16", help="frame encoding"
-    )
+    add_monitor_positions_option(p, "default all")
+    add_views_option(p, parse_views("all"), "default all the scene's")
+    p.add_argument("--encoding", choices=FRAME_ENCODINGS, default="png16", help="frame encoding")
     p.add_argument(
         "--noise",
         type=nonnegative_float,
