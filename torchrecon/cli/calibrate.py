@@ -57,21 +57,27 @@ def _board(args):
     )
 
 
-def _board_args(p: argparse.ArgumentParser) -> None:
+def _board_args(p: argparse.ArgumentParser, required: bool = True) -> None:
+    """The board's ``--cols --rows --square --charuco --marker --dictionary`` (what
+    :func:`_board` reads); ``required=False`` where the board is optional (``tof-pose --given``)."""
     p.add_argument(
         "--cols",
         type=positive_int,
-        required=True,
+        required=required,
         help="inner corners along the board's width (ChArUco: squares)",
     )
     p.add_argument(
         "--rows",
         type=positive_int,
-        required=True,
+        required=required,
         help="inner corners along the board's height (ChArUco: squares)",
     )
     p.add_argument(
-        "--square", type=positive_float, required=True, metavar="M", help="square side in metres"
+        "--square",
+        type=positive_float,
+        required=required,
+        metavar="M",
+        help="square side in metres",
     )
     p.add_argument("--charuco", action="store_true", help="a ChArUco board (needs cv2.aruco)")
     p.add_argument(
@@ -240,12 +246,7 @@ def _register_tof_pose(steps: argparse._SubParsersAction) -> None:
         default=None,
         help="pose file from the robot instead of a board (.json/.npy/.txt, 4x4)",
     )
-    f.add_argument("--cols", type=positive_int, default=None)
-    f.add_argument("--rows", type=positive_int, default=None)
-    f.add_argument("--square", type=positive_float, default=None)
-    f.add_argument("--charuco", action="store_true")
-    f.add_argument("--marker", type=positive_float, default=None)
-    f.add_argument("--dictionary", default="DICT_4X4_50")
+    _board_args(f, required=False)
     f.add_argument("--out", type=Path, required=True, help="pose JSON to write (T_view1_view2)")
     f.add_argument("--rig", type=Path, default=None, help="also record the pose in this rig file")
     f.set_defaults(func=run_tof_pose)
