@@ -892,6 +892,27 @@ def _chunks(p: int, chunk: int | None):
         yield a, min(p, a + step)
 
 
+def _solve_in_chunks(
+    z: torch.Tensor,
+    dic: _Dictionary,
+    top_k: int,
+    chunk: int | None,
+    progress: Callable[[int], None] | None,
+    fit: Callable[[torch.Tensor, int, int], tuple],
+) -> LineSolution:
+    """The chunk loop of the solvers: ``fit(z[a:b], a, b)`` gives a chunk's ``(support, w,
+    energy, length, window_energy)``, :func:`_finish` keeps its ``top_k`` slots; ``(P, M) ->``
+    a :class:`LineSolution` over the ``P`` rows (bounded memory: one chunk at a time)."""
+    parts = []
+    for a, b in _chunks(z.shape[0], chunk):
+        zc = z[a:b].contiguous()
+        sup, w, e, ln, e_win = fit(zc, a, b)
+        parts.append(_finish(sup, w, e, zc.shape[1], top_k, ln, e_win))
+        if progress is not None:
+            progress(b - a)
+    return LineSolution.cat(parts)
+
+
 def solve_greedy(
     z: torch.Tensor,
     code: LineCode,
@@ -955,28 +976,25 @@ def solve_greedy(
     _check_z(z, omega, code)
     omega = omega.to(z.device)
     dic = _Dictionary(code, omega, z.dtype)
-    top_k = int(top_k or width * groups)
-    parts = []
-    for a, b in _chunks(z.shape[0], chunk):
-        zc = z[a:b].contiguous()
+
+    def fit(zc: torch.Tensor, a: int, b: int) -> tuple:
         corr = zc @ dic.atoms_t.T
         sup, w, e, ln = _refit_windows(
             zc, corr, dic, width, groups, accept, min_mass=min_mass, max_width=max_width,
             slots=slots,
         )  # fmt: skip
         del corr  # (chunk, n): not needed by the spread pass
-        e_win = None
-        if spread > 0:
-            e_win = e
-            sup, w, e, ln, _ = _spread_refit(
-                zc, sup, w, e, ln, dic, ratio=spread, iters=spread_iters, smooth=spread_smooth,
-                scale=None if scale is None else scale[a:b], group=channels, share=spread_share,
-                init=spread_init,
-            )  # fmt: skip
-        parts.append(_finish(sup, w, e, zc.shape[1], top_k, ln, e_win))
-        if progress is not None:
-            progress(b - a)
-    return LineSolution.cat(parts)
+        if spread <= 0:
+            return sup, w, e, ln, None
+        e_win = e
+        sup, w, e, ln, _ = _spread_refit(
+            zc, sup, w, e, ln, dic, ratio=spread, iters=spread_iters, smooth=spread_smooth,
+            scale=None if scale is None else scale[a:b], group=channels, share=spread_share,
+            init=spread_init,
+        )  # fmt: skip
+        return sup, w, e, ln, e_win
+
+    return _solve_in_chunks(z, dic, int(top_k or width * groups), chunk, progress, fit)
 
 
 class PartialDFT:
@@ -1068,10 +1086,8 @@ def solve_fista(
     op = PartialDFT(code, omega, z.dtype, z.device)
     step = 1.0 / op.lipschitz()
     dic = _Dictionary(code, omega, z.dtype)
-    top_k = int(top_k or width * groups)
-    parts = []
-    for a, b in _chunks(z.shape[0], chunk):
-        zc = z[a:b].contiguous()
+
+    def fit(zc: torch.Tensor, a: int, b: int) -> tuple:
         corr = op.adjoint(zc)
         thr = (lam * corr.amax(-1, keepdim=True).clamp_min(0)) * step
         x = torch.zeros_like(corr)
@@ -1086,10 +1102,9 @@ def solve_fista(
             zc, corr, dic, width, groups, accept, seed_score=x, min_mass=min_mass,
             max_width=max_width, slots=slots,
         )  # fmt: skip
-        parts.append(_finish(sup, w, e, zc.shape[1], top_k, ln))
-        if progress is not None:
-            progress(b - a)
-    return LineSolution.cat(parts)
+        return sup, w, e, ln, None
+
+    return _solve_in_chunks(z, dic, int(top_k or width * groups), chunk, progress, fit)
 
 
 SOLVERS = {"cs": solve_greedy, "greedy": solve_greedy, "dgs": solve_greedy, "fista": solve_fista}
