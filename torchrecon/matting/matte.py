@@ -374,10 +374,27 @@ def _normalised(frames: torch.Tensor, black, rho_safe, ok, xi: float) -> torch.T
     return torch.where(ok[None], z, torch.zeros_like(z)).T.contiguous()
 
 
-def _predicted_light(sol: LineSolution, rows: torch.Tensor, atoms_t: torch.Tensor, xi: float):
+def _atom_prefix(sol: LineSolution, atoms_t: torch.Tensor) -> torch.Tensor | None:
+    """``(n + 1, M)`` float64 prefix sums over the lines of the atoms ``atoms_t (n, M)`` (a box
+    of lines ``i .. i + L - 1`` sums to ``prefix[i + L] - prefix[i]``), or None when no slot of
+    ``sol`` spans several lines (then nothing needs them)."""
+    if sol.length is None or not bool((sol.length > 1).any()):
+        return None
+    return torch.cat([atoms_t.new_zeros(1, atoms_t.shape[1]), atoms_t.double().cumsum(0)])
+
+
+def _predicted_light(
+    sol: LineSolution,
+    rows: torch.Tensor,
+    atoms_t: torch.Tensor,
+    xi: float,
+    prefix: torch.Tensor | None = None,
+):
     """``xi (1 + (A w)(t))`` at the captured frames for the pixel-channels ``rows``: ``(n, M)``
     (a slot of several lines contributes the mean of its lines' atoms; only the pixel-channels
-    with such a slot take that path)."""
+    with such a slot take that path). ``prefix``: :func:`_atom_prefix` of ``sol`` and
+    ``atoms_t``, made once by a caller that asks for many chunks of rows (else made here when
+    needed)."""
     idx, w = sol.index[rows], sol.weight[rows]
     acc = torch.zeros(rows.numel(), atoms_t.shape[1], dtype=atoms_t.dtype, device=atoms_t.device)
     wide = None
@@ -391,7 +408,8 @@ def _predicted_light(sol: LineSolution, rows: torch.Tensor, atoms_t: torch.Tenso
     for k in range(idx.shape[1]):
         acc[narrow] += w[narrow, k : k + 1].to(acc.dtype) * atoms_t[idx[narrow, k]]
     if wide is not None and wide.numel():
-        prefix = torch.cat([atoms_t.new_zeros(1, atoms_t.shape[1]), atoms_t.double().cumsum(0)])
+        if prefix is None:
+            prefix = _atom_prefix(sol, atoms_t)
         iw, ww, ln = idx[wide], w[wide], sol.length[rows][wide]
         part = torch.zeros(wide.numel(), atoms_t.shape[1], dtype=torch.float64, device=acc.device)
         for k in range(idx.shape[1]):
@@ -444,10 +462,12 @@ def refit_reference(
     fc = col_frames.reshape(col_frames.shape[0], p)
     bl, wh = black.reshape(p), white.reshape(p)
     n = 2.0 + fr.shape[0] + fc.shape[0]
+    # the box sums' prefix tables, (lines + 1, M) each: made once, not per chunk
+    pre_r, pre_c = _atom_prefix(row, at_r), _atom_prefix(col, at_c)
     for a in range(0, sel.numel(), chunk):
         rows = sel[a : a + chunk]
-        gr = _predicted_light(row, rows, at_r, xi)
-        gc = _predicted_light(col, rows, at_c, xi)
+        gr = _predicted_light(row, rows, at_r, xi, pre_r)
+        gc = _predicted_light(col, rows, at_c, xi, pre_c)
         cr, cc = _unit(fr[:, rows]).T, _unit(fc[:, rows]).T
         sg = 1.0 + gr.sum(1) + gc.sum(1)
         sgg = 1.0 + (gr * gr).sum(1) + (gc * gc).sum(1)
