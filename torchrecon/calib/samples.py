@@ -137,6 +137,7 @@ def monitor_photo(
 
 
 def _pose(rvec, tvec) -> np.ndarray:
+    """``(4, 4)`` pose of rotation vector ``rvec (3,)`` (Rodrigues) and translation ``tvec (3,)``."""
     cv2 = opencv()
     T = np.eye(4)
     T[:3, :3] = cv2.Rodrigues(np.asarray(rvec, np.float64).reshape(3, 1))[0]
@@ -219,14 +220,13 @@ def write_calibration_samples(
     # on the table, its first corner 0.1 m / 0.0625 m off the axis
     axis = np.array([0.0, -1.0, 0.0])
     centre = np.array([0.0, 0.02, 0.47])
-    R0 = cv2.Rodrigues(np.array([0.9, 0.0, 0.0]))[0]
-    T0 = np.eye(4)
-    T0[:3, :3], T0[:3, 3] = R0, np.array([0.0, 0.02, 0.45]) - R0 @ np.array([0.1, 0.0625, 0.0])
+    r0 = np.array([0.9, 0.0, 0.0])
+    R0 = cv2.Rodrigues(r0)[0]
+    T0 = _pose(r0, np.array([0.0, 0.02, 0.45]) - R0 @ np.array([0.1, 0.0625, 0.0]))
     angles = [math.radians(turntable_deg) * k for k in range(4)]
     for k, a in enumerate(angles):
         R = cv2.Rodrigues(axis * a)[0]
-        Tr = np.eye(4)
-        Tr[:3, :3], Tr[:3, 3] = R, centre - R @ centre
+        Tr = _pose(axis * a, centre - R @ centre)
         save(
             root / "turntable" / f"angle_{k:02d}.png",
             board_photo(board, Tr @ T0, SAMPLE_K, SAMPLE_DIST, w, h),
