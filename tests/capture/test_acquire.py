@@ -316,6 +316,13 @@ def _acquire(*args, **kwargs):
     return acquire_capture(*args, **kwargs)
 
 
+def _acquire_white(out, display=None, **kwargs):
+    """The smallest acquisition: one white frame into ``out``, taken by a camera that always
+    sees 0.5, shown on ``display`` (default a :class:`ListDisplay`)."""
+    display = ListDisplay() if display is None else display
+    return _acquire(["white"], out, [ConstCamera([0.5])], display, **kwargs)
+
+
 def _monitor(n_pos=1):
     from torchrecon.capture.format import MonitorCalib
 
@@ -366,11 +373,8 @@ class TestRealRigBehaviour:
     def test_person_moves_the_monitor(self, tmp_path):
         asked = []
         rig = RigCalib(monitor=_monitor(2))
-        m, _ = _acquire(
-            ["white"],
+        m, _ = _acquire_white(
             tmp_path / "c",
-            [ConstCamera([0.5])],
-            ListDisplay(),
             rig=rig,
             ask=lambda msg, t: asked.append(msg) or "",
         )
@@ -397,22 +401,16 @@ class TestRealRigBehaviour:
             DeviceError,
             match=r"turntable stuck: asked for 1.5708 rad, it reports 0.0000 rad; 1 of 2 frames",
         ):
-            _acquire(
-                ["white"],
+            _acquire_white(
                 tmp_path / "c",
-                [ConstCamera([0.5])],
-                ListDisplay(),
-                StuckTurntable(),
+                turntable=StuckTurntable(),
                 angles=[0.0, math.pi / 2],
             )
 
     def test_angles_need_a_turntable(self, tmp_path):
         with pytest.raises(TorchreconError, match="several turntable angles need a --turntable"):
-            _acquire(
-                ["white"],
+            _acquire_white(
                 tmp_path / "c",
-                [ConstCamera([0.5])],
-                ListDisplay(),
                 angles=[0.0, 1.0],
             )
 
@@ -427,10 +425,8 @@ class TestRealRigBehaviour:
                 FilesDisplay(tmp_path / "p"),
             )
         # the 'none:' display shows nothing: named images are drawn tiny, photos are taken
-        m, _ = _acquire(
-            ["white"],
+        m, _ = _acquire_white(
             tmp_path / "d",
-            [ConstCamera([0.5])],
             NullDisplay(),
         )
         assert len(m.frames) == 1 and read_image(
@@ -442,7 +438,7 @@ class TestRealRigBehaviour:
 
         disp = FilesDisplay(tmp_path / "player", shape=(4, 4), timeout_s=0.05)
         with pytest.raises(DeviceError) as info:
-            _acquire(["white"], tmp_path / "c", [ConstCamera([0.5])], disp)
+            _acquire_white(tmp_path / "c", disp)
         msg = str(info.value)
         assert (
             "\n" not in msg
@@ -453,11 +449,8 @@ class TestRealRigBehaviour:
     def test_wrong_size_after_calibration(self, tmp_path, scenes):
         calib = open_camera(f"sim:{scenes['one']}").calibration()
         with pytest.raises(DeviceError, match="frame 0 is 8x6, the calibration says 40x30"):
-            _acquire(
-                ["white"],
+            _acquire_white(
                 tmp_path / "c",
-                [ConstCamera([0.5])],
-                ListDisplay(),
                 rig=RigCalib(cameras=[calib]),
             )
 
@@ -473,11 +466,8 @@ class TestRealRigBehaviour:
             turntable={"axis_point": [0, 0, 0], "axis_dir": [0, 0, 1]},
         ).save(tmp_path / "rig.json")
         rig = load_rig_calib(tmp_path / "rig.json")
-        m, _ = _acquire(
-            ["white"],
+        m, _ = _acquire_white(
             tmp_path / "c",
-            [ConstCamera([0.5])],
-            ListDisplay(),
             rig=rig,
         )
         saved = json.loads((tmp_path / "c" / "capture.json").read_text())
