@@ -38,12 +38,18 @@ def lab(tmp_path_factory):
     return {"root": root, "scene": scene, "plan": plan, "cap": cap, "photos": photos}
 
 
+def _import(photos: Path, plan: Path, out: Path, *extra: str, quiet: bool = True) -> int:
+    """``torchrecon import PHOTOS --plan PLAN --out OUT EXTRA...`` (``--quiet`` unless not
+    ``quiet``): its exit code."""
+    return main(
+        ["import", str(photos), "--plan", str(plan), "--out", str(out), *extra, *(Q * quiet)]
+    )
+
+
 @pytest.fixture(scope="module")
 def imported(lab):
     out = lab["root"] / "imported"
-    assert (
-        main(["import", str(lab["photos"]), "--plan", str(lab["plan"]), "--out", str(out), *Q]) == 0
-    )
+    assert _import(lab["photos"], lab["plan"], out) == 0
     return out
 
 
@@ -56,7 +62,7 @@ def _photo_copy(lab, dst: Path, edit=None) -> Path:
 
 def _import_error(lab, photos: Path, tmp_path: Path, capsys, *extra) -> str:
     out = tmp_path / "out"
-    rc = main(["import", str(photos), "--plan", str(lab["plan"]), "--out", str(out), *Q, *extra])
+    rc = _import(photos, lab["plan"], out, *extra)
     err = capsys.readouterr().err.strip()
     assert rc == 2 and len(err.splitlines()) == 1, err
     assert not out.exists() or not any(out.iterdir())  # nothing half-written
@@ -108,7 +114,7 @@ class TestImportThenMatte:
         for f in man.frames:  # upper-case names, with IMG_-style sorting no help: names decide
             shutil.copyfile(lab["cap"] / f.file, photos / f"{Path(f.file).stem.upper()}.png")
         out = tmp_path / "cap"
-        assert main(["import", str(photos), "--plan", str(lab["plan"]), "--out", str(out), *Q]) == 0
+        assert _import(photos, lab["plan"], out) == 0
         got = CaptureManifest.load(out)
         assert got.extra["import"]["matched_by"] == "name"
         assert torch.equal(Capture.open(out).frames(), Capture.open(lab["cap"]).frames())
@@ -122,17 +128,7 @@ class TestImportThenMatte:
             srgb = torch.where(lin <= 0.0031308, lin * 12.92, 1.055 * lin ** (1 / 2.4) - 0.055)
             write_image(photos / p.name, srgb, "png8")
         out = tmp_path / "cap"
-        args = [
-            "import",
-            str(photos),
-            "--plan",
-            str(lab["plan"]),
-            "--out",
-            str(out),
-            "--response",
-            "srgb",
-        ]
-        assert main([*args, *Q]) == 0
+        assert _import(photos, lab["plan"], out, "--response", "srgb") == 0
         man = CaptureManifest.load(out)
         assert man.encoding == "png16" and man.extra["import"]["bit_depth"] == "8"
         a, b = Capture.open(out).frame(1), Capture.open(lab["cap"]).frame(1)
@@ -148,7 +144,7 @@ class TestImportThenMatte:
 
         photos = _photo_copy(lab, tmp_path / "sat", clip_some)
         out = tmp_path / "cap"
-        assert main(["import", str(photos), "--plan", str(lab["plan"]), "--out", str(out)]) == 0
+        assert _import(photos, lab["plan"], out, quiet=False) == 0
         text = capsys.readouterr().out
         assert "IMG_2.png (frame 1 (white)): 11.1% of pixels saturated" in text
         assert CaptureManifest.load(out).extra["import"]["saturated"] == {
@@ -251,20 +247,10 @@ class TestBadFolders:
 
         photos = _photo_copy(lab, tmp_path / "p", twelve)
         out = tmp_path / "cap"
-        assert main(["import", str(photos), "--plan", str(lab["plan"]), "--out", str(out), *Q]) == 0
+        assert _import(photos, lab["plan"], out) == 0
         assert "pass --white-level 4095" in capsys.readouterr().out
         out2 = tmp_path / "cap2"
-        args = [
-            "import",
-            str(photos),
-            "--plan",
-            str(lab["plan"]),
-            "--out",
-            str(out2),
-            "--white-level",
-            "4095",
-        ]
-        assert main([*args, *Q]) == 0
+        assert _import(photos, lab["plan"], out2, "--white-level", "4095") == 0
         a, b = Capture.open(out2).frame(1), Capture.open(lab["cap"]).frame(1)
         assert float((a - b).abs().max()) < 16 / 65535 + 1e-6  # 12 bits kept of 16
 
@@ -293,6 +279,6 @@ def test_grey_ramp_out_of_order(lab, tmp_path, capsys):
     order[2], order[4] = 4, 2  # grey 0.25 and grey 0.75 swapped
     for k, j in enumerate(order):
         shutil.copyfile(cap / files[j], photos / f"p{k:03d}.png")
-    rc = main(["import", str(photos), "--plan", str(plan), "--out", str(tmp_path / "o"), *Q])
+    rc = _import(photos, plan, tmp_path / "o")
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "p003.png (grey 0.5) is no brighter than p002.png (grey 0.25)" in err, err
