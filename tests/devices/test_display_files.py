@@ -14,8 +14,9 @@ from torchrecon.errors import DeviceError, ShapeError
 from torchrecon.fileio import read_image, read_json
 
 
-def _player(root, stop, seen):
-    """A fake external player: confirms each request after reading its image."""
+def _serve(root, stop, show):
+    """A fake external player's handshake: until ``stop``, each new request of ``root`` is handed
+    to ``show(request)`` and then confirmed (``shown`` written atomically)."""
     last = 0
     while not stop.is_set():
         try:
@@ -24,12 +25,17 @@ def _player(root, stop, seen):
             time.sleep(0.005)
             continue
         if req["seq"] != last:
-            seen.append(float(read_image(root / req["image"]).mean()))
+            show(req)
             tmp = root / "shown.tmp"
             tmp.write_text(str(req["seq"]))
             tmp.replace(root / "shown")
             last = req["seq"]
         time.sleep(0.005)
+
+
+def _player(root, stop, seen):
+    """A fake external player: confirms each request after reading its image."""
+    _serve(root, stop, lambda req: seen.append(float(read_image(root / req["image"]).mean())))
 
 
 class TestFilesDisplay:
@@ -91,25 +97,15 @@ class TestPlanFrames:
         """A player that draws each frame from the request's pattern and code."""
         from torchrecon.capture.monitor_images import PlanImages
 
-        last = 0
-        while not stop.is_set():
-            try:
-                req = read_json(root / "request.json")
-            except Exception:
-                time.sleep(0.005)
-                continue
-            if req["seq"] != last:
-                code = req["code"]
-                own = PlanImages(code["n_rows"], code["n_cols"], code["xi"],
-                                 (code["row"]["regions"], code["row"]["period"]),
-                                 (code["col"]["regions"], code["col"]["period"]),
-                                 (req["pattern"],), code["gamma"], code["bits"])  # fmt: skip
-                drawn.append((req["image"], own.images(0)))
-                tmp = root / "shown.tmp"
-                tmp.write_text(str(req["seq"]))
-                tmp.replace(root / "shown")
-                last = req["seq"]
-            time.sleep(0.005)
+        def draw(req):
+            code = req["code"]
+            own = PlanImages(code["n_rows"], code["n_cols"], code["xi"],
+                             (code["row"]["regions"], code["row"]["period"]),
+                             (code["col"]["regions"], code["col"]["period"]),
+                             (req["pattern"],), code["gamma"], code["bits"])  # fmt: skip
+            drawn.append((req["image"], own.images(0)))
+
+        _serve(root, stop, draw)
 
     @pytest.mark.parametrize("images", [1, 0])
     def test_files_display_hands_the_plan_on(self, tmp_path, plan, images):
