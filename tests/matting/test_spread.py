@@ -31,6 +31,17 @@ def sorted_projection(v: torch.Tensor) -> torch.Tensor:
     return (v - css.gather(-1, r) / (r + 1).to(v.dtype)).clamp_min(0)
 
 
+def _noisy_bumps(n: int, n_images: int, centres, widths):
+    """The float64 row dictionary of a seeded ``n x n`` plan of ``n_images`` photographs and
+    the signals of bumps at ``centres`` with ``widths`` (lines), plus seeded noise of std 0.05:
+    ``(dic, z (len(centres), M))``."""
+    plan = make_plan(n, n, n_images, regions=4, seed=3)
+    dic = _Dictionary(plan.row, plan.omega_row, torch.float64)
+    z, _ = bump_signals(plan.row, plan.omega_row, centres, widths)
+    g = torch.Generator().manual_seed(0)
+    return dic, z + 0.05 * torch.randn(z.shape, generator=g, dtype=z.dtype)
+
+
 def emd(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     """Earth mover's distance in lines between two line-weight rows ``(P, n)``."""
     x = x / x.sum(-1, keepdim=True).clamp_min(1e-30)
@@ -109,11 +120,7 @@ class TestBestBox:
     def test_is_the_least_squares_box(self):
         """On noisy bumps the box returned has the lowest residual of every box of its length
         and of a few others (brute force), and lies on the simplex."""
-        plan = make_plan(256, 256, 120, regions=4, seed=3)
-        dic = _Dictionary(plan.row, plan.omega_row, torch.float64)
-        z, _ = bump_signals(plan.row, plan.omega_row, [30, 150], [20, 40])
-        g = torch.Generator().manual_seed(0)
-        z = z + 0.05 * torch.randn(z.shape, generator=g, dtype=z.dtype)
+        dic, z = _noisy_bumps(256, 120, [30, 150], [20, 40])
         x = best_box(z, dic)
         torch.testing.assert_close(x.sum(-1), torch.ones(2, dtype=torch.float64))
         e_best = ((z - x @ dic.atoms_t) ** 2).sum(-1)
@@ -303,11 +310,7 @@ class TestBestTrapezoid:
         """On noisy bumps the trapezoid returned has the lowest residual of every trapezoid of
         the searched shapes at every first line (brute force), no more than the best box's, and
         lies on the simplex."""
-        plan = make_plan(128, 128, 80, regions=4, seed=3)
-        dic = _Dictionary(plan.row, plan.omega_row, torch.float64)
-        z, _ = bump_signals(plan.row, plan.omega_row, [30, 80], [20, 30])
-        g = torch.Generator().manual_seed(0)
-        z = z + 0.05 * torch.randn(z.shape, generator=g, dtype=z.dtype)
+        dic, z = _noisy_bumps(128, 80, [30, 80], [20, 30])
         x = best_trapezoid(z, dic)
         torch.testing.assert_close(x.sum(-1), torch.ones(2, dtype=torch.float64))
         e_best = ((z - x @ dic.atoms_t) ** 2).sum(-1)
