@@ -407,6 +407,17 @@ class TestRealRigBehaviour:
                 angles=[0.0, math.pi / 2],
             )
 
+    def test_monitor_position_out_of_range(self, tmp_path):
+        with pytest.raises(
+            TorchreconError, match=r"^monitor positions: expected indices in 0\.\.1, found 2$"
+        ):
+            _acquire_white(
+                tmp_path / "c", rig=RigCalib(monitor=_monitor(2)), monitor_positions=[0, 2]
+            )
+        assert not (tmp_path / "c").exists()
+        with pytest.raises(TorchreconError, match=r"expected indices in 0\.\.0, found 1$"):
+            _acquire_white(tmp_path / "d", monitor_positions=[1])  # no monitor: one position
+
     def test_angles_need_a_turntable(self, tmp_path):
         with pytest.raises(TorchreconError, match="several turntable angles need a --turntable"):
             _acquire_white(

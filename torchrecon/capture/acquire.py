@@ -41,6 +41,7 @@ from torchrecon.capture.simulate import (
     monitor_frames_from_specs,
     plan_patterns_of,
     prepare_output,
+    select_indices,
     store_monitor_images,
 )
 from torchrecon.config import check_header
@@ -284,14 +285,8 @@ def _planned_views(
     position and angle."""
     mframes = monitor_frames_from_specs(list(plan), encoding)
     plan_patterns = plan_patterns_of(list(plan))
-    if monitor_positions is None:
-        monitor_positions = list(range(len(monitor.positions))) if monitor is not None else [0]
     n_pos = len(monitor.positions) if monitor is not None else 1
-    for p in monitor_positions:
-        if not 0 <= p < n_pos:
-            raise TorchreconError(
-                f"monitor positions: expected indices in 0..{n_pos - 1}, found {p}"
-            )
+    monitor_positions = select_indices(monitor_positions, n_pos, "monitor positions")
     if angles is None:
         angles = (turntable.default_angles() if turntable is not None else None) or [0.0]
     angles = [float(a) for a in angles]

@@ -300,7 +300,12 @@ def assign_frames(
     return out
 
 
-def _select(values: Sequence[int] | None, n: int, what: str) -> list[int]:
+def select_indices(values: Sequence[int] | None, n: int, what: str) -> list[int]:
+    """The indices ``values`` into ``n`` things (None: all of them, ``0..n-1``), checked.
+
+    Raises:
+        TorchreconError: an index out of ``0..n-1``, in one line naming ``what``.
+    """
     if values is None:
         return list(range(n))
     for v in values:
@@ -382,9 +387,9 @@ def simulate_capture(
     plan_patterns = plan_patterns_of(patterns)
     sigma = float(scene.noise_sigma if noise_sigma is None else noise_sigma)
     angle_values = list(rig.turntable.angles) if rig.turntable is not None else [0.0]
-    cam_idx = _select(cameras, rig.cameras.batch_size, "cameras")
-    pos_idx = _select(monitor_positions, len(rig.monitor_positions), "monitor positions")
-    ang_idx = _select(angles, len(angle_values), "turntable angles")
+    cam_idx = select_indices(cameras, rig.cameras.batch_size, "cameras")
+    pos_idx = select_indices(monitor_positions, len(rig.monitor_positions), "monitor positions")
+    ang_idx = select_indices(angles, len(angle_values), "turntable angles")
     views = [
         (c, p, float(angle_values[a])) for c, p, a in itertools.product(cam_idx, pos_idx, ang_idx)
     ]
@@ -465,5 +470,6 @@ __all__ = [
     "prepare_output",
     "store_monitor_images",
     "assign_frames",
+    "select_indices",
     "turntable_mesh",
 ]
