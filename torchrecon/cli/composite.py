@@ -119,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
     from torchrecon.errors import TorchreconError
     from torchrecon.fileio import read_image, write_image
     from torchrecon.matting.matte import Matte
+    from torchrecon.matting.patterns import emitted
 
     if args.out.exists() and not args.overwrite:
         raise TorchreconError(f"output {args.out} exists; pass --overwrite to replace it")
@@ -140,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
     bar = tqdm(total=h, desc="composite", unit="row", disable=args.quiet)
     rows = max(1, (1 << 16) // (w * c))
     parts = []
-    light = bg.clamp(0, 1) ** float(m.gamma)
+    light = emitted(bg, m.gamma)
     for a in range(0, h, rows):
         sub = m.rows(a, a + rows)
         parts.append(sub.composite_linear(light).clamp(0, 1))

@@ -30,6 +30,7 @@ from torchrecon.config import check_header, check_keys, convert
 from torchrecon.errors import FormatError, ShapeError
 from torchrecon.matting.config import SOLVER_NAMES, MattingConfig
 from torchrecon.matting.dft import solve_dft
+from torchrecon.matting.patterns import emitted
 from torchrecon.matting.plan import CapturePlan
 from torchrecon.matting.solvers import LineSolution, solve_fista, solve_greedy
 from torchrecon.shape_check import check_finite, check_shape
@@ -201,7 +202,7 @@ class Matte:
             ``(H, W, C)`` linear image clipped to [0, 1].
         """
         check_shape(background, f"{self.n_rows} {self.n_cols} {self.shape[2]}", "background")
-        light = background.clamp(0, 1) ** float(self.gamma)
+        light = emitted(background, self.gamma)
         return self.composite_linear(light, chunk).clamp(0.0, 1.0)
 
     def screen_points(self) -> torch.Tensor:
