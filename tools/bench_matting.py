@@ -55,7 +55,7 @@ from torchrecon.eval.matting import composite_psnr, screen_point_error, support_
 from torchrecon.fileio import atomic_write_json
 from torchrecon.matting.config import MattingConfig
 from torchrecon.matting.matte import Matte, extract_matte_from_frames
-from torchrecon.matting.plan import make_plan
+from torchrecon.matting.plan import make_plan, render_plan_frames
 from torchrecon.sim import load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -234,13 +234,7 @@ def cat_mattes(parts: list[Matte]) -> Matte:
 
 
 def render_frames(tr, plan, gen):
-    mon = tr.monitor
-    blank = torch.zeros(1, mon.n_rows, 3)
-    black = tr.render_lines(blank, "row", NOISE, gen)[0]
-    white = tr.render_lines(blank + 1.0, "row", NOISE, gen)[0]
-    rows = tr.render_lines(plan.line_values("row", mon.gamma, 8), "row", NOISE, gen)
-    cols = tr.render_lines(plan.line_values("col", mon.gamma, 8), "col", NOISE, gen)
-    return black, white, rows, cols
+    return render_plan_frames(tr, plan, NOISE, gen)
 
 
 def solve_config(tr, plan, solver: str, seed: int, budget_bytes: float, **kw):

@@ -18,7 +18,7 @@ from torchrecon.matting.matte import (
     refit_reference,
     sort_capture_frames,
 )
-from torchrecon.matting.plan import make_plan
+from torchrecon.matting.plan import make_plan, render_plan_frames
 from torchrecon.matting.solvers import LineSolution
 
 
@@ -48,14 +48,28 @@ def random_matte(h=3, w=4, c=3, k=4, n_rows=16, n_cols=12, seed=0, dtype=torch.f
 
 
 def render(tr, plan, sigma, seed):
-    g = torch.Generator().manual_seed(seed)
-    mon = tr.monitor
-    blank = torch.zeros(1, mon.n_rows, 3)
-    black = tr.render_lines(blank, "row", sigma, g)[0]
-    white = tr.render_lines(blank + 1, "row", sigma, g)[0]
-    rows = tr.render_lines(plan.line_values("row", mon.gamma, 8), "row", sigma, g)
-    cols = tr.render_lines(plan.line_values("col", mon.gamma, 8), "col", sigma, g)
-    return black, white, rows, cols
+    """The sorted frames of ``plan`` on the trace ``tr``, camera noise ``sigma`` seeded ``seed``."""
+    return render_plan_frames(tr, plan, sigma, torch.Generator().manual_seed(seed))
+
+
+class TestRenderPlanFrames:
+    def test_equals_the_render_of_the_plan_images(self, tiny_trace):
+        """The line fast path gives the photographs of the plan's own display images (those
+        ``extract_matte`` sorts into black, white, rows, cols), noise drawn from the generator."""
+        plan = make_plan(64, 64, 30, regions=2, seed=4, n_gray=2)
+        black, white, rows, cols = render_plan_frames(tiny_trace, plan)
+        gamma = tiny_trace.monitor.gamma
+        shown = [f for f in plan.canonical_frames() if f["kind"] != "gray"]
+        full = tiny_trace.render(torch.stack([plan.display_image(f, gamma, 8) for f in shown]))
+        assert rows.shape[0] == plan.omega_row.numel() and cols.shape[0] == plan.omega_col.numel()
+        got = torch.cat([black[None], white[None], rows, cols])
+        torch.testing.assert_close(got, full, atol=1e-6, rtol=0)
+        noisy = render_plan_frames(tiny_trace, plan, 0.01, torch.Generator().manual_seed(5))
+        again = render_plan_frames(tiny_trace, plan, 0.01, torch.Generator().manual_seed(5))
+        assert all(torch.equal(a, b) for a, b in zip(noisy, again, strict=True))
+        d = noisy[1] - white  # unclipped where white stays inside (0, 1)
+        inside = (white > 0.05) & (white < 0.95)
+        assert 0.008 < float(d[inside].std()) < 0.012
 
 
 class TestComposite:

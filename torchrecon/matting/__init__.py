@@ -9,7 +9,7 @@ from torchrecon.matting.config import MattingConfig
 from torchrecon.matting.dft import dft_line_weights, solve_dft
 from torchrecon.matting.matte import Matte, estimate_gamma, extract_matte, extract_matte_from_frames
 from torchrecon.matting.patterns import LineCode, emitted, to_display
-from torchrecon.matting.plan import CapturePlan, make_plan
+from torchrecon.matting.plan import CapturePlan, make_plan, render_plan_frames
 from torchrecon.matting.solvers import (
     LineSolution,
     PartialDFT,
@@ -24,6 +24,7 @@ __all__ = [
     "emitted",
     "CapturePlan",
     "make_plan",
+    "render_plan_frames",
     "LineSolution",
     "PartialDFT",
     "nnls_small",

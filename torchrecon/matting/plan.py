@@ -263,4 +263,43 @@ def make_plan(
     return plan
 
 
-__all__ = ["SCHEME", "PLAN_VERSION", "CapturePlan", "PlanFile", "LineCodeFile", "make_plan"]
+def render_plan_frames(
+    trace: Any,
+    plan: CapturePlan,
+    noise_sigma: float = 0.0,
+    generator: torch.Generator | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The photographs of a plan's black, white and coded frames in the virtual lab, already
+    sorted for :func:`~torchrecon.matting.matte.extract_matte_from_frames`, by the tracer's
+    line fast path (``render_lines``: the coded images are constant along one axis).
+
+    Args:
+        trace: a virtual-lab trace of one view (``sim.tracer.TraceResult`` or
+            ``FootprintTrace``) with monitor ``(n_rows, n_cols)`` = the plan's.
+        plan: the capture plan (8-bit display values pre-compensated with the trace's monitor
+            gamma; grey frames are not rendered).
+        noise_sigma: camera noise std (fraction of white); generator: its random generator,
+            drawn in the order black, white, row frames, column frames.
+
+    Returns:
+        ``black (H, W, C)``, ``white (H, W, C)``, ``rows (M_row, H, W, C)`` in
+        ``plan.omega_row`` order, ``cols (M_col, H, W, C)`` in ``plan.omega_col`` order.
+    """
+    mon = trace.monitor
+    blank = torch.zeros(1, mon.n_rows, 3)
+    black = trace.render_lines(blank, "row", noise_sigma, generator)[0]
+    white = trace.render_lines(blank + 1.0, "row", noise_sigma, generator)[0]
+    rows = trace.render_lines(plan.line_values("row", mon.gamma, 8), "row", noise_sigma, generator)
+    cols = trace.render_lines(plan.line_values("col", mon.gamma, 8), "col", noise_sigma, generator)
+    return black, white, rows, cols
+
+
+__all__ = [
+    "SCHEME",
+    "PLAN_VERSION",
+    "CapturePlan",
+    "PlanFile",
+    "LineCodeFile",
+    "make_plan",
+    "render_plan_frames",
+]
