@@ -93,22 +93,14 @@ def monitor_pose(
     if (uv[:, -1, 0] - uv[:, 0, 0]).mean() < 0:  # columns must run left to right
         uv = uv[::-1, ::-1]
     obj = monitor_rc_to_metric(rc, n_rows, n_cols, width_m, height_m).reshape(-1, 3).numpy()
-    img = np.ascontiguousarray(uv.reshape(-1, 1, 2))
-    Kn = K.detach().cpu().double().numpy()
-    dist = np.asarray(torch.as_tensor(distortion, dtype=torch.float64).cpu().numpy()).reshape(-1)
-    ok, rvec, tvec = cv2.solvePnP(obj, img, Kn, dist, flags=cv2.SOLVEPNP_IPPE)
-    if not ok:
+    est = _pnp_pose(obj, np.ascontiguousarray(uv.reshape(-1, 1, 2)), K, distortion)
+    if est is None:
         raise CalibrationError("calibrate monitor: solvePnP failed on the detected corners")
-    rvec, tvec = cv2.solvePnPRefineLM(obj, img, Kn, dist, rvec, tvec)
-    proj, _ = cv2.projectPoints(obj, rvec, tvec, Kn, dist)
-    rms = float(np.sqrt(np.mean(np.sum((proj - img) ** 2, axis=-1))))
-    if rms > max_rms:
+    if est.rms > max_rms:
         raise CalibrationError(
-            f"calibrate monitor: RMS reprojection error {rms:.2f} px exceeds {max_rms:g} px"
+            f"calibrate monitor: RMS reprojection error {est.rms:.2f} px exceeds {max_rms:g} px"
         )
-    return PoseEstimate(
-        se3_from_opencv(cv2.Rodrigues(rvec)[0], tvec), rms, len(obj), judge_rms(rms)
-    )
+    return est
 
 
 def board_pose(
@@ -119,14 +111,22 @@ def board_pose(
 ) -> PoseEstimate | None:
     """``T_cam_board`` from one photo of ``board`` with a calibrated camera (``cv2.solvePnP``);
     None when the board is not found. ``image`` ``(H, W[, 3])``, ``K`` ``(3, 3)``."""
-    cv2 = opencv()
     check_shape(K, "3 3", "K")
     det = detect_board(image, board)
     if det is None:
         return None
     uv, ids = det
     obj = board.object_points()[ids].numpy()
-    img = np.ascontiguousarray(uv.numpy().reshape(-1, 1, 2))
+    return _pnp_pose(obj, np.ascontiguousarray(uv.numpy().reshape(-1, 1, 2)), K, distortion)
+
+
+def _pnp_pose(
+    obj: np.ndarray, img: np.ndarray, K: torch.Tensor, distortion: Sequence[float] | torch.Tensor
+) -> PoseEstimate | None:
+    """The pose of a plane's points ``obj (N, 3)`` seen at pixels ``img (N, 1, 2)`` by a camera
+    ``K (3, 3)`` with OpenCV ``distortion``: ``cv2.solvePnP`` (IPPE, a planar target) refined by
+    Levenberg-Marquardt, with its RMS reprojection error; None when solvePnP fails."""
+    cv2 = opencv()
     Kn = K.detach().cpu().double().numpy()
     dist = np.asarray(torch.as_tensor(distortion, dtype=torch.float64).cpu().numpy()).reshape(-1)
     ok, rvec, tvec = cv2.solvePnP(obj, img, Kn, dist, flags=cv2.SOLVEPNP_IPPE)
