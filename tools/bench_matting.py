@@ -225,14 +225,6 @@ def band(trace, a: int, b: int, step: int = 1):
     return dataclasses.replace(trace, **kw)
 
 
-def cat_mattes(parts: list[Matte]) -> Matte:
-    f = {}
-    for name in ("F", "rho", "row_idx", "row_w", "col_idx", "col_w", "valid", "flags", "residual"):
-        f[name] = torch.cat([getattr(p, name) for p in parts])
-    p0 = parts[0]
-    return Matte(**f, n_rows=p0.n_rows, n_cols=p0.n_cols, gamma=p0.gamma, meta=dict(p0.meta))
-
-
 def render_frames(tr, plan, gen):
     return render_plan_frames(tr, plan, NOISE, gen)
 
@@ -261,7 +253,7 @@ def solve_config(tr, plan, solver: str, seed: int, budget_bytes: float, **kw):
         )
         t_solve += time.perf_counter() - t0
         del black, white, rows, cols
-    return cat_mattes(parts), t_solve
+    return Matte.cat(parts), t_solve
 
 
 def evaluate(m: Matte, tr, bg, ref, gt_idx: dict | None, rad: torch.Tensor) -> dict:

@@ -3,6 +3,8 @@ bad input (dark and saturated pixels flagged, never NaN; missing/extra frames na
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -114,6 +116,43 @@ class TestScreenPoints:
         assert torch.allclose(sp[..., 0], exp_r)
         one = random_matte(k=1)
         assert torch.allclose(one.screen_points()[..., 1], one.col_idx[..., 0].float())
+
+
+class TestRowsAndCat:
+    def _fields(self, m):
+        names = ("F", "rho", "row_idx", "row_w", "col_idx", "col_w", "valid", "flags", "residual")
+        return [getattr(m, n) for n in names]
+
+    def test_cat_of_the_row_bands_is_the_matte(self):
+        m = random_matte(h=7)
+        back = Matte.cat([m.rows(0, 3), m.rows(3, 4), m.rows(4, 7)])
+        assert all(torch.equal(a, b) for a, b in zip(self._fields(back), self._fields(m)))
+        assert back.row_len is None and back.col_len is None and back.shape == m.shape
+        assert (back.n_rows, back.n_cols, back.gamma) == (m.n_rows, m.n_cols, m.gamma)
+
+    def test_cat_keeps_the_slot_lengths(self):
+        """A band with box slots next to one without: its lengths are kept, the other's are 1,
+        and the composite is that of the whole matte."""
+        m = random_matte(h=6)
+        g = torch.Generator().manual_seed(3)
+        rl = torch.randint(1, 4, m.row_idx.shape, generator=g)
+        m = dataclasses.replace(m, row_len=rl, row_idx=m.row_idx.clamp_max(m.n_rows - 4))
+        m = dataclasses.replace(
+            m, row_len=torch.where(torch.arange(6)[:, None, None, None] < 2, 1, m.row_len)
+        )
+        top = dataclasses.replace(m.rows(0, 2), row_len=None)  # no box slots there
+        back = Matte.cat([top, m.rows(2, 6)])
+        assert torch.equal(back.row_len, m.row_len) and back.col_len is None
+        bg = torch.rand(m.n_rows, m.n_cols, 3, generator=g)
+        assert torch.equal(back.composite(bg), m.composite(bg))
+
+    def test_cat_refuses_other_monitors(self):
+        a = random_matte()
+        b = random_matte(n_rows=20)
+        with pytest.raises(ShapeError, match="part 1"):
+            Matte.cat([a, b])
+        with pytest.raises(ShapeError, match="at least one"):
+            Matte.cat([])
 
 
 class TestSaveLoad:

@@ -20,6 +20,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,6 +44,10 @@ FLAG_DARK = 1  # white - black below the dark threshold: the pixel sees (almost)
 FLAG_SATURATED = 2  # some frame reached the saturation level: the signal is clipped
 FLAG_RESIDUAL = 4  # the sparse model does not explain the frames (residual above the limit)
 FLAG_EMPTY = 8  # the solver found no positive weight
+
+
+#: the per-pixel arrays of a :class:`Matte` (batch ``(H, W, C)``; the slot lengths aside)
+_PIXEL_FIELDS = ("F", "rho", "row_idx", "row_w", "col_idx", "col_w", "valid", "flags", "residual")
 
 
 @dataclass
@@ -110,26 +115,43 @@ class Matte:
 
     def rows(self, a: int, b: int) -> Matte:
         """The camera rows ``a:b`` of the matte (every per-pixel array sliced)."""
-        cut = {
-            n: getattr(self, n)[a:b]
-            for n in (
-                "F",
-                "rho",
-                "row_idx",
-                "row_w",
-                "col_idx",
-                "col_w",
-                "valid",
-                "flags",
-                "residual",
-            )
-        }
+        cut = {n: getattr(self, n)[a:b] for n in _PIXEL_FIELDS}
         for n in ("row_len", "col_len"):
             t = getattr(self, n)
             cut[n] = None if t is None else t[a:b]
         return Matte(
             **cut, n_rows=self.n_rows, n_cols=self.n_cols, gamma=self.gamma, meta=self.meta
         )
+
+    @classmethod
+    def cat(cls, parts: Sequence[Matte]) -> Matte:
+        """Mattes of consecutive camera-row bands of one view joined along the rows (what
+        :meth:`rows` cuts): ``(H_i, W, C)`` each -> ``(sum H_i, W, C)``. The slot lengths are
+        kept (1 for the lines of a part without box slots); the monitor size, gamma and meta
+        are the first part's.
+
+        Raises:
+            ShapeError: no parts, or parts of other monitors, widths, channels or slots.
+        """
+        if not parts:
+            raise ShapeError("Matte.cat: expected at least one matte, found none")
+        p0 = parts[0]
+        for i, p in enumerate(parts):
+            if (p.n_rows, p.n_cols) != (p0.n_rows, p0.n_cols) or (
+                p.row_idx.shape[1:] != p0.row_idx.shape[1:]
+                or p.col_idx.shape[1:] != p0.col_idx.shape[1:]
+            ):
+                raise ShapeError(
+                    f"Matte.cat: expected parts of part 0's (W, C, K) and monitor, "
+                    f"{tuple(p0.row_idx.shape[1:])} and {p0.n_cols}x{p0.n_rows}; found part {i} "
+                    f"with {tuple(p.row_idx.shape[1:])}/{tuple(p.col_idx.shape[1:])} and "
+                    f"{p.n_cols}x{p.n_rows}"
+                )
+        f = {n: torch.cat([getattr(p, n) for p in parts]) for n in _PIXEL_FIELDS}
+        for n, axis in (("row_len", "row"), ("col_len", "col")):
+            none = all(getattr(p, n) is None for p in parts)
+            f[n] = None if none else torch.cat([p.lengths(axis) for p in parts])
+        return cls(**f, n_rows=p0.n_rows, n_cols=p0.n_cols, gamma=p0.gamma, meta=dict(p0.meta))
 
     # ------------------------------------------------------------------ use
     def composite_linear(self, light: torch.Tensor, chunk: int = 1 << 16) -> torch.Tensor:
