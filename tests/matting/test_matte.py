@@ -3,6 +3,8 @@ bad input (dark and saturated pixels flagged, never NaN; missing/extra frames na
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -18,7 +20,7 @@ from torchrecon.matting.matte import (
     refit_reference,
     sort_capture_frames,
 )
-from torchrecon.matting.plan import make_plan
+from torchrecon.matting.plan import make_plan, render_plan_frames
 from torchrecon.matting.solvers import LineSolution
 
 
@@ -48,14 +50,28 @@ def random_matte(h=3, w=4, c=3, k=4, n_rows=16, n_cols=12, seed=0, dtype=torch.f
 
 
 def render(tr, plan, sigma, seed):
-    g = torch.Generator().manual_seed(seed)
-    mon = tr.monitor
-    blank = torch.zeros(1, mon.n_rows, 3)
-    black = tr.render_lines(blank, "row", sigma, g)[0]
-    white = tr.render_lines(blank + 1, "row", sigma, g)[0]
-    rows = tr.render_lines(plan.line_values("row", mon.gamma, 8), "row", sigma, g)
-    cols = tr.render_lines(plan.line_values("col", mon.gamma, 8), "col", sigma, g)
-    return black, white, rows, cols
+    """The sorted frames of ``plan`` on the trace ``tr``, camera noise ``sigma`` seeded ``seed``."""
+    return render_plan_frames(tr, plan, sigma, torch.Generator().manual_seed(seed))
+
+
+class TestRenderPlanFrames:
+    def test_equals_the_render_of_the_plan_images(self, tiny_trace):
+        """The line fast path gives the photographs of the plan's own display images (those
+        ``extract_matte`` sorts into black, white, rows, cols), noise drawn from the generator."""
+        plan = make_plan(64, 64, 30, regions=2, seed=4, n_gray=2)
+        black, white, rows, cols = render_plan_frames(tiny_trace, plan)
+        gamma = tiny_trace.monitor.gamma
+        shown = [f for f in plan.canonical_frames() if f["kind"] != "gray"]
+        full = tiny_trace.render(torch.stack([plan.display_image(f, gamma, 8) for f in shown]))
+        assert rows.shape[0] == plan.omega_row.numel() and cols.shape[0] == plan.omega_col.numel()
+        got = torch.cat([black[None], white[None], rows, cols])
+        torch.testing.assert_close(got, full, atol=1e-6, rtol=0)
+        noisy = render_plan_frames(tiny_trace, plan, 0.01, torch.Generator().manual_seed(5))
+        again = render_plan_frames(tiny_trace, plan, 0.01, torch.Generator().manual_seed(5))
+        assert all(torch.equal(a, b) for a, b in zip(noisy, again, strict=True))
+        d = noisy[1] - white  # unclipped where white stays inside (0, 1)
+        inside = (white > 0.05) & (white < 0.95)
+        assert 0.008 < float(d[inside].std()) < 0.012
 
 
 class TestComposite:
@@ -100,6 +116,43 @@ class TestScreenPoints:
         assert torch.allclose(sp[..., 0], exp_r)
         one = random_matte(k=1)
         assert torch.allclose(one.screen_points()[..., 1], one.col_idx[..., 0].float())
+
+
+class TestRowsAndCat:
+    def _fields(self, m):
+        names = ("F", "rho", "row_idx", "row_w", "col_idx", "col_w", "valid", "flags", "residual")
+        return [getattr(m, n) for n in names]
+
+    def test_cat_of_the_row_bands_is_the_matte(self):
+        m = random_matte(h=7)
+        back = Matte.cat([m.rows(0, 3), m.rows(3, 4), m.rows(4, 7)])
+        assert all(torch.equal(a, b) for a, b in zip(self._fields(back), self._fields(m)))
+        assert back.row_len is None and back.col_len is None and back.shape == m.shape
+        assert (back.n_rows, back.n_cols, back.gamma) == (m.n_rows, m.n_cols, m.gamma)
+
+    def test_cat_keeps_the_slot_lengths(self):
+        """A band with box slots next to one without: its lengths are kept, the other's are 1,
+        and the composite is that of the whole matte."""
+        m = random_matte(h=6)
+        g = torch.Generator().manual_seed(3)
+        rl = torch.randint(1, 4, m.row_idx.shape, generator=g)
+        m = dataclasses.replace(m, row_len=rl, row_idx=m.row_idx.clamp_max(m.n_rows - 4))
+        m = dataclasses.replace(
+            m, row_len=torch.where(torch.arange(6)[:, None, None, None] < 2, 1, m.row_len)
+        )
+        top = dataclasses.replace(m.rows(0, 2), row_len=None)  # no box slots there
+        back = Matte.cat([top, m.rows(2, 6)])
+        assert torch.equal(back.row_len, m.row_len) and back.col_len is None
+        bg = torch.rand(m.n_rows, m.n_cols, 3, generator=g)
+        assert torch.equal(back.composite(bg), m.composite(bg))
+
+    def test_cat_refuses_other_monitors(self):
+        a = random_matte()
+        b = random_matte(n_rows=20)
+        with pytest.raises(ShapeError, match="part 1"):
+            Matte.cat([a, b])
+        with pytest.raises(ShapeError, match="at least one"):
+            Matte.cat([])
 
 
 class TestSaveLoad:

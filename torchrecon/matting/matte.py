@@ -20,6 +20,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,6 +31,7 @@ from torchrecon.config import check_header, check_keys, convert
 from torchrecon.errors import FormatError, ShapeError
 from torchrecon.matting.config import SOLVER_NAMES, MattingConfig
 from torchrecon.matting.dft import solve_dft
+from torchrecon.matting.patterns import emitted
 from torchrecon.matting.plan import CapturePlan
 from torchrecon.matting.solvers import LineSolution, solve_fista, solve_greedy
 from torchrecon.shape_check import check_finite, check_shape
@@ -42,6 +44,10 @@ FLAG_DARK = 1  # white - black below the dark threshold: the pixel sees (almost)
 FLAG_SATURATED = 2  # some frame reached the saturation level: the signal is clipped
 FLAG_RESIDUAL = 4  # the sparse model does not explain the frames (residual above the limit)
 FLAG_EMPTY = 8  # the solver found no positive weight
+
+
+#: the per-pixel arrays of a :class:`Matte` (batch ``(H, W, C)``; the slot lengths aside)
+_PIXEL_FIELDS = ("F", "rho", "row_idx", "row_w", "col_idx", "col_w", "valid", "flags", "residual")
 
 
 @dataclass
@@ -109,26 +115,43 @@ class Matte:
 
     def rows(self, a: int, b: int) -> Matte:
         """The camera rows ``a:b`` of the matte (every per-pixel array sliced)."""
-        cut = {
-            n: getattr(self, n)[a:b]
-            for n in (
-                "F",
-                "rho",
-                "row_idx",
-                "row_w",
-                "col_idx",
-                "col_w",
-                "valid",
-                "flags",
-                "residual",
-            )
-        }
+        cut = {n: getattr(self, n)[a:b] for n in _PIXEL_FIELDS}
         for n in ("row_len", "col_len"):
             t = getattr(self, n)
             cut[n] = None if t is None else t[a:b]
         return Matte(
             **cut, n_rows=self.n_rows, n_cols=self.n_cols, gamma=self.gamma, meta=self.meta
         )
+
+    @classmethod
+    def cat(cls, parts: Sequence[Matte]) -> Matte:
+        """Mattes of consecutive camera-row bands of one view joined along the rows (what
+        :meth:`rows` cuts): ``(H_i, W, C)`` each -> ``(sum H_i, W, C)``. The slot lengths are
+        kept (1 for the lines of a part without box slots); the monitor size, gamma and meta
+        are the first part's.
+
+        Raises:
+            ShapeError: no parts, or parts of other monitors, widths, channels or slots.
+        """
+        if not parts:
+            raise ShapeError("Matte.cat: expected at least one matte, found none")
+        p0 = parts[0]
+        for i, p in enumerate(parts):
+            if (p.n_rows, p.n_cols) != (p0.n_rows, p0.n_cols) or (
+                p.row_idx.shape[1:] != p0.row_idx.shape[1:]
+                or p.col_idx.shape[1:] != p0.col_idx.shape[1:]
+            ):
+                raise ShapeError(
+                    f"Matte.cat: expected parts of part 0's (W, C, K) and monitor, "
+                    f"{tuple(p0.row_idx.shape[1:])} and {p0.n_cols}x{p0.n_rows}; found part {i} "
+                    f"with {tuple(p.row_idx.shape[1:])}/{tuple(p.col_idx.shape[1:])} and "
+                    f"{p.n_cols}x{p.n_rows}"
+                )
+        f = {n: torch.cat([getattr(p, n) for p in parts]) for n in _PIXEL_FIELDS}
+        for n, axis in (("row_len", "row"), ("col_len", "col")):
+            none = all(getattr(p, n) is None for p in parts)
+            f[n] = None if none else torch.cat([p.lengths(axis) for p in parts])
+        return cls(**f, n_rows=p0.n_rows, n_cols=p0.n_cols, gamma=p0.gamma, meta=dict(p0.meta))
 
     # ------------------------------------------------------------------ use
     def composite_linear(self, light: torch.Tensor, chunk: int = 1 << 16) -> torch.Tensor:
@@ -201,7 +224,7 @@ class Matte:
             ``(H, W, C)`` linear image clipped to [0, 1].
         """
         check_shape(background, f"{self.n_rows} {self.n_cols} {self.shape[2]}", "background")
-        light = background.clamp(0, 1) ** float(self.gamma)
+        light = emitted(background, self.gamma)
         return self.composite_linear(light, chunk).clamp(0.0, 1.0)
 
     def screen_points(self) -> torch.Tensor:
@@ -374,10 +397,27 @@ def _normalised(frames: torch.Tensor, black, rho_safe, ok, xi: float) -> torch.T
     return torch.where(ok[None], z, torch.zeros_like(z)).T.contiguous()
 
 
-def _predicted_light(sol: LineSolution, rows: torch.Tensor, atoms_t: torch.Tensor, xi: float):
+def _atom_prefix(sol: LineSolution, atoms_t: torch.Tensor) -> torch.Tensor | None:
+    """``(n + 1, M)`` float64 prefix sums over the lines of the atoms ``atoms_t (n, M)`` (a box
+    of lines ``i .. i + L - 1`` sums to ``prefix[i + L] - prefix[i]``), or None when no slot of
+    ``sol`` spans several lines (then nothing needs them)."""
+    if sol.length is None or not bool((sol.length > 1).any()):
+        return None
+    return torch.cat([atoms_t.new_zeros(1, atoms_t.shape[1]), atoms_t.double().cumsum(0)])
+
+
+def _predicted_light(
+    sol: LineSolution,
+    rows: torch.Tensor,
+    atoms_t: torch.Tensor,
+    xi: float,
+    prefix: torch.Tensor | None = None,
+):
     """``xi (1 + (A w)(t))`` at the captured frames for the pixel-channels ``rows``: ``(n, M)``
     (a slot of several lines contributes the mean of its lines' atoms; only the pixel-channels
-    with such a slot take that path)."""
+    with such a slot take that path). ``prefix``: :func:`_atom_prefix` of ``sol`` and
+    ``atoms_t``, made once by a caller that asks for many chunks of rows (else made here when
+    needed)."""
     idx, w = sol.index[rows], sol.weight[rows]
     acc = torch.zeros(rows.numel(), atoms_t.shape[1], dtype=atoms_t.dtype, device=atoms_t.device)
     wide = None
@@ -391,7 +431,8 @@ def _predicted_light(sol: LineSolution, rows: torch.Tensor, atoms_t: torch.Tenso
     for k in range(idx.shape[1]):
         acc[narrow] += w[narrow, k : k + 1].to(acc.dtype) * atoms_t[idx[narrow, k]]
     if wide is not None and wide.numel():
-        prefix = torch.cat([atoms_t.new_zeros(1, atoms_t.shape[1]), atoms_t.double().cumsum(0)])
+        if prefix is None:
+            prefix = _atom_prefix(sol, atoms_t)
         iw, ww, ln = idx[wide], w[wide], sol.length[rows][wide]
         part = torch.zeros(wide.numel(), atoms_t.shape[1], dtype=torch.float64, device=acc.device)
         for k in range(idx.shape[1]):
@@ -444,10 +485,12 @@ def refit_reference(
     fc = col_frames.reshape(col_frames.shape[0], p)
     bl, wh = black.reshape(p), white.reshape(p)
     n = 2.0 + fr.shape[0] + fc.shape[0]
+    # the box sums' prefix tables, (lines + 1, M) each: made once, not per chunk
+    pre_r, pre_c = _atom_prefix(row, at_r), _atom_prefix(col, at_c)
     for a in range(0, sel.numel(), chunk):
         rows = sel[a : a + chunk]
-        gr = _predicted_light(row, rows, at_r, xi)
-        gc = _predicted_light(col, rows, at_c, xi)
+        gr = _predicted_light(row, rows, at_r, xi, pre_r)
+        gc = _predicted_light(col, rows, at_c, xi, pre_c)
         cr, cc = _unit(fr[:, rows]).T, _unit(fc[:, rows]).T
         sg = 1.0 + gr.sum(1) + gc.sum(1)
         sgg = 1.0 + (gr * gr).sum(1) + (gc * gc).sum(1)
