@@ -56,6 +56,7 @@ match:
   min_warped_area: 40
   unsegmented_match: true
   min_mask_ecc: 0.8
+  table_plane: true
   split_by_view2: true
 checks:
   offset: 2.0

@@ -143,7 +143,9 @@ def test_a_shadow_that_ecc_misses_is_aligned_from_its_outline():
     """A dark-table glass (family ``dark``, seed 103, whose intensity alignment from the
     translation, moment and template starts diverges): aligning its outline to view 2's regions
     gives the start from which the intensity alignment reaches the glass's view-2 shadow; with
-    the outline alignment off it has no match."""
+    the outline alignment off it has no match. (Both with the prediction of the points' own
+    plane, ``table_plane`` off: the table's plane predicts this glass well enough that the
+    intensity alignment reaches it without the outline, which is checked last.)"""
     import dataclasses
     import math
 
@@ -155,7 +157,8 @@ def test_a_shadow_that_ecc_misses_is_aligned_from_its_outline():
     T1, T2 = robot_views(**views)
     f1, f2, P, g1, g2 = scene.render_pair(T1, T2, seed=70103)
     glass = next(i for i, o in enumerate(scene.objects) if o.name == "glass")
-    cfg = ToFConfig(checks=CheckThresholds(**{n: -math.inf for n in CHECK_NAMES}))
+    cfg0 = ToFConfig(checks=CheckThresholds(**{n: -math.inf for n in CHECK_NAMES}))
+    cfg = dataclasses.replace(cfg0, match=dataclasses.replace(cfg0.match, table_plane=False))
     off = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, min_mask_ecc=1.0))
 
     def the_glass(res):
@@ -171,6 +174,11 @@ def test_a_shadow_that_ecc_misses_is_aligned_from_its_outline():
     # the matched view-2 region is the glass's own shadow
     own2 = g2.object_id == glass
     assert int((d.match.mask2 & own2).sum()) >= 0.8 * int(d.match.mask2.sum())
+    # the table plane's prediction: matched to the same shadow without the outline
+    on = dataclasses.replace(cfg0, match=dataclasses.replace(cfg0.match, min_mask_ecc=1.0))
+    d_on = the_glass(detect(f1, f2, P, on))
+    assert d_on.match.status == "matched" and "outline" not in d_on.match.reason
+    assert int((d_on.match.mask2 & own2).sum()) >= 0.8 * int(d_on.match.mask2.sum())
 
 
 def test_an_alignment_whose_image_is_smaller_than_a_candidate_is_a_mismatch():
@@ -229,3 +237,40 @@ def test_a_region_the_frame_cuts_is_not_framed():
     m[0:5, 50:60] = True  # reaches the top border
     assert not _framed(m, 3)
     assert not _framed(np.zeros((144, 176), bool), 3)
+
+
+def test_the_prediction_rests_on_the_table_plane_not_on_a_tilted_fit():
+    """A shadow's points lie on a plane parallel to the table; when flying or mixed pixels
+    tilt the least-squares plane of a region's own points, the homography through its median
+    point with the table's normal still predicts where view 2 sees it (the table homography,
+    ground truth), the points' own plane does not."""
+    from dataclasses import replace
+
+    from torchrecon.tof.table import fit_table
+
+    f1, f2, P, T1 = _patch_pair()
+    s1, s2 = segment(f1), segment(f2)
+    cand = s1.candidates[0]
+    # the left quarter of the region reports ranges 8 cm too long (mixed pixels, multipath)
+    vs, us = torch.nonzero(cand.mask, as_tuple=True)
+    left = us < us.float().quantile(0.25)
+    pts = f1.points.clone()
+    q = pts[vs[left], us[left]]
+    pts[vs[left], us[left]] = q * (1 + 0.08 / q.norm(dim=-1, keepdim=True))
+    f1b = replace(f1, points=pts, depth=pts[..., 2].clone())
+    T_c1_w = se3_inverse(T1)
+    n_true = T_c1_w[:3, :3] @ torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    H_true = plane_homography(f1.K, f2.K, P, n_true, T_c1_w[:3, 3])
+    uv = torch.stack([us, vs], -1).to(torch.float64)
+    table = fit_table(f1b)
+    errs = {}
+    # no alignment at all: the match's H is the prediction
+    only = dict(in_place_shift=0.0, search_radius=0.0, template_search=False, min_mask_ecc=1.0)
+    for on in (True, False):
+        p = MatchParams(table_plane=on, unsegmented_match=False, **only)
+        m = match_candidate(f1b, f2, cand, s2, P, s1.enhanced, p, None, table.normal)
+        assert m.status == "no_match"
+        err = apply_homography(m.H, uv) - apply_homography(H_true, uv)
+        errs[on] = float(err.norm(dim=-1).mean())
+    assert errs[True] < 0.7, errs  # 0.35 px reached
+    assert errs[False] > 4.0 * errs[True] and errs[False] > 1.5, errs  # 2.1 px

@@ -93,6 +93,14 @@ class MatchParams(Settings):
         min=-1,
         max=1,
     )
+    table_plane: bool = setting(
+        True,
+        "the homography that predicts a candidate's place in view 2 is the one of the plane "
+        "through its measured points parallel to view 1's table plane (a shadow reports the "
+        "table behind the glass, so its points lie on a plane parallel to the table, a few mm "
+        "to 2 cm behind it), rather than the least-squares plane of its own points (tilted by "
+        "flying and mixed pixels on small regions); false: the points' own plane (the paper's)",
+    )
     split_by_view2: bool = setting(
         True,
         "a transparent candidate whose matched view-2 region holds several view-2 candidates is "
@@ -498,6 +506,7 @@ def match_candidate(
     enhanced1: torch.Tensor,
     params: MatchParams | None = None,
     ignore: tuple[torch.Tensor, torch.Tensor] | None = None,
+    table_normal: torch.Tensor | None = None,
 ) -> Match:
     """Match one view-1 candidate into view 2 (see the module docstring).
 
@@ -511,6 +520,9 @@ def match_candidate(
         ignore: per view, ``(H, W)`` bool pixels that take no part in the alignment (an
             object's own surface standing above the table: it moves with the object, not with
             the shadow, and a bright cup next to a glass would dominate the correlation).
+        table_normal: ``(3,)`` unit normal of view 1's table plane (view-1 camera frame); with
+            ``params.table_plane`` the homography's plane is the one through the candidate's
+            median measured point with this normal.
     """
     p = params or MatchParams()
     dev = frame1.amplitude.device
@@ -521,7 +533,15 @@ def match_candidate(
         return Match.unmatched(
             "no_match", torch.eye(3, dtype=torch.float64), "no 3D points", device=dev
         )
-    n1, c1 = fit_plane(q.to(torch.float64))
+    if p.table_plane and table_normal is not None:
+        # the shadow's points lie on a plane parallel to the table (they report the table
+        # behind the glass): its normal is the table's, measured on thousands of points
+        n1 = table_normal.to(device=q.device, dtype=torch.float64)
+        n1 = n1 / n1.norm()
+        c1 = q.to(torch.float64).median(0).values
+        n1 = torch.where((n1 * c1).sum() > 0, -n1, n1)
+    else:
+        n1, c1 = fit_plane(q.to(torch.float64))
     H_plane = plane_homography(frame1.K, frame2.K, T_view1_view2, n1, c1).cpu()
     Hn = H_plane.numpy()
     m1 = cand.mask.detach().cpu().numpy().astype(np.uint8)

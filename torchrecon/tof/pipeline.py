@@ -544,7 +544,9 @@ def detect(
             pts1 = frame1.points[cand.mask & frame1.valid]
             return Detection(cand.mask, "opaque", {}, pts1, "segmented", None, m, cand.centroid)
         if m is None:
-            m = match_candidate(frame1, frame2, cand, seg2, T, seg1.enhanced, cfg.match, ignore)
+            m = match_candidate(
+                frame1, frame2, cand, seg2, T, seg1.enhanced, cfg.match, ignore, table1.normal
+            )
         pts1 = frame1.points[cand.mask & frame1.valid]
         if m.status != "matched":
             # seen in place in view 2: the surface is where it was measured (opaque)
