@@ -365,17 +365,17 @@ def _ecc(tmpl, inp, tmask, imask, W, motion, crit, blur):
     return H, float(ecc)
 
 
-def template_peak(
+def template_scores(
     tmpl_w: np.ndarray, inp: np.ndarray, tmask_w: np.ndarray, radius: float, blur: int
-) -> tuple[np.ndarray, float] | None:
-    """The translation ``(dx, dy)`` (px) within ``radius`` of the prediction at which the
-    pre-warped template (``(H, W)``, masked by ``tmask_w``) correlates best with view 2
-    (OpenCV's masked ``TM_CCOEFF_NORMED`` on the blurred images), and that correlation; None
-    when the template is empty."""
+) -> np.ndarray | None:
+    """The score map of the pre-warped template (``(H, W)``, masked by ``tmask_w``) over view 2
+    ``inp (H, W)``: OpenCV's masked ``TM_CCOEFF_NORMED`` on the blurred images, one score per
+    translation ``(dx, dy)`` within ``radius`` px of the prediction, as a ``(2r + 1, 2r + 1)``
+    float array (``r = ceil(radius)``; entry ``[dy + r, dx + r]``; -1 outside the disc, where
+    the score is undefined, and where the template is empty or flat: None)."""
     ys, xs = np.nonzero(tmask_w)
     if xs.size < 3:
         return None
-    H, W = inp.shape
     r = int(np.ceil(radius))
     y0, y1, x0, x1 = int(ys.min()), int(ys.max()) + 1, int(xs.min()), int(xs.max()) + 1
     k = 2 * int(blur) + 1 if blur > 0 else 0
@@ -391,7 +391,20 @@ def template_peak(
     res = cv2.matchTemplate(win, t, cv2.TM_CCOEFF_NORMED, mask=m)
     res = np.where(np.isfinite(res), res, -1.0)
     dy, dx = np.mgrid[-r : r + 1, -r : r + 1]
-    res = np.where(dx**2 + dy**2 <= radius**2, res, -1.0)
+    return np.where(dx**2 + dy**2 <= radius**2, res, -1.0)
+
+
+def template_peak(
+    tmpl_w: np.ndarray, inp: np.ndarray, tmask_w: np.ndarray, radius: float, blur: int
+) -> tuple[np.ndarray, float] | None:
+    """The translation ``(dx, dy)`` (px) within ``radius`` of the prediction at which the
+    pre-warped template (``(H, W)``, masked by ``tmask_w``) correlates best with view 2
+    (the maximum of :func:`template_scores`), and that correlation; None when the template is
+    empty."""
+    res = template_scores(tmpl_w, inp, tmask_w, radius, blur)
+    if res is None:
+        return None
+    r = (res.shape[0] - 1) // 2
     iy, ix = np.unravel_index(int(np.argmax(res)), res.shape)
     return np.array([ix - r, iy - r], dtype=np.float64), float(res[iy, ix])
 
@@ -695,4 +708,6 @@ __all__ = [
     "apply_homography",
     "correspondences",
     "match_candidate",
+    "template_peak",
+    "template_scores",
 ]

@@ -1,0 +1,242 @@
+"""Why the transparent objects lost at matching ("no match in view 2") were lost.
+
+    python tools/tof_misses.py                          # test seeds of configs/tof/families.yaml
+    python tools/tof_misses.py --test-seeds 400 412 --classic-test-seeds 3400 3412 --out DIR
+
+For every transparent instance of the test seeds whose furthest candidate has no match in view 2
+under the thresholds file (the shipped gate included), the pipeline is run again on the cached
+pair (``tools/bench_tof.py``'s cache) and the miss is classified by what view 2 shows:
+
+- ``not segmented in view 2``: no view-2 candidate holds 30 % of the object's view-2 image (the
+  omitted view-2 regions on it are listed with their reason, and how much of the image lies
+  beyond the table);
+- ``outside the search window``: a view-2 candidate holds it, but its centroid lies farther than
+  ``match.search_radius`` from the prediction;
+- ``no alignment accepted``: the object's view-2 candidate lies within the window, and no
+  alignment of it reached ``min_ecc`` and ``min_overlap`` (the template's score map at the
+  object's place and its peak are printed).
+
+One PNG per miss (``--out``): view 1 (the candidate in red, the object in green), view 2 (the
+prediction, the search window, the view-2 candidates in blue, the object in green) and the
+template's score map over the window (the object's offset marked), and ``misses.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools"))
+
+import bench_tof as B  # noqa: E402
+
+from torchrecon.fileio import atomic_write_bytes, atomic_write_text  # noqa: E402
+from torchrecon.tof.match import _to_u8_mask, apply_homography, template_scores  # noqa: E402
+from torchrecon.tof.pipeline import detect, load_config  # noqa: E402
+from torchrecon.tof.table import fit_table  # noqa: E402
+
+
+def _grey(x: np.ndarray) -> np.ndarray:
+    x = np.nan_to_num(x, nan=0.0)
+    hi = float(np.quantile(x, 0.995)) or 1.0
+    g = (np.clip(x / hi, 0, 1) * 255).astype(np.uint8)
+    return np.dstack([g, g, g])
+
+
+def _outline(img: np.ndarray, mask: np.ndarray, colour) -> None:
+    m = mask.astype(np.uint8)
+    edge = m & ~cv2.erode(m, np.ones((3, 3), np.uint8))
+    img[edge > 0] = colour
+
+
+def diagnose(spec: dict, inst_index: int, cand_index: int, cfg, cache: Path) -> dict:
+    """What view 2 shows of one missed instance (see the module docstring)."""
+    scene, f1, f2, P, T1, id1, id2 = B.render(spec, cache)
+    res = detect(f1, f2, P, cfg)
+    recs, _ = B.instance_records(
+        [d.region for d in res.detections],
+        [d.verdict for d in res.detections],
+        [d.stage for d in res.detections],
+        B.STAGES,
+        id1,
+        scene.objects,
+    )
+    obj = recs[inst_index].object_index
+    det = res.detections[cand_index]
+    cand = res.segmentation1.candidates[cand_index]
+    truth2 = (id2 == obj).cpu().numpy()
+    table2 = fit_table(f2, cfg.table)
+    seg2 = res.segmentation2
+    H = det.match.H.detach().cpu().numpy()
+    pred = apply_homography(det.match.H, torch.tensor([cand.centroid], dtype=torch.float64))[0]
+    pred = pred.numpy()
+    out = {
+        "family": spec["family"],
+        "seed": spec["seed"],
+        "kind": recs[inst_index].kind,
+        "candidate_px": cand.area,
+        "object_px_view1": int((id1 == obj).sum()),
+        "object_px_view2": int(truth2.sum()),
+        "prediction_uv": [round(float(x), 1) for x in pred],
+        "reason": det.match.reason,
+    }
+    if not truth2.any():
+        out["cause"] = "not in view 2"
+        return out
+    ys, xs = np.nonzero(truth2)
+    t_uv = np.array([xs.mean(), ys.mean()])
+    out["object_uv_view2"] = [round(float(x), 1) for x in t_uv]
+    out["object_beyond_table_view2"] = round(float(table2.beyond.cpu().numpy()[truth2].mean()), 2)
+    covering = [
+        (k, int((c.mask.cpu().numpy() & truth2).sum()), c.area)
+        for k, c in enumerate(seg2.candidates)
+        if bool((c.mask.cpu().numpy() & truth2).any())
+    ]
+    out["view2_candidates_on_object"] = covering
+    out["view2_omitted_on_object"] = [
+        (c.omitted, int((c.mask.cpu().numpy() & truth2).sum()), c.area)
+        for c in seg2.omitted
+        if bool((c.mask.cpu().numpy() & truth2).any())
+    ]
+    holds = [k for k, n, a in covering if n >= 0.3 * truth2.sum() or n >= 0.3 * a]
+    # the template's score map over the window (as the matching computes it)
+    p = cfg.match
+    tmpl = res.segmentation1.enhanced.detach().cpu().numpy().astype(np.float32)
+    inp = seg2.enhanced.detach().cpu().numpy().astype(np.float32)
+    Hh, Ww = inp.shape
+    tmpl_w = cv2.warpPerspective(tmpl, H, (Ww, Hh), flags=cv2.INTER_LINEAR, borderValue=1.0)
+    tmask_w = cv2.warpPerspective(
+        _to_u8_mask(cand.mask, p.template_margin), H, (Ww, Hh), flags=cv2.INTER_NEAREST
+    )
+    scores = template_scores(tmpl_w, inp, tmask_w, p.search_radius, p.ecc_blur)
+    off = t_uv - pred
+    if scores is not None:
+        r = (scores.shape[0] - 1) // 2
+        iy, ix = np.unravel_index(int(np.argmax(scores)), scores.shape)
+        out["score_peak"] = [int(ix - r), int(iy - r), round(float(scores[iy, ix]), 2)]
+        ox, oy = int(round(off[0])), int(round(off[1]))
+        if abs(ox) <= r and abs(oy) <= r:
+            out["score_at_object"] = round(float(scores[oy + r, ox + r]), 2)
+    if not holds:
+        out["cause"] = "not segmented in view 2"
+    elif min(math.hypot(*(np.array(seg2.candidates[k].centroid) - pred)) for k in holds) > (
+        p.search_radius
+    ):
+        out["cause"] = "outside the search window"
+    else:
+        out["cause"] = "no alignment accepted"
+    out["object_offset_px"] = round(float(np.hypot(*off)), 1)
+    # the picture: view 1, view 2, the score map
+    a = _grey(f1.amplitude.cpu().numpy())
+    _outline(a, (id1 == obj).cpu().numpy(), (0, 200, 0))
+    _outline(a, cand.mask.cpu().numpy(), (0, 0, 255))
+    b = _grey(f2.amplitude.cpu().numpy())
+    for c in seg2.candidates:
+        _outline(b, c.mask.cpu().numpy(), (255, 120, 0))
+    _outline(b, truth2, (0, 200, 0))
+    cu, cv = int(round(pred[0])), int(round(pred[1]))
+    cv2.circle(b, (cu, cv), int(p.search_radius), (0, 200, 255), 1)
+    cv2.drawMarker(b, (cu, cv), (0, 0, 255), cv2.MARKER_CROSS, 7)
+    panels = [a, b]
+    if scores is not None:
+        s = ((np.clip(scores, -1, 1) + 1) * 127.5).astype(np.uint8)
+        s = cv2.applyColorMap(s, cv2.COLORMAP_VIRIDIS)
+        r = (scores.shape[0] - 1) // 2
+        ox, oy = int(round(off[0])) + r, int(round(off[1])) + r
+        if 0 <= ox < s.shape[1] and 0 <= oy < s.shape[0]:
+            cv2.drawMarker(s, (ox, oy), (0, 0, 255), cv2.MARKER_CROSS, 5)
+        pad = np.zeros_like(a)
+        pad[: s.shape[0], : s.shape[1]] = s
+        panels.append(pad)
+    out["image"] = np.concatenate(panels, 1)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--families", default=str(ROOT / "configs/tof/families.yaml"))
+    ap.add_argument("--thresholds", default=str(ROOT / "configs/tof/thresholds.yaml"))
+    ap.add_argument("--test-seeds", type=int, nargs=2, metavar=("START", "STOP"))
+    ap.add_argument("--classic-test-seeds", type=int, nargs=2, metavar=("START", "STOP"))
+    ap.add_argument("--cache", default=str(ROOT / "bench_out/tof_cache"))
+    ap.add_argument("--out", default=str(ROOT / "bench_out/tof_misses"))
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args(argv)
+    if args.threads < 1:
+        ap.error(f"--threads: expected at least 1, found {args.threads}")
+    torch.set_num_threads(args.threads)
+    doc = yaml.safe_load(Path(args.families).read_text())
+    if args.test_seeds:
+        doc["test_seeds"] = list(args.test_seeds)
+    if args.classic_test_seeds and doc.get("classic"):
+        doc["classic"]["test_seeds"] = list(args.classic_test_seeds)
+    cfg = load_config(args.thresholds)
+    gate = (
+        (B.CandidateClassifier.from_params(cfg.classify), cfg.classify)
+        if cfg.classify.enabled
+        else None
+    )
+    cfg_open = replace(
+        cfg,
+        checks=B.CheckThresholds(**{n: -math.inf for n in B.CHECK_NAMES}),
+        classify=B.ClassifierParams(),
+    )
+    cache = Path(args.cache)
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    found = []
+    for spec in B.scene_specs(doc, "test", False):
+        sc = B.record_scene(spec, cfg_open, cache)
+        for i, inst in enumerate(sc["instances"]):
+            if not inst["transparent"]:
+                continue
+            mine = [(j, c) for j, c in enumerate(sc["candidates"]) if c["instance"] == i]
+            if not mine:
+                continue
+            losses = [(B._loss(c, cfg.checks, gate), j, c) for j, c in mine]
+            (rank, why), j, c = max(losses, key=lambda x: (x[0][0], x[2]["area"]))
+            if why != "no match in view 2":
+                continue
+            d = diagnose(spec, i, j, cfg, cache)
+            img = d.pop("image", None)
+            name = f"{spec['family']}_{spec['seed']}_{i}.png"
+            if img is not None:
+                big = cv2.resize(img, None, fx=3, fy=3, interpolation=cv2.INTER_NEAREST)
+                ok, buf = cv2.imencode(".png", big)
+                if ok:
+                    atomic_write_bytes(out_dir / name, buf.tobytes())
+                    d["png"] = name
+            found.append(d)
+            print(
+                f"{d['family']} {d['seed']} {d['kind']} ({d['candidate_px']} of "
+                f"{d['object_px_view1']} px): {d['cause']}; prediction {d['prediction_uv']}, "
+                f"object in view 2 at {d.get('object_uv_view2')} ({d.get('object_offset_px')} px "
+                f"off, {100 * d.get('object_beyond_table_view2', 0):.0f} % beyond the table), "
+                f"view-2 candidates on it {d.get('view2_candidates_on_object')}, omitted "
+                f"{d.get('view2_omitted_on_object')}, score at the object "
+                f"{d.get('score_at_object')}, peak {d.get('score_peak')}",
+                flush=True,
+            )
+    causes: dict[str, int] = {}
+    for d in found:
+        causes[d["cause"]] = causes.get(d["cause"], 0) + 1
+    print(f"{len(found)} misses with no match in view 2: " + ", ".join(
+        f"{k} {v}" for k, v in sorted(causes.items(), key=lambda kv: -kv[1])))  # fmt: skip
+    atomic_write_text(out_dir / "misses.json", json.dumps(found, indent=1, default=float))
+    print(f"wrote {out_dir}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
