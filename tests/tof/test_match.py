@@ -137,6 +137,14 @@ def test_template_peak_finds_a_known_translation():
     shift, ncc = template_peak(img1, img2, mask, 20.0, 1)
     assert shift.tolist() == [7.0, -4.0] and ncc > 0.99
     assert template_peak(img1, img2, np.zeros_like(mask), 20.0, 1) is None
+    # the score map it takes its maximum of: one score per shift within the disc of 20 px
+    from torchrecon.tof.match import template_scores
+
+    scores = template_scores(img1, img2, mask, 20.0, 1)
+    assert scores.shape == (41, 41)
+    assert scores[20 - 4, 20 + 7] == scores.max() and scores[20 - 4, 20 + 7] == ncc
+    dy, dx = np.mgrid[-20:21, -20:21]
+    assert (scores[dx**2 + dy**2 > 400] == -1).all() and (scores[dx**2 + dy**2 <= 400] > -1).all()
 
 
 def test_a_shadow_that_ecc_misses_is_aligned_from_its_outline():
