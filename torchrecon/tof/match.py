@@ -93,6 +93,14 @@ class MatchParams(Settings):
         min=-1,
         max=1,
     )
+    table_plane: bool = setting(
+        True,
+        "the homography that predicts a candidate's place in view 2 is the one of the plane "
+        "through its measured points parallel to view 1's table plane (a shadow reports the "
+        "table behind the glass, so its points lie on a plane parallel to the table, a few mm "
+        "to 2 cm behind it), rather than the least-squares plane of its own points (tilted by "
+        "flying and mixed pixels on small regions); false: the points' own plane (the paper's)",
+    )
     split_by_view2: bool = setting(
         True,
         "a transparent candidate whose matched view-2 region holds several view-2 candidates is "
@@ -357,17 +365,17 @@ def _ecc(tmpl, inp, tmask, imask, W, motion, crit, blur):
     return H, float(ecc)
 
 
-def template_peak(
+def template_scores(
     tmpl_w: np.ndarray, inp: np.ndarray, tmask_w: np.ndarray, radius: float, blur: int
-) -> tuple[np.ndarray, float] | None:
-    """The translation ``(dx, dy)`` (px) within ``radius`` of the prediction at which the
-    pre-warped template (``(H, W)``, masked by ``tmask_w``) correlates best with view 2
-    (OpenCV's masked ``TM_CCOEFF_NORMED`` on the blurred images), and that correlation; None
-    when the template is empty."""
+) -> np.ndarray | None:
+    """The score map of the pre-warped template (``(H, W)``, masked by ``tmask_w``) over view 2
+    ``inp (H, W)``: OpenCV's masked ``TM_CCOEFF_NORMED`` on the blurred images, one score per
+    translation ``(dx, dy)`` within ``radius`` px of the prediction, as a ``(2r + 1, 2r + 1)``
+    float array (``r = ceil(radius)``; entry ``[dy + r, dx + r]``; -1 outside the disc, where
+    the score is undefined, and where the template is empty or flat: None)."""
     ys, xs = np.nonzero(tmask_w)
     if xs.size < 3:
         return None
-    H, W = inp.shape
     r = int(np.ceil(radius))
     y0, y1, x0, x1 = int(ys.min()), int(ys.max()) + 1, int(xs.min()), int(xs.max()) + 1
     k = 2 * int(blur) + 1 if blur > 0 else 0
@@ -383,7 +391,20 @@ def template_peak(
     res = cv2.matchTemplate(win, t, cv2.TM_CCOEFF_NORMED, mask=m)
     res = np.where(np.isfinite(res), res, -1.0)
     dy, dx = np.mgrid[-r : r + 1, -r : r + 1]
-    res = np.where(dx**2 + dy**2 <= radius**2, res, -1.0)
+    return np.where(dx**2 + dy**2 <= radius**2, res, -1.0)
+
+
+def template_peak(
+    tmpl_w: np.ndarray, inp: np.ndarray, tmask_w: np.ndarray, radius: float, blur: int
+) -> tuple[np.ndarray, float] | None:
+    """The translation ``(dx, dy)`` (px) within ``radius`` of the prediction at which the
+    pre-warped template (``(H, W)``, masked by ``tmask_w``) correlates best with view 2
+    (the maximum of :func:`template_scores`), and that correlation; None when the template is
+    empty."""
+    res = template_scores(tmpl_w, inp, tmask_w, radius, blur)
+    if res is None:
+        return None
+    r = (res.shape[0] - 1) // 2
     iy, ix = np.unravel_index(int(np.argmax(res)), res.shape)
     return np.array([ix - r, iy - r], dtype=np.float64), float(res[iy, ix])
 
@@ -498,6 +519,7 @@ def match_candidate(
     enhanced1: torch.Tensor,
     params: MatchParams | None = None,
     ignore: tuple[torch.Tensor, torch.Tensor] | None = None,
+    table_normal: torch.Tensor | None = None,
 ) -> Match:
     """Match one view-1 candidate into view 2 (see the module docstring).
 
@@ -511,6 +533,9 @@ def match_candidate(
         ignore: per view, ``(H, W)`` bool pixels that take no part in the alignment (an
             object's own surface standing above the table: it moves with the object, not with
             the shadow, and a bright cup next to a glass would dominate the correlation).
+        table_normal: ``(3,)`` unit normal of view 1's table plane (view-1 camera frame); with
+            ``params.table_plane`` the homography's plane is the one through the candidate's
+            median measured point with this normal.
     """
     p = params or MatchParams()
     dev = frame1.amplitude.device
@@ -521,7 +546,15 @@ def match_candidate(
         return Match.unmatched(
             "no_match", torch.eye(3, dtype=torch.float64), "no 3D points", device=dev
         )
-    n1, c1 = fit_plane(q.to(torch.float64))
+    if p.table_plane and table_normal is not None:
+        # the shadow's points lie on a plane parallel to the table (they report the table
+        # behind the glass): its normal is the table's, measured on thousands of points
+        n1 = table_normal.to(device=q.device, dtype=torch.float64)
+        n1 = n1 / n1.norm()
+        c1 = q.to(torch.float64).median(0).values
+        n1 = torch.where((n1 * c1).sum() > 0, -n1, n1)
+    else:
+        n1, c1 = fit_plane(q.to(torch.float64))
     H_plane = plane_homography(frame1.K, frame2.K, T_view1_view2, n1, c1).cpu()
     Hn = H_plane.numpy()
     m1 = cand.mask.detach().cpu().numpy().astype(np.uint8)
@@ -675,4 +708,6 @@ __all__ = [
     "apply_homography",
     "correspondences",
     "match_candidate",
+    "template_peak",
+    "template_scores",
 ]
