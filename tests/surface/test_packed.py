@@ -150,3 +150,51 @@ class TestChunksAndThickness:
             PNCConfig(init_scales=(0.0, 1.0))
         with pytest.raises(ShapeError, match="pack_pixels"):
             PNCConfig(pack_pixels=0)
+
+
+class TestRecentredRefinement:
+    """``refine_recentre``: extra profile steps of the same width, re-centred on the index kept,
+    while that index lies on the edge of the window."""
+
+    # no coarse search: the refinement starts at ior_init, 0.05 below the truth, where the
+    # profile falls over the whole first window
+    C = CFG.replace(search_rounds=0, init_scales=(), ior_init=1.45, refine_ior=0.01)
+
+    def test_edge_rule(self):
+        assert pnc._on_window_edge(1.51, 1.50, 0.01)
+        assert pnc._on_window_edge(1.48, 1.50, 0.01)
+        assert not pnc._on_window_edge(1.505, 1.50, 0.01)
+        # once the steps have gone one way, a step back ends the re-centring
+        assert pnc._on_window_edge(1.51, 1.50, 0.01, sign=1.0)
+        assert not pnc._on_window_edge(1.49, 1.50, 0.01, sign=1.0)
+
+    def test_recentred_steps_travel_where_the_profile_falls(self, sphere32):
+        views = sphere32[3]
+        one = reconstruct(views, self.C.replace(pack=False))
+        more = reconstruct(views, self.C.replace(pack=False, refine_recentre=3))
+        n_one = sum(h["optimizer"] == "refine_ior" for h in one.history)
+        n_more = sum(h["optimizer"] == "refine_ior" for h in more.history)
+        assert n_one == 1 and n_more > 1  # the first step ended on its window's edge
+        # every step a re-centred one moved, the lower the energy and the nearer the truth
+        assert more.ior > one.ior + 0.005
+        assert abs(more.ior - 1.5) < abs(one.ior - 1.5)
+        # the default (0) is the one-window refinement, bit for bit
+        again = reconstruct(views, self.C.replace(pack=False, refine_recentre=0))
+        assert again.ior == one.ior and torch.equal(again.depth, one.depth)
+
+    def test_packed_pairs_equal_each_pair_alone(self, three_pairs):
+        # five: the pairs stop re-centring at different steps (the packed steps then run
+        # on a subset of the pairs)
+        c = self.C.replace(refine_recentre=5)
+        both = reconstruct_pairs(three_pairs, c, pack=True)
+        alone = [reconstruct(v, c.replace(pack=False)) for v in three_pairs]
+        for b, a in zip(both, alone, strict=True):
+            assert torch.allclose(b.depth, a.depth, atol=1e-10)
+            assert b.ior == pytest.approx(a.ior, abs=1e-10)
+            assert [h["iter"] for h in b.history] == [h["iter"] for h in a.history]
+        steps = [sum(h["optimizer"] == "refine_ior" for h in r.history) for r in both]
+        assert len(set(steps)) > 1
+
+    def test_setting_is_checked(self):
+        with pytest.raises(ShapeError, match="refine_recentre"):
+            PNCConfig(refine_recentre=-1)

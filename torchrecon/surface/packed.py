@@ -441,6 +441,10 @@ class _Bank:
     def __init__(self, levels: Sequence[PNCLevel], radii: Sequence[float]) -> None:
         self.levels, self.radii = list(levels), list(radii)
 
+    def subset(self, ks: Sequence[int]) -> _Bank:
+        """The bank of the pairs ``ks`` (in that order)."""
+        return _Bank([self.levels[k] for k in ks], [self.radii[k] for k in ks])
+
     def solve(
         self, jobs: Sequence[tuple[int, torch.Tensor, float]], cfg: PNCConfig, n: int
     ) -> list[tuple[float, torch.Tensor]]:
@@ -614,13 +618,27 @@ def refine_ior_packed(
     state = [[e, d, float(iors[k])] for k, (e, d) in enumerate(first)]
     h = float(cfg.refine_ior)
     for r in range(int(cfg.refine_rounds)):
-        _ior_step_packed(state, h, bank, c, n_in, shared_ior)
+        live, sign = list(range(P)), [0.0] * P
+        for _ in range(int(cfg.refine_recentre) + 1):
+            centres = [state[k][2] for k in live]
+            sub = bank if len(live) == P else bank.subset(live)
+            _ior_step_packed([state[k] for k in live], h, sub, c, n_in, shared_ior)
+            for k in live:
+                if histories is not None:
+                    histories[k].append(
+                        pnc._history_entry(-2, 0, "refine_ior", r, state[k][0], state[k][0],
+                                           0.0, state[k][2], 0)
+                    )  # fmt: skip
+            # re-centred steps only for the pairs whose index is on the window's edge (with one
+            # shared index, all of them or none)
+            edge = [(k, x) for k, x in zip(live, centres, strict=True)
+                    if pnc._on_window_edge(state[k][2], x, h, sign[k])]  # fmt: skip
+            for k, x in edge:
+                sign[k] = math.copysign(1.0, state[k][2] - x)
+            live = [k for k, _ in edge]
+            if not live:
+                break
         for k in range(P):
-            if histories is not None:
-                histories[k].append(
-                    pnc._history_entry(-2, 0, "refine_ior", r, state[k][0], state[k][0], 0.0,
-                                       state[k][2], 0)
-                )  # fmt: skip
             _report(progress, k, pnc._phase_record(
                 "IOR refinement", level, r, int(cfg.refine_rounds), state[k][0], state[k][2]))  # fmt: skip
         h *= 0.5

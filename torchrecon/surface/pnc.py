@@ -260,7 +260,11 @@ class PNCConfig(Settings):
       wide, every profile point re-fitted for ``refine_inner`` gentle Adam iterations
       (``refine_lr_scale`` times ``lr``) from the converged depths. ``()``: off.
       ``refine_optimizer``: ``"adam"`` (default) or ``"lbfgs"`` (``refine_inner`` L-BFGS steps
-      per profile point instead).
+      per profile point instead). ``refine_recentre``: at most this many extra parabola steps
+      of the same width per round, each re-centred on the index kept, while that index lies on
+      the edge of the round's window (moved by ``refine_ior`` or more: the profile still falls
+      there); 0: off (the default: on noisy input the re-centred steps travel further from the
+      truth, docs/surface.md).
     - ``refine_method``: ``"profile"`` (default): the parabola profile search of
       :func:`refine_ior` (``refine_rounds``, ``refine_inner``, ``refine_ior``,
       ``refine_lr_scale``); ``"secant"`` (:func:`refine_ior_secant`): a secant search
@@ -329,6 +333,7 @@ class PNCConfig(Settings):
     refine_ior: float = 0.01
     refine_lr_scale: float = 0.2
     refine_method: str = "profile"
+    refine_recentre: int = 0
     secant_rounds: int = 3
     secant_steps: int = 50
     stop_tol: float = 0.0
@@ -370,6 +375,10 @@ class PNCConfig(Settings):
         if self.refine_method not in ("secant", "profile"):
             raise ShapeError(
                 f"refine_method: expected 'secant' or 'profile', found {self.refine_method!r}"
+            )
+        if int(self.refine_recentre) < 0:
+            raise ShapeError(
+                f"refine_recentre: expected a count >= 0, found {self.refine_recentre}"
             )
         if min(int(self.secant_rounds), int(self.secant_steps)) < 0:
             raise ShapeError(
@@ -1085,6 +1094,15 @@ def global_search(
     return D_best, float(ior)
 
 
+def _on_window_edge(ior: float, centre: float, h: float, sign: float = 0.0) -> bool:
+    """Whether a profile step of width ``h`` around ``centre`` kept an index on its window's
+    edge (``ior`` moved by ``h`` or more: the profile was still falling there), and, with
+    ``sign`` (+-1), moved that way (a step back toward an earlier centre ends the re-centring:
+    the profile points disagree by more than their slope)."""
+    move = float(ior) - float(centre)
+    return abs(move) >= h * (1.0 - 1e-6) and move * sign >= 0.0
+
+
 def refine_ior(
     D: torch.Tensor,
     ior: float,
@@ -1120,9 +1138,15 @@ def refine_ior(
     E_best, D_best = _inner_solve(D, ior, radius, lv, c, n_in, opt)
     h = float(cfg.refine_ior)
     for r in range(int(cfg.refine_rounds)):
-        E_best, D_best, ior = _ior_step(E_best, D_best, ior, h, radius, lv, c, n_in, opt)
-        if history is not None:
-            history.append(_history_entry(-2, 0, "refine_ior", r, E_best, E_best, 0.0, ior, 0))
+        sign = 0.0
+        for _ in range(int(cfg.refine_recentre) + 1):
+            ior_c = ior
+            E_best, D_best, ior = _ior_step(E_best, D_best, ior, h, radius, lv, c, n_in, opt)
+            if history is not None:
+                history.append(_history_entry(-2, 0, "refine_ior", r, E_best, E_best, 0.0, ior, 0))
+            if not _on_window_edge(ior, ior_c, h, sign):
+                break
+            sign = math.copysign(1.0, ior - ior_c)
         if progress is not None:
             progress(_phase_record("IOR refinement", level, r, int(cfg.refine_rounds), E_best, ior))
         h *= 0.5
