@@ -4,6 +4,7 @@ gives each pair's own reconstruct()."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -198,3 +199,30 @@ class TestRecentredRefinement:
     def test_setting_is_checked(self):
         with pytest.raises(ShapeError, match="refine_recentre"):
             PNCConfig(refine_recentre=-1)
+
+
+class TestMergedCast:
+    @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+    def test_both_views_in_one_cast_equal_two_casts_bit_for_bit(self, three_pairs, dtype):
+        probs = [_problem([v.to(dtype=dtype) for v in vs]) for vs in three_pairs[1:]]
+        plv = packed.PackedLevel.from_levels([p[2] for p in probs])
+        # fewer rays in the back view (the turned views of the bench have as many): the
+        # padding of the merged cast is exercised
+        plv = dataclasses.replace(
+            plv, o=[plv.o[0], plv.o[1][:, :-17]], d=[plv.d[0], plv.d[1][:, :-17]]
+        )
+        assert plv.o[0].shape[1] == plv.o[1].shape[1] + 17
+        D = torch.stack([p[0] for p in probs]).requires_grad_(True)
+        t0s = [torch.full(plv.o[v].shape[:2], 0.05, dtype=dtype) for v in (0, 1)]
+        for warm in (False, True):
+            both = packed._cast_both(D, plv, t0s, [warm, warm], 10)
+            for v in (0, 1):
+                one = packed.intersect_packed(
+                    plv.o[v], plv.d[v], D[:, 1 - v], plv.proj[:, 1 - v], t0s[v],
+                    iters=4 if warm else 10,
+                )  # fmt: skip
+                for a, b in zip(both[v], one, strict=True):
+                    assert torch.equal(a, b)
+                (ga,) = torch.autograd.grad(both[v][0].sum(), D, retain_graph=True)
+                (gb,) = torch.autograd.grad(one[0].sum(), D)
+                assert torch.equal(ga, gb) and float(ga.abs().max()) > 0

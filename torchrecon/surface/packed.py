@@ -121,7 +121,15 @@ class PackedLevel:
 
 def _project_b(x: torch.Tensor, P: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Pixels ``(B, N, 2)`` and depths ``(B, N)`` of points ``x (B, N, 3)`` by ``P (B, 3, 4)``."""
-    xh = x @ P[:, :, :3].transpose(1, 2) + P[:, None, :, 3]
+    return _project_ab(x, P[:, :, :3].transpose(1, 2), P[:, None, :, 3])
+
+
+def _project_ab(
+    x: torch.Tensor, At: torch.Tensor, b: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`_project_b` with the projection split once: ``At = P[:, :, :3]^T (B, 3, 3)``,
+    ``b = P[:, None, :, 3] (B, 1, 3)`` (the same arithmetic; a ray cast projects many times)."""
+    xh = x @ At + b
     z = xh[..., 2]
     zs = torch.where(z.abs() > 1e-12, z, torch.full_like(z, 1e-12))
     return xh[..., :2] / zs[..., None], z
@@ -130,13 +138,17 @@ def _project_b(x: torch.Tensor, P: torch.Tensor) -> tuple[torch.Tensor, torch.Te
 def _sample_b(grid: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
     """Bilinear samples of ``grid (B, H, W, C)`` at ``uv (B, N, 2)`` -> ``(B, N, C)`` (as
     :func:`~torchrecon.surface.pnc.sample_grid`, per problem)."""
-    B, H, W, C = grid.shape
+    return _sample_cf(grid.permute(0, 3, 1, 2), uv)
+
+
+def _sample_cf(grid_cf: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """:func:`_sample_b` of a channels-first grid ``(B, C, H, W)`` (permuted once by a caller
+    that samples it many times)."""
+    B, _, H, W = grid_cf.shape
     x = 2.0 * uv[..., 0] / max(W - 1, 1) - 1.0
     y = 2.0 * uv[..., 1] / max(H - 1, 1) - 1.0
-    g = torch.stack([x, y], -1).reshape(B, -1, 1, 2).to(grid.dtype)
-    out = F.grid_sample(
-        grid.permute(0, 3, 1, 2), g, mode="bilinear", padding_mode="border", align_corners=True
-    )
+    g = torch.stack([x, y], -1).reshape(B, -1, 1, 2).to(grid_cf.dtype)
+    out = F.grid_sample(grid_cf, g, mode="bilinear", padding_mode="border", align_corners=True)
     return out[..., 0].transpose(1, 2)
 
 
@@ -155,21 +167,22 @@ def intersect_packed(
     ``ok (B, N)``."""
     check_shape(o, "B N 3", "o")
     check_shape(depth, "B H W", "depth", dims={"B": o.shape[0]})
-    Dg = depth.detach()[..., None]
+    Dg = depth.detach()[:, None]  # (B, 1, H, W): channels first, as grid_sample takes it
     h = 1e-5
     N = o.shape[1]
 
     o2, d2 = o.repeat(1, 2, 1), d.repeat(1, 2, 1)  # the rays at t and t + h, built once
+    At, b = P[:, :, :3].transpose(1, 2), P[:, None, :, 3]  # the projection, split once
 
-    def g(t: torch.Tensor, grid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def g(t: torch.Tensor, grid_cf: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         o_, d_ = (o, d) if t.shape[1] == N else (o2, d2)
-        uv, z = _project_b(o_ + t[..., None] * d_, P)
-        return z - _sample_b(grid, uv)[..., 0], uv
+        uv, z = _project_ab(o_ + t[..., None] * d_, At, b)
+        return z - _sample_cf(grid_cf, uv)[..., 0], uv
 
     with torch.no_grad():
         t = t_init.detach().clone()
         for k in range(iters + 1):
-            tt = torch.cat([t + 0.0, t + h], 1)
+            tt = torch.cat([t, t + h], 1)
             gg, uv2 = g(tt, Dg)
             g0, g1 = gg[:, :N], gg[:, N:]
             slope = (g1 - g0) / h
@@ -183,10 +196,50 @@ def intersect_packed(
     inside = (uv[..., 0] >= 0) & (uv[..., 0] <= W - 1) & (uv[..., 1] >= 0) & (uv[..., 1] <= H - 1)
     ok = (g0.abs() < tol) & (slope.abs() > 0.05) & inside & torch.isfinite(g0)
     slope_safe = torch.where(ok, slope, torch.ones_like(slope))
-    gd, _ = g(t, depth[..., None])
+    gd, _ = g(t, depth[:, None])
     t_out = t - torch.where(ok, gd - gd.detach(), torch.zeros_like(gd)) / slope_safe
-    uv_out, _ = _project_b(o + t_out[..., None] * d, P)
+    uv_out, _ = _project_ab(o + t_out[..., None] * d, At, b)
     return t_out, uv_out, ok
+
+
+def _cast_both(
+    depths: torch.Tensor,
+    plv: PackedLevel,
+    t0s: Sequence[torch.Tensor],
+    warms: Sequence[bool],
+    newton_iters: int,
+) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """The ray casts of both views (view ``v``'s incident rays into view ``1 - v``'s depth map,
+    ``depths (B, 2, H, W)``, starts ``t0s[v] (B, N_v)``) as one :func:`intersect_packed` of
+    ``2 B`` problems: the cast is a fixed chain of small ops (per-op overhead dominates on the
+    coarse grids), so one chain for both views halves its cost there. The rays of the view with
+    fewer pixels are padded with copies of its last ray (finite; dropped after). The same
+    arithmetic per ray as two casts (tested bit for bit). Returns per view ``(t, uv, ok)``."""
+    iters = [min(newton_iters, 4) if wm else newton_iters for wm in warms]
+    ns = [int(plv.o[v].shape[1]) for v in (0, 1)]
+    if iters[0] != iters[1] or min(ns) == 0:
+        return [
+            intersect_packed(plv.o[v], plv.d[v], depths[:, 1 - v], plv.proj[:, 1 - v], t0s[v],
+                             iters=iters[v])
+            for v in (0, 1)
+        ]  # fmt: skip
+    n = max(ns)
+
+    def pad(x: torch.Tensor, v: int) -> torch.Tensor:
+        if ns[v] == n:
+            return x
+        return torch.cat([x, x[:, -1:].expand(x.shape[0], n - ns[v], *x.shape[2:])], 1)
+
+    B = depths.shape[0]
+    o = torch.cat([pad(plv.o[v], v) for v in (0, 1)])
+    d = torch.cat([pad(plv.d[v], v) for v in (0, 1)])
+    t0 = torch.cat([pad(t0s[v], v) for v in (0, 1)])
+    t, uv, ok = intersect_packed(
+        o, d, torch.cat([depths[:, 1], depths[:, 0]]), torch.cat([plv.proj[:, 1], plv.proj[:, 0]]),
+        t0, iters=iters[0],
+    )  # fmt: skip
+    return [(t[v * B : (v + 1) * B, : ns[v]], uv[v * B : (v + 1) * B, : ns[v]],
+             ok[v * B : (v + 1) * B, : ns[v]]) for v in (0, 1)]  # fmt: skip
 
 
 def _normalize(x: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
@@ -215,13 +268,13 @@ def packed_terms(
     eta = ior.reshape(B, 1, 1)
     if plv.t_cache is None:
         plv.t_cache = [None, None]
-    ef, eb, okf, okb = [], [], [], []
+    t0s, warms = [], []
     for v in (0, 1):
         w = 1 - v
-        pix, o, d = plv.pix[v], plv.o[v], plv.d[v]
+        o, d = plv.o[v], plv.d[v]
         t0 = plv.t_cache[v]
-        warm = t0 is not None
-        if not warm:
+        warms.append(t0 is not None)
+        if t0 is None:
             Dw = depths[:, w].detach().reshape(B, -1)
             zw = torch.where(plv.sup[:, w].reshape(B, -1), Dw, torch.nan).nanmedian(1).values
             zr = plv.zrow[:, w]  # (B, 4)
@@ -229,10 +282,13 @@ def packed_terms(
             dz = (d * zr[:, None, :3]).sum(-1)
             t0 = (zw[:, None] - oz) / torch.where(dz.abs() > 1e-6, dz, torch.ones_like(dz))
             t0 = t0.clamp_min(0)
-        t, uvw, ok = intersect_packed(
-            o, d, depths[:, w], plv.proj[:, w], t0,
-            iters=min(newton_iters, 4) if warm else newton_iters,
-        )  # fmt: skip
+        t0s.append(t0)
+    casts = _cast_both(depths, plv, t0s, warms, newton_iters)
+    ef, eb, okf, okb = [], [], [], []
+    for v in (0, 1):
+        w = 1 - v
+        pix, o, d = plv.pix[v], plv.o[v], plv.d[v]
+        t, uvw, ok = casts[v]
         if update_cache:
             plv.t_cache[v] = t.detach()
         Bp = o + t[..., None] * d
