@@ -402,3 +402,16 @@ def test_fast_preset_is_the_documented_schedule():
     assert cfg.refine_lr_scale > base.refine_lr_scale
     # the refinement runs on the second-finest level of the default strides
     assert {k % len(cfg.strides) for k in cfg.refine_levels} == {len(cfg.strides) - 2}
+
+
+def test_denoise11_preset_changes_only_the_window():
+    """configs/surface/denoise11.yaml loads as PNCConfig and changes only the denoising window
+    (an odd window the settings accept, wider than the default)."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "configs" / "surface" / "denoise11.yaml"
+    cfg = PNCConfig.from_yaml(path)
+    base = PNCConfig()
+    changed = {k for k, v in cfg.to_dict().items() if base.to_dict()[k] != v}
+    assert changed == {"denoise_window"}
+    assert cfg.denoise_window == 11 > base.denoise_window
