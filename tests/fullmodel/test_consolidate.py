@@ -159,3 +159,30 @@ def test_line_support_moves_only_samples_with_evidence():
     assert float(line[farther, 2].abs().max()) < 1e-4
     assert float(ball[far, 2].abs().median()) > 2e-3
     assert float(ball[farther, 2].abs().median()) > 1e-3
+
+
+def test_line_radius_is_capped_for_scattered_data():
+    """Ten scattered data points: the default line radius (1.5 x their distance to the 4th
+    nearest) would reach far past the points; capped at ``line_radius_max`` sample spacings, a
+    sample farther than the cap from every data point gets no support."""
+    g = torch.linspace(-0.03, 0.03, 61, dtype=torch.float64)
+    X, Y = torch.meshgrid(g, g, indexing="ij")
+    x0 = torch.stack([X.flatten(), Y.flatten(), torch.zeros(X.numel(), dtype=X.dtype)], -1)
+    n = torch.zeros_like(x0)
+    n[:, 2] = 1.0
+    gen = torch.Generator().manual_seed(0)
+    data = torch.zeros(10, 3, dtype=torch.float64)
+    data[:, :2] = (torch.rand(10, 2, generator=gen, dtype=torch.float64) - 0.5) * 0.05
+    data[:, 2] = -0.004
+    dn = torch.zeros_like(data)
+    dn[:, 2] = 1.0
+    s = ConsolidateSettings(h_max=0.03, outer_iters=1, inner_iters=2, line_min_points=1)
+    near = torch.cdist(x0[:, :2], data[:, :2]).min(1).values  # (J,) in the plane
+    capped = consolidate(x0, data, s, normals=n, data_normals=dn).supported
+    loose = consolidate(
+        x0, data, s.replace(line_radius_max=1e3), normals=n, data_normals=dn
+    ).supported
+    cap = s.line_radius_max * 1e-3  # the samples' spacing is 1 mm
+    assert bool(capped.any())
+    assert float(near[capped].max()) <= cap + 1e-9
+    assert float(near[loose].max()) > 1.5 * cap  # the check can fail

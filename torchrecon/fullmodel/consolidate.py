@@ -92,7 +92,14 @@ class ConsolidateSettings(Settings):
         None,
         "radius of the cylinder around each sample's normal line (m); default the larger "
         "of 2 x the samples' median spacing and 1.5 x the data's median distance to its "
-        "line_min_points-th nearest data point",
+        "line_min_points-th nearest data point (at most line_radius_max spacings)",
+        gt=0,
+    )
+    line_radius_max: float = setting(
+        8.0,
+        "the default line_radius is at most this many times the samples' median spacing: from "
+        "a few dozen scattered points the ball holding line_min_points of them would reach "
+        "across a thin part and pull samples that have no data of their own",
         gt=0,
     )
     line_depth: float | None = setting(
@@ -400,7 +407,10 @@ def consolidate(
         radius = (
             float(s.line_radius)
             if s.line_radius is not None
-            else max(2.0 * spacing, 1.5 * data_spacing(data, s.line_min_points))
+            else max(
+                2.0 * spacing,
+                min(1.5 * data_spacing(data, s.line_min_points), s.line_radius_max * spacing),
+            )
         )
         depth = float(s.line_depth) if s.line_depth is not None else h_max
         line = line_support(

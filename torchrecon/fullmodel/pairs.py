@@ -63,7 +63,10 @@ class PairSettings(Settings):
     )
     tol_deg: float = setting(1.0, "how near to 180 degrees apart a pair's angles must be", gt=0)
     hull_margin: float = setting(
-        2.0, "points farther outside the hull than this many voxels are dropped", min=0
+        1.0,
+        "points farther outside the hull than this many voxels are dropped (the true surface "
+        "lies within a voxel of the hull's voxel distance: docs/fullmodel.md)",
+        min=0,
     )
     max_residual: float | None = setting(
         1e-2,

@@ -58,7 +58,10 @@ def _cons() -> ConsolidateSettings:
 
 
 def _sil() -> SilhouetteSettings:
-    return SilhouetteSettings(outer_iters=2, rim_max_px=1.5)
+    # smooth_px 0.5: the blurred outline's zero level moves inward by about smooth_px^2 / (2 rho)
+    # on a boundary of radius rho pixels; at 1 px it pulled the figurine's thin limbs (2-4 px
+    # radius at 48 x 48) inward (docs/fullmodel.md)
+    return SilhouetteSettings(outer_iters=2, rim_max_px=1.5, smooth_px=0.5)
 
 
 @dataclass
