@@ -160,6 +160,8 @@ def run_one(name, noise, points_mode, args):
         d["pairs"]["ior"] = args.ior
     if args.path_check:  # drop the pixels whose rays enter the hull twice
         d["pairs"]["path_check"] = True
+    if args.stuck_ior is not None:  # re-solve a pair whose index never left its start
+        d["pairs"]["stuck_ior"] = args.stuck_ior
     if args.max_residual is not None:  # the pairs' PNC residual filter (0: off)
         d["pairs"]["max_residual"] = args.max_residual if args.max_residual > 0 else None
     d["outer_iters"] = args.rounds
@@ -274,6 +276,11 @@ def main() -> None:
     ap.add_argument(
         "--max-residual", type=float, default=None,
         help="the pairs' PNC residual filter (pairs.max_residual; 0: keep all)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--stuck-ior", type=float, default=None,
+        help="re-solve a pair whose index stays within this of its start at the other pairs' "
+        "median index (pairs.stuck_ior; 0: off)",
     )  # fmt: skip
     ap.add_argument("--out", default=None)
     ap.add_argument("--plot", default=None)

@@ -195,3 +195,45 @@ def test_the_normals_start_finds_the_dish_hollow_the_hull_fills():
     assert e_hull > 0.008  # the lid lies about a centimetre in front of the hollow
     assert e_norm < 0.15 * e_hull  # 0.8 mm against 11.3 mm measured
     assert bool((Dn >= Dh).all())  # never in front of the hull
+
+
+def test_a_pair_whose_index_never_left_its_start_is_solved_again_at_the_others_index(
+    monkeypatch,
+):
+    # two pairs of a convex shape; the first pair's estimate is made to move (1.47), the
+    # second's stays at its start (the tiny schedule estimates nothing): with stuck_ior (on by
+    # default) the
+    # second is solved again with its index fixed at the first's
+    import dataclasses
+
+    import torchrecon.fullmodel.pairs as pairs_mod
+    from torchrecon.fullmodel.simulated import simulate_turntable, turntable_scene_path
+
+    sim = simulate_turntable(str(turntable_scene_path("convex")), n_views=4, size=32)
+    corr = sim.views.correspondences
+    real = pairs_mod.reconstruct_pairs
+    calls = []
+
+    def fake(pairs, cfg, init_depths=None):
+        calls.append(cfg)
+        out = real(pairs, cfg, init_depths=init_depths)
+        if len(calls) == 1:
+            out = [dataclasses.replace(out[0], ior=1.47)]
+        return out
+
+    monkeypatch.setattr(pairs_mod, "reconstruct_pairs", fake)
+    settings = PairSettings(max_residual=None, pnc=_tiny_schedule(), stuck_ior=0.0)
+    start = float(settings.pnc.ior_init)
+    pts = pair_point_clouds(corr, settings)
+    assert len(calls) == 2 and len(pts.pairs) == 2  # off: each pair solved once
+    assert abs(float(pts.ior[1]) - start) < 1e-9
+
+    calls.clear()
+    pts = pair_point_clouds(corr, dataclasses.replace(settings, stuck_ior=0.002))  # the default
+    assert len(calls) == 3
+    assert calls[2].estimate_ior is False and abs(calls[2].ior_init - 1.47) < 1e-6
+    assert abs(float(pts.ior[1]) - 1.47) < 1e-6 and abs(float(pts.ior[0]) - 1.47) < 1e-6
+    st = pts.stats[1]
+    assert st["ior_fixed"] is True and abs(st["ior_estimated"] - start) < 1e-9
+    assert st["points"] == int((pts.pair == 1).sum()) > 0
+    assert torch.equal(pts.pair.unique(), torch.tensor([0, 1]))

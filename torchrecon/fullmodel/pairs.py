@@ -100,6 +100,15 @@ class PairSettings(Settings):
         "solve a pair again without its coarsest level when the surface stage refuses it "
         "because the incident rays do not meet the other view's coarse surface",
     )
+    stuck_ior: float = setting(
+        0.002,
+        "a pair whose estimated index ends within this of its start (pnc.ior_init) while "
+        "another pair's index moved further is solved again with its index fixed at the median "
+        "of the pairs that moved (one object, one material: an edge-on pair's energy can be "
+        "flat in the index); 0: off",
+        min=0,
+        max=0.5,
+    )
     pnc: PNCConfig = field(default_factory=pair_pnc)
 
 
@@ -177,7 +186,8 @@ class PairPoints:
         ior: the refractive index estimated by each pair.
         results: the surface stage's results, one per pair.
         stats: per pair tried ``{"views", "points", "dropped_residual", "dropped_outside_hull",
-            "ior", "seconds"}``,
+            "ior", "seconds"}`` (with ``stuck_ior``, a pair solved again at the others' index
+            also ``"ior_estimated"``, its own estimate, and ``"ior_fixed": True``),
             or ``{"views", "skipped"}`` (the reason) for a pair with too few valid
             correspondences or that the surface stage refused.
     """
@@ -407,6 +417,48 @@ def normals_start_depths(
     return D
 
 
+def _solve_pair(
+    views: list[RayCorrespondences],
+    init: torch.Tensor | None,
+    cfg: PNCConfig,
+    coarse_fallback: bool,
+) -> tuple[SurfaceResult | None, PNCConfig | None, TorchreconError | None]:
+    """The surface stage on one pair, again without its coarsest level while it refuses the
+    pair because the incident rays miss the other view's coarse surface (``coarse_fallback``):
+    ``(result, the settings that solved it, None)`` or ``(None, None, the last error)``."""
+    err = None
+    c: PNCConfig | None = cfg
+    while c is not None:
+        try:
+            (res,) = reconstruct_pairs([views], c, init_depths=[init])
+            return res, c, None
+        except TorchreconError as e:  # e.g. too few incident rays meet the other surface
+            err = e
+            c = drop_coarsest_level(c) if coarse_fallback and _rays_miss(e) else None
+    return None, None, err
+
+
+def _pair_points(
+    res: SurfaceResult,
+    max_residual: float | None,
+    inside: Callable[[torch.Tensor], torch.Tensor] | None,
+) -> tuple[torch.Tensor, torch.Tensor, dict[str, int]]:
+    """A solved pair's points ``(N, 3)`` and normals ``(N, 3)`` that pass the residual filter
+    and ``inside``, and the counts ``{"points", "dropped_residual", "dropped_outside_hull"}``."""
+    n_solved = int(res.valid.sum())
+    p, n, _ = points_from_results([res], max_residual)
+    n_all = p.shape[0]
+    if inside is not None and n_all:
+        keep = inside(p)
+        p, n = p[keep], n[keep]
+    counts = {
+        "points": int(p.shape[0]),
+        "dropped_residual": n_solved - n_all,
+        "dropped_outside_hull": int(n_all - p.shape[0]),
+    }
+    return p, n, counts
+
+
 def pair_point_clouds(
     correspondences: Sequence[RayCorrespondences | None],
     settings: PairSettings | None = None,
@@ -448,6 +500,7 @@ def pair_point_clouds(
         )
     results, stats, ior = [], [], []
     P, N, K = [], [], []
+    inputs: list[tuple[int, list[RayCorrespondences], torch.Tensor | None, int]] = []
     for k, (a, b) in enumerate(pairs):
         t0 = time.perf_counter()
         views = [correspondences[a].subsample(s.stride), correspondences[b].subsample(s.stride)]
@@ -470,27 +523,13 @@ def pair_point_clouds(
             if init is not None and s.init == "normals":
                 ior0 = float(s.ior) if s.ior is not None else float(s.pnc.ior_init)
                 init = normals_start_depths(init, views, ior0, s.start_rounds)
-        cfg: PNCConfig | None = pair_config(s)
-        res, err = None, None
-        while cfg is not None:
-            try:
-                (res,) = reconstruct_pairs([views], cfg, init_depths=[init])
-                break
-            except TorchreconError as e:  # e.g. too few incident rays meet the other surface
-                err = e
-                cfg = drop_coarsest_level(cfg) if s.coarse_fallback and _rays_miss(e) else None
+        res, cfg, err = _solve_pair(views, init, pair_config(s), s.coarse_fallback)
         if res is None or cfg is None:
             stats.append({"views": [a, b], "skipped": str(err).splitlines()[0]})
             if progress is not None:
                 progress({"pair": k, "of": len(pairs), **stats[-1]})
             continue
-        n_solved = int(res.valid.sum())
-        p, n, _ = points_from_results([res], s.max_residual)
-        n_all = p.shape[0]
-        if inside is not None and n_all:
-            keep = inside(p)
-            p, n = p[keep], n[keep]
-        dt = time.perf_counter() - t0
+        p, n, st = _pair_points(res, s.max_residual, inside)
         results.append(res)
         ior.append(res.ior)
         P.append(p)
@@ -498,12 +537,10 @@ def pair_point_clouds(
         K.append(torch.full((p.shape[0],), k, dtype=torch.int64, device=p.device))
         st = {
             "views": [a, b],
-            "points": int(p.shape[0]),
-            "dropped_residual": n_solved - n_all,
-            "dropped_outside_hull": int(n_all - p.shape[0]),
+            **st,
             "dropped_path": n_path,
             "ior": float(res.ior),
-            "seconds": dt,
+            "seconds": time.perf_counter() - t0,
             "start": "pnc" if init is None else s.init,
             "strides": [int(x) for x in cfg.strides],
             "ior_fixed": s.ior is not None,
@@ -511,8 +548,35 @@ def pair_point_clouds(
         if hit_share is not None:
             st["hull_hit_share"] = hit_share
         stats.append(st)
+        inputs.append((k, views, init, len(stats) - 1))
         if progress is not None:
             progress({"pair": k, "of": len(pairs), **st})
+    if s.stuck_ior > 0 and s.ior is None and s.pnc.estimate_ior:
+        # one object, one material: a pair whose index never left its start while others moved
+        # is solved again with the index of those that moved
+        start = float(s.pnc.ior_init)
+        moved = [float(x) for x in ior if abs(float(x) - start) > s.stuck_ior]
+        if moved:
+            fixed = float(torch.tensor(moved, dtype=torch.float64).median())
+            for j, (k, views, init, i_st) in enumerate(inputs):
+                if abs(float(ior[j]) - start) > s.stuck_ior:
+                    continue
+                t0 = time.perf_counter()
+                cfg0 = replace(s.pnc, estimate_ior=False, ior_init=fixed)
+                res, cfg, _ = _solve_pair(views, init, cfg0, s.coarse_fallback)
+                if res is None or cfg is None:
+                    continue
+                p, n, st = _pair_points(res, s.max_residual, inside)
+                results[j], ior[j], P[j], N[j] = res, res.ior, p, n
+                K[j] = torch.full((p.shape[0],), k, dtype=torch.int64, device=p.device)
+                stats[i_st].update(
+                    st,
+                    ior=float(res.ior),
+                    ior_estimated=float(stats[i_st]["ior"]),
+                    ior_fixed=True,
+                    seconds=stats[i_st]["seconds"] + time.perf_counter() - t0,
+                    strides=[int(x) for x in cfg.strides],
+                )
     if not P:
         raise TorchreconError(
             f"pairs: expected a pair the surface stage can solve, found none of {len(pairs)} "
