@@ -314,6 +314,7 @@ def _grid_block(
     valid: torch.Tensor,
     window: int,
     min_valid: int,
+    sel: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Window covariances of a block of rows where a normal may be formed (the centre valid,
     ``min_valid`` valid points in the window): ``c6 (M, 6)`` and their flat indices ``(M,)``
@@ -323,13 +324,16 @@ def _grid_block(
     The windows are gathered by one ``F.unfold`` (its backward one ``fold``), so autograd sees a
     handful of nodes, not ``window**2`` shifted slices; only the ``M`` windows that can give a
     normal are kept (on an object's silhouette in an image most pixels cannot); the covariances
-    are centred on their window's mean (two passes: accurate in float32 far from the origin)."""
+    are centred on their window's mean (two passes: accurate in float32 far from the origin).
+    ``sel``: the windows to keep, given (a superset of those that can give a normal: no
+    data-dependent shape inside, as a compiled graph wants); None: found here."""
     B, h, W = valid.shape
     k2 = window * window
     U = F.unfold(p_pad.permute(0, 3, 1, 2), window).reshape(B, 3, k2, h * W)
     Wt = F.unfold(w_pad.unsqueeze(1), window)  # (B, k2, h W)
     count = _seq_sum(Wt, 1)  # (B, h W)
-    sel = torch.nonzero((valid.reshape(B, -1) & (count >= min_valid)).reshape(-1)).squeeze(1)
+    if sel is None:
+        sel = torch.nonzero((valid.reshape(B, -1) & (count >= min_valid)).reshape(-1)).squeeze(1)
     U = U.permute(1, 2, 0, 3).reshape(3, k2, B * h * W).index_select(2, sel)  # (3, k2, M)
     Wt = Wt.permute(1, 0, 2).reshape(k2, B * h * W).index_select(1, sel)  # (k2, M)
     n = count.reshape(-1).index_select(0, sel).clamp_min(1.0)
@@ -349,6 +353,7 @@ def pca_normals_grid(
     min_valid: int = 3,
     degenerate_ratio: float = 1e-6,
     chunk_rows: int | None = None,
+    select: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """PCA normals of an organised point grid (a depth map turned into points).
 
@@ -370,6 +375,11 @@ def pca_normals_grid(
             of the trace (collinear points) is flagged invalid.
         chunk_rows: rows per block (default: about ``2**20 / (B W)``); the result does not
             depend on it.
+        select: ``(M,)`` flat indices into ``(B, H, W)`` of the windows to solve, from
+            :func:`grid_window_select` on a mask that contains ``valid`` (e.g. computed once for
+            many calls on one mask); the whole grid is then one block (``chunk_rows`` ignored)
+            and nothing inside has a data-dependent shape (what ``torch.compile`` needs). The
+            result is the same as without it (windows outside ``valid`` are flagged invalid).
 
     Returns:
         ``normals (B, H, W, 3)`` unit normals (exactly 0 where invalid, never NaN) and
@@ -394,7 +404,6 @@ def pca_normals_grid(
             raise ShapeError(
                 f"viewpoint: expected shape (B, 3) or (3,) with B={B}, found {tuple(viewpoint.shape)}"
             )
-        vp = viewpoint.reshape(-1, 1, 1, 3)
     if chunk_rows is None:
         chunk_rows = max(1, (1 << 20) // max(1, B * W))
     if chunk_rows < 1:
@@ -407,6 +416,14 @@ def pca_normals_grid(
     # pad H and W by r (zeros -> weight 0)
     p_pad = F.pad(p, (0, 0, r, r, r, r))
     w_pad = F.pad(w, (r, r, r, r))
+    if select is not None:
+        c6, _ = _grid_block(p_pad, w_pad, valid, window, min_valid, select)
+        c6 = c6.contiguous()  # as the blocks' concatenation is (the same kernels, same bits)
+        v, ok_s = _cov_normal(c6, torch.ones_like(select, dtype=torch.bool), degenerate_ratio)
+        count = _seq_sum(F.unfold(w_pad.unsqueeze(1), window), 1).reshape(-1)
+        ok_s = ok_s & valid.reshape(-1).index_select(0, select)
+        ok_s = ok_s & (count.index_select(0, select) >= min_valid)
+        return _scatter_normals(v, ok_s, select, B, H, W, viewpoint, p)
     cs, idx = [], []
     for s0 in range(0, H, chunk_rows):  # blocks of rows (plus a halo of r) bound the memory
         h = min(chunk_rows, H - s0)
@@ -424,6 +441,33 @@ def pca_normals_grid(
     gidx, order = torch.sort(torch.cat(idx))
     c6 = torch.cat(cs).index_select(0, order)
     v, ok_s = _cov_normal(c6, torch.ones_like(gidx, dtype=torch.bool), degenerate_ratio)
+    return _scatter_normals(v, ok_s, gidx, B, H, W, viewpoint, p)
+
+
+def grid_window_select(valid: torch.Tensor, window: int = 3, min_valid: int = 3) -> torch.Tensor:
+    """The flat indices ``(M,)`` into ``valid (B, H, W)`` of the windows of
+    :func:`pca_normals_grid` that can give a normal (the centre valid, at least ``min_valid``
+    valid points in the window), for its ``select`` argument."""
+    check_shape(valid, "B H W", "valid")
+    B, H, W = valid.shape
+    r = window // 2
+    w_pad = F.pad(valid.to(torch.float32), (r, r, r, r))
+    count = _seq_sum(F.unfold(w_pad.unsqueeze(1), window), 1)  # (B, H W)
+    return torch.nonzero((valid.reshape(B, -1) & (count >= min_valid)).reshape(-1)).squeeze(1)
+
+
+def _scatter_normals(
+    v: torch.Tensor,
+    ok_s: torch.Tensor,
+    gidx: torch.Tensor,
+    B: int,
+    H: int,
+    W: int,
+    viewpoint: torch.Tensor | None,
+    p: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The solved windows' normals ``v (M, 3)`` and flags back on the ``(B, H, W)`` grid,
+    oriented (see :func:`pca_normals_grid`)."""
     N = B * H * W
     n = torch.zeros(N, 3, dtype=v.dtype, device=v.device).index_copy(0, gidx, v).reshape(B, H, W, 3)
     ok = torch.zeros(N, dtype=torch.bool, device=v.device).index_copy(0, gidx, ok_s)
@@ -432,7 +476,7 @@ def pca_normals_grid(
         towards = torch.zeros_like(n)
         towards[..., 2] = -1.0
     else:
-        towards = vp.to(p) - p
+        towards = viewpoint.reshape(-1, 1, 1, 3).to(p) - p
     n = _orient(n, towards)
     n = torch.where(ok.unsqueeze(-1), n, torch.zeros_like(n))
     return n, ok

@@ -28,7 +28,7 @@ import torch
 import torch.nn.functional as F
 
 from torchrecon.errors import ShapeError, TorchreconError
-from torchrecon.geometry.normals import pca_normals_grid
+from torchrecon.geometry.normals import grid_window_select, pca_normals_grid
 from torchrecon.optim import Stage, StepRecord, minimize
 from torchrecon.shape_check import check_shape
 from torchrecon.surface import pnc
@@ -49,6 +49,9 @@ class PackedLevel:
             in the problem; o, d: per view ``(B, N_v, 3)`` incident rays.
         t_cache: per view ``(B, N_v)`` warm starts of the ray casts or None.
         fixed: ``(front, back)`` frozen term masks ``(B, N)`` or None; n_fixed ``(B,)``.
+        pca_select: ``(M,)`` the PCA windows to solve (:func:`~torchrecon.geometry.normals.
+            grid_window_select` of ``sup``, set by :meth:`fix_select`) or None (found at every
+            evaluation); with it the energy has no data-dependent shape inside.
     """
 
     rays: torch.Tensor
@@ -66,6 +69,7 @@ class PackedLevel:
     t_cache: list[torch.Tensor | None] | None = None
     fixed: tuple[torch.Tensor, torch.Tensor] | None = None
     n_fixed: torch.Tensor | None = None
+    pca_select: torch.Tensor | None = None
 
     @property
     def batch(self) -> int:
@@ -114,6 +118,14 @@ class PackedLevel:
 
     def reset_cache(self) -> None:
         self.t_cache = None
+
+    def fix_select(self, window: int) -> None:
+        """Find the PCA windows once (:attr:`pca_select`) where the grids fit one block."""
+        B2, H, W = 2 * self.batch, int(self.sup.shape[-2]), int(self.sup.shape[-1])
+        if (1 << 20) // max(1, B2 * W) >= H:
+            self.pca_select = grid_window_select(
+                self.sup.reshape(B2, H, W), window, self.pca_min_valid
+            )
 
     def unfreeze(self) -> None:
         self.fixed, self.n_fixed = None, None
@@ -263,6 +275,7 @@ def packed_terms(
     P, P_ok = pca_normals_grid(
         pts.reshape(2 * B, H, W, 3), plv.sup.reshape(2 * B, H, W), window=window,
         viewpoint=plv.centers.reshape(2 * B, 3), min_valid=plv.pca_min_valid,
+        select=plv.pca_select,
     )  # fmt: skip
     P, P_ok = P.reshape(B, 2, H, W, 3), P_ok.reshape(B, 2, H, W)
     eta = ior.reshape(B, 1, 1)
@@ -354,6 +367,55 @@ def packed_energy(
     }  # fmt: skip
 
 
+# ============================================================================ compiled energy
+def _energy_core(
+    xs: list[torch.Tensor], D0: torch.Tensor, radius: torch.Tensor, ior_raw: torch.Tensor,
+    plv: PackedLevel, smooth_weight: float, smooth_order: int, window: int, newton_iters: int,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
+    """The packed energy of the depth pyramid ``xs`` (what :class:`_PackedProblem` evaluates),
+    as one function of tensors: the unit :func:`torch.compile` fuses (forward and backward)."""
+    size = D0.shape[-2:]
+    tot = xs[0]
+    for xl in xs[1:]:
+        tot = tot + F.interpolate(xl, size=size, mode="bilinear", align_corners=True)
+    return packed_energy(
+        D0 + radius * tot, 1.0 + torch.exp(ior_raw), plv, smooth_weight, smooth_order, window,
+        newton_iters,
+    )  # fmt: skip
+
+
+_COMPILED: dict[str, object] = {}
+
+
+def _compiled_energy() -> Callable | None:
+    """:func:`_energy_core` compiled (inductor, static shapes), or None where compilation
+    failed before."""
+    if "failed" in _COMPILED:
+        return None
+    fn = _COMPILED.get("fn")
+    if fn is None:
+        import torch._dynamo
+
+        # static shapes: one graph per (batch, grid, pixel count) of a schedule (about six per
+        # pair); dynamic shapes compiled for more than 7 minutes without finishing (measured)
+        cfg = torch._dynamo.config
+        cfg.recompile_limit = max(int(cfg.recompile_limit), 64)
+        fn = torch.compile(_energy_core, dynamic=False)
+        _COMPILED["fn"] = fn
+    return fn  # type: ignore[return-value]
+
+
+def _compile_failed(e: Exception) -> None:
+    import warnings
+
+    _COMPILED["failed"] = True
+    msg = str(e).strip().splitlines()[0][:200] if str(e).strip() else type(e).__name__
+    warnings.warn(
+        f"compile: torch.compile of the PNC energy failed ({type(e).__name__}: {msg}); "
+        "running it eagerly", RuntimeWarning, stacklevel=3,
+    )  # fmt: skip
+
+
 # ============================================================================ packed solves
 class _PackedProblem:
     """``B`` problems' depth pyramids (as :class:`~torchrecon.surface.pnc._LevelProblem`) at
@@ -390,8 +452,26 @@ class _PackedProblem:
 
     def energy(self) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         c = self.cfg
+        plv = self.plv
+        if (
+            c.compile
+            and plv.pca_select is not None
+            and plv.fixed is not None
+            and plv.t_cache is not None
+            and all(t is not None for t in plv.t_cache)
+            and torch.is_grad_enabled()
+        ):
+            fn = _compiled_energy()
+            if fn is not None:
+                try:
+                    return fn(
+                        self.xs, self.D0, self.radius, self.ior_raw, plv, c.smooth_weight,
+                        c.smooth_order, c.window, c.newton_iters,
+                    )  # fmt: skip
+                except Exception as e:  # noqa: BLE001 - any compiler failure: run eagerly
+                    _compile_failed(e)
         return packed_energy(
-            self.depths(), self.ior(), self.plv, c.smooth_weight, c.smooth_order, c.window,
+            self.depths(), self.ior(), plv, c.smooth_weight, c.smooth_order, c.window,
             c.newton_iters,
         )  # fmt: skip
 
@@ -430,6 +510,8 @@ def packed_solve(
         raw = torch.stack([pnc._raw(float(x), D) for x in iors])
     prob = _PackedProblem(D, radius.to(D), plv, cfg, raw)
     plv.reset_cache()
+    if cfg.compile and plv.pca_select is None:
+        plv.fix_select(cfg.window)
     if n > 0:
         groups = [{"params": prob.xs, "lr": cfg.lr / math.sqrt(len(prob.xs))}]
         cb = None

@@ -289,6 +289,13 @@ class PNCConfig(Settings):
       ``pack_pixels``: at most this many pixels (both views of every problem) in one packed
       solve (more problems are solved in chunks): bounds the memory; a large grid gains
       nothing from packing (its cost is proportional to its pixels).
+    - ``compile``: evaluate the Adam steps' energy (forward and backward) through
+      ``torch.compile`` (inductor; on the CPU it needs a C++ compiler): :func:`reconstruct` then
+      runs the packed schedule as a batch of one pair. Each new shape (batch, grid, pixel
+      count) compiles once, about a minute of CPU cold, ~10 s from inductor's on-disk cache;
+      an evaluation is 1.6-2x cheaper after (docs/surface.md: it does not pay for one pair).
+      Where compilation fails, one warning and the eager energy. Needs :func:`~torchrecon.
+      surface.packed.can_pack` settings (otherwise ignored). Default off.
     - ``init_scales``: thickness scales of the answer-free start to try before the search (each
       scales the start's height above the axis depth, all re-fitted ``search_inner`` Adam
       iterations as one packed problem, the lowest energy kept:
@@ -342,6 +349,7 @@ class PNCConfig(Settings):
     ior_range: tuple[float, float] = (1.05, 3.0)
     pack: bool = True
     pack_pixels: int = 1 << 19
+    compile: bool = False
     init_scales: tuple[float, ...] = (0.15, 0.25, 0.4, 0.6, 1.0)
 
     def validate(self) -> None:
@@ -1445,6 +1453,13 @@ def reconstruct(
 
     cfg = config or PNCConfig()
     cfg.check()
+    if cfg.compile:
+        from torchrecon.surface import packed
+
+        if packed.can_pack(cfg):
+            # the compiled energy is the packed one: the pair as a batch of one (the same
+            # schedule, to float rounding: tests/surface/test_packed.py)
+            return packed.reconstruct_packed([views], cfg, _drop_pair(progress), [init_depths])[0]
     t_start = time.perf_counter()
     views = _prepare_views(views, cfg)
     D_start, radius = _start_depths(views, cfg, init_depths)
