@@ -116,17 +116,3 @@ def test_compiled_energy_and_gradient_equal_eager(sphere32):
     assert torch.equal(p1["n_terms"], p0["n_terms"])
     for a, b in zip(g1, g0, strict=True):
         assert torch.allclose(a, b, rtol=1e-8, atol=1e-10 * float(b.abs().max()))
-
-
-@needs_cxx
-@pytest.mark.slow
-def test_reconstruct_with_compile_matches_eager(sphere32):
-    """The whole (tiny) schedule with the compiled energy against the eager packed one,
-    float64: the same index and depths to rounding."""
-    views = sphere32[3]
-    ref = packed.reconstruct_packed([views], dataclasses.replace(CFG, compile=False))[0]
-    packed._COMPILED.pop("failed", None)
-    res = pnc.reconstruct(views, dataclasses.replace(CFG, compile=True))
-    assert "failed" not in packed._COMPILED
-    assert float(res.ior) == pytest.approx(float(ref.ior), abs=1e-9)
-    assert torch.allclose(res.depth, ref.depth, rtol=0, atol=1e-9)

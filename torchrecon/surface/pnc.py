@@ -292,10 +292,11 @@ class PNCConfig(Settings):
     - ``compile``: evaluate the Adam steps' energy (forward and backward) through
       ``torch.compile`` (inductor; on the CPU it needs a C++ compiler): :func:`reconstruct` then
       runs the packed schedule as a batch of one pair. Each new shape (batch, grid, pixel
-      count) compiles once, about a minute of CPU cold, ~10 s from inductor's on-disk cache;
-      an evaluation is 1.6-2x cheaper after (docs/surface.md: it does not pay for one pair).
-      Where compilation fails, one warning and the eager energy. Needs :func:`~torchrecon.
-      surface.packed.can_pack` settings (otherwise ignored). Default off.
+      count) compiles once, about a minute of CPU cold, 10-15 s from inductor's on-disk
+      cache; an evaluation is 1.6-2x cheaper after (docs/surface.md: it does not pay for one
+      pair, not even warm). Where compilation fails, one warning and the eager energy. With
+      settings :func:`~torchrecon.surface.packed.can_pack` refuses, only the packed profile
+      searches use it. Default off.
     - ``init_scales``: thickness scales of the answer-free start to try before the search (each
       scales the start's height above the axis depth, all re-fitted ``search_inner`` Adam
       iterations as one packed problem, the lowest energy kept:
