@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 
+from tests.op_testing import OpTester
 from torchrecon.geometry.transforms import se3_from_rt, se3_inverse
 from torchrecon.sim.tof import Table, ToFScene, dark_patch, robot_views
 from torchrecon.tof.match import (
     MatchParams,
     apply_homography,
+    centroid_height,
     correspondences,
     match_candidate,
     plane_homography,
@@ -282,3 +286,80 @@ def test_the_prediction_rests_on_the_table_plane_not_on_a_tilted_fit():
         errs[on] = float(err.norm(dim=-1).mean())
     assert errs[True] < 0.7, errs  # 0.35 px reached
     assert errs[False] > 4.0 * errs[True] and errs[False] > 1.5, errs  # 2.1 px
+
+
+class TestCentroidHeight(OpTester):
+    """Two-ray triangulation of matched pixels: points projected into two cameras come back
+    at their height above a plane, with rays that meet (closed form)."""
+
+    batch_dims = (None, None, None, 0, 0, None, None)
+
+    def _setup(self, n, device, dtype):
+        g = torch.Generator().manual_seed(0)
+        K = torch.tensor([[250.0, 0, 87.5], [0, 250.0, 71.5], [0, 0, 1]], dtype=torch.float64)
+        ang = 0.2
+        R = torch.tensor(
+            [[math.cos(ang), 0, math.sin(ang)], [0, 1, 0], [-math.sin(ang), 0, math.cos(ang)]],
+            dtype=torch.float64,
+        )
+        T = se3_from_rt(R, torch.tensor([0.25, 0.02, 0.05], dtype=torch.float64))
+        X = torch.rand(n, 3, generator=g, dtype=torch.float64) * 0.2 + torch.tensor(
+            [-0.1, -0.1, 0.7], dtype=torch.float64
+        )
+        normal = torch.tensor([0.0, -0.8, -0.6], dtype=torch.float64)
+        offset = 0.5
+        uv1 = (X @ K.T)[:, :2] / X[:, 2:]
+        X2 = (X - T[:3, 3]) @ T[:3, :3]  # view-2 frame: p1 = R p2 + t
+        uv2 = (X2 @ K.T)[:, :2] / X2[:, 2:]
+        conv = dict(device=device, dtype=dtype)
+        return (K.to(**conv), K.to(**conv), T.to(**conv), uv1.to(**conv), uv2.to(**conv),
+                normal.to(**conv), offset), X @ normal + offset  # fmt: skip
+
+    def op(self, *a):
+        return centroid_height(*a)
+
+    def inputs(self, batch, device, dtype):
+        return self._setup(batch, device, dtype)[0]
+
+    def expected_shapes(self, batch):
+        return [(batch,), (batch,)]
+
+    def test_closed_form(self):
+        args, h_true = self._setup(16, torch.device("cpu"), torch.float64)
+        h, gap = centroid_height(*args)
+        assert torch.allclose(h, h_true, atol=1e-9)
+        assert float(gap.abs().max()) < 1e-9
+        # a view-2 pixel moved 6 px across the (nearly horizontal) epipolar lines: the rays
+        # pass about 6 px x 0.7 m / 250 px = 1.7 cm apart
+        uv2 = args[4] + torch.tensor([0.0, 6.0], dtype=torch.float64)
+        _, gap2 = centroid_height(*args[:4], uv2, *args[5:])
+        assert float(gap2.min()) > 0.01
+
+
+def test_a_shadow_matched_to_another_objects_shadow_is_refused():
+    """Family ``plastic``, seed 508: view 1's plastic cup aligns best (ECC 0.97) with the
+    shadow of the other cup in view 2; their centroid rays meet 11 cm below the table, which
+    a solid standing on the table cannot give. With the test on, the cup is matched to its own
+    view-2 shadow; with it off (inf), to the other one."""
+    import dataclasses
+
+    from torchrecon.sim.tof import family_scene
+    from torchrecon.tof.checks import CHECK_NAMES, CheckThresholds
+    from torchrecon.tof.pipeline import ToFConfig, detect
+
+    scene, views = family_scene("plastic", 508)
+    T1, T2 = robot_views(**views)
+    f1, f2, P, g1, g2 = scene.render_pair(T1, T2, seed=70508)
+    cfg = ToFConfig(checks=CheckThresholds(**{n: -math.inf for n in CHECK_NAMES}))
+    off = dataclasses.replace(
+        cfg, match=dataclasses.replace(cfg.match, max_centroid_below=math.inf)
+    )
+    own1, own2 = g1.object_id == 0, g2.object_id == 0
+
+    def on_own_shadow(res) -> float:
+        d = max(res.detections, key=lambda d: int((d.region & own1).sum()))
+        assert d.match.status == "matched"
+        return int((d.match.mask2 & own2).sum()) / int(d.match.mask2.sum())
+
+    assert on_own_shadow(detect(f1, f2, P, off)) < 0.1  # 0.00: the other cup
+    assert on_own_shadow(detect(f1, f2, P, cfg)) > 0.8  # 0.93

@@ -109,6 +109,15 @@ class MatchParams(Settings):
         "the larger radius apart; parts closer than that are joined again), each then checked "
         "on its own",
     )
+    max_centroid_below: float = setting(
+        0.04,
+        "m: an alignment whose view-1 centroid and its image in view 2 triangulate more than "
+        "this below view 1's table plane is a mismatch (a shadow's outline is the silhouette of "
+        "a solid standing on the table: its centroid rays meet above the table; the shadow's "
+        "points lie up to 2 cm behind it, one pixel of disparity is about 1.4 cm at 0.8 m); "
+        "inf turns the test off",
+        gt=0,
+    )
 
 
 @dataclass
@@ -187,6 +196,65 @@ def plane_homography(
     Hm = R + torch.outer(t, n) / (-d)
     H = K2.to(torch.float64) @ Hm @ torch.linalg.inv(K1.to(torch.float64))
     return H / H[2, 2]
+
+
+def centroid_height(
+    K1: torch.Tensor,
+    K2: torch.Tensor,
+    T_view1_view2: torch.Tensor,
+    uv1: torch.Tensor,
+    uv2: torch.Tensor,
+    normal: torch.Tensor,
+    offset: torch.Tensor | float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Height above a plane and gap of the two-ray triangulation of matched pixels.
+
+    The ray of view-1 pixel ``uv1`` from camera 1 and the ray of view-2 pixel ``uv2`` from
+    camera 2 (both in view 1's camera frame) are closest at two points; their midpoint ``X``
+    gives ``height = normal . X + offset`` (the plane ``normal . X + offset = 0``, ``normal``
+    toward the camera) and ``gap`` = the distance between the two points.
+
+    Args:
+        K1, K2: ``(3, 3)`` intrinsics. T_view1_view2: ``(4, 4)``, ``p_view1 = T p_view2``.
+        uv1, uv2: ``(N, 2)`` pixels. normal: ``(3,)`` unit normal; offset: scalar.
+
+    Returns:
+        ``(height (N,), gap (N,))`` in metres, in ``uv1``'s device and (floating) dtype,
+        computed in float64 (NaN for parallel rays).
+    """
+    check_shape(uv1, "N 2", "uv1")
+    check_shape(uv2, "N 2", "uv2")
+    dev = uv1.device
+    T = T_view1_view2.to(device=dev, dtype=torch.float64)
+    ones = torch.ones_like(uv1[:, :1], dtype=torch.float64)
+    d1 = (
+        torch.cat([uv1.to(torch.float64), ones], -1)
+        @ torch.linalg.inv(K1.to(device=dev, dtype=torch.float64)).T
+    )
+    d2 = (
+        torch.cat([uv2.to(device=dev, dtype=torch.float64), ones], -1)
+        @ torch.linalg.inv(K2.to(device=dev, dtype=torch.float64)).T
+        @ T[:3, :3].T
+    )
+    o2 = T[:3, 3]
+    w = -o2  # o1 - o2, o1 = 0
+    a, b, c = (d1 * d1).sum(-1), (d1 * d2).sum(-1), (d2 * d2).sum(-1)
+    dd, e = d1 @ w, d2 @ w
+    den = a * c - b * b
+    ok = den.abs() > 1e-12
+    den = torch.where(ok, den, torch.ones_like(den))
+    s = (b * e - c * dd) / den
+    u = (a * e - b * dd) / den
+    p1 = s[:, None] * d1
+    p2 = o2 + u[:, None] * d2
+    X = 0.5 * (p1 + p2)
+    n = normal.to(device=dev, dtype=torch.float64)
+    off = torch.as_tensor(offset, dtype=torch.float64, device=dev)
+    nan = torch.full_like(s, float("nan"))
+    height = torch.where(ok, X @ n + off, nan)
+    gap = torch.where(ok, (p1 - p2).norm(dim=-1), nan)
+    out = uv1.dtype if uv1.is_floating_point() else torch.float64
+    return height.to(out), gap.to(out)
 
 
 def apply_homography(H: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
@@ -520,6 +588,7 @@ def match_candidate(
     params: MatchParams | None = None,
     ignore: tuple[torch.Tensor, torch.Tensor] | None = None,
     table_normal: torch.Tensor | None = None,
+    table_offset: torch.Tensor | float | None = None,
 ) -> Match:
     """Match one view-1 candidate into view 2 (see the module docstring).
 
@@ -536,6 +605,9 @@ def match_candidate(
         table_normal: ``(3,)`` unit normal of view 1's table plane (view-1 camera frame); with
             ``params.table_plane`` the homography's plane is the one through the candidate's
             median measured point with this normal.
+        table_offset: the offset ``d`` of view 1's table plane ``normal . X + d = 0``; with
+            ``table_normal`` an alignment whose centroid rays meet more than
+            ``params.max_centroid_below`` below the table is refused (a mismatch).
     """
     p = params or MatchParams()
     dev = frame1.amplitude.device
@@ -591,6 +663,28 @@ def match_candidate(
             return m
     crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, p.ecc_iterations, p.ecc_epsilon)
     area1 = float(m1.sum())
+    uv_c = torch.tensor([cand.centroid], dtype=torch.float64)
+    check_below = (
+        table_normal is not None and table_offset is not None and np.isfinite(p.max_centroid_below)
+    )
+
+    def below_table(Hfull: np.ndarray) -> bool:
+        """Whether the centroid and its image under ``Hfull`` triangulate below the table (a
+        solid's silhouette matched to another object's)."""
+        if not check_below:
+            return False
+        uv2 = apply_homography(torch.from_numpy(Hfull), uv_c)
+        h, _ = centroid_height(
+            frame1.K,
+            frame2.K,
+            T_view1_view2.cpu(),
+            uv_c,
+            uv2,
+            table_normal.cpu(),
+            torch.as_tensor(table_offset).cpu(),
+        )
+        return bool(h[0] < -p.max_centroid_below)
+
     masks2 = [c.mask.detach().cpu().numpy() for c in seg2.candidates]
     best = None
     peak = None
@@ -618,7 +712,7 @@ def match_candidate(
                 best = ("left_view", k, Hfull, ecc)
             continue
         m2, overlap = _grown_target(warped, masks2, k)
-        if overlap < p.min_overlap or ecc < p.min_ecc:
+        if overlap < p.min_overlap or ecc < p.min_ecc or below_table(Hfull):
             continue
         if best is None or best[0] != "matched" or ecc > best[3]:
             best = ("matched", k, Hfull, ecc, m2)
@@ -643,7 +737,7 @@ def match_candidate(
             if isinstance(warped, str):
                 continue
             m2, overlap = _grown_target(warped, masks2, k)
-            if overlap < p.min_overlap:
+            if overlap < p.min_overlap or below_table(Hfull):
                 continue
             if best is None or best[0] != "matched" or ecc_i > best[3]:
                 why = f"aligned from its outline's alignment (mask ECC {ecc:.2f})"
@@ -668,6 +762,7 @@ def match_candidate(
                 and 0.33 < ratio < 3.0
                 and m2.sum() >= p.min_warped_area
                 and overlap >= p.min_overlap
+                and not below_table(Hfull)
             ):
                 why = f"aligned to view 2's image, no view-2 candidate (ECC {ecc_i:.2f})"
                 best = ("matched", None, Hfull, ecc_i, m2, why)
@@ -706,6 +801,7 @@ __all__ = [
     "fit_plane",
     "plane_homography",
     "apply_homography",
+    "centroid_height",
     "correspondences",
     "match_candidate",
     "template_peak",

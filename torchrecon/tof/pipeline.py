@@ -545,7 +545,16 @@ def detect(
             return Detection(cand.mask, "opaque", {}, pts1, "segmented", None, m, cand.centroid)
         if m is None:
             m = match_candidate(
-                frame1, frame2, cand, seg2, T, seg1.enhanced, cfg.match, ignore, table1.normal
+                frame1,
+                frame2,
+                cand,
+                seg2,
+                T,
+                seg1.enhanced,
+                cfg.match,
+                ignore,
+                table1.normal,
+                table1.offset,
             )
         pts1 = frame1.points[cand.mask & frame1.valid]
         if m.status != "matched":
