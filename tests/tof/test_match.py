@@ -363,3 +363,34 @@ def test_a_shadow_matched_to_another_objects_shadow_is_refused():
 
     assert on_own_shadow(detect(f1, f2, P, off)) < 0.1  # 0.00: the other cup
     assert on_own_shadow(detect(f1, f2, P, cfg)) > 0.8  # 0.93
+
+
+def test_a_patch_that_multipath_puts_behind_the_table_is_seen_in_place_on_the_table():
+    """Family ``multipath``, seed 406: multipath lengthens the range of a dark patch's pixels,
+    so the plane through its own median point lies behind the table and predicts it more than
+    the in-place shift off (it was matched to itself 3.5 px away and called transparent). The
+    table's own plane carries it to its place: seen in place, opaque."""
+    import dataclasses
+
+    from torchrecon.sim.tof import family_scene
+    from torchrecon.tof.checks import CHECK_NAMES, CheckThresholds
+    from torchrecon.tof.pipeline import ToFConfig, detect
+
+    scene, views = family_scene("multipath", 406)
+    T1, T2 = robot_views(**views)
+    f1, f2, P, g1, _ = scene.render_pair(T1, T2, seed=70406)
+    patch = 1  # the first of its two patches (the 296 px one next to the wine glass)
+    assert scene.objects[patch].name == "patch"
+    cfg = ToFConfig(checks=CheckThresholds(**{n: -math.inf for n in CHECK_NAMES}))
+    off = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, in_place_table=False))
+    own = g1.object_id == patch
+
+    def the_patch(res):
+        return max(res.detections, key=lambda d: int((d.region & own).sum()))
+
+    d_off = the_patch(detect(f1, f2, P, off))
+    assert d_off.match.status == "matched"
+    assert d_off.scores_per_check["offset"].score > cfg.match.in_place_shift
+    d = the_patch(detect(f1, f2, P, cfg))
+    assert d.match.status == "in_place" and "table's plane" in d.match.reason
+    assert d.verdict == "opaque"

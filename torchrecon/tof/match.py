@@ -109,6 +109,13 @@ class MatchParams(Settings):
         "the larger radius apart; parts closer than that are joined again), each then checked "
         "on its own",
     )
+    in_place_table: bool = setting(
+        True,
+        "the in-place test is also made with the homography of view 1's table plane itself "
+        "(a mark or a dark patch lies on the table: multipath lengthens the range of its few "
+        "dark pixels, so the plane through its own median point lies behind the table and "
+        "predicts it a few px off)",
+    )
     max_centroid_below: float = setting(
         0.04,
         "m: an alignment whose view-1 centroid and its image in view 2 triangulate more than "
@@ -661,6 +668,31 @@ def match_candidate(
             )
             m.in_place = in_place
             return m
+        if p.in_place_table and table_normal is not None and table_offset is not None:
+            # a mark or a dark patch lies on the table itself: the table's plane (fitted on
+            # thousands of points) carries it to its place in view 2 even where multipath puts
+            # its own few points behind the table (a dark region's range is lengthened most)
+            nt = table_normal.to(dtype=torch.float64).cpu()
+            ct = -torch.as_tensor(table_offset, dtype=torch.float64).cpu() * nt
+            H_tab = plane_homography(frame1.K, frame2.K, T_view1_view2, nt, ct).cpu().numpy()
+            tmpl_t = cv2.warpPerspective(
+                tmpl, H_tab, (W2, H2), flags=cv2.INTER_LINEAR, borderValue=1.0
+            )
+            tmask_t = cv2.warpPerspective(
+                tm1.astype(np.uint8), H_tab, (W2, H2), flags=cv2.INTER_NEAREST
+            )
+            ip_t = in_place_correlation(tmpl_t, inp, tmask_t, imask, p.in_place_shift, p.ecc_blur)
+            if ip_t[0] >= ip_t[1]:
+                m = Match.unmatched(
+                    "in_place",
+                    torch.from_numpy(H_tab),
+                    f"seen in place on the table's plane in view 2 (correlation "
+                    f"{ip_t[0]:.2f} >= {ip_t[1]:.2f} of the template shifted "
+                    f"{p.in_place_shift:g} px)",
+                    device=dev,
+                )
+                m.in_place = ip_t
+                return m
     crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, p.ecc_iterations, p.ecc_epsilon)
     area1 = float(m1.sum())
     uv_c = torch.tensor([cand.centroid], dtype=torch.float64)
