@@ -394,3 +394,32 @@ def test_a_patch_that_multipath_puts_behind_the_table_is_seen_in_place_on_the_ta
     d = the_patch(detect(f1, f2, P, cfg))
     assert d.match.status == "in_place" and "table's plane" in d.match.reason
     assert d.verdict == "opaque"
+
+
+def test_of_two_accepted_alignments_the_one_whose_centroid_rays_meet_wins():
+    """Family ``textured``, seed 105: view 1's plastic cup aligns with ECC above ``min_ecc``
+    both with its own view-2 shadow and with another region; the other region's correlation is
+    higher, but the centroid rays to it pass 15 cm apart (0.7 cm to its own shadow). With
+    ``centroid_gap_tie`` the alignment whose rays pass nearest wins; with 0, the best ECC."""
+    import dataclasses
+
+    from torchrecon.sim.tof import family_scene
+    from torchrecon.tof.checks import CHECK_NAMES, CheckThresholds
+    from torchrecon.tof.pipeline import ToFConfig, detect
+
+    scene, views = family_scene("textured", 105)
+    T1, T2 = robot_views(**views)
+    f1, f2, P, g1, g2 = scene.render_pair(T1, T2, seed=70105)
+    cup = 1
+    assert scene.objects[cup].name == "plastic_cup"
+    cfg = ToFConfig(checks=CheckThresholds(**{n: -math.inf for n in CHECK_NAMES}))
+    off = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, centroid_gap_tie=0.0))
+    own1, own2 = g1.object_id == cup, g2.object_id == cup
+
+    def on_own_shadow(res) -> float:
+        d = max(res.detections, key=lambda d: int((d.region & own1).sum()))
+        assert d.match.status == "matched"
+        return int((d.match.mask2 & own2).sum()) / int(d.match.mask2.sum())
+
+    assert on_own_shadow(detect(f1, f2, P, off)) < 0.1
+    assert on_own_shadow(detect(f1, f2, P, cfg)) > 0.8

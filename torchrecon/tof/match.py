@@ -116,6 +116,14 @@ class MatchParams(Settings):
         "dark pixels, so the plane through its own median point lies behind the table and "
         "predicts it a few px off)",
     )
+    centroid_gap_tie: float = setting(
+        0.02,
+        "m: among the accepted alignments of a candidate, the best ECC is taken among those "
+        "whose centroid rays (view 1's centroid and its image under the alignment) pass within "
+        "this of the nearest-passing one: one solid seen twice, whose silhouette centroids are "
+        "not quite the images of one point; 0: the best ECC among all",
+        min=0,
+    )
     max_centroid_below: float = setting(
         0.04,
         "m: an alignment whose view-1 centroid and its image in view 2 triangulate more than "
@@ -700,6 +708,14 @@ def match_candidate(
         table_normal is not None and table_offset is not None and np.isfinite(p.max_centroid_below)
     )
 
+    def centroid_gap(Hfull: np.ndarray) -> float:
+        """The distance (m) between the rays of the centroid and of its image under ``Hfull``."""
+        uv2 = apply_homography(torch.from_numpy(Hfull), uv_c)
+        _, g = centroid_height(
+            frame1.K, frame2.K, T_view1_view2.cpu(), uv_c, uv2, table_normal.cpu(), 0.0
+        )
+        return float(g[0]) if torch.isfinite(g[0]) else float("inf")
+
     def below_table(Hfull: np.ndarray) -> bool:
         """Whether the centroid and its image under ``Hfull`` triangulate below the table (a
         solid's silhouette matched to another object's)."""
@@ -728,6 +744,7 @@ def match_candidate(
         ys_, xs_ = np.nonzero(m1w)
         pu = np.clip(np.round(xs_ + peak[0][0]).astype(int), 0, W2 - 1)
         pv = np.clip(np.round(ys_ + peak[0][1]).astype(int), 0, H2 - 1)
+    accepted = []
     for k, shift, m2k, W_mom in _reachable(seg2, masks2, m1w, c_pred, p.search_radius):
         extra = []
         if peak is not None and pv.size and m2k[pv, pu].mean() >= p.min_overlap * 0.5:
@@ -746,8 +763,16 @@ def match_candidate(
         m2, overlap = _grown_target(warped, masks2, k)
         if overlap < p.min_overlap or ecc < p.min_ecc or below_table(Hfull):
             continue
-        if best is None or best[0] != "matched" or ecc > best[3]:
-            best = ("matched", k, Hfull, ecc, m2)
+        accepted.append(("matched", k, Hfull, ecc, m2))
+    if accepted:
+        best = max(accepted, key=lambda a: a[3])
+        if p.centroid_gap_tie > 0 and len(accepted) > 1 and check_below:
+            # the same solid seen twice: its centroid rays pass nearest each other; ECC
+            # decides among the alignments within centroid_gap_tie of the nearest
+            gaps = [centroid_gap(a[2]) for a in accepted]
+            g0 = min(gaps)
+            near = [a for a, g in zip(accepted, gaps) if g <= g0 + p.centroid_gap_tie]
+            best = max(near, key=lambda a: a[3])
     if (best is None or best[0] != "matched") and p.min_mask_ecc < 1 and masks2 and m1w.any():
         # no intensity alignment accepted: align the region's outline to view 2's dark regions
         # (the inside of a faint shadow changes with what lies behind the glass in each view)
