@@ -58,6 +58,9 @@ match:
   min_mask_ecc: 0.8
   table_plane: true
   split_by_view2: true
+  in_place_table: true
+  centroid_gap_tie: 0.02
+  max_centroid_below: 0.04
 checks:
   offset: 2.0
   rotation: 1.0
