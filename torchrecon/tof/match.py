@@ -109,6 +109,30 @@ class MatchParams(Settings):
         "the larger radius apart; parts closer than that are joined again), each then checked "
         "on its own",
     )
+    in_place_table: bool = setting(
+        True,
+        "the in-place test is also made with the homography of view 1's table plane itself "
+        "(a mark or a dark patch lies on the table: multipath lengthens the range of its few "
+        "dark pixels, so the plane through its own median point lies behind the table and "
+        "predicts it a few px off)",
+    )
+    centroid_gap_tie: float = setting(
+        0.02,
+        "m: among the accepted alignments of a candidate, the best ECC is taken among those "
+        "whose centroid rays (view 1's centroid and its image under the alignment) pass within "
+        "this of the nearest-passing one: one solid seen twice, whose silhouette centroids are "
+        "not quite the images of one point; 0: the best ECC among all",
+        min=0,
+    )
+    max_centroid_below: float = setting(
+        0.04,
+        "m: an alignment whose view-1 centroid and its image in view 2 triangulate more than "
+        "this below view 1's table plane is a mismatch (a shadow's outline is the silhouette of "
+        "a solid standing on the table: its centroid rays meet above the table; the shadow's "
+        "points lie up to 2 cm behind it, one pixel of disparity is about 1.4 cm at 0.8 m); "
+        "inf turns the test off",
+        gt=0,
+    )
 
 
 @dataclass
@@ -187,6 +211,65 @@ def plane_homography(
     Hm = R + torch.outer(t, n) / (-d)
     H = K2.to(torch.float64) @ Hm @ torch.linalg.inv(K1.to(torch.float64))
     return H / H[2, 2]
+
+
+def centroid_height(
+    K1: torch.Tensor,
+    K2: torch.Tensor,
+    T_view1_view2: torch.Tensor,
+    uv1: torch.Tensor,
+    uv2: torch.Tensor,
+    normal: torch.Tensor,
+    offset: torch.Tensor | float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Height above a plane and gap of the two-ray triangulation of matched pixels.
+
+    The ray of view-1 pixel ``uv1`` from camera 1 and the ray of view-2 pixel ``uv2`` from
+    camera 2 (both in view 1's camera frame) are closest at two points; their midpoint ``X``
+    gives ``height = normal . X + offset`` (the plane ``normal . X + offset = 0``, ``normal``
+    toward the camera) and ``gap`` = the distance between the two points.
+
+    Args:
+        K1, K2: ``(3, 3)`` intrinsics. T_view1_view2: ``(4, 4)``, ``p_view1 = T p_view2``.
+        uv1, uv2: ``(N, 2)`` pixels. normal: ``(3,)`` unit normal; offset: scalar.
+
+    Returns:
+        ``(height (N,), gap (N,))`` in metres, in ``uv1``'s device and (floating) dtype,
+        computed in float64 (NaN for parallel rays).
+    """
+    check_shape(uv1, "N 2", "uv1")
+    check_shape(uv2, "N 2", "uv2")
+    dev = uv1.device
+    T = T_view1_view2.to(device=dev, dtype=torch.float64)
+    ones = torch.ones_like(uv1[:, :1], dtype=torch.float64)
+    d1 = (
+        torch.cat([uv1.to(torch.float64), ones], -1)
+        @ torch.linalg.inv(K1.to(device=dev, dtype=torch.float64)).T
+    )
+    d2 = (
+        torch.cat([uv2.to(device=dev, dtype=torch.float64), ones], -1)
+        @ torch.linalg.inv(K2.to(device=dev, dtype=torch.float64)).T
+        @ T[:3, :3].T
+    )
+    o2 = T[:3, 3]
+    w = -o2  # o1 - o2, o1 = 0
+    a, b, c = (d1 * d1).sum(-1), (d1 * d2).sum(-1), (d2 * d2).sum(-1)
+    dd, e = d1 @ w, d2 @ w
+    den = a * c - b * b
+    ok = den.abs() > 1e-12
+    den = torch.where(ok, den, torch.ones_like(den))
+    s = (b * e - c * dd) / den
+    u = (a * e - b * dd) / den
+    p1 = s[:, None] * d1
+    p2 = o2 + u[:, None] * d2
+    X = 0.5 * (p1 + p2)
+    n = normal.to(device=dev, dtype=torch.float64)
+    off = torch.as_tensor(offset, dtype=torch.float64, device=dev)
+    nan = torch.full_like(s, float("nan"))
+    height = torch.where(ok, X @ n + off, nan)
+    gap = torch.where(ok, (p1 - p2).norm(dim=-1), nan)
+    out = uv1.dtype if uv1.is_floating_point() else torch.float64
+    return height.to(out), gap.to(out)
 
 
 def apply_homography(H: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
@@ -520,6 +603,7 @@ def match_candidate(
     params: MatchParams | None = None,
     ignore: tuple[torch.Tensor, torch.Tensor] | None = None,
     table_normal: torch.Tensor | None = None,
+    table_offset: torch.Tensor | float | None = None,
 ) -> Match:
     """Match one view-1 candidate into view 2 (see the module docstring).
 
@@ -536,6 +620,9 @@ def match_candidate(
         table_normal: ``(3,)`` unit normal of view 1's table plane (view-1 camera frame); with
             ``params.table_plane`` the homography's plane is the one through the candidate's
             median measured point with this normal.
+        table_offset: the offset ``d`` of view 1's table plane ``normal . X + d = 0``; with
+            ``table_normal`` an alignment whose centroid rays meet more than
+            ``params.max_centroid_below`` below the table is refused (a mismatch).
     """
     p = params or MatchParams()
     dev = frame1.amplitude.device
@@ -589,8 +676,63 @@ def match_candidate(
             )
             m.in_place = in_place
             return m
+        if p.in_place_table and table_normal is not None and table_offset is not None:
+            # a mark or a dark patch lies on the table itself: the table's plane (fitted on
+            # thousands of points) carries it to its place in view 2 even where multipath puts
+            # its own few points behind the table (a dark region's range is lengthened most)
+            nt = table_normal.to(dtype=torch.float64).cpu()
+            ct = -torch.as_tensor(table_offset, dtype=torch.float64).cpu() * nt
+            H_tab = plane_homography(frame1.K, frame2.K, T_view1_view2, nt, ct).cpu().numpy()
+            tmpl_t = cv2.warpPerspective(
+                tmpl, H_tab, (W2, H2), flags=cv2.INTER_LINEAR, borderValue=1.0
+            )
+            tmask_t = cv2.warpPerspective(
+                tm1.astype(np.uint8), H_tab, (W2, H2), flags=cv2.INTER_NEAREST
+            )
+            ip_t = in_place_correlation(tmpl_t, inp, tmask_t, imask, p.in_place_shift, p.ecc_blur)
+            if ip_t[0] >= ip_t[1]:
+                m = Match.unmatched(
+                    "in_place",
+                    torch.from_numpy(H_tab),
+                    f"seen in place on the table's plane in view 2 (correlation "
+                    f"{ip_t[0]:.2f} >= {ip_t[1]:.2f} of the template shifted "
+                    f"{p.in_place_shift:g} px)",
+                    device=dev,
+                )
+                m.in_place = ip_t
+                return m
     crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, p.ecc_iterations, p.ecc_epsilon)
     area1 = float(m1.sum())
+    uv_c = torch.tensor([cand.centroid], dtype=torch.float64)
+    check_below = (
+        table_normal is not None and table_offset is not None and np.isfinite(p.max_centroid_below)
+    )
+
+    def centroid_gap(Hfull: np.ndarray) -> float:
+        """The distance (m) between the rays of the centroid and of its image under ``Hfull``."""
+        uv2 = apply_homography(torch.from_numpy(Hfull), uv_c)
+        _, g = centroid_height(
+            frame1.K, frame2.K, T_view1_view2.cpu(), uv_c, uv2, table_normal.cpu(), 0.0
+        )
+        return float(g[0]) if torch.isfinite(g[0]) else float("inf")
+
+    def below_table(Hfull: np.ndarray) -> bool:
+        """Whether the centroid and its image under ``Hfull`` triangulate below the table (a
+        solid's silhouette matched to another object's)."""
+        if not check_below:
+            return False
+        uv2 = apply_homography(torch.from_numpy(Hfull), uv_c)
+        h, _ = centroid_height(
+            frame1.K,
+            frame2.K,
+            T_view1_view2.cpu(),
+            uv_c,
+            uv2,
+            table_normal.cpu(),
+            torch.as_tensor(table_offset).cpu(),
+        )
+        return bool(h[0] < -p.max_centroid_below)
+
     masks2 = [c.mask.detach().cpu().numpy() for c in seg2.candidates]
     best = None
     peak = None
@@ -602,6 +744,7 @@ def match_candidate(
         ys_, xs_ = np.nonzero(m1w)
         pu = np.clip(np.round(xs_ + peak[0][0]).astype(int), 0, W2 - 1)
         pv = np.clip(np.round(ys_ + peak[0][1]).astype(int), 0, H2 - 1)
+    accepted = []
     for k, shift, m2k, W_mom in _reachable(seg2, masks2, m1w, c_pred, p.search_radius):
         extra = []
         if peak is not None and pv.size and m2k[pv, pu].mean() >= p.min_overlap * 0.5:
@@ -618,10 +761,18 @@ def match_candidate(
                 best = ("left_view", k, Hfull, ecc)
             continue
         m2, overlap = _grown_target(warped, masks2, k)
-        if overlap < p.min_overlap or ecc < p.min_ecc:
+        if overlap < p.min_overlap or ecc < p.min_ecc or below_table(Hfull):
             continue
-        if best is None or best[0] != "matched" or ecc > best[3]:
-            best = ("matched", k, Hfull, ecc, m2)
+        accepted.append(("matched", k, Hfull, ecc, m2))
+    if accepted:
+        best = max(accepted, key=lambda a: a[3])
+        if p.centroid_gap_tie > 0 and len(accepted) > 1 and check_below:
+            # the same solid seen twice: its centroid rays pass nearest each other; ECC
+            # decides among the alignments within centroid_gap_tie of the nearest
+            gaps = [centroid_gap(a[2]) for a in accepted]
+            g0 = min(gaps)
+            near = [a for a, g in zip(accepted, gaps) if g <= g0 + p.centroid_gap_tie]
+            best = max(near, key=lambda a: a[3])
     if (best is None or best[0] != "matched") and p.min_mask_ecc < 1 and masks2 and m1w.any():
         # no intensity alignment accepted: align the region's outline to view 2's dark regions
         # (the inside of a faint shadow changes with what lies behind the glass in each view)
@@ -643,7 +794,7 @@ def match_candidate(
             if isinstance(warped, str):
                 continue
             m2, overlap = _grown_target(warped, masks2, k)
-            if overlap < p.min_overlap:
+            if overlap < p.min_overlap or below_table(Hfull):
                 continue
             if best is None or best[0] != "matched" or ecc_i > best[3]:
                 why = f"aligned from its outline's alignment (mask ECC {ecc:.2f})"
@@ -668,6 +819,7 @@ def match_candidate(
                 and 0.33 < ratio < 3.0
                 and m2.sum() >= p.min_warped_area
                 and overlap >= p.min_overlap
+                and not below_table(Hfull)
             ):
                 why = f"aligned to view 2's image, no view-2 candidate (ECC {ecc_i:.2f})"
                 best = ("matched", None, Hfull, ecc_i, m2, why)
@@ -706,6 +858,7 @@ __all__ = [
     "fit_plane",
     "plane_homography",
     "apply_homography",
+    "centroid_height",
     "correspondences",
     "match_candidate",
     "template_peak",
