@@ -3,6 +3,8 @@ shape the stage refuses at its coarse level), and the hull's two-interface path 
 
 from __future__ import annotations
 
+from dataclasses import replace as dataclasses_replace
+
 import pytest
 import torch
 
@@ -222,7 +224,10 @@ def test_a_pair_whose_index_never_left_its_start_is_solved_again_at_the_others_i
         return out
 
     monkeypatch.setattr(pairs_mod, "reconstruct_pairs", fake)
-    settings = PairSettings(max_residual=None, pnc=_tiny_schedule(), stuck_ior=0.0)
+    # one call per pair (the packed call is tested below)
+    settings = PairSettings(
+        max_residual=None, pnc=_tiny_schedule(), stuck_ior=0.0, pack_pairs=False
+    )
     start = float(settings.pnc.ior_init)
     pts = pair_point_clouds(corr, settings)
     assert len(calls) == 2 and len(pts.pairs) == 2  # off: each pair solved once
@@ -236,4 +241,58 @@ def test_a_pair_whose_index_never_left_its_start_is_solved_again_at_the_others_i
     st = pts.stats[1]
     assert st["ior_fixed"] is True and abs(st["ior_estimated"] - start) < 1e-9
     assert st["points"] == int((pts.pair == 1).sum()) > 0
+    assert torch.equal(pts.pair.unique(), torch.tensor([0, 1]))
+
+
+def test_the_pairs_are_solved_in_one_packed_call_with_the_same_points(monkeypatch):
+    # two pairs of the convex shape: one call of the surface stage for both (packed), whose
+    # points, normals and indices are those of the pairs solved one after the other
+    import torchrecon.fullmodel.pairs as pairs_mod
+    from torchrecon.fullmodel.simulated import simulate_turntable, turntable_scene_path
+
+    sim = simulate_turntable(str(turntable_scene_path("convex")), n_views=4, size=32)
+    corr = sim.views.correspondences
+    real = pairs_mod.reconstruct_pairs
+    calls = []
+
+    def count(pairs, cfg, init_depths=None):
+        calls.append(len(pairs))
+        return real(pairs, cfg, init_depths=init_depths)
+
+    monkeypatch.setattr(pairs_mod, "reconstruct_pairs", count)
+    pnc = dataclasses_replace(_tiny_schedule(), search_rounds=1, search_inner=2)
+    settings = PairSettings(max_residual=None, pnc=pnc, stuck_ior=0.0)
+    packed = pair_point_clouds(corr, settings)
+    assert calls == [2] and all(st["packed"] for st in packed.stats)
+    calls.clear()
+    alone = pair_point_clouds(corr, dataclasses_replace(settings, pack_pairs=False))
+    assert calls == [1, 1] and not any(st["packed"] for st in alone.stats)
+    assert packed.pairs == alone.pairs and torch.equal(packed.pair, alone.pair)
+    assert packed.points.shape[0] > 0
+    torch.testing.assert_close(packed.points, alone.points, rtol=0, atol=1e-9)
+    torch.testing.assert_close(packed.normals, alone.normals, rtol=0, atol=1e-6)
+    assert max(abs(a - b) for a, b in zip(packed.ior, alone.ior, strict=True)) < 1e-9
+
+
+def test_a_refused_batch_is_solved_pair_by_pair(monkeypatch):
+    # the packed call refuses (as the surface stage does when one pair's rays miss): each pair
+    # is solved alone, and both give points
+    import torchrecon.fullmodel.pairs as pairs_mod
+    from torchrecon.fullmodel.simulated import simulate_turntable, turntable_scene_path
+
+    sim = simulate_turntable(str(turntable_scene_path("convex")), n_views=4, size=32)
+    real = pairs_mod.reconstruct_pairs
+    calls = []
+
+    def refuse_batches(pairs, cfg, init_depths=None):
+        calls.append(len(pairs))
+        if len(pairs) > 1:
+            raise TorchreconError("pair 1: refused")
+        return real(pairs, cfg, init_depths=init_depths)
+
+    monkeypatch.setattr(pairs_mod, "reconstruct_pairs", refuse_batches)
+    pts = pair_point_clouds(
+        sim.views.correspondences, PairSettings(max_residual=None, pnc=_tiny_schedule())
+    )
+    assert calls == [2, 1, 1] and len(pts.pairs) == 2
     assert torch.equal(pts.pair.unique(), torch.tensor([0, 1]))

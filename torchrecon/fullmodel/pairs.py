@@ -109,6 +109,12 @@ class PairSettings(Settings):
         min=0,
         max=0.5,
     )
+    pack_pairs: bool = setting(
+        True,
+        "solve all pairs in one call of the surface stage (reconstruct_pairs packs them: the "
+        "same result per pair to float rounding, less overhead); a refused batch is solved "
+        "again pair by pair (with the coarse-level fallback); False: one pair after the other",
+    )
     pnc: PNCConfig = field(default_factory=pair_pnc)
 
 
@@ -438,6 +444,24 @@ def _solve_pair(
     return None, None, err
 
 
+def _solve_pairs(
+    inputs: Sequence[tuple[list[RayCorrespondences], torch.Tensor | None]],
+    cfg: PNCConfig,
+    coarse_fallback: bool,
+    pack: bool,
+) -> list[tuple[SurfaceResult | None, PNCConfig | None, TorchreconError | None]]:
+    """:func:`_solve_pair` for every ``(views, init)`` of ``inputs``: with ``pack`` and more than
+    one pair, first all of them in one call of :func:`reconstruct_pairs` (which packs them); if
+    that call refuses the batch (one pair's rays miss, too few pixels ...), each pair alone."""
+    if pack and len(inputs) > 1:
+        try:
+            res = reconstruct_pairs([v for v, _ in inputs], cfg, init_depths=[i for _, i in inputs])
+            return [(r, cfg, None) for r in res]
+        except TorchreconError:
+            pass  # solved pair by pair below, each with its own fallback and error
+    return [_solve_pair(v, i, cfg, coarse_fallback) for v, i in inputs]
+
+
 def _pair_points(
     res: SurfaceResult,
     max_residual: float | None,
@@ -501,6 +525,7 @@ def pair_point_clouds(
     results, stats, ior = [], [], []
     P, N, K = [], [], []
     inputs: list[tuple[int, list[RayCorrespondences], torch.Tensor | None, int]] = []
+    todo: list[tuple[Any, ...]] = []  # the pairs to solve: (k, (a, b), views, init, ...)
     for k, (a, b) in enumerate(pairs):
         t0 = time.perf_counter()
         views = [correspondences[a].subsample(s.stride), correspondences[b].subsample(s.stride)]
@@ -523,7 +548,16 @@ def pair_point_clouds(
             if init is not None and s.init == "normals":
                 ior0 = float(s.ior) if s.ior is not None else float(s.pnc.ior_init)
                 init = normals_start_depths(init, views, ior0, s.start_rounds)
-        res, cfg, err = _solve_pair(views, init, pair_config(s), s.coarse_fallback)
+        todo.append((k, (a, b), views, init, hit_share, n_path, time.perf_counter() - t0))
+    t0 = time.perf_counter()
+    solved = _solve_pairs(
+        [(views, init) for _, _, views, init, _, _, _ in todo], pair_config(s),
+        s.coarse_fallback, s.pack_pairs,
+    )  # fmt: skip
+    t_solve = (time.perf_counter() - t0) / max(len(todo), 1)  # a packed solve's share per pair
+    for (k, (a, b), views, init, hit_share, n_path, t_prep), (res, cfg, err) in zip(
+        todo, solved, strict=True
+    ):
         if res is None or cfg is None:
             stats.append({"views": [a, b], "skipped": str(err).splitlines()[0]})
             if progress is not None:
@@ -540,10 +574,11 @@ def pair_point_clouds(
             **st,
             "dropped_path": n_path,
             "ior": float(res.ior),
-            "seconds": time.perf_counter() - t0,
+            "seconds": t_prep + t_solve,
             "start": "pnc" if init is None else s.init,
             "strides": [int(x) for x in cfg.strides],
             "ior_fixed": s.ior is not None,
+            "packed": bool(s.pack_pairs and len(todo) > 1),
         }
         if hit_share is not None:
             st["hull_hit_share"] = hit_share
@@ -558,12 +593,18 @@ def pair_point_clouds(
         moved = [float(x) for x in ior if abs(float(x) - start) > s.stuck_ior]
         if moved:
             fixed = float(torch.tensor(moved, dtype=torch.float64).median())
-            for j, (k, views, init, i_st) in enumerate(inputs):
-                if abs(float(ior[j]) - start) > s.stuck_ior:
-                    continue
-                t0 = time.perf_counter()
-                cfg0 = replace(s.pnc, estimate_ior=False, ior_init=fixed)
-                res, cfg, _ = _solve_pair(views, init, cfg0, s.coarse_fallback)
+            stuck = [
+                (j, item) for j, item in enumerate(inputs)
+                if abs(float(ior[j]) - start) <= s.stuck_ior
+            ]  # fmt: skip
+            t0 = time.perf_counter()
+            cfg0 = replace(s.pnc, estimate_ior=False, ior_init=fixed)
+            again = _solve_pairs(
+                [(views, init) for _, (_, views, init, _) in stuck], cfg0,
+                s.coarse_fallback, s.pack_pairs,
+            )  # fmt: skip
+            t_again = (time.perf_counter() - t0) / max(len(stuck), 1)
+            for (j, (k, _, _, i_st)), (res, cfg, _) in zip(stuck, again, strict=True):
                 if res is None or cfg is None:
                     continue
                 p, n, st = _pair_points(res, s.max_residual, inside)
@@ -574,7 +615,7 @@ def pair_point_clouds(
                     ior=float(res.ior),
                     ior_estimated=float(stats[i_st]["ior"]),
                     ior_fixed=True,
-                    seconds=stats[i_st]["seconds"] + time.perf_counter() - t0,
+                    seconds=stats[i_st]["seconds"] + t_again,
                     strides=[int(x) for x in cfg.strides],
                 )
     if not P:
