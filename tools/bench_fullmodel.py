@@ -3,6 +3,8 @@
     python tools/bench_fullmodel.py --quick            # 24 views of 48 x 48, 48^3 grid, 1 pair
     python tools/bench_fullmodel.py                    # 72 views of 256 x 256, 128^3, 4 pairs
     python tools/bench_fullmodel.py --quick --points ideal pnc --out bench.json --plot bench.png
+    python tools/bench_fullmodel.py --quick --shapes dish --save runs/   # keep the loop's model
+    python tools/bench_fullmodel.py --remesh runs/dish_0.0_pnc.pt --mesh-k 8 16 --mesh-methods poisson implicit
 
 Shapes: the virtual lab's turntable scenes (``simulate_turntable``: dish, saddle, ring, figurine
 concave, convex, and the thin-walled bowl, whose rays through the hollow cross four interfaces,
@@ -15,6 +17,13 @@ correspondences. ``--points pnc`` runs the whole pipeline (the surface stage on 
 exactly two interfaces, what a two-refraction method can see), which separates the surface
 stage's error from the rest. Prints one table (figure, value, target) and writes JSON with ``--out``; ``--plot``
 draws hull vs final Chamfer per shape (matplotlib, skipped when it is not installed).
+
+``--save DIR`` writes per row ``DIR/<shape>_<noise>_<points>.pt``: the loop's model (the moved
+hull mesh's vertices, vertex normals and faces), the hull (occupancy and grid), the pairs' oriented
+points and the ground-truth mesh. ``--remesh FILE...`` then runs only the mesh step on such a
+file for every combination of ``--mesh-methods``, ``--mesh-k`` (the implicit's neighbours),
+``--poisson-depth`` and ``--trim-margin``, and prints the Chamfer distance of each to the truth
+(seconds instead of the whole pipeline's minutes at 256 x 256).
 
 Targets (issue 11): final Chamfer <= 50 % of the hull's on every concave shape with exact
 correspondences, <= 70 % with noisy ones, never worse than the hull on the convex one; <= 10
@@ -135,6 +144,81 @@ def ideal_points(name: str, views, n_pairs: int, size: int):
     return PairPoints(torch.cat(P), torch.cat(N), torch.cat(K), pairs, [1.5] * len(pairs))
 
 
+def save_model(res, truth, path: Path) -> None:
+    """The loop's model, the hull, the pairs' points and the truth of one row (``--save``)."""
+    import numpy as np
+
+    from torchrecon.fileio import atomic_write_bytes
+    from torchrecon.fullmodel.refraction import vertex_normals
+
+    x = torch.as_tensor(np.asarray(res.model.vertices), dtype=torch.float64)
+    f = torch.as_tensor(np.asarray(res.model.faces), dtype=torch.int64)
+    g = res.hull.grid
+    doc = {
+        "vertices": x,
+        "normals": vertex_normals(x, f),
+        "faces": f,
+        "hull_occupancy": res.hull.occupancy.detach().cpu(),
+        "hull_iou": res.hull.iou.detach().cpu(),
+        "grid": {"origin": list(g.origin), "voxel_size": g.voxel_size, "shape": list(g.shape)},
+        "truth_vertices": torch.as_tensor(np.asarray(truth.vertices)),
+        "truth_faces": torch.as_tensor(np.asarray(truth.faces)),
+        "pair_points": None if res.pairs is None else res.pairs.points.detach().cpu(),
+        "pair_normals": None if res.pairs is None else res.pairs.normals.detach().cpu(),
+    }
+    import io
+
+    buf = io.BytesIO()
+    torch.save(doc, buf)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def remesh(args) -> None:
+    """The mesh step alone on files written by ``--save``, for every setting asked for."""
+    import itertools
+
+    import trimesh
+
+    from torchrecon.eval import mesh_errors
+    from torchrecon.fullmodel.hull import VisualHull, VoxelGrid
+    from torchrecon.fullmodel.mesh import MeshSettings, final_mesh
+
+    for fn in args.remesh:
+        d = torch.load(fn, weights_only=False)
+        g = d["grid"]
+        grid = VoxelGrid(tuple(g["origin"]), float(g["voxel_size"]), tuple(g["shape"]))
+        hull = VisualHull(d["hull_occupancy"], grid, d["hull_iou"])
+        truth = trimesh.Trimesh(d["truth_vertices"].numpy(), d["truth_faces"].numpy())
+        model = trimesh.Trimesh(d["vertices"].numpy(), d["faces"].numpy(), process=False)
+        e_model = mesh_errors(model, truth, n_samples=args.samples)
+        e_hull = mesh_errors(hull.mesh(), truth, n_samples=args.samples)
+        print(
+            f"{fn}: hull {e_hull.chamfer_mm:.3f} mm, the loop's model {e_model.chamfer_mm:.3f} mm",
+            flush=True,
+        )
+        for method, k, depth, margin in itertools.product(
+            args.mesh_methods, args.mesh_k, args.poisson_depth, args.trim_margin
+        ):
+            if method == "poisson" and k != args.mesh_k[0]:
+                continue  # k is the implicit's
+            if method == "implicit" and depth != args.poisson_depth[0]:
+                continue  # depth is Poisson's
+            ms = MeshSettings(method=method, k=k, depth=depth, trim_margin=margin)
+            t0 = time.process_time()
+            mesh, rec = final_mesh(d["vertices"], d["normals"], hull, ms)
+            cpu = time.process_time() - t0
+            e = mesh_errors(mesh, truth, n_samples=args.samples)
+            tag = f"k {k}" if method == "implicit" else f"depth {depth}"
+            print(
+                f"    {method:<8} {tag:<8} trim margin {margin:g}: Chamfer {e.chamfer_mm:.3f} mm "
+                f"({100 * e.chamfer_mm / e_hull.chamfer_mm:.0f} % of the hull), Hausdorff "
+                f"{e.hausdorff_mm:.2f} mm, {rec['faces']} faces, fallback {rec['fallback']}, "
+                f"{cpu:.1f} s CPU",
+                flush=True,
+            )
+
+
 def run_one(name, noise, points_mode, args):
     from torchrecon.eval import mesh_errors
     from torchrecon.fullmodel.pipeline import FullModelSettings, reconstruct_full
@@ -193,6 +277,8 @@ def run_one(name, noise, points_mode, args):
             "median_abs_mm": float(torch.tensor(abs(sd)).median()),
             "median_signed_mm": float(torch.tensor(sd).median()),
         }
+    if args.save:
+        save_model(res, truth, Path(args.save) / f"{name}_{noise:.1f}_{points_mode}.pt")
     hull = stages["hull"]["errors"]
     final = stages["mesh"]["errors"]
     ratio = final["chamfer_mm"] / hull["chamfer_mm"]
@@ -284,7 +370,18 @@ def main() -> None:
     )  # fmt: skip
     ap.add_argument("--out", default=None)
     ap.add_argument("--plot", default=None)
+    ap.add_argument("--save", default=None, help="a folder: keep each row's model (see above)")
+    ap.add_argument("--remesh", nargs="+", default=None, help="files written by --save")
+    ap.add_argument("--mesh-methods", nargs="+", default=["implicit"],
+                    choices=("poisson", "implicit"))  # fmt: skip
+    ap.add_argument("--mesh-k", type=int, nargs="+", default=[8])
+    ap.add_argument("--poisson-depth", type=int, nargs="+", default=[8])
+    ap.add_argument("--trim-margin", type=float, nargs="+", default=[1.0])
     args = ap.parse_args()
+    if args.remesh:
+        torch.set_num_threads(args.threads)
+        remesh(args)
+        return
     q = args.quick
     args.views = args.views or (24 if q else 72)
     args.size = args.size or (48 if q else 256)
