@@ -258,9 +258,9 @@ def run_one(name, noise, points_mode, args):
     pts = None
     if points_mode == "ideal":
         pts = ideal_points(name, views, args.pairs, args.size)
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     res = reconstruct_full(views, settings, error_fn=err, points=pts)
-    wall = time.perf_counter() - t1
+    wall, cpu = time.perf_counter() - t1, time.process_time() - c1
     stages = {s["stage"]: s for s in res.stages}
     pts_err = None
     if res.pairs is not None and res.pairs.points.shape[0]:
@@ -312,6 +312,7 @@ def run_one(name, noise, points_mode, args):
         "pair_points_to_truth": pts_err,
         "simulate_s": t_sim,
         "pipeline_s": wall,
+        "pipeline_cpu_s": cpu,
         "peak_gb": peak_gb(),
     }
 
@@ -416,7 +417,7 @@ def main() -> None:
                     f"{name:<7} noise {noise:.1f} px, {pm:<5}: hull {r['hull_chamfer_mm']:.2f} mm -> "
                     f"final {r['final_chamfer_mm']:.2f} mm ({100 * r['ratio']:.0f} %, target "
                     f"<= {100 * r['target_ratio']:.0f} %: {'met' if r['met'] else 'MISSED'}), "
-                    f"{r['pipeline_s']:.0f} s, peak {r['peak_gb']:.2f} GB",
+                    f"{r['pipeline_s']:.0f} s ({r['pipeline_cpu_s']:.0f} s CPU), peak {r['peak_gb']:.2f} GB",
                     flush=True,
                 )
                 per = ", ".join(

@@ -224,10 +224,7 @@ def test_a_pair_whose_index_never_left_its_start_is_solved_again_at_the_others_i
         return out
 
     monkeypatch.setattr(pairs_mod, "reconstruct_pairs", fake)
-    # one call per pair (the packed call is tested below)
-    settings = PairSettings(
-        max_residual=None, pnc=_tiny_schedule(), stuck_ior=0.0, pack_pairs=False
-    )
+    settings = PairSettings(max_residual=None, pnc=_tiny_schedule(), stuck_ior=0.0)
     start = float(settings.pnc.ior_init)
     pts = pair_point_clouds(corr, settings)
     assert len(calls) == 2 and len(pts.pairs) == 2  # off: each pair solved once
@@ -261,7 +258,7 @@ def test_the_pairs_are_solved_in_one_packed_call_with_the_same_points(monkeypatc
 
     monkeypatch.setattr(pairs_mod, "reconstruct_pairs", count)
     pnc = dataclasses_replace(_tiny_schedule(), search_rounds=1, search_inner=2)
-    settings = PairSettings(max_residual=None, pnc=pnc, stuck_ior=0.0)
+    settings = PairSettings(max_residual=None, pnc=pnc, stuck_ior=0.0, pack_pairs=True)
     packed = pair_point_clouds(corr, settings)
     assert calls == [2] and all(st["packed"] for st in packed.stats)
     calls.clear()
@@ -292,7 +289,8 @@ def test_a_refused_batch_is_solved_pair_by_pair(monkeypatch):
 
     monkeypatch.setattr(pairs_mod, "reconstruct_pairs", refuse_batches)
     pts = pair_point_clouds(
-        sim.views.correspondences, PairSettings(max_residual=None, pnc=_tiny_schedule())
+        sim.views.correspondences,
+        PairSettings(max_residual=None, pnc=_tiny_schedule(), pack_pairs=True),
     )
     assert calls == [2, 1, 1] and len(pts.pairs) == 2
     assert torch.equal(pts.pair.unique(), torch.tensor([0, 1]))

@@ -110,10 +110,11 @@ class PairSettings(Settings):
         max=0.5,
     )
     pack_pairs: bool = setting(
-        True,
-        "solve all pairs in one call of the surface stage (reconstruct_pairs packs them: the "
-        "same result per pair to float rounding, less overhead); a refused batch is solved "
-        "again pair by pair (with the coarse-level fallback); False: one pair after the other",
+        False,
+        "solve all pairs in one call of the surface stage (reconstruct_pairs packs them); a "
+        "refused batch is solved again pair by pair (with the coarse-level fallback). Off: at "
+        "256 x 256 the packed profile searches ended at other indices than the pairs solved "
+        "alone and the run was not faster (docs/fullmodel.md)",
     )
     pnc: PNCConfig = field(default_factory=pair_pnc)
 
