@@ -25,6 +25,17 @@ file for every combination of ``--mesh-methods``, ``--mesh-k`` (the implicit's n
 ``--poisson-depth`` and ``--trim-margin``, and prints the Chamfer distance of each to the truth
 (seconds instead of the whole pipeline's minutes at 256 x 256).
 
+``--pair-depths`` solves one pair of a virtual-lab shape (``--pair K`` of ``--pairs``) with the
+pairs' settings changed by each ``--variant`` (``key=value,...`` of ``PNCConfig``; ``start=truth``
+starts from the true depth maps, ``start=hull`` from the hull's) and compares both depth maps
+with the true first-hit depths per pixel (trimesh ray casting on the ground truth; the pixels
+whose rays cross two interfaces): the median signed error (+: behind the true surface, inside)
+over all pixels, within 3 px of the silhouette's edge, and inside that, per view:
+
+    python tools/bench_fullmodel.py --pair-depths --shapes dish --views 72 --size 128 \
+        --resolution 96 --pairs 2 --variant "" denoise_window=0 "estimate_ior=0,ior_init=1.5" \
+        "denoise_window=0,estimate_ior=0,ior_init=1.5,start=truth"
+
 Targets (issue 11): final Chamfer <= 50 % of the hull's on every concave shape with exact
 correspondences, <= 70 % with noisy ones, never worse than the hull on the convex one; <= 10
 minutes and <= 8 GB per object.
@@ -219,6 +230,123 @@ def remesh(args) -> None:
             )
 
 
+def _parse_variant(text: str) -> tuple[dict, str]:
+    """``"key=value,..."`` -> (PNCConfig overrides, start)."""
+    out, start = {}, "normals"
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        key, _, val = item.partition("=")
+        if key == "start":
+            start = val
+            continue
+        v: object = val
+        for conv in (int, float):
+            try:
+                v = conv(val)
+                break
+            except ValueError:
+                pass
+        if key in ("estimate_ior", "pyramid", "pack"):
+            v = bool(int(val))
+        elif key in ("strides", "iters", "refine_levels"):
+            v = tuple(int(x) for x in val.split(":") if x)
+        out[key] = v
+    return out, start
+
+
+def _depth_report(tag, D, truth, two, rim, names, valid=None) -> None:
+    """One line: per view the median signed error (mm) of the depth maps ``D (2, H, W)``
+    against ``truth`` over all pixels, the rim (within 3 px of the edge) and the inside."""
+    import numpy as np
+
+    cells = []
+    for k in range(2):
+        m = ~np.isnan(truth[k]) & two[k]
+        if valid is not None:
+            m &= valid[k]
+        e = 1e3 * (D[k].detach().cpu().double().numpy() - truth[k])
+        parts = (("all", m), ("rim", m & (rim[k] <= 3)), ("in", m & (rim[k] > 3)))
+        for part, sel in parts:
+            med = float(np.median(e[sel])) if sel.any() else float("nan")
+            cells.append(f"{part} {med:+.2f}")
+        cells[-3] = f"view {names[k]}: " + cells[-3]
+    print(f"  {tag:<44} " + ", ".join(cells) + " (mm)", flush=True)
+
+
+def pair_depths(args) -> None:
+    """``--pair-depths``: one pair's depth maps against the true first-hit depths (see above)."""
+    from dataclasses import replace
+
+    import numpy as np
+    from scipy.ndimage import distance_transform_edt
+
+    from torchrecon.fullmodel.hull import visual_hull
+    from torchrecon.fullmodel.pairs import (
+        PairSettings,
+        hull_start_depths,
+        normals_start_depths,
+        select_pairs,
+    )
+    from torchrecon.fullmodel.pipeline import auto_grid
+    from torchrecon.fullmodel.simulated import simulate_turntable, turntable_scene_path
+    from torchrecon.surface import reconstruct_pairs
+
+    for name in args.shapes or ["dish"]:
+        for noise in args.noise:
+            sim = simulate_turntable(
+                str(turntable_scene_path(name)), n_views=args.views, size=args.size,
+                noise_px=noise, seed=0,
+            )  # fmt: skip
+            views = sim.views
+            corr = views.correspondences
+            hull = visual_hull(
+                views.silhouettes, views.K.double(), views.T_world_cam.double(),
+                auto_grid(views, args.resolution),
+            )  # fmt: skip
+            pairs = select_pairs([float(c.turntable_angle) for c in corr], args.pairs)
+            a, b = pairs[args.pair]
+            pv = [corr[a], corr[b]]
+            o_all, d_all = views.cameras.pixel_rays()
+            truth, rim, two = [], [], []
+            for v, c in zip((a, b), pv, strict=True):
+                m = c.object_mask
+                o, d = o_all[v, :, :, 0][m].numpy(), d_all[v, :, :, 0][m].numpy()
+                loc, ray, _ = sim.mesh.ray.intersects_location(o, d, multiple_hits=False)
+                T = views.T_world_cam[v].double().numpy()
+                z = np.full(len(o), np.nan)
+                z[ray] = (loc - T[:3, 3]) @ T[:3, 2]
+                D = np.full(m.shape, np.nan)
+                D[np.nonzero(m.numpy())] = z
+                truth.append(D)
+                rim.append(distance_transform_edt(m.numpy()))
+                two.append(sim.n_interfaces[v].numpy() == 2)
+
+            def report(tag, D, valid=None, ctx=(truth, two, rim, (a, b))):
+                _depth_report(tag, D, *ctx, valid)
+
+            print(
+                f"{name}, noise {noise:.1f} px, pair {(a, b)}, {args.size} px, {args.views} views"
+            )
+            hd, _ = hull_start_depths(hull, pv)
+            base = PairSettings().pnc
+            nd = normals_start_depths(hd, pv, float(base.ior_init), PairSettings().start_rounds)
+            filled = []
+            for D in truth:
+                _, (iy, ix) = distance_transform_edt(np.isnan(D), return_indices=True)
+                filled.append(torch.as_tensor(D[iy, ix]))
+            td = torch.stack(filled).to(hd)
+            report("start: the hull's depth maps", hd)
+            report("start: integrated from the normals", nd)
+            for text in args.variant:
+                over, start = _parse_variant(text)
+                cfg = replace(base, **over)
+                init = {"normals": nd, "hull": hd, "truth": td}[start]
+                c0 = time.process_time()
+                (res,) = reconstruct_pairs([pv], cfg, init_depths=[init])
+                cpu = time.process_time() - c0
+                report(f"[{text or 'the pairs default'}] index {res.ior:.3f}, {cpu:.0f} s CPU",
+                       res.depth, res.valid.numpy())  # fmt: skip
+
+
 def run_one(name, noise, points_mode, args):
     from torchrecon.eval import mesh_errors
     from torchrecon.fullmodel.pipeline import FullModelSettings, reconstruct_full
@@ -378,7 +506,17 @@ def main() -> None:
     ap.add_argument("--mesh-k", type=int, nargs="+", default=[8])
     ap.add_argument("--poisson-depth", type=int, nargs="+", default=[8])
     ap.add_argument("--trim-margin", type=float, nargs="+", default=[1.0])
+    ap.add_argument("--pair-depths", action="store_true", help="one pair vs the true depths")
+    ap.add_argument("--pair", type=int, default=0, help="with --pair-depths: which pair")
+    ap.add_argument("--variant", nargs="+", default=[""], help="with --pair-depths (see above)")
     args = ap.parse_args()
+    if args.pair_depths:
+        torch.set_num_threads(args.threads)
+        args.views, args.size = args.views or 72, args.size or 128
+        args.resolution = args.resolution or 96
+        args.pairs = args.pairs if args.pairs is not None else 2
+        pair_depths(args)
+        return
     if args.remesh:
         torch.set_num_threads(args.threads)
         remesh(args)
