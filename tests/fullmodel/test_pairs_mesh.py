@@ -126,3 +126,24 @@ def test_export_and_previews(tmp_path, sphere_points):
     # the sphere covers the middle, the corners are background
     for img in imgs:
         assert img[24, 24].mean() > 0.5 and img[0, 0].mean() < 0.2
+
+
+def test_drop_small_parts_keeps_the_object_and_drops_the_bubbles():
+    import trimesh
+
+    from torchrecon.fullmodel.mesh import drop_small_parts
+
+    big = trimesh.creation.icosphere(subdivisions=3, radius=0.03)
+    bubble = trimesh.creation.icosphere(subdivisions=1, radius=0.002)  # 0.03 % of the volume
+    arm = trimesh.creation.icosphere(subdivisions=2, radius=0.012)  # 6 %: a real part
+    arm.apply_translation((0.06, 0.0, 0.0))
+    bubble.apply_translation((0.0, 0.0, 0.01))  # inside the object, as the implicit leaves them
+    mesh = trimesh.util.concatenate([big, bubble, arm])
+    out, n = drop_small_parts(mesh, 0.01)
+    assert n == 1 and out.is_watertight
+    assert len(out.faces) == len(big.faces) + len(arm.faces)
+    assert abs(out.volume - (big.volume + arm.volume)) < 1e-12
+    same, n0 = drop_small_parts(mesh, 0.0)
+    assert n0 == 0 and len(same.faces) == len(mesh.faces)
+    one, n1 = drop_small_parts(big, 0.01)
+    assert n1 == 0 and one is big

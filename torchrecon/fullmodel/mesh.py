@@ -56,6 +56,34 @@ class MeshSettings(Settings):
         min=0,
         max=8,
     )
+    min_part: float = setting(
+        0.01,
+        "closed pieces of the mesh smaller than this share of the largest piece's volume are "
+        "dropped (the implicit's stray bubbles; 0: keep all)",
+        min=0,
+        max=1,
+    )
+
+
+def drop_small_parts(mesh, min_part: float) -> tuple[object, int]:
+    """``mesh`` without its connected pieces whose enclosed volume is below ``min_part`` times
+    the largest piece's, and how many were dropped. The implicit's level set leaves small closed
+    bubbles where the points' tangent planes disagree (at 256 x 256 the dish's mesh had 33-42
+    pieces, all but one below 0.6 % of its volume: docs/fullmodel.md); each piece of a
+    watertight mesh is closed, so what is kept stays watertight."""
+    if min_part <= 0:
+        return mesh, 0
+    parts = mesh.split(only_watertight=False)
+    if len(parts) < 2:
+        return mesh, 0
+    vols = [abs(float(p.volume)) for p in parts]
+    big = max(vols)
+    keep = [p for p, v in zip(parts, vols, strict=True) if v >= min_part * big]
+    if len(keep) == len(parts):
+        return mesh, 0
+    import trimesh
+
+    return trimesh.util.concatenate(keep), len(parts) - len(keep)
 
 
 def hull_signed_distance(hull: VisualHull) -> torch.Tensor:
@@ -155,8 +183,9 @@ def final_mesh(
     """A watertight, outward-oriented ``trimesh.Trimesh`` (metres) from the oriented
     ``points (N, 3)``, ``normals (N, 3)`` (unit, outward), kept inside ``hull``.
 
-    Returns the mesh and a record ``{"method", "fallback", "trimmed_vertices", "faces",
-    "watertight"}``.
+    Returns the mesh and a record ``{"method", "fallback", "trimmed_vertices", "dropped_parts",
+    "faces", "watertight"}`` (``dropped_parts``: the small closed pieces removed,
+    :func:`drop_small_parts`).
 
     Raises:
         TorchreconError: no points, or a mesh that is not watertight (nothing is written).
@@ -188,6 +217,7 @@ def final_mesh(
         mesh = hull_mesh(-vol, hull.grid, level=0.0)
     if mesh.volume < 0:
         mesh.invert()
+    mesh, rec["dropped_parts"] = drop_small_parts(mesh, s.min_part)
     rec["faces"] = int(len(mesh.faces))
     rec["watertight"] = bool(mesh.is_watertight)
     if not rec["watertight"]:
@@ -288,6 +318,7 @@ def mesh_bytes(mesh, ext: str) -> bytes:
 
 __all__ = [
     "MeshSettings",
+    "drop_small_parts",
     "final_mesh",
     "export_mesh",
     "preview_images",
