@@ -3,6 +3,8 @@
     python tools/bench_fullmodel.py --quick            # 24 views of 48 x 48, 48^3 grid, 1 pair
     python tools/bench_fullmodel.py                    # 72 views of 256 x 256, 128^3, 4 pairs
     python tools/bench_fullmodel.py --quick --points ideal pnc --out bench.json --plot bench.png
+    python tools/bench_fullmodel.py --quick --shapes dish --save runs/   # keep the loop's model
+    python tools/bench_fullmodel.py --remesh runs/dish_0.0_pnc.pt --mesh-k 8 16 --mesh-methods poisson implicit
 
 Shapes: the virtual lab's turntable scenes (``simulate_turntable``: dish, saddle, ring, figurine
 concave, convex, and the thin-walled bowl, whose rays through the hollow cross four interfaces,
@@ -15,6 +17,24 @@ correspondences. ``--points pnc`` runs the whole pipeline (the surface stage on 
 exactly two interfaces, what a two-refraction method can see), which separates the surface
 stage's error from the rest. Prints one table (figure, value, target) and writes JSON with ``--out``; ``--plot``
 draws hull vs final Chamfer per shape (matplotlib, skipped when it is not installed).
+
+``--save DIR`` writes per row ``DIR/<shape>_<noise>_<points>.pt``: the loop's model (the moved
+hull mesh's vertices, vertex normals and faces), the hull (occupancy and grid), the pairs' oriented
+points and the ground-truth mesh. ``--remesh FILE...`` then runs only the mesh step on such a
+file for every combination of ``--mesh-methods``, ``--mesh-k`` (the implicit's neighbours),
+``--poisson-depth`` and ``--trim-margin``, and prints the Chamfer distance of each to the truth
+(seconds instead of the whole pipeline's minutes at 256 x 256).
+
+``--pair-depths`` solves one pair of a virtual-lab shape (``--pair K`` of ``--pairs``) with the
+pairs' settings changed by each ``--variant`` (``key=value,...`` of ``PNCConfig``; ``start=truth``
+starts from the true depth maps, ``start=hull`` from the hull's) and compares both depth maps
+with the true first-hit depths per pixel (trimesh ray casting on the ground truth; the pixels
+whose rays cross two interfaces): the median signed error (+: behind the true surface, inside)
+over all pixels, within 3 px of the silhouette's edge, and inside that, per view:
+
+    python tools/bench_fullmodel.py --pair-depths --shapes dish --views 72 --size 128 \
+        --resolution 96 --pairs 2 --variant "" denoise_window=0 "estimate_ior=0,ior_init=1.5" \
+        "denoise_window=0,estimate_ior=0,ior_init=1.5,start=truth"
 
 Targets (issue 11): final Chamfer <= 50 % of the hull's on every concave shape with exact
 correspondences, <= 70 % with noisy ones, never worse than the hull on the convex one; <= 10
@@ -135,6 +155,198 @@ def ideal_points(name: str, views, n_pairs: int, size: int):
     return PairPoints(torch.cat(P), torch.cat(N), torch.cat(K), pairs, [1.5] * len(pairs))
 
 
+def save_model(res, truth, path: Path) -> None:
+    """The loop's model, the hull, the pairs' points and the truth of one row (``--save``)."""
+    import numpy as np
+
+    from torchrecon.fileio import atomic_write_bytes
+    from torchrecon.fullmodel.refraction import vertex_normals
+
+    x = torch.as_tensor(np.asarray(res.model.vertices), dtype=torch.float64)
+    f = torch.as_tensor(np.asarray(res.model.faces), dtype=torch.int64)
+    g = res.hull.grid
+    doc = {
+        "vertices": x,
+        "normals": vertex_normals(x, f),
+        "faces": f,
+        "hull_occupancy": res.hull.occupancy.detach().cpu(),
+        "hull_iou": res.hull.iou.detach().cpu(),
+        "grid": {"origin": list(g.origin), "voxel_size": g.voxel_size, "shape": list(g.shape)},
+        "truth_vertices": torch.as_tensor(np.asarray(truth.vertices)),
+        "truth_faces": torch.as_tensor(np.asarray(truth.faces)),
+        "pair_points": None if res.pairs is None else res.pairs.points.detach().cpu(),
+        "pair_normals": None if res.pairs is None else res.pairs.normals.detach().cpu(),
+    }
+    import io
+
+    buf = io.BytesIO()
+    torch.save(doc, buf)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def remesh(args) -> None:
+    """The mesh step alone on files written by ``--save``, for every setting asked for."""
+    import itertools
+
+    import trimesh
+
+    from torchrecon.eval import mesh_errors
+    from torchrecon.fullmodel.hull import VisualHull, VoxelGrid
+    from torchrecon.fullmodel.mesh import MeshSettings, final_mesh
+
+    for fn in args.remesh:
+        d = torch.load(fn, weights_only=False)
+        g = d["grid"]
+        grid = VoxelGrid(tuple(g["origin"]), float(g["voxel_size"]), tuple(g["shape"]))
+        hull = VisualHull(d["hull_occupancy"], grid, d["hull_iou"])
+        truth = trimesh.Trimesh(d["truth_vertices"].numpy(), d["truth_faces"].numpy())
+        model = trimesh.Trimesh(d["vertices"].numpy(), d["faces"].numpy(), process=False)
+        e_model = mesh_errors(model, truth, n_samples=args.samples)
+        e_hull = mesh_errors(hull.mesh(), truth, n_samples=args.samples)
+        print(
+            f"{fn}: hull {e_hull.chamfer_mm:.3f} mm, the loop's model {e_model.chamfer_mm:.3f} mm",
+            flush=True,
+        )
+        for method, k, depth, margin in itertools.product(
+            args.mesh_methods, args.mesh_k, args.poisson_depth, args.trim_margin
+        ):
+            if method == "poisson" and k != args.mesh_k[0]:
+                continue  # k is the implicit's
+            if method == "implicit" and depth != args.poisson_depth[0]:
+                continue  # depth is Poisson's
+            ms = MeshSettings(method=method, k=k, depth=depth, trim_margin=margin)
+            t0 = time.process_time()
+            mesh, rec = final_mesh(d["vertices"], d["normals"], hull, ms)
+            cpu = time.process_time() - t0
+            e = mesh_errors(mesh, truth, n_samples=args.samples)
+            tag = f"k {k}" if method == "implicit" else f"depth {depth}"
+            print(
+                f"    {method:<8} {tag:<8} trim margin {margin:g}: Chamfer {e.chamfer_mm:.3f} mm "
+                f"({100 * e.chamfer_mm / e_hull.chamfer_mm:.0f} % of the hull), Hausdorff "
+                f"{e.hausdorff_mm:.2f} mm, {rec['faces']} faces, fallback {rec['fallback']}, "
+                f"{cpu:.1f} s CPU",
+                flush=True,
+            )
+
+
+def _parse_variant(text: str) -> tuple[dict, str]:
+    """``"key=value,..."`` -> (PNCConfig overrides, start)."""
+    out, start = {}, "normals"
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        key, _, val = item.partition("=")
+        if key == "start":
+            start = val
+            continue
+        v: object = val
+        for conv in (int, float):
+            try:
+                v = conv(val)
+                break
+            except ValueError:
+                pass
+        if key in ("estimate_ior", "pyramid", "pack"):
+            v = bool(int(val))
+        elif key in ("strides", "iters", "refine_levels"):
+            v = tuple(int(x) for x in val.split(":") if x)
+        out[key] = v
+    return out, start
+
+
+def _depth_report(tag, D, truth, two, rim, names, valid=None) -> None:
+    """One line: per view the median signed error (mm) of the depth maps ``D (2, H, W)``
+    against ``truth`` over all pixels, the rim (within 3 px of the edge) and the inside."""
+    import numpy as np
+
+    cells = []
+    for k in range(2):
+        m = ~np.isnan(truth[k]) & two[k]
+        if valid is not None:
+            m &= valid[k]
+        e = 1e3 * (D[k].detach().cpu().double().numpy() - truth[k])
+        parts = (("all", m), ("rim", m & (rim[k] <= 3)), ("in", m & (rim[k] > 3)))
+        for part, sel in parts:
+            med = float(np.median(e[sel])) if sel.any() else float("nan")
+            cells.append(f"{part} {med:+.2f}")
+        cells[-3] = f"view {names[k]}: " + cells[-3]
+    print(f"  {tag:<44} " + ", ".join(cells) + " (mm)", flush=True)
+
+
+def pair_depths(args) -> None:
+    """``--pair-depths``: one pair's depth maps against the true first-hit depths (see above)."""
+    from dataclasses import replace
+
+    import numpy as np
+    from scipy.ndimage import distance_transform_edt
+
+    from torchrecon.fullmodel.hull import visual_hull
+    from torchrecon.fullmodel.pairs import (
+        PairSettings,
+        hull_start_depths,
+        normals_start_depths,
+        select_pairs,
+    )
+    from torchrecon.fullmodel.pipeline import auto_grid
+    from torchrecon.fullmodel.simulated import simulate_turntable, turntable_scene_path
+    from torchrecon.surface import reconstruct_pairs
+
+    for name in args.shapes or ["dish"]:
+        for noise in args.noise:
+            sim = simulate_turntable(
+                str(turntable_scene_path(name)), n_views=args.views, size=args.size,
+                noise_px=noise, seed=0,
+            )  # fmt: skip
+            views = sim.views
+            corr = views.correspondences
+            hull = visual_hull(
+                views.silhouettes, views.K.double(), views.T_world_cam.double(),
+                auto_grid(views, args.resolution),
+            )  # fmt: skip
+            pairs = select_pairs([float(c.turntable_angle) for c in corr], args.pairs)
+            a, b = pairs[args.pair]
+            pv = [corr[a], corr[b]]
+            o_all, d_all = views.cameras.pixel_rays()
+            truth, rim, two = [], [], []
+            for v, c in zip((a, b), pv, strict=True):
+                m = c.object_mask
+                o, d = o_all[v, :, :, 0][m].numpy(), d_all[v, :, :, 0][m].numpy()
+                loc, ray, _ = sim.mesh.ray.intersects_location(o, d, multiple_hits=False)
+                T = views.T_world_cam[v].double().numpy()
+                z = np.full(len(o), np.nan)
+                z[ray] = (loc - T[:3, 3]) @ T[:3, 2]
+                D = np.full(m.shape, np.nan)
+                D[np.nonzero(m.numpy())] = z
+                truth.append(D)
+                rim.append(distance_transform_edt(m.numpy()))
+                two.append(sim.n_interfaces[v].numpy() == 2)
+
+            def report(tag, D, valid=None, ctx=(truth, two, rim, (a, b))):
+                _depth_report(tag, D, *ctx, valid)
+
+            print(
+                f"{name}, noise {noise:.1f} px, pair {(a, b)}, {args.size} px, {args.views} views"
+            )
+            hd, _ = hull_start_depths(hull, pv)
+            base = PairSettings().pnc
+            nd = normals_start_depths(hd, pv, float(base.ior_init), PairSettings().start_rounds)
+            filled = []
+            for D in truth:
+                _, (iy, ix) = distance_transform_edt(np.isnan(D), return_indices=True)
+                filled.append(torch.as_tensor(D[iy, ix]))
+            td = torch.stack(filled).to(hd)
+            report("start: the hull's depth maps", hd)
+            report("start: integrated from the normals", nd)
+            for text in args.variant:
+                over, start = _parse_variant(text)
+                cfg = replace(base, **over)
+                init = {"normals": nd, "hull": hd, "truth": td}[start]
+                c0 = time.process_time()
+                (res,) = reconstruct_pairs([pv], cfg, init_depths=[init])
+                cpu = time.process_time() - c0
+                report(f"[{text or 'the pairs default'}] index {res.ior:.3f}, {cpu:.0f} s CPU",
+                       res.depth, res.valid.numpy())  # fmt: skip
+
+
 def run_one(name, noise, points_mode, args):
     from torchrecon.eval import mesh_errors
     from torchrecon.fullmodel.pipeline import FullModelSettings, reconstruct_full
@@ -174,9 +386,9 @@ def run_one(name, noise, points_mode, args):
     pts = None
     if points_mode == "ideal":
         pts = ideal_points(name, views, args.pairs, args.size)
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     res = reconstruct_full(views, settings, error_fn=err, points=pts)
-    wall = time.perf_counter() - t1
+    wall, cpu = time.perf_counter() - t1, time.process_time() - c1
     stages = {s["stage"]: s for s in res.stages}
     pts_err = None
     if res.pairs is not None and res.pairs.points.shape[0]:
@@ -193,6 +405,8 @@ def run_one(name, noise, points_mode, args):
             "median_abs_mm": float(torch.tensor(abs(sd)).median()),
             "median_signed_mm": float(torch.tensor(sd).median()),
         }
+    if args.save:
+        save_model(res, truth, Path(args.save) / f"{name}_{noise:.1f}_{points_mode}.pt")
     hull = stages["hull"]["errors"]
     final = stages["mesh"]["errors"]
     ratio = final["chamfer_mm"] / hull["chamfer_mm"]
@@ -226,6 +440,7 @@ def run_one(name, noise, points_mode, args):
         "pair_points_to_truth": pts_err,
         "simulate_s": t_sim,
         "pipeline_s": wall,
+        "pipeline_cpu_s": cpu,
         "peak_gb": peak_gb(),
     }
 
@@ -284,7 +499,28 @@ def main() -> None:
     )  # fmt: skip
     ap.add_argument("--out", default=None)
     ap.add_argument("--plot", default=None)
+    ap.add_argument("--save", default=None, help="a folder: keep each row's model (see above)")
+    ap.add_argument("--remesh", nargs="+", default=None, help="files written by --save")
+    ap.add_argument("--mesh-methods", nargs="+", default=["implicit"],
+                    choices=("poisson", "implicit"))  # fmt: skip
+    ap.add_argument("--mesh-k", type=int, nargs="+", default=[8])
+    ap.add_argument("--poisson-depth", type=int, nargs="+", default=[8])
+    ap.add_argument("--trim-margin", type=float, nargs="+", default=[1.0])
+    ap.add_argument("--pair-depths", action="store_true", help="one pair vs the true depths")
+    ap.add_argument("--pair", type=int, default=0, help="with --pair-depths: which pair")
+    ap.add_argument("--variant", nargs="+", default=[""], help="with --pair-depths (see above)")
     args = ap.parse_args()
+    if args.pair_depths:
+        torch.set_num_threads(args.threads)
+        args.views, args.size = args.views or 72, args.size or 128
+        args.resolution = args.resolution or 96
+        args.pairs = args.pairs if args.pairs is not None else 2
+        pair_depths(args)
+        return
+    if args.remesh:
+        torch.set_num_threads(args.threads)
+        remesh(args)
+        return
     q = args.quick
     args.views = args.views or (24 if q else 72)
     args.size = args.size or (48 if q else 256)
@@ -319,7 +555,7 @@ def main() -> None:
                     f"{name:<7} noise {noise:.1f} px, {pm:<5}: hull {r['hull_chamfer_mm']:.2f} mm -> "
                     f"final {r['final_chamfer_mm']:.2f} mm ({100 * r['ratio']:.0f} %, target "
                     f"<= {100 * r['target_ratio']:.0f} %: {'met' if r['met'] else 'MISSED'}), "
-                    f"{r['pipeline_s']:.0f} s, peak {r['peak_gb']:.2f} GB",
+                    f"{r['pipeline_s']:.0f} s ({r['pipeline_cpu_s']:.0f} s CPU), peak {r['peak_gb']:.2f} GB",
                     flush=True,
                 )
                 per = ", ".join(
