@@ -39,16 +39,21 @@ def _problem(views):
 
 
 class TestPackedEnergy:
-    def test_energy_and_terms_equal_one_problem_at_a_time(self, three_pairs):
+    @pytest.mark.parametrize("scale", [0.0, 1e-3])
+    def test_energy_and_terms_equal_one_problem_at_a_time(self, three_pairs, scale):
         probs = [_problem(v) for v in three_pairs]
         iors = [1.45, 1.5, 1.55]
         plv = packed.PackedLevel.from_levels([p[2] for p in probs])
         D = torch.stack([p[0] for p in probs]).requires_grad_(True)
-        E, parts = packed.packed_energy(D, torch.tensor(iors, dtype=D.dtype), plv, 1e-5)
+        E, parts = packed.packed_energy(
+            D, torch.tensor(iors, dtype=D.dtype), plv, 1e-5, robust_scale=scale
+        )
         (g,) = torch.autograd.grad(E.sum(), D)
         for k, (Dk, _, lv) in enumerate(probs):
             Dk = Dk.clone().requires_grad_(True)
-            e, t = pnc.coupled_energy(Dk, torch.tensor(iors[k], dtype=D.dtype), lv, 1e-5)
+            e, t = pnc.coupled_energy(
+                Dk, torch.tensor(iors[k], dtype=D.dtype), lv, 1e-5, robust_scale=scale
+            )
             (gk,) = torch.autograd.grad(e, Dk)
             assert float(E[k].detach()) == pytest.approx(float(e.detach()), rel=1e-12, abs=0)
             assert int(parts["n_terms"][k]) == int(t.n_terms)
@@ -91,6 +96,22 @@ class TestPackedPairs:
         seen: list[dict] = []
         both = reconstruct_pairs(three_pairs, CFG, progress=seen.append, pack=True)
         alone = [reconstruct(v, CFG.replace(pack=False)) for v in three_pairs]
+        self._agree(both, alone)
+        assert {r["pair"] for r in seen} == {0, 1, 2}
+        n_per_pair = pnc.progress_steps(CFG)
+        assert sum(r["pair"] == 1 for r in seen) == n_per_pair
+
+    def test_packed_pairs_equal_each_pair_alone_robust(self, three_pairs):
+        cfg = CFG.replace(robust_scale=1e-3)
+        both = reconstruct_pairs(three_pairs[:2], cfg, pack=True)
+        alone = [reconstruct(v, cfg.replace(pack=False)) for v in three_pairs[:2]]
+        self._agree(both, alone)
+        # the robust energy is another problem: not the plain one's answer
+        plain = reconstruct(three_pairs[0], CFG.replace(pack=False))
+        assert not torch.allclose(alone[0].depth, plain.depth, atol=1e-10)
+
+    @staticmethod
+    def _agree(both, alone):
         for b, a in zip(both, alone, strict=True):
             assert torch.allclose(b.depth, a.depth, atol=1e-10)
             assert b.ior == pytest.approx(a.ior, abs=1e-10) and b.counts == a.counts
@@ -98,9 +119,6 @@ class TestPackedPairs:
                 [h["energy"] for h in a.history], rel=1e-9
             )
             assert [h["iter"] for h in b.history] == [h["iter"] for h in a.history]
-        assert {r["pair"] for r in seen} == {0, 1, 2}
-        n_per_pair = pnc.progress_steps(CFG)
-        assert sum(r["pair"] == 1 for r in seen) == n_per_pair
 
     def test_shared_ior_gives_one_index_that_lowers_the_summed_energy(self, three_pairs):
         pairs = three_pairs[:2]

@@ -9,7 +9,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from torchrecon.errors import ShapeError
+from torchrecon.errors import FormatError, ShapeError
 from torchrecon.geometry.cameras import PinholeCamera
 from torchrecon.geometry.optics import refract
 from torchrecon.geometry.transforms import look_at
@@ -18,6 +18,7 @@ from torchrecon.surface.pnc import (
     coupled_energy,
     intersect_depth_map,
     pnc_term,
+    robust_pnc,
     sample_grid,
     smoothness,
     snell_normals_path,
@@ -112,6 +113,28 @@ class TestPncTerm:
         assert torch.allclose(e, torch.tensor([0.0, 1 - math.cos(0.1), 1.0]), atol=1e-7)
 
 
+class TestRobustPnc:
+    def test_closed_form_values(self):
+        s = 1e-3
+        e = torch.tensor([0.0, 1e-3, 1.0, 1e-9], dtype=torch.float64)
+        r = robust_pnc(e, s)
+        want = torch.tensor([0.0, s * math.log(2.0), s * math.log(1.0 + 1.0 / s), 1e-9])
+        assert torch.allclose(r, want.to(r), rtol=1e-6, atol=0)
+        # the weight of a residual is d rho / d e = 1 / (1 + e / s)
+        x = e.clone().requires_grad_(True)
+        (g,) = torch.autograd.grad(robust_pnc(x, s).sum(), x)
+        assert torch.allclose(g, 1.0 / (1.0 + e / s), rtol=1e-12)
+
+    def test_off_is_the_term_itself(self):
+        e = torch.rand(7, generator=torch.Generator().manual_seed(0))
+        assert robust_pnc(e, 0.0) is e
+
+    @pytest.mark.parametrize("bad", [-1e-3, 1.5])
+    def test_scale_is_bounded(self, bad):
+        with pytest.raises(FormatError, match="robust_scale"):
+            pnc.PNCConfig(robust_scale=bad)
+
+
 class TestSmoothness:
     def test_known_values(self):
         D = torch.arange(12.0, dtype=torch.float64).reshape(1, 3, 4)  # x step 1, y step 4
@@ -180,7 +203,8 @@ class TestIntersectDepthMap:
 
 
 class TestCoupledEnergy:
-    def test_truth_is_a_minimum_of_the_offset_and_ior(self, sphere32):
+    @pytest.mark.parametrize("scale", [0.0, 1e-3])
+    def test_truth_is_a_minimum_of_the_offset_and_ior(self, sphere32, scale):
         _, _, gts, views = sphere32
         Dt = truth_depths(gts, views)
         lv = pnc.PNCLevel.build(views, Dt[0][views[0].valid].median())
@@ -188,7 +212,7 @@ class TestCoupledEnergy:
 
         def E(D, n=n):
             lv.reset_cache()
-            return float(coupled_energy(D, n, lv, 0.0)[1].E_pnc)
+            return float(coupled_energy(D, n, lv, 0.0, robust_scale=scale)[1].E_pnc)
 
         e0 = E(Dt)
         assert e0 < 3e-4  # PCA discretisation on a 32 x 32 grid
@@ -197,7 +221,8 @@ class TestCoupledEnergy:
         for nn in (1.4, 1.6):
             assert E(Dt, torch.tensor(nn, dtype=torch.float64)) > 2 * e0
 
-    def test_gradcheck_small(self, sphere32):
+    @pytest.mark.parametrize("scale", [0.0, 1e-4])
+    def test_gradcheck_small(self, sphere32, scale):
         _, _, gts, views = sphere32
         vs = [v.subsample(4) for v in views]
         Dt = truth_depths(gts, views)[:, ::4, ::4].clone()
@@ -214,9 +239,30 @@ class TestCoupledEnergy:
         n = torch.tensor(1.5, dtype=torch.float64, requires_grad=True)
 
         def f(D, n):
-            return coupled_energy(D, n, lv, 1e-3, 2, newton_iters=30)[0]
+            return coupled_energy(D, n, lv, 1e-3, 2, newton_iters=30, robust_scale=scale)[0]
 
         assert torch.autograd.gradcheck(f, (x, n), eps=1e-7, atol=1e-5, rtol=1e-3, fast_mode=True)
+
+    def test_robust_energy_is_the_mean_of_the_robust_terms(self, sphere32):
+        _, _, gts, views = sphere32
+        Dt = truth_depths(gts, views) + 0.002  # residuals of all sizes
+        lv = pnc.PNCLevel.build(views, Dt[0][views[0].valid].median())
+        n = torch.tensor(1.45, dtype=torch.float64)
+        E0, t0 = coupled_energy(Dt, n, lv, 1e-3)
+        lv.reset_cache()
+        E0b, _ = coupled_energy(Dt, n, lv, 1e-3, robust_scale=0.0)
+        assert float(E0) == float(E0b)  # off: the plain energy, bit for bit
+        e = torch.cat([t0.e_front[t0.ok_front], t0.e_back[t0.ok_back]])
+        assert float(t0.E_pnc) == pytest.approx(float(e.mean()), rel=1e-12)
+        s = 1e-4
+        lv.reset_cache()
+        E1, t1 = coupled_energy(Dt, n, lv, 1e-3, robust_scale=s)
+        # the terms are the plain residuals; the energy their robust mean
+        assert torch.equal(t1.e_front, t0.e_front) and torch.equal(t1.e_back, t0.e_back)
+        want = float((s * torch.log1p(e / s)).mean())
+        assert float(t1.E_pnc) == pytest.approx(want, rel=1e-12)
+        assert float(t1.E_pnc) < float(t0.E_pnc)
+        assert float(E1 - t1.E_pnc) == pytest.approx(float(E0 - t0.E_pnc), rel=1e-12)
 
 
 class TestRefineIor:

@@ -32,7 +32,14 @@ from torchrecon.geometry.normals import grid_window_select, pca_normals_grid
 from torchrecon.optim import Stage, StepRecord, minimize
 from torchrecon.shape_check import check_shape
 from torchrecon.surface import pnc
-from torchrecon.surface.pnc import PNCConfig, PNCLevel, pnc_term, smoothness, snell_normals_path
+from torchrecon.surface.pnc import (
+    PNCConfig,
+    PNCLevel,
+    pnc_term,
+    robust_pnc,
+    smoothness,
+    snell_normals_path,
+)
 
 
 # ============================================================================ packed level
@@ -342,11 +349,16 @@ def packed_energy(
     smooth_order: int = 2,
     window: int = 3,
     newton_iters: int = 10,
+    robust_scale: float = 0.0,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """The coupled energy of ``B`` problems, one per problem: ``E (B,)`` for depths
     ``(B, 2, H, W)`` and indices ``ior (B,)`` (as :func:`~torchrecon.surface.pnc.coupled_energy`
-    for each problem), and ``{"E_pnc", "E_so", "n_terms", "ok_front", "ok_back"}`` per problem."""
+    for each problem, the same :func:`~torchrecon.surface.pnc.robust_pnc` of the residuals with
+    ``robust_scale``), and ``{"E_pnc", "E_so", "n_terms", "ok_front", "ok_back"}`` per
+    problem."""
     e_f, e_b, ok_f, ok_b = packed_terms(depths, ior, plv, window, newton_iters)
+    rs = float(robust_scale)
+    e_f, e_b = robust_pnc(e_f, rs), robust_pnc(e_b, rs)
     n0 = plv.pix[0].shape[0]
     e_sum = (e_f[:, :n0].sum(1) + e_f[:, n0:].sum(1)) + (e_b[:, :n0].sum(1) + e_b[:, n0:].sum(1))
     n = ok_f.sum(1) + ok_b.sum(1)
@@ -371,6 +383,7 @@ def packed_energy(
 def _energy_core(
     xs: list[torch.Tensor], D0: torch.Tensor, radius: torch.Tensor, ior_raw: torch.Tensor,
     plv: PackedLevel, smooth_weight: float, smooth_order: int, window: int, newton_iters: int,
+    robust_scale: float = 0.0,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
     """The packed energy of the depth pyramid ``xs`` (what :class:`_PackedProblem` evaluates),
     as one function of tensors: the unit :func:`torch.compile` fuses (forward and backward)."""
@@ -380,7 +393,7 @@ def _energy_core(
         tot = tot + F.interpolate(xl, size=size, mode="bilinear", align_corners=True)
     return packed_energy(
         D0 + radius * tot, 1.0 + torch.exp(ior_raw), plv, smooth_weight, smooth_order, window,
-        newton_iters,
+        newton_iters, robust_scale,
     )  # fmt: skip
 
 
@@ -466,13 +479,13 @@ class _PackedProblem:
                 try:
                     return fn(
                         self.xs, self.D0, self.radius, self.ior_raw, plv, c.smooth_weight,
-                        c.smooth_order, c.window, c.newton_iters,
+                        c.smooth_order, c.window, c.newton_iters, c.robust_scale,
                     )  # fmt: skip
                 except Exception as e:  # noqa: BLE001 - any compiler failure: run eagerly
                     _compile_failed(e)
         return packed_energy(
             self.depths(), self.ior(), plv, c.smooth_weight, c.smooth_order, c.window,
-            c.newton_iters,
+            c.newton_iters, c.robust_scale,
         )  # fmt: skip
 
     def summed(self) -> tuple[torch.Tensor, dict]:
@@ -939,7 +952,14 @@ def reconstruct_packed(
         with torch.no_grad():
             ior = 1.0 + torch.exp(raws[p])
             E, terms = pnc.coupled_energy(
-                D_fin, ior, lv, cfg.smooth_weight, cfg.smooth_order, cfg.window, cfg.newton_iters
+                D_fin,
+                ior,
+                lv,
+                cfg.smooth_weight,
+                cfg.smooth_order,
+                cfg.window,
+                cfg.newton_iters,
+                cfg.robust_scale,
             )
         try:
             pnc._check_ior_bounds(float(ior), cfg)

@@ -41,7 +41,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from torchrecon.config import Settings
+from torchrecon.config import Settings, setting
 from torchrecon.errors import CalibrationError, ShapeError, TorchreconError
 from torchrecon.geometry.cameras import PinholeCamera
 from torchrecon.geometry.normals import pca_normals_grid
@@ -163,6 +163,21 @@ def pnc_term(P: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
     check_shape(P, "* 3", "P")
     check_shape(S, "* 3", "S")
     return 1.0 - (P * S).sum(-1).abs()
+
+
+def robust_pnc(e: torch.Tensor, scale: float) -> torch.Tensor:
+    """The robust per-pixel PNC term: ``s * log1p(e / s)`` of residuals ``e (*)`` in ``[0, 1]``
+    (``s = scale``) -> ``(*)``; ``scale <= 0``: ``e`` itself (the plain mean's term, unchanged).
+
+    Cauchy's loss on a non-negative residual: ``~ e`` for ``e << s`` (the slope 1 of the plain
+    term at the truth), growing only logarithmically above ``s``, so the few pixels whose
+    normals cannot agree (the sharp edges, where a 3 x 3 PCA window and a bilinear lookup of the
+    other map straddle two faces: residuals up to 0.1 at the true depths against a median of
+    1e-5) pull with the weight ``1 / (1 + e / s)`` instead of carrying the mean. Zero stays
+    zero (the masked pixels)."""
+    if scale <= 0:
+        return e
+    return scale * torch.log1p(e / scale)
 
 
 def snell_normals_path(
@@ -305,6 +320,12 @@ class PNCConfig(Settings):
     - ``crop``: solve on each view's bounding box of the silhouette (plus a margin, aligned to
       the strides) instead of the whole image: the same problem (the smoothness is normalised
       by the whole grid, outside the silhouette nothing is measured) on fewer pixels.
+    - ``robust_scale``: ``s > 0`` makes the PNC term robust: each per-pixel residual
+      ``e = 1 - |P . S|`` enters the mean as ``s * log1p(e / s)`` (:func:`robust_pnc`, in
+      :func:`coupled_energy` and the packed energy alike), so the few pixels at sharp edges whose
+      normals cannot agree (residuals up to 0.1 at the true depths) no longer carry the mean
+      and pull the maps along a flat direction of the energy; 0 (default): the plain mean,
+      bit for bit. Bounded to [0, 1] (docs/surface.md measures it).
     """
 
     strides: tuple[int, ...] = (4, 2, 1)
@@ -352,6 +373,13 @@ class PNCConfig(Settings):
     pack_pixels: int = 1 << 19
     compile: bool = False
     init_scales: tuple[float, ...] = (0.15, 0.25, 0.4, 0.6, 1.0)
+    robust_scale: float = setting(
+        0.0,
+        "robust PNC term: each residual e = 1 - |P . S| enters the mean as s * log1p(e / s) "
+        "(Cauchy, s = robust_scale; 0: off, the plain mean)",
+        min=0.0,
+        max=1.0,
+    )
 
     def validate(self) -> None:
         """Refuse inconsistent settings in one line (:class:`ShapeError` naming the field).
@@ -668,12 +696,18 @@ def coupled_energy(
     smooth_order: int = 2,
     window: int = 3,
     newton_iters: int = 10,
+    robust_scale: float = 0.0,
 ) -> tuple[torch.Tensor, CoupledTerms]:
     """The two-view PNC energy (scalar, differentiable in ``depths (2, H, W)`` and ``ior``) and
-    the per-pixel terms of :func:`coupled_terms` (with ``E_pnc``, ``E_so``, ``n_terms`` set)."""
+    the per-pixel terms of :func:`coupled_terms` (with ``E_pnc``, ``E_so``, ``n_terms`` set).
+
+    ``E_pnc`` is the mean over the valid terms of :func:`robust_pnc` of ``1 - |P . S|`` with
+    ``robust_scale`` (0: the plain mean); the terms returned (``e_front``, ``e_back``) are the
+    plain residuals."""
     terms = coupled_terms(depths, ior, level, window, newton_iters)
     L = terms.lengths
-    e_sum = _view_sum(terms.e_front, L) + _view_sum(terms.e_back, L)
+    rs = float(robust_scale)
+    e_sum = _view_sum(robust_pnc(terms.e_front, rs), L) + _view_sum(robust_pnc(terms.e_back, rs), L)
     # the term count stays a tensor (no host synchronisation inside the energy)
     n = terms.ok_front.sum() + terms.ok_back.sum()
     e_pnc = e_sum / (max(level.n_fixed, 1) if level.fixed is not None else n.clamp_min(1))
@@ -855,7 +889,7 @@ class _LevelProblem:
         c = self.cfg
         return coupled_energy(
             self.depths(), self.ior(), self.lv, c.smooth_weight, c.smooth_order, c.window,
-            c.newton_iters,
+            c.newton_iters, c.robust_scale,
         )  # fmt: skip
 
     def logged_energy(self) -> tuple[torch.Tensor, dict[str, torch.Tensor | float]]:
@@ -1191,7 +1225,14 @@ def _lbfgs_solve(
     Dn = prob.depths().detach()
     n_t = torch.tensor(ior, dtype=D.dtype, device=D.device, requires_grad=True)
     E, _ = coupled_energy(
-        Dn, n_t, lv, cfg.smooth_weight, cfg.smooth_order, cfg.window, cfg.newton_iters
+        Dn,
+        n_t,
+        lv,
+        cfg.smooth_weight,
+        cfg.smooth_order,
+        cfg.window,
+        cfg.newton_iters,
+        cfg.robust_scale,
     )
     (g,) = torch.autograd.grad(E, n_t)
     return float(E.detach()), Dn, float(g)
@@ -1505,7 +1546,14 @@ def reconstruct(
     with torch.no_grad():
         ior = 1.0 + torch.exp(ior_raw)
         E, terms = coupled_energy(
-            D_fin, ior, lv, cfg.smooth_weight, cfg.smooth_order, cfg.window, cfg.newton_iters
+            D_fin,
+            ior,
+            lv,
+            cfg.smooth_weight,
+            cfg.smooth_order,
+            cfg.window,
+            cfg.newton_iters,
+            cfg.robust_scale,
         )
     _check_ior_bounds(float(ior), cfg)
     elapsed = time.perf_counter() - t_start
