@@ -36,6 +36,9 @@ over all pixels, within 3 px of the silhouette's edge, and inside that, per view
         --resolution 96 --pairs 2 --variant "" denoise_window=0 "estimate_ior=0,ior_init=1.5" \
         "denoise_window=0,estimate_ior=0,ior_init=1.5,start=truth"
 
+``--robust-scale S`` sets the pairs' ``PNCConfig.robust_scale`` (the robust PNC term; 0: the
+plain mean; the pairs' default is 1e-4).
+
 Targets (issue 11): final Chamfer <= 50 % of the hull's on every concave shape with exact
 correspondences, <= 70 % with noisy ones, never worse than the hull on the convex one; <= 10
 minutes and <= 8 GB per object.
@@ -368,6 +371,8 @@ def run_one(name, noise, points_mode, args):
         d["pairs"]["pnc"] = short_pnc().to_dict()
     if args.denoise is not None:
         d["pairs"]["pnc"]["denoise_window"] = args.denoise
+    if args.robust_scale is not None:
+        d["pairs"]["pnc"]["robust_scale"] = args.robust_scale
     if args.ior is not None:  # a known index, kept fixed by the surface stage
         d["pairs"]["ior"] = args.ior
     if args.path_check:  # drop the pixels whose rays enter the hull twice
@@ -474,6 +479,10 @@ def main() -> None:
     ap.add_argument(
         "--denoise", type=int, default=None,
         help="the surface stage's denoise_window (0: off, for exact correspondences)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--robust-scale", type=float, default=None,
+        help="the surface stage's robust_scale for the pairs (the robust PNC term; 0: off)",
     )  # fmt: skip
     ap.add_argument(
         "--init", default=None, choices=("normals", "hull", "pnc"),

@@ -49,8 +49,11 @@ def pair_pnc() -> PNCConfig:
     (``PNCConfig()``) on two levels (strides 2, 1; 100 + 60 iterations) instead of three. From
     the hull's start the coarsest level (stride 4) is not needed, and at small sizes it is what
     fails (too few pixels for the rays to meet the other view's surface); docs/fullmodel.md
-    measures the choice."""
-    return PNCConfig(strides=(2, 1), iters=(100, 60))
+    measures the choice. With the robust PNC term at ``robust_scale=1e-4`` (the sharp edges'
+    outlier pixels no longer pull the maps along a flat direction: the quick bench's saddle 65
+    -> 34 % of the hull's error, the dish 56 -> 55 %, the convex shape 56 -> 50 %,
+    docs/fullmodel.md); the surface stage's own default stays the plain mean."""
+    return PNCConfig(strides=(2, 1), iters=(100, 60), robust_scale=1e-4)
 
 
 @dataclass
