@@ -951,16 +951,7 @@ def reconstruct_packed(
         )
         with torch.no_grad():
             ior = 1.0 + torch.exp(raws[p])
-            E, terms = pnc.coupled_energy(
-                D_fin,
-                ior,
-                lv,
-                cfg.smooth_weight,
-                cfg.smooth_order,
-                cfg.window,
-                cfg.newton_iters,
-                cfg.robust_scale,
-            )
+            E, terms = pnc.config_energy(D_fin, ior, lv, cfg)
         try:
             pnc._check_ior_bounds(float(ior), cfg)
         except TorchreconError as e:

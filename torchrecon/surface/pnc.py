@@ -718,6 +718,17 @@ def coupled_energy(
     return e_pnc + smooth_weight * e_so, terms
 
 
+def config_energy(
+    depths: torch.Tensor, ior: torch.Tensor, level: PNCLevel, cfg: PNCConfig
+) -> tuple[torch.Tensor, CoupledTerms]:
+    """:func:`coupled_energy` of ``depths (2, H, W)`` and ``ior`` with the energy's settings of
+    ``cfg`` (smoothness weight and order, PCA window, Newton iterations, robust scale)."""
+    return coupled_energy(
+        depths, ior, level, cfg.smooth_weight, cfg.smooth_order, cfg.window, cfg.newton_iters,
+        cfg.robust_scale,
+    )  # fmt: skip
+
+
 def single_view_energy(
     depth_front: torch.Tensor,
     t_back: torch.Tensor,
@@ -886,11 +897,7 @@ class _LevelProblem:
         return 1.0 + torch.exp(self.ior_raw)
 
     def energy(self) -> tuple[torch.Tensor, CoupledTerms]:
-        c = self.cfg
-        return coupled_energy(
-            self.depths(), self.ior(), self.lv, c.smooth_weight, c.smooth_order, c.window,
-            c.newton_iters, c.robust_scale,
-        )  # fmt: skip
+        return config_energy(self.depths(), self.ior(), self.lv, self.cfg)
 
     def logged_energy(self) -> tuple[torch.Tensor, dict[str, torch.Tensor | float]]:
         """The energy and the parts each iteration records (for :func:`torchrecon.optim.minimize`)."""
@@ -1224,16 +1231,7 @@ def _lbfgs_solve(
     lv.reset_cache()
     Dn = prob.depths().detach()
     n_t = torch.tensor(ior, dtype=D.dtype, device=D.device, requires_grad=True)
-    E, _ = coupled_energy(
-        Dn,
-        n_t,
-        lv,
-        cfg.smooth_weight,
-        cfg.smooth_order,
-        cfg.window,
-        cfg.newton_iters,
-        cfg.robust_scale,
-    )
+    E, _ = config_energy(Dn, n_t, lv, cfg)
     (g,) = torch.autograd.grad(E, n_t)
     return float(E.detach()), Dn, float(g)
 
@@ -1545,16 +1543,7 @@ def reconstruct(
         D_fin[k, b[0] : b[1], b[2] : b[3]] = _resample_depth(D_prev[k], cam_prev[k], work[k].camera)
     with torch.no_grad():
         ior = 1.0 + torch.exp(ior_raw)
-        E, terms = coupled_energy(
-            D_fin,
-            ior,
-            lv,
-            cfg.smooth_weight,
-            cfg.smooth_order,
-            cfg.window,
-            cfg.newton_iters,
-            cfg.robust_scale,
-        )
+        E, terms = config_energy(D_fin, ior, lv, cfg)
     _check_ior_bounds(float(ior), cfg)
     elapsed = time.perf_counter() - t_start
     return SurfaceResult.from_terms(views, D_fin, ior, terms, history, cfg, elapsed, float(E))
