@@ -121,7 +121,8 @@ class MatchParams(Settings):
         "m: among the accepted alignments of a candidate, the best ECC is taken among those "
         "whose centroid rays (view 1's centroid and its image under the alignment) pass within "
         "this of the nearest-passing one: one solid seen twice, whose silhouette centroids are "
-        "not quite the images of one point; 0: the best ECC among all",
+        "not quite the images of one point; applied only with the table plane known and "
+        "max_centroid_below finite; 0: the best ECC among all",
         min=0,
     )
     max_centroid_below: float = setting(
@@ -662,19 +663,28 @@ def match_candidate(
         tm1 = tm1 & ~(ignore[0].cpu().numpy() & ~m1.astype(bool))
         imask = imask & ~ignore[1].cpu().numpy()
     tmask_w = cv2.warpPerspective(tm1.astype(np.uint8), Hn, (W2, H2), flags=cv2.INTER_NEAREST)
+
+    def seen_in_place(tmpl_h: np.ndarray, tmask_h: np.ndarray, H_m: torch.Tensor, where: str):
+        """The ``in_place`` Match when the template warped into view 2 (``tmpl_h``, its mask
+        ``tmask_h``) correlates there at least as well as shifted, else the correlations."""
+        ip = in_place_correlation(tmpl_h, inp, tmask_h, imask, p.in_place_shift, p.ecc_blur)
+        if not ip[0] >= ip[1]:  # NaN correlations (nothing to compare) are not in place
+            return None, ip
+        m = Match.unmatched(
+            "in_place",
+            H_m,
+            f"seen in place {where}in view 2 (correlation {ip[0]:.2f} >= {ip[1]:.2f} "
+            f"of the template shifted {p.in_place_shift:g} px)",
+            device=dev,
+        )
+        m.in_place = ip
+        return m, ip
+
     in_place = (float("nan"), float("nan"))
     if p.in_place_shift > 0:
-        in_place = in_place_correlation(tmpl_w, inp, tmask_w, imask, p.in_place_shift, p.ecc_blur)
-        if in_place[0] >= in_place[1]:
-            # the surface is seen where it was measured, within the offset check's threshold
-            m = Match.unmatched(
-                "in_place",
-                H_plane,
-                f"seen in place in view 2 (correlation {in_place[0]:.2f} >= {in_place[1]:.2f} "
-                f"of the template shifted {p.in_place_shift:g} px)",
-                device=dev,
-            )
-            m.in_place = in_place
+        # the surface is seen where it was measured, within the offset check's threshold
+        m, in_place = seen_in_place(tmpl_w, tmask_w, H_plane, "")
+        if m is not None:
             return m
         if p.in_place_table and table_normal is not None and table_offset is not None:
             # a mark or a dark patch lies on the table itself: the table's plane (fitted on
@@ -689,17 +699,8 @@ def match_candidate(
             tmask_t = cv2.warpPerspective(
                 tm1.astype(np.uint8), H_tab, (W2, H2), flags=cv2.INTER_NEAREST
             )
-            ip_t = in_place_correlation(tmpl_t, inp, tmask_t, imask, p.in_place_shift, p.ecc_blur)
-            if ip_t[0] >= ip_t[1]:
-                m = Match.unmatched(
-                    "in_place",
-                    torch.from_numpy(H_tab),
-                    f"seen in place on the table's plane in view 2 (correlation "
-                    f"{ip_t[0]:.2f} >= {ip_t[1]:.2f} of the template shifted "
-                    f"{p.in_place_shift:g} px)",
-                    device=dev,
-                )
-                m.in_place = ip_t
+            m, _ = seen_in_place(tmpl_t, tmask_t, torch.from_numpy(H_tab), "on the table's plane ")
+            if m is not None:
                 return m
     crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, p.ecc_iterations, p.ecc_epsilon)
     area1 = float(m1.sum())
