@@ -42,7 +42,12 @@ sys.path.insert(0, str(ROOT / "tools"))
 import bench_tof as B  # noqa: E402
 
 from torchrecon.fileio import atomic_write_bytes, atomic_write_text  # noqa: E402
-from torchrecon.tof.match import _to_u8_mask, apply_homography, template_scores  # noqa: E402
+from torchrecon.tof.match import (  # noqa: E402
+    _to_u8_mask,
+    apply_homography,
+    match_candidate,
+    template_scores,
+)
 from torchrecon.tof.pipeline import detect, load_config  # noqa: E402
 from torchrecon.tof.table import fit_table  # noqa: E402
 
@@ -128,6 +133,50 @@ def diagnose(spec: dict, inst_index: int, cand_index: int, cfg, cache: Path) -> 
         ox, oy = int(round(off[0])), int(round(off[1]))
         if abs(ox) <= r and abs(oy) <= r:
             out["score_at_object"] = round(float(scores[oy + r, ox + r]), 2)
+    # the alignments the matching tried (its trace), and the best one near the object: the
+    # margins of each acceptance test (ECC - min_ecc, overlap - min_overlap, the centroid
+    # rays' height + max_centroid_below; negative: the test that refused it)
+    table1 = fit_table(f1, cfg.table)
+    ignore = tuple(t.beyond | (t.height > cfg.table.object_height) for t in (table1, table2))
+    trace: list[dict] = []
+    match_candidate(
+        f1,
+        f2,
+        cand,
+        seg2,
+        P.to(torch.float64),
+        res.segmentation1.enhanced,
+        cfg.match,
+        ignore,
+        table1.normal,
+        table1.offset,
+        trace=trace,
+    )
+    near = [t for t in trace if t["start"] != "in_place" and (t["k"] in holds or t["k"] is None)]
+    out["in_place"] = [
+        (t["plane"], *(round(float(x), 2) for x in t["ncc"]))
+        for t in trace
+        if t["start"] == "in_place"
+    ]
+    out["alignments_tried"] = len([t for t in trace if t["start"] != "in_place"])
+    out["alignments_on_object"] = len(near)
+    if near:
+        b = max(
+            near,
+            key=lambda t: (math.isfinite(t["ecc"]), t["ecc"] if math.isfinite(t["ecc"]) else 0),
+        )
+        out["best_on_object"] = {
+            "start": b["start"],
+            "k": b["k"],
+            "refused": b["refused"],
+            "ecc": round(b["ecc"], 3),
+            "ecc_margin": round(b["ecc"] - p.min_ecc, 3),
+            "overlap": round(b["overlap"], 3),
+            "overlap_margin": round(b["overlap"] - p.min_overlap, 3),
+            "height_cm": round(100 * b["height"], 1),
+            "below_margin_cm": round(100 * (b["height"] + p.max_centroid_below), 1),
+            "gap_cm": round(100 * b["gap"], 1),
+        }
     if not holds:
         out["cause"] = "not segmented in view 2"
     elif min(math.hypot(*(np.array(seg2.candidates[k].centroid) - pred)) for k in holds) > (
@@ -226,6 +275,12 @@ def main(argv=None) -> int:
                 f"view-2 candidates on it {d.get('view2_candidates_on_object')}, omitted "
                 f"{d.get('view2_omitted_on_object')}, score at the object "
                 f"{d.get('score_at_object')}, peak {d.get('score_peak')}",
+                flush=True,
+            )
+            print(
+                f"    {d.get('alignments_tried')} alignments tried, "
+                f"{d.get('alignments_on_object')} on the object's view-2 candidates; in place "
+                f"{d.get('in_place')}; best on the object: {d.get('best_on_object')}",
                 flush=True,
             )
     causes: dict[str, int] = {}

@@ -51,6 +51,33 @@ class TestMatchCandidate:
         assert float(err.mean()) < 0.5  # pixels
         assert m.uv1.shape[0] > 0.8 * int(s1.candidates[0].area)
 
+    def test_the_trace_holds_each_alignment_and_why_it_was_refused(self):
+        """The diagnostic trace: the accepted alignment has no refusal and the match's ECC;
+        with ``min_ecc`` above what it reaches, the same alignment is recorded as refused for
+        its ECC (and the match is ``no_match``); the trace changes nothing of the match."""
+        import dataclasses
+
+        f1, f2, P, _ = _patch_pair()
+        s1, s2 = segment(f1), segment(f2)
+        trace: list[dict] = []
+        m = match_candidate(f1, f2, s1.candidates[0], s2, P, s1.enhanced, ALIGN, trace=trace)
+        m0 = match_candidate(f1, f2, s1.candidates[0], s2, P, s1.enhanced, ALIGN)
+        assert torch.equal(m.H, m0.H) and m.ecc == m0.ecc
+        tried = [t for t in trace if t["start"] == "intensity"]
+        assert len(tried) == 1 and tried[0]["k"] == 0 and tried[0]["refused"] is None
+        assert tried[0]["ecc"] == m.ecc and tried[0]["overlap"] >= ALIGN.min_overlap
+        strict = dataclasses.replace(ALIGN, min_ecc=min(1.0, m.ecc + 0.01), unsegmented_match=False)
+        trace = []
+        ms = match_candidate(f1, f2, s1.candidates[0], s2, P, s1.enhanced, strict, trace=trace)
+        assert ms.status == "no_match"
+        first = [t for t in trace if t["start"] == "intensity"][0]
+        assert first["refused"] == "ecc" and first["ecc"] == m.ecc
+        # with the in-place test on, its two correlations are in the trace
+        trace = []
+        mi = match_candidate(f1, f2, s1.candidates[0], s2, P, s1.enhanced, trace=trace)
+        assert mi.status == "in_place"
+        assert trace[0]["start"] == "in_place" and trace[0]["ncc"] == mi.in_place
+
     def test_a_patch_is_seen_in_place(self):
         """A patch on the table is where its points say: view 2 at the predicted place
         correlates with its template better than the template with itself shifted by the

@@ -594,6 +594,18 @@ def _grown_target(warped: np.ndarray, masks2: list[np.ndarray], k: int) -> tuple
     return m2, float((warped & m2).sum()) / max(int(warped.sum()), 1)
 
 
+def _refusal(ecc: float, overlap: float, below, p: MatchParams) -> str | None:
+    """Why an alignment is not accepted (the first test it fails: ``min_ecc``, ``min_overlap``,
+    then ``below()``, called only when the others pass), or None."""
+    if ecc < p.min_ecc:
+        return "ecc"
+    if overlap < p.min_overlap:
+        return "overlap"
+    if below():
+        return "below the table"
+    return None
+
+
 def match_candidate(
     frame1: ToFFrame,
     frame2: ToFFrame,
@@ -605,6 +617,7 @@ def match_candidate(
     ignore: tuple[torch.Tensor, torch.Tensor] | None = None,
     table_normal: torch.Tensor | None = None,
     table_offset: torch.Tensor | float | None = None,
+    trace: list[dict] | None = None,
 ) -> Match:
     """Match one view-1 candidate into view 2 (see the module docstring).
 
@@ -624,6 +637,12 @@ def match_candidate(
         table_offset: the offset ``d`` of view 1's table plane ``normal . X + d = 0``; with
             ``table_normal`` an alignment whose centroid rays meet more than
             ``params.max_centroid_below`` below the table is refused (a mismatch).
+        trace: when a list, one dict per alignment tried is appended to it (a diagnostic:
+            ``start`` -- ``"intensity"``, ``"outline"`` or ``"image"`` --, the view-2
+            candidate ``k`` (None for the image), ``ecc``, ``overlap``, the centroid rays'
+            ``height`` above the table and ``gap`` (m, NaN without the table), and ``refused``:
+            why it was not accepted, or None), and one ``{"start": "in_place", ...}`` per
+            in-place test with its two correlations.
     """
     p = params or MatchParams()
     dev = frame1.amplitude.device
@@ -668,6 +687,8 @@ def match_candidate(
         """The ``in_place`` Match when the template warped into view 2 (``tmpl_h``, its mask
         ``tmask_h``) correlates there at least as well as shifted, else the correlations."""
         ip = in_place_correlation(tmpl_h, inp, tmask_h, imask, p.in_place_shift, p.ecc_blur)
+        if trace is not None:
+            trace.append({"start": "in_place", "plane": where or "own", "ncc": ip})
         if not ip[0] >= ip[1]:  # NaN correlations (nothing to compare) are not in place
             return None, ip
         m = Match.unmatched(
@@ -734,6 +755,35 @@ def match_candidate(
         )
         return bool(h[0] < -p.max_centroid_below)
 
+    def record(start: str, k, Hfull, ecc: float, overlap: float, refused: str | None) -> None:
+        """One alignment tried, into ``trace`` (the margins of each acceptance test)."""
+        if trace is None:
+            return
+        h = g = float("nan")
+        if Hfull is not None and table_normal is not None and table_offset is not None:
+            uv2 = apply_homography(torch.from_numpy(Hfull), uv_c)
+            hh, gg = centroid_height(
+                frame1.K,
+                frame2.K,
+                T_view1_view2.cpu(),
+                uv_c,
+                uv2,
+                table_normal.cpu(),
+                torch.as_tensor(table_offset).cpu(),
+            )
+            h, g = float(hh[0]), float(gg[0])
+        trace.append(
+            {
+                "start": start,
+                "k": k,
+                "ecc": float(ecc),
+                "overlap": float(overlap),
+                "height": h,
+                "gap": g,
+                "refused": refused,
+            }
+        )
+
     masks2 = [c.mask.detach().cpu().numpy() for c in seg2.candidates]
     best = None
     peak = None
@@ -754,15 +804,19 @@ def match_candidate(
             extra.append(peak[0])
         Hw, ecc = _align(tmpl_w, inp, tmask_w, imask, shift, crit, p.ecc_blur, W_mom, extra)
         if Hw is None:
+            record("intensity", k, None, float("nan"), float("nan"), "diverged")
             continue
         Hfull = _compose(Hw, Hn)
         warped = _warped_region(m1, Hfull, shape2, area1, p)
         if isinstance(warped, str):
+            record("intensity", k, Hfull, ecc, float("nan"), warped)
             if warped == "left_view" and best is None:
                 best = ("left_view", k, Hfull, ecc)
             continue
         m2, overlap = _grown_target(warped, masks2, k)
-        if overlap < p.min_overlap or ecc < p.min_ecc or below_table(Hfull):
+        refused = _refusal(ecc, overlap, lambda H=Hfull: below_table(H), p)
+        record("intensity", k, Hfull, ecc, overlap, refused)
+        if refused:
             continue
         accepted.append(("matched", k, Hfull, ecc, m2))
     if accepted:
@@ -782,6 +836,7 @@ def match_candidate(
         for k, shift, _, W_mom in _reachable(seg2, masks2, m1w, c_pred, p.search_radius):
             Hw, ecc = _align(ma, mb, mt, ones, shift, crit, p.ecc_blur, W_mom, (), affine_only=True)
             if Hw is None or ecc < p.min_mask_ecc:
+                record("outline", k, None, ecc, float("nan"), f"mask ECC {ecc:.2f}")
                 continue
             # the outline's alignment is a start for the intensity alignment, accepted by the
             # same criteria as the others (min_ecc, min_overlap)
@@ -789,13 +844,19 @@ def match_candidate(
                 tmpl_w, inp, tmask_w, imask, None, crit, p.ecc_blur, (Hw / Hw[2, 2])[:2]
             )
             if Hi is None or ecc_i < p.min_ecc:
+                record(
+                    "outline", k, None, ecc_i, float("nan"), "ecc" if Hi is not None else "diverged"
+                )
                 continue
             Hfull = _compose(Hi, Hn)
             warped = _warped_region(m1, Hfull, shape2, area1, p)
             if isinstance(warped, str):
+                record("outline", k, Hfull, ecc_i, float("nan"), warped)
                 continue
             m2, overlap = _grown_target(warped, masks2, k)
-            if overlap < p.min_overlap or below_table(Hfull):
+            refused = _refusal(ecc_i, overlap, lambda H=Hfull: below_table(H), p)
+            record("outline", k, Hfull, ecc_i, overlap, refused)
+            if refused:
                 continue
             if best is None or best[0] != "matched" or ecc_i > best[3]:
                 why = f"aligned from its outline's alignment (mask ECC {ecc:.2f})"
@@ -805,6 +866,9 @@ def match_candidate(
         # best place; the view-2 region is then the aligned region's pixels closer to the
         # shadow's level (the candidate's mean enhanced ratio) than to the table's (1)
         Hi, ecc_i = _align(tmpl_w, inp, tmask_w, imask, peak[0], crit, p.ecc_blur)
+        if trace is not None and not (Hi is not None and ecc_i >= p.min_ecc):
+            Hf = None if Hi is None else _compose(Hi, Hn)
+            record("image", None, Hf, ecc_i, float("nan"), "ecc" if Hi is not None else "diverged")
         if Hi is not None and ecc_i >= p.min_ecc:
             Hfull = _compose(Hi, Hn)
             warped = _warp_mask(m1, Hfull, shape2)
@@ -822,8 +886,11 @@ def match_candidate(
                 and overlap >= p.min_overlap
                 and not below_table(Hfull)
             ):
+                record("image", None, Hfull, ecc_i, overlap, None)
                 why = f"aligned to view 2's image, no view-2 candidate (ECC {ecc_i:.2f})"
                 best = ("matched", None, Hfull, ecc_i, m2, why)
+            else:
+                record("image", None, Hfull, ecc_i, overlap, "image region")
     if best is None:
         m = Match.unmatched("no_match", H_plane, "no view-2 candidate aligned", device=dev)
         m.in_place = in_place
