@@ -16,6 +16,13 @@ pair (``tools/bench_tof.py``'s cache) and the miss is classified by what view 2 
   alignment of it reached ``min_ecc`` and ``min_overlap`` (the template's score map at the
   object's place and its peak are printed).
 
+For each miss the matching is run once more with its diagnostic trace
+(``match_candidate(..., trace=[])``): every alignment tried (intensity, outline, outline band,
+view 2's image) on the object's view-2 candidates is printed with the margin of each
+acceptance test (ECC - ``min_ecc``, overlap - ``min_overlap``, the centroid rays' height +
+``max_centroid_below``, their gap) and the test that refused it, and the in-place
+correlations.
+
 One PNG per miss (``--out``): view 1 (the candidate in red, the object in green), view 2 (the
 prediction, the search window, the view-2 candidates in blue, the object in green) and the
 template's score map over the window (the object's offset marked), and ``misses.json``.
@@ -160,23 +167,27 @@ def diagnose(spec: dict, inst_index: int, cand_index: int, cfg, cache: Path) -> 
     ]
     out["alignments_tried"] = len([t for t in trace if t["start"] != "in_place"])
     out["alignments_on_object"] = len(near)
-    if near:
-        b = max(
-            near,
-            key=lambda t: (math.isfinite(t["ecc"]), t["ecc"] if math.isfinite(t["ecc"]) else 0),
-        )
-        out["best_on_object"] = {
-            "start": b["start"],
-            "k": b["k"],
-            "refused": b["refused"],
-            "ecc": round(b["ecc"], 3),
-            "ecc_margin": round(b["ecc"] - p.min_ecc, 3),
-            "overlap": round(b["overlap"], 3),
-            "overlap_margin": round(b["overlap"] - p.min_overlap, 3),
-            "height_cm": round(100 * b["height"], 1),
-            "below_margin_cm": round(100 * (b["height"] + p.max_centroid_below), 1),
-            "gap_cm": round(100 * b["gap"], 1),
+
+    def margins(t: dict) -> dict:
+        """One alignment with the margin of each test (negative: the test refused it)."""
+        mask_stage = t["start"] == "outline" and str(t["refused"]).startswith("mask ECC")
+        lo = p.min_mask_ecc if mask_stage else p.min_ecc
+        return {
+            "start": t["start"] + (" (mask ECC)" if mask_stage else ""),
+            "k": t["k"],
+            "refused": t["refused"],
+            "ecc": round(t["ecc"], 3),
+            "ecc_margin": round(t["ecc"] - lo, 3),
+            "overlap_margin": round(t["overlap"] - p.min_overlap, 3),
+            "height_cm": round(100 * t["height"], 1),
+            "below_margin_cm": round(100 * (t["height"] + p.max_centroid_below), 1),
+            "gap_cm": round(100 * t["gap"], 1),
         }
+
+    out["on_object"] = [margins(t) for t in near]
+    inten = [t for t in near if t["start"] == "intensity" and math.isfinite(t["ecc"])]
+    if inten:
+        out["best_on_object"] = margins(max(inten, key=lambda t: t["ecc"]))
     if not holds:
         out["cause"] = "not segmented in view 2"
     elif min(math.hypot(*(np.array(seg2.candidates[k].centroid) - pred)) for k in holds) > (
@@ -280,9 +291,12 @@ def main(argv=None) -> int:
             print(
                 f"    {d.get('alignments_tried')} alignments tried, "
                 f"{d.get('alignments_on_object')} on the object's view-2 candidates; in place "
-                f"{d.get('in_place')}; best on the object: {d.get('best_on_object')}",
+                f"{d.get('in_place')}; best intensity alignment on the object: "
+                f"{d.get('best_on_object')}",
                 flush=True,
             )
+            for t in d.get("on_object", []):
+                print(f"      {t}", flush=True)
     causes: dict[str, int] = {}
     for d in found:
         causes[d["cause"]] = causes.get(d["cause"], 0) + 1

@@ -61,6 +61,9 @@ match:
   in_place_table: true
   centroid_gap_tie: 0.02
   max_centroid_below: 0.04
+  grow_omitted: true
+  outline_band: 5
+  outline_max_gap: 0.03
 checks:
   offset: 2.0
   rotation: 1.0

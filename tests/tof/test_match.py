@@ -184,7 +184,8 @@ def test_a_shadow_that_ecc_misses_is_aligned_from_its_outline():
     gives the start from which the intensity alignment reaches the glass's view-2 shadow; with
     the outline alignment off it has no match. (Both with the prediction of the points' own
     plane, ``table_plane`` off: the table's plane predicts this glass well enough that the
-    intensity alignment reaches it without the outline, which is checked last.)"""
+    intensity alignment reaches it without the outline, which is checked last. The outline
+    band, a later stage, also matches it to its own shadow without the outline's start.)"""
     import dataclasses
     import math
 
@@ -198,7 +199,10 @@ def test_a_shadow_that_ecc_misses_is_aligned_from_its_outline():
     glass = next(i for i, o in enumerate(scene.objects) if o.name == "glass")
     cfg0 = ToFConfig(checks=CheckThresholds(**{n: -math.inf for n in CHECK_NAMES}))
     cfg = dataclasses.replace(cfg0, match=dataclasses.replace(cfg0.match, table_plane=False))
-    off = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, min_mask_ecc=1.0))
+    # (the outline band, tried after the outline, is off here: it matches this glass too, below)
+    off = dataclasses.replace(
+        cfg, match=dataclasses.replace(cfg.match, min_mask_ecc=1.0, outline_band=0)
+    )
 
     def the_glass(res):
         own = g1.object_id == glass
@@ -206,6 +210,11 @@ def test_a_shadow_that_ecc_misses_is_aligned_from_its_outline():
 
     d_off = the_glass(detect(f1, f2, P, off))
     assert d_off.match.status == "no_match"
+    band = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, min_mask_ecc=1.0))
+    d_band = the_glass(detect(f1, f2, P, band))
+    assert d_band.match.status == "matched" and "outline band" in d_band.match.reason
+    own2_ = g2.object_id == glass
+    assert int((d_band.match.mask2 & own2_).sum()) >= 0.8 * int(d_band.match.mask2.sum())
     res = detect(f1, f2, P, cfg)
     d = the_glass(res)
     assert d.match.status == "matched" and "outline" in d.match.reason
@@ -450,3 +459,73 @@ def test_of_two_accepted_alignments_the_one_whose_centroid_rays_meet_wins():
 
     assert on_own_shadow(detect(f1, f2, P, off)) < 0.1
     assert on_own_shadow(detect(f1, f2, P, cfg)) > 0.8
+
+
+def test_a_faint_shadow_is_aligned_on_its_outline_band():
+    """Family ``plastic``, seed 202: a thin plastic cup's shadow is faint, and its inside is
+    the table seen through the cup, which moves with the viewpoint: the intensity alignment
+    with its own view-2 shadow stops below ``min_ecc`` and the cup has no match. Aligned on
+    the band along its outline (its walls and the table just outside), what the changed
+    background does not change, it is matched to its own shadow."""
+    import dataclasses
+
+    from torchrecon.sim.tof import family_scene
+    from torchrecon.tof.checks import CHECK_NAMES, CheckThresholds
+    from torchrecon.tof.pipeline import ToFConfig, detect
+
+    scene, views = family_scene("plastic", 202)
+    T1, T2 = robot_views(**views)
+    f1, f2, P, g1, g2 = scene.render_pair(T1, T2, seed=70202)
+    cfg = ToFConfig(checks=CheckThresholds(**{n: -math.inf for n in CHECK_NAMES}))
+    off = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, outline_band=0))
+    on = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, outline_band=5))
+
+    def own_matches(res) -> list[float]:
+        """Per transparent object, the share of its largest candidate's view-2 region on its
+        own view-2 image (0 when not matched)."""
+        out = []
+        for i, o in enumerate(scene.objects):
+            if not o.transparent:
+                continue
+            own1, own2 = g1.object_id == i, g2.object_id == i
+            d = max(res.detections, key=lambda d: int((d.region & own1).sum()))
+            ok = d.match is not None and d.match.status == "matched"
+            out.append(int((d.match.mask2 & own2).sum()) / int(d.match.mask2.sum()) if ok else 0)
+        return out
+
+    before, after = own_matches(detect(f1, f2, P, off)), own_matches(detect(f1, f2, P, on))
+    assert min(before) == 0.0  # the faint cup: no match
+    assert min(after) > 0.8 and all(a >= b - 0.05 for a, b in zip(after, before))
+
+
+def test_an_outline_band_alignment_whose_centroid_rays_pass_apart_is_refused():
+    """Family ``clutter``, seed 600: a 400 px region of the table aligns on its outline band
+    (ECC 0.65) with a plastic mug's view-2 shadow; its centroid rays pass 5.9 cm apart, which
+    one solid seen twice does not give (0.2-1.4 cm on the cups the band recovers). With
+    ``outline_max_gap`` the band alignment is refused; without it (inf), accepted."""
+    import dataclasses
+
+    from torchrecon.sim.tof import family_scene
+    from torchrecon.tof.checks import CHECK_NAMES, CheckThresholds
+    from torchrecon.tof.pipeline import ToFConfig, detect
+
+    scene, views = family_scene("clutter", 600)
+    T1, T2 = robot_views(**views)
+    f1, f2, P, g1, _ = scene.render_pair(T1, T2, seed=70600)
+    cfg = ToFConfig(checks=CheckThresholds(**{n: -math.inf for n in CHECK_NAMES}))
+    match = dataclasses.replace(cfg.match, outline_band=5)
+    on = dataclasses.replace(cfg, match=match)
+    off = dataclasses.replace(cfg, match=dataclasses.replace(match, outline_max_gap=math.inf))
+    table = (g1.object_id < 0) | (g1.object_id >= len(scene.objects))
+
+    def band_matched_on_table(res) -> list:
+        return [
+            d
+            for d in res.detections
+            if d.match is not None
+            and "outline band" in d.match.reason
+            and int((d.region & table).sum()) > 0.9 * int(d.region.sum())
+        ]
+
+    assert len(band_matched_on_table(detect(f1, f2, P, off))) >= 1
+    assert band_matched_on_table(detect(f1, f2, P, on)) == []

@@ -13,8 +13,12 @@ correlation whose warped region overlaps its view-2 candidate wins, giving the h
 When no intensity alignment is accepted, the region's outline is aligned to view 2's candidate
 regions (ECC on the binary masks: the outline is the glass's silhouette, which the background
 behind the glass does not change), and that alignment is one more start of the intensity
-alignment, accepted by the same criteria (``min_mask_ecc``). An alignment that shrinks the
-region's view-2 image below ``min_warped_area`` pixels is a mismatch.
+alignment, accepted by the same criteria (``min_mask_ecc``). When still none is accepted, the
+intensity alignment is made once more on the band along the region's outline only
+(``outline_band``: the glass's walls and the table just outside, not the table seen through the
+glass), accepted by the same criteria and when its centroid rays nearly meet
+(``outline_max_gap``). An alignment that shrinks the region's view-2 image below
+``min_warped_area`` pixels is a mismatch.
 
 The pixel correspondences ``C`` (Eq. 1) pair every view-1 region pixel ``p_j`` with valid 3D with
 the view-2 region pixel nearest to ``H p_j`` (within ``max_corr_dist`` pixels).
@@ -124,6 +128,32 @@ class MatchParams(Settings):
         "not quite the images of one point; applied only with the table plane known and "
         "max_centroid_below finite; 0: the best ECC among all",
         min=0,
+    )
+    grow_omitted: bool = setting(
+        True,
+        "the view-2 region an alignment lands on also takes the view-2 regions the "
+        "segmentation omitted for their shape alone (convexity) that lie mostly inside the "
+        "aligned region, as it takes the other candidates (a shadow view 2 cut into a candidate "
+        "and a non-convex piece is still one shadow)",
+    )
+    outline_band: int = setting(
+        5,
+        "px: when no alignment is accepted, the intensity alignment is tried once more with "
+        "the template restricted to the band within this many px of the region's outline (the "
+        "glass's walls, seen at grazing incidence, and the table just outside them: what a "
+        "changed background behind the glass does not change; the inside is the table seen "
+        "through the glass, which moves with the viewpoint), accepted by the same tests and "
+        "outline_max_gap; regions the image border cuts (in either view) are left out, their "
+        "outline there being the frame's; 0: off",
+        min=0,
+    )
+    outline_max_gap: float = setting(
+        0.03,
+        "m: an alignment on the outline band is accepted only when its centroid rays pass "
+        "within this of each other (the band rests on the outline being one solid's "
+        "silhouette seen twice, whose centroid rays nearly meet: 0-2.9 cm on the regions "
+        "measured; another object's shadow gives 4-15 cm); inf: not tested",
+        gt=0,
     )
     max_centroid_below: float = setting(
         0.04,
@@ -785,6 +815,13 @@ def match_candidate(
         )
 
     masks2 = [c.mask.detach().cpu().numpy() for c in seg2.candidates]
+    # the pieces a target grows by: the other candidates and, with grow_omitted, the regions
+    # omitted for their shape only
+    grow2 = masks2 + (
+        [c.mask.detach().cpu().numpy() for c in seg2.omitted if c.omitted == "convexity"]
+        if p.grow_omitted
+        else []
+    )
     best = None
     peak = None
     if p.template_search and (seg2.candidates or p.unsegmented_match):
@@ -813,7 +850,7 @@ def match_candidate(
             if warped == "left_view" and best is None:
                 best = ("left_view", k, Hfull, ecc)
             continue
-        m2, overlap = _grown_target(warped, masks2, k)
+        m2, overlap = _grown_target(warped, grow2, k)
         refused = _refusal(ecc, overlap, lambda H=Hfull: below_table(H), p)
         record("intensity", k, Hfull, ecc, overlap, refused)
         if refused:
@@ -853,7 +890,7 @@ def match_candidate(
             if isinstance(warped, str):
                 record("outline", k, Hfull, ecc_i, float("nan"), warped)
                 continue
-            m2, overlap = _grown_target(warped, masks2, k)
+            m2, overlap = _grown_target(warped, grow2, k)
             refused = _refusal(ecc_i, overlap, lambda H=Hfull: below_table(H), p)
             record("outline", k, Hfull, ecc_i, overlap, refused)
             if refused:
@@ -861,6 +898,57 @@ def match_candidate(
             if best is None or best[0] != "matched" or ecc_i > best[3]:
                 why = f"aligned from its outline's alignment (mask ECC {ecc:.2f})"
                 best = ("matched", k, Hfull, ecc_i, m2, why)
+    mg = max(int(p.template_margin), 1)
+    if (
+        (best is None or best[0] != "matched")
+        and p.outline_band > 0
+        and masks2
+        and _framed(m1 > 0, mg)
+    ):
+        # (a region the image border cuts is left out: its outline there is the frame's)
+        # the outline band: the template's pixels within outline_band px of the region's
+        # outline (walls and the table just outside), not its inside
+        kb = cv2.getStructuringElement(
+            cv2.MORPH_ELLIPSE, (2 * p.outline_band + 1, 2 * p.outline_band + 1)
+        )
+        band1 = (cv2.dilate(m1, kb) > 0) & ~(cv2.erode(m1, kb) > 0)
+        if ignore is not None:  # an object's own surface takes no part, as in the template
+            band1 &= ~(ignore[0].cpu().numpy() & ~m1.astype(bool))
+        band1 = band1.astype(np.uint8)
+        bmask_w = cv2.warpPerspective(band1, Hn, (W2, H2), flags=cv2.INTER_NEAREST)
+        band_ok = []
+        for k, shift, m2k, W_mom in _reachable(seg2, masks2, m1w, c_pred, p.search_radius):
+            extra = []
+            if peak is not None and pv.size and m2k[pv, pu].mean() >= p.min_overlap * 0.5:
+                extra.append(peak[0])
+            Hw, ecc = _align(tmpl_w, inp, bmask_w, imask, shift, crit, p.ecc_blur, W_mom, extra)
+            if Hw is None:
+                record("band", k, None, float("nan"), float("nan"), "diverged")
+                continue
+            Hfull = _compose(Hw, Hn)
+            warped = _warped_region(m1, Hfull, shape2, area1, p)
+            if isinstance(warped, str):
+                record("band", k, Hfull, ecc, float("nan"), warped)
+                continue
+            if not _framed(warped, mg):
+                record("band", k, Hfull, ecc, float("nan"), "framed")
+                continue
+            m2, overlap = _grown_target(warped, grow2, k)
+            refused = _refusal(ecc, overlap, lambda H=Hfull: below_table(H), p)
+            if not refused and check_below and centroid_gap(Hfull) > p.outline_max_gap:
+                refused = "centroid gap"
+            record("band", k, Hfull, ecc, overlap, refused)
+            if not refused:
+                band_ok.append(
+                    ("matched", k, Hfull, ecc, m2, f"aligned on its outline band (ECC {ecc:.2f})")
+                )
+        if band_ok:
+            best = max(band_ok, key=lambda a: a[3])
+            if p.centroid_gap_tie > 0 and len(band_ok) > 1 and check_below:
+                gaps = [centroid_gap(a[2]) for a in band_ok]
+                g0 = min(gaps)
+                near = [a for a, g in zip(band_ok, gaps) if g <= g0 + p.centroid_gap_tie]
+                best = max(near, key=lambda a: a[3])
     if (best is None or best[0] != "matched") and p.unsegmented_match and peak is not None:
         # view 2 has no candidate that aligns: align to view 2's image itself from the template's
         # best place; the view-2 region is then the aligned region's pixels closer to the
@@ -876,7 +964,6 @@ def match_candidate(
             level = 0.5 * (1.0 + float(cand.mean_ratio))
             m2 = warped & (inp < level) & (imask > 0)
             overlap = float(m2.sum()) / max(int(warped.sum()), 1)
-            mg = max(int(p.template_margin), 1)
             if (
                 _framed(m1 > 0, mg)
                 and _framed(warped, mg)
