@@ -668,11 +668,11 @@ def match_candidate(
             ``table_normal`` an alignment whose centroid rays meet more than
             ``params.max_centroid_below`` below the table is refused (a mismatch).
         trace: when a list, one dict per alignment tried is appended to it (a diagnostic:
-            ``start`` -- ``"intensity"``, ``"outline"`` or ``"image"`` --, the view-2
-            candidate ``k`` (None for the image), ``ecc``, ``overlap``, the centroid rays'
-            ``height`` above the table and ``gap`` (m, NaN without the table), and ``refused``:
-            why it was not accepted, or None), and one ``{"start": "in_place", ...}`` per
-            in-place test with its two correlations.
+            ``start`` -- ``"intensity"``, ``"outline"``, ``"band"`` (``outline_band``) or
+            ``"image"`` --, the view-2 candidate ``k`` (None for the image), ``ecc``,
+            ``overlap``, the centroid rays' ``height`` above the table and ``gap`` (m, NaN
+            without the table), and ``refused``: why it was not accepted, or None), and one
+            ``{"start": "in_place", ...}`` per in-place test with its two correlations.
     """
     p = params or MatchParams()
     dev = frame1.amplitude.device
