@@ -16,6 +16,13 @@ pair (``tools/bench_tof.py``'s cache) and the miss is classified by what view 2 
   alignment of it reached ``min_ecc`` and ``min_overlap`` (the template's score map at the
   object's place and its peak are printed).
 
+For each miss the matching is run once more with its diagnostic trace
+(``match_candidate(..., trace=[])``): every alignment tried (intensity, outline, outline band,
+view 2's image) on the object's view-2 candidates is printed with the margin of each
+acceptance test (ECC - ``min_ecc``, overlap - ``min_overlap``, the centroid rays' height +
+``max_centroid_below``, their gap) and the test that refused it, and the in-place
+correlations.
+
 One PNG per miss (``--out``): view 1 (the candidate in red, the object in green), view 2 (the
 prediction, the search window, the view-2 candidates in blue, the object in green) and the
 template's score map over the window (the object's offset marked), and ``misses.json``.
@@ -42,7 +49,12 @@ sys.path.insert(0, str(ROOT / "tools"))
 import bench_tof as B  # noqa: E402
 
 from torchrecon.fileio import atomic_write_bytes, atomic_write_text  # noqa: E402
-from torchrecon.tof.match import _to_u8_mask, apply_homography, template_scores  # noqa: E402
+from torchrecon.tof.match import (  # noqa: E402
+    _to_u8_mask,
+    apply_homography,
+    match_candidate,
+    template_scores,
+)
 from torchrecon.tof.pipeline import detect, load_config  # noqa: E402
 from torchrecon.tof.table import fit_table  # noqa: E402
 
@@ -128,6 +140,54 @@ def diagnose(spec: dict, inst_index: int, cand_index: int, cfg, cache: Path) -> 
         ox, oy = int(round(off[0])), int(round(off[1]))
         if abs(ox) <= r and abs(oy) <= r:
             out["score_at_object"] = round(float(scores[oy + r, ox + r]), 2)
+    # the alignments the matching tried (its trace), and the best one near the object: the
+    # margins of each acceptance test (ECC - min_ecc, overlap - min_overlap, the centroid
+    # rays' height + max_centroid_below; negative: the test that refused it)
+    table1 = fit_table(f1, cfg.table)
+    ignore = tuple(t.beyond | (t.height > cfg.table.object_height) for t in (table1, table2))
+    trace: list[dict] = []
+    match_candidate(
+        f1,
+        f2,
+        cand,
+        seg2,
+        P.to(torch.float64),
+        res.segmentation1.enhanced,
+        cfg.match,
+        ignore,
+        table1.normal,
+        table1.offset,
+        trace=trace,
+    )
+    near = [t for t in trace if t["start"] != "in_place" and (t["k"] in holds or t["k"] is None)]
+    out["in_place"] = [
+        (t["plane"], *(round(float(x), 2) for x in t["ncc"]))
+        for t in trace
+        if t["start"] == "in_place"
+    ]
+    out["alignments_tried"] = len([t for t in trace if t["start"] != "in_place"])
+    out["alignments_on_object"] = len(near)
+
+    def margins(t: dict) -> dict:
+        """One alignment with the margin of each test (negative: the test refused it)."""
+        mask_stage = t["start"] == "outline" and str(t["refused"]).startswith("mask ECC")
+        lo = p.min_mask_ecc if mask_stage else p.min_ecc
+        return {
+            "start": t["start"] + (" (mask ECC)" if mask_stage else ""),
+            "k": t["k"],
+            "refused": t["refused"],
+            "ecc": round(t["ecc"], 3),
+            "ecc_margin": round(t["ecc"] - lo, 3),
+            "overlap_margin": round(t["overlap"] - p.min_overlap, 3),
+            "height_cm": round(100 * t["height"], 1),
+            "below_margin_cm": round(100 * (t["height"] + p.max_centroid_below), 1),
+            "gap_cm": round(100 * t["gap"], 1),
+        }
+
+    out["on_object"] = [margins(t) for t in near]
+    inten = [t for t in near if t["start"] == "intensity" and math.isfinite(t["ecc"])]
+    if inten:
+        out["best_on_object"] = margins(max(inten, key=lambda t: t["ecc"]))
     if not holds:
         out["cause"] = "not segmented in view 2"
     elif min(math.hypot(*(np.array(seg2.candidates[k].centroid) - pred)) for k in holds) > (
@@ -228,6 +288,15 @@ def main(argv=None) -> int:
                 f"{d.get('score_at_object')}, peak {d.get('score_peak')}",
                 flush=True,
             )
+            print(
+                f"    {d.get('alignments_tried')} alignments tried, "
+                f"{d.get('alignments_on_object')} on the object's view-2 candidates; in place "
+                f"{d.get('in_place')}; best intensity alignment on the object: "
+                f"{d.get('best_on_object')}",
+                flush=True,
+            )
+            for t in d.get("on_object", []):
+                print(f"      {t}", flush=True)
     causes: dict[str, int] = {}
     for d in found:
         causes[d["cause"]] = causes.get(d["cause"], 0) + 1
