@@ -39,21 +39,33 @@ def _problem(views):
 
 
 class TestPackedEnergy:
-    @pytest.mark.parametrize("scale", [0.0, 1e-3])
-    def test_energy_and_terms_equal_one_problem_at_a_time(self, three_pairs, scale):
+    @pytest.mark.parametrize(
+        "scale, rel, held", [(0.0, 0.0, False), (1e-3, 0.0, False), (0.0, 10.0, False),
+                             (0.0, 10.0, True)],
+    )  # fmt: skip
+    def test_energy_and_terms_equal_one_problem_at_a_time(self, three_pairs, scale, rel, held):
+        """Plain, fixed robust scale, and the scale-adaptive one (measured per problem from its
+        own residuals, or held on the levels as a phase holds it)."""
         probs = [_problem(v) for v in three_pairs]
         iors = [1.45, 1.5, 1.55]
+        if held:
+            cfg = PNCConfig(robust_scale_rel=rel, robust_quantile=0.8)
+            for (Dk, _, lv), x in zip(probs, iors, strict=True):
+                pnc.set_robust_scale(lv, Dk, x, cfg)
         plv = packed.PackedLevel.from_levels([p[2] for p in probs])
+        assert (plv.robust_s is not None) == held
         D = torch.stack([p[0] for p in probs]).requires_grad_(True)
         E, parts = packed.packed_energy(
-            D, torch.tensor(iors, dtype=D.dtype), plv, 1e-5, robust_scale=scale
+            D, torch.tensor(iors, dtype=D.dtype), plv, 1e-5, robust_scale=scale, robust_rel=rel
         )
         (g,) = torch.autograd.grad(E.sum(), D)
         for k, (Dk, _, lv) in enumerate(probs):
             Dk = Dk.clone().requires_grad_(True)
+            lv.reset_cache()
             e, t = pnc.coupled_energy(
-                Dk, torch.tensor(iors[k], dtype=D.dtype), lv, 1e-5, robust_scale=scale
-            )
+                Dk, torch.tensor(iors[k], dtype=D.dtype), lv, 1e-5, robust_scale=scale,
+                robust_rel=rel,
+            )  # fmt: skip
             (gk,) = torch.autograd.grad(e, Dk)
             assert float(E[k].detach()) == pytest.approx(float(e.detach()), rel=1e-12, abs=0)
             assert int(parts["n_terms"][k]) == int(t.n_terms)
@@ -101,8 +113,9 @@ class TestPackedPairs:
         n_per_pair = pnc.progress_steps(CFG)
         assert sum(r["pair"] == 1 for r in seen) == n_per_pair
 
-    def test_packed_pairs_equal_each_pair_alone_robust(self, three_pairs):
-        cfg = CFG.replace(robust_scale=1e-3)
+    @pytest.mark.parametrize("robust", [{"robust_scale": 1e-3}, {"robust_scale_rel": 10.0}])
+    def test_packed_pairs_equal_each_pair_alone_robust(self, three_pairs, robust):
+        cfg = CFG.replace(**robust)
         both = reconstruct_pairs(three_pairs[:2], cfg, pack=True)
         alone = [reconstruct(v, cfg.replace(pack=False)) for v in three_pairs[:2]]
         self._agree(both, alone)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 from hypothesis import given, settings
@@ -263,6 +264,100 @@ class TestCoupledEnergy:
         assert float(t1.E_pnc) == pytest.approx(want, rel=1e-12)
         assert float(t1.E_pnc) < float(t0.E_pnc)
         assert float(E1 - t1.E_pnc) == pytest.approx(float(E0 - t0.E_pnc), rel=1e-12)
+
+
+class TestAdaptiveRobust:
+    """The scale-adaptive robust term (``robust_scale_rel``): ``s = c * quantile`` of the formed
+    residuals, detached, held per phase on the level."""
+
+    @staticmethod
+    def _state(sphere32):
+        _, _, gts, views = sphere32
+        Dt = truth_depths(gts, views) + 0.002  # residuals of all sizes
+        lv = pnc.PNCLevel.build(views, Dt[0][views[0].valid].median())
+        return Dt, lv, torch.tensor(1.45, dtype=torch.float64)
+
+    def test_residual_scale_is_the_quantile_times_c(self):
+        g = torch.Generator().manual_seed(3)
+        e = torch.rand(2, 50, generator=g, dtype=torch.float64) ** 3
+        ok_f = torch.rand(2, 50, generator=g) > 0.3
+        ok_b = torch.rand(2, 50, generator=g) > 0.5
+        ok_b[1] = False
+        for q in (0.5, 0.9):
+            s = pnc.residual_scale(e, 2 * e, ok_f, ok_b, 7.0, q)
+            for k in range(2):
+                x = torch.cat([e[k][ok_f[k]], 2 * e[k][ok_b[k]]]).numpy()
+                assert float(s[k]) == pytest.approx(7.0 * float(np.quantile(x, q)), rel=1e-12)
+        # scale-equivariant: residuals 10x larger, a scale 10x larger
+        s1 = pnc.residual_scale(e, e, ok_f, ok_b, 3.0)
+        s10 = pnc.residual_scale(10 * e, 10 * e, ok_f, ok_b, 3.0)
+        assert torch.allclose(s10, 10 * s1, rtol=1e-12)
+        # no formed term: 1.0 (no PNC term to weight), never NaN
+        none = torch.zeros(1, 50, dtype=torch.bool)
+        assert float(pnc.residual_scale(e[:1], e[:1], none, none, 3.0)[0]) == 1.0
+
+    def test_energy_is_the_robust_mean_at_the_adaptive_scale(self, sphere32):
+        Dt, lv, n = self._state(sphere32)
+        _, t0 = coupled_energy(Dt, n, lv, 1e-3)
+        e = torch.cat([t0.e_front[t0.ok_front], t0.e_back[t0.ok_back]])
+        c = 10.0
+        s = c * float(torch.quantile(e, 0.5))
+        lv.reset_cache()
+        E1, t1 = coupled_energy(Dt, n, lv, 1e-3, robust_rel=c)
+        assert torch.equal(t1.e_front, t0.e_front)  # the terms stay the plain residuals
+        assert float(t1.E_pnc) == pytest.approx(float((s * torch.log1p(e / s)).mean()), rel=1e-12)
+        # a scale held on the level is used as it is (here: one 100x smaller)
+        lv.robust_s = torch.tensor(s / 100, dtype=Dt.dtype)
+        lv.reset_cache()
+        _, t2 = coupled_energy(Dt, n, lv, 1e-3, robust_rel=c)
+        lv.reset_cache()
+        _, t3 = coupled_energy(Dt, n, lv, 1e-3, robust_scale=s / 100)
+        assert float(t2.E_pnc) == pytest.approx(float(t3.E_pnc), rel=1e-12)
+        assert float(t2.E_pnc) < float(t1.E_pnc)
+
+    def test_scale_is_outside_the_autograd_graph(self, sphere32):
+        """The gradient with the scale measured from the evaluation's own residuals equals the
+        gradient at that scale held fixed: the statistic is data, not a function of the depths."""
+        Dt, lv, n = self._state(sphere32)
+        D = Dt.clone().requires_grad_(True)
+        E, t = coupled_energy(D, n, lv, 1e-3, robust_rel=5.0)
+        (g,) = torch.autograd.grad(E, D)
+        e = torch.cat([t.e_front[t.ok_front], t.e_back[t.ok_back]]).detach()
+        lv.reset_cache()
+        D2 = Dt.clone().requires_grad_(True)
+        E2, _ = coupled_energy(D2, n, lv, 1e-3, robust_scale=5.0 * float(torch.quantile(e, 0.5)))
+        (g2,) = torch.autograd.grad(E2, D2)
+        assert float(E) == pytest.approx(float(E2), rel=1e-12)
+        assert torch.allclose(g, g2, rtol=1e-9, atol=1e-12 * float(g2.abs().max()))
+
+    def test_off_is_the_plain_energy_bit_for_bit(self, sphere32):
+        Dt, lv, n = self._state(sphere32)
+        cfg = pnc.PNCConfig(smooth_weight=1e-3)
+        assert pnc.set_robust_scale(lv, Dt, n, cfg) is None and lv.robust_s is None
+        E0, _ = coupled_energy(Dt, n, lv, 1e-3)
+        lv.reset_cache()
+        E1, _ = pnc.config_energy(Dt, n, lv, cfg)
+        assert float(E0) == float(E1)
+
+    def test_set_robust_scale_keeps_the_level_state(self, sphere32):
+        Dt, lv, n = self._state(sphere32)
+        with torch.no_grad():
+            _, t = coupled_energy(Dt, n, lv, 1e-3)
+        lv.freeze(t)
+        cache = list(lv.t_cache)
+        cfg = pnc.PNCConfig(robust_scale_rel=10.0, robust_quantile=0.9)
+        s = pnc.set_robust_scale(lv, Dt + 0.001, n, cfg)
+        assert lv.fixed is not None and lv.n_fixed == int(t.ok_front.sum() + t.ok_back.sum())
+        assert all(a is b for a, b in zip(lv.t_cache, cache, strict=True))
+        assert s is lv.robust_s and not s.requires_grad and float(s) > 0
+
+    def test_settings_checked(self):
+        with pytest.raises(ShapeError, match="at most one robust term"):
+            pnc.PNCConfig(robust_scale=1e-4, robust_scale_rel=10.0)
+        with pytest.raises(FormatError, match="robust_scale_rel"):
+            pnc.PNCConfig(robust_scale_rel=-1.0)
+        with pytest.raises(FormatError, match="robust_quantile"):
+            pnc.PNCConfig(robust_quantile=1.0)
 
 
 class TestRefineIor:

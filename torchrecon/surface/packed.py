@@ -59,6 +59,9 @@ class PackedLevel:
         pca_select: ``(M,)`` the PCA windows to solve (:func:`~torchrecon.geometry.normals.
             grid_window_select` of ``sup``, set by :meth:`fix_select`) or None (found at every
             evaluation); with it the energy has no data-dependent shape inside.
+        robust_s: ``(B,)`` the scale-adaptive robust scales held for the phase (the levels'
+            :attr:`~torchrecon.surface.pnc.PNCLevel.robust_s`, where every level has one) or
+            None.
     """
 
     rays: torch.Tensor
@@ -77,6 +80,7 @@ class PackedLevel:
     fixed: tuple[torch.Tensor, torch.Tensor] | None = None
     n_fixed: torch.Tensor | None = None
     pca_select: torch.Tensor | None = None
+    robust_s: torch.Tensor | None = None
 
     @property
     def batch(self) -> int:
@@ -121,6 +125,10 @@ class PackedLevel:
             zrow=torch.stack([per[k][1] for k in idx]),
             sup=sup, pix=pix, m=m, o=o, d=d,
             pca_min_valid=levels[0].pca_min_valid, full_shape=levels[0].full_shape,
+            robust_s=(
+                torch.stack([lv.robust_s for lv in levels]).to(levels[0].rays)
+                if all(lv.robust_s is not None for lv in levels) else None
+            ),
         )  # fmt: skip
 
     def reset_cache(self) -> None:
@@ -350,14 +358,22 @@ def packed_energy(
     window: int = 3,
     newton_iters: int = 10,
     robust_scale: float = 0.0,
+    robust_rel: float = 0.0,
+    robust_quantile: float = 0.5,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """The coupled energy of ``B`` problems, one per problem: ``E (B,)`` for depths
     ``(B, 2, H, W)`` and indices ``ior (B,)`` (as :func:`~torchrecon.surface.pnc.coupled_energy`
     for each problem, the same :func:`~torchrecon.surface.pnc.robust_pnc` of the residuals with
-    ``robust_scale``), and ``{"E_pnc", "E_so", "n_terms", "ok_front", "ok_back"}`` per
-    problem."""
+    ``robust_scale``, or with ``robust_rel > 0`` the scale-adaptive one: ``plv.robust_s`` or,
+    where None, :func:`~torchrecon.surface.pnc.residual_scale` of each problem's residuals),
+    and ``{"E_pnc", "E_so", "n_terms", "ok_front", "ok_back"}`` per problem."""
     e_f, e_b, ok_f, ok_b = packed_terms(depths, ior, plv, window, newton_iters)
-    rs = float(robust_scale)
+    rs: float | torch.Tensor = float(robust_scale)
+    if robust_rel > 0:
+        rs = plv.robust_s
+        if rs is None:
+            rs = pnc.residual_scale(e_f, e_b, ok_f, ok_b, robust_rel, robust_quantile)
+        rs = rs.reshape(-1, 1)
     e_f, e_b = robust_pnc(e_f, rs), robust_pnc(e_b, rs)
     n0 = plv.pix[0].shape[0]
     e_sum = (e_f[:, :n0].sum(1) + e_f[:, n0:].sum(1)) + (e_b[:, :n0].sum(1) + e_b[:, n0:].sum(1))
@@ -383,7 +399,7 @@ def packed_energy(
 def _energy_core(
     xs: list[torch.Tensor], D0: torch.Tensor, radius: torch.Tensor, ior_raw: torch.Tensor,
     plv: PackedLevel, smooth_weight: float, smooth_order: int, window: int, newton_iters: int,
-    robust_scale: float = 0.0,
+    robust_scale: float = 0.0, robust_rel: float = 0.0, robust_quantile: float = 0.5,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
     """The packed energy of the depth pyramid ``xs`` (what :class:`_PackedProblem` evaluates),
     as one function of tensors: the unit :func:`torch.compile` fuses (forward and backward)."""
@@ -393,7 +409,7 @@ def _energy_core(
         tot = tot + F.interpolate(xl, size=size, mode="bilinear", align_corners=True)
     return packed_energy(
         D0 + radius * tot, 1.0 + torch.exp(ior_raw), plv, smooth_weight, smooth_order, window,
-        newton_iters, robust_scale,
+        newton_iters, robust_scale, robust_rel, robust_quantile,
     )  # fmt: skip
 
 
@@ -480,12 +496,13 @@ class _PackedProblem:
                     return fn(
                         self.xs, self.D0, self.radius, self.ior_raw, plv, c.smooth_weight,
                         c.smooth_order, c.window, c.newton_iters, c.robust_scale,
+                        c.robust_scale_rel, c.robust_quantile,
                     )  # fmt: skip
                 except Exception as e:  # noqa: BLE001 - any compiler failure: run eagerly
                     _compile_failed(e)
         return packed_energy(
             self.depths(), self.ior(), plv, c.smooth_weight, c.smooth_order, c.window,
-            c.newton_iters, c.robust_scale,
+            c.newton_iters, c.robust_scale, c.robust_scale_rel, c.robust_quantile,
         )  # fmt: skip
 
     def summed(self) -> tuple[torch.Tensor, dict]:
@@ -901,6 +918,7 @@ def reconstruct_packed(
                 except TorchreconError as e:
                     raise type(e)(f"pair {p}: {e}") from e
                 if cfg.init_scales and (init_depths is None or init_depths[p] is None):
+                    pnc.set_robust_scale(lv, D0, iors[p], cfg)
                     zc = pnc._pivot_depths(views_l[p])
                     D0, sc, e0 = thickness_start(D0, zc, iors[p], radii[p], lv, cfg)
                     histories[p].append(pnc._init_scale_entry(stride, sc, e0, iors[p]))
@@ -909,8 +927,12 @@ def reconstruct_packed(
             D0s.append(D0)
         bank = _Bank(lvs, radii)
         if li == 0 and cfg.search_rounds > 0:
+            for p in range(P):
+                pnc.set_robust_scale(lvs[p], D0s[p], iors[p], cfg)
             D0s, iors = global_search_packed(D0s, iors, bank, cfg, shared_ior, histories, progress)
             raws = [pnc._raw(x, D0s[0]) for x in iors]
+        for p in range(P):
+            pnc.set_robust_scale(lvs[p], D0s[p], 1.0 + torch.exp(raws[p]), cfg)
         D_new = _level_packed(li, stride, D0s, raws, bank, cfg, histories, progress)
         iors = [float(1.0 + torch.exp(r)) for r in raws]
         fin = [bool(torch.isfinite(D).all()) for D in D_new]
@@ -921,6 +943,8 @@ def reconstruct_packed(
         ):
             idx = [p for p in range(P) if fin[p]] if not shared_ior else list(range(P))
             if idx and (not shared_ior or all(fin)):
+                for p in idx:
+                    pnc.set_robust_scale(lvs[p], D_new[p], iors[p], cfg)
                 sub = _Bank([lvs[p] for p in idx], [radii[p] for p in idx])
                 hs = [histories[p] for p in idx]
 

@@ -165,7 +165,7 @@ def pnc_term(P: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
     return 1.0 - (P * S).sum(-1).abs()
 
 
-def robust_pnc(e: torch.Tensor, scale: float) -> torch.Tensor:
+def robust_pnc(e: torch.Tensor, scale: float | torch.Tensor) -> torch.Tensor:
     """The robust per-pixel PNC term: ``s * log1p(e / s)`` of residuals ``e (*)`` in ``[0, 1]``
     (``s = scale``) -> ``(*)``; ``scale <= 0``: ``e`` itself (the plain mean's term, unchanged).
 
@@ -174,10 +174,37 @@ def robust_pnc(e: torch.Tensor, scale: float) -> torch.Tensor:
     normals cannot agree (the sharp edges, where a 3 x 3 PCA window and a bilinear lookup of the
     other map straddle two faces: residuals up to 0.1 at the true depths against a median of
     1e-5) pull with the weight ``1 / (1 + e / s)`` instead of carrying the mean. Zero stays
-    zero (the masked pixels)."""
+    zero (the masked pixels). A tensor ``scale`` (broadcast against ``e``, e.g. ``(B, 1)``
+    per problem: the scale-adaptive term, :func:`residual_scale`) is used as it is."""
+    if isinstance(scale, torch.Tensor):
+        return scale * torch.log1p(e / scale)
     if scale <= 0:
         return e
     return scale * torch.log1p(e / scale)
+
+
+def residual_scale(
+    e_front: torch.Tensor,
+    e_back: torch.Tensor,
+    ok_front: torch.Tensor,
+    ok_back: torch.Tensor,
+    rel: float,
+    quantile: float = 0.5,
+) -> torch.Tensor:
+    """The scale-adaptive robust scale of ``B`` problems: ``rel`` times the ``quantile`` of each
+    problem's formed residuals (front and back terms together), ``(B,)`` from residuals and
+    masks ``(B, N)``; detached (a statistic of the data, never part of the autograd graph) and
+    computed on the device, without a host read. A problem with no formed term gets 1.0 (its
+    energy has no PNC term to weight). Never below 1e-12 (``log1p(e / s)`` stays finite)."""
+    check_shape(e_front, "B N", "e_front")
+    check_shape(e_back, "B N", "e_back", dims={"B": e_front.shape[0]})
+    nan = torch.full((), float("nan"), dtype=e_front.dtype, device=e_front.device)
+    x = torch.cat(
+        [torch.where(ok_front, e_front.detach(), nan), torch.where(ok_back, e_back.detach(), nan)],
+        1,
+    )
+    q = torch.nanquantile(x, float(quantile), dim=1)
+    return torch.nan_to_num(float(rel) * q, nan=1.0).clamp_min(1e-12)
 
 
 def snell_normals_path(
@@ -326,6 +353,14 @@ class PNCConfig(Settings):
       normals cannot agree (residuals up to 0.1 at the true depths) no longer carry the mean
       and pull the maps along a flat direction of the energy; 0 (default): the plain mean,
       bit for bit. Bounded to [0, 1] (docs/surface.md measures it).
+    - ``robust_scale_rel``/``robust_quantile``: the scale-adaptive robust term: ``c > 0``
+      sets ``s = c * q``, ``q`` the ``robust_quantile`` (default the median) of the formed
+      residuals, measured from the depths at the start of each phase (the thickness start,
+      the coarse search, each level's Adam, each IOR refinement: one evaluation without
+      gradient per pair, :func:`set_robust_scale`) and held through it, so the profile points a
+      phase compares are of one energy; where none was set (the final evaluation) it is the
+      quantile of that evaluation's residuals. Never in the autograd graph. 0 (default): off.
+      Not together with ``robust_scale``.
     """
 
     strides: tuple[int, ...] = (4, 2, 1)
@@ -379,6 +414,16 @@ class PNCConfig(Settings):
         "(Cauchy, s = robust_scale; 0: off, the plain mean)",
         min=0.0,
         max=1.0,
+    )
+    robust_scale_rel: float = setting(
+        0.0,
+        "scale-adaptive robust PNC term: s = robust_scale_rel * the robust_quantile of the "
+        "residuals at the start of each phase (0: off)",
+        min=0.0,
+        max=1e4,
+    )
+    robust_quantile: float = setting(
+        0.5, "the residuals' quantile robust_scale_rel multiplies (0.5: the median)", gt=0.0, lt=1.0
     )
 
     def validate(self) -> None:
@@ -439,6 +484,11 @@ class PNCConfig(Settings):
             raise ShapeError(f"init: expected 'inflate' or 'slab', found {self.init!r}")
         if self.smooth_order not in (1, 2):
             raise ShapeError(f"smooth_order: expected 1 or 2, found {self.smooth_order}")
+        if float(self.robust_scale) > 0 and float(self.robust_scale_rel) > 0:
+            raise ShapeError(
+                f"robust_scale, robust_scale_rel: expected at most one robust term, found both "
+                f"({self.robust_scale} and {self.robust_scale_rel})"
+            )
         if int(self.history_every) < 1:
             raise ShapeError(f"history_every: expected a count >= 1, found {self.history_every}")
         if not 0.0 <= float(self.stop_tol) < 1.0 or int(self.stop_patience) < 1:
@@ -473,6 +523,8 @@ class PNCLevel(TensorDataclass):
         pca_min_valid: fewest valid points in a PCA window.
         full_shape: ``(H_f, W_f)`` when the views are crops of larger grids (the smoothness is
             then normalised by the full grids, :func:`smoothness`); None: not cropped.
+        robust_s: ``()`` the scale-adaptive robust scale held for the current phase
+            (:func:`set_robust_scale`), or None.
     """
 
     corr: list[RayCorrespondences]
@@ -484,9 +536,10 @@ class PNCLevel(TensorDataclass):
     n_fixed: int = 0
     pca_min_valid: int = 9
     full_shape: tuple[int, int] | None = None
+    robust_s: torch.Tensor | None = None
 
     _event_dims = {"rays": 3, "centers": 1}
-    _unbatched = ("fixed",)
+    _unbatched = ("fixed", "robust_s")
 
     @classmethod
     def build(
@@ -697,16 +750,27 @@ def coupled_energy(
     window: int = 3,
     newton_iters: int = 10,
     robust_scale: float = 0.0,
+    robust_rel: float = 0.0,
+    robust_quantile: float = 0.5,
 ) -> tuple[torch.Tensor, CoupledTerms]:
     """The two-view PNC energy (scalar, differentiable in ``depths (2, H, W)`` and ``ior``) and
     the per-pixel terms of :func:`coupled_terms` (with ``E_pnc``, ``E_so``, ``n_terms`` set).
 
     ``E_pnc`` is the mean over the valid terms of :func:`robust_pnc` of ``1 - |P . S|`` with
-    ``robust_scale`` (0: the plain mean); the terms returned (``e_front``, ``e_back``) are the
-    plain residuals."""
+    ``robust_scale`` (0: the plain mean); with ``robust_rel > 0`` the scale is instead
+    ``level.robust_s`` (held for the phase) or, where that is None, :func:`residual_scale` of
+    these residuals (detached). The terms returned (``e_front``, ``e_back``) are the plain
+    residuals."""
     terms = coupled_terms(depths, ior, level, window, newton_iters)
     L = terms.lengths
-    rs = float(robust_scale)
+    rs: float | torch.Tensor = float(robust_scale)
+    if robust_rel > 0:
+        rs = level.robust_s
+        if rs is None:
+            rs = residual_scale(
+                terms.e_front[None], terms.e_back[None], terms.ok_front[None],
+                terms.ok_back[None], robust_rel, robust_quantile,
+            )[0]  # fmt: skip
     e_sum = _view_sum(robust_pnc(terms.e_front, rs), L) + _view_sum(robust_pnc(terms.e_back, rs), L)
     # the term count stays a tensor (no host synchronisation inside the energy)
     n = terms.ok_front.sum() + terms.ok_back.sum()
@@ -725,8 +789,39 @@ def config_energy(
     ``cfg`` (smoothness weight and order, PCA window, Newton iterations, robust scale)."""
     return coupled_energy(
         depths, ior, level, cfg.smooth_weight, cfg.smooth_order, cfg.window, cfg.newton_iters,
-        cfg.robust_scale,
+        cfg.robust_scale, cfg.robust_scale_rel, cfg.robust_quantile,
     )  # fmt: skip
+
+
+def set_robust_scale(
+    level: PNCLevel, depths: torch.Tensor, ior: torch.Tensor | float, cfg: PNCConfig
+) -> torch.Tensor | None:
+    """Set ``level.robust_s`` for a phase that starts from ``depths (2, H, W)`` at ``ior``: the
+    scale-adaptive robust scale ``cfg.robust_scale_rel`` times the ``cfg.robust_quantile`` of
+    the formed residuals there (one evaluation without gradient, nothing frozen, the warm
+    starts and frozen masks of ``level`` kept as they were); None (and the level's scale
+    cleared) where ``robust_scale_rel`` is 0. Returns the scale ``()``."""
+    level.robust_s = None
+    if float(cfg.robust_scale_rel) <= 0:
+        return None
+    fixed, n_fixed, cache = level.fixed, level.n_fixed, list(level.t_cache)
+    level.fixed = None
+    level.reset_cache()
+    try:
+        with torch.no_grad():
+            n = (
+                ior.to(depths) if isinstance(ior, torch.Tensor)
+                else torch.tensor(float(ior), dtype=depths.dtype, device=depths.device)
+            )  # fmt: skip
+            t = coupled_terms(depths, n, level, cfg.window, cfg.newton_iters, update_cache=False)
+            s = residual_scale(
+                t.e_front[None], t.e_back[None], t.ok_front[None], t.ok_back[None],
+                cfg.robust_scale_rel, cfg.robust_quantile,
+            )[0]  # fmt: skip
+    finally:
+        level.fixed, level.n_fixed, level.t_cache = fixed, n_fixed, cache
+    level.robust_s = s
+    return s
 
 
 def single_view_energy(
@@ -1434,10 +1529,12 @@ def _solve_level(
     depths and the IOR parameter."""
     stride = cfg.strides[li]
     if li == 0 and cfg.search_rounds > 0:
+        set_robust_scale(lv, D0, 1.0 + torch.exp(ior_raw), cfg)
         D0, ior0 = global_search(
             D0, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history, progress
         )
         ior_raw = _raw(ior0, D0)
+    set_robust_scale(lv, D0, 1.0 + torch.exp(ior_raw), cfg)
     prob = _LevelProblem(D0, radius, lv, cfg, ior_raw)
     _run_level(prob, li, stride, cfg.iters[li], cfg.lbfgs_schedule[li], history, progress)
     with torch.no_grad():
@@ -1451,6 +1548,7 @@ def _solve_level(
         and bool(torch.isfinite(D_new).all())
     ):
         refine = refine_ior_secant if cfg.refine_method == "secant" else refine_ior
+        set_robust_scale(lv, D_new, 1.0 + torch.exp(ior_raw), cfg)
         D_new, ior_ref = refine(
             D_new, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history, progress, li
         )
@@ -1532,6 +1630,7 @@ def reconstruct(
                 from torchrecon.surface.packed import thickness_start
 
                 ior0 = float(1.0 + torch.exp(ior_raw))
+                set_robust_scale(lv, D0, ior0, cfg)
                 D0, sc, e0 = thickness_start(D0, _pivot_depths(views), ior0, radius, lv, cfg)
                 history.append(_init_scale_entry(stride, sc, e0, ior0))
         D_prev, ior_raw = _solve_level(li, D0, ior_raw, radius, lv, cfg, history, progress)
@@ -1637,6 +1736,9 @@ __all__ = [
     "reconstruct_pairs",
     "coupled_energy",
     "coupled_terms",
+    "config_energy",
+    "residual_scale",
+    "set_robust_scale",
     "single_view_energy",
     "snell_normals_path",
     "pnc_term",
