@@ -123,6 +123,18 @@ class TestPackedPairs:
         plain = reconstruct(three_pairs[0], CFG.replace(pack=False))
         assert not torch.allclose(alone[0].depth, plain.depth, atol=1e-10)
 
+    def test_packed_pairs_equal_each_pair_alone_joint(self, three_pairs):
+        """The joint (offset, IOR) refinement runs pair by pair inside the packed schedule: the
+        same results as each pair alone; with one shared index it is refused."""
+        cfg = CFG.replace(refine_method="joint", refine_rounds=2)
+        assert packed.can_pack(cfg)
+        both = reconstruct_pairs(three_pairs[:2], cfg, pack=True)
+        alone = [reconstruct(v, cfg.replace(pack=False)) for v in three_pairs[:2]]
+        self._agree(both, alone)
+        assert sum(h["optimizer"] == "refine_joint" for h in both[0].history) == 2
+        with pytest.raises(ShapeError, match="shared_ior"):
+            reconstruct_pairs(three_pairs[:2], cfg, shared_ior=True)
+
     @staticmethod
     def _agree(both, alone):
         for b, a in zip(both, alone, strict=True):

@@ -379,6 +379,47 @@ class TestRefineIor:
         lv.reset_cache()
         assert float(coupled_energy(D, torch.tensor(n, dtype=D.dtype), lv, 0.0)[0]) < e_start
 
+    def test_joint_quadratic_step_is_the_vertex(self):
+        """The six-point stencil fixes a quadratic: the step is its exact minimum (clipped to two
+        steps out); where the quadratic has no minimum, the lowest stencil point."""
+
+        def q(x, y):
+            return 3.0 + 0.4 * (x - 0.3) ** 2 + 0.5 * (x - 0.3) * (y + 0.7) + 0.9 * (y + 0.7) ** 2
+
+        es = [q(x, y) for x, y in pnc._JOINT_STENCIL]
+        x, y, ok = pnc.joint_quadratic_step(es)
+        assert ok and x == pytest.approx(0.3, abs=1e-12) and y == pytest.approx(-0.7, abs=1e-12)
+        far = [q(x - 5.0, y) for x, y in pnc._JOINT_STENCIL]  # the vertex 5.3 steps out
+        x, y, ok = pnc.joint_quadratic_step(far)
+        assert ok and x == 2.0
+        saddle = [x * x - y * y + 0.1 * x for x, y in pnc._JOINT_STENCIL]
+        x, y, ok = pnc.joint_quadratic_step(saddle)
+        assert not ok and (x, y) in ((0.0, 1.0), (0.0, -1.0))
+        with pytest.raises(ShapeError, match="stencil"):
+            pnc.joint_quadratic_step(es[:5])
+
+    def test_joint_moves_a_wrong_index_back_toward_the_truth(self, sphere32):
+        """``refine_method="joint"``: from the true depths with the index 0.02 off, the joint
+        (offset, index) step moves the index toward the truth and lowers the energy, in six
+        stencil evaluations and one re-solve per round."""
+        _, sh, gts, views = sphere32
+        Dt = truth_depths(gts, views)
+        lv = pnc.PNCLevel.build(views, Dt[0][views[0].valid].median())
+        cfg = pnc.PNCConfig(refine_method="joint", refine_rounds=2, refine_inner=10)
+        hist: list = []
+        lv.reset_cache()
+        e_start = float(pnc.config_energy(Dt, torch.tensor(1.48, dtype=Dt.dtype), lv, cfg)[0])
+        D, n = pnc.refine_ior_joint(Dt, 1.48, sh.diameter / 2, lv, cfg, hist)
+        assert D.shape == Dt.shape and bool(torch.isfinite(D).all())
+        # reached: 1.4876 from 1.48 (32 px): part of the way only -- with the shape held the
+        # quadratic's minimum lies along the offset/IOR valley, not at the truth (docs/surface.md)
+        assert 1.48 + 0.005 < n < 1.5
+        assert len(hist) == 2 and hist[-1]["ior"] == pytest.approx(n)
+        assert all(abs(h["ior_step"]) <= 2 * 0.01 for h in hist)
+        lv.reset_cache()
+        e_end = float(pnc.config_energy(D, torch.tensor(n, dtype=D.dtype), lv, cfg)[0])
+        assert e_end < e_start
+
     def test_next_index_brackets_the_slope_root(self):
         """The secant step: inside a bracket (slopes of opposite signs) the root of the slope's
         secant, kept off the ends; without one, downhill of the lowest point."""

@@ -567,7 +567,7 @@ def can_pack(cfg: PNCConfig) -> bool:
     return (
         cfg.search_optimizer == "adam"
         and cfg.refine_optimizer == "adam"
-        and cfg.refine_method == "profile"
+        and cfg.refine_method in ("profile", "joint")
         and not (cfg.estimate_ior and cfg.lr_ior > 0)
         and not any(int(x) > 0 for x in cfg.lbfgs_schedule)
         and not cfg.crop
@@ -871,6 +871,11 @@ def reconstruct_packed(
 
     cfg = config or PNCConfig()
     cfg.check()
+    if shared_ior and cfg.refine_method == "joint":
+        raise ShapeError(
+            "shared_ior: expected refine_method 'profile' (the joint refinement gives each pair "
+            "its own index), found 'joint'"
+        )
     if not can_pack(cfg):
         raise ShapeError(
             "config: expected settings the packed schedule runs (Adam re-fits, the 'profile' "
@@ -952,10 +957,22 @@ def reconstruct_packed(
                     if progress is not None:
                         progress({**rec, "pair": idx[rec["pair"]]})
 
-                Dr, ir = refine_ior_packed(
-                    [D_new[p] for p in idx], [iors[p] for p in idx], sub, cfg, shared_ior, hs,
-                    prog if progress is not None else None, li,
-                )  # fmt: skip
+                if cfg.refine_method == "joint":
+                    # one pair at a time (the stencil is a handful of evaluations without
+                    # gradient; full-resolution re-solves gain nothing from packing)
+                    Dr, ir = [], []
+                    for j, p in enumerate(idx):
+                        cb = None if progress is None else (lambda r, j=j: prog({**r, "pair": j}))
+                        d_p, i_p = pnc.refine_ior_joint(
+                            D_new[p], iors[p], radii[p], lvs[p], cfg, hs[j], cb, li
+                        )
+                        Dr.append(d_p)
+                        ir.append(i_p)
+                else:
+                    Dr, ir = refine_ior_packed(
+                        [D_new[p] for p in idx], [iors[p] for p in idx], sub, cfg, shared_ior,
+                        hs, prog if progress is not None else None, li,
+                    )  # fmt: skip
                 for j, p in enumerate(idx):
                     D_new[p], iors[p] = Dr[j], ir[j]
                     raws[p] = pnc._raw(ir[j], Dr[j])

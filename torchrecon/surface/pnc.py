@@ -313,7 +313,12 @@ class PNCConfig(Settings):
       on the profile ``E*(n)`` whose every point is an L-BFGS solve of the depths
       (``secant_steps`` steps) and whose slope is exact (the envelope theorem): ``secant_rounds``
       steps, the first ``refine_ior`` downhill, then secant steps (more accurate at 128 px,
-      not at 256 px within its step budget: docs/surface.md).
+      not at 256 px within its step budget: docs/surface.md); ``"joint"``
+      (:func:`refine_ior_joint`): per round (``refine_rounds``) a quadratic fitted to six
+      energies on an (offset, index) stencil with the depths' shape held (``joint_offset``
+      times the radius, ``refine_ior``, halving), its minimum taken and the depths re-solved
+      once there (``refine_inner`` gentle iterations): about a quarter of the profile search's
+      full-resolution evaluations per round.
     - ``stop_tol``/``stop_patience``: with ``stop_tol > 0`` every optimiser stage of a level
       (and of every profile re-fit) stops once its energy has not fallen below ``(1 - stop_tol)``
       times its best for ``stop_patience`` iterations (:func:`torchrecon.optim.minimize`); 0: the
@@ -400,6 +405,12 @@ class PNCConfig(Settings):
     refine_recentre: int = 0
     secant_rounds: int = 3
     secant_steps: int = 50
+    joint_offset: float = setting(
+        0.005,
+        "refine_method 'joint': the common depth offset of its stencil, in units of the radius",
+        gt=0.0,
+        max=0.5,
+    )
     stop_tol: float = 0.0
     stop_patience: int = 10
     crop: bool = False
@@ -454,9 +465,10 @@ class PNCConfig(Settings):
                 f"ior_range: expected 1 < low < high around ior_init {self.ior_init}, found "
                 f"{tuple(self.ior_range)}"
             )
-        if self.refine_method not in ("secant", "profile"):
+        if self.refine_method not in ("secant", "profile", "joint"):
             raise ShapeError(
-                f"refine_method: expected 'secant' or 'profile', found {self.refine_method!r}"
+                f"refine_method: expected 'secant' or 'profile' (or 'joint'), found "
+                f"{self.refine_method!r}"
             )
         if int(self.refine_recentre) < 0:
             raise ShapeError(
@@ -1424,6 +1436,100 @@ def refine_ior_secant(
     )  # fmt: skip
 
 
+# (offset, index) stencil of the joint step, in units of its step sizes: the centre, both axes
+# both ways and one diagonal -- the six points that fix a quadratic in two variables
+_JOINT_STENCIL = ((0.0, 0.0), (1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0), (1.0, 1.0))
+
+
+def joint_quadratic_step(energies: Sequence[float], clip: float = 2.0) -> tuple[float, float, bool]:
+    """The minimum of the quadratic ``E(x, y) = c0 + c1 x + c2 y + c3 x^2 + c4 x y + c5 y^2``
+    through the six energies of :data:`_JOINT_STENCIL` (``x``, ``y`` in units of the steps):
+    ``(x*, y*, True)`` where its Hessian is positive definite (each coordinate clipped to
+    ``[-clip, clip]``), else the lowest stencil point and False."""
+    if len(energies) != len(_JOINT_STENCIL):
+        raise ShapeError(
+            f"energies: expected {len(_JOINT_STENCIL)} stencil energies, found {len(energies)}"
+        )
+    A = np.array([[1.0, x, y, x * x, x * y, y * y] for x, y in _JOINT_STENCIL])
+    c = np.linalg.solve(A, np.asarray(energies, dtype=np.float64))
+    H = np.array([[2.0 * c[3], c[4]], [c[4], 2.0 * c[5]]])
+    if np.all(np.isfinite(H)) and H[0, 0] > 0 and np.linalg.det(H) > 0:
+        x, y = -np.linalg.solve(H, c[1:3])
+        return float(np.clip(x, -clip, clip)), float(np.clip(y, -clip, clip)), True
+    k = int(np.nanargmin(np.asarray(energies, dtype=np.float64)))
+    return _JOINT_STENCIL[k][0], _JOINT_STENCIL[k][1], False
+
+
+def refine_ior_joint(
+    D: torch.Tensor,
+    ior: float,
+    radius: float,
+    lv: PNCLevel,
+    cfg: PNCConfig,
+    history: list[dict] | None = None,
+    progress: Callable[[dict], None] | None = None,
+    level: int = -1,
+) -> tuple[torch.Tensor, float]:
+    """The IOR on a fine level by a joint second-order step on (common depth offset, index)
+    from converged depths ``D (2, H, W)`` (``refine_method="joint"``), in place of the profile
+    search's re-fitted points.
+
+    Each of ``cfg.refine_rounds`` rounds: the energy at six (offset, index) points around the
+    current state with the depths' shape held (both maps moved by a common offset of
+    ``cfg.joint_offset`` times the radius, the index by ``cfg.refine_ior``, halving per round;
+    the term masks frozen at the centre; six evaluations without gradient), the minimum of
+    the quadratic through them (:func:`joint_quadratic_step`, at most two steps out), then the
+    depths re-solved once there (``cfg.refine_inner`` gentle Adam iterations at
+    ``cfg.refine_lr_scale`` of the step, as :func:`refine_ior` re-fits its points). The
+    re-solved state is kept where its energy is below the centre's. Returns the depths and the
+    IOR."""
+    lo, hi = (float(x) for x in cfg.ior_range)
+    gentle = replace(cfg, lr=cfg.lr * cfg.refine_lr_scale)
+    a = float(cfg.joint_offset) * float(radius)
+    b = float(cfg.refine_ior)
+    D_best, n_best = D, float(ior)
+
+    def ev(Dk: torch.Tensor, n: float) -> float:
+        lv.reset_cache()
+        E, _ = config_energy(Dk, torch.tensor(n, dtype=D.dtype, device=D.device), lv, cfg)
+        return float(E)
+
+    with torch.no_grad():
+        lv.unfreeze()
+        lv.reset_cache()
+        E_c, terms = config_energy(
+            D_best, torch.tensor(n_best, dtype=D.dtype, device=D.device), lv, cfg
+        )
+        E_best = float(E_c)
+    for r in range(int(cfg.refine_rounds)):
+        with torch.no_grad():
+            lv.unfreeze()
+            lv.reset_cache()
+            _, terms = config_energy(
+                D_best, torch.tensor(n_best, dtype=D.dtype, device=D.device), lv, cfg
+            )
+            lv.freeze(terms)
+            es = [ev(D_best + x * a, min(max(n_best + y * b, lo), hi)) for x, y in _JOINT_STENCIL]
+            lv.unfreeze()
+        x, y, _ = joint_quadratic_step(es)
+        n_new = min(max(n_best + y * b, lo), hi)
+        E_new, D_new = _inner_solve(
+            D_best + x * a, n_new, radius, lv, gentle, int(cfg.refine_inner)
+        )
+        if math.isfinite(E_new) and bool(torch.isfinite(D_new).all()) and E_new < E_best:
+            E_best, D_best, n_best = E_new, D_new, n_new
+        if history is not None:
+            rec = _history_entry(-2, 0, "refine_joint", r, E_best, E_best, 0.0, n_best, 0)
+            rec["offset_m"], rec["ior_step"] = x * a, y * b
+            history.append(rec)
+        if progress is not None:
+            progress(_phase_record("IOR refinement", level, r, int(cfg.refine_rounds), E_best,
+                                   n_best))  # fmt: skip
+        b *= 0.5
+        a *= 0.5
+    return D_best, float(n_best)
+
+
 def _prepare_views(views: list[RayCorrespondences], cfg: PNCConfig) -> list[RayCorrespondences]:
     """The pair checked, on the first view's device and dtype, incident rays denoised."""
     _check_views(views, cfg.min_valid)
@@ -1547,7 +1653,9 @@ def _solve_level(
         and li in {k % n_lv for k in cfg.refine_levels}
         and bool(torch.isfinite(D_new).all())
     ):
-        refine = refine_ior_secant if cfg.refine_method == "secant" else refine_ior
+        refine = {"secant": refine_ior_secant, "joint": refine_ior_joint}.get(
+            cfg.refine_method, refine_ior
+        )
         set_robust_scale(lv, D_new, 1.0 + torch.exp(ior_raw), cfg)
         D_new, ior_ref = refine(
             D_new, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history, progress, li
@@ -1749,5 +1857,7 @@ __all__ = [
     "global_search",
     "refine_ior",
     "refine_ior_secant",
+    "refine_ior_joint",
+    "joint_quadratic_step",
     "secant_profile_search",
 ]
