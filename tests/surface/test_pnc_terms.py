@@ -351,9 +351,19 @@ class TestAdaptiveRobust:
         assert all(a is b for a, b in zip(lv.t_cache, cache, strict=True))
         assert s is lv.robust_s and not s.requires_grad and float(s) > 0
 
+    def test_a_fixed_scale_takes_precedence(self, sphere32):
+        """``robust_scale > 0`` (the full model's pairs set 1e-4) keeps its fixed scale whatever
+        ``robust_scale_rel`` says."""
+        Dt, lv, n = self._state(sphere32)
+        both = pnc.PNCConfig(smooth_weight=1e-3, robust_scale=1e-4, robust_scale_rel=10.0)
+        assert both.adaptive_robust_rel == 0.0
+        assert pnc.set_robust_scale(lv, Dt, n, both) is None
+        E1, _ = pnc.config_energy(Dt, n, lv, both)
+        lv.reset_cache()
+        E0, _ = coupled_energy(Dt, n, lv, 1e-3, robust_scale=1e-4)
+        assert float(E1) == float(E0)
+
     def test_settings_checked(self):
-        with pytest.raises(ShapeError, match="at most one robust term"):
-            pnc.PNCConfig(robust_scale=1e-4, robust_scale_rel=10.0)
         with pytest.raises(FormatError, match="robust_scale_rel"):
             pnc.PNCConfig(robust_scale_rel=-1.0)
         with pytest.raises(FormatError, match="robust_quantile"):

@@ -496,13 +496,13 @@ class _PackedProblem:
                     return fn(
                         self.xs, self.D0, self.radius, self.ior_raw, plv, c.smooth_weight,
                         c.smooth_order, c.window, c.newton_iters, c.robust_scale,
-                        c.robust_scale_rel, c.robust_quantile,
+                        c.adaptive_robust_rel, c.robust_quantile,
                     )  # fmt: skip
                 except Exception as e:  # noqa: BLE001 - any compiler failure: run eagerly
                     _compile_failed(e)
         return packed_energy(
             self.depths(), self.ior(), plv, c.smooth_weight, c.smooth_order, c.window,
-            c.newton_iters, c.robust_scale, c.robust_scale_rel, c.robust_quantile,
+            c.newton_iters, c.robust_scale, c.adaptive_robust_rel, c.robust_quantile,
         )  # fmt: skip
 
     def summed(self) -> tuple[torch.Tensor, dict]:

@@ -364,8 +364,8 @@ class PNCConfig(Settings):
       the coarse search, each level's Adam, each IOR refinement: one evaluation without
       gradient per pair, :func:`set_robust_scale`) and held through it, so the profile points a
       phase compares are of one energy; where none was set (the final evaluation) it is the
-      quantile of that evaluation's residuals. Never in the autograd graph. 0 (default): off.
-      Not together with ``robust_scale``.
+      quantile of that evaluation's residuals. Never in the autograd graph. 0: off. A fixed
+      ``robust_scale > 0`` takes precedence (:attr:`adaptive_robust_rel`).
     """
 
     strides: tuple[int, ...] = (4, 2, 1)
@@ -496,11 +496,6 @@ class PNCConfig(Settings):
             raise ShapeError(f"init: expected 'inflate' or 'slab', found {self.init!r}")
         if self.smooth_order not in (1, 2):
             raise ShapeError(f"smooth_order: expected 1 or 2, found {self.smooth_order}")
-        if float(self.robust_scale) > 0 and float(self.robust_scale_rel) > 0:
-            raise ShapeError(
-                f"robust_scale, robust_scale_rel: expected at most one robust term, found both "
-                f"({self.robust_scale} and {self.robust_scale_rel})"
-            )
         if int(self.history_every) < 1:
             raise ShapeError(f"history_every: expected a count >= 1, found {self.history_every}")
         if not 0.0 <= float(self.stop_tol) < 1.0 or int(self.stop_patience) < 1:
@@ -508,6 +503,12 @@ class PNCConfig(Settings):
                 f"stop_tol, stop_patience: expected 0 <= stop_tol < 1 and a patience >= 1, found "
                 f"{self.stop_tol} and {self.stop_patience}"
             )
+
+    @property
+    def adaptive_robust_rel(self) -> float:
+        """The scale-adaptive robust term's ``c`` in effect: ``robust_scale_rel``, or 0 where a
+        fixed ``robust_scale > 0`` is set (the fixed scale takes precedence)."""
+        return float(self.robust_scale_rel) if float(self.robust_scale) <= 0 else 0.0
 
     @property
     def lbfgs_schedule(self) -> tuple[int, ...]:
@@ -801,7 +802,7 @@ def config_energy(
     ``cfg`` (smoothness weight and order, PCA window, Newton iterations, robust scale)."""
     return coupled_energy(
         depths, ior, level, cfg.smooth_weight, cfg.smooth_order, cfg.window, cfg.newton_iters,
-        cfg.robust_scale, cfg.robust_scale_rel, cfg.robust_quantile,
+        cfg.robust_scale, cfg.adaptive_robust_rel, cfg.robust_quantile,
     )  # fmt: skip
 
 
@@ -812,9 +813,10 @@ def set_robust_scale(
     scale-adaptive robust scale ``cfg.robust_scale_rel`` times the ``cfg.robust_quantile`` of
     the formed residuals there (one evaluation without gradient, nothing frozen, the warm
     starts and frozen masks of ``level`` kept as they were); None (and the level's scale
-    cleared) where ``robust_scale_rel`` is 0. Returns the scale ``()``."""
+    cleared) where the term is off (:attr:`PNCConfig.adaptive_robust_rel` 0). Returns the
+    scale ``()``."""
     level.robust_s = None
-    if float(cfg.robust_scale_rel) <= 0:
+    if cfg.adaptive_robust_rel <= 0:
         return None
     fixed, n_fixed, cache = level.fixed, level.n_fixed, list(level.t_cache)
     level.fixed = None
@@ -828,7 +830,7 @@ def set_robust_scale(
             t = coupled_terms(depths, n, level, cfg.window, cfg.newton_iters, update_cache=False)
             s = residual_scale(
                 t.e_front[None], t.e_back[None], t.ok_front[None], t.ok_back[None],
-                cfg.robust_scale_rel, cfg.robust_quantile,
+                cfg.adaptive_robust_rel, cfg.robust_quantile,
             )[0]  # fmt: skip
     finally:
         level.fixed, level.n_fixed, level.t_cache = fixed, n_fixed, cache
