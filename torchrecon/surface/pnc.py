@@ -165,7 +165,7 @@ def pnc_term(P: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
     return 1.0 - (P * S).sum(-1).abs()
 
 
-def robust_pnc(e: torch.Tensor, scale: float) -> torch.Tensor:
+def robust_pnc(e: torch.Tensor, scale: float | torch.Tensor) -> torch.Tensor:
     """The robust per-pixel PNC term: ``s * log1p(e / s)`` of residuals ``e (*)`` in ``[0, 1]``
     (``s = scale``) -> ``(*)``; ``scale <= 0``: ``e`` itself (the plain mean's term, unchanged).
 
@@ -174,10 +174,37 @@ def robust_pnc(e: torch.Tensor, scale: float) -> torch.Tensor:
     normals cannot agree (the sharp edges, where a 3 x 3 PCA window and a bilinear lookup of the
     other map straddle two faces: residuals up to 0.1 at the true depths against a median of
     1e-5) pull with the weight ``1 / (1 + e / s)`` instead of carrying the mean. Zero stays
-    zero (the masked pixels)."""
+    zero (the masked pixels). A tensor ``scale`` (broadcast against ``e``, e.g. ``(B, 1)``
+    per problem: the scale-adaptive term, :func:`residual_scale`) is used as it is."""
+    if isinstance(scale, torch.Tensor):
+        return scale * torch.log1p(e / scale)
     if scale <= 0:
         return e
     return scale * torch.log1p(e / scale)
+
+
+def residual_scale(
+    e_front: torch.Tensor,
+    e_back: torch.Tensor,
+    ok_front: torch.Tensor,
+    ok_back: torch.Tensor,
+    rel: float,
+    quantile: float = 0.5,
+) -> torch.Tensor:
+    """The scale-adaptive robust scale of ``B`` problems: ``rel`` times the ``quantile`` of each
+    problem's formed residuals (front and back terms together), ``(B,)`` from residuals and
+    masks ``(B, N)``; detached (a statistic of the data, never part of the autograd graph) and
+    computed on the device, without a host read. A problem with no formed term gets 1.0 (its
+    energy has no PNC term to weight). Never below 1e-12 (``log1p(e / s)`` stays finite)."""
+    check_shape(e_front, "B N", "e_front")
+    check_shape(e_back, "B N", "e_back", dims={"B": e_front.shape[0]})
+    nan = torch.full((), float("nan"), dtype=e_front.dtype, device=e_front.device)
+    x = torch.cat(
+        [torch.where(ok_front, e_front.detach(), nan), torch.where(ok_back, e_back.detach(), nan)],
+        1,
+    )
+    q = torch.nanquantile(x, float(quantile), dim=1)
+    return torch.nan_to_num(float(rel) * q, nan=1.0).clamp_min(1e-12)
 
 
 def snell_normals_path(
@@ -286,7 +313,12 @@ class PNCConfig(Settings):
       on the profile ``E*(n)`` whose every point is an L-BFGS solve of the depths
       (``secant_steps`` steps) and whose slope is exact (the envelope theorem): ``secant_rounds``
       steps, the first ``refine_ior`` downhill, then secant steps (more accurate at 128 px,
-      not at 256 px within its step budget: docs/surface.md).
+      not at 256 px within its step budget: docs/surface.md); ``"joint"``
+      (:func:`refine_ior_joint`): per round (``refine_rounds``) a quadratic fitted to six
+      energies on an (offset, index) stencil with the depths' shape held (``joint_offset``
+      times the radius, ``refine_ior``, halving), its minimum taken and the depths re-solved
+      once there (``refine_inner`` gentle iterations): about a quarter of the profile search's
+      full-resolution evaluations per round.
     - ``stop_tol``/``stop_patience``: with ``stop_tol > 0`` every optimiser stage of a level
       (and of every profile re-fit) stops once its energy has not fallen below ``(1 - stop_tol)``
       times its best for ``stop_patience`` iterations (:func:`torchrecon.optim.minimize`); 0: the
@@ -326,6 +358,14 @@ class PNCConfig(Settings):
       normals cannot agree (residuals up to 0.1 at the true depths) no longer carry the mean
       and pull the maps along a flat direction of the energy; 0 (default): the plain mean,
       bit for bit. Bounded to [0, 1] (docs/surface.md measures it).
+    - ``robust_scale_rel``/``robust_quantile``: the scale-adaptive robust term: ``c > 0``
+      sets ``s = c * q``, ``q`` the ``robust_quantile`` (default the median) of the formed
+      residuals, measured from the depths at the start of each phase (the thickness start,
+      the coarse search, each level's Adam, each IOR refinement: one evaluation without
+      gradient per pair, :func:`set_robust_scale`) and held through it, so the profile points a
+      phase compares are of one energy; where none was set (the final evaluation) it is the
+      quantile of that evaluation's residuals. Never in the autograd graph. 0: off. A fixed
+      ``robust_scale > 0`` takes precedence (:attr:`adaptive_robust_rel`).
     """
 
     strides: tuple[int, ...] = (4, 2, 1)
@@ -365,6 +405,12 @@ class PNCConfig(Settings):
     refine_recentre: int = 0
     secant_rounds: int = 3
     secant_steps: int = 50
+    joint_offset: float = setting(
+        0.005,
+        "refine_method 'joint': the common depth offset of its stencil, in units of the radius",
+        gt=0.0,
+        max=0.5,
+    )
     stop_tol: float = 0.0
     stop_patience: int = 10
     crop: bool = False
@@ -379,6 +425,16 @@ class PNCConfig(Settings):
         "(Cauchy, s = robust_scale; 0: off, the plain mean)",
         min=0.0,
         max=1.0,
+    )
+    robust_scale_rel: float = setting(
+        0.0,
+        "scale-adaptive robust PNC term: s = robust_scale_rel * the robust_quantile of the "
+        "residuals at the start of each phase (0: off)",
+        min=0.0,
+        max=1e4,
+    )
+    robust_quantile: float = setting(
+        0.5, "the residuals' quantile robust_scale_rel multiplies (0.5: the median)", gt=0.0, lt=1.0
     )
 
     def validate(self) -> None:
@@ -409,9 +465,10 @@ class PNCConfig(Settings):
                 f"ior_range: expected 1 < low < high around ior_init {self.ior_init}, found "
                 f"{tuple(self.ior_range)}"
             )
-        if self.refine_method not in ("secant", "profile"):
+        if self.refine_method not in ("secant", "profile", "joint"):
             raise ShapeError(
-                f"refine_method: expected 'secant' or 'profile', found {self.refine_method!r}"
+                f"refine_method: expected 'secant' or 'profile' (or 'joint'), found "
+                f"{self.refine_method!r}"
             )
         if int(self.refine_recentre) < 0:
             raise ShapeError(
@@ -448,6 +505,12 @@ class PNCConfig(Settings):
             )
 
     @property
+    def adaptive_robust_rel(self) -> float:
+        """The scale-adaptive robust term's ``c`` in effect: ``robust_scale_rel``, or 0 where a
+        fixed ``robust_scale > 0`` is set (the fixed scale takes precedence)."""
+        return float(self.robust_scale_rel) if float(self.robust_scale) <= 0 else 0.0
+
+    @property
     def lbfgs_schedule(self) -> tuple[int, ...]:
         """L-BFGS iterations per level (0 where none)."""
         return tuple(self.lbfgs_iters) if self.lbfgs_iters else (0,) * len(self.strides)
@@ -473,6 +536,8 @@ class PNCLevel(TensorDataclass):
         pca_min_valid: fewest valid points in a PCA window.
         full_shape: ``(H_f, W_f)`` when the views are crops of larger grids (the smoothness is
             then normalised by the full grids, :func:`smoothness`); None: not cropped.
+        robust_s: ``()`` the scale-adaptive robust scale held for the current phase
+            (:func:`set_robust_scale`), or None.
     """
 
     corr: list[RayCorrespondences]
@@ -484,9 +549,10 @@ class PNCLevel(TensorDataclass):
     n_fixed: int = 0
     pca_min_valid: int = 9
     full_shape: tuple[int, int] | None = None
+    robust_s: torch.Tensor | None = None
 
     _event_dims = {"rays": 3, "centers": 1}
-    _unbatched = ("fixed",)
+    _unbatched = ("fixed", "robust_s")
 
     @classmethod
     def build(
@@ -697,16 +763,27 @@ def coupled_energy(
     window: int = 3,
     newton_iters: int = 10,
     robust_scale: float = 0.0,
+    robust_rel: float = 0.0,
+    robust_quantile: float = 0.5,
 ) -> tuple[torch.Tensor, CoupledTerms]:
     """The two-view PNC energy (scalar, differentiable in ``depths (2, H, W)`` and ``ior``) and
     the per-pixel terms of :func:`coupled_terms` (with ``E_pnc``, ``E_so``, ``n_terms`` set).
 
     ``E_pnc`` is the mean over the valid terms of :func:`robust_pnc` of ``1 - |P . S|`` with
-    ``robust_scale`` (0: the plain mean); the terms returned (``e_front``, ``e_back``) are the
-    plain residuals."""
+    ``robust_scale`` (0: the plain mean); with ``robust_rel > 0`` the scale is instead
+    ``level.robust_s`` (held for the phase) or, where that is None, :func:`residual_scale` of
+    these residuals (detached). The terms returned (``e_front``, ``e_back``) are the plain
+    residuals."""
     terms = coupled_terms(depths, ior, level, window, newton_iters)
     L = terms.lengths
-    rs = float(robust_scale)
+    rs: float | torch.Tensor = float(robust_scale)
+    if robust_rel > 0:
+        rs = level.robust_s
+        if rs is None:
+            rs = residual_scale(
+                terms.e_front[None], terms.e_back[None], terms.ok_front[None],
+                terms.ok_back[None], robust_rel, robust_quantile,
+            )[0]  # fmt: skip
     e_sum = _view_sum(robust_pnc(terms.e_front, rs), L) + _view_sum(robust_pnc(terms.e_back, rs), L)
     # the term count stays a tensor (no host synchronisation inside the energy)
     n = terms.ok_front.sum() + terms.ok_back.sum()
@@ -725,8 +802,40 @@ def config_energy(
     ``cfg`` (smoothness weight and order, PCA window, Newton iterations, robust scale)."""
     return coupled_energy(
         depths, ior, level, cfg.smooth_weight, cfg.smooth_order, cfg.window, cfg.newton_iters,
-        cfg.robust_scale,
+        cfg.robust_scale, cfg.adaptive_robust_rel, cfg.robust_quantile,
     )  # fmt: skip
+
+
+def set_robust_scale(
+    level: PNCLevel, depths: torch.Tensor, ior: torch.Tensor | float, cfg: PNCConfig
+) -> torch.Tensor | None:
+    """Set ``level.robust_s`` for a phase that starts from ``depths (2, H, W)`` at ``ior``: the
+    scale-adaptive robust scale ``cfg.robust_scale_rel`` times the ``cfg.robust_quantile`` of
+    the formed residuals there (one evaluation without gradient, nothing frozen, the warm
+    starts and frozen masks of ``level`` kept as they were); None (and the level's scale
+    cleared) where the term is off (:attr:`PNCConfig.adaptive_robust_rel` 0). Returns the
+    scale ``()``."""
+    level.robust_s = None
+    if cfg.adaptive_robust_rel <= 0:
+        return None
+    fixed, n_fixed, cache = level.fixed, level.n_fixed, list(level.t_cache)
+    level.fixed = None
+    level.reset_cache()
+    try:
+        with torch.no_grad():
+            n = (
+                ior.to(depths) if isinstance(ior, torch.Tensor)
+                else torch.tensor(float(ior), dtype=depths.dtype, device=depths.device)
+            )  # fmt: skip
+            t = coupled_terms(depths, n, level, cfg.window, cfg.newton_iters, update_cache=False)
+            s = residual_scale(
+                t.e_front[None], t.e_back[None], t.ok_front[None], t.ok_back[None],
+                cfg.adaptive_robust_rel, cfg.robust_quantile,
+            )[0]  # fmt: skip
+    finally:
+        level.fixed, level.n_fixed, level.t_cache = fixed, n_fixed, cache
+    level.robust_s = s
+    return s
 
 
 def single_view_energy(
@@ -1329,6 +1438,100 @@ def refine_ior_secant(
     )  # fmt: skip
 
 
+# (offset, index) stencil of the joint step, in units of its step sizes: the centre, both axes
+# both ways and one diagonal -- the six points that fix a quadratic in two variables
+_JOINT_STENCIL = ((0.0, 0.0), (1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0), (1.0, 1.0))
+
+
+def joint_quadratic_step(energies: Sequence[float], clip: float = 2.0) -> tuple[float, float, bool]:
+    """The minimum of the quadratic ``E(x, y) = c0 + c1 x + c2 y + c3 x^2 + c4 x y + c5 y^2``
+    through the six energies of :data:`_JOINT_STENCIL` (``x``, ``y`` in units of the steps):
+    ``(x*, y*, True)`` where its Hessian is positive definite (each coordinate clipped to
+    ``[-clip, clip]``), else the lowest stencil point and False."""
+    if len(energies) != len(_JOINT_STENCIL):
+        raise ShapeError(
+            f"energies: expected {len(_JOINT_STENCIL)} stencil energies, found {len(energies)}"
+        )
+    A = np.array([[1.0, x, y, x * x, x * y, y * y] for x, y in _JOINT_STENCIL])
+    c = np.linalg.solve(A, np.asarray(energies, dtype=np.float64))
+    H = np.array([[2.0 * c[3], c[4]], [c[4], 2.0 * c[5]]])
+    if np.all(np.isfinite(H)) and H[0, 0] > 0 and np.linalg.det(H) > 0:
+        x, y = -np.linalg.solve(H, c[1:3])
+        return float(np.clip(x, -clip, clip)), float(np.clip(y, -clip, clip)), True
+    k = int(np.nanargmin(np.asarray(energies, dtype=np.float64)))
+    return _JOINT_STENCIL[k][0], _JOINT_STENCIL[k][1], False
+
+
+def refine_ior_joint(
+    D: torch.Tensor,
+    ior: float,
+    radius: float,
+    lv: PNCLevel,
+    cfg: PNCConfig,
+    history: list[dict] | None = None,
+    progress: Callable[[dict], None] | None = None,
+    level: int = -1,
+) -> tuple[torch.Tensor, float]:
+    """The IOR on a fine level by a joint second-order step on (common depth offset, index)
+    from converged depths ``D (2, H, W)`` (``refine_method="joint"``), in place of the profile
+    search's re-fitted points.
+
+    Each of ``cfg.refine_rounds`` rounds: the energy at six (offset, index) points around the
+    current state with the depths' shape held (both maps moved by a common offset of
+    ``cfg.joint_offset`` times the radius, the index by ``cfg.refine_ior``, halving per round;
+    the term masks frozen at the centre; six evaluations without gradient), the minimum of
+    the quadratic through them (:func:`joint_quadratic_step`, at most two steps out), then the
+    depths re-solved once there (``cfg.refine_inner`` gentle Adam iterations at
+    ``cfg.refine_lr_scale`` of the step, as :func:`refine_ior` re-fits its points). The
+    re-solved state is kept where its energy is below the centre's. Returns the depths and the
+    IOR."""
+    lo, hi = (float(x) for x in cfg.ior_range)
+    gentle = replace(cfg, lr=cfg.lr * cfg.refine_lr_scale)
+    a = float(cfg.joint_offset) * float(radius)
+    b = float(cfg.refine_ior)
+    D_best, n_best = D, float(ior)
+
+    def ev(Dk: torch.Tensor, n: float) -> float:
+        lv.reset_cache()
+        E, _ = config_energy(Dk, torch.tensor(n, dtype=D.dtype, device=D.device), lv, cfg)
+        return float(E)
+
+    with torch.no_grad():
+        lv.unfreeze()
+        lv.reset_cache()
+        E_c, terms = config_energy(
+            D_best, torch.tensor(n_best, dtype=D.dtype, device=D.device), lv, cfg
+        )
+        E_best = float(E_c)
+    for r in range(int(cfg.refine_rounds)):
+        with torch.no_grad():
+            lv.unfreeze()
+            lv.reset_cache()
+            _, terms = config_energy(
+                D_best, torch.tensor(n_best, dtype=D.dtype, device=D.device), lv, cfg
+            )
+            lv.freeze(terms)
+            es = [ev(D_best + x * a, min(max(n_best + y * b, lo), hi)) for x, y in _JOINT_STENCIL]
+            lv.unfreeze()
+        x, y, _ = joint_quadratic_step(es)
+        n_new = min(max(n_best + y * b, lo), hi)
+        E_new, D_new = _inner_solve(
+            D_best + x * a, n_new, radius, lv, gentle, int(cfg.refine_inner)
+        )
+        if math.isfinite(E_new) and bool(torch.isfinite(D_new).all()) and E_new < E_best:
+            E_best, D_best, n_best = E_new, D_new, n_new
+        if history is not None:
+            rec = _history_entry(-2, 0, "refine_joint", r, E_best, E_best, 0.0, n_best, 0)
+            rec["offset_m"], rec["ior_step"] = x * a, y * b
+            history.append(rec)
+        if progress is not None:
+            progress(_phase_record("IOR refinement", level, r, int(cfg.refine_rounds), E_best,
+                                   n_best))  # fmt: skip
+        b *= 0.5
+        a *= 0.5
+    return D_best, float(n_best)
+
+
 def _prepare_views(views: list[RayCorrespondences], cfg: PNCConfig) -> list[RayCorrespondences]:
     """The pair checked, on the first view's device and dtype, incident rays denoised."""
     _check_views(views, cfg.min_valid)
@@ -1434,10 +1637,12 @@ def _solve_level(
     depths and the IOR parameter."""
     stride = cfg.strides[li]
     if li == 0 and cfg.search_rounds > 0:
+        set_robust_scale(lv, D0, 1.0 + torch.exp(ior_raw), cfg)
         D0, ior0 = global_search(
             D0, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history, progress
         )
         ior_raw = _raw(ior0, D0)
+    set_robust_scale(lv, D0, 1.0 + torch.exp(ior_raw), cfg)
     prob = _LevelProblem(D0, radius, lv, cfg, ior_raw)
     _run_level(prob, li, stride, cfg.iters[li], cfg.lbfgs_schedule[li], history, progress)
     with torch.no_grad():
@@ -1450,7 +1655,10 @@ def _solve_level(
         and li in {k % n_lv for k in cfg.refine_levels}
         and bool(torch.isfinite(D_new).all())
     ):
-        refine = refine_ior_secant if cfg.refine_method == "secant" else refine_ior
+        refine = {"secant": refine_ior_secant, "joint": refine_ior_joint}.get(
+            cfg.refine_method, refine_ior
+        )
+        set_robust_scale(lv, D_new, 1.0 + torch.exp(ior_raw), cfg)
         D_new, ior_ref = refine(
             D_new, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history, progress, li
         )
@@ -1532,6 +1740,7 @@ def reconstruct(
                 from torchrecon.surface.packed import thickness_start
 
                 ior0 = float(1.0 + torch.exp(ior_raw))
+                set_robust_scale(lv, D0, ior0, cfg)
                 D0, sc, e0 = thickness_start(D0, _pivot_depths(views), ior0, radius, lv, cfg)
                 history.append(_init_scale_entry(stride, sc, e0, ior0))
         D_prev, ior_raw = _solve_level(li, D0, ior_raw, radius, lv, cfg, history, progress)
@@ -1637,6 +1846,9 @@ __all__ = [
     "reconstruct_pairs",
     "coupled_energy",
     "coupled_terms",
+    "config_energy",
+    "residual_scale",
+    "set_robust_scale",
     "single_view_energy",
     "snell_normals_path",
     "pnc_term",
@@ -1647,5 +1859,7 @@ __all__ = [
     "global_search",
     "refine_ior",
     "refine_ior_secant",
+    "refine_ior_joint",
+    "joint_quadratic_step",
     "secant_profile_search",
 ]
