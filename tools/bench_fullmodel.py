@@ -22,7 +22,9 @@ draws hull vs final Chamfer per shape (matplotlib, skipped when it is not instal
 hull mesh's vertices, vertex normals and faces), the hull (occupancy and grid), the pairs' oriented
 points and the ground-truth mesh. ``--remesh FILE...`` then runs only the mesh step on such a
 file for every combination of ``--mesh-methods``, ``--mesh-k`` (the implicit's neighbours),
-``--poisson-depth`` and ``--trim-margin``, and prints the Chamfer distance of each to the truth
+``--poisson-depth``, ``--trim-margin``, ``--mesh-normals`` (``pca``: the points' tangent
+planes oriented by the hull's start normals, the default; ``given``: the moved model's vertex
+normals, as before) and ``--normal-k``, and prints the Chamfer distance of each to the truth
 (seconds instead of the whole pipeline's minutes at 256 x 256).
 
 ``--pair-depths`` solves one pair of a virtual-lab shape (``--pair K`` of ``--pairs``) with the
@@ -211,21 +213,34 @@ def remesh(args) -> None:
             f"{fn}: hull {e_hull.chamfer_mm:.3f} mm, the loop's model {e_model.chamfer_mm:.3f} mm",
             flush=True,
         )
-        for method, k, depth, margin in itertools.product(
-            args.mesh_methods, args.mesh_k, args.poisson_depth, args.trim_margin
-        ):
+        hm = hull.mesh()  # the start model: the loop moved its vertices, kept its faces
+        orient = None
+        if len(hm.vertices) == len(d["vertices"]):
+            from torchrecon.fullmodel.refraction import vertex_normals
+
+            orient = vertex_normals(torch.as_tensor(hm.vertices), d["faces"])
+        for method, k, depth, margin, nrm, nk in itertools.product(
+            args.mesh_methods, args.mesh_k, args.poisson_depth, args.trim_margin,
+            args.mesh_normals, args.normal_k,
+        ):  # fmt: skip
             if method == "poisson" and k != args.mesh_k[0]:
                 continue  # k is the implicit's
             if method == "implicit" and depth != args.poisson_depth[0]:
                 continue  # depth is Poisson's
-            ms = MeshSettings(method=method, k=k, depth=depth, trim_margin=margin)
+            if nrm == "given" and nk != args.normal_k[0]:
+                continue  # normal_k is pca's
+            ms = MeshSettings(
+                method=method, k=k, depth=depth, trim_margin=margin, normals=nrm, normal_k=nk
+            )
             t0 = time.process_time()
-            mesh, rec = final_mesh(d["vertices"], d["normals"], hull, ms)
+            mesh, rec = final_mesh(d["vertices"], d["normals"], hull, ms, orient=orient)
             cpu = time.process_time() - t0
             e = mesh_errors(mesh, truth, n_samples=args.samples)
             tag = f"k {k}" if method == "implicit" else f"depth {depth}"
+            ntag = f"pca {nk}" if nrm == "pca" else "given"
             print(
-                f"    {method:<8} {tag:<8} trim margin {margin:g}: Chamfer {e.chamfer_mm:.3f} mm "
+                f"    {method:<8} {tag:<8} normals {ntag:<7} trim margin {margin:g}: "
+                f"Chamfer {e.chamfer_mm:.3f} mm "
                 f"({100 * e.chamfer_mm / e_hull.chamfer_mm:.0f} % of the hull), Hausdorff "
                 f"{e.hausdorff_mm:.2f} mm, {rec['faces']} faces, fallback {rec['fallback']}, "
                 f"{cpu:.1f} s CPU",
@@ -515,6 +530,10 @@ def main() -> None:
     ap.add_argument("--mesh-k", type=int, nargs="+", default=[8])
     ap.add_argument("--poisson-depth", type=int, nargs="+", default=[8])
     ap.add_argument("--trim-margin", type=float, nargs="+", default=[1.0])
+    ap.add_argument("--mesh-normals", nargs="+", default=["pca"], choices=("pca", "given"),
+                    help="with --remesh: the mesh step's normals (mesh.normals)")  # fmt: skip
+    ap.add_argument("--normal-k", type=int, nargs="+", default=[24],
+                    help="with --remesh: the tangent planes' neighbours (mesh.normal_k)")  # fmt: skip
     ap.add_argument("--pair-depths", action="store_true", help="one pair vs the true depths")
     ap.add_argument("--pair", type=int, default=0, help="with --pair-depths: which pair")
     ap.add_argument("--variant", nargs="+", default=[""], help="with --pair-depths (see above)")

@@ -13,6 +13,16 @@ accurate and far faster on the test bowl, docs/fullmodel.md):
   planes, after Hoppe et al. 1992), intersected with the hull's signed distance, on the hull's
   grid padded by one voxel: watertight by construction.
 
+Both take their normals, by default (``normals="pca"``), from the points themselves: the
+smallest principal axis of each point's ``normal_k`` nearest points, turned to agree with an
+orientation reference (the pipeline's: the hull mesh's outward normal where each vertex
+started). The loop's model is the hull's mesh with moved vertices, and where it was pushed
+deep into a concavity it folds: on the 48^3 saddle 14 % of its faces turned over, 8.5 % of its
+vertex normals pointed into the object, and the implicit built on them closed sheets over the
+hollow (the loop's 1.00 mm to 1.18 mm, Hausdorff 22 mm; at 256 x 256 0.20 mm to 2.12 mm); the
+points' own tangent planes oriented by the start's normals give 0.88 mm and 0.20 mm
+(docs/fullmodel.md, "The saddle's mesh step: folds turn the normals over").
+
 The mesh is exported as PLY, OBJ and GLB (trimesh, written atomically), and
 :func:`preview_images` renders shaded turntable previews (embree ray casting through trimesh).
 """
@@ -47,6 +57,16 @@ class MeshSettings(Settings):
     )
     depth: int = setting(8, "octree depth of screened Poisson", min=4, max=12)
     k: int = setting(8, "nearest points averaged by the implicit's signed distance", min=1)
+    normals: str = setting(
+        "pca",
+        "the mesh step's normals: pca (the points' own tangent planes, each turned to agree "
+        "with the orientation reference) or given (the normals passed in: the moved model's "
+        "vertex normals, which turn over where the moved mesh folds)",
+        choices=("pca", "given"),
+    )
+    normal_k: int = setting(
+        24, "nearest points (itself included) of each point's tangent plane (normals pca)", min=3
+    )
     trim: bool = setting(True, "keep the mesh inside the visual hull")
     trim_margin: float = setting(
         1.0,
@@ -174,17 +194,49 @@ def implicit_volume(
     return torch.from_numpy(out.reshape(grid.shape))
 
 
+def pca_normals(points: torch.Tensor, reference: torch.Tensor, k: int = 24) -> torch.Tensor:
+    """Unit normals ``(N, 3)`` of ``points (N, 3)``: the direction of least spread of each
+    point's ``k`` nearest points (itself included; Hoppe et al. 1992), its sign chosen to agree
+    with ``reference (N, 3)`` (any outward direction per point, e.g. where it started on the
+    hull). Unlike a moved mesh's vertex normals they do not turn over where the mesh folds:
+    they depend on where the points are, not on how they are connected. scipy's ``cKDTree``
+    for the neighbours, one batched ``eigh``; the points' dtype and device."""
+    from scipy.spatial import cKDTree
+
+    check_shape(points, "N 3", "points")
+    check_shape(reference, "N 3", "reference", dims={"N": points.shape[0]})
+    n = points.shape[0]
+    kk = min(int(k), n)
+    if kk < 3:
+        raise TorchreconError(f"mesh: expected at least 3 points for tangent planes, found {n}")
+    P = points.detach().cpu().to(torch.float64).numpy()
+    _, idx = cKDTree(P).query(P, k=kk)
+    x = points.detach().to(torch.float64)
+    nb = x[torch.as_tensor(np.asarray(idx, dtype=np.int64), device=x.device)]  # (N, k, 3)
+    c = nb - nb.mean(1, keepdim=True)
+    _, vec = torch.linalg.eigh(c.transpose(1, 2) @ c)  # ascending eigenvalues
+    nrm = vec[..., 0]
+    sign = torch.where((nrm * reference.to(nrm)).sum(-1) < 0, -1.0, 1.0).to(nrm)
+    return (nrm * sign[:, None]).to(points)
+
+
 def final_mesh(
     points: torch.Tensor,
     normals: torch.Tensor,
     hull: VisualHull,
     settings: MeshSettings | None = None,
+    *,
+    orient: torch.Tensor | None = None,
 ) -> tuple[object, dict]:
     """A watertight, outward-oriented ``trimesh.Trimesh`` (metres) from the oriented
     ``points (N, 3)``, ``normals (N, 3)`` (unit, outward), kept inside ``hull``.
 
-    Returns the mesh and a record ``{"method", "fallback", "trimmed_vertices", "dropped_parts",
-    "faces", "watertight"}`` (``dropped_parts``: the small closed pieces removed,
+    With ``settings.normals == "pca"`` (the default) the mesh is built on the points' own
+    tangent planes (:func:`pca_normals`) turned to agree with ``orient (N, 3)`` (an outward
+    direction per point; default ``normals``); ``"given"`` uses ``normals`` as they are.
+
+    Returns the mesh and a record ``{"method", "normals", "fallback", "trimmed_vertices",
+    "dropped_parts", "faces", "watertight"}`` (``dropped_parts``: the small closed pieces removed,
     :func:`drop_small_parts`).
 
     Raises:
@@ -197,8 +249,12 @@ def final_mesh(
     check_shape(normals, "N 3", "normals", dims={"N": points.shape[0]})
     if points.shape[0] < 4:
         raise TorchreconError(f"mesh: expected oriented points, found {points.shape[0]}")
+    if orient is not None:
+        check_shape(orient, "N 3", "orient", dims={"N": points.shape[0]})
+    if s.normals == "pca":
+        normals = pca_normals(points, normals if orient is None else orient, s.normal_k)
     sd = hull_signed_distance(hull)
-    rec = {"method": s.method, "fallback": None, "trimmed_vertices": 0}
+    rec = {"method": s.method, "normals": s.normals, "fallback": None, "trimmed_vertices": 0}
     mesh = None
     if s.method == "poisson":
         P = points.detach().cpu().to(torch.float64).numpy()
@@ -320,6 +376,7 @@ __all__ = [
     "MeshSettings",
     "drop_small_parts",
     "final_mesh",
+    "pca_normals",
     "export_mesh",
     "preview_images",
     "write_previews",

@@ -15,7 +15,8 @@ consolidation, silhouette consistency and refraction consistency, and the final 
    bounding-box diagonal in a round; one record per round (the steps' energy terms, the largest
    move, and the error to the ground truth when an ``error_fn`` is given);
 4. **mesh**: a watertight mesh from the final vertices and their normals
-   (:func:`~torchrecon.fullmodel.mesh.final_mesh`), inside the hull.
+   (:func:`~torchrecon.fullmodel.mesh.final_mesh`, by default on the vertices' own tangent
+   planes oriented by the hull's normals where they started), inside the hull.
 
 ``progress(stage, info)`` is called at the start (``info["state"] == "start"``) and end
 (``"done"``) of every stage and after each pair and round, for a command line's progress lines.
@@ -369,7 +370,10 @@ def reconstruct_full(
     say("mesh", {"state": "start"})
     model = _trimesh(x, hmesh.faces)
     n = vertex_normals(x, faces)
-    mesh, mrec = final_mesh(x, n, hull, s.mesh)
+    # the orientation reference: each vertex's outward normal where it started, on the hull
+    # (the moved model's own normals turn over where it folds; mesh.MeshSettings.normals)
+    x_start = torch.as_tensor(hmesh.vertices, dtype=dtype)
+    mesh, mrec = final_mesh(x, n, hull, s.mesh, orient=vertex_normals(x_start, faces))
     rec = {"stage": "mesh", "seconds": time.perf_counter() - t0, **mrec}
     if error_fn is not None:
         rec["errors"] = error_fn(mesh)
