@@ -90,3 +90,7 @@ def test_the_loop_is_no_worse_than_the_hull_on_a_sphere():
     assert by["consolidation"] < by["hull"]
     assert by["mesh"] <= 0.6 * by["hull"], by
     assert res.mesh.is_watertight
+    # the silhouette step's move was kept at the scale whose model explains the masks best
+    h = res.history[0]
+    counts = h["silhouette_mismatch_px"]
+    assert counts[str(h["silhouette_scale"])] == min(counts.values())

@@ -11,7 +11,8 @@ consolidation, silhouette consistency and refraction consistency, and the final 
    outside the hull dropped;
 3. **the outer loop**, up to ``outer_iters`` rounds of consolidation (toward the pairs' points),
    silhouette consistency and refraction consistency (each moving the vertices along the current
-   model's normals), stopping when no vertex moved by more than ``tol`` times the hull's
+   model's normals; the silhouette step's move kept at the scale of ``silhouette_scales`` whose
+   model disagrees with the fewest silhouette pixels), stopping when no vertex moved by more than ``tol`` times the hull's
    bounding-box diagonal in a round; one record per round (the steps' energy terms, the largest
    move, and the error to the ground truth when an ``error_fn`` is given);
 4. **mesh**: a watertight mesh from the final vertices and their normals
@@ -49,7 +50,11 @@ from torchrecon.fullmodel.refraction import (
     refraction_consistency,
     vertex_normals,
 )
-from torchrecon.fullmodel.silhouette import SilhouetteSettings, silhouette_consistency
+from torchrecon.fullmodel.silhouette import (
+    SilhouetteSettings,
+    silhouette_consistency,
+    silhouette_mismatch,
+)
 
 SETTINGS_FORMAT = "torchrecon.fullmodel_settings"
 
@@ -97,6 +102,15 @@ class FullModelSettings(Settings):
         "the silhouette step does not move the vertices that the consolidation's data placed "
         "(those whose normal line met data)",
     )
+    silhouette_scales: list[float] = setting(
+        doc="the silhouette step's move is kept at the scale among these whose model disagrees "
+        "with the fewest silhouette pixels (silhouette.silhouette_mismatch; [1.0]: the whole "
+        "move, as before): the step pushes near-rim points out past the outline, 0.3 mm on "
+        "the 256 px ring (docs/fullmodel.md)",
+        default_factory=lambda: [0.0, 0.25, 0.5, 0.75, 1.0],
+        min=0,
+        max=1,
+    )
     ior: float | None = setting(None, "refractive index; default: the pairs' median estimate", gt=1)
     pairs: PairSettings = field(default_factory=PairSettings)
     consolidate: ConsolidateSettings = field(default_factory=_cons)
@@ -105,6 +119,8 @@ class FullModelSettings(Settings):
     mesh: MeshSettings = field(default_factory=MeshSettings)
 
     def validate(self) -> None:
+        if not list(self.silhouette_scales):
+            raise TorchreconError("silhouette_scales: expected one or more scales, found none")
         if self.bounds is not None:
             b = list(self.bounds)
             if len(b) != 6 or any(b[k + 3] <= b[k] for k in range(3)):
@@ -321,6 +337,21 @@ def reconstruct_full(
         supported[0] = r.supported
         return r
 
+    def _silhouette(x: torch.Tensor, rec: dict):
+        r = silhouette_consistency(
+            x, vertex_normals(x, faces), sil, cams, s.silhouette, faces=faces,
+            fixed=supported[0] if s.silhouette_keeps_data else None,
+        )  # fmt: skip
+        scales = [float(t) for t in s.silhouette_scales]
+        if len(scales) > 1:  # keep the move at the scale that best explains the silhouettes
+            dx = r.points - x
+            counts = [int(silhouette_mismatch(x + t * dx, faces, sil, cams).sum()) for t in scales]
+            best = min(range(len(scales)), key=lambda i: counts[i])
+            r.points = x + scales[best] * dx
+            rec["silhouette_scale"] = scales[best]
+            rec["silhouette_mismatch_px"] = dict(zip(map(str, scales), counts, strict=True))
+        return r
+
     for k in range(int(s.outer_iters)):
         x_round = x.clone()
         rec: dict[str, Any] = {"round": k}
@@ -333,10 +364,7 @@ def reconstruct_full(
         if s.silhouette_step:
             step(
                 "silhouette", k, rec,
-                lambda x: silhouette_consistency(
-                    x, vertex_normals(x, faces), sil, cams, s.silhouette, faces=faces,
-                    fixed=supported[0] if s.silhouette_keeps_data else None,
-                ),
+                lambda x, rec=rec: _silhouette(x, rec),
                 {"E_sil": "E_sil", "rim_px": "rim_px"},
             )  # fmt: skip
         if s.refraction_step and pairs is not None and ior is not None:

@@ -235,6 +235,44 @@ def silhouette_energy(
     return e_sil + e_smooth, {"E_sil": e_sil, "E_smooth": e_smooth}
 
 
+def silhouette_mismatch(
+    vertices: torch.Tensor,
+    faces: torch.Tensor,
+    silhouettes: torch.Tensor,
+    cameras: PinholeCamera,
+) -> torch.Tensor:
+    """``(V, 2)`` int64 per view: the pixels whose centre ray meets the mesh ``(vertices (J, 3),
+    faces (F, 3))`` outside the silhouette, and the silhouette's pixels whose ray misses it.
+    The silhouettes are pixel-centre masks, so the true object's counts are near 0 (2 pixels
+    of 72 x 256 x 256 on the virtual lab's ring): unlike the silhouette energy's rim points,
+    the count has no bias from which vertices count as rim points. Ray casting with trimesh
+    (embree where installed), one view at a time; on the vertices' device."""
+    import trimesh
+
+    check_shape(vertices, "J 3", "vertices")
+    check_shape(faces, "F 3", "faces")
+    dims = check_shape(silhouettes, "V H W", "silhouettes")
+    if len(cameras) != dims["V"] or (cameras.height, cameras.width) != (dims["H"], dims["W"]):
+        raise ShapeError(
+            f"cameras: expected {dims['V']} cameras of {dims['W']} x {dims['H']} like the "
+            f"silhouettes, found {len(cameras)} of {cameras.width} x {cameras.height}"
+        )
+    mesh = trimesh.Trimesh(
+        vertices.detach().cpu().to(torch.float64).numpy(),
+        faces.detach().cpu().numpy(),
+        process=False,
+    )
+    cams = cameras.to(device=torch.device("cpu"), dtype=torch.float64)
+    sil = silhouettes.detach().cpu().to(torch.bool).reshape(dims["V"], -1).numpy()
+    out = np.zeros((dims["V"], 2), dtype=np.int64)
+    for v in range(dims["V"]):  # one view's rays at a time: bounded memory
+        o, d = cams[v].pixel_rays()
+        hit = mesh.ray.intersects_any(o.reshape(-1, 3).numpy(), d.reshape(-1, 3).numpy())
+        out[v, 0] = int((hit & ~sil[v]).sum())
+        out[v, 1] = int((~hit & sil[v]).sum())
+    return torch.from_numpy(out).to(vertices.device)
+
+
 @dataclass
 class SilhouetteResult:
     """What :func:`silhouette_consistency` reached.
@@ -369,4 +407,5 @@ __all__ = [
     "sample_maps",
     "silhouette_energy",
     "silhouette_consistency",
+    "silhouette_mismatch",
 ]
