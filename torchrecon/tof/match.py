@@ -29,6 +29,7 @@ A candidate whose predicted or matched region falls outside view 2 gets the expl
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -636,6 +637,18 @@ def _refusal(ecc: float, overlap: float, below, p: MatchParams) -> str | None:
     return None
 
 
+def _best_accepted(accepted: list[tuple], centroid_gap: Callable, tie: float) -> tuple:
+    """The alignment kept of several accepted ones ``(kind, k, H, ecc, ...)``: the highest ECC;
+    with ``tie > 0``, the highest among those whose centroid rays pass within ``tie`` of the
+    nearest-passing one (the same solid seen twice: its centroid rays pass nearest each other)."""
+    best = max(accepted, key=lambda a: a[3])
+    if tie > 0 and len(accepted) > 1:
+        gaps = [centroid_gap(a[2]) for a in accepted]
+        g0 = min(gaps)
+        best = max((a for a, g in zip(accepted, gaps) if g <= g0 + tie), key=lambda a: a[3])
+    return best
+
+
 def match_candidate(
     frame1: ToFFrame,
     frame2: ToFFrame,
@@ -857,14 +870,7 @@ def match_candidate(
             continue
         accepted.append(("matched", k, Hfull, ecc, m2))
     if accepted:
-        best = max(accepted, key=lambda a: a[3])
-        if p.centroid_gap_tie > 0 and len(accepted) > 1 and check_below:
-            # the same solid seen twice: its centroid rays pass nearest each other; ECC
-            # decides among the alignments within centroid_gap_tie of the nearest
-            gaps = [centroid_gap(a[2]) for a in accepted]
-            g0 = min(gaps)
-            near = [a for a, g in zip(accepted, gaps) if g <= g0 + p.centroid_gap_tie]
-            best = max(near, key=lambda a: a[3])
+        best = _best_accepted(accepted, centroid_gap, p.centroid_gap_tie if check_below else 0.0)
     if (best is None or best[0] != "matched") and p.min_mask_ecc < 1 and masks2 and m1w.any():
         # no intensity alignment accepted: align the region's outline to view 2's dark regions
         # (the inside of a faint shadow changes with what lies behind the glass in each view)
@@ -943,12 +949,7 @@ def match_candidate(
                     ("matched", k, Hfull, ecc, m2, f"aligned on its outline band (ECC {ecc:.2f})")
                 )
         if band_ok:
-            best = max(band_ok, key=lambda a: a[3])
-            if p.centroid_gap_tie > 0 and len(band_ok) > 1 and check_below:
-                gaps = [centroid_gap(a[2]) for a in band_ok]
-                g0 = min(gaps)
-                near = [a for a, g in zip(band_ok, gaps) if g <= g0 + p.centroid_gap_tie]
-                best = max(near, key=lambda a: a[3])
+            best = _best_accepted(band_ok, centroid_gap, p.centroid_gap_tie if check_below else 0.0)
     if (best is None or best[0] != "matched") and p.unsegmented_match and peak is not None:
         # view 2 has no candidate that aligns: align to view 2's image itself from the template's
         # best place; the view-2 region is then the aligned region's pixels closer to the
