@@ -845,13 +845,17 @@ def match_candidate(
         ys_, xs_ = np.nonzero(m1w)
         pu = np.clip(np.round(xs_ + peak[0][0]).astype(int), 0, W2 - 1)
         pv = np.clip(np.round(ys_ + peak[0][1]).astype(int), 0, H2 - 1)
+
+    def peak_starts(m2k: np.ndarray) -> list:
+        # the template's best place lies on this candidate (a glass that view 2 sees joined
+        # to another): align from there too
+        if peak is not None and pv.size and m2k[pv, pu].mean() >= p.min_overlap * 0.5:
+            return [peak[0]]
+        return []
+
     accepted = []
     for k, shift, m2k, W_mom in _reachable(seg2, masks2, m1w, c_pred, p.search_radius):
-        extra = []
-        if peak is not None and pv.size and m2k[pv, pu].mean() >= p.min_overlap * 0.5:
-            # the template's best place lies on this candidate (a glass that view 2 sees
-            # joined to another): align from there too
-            extra.append(peak[0])
+        extra = peak_starts(m2k)
         Hw, ecc = _align(tmpl_w, inp, tmask_w, imask, shift, crit, p.ecc_blur, W_mom, extra)
         if Hw is None:
             record("intensity", k, None, float("nan"), float("nan"), "diverged")
@@ -924,9 +928,7 @@ def match_candidate(
         bmask_w = cv2.warpPerspective(band1, Hn, (W2, H2), flags=cv2.INTER_NEAREST)
         band_ok = []
         for k, shift, m2k, W_mom in _reachable(seg2, masks2, m1w, c_pred, p.search_radius):
-            extra = []
-            if peak is not None and pv.size and m2k[pv, pu].mean() >= p.min_overlap * 0.5:
-                extra.append(peak[0])
+            extra = peak_starts(m2k)
             Hw, ecc = _align(tmpl_w, inp, bmask_w, imask, shift, crit, p.ecc_blur, W_mom, extra)
             if Hw is None:
                 record("band", k, None, float("nan"), float("nan"), "diverged")
