@@ -196,6 +196,13 @@ def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
             "centroid_error": None,
             "height_error": None,
             "features": None,
+            # the pipeline's tests after the cylinder fit (reconstruction settings, not
+            # thresholds of the checks): the centroid rays meet above the cylinder's top, or
+            # a region the frame cuts needs the widest cylinder; the reason, or None
+            "above_top_m": d.centroid_above_top if math.isfinite(d.centroid_above_top) else None,
+            "refused_after_fit": d.match.reason
+            if d.match is not None and d.match.status == "matched" and d.verdict == "no_match"
+            else None,
         }
         if d.scores_per_check and d.match is not None:
             cand = res.segmentation1.candidates[j]
@@ -253,7 +260,7 @@ def probability(c: dict, gate: Gate) -> float:
 def accepted(c: dict, th: CheckThresholds, gate: Gate = None) -> bool:
     """What the pipeline with thresholds ``th`` (and the learned gate ``gate``, when given)
     concludes for a recorded candidate."""
-    if c["scores"] is None:
+    if c["scores"] is None or c.get("refused_after_fit"):
         return False
     if gate is not None:
         s = c["scores"]
@@ -334,6 +341,13 @@ def evaluate(scenes: list[dict], th: CheckThresholds, gate: Gate = None) -> dict
     }
 
 
+def _after_fit(c: dict) -> str:
+    """The bucket of a candidate refused after its cylinder fit."""
+    if "above the top" in c["refused_after_fit"]:
+        return "centroid above the cylinder"
+    return "framed, widest cylinder"
+
+
 def _loss(c: dict, th: CheckThresholds, gate: Gate = None) -> tuple[int, str]:
     """How far a recorded candidate got under ``th``: ``(rank, where it was lost)``."""
     if c["scores"] is None:
@@ -355,12 +369,16 @@ def _loss(c: dict, th: CheckThresholds, gate: Gate = None) -> tuple[int, str]:
                 return rank + k, n + wm
         if not s["twist"] < th.twist_max:
             return rank + 2, "twist > max" + wm
+        if c.get("refused_after_fit") and probability(c, gate) >= gate[1].min_probability:
+            return rank + 4, _after_fit(c) + wm
         return rank + 3, f"classifier (p {probability(c, gate):.2f})" + wm
     for k, n in enumerate(CHECK_NAMES):
         if not (c["scores"][n] > getattr(th, n)):
             return rank + k, n if c["correct_match"] else f"{n} (wrong match)"
     if not c["scores"]["twist"] < th.twist_max:
         return rank + len(CHECK_NAMES), "twist > max"
+    if c.get("refused_after_fit"):
+        return rank + len(CHECK_NAMES) + 1, _after_fit(c)
     return 99, "found"
 
 

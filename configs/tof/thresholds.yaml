@@ -87,6 +87,8 @@ reconstruct:
   grid_r: 6
   grid_h: 8
   pixel_stride: 2
+  max_centroid_above_top: 0.06
+  refuse_framed_at_radius_bound: true
 classify:
   min_probability: 0.3
   mean:

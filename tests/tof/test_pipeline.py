@@ -145,3 +145,104 @@ class TestViewTwoParts:
         n_off = sum(found(detect(f1, f2, P, off), i) for i in glasses)
         assert n_on == n_off + 1 and n_on >= 2
         assert any("view 2 sees apart" in d.match.reason for d in res.detections if d.match)
+
+
+def test_a_match_whose_centroid_rays_meet_above_the_cylinder_is_refused():
+    """Family ``plastic``, seed 500: a table region at the image's top border, on no object,
+    is aligned onto the shadow of the cup below it in view 2 (38 px from its prediction) and
+    passes the gate. The rays of its centroid and of its image meet 15 cm above the top of the
+    cylinder fitted to both shadows, which one solid seen twice cannot give (its centroid
+    rays meet inside it): refused as a mismatch. The cup itself, whose centroid rays meet
+    below its cylinder's top, is found with and without the test."""
+    import dataclasses
+    import math
+
+    from torchrecon.sim.tof import family_scene, robot_views
+
+    scene, views = family_scene("plastic", 500)
+    T1, T2 = robot_views(**views)
+    f1, f2, P, g1, _ = scene.render_pair(T1, T2, seed=70500)
+    cfg = load_config(default_config_path())
+    off = dataclasses.replace(
+        cfg, reconstruct=dataclasses.replace(cfg.reconstruct, max_centroid_above_top=math.inf)
+    )
+    on_objects = g1.object_id >= 0
+
+    def background(res) -> list:
+        return [
+            d
+            for d in res.detections
+            if int((d.region & on_objects).sum()) < 0.3 * int(d.region.sum())
+        ]
+
+    def cups_found(res) -> int:
+        return sum(
+            any(
+                d.verdict == "transparent"
+                and int((d.region & (g1.object_id == i)).sum()) >= 0.6 * int(d.region.sum())
+                for d in res.detections
+            )
+            for i, o in enumerate(scene.objects)
+            if getattr(o, "transparent", True) and o.name in ("plastic_cup", "plastic_mug")
+        )
+
+    res_off, res_on = detect(f1, f2, P, off), detect(f1, f2, P, cfg)
+    bg_off = [d for d in background(res_off) if d.verdict == "transparent"]
+    assert len(bg_off) == 1 and bg_off[0].centroid_above_top > 0.1  # 0.156 m
+    bg_on = background(res_on)
+    assert all(d.verdict != "transparent" for d in bg_on)
+    refused = [d for d in bg_on if "above the top of the fitted cylinder" in d.match.reason]
+    assert len(refused) == 1 and refused[0].verdict == "no_match"
+    assert cups_found(res_on) == cups_found(res_off) >= 1
+    found = [d for d in res_on.detections if d.verdict == "transparent"]
+    assert found and all(d.centroid_above_top <= 0.06 for d in found)
+    assert all(d.to_dict()["centroid_above_top_m"] is not None for d in found)
+
+
+def test_a_region_the_frame_cuts_that_needs_the_widest_cylinder_is_refused():
+    """Family ``multipath``, seed 709: the dark band along the table's far edge, joined to a
+    wine glass's top and cut by the image's right border, is on no object; it aligns with the
+    glass's view-2 shadow and passes the gate, and the cylinder that best explains both its
+    shadows is the widest searched (7 cm). Its outline is partly the frame's, and no cylinder
+    of the searched radii explains it: refused. Both glasses are found with and without the
+    rule."""
+    import dataclasses
+
+    from torchrecon.sim.tof import family_scene, robot_views
+
+    scene, views = family_scene("multipath", 709)
+    T1, T2 = robot_views(**views)
+    f1, f2, P, g1, _ = scene.render_pair(T1, T2, seed=70709)
+    cfg = load_config(default_config_path())
+    off = dataclasses.replace(
+        cfg,
+        reconstruct=dataclasses.replace(cfg.reconstruct, refuse_framed_at_radius_bound=False),
+    )
+    on_objects = (g1.object_id >= 0) & (g1.object_id < len(scene.objects))
+    W = f1.width
+
+    def background(res) -> list:
+        return [
+            d
+            for d in res.detections
+            if int((d.region & on_objects).sum()) < 0.3 * int(d.region.sum())
+        ]
+
+    def glasses_found(res) -> int:
+        return sum(
+            any(
+                d.verdict == "transparent"
+                and int((d.region & (g1.object_id == i)).sum()) >= 0.5 * int(d.region.sum())
+                for d in res.detections
+            )
+            for i in range(len(scene.objects))
+        )
+
+    res_off, res_on = detect(f1, f2, P, off), detect(f1, f2, P, cfg)
+    bg_off = [d for d in background(res_off) if d.verdict == "transparent"]
+    assert len(bg_off) == 1
+    assert bg_off[0].cylinder.radius >= cfg.reconstruct.radius_range[1] - 1e-9
+    assert bool(bg_off[0].region[:, W - 1].any())  # the frame cuts it
+    assert all(d.verdict != "transparent" for d in background(res_on))
+    assert any("image border cuts" in d.match.reason for d in background(res_on))
+    assert glasses_found(res_on) == glasses_found(res_off) == 2

@@ -48,6 +48,8 @@ from torchrecon.tof.match import (
     Match,
     MatchParams,
     _framed,
+    apply_homography,
+    centroid_height,
     correspondences,
     match_candidate,
 )
@@ -132,6 +134,10 @@ class Detection:
         centroid_uv: ``(u, v)`` pixel centroid of the region.
         probability: the learned gate's probability of "transparent" (NaN when it did not run:
             no weights, or not matched).
+        centroid_above_top: metres by which the two-ray triangulation of the region's centroid
+            and its image in view 2 lies above the top of the cylinder fitted to both shadows
+            (negative: below the top; NaN when no cylinder was fitted), see
+            ``ReconstructParams.max_centroid_above_top``.
     """
 
     region: torch.Tensor
@@ -143,6 +149,7 @@ class Detection:
     match: Match | None = None
     centroid_uv: tuple[float, float] = (math.nan, math.nan)
     probability: float = math.nan
+    centroid_above_top: float = math.nan
 
     def to_dict(self) -> dict[str, Any]:
         ys, xs = torch.nonzero(self.region, as_tuple=True)
@@ -156,6 +163,9 @@ class Detection:
             else None,
             "scores": {k: v.as_dict() for k, v in self.scores_per_check.items()},
             "probability": self.probability if math.isfinite(self.probability) else None,
+            "centroid_above_top_m": self.centroid_above_top
+            if math.isfinite(self.centroid_above_top)
+            else None,
             "n_points": int(self.points.shape[0]),
             "points_centroid": [float(x) for x in self.points.mean(0)]
             if self.points.shape[0]
@@ -595,6 +605,33 @@ def detect(
         if not transparent:
             return Detection(cand.mask, "opaque", checks, pts1, stage, None, m, cand.centroid, prob)
         blob, cyl = reconstruct(cand, seg1, m)
+        above = centroid_above_top(cand, m, cyl)
+        if above > cfg.reconstruct.max_centroid_above_top:
+            # one solid seen twice: the rays of its silhouette centroids meet inside it; meeting
+            # far above the top of the cylinder that explains both shadows, the view-2 region
+            # is another object's shadow (or no shadow at all)
+            m.reason = (m.reason + "; " if m.reason else "") + (
+                f"centroid rays meet {100 * above:.1f} cm above the top of the fitted cylinder "
+                f"(at most {100 * cfg.reconstruct.max_centroid_above_top:g}): a mismatch"
+            )
+            return Detection(
+                cand.mask, "no_match", checks, pts1, stage, None, m, cand.centroid, prob, above
+            )
+        if (
+            cfg.reconstruct.refuse_framed_at_radius_bound
+            and cyl is not None
+            and cyl.radius >= cfg.reconstruct.radius_range[1] - 1e-9
+            and not _framed(cand.mask.detach().cpu().numpy(), cfg.match.template_margin)
+        ):
+            # the frame cuts the region (its outline there is the frame's) and the cylinder
+            # that best explains both shadows is the widest searched: not one graspable solid
+            m.reason = (m.reason + "; " if m.reason else "") + (
+                f"the image border cuts the region and its cylinder reaches the largest radius "
+                f"searched ({100 * cyl.radius:.1f} cm): not one solid's shadow"
+            )
+            return Detection(
+                cand.mask, "no_match", checks, pts1, stage, None, m, cand.centroid, prob, above
+            )
         return Detection(
             cand.mask,
             "transparent",
@@ -605,7 +642,26 @@ def detect(
             m,
             cand.centroid,
             prob,
+            above,
         )
+
+    def centroid_above_top(cand: Candidate, m: Match, cyl: Cylinder | None) -> float:
+        """How far (m) the centroid rays of a match meet above the top of its cylinder."""
+        if cyl is None:
+            return math.nan
+        uv = torch.tensor([cand.centroid], dtype=torch.float64)
+        axis = cyl.axis.detach().cpu().to(torch.float64)
+        base = cyl.base.detach().cpu().to(torch.float64)
+        h, _ = centroid_height(
+            frame1.K.cpu(),
+            frame2.K.cpu(),
+            T.cpu(),
+            uv,
+            apply_homography(m.H.cpu(), uv),
+            axis,
+            -(axis * base).sum(),
+        )
+        return float(h[0]) - float(cyl.height) if torch.isfinite(h[0]) else math.nan
 
     dets: list[Detection] = []
     kept: list[Candidate] = []

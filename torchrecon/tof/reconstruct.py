@@ -48,6 +48,21 @@ class ReconstructParams(Settings):
     grid_r: int = setting(6, "coarse grid of the radius search", min=1)
     grid_h: int = setting(8, "coarse grid of the height search", min=1)
     pixel_stride: int = setting(2, "every n-th pixel of the shadow zone is used in the fit", min=1)
+    max_centroid_above_top: float = setting(
+        0.06,
+        "m: a match whose view-1 centroid and its image in view 2 triangulate more than this "
+        "above the top of the cylinder fitted to both shadows is a mismatch (one solid seen "
+        "twice: its silhouette centroids' rays meet inside it, between the table and its top; "
+        "one pixel of disparity is 1.4-2 cm at 0.8-1.2 m); inf turns the test off",
+        gt=0,
+    )
+    refuse_framed_at_radius_bound: bool = setting(
+        True,
+        "a view-1 region the image border cuts (within match.template_margin px of it) whose "
+        "cylinder fit ends at the largest radius searched is not reported: its outline is "
+        "partly the frame's, not a silhouette, and no cylinder of the searched radii explains "
+        "its shadows",
+    )
 
 
 @dataclass
