@@ -26,6 +26,14 @@ correlations.
 One PNG per miss (``--out``): view 1 (the candidate in red, the object in green), view 2 (the
 prediction, the search window, the view-2 candidates in blue, the object in green) and the
 template's score map over the window (the object's offset marked), and ``misses.json``.
+
+    python tools/tof_misses.py --sets 100 200 300 400 500 600 700
+
+tabulates instead, for each seed set S (test seeds S .. S+11 of every family, classic
+3000+S ..), the bench's bucket of every transparent instance not found (where it was lost,
+``tools/bench_tof.py``'s ``miss_reasons``; the gate's refusals in one bucket) and the
+false positives, under the thresholds file, from the bench's cache: one row per set and a
+total (``buckets.json`` under ``--out``).
 """
 
 from __future__ import annotations
@@ -223,6 +231,76 @@ def diagnose(spec: dict, inst_index: int, cand_index: int, cfg, cache: Path) -> 
     return out
 
 
+def _bucket(why: str) -> str:
+    """The bench's miss reason with the gate's probability and the wrong-match mark dropped."""
+    why = why.replace(" (wrong match)", "")
+    return "the gate" if why.startswith("classifier") else why
+
+
+def bucket_table(args) -> int:
+    """The miss buckets and false positives of several seed sets (``--sets``)."""
+    cfg = load_config(args.thresholds)
+    th = cfg.checks
+    gate = (
+        (B.CandidateClassifier.from_params(cfg.classify), cfg.classify)
+        if cfg.classify.enabled
+        else None
+    )
+    cfg_open = replace(
+        cfg,
+        checks=B.CheckThresholds(**{n: -math.inf for n in B.CHECK_NAMES}),
+        classify=B.ClassifierParams(),
+    )
+    cache = Path(args.cache)
+    rows: dict[int, dict] = {}
+    for S in args.sets:
+        doc = yaml.safe_load(Path(args.families).read_text())
+        doc["test_seeds"] = [S, S + 12]
+        if doc.get("classic"):
+            doc["classic"]["test_seeds"] = [3000 + S, 3012 + S]
+        scenes = [
+            B.record_scene(spec, cfg_open, cache) for spec in B.scene_specs(doc, "test", False)
+        ]
+        new = [sc for sc in scenes if sc["family"] != "classic"]
+        e = B.evaluate(new, th, gate)
+        ec = B.evaluate([sc for sc in scenes if sc["family"] == "classic"], th, gate)
+        buckets: dict[str, int] = {}
+        for k, v in B.miss_reasons(new, th, gate).items():
+            buckets[_bucket(k)] = buckets.get(_bucket(k), 0) + v
+        rows[S] = {
+            "found": e["found"],
+            "transparent": e["transparent"],
+            "fp": e["fp"],
+            "classic_found": ec["found"],
+            "classic_transparent": ec["transparent"],
+            "classic_fp": ec["fp"],
+            "buckets": buckets,
+        }
+        print(
+            f"{S}-{S + 11}: {e['found']}/{e['transparent']} found, FP opaque {e['fp']['opaque']} "
+            f"patch {e['fp']['patch']} background {e['fp']['background']}; classic "
+            f"{ec['found']}/{ec['transparent']}, FP {ec['fp']['opaque']} / {ec['fp']['patch']} "
+            f"/ {ec['fp']['background']}",
+            flush=True,
+        )
+    names = sorted(
+        {k for r in rows.values() for k in r["buckets"]},
+        key=lambda k: -sum(r["buckets"].get(k, 0) for r in rows.values()),
+    )
+    print("\n| where lost (new families) | " + " | ".join(str(S) for S in rows) + " | all |")
+    print("|---|" + "---|" * (len(rows) + 1))
+    for k in names:
+        v = [r["buckets"].get(k, 0) for r in rows.values()]
+        print(f"| {k} | " + " | ".join(map(str, v)) + f" | {sum(v)} |")
+    tot = [r["transparent"] - r["found"] for r in rows.values()]
+    print("| **all misses** | " + " | ".join(map(str, tot)) + f" | {sum(tot)} |")
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out_dir / "buckets.json", json.dumps(rows, indent=1, default=float))
+    print(f"wrote {out_dir / 'buckets.json'}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--families", default=str(ROOT / "configs/tof/families.yaml"))
@@ -232,10 +310,19 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default=str(ROOT / "bench_out/tof_cache"))
     ap.add_argument("--out", default=str(ROOT / "bench_out/tof_misses"))
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument(
+        "--sets",
+        type=int,
+        nargs="+",
+        metavar="S",
+        help="tabulate the miss buckets of the seed sets S .. S+11 (classic 3000+S ..) instead",
+    )
     args = ap.parse_args(argv)
     if args.threads < 1:
         ap.error(f"--threads: expected at least 1, found {args.threads}")
     torch.set_num_threads(args.threads)
+    if args.sets:
+        return bucket_table(args)
     doc = yaml.safe_load(Path(args.families).read_text())
     if args.test_seeds:
         doc["test_seeds"] = list(args.test_seeds)
