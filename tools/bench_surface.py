@@ -6,7 +6,8 @@ asymmetric star-shaped blob) and each input kind
 - ``exact``: correspondences from exact screen points (two-refraction tracer, float64), not
   denoised (``denoise_window=0``),
 - ``noisy``: the same with Gaussian noise of 0.5 monitor pixels on every screen point, denoised
-  by the default 7 x 7 local quadratic fit,
+  by the default local quadratic fit (``denoise_window="auto"``: a tenth of the object's width,
+  at least 7 x 7; the window used is printed),
 - ``e2e``: end to end from the matting stage (virtual lab frames -> mattes -> screen points),
 
 it reconstructs both surfaces and the IOR from a front and a back view (object turned by pi),
@@ -124,6 +125,13 @@ def _profiled(views, cfg: PNCConfig):
     return res, phases
 
 
+def _window_used(cfg: PNCConfig, res) -> int:
+    """The denoising window a run used (the one ``"auto"`` chose, recorded in the counts)."""
+    if cfg.denoise_window == "auto":
+        return int(next(c["denoise_window"] for c in res.counts if "denoise_window" in c))
+    return int(cfg.denoise_window)
+
+
 def run_case(
     shape_name: str, kind: str, size: int, cfg: PNCConfig, seed: int, out: Path,
     profile: bool = False,
@@ -169,7 +177,7 @@ def run_case(
         time_s=t_rec, cpu_s=c_rec, trace_s=t_trace, energy=res.energy, counts=res.counts,
         coverage=min((c for c in res.coverage() if c is not None), default=math.nan),
         init_scale=next((h["init_scale"] for h in res.history if "init_scale" in h), None),
-        phases_cpu_s=phases,
+        phases_cpu_s=phases, denoise_window=_window_used(cfg, res),
     )  # fmt: skip
     _error_maps(out / f"errors_{shape_name}_{kind}.png", res, gts, f"{shape_name}, {kind} input")
     return met
@@ -266,6 +274,7 @@ def run_e2e(size: int, cfg: PNCConfig, seed: int, out: Path, n_images: int = 320
         counts=res.counts, back_point_rmse_rel=math.nan,
         coverage=min((c for c in res.coverage() if c is not None), default=math.nan),
         init_scale=next((h["init_scale"] for h in res.history if "init_scale" in h), None),
+        denoise_window=_window_used(cfg, res),
     )  # fmt: skip
     return met
 
@@ -360,6 +369,8 @@ def main(argv=None) -> int:
             rows.append((f"{shape}/{kind} back_point_rmse_rel", r["back_point_rmse_rel"], "-"))
             rows.append((f"{shape}/{kind} coverage (worse view)", r["coverage"], "-"))
             rows.append((f"{shape}/{kind} time_s", r["time_s"], f"<= {TIME_TARGET_S}"))
+            if r.get("denoise_window") is not None:
+                rows.append((f"{shape}/{kind} denoise window (px)", r["denoise_window"], "-"))
             if r.get("init_scale") is not None:
                 rows.append((f"{shape}/{kind} init_scale (thickness start)", r["init_scale"], "-"))
             if "cpu_s" in r:

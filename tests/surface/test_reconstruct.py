@@ -414,4 +414,5 @@ def test_denoise11_preset_changes_only_the_window():
     base = PNCConfig()
     changed = {k for k, v in cfg.to_dict().items() if base.to_dict()[k] != v}
     assert changed == {"denoise_window"}
-    assert cfg.denoise_window == 11 > base.denoise_window
+    # wider than the 7 x 7 window the default ("auto") keeps for objects below ~80 px
+    assert cfg.denoise_window == 11 > base.denoise_min == 7

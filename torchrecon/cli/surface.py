@@ -194,8 +194,10 @@ def register(subparsers) -> None:
     p.add_argument("--smooth", type=nonnegative_float, help="smoothness weight lambda")
     p.add_argument(
         "--denoise",
-        type=nonnegative_int,
-        help="window of the incident-ray denoising fit (default 7; 0 = off, for exact data)",
+        type=_denoise_choice,
+        metavar="{N,auto}",
+        help="window of the incident-ray denoising fit (default auto: a tenth of the object's "
+        "width in pixels, at least 7; N: that window; 0 = off, for exact data)",
     )
     p.add_argument("--scale", type=positive_float, default=1.0, help="scale every iteration count")
     p.add_argument("--dtype", choices=("float32", "float64"), default="float32")
@@ -204,6 +206,26 @@ def register(subparsers) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--report", action="store_true", help="write report.html into --out")
     p.set_defaults(func=run)
+
+
+def _denoise_choice(text: str) -> int | str:
+    """An argparse type: ``auto`` or an integer >= 0 (the denoising window)."""
+    if text == "auto":
+        return text
+    try:
+        return nonnegative_int(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"expected an integer >= 0 or auto, found {text!r}"
+        ) from None
+
+
+def _denoise_used(cfg, counts: list[dict]) -> str:
+    """The denoising window a run used, in words: ``off``, ``7``, ``auto (13)``."""
+    if cfg.denoise_window == "auto":
+        used = sorted({int(c["denoise_window"]) for c in counts if "denoise_window" in c})
+        return f"auto ({'/'.join(str(w) for w in used) or '?'})"
+    return str(cfg.denoise_window) if int(cfg.denoise_window) > 1 else "off"
 
 
 def _init_choice(text: str) -> str:
@@ -499,7 +521,7 @@ def run(args) -> int:
             masked[k] = masked.get(k, 0) + int(c.get(k, 0))
     print(
         f"surface: ior {s['ior']:.4f}, energy {s['energy']:.3g}, solved {solved} of {valid_in} "
-        f"valid px, masked {json.dumps(masked)}, denoise window {cfg.denoise_window or 'off'}, "
+        f"valid px, masked {json.dumps(masked)}, denoise window {_denoise_used(cfg, s['counts'])}, "
         f"{s['elapsed_s']:.1f} s -> {out}"
     )
     if args.report:

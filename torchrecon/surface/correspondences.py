@@ -204,16 +204,25 @@ class RayCorrespondences(TensorDataclass):
             {},
         )
 
-    def smoothed(self, window: int = 5, degree: int = 2) -> RayCorrespondences:
+    def smoothed(
+        self, window: int = 5, degree: int = 2, edge_window: int | None = None
+    ) -> RayCorrespondences:
         """The incident rays denoised by masked local polynomial regression
         (:func:`~torchrecon.surface.denoise.local_polynomial_fit` of ``in_point`` and ``in_dir``
         over the valid pixels of each ``window x window`` neighbourhood; directions renormalised).
+        With ``edge_window`` (odd, below ``window``), the window shrinks near the valid region's
+        edge, down to ``edge_window`` (:func:`~torchrecon.surface.denoise.edge_adaptive_fit`).
         Masks, camera and counts are unchanged; ``window <= 1`` returns ``self``."""
         if window <= 1:
             return self
-        from torchrecon.surface.denoise import local_polynomial_fit
+        from torchrecon.surface.denoise import edge_adaptive_fit, local_polynomial_fit
 
         v = self.valid
+        if edge_window is not None and edge_window < window:
+            p = edge_adaptive_fit(self.in_point, v, window, edge_window, degree)
+            d = edge_adaptive_fit(self.in_dir, v, window, edge_window, degree)
+            d = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+            return self.replace(in_point=p, in_dir=d, counts=dict(self.counts))
         p = local_polynomial_fit(self.in_point, v, window, degree)
         d = local_polynomial_fit(self.in_dir, v, window, degree)
         d = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-12)

@@ -13,6 +13,9 @@ valid neighbours count) before the optimisation reduces the noise variance by ab
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+
 import torch
 import torch.nn.functional as F
 
@@ -32,6 +35,16 @@ def _basis(window: int, degree: int, dtype, device) -> torch.Tensor:
     if degree >= 2:
         cols += [dx * dx, dx * dy, dy * dy]
     return torch.stack(cols, -1)
+
+
+def _mask_box(mask: torch.Tensor) -> tuple[int, int, int, int] | None:
+    """The bounding box ``(y0, y1, x0, x1)`` of ``mask``'s true pixels, None where there are
+    none (one host read)."""
+    rows, cols = mask.any(1), mask.any(0)
+    if not bool(rows.any()):
+        return None
+    ys, xs = torch.nonzero(rows)[:, 0], torch.nonzero(cols)[:, 0]
+    return int(ys[0]), int(ys[-1]) + 1, int(xs[0]), int(xs[-1]) + 1
 
 
 def local_polynomial_fit(
@@ -72,6 +85,18 @@ def local_polynomial_fit(
         raise ShapeError(f"window: expected an odd size >= 3, found {window}")
     if degree not in (0, 1, 2):
         raise ShapeError(f"degree: expected 0, 1 or 2, found {degree}")
+    box = _mask_box(mask)
+    if box is not None and box != (0, field.shape[0], 0, field.shape[1]):
+        # only the mask's bounding box holds data: fit there (outside it every pixel is
+        # returned unchanged, and the zero padding of the box equals the masked zeros)
+        y0, y1, x0, x1 = box
+        inner = local_polynomial_fit(
+            field[y0:y1, x0:x1], mask[y0:y1, x0:x1], window, degree, min_valid, gate,
+            rows_per_chunk,
+        )  # fmt: skip
+        out = field.clone()
+        out[y0:y1, x0:x1] = inner
+        return out
     H, W, C = field.shape
     dt, dev = field.dtype, field.device
     A = _basis(window, degree, dt, dev)  # (K, b)
@@ -116,4 +141,113 @@ def local_polynomial_fit(
     return torch.where(use[..., None], centres, field)
 
 
-__all__ = ["local_polynomial_fit"]
+def inner_radius(mask: torch.Tensor, r_max: int) -> torch.Tensor:
+    """Per pixel, the largest ``r <= r_max`` whose ``(2r + 1) x (2r + 1)`` window around it lies
+    in ``mask`` (``(H, W)`` bool; outside the image counts as outside the mask): 0 on the
+    mask's edge pixels, -1 outside it. ``(H, W)`` int64, on ``mask``'s device."""
+    check_shape(mask, "H W", "mask")
+    m = mask.to(torch.bool)
+    r = torch.where(m, 0, -1).to(torch.int64)
+    cur = m.to(torch.float32)[None, None]
+    for k in range(1, int(r_max) + 1):  # one erosion per radius (bounded by the window)
+        cur = -F.max_pool2d(F.pad(-cur, (1, 1, 1, 1), value=0.0), 3, 1)
+        inside = cur[0, 0] > 0.5
+        if not bool(inside.any()):
+            break
+        r = torch.where(inside, k, r)
+    return r
+
+
+def edge_adaptive_fit(
+    field: torch.Tensor,
+    mask: torch.Tensor,
+    window: int,
+    edge_window: int,
+    degree: int = 2,
+    gate: float | None = 2.0,
+) -> torch.Tensor:
+    """:func:`local_polynomial_fit` with a window that shrinks near the mask's edge: each pixel
+    fitted over the largest odd window ``<= window`` that lies inside the mask, but never one
+    smaller than ``edge_window`` (so on the edge, where the rays turn fast and a wide quadric
+    misfits them, the fit is the ``edge_window`` one; inside, the wide one).
+
+    Args:
+        field: ``(H, W, C)`` floating; mask: ``(H, W)`` bool.
+        window: the widest (interior) window, odd >= 3.
+        edge_window: the narrowest window (odd, ``3 <= edge_window <= window``).
+        degree, gate: as :func:`local_polynomial_fit` (every window's fit gated on its own).
+
+    Returns:
+        ``(H, W, C)``; equal to ``local_polynomial_fit(field, mask, window)`` where
+        ``edge_window == window``. Runs one fit per odd window in ``[edge_window, window]``.
+    """
+    if edge_window < 3 or edge_window % 2 == 0 or edge_window > window:
+        raise ShapeError(
+            f"edge_window: expected an odd window in [3, {window}], found {edge_window}"
+        )
+    if edge_window == window:
+        return local_polynomial_fit(field, mask, window, degree, gate=gate)
+    r = inner_radius(mask, window // 2)
+    out = field
+    for w in range(edge_window, window + 1, 2):
+        fit = local_polynomial_fit(field, mask, w, degree, gate=gate)
+        # this window where it is the largest inside the mask (the smallest one on the edge)
+        use = (r >= w // 2) | (w == edge_window)
+        if w < window:
+            use = use & (r < w // 2 + 1)
+        out = torch.where((use & mask)[..., None], fit, out)
+    return out
+
+
+def equivalent_diameter(mask: torch.Tensor) -> float:
+    """The diameter in pixels of the disc with the area of ``mask`` (``(H, W)`` bool):
+    ``2 sqrt(count / pi)``; a size of the object in the image that does not depend on its
+    orientation or outline (0 for an empty mask). One host read."""
+    check_shape(mask, "H W", "mask")
+    return 2.0 * math.sqrt(float(mask.to(torch.bool).sum()) / math.pi)
+
+
+def nearest_odd(x: float, lo: int = 3, hi: int = 10**6) -> int:
+    """The odd integer nearest to ``x`` (ties upward), clipped to the odd range ``[lo, hi]``."""
+    if not lo <= hi:
+        raise ShapeError(f"window bounds: expected lo <= hi, found {lo} > {hi}")
+    w = 2 * math.floor((x - 1.0) / 2.0 + 0.5) + 1
+    lo_odd, hi_odd = lo + 1 - lo % 2, hi - 1 + hi % 2
+    return int(min(max(w, lo_odd), max(hi_odd, lo_odd)))
+
+
+def object_window(masks: Sequence[torch.Tensor], frac: float, lo: int = 5, hi: int = 21) -> int:
+    """A denoising window that follows the object's size in the image: the odd window nearest
+    to ``frac`` times the masks' mean :func:`equivalent_diameter`, within ``[lo, hi]``.
+
+    The same fraction of the object's width at every image size, so the fit averages over the
+    same part of the surface (and of its curvature) whatever the resolution; the bounds keep
+    a tiny object's fit overdetermined and a huge one's cost bounded.
+
+    Args:
+        masks: ``(H, W)`` bool each (the views of one pair: one window for both, so that the two
+            views are denoised alike).
+        frac: the window's width as a fraction of the object's equivalent diameter (> 0).
+        lo, hi: the smallest and largest window (odd values; even ones move inward).
+
+    Returns:
+        an odd window ``>= 3``.
+    """
+    if not masks:
+        raise ShapeError("masks: expected at least one mask, found none")
+    if not frac > 0:
+        raise ShapeError(f"frac: expected a fraction > 0, found {frac}")
+    if lo < 3:
+        raise ShapeError(f"lo: expected a window >= 3, found {lo}")
+    d = sum(equivalent_diameter(m) for m in masks) / len(masks)
+    return nearest_odd(frac * d, lo, hi)
+
+
+__all__ = [
+    "edge_adaptive_fit",
+    "equivalent_diameter",
+    "inner_radius",
+    "local_polynomial_fit",
+    "nearest_odd",
+    "object_window",
+]

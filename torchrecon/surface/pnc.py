@@ -35,7 +35,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import torch
@@ -327,6 +327,13 @@ class PNCConfig(Settings):
       local polynomial fit over this window (:meth:`RayCorrespondences.smoothed`; 0 or 1: off).
       Measured correspondences are noisy, and ray noise biases the PNC optimum toward a thicker
       object (docs/surface.md); exact synthetic correspondences are better left as they are.
+      ``"auto"`` (the default): a window that follows the object's size in the image, the odd
+      window nearest ``denoise_frac`` (0.1) times the pair's equivalent diameter in pixels,
+      within ``[denoise_min, denoise_max]`` (7, 21) (:meth:`denoise_window_for`; the window
+      chosen is recorded in the result's counts as ``denoise_window``): 7 up to an object
+      about 80 px across, 15 for the 256 px benchmark sphere (144 px). An integer: that
+      window (7 was the default before). ``denoise_edge``: the narrowest window near the
+      valid region's edge (0: one window everywhere; measured worse, docs/surface.md).
     - ``ior_range``: the indices the search may visit; an estimate that ends on a bound is
       refused (:class:`CalibrationError`: the range excludes the solution).
     - ``pack``: solve the independent profile points of a search round (the two offsets, the
@@ -394,8 +401,25 @@ class PNCConfig(Settings):
     refine_optimizer: str = "adam"
     min_valid: int = 30
     history_every: int = 10
-    denoise_window: int = 7
+    denoise_window: int | Literal["auto"] = "auto"
     denoise_degree: int = 2
+    denoise_frac: float = setting(
+        0.1,
+        "denoise_window 'auto': the window's width as a fraction of the object's equivalent "
+        "diameter in pixels (2 sqrt(valid pixels / pi), the pair's mean)",
+        gt=0.0,
+        max=1.0,
+    )
+    denoise_edge: int = setting(
+        0,
+        "the narrowest denoising window, near the valid region's edge: each pixel is fitted "
+        "over the largest odd window up to the denoising window that lies inside the region, "
+        "never a smaller one than this (0: off, one window everywhere)",
+        min=0,
+        max=63,
+    )
+    denoise_min: int = setting(7, "denoise_window 'auto': the smallest window", min=3, max=63)
+    denoise_max: int = setting(21, "denoise_window 'auto': the largest window", min=3, max=63)
     refine_levels: tuple[int, ...] = (-1,)
     refine_rounds: int = 1
     refine_inner: int = 60
@@ -454,9 +478,20 @@ class PNCConfig(Settings):
             )
         if any(int(s) < 1 for s in self.strides):
             raise ShapeError(f"strides: expected strides >= 1, found {tuple(self.strides)}")
-        dw = int(self.denoise_window)
-        if dw < 0 or (dw > 1 and dw % 2 == 0):
-            raise ShapeError(f"denoise_window: expected 0 (off) or an odd window >= 3, found {dw}")
+        dw = self.denoise_window
+        if dw != "auto":
+            if isinstance(dw, str) or int(dw) < 0 or (int(dw) > 1 and int(dw) % 2 == 0):
+                raise ShapeError(
+                    f"denoise_window: expected 0 (off), an odd window >= 3 or 'auto', found {dw!r}"
+                )
+        de = int(self.denoise_edge)
+        if de > 1 and de % 2 == 0 or de == 1:
+            raise ShapeError(f"denoise_edge: expected 0 (off) or an odd window >= 3, found {de}")
+        if int(self.denoise_min) > int(self.denoise_max):
+            raise ShapeError(
+                f"denoise_min, denoise_max: expected min <= max, found {self.denoise_min} > "
+                f"{self.denoise_max}"
+            )
         if not self.ior_init > 1.0:
             raise ShapeError(f"ior_init: expected a refractive index > 1, found {self.ior_init}")
         lo, hi = (float(x) for x in self.ior_range)
@@ -503,6 +538,20 @@ class PNCConfig(Settings):
                 f"stop_tol, stop_patience: expected 0 <= stop_tol < 1 and a patience >= 1, found "
                 f"{self.stop_tol} and {self.stop_patience}"
             )
+
+    def denoise_window_for(self, masks: Sequence[torch.Tensor]) -> int:
+        """The denoising window used for a pair whose valid masks are ``masks`` (``(H, W)``
+        bool each): ``denoise_window`` as it is where it is an integer (0 or 1: off), and for
+        ``"auto"`` the odd window nearest ``denoise_frac`` times the pair's mean equivalent
+        diameter in pixels, within ``[denoise_min, denoise_max]``
+        (:func:`torchrecon.surface.denoise.object_window`)."""
+        if self.denoise_window != "auto":
+            return int(self.denoise_window)
+        from torchrecon.surface.denoise import object_window
+
+        return object_window(
+            list(masks), float(self.denoise_frac), int(self.denoise_min), int(self.denoise_max)
+        )
 
     @property
     def adaptive_robust_rel(self) -> float:
@@ -1537,8 +1586,13 @@ def _prepare_views(views: list[RayCorrespondences], cfg: PNCConfig) -> list[RayC
     _check_views(views, cfg.min_valid)
     dtype, device = views[0].in_point.dtype, views[0].in_point.device
     views = [v.to(device=device, dtype=dtype) for v in views]
-    if cfg.denoise_window > 1:
-        views = [v.smoothed(cfg.denoise_window, cfg.denoise_degree) for v in views]
+    window = cfg.denoise_window_for([v.valid for v in views])
+    if window > 1:
+        edge = int(cfg.denoise_edge) if int(cfg.denoise_edge) > 1 else None
+        views = [v.smoothed(window, cfg.denoise_degree, edge) for v in views]
+    if cfg.denoise_window == "auto":
+        # the window the rule chose, for the summary (an integer window is in the settings)
+        views = [v.replace(counts={**v.counts, "denoise_window": window}) for v in views]
     return views
 
 
