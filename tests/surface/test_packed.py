@@ -269,3 +269,41 @@ class TestMergedCast:
                 (ga,) = torch.autograd.grad(both[v][0].sum(), D, retain_graph=True)
                 (gb,) = torch.autograd.grad(one[0].sum(), D)
                 assert torch.equal(ga, gb) and float(ga.abs().max()) > 0
+
+
+class TestExtrapolatedProfile:
+    """``refine_extrapolate``: the profile points' energies extrapolated to their limit."""
+
+    def test_aitken_limit_of_a_geometric_tail_and_the_fallbacks(self):
+        E, A = 2.0, torch.tensor([1.0, 0.5, 3.0], dtype=torch.float64)
+        q = torch.tensor([0.5, 0.8, 0.2], dtype=torch.float64)
+        e = [E + A * q**k for k in (0, 1, 2)]
+        torch.testing.assert_close(
+            packed.aitken_limit(*e), torch.full_like(A, E), rtol=0, atol=1e-13
+        )
+        # rising, stalled or not contracting: the last term as it is
+        e0 = torch.tensor([1.0, 1.0, 1.0, 1.0], dtype=torch.float64)
+        e1 = torch.tensor([1.1, 1.0, 0.9, 0.9], dtype=torch.float64)
+        e2 = torch.tensor([1.0, 0.9, 0.85, 0.7], dtype=torch.float64)  # q: -, -, 0.5, 2
+        got = packed.aitken_limit(e0, e1, e2)
+        torch.testing.assert_close(got, torch.tensor([1.0, 0.9, 0.8, 0.7], dtype=torch.float64))
+        assert bool(torch.isfinite(packed.aitken_limit(e0, e0, e0)).all())
+
+    def test_off_is_the_refinement_bit_for_bit(self, sphere32):
+        c = TestRecentredRefinement.C.replace(refine_inner=9)
+        views = sphere32[3]
+        base = reconstruct(views, c)
+        assert not PNCConfig().refine_extrapolate
+        off = reconstruct(views, c.replace(refine_extrapolate=False))
+        assert off.ior == base.ior and torch.equal(off.depth, base.depth)
+
+    def test_the_solve_extrapolates_the_energy_and_keeps_the_depths(self, sphere32):
+        views = sphere32[3]
+        D, rad, lv = _problem(views)
+        bank = packed._Bank([lv], [rad])
+        jobs = [(0, D, 1.45), (0, D, 1.55)]
+        plain = bank.solve(jobs, CFG, 12)
+        ex = bank.solve(jobs, CFG, 12, extrapolate=True)
+        for (e0, d0), (e1, d1) in zip(plain, ex, strict=True):
+            assert torch.equal(d0, d1)  # the same steps: only the energy reported differs
+            assert e1 < e0  # from the answer-free start the energy is still falling

@@ -614,20 +614,55 @@ class _Bank:
         return _Bank([self.levels[k] for k in ks], [self.radii[k] for k in ks])
 
     def solve(
-        self, jobs: Sequence[tuple[int, torch.Tensor, float]], cfg: PNCConfig, n: int
+        self,
+        jobs: Sequence[tuple[int, torch.Tensor, float]],
+        cfg: PNCConfig,
+        n: int,
+        extrapolate: bool = False,
     ) -> list[tuple[float, torch.Tensor]]:
+        """Per job the energy after ``n`` Adam steps and the depths; with ``extrapolate`` the
+        energy is the limit :func:`aitken_limit` extrapolates from the energies after
+        ``n - 2m``, ``n - m`` and ``n`` steps (``m = n // 3``; the depths are those after
+        ``n``)."""
         out: list[tuple[float, torch.Tensor]] = []
         if not jobs:
             return out
         step = chunk_size(cfg, jobs[0][1].shape[-2:])
+        m = int(n) // 3
         for j0 in range(0, len(jobs), step):
             part = jobs[j0 : j0 + step]
             plv = PackedLevel.from_levels([self.levels[k] for k, _, _ in part])
             D = torch.stack([Dk for _, Dk, _ in part])
             r = torch.tensor([self.radii[k] for k, _, _ in part], dtype=D.dtype, device=D.device)
-            E, Dn = packed_solve(D, [x for _, _, x in part], r, plv, cfg, n)
+            marks: dict[int, torch.Tensor] = {}
+
+            def on_step(it: int, parts: dict[str, torch.Tensor], marks=marks) -> None:
+                if it in (n - 2 * m, n - m):
+                    marks[it] = parts["energy"].detach().clone()
+
+            use = extrapolate and m >= 2
+            E, Dn = packed_solve(
+                D, [x for _, _, x in part], r, plv, cfg, n, on_step if use else None
+            )
+            if use and len(marks) == 2:
+                E = aitken_limit(marks[n - 2 * m], marks[n - m], E)
             out.extend((float(e), Dn[i]) for i, e in enumerate(E.tolist()))
         return out
+
+
+def aitken_limit(
+    e0: torch.Tensor, e1: torch.Tensor, e2: torch.Tensor, q_max: float = 0.9
+) -> torch.Tensor:
+    """The limit of a falling sequence from three equally spaced terms (Aitken's delta-squared:
+    a geometric tail ``e_k = E + A q^k``): ``e2 + d2 q / (1 - q)`` with ``d1 = e1 - e0``,
+    ``d2 = e2 - e1``, ``q = d2 / d1``, where both differences fall and ``0 < q <= q_max``;
+    ``e2`` elsewhere (a sequence that rose, stalled or does not contract). ``(*)`` each, any
+    shape; the result has ``e2``'s."""
+    d1, d2 = e1 - e0, e2 - e1
+    ok = (d1 < 0) & (d2 < 0)
+    q = torch.where(ok, d2 / torch.where(ok, d1, torch.ones_like(d1)), torch.zeros_like(d1))
+    ok = ok & (q > 0) & (q <= q_max)
+    return torch.where(ok, e2 + d2 * q / (1 - torch.where(ok, q, torch.zeros_like(q))), e2)
 
 
 def chunk_size(cfg: PNCConfig, size: Sequence[int]) -> int:
@@ -652,8 +687,9 @@ def _ior_candidates(ior: float, h: float, lo: float, hi: float) -> list[float]:
 
 
 def _ior_step_packed(
-    state: list[list], h: float, bank: _Bank, cfg: PNCConfig, inner: int, shared: bool
-) -> None:
+    state: list[list], h: float, bank: _Bank, cfg: PNCConfig, inner: int, shared: bool,
+    extrapolate: bool = False,
+) -> None:  # fmt: skip
     """One parabola step of every pair's IOR profile, in place on ``state`` (per pair
     ``[E, D, ior]``); with ``shared`` one index for all pairs (the profile of the summed
     energy; the pairs' indices are then equal)."""
@@ -663,7 +699,7 @@ def _ior_step_packed(
         ior = state[0][2]
         cn = _ior_candidates(ior, h, lo, hi)
         res = bank.solve(
-            [(k, state[k][1], x) for x in (cn[0], cn[2]) for k in range(P)], cfg, inner
+            [(k, state[k][1], x) for x in (cn[0], cn[2]) for k in range(P)], cfg, inner, extrapolate
         )
         r0, r2 = res[:P], res[P:]
         E_c = sum(s[0] for s in state)
@@ -677,14 +713,15 @@ def _ior_step_packed(
                 cn, [sum(e for e, _ in r0), E_c, sum(e for e, _ in r2)],
                 max(lo, ior - 2 * h), min(hi, ior + 2 * h),
             )  # fmt: skip
-            rv = bank.solve([(k, state[k][1], n_star) for k in range(P)], cfg, inner)
+            rv = bank.solve([(k, state[k][1], n_star) for k in range(P)], cfg, inner, extrapolate)
             pool.insert(0, ([e for e, _ in rv], [d for _, d in rv], n_star))
         es, ds, x = min(pool, key=lambda t: sum(t[0]))
         for k in range(P):
             state[k][:] = [es[k], ds[k], x]
         return
     cns = [_ior_candidates(s[2], h, lo, hi) for s in state]
-    res = bank.solve([(k, state[k][1], cns[k][j]) for k in range(P) for j in (0, 2)], cfg, inner)
+    jobs = [(k, state[k][1], cns[k][j]) for k in range(P) for j in (0, 2)]
+    res = bank.solve(jobs, cfg, inner, extrapolate)
     need = [k for k in range(P) if len({*cns[k]}) == 3]
     stars = {}
     for k in need:
@@ -693,7 +730,7 @@ def _ior_step_packed(
             cns[k], [res[2 * k][0], E_b, res[2 * k + 1][0]],
             max(lo, ior - 2 * h), min(hi, ior + 2 * h),
         )  # fmt: skip
-    rv = bank.solve([(k, state[k][1], stars[k]) for k in need], cfg, inner)
+    rv = bank.solve([(k, state[k][1], stars[k]) for k in need], cfg, inner, extrapolate)
     rvk = dict(zip(need, rv, strict=True))
     for k in range(P):
         E_b, D_b, ior = state[k]
@@ -782,7 +819,8 @@ def refine_ior_packed(
     c = replace(cfg, lr=cfg.lr * cfg.refine_lr_scale)
     n_in = cfg.refine_inner
     P = len(Ds)
-    first = bank.solve([(k, Ds[k], iors[k]) for k in range(P)], c, n_in)
+    ex = bool(cfg.refine_extrapolate)
+    first = bank.solve([(k, Ds[k], iors[k]) for k in range(P)], c, n_in, ex)
     state = [[e, d, float(iors[k])] for k, (e, d) in enumerate(first)]
     h = float(cfg.refine_ior)
     for r in range(int(cfg.refine_rounds)):
@@ -790,7 +828,7 @@ def refine_ior_packed(
         for _ in range(int(cfg.refine_recentre) + 1):
             centres = [state[k][2] for k in live]
             sub = bank if len(live) == P else bank.subset(live)
-            _ior_step_packed([state[k] for k in live], h, sub, c, n_in, shared_ior)
+            _ior_step_packed([state[k] for k in live], h, sub, c, n_in, shared_ior, ex)
             for k in live:
                 if histories is not None:
                     histories[k].append(

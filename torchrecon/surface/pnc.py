@@ -427,6 +427,12 @@ class PNCConfig(Settings):
     refine_lr_scale: float = 0.2
     refine_method: str = "profile"
     refine_recentre: int = 0
+    refine_extrapolate: bool = setting(
+        False,
+        "the profile refinement compares each re-fitted point's energy extrapolated to its "
+        "converged limit (Aitken, from the energies after n - 2m, n - m, n of its n Adam "
+        "iterations, m = n // 3) instead of the energy after n (packed schedule only)",
+    )
     secant_rounds: int = 3
     secant_steps: int = 50
     joint_offset: float = setting(
