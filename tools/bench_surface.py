@@ -279,6 +279,38 @@ def run_e2e(size: int, cfg: PNCConfig, seed: int, out: Path, n_images: int = 320
     return met
 
 
+RAY_BINS = ((0, 1), (2, 3), (4, 6), (7, 11), (12, 10**6))
+
+
+def ray_errors(shape_name: str, size: int, windows: list[int], seed: int) -> list[dict]:
+    """How far the denoised incident rays of the noisy front view (0.5 monitor px) are from
+    the exact ones, by the pixel's distance to the valid region's edge (``inner_radius``: 0 on
+    the edge) and window (0: not denoised): RMS direction error (arcmin) and point error (mm)."""
+    from torchrecon.surface.denoise import inner_radius
+
+    rig = SyntheticRig(width=size, height=size)
+    g = trace_view(SHAPES[shape_name](), rig, 1.5, 0.0)
+    exact = view_correspondences(g, rig).to(dtype=torch.float32)
+    gen = torch.Generator().manual_seed(seed)
+    noisy = view_correspondences(g, rig, noise_px=0.5, generator=gen).to(dtype=torch.float32)
+    m = exact.valid & noisy.valid
+    r = inner_radius(m, RAY_BINS[-1][0])
+    rows = []
+    for w in windows:
+        v = noisy.smoothed(w) if w > 1 else noisy
+        cos = (v.in_dir * exact.in_dir).sum(-1).clamp(-1.0, 1.0)
+        e_dir = torch.rad2deg(torch.acos(cos)) * 60.0
+        e_pt = (v.in_point - exact.in_point).norm(dim=-1) * 1e3
+        for a, b in RAY_BINS:
+            sel = m & (r >= a) & (r <= b)
+            rows.append({
+                "shape": shape_name, "size": size, "window": w, "edge_px": [a, b],
+                "pixels": int(sel.sum()), "dir_rms_arcmin": float(e_dir[sel].pow(2).mean().sqrt()),
+                "point_rms_mm": float(e_pt[sel].pow(2).mean().sqrt()),
+            })  # fmt: skip
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -329,7 +361,25 @@ def main(argv=None) -> int:
         "--shared-ior", action="store_true",
         help="with --batch: one index for all pairs (packed only)",
     )  # fmt: skip
+    ap.add_argument(
+        "--ray-errors", type=int, nargs="+", default=None, metavar="W",
+        help="only print the noisy front view's denoised-ray errors against the exact rays by "
+        "distance to the valid region's edge, for these windows (0: raw), and exit",
+    )  # fmt: skip
     args = ap.parse_args(argv)
+    if args.ray_errors:
+        torch.set_num_threads(args.threads)
+        bins = " ".join(f"{f'{a}-{b}' if b < 10**6 else f'{a}+':>15}" for a, b in RAY_BINS)
+        print(f"{'shape/size':<14} {'window':>6}  edge px: {bins}  (arcmin / mm)")
+        for shape in args.shapes:
+            rows = ray_errors(shape, args.size, args.ray_errors, args.seed)
+            for w in args.ray_errors:
+                cells = " ".join(
+                    f"{x['dir_rms_arcmin']:6.2f} / {x['point_rms_mm']:5.3f}"
+                    for x in rows if x["window"] == w
+                )  # fmt: skip
+                print(f"{shape + '/' + str(args.size):<14} {w:>6}           {cells}")
+        return 0
     if args.quick:
         args.size, args.shapes, args.inputs = 96, ["sphere"], ["exact", "noisy"]
     torch.set_num_threads(args.threads)
