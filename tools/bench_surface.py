@@ -6,8 +6,8 @@ asymmetric star-shaped blob) and each input kind
 - ``exact``: correspondences from exact screen points (two-refraction tracer, float64), not
   denoised (``denoise_window=0``),
 - ``noisy``: the same with Gaussian noise of 0.5 monitor pixels on every screen point, denoised
-  by the default local quadratic fit (``denoise_window="auto"``: a tenth of the object's width,
-  at least 7 x 7; the window used is printed),
+  by the default 7 x 7 local quadratic fit (``--config configs/surface/auto.yaml``: the window
+  that follows the object's size; the window used is printed),
 - ``e2e``: end to end from the matting stage (virtual lab frames -> mattes -> screen points),
 
 it reconstructs both surfaces and the IOR from a front and a back view (object turned by pi),

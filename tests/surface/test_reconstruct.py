@@ -414,5 +414,16 @@ def test_denoise11_preset_changes_only_the_window():
     base = PNCConfig()
     changed = {k for k, v in cfg.to_dict().items() if base.to_dict()[k] != v}
     assert changed == {"denoise_window"}
-    # wider than the 7 x 7 window the default ("auto") keeps for objects below ~80 px
-    assert cfg.denoise_window == 11 > base.denoise_min == 7
+    assert cfg.denoise_window == 11 > base.denoise_window
+
+
+def test_auto_preset_changes_only_the_window():
+    """configs/surface/auto.yaml: the object-size denoising window, nothing else."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "configs" / "surface" / "auto.yaml"
+    cfg = PNCConfig.from_yaml(path)
+    base = PNCConfig()
+    changed = {k for k, v in cfg.to_dict().items() if base.to_dict()[k] != v}
+    assert changed == {"denoise_window"} and cfg.denoise_window == "auto"
+    assert base.denoise_window == 7

@@ -196,8 +196,8 @@ def register(subparsers) -> None:
         "--denoise",
         type=_denoise_choice,
         metavar="{N,auto}",
-        help="window of the incident-ray denoising fit (default auto: a tenth of the object's "
-        "width in pixels, at least 7; N: that window; 0 = off, for exact data)",
+        help="window of the incident-ray denoising fit (default 7; 0 = off, for exact data; "
+        "auto: a tenth of the object's width in pixels, at least 7)",
     )
     p.add_argument("--scale", type=positive_float, default=1.0, help="scale every iteration count")
     p.add_argument("--dtype", choices=("float32", "float64"), default="float32")

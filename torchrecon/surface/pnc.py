@@ -327,13 +327,15 @@ class PNCConfig(Settings):
       local polynomial fit over this window (:meth:`RayCorrespondences.smoothed`; 0 or 1: off).
       Measured correspondences are noisy, and ray noise biases the PNC optimum toward a thicker
       object (docs/surface.md); exact synthetic correspondences are better left as they are.
-      ``"auto"`` (the default): a window that follows the object's size in the image, the odd
-      window nearest ``denoise_frac`` (0.1) times the pair's equivalent diameter in pixels,
-      within ``[denoise_min, denoise_max]`` (7, 21) (:meth:`denoise_window_for`; the window
-      chosen is recorded in the result's counts as ``denoise_window``): 7 up to an object
-      about 80 px across, 15 for the 256 px benchmark sphere (144 px). An integer: that
-      window (7 was the default before). ``denoise_edge``: the narrowest window near the
-      valid region's edge (0: one window everywhere; measured worse, docs/surface.md).
+      ``"auto"`` (opt-in, ``configs/surface/auto.yaml``): a window that follows the object's
+      size in the image, the odd window nearest ``denoise_frac`` (0.1) times the pair's
+      equivalent diameter in pixels, within ``[denoise_min, denoise_max]`` (7, 21)
+      (:meth:`denoise_window_for`; the window chosen is recorded in the result's counts as
+      ``denoise_window``): 7 up to an object about 80 px across, 15 for the 256 px benchmark
+      sphere (144 px). Not the default: on the noisy 256 px rows it is far better, on the
+      low-noise end-to-end row its depth error is worse (docs/surface.md). ``denoise_edge``:
+      the narrowest window near the valid region's edge (0: one window everywhere; measured
+      worse, docs/surface.md).
     - ``ior_range``: the indices the search may visit; an estimate that ends on a bound is
       refused (:class:`CalibrationError`: the range excludes the solution).
     - ``pack``: solve the independent profile points of a search round (the two offsets, the
@@ -401,7 +403,7 @@ class PNCConfig(Settings):
     refine_optimizer: str = "adam"
     min_valid: int = 30
     history_every: int = 10
-    denoise_window: int | Literal["auto"] = "auto"
+    denoise_window: int | Literal["auto"] = 7
     denoise_degree: int = 2
     denoise_frac: float = setting(
         0.1,
