@@ -295,6 +295,6 @@ def test_cli_denoise_flag_and_summary_words():
         with pytest.raises(argparse.ArgumentTypeError, match="integer >= 0 or auto"):
             _denoise_choice(bad)
     counts = [{"denoise_window": 15}, {"denoise_window": 15}]
-    assert _denoise_used(PNCConfig(), counts) == "auto (15)"
+    assert _denoise_used(PNCConfig(denoise_window="auto"), counts) == "auto (15)"
     assert _denoise_used(PNCConfig(denoise_window=7), [{}, {}]) == "7"
     assert _denoise_used(PNCConfig(denoise_window=0), [{}, {}]) == "off"
