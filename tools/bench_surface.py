@@ -6,7 +6,8 @@ asymmetric star-shaped blob) and each input kind
 - ``exact``: correspondences from exact screen points (two-refraction tracer, float64), not
   denoised (``denoise_window=0``),
 - ``noisy``: the same with Gaussian noise of 0.5 monitor pixels on every screen point, denoised
-  by the default 7 x 7 local quadratic fit,
+  by the default 7 x 7 local quadratic fit (``--config configs/surface/auto.yaml``: the window
+  that follows the object's size; the window used is printed),
 - ``e2e``: end to end from the matting stage (virtual lab frames -> mattes -> screen points),
 
 it reconstructs both surfaces and the IOR from a front and a back view (object turned by pi),
@@ -124,6 +125,13 @@ def _profiled(views, cfg: PNCConfig):
     return res, phases
 
 
+def _window_used(cfg: PNCConfig, res) -> int:
+    """The denoising window a run used (the one ``"auto"`` chose, recorded in the counts)."""
+    if cfg.denoise_window == "auto":
+        return int(next(c["denoise_window"] for c in res.counts if "denoise_window" in c))
+    return int(cfg.denoise_window)
+
+
 def run_case(
     shape_name: str, kind: str, size: int, cfg: PNCConfig, seed: int, out: Path,
     profile: bool = False,
@@ -169,7 +177,7 @@ def run_case(
         time_s=t_rec, cpu_s=c_rec, trace_s=t_trace, energy=res.energy, counts=res.counts,
         coverage=min((c for c in res.coverage() if c is not None), default=math.nan),
         init_scale=next((h["init_scale"] for h in res.history if "init_scale" in h), None),
-        phases_cpu_s=phases,
+        phases_cpu_s=phases, denoise_window=_window_used(cfg, res),
     )  # fmt: skip
     _error_maps(out / f"errors_{shape_name}_{kind}.png", res, gts, f"{shape_name}, {kind} input")
     return met
@@ -266,8 +274,41 @@ def run_e2e(size: int, cfg: PNCConfig, seed: int, out: Path, n_images: int = 320
         counts=res.counts, back_point_rmse_rel=math.nan,
         coverage=min((c for c in res.coverage() if c is not None), default=math.nan),
         init_scale=next((h["init_scale"] for h in res.history if "init_scale" in h), None),
+        denoise_window=_window_used(cfg, res),
     )  # fmt: skip
     return met
+
+
+RAY_BINS = ((0, 1), (2, 3), (4, 6), (7, 11), (12, 10**6))
+
+
+def ray_errors(shape_name: str, size: int, windows: list[int], seed: int) -> list[dict]:
+    """How far the denoised incident rays of the noisy front view (0.5 monitor px) are from
+    the exact ones, by the pixel's distance to the valid region's edge (``inner_radius``: 0 on
+    the edge) and window (0: not denoised): RMS direction error (arcmin) and point error (mm)."""
+    from torchrecon.surface.denoise import inner_radius
+
+    rig = SyntheticRig(width=size, height=size)
+    g = trace_view(SHAPES[shape_name](), rig, 1.5, 0.0)
+    exact = view_correspondences(g, rig).to(dtype=torch.float32)
+    gen = torch.Generator().manual_seed(seed)
+    noisy = view_correspondences(g, rig, noise_px=0.5, generator=gen).to(dtype=torch.float32)
+    m = exact.valid & noisy.valid
+    r = inner_radius(m, RAY_BINS[-1][0])
+    rows = []
+    for w in windows:
+        v = noisy.smoothed(w) if w > 1 else noisy
+        cos = (v.in_dir * exact.in_dir).sum(-1).clamp(-1.0, 1.0)
+        e_dir = torch.rad2deg(torch.acos(cos)) * 60.0
+        e_pt = (v.in_point - exact.in_point).norm(dim=-1) * 1e3
+        for a, b in RAY_BINS:
+            sel = m & (r >= a) & (r <= b)
+            rows.append({
+                "shape": shape_name, "size": size, "window": w, "edge_px": [a, b],
+                "pixels": int(sel.sum()), "dir_rms_arcmin": float(e_dir[sel].pow(2).mean().sqrt()),
+                "point_rms_mm": float(e_pt[sel].pow(2).mean().sqrt()),
+            })  # fmt: skip
+    return rows
 
 
 def main(argv=None) -> int:
@@ -320,7 +361,25 @@ def main(argv=None) -> int:
         "--shared-ior", action="store_true",
         help="with --batch: one index for all pairs (packed only)",
     )  # fmt: skip
+    ap.add_argument(
+        "--ray-errors", type=int, nargs="+", default=None, metavar="W",
+        help="only print the noisy front view's denoised-ray errors against the exact rays by "
+        "distance to the valid region's edge, for these windows (0: raw), and exit",
+    )  # fmt: skip
     args = ap.parse_args(argv)
+    if args.ray_errors:
+        torch.set_num_threads(args.threads)
+        bins = " ".join(f"{f'{a}-{b}' if b < 10**6 else f'{a}+':>15}" for a, b in RAY_BINS)
+        print(f"{'shape/size':<14} {'window':>6}  edge px: {bins}  (arcmin / mm)")
+        for shape in args.shapes:
+            rows = ray_errors(shape, args.size, args.ray_errors, args.seed)
+            for w in args.ray_errors:
+                cells = " ".join(
+                    f"{x['dir_rms_arcmin']:6.2f} / {x['point_rms_mm']:5.3f}"
+                    for x in rows if x["window"] == w
+                )  # fmt: skip
+                print(f"{shape + '/' + str(args.size):<14} {w:>6}           {cells}")
+        return 0
     if args.quick:
         args.size, args.shapes, args.inputs = 96, ["sphere"], ["exact", "noisy"]
     torch.set_num_threads(args.threads)
@@ -360,6 +419,8 @@ def main(argv=None) -> int:
             rows.append((f"{shape}/{kind} back_point_rmse_rel", r["back_point_rmse_rel"], "-"))
             rows.append((f"{shape}/{kind} coverage (worse view)", r["coverage"], "-"))
             rows.append((f"{shape}/{kind} time_s", r["time_s"], f"<= {TIME_TARGET_S}"))
+            if r.get("denoise_window") is not None:
+                rows.append((f"{shape}/{kind} denoise window (px)", r["denoise_window"], "-"))
             if r.get("init_scale") is not None:
                 rows.append((f"{shape}/{kind} init_scale (thickness start)", r["init_scale"], "-"))
             if "cpu_s" in r:

@@ -5,5 +5,6 @@
 # noisy (0.5 px) sphere, ellipsoid (128, 256 px) and blob (128 px): better on every row but
 # the 128 px sphere's index (-0.0059 against +0.0036); worse on the thin lens at 96 px (its
 # index -0.105): for rounded objects at 256 px and above. The rows: docs/surface.md, "A wider
-# denoising window". Exact input wants no denoising at all (0).
+# denoising window". configs/surface/auto.yaml: a window that follows the object's size
+# instead. Exact input wants no denoising at all (0).
 denoise_window: 11

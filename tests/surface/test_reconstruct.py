@@ -415,3 +415,15 @@ def test_denoise11_preset_changes_only_the_window():
     changed = {k for k, v in cfg.to_dict().items() if base.to_dict()[k] != v}
     assert changed == {"denoise_window"}
     assert cfg.denoise_window == 11 > base.denoise_window
+
+
+def test_auto_preset_changes_only_the_window():
+    """configs/surface/auto.yaml: the object-size denoising window, nothing else."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "configs" / "surface" / "auto.yaml"
+    cfg = PNCConfig.from_yaml(path)
+    base = PNCConfig()
+    changed = {k for k, v in cfg.to_dict().items() if base.to_dict()[k] != v}
+    assert changed == {"denoise_window"} and cfg.denoise_window == "auto"
+    assert base.denoise_window == 7
