@@ -181,6 +181,7 @@ def save_model(res, truth, path: Path) -> None:
         "truth_faces": torch.as_tensor(np.asarray(truth.faces)),
         "pair_points": None if res.pairs is None else res.pairs.points.detach().cpu(),
         "pair_normals": None if res.pairs is None else res.pairs.normals.detach().cpu(),
+        "pair_index": None if res.pairs is None else res.pairs.pair.detach().cpu(),
     }
     import io
 
@@ -394,6 +395,8 @@ def run_one(name, noise, points_mode, args):
         d["pairs"]["path_check"] = True
     if args.stuck_ior is not None:  # re-solve a pair whose index never left its start
         d["pairs"]["stuck_ior"] = args.stuck_ior
+    if args.hull_offset is not None:  # the pairs' inward move of views outside the hull
+        d["pairs"]["hull_offset"] = args.hull_offset if args.hull_offset >= 0 else None
     if args.max_residual is not None:  # the pairs' PNC residual filter (0: off)
         d["pairs"]["max_residual"] = args.max_residual if args.max_residual > 0 else None
     d["outer_iters"] = args.rounds
@@ -482,6 +485,10 @@ def main() -> None:
     ap.add_argument("--resolution", type=int, default=None)
     ap.add_argument("--pairs", type=int, default=None)
     ap.add_argument("--stride", type=int, default=1)
+    ap.add_argument(
+        "--hull-offset", type=float, default=None,
+        help="the pairs' hull_offset in voxels (a negative value: off)",
+    )  # fmt: skip
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--mesh", default="implicit", choices=("poisson", "implicit"))
     ap.add_argument("--samples", type=int, default=20000)
@@ -603,6 +610,10 @@ def main() -> None:
                             f"{ps.get('dropped_path', 0)} by the path check, strides "
                             f"{ps.get('strides', '?')}"
                         )
+                        if "hull_median_sd" in ps:
+                            med = "/".join(f"{1e3 * x:+.2f}" for x in ps["hull_median_sd"])
+                            off = "/".join(f"{1e3 * x:.2f}" for x in ps["hull_offset"])
+                            extra += f", to the hull {med} mm per view, moved in {off} mm"
                 pe = r["pair_points_to_truth"]
                 if pe is not None:
                     extra += (

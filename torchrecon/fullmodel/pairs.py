@@ -35,6 +35,7 @@ import torch
 from torchrecon.config import Settings, setting
 from torchrecon.errors import CalibrationError, TorchreconError
 from torchrecon.fullmodel.hull import VisualHull, hull_depth, hull_ray_entries
+from torchrecon.shape_check import check_shape
 from torchrecon.surface import PNCConfig, RayCorrespondences, SurfaceResult, reconstruct_pairs
 
 
@@ -119,7 +120,30 @@ class PairSettings(Settings):
         "256 x 256 the packed profile searches ended at other indices than the pairs solved "
         "alone and the run was not faster (docs/fullmodel.md)",
     )
+    hull_offset: float | None = setting(
+        0.25,
+        "a view of a pair whose front points lie outside the visual hull by a median signed "
+        "distance above this many voxels is moved inward along its normals until that median "
+        "is hull_offset_target voxels (the hull contains the object: such a view is biased "
+        "outward, e.g. the surface stage under ray noise; docs/fullmodel.md); None: off",
+        min=0,
+        max=10,
+    )
+    hull_offset_target: float = setting(
+        0.1,
+        "where hull_offset moves a biased view's median signed distance to the hull, in voxels "
+        "(the true surface's median: 0.07-0.12 voxels on the 256 px test shapes)",
+        min=0,
+        max=10,
+    )
     pnc: PNCConfig = field(default_factory=pair_pnc)
+
+    def validate(self) -> None:
+        if self.hull_offset is not None and self.hull_offset_target > self.hull_offset:
+            raise TorchreconError(
+                f"hull_offset_target: expected at most hull_offset ({self.hull_offset} voxels), "
+                f"found {self.hull_offset_target}"
+            )
 
 
 def drop_coarsest_level(cfg: PNCConfig) -> PNCConfig | None:
@@ -466,16 +490,65 @@ def _solve_pairs(
     return [_solve_pair(v, i, cfg, coarse_fallback) for v, i in inputs]
 
 
+def hull_offset_shift(
+    sd: torch.Tensor, view: torch.Tensor, trigger: float, target: float
+) -> tuple[torch.Tensor, list[float], list[float]]:
+    """The inward shifts of a pair's front points by view: ``sd (N,)`` their signed distances
+    to the visual hull (positive outside), ``view (N,)`` the view each came from; a view whose
+    median ``sd`` is above ``trigger`` is moved by ``median - target`` (the same units), the
+    others by 0. The hull contains the object, so a view whose points' median lies outside it
+    is biased outward by at least that much (the pairs' points under ray noise: 0.4-0.6 mm on
+    the 256 px ring and figurine, docs/fullmodel.md); the shift moves its median to where the
+    true surface's lies (``target``), and never moves a view whose median is inside.
+
+    Returns:
+        ``(shift (N,), medians, shifts)``: the shift of every point (``sd``'s dtype) and, per
+        view ``0 .. view.max()``, its median (NaN for a view without points) and its shift.
+    """
+    check_shape(sd, "N", "sd")
+    check_shape(view, "N", "view", dims={"N": sd.shape[0]})
+    n_views = int(view.max()) + 1 if view.numel() else 0
+    out = torch.zeros_like(sd)
+    meds, shifts = [], []
+    for v in range(n_views):
+        sel = view == v
+        if not bool(sel.any()):
+            meds.append(float("nan"))
+            shifts.append(0.0)
+            continue
+        med = float(sd[sel].median())
+        sh = med - target if med > trigger else 0.0
+        out[sel] = sh
+        meds.append(med)
+        shifts.append(sh)
+    return out, meds, shifts
+
+
 def _pair_points(
     res: SurfaceResult,
     max_residual: float | None,
     inside: Callable[[torch.Tensor], torch.Tensor] | None,
-) -> tuple[torch.Tensor, torch.Tensor, dict[str, int]]:
+    offset: tuple[Callable[[torch.Tensor], torch.Tensor], float, float] | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, dict[str, Any]]:
     """A solved pair's points ``(N, 3)`` and normals ``(N, 3)`` that pass the residual filter
-    and ``inside``, and the counts ``{"points", "dropped_residual", "dropped_outside_hull"}``."""
+    and ``inside``, and the counts ``{"points", "dropped_residual", "dropped_outside_hull"}``.
+    With ``offset = (signed_distance, trigger, target)`` (metres) each view is first moved
+    inward by :func:`hull_offset_shift` (before ``inside``), and the counts add
+    ``"hull_median_sd"`` and ``"hull_offset"`` (per view, metres)."""
     n_solved = int(res.valid.sum())
     p, n, _ = points_from_results([res], max_residual)
     n_all = p.shape[0]
+    extra: dict[str, Any] = {}
+    if offset is not None and n_all:
+        signed_distance, trigger, target = offset
+        m = res.valid
+        if max_residual is not None:
+            m = m & (1.0 - (res.pca_normals * res.snell_normals).sum(-1).abs() < max_residual)
+        view = torch.nonzero(m)[:, 0]  # the order of points_from_results
+        sd = signed_distance(p).to(p)
+        shift, meds, shifts = hull_offset_shift(sd, view, trigger, target)
+        p = p - shift[:, None] * n
+        extra = {"hull_median_sd": meds, "hull_offset": shifts}
     if inside is not None and n_all:
         keep = inside(p)
         p, n = p[keep], n[keep]
@@ -483,6 +556,7 @@ def _pair_points(
         "points": int(p.shape[0]),
         "dropped_residual": n_solved - n_all,
         "dropped_outside_hull": int(n_all - p.shape[0]),
+        **extra,
     }
     return p, n, counts
 
@@ -494,6 +568,7 @@ def pair_point_clouds(
     inside: Callable[[torch.Tensor], torch.Tensor] | None = None,
     progress: Callable[[dict], None] | None = None,
     hull: VisualHull | None = None,
+    signed_distance: Callable[[torch.Tensor], torch.Tensor] | None = None,
 ) -> PairPoints:
     """The surface stage on the front/back pairs of ``correspondences`` (one entry per view,
     ``None`` where a view has none), merged into one oriented point cloud.
@@ -509,6 +584,9 @@ def pair_point_clouds(
             maps (:func:`hull_start_depths`), with ``"normals"`` (the default) from those maps
             integrated from the refraction normals (:func:`normals_start_depths`), else (or
             without a hull) from ``pnc.init``.
+        signed_distance: optional ``points (N, 3) -> (N,)`` signed distance (metres, positive
+            outside) to the visual hull; with ``hull`` and ``settings.hull_offset`` a view
+            whose points lie outside the hull is moved inward (:func:`hull_offset_shift`).
 
     Returns:
         :class:`PairPoints`.
@@ -529,6 +607,10 @@ def pair_point_clouds(
     results, stats, ior = [], [], []
     P, N, K = [], [], []
     inputs: list[tuple[int, list[RayCorrespondences], torch.Tensor | None, int]] = []
+    offset = None
+    if signed_distance is not None and hull is not None and s.hull_offset is not None:
+        vox = float(hull.grid.voxel_size)
+        offset = (signed_distance, s.hull_offset * vox, s.hull_offset_target * vox)
     todo: list[tuple[Any, ...]] = []  # the pairs to solve: (k, (a, b), views, init, ...)
     for k, (a, b) in enumerate(pairs):
         t0 = time.perf_counter()
@@ -567,7 +649,7 @@ def pair_point_clouds(
             if progress is not None:
                 progress({"pair": k, "of": len(pairs), **stats[-1]})
             continue
-        p, n, st = _pair_points(res, s.max_residual, inside)
+        p, n, st = _pair_points(res, s.max_residual, inside, offset)
         results.append(res)
         ior.append(res.ior)
         P.append(p)
@@ -611,7 +693,7 @@ def pair_point_clouds(
             for (j, (k, _, _, i_st)), (res, cfg, _) in zip(stuck, again, strict=True):
                 if res is None or cfg is None:
                     continue
-                p, n, st = _pair_points(res, s.max_residual, inside)
+                p, n, st = _pair_points(res, s.max_residual, inside, offset)
                 results[j], ior[j], P[j], N[j] = res, res.ior, p, n
                 K[j] = torch.full((p.shape[0],), k, dtype=torch.int64, device=p.device)
                 stats[i_st].update(
@@ -649,4 +731,5 @@ __all__ = [
     "pair_pnc",
     "short_pnc",
     "pair_point_clouds",
+    "hull_offset_shift",
 ]

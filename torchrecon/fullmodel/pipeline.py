@@ -55,6 +55,7 @@ from torchrecon.fullmodel.silhouette import (
     silhouette_consistency,
     silhouette_mismatch,
 )
+from torchrecon.shape_check import check_shape
 
 SETTINGS_FORMAT = "torchrecon.fullmodel_settings"
 
@@ -110,6 +111,20 @@ class FullModelSettings(Settings):
         default_factory=lambda: [0.0, 0.25, 0.5, 0.75, 1.0],
         min=0,
         max=1,
+    )
+    silhouette_per_vertex: bool = setting(
+        False,
+        "the silhouette step's scale chosen per vertex (among silhouette_scales): the one whose "
+        "model disagrees with the fewest pixels of the views where the vertex lies on the rim "
+        "(|normal . ray| below silhouette_rim_cos), kept only where the whole model then "
+        "disagrees with fewer pixels than at the best single scale",
+    )
+    silhouette_rim_cos: float = setting(
+        0.25,
+        "silhouette_per_vertex: a vertex is on the rim of a view where |normal . ray| is below "
+        "this",
+        gt=0,
+        lt=1,
     )
     ior: float | None = setting(None, "refractive index; default: the pairs' median estimate", gt=1)
     pairs: PairSettings = field(default_factory=PairSettings)
@@ -191,6 +206,39 @@ def auto_grid(views: TurntableViews, resolution: int, coarse: int = 48) -> Voxel
     m = 0.1 * (hi_v - lo_v).max() + 2 * g0.voxel_size
     _ = cams
     return VoxelGrid.from_bounds((lo_v - m).tolist(), (hi_v + m).tolist(), resolution)
+
+
+def per_vertex_scales(
+    x: torch.Tensor,
+    normals: torch.Tensor,
+    centres: torch.Tensor,
+    mismatch: torch.Tensor,
+    scales: list[float],
+    default: int,
+    rim_cos: float = 0.25,
+) -> torch.Tensor:
+    """``(J,)`` the silhouette step's scale per vertex: for each vertex ``x (J, 3)`` (unit
+    ``normals (J, 3)``) the views (camera centres ``centres (V, 3)``) in which it lies on the
+    rim, ``|n . r| < rim_cos`` with ``r`` the unit ray from the centre to the vertex, and the
+    scale of ``scales`` whose model disagrees with the fewest pixels of those views
+    (``mismatch (S, V)``, per scale and view); a vertex on no view's rim takes
+    ``scales[default]``. On the vertices' dtype and device."""
+    check_shape(x, "J 3", "x")
+    check_shape(normals, "J 3", "normals", dims={"J": x.shape[0]})
+    dims = check_shape(centres, "V 3", "centres")
+    check_shape(mismatch, "S V", "mismatch", dims={"S": len(scales), "V": dims["V"]})
+    out = torch.empty(x.shape[0], dtype=x.dtype, device=x.device)
+    t = torch.as_tensor(scales, dtype=x.dtype, device=x.device)
+    M = mismatch.to(x)
+    c = centres.to(x)
+    for lo in range(0, x.shape[0], 16384):  # bounded memory: (chunk, V)
+        xs, ns = x[lo : lo + 16384], normals[lo : lo + 16384]
+        r = torch.nn.functional.normalize(xs[:, None] - c[None], dim=-1)
+        rim = ((r * ns[:, None]).sum(-1).abs() < rim_cos).to(x.dtype)
+        k = (rim @ M.T).argmin(1)
+        k = torch.where(rim.sum(1) > 0, k, torch.full_like(k, int(default)))
+        out[lo : lo + 16384] = t[k]
+    return out
 
 
 def _trimesh(v: torch.Tensor, faces):
@@ -286,9 +334,13 @@ def reconstruct_full(
         def inside(p: torch.Tensor) -> torch.Tensor:
             return sample_volume(sd, grid, p.to(sd)) <= margin
 
+        def signed_distance(p: torch.Tensor) -> torch.Tensor:
+            return sample_volume(sd, grid, p.to(sd))
+
         pairs = pair_point_clouds(
-            corr, s.pairs, inside=inside, progress=lambda info: say("pairs", info), hull=hull
-        )
+            corr, s.pairs, inside=inside, progress=lambda info: say("pairs", info), hull=hull,
+            signed_distance=signed_distance,
+        )  # fmt: skip
         if ior is None:
             ior = pairs.median_ior
         rec = {
@@ -345,11 +397,23 @@ def reconstruct_full(
         scales = [float(t) for t in s.silhouette_scales]
         if len(scales) > 1:  # keep the move at the scale that best explains the silhouettes
             dx = r.points - x
-            counts = [int(silhouette_mismatch(x + t * dx, faces, sil, cams).sum()) for t in scales]
+            per_view = [silhouette_mismatch(x + t * dx, faces, sil, cams).sum(-1) for t in scales]
+            counts = [int(c.sum()) for c in per_view]
             best = min(range(len(scales)), key=lambda i: counts[i])
             r.points = x + scales[best] * dx
             rec["silhouette_scale"] = scales[best]
             rec["silhouette_mismatch_px"] = dict(zip(map(str, scales), counts, strict=True))
+            if s.silhouette_per_vertex:
+                t = per_vertex_scales(
+                    x, vertex_normals(x, faces), T[:, :3, 3], torch.stack(per_view), scales,
+                    best, s.silhouette_rim_cos,
+                )  # fmt: skip
+                cand = x + t[:, None] * dx
+                n_cand = int(silhouette_mismatch(cand, faces, sil, cams).sum())
+                rec["silhouette_per_vertex_px"] = n_cand
+                if n_cand < counts[best]:
+                    r.points = cand
+                    rec["silhouette_scale"] = "per vertex"
         return r
 
     for k in range(int(s.outer_iters)):
@@ -410,4 +474,10 @@ def reconstruct_full(
     return FullModelResult(hull, hmesh, model, mesh, mrec, pairs, history, stages, ior, converged)
 
 
-__all__ = ["FullModelSettings", "FullModelResult", "auto_grid", "reconstruct_full"]
+__all__ = [
+    "FullModelSettings",
+    "FullModelResult",
+    "auto_grid",
+    "per_vertex_scales",
+    "reconstruct_full",
+]
