@@ -39,7 +39,8 @@ over all pixels, within 3 px of the silhouette's edge, and inside that, per view
         "denoise_window=0,estimate_ior=0,ior_init=1.5,start=truth"
 
 ``--robust-scale S`` sets the pairs' ``PNCConfig.robust_scale`` (the robust PNC term; 0: the
-plain mean; the pairs' default is 1e-4).
+plain mean; the pairs' default is 1e-4). ``--hull-offset VOXELS`` sets the pairs' ``hull_offset``
+(a view whose points lie outside the hull by a larger median is moved inward; negative: off).
 
 Targets (issue 11): final Chamfer <= 50 % of the hull's on every concave shape with exact
 correspondences, <= 70 % with noisy ones, never worse than the hull on the convex one; <= 10
