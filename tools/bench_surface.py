@@ -132,6 +132,44 @@ def _window_used(cfg: PNCConfig, res) -> int:
     return int(cfg.denoise_window)
 
 
+def _noise_used(res) -> int | None:
+    """The pair's measured screen-point noise (micrometres) that ``"auto"`` recorded."""
+    return next((int(c["denoise_noise_um"]) for c in res.counts if "denoise_noise_um" in c), None)
+
+
+def _input_views(shape_name: str, kind: str, size: int, seed: int) -> list:
+    """The front/back correspondences of one benchmark input (float32), as the rows use them."""
+    if kind == "e2e":
+        from torchrecon.surface.matted_views import matted_views
+
+        scene, plan = _e2e_scene(size)
+        return matted_views(scene, plan, seed).views
+    rig = SyntheticRig(width=size, height=size)
+    gts = [trace_view(SHAPES[shape_name](), rig, 1.5, a) for a in (0.0, math.pi)]
+    gen = torch.Generator().manual_seed(seed)
+    noise = 0.5 if kind == "noisy" else 0.0
+    views = [view_correspondences(g, rig, noise_px=noise, generator=gen) for g in gts]
+    return [v.to(dtype=torch.float32) for v in views]
+
+
+def measure_noise(shape_name: str, kind: str, size: int, cfg: PNCConfig, seed: int) -> dict:
+    """The measured screen-point noise of one input (``PNCConfig.denoise_noise``: the 7 x 7
+    fit's median residual of the incident-ray points, per view, mm) and the windows ``"auto"``
+    picks from the size alone and from the size and the noise (``cfg``'s rule fields)."""
+    from torchrecon.surface.denoise import fit_noise
+
+    views = _input_views(shape_name, kind, size, seed)
+    masks, points = [v.valid for v in views], [v.in_point for v in views]
+    deg = int(cfg.denoise_degree)
+    per_view = [fit_noise(p, m, 7, deg) * 1e3 for m, p in zip(masks, points, strict=True)]
+    auto = cfg.replace(denoise_window="auto")
+    return {
+        "shape": shape_name, "input": kind, "size": size, "noise_mm": per_view,
+        "window_size_rule": auto.replace(denoise_noise_min=0.0).denoise_window_for(masks),
+        "window_size_and_noise": auto.denoise_window_for(masks, points),
+    }  # fmt: skip
+
+
 def run_case(
     shape_name: str, kind: str, size: int, cfg: PNCConfig, seed: int, out: Path,
     profile: bool = False,
@@ -178,6 +216,7 @@ def run_case(
         coverage=min((c for c in res.coverage() if c is not None), default=math.nan),
         init_scale=next((h["init_scale"] for h in res.history if "init_scale" in h), None),
         phases_cpu_s=phases, denoise_window=_window_used(cfg, res),
+        denoise_noise_um=_noise_used(res),
     )  # fmt: skip
     _error_maps(out / f"errors_{shape_name}_{kind}.png", res, gts, f"{shape_name}, {kind} input")
     return met
@@ -237,12 +276,10 @@ def run_batch(
     return out
 
 
-def run_e2e(size: int, cfg: PNCConfig, seed: int, out: Path, n_images: int = 320) -> dict:
-    """Virtual lab -> rendered frames (320 images per capture, camera noise 0.005) -> mattes
-    (compressive-sensing solver of the matting stage) -> screen points -> correspondences."""
+def _e2e_scene(size: int, n_images: int = 320):
+    """The virtual lab's two-monitor-position sphere scene at ``size`` px and its matting plan."""
     from torchrecon.matting.plan import make_plan
     from torchrecon.sim import load_scene
-    from torchrecon.surface.matted_views import matted_views
 
     root = Path(__file__).resolve().parents[1]
     scene = load_scene(
@@ -256,6 +293,15 @@ def run_e2e(size: int, cfg: PNCConfig, seed: int, out: Path, n_images: int = 320
     )  # fmt: skip
     mon = scene.rig.monitor
     plan = make_plan(mon.n_rows, mon.n_cols, n_images, regions=4, seed=7)
+    return scene, plan
+
+
+def run_e2e(size: int, cfg: PNCConfig, seed: int, out: Path, n_images: int = 320) -> dict:
+    """Virtual lab -> rendered frames (320 images per capture, camera noise 0.005) -> mattes
+    (compressive-sensing solver of the matting stage) -> screen points -> correspondences."""
+    from torchrecon.surface.matted_views import matted_views
+
+    scene, plan = _e2e_scene(size, n_images)
     t0 = time.perf_counter()
     mv = matted_views(scene, plan, seed)
     views, gts, t_matte = mv.views, mv.ground_truth, mv.matte_seconds
@@ -274,7 +320,7 @@ def run_e2e(size: int, cfg: PNCConfig, seed: int, out: Path, n_images: int = 320
         counts=res.counts, back_point_rmse_rel=math.nan,
         coverage=min((c for c in res.coverage() if c is not None), default=math.nan),
         init_scale=next((h["init_scale"] for h in res.history if "init_scale" in h), None),
-        denoise_window=_window_used(cfg, res),
+        denoise_window=_window_used(cfg, res), denoise_noise_um=_noise_used(res),
     )  # fmt: skip
     return met
 
@@ -366,6 +412,12 @@ def main(argv=None) -> int:
         help="only print the noisy front view's denoised-ray errors against the exact rays by "
         "distance to the valid region's edge, for these windows (0: raw), and exit",
     )  # fmt: skip
+    ap.add_argument(
+        "--noise", action="store_true",
+        help="only print each input's measured screen-point noise (the 7 x 7 fit's median "
+        "residual, mm, per view) and the windows 'auto' picks (size alone; size and noise), "
+        "and exit",
+    )  # fmt: skip
     args = ap.parse_args(argv)
     if args.ray_errors:
         torch.set_num_threads(args.threads)
@@ -400,6 +452,20 @@ def main(argv=None) -> int:
         over = parse_overrides(args.overrides)
         PNCConfig.check_overrides(over)
         cfg = PNCConfig.from_dict(deep_merge(cfg.to_dict(), over), "bench_surface --set")
+    if args.noise:
+        print(f"{'shape/input/size':<24} {'noise mm (front, back)':>24}  window: size / size+noise")
+        for shape in args.shapes:
+            for kind in args.inputs:
+                if kind == "e2e" and shape != "sphere":
+                    continue
+                r = measure_noise(shape, kind, args.size, cfg, args.seed)
+                nm = ", ".join(f"{x:.3f}" for x in r["noise_mm"])
+                print(
+                    f"{f'{shape}/{kind}/{args.size}':<24} {nm:>24}  "
+                    f"{r['window_size_rule']:>6} / {r['window_size_and_noise']}",
+                    flush=True,
+                )
+        return 0
     rows, results, skipped = [], [], []
     for shape in args.shapes:
         for kind in args.inputs:
@@ -421,6 +487,8 @@ def main(argv=None) -> int:
             rows.append((f"{shape}/{kind} time_s", r["time_s"], f"<= {TIME_TARGET_S}"))
             if r.get("denoise_window") is not None:
                 rows.append((f"{shape}/{kind} denoise window (px)", r["denoise_window"], "-"))
+            if r.get("denoise_noise_um") is not None:
+                rows.append((f"{shape}/{kind} denoise noise (um)", r["denoise_noise_um"], "-"))
             if r.get("init_scale") is not None:
                 rows.append((f"{shape}/{kind} init_scale (thickness start)", r["init_scale"], "-"))
             if "cpu_s" in r:

@@ -216,6 +216,7 @@ class TestAutoDenoiseWindow:
         )
         assert torch.equal(a.depth, b.depth) and a.ior == b.ior
         assert [c["denoise_window"] for c in b.counts] == [5, 5]
+        assert all(c["denoise_noise_um"] > 300 for c in b.counts)  # 0.5 px: above the gate
         assert all("denoise_window" not in c for c in a.counts)
 
 
@@ -296,5 +297,68 @@ def test_cli_denoise_flag_and_summary_words():
             _denoise_choice(bad)
     counts = [{"denoise_window": 15}, {"denoise_window": 15}]
     assert _denoise_used(PNCConfig(denoise_window="auto"), counts) == "auto (15)"
+    counts = [{"denoise_window": 7, "denoise_noise_um": 159}] * 2
+    assert _denoise_used(PNCConfig(denoise_window="auto"), counts) == "auto (7, noise 0.16 mm)"
     assert _denoise_used(PNCConfig(denoise_window=7), [{}, {}]) == "7"
     assert _denoise_used(PNCConfig(denoise_window=0), [{}, {}]) == "off"
+
+
+class TestNoiseGatedWindow:
+    """The measured noise (``fit_noise``) and the window ``"auto"`` picks from size and noise."""
+
+    def test_fit_noise_measures_the_added_noise(self):
+        from torchrecon.surface.denoise import fit_noise
+
+        g = torch.Generator().manual_seed(5)
+        y, x = _grid(80, 90)
+        m = ((y - 40) ** 2 + (x - 45) ** 2) <= 35.0**2
+        clean = torch.stack([0.01 * x * x - 0.3 * y, 0.2 * x + 0.02 * x * y, 0 * x], -1)
+        assert fit_noise(clean, m) < 1e-9  # a quadratic field: no residual
+        s = 0.05
+        noise = s * torch.randn(80, 90, 2, generator=g, dtype=torch.float64)
+        noisy = clean + torch.cat([noise, torch.zeros(80, 90, 1, dtype=torch.float64)], -1)
+        # noise on two channels: the residual vector's RMS is s sqrt(2), to the median's spread
+        assert fit_noise(noisy, m) == pytest.approx(s * math.sqrt(2.0), rel=0.05)
+        assert math.isnan(fit_noise(noisy, torch.zeros_like(m)))
+
+    def test_window_from_size_and_noise(self):
+        from torchrecon.surface.pnc import PNCConfig
+
+        n = 256
+        y, x = _grid(n, n)
+        masks = [((y - n / 2) ** 2 + (x - n / 2) ** 2) <= 72.0**2] * 2  # 144 px across
+        cfg = PNCConfig(denoise_window="auto", denoise_noise_min=3e-4)
+        assert cfg.denoise_window_for(masks) == 15  # no noise given: the size alone
+        assert cfg.denoise_window_for(masks, noise=5.5e-4) == 15  # noisy: the size's window
+        assert cfg.denoise_window_for(masks, noise=2e-4) == 7  # quiet: the smallest window
+        assert cfg.denoise_window_for(masks, noise=math.nan) == 7  # none measured
+        off = PNCConfig(denoise_window="auto", denoise_noise_min=0.0)
+        assert off.denoise_window_for(masks, noise=1e-9) == 15
+        # an integer window is used as it is, whatever the noise
+        assert PNCConfig(denoise_window=11).denoise_window_for(masks, noise=1e-9) == 11
+
+    def test_measured_on_screen_points(self):
+        """Clean and noisy (0.5 monitor px) correspondences of one object: the noisy ones get
+        the size's window, the clean ones the smallest (the gap the default threshold sits in)."""
+        from torchrecon.surface.pnc import PNCConfig
+        from torchrecon.surface.synthetic import (
+            SHAPES,
+            SyntheticRig,
+            trace_view,
+            view_correspondences,
+        )
+
+        rig = SyntheticRig(width=96, height=96)
+        g = trace_view(SHAPES["sphere"](), rig, 1.5, 0.0)
+        gen = torch.Generator().manual_seed(2)
+        clean = view_correspondences(g, rig).to(dtype=torch.float32)
+        noisy = view_correspondences(g, rig, noise_px=0.5, generator=gen).to(dtype=torch.float32)
+        cfg = PNCConfig(denoise_window="auto", denoise_frac=0.2)  # 54 px: 11 by the size
+        m = [clean.valid]
+        pitch = rig.width_m / rig.n_cols  # 0.5 px on both screen coordinates: 0.5 sqrt(2) px
+        assert cfg.denoise_noise(m, [noisy.in_point]) == pytest.approx(
+            0.5 * math.sqrt(2.0) * pitch, rel=0.15
+        )
+        assert cfg.denoise_noise(m, [clean.in_point]) < float(cfg.denoise_noise_min)
+        assert cfg.denoise_window_for([noisy.valid], [noisy.in_point]) == 11
+        assert cfg.denoise_window_for(m, [clean.in_point]) == 7

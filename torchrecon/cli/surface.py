@@ -221,10 +221,13 @@ def _denoise_choice(text: str) -> int | str:
 
 
 def _denoise_used(cfg, counts: list[dict]) -> str:
-    """The denoising window a run used, in words: ``off``, ``7``, ``auto (13)``."""
+    """The denoising window a run used, in words: ``off``, ``7``, ``auto (13)``, with the
+    measured screen-point noise where the rule measured it: ``auto (13, noise 0.55 mm)``."""
     if cfg.denoise_window == "auto":
         used = sorted({int(c["denoise_window"]) for c in counts if "denoise_window" in c})
-        return f"auto ({'/'.join(str(w) for w in used) or '?'})"
+        noise = sorted({int(c["denoise_noise_um"]) for c in counts if "denoise_noise_um" in c})
+        tail = f", noise {'/'.join(f'{n / 1e3:.2f}' for n in noise)} mm" if noise else ""
+        return f"auto ({'/'.join(str(w) for w in used) or '?'}{tail})"
     return str(cfg.denoise_window) if int(cfg.denoise_window) > 1 else "off"
 
 

@@ -81,10 +81,7 @@ def local_polynomial_fit(
     """
     dims = check_shape(field, "H W C", "field")
     check_shape(mask, "H W", "mask", dims={"H": dims["H"], "W": dims["W"]})
-    if window < 3 or window % 2 == 0:
-        raise ShapeError(f"window: expected an odd size >= 3, found {window}")
-    if degree not in (0, 1, 2):
-        raise ShapeError(f"degree: expected 0, 1 or 2, found {degree}")
+    _check_window(window, degree)
     box = _mask_box(mask)
     if box is not None and box != (0, field.shape[0], 0, field.shape[1]):
         # only the mask's bounding box holds data: fit there (outside it every pixel is
@@ -97,6 +94,31 @@ def local_polynomial_fit(
         out = field.clone()
         out[y0:y1, x0:x1] = inner
         return out
+    centres, resid, fitted = _fit(field, mask, window, degree, min_valid, rows_per_chunk)
+    use = fitted
+    if gate is not None and bool(fitted.any()):
+        use = fitted & (resid <= float(gate) * resid[fitted].median())
+    return torch.where(use[..., None], centres, field)
+
+
+def _check_window(window: int, degree: int) -> None:
+    if window < 3 or window % 2 == 0:
+        raise ShapeError(f"window: expected an odd size >= 3, found {window}")
+    if degree not in (0, 1, 2):
+        raise ShapeError(f"degree: expected 0, 1 or 2, found {degree}")
+
+
+def _fit(
+    field: torch.Tensor,
+    mask: torch.Tensor,
+    window: int,
+    degree: int,
+    min_valid: int | None,
+    rows_per_chunk: int,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The masked local fit of :func:`local_polynomial_fit` over the whole image: the
+    polynomial's centre values ``(H, W, C)``, each pixel's residual RMS per degree of freedom
+    ``(H, W)`` (detached; inf where not fitted) and the fitted pixels ``(H, W)`` bool."""
     H, W, C = field.shape
     dt, dev = field.dtype, field.device
     A = _basis(window, degree, dt, dev)  # (K, b)
@@ -135,10 +157,42 @@ def local_polynomial_fit(
         centres[a:b] = centre.reshape(b - a, W, C)
         resid[a:b] = rms.reshape(b - a, W).detach()
         fitted[a:b] = ok.reshape(b - a, W)
-    use = fitted
-    if gate is not None and bool(fitted.any()):
-        use = fitted & (resid <= float(gate) * resid[fitted].median())
-    return torch.where(use[..., None], centres, field)
+    return centres, resid, fitted
+
+
+def fit_noise(field: torch.Tensor, mask: torch.Tensor, window: int = 7, degree: int = 2) -> float:
+    """The noise of a field measured by its local polynomial fit: the median over the fitted
+    pixels of the fit's residual RMS (per degree of freedom, the length of the residual vector
+    over its ``C`` channels), the residual that :func:`local_polynomial_fit`'s gate compares.
+
+    For independent noise of standard deviation ``s`` per channel on ``c`` of the channels and
+    a field that the polynomial describes on the window's scale, about ``s sqrt(c)`` (the
+    median of a chi distribution with ``window**2 - n_basis`` degrees of freedom is within a
+    few per cent of its RMS); the truncation error adds to it where the field curves faster.
+    Robust: the rim's misfits (a few per cent of the pixels) do not move the median.
+
+    Args:
+        field: ``(H, W, C)`` floating; mask: ``(H, W)`` bool, the pixels whose values are data.
+        window, degree: the fit's (as :func:`local_polynomial_fit`).
+
+    Returns:
+        the measured noise in ``field``'s units (NaN where no pixel could be fitted). One host
+        read; the fit runs on the mask's bounding box.
+    """
+    dims = check_shape(field, "H W C", "field")
+    check_shape(mask, "H W", "mask", dims={"H": dims["H"], "W": dims["W"]})
+    _check_window(window, degree)
+    box = _mask_box(mask)
+    if box is None:
+        return math.nan
+    y0, y1, x0, x1 = box
+    with torch.no_grad():
+        _, resid, fitted = _fit(
+            field[y0:y1, x0:x1].detach(), mask[y0:y1, x0:x1], window, degree, None, 64
+        )
+    if not bool(fitted.any()):
+        return math.nan
+    return float(resid[fitted].median())
 
 
 def inner_radius(mask: torch.Tensor, r_max: int) -> torch.Tensor:
@@ -246,6 +300,7 @@ def object_window(masks: Sequence[torch.Tensor], frac: float, lo: int = 5, hi: i
 __all__ = [
     "edge_adaptive_fit",
     "equivalent_diameter",
+    "fit_noise",
     "inner_radius",
     "local_polynomial_fit",
     "nearest_odd",

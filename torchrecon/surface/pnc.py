@@ -332,8 +332,11 @@ class PNCConfig(Settings):
       equivalent diameter in pixels, within ``[denoise_min, denoise_max]`` (7, 21)
       (:meth:`denoise_window_for`; the window chosen is recorded in the result's counts as
       ``denoise_window``): 7 up to an object about 80 px across, 15 for the 256 px benchmark
-      sphere (144 px). Not the default: on the noisy 256 px rows it is far better, on the
-      low-noise end-to-end row its depth error is worse (docs/surface.md). ``denoise_edge``:
+      sphere (144 px); a window wider than ``denoise_min`` only where the incident-ray points'
+      measured noise (:meth:`denoise_noise`, the 7 x 7 fit's median residual, recorded as
+      ``denoise_noise_um``) is at least ``denoise_noise_min`` (0.3 mm: the benchmark's 0.5 px
+      inputs measure 0.55-0.62 mm, the end-to-end ones 0.16-0.20 mm). Not the default: the
+      256 px thin lens's index moves from +0.015 to +0.045 (docs/surface.md). ``denoise_edge``:
       the narrowest window near the valid region's edge (0: one window everywhere; measured
       worse, docs/surface.md).
     - ``ior_range``: the indices the search may visit; an estimate that ends on a bound is
@@ -421,6 +424,14 @@ class PNCConfig(Settings):
         max=63,
     )
     denoise_min: int = setting(7, "denoise_window 'auto': the smallest window", min=3, max=63)
+    denoise_noise_min: float = setting(
+        3e-4,
+        "denoise_window 'auto': widen beyond denoise_min only where the incident rays' screen "
+        "points are at least this noisy (the 7 x 7 fit's median residual, in the "
+        "correspondences' length unit, metres; the pair's mean); 0: the object's size alone",
+        min=0.0,
+        max=1.0,
+    )
     denoise_max: int = setting(21, "denoise_window 'auto': the largest window", min=3, max=63)
     refine_levels: tuple[int, ...] = (-1,)
     refine_rounds: int = 1
@@ -547,19 +558,45 @@ class PNCConfig(Settings):
                 f"{self.stop_tol} and {self.stop_patience}"
             )
 
-    def denoise_window_for(self, masks: Sequence[torch.Tensor]) -> int:
+    def denoise_window_for(
+        self,
+        masks: Sequence[torch.Tensor],
+        points: Sequence[torch.Tensor] | None = None,
+        noise: float | None = None,
+    ) -> int:
         """The denoising window used for a pair whose valid masks are ``masks`` (``(H, W)``
         bool each): ``denoise_window`` as it is where it is an integer (0 or 1: off), and for
         ``"auto"`` the odd window nearest ``denoise_frac`` times the pair's mean equivalent
         diameter in pixels, within ``[denoise_min, denoise_max]``
-        (:func:`torchrecon.surface.denoise.object_window`)."""
+        (:func:`torchrecon.surface.denoise.object_window`). With ``denoise_noise_min > 0`` and
+        the pair's measured noise (``noise``, or :meth:`denoise_noise` of ``points``, the
+        views' ``(H, W, 3)`` incident-ray points), a window wider than ``denoise_min`` is kept
+        only where that noise is at least ``denoise_noise_min``; below it, ``denoise_min``.
+        Neither given: the object's size alone."""
         if self.denoise_window != "auto":
             return int(self.denoise_window)
-        from torchrecon.surface.denoise import object_window
+        from torchrecon.surface.denoise import nearest_odd, object_window
 
-        return object_window(
-            list(masks), float(self.denoise_frac), int(self.denoise_min), int(self.denoise_max)
-        )
+        lo = int(self.denoise_min)
+        w = object_window(list(masks), float(self.denoise_frac), lo, int(self.denoise_max))
+        if float(self.denoise_noise_min) <= 0 or w <= lo:
+            return w
+        if noise is None and points is not None:
+            noise = self.denoise_noise(masks, points)
+        if noise is not None and not noise >= float(self.denoise_noise_min):
+            return nearest_odd(lo, lo, w)  # low noise (or none measured): the smallest window
+        return w
+
+    def denoise_noise(self, masks: Sequence[torch.Tensor], points: Sequence[torch.Tensor]) -> float:
+        """The pair's measured screen-point noise (length unit of ``points``): the mean over
+        its views of :func:`torchrecon.surface.denoise.fit_noise` of the incident-ray points
+        (``(H, W, 3)`` each, on ``masks``) with the 7 x 7 fit of degree ``denoise_degree``
+        (NaN where no pixel could be fitted)."""
+        from torchrecon.surface.denoise import fit_noise
+
+        deg = int(self.denoise_degree)
+        vals = [fit_noise(p, m, 7, deg) for m, p in zip(masks, points, strict=True)]
+        return sum(vals) / len(vals)
 
     @property
     def adaptive_robust_rel(self) -> float:
@@ -1594,13 +1631,20 @@ def _prepare_views(views: list[RayCorrespondences], cfg: PNCConfig) -> list[RayC
     _check_views(views, cfg.min_valid)
     dtype, device = views[0].in_point.dtype, views[0].in_point.device
     views = [v.to(device=device, dtype=dtype) for v in views]
-    window = cfg.denoise_window_for([v.valid for v in views])
+    masks, points = [v.valid for v in views], [v.in_point for v in views]
+    noise = None
+    if cfg.denoise_window == "auto" and float(cfg.denoise_noise_min) > 0:
+        noise = cfg.denoise_noise(masks, points)  # measured once: the rule and the summary
+    window = cfg.denoise_window_for(masks, noise=noise)
     if window > 1:
         edge = int(cfg.denoise_edge) if int(cfg.denoise_edge) > 1 else None
         views = [v.smoothed(window, cfg.denoise_degree, edge) for v in views]
     if cfg.denoise_window == "auto":
         # the window the rule chose, for the summary (an integer window is in the settings)
-        views = [v.replace(counts={**v.counts, "denoise_window": window}) for v in views]
+        extra = {"denoise_window": window}
+        if noise is not None and math.isfinite(noise):
+            extra["denoise_noise_um"] = int(round(noise * 1e6))  # micrometres (metres in)
+        views = [v.replace(counts={**v.counts, **extra}) for v in views]
     return views
 
 
