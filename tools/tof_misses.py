@@ -237,10 +237,8 @@ def _bucket(why: str) -> str:
     return "the gate" if why.startswith("classifier") else why
 
 
-def bucket_table(args) -> int:
-    """The miss buckets and false positives of several seed sets (``--sets``)."""
-    cfg = load_config(args.thresholds)
-    th = cfg.checks
+def gate_and_open(cfg):
+    """The shipped gate (or None) and the configuration with every check open, as the bench."""
     gate = (
         (B.CandidateClassifier.from_params(cfg.classify), cfg.classify)
         if cfg.classify.enabled
@@ -251,6 +249,14 @@ def bucket_table(args) -> int:
         checks=B.CheckThresholds(**{n: -math.inf for n in B.CHECK_NAMES}),
         classify=B.ClassifierParams(),
     )
+    return gate, cfg_open
+
+
+def bucket_table(args) -> int:
+    """The miss buckets and false positives of several seed sets (``--sets``)."""
+    cfg = load_config(args.thresholds)
+    th = cfg.checks
+    gate, cfg_open = gate_and_open(cfg)
     cache = Path(args.cache)
     rows: dict[int, dict] = {}
     for S in args.sets:
@@ -329,16 +335,7 @@ def main(argv=None) -> int:
     if args.classic_test_seeds and doc.get("classic"):
         doc["classic"]["test_seeds"] = list(args.classic_test_seeds)
     cfg = load_config(args.thresholds)
-    gate = (
-        (B.CandidateClassifier.from_params(cfg.classify), cfg.classify)
-        if cfg.classify.enabled
-        else None
-    )
-    cfg_open = replace(
-        cfg,
-        checks=B.CheckThresholds(**{n: -math.inf for n in B.CHECK_NAMES}),
-        classify=B.ClassifierParams(),
-    )
+    gate, cfg_open = gate_and_open(cfg)
     cache = Path(args.cache)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
