@@ -239,6 +239,17 @@ class PairPoints:
         return float(torch.tensor(self.ior).median()) if self.ior else float("nan")
 
 
+def kept_mask(result: SurfaceResult, max_residual: float | None = None) -> torch.Tensor:
+    """``(2, H, W)`` bool: the valid front points of a solved pair's two views that pass the
+    residual filter (PNC residual ``1 - |P . S|`` below ``max_residual``; None: all valid), in
+    the order :func:`points_from_results` takes them."""
+    m = result.valid
+    if max_residual is not None:
+        res = 1.0 - (result.pca_normals * result.snell_normals).sum(-1).abs()
+        m = m & (res < max_residual)
+    return m
+
+
 def points_from_results(
     results: Sequence[SurfaceResult], max_residual: float | None = None
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -247,10 +258,7 @@ def points_from_results(
     ``max_residual`` only those whose PNC residual ``1 - |P . S|`` is below it."""
     P, N, K = [], [], []
     for k, r in enumerate(results):
-        m = r.valid
-        if max_residual is not None:
-            res = 1.0 - (r.pca_normals * r.snell_normals).sum(-1).abs()
-            m = m & (res < max_residual)
+        m = kept_mask(r, max_residual)
         p = r.points[m]
         n = r.pca_normals[m]
         P.append(p)
@@ -541,10 +549,7 @@ def _pair_points(
     extra: dict[str, Any] = {}
     if offset is not None and n_all:
         signed_distance, trigger, target = offset
-        m = res.valid
-        if max_residual is not None:
-            m = m & (1.0 - (res.pca_normals * res.snell_normals).sum(-1).abs() < max_residual)
-        view = torch.nonzero(m)[:, 0]  # the order of points_from_results
+        view = torch.nonzero(kept_mask(res, max_residual))[:, 0]  # each point's view
         sd = signed_distance(p).to(p)
         shift, meds, shifts = hull_offset_shift(sd, view, trigger, target)
         p = p - shift[:, None] * n
@@ -722,6 +727,7 @@ __all__ = [
     "PairSettings",
     "PairPoints",
     "select_pairs",
+    "kept_mask",
     "points_from_results",
     "hull_start_depths",
     "drop_coarsest_level",

@@ -331,11 +331,11 @@ def reconstruct_full(
         sd = hull_signed_distance(hull)
         margin = s.pairs.hull_margin * grid.voxel_size
 
-        def inside(p: torch.Tensor) -> torch.Tensor:
-            return sample_volume(sd, grid, p.to(sd)) <= margin
-
         def signed_distance(p: torch.Tensor) -> torch.Tensor:
             return sample_volume(sd, grid, p.to(sd))
+
+        def inside(p: torch.Tensor) -> torch.Tensor:
+            return signed_distance(p) <= margin
 
         pairs = pair_point_clouds(
             corr, s.pairs, inside=inside, progress=lambda info: say("pairs", info), hull=hull,

@@ -606,18 +606,16 @@ def detect(
             return Detection(cand.mask, "opaque", checks, pts1, stage, None, m, cand.centroid, prob)
         blob, cyl = reconstruct(cand, seg1, m)
         above = centroid_above_top(cand, m, cyl)
+        refusal = None
         if above > cfg.reconstruct.max_centroid_above_top:
             # one solid seen twice: the rays of its silhouette centroids meet inside it; meeting
             # far above the top of the cylinder that explains both shadows, the view-2 region
             # is another object's shadow (or no shadow at all)
-            m.reason = (m.reason + "; " if m.reason else "") + (
+            refusal = (
                 f"centroid rays meet {100 * above:.1f} cm above the top of the fitted cylinder "
                 f"(at most {100 * cfg.reconstruct.max_centroid_above_top:g}): a mismatch"
             )
-            return Detection(
-                cand.mask, "no_match", checks, pts1, stage, None, m, cand.centroid, prob, above
-            )
-        if (
+        elif (
             cfg.reconstruct.refuse_framed_at_radius_bound
             and cyl is not None
             and cyl.radius >= cfg.reconstruct.radius_range[1] - 1e-9
@@ -625,10 +623,12 @@ def detect(
         ):
             # the frame cuts the region (its outline there is the frame's) and the cylinder
             # that best explains both shadows is the widest searched: not one graspable solid
-            m.reason = (m.reason + "; " if m.reason else "") + (
+            refusal = (
                 f"the image border cuts the region and its cylinder reaches the largest radius "
                 f"searched ({100 * cyl.radius:.1f} cm): not one solid's shadow"
             )
+        if refusal is not None:
+            m.reason = (m.reason + "; " if m.reason else "") + refusal
             return Detection(
                 cand.mask, "no_match", checks, pts1, stage, None, m, cand.centroid, prob, above
             )
