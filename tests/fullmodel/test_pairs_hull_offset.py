@@ -99,10 +99,11 @@ def test_a_pair_biased_outward_is_moved_back_inside_the_hull(monkeypatch):
         sel = on.pair == k
         assert all(m > 1.5 * vox for m in st["hull_median_sd"])  # the push shows in the hull
         assert all(s > 1.0 * vox for s in st["hull_offset"])
-        # the whole pair's median: from 1.5+ voxels out back to within a voxel of the target
+        # the whole pair's median (both views together): from 1.5+ voxels out back to within
+        # 0.3 voxel of the target (reached: 0.12 and 0.24 voxel)
         assert float(signed_distance(off.points[sel]).median()) > 1.5 * vox
         med = float(signed_distance(on.points[sel]).median())
-        assert abs(med - 0.1 * vox) < 0.5 * vox
+        assert abs(med - 0.1 * vox) < 0.3 * vox
         # moved along the normals only
         d = off.points[sel] - on.points[sel]
         torch.testing.assert_close(
