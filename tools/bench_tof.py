@@ -195,6 +195,9 @@ def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
             "scores": {n: d.scores_per_check[n].score for n in CHECK_NAMES}
             if d.scores_per_check
             else None,
+            # the value the twist's upper bound is tested on (the rotation about the table's
+            # normal with checks.twist_max_about_normal, else the twist itself)
+            "twist_bound": d.scores_per_check["twist"].bound_score if d.scores_per_check else None,
             "centroid_error": None,
             "height_error": None,
             "features": None,
@@ -251,12 +254,36 @@ def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
 Gate = tuple[CandidateClassifier, ClassifierParams] | None
 
 
+def open_config(cfg: ToFConfig) -> ToFConfig:
+    """``cfg`` with every check open (thresholds -inf, no gate), as the recording runs it; the
+    twist bound's settings are kept (the open run fits cylinders to what passes them)."""
+    return replace(
+        cfg,
+        checks=CheckThresholds(
+            **{n: -math.inf for n in CHECK_NAMES},
+            twist_max=cfg.checks.twist_max,
+            twist_max_about_normal=cfg.checks.twist_max_about_normal,
+        ),
+        classify=ClassifierParams(),
+    )
+
+
 def probability(c: dict, gate: Gate) -> float:
     """The gate's probability of a recorded candidate (NaN without features)."""
     if gate is None or c.get("features") is None:
         return math.nan
     x = torch.tensor([c["features"]], dtype=torch.float64)
     return float(gate[0].probability(x)[0])
+
+
+def twist_bound(c: dict, th: CheckThresholds) -> float:
+    """The value of a recorded candidate that ``th.twist_max`` is tested on: the rotation about
+    the table's normal with ``twist_max_about_normal`` (recorded by an open run with it on),
+    else the twist."""
+    b = c.get("twist_bound")
+    if th.twist_max_about_normal and b is not None and math.isfinite(b):
+        return b
+    return c["scores"]["twist"]
 
 
 def accepted(c: dict, th: CheckThresholds, gate: Gate = None) -> bool:
@@ -270,7 +297,7 @@ def accepted(c: dict, th: CheckThresholds, gate: Gate = None) -> bool:
             probability(c, gate),
             s["offset"] > th.offset,
             s["between"] > th.between,
-            s["twist"],
+            twist_bound(c, th),
             gate[1],
             th.twist_max,
         )
@@ -278,7 +305,7 @@ def accepted(c: dict, th: CheckThresholds, gate: Gate = None) -> bool:
         s = c["scores"][n]
         if not (s > getattr(th, n)):
             return False
-    return c["scores"]["twist"] < th.twist_max
+    return twist_bound(c, th) < th.twist_max
 
 
 def evaluate(scenes: list[dict], th: CheckThresholds, gate: Gate = None) -> dict:
@@ -345,8 +372,13 @@ def evaluate(scenes: list[dict], th: CheckThresholds, gate: Gate = None) -> dict
 
 def _after_fit(c: dict) -> str:
     """The bucket of a candidate refused after its cylinder fit."""
-    if "above the top" in c["refused_after_fit"]:
+    why = c["refused_after_fit"]
+    if "above the top" in why:
         return "centroid above the cylinder"
+    if "away from its edge" in why:
+        return "raised, away from the table's edge"
+    if "table's edge" in why:
+        return "table's edge, widest cylinder"
     return "framed, widest cylinder"
 
 
@@ -369,7 +401,7 @@ def _loss(c: dict, th: CheckThresholds, gate: Gate = None) -> tuple[int, str]:
         for k, n in enumerate(("offset", "between")):
             if not s[n] > getattr(th, n):
                 return rank + k, n + wm
-        if not s["twist"] < th.twist_max:
+        if not twist_bound(c, th) < th.twist_max:
             return rank + 2, "twist > max" + wm
         if c.get("refused_after_fit") and probability(c, gate) >= gate[1].min_probability:
             return rank + 4, _after_fit(c) + wm
@@ -377,7 +409,7 @@ def _loss(c: dict, th: CheckThresholds, gate: Gate = None) -> tuple[int, str]:
     for k, n in enumerate(CHECK_NAMES):
         if not (c["scores"][n] > getattr(th, n)):
             return rank + k, n if c["correct_match"] else f"{n} (wrong match)"
-    if not c["scores"]["twist"] < th.twist_max:
+    if not twist_bound(c, th) < th.twist_max:
         return rank + len(CHECK_NAMES), "twist > max"
     if c.get("refused_after_fit"):
         return rank + len(CHECK_NAMES) + 1, _after_fit(c)
@@ -652,11 +684,7 @@ def main(argv=None) -> int:
     cache = Path(args.cache) if args.cache else None
     th_path = Path(args.thresholds)
     base = load_config(th_path) if th_path.is_file() else ToFConfig()
-    cfg_open = replace(
-        base,
-        checks=CheckThresholds(**{n: -math.inf for n in CHECK_NAMES}),
-        classify=ClassifierParams(),
-    )
+    cfg_open = open_config(base)
     fit_specs = scene_specs(doc, "fit", args.quick)
     test_specs = scene_specs(doc, "test", args.quick)
     recorded = {}

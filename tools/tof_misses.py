@@ -42,7 +42,6 @@ import argparse
 import json
 import math
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -244,12 +243,7 @@ def gate_and_open(cfg):
         if cfg.classify.enabled
         else None
     )
-    cfg_open = replace(
-        cfg,
-        checks=B.CheckThresholds(**{n: -math.inf for n in B.CHECK_NAMES}),
-        classify=B.ClassifierParams(),
-    )
-    return gate, cfg_open
+    return gate, B.open_config(cfg)
 
 
 def bucket_table(args) -> int:

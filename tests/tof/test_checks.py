@@ -30,6 +30,7 @@ from torchrecon.tof.checks import (
     scale_score,
     similarity_2d,
     triangulate_scales,
+    twist_about_normal_score,
     twist_score,
 )
 
@@ -189,6 +190,60 @@ class TestKabsch:
         # view-2 points that, moved into view 1, are q1 rotated by 15 degrees
         q2 = transform_points(se3_inverse(P), transform_points(T, q1))
         assert abs(float(twist_score(q1, q2, P)) - 15.0) < 1e-6
+
+    def test_the_twist_about_the_normal_of_a_mirrored_flat_set(self):
+        """Flat correspondences (a shadow on the table) turned by 20 degrees about the table's
+        normal and mirrored about their long axis (the table seen through a glass): the 3D
+        Kabsch twist is a half-turn about an axis in the plane (180 degrees, above twist_max),
+        the twist about the normal is the 20 degrees in closed form (for a set longer along
+        the mirror axis the best proper 2D rotation of R(a) M is R(a)); without the mirror
+        both are 20 degrees."""
+        _, _, P = _rig()
+        n = torch.tensor([0.2, -0.3, 0.9], dtype=D)
+        n = n / n.norm()
+        e1 = torch.linalg.cross(n, torch.tensor([1.0, 0.0, 0.0], dtype=D))
+        e1 = e1 / e1.norm()
+        e2 = torch.linalg.cross(n, e1)
+        # a 6 x 2 cm grid, longer along e1 (its second moments diagonal in e1, e2)
+        gx, gy = torch.meshgrid(
+            torch.linspace(-0.03, 0.03, 13, dtype=D),
+            torch.linspace(-0.01, 0.01, 5, dtype=D),
+            indexing="ij",
+        )
+        xy = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1)
+        c = torch.tensor([0.0, 0.05, 0.8], dtype=D)
+        q1 = c + xy[:, :1] * e1 + xy[:, 1:] * e2
+        a = math.radians(20.0)
+        R2 = torch.tensor([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]], dtype=D)
+        for mirror, twist3d in ((False, 20.0), (True, 180.0)):
+            m = xy * torch.tensor([1.0, -1.0 if mirror else 1.0], dtype=D)
+            # view-2 points whose image in view 1 is the set turned (and mirrored) in the plane
+            uv = m @ R2.T
+            moved = c + uv[:, :1] * e1 + uv[:, 1:] * e2 + 0.01 * n
+            q2 = transform_points(se3_inverse(P), moved)
+            # twist_score aligns P q2 onto q1: the inverse motion, the same angle
+            assert abs(float(twist_score(q1, q2, P)) - twist3d) < 1e-6
+            assert abs(float(twist_about_normal_score(q1, q2, P, n)) - 20.0) < 1e-6
+            res = run_checks(
+                q1,
+                q2,
+                _project_view2(P, moved),
+                P,
+                K,
+                CheckThresholds(twist_max_about_normal=True),
+                n,
+            )
+            assert abs(res["twist"].bound_score - 20.0) < 1e-6
+            assert abs(res["twist"].score - twist3d) < 1e-6
+            assert res["twist"].passed  # 20 degrees: above the 3-degree threshold, below 60
+            plain = run_checks(q1, q2, _project_view2(P, moved), P, K, CheckThresholds(), n)
+            assert plain["twist"].passed is (not mirror)  # the 3D twist tested: 180 > 60
+
+
+def _project_view2(P, X_view1):
+    """Pixels of view-1 points in view 2."""
+    x = transform_points(se3_inverse(P), X_view1) @ K.T
+    return x[:, :2] / x[:, 2:]
 
 
 class TestGradcheck:

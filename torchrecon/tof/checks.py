@@ -27,7 +27,11 @@ passes all six, in this order (the paper's Fig. 12 stages):
    transform (Kabsch) between ``q1`` and ``P q2`` over the correspondences. A shadow turns about
    the object's foot by about the change of viewing direction, a few tens of degrees for a robot
    step; a twist above ``twist_max`` (60 degrees) cannot come from a shadow and marks a mismatch,
-   so that check also requires ``score < twist_max`` (our addition to the paper).
+   so that check also requires ``score < twist_max`` (our addition to the paper). With
+   ``twist_max_about_normal`` the bound is tested on the rotation about the table's normal
+   (:func:`twist_about_normal_score`): a shadow lies on the table, so its correspondences have
+   no extent along the normal, and the 3D Kabsch rotation can turn them half a turn about an
+   axis in the table plane at no cost (the table seen through a glass is a mirror image).
 
 Every score is a closed-form, differentiable torch expression (device/dtype from the inputs).
 """
@@ -67,6 +71,11 @@ class CheckThresholds(Settings):
     twist_max: float = setting(
         60.0, "degrees: a larger twist than a robot step can cause means a mismatch"
     )
+    twist_max_about_normal: bool = setting(
+        False,
+        "test twist_max on the rotation about the table's normal (a shadow lies on the table: "
+        "the 3D twist of its flat correspondences can be a half-turn about an in-plane axis)",
+    )
 
 
 def physical_thresholds() -> CheckThresholds:
@@ -99,10 +108,14 @@ class CheckResult:
     score: float
     threshold: float
     passed: bool
+    bound_score: float = math.nan  # twist: the value tested against twist_max
 
     def as_dict(self) -> dict[str, Any]:
         s = self.score if math.isfinite(self.score) else None
-        return {"score": s, "threshold": self.threshold, "passed": bool(self.passed)}
+        out = {"score": s, "threshold": self.threshold, "passed": bool(self.passed)}
+        if math.isfinite(self.bound_score):
+            out["bound_score"] = self.bound_score
+        return out
 
 
 def _check_pair(q1: torch.Tensor, q2: torch.Tensor, T: torch.Tensor) -> None:
@@ -238,6 +251,36 @@ def twist_score(q1: torch.Tensor, q2: torch.Tensor, T_view1_view2: torch.Tensor)
     return torch.rad2deg(torch.acos(c))
 
 
+def twist_about_normal_score(
+    q1: torch.Tensor, q2: torch.Tensor, T_view1_view2: torch.Tensor, normal: torch.Tensor
+) -> torch.Tensor:
+    """The twist about the table's normal (degrees, 0-180), a 0-dim tensor.
+
+    ``q1 (M, 3)`` and ``P q2`` are projected onto the plane normal to ``normal (3,)`` (view-1
+    frame) and the least-squares rotation of the 2D rigid step between them is returned. A
+    shadow lies on the table, so this is the turn it makes about the object's foot; the 3D
+    Kabsch rotation of :func:`twist_score` also holds the rotation about axes in the table
+    plane, which flat correspondences do not determine (a mirrored image, as the table seen
+    through a glass, is reached by a half-turn about such an axis).
+    """
+    _check_pair(q1, q2, T_view1_view2)
+    check_shape(normal, "3", "normal")
+    n = normal.to(q1)
+    n = n / n.norm().clamp_min(1e-12)
+    a = transform_points(T_view1_view2.to(q1), q2)
+    a, b = a - a.mean(0), q1 - q1.mean(0)
+    # two unit vectors spanning the plane: e1 from the axis least aligned with n
+    k = int(torch.argmin(n.abs()))
+    e = torch.zeros(3, dtype=q1.dtype, device=q1.device)
+    e[k] = 1.0
+    e1 = e - (e @ n) * n
+    e1 = e1 / e1.norm()
+    e2 = torch.linalg.cross(n, e1)
+    E = torch.stack([e1, e2], -1)
+    C = (b @ E).T @ (a @ E)
+    return torch.rad2deg(torch.atan2(C[1, 0] - C[0, 1], C[0, 0] + C[1, 1]).abs())
+
+
 def run_checks(
     q1: torch.Tensor,
     q2: torch.Tensor,
@@ -245,6 +288,7 @@ def run_checks(
     T_view1_view2: torch.Tensor,
     K2: torch.Tensor,
     thresholds: CheckThresholds | None = None,
+    table_normal: torch.Tensor | None = None,
 ) -> dict[str, CheckResult]:
     """All six checks on one candidate's correspondences.
 
@@ -252,6 +296,9 @@ def run_checks(
         q1: ``(M, 3)`` view-1 measured points. q2: ``(M, 3)`` view-2 measured points.
         uv2: ``(M, 2)`` view-2 pixels. T_view1_view2: ``(4, 4)``. K2: ``(3, 3)``.
         thresholds: the thresholds (defaults of :class:`CheckThresholds`).
+        table_normal: ``(3,)`` view 1's table normal; with ``twist_max_about_normal`` the
+            twist's upper bound is tested on :func:`twist_about_normal_score` (the twist
+            result's ``bound_score``).
 
     Returns:
         ``{name: CheckResult}`` in the order of :data:`CHECK_NAMES`.
@@ -270,14 +317,19 @@ def run_checks(
         "plane_angle": plane_angle_score(q1d, q2d, Td),
         "twist": twist_score(q1d, q2d, Td),
     }
+    bound = scores["twist"]
+    if th.twist_max_about_normal and table_normal is not None:
+        bound = twist_about_normal_score(q1d, q2d, Td, table_normal.to(q1d))
     out = {}
     for name in CHECK_NAMES:
         s = float(scores[name])
         t = float(getattr(th, name))
         ok = math.isfinite(s) and s > t
+        b = math.nan
         if name == "twist":
-            ok = ok and s < th.twist_max
-        out[name] = CheckResult(name, s, t, bool(ok))
+            b = float(bound)
+            ok = ok and b < th.twist_max
+        out[name] = CheckResult(name, s, t, bool(ok), b)
     return out
 
 
@@ -297,5 +349,6 @@ __all__ = [
     "plane_angle_score",
     "kabsch",
     "twist_score",
+    "twist_about_normal_score",
     "run_checks",
 ]
