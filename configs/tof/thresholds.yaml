@@ -64,6 +64,7 @@ match:
   grow_omitted: true
   outline_band: 5
   outline_max_gap: 0.03
+  view2_on_table: false
 checks:
   offset: 2.0
   rotation: 1.0
@@ -73,6 +74,7 @@ checks:
   twist: 2.0
   between_margin: 0.01
   twist_max: 60.0
+  twist_max_about_normal: true
 reconstruct:
   max_gap: 0.015
   ring: 8
@@ -89,6 +91,8 @@ reconstruct:
   pixel_stride: 2
   max_centroid_above_top: 0.06
   refuse_framed_at_radius_bound: true
+  refuse_table_edge_at_radius_bound: 1.0
+  max_detection_height: 0.01
 classify:
   min_probability: 0.3
   mean:

@@ -246,3 +246,179 @@ def test_a_region_the_frame_cuts_that_needs_the_widest_cylinder_is_refused():
     assert all(d.verdict != "transparent" for d in background(res_on))
     assert any("image border cuts" in d.match.reason for d in background(res_on))
     assert glasses_found(res_on) == glasses_found(res_off) == 2
+
+
+def _family_pair(family: str, seed: int):
+    """A benchmark scene of ``torchrecon.sim.tof.FAMILIES`` rendered as tools/bench_tof.py does
+    (noise seed = seed + 70000), with the shipped configuration."""
+    from torchrecon.sim.tof import family_scene, robot_views
+
+    scene, views = family_scene(family, seed)
+    T1, T2 = robot_views(**views)
+    f1, f2, P, g1, g2 = scene.render_pair(T1, T2, seed=70000 + seed)
+    return scene, f1, f2, P, g1, g2, load_config(default_config_path())
+
+
+def _found(res, scene, g1, kinds=None) -> set[int]:
+    """The transparent objects (indices) one of whose regions, mostly on them, is classified
+    transparent."""
+    out = set()
+    for i, o in enumerate(scene.objects):
+        if not o.transparent or (kinds and o.name not in kinds):
+            continue
+        own = g1.object_id == i
+        if any(
+            d.verdict == "transparent" and int((d.region & own).sum()) >= 0.5 * int(d.region.sum())
+            for d in res.detections
+        ):
+            out.add(i)
+    return out
+
+
+def _on_nothing_transparent(res, scene, g1) -> list:
+    """Detections classified transparent with less than 30 % of their region on a transparent
+    object (on the background, a patch or an opaque object)."""
+    on_t = torch.zeros_like(g1.object_id, dtype=torch.bool)
+    for i, o in enumerate(scene.objects):
+        if o.transparent:
+            on_t |= g1.object_id == i
+    return [
+        d
+        for d in res.detections
+        if d.verdict == "transparent" and int((d.region & on_t).sum()) < 0.3 * int(d.region.sum())
+    ]
+
+
+def test_the_twist_bound_about_the_table_normal_keeps_a_glass_whose_shadow_is_mirrored():
+    """Family ``dark``, seed 108: a glass's shadow, correctly matched (gate probability 0.95),
+    has a 3D twist of 174 degrees (above the 60-degree bound: a mismatch) but turns 15
+    degrees about the table's normal; its correspondences are flat (smallest singular value
+    of their cross-covariance 0.2 mm^2 against 632 and 5578), so the 3D rotation is a
+    half-turn about an axis in the table plane. With the bound tested about the normal
+    (``checks.twist_max_about_normal``) both glasses are found, without it one."""
+    import dataclasses
+
+    scene, f1, f2, P, g1, _, cfg = _family_pair("dark", 108)
+    assert cfg.checks.twist_max_about_normal
+    off = dataclasses.replace(
+        cfg, checks=dataclasses.replace(cfg.checks, twist_max_about_normal=False)
+    )
+    res_on, res_off = detect(f1, f2, P, cfg), detect(f1, f2, P, off)
+    assert len(_found(res_on, scene, g1)) == 2
+    assert len(_found(res_off, scene, g1)) == 1
+    got = [d for d in res_on.detections if d.verdict == "transparent" and d.scores_per_check]
+    tw = max(got, key=lambda d: d.scores_per_check["twist"].score).scores_per_check["twist"]
+    assert tw.score > cfg.checks.twist_max > tw.bound_score
+    assert _on_nothing_transparent(res_on, scene, g1) == []
+
+
+def test_a_view_2_region_standing_above_the_table_is_no_shadows_match():
+    """Family ``edge``, seed 311: a wine glass's region is aligned (ECC above ``min_ecc``)
+    onto a view-2 region whose median point stands 9 cm above view 2's table, a thermos's
+    own surface, not a shadow (a shadow reports the table behind the glass, in view 2 as in
+    view 1). With ``match.view2_on_table`` (opt-in: on the seen seed sets it also let a patch
+    and a box of ``textured`` 700 match elsewhere, and lost a wine glass of ``clutter`` 702)
+    such view-2 regions are omitted before
+    matching (reason ``above_table``) and no match lands on one; without it one does."""
+    import dataclasses
+
+    from torchrecon.tof.table import fit_table
+
+    scene, f1, f2, P, g1, g2, off = _family_pair("edge", 311)
+    assert not off.match.view2_on_table
+    cfg = dataclasses.replace(off, match=dataclasses.replace(off.match, view2_on_table=True))
+    table2 = fit_table(f2, cfg.table)
+
+    def raised_targets(res) -> list[float]:
+        out = []
+        for d in res.detections:
+            if d.match is None or d.match.status != "matched":
+                continue
+            h = table2.height[d.match.mask2 & f2.valid]
+            h = h[torch.isfinite(h)]
+            if h.numel() and float(h.median()) > cfg.table.max_shadow_height:
+                out.append(float(h.median()))
+        return out
+
+    res_on, res_off = detect(f1, f2, P, cfg), detect(f1, f2, P, off)
+    assert raised_targets(res_on) == []
+    assert len(raised_targets(res_off)) >= 1 and max(raised_targets(res_off)) > 0.05
+    assert any(c.omitted == "above_table" for c in res_on.segmentation2.omitted)
+    assert _found(res_on, scene, g1) >= _found(res_off, scene, g1) - {
+        i for i, o in enumerate(scene.objects) if o.name == "wine_glass"
+    }
+    assert _on_nothing_transparent(res_on, scene, g1) == []
+
+
+def test_a_detection_standing_above_the_table_away_from_its_edge_is_refused():
+    """Family ``plastic``, seed 202: a 149 px piece of a box's foot, matched onto a mug's
+    view-2 shadow, passes the gate (its twist about the table's normal is 2 degrees); its
+    median point stands 1.5 cm above the table and its outline nowhere touches the table's
+    edge, where a shadow's points report the table behind the glass, on the plane or behind
+    it (the 650 correctly matched shadows accepted on the seen seed sets: 99 % below 0.3 cm,
+    at most 0.7 cm away from the table's edge). With ``reconstruct.max_detection_height`` =
+    1 cm it is refused; both plastic objects are found with and without the test."""
+    import dataclasses
+    import math
+
+    scene, f1, f2, P, g1, _, cfg = _family_pair("plastic", 202)
+    assert cfg.reconstruct.max_detection_height == pytest.approx(0.01)
+    off = dataclasses.replace(
+        cfg, reconstruct=dataclasses.replace(cfg.reconstruct, max_detection_height=math.inf)
+    )
+    res_on, res_off = detect(f1, f2, P, cfg), detect(f1, f2, P, off)
+    box = next(i for i, o in enumerate(scene.objects) if o.name == "box")
+    on_box = [
+        d
+        for d in res_off.detections
+        if d.verdict == "transparent"
+        and int((d.region & (g1.object_id == box)).sum()) >= 0.3 * int(d.region.sum())
+    ]
+    assert len(on_box) == 1
+    assert not any(
+        d.verdict == "transparent"
+        and int((d.region & (g1.object_id == box)).sum()) >= 0.3 * int(d.region.sum())
+        for d in res_on.detections
+    )
+    assert any("away from its edge" in d.match.reason for d in res_on.detections if d.match)
+    assert len(_found(res_on, scene, g1)) == len(_found(res_off, scene, g1)) == 2
+
+
+def test_a_region_along_the_table_edge_that_needs_the_widest_cylinder_is_refused():
+    """Family ``multipath``, seed 805: the dark band along the far edge of a dark table, joined
+    to a plastic cup's top (28 % of its 1143 px on the cup), aligns onto the cup's view-2
+    region and passes the gate; 31 % of its outline runs along the table's edge and the
+    cylinder that best explains both its shadows is the widest searched (7 cm): refused
+    with ``reconstruct.refuse_table_edge_at_radius_bound`` = 0.25 (opt-in: on the fit seeds
+    it also refuses a plastic cup of ``multipath`` 10, 41 % of its outline on the edge). The
+    mug and the cup are found with and without the rule (the mug's region needs the widest
+    cylinder too, 18 % of its outline on the edge)."""
+    import dataclasses
+
+    scene, f1, f2, P, g1, _, off = _family_pair("multipath", 805)
+    assert off.reconstruct.refuse_table_edge_at_radius_bound == 1.0
+    cfg = dataclasses.replace(
+        off,
+        reconstruct=dataclasses.replace(off.reconstruct, refuse_table_edge_at_radius_bound=0.25),
+    )
+    res_on, res_off = detect(f1, f2, P, cfg), detect(f1, f2, P, off)
+    bg_off = _on_nothing_transparent(res_off, scene, g1)
+    assert len(bg_off) == 1
+    assert bg_off[0].cylinder.radius >= cfg.reconstruct.radius_range[1] - 1e-9
+    assert _on_nothing_transparent(res_on, scene, g1) == []
+    assert any("table's edge" in d.match.reason for d in res_on.detections if d.match)
+    assert len(_found(res_on, scene, g1)) == len(_found(res_off, scene, g1)) == 2
+
+
+def test_the_table_edge_fraction_of_a_region_is_the_share_of_its_outline_there():
+    from torchrecon.tof.pipeline import table_edge_fraction
+
+    beyond = torch.zeros(144, 176, dtype=torch.bool)
+    beyond[:40] = True  # the table ends at row 40
+    m = torch.zeros(144, 176, dtype=torch.bool)
+    m[40:60, 50:70] = True  # 20 x 20: its top row borders the region beyond
+    assert table_edge_fraction(m, beyond) == pytest.approx(20 / 76)
+    m2 = torch.zeros_like(m)
+    m2[80:100, 50:70] = True
+    assert table_edge_fraction(m2, beyond) == 0.0
+    assert table_edge_fraction(torch.zeros_like(m), beyond) == 0.0

@@ -165,6 +165,13 @@ class MatchParams(Settings):
         "inf turns the test off",
         gt=0,
     )
+    view2_on_table: bool = setting(
+        False,
+        "a view-2 candidate whose median point stands more than table.max_shadow_height above "
+        "view 2's table is omitted before matching (reason above_table): a shadow's image in "
+        "view 2 is a shadow too, its points on the table, as view 1's candidates are tested "
+        "(an object's own surface is no shadow's match)",
+    )
 
 
 @dataclass

@@ -69,6 +69,7 @@ from torchrecon.tof.segment import (
 )
 from torchrecon.tof.table import (
     TableParams,
+    TablePlane,
     background_support,
     check_frame,
     check_pose_against_tables,
@@ -255,6 +256,40 @@ def validate_inputs(frame1: ToFFrame, frame2: ToFFrame, T_view1_view2: torch.Ten
             "pose T_view1_view2: expected a rigid transform (orthonormal rotation, det +1, last row "
             f"0 0 0 1), found |R R^T - I| = {err:.3g}, det R = {det:.4g}, last row {T[3].tolist()}"
         )
+
+
+def table_edge_fraction(mask: torch.Tensor, beyond: torch.Tensor) -> float:
+    """The fraction of the outline pixels of ``mask (H, W)`` (those with a 4- or 8-neighbour
+    outside it) that have a pixel beyond the table (``beyond (H, W)``) in their 3 x 3
+    neighbourhood: how much of the region's outline is the table's edge."""
+    k = np.ones((3, 3), np.uint8)
+    m = mask.detach().cpu().numpy().astype(np.uint8)
+    outline = (m > 0) & ~(cv2.erode(m, k) > 0)
+    if not outline.any():
+        return 0.0
+    near = cv2.dilate(beyond.detach().cpu().numpy().astype(np.uint8), k) > 0
+    return float(near[outline].mean())
+
+
+def omit_raised(
+    seg: Segmentation, frame: ToFFrame, table: TablePlane, max_height: float
+) -> Segmentation:
+    """``seg`` with the candidates whose median point stands more than ``max_height`` (m)
+    above ``table`` moved to ``omitted`` (reason ``"above_table"``): an object's own surface,
+    not a shadow (a shadow reports the table behind the glass)."""
+    keep, omitted = [], list(seg.omitted)
+    for c in seg.candidates:
+        h = table.height[c.mask & frame.valid]
+        h = h[torch.isfinite(h)]
+        if h.numel() and float(h.median()) > max_height:
+            omitted.append(replace(c, omitted="above_table"))
+        else:
+            keep.append(c)
+    if len(keep) == len(seg.candidates):
+        return seg
+    info = dict(seg.info)
+    info["above_table"] = len(seg.candidates) - len(keep)
+    return replace(seg, candidates=keep, omitted=omitted, info=info)
 
 
 def _reconstruct(
@@ -518,6 +553,8 @@ def detect(
         seg = segment(frame, cfg.segment, support=support, exclude=table.beyond)
         segs.append(refine_segmentation(seg, frame, table, cfg.segment, cfg.table))
     seg1, seg2 = segs
+    if cfg.match.view2_on_table:
+        seg2 = omit_raised(seg2, frame2, table2, cfg.table.max_shadow_height)
     # an object's own surface (above the table) takes no part in the alignment of a shadow
     ignore = tuple(t.beyond | (t.height > cfg.table.object_height) for t in (table1, table2))
     clf = CandidateClassifier.from_params(cfg.classify) if cfg.classify.enabled else None
@@ -532,6 +569,9 @@ def detect(
             unk = table.beyond | (table.height > cfg.table.object_height)
             for c in seg.candidates:
                 unk = unk | c.mask
+            for c in seg.omitted:
+                if c.omitted == "above_table":
+                    unk = unk | c.mask
             unknown.append(unk & ~own)
         return _reconstruct(
             frame1, frame2, cand.mask, mask2, m, seg1, T, cfg.reconstruct, tuple(unknown)
@@ -573,7 +613,7 @@ def detect(
             return Detection(cand.mask, verdict, {}, pts1, "segmented", None, m, cand.centroid)
         q1 = frame1.points.reshape(-1, 3)[m.idx1]
         q2 = frame2.points.reshape(-1, 3)[m.idx2]
-        checks = run_checks(q1, q2, m.uv2, T, frame2.K, cfg.checks)
+        checks = run_checks(q1, q2, m.uv2, T, frame2.K, cfg.checks, table1.normal)
         stage = "matched"
         for name in CHECK_NAMES:
             if not checks[name].passed:
@@ -598,12 +638,31 @@ def detect(
                 prob,
                 checks["offset"].passed,
                 checks["between"].passed,
-                checks["twist"].score,
+                checks["twist"].bound_score,
                 cfg.classify,
                 cfg.checks.twist_max,
             )
         if not transparent:
             return Detection(cand.mask, "opaque", checks, pts1, stage, None, m, cand.centroid, prob)
+        rp = cfg.reconstruct
+        edge = (
+            table_edge_fraction(cand.mask, table1.beyond)
+            if math.isfinite(rp.max_detection_height) or rp.refuse_table_edge_at_radius_bound < 1
+            else math.nan
+        )
+        if math.isfinite(rp.max_detection_height) and edge == 0:
+            hm = float(h.median()) if h.numel() else -math.inf
+            if hm > rp.max_detection_height:
+                # a shadow reports the table behind the glass: its points lie on the plane or
+                # behind it; away from the table's edge (no wall behind), points standing
+                # above it are an object's own surface
+                m.reason = (m.reason + "; " if m.reason else "") + (
+                    f"points {100 * hm:.2f} cm above the table, away from its edge (at most "
+                    f"{100 * rp.max_detection_height:g}): not a shadow"
+                )
+                return Detection(
+                    cand.mask, "no_match", checks, pts1, stage, None, m, cand.centroid, prob
+                )
         blob, cyl = reconstruct(cand, seg1, m)
         above = centroid_above_top(cand, m, cyl)
         refusal = None
@@ -626,6 +685,18 @@ def detect(
             refusal = (
                 f"the image border cuts the region and its cylinder reaches the largest radius "
                 f"searched ({100 * cyl.radius:.1f} cm): not one solid's shadow"
+            )
+        elif (
+            edge >= rp.refuse_table_edge_at_radius_bound
+            and cyl is not None
+            and cyl.radius >= rp.radius_range[1] - 1e-9
+        ):
+            # the table's edge cuts the region (that part of its outline is the edge's) and
+            # the cylinder that best explains both shadows is the widest searched
+            refusal = (
+                f"{100 * edge:.0f} % of the region's outline runs along the table's edge and "
+                f"its cylinder reaches the largest radius searched ({100 * cyl.radius:.1f} "
+                "cm): not one solid's shadow"
             )
         if refusal is not None:
             m.reason = (m.reason + "; " if m.reason else "") + refusal
@@ -722,5 +793,7 @@ __all__ = [
     "DetectionResult",
     "validate_inputs",
     "detect",
+    "omit_raised",
+    "table_edge_fraction",
     "view2_parts",
 ]

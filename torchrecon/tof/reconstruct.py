@@ -63,6 +63,24 @@ class ReconstructParams(Settings):
         "partly the frame's, not a silhouette, and no cylinder of the searched radii explains "
         "its shadows",
     )
+    refuse_table_edge_at_radius_bound: float = setting(
+        1.0,
+        "a view-1 region whose outline runs along the table's edge (this fraction of its "
+        "outline pixels or more next to pixels beyond the table) and whose cylinder fit ends "
+        "at the largest radius searched is not reported: that part of its outline is the "
+        "table's edge, not a silhouette, as the frame's is for refuse_framed_at_radius_bound; "
+        "1: off (only a region all of whose outline is the table's edge)",
+        min=0,
+        max=1,
+    )
+    max_detection_height: float = setting(
+        float("inf"),
+        "m: a detection whose median point stands higher above the table, and whose outline "
+        "nowhere touches the table's edge, is not reported: a shadow reports the table behind "
+        "the glass, its points on the plane or behind it (a piece of an opaque object's foot "
+        "stands above it); at the table's edge the glass may show the wall behind; inf: off",
+        gt=0,
+    )
 
 
 @dataclass
