@@ -17,8 +17,9 @@ Every pair runs once through the pipeline with the checks open (every threshold 
 scores, the match and the grasp cylinder of every candidate are recorded, so any thresholds are
 applied afterwards exactly as the pipeline applies them (a candidate is transparent when it is
 matched and passes all six checks, or the learned gate, and is not refused by the tests after
-its cylinder fit, the ``reconstruct`` settings of ``--thresholds``, which the open run
-applies and records). Rows:
+the gate and its cylinder fit, the ``reconstruct`` settings of ``--thresholds``, which the open
+run applies and records; the twist's upper bound is tested as ``checks.twist_max_about_normal``
+of ``--thresholds`` says, the open run recording the value it is tested on). Rows:
 
 - ``file``: the thresholds of ``--thresholds`` (the pipeline's), with the times of a separate run;
 - ``physics``: :func:`~torchrecon.tof.checks.physical_thresholds` (no fit: every family unseen);

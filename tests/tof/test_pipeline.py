@@ -355,8 +355,8 @@ def test_a_detection_standing_above_the_table_away_from_its_edge_is_refused():
     view-2 shadow, passes the gate (its twist about the table's normal is 2 degrees); its
     median point stands 1.5 cm above the table and its outline nowhere touches the table's
     edge, where a shadow's points report the table behind the glass, on the plane or behind
-    it (the 650 correctly matched shadows accepted on the seen seed sets: 99 % below 0.3 cm,
-    at most 0.7 cm away from the table's edge). With ``reconstruct.max_detection_height`` =
+    it (the 708 correctly matched shadows accepted on the seen seed sets: 99 % below 0.42 cm,
+    at most 0.89 cm away from the table's edge). With ``reconstruct.max_detection_height`` =
     1 cm it is refused; both plastic objects are found with and without the test."""
     import dataclasses
     import math
