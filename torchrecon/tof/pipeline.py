@@ -687,7 +687,8 @@ def detect(
                 f"searched ({100 * cyl.radius:.1f} cm): not one solid's shadow"
             )
         elif (
-            edge >= rp.refuse_table_edge_at_radius_bound
+            rp.refuse_table_edge_at_radius_bound < 1
+            and edge >= rp.refuse_table_edge_at_radius_bound
             and cyl is not None
             and cyl.radius >= rp.radius_range[1] - 1e-9
         ):

@@ -69,7 +69,7 @@ class ReconstructParams(Settings):
         "outline pixels or more next to pixels beyond the table) and whose cylinder fit ends "
         "at the largest radius searched is not reported: that part of its outline is the "
         "table's edge, not a silhouette, as the frame's is for refuse_framed_at_radius_bound; "
-        "1: off (only a region all of whose outline is the table's edge)",
+        "1: off",
         min=0,
         max=1,
     )
