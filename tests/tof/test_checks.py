@@ -193,7 +193,7 @@ class TestKabsch:
 
     def test_the_twist_about_the_normal_of_a_mirrored_flat_set(self):
         """Flat correspondences (a shadow on the table) turned by 20 degrees about the table's
-        normal and mirrored about their long axis (the table seen through a glass): the 3D
+        normal and mirrored about their long axis (as a refracted view of the table can be): the 3D
         Kabsch twist is a half-turn about an axis in the plane (180 degrees, above twist_max),
         the twist about the normal is the 20 degrees in closed form (for a set longer along
         the mirror axis the best proper 2D rotation of R(a) M is R(a)); without the mirror

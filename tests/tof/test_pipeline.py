@@ -289,7 +289,7 @@ def _on_nothing_transparent(res, scene, g1) -> list:
     ]
 
 
-def test_the_twist_bound_about_the_table_normal_keeps_a_glass_whose_shadow_is_mirrored():
+def test_the_twist_bound_about_the_table_normal_keeps_a_glass_whose_3d_twist_is_a_half_turn():
     """Family ``dark``, seed 108: a glass's shadow, correctly matched (gate probability 0.95),
     has a 3D twist of 174 degrees (above the 60-degree bound: a mismatch) but turns 15
     degrees about the table's normal; its correspondences are flat (smallest singular value

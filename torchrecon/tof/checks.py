@@ -31,7 +31,7 @@ passes all six, in this order (the paper's Fig. 12 stages):
    ``twist_max_about_normal`` the bound is tested on the rotation about the table's normal
    (:func:`twist_about_normal_score`): a shadow lies on the table, so its correspondences have
    no extent along the normal, and the 3D Kabsch rotation can turn them half a turn about an
-   axis in the table plane at no cost (the table seen through a glass is a mirror image).
+   axis in the table plane at no cost (a correspondence mirrored in the plane comes out so).
 
 Every score is a closed-form, differentiable torch expression (device/dtype from the inputs).
 """
@@ -260,8 +260,8 @@ def twist_about_normal_score(
     frame) and the least-squares rotation of the 2D rigid step between them is returned. A
     shadow lies on the table, so this is the turn it makes about the object's foot; the 3D
     Kabsch rotation of :func:`twist_score` also holds the rotation about axes in the table
-    plane, which flat correspondences do not determine (a mirrored image, as the table seen
-    through a glass, is reached by a half-turn about such an axis).
+    plane, which flat correspondences do not determine (a correspondence mirrored in the
+    plane is reached by a half-turn about such an axis).
     """
     _check_pair(q1, q2, T_view1_view2)
     check_shape(normal, "3", "normal")
