@@ -38,6 +38,12 @@ over all pixels, within 3 px of the silhouette's edge, and inside that, per view
         --resolution 96 --pairs 2 --variant "" denoise_window=0 "estimate_ior=0,ior_init=1.5" \
         "denoise_window=0,estimate_ior=0,ior_init=1.5,start=truth"
 
+``--extra-pairs N`` solves N pairs more after the ``--pairs`` ones, with the index fixed at
+the median of theirs (``pairs.extra_pairs``). ``--regions`` splits the final mesh's and the
+hull's Chamfer over the true surface (seen by a kept pair point within a voxel or not; side or
+cap: the normal within 45 degrees of the turntable axis; ``fullmodel.regions``), and
+``--regions-of FILE...`` does it for rows saved by ``--save``.
+
 ``--robust-scale S`` sets the pairs' ``PNCConfig.robust_scale`` (the robust PNC term; 0: the
 plain mean; the pairs' default is 1e-4). ``--hull-offset VOXELS`` sets the pairs' ``hull_offset``
 (a view whose points lie outside the hull by a larger median is moved inward; negative: off).
@@ -161,8 +167,9 @@ def ideal_points(name: str, views, n_pairs: int, size: int):
     return PairPoints(torch.cat(P), torch.cat(N), torch.cat(K), pairs, [1.5] * len(pairs))
 
 
-def save_model(res, truth, path: Path) -> None:
-    """The loop's model, the hull, the pairs' points and the truth of one row (``--save``)."""
+def save_model(res, truth, path: Path, axis=None) -> None:
+    """The loop's model, the final mesh, the hull, the pairs' points, the turntable axis and the
+    truth of one row (``--save``)."""
     import numpy as np
 
     from torchrecon.fileio import atomic_write_bytes
@@ -183,6 +190,9 @@ def save_model(res, truth, path: Path) -> None:
         "pair_points": None if res.pairs is None else res.pairs.points.detach().cpu(),
         "pair_normals": None if res.pairs is None else res.pairs.normals.detach().cpu(),
         "pair_index": None if res.pairs is None else res.pairs.pair.detach().cpu(),
+        "final_vertices": torch.as_tensor(np.asarray(res.mesh.vertices)),
+        "final_faces": torch.as_tensor(np.asarray(res.mesh.faces)),
+        "axis_dir": axis,
     }
     import io
 
@@ -190,6 +200,87 @@ def save_model(res, truth, path: Path) -> None:
     torch.save(doc, buf)
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(path, buf.getvalue())
+
+
+def views_axis(views):
+    """The turntable axis's direction in the object frame, ``(3,)`` float64: the views'
+    ``axis_dir`` when the correspondences carry it, else the normal of the plane of the camera
+    centres (which circle the axis)."""
+    import numpy as np
+
+    for c in views.correspondences or []:
+        if c is not None and getattr(c, "axis_dir", None) is not None:
+            return np.asarray(c.axis_dir.detach().cpu(), dtype=np.float64)
+    T = views.T_world_cam.detach().cpu().double().numpy()
+    c = T[:, :3, 3] - T[:, :3, 3].mean(0)
+    return np.linalg.svd(c)[2][-1]
+
+
+def region_split(final, hull_mesh, truth, points, axis, voxel, n_samples):
+    """``{"final", "hull"}``: :func:`torchrecon.fullmodel.regions.region_errors` of the final
+    mesh and of the hull, seen = within one voxel of a kept pair point."""
+    from torchrecon.fullmodel.regions import region_errors
+
+    pts = None if points is None else points.detach().cpu().double().numpy()
+    return {
+        k: region_errors(m, truth, pts, axis, voxel, n_samples=n_samples)
+        for k, m in (("final", final), ("hull", hull_mesh))
+    }
+
+
+def print_regions(split) -> None:
+    from torchrecon.fullmodel.regions import REGIONS, format_regions
+
+    print(format_regions("regions of the final mesh", split["final"]), flush=True)
+    print(format_regions("regions of the hull", split["hull"]), flush=True)
+    cells = []
+    for name in REGIONS:
+        f, h = split["final"]["regions"][name], split["hull"]["regions"][name]
+        cells.append(f"{name} {f['chamfer_mm']:.3f} of {h['chamfer_mm']:.3f} mm")
+    print("    final / hull per region: " + ", ".join(cells), flush=True)
+
+
+def regions_of_saved(args) -> None:
+    """``--regions-of FILE...``: the region split of rows saved by ``--save`` (the saved final
+    mesh; a file without one, from before, gets the mesh step again with the default
+    settings, as ``--remesh`` does)."""
+    import numpy as np
+    import trimesh
+
+    from torchrecon.eval import mesh_errors
+    from torchrecon.fullmodel.hull import VisualHull, VoxelGrid
+    from torchrecon.fullmodel.mesh import MeshSettings, final_mesh
+
+    for fn in args.regions_of:
+        d = torch.load(fn, weights_only=False)
+        g = d["grid"]
+        grid = VoxelGrid(tuple(g["origin"]), float(g["voxel_size"]), tuple(g["shape"]))
+        hull = VisualHull(d["hull_occupancy"], grid, d["hull_iou"])
+        truth = trimesh.Trimesh(d["truth_vertices"].numpy(), d["truth_faces"].numpy())
+        if d.get("final_vertices") is not None:
+            final = trimesh.Trimesh(d["final_vertices"].numpy(), d["final_faces"].numpy(),
+                                    process=False)  # fmt: skip
+            how = "the saved final mesh"
+        else:
+            from torchrecon.fullmodel.refraction import vertex_normals
+
+            hm = hull.mesh()
+            orient = None
+            if len(hm.vertices) == len(d["vertices"]):
+                orient = vertex_normals(torch.as_tensor(hm.vertices), d["faces"])
+            final, _ = final_mesh(d["vertices"], d["normals"], hull, MeshSettings(), orient=orient)
+            how = "the mesh step again (default settings)"
+        axis = d.get("axis_dir")
+        axis = np.array([0.0, 0.0, 1.0]) if axis is None else np.asarray(axis, dtype=np.float64)
+        e = mesh_errors(final, truth, n_samples=args.samples)
+        print(f"{fn}: final mesh from {how}: Chamfer {e.chamfer_mm:.3f} mm; turntable axis "
+              f"{np.round(axis, 3).tolist()}, seen = within {1e3 * grid.voxel_size:.2f} mm "
+              f"(one voxel) of a pair point", flush=True)  # fmt: skip
+        split = region_split(final, hull.mesh(), truth, d.get("pair_points"), axis,
+                             float(grid.voxel_size), args.samples)  # fmt: skip
+        print_regions(split)
+        if args.out:
+            Path(args.out).write_text(json.dumps({"file": str(fn), **split}, indent=1))
 
 
 def remesh(args) -> None:
@@ -375,7 +466,7 @@ def run_one(name, noise, points_mode, args):
     views, truth, concave, source, two = load_shape(name, args.views, args.size, noise, args.source)
     t_sim = time.perf_counter() - t0
     d = FullModelSettings(resolution=args.resolution).to_dict()
-    d["pairs"].update(n_pairs=args.pairs, stride=args.stride)
+    d["pairs"].update(n_pairs=args.pairs, stride=args.stride, extra_pairs=args.extra_pairs)
     if args.init is not None:
         d["pairs"]["init"] = args.init
     if args.pnc == "full":  # the surface stage's own default schedule (three levels)
@@ -429,8 +520,15 @@ def run_one(name, noise, points_mode, args):
             "median_abs_mm": float(torch.tensor(abs(sd)).median()),
             "median_signed_mm": float(torch.tensor(sd).median()),
         }
+    axis = views_axis(views)
     if args.save:
-        save_model(res, truth, Path(args.save) / f"{name}_{noise:.1f}_{points_mode}.pt")
+        save_model(res, truth, Path(args.save) / f"{name}_{noise:.1f}_{points_mode}.pt", axis)
+    regions = None
+    if args.regions:
+        regions = region_split(
+            res.mesh, res.hull_mesh, truth, None if res.pairs is None else res.pairs.points,
+            axis, float(res.hull.grid.voxel_size), args.samples,
+        )  # fmt: skip
     hull = stages["hull"]["errors"]
     final = stages["mesh"]["errors"]
     ratio = final["chamfer_mm"] / hull["chamfer_mm"]
@@ -462,6 +560,7 @@ def run_one(name, noise, points_mode, args):
         "history": res.history,
         "pairs": None if res.pairs is None else res.pairs.stats,
         "pair_points_to_truth": pts_err,
+        "regions": regions,
         "simulate_s": t_sim,
         "pipeline_s": wall,
         "pipeline_cpu_s": cpu,
@@ -529,6 +628,18 @@ def main() -> None:
         help="re-solve a pair whose index stays within this of its start at the other pairs' "
         "median index (pairs.stuck_ior; 0: off)",
     )  # fmt: skip
+    ap.add_argument(
+        "--extra-pairs", type=int, default=0,
+        help="pairs solved after --pairs with the index fixed at their median (pairs.extra_pairs)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--regions", action="store_true",
+        help="split the final mesh's and the hull's Chamfer over the true surface: seen by the "
+        "pairs (within a voxel of a kept point) or not, side or cap (normal within 45 degrees "
+        "of the turntable axis)",
+    )  # fmt: skip
+    ap.add_argument("--regions-of", nargs="+", default=None,
+                    help="files written by --save: their region split (see --regions)")  # fmt: skip
     ap.add_argument("--out", default=None)
     ap.add_argument("--plot", default=None)
     ap.add_argument("--save", default=None, help="a folder: keep each row's model (see above)")
@@ -556,6 +667,10 @@ def main() -> None:
     if args.remesh:
         torch.set_num_threads(args.threads)
         remesh(args)
+        return
+    if args.regions_of:
+        torch.set_num_threads(args.threads)
+        regions_of_saved(args)
         return
     q = args.quick
     args.views = args.views or (24 if q else 72)
@@ -603,6 +718,8 @@ def main() -> None:
                 if r["two_refraction_share"] is not None:
                     extra += f"; rays with two interfaces {100 * r['two_refraction_share']:.0f} %"
                 for ps in r["pairs"] or []:
+                    if "skipped" in ps:
+                        extra += f"; pair {ps['views']} skipped: {ps['skipped'][:90]}"
                     if "points" in ps:
                         extra += (
                             f"; pair {ps['views']}: {ps['points']} points kept, "
@@ -623,8 +740,13 @@ def main() -> None:
                     )
                 for ps in r["pairs"] or []:
                     if "ior" in ps:
-                        extra += f"; IOR {ps['ior']:.3f} ({ps.get('start', '?')} start)"
+                        fixed = ", extra, fixed" if ps.get("extra") else ""
+                        extra += f"; IOR {ps['ior']:.3f} ({ps.get('start', '?')} start{fixed})"
+                    if "cpu_seconds" in ps:
+                        extra += f", {ps['cpu_seconds']:.0f} s CPU"
                 print(f"    Chamfer (mm) after: {per}{extra}", flush=True)
+                if r["regions"] is not None:
+                    print_regions(r["regions"])
     print()
     print(f"{'figure':<52} {'value':>10} {'target':>10}")
     for r in rows:

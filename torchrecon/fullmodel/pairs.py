@@ -136,6 +136,13 @@ class PairSettings(Settings):
         min=0,
         max=10,
     )
+    extra_pairs: int = setting(
+        0,
+        "further pairs solved after the n_pairs ones with the index FIXED at the median of "
+        "theirs (estimate_ior off, no profile searches: a fraction of an estimated pair's cost), "
+        "spread over the angles the n_pairs pairs leave (select_extra_pairs); 0: none",
+        min=0,
+    )
     pnc: PNCConfig = field(default_factory=pair_pnc)
 
     def validate(self) -> None:
@@ -208,6 +215,48 @@ def select_pairs(
     return pairs
 
 
+def select_extra_pairs(
+    angles: Sequence[float | None],
+    base: Sequence[tuple[int, int]],
+    n_extra: int,
+    tol_deg: float = 1.0,
+) -> list[tuple[int, int]]:
+    """Up to ``n_extra`` front/back pairs of ``angles`` (as :func:`select_pairs`) that are not in
+    ``base``, spread over the angles ``base`` leaves: where the pairs of :func:`select_pairs`
+    with ``len(base) + n_extra`` hold all of ``base``, the others of them (with 2 base pairs at
+    0 and 90 degrees of 72 views: 2 extra at 45 and 135, 4 at 30, 60, 120, 150); else, one at a
+    time, the pair whose front angle lies farthest (modulo 180 degrees: a pair sees both sides)
+    from those taken (1 extra: 45). Sorted by the front's angle."""
+    if n_extra <= 0:
+        return []
+    every = select_pairs(angles, 0, tol_deg)
+    taken = set(base)
+    spread = select_pairs(angles, len(base) + n_extra, tol_deg)
+    out = [p for p in spread if p not in taken] if taken <= set(spread) else []
+    out = out[:n_extra]
+    taken.update(out)
+
+    def front(p: tuple[int, int]) -> float:
+        return float(angles[p[0]]) % math.pi  # type: ignore[arg-type]
+
+    while len(out) < n_extra:
+        rest = [p for p in every if p not in taken]
+        if not rest:
+            break
+
+        def gap(p: tuple[int, int]) -> float:
+            a = front(p)
+            return min(
+                (min(abs(a - front(q)), math.pi - abs(a - front(q))) for q in taken),
+                default=math.pi,
+            )
+
+        best = max(rest, key=gap)
+        out.append(best)
+        taken.add(best)
+    return sorted(out, key=front)
+
+
 @dataclass
 class PairPoints:
     """The merged point cloud of the surface stage's pairs (object frame, metres).
@@ -220,10 +269,12 @@ class PairPoints:
         ior: the refractive index estimated by each pair.
         results: the surface stage's results, one per pair.
         stats: per pair tried ``{"views", "points", "dropped_residual", "dropped_outside_hull",
-            "ior", "seconds"}`` (with ``stuck_ior``, a pair solved again at the others' index
+            "ior", "seconds", "cpu_seconds"}`` (the wall time of its preparation and solve; the
+            process's CPU time of its solve, all threads; with ``stuck_ior``, a pair solved again at the others' index
             also ``"ior_estimated"``, its own estimate, and ``"ior_fixed": True``),
             or ``{"views", "skipped"}`` (the reason) for a pair with too few valid
-            correspondences or that the surface stage refused.
+            correspondences or that the surface stage refused; the ``extra_pairs`` (solved
+            at the median index of the others) also carry ``"extra": True``.
     """
 
     points: torch.Tensor
@@ -617,7 +668,9 @@ def pair_point_clouds(
         vox = float(hull.grid.voxel_size)
         offset = (signed_distance, s.hull_offset * vox, s.hull_offset_target * vox)
     todo: list[tuple[Any, ...]] = []  # the pairs to solve: (k, (a, b), views, init, ...)
-    for k, (a, b) in enumerate(pairs):
+
+    def prepare(k: int, a: int, b: int, ior0: float, out: list[tuple[Any, ...]]) -> None:
+        """The views and the start of pair ``k`` (appended to ``out``), or its skip record."""
         t0 = time.perf_counter()
         views = [correspondences[a].subsample(s.stride), correspondences[b].subsample(s.stride)]
         n_valid = min(v.n_valid for v in views)
@@ -631,28 +684,33 @@ def pair_point_clouds(
         if n_valid < s.pnc.min_valid:
             stats.append({"views": [a, b], "skipped": f"{n_valid} {counted}"})
             if progress is not None:
-                progress({"pair": k, "of": len(pairs), **stats[-1]})
-            continue
+                progress({"pair": k, "of": n_total, **stats[-1]})
+            return
         init, hit_share = None, None
         if hull is not None and s.init in ("hull", "normals"):
             init, hit_share = hull_start_depths(hull, views)
             if init is not None and s.init == "normals":
-                ior0 = float(s.ior) if s.ior is not None else float(s.pnc.ior_init)
                 init = normals_start_depths(init, views, ior0, s.start_rounds)
-        todo.append((k, (a, b), views, init, hit_share, n_path, time.perf_counter() - t0))
-    t0 = time.perf_counter()
+        out.append((k, (a, b), views, init, hit_share, n_path, time.perf_counter() - t0))
+
+    extra = select_extra_pairs(angles, pairs, s.extra_pairs, s.tol_deg)
+    n_total = len(pairs) + len(extra)
+    for k, (a, b) in enumerate(pairs):
+        prepare(k, a, b, float(s.ior) if s.ior is not None else float(s.pnc.ior_init), todo)
+    t0, c0 = time.perf_counter(), time.process_time()
     solved = _solve_pairs(
         [(views, init) for _, _, views, init, _, _, _ in todo], pair_config(s),
         s.coarse_fallback, s.pack_pairs,
     )  # fmt: skip
     t_solve = (time.perf_counter() - t0) / max(len(todo), 1)  # a packed solve's share per pair
+    c_solve = (time.process_time() - c0) / max(len(todo), 1)
     for (k, (a, b), views, init, hit_share, n_path, t_prep), (res, cfg, err) in zip(
         todo, solved, strict=True
     ):
         if res is None or cfg is None:
             stats.append({"views": [a, b], "skipped": str(err).splitlines()[0]})
             if progress is not None:
-                progress({"pair": k, "of": len(pairs), **stats[-1]})
+                progress({"pair": k, "of": n_total, **stats[-1]})
             continue
         p, n, st = _pair_points(res, s.max_residual, inside, offset)
         results.append(res)
@@ -666,6 +724,7 @@ def pair_point_clouds(
             "dropped_path": n_path,
             "ior": float(res.ior),
             "seconds": t_prep + t_solve,
+            "cpu_seconds": c_solve,
             "start": "pnc" if init is None else s.init,
             "strides": [int(x) for x in cfg.strides],
             "ior_fixed": s.ior is not None,
@@ -676,7 +735,7 @@ def pair_point_clouds(
         stats.append(st)
         inputs.append((k, views, init, len(stats) - 1))
         if progress is not None:
-            progress({"pair": k, "of": len(pairs), **st})
+            progress({"pair": k, "of": n_total, **st})
     if s.stuck_ior > 0 and s.ior is None and s.pnc.estimate_ior:
         # one object, one material: a pair whose index never left its start while others moved
         # is solved again with the index of those that moved
@@ -709,6 +768,48 @@ def pair_point_clouds(
                     seconds=stats[i_st]["seconds"] + t_again,
                     strides=[int(x) for x in cfg.strides],
                 )
+    if extra and ior:
+        # more coverage at a fraction of the cost: the further pairs at the index the estimated
+        # pairs agree on (their median), without the profile searches
+        fixed = float(torch.tensor([float(x) for x in ior], dtype=torch.float64).median())
+        cfg_x = replace(pair_config(s), estimate_ior=False, ior_init=fixed)
+        todo_x: list[tuple[Any, ...]] = []
+        for j, (a, b) in enumerate(extra):
+            prepare(len(pairs) + j, a, b, fixed, todo_x)
+        for item in todo_x:
+            k, (a, b), views, init, hit_share, n_path, t_prep = item
+            t0, c0 = time.perf_counter(), time.process_time()
+            ((res, cfg, err),) = _solve_pairs([(views, init)], cfg_x, s.coarse_fallback, False)
+            c_x = time.process_time() - c0
+            if res is None or cfg is None:
+                stats.append({"views": [a, b], "skipped": str(err).splitlines()[0], "extra": True})
+                if progress is not None:
+                    progress({"pair": k, "of": n_total, **stats[-1]})
+                continue
+            p, n, st = _pair_points(res, s.max_residual, inside, offset)
+            results.append(res)
+            ior.append(res.ior)
+            P.append(p)
+            N.append(n)
+            K.append(torch.full((p.shape[0],), k, dtype=torch.int64, device=p.device))
+            st = {
+                "views": [a, b],
+                **st,
+                "dropped_path": n_path,
+                "ior": float(res.ior),
+                "seconds": t_prep + time.perf_counter() - t0,
+                "cpu_seconds": c_x,
+                "start": "pnc" if init is None else s.init,
+                "strides": [int(x) for x in cfg.strides],
+                "ior_fixed": True,
+                "extra": True,
+                "packed": False,
+            }
+            if hit_share is not None:
+                st["hull_hit_share"] = hit_share
+            stats.append(st)
+            if progress is not None:
+                progress({"pair": k, "of": n_total, **st})
     if not P:
         raise TorchreconError(
             f"pairs: expected a pair the surface stage can solve, found none of {len(pairs)} "
@@ -727,6 +828,7 @@ __all__ = [
     "PairSettings",
     "PairPoints",
     "select_pairs",
+    "select_extra_pairs",
     "kept_mask",
     "points_from_results",
     "hull_start_depths",
