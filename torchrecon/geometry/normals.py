@@ -315,6 +315,7 @@ def _grid_block(
     window: int,
     min_valid: int,
     sel: torch.Tensor | None = None,
+    gather: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Window covariances of a block of rows where a normal may be formed (the centre valid,
     ``min_valid`` valid points in the window): ``c6 (M, 6)`` and their flat indices ``(M,)``
@@ -326,9 +327,20 @@ def _grid_block(
     normal are kept (on an object's silhouette in an image most pixels cannot); the covariances
     are centred on their window's mean (two passes: accurate in float32 far from the origin).
     ``sel``: the windows to keep, given (a superset of those that can give a normal: no
-    data-dependent shape inside, as a compiled graph wants); None: found here."""
+    data-dependent shape inside, as a compiled graph wants); None: found here. ``gather``: the
+    windows' pixels, :func:`grid_window_gather` of ``sel`` (then the second result is the
+    selected windows' valid counts ``(M,)``, not ``sel``)."""
     B, h, W = valid.shape
     k2 = window * window
+    if gather is not None:
+        # the selected windows' points gathered straight from the padded grid (the values
+        # the unfold below would give them; its backward adds into each pixel in the same
+        # order of window offsets, so the same bits, at a fraction of the work)
+        M = gather.shape[0] // k2
+        U = p_pad.permute(3, 0, 1, 2).reshape(3, -1).index_select(1, gather).reshape(3, k2, M)
+        Wt = w_pad.reshape(-1).index_select(0, gather).reshape(k2, M)
+        count = _seq_sum(Wt, 0)
+        return _window_moments(U, Wt, count.clamp_min(1.0)), count
     U = F.unfold(p_pad.permute(0, 3, 1, 2), window).reshape(B, 3, k2, h * W)
     Wt = F.unfold(w_pad.unsqueeze(1), window)  # (B, k2, h W)
     count = _seq_sum(Wt, 1)  # (B, h W)
@@ -337,12 +349,18 @@ def _grid_block(
     U = U.permute(1, 2, 0, 3).reshape(3, k2, B * h * W).index_select(2, sel)  # (3, k2, M)
     Wt = Wt.permute(1, 0, 2).reshape(k2, B * h * W).index_select(1, sel)  # (k2, M)
     n = count.reshape(-1).index_select(0, sel).clamp_min(1.0)
+    return _window_moments(U, Wt, n), sel
+
+
+def _window_moments(U: torch.Tensor, Wt: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
+    """The six centred second moments ``(M, 6)`` of windows ``U (3, k2, M)`` with 0/1 weights
+    ``Wt (k2, M)`` and counts ``n (M,)`` (two passes: the mean, then the moments about it)."""
     mean = _seq_sum(U * Wt, 1).unsqueeze(1) / n
     q = (U - mean) * Wt  # (3, k2, M)
     I6 = torch.tensor(_I6, device=q.device)
     J6 = torch.tensor(_J6, device=q.device)
     c6 = _seq_sum(q.index_select(0, I6) * q.index_select(0, J6), 1) / n  # (6, M)
-    return c6.T, sel
+    return c6.T
 
 
 def pca_normals_grid(
@@ -354,6 +372,7 @@ def pca_normals_grid(
     degenerate_ratio: float = 1e-6,
     chunk_rows: int | None = None,
     select: torch.Tensor | None = None,
+    gather: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """PCA normals of an organised point grid (a depth map turned into points).
 
@@ -380,6 +399,10 @@ def pca_normals_grid(
             many calls on one mask); the whole grid is then one block (``chunk_rows`` ignored)
             and nothing inside has a data-dependent shape (what ``torch.compile`` needs). The
             result is the same as without it (windows outside ``valid`` are flagged invalid).
+        gather: ``(window**2 M,)`` the selected windows' pixels, :func:`grid_window_gather` of
+            ``select`` (computed once with it); the windows' points are then gathered from the
+            grid instead of unfolding all of it: the same bits (forward and backward), less
+            work where ``M`` is a fraction of the pixels. Only with ``select``.
 
     Returns:
         ``normals (B, H, W, 3)`` unit normals (exactly 0 where invalid, never NaN) and
@@ -416,13 +439,22 @@ def pca_normals_grid(
     # pad H and W by r (zeros -> weight 0)
     p_pad = F.pad(p, (0, 0, r, r, r, r))
     w_pad = F.pad(w, (r, r, r, r))
+    if gather is not None and select is None:
+        raise ShapeError(
+            "gather: expected it with its select (grid_window_gather), found no select"
+        )
     if select is not None:
-        c6, _ = _grid_block(p_pad, w_pad, valid, window, min_valid, select)
+        if gather is not None:
+            check_shape(gather, "N", "gather", dims={"N": window * window * select.shape[0]})
+            c6, count_s = _grid_block(p_pad, w_pad, valid, window, min_valid, select, gather)
+        else:
+            c6, _ = _grid_block(p_pad, w_pad, valid, window, min_valid, select)
+            count = _seq_sum(F.unfold(w_pad.unsqueeze(1), window), 1).reshape(-1)
+            count_s = count.index_select(0, select)
         c6 = c6.contiguous()  # as the blocks' concatenation is (the same kernels, same bits)
         v, ok_s = _cov_normal(c6, torch.ones_like(select, dtype=torch.bool), degenerate_ratio)
-        count = _seq_sum(F.unfold(w_pad.unsqueeze(1), window), 1).reshape(-1)
         ok_s = ok_s & valid.reshape(-1).index_select(0, select)
-        ok_s = ok_s & (count.index_select(0, select) >= min_valid)
+        ok_s = ok_s & (count_s >= min_valid)
         return _scatter_normals(v, ok_s, select, B, H, W, viewpoint, p)
     cs, idx = [], []
     for s0 in range(0, H, chunk_rows):  # blocks of rows (plus a halo of r) bound the memory
@@ -456,6 +488,24 @@ def grid_window_select(valid: torch.Tensor, window: int = 3, min_valid: int = 3)
     return torch.nonzero((valid.reshape(B, -1) & (count >= min_valid)).reshape(-1)).squeeze(1)
 
 
+def grid_window_gather(
+    select: torch.Tensor, shape: tuple[int, int, int], window: int = 3
+) -> torch.Tensor:
+    """The pixels of the windows ``select (M,)`` (flat indices into a ``shape = (B, H, W)``
+    grid, :func:`grid_window_select`) as flat indices ``(window**2 M,)`` into the grid padded
+    by ``window // 2`` on every side (``(B, H + 2r, W + 2r)``), window offset by window offset
+    (``F.unfold``'s order), for :func:`pca_normals_grid`'s ``gather``."""
+    check_shape(select, "M", "select")
+    B, H, W = (int(x) for x in shape)
+    r = window // 2
+    Hp, Wp = H + 2 * r, W + 2 * r
+    b, rem = select // (H * W), select % (H * W)
+    base = b * (Hp * Wp) + (rem // W) * Wp + rem % W  # the window's top-left, padded grid
+    k = torch.arange(window, device=select.device)
+    offs = (k[:, None] * Wp + k[None, :]).reshape(-1)  # (k2,): row-major, as unfold
+    return (offs[:, None] + base[None, :]).reshape(-1)
+
+
 def _scatter_normals(
     v: torch.Tensor,
     ok_s: torch.Tensor,
@@ -467,19 +517,25 @@ def _scatter_normals(
     p: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The solved windows' normals ``v (M, 3)`` and flags back on the ``(B, H, W)`` grid,
-    oriented (see :func:`pca_normals_grid`)."""
+    oriented (see :func:`pca_normals_grid`). Oriented and masked on the ``M`` solved windows
+    before the scatter (the grid's other pixels are 0 either way: the same values as orienting
+    the whole grid, at ``M / (B H W)`` of the work)."""
     N = B * H * W
+    if viewpoint is None:
+        towards = torch.zeros_like(v)
+        towards[:, 2] = -1.0
+    else:
+        vp = viewpoint.reshape(-1, 3).to(p)
+        vp = (
+            vp.expand(gidx.shape[0], 3) if vp.shape[0] == 1 else vp.index_select(0, gidx // (H * W))
+        )
+        # orientation only (a sign test): no gradient flows through ``towards``
+        towards = vp - p.detach().reshape(N, 3).index_select(0, gidx)
+    v = _orient(v, towards)
+    v = torch.where(ok_s.unsqueeze(-1), v, torch.zeros_like(v))
     n = torch.zeros(N, 3, dtype=v.dtype, device=v.device).index_copy(0, gidx, v).reshape(B, H, W, 3)
     ok = torch.zeros(N, dtype=torch.bool, device=v.device).index_copy(0, gidx, ok_s)
-    ok = ok.reshape(B, H, W)
-    if viewpoint is None:
-        towards = torch.zeros_like(n)
-        towards[..., 2] = -1.0
-    else:
-        towards = viewpoint.reshape(-1, 1, 1, 3).to(p) - p
-    n = _orient(n, towards)
-    n = torch.where(ok.unsqueeze(-1), n, torch.zeros_like(n))
-    return n, ok
+    return n, ok.reshape(B, H, W)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -28,7 +28,7 @@ import torch
 import torch.nn.functional as F
 
 from torchrecon.errors import ShapeError, TorchreconError
-from torchrecon.geometry.normals import grid_window_select, pca_normals_grid
+from torchrecon.geometry.normals import grid_window_gather, grid_window_select, pca_normals_grid
 from torchrecon.optim import Stage, StepRecord, minimize
 from torchrecon.shape_check import check_shape
 from torchrecon.surface import pnc
@@ -58,7 +58,9 @@ class PackedLevel:
         fixed: ``(front, back)`` frozen term masks ``(B, N)`` or None; n_fixed ``(B,)``.
         pca_select: ``(M,)`` the PCA windows to solve (:func:`~torchrecon.geometry.normals.
             grid_window_select` of ``sup``, set by :meth:`fix_select`) or None (found at every
-            evaluation); with it the energy has no data-dependent shape inside.
+            evaluation); with it the energy has no data-dependent shape inside. pca_gather:
+            ``(window**2 M,)`` their pixels (:func:`~torchrecon.geometry.normals.
+            grid_window_gather`, set with it): the windows gathered, not the grid unfolded.
         robust_s: ``(B,)`` the scale-adaptive robust scales held for the phase (the levels'
             :attr:`~torchrecon.surface.pnc.PNCLevel.robust_s`, where every level has one) or
             None.
@@ -81,6 +83,7 @@ class PackedLevel:
     n_fixed: torch.Tensor | None = None
     pca_select: torch.Tensor | None = None
     robust_s: torch.Tensor | None = None
+    pca_gather: torch.Tensor | None = None
 
     @property
     def batch(self) -> int:
@@ -135,12 +138,12 @@ class PackedLevel:
         self.t_cache = None
 
     def fix_select(self, window: int) -> None:
-        """Find the PCA windows once (:attr:`pca_select`) where the grids fit one block."""
+        """Find the PCA windows and their pixels once (:attr:`pca_select`,
+        :attr:`pca_gather`): the mask is fixed for the level, so every evaluation of a solve
+        uses them (the same normals, bit for bit, without a search or a whole-grid unfold)."""
         B2, H, W = 2 * self.batch, int(self.sup.shape[-2]), int(self.sup.shape[-1])
-        if (1 << 20) // max(1, B2 * W) >= H:
-            self.pca_select = grid_window_select(
-                self.sup.reshape(B2, H, W), window, self.pca_min_valid
-            )
+        self.pca_select = grid_window_select(self.sup.reshape(B2, H, W), window, self.pca_min_valid)
+        self.pca_gather = grid_window_gather(self.pca_select, (B2, H, W), window)
 
     def unfreeze(self) -> None:
         self.fixed, self.n_fixed = None, None
@@ -290,7 +293,7 @@ def packed_terms(
     P, P_ok = pca_normals_grid(
         pts.reshape(2 * B, H, W, 3), plv.sup.reshape(2 * B, H, W), window=window,
         viewpoint=plv.centers.reshape(2 * B, 3), min_valid=plv.pca_min_valid,
-        select=plv.pca_select,
+        select=plv.pca_select, gather=plv.pca_gather,
     )  # fmt: skip
     P, P_ok = P.reshape(B, 2, H, W, 3), P_ok.reshape(B, 2, H, W)
     eta = ior.reshape(B, 1, 1)
@@ -540,7 +543,7 @@ def packed_solve(
         raw = torch.stack([pnc._raw(float(x), D) for x in iors])
     prob = _PackedProblem(D, radius.to(D), plv, cfg, raw)
     plv.reset_cache()
-    if cfg.compile and plv.pca_select is None:
+    if plv.pca_select is None:
         plv.fix_select(cfg.window)
     if n > 0:
         groups = [{"params": prob.xs, "lr": cfg.lr / math.sqrt(len(prob.xs))}]

@@ -44,7 +44,7 @@ import torch.nn.functional as F
 from torchrecon.config import Settings, setting
 from torchrecon.errors import CalibrationError, ShapeError, TorchreconError
 from torchrecon.geometry.cameras import PinholeCamera
-from torchrecon.geometry.normals import pca_normals_grid
+from torchrecon.geometry.normals import grid_window_gather, grid_window_select, pca_normals_grid
 from torchrecon.geometry.optics import snell_normal
 from torchrecon.optim import Stage, StepRecord, minimize
 from torchrecon.shape_check import check_shape
@@ -644,6 +644,7 @@ class PNCLevel(TensorDataclass):
     pca_min_valid: int = 9
     full_shape: tuple[int, int] | None = None
     robust_s: torch.Tensor | None = None
+    _pca_windows: tuple | None = field(default=None, repr=False, compare=False)
 
     _event_dims = {"rays": 3, "centers": 1}
     _unbatched = ("fixed", "robust_s")
@@ -676,6 +677,25 @@ class PNCLevel(TensorDataclass):
     def reset_cache(self) -> None:
         """Forget the warm starts of the ray casts."""
         self.t_cache = [None] * len(self.corr)
+
+    def pca_windows(self, sup: torch.Tensor, window: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The PCA windows that can give a normal on the views' mask ``sup (V, H, W)`` and their
+        pixels (:func:`~torchrecon.geometry.normals.grid_window_select`,
+        :func:`~torchrecon.geometry.normals.grid_window_gather`), found once per level and
+        window (kept with the views' mask tensors it came from, compared by identity)."""
+        key = (int(window), int(self.pca_min_valid), tuple(sup.shape), sup.device)
+        masks = [c.valid for c in self.corr]
+        hit = self._pca_windows
+        if (
+            hit is None
+            or hit[0] != key
+            or len(hit[1]) != len(masks)
+            or any(a is not b for a, b in zip(hit[1], masks, strict=True))
+        ):
+            sel = grid_window_select(sup, window, self.pca_min_valid)
+            hit = (key, masks, sel, grid_window_gather(sel, tuple(sup.shape), window))
+            self._pca_windows = hit
+        return hit[2], hit[3]
 
     def freeze(self, terms: CoupledTerms) -> None:
         """Freeze the term masks of ``terms`` (evaluated with nothing frozen) for a stage."""
@@ -801,9 +821,11 @@ def coupled_terms(
     check_shape(depths, "2 H W", "depths")
     pts = level.centers[:, None, None, :] + depths[..., None] * level.rays  # (2, H, W, 3)
     sup = torch.stack([c.valid for c in level.corr])
+    sel, gat = level.pca_windows(sup, window)
     P, P_ok = pca_normals_grid(
-        pts, sup, window=window, viewpoint=level.centers, min_valid=level.pca_min_valid
-    )
+        pts, sup, window=window, viewpoint=level.centers, min_valid=level.pca_min_valid,
+        select=sel, gather=gat,
+    )  # fmt: skip
     names = ("pix", "front", "back", "S_front", "S_back", "P_front", "P_back", "ok_f", "ok_b")
     parts: dict[str, list[torch.Tensor]] = {k: [] for k in names}
     for v in (0, 1):
