@@ -13,6 +13,8 @@ from torchrecon.errors import ShapeError
 from torchrecon.geometry.cameras import PinholeCamera
 from torchrecon.geometry.normals import (
     depth_to_points,
+    grid_window_gather,
+    grid_window_select,
     knn_indices,
     pca_normals_grid,
     pca_normals_points,
@@ -573,3 +575,86 @@ def test_grid_normals_on_a_sparse_mask_match_a_dense_reference():
         return pca_normals_grid(x, vs, min_valid=9)[0]
 
     assert torch.autograd.gradcheck(f, (small,), eps=1e-6, atol=1e-6)
+
+
+def _bumpy_grid(dtype, nan: bool, B: int = 2, H: int = 11, W: int = 13, seed: int = 3):
+    """A noisy paraboloid patch with a random mask (and a NaN point inside the mask)."""
+    g = torch.Generator().manual_seed(seed)
+    yy, xx = torch.meshgrid(
+        torch.arange(H, dtype=dtype), torch.arange(W, dtype=dtype), indexing="ij"
+    )
+    z = 5.0 + 0.02 * (xx - 6) ** 2 + 0.03 * (yy - 5) ** 2
+    pts = torch.stack([xx * 0.1, yy * 0.1, z], -1).expand(B, H, W, 3).clone()
+    pts = pts + 1e-3 * torch.randn(pts.shape, generator=g, dtype=dtype)
+    valid = torch.rand(B, H, W, generator=g) > 0.2
+    if nan:
+        pts[0, 4, 5] = float("nan")
+    return pts, valid
+
+
+class TestGatheredWindows:
+    """``select`` + ``gather`` (the windows' pixels gathered, not the grid unfolded)."""
+
+    @pytest.mark.parametrize("window", [3, 5])
+    def test_gather_indices_are_the_unfold_columns(self, window):
+        B, H, W, r = 2, 7, 9, window // 2
+        valid = torch.rand(B, H, W, generator=torch.Generator().manual_seed(0)) > 0.3
+        sel = grid_window_select(valid, window, 3)
+        gat = grid_window_gather(sel, (B, H, W), window)
+        grid = torch.arange(B * (H + 2 * r) * (W + 2 * r), dtype=torch.float64)
+        cols = torch.nn.functional.unfold(grid.reshape(B, 1, H + 2 * r, W + 2 * r), window)
+        cols = cols.permute(1, 0, 2).reshape(window * window, -1)[:, sel]  # (k2, M)
+        assert gat.shape == (window * window * sel.shape[0],)
+        assert torch.equal(grid[gat].reshape(window * window, -1), cols)
+
+    @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+    @pytest.mark.parametrize("nan", [False, True])
+    @pytest.mark.parametrize("window", [3, 5])
+    @pytest.mark.parametrize("viewpoint", [False, True])
+    def test_same_bits_as_the_unfold(self, dtype, nan, window, viewpoint):
+        """Normals, flags and the gradient equal the ``select`` path's bit for bit, and the
+        whole-grid path's where every point in the mask is finite (the same windows solved);
+        with a non-finite point inside the mask ``select`` solves a few more windows (flagged
+        invalid), which shifts the batched eigen-solves' vector lanes: the gradient then agrees
+        to rounding (1 ulp measured)."""
+        pts, valid = _bumpy_grid(dtype, nan)
+        vp = torch.tensor([[0.5, 0.5, -3.0], [0.6, 0.4, -3.0]], dtype=dtype) if viewpoint else None
+        up = torch.randn(pts.shape, generator=torch.Generator().manual_seed(1), dtype=dtype)
+        sel = grid_window_select(valid, window, 6)
+        gat = grid_window_gather(sel, tuple(valid.shape), window)
+
+        def run(**kw):
+            p = pts.clone().requires_grad_(True)
+            n, ok = pca_normals_grid(p, valid, window, vp, 6, **kw)
+            (n * up).sum().backward()
+            return n.detach(), ok, p.grad
+
+        ref, ref_sel = run(), run(select=sel)
+        assert int(ref[1].sum()) > 30  # the test sees normals
+        out = run(select=sel, gather=gat)
+        for a, b, c in zip(out, ref_sel, ref, strict=True):
+            assert torch.equal(a, b)
+            if nan and a.is_floating_point():
+                eps = torch.finfo(dtype).eps
+                torch.testing.assert_close(
+                    a, c, rtol=16 * eps, atol=16 * eps * float(c.abs().max())
+                )
+            else:
+                assert torch.equal(a, c)
+
+    def test_gradcheck(self):
+        pts, valid = _bumpy_grid(torch.float64, False, B=1, H=6, W=7)
+        sel = grid_window_select(valid, 3, 6)
+        gat = grid_window_gather(sel, tuple(valid.shape), 3)
+        pts = pts.requires_grad_(True)
+        f = lambda p: pca_normals_grid(p, valid, min_valid=6, select=sel, gather=gat)[0]  # noqa: E731
+        assert torch.autograd.gradcheck(f, (pts,))
+
+    def test_bad_input(self):
+        pts, valid = _bumpy_grid(torch.float64, False)
+        sel = grid_window_select(valid, 3, 6)
+        gat = grid_window_gather(sel, tuple(valid.shape), 3)
+        with pytest.raises(ShapeError, match="gather.*select"):
+            pca_normals_grid(pts, valid, min_valid=6, gather=gat)
+        with pytest.raises(ShapeError, match="gather"):
+            pca_normals_grid(pts, valid, window=5, min_valid=6, select=sel, gather=gat)
