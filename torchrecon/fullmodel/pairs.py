@@ -704,14 +704,20 @@ def pair_point_clouds(
     )  # fmt: skip
     t_solve = (time.perf_counter() - t0) / max(len(todo), 1)  # a packed solve's share per pair
     c_solve = (time.process_time() - c0) / max(len(todo), 1)
-    for (k, (a, b), views, init, hit_share, n_path, t_prep), (res, cfg, err) in zip(
-        todo, solved, strict=True
-    ):
+
+    def keep(
+        item: tuple[Any, ...], res, cfg, err, seconds: float, cpu: float, *, ior_fixed: bool,
+        packed: bool, extra: bool = False,
+    ) -> bool:  # fmt: skip
+        """Record one solved pair (its points, index and stats) or its refusal; whether kept."""
+        k, (a, b), _, init, hit_share, n_path, t_prep = item
         if res is None or cfg is None:
             stats.append({"views": [a, b], "skipped": str(err).splitlines()[0]})
+            if extra:
+                stats[-1]["extra"] = True
             if progress is not None:
                 progress({"pair": k, "of": n_total, **stats[-1]})
-            continue
+            return False
         p, n, st = _pair_points(res, s.max_residual, inside, offset)
         results.append(res)
         ior.append(res.ior)
@@ -723,19 +729,26 @@ def pair_point_clouds(
             **st,
             "dropped_path": n_path,
             "ior": float(res.ior),
-            "seconds": t_prep + t_solve,
-            "cpu_seconds": c_solve,
+            "seconds": t_prep + seconds,
+            "cpu_seconds": cpu,
             "start": "pnc" if init is None else s.init,
             "strides": [int(x) for x in cfg.strides],
-            "ior_fixed": s.ior is not None,
-            "packed": bool(s.pack_pairs and len(todo) > 1),
+            "ior_fixed": ior_fixed,
+            **({"extra": True} if extra else {}),
+            "packed": packed,
         }
         if hit_share is not None:
             st["hull_hit_share"] = hit_share
         stats.append(st)
-        inputs.append((k, views, init, len(stats) - 1))
         if progress is not None:
             progress({"pair": k, "of": n_total, **st})
+        return True
+
+    for item, (res, cfg, err) in zip(todo, solved, strict=True):
+        packed_run = bool(s.pack_pairs and len(todo) > 1)
+        if keep(item, res, cfg, err, t_solve, c_solve, ior_fixed=s.ior is not None,
+                packed=packed_run):  # fmt: skip
+            inputs.append((item[0], item[2], item[3], len(stats) - 1))
     if s.stuck_ior > 0 and s.ior is None and s.pnc.estimate_ior:
         # one object, one material: a pair whose index never left its start while others moved
         # is solved again with the index of those that moved
@@ -777,39 +790,11 @@ def pair_point_clouds(
         for j, (a, b) in enumerate(extra):
             prepare(len(pairs) + j, a, b, fixed, todo_x)
         for item in todo_x:
-            k, (a, b), views, init, hit_share, n_path, t_prep = item
             t0, c0 = time.perf_counter(), time.process_time()
-            ((res, cfg, err),) = _solve_pairs([(views, init)], cfg_x, s.coarse_fallback, False)
+            ((res, cfg, err),) = _solve_pairs([item[2:4]], cfg_x, s.coarse_fallback, False)
             c_x = time.process_time() - c0
-            if res is None or cfg is None:
-                stats.append({"views": [a, b], "skipped": str(err).splitlines()[0], "extra": True})
-                if progress is not None:
-                    progress({"pair": k, "of": n_total, **stats[-1]})
-                continue
-            p, n, st = _pair_points(res, s.max_residual, inside, offset)
-            results.append(res)
-            ior.append(res.ior)
-            P.append(p)
-            N.append(n)
-            K.append(torch.full((p.shape[0],), k, dtype=torch.int64, device=p.device))
-            st = {
-                "views": [a, b],
-                **st,
-                "dropped_path": n_path,
-                "ior": float(res.ior),
-                "seconds": t_prep + time.perf_counter() - t0,
-                "cpu_seconds": c_x,
-                "start": "pnc" if init is None else s.init,
-                "strides": [int(x) for x in cfg.strides],
-                "ior_fixed": True,
-                "extra": True,
-                "packed": False,
-            }
-            if hit_share is not None:
-                st["hull_hit_share"] = hit_share
-            stats.append(st)
-            if progress is not None:
-                progress({"pair": k, "of": n_total, **st})
+            keep(item, res, cfg, err, time.perf_counter() - t0, c_x, ior_fixed=True, extra=True,
+                 packed=False)  # fmt: skip
     if not P:
         raise TorchreconError(
             f"pairs: expected a pair the surface stage can solve, found none of {len(pairs)} "
