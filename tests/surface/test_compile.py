@@ -11,6 +11,7 @@ import warnings
 import pytest
 import torch
 
+from tests.geometry.test_normals import _bumpy_grid as bumpy_grid
 from torchrecon.geometry.normals import grid_window_select, pca_normals_grid
 from torchrecon.surface import packed, pnc
 from torchrecon.surface.pnc import PNCConfig, PNCLevel
@@ -26,25 +27,10 @@ CFG = PNCConfig(
 )  # fmt: skip
 
 
-def _grid(dtype: torch.dtype, nan: bool) -> tuple[torch.Tensor, torch.Tensor]:
-    g = torch.Generator().manual_seed(3)
-    B, H, W = 2, 11, 13
-    yy, xx = torch.meshgrid(
-        torch.arange(H, dtype=dtype), torch.arange(W, dtype=dtype), indexing="ij"
-    )
-    z = 5.0 + 0.02 * (xx - 6) ** 2 + 0.03 * (yy - 5) ** 2
-    pts = torch.stack([xx * 0.1, yy * 0.1, z], -1).expand(B, H, W, 3).clone()
-    pts = pts + 1e-3 * torch.randn(pts.shape, generator=g, dtype=dtype)
-    valid = torch.rand(B, H, W, generator=g) > 0.2
-    if nan:
-        pts[0, 4, 5] = float("nan")  # a non-finite point inside the mask
-    return pts, valid
-
-
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("nan", [False, True])
 def test_fixed_window_selection_gives_the_same_normals(dtype, nan):
-    pts, valid = _grid(dtype, nan)
+    pts, valid = bumpy_grid(dtype, nan)
     vp = torch.tensor([[0.5, 0.5, -3.0], [0.6, 0.4, -3.0]], dtype=dtype)
     n0, ok0 = pca_normals_grid(pts, valid, viewpoint=vp, min_valid=6)
     sel = grid_window_select(valid, 3, 6)
