@@ -240,6 +240,20 @@ def print_regions(split) -> None:
     print("    final / hull per region: " + ", ".join(cells), flush=True)
 
 
+def load_saved_row(fn):
+    """A row written by ``--save``: its dict, the voxel grid, the visual hull and the true mesh."""
+    import trimesh
+
+    from torchrecon.fullmodel.hull import VisualHull, VoxelGrid
+
+    d = torch.load(fn, weights_only=False)
+    g = d["grid"]
+    grid = VoxelGrid(tuple(g["origin"]), float(g["voxel_size"]), tuple(g["shape"]))
+    hull = VisualHull(d["hull_occupancy"], grid, d["hull_iou"])
+    truth = trimesh.Trimesh(d["truth_vertices"].numpy(), d["truth_faces"].numpy())
+    return d, grid, hull, truth
+
+
 def regions_of_saved(args) -> None:
     """``--regions-of FILE...``: the region split of rows saved by ``--save`` (the saved final
     mesh; a file without one, from before, gets the mesh step again with the default
@@ -248,15 +262,10 @@ def regions_of_saved(args) -> None:
     import trimesh
 
     from torchrecon.eval import mesh_errors
-    from torchrecon.fullmodel.hull import VisualHull, VoxelGrid
     from torchrecon.fullmodel.mesh import MeshSettings, final_mesh
 
     for fn in args.regions_of:
-        d = torch.load(fn, weights_only=False)
-        g = d["grid"]
-        grid = VoxelGrid(tuple(g["origin"]), float(g["voxel_size"]), tuple(g["shape"]))
-        hull = VisualHull(d["hull_occupancy"], grid, d["hull_iou"])
-        truth = trimesh.Trimesh(d["truth_vertices"].numpy(), d["truth_faces"].numpy())
+        d, grid, hull, truth = load_saved_row(fn)
         if d.get("final_vertices") is not None:
             final = trimesh.Trimesh(d["final_vertices"].numpy(), d["final_faces"].numpy(),
                                     process=False)  # fmt: skip
@@ -290,15 +299,10 @@ def remesh(args) -> None:
     import trimesh
 
     from torchrecon.eval import mesh_errors
-    from torchrecon.fullmodel.hull import VisualHull, VoxelGrid
     from torchrecon.fullmodel.mesh import MeshSettings, final_mesh
 
     for fn in args.remesh:
-        d = torch.load(fn, weights_only=False)
-        g = d["grid"]
-        grid = VoxelGrid(tuple(g["origin"]), float(g["voxel_size"]), tuple(g["shape"]))
-        hull = VisualHull(d["hull_occupancy"], grid, d["hull_iou"])
-        truth = trimesh.Trimesh(d["truth_vertices"].numpy(), d["truth_faces"].numpy())
+        d, grid, hull, truth = load_saved_row(fn)
         model = trimesh.Trimesh(d["vertices"].numpy(), d["faces"].numpy(), process=False)
         e_model = mesh_errors(model, truth, n_samples=args.samples)
         e_hull = mesh_errors(hull.mesh(), truth, n_samples=args.samples)
