@@ -27,6 +27,7 @@ LAYERS: list[tuple[int, str, tuple[str, ...]]] = [
             "torchrecon",
             "errors",
             "shape_check",
+            "image_values",
             "fileio",
             "config",
             "optim",

@@ -27,21 +27,13 @@ import numpy as np
 import torch
 
 from torchrecon.errors import FormatError, ShapeError
+from torchrecon.image_values import to_unit_float
 from torchrecon.shape_check import check_shape
 
 os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")
 import cv2  # noqa: E402  (the environment variable must be set before the import)
 
 IMAGE_SUFFIXES = (".png", ".npy", ".exr")
-
-
-def to_unit_float(arr: np.ndarray) -> np.ndarray:
-    """An image array as float32 in [0, 1]: uint8 / 255, uint16 / 65535, floats as they are."""
-    if arr.dtype == np.uint8:
-        return arr.astype(np.float32) / 255.0
-    if arr.dtype == np.uint16:
-        return arr.astype(np.float32) / 65535.0
-    return arr.astype(np.float32)
 
 
 def _file_mode() -> int:

@@ -29,6 +29,7 @@ import torch
 
 from torchrecon.config import check_header, check_keys, convert
 from torchrecon.errors import FormatError, ShapeError
+from torchrecon.image_values import STORED_MAX, to_unit_float_tensor
 from torchrecon.matting.config import SOLVER_NAMES, MattingConfig
 from torchrecon.matting.dft import solve_dft
 from torchrecon.matting.patterns import emitted
@@ -369,15 +370,6 @@ class Matte:
 
 
 # ---------------------------------------------------------------------------- extraction
-_STORED_MAX = {torch.uint8: 255.0, torch.uint16: 65535.0}  # integer frames: value / max
-
-
-def _unit(frames: torch.Tensor) -> torch.Tensor:
-    """Frames (or a chunk of them) as linear float values: float ones as they are, uint8 /
-    uint16 stored values divided by 255 / 65535 in float32 (the same float32 numbers that
-    ``read_image`` gives; same shape)."""
-    top = _STORED_MAX.get(frames.dtype)
-    return frames if top is None else frames.to(torch.float32) / top
 
 
 def _frames_max(frames: torch.Tensor, chunk: int = 1 << 16) -> torch.Tensor:
@@ -387,7 +379,12 @@ def _frames_max(frames: torch.Tensor, chunk: int = 1 << 16) -> torch.Tensor:
     flat = frames.reshape(m, -1)
     if frames.is_floating_point():
         return flat.amax(0).reshape(frames.shape[1:])
-    out = torch.cat([_unit(flat[:, a : a + chunk]).amax(0) for a in range(0, flat.shape[1], chunk)])
+    out = torch.cat(
+        [
+            to_unit_float_tensor(flat[:, a : a + chunk]).amax(0)
+            for a in range(0, flat.shape[1], chunk)
+        ]
+    )
     return out.reshape(frames.shape[1:])
 
 
@@ -491,7 +488,7 @@ def refit_reference(
         rows = sel[a : a + chunk]
         gr = _predicted_light(row, rows, at_r, xi, pre_r)
         gc = _predicted_light(col, rows, at_c, xi, pre_c)
-        cr, cc = _unit(fr[:, rows]).T, _unit(fc[:, rows]).T
+        cr, cc = to_unit_float_tensor(fr[:, rows]).T, to_unit_float_tensor(fc[:, rows]).T
         sg = 1.0 + gr.sum(1) + gc.sum(1)
         sgg = 1.0 + (gr * gr).sum(1) + (gc * gc).sum(1)
         sc = bl[rows] + wh[rows] + cr.sum(1) + cc.sum(1)
@@ -521,7 +518,7 @@ def _check_frames(
     for name, t in (("black", black), ("white", white)):
         check_finite(t, name)
     for name, t in (("row_frames", row_frames), ("col_frames", col_frames)):
-        if not (t.is_floating_point() or t.dtype in _STORED_MAX):
+        if not (t.is_floating_point() or t.dtype in STORED_MAX):
             raise ShapeError(
                 f"{name}: expected float frames or stored uint8 / uint16 values, found {t.dtype}"
             )
@@ -594,7 +591,7 @@ def _solve_axis(
     for a in range(0, p, step):
         b = min(p, a + step)
         part = flat[:, a:b] if order is None else flat[order, a:b]
-        z = _normalised(_unit(part), bl[a:b], rs[a:b], ok[a:b], xi)
+        z = _normalised(to_unit_float_tensor(part), bl[a:b], rs[a:b], ok[a:b], xi)
         if cfg.solver in ("cs", "greedy"):
             scale = torch.where(ok[a:b], rs[a:b], torch.zeros_like(rs[a:b]))
             sol = solve_greedy(z, code, om, scale=scale, channels=c, **kw)

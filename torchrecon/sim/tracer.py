@@ -33,6 +33,7 @@ import torch
 from torchrecon.errors import ShapeError
 from torchrecon.geometry.cameras import PinholeCamera
 from torchrecon.geometry.optics import fresnel_transmittance, refract
+from torchrecon.image_values import to_unit_float_tensor
 from torchrecon.shape_check import check_shape
 from torchrecon.tensor_dataclass import TensorDataclass
 
@@ -650,17 +651,6 @@ _TENSOR_FIELDS = tuple(
 )
 
 
-def _as_display_values(x: torch.Tensor) -> torch.Tensor:
-    """Float display values in [0, 1]: uint8 / 255, uint16 / 65535, floats unchanged."""
-    if x.is_floating_point():
-        return x
-    if x.dtype == torch.uint8:
-        return x.float() / 255.0
-    if x.dtype == torch.uint16:
-        return x.float() / 65535.0
-    raise ShapeError(f"monitor values: expected float, uint8 or uint16, found {x.dtype}")
-
-
 def _axis_index(axis: str) -> int:
     if axis == "row":
         return 0
@@ -675,7 +665,7 @@ def _emitted_images(monitor, channels: int, monitor_images: torch.Tensor):
     single = monitor_images.dim() == 3
     imgs = monitor_images[None] if single else monitor_images
     check_shape(imgs, f"T {monitor.n_rows} {monitor.n_cols} {channels}", "monitor_images")
-    imgs = _as_display_values(imgs)
+    imgs = to_unit_float_tensor(imgs, "monitor values")
     return single, monitor.emitted(imgs).reshape(imgs.shape[0], -1, channels)
 
 
@@ -687,7 +677,7 @@ def _emitted_lines(monitor, channels: int, values: torch.Tensor, axis: str):
     single = values.dim() == 2
     vals = values[None] if single else values
     check_shape(vals, f"T {L} {channels}", f"values (axis={axis})")
-    return a, single, monitor.emitted(_as_display_values(vals))
+    return a, single, monitor.emitted(to_unit_float_tensor(vals, "monitor values"))
 
 
 def _sensor(
