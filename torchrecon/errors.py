@@ -29,3 +29,7 @@ class DeviceError(TorchreconError, RuntimeError):
 
 
 __all__ = ["TorchreconError", "ShapeError", "FormatError", "CalibrationError", "DeviceError"]
+
+
+class OutputExistsError(TorchreconError, FileExistsError):
+    """A command's output is already on disk and ``--overwrite`` was not given."""

@@ -582,7 +582,7 @@ class TestAcquireToF:
         assert f.depth.tolist() == [[2.0, 5.0]] and float(f.points[0, 1, 2]) == 5.0
         assert f.amplitude.tolist() == [[1.0, 1.0]] and f.meta["frames_averaged"] == 3
         assert main(["acquire-tof", f"replay:{tmp_path / 'rec'}", "--out", str(out)]) == 2
-        assert "exists; pass --overwrite" in capsys.readouterr().err
+        assert "exists (pass --overwrite" in capsys.readouterr().err
 
 
 class TestMissingDevices:

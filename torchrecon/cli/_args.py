@@ -6,6 +6,7 @@ import argparse
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 
 def parse_indices(text: str | None) -> list[int] | None:
@@ -224,4 +225,20 @@ def add_overrides_option(p: argparse.ArgumentParser, what: str, example: str) ->
         default=[],
         metavar="KEY=VALUE",
         help=f"override a {what} field, e.g. --set {example} (VALUE is YAML); repeatable",
+    )
+
+
+def refuse_existing(out: str | Path, existing: Sequence[str | Path], alternative: str = "") -> None:
+    """Every command's one line when its output is already there: ``--out OUT: NAME exists
+    (pass --overwrite to replace it)``, with ``(and K more)`` where several are, and an
+    ``alternative`` (``"or --resume ..."``) where the command has one. Nothing when
+    ``existing`` is empty (the caller lists only what exists and was not asked to be replaced)."""
+    if not existing:
+        return
+    from torchrecon.errors import OutputExistsError
+
+    more = f" (and {len(existing) - 1} more)" if len(existing) > 1 else ""
+    alt = f"; {alternative}" if alternative else ""
+    raise OutputExistsError(
+        f"--out {out}: {existing[0]}{more} exists (pass --overwrite to replace it{alt})"
     )

@@ -19,6 +19,7 @@ from torchrecon.cli._args import (
     parse_views,
     positive_float,
     positive_int,
+    refuse_existing,
 )
 from torchrecon.config import Settings, setting
 
@@ -149,10 +150,9 @@ def _register_acquire_tof(sub: argparse._SubParsersAction) -> None:
 def run_tof(args: argparse.Namespace) -> int:
     from torchrecon.capture.acquire import acquire_tof
     from torchrecon.devices.base import DeviceContext, open_tof
-    from torchrecon.errors import TorchreconError
 
     if args.out.exists() and not args.overwrite:
-        raise TorchreconError(f"output {args.out} exists; pass --overwrite to replace it")
+        refuse_existing(args.out, [args.out])
     sensor = open_tof(args.sensor, DeviceContext(timeout_s=args.timeout))
     try:
         frame = acquire_tof(sensor, args.out, args.frames)

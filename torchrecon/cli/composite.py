@@ -116,13 +116,14 @@ def run(args: argparse.Namespace) -> int:
     import torch
     from tqdm.auto import tqdm
 
+    from torchrecon.cli._args import refuse_existing
     from torchrecon.errors import TorchreconError
     from torchrecon.fileio import read_image, write_image
     from torchrecon.matting.matte import Matte
     from torchrecon.matting.patterns import emitted
 
     if args.out.exists() and not args.overwrite:
-        raise TorchreconError(f"output {args.out} exists; pass --overwrite to replace it")
+        refuse_existing(args.out, [args.out])
     t0 = time.perf_counter()
     m = Matte.load(args.matte)
     bg = named_background(str(args.background), m.n_rows, m.n_cols, float(m.gamma))

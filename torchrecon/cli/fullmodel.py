@@ -31,7 +31,12 @@ from pathlib import Path
 
 import torch
 
-from torchrecon.cli._args import add_overrides_option, nonnegative_float, positive_int
+from torchrecon.cli._args import (
+    add_overrides_option,
+    nonnegative_float,
+    positive_int,
+    refuse_existing,
+)
 from torchrecon.config import deep_merge, load_yaml_mapping, parse_overrides
 from torchrecon.errors import FormatError
 
@@ -191,9 +196,8 @@ def run(args) -> int:
     from torchrecon.fullmodel.pipeline import reconstruct_full
 
     out = Path(args.out)
-    existing = [n for n in OUTPUTS if (out / n).exists()]
-    if existing and not args.overwrite:
-        raise FileExistsError(f"{out / existing[0]} exists (use --overwrite to replace it)")
+    if not args.overwrite:
+        refuse_existing(out, [n for n in OUTPUTS if (out / n).exists()])
     if args.threads:
         torch.set_num_threads(args.threads)
     settings = load_settings(args)

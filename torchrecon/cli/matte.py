@@ -7,7 +7,13 @@ import math
 import time
 from pathlib import Path
 
-from torchrecon.cli._args import add_overrides_option, add_views_option, parse_views, positive_int
+from torchrecon.cli._args import (
+    add_overrides_option,
+    add_views_option,
+    parse_views,
+    positive_int,
+    refuse_existing,
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -163,7 +169,6 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from torchrecon.capture.format import Capture
-    from torchrecon.errors import TorchreconError
     from torchrecon.matting.matte import Matte
 
     out = args.out if args.out.suffix == ".npz" else args.out.with_name(args.out.name + ".npz")
@@ -173,11 +178,9 @@ def run(args: argparse.Namespace) -> int:
     cfg = matting_config(args)
     done = finished_mattes(paths, cfg) if args.resume and not args.overwrite else set()
     existing = [str(p) for p in paths if p.exists() and p not in done]
-    if existing and not args.overwrite and not args.resume:
-        more = f" (and {len(existing) - 1} more)" if len(existing) > 1 else ""
-        raise TorchreconError(
-            f"output {existing[0]}{more} exists; pass --overwrite to replace it "
-            "(or --resume to keep the mattes finished with the same settings)"
+    if not args.overwrite and not args.resume:
+        refuse_existing(
+            args.out, existing, "or --resume to keep the mattes finished with the same settings"
         )
     if args.threads:
         torch.set_num_threads(args.threads)

@@ -41,6 +41,7 @@ from torchrecon.cli._args import (
     parse_views,
     positive_float,
     positive_int,
+    refuse_existing,
 )
 from torchrecon.config import (
     deep_merge,
@@ -417,7 +418,7 @@ def _run_pairs(args, cfg, dtype) -> int:
 
     out = Path(args.out)
     if (out / "pairs.json").exists() and not args.overwrite:
-        raise FileExistsError(f"{out / 'pairs.json'} exists (use --overwrite to replace it)")
+        refuse_existing(out, ["pairs.json"])
     pairs, views = _pairs_from_mattes(args, dtype)
     bar, progress = surface_progress(cfg, len(pairs), args.quiet)
     try:
@@ -493,7 +494,7 @@ def run(args) -> int:
     if args.pairs is not None:
         return _run_pairs(args, cfg, dtype)
     if (out / "surface.npz").exists() and not args.overwrite:
-        raise FileExistsError(f"{out / 'surface.npz'} exists (use --overwrite to replace it)")
+        refuse_existing(out, ["surface.npz"])
     views = _views_from_inputs(args, dtype)
     for k, v in enumerate(views):
         if v.n_valid == 0:

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from torchrecon.cli._args import add_overrides_option, positive_int
+from torchrecon.cli._args import add_overrides_option, positive_int, refuse_existing
 from torchrecon.config import dump_yaml, parse_overrides, write_resolved_settings
 from torchrecon.fileio import atomic_write_bytes, encode_ply
 from torchrecon.tof.pipeline import DetectionResult, default_config_path, detect, load_config
@@ -133,9 +133,8 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"--out {out}: exists and is not a folder")
-    existing = [n for n in OUTPUTS if (out / n).exists()]
-    if existing and not args.overwrite:
-        raise FileExistsError(f"--out {out}: {existing[0]} exists (pass --overwrite to replace it)")
+    if not args.overwrite:
+        refuse_existing(out, [n for n in OUTPUTS if (out / n).exists()])
     cfg_path = args.config if args.config else default_config_path()
     cfg = load_config(cfg_path, parse_overrides(args.overrides))  # settings before data
     f1 = ToFFrame.load(args.view1)

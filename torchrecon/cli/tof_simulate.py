@@ -12,7 +12,7 @@ from pathlib import Path
 
 import torch
 
-from torchrecon.cli._args import positive_int
+from torchrecon.cli._args import positive_int, refuse_existing
 from torchrecon.config import write_resolved_settings
 from torchrecon.errors import FormatError
 from torchrecon.fileio import atomic_write_json
@@ -25,9 +25,8 @@ OUTPUTS = ("view1.npz", "view2.npz", "pose.json", "ground_truth.json", "settings
 
 def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
-    existing = [n for n in OUTPUTS if (out / n).exists()]
-    if existing and not args.overwrite:
-        raise FileExistsError(f"--out {out}: {existing[0]} exists (pass --overwrite to replace it)")
+    if not args.overwrite:
+        refuse_existing(out, [n for n in OUTPUTS if (out / n).exists()])
     if args.scene and args.family:
         raise FormatError("--family: expected it with --random, found it with --scene")
     if args.scene:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import torch
 
-from torchrecon.cli._args import add_overrides_option, positive_int
+from torchrecon.cli._args import add_overrides_option, positive_int, refuse_existing
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -41,7 +41,7 @@ def run(args) -> int:
     from torchrecon.prior.train import PriorTrainConfig, train_prior
 
     if args.out.exists() and not args.overwrite:
-        raise FileExistsError(f"{args.out} exists (use --overwrite to replace it)")
+        refuse_existing(args.out, [args.out])
     overrides = parse_overrides(args.overrides)
     if args.epochs is not None:
         overrides["epochs"] = args.epochs
