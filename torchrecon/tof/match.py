@@ -30,7 +30,7 @@ A candidate whose predicted or matched region falls outside view 2 gets the expl
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -241,14 +241,28 @@ def plane_homography(
 ) -> torch.Tensor:
     """Homography ``(3, 3)`` from view-1 to view-2 pixels induced by the plane through ``c1 (3,)``
     with normal ``n1 (3,)`` (view-1 camera frame)."""
+    return _plane_homography(_homography_parts(K1, K2, T_view1_view2), n1, c1)
+
+
+def _homography_parts(
+    K1: torch.Tensor, K2: torch.Tensor, T_view1_view2: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """What :func:`plane_homography` takes of the cameras and the pose, float64: ``R (3, 3)``,
+    ``t (3,)`` of view 1 -> view 2, ``K2 (3, 3)`` and ``K1^-1 (3, 3)`` (the same for every
+    plane of a view pair)."""
     check_shape(T_view1_view2, "4 4", "T_view1_view2")
     T21 = se3_inverse(T_view1_view2.to(torch.float64))
-    R, t = T21[:3, :3], T21[:3, 3]
+    return T21[:3, :3], T21[:3, 3], K2.to(torch.float64), torch.linalg.inv(K1.to(torch.float64))
+
+
+def _plane_homography(parts: tuple, n1: torch.Tensor, c1: torch.Tensor) -> torch.Tensor:
+    """:func:`plane_homography` from :func:`_homography_parts`."""
+    R, t, K2d, K1inv = parts
     n = n1.to(torch.float64)
     d = -(n * c1.to(torch.float64)).sum()  # plane n.X + d = 0 -> n.X = -d
     # X on the plane: n.X / (-d) = 1, so X2 = R X + t (n.X)/(-d)
     Hm = R + torch.outer(t, n) / (-d)
-    H = K2.to(torch.float64) @ Hm @ torch.linalg.inv(K1.to(torch.float64))
+    H = K2d @ Hm @ K1inv
     return H / H[2, 2]
 
 
@@ -487,14 +501,30 @@ def _ecc(tmpl, inp, tmask, imask, W, motion, crit, blur):
     return H, float(ecc)
 
 
+def padded_view2(inp: np.ndarray, radius: float, blur: int) -> np.ndarray:
+    """View 2 ``inp (H, W)`` as :func:`template_scores` searches it: blurred as the ECC images
+    and padded by ``ceil(radius)`` px with the table's level (1), ``(H + 2r, W + 2r)``
+    (the same for every candidate of a view pair: computed once by :class:`MatchContext`)."""
+    r = int(np.ceil(radius))
+    k = 2 * int(blur) + 1 if blur > 0 else 0
+    b = cv2.GaussianBlur(inp, (k, k), 0) if k else inp
+    return cv2.copyMakeBorder(b, r, r, r, r, cv2.BORDER_CONSTANT, value=1.0)
+
+
 def template_scores(
-    tmpl_w: np.ndarray, inp: np.ndarray, tmask_w: np.ndarray, radius: float, blur: int
+    tmpl_w: np.ndarray,
+    inp: np.ndarray,
+    tmask_w: np.ndarray,
+    radius: float,
+    blur: int,
+    padded: np.ndarray | None = None,
 ) -> np.ndarray | None:
     """The score map of the pre-warped template (``(H, W)``, masked by ``tmask_w``) over view 2
     ``inp (H, W)``: OpenCV's masked ``TM_CCOEFF_NORMED`` on the blurred images, one score per
     translation ``(dx, dy)`` within ``radius`` px of the prediction, as a ``(2r + 1, 2r + 1)``
     float array (``r = ceil(radius)``; entry ``[dy + r, dx + r]``; -1 outside the disc, where
-    the score is undefined, and where the template is empty or flat: None)."""
+    the score is undefined, and where the template is empty or flat: None). ``padded``:
+    :func:`padded_view2` of ``inp`` with the same ``radius`` and ``blur``, if already made."""
     ys, xs = np.nonzero(tmask_w)
     if xs.size < 3:
         return None
@@ -502,9 +532,8 @@ def template_scores(
     y0, y1, x0, x1 = int(ys.min()), int(ys.max()) + 1, int(xs.min()), int(xs.max()) + 1
     k = 2 * int(blur) + 1 if blur > 0 else 0
     a = cv2.GaussianBlur(tmpl_w, (k, k), 0) if k else tmpl_w
-    b = cv2.GaussianBlur(inp, (k, k), 0) if k else inp
     # the search window, padded with the table's level (1) where it leaves the image
-    pad = cv2.copyMakeBorder(b, r, r, r, r, cv2.BORDER_CONSTANT, value=1.0)
+    pad = padded_view2(inp, radius, blur) if padded is None else padded
     win = pad[y0 : y1 + 2 * r, x0 : x1 + 2 * r]
     t = np.ascontiguousarray(a[y0:y1, x0:x1])
     m = np.ascontiguousarray((tmask_w[y0:y1, x0:x1] > 0).astype(np.float32))
@@ -517,13 +546,18 @@ def template_scores(
 
 
 def template_peak(
-    tmpl_w: np.ndarray, inp: np.ndarray, tmask_w: np.ndarray, radius: float, blur: int
+    tmpl_w: np.ndarray,
+    inp: np.ndarray,
+    tmask_w: np.ndarray,
+    radius: float,
+    blur: int,
+    padded: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float] | None:
     """The translation ``(dx, dy)`` (px) within ``radius`` of the prediction at which the
     pre-warped template (``(H, W)``, masked by ``tmask_w``) correlates best with view 2
-    (the maximum of :func:`template_scores`), and that correlation; None when the template is
-    empty."""
-    res = template_scores(tmpl_w, inp, tmask_w, radius, blur)
+    (the maximum of :func:`template_scores`; ``padded`` as there), and that correlation; None
+    when the template is empty."""
+    res = template_scores(tmpl_w, inp, tmask_w, radius, blur, padded)
     if res is None:
         return None
     r = (res.shape[0] - 1) // 2
@@ -589,15 +623,28 @@ def _framed(mask: np.ndarray, margin: int) -> bool:
     )
 
 
-def _reachable(seg2, masks2: list[np.ndarray], m1w: np.ndarray, c_pred: np.ndarray, radius: float):
+def _reachable(
+    seg2,
+    masks2: list[np.ndarray],
+    m1w: np.ndarray,
+    c_pred: np.ndarray,
+    radius: float,
+    memo: dict | None = None,
+):
     """``(k, shift, mask2_k, moment start)`` of each view-2 candidate whose centroid lies within
-    ``radius`` px of the predicted place ``c_pred`` (the moment start: None for tiny masks)."""
+    ``radius`` px of the predicted place ``c_pred`` (the moment start: None for tiny masks;
+    ``memo``: the moment starts already computed for this ``m1w``, by ``k``, filled in)."""
     for k, c2 in enumerate(seg2.candidates):
         shift = np.array(c2.centroid) - c_pred
         if np.hypot(*shift) > radius:
             continue
         m2k = masks2[k]
-        W_mom = moment_affine(m1w, m2k) if m1w.sum() >= 3 and m2k.sum() >= 3 else None
+        if memo is not None and k in memo:
+            W_mom = memo[k]
+        else:
+            W_mom = moment_affine(m1w, m2k) if m1w.sum() >= 3 and m2k.sum() >= 3 else None
+            if memo is not None:
+                memo[k] = W_mom
         yield k, shift, m2k, W_mom
 
 
@@ -656,6 +703,73 @@ def _best_accepted(accepted: list[tuple], centroid_gap: Callable, tie: float) ->
     return best
 
 
+@dataclass
+class MatchContext:
+    """What :func:`match_candidate` reads of a view pair, converted once for all its candidates
+    (NumPy images and masks; see :func:`match_context`).
+
+    Attributes:
+        tmpl: ``(H, W)`` float32 view 1's flat-fielded amplitude (the template's image).
+        inp: ``(H, W)`` float32 view 2's flat-fielded amplitude.
+        imask: ``(H, W)`` uint8 view 2's valid pixels less its ignored ones.
+        ignore1: ``(H, W)`` bool view 1's ignored pixels, or None.
+        masks2: view 2's candidate masks, ``(H, W)`` bool each.
+        grow2: the pieces a target grows by (``masks2`` and, with ``grow_omitted``, the regions
+            omitted for their shape).
+        padded: :func:`padded_view2` of ``inp`` (``search_radius``, ``ecc_blur``).
+        homography: the plane homographies' parts of the cameras and pose, computed once.
+    """
+
+    tmpl: np.ndarray
+    inp: np.ndarray
+    imask: np.ndarray
+    ignore1: np.ndarray | None
+    masks2: list[np.ndarray]
+    grow2: list[np.ndarray]
+    padded: np.ndarray
+    homography: dict = field(default_factory=dict)
+
+    def homography_parts(self, K1: torch.Tensor, K2: torch.Tensor, T: torch.Tensor) -> tuple:
+        """:func:`_homography_parts` of these tensors, computed once."""
+        key = (id(K1), id(K2), id(T))
+        if key not in self.homography:
+            self.homography[key] = (K1, K2, T, _homography_parts(K1, K2, T))
+        return self.homography[key][3]
+
+
+def match_context(
+    frame2: ToFFrame,
+    seg2: Segmentation,
+    enhanced1: torch.Tensor,
+    params: MatchParams | None = None,
+    ignore: tuple[torch.Tensor, torch.Tensor] | None = None,
+) -> MatchContext:
+    """The :class:`MatchContext` of a view pair: ``frame2``, its segmentation ``seg2``, view 1's
+    ``enhanced1 (H, W)`` and the ``ignore`` masks, as :func:`match_candidate` takes them."""
+    p = params or MatchParams()
+    imask = frame2.valid.cpu().numpy().astype(np.uint8)
+    ignore1 = None
+    if ignore is not None:
+        ignore1 = ignore[0].cpu().numpy()
+        imask = imask & ~ignore[1].cpu().numpy()
+    inp = seg2.enhanced.detach().cpu().numpy().astype(np.float32)
+    masks2 = [c.mask.detach().cpu().numpy() for c in seg2.candidates]
+    grow2 = masks2 + (
+        [c.mask.detach().cpu().numpy() for c in seg2.omitted if c.omitted == "convexity"]
+        if p.grow_omitted
+        else []
+    )
+    return MatchContext(
+        tmpl=enhanced1.detach().cpu().numpy().astype(np.float32),
+        inp=inp,
+        imask=imask,
+        ignore1=ignore1,
+        masks2=masks2,
+        grow2=grow2,
+        padded=padded_view2(inp, p.search_radius, p.ecc_blur),
+    )
+
+
 def match_candidate(
     frame1: ToFFrame,
     frame2: ToFFrame,
@@ -668,6 +782,7 @@ def match_candidate(
     table_normal: torch.Tensor | None = None,
     table_offset: torch.Tensor | float | None = None,
     trace: list[dict] | None = None,
+    context: MatchContext | None = None,
 ) -> Match:
     """Match one view-1 candidate into view 2 (see the module docstring).
 
@@ -693,8 +808,12 @@ def match_candidate(
             ``overlap``, the centroid rays' ``height`` above the table and ``gap`` (m, NaN
             without the table), and ``refused``: why it was not accepted, or None), and one
             ``{"start": "in_place", ...}`` per in-place test with its two correlations.
+        context: :func:`match_context` of ``frame2``, ``seg2``, ``enhanced1``, ``params`` and
+            ``ignore`` (the same result, the conversions done once per view pair); None:
+            made here.
     """
     p = params or MatchParams()
+    ctx = context if context is not None else match_context(frame2, seg2, enhanced1, p, ignore)
     dev = frame1.amplitude.device
     shape2 = (frame2.height, frame2.width)
     valid1 = frame1.valid
@@ -712,7 +831,8 @@ def match_candidate(
         n1 = torch.where((n1 * c1).sum() > 0, -n1, n1)
     else:
         n1, c1 = fit_plane(q.to(torch.float64))
-    H_plane = plane_homography(frame1.K, frame2.K, T_view1_view2, n1, c1).cpu()
+    parts = ctx.homography_parts(frame1.K, frame2.K, T_view1_view2)
+    H_plane = _plane_homography(parts, n1, c1).cpu()
     Hn = H_plane.numpy()
     m1 = cand.mask.detach().cpu().numpy().astype(np.uint8)
     if _inside_fraction(m1, Hn, shape2) < p.min_inside:
@@ -720,17 +840,15 @@ def match_candidate(
     c_pred = apply_homography(H_plane, torch.tensor([cand.centroid], dtype=torch.float64))[
         0
     ].numpy()
-    tmpl = enhanced1.detach().cpu().numpy().astype(np.float32)
-    inp = seg2.enhanced.detach().cpu().numpy().astype(np.float32)
+    tmpl, inp = ctx.tmpl, ctx.inp
     # the template is pre-warped into view 2 by the plane homography, so the residual warp that
     # ECC estimates is close to a translation (well conditioned even for small regions)
     W2, H2 = shape2[1], shape2[0]
     tmpl_w = cv2.warpPerspective(tmpl, Hn, (W2, H2), flags=cv2.INTER_LINEAR, borderValue=1.0)
     tm1 = _to_u8_mask(cand.mask, p.template_margin)
-    imask = frame2.valid.cpu().numpy().astype(np.uint8)
-    if ignore is not None:
-        tm1 = tm1 & ~(ignore[0].cpu().numpy() & ~m1.astype(bool))
-        imask = imask & ~ignore[1].cpu().numpy()
+    imask = ctx.imask
+    if ctx.ignore1 is not None:
+        tm1 = tm1 & ~(ctx.ignore1 & ~m1.astype(bool))
     tmask_w = cv2.warpPerspective(tm1.astype(np.uint8), Hn, (W2, H2), flags=cv2.INTER_NEAREST)
 
     def seen_in_place(tmpl_h: np.ndarray, tmask_h: np.ndarray, H_m: torch.Tensor, where: str):
@@ -763,7 +881,7 @@ def match_candidate(
             # its own few points behind the table (a dark region's range is lengthened most)
             nt = table_normal.to(dtype=torch.float64).cpu()
             ct = -torch.as_tensor(table_offset, dtype=torch.float64).cpu() * nt
-            H_tab = plane_homography(frame1.K, frame2.K, T_view1_view2, nt, ct).cpu().numpy()
+            H_tab = _plane_homography(parts, nt, ct).cpu().numpy()
             tmpl_t = cv2.warpPerspective(
                 tmpl, H_tab, (W2, H2), flags=cv2.INTER_LINEAR, borderValue=1.0
             )
@@ -834,18 +952,14 @@ def match_candidate(
             }
         )
 
-    masks2 = [c.mask.detach().cpu().numpy() for c in seg2.candidates]
     # the pieces a target grows by: the other candidates and, with grow_omitted, the regions
     # omitted for their shape only
-    grow2 = masks2 + (
-        [c.mask.detach().cpu().numpy() for c in seg2.omitted if c.omitted == "convexity"]
-        if p.grow_omitted
-        else []
-    )
+    masks2, grow2 = ctx.masks2, ctx.grow2
+    moments: dict = {}  # the moment start of each view-2 candidate, computed once
     best = None
     peak = None
     if p.template_search and (seg2.candidates or p.unsegmented_match):
-        peak = template_peak(tmpl_w, inp, tmask_w, p.search_radius, p.ecc_blur)
+        peak = template_peak(tmpl_w, inp, tmask_w, p.search_radius, p.ecc_blur, ctx.padded)
     m1w = cv2.warpPerspective(m1, Hn, (W2, H2), flags=cv2.INTER_NEAREST) > 0
     if peak is not None:
         # where the template's pixels land at the peak
@@ -861,7 +975,7 @@ def match_candidate(
         return []
 
     accepted = []
-    for k, shift, m2k, W_mom in _reachable(seg2, masks2, m1w, c_pred, p.search_radius):
+    for k, shift, m2k, W_mom in _reachable(seg2, masks2, m1w, c_pred, p.search_radius, moments):
         extra = peak_starts(m2k)
         Hw, ecc = _align(tmpl_w, inp, tmask_w, imask, shift, crit, p.ecc_blur, W_mom, extra)
         if Hw is None:
@@ -887,7 +1001,7 @@ def match_candidate(
         # (the inside of a faint shadow changes with what lies behind the glass in each view)
         ma, mb, mt = _mask_images(m1w, masks2, 2 * p.template_margin)
         ones = np.ones_like(mt)
-        for k, shift, _, W_mom in _reachable(seg2, masks2, m1w, c_pred, p.search_radius):
+        for k, shift, _, W_mom in _reachable(seg2, masks2, m1w, c_pred, p.search_radius, moments):
             Hw, ecc = _align(ma, mb, mt, ones, shift, crit, p.ecc_blur, W_mom, (), affine_only=True)
             if Hw is None or ecc < p.min_mask_ecc:
                 record("outline", k, None, ecc, float("nan"), f"mask ECC {ecc:.2f}")
@@ -934,7 +1048,7 @@ def match_candidate(
         band1 = band1.astype(np.uint8)
         bmask_w = cv2.warpPerspective(band1, Hn, (W2, H2), flags=cv2.INTER_NEAREST)
         band_ok = []
-        for k, shift, m2k, W_mom in _reachable(seg2, masks2, m1w, c_pred, p.search_radius):
+        for k, shift, m2k, W_mom in _reachable(seg2, masks2, m1w, c_pred, p.search_radius, moments):
             extra = peak_starts(m2k)
             Hw, ecc = _align(tmpl_w, inp, bmask_w, imask, shift, crit, p.ecc_blur, W_mom, extra)
             if Hw is None:
@@ -1026,6 +1140,9 @@ __all__ = [
     "centroid_height",
     "correspondences",
     "match_candidate",
+    "MatchContext",
+    "match_context",
+    "padded_view2",
     "template_peak",
     "template_scores",
 ]

@@ -52,6 +52,7 @@ from torchrecon.tof.match import (
     centroid_height,
     correspondences,
     match_candidate,
+    match_context,
 )
 from torchrecon.tof.reconstruct import (
     Cylinder,
@@ -79,6 +80,23 @@ from torchrecon.tof.table import (
 from torchrecon.tof_frame import ToFFrame
 
 STAGES = ("segmented", "matched", *CHECK_NAMES)
+
+
+class _PairFrame(ToFFrame):
+    """A frame of one :func:`detect` call whose ``valid`` mask is computed once (every stage
+    reads it, per candidate; the frame's tensors are not changed during the call)."""
+
+    @property
+    def valid(self) -> torch.Tensor:
+        v = self.__dict__.get("_valid")
+        if v is None:
+            v = self.__dict__["_valid"] = ToFFrame.valid.fget(self)
+        return v
+
+
+def _pair_frame(frame: ToFFrame) -> ToFFrame:
+    """``frame`` as a :class:`_PairFrame` (the same tensors, not copied)."""
+    return _PairFrame(frame.amplitude, frame.depth, frame.points, frame.K, frame.meta)
 
 
 @dataclass
@@ -541,6 +559,7 @@ def detect(
     """
     cfg = config or ToFConfig()
     validate_inputs(frame1, frame2, T_view1_view2)
+    frame1, frame2 = _pair_frame(frame1), _pair_frame(frame2)
     T = T_view1_view2.to(device=frame1.amplitude.device, dtype=torch.float64)
     check_frame(frame1, "view 1", cfg.table)
     check_frame(frame2, "view 2", cfg.table)
@@ -558,6 +577,9 @@ def detect(
     # an object's own surface (above the table) takes no part in the alignment of a shadow
     ignore = tuple(t.beyond | (t.height > cfg.table.object_height) for t in (table1, table2))
     clf = CandidateClassifier.from_params(cfg.classify) if cfg.classify.enabled else None
+    # view 2's images and masks as the matching reads them, converted once for all candidates
+    mctx = match_context(frame2, seg2, seg1.enhanced, cfg.match, ignore)
+    mctx_enhanced = seg1.enhanced
 
     def reconstruct(
         cand: Candidate, seg1: Segmentation, m: Match
@@ -605,6 +627,7 @@ def detect(
                 ignore,
                 table1.normal,
                 table1.offset,
+                context=mctx if seg1.enhanced is mctx_enhanced else None,
             )
         pts1 = frame1.points[cand.mask & frame1.valid]
         if m.status != "matched":

@@ -237,7 +237,9 @@ def _shadow_errors(
     ``lam = clamp(E.D / |D|^2, s0, 1)`` (:func:`_shadow_masks`'s clamped ``t`` written out), so
     the squared distance is ``|E|^2 + |D|^2 lam (lam - 2 E.D / |D|^2)``: the terms depending on
     the centre are shared by every radius and height, those depending on the height by every
-    radius, and a radius only moves the threshold ``R^2 - |E|^2``. Chunked over the centres so
+    radius, and a radius only moves the threshold ``R^2 - |E|^2``. The points are taken label by
+    label (a shadowed point disagrees when no cylinder covers it, an unshadowed one when it is
+    covered), so each count is one comparison per point and radius. Chunked over the centres so
     that no temporary exceeds ``max_elements``."""
     Hc = C[2]
     D = X - C[:2]  # (P, 2)
@@ -245,15 +247,22 @@ def _shadow_errors(
     s0 = 1 - (h / Hc).clamp(0.0, 1.0)  # (NH,)
     out = torch.zeros(centers.shape[0], R.shape[0], h.shape[0], dtype=X.dtype, device=X.device)
     step = max(1, max_elements // max(R.shape[0] * X.shape[0], 1))
+    lab = lab.to(torch.bool)
+    sel = (torch.nonzero(~lab).squeeze(-1), torch.nonzero(lab).squeeze(-1))
+    n_in = int(sel[1].numel())  # the shadowed points
+    dds = (dd[sel[0]], dd[sel[1]])
     for i0 in range(0, centers.shape[0], step):
         E = centers[i0 : i0 + step] - C[:2]  # (q, 2)
         a = (E @ D.T) / dd  # (q, P)
         thr = (R * R)[None, :] - (E * E).sum(-1, keepdim=True)  # (q, NR)
+        a_s = (a[:, sel[0]], a[:, sel[1]])
         for j in range(h.shape[0]):
-            lam = torch.clamp(a, min=float(s0[j]), max=1.0)
-            g = dd * lam * (lam - 2 * a)  # (q, P)
-            sh = g[:, None, :] <= thr[:, :, None]  # (q, NR, P)
-            out[i0 : i0 + step, :, j] = (sh != lab).sum(-1).to(X.dtype)
+            covered = []
+            for a_l, dd_l in zip(a_s, dds):
+                lam = torch.clamp(a_l, min=float(s0[j]), max=1.0)
+                g = dd_l * lam * (lam - 2 * a_l)  # (q, P_label)
+                covered.append((g[:, None, :] <= thr[:, :, None]).sum(-1, dtype=torch.int32))
+            out[i0 : i0 + step, :, j] = (covered[0] + (n_in - covered[1])).to(X.dtype)
     return out
 
 

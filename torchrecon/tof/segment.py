@@ -258,16 +258,26 @@ def _split_region(mask: np.ndarray, p: SegmentParams) -> list[np.ndarray]:
     return pieces
 
 
-def _split_depth(mask: np.ndarray, depth: np.ndarray, p: SegmentParams) -> list[np.ndarray]:
-    """Cut a region along depth discontinuities larger than ``depth_edge`` (an opaque object in
-    front of a glass shadow has a different depth); pieces smaller than ``min_area`` go back to
-    their largest neighbour, edge pixels to the nearest piece."""
+def _depth_edges(depth: np.ndarray, p: SegmentParams) -> np.ndarray:
+    """``(H, W)`` bool: the pixels whose 3 x 3 neighbourhood spans more than ``depth_edge`` of
+    depth (the cuts of :func:`_split_depth`; one image per frame)."""
     d = np.where(np.isfinite(depth), depth, np.nan).astype(np.float32)
     big = np.nan_to_num(d, nan=-1e3)
     small = np.nan_to_num(d, nan=1e3)
     k = np.ones((3, 3), np.uint8)
     rng = cv2.dilate(big, k) - cv2.erode(small, k)
-    edge = (rng > p.depth_edge) & np.isfinite(d) & (np.abs(rng) < 100)
+    return (rng > p.depth_edge) & np.isfinite(d) & (np.abs(rng) < 100)
+
+
+def _split_depth(
+    mask: np.ndarray, depth: np.ndarray, p: SegmentParams, edge: np.ndarray | None = None
+) -> list[np.ndarray]:
+    """Cut a region along depth discontinuities larger than ``depth_edge`` (an opaque object in
+    front of a glass shadow has a different depth); pieces smaller than ``min_area`` go back to
+    their largest neighbour, edge pixels to the nearest piece. ``edge``: :func:`_depth_edges`
+    of ``depth``, if already made."""
+    if edge is None:
+        edge = _depth_edges(depth, p)
     core = mask & ~edge
     lab = label(core, connectivity=1)
     n = int(lab.max())
@@ -507,13 +517,15 @@ def _candidate(
     return cand
 
 
-def _pieces(region: np.ndarray, depth: np.ndarray, p: SegmentParams) -> list[np.ndarray]:
+def _pieces(
+    region: np.ndarray, depth: np.ndarray, p: SegmentParams, edge: np.ndarray | None = None
+) -> list[np.ndarray]:
     """The candidate masks ``(H, W)`` bool of one region: split at depth jumps
-    (:func:`_split_depth`), then by intensity and merged back (:func:`_split_region`,
-    :func:`_merge`), then at concavities (:func:`_split_defects`)."""
+    (:func:`_split_depth`; ``edge`` as there), then by intensity and merged back
+    (:func:`_split_region`, :func:`_merge`), then at concavities (:func:`_split_defects`)."""
     return [
         piece
-        for rd in _split_depth(region, depth, p)
+        for rd in _split_depth(region, depth, p, edge)
         for m in _merge(_split_region(rd, p), p)
         for piece in _split_defects(m, p)
     ]
@@ -537,9 +549,12 @@ def _reseed_large(
     darker half of a checker into tens of candidates and was not kept there (40-60 candidates
     per view and an opaque false positive on the two such pairs of seeds 300-311)."""
     out = []
+    edge = None
     for c in cands:
         if c.omitted != "large":
             continue
+        if edge is None:
+            edge = _depth_edges(depth, p)
         r = c.mask.cpu().numpy()
         t1 = _otsu(ratio[r])
         sub = (r & (ratio < t1)).astype(np.uint8)
@@ -549,7 +564,7 @@ def _reseed_large(
             q = lab == k
             if q.sum() < p.min_area:
                 continue
-            for piece in _pieces(q, depth, p):
+            for piece in _pieces(q, depth, p, edge):
                 cq = _candidate(piece, valid, pts, ratio, p, device)
                 if cq.omitted != "large":  # once only
                     out.append(cq)
@@ -593,7 +608,8 @@ def segment(
     dark = bool(amp[ref].mean() < p.dark_mean) if ref.any() else False
     regions, ratio, t0 = _dark_regions(amp, seen, dark, p, sup)
     depth = frame.depth.detach().cpu().numpy()
-    pieces = [q for r in regions for q in _pieces(r, depth, p)]
+    edge = _depth_edges(depth, p) if regions else None  # the depth jumps, once per frame
+    pieces = [q for r in regions for q in _pieces(r, depth, p, edge)]
     pts = frame.points.detach().cpu().numpy()
     dev = frame.amplitude.device
     cands = [_candidate(r, valid, pts, ratio, p, dev) for r in pieces]
