@@ -466,12 +466,12 @@ def _ecc(tmpl, inp, tmask, imask, W, motion, crit, blur):
     # ECC works on the template's grid: it is cropped to the template mask's box (plus a margin
     # for the blur), the warp being composed with the crop's offset, so the cost follows the
     # candidate's size rather than the image's (the masked objective is the same)
-    ys, xs = np.nonzero(tmask)
-    if xs.size == 0:
+    rows, cols = np.flatnonzero(tmask.any(1)), np.flatnonzero(tmask.any(0))
+    if cols.size == 0:
         return None, float("nan")
     m = 2 * int(blur) + 3
-    x0, y0 = max(int(xs.min()) - m, 0), max(int(ys.min()) - m, 0)
-    x1, y1 = min(int(xs.max()) + m + 1, tmask.shape[1]), min(int(ys.max()) + m + 1, tmask.shape[0])
+    x0, y0 = max(int(cols[0]) - m, 0), max(int(rows[0]) - m, 0)
+    x1, y1 = min(int(cols[-1]) + m + 1, tmask.shape[1]), min(int(rows[-1]) + m + 1, tmask.shape[0])
     T_o = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
     W3 = np.vstack([W[:2], [0, 0, 1.0]]) if W.shape[0] == 2 else W
     Wc = W3 @ T_o
@@ -673,9 +673,13 @@ def _grown_target(warped: np.ndarray, masks2: list[np.ndarray], k: int) -> tuple
     several pieces, or joined to a piece of its background), and the fraction of ``warped``
     inside it."""
     m2 = masks2[k].copy()
-    for j, mj in enumerate(masks2):
-        if j != k and (warped & mj).sum() >= 0.5 * mj.sum():
-            m2 |= mj
+    if len(masks2) > 1:
+        # every piece's pixels inside the aligned region at once (the same counts as one by one)
+        ys, xs = np.nonzero(warped)
+        inside = np.stack([mj[ys, xs] for mj in masks2]).sum(1)
+        for j, mj in enumerate(masks2):
+            if j != k and inside[j] >= 0.5 * mj.sum():
+                m2 |= mj
     return m2, float((warped & m2).sum()) / max(int(warped.sum()), 1)
 
 
