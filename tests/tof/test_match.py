@@ -529,3 +529,44 @@ def test_an_outline_band_alignment_whose_centroid_rays_pass_apart_is_refused():
 
     assert len(band_matched_on_table(detect(f1, f2, P, off))) >= 1
     assert band_matched_on_table(detect(f1, f2, P, on)) == []
+
+
+def test_one_context_for_every_candidate_gives_each_candidate_its_own_match():
+    """:func:`match_context` converts view 2 once per pair; matching every view-1 candidate of a
+    cluttered textured pair through one shared context gives, candidate by candidate, the match
+    made without it (status, target, homography and ECC to the bit, correspondences, view-2
+    region): nothing of one candidate's matching leaks into the next one's."""
+    from torchrecon.sim.tof import family_scene
+    from torchrecon.tof.match import match_context
+    from torchrecon.tof.pipeline import load_config
+    from torchrecon.tof.table import background_support, fit_table
+
+    cfg = load_config(None)
+    scene, views = family_scene("textured", 3)
+    T1, T2 = robot_views(**views)
+    f1, f2, P, _, _ = scene.render_pair(T1, T2, seed=70003)
+    tables = [fit_table(f, cfg.table) for f in (f1, f2)]
+    s1, s2 = (
+        segment(f, cfg.segment, support=background_support(f, t, cfg.table), exclude=t.beyond)
+        for f, t in zip((f1, f2), tables)
+    )
+    ignore = tuple(t.beyond | (t.height > cfg.table.object_height) for t in tables)
+    assert len(s1.candidates) >= 3 and len(s2.candidates) >= 3
+    ctx = match_context(f2, s2, s1.enhanced, cfg.match, ignore)
+    P = P.to(torch.float64)
+    n, off = tables[0].normal, tables[0].offset
+    statuses = set()
+    for cand in s1.candidates:
+        m0 = match_candidate(f1, f2, cand, s2, P, s1.enhanced, cfg.match, ignore, n, off)
+        m1 = match_candidate(
+            f1, f2, cand, s2, P, s1.enhanced, cfg.match, ignore, n, off, context=ctx
+        )
+        statuses.add(m0.status)
+        assert (m1.status, m1.target, m1.reason) == (m0.status, m0.target, m0.reason)
+        assert torch.equal(m1.H, m0.H)
+        assert m1.ecc == m0.ecc or (math.isnan(m1.ecc) and math.isnan(m0.ecc))
+        assert torch.equal(m1.uv1, m0.uv1) and torch.equal(m1.uv2, m0.uv2)
+        assert (m1.mask2 is None) == (m0.mask2 is None)
+        if m0.mask2 is not None:
+            assert torch.equal(m1.mask2, m0.mask2)
+    assert "matched" in statuses  # the comparison covers accepted alignments

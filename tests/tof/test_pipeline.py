@@ -422,3 +422,19 @@ def test_the_table_edge_fraction_of_a_region_is_the_share_of_its_outline_there()
     m2[80:100, 50:70] = True
     assert table_edge_fraction(m2, beyond) == 0.0
     assert table_edge_fraction(torch.zeros_like(m), beyond) == 0.0
+
+
+def test_a_pair_frame_holds_the_frames_valid_mask_computed_once(glass_pair):
+    """``detect`` reads each frame's valid mask once per pair (``_pair_frame``): the same mask
+    as the frame's own, for a frame with invalid pixels; the same tensors, not copies."""
+    from torchrecon.tof.pipeline import _pair_frame
+
+    f = glass_pair["f1"]
+    depth = f.depth.clone()
+    depth[10:20, 30:60] = float("nan")
+    depth[0, :5] = -1.0
+    g = ToFFrame(f.amplitude, depth, f.points, f.K, dict(f.meta))
+    pf = _pair_frame(g)
+    assert torch.equal(pf.valid, g.valid) and not bool(pf.valid[10:20, 30:60].any())
+    assert pf.valid is pf.valid  # computed once
+    assert pf.points is g.points and pf.depth is g.depth and pf.K is g.K
