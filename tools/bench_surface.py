@@ -99,6 +99,8 @@ PHASES = {
     "refine_ior_packed": "IOR refinement (packed)",
     "refine_ior": "IOR refinement",
     "refine_ior_secant": "IOR refinement (secant)",
+    "refine_ior_converged": "IOR refinement (converged)",
+    "polish_depths": "full-resolution polish",
 }
 
 
@@ -372,7 +374,7 @@ def main(argv=None) -> int:
     ap.add_argument("--stop-tol", type=float, default=0.0, help="PNCConfig.stop_tol (0: off)")
     ap.add_argument("--stop-patience", type=int, default=10, help="PNCConfig.stop_patience")
     ap.add_argument(
-        "--refine-method", choices=["profile", "secant", "joint"], default=None,
+        "--refine-method", choices=["profile", "secant", "joint", "converged"], default=None,
         help="PNCConfig.refine_method (default: the config's)",
     )  # fmt: skip
     ap.add_argument("--secant-steps", type=int, default=None, help="PNCConfig.secant_steps")

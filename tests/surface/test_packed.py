@@ -135,6 +135,26 @@ class TestPackedPairs:
         with pytest.raises(ShapeError, match="shared_ior"):
             reconstruct_pairs(three_pairs[:2], cfg, shared_ior=True)
 
+    def test_packed_pairs_equal_each_pair_alone_converged(self, three_pairs):
+        """The converged-profile refinement and its full-resolution polish run pair by pair
+        inside the packed schedule: the same results as each pair alone (the refinement on the
+        coarser level, two rounds, then the polish); with one shared index it is refused."""
+        cfg = CFG.replace(
+            refine_method="converged", refine_levels=(-2,), refine_rounds=2, iters=(6, 0),
+            converged_steps=6, converged_polish=4,
+        )  # fmt: skip
+        assert packed.can_pack(cfg)
+        both = reconstruct_pairs(three_pairs[:2], cfg, pack=True)
+        alone = [reconstruct(v, cfg.replace(pack=False)) for v in three_pairs[:2]]
+        self._agree(both, alone)
+        assert sum(h["optimizer"] == "refine_converged" for h in both[0].history) == 2
+        # the polish moved the depths: without it the finest grid keeps the refined start
+        still = reconstruct(three_pairs[0], cfg.replace(pack=False, converged_polish=0))
+        assert still.ior == pytest.approx(alone[0].ior, abs=1e-12)
+        assert not torch.allclose(still.depth, alone[0].depth, atol=1e-10)
+        with pytest.raises(ShapeError, match="shared_ior"):
+            reconstruct_pairs(three_pairs[:2], cfg, shared_ior=True)
+
     @staticmethod
     def _agree(both, alone):
         for b, a in zip(both, alone, strict=True):

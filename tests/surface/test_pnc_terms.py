@@ -460,3 +460,109 @@ class TestRefineIor:
         assert len(hist) == 2 and hist[-1]["ior"] == pytest.approx(n)
         lv.reset_cache()
         assert float(coupled_energy(D, torch.tensor(n, dtype=D.dtype), lv, 0.0)[0]) < e_start
+
+
+class TestConvergedRefinement:
+    """``refine_method="converged"``: the parabola search on the converged profile."""
+
+    def test_profile_vertex_is_exact_on_a_quadratic(self):
+        """On a quadratic profile the least-squares parabola is the profile: its vertex to
+        rounding, from three points or more, wherever they lie; clipped to the window."""
+        rng = np.random.default_rng(3)
+        for _ in range(20):
+            v, a, c = 1.45 + 0.1 * rng.random(), 10 ** rng.uniform(-4, 1), rng.random()
+            ns = list(1.4 + 0.2 * rng.random(int(rng.integers(3, 8))))
+            es = [a * (n - v) ** 2 + c for n in ns]
+            n_star, ok = pnc.profile_vertex(ns, es, 1.05, 3.0)
+            assert ok and n_star == pytest.approx(v, abs=1e-9)
+            n_clip, ok = pnc.profile_vertex(ns, es, 1.05, v - 0.01)
+            assert ok and n_clip == v - 0.01
+
+    def test_profile_vertex_without_a_minimum_is_the_lowest_point(self):
+        ns = [1.48, 1.49, 1.50]
+        # still falling at the last point: the vertex 1.505 beyond it, clipped to the window
+        assert pnc.profile_vertex(ns, [3.0, 2.0, 1.5], 1.05, 3.0)[0] == pytest.approx(1.505)
+        assert pnc.profile_vertex(ns, [3.0, 2.0, 1.5], 1.05, 1.502) == (1.502, True)
+        n, ok = pnc.profile_vertex(ns, [1.0, 2.0, 1.5], 1.05, 3.0)  # concave
+        assert not ok and n == 1.48
+        n, ok = pnc.profile_vertex([1.48, 1.49, 1.49], [1.0, 0.5, 0.6], 1.05, 3.0)  # two indices
+        assert not ok and n == 1.49
+        n, ok = pnc.profile_vertex(ns, [1.0, float("nan"), 1.5], 1.05, 3.0)
+        assert not ok and n == 1.48
+        with pytest.raises(ShapeError, match="as many indices as energies"):
+            pnc.profile_vertex(ns, [1.0, 2.0], 1.05, 3.0)
+
+    @pytest.mark.parametrize("vertex", [1.4737, 1.4937, 1.5, 1.507])
+    def test_search_on_a_quadratic_profile_finds_its_vertex(self, monkeypatch, vertex):
+        """With every point's solve replaced by a converged quadratic profile ``E*(n) = a (n -
+        v)^2 + c`` (the depths a tag of the index solved), the search lands on ``v`` in its
+        first round -- no pull toward the centre -- keeps it, and warm-starts every point from
+        the nearest point solved."""
+        a, c = 2.0e-3, 1.0e-7
+        starts: list[tuple[float, float]] = []
+
+        def fake(D, n, radius, lv, cfg, steps, tol=None, patience=3):
+            starts.append((float(D.flatten()[0]), n))
+            assert steps == cfg.converged_steps and tol == cfg.converged_tol
+            return a * (n - vertex) ** 2 + c, torch.full_like(D, n), 2 * a * (n - vertex)
+
+        monkeypatch.setattr(pnc, "_lbfgs_solve", fake)
+        cfg = pnc.PNCConfig(refine_method="converged", refine_rounds=2, refine_ior=0.01)
+        hist: list = []
+        D, n = pnc.refine_ior_converged(torch.full((2, 4, 4), 1.49), 1.49, 0.05, None, cfg, hist)
+        assert n == pytest.approx(vertex, abs=1e-9) and float(D[0, 0, 0]) == pytest.approx(n)
+        assert hist[0]["vertex"] == pytest.approx(vertex, abs=1e-9)
+        assert hist[0]["ior"] == pytest.approx(vertex, abs=1e-9)
+        assert len(hist) == 2 and hist[1]["ior"] == pytest.approx(vertex, abs=1e-9)
+        # every solve after the first starts from the solved point nearest its index
+        for k, (d0, n_k) in enumerate(starts[1:], 1):
+            done = [x for _, x in starts[:k]]
+            assert d0 == pytest.approx(min(done, key=lambda x: abs(x - n_k)))
+        assert starts[0] == (pytest.approx(1.49), 1.49)
+        # the profile records every point's index, energy and slope
+        assert all(e == pytest.approx(a * (x - vertex) ** 2 + c) for x, e, _ in hist[1]["profile"])
+
+    def test_a_vertex_beyond_the_window_is_clipped_then_followed(self, monkeypatch):
+        """A profile still falling across the windows: each round's vertex is clipped two
+        (halving) steps out and the next round's window is centred there, so the search reaches
+        at most ``4 refine_ior`` from its start."""
+        vertex = 1.56
+
+        def fake(D, n, radius, lv, cfg, steps, tol=None, patience=3):
+            return (n - vertex) ** 2, torch.full_like(D, n), 2 * (n - vertex)
+
+        monkeypatch.setattr(pnc, "_lbfgs_solve", fake)
+        cfg = pnc.PNCConfig(refine_method="converged", refine_rounds=3, refine_ior=0.01)
+        hist: list = []
+        _, n = pnc.refine_ior_converged(torch.zeros(2, 4, 4), 1.49, 0.05, None, cfg, hist)
+        assert [h["ior"] for h in hist] == pytest.approx([1.51, 1.52, 1.525])
+        assert n == pytest.approx(1.525)
+
+    def test_polish_lowers_the_energy_at_a_fixed_index(self, sphere32):
+        _, sh, gts, views = sphere32
+        Dt = truth_depths(gts, views)
+        lv = pnc.PNCLevel.build(views, Dt[0][views[0].valid].median())
+        cfg = pnc.PNCConfig(refine_method="converged", converged_polish=10)
+        gen = torch.Generator().manual_seed(0)
+        D1 = Dt + 1e-3 * torch.randn(Dt.shape, dtype=Dt.dtype, generator=gen)
+        n = torch.tensor(1.5, dtype=Dt.dtype)
+        lv.reset_cache()
+        e0 = float(pnc.config_energy(D1, n, lv, cfg)[0])
+        D2 = pnc.polish_depths(D1, 1.5, sh.diameter / 2, lv, cfg)
+        lv.reset_cache()
+        assert float(pnc.config_energy(D2, n, lv, cfg)[0]) < 0.5 * e0
+
+    def test_bad_settings_are_one_line(self):
+        for kw, name in (
+            ({"converged_tol": 0.0}, "converged_tol"),
+            ({"converged_tol": 1.0}, "converged_tol"),
+            ({"converged_steps": 0}, "converged_steps"),
+            ({"converged_patience": 0}, "converged_patience"),
+            ({"converged_polish": -1}, "converged_polish"),
+        ):
+            with pytest.raises(FormatError, match=name) as ei:
+                pnc.PNCConfig(**kw)
+            assert "\n" not in str(ei.value)
+        with pytest.raises(ShapeError, match="'converged'") as ei:
+            pnc.PNCConfig(refine_method="converge")
+        assert "\n" not in str(ei.value)

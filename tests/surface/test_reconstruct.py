@@ -374,7 +374,7 @@ class TestBadInput:
             ({"history_every": 0}, "history_every: expected a count >= 1"),
             ({"stop_tol": 1.0}, "stop_tol, stop_patience"),
             ({"stop_patience": 0}, "stop_tol, stop_patience"),
-            ({"refine_method": "newton"}, "refine_method: expected 'secant' or 'profile'"),
+            ({"refine_method": "newton"}, "refine_method: expected 'profile', 'secant'"),
             ({"secant_steps": -1}, "secant_rounds, secant_steps"),
             ({"search_optimizer": "sgd"}, "search_optimizer: expected 'adam' or 'lbfgs'"),
             ({"refine_optimizer": "sgd"}, "refine_optimizer: expected 'adam' or 'lbfgs'"),
@@ -427,3 +427,45 @@ def test_auto_preset_changes_only_the_window():
     changed = {k for k, v in cfg.to_dict().items() if base.to_dict()[k] != v}
     assert changed == {"denoise_window"} and cfg.denoise_window == "auto"
     assert base.denoise_window == 7
+
+
+@pytest.mark.slow
+def test_converged_preset_matches_the_profile_path_at_64px():
+    """configs/surface/converged.yaml against the default schedule on the exact 64 px sphere
+    (float64, one pair): at least as close to the true index as the default's profile search
+    and no worse in depth. Reached (float64): the default 1.4916, 0.37 % of the diameter; the
+    preset 1.4929, 0.11 %. The margins are a fifth of the default's figures."""
+    from pathlib import Path
+
+    from torchrecon.surface.synthetic import view_correspondences
+
+    from .conftest import make_scene
+
+    rig, sh, gts = make_scene("sphere", 64)
+    views = [view_correspondences(g, rig) for g in gts]
+    path = Path(__file__).resolve().parents[2] / "configs" / "surface" / "converged.yaml"
+    pre = PNCConfig.from_yaml(path).replace(denoise_window=0)
+    base = PNCConfig(denoise_window=0)
+    r_p, r_c = reconstruct(views, base), reconstruct(views, pre)
+    m_p, m_c = _metrics(r_p, gts, sh), _metrics(r_c, gts, sh)
+    assert m_c["ior_error"] <= m_p["ior_error"] + 0.2 * m_p["ior_error"]
+    assert m_c["depth_rmse_rel"] <= 1.2 * m_p["depth_rmse_rel"]
+    # the full-resolution grid sees only the polish: no Adam record at stride 1
+    assert not [h for h in r_c.history if h.get("stride") == 1 and h["optimizer"] == "adam"]
+    assert sum(h["optimizer"] == "refine_converged" for h in r_c.history) == pre.refine_rounds
+
+
+def test_converged_preset_is_the_documented_schedule():
+    """configs/surface/converged.yaml loads as PNCConfig and changes exactly the fields the
+    docs name (the converged refinement on the stride-2 level, two rounds, the finest level's
+    Adam replaced by the L-BFGS polish)."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "configs" / "surface" / "converged.yaml"
+    cfg = PNCConfig.from_yaml(path)
+    base = PNCConfig()
+    changed = {k for k, v in cfg.to_dict().items() if base.to_dict()[k] != v}
+    assert changed == {"refine_method", "refine_levels", "refine_rounds", "iters",
+                       "converged_polish"}  # fmt: skip
+    assert cfg.refine_method == "converged" and cfg.iters[-1] == 0 and cfg.converged_polish > 0
+    assert {k % len(cfg.strides) for k in cfg.refine_levels} == {len(cfg.strides) - 2}

@@ -570,7 +570,7 @@ def can_pack(cfg: PNCConfig) -> bool:
     return (
         cfg.search_optimizer == "adam"
         and cfg.refine_optimizer == "adam"
-        and cfg.refine_method in ("profile", "joint")
+        and cfg.refine_method in ("profile", "joint", "converged")
         and not (cfg.estimate_ior and cfg.lr_ior > 0)
         and not any(int(x) > 0 for x in cfg.lbfgs_schedule)
         and not cfg.crop
@@ -912,10 +912,10 @@ def reconstruct_packed(
 
     cfg = config or PNCConfig()
     cfg.check()
-    if shared_ior and cfg.refine_method == "joint":
+    if shared_ior and cfg.refine_method in ("joint", "converged"):
         raise ShapeError(
-            "shared_ior: expected refine_method 'profile' (the joint refinement gives each pair "
-            "its own index), found 'joint'"
+            f"shared_ior: expected refine_method 'profile' (the {cfg.refine_method} refinement "
+            f"gives each pair its own index), found {cfg.refine_method!r}"
         )
     if not can_pack(cfg):
         raise ShapeError(
@@ -998,15 +998,19 @@ def reconstruct_packed(
                     if progress is not None:
                         progress({**rec, "pair": idx[rec["pair"]]})
 
-                if cfg.refine_method == "joint":
+                if cfg.refine_method in ("joint", "converged"):
                     # one pair at a time (the stencil is a handful of evaluations without
-                    # gradient; full-resolution re-solves gain nothing from packing)
+                    # gradient; the converged points are L-BFGS solves, which do not pack;
+                    # full-resolution re-solves gain nothing from packing)
+                    fn = (
+                        pnc.refine_ior_joint
+                        if cfg.refine_method == "joint"
+                        else pnc.refine_ior_converged
+                    )
                     Dr, ir = [], []
                     for j, p in enumerate(idx):
                         cb = None if progress is None else (lambda r, j=j: prog({**r, "pair": j}))
-                        d_p, i_p = pnc.refine_ior_joint(
-                            D_new[p], iors[p], radii[p], lvs[p], cfg, hs[j], cb, li
-                        )
+                        d_p, i_p = fn(D_new[p], iors[p], radii[p], lvs[p], cfg, hs[j], cb, li)
                         Dr.append(d_p)
                         ir.append(i_p)
                 else:
@@ -1017,6 +1021,10 @@ def reconstruct_packed(
                 for j, p in enumerate(idx):
                     D_new[p], iors[p] = Dr[j], ir[j]
                     raws[p] = pnc._raw(ir[j], Dr[j])
+        elif pnc._polishes(cfg, li):
+            for p in range(P):
+                if fin[p]:
+                    D_new[p] = pnc.polish_depths(D_new[p], iors[p], radii[p], lvs[p], cfg)
         for p in range(P):
             with torch.no_grad():
                 D_new[p] = torch.where(torch.isfinite(D_new[p]), D_new[p], D0s[p])

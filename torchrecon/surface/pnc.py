@@ -318,7 +318,13 @@ class PNCConfig(Settings):
       energies on an (offset, index) stencil with the depths' shape held (``joint_offset``
       times the radius, ``refine_ior``, halving), its minimum taken and the depths re-solved
       once there (``refine_inner`` gentle iterations): about a quarter of the profile search's
-      full-resolution evaluations per round.
+      full-resolution evaluations per round; ``"converged"`` (:func:`refine_ior_converged`):
+      the parabola search (``refine_rounds``, ``refine_ior``) on the converged profile, every
+      point's depths solved at its own index by L-BFGS until the energy stops falling
+      (``converged_steps``, ``converged_tol``, ``converged_patience``), the vertex fitted by
+      least squares through the points solved; meant for ``refine_levels=(-2,)``, the finest
+      level's Adam (and ``converged_polish`` L-BFGS steps) polishing the depths at the index
+      found (``configs/surface/converged.yaml``, docs/surface.md).
     - ``stop_tol``/``stop_patience``: with ``stop_tol > 0`` every optimiser stage of a level
       (and of every profile re-fit) stops once its energy has not fallen below ``(1 - stop_tol)``
       times its best for ``stop_patience`` iterations (:func:`torchrecon.optim.minimize`); 0: the
@@ -448,6 +454,31 @@ class PNCConfig(Settings):
     )
     secant_rounds: int = 3
     secant_steps: int = 50
+    converged_steps: int = setting(
+        100,
+        "refine_method 'converged': at most this many L-BFGS steps per profile point (each "
+        "point's depths solved at its own index, warm-started from the nearest solved point)",
+        min=1,
+        max=100000,
+    )
+    converged_tol: float = setting(
+        1e-2,
+        "refine_method 'converged': a profile point's solve stops once its energy has not "
+        "fallen below (1 - converged_tol) times its best for converged_patience steps",
+        gt=0.0,
+        lt=1.0,
+    )
+    converged_patience: int = setting(
+        3, "refine_method 'converged': the stop rule's patience (L-BFGS steps)", min=1, max=1000
+    )
+    converged_polish: int = setting(
+        0,
+        "refine_method 'converged': L-BFGS steps of the depths (index fixed, the same stop "
+        "rule) on the finest grid after its Adam, when the refinement ran on a coarser level "
+        "(0: none, the finest level's Adam alone)",
+        min=0,
+        max=100000,
+    )
     joint_offset: float = setting(
         0.005,
         "refine_method 'joint': the common depth offset of its stencil, in units of the radius",
@@ -519,9 +550,9 @@ class PNCConfig(Settings):
                 f"ior_range: expected 1 < low < high around ior_init {self.ior_init}, found "
                 f"{tuple(self.ior_range)}"
             )
-        if self.refine_method not in ("secant", "profile", "joint"):
+        if self.refine_method not in ("secant", "profile", "joint", "converged"):
             raise ShapeError(
-                f"refine_method: expected 'secant' or 'profile' (or 'joint'), found "
+                f"refine_method: expected 'profile', 'secant', 'joint' or 'converged', found "
                 f"{self.refine_method!r}"
             )
         if int(self.refine_recentre) < 0:
@@ -1429,13 +1460,21 @@ def refine_ior(
 
 
 def _lbfgs_solve(
-    D: torch.Tensor, ior: float, radius: float, lv: PNCLevel, cfg: PNCConfig, steps: int
+    D: torch.Tensor,
+    ior: float,
+    radius: float,
+    lv: PNCLevel,
+    cfg: PNCConfig,
+    steps: int,
+    tol: float | None = None,
+    patience: int = 3,
 ) -> tuple[float, torch.Tensor, float]:
     """The depths converged at a fixed IOR by L-BFGS on the depth pyramid (the term masks
     frozen, the energy scaled by its start so the line search's tolerances hold at every
     size): ``(energy, depths (2, H, W), dE/dn)``, the last the derivative of the energy in the
     index at the converged depths -- by the envelope theorem the slope of the profile
-    ``E*(n) = min_D E(D, n)``."""
+    ``E*(n) = min_D E(D, n)``. With ``tol``, at most ``steps`` steps: the solve stops once the
+    energy has not fallen below ``(1 - tol)`` times its best for ``patience`` steps."""
     c = replace(cfg, estimate_ior=False)
     prob = _LevelProblem(D, radius, lv, c, _raw(ior, D))
     lv.reset_cache()
@@ -1451,7 +1490,7 @@ def _lbfgs_solve(
 
     if steps > 0:
         stage = Stage("lbfgs", steps, lr=1.0, history_size=cfg.lbfgs_history, max_eval=6)
-        minimize(energy, prob.xs, [stage])
+        minimize(energy, prob.xs, [stage], tol=tol, patience=int(patience))
     lv.unfreeze()
     lv.reset_cache()
     Dn = prob.depths().detach()
@@ -1552,6 +1591,94 @@ def refine_ior_secant(
         D, ior, radius, lv, cfg, float(cfg.refine_ior), int(cfg.secant_rounds), history,
         progress, level,
     )  # fmt: skip
+
+
+def profile_vertex(
+    ns: Sequence[float], es: Sequence[float], lo: float, hi: float
+) -> tuple[float, bool]:
+    """The vertex of the least-squares parabola ``E(n) = a n^2 + b n + c`` through the profile
+    points ``(ns[i], es[i])`` (at least three distinct indices), clipped to ``[lo, hi]``:
+    ``(n*, True)``; where the parabola is not convex (``a <= 0``) or fewer than three distinct
+    indices are given, the lowest point and False. Exact on a quadratic profile. The indices
+    are centred and scaled before the fit (their spread is a few thousandths)."""
+    x = np.asarray(ns, dtype=np.float64)
+    e = np.asarray(es, dtype=np.float64)
+    if x.shape != e.shape or x.ndim != 1 or x.size == 0:
+        raise ShapeError(
+            f"profile points: expected as many indices as energies (>= 1), found {x.size} "
+            f"and {e.size}"
+        )
+    k = int(np.nanargmin(e))
+    if np.unique(x).size < 3 or not np.all(np.isfinite(e)):
+        return float(min(max(x[k], lo), hi)), False
+    m, w = x.mean(), max(float(np.ptp(x)), 1e-12)
+    a, b, _ = np.polyfit((x - m) / w, e, 2)
+    if not a > 0:
+        return float(min(max(x[k], lo), hi)), False
+    return float(min(max(m - w * b / (2.0 * a), lo), hi)), True
+
+
+def refine_ior_converged(
+    D: torch.Tensor,
+    ior: float,
+    radius: float,
+    lv: PNCLevel,
+    cfg: PNCConfig,
+    history: list[dict] | None = None,
+    progress: Callable[[dict], None] | None = None,
+    level: int = -1,
+) -> tuple[torch.Tensor, float]:
+    """The IOR by a parabola search on the *converged* profile ``E*(n) = min_D E(D, n)`` from
+    depths ``D (2, H, W)`` (``refine_method="converged"``).
+
+    The profile refinement (:func:`refine_ior`) re-fits its points at ``n +- h`` for a fixed
+    count of gentle Adam steps from depths converged at the centre ``n``: they keep part of the
+    centre's shape, their energies are too high by about ``c h^2`` and the parabola's vertex is
+    pulled toward the centre. Here every point's depths are solved at its own index until the
+    energy stops falling (L-BFGS on the depth pyramid, at most ``cfg.converged_steps`` steps,
+    stopped by ``cfg.converged_tol`` / ``cfg.converged_patience``, warm-started from the
+    nearest point solved; :func:`_lbfgs_solve`). Each of ``cfg.refine_rounds`` rounds solves
+    the points ``c +- h`` around the lowest point ``c`` (``h = cfg.refine_ior``, halving), fits
+    the least-squares parabola through every solved point within ``2 h`` of ``c``
+    (:func:`profile_vertex`, the vertex at most ``2 h`` away) and solves its vertex; the lowest
+    point is kept. Meant for a coarser level than the finest (``refine_levels=(-2,)``): the
+    finest level's Adam (and ``cfg.converged_polish`` L-BFGS steps) then polish the depths at
+    the index found. Returns the depths and the IOR."""
+    lo, hi = (float(x) for x in cfg.ior_range)
+    steps, tol = int(cfg.converged_steps), float(cfg.converged_tol)
+    pat = int(cfg.converged_patience)
+
+    def solve(D0: torch.Tensor, n: float) -> tuple[float, torch.Tensor, float, float]:
+        E, Dn, g = _lbfgs_solve(D0, n, radius, lv, cfg, steps, tol, pat)
+        return E, Dn, n, g
+
+    pts = [solve(D, float(ior))]
+    h = float(cfg.refine_ior)
+    rounds = int(cfg.refine_rounds)
+    for r in range(rounds):
+        c = min(pts, key=lambda p: p[0])
+        for n in (max(lo, c[2] - h), min(hi, c[2] + h)):
+            if all(abs(n - p[2]) > 1e-9 for p in pts):
+                near = min(pts, key=lambda p: abs(p[2] - n))
+                pts.append(solve(near[1], n))
+        win = [p for p in pts if abs(p[2] - c[2]) <= 2 * h * (1 + 1e-9)]
+        n_star, ok = profile_vertex(
+            [p[2] for p in win], [p[0] for p in win], max(lo, c[2] - 2 * h), min(hi, c[2] + 2 * h)
+        )
+        if ok and all(abs(n_star - p[2]) > 1e-9 for p in pts):
+            near = min(pts, key=lambda p: abs(p[2] - n_star))
+            pts.append(solve(near[1], n_star))
+        best = min(pts, key=lambda p: p[0])
+        if history is not None:
+            rec = _history_entry(-2, 0, "refine_converged", r, best[0], best[0], 0.0, best[2], 0)
+            rec["vertex"] = n_star
+            rec["profile"] = [(p[2], p[0], p[3]) for p in sorted(pts, key=lambda p: p[2])]
+            history.append(rec)
+        if progress is not None:
+            progress(_phase_record("IOR refinement", level, r, rounds, best[0], best[2]))
+        h *= 0.5
+    best = min(pts, key=lambda p: p[0])
+    return best[1], float(best[2])
 
 
 # (offset, index) stencil of the joint step, in units of its step sizes: the centre, both axes
@@ -1783,14 +1910,18 @@ def _solve_level(
         and li in {k % n_lv for k in cfg.refine_levels}
         and bool(torch.isfinite(D_new).all())
     ):
-        refine = {"secant": refine_ior_secant, "joint": refine_ior_joint}.get(
-            cfg.refine_method, refine_ior
-        )
+        refine = {
+            "secant": refine_ior_secant,
+            "joint": refine_ior_joint,
+            "converged": refine_ior_converged,
+        }.get(cfg.refine_method, refine_ior)
         set_robust_scale(lv, D_new, 1.0 + torch.exp(ior_raw), cfg)
         D_new, ior_ref = refine(
             D_new, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history, progress, li
         )
         ior_raw = _raw(ior_ref, D_new)
+    elif _polishes(cfg, li) and bool(torch.isfinite(D_new).all()):
+        D_new = polish_depths(D_new, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg)
     with torch.no_grad():
         D_out = torch.where(torch.isfinite(D_new), D_new, D0)
         if not torch.isfinite(ior_raw):
@@ -1884,6 +2015,40 @@ def reconstruct(
     _check_ior_bounds(float(ior), cfg)
     elapsed = time.perf_counter() - t_start
     return SurfaceResult.from_terms(views, D_fin, ior, terms, history, cfg, elapsed, float(E))
+
+
+def _polishes(cfg: PNCConfig, li: int) -> bool:
+    """Whether level ``li`` ends with the converged refinement's full-resolution polish (the
+    finest level, the refinement on a coarser one, ``converged_polish > 0``)."""
+    n_lv = len(cfg.strides)
+    return (
+        cfg.estimate_ior
+        and cfg.refine_method == "converged"
+        and int(cfg.converged_polish) > 0
+        and int(cfg.refine_rounds) > 0
+        and li == n_lv - 1
+        and li not in {k % n_lv for k in cfg.refine_levels}
+    )
+
+
+def polish_depths(
+    D: torch.Tensor, ior: float, radius: float, lv: PNCLevel, cfg: PNCConfig
+) -> torch.Tensor:
+    """The depths ``D (2, H, W)`` polished at the fixed index ``ior``: at most
+    ``cfg.converged_polish`` L-BFGS steps of the depth pyramid, stopped by
+    ``cfg.converged_tol`` / ``cfg.converged_patience`` (:func:`_lbfgs_solve`); kept only where
+    the energy fell. Returns ``(2, H, W)``."""
+    with torch.no_grad():
+        lv.unfreeze()
+        lv.reset_cache()
+        E0, _ = config_energy(D, torch.tensor(ior, dtype=D.dtype, device=D.device), lv, cfg)
+    E, Dn, _ = _lbfgs_solve(
+        D, ior, radius, lv, cfg, int(cfg.converged_polish), float(cfg.converged_tol),
+        int(cfg.converged_patience),
+    )  # fmt: skip
+    if math.isfinite(E) and E < float(E0) and bool(torch.isfinite(Dn).all()):
+        return Dn
+    return D
 
 
 def _check_ior_bounds(ior: float, cfg: PNCConfig) -> None:
@@ -1988,6 +2153,9 @@ __all__ = [
     "refine_ior",
     "refine_ior_secant",
     "refine_ior_joint",
+    "refine_ior_converged",
+    "profile_vertex",
+    "polish_depths",
     "joint_quadratic_step",
     "secant_profile_search",
 ]
