@@ -17,6 +17,7 @@ then prints a table (figure, value, target), writes JSON and error-map PNGs.
     python tools/bench_surface.py --quick                            # 96 x 96, sphere only
     python tools/bench_surface.py --shapes sphere --inputs exact --batch 8   # + time per pair
     python tools/bench_surface.py --config configs/surface/fast.yaml         # the "fast" preset
+    python tools/bench_surface.py --config configs/surface/converged.yaml    # converged IOR profile
 
 ``--batch N`` adds rows with the CPU and wall time per pair of ``reconstruct_pairs`` on ``N``
 pairs (the first shape turned over a half turn, exact input), solved one after the other and

@@ -1650,7 +1650,8 @@ def refine_ior_converged(
 
     def solve(D0: torch.Tensor, n: float) -> tuple[float, torch.Tensor, float, float]:
         E, Dn, g = _lbfgs_solve(D0, n, radius, lv, cfg, steps, tol, pat)
-        return E, Dn, n, g
+        ok = math.isfinite(E) and bool(torch.isfinite(Dn).all())
+        return (E if ok else math.inf), Dn, n, g  # a failed point never wins
 
     pts = [solve(D, float(ior))]
     h = float(cfg.refine_ior)
