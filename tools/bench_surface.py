@@ -17,6 +17,7 @@ then prints a table (figure, value, target), writes JSON and error-map PNGs.
     python tools/bench_surface.py --quick                            # 96 x 96, sphere only
     python tools/bench_surface.py --shapes sphere --inputs exact --batch 8   # + time per pair
     python tools/bench_surface.py --config configs/surface/fast.yaml         # the "fast" preset
+    python tools/bench_surface.py --config configs/surface/converged.yaml    # converged IOR profile
 
 ``--batch N`` adds rows with the CPU and wall time per pair of ``reconstruct_pairs`` on ``N``
 pairs (the first shape turned over a half turn, exact input), solved one after the other and
@@ -99,6 +100,8 @@ PHASES = {
     "refine_ior_packed": "IOR refinement (packed)",
     "refine_ior": "IOR refinement",
     "refine_ior_secant": "IOR refinement (secant)",
+    "refine_ior_converged": "IOR refinement (converged)",
+    "polish_depths": "full-resolution polish",
 }
 
 
@@ -372,7 +375,7 @@ def main(argv=None) -> int:
     ap.add_argument("--stop-tol", type=float, default=0.0, help="PNCConfig.stop_tol (0: off)")
     ap.add_argument("--stop-patience", type=int, default=10, help="PNCConfig.stop_patience")
     ap.add_argument(
-        "--refine-method", choices=["profile", "secant", "joint"], default=None,
+        "--refine-method", choices=["profile", "secant", "joint", "converged"], default=None,
         help="PNCConfig.refine_method (default: the config's)",
     )  # fmt: skip
     ap.add_argument("--secant-steps", type=int, default=None, help="PNCConfig.secant_steps")
