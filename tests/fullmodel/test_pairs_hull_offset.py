@@ -115,3 +115,53 @@ def _grid(views):
     from torchrecon.fullmodel.pipeline import auto_grid
 
     return auto_grid(views, 32)
+
+
+def test_the_extra_pairs_views_have_their_own_trigger():
+    # every point 0.18 voxel outside the hull (a closed-form signed distance): above the target
+    # (0.1), below the trigger (0.25). The estimated pairs' views stay; with hull_offset_extra
+    # 0.1 the extra pair's views move in by 0.08 voxel along their normals, without it they stay
+    from torchrecon.fullmodel.simulated import simulate_turntable, turntable_scene_path
+
+    sim = simulate_turntable(str(turntable_scene_path("convex")), n_views=8, size=32)
+    views = sim.views
+    hull = visual_hull(
+        views.silhouettes, views.K.double(), views.T_world_cam.double(),
+        _grid(views), min_views=3,
+    )  # fmt: skip
+    vox = hull.grid.voxel_size
+
+    def signed_distance(p):
+        return torch.full((p.shape[0],), 0.18 * vox, dtype=p.dtype)
+
+    base = PairSettings(
+        max_residual=None, pnc=_tiny_schedule(), stuck_ior=0.0, init="hull", n_pairs=2,
+        extra_pairs=1,
+    )  # fmt: skip
+    kw = dict(hull=hull, signed_distance=signed_distance)
+    same = pair_point_clouds(views.correspondences, base, **kw)
+    own = pair_point_clouds(
+        views.correspondences, dataclasses.replace(base, hull_offset_extra=0.1), **kw
+    )
+    assert own.pairs == same.pairs and len(own.pairs) == 3 and torch.equal(own.pair, same.pair)
+    for k, (a, b) in enumerate(zip(same.stats, own.stats, strict=True)):
+        sel = own.pair == k
+        assert a["hull_offset"] == [0.0, 0.0]
+        if k < 2:  # the estimated pairs: the 0.25-voxel trigger either way
+            assert b["hull_offset"] == [0.0, 0.0]
+            torch.testing.assert_close(own.points[sel], same.points[sel], rtol=0, atol=0)
+        else:  # the extra pair: moved to the target
+            assert b["extra"] is True
+            assert b["hull_offset"] == pytest.approx([0.08 * vox] * 2, rel=1e-6)
+            torch.testing.assert_close(
+                own.points[sel], same.points[sel] - 0.08 * vox * own.normals[sel]
+            )
+
+
+def test_the_extra_trigger_is_checked():
+    assert PairSettings().hull_offset_extra is None  # the estimated pairs' trigger
+    with pytest.raises(TorchreconError) as e:
+        PairSettings(hull_offset_extra=0.05)  # below the target: would move views outward
+    msg = str(e.value)
+    assert "hull_offset_extra" in msg and "0.05" in msg and "\n" not in msg
+    PairSettings(hull_offset_extra=0.1)

@@ -136,6 +136,14 @@ class PairSettings(Settings):
         min=0,
         max=10,
     )
+    hull_offset_extra: float | None = setting(
+        None,
+        "hull_offset's trigger for the extra_pairs' views, in voxels (at least "
+        "hull_offset_target): the noisy ring's extra views lie 0.12-0.35 mm outside the hull, "
+        "below the 0.25-voxel trigger (docs/fullmodel.md); None: hull_offset's",
+        min=0,
+        max=10,
+    )
     extra_pairs: int = setting(
         0,
         "further pairs solved after the n_pairs ones with the index FIXED at the median of "
@@ -150,6 +158,11 @@ class PairSettings(Settings):
             raise TorchreconError(
                 f"hull_offset_target: expected at most hull_offset ({self.hull_offset} voxels), "
                 f"found {self.hull_offset_target}"
+            )
+        if self.hull_offset_extra is not None and self.hull_offset_target > self.hull_offset_extra:
+            raise TorchreconError(
+                f"hull_offset_extra: expected at least hull_offset_target "
+                f"({self.hull_offset_target} voxels), found {self.hull_offset_extra}"
             )
 
 
@@ -663,10 +676,12 @@ def pair_point_clouds(
     results, stats, ior = [], [], []
     P, N, K = [], [], []
     inputs: list[tuple[int, list[RayCorrespondences], torch.Tensor | None, int]] = []
-    offset = None
+    offset = offset_x = None
     if signed_distance is not None and hull is not None and s.hull_offset is not None:
         vox = float(hull.grid.voxel_size)
         offset = (signed_distance, s.hull_offset * vox, s.hull_offset_target * vox)
+        trig_x = s.hull_offset if s.hull_offset_extra is None else s.hull_offset_extra
+        offset_x = (signed_distance, trig_x * vox, s.hull_offset_target * vox)
     todo: list[tuple[Any, ...]] = []  # the pairs to solve: (k, (a, b), views, init, ...)
 
     def prepare(k: int, a: int, b: int, ior0: float, out: list[tuple[Any, ...]]) -> None:
@@ -718,7 +733,7 @@ def pair_point_clouds(
             if progress is not None:
                 progress({"pair": k, "of": n_total, **stats[-1]})
             return False
-        p, n, st = _pair_points(res, s.max_residual, inside, offset)
+        p, n, st = _pair_points(res, s.max_residual, inside, offset_x if extra else offset)
         results.append(res)
         ior.append(res.ior)
         P.append(p)
