@@ -44,9 +44,19 @@ hull's Chamfer over the true surface (seen by a kept pair point within a voxel o
 cap: the normal within 45 degrees of the turntable axis; ``fullmodel.regions``), and
 ``--regions-of FILE...`` does it for rows saved by ``--save``.
 
+``--points-of FILE...`` runs the outer loop and the mesh step again on the pair points of rows
+saved by ``--save`` (the capture simulated again), once per ``--loop-set "key=value,..."``
+(``FullModelSettings`` overrides, e.g. ``refraction_step=false`` or ``unseen_hull=1``), so a
+change to the loop or the mesh is measured without solving the pairs again:
+
+    python tools/bench_fullmodel.py --points-of runs/ring_0.0_pnc.pt --rounds 1 --threads 1 \
+        --loop-set "" "unseen_hull=1" --regions
+
 ``--robust-scale S`` sets the pairs' ``PNCConfig.robust_scale`` (the robust PNC term; 0: the
 plain mean; the pairs' default is 1e-4). ``--hull-offset VOXELS`` sets the pairs' ``hull_offset``
-(a view whose points lie outside the hull by a larger median is moved inward; negative: off).
+(a view whose points lie outside the hull by a larger median is moved inward; negative: off);
+``--hull-offset-extra VOXELS`` the trigger of that move for the extra pairs' views
+(``hull_offset_extra``).
 
 Targets (issue 11): final Chamfer <= 50 % of the hull's on every concave shape with exact
 correspondences, <= 70 % with noisy ones, never worse than the hull on the convex one; <= 10
@@ -190,6 +200,8 @@ def save_model(res, truth, path: Path, axis=None) -> None:
         "pair_points": None if res.pairs is None else res.pairs.points.detach().cpu(),
         "pair_normals": None if res.pairs is None else res.pairs.normals.detach().cpu(),
         "pair_index": None if res.pairs is None else res.pairs.pair.detach().cpu(),
+        "pair_ior": None if res.pairs is None else [float(x) for x in res.pairs.ior],
+        "pair_views": None if res.pairs is None else [list(p) for p in res.pairs.pairs],
         "final_vertices": torch.as_tensor(np.asarray(res.mesh.vertices)),
         "final_faces": torch.as_tensor(np.asarray(res.mesh.faces)),
         "axis_dir": axis,
@@ -345,6 +357,87 @@ def remesh(args) -> None:
             )
 
 
+def _parse_loop_set(text: str) -> dict:
+    """``"key=value,..."`` -> ``FullModelSettings`` overrides (values read as JSON, else text;
+    a dotted key sets a nested field: ``mesh.k=16``)."""
+    out: dict = {}
+    for item in filter(None, text.split(",")):
+        key, _, val = item.partition("=")
+        try:
+            v = json.loads(val)
+        except json.JSONDecodeError:
+            v = val
+        out[key.strip()] = v
+    return out
+
+
+def loop_of_saved(args) -> None:
+    """``--points-of FILE...``: the outer loop and the mesh step again on the pair points of a
+    row saved by ``--save`` (the capture simulated again from the file's name,
+    ``SHAPE_NOISE_POINTS.pt``, with ``--views``, ``--size`` and ``--resolution``), once per
+    ``--loop-set`` (FullModelSettings overrides; "" the defaults): the pairs stage is not
+    repeated."""
+    from torchrecon.eval import mesh_errors
+    from torchrecon.fullmodel.pairs import PairPoints
+    from torchrecon.fullmodel.pipeline import FullModelSettings, reconstruct_full
+
+    for fn in args.points_of:
+        d, grid, _, truth_saved = load_saved_row(fn)
+        name, noise, _ = Path(fn).stem.rsplit("_", 2)
+        ior = d.get("pair_ior") or ([args.ior] if args.ior is not None else None)
+        if ior is None:
+            raise SystemExit(f"{fn}: expected the pairs' index in the file or --ior, found neither")
+        pts = PairPoints(
+            d["pair_points"].double(), d["pair_normals"].double(), d["pair_index"],
+            [tuple(p) for p in d.get("pair_views") or []], [float(x) for x in ior],
+        )  # fmt: skip
+        c0 = time.process_time()
+        views, truth, _, _, _ = load_shape(name, args.views, args.size, float(noise), args.source)
+        print(f"{fn}: {pts.points.shape[0]} pair points, index {pts.median_ior:.4f}; capture "
+              f"simulated again in {time.process_time() - c0:.0f} s CPU", flush=True)  # fmt: skip
+        if len(truth.vertices) != len(truth_saved.vertices):
+            raise SystemExit(f"{fn}: expected the saved row's truth, found another mesh")
+
+        def err(mesh, truth=truth):
+            return mesh_errors(mesh, truth, n_samples=args.samples).as_dict()
+
+        for text in args.loop_set:
+            dd = FullModelSettings(resolution=args.resolution).to_dict()
+            dd["outer_iters"] = args.rounds
+            for key, v in _parse_loop_set(text).items():
+                *head, last = key.split(".")
+                node = dd
+                for h in head:
+                    node = node[h]
+                node[last] = v
+            settings = FullModelSettings.from_dict(dd, "bench")
+            c0, t0 = time.process_time(), time.perf_counter()
+            res = reconstruct_full(views, settings, error_fn=err, points=pts)
+            cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+            if res.hull.grid.shape != grid.shape:
+                raise SystemExit(f"{fn}: expected the saved grid {grid.shape}, found "
+                                 f"{res.hull.grid.shape}")  # fmt: skip
+            per = ", ".join(
+                f"{st['stage']} {st['errors']['chamfer_mm']:.3f}" for st in res.stages
+                if st.get("errors")
+            )  # fmt: skip
+            hull_mm = res.stages[0]["errors"]["chamfer_mm"]
+            final_mm = res.stages[-1]["errors"]["chamfer_mm"]
+            print(f"  [{text or 'defaults'}] Chamfer (mm) after: {per}; final / hull "
+                  f"{100 * final_mm / hull_mm:.1f} %; {cpu:.0f} s CPU, {wall:.0f} s wall, load "
+                  f"{Path('/proc/loadavg').read_text().split()[0]}", flush=True)  # fmt: skip
+            for st in res.stages:
+                if st["stage"] == "unseen":
+                    print(f"    unseen: {st['held']} of {st['vertices']} vertices held toward "
+                          f"the hull, {st['held_fully']} fully", flush=True)  # fmt: skip
+            if args.regions:
+                axis = views_axis(views)
+                print_regions(region_split(
+                    res.mesh, res.hull_mesh, truth, pts.points, axis,
+                    float(res.hull.grid.voxel_size), args.samples,
+                ))  # fmt: skip
+
+
 def _parse_variant(text: str) -> tuple[dict, str]:
     """``"key=value,..."`` -> (PNCConfig overrides, start)."""
     out, start = {}, "normals"
@@ -493,6 +586,8 @@ def run_one(name, noise, points_mode, args):
         d["pairs"]["stuck_ior"] = args.stuck_ior
     if args.hull_offset is not None:  # the pairs' inward move of views outside the hull
         d["pairs"]["hull_offset"] = args.hull_offset if args.hull_offset >= 0 else None
+    if args.hull_offset_extra is not None:  # the extra pairs' trigger of that move
+        d["pairs"]["hull_offset_extra"] = args.hull_offset_extra
     if args.max_residual is not None:  # the pairs' PNC residual filter (0: off)
         d["pairs"]["max_residual"] = args.max_residual if args.max_residual > 0 else None
     d["outer_iters"] = args.rounds
@@ -593,6 +688,10 @@ def main() -> None:
         "--hull-offset", type=float, default=None,
         help="the pairs' hull_offset in voxels (a negative value: off)",
     )  # fmt: skip
+    ap.add_argument(
+        "--hull-offset-extra", type=float, default=None,
+        help="the extra pairs' trigger of the hull offset in voxels (pairs.hull_offset_extra)",
+    )  # fmt: skip
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--mesh", default="implicit", choices=("poisson", "implicit"))
     ap.add_argument("--samples", type=int, default=20000)
@@ -657,6 +756,11 @@ def main() -> None:
                     help="with --remesh: the mesh step's normals (mesh.normals)")  # fmt: skip
     ap.add_argument("--normal-k", type=int, nargs="+", default=[24],
                     help="with --remesh: the tangent planes' neighbours (mesh.normal_k)")  # fmt: skip
+    ap.add_argument("--points-of", nargs="+", default=None,
+                    help="files written by --save: the loop and the mesh again on their pair "
+                    "points, once per --loop-set")  # fmt: skip
+    ap.add_argument("--loop-set", nargs="+", default=[""],
+                    help='with --points-of: FullModelSettings overrides, "key=value,..." each')  # fmt: skip
     ap.add_argument("--pair-depths", action="store_true", help="one pair vs the true depths")
     ap.add_argument("--pair", type=int, default=0, help="with --pair-depths: which pair")
     ap.add_argument("--variant", nargs="+", default=[""], help="with --pair-depths (see above)")
@@ -675,6 +779,13 @@ def main() -> None:
     if args.regions_of:
         torch.set_num_threads(args.threads)
         regions_of_saved(args)
+        return
+    if args.points_of:
+        torch.set_num_threads(args.threads)
+        args.views, args.size = args.views or 72, args.size or 256
+        args.resolution = args.resolution or 128
+        args.source = args.source or "lab"
+        loop_of_saved(args)
         return
     q = args.quick
     args.views = args.views or (24 if q else 72)

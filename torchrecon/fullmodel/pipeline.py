@@ -126,6 +126,15 @@ class FullModelSettings(Settings):
         gt=0,
         lt=1,
     )
+    unseen_hull: float | None = setting(
+        None,
+        "after the loop, a vertex farther than this many voxels from every pair point goes back "
+        "toward its place on the hull (fully at twice the distance, linearly between: "
+        "hold_unseen), where no data pulls the loop's moves are not trusted over the hull "
+        "(docs/fullmodel.md); None: off",
+        gt=0,
+        max=100,
+    )
     ior: float | None = setting(None, "refractive index; default: the pairs' median estimate", gt=1)
     pairs: PairSettings = field(default_factory=PairSettings)
     consolidate: ConsolidateSettings = field(default_factory=_cons)
@@ -239,6 +248,36 @@ def per_vertex_scales(
         k = torch.where(rim.sum(1) > 0, k, torch.full_like(k, int(default)))
         out[lo : lo + 16384] = t[k]
     return out
+
+
+def hold_unseen(
+    x: torch.Tensor, x_start: torch.Tensor, data: torch.Tensor, radius: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The loop's vertices ``x (J, 3)`` taken back toward their start ``x_start (J, 3)`` (on the
+    hull) where no data point of ``data (N, 3)`` is near: with ``d`` a vertex's distance to its
+    nearest data point, its move ``x - x_start`` is kept with the weight ``w = clip(2 - d /
+    radius, 0, 1)`` (all of it within ``radius``, none beyond ``2 radius``, linear between, so
+    the model stays continuous across the edge of what the pairs saw). On ``x``'s dtype and
+    device (the nearest-point search by scipy's ``cKDTree`` on the CPU).
+
+    Returns:
+        ``(x_held (J, 3), w (J,))``.
+    """
+    from scipy.spatial import cKDTree
+
+    check_shape(x, "J 3", "x")
+    check_shape(x_start, "J 3", "x_start", dims={"J": x.shape[0]})
+    check_shape(data, "N 3", "data")
+    if not radius > 0:
+        raise TorchreconError(f"hold_unseen: expected a radius > 0, found {radius}")
+    if data.shape[0] == 0:
+        raise TorchreconError("hold_unseen: expected data points, found none")
+    tree = cKDTree(data.detach().cpu().to(torch.float64).numpy())
+    d, _ = tree.query(x.detach().cpu().to(torch.float64).numpy(), k=1)
+    d = torch.as_tensor(d, dtype=x.dtype, device=x.device)
+    w = (2.0 - d / radius).clamp(0.0, 1.0)
+    x0 = x_start.to(x)
+    return x0 + w[:, None] * (x - x0), w
 
 
 def _trimesh(v: torch.Tensor, faces):
@@ -457,6 +496,24 @@ def reconstruct_full(
                 rec["errors"] = last_err[name]
             stages.append(rec)
 
+    x_start = torch.as_tensor(hmesh.vertices, dtype=dtype)
+    if s.unseen_hull is not None and pairs is not None and pairs.points.shape[0]:
+        # where no pair point is near, the loop's moves come from the smoothness and the
+        # silhouette and refraction steps only: the model goes back toward the hull there
+        t0 = time.perf_counter()
+        x, w = hold_unseen(x, x_start, pairs.points, s.unseen_hull * grid.voxel_size)
+        rec = {
+            "stage": "unseen",
+            "seconds": time.perf_counter() - t0,
+            "held": int((w < 1).sum()),
+            "held_fully": int((w == 0).sum()),
+            "vertices": int(w.numel()),
+        }
+        if error_fn is not None:
+            rec["errors"] = error_fn(_trimesh(x, hmesh.faces))
+        stages.append(rec)
+        say("unseen", {"state": "done", **rec})
+
     # ---------------------------------------------------------------- mesh
     t0 = time.perf_counter()
     say("mesh", {"state": "start"})
@@ -464,7 +521,6 @@ def reconstruct_full(
     n = vertex_normals(x, faces)
     # the orientation reference: each vertex's outward normal where it started, on the hull
     # (the moved model's own normals turn over where it folds; mesh.MeshSettings.normals)
-    x_start = torch.as_tensor(hmesh.vertices, dtype=dtype)
     mesh, mrec = final_mesh(x, n, hull, s.mesh, orient=vertex_normals(x_start, faces))
     rec = {"stage": "mesh", "seconds": time.perf_counter() - t0, **mrec}
     if error_fn is not None:
@@ -479,5 +535,6 @@ __all__ = [
     "FullModelResult",
     "auto_grid",
     "per_vertex_scales",
+    "hold_unseen",
     "reconstruct_full",
 ]

@@ -1,0 +1,80 @@
+"""Where no pair point is near, the loop's model goes back toward the hull (``unseen_hull``)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from tests.fullmodel.synthetic import synthetic_turntable
+from torchrecon.errors import TorchreconError
+from torchrecon.fullmodel.pairs import PairPoints
+from torchrecon.fullmodel.pipeline import FullModelSettings, hold_unseen, reconstruct_full
+from torchrecon.surface.synthetic import SyntheticRig, trace_view
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_hold_unseen_keeps_the_move_near_data_and_the_start_far_from_it(dtype):
+    # one data point at the origin, radius 1: vertices at 0.5, 1.5, 1.75 and 3 from it keep
+    # all, half, a quarter and none of their moves
+    data = torch.zeros(1, 3, dtype=dtype)
+    d = torch.tensor([0.5, 1.5, 1.75, 3.0], dtype=dtype)
+    x_start = torch.stack([d, torch.zeros_like(d), torch.zeros_like(d)], -1)
+    move = torch.tensor([[0.0, 0.2, 0.0], [0.0, -0.4, 0.0], [0.0, 0.0, 0.8], [0.0, 1.0, 1.0]])
+    x = x_start + move.to(dtype)  # moved across: the distance is measured at x, not x_start
+    dist = x.norm(dim=-1)
+    w_expect = (2 - dist).clamp(0, 1)
+    held, w = hold_unseen(x, x_start, data, 1.0)
+    assert held.dtype == dtype and w.dtype == dtype and held.shape == x.shape
+    torch.testing.assert_close(w, w_expect)
+    torch.testing.assert_close(held, x_start + w_expect[:, None] * move.to(dtype))
+    assert float(w[0]) == 1.0 and float(w[3]) == 0.0
+    torch.testing.assert_close(held[0], x[0], rtol=0, atol=0)
+    torch.testing.assert_close(held[3], x_start[3], rtol=0, atol=0)
+
+
+def test_hold_unseen_bad_input_is_one_clear_line():
+    x = torch.zeros(4, 3, dtype=torch.float64)
+    for args, word in (
+        ((x, x, torch.zeros(1, 3), 0.0), "radius"),
+        ((x, x, torch.zeros(0, 3), 1.0), "data points"),
+        ((x, x[:3], torch.zeros(1, 3), 1.0), "x_start"),
+    ):
+        with pytest.raises(TorchreconError) as e:
+            hold_unseen(*args)
+        assert word in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(TorchreconError) as e:
+        FullModelSettings(unseen_hull=0)
+    assert "unseen_hull" in str(e.value) and "\n" not in str(e.value)
+    assert FullModelSettings().unseen_hull is None  # opt-in
+
+
+@pytest.mark.slow
+def test_the_pipeline_holds_the_unseen_half_of_a_sphere_on_its_hull():
+    # a sphere's pair points of ONE view only, 1 mm inside the truth: consolidation moves the
+    # seen half; with unseen_hull the far half of the model is the hull's, exactly, the seen
+    # part the free run's, and the edge between the linear blend
+    st = synthetic_turntable("sphere", n_views=16, size=32)
+    rig = SyntheticRig(width=32, height=32)
+    g = trace_view(st.shape, rig, 1.5, 0.0)
+    p, n = g.front_point[g.valid], g.front_normal[g.valid]
+    pts = PairPoints(p - 1e-3 * n, n, torch.zeros(len(p), dtype=torch.int64), [(0, 8)], [1.5])
+    base = dict(resolution=32, outer_iters=1, silhouette_step=False, refraction_step=False)
+    free = reconstruct_full(st.views, FullModelSettings(**base), points=pts)
+    held = reconstruct_full(st.views, FullModelSettings(**base, unseen_hull=1.0), points=pts)
+    x0 = torch.as_tensor(held.hull_mesh.vertices, dtype=torch.float64)
+    xf = torch.as_tensor(free.model.vertices, dtype=torch.float64)
+    xh = torch.as_tensor(held.model.vertices, dtype=torch.float64)
+    r = held.hull.grid.voxel_size
+    dist = torch.cdist(xf, pts.points.double()).min(1).values
+    w = (2 - dist / r).clamp(0, 1)
+    torch.testing.assert_close(xh, x0 + w[:, None] * (xf - x0), rtol=0, atol=1e-12)
+    far, near = w == 0, w == 1
+    assert int(far.sum()) > 0.3 * len(w) and int(near.sum()) > 0.2 * len(w)
+    assert float((xf - x0)[far].norm(dim=-1).max()) > 0  # the free run moved the far half
+    torch.testing.assert_close(xh[far], x0[far], rtol=0, atol=0)
+    torch.testing.assert_close(xh[near], xf[near], rtol=0, atol=0)
+    (rec,) = [s for s in held.stages if s["stage"] == "unseen"]
+    assert rec["held"] == int((w < 1).sum()) and rec["held_fully"] == int(far.sum())
+    assert rec["vertices"] == len(w)
+    assert not any(s["stage"] == "unseen" for s in free.stages)
+    assert held.mesh.is_watertight
