@@ -24,7 +24,8 @@ points and the ground-truth mesh. ``--remesh FILE...`` then runs only the mesh s
 file for every combination of ``--mesh-methods``, ``--mesh-k`` (the implicit's neighbours),
 ``--poisson-depth``, ``--trim-margin``, ``--mesh-normals`` (``pca``: the points' tangent
 planes oriented by the hull's start normals, the default; ``given``: the moved model's vertex
-normals, as before) and ``--normal-k``, and prints the Chamfer distance of each to the truth
+normals, as before) and ``--normal-k`` (and ``--unseen-hull VOXELS...``: the loop's model first held toward the hull
+where no pair point is that near, ``pipeline.hold_unseen``; 0: not held), and prints the Chamfer distance of each to the truth
 (seconds instead of the whole pipeline's minutes at 256 x 256).
 
 ``--pair-depths`` solves one pair of a virtual-lab shape (``--pair K`` of ``--pairs``) with the
@@ -324,14 +325,31 @@ def remesh(args) -> None:
         )
         hm = hull.mesh()  # the start model: the loop moved its vertices, kept its faces
         orient = None
-        if len(hm.vertices) == len(d["vertices"]):
-            from torchrecon.fullmodel.refraction import vertex_normals
+        from torchrecon.fullmodel.refraction import vertex_normals
 
+        if len(hm.vertices) == len(d["vertices"]):
             orient = vertex_normals(torch.as_tensor(hm.vertices), d["faces"])
-        for method, k, depth, margin, nrm, nk in itertools.product(
-            args.mesh_methods, args.mesh_k, args.poisson_depth, args.trim_margin,
-            args.mesh_normals, args.normal_k,
+        for held, method, k, depth, margin, nrm, nk in itertools.product(
+            args.unseen_hull, args.mesh_methods, args.mesh_k, args.poisson_depth,
+            args.trim_margin, args.mesh_normals, args.normal_k,
         ):  # fmt: skip
+            verts, vnormals, htag = d["vertices"], d["normals"], ""
+            if held is not None and held > 0:  # the loop's model held toward the hull
+                from torchrecon.fullmodel.pipeline import hold_unseen
+
+                if orient is None or d.get("pair_points") is None:
+                    raise SystemExit(f"{fn}: --unseen-hull needs the hull's vertices and points")
+                verts, w = hold_unseen(
+                    d["vertices"], torch.as_tensor(hm.vertices, dtype=d["vertices"].dtype),
+                    d["pair_points"].to(d["vertices"]), held * float(grid.voxel_size),
+                )  # fmt: skip
+                vnormals = vertex_normals(verts, d["faces"])
+                e_held = mesh_errors(
+                    trimesh.Trimesh(verts.numpy(), d["faces"].numpy(), process=False), truth,
+                    n_samples=args.samples,
+                )  # fmt: skip
+                htag = (f"unseen held {held:g} voxel ({int((w < 1).sum())} of {len(w)} "
+                        f"vertices; the model {e_held.chamfer_mm:.3f} mm), ")  # fmt: skip
             if method == "poisson" and k != args.mesh_k[0]:
                 continue  # k is the implicit's
             if method == "implicit" and depth != args.poisson_depth[0]:
@@ -342,19 +360,28 @@ def remesh(args) -> None:
                 method=method, k=k, depth=depth, trim_margin=margin, normals=nrm, normal_k=nk
             )
             t0 = time.process_time()
-            mesh, rec = final_mesh(d["vertices"], d["normals"], hull, ms, orient=orient)
+            mesh, rec = final_mesh(verts, vnormals, hull, ms, orient=orient)
             cpu = time.process_time() - t0
             e = mesh_errors(mesh, truth, n_samples=args.samples)
             tag = f"k {k}" if method == "implicit" else f"depth {depth}"
             ntag = f"pca {nk}" if nrm == "pca" else "given"
             print(
-                f"    {method:<8} {tag:<8} normals {ntag:<7} trim margin {margin:g}: "
+                f"    {htag}{method:<8} {tag:<8} normals {ntag:<7} trim margin {margin:g}: "
                 f"Chamfer {e.chamfer_mm:.3f} mm "
                 f"({100 * e.chamfer_mm / e_hull.chamfer_mm:.0f} % of the hull), Hausdorff "
                 f"{e.hausdorff_mm:.2f} mm, {rec['faces']} faces, fallback {rec['fallback']}, "
                 f"{cpu:.1f} s CPU",
                 flush=True,
             )
+            if args.regions:
+                axis = d.get("axis_dir")
+                axis = [0.0, 0.0, 1.0] if axis is None else axis
+                import numpy as np
+
+                print_regions(region_split(
+                    mesh, hm, truth, d.get("pair_points"), np.asarray(axis, dtype=np.float64),
+                    float(grid.voxel_size), args.samples,
+                ))  # fmt: skip
 
 
 def _parse_loop_set(text: str) -> dict:
@@ -750,6 +777,9 @@ def main() -> None:
     ap.add_argument("--mesh-methods", nargs="+", default=["implicit"],
                     choices=("poisson", "implicit"))  # fmt: skip
     ap.add_argument("--mesh-k", type=int, nargs="+", default=[8])
+    ap.add_argument("--unseen-hull", type=float, nargs="+", default=[None],
+                    help="with --remesh: the loop's model held toward the hull beyond this many "
+                    "voxels from every pair point first (hold_unseen; 0: not held)")  # fmt: skip
     ap.add_argument("--poisson-depth", type=int, nargs="+", default=[8])
     ap.add_argument("--trim-margin", type=float, nargs="+", default=[1.0])
     ap.add_argument("--mesh-normals", nargs="+", default=["pca"], choices=("pca", "given"),

@@ -135,6 +135,14 @@ class FullModelSettings(Settings):
         gt=0,
         max=100,
     )
+    unseen_hull_at: str = setting(
+        "mesh",
+        "where unseen_hull acts: 'mesh' (once, before the mesh step: every move of the loop "
+        "undone where no pair point is near, back to the hull) or 'consolidation' (after each "
+        "consolidation step, back to where the round started: the smoothness' moves undone, the "
+        "silhouette and refraction steps' kept)",
+        choices=("mesh", "consolidation"),
+    )
     ior: float | None = setting(None, "refractive index; default: the pairs' median estimate", gt=1)
     pairs: PairSettings = field(default_factory=PairSettings)
     consolidate: ConsolidateSettings = field(default_factory=_cons)
@@ -455,13 +463,24 @@ def reconstruct_full(
                     rec["silhouette_scale"] = "per vertex"
         return r
 
+    hold_radius = None if s.unseen_hull is None else s.unseen_hull * grid.voxel_size
+    hold_each = hold_radius is not None and s.unseen_hull_at == "consolidation"
     for k in range(int(s.outer_iters)):
         x_round = x.clone()
         rec: dict[str, Any] = {"round": k}
         if pairs is not None:
+
+            def _consolidate_held(x: torch.Tensor, rec: dict = rec, x_round=x_round):
+                r = _consolidate(x)
+                if hold_each and pairs.points.shape[0]:
+                    # the smoothness' moves where no pair point is near are undone
+                    r.points, w = hold_unseen(r.points, x_round, pairs.points, hold_radius)
+                    rec["unseen_held"] = int((w < 1).sum())
+                return r
+
             step(
                 "consolidation", k, rec,
-                lambda x: _consolidate(x),
+                _consolidate_held,
                 {"E_data": "E_data", "E_smooth_consolidation": "E_smooth"},
             )  # fmt: skip
         if s.silhouette_step:
@@ -497,11 +516,14 @@ def reconstruct_full(
             stages.append(rec)
 
     x_start = torch.as_tensor(hmesh.vertices, dtype=dtype)
-    if s.unseen_hull is not None and pairs is not None and pairs.points.shape[0]:
+    if (
+        hold_radius is not None and not hold_each and pairs is not None
+        and pairs.points.shape[0]
+    ):  # fmt: skip
         # where no pair point is near, the loop's moves come from the smoothness and the
         # silhouette and refraction steps only: the model goes back toward the hull there
         t0 = time.perf_counter()
-        x, w = hold_unseen(x, x_start, pairs.points, s.unseen_hull * grid.voxel_size)
+        x, w = hold_unseen(x, x_start, pairs.points, hold_radius)
         rec = {
             "stage": "unseen",
             "seconds": time.perf_counter() - t0,
