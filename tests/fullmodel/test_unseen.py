@@ -42,9 +42,10 @@ def test_hold_unseen_bad_input_is_one_clear_line():
         with pytest.raises(TorchreconError) as e:
             hold_unseen(*args)
         assert word in str(e.value) and "\n" not in str(e.value)
-    with pytest.raises(TorchreconError) as e:
-        FullModelSettings(unseen_hull=0)
-    assert "unseen_hull" in str(e.value) and "\n" not in str(e.value)
+    for bad in ({"unseen_hull": 0}, {"unseen_hull_at": "silhouette"}):
+        with pytest.raises(TorchreconError) as e:
+            FullModelSettings(**bad)
+        assert next(iter(bad)) in str(e.value) and "\n" not in str(e.value)
     assert FullModelSettings().unseen_hull is None  # opt-in
 
 
@@ -78,3 +79,13 @@ def test_the_pipeline_holds_the_unseen_half_of_a_sphere_on_its_hull():
     assert rec["vertices"] == len(w)
     assert not any(s["stage"] == "unseen" for s in free.stages)
     assert held.mesh.is_watertight
+    # held after the consolidation step instead: with no other step in the round, the same model
+    each = reconstruct_full(
+        st.views, FullModelSettings(**base, unseen_hull=1.0, unseen_hull_at="consolidation"),
+        points=pts,
+    )  # fmt: skip
+    torch.testing.assert_close(
+        torch.as_tensor(each.model.vertices, dtype=torch.float64), xh, rtol=0, atol=1e-12
+    )
+    assert each.history[0]["unseen_held"] == rec["held"]
+    assert not any(s["stage"] == "unseen" for s in each.stages)
