@@ -43,7 +43,9 @@ over all pixels, within 3 px of the silhouette's edge, and inside that, per view
 the median of theirs (``pairs.extra_pairs``). ``--regions`` splits the final mesh's and the
 hull's Chamfer over the true surface (seen by a kept pair point within a voxel or not; side or
 cap: the normal within 45 degrees of the turntable axis; ``fullmodel.regions``), and
-``--regions-of FILE...`` does it for rows saved by ``--save``.
+``--regions-of FILE...`` does it for rows saved by ``--save``. ``--unseen-hull VOXELS`` sets
+the pipeline's ``unseen_hull`` (opt-in: the loop's model held on the hull where no pair point
+is near, before the mesh step).
 
 ``--points-of FILE...`` runs the outer loop and the mesh step again on the pair points of rows
 saved by ``--save`` (the capture simulated again), once per ``--loop-set "key=value,..."``
@@ -619,6 +621,8 @@ def run_one(name, noise, points_mode, args):
         d["pairs"]["max_residual"] = args.max_residual if args.max_residual > 0 else None
     d["outer_iters"] = args.rounds
     d["mesh"]["method"] = args.mesh
+    if args.unseen_hull[0]:  # the loop's model held toward the hull before the mesh step
+        d["unseen_hull"] = args.unseen_hull[0]
     settings = FullModelSettings.from_dict(d, "bench")
 
     def err(mesh):
@@ -778,8 +782,9 @@ def main() -> None:
                     choices=("poisson", "implicit"))  # fmt: skip
     ap.add_argument("--mesh-k", type=int, nargs="+", default=[8])
     ap.add_argument("--unseen-hull", type=float, nargs="+", default=[None],
-                    help="with --remesh: the loop's model held toward the hull beyond this many "
-                    "voxels from every pair point first (hold_unseen; 0: not held)")  # fmt: skip
+                    help="the loop's model held toward the hull beyond this many voxels from "
+                    "every pair point before the mesh step (unseen_hull; with --remesh one run "
+                    "per value, 0: not held; else the first value)")  # fmt: skip
     ap.add_argument("--poisson-depth", type=int, nargs="+", default=[8])
     ap.add_argument("--trim-margin", type=float, nargs="+", default=[1.0])
     ap.add_argument("--mesh-normals", nargs="+", default=["pca"], choices=("pca", "given"),

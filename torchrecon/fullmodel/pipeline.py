@@ -15,6 +15,8 @@ consolidation, silhouette consistency and refraction consistency, and the final 
    model disagrees with the fewest silhouette pixels), stopping when no vertex moved by more than ``tol`` times the hull's
    bounding-box diagonal in a round; one record per round (the steps' energy terms, the largest
    move, and the error to the ground truth when an ``error_fn`` is given);
+   with ``unseen_hull`` the vertices far from every pair point go back toward the hull
+   (:func:`hold_unseen`), before the mesh step or after each consolidation step;
 4. **mesh**: a watertight mesh from the final vertices and their normals
    (:func:`~torchrecon.fullmodel.mesh.final_mesh`, by default on the vertices' own tangent
    planes oriented by the hull's normals where they started), inside the hull.
@@ -128,10 +130,11 @@ class FullModelSettings(Settings):
     )
     unseen_hull: float | None = setting(
         None,
-        "after the loop, a vertex farther than this many voxels from every pair point goes back "
-        "toward its place on the hull (fully at twice the distance, linearly between: "
-        "hold_unseen), where no data pulls the loop's moves are not trusted over the hull "
-        "(docs/fullmodel.md); None: off",
+        "a vertex farther than this many voxels from every pair point goes back toward its "
+        "place on the hull, where unseen_hull_at says (fully at twice the distance, linearly "
+        "between: hold_unseen): where no data pulls, the loop's moves are not trusted over the "
+        "hull (256 px ring, 2 + 4 pairs: 52 -> 49 % of the hull's error; quick ring 77 -> 91 %: "
+        "docs/fullmodel.md); None: off",
         gt=0,
         max=100,
     )
@@ -168,7 +171,8 @@ class FullModelResult:
 
     Attributes:
         hull: the :class:`VisualHull`; hull_mesh: its mesh (the start model).
-        model: the start model with the loop's vertices (same faces, ``trimesh.Trimesh``).
+        model: the start model with the loop's vertices (same faces, ``trimesh.Trimesh``;
+            with ``unseen_hull`` the held vertices).
         mesh: the final watertight mesh; mesh_record: how it was made.
         pairs: the pairs' :class:`PairPoints` (None without correspondences).
         history: one record per round of the outer loop.
