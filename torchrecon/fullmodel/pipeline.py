@@ -15,6 +15,8 @@ consolidation, silhouette consistency and refraction consistency, and the final 
    model disagrees with the fewest silhouette pixels), stopping when no vertex moved by more than ``tol`` times the hull's
    bounding-box diagonal in a round; one record per round (the steps' energy terms, the largest
    move, and the error to the ground truth when an ``error_fn`` is given);
+   with ``unseen_hull`` the vertices far from every pair point go back toward the hull
+   (:func:`hold_unseen`), before the mesh step or after each consolidation step;
 4. **mesh**: a watertight mesh from the final vertices and their normals
    (:func:`~torchrecon.fullmodel.mesh.final_mesh`, by default on the vertices' own tangent
    planes oriented by the hull's normals where they started), inside the hull.
@@ -126,6 +128,24 @@ class FullModelSettings(Settings):
         gt=0,
         lt=1,
     )
+    unseen_hull: float | None = setting(
+        None,
+        "a vertex farther than this many voxels from every pair point goes back toward its "
+        "place on the hull, where unseen_hull_at says (fully at twice the distance, linearly "
+        "between: hold_unseen): where no data pulls, the loop's moves are not trusted over the "
+        "hull (256 px ring, 2 + 4 pairs: 52 -> 49 % of the hull's error; quick ring 77 -> 91 %: "
+        "docs/fullmodel.md); None: off",
+        gt=0,
+        max=100,
+    )
+    unseen_hull_at: str = setting(
+        "mesh",
+        "where unseen_hull acts: 'mesh' (once, before the mesh step: every move of the loop "
+        "undone where no pair point is near, back to the hull) or 'consolidation' (after each "
+        "consolidation step, back to where the round started: the smoothness' moves undone, the "
+        "silhouette and refraction steps' kept)",
+        choices=("mesh", "consolidation"),
+    )
     ior: float | None = setting(None, "refractive index; default: the pairs' median estimate", gt=1)
     pairs: PairSettings = field(default_factory=PairSettings)
     consolidate: ConsolidateSettings = field(default_factory=_cons)
@@ -151,7 +171,8 @@ class FullModelResult:
 
     Attributes:
         hull: the :class:`VisualHull`; hull_mesh: its mesh (the start model).
-        model: the start model with the loop's vertices (same faces, ``trimesh.Trimesh``).
+        model: the start model with the loop's vertices (same faces, ``trimesh.Trimesh``;
+            with ``unseen_hull`` the held vertices).
         mesh: the final watertight mesh; mesh_record: how it was made.
         pairs: the pairs' :class:`PairPoints` (None without correspondences).
         history: one record per round of the outer loop.
@@ -239,6 +260,36 @@ def per_vertex_scales(
         k = torch.where(rim.sum(1) > 0, k, torch.full_like(k, int(default)))
         out[lo : lo + 16384] = t[k]
     return out
+
+
+def hold_unseen(
+    x: torch.Tensor, x_start: torch.Tensor, data: torch.Tensor, radius: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The loop's vertices ``x (J, 3)`` taken back toward their start ``x_start (J, 3)`` (on the
+    hull) where no data point of ``data (N, 3)`` is near: with ``d`` a vertex's distance to its
+    nearest data point, its move ``x - x_start`` is kept with the weight ``w = clip(2 - d /
+    radius, 0, 1)`` (all of it within ``radius``, none beyond ``2 radius``, linear between, so
+    the model stays continuous across the edge of what the pairs saw). On ``x``'s dtype and
+    device (the nearest-point search by scipy's ``cKDTree`` on the CPU).
+
+    Returns:
+        ``(x_held (J, 3), w (J,))``.
+    """
+    from scipy.spatial import cKDTree
+
+    check_shape(x, "J 3", "x")
+    check_shape(x_start, "J 3", "x_start", dims={"J": x.shape[0]})
+    check_shape(data, "N 3", "data")
+    if not radius > 0:
+        raise TorchreconError(f"hold_unseen: expected a radius > 0, found {radius}")
+    if data.shape[0] == 0:
+        raise TorchreconError("hold_unseen: expected data points, found none")
+    tree = cKDTree(data.detach().cpu().to(torch.float64).numpy())
+    d, _ = tree.query(x.detach().cpu().to(torch.float64).numpy(), k=1)
+    d = torch.as_tensor(d, dtype=x.dtype, device=x.device)
+    w = (2.0 - d / radius).clamp(0.0, 1.0)
+    x0 = x_start.to(x)
+    return x0 + w[:, None] * (x - x0), w
 
 
 def _trimesh(v: torch.Tensor, faces):
@@ -416,13 +467,24 @@ def reconstruct_full(
                     rec["silhouette_scale"] = "per vertex"
         return r
 
+    hold_radius = None if s.unseen_hull is None else s.unseen_hull * grid.voxel_size
+    hold_each = hold_radius is not None and s.unseen_hull_at == "consolidation"
     for k in range(int(s.outer_iters)):
         x_round = x.clone()
         rec: dict[str, Any] = {"round": k}
         if pairs is not None:
+
+            def _consolidate_held(x: torch.Tensor, rec: dict = rec, x_round=x_round):
+                r = _consolidate(x)
+                if hold_each and pairs.points.shape[0]:
+                    # the smoothness' moves where no pair point is near are undone
+                    r.points, w = hold_unseen(r.points, x_round, pairs.points, hold_radius)
+                    rec["unseen_held"] = int((w < 1).sum())
+                return r
+
             step(
                 "consolidation", k, rec,
-                lambda x: _consolidate(x),
+                _consolidate_held,
                 {"E_data": "E_data", "E_smooth_consolidation": "E_smooth"},
             )  # fmt: skip
         if s.silhouette_step:
@@ -457,6 +519,27 @@ def reconstruct_full(
                 rec["errors"] = last_err[name]
             stages.append(rec)
 
+    x_start = torch.as_tensor(hmesh.vertices, dtype=dtype)
+    if (
+        hold_radius is not None and not hold_each and pairs is not None
+        and pairs.points.shape[0]
+    ):  # fmt: skip
+        # where no pair point is near, the loop's moves come from the smoothness and the
+        # silhouette and refraction steps only: the model goes back toward the hull there
+        t0 = time.perf_counter()
+        x, w = hold_unseen(x, x_start, pairs.points, hold_radius)
+        rec = {
+            "stage": "unseen",
+            "seconds": time.perf_counter() - t0,
+            "held": int((w < 1).sum()),
+            "held_fully": int((w == 0).sum()),
+            "vertices": int(w.numel()),
+        }
+        if error_fn is not None:
+            rec["errors"] = error_fn(_trimesh(x, hmesh.faces))
+        stages.append(rec)
+        say("unseen", {"state": "done", **rec})
+
     # ---------------------------------------------------------------- mesh
     t0 = time.perf_counter()
     say("mesh", {"state": "start"})
@@ -464,7 +547,6 @@ def reconstruct_full(
     n = vertex_normals(x, faces)
     # the orientation reference: each vertex's outward normal where it started, on the hull
     # (the moved model's own normals turn over where it folds; mesh.MeshSettings.normals)
-    x_start = torch.as_tensor(hmesh.vertices, dtype=dtype)
     mesh, mrec = final_mesh(x, n, hull, s.mesh, orient=vertex_normals(x_start, faces))
     rec = {"stage": "mesh", "seconds": time.perf_counter() - t0, **mrec}
     if error_fn is not None:
@@ -479,5 +561,6 @@ __all__ = [
     "FullModelResult",
     "auto_grid",
     "per_vertex_scales",
+    "hold_unseen",
     "reconstruct_full",
 ]
