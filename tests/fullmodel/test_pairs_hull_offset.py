@@ -59,19 +59,26 @@ def _tiny_schedule() -> PNCConfig:
     )  # fmt: skip
 
 
+def _convex_views_and_hull():
+    """The convex shape's 8-view 32 px capture and its visual hull (float64): the two tests'
+    common start."""
+    from torchrecon.fullmodel.simulated import simulate_turntable, turntable_scene_path
+
+    views = simulate_turntable(str(turntable_scene_path("convex")), n_views=8, size=32).views
+    hull = visual_hull(
+        views.silhouettes, views.K.double(), views.T_world_cam.double(),
+        _grid(views), min_views=3,
+    )  # fmt: skip
+    return views, hull
+
+
 def test_a_pair_biased_outward_is_moved_back_inside_the_hull(monkeypatch):
     # the convex shape's two pairs; the surface stage's front points are pushed 3 voxels out
     # along their normals (a bias like the noisy pairs'): with the hull offset each view's
     # median signed distance to the hull comes back to the target, without it it stays out
     import torchrecon.fullmodel.pairs as pairs_mod
-    from torchrecon.fullmodel.simulated import simulate_turntable, turntable_scene_path
 
-    sim = simulate_turntable(str(turntable_scene_path("convex")), n_views=8, size=32)
-    views = sim.views
-    hull = visual_hull(
-        views.silhouettes, views.K.double(), views.T_world_cam.double(),
-        _grid(views), min_views=3,
-    )  # fmt: skip
+    views, hull = _convex_views_and_hull()
     sd_vol = hull_signed_distance(hull)
     vox = hull.grid.voxel_size
 
@@ -121,14 +128,7 @@ def test_the_extra_pairs_views_have_their_own_trigger():
     # every point 0.18 voxel outside the hull (a closed-form signed distance): above the target
     # (0.1), below the trigger (0.25). The estimated pairs' views stay; with hull_offset_extra
     # 0.1 the extra pair's views move in by 0.08 voxel along their normals, without it they stay
-    from torchrecon.fullmodel.simulated import simulate_turntable, turntable_scene_path
-
-    sim = simulate_turntable(str(turntable_scene_path("convex")), n_views=8, size=32)
-    views = sim.views
-    hull = visual_hull(
-        views.silhouettes, views.K.double(), views.T_world_cam.double(),
-        _grid(views), min_views=3,
-    )  # fmt: skip
+    views, hull = _convex_views_and_hull()
     vox = hull.grid.voxel_size
 
     def signed_distance(p):
