@@ -427,6 +427,17 @@ def _masked_ncc(a: np.ndarray, b: np.ndarray, m: np.ndarray) -> float:
     return float((x * y).sum() / den) if den > 0 else float("nan")
 
 
+def template_blur(img: np.ndarray, blur: int) -> np.ndarray:
+    """``img (H, W)`` blurred for the template correlations (:func:`template_scores`, the
+    in-place and self-shifted correlations): a Gaussian of ``2 blur + 1`` px, its sigma from the
+    kernel size (OpenCV's rule); unchanged for ``blur <= 0``. Same shape. (The ECC refinement
+    passes ``blur`` to OpenCV as its own filter size, a ``blur`` px kernel.)"""
+    if blur <= 0:
+        return img
+    k = 2 * int(blur) + 1
+    return cv2.GaussianBlur(img, (k, k), 0)
+
+
 def in_place_correlation(
     tmpl_w: np.ndarray,
     inp: np.ndarray,
@@ -438,7 +449,7 @@ def in_place_correlation(
     """``(ncc_in_place, ncc_self_shifted)``: the correlation of the template pre-warped by the
     plane homography with view 2 at its predicted place, and the lowest correlation of the
     template with itself shifted by ``shift`` px along x or y (both on the template mask's box,
-    blurred as the ECC images)."""
+    blurred by :func:`template_blur`)."""
     ys, xs = np.nonzero(tmask_w)
     if xs.size < 3:
         return float("nan"), float("nan")
@@ -449,10 +460,7 @@ def in_place_correlation(
     x0, x1 = max(int(xs.min()) - m, 0), min(int(xs.max()) + m + 1, W)
     a = tmpl_w[y0:y1, x0:x1]
     b = inp[y0:y1, x0:x1]
-    if blur > 0:
-        k = 2 * int(blur) + 1
-        a = cv2.GaussianBlur(a, (k, k), 0)
-        b = cv2.GaussianBlur(b, (k, k), 0)
+    a, b = template_blur(a, blur), template_blur(b, blur)
     tm = tmask_w[y0:y1, x0:x1] > 0
     ncc0 = _masked_ncc(a, b, tm & (imask[y0:y1, x0:x1] > 0))
     auto = []
@@ -502,12 +510,12 @@ def _ecc(tmpl, inp, tmask, imask, W, motion, crit, blur):
 
 
 def padded_view2(inp: np.ndarray, radius: float, blur: int) -> np.ndarray:
-    """View 2 ``inp (H, W)`` as :func:`template_scores` searches it: blurred as the ECC images
-    and padded by ``ceil(radius)`` px with the table's level (1), ``(H + 2r, W + 2r)``
-    (the same for every candidate of a view pair: computed once by :class:`MatchContext`)."""
+    """View 2 ``inp (H, W)`` as :func:`template_scores` searches it: blurred by
+    :func:`template_blur` and padded by ``ceil(radius)`` px with the table's level (1),
+    ``(H + 2r, W + 2r)`` (the same for every candidate of a view pair: computed once by
+    :class:`MatchContext`)."""
     r = int(np.ceil(radius))
-    k = 2 * int(blur) + 1 if blur > 0 else 0
-    b = cv2.GaussianBlur(inp, (k, k), 0) if k else inp
+    b = template_blur(inp, blur)
     return cv2.copyMakeBorder(b, r, r, r, r, cv2.BORDER_CONSTANT, value=1.0)
 
 
@@ -530,8 +538,7 @@ def template_scores(
         return None
     r = int(np.ceil(radius))
     y0, y1, x0, x1 = int(ys.min()), int(ys.max()) + 1, int(xs.min()), int(xs.max()) + 1
-    k = 2 * int(blur) + 1 if blur > 0 else 0
-    a = cv2.GaussianBlur(tmpl_w, (k, k), 0) if k else tmpl_w
+    a = template_blur(tmpl_w, blur)
     # the search window, padded with the table's level (1) where it leaves the image
     pad = padded_view2(inp, radius, blur) if padded is None else padded
     win = pad[y0 : y1 + 2 * r, x0 : x1 + 2 * r]
