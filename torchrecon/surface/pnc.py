@@ -1267,7 +1267,9 @@ def _inner_solve(
 
 
 def _parabola_min(xs: list[float], es: list[float], lo: float, hi: float) -> float:
-    """Vertex of the parabola through three points, clipped to ``[lo, hi]``."""
+    """Vertex of the parabola through three points, clipped to ``[lo, hi]`` (the lowest point,
+    unclipped, where it is not convex). The closed form of the default schedule's three-point
+    steps; :func:`profile_vertex` is the least-squares form for any number of points."""
     (x0, x1, x2), (e0, e1, e2) = xs, es
     den = (x0 - x1) * (x0 - x2) * (x1 - x2)
     a = (x2 * (e1 - e0) + x1 * (e0 - e2) + x0 * (e2 - e1)) / den
@@ -1654,21 +1656,23 @@ def refine_ior_converged(
         return (E if ok else math.inf), Dn, n, g  # a failed point never wins
 
     pts = [solve(D, float(ior))]
+
+    def add(n: float) -> None:  # a new index, warm-started from the nearest point solved
+        if all(abs(n - p[2]) > 1e-9 for p in pts):
+            pts.append(solve(min(pts, key=lambda p: abs(p[2] - n))[1], n))
+
     h = float(cfg.refine_ior)
     rounds = int(cfg.refine_rounds)
     for r in range(rounds):
         c = min(pts, key=lambda p: p[0])
         for n in (max(lo, c[2] - h), min(hi, c[2] + h)):
-            if all(abs(n - p[2]) > 1e-9 for p in pts):
-                near = min(pts, key=lambda p: abs(p[2] - n))
-                pts.append(solve(near[1], n))
+            add(n)
         win = [p for p in pts if abs(p[2] - c[2]) <= 2 * h * (1 + 1e-9)]
         n_star, ok = profile_vertex(
             [p[2] for p in win], [p[0] for p in win], max(lo, c[2] - 2 * h), min(hi, c[2] + 2 * h)
         )
-        if ok and all(abs(n_star - p[2]) > 1e-9 for p in pts):
-            near = min(pts, key=lambda p: abs(p[2] - n_star))
-            pts.append(solve(near[1], n_star))
+        if ok:
+            add(n_star)
         best = min(pts, key=lambda p: p[0])
         if history is not None:
             rec = _history_entry(-2, 0, "refine_converged", r, best[0], best[0], 0.0, best[2], 0)
