@@ -147,8 +147,10 @@ def knn_graph(points: torch.Tensor, k: int) -> torch.Tensor:
     return torch.from_numpy(np.asarray(idx[:, 1:], dtype=np.int64)).to(points.device)
 
 
-def _nearest_data(x: torch.Tensor, data: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(J, k)`` indices of the ``k`` nearest data points of each sample and their distances."""
+def nearest_data(x: torch.Tensor, data: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(J, k)`` indices of the ``k`` nearest data points ``data (N, 3)`` of each sample
+    ``x (J, 3)`` and ``(J, k)`` their distances (on ``x``'s dtype and device; scipy's
+    ``cKDTree`` on the CPU; ``k`` at most ``N``)."""
     from scipy.spatial import cKDTree
 
     k = min(k, data.shape[0])
@@ -168,7 +170,7 @@ def data_weights(
         ``idx (J, n)`` the nearest data points, ``w (J, n)`` their weights
         ``exp(-d^2 / (h_j / 4)^2)``, and ``h (J,)`` the support radii ``min(h_max, 4 d_n)``.
     """
-    idx, d = _nearest_data(x, data, n_data)
+    idx, d = nearest_data(x, data, n_data)
     h = torch.clamp(4.0 * d[:, -1], max=h_max).clamp_min(1e-12 * h_max)
     w = torch.exp(-((d / (h[:, None] / 4.0)) ** 2))
     return idx, w, h
@@ -476,6 +478,7 @@ __all__ = [
     "data_weights",
     "displacement_field",
     "knn_graph",
+    "nearest_data",
     "data_spacing",
     "line_support",
     "line_weights",

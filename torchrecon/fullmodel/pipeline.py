@@ -37,7 +37,7 @@ import torch
 
 from torchrecon.config import Settings, setting
 from torchrecon.errors import TorchreconError
-from torchrecon.fullmodel.consolidate import ConsolidateSettings, consolidate
+from torchrecon.fullmodel.consolidate import ConsolidateSettings, consolidate, nearest_data
 from torchrecon.fullmodel.hull import VisualHull, VoxelGrid, carve, visual_hull
 from torchrecon.fullmodel.inputs import TurntableViews
 from torchrecon.fullmodel.mesh import (
@@ -275,8 +275,6 @@ def hold_unseen(
     Returns:
         ``(x_held (J, 3), w (J,))``.
     """
-    from scipy.spatial import cKDTree
-
     check_shape(x, "J 3", "x")
     check_shape(x_start, "J 3", "x_start", dims={"J": x.shape[0]})
     check_shape(data, "N 3", "data")
@@ -284,10 +282,8 @@ def hold_unseen(
         raise TorchreconError(f"hold_unseen: expected a radius > 0, found {radius}")
     if data.shape[0] == 0:
         raise TorchreconError("hold_unseen: expected data points, found none")
-    tree = cKDTree(data.detach().cpu().to(torch.float64).numpy())
-    d, _ = tree.query(x.detach().cpu().to(torch.float64).numpy(), k=1)
-    d = torch.as_tensor(d, dtype=x.dtype, device=x.device)
-    w = (2.0 - d / radius).clamp(0.0, 1.0)
+    _, d = nearest_data(x, data, 1)
+    w = (2.0 - d[:, 0] / radius).clamp(0.0, 1.0)
     x0 = x_start.to(x)
     return x0 + w[:, None] * (x - x0), w
 
