@@ -570,3 +570,47 @@ def test_one_context_for_every_candidate_gives_each_candidate_its_own_match():
         if m0.mask2 is not None:
             assert torch.equal(m1.mask2, m0.mask2)
     assert "matched" in statuses  # the comparison covers accepted alignments
+
+
+def test_matching_the_candidates_on_several_threads_gives_the_same_detections():
+    """``match.workers``: the view-1 candidates of a cluttered textured pair matched on three
+    threads at once give, detection by detection, what one thread gives (verdict, stage, the
+    match's homography and ECC to the bit, correspondences, the six scores, the cylinder)."""
+    from dataclasses import replace
+
+    from torchrecon.sim.tof import family_scene
+    from torchrecon.tof.pipeline import detect, load_config
+
+    cfg = load_config(None)
+    scene, views = family_scene("textured", 3)
+    T1, T2 = robot_views(**views)
+    f1, f2, P, _, _ = scene.render_pair(T1, T2, seed=70003)
+    one = replace(cfg, match=replace(cfg.match, workers=1))
+    three = replace(cfg, match=replace(cfg.match, workers=3))
+    r1, r3 = detect(f1, f2, P, one), detect(f1, f2, P, three)
+    assert len(r1.detections) >= 3 and len(r3.detections) == len(r1.detections)
+    statuses = set()
+    for a, b in zip(r1.detections, r3.detections):
+        statuses.add(a.match.status if a.match is not None else None)
+        assert (a.verdict, a.stage) == (b.verdict, b.stage)
+        assert torch.equal(a.region, b.region)
+        assert (a.match is None) == (b.match is None)
+        if a.match is not None:
+            assert (a.match.status, a.match.target, a.match.reason) == (
+                b.match.status,
+                b.match.target,
+                b.match.reason,
+            )
+            assert torch.equal(a.match.H, b.match.H)
+            assert a.match.ecc == b.match.ecc or (
+                math.isnan(a.match.ecc) and math.isnan(b.match.ecc)
+            )
+            assert torch.equal(a.match.uv1, b.match.uv1) and torch.equal(a.match.uv2, b.match.uv2)
+        assert {k: v.score for k, v in a.scores_per_check.items()} == {
+            k: v.score for k, v in b.scores_per_check.items()
+        }
+        assert (a.cylinder is None) == (b.cylinder is None)
+        if a.cylinder is not None:
+            assert torch.equal(a.cylinder.base, b.cylinder.base)
+            assert a.cylinder.radius == b.cylinder.radius
+    assert "matched" in statuses  # the comparison covers matched candidates

@@ -165,6 +165,14 @@ class MatchParams(Settings):
         "inf turns the test off",
         gt=0,
     )
+    workers: int = setting(
+        0,
+        "threads that match a pair's view-1 candidates at once (0: torch's thread count; 1: "
+        "one after the other); each candidate's match reads only the pair, so the matches are "
+        "the same whatever the count (OpenCV's ECC, most of the matching, releases the "
+        "interpreter)",
+        min=0,
+    )
     view2_on_table: bool = setting(
         False,
         "a view-2 candidate whose median point stands more than table.max_shadow_height above "
@@ -408,11 +416,18 @@ def _moments(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return c, cov
 
 
-def moment_affine(mask_a: np.ndarray, mask_b: np.ndarray) -> np.ndarray:
-    """Affine ``(2, 3)`` taking region ``a`` onto region ``b`` by their first and second moments
-    (centroids matched, covariances mapped through their Cholesky factors)."""
-    ca, Ca = _moments(mask_a)
-    cb, Cb = _moments(mask_b)
+def moment_affine(
+    mask_a: np.ndarray,
+    mask_b: np.ndarray,
+    moments_a: tuple | None = None,
+    moments_b: tuple | None = None,
+) -> np.ndarray:
+    """Affine ``(2, 3)`` taking region ``a`` onto region ``b`` (``(H, W)`` bool each) by their
+    first and second moments (centroids matched, covariances mapped through their Cholesky
+    factors). ``moments_a``, ``moments_b``: the regions' moments (centroid ``(2,)``, covariance
+    ``(2, 2)``) if already computed."""
+    ca, Ca = _moments(mask_a) if moments_a is None else moments_a
+    cb, Cb = _moments(mask_b) if moments_b is None else moments_b
     A = np.linalg.cholesky(Cb) @ np.linalg.inv(np.linalg.cholesky(Ca))
     return np.hstack([A, (cb - A @ ca)[:, None]])
 
@@ -470,36 +485,47 @@ def in_place_correlation(
     return ncc0, float(np.nanmin(auto)) if np.isfinite(auto).any() else float("nan")
 
 
-def _ecc(tmpl, inp, tmask, imask, W, motion, crit, blur):
-    # ECC works on the template's grid: it is cropped to the template mask's box (plus a margin
-    # for the blur), the warp being composed with the crop's offset, so the cost follows the
-    # candidate's size rather than the image's (the masked objective is the same)
+def _ecc_crop(tmpl: np.ndarray, tmask: np.ndarray, blur: int) -> tuple | None:
+    """The template and its mask cropped to the mask's box (plus ``2 blur + 3`` px for the
+    blur), and the crop's offset ``(x0, y0)``; None for an empty mask. The same for every ECC
+    run of one template: :func:`_align` makes it once for all its starts and motions."""
     rows, cols = np.flatnonzero(tmask.any(1)), np.flatnonzero(tmask.any(0))
     if cols.size == 0:
-        return None, float("nan")
+        return None
     m = 2 * int(blur) + 3
     x0, y0 = max(int(cols[0]) - m, 0), max(int(rows[0]) - m, 0)
     x1, y1 = min(int(cols[-1]) + m + 1, tmask.shape[1]), min(int(rows[-1]) + m + 1, tmask.shape[0])
+    return (
+        np.ascontiguousarray(tmpl[y0:y1, x0:x1]),
+        np.ascontiguousarray(tmask[y0:y1, x0:x1]),
+        x0,
+        y0,
+    )
+
+
+def _ecc(tmpl, inp, tmask, imask, W, motion, crit, blur, crop=None):
+    # ECC works on the template's grid: it is cropped to the template mask's box (plus a margin
+    # for the blur), the warp being composed with the crop's offset, so the cost follows the
+    # candidate's size rather than the image's (the masked objective is the same); ``crop``:
+    # :func:`_ecc_crop` of ``tmpl`` and ``tmask``, if already made
+    crop = _ecc_crop(tmpl, tmask, blur) if crop is None else crop
+    if crop is None:
+        return None, float("nan")
+    tc, mc, x0, y0 = crop
     T_o = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
     W3 = np.vstack([W[:2], [0, 0, 1.0]]) if W.shape[0] == 2 else W
     Wc = W3 @ T_o
     init = Wc[:2] if motion != cv2.MOTION_HOMOGRAPHY else Wc / Wc[2, 2]
     try:
         ecc, Wn = cv2.findTransformECCWithMask(
-            np.ascontiguousarray(tmpl[y0:y1, x0:x1]),
-            inp,
-            np.ascontiguousarray(tmask[y0:y1, x0:x1]),
-            imask,
-            init.astype(np.float32).copy(),
-            motion,
-            crit,
-            blur,
+            tc, inp, mc, imask, init.astype(np.float32).copy(), motion, crit, blur
         )
     except cv2.error:
         return None, float("nan")
     Wn = Wn.astype(np.float64)
     H = Wn if Wn.shape == (3, 3) else np.vstack([Wn, [0, 0, 1.0]])
-    H = H @ np.linalg.inv(T_o)
+    # the crop's offset undone (its inverse, a translation, is exact)
+    H = H @ np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
     if not np.isfinite(H).all() or abs(H[2, 2]) < 1e-9:
         return None, float("nan")
     H = H / H[2, 2]
@@ -586,13 +612,14 @@ def _align(tmpl, inp, tmask, imask, shift, crit, blur, W_moments=None, extra=(),
         )
     if W_moments is not None:
         starts.append((W_moments, cv2.MOTION_AFFINE))
+    crop = _ecc_crop(tmpl, tmask, blur) if starts else None
     for W0, first in starts:
         W, result, score = W0, None, float("nan")
         motions = (cv2.MOTION_TRANSLATION, cv2.MOTION_AFFINE, cv2.MOTION_HOMOGRAPHY)
         for motion in motions[:2] if affine_only else motions:
             if motion < first:
                 continue
-            H, ecc = _ecc(tmpl, inp, tmask, imask, W, motion, crit, blur)
+            H, ecc = _ecc(tmpl, inp, tmask, imask, W, motion, crit, blur, crop)
             if H is None:
                 break
             result, score, W = H, ecc, H[:2]
@@ -637,10 +664,13 @@ def _reachable(
     c_pred: np.ndarray,
     radius: float,
     memo: dict | None = None,
+    moments2: dict | None = None,
 ):
     """``(k, shift, mask2_k, moment start)`` of each view-2 candidate whose centroid lies within
     ``radius`` px of the predicted place ``c_pred`` (the moment start: None for tiny masks;
-    ``memo``: the moment starts already computed for this ``m1w``, by ``k``, filled in)."""
+    ``memo``: the moment starts already computed for this ``m1w``, by ``k``, filled in, and
+    ``m1w``'s own moments under the key ``"own"``; ``moments2``: the view-2 masks' moments by
+    ``k``, filled in: the same for every view-1 candidate of the pair)."""
     for k, c2 in enumerate(seg2.candidates):
         shift = np.array(c2.centroid) - c_pred
         if np.hypot(*shift) > radius:
@@ -649,7 +679,19 @@ def _reachable(
         if memo is not None and k in memo:
             W_mom = memo[k]
         else:
-            W_mom = moment_affine(m1w, m2k) if m1w.sum() >= 3 and m2k.sum() >= 3 else None
+            W_mom = None
+            if m1w.sum() >= 3 and m2k.sum() >= 3:
+                own = memo.get("own") if memo is not None else None
+                if own is None:
+                    own = _moments(m1w)
+                    if memo is not None:
+                        memo["own"] = own
+                mk = moments2.get(k) if moments2 is not None else None
+                if mk is None:
+                    mk = _moments(m2k)
+                    if moments2 is not None:
+                        moments2[k] = mk
+                W_mom = moment_affine(m1w, m2k, own, mk)
             if memo is not None:
                 memo[k] = W_mom
         yield k, shift, m2k, W_mom
@@ -729,6 +771,7 @@ class MatchContext:
             omitted for their shape).
         padded: :func:`padded_view2` of ``inp`` (``search_radius``, ``ecc_blur``).
         homography: the plane homographies' parts of the cameras and pose, computed once.
+        moments2: the moments of ``masks2`` by index, computed once (for the moment starts).
     """
 
     tmpl: np.ndarray
@@ -739,6 +782,7 @@ class MatchContext:
     grow2: list[np.ndarray]
     padded: np.ndarray
     homography: dict = field(default_factory=dict)
+    moments2: dict = field(default_factory=dict)
 
     def homography_parts(self, K1: torch.Tensor, K2: torch.Tensor, T: torch.Tensor) -> tuple:
         """:func:`_homography_parts` of these tensors, computed once."""
@@ -986,7 +1030,9 @@ def match_candidate(
         return []
 
     accepted = []
-    for k, shift, m2k, W_mom in _reachable(seg2, masks2, m1w, c_pred, p.search_radius, moments):
+    for k, shift, m2k, W_mom in _reachable(
+        seg2, masks2, m1w, c_pred, p.search_radius, moments, ctx.moments2
+    ):
         extra = peak_starts(m2k)
         Hw, ecc = _align(tmpl_w, inp, tmask_w, imask, shift, crit, p.ecc_blur, W_mom, extra)
         if Hw is None:
@@ -1012,7 +1058,9 @@ def match_candidate(
         # (the inside of a faint shadow changes with what lies behind the glass in each view)
         ma, mb, mt = _mask_images(m1w, masks2, 2 * p.template_margin)
         ones = np.ones_like(mt)
-        for k, shift, _, W_mom in _reachable(seg2, masks2, m1w, c_pred, p.search_radius, moments):
+        for k, shift, _, W_mom in _reachable(
+            seg2, masks2, m1w, c_pred, p.search_radius, moments, ctx.moments2
+        ):
             Hw, ecc = _align(ma, mb, mt, ones, shift, crit, p.ecc_blur, W_mom, (), affine_only=True)
             if Hw is None or ecc < p.min_mask_ecc:
                 record("outline", k, None, ecc, float("nan"), f"mask ECC {ecc:.2f}")
@@ -1059,7 +1107,9 @@ def match_candidate(
         band1 = band1.astype(np.uint8)
         bmask_w = cv2.warpPerspective(band1, Hn, (W2, H2), flags=cv2.INTER_NEAREST)
         band_ok = []
-        for k, shift, m2k, W_mom in _reachable(seg2, masks2, m1w, c_pred, p.search_radius, moments):
+        for k, shift, m2k, W_mom in _reachable(
+            seg2, masks2, m1w, c_pred, p.search_radius, moments, ctx.moments2
+        ):
             extra = peak_starts(m2k)
             Hw, ecc = _align(tmpl_w, inp, bmask_w, imask, shift, crit, p.ecc_blur, W_mom, extra)
             if Hw is None:

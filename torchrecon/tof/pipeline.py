@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, ClassVar
@@ -599,11 +600,33 @@ def detect(
             frame1, frame2, cand.mask, mask2, m, seg1, T, cfg.reconstruct, tuple(unknown)
         )
 
-    def one(cand: Candidate, seg1: Segmentation, m: Match | None = None) -> Detection:
-        """The detection of one view-1 candidate (``seg1``: the candidates it is among)."""
+    def raised(cand: Candidate) -> tuple[bool, torch.Tensor]:
+        """Whether the candidate's median point stands above ``max_shadow_height``, and the
+        heights of its points above view 1's table."""
         h = table1.height[cand.mask & frame1.valid]
         h = h[torch.isfinite(h)]
-        if h.numel() and float(h.median()) > cfg.table.max_shadow_height:
+        return bool(h.numel() and float(h.median()) > cfg.table.max_shadow_height), h
+
+    def matched(cand: Candidate, seg1: Segmentation) -> Match:
+        """The match of a view-1 candidate into view 2."""
+        return match_candidate(
+            frame1,
+            frame2,
+            cand,
+            seg2,
+            T,
+            seg1.enhanced,
+            cfg.match,
+            ignore,
+            table1.normal,
+            table1.offset,
+            context=mctx if seg1.enhanced is mctx_enhanced else None,
+        )
+
+    def one(cand: Candidate, seg1: Segmentation, m: Match | None = None) -> Detection:
+        """The detection of one view-1 candidate (``seg1``: the candidates it is among)."""
+        up, h = raised(cand)
+        if up:
             # the shadow of a glass reports the table behind it: points standing above the
             # table are an object's own surface (or a shadow on one, which the upright-cylinder
             # model cannot reconstruct)
@@ -616,19 +639,7 @@ def detect(
             pts1 = frame1.points[cand.mask & frame1.valid]
             return Detection(cand.mask, "opaque", {}, pts1, "segmented", None, m, cand.centroid)
         if m is None:
-            m = match_candidate(
-                frame1,
-                frame2,
-                cand,
-                seg2,
-                T,
-                seg1.enhanced,
-                cfg.match,
-                ignore,
-                table1.normal,
-                table1.offset,
-                context=mctx if seg1.enhanced is mctx_enhanced else None,
-            )
+            m = matched(cand, seg1)
         pts1 = frame1.points[cand.mask & frame1.valid]
         if m.status != "matched":
             # seen in place in view 2: the surface is where it was measured (opaque)
@@ -758,10 +769,20 @@ def detect(
         )
         return float(h[0]) - float(cyl.height) if torch.isfinite(h[0]) else math.nan
 
+    # the candidates' matches, made at once on several threads (each reads only the pair; the
+    # same matches as one after the other)
+    workers = cfg.match.workers or torch.get_num_threads()
+    todo = [i for i, c in enumerate(seg1.candidates) if not raised(c)[0]]
+    pre: dict[int, Match] = {}
+    if workers > 1 and len(todo) > 1:
+        mctx.homography_parts(frame1.K, frame2.K, T)  # filled once, before the threads read it
+        with ThreadPoolExecutor(max_workers=min(workers, len(todo))) as pool:
+            ms = pool.map(lambda i: matched(seg1.candidates[i], seg1), todo)
+            pre = dict(zip(todo, ms))
     dets: list[Detection] = []
     kept: list[Candidate] = []
-    for cand in seg1.candidates:
-        det = one(cand, seg1)
+    for i, cand in enumerate(seg1.candidates):
+        det = one(cand, seg1, pre.get(i))
         parts = (
             view2_parts(
                 cand,
