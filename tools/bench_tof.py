@@ -380,6 +380,10 @@ def _after_fit(c: dict) -> str:
         return "raised, away from the table's edge"
     if "table's edge" in why:
         return "table's edge, widest cylinder"
+    if "lowest height" in why:
+        return "framed, lowest cylinder"
+    if "view 2 sees apart" in why:
+        return "part, widest cylinder"
     return "framed, widest cylinder"
 
 

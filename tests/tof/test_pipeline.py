@@ -438,3 +438,53 @@ def test_a_pair_frame_holds_the_frames_valid_mask_computed_once(glass_pair):
     assert torch.equal(pf.valid, g.valid) and not bool(pf.valid[10:20, 30:60].any())
     assert pf.valid is pf.valid  # computed once
     assert pf.points is g.points and pf.depth is g.depth and pf.K is g.K
+
+
+def _bound_refusals(cfg, on: bool, min_probability: float = 0.1):
+    """``cfg`` with the gate's bar at ``min_probability`` (standing in for a gate trained without
+    the scene's family, which gives these regions 0.52-0.54) and the two bound refusals
+    ``refuse_framed_at_height_bound`` and ``refuse_part_at_radius_bound`` on or off."""
+    import dataclasses
+
+    return dataclasses.replace(
+        cfg,
+        classify=dataclasses.replace(cfg.classify, min_probability=min_probability),
+        reconstruct=dataclasses.replace(
+            cfg.reconstruct, refuse_framed_at_height_bound=on, refuse_part_at_radius_bound=on
+        ),
+    )
+
+
+def test_a_region_the_frame_cuts_that_needs_the_lowest_cylinder_is_refused():
+    """Family ``clutter``, seed 910: a background region touching an object and cut by the
+    image's right border aligns into view 2 and passes the gate at a lowered bar (0.15; the
+    gate trained without ``clutter`` gives it 0.54); the cylinder that best explains both its
+    shadows is the lowest searched (3 cm): held by the search's bound, not by a solid.
+    ``refuse_framed_at_height_bound`` refuses it; the glass is found either way."""
+    scene, f1, f2, P, g1, _, cfg = _family_pair("clutter", 910)
+    res_off = detect(f1, f2, P, _bound_refusals(cfg, False))
+    res_on = detect(f1, f2, P, _bound_refusals(cfg, True))
+    bg_off = _on_nothing_transparent(res_off, scene, g1)
+    assert len(bg_off) == 1
+    assert bg_off[0].cylinder.height <= cfg.reconstruct.height_range[0] + 1e-6
+    assert _on_nothing_transparent(res_on, scene, g1) == []
+    assert any("lowest height searched" in d.match.reason for d in res_on.detections if d.match)
+    assert len(_found(res_on, scene, g1)) == len(_found(res_off, scene, g1)) >= 1
+
+
+def test_a_part_of_a_region_view_2_sees_apart_that_needs_the_widest_cylinder_is_refused():
+    """Family ``multipath``, seed 903: a background region 3.4 cm from the nearest object is one
+    of two parts of a region that view 2 sees apart (``split_by_view2``); it passes the gate at
+    a lowered bar (0.23; the gate trained without ``multipath`` gives it 0.52) and its cylinder
+    is the widest searched (7 cm). The cut along view 2's pieces is its outline there, not a
+    silhouette: ``refuse_part_at_radius_bound`` refuses it; the glasses are found either way."""
+    scene, f1, f2, P, g1, _, cfg = _family_pair("multipath", 903)
+    res_off = detect(f1, f2, P, _bound_refusals(cfg, False))
+    res_on = detect(f1, f2, P, _bound_refusals(cfg, True))
+    bg_off = _on_nothing_transparent(res_off, scene, g1)
+    assert len(bg_off) == 1
+    assert bg_off[0].cylinder.radius >= cfg.reconstruct.radius_range[1] - 1e-9
+    assert "view 2 sees apart" in bg_off[0].match.reason
+    assert _on_nothing_transparent(res_on, scene, g1) == []
+    assert any("view 2 sees apart whose" in d.match.reason for d in res_on.detections if d.match)
+    assert len(_found(res_on, scene, g1)) == len(_found(res_off, scene, g1)) >= 2

@@ -598,12 +598,27 @@ def template_peak(
     return np.array([ix - r, iy - r], dtype=np.float64), float(res[iy, ix])
 
 
-def _align(tmpl, inp, tmask, imask, shift, crit, blur, W_moments=None, extra=(), affine_only=False):
+def _align(
+    tmpl,
+    inp,
+    tmask,
+    imask,
+    shift,
+    crit,
+    blur,
+    W_moments=None,
+    extra=(),
+    affine_only=False,
+    memo: dict | None = None,
+):
     """ECC from several starts -- a translation by ``shift``, the moment affine if given, and
     the translations ``extra`` -- each refined translation -> affine -> homography (a step that
     fails keeps the previous one; ``affine_only``: no homography step; ``shift`` None: no
     translation start). Returns the warp ``(3, 3)`` with the best correlation and
-    that correlation, or (None, nan)."""
+    that correlation, or (None, nan). ``memo``: the ECC runs already made on these arrays
+    (by the arrays' identities, the start and the motion: one candidate's matching runs some
+    twice, e.g. from the template's peak for two view-2 candidates), filled in; the arrays must
+    not change while it is used."""
     best, best_ecc = None, -np.inf
     starts = []
     for sh in ([] if shift is None else [shift]) + list(extra):
@@ -612,14 +627,24 @@ def _align(tmpl, inp, tmask, imask, shift, crit, blur, W_moments=None, extra=(),
         )
     if W_moments is not None:
         starts.append((W_moments, cv2.MOTION_AFFINE))
-    crop = _ecc_crop(tmpl, tmask, blur) if starts else None
+    if memo is None:
+        memo = {}
+    ids = (id(tmpl), id(inp), id(tmask), id(imask), blur, crit)
+    crop = None
+    if starts:
+        crop = memo.get(("crop", *ids))
+        if crop is None:
+            crop = memo[("crop", *ids)] = _ecc_crop(tmpl, tmask, blur)
     for W0, first in starts:
         W, result, score = W0, None, float("nan")
         motions = (cv2.MOTION_TRANSLATION, cv2.MOTION_AFFINE, cv2.MOTION_HOMOGRAPHY)
         for motion in motions[:2] if affine_only else motions:
             if motion < first:
                 continue
-            H, ecc = _ecc(tmpl, inp, tmask, imask, W, motion, crit, blur, crop)
+            key = (*ids, motion, W.shape, np.ascontiguousarray(W, dtype=np.float64).tobytes())
+            if key not in memo:
+                memo[key] = _ecc(tmpl, inp, tmask, imask, W, motion, crit, blur, crop)
+            H, ecc = memo[key]
             if H is None:
                 break
             result, score, W = H, ecc, H[:2]
@@ -1011,6 +1036,7 @@ def match_candidate(
     # omitted for their shape only
     masks2, grow2 = ctx.masks2, ctx.grow2
     moments: dict = {}  # the moment start of each view-2 candidate, computed once
+    eccs: dict = {}  # the ECC runs made (the arrays below stay unchanged until the end)
     best = None
     peak = None
     if p.template_search and (seg2.candidates or p.unsegmented_match):
@@ -1034,7 +1060,9 @@ def match_candidate(
         seg2, masks2, m1w, c_pred, p.search_radius, moments, ctx.moments2
     ):
         extra = peak_starts(m2k)
-        Hw, ecc = _align(tmpl_w, inp, tmask_w, imask, shift, crit, p.ecc_blur, W_mom, extra)
+        Hw, ecc = _align(
+            tmpl_w, inp, tmask_w, imask, shift, crit, p.ecc_blur, W_mom, extra, memo=eccs
+        )
         if Hw is None:
             record("intensity", k, None, float("nan"), float("nan"), "diverged")
             continue
@@ -1061,14 +1089,16 @@ def match_candidate(
         for k, shift, _, W_mom in _reachable(
             seg2, masks2, m1w, c_pred, p.search_radius, moments, ctx.moments2
         ):
-            Hw, ecc = _align(ma, mb, mt, ones, shift, crit, p.ecc_blur, W_mom, (), affine_only=True)
+            Hw, ecc = _align(
+                ma, mb, mt, ones, shift, crit, p.ecc_blur, W_mom, (), affine_only=True, memo=eccs
+            )
             if Hw is None or ecc < p.min_mask_ecc:
                 record("outline", k, None, ecc, float("nan"), f"mask ECC {ecc:.2f}")
                 continue
             # the outline's alignment is a start for the intensity alignment, accepted by the
             # same criteria as the others (min_ecc, min_overlap)
             Hi, ecc_i = _align(
-                tmpl_w, inp, tmask_w, imask, None, crit, p.ecc_blur, (Hw / Hw[2, 2])[:2]
+                tmpl_w, inp, tmask_w, imask, None, crit, p.ecc_blur, (Hw / Hw[2, 2])[:2], memo=eccs
             )
             if Hi is None or ecc_i < p.min_ecc:
                 record(
@@ -1111,7 +1141,9 @@ def match_candidate(
             seg2, masks2, m1w, c_pred, p.search_radius, moments, ctx.moments2
         ):
             extra = peak_starts(m2k)
-            Hw, ecc = _align(tmpl_w, inp, bmask_w, imask, shift, crit, p.ecc_blur, W_mom, extra)
+            Hw, ecc = _align(
+                tmpl_w, inp, bmask_w, imask, shift, crit, p.ecc_blur, W_mom, extra, memo=eccs
+            )
             if Hw is None:
                 record("band", k, None, float("nan"), float("nan"), "diverged")
                 continue
@@ -1138,7 +1170,7 @@ def match_candidate(
         # view 2 has no candidate that aligns: align to view 2's image itself from the template's
         # best place; the view-2 region is then the aligned region's pixels closer to the
         # shadow's level (the candidate's mean enhanced ratio) than to the table's (1)
-        Hi, ecc_i = _align(tmpl_w, inp, tmask_w, imask, peak[0], crit, p.ecc_blur)
+        Hi, ecc_i = _align(tmpl_w, inp, tmask_w, imask, peak[0], crit, p.ecc_blur, memo=eccs)
         if trace is not None and not (Hi is not None and ecc_i >= p.min_ecc):
             Hf = None if Hi is None else _compose(Hi, Hn)
             record("image", None, Hf, ecc_i, float("nan"), "ecc" if Hi is not None else "diverged")

@@ -623,8 +623,11 @@ def detect(
             context=mctx if seg1.enhanced is mctx_enhanced else None,
         )
 
-    def one(cand: Candidate, seg1: Segmentation, m: Match | None = None) -> Detection:
-        """The detection of one view-1 candidate (``seg1``: the candidates it is among)."""
+    def one(
+        cand: Candidate, seg1: Segmentation, m: Match | None = None, part: bool = False
+    ) -> Detection:
+        """The detection of one view-1 candidate (``seg1``: the candidates it is among;
+        ``part``: a part of a region cut along view 2's pieces, :func:`view2_parts`)."""
         up, h = raised(cand)
         if up:
             # the shadow of a glass reports the table behind it: points standing above the
@@ -721,6 +724,30 @@ def detect(
                 f"searched ({100 * cyl.radius:.1f} cm): not one solid's shadow"
             )
         elif (
+            rp.refuse_framed_at_height_bound
+            and cyl is not None
+            and cyl.height <= rp.height_range[0] + 1e-6
+            and not _framed(cand.mask.detach().cpu().numpy(), cfg.match.template_margin)
+        ):
+            # the frame cuts the region and the cylinder that best explains both shadows is the
+            # lowest searched: held by the search's bound, not by a solid
+            refusal = (
+                f"the image border cuts the region and its cylinder is the lowest height "
+                f"searched ({100 * cyl.height:.1f} cm): not one solid's shadow"
+            )
+        elif (
+            rp.refuse_part_at_radius_bound
+            and part
+            and cyl is not None
+            and cyl.radius >= rp.radius_range[1] - 1e-9
+        ):
+            # a part cut along view 2's pieces (the cut is its outline there) whose cylinder is
+            # the widest searched
+            refusal = (
+                f"a part of a region view 2 sees apart whose cylinder reaches the largest radius "
+                f"searched ({100 * cyl.radius:.1f} cm): not one solid's shadow"
+            )
+        elif (
             rp.refuse_table_edge_at_radius_bound < 1
             and edge >= rp.refuse_table_edge_at_radius_bound
             and cyl is not None
@@ -810,7 +837,7 @@ def detect(
                     if len(g) == 1:
                         q, mq = parts[g[0]]
                         kept.append(q)
-                        dets.append(one(q, seg_p, mq))
+                        dets.append(one(q, seg_p, mq, part=True))
                         continue
                     q, mq = _joined(
                         [parts[i] for i in g],
@@ -821,7 +848,7 @@ def detect(
                         cfg.match.max_corr_dist,
                     )
                     kept.append(q)
-                    dets.append(one(q, seg_p, mq))
+                    dets.append(one(q, seg_p, mq, part=True))
                 continue
         kept.append(cand)
         dets.append(det)

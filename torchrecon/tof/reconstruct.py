@@ -63,6 +63,19 @@ class ReconstructParams(Settings):
         "partly the frame's, not a silhouette, and no cylinder of the searched radii explains "
         "its shadows",
     )
+    refuse_framed_at_height_bound: bool = setting(
+        False,
+        "a view-1 region the image border cuts (within match.template_margin px of it) whose "
+        "cylinder fit ends at the lowest height searched is not reported: its outline is "
+        "partly the frame's, and the fit that explains its shadows is held by the search's "
+        "bound, not by a solid (refuse_framed_at_radius_bound at the other bound)",
+    )
+    refuse_part_at_radius_bound: bool = setting(
+        False,
+        "a part of a region cut along view 2's pieces (match.split_by_view2) whose cylinder "
+        "fit ends at the largest radius searched is not reported: the cut is its outline "
+        "there, not a silhouette, and no cylinder of the searched radii explains its shadows",
+    )
     refuse_table_edge_at_radius_bound: float = setting(
         1.0,
         "a view-1 region whose outline runs along the table's edge (this fraction of its "
