@@ -64,6 +64,7 @@ match:
   grow_omitted: true
   outline_band: 5
   outline_max_gap: 0.03
+  workers: 0
   view2_on_table: false
 checks:
   offset: 2.0
@@ -91,6 +92,8 @@ reconstruct:
   pixel_stride: 2
   max_centroid_above_top: 0.06
   refuse_framed_at_radius_bound: true
+  refuse_framed_at_height_bound: false
+  refuse_part_at_radius_bound: false
   refuse_table_edge_at_radius_bound: 1.0
   max_detection_height: 0.01
 classify:
