@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, ClassVar
@@ -599,11 +600,36 @@ def detect(
             frame1, frame2, cand.mask, mask2, m, seg1, T, cfg.reconstruct, tuple(unknown)
         )
 
-    def one(cand: Candidate, seg1: Segmentation, m: Match | None = None) -> Detection:
-        """The detection of one view-1 candidate (``seg1``: the candidates it is among)."""
+    def raised(cand: Candidate) -> tuple[bool, torch.Tensor]:
+        """Whether the candidate's median point stands above ``max_shadow_height``, and the
+        heights of its points above view 1's table."""
         h = table1.height[cand.mask & frame1.valid]
         h = h[torch.isfinite(h)]
-        if h.numel() and float(h.median()) > cfg.table.max_shadow_height:
+        return bool(h.numel() and float(h.median()) > cfg.table.max_shadow_height), h
+
+    def matched(cand: Candidate, seg1: Segmentation) -> Match:
+        """The match of a view-1 candidate into view 2."""
+        return match_candidate(
+            frame1,
+            frame2,
+            cand,
+            seg2,
+            T,
+            seg1.enhanced,
+            cfg.match,
+            ignore,
+            table1.normal,
+            table1.offset,
+            context=mctx if seg1.enhanced is mctx_enhanced else None,
+        )
+
+    def one(
+        cand: Candidate, seg1: Segmentation, m: Match | None = None, part: bool = False
+    ) -> Detection:
+        """The detection of one view-1 candidate (``seg1``: the candidates it is among;
+        ``part``: a part of a region cut along view 2's pieces, :func:`view2_parts`)."""
+        up, h = raised(cand)
+        if up:
             # the shadow of a glass reports the table behind it: points standing above the
             # table are an object's own surface (or a shadow on one, which the upright-cylinder
             # model cannot reconstruct)
@@ -616,19 +642,7 @@ def detect(
             pts1 = frame1.points[cand.mask & frame1.valid]
             return Detection(cand.mask, "opaque", {}, pts1, "segmented", None, m, cand.centroid)
         if m is None:
-            m = match_candidate(
-                frame1,
-                frame2,
-                cand,
-                seg2,
-                T,
-                seg1.enhanced,
-                cfg.match,
-                ignore,
-                table1.normal,
-                table1.offset,
-                context=mctx if seg1.enhanced is mctx_enhanced else None,
-            )
+            m = matched(cand, seg1)
         pts1 = frame1.points[cand.mask & frame1.valid]
         if m.status != "matched":
             # seen in place in view 2: the surface is where it was measured (opaque)
@@ -710,6 +724,30 @@ def detect(
                 f"searched ({100 * cyl.radius:.1f} cm): not one solid's shadow"
             )
         elif (
+            rp.refuse_framed_at_height_bound
+            and cyl is not None
+            and cyl.height <= rp.height_range[0] + 1e-6
+            and not _framed(cand.mask.detach().cpu().numpy(), cfg.match.template_margin)
+        ):
+            # the frame cuts the region and the cylinder that best explains both shadows is the
+            # lowest searched: held by the search's bound, not by a solid
+            refusal = (
+                f"the image border cuts the region and its cylinder is the lowest height "
+                f"searched ({100 * cyl.height:.1f} cm): not one solid's shadow"
+            )
+        elif (
+            rp.refuse_part_at_radius_bound
+            and part
+            and cyl is not None
+            and cyl.radius >= rp.radius_range[1] - 1e-9
+        ):
+            # a part cut along view 2's pieces (the cut is its outline there) whose cylinder is
+            # the widest searched
+            refusal = (
+                f"a part of a region view 2 sees apart whose cylinder reaches the largest radius "
+                f"searched ({100 * cyl.radius:.1f} cm): not one solid's shadow"
+            )
+        elif (
             rp.refuse_table_edge_at_radius_bound < 1
             and edge >= rp.refuse_table_edge_at_radius_bound
             and cyl is not None
@@ -758,10 +796,20 @@ def detect(
         )
         return float(h[0]) - float(cyl.height) if torch.isfinite(h[0]) else math.nan
 
+    # the candidates' matches, made at once on several threads (each reads only the pair; the
+    # same matches as one after the other)
+    workers = cfg.match.workers or torch.get_num_threads()
+    todo = [i for i, c in enumerate(seg1.candidates) if not raised(c)[0]]
+    pre: dict[int, Match] = {}
+    if workers > 1 and len(todo) > 1:
+        mctx.homography_parts(frame1.K, frame2.K, T)  # filled once, before the threads read it
+        with ThreadPoolExecutor(max_workers=min(workers, len(todo))) as pool:
+            ms = pool.map(lambda i: matched(seg1.candidates[i], seg1), todo)
+            pre = dict(zip(todo, ms))
     dets: list[Detection] = []
     kept: list[Candidate] = []
-    for cand in seg1.candidates:
-        det = one(cand, seg1)
+    for i, cand in enumerate(seg1.candidates):
+        det = one(cand, seg1, pre.get(i))
         parts = (
             view2_parts(
                 cand,
@@ -789,7 +837,7 @@ def detect(
                     if len(g) == 1:
                         q, mq = parts[g[0]]
                         kept.append(q)
-                        dets.append(one(q, seg_p, mq))
+                        dets.append(one(q, seg_p, mq, part=True))
                         continue
                     q, mq = _joined(
                         [parts[i] for i in g],
@@ -800,7 +848,7 @@ def detect(
                         cfg.match.max_corr_dist,
                     )
                     kept.append(q)
-                    dets.append(one(q, seg_p, mq))
+                    dets.append(one(q, seg_p, mq, part=True))
                 continue
         kept.append(cand)
         dets.append(det)
