@@ -128,6 +128,20 @@ def _profiled(views, cfg: PNCConfig):
     return res, phases
 
 
+def _ior_trail(history: list[dict]) -> list[dict]:
+    """The index after each round of the coarse search and of the IOR refinement (and the
+    converged refinement's solved profile points: index, energy, slope), from the history."""
+    keep = ("search", "refine_ior", "refine_converged", "refine_joint", "refine_secant")
+    out = []
+    for h in history:
+        if h.get("optimizer") in keep:
+            rec = {"phase": h["optimizer"], "round": h["iter"], "ior": h["ior"]}
+            if "profile" in h:
+                rec["profile"] = [list(map(float, p)) for p in h["profile"]]
+            out.append(rec)
+    return out
+
+
 def _window_used(cfg: PNCConfig, res) -> int:
     """The denoising window a run used (the one ``"auto"`` chose, recorded in the counts)."""
     if cfg.denoise_window == "auto":
@@ -220,6 +234,7 @@ def run_case(
         init_scale=next((h["init_scale"] for h in res.history if "init_scale" in h), None),
         phases_cpu_s=phases, denoise_window=_window_used(cfg, res),
         denoise_noise_um=_noise_used(res),
+        ior_trail=_ior_trail(res.history),
     )  # fmt: skip
     _error_maps(out / f"errors_{shape_name}_{kind}.png", res, gts, f"{shape_name}, {kind} input")
     return met

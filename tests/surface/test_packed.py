@@ -138,7 +138,8 @@ class TestPackedPairs:
     def test_packed_pairs_equal_each_pair_alone_converged(self, three_pairs):
         """The converged-profile refinement and its full-resolution polish run pair by pair
         inside the packed schedule: the same results as each pair alone (the refinement on the
-        coarser level, two rounds, then the polish); with one shared index it is refused."""
+        coarser level, two rounds, then the polish); with one shared index every pair gets the
+        same index, between the pairs' own ones."""
         cfg = CFG.replace(
             refine_method="converged", refine_levels=(-2,), refine_rounds=2, iters=(6, 0),
             converged_steps=6, converged_polish=4,
@@ -152,8 +153,13 @@ class TestPackedPairs:
         still = reconstruct(three_pairs[0], cfg.replace(pack=False, converged_polish=0))
         assert still.ior == pytest.approx(alone[0].ior, abs=1e-12)
         assert not torch.allclose(still.depth, alone[0].depth, atol=1e-10)
-        with pytest.raises(ShapeError, match="shared_ior"):
-            reconstruct_pairs(three_pairs[:2], cfg, shared_ior=True)
+        shared = reconstruct_pairs(three_pairs[:2], cfg, shared_ior=True)
+        assert shared[0].ior == shared[1].ior
+        assert alone[0].ior != pytest.approx(alone[1].ior, abs=1e-6)
+        own = sorted(r.ior for r in alone)
+        assert own[0] - 0.02 <= shared[0].ior <= own[1] + 0.02
+        recs = [[h for h in r.history if h["optimizer"] == "refine_converged"] for r in shared]
+        assert len(recs[0]) == 2 and recs[0] == recs[1]  # the summed profile, in both histories
 
     @staticmethod
     def _agree(both, alone):

@@ -552,6 +552,59 @@ class TestConvergedRefinement:
         lv.reset_cache()
         assert float(pnc.config_energy(D2, n, lv, cfg)[0]) < 0.5 * e0
 
+    def test_shared_index_is_the_vertex_of_the_summed_profile(self, monkeypatch):
+        """One index for several pairs: every profile point solves each pair at that index and
+        the search lands on the vertex of the summed quadratic profiles, sum a_p v_p / sum a_p;
+        for one pair it is the one-pair search."""
+        prof = {0.05: (2.0e-3, 1.497), 0.07: (1.0e-3, 1.512)}  # radius -> (a_p, vertex_p)
+        solved: list[tuple[float, float]] = []
+
+        def fake(D, n, radius, lv, cfg, steps, tol=None, patience=3):
+            a, v = prof[radius]
+            solved.append((radius, n))
+            return a * (n - v) ** 2 + 1e-7, torch.full_like(D, n), 2 * a * (n - v)
+
+        monkeypatch.setattr(pnc, "_lbfgs_solve", fake)
+        cfg = pnc.PNCConfig(refine_method="converged", refine_rounds=2, refine_ior=0.01)
+        hs: list[list] = [[], []]
+        D0 = [torch.full((2, 4, 4), 1.5), torch.full((2, 3, 5), 1.5)]
+        Ds, n = pnc.refine_ior_converged_shared(D0, 1.5, [0.05, 0.07], [None, None], cfg, hs)
+        want = (2.0e-3 * 1.497 + 1.0e-3 * 1.512) / 3.0e-3
+        assert n == pytest.approx(want, abs=1e-9)
+        assert [tuple(D.shape) for D in Ds] == [(2, 4, 4), (2, 3, 5)]
+        assert all(float(D[0, 0, 0]) == pytest.approx(n) for D in Ds)
+        # each index solved for both pairs
+        assert [r for r, _ in solved] == [0.05, 0.07] * (len(solved) // 2)
+        assert all(solved[2 * k][1] == solved[2 * k + 1][1] for k in range(len(solved) // 2))
+        assert len(hs[0]) == len(hs[1]) == 2 and hs[0] == hs[1]
+        e_star = sum(a * (want - v) ** 2 + 1e-7 for a, v in prof.values())
+        assert hs[1][-1]["energy"] == pytest.approx(e_star, rel=1e-6)
+        one, n1 = pnc.refine_ior_converged_shared([D0[0]], 1.5, [0.05], [None], cfg)
+        ref, n2 = pnc.refine_ior_converged(D0[0], 1.5, 0.05, None, cfg)
+        assert n1 == n2 == pytest.approx(1.497, abs=1e-9) and torch.equal(one[0], ref)
+        with pytest.raises(ShapeError, match="as many depths") as ei:
+            pnc.refine_ior_converged_shared(D0, 1.5, [0.05], [None, None], cfg)
+        assert "\n" not in str(ei.value)
+
+    def test_polish_runs_on_every_level_finer_than_the_refinement(self):
+        """The polish at the index found runs on each level after the last refinement level
+        (none with the default refinement on the finest level, nor without a polish count)."""
+
+        def levels(**kw):
+            cfg = pnc.PNCConfig(refine_method="converged", converged_polish=10, **kw)
+            return [li for li in range(len(cfg.strides)) if pnc._polishes(cfg, li)]
+
+        assert levels(refine_levels=(-2,)) == [2]
+        assert levels(refine_levels=(0,)) == [1, 2]
+        assert levels(refine_levels=(0, 1)) == [2]
+        assert levels(refine_levels=(-1,)) == []
+        assert levels(refine_levels=()) == []
+        assert levels(refine_levels=(0,), strides=(8, 4, 2, 1), iters=(50, 0, 0, 0)) == [1, 2, 3]
+        cfg = pnc.PNCConfig(refine_method="converged", converged_polish=0, refine_levels=(0,))
+        assert not any(pnc._polishes(cfg, li) for li in range(3))
+        cfg = pnc.PNCConfig(converged_polish=10, refine_levels=(0,))  # the profile refinement
+        assert not any(pnc._polishes(cfg, li) for li in range(3))
+
     def test_bad_settings_are_one_line(self):
         for kw, name in (
             ({"converged_tol": 0.0}, "converged_tol"),

@@ -469,3 +469,21 @@ def test_converged_preset_is_the_documented_schedule():
                        "converged_polish"}  # fmt: skip
     assert cfg.refine_method == "converged" and cfg.iters[-1] == 0 and cfg.converged_polish > 0
     assert {k % len(cfg.strides) for k in cfg.refine_levels} == {len(cfg.strides) - 2}
+
+
+def test_converged64_preset_is_the_documented_schedule():
+    """configs/surface/converged64.yaml: the converged refinement on the coarsest level, no
+    Adam on the finer two, each of them polished at the index found."""
+    from pathlib import Path
+
+    from torchrecon.surface import pnc
+
+    path = Path(__file__).resolve().parents[2] / "configs" / "surface" / "converged64.yaml"
+    cfg = PNCConfig.from_yaml(path)
+    base = PNCConfig()
+    changed = {k for k, v in cfg.to_dict().items() if base.to_dict()[k] != v}
+    assert changed == {"refine_method", "refine_levels", "refine_rounds", "iters",
+                       "converged_polish"}  # fmt: skip
+    assert cfg.refine_method == "converged" and tuple(cfg.refine_levels) == (0,)
+    assert cfg.iters[0] == base.iters[0] and cfg.iters[1:] == (0, 0)
+    assert [li for li in range(3) if pnc._polishes(cfg, li)] == [1, 2]

@@ -744,6 +744,15 @@ def _ior_step_packed(
         state[k][:] = list(min(pool, key=lambda t: t[0]))
 
 
+def _every_pair(
+    progress: Callable[[dict], None] | None, pairs: Sequence[int]
+) -> Callable[[dict], None] | None:
+    """``progress`` fed a shared record once for each of ``pairs`` (with its ``"pair"``)."""
+    if progress is None:
+        return None
+    return lambda rec: [progress({**rec, "pair": p}) for p in pairs] and None
+
+
 def _report(progress, k: int, rec: dict) -> None:
     if progress is not None:
         progress({**rec, "pair": k})
@@ -912,10 +921,10 @@ def reconstruct_packed(
 
     cfg = config or PNCConfig()
     cfg.check()
-    if shared_ior and cfg.refine_method in ("joint", "converged"):
+    if shared_ior and cfg.refine_method == "joint":
         raise ShapeError(
-            f"shared_ior: expected refine_method 'profile' (the {cfg.refine_method} refinement "
-            f"gives each pair its own index), found {cfg.refine_method!r}"
+            "shared_ior: expected refine_method 'profile' or 'converged' (the joint refinement "
+            "gives each pair its own index), found 'joint'"
         )
     if not can_pack(cfg):
         raise ShapeError(
@@ -998,7 +1007,14 @@ def reconstruct_packed(
                     if progress is not None:
                         progress({**rec, "pair": idx[rec["pair"]]})
 
-                if cfg.refine_method in ("joint", "converged"):
+                if shared_ior and cfg.refine_method == "converged":
+                    # one index for all: the profile of the pairs' summed converged energies
+                    Dr, n_sh = pnc.refine_ior_converged_shared(
+                        [D_new[p] for p in idx], iors[idx[0]], [radii[p] for p in idx],
+                        [lvs[p] for p in idx], cfg, hs, _every_pair(progress, idx), li,
+                    )  # fmt: skip
+                    ir = [n_sh] * len(idx)
+                elif cfg.refine_method in ("joint", "converged"):
                     # one pair at a time (the stencil is a handful of evaluations without
                     # gradient; the converged points are L-BFGS solves, which do not pack;
                     # full-resolution re-solves gain nothing from packing)

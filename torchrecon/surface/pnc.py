@@ -322,9 +322,12 @@ class PNCConfig(Settings):
       the parabola search (``refine_rounds``, ``refine_ior``) on the converged profile, every
       point's depths solved at its own index by L-BFGS until the energy stops falling
       (``converged_steps``, ``converged_tol``, ``converged_patience``), the vertex fitted by
-      least squares through the points solved; meant for ``refine_levels=(-2,)``, the finest
-      level's Adam (and ``converged_polish`` L-BFGS steps) polishing the depths at the index
-      found (``configs/surface/converged.yaml``, docs/surface.md).
+      least squares through the points solved; meant for a level coarser than the finest
+      (``refine_levels=(-2,)``: ``configs/surface/converged.yaml``; ``(0,)``:
+      ``configs/surface/converged64.yaml``), the finer levels' Adam (and ``converged_polish``
+      L-BFGS steps on each) polishing the depths at the index found (docs/surface.md). With
+      ``shared_ior`` (:func:`reconstruct_pairs`) the profile is the pairs' summed one
+      (:func:`refine_ior_converged_shared`).
     - ``stop_tol``/``stop_patience``: with ``stop_tol > 0`` every optimiser stage of a level
       (and of every profile re-fit) stops once its energy has not fallen below ``(1 - stop_tol)``
       times its best for ``stop_patience`` iterations (:func:`torchrecon.optim.minimize`); 0: the
@@ -474,8 +477,9 @@ class PNCConfig(Settings):
     converged_polish: int = setting(
         0,
         "refine_method 'converged': L-BFGS steps of the depths (index fixed, the same stop "
-        "rule) on the finest grid after its Adam, when the refinement ran on a coarser level "
-        "(0: none, the finest level's Adam alone)",
+        "rule) after the Adam of every level finer than the last refinement level (with "
+        "refine_levels [-2] the finest alone, with [0] the stride-2 and the finest; 0: none, "
+        "those levels' Adam alone)",
         min=0,
         max=100000,
     )
@@ -1643,24 +1647,73 @@ def refine_ior_converged(
     the points ``c +- h`` around the lowest point ``c`` (``h = cfg.refine_ior``, halving), fits
     the least-squares parabola through every solved point within ``2 h`` of ``c``
     (:func:`profile_vertex`, the vertex at most ``2 h`` away) and solves its vertex; the lowest
-    point is kept. Meant for a coarser level than the finest (``refine_levels=(-2,)``): the
-    finest level's Adam (and ``cfg.converged_polish`` L-BFGS steps) then polish the depths at
-    the index found. Returns the depths and the IOR."""
+    point is kept. Meant for a coarser level than the finest (``refine_levels=(-2,)`` or
+    ``(0,)``): the finer levels' Adam (and ``cfg.converged_polish`` L-BFGS steps on each) then
+    polish the depths at the index found. Returns the depths and the IOR."""
+    hs = None if history is None else [history]
+    Ds, n = _converged_search([D], ior, [radius], [lv], cfg, hs, progress, level)
+    return Ds[0], n
+
+
+def refine_ior_converged_shared(
+    Ds: Sequence[torch.Tensor],
+    ior: float,
+    radii: Sequence[float],
+    lvs: Sequence[PNCLevel],
+    cfg: PNCConfig,
+    histories: Sequence[list[dict]] | None = None,
+    progress: Callable[[dict], None] | None = None,
+    level: int = -1,
+) -> tuple[list[torch.Tensor], float]:
+    """:func:`refine_ior_converged` for ``P`` pairs with one index (``shared_ior``): every
+    profile point solves each pair's depths ``Ds[p] (2, H, W)`` at the same index (one L-BFGS
+    solve per pair, warm-started from that pair's depths at the nearest index solved) and the
+    profile is the pairs' summed converged energy ``sum_p E*_p(n)``; the parabola search is the
+    one-pair search's. Every pair's history gets the round records (the summed energies).
+    Returns the ``P`` depths and the shared index."""
+    if not len(Ds) == len(radii) == len(lvs) >= 1:
+        raise ShapeError(
+            f"pairs: expected as many depths, radii and levels (>= 1), found {len(Ds)}, "
+            f"{len(radii)} and {len(lvs)}"
+        )
+    hs = None if histories is None else list(histories)
+    return _converged_search(list(Ds), ior, list(radii), list(lvs), cfg, hs, progress, level)
+
+
+def _converged_search(
+    Ds: list[torch.Tensor],
+    ior: float,
+    radii: list[float],
+    lvs: list,
+    cfg: PNCConfig,
+    histories: list[list[dict]] | None,
+    progress: Callable[[dict], None] | None,
+    level: int,
+) -> tuple[list[torch.Tensor], float]:
+    """The converged parabola search of :func:`refine_ior_converged` on the summed profile of
+    the pairs ``Ds`` (each ``(2, H, W)``; one index for all; one pair: its own profile), the
+    round records appended to each of ``histories``."""
     lo, hi = (float(x) for x in cfg.ior_range)
     steps, tol = int(cfg.converged_steps), float(cfg.converged_tol)
     pat = int(cfg.converged_patience)
 
-    def solve(D0: torch.Tensor, n: float) -> tuple[float, torch.Tensor, float, float]:
-        E, Dn, g = _lbfgs_solve(D0, n, radius, lv, cfg, steps, tol, pat)
-        ok = math.isfinite(E) and bool(torch.isfinite(Dn).all())
-        return (E if ok else math.inf), Dn, n, g  # a failed point never wins
+    def solve(D0: list[torch.Tensor], n: float) -> tuple[float, list[torch.Tensor], float, float]:
+        E_sum, g_sum, out = 0.0, 0.0, []
+        for D_p, r_p, lv_p in zip(D0, radii, lvs, strict=True):
+            E, Dn, g = _lbfgs_solve(D_p, n, r_p, lv_p, cfg, steps, tol, pat)
+            ok = math.isfinite(E) and bool(torch.isfinite(Dn).all())
+            E_sum += E if ok else math.inf  # a failed point never wins
+            g_sum += g
+            out.append(Dn)
+        return E_sum, out, n, g_sum
 
-    pts = [solve(D, float(ior))]
+    pts = [solve(Ds, float(ior))]
 
     def add(n: float) -> None:  # a new index, warm-started from the nearest point solved
         if all(abs(n - p[2]) > 1e-9 for p in pts):
             pts.append(solve(min(pts, key=lambda p: abs(p[2] - n))[1], n))
 
+    hists = [] if histories is None else list(histories)
     h = float(cfg.refine_ior)
     rounds = int(cfg.refine_rounds)
     for r in range(rounds):
@@ -1674,11 +1727,11 @@ def refine_ior_converged(
         if ok:
             add(n_star)
         best = min(pts, key=lambda p: p[0])
-        if history is not None:
+        for hist in hists:
             rec = _history_entry(-2, 0, "refine_converged", r, best[0], best[0], 0.0, best[2], 0)
             rec["vertex"] = n_star
             rec["profile"] = [(p[2], p[0], p[3]) for p in sorted(pts, key=lambda p: p[2])]
-            history.append(rec)
+            hist.append(rec)
         if progress is not None:
             progress(_phase_record("IOR refinement", level, r, rounds, best[0], best[2]))
         h *= 0.5
@@ -2023,16 +2076,18 @@ def reconstruct(
 
 
 def _polishes(cfg: PNCConfig, li: int) -> bool:
-    """Whether level ``li`` ends with the converged refinement's full-resolution polish (the
-    finest level, the refinement on a coarser one, ``converged_polish > 0``)."""
+    """Whether level ``li`` ends with the converged refinement's polish at the index found
+    (``converged_polish > 0``): every level finer than the last one the refinement ran on (with
+    ``refine_levels=(-2,)`` the finest alone; with ``(0,)`` the stride-2 and the finest)."""
     n_lv = len(cfg.strides)
+    levels = {k % n_lv for k in cfg.refine_levels}
     return (
         cfg.estimate_ior
         and cfg.refine_method == "converged"
         and int(cfg.converged_polish) > 0
         and int(cfg.refine_rounds) > 0
-        and li == n_lv - 1
-        and li not in {k % n_lv for k in cfg.refine_levels}
+        and bool(levels)
+        and li > max(levels)
     )
 
 
@@ -2159,6 +2214,7 @@ __all__ = [
     "refine_ior_secant",
     "refine_ior_joint",
     "refine_ior_converged",
+    "refine_ior_converged_shared",
     "profile_vertex",
     "polish_depths",
     "joint_quadratic_step",
