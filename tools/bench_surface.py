@@ -101,7 +101,7 @@ PHASES = {
     "refine_ior": "IOR refinement",
     "refine_ior_secant": "IOR refinement (secant)",
     "refine_ior_converged": "IOR refinement (converged)",
-    "polish_depths": "full-resolution polish",
+    "polish_depths": "polish at the index found",
 }
 
 
