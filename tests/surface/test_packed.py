@@ -153,8 +153,11 @@ class TestPackedPairs:
         still = reconstruct(three_pairs[0], cfg.replace(pack=False, converged_polish=0))
         assert still.ior == pytest.approx(alone[0].ior, abs=1e-12)
         assert not torch.allclose(still.depth, alone[0].depth, atol=1e-10)
-        shared = reconstruct_pairs(three_pairs[:2], cfg, shared_ior=True)
+        seen: list[dict] = []
+        shared = reconstruct_pairs(three_pairs[:2], cfg, shared_ior=True, progress=seen.append)
         assert shared[0].ior == shared[1].ior
+        rounds = [(r["pair"], r["round"]) for r in seen if r.get("phase") == "IOR refinement"]
+        assert sorted(rounds) == [(0, 1), (0, 2), (1, 1), (1, 2)]  # each round, for each pair
         assert alone[0].ior != pytest.approx(alone[1].ior, abs=1e-6)
         own = sorted(r.ior for r in alone)
         assert own[0] - 0.02 <= shared[0].ior <= own[1] + 0.02

@@ -750,7 +750,12 @@ def _every_pair(
     """``progress`` fed a shared record once for each of ``pairs`` (with its ``"pair"``)."""
     if progress is None:
         return None
-    return lambda rec: [progress({**rec, "pair": p}) for p in pairs] and None
+
+    def each(rec: dict) -> None:
+        for p in pairs:
+            progress({**rec, "pair": p})
+
+    return each
 
 
 def _report(progress, k: int, rec: dict) -> None:
