@@ -603,6 +603,16 @@ def run_one(name, noise, points_mode, args):
         from torchrecon.fullmodel.pairs import short_pnc
 
         d["pairs"]["pnc"] = short_pnc().to_dict()
+    if args.surface_config is not None:  # a surface preset laid over the pairs' schedule
+        import yaml
+
+        from torchrecon.fullmodel.pairs import preset_pnc
+        from torchrecon.surface import PNCConfig
+
+        with open(args.surface_config) as f:
+            preset = yaml.safe_load(f) or {}
+        base = PNCConfig.from_dict(d["pairs"]["pnc"], "bench")
+        d["pairs"]["pnc"] = preset_pnc(preset, base, args.surface_config).to_dict()
     if args.denoise is not None:
         d["pairs"]["pnc"]["denoise_window"] = args.denoise
     if args.robust_scale is not None:
@@ -739,6 +749,12 @@ def main() -> None:
     ap.add_argument(
         "--robust-scale", type=float, default=None,
         help="the surface stage's robust_scale for the pairs (the robust PNC term; 0: off)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--surface-config", default=None,
+        help="a surface-stage preset (e.g. configs/surface/converged.yaml) laid over the pairs' "
+        "schedule (pairs.preset_pnc: a preset for the stage's three levels fitted to the "
+        "pairs' two)",
     )  # fmt: skip
     ap.add_argument(
         "--init", default=None, choices=("normals", "hull", "pnc"),

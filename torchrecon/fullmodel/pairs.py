@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -55,6 +55,52 @@ def pair_pnc() -> PNCConfig:
     -> 34 % of the hull's error, the dish 56 -> 55 %, the convex shape 56 -> 50 %,
     docs/fullmodel.md); the surface stage's own default stays the plain mean."""
     return PNCConfig(strides=(2, 1), iters=(100, 60), robust_scale=1e-4)
+
+
+def preset_pnc(
+    preset: Mapping[str, Any], base: PNCConfig | None = None, where: str = "surface preset"
+) -> PNCConfig:
+    """A surface-stage preset (e.g. ``configs/surface/converged.yaml``, as a mapping) laid over
+    the pairs' schedule ``base`` (default :func:`pair_pnc`): the preset's fields replace
+    ``base``'s, the others (the pairs' two levels, ``robust_scale``) stay.
+
+    A preset written for the surface stage's own levels (per-level ``iters`` or
+    ``lbfgs_iters`` without ``strides``: the default strides 4, 2, 1) is fitted to ``base``'s
+    strides by :func:`drop_coarsest_level`, as the pairs fit ``PNCConfig()``: the first level
+    kept takes the dropped level's iteration count, negative ``refine_levels`` stay. E.g. the
+    converged preset (iters 100, 60, 0; refine at level -2) on the pairs' strides (2, 1): iters
+    (100, 0), the index refined on the stride-2 level, the finest level polished by L-BFGS.
+    A preset that names ``strides`` keeps its own levels.
+
+    Raises:
+        TorchreconError: one line naming ``where`` for a field the surface stage does not
+            have or a bad value, or when ``base``'s strides are not the finest of the
+            preset's."""
+    base = base or pair_pnc()
+    d = {k: v for k, v in preset.items() if k not in ("format", "version")}
+    merged = {**base.to_dict(), **d}
+    per_level = "strides" not in d and ("iters" in d or "lbfgs_iters" in d)
+    if per_level:
+        merged["strides"] = list(PNCConfig().strides)
+        if "lbfgs_iters" not in d:
+            merged["lbfgs_iters"] = []
+    try:
+        cfg = PNCConfig.from_dict(merged, where)
+    except TorchreconError as e:  # the stage's own cross-field checks do not name the file
+        if str(e).startswith(where):
+            raise
+        raise TorchreconError(f"{where}: {e}") from e
+    if per_level:
+        while len(cfg.strides) > len(base.strides):
+            nxt = drop_coarsest_level(cfg)
+            assert nxt is not None  # more than one level left
+            cfg = nxt
+        if tuple(cfg.strides) != tuple(base.strides):
+            raise TorchreconError(
+                f"{where}: expected the pairs' strides {tuple(base.strides)} to be the finest of "
+                f"the preset's {tuple(PNCConfig().strides)}, found {tuple(cfg.strides)}"
+            )
+    return cfg
 
 
 @dataclass
