@@ -74,7 +74,12 @@ def test_the_pairs_solved_with_the_converged_preset_find_the_surface_and_the_ind
     sim = simulate_turntable(str(turntable_scene_path("convex")), n_views=12, size=32)
     preset = yaml.safe_load(CONVERGED.read_text())
     s = PairSettings(n_pairs=1, max_residual=None, pnc=preset_pnc(preset))
-    pts = pair_point_clouds(sim.views.correspondences, s)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # one thread: two cost this test 167 s of CPU on a loaded machine, one 29 s
+    try:
+        pts = pair_point_clouds(sim.views.correspondences, s)
+    finally:
+        torch.set_num_threads(threads)
     assert pts.points.shape[0] > 200 and torch.isfinite(pts.points).all()
     # reached: index 1.528, the points' median distance to the truth 0.49 mm (p90 0.94 mm) on
     # an object 144 mm across (the default schedule: 1.515, 0.47 mm)
