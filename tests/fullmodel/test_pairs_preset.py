@@ -75,7 +75,8 @@ def test_the_pairs_solved_with_the_converged_preset_find_the_surface_and_the_ind
     preset = yaml.safe_load(CONVERGED.read_text())
     s = PairSettings(n_pairs=1, max_residual=None, pnc=preset_pnc(preset))
     threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # one thread: two cost this test 167 s of CPU on a loaded machine, one 29 s
+    # one thread: two cost this test 167 s of CPU on a loaded machine, one 29 s
+    torch.set_num_threads(1)
     try:
         pts = pair_point_clouds(sim.views.correspondences, s)
     finally:
