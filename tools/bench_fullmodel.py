@@ -60,6 +60,8 @@ plain mean; the pairs' default is 1e-4). ``--hull-offset VOXELS`` sets the pairs
 (a view whose points lie outside the hull by a larger median is moved inward; negative: off);
 ``--hull-offset-extra VOXELS`` the trigger of that move for the extra pairs' views
 (``hull_offset_extra``).
+``--surface-config PATH`` lays a surface-stage preset over the pairs' schedule
+(``pairs.preset_pnc``; e.g. ``configs/surface/converged.yaml``, fitted to the pairs' two levels).
 
 Targets (issue 11): final Chamfer <= 50 % of the hull's on every concave shape with exact
 correspondences, <= 70 % with noisy ones, never worse than the hull on the convex one; <= 10
