@@ -60,6 +60,8 @@ plain mean; the pairs' default is 1e-4). ``--hull-offset VOXELS`` sets the pairs
 (a view whose points lie outside the hull by a larger median is moved inward; negative: off);
 ``--hull-offset-extra VOXELS`` the trigger of that move for the extra pairs' views
 (``hull_offset_extra``).
+``--surface-config PATH`` lays a surface-stage preset over the pairs' schedule
+(``pairs.preset_pnc``; e.g. ``configs/surface/converged.yaml``, fitted to the pairs' two levels).
 
 Targets (issue 11): final Chamfer <= 50 % of the hull's on every concave shape with exact
 correspondences, <= 70 % with noisy ones, never worse than the hull on the convex one; <= 10
@@ -603,6 +605,16 @@ def run_one(name, noise, points_mode, args):
         from torchrecon.fullmodel.pairs import short_pnc
 
         d["pairs"]["pnc"] = short_pnc().to_dict()
+    if args.surface_config is not None:  # a surface preset laid over the pairs' schedule
+        import yaml
+
+        from torchrecon.fullmodel.pairs import preset_pnc
+        from torchrecon.surface import PNCConfig
+
+        with open(args.surface_config) as f:
+            preset = yaml.safe_load(f) or {}
+        base = PNCConfig.from_dict(d["pairs"]["pnc"], "bench")
+        d["pairs"]["pnc"] = preset_pnc(preset, base, args.surface_config).to_dict()
     if args.denoise is not None:
         d["pairs"]["pnc"]["denoise_window"] = args.denoise
     if args.robust_scale is not None:
@@ -739,6 +751,12 @@ def main() -> None:
     ap.add_argument(
         "--robust-scale", type=float, default=None,
         help="the surface stage's robust_scale for the pairs (the robust PNC term; 0: off)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--surface-config", default=None,
+        help="a surface-stage preset (e.g. configs/surface/converged.yaml) laid over the pairs' "
+        "schedule (pairs.preset_pnc: a preset for the stage's three levels fitted to the "
+        "pairs' two)",
     )  # fmt: skip
     ap.add_argument(
         "--init", default=None, choices=("normals", "hull", "pnc"),
