@@ -573,9 +573,11 @@ def test_one_context_for_every_candidate_gives_each_candidate_its_own_match():
 
 
 def test_matching_the_candidates_on_several_threads_gives_the_same_detections():
-    """``match.workers``: the view-1 candidates of a cluttered textured pair matched on three
-    threads at once give, detection by detection, what one thread gives (verdict, stage, the
-    match's homography and ECC to the bit, correspondences, the six scores, the cylinder)."""
+    """``match.workers``: the two views' tables and segmentations made on two threads and the
+    view-1 candidates of a cluttered textured pair matched on three threads at once give,
+    detection by detection, what one thread gives (both views' candidates and omissions, the
+    verdict, stage, the match's homography and ECC to the bit, correspondences, the six scores,
+    the cylinder)."""
     from dataclasses import replace
 
     from torchrecon.sim.tof import family_scene
@@ -588,6 +590,13 @@ def test_matching_the_candidates_on_several_threads_gives_the_same_detections():
     one = replace(cfg, match=replace(cfg.match, workers=1))
     three = replace(cfg, match=replace(cfg.match, workers=3))
     r1, r3 = detect(f1, f2, P, one), detect(f1, f2, P, three)
+    for s1, s3 in ((r1.segmentation1, r3.segmentation1), (r1.segmentation2, r3.segmentation2)):
+        assert torch.equal(s1.enhanced, s3.enhanced) and s1.threshold == s3.threshold
+        for c1, c3 in ((s1.candidates, s3.candidates), (s1.omitted, s3.omitted)):
+            assert len(c1) == len(c3)
+            assert all(
+                torch.equal(a.mask, b.mask) and a.omitted == b.omitted for a, b in zip(c1, c3)
+            )
     assert len(r1.detections) >= 3 and len(r3.detections) == len(r1.detections)
     statuses = set()
     for a, b in zip(r1.detections, r3.detections):

@@ -167,10 +167,11 @@ class MatchParams(Settings):
     )
     workers: int = setting(
         0,
-        "threads that match a pair's view-1 candidates at once (0: torch's thread count; 1: "
-        "one after the other); each candidate's match reads only the pair, so the matches are "
-        "the same whatever the count (OpenCV's ECC, most of the matching, releases the "
-        "interpreter)",
+        "threads that match a pair's view-1 candidates at once, and (2 or more) that fit the "
+        "two views' tables and segment them at once (0: torch's thread count; 1: one after "
+        "the other); each candidate's match and each view's segmentation reads only the pair, "
+        "so the results are the same whatever the count (OpenCV's ECC, most of the matching, "
+        "and scikit-image / SciPy release the interpreter)",
         min=0,
     )
     view2_on_table: bool = setting(

@@ -564,15 +564,27 @@ def detect(
     T = T_view1_view2.to(device=frame1.amplitude.device, dtype=torch.float64)
     check_frame(frame1, "view 1", cfg.table)
     check_frame(frame2, "view 2", cfg.table)
-    table1 = fit_table(frame1, cfg.table, "view 1")
-    table2 = fit_table(frame2, cfg.table, "view 2")
-    check_pose_against_tables(table1, table2, T, cfg.table)
-    segs = []
-    for frame, table in ((frame1, table1), (frame2, table2)):
+    workers = cfg.match.workers or torch.get_num_threads()
+
+    def per_view(fn: Any, *args: tuple[Any, ...]) -> list[Any]:
+        """``fn`` on both views, on two threads when ``workers`` allows (each reads only its
+        own view: the same results either way; view 1's error is raised first)."""
+        if workers < 2:
+            return [fn(*a) for a in zip(*args)]
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            return list(pool.map(fn, *args))
+
+    def segmented(frame: ToFFrame, table: TablePlane) -> Segmentation:
+        """One view's candidates: its background support, segmentation and refinement."""
         support = background_support(frame, table, cfg.table)
         seg = segment(frame, cfg.segment, support=support, exclude=table.beyond)
-        segs.append(refine_segmentation(seg, frame, table, cfg.segment, cfg.table))
-    seg1, seg2 = segs
+        return refine_segmentation(seg, frame, table, cfg.segment, cfg.table)
+
+    table1, table2 = per_view(
+        lambda f, n: fit_table(f, cfg.table, n), (frame1, frame2), ("view 1", "view 2")
+    )
+    check_pose_against_tables(table1, table2, T, cfg.table)
+    seg1, seg2 = per_view(segmented, (frame1, frame2), (table1, table2))
     if cfg.match.view2_on_table:
         seg2 = omit_raised(seg2, frame2, table2, cfg.table.max_shadow_height)
     # an object's own surface (above the table) takes no part in the alignment of a shadow
@@ -798,7 +810,6 @@ def detect(
 
     # the candidates' matches, made at once on several threads (each reads only the pair; the
     # same matches as one after the other)
-    workers = cfg.match.workers or torch.get_num_threads()
     todo = [i for i, c in enumerate(seg1.candidates) if not raised(c)[0]]
     pre: dict[int, Match] = {}
     if workers > 1 and len(todo) > 1:
