@@ -455,18 +455,25 @@ def test_converged_preset_matches_the_profile_path_at_64px():
     assert sum(h["optimizer"] == "refine_converged" for h in r_c.history) == pre.refine_rounds
 
 
-def test_converged_preset_is_the_documented_schedule():
-    """configs/surface/converged.yaml loads as PNCConfig and changes exactly the fields the
-    docs name (the converged refinement on the stride-2 level, two rounds, the finest level's
-    Adam replaced by the L-BFGS polish)."""
+def _converged_preset(name: str) -> tuple[PNCConfig, PNCConfig]:
+    """The preset ``configs/surface/NAME`` and the defaults; asserts that it changes exactly the
+    fields of the converged refinement's schedule."""
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[2] / "configs" / "surface" / "converged.yaml"
+    path = Path(__file__).resolve().parents[2] / "configs" / "surface" / name
     cfg = PNCConfig.from_yaml(path)
     base = PNCConfig()
     changed = {k for k, v in cfg.to_dict().items() if base.to_dict()[k] != v}
     assert changed == {"refine_method", "refine_levels", "refine_rounds", "iters",
                        "converged_polish"}  # fmt: skip
+    return cfg, base
+
+
+def test_converged_preset_is_the_documented_schedule():
+    """configs/surface/converged.yaml loads as PNCConfig and changes exactly the fields the
+    docs name (the converged refinement on the stride-2 level, two rounds, the finest level's
+    Adam replaced by the L-BFGS polish)."""
+    cfg, _ = _converged_preset("converged.yaml")
     assert cfg.refine_method == "converged" and cfg.iters[-1] == 0 and cfg.converged_polish > 0
     assert {k % len(cfg.strides) for k in cfg.refine_levels} == {len(cfg.strides) - 2}
 
@@ -474,16 +481,9 @@ def test_converged_preset_is_the_documented_schedule():
 def test_converged64_preset_is_the_documented_schedule():
     """configs/surface/converged64.yaml: the converged refinement on the coarsest level, no
     Adam on the finer two, each of them polished at the index found."""
-    from pathlib import Path
-
     from torchrecon.surface import pnc
 
-    path = Path(__file__).resolve().parents[2] / "configs" / "surface" / "converged64.yaml"
-    cfg = PNCConfig.from_yaml(path)
-    base = PNCConfig()
-    changed = {k for k, v in cfg.to_dict().items() if base.to_dict()[k] != v}
-    assert changed == {"refine_method", "refine_levels", "refine_rounds", "iters",
-                       "converged_polish"}  # fmt: skip
+    cfg, base = _converged_preset("converged64.yaml")
     assert cfg.refine_method == "converged" and tuple(cfg.refine_levels) == (0,)
     assert cfg.iters[0] == base.iters[0] and cfg.iters[1:] == (0, 0)
     assert [li for li in range(3) if pnc._polishes(cfg, li)] == [1, 2]
