@@ -631,6 +631,9 @@ def _align(
     if memo is None:
         memo = {}
     ids = (id(tmpl), id(inp), id(tmask), id(imask), blur, crit)
+    # the arrays held by the memo for its life: an identity it is keyed by cannot be reused by
+    # another array while it lasts (a stale run returned for a new template)
+    memo.setdefault(("arrays", *ids), (tmpl, inp, tmask, imask))
     crop = None
     if starts:
         crop = memo.get(("crop", *ids))
