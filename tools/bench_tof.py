@@ -71,7 +71,12 @@ sys.path.insert(0, str(ROOT))
 from torchrecon.eval.detection import instance_records  # noqa: E402
 from torchrecon.geometry.transforms import se3_inverse, transform_points  # noqa: E402
 from torchrecon.sim.tof import family_scene, random_scene, robot_views  # noqa: E402
-from torchrecon.tof.checks import CHECK_NAMES, CheckThresholds, physical_thresholds  # noqa: E402
+from torchrecon.tof.checks import (  # noqa: E402
+    CHECK_NAMES,
+    CheckThresholds,
+    physical_thresholds,
+    plane_normal,
+)
 from torchrecon.tof.classify import (  # noqa: E402
     FEATURE_NAMES,
     CandidateClassifier,
@@ -80,7 +85,15 @@ from torchrecon.tof.classify import (  # noqa: E402
     gate_accepts,
     train_classifier,
 )
-from torchrecon.tof.pipeline import STAGES, ToFConfig, detect, load_config  # noqa: E402
+from torchrecon.tof.pipeline import (  # noqa: E402
+    STAGES,
+    ToFConfig,
+    claimed_twice,
+    detect,
+    load_config,
+    table_edge_fraction,
+)
+from torchrecon.tof.table import fit_table  # noqa: E402
 
 OPAQUE_KINDS = ("cup", "thermos", "box")
 
@@ -135,6 +148,27 @@ def render(spec: dict, cache: Path | None):
 
 
 # ---------------------------------------------------------------------------------- recording
+def _tilt_and_spread(points: torch.Tensor, table, mask: torch.Tensor) -> dict:
+    """``{"tilt_deg", "height_spread_m"}`` of the points ``points (H, W, 3)`` under ``mask``."""
+    p = points[mask].double()
+    p = p[torch.isfinite(p).all(-1)]
+    h = table.height[mask]
+    h = h[torch.isfinite(h)]
+    if p.shape[0] < 3 or h.numel() < 3:
+        return {"tilt_deg": None, "height_spread_m": None}
+    n = plane_normal(p)
+    c = float((n * table.normal.double()).sum().abs().clamp(max=1.0))
+    q = torch.quantile(h.double(), torch.tensor([0.1, 0.9], dtype=torch.float64))
+    return {"tilt_deg": math.degrees(math.acos(c)), "height_spread_m": float(q[1] - q[0])}
+
+
+def _median_height(height: torch.Tensor, mask: torch.Tensor) -> float | None:
+    """The median of ``height (H, W)`` over ``mask (H, W)``'s finite values (None if none)."""
+    h = height[mask]
+    h = h[torch.isfinite(h)]
+    return float(h.median()) if h.numel() else None
+
+
 def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
     """Run the pipeline with the checks open and record every candidate."""
     scene, f1, f2, P, T1, id1, id2 = render(spec, cache)
@@ -162,6 +196,9 @@ def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
     )
     fx = float(f1.K[0, 0])
     T_cam_world = se3_inverse(T1)
+    # view 1's table as the pipeline fits it (the same seed): the heights of each region's points
+    table1 = fit_table(f1, cfg_open.table, "view 1")
+    valid1 = f1.valid
     cands = []
     for j, d in enumerate(dets):
         r = owner.get(j)
@@ -201,6 +238,26 @@ def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
             "twist_bound": d.scores_per_check["twist"].bound_score if d.scores_per_check else None,
             "centroid_error": None,
             "height_error": None,
+            # the grasp cylinder's radius and height (m) and its base (view 1, m), when one was
+            # fitted, and the view-2 candidate the match landed on (None: none, or view 2's image)
+            "cylinder": [float(d.cylinder.radius), float(d.cylinder.height)]
+            if d.cylinder is not None
+            else None,
+            "cylinder_base": [float(x) for x in d.cylinder.base.detach().cpu()]
+            if d.cylinder is not None
+            else None,
+            "cylinder_axis": [float(x) for x in d.cylinder.axis.detach().cpu()]
+            if d.cylinder is not None
+            else None,
+            "target": None if d.match is None else d.match.target,
+            # the median height (m) of the region's points above view 1's table, their count,
+            # and the share of its outline on the table's edge
+            "median_height_m": _median_height(table1.height, d.region & valid1),
+            "n_valid": int((d.region & valid1).sum()),
+            "edge_fraction": table_edge_fraction(d.region, table1.beyond),
+            # the tilt (degrees) of the least-squares plane of the region's points from view 1's
+            # table plane, and the spread (m) of their heights above it (10th to 90th pct)
+            **_tilt_and_spread(f1.points, table1, d.region & valid1),
             "features": None,
             # the pipeline's tests after the cylinder fit (reconstruction settings, not
             # thresholds of the checks): the centroid rays meet above the cylinder's top, or
@@ -248,6 +305,9 @@ def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
         "instances": inst,
         "candidates": cands,
         "n_candidates": len(dets),
+        # the pipeline's refusal of a second solid on one view-2 candidate (applied to the
+        # accepted candidates when evaluating, as the pipeline applies it after the gate)
+        "one_solid": bool(cfg_open.reconstruct.one_solid_per_view2_region),
         "background": len(background),
     }
 
@@ -309,6 +369,40 @@ def accepted(c: dict, th: CheckThresholds, gate: Gate = None) -> bool:
     return twist_bound(c, th) < th.twist_max
 
 
+def claimed(sc: dict, acc: list[bool], gate: Gate = None) -> set[int]:
+    """The candidates of a recorded scene, accepted as ``acc`` says, that the pipeline's
+    ``reconstruct.one_solid_per_view2_region`` refuses (none when the recording ran without)."""
+    if not sc.get("one_solid"):
+        return set()
+    idx = [j for j, a in enumerate(acc) if a]
+    cs = [sc["candidates"][j] for j in idx]
+
+    def prob(c):
+        p = probability(c, gate)
+        return p if math.isfinite(p) else 0.0
+
+    def vec(v):
+        return None if v is None else torch.tensor(v, dtype=torch.float64)
+
+    out = claimed_twice(
+        [c.get("target") for c in cs],
+        [vec(c.get("cylinder_base")) for c in cs],
+        [vec(c.get("cylinder_axis")) for c in cs],
+        [c["cylinder"][0] if c.get("cylinder") else 0.0 for c in cs],
+        [(prob(c), float(c["area"])) for c in cs],
+    )
+    return {idx[k] for k in out}
+
+
+def accepted_in(sc: dict, th: CheckThresholds, gate: Gate = None) -> list[bool]:
+    """:func:`accepted` for every candidate of a recorded scene, the pipeline's refusals that
+    depend on the other accepted candidates (:func:`claimed`) applied."""
+    acc = [accepted(c, th, gate) for c in sc["candidates"]]
+    for j in claimed(sc, acc, gate):
+        acc[j] = False
+    return acc
+
+
 def evaluate(scenes: list[dict], th: CheckThresholds, gate: Gate = None) -> dict:
     """Recall, false positives and errors of recorded scenes under thresholds ``th`` (and the
     learned gate, when given)."""
@@ -320,7 +414,7 @@ def evaluate(scenes: list[dict], th: CheckThresholds, gate: Gate = None) -> dict
     n_cand = 0
     for sc in scenes:
         n_cand += sc["n_candidates"]
-        acc = [accepted(c, th, gate) for c in sc["candidates"]]
+        acc = accepted_in(sc, th, gate)
         for i, inst in enumerate(sc["instances"]):
             mine = [(c, a) for c, a in zip(sc["candidates"], acc) if c["instance"] == i]
             hit = any(a for _, a in mine)
@@ -427,6 +521,7 @@ def miss_reasons(scenes: list[dict], th: CheckThresholds, gate: Gate = None) -> 
     left view 2, or the first check it failed (``(wrong match)``: matched to another region)."""
     out: dict[str, int] = {}
     for sc in scenes:
+        two = claimed(sc, [accepted(c, th, gate) for c in sc["candidates"]], gate)
         for i, inst in enumerate(sc["instances"]):
             if not inst["transparent"]:
                 continue
@@ -438,7 +533,12 @@ def miss_reasons(scenes: list[dict], th: CheckThresholds, gate: Gate = None) -> 
                     else "never segmented"
                 )
             else:
-                rank, why = max((_loss(c, th, gate) for c in mine), key=lambda x: x[0])
+                losses = [
+                    (98, "the same solid as a better detection") if j in two else _loss(c, th, gate)
+                    for j, c in enumerate(sc["candidates"])
+                    if c["instance"] == i
+                ]
+                rank, why = max(losses, key=lambda x: x[0])
                 if rank == 99:
                     continue
             out[why] = out.get(why, 0) + 1
@@ -923,8 +1023,8 @@ def main(argv=None) -> int:
     fps = [
         (s["family"], s["seed"], c)
         for s in recorded["test"]
-        for c in s["candidates"]
-        if c["label"] != "transparent" and accepted(c, th_use, gate_file)
+        for c, a in zip(s["candidates"], accepted_in(s, th_use, gate_file))
+        if c["label"] != "transparent" and a
     ]
     if fps:
         print("false positives (thresholds of the file):")

@@ -488,3 +488,113 @@ def test_a_part_of_a_region_view_2_sees_apart_that_needs_the_widest_cylinder_is_
     assert _on_nothing_transparent(res_on, scene, g1) == []
     assert any("view 2 sees apart whose" in d.match.reason for d in res_on.detections if d.match)
     assert len(_found(res_on, scene, g1)) == len(_found(res_off, scene, g1)) >= 2
+
+
+def _with(cfg, ecc_epsilon: float = 1e-3, **reconstruct):
+    """``cfg`` with the ECC's convergence threshold and reconstruction settings replaced."""
+    import dataclasses
+
+    return dataclasses.replace(
+        cfg,
+        match=dataclasses.replace(cfg.match, ecc_epsilon=ecc_epsilon),
+        reconstruct=dataclasses.replace(cfg.reconstruct, **reconstruct),
+    )
+
+
+def test_height_standard_errors_in_closed_form():
+    """Heights spread evenly over [m - s, m + s]: the 10th-90th percentile spread is 1.6 s,
+    so the standard error of the median is 1.2533 (1.6 s / 2.563) / sqrt(N)."""
+    from torchrecon.tof.pipeline import height_standard_errors
+
+    n, m, s = 101, 0.004, 0.01
+    h = torch.linspace(m - s, m + s, n, dtype=torch.float64)
+    se = 1.2533 * 1.6 * s / 2.563 / n**0.5
+    assert height_standard_errors(h) == pytest.approx(m / se, rel=1e-9)
+    assert height_standard_errors(-h) == pytest.approx(-m / se, rel=1e-9)
+    assert height_standard_errors(torch.full((10,), 0.002)) == float("inf")
+    assert height_standard_errors(torch.zeros(10)) == 0.0
+    assert height_standard_errors(torch.tensor([0.1, 0.2])) != height_standard_errors(
+        torch.tensor([0.1, 0.2])
+    )  # NaN: fewer than 3 heights
+
+
+def test_a_detection_standing_standard_errors_above_the_table_is_refused():
+    """Family ``textured``, seed 607 (two boxes, no glass), with ``match.ecc_epsilon`` 1e-3: a
+    72 px region at a box's foot is matched onto the table in view 2 and passes the gate (0.47);
+    its points' median stands 0.90 cm above the table (under the 1 cm of
+    ``max_detection_height``) and 6.9 standard errors of that median (spread 2.2 cm, 72
+    points): ``max_detection_height_se`` 6 refuses it. Without it the box is called
+    transparent."""
+    scene, f1, f2, P, g1, _, cfg = _family_pair("textured", 607)
+    res_off = detect(f1, f2, P, _with(cfg, max_detection_height_se=float("inf")))
+    res_on = detect(f1, f2, P, _with(cfg, max_detection_height_se=6.0))
+    assert len(_on_nothing_transparent(res_off, scene, g1)) == 1
+    assert _on_nothing_transparent(res_on, scene, g1) == []
+    why = [
+        d.match.reason for d in res_on.detections if d.match and "standard errors" in d.match.reason
+    ]
+    assert len(why) == 1 and "6.9 standard errors" in why[0]
+
+
+def test_a_glass_whose_shadow_stands_a_little_above_the_table_is_kept():
+    """Family ``textured``, seed 500, with ``match.ecc_epsilon`` 1e-3: a glass found by one
+    region whose points' median stands 0.12 cm above the table, 4.5 standard errors of that
+    median (the highest of the objects found by a single region on the seen sets): found with
+    ``max_detection_height_se`` 6 as without it."""
+    scene, f1, f2, P, g1, _, cfg = _family_pair("textured", 500)
+    res_off = detect(f1, f2, P, _with(cfg, max_detection_height_se=float("inf")))
+    res_on = detect(f1, f2, P, _with(cfg, max_detection_height_se=6.0))
+    found = _found(res_off, scene, g1)
+    assert len(found) >= 1 and _found(res_on, scene, g1) == found
+    assert not any(d.match and "standard errors" in d.match.reason for d in res_on.detections)
+
+
+def test_claimed_twice_refuses_the_second_report_of_one_solid():
+    """Three detections on view-2 candidate 0 and one on candidate 1: the best ranked on 0
+    is kept, the one whose axis lies within the larger radius of it is refused, the one 20 cm
+    away is kept; alone on its candidate, or with no target, a detection is kept."""
+    from torchrecon.tof.pipeline import claimed_twice
+
+    z = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+
+    def b(x):
+        return torch.tensor([x, 0.0, 0.0], dtype=torch.float64)
+
+    targets = [0, 0, 0, 1, None]
+    bases = [b(0.0), b(0.03), b(0.2), b(0.0), b(0.0)]
+    radii = [0.04, 0.035, 0.04, 0.04, 0.04]
+    rank = [(0.99, 900.0), (0.65, 80.0), (0.5, 300.0), (0.1, 50.0), (0.0, 10.0)]
+    assert claimed_twice(targets, bases, [z] * 5, radii, rank) == {1}
+    # a tie in probability goes to the larger region
+    rank2 = [(0.9, 100.0), (0.9, 200.0), (0.5, 300.0), (0.1, 50.0), (0.0, 10.0)]
+    assert claimed_twice(targets, bases, [z] * 5, radii, rank2) == {0}
+
+
+def test_a_second_region_reporting_the_solid_of_a_view_2_shadow_is_refused():
+    """Family ``plastic``, seed 1210, with ``match.ecc_epsilon`` 1e-3: an 80 px region at a
+    thermos's foot and the plastic cup's shadow are both matched onto the cup's view-2
+    shadow; the thermos region passes the gate (0.65, the cup's 0.99) and its cylinder stands
+    3.3 cm from the cup's (radii 4.9 and 4.1 cm): the same solid reported twice.
+    ``one_solid_per_view2_region`` refuses the thermos region; the cup is found either way."""
+    scene, f1, f2, P, g1, _, cfg = _family_pair("plastic", 1210)
+    res_off = detect(f1, f2, P, _with(cfg, one_solid_per_view2_region=False))
+    res_on = detect(f1, f2, P, _with(cfg, one_solid_per_view2_region=True))
+    assert len(_on_nothing_transparent(res_off, scene, g1)) == 1
+    assert _on_nothing_transparent(res_on, scene, g1) == []
+    assert any("one solid, reported once" in d.match.reason for d in res_on.detections if d.match)
+    assert _found(res_on, scene, g1) == _found(res_off, scene, g1) != set()
+
+
+def test_two_solids_on_one_view_2_shadow_are_both_kept():
+    """Family ``clutter``, seed 510, with ``match.ecc_epsilon`` 1e-3: two glasses' regions are
+    matched onto one view-2 candidate, their cylinders 24 cm apart (not one solid):
+    ``one_solid_per_view2_region`` keeps both, the objects found are the same."""
+    scene, f1, f2, P, g1, _, cfg = _family_pair("clutter", 510)
+    res_off = detect(f1, f2, P, _with(cfg, one_solid_per_view2_region=False))
+    res_on = detect(f1, f2, P, _with(cfg, one_solid_per_view2_region=True))
+    tr = [d for d in res_off.transparent if d.match.target is not None]
+    targets = [d.match.target for d in tr]
+    assert len(targets) > len(set(targets))  # two detections share a view-2 candidate
+    assert len(_found(res_off, scene, g1)) >= 2
+    assert _found(res_on, scene, g1) == _found(res_off, scene, g1)
+    assert len(res_on.transparent) == len(res_off.transparent)

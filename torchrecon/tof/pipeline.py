@@ -290,6 +290,22 @@ def table_edge_fraction(mask: torch.Tensor, beyond: torch.Tensor) -> float:
     return float(near[outline].mean())
 
 
+def height_standard_errors(h: torch.Tensor) -> float:
+    """How many standard errors of their median the heights ``h (N,)`` (m, finite) stand above
+    the table: ``median / (1.2533 sigma / sqrt(N))``, ``sigma`` the spread between their 10th
+    and 90th percentiles over 2.563 (a normal's sigma); NaN for fewer than 3 heights, inf for
+    heights with no spread above the plane."""
+    if h.numel() < 3:
+        return math.nan
+    hd = h.detach().to(torch.float64)
+    q = torch.quantile(hd, torch.tensor([0.1, 0.9], dtype=torch.float64, device=hd.device))
+    se = 1.2533 * float(q[1] - q[0]) / 2.563 / math.sqrt(hd.numel())
+    med = float(hd.median())
+    if se <= 0:
+        return math.inf if med > 0 else 0.0
+    return med / se
+
+
 def omit_raised(
     seg: Segmentation, frame: ToFFrame, table: TablePlane, max_height: float
 ) -> Segmentation:
@@ -507,6 +523,79 @@ def _groups(cylinders: list[Cylinder | None]) -> list[list[int]]:
     return list(out.values())
 
 
+def claimed_twice(
+    targets: list[int | None],
+    bases: list[torch.Tensor | None],
+    axes: list[torch.Tensor | None],
+    radii: list[float],
+    rank: list[tuple[float, float]],
+) -> set[int]:
+    """The accepted detections that report again the solid of a better ranked one: matched onto
+    the same view-2 candidate, with a cylinder whose axis lies within the larger radius of the
+    better one's (across its axis), as :func:`_groups` calls one object fitted twice.
+
+    Args:
+        targets: per accepted detection, the view-2 candidate its match landed on (None: none,
+            or view 2's image: never refused).
+        bases, axes: ``(3,)`` base point and axis of each detection's cylinder (None: none,
+            never refused).
+        radii: the cylinders' radii (m).
+        rank: per detection, larger is trusted more (the gate's probability, then the region's
+            area).
+
+    Returns:
+        The indices refused: on each view-2 candidate, every detection but the best ranked
+        whose cylinder coincides with the best one's.
+    """
+    best: dict[int, int] = {}
+    for i, t in enumerate(targets):
+        if t is None or bases[i] is None:
+            continue
+        if t not in best or rank[i] > rank[best[t]]:
+            best[t] = i
+    out: set[int] = set()
+    for i, t in enumerate(targets):
+        if t is None or bases[i] is None or best[t] == i:
+            continue
+        j = best[t]
+        d = (bases[i] - bases[j]).to(torch.float64)
+        ax = axes[j].to(d)
+        if float((d - (d @ ax) * ax).norm()) <= max(radii[i], radii[j]):
+            out.add(i)
+    return out
+
+
+def one_solid_per_view2_region(dets: list[Detection], frame1: ToFFrame) -> list[Detection]:
+    """``dets`` with the transparent detections :func:`claimed_twice` refuses made
+    ``no_match`` (their reason says which view-2 candidate, and that another detection
+    reports the solid; their points are view 1's measured points, ``frame1``, as for the
+    other refusals)."""
+    acc = [i for i, d in enumerate(dets) if d.verdict == "transparent"]
+    cyl = [dets[i].cylinder for i in acc]
+    refused = claimed_twice(
+        [dets[i].match.target for i in acc],
+        [c.base if c is not None else None for c in cyl],
+        [c.axis if c is not None else None for c in cyl],
+        [c.radius if c is not None else 0.0 for c in cyl],
+        [
+            (dets[i].probability if math.isfinite(dets[i].probability) else 0.0,
+             float(dets[i].region.sum()))
+            for i in acc
+        ],
+    )  # fmt: skip
+    out = list(dets)
+    for k in refused:
+        d = dets[acc[k]]
+        m = replace(d.match)
+        m.reason = (m.reason + "; " if m.reason else "") + (
+            f"view-2 candidate {m.target} is the match of a detection the gate trusts more, "
+            "whose cylinder this one's coincides with: one solid, reported once"
+        )
+        pts = frame1.points[d.region & frame1.valid]
+        out[acc[k]] = replace(d, verdict="no_match", cylinder=None, match=m, points=pts)
+    return out
+
+
 def _joined(
     parts: list[tuple[Candidate, Match]],
     frame1: ToFFrame,
@@ -696,7 +785,9 @@ def detect(
         rp = cfg.reconstruct
         edge = (
             table_edge_fraction(cand.mask, table1.beyond)
-            if math.isfinite(rp.max_detection_height) or rp.refuse_table_edge_at_radius_bound < 1
+            if math.isfinite(rp.max_detection_height)
+            or math.isfinite(rp.max_detection_height_se)
+            or rp.refuse_table_edge_at_radius_bound < 1
             else math.nan
         )
         if math.isfinite(rp.max_detection_height) and edge == 0:
@@ -708,6 +799,21 @@ def detect(
                 m.reason = (m.reason + "; " if m.reason else "") + (
                     f"points {100 * hm:.2f} cm above the table, away from its edge (at most "
                     f"{100 * rp.max_detection_height:g}): not a shadow"
+                )
+                return Detection(
+                    cand.mask, "no_match", checks, pts1, stage, None, m, cand.centroid, prob
+                )
+        if math.isfinite(rp.max_detection_height_se) and edge == 0:
+            z = height_standard_errors(h)
+            if z > rp.max_detection_height_se:
+                # the same measurement against its own noise: the median of N heights of
+                # spread sigma is known to 1.25 sigma / sqrt(N); a median standing many of
+                # those above the plane is a surface above the table, not the table behind
+                # a glass
+                m.reason = (m.reason + "; " if m.reason else "") + (
+                    f"points {100 * float(h.median()):.2f} cm above the table, {z:.1f} standard "
+                    f"errors of their median (at most {rp.max_detection_height_se:g}), away "
+                    "from its edge: not a shadow"
                 )
                 return Detection(
                     cand.mask, "no_match", checks, pts1, stage, None, m, cand.centroid, prob
@@ -864,6 +970,8 @@ def detect(
         kept.append(cand)
         dets.append(det)
     seg1 = replace(seg1, candidates=kept)
+    if cfg.reconstruct.one_solid_per_view2_region:
+        dets = one_solid_per_view2_region(dets, frame1)
     return DetectionResult(dets, seg1, seg2)
 
 
@@ -877,6 +985,9 @@ __all__ = [
     "validate_inputs",
     "detect",
     "omit_raised",
+    "one_solid_per_view2_region",
+    "claimed_twice",
+    "height_standard_errors",
     "table_edge_fraction",
     "view2_parts",
 ]

@@ -94,6 +94,23 @@ class ReconstructParams(Settings):
         "stands above it); at the table's edge the glass may show the wall behind; inf: off",
         gt=0,
     )
+    one_solid_per_view2_region: bool = setting(
+        False,
+        "of the detections matched onto the same view-2 candidate whose cylinders coincide "
+        "(the axis of one within the larger radius of the other's) only the one the gate "
+        "trusts most (without the gate: the larger region) is reported: one solid seen "
+        "through one view-2 shadow, reported once",
+    )
+    max_detection_height_se: float = setting(
+        float("inf"),
+        "standard errors: a detection whose median point stands more than this many standard "
+        "errors of that median above the table, and whose outline nowhere touches the table's "
+        "edge, is not reported (the standard error from the points' own spread, 1.25 sigma / "
+        "sqrt(N), sigma the 10th-90th percentile spread of their heights / 2.56): a shadow's "
+        "points lie on the plane up to their noise, an object's surface stands above it; "
+        "inf: off",
+        gt=0,
+    )
 
 
 @dataclass
