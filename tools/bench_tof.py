@@ -172,7 +172,11 @@ def _median_height(height: torch.Tensor, mask: torch.Tensor) -> float | None:
 def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
     """Run the pipeline with the checks open and record every candidate."""
     scene, f1, f2, P, T1, id1, id2 = render(spec, cache)
-    res = detect(f1, f2, P, cfg_open)
+    # the refusal of a second solid on one view-2 candidate depends on which candidates the
+    # thresholds and the gate accept: the open run leaves it out, and it is applied to the
+    # accepted candidates when evaluating (``claimed``)
+    rp_open = replace(cfg_open.reconstruct, one_solid_per_view2_region=False)
+    res = detect(f1, f2, P, replace(cfg_open, reconstruct=rp_open))
     dets = res.detections
     recs, background = instance_records(
         [d.region for d in dets],

@@ -588,8 +588,9 @@ def one_solid_per_view2_region(dets: list[Detection], frame1: ToFFrame) -> list[
         d = dets[acc[k]]
         m = replace(d.match)
         m.reason = (m.reason + "; " if m.reason else "") + (
-            f"view-2 candidate {m.target} is the match of a detection the gate trusts more, "
-            "whose cylinder this one's coincides with: one solid, reported once"
+            f"view-2 candidate {m.target} is the match of a detection ranked higher (the gate's "
+            "probability, then the region's area), whose cylinder this one's coincides with: "
+            "one solid, reported once"
         )
         pts = frame1.points[d.region & frame1.valid]
         out[acc[k]] = replace(d, verdict="no_match", cylinder=None, match=m, points=pts)
