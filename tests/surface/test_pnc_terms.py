@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import types
 
 import numpy as np
 import pytest
@@ -604,6 +605,66 @@ class TestConvergedRefinement:
         assert not any(pnc._polishes(cfg, li) for li in range(3))
         cfg = pnc.PNCConfig(converged_polish=10, refine_levels=(0,))  # the profile refinement
         assert not any(pnc._polishes(cfg, li) for li in range(3))
+
+    def test_polish_iters_gives_each_level_its_own_step_limit(self, monkeypatch):
+        """``polish_iters``: each polished level's L-BFGS limit is its own count (0: that level
+        not polished); empty: ``converged_polish`` everywhere; a count per stride or one line."""
+        cfg = pnc.PNCConfig(refine_method="converged", converged_polish=40, refine_levels=(0,))
+        assert [cfg.polish_steps(li) for li in range(3)] == [40, 40, 40]
+        cfg = cfg.replace(polish_iters=(0, 40, 5))
+        assert [cfg.polish_steps(li) for li in range(3)] == [0, 40, 5]
+        assert [li for li in range(3) if pnc._polishes(cfg, li)] == [1, 2]
+        cfg = cfg.replace(polish_iters=(7, 0, 5))  # level 0 refines, it does not polish
+        assert [li for li in range(3) if pnc._polishes(cfg, li)] == [2]
+        seen: list[int] = []
+
+        def fake(D, n, radius, lv, c, steps, tol=None, patience=3):
+            seen.append(steps)
+            return 0.0, D - 1.0, 0.0
+
+        monkeypatch.setattr(pnc, "_lbfgs_solve", fake)
+        monkeypatch.setattr(pnc, "config_energy", lambda D, n, lv, c: (torch.ones(()), None))
+        D = torch.zeros(2, 3, 3)
+        stub = types.SimpleNamespace(unfreeze=lambda: None, reset_cache=lambda: None)
+        out = pnc.polish_depths(D, 1.5, 0.05, stub, cfg, 2)
+        assert seen == [5] and torch.equal(out, D - 1.0)  # the energy fell: the polished depths
+        with pytest.raises(ShapeError, match="polish_iters") as ei:
+            pnc.PNCConfig(polish_iters=(0, 40))
+        assert "\n" not in str(ei.value) and "3 strides" in str(ei.value)
+        with pytest.raises(FormatError, match="polish_iters") as ei:
+            pnc.PNCConfig(polish_iters=(0, -1, 5))
+        assert "\n" not in str(ei.value)
+
+    def test_later_refinement_levels_take_their_own_rounds_and_width(self, monkeypatch):
+        """``refine_rounds_later`` / ``refine_ior_later``: on a refinement level after the first
+        of ``refine_levels`` the converged search solves ``c +- h_later`` and the vertex of the
+        quadratic profile (exact), for that many rounds; the first level keeps its own."""
+        vertex = 1.5013
+        solved: list[float] = []
+
+        def fake(D, n, radius, lv, cfg, steps, tol=None, patience=3):
+            solved.append(n)
+            return (n - vertex) ** 2, torch.full_like(D, n), 2 * (n - vertex)
+
+        monkeypatch.setattr(pnc, "_lbfgs_solve", fake)
+        cfg = pnc.PNCConfig(
+            refine_method="converged", refine_levels=(0, 1), refine_rounds=2, refine_ior=0.01,
+            refine_rounds_later=1, refine_ior_later=0.0025, iters=(100, 0, 0),
+        )  # fmt: skip
+        hist: list = []
+        _, n = pnc.refine_ior_converged(torch.zeros(2, 4, 4), 1.5, 0.05, None, cfg, hist, None, 1)
+        assert solved == pytest.approx([1.5, 1.4975, 1.5025, vertex]) and len(hist) == 1
+        assert n == pytest.approx(vertex)
+        solved.clear()
+        pnc.refine_ior_converged(torch.zeros(2, 4, 4), 1.49, 0.05, None, cfg, None, None, 0)
+        assert solved[:3] == pytest.approx([1.49, 1.48, 1.50])  # the first level: refine_ior
+        assert pnc._level_rounds(cfg, 0) == (2, 0.01) and pnc._level_rounds(cfg, 1) == (1, 0.0025)
+        assert pnc._level_rounds(cfg.replace(refine_rounds_later=0), 1) == (2, 0.0025)
+        assert pnc._level_rounds(cfg.replace(refine_method="profile"), 1) == (2, 0.01)
+        assert pnc.progress_steps(cfg) == 100 + cfg.search_rounds + 2 + 1
+        with pytest.raises(FormatError, match="refine_ior_later") as ei:
+            pnc.PNCConfig(refine_ior_later=-0.001)
+        assert "\n" not in str(ei.value)
 
     def test_bad_settings_are_one_line(self):
         for kw, name in (

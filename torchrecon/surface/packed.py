@@ -1045,7 +1045,7 @@ def reconstruct_packed(
         elif pnc._polishes(cfg, li):
             for p in range(P):
                 if fin[p]:
-                    D_new[p] = pnc.polish_depths(D_new[p], iors[p], radii[p], lvs[p], cfg)
+                    D_new[p] = pnc.polish_depths(D_new[p], iors[p], radii[p], lvs[p], cfg, li)
         for p in range(P):
             with torch.no_grad():
                 D_new[p] = torch.where(torch.isfinite(D_new[p]), D_new[p], D0s[p])

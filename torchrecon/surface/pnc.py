@@ -483,6 +483,29 @@ class PNCConfig(Settings):
         min=0,
         max=100000,
     )
+    polish_iters: tuple[int, ...] = setting(
+        (),
+        "refine_method 'converged': the polish's L-BFGS step limit per stride (one count per "
+        "stride, as iters; a level that polishes uses its own, 0: that level not polished); "
+        "empty: converged_polish on every polished level",
+        min=0,
+        max=100000,
+    )
+    refine_rounds_later: int = setting(
+        0,
+        "refine_method 'converged': the rounds of the converged refinement on every refinement "
+        "level after the first of refine_levels (e.g. one short round on 128 x 128 after the "
+        "64 x 64 one); 0: refine_rounds",
+        min=0,
+        max=100,
+    )
+    refine_ior_later: float = setting(
+        0.0,
+        "refine_method 'converged': the first round's half-width (index units) on every "
+        "refinement level after the first of refine_levels; 0: refine_ior",
+        min=0.0,
+        max=1.0,
+    )
     joint_offset: float = setting(
         0.005,
         "refine_method 'joint': the common depth offset of its stencil, in units of the radius",
@@ -573,6 +596,11 @@ class PNCConfig(Settings):
                 raise ShapeError(
                     f"{name}: expected 'adam' or 'lbfgs', found {getattr(self, name)!r}"
                 )
+        if self.polish_iters and len(self.polish_iters) != n:
+            raise ShapeError(
+                f"polish_iters: expected one polish step count per stride ({n} strides), found "
+                f"{len(self.polish_iters)} counts {tuple(self.polish_iters)}"
+            )
         if int(self.lbfgs_max_eval) < 1:
             raise ShapeError(f"lbfgs_max_eval: expected a count >= 1, found {self.lbfgs_max_eval}")
         if any(not 0.0 < float(x) <= 4.0 for x in self.init_scales):
@@ -638,6 +666,11 @@ class PNCConfig(Settings):
         """The scale-adaptive robust term's ``c`` in effect: ``robust_scale_rel``, or 0 where a
         fixed ``robust_scale > 0`` is set (the fixed scale takes precedence)."""
         return float(self.robust_scale_rel) if float(self.robust_scale) <= 0 else 0.0
+
+    def polish_steps(self, li: int) -> int:
+        """The polish's L-BFGS step limit on level ``li`` (``polish_iters[li]``, or
+        ``converged_polish`` where ``polish_iters`` is empty)."""
+        return int(self.polish_iters[li]) if self.polish_iters else int(self.converged_polish)
 
     @property
     def lbfgs_schedule(self) -> tuple[int, ...]:
@@ -1339,8 +1372,25 @@ def progress_steps(cfg: PNCConfig) -> int:
         steps += cfg.search_rounds
     rounds = _refine_rounds(cfg)
     if cfg.estimate_ior and rounds > 0:
-        steps += rounds * len({k % n_lv for k in cfg.refine_levels})
+        levels = sorted({k % n_lv for k in cfg.refine_levels})
+        steps += sum(_level_rounds(cfg, li)[0] for li in levels)
     return steps
+
+
+def _level_rounds(cfg: PNCConfig, li: int) -> tuple[int, float]:
+    """``(rounds, first half-width)`` of the IOR refinement on level ``li``: with the converged
+    method, ``refine_rounds_later`` / ``refine_ior_later`` (where set) on every refinement level
+    after the first of ``refine_levels``; otherwise ``refine_rounds`` (``secant_rounds``) and
+    ``refine_ior``."""
+    rounds, h = _refine_rounds(cfg), float(cfg.refine_ior)
+    n_lv = len(cfg.strides)
+    levels = {k % n_lv for k in cfg.refine_levels}
+    if cfg.refine_method == "converged" and levels and li >= 0 and li % n_lv > min(levels):
+        if int(cfg.refine_rounds_later) > 0:
+            rounds = int(cfg.refine_rounds_later)
+        if float(cfg.refine_ior_later) > 0:
+            h = float(cfg.refine_ior_later)
+    return rounds, h
 
 
 def _refine_rounds(cfg: PNCConfig) -> int:
@@ -1647,7 +1697,9 @@ def refine_ior_converged(
     the points ``c +- h`` around the lowest point ``c`` (``h = cfg.refine_ior``, halving), fits
     the least-squares parabola through every solved point within ``2 h`` of ``c``
     (:func:`profile_vertex`, the vertex at most ``2 h`` away) and solves its vertex; the lowest
-    point is kept. Meant for a coarser level than the finest (``refine_levels=(-2,)`` or
+    point is kept (on a refinement level after the first of ``cfg.refine_levels``:
+    ``cfg.refine_rounds_later`` rounds from ``cfg.refine_ior_later``, where set). Meant for a
+    coarser level than the finest (``refine_levels=(-2,)`` or
     ``(0,)``): the finer levels' Adam (and ``cfg.converged_polish`` L-BFGS steps on each) then
     polish the depths at the index found. Returns the depths and the IOR."""
     hs = None if history is None else [history]
@@ -1714,8 +1766,7 @@ def _converged_search(
             pts.append(solve(min(pts, key=lambda p: abs(p[2] - n))[1], n))
 
     hists = [] if histories is None else list(histories)
-    h = float(cfg.refine_ior)
-    rounds = int(cfg.refine_rounds)
+    rounds, h = _level_rounds(cfg, level)
     for r in range(rounds):
         c = min(pts, key=lambda p: p[0])
         for n in (max(lo, c[2] - h), min(hi, c[2] + h)):
@@ -1979,7 +2030,7 @@ def _solve_level(
         )
         ior_raw = _raw(ior_ref, D_new)
     elif _polishes(cfg, li) and bool(torch.isfinite(D_new).all()):
-        D_new = polish_depths(D_new, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg)
+        D_new = polish_depths(D_new, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, li)
     with torch.no_grad():
         D_out = torch.where(torch.isfinite(D_new), D_new, D0)
         if not torch.isfinite(ior_raw):
@@ -2077,14 +2128,15 @@ def reconstruct(
 
 def _polishes(cfg: PNCConfig, li: int) -> bool:
     """Whether level ``li`` ends with the converged refinement's polish at the index found
-    (``converged_polish > 0``): every level finer than the last one the refinement ran on (with
-    ``refine_levels=(-2,)`` the finest alone; with ``(0,)`` the stride-2 and the finest)."""
+    (its step limit :meth:`PNCConfig.polish_steps` ``> 0``): every level finer than the last one
+    the refinement ran on (with ``refine_levels=(-2,)`` the finest alone; with ``(0,)`` the
+    stride-2 and the finest)."""
     n_lv = len(cfg.strides)
     levels = {k % n_lv for k in cfg.refine_levels}
     return (
         cfg.estimate_ior
         and cfg.refine_method == "converged"
-        and int(cfg.converged_polish) > 0
+        and cfg.polish_steps(li) > 0
         and int(cfg.refine_rounds) > 0
         and bool(levels)
         and li > max(levels)
@@ -2092,10 +2144,11 @@ def _polishes(cfg: PNCConfig, li: int) -> bool:
 
 
 def polish_depths(
-    D: torch.Tensor, ior: float, radius: float, lv: PNCLevel, cfg: PNCConfig
+    D: torch.Tensor, ior: float, radius: float, lv: PNCLevel, cfg: PNCConfig, li: int = -1
 ) -> torch.Tensor:
-    """The depths ``D (2, H, W)`` polished at the fixed index ``ior``: at most
-    ``cfg.converged_polish`` L-BFGS steps of the depth pyramid, stopped by
+    """The depths ``D (2, H, W)`` of level ``li`` polished at the fixed index ``ior``: at most
+    ``cfg.polish_steps(li)`` L-BFGS steps of the depth pyramid (``converged_polish`` unless
+    ``polish_iters`` gives the level its own count), stopped by
     ``cfg.converged_tol`` / ``cfg.converged_patience`` (:func:`_lbfgs_solve`); kept only where
     the energy fell. Returns ``(2, H, W)``."""
     with torch.no_grad():
@@ -2103,7 +2156,7 @@ def polish_depths(
         lv.reset_cache()
         E0, _ = config_energy(D, torch.tensor(ior, dtype=D.dtype, device=D.device), lv, cfg)
     E, Dn, _ = _lbfgs_solve(
-        D, ior, radius, lv, cfg, int(cfg.converged_polish), float(cfg.converged_tol),
+        D, ior, radius, lv, cfg, cfg.polish_steps(li), float(cfg.converged_tol),
         int(cfg.converged_patience),
     )  # fmt: skip
     if math.isfinite(E) and E < float(E0) and bool(torch.isfinite(Dn).all()):
