@@ -455,9 +455,9 @@ def test_converged_preset_matches_the_profile_path_at_64px():
     assert sum(h["optimizer"] == "refine_converged" for h in r_c.history) == pre.refine_rounds
 
 
-def _converged_preset(name: str) -> tuple[PNCConfig, PNCConfig]:
+def _converged_preset(name: str, more: frozenset[str] = frozenset()) -> tuple[PNCConfig, PNCConfig]:
     """The preset ``configs/surface/NAME`` and the defaults; asserts that it changes exactly the
-    fields of the converged refinement's schedule."""
+    fields of the converged refinement's schedule (and ``more``)."""
     from pathlib import Path
 
     path = Path(__file__).resolve().parents[2] / "configs" / "surface" / name
@@ -465,7 +465,7 @@ def _converged_preset(name: str) -> tuple[PNCConfig, PNCConfig]:
     base = PNCConfig()
     changed = {k for k, v in cfg.to_dict().items() if base.to_dict()[k] != v}
     assert changed == {"refine_method", "refine_levels", "refine_rounds", "iters",
-                       "converged_polish"}  # fmt: skip
+                       "converged_polish"} | more  # fmt: skip
     return cfg, base
 
 
@@ -487,3 +487,17 @@ def test_converged64_preset_is_the_documented_schedule():
     assert cfg.refine_method == "converged" and tuple(cfg.refine_levels) == (0,)
     assert cfg.iters[0] == base.iters[0] and cfg.iters[1:] == (0, 0)
     assert [li for li in range(3) if pnc._polishes(cfg, li)] == [1, 2]
+
+
+def test_converged64r_preset_is_the_documented_schedule():
+    """configs/surface/converged64r.yaml: converged64's refinement on the coarsest level, one
+    short round on the stride-2 level (its own rounds and half-width), the finest polished."""
+    from torchrecon.surface import pnc
+
+    more = frozenset({"refine_rounds_later", "refine_ior_later"})
+    cfg, base = _converged_preset("converged64r.yaml", more)
+    assert cfg.refine_method == "converged" and tuple(cfg.refine_levels) == (0, 1)
+    assert cfg.iters[0] == base.iters[0] and cfg.iters[1:] == (0, 0)
+    assert [li for li in range(3) if pnc._polishes(cfg, li)] == [2]
+    assert pnc._level_rounds(cfg, 0) == (2, cfg.refine_ior)
+    assert pnc._level_rounds(cfg, 1) == (1, 0.0025)
