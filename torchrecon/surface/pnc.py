@@ -325,7 +325,11 @@ class PNCConfig(Settings):
       least squares through the points solved; meant for a level coarser than the finest
       (``refine_levels=(-2,)``: ``configs/surface/converged.yaml``; ``(0,)``:
       ``configs/surface/converged64.yaml``), the finer levels' Adam (and ``converged_polish``
-      L-BFGS steps on each) polishing the depths at the index found (docs/surface.md). With
+      L-BFGS steps on each; ``polish_iters``: a step limit per level) polishing the depths at
+      the index found (docs/surface.md); on a refinement level after the first of
+      ``refine_levels``, ``refine_rounds_later`` rounds from the half-width
+      ``refine_ior_later`` (``configs/surface/converged64r.yaml``: one round on 128 x 128 after
+      the 64 x 64 search). With
       ``shared_ior`` (:func:`reconstruct_pairs`) the profile is the pairs' summed one
       (:func:`refine_ior_converged_shared`).
     - ``stop_tol``/``stop_patience``: with ``stop_tol > 0`` every optimiser stage of a level
