@@ -55,6 +55,15 @@ change to the loop or the mesh is measured without solving the pairs again:
     python tools/bench_fullmodel.py --points-of runs/ring_0.0_pnc.pt --rounds 1 --threads 1 \
         --loop-set "" "unseen_hull=1" --regions
 
+``--extra-max-rejected SHARE`` drops an extra pair whose share of solved points rejected by
+the residual filter and the hull margin is above SHARE (``pairs.extra_max_rejected``; each
+pair's share is printed with its counts). With ``--points-of``, ``--drop-pairs K...`` leaves out
+the saved points of pairs ``K`` (their order in the row: the estimated pairs, then the extra
+ones) before the loop, which is what that test does to a saved row whose printed shares say so:
+
+    python tools/bench_fullmodel.py --points-of runs/dish_0.0_pnc.pt --drop-pairs 3 4 \
+        --loop-set "unseen_hull=1" --rounds 1 --threads 1 --regions
+
 ``--robust-scale S`` sets the pairs' ``PNCConfig.robust_scale`` (the robust PNC term; 0: the
 plain mean; the pairs' default is 1e-4). ``--hull-offset VOXELS`` sets the pairs' ``hull_offset``
 (a view whose points lie outside the hull by a larger median is moved inward; negative: off);
@@ -418,10 +427,15 @@ def loop_of_saved(args) -> None:
         ior = d.get("pair_ior") or ([args.ior] if args.ior is not None else None)
         if ior is None:
             raise SystemExit(f"{fn}: expected the pairs' index in the file or --ior, found neither")
+        keep = ~torch.isin(d["pair_index"], torch.tensor(args.drop_pairs or [], dtype=torch.int64))
         pts = PairPoints(
-            d["pair_points"].double(), d["pair_normals"].double(), d["pair_index"],
-            [tuple(p) for p in d.get("pair_views") or []], [float(x) for x in ior],
+            d["pair_points"][keep].double(), d["pair_normals"][keep].double(),
+            d["pair_index"][keep], [tuple(p) for p in d.get("pair_views") or []],
+            [float(x) for x in ior],
         )  # fmt: skip
+        if args.drop_pairs:
+            print(f"{fn}: the points of pairs {args.drop_pairs} left out ({int((~keep).sum())} "
+                  f"of {keep.numel()})", flush=True)  # fmt: skip
         c0 = time.process_time()
         views, truth, _, _, _ = load_shape(name, args.views, args.size, float(noise), args.source)
         print(f"{fn}: {pts.points.shape[0]} pair points, index {pts.median_ior:.4f}; capture "
@@ -595,6 +609,8 @@ def run_one(name, noise, points_mode, args):
     t_sim = time.perf_counter() - t0
     d = FullModelSettings(resolution=args.resolution).to_dict()
     d["pairs"].update(n_pairs=args.pairs, stride=args.stride, extra_pairs=args.extra_pairs)
+    if args.extra_max_rejected is not None:  # drop the extra pairs whose filters reject that much
+        d["pairs"]["extra_max_rejected"] = args.extra_max_rejected
     if args.init is not None:
         d["pairs"]["init"] = args.init
     if args.pnc == "full":  # the surface stage's own default schedule (three levels)
@@ -785,6 +801,11 @@ def main() -> None:
         help="pairs solved after --pairs with the index fixed at their median (pairs.extra_pairs)",
     )  # fmt: skip
     ap.add_argument(
+        "--extra-max-rejected", type=float, default=None,
+        help="drop an extra pair whose share of solved points rejected by the residual filter and "
+        "the hull margin is above this (pairs.extra_max_rejected)",
+    )  # fmt: skip
+    ap.add_argument(
         "--regions", action="store_true",
         help="split the final mesh's and the hull's Chamfer over the true surface: seen by the "
         "pairs (within a voxel of a kept point) or not, side or cap (normal within 45 degrees "
@@ -812,6 +833,9 @@ def main() -> None:
     ap.add_argument("--points-of", nargs="+", default=None,
                     help="files written by --save: the loop and the mesh again on their pair "
                     "points, once per --loop-set")  # fmt: skip
+    ap.add_argument("--drop-pairs", nargs="+", type=int, default=None,
+                    help="with --points-of: leave out the saved points of these pairs (0, 1, ...: "
+                    "the estimated pairs, then the extra ones)")  # fmt: skip
     ap.add_argument("--loop-set", nargs="+", default=[""],
                     help='with --points-of: FullModelSettings overrides, "key=value,..." each')  # fmt: skip
     ap.add_argument("--pair-depths", action="store_true", help="one pair vs the true depths")
@@ -896,6 +920,10 @@ def main() -> None:
                             f"{ps.get('dropped_path', 0)} by the path check, strides "
                             f"{ps.get('strides', '?')}"
                         )
+                        if "rejected_share" in ps:
+                            extra += f", rejected {100 * ps['rejected_share']:.1f} %"
+                            if "points_dropped" in ps:
+                                extra += f" ({ps['points_dropped']} kept points dropped with it)"
                         if "hull_median_sd" in ps:
                             med = "/".join(f"{1e3 * x:+.2f}" for x in ps["hull_median_sd"])
                             off = "/".join(f"{1e3 * x:.2f}" for x in ps["hull_offset"])

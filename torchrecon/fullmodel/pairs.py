@@ -197,6 +197,15 @@ class PairSettings(Settings):
         "spread over the angles the n_pairs pairs leave (select_extra_pairs); 0: none",
         min=0,
     )
+    extra_max_rejected: float | None = setting(
+        None,
+        "drop an extra pair whose share of solved front points rejected by the residual filter "
+        "and the hull margin is above this (its two-refraction fit fails over that much of its "
+        "views, e.g. rays that cross the object four times, and the points kept beside the "
+        "rejected ones are not trusted either: docs/fullmodel.md); None: keep every extra pair",
+        gt=0,
+        max=1,
+    )
     pnc: PNCConfig = field(default_factory=pair_pnc)
 
     def validate(self) -> None:
@@ -333,7 +342,10 @@ class PairPoints:
             also ``"ior_estimated"``, its own estimate, and ``"ior_fixed": True``),
             or ``{"views", "skipped"}`` (the reason) for a pair with too few valid
             correspondences or that the surface stage refused; the ``extra_pairs`` (solved
-            at the median index of the others) also carry ``"extra": True``.
+            at the median index of the others) also carry ``"extra": True``. Every solved pair
+            carries ``"rejected_share"`` (:func:`rejected_share`); an extra pair dropped by
+            ``extra_max_rejected`` is recorded with ``"skipped"``, its counts, ``"points": 0``
+            and ``"points_dropped"`` (the points its filters had kept).
     """
 
     points: torch.Tensor
@@ -642,6 +654,15 @@ def hull_offset_shift(
     return out, meds, shifts
 
 
+def rejected_share(counts: dict[str, Any]) -> float:
+    """The share of a pair's solved front points that its filters rejected: ``(dropped_residual
+    + dropped_outside_hull) / (points + both)`` from the counts of one pair's stats (0 for a pair
+    without solved points)."""
+    bad = int(counts["dropped_residual"]) + int(counts["dropped_outside_hull"])
+    total = bad + int(counts["points"])
+    return bad / total if total else 0.0
+
+
 def _pair_points(
     res: SurfaceResult,
     max_residual: float | None,
@@ -780,6 +801,18 @@ def pair_point_clouds(
                 progress({"pair": k, "of": n_total, **stats[-1]})
             return False
         p, n, st = _pair_points(res, s.max_residual, inside, offset_x if extra else offset)
+        share = rejected_share(st)
+        if extra and s.extra_max_rejected is not None and share > s.extra_max_rejected:
+            stats.append({
+                "views": [a, b], **st, "points": 0, "points_dropped": st["points"],
+                "rejected_share": share, "extra": True,
+                "skipped": f"{100 * share:.1f} % of its solved points rejected (residual or "
+                           f"outside the hull), above extra_max_rejected "
+                           f"{100 * s.extra_max_rejected:.1f} %",
+            })  # fmt: skip
+            if progress is not None:
+                progress({"pair": k, "of": n_total, **stats[-1]})
+            return False
         results.append(res)
         ior.append(res.ior)
         P.append(p)
@@ -795,6 +828,7 @@ def pair_point_clouds(
             "start": "pnc" if init is None else s.init,
             "strides": [int(x) for x in cfg.strides],
             "ior_fixed": ior_fixed,
+            "rejected_share": share,
             **({"extra": True} if extra else {}),
             "packed": packed,
         }
@@ -886,4 +920,5 @@ __all__ = [
     "short_pnc",
     "pair_point_clouds",
     "hull_offset_shift",
+    "rejected_share",
 ]

@@ -1,0 +1,92 @@
+"""The extra pairs' outlier test: a pair whose filters reject too much of it is dropped whole."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from torchrecon.errors import TorchreconError
+from torchrecon.fullmodel.pairs import PairSettings, pair_point_clouds, rejected_share
+from torchrecon.fullmodel.pipeline import FullModelSettings
+from torchrecon.surface import PNCConfig
+
+
+def _tiny_schedule() -> PNCConfig:
+    return PNCConfig(
+        strides=(2, 1), iters=(2, 2), search_rounds=0, refine_levels=(), denoise_window=0,
+        init_scales=(),
+    )  # fmt: skip
+
+
+def test_rejected_share_in_closed_form():
+    c = {"points": 6, "dropped_residual": 3, "dropped_outside_hull": 1}
+    assert rejected_share(c) == pytest.approx(0.4)
+    assert rejected_share({"points": 0, "dropped_residual": 0, "dropped_outside_hull": 0}) == 0.0
+    assert rejected_share({"points": 0, "dropped_residual": 2, "dropped_outside_hull": 0}) == 1.0
+
+
+@pytest.mark.parametrize("bad", [0.0, 1.5, -0.1])
+def test_a_bad_extra_max_rejected_is_one_clear_line(bad):
+    with pytest.raises(TorchreconError) as e:
+        PairSettings(extra_max_rejected=bad)
+    msg = str(e.value)
+    assert "extra_max_rejected" in msg and str(bad) in msg and "\n" not in msg
+    with pytest.raises(TorchreconError) as e:
+        FullModelSettings.from_dict({"pairs": {"extra_max_rejected": "most"}}, "run.yaml")
+    msg = str(e.value)
+    assert "extra_max_rejected" in msg and "run.yaml" in msg and "\n" not in msg
+    assert PairSettings().extra_max_rejected is None
+
+
+@pytest.fixture(scope="module")
+def convex12():
+    from torchrecon.fullmodel.simulated import simulate_turntable, turntable_scene_path
+
+    sim = simulate_turntable(str(turntable_scene_path("convex")), n_views=12, size=32)
+    return sim.views.correspondences
+
+
+def test_an_extra_pair_above_the_share_is_dropped_and_nothing_else_changes(convex12):
+    # a half-space as the "hull": each pair loses the share of its points beyond x = 5 mm, which
+    # depends on the pair's angle, so the pairs' rejected shares differ
+    def inside(p: torch.Tensor) -> torch.Tensor:
+        return p[:, 0] < 5e-3
+
+    base = PairSettings(
+        max_residual=None, pnc=_tiny_schedule(), stuck_ior=0.0, n_pairs=2, extra_pairs=3,
+        ior=1.5,
+    )  # fmt: skip
+    every = pair_point_clouds(convex12, base, inside=inside)
+    shares = [st["rejected_share"] for st in every.stats]
+    assert len(shares) == 5 and all(0.0 <= x <= 1.0 for x in shares)
+    for st, x in zip(every.stats, shares, strict=True):
+        assert x == pytest.approx(rejected_share(st))
+    extra = sorted(shares[2:])
+    assert extra[0] < extra[-1]  # the test has something to tell apart
+    limit = 0.5 * (extra[0] + extra[-1])
+    # an estimated pair above the limit stays: the test is for the extra pairs only
+    tested = pair_point_clouds(
+        convex12, dataclasses.replace(base, extra_max_rejected=limit), inside=inside
+    )
+    assert len(tested.stats) == 5
+    for k, (st, x) in enumerate(zip(tested.stats, shares, strict=True)):
+        dropped = k >= 2 and x > limit
+        assert ("skipped" in st) is dropped
+        if dropped:
+            assert st["points"] == 0 and st["points_dropped"] == every.stats[k]["points"] > 0
+            assert st["rejected_share"] == pytest.approx(x) and st["extra"] is True
+            assert "extra_max_rejected" in st["skipped"] and "\n" not in st["skipped"]
+            assert int((tested.pair == k).sum()) == 0
+        else:  # the same points as without the test
+            torch.testing.assert_close(
+                tested.points[tested.pair == k], every.points[every.pair == k], rtol=0, atol=0
+            )
+    kept = [tuple(st["views"]) for st in tested.stats if "skipped" not in st]
+    assert tested.pairs == kept and len(kept) < 5
+    # a limit above every share keeps every pair
+    loose = pair_point_clouds(
+        convex12, dataclasses.replace(base, extra_max_rejected=1.0), inside=inside
+    )
+    torch.testing.assert_close(loose.points, every.points, rtol=0, atol=0)
