@@ -57,7 +57,8 @@ change to the loop or the mesh is measured without solving the pairs again:
 
 ``--extra-max-rejected SHARE`` drops an extra pair whose share of solved points rejected by
 the residual filter and the hull margin is above SHARE (``pairs.extra_max_rejected``; each
-pair's share is printed with its counts). With ``--points-of``, ``--drop-pairs K...`` leaves out
+pair's share is printed with its counts); ``--extra-rejected-ratio R`` one whose share is above
+R times the estimated pairs' pooled share (``pairs.extra_rejected_ratio``). With ``--points-of``, ``--drop-pairs K...`` leaves out
 the saved points of pairs ``K`` (their order in the row: the estimated pairs, then the extra
 ones) before the loop, which is what that test does to a saved row whose printed shares say so:
 
@@ -611,6 +612,8 @@ def run_one(name, noise, points_mode, args):
     d["pairs"].update(n_pairs=args.pairs, stride=args.stride, extra_pairs=args.extra_pairs)
     if args.extra_max_rejected is not None:  # drop the extra pairs whose filters reject that much
         d["pairs"]["extra_max_rejected"] = args.extra_max_rejected
+    if args.extra_rejected_ratio is not None:  # ... that many times the estimated pairs' share
+        d["pairs"]["extra_rejected_ratio"] = args.extra_rejected_ratio
     if args.init is not None:
         d["pairs"]["init"] = args.init
     if args.pnc == "full":  # the surface stage's own default schedule (three levels)
@@ -804,6 +807,11 @@ def main() -> None:
         "--extra-max-rejected", type=float, default=None,
         help="drop an extra pair whose share of solved points rejected by the residual filter and "
         "the hull margin is above this (pairs.extra_max_rejected)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--extra-rejected-ratio", type=float, default=None,
+        help="drop an extra pair whose rejected share is above this many times the estimated "
+        "pairs' pooled share (pairs.extra_rejected_ratio)",
     )  # fmt: skip
     ap.add_argument(
         "--regions", action="store_true",

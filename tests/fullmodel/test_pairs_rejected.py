@@ -29,6 +29,11 @@ def test_rejected_share_in_closed_form():
 
 @pytest.mark.parametrize("bad", [0.0, 1.5, -0.1])
 def test_a_bad_extra_max_rejected_is_one_clear_line(bad):
+    ratio = {0.0: 1.0, 1.5: 200.0, -0.1: 0.5}[bad]  # at most 1, or above 100
+    with pytest.raises(TorchreconError) as e:
+        PairSettings(extra_rejected_ratio=ratio)
+    msg = str(e.value)
+    assert "extra_rejected_ratio" in msg and str(ratio) in msg and "\n" not in msg
     with pytest.raises(TorchreconError) as e:
         PairSettings(extra_max_rejected=bad)
     msg = str(e.value)
@@ -90,3 +95,37 @@ def test_an_extra_pair_above_the_share_is_dropped_and_nothing_else_changes(conve
         convex12, dataclasses.replace(base, extra_max_rejected=1.0), inside=inside
     )
     torch.testing.assert_close(loose.points, every.points, rtol=0, atol=0)
+
+
+def test_the_ratio_test_is_relative_to_the_estimated_pairs_pooled_share(convex12):
+    def inside(p: torch.Tensor) -> torch.Tensor:
+        return p[:, 0] < 5e-3
+
+    base = PairSettings(
+        max_residual=None, pnc=_tiny_schedule(), stuck_ior=0.0, n_pairs=2, extra_pairs=3,
+        ior=1.5,
+    )  # fmt: skip
+    every = pair_point_clouds(convex12, base, inside=inside)
+    est = every.stats[:2]
+    pooled = rejected_share({
+        key: sum(st[key] for st in est)
+        for key in ("points", "dropped_residual", "dropped_outside_hull")
+    })  # fmt: skip
+    shares = [st["rejected_share"] for st in every.stats[2:]]
+    high = max(shares)
+    assert 0 < pooled < high  # a ratio above 1 can tell the extra pairs apart
+    limit = 0.5 * (high + max([x for x in shares if x < high] + [pooled]))
+    ratio = limit / pooled
+    tested = pair_point_clouds(
+        convex12, dataclasses.replace(base, extra_rejected_ratio=ratio), inside=inside
+    )
+    for k, st in enumerate(tested.stats):
+        dropped = k >= 2 and every.stats[k]["rejected_share"] > ratio * pooled
+        assert ("skipped" in st) is dropped
+        if dropped:
+            assert "extra_rejected_ratio" in st["skipped"] and int((tested.pair == k).sum()) == 0
+        else:
+            torch.testing.assert_close(
+                tested.points[tested.pair == k], every.points[every.pair == k], rtol=0, atol=0
+            )
+    assert any("skipped" in st for st in tested.stats)

@@ -202,9 +202,20 @@ class PairSettings(Settings):
         "drop an extra pair whose share of solved front points rejected by the residual filter "
         "and the hull margin is above this (its two-refraction fit fails over that much of its "
         "views, e.g. rays that cross the object four times, and the points kept beside the "
-        "rejected ones are not trusted either: docs/fullmodel.md); None: keep every extra pair",
+        "rejected ones are not trusted either); 0.3 drops the 256 px dish's two oblique extra "
+        "pairs (34-37 %) and none of the ring's and figurine's (at most 29 %): "
+        "docs/fullmodel.md; None: keep every extra pair",
         gt=0,
         max=1,
+    )
+    extra_rejected_ratio: float | None = setting(
+        None,
+        "drop an extra pair whose rejected share is above this many times the estimated pairs' "
+        "pooled one (the object's own rate: thin limbs and sharp edges fail the filters on every "
+        "pair); 3 drops the 256 px dish's and saddle's oblique extra pairs and none of the "
+        "ring's and figurine's: docs/fullmodel.md; None: off",
+        gt=1,
+        max=100,
     )
     pnc: PNCConfig = field(default_factory=pair_pnc)
 
@@ -802,13 +813,18 @@ def pair_point_clouds(
             return False
         p, n, st = _pair_points(res, s.max_residual, inside, offset_x if extra else offset)
         share = rejected_share(st)
+        why = None
         if extra and s.extra_max_rejected is not None and share > s.extra_max_rejected:
+            why = f"above extra_max_rejected {100 * s.extra_max_rejected:.1f} %"
+        elif extra and s.extra_rejected_ratio is not None and share > s.extra_rejected_ratio * base:
+            why = (f"above extra_rejected_ratio {s.extra_rejected_ratio:g} x the estimated pairs' "
+                   f"{100 * base:.1f} %")  # fmt: skip
+        if why is not None:
             stats.append({
                 "views": [a, b], **st, "points": 0, "points_dropped": st["points"],
                 "rejected_share": share, "extra": True,
                 "skipped": f"{100 * share:.1f} % of its solved points rejected (residual or "
-                           f"outside the hull), above extra_max_rejected "
-                           f"{100 * s.extra_max_rejected:.1f} %",
+                           f"outside the hull), {why}",
             })  # fmt: skip
             if progress is not None:
                 progress({"pair": k, "of": n_total, **stats[-1]})
@@ -876,6 +892,12 @@ def pair_point_clouds(
                     seconds=stats[i_st]["seconds"] + t_again,
                     strides=[int(x) for x in cfg.strides],
                 )
+    # the estimated pairs' pooled rejected share: the object's own rate, extra_rejected_ratio's unit
+    counted = [st for st in stats if "skipped" not in st]
+    base = rejected_share({
+        key: sum(int(st[key]) for st in counted)
+        for key in ("points", "dropped_residual", "dropped_outside_hull")
+    })  # fmt: skip
     if extra and ior:
         # more coverage at a fraction of the cost: the further pairs at the index the estimated
         # pairs agree on (their median), without the profile searches
