@@ -55,7 +55,8 @@ change to the loop or the mesh is measured without solving the pairs again:
     python tools/bench_fullmodel.py --points-of runs/ring_0.0_pnc.pt --rounds 1 --threads 1 \
         --loop-set "" "unseen_hull=1" --regions
 
-``--extra-max-rejected SHARE`` drops an extra pair whose share of solved points rejected by
+``--pairs-of FILE...`` prints each pair's kept points against the truth (median, p90, the
+share beyond 1 mm) for rows saved by ``--save``. ``--extra-max-rejected SHARE`` drops an extra pair whose share of solved points rejected by
 the residual filter and the hull margin is above SHARE (``pairs.extra_max_rejected``; each
 pair's share is printed with its counts); ``--extra-rejected-ratio R`` one whose share is above
 R times the estimated pairs' pooled share (``pairs.extra_rejected_ratio``). With ``--points-of``, ``--drop-pairs K...`` leaves out
@@ -279,6 +280,31 @@ def load_saved_row(fn):
     hull = VisualHull(d["hull_occupancy"], grid, d["hull_iou"])
     truth = trimesh.Trimesh(d["truth_vertices"].numpy(), d["truth_faces"].numpy())
     return d, grid, hull, truth
+
+
+def pairs_of_saved(args) -> None:
+    """``--pairs-of FILE...``: per pair of a row saved by ``--save``, its kept points against the
+    truth (the distance to the nearest of 400,000 area-uniform samples of the true surface, so
+    about 0.1 mm is the floor of the median; signed along the sample's normal, + outside)."""
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    for fn in args.pairs_of:
+        d, _, _, truth = load_saved_row(fn)
+        if d.get("pair_points") is None:
+            raise SystemExit(f"{fn}: expected the pairs' points in the file, found none")
+        p = d["pair_points"].double().numpy()
+        k = d["pair_index"].numpy()
+        q, fi = truth.sample(400000, return_index=True, seed=0)
+        dist, nn = cKDTree(q).query(p)
+        sd = ((p - q[nn]) * truth.face_normals[fi[nn]]).sum(-1)
+        print(f"{fn}: {p.shape[0]} kept pair points", flush=True)
+        for j in np.unique(k):
+            m = k == j
+            a = 1e3 * dist[m]
+            print(f"  pair {j}: {int(m.sum())} points, median {np.median(a):.3f} mm, p90 "
+                  f"{np.percentile(a, 90):.3f} mm, > 1 mm {100 * (a > 1).mean():.1f} %, signed "
+                  f"median {1e3 * np.median(sd[m]):+.3f} mm", flush=True)  # fmt: skip
 
 
 def regions_of_saved(args) -> None:
@@ -841,6 +867,9 @@ def main() -> None:
     ap.add_argument("--points-of", nargs="+", default=None,
                     help="files written by --save: the loop and the mesh again on their pair "
                     "points, once per --loop-set")  # fmt: skip
+    ap.add_argument("--pairs-of", nargs="+", default=None,
+                    help="files written by --save: each pair's kept points against the truth "
+                    "(pair k: the k-th pair tried, refused ones counted)")  # fmt: skip
     ap.add_argument("--drop-pairs", nargs="+", type=int, default=None,
                     help="with --points-of: leave out the saved points of these pairs (0, 1, ...: "
                     "the estimated pairs, then the extra ones)")  # fmt: skip
@@ -864,6 +893,9 @@ def main() -> None:
     if args.regions_of:
         torch.set_num_threads(args.threads)
         regions_of_saved(args)
+        return
+    if args.pairs_of:
+        pairs_of_saved(args)
         return
     if args.points_of:
         torch.set_num_threads(args.threads)
