@@ -53,16 +53,23 @@ def convex12():
     return sim.views.correspondences
 
 
-def test_an_extra_pair_above_the_share_is_dropped_and_nothing_else_changes(convex12):
-    # a half-space as the "hull": each pair loses the share of its points beyond x = 5 mm, which
-    # depends on the pair's angle, so the pairs' rejected shares differ
-    def inside(p: torch.Tensor) -> torch.Tensor:
-        return p[:, 0] < 5e-3
+def _inside(p: torch.Tensor) -> torch.Tensor:
+    """A half-space as the "hull": each pair loses the share of its points beyond x = 5 mm, which
+    depends on the pair's angle, so the pairs' rejected shares differ. (N, 3) -> (N,) bool."""
+    return p[:, 0] < 5e-3
 
-    base = PairSettings(
+
+def _two_plus_three() -> PairSettings:
+    """Two estimated pairs and three extra ones, no residual filter, a tiny schedule."""
+    return PairSettings(
         max_residual=None, pnc=_tiny_schedule(), stuck_ior=0.0, n_pairs=2, extra_pairs=3,
         ior=1.5,
     )  # fmt: skip
+
+
+def test_an_extra_pair_above_the_share_is_dropped_and_nothing_else_changes(convex12):
+    inside = _inside
+    base = _two_plus_three()
     every = pair_point_clouds(convex12, base, inside=inside)
     shares = [st["rejected_share"] for st in every.stats]
     assert len(shares) == 5 and all(0.0 <= x <= 1.0 for x in shares)
@@ -98,13 +105,8 @@ def test_an_extra_pair_above_the_share_is_dropped_and_nothing_else_changes(conve
 
 
 def test_the_ratio_test_is_relative_to_the_estimated_pairs_pooled_share(convex12):
-    def inside(p: torch.Tensor) -> torch.Tensor:
-        return p[:, 0] < 5e-3
-
-    base = PairSettings(
-        max_residual=None, pnc=_tiny_schedule(), stuck_ior=0.0, n_pairs=2, extra_pairs=3,
-        ior=1.5,
-    )  # fmt: skip
+    inside = _inside
+    base = _two_plus_three()
     every = pair_point_clouds(convex12, base, inside=inside)
     est = every.stats[:2]
     pooled = rejected_share({
