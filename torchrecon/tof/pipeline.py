@@ -496,6 +496,17 @@ def view2_parts(
     return out
 
 
+def _axes_within_radius(
+    base: torch.Tensor, axis: torch.Tensor, other: torch.Tensor, radius: float
+) -> bool:
+    """Whether the point ``other (3,)`` lies within ``radius`` (m) of the line through
+    ``base (3,)`` along the unit ``axis (3,)`` (measured across the axis): two cylinders fitted
+    to one solid."""
+    d = (other - base).to(torch.float64)
+    ax = axis.to(d)
+    return float((d - (d @ ax) * ax).norm()) <= radius
+
+
 def _groups(cylinders: list[Cylinder | None]) -> list[list[int]]:
     """Indices grouped by object: cylinders whose axes lie within the larger radius of each
     other (across the table normal) are one object fitted twice (a glass view 2 segmented in
@@ -513,9 +524,7 @@ def _groups(cylinders: list[Cylinder | None]) -> list[list[int]]:
             a, b = cylinders[i], cylinders[j]
             if a is None or b is None:
                 continue
-            d = (a.base - b.base).to(torch.float64)
-            ax = a.axis.to(d)
-            if float((d - (d @ ax) * ax).norm()) <= max(a.radius, b.radius):
+            if _axes_within_radius(a.base, a.axis, b.base, max(a.radius, b.radius)):
                 root[find(j)] = find(i)
     out: dict[int, list[int]] = {}
     for i in range(n):
@@ -558,9 +567,7 @@ def claimed_twice(
         if t is None or bases[i] is None or best[t] == i:
             continue
         j = best[t]
-        d = (bases[i] - bases[j]).to(torch.float64)
-        ax = axes[j].to(d)
-        if float((d - (d @ ax) * ax).norm()) <= max(radii[i], radii[j]):
+        if _axes_within_radius(bases[j], axes[j], bases[i], max(radii[i], radii[j])):
             out.add(i)
     return out
 
