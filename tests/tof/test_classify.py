@@ -91,6 +91,9 @@ def test_settings_round_trip_and_bad_lengths():
     assert p.enabled
     q = ClassifierParams.from_dict(p.to_dict())
     assert_close(CandidateClassifier.from_params(q).probability(x), clf.probability(x))
+    assert not q.twist_ok_about_normal
+    on = replace(p, twist_ok_about_normal=True)
+    assert ClassifierParams.from_dict(on.to_dict()).twist_ok_about_normal
     assert not ClassifierParams().enabled
     with pytest.raises(FormatError, match=f"expected mean, std and weight of {F} values"):
         ClassifierParams(mean=(0.0,) * 3, std=(1.0,) * 3, weight=(1.0,) * 3)
@@ -110,6 +113,60 @@ def test_features_are_finite_for_infinite_and_nan_scores():
     f = candidate_features(scores, math.nan, 0, 0, math.nan, 0.5, 0.9)
     assert len(f) == F and all(math.isfinite(v) for v in f)
     assert f[FEATURE_NAMES.index("twist_ok")] == 0.0
+
+
+def test_twist_ok_on_the_turn_about_the_normal_when_given():
+    # ``dark`` 108's glass: a 3D twist of 174.5 degrees (a half-turn about an axis in the table
+    # plane, which its flat correspondences do not determine) and 15 degrees about the normal
+    scores = {
+        "offset": 5.0,
+        "rotation": 3.0,
+        "scale": 0.1,
+        "between": 0.9,
+        "plane_angle": 20.0,
+        "twist": 174.5,
+    }
+    k = FEATURE_NAMES.index("twist_ok")
+    as_trained = candidate_features(scores, 0.9, 300, 320, 0.5, 0.9, 1.0)
+    about_normal = candidate_features(scores, 0.9, 300, 320, 0.5, 0.9, 1.0, twist_bound=15.0)
+    assert as_trained[k] == 0.0 and about_normal[k] == 1.0
+    # only that feature changes; a turn above the bound about the normal is a mismatch too
+    assert [v for i, v in enumerate(as_trained) if i != k] == [
+        v for i, v in enumerate(about_normal) if i != k
+    ]
+    low = dict(scores, twist=10.0)
+    assert candidate_features(low, 0.9, 300, 320, 0.5, 0.9, 1.0, twist_bound=75.0)[k] == 0.0
+    assert candidate_features(low, 0.9, 300, 320, 0.5, 0.9, 1.0, twist_bound=math.nan)[k] == 1.0
+
+
+def test_the_pipeline_takes_twist_ok_on_the_value_its_bound_is_tested_on(glass_pair):
+    # weights on twist_ok alone: the probability is sigmoid(+-1), so it says which value the
+    # pipeline took the feature on; the bound is put between the glass's 3D twist and its turn
+    # about the table's normal, so that the two settings must differ there
+    k = FEATURE_NAMES.index("twist_ok")
+    w = tuple(1.0 if i == k else 0.0 for i in range(F))
+    gate = ClassifierParams(min_probability=0.0, mean=(0.5,) * F, std=(0.5,) * F, weight=w)
+    cfg = load_config(default_config_path())
+    assert cfg.checks.twist_max_about_normal
+    first = detect(glass_pair["f1"], glass_pair["f2"], glass_pair["P"], replace(cfg, classify=gate))
+    tw = [d.scores_per_check["twist"] for d in first.detections if d.scores_per_check]
+    assert tw
+    t = max(tw, key=lambda r: abs(r.score - r.bound_score))
+    assert abs(t.score - t.bound_score) > 1e-3  # 22.00 and 21.96 degrees on this glass
+    checks = replace(cfg.checks, twist_max=0.5 * (t.score + t.bound_score))
+    probs = {}
+    for flag in (False, True):
+        c = replace(cfg, checks=checks, classify=replace(gate, twist_ok_about_normal=flag))
+        res = detect(glass_pair["f1"], glass_pair["f2"], glass_pair["P"], c)
+        probs[flag] = []
+        for d in res.detections:
+            if not d.scores_per_check:
+                continue
+            r = d.scores_per_check["twist"]
+            ok = (r.bound_score if flag else min(r.score, 180.0)) < checks.twist_max
+            assert d.probability == pytest.approx(1 / (1 + math.exp(-1.0 if ok else 1.0)))
+            probs[flag].append(d.probability)
+    assert probs[False] != probs[True]
 
 
 def test_gate_needs_the_offset_the_between_check_and_a_twist_below_its_bound():

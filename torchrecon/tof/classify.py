@@ -15,7 +15,9 @@ feature             measurement
 ``between``         check 4, fraction triangulated 1 cm in front of the measurement
 ``log_plane_angle`` check 5 (deg), log
 ``log_twist``       check 6 (deg, clipped at 180), log
-``twist_ok``        1 when the twist is below ``twist_max`` (60 deg: above it, a mismatch)
+``twist_ok``        1 when the twist is below ``twist_max`` (60 deg: above it, a mismatch); with
+                    ``twist_ok_about_normal`` taken on the turn about the table's normal, the
+                    value the pipeline tests the bound on
 ``ecc``             correlation of the alignment into view 2 (-1..1)
 ``corr_fraction``   correspondences / candidate area (how much of the region was paired)
 ``mean_ratio``      mean enhanced amplitude (about the two-pass transmittance of a glass)
@@ -71,6 +73,7 @@ def candidate_features(
     solidity: float,
     valid_fraction: float,
     twist_max: float = 60.0,
+    twist_bound: float = math.nan,
 ) -> list[float]:
     """The ``F = len(FEATURE_NAMES)`` features of one matched candidate, in that order.
 
@@ -80,6 +83,8 @@ def candidate_features(
         n_correspondences: pixels paired by the match. area: region pixels.
         mean_ratio, solidity, valid_fraction: of the view-1 candidate (:class:`Candidate`).
         twist_max: the twist check's upper bound (degrees).
+        twist_bound: the value the bound is tested on (the turn about the table's normal,
+            degrees); when finite, ``twist_ok`` is taken on it instead of the 3D twist.
 
     Returns:
         ``F`` floats, every one finite.
@@ -90,6 +95,7 @@ def candidate_features(
 
     tw = scores["twist"]
     tw = 180.0 if not math.isfinite(tw) else min(tw, 180.0)
+    ok = twist_bound < twist_max if math.isfinite(twist_bound) else tw < twist_max
     return [
         lg(scores["offset"], 1e-3),
         lg(scores["rotation"], 1e-3),
@@ -97,7 +103,7 @@ def candidate_features(
         scores["between"] if math.isfinite(scores["between"]) else 0.0,
         lg(scores["plane_angle"], 1e-3),
         lg(tw, 1e-3),
-        float(tw < twist_max),
+        float(ok),
         ecc if math.isfinite(ecc) else 0.0,
         n_correspondences / max(area, 1),
         mean_ratio if math.isfinite(mean_ratio) else 1.0,
@@ -127,6 +133,12 @@ class ClassifierParams(Settings):
     std: tuple[float, ...] = setting((), "feature standard deviations", gt=0)
     weight: tuple[float, ...] = setting((), "weights of the standardised features")
     bias: float = setting(0.0, "intercept")
+    twist_ok_about_normal: bool = setting(
+        False,
+        "take the feature twist_ok on the value the twist's bound is tested on (the turn about "
+        "the table's normal with checks.twist_max_about_normal) instead of the 3D twist; the "
+        "weights must have been trained so",
+    )
     info: dict[str, Any] = setting(doc="how it was trained (kept verbatim)", default_factory=dict)
 
     def validate(self) -> None:

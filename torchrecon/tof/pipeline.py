@@ -778,6 +778,7 @@ def detect(
                 cand.solidity,
                 cand.valid_fraction,
                 cfg.checks.twist_max,
+                checks["twist"].bound_score if cfg.classify.twist_ok_about_normal else math.nan,
             )
             prob = float(clf.probability(torch.tensor([x], dtype=torch.float64))[0])
             transparent = gate_accepts(
