@@ -28,7 +28,9 @@ of ``--thresholds`` says, the open run recording the value it is tested on). Row
 - ``leave-one-family-out``: for each family, thresholds fitted on the fit seeds of the *other*
   families only, applied to the left-out family's test seeds (a family the fit never saw).
 - ``gate seen`` / ``gate unseen``: the learned gate (:mod:`torchrecon.tof.classify`, with the
-  physical ``offset`` and ``between`` thresholds) trained on every family's fit seeds, or, per
+  physical ``offset`` and ``between`` thresholds, the twist's bound tested as the file's
+  ``checks.twist_max_about_normal`` says, and ``twist_ok`` taken as the file's
+  ``classify.twist_ok_about_normal`` says) trained on every family's fit seeds, or, per
   family, on the other families' (and classic's) fit seeds only (leave-one-family-out).
 
 Per row: recall of transparent instances (found = one of its candidates classified
@@ -333,11 +335,25 @@ def open_config(cfg: ToFConfig) -> ToFConfig:
     )
 
 
+TWIST_OK = FEATURE_NAMES.index("twist_ok")
+
+
+def gate_features(c: dict, twist_ok_about_normal: bool, twist_max: float = 60.0) -> list[float]:
+    """A recorded candidate's gate features, ``twist_ok`` taken on the value the twist's bound
+    is tested on (``twist_bound``, the turn about the table's normal) when
+    ``twist_ok_about_normal`` says so (``classify.twist_ok_about_normal``), as the pipeline."""
+    f = list(c["features"])
+    b = c.get("twist_bound")
+    if twist_ok_about_normal and b is not None and math.isfinite(b):
+        f[TWIST_OK] = float(b < twist_max)
+    return f
+
+
 def probability(c: dict, gate: Gate) -> float:
     """The gate's probability of a recorded candidate (NaN without features)."""
     if gate is None or c.get("features") is None:
         return math.nan
-    x = torch.tensor([c["features"]], dtype=torch.float64)
+    x = torch.tensor([gate_features(c, gate[1].twist_ok_about_normal)], dtype=torch.float64)
     return float(gate[0].probability(x)[0])
 
 
@@ -549,20 +565,23 @@ def miss_reasons(scenes: list[dict], th: CheckThresholds, gate: Gate = None) -> 
     return dict(sorted(out.items(), key=lambda kv: -kv[1]))
 
 
-def classifier_data(scenes: list[dict]) -> tuple[torch.Tensor, torch.Tensor]:
+def classifier_data(
+    scenes: list[dict], twist_ok_about_normal: bool = False
+) -> tuple[torch.Tensor, torch.Tensor]:
     """``x (N, F)``, ``y (N,)`` of recorded scenes: positives are, per transparent instance, its
     largest candidate when matched to the same object in view 2; negatives every matched
-    candidate of an opaque instance and every matched background candidate."""
+    candidate of an opaque instance and every matched background candidate (features as
+    :func:`gate_features`)."""
     x, y = [], []
     for sc in scenes:
         for c in sc["candidates"]:
             if c.get("features") is None:
                 continue
             if c["label"] == "transparent" and c["primary"] and c["correct_match"]:
-                x.append(c["features"])
+                x.append(gate_features(c, twist_ok_about_normal))
                 y.append(1.0)
             elif c["label"] in ("opaque", "background"):
-                x.append(c["features"])
+                x.append(gate_features(c, twist_ok_about_normal))
                 y.append(0.0)
     return torch.tensor(x, dtype=torch.float64).reshape(-1, len(FEATURE_NAMES)), torch.tensor(
         y, dtype=torch.float64
@@ -572,16 +591,20 @@ def classifier_data(scenes: list[dict]) -> tuple[torch.Tensor, torch.Tensor]:
 CLASSIFIER_FIT = {"weight_negative": 10.0, "l2": 0.01, "seed": 0}
 
 
-def gate_from_records(scenes: list[dict], min_probability: float) -> tuple[Gate, dict]:
-    """The learned gate trained on recorded scenes (:data:`CLASSIFIER_FIT`) and its record."""
-    x, y = classifier_data(scenes)
+def gate_from_records(
+    scenes: list[dict], min_probability: float, twist_ok_about_normal: bool = False
+) -> tuple[Gate, dict]:
+    """The learned gate trained on recorded scenes (:data:`CLASSIFIER_FIT`) and its record;
+    ``twist_ok_about_normal``: the feature ``twist_ok`` on the turn about the table's normal."""
+    x, y = classifier_data(scenes, twist_ok_about_normal)
     clf = train_classifier(x, y, **CLASSIFIER_FIT)
     info = {
         **CLASSIFIER_FIT,
         "n_positive": int((y > 0.5).sum()),
         "n_negative": int((y < 0.5).sum()),
     }
-    return (clf, clf.to_params(min_probability)), info
+    params = replace(clf.to_params(min_probability), twist_ok_about_normal=twist_ok_about_normal)
+    return (clf, params), info
 
 
 def fit_from_records(scenes: list[dict], **kw) -> tuple[CheckThresholds, dict]:
@@ -837,7 +860,9 @@ def main(argv=None) -> int:
     th_use = base.checks
     if args.train_classifier:
         # the learned gate, trained on the fit seeds of every family (classic included)
-        gate_new, gate_info = gate_from_records(recorded["fit"], args.min_probability)
+        gate_new, gate_info = gate_from_records(
+            recorded["fit"], args.min_probability, base.classify.twist_ok_about_normal
+        )
         base = replace(
             base,
             classify=replace(
@@ -927,13 +952,19 @@ def main(argv=None) -> int:
         "family's fit seeds (seen families, unseen seeds):"
     )
     print(HEADER)
-    gate_seen, _ = gate_from_records(recorded["fit"], args.min_probability)
+    gate_seen, _ = gate_from_records(
+        recorded["fit"], args.min_probability, base.classify.twist_ok_about_normal
+    )
     th_phys = physical_thresholds()
+    # the gate rows test the twist's 60-degree bound as the pipeline does with the file's
+    # checks (on the turn about the table's normal with checks.twist_max_about_normal); the
+    # physics rows below keep physical_thresholds() as it is (the 3D twist)
+    th_gate = replace(th_phys, twist_max_about_normal=th_use.twist_max_about_normal)
     for f in fams:
-        e = evaluate(by_fam[f], th_phys, gate_seen)
+        e = evaluate(by_fam[f], th_gate, gate_seen)
         result["rows"][f"gate_seen:{f}"] = e
         print(row(f"gate seen {f}", e))
-    e = evaluate(new, th_phys, gate_seen)
+    e = evaluate(new, th_gate, gate_seen)
     result["rows"]["gate_seen:all_new"] = e
     print(row("gate seen, all new", e))
     print(
@@ -946,9 +977,11 @@ def main(argv=None) -> int:
         if f == "classic":
             continue
         gate_f, _ = gate_from_records(
-            [s for s in recorded["fit"] if s["family"] != f], args.min_probability
+            [s for s in recorded["fit"] if s["family"] != f],
+            args.min_probability,
+            base.classify.twist_ok_about_normal,
         )
-        e = evaluate(by_fam[f], th_phys, gate_f)
+        e = evaluate(by_fam[f], th_gate, gate_f)
         result["rows"][f"gate_lofo:{f}"] = e
         print(row(f"gate unseen {f}", e))
         tot["found"] += e["found"]

@@ -33,7 +33,9 @@ tabulates instead, for each seed set S (test seeds S .. S+11 of every family, cl
 3000+S ..), the bench's bucket of every transparent instance not found (where it was lost,
 ``tools/bench_tof.py``'s ``miss_reasons``; the gate's refusals in one bucket) and the
 false positives, under the thresholds file, from the bench's cache: one row per set and a
-total (``buckets.json`` under ``--out``).
+total (``buckets.json`` under ``--out``). With ``--lofo`` each row also gives the learned gate's
+leave-one-family-out row (trained on the fit seeds of the other families and classic, as
+``tools/bench_tof.py``'s ``gate unseen`` rows) and lists what it accepts that is not transparent.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ import argparse
 import json
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -253,6 +256,17 @@ def bucket_table(args) -> int:
     gate, cfg_open = gate_and_open(cfg)
     cache = Path(args.cache)
     rows: dict[int, dict] = {}
+    lofo: dict[str, B.Gate] = {}
+    if args.lofo:
+        # the learned gate trained without each family (the bench's leave-one-family-out rows:
+        # the other families' and classic's fit seeds, the twist's bound as the file's checks)
+        doc = yaml.safe_load(Path(args.families).read_text())
+        fit = [B.record_scene(spec, cfg_open, cache) for spec in B.scene_specs(doc, "fit", False)]
+        about = cfg.classify.twist_ok_about_normal
+        for fam in doc["families"]:
+            train = [sc for sc in fit if sc["family"] != fam]
+            lofo[fam] = B.gate_from_records(train, cfg.classify.min_probability, about)[0]
+        th_gate = replace(B.physical_thresholds(), twist_max_about_normal=th.twist_max_about_normal)
     for S in args.sets:
         doc = yaml.safe_load(Path(args.families).read_text())
         doc["test_seeds"] = [S, S + 12]
@@ -267,6 +281,32 @@ def bucket_table(args) -> int:
         buckets: dict[str, int] = {}
         for k, v in B.miss_reasons(new, th, gate).items():
             buckets[_bucket(k)] = buckets.get(_bucket(k), 0) + v
+        if lofo:
+            lf = {"found": 0, "opaque": 0, "patch": 0, "background": 0, "accepted": []}
+            for fam, g in lofo.items():
+                scs = [sc for sc in new if sc["family"] == fam]
+                el = B.evaluate(scs, th_gate, g)
+                lf["found"] += el["found"]
+                for k in ("opaque", "patch", "background"):
+                    lf[k] += el["fp"][k]
+                for sc in scs:
+                    for c, a in zip(sc["candidates"], B.accepted_in(sc, th_gate, g)):
+                        if a and c["label"] != "transparent":
+                            kind = (
+                                "background"
+                                if c["label"] == "background"
+                                else sc["instances"][c["instance"]]["kind"]
+                            )
+                            lf["accepted"].append(
+                                f"{fam} {sc['seed']} {kind} {c['area']} px, p "
+                                f"{B.probability(c, g):.2f}"
+                            )
+            print(
+                f"  leave-one-family-out gate: {lf['found']}/{e['transparent']} found, FP opaque "
+                f"{lf['opaque']} patch {lf['patch']} background {lf['background']}"
+                + (f" ({'; '.join(lf['accepted'])})" if lf["accepted"] else ""),
+                flush=True,
+            )
         rows[S] = {
             "found": e["found"],
             "transparent": e["transparent"],
@@ -275,6 +315,7 @@ def bucket_table(args) -> int:
             "classic_transparent": ec["transparent"],
             "classic_fp": ec["fp"],
             "buckets": buckets,
+            **({"lofo": lf} if lofo else {}),
         }
         print(
             f"{S}-{S + 11}: {e['found']}/{e['transparent']} found, FP opaque {e['fp']['opaque']} "
@@ -316,6 +357,12 @@ def main(argv=None) -> int:
         nargs="+",
         metavar="S",
         help="tabulate the miss buckets of the seed sets S .. S+11 (classic 3000+S ..) instead",
+    )
+    ap.add_argument(
+        "--lofo",
+        action="store_true",
+        help="with --sets: also the learned gate's leave-one-family-out rows of each set (the "
+        "gate trained without the family, as tools/bench_tof.py's gate unseen rows)",
     )
     args = ap.parse_args(argv)
     if args.threads < 1:
