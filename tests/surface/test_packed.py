@@ -10,7 +10,7 @@ import math
 import pytest
 import torch
 
-from torchrecon.errors import ShapeError
+from torchrecon.errors import FormatError, ShapeError
 from torchrecon.surface import packed, pnc
 from torchrecon.surface.pnc import PNCConfig, PNCLevel, reconstruct, reconstruct_pairs
 from torchrecon.surface.synthetic import SHAPES, SyntheticRig, trace_view, view_correspondences
@@ -336,3 +336,50 @@ class TestExtrapolatedProfile:
         for (e0, d0), (e1, d1) in zip(plain, ex, strict=True):
             assert torch.equal(d0, d1)  # the same steps: only the energy reported differs
             assert e1 < e0  # from the answer-free start the energy is still falling
+
+
+class TestWorkersAndThreads:
+    """``PNCConfig.pair_workers``: the pairs split over spawned processes give the pairs'
+    own results; ``PNCConfig.threads``: the solve's thread count, the caller's restored."""
+
+    def test_workers_give_each_pairs_result_and_its_records(self, three_pairs):
+        one = reconstruct_pairs(three_pairs, CFG)  # all three packed in this process
+        seen: list[dict] = []
+        split = reconstruct_pairs(three_pairs, CFG.replace(pair_workers=2), progress=seen.append)
+        TestPackedPairs._agree(split, one)  # shares [0, 1] (packed) and [2] (alone)
+        n_per_pair = pnc.progress_steps(CFG)
+        assert [sum(r["pair"] == p for r in seen) for p in range(3)] == [n_per_pair] * 3
+        first = [r["pair"] for r in seen]
+        assert max(first[: 2 * n_per_pair]) == 1 and set(first[2 * n_per_pair :]) == {2}
+
+    def test_workers_name_the_failing_pair_and_refuse_one_index(self, three_pairs):
+        bad = [three_pairs[0], three_pairs[1][:1]]
+        with pytest.raises(ShapeError, match=r"^pair 1: views: expected 2 views"):
+            reconstruct_pairs(bad, CFG.replace(pair_workers=2))
+        with pytest.raises(ShapeError, match="pair_workers: expected 1 with shared_ior"):
+            reconstruct_pairs(three_pairs, CFG.replace(pair_workers=2), shared_ior=True)
+        with pytest.raises(FormatError, match="'pair_workers': expected >= 1, found 0"):
+            PNCConfig(pair_workers=0)
+        with pytest.raises(FormatError, match="'threads': expected >= 0, found -1"):
+            PNCConfig(threads=-1)
+
+    def test_threads_are_set_for_the_solve_and_restored(self, three_pairs):
+        before = torch.get_num_threads()
+        torch.set_num_threads(2)
+        try:
+            seen: list[int] = []
+            cfg = CFG.replace(threads=1)
+            r1 = reconstruct(three_pairs[0], cfg, lambda r: seen.append(torch.get_num_threads()))
+            assert seen and set(seen) == {1}
+            assert torch.get_num_threads() == 2
+            seen.clear()
+            rp = reconstruct_pairs(
+                three_pairs[:2], cfg, lambda r: seen.append(torch.get_num_threads())
+            )
+            assert seen and set(seen) == {1} and torch.get_num_threads() == 2
+            seen.clear()
+            r0 = reconstruct(three_pairs[0], CFG, lambda r: seen.append(torch.get_num_threads()))
+            assert set(seen) == {2}  # 0: the caller's count
+        finally:
+            torch.set_num_threads(before)
+        TestPackedPairs._agree([r1, rp[0]], [r0, r0])

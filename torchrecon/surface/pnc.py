@@ -31,7 +31,9 @@ toward fronto-parallel planes).
 
 from __future__ import annotations
 
+import contextlib
 import math
+import re
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -383,6 +385,17 @@ class PNCConfig(Settings):
       normals cannot agree (residuals up to 0.1 at the true depths) no longer carry the mean
       and pull the maps along a flat direction of the energy; 0 (default): the plain mean,
       bit for bit. Bounded to [0, 1] (docs/surface.md measures it).
+    - ``threads``: the intra-op CPU threads of the solve (``torch.set_num_threads`` for the
+      call of :func:`reconstruct` / :func:`reconstruct_pairs`, the caller's count restored
+      after; 0, the default: the caller's count). The energy and its gradient are the same bits
+      on any thread count, the L-BFGS phases are not (``torch.optim.LBFGS``'s dot products
+      are threaded reductions: docs/surface.md, "Threads"); 1 gives the converged presets
+      the one-thread result on every machine. ``pair_workers``: :func:`reconstruct_pairs`
+      splits the pairs over this many spawned processes (each share solved as one call of
+      :func:`reconstruct_pairs`, packed where it can be, on ``threads`` threads, 1 if 0), so
+      two cores solve two pairs at once instead of one pair on two threads (which buys
+      little for one pair and costs many times the CPU on a shared machine:
+      docs/surface.md). 1 (default): every pair in this process.
     - ``robust_scale_rel``/``robust_quantile``: the scale-adaptive robust term: ``c > 0``
       sets ``s = c * q``, ``q`` the ``robust_quantile`` (default the median) of the formed
       residuals, measured from the depths at the start of each phase (the thickness start,
@@ -540,6 +553,22 @@ class PNCConfig(Settings):
     )
     robust_quantile: float = setting(
         0.5, "the residuals' quantile robust_scale_rel multiplies (0.5: the median)", gt=0.0, lt=1.0
+    )
+    threads: int = setting(
+        0,
+        "intra-op CPU threads of the solve (torch.set_num_threads for the call, the caller's "
+        "count restored after; 0: the caller's count as it is). 1 makes the L-BFGS phases "
+        "(refine_method 'converged') give the same result whatever the caller's thread count",
+        min=0,
+        max=1024,
+    )
+    pair_workers: int = setting(
+        1,
+        "reconstruct_pairs: split the pairs over this many spawned processes, each solving its "
+        "share one thread at a time (threads, 0 there meaning 1), the pairs' results as each "
+        "share gives them (1: all pairs in this process)",
+        min=1,
+        max=256,
     )
 
     def validate(self) -> None:
@@ -2069,10 +2098,36 @@ def reconstruct(
         CalibrationError: the incident rays of most pixels never meet the other view's surface
             (the correspondences and the cameras disagree: a wrong calibration).
     """
-    from torchrecon.surface.result import SurfaceResult
-
     cfg = config or PNCConfig()
     cfg.check()
+    with _threads(cfg.threads):
+        return _reconstruct(views, cfg, progress, init_depths)
+
+
+@contextlib.contextmanager
+def _threads(n: int):
+    """torch's intra-op thread count set to ``n`` for the block (0: left as it is), the
+    caller's count restored after."""
+    n, old = int(n), torch.get_num_threads()
+    if n <= 0 or n == old:
+        yield
+        return
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
+
+
+def _reconstruct(
+    views: list[RayCorrespondences],
+    cfg: PNCConfig,
+    progress: Callable[[dict], None] | None,
+    init_depths: torch.Tensor | None,
+) -> SurfaceResult:
+    """:func:`reconstruct` with checked settings, on the thread count the caller set."""
+    from torchrecon.surface.result import SurfaceResult
+
     if cfg.compile:
         from torchrecon.surface import packed
 
@@ -2199,7 +2254,11 @@ def reconstruct_pairs(
     the pairs run the schedule in lock step, every solve of every pair packed into one problem
     (:func:`torchrecon.surface.packed.reconstruct_packed`): each result is still the one
     :func:`reconstruct` gives for that pair alone, to float rounding (tested), in less time per
-    pair. Otherwise the pairs are solved one after the other.
+    pair. Otherwise the pairs are solved one after the other. With ``config.pair_workers > 1``
+    the pairs are split in that many contiguous shares, each solved so (one call of this
+    function) in a spawned CPU process on ``config.threads`` threads (1 if 0); ``progress``
+    then sees each share's records once that share is done. ``config.threads`` sets the
+    intra-op thread count for the call (0: the caller's).
 
     Args:
         pairs: ``P`` pairs ``[front, back]`` (:class:`RayCorrespondences`, the two views of a
@@ -2234,16 +2293,94 @@ def reconstruct_pairs(
             f"pairs: expected {why} to pack the pairs (shared_ior and pack need it), found "
             f"{len(sizes)} image sizes and pack-able settings {packed.can_pack(cfg)}"
         )
-    if pack:
-        return packed.reconstruct_packed(pairs, cfg, progress, init_depths, shared_ior)
-    out = []
-    for p, views in enumerate(pairs):
-        cb = None if progress is None else (lambda r, p=p: progress({**r, "pair": p}))
-        init = None if init_depths is None else init_depths[p]
-        try:
-            out.append(reconstruct(list(views), cfg, cb, init))
-        except TorchreconError as e:
-            raise type(e)(f"pair {p}: {e}") from e
+    workers = min(int(cfg.pair_workers), len(pairs))
+    if workers > 1:
+        if shared_ior:
+            raise ShapeError(
+                f"pair_workers: expected 1 with shared_ior (one index is one problem, in one "
+                f"process), found {cfg.pair_workers}"
+            )
+        devs = {str(v.in_point.device) for views in pairs for v in views}
+        if devs != {"cpu"}:
+            raise ShapeError(
+                f"pair_workers: expected CPU tensors (the workers are CPU processes), found "
+                f"devices {sorted(devs)}"
+            )
+        return _pairs_in_workers(pairs, cfg, workers, progress, init_depths, pack)
+    with _threads(cfg.threads):
+        if pack:
+            return packed.reconstruct_packed(pairs, cfg, progress, init_depths, shared_ior)
+        out = []
+        for p, views in enumerate(pairs):
+            cb = None if progress is None else (lambda r, p=p: progress({**r, "pair": p}))
+            init = None if init_depths is None else init_depths[p]
+            try:
+                out.append(_reconstruct(list(views), cfg, cb, init))
+            except TorchreconError as e:
+                raise type(e)(f"pair {p}: {e}") from e
+        return out
+
+
+def _pair_share(
+    pairs: list, cfg: PNCConfig, init: list | None, pack: bool | None, keep: bool, idx: list[int]
+) -> tuple[list[SurfaceResult] | None, list[dict], TorchreconError | None]:
+    """One worker's share of :func:`reconstruct_pairs` (run in a spawned process): the results,
+    the progress records (when ``keep``), or the error, its pair named by its index ``idx``
+    in the whole batch."""
+    torch.set_num_threads(int(cfg.threads) or 1)
+    recs: list[dict] = []
+    one = cfg.replace(pair_workers=1, threads=0)
+    try:
+        res = reconstruct_pairs(pairs, one, recs.append if keep else None, init, False, pack)
+    except TorchreconError as e:
+        m = re.match(r"pair (\d+): ", str(e))
+        msg = f"pair {idx[int(m.group(1))]}: {str(e)[m.end() :]}" if m else str(e)
+        return None, [], type(e)(msg)
+    for r in recs:
+        r["pair"] = idx[int(r["pair"])]
+    return res, recs, None
+
+
+def _pairs_in_workers(
+    pairs: Sequence[Sequence[RayCorrespondences]],
+    cfg: PNCConfig,
+    workers: int,
+    progress: Callable[[dict], None] | None,
+    init_depths: Sequence[torch.Tensor | None] | None,
+    pack: bool | None,
+) -> list[SurfaceResult]:
+    """:func:`reconstruct_pairs` with the pairs split in ``workers`` contiguous shares of
+    (nearly) equal size, each share one call of it in a spawned process; ``progress`` is fed
+    each share's records, in the pairs' order, once the share is done."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    P = len(pairs)
+    bounds = [round(P * w / workers) for w in range(workers + 1)]
+    shares = [list(range(bounds[w], bounds[w + 1])) for w in range(workers)]
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
+        futs = [
+            ex.submit(
+                _pair_share,
+                [list(pairs[p]) for p in idx],
+                cfg,
+                None if init_depths is None else [init_depths[p] for p in idx],
+                pack,
+                progress is not None,
+                idx,
+            )  # fmt: skip
+            for idx in shares
+        ]
+        got = [f.result() for f in futs]
+    out: list[SurfaceResult] = []
+    for res, recs, err in got:
+        if err is not None:
+            raise err
+        if progress is not None:
+            for r in recs:
+                progress(r)
+        out.extend(res)
     return out
 
 
