@@ -22,7 +22,9 @@ then prints a table (figure, value, target), writes JSON and error-map PNGs.
 ``--batch N`` adds rows with the CPU and wall time per pair of ``reconstruct_pairs`` on ``N``
 pairs (the first shape turned over a half turn, exact input), solved one after the other and
 packed into one problem in the same run, the worst pair's accuracy, and the process's peak
-memory after each (``--shared-ior``: one index for all pairs, packed only).
+memory after each (``--shared-ior``: one index for all pairs, packed only; ``--batch-modes
+workers --workers 2``: the pairs split over two one-thread processes, ``PNCConfig.pair_workers``,
+their CPU counted).
 """
 
 from __future__ import annotations
@@ -242,12 +244,14 @@ def run_case(
 
 def run_batch(
     shape_name: str, size: int, cfg: PNCConfig, n_pairs: int, shared_ior: bool = False,
-    modes: tuple[str, ...] = ("sequential", "packed"),
+    modes: tuple[str, ...] = ("sequential", "packed"), workers: int = 2,
 ) -> dict:  # fmt: skip
     """CPU time per pair of :func:`reconstruct_pairs` on ``n_pairs`` front/back pairs (the
     shape turned by ``pi k / n_pairs`` between pairs; exact input), the pairs solved one after
-    the other (``pack=False``) and packed into one problem (``pack=True``) in the same run, the
-    accuracy of every pair and the process's peak memory after each."""
+    the other (``pack=False``), packed into one problem (``pack=True``) and split over
+    ``workers`` one-thread processes (``PNCConfig.pair_workers``, each share packed; the CPU
+    counts the workers' too) in the same run, the accuracy of every pair and the process's
+    peak memory after each (the workers': their largest)."""
     import resource
 
     from torchrecon.surface.pnc import reconstruct_pairs
@@ -262,14 +266,21 @@ def run_batch(
         truths.append(gts)
     c = dataclasses.replace(cfg, denoise_window=0)
     out: dict = {"shape": shape_name, "size": size, "pairs": n_pairs, "shared_ior": shared_ior}
-    for mode, pack in (("sequential", False), ("packed", True)):
-        if mode not in modes or (mode == "sequential" and shared_ior):
-            continue  # one index for all pairs needs the packed schedule
-        t0, c0 = time.perf_counter(), time.process_time()
+
+    def kids() -> tuple[float, float]:
+        r = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return r.ru_utime + r.ru_stime, r.ru_maxrss / 2**20
+
+    for mode, pack in (("sequential", False), ("packed", True), ("workers", None)):
+        if mode not in modes or (mode != "packed" and shared_ior):
+            continue  # one index for all pairs needs the packed schedule, in one process
+        t0, c0, k0 = time.perf_counter(), time.process_time(), kids()[0]
         # one after the other: the profile points too (pack=False), as before packing
-        cm = c if pack else dataclasses.replace(c, pack=False)
+        cm = c if pack is not False else dataclasses.replace(c, pack=False)
+        if mode == "workers":
+            cm = dataclasses.replace(cm, pair_workers=int(workers))
         res = reconstruct_pairs(pairs, cm, shared_ior=shared_ior, pack=pack)
-        t, cpu = time.perf_counter() - t0, time.process_time() - c0
+        t, cpu = time.perf_counter() - t0, time.process_time() - c0 + kids()[0] - k0
         mets = []
         for r, gts in zip(res, truths, strict=True):
             m = surface_metrics(
@@ -287,11 +298,83 @@ def run_batch(
             "ior_error_max": max(m["ior_error"] for m in mets),
             "peak_rss_gb_after": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
         }  # fmt: skip
+        if mode == "workers":
+            out[mode].update(workers=int(workers), worker_peak_rss_gb=kids()[1])
         print(f"batch {mode}: {json.dumps(out[mode])}", flush=True)
-    last = out["packed" if "packed" in out else "sequential"]
+    last = out[next(m for m in ("packed", "workers", "sequential") if m in out)]
     out["time_per_pair_s"] = last["time_per_pair_s"]
     out["peak_rss_gb"] = last["peak_rss_gb_after"]
     return out
+
+
+def thread_check(shape_name: str, size: int, cfg: PNCConfig, threads: int, evals: int = 8) -> list:
+    """Per level of ``cfg``'s schedule (exact input, float32, the answer-free start, index
+    1.45): whether the energy and its gradient are the same bits on one thread and on
+    ``threads``, the CPU and wall time per evaluation (forward and backward, ``evals`` x
+    stride^2 evaluations, the counts alternated three times), and on the coarsest level one
+    converged L-BFGS solve (``_lbfgs_solve``, ``cfg``'s stop) from the same start on each
+    count."""
+    from torchrecon.surface import pnc
+    from torchrecon.surface.pnc import PNCLevel
+
+    views = [v.to(dtype=torch.float32) for v in _input_views(shape_name, "exact", size, 0)]
+    c = cfg.replace(denoise_window=0)
+    views = pnc._prepare_views(views, c)
+    D_start, radius = pnc._start_depths(views, c, None)
+    counts, rows = (1, int(threads)), []
+    for stride in c.strides:
+        corr = pnc._level_views(views, stride)
+        lv = PNCLevel.build(corr, D_start.median(), c.pca_min_valid, None)
+        D0 = torch.stack(
+            [pnc._resample_depth(D_start[k], views[k].camera, corr[k].camera) for k in (0, 1)]
+        )
+        n_ev = max(1, evals * int(stride) ** 2 // 4)
+        got, cost = {}, {n: [0.0, 0.0] for n in counts}
+        for _rep in range(3):
+            for n in counts:
+                torch.set_num_threads(n)
+                c0, w0 = time.process_time(), time.perf_counter()
+                for _ in range(n_ev):
+                    D = D0.clone().requires_grad_(True)
+                    lv.reset_cache()
+                    lv.unfreeze()
+                    E, _ = pnc.config_energy(D, torch.tensor(1.45), lv, c)
+                    (g,) = torch.autograd.grad(E, D)
+                cost[n][0] += time.process_time() - c0
+                cost[n][1] += time.perf_counter() - w0
+                got[n] = (E.detach(), g)
+        row = {
+            "stride": int(stride), "grid": list(D0.shape[-2:]),
+            "energy_same_bits": bool(torch.equal(got[1][0], got[counts[1]][0])),
+            "gradient_same_bits": bool(torch.equal(got[1][1], got[counts[1]][1])),
+            "ms_cpu_per_eval": {n: 1e3 * cost[n][0] / (3 * n_ev) for n in counts},
+            "ms_wall_per_eval": {n: 1e3 * cost[n][1] / (3 * n_ev) for n in counts},
+        }  # fmt: skip
+        if stride == c.strides[0]:
+            sol = {}
+            for n in counts:
+                torch.set_num_threads(n)
+                sol[n] = pnc._lbfgs_solve(
+                    D0.clone(), 1.45, radius, lv, c, int(c.converged_steps),
+                    float(c.converged_tol), int(c.converged_patience),
+                )  # fmt: skip
+            a, b = sol[1], sol[counts[1]]
+            row["lbfgs"] = {
+                "energy": {n: sol[n][0] for n in counts},
+                "dE_dn": {n: sol[n][2] for n in counts},
+                "depth_max_diff_mm": float((a[1] - b[1]).abs().max()) * 1e3,
+            }
+        rows.append(row)
+        print(f"threads-check: {json.dumps(row)}", flush=True)
+    a, b = torch.randn(2, 8192, generator=torch.Generator().manual_seed(0))
+    dots = {}
+    for n in counts:
+        torch.set_num_threads(n)
+        dots[n] = float(a.dot(b))
+    print(
+        f"threads-check: torch.dot of 8192 floats, {dots} (same bits: {len(set(dots.values())) == 1})"
+    )
+    return rows
 
 
 def _e2e_scene(size: int, n_images: int = 320):
@@ -418,8 +501,13 @@ def main(argv=None) -> int:
         "one after the other and packed",
     )
     ap.add_argument(
-        "--batch-modes", nargs="+", choices=["sequential", "packed"],
-        default=["sequential", "packed"], help="with --batch: which modes to run",
+        "--batch-modes", nargs="+", choices=["sequential", "packed", "workers"],
+        default=["sequential", "packed"],
+        help="with --batch: which modes to run (workers: PNCConfig.pair_workers = --workers)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--workers", type=int, default=2,
+        help="with --batch-modes workers: the one-thread processes the pairs are split over",
     )  # fmt: skip
     ap.add_argument(
         "--shared-ior", action="store_true",
@@ -429,6 +517,12 @@ def main(argv=None) -> int:
         "--ray-errors", type=int, nargs="+", default=None, metavar="W",
         help="only print the noisy front view's denoised-ray errors against the exact rays by "
         "distance to the valid region's edge, for these windows (0: raw), and exit",
+    )  # fmt: skip
+    ap.add_argument(
+        "--threads-check", action="store_true",
+        help="only print, per level of the first shape (exact input), whether the energy and "
+        "its gradient are the same bits on one thread and on --threads, the time per "
+        "evaluation on each, and one converged L-BFGS solve on each, and exit",
     )  # fmt: skip
     ap.add_argument(
         "--noise", action="store_true",
@@ -470,6 +564,9 @@ def main(argv=None) -> int:
         over = parse_overrides(args.overrides)
         PNCConfig.check_overrides(over)
         cfg = PNCConfig.from_dict(deep_merge(cfg.to_dict(), over), "bench_surface --set")
+    if args.threads_check:
+        thread_check(args.shapes[0], args.size, cfg, args.threads)
+        return 0
     if args.noise:
         print(f"{'shape/input/size':<24} {'noise mm (front, back)':>24}  window: size / size+noise")
         for shape in args.shapes:
@@ -520,9 +617,15 @@ def main(argv=None) -> int:
     batch = None
     if args.batch > 0:
         batch = run_batch(
-            args.shapes[0], args.size, cfg, args.batch, args.shared_ior, tuple(args.batch_modes)
+            args.shapes[0],
+            args.size,
+            cfg,
+            args.batch,
+            args.shared_ior,
+            tuple(args.batch_modes),
+            args.workers,
         )
-        for mode in ("sequential", "packed"):
+        for mode in ("sequential", "packed", "workers"):
             if mode not in batch:
                 continue
             b = batch[mode]
