@@ -90,6 +90,10 @@ def test_the_loop_is_no_worse_than_the_hull_on_a_sphere():
     assert by["consolidation"] < by["hull"]
     assert by["mesh"] <= 0.6 * by["hull"], by
     assert res.mesh.is_watertight
+    # every stage carries its process CPU time beside its wall time (for timing reports)
+    assert [r["stage"] for r in res.stages] == ["hull", "consolidation", "silhouette", "mesh"]
+    assert all(r["cpu_seconds"] >= 0 and r["seconds"] >= 0 for r in res.stages)
+    assert sum(r["cpu_seconds"] for r in res.stages) > 0
     # the silhouette step's move was kept at the scale whose model explains the masks best
     h = res.history[0]
     counts = h["silhouette_mismatch_px"]

@@ -32,21 +32,45 @@ def test_hold_unseen_keeps_the_move_near_data_and_the_start_far_from_it(dtype):
     torch.testing.assert_close(held[3], x_start[3], rtol=0, atol=0)
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_hold_unseen_keeps_a_far_move_with_max_move(dtype):
+    # every vertex 3 from the only data point (radius 1: all held without max_move); moves of
+    # 0.5, 1.0, 1.5, 2.0 and 4.0 with max_move 1 keep none, none, half, all and all of the move
+    data = torch.zeros(1, 3, dtype=dtype)
+    size = torch.tensor([0.5, 1.0, 1.5, 2.0, 4.0], dtype=dtype)
+    # the start 3 from the data on x, the move along y: the moved vertex is farther still
+    x_start = torch.stack([torch.full_like(size, 3.0), torch.zeros_like(size), size * 0], -1)
+    move = torch.stack([torch.zeros_like(size), size, torch.zeros_like(size)], -1)
+    x = x_start + move
+    held, w = hold_unseen(x, x_start, data, 1.0)
+    torch.testing.assert_close(held, x_start, rtol=0, atol=0)  # all held without it
+    held, w = hold_unseen(x, x_start, data, 1.0, max_move=1.0)
+    torch.testing.assert_close(w, torch.tensor([0.0, 0.0, 0.5, 1.0, 1.0], dtype=dtype))
+    torch.testing.assert_close(held, x_start + w[:, None] * move)
+    torch.testing.assert_close(held[3:], x[3:], rtol=0, atol=0)
+    # near the data the distance's weight still keeps the move, whatever its size
+    near = torch.tensor([[0.3, 0.0, 0.0]], dtype=dtype)
+    held, w = hold_unseen(near + 0.1, near, data, 1.0, max_move=1.0)
+    assert float(w[0]) == 1.0
+
+
 def test_hold_unseen_bad_input_is_one_clear_line():
     x = torch.zeros(4, 3, dtype=torch.float64)
     for args, word in (
         ((x, x, torch.zeros(1, 3), 0.0), "radius"),
         ((x, x, torch.zeros(0, 3), 1.0), "data points"),
         ((x, x[:3], torch.zeros(1, 3), 1.0), "x_start"),
+        ((x, x, torch.zeros(1, 3), 1.0, 0.0), "max_move"),
     ):
         with pytest.raises(TorchreconError) as e:
             hold_unseen(*args)
         assert word in str(e.value) and "\n" not in str(e.value)
-    for bad in ({"unseen_hull": 0}, {"unseen_hull_at": "silhouette"}):
+    for bad in ({"unseen_hull": 0}, {"unseen_hull_at": "silhouette"}, {"unseen_hull_max_move": 0}):
         with pytest.raises(TorchreconError) as e:
             FullModelSettings(**bad)
         assert next(iter(bad)) in str(e.value) and "\n" not in str(e.value)
     assert FullModelSettings().unseen_hull is None  # opt-in
+    assert FullModelSettings().unseen_hull_max_move is None
 
 
 @pytest.mark.slow

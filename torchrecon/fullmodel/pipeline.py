@@ -146,6 +146,16 @@ class FullModelSettings(Settings):
         "silhouette and refraction steps' kept)",
         choices=("mesh", "consolidation"),
     )
+    unseen_hull_max_move: float | None = setting(
+        None,
+        "with unseen_hull: a vertex the loop moved more than this many voxels from its start "
+        "is not taken back to the hull (fully kept from twice the move, linearly between: "
+        "hold_unseen's max_move): a move that large is the data's pull carried into a concavity "
+        "the hull fills, and undoing it tears the model (docs/fullmodel.md); None: every "
+        "unseen vertex held",
+        gt=0,
+        max=100,
+    )
     ior: float | None = setting(None, "refractive index; default: the pairs' median estimate", gt=1)
     pairs: PairSettings = field(default_factory=PairSettings)
     consolidate: ConsolidateSettings = field(default_factory=_cons)
@@ -263,13 +273,21 @@ def per_vertex_scales(
 
 
 def hold_unseen(
-    x: torch.Tensor, x_start: torch.Tensor, data: torch.Tensor, radius: float
+    x: torch.Tensor,
+    x_start: torch.Tensor,
+    data: torch.Tensor,
+    radius: float,
+    max_move: float | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The loop's vertices ``x (J, 3)`` taken back toward their start ``x_start (J, 3)`` (on the
     hull) where no data point of ``data (N, 3)`` is near: with ``d`` a vertex's distance to its
     nearest data point, its move ``x - x_start`` is kept with the weight ``w = clip(2 - d /
     radius, 0, 1)`` (all of it within ``radius``, none beyond ``2 radius``, linear between, so
-    the model stays continuous across the edge of what the pairs saw). On ``x``'s dtype and
+    the model stays continuous across the edge of what the pairs saw). With ``max_move`` ``m``
+    a vertex the loop moved far is kept too: ``w = max(w, clip(|x - x_start| / m - 1, 0, 1))``
+    (held as above up to a move of ``m``, not held from ``2 m``, linear between): a move of
+    several voxels is the data's pull carried by the smoothness into a concavity the hull
+    fills, and taking it back tears the model there (docs/fullmodel.md). On ``x``'s dtype and
     device (the nearest-point search by scipy's ``cKDTree`` on the CPU).
 
     Returns:
@@ -280,11 +298,16 @@ def hold_unseen(
     check_shape(data, "N 3", "data")
     if not radius > 0:
         raise TorchreconError(f"hold_unseen: expected a radius > 0, found {radius}")
+    if max_move is not None and not max_move > 0:
+        raise TorchreconError(f"hold_unseen: expected a max_move > 0 or None, found {max_move}")
     if data.shape[0] == 0:
         raise TorchreconError("hold_unseen: expected data points, found none")
     _, d = nearest_data(x, data, 1)
     w = (2.0 - d[:, 0] / radius).clamp(0.0, 1.0)
     x0 = x_start.to(x)
+    if max_move is not None:
+        far = ((x - x0).norm(dim=-1) / max_move - 1.0).clamp(0.0, 1.0)
+        w = torch.maximum(w, far)
     return x0 + w[:, None] * (x - x0), w
 
 
@@ -336,7 +359,7 @@ def reconstruct_full(
     K, T = views.K.to(dtype), views.T_world_cam.to(dtype)
 
     # ---------------------------------------------------------------- hull
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     say("hull", {"state": "start"})
     empty = [v for v in range(V) if not bool(sil[v].any())]
     if empty:
@@ -362,7 +385,12 @@ def reconstruct_full(
     faces = torch.as_tensor(hmesh.faces, dtype=torch.int64)
     x = torch.as_tensor(hmesh.vertices, dtype=dtype)
     diag = float(torch.linalg.norm(torch.as_tensor(hmesh.bounds[1] - hmesh.bounds[0])))
-    rec = {"stage": "hull", "seconds": time.perf_counter() - t0, "vertices": int(x.shape[0])}
+    rec = {
+        "stage": "hull",
+        "seconds": time.perf_counter() - t0,
+        "cpu_seconds": time.process_time() - c0,
+        "vertices": int(x.shape[0]),
+    }
     if error_fn is not None:
         rec["errors"] = error_fn(hmesh)
     stages.append(rec)
@@ -373,7 +401,7 @@ def reconstruct_full(
     pairs = points
     ior = s.ior if s.ior is not None or points is None else points.median_ior
     if pairs is None and corr is not None and any(c is not None for c in corr):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         say("pairs", {"state": "start"})
         sd = hull_signed_distance(hull)
         margin = s.pairs.hull_margin * grid.voxel_size
@@ -393,6 +421,7 @@ def reconstruct_full(
         rec = {
             "stage": "pairs",
             "seconds": time.perf_counter() - t0,
+            "cpu_seconds": time.process_time() - c0,
             "pairs": [list(p) for p in pairs.pairs],
             "points": int(pairs.points.shape[0]),
             "ior": pairs.ior,
@@ -408,17 +437,19 @@ def reconstruct_full(
     if cs.h_max is None:
         cs = cs.replace(h_max=s.h_rel * diag)
     timings = {"consolidation": 0.0, "silhouette": 0.0, "refraction": 0.0}
+    cpu_timings = dict.fromkeys(timings, 0.0)  # the same steps' process CPU time
     last_err: dict[str, Any] = {}
 
     def step(name: str, k: int, rec: dict, run: Callable, keys: dict[str, str]) -> None:
         """One step of a round: ``run(x)`` moves the vertices; its last history record gives
         ``rec`` the entries ``keys`` names (record key -> history key)."""
         nonlocal x
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         say(name, {"state": "start", "round": k})
         r = run(x)
         x = r.points
         timings[name] += time.perf_counter() - t0
+        cpu_timings[name] += time.process_time() - c0
         h = r.history[-1]
         rec.update({out: h[key] for out, key in keys.items()})
         if error_fn is not None:
@@ -464,6 +495,7 @@ def reconstruct_full(
         return r
 
     hold_radius = None if s.unseen_hull is None else s.unseen_hull * grid.voxel_size
+    hold_move = None if s.unseen_hull_max_move is None else s.unseen_hull_max_move * grid.voxel_size
     hold_each = hold_radius is not None and s.unseen_hull_at == "consolidation"
     for k in range(int(s.outer_iters)):
         x_round = x.clone()
@@ -474,7 +506,9 @@ def reconstruct_full(
                 r = _consolidate(x)
                 if hold_each and pairs.points.shape[0]:
                     # the smoothness' moves where no pair point is near are undone
-                    r.points, w = hold_unseen(r.points, x_round, pairs.points, hold_radius)
+                    r.points, w = hold_unseen(
+                        r.points, x_round, pairs.points, hold_radius, hold_move
+                    )
                     rec["unseen_held"] = int((w < 1).sum())
                 return r
 
@@ -510,7 +544,12 @@ def reconstruct_full(
                 continue
             if name == "refraction" and not (s.refraction_step and pairs is not None):
                 continue
-            rec = {"stage": name, "seconds": sec, "rounds": len(history)}
+            rec = {
+                "stage": name,
+                "seconds": sec,
+                "cpu_seconds": cpu_timings[name],
+                "rounds": len(history),
+            }
             if name in last_err:
                 rec["errors"] = last_err[name]
             stages.append(rec)
@@ -522,11 +561,12 @@ def reconstruct_full(
     ):  # fmt: skip
         # where no pair point is near, the loop's moves come from the smoothness and the
         # silhouette and refraction steps only: the model goes back toward the hull there
-        t0 = time.perf_counter()
-        x, w = hold_unseen(x, x_start, pairs.points, hold_radius)
+        t0, c0 = time.perf_counter(), time.process_time()
+        x, w = hold_unseen(x, x_start, pairs.points, hold_radius, hold_move)
         rec = {
             "stage": "unseen",
             "seconds": time.perf_counter() - t0,
+            "cpu_seconds": time.process_time() - c0,
             "held": int((w < 1).sum()),
             "held_fully": int((w == 0).sum()),
             "vertices": int(w.numel()),
@@ -537,14 +577,19 @@ def reconstruct_full(
         say("unseen", {"state": "done", **rec})
 
     # ---------------------------------------------------------------- mesh
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     say("mesh", {"state": "start"})
     model = _trimesh(x, hmesh.faces)
     n = vertex_normals(x, faces)
     # the orientation reference: each vertex's outward normal where it started, on the hull
     # (the moved model's own normals turn over where it folds; mesh.MeshSettings.normals)
     mesh, mrec = final_mesh(x, n, hull, s.mesh, orient=vertex_normals(x_start, faces))
-    rec = {"stage": "mesh", "seconds": time.perf_counter() - t0, **mrec}
+    rec = {
+        "stage": "mesh",
+        "seconds": time.perf_counter() - t0,
+        "cpu_seconds": time.process_time() - c0,
+        **mrec,
+    }
     if error_fn is not None:
         rec["errors"] = error_fn(mesh)
     stages.append(rec)
