@@ -45,7 +45,8 @@ hull's Chamfer over the true surface (seen by a kept pair point within a voxel o
 cap: the normal within 45 degrees of the turntable axis; ``fullmodel.regions``), and
 ``--regions-of FILE...`` does it for rows saved by ``--save``. ``--unseen-hull VOXELS`` sets
 the pipeline's ``unseen_hull`` (opt-in: the loop's model held on the hull where no pair point
-is near, before the mesh step).
+is near, before the mesh step); ``--unseen-max-move VOXELS`` keeps the vertices the loop
+moved farther than that (``unseen_hull_max_move``; with ``--remesh`` one run per value).
 
 ``--points-of FILE...`` runs the outer loop and the mesh step again on the pair points of rows
 saved by ``--save`` (the capture simulated again), once per ``--loop-set "key=value,..."``
@@ -59,7 +60,8 @@ change to the loop or the mesh is measured without solving the pairs again:
 share beyond 1 mm) for rows saved by ``--save``. ``--extra-max-rejected SHARE`` drops an extra pair whose share of solved points rejected by
 the residual filter and the hull margin is above SHARE (``pairs.extra_max_rejected``; each
 pair's share is printed with its counts); ``--extra-rejected-ratio R`` one whose share is above
-R times the estimated pairs' pooled share (``pairs.extra_rejected_ratio``). With ``--points-of``, ``--drop-pairs K...`` leaves out
+R times the estimated pairs' pooled share (``pairs.extra_rejected_ratio``) and above
+``--extra-rejected-floor`` (``pairs.extra_rejected_floor``, 0.1). With ``--points-of``, ``--drop-pairs K...`` leaves out
 the saved points of pairs ``K`` (their order in the row: the estimated pairs, then the extra
 ones) before the loop, which is what that test does to a saved row whose printed shares say so:
 
@@ -369,11 +371,13 @@ def remesh(args) -> None:
 
         if len(hm.vertices) == len(d["vertices"]):
             orient = vertex_normals(torch.as_tensor(hm.vertices), d["faces"])
-        for held, method, k, depth, margin, nrm, nk in itertools.product(
-            args.unseen_hull, args.mesh_methods, args.mesh_k, args.poisson_depth,
-            args.trim_margin, args.mesh_normals, args.normal_k,
+        for held, mm, method, k, depth, margin, nrm, nk in itertools.product(
+            args.unseen_hull, args.unseen_max_move, args.mesh_methods, args.mesh_k,
+            args.poisson_depth, args.trim_margin, args.mesh_normals, args.normal_k,
         ):  # fmt: skip
             verts, vnormals, htag = d["vertices"], d["normals"], ""
+            if not (held is not None and held > 0) and mm != args.unseen_max_move[0]:
+                continue  # the move limit is the hold's
             if held is not None and held > 0:  # the loop's model held toward the hull
                 from torchrecon.fullmodel.pipeline import hold_unseen
 
@@ -382,13 +386,15 @@ def remesh(args) -> None:
                 verts, w = hold_unseen(
                     d["vertices"], torch.as_tensor(hm.vertices, dtype=d["vertices"].dtype),
                     d["pair_points"].to(d["vertices"]), held * float(grid.voxel_size),
+                    None if not mm else mm * float(grid.voxel_size),
                 )  # fmt: skip
                 vnormals = vertex_normals(verts, d["faces"])
                 e_held = mesh_errors(
                     trimesh.Trimesh(verts.numpy(), d["faces"].numpy(), process=False), truth,
                     n_samples=args.samples,
                 )  # fmt: skip
-                htag = (f"unseen held {held:g} voxel ({int((w < 1).sum())} of {len(w)} "
+                mtag = f", moves above {mm:g} voxel kept" if mm else ""
+                htag = (f"unseen held {held:g} voxel{mtag} ({int((w < 1).sum())} of {len(w)} "
                         f"vertices; the model {e_held.chamfer_mm:.3f} mm), ")  # fmt: skip
             if method == "poisson" and k != args.mesh_k[0]:
                 continue  # k is the implicit's
@@ -640,6 +646,8 @@ def run_one(name, noise, points_mode, args):
         d["pairs"]["extra_max_rejected"] = args.extra_max_rejected
     if args.extra_rejected_ratio is not None:  # ... that many times the estimated pairs' share
         d["pairs"]["extra_rejected_ratio"] = args.extra_rejected_ratio
+    if args.extra_rejected_floor is not None:  # ... and above this share
+        d["pairs"]["extra_rejected_floor"] = args.extra_rejected_floor
     if args.init is not None:
         d["pairs"]["init"] = args.init
     if args.pnc == "full":  # the surface stage's own default schedule (three levels)
@@ -680,6 +688,8 @@ def run_one(name, noise, points_mode, args):
     d["mesh"]["method"] = args.mesh
     if args.unseen_hull[0]:  # the loop's model held toward the hull before the mesh step
         d["unseen_hull"] = args.unseen_hull[0]
+        if args.unseen_max_move[0]:  # ... except where the loop moved a vertex far
+            d["unseen_hull_max_move"] = args.unseen_max_move[0]
     settings = FullModelSettings.from_dict(d, "bench")
 
     def err(mesh):
@@ -740,7 +750,7 @@ def run_one(name, noise, points_mode, args):
         "final_normal_consistency": final["normal_consistency"],
         "final_within_0.5mm": final["within_tol"],
         "stages": [
-            {k: v for k, v in s.items() if k in ("stage", "seconds")}
+            {k: v for k, v in s.items() if k in ("stage", "seconds", "cpu_seconds")}
             | {"chamfer_mm": (s.get("errors") or {}).get("chamfer_mm")}
             for s in res.stages
         ],
@@ -840,6 +850,11 @@ def main() -> None:
         "pairs' pooled share (pairs.extra_rejected_ratio)",
     )  # fmt: skip
     ap.add_argument(
+        "--extra-rejected-floor", type=float, default=None,
+        help="the ratio test drops an extra pair only above this share too "
+        "(pairs.extra_rejected_floor, 0.1)",
+    )  # fmt: skip
+    ap.add_argument(
         "--regions", action="store_true",
         help="split the final mesh's and the hull's Chamfer over the true surface: seen by the "
         "pairs (within a voxel of a kept point) or not, side or cap (normal within 45 degrees "
@@ -858,6 +873,10 @@ def main() -> None:
                     help="the loop's model held toward the hull beyond this many voxels from "
                     "every pair point before the mesh step (unseen_hull; with --remesh one run "
                     "per value, 0: not held; else the first value)")  # fmt: skip
+    ap.add_argument("--unseen-max-move", type=float, nargs="+", default=[None],
+                    help="with --unseen-hull: a vertex the loop moved more than this many voxels "
+                    "is not held (unseen_hull_max_move; with --remesh one run per value, 0: "
+                    "every unseen vertex held; else the first value)")  # fmt: skip
     ap.add_argument("--poisson-depth", type=int, nargs="+", default=[8])
     ap.add_argument("--trim-margin", type=float, nargs="+", default=[1.0])
     ap.add_argument("--mesh-normals", nargs="+", default=["pca"], choices=("pca", "given"),

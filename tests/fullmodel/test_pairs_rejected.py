@@ -119,7 +119,9 @@ def test_the_ratio_test_is_relative_to_the_estimated_pairs_pooled_share(convex12
     limit = 0.5 * (high + max([x for x in shares if x < high] + [pooled]))
     ratio = limit / pooled
     tested = pair_point_clouds(
-        convex12, dataclasses.replace(base, extra_rejected_ratio=ratio), inside=inside
+        convex12,
+        dataclasses.replace(base, extra_rejected_ratio=ratio, extra_rejected_floor=0.0),
+        inside=inside,
     )
     for k, st in enumerate(tested.stats):
         dropped = k >= 2 and every.stats[k]["rejected_share"] > ratio * pooled
@@ -131,3 +133,36 @@ def test_the_ratio_test_is_relative_to_the_estimated_pairs_pooled_share(convex12
                 tested.points[tested.pair == k], every.points[every.pair == k], rtol=0, atol=0
             )
     assert any("skipped" in st for st in tested.stats)
+
+    # the floor: the ratio test drops only above max(ratio x pooled, floor); a floor above every
+    # share keeps every pair, one between the shares drops those above it alone
+    kept = pair_point_clouds(
+        convex12,
+        dataclasses.replace(base, extra_rejected_ratio=ratio, extra_rejected_floor=high),
+        inside=inside,
+    )
+    assert not any("skipped" in st for st in kept.stats)
+    torch.testing.assert_close(kept.points, every.points, rtol=0, atol=0)
+    assert high > 1.01 * pooled
+    floor = 0.5 * (high + max([x for x in shares if x < high] + [1.01 * pooled]))
+    # above 1.01 x pooled: the floor, not the ratio, decides below
+    mid = pair_point_clouds(
+        convex12,
+        dataclasses.replace(base, extra_rejected_ratio=1.01, extra_rejected_floor=floor),
+        inside=inside,
+    )
+    for k, st in enumerate(mid.stats):
+        x = every.stats[k]["rejected_share"]
+        assert ("skipped" in st) is (k >= 2 and x > max(1.01 * pooled, floor))
+        if "skipped" in st:
+            assert "extra_rejected_floor" in st["skipped"]
+    assert any("skipped" in st for st in mid.stats)
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.0, "most"])
+def test_a_bad_extra_rejected_floor_is_one_clear_line(bad):
+    with pytest.raises(TorchreconError) as e:
+        FullModelSettings.from_dict({"pairs": {"extra_rejected_floor": bad}}, "run.yaml")
+    msg = str(e.value)
+    assert "extra_rejected_floor" in msg and "run.yaml" in msg and "\n" not in msg
+    assert PairSettings().extra_rejected_floor == 0.1

@@ -217,6 +217,16 @@ class PairSettings(Settings):
         gt=1,
         max=100,
     )
+    extra_rejected_floor: float = setting(
+        0.1,
+        "extra_rejected_ratio drops an extra pair only when its rejected share is also above "
+        "this: where the estimated pairs' filters reject next to nothing, a small multiple of "
+        "it is no evidence (the 256 px convex shape's pooled 0.02 % made the limit 0.07 % and "
+        "dropped all four good extra pairs at 0.5-0.7 %; good pairs reject 0.5-29 %, the bad "
+        "ones measured 22-37 %: docs/fullmodel.md)",
+        min=0,
+        lt=1,
+    )
     pnc: PNCConfig = field(default_factory=pair_pnc)
 
     def validate(self) -> None:
@@ -816,9 +826,13 @@ def pair_point_clouds(
         why = None
         if extra and s.extra_max_rejected is not None and share > s.extra_max_rejected:
             why = f"above extra_max_rejected {100 * s.extra_max_rejected:.1f} %"
-        elif extra and s.extra_rejected_ratio is not None and share > s.extra_rejected_ratio * base:
+        elif (
+            extra and s.extra_rejected_ratio is not None
+            and share > max(s.extra_rejected_ratio * base, s.extra_rejected_floor)
+        ):  # fmt: skip
             why = (f"above extra_rejected_ratio {s.extra_rejected_ratio:g} x the estimated pairs' "
-                   f"{100 * base:.1f} %")  # fmt: skip
+                   f"{100 * base:.1f} % and extra_rejected_floor "
+                   f"{100 * s.extra_rejected_floor:.1f} %")  # fmt: skip
         if why is not None:
             stats.append({
                 "views": [a, b], **st, "points": 0, "points_dropped": st["points"],
