@@ -151,8 +151,10 @@ class FullModelSettings(Settings):
         "with unseen_hull: a vertex the loop moved more than this many voxels from its start "
         "is not taken back to the hull (fully kept from twice the move, linearly between: "
         "hold_unseen's max_move): a move that large is the data's pull carried into a concavity "
-        "the hull fills, and undoing it tears the model (docs/fullmodel.md); None: every "
-        "unseen vertex held",
+        "the hull fills, and undoing it tears the model (256 px dish, 2 + 4 pairs, held: "
+        "52.7 -> 11.6 % of the hull's error at 1; but the figurine 49.7 -> 65 %, its far-moved "
+        "unseen vertices being the loop's errors: docs/fullmodel.md); None: every unseen vertex "
+        "held",
         gt=0,
         max=100,
     )
