@@ -383,10 +383,19 @@ def remesh(args) -> None:
 
                 if orient is None or d.get("pair_points") is None:
                     raise SystemExit(f"{fn}: --unseen-hull needs the hull's vertices and points")
+                gate = {}
+                if mm and args.unseen_move_depth:  # the move rule only where the points lie deep
+                    from torchrecon.fullmodel.mesh import hull_signed_distance, sample_volume
+
+                    sdh = hull_signed_distance(hull).to(d["vertices"])
+                    gate = {
+                        "data_depth": -sample_volume(sdh, grid, d["pair_points"].to(sdh)),
+                        "min_depth": args.unseen_move_depth * float(grid.voxel_size),
+                    }
                 verts, w = hold_unseen(
                     d["vertices"], torch.as_tensor(hm.vertices, dtype=d["vertices"].dtype),
                     d["pair_points"].to(d["vertices"]), held * float(grid.voxel_size),
-                    None if not mm else mm * float(grid.voxel_size),
+                    None if not mm else mm * float(grid.voxel_size), **gate,
                 )  # fmt: skip
                 vnormals = vertex_normals(verts, d["faces"])
                 e_held = mesh_errors(
@@ -394,6 +403,8 @@ def remesh(args) -> None:
                     n_samples=args.samples,
                 )  # fmt: skip
                 mtag = f", moves above {mm:g} voxel kept" if mm else ""
+                if gate:
+                    mtag += f" where the points lie {args.unseen_move_depth:g} voxel deep"
                 htag = (f"unseen held {held:g} voxel{mtag} ({int((w < 1).sum())} of {len(w)} "
                         f"vertices; the model {e_held.chamfer_mm:.3f} mm), ")  # fmt: skip
             if method == "poisson" and k != args.mesh_k[0]:
@@ -690,6 +701,8 @@ def run_one(name, noise, points_mode, args):
         d["unseen_hull"] = args.unseen_hull[0]
         if args.unseen_max_move[0]:  # ... except where the loop moved a vertex far
             d["unseen_hull_max_move"] = args.unseen_max_move[0]
+            if args.unseen_move_depth:  # ... into a concavity
+                d["unseen_hull_move_depth"] = args.unseen_move_depth
     settings = FullModelSettings.from_dict(d, "bench")
 
     def err(mesh):
@@ -877,6 +890,10 @@ def main() -> None:
                     help="with --unseen-hull: a vertex the loop moved more than this many voxels "
                     "is not held (unseen_hull_max_move; with --remesh one run per value, 0: "
                     "every unseen vertex held; else the first value)")  # fmt: skip
+    ap.add_argument("--unseen-move-depth", type=float, default=None,
+                    help="with --unseen-max-move: the move rule only where the 16 nearest pair "
+                    "points lie a median of this many voxels inside the hull "
+                    "(unseen_hull_move_depth)")  # fmt: skip
     ap.add_argument("--poisson-depth", type=int, nargs="+", default=[8])
     ap.add_argument("--trim-margin", type=float, nargs="+", default=[1.0])
     ap.add_argument("--mesh-normals", nargs="+", default=["pca"], choices=("pca", "given"),

@@ -54,6 +54,38 @@ def test_hold_unseen_keeps_a_far_move_with_max_move(dtype):
     assert float(w[0]) == 1.0
 
 
+def test_the_move_rule_acts_only_where_the_nearby_data_lie_deep():
+    # two far-moved vertices (3 from the data, moved by 4 with max_move 1): the one whose 16
+    # nearest data points lie 3 deep inside the hull is kept, the one among shallow points held
+    dtype = torch.float64
+    g = torch.Generator().manual_seed(0)
+    deep_pts = torch.rand(16, 3, generator=g, dtype=dtype) * 0.1  # about the origin
+    shallow_pts = deep_pts + torch.tensor([100.0, 0.0, 0.0], dtype=dtype)
+    data = torch.cat([deep_pts, shallow_pts])
+    depth = torch.cat([torch.full((16,), 3.0, dtype=dtype), torch.full((16,), 0.2, dtype=dtype)])
+    x_start = torch.tensor([[3.0, 0.0, 0.0], [103.0, 0.0, 0.0]], dtype=dtype)
+    x = x_start + torch.tensor([[0.0, 4.0, 0.0], [0.0, 4.0, 0.0]], dtype=dtype)
+    held, w = hold_unseen(x, x_start, data, 1.0, 1.0, data_depth=depth, min_depth=2.5)
+    torch.testing.assert_close(w, torch.tensor([1.0, 0.0], dtype=dtype))
+    torch.testing.assert_close(held[0], x[0], rtol=0, atol=0)
+    torch.testing.assert_close(held[1], x_start[1], rtol=0, atol=0)
+    # without the depth gate both are kept; a gate above every depth holds both
+    _, w = hold_unseen(x, x_start, data, 1.0, 1.0)
+    assert w.tolist() == [1.0, 1.0]
+    _, w = hold_unseen(x, x_start, data, 1.0, 1.0, data_depth=depth, min_depth=5.0)
+    assert w.tolist() == [0.0, 0.0]
+    for kw in ({"data_depth": depth}, {"min_depth": 1.0}):
+        with pytest.raises(TorchreconError) as e:
+            hold_unseen(x, x_start, data, 1.0, 1.0, **kw)
+        assert "data_depth and min_depth" in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(TorchreconError) as e:
+        hold_unseen(x, x_start, data, 1.0, None, data_depth=depth, min_depth=1.0)
+    assert "max_move" in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(TorchreconError) as e:
+        FullModelSettings(unseen_hull_move_depth=-1.0)
+    assert "unseen_hull_move_depth" in str(e.value) and "\n" not in str(e.value)
+
+
 def test_hold_unseen_bad_input_is_one_clear_line():
     x = torch.zeros(4, 3, dtype=torch.float64)
     for args, word in (

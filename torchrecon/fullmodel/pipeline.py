@@ -158,6 +158,16 @@ class FullModelSettings(Settings):
         gt=0,
         max=100,
     )
+    unseen_hull_move_depth: float | None = setting(
+        None,
+        "with unseen_hull_max_move: the move rule acts only where the median depth inside the "
+        "hull of the vertex's 16 nearest pair points is at least this many voxels (the hull is "
+        "wrong there: a concavity); elsewhere a far move is held (256 px, 2 + 4 pairs, held with "
+        "max move 1 and this 2.5: dish 11.6 %, ring 49 %, figurine 49.7 % of the hull's error: "
+        "docs/fullmodel.md); None: the move rule everywhere",
+        gt=0,
+        max=100,
+    )
     ior: float | None = setting(None, "refractive index; default: the pairs' median estimate", gt=1)
     pairs: PairSettings = field(default_factory=PairSettings)
     consolidate: ConsolidateSettings = field(default_factory=_cons)
@@ -280,6 +290,8 @@ def hold_unseen(
     data: torch.Tensor,
     radius: float,
     max_move: float | None = None,
+    data_depth: torch.Tensor | None = None,
+    min_depth: float | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The loop's vertices ``x (J, 3)`` taken back toward their start ``x_start (J, 3)`` (on the
     hull) where no data point of ``data (N, 3)`` is near: with ``d`` a vertex's distance to its
@@ -289,7 +301,12 @@ def hold_unseen(
     a vertex the loop moved far is kept too: ``w = max(w, clip(|x - x_start| / m - 1, 0, 1))``
     (held as above up to a move of ``m``, not held from ``2 m``, linear between): a move of
     several voxels is the data's pull carried by the smoothness into a concavity the hull
-    fills, and taking it back tears the model there (docs/fullmodel.md). On ``x``'s dtype and
+    fills, and taking it back tears the model there (docs/fullmodel.md). With ``data_depth
+    (N,)`` (each data point's depth inside the hull, positive inside) and ``min_depth``, that
+    move rule acts only where the median depth of the vertex's 16 nearest data points is at
+    least ``min_depth`` (torch's median: the lower middle value): where the data nearby lie
+    deep inside the hull the hull is wrong there, and a far move is the concavity's; where they
+    lie near the hull's surface a far move is the loop's error and is held. On ``x``'s dtype and
     device (the nearest-point search by scipy's ``cKDTree`` on the CPU).
 
     Returns:
@@ -307,8 +324,19 @@ def hold_unseen(
     _, d = nearest_data(x, data, 1)
     w = (2.0 - d[:, 0] / radius).clamp(0.0, 1.0)
     x0 = x_start.to(x)
+    if (data_depth is None) != (min_depth is None) or (min_depth is not None and max_move is None):
+        raise TorchreconError(
+            "hold_unseen: expected data_depth and min_depth together, with max_move, found "
+            f"data_depth {'set' if data_depth is not None else None}, min_depth {min_depth}, "
+            f"max_move {max_move}"
+        )
     if max_move is not None:
         far = ((x - x0).norm(dim=-1) / max_move - 1.0).clamp(0.0, 1.0)
+        if data_depth is not None:
+            check_shape(data_depth, "N", "data_depth", dims={"N": data.shape[0]})
+            idx, _ = nearest_data(x, data, 16)
+            deep = data_depth.to(x)[idx].median(dim=1).values >= min_depth
+            far = torch.where(deep, far, torch.zeros_like(far))
         w = torch.maximum(w, far)
     return x0 + w[:, None] * (x - x0), w
 
@@ -499,6 +527,14 @@ def reconstruct_full(
     hold_radius = None if s.unseen_hull is None else s.unseen_hull * grid.voxel_size
     hold_move = None if s.unseen_hull_max_move is None else s.unseen_hull_max_move * grid.voxel_size
     hold_each = hold_radius is not None and s.unseen_hull_at == "consolidation"
+    hold_depth: dict[str, Any] = {}  # the move rule only where the pair points lie deep
+    if (
+        hold_radius is not None and hold_move is not None
+        and s.unseen_hull_move_depth is not None and pairs is not None and pairs.points.shape[0]
+    ):  # fmt: skip
+        sd_h = hull_signed_distance(hull)
+        hold_depth["data_depth"] = -sample_volume(sd_h, grid, pairs.points.to(sd_h))
+        hold_depth["min_depth"] = s.unseen_hull_move_depth * grid.voxel_size
     for k in range(int(s.outer_iters)):
         x_round = x.clone()
         rec: dict[str, Any] = {"round": k}
@@ -509,7 +545,7 @@ def reconstruct_full(
                 if hold_each and pairs.points.shape[0]:
                     # the smoothness' moves where no pair point is near are undone
                     r.points, w = hold_unseen(
-                        r.points, x_round, pairs.points, hold_radius, hold_move
+                        r.points, x_round, pairs.points, hold_radius, hold_move, **hold_depth
                     )
                     rec["unseen_held"] = int((w < 1).sum())
                 return r
@@ -564,7 +600,7 @@ def reconstruct_full(
         # where no pair point is near, the loop's moves come from the smoothness and the
         # silhouette and refraction steps only: the model goes back toward the hull there
         t0, c0 = time.perf_counter(), time.process_time()
-        x, w = hold_unseen(x, x_start, pairs.points, hold_radius, hold_move)
+        x, w = hold_unseen(x, x_start, pairs.points, hold_radius, hold_move, **hold_depth)
         rec = {
             "stage": "unseen",
             "seconds": time.perf_counter() - t0,
