@@ -163,8 +163,8 @@ class FullModelSettings(Settings):
         "with unseen_hull_max_move: the move rule acts only where the median depth inside the "
         "hull of the vertex's 16 nearest pair points is at least this many voxels (the hull is "
         "wrong there: a concavity); elsewhere a far move is held (256 px, 2 + 4 pairs, held with "
-        "max move 1 and this 2.5: dish 11.6 %, ring 49 %, figurine 49.7 % of the hull's error: "
-        "docs/fullmodel.md); None: the move rule everywhere",
+        "max move 1 and this 2.5: dish 11.5 %, ring 49 %, figurine 49.7 % of the hull's error; "
+        "fitted to these rows: docs/fullmodel.md); None: the move rule everywhere",
         gt=0,
         max=100,
     )
