@@ -145,3 +145,30 @@ def test_the_pipeline_holds_the_unseen_half_of_a_sphere_on_its_hull():
     )
     assert each.history[0]["unseen_held"] == rec["held"]
     assert not any(s["stage"] == "unseen" for s in each.stages)
+
+
+def test_the_pipeline_with_the_move_rules_holds_a_sphere_as_the_plain_hold():
+    # the pair points of one view, 1 mm inside a sphere's truth (measured: 0.3-0.8 voxel inside
+    # the hull); no held vertex moved more than a voxel, so the pipeline's path of both move
+    # rules (the points' depth inside the hull, the gate) must give the plain hold's model; the
+    # rules' own weights are tested in closed form above
+    st = synthetic_turntable("sphere", n_views=16, size=32)
+    rig = SyntheticRig(width=32, height=32)
+    g = trace_view(st.shape, rig, 1.5, 0.0)
+    p, n = g.front_point[g.valid], g.front_normal[g.valid]
+    pts = PairPoints(p - 1e-3 * n, n, torch.zeros(len(p), dtype=torch.int64), [(0, 8)], [1.5])
+    base = dict(resolution=32, outer_iters=1, silhouette_step=False, refraction_step=False)
+    plain = reconstruct_full(st.views, FullModelSettings(**base, unseen_hull=1.0), points=pts)
+    gated = reconstruct_full(
+        st.views,
+        FullModelSettings(
+            **base, unseen_hull=1.0, unseen_hull_max_move=1.0, unseen_hull_move_depth=2.5
+        ),
+        points=pts,
+    )  # fmt: skip
+    torch.testing.assert_close(
+        torch.as_tensor(gated.model.vertices), torch.as_tensor(plain.model.vertices),
+        rtol=0, atol=0,
+    )  # fmt: skip
+    assert gated.mesh.is_watertight
+    assert [s["stage"] for s in gated.stages] == ["hull", "consolidation", "unseen", "mesh"]
