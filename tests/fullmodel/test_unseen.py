@@ -32,21 +32,77 @@ def test_hold_unseen_keeps_the_move_near_data_and_the_start_far_from_it(dtype):
     torch.testing.assert_close(held[3], x_start[3], rtol=0, atol=0)
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_hold_unseen_keeps_a_far_move_with_max_move(dtype):
+    # every vertex 3 from the only data point (radius 1: all held without max_move); moves of
+    # 0.5, 1.0, 1.5, 2.0 and 4.0 with max_move 1 keep none, none, half, all and all of the move
+    data = torch.zeros(1, 3, dtype=dtype)
+    size = torch.tensor([0.5, 1.0, 1.5, 2.0, 4.0], dtype=dtype)
+    # the start 3 from the data on x, the move along y: the moved vertex is farther still
+    x_start = torch.stack([torch.full_like(size, 3.0), torch.zeros_like(size), size * 0], -1)
+    move = torch.stack([torch.zeros_like(size), size, torch.zeros_like(size)], -1)
+    x = x_start + move
+    held, w = hold_unseen(x, x_start, data, 1.0)
+    torch.testing.assert_close(held, x_start, rtol=0, atol=0)  # all held without it
+    held, w = hold_unseen(x, x_start, data, 1.0, max_move=1.0)
+    torch.testing.assert_close(w, torch.tensor([0.0, 0.0, 0.5, 1.0, 1.0], dtype=dtype))
+    torch.testing.assert_close(held, x_start + w[:, None] * move)
+    torch.testing.assert_close(held[3:], x[3:], rtol=0, atol=0)
+    # near the data the distance's weight still keeps the move, whatever its size
+    near = torch.tensor([[0.3, 0.0, 0.0]], dtype=dtype)
+    held, w = hold_unseen(near + 0.1, near, data, 1.0, max_move=1.0)
+    assert float(w[0]) == 1.0
+
+
+def test_the_move_rule_acts_only_where_the_nearby_data_lie_deep():
+    # two far-moved vertices (3 from the data, moved by 4 with max_move 1): the one whose 16
+    # nearest data points lie 3 deep inside the hull is kept, the one among shallow points held
+    dtype = torch.float64
+    g = torch.Generator().manual_seed(0)
+    deep_pts = torch.rand(16, 3, generator=g, dtype=dtype) * 0.1  # about the origin
+    shallow_pts = deep_pts + torch.tensor([100.0, 0.0, 0.0], dtype=dtype)
+    data = torch.cat([deep_pts, shallow_pts])
+    depth = torch.cat([torch.full((16,), 3.0, dtype=dtype), torch.full((16,), 0.2, dtype=dtype)])
+    x_start = torch.tensor([[3.0, 0.0, 0.0], [103.0, 0.0, 0.0]], dtype=dtype)
+    x = x_start + torch.tensor([[0.0, 4.0, 0.0], [0.0, 4.0, 0.0]], dtype=dtype)
+    held, w = hold_unseen(x, x_start, data, 1.0, 1.0, data_depth=depth, min_depth=2.5)
+    torch.testing.assert_close(w, torch.tensor([1.0, 0.0], dtype=dtype))
+    torch.testing.assert_close(held[0], x[0], rtol=0, atol=0)
+    torch.testing.assert_close(held[1], x_start[1], rtol=0, atol=0)
+    # without the depth gate both are kept; a gate above every depth holds both
+    _, w = hold_unseen(x, x_start, data, 1.0, 1.0)
+    assert w.tolist() == [1.0, 1.0]
+    _, w = hold_unseen(x, x_start, data, 1.0, 1.0, data_depth=depth, min_depth=5.0)
+    assert w.tolist() == [0.0, 0.0]
+    for kw in ({"data_depth": depth}, {"min_depth": 1.0}):
+        with pytest.raises(TorchreconError) as e:
+            hold_unseen(x, x_start, data, 1.0, 1.0, **kw)
+        assert "data_depth and min_depth" in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(TorchreconError) as e:
+        hold_unseen(x, x_start, data, 1.0, None, data_depth=depth, min_depth=1.0)
+    assert "max_move" in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(TorchreconError) as e:
+        FullModelSettings(unseen_hull_move_depth=-1.0)
+    assert "unseen_hull_move_depth" in str(e.value) and "\n" not in str(e.value)
+
+
 def test_hold_unseen_bad_input_is_one_clear_line():
     x = torch.zeros(4, 3, dtype=torch.float64)
     for args, word in (
         ((x, x, torch.zeros(1, 3), 0.0), "radius"),
         ((x, x, torch.zeros(0, 3), 1.0), "data points"),
         ((x, x[:3], torch.zeros(1, 3), 1.0), "x_start"),
+        ((x, x, torch.zeros(1, 3), 1.0, 0.0), "max_move"),
     ):
         with pytest.raises(TorchreconError) as e:
             hold_unseen(*args)
         assert word in str(e.value) and "\n" not in str(e.value)
-    for bad in ({"unseen_hull": 0}, {"unseen_hull_at": "silhouette"}):
+    for bad in ({"unseen_hull": 0}, {"unseen_hull_at": "silhouette"}, {"unseen_hull_max_move": 0}):
         with pytest.raises(TorchreconError) as e:
             FullModelSettings(**bad)
         assert next(iter(bad)) in str(e.value) and "\n" not in str(e.value)
     assert FullModelSettings().unseen_hull is None  # opt-in
+    assert FullModelSettings().unseen_hull_max_move is None
 
 
 @pytest.mark.slow
@@ -89,3 +145,30 @@ def test_the_pipeline_holds_the_unseen_half_of_a_sphere_on_its_hull():
     )
     assert each.history[0]["unseen_held"] == rec["held"]
     assert not any(s["stage"] == "unseen" for s in each.stages)
+
+
+def test_the_pipeline_with_the_move_rules_holds_a_sphere_as_the_plain_hold():
+    # the pair points of one view, 1 mm inside a sphere's truth (measured: 0.3-0.8 voxel inside
+    # the hull); no held vertex moved more than a voxel, so the pipeline's path of both move
+    # rules (the points' depth inside the hull, the gate) must give the plain hold's model; the
+    # rules' own weights are tested in closed form above
+    st = synthetic_turntable("sphere", n_views=16, size=32)
+    rig = SyntheticRig(width=32, height=32)
+    g = trace_view(st.shape, rig, 1.5, 0.0)
+    p, n = g.front_point[g.valid], g.front_normal[g.valid]
+    pts = PairPoints(p - 1e-3 * n, n, torch.zeros(len(p), dtype=torch.int64), [(0, 8)], [1.5])
+    base = dict(resolution=32, outer_iters=1, silhouette_step=False, refraction_step=False)
+    plain = reconstruct_full(st.views, FullModelSettings(**base, unseen_hull=1.0), points=pts)
+    gated = reconstruct_full(
+        st.views,
+        FullModelSettings(
+            **base, unseen_hull=1.0, unseen_hull_max_move=1.0, unseen_hull_move_depth=2.5
+        ),
+        points=pts,
+    )  # fmt: skip
+    torch.testing.assert_close(
+        torch.as_tensor(gated.model.vertices), torch.as_tensor(plain.model.vertices),
+        rtol=0, atol=0,
+    )  # fmt: skip
+    assert gated.mesh.is_watertight
+    assert [s["stage"] for s in gated.stages] == ["hull", "consolidation", "unseen", "mesh"]
