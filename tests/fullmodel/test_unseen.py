@@ -105,17 +105,24 @@ def test_hold_unseen_bad_input_is_one_clear_line():
     assert FullModelSettings().unseen_hull_max_move is None
 
 
-@pytest.mark.slow
-def test_the_pipeline_holds_the_unseen_half_of_a_sphere_on_its_hull():
-    # a sphere's pair points of ONE view only, 1 mm inside the truth: consolidation moves the
-    # seen half; with unseen_hull the far half of the model is the hull's, exactly, the seen
-    # part the free run's, and the edge between the linear blend
+def _one_view_sphere():
+    """A 32 px sphere turntable, the pair points of one view 1 mm inside its truth, and the
+    settings of a loop with the consolidation step only."""
     st = synthetic_turntable("sphere", n_views=16, size=32)
     rig = SyntheticRig(width=32, height=32)
     g = trace_view(st.shape, rig, 1.5, 0.0)
     p, n = g.front_point[g.valid], g.front_normal[g.valid]
     pts = PairPoints(p - 1e-3 * n, n, torch.zeros(len(p), dtype=torch.int64), [(0, 8)], [1.5])
     base = dict(resolution=32, outer_iters=1, silhouette_step=False, refraction_step=False)
+    return st, pts, base
+
+
+@pytest.mark.slow
+def test_the_pipeline_holds_the_unseen_half_of_a_sphere_on_its_hull():
+    # a sphere's pair points of ONE view only, 1 mm inside the truth: consolidation moves the
+    # seen half; with unseen_hull the far half of the model is the hull's, exactly, the seen
+    # part the free run's, and the edge between the linear blend
+    st, pts, base = _one_view_sphere()
     free = reconstruct_full(st.views, FullModelSettings(**base), points=pts)
     held = reconstruct_full(st.views, FullModelSettings(**base, unseen_hull=1.0), points=pts)
     x0 = torch.as_tensor(held.hull_mesh.vertices, dtype=torch.float64)
@@ -152,12 +159,7 @@ def test_the_pipeline_with_the_move_rules_holds_a_sphere_as_the_plain_hold():
     # the hull); no held vertex moved more than a voxel, so the pipeline's path of both move
     # rules (the points' depth inside the hull, the gate) must give the plain hold's model; the
     # rules' own weights are tested in closed form above
-    st = synthetic_turntable("sphere", n_views=16, size=32)
-    rig = SyntheticRig(width=32, height=32)
-    g = trace_view(st.shape, rig, 1.5, 0.0)
-    p, n = g.front_point[g.valid], g.front_normal[g.valid]
-    pts = PairPoints(p - 1e-3 * n, n, torch.zeros(len(p), dtype=torch.int64), [(0, 8)], [1.5])
-    base = dict(resolution=32, outer_iters=1, silhouette_step=False, refraction_step=False)
+    st, pts, base = _one_view_sphere()
     plain = reconstruct_full(st.views, FullModelSettings(**base, unseen_hull=1.0), points=pts)
     gated = reconstruct_full(
         st.views,
