@@ -284,6 +284,13 @@ def per_vertex_scales(
     return out
 
 
+def _clock() -> Callable[[], dict[str, float]]:
+    """A stopwatch started now: calling it gives ``{"seconds", "cpu_seconds"}`` since then (wall
+    time and this process's CPU time, the stages' records)."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    return lambda: {"seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - c0}
+
+
 def hold_unseen(
     x: torch.Tensor,
     x_start: torch.Tensor,
@@ -389,7 +396,7 @@ def reconstruct_full(
     K, T = views.K.to(dtype), views.T_world_cam.to(dtype)
 
     # ---------------------------------------------------------------- hull
-    t0, c0 = time.perf_counter(), time.process_time()
+    lap = _clock()
     say("hull", {"state": "start"})
     empty = [v for v in range(V) if not bool(sil[v].any())]
     if empty:
@@ -417,8 +424,7 @@ def reconstruct_full(
     diag = float(torch.linalg.norm(torch.as_tensor(hmesh.bounds[1] - hmesh.bounds[0])))
     rec = {
         "stage": "hull",
-        "seconds": time.perf_counter() - t0,
-        "cpu_seconds": time.process_time() - c0,
+        **lap(),
         "vertices": int(x.shape[0]),
     }
     if error_fn is not None:
@@ -426,14 +432,22 @@ def reconstruct_full(
     stages.append(rec)
     say("hull", {"state": "done", **rec})
 
+    sd_cache: list[torch.Tensor] = []
+
+    def hull_sd() -> torch.Tensor:
+        """The hull's signed distance volume (:func:`hull_signed_distance`), computed once."""
+        if not sd_cache:
+            sd_cache.append(hull_signed_distance(hull))
+        return sd_cache[0]
+
     # ---------------------------------------------------------------- pairs
     corr = views.correspondences
     pairs = points
     ior = s.ior if s.ior is not None or points is None else points.median_ior
     if pairs is None and corr is not None and any(c is not None for c in corr):
-        t0, c0 = time.perf_counter(), time.process_time()
+        lap = _clock()
         say("pairs", {"state": "start"})
-        sd = hull_signed_distance(hull)
+        sd = hull_sd()
         margin = s.pairs.hull_margin * grid.voxel_size
 
         def signed_distance(p: torch.Tensor) -> torch.Tensor:
@@ -450,8 +464,7 @@ def reconstruct_full(
             ior = pairs.median_ior
         rec = {
             "stage": "pairs",
-            "seconds": time.perf_counter() - t0,
-            "cpu_seconds": time.process_time() - c0,
+            **lap(),
             "pairs": [list(p) for p in pairs.pairs],
             "points": int(pairs.points.shape[0]),
             "ior": pairs.ior,
@@ -474,12 +487,13 @@ def reconstruct_full(
         """One step of a round: ``run(x)`` moves the vertices; its last history record gives
         ``rec`` the entries ``keys`` names (record key -> history key)."""
         nonlocal x
-        t0, c0 = time.perf_counter(), time.process_time()
+        lap = _clock()
         say(name, {"state": "start", "round": k})
         r = run(x)
         x = r.points
-        timings[name] += time.perf_counter() - t0
-        cpu_timings[name] += time.process_time() - c0
+        took = lap()
+        timings[name] += took["seconds"]
+        cpu_timings[name] += took["cpu_seconds"]
         h = r.history[-1]
         rec.update({out: h[key] for out, key in keys.items()})
         if error_fn is not None:
@@ -532,7 +546,7 @@ def reconstruct_full(
         hold_radius is not None and hold_move is not None
         and s.unseen_hull_move_depth is not None and pairs is not None and pairs.points.shape[0]
     ):  # fmt: skip
-        sd_h = hull_signed_distance(hull)
+        sd_h = hull_sd()
         hold_depth["data_depth"] = -sample_volume(sd_h, grid, pairs.points.to(sd_h))
         hold_depth["min_depth"] = s.unseen_hull_move_depth * grid.voxel_size
     for k in range(int(s.outer_iters)):
@@ -599,12 +613,11 @@ def reconstruct_full(
     ):  # fmt: skip
         # where no pair point is near, the loop's moves come from the smoothness and the
         # silhouette and refraction steps only: the model goes back toward the hull there
-        t0, c0 = time.perf_counter(), time.process_time()
+        lap = _clock()
         x, w = hold_unseen(x, x_start, pairs.points, hold_radius, hold_move, **hold_depth)
         rec = {
             "stage": "unseen",
-            "seconds": time.perf_counter() - t0,
-            "cpu_seconds": time.process_time() - c0,
+            **lap(),
             "held": int((w < 1).sum()),
             "held_fully": int((w == 0).sum()),
             "vertices": int(w.numel()),
@@ -615,7 +628,7 @@ def reconstruct_full(
         say("unseen", {"state": "done", **rec})
 
     # ---------------------------------------------------------------- mesh
-    t0, c0 = time.perf_counter(), time.process_time()
+    lap = _clock()
     say("mesh", {"state": "start"})
     model = _trimesh(x, hmesh.faces)
     n = vertex_normals(x, faces)
@@ -624,8 +637,7 @@ def reconstruct_full(
     mesh, mrec = final_mesh(x, n, hull, s.mesh, orient=vertex_normals(x_start, faces))
     rec = {
         "stage": "mesh",
-        "seconds": time.perf_counter() - t0,
-        "cpu_seconds": time.process_time() - c0,
+        **lap(),
         **mrec,
     }
     if error_fn is not None:
