@@ -532,6 +532,11 @@ def _groups(cylinders: list[Cylinder | None]) -> list[list[int]]:
     return list(out.values())
 
 
+def _with_reason(reason: str, more: str) -> str:
+    """A match's ``reason`` with ``more`` appended (``"; "`` between, none before the first)."""
+    return (reason + "; " if reason else "") + more
+
+
 def claimed_twice(
     targets: list[int | None],
     bases: list[torch.Tensor | None],
@@ -594,10 +599,11 @@ def one_solid_per_view2_region(dets: list[Detection], frame1: ToFFrame) -> list[
     for k in refused:
         d = dets[acc[k]]
         m = replace(d.match)
-        m.reason = (m.reason + "; " if m.reason else "") + (
+        m.reason = _with_reason(
+            m.reason,
             f"view-2 candidate {m.target} is the match of a detection ranked higher (the gate's "
             "probability, then the region's area), whose cylinder this one's coincides with: "
-            "one solid, reported once"
+            "one solid, reported once",
         )
         pts = frame1.points[d.region & frame1.valid]
         out[acc[k]] = replace(d, verdict="no_match", cylinder=None, match=m, points=pts)
@@ -799,34 +805,34 @@ def detect(
             or rp.refuse_table_edge_at_radius_bound < 1
             else math.nan
         )
+        refusal = None
         if math.isfinite(rp.max_detection_height) and edge == 0:
             hm = float(h.median()) if h.numel() else -math.inf
             if hm > rp.max_detection_height:
                 # a shadow reports the table behind the glass: its points lie on the plane or
                 # behind it; away from the table's edge (no wall behind), points standing
                 # above it are an object's own surface
-                m.reason = (m.reason + "; " if m.reason else "") + (
+                refusal = (
                     f"points {100 * hm:.2f} cm above the table, away from its edge (at most "
                     f"{100 * rp.max_detection_height:g}): not a shadow"
                 )
-                return Detection(
-                    cand.mask, "no_match", checks, pts1, stage, None, m, cand.centroid, prob
-                )
-        if math.isfinite(rp.max_detection_height_se) and edge == 0:
+        if refusal is None and math.isfinite(rp.max_detection_height_se) and edge == 0:
             z = height_standard_errors(h)
             if z > rp.max_detection_height_se:
                 # the same measurement against its own noise: the median of N heights of
                 # spread sigma is known to 1.25 sigma / sqrt(N); a median standing many of
                 # those above the plane is a surface above the table, not the table behind
                 # a glass
-                m.reason = (m.reason + "; " if m.reason else "") + (
+                refusal = (
                     f"points {100 * float(h.median()):.2f} cm above the table, {z:.1f} standard "
                     f"errors of their median (at most {rp.max_detection_height_se:g}), away "
                     "from its edge: not a shadow"
                 )
-                return Detection(
-                    cand.mask, "no_match", checks, pts1, stage, None, m, cand.centroid, prob
-                )
+        if refusal is not None:
+            m.reason = _with_reason(m.reason, refusal)
+            return Detection(
+                cand.mask, "no_match", checks, pts1, stage, None, m, cand.centroid, prob
+            )
         blob, cyl = reconstruct(cand, seg1, m)
         above = centroid_above_top(cand, m, cyl)
         refusal = None
@@ -888,7 +894,7 @@ def detect(
                 "cm): not one solid's shadow"
             )
         if refusal is not None:
-            m.reason = (m.reason + "; " if m.reason else "") + refusal
+            m.reason = _with_reason(m.reason, refusal)
             return Detection(
                 cand.mask, "no_match", checks, pts1, stage, None, m, cand.centroid, prob, above
             )
