@@ -171,6 +171,14 @@ def _median_height(height: torch.Tensor, mask: torch.Tensor) -> float | None:
     return float(h.median()) if h.numel() else None
 
 
+def _share_above(height: torch.Tensor, mask: torch.Tensor, above: float) -> float | None:
+    """The share of ``height (H, W)``'s finite values under ``mask`` above ``above`` (None if
+    none)."""
+    h = height[mask]
+    h = h[torch.isfinite(h)]
+    return float((h > above).double().mean()) if h.numel() else None
+
+
 def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
     """Run the pipeline with the checks open and record every candidate."""
     scene, f1, f2, P, T1, id1, id2 = render(spec, cache)
@@ -260,6 +268,10 @@ def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
             # and the share of its outline on the table's edge
             "median_height_m": _median_height(table1.height, d.region & valid1),
             "n_valid": int((d.region & valid1).sum()),
+            # the share of them above table.object_height (an object's own surface)
+            "share_above": _share_above(
+                table1.height, d.region & valid1, cfg_open.table.object_height
+            ),
             "edge_fraction": table_edge_fraction(d.region, table1.beyond),
             # the tilt (degrees) of the least-squares plane of the region's points from view 1's
             # table plane, and the spread (m) of their heights above it (10th to 90th pct)

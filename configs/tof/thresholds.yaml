@@ -66,6 +66,8 @@ match:
   outline_max_gap: 0.03
   workers: 0
   view2_on_table: false
+  low_ecc_max_gap: 0.02
+  min_ecc_low: 0.2
 checks:
   offset: 2.0
   rotation: 1.0

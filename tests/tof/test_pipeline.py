@@ -598,3 +598,41 @@ def test_two_solids_on_one_view_2_shadow_are_both_kept():
     assert len(_found(res_off, scene, g1)) >= 2
     assert _found(res_on, scene, g1) == _found(res_off, scene, g1)
     assert len(res_on.transparent) == len(res_off.transparent)
+
+
+def test_a_shadow_aligned_at_a_low_correlation_whose_centroid_rays_meet_is_matched():
+    """Family ``dark``, seed 1 (a fit seed): a glass's 609 px shadow whose best intensity
+    alignment reaches ECC 0.43 (below ``min_ecc`` 0.5) has no match in view 2 with
+    ``match.low_ecc_max_gap`` 0. With 1 cm that alignment is accepted, the rays of the
+    region's centroid and of its image passing 0.5 cm apart; the region is then found
+    transparent and its cylinder's centre lies within 2 cm of the glass's; every other region
+    keeps its verdict (the shipped thresholds file has the test on, at 2 cm)."""
+    import dataclasses
+
+    from torchrecon.geometry.transforms import se3_inverse, transform_points
+    from torchrecon.sim.tof import family_scene, robot_views
+
+    scene, views = family_scene("dark", 1)
+    T1, T2 = robot_views(**views)
+    f1, f2, P, g1, _ = scene.render_pair(T1, T2, seed=70001)
+    cfg = load_config(default_config_path())
+    assert cfg.match.low_ecc_max_gap == 0.02 and cfg.match.min_ecc_low == 0.2
+    off = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, low_ecc_max_gap=0.0))
+    on = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, low_ecc_max_gap=0.01))
+    res_off, res_on = detect(f1, f2, P, off), detect(f1, f2, P, on)
+    assert len(res_off.detections) == len(res_on.detections)
+    changed = [
+        (a, b)
+        for a, b in zip(res_off.detections, res_on.detections)
+        if a.verdict != b.verdict or bool((a.region != b.region).any())
+    ]
+    assert len(changed) == 1
+    a, b = changed[0]
+    assert a.verdict == "no_match" and b.verdict == "transparent"
+    assert b.match.reason.startswith("accepted at a low correlation")
+    assert cfg.match.min_ecc_low <= b.match.ecc < cfg.match.min_ecc
+    ids = g1.object_id[b.region]
+    obj = int(ids[ids >= 0].mode().values)
+    assert scene.objects[obj].transparent and int((ids == obj).sum()) >= 0.8 * int(b.region.sum())
+    gt = transform_points(se3_inverse(T1), torch.tensor([scene.objects[obj].centroid]))[0]
+    assert float((b.cylinder.center.double().cpu() - gt.double()).norm()) < 0.02

@@ -174,6 +174,24 @@ class MatchParams(Settings):
         "and scikit-image / SciPy release the interpreter)",
         min=0,
     )
+    low_ecc_max_gap: float = setting(
+        0.0,
+        "m: when no alignment is accepted, an intensity alignment onto a view-2 candidate "
+        "refused by its correlation alone (ECC at least min_ecc_low, the overlap and the "
+        "below-the-table test passed) is accepted when the rays of the region's centroid and "
+        "of its image pass within this of each other (a faint shadow's inside is the table "
+        "seen through the glass, which changes between the views and lowers the correlation; "
+        "the silhouette of one solid seen twice still has centroid rays that nearly meet, "
+        "0.04-1.6 cm on the 12 such alignments of the seen sets, all on a glass's or cup's "
+        "shadow; another object's shadow gives 4-15 cm); 0: off",
+        min=0,
+    )
+    min_ecc_low: float = setting(
+        0.2,
+        "lowest correlation of an alignment accepted by low_ecc_max_gap",
+        min=-1,
+        max=1,
+    )
     view2_on_table: bool = setting(
         False,
         "a view-2 candidate whose median point stands more than table.max_shadow_height above "
@@ -1060,6 +1078,7 @@ def match_candidate(
         return []
 
     accepted = []
+    low = []  # alignments refused by their correlation alone (low_ecc_max_gap)
     for k, shift, m2k, W_mom in _reachable(
         seg2, masks2, m1w, c_pred, p.search_radius, moments, ctx.moments2
     ):
@@ -1080,6 +1099,8 @@ def match_candidate(
         m2, overlap = _grown_target(warped, grow2, k)
         refused = _refusal(ecc, overlap, lambda H=Hfull: below_table(H), p)
         record("intensity", k, Hfull, ecc, overlap, refused)
+        if refused == "ecc" and p.low_ecc_max_gap > 0 and ecc >= p.min_ecc_low:
+            low.append((k, Hfull, ecc, m2, overlap))
         if refused:
             continue
         accepted.append(("matched", k, Hfull, ecc, m2))
@@ -1199,6 +1220,22 @@ def match_candidate(
                 best = ("matched", None, Hfull, ecc_i, m2, why)
             else:
                 record("image", None, Hfull, ecc_i, overlap, "image region")
+    if (best is None or best[0] != "matched") and low and check_below:
+        # the last resort: an alignment refused by its correlation alone whose centroid rays
+        # nearly meet (one solid's silhouette seen twice)
+        low_ok = []
+        for k, Hfull, ecc, m2, overlap in low:
+            if overlap < p.min_overlap or below_table(Hfull):
+                continue
+            gap = centroid_gap(Hfull)
+            if gap <= p.low_ecc_max_gap:
+                why = (
+                    f"accepted at a low correlation (ECC {ecc:.2f}), its centroid rays "
+                    f"{100 * gap:.2f} cm apart"
+                )
+                low_ok.append(("matched", k, Hfull, ecc, m2, why))
+        if low_ok:
+            best = _best_accepted(low_ok, centroid_gap, p.centroid_gap_tie)
     if best is None:
         m = Match.unmatched("no_match", H_plane, "no view-2 candidate aligned", device=dev)
         m.in_place = in_place
