@@ -605,8 +605,8 @@ def test_a_shadow_aligned_at_a_low_correlation_whose_centroid_rays_meet_is_match
     alignment reaches ECC 0.43 (below ``min_ecc`` 0.5) has no match in view 2 with
     ``match.low_ecc_max_gap`` 0. With 1 cm that alignment is accepted, the rays of the
     region's centroid and of its image passing 0.5 cm apart; the region is then found
-    transparent and its cylinder's centre lies within 2 cm of the glass's; every other region
-    keeps its verdict (the shipped thresholds file has the test on, at 2 cm)."""
+    transparent and its cylinder's centre lies 0.07 cm from the glass's (within 0.5 cm); every
+    other region keeps its verdict (the shipped thresholds file has the test on, at 2 cm)."""
     import dataclasses
 
     from torchrecon.geometry.transforms import se3_inverse, transform_points
@@ -635,4 +635,4 @@ def test_a_shadow_aligned_at_a_low_correlation_whose_centroid_rays_meet_is_match
     obj = int(ids[ids >= 0].mode().values)
     assert scene.objects[obj].transparent and int((ids == obj).sum()) >= 0.8 * int(b.region.sum())
     gt = transform_points(se3_inverse(T1), torch.tensor([scene.objects[obj].centroid]))[0]
-    assert float((b.cylinder.center.double().cpu() - gt.double()).norm()) < 0.02
+    assert float((b.cylinder.center.double().cpu() - gt.double()).norm()) < 0.005
