@@ -90,6 +90,9 @@ def test_an_extra_pair_above_the_share_is_dropped_and_nothing_else_changes(conve
             assert st["points"] == 0 and st["points_dropped"] == every.stats[k]["points"] > 0
             assert st["rejected_share"] == pytest.approx(x) and st["extra"] is True
             assert "extra_max_rejected" in st["skipped"] and "\n" not in st["skipped"]
+            # the solve it cost is recorded like a kept pair's, at the fixed index
+            assert st["cpu_seconds"] > 0 and st["seconds"] > 0
+            assert st["ior"] == pytest.approx(1.5) and st["start"] == every.stats[k]["start"]
             assert int((tested.pair == k).sum()) == 0
         else:  # the same points as without the test
             torch.testing.assert_close(

@@ -362,11 +362,13 @@ class PairPoints:
             process's CPU time of its solve, all threads; with ``stuck_ior``, a pair solved again at the others' index
             also ``"ior_estimated"``, its own estimate, and ``"ior_fixed": True``),
             or ``{"views", "skipped"}`` (the reason) for a pair with too few valid
-            correspondences or that the surface stage refused; the ``extra_pairs`` (solved
+            correspondences, with ``"seconds"`` and ``"cpu_seconds"`` too for one that the
+            surface stage refused (its solve was paid); the ``extra_pairs`` (solved
             at the median index of the others) also carry ``"extra": True``. Every solved pair
             carries ``"rejected_share"`` (:func:`rejected_share`); an extra pair dropped by
-            ``extra_max_rejected`` is recorded with ``"skipped"``, its counts, ``"points": 0``
-            and ``"points_dropped"`` (the points its filters had kept).
+            ``extra_max_rejected`` or ``extra_rejected_ratio`` is recorded with ``"skipped"``,
+            its counts, ``"points": 0``, ``"points_dropped"`` (the points its filters had
+            kept), its ``"ior"`` and the ``"seconds"`` and ``"cpu_seconds"`` its solve cost.
     """
 
     points: torch.Tensor
@@ -814,8 +816,10 @@ def pair_point_clouds(
     ) -> bool:  # fmt: skip
         """Record one solved pair (its points, index and stats) or its refusal; whether kept."""
         k, (a, b), _, init, hit_share, n_path, t_prep = item
+        # the time a pair cost is recorded whether it is kept or not: the solve was paid
+        paid = {"seconds": t_prep + seconds, "cpu_seconds": cpu}
         if res is None or cfg is None:
-            stats.append({"views": [a, b], "skipped": str(err).splitlines()[0]})
+            stats.append({"views": [a, b], "skipped": str(err).splitlines()[0], **paid})
             if extra:
                 stats[-1]["extra"] = True
             if progress is not None:
@@ -836,7 +840,8 @@ def pair_point_clouds(
         if why is not None:
             stats.append({
                 "views": [a, b], **st, "points": 0, "points_dropped": st["points"],
-                "rejected_share": share, "extra": True,
+                "rejected_share": share, "extra": True, "ior": float(res.ior), **paid,
+                "start": "pnc" if init is None else s.init,
                 "skipped": f"{100 * share:.1f} % of its solved points rejected (residual or "
                            f"outside the hull), {why}",
             })  # fmt: skip
@@ -853,8 +858,7 @@ def pair_point_clouds(
             **st,
             "dropped_path": n_path,
             "ior": float(res.ior),
-            "seconds": t_prep + seconds,
-            "cpu_seconds": cpu,
+            **paid,
             "start": "pnc" if init is None else s.init,
             "strides": [int(x) for x in cfg.strides],
             "ior_fixed": ior_fixed,
