@@ -564,6 +564,199 @@ def packed_solve(
     return E, prob.depths().detach()
 
 
+def lbfgs_solve_packed(
+    D: torch.Tensor,
+    iors: Sequence[float],
+    radius: torch.Tensor,
+    plv: PackedLevel,
+    cfg: PNCConfig,
+    steps: int,
+    tol: float | None = None,
+    patience: int = 3,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`~torchrecon.surface.pnc._lbfgs_solve` of ``B`` problems at once: the depths
+    ``D (B, 2, H, W)`` converged at the fixed indices ``iors`` (``B`` floats; ``radius (B,)``)
+    by the batched L-BFGS (:func:`~torchrecon.surface.batched_lbfgs.batched_lbfgs`: every
+    problem its own history, line search and stop, at most ``steps`` steps, the stop
+    ``tol`` / ``patience``), the term masks frozen at the start and each energy scaled by its
+    start. Returns the unfrozen energies ``(B,)``, the depths ``(B, 2, H, W)`` and the slopes
+    ``dE/dn (B,)`` at the converged depths (the profile's slopes, as the one-problem solve)."""
+    from torchrecon.surface.batched_lbfgs import batched_lbfgs
+
+    check_shape(D, "B 2 H W", "D", dims={"B": plv.batch})
+    c = replace(cfg, estimate_ior=False)
+    raw = torch.stack([pnc._raw(float(x), D) for x in iors])
+    prob = _PackedProblem(D, radius.to(D), plv, c, raw)
+    plv.reset_cache()
+    if plv.pca_select is None:
+        plv.fix_select(cfg.window)
+    prob.freeze_masks()
+    if steps > 0:
+        with torch.no_grad():
+            E0, _ = prob.energy()
+        scale = 1.0 / E0.clamp_min(1e-30)
+
+        def energy() -> torch.Tensor:
+            return prob.energy()[0] * scale
+
+        batched_lbfgs(
+            energy, prob.xs, int(steps), int(cfg.lbfgs_history), 5,
+            None if tol is None else float(tol), int(patience),
+        )  # fmt: skip
+    plv.unfreeze()
+    plv.reset_cache()
+    Dn = prob.depths().detach()
+    n_t = torch.tensor([float(x) for x in iors], dtype=D.dtype, device=D.device)
+    n_t.requires_grad_(True)
+    E, _ = packed_energy(
+        Dn, n_t, plv, c.smooth_weight, c.smooth_order, c.window, c.newton_iters,
+        c.robust_scale, c.adaptive_robust_rel, c.robust_quantile,
+    )  # fmt: skip
+    (g,) = torch.autograd.grad(E.sum(), n_t)
+    return E.detach(), Dn, g.detach()
+
+
+def lbfgs_solve_levels(
+    jobs: Sequence[tuple[torch.Tensor, float, float, PNCLevel]],
+    cfg: PNCConfig,
+    steps: int,
+    tol: float | None = None,
+    patience: int = 3,
+) -> list[tuple[float, torch.Tensor, float]]:
+    """Per job ``(depths (2, H, W), ior, radius, level)`` (one grid size) the
+    :func:`lbfgs_solve_packed` result ``(energy, depths (2, H, W), dE/dn)``, the jobs solved
+    ``chunk_size`` at a time as one packed problem."""
+    out: list[tuple[float, torch.Tensor, float]] = []
+    if not jobs:
+        return out
+    step = chunk_size(cfg, jobs[0][0].shape[-2:])
+    for j0 in range(0, len(jobs), step):
+        part = jobs[j0 : j0 + step]
+        plv = PackedLevel.from_levels([lv for _, _, _, lv in part])
+        D = torch.stack([Dk for Dk, _, _, _ in part])
+        r = torch.tensor([rk for _, _, rk, _ in part], dtype=D.dtype, device=D.device)
+        E, Dn, g = lbfgs_solve_packed(
+            D, [x for _, x, _, _ in part], r, plv, cfg, steps, tol, patience
+        )
+        out.extend(
+            (e, Dn[i], gi) for i, (e, gi) in enumerate(zip(E.tolist(), g.tolist(), strict=True))
+        )
+    return out
+
+
+def converged_search_packed(
+    Ds: Sequence[torch.Tensor],
+    iors: Sequence[float],
+    radii: Sequence[float],
+    lvs: Sequence[PNCLevel],
+    cfg: PNCConfig,
+    histories: Sequence[list[dict]] | None = None,
+    progress: Callable[[dict], None] | None = None,
+    level: int = -1,
+) -> tuple[list[torch.Tensor], list[float]]:
+    """:func:`~torchrecon.surface.pnc.refine_ior_converged` of ``P`` pairs in lock step, each
+    pair its own index and its own profile (depths ``Ds[p] (2, H, W)``, one grid size): every
+    round's profile points of all pairs (the first solve, then ``c +- h``, then the vertices)
+    are solved as one packed L-BFGS problem (:func:`lbfgs_solve_levels`). The points, warm
+    starts, vertices and records are the one-pair search's; ``progress`` records carry
+    ``"pair"`` (the position in ``Ds``). Returns the depths and the indices."""
+    P = len(Ds)
+    if not len(iors) == len(radii) == len(lvs) == P >= 1:
+        raise ShapeError(
+            f"pairs: expected as many depths, indices, radii and levels (>= 1), found {P}, "
+            f"{len(iors)}, {len(radii)} and {len(lvs)}"
+        )
+    lo, hi = (float(x) for x in cfg.ior_range)
+    steps, tol = int(cfg.converged_steps), float(cfg.converged_tol)
+    pat = int(cfg.converged_patience)
+    pts: list[list[tuple]] = [[] for _ in range(P)]
+
+    def solve(jobs: list[tuple[int, torch.Tensor, float]]) -> None:
+        res = lbfgs_solve_levels(
+            [(D0, n, radii[p], lvs[p]) for p, D0, n in jobs], cfg, steps, tol, pat
+        )
+        for (p, _, n), (E, Dn, g) in zip(jobs, res, strict=True):
+            ok = math.isfinite(E) and bool(torch.isfinite(Dn).all())
+            pts[p].append((E if ok else math.inf, Dn, n, g))  # a failed point never wins
+
+    def job(p: int, n: float, queued: list) -> None:  # warm-started from the nearest solved
+        if all(abs(n - q[2]) > 1e-9 for q in pts[p]) and all(
+            abs(n - q[2]) > 1e-9 for q in queued if q[0] == p
+        ):
+            near = min(pts[p], key=lambda q: abs(q[2] - n))
+            queued.append((p, near[1], n))
+
+    solve([(p, Ds[p], float(iors[p])) for p in range(P)])
+    rounds, h = pnc._level_rounds(cfg, level)
+    for r in range(rounds):
+        cs = [min(pts[p], key=lambda q: q[0]) for p in range(P)]
+        queued: list = []
+        for p in range(P):
+            for n in (max(lo, cs[p][2] - h), min(hi, cs[p][2] + h)):
+                job(p, n, queued)
+        solve(queued)
+        queued, stars = [], []
+        for p in range(P):
+            c = cs[p]
+            win = [q for q in pts[p] if abs(q[2] - c[2]) <= 2 * h * (1 + 1e-9)]
+            n_star, ok = pnc.profile_vertex(
+                [q[2] for q in win], [q[0] for q in win],
+                max(lo, c[2] - 2 * h), min(hi, c[2] + 2 * h),
+            )  # fmt: skip
+            stars.append(n_star)
+            if ok:
+                job(p, n_star, queued)
+        solve(queued)
+        for p in range(P):
+            best = min(pts[p], key=lambda q: q[0])
+            if histories is not None:
+                rec = pnc._history_entry(
+                    -2, 0, "refine_converged", r, best[0], best[0], 0.0, best[2], 0
+                )
+                rec["vertex"] = stars[p]
+                rec["profile"] = [(q[2], q[0], q[3]) for q in sorted(pts[p], key=lambda q: q[2])]
+                histories[p].append(rec)
+            _report(progress, p, pnc._phase_record(
+                "IOR refinement", level, r, rounds, best[0], best[2]))  # fmt: skip
+        h *= 0.5
+    bests = [min(pts[p], key=lambda q: q[0]) for p in range(P)]
+    return [b[1] for b in bests], [float(b[2]) for b in bests]
+
+
+def polish_packed(
+    Ds: Sequence[torch.Tensor],
+    iors: Sequence[float],
+    radii: Sequence[float],
+    lvs: Sequence[PNCLevel],
+    cfg: PNCConfig,
+    li: int = -1,
+) -> list[torch.Tensor]:
+    """:func:`~torchrecon.surface.pnc.polish_depths` of ``P`` pairs (depths ``(2, H, W)``
+    each, one grid size) as packed L-BFGS problems; each pair's polish kept only where its
+    energy fell. Returns ``P`` depths ``(2, H, W)``."""
+    jobs = list(zip(Ds, iors, radii, lvs, strict=True))
+    if not jobs:
+        return []
+    E0 = []
+    with torch.no_grad():
+        for D, n, _, lv in jobs:
+            lv.unfreeze()
+            lv.reset_cache()
+            e, _ = pnc.config_energy(
+                D, torch.tensor(float(n), dtype=D.dtype, device=D.device), lv, cfg
+            )
+            E0.append(float(e))
+    res = lbfgs_solve_levels(
+        [(D, float(n), float(r), lv) for D, n, r, lv in jobs], cfg, cfg.polish_steps(li),
+        float(cfg.converged_tol), int(cfg.converged_patience),
+    )  # fmt: skip
+    out = []
+    for (D, _, _, _), e0, (E, Dn, _) in zip(jobs, E0, res, strict=True):
+        ok = math.isfinite(E) and E < e0 and bool(torch.isfinite(Dn).all())
+        out.append(Dn if ok else D)
+    return out
+
+
 def can_pack(cfg: PNCConfig) -> bool:
     """Whether the schedule of ``cfg`` runs packed (Adam profile re-fits and levels, the
     ``"profile"`` refinement, no gradient on the IOR, no L-BFGS, no crop)."""
@@ -1019,6 +1212,13 @@ def reconstruct_packed(
                         [lvs[p] for p in idx], cfg, hs, _every_pair(progress, idx), li,
                     )  # fmt: skip
                     ir = [n_sh] * len(idx)
+                elif cfg.refine_method == "converged" and cfg.packed_lbfgs:
+                    # every pair's profile points solved as one packed L-BFGS problem
+                    Dr, ir = converged_search_packed(
+                        [D_new[p] for p in idx], [iors[p] for p in idx], [radii[p] for p in idx],
+                        [lvs[p] for p in idx], cfg, hs, prog if progress is not None else None,
+                        li,
+                    )  # fmt: skip
                 elif cfg.refine_method in ("joint", "converged"):
                     # one pair at a time (the stencil is a handful of evaluations without
                     # gradient; the converged points are L-BFGS solves, which do not pack;
@@ -1042,6 +1242,14 @@ def reconstruct_packed(
                 for j, p in enumerate(idx):
                     D_new[p], iors[p] = Dr[j], ir[j]
                     raws[p] = pnc._raw(ir[j], Dr[j])
+        elif pnc._polishes(cfg, li) and cfg.packed_lbfgs:
+            ok_p = [p for p in range(P) if fin[p]]
+            pol = polish_packed(
+                [D_new[p] for p in ok_p], [iors[p] for p in ok_p], [radii[p] for p in ok_p],
+                [lvs[p] for p in ok_p], cfg, li,
+            )  # fmt: skip
+            for p, Dp in zip(ok_p, pol, strict=True):
+                D_new[p] = Dp
         elif pnc._polishes(cfg, li):
             for p in range(P):
                 if fin[p]:
@@ -1085,4 +1293,8 @@ __all__ = [
     "global_search_packed",
     "refine_ior_packed",
     "reconstruct_packed",
+    "lbfgs_solve_packed",
+    "lbfgs_solve_levels",
+    "converged_search_packed",
+    "polish_packed",
 ]

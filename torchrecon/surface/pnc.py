@@ -396,6 +396,14 @@ class PNCConfig(Settings):
       two cores solve two pairs at once instead of one pair on two threads (which buys
       little for one pair and costs many times the CPU on a shared machine:
       docs/surface.md). 1 (default): every pair in this process.
+    - ``packed_lbfgs``: the converged refinement's L-BFGS solves (its profile points and the
+      polish; with ``shared_ior`` the pairs at each index) by the batched L-BFGS
+      (:func:`torchrecon.surface.batched_lbfgs.batched_lbfgs`): the pairs of a batch as one
+      packed problem, each with its own curvature history, strong-Wolfe line search and stop
+      (a pair's result does not depend on the batch, to rounding), and the point a line search
+      accepted not re-evaluated at the next step (``torch.optim.LBFGS`` evaluates it again);
+      one pair alone runs it as a batch of one. False (default): ``torch.optim.LBFGS``, one
+      pair at a time. Measured in docs/surface.md ("A packed L-BFGS across pairs").
     - ``robust_scale_rel``/``robust_quantile``: the scale-adaptive robust term: ``c > 0``
       sets ``s = c * q``, ``q`` the ``robust_quantile`` (default the median) of the formed
       residuals, measured from the depths at the start of each phase (the thickness start,
@@ -561,6 +569,13 @@ class PNCConfig(Settings):
         "(refine_method 'converged') give the same result whatever the caller's thread count",
         min=0,
         max=1024,
+    )
+    packed_lbfgs: bool = setting(
+        False,
+        "the L-BFGS solves of refine_method 'converged' (its profile points and the polish) by "
+        "the batched L-BFGS: the pairs of a batch as one packed problem, each pair its own "
+        "history, line search and stop, and no re-evaluation of the point a line search "
+        "accepted (False: torch.optim.LBFGS, one pair at a time)",
     )
     pair_workers: int = setting(
         1,
@@ -1564,6 +1579,11 @@ def _lbfgs_solve(
     index at the converged depths -- by the envelope theorem the slope of the profile
     ``E*(n) = min_D E(D, n)``. With ``tol``, at most ``steps`` steps: the solve stops once the
     energy has not fallen below ``(1 - tol)`` times its best for ``patience`` steps."""
+    if cfg.packed_lbfgs:
+        from torchrecon.surface.packed import lbfgs_solve_levels
+
+        job = (D, float(ior), float(radius), lv)
+        return lbfgs_solve_levels([job], cfg, steps, tol, patience)[0]
     c = replace(cfg, estimate_ior=False)
     prob = _LevelProblem(D, radius, lv, c, _raw(ior, D))
     lv.reset_cache()
@@ -1784,8 +1804,19 @@ def _converged_search(
 
     def solve(D0: list[torch.Tensor], n: float) -> tuple[float, list[torch.Tensor], float, float]:
         E_sum, g_sum, out = 0.0, 0.0, []
-        for D_p, r_p, lv_p in zip(D0, radii, lvs, strict=True):
-            E, Dn, g = _lbfgs_solve(D_p, n, r_p, lv_p, cfg, steps, tol, pat)
+        if cfg.packed_lbfgs:  # the pairs at one index: one packed L-BFGS problem
+            from torchrecon.surface.packed import lbfgs_solve_levels
+
+            res = lbfgs_solve_levels(
+                [(D_p, n, r_p, lv_p) for D_p, r_p, lv_p in zip(D0, radii, lvs, strict=True)],
+                cfg, steps, tol, pat,
+            )  # fmt: skip
+        else:
+            res = [
+                _lbfgs_solve(D_p, n, r_p, lv_p, cfg, steps, tol, pat)
+                for D_p, r_p, lv_p in zip(D0, radii, lvs, strict=True)
+            ]
+        for E, Dn, g in res:
             ok = math.isfinite(E) and bool(torch.isfinite(Dn).all())
             E_sum += E if ok else math.inf  # a failed point never wins
             g_sum += g

@@ -1,0 +1,174 @@
+"""The batched L-BFGS (torchrecon.surface.batched_lbfgs) and the packed L-BFGS phases of the
+converged refinement (PNCConfig.packed_lbfgs): closed-form quadratics reach their minima, each
+problem follows torch.optim.LBFGS's own path, a problem's result does not depend on the other
+problems of the batch, and a packed batch of pairs gives each pair's one-at-a-time result."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from torchrecon.errors import ShapeError
+from torchrecon.surface import packed
+from torchrecon.surface.batched_lbfgs import batched_lbfgs
+from torchrecon.surface.pnc import PNCConfig, reconstruct, reconstruct_pairs
+from torchrecon.surface.synthetic import SHAPES, SyntheticRig, trace_view, view_correspondences
+
+
+def _quadratics(B: int, n: int, seed: int = 0):
+    """``B`` SPD quadratics ``0.5 x'A x - c'x`` (condition numbers about 10-40) and their
+    minimisers ``A^-1 c``."""
+    g = torch.Generator().manual_seed(seed)
+    Q, _ = torch.linalg.qr(torch.randn(B, n, n, generator=g, dtype=torch.float64))
+    lam = (
+        torch.linspace(1.0, 1.0, n, dtype=torch.float64)
+        + torch.rand(B, n, generator=g, dtype=torch.float64)
+        * torch.tensor([10.0 * (b + 1) for b in range(B)], dtype=torch.float64)[:, None]
+    )
+    A = Q @ torch.diag_embed(lam) @ Q.transpose(1, 2)
+    c = torch.randn(B, n, generator=g, dtype=torch.float64)
+    return A, c, torch.linalg.solve(A, c)
+
+
+def _energy(A, c, x):
+    return lambda: 0.5 * torch.einsum("bi,bij,bj->b", x, A, x) - (c * x).sum(1)
+
+
+class TestBatchedLBFGS:
+    def test_quadratics_reach_their_minima(self):
+        A, c, x_star = _quadratics(3, 16)
+        # scaled by 1e6: the stop is torch's absolute one (a slope along the step of 1e-9),
+        # which leaves |x - x*| ~ sqrt(1e-9 / (1e6 lambda_min)) ~ 3e-8
+        A, c = 1e6 * A, 1e6 * c
+        x = torch.zeros(3, 16, dtype=torch.float64, requires_grad=True)
+        res = batched_lbfgs(_energy(A, c, x), [x], 200, history_size=20, max_ls=25)
+        # the closed form: every problem at its own minimiser
+        err = (x.detach() - x_star).abs().amax(1) / x_star.abs().amax(1)
+        assert float(err.max()) < 1e-6, err
+        E_star = -0.5 * (c * x_star).sum(1)
+        assert torch.allclose(res.energy, E_star, rtol=1e-10, atol=0)
+        assert all(s in ("gradient", "no_descent") for s in res.stopped)
+
+    def test_each_problem_follows_torch_lbfgs_step_by_step(self):
+        """Problem ``b`` after ``k`` steps equals torch.optim.LBFGS (max_iter 1, strong Wolfe,
+        max_eval = max_ls + 1) after ``k`` steps on that problem alone."""
+        A, c, _ = _quadratics(3, 12, seed=1)
+        for k in (1, 3, 7):
+            x = torch.zeros(3, 12, dtype=torch.float64, requires_grad=True)
+            batched_lbfgs(_energy(A, c, x), [x], k, history_size=5, max_ls=5)
+            for b in range(3):
+                xb = torch.zeros(12, dtype=torch.float64, requires_grad=True)
+                opt = torch.optim.LBFGS(
+                    [xb], max_iter=1, max_eval=6, history_size=5, line_search_fn="strong_wolfe"
+                )
+
+                def closure(b=b, xb=xb, opt=opt):
+                    opt.zero_grad()
+                    e = 0.5 * xb @ A[b] @ xb - c[b] @ xb
+                    e.backward()
+                    return e
+
+                for _ in range(k):
+                    opt.step(closure)
+                assert torch.allclose(x.detach()[b], xb.detach(), rtol=0, atol=1e-12)
+
+    def test_a_problem_does_not_depend_on_the_batch(self):
+        A, c, _ = _quadratics(4, 10, seed=2)
+        x = torch.zeros(4, 10, dtype=torch.float64, requires_grad=True)
+        res = batched_lbfgs(_energy(A, c, x), [x], 9, tol=1e-3, patience=2)
+        for b in range(4):
+            xb = torch.zeros(1, 10, dtype=torch.float64, requires_grad=True)
+            rb = batched_lbfgs(
+                _energy(A[b : b + 1], c[b : b + 1], xb), [xb], 9, tol=1e-3, patience=2
+            )
+            assert torch.allclose(x.detach()[b], xb.detach()[0], rtol=0, atol=1e-13)
+            assert int(rb.steps[0]) == int(res.steps[b]) and rb.stopped[0] == res.stopped[b]
+
+    def test_per_problem_stop_and_a_non_finite_problem(self):
+        """A problem started at its minimum stops at once; a problem whose energy is NaN stops
+        without moving; the others run as alone. Two parameter tensors (a pyramid's layout)."""
+        A, c, x_star = _quadratics(3, 8, seed=3)
+        A, c = 1e6 * A, 1e6 * c
+        x = torch.zeros(3, 8, dtype=torch.float64)
+        x[1] = x_star[1]
+        x1 = x[:, :5].clone().requires_grad_(True)
+        x2 = x[:, 5:].clone().requires_grad_(True)
+
+        def energy():
+            xx = torch.cat([x1, x2], 1)
+            E = 0.5 * torch.einsum("bi,bij,bj->b", xx, A, xx) - (c * xx).sum(1)
+            return E * torch.tensor([1.0, 1.0, math.nan], dtype=E.dtype)  # problem 2 NaN
+
+        res = batched_lbfgs(energy, [x1, x2], 50, history_size=10, max_ls=10)
+        assert res.stopped[1] in ("gradient", "no_descent") and int(res.steps[1]) == 0
+        assert res.stopped[2] == "non_finite" and int(res.steps[2]) == 0
+        assert torch.equal(torch.cat([x1, x2], 1).detach()[2], torch.zeros(8, dtype=torch.float64))
+        got = torch.cat([x1, x2], 1).detach()[0]
+        assert float((got - x_star[0]).abs().max() / x_star[0].abs().max()) < 1e-6
+
+    def test_bad_arguments_are_one_line(self):
+        a = torch.zeros(2, 3, requires_grad=True)
+        b = torch.zeros(3, 3, requires_grad=True)
+        with pytest.raises(ShapeError, match="leading batch of 2"):
+            batched_lbfgs(lambda: a.sum(1), [a, b], 3)
+        with pytest.raises(ShapeError, match=r"expected \(2,\) energies"):
+            batched_lbfgs(lambda: a.sum(), [a], 3)
+        with pytest.raises(ShapeError, match="history_size >= 1"):
+            batched_lbfgs(lambda: a.sum(1), [a], 3, history_size=0)
+
+
+def _views(shape: str, size: int, a0: float):
+    rig = SyntheticRig(width=size, height=size)
+    sh = SHAPES[shape]()
+    return [view_correspondences(trace_view(sh, rig, 1.5, a), rig) for a in (a0, a0 + math.pi)]
+
+
+CFG = PNCConfig(
+    strides=(2, 1), iters=(6, 0), search_rounds=1, search_inner=4, denoise_window=0,
+    ior_init=1.45, refine_method="converged", refine_levels=(-2,), refine_rounds=1,
+    converged_steps=5, converged_polish=3, packed_lbfgs=True,
+)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def two_pairs():
+    return [_views("sphere", 24, 0.0), _views("ellipsoid", 24, 0.4)]
+
+
+class TestPackedLBFGSPhases:
+    def test_a_packed_batch_gives_each_pairs_result_alone(self, two_pairs):
+        """The converged refinement's profile points and the polish of two pairs as packed
+        L-BFGS problems give each pair's result solved alone (float64; measured 5e-10 mm at
+        32 px), and the one-pair batched L-BFGS gives torch.optim.LBFGS's result (measured
+        3e-10 mm: the re-evaluation torch spends at the start of every step is the same
+        point's value, to the ray casts' warm start)."""
+        assert packed.can_pack(CFG)
+        seen: list[dict] = []
+        both = reconstruct_pairs(two_pairs, CFG, pack=True, progress=seen.append)
+        alone = [reconstruct(v, CFG.replace(pack=False)) for v in two_pairs]
+        torch_path = [
+            reconstruct(v, CFG.replace(pack=False, packed_lbfgs=False)) for v in two_pairs
+        ]
+        assert both[0].ior != pytest.approx(both[1].ior, abs=1e-6)  # two different problems
+        for b, a, t in zip(both, alone, torch_path, strict=True):
+            assert b.depth.dtype == torch.float64
+            assert torch.allclose(b.depth, a.depth, rtol=0, atol=1e-8)
+            assert b.ior == pytest.approx(a.ior, abs=1e-9)
+            assert torch.allclose(a.depth, t.depth, rtol=0, atol=1e-8)
+            assert a.ior == pytest.approx(t.ior, abs=1e-9)
+            recs = [h for h in b.history if h["optimizer"] == "refine_converged"]
+            assert len(recs) == 1 and len(recs[0]["profile"]) >= 3
+        rounds = sorted(r["pair"] for r in seen if r.get("phase") == "IOR refinement")
+        assert rounds == [0, 1]
+
+    def test_shared_index_packs_the_pairs_at_each_point(self, two_pairs):
+        """With one shared index the pairs at each profile point are one packed solve: the
+        same shared index as the torch.optim.LBFGS path, to rounding."""
+        new = reconstruct_pairs(two_pairs, CFG, shared_ior=True)
+        old = reconstruct_pairs(two_pairs, CFG.replace(packed_lbfgs=False), shared_ior=True)
+        assert new[0].ior == new[1].ior
+        assert new[0].ior == pytest.approx(old[0].ior, abs=1e-9)
+        for a, b in zip(new, old, strict=True):
+            assert torch.allclose(a.depth, b.depth, rtol=0, atol=1e-8)
