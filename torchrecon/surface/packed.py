@@ -13,7 +13,9 @@ the problems give solved one after the other (to float rounding; tested).
 Two users: the profile searches (:func:`packed_solve` runs the candidates of a round, e.g. the
 offsets ``+-h`` or the indices ``n +- h``, as one problem) and :func:`reconstruct_packed`, which
 runs the whole schedule of ``P`` view pairs in lock step (every inner solve of every pair's
-search packed together), with one IOR per pair or one shared by all pairs. The coarse levels are
+search packed together; with ``PNCConfig.packed_lbfgs`` the converged refinement's L-BFGS solves
+and the polish too, by :func:`~torchrecon.surface.batched_lbfgs.batched_lbfgs`), with one IOR
+per pair or one shared by all pairs. The coarse levels are
 overhead-bound (per-op cost dominates on small tensors), which is what packing saves.
 """
 
@@ -1221,8 +1223,8 @@ def reconstruct_packed(
                     )  # fmt: skip
                 elif cfg.refine_method in ("joint", "converged"):
                     # one pair at a time (the stencil is a handful of evaluations without
-                    # gradient; the converged points are L-BFGS solves, which do not pack;
-                    # full-resolution re-solves gain nothing from packing)
+                    # gradient; the converged points by torch.optim.LBFGS, one problem each
+                    # -- packed_lbfgs packs them, above)
                     fn = (
                         pnc.refine_ior_joint
                         if cfg.refine_method == "joint"
