@@ -108,6 +108,22 @@ class TestBatchedLBFGS:
         got = torch.cat([x1, x2], 1).detach()[0]
         assert float((got - x_star[0]).abs().max() / x_star[0].abs().max()) < 1e-6
 
+    def test_on_accept_sees_the_accepted_points_once_a_step(self):
+        """The hook runs after every step with the parameters at the accepted points, without
+        gradient; it does not change the path."""
+        A, c, _ = _quadratics(2, 6, seed=4)
+        x = torch.zeros(2, 6, dtype=torch.float64, requires_grad=True)
+        seen: list[tuple[torch.Tensor, bool]] = []
+        batched_lbfgs(
+            _energy(A, c, x), [x], 4,
+            on_accept=lambda: seen.append((x.detach().clone(), torch.is_grad_enabled())),
+        )  # fmt: skip
+        y = torch.zeros(2, 6, dtype=torch.float64, requires_grad=True)
+        batched_lbfgs(_energy(A, c, y), [y], 4)
+        assert len(seen) == 4 and not any(g for _, g in seen)
+        assert torch.equal(seen[-1][0], x.detach()) and torch.equal(x.detach(), y.detach())
+        assert not torch.equal(seen[0][0], seen[1][0])
+
     def test_bad_arguments_are_one_line(self):
         a = torch.zeros(2, 3, requires_grad=True)
         b = torch.zeros(3, 3, requires_grad=True)
@@ -172,3 +188,22 @@ class TestPackedLBFGSPhases:
         assert new[0].ior == pytest.approx(old[0].ior, abs=1e-9)
         for a, b in zip(new, old, strict=True):
             assert torch.allclose(a.depth, b.depth, rtol=0, atol=1e-8)
+
+    @pytest.mark.parametrize("recast", [False, True])
+    def test_one_solve_equals_the_torch_solve(self, two_pairs, recast):
+        """One converged solve on a 24 px pair (float64, from the answer-free start): the
+        batched L-BFGS, with or without the re-cast at the accepted points, gives
+        torch.optim.LBFGS's depths, energy and profile slope."""
+        from torchrecon.surface import pnc
+
+        views = two_pairs[1]
+        D, rad = pnc.initial_depths(views)
+        lv = pnc.PNCLevel.build(views, D.median(), 9)
+        cfg = CFG.replace(packed_lbfgs_recast=recast)
+        E1, D1, g1 = pnc._lbfgs_solve(D, 1.47, float(rad), lv, cfg, 8, 1e-2, 3)
+        E0, D0, g0 = pnc._lbfgs_solve(
+            D, 1.47, float(rad), lv, cfg.replace(packed_lbfgs=False), 8, 1e-2, 3
+        )
+        assert torch.allclose(D1, D0, rtol=0, atol=1e-8)
+        assert E1 == pytest.approx(E0, rel=1e-8) and g1 == pytest.approx(g0, rel=1e-6)
+        assert not torch.allclose(D1, D, atol=1e-6)  # it moved

@@ -159,6 +159,7 @@ def batched_lbfgs(
     patience: int = 3,
     lr: float = 1.0,
     bad_value: float = 1e3,
+    on_accept: Callable[[], None] | None = None,
 ) -> BatchedLBFGSResult:
     """Minimise ``B`` independent energies by L-BFGS, every problem on its own (see the module
     doc).
@@ -177,6 +178,8 @@ def batched_lbfgs(
             on a rejected trial).
         lr: the trial step (torch's ``lr``).
         bad_value: the energy a non-finite evaluation is given (its gradient 0).
+        on_accept: called after every step with ``params`` set to the accepted points (e.g.
+            to refresh a cache the energy keeps, as torch's re-evaluation would).
 
     Returns:
         a :class:`BatchedLBFGSResult`.
@@ -340,6 +343,10 @@ def batched_lbfgs(
             taken[b] += 1
         g_prev, d_prev, t_prev = g, d, t_acc
         x = x + t_acc[:, None] * d
+        if on_accept is not None:
+            put(x)
+            with torch.no_grad():
+                on_accept()
         f, g = f_next, g_next
         f_list = f.tolist()
         for b in result:

@@ -601,9 +601,13 @@ def lbfgs_solve_packed(
         def energy() -> torch.Tensor:
             return prob.energy()[0] * scale
 
+        def recast() -> None:  # the ray casts' warm start from the accepted points
+            prob.energy()
+
         batched_lbfgs(
             energy, prob.xs, int(steps), int(cfg.lbfgs_history), 5,
             None if tol is None else float(tol), int(patience),
+            on_accept=recast if cfg.packed_lbfgs_recast else None,
         )  # fmt: skip
     plv.unfreeze()
     plv.reset_cache()

@@ -577,6 +577,12 @@ class PNCConfig(Settings):
         "history, line search and stop, and no re-evaluation of the point a line search "
         "accepted (False: torch.optim.LBFGS, one pair at a time)",
     )
+    packed_lbfgs_recast: bool = setting(
+        False,
+        "packed_lbfgs: after every step re-cast the rays (no gradient) at the accepted points, "
+        "so the next step's ray casts start from them as torch.optim.LBFGS's re-evaluation "
+        "makes them (False: from the line search's last trial)",
+    )
     pair_workers: int = setting(
         1,
         "reconstruct_pairs: split the pairs over this many spawned processes, each solving its "
