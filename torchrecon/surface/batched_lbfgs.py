@@ -75,19 +75,12 @@ def _wolfe(
     br_k: list[int] = []
     br_gtd: list[float] = []
     while it < max_ls:
-        if f_new > (f + c1 * t * gtd) or (it > 1 and f_new >= f_prev):
-            br, br_f, br_k, br_gtd = (
-                [t_prev, t],
-                [f_prev, f_new],
-                [k_prev, k_new],
-                [gtd_prev, gtd_new],
-            )
-            break
-        if abs(gtd_new) <= -c2 * gtd:
+        no_decrease = f_new > (f + c1 * t * gtd) or (it > 1 and f_new >= f_prev)
+        if not no_decrease and abs(gtd_new) <= -c2 * gtd:
             br, br_f, br_k = [t], [f_new], [k_new]
             done = True
             break
-        if gtd_new >= 0:
+        if no_decrease or gtd_new >= 0:
             br, br_f, br_k, br_gtd = (
                 [t_prev, t],
                 [f_prev, f_new],
