@@ -108,6 +108,19 @@ class TestBatchedLBFGS:
         got = torch.cat([x1, x2], 1).detach()[0]
         assert float((got - x_star[0]).abs().max() / x_star[0].abs().max()) < 1e-6
 
+    def test_a_large_finite_energy_is_solved_not_taken_for_non_finite(self):
+        """A problem whose energies are large (here 2e8 at the start) is minimised like any
+        other: a non-finite evaluation's stand-in value scales with the problem's start energy,
+        so no finite energy is mistaken for one."""
+        target = torch.tensor([[1e4, -2e4, 3e4, 5e3]], dtype=torch.float64).repeat(2, 1)
+        target[1] *= 1e-3  # the second problem's energies are small
+        x = torch.zeros(2, 4, dtype=torch.float64, requires_grad=True)
+        res = batched_lbfgs(lambda: 0.5 * ((x - target) ** 2).sum(1), [x], 20)
+        assert all(s in ("gradient", "no_descent") for s in res.stopped), res.stopped
+        assert int(res.steps[0]) >= 1
+        # the closed form: a separable quadratic of unit curvature, its minimiser the target
+        assert float(((x.detach() - target).abs() / target.abs()).max()) < 1e-9
+
     def test_on_accept_sees_the_accepted_points_once_a_step(self):
         """The hook runs after every step with the parameters at the accepted points, without
         gradient; it does not change the path."""

@@ -170,7 +170,10 @@ def batched_lbfgs(
             torch's last evaluation of the step, the same point unless the line search ended
             on a rejected trial).
         lr: the trial step (torch's ``lr``).
-        bad_value: the energy a non-finite evaluation is given (its gradient 0).
+        bad_value: a non-finite evaluation of problem ``b`` is given the energy
+            ``bad_value * max(1, |E_b|)`` of its start energy ``E_b`` (its gradient 0), so a
+            line search rejects it whatever the energy's scale; a problem whose start is not
+            finite stops at once.
         on_accept: called after every step with ``params`` set to the accepted points (e.g.
             to refresh a cache the energy keeps, as torch's re-evaluation would).
 
@@ -203,6 +206,7 @@ def batched_lbfgs(
                 p.copy_(part.reshape(p.shape))
 
     evals = 0
+    bad: torch.Tensor | None = None  # (B,) the value of a non-finite evaluation
 
     def evaluate(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         nonlocal evals
@@ -223,11 +227,15 @@ def batched_lbfgs(
              for p, gi in zip(ps, gs, strict=True)], 1,
         ).nan_to_num_(0.0, 0.0, 0.0)  # fmt: skip
         g = torch.where(ok[:, None], g, torch.zeros_like(g))
-        f = torch.where(ok, E.detach(), torch.full_like(E.detach(), bad_value))
+        f = E.detach() if bad is None else torch.where(ok, E.detach(), bad)
         return f, g
 
     x = flat()
     f, g = evaluate(x)
+    start_ok = torch.isfinite(f)
+    bad = float(bad_value) * torch.where(start_ok, f.abs(), torch.ones_like(f)).clamp_min(1.0)
+    f = torch.where(start_ok, f, bad)
+    bad_list = bad.tolist()
     n = x.shape[1]
     m = int(history_size)
     S = torch.zeros(B, m, n, dtype=x.dtype, device=x.device)
@@ -240,8 +248,8 @@ def batched_lbfgs(
     stopped = ["done"] * B
     active = [True] * B
     f_list = f.tolist()
-    for b in range(B):
-        if not math.isfinite(f_list[b]) or f_list[b] >= bad_value:
+    for b, ok_b in enumerate(start_ok.tolist()):
+        if not ok_b:
             active[b], stopped[b] = False, "non_finite"
     best = [math.inf] * B
     since = [0] * B
@@ -327,7 +335,7 @@ def batched_lbfgs(
         t_acc = torch.zeros(B, dtype=x.dtype, device=x.device)
         g_next, f_next = g.clone(), f.clone()
         for b, (fb, tb, kb) in result.items():
-            if not fb < bad_value:  # the search found no finite point: stay
+            if not fb < bad_list[b]:  # the search found no finite point: stay
                 continue
             t_acc[b] = tb
             if kb >= 0:
@@ -344,7 +352,7 @@ def batched_lbfgs(
         f_list = f.tolist()
         for b in result:
             e = f_list[b]
-            if not result[b][0] < bad_value:
+            if not result[b][0] < bad_list[b]:
                 active[b], stopped[b] = False, "non_finite"
                 continue
             if tol is not None:
@@ -358,7 +366,7 @@ def batched_lbfgs(
     for p in ps:
         p.grad = None
     return BatchedLBFGSResult(
-        energy=f, steps=torch.tensor(taken), evaluations=evals, stopped=stopped
+        energy=f, steps=torch.tensor(taken, device=x.device), evaluations=evals, stopped=stopped
     )
 
 
