@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 import torch
@@ -636,3 +637,75 @@ def test_a_shadow_aligned_at_a_low_correlation_whose_centroid_rays_meet_is_match
     assert scene.objects[obj].transparent and int((ids == obj).sum()) >= 0.8 * int(b.region.sum())
     gt = transform_points(se3_inverse(T1), torch.tensor([scene.objects[obj].centroid]))[0]
     assert float((b.cylinder.center.double().cpu() - gt.double()).norm()) < 0.005
+
+
+def test_a_shadow_view_2_sees_joined_to_a_larger_region_is_matched_from_its_footprint():
+    """Family ``dark``, seed 408 (a seen test seed): a plastic cup's 1199 px shadow whose view-2
+    image is joined to a 2015 px region (the cup 591 px of it) has no match in view 2 without
+    ``match.footprint_heights``: ECC diverges from the joined region's centroid and moments.
+    From the place one solid 3-12 cm above the table puts the centroid in view 2, the template
+    aligns onto that region (ECC 0.36, the centroid rays 0.4 cm apart); the view-2 region
+    matched is the part under the aligned footprint, and the cup is found with its cylinder's
+    centre 0.7 cm from the cup's (within 1 cm); no region on nothing transparent is added."""
+    import dataclasses
+
+    from torchrecon.geometry.transforms import se3_inverse, transform_points
+
+    scene, f1, f2, P, g1, _, cfg = _family_pair("dark", 408)
+    heights = (0.03, 0.06, 0.09, 0.12)
+    off = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, footprint_heights=()))
+    on = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, footprint_heights=heights))
+    res_off, res_on = detect(f1, f2, P, off), detect(f1, f2, P, on)
+    new = _found(res_on, scene, g1) - _found(res_off, scene, g1)
+    assert len(new) == 1
+    obj = new.pop()
+    d = next(
+        d
+        for d in res_on.transparent
+        if int((d.region & (g1.object_id == obj)).sum()) >= 0.5 * int(d.region.sum())
+        and "footprint" in d.match.reason
+    )
+    assert d.match.mask2 is not None and d.match.target is not None
+    joined = res_on.segmentation2.candidates[d.match.target].mask
+    assert int(d.match.mask2.sum()) < int(joined.sum())  # the part under the footprint
+    gt = transform_points(
+        se3_inverse(_T1("dark", 408)), torch.tensor([scene.objects[obj].centroid])
+    )
+    assert float((d.cylinder.center.double().cpu() - gt[0].double()).norm()) < 0.01
+    assert len(_on_nothing_transparent(res_on, scene, g1)) == len(
+        _on_nothing_transparent(res_off, scene, g1)
+    )
+
+
+def _T1(family: str, seed: int) -> torch.Tensor:
+    """View 1's camera pose of a benchmark scene (world from camera)."""
+    from torchrecon.sim.tof import family_scene, robot_views
+
+    return robot_views(**family_scene(family, seed)[1])[0]
+
+
+def test_a_background_region_whose_own_place_stays_dark_in_view_2_is_refused_when_asked():
+    """Family ``multipath``, seed 1505 (the last round's fresh set, seen now): two parts of the
+    table's dark far band (940 and 928 px, touching a glass) are aligned onto the band's
+    other parts in view 2 and accepted by the shipped gate; their own place in view 2, away
+    from the matched region, stays dark (every tested pixel below the mid-level). With
+    ``reconstruct.max_dark_in_place`` 0.9 (opt-in: on the seen sets it also refuses true
+    shadows whose own place another shadow covers) they are refused and the glass stays
+    found."""
+    scene, f1, f2, P, g1, _, cfg = _family_pair("multipath", 1505)
+    assert cfg.reconstruct.max_dark_in_place == 1.0
+    import dataclasses
+
+    on = dataclasses.replace(
+        cfg, reconstruct=dataclasses.replace(cfg.reconstruct, max_dark_in_place=0.9)
+    )
+    res_off, res_on = detect(f1, f2, P, cfg), detect(f1, f2, P, on)
+    bg_off, bg_on = (
+        _on_nothing_transparent(res_off, scene, g1),
+        _on_nothing_transparent(res_on, scene, g1),
+    )
+    assert len(bg_on) <= len(bg_off) - 2
+    assert all(math.isnan(d.dark_in_place) for d in res_off.detections)
+    refused = [d for d in res_on.detections if d.match and "stays dark" in d.match.reason]
+    assert len(refused) >= 2 and all(d.dark_in_place > 0.9 for d in refused)
+    assert _found(res_on, scene, g1) == _found(res_off, scene, g1)

@@ -30,7 +30,7 @@ A candidate whose predicted or matched region falls outside view 2 gets the expl
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -192,6 +192,31 @@ class MatchParams(Settings):
         min=-1,
         max=1,
     )
+    footprint_heights: tuple[float, ...] = setting(
+        (),
+        "m: when no alignment is accepted, the region is aligned once more from the places "
+        "one solid standing on the table would put its image in view 2: for each height h, "
+        "the point of the region's centroid ray h above the table projected into view 2 "
+        "(a glass's silhouette centroid rays meet inside it); a start lying on a view-2 "
+        "candidate larger than the warped region (a shadow view 2 sees joined to a neighbour, "
+        "the table's dark band or another shadow) is aligned onto that candidate alone, and "
+        "the view-2 region matched is the candidate's part under the aligned footprint; "
+        "accepted by min_ecc_low (the inside of a shadow changes between the views), "
+        "min_overlap and the below-the-table test, and only when the centroid rays pass "
+        "within footprint_max_gap; (): off",
+    )
+    footprint_max_gap: float = setting(
+        0.02,
+        "m: the largest distance between the centroid rays of an alignment accepted from a "
+        "footprint start (footprint_heights): one solid's silhouette seen twice",
+        min=0,
+    )
+    footprint_min_ratio: float = setting(
+        1.5,
+        "a footprint start (footprint_heights) is tried on a view-2 candidate at least this "
+        "many times the warped region's area (a shadow joined in view 2 to more)",
+        min=1,
+    )
     view2_on_table: bool = setting(
         False,
         "a view-2 candidate whose median point stands more than table.max_shadow_height above "
@@ -221,6 +246,9 @@ class Match:
             several pieces in view 2); None unless matched.
         in_place: ``(ncc at the predicted place, ncc of the template shifted in_place_shift)``
             (NaN when not measured), see :func:`in_place_correlation`.
+        H_in_place: ``(3, 3)`` float64 homography of the candidate's own plane (the table's
+            normal through its median point): where view 2 shows the region's surface if it
+            did not move (None when not computed).
     """
 
     status: str
@@ -234,6 +262,7 @@ class Match:
     reason: str = ""
     mask2: torch.Tensor | None = None
     in_place: tuple[float, float] = (float("nan"), float("nan"))
+    H_in_place: torch.Tensor | None = None
 
     @classmethod
     def unmatched(
@@ -1220,6 +1249,72 @@ def match_candidate(
                 best = ("matched", None, Hfull, ecc_i, m2, why)
             else:
                 record("image", None, Hfull, ecc_i, overlap, "image region")
+    if (best is None or best[0] != "matched") and p.footprint_heights and check_below and masks2:
+        # one solid seen twice: for a height h, the point of the centroid's ray h above the
+        # table, projected into view 2, is where its silhouette's centroid lands; from there
+        # the template is aligned onto the larger view-2 region holding that place, and the
+        # matched view-2 region is that region's part under the aligned footprint
+        Kd1 = frame1.K.detach().cpu().to(torch.float64)
+        Kd2 = frame2.K.detach().cpu().to(torch.float64)
+        Td = T_view1_view2.detach().cpu().to(torch.float64)
+        nt = table_normal.detach().cpu().to(torch.float64)
+        off = float(torch.as_tensor(table_offset, dtype=torch.float64))
+        d1 = torch.linalg.inv(Kd1) @ torch.tensor([*cand.centroid, 1.0], dtype=torch.float64)
+        nd = float(nt @ d1)
+        warped0 = _warp_mask(m1, Hn, shape2)
+        a_w = max(int(warped0.sum()), 1)
+        foot_ok = []
+        tried: set = set()
+        for h in p.footprint_heights if abs(nd) > 1e-12 else ():
+            X = ((h - off) / nd) * d1  # on the centroid's ray, h above the table
+            x2 = Kd2 @ (Td[:3, :3].T @ (X - Td[:3, 3]))
+            if float(x2[2]) <= 0:
+                continue
+            uv = (x2[:2] / x2[2]).numpy()
+            iu, iv = int(round(float(uv[0]))), int(round(float(uv[1])))
+            if not (0 <= iu < W2 and 0 <= iv < H2):
+                continue
+            shift = uv - c_pred
+            for k, mk in enumerate(masks2):
+                if not mk[iv, iu] or mk.sum() < p.footprint_min_ratio * a_w:
+                    continue
+                key = (k, int(round(float(shift[0]))), int(round(float(shift[1]))))
+                if key in tried:
+                    continue
+                tried.add(key)
+                Hw, ecc = _align(
+                    tmpl_w, inp, tmask_w, imask, shift, crit, p.ecc_blur, None, memo=eccs
+                )
+                if Hw is None:
+                    record("footprint", k, None, float("nan"), float("nan"), "diverged")
+                    continue
+                Hfull = _compose(Hw, Hn)
+                warped = _warped_region(m1, Hfull, shape2, area1, p)
+                if isinstance(warped, str):
+                    record("footprint", k, Hfull, ecc, float("nan"), warped)
+                    continue
+                kf = cv2.getStructuringElement(
+                    cv2.MORPH_ELLIPSE, (2 * p.template_margin + 1, 2 * p.template_margin + 1)
+                )
+                foot = cv2.dilate(warped.astype(np.uint8), kf) > 0
+                m2 = mk & foot
+                overlap = float((warped & mk).sum()) / max(int(warped.sum()), 1)
+                # the correlation as low as min_ecc_low: the place rests on the geometry (the
+                # centroid rays within footprint_max_gap), as for low_ecc_max_gap
+                refused = _refusal(
+                    ecc, overlap, lambda H=Hfull: below_table(H), replace(p, min_ecc=p.min_ecc_low)
+                )
+                if not refused and centroid_gap(Hfull) > p.footprint_max_gap:
+                    refused = "centroid gap"
+                record("footprint", k, Hfull, ecc, overlap, refused)
+                if not refused:
+                    why = (
+                        f"aligned from one solid's footprint {100 * h:g} cm above the table "
+                        f"onto a larger view-2 region, its part under the footprint (ECC {ecc:.2f})"
+                    )
+                    foot_ok.append(("matched", k, Hfull, ecc, m2, why))
+        if foot_ok:
+            best = _best_accepted(foot_ok, centroid_gap, p.centroid_gap_tie)
     if (best is None or best[0] != "matched") and low and check_below:
         # the last resort: an alignment refused by its correlation alone whose centroid rays
         # nearly meet (one solid's silhouette seen twice)
@@ -1262,7 +1357,58 @@ def match_candidate(
             in_place=in_place,
         )
     why = best[5] if len(best) > 5 else ""
-    return Match("matched", k, Ht, ecc, uv1, uv2, i1, i2, why, mask2=mask2, in_place=in_place)
+    return Match(
+        "matched",
+        k,
+        Ht,
+        ecc,
+        uv1,
+        uv2,
+        i1,
+        i2,
+        why,
+        mask2=mask2,
+        in_place=in_place,
+        H_in_place=H_plane,
+    )
+
+
+def dark_in_place(
+    region1: torch.Tensor,
+    mask2: torch.Tensor,
+    H_in_place: torch.Tensor,
+    enhanced2: torch.Tensor,
+    ignore2: torch.Tensor,
+    mean_ratio: float,
+    margin: int,
+    min_pixels: int = 30,
+) -> float:
+    """How much of a matched region's own place in view 2 stays dark.
+
+    A glass's shadow is the table seen through the glass: it moves with the glass, and the
+    table it covered in view 1, seen in view 2 away from the glass, is as bright as the rest of
+    the table. A region dark by its own surface (a dark band of the table, dark squares, a
+    shade of the flat field) stays dark where its points are. The region ``region1 (H, W)`` is
+    carried into view 2 by its own plane's homography ``H_in_place (3, 3)``; of those pixels,
+    the ones not within ``margin`` px of the matched view-2 region ``mask2 (H, W)`` (where the
+    moved shadow may still lie) and not in ``ignore2 (H, W)`` (an object's surface, beyond the
+    table) are tested: dark when view 2's flat-fielded amplitude ``enhanced2 (H, W)`` lies
+    below the mid-level ``(1 + mean_ratio) / 2`` between the region's own mean ratio and the
+    table's.
+
+    Returns:
+        The share of the tested pixels that are dark, NaN when fewer than ``min_pixels``.
+    """
+    H2, W2 = enhanced2.shape
+    m1 = region1.detach().cpu().numpy().astype(np.uint8)
+    at = _warp_mask(m1, H_in_place.detach().cpu().numpy().astype(np.float64), (H2, W2))
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin + 1, 2 * margin + 1))
+    near = cv2.dilate(mask2.detach().cpu().numpy().astype(np.uint8), k) > 0
+    test = at & ~near & ~ignore2.detach().cpu().numpy().astype(bool)
+    if int(test.sum()) < min_pixels:
+        return float("nan")
+    e = enhanced2.detach().cpu().numpy()[test]
+    return float((e < 0.5 * (1.0 + float(mean_ratio))).mean())
 
 
 __all__ = [
@@ -1274,6 +1420,7 @@ __all__ = [
     "centroid_height",
     "correspondences",
     "match_candidate",
+    "dark_in_place",
     "MatchContext",
     "match_context",
     "padded_view2",
