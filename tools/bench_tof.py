@@ -257,6 +257,10 @@ def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
             "cylinder": [float(d.cylinder.radius), float(d.cylinder.height)]
             if d.cylinder is not None
             else None,
+            # the share of the shadow pixels (both views) the cylinder disagrees with
+            "cylinder_fit_error": float(d.cylinder.fit_error) if d.cylinder is not None else None,
+            # the share of its own place in view 2 (away from the match) that stays dark
+            "dark_in_place": d.dark_in_place if math.isfinite(d.dark_in_place) else None,
             "cylinder_base": [float(x) for x in d.cylinder.base.detach().cpu()]
             if d.cylinder is not None
             else None,

@@ -275,6 +275,12 @@ def bucket_table(args) -> int:
         scenes = [
             B.record_scene(spec, cfg_open, cache) for spec in B.scene_specs(doc, "test", False)
         ]
+        if args.records:
+            # every candidate's record of the set (the bench's record_scene), for offline study
+            Path(args.out).mkdir(parents=True, exist_ok=True)
+            atomic_write_text(
+                Path(args.out) / f"records_{S}.json", json.dumps(scenes, default=float)
+            )
         new = [sc for sc in scenes if sc["family"] != "classic"]
         e = B.evaluate(new, th, gate)
         ec = B.evaluate([sc for sc in scenes if sc["family"] == "classic"], th, gate)
@@ -363,6 +369,11 @@ def main(argv=None) -> int:
         action="store_true",
         help="with --sets: also the learned gate's leave-one-family-out rows of each set (the "
         "gate trained without the family, as tools/bench_tof.py's gate unseen rows)",
+    )
+    ap.add_argument(
+        "--records",
+        action="store_true",
+        help="with --sets: also write each set's candidate records (records_S.json under --out)",
     )
     args = ap.parse_args(argv)
     if args.threads < 1:

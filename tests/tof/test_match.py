@@ -623,3 +623,44 @@ def test_matching_the_candidates_on_several_threads_gives_the_same_detections():
             assert torch.equal(a.cylinder.base, b.cylinder.base)
             assert a.cylinder.radius == b.cylinder.radius
     assert "matched" in statuses  # the comparison covers matched candidates
+
+
+def test_dark_in_place_tells_a_moved_shadow_from_a_region_dark_where_it_is():
+    """Closed form on a flat-fielded view 2 (the table at 1, dark regions at 0.4): a 20 x 20
+    region whose view-2 image moved 12 px leaves its own place bright (share 0); a region whose
+    own place in view 2 is still dark (a dark band of the table: the match landed elsewhere)
+    gives 1; the pixels within ``margin`` of the matched region and those ignored are not
+    tested, and too few tested pixels give NaN."""
+    from torchrecon.tof.match import dark_in_place
+
+    H, W = 60, 80
+    eye = torch.eye(3, dtype=torch.float64)
+    region = torch.zeros(H, W, dtype=torch.bool)
+    region[20:40, 10:30] = True
+    none = torch.zeros(H, W, dtype=torch.bool)
+    # the shadow moved 12 px to the right: view 2 dark there only
+    moved = torch.zeros(H, W, dtype=torch.bool)
+    moved[20:40, 22:42] = True
+    enh = torch.ones(H, W)
+    enh[moved] = 0.4
+    assert dark_in_place(region, moved, eye, enh, none, 0.4, 3) == 0.0
+    # the region's own place stays dark, the match landed on another dark region
+    far = torch.zeros(H, W, dtype=torch.bool)
+    far[20:40, 55:75] = True
+    enh2 = torch.ones(H, W)
+    enh2[region | far] = 0.4
+    assert dark_in_place(region, far, eye, enh2, none, 0.4, 3) == 1.0
+    # half of its own place ignored (an object's surface), the rest still dark
+    ign = torch.zeros(H, W, dtype=torch.bool)
+    ign[20:40, 10:20] = True
+    assert dark_in_place(region, far, eye, enh2, ign, 0.4, 3) == 1.0
+    enh3 = enh2.clone()
+    enh3[20:40, 10:20] = 1.0  # the ignored half bright: not counted either way
+    assert dark_in_place(region, far, eye, enh3, ign, 0.4, 3) == 1.0
+    # the mid-level: 0.75 for a region of mean ratio 0.5; 0.7 is dark, 0.8 is not
+    enh4 = torch.ones(H, W)
+    enh4[20:40, 10:20] = 0.7
+    enh4[20:40, 20:30] = 0.8
+    assert dark_in_place(region, far, eye, enh4, none, 0.5, 3) == 0.5
+    # everything tested lies within the margin of the matched region: NaN
+    assert math.isnan(dark_in_place(region, region, eye, enh2, none, 0.4, 3))

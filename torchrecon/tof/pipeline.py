@@ -52,6 +52,7 @@ from torchrecon.tof.match import (
     apply_homography,
     centroid_height,
     correspondences,
+    dark_in_place,
     match_candidate,
     match_context,
 )
@@ -158,6 +159,9 @@ class Detection:
             and its image in view 2 lies above the top of the cylinder fitted to both shadows
             (negative: below the top; NaN when no cylinder was fitted), see
             ``ReconstructParams.max_centroid_above_top``.
+        dark_in_place: of a matched candidate, the share of its own place in view 2 (away
+            from the matched view-2 region) that stays dark (:func:`dark_in_place`; NaN when
+            not matched or too few pixels), see ``ReconstructParams.max_dark_in_place``.
     """
 
     region: torch.Tensor
@@ -170,6 +174,7 @@ class Detection:
     centroid_uv: tuple[float, float] = (math.nan, math.nan)
     probability: float = math.nan
     centroid_above_top: float = math.nan
+    dark_in_place: float = math.nan
 
     def to_dict(self) -> dict[str, Any]:
         ys, xs = torch.nonzero(self.region, as_tuple=True)
@@ -492,6 +497,7 @@ def view2_parts(
         why = f"part {i + 1} of {len(parts)} of a region view 2 sees apart"
         m = Match("matched", ins[lab_i - 1], match.H, match.ecc, uv1, uv2, i1, i2, why, mask2=mask2)
         m.in_place = match.in_place
+        m.H_in_place = match.H_in_place
         out.append((part, m))
     return out
 
@@ -636,6 +642,7 @@ def _joined(
     uv1, uv2, i1, i2 = correspondences(m0.H, mask, mask2, frame1.valid, frame2.valid, max_corr_dist)
     m = Match("matched", m0.target, m0.H, m0.ecc, uv1, uv2, i1, i2, m0.reason, mask2=mask2)
     m.in_place = m0.in_place
+    m.H_in_place = m0.H_in_place
     return cand, m
 
 
@@ -766,6 +773,17 @@ def detect(
         q1 = frame1.points.reshape(-1, 3)[m.idx1]
         q2 = frame2.points.reshape(-1, 3)[m.idx2]
         checks = run_checks(q1, q2, m.uv2, T, frame2.K, cfg.checks, table1.normal)
+        dip = math.nan
+        if cfg.reconstruct.max_dark_in_place < 1 and m.H_in_place is not None:
+            dip = dark_in_place(
+                cand.mask,
+                m.mask2 if m.mask2 is not None else seg2.candidates[m.target].mask,
+                m.H_in_place,
+                seg2.enhanced,
+                ignore[1],
+                cand.mean_ratio,
+                cfg.match.template_margin,
+            )
         stage = "matched"
         for name in CHECK_NAMES:
             if not checks[name].passed:
@@ -796,7 +814,10 @@ def detect(
                 cfg.checks.twist_max,
             )
         if not transparent:
-            return Detection(cand.mask, "opaque", checks, pts1, stage, None, m, cand.centroid, prob)
+            return Detection(
+                cand.mask, "opaque", checks, pts1, stage, None, m, cand.centroid, prob,
+                dark_in_place=dip,
+            )  # fmt: skip
         rp = cfg.reconstruct
         edge = (
             table_edge_fraction(cand.mask, table1.beyond)
@@ -828,11 +849,20 @@ def detect(
                     f"errors of their median (at most {rp.max_detection_height_se:g}), away "
                     "from its edge: not a shadow"
                 )
+        if refusal is None and dip > rp.max_dark_in_place:
+            # a shadow moves with its glass: the table it covered in view 1 is bright in view 2
+            # away from the glass; a region whose own place stays dark in view 2 is dark by
+            # its surface (a dark band or squares of the table), not a glass's shadow
+            refusal = (
+                f"{100 * dip:.0f} % of its own place in view 2, away from the matched region, "
+                f"stays dark (at most {100 * rp.max_dark_in_place:g} %): not a moving shadow"
+            )
         if refusal is not None:
             m.reason = _with_reason(m.reason, refusal)
             return Detection(
-                cand.mask, "no_match", checks, pts1, stage, None, m, cand.centroid, prob
-            )
+                cand.mask, "no_match", checks, pts1, stage, None, m, cand.centroid, prob,
+                dark_in_place=dip,
+            )  # fmt: skip
         blob, cyl = reconstruct(cand, seg1, m)
         above = centroid_above_top(cand, m, cyl)
         refusal = None
@@ -896,8 +926,9 @@ def detect(
         if refusal is not None:
             m.reason = _with_reason(m.reason, refusal)
             return Detection(
-                cand.mask, "no_match", checks, pts1, stage, None, m, cand.centroid, prob, above
-            )
+                cand.mask, "no_match", checks, pts1, stage, None, m, cand.centroid, prob, above,
+                dark_in_place=dip,
+            )  # fmt: skip
         return Detection(
             cand.mask,
             "transparent",
@@ -909,6 +940,7 @@ def detect(
             cand.centroid,
             prob,
             above,
+            dip,
         )
 
     def centroid_above_top(cand: Candidate, m: Match, cyl: Cylinder | None) -> float:

@@ -101,6 +101,17 @@ class ReconstructParams(Settings):
         "trusts most (without the gate: the larger region) is reported: one solid seen "
         "through one view-2 shadow, reported once",
     )
+    max_dark_in_place: float = setting(
+        1.0,
+        "share: a transparent detection is not reported when more than this share of its "
+        "region's own place in view 2 (its points carried by their plane's homography, away "
+        "from the matched view-2 region and from object surfaces) stays dark (below the "
+        "mid-level between the region's mean ratio and the table's): a glass's shadow moves "
+        "with the glass and leaves the table it covered bright, a region dark by its surface "
+        "(the table's dark far band, dark squares) stays dark where it is; 1: off",
+        min=0,
+        max=1,
+    )
     max_detection_height_se: float = setting(
         float("inf"),
         "standard errors: a detection whose median point stands more than this many standard "
