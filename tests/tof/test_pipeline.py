@@ -618,8 +618,11 @@ def test_a_shadow_aligned_at_a_low_correlation_whose_centroid_rays_meet_is_match
     f1, f2, P, g1, _ = scene.render_pair(T1, T2, seed=70001)
     cfg = load_config(default_config_path())
     assert cfg.match.low_ecc_max_gap == 0.02 and cfg.match.min_ecc_low == 0.2
-    off = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, low_ecc_max_gap=0.0))
-    on = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, low_ecc_max_gap=0.01))
+    # the footprint starts (on in the shipped file) align this shadow too: off, to test the
+    # low-correlation match alone
+    mp = dataclasses.replace(cfg.match, footprint_heights=())
+    off = dataclasses.replace(cfg, match=dataclasses.replace(mp, low_ecc_max_gap=0.0))
+    on = dataclasses.replace(cfg, match=dataclasses.replace(mp, low_ecc_max_gap=0.01))
     res_off, res_on = detect(f1, f2, P, off), detect(f1, f2, P, on)
     assert len(res_off.detections) == len(res_on.detections)
     changed = [
