@@ -186,3 +186,74 @@ def test_line_radius_is_capped_for_scattered_data():
     assert bool(capped.any())
     assert float(near[capped].max()) <= cap + 1e-9
     assert float(near[loose].max()) > 1.5 * cap  # the check can fail
+
+
+def _noisy_sheet(sigma: float, seed: int = 0):
+    """Samples on the plane z = 0 (normals +z, 21 x 21, 1 mm spacing) over a data sheet at
+    z = -4 mm (normals +z, 0.25 mm spacing) with Gaussian noise of ``sigma`` along z."""
+    g = torch.Generator().manual_seed(seed)
+    ax = torch.linspace(-0.01, 0.01, 21, dtype=torch.float64)
+    gx, gy = torch.meshgrid(ax, ax, indexing="ij")
+    x0 = torch.stack([gx.flatten(), gy.flatten(), torch.zeros(gx.numel(), dtype=torch.float64)], -1)
+    n = torch.zeros_like(x0)
+    n[:, 2] = 1
+    ad = torch.arange(-0.012, 0.012 + 1e-9, 0.00025, dtype=torch.float64)
+    dx, dy = torch.meshgrid(ad, ad, indexing="ij")
+    z = -0.004 + sigma * torch.randn(dx.numel(), generator=g, dtype=torch.float64)
+    data = torch.stack([dx.flatten(), dy.flatten(), z], -1)
+    dn = torch.zeros_like(data)
+    dn[:, 2] = 1
+    return x0, n, data, dn
+
+
+def test_line_recentre_takes_the_noise_tail_bias_out():
+    """The first dense step's ball holds the noisy sheet's outermost points: the samples'
+    clusters lie about sigma above the sheet; looked up again around their median depth they
+    straddle it. On the exact sheet both find the sheet."""
+    sigma = 0.0003
+    x0, n, data, dn = _noisy_sheet(sigma)
+    for m, low, high in ((0, 0.5 * sigma, 2.5 * sigma), (3, -0.15 * sigma, 0.15 * sigma)):
+        ls = line_support(x0, n, data, 0.002, 0.01, 4, data_normals=dn, recentre=m)
+        assert bool(ls.has.all())
+        z = torch.where(ls.mask, data[ls.idx][..., 2], torch.full_like(ls.mask, float("nan"),
+                                                                      dtype=data.dtype))  # fmt: skip
+        above = (
+            float(z.nanmedian(-1).values.median()) + 0.004
+        )  # the clusters' height over the sheet
+        assert low < above < high, (m, above / sigma)
+    x0e, ne, exact, dne = _noisy_sheet(0.0)
+    for m in (0, 3):
+        ls = line_support(x0e, ne, exact, 0.002, 0.01, 4, data_normals=dne, recentre=m)
+        assert bool(ls.mask.any(-1).all())
+        torch.testing.assert_close(
+            exact[ls.idx][..., 2][ls.mask], torch.full((int(ls.mask.sum()),), -0.004,
+                                                      dtype=torch.float64), rtol=0, atol=1e-12
+        )  # fmt: skip
+        assert float((ls.depth - 0.004).abs().max()) <= 0.001 + 1e-12
+
+
+def test_consolidation_with_recentre_lands_on_the_noisy_sheet():
+    sigma = 0.0003
+    x0, n, data, dn = _noisy_sheet(sigma, seed=1)
+    s = ConsolidateSettings(h_max=0.02, line_radius=0.002, outer_iters=4)
+    off = {}
+    for m in (0, 3):
+        p = consolidate(x0, data, s.replace(line_recentre=m), normals=n, data_normals=dn).points
+        off[m] = float((p[:, 2] + 0.004).median())  # + above the sheet
+    # measured: +0.33 mm (1.1 sigma) without, +0.03 mm with; the clusters 1.19 and 0.05 sigma
+    assert off[0] > 0.5 * sigma and abs(off[3]) < 0.2 * sigma, off
+    x0e, ne, exact, dne = _noisy_sheet(0.0)
+    for m in (0, 3):
+        p = consolidate(x0e, exact, s.replace(line_recentre=m), normals=ne, data_normals=dne)
+        assert float((p.points[:, 2] + 0.004).abs().max()) < 1e-5
+
+
+@pytest.mark.parametrize("bad", [-1, 11, "twice"])
+def test_a_bad_line_recentre_is_one_clear_line(bad):
+    from torchrecon.fullmodel.pipeline import FullModelSettings
+
+    with pytest.raises(TorchreconError) as e:
+        FullModelSettings.from_dict({"consolidate": {"line_recentre": bad}}, "run.yaml")
+    msg = str(e.value)
+    assert "line_recentre" in msg and "run.yaml" in msg and "\n" not in msg
+    assert ConsolidateSettings().line_recentre == 0

@@ -115,6 +115,14 @@ class ConsolidateSettings(Settings):
         min=-1,
         max=1,
     )
+    line_recentre: int = setting(
+        0,
+        "times each sample's cluster is looked up again around the median depth of its "
+        "points along the line (0: the first dense step's ball, which holds the data's "
+        "outermost points; with noisy data that selects the noise's outer tail)",
+        min=0,
+        max=10,
+    )
 
 
 def displacement_field(
@@ -219,6 +227,7 @@ def line_support(
     cos_min: float = 0.0,
     k: int = 16,
     chunk_queries: int = 1 << 21,
+    recentre: int = 0,
 ) -> LineSupport:
     """The first dense cluster of ``data (I, 3)`` along each sample's inward normal line.
 
@@ -232,7 +241,17 @@ def line_support(
     data pulls it, so where there is no evidence the model keeps its place (the ball support of
     the slide, by contrast, lets every sample within ``h_max / 2`` of data be pulled along its
     normal toward data that is beside it, not on its line). Memory is bounded by
-    ``chunk_queries`` (line points x ``k`` looked up at once). Returns a :class:`LineSupport`.
+    ``chunk_queries`` (line points x ``k`` looked up at once).
+
+    ``recentre`` (default 0): the first dense step's ball is where the walk from outside first
+    meets ``min_points`` points, so its ``k`` nearest points are the data's outermost ones; on
+    a thin sheet of exact data that is the sheet, but with noise (points spread ``s`` about the
+    surface) it is the spread's outer tail, about ``s`` outside. With ``recentre`` ``m`` the
+    cluster is looked up again ``m`` times at the line point of the median depth ``t`` of its
+    points (``t_i = (x0_j - p_i) . n_j``; a median, so a few far points do not move it), with
+    the same radius, facing test and ``min_points`` (a sample whose new ball is not dense keeps
+    the cluster it had): the ball then straddles the data's middle. Returns a
+    :class:`LineSupport` (``depth`` the last centre's ``t``).
     """
     from scipy.spatial import cKDTree
 
@@ -254,7 +273,7 @@ def line_support(
     out_idx = torch.zeros(J, k, dtype=torch.int64, device=x0.device)
     out_ok = torch.zeros(J, k, dtype=torch.bool, device=x0.device)
     has = torch.zeros(J, dtype=torch.bool, device=x0.device)
-    first = torch.zeros(J, dtype=torch.int64, device=x0.device)
+    t_out = torch.zeros(J, dtype=x0.dtype, device=x0.device)
     chunk = max(1, chunk_queries // (T * k))
     for j0 in range(0, J, chunk):  # chunks of samples: bounded memory
         sl = slice(j0, min(J, j0 + chunk))
@@ -274,10 +293,29 @@ def line_support(
         f = torch.argmax(dense.to(torch.int8), dim=-1)  # the first dense step
         r = torch.arange(c, device=x0.device)
         has[sl] = dense.any(-1)
-        first[sl] = f
-        out_idx[sl] = ii[r, f]
-        out_ok[sl] = ok[r, f] & has[sl, None]
-    depth_j = torch.where(has, ts[first], torch.full_like(ts[first], float("nan")))
+        c_idx, c_ok, c_t = ii[r, f], ok[r, f] & has[sl, None], ts[f]
+        for _ in range(int(recentre)):  # the ball again around the cluster's median depth
+            tp = ((x0.detach()[sl, None, :] - data[c_idx].to(x0)) * nj[:, None, :]).sum(-1)
+            t_med = torch.where(c_ok, tp, torch.full_like(tp, float("nan"))).nanmedian(-1).values
+            t_med = torch.where(has[sl], t_med, c_t)
+            q2 = x0.detach()[sl] - t_med[:, None] * nj  # (c, 3)
+            dist2, ii2 = tree.query(
+                q2.cpu().to(torch.float64).numpy(), k=k, distance_upper_bound=radius
+            )
+            dist2 = torch.from_numpy(np.asarray(dist2).reshape(c, k)).to(x0.device)
+            ii2 = torch.from_numpy(np.asarray(ii2, dtype=np.int64).reshape(c, k)).to(x0.device)
+            ok2 = torch.isfinite(dist2)
+            ii2 = torch.where(ok2, ii2, torch.zeros_like(ii2))
+            if dn is not None:
+                ok2 = ok2 & ((dn[ii2] * nj[:, None, :]).sum(-1) > cos_min)
+            take = has[sl] & (ok2.sum(-1) >= int(min_points))
+            c_idx = torch.where(take[:, None], ii2, c_idx)
+            c_ok = torch.where(take[:, None], ok2, c_ok)
+            c_t = torch.where(take, t_med, c_t)
+        out_idx[sl] = c_idx
+        out_ok[sl] = c_ok
+        t_out[sl] = c_t
+    depth_j = torch.where(has, t_out, torch.full_like(t_out, float("nan")))
     return LineSupport(out_idx, out_ok, has, depth_j)
 
 
@@ -418,6 +456,7 @@ def consolidate(
         line = line_support(
             x0, normals, data, radius, depth, s.line_min_points,
             data_normals=data_normals, cos_min=s.line_cos, k=max(s.n_data, s.line_min_points),
+            recentre=s.line_recentre,
         )  # fmt: skip
 
     history: list[dict[str, Any]] = []
