@@ -441,6 +441,38 @@ def remesh(args) -> None:
                 ))  # fmt: skip
 
 
+def decisions_of(args) -> None:
+    """``--decisions-of JSON...``: per row of benchmark JSON files, the estimated pairs' pooled
+    rejected share and, per extra pair, its share, its excess share and what the ratio test
+    (``--extra-rejected-ratio``, default 3, with ``--extra-rejected-floor``, default 0.1) and the
+    excess test (``--extra-rejected-excess``, default 0.21) decide, from the recorded counts."""
+    from torchrecon.fullmodel.pairs import excess_share, rejected_share
+
+    ratio = 3.0 if args.extra_rejected_ratio is None else args.extra_rejected_ratio
+    floor = 0.1 if args.extra_rejected_floor is None else args.extra_rejected_floor
+    exc = 0.21 if args.extra_rejected_excess is None else args.extra_rejected_excess
+    for fn in args.decisions_of:
+        for row in json.loads(Path(fn).read_text())["rows"]:
+            pairs = row.get("pairs") or []
+            est = [p for p in pairs if not p.get("extra") and "dropped_residual" in p]
+            base = rejected_share({
+                key: sum(int(p[key]) for p in est)
+                for key in ("points", "dropped_residual", "dropped_outside_hull")
+            })  # fmt: skip
+            print(f"{fn}: {row['shape']} {row['noise_px']:g} px: the estimated pairs' pooled "
+                  f"share {100 * base:.1f} %", flush=True)  # fmt: skip
+            for p in pairs:
+                if not p.get("extra") or "rejected_share" not in p:
+                    continue
+                sh = float(p["rejected_share"])
+                by_ratio = sh > max(ratio * base, floor)
+                ex = excess_share(sh, base)
+                print(f"  extra {p['views']}: share {100 * sh:.1f} %, excess {100 * ex:.1f} %; "
+                      f"ratio {ratio:g} (floor {100 * floor:g} %): "
+                      f"{'drop' if by_ratio else 'keep'}; excess {100 * exc:g} %: "
+                      f"{'drop' if ex > exc else 'keep'}", flush=True)  # fmt: skip
+
+
 def _parse_loop_set(text: str) -> dict:
     """``"key=value,..."`` -> ``FullModelSettings`` overrides (values read as JSON, else text;
     a dotted key sets a nested field: ``mesh.k=16``)."""
@@ -659,6 +691,10 @@ def run_one(name, noise, points_mode, args):
         d["pairs"]["extra_rejected_ratio"] = args.extra_rejected_ratio
     if args.extra_rejected_floor is not None:  # ... and above this share
         d["pairs"]["extra_rejected_floor"] = args.extra_rejected_floor
+    if args.extra_rejected_excess is not None:  # ... beyond the estimated pairs' share by this
+        d["pairs"]["extra_rejected_excess"] = args.extra_rejected_excess
+    if args.line_recentre is not None:  # the consolidation's clusters looked up again
+        d["consolidate"]["line_recentre"] = args.line_recentre
     if args.init is not None:
         d["pairs"]["init"] = args.init
     if args.pnc == "full":  # the surface stage's own default schedule (three levels)
@@ -868,6 +904,22 @@ def main() -> None:
         "(pairs.extra_rejected_floor, 0.1)",
     )  # fmt: skip
     ap.add_argument(
+        "--extra-rejected-excess", type=float, default=None,
+        help="drop an extra pair whose rejected share s is above the estimated pairs' pooled "
+        "share b by this share of 1 - b (pairs.extra_rejected_excess)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--line-recentre", type=int, default=None,
+        help="the consolidation's clusters looked up again this many times around their "
+        "median depth (consolidate.line_recentre)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--decisions-of", nargs="+", default=None,
+        help="JSON files written by --out: each extra pair's rejected share against the "
+        "estimated pairs' pooled one and what each test decides (--extra-rejected-ratio, "
+        "--extra-rejected-floor, --extra-rejected-excess)",
+    )  # fmt: skip
+    ap.add_argument(
         "--regions", action="store_true",
         help="split the final mesh's and the hull's Chamfer over the true surface: seen by the "
         "pairs (within a voxel of a kept point) or not, side or cap (normal within 45 degrees "
@@ -932,6 +984,9 @@ def main() -> None:
         return
     if args.pairs_of:
         pairs_of_saved(args)
+        return
+    if args.decisions_of:
+        decisions_of(args)
         return
     if args.points_of:
         torch.set_num_threads(args.threads)

@@ -169,3 +169,61 @@ def test_a_bad_extra_rejected_floor_is_one_clear_line(bad):
     msg = str(e.value)
     assert "extra_rejected_floor" in msg and "run.yaml" in msg and "\n" not in msg
     assert PairSettings().extra_rejected_floor == 0.1
+
+
+def test_excess_share_in_closed_form():
+    from torchrecon.fullmodel.pairs import excess_share
+
+    # a pair that loses the base share b to noise and a region f of the rest: b + f (1 - b)
+    for b, f in ((0.0, 0.3), (0.114, 0.234), (0.5, 0.1)):
+        assert excess_share(b + f * (1 - b), b) == pytest.approx(f, rel=1e-12)
+    assert excess_share(0.1, 0.2) == pytest.approx(-0.125)
+    with pytest.raises(TorchreconError) as e:
+        excess_share(0.5, 1.0)
+    assert "base share" in str(e.value) and "1.0" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_the_excess_test_drops_the_pairs_beyond_the_pooled_share(convex12):
+    from torchrecon.fullmodel.pairs import excess_share
+
+    inside = _inside
+    base = _two_plus_three()
+    every = pair_point_clouds(convex12, base, inside=inside)
+    pooled = rejected_share({
+        key: sum(st[key] for st in every.stats[:2])
+        for key in ("points", "dropped_residual", "dropped_outside_hull")
+    })  # fmt: skip
+    ex = [excess_share(st["rejected_share"], pooled) for st in every.stats[2:]]
+    high = max(ex)
+    assert high > 0  # some extra pair rejects more than the estimated pairs
+    cut = 0.5 * (high + max([x for x in ex if x < high] + [0.0]))
+    tested = pair_point_clouds(
+        convex12, dataclasses.replace(base, extra_rejected_excess=cut), inside=inside
+    )
+    for k, st in enumerate(tested.stats):
+        dropped = k >= 2 and ex[k - 2] > cut
+        assert ("skipped" in st) is dropped
+        if dropped:
+            assert "extra_rejected_excess" in st["skipped"] and int((tested.pair == k).sum()) == 0
+            assert st["points"] == 0 and st["points_dropped"] > 0
+        else:
+            torch.testing.assert_close(
+                tested.points[tested.pair == k], every.points[every.pair == k], rtol=0, atol=0
+            )
+    assert any("skipped" in st for st in tested.stats)
+    # a value above every pair's excess keeps them all, to the bit
+    kept = pair_point_clouds(
+        convex12, dataclasses.replace(base, extra_rejected_excess=min(0.99, high + 0.01)),
+        inside=inside,
+    )  # fmt: skip
+    assert not any("skipped" in st for st in kept.stats)
+    torch.testing.assert_close(kept.points, every.points, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("bad", [0.0, 1.0, "most"])
+def test_a_bad_extra_rejected_excess_is_one_clear_line(bad):
+    with pytest.raises(TorchreconError) as e:
+        FullModelSettings.from_dict({"pairs": {"extra_rejected_excess": bad}}, "run.yaml")
+    msg = str(e.value)
+    assert "extra_rejected_excess" in msg and "run.yaml" in msg and "\n" not in msg
+    assert PairSettings().extra_rejected_excess is None

@@ -227,6 +227,17 @@ class PairSettings(Settings):
         min=0,
         lt=1,
     )
+    extra_rejected_excess: float | None = setting(
+        None,
+        "drop an extra pair whose rejected share s is above the estimated pairs' pooled share "
+        "b by this share of what b leaves, (s - b) / (1 - b) > value (noise-aware: noise "
+        "raises every pair's share, and the ratio test's R x b then lets the bad pairs "
+        "through); 0.21 drops the noisy 256 px dish's and saddle's oblique extra pairs "
+        "(23-27 %) and none of the noisy ring's and figurine's (at most 18.6 %): "
+        "docs/fullmodel.md; None: off",
+        gt=0,
+        lt=1,
+    )
     pnc: PNCConfig = field(default_factory=pair_pnc)
 
     def validate(self) -> None:
@@ -366,7 +377,8 @@ class PairPoints:
             surface stage refused (its solve was paid); the ``extra_pairs`` (solved
             at the median index of the others) also carry ``"extra": True``. Every solved pair
             carries ``"rejected_share"`` (:func:`rejected_share`); an extra pair dropped by
-            ``extra_max_rejected`` or ``extra_rejected_ratio`` is recorded with ``"skipped"``,
+            ``extra_max_rejected``, ``extra_rejected_ratio`` or ``extra_rejected_excess`` is
+            recorded with ``"skipped"``,
             its counts, ``"points": 0``, ``"points_dropped"`` (the points its filters had
             kept), its ``"ior"`` and the ``"seconds"`` and ``"cpu_seconds"`` its solve cost.
     """
@@ -686,6 +698,17 @@ def rejected_share(counts: dict[str, Any]) -> float:
     return bad / total if total else 0.0
 
 
+def excess_share(share: float, base: float) -> float:
+    """The share of a pair's solved points rejected beyond the estimated pairs' pooled share
+    ``base``, over what ``base`` leaves: ``(share - base) / (1 - base)`` (``base < 1``; negative
+    where the pair rejects less than ``base``). If every pair loses a share ``base`` to the
+    noise and a region of a pair where the two-refraction fit fails loses the rest, this is
+    that region's share of the pair (``share = base + f (1 - base)``)."""
+    if not 0.0 <= base < 1.0:
+        raise TorchreconError(f"excess_share: expected a base share in [0, 1), found {base}")
+    return (float(share) - float(base)) / (1.0 - float(base))
+
+
 def _pair_points(
     res: SurfaceResult,
     max_residual: float | None,
@@ -837,6 +860,13 @@ def pair_point_clouds(
             why = (f"above extra_rejected_ratio {s.extra_rejected_ratio:g} x the estimated pairs' "
                    f"{100 * base:.1f} % and extra_rejected_floor "
                    f"{100 * s.extra_rejected_floor:.1f} %")  # fmt: skip
+        elif (
+            extra and s.extra_rejected_excess is not None and base < 1.0
+            and excess_share(share, base) > s.extra_rejected_excess
+        ):  # fmt: skip
+            why = (f"{100 * excess_share(share, base):.1f} % beyond the estimated pairs' "
+                   f"{100 * base:.1f} %, above extra_rejected_excess "
+                   f"{100 * s.extra_rejected_excess:.1f} %")  # fmt: skip
         if why is not None:
             stats.append({
                 "views": [a, b], **st, "points": 0, "points_dropped": st["points"],
@@ -961,4 +991,5 @@ __all__ = [
     "pair_point_clouds",
     "hull_offset_shift",
     "rejected_share",
+    "excess_share",
 ]
