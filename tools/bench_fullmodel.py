@@ -61,7 +61,11 @@ share beyond 1 mm) for rows saved by ``--save``. ``--extra-max-rejected SHARE`` 
 the residual filter and the hull margin is above SHARE (``pairs.extra_max_rejected``; each
 pair's share is printed with its counts); ``--extra-rejected-ratio R`` one whose share is above
 R times the estimated pairs' pooled share (``pairs.extra_rejected_ratio``) and above
-``--extra-rejected-floor`` (``pairs.extra_rejected_floor``, 0.1). With ``--points-of``, ``--drop-pairs K...`` leaves out
+``--extra-rejected-floor`` (``pairs.extra_rejected_floor``, 0.1). ``--extra-rejected-excess F`` one whose
+excess share ``(share - b) / (1 - b)`` over the estimated pairs' pooled share ``b`` is above F
+(``pairs.extra_rejected_excess``); ``--decisions-of ROW.json...`` prints what each test decides
+on a row's recorded counts. ``--line-recentre M`` looks each consolidation cluster up again M
+times around its median depth (``consolidate.line_recentre``). With ``--points-of``, ``--drop-pairs K...`` leaves out
 the saved points of pairs ``K`` (their order in the row: the estimated pairs, then the extra
 ones) before the loop, which is what that test does to a saved row whose printed shares say so:
 
