@@ -19,7 +19,11 @@ run in lock step on one batched evaluation). What it does not: torch's step re-e
 energy at the point the previous line search accepted (one evaluation per step spent on a value
 and a gradient the line search already had); here the accepted evaluation is kept, so a step
 costs its line search's evaluations only (``max_ls`` of them at most; torch's ``max_eval``
-counts the re-evaluation, so ``max_eval = max_ls + 1`` is the same budget). Why hand-written:
+counts the re-evaluation, so ``max_eval = max_ls + 1`` is the same budget). With ``select``, an
+evaluation computes only the problems it needs (those whose line search waits on a trial): a
+problem whose search has ended, or that has stopped, is dropped from the evaluated batch (the
+caller gathers the rows asked for and the results are scattered back), so ``B`` problems cost
+about the sum of their own evaluations rather than ``B`` times the slowest's. Why hand-written:
 ``torch.optim.LBFGS`` takes one flattened vector, so its dot products would mix the problems,
 and its line search returns one step for all.
 """
@@ -134,12 +138,14 @@ class BatchedLBFGSResult:
     """What :func:`batched_lbfgs` reached, per problem: ``energy (B,)`` at the final
     parameters, ``steps (B,)`` steps taken, ``evaluations`` batched energy evaluations in all,
     ``stopped`` per problem why it ended (``"done"``, ``"converged"``, ``"gradient"``,
-    ``"no_descent"``, ``"non_finite"``)."""
+    ``"no_descent"``, ``"non_finite"``), ``problem_evaluations`` the problems evaluated, summed
+    over the evaluations (``B`` per evaluation without ``select``)."""
 
     energy: torch.Tensor
     steps: torch.Tensor
     evaluations: int
     stopped: list[str]
+    problem_evaluations: int = 0
 
 
 def batched_lbfgs(
@@ -153,6 +159,7 @@ def batched_lbfgs(
     lr: float = 1.0,
     bad_value: float = 1e3,
     on_accept: Callable[[], None] | None = None,
+    select: Callable[[torch.Tensor], None] | None = None,
 ) -> BatchedLBFGSResult:
     """Minimise ``B`` independent energies by L-BFGS, every problem on its own (see the module
     doc).
@@ -176,6 +183,13 @@ def batched_lbfgs(
             finite stops at once.
         on_accept: called after every step with ``params`` set to the accepted points (e.g.
             to refresh a cache the energy keeps, as torch's re-evaluation would).
+        select: with it, each evaluation computes only the problems it needs: before an
+            evaluation whose problems differ from the previous evaluation's, ``select(idx)`` is
+            called with their indices ``idx (A,)`` (ascending, long, on the parameters'
+            device), after which ``energy()`` must return ``(A,)`` energies of those problems,
+            computed from the rows ``p[idx]`` of ``params`` only. Without it every evaluation
+            computes all ``B`` problems (a problem not searching is evaluated at its own point
+            and ignored).
 
     Returns:
         a :class:`BatchedLBFGSResult`.
@@ -206,18 +220,36 @@ def batched_lbfgs(
                 p.copy_(part.reshape(p.shape))
 
     evals = 0
+    prob_evals = 0
     bad: torch.Tensor | None = None  # (B,) the value of a non-finite evaluation
+    dev = ps[0].device
+    everyone = list(range(B))
+    chosen: list[int] | None = None  # the problems the last select() asked for
 
-    def evaluate(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        nonlocal evals
+    def evaluate(
+        x: torch.Tensor, which: list[int] | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Energies ``(B,)`` and gradients ``(B, n)`` at ``x``: with ``select``, of the
+        problems ``which`` only (the other rows 0)."""
+        nonlocal evals, prob_evals, chosen
         evals += 1
         put(x)
         for p in ps:
             p.grad = None
+        rows = everyone if select is None or which is None else sorted(which)
+        idx = None
+        if select is not None:
+            if rows != chosen:
+                select(torch.tensor(rows, dtype=torch.long, device=dev))
+                chosen = rows
+            idx = None if len(rows) == B else torch.tensor(rows, dtype=torch.long, device=dev)
+        prob_evals += len(rows)
         with torch.enable_grad():
             E = energy()
-            if E.shape != (B,):
-                raise ShapeError(f"energy: expected ({B},) energies, found {tuple(E.shape)}")
+            if E.shape != (len(rows),):
+                raise ShapeError(
+                    f"energy: expected ({len(rows)},) energies, found {tuple(E.shape)}"
+                )
             ok = torch.isfinite(E)
             gs = torch.autograd.grad(
                 torch.where(ok, E, torch.zeros_like(E)).sum(), ps, allow_unused=True
@@ -226,6 +258,11 @@ def batched_lbfgs(
             [torch.zeros_like(p).reshape(B, -1) if gi is None else gi.reshape(B, -1)
              for p, gi in zip(ps, gs, strict=True)], 1,
         ).nan_to_num_(0.0, 0.0, 0.0)  # fmt: skip
+        if idx is not None:  # scatter the evaluated problems back
+            E_full = torch.zeros(B, dtype=E.dtype, device=E.device)
+            ok_full = torch.ones(B, dtype=torch.bool, device=E.device)
+            E_full[idx], ok_full[idx] = E.detach(), ok
+            E, ok = E_full, ok_full
         g = torch.where(ok[:, None], g, torch.zeros_like(g))
         f = E.detach() if bad is None else torch.where(ok, E.detach(), bad)
         return f, g
@@ -321,7 +358,7 @@ def batched_lbfgs(
             tt = torch.zeros(B, dtype=x.dtype, device=x.device)
             for b, tb in trial.items():
                 tt[b] = tb
-            f_new, g_new = evaluate(x + tt[:, None] * d)
+            f_new, g_new = evaluate(x + tt[:, None] * d, list(trial))
             kept.append((f_new, g_new))
             gtd_new = (g_new * d).sum(1).tolist()
             fn = f_new.tolist()
@@ -366,7 +403,11 @@ def batched_lbfgs(
     for p in ps:
         p.grad = None
     return BatchedLBFGSResult(
-        energy=f, steps=torch.tensor(taken, device=x.device), evaluations=evals, stopped=stopped
+        energy=f,
+        steps=torch.tensor(taken, device=x.device),
+        evaluations=evals,
+        stopped=stopped,
+        problem_evaluations=prob_evals,
     )
 
 
