@@ -137,6 +137,49 @@ class TestBatchedLBFGS:
         assert torch.equal(seen[-1][0], x.detach()) and torch.equal(x.detach(), y.detach())
         assert not torch.equal(seen[0][0], seen[1][0])
 
+    def test_select_drops_the_problems_not_searching(self):
+        """With ``select`` an evaluation computes only the problems whose line search waits
+        on it: four quadratics that stop at different steps (``tol``) reach what each reaches
+        alone (1e-13), with the same steps and stops, every evaluation's energy sees only
+        problems still running, and the problems evaluated add up to the sum of each
+        problem's own evaluations alone (the closed count), not four times the slowest's."""
+        A, c, _ = _quadratics(4, 10, seed=5)
+        A = A * torch.tensor([1.0, 30.0, 3.0, 300.0], dtype=torch.float64)[:, None, None]
+        x = torch.zeros(4, 10, dtype=torch.float64, requires_grad=True)
+        rows = {"idx": torch.arange(4)}
+        asked: list[list[int]] = []
+
+        def select(idx):
+            rows["idx"] = idx
+            asked.append(idx.tolist())
+
+        def energy():
+            i = rows["idx"]
+            xi = x[i]
+            return 0.5 * torch.einsum("bi,bij,bj->b", xi, A[i], xi) - (c[i] * xi).sum(1)
+
+        res = batched_lbfgs(energy, [x], 30, tol=1e-4, patience=2, select=select)
+        plain = torch.zeros(4, 10, dtype=torch.float64, requires_grad=True)
+        res_plain = batched_lbfgs(_energy(A, c, plain), [plain], 30, tol=1e-4, patience=2)
+        alone_evals = 0
+        for b in range(4):
+            xb = torch.zeros(1, 10, dtype=torch.float64, requires_grad=True)
+            rb = batched_lbfgs(
+                _energy(A[b : b + 1], c[b : b + 1], xb), [xb], 30, tol=1e-4, patience=2
+            )
+            assert torch.allclose(x.detach()[b], xb.detach()[0], rtol=0, atol=1e-13)
+            assert int(rb.steps[0]) == int(res.steps[b]) and rb.stopped[0] == res.stopped[b]
+            alone_evals += rb.evaluations
+        assert len(set(res.steps.tolist())) > 1  # the problems stop at different steps
+        assert res.problem_evaluations == alone_evals
+        assert res_plain.problem_evaluations == 4 * res_plain.evaluations > alone_evals
+        assert torch.equal(plain.detach(), x.detach())  # the same path without select
+        assert asked[0] == [0, 1, 2, 3] and any(len(a) < 4 for a in asked)
+        last = {b: max(k for k, a in enumerate(asked) if b in a) for b in range(4)}
+        # a problem that stopped is never asked again: the first to stop leaves first
+        first = min(range(4), key=lambda b: int(res.steps[b]))
+        assert last[first] < max(last.values())
+
     def test_bad_arguments_are_one_line(self):
         a = torch.zeros(2, 3, requires_grad=True)
         b = torch.zeros(3, 3, requires_grad=True)
@@ -220,3 +263,52 @@ class TestPackedLBFGSPhases:
         assert torch.allclose(D1, D0, rtol=0, atol=1e-8)
         assert E1 == pytest.approx(E0, rel=1e-8) and g1 == pytest.approx(g0, rel=1e-6)
         assert not torch.allclose(D1, D, atol=1e-6)  # it moved
+
+
+def _jobs(two_pairs, iors=(1.47, 1.52)):
+    from torchrecon.surface import pnc
+
+    jobs = []
+    for views, n in zip(two_pairs, iors, strict=True):
+        D, rad = pnc.initial_depths(views)
+        jobs.append((D, n, float(rad), pnc.PNCLevel.build(views, D.median(), 9)))
+    return jobs
+
+
+class TestRepack:
+    def test_take_gives_the_subsets_own_level(self, two_pairs):
+        """A level's problems ``idx`` taken out (:meth:`PackedLevel.take`, the PCA windows
+        re-indexed) give the energies and term masks of a level packed from those problems
+        alone (float64, to 1e-12)."""
+        jobs = _jobs(two_pairs)
+        lvs = [jobs[0][3], jobs[1][3], jobs[0][3]]
+        D = torch.stack([jobs[0][0], jobs[1][0], jobs[0][0] * 1.001])
+        n = torch.tensor([1.47, 1.52, 1.5], dtype=D.dtype)
+        full = packed.PackedLevel.from_levels(lvs)
+        full.fix_select(3)
+        idx = torch.tensor([1, 2])
+        sub = full.take(idx, 3)
+        alone = packed.PackedLevel.from_levels(lvs[1:])
+        alone.fix_select(3)
+        E_s, t_s = packed.packed_energy(D[idx], n[idx], sub)
+        E_a, t_a = packed.packed_energy(D[idx], n[idx], alone)
+        assert torch.allclose(E_s, E_a, rtol=1e-12, atol=0)
+        assert int(t_s["n_terms"].sum()) == int(t_a["n_terms"].sum()) > 0
+        assert sub.pca_select.shape[0] == alone.pca_select.shape[0] < full.pca_select.shape[0]
+
+    def test_a_repacked_solve_gives_the_lock_step_solve(self, two_pairs):
+        """Two different problems solved as one packed L-BFGS problem with and without
+        dropping the problems not searching give each problem's depths to 1e-8 mm and its
+        energy and profile slope to 1e-6 (float64; the ray casts' warm start of a dropped
+        problem is its own last trial instead of its step's start), and each equals the
+        problem solved alone."""
+        jobs = _jobs(two_pairs)
+        cfg = CFG.replace(packed_lbfgs_repack=True)
+        rep = packed.lbfgs_solve_levels(jobs, cfg, 8, 1e-2, 3)
+        lock = packed.lbfgs_solve_levels(jobs, cfg.replace(packed_lbfgs_repack=False), 8, 1e-2, 3)
+        for b, ((E1, D1, g1), (E0, D0, g0)) in enumerate(zip(rep, lock, strict=True)):
+            assert torch.allclose(D1, D0, rtol=0, atol=1e-8)
+            assert E1 == pytest.approx(E0, rel=1e-6) and g1 == pytest.approx(g0, rel=1e-6)
+            (Ea, Da, ga) = packed.lbfgs_solve_levels([jobs[b]], cfg, 8, 1e-2, 3)[0]
+            assert torch.allclose(D1, Da, rtol=0, atol=1e-8)
+            assert not torch.allclose(D1, jobs[b][0], atol=1e-6)  # it moved

@@ -66,6 +66,8 @@ class PackedLevel:
         robust_s: ``(B,)`` the scale-adaptive robust scales held for the phase (the levels'
             :attr:`~torchrecon.surface.pnc.PNCLevel.robust_s`, where every level has one) or
             None.
+        cast_tol: the ray casts' residual below which a ray meets its surface (metres;
+            :func:`intersect_packed`'s ``tol``).
     """
 
     rays: torch.Tensor
@@ -86,6 +88,7 @@ class PackedLevel:
     pca_select: torch.Tensor | None = None
     robust_s: torch.Tensor | None = None
     pca_gather: torch.Tensor | None = None
+    cast_tol: float = 1e-7
 
     @property
     def batch(self) -> int:
@@ -149,6 +152,55 @@ class PackedLevel:
 
     def unfreeze(self) -> None:
         self.fixed, self.n_fixed = None, None
+
+    def take(self, idx: torch.Tensor, window: int) -> PackedLevel:
+        """The problems ``idx (A,)`` (ascending) of this level as a level of ``A`` problems:
+        every per-problem tensor gathered (the rays, cameras, masks, frozen term masks, robust
+        scales, ray-cast warm starts), the pixel lists kept (the union over all ``B``
+        problems: a problem's terms do not depend on it), the PCA windows of :meth:`fix_select`
+        re-indexed (the same windows of each problem). ``window``: the PCA window the
+        selection was made for."""
+        check_shape(idx, "A", "idx")
+        B = self.batch
+        pick = lambda x: None if x is None else x.index_select(0, idx)  # noqa: E731
+        sel = gat = None
+        if self.pca_select is not None:
+            H, W = int(self.sup.shape[-2]), int(self.sup.shape[-1])
+            new = torch.full((B,), -1, dtype=torch.long, device=idx.device)
+            new[idx] = torch.arange(idx.shape[0], device=idx.device)
+            grid, rem = self.pca_select // (H * W), self.pca_select % (H * W)
+            to = new.to(grid.device)[grid // 2]
+            keep = to >= 0
+            sel = (2 * to[keep] + grid[keep] % 2) * (H * W) + rem[keep]
+            gat = grid_window_gather(sel, (2 * int(idx.shape[0]), H, W), window)
+        return PackedLevel(
+            rays=pick(self.rays), centers=pick(self.centers), footprint=pick(self.footprint),
+            proj=pick(self.proj), zrow=pick(self.zrow), sup=pick(self.sup), pix=self.pix,
+            m=[pick(x) for x in self.m], o=[pick(x) for x in self.o],
+            d=[pick(x) for x in self.d], pca_min_valid=self.pca_min_valid,
+            full_shape=self.full_shape,
+            t_cache=None if self.t_cache is None else [pick(t) for t in self.t_cache],
+            fixed=None if self.fixed is None else (pick(self.fixed[0]), pick(self.fixed[1])),
+            n_fixed=pick(self.n_fixed), pca_select=sel, robust_s=pick(self.robust_s),
+            pca_gather=gat, cast_tol=self.cast_tol,
+        )  # fmt: skip
+
+    def put_cache(self, idx: torch.Tensor, sub: PackedLevel) -> None:
+        """Write the ray-cast warm starts of ``sub`` (this level's problems ``idx``,
+        :meth:`take`) back into this level's rows ``idx``."""
+        if sub.t_cache is None:
+            return
+        if self.t_cache is None:
+            self.t_cache = [None, None]
+        for v, t in enumerate(sub.t_cache):
+            if t is None:
+                continue
+            cur = self.t_cache[v]
+            if cur is None:  # never cast in full (not reached: a solve's first cast is)
+                continue
+            cur = cur.clone()
+            cur[idx] = t
+            self.t_cache[v] = cur
 
 
 def _project_b(x: torch.Tensor, P: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -252,7 +304,7 @@ def _cast_both(
     if iters[0] != iters[1] or min(ns) == 0:
         return [
             intersect_packed(plv.o[v], plv.d[v], depths[:, 1 - v], plv.proj[:, 1 - v], t0s[v],
-                             iters=iters[v])
+                             iters=iters[v], tol=plv.cast_tol)
             for v in (0, 1)
         ]  # fmt: skip
     n = max(ns)
@@ -268,7 +320,7 @@ def _cast_both(
     t0 = torch.cat([pad(t0s[v], v) for v in (0, 1)])
     t, uv, ok = intersect_packed(
         o, d, torch.cat([depths[:, 1], depths[:, 0]]), torch.cat([plv.proj[:, 1], plv.proj[:, 0]]),
-        t0, iters=iters[0],
+        t0, iters=iters[0], tol=plv.cast_tol,
     )  # fmt: skip
     return [(t[v * B : (v + 1) * B, : ns[v]], uv[v * B : (v + 1) * B, : ns[v]],
              ok[v * B : (v + 1) * B, : ns[v]]) for v in (0, 1)]  # fmt: skip
@@ -510,6 +562,18 @@ class _PackedProblem:
             c.newton_iters, c.robust_scale, c.adaptive_robust_rel, c.robust_quantile,
         )  # fmt: skip
 
+    def energy_rows(self, idx: torch.Tensor, plv: PackedLevel) -> torch.Tensor:
+        """The energies ``(A,)`` of the problems ``idx (A,)`` from their rows of the pyramid,
+        on ``plv`` (this level's :meth:`PackedLevel.take` of ``idx``; eager)."""
+        c = self.cfg
+        E, _ = _energy_core(
+            [x.index_select(0, idx) for x in self.xs], self.D0.index_select(0, idx),
+            self.radius.index_select(0, idx), self.ior_raw.index_select(0, idx), plv,
+            c.smooth_weight, c.smooth_order, c.window, c.newton_iters, c.robust_scale,
+            c.adaptive_robust_rel, c.robust_quantile,
+        )  # fmt: skip
+        return E
+
     def summed(self) -> tuple[torch.Tensor, dict]:
         E, t = self.energy()
         self.last = {"energy": E.detach(), **t}
@@ -592,23 +656,57 @@ def lbfgs_solve_packed(
     plv.reset_cache()
     if plv.pca_select is None:
         plv.fix_select(cfg.window)
+    tol_was, plv.cast_tol = plv.cast_tol, float(cfg.packed_lbfgs_cast_tol)
     prob.freeze_masks()
     if steps > 0:
         with torch.no_grad():
             E0, _ = prob.energy()
         scale = 1.0 / E0.clamp_min(1e-30)
+        B = plv.batch
+        # the problems an evaluation computes (None: all B, on plv itself) and their level
+        cur: dict[str, object] = {"idx": None, "plv": plv}
+        subs: dict[tuple[int, ...], PackedLevel] = {}
+
+        def select(idx: torch.Tensor) -> None:  # drop the problems not searching (repack)
+            old = cur["idx"]
+            if old is not None:  # the warm starts of the last subset back into the level
+                plv.put_cache(old, cur["plv"])  # type: ignore[arg-type]
+            if int(idx.shape[0]) == B or not cfg.packed_lbfgs_repack:
+                cur["idx"], cur["plv"] = None, plv
+                return
+            key = tuple(idx.tolist())
+            sub = subs.get(key)
+            if sub is None:
+                sub = subs[key] = plv.take(idx, cfg.window)
+            else:
+                sub.t_cache = None if plv.t_cache is None else [
+                    None if t is None else t.index_select(0, idx) for t in plv.t_cache
+                ]  # fmt: skip
+            cur["idx"], cur["plv"] = idx, sub
 
         def energy() -> torch.Tensor:
-            return prob.energy()[0] * scale
+            idx = cur["idx"]
+            if idx is None:
+                return prob.energy()[0] * scale
+            assert isinstance(idx, torch.Tensor)
+            return prob.energy_rows(idx, cur["plv"]) * scale.index_select(0, idx)  # type: ignore[arg-type]
 
         def recast() -> None:  # the ray casts' warm start from the accepted points
+            idx = cur["idx"]
+            select(torch.arange(B, device=D.device))
             prob.energy()
+            if idx is not None:
+                assert isinstance(idx, torch.Tensor)
+                select(idx)
 
         batched_lbfgs(
             energy, prob.xs, int(steps), int(cfg.lbfgs_history), 5,
             None if tol is None else float(tol), int(patience),
             on_accept=recast if cfg.packed_lbfgs_recast else None,
+            select=select if cfg.packed_lbfgs_repack else None,
         )  # fmt: skip
+        if cur["idx"] is not None:
+            plv.put_cache(cur["idx"], cur["plv"])  # type: ignore[arg-type]
     plv.unfreeze()
     plv.reset_cache()
     Dn = prob.depths().detach()
@@ -619,6 +717,7 @@ def lbfgs_solve_packed(
         c.robust_scale, c.adaptive_robust_rel, c.robust_quantile,
     )  # fmt: skip
     (g,) = torch.autograd.grad(E.sum(), n_t)
+    plv.cast_tol = tol_was
     return E.detach(), Dn, g.detach()
 
 
@@ -663,70 +762,22 @@ def converged_search_packed(
     """:func:`~torchrecon.surface.pnc.refine_ior_converged` of ``P`` pairs in lock step, each
     pair its own index and its own profile (depths ``Ds[p] (2, H, W)``, one grid size): every
     round's profile points of all pairs (the first solve, then ``c +- h``, then the vertices)
-    are solved as one packed L-BFGS problem (:func:`lbfgs_solve_levels`). The points, warm
-    starts, vertices and records are the one-pair search's; ``progress`` records carry
-    ``"pair"`` (the position in ``Ds``). Returns the depths and the indices."""
+    are solved as one packed L-BFGS problem (:func:`lbfgs_solve_levels`), by the one search
+    of :func:`~torchrecon.surface.pnc._converged_search` (``own_index=True``); ``progress``
+    records carry ``"pair"`` (the position in ``Ds``). Returns the depths and the indices."""
     P = len(Ds)
     if not len(iors) == len(radii) == len(lvs) == P >= 1:
         raise ShapeError(
             f"pairs: expected as many depths, indices, radii and levels (>= 1), found {P}, "
             f"{len(iors)}, {len(radii)} and {len(lvs)}"
         )
-    lo, hi = (float(x) for x in cfg.ior_range)
-    steps, tol = int(cfg.converged_steps), float(cfg.converged_tol)
-    pat = int(cfg.converged_patience)
-    pts: list[list[tuple]] = [[] for _ in range(P)]
-
-    def solve(jobs: list[tuple[int, torch.Tensor, float]]) -> None:
-        res = lbfgs_solve_levels(
-            [(D0, n, radii[p], lvs[p]) for p, D0, n in jobs], cfg, steps, tol, pat
-        )
-        for (p, _, n), (E, Dn, g) in zip(jobs, res, strict=True):
-            ok = math.isfinite(E) and bool(torch.isfinite(Dn).all())
-            pts[p].append((E if ok else math.inf, Dn, n, g))  # a failed point never wins
-
-    def job(p: int, n: float, queued: list) -> None:  # warm-started from the nearest solved
-        if all(abs(n - q[2]) > 1e-9 for q in pts[p]) and all(
-            abs(n - q[2]) > 1e-9 for q in queued if q[0] == p
-        ):
-            near = min(pts[p], key=lambda q: abs(q[2] - n))
-            queued.append((p, near[1], n))
-
-    solve([(p, Ds[p], float(iors[p])) for p in range(P)])
-    rounds, h = pnc._level_rounds(cfg, level)
-    for r in range(rounds):
-        cs = [min(pts[p], key=lambda q: q[0]) for p in range(P)]
-        queued: list = []
-        for p in range(P):
-            for n in (max(lo, cs[p][2] - h), min(hi, cs[p][2] + h)):
-                job(p, n, queued)
-        solve(queued)
-        queued, stars = [], []
-        for p in range(P):
-            c = cs[p]
-            win = [q for q in pts[p] if abs(q[2] - c[2]) <= 2 * h * (1 + 1e-9)]
-            n_star, ok = pnc.profile_vertex(
-                [q[2] for q in win], [q[0] for q in win],
-                max(lo, c[2] - 2 * h), min(hi, c[2] + 2 * h),
-            )  # fmt: skip
-            stars.append(n_star)
-            if ok:
-                job(p, n_star, queued)
-        solve(queued)
-        for p in range(P):
-            best = min(pts[p], key=lambda q: q[0])
-            if histories is not None:
-                rec = pnc._history_entry(
-                    -2, 0, "refine_converged", r, best[0], best[0], 0.0, best[2], 0
-                )
-                rec["vertex"] = stars[p]
-                rec["profile"] = [(q[2], q[0], q[3]) for q in sorted(pts[p], key=lambda q: q[2])]
-                histories[p].append(rec)
-            _report(progress, p, pnc._phase_record(
-                "IOR refinement", level, r, rounds, best[0], best[2]))  # fmt: skip
-        h *= 0.5
-    bests = [min(pts[p], key=lambda q: q[0]) for p in range(P)]
-    return [b[1] for b in bests], [float(b[2]) for b in bests]
+    hs = None if histories is None else list(histories)
+    Dr, ir = pnc._converged_search(
+        list(Ds), [float(x) for x in iors], [float(r) for r in radii], list(lvs), cfg, hs,
+        progress, level, own_index=True,
+    )  # fmt: skip
+    assert isinstance(ir, list)
+    return Dr, ir
 
 
 def polish_packed(

@@ -404,6 +404,10 @@ class PNCConfig(Settings):
       accepted not re-evaluated at the next step (``torch.optim.LBFGS`` evaluates it again);
       one pair alone runs it as a batch of one. False (default): ``torch.optim.LBFGS``, one
       pair at a time. Measured in docs/surface.md ("A packed L-BFGS across pairs").
+      ``packed_lbfgs_repack`` (default True, acts only with ``packed_lbfgs``): each evaluation
+      computes only the problems whose line search waits on it (stopped problems and ended
+      searches dropped from the batch, their results kept), so a batch costs about the sum of
+      its problems' own evaluations; docs/surface.md ("Re-packing without the stopped pairs").
     - ``robust_scale_rel``/``robust_quantile``: the scale-adaptive robust term: ``c > 0``
       sets ``s = c * q``, ``q`` the ``robust_quantile`` (default the median) of the formed
       residuals, measured from the depths at the start of each phase (the thickness start,
@@ -582,6 +586,23 @@ class PNCConfig(Settings):
         "packed_lbfgs: after every step re-cast the rays (no gradient) at the accepted points, "
         "so the next step's ray casts start from them as torch.optim.LBFGS's re-evaluation "
         "makes them (False: from the line search's last trial)",
+    )
+    packed_lbfgs_cast_tol: float = setting(
+        1e-7,
+        "packed_lbfgs: the ray casts' residual (metres) below which a ray meets the other "
+        "surface in the L-BFGS solves and their profile energies (1e-7: the casts' own "
+        "tolerance, at float32's rounding of the depths, so about 1 % of the rays flip in "
+        "and out of the energy from one evaluation to the next; 1e-6 holds them)",
+        gt=0.0,
+        lt=1e-2,
+    )
+    packed_lbfgs_repack: bool = setting(
+        True,
+        "packed_lbfgs: every evaluation of a packed L-BFGS solve computes only the problems "
+        "whose line search waits on it (a stopped problem, or one whose search has ended, is "
+        "dropped from the batch and its results kept), so a batch costs about the sum of its "
+        "problems' own evaluations (False: every problem at every evaluation until the "
+        "slowest stops)",
     )
     pair_workers: int = setting(
         1,
@@ -1763,6 +1784,7 @@ def refine_ior_converged(
     polish the depths at the index found. Returns the depths and the IOR."""
     hs = None if history is None else [history]
     Ds, n = _converged_search([D], ior, [radius], [lv], cfg, hs, progress, level)
+    assert isinstance(n, float)
     return Ds[0], n
 
 
@@ -1788,76 +1810,116 @@ def refine_ior_converged_shared(
             f"{len(radii)} and {len(lvs)}"
         )
     hs = None if histories is None else list(histories)
-    return _converged_search(list(Ds), ior, list(radii), list(lvs), cfg, hs, progress, level)
+    Dr, n = _converged_search(list(Ds), ior, list(radii), list(lvs), cfg, hs, progress, level)
+    assert isinstance(n, float)
+    return Dr, n
 
 
 def _converged_search(
     Ds: list[torch.Tensor],
-    ior: float,
+    ior: float | Sequence[float],
     radii: list[float],
     lvs: list,
     cfg: PNCConfig,
     histories: list[list[dict]] | None,
     progress: Callable[[dict], None] | None,
     level: int,
-) -> tuple[list[torch.Tensor], float]:
-    """The converged parabola search of :func:`refine_ior_converged` on the summed profile of
-    the pairs ``Ds`` (each ``(2, H, W)``; one index for all; one pair: its own profile), the
-    round records appended to each of ``histories``."""
+    own_index: bool = False,
+) -> tuple[list[torch.Tensor], float | list[float]]:
+    """The converged parabola search of :func:`refine_ior_converged` on the pairs ``Ds``
+    (each ``(2, H, W)``): with ``own_index=False`` one index ``ior`` for all, on the summed
+    profile of the pairs (one pair: its own profile); with ``own_index=True`` every pair its own
+    index ``ior[p]`` and its own profile, the pairs searched in lock step. The points of a
+    round (the first solve, then ``c +- h``, then the vertices) are solved with
+    ``cfg.packed_lbfgs`` as packed L-BFGS problems
+    (:func:`~torchrecon.surface.packed.lbfgs_solve_levels`): one index's pairs as one problem,
+    one point after the other (``c - h`` before ``c + h``); with ``own_index`` all the pairs'
+    points of the round as one problem. Without it one ``torch.optim.LBFGS`` solve after the
+    other (:func:`_lbfgs_solve`, in the same order). The round records go to
+    each pair's history; with ``own_index`` the ``progress`` records carry ``"pair"`` (the
+    position in ``Ds``). Returns the depths and the index (``own_index``: the ``P`` indices)."""
+    P = len(Ds)
     lo, hi = (float(x) for x in cfg.ior_range)
     steps, tol = int(cfg.converged_steps), float(cfg.converged_tol)
     pat = int(cfg.converged_patience)
+    groups = [[p] for p in range(P)] if own_index else [list(range(P))]
+    starts = [float(x) for x in ior] if own_index else [float(ior)]  # type: ignore[union-attr, arg-type]
+    # per group its profile points (summed energy, the group's depths, index, summed slope)
+    pts: list[list[tuple[float, list[torch.Tensor], float, float]]] = [[] for _ in groups]
 
-    def solve(D0: list[torch.Tensor], n: float) -> tuple[float, list[torch.Tensor], float, float]:
-        E_sum, g_sum, out = 0.0, 0.0, []
-        if cfg.packed_lbfgs:  # the pairs at one index: one packed L-BFGS problem
+    def solve(jobs: list[tuple[int, list[torch.Tensor], float]]) -> None:
+        if not own_index and len(jobs) > 1:  # one index: one point after the other
+            for jb in jobs:
+                solve([jb])
+            return
+        flat = [(p, D_p, n) for gi, D0, n in jobs for p, D_p in zip(groups[gi], D0, strict=True)]
+        if cfg.packed_lbfgs:  # all the round's points of all pairs: one packed L-BFGS problem
             from torchrecon.surface.packed import lbfgs_solve_levels
 
             res = lbfgs_solve_levels(
-                [(D_p, n, r_p, lv_p) for D_p, r_p, lv_p in zip(D0, radii, lvs, strict=True)],
-                cfg, steps, tol, pat,
-            )  # fmt: skip
+                [(D_p, n, radii[p], lvs[p]) for p, D_p, n in flat], cfg, steps, tol, pat
+            )
         else:
             res = [
-                _lbfgs_solve(D_p, n, r_p, lv_p, cfg, steps, tol, pat)
-                for D_p, r_p, lv_p in zip(D0, radii, lvs, strict=True)
+                _lbfgs_solve(D_p, n, radii[p], lvs[p], cfg, steps, tol, pat) for p, D_p, n in flat
             ]
-        for E, Dn, g in res:
-            ok = math.isfinite(E) and bool(torch.isfinite(Dn).all())
-            E_sum += E if ok else math.inf  # a failed point never wins
-            g_sum += g
-            out.append(Dn)
-        return E_sum, out, n, g_sum
+        k = 0
+        for gi, _, n in jobs:
+            E_sum, g_sum, out = 0.0, 0.0, []
+            for E, Dn, g in res[k : k + len(groups[gi])]:
+                ok = math.isfinite(E) and bool(torch.isfinite(Dn).all())
+                E_sum += E if ok else math.inf  # a failed point never wins
+                g_sum += g
+                out.append(Dn)
+            k += len(groups[gi])
+            pts[gi].append((E_sum, out, n, g_sum))
 
-    pts = [solve(Ds, float(ior))]
+    def job(gi: int, n: float, queued: list) -> None:  # warm-started from the nearest solved
+        if all(abs(n - q[2]) > 1e-9 for q in pts[gi]) and all(
+            abs(n - q[2]) > 1e-9 for q in queued if q[0] == gi
+        ):
+            queued.append((gi, min(pts[gi], key=lambda q: abs(q[2] - n))[1], n))
 
-    def add(n: float) -> None:  # a new index, warm-started from the nearest point solved
-        if all(abs(n - p[2]) > 1e-9 for p in pts):
-            pts.append(solve(min(pts, key=lambda p: abs(p[2] - n))[1], n))
-
-    hists = [] if histories is None else list(histories)
+    solve([(gi, [Ds[p] for p in grp], starts[gi]) for gi, grp in enumerate(groups)])
     rounds, h = _level_rounds(cfg, level)
     for r in range(rounds):
-        c = min(pts, key=lambda p: p[0])
-        for n in (max(lo, c[2] - h), min(hi, c[2] + h)):
-            add(n)
-        win = [p for p in pts if abs(p[2] - c[2]) <= 2 * h * (1 + 1e-9)]
-        n_star, ok = profile_vertex(
-            [p[2] for p in win], [p[0] for p in win], max(lo, c[2] - 2 * h), min(hi, c[2] + 2 * h)
-        )
-        if ok:
-            add(n_star)
-        best = min(pts, key=lambda p: p[0])
-        for hist in hists:
-            rec = _history_entry(-2, 0, "refine_converged", r, best[0], best[0], 0.0, best[2], 0)
-            rec["vertex"] = n_star
-            rec["profile"] = [(p[2], p[0], p[3]) for p in sorted(pts, key=lambda p: p[2])]
-            hist.append(rec)
-        if progress is not None:
-            progress(_phase_record("IOR refinement", level, r, rounds, best[0], best[2]))
+        cs = [min(pg, key=lambda q: q[0]) for pg in pts]
+        queued: list = []
+        for gi, c in enumerate(cs):
+            for n in (max(lo, c[2] - h), min(hi, c[2] + h)):
+                job(gi, n, queued)
+        solve(queued)
+        queued, stars = [], []
+        for gi, c in enumerate(cs):
+            win = [q for q in pts[gi] if abs(q[2] - c[2]) <= 2 * h * (1 + 1e-9)]
+            n_star, ok = profile_vertex(
+                [q[2] for q in win], [q[0] for q in win],
+                max(lo, c[2] - 2 * h), min(hi, c[2] + 2 * h),
+            )  # fmt: skip
+            stars.append(n_star)
+            if ok:
+                job(gi, n_star, queued)
+        solve(queued)
+        for gi, grp in enumerate(groups):
+            best = min(pts[gi], key=lambda q: q[0])
+            if histories is not None:
+                for p in grp:
+                    rec = _history_entry(
+                        -2, 0, "refine_converged", r, best[0], best[0], 0.0, best[2], 0
+                    )
+                    rec["vertex"] = stars[gi]
+                    rec["profile"] = [
+                        (q[2], q[0], q[3]) for q in sorted(pts[gi], key=lambda q: q[2])
+                    ]
+                    histories[p].append(rec)
+            if progress is not None:
+                rec = _phase_record("IOR refinement", level, r, rounds, best[0], best[2])
+                progress({**rec, "pair": grp[0]} if own_index else rec)
         h *= 0.5
-    best = min(pts, key=lambda p: p[0])
-    return best[1], float(best[2])
+    bests = [min(pg, key=lambda q: q[0]) for pg in pts]
+    if own_index:
+        return [b[1][0] for b in bests], [float(b[2]) for b in bests]
+    return bests[0][1], float(bests[0][2])
 
 
 # (offset, index) stencil of the joint step, in units of its step sizes: the centre, both axes
