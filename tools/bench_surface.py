@@ -296,6 +296,9 @@ def run_batch(
             "depth_rmse_rel_max": max(m["depth_rmse_rel"] for m in mets),
             "aad_pca_deg_max": max(m["aad_pca_deg"] for m in mets),
             "ior_error_max": max(m["ior_error"] for m in mets),
+            "per_pair": [
+                {k: m[k] for k in ("depth_rmse_rel", "aad_pca_deg", "ior_error")} for m in mets
+            ],
             "peak_rss_gb_after": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
         }  # fmt: skip
         if mode == "workers":

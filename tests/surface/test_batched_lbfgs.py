@@ -304,6 +304,7 @@ class TestRepack:
         problem solved alone."""
         jobs = _jobs(two_pairs)
         cfg = CFG.replace(packed_lbfgs_repack=True)
+        assert not CFG.packed_lbfgs_repack  # opt-in
         rep = packed.lbfgs_solve_levels(jobs, cfg, 8, 1e-2, 3)
         lock = packed.lbfgs_solve_levels(jobs, cfg.replace(packed_lbfgs_repack=False), 8, 1e-2, 3)
         for b, ((E1, D1, g1), (E0, D0, g0)) in enumerate(zip(rep, lock, strict=True)):

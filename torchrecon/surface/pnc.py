@@ -404,10 +404,12 @@ class PNCConfig(Settings):
       accepted not re-evaluated at the next step (``torch.optim.LBFGS`` evaluates it again);
       one pair alone runs it as a batch of one. False (default): ``torch.optim.LBFGS``, one
       pair at a time. Measured in docs/surface.md ("A packed L-BFGS across pairs").
-      ``packed_lbfgs_repack`` (default True, acts only with ``packed_lbfgs``): each evaluation
+      ``packed_lbfgs_repack`` (opt-in, acts only with ``packed_lbfgs``): each evaluation
       computes only the problems whose line search waits on it (stopped problems and ended
       searches dropped from the batch, their results kept), so a batch costs about the sum of
-      its problems' own evaluations; docs/surface.md ("Re-packing without the stopped pairs").
+      its problems' own evaluations; ``packed_lbfgs_cast_tol``: the ray casts' tolerance in
+      those solves (1e-7, opt-in looser); docs/surface.md ("Re-packing without the stopped
+      pairs").
     - ``robust_scale_rel``/``robust_quantile``: the scale-adaptive robust term: ``c > 0``
       sets ``s = c * q``, ``q`` the ``robust_quantile`` (default the median) of the formed
       residuals, measured from the depths at the start of each phase (the thickness start,
@@ -591,18 +593,20 @@ class PNCConfig(Settings):
         1e-7,
         "packed_lbfgs: the ray casts' residual (metres) below which a ray meets the other "
         "surface in the L-BFGS solves and their profile energies (1e-7: the casts' own "
-        "tolerance, at float32's rounding of the depths, so about 1 % of the rays flip in "
-        "and out of the energy from one evaluation to the next; 1e-6 holds them)",
+        "tolerance, about float32's rounding of the depths: 0.3-1.7 % of the rays flip in "
+        "and out of the energy from one evaluation to the next on the dented ball; 1e-6 "
+        "kept them all there, its index still missed)",
         gt=0.0,
         lt=1e-2,
     )
     packed_lbfgs_repack: bool = setting(
-        True,
+        False,
         "packed_lbfgs: every evaluation of a packed L-BFGS solve computes only the problems "
         "whose line search waits on it (a stopped problem, or one whose search has ended, is "
         "dropped from the batch and its results kept), so a batch costs about the sum of its "
-        "problems' own evaluations (False: every problem at every evaluation until the "
-        "slowest stops)",
+        "problems' own evaluations: a batch of 8 pairs 35 % less CPU per pair, five of its "
+        "eight indices beyond 0.003 against three (False: every problem at every evaluation "
+        "until the slowest stops)",
     )
     pair_workers: int = setting(
         1,
