@@ -37,3 +37,22 @@ def test_bad_pairs_are_one_line():
     for text in ("0", "0:1:2", ":180deg", "0deg,180deg:0deg"):
         with pytest.raises(argparse.ArgumentTypeError, match="expected"):
             parse_pairs(text)
+
+
+def test_threads_default_one_and_restored(tmp_path):
+    """``--threads`` defaults to 1 (measured faster for one pair); an in-process run, even one
+    refused at once, leaves the caller's thread count as it was."""
+    import torch
+
+    from torchrecon.cli import build_parser, main
+
+    args = build_parser().parse_args(["surface", str(tmp_path / "missing"), "--out", "o"])
+    assert args.threads == 1
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        rc = main(["surface", str(tmp_path / "missing"), "--out", str(tmp_path / "o")])
+        assert rc == 2
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

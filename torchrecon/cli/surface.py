@@ -202,7 +202,13 @@ def register(subparsers) -> None:
     )
     p.add_argument("--scale", type=positive_float, default=1.0, help="scale every iteration count")
     p.add_argument("--dtype", choices=("float32", "float64"), default="float32")
-    p.add_argument("--threads", type=positive_int, help="torch CPU threads")
+    p.add_argument(
+        "--threads",
+        type=positive_int,
+        default=1,
+        help="torch CPU threads (default 1: one pair solves faster on one thread than on two; "
+        "docs/surface.md)",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace an existing result")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--report", action="store_true", help="write report.html into --out")
@@ -478,12 +484,21 @@ def _prior_start(args, cfg, views):
 
 
 def run(args) -> int:
+    """Run ``torchrecon surface`` on ``--threads`` torch threads; the caller's count is restored
+    after (the command also runs in-process, from tests and notebooks)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(args.threads)
+    try:
+        return _run(args)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _run(args) -> int:
 
     from torchrecon.surface.pnc import reconstruct
 
     out = Path(args.out)
-    if args.threads:
-        torch.set_num_threads(args.threads)
     dtype = getattr(torch, args.dtype)
     cfg = _load_config(args)
     if args.pairs is not None and (args.init or "").startswith("prior:"):
