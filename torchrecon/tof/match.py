@@ -1106,6 +1106,19 @@ def match_candidate(
             return [peak[0]]
         return []
 
+    def aligned_region(start: str, k, Hw, ecc: float):
+        """The view-1 region under one alignment ``Hw`` (None: diverged) onto view 2's candidate
+        ``k``: ``(Hfull, warped)``, ``warped`` the (H2, W2) bool region or the reason it is
+        refused (``"diverged"``, ``"left_view"``, ...), recorded with ``start``."""
+        if Hw is None:
+            record(start, k, None, float("nan"), float("nan"), "diverged")
+            return None, "diverged"
+        Hfull = _compose(Hw, Hn)
+        warped = _warped_region(m1, Hfull, shape2, area1, p)
+        if isinstance(warped, str):
+            record(start, k, Hfull, ecc, float("nan"), warped)
+        return Hfull, warped
+
     accepted = []
     low = []  # alignments refused by their correlation alone (low_ecc_max_gap)
     for k, shift, m2k, W_mom in _reachable(
@@ -1115,13 +1128,8 @@ def match_candidate(
         Hw, ecc = _align(
             tmpl_w, inp, tmask_w, imask, shift, crit, p.ecc_blur, W_mom, extra, memo=eccs
         )
-        if Hw is None:
-            record("intensity", k, None, float("nan"), float("nan"), "diverged")
-            continue
-        Hfull = _compose(Hw, Hn)
-        warped = _warped_region(m1, Hfull, shape2, area1, p)
+        Hfull, warped = aligned_region("intensity", k, Hw, ecc)
         if isinstance(warped, str):
-            record("intensity", k, Hfull, ecc, float("nan"), warped)
             if warped == "left_view" and best is None:
                 best = ("left_view", k, Hfull, ecc)
             continue
@@ -1159,10 +1167,8 @@ def match_candidate(
                     "outline", k, None, ecc_i, float("nan"), "ecc" if Hi is not None else "diverged"
                 )
                 continue
-            Hfull = _compose(Hi, Hn)
-            warped = _warped_region(m1, Hfull, shape2, area1, p)
+            Hfull, warped = aligned_region("outline", k, Hi, ecc_i)
             if isinstance(warped, str):
-                record("outline", k, Hfull, ecc_i, float("nan"), warped)
                 continue
             m2, overlap = _grown_target(warped, grow2, k)
             refused = _refusal(ecc_i, overlap, lambda H=Hfull: below_table(H), p)
@@ -1198,13 +1204,8 @@ def match_candidate(
             Hw, ecc = _align(
                 tmpl_w, inp, bmask_w, imask, shift, crit, p.ecc_blur, W_mom, extra, memo=eccs
             )
-            if Hw is None:
-                record("band", k, None, float("nan"), float("nan"), "diverged")
-                continue
-            Hfull = _compose(Hw, Hn)
-            warped = _warped_region(m1, Hfull, shape2, area1, p)
+            Hfull, warped = aligned_region("band", k, Hw, ecc)
             if isinstance(warped, str):
-                record("band", k, Hfull, ecc, float("nan"), warped)
                 continue
             if not _framed(warped, mg):
                 record("band", k, Hfull, ecc, float("nan"), "framed")
@@ -1285,13 +1286,8 @@ def match_candidate(
                 Hw, ecc = _align(
                     tmpl_w, inp, tmask_w, imask, shift, crit, p.ecc_blur, None, memo=eccs
                 )
-                if Hw is None:
-                    record("footprint", k, None, float("nan"), float("nan"), "diverged")
-                    continue
-                Hfull = _compose(Hw, Hn)
-                warped = _warped_region(m1, Hfull, shape2, area1, p)
+                Hfull, warped = aligned_region("footprint", k, Hw, ecc)
                 if isinstance(warped, str):
-                    record("footprint", k, Hfull, ecc, float("nan"), warped)
                     continue
                 kf = cv2.getStructuringElement(
                     cv2.MORPH_ELLIPSE, (2 * p.template_margin + 1, 2 * p.template_margin + 1)
