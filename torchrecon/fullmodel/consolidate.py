@@ -274,21 +274,29 @@ def line_support(
     out_ok = torch.zeros(J, k, dtype=torch.bool, device=x0.device)
     has = torch.zeros(J, dtype=torch.bool, device=x0.device)
     t_out = torch.zeros(J, dtype=x0.dtype, device=x0.device)
+
+    def ball(q: torch.Tensor, nq: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The ``k`` nearest data points within ``radius`` of each query point ``q (..., 3)``
+        (indices ``(..., k)``) and which of them are real and face ``nq (..., 3)``."""
+        shp = q.shape[:-1]
+        dist, ii = tree.query(
+            q.reshape(-1, 3).cpu().to(torch.float64).numpy(), k=k, distance_upper_bound=radius
+        )
+        dist = torch.from_numpy(np.asarray(dist).reshape(*shp, k)).to(x0.device)
+        ii = torch.from_numpy(np.asarray(ii, dtype=np.int64).reshape(*shp, k)).to(x0.device)
+        ok = torch.isfinite(dist)
+        ii = torch.where(ok, ii, torch.zeros_like(ii))
+        if dn is not None:
+            ok = ok & ((dn[ii] * nq[..., None, :]).sum(-1) > cos_min)
+        return ii, ok
+
     chunk = max(1, chunk_queries // (T * k))
     for j0 in range(0, J, chunk):  # chunks of samples: bounded memory
         sl = slice(j0, min(J, j0 + chunk))
         nj = n[sl]
         q = x0.detach()[sl, None, :] - ts[None, :, None] * nj[:, None, :]  # (c, T, 3)
         c = q.shape[0]
-        dist, ii = tree.query(
-            q.reshape(-1, 3).cpu().to(torch.float64).numpy(), k=k, distance_upper_bound=radius
-        )
-        dist = torch.from_numpy(np.asarray(dist).reshape(c, T, k)).to(x0.device)
-        ii = torch.from_numpy(np.asarray(ii, dtype=np.int64).reshape(c, T, k)).to(x0.device)
-        ok = torch.isfinite(dist)
-        ii = torch.where(ok, ii, torch.zeros_like(ii))
-        if dn is not None:
-            ok = ok & ((dn[ii] * nj[:, None, None, :]).sum(-1) > cos_min)
+        ii, ok = ball(q, nj[:, None, :])  # (c, T, k)
         dense = ok.sum(-1) >= int(min_points)  # (c, T)
         f = torch.argmax(dense.to(torch.int8), dim=-1)  # the first dense step
         r = torch.arange(c, device=x0.device)
@@ -299,15 +307,7 @@ def line_support(
             t_med = torch.where(c_ok, tp, torch.full_like(tp, float("nan"))).nanmedian(-1).values
             t_med = torch.where(has[sl], t_med, c_t)
             q2 = x0.detach()[sl] - t_med[:, None] * nj  # (c, 3)
-            dist2, ii2 = tree.query(
-                q2.cpu().to(torch.float64).numpy(), k=k, distance_upper_bound=radius
-            )
-            dist2 = torch.from_numpy(np.asarray(dist2).reshape(c, k)).to(x0.device)
-            ii2 = torch.from_numpy(np.asarray(ii2, dtype=np.int64).reshape(c, k)).to(x0.device)
-            ok2 = torch.isfinite(dist2)
-            ii2 = torch.where(ok2, ii2, torch.zeros_like(ii2))
-            if dn is not None:
-                ok2 = ok2 & ((dn[ii2] * nj[:, None, :]).sum(-1) > cos_min)
+            ii2, ok2 = ball(q2, nj)  # (c, k)
             take = has[sl] & (ok2.sum(-1) >= int(min_points))
             c_idx = torch.where(take[:, None], ii2, c_idx)
             c_ok = torch.where(take[:, None], ok2, c_ok)
