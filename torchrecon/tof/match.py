@@ -1266,6 +1266,9 @@ def match_candidate(
         a_w = max(int(warped0.sum()), 1)
         foot_ok = []
         tried: set = set()
+        kf = cv2.getStructuringElement(  # the footprint's margin, as the template's
+            cv2.MORPH_ELLIPSE, (2 * p.template_margin + 1, 2 * p.template_margin + 1)
+        )
         for h in p.footprint_heights if abs(nd) > 1e-12 else ():
             X = ((h - off) / nd) * d1  # on the centroid's ray, h above the table
             x2 = Kd2 @ (Td[:3, :3].T @ (X - Td[:3, 3]))
@@ -1289,9 +1292,6 @@ def match_candidate(
                 Hfull, warped = aligned_region("footprint", k, Hw, ecc)
                 if isinstance(warped, str):
                     continue
-                kf = cv2.getStructuringElement(
-                    cv2.MORPH_ELLIPSE, (2 * p.template_margin + 1, 2 * p.template_margin + 1)
-                )
                 foot = cv2.dilate(warped.astype(np.uint8), kf) > 0
                 m2 = mk & foot
                 overlap = float((warped & mk).sum()) / max(int(warped.sum()), 1)
