@@ -664,3 +664,83 @@ def test_dark_in_place_tells_a_moved_shadow_from_a_region_dark_where_it_is():
     assert dark_in_place(region, far, eye, enh4, none, 0.5, 3) == 0.5
     # everything tested lies within the margin of the matched region: NaN
     assert math.isnan(dark_in_place(region, region, eye, enh2, none, 0.4, 3))
+
+
+class TestStaticDark:
+    """``static_dark``: dark in view 1 and dark at the same table point in view 2."""
+
+    @staticmethod
+    def _views(shift2: int):
+        """View 1: a dark square (columns 10-20, rows 10-20) on a bright table; the table
+        homography carries view-1 pixels 5 columns right; view 2 shows the square ``shift2``
+        columns right of view 1."""
+        e1 = torch.ones(40, 60)
+        e1[10:21, 10:21] = 0.4
+        e2 = torch.ones(40, 60)
+        e2[10:21, 10 + shift2 : 21 + shift2] = 0.4
+        H = torch.tensor([[1.0, 0.0, 5.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+        return e1, e2, H
+
+    def test_a_dark_albedo_square_is_static_where_it_is(self):
+        from torchrecon.tof.match import static_dark
+
+        e1, e2, H = self._views(5)  # the square moves with the table: its albedo
+        s = static_dark(e1, e2, H, 0.7)
+        assert s.dtype == torch.bool and s.shape == e1.shape
+        assert torch.equal(s, e1 < 0.7)
+
+    def test_a_moving_shadow_is_static_only_where_it_overlaps_its_moved_self(self):
+        from torchrecon.tof.match import static_dark
+
+        # moved 11 columns in view 2, 6 more than the table: table column c of the square
+        # (10..20) is dark in view 2 when c + 5 lies in 21..31, i.e. c in 16..20
+        e1, e2, H = self._views(11)
+        s = static_dark(e1, e2, H, 0.7)
+        want = torch.zeros_like(s)
+        want[10:21, 16:21] = True
+        assert torch.equal(s, want)
+        # moved farther than its width: nothing static
+        e1, e2, H = self._views(5 + 11)
+        assert not static_dark(e1, e2, H, 0.7).any()
+
+    def test_pixels_carried_outside_view_2_or_onto_an_object_are_not_static(self):
+        from torchrecon.tof.match import static_dark
+
+        e1, e2, H = self._views(5)
+        far = H.clone()
+        far[0, 2] = 100.0
+        assert not static_dark(e1, e2, far, 0.7).any()
+        ignore2 = torch.zeros(40, 60, dtype=torch.bool)
+        ignore2[:, 15:18] = True  # view-1 columns 10-12 land there
+        s = static_dark(e1, e2, H, 0.7, ignore2)
+        want = e1 < 0.7
+        want[:, 10:13] = False
+        assert torch.equal(s, want)
+
+    def test_bad_level_and_shapes_say_what_was_expected(self):
+        import pytest
+
+        from torchrecon.errors import ShapeError
+        from torchrecon.tof.match import static_dark
+
+        e1, e2, H = self._views(5)
+        with pytest.raises(ValueError, match=r"expected a level in \(0, 1\], found 1.5"):
+            static_dark(e1, e2, H, 1.5)
+        with pytest.raises(ValueError, match="expected ignore2 of enhanced2's shape"):
+            static_dark(e1, e2, H, 0.7, torch.zeros(3, 3, dtype=torch.bool))
+        with pytest.raises(ShapeError):
+            static_dark(e1, e2, H[:2], 0.7)
+
+    def test_a_rendered_dark_patch_is_static_at_the_table_homography(self):
+        from torchrecon.tof.match import static_dark
+        from torchrecon.tof.table import fit_table
+
+        f1, f2, P, _ = _patch_pair()
+        s1, s2 = segment(f1), segment(f2)
+        t1 = fit_table(f1)
+        H = plane_homography(f1.K, f2.K, P, t1.normal, -t1.offset * t1.normal)
+        m = s1.candidates[0].mask
+        level = 0.5 * (1 + s1.candidates[0].mean_ratio)
+        share = float(static_dark(s1.enhanced, s2.enhanced, H, level)[m].float().mean())
+        # the patch's albedo is dark wherever it is: all of it but its blurred outline
+        assert share > 0.9, f"static share of the dark patch {share:.3f}"

@@ -1407,6 +1407,73 @@ def dark_in_place(
     return float((e < 0.5 * (1.0 + float(mean_ratio))).mean())
 
 
+def static_dark(
+    enhanced1: torch.Tensor,
+    enhanced2: torch.Tensor,
+    H_table: torch.Tensor,
+    level: float,
+    ignore2: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """The view-1 pixels dark in both views at the same table point.
+
+    A surface dark by its albedo (a dark square, a dark band of the table) is dark where it
+    is in both views; a glass's shadow moves with the viewpoint (except at the glass's foot).
+    Each view-1 pixel is carried into view 2 by the table's homography ``H_table (3, 3)``
+    (view-1 to view-2 pixels, :func:`plane_homography` of view 1's table plane) and view 2's
+    flat-fielded amplitude ``enhanced2 (H2, W2)`` is read there (bilinear): a pixel is static
+    dark when ``enhanced1 (H, W)`` and that reading are both below ``level``. Pixels carried
+    outside view 2, or onto ``ignore2 (H2, W2)`` (an object's surface, beyond the table; read
+    at the nearest pixel), are not static.
+
+    Returns:
+        ``(H, W)`` bool on ``enhanced1``'s device.
+    """
+    dims = check_shape(enhanced1, "H W", "enhanced1")
+    d2 = check_shape(enhanced2, "H2 W2", "enhanced2")
+    check_shape(H_table, "3 3", "H_table")
+    if not 0.0 < level <= 1.0:
+        raise ValueError(f"static_dark: expected a level in (0, 1], found {level}")
+    if ignore2 is not None and tuple(ignore2.shape) != tuple(enhanced2.shape):
+        raise ValueError(
+            f"static_dark: expected ignore2 of enhanced2's shape {tuple(enhanced2.shape)}, "
+            f"found {tuple(ignore2.shape)}"
+        )
+    H, W, H2, W2 = dims["H"], dims["W"], d2["H2"], d2["W2"]
+    dev, dt = enhanced1.device, enhanced1.dtype
+    v, u = torch.meshgrid(
+        torch.arange(H, device=dev, dtype=torch.float64),
+        torch.arange(W, device=dev, dtype=torch.float64),
+        indexing="ij",
+    )
+    uv2 = apply_homography(H_table, torch.stack([u, v], -1).reshape(-1, 2)).reshape(H, W, 2)
+    inside = (
+        torch.isfinite(uv2).all(-1)
+        & (uv2[..., 0] >= 0)
+        & (uv2[..., 0] <= W2 - 1)
+        & (uv2[..., 1] >= 0)
+        & (uv2[..., 1] <= H2 - 1)
+    )
+    uv2 = torch.nan_to_num(uv2, nan=-2.0, posinf=-2.0, neginf=-2.0)
+    # align_corners=True: -1 and 1 are the centres of the first and last pixels
+    grid = torch.stack(
+        [2 * uv2[..., 0] / max(W2 - 1, 1) - 1, 2 * uv2[..., 1] / max(H2 - 1, 1) - 1], -1
+    )
+    e2 = torch.nan_to_num(enhanced2.to(device=dev, dtype=dt), nan=1.0)
+    at = torch.nn.functional.grid_sample(
+        e2[None, None], grid[None].to(dt), mode="bilinear", align_corners=True
+    )[0, 0]
+    static = inside & (enhanced1 < level) & (at < level)
+    if ignore2 is not None:
+        ig = torch.nn.functional.grid_sample(
+            ignore2.to(device=dev, dtype=dt)[None, None],
+            grid[None].to(dt),
+            mode="nearest",
+            align_corners=True,
+        )[0, 0]
+        static = static & (ig < 0.5)
+    return static
+
+
 __all__ = [
     "MatchParams",
     "Match",
@@ -1417,6 +1484,7 @@ __all__ = [
     "correspondences",
     "match_candidate",
     "dark_in_place",
+    "static_dark",
     "MatchContext",
     "match_context",
     "padded_view2",
