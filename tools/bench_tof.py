@@ -261,6 +261,8 @@ def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
             "cylinder_fit_error": float(d.cylinder.fit_error) if d.cylinder is not None else None,
             # the share of its own place in view 2 (away from the match) that stays dark
             "dark_in_place": d.dark_in_place if math.isfinite(d.dark_in_place) else None,
+            "static_share": d.static_share if math.isfinite(d.static_share) else None,
+            "static_height": d.static_height if math.isfinite(d.static_height) else None,
             "cylinder_base": [float(x) for x in d.cylinder.base.detach().cpu()]
             if d.cylinder is not None
             else None,
@@ -514,6 +516,10 @@ def _after_fit(c: dict) -> str:
         return "framed, lowest cylinder"
     if "view 2 sees apart" in why:
         return "part, widest cylinder"
+    if "stays dark" in why:
+        return "own place stays dark"
+    if "same table point in both views" in why:
+        return "static dark, on the table"
     return "framed, widest cylinder"
 
 

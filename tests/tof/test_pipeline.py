@@ -712,3 +712,36 @@ def test_a_background_region_whose_own_place_stays_dark_in_view_2_is_refused_whe
     refused = [d for d in res_on.detections if d.match and "stays dark" in d.match.reason]
     assert len(refused) >= 2 and all(d.dark_in_place > 0.9 for d in refused)
     assert _found(res_on, scene, g1) == _found(res_off, scene, g1)
+
+
+def test_a_background_region_dark_at_the_same_table_point_on_the_table_is_refused_when_asked():
+    """Family ``multipath``, seed 1611 (a fresh set of an earlier round, seen now): the shipped
+    gate accepts a 914 px background region touching an object (the table's dark band). Of its
+    pixels 99 % are dark (below 0.85) at the same table point in view 2 too, and their median
+    point lies on the table (0.2 mm from it), where a glass's shadow, seen through its walls,
+    lies behind it. With ``reconstruct.max_static_share`` 0.9 (opt-in) it is refused with that
+    reason, and every glass found without the refusal stays found."""
+    scene, f1, f2, P, g1, _, cfg = _family_pair("multipath", 1611)
+    assert cfg.reconstruct.max_static_share == 1.0
+    import dataclasses
+
+    on = dataclasses.replace(
+        cfg, reconstruct=dataclasses.replace(cfg.reconstruct, max_static_share=0.9)
+    )
+    res_off, res_on = detect(f1, f2, P, cfg), detect(f1, f2, P, on)
+    bg_off = _on_nothing_transparent(res_off, scene, g1)
+    assert len(bg_off) == 1 and int(bg_off[0].region.sum()) > 800
+    assert _on_nothing_transparent(res_on, scene, g1) == []
+    assert all(math.isnan(d.static_share) for d in res_off.detections)
+    refused = [d for d in res_on.detections if d.match and "same table point" in d.match.reason]
+    assert len(refused) >= 1
+    for d in refused:
+        assert d.static_share > 0.9 and not d.static_height < -0.001, (
+            d.static_share,
+            d.static_height,
+        )
+    # the accepted shadows' static pixels lie behind the table or are a smaller share
+    for d in res_on.detections:
+        if d.verdict == "transparent":
+            assert d.static_share <= 0.9 or d.static_height < -0.001
+    assert _found(res_on, scene, g1) == _found(res_off, scene, g1)

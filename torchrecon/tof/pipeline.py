@@ -55,6 +55,8 @@ from torchrecon.tof.match import (
     dark_in_place,
     match_candidate,
     match_context,
+    plane_homography,
+    static_dark,
 )
 from torchrecon.tof.reconstruct import (
     Cylinder,
@@ -162,6 +164,10 @@ class Detection:
         dark_in_place: of a matched candidate, the share of its own place in view 2 (away
             from the matched view-2 region) that stays dark (:func:`dark_in_place`; NaN when
             not matched or too few pixels), see ``ReconstructParams.max_dark_in_place``.
+        static_share: of a matched candidate, the share of its pixels dark at the same table
+            point in both views (:func:`static_dark`), and ``static_height`` the median height
+            (m) above view 1's table of those pixels' points; NaN unless
+            ``ReconstructParams.max_static_share`` is on.
     """
 
     region: torch.Tensor
@@ -175,6 +181,8 @@ class Detection:
     probability: float = math.nan
     centroid_above_top: float = math.nan
     dark_in_place: float = math.nan
+    static_share: float = math.nan
+    static_height: float = math.nan
 
     def to_dict(self) -> dict[str, Any]:
         ys, xs = torch.nonzero(self.region, as_tuple=True)
@@ -703,6 +711,25 @@ def detect(
     # view 2's images and masks as the matching reads them, converted once for all candidates
     mctx = match_context(frame2, seg2, seg1.enhanced, cfg.match, ignore)
     mctx_enhanced = seg1.enhanced
+    static1 = None
+    if cfg.reconstruct.max_static_share < 1:
+        # view 1's pixels dark at the same table point in both views (albedo does not move)
+        H_table = plane_homography(
+            frame1.K, frame2.K, T, table1.normal, -table1.offset * table1.normal
+        )
+        static1 = static_dark(
+            seg1.enhanced, seg2.enhanced, H_table, cfg.reconstruct.static_level, ignore[1]
+        )
+
+    def static_of(mask: torch.Tensor) -> tuple[float, float]:
+        """The share of ``mask`` static dark and the median height of those pixels' points."""
+        if static1 is None:
+            return math.nan, math.nan
+        sm = static1 & mask
+        h = table1.height[sm & frame1.valid]
+        h = h[torch.isfinite(h)]
+        share = float(sm.sum()) / max(int(mask.sum()), 1)
+        return share, float(h.median()) if h.numel() else math.nan
 
     def reconstruct(
         cand: Candidate, seg1: Segmentation, m: Match
@@ -784,6 +811,7 @@ def detect(
                 cand.mean_ratio,
                 cfg.match.template_margin,
             )
+        s_share, s_height = static_of(cand.mask)
         stage = "matched"
         for name in CHECK_NAMES:
             if not checks[name].passed:
@@ -816,7 +844,7 @@ def detect(
         if not transparent:
             return Detection(
                 cand.mask, "opaque", checks, pts1, stage, None, m, cand.centroid, prob,
-                dark_in_place=dip,
+                dark_in_place=dip, static_share=s_share, static_height=s_height,
             )  # fmt: skip
         rp = cfg.reconstruct
         edge = (
@@ -857,11 +885,25 @@ def detect(
                 f"{100 * dip:.0f} % of its own place in view 2, away from the matched region, "
                 f"stays dark (at most {100 * rp.max_dark_in_place:g} %): not a moving shadow"
             )
+        if (
+            refusal is None
+            and s_share > rp.max_static_share
+            and not s_height < -rp.min_static_depth
+        ):
+            # albedo does not move: a region dark at the same table point in both views, whose
+            # points lie on the table (not behind it, as seen through a glass's walls), is dark
+            # by its surface (a dark band or squares of the table), not a glass's shadow
+            refusal = (
+                f"{100 * s_share:.0f} % of its pixels dark at the same table point in both views "
+                f"(at most {100 * rp.max_static_share:g} %), their points "
+                f"{100 * s_height:.2f} cm from the table (a shadow's at least "
+                f"{100 * rp.min_static_depth:g} cm behind it): dark by its surface"
+            )
         if refusal is not None:
             m.reason = _with_reason(m.reason, refusal)
             return Detection(
                 cand.mask, "no_match", checks, pts1, stage, None, m, cand.centroid, prob,
-                dark_in_place=dip,
+                dark_in_place=dip, static_share=s_share, static_height=s_height,
             )  # fmt: skip
         blob, cyl = reconstruct(cand, seg1, m)
         above = centroid_above_top(cand, m, cyl)
@@ -927,7 +969,7 @@ def detect(
             m.reason = _with_reason(m.reason, refusal)
             return Detection(
                 cand.mask, "no_match", checks, pts1, stage, None, m, cand.centroid, prob, above,
-                dark_in_place=dip,
+                dark_in_place=dip, static_share=s_share, static_height=s_height,
             )  # fmt: skip
         return Detection(
             cand.mask,
@@ -941,6 +983,8 @@ def detect(
             prob,
             above,
             dip,
+            s_share,
+            s_height,
         )
 
     def centroid_above_top(cand: Candidate, m: Match, cyl: Cylinder | None) -> float:

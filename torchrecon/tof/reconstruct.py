@@ -112,6 +112,30 @@ class ReconstructParams(Settings):
         min=0,
         max=1,
     )
+    max_static_share: float = setting(
+        1.0,
+        "share: a transparent detection is not reported when more than this share of its "
+        "pixels is dark at the same table point in both views (static_dark at static_level, "
+        "view 1's table homography) and those pixels' median point lies less than "
+        "min_static_depth behind the table: a surface dark by its albedo stays dark where it "
+        "is and reports the table's own depth, a glass's shadow is seen through the glass's "
+        "walls, whose extra optical path puts its points behind the table; 1: off",
+        min=0,
+        max=1,
+    )
+    static_level: float = setting(
+        0.85,
+        "enhanced ratio below which a pixel counts as dark for max_static_share, in both "
+        "views (the segmentation's hysteresis level)",
+        gt=0,
+        max=1,
+    )
+    min_static_depth: float = setting(
+        0.001,
+        "m: how far behind the table the median point of a region's static dark pixels must "
+        "lie for max_static_share to keep it (two glass walls of 1.5-2.5 mm add (n - 1) L of "
+        "2-3 mm of optical path, about 1 mm below the plane at the views' incidence)",
+    )
     max_detection_height_se: float = setting(
         float("inf"),
         "standard errors: a detection whose median point stands more than this many standard "
