@@ -63,6 +63,8 @@ from torchrecon.tof.match import (  # noqa: E402
     _to_u8_mask,
     apply_homography,
     match_candidate,
+    plane_homography,
+    static_dark,
     template_scores,
 )
 from torchrecon.tof.pipeline import detect, load_config  # noqa: E402
@@ -348,6 +350,171 @@ def bucket_table(args) -> int:
     return 0
 
 
+def static_study(args) -> int:
+    """Per pixel, how much of each accepted region is dark at the same table point in both
+    views (``--static``; :func:`torchrecon.tof.match.static_dark`), for the regions of objects'
+    shadows and for the background false positives, and what removing those pixels would leave.
+
+    For every pair of the sets the bench's open run is recorded (``record_scene``: the same
+    candidates, labels and acceptance as the bench) and, for each candidate the shipped
+    thresholds and gate accept (and each one of the leave-one-family-out gate accepts that is
+    not transparent, with ``--lofo``), the static share at each ``--static`` level, whether
+    fewer than ``segment.min_area`` pixels would be left (the region would vanish), and the
+    heights above view 1's table of its static pixels (the depth channel: a dark albedo keeps
+    the table's depth, a shadow's is displaced).
+    """
+    cfg = load_config(args.thresholds)
+    th = cfg.checks
+    gate, cfg_open = gate_and_open(cfg)
+    cache = Path(args.cache)
+    levels = list(args.static)
+    caught: dict = {}
+    run_detect = B.detect
+
+    def detect_kept(*a, **k):
+        caught["res"], caught["args"] = run_detect(*a, **k), a
+        return caught["res"]
+
+    B.detect = detect_kept
+    lofo: dict = {}
+    if args.lofo:
+        doc = yaml.safe_load(Path(args.families).read_text())
+        fit = [B.record_scene(spec, cfg_open, cache) for spec in B.scene_specs(doc, "fit", False)]
+        about = cfg.classify.twist_ok_about_normal
+        for fam in doc["families"]:
+            train = [sc for sc in fit if sc["family"] != fam]
+            lofo[fam] = B.gate_from_records(train, cfg.classify.min_probability, about)[0]
+        th_gate = replace(B.physical_thresholds(), twist_max_about_normal=th.twist_max_about_normal)
+    out = []
+    pixels: dict = {}
+    for S in args.sets:
+        doc = yaml.safe_load(Path(args.families).read_text())
+        doc["test_seeds"] = [S, S + 12]
+        if doc.get("classic"):
+            doc["classic"]["test_seeds"] = [3000 + S, 3012 + S]
+        for spec in B.scene_specs(doc, "test", False):
+            sc = B.record_scene(spec, cfg_open, cache)
+            res, (f1, f2, P) = caught["res"], caught["args"][:3]
+            acc = B.accepted_in(sc, th, gate)
+            acc_l = (
+                B.accepted_in(sc, th_gate, lofo[sc["family"]])
+                if sc["family"] in lofo
+                else [False] * len(acc)
+            )
+            if not any(acc) and not any(acc_l):
+                continue
+            t1 = fit_table(f1, cfg.table, "view 1")
+            t2 = fit_table(f2, cfg.table, "view 2")
+            P64 = P.to(torch.float64)
+            Ht = plane_homography(f1.K, f2.K, P64, t1.normal, -t1.offset * t1.normal)
+            ignore2 = t2.beyond | (t2.height > cfg.table.object_height)
+            maps = {
+                lv: static_dark(
+                    res.segmentation1.enhanced, res.segmentation2.enhanced, Ht, lv, ignore2
+                )
+                for lv in levels
+            }
+            h1 = t1.height
+            e1 = res.segmentation1.enhanced.detach().cpu().numpy().astype(np.float32)
+            e2 = res.segmentation2.enhanced.detach().cpu().numpy().astype(np.float32)
+            # view 2's ratio at each view-1 pixel's table point (as static_dark reads it)
+            e2at = cv2.warpPerspective(
+                e2,
+                Ht.numpy(),
+                (e1.shape[1], e1.shape[0]),
+                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                borderValue=float("nan"),
+            )
+            for c, d, a, al in zip(sc["candidates"], res.detections, acc, acc_l):
+                if not a and not (al and c["label"] != "transparent"):
+                    continue
+                m = d.region
+                kind = "shadow" if c["label"] == "transparent" else c["label"]
+                if c["label"] == "opaque":
+                    kind = sc["instances"][c["instance"]]["kind"]
+                rec = {
+                    "family": sc["family"],
+                    "seed": sc["seed"],
+                    "label": kind,
+                    "accepted": bool(a),
+                    "lofo_only": bool(al and not a),
+                    "area": int(m.sum()),
+                }
+                for lv, st in maps.items():
+                    sm = st & m
+                    rec[f"static_{lv:g}"] = float(sm.sum()) / max(int(m.sum()), 1)
+                    rec[f"vanish_{lv:g}"] = int((m & ~st).sum()) < cfg.segment.min_area
+                    hs = h1[sm & torch.isfinite(h1)]
+                    rec[f"height_static_{lv:g}"] = float(hs.median()) if hs.numel() else None
+                    # per pixel: the heights and the two views' ratio difference, pooled
+                    pool = pixels.setdefault((kind == "shadow", lv), ([], []))
+                    pool[0].append(hs.cpu().numpy())
+                    smn = sm.cpu().numpy()
+                    pool[1].append(np.abs(e1[smn] - e2at[smn]))
+                out.append(rec)
+        print(f"{S}-{S + 11}: {len(out)} regions so far", flush=True)
+    B.detect = run_detect
+    print("\n| regions | count | " + " | ".join(
+        f"static share at {lv:g} (10 / 50 / 90 %) | vanish at {lv:g}" for lv in levels) + " |")  # fmt: skip
+    print("|---|---|" + "---|---|" * len(levels))
+    groups = {
+        "accepted, an object's shadow": lambda r: r["accepted"] and r["label"] == "shadow",
+        "accepted, background": lambda r: r["accepted"] and r["label"] == "background",
+        "accepted, opaque or patch": lambda r: (
+            r["accepted"] and r["label"] not in ("shadow", "background")
+        ),
+        "leave-one-family-out only, not transparent": lambda r: r["lofo_only"],
+    }
+    for name, sel in groups.items():
+        rs = [r for r in out if sel(r)]
+        cells = []
+        for lv in levels:
+            v = np.array([r[f"static_{lv:g}"] for r in rs]) if rs else np.zeros(0)
+            q = np.percentile(v, [10, 50, 90]) if v.size else [math.nan] * 3
+            cells.append(" / ".join(f"{x:.2f}" for x in q))
+            cells.append(str(sum(r[f"vanish_{lv:g}"] for r in rs)))
+        print(f"| {name} | {len(rs)} | " + " | ".join(cells) + " |")
+    for r in out:
+        if r["label"] != "shadow":
+            print(
+                f"  {r['family']} {r['seed']} {r['label']} {r['area']} px"
+                + (" (leave-one-family-out)" if r["lofo_only"] else "")
+                + ": "
+                + ", ".join(
+                    f"static {r[f'static_{lv:g}']:.2f} at {lv:g}"
+                    + (" (vanishes)" if r[f"vanish_{lv:g}"] else "")
+                    for lv in levels
+                )
+            )
+    for lv in levels:
+        for name, sel in list(groups.items())[:2]:
+            hs = [r[f"height_static_{lv:g}"] for r in out if sel(r)]
+            hs = np.array([h for h in hs if h is not None])
+            if hs.size:
+                q = np.percentile(100 * hs, [10, 50, 90])
+                print(
+                    f"median height of the static pixels at {lv:g}, {name}: 10 / 50 / 90 % "
+                    f"{q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f} cm ({hs.size} regions)"
+                )
+    for (shadow, lv), (hs, de) in sorted(pixels.items(), key=lambda kv: (kv[0][1], not kv[0][0])):
+        hs, de = np.concatenate(hs), np.concatenate(de)
+        de = de[np.isfinite(de)]
+        if hs.size and de.size:
+            qh = np.percentile(100 * hs, [10, 50, 90])
+            qd = np.percentile(de, [25, 50, 75])
+            print(
+                f"static pixels at {lv:g}, {'shadows' if shadow else 'the other regions'} "
+                f"({hs.size} px): height 10 / 50 / 90 % {qh[0]:.2f} / {qh[1]:.2f} / {qh[2]:.2f} "
+                f"cm; |ratio view 1 - view 2| 25 / 50 / 75 % {qd[0]:.3f} / {qd[1]:.3f} / "
+                f"{qd[2]:.3f}"
+            )
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out_dir / "static.json", json.dumps(out, indent=1, default=float))
+    print(f"wrote {out_dir / 'static.json'}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--families", default=str(ROOT / "configs/tof/families.yaml"))
@@ -375,10 +542,21 @@ def main(argv=None) -> int:
         action="store_true",
         help="with --sets: also write each set's candidate records (records_S.json under --out)",
     )
+    ap.add_argument(
+        "--static",
+        type=float,
+        nargs="+",
+        metavar="LEVEL",
+        help="with --sets: instead, the share of each accepted region dark at the same table "
+        "point in both views at these enhanced levels (static_dark), shadows against the "
+        "background false positives (static.json under --out)",
+    )
     args = ap.parse_args(argv)
     if args.threads < 1:
         ap.error(f"--threads: expected at least 1, found {args.threads}")
     torch.set_num_threads(args.threads)
+    if args.sets and args.static:
+        return static_study(args)
     if args.sets:
         return bucket_table(args)
     doc = yaml.safe_load(Path(args.families).read_text())
