@@ -408,8 +408,8 @@ class PNCConfig(Settings):
       computes only the problems whose line search waits on it (stopped problems and ended
       searches dropped from the batch, their results kept), so a batch costs about the sum of
       its problems' own evaluations; ``packed_lbfgs_cast_tol``: the ray casts' tolerance in
-      those solves (1e-7, opt-in looser); docs/surface.md ("Re-packing without the stopped
-      pairs").
+      those solves (1e-7 m; 1e-5 m, opt-in, keeps every ray the casts reach: the energy a
+      function of the depths alone; docs/surface.md, "A smooth packed energy").
     - ``robust_scale_rel``/``robust_quantile``: the scale-adaptive robust term: ``c > 0``
       sets ``s = c * q``, ``q`` the ``robust_quantile`` (default the median) of the formed
       residuals, measured from the depths at the start of each phase (the thickness start,
@@ -505,6 +505,14 @@ class PNCConfig(Settings):
     converged_patience: int = setting(
         3, "refine_method 'converged': the stop rule's patience (L-BFGS steps)", min=1, max=1000
     )
+    converged_resolve_centre: bool = setting(
+        False,
+        "refine_method 'converged': after each round's c - h and c + h are solved (each "
+        "warm-started from the centre c's solved depths), c is solved again from its lower "
+        "neighbour's depths where that neighbour's energy is below c's, and the lower of its "
+        "two solves kept: the centre otherwise has had one solve's budget where its "
+        "neighbours had two, which reads as a concave profile (False: each point solved once)",
+    )
     converged_polish: int = setting(
         0,
         "refine_method 'converged': L-BFGS steps of the depths (index fixed, the same stop "
@@ -594,8 +602,10 @@ class PNCConfig(Settings):
         "packed_lbfgs: the ray casts' residual (metres) below which a ray meets the other "
         "surface in the L-BFGS solves and their profile energies (1e-7: the casts' own "
         "tolerance, about float32's rounding of the depths: 0.3-1.7 % of the rays flip in "
-        "and out of the energy from one evaluation to the next on the dented ball; 1e-6 "
-        "kept them all there, its index still missed)",
+        "and out of the energy from one evaluation to the next; 1e-5, 1/50 of a 256 px "
+        "pixel's footprint, keeps every ray the casts reach and makes the energy a function "
+        "of the depths alone: better on four bench rows, worse on the noisy ellipsoid's "
+        "index, docs/surface.md 'A smooth packed energy')",
         gt=0.0,
         lt=1e-2,
     )
@@ -1893,6 +1903,18 @@ def _converged_search(
             for n in (max(lo, c[2] - h), min(hi, c[2] + h)):
                 job(gi, n, queued)
         solve(queued)
+        if cfg.converged_resolve_centre:  # the centre again, from its lower neighbour
+            queued = []
+            for gi, c in enumerate(cs):
+                nb = [q for q in pts[gi] if 0 < abs(q[2] - c[2]) <= h * (1 + 1e-9)]
+                low = min(nb, key=lambda q: q[0]) if nb else None
+                if low is not None and low[0] < c[0]:
+                    queued.append((gi, low[1], c[2]))
+            solve(queued)
+            for gi, c in enumerate(cs):  # one point per index: the lower of its solves
+                same = [q for q in pts[gi] if abs(q[2] - c[2]) <= 1e-9]
+                keep = min(same, key=lambda q: q[0])
+                pts[gi] = [q for q in pts[gi] if abs(q[2] - c[2]) > 1e-9 or q is keep]
         queued, stars = [], []
         for gi, c in enumerate(cs):
             win = [q for q in pts[gi] if abs(q[2] - c[2]) <= 2 * h * (1 + 1e-9)]
