@@ -257,3 +257,57 @@ def test_a_bad_line_recentre_is_one_clear_line(bad):
     msg = str(e.value)
     assert "line_recentre" in msg and "run.yaml" in msg and "\n" not in msg
     assert ConsolidateSettings().line_recentre == 0
+
+
+def _sparse_noisy_sheet(sigma: float, seed: int = 0):
+    """Samples on z = 0 (normals +z, 21 x 21, 1 mm spacing) over 900 data points spread uniformly
+    over a 30 x 30 mm sheet at z = -4 mm (about one per 1 mm^2, as sparse as the pairs' points
+    against the 256 px models' vertices) with Gaussian noise of ``sigma`` along z."""
+    g = torch.Generator().manual_seed(seed)
+    ax = torch.linspace(-0.01, 0.01, 21, dtype=torch.float64)
+    gx, gy = torch.meshgrid(ax, ax, indexing="ij")
+    x0 = torch.stack([gx.flatten(), gy.flatten(), torch.zeros(gx.numel(), dtype=torch.float64)], -1)
+    n = torch.zeros_like(x0)
+    n[:, 2] = 1
+    xy = (torch.rand(900, 2, generator=g, dtype=torch.float64) - 0.5) * 0.03
+    z = -0.004 + sigma * torch.randn(900, generator=g, dtype=torch.float64)
+    data = torch.cat([xy, z[:, None]], -1)
+    dn = torch.zeros_like(data)
+    dn[:, 2] = 1
+    return x0, n, data, dn
+
+
+def test_a_wider_line_radius_averages_the_noise_down():
+    """Each sample's pull is a weighted median of its cluster: with the cylinder at 4 sample
+    spacings (line_radius_min) and up to 64 points, the noisy sheet's consolidated samples
+    spread less about it than with the default 2 spacings and 16 points; on the exact sheet
+    both land on it."""
+    sigma = 0.0003
+    s = ConsolidateSettings(h_max=0.02, outer_iters=4, line_recentre=3)
+    wide = s.replace(line_radius_min=4.0, n_data=64)
+    rms = {}
+    for seed in (0, 1):
+        x0, n, data, dn = _sparse_noisy_sheet(sigma, seed)
+        for tag, st in (("default", s), ("wide", wide)):
+            p = consolidate(x0, data, st, normals=n, data_normals=dn).points
+            e = p[:, 2] + 0.004
+            rms[tag, seed] = float(e.square().mean().sqrt())
+    for seed in (0, 1):
+        # measured: 0.38 -> 0.20 sigma (seed 0), 0.38 -> 0.18 sigma (seed 1); the radius alone
+        # 0.33 and 0.32, the 64 points alone 0.38 and 0.37
+        assert rms["wide", seed] < 0.75 * rms["default", seed], rms
+    x0e, ne, exact, dne = _sparse_noisy_sheet(0.0)
+    for st in (s, wide):
+        p = consolidate(x0e, exact, st, normals=ne, data_normals=dne).points
+        assert float((p[:, 2] + 0.004).abs().max()) < 1e-5
+
+
+@pytest.mark.parametrize("bad", [0, -1, 21, "wide"])
+def test_a_bad_line_radius_min_is_one_clear_line(bad):
+    from torchrecon.fullmodel.pipeline import FullModelSettings
+
+    with pytest.raises(TorchreconError) as e:
+        FullModelSettings.from_dict({"consolidate": {"line_radius_min": bad}}, "run.yaml")
+    msg = str(e.value)
+    assert "line_radius_min" in msg and "run.yaml" in msg and "\n" not in msg
+    assert ConsolidateSettings().line_radius_min == 2.0

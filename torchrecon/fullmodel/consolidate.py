@@ -91,9 +91,18 @@ class ConsolidateSettings(Settings):
     line_radius: float | None = setting(
         None,
         "radius of the cylinder around each sample's normal line (m); default the larger "
-        "of 2 x the samples' median spacing and 1.5 x the data's median distance to its "
+        "of line_radius_min x the samples' median spacing and 1.5 x the data's median distance to its "
         "line_min_points-th nearest data point (at most line_radius_max spacings)",
         gt=0,
+    )
+    line_radius_min: float = setting(
+        2.0,
+        "the default line_radius is at least this many times the samples' median spacing: a "
+        "wider cylinder averages more of noisy data's points per sample (each sample's pull "
+        "is a weighted median of its cluster, n_data points at most, so raise n_data with it; "
+        "docs/fullmodel.md)",
+        gt=0,
+        max=20,
     )
     line_radius_max: float = setting(
         8.0,
@@ -448,7 +457,7 @@ def consolidate(
             float(s.line_radius)
             if s.line_radius is not None
             else max(
-                2.0 * spacing,
+                s.line_radius_min * spacing,
                 min(1.5 * data_spacing(data, s.line_min_points), s.line_radius_max * spacing),
             )
         )
