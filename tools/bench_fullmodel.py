@@ -65,7 +65,9 @@ R times the estimated pairs' pooled share (``pairs.extra_rejected_ratio``) and a
 excess share ``(share - b) / (1 - b)`` over the estimated pairs' pooled share ``b`` is above F
 (``pairs.extra_rejected_excess``); ``--decisions-of ROW.json...`` prints what each test decides
 on a row's recorded counts. ``--line-recentre M`` looks each consolidation cluster up again M
-times around its median depth (``consolidate.line_recentre``). With ``--points-of``, ``--drop-pairs K...`` leaves out
+times around its median depth (``consolidate.line_recentre``); ``--line-radius-min S`` and
+``--n-data N`` widen each cluster's cylinder to S sample spacings and take up to N points
+(``consolidate.line_radius_min``, ``consolidate.n_data``). With ``--points-of``, ``--drop-pairs K...`` leaves out
 the saved points of pairs ``K`` (their order in the row: the estimated pairs, then the extra
 ones) before the loop, which is what that test does to a saved row whose printed shares say so:
 
@@ -699,6 +701,10 @@ def run_one(name, noise, points_mode, args):
         d["pairs"]["extra_rejected_excess"] = args.extra_rejected_excess
     if args.line_recentre is not None:  # the consolidation's clusters looked up again
         d["consolidate"]["line_recentre"] = args.line_recentre
+    if args.line_radius_min is not None:  # the consolidation's line cylinder widened
+        d["consolidate"]["line_radius_min"] = args.line_radius_min
+    if args.n_data is not None:  # ... and the points per cluster
+        d["consolidate"]["n_data"] = args.n_data
     if args.init is not None:
         d["pairs"]["init"] = args.init
     if args.pnc == "full":  # the surface stage's own default schedule (three levels)
@@ -916,6 +922,15 @@ def main() -> None:
         "--line-recentre", type=int, default=None,
         help="the consolidation's clusters looked up again this many times around their "
         "median depth (consolidate.line_recentre)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--line-radius-min", type=float, default=None,
+        help="the consolidation's line cylinder at least this many sample spacings "
+        "(consolidate.line_radius_min, 2)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--n-data", type=int, default=None,
+        help="data points per consolidation cluster at most (consolidate.n_data, 16)",
     )  # fmt: skip
     ap.add_argument(
         "--decisions-of", nargs="+", default=None,
