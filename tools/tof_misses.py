@@ -251,6 +251,24 @@ def gate_and_open(cfg):
     return gate, B.open_config(cfg)
 
 
+def lofo_gates(args, cfg, cfg_open, cache: Path) -> tuple[dict[str, B.Gate], object]:
+    """The learned gate trained without each family, and the checks it runs with.
+
+    The bench's leave-one-family-out rows: each family's gate is trained on the other families'
+    and classic's fit seeds; the physical checks are the defaults with the twist's bound of the
+    file's checks.
+    """
+    doc = yaml.safe_load(Path(args.families).read_text())
+    fit = [B.record_scene(spec, cfg_open, cache) for spec in B.scene_specs(doc, "fit", False)]
+    about = cfg.classify.twist_ok_about_normal
+    lofo: dict[str, B.Gate] = {}
+    for fam in doc["families"]:
+        train = [sc for sc in fit if sc["family"] != fam]
+        lofo[fam] = B.gate_from_records(train, cfg.classify.min_probability, about)[0]
+    twist = cfg.checks.twist_max_about_normal
+    return lofo, replace(B.physical_thresholds(), twist_max_about_normal=twist)
+
+
 def bucket_table(args) -> int:
     """The miss buckets and false positives of several seed sets (``--sets``)."""
     cfg = load_config(args.thresholds)
@@ -258,17 +276,7 @@ def bucket_table(args) -> int:
     gate, cfg_open = gate_and_open(cfg)
     cache = Path(args.cache)
     rows: dict[int, dict] = {}
-    lofo: dict[str, B.Gate] = {}
-    if args.lofo:
-        # the learned gate trained without each family (the bench's leave-one-family-out rows:
-        # the other families' and classic's fit seeds, the twist's bound as the file's checks)
-        doc = yaml.safe_load(Path(args.families).read_text())
-        fit = [B.record_scene(spec, cfg_open, cache) for spec in B.scene_specs(doc, "fit", False)]
-        about = cfg.classify.twist_ok_about_normal
-        for fam in doc["families"]:
-            train = [sc for sc in fit if sc["family"] != fam]
-            lofo[fam] = B.gate_from_records(train, cfg.classify.min_probability, about)[0]
-        th_gate = replace(B.physical_thresholds(), twist_max_about_normal=th.twist_max_about_normal)
+    lofo, th_gate = lofo_gates(args, cfg, cfg_open, cache) if args.lofo else ({}, None)
     for S in args.sets:
         doc = yaml.safe_load(Path(args.families).read_text())
         doc["test_seeds"] = [S, S + 12]
@@ -376,15 +384,7 @@ def static_study(args) -> int:
         return caught["res"]
 
     B.detect = detect_kept
-    lofo: dict = {}
-    if args.lofo:
-        doc = yaml.safe_load(Path(args.families).read_text())
-        fit = [B.record_scene(spec, cfg_open, cache) for spec in B.scene_specs(doc, "fit", False)]
-        about = cfg.classify.twist_ok_about_normal
-        for fam in doc["families"]:
-            train = [sc for sc in fit if sc["family"] != fam]
-            lofo[fam] = B.gate_from_records(train, cfg.classify.min_probability, about)[0]
-        th_gate = replace(B.physical_thresholds(), twist_max_about_normal=th.twist_max_about_normal)
+    lofo, th_gate = lofo_gates(args, cfg, cfg_open, cache) if args.lofo else ({}, None)
     out = []
     pixels: dict = {}
     for S in args.sets:

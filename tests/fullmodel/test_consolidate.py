@@ -248,15 +248,19 @@ def test_consolidation_with_recentre_lands_on_the_noisy_sheet():
         assert float((p.points[:, 2] + 0.004).abs().max()) < 1e-5
 
 
-@pytest.mark.parametrize("bad", [-1, 11, "twice"])
-def test_a_bad_line_recentre_is_one_clear_line(bad):
+@pytest.mark.parametrize(
+    "field, bad, default",
+    [("line_recentre", v, 0) for v in (-1, 11, "twice")]
+    + [("line_radius_min", v, 2.0) for v in (0, -1, 21, "wide")],
+)
+def test_a_bad_line_setting_is_one_clear_line(field, bad, default):
     from torchrecon.fullmodel.pipeline import FullModelSettings
 
     with pytest.raises(TorchreconError) as e:
-        FullModelSettings.from_dict({"consolidate": {"line_recentre": bad}}, "run.yaml")
+        FullModelSettings.from_dict({"consolidate": {field: bad}}, "run.yaml")
     msg = str(e.value)
-    assert "line_recentre" in msg and "run.yaml" in msg and "\n" not in msg
-    assert ConsolidateSettings().line_recentre == 0
+    assert field in msg and "run.yaml" in msg and "\n" not in msg
+    assert getattr(ConsolidateSettings(), field) == default
 
 
 def _sparse_noisy_sheet(sigma: float, seed: int = 0):
@@ -300,14 +304,3 @@ def test_a_wider_line_radius_averages_the_noise_down():
     for st in (s, wide):
         p = consolidate(x0e, exact, st, normals=ne, data_normals=dne).points
         assert float((p[:, 2] + 0.004).abs().max()) < 1e-5
-
-
-@pytest.mark.parametrize("bad", [0, -1, 21, "wide"])
-def test_a_bad_line_radius_min_is_one_clear_line(bad):
-    from torchrecon.fullmodel.pipeline import FullModelSettings
-
-    with pytest.raises(TorchreconError) as e:
-        FullModelSettings.from_dict({"consolidate": {"line_radius_min": bad}}, "run.yaml")
-    msg = str(e.value)
-    assert "line_radius_min" in msg and "run.yaml" in msg and "\n" not in msg
-    assert ConsolidateSettings().line_radius_min == 2.0

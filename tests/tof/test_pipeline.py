@@ -79,6 +79,16 @@ class TestBadInput:
         with pytest.raises(FormatError, match="unknown threshold"):
             load_config(p)
 
+    @pytest.mark.parametrize(
+        "bad", ["max_static_share: 1.5", "static_level: 0.0", "min_static_depth: -0.001"]
+    )
+    def test_bad_static_setting(self, tmp_path, bad):
+        p = tmp_path / "c.yaml"
+        p.write_text(f"reconstruct: {{{bad}}}\n")
+        with pytest.raises(FormatError, match=bad.split(":")[0]) as e:
+            load_config(p)
+        assert "c.yaml" in str(e.value) and "\n" not in str(e.value)
+
     def test_config_round_trip(self, tmp_path):
         import yaml
 

@@ -135,6 +135,7 @@ class ReconstructParams(Settings):
         "m: how far behind the table the median point of a region's static dark pixels must "
         "lie for max_static_share to keep it (two glass walls of 1.5-2.5 mm add (n - 1) L of "
         "2-3 mm of optical path, about 1 mm below the plane at the views' incidence)",
+        min=0,
     )
     max_detection_height_se: float = setting(
         float("inf"),
