@@ -188,15 +188,21 @@ def test_line_radius_is_capped_for_scattered_data():
     assert float(near[loose].max()) > 1.5 * cap  # the check can fail
 
 
-def _noisy_sheet(sigma: float, seed: int = 0):
-    """Samples on the plane z = 0 (normals +z, 21 x 21, 1 mm spacing) over a data sheet at
-    z = -4 mm (normals +z, 0.25 mm spacing) with Gaussian noise of ``sigma`` along z."""
-    g = torch.Generator().manual_seed(seed)
+def _sample_grid():
+    """Samples on the plane z = 0 (21 x 21, 1 mm spacing) and their normals +z."""
     ax = torch.linspace(-0.01, 0.01, 21, dtype=torch.float64)
     gx, gy = torch.meshgrid(ax, ax, indexing="ij")
     x0 = torch.stack([gx.flatten(), gy.flatten(), torch.zeros(gx.numel(), dtype=torch.float64)], -1)
     n = torch.zeros_like(x0)
     n[:, 2] = 1
+    return x0, n
+
+
+def _noisy_sheet(sigma: float, seed: int = 0):
+    """Samples on the plane z = 0 (normals +z, 21 x 21, 1 mm spacing) over a data sheet at
+    z = -4 mm (normals +z, 0.25 mm spacing) with Gaussian noise of ``sigma`` along z."""
+    g = torch.Generator().manual_seed(seed)
+    x0, n = _sample_grid()
     ad = torch.arange(-0.012, 0.012 + 1e-9, 0.00025, dtype=torch.float64)
     dx, dy = torch.meshgrid(ad, ad, indexing="ij")
     z = -0.004 + sigma * torch.randn(dx.numel(), generator=g, dtype=torch.float64)
@@ -268,11 +274,7 @@ def _sparse_noisy_sheet(sigma: float, seed: int = 0):
     over a 30 x 30 mm sheet at z = -4 mm (about one per 1 mm^2, as sparse as the pairs' points
     against the 256 px models' vertices) with Gaussian noise of ``sigma`` along z."""
     g = torch.Generator().manual_seed(seed)
-    ax = torch.linspace(-0.01, 0.01, 21, dtype=torch.float64)
-    gx, gy = torch.meshgrid(ax, ax, indexing="ij")
-    x0 = torch.stack([gx.flatten(), gy.flatten(), torch.zeros(gx.numel(), dtype=torch.float64)], -1)
-    n = torch.zeros_like(x0)
-    n[:, 2] = 1
+    x0, n = _sample_grid()
     xy = (torch.rand(900, 2, generator=g, dtype=torch.float64) - 0.5) * 0.03
     z = -0.004 + sigma * torch.randn(900, generator=g, dtype=torch.float64)
     data = torch.cat([xy, z[:, None]], -1)
