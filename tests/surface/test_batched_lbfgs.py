@@ -36,6 +36,13 @@ def _energy(A, c, x):
     return lambda: 0.5 * torch.einsum("bi,bij,bj->b", x, A, x) - (c * x).sum(1)
 
 
+def _alone(A: torch.Tensor, c: torch.Tensor, b: int, iters: int, tol: float):
+    """Problem ``b`` of a quadratic batch solved on its own from zero (patience 2)."""
+    xb = torch.zeros(1, A.shape[-1], dtype=torch.float64, requires_grad=True)
+    rb = batched_lbfgs(_energy(A[b : b + 1], c[b : b + 1], xb), [xb], iters, tol=tol, patience=2)
+    return xb, rb
+
+
 class TestBatchedLBFGS:
     def test_quadratics_reach_their_minima(self):
         A, c, x_star = _quadratics(3, 16)
@@ -79,10 +86,7 @@ class TestBatchedLBFGS:
         x = torch.zeros(4, 10, dtype=torch.float64, requires_grad=True)
         res = batched_lbfgs(_energy(A, c, x), [x], 9, tol=1e-3, patience=2)
         for b in range(4):
-            xb = torch.zeros(1, 10, dtype=torch.float64, requires_grad=True)
-            rb = batched_lbfgs(
-                _energy(A[b : b + 1], c[b : b + 1], xb), [xb], 9, tol=1e-3, patience=2
-            )
+            xb, rb = _alone(A, c, b, 9, 1e-3)
             assert torch.allclose(x.detach()[b], xb.detach()[0], rtol=0, atol=1e-13)
             assert int(rb.steps[0]) == int(res.steps[b]) and rb.stopped[0] == res.stopped[b]
 
@@ -163,10 +167,7 @@ class TestBatchedLBFGS:
         res_plain = batched_lbfgs(_energy(A, c, plain), [plain], 30, tol=1e-4, patience=2)
         alone_evals = 0
         for b in range(4):
-            xb = torch.zeros(1, 10, dtype=torch.float64, requires_grad=True)
-            rb = batched_lbfgs(
-                _energy(A[b : b + 1], c[b : b + 1], xb), [xb], 30, tol=1e-4, patience=2
-            )
+            xb, rb = _alone(A, c, b, 30, 1e-4)
             assert torch.allclose(x.detach()[b], xb.detach()[0], rtol=0, atol=1e-13)
             assert int(rb.steps[0]) == int(res.steps[b]) and rb.stopped[0] == res.stopped[b]
             alone_evals += rb.evaluations
