@@ -270,6 +270,11 @@ def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
             if d.cylinder is not None
             else None,
             "target": None if d.match is None else d.match.target,
+            # the distance (m) between the rays of the region's centroid and of its image in
+            # view 2 under the match (None: not matched, or no table)
+            "centroid_gap_m": d.match.centroid_gap
+            if d.match is not None and math.isfinite(d.match.centroid_gap)
+            else None,
             # the median height (m) of the region's points above view 1's table, their count,
             # and the share of its outline on the table's edge
             "median_height_m": _median_height(table1.height, d.region & valid1),

@@ -89,6 +89,16 @@ class TestBadInput:
             load_config(p)
         assert "c.yaml" in str(e.value) and "\n" not in str(e.value)
 
+    @pytest.mark.parametrize(
+        "bad", ["low_overlap_max_gap: -0.01", "min_overlap_low: 1.5", "min_overlap_low: -0.1"]
+    )
+    def test_bad_low_overlap_setting(self, tmp_path, bad):
+        p = tmp_path / "c.yaml"
+        p.write_text(f"match: {{{bad}}}\n")
+        with pytest.raises(FormatError, match=bad.split(":")[0]) as e:
+            load_config(p)
+        assert "c.yaml" in str(e.value) and "\n" not in str(e.value)
+
     def test_config_round_trip(self, tmp_path):
         import yaml
 
@@ -688,6 +698,93 @@ def test_a_shadow_view_2_sees_joined_to_a_larger_region_is_matched_from_its_foot
     assert len(_on_nothing_transparent(res_on, scene, g1)) == len(
         _on_nothing_transparent(res_off, scene, g1)
     )
+
+
+def _one_change(cfg, f1, f2, P, **match):
+    """The detections of a pair with the configuration's match settings and with ``match``
+    replaced, and the one detection whose verdict or region changes: ``(off, on, (a, b))``."""
+    import dataclasses
+
+    on = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, **match))
+    res_off, res_on = detect(f1, f2, P, cfg), detect(f1, f2, P, on)
+    assert len(res_off.detections) == len(res_on.detections)
+    changed = [
+        (a, b)
+        for a, b in zip(res_off.detections, res_on.detections)
+        if a.verdict != b.verdict or bool((a.region != b.region).any())
+    ]
+    assert len(changed) == 1, f"expected one detection changed, found {len(changed)}"
+    return res_off, res_on, changed[0]
+
+
+def _centre_error(scene, g1, d, family: str, seed: int) -> float:
+    """The distance (m) of a detection's cylinder centre from the centroid of the object most
+    of its region lies on (view 1's camera frame)."""
+    from torchrecon.geometry.transforms import se3_inverse, transform_points
+
+    ids = g1.object_id[d.region]
+    obj = int(ids[ids >= 0].mode().values)
+    gt = transform_points(
+        se3_inverse(_T1(family, seed)), torch.tensor([scene.objects[obj].centroid])
+    )[0]
+    return float((d.cylinder.center.double().cpu() - gt.double()).norm())
+
+
+@pytest.mark.parametrize(
+    "family, seed, kind, tol",
+    [
+        ("multipath", 700, "plastic_cup", 0.005),
+        ("textured", 901, "plastic_mug", 0.01),
+        ("multipath", 1106, "glass", 0.006),
+    ],
+)
+def test_a_shadow_view_2_holds_in_pieces_is_matched_when_its_centroid_rays_meet(
+    family, seed, kind, tol
+):
+    """Seen test seeds ``multipath`` 700 and ``textured`` 901: a plastic cup's (mug's) shadow
+    whose view-2 image the segmentation holds in pieces (its faint parts dropped) aligns at
+    ECC 0.97 on its outline band, but only 33 % (37 %) of the aligned region lies on view 2's
+    candidates (``min_overlap`` 0.5): no match in view 2 with ``match.low_overlap_max_gap`` 0
+    (the shipped file). With 2 cm the alignment is accepted, its centroid rays passing 1.5 cm
+    (0.2 cm) apart; the object is then found transparent, its cylinder's centre 0.2 cm (0.8 cm)
+    from the object's centroid; no other detection changes. ``multipath`` 1106: a glass inside
+    a 6305 px view-2 region aligned from a footprint start (ECC 0.52, overlap 0.48, rays 0.6 cm
+    apart), its centre 0.5 cm from the glass's."""
+    scene, f1, f2, P, g1, _, cfg = _family_pair(family, seed)
+    assert cfg.match.low_overlap_max_gap == 0
+    res_off, res_on, (a, b) = _one_change(cfg, f1, f2, P, low_overlap_max_gap=0.02)
+    assert a.verdict == "no_match" and b.verdict == "transparent"
+    assert b.match.reason.startswith("accepted at a low overlap")
+    ov = float(b.match.reason.split(", overlap ")[1].split(")")[0])
+    assert cfg.match.min_overlap_low <= ov < cfg.match.min_overlap
+    assert b.match.ecc >= cfg.match.min_ecc
+    # the match's centroid gap is the one its reason quotes, within low_overlap_max_gap
+    gap_cm = float(b.match.reason.split("rays ")[1].split(" cm")[0])
+    assert abs(100 * b.match.centroid_gap - gap_cm) < 0.006 and b.match.centroid_gap <= 0.02
+    new = _found(res_on, scene, g1) - _found(res_off, scene, g1)
+    assert [scene.objects[i].name for i in new] == [kind]
+    assert _centre_error(scene, g1, b, family, seed) < tol
+    assert len(_on_nothing_transparent(res_on, scene, g1)) == 0
+
+
+def test_a_shadow_aligned_on_its_outline_band_at_a_low_correlation_is_matched_when_asked():
+    """Fresh-set seed ``multipath`` 1710 of the last round (now seen): a plastic cup's 1858 px
+    shadow whose whole-template alignment diverges aligns on its outline band at ECC 0.29
+    (below ``min_ecc``), the rays of its centroid and of its image 0.1 cm apart, 60 % of it on
+    a view-2 candidate: no match in view 2 without ``match.low_ecc_band`` (the shipped
+    ``low_ecc_max_gap`` 2 cm takes whole-template alignments only). With it the cup is found
+    transparent, its cylinder's centre 0.4 cm from the cup's centroid (within 0.6 cm); no
+    other detection changes."""
+    scene, f1, f2, P, g1, _, cfg = _family_pair("multipath", 1710)
+    assert not cfg.match.low_ecc_band and cfg.match.low_ecc_max_gap == 0.02
+    res_off, res_on, (a, b) = _one_change(cfg, f1, f2, P, low_ecc_band=True)
+    assert a.verdict == "no_match" and b.verdict == "transparent"
+    assert b.match.reason.startswith("accepted at a low correlation")
+    assert cfg.match.min_ecc_low <= b.match.ecc < cfg.match.min_ecc
+    new = _found(res_on, scene, g1) - _found(res_off, scene, g1)
+    assert [scene.objects[i].name for i in new] == ["plastic_cup"]
+    assert _centre_error(scene, g1, b, "multipath", 1710) < 0.006
+    assert len(_on_nothing_transparent(res_on, scene, g1)) == 0
 
 
 def _T1(family: str, seed: int) -> torch.Tensor:

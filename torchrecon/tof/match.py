@@ -192,6 +192,33 @@ class MatchParams(Settings):
         min=-1,
         max=1,
     )
+    low_ecc_band: bool = setting(
+        False,
+        "low_ecc_max_gap also takes the outline-band alignments refused by their correlation "
+        "alone (the band's walls and table just outside them, whose correlation the changed "
+        "background lowers as it lowers the whole template's), accepted by the same "
+        "centroid-ray test",
+    )
+    low_overlap_max_gap: float = setting(
+        0.0,
+        "m: when no alignment is accepted, an intensity, outline-band or footprint alignment "
+        "refused by its overlap alone (ECC at least min_ecc, min_ecc_low from a footprint "
+        "start, at least min_overlap_low of the aligned region on view 2's candidates, the "
+        "centroid rays not below the table) is accepted "
+        "when the rays of the region's centroid and of its image pass within this of each "
+        "other (view 2 segments a shadow whose background changed in pieces and drops its "
+        "faint parts, so the overlap falls at the right place; the place is tested by the "
+        "geometry of one solid's silhouette seen twice, as for low_ecc_max_gap); 0: off",
+        min=0,
+    )
+    min_overlap_low: float = setting(
+        0.25,
+        "lowest overlap of an alignment accepted by low_overlap_max_gap (half of min_overlap "
+        "by default: the template's best place also counts when it lies half as much on a "
+        "view-2 candidate, see the peak start)",
+        min=0,
+        max=1,
+    )
     footprint_heights: tuple[float, ...] = setting(
         (),
         "m: when no alignment is accepted, the region is aligned once more from the places "
@@ -249,6 +276,9 @@ class Match:
         H_in_place: ``(3, 3)`` float64 homography of the candidate's own plane (the table's
             normal through its median point): where view 2 shows the region's surface if it
             did not move (None when not computed).
+        centroid_gap: the distance (m) between the rays of the region's centroid and of its
+            image under ``H`` (one solid's silhouette seen twice: its centroid rays nearly
+            meet), NaN unless matched with the table's plane known.
     """
 
     status: str
@@ -263,6 +293,7 @@ class Match:
     mask2: torch.Tensor | None = None
     in_place: tuple[float, float] = (float("nan"), float("nan"))
     H_in_place: torch.Tensor | None = None
+    centroid_gap: float = float("nan")
 
     @classmethod
     def unmatched(
@@ -1121,6 +1152,17 @@ def match_candidate(
 
     accepted = []
     low = []  # alignments refused by their correlation alone (low_ecc_max_gap)
+    thin = []  # alignments refused by their overlap alone (low_overlap_max_gap)
+
+    def keep_thin(start: str, k, Hfull, ecc: float, m2, overlap: float, refused) -> None:
+        if (
+            refused == "overlap"
+            and p.low_overlap_max_gap > 0
+            and check_below
+            and overlap >= p.min_overlap_low
+        ):
+            thin.append((start, k, Hfull, ecc, m2, overlap))
+
     for k, shift, m2k, W_mom in _reachable(
         seg2, masks2, m1w, c_pred, p.search_radius, moments, ctx.moments2
     ):
@@ -1138,6 +1180,7 @@ def match_candidate(
         record("intensity", k, Hfull, ecc, overlap, refused)
         if refused == "ecc" and p.low_ecc_max_gap > 0 and ecc >= p.min_ecc_low:
             low.append((k, Hfull, ecc, m2, overlap))
+        keep_thin("intensity", k, Hfull, ecc, m2, overlap, refused)
         if refused:
             continue
         accepted.append(("matched", k, Hfull, ecc, m2))
@@ -1215,6 +1258,14 @@ def match_candidate(
             if not refused and check_below and centroid_gap(Hfull) > p.outline_max_gap:
                 refused = "centroid gap"
             record("band", k, Hfull, ecc, overlap, refused)
+            keep_thin("band", k, Hfull, ecc, m2, overlap, refused)
+            if (
+                refused == "ecc"
+                and p.low_ecc_band
+                and p.low_ecc_max_gap > 0
+                and ecc >= p.min_ecc_low
+            ):
+                low.append((k, Hfull, ecc, m2, overlap))
             if not refused:
                 band_ok.append(
                     ("matched", k, Hfull, ecc, m2, f"aligned on its outline band (ECC {ecc:.2f})")
@@ -1303,6 +1354,7 @@ def match_candidate(
                 if not refused and centroid_gap(Hfull) > p.footprint_max_gap:
                     refused = "centroid gap"
                 record("footprint", k, Hfull, ecc, overlap, refused)
+                keep_thin("footprint", k, Hfull, ecc, m2, overlap, refused)
                 if not refused:
                     why = (
                         f"aligned from one solid's footprint {100 * h:g} cm above the table "
@@ -1311,6 +1363,22 @@ def match_candidate(
                     foot_ok.append(("matched", k, Hfull, ecc, m2, why))
         if foot_ok:
             best = _best_accepted(foot_ok, centroid_gap, p.centroid_gap_tie)
+    if (best is None or best[0] != "matched") and thin:
+        # an alignment refused by its overlap alone whose centroid rays nearly meet: view 2
+        # holds the shadow in pieces, or only its darker part
+        thin_ok = []
+        for start, k, Hfull, ecc, m2, overlap in thin:
+            if below_table(Hfull):
+                continue
+            gap = centroid_gap(Hfull)
+            if gap <= p.low_overlap_max_gap:
+                why = (
+                    f"accepted at a low overlap ({start} ECC {ecc:.2f}, overlap {overlap:.2f}), "
+                    f"its centroid rays {100 * gap:.2f} cm apart"
+                )
+                thin_ok.append(("matched", k, Hfull, ecc, m2, why))
+        if thin_ok:
+            best = _best_accepted(thin_ok, centroid_gap, p.centroid_gap_tie)
     if (best is None or best[0] != "matched") and low and check_below:
         # the last resort: an alignment refused by its correlation alone whose centroid rays
         # nearly meet (one solid's silhouette seen twice)
@@ -1366,6 +1434,7 @@ def match_candidate(
         mask2=mask2,
         in_place=in_place,
         H_in_place=H_plane,
+        centroid_gap=centroid_gap(Hw) if check_below else float("nan"),
     )
 
 
