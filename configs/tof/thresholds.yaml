@@ -68,6 +68,7 @@ match:
   view2_on_table: false
   low_ecc_max_gap: 0.02
   min_ecc_low: 0.2
+  low_ecc_band: true
   footprint_heights: [0.03, 0.06, 0.09, 0.12]
 checks:
   offset: 2.0

@@ -700,13 +700,15 @@ def test_a_shadow_view_2_sees_joined_to_a_larger_region_is_matched_from_its_foot
     )
 
 
-def _one_change(cfg, f1, f2, P, **match):
-    """The detections of a pair with the configuration's match settings and with ``match``
-    replaced, and the one detection whose verdict or region changes: ``(off, on, (a, b))``."""
+def _one_change(cfg, f1, f2, P, off=None, **match):
+    """The detections of a pair with the match settings ``off`` (dict; None: the
+    configuration's) and with ``match`` replaced, and the one detection whose verdict or region
+    changes: ``(off, on, (a, b))``."""
     import dataclasses
 
     on = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, **match))
-    res_off, res_on = detect(f1, f2, P, cfg), detect(f1, f2, P, on)
+    cfg_off = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, **(off or {})))
+    res_off, res_on = detect(f1, f2, P, cfg_off), detect(f1, f2, P, on)
     assert len(res_off.detections) == len(res_on.detections)
     changed = [
         (a, b)
@@ -767,17 +769,19 @@ def test_a_shadow_view_2_holds_in_pieces_is_matched_when_its_centroid_rays_meet(
     assert len(_on_nothing_transparent(res_on, scene, g1)) == 0
 
 
-def test_a_shadow_aligned_on_its_outline_band_at_a_low_correlation_is_matched_when_asked():
+def test_a_shadow_aligned_on_its_outline_band_at_a_low_correlation_is_matched():
     """Fresh-set seed ``multipath`` 1710 of the last round (now seen): a plastic cup's 1858 px
     shadow whose whole-template alignment diverges aligns on its outline band at ECC 0.29
     (below ``min_ecc``), the rays of its centroid and of its image 0.1 cm apart, 60 % of it on
-    a view-2 candidate: no match in view 2 without ``match.low_ecc_band`` (the shipped
-    ``low_ecc_max_gap`` 2 cm takes whole-template alignments only). With it the cup is found
-    transparent, its cylinder's centre 0.4 cm from the cup's centroid (within 0.6 cm); no
+    a view-2 candidate: no match in view 2 without ``match.low_ecc_band`` (``low_ecc_max_gap``
+    2 cm then takes whole-template alignments only). With it (the shipped file) the cup is
+    found transparent, its cylinder's centre 0.4 cm from the cup's centroid (within 0.6 cm); no
     other detection changes."""
     scene, f1, f2, P, g1, _, cfg = _family_pair("multipath", 1710)
-    assert not cfg.match.low_ecc_band and cfg.match.low_ecc_max_gap == 0.02
-    res_off, res_on, (a, b) = _one_change(cfg, f1, f2, P, low_ecc_band=True)
+    assert cfg.match.low_ecc_band and cfg.match.low_ecc_max_gap == 0.02
+    res_off, res_on, (a, b) = _one_change(
+        cfg, f1, f2, P, off={"low_ecc_band": False}, low_ecc_band=True
+    )
     assert a.verdict == "no_match" and b.verdict == "transparent"
     assert b.match.reason.startswith("accepted at a low correlation")
     assert cfg.match.min_ecc_low <= b.match.ecc < cfg.match.min_ecc
