@@ -34,7 +34,8 @@ of ``--thresholds`` says, the open run recording the value it is tested on). Row
   family, on the other families' (and classic's) fit seeds only (leave-one-family-out).
 
 Per row: recall of transparent instances (found = one of its candidates classified
-transparent), false positives (opaque objects, dark patches, background candidates classified
+transparent; ``in5cm`` and its recall: found with the reported grasp cylinder's centre within 5 cm
+of the object's, the issue's definition), false positives (opaque objects, dark patches, background candidates classified
 transparent -- ``bgFP`` all of them, ``far`` those with no object within 5 cm in view 1 -- and
 their share of the candidates), median centroid and height errors of the grasp
 cylinder, and time per pair (a separate run of the pipeline with the thresholds file, so that only
@@ -98,6 +99,9 @@ from torchrecon.tof.pipeline import (  # noqa: E402
 from torchrecon.tof.table import fit_table  # noqa: E402
 
 OPAQUE_KINDS = ("cup", "thermos", "box")
+# the issue's "transparent found (within 5 cm)": the reported grasp cylinder's centre at most this
+# far from the object's (the ``in5cm`` column and ``found_near`` / ``recall_near``)
+FIND_RADIUS_M = 0.05
 
 
 # ---------------------------------------------------------------------------------- scenes
@@ -449,7 +453,7 @@ def accepted_in(sc: dict, th: CheckThresholds, gate: Gate = None) -> list[bool]:
 def evaluate(scenes: list[dict], th: CheckThresholds, gate: Gate = None) -> dict:
     """Recall, false positives and errors of recorded scenes under thresholds ``th`` (and the
     learned gate, when given)."""
-    n_t = found = 0
+    n_t = found = found_near = 0
     fp = {"opaque": 0, "patch": 0, "background": 0, "background_far": 0}
     n_o = {"opaque": 0, "patch": 0}
     cent, hgt = [], []
@@ -474,6 +478,10 @@ def evaluate(scenes: list[dict], th: CheckThresholds, gate: Gate = None) -> dict
                         best = next((c for c in errs if c["primary"]), errs[0])
                         cent.append(best["centroid_error"])
                         hgt.append(best["height_error"])
+                        # the issue's "found (within 5 cm)": the reported cylinder's centre
+                        # within FIND_RADIUS_M of the object's; a find with no cylinder has no
+                        # place and does not count here
+                        found_near += best["centroid_error"] <= FIND_RADIUS_M
             else:
                 k = "patch" if inst["kind"] == "patch" else "opaque"
                 n_o[k] += 1
@@ -496,6 +504,8 @@ def evaluate(scenes: list[dict], th: CheckThresholds, gate: Gate = None) -> dict
         "transparent": n_t,
         "found": found,
         "recall": found / n_t if n_t else math.nan,
+        "found_near": found_near,
+        "recall_near": found_near / n_t if n_t else math.nan,
         "opaque": n_o["opaque"],
         "patches": n_o["patch"],
         "fp": fp,
@@ -747,7 +757,8 @@ def row(name: str, e: dict, times: list[float] | None = None) -> str:
     )
     return (
         f"{name:<22} {e['scenes']:>4} {e['found']:>4}/{e['transparent']:<4} "
-        f"{100 * e['recall']:6.1f}% {e['fp']['opaque']:>3}/{e['opaque']:<3} "
+        f"{100 * e['recall']:6.1f}% {e['found_near']:>4} {100 * e['recall_near']:6.1f}% "
+        f"{e['fp']['opaque']:>3}/{e['opaque']:<3} "
         f"{e['fp']['patch']:>3}/{e['patches']:<3} {e['fp']['background']:>4} "
         f"{e['fp']['background_far']:>4} "
         f"{e['candidates']:>5} {100 * e['fp_share']:5.1f}% {_cm(e['centroid_median_m']):>6} "
@@ -756,7 +767,8 @@ def row(name: str, e: dict, times: list[float] | None = None) -> str:
 
 
 HEADER = (
-    f"{'row':<22} {'scn':>4} {'found/transp':>9}  {'recall':>6} {'opq FP':>7} {'patch FP':>7} "
+    f"{'row':<22} {'scn':>4} {'found/transp':>9}  {'recall':>6} {'in5cm':>4} {'recall':>6} "
+    f"{'opq FP':>7} {'patch FP':>7} "
     f"{'bgFP':>4} {'far':>4} {'cands':>5} {'FP%':>6} {'cent':>6} {'hgt':>6}  {'t_med':>5} {'t_p90':>5}"
 )
 
@@ -960,10 +972,11 @@ def main(argv=None) -> int:
         result["rows"][f"lofo:{f}"] = {**e, "thresholds": th_f.to_dict()}
         print(row(f"unseen {f}", e, times.get(f)))
     if lofo_all:
-        tot = {"found": 0, "transparent": 0, "fp_o": 0, "fp_b": 0, "cands": 0}
+        tot = {"found": 0, "found_near": 0, "transparent": 0, "fp_o": 0, "fp_b": 0, "cands": 0}
         for scs, th_f in lofo_all:
             e = evaluate(scs, th_f)
             tot["found"] += e["found"]
+            tot["found_near"] += e["found_near"]
             tot["transparent"] += e["transparent"]
             tot["fp_o"] += e["fp"]["opaque"]
             tot["fp_b"] += e["fp"]["background"]
@@ -971,7 +984,9 @@ def main(argv=None) -> int:
         result["rows"]["lofo:total"] = tot
         print(
             f"unseen families, total: {tot['found']}/{tot['transparent']} = "
-            f"{100 * tot['found'] / max(tot['transparent'], 1):.1f}% recall, opaque FP {tot['fp_o']}, "
+            f"{100 * tot['found'] / max(tot['transparent'], 1):.1f}% recall "
+            f"({tot['found_near']} = {100 * tot['found_near'] / max(tot['transparent'], 1):.1f}% "
+            f"within 5 cm), opaque FP {tot['fp_o']}, "
             f"background FP {tot['fp_b']} of {tot['cands']} candidates"
         )
     print(
@@ -999,7 +1014,15 @@ def main(argv=None) -> int:
         "and classic):"
     )
     print(HEADER)
-    tot = {"found": 0, "transparent": 0, "fp_o": 0, "fp_p": 0, "fp_b": 0, "cands": 0}
+    tot = {
+        "found": 0,
+        "found_near": 0,
+        "transparent": 0,
+        "fp_o": 0,
+        "fp_p": 0,
+        "fp_b": 0,
+        "cands": 0,
+    }
     for f in fams:
         if f == "classic":
             continue
@@ -1012,6 +1035,7 @@ def main(argv=None) -> int:
         result["rows"][f"gate_lofo:{f}"] = e
         print(row(f"gate unseen {f}", e))
         tot["found"] += e["found"]
+        tot["found_near"] += e["found_near"]
         tot["transparent"] += e["transparent"]
         tot["fp_o"] += e["fp"]["opaque"]
         tot["fp_p"] += e["fp"]["patch"]
@@ -1021,7 +1045,9 @@ def main(argv=None) -> int:
         result["rows"]["gate_lofo:total"] = tot
         print(
             f"gate, unseen families, total: {tot['found']}/{tot['transparent']} = "
-            f"{100 * tot['found'] / tot['transparent']:.1f}% recall, opaque FP {tot['fp_o']}, "
+            f"{100 * tot['found'] / tot['transparent']:.1f}% recall "
+            f"({tot['found_near']} = {100 * tot['found_near'] / tot['transparent']:.1f}% "
+            f"within 5 cm), opaque FP {tot['fp_o']}, "
             f"patch FP {tot['fp_p']}, background FP {tot['fp_b']} of {tot['cands']} candidates"
         )
     print("\nthresholds from the physics (no fit at all: every family is unseen):")

@@ -298,11 +298,19 @@ def bucket_table(args) -> int:
         for k, v in B.miss_reasons(new, th, gate).items():
             buckets[_bucket(k)] = buckets.get(_bucket(k), 0) + v
         if lofo:
-            lf = {"found": 0, "opaque": 0, "patch": 0, "background": 0, "accepted": []}
+            lf = {
+                "found": 0,
+                "found_near": 0,
+                "opaque": 0,
+                "patch": 0,
+                "background": 0,
+                "accepted": [],
+            }
             for fam, g in lofo.items():
                 scs = [sc for sc in new if sc["family"] == fam]
                 el = B.evaluate(scs, th_gate, g)
                 lf["found"] += el["found"]
+                lf["found_near"] += el["found_near"]
                 for k in ("opaque", "patch", "background"):
                     lf[k] += el["fp"][k]
                 for sc in scs:
@@ -318,13 +326,15 @@ def bucket_table(args) -> int:
                                 f"{B.probability(c, g):.2f}"
                             )
             print(
-                f"  leave-one-family-out gate: {lf['found']}/{e['transparent']} found, FP opaque "
+                f"  leave-one-family-out gate: {lf['found']}/{e['transparent']} found "
+                f"({lf['found_near']} within 5 cm), FP opaque "
                 f"{lf['opaque']} patch {lf['patch']} background {lf['background']}"
                 + (f" ({'; '.join(lf['accepted'])})" if lf["accepted"] else ""),
                 flush=True,
             )
         rows[S] = {
             "found": e["found"],
+            "found_near": e["found_near"],
             "transparent": e["transparent"],
             "fp": e["fp"],
             "classic_found": ec["found"],
@@ -334,7 +344,8 @@ def bucket_table(args) -> int:
             **({"lofo": lf} if lofo else {}),
         }
         print(
-            f"{S}-{S + 11}: {e['found']}/{e['transparent']} found, FP opaque {e['fp']['opaque']} "
+            f"{S}-{S + 11}: {e['found']}/{e['transparent']} found ({e['found_near']} within 5 cm), "
+            f"FP opaque {e['fp']['opaque']} "
             f"patch {e['fp']['patch']} background {e['fp']['background']}; classic "
             f"{ec['found']}/{ec['transparent']}, FP {ec['fp']['opaque']} / {ec['fp']['patch']} "
             f"/ {ec['fp']['background']}",
