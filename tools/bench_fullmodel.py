@@ -44,9 +44,12 @@ the median of theirs (``pairs.extra_pairs``). ``--regions`` splits the final mes
 hull's Chamfer over the true surface (seen by a kept pair point within a voxel or not; side or
 cap: the normal within 45 degrees of the turntable axis; ``fullmodel.regions``), and
 ``--regions-of FILE...`` does it for rows saved by ``--save``. ``--unseen-hull VOXELS`` sets
-the pipeline's ``unseen_hull`` (opt-in: the loop's model held on the hull where no pair point
-is near, before the mesh step); ``--unseen-max-move VOXELS`` keeps the vertices the loop
-moved farther than that (``unseen_hull_max_move``; with ``--remesh`` one run per value).
+the pipeline's ``unseen_hull`` (the loop's model held on the hull where no pair point is near,
+before the mesh step); ``--unseen-max-move VOXELS`` keeps the vertices the loop moved farther
+than that (``unseen_hull_max_move``; with ``--remesh`` one run per value), and
+``--unseen-move-depth VOXELS`` lets that rule act only among deep pair points
+(``unseen_hull_move_depth``). For each of the three, not given leaves the pipeline's default
+and 0 is off (``unseen_overrides``).
 
 ``--points-of FILE...`` runs the outer loop and the mesh step again on the pair points of rows
 saved by ``--save`` (the capture simulated again), once per ``--loop-set "key=value,..."``
@@ -682,6 +685,28 @@ def pair_depths(args) -> None:
                        res.depth, res.valid.numpy())  # fmt: skip
 
 
+def unseen_overrides(
+    held: float | None, max_move: float | None, move_depth: float | None
+) -> dict[str, float | None]:
+    """FullModelSettings overrides of ``--unseen-hull``, ``--unseen-max-move`` and
+    ``--unseen-move-depth`` (each's first value): None leaves the pipeline's default, 0 turns
+    the rule off (``unseen_hull`` None: no hold; ``unseen_hull_max_move`` None: every unseen
+    vertex held; ``unseen_hull_move_depth`` None: the move rule everywhere), a positive value
+    sets it (voxels). A negative value is one line (SystemExit)."""
+    out: dict[str, float | None] = {}
+    for flag, key, v in (
+        ("--unseen-hull", "unseen_hull", held),
+        ("--unseen-max-move", "unseen_hull_max_move", max_move),
+        ("--unseen-move-depth", "unseen_hull_move_depth", move_depth),
+    ):
+        if v is None:
+            continue
+        if not v >= 0:
+            raise SystemExit(f"{flag}: expected 0 (off) or a number of voxels > 0, found {v}")
+        out[key] = float(v) if v > 0 else None
+    return out
+
+
 def run_one(name, noise, points_mode, args):
     from torchrecon.eval import mesh_errors
     from torchrecon.fullmodel.pipeline import FullModelSettings, reconstruct_full
@@ -743,12 +768,7 @@ def run_one(name, noise, points_mode, args):
         d["pairs"]["max_residual"] = args.max_residual if args.max_residual > 0 else None
     d["outer_iters"] = args.rounds
     d["mesh"]["method"] = args.mesh
-    if args.unseen_hull[0]:  # the loop's model held toward the hull before the mesh step
-        d["unseen_hull"] = args.unseen_hull[0]
-        if args.unseen_max_move[0]:  # ... except where the loop moved a vertex far
-            d["unseen_hull_max_move"] = args.unseen_max_move[0]
-            if args.unseen_move_depth:  # ... into a concavity
-                d["unseen_hull_move_depth"] = args.unseen_move_depth
+    d.update(unseen_overrides(args.unseen_hull[0], args.unseen_max_move[0], args.unseen_move_depth))
     settings = FullModelSettings.from_dict(d, "bench")
 
     def err(mesh):
@@ -956,15 +976,18 @@ def main() -> None:
     ap.add_argument("--unseen-hull", type=float, nargs="+", default=[None],
                     help="the loop's model held toward the hull beyond this many voxels from "
                     "every pair point before the mesh step (unseen_hull; with --remesh one run "
-                    "per value, 0: not held; else the first value)")  # fmt: skip
+                    "per value; else the first value; 0: off, not held; not given: the "
+                    "pipeline's default)")  # fmt: skip
     ap.add_argument("--unseen-max-move", type=float, nargs="+", default=[None],
                     help="with --unseen-hull: a vertex the loop moved more than this many voxels "
-                    "is not held (unseen_hull_max_move; with --remesh one run per value, 0: "
-                    "every unseen vertex held; else the first value)")  # fmt: skip
+                    "is not held (unseen_hull_max_move; with --remesh one run per value; else the "
+                    "first value; 0: off, every unseen vertex held; not given: the pipeline's "
+                    "default)")  # fmt: skip
     ap.add_argument("--unseen-move-depth", type=float, default=None,
                     help="with --unseen-max-move: the move rule only where the 16 nearest pair "
                     "points lie a median of this many voxels inside the hull "
-                    "(unseen_hull_move_depth)")  # fmt: skip
+                    "(unseen_hull_move_depth; 0: off, the move rule everywhere; not given: the "
+                    "pipeline's default)")  # fmt: skip
     ap.add_argument("--poisson-depth", type=int, nargs="+", default=[8])
     ap.add_argument("--trim-margin", type=float, nargs="+", default=[1.0])
     ap.add_argument("--mesh-normals", nargs="+", default=["pca"], choices=("pca", "given"),
