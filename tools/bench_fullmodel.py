@@ -716,6 +716,8 @@ def run_one(name, noise, points_mode, args):
     t_sim = time.perf_counter() - t0
     d = FullModelSettings(resolution=args.resolution).to_dict()
     d["pairs"].update(n_pairs=args.pairs, stride=args.stride, extra_pairs=args.extra_pairs)
+    if args.ior_agree is not None:  # one index for the estimated pairs where they disagree
+        d["pairs"]["ior_agree"] = args.ior_agree if args.ior_agree > 0 else None
     if args.extra_max_rejected is not None:  # drop the extra pairs whose filters reject that much
         d["pairs"]["extra_max_rejected"] = args.extra_max_rejected
     if args.extra_rejected_ratio is not None:  # ... that many times the estimated pairs' share
@@ -769,6 +771,8 @@ def run_one(name, noise, points_mode, args):
     d["outer_iters"] = args.rounds
     d["mesh"]["method"] = args.mesh
     d.update(unseen_overrides(args.unseen_hull[0], args.unseen_max_move[0], args.unseen_move_depth))
+    if args.unseen_at is not None:  # after each consolidation step or once before the mesh
+        d["unseen_hull_at"] = args.unseen_at
     settings = FullModelSettings.from_dict(d, "bench")
 
     def err(mesh):
@@ -915,6 +919,11 @@ def main() -> None:
         "median index (pairs.stuck_ior; 0: off)",
     )  # fmt: skip
     ap.add_argument(
+        "--ior-agree", type=float, default=None,
+        help="where the estimated pairs' indices spread more than this, all are solved again at "
+        "the index of lowest summed energy (pairs.ior_agree; 0: off)",
+    )  # fmt: skip
+    ap.add_argument(
         "--extra-pairs", type=int, default=0,
         help="pairs solved after --pairs with the index fixed at their median (pairs.extra_pairs)",
     )  # fmt: skip
@@ -988,6 +997,9 @@ def main() -> None:
                     "points lie a median of this many voxels inside the hull "
                     "(unseen_hull_move_depth; 0: off, the move rule everywhere; not given: the "
                     "pipeline's default)")  # fmt: skip
+    ap.add_argument("--unseen-at", default=None, choices=("mesh", "consolidation"),
+                    help="where the hold acts (unseen_hull_at; not given: the pipeline's "
+                    "default)")  # fmt: skip
     ap.add_argument("--poisson-depth", type=int, nargs="+", default=[8])
     ap.add_argument("--trim-margin", type=float, nargs="+", default=[1.0])
     ap.add_argument("--mesh-normals", nargs="+", default=["pca"], choices=("pca", "given"),
@@ -1111,6 +1123,16 @@ def main() -> None:
                     if "ior" in ps:
                         fixed = ", extra, fixed" if ps.get("extra") else ""
                         extra += f"; IOR {ps['ior']:.3f} ({ps.get('start', '?')} start{fixed})"
+                        if "ior_agree" in ps:
+                            ag = ps["ior_agree"]
+                            es = ", ".join(
+                                f"{c:.3f}: {e:.4g}"
+                                for c, e in zip(ag["candidates"], ag["energies"], strict=True)
+                            )
+                            extra += (
+                                f" (estimated {ps['ior_estimated']:.3f}; summed energies "
+                                f"{es}; {ag['cpu_seconds']:.0f} s CPU)"
+                            )
                     if "cpu_seconds" in ps:
                         extra += f", {ps['cpu_seconds']:.0f} s CPU"
                 print(f"    Chamfer (mm) after: {per}{extra}", flush=True)

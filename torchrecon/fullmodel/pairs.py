@@ -190,6 +190,17 @@ class PairSettings(Settings):
         min=0,
         max=10,
     )
+    ior_agree: float | None = setting(
+        None,
+        "one object, one material: where the estimated pairs' indices spread more than this, "
+        "every estimated pair is solved again at each of their indices with the index fixed and "
+        "all of them keep the index whose summed surface-stage energy over the pairs is lowest "
+        "(the extra pairs are then solved at it too): at 48 x 48 the convex shape's second "
+        "pair estimated 1.455 for 1.5 and its points, and the extra pairs' at that index, lay "
+        "0.7-1.2 mm inside (docs/fullmodel.md); None: off",
+        gt=0,
+        max=0.5,
+    )
     extra_pairs: int = setting(
         0,
         "further pairs solved after the n_pairs ones with the index FIXED at the median of "
@@ -743,6 +754,64 @@ def _pair_points(
     return p, n, counts
 
 
+def _agree_ior(
+    inputs: list[tuple[Any, ...]],
+    s: PairSettings,
+    results: list[SurfaceResult],
+    ior: list[float],
+    P: list[torch.Tensor],
+    N: list[torch.Tensor],
+    K: list[torch.Tensor],
+    stats: list[dict[str, Any]],
+    inside: Callable[[torch.Tensor], torch.Tensor] | None,
+    offset: tuple[Callable[[torch.Tensor], torch.Tensor], float, float] | None,
+) -> None:
+    """``PairSettings.ior_agree`` (in place on the kept estimated pairs' lists, which
+    ``inputs`` ``(k, views, init, i_stats)`` index in order): where the estimated indices spread
+    more than ``s.ior_agree``, every pair is solved again at each of them with the index fixed
+    (the same start and schedule for every candidate, so the energies compare), and all keep
+    their solve at the candidate whose summed energy over the pairs is lowest. A candidate at
+    which a pair is refused is not chosen; where every candidate has a refusal nothing
+    changes. Each pair's stats gain ``"ior_agree"``: the candidates, their summed energies,
+    the chosen index and the CPU seconds the solves took (all pairs together)."""
+    est = [float(ior[j]) for j in range(len(inputs))]
+    if max(est) - min(est) <= s.ior_agree:
+        return
+    cands = sorted({round(x, 6) for x in est})
+    c0 = time.process_time()
+    sols, energy = {}, {}
+    for c in cands:
+        cfg_c = replace(pair_config(s), estimate_ior=False, ior_init=c)
+        sols[c] = _solve_pairs(
+            [(views, init) for _, views, init, _ in inputs], cfg_c, s.coarse_fallback, False
+        )
+        ok = all(res is not None and cfg is not None for res, cfg, _ in sols[c])
+        energy[c] = sum(float(res.energy) for res, _, _ in sols[c]) if ok else math.inf
+    cpu = time.process_time() - c0
+    best = min(cands, key=lambda c: energy[c])
+    record = {
+        "candidates": cands, "energies": [energy[c] for c in cands],
+        "chosen": None if math.isinf(energy[best]) else best, "cpu_seconds": cpu,
+    }  # fmt: skip
+    for j, (k, _, _, i_st) in enumerate(inputs):
+        stats[i_st]["ior_agree"] = record
+        if record["chosen"] is None:
+            continue
+        res, cfg, _ = sols[best][j]
+        p, n, st = _pair_points(res, s.max_residual, inside, offset)
+        results[j], ior[j], P[j], N[j] = res, res.ior, p, n
+        K[j] = torch.full((p.shape[0],), k, dtype=torch.int64, device=p.device)
+        stats[i_st].update(
+            st,
+            ior=float(res.ior),
+            ior_estimated=float(stats[i_st].get("ior_estimated", est[j])),
+            ior_fixed=True,
+            rejected_share=rejected_share(st),
+            cpu_seconds=stats[i_st]["cpu_seconds"] + cpu / len(inputs),
+            strides=[int(x) for x in cfg.strides],
+        )
+
+
 def pair_point_clouds(
     correspondences: Sequence[RayCorrespondences | None],
     settings: PairSettings | None = None,
@@ -940,6 +1009,8 @@ def pair_point_clouds(
                     seconds=stats[i_st]["seconds"] + t_again,
                     strides=[int(x) for x in cfg.strides],
                 )
+    if s.ior_agree is not None and s.ior is None and s.pnc.estimate_ior and len(inputs) > 1:
+        _agree_ior(inputs, s, results, ior, P, N, K, stats, inside, offset)
     # the estimated pairs' pooled rejected share: the object's own rate, extra_rejected_ratio's unit
     counted = [st for st in stats if "skipped" not in st]
     base = rejected_share({
