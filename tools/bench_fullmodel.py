@@ -560,6 +560,9 @@ def loop_of_saved(args) -> None:
                 if st["stage"] == "unseen":
                     print(f"    unseen: {st['held']} of {st['vertices']} vertices held toward "
                           f"the hull, {st['held_fully']} fully", flush=True)  # fmt: skip
+                    if "hold_strength" in st:
+                        print(f"    the hold's strength {st['hold_strength']:g} (silhouette "
+                              f"pixels missed per strength {st['hold_mismatch_px']})", flush=True)  # fmt: skip
             if args.regions:
                 axis = views_axis(views)
                 print_regions(region_split(
@@ -773,6 +776,8 @@ def run_one(name, noise, points_mode, args):
     d.update(unseen_overrides(args.unseen_hull[0], args.unseen_max_move[0], args.unseen_move_depth))
     if args.unseen_at is not None:  # after each consolidation step or once before the mesh
         d["unseen_hull_at"] = args.unseen_at
+    if args.unseen_check:  # the hold's strength chosen by the silhouettes
+        d["unseen_hull_check"] = True
     settings = FullModelSettings.from_dict(d, "bench")
 
     def err(mesh):
@@ -1000,6 +1005,8 @@ def main() -> None:
     ap.add_argument("--unseen-at", default=None, choices=("mesh", "consolidation"),
                     help="where the hold acts (unseen_hull_at; not given: the pipeline's "
                     "default)")  # fmt: skip
+    ap.add_argument("--unseen-check", action="store_true",
+                    help="the hold's strength chosen by the silhouettes (unseen_hull_check)")  # fmt: skip
     ap.add_argument("--poisson-depth", type=int, nargs="+", default=[8])
     ap.add_argument("--trim-margin", type=float, nargs="+", default=[1.0])
     ap.add_argument("--mesh-normals", nargs="+", default=["pca"], choices=("pca", "given"),

@@ -174,3 +174,36 @@ def test_the_pipeline_with_the_move_rules_holds_a_sphere_as_the_plain_hold():
     )  # fmt: skip
     assert gated.mesh.is_watertight
     assert [s["stage"] for s in gated.stages] == ["hull", "consolidation", "unseen", "mesh"]
+
+
+@pytest.mark.slow
+def test_the_silhouettes_choose_the_holds_strength():
+    # unseen_hull_check: the model is the free loop's plus 1, 1/2 or 0 of the hold's move back
+    # to the hull, the one whose model misses the fewest silhouette pixels (counted again here)
+    from torchrecon.fullmodel.silhouette import silhouette_mismatch
+
+    st, pts, base = _one_view_sphere()
+    free = reconstruct_full(st.views, FullModelSettings(**base), points=pts)
+    plain = reconstruct_full(st.views, FullModelSettings(**base, unseen_hull=1.0), points=pts)
+    checked = reconstruct_full(
+        st.views, FullModelSettings(**base, unseen_hull=1.0, unseen_hull_check=True), points=pts
+    )
+    xf = torch.as_tensor(free.model.vertices, dtype=torch.float64)
+    xh = torch.as_tensor(plain.model.vertices, dtype=torch.float64)
+    faces = torch.as_tensor(free.model.faces, dtype=torch.int64)
+    cams = st.views.cameras.to(dtype=torch.float64)
+    counts = [
+        int(silhouette_mismatch(xf + t * (xh - xf), faces, st.views.silhouettes, cams).sum())
+        for t in (1.0, 0.5, 0.0)
+    ]
+    (rec,) = [s for s in checked.stages if s["stage"] == "unseen"]
+    assert rec["hold_mismatch_px"] == dict(zip(("1.0", "0.5", "0.0"), counts, strict=True))
+    best = counts.index(min(counts))
+    assert rec["hold_strength"] == (1.0, 0.5, 0.0)[best]
+    t = rec["hold_strength"]
+    torch.testing.assert_close(
+        torch.as_tensor(checked.model.vertices, dtype=torch.float64), xf + t * (xh - xf),
+        rtol=0, atol=1e-12,
+    )  # fmt: skip
+    assert checked.mesh.is_watertight
+    assert "hold_strength" not in next(s for s in plain.stages if s["stage"] == "unseen")

@@ -168,6 +168,14 @@ class FullModelSettings(Settings):
         gt=0,
         max=100,
     )
+    unseen_hull_check: bool = setting(
+        False,
+        "with unseen_hull at 'mesh': the hold's strength (1, 1/2 or none of its move back "
+        "toward the hull) is the one whose model disagrees with the fewest silhouette pixels "
+        "(silhouette.silhouette_mismatch; ties: the strongest): the silhouettes are data too, "
+        "and at 48 x 48 the hold undid the silhouette step's fit of the unseen sides (one pair, "
+        "convex: 38 -> 69 % of the hull's error; docs/fullmodel.md)",
+    )
     ior: float | None = setting(None, "refractive index; default: the pairs' median estimate", gt=1)
     pairs: PairSettings = field(default_factory=PairSettings)
     consolidate: ConsolidateSettings = field(default_factory=_cons)
@@ -614,13 +622,28 @@ def reconstruct_full(
         # where no pair point is near, the loop's moves come from the smoothness and the
         # silhouette and refraction steps only: the model goes back toward the hull there
         lap = _clock()
+        x_loop = x
         x, w = hold_unseen(x, x_start, pairs.points, hold_radius, hold_move, **hold_depth)
+        checked: dict[str, Any] = {}
+        if s.unseen_hull_check:
+            # the silhouettes decide how much of the hold to keep: the first of the fewest
+            # mismatched pixels, so a tie keeps the stronger hold
+            strengths = (1.0, 0.5, 0.0)
+            cands = [x, x_loop + 0.5 * (x - x_loop), x_loop]  # the strengths' models
+            counts = [int(silhouette_mismatch(c, faces, sil, cams).sum()) for c in cands]
+            best = min(range(len(strengths)), key=lambda i: counts[i])
+            x = cands[best]
+            checked = {
+                "hold_strength": strengths[best],
+                "hold_mismatch_px": dict(zip(map(str, strengths), counts, strict=True)),
+            }
         rec = {
             "stage": "unseen",
             **lap(),
             "held": int((w < 1).sum()),
             "held_fully": int((w == 0).sum()),
             "vertices": int(w.numel()),
+            **checked,
         }
         if error_fn is not None:
             rec["errors"] = error_fn(_trimesh(x, hmesh.faces))
