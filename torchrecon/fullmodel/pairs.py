@@ -197,7 +197,9 @@ class PairSettings(Settings):
         "all of them keep the index whose summed surface-stage energy over the pairs is lowest "
         "(the extra pairs are then solved at it too): at 48 x 48 the convex shape's second "
         "pair estimated 1.455 for 1.5 and its points, and the extra pairs' at that index, lay "
-        "0.7-1.2 mm inside (docs/fullmodel.md); None: off",
+        "0.7-1.2 mm inside; 0.03 (ten times the surface stage's index target) acts on none of "
+        "the 256 px rows recorded, whose estimated indices agree within 0.015 "
+        "(docs/fullmodel.md); None: off",
         gt=0,
         max=0.5,
     )
