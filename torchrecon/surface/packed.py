@@ -1299,6 +1299,17 @@ def reconstruct_packed(
                 for j, p in enumerate(idx):
                     D_new[p], iors[p] = Dr[j], ir[j]
                     raws[p] = pnc._raw(ir[j], Dr[j])
+        elif pnc._final_steps(cfg, li):
+            ok_p = [p for p in range(P) if fin[p]] if not shared_ior or all(fin) else []
+            for p in ok_p:
+                pnc.set_robust_scale(lvs[p], D_new[p], iors[p], cfg)
+            if ok_p:
+                Dr, ir = pnc.final_index_step(
+                    [D_new[p] for p in ok_p], [iors[p] for p in ok_p], [radii[p] for p in ok_p],
+                    [lvs[p] for p in ok_p], cfg, li, [histories[p] for p in ok_p], shared_ior,
+                )  # fmt: skip
+                for p, Dp, n_p in zip(ok_p, Dr, ir, strict=True):
+                    D_new[p], iors[p], raws[p] = Dp, n_p, pnc._raw(n_p, Dp)
         elif pnc._polishes(cfg, li) and cfg.packed_lbfgs:
             ok_p = [p for p in range(P) if fin[p]]
             pol = polish_packed(

@@ -545,6 +545,24 @@ class PNCConfig(Settings):
         min=0.0,
         max=1.0,
     )
+    final_ior_step: float = setting(
+        0.0,
+        "refine_method 'converged': the index decided on the finest grid, in place of its "
+        "polish: the depths solved at n - h, n and n + h (h = final_ior_step, n the index "
+        "found on the coarser grids), all three from the same depths with the same budget "
+        "(the polish's steps and stop), the parabola's vertex through their three energies "
+        "(at most 2 h away) solved the same way and kept; where the three are not convex, the "
+        "lowest of them (0: off, the finest grid polished at n)",
+        min=0.0,
+        max=0.1,
+    )
+    final_ior_tol: float = setting(
+        0.0,
+        "final_ior_step: the stop rule's tolerance of its solves (as converged_tol, which it "
+        "is where 0)",
+        min=0.0,
+        lt=1.0,
+    )
     joint_offset: float = setting(
         0.005,
         "refine_method 'joint': the common depth offset of its stencil, in units of the radius",
@@ -685,6 +703,11 @@ class PNCConfig(Settings):
                 raise ShapeError(
                     f"{name}: expected 'adam' or 'lbfgs', found {getattr(self, name)!r}"
                 )
+        if float(self.final_ior_step) > 0 and self.refine_method != "converged":
+            raise ShapeError(
+                f"final_ior_step: expected refine_method 'converged' for the finest grid's "
+                f"index step, found {self.refine_method!r} (set final_ior_step 0)"
+            )
         if self.polish_iters and len(self.polish_iters) != n:
             raise ShapeError(
                 f"polish_iters: expected one polish step count per stride ({n} strides), found "
@@ -2187,6 +2210,12 @@ def _solve_level(
             D_new, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, history, progress, li
         )
         ior_raw = _raw(ior_ref, D_new)
+    elif _final_steps(cfg, li) and bool(torch.isfinite(D_new).all()):
+        set_robust_scale(lv, D_new, 1.0 + torch.exp(ior_raw), cfg)
+        Dl, nl = final_index_step(
+            [D_new], [float(1.0 + torch.exp(ior_raw))], [radius], [lv], cfg, li, [history]
+        )
+        D_new, ior_raw = Dl[0], _raw(nl[0], Dl[0])
     elif _polishes(cfg, li) and bool(torch.isfinite(D_new).all()):
         D_new = polish_depths(D_new, float(1.0 + torch.exp(ior_raw)), radius, lv, cfg, li)
     with torch.no_grad():
@@ -2346,6 +2375,104 @@ def polish_depths(
     if math.isfinite(E) and E < float(E0) and bool(torch.isfinite(Dn).all()):
         return Dn
     return D
+
+
+def _final_steps(cfg: PNCConfig, li: int) -> bool:
+    """Whether level ``li`` decides the index by :func:`final_index_step` (the finest level,
+    ``final_ior_step > 0``, the converged refinement on a coarser level before it)."""
+    n_lv = len(cfg.strides)
+    levels = {k % n_lv for k in cfg.refine_levels}
+    return (
+        cfg.estimate_ior
+        and cfg.refine_method == "converged"
+        and float(cfg.final_ior_step) > 0
+        and int(cfg.refine_rounds) > 0
+        and bool(levels)
+        and li == n_lv - 1
+        and li > max(levels)
+    )
+
+
+def final_index_step(
+    Ds: Sequence[torch.Tensor],
+    iors: Sequence[float],
+    radii: Sequence[float],
+    lvs: Sequence[PNCLevel],
+    cfg: PNCConfig,
+    li: int = -1,
+    histories: Sequence[list[dict]] | None = None,
+    shared: bool = False,
+) -> tuple[list[torch.Tensor], list[float]]:
+    """The index decided on the finest grid (``cfg.final_ior_step = h > 0``): for each of the
+    ``P`` pairs (depths ``Ds[p] (2, H, W)`` at its index ``iors[p]``, found on a coarser grid)
+    the depths are solved at ``n - h``, ``n`` and ``n + h``, all three from ``Ds[p]`` with one
+    budget (at most :meth:`PNCConfig.polish_steps` L-BFGS steps, ``converged_steps`` where
+    that is 0, the converged stop at ``final_ior_tol`` where set), so that no point has a head start the others lack (a
+    chain of warm starts makes the last solved point the lowest: its energy then says how
+    long it was solved, not where the index is). The vertex of the parabola through the three
+    energies (:func:`profile_vertex`, clipped to ``n +- 2 h`` and ``ior_range``) is solved the
+    same way from ``Ds[p]`` and kept where its energy is the lowest; otherwise (a concave
+    triple, a vertex above a point) the lowest point. With ``shared`` (one index for all pairs,
+    ``iors`` equal) the profile is the pairs' summed energy. All solves of a round are one
+    packed problem with ``cfg.packed_lbfgs``. Each pair's history gets a ``"refine_final"``
+    record with the points ``(index, energy, dE/dn)`` and the vertex. Returns the ``P`` depths
+    and indices."""
+    P = len(Ds)
+    if not len(iors) == len(radii) == len(lvs) == P >= 1:
+        raise ShapeError(
+            f"pairs: expected as many depths, indices, radii and levels (>= 1), found {P}, "
+            f"{len(iors)}, {len(radii)} and {len(lvs)}"
+        )
+    h = float(cfg.final_ior_step)
+    lo, hi = (float(x) for x in cfg.ior_range)
+    steps = cfg.polish_steps(li) or int(cfg.converged_steps)
+    tol = float(cfg.final_ior_tol) or float(cfg.converged_tol)
+    pat = int(cfg.converged_patience)
+
+    def solve(jobs: list[tuple[int, float]]) -> list[tuple[float, torch.Tensor, float]]:
+        full = [(Ds[p], n, float(radii[p]), lvs[p]) for p, n in jobs]
+        if cfg.packed_lbfgs:
+            from torchrecon.surface.packed import lbfgs_solve_levels
+
+            return lbfgs_solve_levels(full, cfg, steps, tol, pat)
+        return [_lbfgs_solve(D, n, r, lv, cfg, steps, tol, pat) for D, n, r, lv in full]
+
+    groups = [list(range(P))] if shared else [[p] for p in range(P)]
+    centres = [float(iors[g[0]]) for g in groups]
+    grid = [[max(lo, c - h), c, min(hi, c + h)] for c in centres]
+    jobs = [(p, n) for gi, g in enumerate(groups) for n in grid[gi] for p in g]
+    res = dict(zip(jobs, solve(jobs), strict=True))
+
+    def summed(gi: int, n: float) -> float:
+        es = [res[(p, n)][0] for p in groups[gi]]
+        ok = all(math.isfinite(e) for e in es) and all(
+            bool(torch.isfinite(res[(p, n)][1]).all()) for p in groups[gi]
+        )
+        return float(sum(es)) if ok else math.inf
+
+    stars, vjobs = [], []
+    for gi, c in enumerate(centres):
+        es = [summed(gi, n) for n in grid[gi]]
+        n_star, ok = profile_vertex(grid[gi], es, max(lo, c - 2 * h), min(hi, c + 2 * h))
+        stars.append((n_star, ok))
+        if ok and all(abs(n_star - n) > 1e-9 for n in grid[gi]):
+            vjobs.extend((p, n_star) for p in groups[gi])
+    res.update(zip(vjobs, solve(vjobs), strict=True))
+    out_D: list[torch.Tensor] = [Ds[p] for p in range(P)]
+    out_n: list[float] = [float(iors[p]) for p in range(P)]
+    for gi, g in enumerate(groups):
+        cand = sorted({n for (p, n) in res if p == g[0]})
+        best = min(cand, key=lambda n: summed(gi, n))
+        if not math.isfinite(summed(gi, best)):
+            continue  # every solve failed: the coarser grid's depths and index kept
+        for p in g:
+            out_D[p], out_n[p] = res[(p, best)][1], float(best)
+            if histories is not None:
+                rec = _history_entry(-1, 0, "refine_final", 0, summed(gi, best), 0.0, 0.0, best, 0)
+                rec["vertex"] = stars[gi][0]
+                rec["profile"] = [(n, res[(p, n)][0], res[(p, n)][2]) for n in cand]
+                histories[p].append(rec)
+    return out_D, out_n
 
 
 def _check_ior_bounds(ior: float, cfg: PNCConfig) -> None:
