@@ -133,7 +133,14 @@ def _profiled(views, cfg: PNCConfig):
 def _ior_trail(history: list[dict]) -> list[dict]:
     """The index after each round of the coarse search and of the IOR refinement (and the
     converged refinement's solved profile points: index, energy, slope), from the history."""
-    keep = ("search", "refine_ior", "refine_converged", "refine_joint", "refine_secant")
+    keep = (
+        "search",
+        "refine_ior",
+        "refine_converged",
+        "refine_joint",
+        "refine_secant",
+        "refine_final",
+    )
     out = []
     for h in history:
         if h.get("optimizer") in keep:
@@ -461,6 +468,71 @@ def ray_errors(shape_name: str, size: int, windows: list[int], seed: int) -> lis
     return rows
 
 
+def fine_profile(
+    shape_name: str, kind: str, size: int, cfg: PNCConfig, seed: int, iors: list[float],
+    steps: int, tol: float, truth: bool = False,
+) -> list[dict]:  # fmt: skip
+    """The solved energy over the index on each grid of ``cfg``'s schedule: the schedule's
+    first level run as ``reconstruct`` runs it (thickness start, coarse search, its Adam and
+    its IOR refinement: the coarsest grid's solution), then on every grid the depths solved
+    at each of ``iors`` (one packed L-BFGS problem, every point from that solution resampled,
+    at most ``steps`` steps, the converged stop at ``tol``), their energies, slopes ``dE/dn``
+    and the least-squares parabola's vertex. ``truth``: every point from the true depths
+    instead (the first level skipped) and the energy at the true depths too. Exact input not
+    denoised, as the rows."""
+    from torchrecon.surface import pnc
+    from torchrecon.surface.packed import lbfgs_solve_levels, thickness_start
+    from torchrecon.surface.pnc import PNCLevel
+
+    if kind == "exact":
+        cfg = cfg.replace(denoise_window=0)
+    c0 = time.process_time()
+    views = pnc._prepare_views(_input_views(shape_name, kind, size, seed), cfg)
+    D_start, radius = pnc._start_depths(views, cfg, None)
+    z_ref = D_start.median()
+    corr = pnc._level_views(views, cfg.strides[0])
+    lv = PNCLevel.build(corr, z_ref, cfg.pca_min_valid, None)
+    cam0 = [c.camera for c in corr]
+    D0 = torch.stack([pnc._resample_depth(D_start[k], views[k].camera, cam0[k]) for k in (0, 1)])
+    rows: list[dict] = []
+    if truth:
+        rig = SyntheticRig(width=size, height=size)
+        gts = [trace_view(SHAPES[shape_name](), rig, 1.5, a) for a in (0.0, math.pi)]
+        Dt = torch.stack([g.depth for g in gts]).to(D_start)
+        Dt = torch.where(Dt > 0, Dt, D_start)
+    else:
+        n0 = cfg.ior_init
+        pnc.set_robust_scale(lv, D0, n0, cfg)
+        D0, _, _ = thickness_start(D0, pnc._pivot_depths(views), n0, radius, lv, cfg)
+        hist: list[dict] = []
+        D0, raw = pnc._solve_level(0, D0, pnc._raw(n0, D0), radius, lv, cfg, hist, None)
+        rows.append({"grid": "first level", "ior": float(1.0 + torch.exp(raw)),
+                     "cpu_s": time.process_time() - c0})  # fmt: skip
+    for stride in cfg.strides:
+        c1 = time.process_time()
+        corr = pnc._level_views(views, stride)
+        lvl = PNCLevel.build(corr, z_ref, cfg.pca_min_valid, None)
+        if truth:
+            Dw = Dt[:, ::stride, ::stride].contiguous()
+        else:
+            Dw = torch.stack([pnc._resample_depth(D0[k], cam0[k], corr[k].camera) for k in (0, 1)])
+        row: dict = {"grid": f"{corr[0].shape[0]} x {corr[0].shape[1]}", "iors": list(iors)}
+        if truth:
+            with torch.no_grad():
+                lvl.unfreeze()
+                lvl.reset_cache()
+                row["E_true_depths"] = [
+                    float(pnc.config_energy(Dw, torch.tensor(n).to(Dw), lvl, cfg)[0]) for n in iors
+                ]
+        res = lbfgs_solve_levels([(Dw, n, radius, lvl) for n in iors], cfg, steps, tol, 3)
+        es = [r[0] for r in res]
+        n_star, ok = pnc.profile_vertex(iors, es, min(iors), max(iors))
+        row.update(E=es, dEdn=[r[2] for r in res], vertex=n_star if ok else None,
+                   cpu_s=time.process_time() - c1)  # fmt: skip
+        rows.append(row)
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -533,6 +605,18 @@ def main(argv=None) -> int:
         "residual, mm, per view) and the windows 'auto' picks (size alone; size and noise), "
         "and exit",
     )  # fmt: skip
+    ap.add_argument(
+        "--fine-profile", type=float, nargs="+", default=None, metavar="N",
+        help="only print, for each shape and input, the solved energy at these indices on "
+        "every grid of the schedule (each point from the first level's solution, one packed "
+        "L-BFGS problem per grid), its slopes and vertex, and exit",
+    )  # fmt: skip
+    ap.add_argument("--fine-steps", type=int, default=200, help="--fine-profile: step limit")
+    ap.add_argument("--fine-tol", type=float, default=1e-3, help="--fine-profile: stop tol")
+    ap.add_argument(
+        "--fine-truth", action="store_true",
+        help="--fine-profile: every point from the true depths (and their energy printed)",
+    )  # fmt: skip
     args = ap.parse_args(argv)
     if args.ray_errors:
         torch.set_num_threads(args.threads)
@@ -569,6 +653,17 @@ def main(argv=None) -> int:
         cfg = PNCConfig.from_dict(deep_merge(cfg.to_dict(), over), "bench_surface --set")
     if args.threads_check:
         thread_check(args.shapes[0], args.size, cfg, args.threads)
+        return 0
+    if args.fine_profile:
+        torch.set_num_threads(args.threads)
+        for shape in args.shapes:
+            for kind in args.inputs:
+                rows = fine_profile(
+                    shape, kind, args.size, cfg, args.seed, args.fine_profile, args.fine_steps,
+                    args.fine_tol, args.fine_truth,
+                )  # fmt: skip
+                for r in rows:
+                    print(f"{shape}/{kind}: {json.dumps(r)}", flush=True)
         return 0
     if args.noise:
         print(f"{'shape/input/size':<24} {'noise mm (front, back)':>24}  window: size / size+noise")
