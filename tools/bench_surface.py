@@ -470,7 +470,7 @@ def ray_errors(shape_name: str, size: int, windows: list[int], seed: int) -> lis
 
 def fine_profile(
     shape_name: str, kind: str, size: int, cfg: PNCConfig, seed: int, iors: list[float],
-    steps: int, tol: float, truth: bool = False,
+    steps: int, tol: float, truth: bool = False, exact_window: int = 0,
 ) -> list[dict]:  # fmt: skip
     """The solved energy over the index on each grid of ``cfg``'s schedule: the schedule's
     first level run as ``reconstruct`` runs it (thickness start, coarse search, its Adam and
@@ -478,14 +478,14 @@ def fine_profile(
     at each of ``iors`` (one packed L-BFGS problem, every point from that solution resampled,
     at most ``steps`` steps, the converged stop at ``tol``), their energies, slopes ``dE/dn``
     and the least-squares parabola's vertex. ``truth``: every point from the true depths
-    instead (the first level skipped) and the energy at the true depths too. Exact input not
-    denoised, as the rows."""
+    instead (the first level skipped) and the energy at the true depths too. Exact input
+    denoised with ``exact_window`` (0: not denoised, as the rows)."""
     from torchrecon.surface import pnc
     from torchrecon.surface.packed import lbfgs_solve_levels, thickness_start
     from torchrecon.surface.pnc import PNCLevel
 
     if kind == "exact":
-        cfg = cfg.replace(denoise_window=0)
+        cfg = cfg.replace(denoise_window=int(exact_window))
     c0 = time.process_time()
     views = pnc._prepare_views(_input_views(shape_name, kind, size, seed), cfg)
     D_start, radius = pnc._start_depths(views, cfg, None)
@@ -501,11 +501,14 @@ def fine_profile(
         Dt = torch.stack([g.depth for g in gts]).to(D_start)
         Dt = torch.where(Dt > 0, Dt, D_start)
     else:
-        n0 = cfg.ior_init
+        # as reconstruct does (the calibration check's evaluation warm-starts the casts)
+        raw = pnc._raw(cfg.ior_init, D_start)
+        pnc._check_calibration(D0, 1.0 + torch.exp(raw), lv)
+        n0 = float(1.0 + torch.exp(raw))
         pnc.set_robust_scale(lv, D0, n0, cfg)
         D0, _, _ = thickness_start(D0, pnc._pivot_depths(views), n0, radius, lv, cfg)
         hist: list[dict] = []
-        D0, raw = pnc._solve_level(0, D0, pnc._raw(n0, D0), radius, lv, cfg, hist, None)
+        D0, raw = pnc._solve_level(0, D0, raw, radius, lv, cfg, hist, None)
         rows.append({"grid": "first level", "ior": float(1.0 + torch.exp(raw)),
                      "cpu_s": time.process_time() - c0})  # fmt: skip
     for stride in cfg.strides:
@@ -617,6 +620,10 @@ def main(argv=None) -> int:
         "--fine-truth", action="store_true",
         help="--fine-profile: every point from the true depths (and their energy printed)",
     )  # fmt: skip
+    ap.add_argument(
+        "--fine-exact-window", type=int, default=0,
+        help="--fine-profile: denoise exact input with this window (0: not, as the rows)",
+    )  # fmt: skip
     args = ap.parse_args(argv)
     if args.ray_errors:
         torch.set_num_threads(args.threads)
@@ -660,7 +667,7 @@ def main(argv=None) -> int:
             for kind in args.inputs:
                 rows = fine_profile(
                     shape, kind, args.size, cfg, args.seed, args.fine_profile, args.fine_steps,
-                    args.fine_tol, args.fine_truth,
+                    args.fine_tol, args.fine_truth, args.fine_exact_window,
                 )  # fmt: skip
                 for r in rows:
                     print(f"{shape}/{kind}: {json.dumps(r)}", flush=True)
