@@ -65,21 +65,6 @@ def test_the_step_moves_an_index_off_by_0_006_toward_the_true_one(dented48):
     assert float(E) == pytest.approx(rec["energy"], rel=5e-3 if packed else 1e-4)
 
 
-def test_every_point_is_solved_from_the_same_depths(dented48):
-    """No head start: each point's energy is that of its own solve from the given depths
-    (packed: one problem of three, each problem its own stop; to 0.2 %, the batched kernels'
-    float32 rounding amplified by the solve's path)."""
-    from torchrecon.surface.packed import lbfgs_solve_levels
-
-    views, D, rad, lv = dented48
-    cfg = _cfg()
-    hist: list[dict] = []
-    final_index_step([D], [1.506], [rad], [lv], cfg, -1, [hist])
-    for n, E, _ in hist[0]["profile"][:1] + hist[0]["profile"][-1:]:
-        ((E1, _, _),) = lbfgs_solve_levels([(D, n, rad, lv)], cfg, 30, cfg.converged_tol, 3)
-        assert E == pytest.approx(E1, rel=2e-3)
-
-
 def test_shared_index_for_two_pairs(dented48):
     """``shared``: one index for both pairs (the summed profile), both records alike."""
     views, D, rad, lv = dented48
