@@ -9,7 +9,7 @@ import math
 import pytest
 import torch
 
-from torchrecon.errors import ShapeError
+from torchrecon.errors import FormatError, ShapeError
 from torchrecon.surface import pnc
 from torchrecon.surface.pnc import PNCConfig, PNCLevel, final_index_step, reconstruct
 from torchrecon.surface.synthetic import SHAPES, SyntheticRig, trace_view, view_correspondences
@@ -109,6 +109,6 @@ def test_packed_pairs_run_it_too(sphere32):
 def test_bad_values_one_line():
     with pytest.raises(ShapeError, match=r"final_ior_step: expected refine_method 'converged'"):
         PNCConfig(final_ior_step=0.005)
-    with pytest.raises(ShapeError, match="final_ior_step") as e:
+    with pytest.raises(FormatError, match=r"field 'final_ior_step': expected >= 0.0") as e:
         PNCConfig(refine_method="converged", final_ior_step=-0.001)
     assert "\n" not in str(e.value)
