@@ -722,6 +722,16 @@ def excess_share(share: float, base: float) -> float:
     return (float(share) - float(base)) / (1.0 - float(base))
 
 
+def _keep_solution(j, k, res, s, inside, offset, results, ior, P, N, K) -> dict:
+    """Store the solved ``res`` of the ``j``-th pair (its first view ``k``) in the pairs' lists
+    ``results`` / ``ior`` / ``P`` / ``N`` / ``K`` (its points filtered as :func:`_pair_points`
+    does); returns the points' counts for the pair's stats."""
+    p, n, st = _pair_points(res, s.max_residual, inside, offset)
+    results[j], ior[j], P[j], N[j] = res, res.ior, p, n
+    K[j] = torch.full((p.shape[0],), k, dtype=torch.int64, device=p.device)
+    return st
+
+
 def _pair_points(
     res: SurfaceResult,
     max_residual: float | None,
@@ -800,9 +810,7 @@ def _agree_ior(
         if record["chosen"] is None:
             continue
         res, cfg, _ = sols[best][j]
-        p, n, st = _pair_points(res, s.max_residual, inside, offset)
-        results[j], ior[j], P[j], N[j] = res, res.ior, p, n
-        K[j] = torch.full((p.shape[0],), k, dtype=torch.int64, device=p.device)
+        st = _keep_solution(j, k, res, s, inside, offset, results, ior, P, N, K)
         stats[i_st].update(
             st,
             ior=float(res.ior),
@@ -1000,9 +1008,7 @@ def pair_point_clouds(
             for (j, (k, _, _, i_st)), (res, cfg, _) in zip(stuck, again, strict=True):
                 if res is None or cfg is None:
                     continue
-                p, n, st = _pair_points(res, s.max_residual, inside, offset)
-                results[j], ior[j], P[j], N[j] = res, res.ior, p, n
-                K[j] = torch.full((p.shape[0],), k, dtype=torch.int64, device=p.device)
+                st = _keep_solution(j, k, res, s, inside, offset, results, ior, P, N, K)
                 stats[i_st].update(
                     st,
                     ior=float(res.ior),
