@@ -80,21 +80,19 @@ class TestBadInput:
             load_config(p)
 
     @pytest.mark.parametrize(
-        "bad", ["max_static_share: 1.5", "static_level: 0.0", "min_static_depth: -0.001"]
+        ("section", "bad"),
+        [
+            ("reconstruct", "max_static_share: 1.5"),
+            ("reconstruct", "static_level: 0.0"),
+            ("reconstruct", "min_static_depth: -0.001"),
+            ("match", "low_overlap_max_gap: -0.01"),
+            ("match", "min_overlap_low: 1.5"),
+            ("match", "min_overlap_low: -0.1"),
+        ],
     )
-    def test_bad_static_setting(self, tmp_path, bad):
+    def test_bad_bounded_setting(self, tmp_path, section, bad):
         p = tmp_path / "c.yaml"
-        p.write_text(f"reconstruct: {{{bad}}}\n")
-        with pytest.raises(FormatError, match=bad.split(":")[0]) as e:
-            load_config(p)
-        assert "c.yaml" in str(e.value) and "\n" not in str(e.value)
-
-    @pytest.mark.parametrize(
-        "bad", ["low_overlap_max_gap: -0.01", "min_overlap_low: 1.5", "min_overlap_low: -0.1"]
-    )
-    def test_bad_low_overlap_setting(self, tmp_path, bad):
-        p = tmp_path / "c.yaml"
-        p.write_text(f"match: {{{bad}}}\n")
+        p.write_text(f"{section}: {{{bad}}}\n")
         with pytest.raises(FormatError, match=bad.split(":")[0]) as e:
             load_config(p)
         assert "c.yaml" in str(e.value) and "\n" not in str(e.value)
