@@ -107,7 +107,7 @@ def preset_pnc(
 class PairSettings(Settings):
     """Settings of :func:`pair_point_clouds`."""
 
-    n_pairs: int = setting(4, "front/back pairs given to the surface stage (0: all)", min=0)
+    n_pairs: int = setting(2, "front/back pairs given to the surface stage (0: all)", min=0)
     stride: int = setting(
         1, "every stride-th pixel of the correspondences goes to the surface stage", min=1, max=16
     )
