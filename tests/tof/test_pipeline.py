@@ -638,18 +638,8 @@ def test_a_shadow_aligned_at_a_low_correlation_whose_centroid_rays_meet_is_match
     assert cfg.match.low_ecc_max_gap == 0.02 and cfg.match.min_ecc_low == 0.2
     # the footprint starts (on in the shipped file) align this shadow too: off, to test the
     # low-correlation match alone
-    mp = dataclasses.replace(cfg.match, footprint_heights=())
-    off = dataclasses.replace(cfg, match=dataclasses.replace(mp, low_ecc_max_gap=0.0))
-    on = dataclasses.replace(cfg, match=dataclasses.replace(mp, low_ecc_max_gap=0.01))
-    res_off, res_on = detect(f1, f2, P, off), detect(f1, f2, P, on)
-    assert len(res_off.detections) == len(res_on.detections)
-    changed = [
-        (a, b)
-        for a, b in zip(res_off.detections, res_on.detections)
-        if a.verdict != b.verdict or bool((a.region != b.region).any())
-    ]
-    assert len(changed) == 1
-    a, b = changed[0]
+    cfg = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, footprint_heights=()))
+    _, _, (a, b) = _one_change(cfg, f1, f2, P, off={"low_ecc_max_gap": 0.0}, low_ecc_max_gap=0.01)
     assert a.verdict == "no_match" and b.verdict == "transparent"
     assert b.match.reason.startswith("accepted at a low correlation")
     assert cfg.match.min_ecc_low <= b.match.ecc < cfg.match.min_ecc
