@@ -1150,6 +1150,20 @@ def match_candidate(
             record(start, k, Hfull, ecc, float("nan"), warped)
         return Hfull, warped
 
+    def rays_meet(items, max_gap: float):
+        """The best of ``items`` ``(k, Hfull, ecc, m2, what)``, alignments refused by one test
+        alone, whose centroid rays pass within ``max_gap`` and do not meet below the table (one
+        solid's silhouette seen twice); None when there is none."""
+        ok = []
+        for k, Hfull, ecc, m2, what in items:
+            if below_table(Hfull):
+                continue
+            gap = centroid_gap(Hfull)
+            if gap <= max_gap:
+                why = f"accepted at {what}, its centroid rays {100 * gap:.2f} cm apart"
+                ok.append(("matched", k, Hfull, ecc, m2, why))
+        return _best_accepted(ok, centroid_gap, p.centroid_gap_tie) if ok else None
+
     accepted = []
     low = []  # alignments refused by their correlation alone (low_ecc_max_gap)
     thin = []  # alignments refused by their overlap alone (low_overlap_max_gap)
@@ -1366,35 +1380,20 @@ def match_candidate(
     if (best is None or best[0] != "matched") and thin:
         # an alignment refused by its overlap alone whose centroid rays nearly meet: view 2
         # holds the shadow in pieces, or only its darker part
-        thin_ok = []
-        for start, k, Hfull, ecc, m2, overlap in thin:
-            if below_table(Hfull):
-                continue
-            gap = centroid_gap(Hfull)
-            if gap <= p.low_overlap_max_gap:
-                why = (
-                    f"accepted at a low overlap ({start} ECC {ecc:.2f}, overlap {overlap:.2f}), "
-                    f"its centroid rays {100 * gap:.2f} cm apart"
-                )
-                thin_ok.append(("matched", k, Hfull, ecc, m2, why))
-        if thin_ok:
-            best = _best_accepted(thin_ok, centroid_gap, p.centroid_gap_tie)
+        items = [
+            (k, Hfull, ecc, m2, f"a low overlap ({start} ECC {ecc:.2f}, overlap {overlap:.2f})")
+            for start, k, Hfull, ecc, m2, overlap in thin
+        ]
+        best = rays_meet(items, p.low_overlap_max_gap) or best
     if (best is None or best[0] != "matched") and low and check_below:
         # the last resort: an alignment refused by its correlation alone whose centroid rays
         # nearly meet (one solid's silhouette seen twice)
-        low_ok = []
-        for k, Hfull, ecc, m2, overlap in low:
-            if overlap < p.min_overlap or below_table(Hfull):
-                continue
-            gap = centroid_gap(Hfull)
-            if gap <= p.low_ecc_max_gap:
-                why = (
-                    f"accepted at a low correlation (ECC {ecc:.2f}), its centroid rays "
-                    f"{100 * gap:.2f} cm apart"
-                )
-                low_ok.append(("matched", k, Hfull, ecc, m2, why))
-        if low_ok:
-            best = _best_accepted(low_ok, centroid_gap, p.centroid_gap_tie)
+        items = [
+            (k, Hfull, ecc, m2, f"a low correlation (ECC {ecc:.2f})")
+            for k, Hfull, ecc, m2, overlap in low
+            if overlap >= p.min_overlap
+        ]
+        best = rays_meet(items, p.low_ecc_max_gap) or best
     if best is None:
         m = Match.unmatched("no_match", H_plane, "no view-2 candidate aligned", device=dev)
         m.in_place = in_place
