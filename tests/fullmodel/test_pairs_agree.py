@@ -7,25 +7,10 @@ import dataclasses
 
 import pytest
 
+from tests.fullmodel.conftest import tiny_pair_schedule
 from torchrecon.errors import TorchreconError
 from torchrecon.fullmodel.pairs import PairSettings, pair_point_clouds
 from torchrecon.fullmodel.pipeline import FullModelSettings
-from torchrecon.surface import PNCConfig
-
-
-def _tiny_schedule() -> PNCConfig:
-    return PNCConfig(
-        strides=(2, 1), iters=(2, 2), search_rounds=0, refine_levels=(), denoise_window=0,
-        init_scales=(),
-    )  # fmt: skip
-
-
-@pytest.fixture(scope="module")
-def convex12():
-    from torchrecon.fullmodel.simulated import simulate_turntable, turntable_scene_path
-
-    sim = simulate_turntable(str(turntable_scene_path("convex")), n_views=12, size=32)
-    return sim.views.correspondences
 
 
 def _faked(monkeypatch, estimates, weights, refuse=None):
@@ -56,7 +41,7 @@ def _faked(monkeypatch, estimates, weights, refuse=None):
 
 
 def _settings(**kw) -> PairSettings:
-    base = dict(max_residual=None, pnc=_tiny_schedule(), stuck_ior=0.0, n_pairs=2)
+    base = dict(max_residual=None, pnc=tiny_pair_schedule(), stuck_ior=0.0, n_pairs=2)
     return PairSettings(**(base | kw))
 
 

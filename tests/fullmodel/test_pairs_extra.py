@@ -8,6 +8,7 @@ import math
 import pytest
 import torch
 
+from tests.fullmodel.conftest import tiny_pair_schedule
 from torchrecon.config import Settings
 from torchrecon.errors import TorchreconError
 from torchrecon.fullmodel.pairs import (
@@ -17,14 +18,6 @@ from torchrecon.fullmodel.pairs import (
     select_pairs,
 )
 from torchrecon.fullmodel.pipeline import FullModelSettings
-from torchrecon.surface import PNCConfig
-
-
-def _tiny_schedule() -> PNCConfig:
-    return PNCConfig(
-        strides=(2, 1), iters=(2, 2), search_rounds=0, refine_levels=(), denoise_window=0,
-        init_scales=(),
-    )  # fmt: skip
 
 
 def _deg(angles, pairs):
@@ -61,14 +54,6 @@ def test_a_bad_extra_pairs_value_is_one_clear_line():
     assert isinstance(PairSettings(), Settings) and PairSettings().extra_pairs == 0
 
 
-@pytest.fixture(scope="module")
-def convex12():
-    from torchrecon.fullmodel.simulated import simulate_turntable, turntable_scene_path
-
-    sim = simulate_turntable(str(turntable_scene_path("convex")), n_views=12, size=32)
-    return sim.views.correspondences
-
-
 def _faked(monkeypatch, estimates):
     """reconstruct_pairs with the first len(estimates) results' index set to those (the tiny
     schedule estimates nothing); returns the list of the configs of the calls that gave a
@@ -92,7 +77,7 @@ def _faked(monkeypatch, estimates):
 def test_extra_pairs_are_solved_at_the_median_index_of_the_estimated_ones(monkeypatch, convex12):
     # 6 pairs of 12 views: 3 estimated (made to end at 1.46, 1.52, 1.49), then 2 extra
     calls = _faked(monkeypatch, [1.46, 1.52, 1.49])
-    base = PairSettings(max_residual=None, pnc=_tiny_schedule(), stuck_ior=0.0, n_pairs=3)
+    base = PairSettings(max_residual=None, pnc=tiny_pair_schedule(), stuck_ior=0.0, n_pairs=3)
     alone = pair_point_clouds(convex12, base)
     assert len(calls) == 3 and all(c.estimate_ior for c in calls)
     calls.clear()
@@ -120,14 +105,16 @@ def test_extra_pairs_are_solved_at_the_median_index_of_the_estimated_ones(monkey
 
 def test_extra_pairs_take_a_known_index_and_follow_the_stuck_pairs(monkeypatch, convex12):
     calls = _faked(monkeypatch, [])
-    s = PairSettings(max_residual=None, pnc=_tiny_schedule(), n_pairs=2, extra_pairs=1, ior=1.52)
+    s = PairSettings(
+        max_residual=None, pnc=tiny_pair_schedule(), n_pairs=2, extra_pairs=1, ior=1.52
+    )
     pts = pair_point_clouds(convex12, s)
     assert len(calls) == 3 and all(not c.estimate_ior and c.ior_init == 1.52 for c in calls)
     assert pts.ior == pytest.approx([1.52] * 3) and pts.stats[2]["extra"] is True
     # estimated: the first pair moves (1.47), the second stays at its start and is solved again
     # at 1.47 (stuck_ior); the extra pair follows the indices after that re-solve
     calls = _faked(monkeypatch, [1.47])
-    s = PairSettings(max_residual=None, pnc=_tiny_schedule(), n_pairs=2, extra_pairs=1)
+    s = PairSettings(max_residual=None, pnc=tiny_pair_schedule(), n_pairs=2, extra_pairs=1)
     pts = pair_point_clouds(convex12, s)
     assert len(calls) == 4
     assert calls[2].ior_init == pytest.approx(1.47) and calls[3].ior_init == pytest.approx(1.47)

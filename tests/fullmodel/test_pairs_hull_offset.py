@@ -7,11 +7,11 @@ import dataclasses
 import pytest
 import torch
 
+from tests.fullmodel.conftest import tiny_pair_schedule
 from torchrecon.errors import TorchreconError
 from torchrecon.fullmodel.hull import visual_hull
 from torchrecon.fullmodel.mesh import hull_signed_distance, sample_volume
 from torchrecon.fullmodel.pairs import PairSettings, hull_offset_shift, pair_point_clouds
-from torchrecon.surface import PNCConfig
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
@@ -52,13 +52,6 @@ def test_hull_offset_settings_are_checked():
     PairSettings(hull_offset=None, hull_offset_target=0.5)  # off: the target is not used
 
 
-def _tiny_schedule() -> PNCConfig:
-    return PNCConfig(
-        strides=(2, 1), iters=(2, 2), search_rounds=0, refine_levels=(), denoise_window=0,
-        init_scales=(),
-    )  # fmt: skip
-
-
 def _convex_views_and_hull():
     """The convex shape's 8-view 32 px capture and its visual hull (float64): the two tests'
     common start."""
@@ -93,7 +86,7 @@ def test_a_pair_biased_outward_is_moved_back_inside_the_hull(monkeypatch):
 
     monkeypatch.setattr(pairs_mod, "reconstruct_pairs", biased)
     base = PairSettings(
-        max_residual=None, pnc=_tiny_schedule(), stuck_ior=0.0, init="hull", n_pairs=2
+        max_residual=None, pnc=tiny_pair_schedule(), stuck_ior=0.0, init="hull", n_pairs=2
     )
     off = pair_point_clouds(
         views.correspondences, dataclasses.replace(base, hull_offset=None), hull=hull,
@@ -135,7 +128,7 @@ def test_the_extra_pairs_views_have_their_own_trigger():
         return torch.full((p.shape[0],), 0.18 * vox, dtype=p.dtype)
 
     base = PairSettings(
-        max_residual=None, pnc=_tiny_schedule(), stuck_ior=0.0, init="hull", n_pairs=2,
+        max_residual=None, pnc=tiny_pair_schedule(), stuck_ior=0.0, init="hull", n_pairs=2,
         extra_pairs=1,
     )  # fmt: skip
     kw = dict(hull=hull, signed_distance=signed_distance)

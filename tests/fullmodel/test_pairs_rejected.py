@@ -7,17 +7,10 @@ import dataclasses
 import pytest
 import torch
 
+from tests.fullmodel.conftest import tiny_pair_schedule
 from torchrecon.errors import TorchreconError
 from torchrecon.fullmodel.pairs import PairSettings, pair_point_clouds, rejected_share
 from torchrecon.fullmodel.pipeline import FullModelSettings
-from torchrecon.surface import PNCConfig
-
-
-def _tiny_schedule() -> PNCConfig:
-    return PNCConfig(
-        strides=(2, 1), iters=(2, 2), search_rounds=0, refine_levels=(), denoise_window=0,
-        init_scales=(),
-    )  # fmt: skip
 
 
 def test_rejected_share_in_closed_form():
@@ -45,14 +38,6 @@ def test_a_bad_extra_max_rejected_is_one_clear_line(bad):
     assert PairSettings().extra_max_rejected is None
 
 
-@pytest.fixture(scope="module")
-def convex12():
-    from torchrecon.fullmodel.simulated import simulate_turntable, turntable_scene_path
-
-    sim = simulate_turntable(str(turntable_scene_path("convex")), n_views=12, size=32)
-    return sim.views.correspondences
-
-
 def _inside(p: torch.Tensor) -> torch.Tensor:
     """A half-space as the "hull": each pair loses the share of its points beyond x = 5 mm, which
     depends on the pair's angle, so the pairs' rejected shares differ. (N, 3) -> (N,) bool."""
@@ -62,7 +47,7 @@ def _inside(p: torch.Tensor) -> torch.Tensor:
 def _two_plus_three() -> PairSettings:
     """Two estimated pairs and three extra ones, no residual filter, a tiny schedule."""
     return PairSettings(
-        max_residual=None, pnc=_tiny_schedule(), stuck_ior=0.0, n_pairs=2, extra_pairs=3,
+        max_residual=None, pnc=tiny_pair_schedule(), stuck_ior=0.0, n_pairs=2, extra_pairs=3,
         ior=1.5,
     )  # fmt: skip
 

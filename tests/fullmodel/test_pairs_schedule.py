@@ -8,6 +8,7 @@ from dataclasses import replace as dataclasses_replace
 import pytest
 import torch
 
+from tests.fullmodel.conftest import tiny_pair_schedule
 from torchrecon.errors import TorchreconError
 from torchrecon.fullmodel import VoxelGrid
 from torchrecon.fullmodel.hull import VisualHull, hull_ray_entries
@@ -110,13 +111,6 @@ def test_drop_coarsest_level_and_a_known_index():
     assert not fixed.estimate_ior and fixed.ior_init == 1.52
 
 
-def _tiny_schedule() -> PNCConfig:
-    return PNCConfig(
-        strides=(2, 1), iters=(2, 2), search_rounds=0, refine_levels=(), denoise_window=0,
-        init_scales=(),
-    )  # fmt: skip
-
-
 def test_a_thin_ring_refused_at_the_coarse_level_is_solved_without_it():
     # the ring's tube is a few pixels wide at 48 x 48: at stride 2 no full PCA window fits, so
     # no incident ray meets the other view's coarse surface and the surface stage refuses it
@@ -125,8 +119,8 @@ def test_a_thin_ring_refused_at_the_coarse_level_is_solved_without_it():
     sim = simulate_turntable(str(turntable_scene_path("ring")), n_views=2, size=48)
     corr = sim.views.correspondences
     with pytest.raises(TorchreconError, match="never meet the other view"):
-        pair_point_clouds(corr, PairSettings(coarse_fallback=False, pnc=_tiny_schedule()))
-    pts = pair_point_clouds(corr, PairSettings(max_residual=None, pnc=_tiny_schedule()))
+        pair_point_clouds(corr, PairSettings(coarse_fallback=False, pnc=tiny_pair_schedule()))
+    pts = pair_point_clouds(corr, PairSettings(max_residual=None, pnc=tiny_pair_schedule()))
     (st,) = pts.stats
     assert st["strides"] == [1] and st["points"] > 100 and pts.pairs == [(0, 1)]
 
@@ -224,7 +218,7 @@ def test_a_pair_whose_index_never_left_its_start_is_solved_again_at_the_others_i
         return out
 
     monkeypatch.setattr(pairs_mod, "reconstruct_pairs", fake)
-    settings = PairSettings(max_residual=None, pnc=_tiny_schedule(), stuck_ior=0.0)
+    settings = PairSettings(max_residual=None, pnc=tiny_pair_schedule(), stuck_ior=0.0)
     start = float(settings.pnc.ior_init)
     pts = pair_point_clouds(corr, settings)
     assert len(calls) == 2 and len(pts.pairs) == 2  # off: each pair solved once
@@ -257,7 +251,7 @@ def test_the_pairs_are_solved_in_one_packed_call_with_the_same_points(monkeypatc
         return real(pairs, cfg, init_depths=init_depths)
 
     monkeypatch.setattr(pairs_mod, "reconstruct_pairs", count)
-    pnc = dataclasses_replace(_tiny_schedule(), search_rounds=1, search_inner=2)
+    pnc = dataclasses_replace(tiny_pair_schedule(), search_rounds=1, search_inner=2)
     settings = PairSettings(max_residual=None, pnc=pnc, stuck_ior=0.0, pack_pairs=True)
     packed = pair_point_clouds(corr, settings)
     assert calls == [2] and all(st["packed"] for st in packed.stats)
@@ -290,7 +284,7 @@ def test_a_refused_batch_is_solved_pair_by_pair(monkeypatch):
     monkeypatch.setattr(pairs_mod, "reconstruct_pairs", refuse_batches)
     pts = pair_point_clouds(
         sim.views.correspondences,
-        PairSettings(max_residual=None, pnc=_tiny_schedule(), pack_pairs=True),
+        PairSettings(max_residual=None, pnc=tiny_pair_schedule(), pack_pairs=True),
     )
     assert calls == [2, 1, 1] and len(pts.pairs) == 2
     assert torch.equal(pts.pair.unique(), torch.tensor([0, 1]))
