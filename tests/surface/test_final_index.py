@@ -45,7 +45,6 @@ def test_the_step_moves_an_index_off_by_0_006_toward_the_true_one(dented48):
     returned (its energy the lowest of the record's). (torch's L-BFGS with the same budget
     stays at 1.506 on this pair: not asserted.)"""
     views, D, rad, lv = dented48
-    packed = True
     cfg = _cfg()
     hist: list[dict] = []
     Ds, ns = final_index_step([D], [1.506], [rad], [lv], cfg, -1, [hist])
@@ -62,7 +61,7 @@ def test_the_step_moves_an_index_off_by_0_006_toward_the_true_one(dented48):
         lv.reset_cache()
         E, _ = pnc.config_energy(Ds[0], torch.tensor(ns[0]), lv, cfg)
     # the solves cast at packed_lbfgs_cast_tol 1e-5, config_energy at 1e-7 (measured 0.17 %)
-    assert float(E) == pytest.approx(rec["energy"], rel=5e-3 if packed else 1e-4)
+    assert float(E) == pytest.approx(rec["energy"], rel=5e-3)
 
 
 def test_shared_index_for_two_pairs(dented48):
