@@ -273,6 +273,9 @@ def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
             "cylinder_axis": [float(x) for x in d.cylinder.axis.detach().cpu()]
             if d.cylinder is not None
             else None,
+            # the lowest height (m) of the solid fitted (0: standing; above: a lifted solid,
+            # reconstruct.lift_solid)
+            "cylinder_bottom": float(d.cylinder.bottom) if d.cylinder is not None else None,
             "target": None if d.match is None else d.match.target,
             # the distance (m) between the rays of the region's centroid and of its image in
             # view 2 under the match (None: not matched, or no table)

@@ -63,6 +63,7 @@ from torchrecon.tof.reconstruct import (
     ReconstructParams,
     blob_triangulation,
     fit_upright_cylinder,
+    rays_midpoint,
     table_plane,
 )
 from torchrecon.tof.segment import (
@@ -350,10 +351,13 @@ def _reconstruct(
     T: torch.Tensor,
     cfg: ReconstructParams,
     unknown: tuple[torch.Tensor, torch.Tensor] | None = None,
+    lift_from: Cylinder | None = None,
 ) -> tuple[torch.Tensor, Cylinder | None]:
     """The blob and the grasp cylinder of one transparent candidate. ``unknown``: per view,
     ``(H, W)`` bool pixels whose shadow state cannot be seen (an object surface above the
-    table, other candidates, beyond the table); they take no part in the cylinder fit."""
+    table, other candidates, beyond the table); they take no part in the cylinder fit.
+    ``lift_from``: the standing cylinder already fitted to these shadows; instead of fitting
+    it again, the lifted solid is fitted (``reconstruct.lift_solid``) and the better kept."""
     q1 = frame1.points.reshape(-1, 3)[match.idx1]
     blob = blob_triangulation(q1, match.uv2, mask2, frame2.points, frame2.valid, T, cfg.max_gap)
     others = torch.zeros_like(det_mask) if unknown is None else unknown[0].clone()
@@ -397,8 +401,47 @@ def _reconstruct(
         d = (pix @ Kinv.T) @ R.T
         rays.append((origin.to(n.device), d.to(n.device)))
         labels.append(mask[vs, us])
-    cyl = fit_upright_cylinder(rays, labels, n, c, init, cfg)
-    return blob, cyl
+    if lift_from is not None:
+        cyl = _lifted_if_better(
+            frame1, frame2, det_mask, match, T, rays, labels, n, c, lift_from, cfg
+        )
+        return blob, cyl
+    return blob, fit_upright_cylinder(rays, labels, n, c, init, cfg)
+
+
+def _lifted_if_better(
+    frame1: ToFFrame,
+    frame2: ToFFrame,
+    det_mask: torch.Tensor,
+    match: Match,
+    T: torch.Tensor,
+    rays: list[tuple[torch.Tensor, torch.Tensor]],
+    labels: list[torch.Tensor],
+    n: torch.Tensor,
+    c: torch.Tensor,
+    standing: Cylinder,
+    cfg: ReconstructParams,
+) -> Cylinder:
+    """``reconstruct.lift_solid``: the cylinder fitted to the shadows with solids lifted off
+    the table searched too (a wine glass's bowl on its stem), started at the point where the
+    centroid rays of the region and of its image in view 2 meet (inside the solid seen
+    twice), when its solid stands off the table (bottom above 0) and it leaves
+    ``lift_min_gain`` of the shadow pixels fewer unexplained than the ``standing`` fit; else
+    ``standing``."""
+    vs, us = torch.nonzero(det_mask, as_tuple=True)
+    if vs.numel() == 0:
+        return standing
+    uv1 = torch.stack([us.double().mean(), vs.double().mean()])[None]
+    uv2 = apply_homography(match.H.to(uv1), uv1)
+    meet = rays_midpoint(frame1.K, frame2.K, T, uv1, uv2)[0].to(n.device)
+    if not bool(torch.isfinite(meet).all()):
+        return standing
+    lifted = fit_upright_cylinder(rays, labels, n, c, meet, cfg, lifted=True)
+    # a standing solid the lifted search finds from its other start is not what it is for
+    # (it moved plastic mugs by 7 cm on the seen sets): only a solid off the table replaces
+    if lifted.bottom > 0 and lifted.fit_error <= standing.fit_error - cfg.lift_min_gain:
+        return lifted
+    return standing
 
 
 def view2_parts(
@@ -732,9 +775,10 @@ def detect(
         return share, float(h.median()) if h.numel() else math.nan
 
     def reconstruct(
-        cand: Candidate, seg1: Segmentation, m: Match
+        cand: Candidate, seg1: Segmentation, m: Match, lift_from: Cylinder | None = None
     ) -> tuple[torch.Tensor, Cylinder | None]:
-        """The blob and cylinder of a matched view-1 candidate."""
+        """The blob and cylinder of a matched view-1 candidate (``lift_from``: its standing
+        cylinder, the lifted solid fitted instead and the better kept)."""
         mask2 = m.mask2 if m.mask2 is not None else seg2.candidates[m.target].mask
         unknown = []
         for table, seg, own in ((table1, seg1, cand.mask), (table2, seg2, mask2)):
@@ -746,7 +790,16 @@ def detect(
                     unk = unk | c.mask
             unknown.append(unk & ~own)
         return _reconstruct(
-            frame1, frame2, cand.mask, mask2, m, seg1, T, cfg.reconstruct, tuple(unknown)
+            frame1,
+            frame2,
+            cand.mask,
+            mask2,
+            m,
+            seg1,
+            T,
+            cfg.reconstruct,
+            tuple(unknown),
+            lift_from,
         )
 
     def raised(cand: Candidate) -> tuple[bool, torch.Tensor]:
@@ -1063,6 +1116,14 @@ def detect(
     seg1 = replace(seg1, candidates=kept)
     if cfg.reconstruct.one_solid_per_view2_region:
         dets = one_solid_per_view2_region(dets, frame1)
+    if cfg.reconstruct.lift_solid:
+        # after every decision (the refusals after the fit and the one-solid test rest on
+        # the standing cylinder): only the reported grasp cylinder moves
+        for i, d in enumerate(dets):
+            if d.verdict == "transparent" and d.cylinder is not None and d.match is not None:
+                cand = next((c for c in kept if c.mask is d.region), None)
+                if cand is not None:
+                    dets[i] = replace(d, cylinder=reconstruct(cand, seg1, d.match, d.cylinder)[1])
     return DetectionResult(dets, seg1, seg2)
 
 

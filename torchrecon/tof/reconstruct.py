@@ -137,6 +137,31 @@ class ReconstructParams(Settings):
         "2-3 mm of optical path, about 1 mm below the plane at the views' incidence)",
         min=0,
     )
+    lift_solid: bool = setting(
+        False,
+        "also fit a solid lifted off the table (a wine glass's bowl on its thin stem, whose "
+        "shadow falls behind the glass), started where the centroid rays of the region and of "
+        "its match meet (inside the solid seen twice); kept when its solid stands off the "
+        "table and it leaves at least lift_min_gain fewer shadow pixels unexplained than the "
+        "standing fit; decided after every refusal (those rest on the standing fit); the reported "
+        "cylinder stands on the table up to the solid's top (the stem holds it)",
+    )
+    bottom_range: tuple[float, float] = setting(
+        (0.04, 0.14), "m, bottoms of the lifted solids searched (lift_solid)", min=0
+    )
+    grid_b: int = setting(3, "coarse grid of the lifted solid's bottom (lift_solid)", min=1)
+    stem_radius: float = setting(
+        0.005,
+        "m, radius of the stem a lifted solid stands on, its shadow fitted with it (a wine "
+        "glass's stem is 4.5 mm); 0: no stem (lift_solid)",
+        min=0,
+    )
+    lift_min_gain: float = setting(
+        0.05,
+        "share of the shadow pixels (both views) the lifted fit must explain beyond the "
+        "standing fit to replace it (lift_solid)",
+        min=0,
+    )
     max_detection_height_se: float = setting(
         float("inf"),
         "standard errors: a detection whose median point stands more than this many standard "
@@ -157,8 +182,11 @@ class Cylinder:
         center: ``(3,)`` centre of the cylinder (half-way up its axis).
         base: ``(3,)`` the axis' foot on the table.
         axis: ``(3,)`` unit up direction (the table normal).
-        radius: metres. height: metres.
+        radius: metres. height: metres (the top above the table).
         fit_error: fraction of disagreeing shadow pixels at the optimum.
+        bottom: metres, the lowest height of the solid whose shadows were fitted (0: it
+            stands on the table; above 0: a lifted solid, a wine glass's bowl, reported as
+            standing on the table up to its top).
     """
 
     center: torch.Tensor
@@ -167,6 +195,7 @@ class Cylinder:
     radius: float
     height: float
     fit_error: float
+    bottom: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -176,6 +205,7 @@ class Cylinder:
             "radius": self.radius,
             "height": self.height,
             "fit_error": self.fit_error,
+            "bottom": self.bottom,
         }
 
 
@@ -263,23 +293,31 @@ def table_plane(
 
 
 def _shadow_masks(
-    X: torch.Tensor, C: torch.Tensor, centers: torch.Tensor, R: torch.Tensor, h: torch.Tensor
+    X: torch.Tensor,
+    C: torch.Tensor,
+    centers: torch.Tensor,
+    R: torch.Tensor,
+    h: torch.Tensor,
+    b: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Whether table points ``X (P, 2)`` (table frame, z = 0) are shadowed from camera
-    ``C (3,)`` by upright cylinders ``centers (Q, 2)``, ``R (Q,)``, ``h (Q,)``: ``(Q, P)`` bool.
+    ``C (3,)`` by upright cylinders ``centers (Q, 2)``, ``R (Q,)``, tops ``h (Q,)`` and bottoms
+    ``b (Q,)`` (None: 0, standing on the table): ``(Q, P)`` bool.
 
-    The part of the segment ``C -> X`` below height ``h`` runs, in the table plane, from
-    ``C + s0 D`` to ``X`` with ``D = X - C`` and ``s0 = 1 - h / C_z``; with ``E = centre - C`` the
-    closest point of it to the axis is ``C + lam D``, ``lam = s0 + t h / C_z``, ``t`` clamped to
-    [0, 1], so the squared distance is ``|E|^2 - 2 lam E.D + lam^2 |D|^2`` (one matmul for E.D).
+    The part of the segment ``C -> X`` between heights ``b`` and ``h`` runs, in the table
+    plane, from ``C + s0 D`` to ``C + s1 D`` with ``D = X - C``, ``s0 = 1 - h / C_z`` and
+    ``s1 = 1 - b / C_z``; with ``E = centre - C`` the closest point of it to the axis is
+    ``C + lam D``, ``lam = s0 + t (s1 - s0)``, ``t`` clamped to [0, 1], so the squared distance
+    is ``|E|^2 - 2 lam E.D + lam^2 |D|^2`` (one matmul for E.D).
     """
     Hc = C[2]
     D = X - C[:2]  # (P, 2)
     E = centers - C[:2]  # (Q, 2)
     dd = (D * D).sum(-1).clamp_min(1e-12)  # (P,)
     ed = E @ D.T  # (Q, P)
-    f = (h / Hc).clamp(0.0, 1.0)[:, None]  # (Q, 1)
-    s0 = 1 - f
+    s0 = 1 - (h / Hc).clamp(0.0, 1.0)[:, None]  # (Q, 1)
+    s1 = torch.ones_like(s0) if b is None else 1 - (b / Hc).clamp(0.0, 1.0)[:, None]
+    f = (s1 - s0).clamp_min(0.0)
     t = ((ed - s0 * dd) / (f * dd).clamp_min(1e-12)).clamp(0.0, 1.0)
     lam = s0 + t * f
     d2 = (E * E).sum(-1, keepdim=True) - 2 * lam * ed + lam * lam * dd
@@ -294,13 +332,17 @@ def _shadow_errors(
     R: torch.Tensor,
     h: torch.Tensor,
     max_elements: int = 1 << 22,
+    b: torch.Tensor | None = None,
+    stem: float = 0.0,
 ) -> torch.Tensor:
     """The number of table points ``X (P, 2)`` whose shadow state from camera ``C (3,)``
     disagrees with ``lab (P,)`` bool, for every upright cylinder of the grid ``centers (Q, 2)``
-    x ``R (NR,)`` x ``h (NH,)``: ``(Q, NR, NH)`` float32 (the counts of :func:`_shadow_masks`).
+    x ``R (NR,)`` x (top ``h``, bottom ``b``) ``(NH,)`` (``b`` None: 0, standing on the table):
+    ``(Q, NR, NH)`` float32 (the counts of :func:`_shadow_masks`). ``stem`` > 0: a lifted
+    solid stands on a coaxial stem of that radius from the table to its bottom (a wine glass).
 
     The closest point of the shadowing segment to the axis is ``C + lam D`` with
-    ``lam = clamp(E.D / |D|^2, s0, 1)`` (:func:`_shadow_masks`'s clamped ``t`` written out), so
+    ``lam = clamp(E.D / |D|^2, s0, s1)`` (:func:`_shadow_masks`'s clamped ``t`` written out), so
     the squared distance is ``|E|^2 + |D|^2 lam (lam - 2 E.D / |D|^2)``: the terms depending on
     the centre are shared by every radius and height, those depending on the height by every
     radius, and a radius only moves the threshold ``R^2 - |E|^2``. The points are taken label by
@@ -311,6 +353,7 @@ def _shadow_errors(
     D = X - C[:2]  # (P, 2)
     dd = (D * D).sum(-1).clamp_min(1e-12)  # (P,)
     s0 = 1 - (h / Hc).clamp(0.0, 1.0)  # (NH,)
+    s1 = torch.ones_like(s0) if b is None else 1 - (b / Hc).clamp(0.0, 1.0)
     out = torch.zeros(centers.shape[0], R.shape[0], h.shape[0], dtype=X.dtype, device=X.device)
     step = max(1, max_elements // max(R.shape[0] * X.shape[0], 1))
     lab = lab.to(torch.bool)
@@ -322,12 +365,18 @@ def _shadow_errors(
         a = (E @ D.T) / dd  # (q, P)
         thr = (R * R)[None, :] - (E * E).sum(-1, keepdim=True)  # (q, NR)
         a_s = (a[:, sel[0]], a[:, sel[1]])
+        thr_s = stem * stem - (E * E).sum(-1, keepdim=True)  # (q, 1)
         for j in range(h.shape[0]):
             covered = []
             for a_l, dd_l in zip(a_s, dds):
-                lam = torch.clamp(a_l, min=float(s0[j]), max=1.0)
+                lam = torch.clamp(a_l, min=float(s0[j]), max=float(s1[j]))
                 g = dd_l * lam * (lam - 2 * a_l)  # (q, P_label)
-                covered.append((g[:, None, :] <= thr[:, :, None]).sum(-1, dtype=torch.int32))
+                cov = g[:, None, :] <= thr[:, :, None]  # (q, NR, P_label)
+                if stem > 0 and float(s1[j]) < 1:
+                    # the stem below the lifted solid: its segment part below the bottom
+                    lam_s = torch.clamp(a_l, min=float(s1[j]), max=1.0)
+                    cov = cov | (dd_l * lam_s * (lam_s - 2 * a_l) <= thr_s)[:, None, :]
+                covered.append(cov.sum(-1, dtype=torch.int32))
             out[i0 : i0 + step, :, j] = (covered[0] + (n_in - covered[1])).to(X.dtype)
     return out
 
@@ -339,6 +388,7 @@ def fit_upright_cylinder(
     plane_c: torch.Tensor,
     init_xy: torch.Tensor,
     params: ReconstructParams | None = None,
+    lifted: bool = False,
 ) -> Cylinder:
     """Fit an upright cylinder on the table to the shadows seen by several cameras.
 
@@ -349,6 +399,10 @@ def fit_upright_cylinder(
         plane_n, plane_c: the table plane (view-1 frame), normal pointing up (to the camera).
         init_xy: ``(3,)`` a point near the object (e.g. the blob centroid), view-1 frame.
         params: search ranges.
+        lifted: search solids lifted off the table too (bottoms over ``params.bottom_range``,
+            ``params.grid_b`` of them, the table's 0 among them): a wine glass's bowl. The
+            returned cylinder stands on the table up to the solid's top, its ``bottom`` the
+            solid's.
 
     Returns:
         The :class:`Cylinder` with the fewest disagreeing pixels (coarse-to-fine grid search).
@@ -379,42 +433,63 @@ def fit_upright_cylinder(
     g = to_table(init_xy[None])[0][:2]
     lo_r, hi_r = p.radius_range
     lo_h, hi_h = p.height_range
+    lo_b, hi_b = p.bottom_range if lifted else (0.0, 0.0)
+    n_b = max(p.grid_b, 1) if lifted else 1
+    stem = float(p.stem_radius) if lifted else 0.0
     f32 = torch.float32
     views32 = [(o.to(f32), X.to(f32), lab) for o, X, lab in views]
     total = sum(int(lab.sum()) for _, _, lab in views)
     dev = g.device
 
-    def evaluate(centers, cr, ch_):
-        # (centres, radii, heights) of the grid, flattened in meshgrid order
-        err = torch.zeros(centers.shape[0], cr.shape[0], ch_.shape[0], dtype=f32, device=dev)
+    def pairs(tops: torch.Tensor, bots: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        # (top, bottom) hypotheses, tops varying fastest within a bottom; a lifted solid
+        # keeps at least the lowest height searched between its bottom and top
+        bb, tt = torch.meshgrid(bots, tops, indexing="ij")
+        tt, bb = tt.reshape(-1), bb.reshape(-1)
+        ok = (bb <= 0) | (tt - bb >= lo_h - 1e-6)
+        return tt[ok], bb[ok]
+
+    def evaluate(centers, cr, tops, bots):
+        # (centres, radii, (top, bottom) pairs) of the grid, flattened in meshgrid order
+        err = torch.zeros(centers.shape[0], cr.shape[0], tops.shape[0], dtype=f32, device=dev)
+        b_arg = bots if lifted else None
         for o_t, X, lab in views32:
-            err += _shadow_errors(X, lab, o_t, centers, cr, ch_)
+            err += _shadow_errors(X, lab, o_t, centers, cr, tops, b=b_arg, stem=stem)
         return err.reshape(-1)
 
     # coarse grid, then three refinements around the best hypothesis
     span, n_xy, n_r, n_h = p.search_xy, p.grid_xy, p.grid_r, p.grid_h
     cr = torch.linspace(lo_r, hi_r, n_r, dtype=f32, device=dev)
     ch_ = torch.linspace(lo_h, hi_h, n_h, dtype=f32, device=dev)
+    cb = torch.linspace(lo_b, hi_b, n_b, dtype=f32, device=dev)
+    if lifted and float(cb[0]) > 0:
+        cb = torch.cat([cb.new_zeros(1), cb])  # standing on the table is one hypothesis
     step_r, step_h = float(cr[1] - cr[0]), float(ch_[1] - ch_[0])
+    step_b = float(cb[-1] - cb[-2]) / 2 if cb.numel() > 1 else 0.0
     best_c, err_best = g.to(f32), float("inf")
-    best_r, best_h = float(cr[n_r // 2]), float(ch_[n_h // 2])
+    best_r, best_h, best_b = float(cr[n_r // 2]), float(ch_[n_h // 2]), 0.0
+    unit = torch.tensor([-1.0, 0.0, 1.0], device=dev)
     for level in range(4):
         gx = torch.linspace(-span, span, n_xy, dtype=f32, device=dev)
         if level > 0:
-            cr = (best_r + torch.tensor([-1.0, 0.0, 1.0], device=dev) * step_r).clamp(lo_r, hi_r)
-            ch_ = (best_h + torch.tensor([-1.0, 0.0, 1.0], device=dev) * step_h).clamp(lo_h, hi_h)
-        cx, cy, rr, hh = torch.meshgrid(best_c[0] + gx, best_c[1] + gx, cr, ch_, indexing="ij")
-        centers = torch.stack([cx.reshape(-1), cy.reshape(-1)], -1)
-        rr, hh = rr.reshape(-1), hh.reshape(-1)
+            cr = (best_r + unit * step_r).clamp(lo_r, hi_r)
+            ch_ = (best_h + unit * step_h).clamp(lo_h, hi_h)
+            cb = (best_b + unit * step_b).clamp(0.0, hi_b) if lifted else cb
+        tops, bots = pairs(ch_, cb)
+        n_p = int(tops.shape[0])
         gcx, gcy = torch.meshgrid(best_c[0] + gx, best_c[1] + gx, indexing="ij")
-        err = evaluate(torch.stack([gcx.reshape(-1), gcy.reshape(-1)], -1), cr, ch_)
+        centers = torch.stack([gcx.reshape(-1), gcy.reshape(-1)], -1)
+        err = evaluate(centers, cr, tops, bots)
         k = int(err.argmin())
         if float(err[k]) <= err_best:
             err_best = float(err[k])
-            best_c, best_r, best_h = centers[k], float(rr[k]), float(hh[k])
+            ic, rem = divmod(k, cr.shape[0] * n_p)
+            ir, ip = divmod(rem, n_p)
+            best_c, best_r = centers[ic], float(cr[ir])
+            best_h, best_b = float(tops[ip]), float(bots[ip])
         span = span / (n_xy - 1) * 2 if level == 0 else span / 2
         n_xy = 5
-        step_r, step_h = step_r / 2, step_h / 2
+        step_r, step_h, step_b = step_r / 2, step_h / 2, step_b / 2
     best_c = best_c.to(dt)
     base = c0 + best_c[0] * e1 + best_c[1] * e2
     center = base + 0.5 * best_h * n
@@ -425,7 +500,34 @@ def fit_upright_cylinder(
         radius=best_r,
         height=best_h,
         fit_error=err_best / max(total, 1),
+        bottom=max(best_b, 0.0),
     )
+
+
+def rays_midpoint(
+    K1: torch.Tensor,
+    K2: torch.Tensor,
+    T_view1_view2: torch.Tensor,
+    uv1: torch.Tensor,
+    uv2: torch.Tensor,
+) -> torch.Tensor:
+    """The midpoints ``(N, 3)`` (view-1 frame, float64) of the closest points of the rays of
+    view-1 pixels ``uv1 (N, 2)`` and view-2 pixels ``uv2 (N, 2)`` (``K1``, ``K2`` ``(3, 3)``,
+    ``T_view1_view2 (4, 4)``): where a solid's silhouette centroids seen from two views meet."""
+    check_shape(uv1, "N 2", "uv1")
+    check_shape(uv2, "N 2", "uv2", dims=check_shape(uv1, "N 2", "uv1"))
+    dt = torch.float64
+    ones = torch.ones_like(uv1[:, :1], dtype=dt)
+    q1 = torch.cat([uv1.to(dt), ones], -1) @ torch.linalg.inv(K1.to(uv1.device, dt)).T
+    q2 = torch.cat([uv2.to(uv1.device, dt), ones], -1) @ torch.linalg.inv(K2.to(uv1.device, dt)).T
+    T = T_view1_view2.to(uv1.device, dt)
+    a, b, c2 = q1, q2 @ T[:3, :3].T, T[:3, 3]
+    aa, bb, ab = (a * a).sum(-1), (b * b).sum(-1), (a * b).sum(-1)
+    aw, bw = -(a @ c2), -(b @ c2)
+    den = aa * bb - ab * ab  # 0 for parallel rays: their midpoint is not finite
+    m1 = (ab * bw - bb * aw) / den
+    m2 = (aa * bw - ab * aw) / den
+    return 0.5 * (m1[:, None] * a + c2 + m2[:, None] * b)
 
 
 __all__ = [
@@ -434,4 +536,5 @@ __all__ = [
     "blob_triangulation",
     "table_plane",
     "fit_upright_cylinder",
+    "rays_midpoint",
 ]
