@@ -834,7 +834,7 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--no-timing", action="store_true", help="skip the timed run")
     ap.add_argument("--cache", default=str(ROOT / "bench_out/tof_cache"), help="'' for none")
-    ap.add_argument("--out", default="bench_tof.json")
+    ap.add_argument("--out", default=str(ROOT / "bench_out/bench_tof.json"))
     args = ap.parse_args(argv)
     if not 0.0 <= args.min_probability <= 1.0:
         ap.error(f"--min-probability: expected a number in [0, 1], found {args.min_probability}")

@@ -45,7 +45,9 @@ def _time_trace(scene: Scene, repeats: int) -> tuple[float, int, float]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="bench_tracer.json", help="JSON output path")
+    ap.add_argument(
+        "--out", default=str(ROOT / "bench_out/bench_tracer.json"), help="JSON output path"
+    )
     ap.add_argument("--size", type=int, default=256, help="square view size in pixels")
     ap.add_argument("--supersample", type=int, default=2, help="samples per pixel side")
     ap.add_argument("--repeats", type=int, default=2)
