@@ -532,8 +532,9 @@ def loop_of_saved(args) -> None:
             return mesh_errors(mesh, truth, n_samples=args.samples).as_dict()
 
         for text in args.loop_set:
-            dd = FullModelSettings(resolution=args.resolution).to_dict()
-            dd["outer_iters"] = args.rounds
+            dd = base_settings(args)
+            if _flag(args, "rounds"):
+                dd["outer_iters"] = args.rounds
             for key, v in _parse_loop_set(text).items():
                 *head, last = key.split(".")
                 node = dd
@@ -557,6 +558,13 @@ def loop_of_saved(args) -> None:
                   f"{100 * final_mm / hull_mm:.1f} %; {cpu:.0f} s CPU, {wall:.0f} s wall, load "
                   f"{Path('/proc/loadavg').read_text().split()[0]}", flush=True)  # fmt: skip
             for st in res.stages:
+                if st["stage"] == "denoise":
+                    print(f"    denoise: the pair points' noise {st['noise_mm']:.4f} mm "
+                          f"({st['noise_voxels']:.3f} voxel; per pair "
+                          f"{ {k: round(v, 4) for k, v in st['noise_mm_per_pair'].items()} }), "
+                          f"gate {st['gate_voxels']} voxel: "
+                          f"{'applied' if st['applied'] else 'not applied'}, median move "
+                          f"{st['moved_median_mm']:.4f} mm", flush=True)  # fmt: skip
                 if st["stage"] == "unseen":
                     print(f"    unseen: {st['held']} of {st['vertices']} vertices held toward "
                           f"the hull, {st['held_fully']} fully", flush=True)  # fmt: skip
@@ -710,6 +718,28 @@ def unseen_overrides(
     return out
 
 
+def base_settings(args) -> dict:
+    """The FullModelSettings mapping the rows start from: the pipeline's defaults at
+    ``--resolution``, with the ``--config`` file merged in where one is given."""
+    from torchrecon.config import deep_merge, load_yaml_mapping
+    from torchrecon.fullmodel.pipeline import FullModelSettings
+
+    d = FullModelSettings(resolution=args.resolution).to_dict()
+    if getattr(args, "config", None):
+        if not Path(args.config).is_file():
+            raise SystemExit(f"--config: expected a settings file, found no file {args.config}")
+        d = deep_merge(d, load_yaml_mapping(args.config, "full-model settings"))
+        d["resolution"] = args.resolution
+        FullModelSettings.from_dict(d, args.config)  # checked here: one line on a bad field
+    return d
+
+
+def _flag(args, name: str) -> bool:
+    """Whether the flag ``name`` sets its value: always without ``--config``, with one only
+    where it was given."""
+    return not getattr(args, "config", None) or name in getattr(args, "given", set())
+
+
 def run_one(name, noise, points_mode, args):
     from torchrecon.eval import mesh_errors
     from torchrecon.fullmodel.pipeline import FullModelSettings, reconstruct_full
@@ -717,8 +747,10 @@ def run_one(name, noise, points_mode, args):
     t0 = time.perf_counter()
     views, truth, concave, source, two = load_shape(name, args.views, args.size, noise, args.source)
     t_sim = time.perf_counter() - t0
-    d = FullModelSettings(resolution=args.resolution).to_dict()
-    d["pairs"].update(n_pairs=args.pairs, stride=args.stride, extra_pairs=args.extra_pairs)
+    d = base_settings(args)
+    for flag, key in (("pairs", "n_pairs"), ("stride", "stride"), ("extra_pairs", "extra_pairs")):
+        if _flag(args, flag):
+            d["pairs"][key] = getattr(args, flag)
     if args.ior_agree is not None:  # one index for the estimated pairs where they disagree
         d["pairs"]["ior_agree"] = args.ior_agree if args.ior_agree > 0 else None
     if args.extra_max_rejected is not None:  # drop the extra pairs whose filters reject that much
@@ -771,8 +803,10 @@ def run_one(name, noise, points_mode, args):
         d["pairs"]["hull_offset_extra"] = args.hull_offset_extra
     if args.max_residual is not None:  # the pairs' PNC residual filter (0: off)
         d["pairs"]["max_residual"] = args.max_residual if args.max_residual > 0 else None
-    d["outer_iters"] = args.rounds
-    d["mesh"]["method"] = args.mesh
+    if _flag(args, "rounds"):
+        d["outer_iters"] = args.rounds
+    if _flag(args, "mesh"):
+        d["mesh"]["method"] = args.mesh
     d.update(unseen_overrides(args.unseen_hull[0], args.unseen_max_move[0], args.unseen_move_depth))
     if args.unseen_at is not None:  # after each consolidation step or once before the mesh
         d["unseen_hull_at"] = args.unseen_at
@@ -1024,10 +1058,17 @@ def main() -> None:
                     "the estimated pairs, then the extra ones)")  # fmt: skip
     ap.add_argument("--loop-set", nargs="+", default=[""],
                     help='with --points-of: FullModelSettings overrides, "key=value,..." each')  # fmt: skip
+    ap.add_argument("--config", default=None,
+                    help="a FullModelSettings file (YAML/JSON, e.g. configs/fullmodel/combined.yaml) "
+                    "laid over the pipeline's defaults in place of the benchmark's own: "
+                    "--pairs, --stride, --extra-pairs, --rounds and --mesh then act only where "
+                    "given; every other flag given lays its setting on top")  # fmt: skip
     ap.add_argument("--pair-depths", action="store_true", help="one pair vs the true depths")
     ap.add_argument("--pair", type=int, default=0, help="with --pair-depths: which pair")
     ap.add_argument("--variant", nargs="+", default=[""], help="with --pair-depths (see above)")
     args = ap.parse_args()
+    defaults = vars(ap.parse_args([]))
+    args.given = {k for k, v in vars(args).items() if k in defaults and v != defaults[k]}
     if args.pair_depths:
         torch.set_num_threads(args.threads)
         args.views, args.size = args.views or 72, args.size or 128

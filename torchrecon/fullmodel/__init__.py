@@ -2,7 +2,8 @@
 
 The inputs (:mod:`torchrecon.fullmodel.inputs`: views in memory, a views folder, the DRT/NeTO
 HDF5 importer), the visual hull (:mod:`torchrecon.fullmodel.hull`), point clouds per view pair
-(:mod:`torchrecon.fullmodel.pairs`), point consolidation
+(:mod:`torchrecon.fullmodel.pairs`), noisy pair points smoothed where their measured noise
+asks for it (:mod:`torchrecon.fullmodel.denoise`), point consolidation
 (:mod:`torchrecon.fullmodel.consolidate`), silhouette consistency
 (:mod:`torchrecon.fullmodel.silhouette`), refraction consistency
 (:mod:`torchrecon.fullmodel.refraction`), the outer loop over the three
@@ -17,6 +18,7 @@ from torchrecon.fullmodel.consolidate import (
     consolidation_energy,
     knn_graph,
 )
+from torchrecon.fullmodel.denoise import PointDenoiseSettings, denoise_pair_points, pair_noise
 from torchrecon.fullmodel.hull import (
     VisualHull,
     VoxelGrid,
@@ -81,6 +83,9 @@ __all__ = [
     "read_capture_views",
     "ConsolidateSettings",
     "ConsolidationResult",
+    "PointDenoiseSettings",
+    "denoise_pair_points",
+    "pair_noise",
     "consolidate",
     "consolidation_energy",
     "knn_graph",

@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import torch
@@ -38,6 +38,7 @@ import torch
 from torchrecon.config import Settings, setting
 from torchrecon.errors import TorchreconError
 from torchrecon.fullmodel.consolidate import ConsolidateSettings, consolidate, nearest_data
+from torchrecon.fullmodel.denoise import PointDenoiseSettings, denoise_pair_points
 from torchrecon.fullmodel.hull import VisualHull, VoxelGrid, carve, visual_hull
 from torchrecon.fullmodel.inputs import TurntableViews
 from torchrecon.fullmodel.mesh import (
@@ -178,6 +179,7 @@ class FullModelSettings(Settings):
     )
     ior: float | None = setting(None, "refractive index; default: the pairs' median estimate", gt=1)
     pairs: PairSettings = field(default_factory=PairSettings)
+    denoise: PointDenoiseSettings = field(default_factory=PointDenoiseSettings)
     consolidate: ConsolidateSettings = field(default_factory=_cons)
     silhouette: SilhouetteSettings = field(default_factory=_sil)
     refraction: RefractionSettings = field(default_factory=RefractionSettings)
@@ -479,6 +481,29 @@ def reconstruct_full(
         }
         stages.append(rec)
         say("pairs", {"state": "done", **rec})
+
+    # ---------------------------------------------------------------- noisy points smoothed
+    if pairs is not None and s.denoise.noise_min is not None and pairs.points.shape[0]:
+        # gated on the points' own measured noise: below the gate the points are unchanged
+        lap = _clock()
+        say("denoise", {"state": "start"})
+        p_new, drec = denoise_pair_points(
+            pairs.points, pairs.normals, pairs.pair, s.denoise, float(grid.voxel_size)
+        )
+        if drec.applied:
+            pairs = replace(pairs, points=p_new)
+        rec = {
+            "stage": "denoise",
+            **lap(),
+            "noise_mm": 1e3 * drec.noise.sigma,
+            "noise_voxels": drec.noise.sigma / float(grid.voxel_size),
+            "noise_mm_per_pair": {str(j): 1e3 * v for j, v in drec.noise.per_pair.items()},
+            "gate_voxels": s.denoise.noise_min,
+            "applied": drec.applied,
+            "moved_median_mm": 1e3 * drec.moved_median,
+        }
+        stages.append(rec)
+        say("denoise", {"state": "done", **rec})
 
     # ---------------------------------------------------------------- the outer loop
     history: list[dict[str, Any]] = []
