@@ -879,6 +879,7 @@ def run_one(name, noise, points_mode, args):
         "history": res.history,
         "pairs": None if res.pairs is None else res.pairs.stats,
         "pair_points_to_truth": pts_err,
+        "denoise": stages.get("denoise"),  # the pair points' measured noise and the gate
         "regions": regions,
         "simulate_s": t_sim,
         "pipeline_s": wall,

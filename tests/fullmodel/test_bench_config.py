@@ -14,6 +14,7 @@ from torchrecon.fullmodel.pipeline import FullModelSettings
 
 ROOT = Path(__file__).resolve().parents[2]
 COMBINED = ROOT / "configs" / "fullmodel" / "combined.yaml"
+DENOISE = ROOT / "configs" / "fullmodel" / "combined_denoise.yaml"
 
 
 def _combined_by_flags() -> dict:
@@ -35,6 +36,16 @@ def test_the_combined_preset_is_the_combined_flags():
     want = _combined_by_flags()
     want["denoise"] = got["denoise"]
     assert got == FullModelSettings.from_dict(want, "flags").to_dict()
+
+
+def test_the_denoise_preset_is_the_combined_one_and_the_gate():
+    # the same fields as combined.yaml but for the denoise section, which turns the gate on
+    comb = FullModelSettings.from_dict(load_yaml_mapping(COMBINED), str(COMBINED)).to_dict()
+    den = FullModelSettings.from_dict(load_yaml_mapping(DENOISE), str(DENOISE)).to_dict()
+    assert den["denoise"]["noise_min"] is not None and comb["denoise"]["noise_min"] is None
+    assert {k: v for k, v in den.items() if k != "denoise"} == {
+        k: v for k, v in comb.items() if k != "denoise"
+    }
 
 
 def test_the_benchmark_takes_the_preset_and_a_flag_given_on_top():

@@ -10,11 +10,12 @@ deeper (a thin part's other face, a neighbouring limb) does not pull, by a Gauss
 offset along the normal whose scale is a multiple of the measured noise.
 
 **The gate.** The noise is measured on the points themselves (:func:`pair_noise`): every
-point's distance to the plane fitted through its ``k`` nearest points **of the same pair**
+point's distance to the quadric fitted through its ``k`` nearest points **of the same pair**
 (both views of a pair, only the neighbours facing its way), as a robust scale ``1.4826 x
-median``, corrected for the plane's fit. Within one pair the surface stage's depth maps are
-smooth where the correspondences are exact, so the measure is the correspondences' noise, not
-the pairs' misalignment (points of other pairs are left out of it). The smoothing acts only
+median``, corrected for the quadric's fit (a quadric, so that a curved exact surface reads
+zero). Within one pair the surface stage's depth maps are smooth where the correspondences are
+exact, so the measure is the correspondences' pixel-to-pixel noise, not the pairs'
+misalignment (points of other pairs are left out of it). The smoothing acts only
 where that noise is at least ``noise_min``: below it the points are returned as they are (the
 same tensor), so any input whose noise lies below the gate runs exactly as without the
 setting.
@@ -50,16 +51,21 @@ class PointDenoiseSettings(Settings):
     radius: float = setting(2.0, "neighbourhood radius of the smoothing (voxels)", gt=0, max=20)
     neighbours: int = setting(64, "nearest points of the smoothing at most", min=2, max=512)
     range_sigmas: float = setting(
-        3.0,
+        8.0,
         "scale of the smoothing's offset kernel, in measured noise sigmas: a neighbour whose "
-        "offset along the normal is far beyond it (another sheet) does not pull",
+        "offset along the normal is far beyond it (another sheet) does not pull (the measure "
+        "reads only the points' pixel-to-pixel noise, the offsets between pairs are larger: 8 "
+        "measured best of 3, 5, 8 on the 256 px noisy ring and figurine, docs/fullmodel.md)",
         gt=0,
     )
     cos_min: float = setting(
         0.5, "a neighbour counts only where its normal's cosine with the point's is above this",
         min=-1, max=1,
     )  # fmt: skip
-    iters: int = setting(1, "smoothing passes (the neighbourhoods fixed)", min=1, max=10)
+    iters: int = setting(
+        3, "smoothing passes (the neighbourhoods fixed; 1, 2, 3 measured: docs/fullmodel.md)",
+        min=1, max=10,
+    )  # fmt: skip
 
 
 @dataclass
@@ -67,10 +73,10 @@ class PointNoise:
     """The measured noise of a point cloud (:func:`pair_noise`).
 
     Attributes:
-        sigma: the pooled robust scale (m) of the points' distances to their local planes.
+        sigma: the pooled robust scale (m) of the points' distances to their local quadrics.
         per_pair: ``{pair index: sigma (m)}``.
-        residuals: ``(N,)`` each point's distance to its local plane (m; NaN where fewer than
-            4 facing neighbours).
+        residuals: ``(N,)`` each point's distance to its local quadric (m; NaN where fewer than
+            8 facing points in its fit).
     """
 
     sigma: float
@@ -112,17 +118,19 @@ def pair_noise(
     points: torch.Tensor,
     normals: torch.Tensor,
     pair: torch.Tensor,
-    k: int = 16,
+    k: int = 24,
     cos_min: float = 0.5,
 ) -> PointNoise:
     """The noise of pair points ``points (N, 3)`` (normals ``(N, 3)``, pair index ``pair
-    (N,)``) about their local planes, each pair measured on its own points (module doc).
+    (N,)``) about their local quadrics (:func:`_surface_residuals`), each pair measured on its
+    own points (module doc).
 
-    The robust scale is ``1.4826 x median(r) / sqrt(1 - 3 / (k + 1))``: for points spread with
-    a Gaussian of ``sigma`` about a plane the median distance to a plane fitted through ``k +
-    1`` of them (3 parameters, the point among them) is about ``0.6745 sigma sqrt(1 - 3 / (k +
-    1))``. Returns a :class:`PointNoise`; a pair with fewer than ``k + 1`` points is left out
-    (its residuals NaN).
+    The robust scale is ``1.4826 x median(r) / sqrt(1 - 6 / (k + 1))``: for points spread with
+    a Gaussian of ``sigma`` about a surface, the distance of each to a quadric fitted through
+    ``k + 1`` of them (6 parameters, the point among them) has about ``sigma^2 (1 - 6 / (k +
+    1))`` of variance (a choice checked on synthetic caps: 0.1 and 0.3 mm read 0.105 and
+    0.333 mm, tests/fullmodel/test_denoise.py). Returns a :class:`PointNoise`; a pair with
+    fewer than ``k + 1`` points is left out (its residuals NaN).
     """
     check_shape(points, "N 3", "points")
     check_shape(normals, "N 3", "normals", dims={"N": points.shape[0]})
