@@ -734,6 +734,19 @@ def base_settings(args) -> dict:
     return d
 
 
+def given_flags(ap: argparse.ArgumentParser, argv: list[str]) -> set[str]:
+    """The ``dest`` of every option spelled in ``argv`` (in full, ``--opt=value``, or a prefix
+    argparse accepts), whatever its value: a flag given at its default still counts."""
+    opts = {o: a.dest for a in ap._actions for o in a.option_strings if o.startswith("--")}
+    out: set[str] = set()
+    for tok in argv:
+        if not tok.startswith("--"):
+            continue
+        t = tok.split("=", 1)[0]
+        out |= {opts[t]} if t in opts else {d for o, d in opts.items() if o.startswith(t)}
+    return out
+
+
 def _flag(args, name: str) -> bool:
     """Whether the flag ``name`` sets its value: always without ``--config``, with one only
     where it was given."""
@@ -1068,8 +1081,7 @@ def main() -> None:
     ap.add_argument("--pair", type=int, default=0, help="with --pair-depths: which pair")
     ap.add_argument("--variant", nargs="+", default=[""], help="with --pair-depths (see above)")
     args = ap.parse_args()
-    defaults = vars(ap.parse_args([]))
-    args.given = {k for k, v in vars(args).items() if k in defaults and v != defaults[k]}
+    args.given = given_flags(ap, sys.argv[1:])
     if args.pair_depths:
         torch.set_num_threads(args.threads)
         args.views, args.size = args.views or 72, args.size or 128

@@ -19,7 +19,7 @@ consolidate:
   outer_iters: 4      # the pipeline's own (a partial section starts from the class's defaults)
   line_recentre: 3
 denoise:
-  noise_min: 0.03     # voxels: the noisy ring and figurine read 0.054 and 0.062, the exact ring 0.012
+  noise_min: 0.03     # voxels: noisy ring, figurine 0.054, 0.062; exact ring, figurine 0.012, 0.024
   radius: 2.0
   range_sigmas: 8.0
   iters: 3

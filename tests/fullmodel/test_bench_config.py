@@ -61,3 +61,16 @@ def test_the_benchmark_takes_the_preset_and_a_flag_given_on_top():
     with pytest.raises(SystemExit) as e:
         bench.base_settings(args)
     assert "--config" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_a_flag_given_at_its_default_still_counts():
+    # --extra-pairs 0 is the benchmark's default, but given beside a preset of 4 extra pairs
+    # it must act; a prefix argparse accepts counts, a longer option does not make a shorter one
+    bench = _bench()
+    ap = argparse.ArgumentParser()
+    for flag in ("--pairs", "--pairs-of", "--extra-pairs", "--rounds", "--mesh", "--mesh-k"):
+        ap.add_argument(flag, default=0)
+    got = bench.given_flags(ap, ["--extra-pairs", "0", "--rounds=2", "--mesh-k", "8", "x"])
+    assert got == {"extra_pairs", "rounds", "mesh_k"}
+    assert bench.given_flags(ap, ["--pairs", "2"]) == {"pairs"}
+    assert bench.given_flags(ap, ["--extra", "0"]) == {"extra_pairs"}
