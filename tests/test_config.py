@@ -59,6 +59,47 @@ class Required(Settings):
     n: int = setting(doc="a required count")
 
 
+@dataclass
+class OwnDefaults(Settings):
+    """A nested field whose own default differs from its class's (as the full model's
+    ``consolidate``, made by a factory)."""
+
+    inner: Inner = setting(doc="nested", default_factory=lambda: Inner(width=9, weight=0.25))
+
+
+class TestPartialNestedSection:
+    def test_a_partial_section_keeps_the_fields_own_defaults(self):
+        o = OwnDefaults.from_dict({"inner": {"weight": 0.75}}, "f.yaml")
+        assert o.inner == Inner(width=9, weight=0.75)
+
+    def test_an_empty_section_is_the_fields_default(self):
+        assert OwnDefaults.from_dict({"inner": {}}) == OwnDefaults()
+
+    def test_a_full_section_replaces_it(self):
+        o = OwnDefaults.from_dict({"inner": {"width": 2, "weight": 0.5}})
+        assert o.inner == Inner(width=2, weight=0.5)
+
+    def test_an_override_file_and_yaml_agree(self, tmp_path):
+        f = tmp_path / "s.yaml"
+        f.write_text("inner:\n  weight: 0.75\n")
+        assert OwnDefaults.from_yaml(f) == OwnDefaults.from_yaml(None, {"inner": {"weight": 0.75}})
+        assert OwnDefaults.from_yaml(f).inner.width == 9
+
+    def test_a_bad_value_still_names_the_field(self):
+        with pytest.raises(FormatError, match=r"f\.yaml: field 'inner\.weight'"):
+            OwnDefaults.from_dict({"inner": {"weight": 2.0}}, "f.yaml")
+
+    def test_the_full_model_pipeline_defaults_survive_a_partial_section(self):
+        from torchrecon.fullmodel.pipeline import FullModelSettings
+
+        d = FullModelSettings()
+        s = FullModelSettings.from_dict(
+            {"consolidate": {"line_recentre": 3}, "silhouette": {"rim_max_px": 2.0}}
+        )
+        assert s.consolidate == d.consolidate.replace(line_recentre=3)
+        assert s.silhouette == d.silhouette.replace(rim_max_px=2.0)
+
+
 class TestFromDict:
     def test_defaults(self):
         assert Outer.from_dict(None) == Outer()

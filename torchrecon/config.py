@@ -440,7 +440,15 @@ class Settings:
         out: dict[str, Any] = {}
         for k, v in d.items():
             tp = hints[k]
-            if partial and isinstance(tp, type) and issubclass(tp, Settings):
+            nested = isinstance(tp, type) and issubclass(tp, Settings)
+            if nested and not partial and isinstance(v, Mapping):
+                # a partial nested section changes the field's own default, not the class's:
+                # ``consolidate: {line_recentre: 3}`` keeps the pipeline's other consolidate
+                # settings (its ``default_factory``), as an override of that key would
+                base = cls._field_default(k)
+                if isinstance(base, tp):
+                    v = deep_merge(base.to_dict(), v)
+            if partial and nested:
                 if not isinstance(v, Mapping):
                     raise FormatError(
                         f"{where}: {cls.field_word} '{prefix}{k}': expected {_describe(tp)}, "
@@ -464,6 +472,17 @@ class Settings:
     @classmethod
     def _field(cls, name: str) -> dataclasses.Field:
         return next(f for f in dataclasses.fields(cls) if f.name == name)  # type: ignore[arg-type]
+
+    @classmethod
+    def _field_default(cls, name: str) -> Any:
+        """The value field ``name`` takes when not given (its default or a fresh
+        ``default_factory()``), or ``dataclasses.MISSING`` for a required field."""
+        f = cls._field(name)
+        if f.default is not dataclasses.MISSING:
+            return f.default
+        if f.default_factory is not dataclasses.MISSING:
+            return f.default_factory()
+        return dataclasses.MISSING
 
     @classmethod
     def _from_mapping(cls: type[S], d: Mapping[str, Any], where: str, prefix: str) -> S:

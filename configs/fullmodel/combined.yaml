@@ -17,5 +17,5 @@ pairs:
   extra_rejected_excess: 0.21
   ior_agree: 0.03
 consolidate:
-  outer_iters: 4      # the pipeline's own (a partial section starts from the class's defaults)
+  outer_iters: 4      # the pipeline's own (a partial section keeps it since the settings fix; stated for the reader)
   line_recentre: 3
