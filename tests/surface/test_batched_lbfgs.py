@@ -314,3 +314,39 @@ class TestRepack:
             (Ea, Da, ga) = packed.lbfgs_solve_levels([jobs[b]], cfg, 8, 1e-2, 3)[0]
             assert torch.allclose(D1, Da, rtol=0, atol=1e-8)
             assert not torch.allclose(D1, jobs[b][0], atol=1e-6)  # it moved
+
+
+class TestPackedProfilePoints:
+    def test_one_pairs_round_points_packed_give_the_one_after_the_other_result(
+        self, two_pairs, monkeypatch
+    ):
+        """``converged_pack_points``: one pair's points ``c - h`` and ``c + h`` of a round
+        solved as one packed L-BFGS problem (both warm-started from the centre, as one after
+        the other) give the same profile, depths and index (float64, 24 px: each problem's
+        own history, line search and stop), in fewer packed solves (the two points one)."""
+        calls: list[int] = []
+        solve = packed.lbfgs_solve_levels
+
+        def counted(jobs, *a, **k):
+            calls.append(len(jobs))
+            return solve(jobs, *a, **k)
+
+        monkeypatch.setattr(packed, "lbfgs_solve_levels", counted)
+        cfg = CFG.replace(polish_iters=(0, 0))  # the refinement's solves alone
+        assert not cfg.converged_pack_points  # opt-in
+        out = []
+        for on in (False, True):
+            calls.clear()
+            res = reconstruct(two_pairs[1], cfg.replace(converged_pack_points=on))
+            out.append((res, [n for n in calls if n]))  # (an empty call: no vertex to solve)
+        (r0, c0), (r1, c1) = out
+        assert c0[:3] == [1, 1, 1] and c1[:2] == [1, 2]  # the centre, then c - h and c + h
+        assert len(c0) == len(c1) + 1
+        assert torch.allclose(r1.depth, r0.depth, rtol=0, atol=1e-8)
+        assert r1.ior == pytest.approx(r0.ior, abs=1e-9)
+        p0, p1 = ([h["profile"] for h in r.history if h["optimizer"] == "refine_converged"]
+                  for r in (r0, r1))  # fmt: skip
+        assert len(p0) == len(p1) == 1 and len(p0[0]) == len(p1[0]) >= 3
+        for a, b in zip(p0[0], p1[0], strict=True):
+            assert a[0] == pytest.approx(b[0], abs=1e-12)
+            assert a[1] == pytest.approx(b[1], rel=1e-8)

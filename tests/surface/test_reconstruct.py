@@ -501,3 +501,24 @@ def test_converged64r_preset_is_the_documented_schedule():
     assert [li for li in range(3) if pnc._polishes(cfg, li)] == [2]
     assert pnc._level_rounds(cfg, 0) == (2, cfg.refine_ior)
     assert pnc._level_rounds(cfg, 1) == (1, 0.0025)
+
+
+def test_quick64r_preset_is_converged64r_with_the_measured_cuts():
+    """configs/surface/quick64r.yaml: converged64r's schedule with the packed L-BFGS on its
+    smooth energy, one pair's two round points packed and the finest grid's polish at 20
+    steps (the index decided before it); nothing else changed."""
+    from pathlib import Path
+
+    from torchrecon.surface import pnc
+
+    root = Path(__file__).resolve().parents[2] / "configs" / "surface"
+    more = frozenset({"refine_rounds_later", "refine_ior_later", "polish_iters", "packed_lbfgs",
+                      "packed_lbfgs_cast_tol", "converged_pack_points"})  # fmt: skip
+    cfg, _ = _converged_preset("quick64r.yaml", more)
+    ref = PNCConfig.from_yaml(root / "converged64r.yaml")
+    diff = {k for k, v in cfg.to_dict().items() if ref.to_dict()[k] != v}
+    assert diff == {"polish_iters", "packed_lbfgs", "packed_lbfgs_cast_tol",
+                    "converged_pack_points"}  # fmt: skip
+    assert cfg.packed_lbfgs and cfg.converged_pack_points and cfg.packed_lbfgs_cast_tol == 1e-5
+    assert [cfg.polish_steps(li) for li in range(3)] == [0, 0, 20]
+    assert [li for li in range(3) if pnc._polishes(cfg, li)] == [2]

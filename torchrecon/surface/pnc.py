@@ -513,6 +513,13 @@ class PNCConfig(Settings):
         "two solves kept: the centre otherwise has had one solve's budget where its "
         "neighbours had two, which reads as a concave profile (False: each point solved once)",
     )
+    converged_pack_points: bool = setting(
+        False,
+        "refine_method 'converged' with packed_lbfgs and one index: a round's two points c - h "
+        "and c + h (each warm-started from the centre's solved depths, as one after the other) "
+        "solved as one packed L-BFGS problem, each with its own history, line search and stop "
+        "(False: c - h solved, then c + h)",
+    )
     converged_polish: int = setting(
         0,
         "refine_method 'converged': L-BFGS steps of the depths (index fixed, the same stop "
@@ -1885,7 +1892,8 @@ def _converged_search(
     pts: list[list[tuple[float, list[torch.Tensor], float, float]]] = [[] for _ in groups]
 
     def solve(jobs: list[tuple[int, list[torch.Tensor], float]]) -> None:
-        if not own_index and len(jobs) > 1:  # one index: one point after the other
+        one_by_one = not (cfg.packed_lbfgs and cfg.converged_pack_points)
+        if not own_index and len(jobs) > 1 and one_by_one:  # one index: one after the other
             for jb in jobs:
                 solve([jb])
             return
