@@ -11,6 +11,17 @@ from torchrecon.tof.reconstruct import _shadow_errors, _shadow_masks, fit_uprigh
 D = torch.float64
 
 
+def _random_table_points(seed: int, n_points: int, n_centers: int):
+    """A camera centre ``C (3,)``, table points ``X (n_points, 2)`` with random shadow labels
+    ``(n_points,)`` and candidate centres ``(n_centers, 2)``, seeded."""
+    g = torch.Generator().manual_seed(seed)
+    C = torch.tensor([0.02, -0.03, 0.5], dtype=D)
+    X = torch.rand(n_points, 2, generator=g, dtype=D) * 0.4 + torch.tensor([0.5, -0.2], dtype=D)
+    lab = torch.rand(n_points, generator=g) < 0.3
+    centers = torch.rand(n_centers, 2, generator=g, dtype=D) * 0.2
+    return C, X, lab, centers + torch.tensor([0.6, -0.1], dtype=D)
+
+
 class TestShadowModel:
     def test_point_behind_the_cylinder_is_shadowed(self):
         C = torch.tensor([0.0, 0.0, 0.5], dtype=D)
@@ -25,11 +36,7 @@ class TestShadowModel:
     def test_grid_errors_equal_the_per_hypothesis_masks(self):
         """The factored grid evaluation counts the same disagreements as the closed-form
         masks of every (centre, radius, height) hypothesis, chunked or not."""
-        g = torch.Generator().manual_seed(0)
-        C = torch.tensor([0.02, -0.03, 0.5], dtype=D)
-        X = torch.rand(700, 2, generator=g, dtype=D) * 0.4 + torch.tensor([0.5, -0.2], dtype=D)
-        lab = torch.rand(700, generator=g) < 0.3
-        centers = torch.rand(13, 2, generator=g, dtype=D) * 0.2 + torch.tensor([0.6, -0.1], dtype=D)
+        C, X, lab, centers = _random_table_points(seed=0, n_points=700, n_centers=13)
         R = torch.linspace(0.015, 0.07, 4, dtype=D)
         h = torch.linspace(0.03, 0.3, 5, dtype=D)
         cc, rr, hh = torch.meshgrid(
@@ -44,11 +51,7 @@ class TestShadowModel:
     def test_grid_errors_of_lifted_solids_on_a_stem_equal_the_masks(self):
         """With bottoms and a stem, the grid counts the disagreements of the union of the
         lifted solid's mask (between bottom and top) and the stem's (below the bottom)."""
-        g = torch.Generator().manual_seed(1)
-        C = torch.tensor([0.02, -0.03, 0.5], dtype=D)
-        X = torch.rand(600, 2, generator=g, dtype=D) * 0.4 + torch.tensor([0.5, -0.2], dtype=D)
-        lab = torch.rand(600, generator=g) < 0.3
-        centers = torch.rand(7, 2, generator=g, dtype=D) * 0.2 + torch.tensor([0.6, -0.1], dtype=D)
+        C, X, lab, centers = _random_table_points(seed=1, n_points=600, n_centers=7)
         R = torch.linspace(0.015, 0.07, 3, dtype=D)
         h = torch.tensor([0.12, 0.16, 0.19], dtype=D)
         b = torch.tensor([0.0, 0.06, 0.10], dtype=D)
@@ -67,9 +70,10 @@ class TestShadowModel:
         assert torch.equal(got, want)
 
 
-def _two_view_shadows(true_c, label_fn):
+def _two_view_shadows(true_c, label_fn, reach=0.45, every=5):
     """Rays and shadow labels of two 176 x 144 cameras looking at the table (z = 0) from 0.5 m
-    high, for ``label_fn(X (P, 2), C (3,)) -> (P,) bool``; the table plane and the view-1 frame."""
+    high, for ``label_fn(X (P, 2), C (3,)) -> (P,) bool``, kept within ``reach`` m of ``true_c``
+    at every ``every``-th pixel; the table plane and the view-1 frame."""
     tgt = torch.tensor([0.75, 0.0, 0.0], dtype=D)
     T1 = look_at(torch.tensor([0.1, 0.0, 0.5], dtype=D), tgt)
     T2 = look_at(torch.tensor([0.1, 0.25, 0.5], dtype=D), tgt)
@@ -85,7 +89,7 @@ def _two_view_shadows(true_c, label_fn):
         t = -c[2] / d_w[:, 2]
         X = c[:2] + t[:, None] * d_w[:, :2]
         lab = label_fn(X, c)
-        near = ((X - true_c).norm(dim=-1) < 0.45) & (torch.arange(X.shape[0]) % 5 == 0)
+        near = ((X - true_c).norm(dim=-1) < reach) & (torch.arange(X.shape[0]) % every == 0)
         T_c1_c = T_c1_w @ T
         rays.append((T_c1_c[:3, 3], d_cam[near] @ T_c1_c[:3, :3].T))
         labels.append(lab[near])
@@ -145,30 +149,14 @@ class TestFitUprightCylinder:
 
     def test_recovers_a_known_cylinder_from_two_exact_shadows(self):
         """Shadows rendered with the closed-form model; the fit must find the cylinder again."""
-        tgt = torch.tensor([0.75, 0.0, 0.0], dtype=D)
-        T1 = look_at(torch.tensor([0.1, 0.0, 0.5], dtype=D), tgt)
-        T2 = look_at(torch.tensor([0.1, 0.25, 0.5], dtype=D), tgt)
         true_c, R, h = torch.tensor([0.74, -0.03], dtype=D), 0.036, 0.115
-        K = torch.tensor([[250.0, 0, 87.5], [0, 250.0, 71.5], [0, 0, 1]], dtype=D)
-        v, u = torch.meshgrid(torch.arange(144, dtype=D), torch.arange(176, dtype=D), indexing="ij")
-        pix = torch.stack([u.reshape(-1), v.reshape(-1), torch.ones(144 * 176, dtype=D)], -1)
-        T_c1_w = se3_inverse(T1)
-        rays, labels = [], []
-        for T in (T1, T2):
-            d_cam = pix @ torch.linalg.inv(K).T
-            d_w = d_cam @ T[:3, :3].T
-            c = T[:3, 3]
-            t = -c[2] / d_w[:, 2]
-            X = c[:2] + t[:, None] * d_w[:, :2]
-            lab = _shadow_masks(
+
+        def shadow(X, c):
+            return _shadow_masks(
                 X, c, true_c[None], torch.tensor([R], dtype=D), torch.tensor([h], dtype=D)
             )[0]
-            near = ((X - true_c).norm(dim=-1) < 0.3) & (torch.arange(X.shape[0]) % 3 == 0)
-            T_c1_c = T_c1_w @ T
-            rays.append((T_c1_c[:3, 3], d_cam[near] @ T_c1_c[:3, :3].T))
-            labels.append(lab[near])
-        n1 = T_c1_w[:3, :3] @ torch.tensor([0.0, 0.0, 1.0], dtype=D)
-        c1 = T_c1_w[:3, 3]
+
+        rays, labels, n1, c1, T1, T_c1_w = _two_view_shadows(true_c, shadow, reach=0.3, every=3)
         init = transform_points(T_c1_w, torch.tensor([[0.76, -0.01, 0.05]], dtype=D))[0]
         cyl = fit_upright_cylinder(rays, labels, n1, c1, init)
         centre_w = transform_points(T1, cyl.center[None])[0]
