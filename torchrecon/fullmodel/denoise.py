@@ -26,11 +26,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 
 from torchrecon.config import Settings, setting
 from torchrecon.errors import ShapeError
+from torchrecon.geometry.normals import knn_indices
 from torchrecon.shape_check import check_shape
 
 
@@ -90,13 +90,9 @@ def _surface_residuals(p: torch.Tensor, n: torch.Tensor, k: int, cos_min: float)
     and their ``k`` nearest facing neighbours, in the frame of their PCA plane centred on the
     point (so the distance is ``|f|``): a quadric, so a curved surface's exact points read
     (almost) zero."""
-    from scipy.spatial import cKDTree
-
     m = p.shape[0]
     kk = min(k + 1, m)
-    pn = p.detach().cpu().double().numpy()
-    _, idx = cKDTree(pn).query(pn, k=kk)
-    idx = torch.from_numpy(np.asarray(idx, dtype=np.int64).reshape(m, kk)).to(p.device)
+    idx = knn_indices(p[None], p[None], kk)[0]  # (M, kk), the point itself first
     q = p[idx]  # (M, kk, 3); the point itself first
     w = ((n[idx] * n[:, None, :]).sum(-1) > cos_min).to(p.dtype)
     W = w.sum(-1)
@@ -170,11 +166,10 @@ def smooth_along_normals(
     The neighbours are the ``neighbours`` nearest points within ``radius`` (m) whose normals'
     cosine with the point's is above ``cos_min``; the weight of neighbour ``j`` of point ``i``
     is ``exp(-(|p_j - p_i| / radius)^2) exp(-t_ij^2 / (2 range_scale^2))``, ``t_ij = (p_j
-    - p_i) . n_i`` its offset along the normal; the point itself counts with weight 1 and
-    offset 0. ``iters`` passes with the neighbourhoods found once.
+    - p_i) . n_i`` its offset along the normal. The point itself is its own first neighbour
+    (offset 0) and the mean's denominator holds one more unit weight, so a point counts twice
+    toward staying put. ``iters`` passes with the neighbourhoods found once.
     """
-    from scipy.spatial import cKDTree
-
     check_shape(points, "N 3", "points")
     check_shape(normals, "N 3", "normals", dims={"N": points.shape[0]})
     if not (radius > 0 and range_scale > 0):
@@ -185,13 +180,10 @@ def smooth_along_normals(
     N = points.shape[0]
     kk = min(int(neighbours), N)
     n = normals / normals.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    base = points.detach().cpu().double().numpy()
-    dist, idx = cKDTree(base).query(base, k=kk, distance_upper_bound=radius)
-    dist = torch.from_numpy(np.asarray(dist).reshape(N, kk)).to(points)
-    idx = torch.from_numpy(np.asarray(idx, dtype=np.int64).reshape(N, kk)).to(points.device)
-    ok = torch.isfinite(dist)
-    idx = torch.where(ok, idx, torch.zeros_like(idx))
-    dist = torch.where(ok, dist, torch.zeros_like(dist))
+    pts = points.detach()
+    idx = knn_indices(pts[None], pts[None], kk)[0]  # (N, kk), the point itself first
+    dist = (pts[idx] - pts[:, None, :]).norm(dim=-1)
+    ok = dist < radius
     w_space = torch.exp(-((dist / radius) ** 2)) * ok.to(points.dtype)
     p = points.detach().clone()
     for _ in range(int(iters)):
@@ -202,7 +194,7 @@ def smooth_along_normals(
             t = ((p[ii] - p[sl, None, :]) * ni[:, None, :]).sum(-1)  # (c, k)
             w = w_space[sl] * ((n[ii] * ni[:, None, :]).sum(-1) > cos_min).to(p.dtype)
             w = w * torch.exp(-0.5 * (t / range_scale) ** 2)
-            move = (w * t).sum(-1) / (1.0 + w.sum(-1))  # the point itself: weight 1, offset 0
+            move = (w * t).sum(-1) / (1.0 + w.sum(-1))  # one more unit weight at offset 0
             out[sl] = p[sl] + move[:, None] * ni
         p = out
     return p
