@@ -13,6 +13,7 @@ from torchrecon.tof.match import (
     MatchParams,
     apply_homography,
     centroid_height,
+    centroid_rays_meet,
     correspondences,
     match_candidate,
     plane_homography,
@@ -370,6 +371,25 @@ class TestCentroidHeight(OpTester):
         uv2 = args[4] + torch.tensor([0.0, 6.0], dtype=torch.float64)
         _, gap2 = centroid_height(*args[:4], uv2, *args[5:])
         assert float(gap2.min()) > 0.01
+
+    def test_the_rays_meet_at_the_point_and_parallel_rays_nowhere(self):
+        """``centroid_rays_meet`` (the step under ``centroid_height``) returns the 3D point
+        both pixels see; two parallel rays (the same pixel, no baseline rotation, the cameras
+        side by side) meet nowhere: NaN."""
+        args, _ = self._setup(16, torch.device("cpu"), torch.float64)
+        K1, K2, T, uv1, uv2 = args[:5]
+        X, gap = centroid_rays_meet(K1, K2, T, uv1, uv2)
+        g = torch.Generator().manual_seed(0)
+        X_true = torch.rand(16, 3, generator=g, dtype=torch.float64) * 0.2 + torch.tensor(
+            [-0.1, -0.1, 0.7], dtype=torch.float64
+        )
+        assert X.dtype == torch.float64 and X.shape == (16, 3)
+        assert torch.allclose(X, X_true, atol=1e-9) and float(gap.max()) < 1e-9
+        side = se3_from_rt(
+            torch.eye(3, dtype=torch.float64), torch.tensor([0.1, 0.0, 0.0]).double()
+        )
+        Xp, gp = centroid_rays_meet(K1, K1, side, uv1[:1], uv1[:1])
+        assert bool(torch.isnan(Xp).all()) and bool(torch.isnan(gp).all())
 
 
 def test_a_shadow_matched_to_another_objects_shadow_is_refused():

@@ -353,29 +353,26 @@ def _plane_homography(parts: tuple, n1: torch.Tensor, c1: torch.Tensor) -> torch
     return H / H[2, 2]
 
 
-def centroid_height(
+def centroid_rays_meet(
     K1: torch.Tensor,
     K2: torch.Tensor,
     T_view1_view2: torch.Tensor,
     uv1: torch.Tensor,
     uv2: torch.Tensor,
-    normal: torch.Tensor,
-    offset: torch.Tensor | float,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Height above a plane and gap of the two-ray triangulation of matched pixels.
+    """Where the rays of view-1 pixels and view-2 pixels meet (a solid's silhouette centroids
+    seen from two views meet inside it).
 
     The ray of view-1 pixel ``uv1`` from camera 1 and the ray of view-2 pixel ``uv2`` from
-    camera 2 (both in view 1's camera frame) are closest at two points; their midpoint ``X``
-    gives ``height = normal . X + offset`` (the plane ``normal . X + offset = 0``, ``normal``
-    toward the camera) and ``gap`` = the distance between the two points.
+    camera 2 (both in view 1's camera frame) are closest at two points.
 
     Args:
         K1, K2: ``(3, 3)`` intrinsics. T_view1_view2: ``(4, 4)``, ``p_view1 = T p_view2``.
-        uv1, uv2: ``(N, 2)`` pixels. normal: ``(3,)`` unit normal; offset: scalar.
+        uv1, uv2: ``(N, 2)`` pixels.
 
     Returns:
-        ``(height (N,), gap (N,))`` in metres, in ``uv1``'s device and (floating) dtype,
-        computed in float64 (NaN for parallel rays).
+        ``(X (N, 3), gap (N,))`` float64 on ``uv1``'s device: the midpoint of the two closest
+        points (view-1 frame) and their distance, in metres (NaN for parallel rays).
     """
     check_shape(uv1, "N 2", "uv1")
     check_shape(uv2, "N 2", "uv2")
@@ -402,12 +399,39 @@ def centroid_height(
     u = (a * e - b * dd) / den
     p1 = s[:, None] * d1
     p2 = o2 + u[:, None] * d2
-    X = 0.5 * (p1 + p2)
+    nan = torch.full_like(s, float("nan"))
+    X = torch.where(ok[:, None], 0.5 * (p1 + p2), nan[:, None])
+    gap = torch.where(ok, (p1 - p2).norm(dim=-1), nan)
+    return X, gap
+
+
+def centroid_height(
+    K1: torch.Tensor,
+    K2: torch.Tensor,
+    T_view1_view2: torch.Tensor,
+    uv1: torch.Tensor,
+    uv2: torch.Tensor,
+    normal: torch.Tensor,
+    offset: torch.Tensor | float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Height above a plane and gap of the two-ray triangulation of matched pixels
+    (:func:`centroid_rays_meet`): ``height = normal . X + offset`` for the rays' meeting point
+    ``X`` (the plane ``normal . X + offset = 0``, ``normal`` toward the camera), ``gap`` the
+    distance between the rays' closest points.
+
+    Args:
+        K1, K2: ``(3, 3)`` intrinsics. T_view1_view2: ``(4, 4)``, ``p_view1 = T p_view2``.
+        uv1, uv2: ``(N, 2)`` pixels. normal: ``(3,)`` unit normal; offset: scalar.
+
+    Returns:
+        ``(height (N,), gap (N,))`` in metres, in ``uv1``'s device and (floating) dtype,
+        computed in float64 (NaN for parallel rays).
+    """
+    X, gap = centroid_rays_meet(K1, K2, T_view1_view2, uv1, uv2)
+    dev = uv1.device
     n = normal.to(device=dev, dtype=torch.float64)
     off = torch.as_tensor(offset, dtype=torch.float64, device=dev)
-    nan = torch.full_like(s, float("nan"))
-    height = torch.where(ok, X @ n + off, nan)
-    gap = torch.where(ok, (p1 - p2).norm(dim=-1), nan)
+    height = X @ n + off
     out = uv1.dtype if uv1.is_floating_point() else torch.float64
     return height.to(out), gap.to(out)
 
@@ -1549,6 +1573,7 @@ __all__ = [
     "plane_homography",
     "apply_homography",
     "centroid_height",
+    "centroid_rays_meet",
     "correspondences",
     "match_candidate",
     "dark_in_place",

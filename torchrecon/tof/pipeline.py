@@ -51,6 +51,7 @@ from torchrecon.tof.match import (
     _framed,
     apply_homography,
     centroid_height,
+    centroid_rays_meet,
     correspondences,
     dark_in_place,
     match_candidate,
@@ -63,7 +64,6 @@ from torchrecon.tof.reconstruct import (
     ReconstructParams,
     blob_triangulation,
     fit_upright_cylinder,
-    rays_midpoint,
     table_plane,
 )
 from torchrecon.tof.segment import (
@@ -433,7 +433,7 @@ def _lifted_if_better(
         return standing
     uv1 = torch.stack([us.double().mean(), vs.double().mean()])[None]
     uv2 = apply_homography(match.H.to(uv1), uv1)
-    meet = rays_midpoint(frame1.K, frame2.K, T, uv1, uv2)[0].to(n.device)
+    meet = centroid_rays_meet(frame1.K, frame2.K, T, uv1, uv2)[0][0].to(n.device)
     if not bool(torch.isfinite(meet).all()):
         return standing
     lifted = fit_upright_cylinder(rays, labels, n, c, meet, cfg, lifted=True)

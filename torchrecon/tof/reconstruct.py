@@ -504,37 +504,10 @@ def fit_upright_cylinder(
     )
 
 
-def rays_midpoint(
-    K1: torch.Tensor,
-    K2: torch.Tensor,
-    T_view1_view2: torch.Tensor,
-    uv1: torch.Tensor,
-    uv2: torch.Tensor,
-) -> torch.Tensor:
-    """The midpoints ``(N, 3)`` (view-1 frame, float64) of the closest points of the rays of
-    view-1 pixels ``uv1 (N, 2)`` and view-2 pixels ``uv2 (N, 2)`` (``K1``, ``K2`` ``(3, 3)``,
-    ``T_view1_view2 (4, 4)``): where a solid's silhouette centroids seen from two views meet."""
-    check_shape(uv1, "N 2", "uv1")
-    check_shape(uv2, "N 2", "uv2", dims=check_shape(uv1, "N 2", "uv1"))
-    dt = torch.float64
-    ones = torch.ones_like(uv1[:, :1], dtype=dt)
-    q1 = torch.cat([uv1.to(dt), ones], -1) @ torch.linalg.inv(K1.to(uv1.device, dt)).T
-    q2 = torch.cat([uv2.to(uv1.device, dt), ones], -1) @ torch.linalg.inv(K2.to(uv1.device, dt)).T
-    T = T_view1_view2.to(uv1.device, dt)
-    a, b, c2 = q1, q2 @ T[:3, :3].T, T[:3, 3]
-    aa, bb, ab = (a * a).sum(-1), (b * b).sum(-1), (a * b).sum(-1)
-    aw, bw = -(a @ c2), -(b @ c2)
-    den = aa * bb - ab * ab  # 0 for parallel rays: their midpoint is not finite
-    m1 = (ab * bw - bb * aw) / den
-    m2 = (aa * bw - ab * aw) / den
-    return 0.5 * (m1[:, None] * a + c2 + m2[:, None] * b)
-
-
 __all__ = [
     "ReconstructParams",
     "Cylinder",
     "blob_triangulation",
     "table_plane",
     "fit_upright_cylinder",
-    "rays_midpoint",
 ]
