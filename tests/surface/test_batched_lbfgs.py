@@ -317,6 +317,20 @@ class TestRepack:
 
 
 class TestPackedProfilePoints:
+    def test_it_is_refused_where_it_cannot_act(self):
+        """``converged_pack_points`` packs the converged refinement's round points through the
+        packed L-BFGS: without either it would be ignored, so it is refused in one line."""
+        with pytest.raises(
+            ShapeError,
+            match=r"converged_pack_points: expected refine_method "
+            r"'converged' with packed_lbfgs true.*found refine_method 'profile'",
+        ):
+            PNCConfig(converged_pack_points=True)
+        with pytest.raises(ShapeError, match=r"packed_lbfgs False"):
+            PNCConfig(refine_method="converged", converged_pack_points=True)
+        ok = PNCConfig(refine_method="converged", packed_lbfgs=True, converged_pack_points=True)
+        assert ok.converged_pack_points
+
     def test_one_pairs_round_points_packed_give_the_one_after_the_other_result(
         self, two_pairs, monkeypatch
     ):

@@ -715,6 +715,14 @@ class PNCConfig(Settings):
                 f"final_ior_step: expected refine_method 'converged' for the finest grid's "
                 f"index step, found {self.refine_method!r} (set final_ior_step 0)"
             )
+        if self.converged_pack_points and not (
+            self.refine_method == "converged" and self.packed_lbfgs
+        ):
+            raise ShapeError(
+                "converged_pack_points: expected refine_method 'converged' with packed_lbfgs "
+                f"true (it packs their round points), found refine_method "
+                f"{self.refine_method!r}, packed_lbfgs {self.packed_lbfgs}"
+            )
         if self.polish_iters and len(self.polish_iters) != n:
             raise ShapeError(
                 f"polish_iters: expected one polish step count per stride ({n} strides), found "
