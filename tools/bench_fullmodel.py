@@ -734,17 +734,18 @@ def base_settings(args) -> dict:
     return d
 
 
-def given_flags(ap: argparse.ArgumentParser, argv: list[str]) -> set[str]:
-    """The ``dest`` of every option spelled in ``argv`` (in full, ``--opt=value``, or a prefix
-    argparse accepts), whatever its value: a flag given at its default still counts."""
-    opts = {o: a.dest for a in ap._actions for o in a.option_strings if o.startswith("--")}
-    out: set[str] = set()
-    for tok in argv:
-        if not tok.startswith("--"):
-            continue
-        t = tok.split("=", 1)[0]
-        out |= {opts[t]} if t in opts else {d for o, d in opts.items() if o.startswith(t)}
-    return out
+# the flags a --config file's values give way to only where they are given: None when not given
+BENCH_DEFAULTS = {"stride": 1, "extra_pairs": 0, "rounds": 2, "mesh": "implicit"}
+
+
+def given_and_defaults(args) -> None:
+    """``args.given``: the flags of :data:`BENCH_DEFAULTS` and ``--pairs`` that were given
+    (parsed with default None, so a flag given at its default value counts), then the
+    benchmark's defaults filled in for the others (``--pairs`` is resolved per mode)."""
+    args.given = {k for k in ("pairs", *BENCH_DEFAULTS) if getattr(args, k) is not None}
+    for k, v in BENCH_DEFAULTS.items():
+        if getattr(args, k) is None:
+            setattr(args, k, v)
 
 
 def _flag(args, name: str) -> bool:
@@ -917,7 +918,7 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=None)
     ap.add_argument("--resolution", type=int, default=None)
     ap.add_argument("--pairs", type=int, default=None)
-    ap.add_argument("--stride", type=int, default=1)
+    ap.add_argument("--stride", type=int, default=None, help="pairs.stride (default 1)")
     ap.add_argument(
         "--hull-offset", type=float, default=None,
         help="the pairs' hull_offset in voxels (a negative value: off)",
@@ -926,8 +927,9 @@ def main() -> None:
         "--hull-offset-extra", type=float, default=None,
         help="the extra pairs' trigger of the hull offset in voxels (pairs.hull_offset_extra)",
     )  # fmt: skip
-    ap.add_argument("--rounds", type=int, default=2)
-    ap.add_argument("--mesh", default="implicit", choices=("poisson", "implicit"))
+    ap.add_argument("--rounds", type=int, default=None, help="outer rounds (default 2)")
+    ap.add_argument("--mesh", default=None, choices=("poisson", "implicit"),
+                    help="the mesh method (default implicit)")  # fmt: skip
     ap.add_argument("--samples", type=int, default=20000)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument(
@@ -977,8 +979,9 @@ def main() -> None:
         "the index of lowest summed energy (pairs.ior_agree; 0: off)",
     )  # fmt: skip
     ap.add_argument(
-        "--extra-pairs", type=int, default=0,
-        help="pairs solved after --pairs with the index fixed at their median (pairs.extra_pairs)",
+        "--extra-pairs", type=int, default=None,
+        help="pairs solved after --pairs with the index fixed at their median (pairs.extra_pairs; "
+        "default 0)",
     )  # fmt: skip
     ap.add_argument(
         "--extra-max-rejected", type=float, default=None,
@@ -1081,7 +1084,7 @@ def main() -> None:
     ap.add_argument("--pair", type=int, default=0, help="with --pair-depths: which pair")
     ap.add_argument("--variant", nargs="+", default=[""], help="with --pair-depths (see above)")
     args = ap.parse_args()
-    args.given = given_flags(ap, sys.argv[1:])
+    given_and_defaults(args)
     if args.pair_depths:
         torch.set_num_threads(args.threads)
         args.views, args.size = args.views or 72, args.size or 128

@@ -65,12 +65,12 @@ def test_the_benchmark_takes_the_preset_and_a_flag_given_on_top():
 
 def test_a_flag_given_at_its_default_still_counts():
     # --extra-pairs 0 is the benchmark's default, but given beside a preset of 4 extra pairs
-    # it must act; a prefix argparse accepts counts, a longer option does not make a shorter one
+    # it must act; the flags not given take the benchmark's defaults and leave the preset's
     bench = _bench()
-    ap = argparse.ArgumentParser()
-    for flag in ("--pairs", "--pairs-of", "--extra-pairs", "--rounds", "--mesh", "--mesh-k"):
-        ap.add_argument(flag, default=0)
-    got = bench.given_flags(ap, ["--extra-pairs", "0", "--rounds=2", "--mesh-k", "8", "x"])
-    assert got == {"extra_pairs", "rounds", "mesh_k"}
-    assert bench.given_flags(ap, ["--pairs", "2"]) == {"pairs"}
-    assert bench.given_flags(ap, ["--extra", "0"]) == {"extra_pairs"}
+    args = argparse.Namespace(pairs=None, stride=None, extra_pairs=0, rounds=2, mesh=None)
+    bench.given_and_defaults(args)
+    assert args.given == {"extra_pairs", "rounds"}
+    assert (args.stride, args.extra_pairs, args.rounds, args.mesh) == (1, 0, 2, "implicit")
+    args = argparse.Namespace(pairs=2, stride=None, extra_pairs=None, rounds=None, mesh=None)
+    bench.given_and_defaults(args)
+    assert args.given == {"pairs"} and args.pairs == 2
