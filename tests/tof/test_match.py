@@ -764,3 +764,56 @@ class TestStaticDark:
         share = float(static_dark(s1.enhanced, s2.enhanced, H, level)[m].float().mean())
         # the patch's albedo is dark wherever it is: all of it but its blurred outline
         assert share > 0.9, f"static share of the dark patch {share:.3f}"
+
+
+class TestTrimmedTarget:
+    """``match.trimmed_target``: a view-2 region that holds much more than the aligned
+    region's image is cut to the part under that image (``MatchParams.trim_joined_target``)."""
+
+    @staticmethod
+    def _masks():
+        import numpy as np
+
+        m1 = np.zeros((40, 60), np.uint8)
+        m1[10:20, 10:20] = 1  # 100 px
+        m2 = np.zeros((40, 60), bool)
+        m2[5:35, 5:55] = True  # 1500 px: the shadow joined to more
+        H = np.eye(3)
+        H[0, 2] = 3.0  # the region lands 3 px to the right in view 2
+        return m1, m2, H
+
+    def test_a_joined_region_is_cut_to_the_dilated_image_of_the_aligned_region(self):
+        import cv2
+        import numpy as np
+
+        from torchrecon.tof.match import trimmed_target
+
+        m1, m2, H = self._masks()
+        p = MatchParams(trim_joined_target=1.5, template_margin=2)
+        cut = trimmed_target(m2, m1, H, p, m2)
+        image = np.zeros_like(m2)
+        image[10:20, 13:23] = True  # m1 moved by H
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+        expected = m2 & (cv2.dilate(image.astype(np.uint8), disc) > 0)
+        assert np.array_equal(cut, expected)
+        assert cut[10:20, 13:23].all() and not cut[30, 50]
+        # the 10 px square dilated by OpenCV's 5x5 disc (which lacks two pixels of each corner)
+        assert int(cut.sum()) == 14 * 14 - 4 * 2
+
+    def test_a_region_below_the_ratio_grown_from_pieces_or_with_the_setting_off_is_whole(self):
+        import numpy as np
+
+        from torchrecon.tof.match import trimmed_target
+
+        m1, m2, H = self._masks()
+        assert trimmed_target(m2, m1, H, MatchParams(), m2) is m2  # off by default
+        # 1500 px is 15 times the aligned region's 100 px: below a ratio of 20 it stays whole
+        p20 = MatchParams(trim_joined_target=20)
+        assert np.array_equal(trimmed_target(m2, m1, H, p20, m2), m2)
+        # a region grown from several view-2 candidates (a shadow in pieces) stays whole, and
+        # so does a match onto view 2's image (no candidate)
+        p = MatchParams(trim_joined_target=1.5)
+        piece = m2.copy()
+        piece[:, 30:] = False
+        assert trimmed_target(m2, m1, H, p, piece) is m2
+        assert trimmed_target(m2, m1, H, p, None) is m2

@@ -844,3 +844,45 @@ def test_a_background_region_dark_at_the_same_table_point_on_the_table_is_refuse
         if d.verdict == "transparent":
             assert d.static_share <= 0.9 or d.static_height < -0.001
     assert _found(res_on, scene, g1) == _found(res_off, scene, g1)
+
+
+def test_a_shadow_view_2_sees_joined_to_another_is_fitted_on_its_own_part():
+    """Family ``plastic``, seed 109 (a seen test seed): view 2 segments the mug's and the cup's
+    shadows as one 1523 px region, and the mug's 421 px shadow is matched onto it. The
+    cylinder fitted to the mug's shadow and that whole region stands 14.6 cm from the mug.
+    With ``match.trim_joined_target`` 2 the view-2 region matched is the part under the
+    aligned shadow (412 px), and the mug's cylinder stands 2.5 cm from it (within 5 cm); the
+    same objects are found, no region on nothing transparent is added."""
+    import dataclasses
+
+    from torchrecon.geometry.transforms import se3_inverse, transform_points
+
+    scene, f1, f2, P, g1, _, cfg = _family_pair("plastic", 109)
+    assert cfg.match.trim_joined_target == 0.0
+    on = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, trim_joined_target=2.0))
+    res_off, res_on = detect(f1, f2, P, cfg), detect(f1, f2, P, on)
+    mug = next(i for i, o in enumerate(scene.objects) if o.name == "plastic_mug")
+    gt = transform_points(
+        se3_inverse(_T1("plastic", 109)), torch.tensor([scene.objects[mug].centroid])
+    )[0]
+
+    def mug_detection(res):
+        own = g1.object_id == mug
+        return next(
+            d for d in res.transparent if int((d.region & own).sum()) >= 0.5 * int(d.region.sum())
+        )
+
+    def error(d) -> float:
+        return float((d.cylinder.center.double().cpu() - gt.double()).norm())
+
+    d_off, d_on = mug_detection(res_off), mug_detection(res_on)
+    joined = res_off.segmentation2.candidates[d_off.match.target].mask
+    assert bool(d_off.match.mask2.eq(joined).all())  # the whole joined region
+    assert d_on.match.target == d_off.match.target
+    assert int(d_on.match.mask2.sum()) < 0.5 * int(joined.sum())  # its part under the shadow
+    assert error(d_off) > 0.1  # 14.6 cm
+    assert error(d_on) < 0.04  # 2.5 cm
+    assert _found(res_on, scene, g1) == _found(res_off, scene, g1)
+    assert len(_on_nothing_transparent(res_on, scene, g1)) == len(
+        _on_nothing_transparent(res_off, scene, g1)
+    )

@@ -244,6 +244,16 @@ class MatchParams(Settings):
         "many times the warped region's area (a shadow joined in view 2 to more)",
         min=1,
     )
+    trim_joined_target: float = setting(
+        0.0,
+        "when the view-2 region a match lands on holds at least this many times the pixels of "
+        "the view-1 region's image under the alignment (a shadow view 2 sees joined to the "
+        "table's dark band, a neighbour or another shadow), the matched view-2 region is its "
+        "part under the aligned region (dilated by template_margin), as for a footprint start: "
+        "the correspondences, the checks and the cylinder fit see that shadow, not the rest of "
+        "the joined region; 0: off (the whole region)",
+        min=0,
+    )
     view2_on_table: bool = setting(
         False,
         "a view-2 candidate whose median point stands more than table.max_shadow_height above "
@@ -863,6 +873,29 @@ def _grown_target(warped: np.ndarray, masks2: list[np.ndarray], k: int) -> tuple
     return m2, float((warped & m2).sum()) / max(int(warped.sum()), 1)
 
 
+def trimmed_target(
+    m2: np.ndarray, m1: np.ndarray, Hfull: np.ndarray, p: MatchParams, target: np.ndarray | None
+) -> np.ndarray:
+    """The matched view-2 region ``m2`` ``(H2, W2)`` bool, cut to its part under the view-1
+    region ``m1`` ``(H1, W1)`` (uint8 or bool) warped by ``Hfull`` (3, 3) and dilated by
+    ``p.template_margin`` px, when ``m2`` is the one view-2 candidate ``target`` ``(H2, W2)``
+    bool (no other piece grown in: a shadow view 2 holds in pieces is left to
+    ``split_by_view2``) and holds at least ``p.trim_joined_target`` times the warped region's
+    pixels (``MatchParams.trim_joined_target``; 0: ``m2`` unchanged). A region of fewer than
+    ``p.min_warped_area`` pixels after the cut keeps ``m2`` whole; so does a match with no
+    view-2 candidate (``target`` None)."""
+    if p.trim_joined_target <= 0 or target is None or bool((m2 & ~target).any()):
+        return m2
+    warped = _warp_mask(m1, Hfull, m2.shape)
+    n_w = int(warped.sum())
+    if n_w == 0 or int(m2.sum()) < p.trim_joined_target * n_w:
+        return m2
+    r = max(int(p.template_margin), 0)
+    kf = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    cut = m2 & (cv2.dilate(warped.astype(np.uint8), kf) > 0)
+    return cut if int(cut.sum()) >= p.min_warped_area else m2
+
+
 def _refusal(ecc: float, overlap: float, below, p: MatchParams) -> str | None:
     """Why an alignment is not accepted (the first test it fails: ``min_ecc``, ``min_overlap``,
     then ``below()``, called only when the others pass), or None."""
@@ -1428,7 +1461,8 @@ def match_candidate(
         m = Match.unmatched(status, Ht, "matched region outside view 2", ecc, device=dev)
         m.in_place = in_place
         return m
-    mask2 = torch.from_numpy(best[4]).to(dev)
+    target2 = masks2[k] if k is not None else None
+    mask2 = torch.from_numpy(trimmed_target(best[4], m1, Hw, p, target2)).to(dev)
     uv1, uv2, i1, i2 = correspondences(Ht, cand.mask, mask2, valid1, frame2.valid, p.max_corr_dist)
     if uv1.shape[0] < p.min_correspondences:
         return Match(
