@@ -37,15 +37,18 @@ import os
 import platform
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from torchrecon.config import deep_merge, load_yaml_mapping, parse_overrides
 from torchrecon.eval.geometry import surface_metrics
 from torchrecon.fileio import atomic_write_json
-from torchrecon.surface.pnc import PNCConfig, reconstruct
+from torchrecon.surface import pnc
+from torchrecon.surface.pnc import PNCConfig, PNCLevel, reconstruct
 from torchrecon.surface.synthetic import SHAPES, SyntheticRig, trace_view, view_correspondences
 
 TARGETS = {
@@ -247,6 +250,79 @@ def run_case(
     )  # fmt: skip
     _error_maps(out / f"errors_{shape_name}_{kind}.png", res, gts, f"{shape_name}, {kind} input")
     return met
+
+
+def evaluation_cost(
+    shape_name: str, size: int, cfg: PNCConfig, reps: int = 12, variants: Sequence[str] = ()
+) -> list[dict]:
+    """CPU per evaluation of the packed energy with its gradient (one problem, exact input,
+    float32) on each level of ``cfg.strides``, as a solve evaluates it (the PCA windows fixed,
+    the term masks frozen, warm ray casts, ``packed_lbfgs_cast_tol``): the ATen ops of one
+    evaluation (forward and backward, counted by a dispatch mode) and the median CPU of
+    ``reps`` pairs of evaluations, for ``cfg`` and for ``cfg`` with each boolean field of
+    ``variants`` on, the variants alternated in this process (the same load for each); the
+    energy's and the gradient's largest relative change against ``cfg``."""
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    from torchrecon.surface import packed
+
+    class _Count(TorchDispatchMode):
+        def __init__(self) -> None:
+            super().__init__()
+            self.n = 0
+
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            self.n += 1
+            return func(*args, **(kwargs or {}))
+
+    views = pnc._prepare_views(
+        _input_views(shape_name, "exact", size, 0), cfg.replace(denoise_window=0)
+    )
+    D_full, rad = pnc._start_depths(views, cfg, None)
+    cfgs = {"config": cfg, **{v: cfg.replace(**{v: True}) for v in variants}}
+    out = []
+    for stride in cfg.strides:
+        corr = pnc._level_views(views, int(stride))
+        D = F.interpolate(D_full[None], size=corr[0].shape, mode="bilinear", align_corners=True)[0]
+        lv = PNCLevel.build(corr, D.median(), cfg.pca_min_valid)
+        probs = {}
+        for name, c in cfgs.items():
+            plv = packed.PackedLevel.from_levels([lv])
+            plv.cast_tol = float(c.packed_lbfgs_cast_tol)
+            prob = packed._PackedProblem(
+                D[None], torch.tensor([rad], dtype=D.dtype), plv, c, torch.stack([pnc._raw(1.5, D)])
+            )
+            plv.fix_select(c.window)
+            prob.freeze_masks()
+            probs[name] = prob
+
+        def ev(prob) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+            E, _ = prob.energy()
+            return E.detach(), torch.autograd.grad(E.sum(), prob.xs)
+
+        first = {k: (ev(p), ev(p))[1] for k, p in probs.items()}  # warm casts, then measured
+        ops = {}
+        for k, p in probs.items():
+            with _Count() as cnt:
+                ev(p)
+            ops[k] = cnt.n
+        times: dict[str, list[float]] = {k: [] for k in probs}
+        for _ in range(reps):
+            for k, p in probs.items():
+                c0 = time.process_time()
+                ev(p)
+                ev(p)
+                times[k].append((time.process_time() - c0) / 2)
+        E0, g0 = first["config"]
+        for k in probs:
+            E, g = first[k]
+            out.append({
+                "grid": list(corr[0].shape), "variant": k, "ops": ops[k],
+                "cpu_ms": 1e3 * sorted(times[k])[len(times[k]) // 2],
+                "energy_rel_change": float((E - E0).abs().max() / E0.abs().max()),
+                "grad_rel_change": max(float((a - b).abs().max() / b.abs().max()) for a, b in zip(g, g0, strict=True)),
+            })  # fmt: skip
+    return out
 
 
 def run_batch(
@@ -597,6 +673,13 @@ def main(argv=None) -> int:
         "distance to the valid region's edge, for these windows (0: raw), and exit",
     )  # fmt: skip
     ap.add_argument(
+        "--eval-cost", nargs="*", default=None, metavar="FIELD",
+        help="only print the packed energy's ops and CPU per evaluation with its gradient on "
+        "each level (each shape, exact input, one problem), for the config and with each "
+        "boolean PNCConfig FIELD given on (e.g. affine_cast), alternated in one process",
+    )  # fmt: skip
+    ap.add_argument("--eval-reps", type=int, default=12, help="--eval-cost: pairs timed")
+    ap.add_argument(
         "--threads-check", action="store_true",
         help="only print, per level of the first shape (exact input), whether the energy and "
         "its gradient are the same bits on one thread and on --threads, the time per "
@@ -658,6 +741,22 @@ def main(argv=None) -> int:
         over = parse_overrides(args.overrides)
         PNCConfig.check_overrides(over)
         cfg = PNCConfig.from_dict(deep_merge(cfg.to_dict(), over), "bench_surface --set")
+    if args.eval_cost is not None:
+        rows = [r for shape in args.shapes for r in evaluation_cost(
+            shape, args.size, cfg, args.eval_reps, args.eval_cost)]  # fmt: skip
+        print(f"{'figure':<48} {'value':>12}  target")
+        for r in rows:
+            name = f"{r['grid'][0]} px {r['variant']}"
+            print(f"{name + ' ops per evaluation':<48} {r['ops']:>12d}  -")
+            print(f"{name + ' cpu_ms per evaluation':<48} {r['cpu_ms']:>12.2f}  -")
+            if r["variant"] != "config":
+                print(f"{name + ' energy rel. change':<48} {r['energy_rel_change']:>12.2g}  -")
+        atomic_write_json(
+            out / "bench_surface_eval_cost.json",
+            {"size": args.size, "threads": args.threads, "load_average": os.getloadavg(),
+             "torch": torch.__version__, "config": cfg.to_dict(), "rows": rows},
+        )  # fmt: skip
+        return 0
     if args.threads_check:
         thread_check(args.shapes[0], args.size, cfg, args.threads)
         return 0

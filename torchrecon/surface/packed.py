@@ -34,6 +34,7 @@ from torchrecon.geometry.normals import grid_window_gather, grid_window_select, 
 from torchrecon.optim import Stage, StepRecord, minimize
 from torchrecon.shape_check import check_shape
 from torchrecon.surface import pnc
+from torchrecon.surface.affine_cast import affine_rays, intersect_affine, sample_normalised
 from torchrecon.surface.pnc import (
     PNCConfig,
     PNCLevel,
@@ -68,6 +69,10 @@ class PackedLevel:
             None.
         cast_tol: the ray casts' residual below which a ray meets its surface (metres;
             :func:`intersect_packed`'s ``tol``).
+        affine_cast: the ray casts by :func:`~torchrecon.surface.affine_cast.intersect_affine`
+            (the projection out of the Newton loop; ``PNCConfig.affine_cast``); affine: its
+            rays' coefficients ``(2 B, n, 3)`` (both views, padded as :func:`_cast_both` pads
+            them), formed at the first cast and kept (None: not yet).
     """
 
     rays: torch.Tensor
@@ -89,6 +94,8 @@ class PackedLevel:
     robust_s: torch.Tensor | None = None
     pca_gather: torch.Tensor | None = None
     cast_tol: float = 1e-7
+    affine_cast: bool = False
+    affine: tuple[torch.Tensor, torch.Tensor] | None = None
 
     @property
     def batch(self) -> int:
@@ -182,7 +189,11 @@ class PackedLevel:
             t_cache=None if self.t_cache is None else [pick(t) for t in self.t_cache],
             fixed=None if self.fixed is None else (pick(self.fixed[0]), pick(self.fixed[1])),
             n_fixed=pick(self.n_fixed), pca_select=sel, robust_s=pick(self.robust_s),
-            pca_gather=gat, cast_tol=self.cast_tol,
+            pca_gather=gat, cast_tol=self.cast_tol, affine_cast=self.affine_cast,
+            affine=None if self.affine is None else tuple(
+                torch.cat([x.index_select(0, idx), x.index_select(0, idx + B)])
+                for x in self.affine
+            ),
         )  # fmt: skip
 
     def put_cache(self, idx: torch.Tensor, sub: PackedLevel) -> None:
@@ -286,6 +297,28 @@ def intersect_packed(
     return t_out, uv_out, ok
 
 
+def _pad_rays(x: torch.Tensor, n: int) -> torch.Tensor:
+    """``x (B, N_v, ...)`` padded to ``n`` entries with copies of its last one."""
+    if int(x.shape[1]) == n:
+        return x
+    return torch.cat([x, x[:, -1:].expand(x.shape[0], n - int(x.shape[1]), *x.shape[2:])], 1)
+
+
+def _affine(plv: PackedLevel) -> tuple[torch.Tensor, torch.Tensor]:
+    """The rays' projection coefficients of both views ``(2 B, n, 3)`` (view 0's rays into
+    view 1's map, then view 1's into view 0's; padded to ``n`` as :func:`_cast_both` pads),
+    formed once per level (:attr:`PackedLevel.affine`)."""
+    if plv.affine is None:
+        n = max(int(plv.o[v].shape[1]) for v in (0, 1))
+        H, W = int(plv.sup.shape[-2]), int(plv.sup.shape[-1])
+        plv.affine = affine_rays(
+            torch.cat([_pad_rays(plv.o[v], n) for v in (0, 1)]),
+            torch.cat([_pad_rays(plv.d[v], n) for v in (0, 1)]),
+            torch.cat([plv.proj[:, 1], plv.proj[:, 0]]), (H, W),
+        )  # fmt: skip
+    return plv.affine
+
+
 def _cast_both(
     depths: torch.Tensor,
     plv: PackedLevel,
@@ -298,30 +331,40 @@ def _cast_both(
     ``2 B`` problems: the cast is a fixed chain of small ops (per-op overhead dominates on the
     coarse grids), so one chain for both views halves its cost there. The rays of the view with
     fewer pixels are padded with copies of its last ray (finite; dropped after). The same
-    arithmetic per ray as two casts (tested bit for bit). Returns per view ``(t, uv, ok)``."""
+    arithmetic per ray as two casts (tested bit for bit). Returns per view ``(t, uv, ok)``;
+    with :attr:`PackedLevel.affine_cast` the casts are
+    :func:`~torchrecon.surface.affine_cast.intersect_affine` 's and ``uv`` is in normalised
+    grid coordinates."""
     iters = [min(newton_iters, 4) if wm else newton_iters for wm in warms]
     ns = [int(plv.o[v].shape[1]) for v in (0, 1)]
-    if iters[0] != iters[1] or min(ns) == 0:
+    B = depths.shape[0]
+    if plv.affine_cast:
+        A, C = _affine(plv)
+        if iters[0] != iters[1] or min(ns) == 0:
+            return [
+                intersect_affine(A[v * B : (v + 1) * B, : ns[v]], C[v * B : (v + 1) * B, : ns[v]],
+                                 depths[:, 1 - v], t0s[v], iters=iters[v], tol=plv.cast_tol)
+                for v in (0, 1)
+            ]  # fmt: skip
+        t0 = torch.cat([_pad_rays(t0s[v], max(ns)) for v in (0, 1)])
+        t, uv, ok = intersect_affine(
+            A, C, torch.cat([depths[:, 1], depths[:, 0]]), t0, iters=iters[0], tol=plv.cast_tol
+        )
+    elif iters[0] != iters[1] or min(ns) == 0:
         return [
             intersect_packed(plv.o[v], plv.d[v], depths[:, 1 - v], plv.proj[:, 1 - v], t0s[v],
                              iters=iters[v], tol=plv.cast_tol)
             for v in (0, 1)
         ]  # fmt: skip
-    n = max(ns)
-
-    def pad(x: torch.Tensor, v: int) -> torch.Tensor:
-        if ns[v] == n:
-            return x
-        return torch.cat([x, x[:, -1:].expand(x.shape[0], n - ns[v], *x.shape[2:])], 1)
-
-    B = depths.shape[0]
-    o = torch.cat([pad(plv.o[v], v) for v in (0, 1)])
-    d = torch.cat([pad(plv.d[v], v) for v in (0, 1)])
-    t0 = torch.cat([pad(t0s[v], v) for v in (0, 1)])
-    t, uv, ok = intersect_packed(
-        o, d, torch.cat([depths[:, 1], depths[:, 0]]), torch.cat([plv.proj[:, 1], plv.proj[:, 0]]),
-        t0, iters=iters[0], tol=plv.cast_tol,
-    )  # fmt: skip
+    else:
+        n = max(ns)
+        o = torch.cat([_pad_rays(plv.o[v], n) for v in (0, 1)])
+        d = torch.cat([_pad_rays(plv.d[v], n) for v in (0, 1)])
+        t0 = torch.cat([_pad_rays(t0s[v], n) for v in (0, 1)])
+        t, uv, ok = intersect_packed(
+            o, d, torch.cat([depths[:, 1], depths[:, 0]]),
+            torch.cat([plv.proj[:, 1], plv.proj[:, 0]]), t0, iters=iters[0], tol=plv.cast_tol,
+        )  # fmt: skip
     return [(t[v * B : (v + 1) * B, : ns[v]], uv[v * B : (v + 1) * B, : ns[v]],
              ok[v * B : (v + 1) * B, : ns[v]]) for v in (0, 1)]  # fmt: skip
 
@@ -388,7 +431,10 @@ def packed_terms(
         grid = torch.cat(
             [P[:, w], P_ok[:, w, ..., None].to(P.dtype), plv.sup[:, w, ..., None].to(P.dtype)], -1
         )
-        samp = _sample_b(grid, uvw)
+        if plv.affine_cast:  # uvw in normalised grid coordinates
+            samp = sample_normalised(grid.permute(0, 3, 1, 2), uvw)
+        else:
+            samp = _sample_b(grid, uvw)
         Pf = P[:, v].reshape(B, -1, 3)[:, pix]
         Pb = _normalize(samp[..., :3])
         ok_f = P_ok[:, v].reshape(B, -1)[:, pix] & ok
@@ -512,6 +558,7 @@ class _PackedProblem:
         ior_raw: torch.Tensor,
     ) -> None:  # fmt: skip
         self.D0, self.plv, self.cfg = D0, plv, cfg
+        plv.affine_cast = bool(cfg.affine_cast)
         self.radius = radius.reshape(-1, 1, 1, 1)
         B, _, H, W = D0.shape
         self.size = (H, W)

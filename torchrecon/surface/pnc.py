@@ -634,6 +634,15 @@ class PNCConfig(Settings):
         gt=0.0,
         lt=1e-2,
     )
+    affine_cast: bool = setting(
+        False,
+        "the packed energy's ray casts with the projection out of the Newton loop "
+        "(torchrecon.surface.affine_cast: the rays' projections formed once per level, one "
+        "grid_sample per step, the projection's derivative analytic; the same iteration, "
+        "values to float rounding: 12 % fewer ops and 7 % less CPU per evaluation at 64 x 64, "
+        "2-5 % at 128 and 256; the seven 256 px rows 3 % less CPU, the noisy sphere's index "
+        "+0.0043 -> +0.0175: docs/surface.md 'The ray casts' projection out of the loop')",
+    )
     packed_lbfgs_repack: bool = setting(
         False,
         "packed_lbfgs: every evaluation of a packed L-BFGS solve computes only the problems "
