@@ -135,3 +135,25 @@ def test_config_flags_reach_the_packed_level(sphere32):
     assert math.isfinite(
         float(packed.packed_energy(D[None], torch.tensor([1.5], dtype=D.dtype), sub)[0])
     )
+
+
+def test_one_warm_view_and_one_cold_view(sphere32):
+    """A level whose casts start warm in one view and cold in the other (two casts of their
+    own step counts, view by view): the same energy and masks as the default casts."""
+    _, _, gts, views = sphere32
+    D = truth_depths(gts, views)
+    lv = PNCLevel.build(views, D.median(), 9)
+    out = []
+    for fused in (False, True):
+        plv = packed.PackedLevel.from_levels([lv])
+        plv.fix_select(3)
+        plv.affine_cast = fused
+        n = torch.tensor([1.5], dtype=D.dtype)
+        packed.packed_energy(D[None], n, plv, 1e-5)
+        plv.t_cache = [plv.t_cache[0], None]
+        E, parts = packed.packed_energy(D[None] + 1e-5, n, plv, 1e-5)
+        out.append((E, parts))
+    (E0, p0), (E1, p1) = out
+    assert torch.equal(p0["ok_front"], p1["ok_front"]) and torch.equal(p0["ok_back"], p1["ok_back"])
+    assert int(p0["n_terms"][0]) > 300
+    assert torch.allclose(E1, E0, rtol=1e-9, atol=0)
