@@ -564,7 +564,8 @@ def loop_of_saved(args) -> None:
                           f"{ {k: round(v, 4) for k, v in st['noise_mm_per_pair'].items()} }), "
                           f"gate {st['gate_voxels']} voxel: "
                           f"{'applied' if st['applied'] else 'not applied'}, median move "
-                          f"{st['moved_median_mm']:.4f} mm", flush=True)  # fmt: skip
+                          f"{st['moved_median_mm']:.4f} mm, {st.get('hull_clipped', 0)} "
+                          f"clipped to the hull", flush=True)  # fmt: skip
                 if st["stage"] == "unseen":
                     print(f"    unseen: {st['held']} of {st['vertices']} vertices held toward "
                           f"the hull, {st['held_fully']} fully", flush=True)  # fmt: skip

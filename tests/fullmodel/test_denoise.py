@@ -12,6 +12,7 @@ from tests.fullmodel.synthetic import synthetic_turntable
 from torchrecon.errors import TorchreconError
 from torchrecon.fullmodel.denoise import (
     PointDenoiseSettings,
+    clip_to_hull,
     denoise_pair_points,
     pair_noise,
     smooth_along_normals,
@@ -109,8 +110,61 @@ def test_the_gate_returns_exact_points_untouched_and_smooths_noisy_ones():
     assert off is p and not rec.applied  # noise_min None: off
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_clip_to_hull_moves_only_the_points_beyond_the_limit_back_to_it(dtype):
+    # a hull that is the sphere of radius R: the signed distance |p| - R, the normals radial,
+    # so each clipped point ends exactly at the limit and the others do not move
+    g = torch.Generator().manual_seed(3)
+    v = torch.randn(500, 3, generator=g, dtype=torch.float64)
+    n = v / v.norm(dim=-1, keepdim=True)
+    p = (R + 1e-3 * (2 * torch.rand(500, 1, generator=g, dtype=torch.float64) - 1)) * n
+    p, n = p.to(dtype), n.to(dtype)
+    out, moved = clip_to_hull(p, n, p.norm(dim=-1) - R, 2e-4)
+    assert out.dtype == dtype and moved.shape == (500,)
+    after = out.norm(dim=-1) - R
+    torch.testing.assert_close(after[moved], torch.full_like(after[moved], 2e-4))
+    assert torch.equal(out[~moved], p[~moved])
+    assert int(moved.sum()) == int((p.norm(dim=-1) - R > 2e-4).sum()) > 100
+    # a normal at 60 degrees to the hull's: the move stops short of the limit, never past it
+    t = torch.tensor([[0.5, 0.0, 0.75**0.5]], dtype=dtype)
+    q, _ = clip_to_hull(torch.zeros(1, 3, dtype=dtype), t, torch.tensor([1e-3], dtype=dtype), 0.0)
+    assert float(q[0] @ t[0]) == pytest.approx(-1e-3)  # 1 mm back along its own normal
+
+
+def test_the_hull_clip_acts_only_where_the_gate_opens():
+    # noisy cap points, the "hull" the sphere of radius R: with hull_clip 0.2 voxel (of 1 mm)
+    # before the smoothing no point ends more than 0.2 mm outside (the smoothing moves along
+    # the normals toward the neighbours' mean, which lies inside too); exact points below the
+    # gate come back untouched (the same tensor), the clip never run
+    s = PointDenoiseSettings(noise_min=0.1, hull_clip=0.2)
+
+    def sd(q):
+        return q.norm(dim=-1) - R
+
+    p, n, pair = _cap(3e-4)
+    out, rec = denoise_pair_points(p, n, pair, s, 1e-3, signed_distance=sd)
+    assert rec.applied and rec.clipped == int((sd(p) > 2e-4).sum()) > 1000
+    assert float(sd(out).max()) < 2.2e-4 and float(sd(p).max()) > 6e-4
+    plain, _ = denoise_pair_points(p, n, pair, PointDenoiseSettings(noise_min=0.1), 1e-3)
+    assert not torch.equal(out, plain)
+    # after the smoothing (which leaves the points within about 0.03 mm of the sphere): at the
+    # limit 0 the clip acts on what is still outside and leaves none of it there
+    after = PointDenoiseSettings(noise_min=0.1, hull_clip=0.0, hull_clip_at="after")
+    out_a, rec_a = denoise_pair_points(p, n, pair, after, 1e-3, signed_distance=sd)
+    assert float(sd(out_a).max()) <= 1e-12 and rec_a.clipped > 0
+    p, n, pair = _cap(0.0)
+    out, rec = denoise_pair_points(p, n, pair, s, 1e-3, signed_distance=sd)
+    assert out is p and not rec.applied and rec.clipped == 0
+    with pytest.raises(TorchreconError) as e:
+        denoise_pair_points(*_cap(3e-4), s, 1e-3)
+    assert "hull_clip" in str(e.value) and "\n" not in str(e.value)
+
+
 def test_bad_settings_are_one_clear_line():
-    for bad in ({"noise_min": 0}, {"radius": -1}, {"k": 2}, {"range_sigmas": 0}, {"iters": 0}):
+    for bad in (
+        {"noise_min": 0}, {"radius": -1}, {"k": 2}, {"range_sigmas": 0}, {"iters": 0},
+        {"hull_clip": -1}, {"hull_clip_at": "during"},
+    ):  # fmt: skip
         with pytest.raises(TorchreconError) as e:
             PointDenoiseSettings(**bad)
         assert next(iter(bad)) in str(e.value) and "\n" not in str(e.value)
@@ -173,3 +227,15 @@ def test_the_pipeline_below_the_gate_runs_as_without_it():
     (rec,) = [s for s in on.stages if s["stage"] == "denoise"]
     assert rec["applied"] and rec["noise_voxels"] > 0.05 and rec["moved_median_mm"] > 0
     assert not torch.equal(on.pairs.points, noisy.points)
+    assert rec["hull_clipped"] == 0  # hull_clip off
+    clip = reconstruct_full(
+        st.views,
+        FullModelSettings(
+            **{**base, "outer_iters": 0},
+            denoise=PointDenoiseSettings(noise_min=0.05, hull_clip=0.0),
+        ),
+        points=noisy,
+    )  # the hull's signed distance reaches the smoothing: the points outside it clipped
+    (rec,) = [s for s in clip.stages if s["stage"] == "denoise"]
+    assert rec["applied"] and rec["hull_clipped"] > 0
+    assert not torch.equal(clip.pairs.points, on.pairs.points)

@@ -24,6 +24,7 @@ setting.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -66,6 +67,20 @@ class PointDenoiseSettings(Settings):
         3, "smoothing passes (the neighbourhoods fixed; 1, 2, 3 measured: docs/fullmodel.md)",
         min=1, max=10,
     )  # fmt: skip
+    hull_clip: float | None = setting(
+        None,
+        "where the gate opens: a point farther than this many voxels outside the visual hull "
+        "is moved back along its normal to this distance (clip_to_hull; the object lies inside "
+        "its hull), where hull_clip_at says; None: off (docs/fullmodel.md)",
+        min=0,
+        max=5,
+    )
+    hull_clip_at: str = setting(
+        "before",
+        "hull_clip before the smoothing ('before': the outside points do not pull their "
+        "neighbours) or after it ('after')",
+        choices=("before", "after"),
+    )
 
 
 @dataclass
@@ -200,15 +215,41 @@ def smooth_along_normals(
     return p
 
 
+def clip_to_hull(
+    points: torch.Tensor,
+    normals: torch.Tensor,
+    outside: torch.Tensor,
+    limit: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``points (N, 3)`` whose distance outside the visual hull ``outside (N,)`` (m, positive
+    outside: the hull's signed distance at the points) is above ``limit`` (m) moved back along
+    their unit ``normals (N, 3)`` by the excess ``outside - limit``; the others unchanged.
+
+    The object lies inside its hull, so a point well outside it is wrong; the move is along
+    the point's own normal (its surface's outward direction), by the excess measured along the
+    hull's: where the two differ by an angle ``a`` the point ends ``(1 - cos a)`` of the excess
+    short of ``limit`` (never past it). Returns ``(points (N, 3), moved (N,) bool)``, the
+    inputs' dtype and device."""
+    check_shape(points, "N 3", "points")
+    check_shape(normals, "N 3", "normals", dims={"N": points.shape[0]})
+    check_shape(outside, "N", "outside", dims={"N": points.shape[0]})
+    if not limit >= 0:
+        raise ShapeError(f"clip_to_hull: expected a limit >= 0, found {limit}")
+    n = normals / normals.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    excess = (outside.to(points) - limit).clamp_min(0.0)
+    return points - excess[:, None] * n, excess > 0
+
+
 @dataclass
 class DenoiseRecord:
     """What :func:`denoise_pair_points` did: ``noise`` the measure (:class:`PointNoise`),
     ``applied`` whether the gate let the smoothing act, ``moved_median`` the points' median
-    move (m; 0 where not applied)."""
+    move (m; 0 where not applied), ``clipped`` how many points ``hull_clip`` moved."""
 
     noise: PointNoise
     applied: bool
     moved_median: float
+    clipped: int = 0
 
 
 def denoise_pair_points(
@@ -217,25 +258,42 @@ def denoise_pair_points(
     pair: torch.Tensor,
     settings: PointDenoiseSettings,
     voxel: float,
+    signed_distance: Callable[[torch.Tensor], torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, DenoiseRecord]:
     """The pair points ``points (N, 3)`` (normals ``(N, 3)``, pair index ``(N,)``) smoothed
     along their normals where their measured noise is at least ``settings.noise_min`` voxels of
     size ``voxel`` (m); below the gate (or with ``noise_min`` None) ``points`` itself is
-    returned. Returns ``(points (N, 3), DenoiseRecord)``."""
+    returned. With ``settings.hull_clip`` (and only where the gate opens) the points farther
+    outside the hull than that are moved back first (:func:`clip_to_hull`; or after, with
+    ``hull_clip_at`` 'after'), ``signed_distance(p (M, 3)) -> (M,)`` giving the hull's signed
+    distance (m, positive outside). Returns ``(points (N, 3), DenoiseRecord)``."""
     s = settings
     noise = pair_noise(points, normals, pair, s.k, s.cos_min)
     if s.noise_min is None or not noise.sigma >= s.noise_min * voxel:
         return points, DenoiseRecord(noise, False, 0.0)
+    if s.hull_clip is not None and signed_distance is None:
+        raise ShapeError("denoise.hull_clip: expected the hull's signed distance, found none")
+    out, clipped = points, 0
+
+    def clip(p: torch.Tensor) -> tuple[torch.Tensor, int]:
+        q, moved = clip_to_hull(p, normals, signed_distance(p).to(p), s.hull_clip * voxel)
+        return q, int(moved.sum())
+
+    if s.hull_clip is not None and s.hull_clip_at == "before":
+        out, clipped = clip(out)
     out = smooth_along_normals(
-        points, normals, s.radius * voxel, s.range_sigmas * noise.sigma,
+        out, normals, s.radius * voxel, s.range_sigmas * noise.sigma,
         neighbours=s.neighbours, cos_min=s.cos_min, iters=s.iters,
     )  # fmt: skip
+    if s.hull_clip is not None and s.hull_clip_at == "after":
+        out, clipped = clip(out)
     moved = float((out - points).norm(dim=-1).median()) if points.shape[0] else 0.0
-    return out, DenoiseRecord(noise, True, moved)
+    return out, DenoiseRecord(noise, True, moved, clipped)
 
 
 __all__ = [
     "DenoiseRecord",
+    "clip_to_hull",
     "PointDenoiseSettings",
     "PointNoise",
     "denoise_pair_points",

@@ -487,9 +487,13 @@ def reconstruct_full(
         # gated on the points' own measured noise: below the gate the points are unchanged
         lap = _clock()
         say("denoise", {"state": "start"})
+        sd_d = hull_sd() if s.denoise.hull_clip is not None else None
         p_new, drec = denoise_pair_points(
-            pairs.points, pairs.normals, pairs.pair, s.denoise, float(grid.voxel_size)
-        )
+            pairs.points, pairs.normals, pairs.pair, s.denoise, float(grid.voxel_size),
+            signed_distance=None if sd_d is None else (
+                lambda p: sample_volume(sd_d, grid, p.to(sd_d))
+            ),
+        )  # fmt: skip
         if drec.applied:
             pairs = replace(pairs, points=p_new)
         rec = {
@@ -501,6 +505,7 @@ def reconstruct_full(
             "gate_voxels": s.denoise.noise_min,
             "applied": drec.applied,
             "moved_median_mm": 1e3 * drec.moved_median,
+            "hull_clipped": drec.clipped,
         }
         stages.append(rec)
         say("denoise", {"state": "done", **rec})
