@@ -15,6 +15,7 @@ from torchrecon.fullmodel.pipeline import FullModelSettings
 ROOT = Path(__file__).resolve().parents[2]
 COMBINED = ROOT / "configs" / "fullmodel" / "combined.yaml"
 DENOISE = ROOT / "configs" / "fullmodel" / "combined_denoise.yaml"
+CLIP = ROOT / "configs" / "fullmodel" / "combined_denoise_clip.yaml"
 
 
 def _combined_by_flags() -> dict:
@@ -46,6 +47,15 @@ def test_the_denoise_preset_is_the_combined_one_and_the_gate():
     assert {k: v for k, v in den.items() if k != "denoise"} == {
         k: v for k, v in comb.items() if k != "denoise"
     }
+
+
+def test_the_clip_preset_is_the_denoise_one_and_the_hull_clip():
+    # the same fields as combined_denoise.yaml but for the hull clip, which it turns on
+    den = FullModelSettings.from_dict(load_yaml_mapping(DENOISE), str(DENOISE)).to_dict()
+    clip = FullModelSettings.from_dict(load_yaml_mapping(CLIP), str(CLIP)).to_dict()
+    assert den["denoise"]["hull_clip"] is None and clip["denoise"]["hull_clip"] == 0.5
+    clip["denoise"]["hull_clip"] = None
+    assert clip == den
 
 
 def test_the_benchmark_takes_the_preset_and_a_flag_given_on_top():
