@@ -155,9 +155,10 @@ def test_the_hull_clip_acts_only_where_the_gate_opens():
     p, n, pair = _cap(0.0)
     out, rec = denoise_pair_points(p, n, pair, s, 1e-3, signed_distance=sd)
     assert out is p and not rec.applied and rec.clipped == 0
-    with pytest.raises(TorchreconError) as e:
-        denoise_pair_points(*_cap(3e-4), s, 1e-3)
-    assert "hull_clip" in str(e.value) and "\n" not in str(e.value)
+    for spread in (3e-4, 0.0):  # refused whether the gate opens or not
+        with pytest.raises(TorchreconError) as e:
+            denoise_pair_points(*_cap(spread), s, 1e-3)
+        assert "hull_clip" in str(e.value) and "\n" not in str(e.value)
 
 
 def test_bad_settings_are_one_clear_line():

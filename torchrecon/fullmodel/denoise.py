@@ -268,11 +268,11 @@ def denoise_pair_points(
     ``hull_clip_at`` 'after'), ``signed_distance(p (M, 3)) -> (M,)`` giving the hull's signed
     distance (m, positive outside). Returns ``(points (N, 3), DenoiseRecord)``."""
     s = settings
+    if s.hull_clip is not None and signed_distance is None:
+        raise ShapeError("denoise.hull_clip: expected the hull's signed distance, found none")
     noise = pair_noise(points, normals, pair, s.k, s.cos_min)
     if s.noise_min is None or not noise.sigma >= s.noise_min * voxel:
         return points, DenoiseRecord(noise, False, 0.0)
-    if s.hull_clip is not None and signed_distance is None:
-        raise ShapeError("denoise.hull_clip: expected the hull's signed distance, found none")
     out, clipped = points, 0
 
     def clip(p: torch.Tensor) -> tuple[torch.Tensor, int]:

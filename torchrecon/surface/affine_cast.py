@@ -19,9 +19,7 @@ import torch
 import torch.nn.functional as F
 
 from torchrecon.shape_check import check_shape
-
-#: the finite-difference step of the casts' slope (metres along the ray), as intersect_packed
-SLOPE_STEP = 1e-5
+from torchrecon.surface.pnc import CAST_SLOPE_STEP, nonzero_depth
 
 
 def affine_rays(
@@ -55,10 +53,6 @@ def affine_rays(
     return Ao, Cd
 
 
-def _safe_z(z: torch.Tensor) -> torch.Tensor:
-    return torch.where(z.abs() > 1e-12, z, torch.full_like(z, 1e-12))
-
-
 def intersect_affine(
     A: torch.Tensor,
     C: torch.Tensor,
@@ -88,7 +82,7 @@ def intersect_affine(
     check_shape(depth, "B H W", "depth", dims={"B": A.shape[0]})
     check_shape(t_init, "B N", "t_init", dims={"B": A.shape[0], "N": A.shape[1]})
     B, N = int(A.shape[0]), int(A.shape[1])
-    h = SLOPE_STEP
+    h = CAST_SLOPE_STEP
     Dg = depth.detach()[:, None]
     hs = torch.tensor([0.0, h], dtype=A.dtype, device=A.device)
     A2, C2 = A[:, :, None, :], C[:, :, None, :]  # (B, N, 1, 3): t and t + h as one batch
@@ -97,7 +91,7 @@ def intersect_affine(
         for k in range(iters + 1):
             xh = A2 + (t[..., None] + hs)[..., None] * C2  # (B, N, 2, 3)
             z = xh[..., 2]
-            gr = xh[..., :2] / _safe_z(z)[..., None]
+            gr = xh[..., :2] / nonzero_depth(z)[..., None]
             samp = F.grid_sample(
                 Dg, gr.reshape(B, 2 * N, 1, 2), mode="bilinear", padding_mode="border",
                 align_corners=True,
@@ -117,7 +111,7 @@ def intersect_affine(
         inv_slope = torch.where(ok, 1.0 / torch.where(ok, slope, torch.ones_like(slope)), 0.0)
         # d grid / d t at t: (C_xy z - xh_xy C_z) / z^2
         x0 = xh[:, :, 0]
-        z0 = _safe_z(x0[..., 2])
+        z0 = nonzero_depth(x0[..., 2])
         dgrid = (C[..., :2] - grid * C[..., 2:]) / z0[..., None]
     s = F.grid_sample(
         depth[:, None], grid.reshape(B, N, 1, 2), mode="bilinear", padding_mode="border",

@@ -226,8 +226,7 @@ def _project_ab(
     ``b = P[:, None, :, 3] (B, 1, 3)`` (the same arithmetic; a ray cast projects many times)."""
     xh = x @ At + b
     z = xh[..., 2]
-    zs = torch.where(z.abs() > 1e-12, z, torch.full_like(z, 1e-12))
-    return xh[..., :2] / zs[..., None], z
+    return xh[..., :2] / pnc.nonzero_depth(z)[..., None], z
 
 
 def _sample_b(grid: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
@@ -239,12 +238,10 @@ def _sample_b(grid: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
 def _sample_cf(grid_cf: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
     """:func:`_sample_b` of a channels-first grid ``(B, C, H, W)`` (permuted once by a caller
     that samples it many times)."""
-    B, _, H, W = grid_cf.shape
+    H, W = grid_cf.shape[-2:]
     x = 2.0 * uv[..., 0] / max(W - 1, 1) - 1.0
     y = 2.0 * uv[..., 1] / max(H - 1, 1) - 1.0
-    g = torch.stack([x, y], -1).reshape(B, -1, 1, 2).to(grid_cf.dtype)
-    out = F.grid_sample(grid_cf, g, mode="bilinear", padding_mode="border", align_corners=True)
-    return out[..., 0].transpose(1, 2)
+    return sample_normalised(grid_cf, torch.stack([x, y], -1))
 
 
 def intersect_packed(
@@ -263,7 +260,7 @@ def intersect_packed(
     check_shape(o, "B N 3", "o")
     check_shape(depth, "B H W", "depth", dims={"B": o.shape[0]})
     Dg = depth.detach()[:, None]  # (B, 1, H, W): channels first, as grid_sample takes it
-    h = 1e-5
+    h = pnc.CAST_SLOPE_STEP
     N = o.shape[1]
 
     o2, d2 = o.repeat(1, 2, 1), d.repeat(1, 2, 1)  # the rays at t and t + h, built once

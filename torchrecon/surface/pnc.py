@@ -80,6 +80,17 @@ def sample_grid(grid: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
     return out[0, :, :, 0].T
 
 
+#: the finite-difference step (metres along the ray) of every ray cast's Newton slope
+#: (:func:`intersect_depth_map`, the packed and the affine casts)
+CAST_SLOPE_STEP = 1e-5
+
+
+def nonzero_depth(z: torch.Tensor) -> torch.Tensor:
+    """Camera depths ``z (...)`` with values within 1e-12 of 0 replaced by 1e-12, the divisor of
+    every projection of the ray casts (same shape, dtype and device)."""
+    return torch.where(z.abs() > 1e-12, z, torch.full_like(z, 1e-12))
+
+
 def _project(
     camera: PinholeCamera, x: torch.Tensor, P: torch.Tensor | None = None
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -90,8 +101,7 @@ def _project(
         P = camera.projection_matrices()[0].to(x)  # (3, 4) = K [R | t]; its last row gives z
     xh = x @ P[:, :3].T + P[:, 3]
     z = xh[:, 2]
-    zs = torch.where(z.abs() > 1e-12, z, torch.full_like(z, 1e-12))
-    return xh[:, :2] / zs[:, None], z
+    return xh[:, :2] / nonzero_depth(z)[:, None], z
 
 
 def intersect_depth_map(
@@ -124,7 +134,7 @@ def intersect_depth_map(
     check_shape(dirs, "N 3", "dirs", dims={"N": origins.shape[0]})
     check_shape(depth, "H W", "depth")
     Dg = depth.detach()[..., None]
-    h = 1e-5
+    h = CAST_SLOPE_STEP
     Pm = camera.projection_matrices()[0].to(origins)
 
     o2, d2 = origins.repeat(2, 1), dirs.repeat(2, 1)  # the rays at t and t + h, built once
