@@ -20,7 +20,8 @@ draws hull vs final Chamfer per shape (matplotlib, skipped when it is not instal
 
 ``--save DIR`` writes per row ``DIR/<shape>_<noise>_<points>.pt``: the loop's model (the moved
 hull mesh's vertices, vertex normals and faces), the hull (occupancy and grid), the pairs' oriented
-points and the ground-truth mesh. ``--remesh FILE...`` then runs only the mesh step on such a
+points (as the loop used them, and where the gated smoothing acted also as the pairs stage gave
+them, ``pair_points_raw``, which ``--points-of`` starts from) and the ground-truth mesh. ``--remesh FILE...`` then runs only the mesh step on such a
 file for every combination of ``--mesh-methods``, ``--mesh-k`` (the implicit's neighbours),
 ``--poisson-depth``, ``--trim-margin``, ``--mesh-normals`` (``pca``: the points' tangent
 planes oriented by the hull's start normals, the default; ``given``: the moved model's vertex
@@ -229,6 +230,11 @@ def save_model(res, truth, path: Path, axis=None) -> None:
         "pair_index": None if res.pairs is None else res.pairs.pair.detach().cpu(),
         "pair_ior": None if res.pairs is None else [float(x) for x in res.pairs.ior],
         "pair_views": None if res.pairs is None else [list(p) for p in res.pairs.pairs],
+        # the pair points before the gated smoothing (``denoise``; None where it did not act):
+        # --points-of runs the loop from these, so the gate and the hull clip see them again
+        "pair_points_raw": None
+        if res.pairs_raw is None or res.pairs_raw is res.pairs
+        else res.pairs_raw.points.detach().cpu(),
         "final_vertices": torch.as_tensor(np.asarray(res.mesh.vertices)),
         "final_faces": torch.as_tensor(np.asarray(res.mesh.faces)),
         "axis_dir": axis,
@@ -513,8 +519,11 @@ def loop_of_saved(args) -> None:
         if ior is None:
             raise SystemExit(f"{fn}: expected the pairs' index in the file or --ior, found neither")
         keep = ~torch.isin(d["pair_index"], torch.tensor(args.drop_pairs or [], dtype=torch.int64))
+        raw = d.get("pair_points_raw")  # saved before the gated smoothing, where it acted
+        if raw is not None:
+            print(f"{fn}: the pair points before the gated smoothing", flush=True)
         pts = PairPoints(
-            d["pair_points"][keep].double(), d["pair_normals"][keep].double(),
+            (d["pair_points"] if raw is None else raw)[keep].double(), d["pair_normals"][keep].double(),
             d["pair_index"][keep], [tuple(p) for p in d.get("pair_views") or []],
             [float(x) for x in ior],
         )  # fmt: skip

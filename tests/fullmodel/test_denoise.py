@@ -228,6 +228,9 @@ def test_the_pipeline_below_the_gate_runs_as_without_it():
     (rec,) = [s for s in on.stages if s["stage"] == "denoise"]
     assert rec["applied"] and rec["noise_voxels"] > 0.05 and rec["moved_median_mm"] > 0
     assert not torch.equal(on.pairs.points, noisy.points)
+    # the points as the pairs stage gave them are kept beside (what --save keeps, so the loop
+    # on a saved row runs the gate again); below the gate they are the loop's own object
+    assert on.pairs_raw is noisy and gated.pairs_raw is gated.pairs
     assert rec["hull_clipped"] == 0  # hull_clip off
     clip = reconstruct_full(
         st.views,

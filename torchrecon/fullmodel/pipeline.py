@@ -206,7 +206,9 @@ class FullModelResult:
         model: the start model with the loop's vertices (same faces, ``trimesh.Trimesh``;
             with ``unseen_hull`` the held vertices).
         mesh: the final watertight mesh; mesh_record: how it was made.
-        pairs: the pairs' :class:`PairPoints` (None without correspondences).
+        pairs: the pairs' :class:`PairPoints` as the loop used them (None without
+            correspondences); pairs_raw: the same before the gated smoothing (``denoise``),
+            the same object where it did not act.
         history: one record per round of the outer loop.
         stages: per stage ``{"stage", "seconds", ...}`` (and ``"errors"`` with ``error_fn``).
         ior: the refractive index used; converged: whether the loop met ``tol``.
@@ -222,6 +224,7 @@ class FullModelResult:
     stages: list[dict[str, Any]] = field(default_factory=list)
     ior: float | None = None
     converged: bool = False
+    pairs_raw: PairPoints | None = None
 
 
 def auto_grid(views: TurntableViews, resolution: int, coarse: int = 48) -> VoxelGrid:
@@ -483,6 +486,7 @@ def reconstruct_full(
         say("pairs", {"state": "done", **rec})
 
     # ---------------------------------------------------------------- noisy points smoothed
+    pairs_raw = pairs
     if pairs is not None and s.denoise.noise_min is not None and pairs.points.shape[0]:
         # gated on the points' own measured noise: below the gate the points are unchanged
         lap = _clock()
@@ -697,7 +701,9 @@ def reconstruct_full(
         rec["errors"] = error_fn(mesh)
     stages.append(rec)
     say("mesh", {"state": "done", **rec})
-    return FullModelResult(hull, hmesh, model, mesh, mrec, pairs, history, stages, ior, converged)
+    return FullModelResult(
+        hull, hmesh, model, mesh, mrec, pairs, history, stages, ior, converged, pairs_raw
+    )
 
 
 __all__ = [
