@@ -886,3 +886,48 @@ def test_a_shadow_view_2_sees_joined_to_another_is_fitted_on_its_own_part():
     assert len(_on_nothing_transparent(res_on, scene, g1)) == len(
         _on_nothing_transparent(res_off, scene, g1)
     )
+
+
+def test_a_shadow_two_regions_claim_goes_to_the_nearer_rays_and_the_other_finds_its_own():
+    """Family ``edge``, seed 310 (a seen test seed): the plastic mug's 522 px shadow and a
+    glass's region are both matched onto view-2 candidate 0, the glass's shadow (ECC 0.94
+    against 0.90: the centroid-ray tie keeps the mug's wrong alignment, its rays 1.5 cm apart),
+    and the mug's cylinder stands 32.6 cm from it. With ``match.one_to_one_shared`` 0.5 the
+    two claims share the same pixels of that shadow; it goes to the glass's claim, whose rays
+    pass nearer, and the mug's region is matched again without it: onto its own shadow, its
+    rays 0.01 cm apart, its cylinder 0.6 cm from the mug (within 1 cm). The same objects are
+    found, no region on nothing transparent is added."""
+    import dataclasses
+
+    from torchrecon.geometry.transforms import se3_inverse, transform_points
+
+    scene, f1, f2, P, g1, _, cfg = _family_pair("edge", 310)
+    off = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, one_to_one_shared=0.0))
+    on = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, one_to_one_shared=0.5))
+    res_off, res_on = detect(f1, f2, P, off), detect(f1, f2, P, on)
+    mug = next(i for i, o in enumerate(scene.objects) if o.name == "plastic_mug")
+    gt = transform_points(
+        se3_inverse(_T1("edge", 310)), torch.tensor([scene.objects[mug].centroid])
+    )[0]
+
+    def mug_detection(res):
+        own = g1.object_id == mug
+        return next(
+            d for d in res.transparent if int((d.region & own).sum()) >= 0.5 * int(d.region.sum())
+        )
+
+    def error(d) -> float:
+        return float((d.cylinder.center.double().cpu() - gt.double()).norm())
+
+    d_off, d_on = mug_detection(res_off), mug_detection(res_on)
+    others_off = [d for d in res_off.detections if d is not d_off and d.match is not None]
+    assert any(d.match.target == d_off.match.target for d in others_off)  # claimed twice
+    assert d_on.match.target != d_off.match.target
+    assert "given to view-1 candidate" in d_on.match.reason
+    assert d_on.match.centroid_gap < d_off.match.centroid_gap
+    assert error(d_off) > 0.2  # 32.6 cm
+    assert error(d_on) < 0.01  # 0.6 cm
+    assert _found(res_on, scene, g1) == _found(res_off, scene, g1)
+    assert len(_on_nothing_transparent(res_on, scene, g1)) == len(
+        _on_nothing_transparent(res_off, scene, g1)
+    )

@@ -254,6 +254,26 @@ class MatchParams(Settings):
         "the joined region; 0: off (the whole region)",
         min=0,
     )
+    one_to_one_shared: float = setting(
+        0.0,
+        "one view-2 shadow per view-1 candidate: when the accepted matches of two view-1 "
+        "candidates land on the same view-2 candidate and their aligned regions share at least "
+        "this fraction of the smaller one's pixels (one shadow claimed twice: two pieces of one "
+        "shadow align onto different parts of it), the view-2 candidate goes to the claim with "
+        "the better joint cost (the centroid rays passing nearest, beyond centroid_gap_tie, "
+        "then the higher ECC + overlap) and the other is matched again without it (its "
+        "next-best accepted alignment when its centroid rays pass within one_to_one_max_gap "
+        "and no farther apart than on the shadow it lost; else it keeps its own claim); 0: off",
+        min=0,
+        max=1,
+    )
+    one_to_one_max_gap: float = setting(
+        0.02,
+        "m: the farthest the centroid rays of a loser's next alignment (one_to_one_shared) may "
+        "pass for it to move there (one solid's silhouette seen twice, as low_ecc_max_gap and "
+        "footprint_max_gap); farther, or farther than on the shadow it lost, it keeps its claim",
+        min=0,
+    )
     view2_on_table: bool = setting(
         False,
         "a view-2 candidate whose median point stands more than table.max_shadow_height above "
@@ -1002,6 +1022,7 @@ def match_candidate(
     table_offset: torch.Tensor | float | None = None,
     trace: list[dict] | None = None,
     context: MatchContext | None = None,
+    exclude: frozenset[int] = frozenset(),
 ) -> Match:
     """Match one view-1 candidate into view 2 (see the module docstring).
 
@@ -1030,6 +1051,8 @@ def match_candidate(
         context: :func:`match_context` of ``frame2``, ``seg2``, ``enhanced1``, ``params`` and
             ``ignore`` (the same result, the conversions done once per view pair); None:
             made here.
+        exclude: view-2 candidate indices no alignment may land on (given to another view-1
+            candidate, ``one_to_one_shared``); they still grow a target that covers them.
     """
     p = params or MatchParams()
     ctx = context if context is not None else match_context(frame2, seg2, enhanced1, p, ignore)
@@ -1187,6 +1210,22 @@ def match_candidate(
         pu = np.clip(np.round(xs_ + peak[0][0]).astype(int), 0, W2 - 1)
         pv = np.clip(np.round(ys_ + peak[0][1]).astype(int), 0, H2 - 1)
 
+    def reach():
+        """:func:`_reachable` of this candidate, less the view-2 candidates in ``exclude``."""
+        for item in _reachable(seg2, masks2, m1w, c_pred, p.search_radius, moments, ctx.moments2):
+            if item[0] not in exclude:
+                yield item
+
+    def on_excluded(m2: np.ndarray) -> bool:
+        """Whether most of the view-2 region ``m2`` (H2, W2) bool lies on excluded candidates
+        (an alignment to view 2's image landing on a shadow given to another candidate)."""
+        if not exclude:
+            return False
+        on = np.zeros_like(m2)
+        for k in exclude:
+            on |= masks2[k]
+        return 2 * int((m2 & on).sum()) > int(m2.sum())
+
     def peak_starts(m2k: np.ndarray) -> list:
         # the template's best place lies on this candidate (a glass that view 2 sees joined
         # to another): align from there too
@@ -1234,9 +1273,7 @@ def match_candidate(
         ):
             thin.append((start, k, Hfull, ecc, m2, overlap))
 
-    for k, shift, m2k, W_mom in _reachable(
-        seg2, masks2, m1w, c_pred, p.search_radius, moments, ctx.moments2
-    ):
+    for k, shift, m2k, W_mom in reach():
         extra = peak_starts(m2k)
         Hw, ecc = _align(
             tmpl_w, inp, tmask_w, imask, shift, crit, p.ecc_blur, W_mom, extra, memo=eccs
@@ -1262,9 +1299,7 @@ def match_candidate(
         # (the inside of a faint shadow changes with what lies behind the glass in each view)
         ma, mb, mt = _mask_images(m1w, masks2, 2 * p.template_margin)
         ones = np.ones_like(mt)
-        for k, shift, _, W_mom in _reachable(
-            seg2, masks2, m1w, c_pred, p.search_radius, moments, ctx.moments2
-        ):
+        for k, shift, _, W_mom in reach():
             Hw, ecc = _align(
                 ma, mb, mt, ones, shift, crit, p.ecc_blur, W_mom, (), affine_only=True, memo=eccs
             )
@@ -1311,9 +1346,7 @@ def match_candidate(
         band1 = band1.astype(np.uint8)
         bmask_w = cv2.warpPerspective(band1, Hn, (W2, H2), flags=cv2.INTER_NEAREST)
         band_ok = []
-        for k, shift, m2k, W_mom in _reachable(
-            seg2, masks2, m1w, c_pred, p.search_radius, moments, ctx.moments2
-        ):
+        for k, shift, m2k, W_mom in reach():
             extra = peak_starts(m2k)
             Hw, ecc = _align(
                 tmpl_w, inp, bmask_w, imask, shift, crit, p.ecc_blur, W_mom, extra, memo=eccs
@@ -1366,6 +1399,7 @@ def match_candidate(
                 and m2.sum() >= p.min_warped_area
                 and overlap >= p.min_overlap
                 and not below_table(Hfull)
+                and not on_excluded(m2)
             ):
                 record("image", None, Hfull, ecc_i, overlap, None)
                 why = f"aligned to view 2's image, no view-2 candidate (ECC {ecc_i:.2f})"
@@ -1402,7 +1436,7 @@ def match_candidate(
                 continue
             shift = uv - c_pred
             for k, mk in enumerate(masks2):
-                if not mk[iv, iu] or mk.sum() < p.footprint_min_ratio * a_w:
+                if k in exclude or not mk[iv, iu] or mk.sum() < p.footprint_min_ratio * a_w:
                     continue
                 key = (k, int(round(float(shift[0]))), int(round(float(shift[1]))))
                 if key in tried:

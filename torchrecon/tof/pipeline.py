@@ -38,6 +38,7 @@ from torchrecon.config import Settings, setting
 from torchrecon.errors import CalibrationError, ShapeError
 from torchrecon.geometry.transforms import is_rigid
 from torchrecon.shape_check import check_shape
+from torchrecon.tof.assign import one_to_one_matches
 from torchrecon.tof.checks import CHECK_NAMES, CheckResult, CheckThresholds, run_checks
 from torchrecon.tof.classify import (
     CandidateClassifier,
@@ -809,8 +810,11 @@ def detect(
         h = h[torch.isfinite(h)]
         return bool(h.numel() and float(h.median()) > cfg.table.max_shadow_height), h
 
-    def matched(cand: Candidate, seg1: Segmentation) -> Match:
-        """The match of a view-1 candidate into view 2."""
+    def matched(
+        cand: Candidate, seg1: Segmentation, exclude: frozenset[int] = frozenset()
+    ) -> Match:
+        """The match of a view-1 candidate into view 2 (``exclude``: view-2 candidates given to
+        other view-1 candidates)."""
         return match_candidate(
             frame1,
             frame2,
@@ -823,6 +827,7 @@ def detect(
             table1.normal,
             table1.offset,
             context=mctx if seg1.enhanced is mctx_enhanced else None,
+            exclude=exclude,
         )
 
     def one(
@@ -1067,6 +1072,21 @@ def detect(
         with ThreadPoolExecutor(max_workers=min(workers, len(todo))) as pool:
             ms = pool.map(lambda i: matched(seg1.candidates[i], seg1), todo)
             pre = dict(zip(todo, ms))
+    if cfg.match.one_to_one_shared > 0 and len(todo) > 1:
+        # one view-2 shadow per view-1 candidate: a shadow two candidates claim on the same
+        # pixels goes to the better joint cost, the other is matched again without it
+        for i in todo:
+            if i not in pre:
+                pre[i] = matched(seg1.candidates[i], seg1)
+        pre = one_to_one_matches(
+            {i: seg1.candidates[i].mask for i in todo},
+            pre,
+            lambda i, ex: matched(seg1.candidates[i], seg1, ex),
+            (frame2.height, frame2.width),
+            cfg.match.one_to_one_shared,
+            cfg.match.centroid_gap_tie,
+            cfg.match.one_to_one_max_gap,
+        )
     dets: list[Detection] = []
     kept: list[Candidate] = []
     for i, cand in enumerate(seg1.candidates):
