@@ -515,6 +515,15 @@ class PNCConfig(Settings):
     converged_patience: int = setting(
         3, "refine_method 'converged': the stop rule's patience (L-BFGS steps)", min=1, max=1000
     )
+    converged_ior_tol: float = setting(
+        0.0,
+        "refine_method 'converged': the rounds of a refinement level stop early once a round "
+        "has moved the kept index by less than this (index units) from the round's centre "
+        "(every pair's, with one index per pair), the remaining rounds not solved (0: off, "
+        "every round solved)",
+        min=0.0,
+        max=1.0,
+    )
     converged_resolve_centre: bool = setting(
         False,
         "refine_method 'converged': after each round's c - h and c + h are solved (each "
@@ -1849,7 +1858,9 @@ def refine_ior_converged(
     the least-squares parabola through every solved point within ``2 h`` of ``c``
     (:func:`profile_vertex`, the vertex at most ``2 h`` away) and solves its vertex; the lowest
     point is kept (on a refinement level after the first of ``cfg.refine_levels``:
-    ``cfg.refine_rounds_later`` rounds from ``cfg.refine_ior_later``, where set). Meant for a
+    ``cfg.refine_rounds_later`` rounds from ``cfg.refine_ior_later``, where set); with
+    ``cfg.converged_ior_tol > 0`` the rounds stop once one moved the kept index by less than
+    that from its centre. Meant for a
     coarser level than the finest (``refine_levels=(-2,)`` or
     ``(0,)``): the finer levels' Adam (and ``cfg.converged_polish`` L-BFGS steps on each) then
     polish the depths at the index found. Returns the depths and the IOR."""
@@ -1913,6 +1924,7 @@ def _converged_search(
     lo, hi = (float(x) for x in cfg.ior_range)
     steps, tol = int(cfg.converged_steps), float(cfg.converged_tol)
     pat = int(cfg.converged_patience)
+    ior_tol = float(cfg.converged_ior_tol)
     groups = [[p] for p in range(P)] if own_index else [list(range(P))]
     starts = [float(x) for x in ior] if own_index else [float(ior)]  # type: ignore[union-attr, arg-type]
     # per group its profile points (summed energy, the group's depths, index, summed slope)
@@ -2000,6 +2012,11 @@ def _converged_search(
                 rec = _phase_record("IOR refinement", level, r, rounds, best[0], best[2])
                 progress({**rec, "pair": grp[0]} if own_index else rec)
         h *= 0.5
+        if ior_tol > 0 and all(
+            abs(min(pg, key=lambda q: q[0])[2] - c[2]) < ior_tol
+            for pg, c in zip(pts, cs, strict=True)
+        ):
+            break  # the index stopped moving: the remaining rounds would refine within ior_tol
     bests = [min(pg, key=lambda q: q[0]) for pg in pts]
     if own_index:
         return [b[1][0] for b in bests], [float(b[2]) for b in bests]
