@@ -522,3 +522,21 @@ def test_quick64r_preset_is_converged64r_with_the_measured_cuts():
     assert cfg.packed_lbfgs and cfg.converged_pack_points and cfg.packed_lbfgs_cast_tol == 1e-5
     assert [cfg.polish_steps(li) for li in range(3)] == [0, 0, 20]
     assert [li for li in range(3) if pnc._polishes(cfg, li)] == [2]
+
+
+def test_quick64r1_preset_is_quick64r_with_one_64px_round():
+    """configs/surface/quick64r1.yaml: quick64r.yaml with one converged round on the 64 x 64
+    grid (refine_rounds 1, the default's count) instead of two; the 128 x 128 round and the
+    polish unchanged; nothing else changed."""
+    from pathlib import Path
+
+    from torchrecon.surface import pnc
+
+    root = Path(__file__).resolve().parents[2] / "configs" / "surface"
+    cfg = PNCConfig.from_yaml(root / "quick64r1.yaml")
+    ref = PNCConfig.from_yaml(root / "quick64r.yaml")
+    diff = {k for k, v in cfg.to_dict().items() if ref.to_dict()[k] != v}
+    assert diff == {"refine_rounds"}
+    assert pnc._level_rounds(cfg, 0) == (1, cfg.refine_ior)
+    assert pnc._level_rounds(cfg, 1) == pnc._level_rounds(ref, 1) == (1, 0.0025)
+    assert [cfg.polish_steps(li) for li in range(3)] == [0, 0, 20]
