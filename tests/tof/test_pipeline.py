@@ -707,6 +707,29 @@ def _one_change(cfg, f1, f2, P, off=None, **match):
     return res_off, res_on, changed[0]
 
 
+def _detection_of(family: str, seed: int, scene, g1, name: str):
+    """For the object ``name`` of a family scene: ``(detection(res), error(d))``, the
+    transparent detection whose region lies at least half on that object's view-1 pixels, and
+    the distance (m) of a detection's cylinder centre from the object's true centroid."""
+    from torchrecon.geometry.transforms import se3_inverse, transform_points
+
+    k = next(i for i, o in enumerate(scene.objects) if o.name == name)
+    gt = transform_points(
+        se3_inverse(_T1(family, seed)), torch.tensor([scene.objects[k].centroid])
+    )[0]
+
+    def detection(res):
+        own = g1.object_id == k
+        return next(
+            d for d in res.transparent if int((d.region & own).sum()) >= 0.5 * int(d.region.sum())
+        )
+
+    def error(d) -> float:
+        return float((d.cylinder.center.double().cpu() - gt.double()).norm())
+
+    return detection, error
+
+
 def _centre_error(scene, g1, d, family: str, seed: int) -> float:
     """The distance (m) of a detection's cylinder centre from the centroid of the object most
     of its region lies on (view 1's camera frame)."""
@@ -855,25 +878,11 @@ def test_a_shadow_view_2_sees_joined_to_another_is_fitted_on_its_own_part():
     same objects are found, no region on nothing transparent is added."""
     import dataclasses
 
-    from torchrecon.geometry.transforms import se3_inverse, transform_points
-
     scene, f1, f2, P, g1, _, cfg = _family_pair("plastic", 109)
     assert cfg.match.trim_joined_target == 0.0
     on = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, trim_joined_target=2.0))
     res_off, res_on = detect(f1, f2, P, cfg), detect(f1, f2, P, on)
-    mug = next(i for i, o in enumerate(scene.objects) if o.name == "plastic_mug")
-    gt = transform_points(
-        se3_inverse(_T1("plastic", 109)), torch.tensor([scene.objects[mug].centroid])
-    )[0]
-
-    def mug_detection(res):
-        own = g1.object_id == mug
-        return next(
-            d for d in res.transparent if int((d.region & own).sum()) >= 0.5 * int(d.region.sum())
-        )
-
-    def error(d) -> float:
-        return float((d.cylinder.center.double().cpu() - gt.double()).norm())
+    mug_detection, error = _detection_of("plastic", 109, scene, g1, "plastic_mug")
 
     d_off, d_on = mug_detection(res_off), mug_detection(res_on)
     joined = res_off.segmentation2.candidates[d_off.match.target].mask
@@ -899,25 +908,11 @@ def test_a_shadow_two_regions_claim_goes_to_the_nearer_rays_and_the_other_finds_
     found, no region on nothing transparent is added."""
     import dataclasses
 
-    from torchrecon.geometry.transforms import se3_inverse, transform_points
-
     scene, f1, f2, P, g1, _, cfg = _family_pair("edge", 310)
     off = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, one_to_one_shared=0.0))
     on = dataclasses.replace(cfg, match=dataclasses.replace(cfg.match, one_to_one_shared=0.5))
     res_off, res_on = detect(f1, f2, P, off), detect(f1, f2, P, on)
-    mug = next(i for i, o in enumerate(scene.objects) if o.name == "plastic_mug")
-    gt = transform_points(
-        se3_inverse(_T1("edge", 310)), torch.tensor([scene.objects[mug].centroid])
-    )[0]
-
-    def mug_detection(res):
-        own = g1.object_id == mug
-        return next(
-            d for d in res.transparent if int((d.region & own).sum()) >= 0.5 * int(d.region.sum())
-        )
-
-    def error(d) -> float:
-        return float((d.cylinder.center.double().cpu() - gt.double()).norm())
+    mug_detection, error = _detection_of("edge", 310, scene, g1, "plastic_mug")
 
     d_off, d_on = mug_detection(res_off), mug_detection(res_on)
     others_off = [d for d in res_off.detections if d is not d_off and d.match is not None]
