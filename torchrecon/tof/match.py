@@ -1216,15 +1216,19 @@ def match_candidate(
             if item[0] not in exclude:
                 yield item
 
+    # the pixels of the excluded view-2 candidates, once (None: nothing excluded)
+    excluded_px = (
+        np.logical_or.reduce([masks2[k] for k in exclude if 0 <= k < len(masks2)])
+        if any(0 <= k < len(masks2) for k in exclude)
+        else None
+    )
+
     def on_excluded(m2: np.ndarray) -> bool:
         """Whether most of the view-2 region ``m2`` (H2, W2) bool lies on excluded candidates
         (an alignment to view 2's image landing on a shadow given to another candidate)."""
-        if not exclude:
+        if excluded_px is None:
             return False
-        on = np.zeros_like(m2)
-        for k in exclude:
-            on |= masks2[k]
-        return 2 * int((m2 & on).sum()) > int(m2.sum())
+        return 2 * int((m2 & excluded_px).sum()) > int(m2.sum())
 
     def peak_starts(m2k: np.ndarray) -> list:
         # the template's best place lies on this candidate (a glass that view 2 sees joined
