@@ -383,3 +383,20 @@ class TestWorkersAndThreads:
         finally:
             torch.set_num_threads(before)
         TestPackedPairs._agree([r1, rp[0]], [r0, r0])
+
+
+def test_the_casts_newton_step_in_closed_form():
+    """``pnc.cast_newton_step``, the step of every ray cast: on a residual of slope 2 it lands
+    on the root; a step past 5 cm is clipped to 5 cm; a slope flatter than 1e-3 is held at
+    +-1e-3 with its sign; ``t`` never goes below 0."""
+    from torchrecon.surface.pnc import cast_newton_step
+
+    t = torch.tensor([0.50, 0.50, 0.50, 0.50, 0.01], dtype=torch.float64)
+    g0 = torch.tensor([0.02, 0.5, 1e-5, -1e-5, 0.04], dtype=torch.float64)
+    slope = torch.tensor([2.0, 2.0, 1e-6, -1e-6, 1.0], dtype=torch.float64)
+    out = cast_newton_step(t, g0, slope)
+    expected = torch.tensor([0.49, 0.45, 0.49, 0.49, 0.0], dtype=torch.float64)
+    # the held slope is the float32 constant 1e-3 (0.0010000000475): 5e-10 off on a 1 cm step
+    torch.testing.assert_close(out, expected, rtol=0, atol=1e-9)
+    torch.testing.assert_close(out[[0, 1, 4]], expected[[0, 1, 4]], rtol=0, atol=1e-15)
+    assert out.dtype == t.dtype

@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 
 from torchrecon.shape_check import check_shape
-from torchrecon.surface.pnc import CAST_SLOPE_STEP, nonzero_depth
+from torchrecon.surface.pnc import CAST_SLOPE_STEP, cast_newton_step, nonzero_depth
 
 
 def affine_rays(
@@ -101,10 +101,7 @@ def intersect_affine(
             slope = (gg[..., 1] - g0) / h
             if k == iters:
                 break
-            safe = torch.where(
-                slope.abs() > 1e-3, slope, torch.where(slope < 0, -1e-3, 1e-3).to(slope)
-            )
-            t = (t - (g0 / safe).clamp(-0.05, 0.05)).clamp_min(0.0)
+            t = cast_newton_step(t, g0, slope)
         grid = gr[:, :, 0]  # (B, N, 2) at t
         inside = grid.abs().amax(-1) <= 1.0
         ok = (g0.abs() < tol) & (slope.abs() > 0.05) & inside & torch.isfinite(g0)

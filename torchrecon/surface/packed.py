@@ -281,9 +281,7 @@ def intersect_packed(
             if k == iters:
                 uv = uv2[:, :N]
                 break
-            safe = torch.where(slope.abs() > 1e-3, slope, torch.where(slope < 0, -1e-3, 1e-3))
-            step = (g0 / safe).clamp(-0.05, 0.05)
-            t = (t - step).clamp_min(0.0)
+            t = pnc.cast_newton_step(t, g0, slope)
     H, W = depth.shape[-2:]
     inside = (uv[..., 0] >= 0) & (uv[..., 0] <= W - 1) & (uv[..., 1] >= 0) & (uv[..., 1] <= H - 1)
     ok = (g0.abs() < tol) & (slope.abs() > 0.05) & inside & torch.isfinite(g0)

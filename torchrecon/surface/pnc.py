@@ -81,7 +81,8 @@ def sample_grid(grid: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
 
 
 #: the finite-difference step (metres along the ray) of every ray cast's Newton slope
-#: (:func:`intersect_depth_map`, the packed and the affine casts)
+#: (:func:`intersect_depth_map`, the packed and the affine casts; their step:
+#: :func:`cast_newton_step`)
 CAST_SLOPE_STEP = 1e-5
 
 
@@ -89,6 +90,14 @@ def nonzero_depth(z: torch.Tensor) -> torch.Tensor:
     """Camera depths ``z (...)`` with values within 1e-12 of 0 replaced by 1e-12, the divisor of
     every projection of the ray casts (same shape, dtype and device)."""
     return torch.where(z.abs() > 1e-12, z, torch.full_like(z, 1e-12))
+
+
+def cast_newton_step(t: torch.Tensor, g0: torch.Tensor, slope: torch.Tensor) -> torch.Tensor:
+    """One Newton step of every ray cast on ``g(t) = z(t) - depth(uv(t))``: ``t, g0, slope``
+    ``(...)`` (the residual and its finite-difference slope at ``t``) to the next ``t`` (same
+    shape): slopes flatter than 1e-3 held at +-1e-3, the step clipped to 5 cm, ``t >= 0``."""
+    safe = torch.where(slope.abs() > 1e-3, slope, torch.where(slope < 0, -1e-3, 1e-3))
+    return (t - (g0 / safe).clamp(-0.05, 0.05)).clamp_min(0.0)
 
 
 def _project(
@@ -156,9 +165,7 @@ def intersect_depth_map(
             if k == iters:
                 uv = uv2.reshape(2, -1, 2)[0]
                 break
-            safe = torch.where(slope.abs() > 1e-3, slope, torch.where(slope < 0, -1e-3, 1e-3))
-            step = (g0 / safe).clamp(-0.05, 0.05)
-            t = (t - step).clamp_min(0.0)
+            t = cast_newton_step(t, g0, slope)
     H, W = depth.shape
     inside = (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
     ok = (g0.abs() < tol) & (slope.abs() > 0.05) & inside & torch.isfinite(g0)
