@@ -267,6 +267,9 @@ def record_scene(spec: dict, cfg_open: ToFConfig, cache: Path | None) -> dict:
             "dark_in_place": d.dark_in_place if math.isfinite(d.dark_in_place) else None,
             "static_share": d.static_share if math.isfinite(d.static_share) else None,
             "static_height": d.static_height if math.isfinite(d.static_height) else None,
+            # the median table albedo of the region over the table's around it (with
+            # reconstruct.max_albedo_ratio on; torchrecon.tof.albedo)
+            "albedo_ratio": d.albedo_ratio if math.isfinite(d.albedo_ratio) else None,
             "cylinder_base": [float(x) for x in d.cylinder.base.detach().cpu()]
             if d.cylinder is not None
             else None,

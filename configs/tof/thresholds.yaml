@@ -81,6 +81,7 @@ checks:
   twist_max: 60.0
   twist_max_about_normal: true
 reconstruct:
+  max_albedo_ratio: 0.9
   max_gap: 0.015
   ring: 8
   search_xy: 0.05

@@ -181,7 +181,8 @@ def test_a_match_whose_centroid_rays_meet_above_the_cylinder_is_refused():
     scene, views = family_scene("plastic", 500)
     T1, T2 = robot_views(**views)
     f1, f2, P, g1, _ = scene.render_pair(T1, T2, seed=70500)
-    cfg = load_config(default_config_path())
+    # the albedo refusal refuses this region too (its albedo 1.0 times the table's around it)
+    cfg = _albedo_off(load_config(default_config_path()))
     off = dataclasses.replace(
         cfg, reconstruct=dataclasses.replace(cfg.reconstruct, max_centroid_above_top=math.inf)
     )
@@ -276,6 +277,16 @@ def _family_pair(family: str, seed: int):
     T1, T2 = robot_views(**views)
     f1, f2, P, g1, g2 = scene.render_pair(T1, T2, seed=70000 + seed)
     return scene, f1, f2, P, g1, g2, load_config(default_config_path())
+
+
+def _albedo_off(cfg):
+    """``cfg`` without the albedo refusal (``reconstruct.max_albedo_ratio``, shipped since it
+    was measured), for the tests of another refusal of a region it refuses too."""
+    import dataclasses
+
+    return dataclasses.replace(
+        cfg, reconstruct=dataclasses.replace(cfg.reconstruct, max_albedo_ratio=math.inf)
+    )
 
 
 def _found(res, scene, g1, kinds=None) -> set[int]:
@@ -415,6 +426,7 @@ def test_a_region_along_the_table_edge_that_needs_the_widest_cylinder_is_refused
     import dataclasses
 
     scene, f1, f2, P, g1, _, off = _family_pair("multipath", 805)
+    off = _albedo_off(off)  # which refuses this band too (albedo 1.07 times the table's)
     assert off.reconstruct.refuse_table_edge_at_radius_bound == 1.0
     cfg = dataclasses.replace(
         off,
@@ -481,6 +493,7 @@ def test_a_region_the_frame_cuts_that_needs_the_lowest_cylinder_is_refused():
     shadows is the lowest searched (3 cm): held by the search's bound, not by a solid.
     ``refuse_framed_at_height_bound`` refuses it; the glass is found either way."""
     scene, f1, f2, P, g1, _, cfg = _family_pair("clutter", 910)
+    cfg = _albedo_off(cfg)  # which refuses this region too
     res_off = detect(f1, f2, P, _bound_refusals(cfg, False))
     res_on = detect(f1, f2, P, _bound_refusals(cfg, True))
     bg_off = _on_nothing_transparent(res_off, scene, g1)
@@ -818,6 +831,7 @@ def test_a_background_region_whose_own_place_stays_dark_in_view_2_is_refused_whe
     shadows whose own place another shadow covers) they are refused and the glass stays
     found."""
     scene, f1, f2, P, g1, _, cfg = _family_pair("multipath", 1505)
+    cfg = _albedo_off(cfg)  # which refuses the three regions too
     assert cfg.reconstruct.max_dark_in_place == 1.0
     import dataclasses
 
@@ -926,3 +940,37 @@ def test_a_shadow_two_regions_claim_goes_to_the_nearer_rays_and_the_other_finds_
     assert len(_on_nothing_transparent(res_on, scene, g1)) == len(
         _on_nothing_transparent(res_off, scene, g1)
     )
+
+
+def test_the_table_dark_by_its_falloff_is_not_reported_with_the_albedo_refusal():
+    """Family ``multipath``, seed 1505 (a seen test seed): with the albedo refusal off the
+    shipped gate accepts three background regions (928, 534 and 940 px) on the table's far
+    band, between the wall and a glass or a thermos, dark in the amplitude image by the
+    falloff and the neighbours' multipath. Divided by the table plane's falloff their albedo
+    is 1.03-1.07 times that of the table around them, where a glass's shadow returns at most
+    T_F^4 = 0.85 (four surfaces at n = 1.5): with the shipped ``reconstruct.max_albedo_ratio``
+    0.9 they are refused with that reason, the wine glass's 1147 px shadow (0.86) is kept,
+    and every glass found without the refusal stays found."""
+    import dataclasses
+
+    scene, f1, f2, P, g1, _, cfg = _family_pair("multipath", 1505)
+    assert cfg.reconstruct.max_albedo_ratio == 0.9
+    off = dataclasses.replace(
+        cfg, reconstruct=dataclasses.replace(cfg.reconstruct, max_albedo_ratio=math.inf)
+    )
+    res_off, res_on = detect(f1, f2, P, off), detect(f1, f2, P, cfg)
+    bg_off = _on_nothing_transparent(res_off, scene, g1)
+    assert sorted(int(d.region.sum()) for d in bg_off) == [534, 928, 940]
+    assert all(math.isnan(d.albedo_ratio) for d in res_off.detections)
+    assert _on_nothing_transparent(res_on, scene, g1) == []
+    refused = [
+        d for d in res_on.detections if d.match and "times that of the table" in d.match.reason
+    ]
+    assert sorted(int(d.region.sum()) for d in refused) == [534, 928, 940]
+    for d in refused:
+        assert 1.0 < d.albedo_ratio < 1.1, d.albedo_ratio
+    # the shadows kept are darker in albedo than the table around them
+    kept = [d for d in res_on.detections if d.verdict == "transparent"]
+    assert kept and all(d.albedo_ratio <= 0.9 for d in kept)
+    assert any(int(d.region.sum()) == 1147 and 0.85 < d.albedo_ratio for d in kept)
+    assert _found(res_on, scene, g1) == _found(res_off, scene, g1)

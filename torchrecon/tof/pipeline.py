@@ -38,6 +38,7 @@ from torchrecon.config import Settings, setting
 from torchrecon.errors import CalibrationError, ShapeError
 from torchrecon.geometry.transforms import is_rigid
 from torchrecon.shape_check import check_shape
+from torchrecon.tof.albedo import albedo_ratio, table_albedo
 from torchrecon.tof.assign import one_to_one_matches
 from torchrecon.tof.checks import CHECK_NAMES, CheckResult, CheckThresholds, run_checks
 from torchrecon.tof.classify import (
@@ -170,6 +171,10 @@ class Detection:
             point in both views (:func:`static_dark`), and ``static_height`` the median height
             (m) above view 1's table of those pixels' points; NaN unless
             ``ReconstructParams.max_static_share`` is on.
+        albedo_ratio: of a candidate the gate (or the checks) accepted, the median table albedo
+            of its region over that of the table around it (:func:`~torchrecon.tof.albedo.
+            albedo_ratio`); NaN unless ``ReconstructParams.max_albedo_ratio`` is on (or too
+            few pixels around it).
     """
 
     region: torch.Tensor
@@ -185,6 +190,7 @@ class Detection:
     dark_in_place: float = math.nan
     static_share: float = math.nan
     static_height: float = math.nan
+    albedo_ratio: float = math.nan
 
     def to_dict(self) -> dict[str, Any]:
         ys, xs = torch.nonzero(self.region, as_tuple=True)
@@ -765,6 +771,15 @@ def detect(
             seg1.enhanced, seg2.enhanced, H_table, cfg.reconstruct.static_level, ignore[1]
         )
 
+    albedo1 = albedo_support1 = None
+    if math.isfinite(cfg.reconstruct.max_albedo_ratio):
+        # view 1's amplitude over its table plane's falloff, and the table pixels of no candidate
+        # that stand for the table around a region
+        albedo1 = table_albedo(frame1.amplitude, frame1.K, table1.normal, table1.offset)
+        albedo_support1 = background_support(frame1, table1, cfg.table) & frame1.valid
+        for c in seg1.candidates:
+            albedo_support1 = albedo_support1 & ~c.mask
+
     def static_of(mask: torch.Tensor) -> tuple[float, float]:
         """The share of ``mask`` static dark and the median height of those pixels' points."""
         if static1 is None:
@@ -912,8 +927,19 @@ def detect(
             or rp.refuse_table_edge_at_radius_bound < 1
             else math.nan
         )
+        alb = math.nan
+        if albedo1 is not None:
+            alb = albedo_ratio(albedo1, cand.mask & frame1.valid, albedo_support1, *rp.albedo_ring)
         refusal = None
-        if math.isfinite(rp.max_detection_height) and edge == 0:
+        if alb > rp.max_albedo_ratio:
+            # a glass's shadow is the table seen through its walls (at most T_F^4 of its light
+            # comes back); a region as bright in albedo as the table around it is that table,
+            # dark in the image by the falloff or a neighbour's multipath
+            refusal = (
+                f"its table albedo {alb:.2f} times that of the table around it (a shadow's at "
+                f"most {rp.max_albedo_ratio:g}): the table itself, dark by the falloff"
+            )
+        if refusal is None and math.isfinite(rp.max_detection_height) and edge == 0:
             hm = float(h.median()) if h.numel() else -math.inf
             if hm > rp.max_detection_height:
                 # a shadow reports the table behind the glass: its points lie on the plane or
@@ -962,6 +988,7 @@ def detect(
             return Detection(
                 cand.mask, "no_match", checks, pts1, stage, None, m, cand.centroid, prob,
                 dark_in_place=dip, static_share=s_share, static_height=s_height,
+                albedo_ratio=alb,
             )  # fmt: skip
         blob, cyl = reconstruct(cand, seg1, m)
         above = centroid_above_top(cand, m, cyl)
@@ -1028,6 +1055,7 @@ def detect(
             return Detection(
                 cand.mask, "no_match", checks, pts1, stage, None, m, cand.centroid, prob, above,
                 dark_in_place=dip, static_share=s_share, static_height=s_height,
+                albedo_ratio=alb,
             )  # fmt: skip
         return Detection(
             cand.mask,
@@ -1043,6 +1071,7 @@ def detect(
             dip,
             s_share,
             s_height,
+            alb,
         )
 
     def centroid_above_top(cand: Candidate, m: Match, cyl: Cylinder | None) -> float:

@@ -137,6 +137,23 @@ class ReconstructParams(Settings):
         "2-3 mm of optical path, about 1 mm below the plane at the views' incidence)",
         min=0,
     )
+    max_albedo_ratio: float = setting(
+        float("inf"),
+        "a transparent detection is not reported when the median table albedo of its region "
+        "(the amplitude divided by view 1's table plane's falloff cos / s^2, "
+        "torchrecon.tof.albedo) exceeds this many times that of the table around it "
+        "(albedo_ring px): a glass's shadow returns at most T_F^4 = 0.85 of the table's light "
+        "(four surfaces at n = 1.5), a region as bright as its table in albedo is the table, "
+        "dark in the image only by the falloff (the far band) or a neighbour's multipath; "
+        "inf: off",
+        gt=0,
+    )
+    albedo_ring: tuple[int, int] = setting(
+        (3, 15),
+        "px: the ring around a region that max_albedo_ratio compares it with (beyond the first "
+        "distance, within the second), on the table's own pixels of no candidate",
+        min=0,
+    )
     lift_solid: bool = setting(
         False,
         "also fit a solid lifted off the table (a wine glass's bowl on its thin stem, whose "
