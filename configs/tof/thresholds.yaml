@@ -70,6 +70,7 @@ match:
   min_ecc_low: 0.2
   low_ecc_band: true
   footprint_heights: [0.03, 0.06, 0.09, 0.12]
+  one_to_one_shared: 0.5
 checks:
   offset: 2.0
   rotation: 1.0
