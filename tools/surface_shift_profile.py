@@ -2,7 +2,8 @@
 
 A diagnostic of the surface stage's estimator, not of its optimiser: for one analytic shape of
 ``tools/bench_surface.py`` (the same rig, tracer and noise), it evaluates the coupled two-view
-energy (:func:`torchrecon.surface.pnc.config_energy`, the mean PNC residual ``1 - |P . S|``)
+energy (:func:`torchrecon.surface.pnc.config_energy`, the mean PNC residual ``1 - |P . S|``,
+segment-weighted where the config's ``segment_weight`` is set)
 at the traced depth maps of both views shifted by a common offset ``delta`` (metres; negative:
 towards each view's camera, i.e. a thicker object), at the true index. If the energy at
 ``delta = 0`` is not the lowest of the profile, no schedule can find the truth: the energy's
@@ -13,6 +14,8 @@ pixel; ``0.4``: the central 40 % of the radius), the profile's energies and the 
 lowest point, and the quantiles of the residuals at the truth; and writes JSON.
 
     python tools/surface_shift_profile.py --shape lens --noise 0.5 --windows 0 7 21
+    python tools/surface_shift_profile.py --shape lens --noise 0.5 --windows 7 \\
+        --set segment_weight=0.5 --offsets -0.08 -0.02 -0.005 -0.002 0 0.002 0.004
     python tools/surface_shift_profile.py --shape sphere --noise 0.5 --windows 7 \\
         --offsets -0.004 -0.002 -0.001 0 0.001 0.002
 
@@ -76,8 +79,11 @@ def shift_profile(
     v_true = torch.stack([g.valid for g in gts])
     cfg = cfg.replace(denoise_window=window)
     prepared = _prepare_views(views, cfg)
-    level = PNCLevel.build(prepared, d_true[v_true].median(), cfg.pca_min_valid)
-    d_out, _ = initial_depths(prepared)
+    d_out, radius = initial_depths(prepared)
+    level = PNCLevel.build(
+        prepared, d_true[v_true].median(), cfg.pca_min_valid,
+        seg_ref=cfg.segment_weight * float(radius),
+    )  # fmt: skip
     d_truth = torch.where(v_true, d_true, d_out.float())
     rad = radial_position(v_true).reshape(2, -1)
     rows: dict[float, dict] = {b: {} for b in bands}

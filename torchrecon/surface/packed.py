@@ -69,6 +69,8 @@ class PackedLevel:
             None.
         cast_tol: the ray casts' residual below which a ray meets its surface (metres;
             :func:`intersect_packed`'s ``tol``).
+        seg_ref: ``(B,)`` the segment-weighted residual's lengths (the levels'
+            :attr:`~torchrecon.surface.pnc.PNCLevel.seg_ref`, where any level has one) or None.
         affine_cast: the ray casts by :func:`~torchrecon.surface.affine_cast.intersect_affine`
             (the projection out of the Newton loop; ``PNCConfig.affine_cast``); affine: its
             rays' coefficients ``(2 B, n, 3)`` (both views, padded as :func:`_cast_both` pads
@@ -96,6 +98,7 @@ class PackedLevel:
     cast_tol: float = 1e-7
     affine_cast: bool = False
     affine: tuple[torch.Tensor, torch.Tensor] | None = None
+    seg_ref: torch.Tensor | None = None
 
     @property
     def batch(self) -> int:
@@ -144,6 +147,11 @@ class PackedLevel:
                 torch.stack([lv.robust_s for lv in levels]).to(levels[0].rays)
                 if all(lv.robust_s is not None for lv in levels) else None
             ),
+            seg_ref=(
+                torch.tensor([lv.seg_ref for lv in levels], dtype=levels[0].rays.dtype,
+                             device=levels[0].rays.device)
+                if any(lv.seg_ref > 0 for lv in levels) else None
+            ),
         )  # fmt: skip
 
     def reset_cache(self) -> None:
@@ -190,6 +198,7 @@ class PackedLevel:
             fixed=None if self.fixed is None else (pick(self.fixed[0]), pick(self.fixed[1])),
             n_fixed=pick(self.n_fixed), pca_select=sel, robust_s=pick(self.robust_s),
             pca_gather=gat, cast_tol=self.cast_tol, affine_cast=self.affine_cast,
+            seg_ref=pick(self.seg_ref),
             affine=None if self.affine is None else tuple(
                 torch.cat([x.index_select(0, idx), x.index_select(0, idx + B)])
                 for x in self.affine
@@ -434,8 +443,9 @@ def packed_terms(
         Pb = _normalize(samp[..., :3])
         ok_f = P_ok[:, v].reshape(B, -1)[:, pix] & ok
         ok_b = ok & (samp[..., 3] > 0.999) & (samp[..., 4] > 0.999)
-        ef.append(pnc_term(Pf, S_f))
-        eb.append(pnc_term(Pb, S_b))
+        sr = 0.0 if plv.seg_ref is None else plv.seg_ref[:, None]
+        ef.append(pnc.segment_weighted(pnc_term(Pf, S_f), seg_len, sr))
+        eb.append(pnc.segment_weighted(pnc_term(Pb, S_b), seg_len, sr))
         okf.append(ok_f)
         okb.append(ok_b)
     ok_f, ok_b = torch.cat(okf, 1), torch.cat(okb, 1)
@@ -1259,7 +1269,9 @@ def reconstruct_packed(
                 corr = pnc._level_views(views_l[p], stride)
             except TorchreconError as e:
                 raise type(e)(f"pair {p}: {e}") from e
-            lv = PNCLevel.build(corr, z_refs[p], cfg.pca_min_valid, None)
+            lv = PNCLevel.build(
+                corr, z_refs[p], cfg.pca_min_valid, None, cfg.segment_weight * radii[p]
+            )
             cams = [c.camera for c in corr]
             D0 = torch.stack(
                 [pnc._resample_depth(D_prev[p][k], cam_prev[p][k], cams[k]) for k in (0, 1)]
@@ -1374,7 +1386,9 @@ def reconstruct_packed(
     out = []
     for p in range(P):
         views = views_l[p]
-        lv = PNCLevel.build(views, z_refs[p], cfg.pca_min_valid)
+        lv = PNCLevel.build(
+            views, z_refs[p], cfg.pca_min_valid, seg_ref=cfg.segment_weight * radii[p]
+        )
         D_fin = torch.stack(
             [pnc._resample_depth(D_prev[p][k], cam_prev[p][k], views[k].camera) for k in (0, 1)]
         )

@@ -184,6 +184,28 @@ def pnc_term(P: torch.Tensor, S: torch.Tensor) -> torch.Tensor:
     return 1.0 - (P * S).sum(-1).abs()
 
 
+def segment_weighted(
+    e: torch.Tensor, seg_len: torch.Tensor, seg_ref: float | torch.Tensor
+) -> torch.Tensor:
+    """PNC residuals ``e (...)`` weighted by their inner segments: ``e * (seg_len / seg_ref)^2``.
+
+    ``1 - |P . S|`` is half the squared angle between the normals; an error ``delta`` in where
+    the incident line meets the back surface turns the inner direction, and so the Snell
+    normals, by about ``delta / seg_len``. The plain residual's noise floor therefore falls as
+    ``1 / seg_len^2``: a thicker object scores lower on noisy rays whatever its fit (on the thin
+    lens the truth scores 70 times an object 16 cm thicker, ``tools/surface_shift_profile.py``).
+    Times ``seg_len^2`` the residual measures the position error, whose floor does not depend on
+    the thickness. ``seg_ref``: a fixed length (metres; a float, or a tensor broadcasting
+    against ``e``) that keeps the energy's scale; where it is ``<= 0`` the residual is
+    unweighted (a float ``<= 0`` returns ``e`` itself).
+    """
+    if not isinstance(seg_ref, torch.Tensor):
+        return e if seg_ref <= 0 else e * (seg_len / seg_ref).square()
+    on = seg_ref > 0
+    w = (seg_len / torch.where(on, seg_ref, torch.ones_like(seg_ref))).square()
+    return torch.where(on, e * w, e)
+
+
 def robust_pnc(e: torch.Tensor, scale: float | torch.Tensor) -> torch.Tensor:
     """The robust per-pixel PNC term: ``s * log1p(e / s)`` of residuals ``e (*)`` in ``[0, 1]``
     (``s = scale``) -> ``(*)``; ``scale <= 0``: ``e`` itself (the plain mean's term, unchanged).
@@ -627,6 +649,16 @@ class PNCConfig(Settings):
     robust_quantile: float = setting(
         0.5, "the residuals' quantile robust_scale_rel multiplies (0.5: the median)", gt=0.0, lt=1.0
     )
+    segment_weight: float = setting(
+        0.0,
+        "the PNC residual weighted by the inner segment: each e = 1 - |P . S| times "
+        "(|F - B| / L)^2, L = segment_weight x the object's radius estimate (the residual of the "
+        "position where the path leaves the incident line, not of the angle, whose noise grows "
+        "as 1 / |F - B|; docs/surface.md, 'The segment-weighted residual'); 0: off, the plain "
+        "angular residual",
+        min=0.0,
+        max=100.0,
+    )
     threads: int = setting(
         0,
         "intra-op CPU threads of the solve (torch.set_num_threads for the call, the caller's "
@@ -862,6 +894,8 @@ class PNCLevel(TensorDataclass):
             then normalised by the full grids, :func:`smoothness`); None: not cropped.
         robust_s: ``()`` the scale-adaptive robust scale held for the current phase
             (:func:`set_robust_scale`), or None.
+        seg_ref: the length ``L`` (metres) of the segment-weighted residual
+            (:func:`segment_weighted`, ``PNCConfig.segment_weight``); 0: the plain residual.
     """
 
     corr: list[RayCorrespondences]
@@ -874,6 +908,7 @@ class PNCLevel(TensorDataclass):
     pca_min_valid: int = 9
     full_shape: tuple[int, int] | None = None
     robust_s: torch.Tensor | None = None
+    seg_ref: float = 0.0
     _pca_windows: tuple | None = field(default=None, repr=False, compare=False)
 
     _event_dims = {"rays": 3, "centers": 1}
@@ -886,9 +921,11 @@ class PNCLevel(TensorDataclass):
         z_ref: torch.Tensor | float,
         pca_min_valid: int = 9,
         full_shape: tuple[int, int] | None = None,
+        seg_ref: float = 0.0,
     ) -> PNCLevel:
         """The level of views ``corr`` (one image size); ``z_ref`` the object's depth (metres);
-        ``full_shape`` the uncropped grid size of this level (see the attribute)."""
+        ``full_shape`` the uncropped grid size of this level, ``seg_ref`` the segment-weighted
+        residual's length (see the attributes)."""
         rays, centers, fp = [], [], []
         for c in corr:
             cam = c.camera
@@ -902,6 +939,7 @@ class PNCLevel(TensorDataclass):
         return cls(
             list(corr), torch.stack(rays), torch.stack(centers), fpt,
             t_cache=[None] * len(corr), pca_min_valid=pca_min_valid, full_shape=full_shape,
+            seg_ref=float(seg_ref),
         )  # fmt: skip
 
     def reset_cache(self) -> None:
@@ -1056,7 +1094,18 @@ def coupled_terms(
         pts, sup, window=window, viewpoint=level.centers, min_valid=level.pca_min_valid,
         select=sel, gather=gat,
     )  # fmt: skip
-    names = ("pix", "front", "back", "S_front", "S_back", "P_front", "P_back", "ok_f", "ok_b")
+    names = (
+        "pix",
+        "front",
+        "back",
+        "S_front",
+        "S_back",
+        "P_front",
+        "P_back",
+        "ok_f",
+        "ok_b",
+        "seg",
+    )
     parts: dict[str, list[torch.Tensor]] = {k: [] for k in names}
     for v in (0, 1):
         w = 1 - v
@@ -1073,6 +1122,7 @@ def coupled_terms(
             "P_front": P[v].reshape(-1, 3)[pix], "P_back": _normalize(samp[:, :3]),
             "ok_f": P_ok[v].reshape(-1)[pix] & ok,
             "ok_b": ok & (samp[:, 3] > 0.999) & (samp[:, 4] > 0.999),
+            "seg": seg,
         }  # fmt: skip
         for k in names:
             parts[k].append(row[k])
@@ -1082,10 +1132,11 @@ def coupled_terms(
         ok_f = ok_f & level.fixed.front
         ok_b = ok_b & level.fixed.back
     zero = torch.zeros_like(ok_f, dtype=depths.dtype)
+    seg, sr = cat["seg"], level.seg_ref
     lengths = torch.tensor([p.shape[0] for p in parts["pix"]], device=depths.device)
     return CoupledTerms(
-        e_front=torch.where(ok_f, pnc_term(cat["P_front"], cat["S_front"]), zero),
-        e_back=torch.where(ok_b, pnc_term(cat["P_back"], cat["S_back"]), zero),
+        e_front=torch.where(ok_f, segment_weighted(pnc_term(cat["P_front"], cat["S_front"]), seg, sr), zero),
+        e_back=torch.where(ok_b, segment_weighted(pnc_term(cat["P_back"], cat["S_back"]), seg, sr), zero),
         ok_front=ok_f, ok_back=ok_b,
         view=torch.repeat_interleave(torch.arange(len(lengths), device=depths.device), lengths),
         pix=cat["pix"], front=cat["front"], back=cat["back"],
@@ -2371,7 +2422,7 @@ def _reconstruct(
     for li, stride in enumerate(cfg.strides):
         corr = _level_views(work, stride)
         full = None if not cfg.crop else (-(-H // stride), -(-W // stride))
-        lv = PNCLevel.build(corr, z_ref, cfg.pca_min_valid, full)
+        lv = PNCLevel.build(corr, z_ref, cfg.pca_min_valid, full, cfg.segment_weight * radius)
         cams = [c.camera for c in corr]
         D0 = torch.stack([_resample_depth(D_prev[k], cam_prev[k], cams[k]) for k in (0, 1)])
         if li == 0:
@@ -2386,7 +2437,7 @@ def _reconstruct(
         D_prev, ior_raw = _solve_level(li, D0, ior_raw, radius, lv, cfg, history, progress)
         cam_prev = cams
     # final evaluation at full resolution, on the whole image
-    lv = PNCLevel.build(views, z_ref, cfg.pca_min_valid)
+    lv = PNCLevel.build(views, z_ref, cfg.pca_min_valid, seg_ref=cfg.segment_weight * radius)
     D_fin = D_start.detach().clone()
     for k, b in enumerate(boxes):
         D_fin[k, b[0] : b[1], b[2] : b[3]] = _resample_depth(D_prev[k], cam_prev[k], work[k].camera)
