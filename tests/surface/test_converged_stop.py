@@ -81,3 +81,29 @@ def test_own_index_waits_for_every_pair(quadratic):
 def test_negative_tolerance_refused():
     with pytest.raises(Exception, match="converged_ior_tol"):
         PNCConfig(converged_ior_tol=-0.001)
+
+
+def test_the_later_levels_step_limit(monkeypatch):
+    # converged_steps_later: the solves of a refinement level after the first of
+    # refine_levels get their own step limit; the first level keeps converged_steps
+    steps_seen: list[int] = []
+
+    def fake(D, n, radius, lv, cfg, steps, tol, patience):
+        steps_seen.append(int(steps))
+        return A * (float(n) - N0) ** 2 + E0, D.clone(), 2.0 * A * (float(n) - N0)
+
+    monkeypatch.setattr(pnc, "_lbfgs_solve", fake)
+    cfg = PNCConfig(
+        refine_method="converged", refine_levels=(0, 1), refine_rounds=1, converged_steps=100,
+        converged_steps_later=40,
+    )  # fmt: skip
+    assert [pnc._level_steps(cfg, li) for li in (0, 1, 2)] == [100, 40, 40]
+    assert pnc._level_steps(cfg.replace(converged_steps_later=0), 1) == 100
+    assert pnc._level_steps(cfg.replace(refine_levels=(1,)), 1) == 100  # the first level
+    D = [torch.zeros(2, 4, 4, dtype=torch.float64)]
+    for level, want in ((0, 100), (1, 40)):
+        steps_seen.clear()
+        pnc._converged_search(D, 1.50, [0.05], [None], cfg, None, None, level)
+        assert steps_seen and set(steps_seen) == {want}
+    with pytest.raises(Exception, match="converged_steps_later"):
+        PNCConfig(converged_steps_later=-1)

@@ -1055,6 +1055,69 @@ def _report(progress, k: int, rec: dict) -> None:
         progress({**rec, "pair": k})
 
 
+def fused_vertices(
+    e_c: float,
+    e_off: Sequence[float],
+    s: float,
+    ior: float,
+    cn: Sequence[float],
+    e_ior: Sequence[float],
+    h: float,
+    lo: float,
+    hi: float,
+) -> list[tuple[float, float]]:
+    """The vertex points ``(offset, index)`` of one fused coarse-search round from the centre's
+    energy ``e_c`` (offset 0, index ``ior``), the energies ``e_off`` at the offsets ``-s, +s``
+    (index ``ior``) and ``e_ior`` at the indices ``cn[0], cn[2]`` (offset 0; ``cn`` the
+    three candidates of :func:`_ior_candidates`): the offset's vertex ``d*`` (at most ``2 s``
+    away), the index's vertex ``n*`` (at most ``2 h`` away, inside ``[lo, hi]``; none where
+    the candidates are not three distinct indices) and both together -- on an energy that is a
+    sum of a parabola in the offset and one in the index the last is its minimum. Returns
+    ``[(d*, ior), (0, n*), (d*, n*)]`` (the first only without ``n*``)."""
+    d_star = pnc._parabola_min([-s, 0.0, s], [e_off[0], e_c, e_off[1]], -2 * s, 2 * s)
+    out = [(d_star, ior)]
+    if len({*cn}) == 3:
+        n_star = pnc._parabola_min(
+            list(cn), [e_ior[0], e_c, e_ior[1]], max(lo, ior - 2 * h), min(hi, ior + 2 * h)
+        )
+        out += [(0.0, n_star), (d_star, n_star)]
+    return out
+
+
+def _fused_round(
+    state: list[list], steps_d: Sequence[float], h: float, bank: _Bank, cfg: PNCConfig, inner: int
+) -> None:
+    """One round of the fused coarse search (``cfg.search_fused``), in place on ``state`` (per
+    pair ``[E, D, ior]``): every pair's offsets ``-s, +s`` and indices ``n - h, n + h`` from its
+    best depths as one packed problem, then the points of :func:`fused_vertices` as one more;
+    each pair keeps its lowest point."""
+    lo, hi = (float(x) for x in cfg.ior_range)
+    P = len(state)
+    cns = [_ior_candidates(st[2], h, lo, hi) for st in state]
+    jobs = []
+    for k in range(P):
+        D_b, n_b = state[k][1], state[k][2]
+        jobs += [(k, D_b - steps_d[k], n_b), (k, D_b + steps_d[k], n_b)]
+        jobs += [(k, D_b, cns[k][0]), (k, D_b, cns[k][2])]
+    res = bank.solve(jobs, cfg, inner)
+    verts = []
+    for k in range(P):
+        e = [res[4 * k + j][0] for j in range(4)]
+        verts.append(
+            fused_vertices(state[k][0], e[:2], steps_d[k], state[k][2], cns[k], e[2:], h, lo, hi)
+        )
+    rv = bank.solve([(k, state[k][1] + d, n) for k in range(P) for d, n in verts[k]], cfg, inner)
+    j = 0
+    for k in range(P):
+        E_b, D_b, n_b = state[k]
+        pool = [(E_b, D_b, n_b)]
+        pool += [(*res[4 * k + i], n) for i, n in enumerate((n_b, n_b, cns[k][0], cns[k][2]))]
+        for _, n in verts[k]:
+            pool.append((*rv[j], n))
+            j += 1
+        state[k][:] = list(min(pool, key=lambda t: t[0]))
+
+
 def global_search_packed(
     Ds: Sequence[torch.Tensor],
     iors: Sequence[float],
@@ -1076,7 +1139,21 @@ def global_search_packed(
     steps_d = [cfg.search_offset * r for r in bank.radii]
     first = bank.solve([(k, Ds[k], iors[k]) for k in range(P)], cfg, n_in)
     state = [[e, d, float(iors[k])] for k, (e, d) in enumerate(first)]
+    fused = cfg.search_fused and cfg.estimate_ior and cfg.search_ior > 0 and not shared_ior
     for r in range(cfg.search_rounds):
+        if fused:  # the offset and the index step of the round from the same best point
+            _fused_round(state, steps_d, step_n, bank, cfg, n_in)
+            for k in range(P):
+                if histories is not None:
+                    histories[k].append(
+                        pnc._history_entry(-1, 0, "search", r, state[k][0], state[k][0], 0.0,
+                                           state[k][2], 0)
+                    )  # fmt: skip
+                _report(progress, k, pnc._phase_record(
+                    "IOR search", 0, r, cfg.search_rounds, state[k][0], state[k][2]))  # fmt: skip
+            steps_d = [0.5 * s for s in steps_d]
+            step_n = 0.5 * step_n
+            continue
         res = bank.solve(
             [(k, state[k][1] + s * steps_d[k], state[k][2]) for k in range(P) for s in (-1, 1)],
             cfg, n_in,

@@ -531,6 +531,14 @@ class PNCConfig(Settings):
         min=0.0,
         max=1.0,
     )
+    search_fused: bool = setting(
+        False,
+        "the coarse search (packed, one index per pair): each round solves its two offsets "
+        "and its two indices as one packed problem from the round's best, then the offset's "
+        "vertex, the index's vertex and both together as one more (2 packed Adam solves a "
+        "round instead of 4; the lowest point kept). False: the offset step, then the index "
+        "step from its result (with shared_ior always so)",
+    )
     converged_resolve_centre: bool = setting(
         False,
         "refine_method 'converged': after each round's c - h and c + h are solved (each "
@@ -577,6 +585,15 @@ class PNCConfig(Settings):
         "refinement level after the first of refine_levels; 0: refine_ior",
         min=0.0,
         max=1.0,
+    )
+    converged_steps_later: int = setting(
+        0,
+        "refine_method 'converged': the step limit of every profile point's solve on every "
+        "refinement level after the first of refine_levels (the 128 x 128 round of the "
+        "quick presets, whose first solve from the upsampled coarser depths runs to its "
+        "limit); 0: converged_steps",
+        min=0,
+        max=100000,
     )
     final_ior_step: float = setting(
         0.0,
@@ -1555,6 +1572,18 @@ def _level_rounds(cfg: PNCConfig, li: int) -> tuple[int, float]:
     return rounds, h
 
 
+def _level_steps(cfg: PNCConfig, li: int) -> int:
+    """The step limit of a converged profile point's solve on level ``li``:
+    ``converged_steps_later`` (where set) on every refinement level after the first of
+    ``refine_levels``, else ``converged_steps``."""
+    n_lv = len(cfg.strides)
+    levels = {k % n_lv for k in cfg.refine_levels}
+    later = levels and li >= 0 and li % n_lv > min(levels)
+    if later and int(cfg.converged_steps_later) > 0:
+        return int(cfg.converged_steps_later)
+    return int(cfg.converged_steps)
+
+
 def _refine_rounds(cfg: PNCConfig) -> int:
     """Rounds of the fine-level IOR refinement of ``cfg`` (each reports once)."""
     return int(cfg.secant_rounds if cfg.refine_method == "secant" else cfg.refine_rounds)
@@ -1929,7 +1958,7 @@ def _converged_search(
     position in ``Ds``). Returns the depths and the index (``own_index``: the ``P`` indices)."""
     P = len(Ds)
     lo, hi = (float(x) for x in cfg.ior_range)
-    steps, tol = int(cfg.converged_steps), float(cfg.converged_tol)
+    steps, tol = _level_steps(cfg, level), float(cfg.converged_tol)
     pat = int(cfg.converged_patience)
     ior_tol = float(cfg.converged_ior_tol)
     groups = [[p] for p in range(P)] if own_index else [list(range(P))]
