@@ -129,3 +129,17 @@ def test_quick64f_preset_is_quick64r1_with_the_fused_search():
     assert diff == {"search_fused", "converged_steps_later"}
     assert cfg.search_fused and not PNCConfig().search_fused
     assert [pnc._level_steps(cfg, li) for li in range(3)] == [100, 50, 50]
+
+
+def test_quick64r1c_preset_is_quick64r1_with_the_128px_cap():
+    """configs/surface/quick64r1c.yaml: quick64r1.yaml with the 128 px round's solves capped at
+    50 steps (the coarse search unchanged); nothing else changed."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2] / "configs" / "surface"
+    cfg = PNCConfig.from_yaml(root / "quick64r1c.yaml")
+    ref = PNCConfig.from_yaml(root / "quick64r1.yaml")
+    diff = {k for k, v in cfg.to_dict().items() if ref.to_dict()[k] != v}
+    assert diff == {"converged_steps_later"}
+    assert [pnc._level_steps(cfg, li) for li in range(3)] == [100, 50, 50]
+    assert [pnc._level_steps(ref, li) for li in range(3)] == [100, 100, 100]
