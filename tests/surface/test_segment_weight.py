@@ -113,3 +113,14 @@ def test_preset_is_quick64r1_with_the_weight():
     ref = PNCConfig.from_yaml(root / "quick64r1.yaml")
     diff = {k for k, v in cfg.to_dict().items() if ref.to_dict()[k] != v}
     assert diff == {"segment_weight"} and cfg.segment_weight == 0.4
+
+
+def test_preset_with_the_cap_is_quick64r1c_with_the_weight():
+    """configs/surface/quick64r1cseg.yaml: quick64r1c.yaml with segment_weight 0.4, nothing
+    else (and quick64r1seg.yaml with the 128 px cap)."""
+    root = ROOT / "configs" / "surface"
+    cfg = PNCConfig.from_yaml(root / "quick64r1cseg.yaml").to_dict()
+    cap = PNCConfig.from_yaml(root / "quick64r1c.yaml").to_dict()
+    seg = PNCConfig.from_yaml(root / "quick64r1seg.yaml").to_dict()
+    assert {k for k, v in cfg.items() if cap[k] != v} == {"segment_weight"}
+    assert {k for k, v in cfg.items() if seg[k] != v} == {"converged_steps_later"}
