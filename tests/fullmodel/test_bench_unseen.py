@@ -3,25 +3,18 @@ leaves the pipeline's default, 0 is an explicit off, a value sets it, a negative
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import pytest
 
+from tests.tool_loading import load_tool
 from torchrecon.fullmodel.pipeline import FullModelSettings
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location(
-        "bench_fullmodel", ROOT / "tools" / "bench_fullmodel.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("bench_fullmodel", mod)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_tool("bench_fullmodel")
 
 
 def _apply(base: dict, over: dict) -> FullModelSettings:

@@ -5,14 +5,13 @@ point along the common offset is 8 cm off the truth, the weighted one's within 4
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
 from pathlib import Path
 
 import pytest
 import torch
 
+from tests.tool_loading import load_tool
 from torchrecon.surface import packed, pnc
 from torchrecon.surface.pnc import PNCConfig, PNCLevel, segment_weighted
 from torchrecon.surface.synthetic import SHAPES, SyntheticRig, trace_view, view_correspondences
@@ -21,13 +20,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _tool():
-    spec = importlib.util.spec_from_file_location(
-        "surface_shift_profile", ROOT / "tools" / "surface_shift_profile.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("surface_shift_profile", mod)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_tool("surface_shift_profile")
 
 
 def test_closed_form_and_off():

@@ -5,26 +5,19 @@ noisy thin lens")."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import pytest
 import torch
 
+from tests.tool_loading import load_tool
 from torchrecon.surface.pnc import PNCConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def _tool():
-    spec = importlib.util.spec_from_file_location(
-        "surface_shift_profile", ROOT / "tools" / "surface_shift_profile.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("surface_shift_profile", mod)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_tool("surface_shift_profile")
 
 
 def test_radial_position_of_a_disc():

@@ -1094,6 +1094,22 @@ def fused_vertices(
     return out
 
 
+def _record_search_round(
+    state: list[list], r: int, cfg: PNCConfig, histories: list[list[dict]] | None,
+    progress: Callable[[dict], None] | None,
+) -> None:  # fmt: skip
+    """After coarse-search round ``r``: each problem's history entry (where ``histories`` is
+    given) and its progress record, from ``state`` (per problem ``[E, depths, ior]``)."""
+    for k in range(len(state)):
+        if histories is not None:
+            histories[k].append(
+                pnc._history_entry(-1, 0, "search", r, state[k][0], state[k][0], 0.0,
+                                   state[k][2], 0)
+            )  # fmt: skip
+        _report(progress, k, pnc._phase_record(
+            "IOR search", 0, r, cfg.search_rounds, state[k][0], state[k][2]))  # fmt: skip
+
+
 def _fused_round(
     state: list[list], steps_d: Sequence[float], h: float, bank: _Bank, cfg: PNCConfig, inner: int
 ) -> None:
@@ -1153,14 +1169,7 @@ def global_search_packed(
     for r in range(cfg.search_rounds):
         if fused:  # the offset and the index step of the round from the same best point
             _fused_round(state, steps_d, step_n, bank, cfg, n_in)
-            for k in range(P):
-                if histories is not None:
-                    histories[k].append(
-                        pnc._history_entry(-1, 0, "search", r, state[k][0], state[k][0], 0.0,
-                                           state[k][2], 0)
-                    )  # fmt: skip
-                _report(progress, k, pnc._phase_record(
-                    "IOR search", 0, r, cfg.search_rounds, state[k][0], state[k][2]))  # fmt: skip
+            _record_search_round(state, r, cfg, histories, progress)
             steps_d = [0.5 * s for s in steps_d]
             step_n = 0.5 * step_n
             continue
@@ -1187,14 +1196,7 @@ def global_search_packed(
                     "depth search", 0, r, cfg.search_rounds, state[k][0], state[k][2]))  # fmt: skip
             continue
         _ior_step_packed(state, step_n, bank, cfg, n_in, shared_ior)
-        for k in range(P):
-            if histories is not None:
-                histories[k].append(
-                    pnc._history_entry(-1, 0, "search", r, state[k][0], state[k][0], 0.0,
-                                       state[k][2], 0)
-                )  # fmt: skip
-            _report(progress, k, pnc._phase_record(
-                "IOR search", 0, r, cfg.search_rounds, state[k][0], state[k][2]))  # fmt: skip
+        _record_search_round(state, r, cfg, histories, progress)
         steps_d = [0.5 * s for s in steps_d]
         step_n = 0.5 * step_n
     return [s[1] for s in state], [float(s[2]) for s in state]
