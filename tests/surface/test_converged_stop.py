@@ -8,19 +8,30 @@ from __future__ import annotations
 import pytest
 import torch
 
+from torchrecon.errors import FormatError
 from torchrecon.surface import pnc
 from torchrecon.surface.pnc import PNCConfig
 
 N0, A, E0 = 1.5037, 2.0, 1e-3
 
 
+class Solves(list):
+    """The indices solved, in order, and each solve's step limit (``steps``)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.steps: list[int] = []
+
+
 @pytest.fixture
 def quadratic(monkeypatch):
-    """``pnc._lbfgs_solve`` replaced by the closed-form profile; returns the indices solved."""
-    solved: list[float] = []
+    """``pnc._lbfgs_solve`` replaced by the closed-form profile; returns the indices solved
+    (:class:`Solves`: with each solve's step limit)."""
+    solved = Solves()
 
     def fake(D, n, radius, lv, cfg, steps, tol, patience):
         solved.append(float(n))
+        solved.steps.append(int(steps))
         return A * (float(n) - N0) ** 2 + E0, D.clone(), 2.0 * A * (float(n) - N0)
 
     monkeypatch.setattr(pnc, "_lbfgs_solve", fake)
@@ -79,20 +90,13 @@ def test_own_index_waits_for_every_pair(quadratic):
 
 
 def test_negative_tolerance_refused():
-    with pytest.raises(Exception, match="converged_ior_tol"):
+    with pytest.raises(FormatError, match="converged_ior_tol"):
         PNCConfig(converged_ior_tol=-0.001)
 
 
-def test_the_later_levels_step_limit(monkeypatch):
+def test_the_later_levels_step_limit(quadratic):
     # converged_steps_later: the solves of a refinement level after the first of
     # refine_levels get their own step limit; the first level keeps converged_steps
-    steps_seen: list[int] = []
-
-    def fake(D, n, radius, lv, cfg, steps, tol, patience):
-        steps_seen.append(int(steps))
-        return A * (float(n) - N0) ** 2 + E0, D.clone(), 2.0 * A * (float(n) - N0)
-
-    monkeypatch.setattr(pnc, "_lbfgs_solve", fake)
     cfg = PNCConfig(
         refine_method="converged", refine_levels=(0, 1), refine_rounds=1, converged_steps=100,
         converged_steps_later=40,
@@ -102,8 +106,8 @@ def test_the_later_levels_step_limit(monkeypatch):
     assert pnc._level_steps(cfg.replace(refine_levels=(1,)), 1) == 100  # the first level
     D = [torch.zeros(2, 4, 4, dtype=torch.float64)]
     for level, want in ((0, 100), (1, 40)):
-        steps_seen.clear()
+        quadratic.steps.clear()
         pnc._converged_search(D, 1.50, [0.05], [None], cfg, None, None, level)
-        assert steps_seen and set(steps_seen) == {want}
-    with pytest.raises(Exception, match="converged_steps_later"):
+        assert quadratic.steps and set(quadratic.steps) == {want}
+    with pytest.raises(FormatError, match="converged_steps_later"):
         PNCConfig(converged_steps_later=-1)

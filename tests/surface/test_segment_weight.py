@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from tests.tool_loading import load_tool
+from torchrecon.errors import FormatError
 from torchrecon.surface import packed, pnc
 from torchrecon.surface.pnc import PNCConfig, PNCLevel, segment_weighted
 from torchrecon.surface.synthetic import SHAPES, SyntheticRig, trace_view, view_correspondences
@@ -45,7 +46,7 @@ def test_gradcheck():
 
 def test_setting_bounds():
     assert PNCConfig().segment_weight == 0.0
-    with pytest.raises(Exception, match="segment_weight"):
+    with pytest.raises(FormatError, match="segment_weight"):
         PNCConfig(segment_weight=-1.0)
 
 

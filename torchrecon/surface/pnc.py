@@ -1112,17 +1112,8 @@ def coupled_terms(
         select=sel, gather=gat,
     )  # fmt: skip
     names = (
-        "pix",
-        "front",
-        "back",
-        "S_front",
-        "S_back",
-        "P_front",
-        "P_back",
-        "ok_f",
-        "ok_b",
-        "seg",
-    )
+        "pix", "front", "back", "S_front", "S_back", "P_front", "P_back", "ok_f", "ok_b", "seg",
+    )  # fmt: skip
     parts: dict[str, list[torch.Tensor]] = {k: [] for k in names}
     for v in (0, 1):
         w = 1 - v
@@ -1149,11 +1140,12 @@ def coupled_terms(
         ok_f = ok_f & level.fixed.front
         ok_b = ok_b & level.fixed.back
     zero = torch.zeros_like(ok_f, dtype=depths.dtype)
-    seg, sr = cat["seg"], level.seg_ref
+    e_f = segment_weighted(pnc_term(cat["P_front"], cat["S_front"]), cat["seg"], level.seg_ref)
+    e_b = segment_weighted(pnc_term(cat["P_back"], cat["S_back"]), cat["seg"], level.seg_ref)
     lengths = torch.tensor([p.shape[0] for p in parts["pix"]], device=depths.device)
     return CoupledTerms(
-        e_front=torch.where(ok_f, segment_weighted(pnc_term(cat["P_front"], cat["S_front"]), seg, sr), zero),
-        e_back=torch.where(ok_b, segment_weighted(pnc_term(cat["P_back"], cat["S_back"]), seg, sr), zero),
+        e_front=torch.where(ok_f, e_f, zero),
+        e_back=torch.where(ok_b, e_b, zero),
         ok_front=ok_f, ok_back=ok_b,
         view=torch.repeat_interleave(torch.arange(len(lengths), device=depths.device), lengths),
         pix=cat["pix"], front=cat["front"], back=cat["back"],

@@ -24,6 +24,8 @@ import cv2
 import numpy as np
 import torch
 
+from torchrecon.geometry.cameras import PinholeCamera
+
 
 def table_albedo(
     amplitude: torch.Tensor, K: torch.Tensor, normal: torch.Tensor, offset: torch.Tensor | float
@@ -44,13 +46,10 @@ def table_albedo(
     dev, dt = amplitude.device, amplitude.dtype
     H, W = amplitude.shape
     K = K.to(device=dev, dtype=torch.float64)
-    v, u = torch.meshgrid(
-        torch.arange(H, device=dev, dtype=torch.float64),
-        torch.arange(W, device=dev, dtype=torch.float64),
-        indexing="ij",
-    )
-    d = torch.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], torch.ones_like(u)], -1)
-    d = d / d.norm(dim=-1, keepdim=True)
+    eye = torch.eye(4, dtype=torch.float64, device=dev)
+    cam = PinholeCamera(K[None], eye[None], W, H)
+    d = cam.pixels_to_camera_directions(cam.pixel_grid().reshape(1, H * W, 2))[0]
+    d = torch.nn.functional.normalize(d, dim=-1).reshape(H, W, 3)
     n = normal.to(device=dev, dtype=torch.float64)
     nd = (d * n).sum(-1)
     s = -torch.as_tensor(offset, device=dev, dtype=torch.float64) / nd
