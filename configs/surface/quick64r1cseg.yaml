@@ -3,8 +3,9 @@
 # with the segment-weighted PNC residual of configs/surface/quick64r1seg.yaml (segment_weight
 # 0.4). Measured at 256 px, one thread (docs/surface.md, "The segment-weighted residual"): the
 # exact sphere and ellipsoid and the noisy sphere (0.106 % / 0.47 deg / -0.0014), ellipsoid and
-# blob meet every target; the exact thin lens's index (-0.0042) and the exact blob's depth
-# (0.163 %) do not: opt-in, not the default.
+# blob meet every target on the benchmark's noise draw (on another, --seed 1, only the blob);
+# the exact thin lens's index (-0.0042) and the exact blob's depth (0.163 %) do not: opt-in,
+# not the default.
 refine_method: converged
 refine_levels: [0, 1]
 refine_rounds: 1

@@ -4,8 +4,9 @@
 # residual's noise floor falls as 1 / |F - B|^2, so on noisy rays a thicker object scores lower
 # whatever its fit (tools/surface_shift_profile.py); weighted, the floor does not depend on the
 # thickness. Measured at 256 px, one thread (docs/surface.md, "The segment-weighted residual"):
-# the noisy sphere, ellipsoid and blob and the exact ellipsoid meet every target (none did with
-# quick64r1); the exact thin lens's index moves -0.0004 -> -0.0042 and the exact blob's depth
+# the noisy sphere, ellipsoid and blob and the exact ellipsoid meet every target on the
+# benchmark's noise draw (none did with quick64r1; on another draw, --seed 1, only the blob);
+# the exact thin lens's index moves -0.0004 -> -0.0042 and the exact blob's depth
 # 0.057 -> 0.151 % (targets 0.003, 0.15 %): opt-in, not the default.
 refine_method: converged
 refine_levels: [0, 1]

@@ -35,7 +35,6 @@ def test_radial_position_of_a_disc():
     [("sphere", 0.0, 0, 0.0), ("lens", 0.0, 0, 0.0), ("lens", 0.5, 7, -0.08)],
 )
 def test_lowest_offset(shape, noise, window, lowest):
-    torch.manual_seed(0)
     r = _tool().shift_profile(
         shape, 64, noise, window, PNCConfig(), 0, (-0.08, -0.02, -0.004, 0.0, 0.004), (1.0,)
     )
